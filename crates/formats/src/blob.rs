@@ -1,0 +1,260 @@
+//! The mesh blob: one mesh's triangles in voxel order, read through a memory map.
+//!
+//! Version 1, all little-endian (see `docs/formats.md`):
+//!
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 8 | magic `CORAYBLB` |
+//! | 8 | 4 | version, `1` |
+//! | 12 | 4 | flags, `1` (normals present); other bits reserved, zero |
+//! | 16 | 4 | vertex count `V` (three per stored triangle) |
+//! | 20 | 4 | stored triangle count `T = V / 3` |
+//! | 24 | 4 | source triangle count `S` (distinct triangles; every id is below it) |
+//! | 28 | 4 | CRC-32 (IEEE) of the payload, bytes 64 to the end |
+//! | 32 | 4 | CRC-32 of header bytes 0..32 |
+//! | 36 | 28 | reserved, zero |
+//! | 64 | 12 V | positions, `f32` x y z per vertex |
+//! | 64 + 12 V | 12 V | normals, `f32` x y z per vertex |
+//! | 64 + 24 V | 4 T | source triangle id per stored triangle, `u32` |
+//!
+//! A triangle that overlaps several voxels is stored once per voxel; the id says which source
+//! triangle it is, so a tracer can test each triangle once per ray (mailboxing).
+
+use crate::{Error, Result};
+use std::path::{Path, PathBuf};
+
+pub const BLOB_MAGIC: &[u8; 8] = b"CORAYBLB";
+pub const BLOB_VERSION: u32 = 1;
+pub const BLOB_HEADER_BYTES: usize = 64;
+const FLAG_NORMALS: u32 = 1;
+
+/// Triangles in the form the blob stores them, for writing.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BlobData {
+    pub positions: Vec<[f32; 3]>,
+    pub normals: Vec<[f32; 3]>,
+    pub prim_ids: Vec<u32>,
+    pub source_triangles: u32,
+}
+
+enum Storage {
+    Mapped(memmap2::Mmap),
+    Owned(Vec<u32>),
+}
+
+/// A loaded (memory-mapped) blob.
+pub struct MeshBlob {
+    storage: Storage,
+    vertex_count: usize,
+    source_triangles: u32,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for MeshBlob {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MeshBlob").field("path", &self.path).field("vertices", &self.vertex_count).finish()
+    }
+}
+
+fn le32(b: &[u8], off: usize) -> u32 {
+    u32::from_le_bytes([b[off], b[off + 1], b[off + 2], b[off + 3]])
+}
+
+/// The blob's size in bytes for `v` vertices.
+pub fn blob_size(v: u64) -> u64 {
+    BLOB_HEADER_BYTES as u64 + 24 * v + 4 * (v / 3)
+}
+
+impl MeshBlob {
+    /// Opens and checks a blob. `expected_vertices` is the count its object file states.
+    pub fn open(path: &Path, expected_vertices: Option<u32>) -> Result<MeshBlob> {
+        if cfg!(target_endian = "big") {
+            return Err(Error::in_file(path, "mesh blobs are little-endian; this build runs on a big-endian machine"));
+        }
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        if len < BLOB_HEADER_BYTES as u64 {
+            return Err(Error::at_byte(path, len, format!("file ends after {len} bytes, inside the 64-byte blob header")));
+        }
+        // SAFETY: the map is read-only; coray never writes blobs in place (it writes a temporary
+        // file and renames it), so the mapped file does not change under us unless another program
+        // truncates it, which the OS reports as a bus error rather than undefined data.
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+        let b: &[u8] = &map;
+        if &b[0..8] != BLOB_MAGIC {
+            return Err(Error::at_byte(path, 0, "not a coray mesh blob (expected the magic bytes CORAYBLB)"));
+        }
+        let version = le32(b, 8);
+        if version != BLOB_VERSION {
+            return Err(Error::at_byte(path, 8, format!("blob version {version}; this build reads version {BLOB_VERSION}")));
+        }
+        let hcrc = le32(b, 32);
+        if crc32fast::hash(&b[0..32]) != hcrc {
+            return Err(Error::at_byte(path, 32, "blob header checksum does not match: the header is damaged"));
+        }
+        let flags = le32(b, 12);
+        if flags != FLAG_NORMALS {
+            return Err(Error::at_byte(path, 12, format!("blob flags {flags:#x}: expected 0x1 (normals present)")));
+        }
+        let v = le32(b, 16) as u64;
+        let t = le32(b, 20) as u64;
+        let s = le32(b, 24);
+        if v % 3 != 0 || t != v / 3 {
+            return Err(Error::at_byte(path, 16, format!("blob counts disagree: {v} vertices but {t} triangles")));
+        }
+        if let Some(ev) = expected_vertices {
+            if ev as u64 != v {
+                return Err(Error::at_byte(path, 16, format!("blob holds {v} vertices but its object file says {ev}")));
+            }
+        }
+        let want = blob_size(v);
+        if len != want {
+            return Err(Error::at_byte(
+                path,
+                len.min(want),
+                format!("blob is {len} bytes but {v} vertices need exactly {want}: the file is truncated or foreign"),
+            ));
+        }
+        let crc = crc32fast::hash(&b[BLOB_HEADER_BYTES..]);
+        if crc != le32(b, 28) {
+            return Err(Error::at_byte(path, 28, "blob payload checksum does not match: the data is damaged"));
+        }
+        let ids_off = BLOB_HEADER_BYTES + 24 * v as usize;
+        for (i, id) in b[ids_off..].chunks_exact(4).enumerate() {
+            let id = u32::from_le_bytes([id[0], id[1], id[2], id[3]]);
+            if id >= s {
+                return Err(Error::at_byte(
+                    path,
+                    (ids_off + 4 * i) as u64,
+                    format!("triangle id {id} is not below the source triangle count {s}"),
+                ));
+            }
+        }
+        let storage = if (b.as_ptr() as usize) % 4 == 0 {
+            Storage::Mapped(map)
+        } else {
+            let words = b.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect();
+            Storage::Owned(words)
+        };
+        Ok(MeshBlob { storage, vertex_count: v as usize, source_triangles: s, path: path.to_path_buf() })
+    }
+
+    fn words(&self) -> &[u32] {
+        match &self.storage {
+            Storage::Mapped(m) => bytemuck::cast_slice(&m[..m.len() & !3]),
+            Storage::Owned(w) => w,
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn vertex_count(&self) -> usize {
+        self.vertex_count
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.vertex_count / 3
+    }
+
+    pub fn source_triangles(&self) -> u32 {
+        self.source_triangles
+    }
+
+    /// Positions, three per stored triangle.
+    pub fn positions(&self) -> &[[f32; 3]] {
+        let w = &self.words()[BLOB_HEADER_BYTES / 4..];
+        bytemuck::cast_slice(&w[..3 * self.vertex_count])
+    }
+
+    pub fn normals(&self) -> &[[f32; 3]] {
+        let w = &self.words()[BLOB_HEADER_BYTES / 4 + 3 * self.vertex_count..];
+        bytemuck::cast_slice(&w[..3 * self.vertex_count])
+    }
+
+    /// Source triangle id of each stored triangle.
+    pub fn prim_ids(&self) -> &[u32] {
+        let w = &self.words()[BLOB_HEADER_BYTES / 4 + 6 * self.vertex_count..];
+        &w[..self.vertex_count / 3]
+    }
+}
+
+/// Serialises blob data (positions, normals and ids must agree in length).
+pub fn blob_to_bytes(d: &BlobData) -> Vec<u8> {
+    assert_eq!(d.positions.len(), d.normals.len(), "positions and normals differ in length");
+    assert_eq!(d.positions.len(), 3 * d.prim_ids.len(), "need three vertices per triangle id");
+    let v = d.positions.len() as u32;
+    let mut out = Vec::with_capacity(blob_size(v as u64) as usize);
+    out.extend_from_slice(BLOB_MAGIC);
+    for w in [BLOB_VERSION, FLAG_NORMALS, v, v / 3, d.source_triangles, 0] {
+        out.extend_from_slice(&w.to_le_bytes());
+    }
+    out.resize(BLOB_HEADER_BYTES, 0);
+    for p in d.positions.iter().chain(d.normals.iter()) {
+        for c in p {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for id in &d.prim_ids {
+        out.extend_from_slice(&id.to_le_bytes());
+    }
+    let pcrc = crc32fast::hash(&out[BLOB_HEADER_BYTES..]);
+    out[28..32].copy_from_slice(&pcrc.to_le_bytes());
+    let hcrc = crc32fast::hash(&out[0..32]);
+    out[32..36].copy_from_slice(&hcrc.to_le_bytes());
+    out
+}
+
+/// Writes a blob atomically.
+pub fn write_blob(path: &Path, d: &BlobData) -> Result<()> {
+    if d.positions.len() > u32::MAX as usize / 3 * 3 {
+        return Err(Error::in_file(path, "mesh is too large for one blob (more than 4294967295 vertices)"));
+    }
+    crate::atomic::write_bytes_atomic(path, &blob_to_bytes(d))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> BlobData {
+        BlobData {
+            positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            normals: vec![[0.0, 0.0, 1.0]; 3],
+            prim_ids: vec![0],
+            source_triangles: 1,
+        }
+    }
+
+    #[test]
+    fn round_trip_and_damage() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.blob");
+        write_blob(&p, &sample()).unwrap();
+        let b = MeshBlob::open(&p, Some(3)).unwrap();
+        assert_eq!(b.positions()[1], [1.0, 0.0, 0.0]);
+        assert_eq!(b.normals()[2], [0.0, 0.0, 1.0]);
+        assert_eq!(b.prim_ids(), &[0]);
+        // Wrong count in the object file.
+        let e = MeshBlob::open(&p, Some(6)).unwrap_err().to_string();
+        assert!(e.contains("object file says 6"), "{e}");
+        // Truncated.
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 4]).unwrap();
+        let e = MeshBlob::open(&p, None).unwrap_err().to_string();
+        assert!(e.contains("truncated"), "{e}");
+        // A flipped payload bit.
+        let mut bad = bytes.clone();
+        bad[70] ^= 1;
+        std::fs::write(&p, &bad).unwrap();
+        let e = MeshBlob::open(&p, None).unwrap_err().to_string();
+        assert!(e.contains("payload checksum"), "{e}");
+        // Foreign file.
+        std::fs::write(&p, vec![7u8; 200]).unwrap();
+        let e = MeshBlob::open(&p, None).unwrap_err().to_string();
+        assert!(e.contains("byte 0") && e.contains("magic"), "{e}");
+        std::fs::write(&p, b"short").unwrap();
+        assert!(MeshBlob::open(&p, None).is_err());
+    }
+}

@@ -1,0 +1,95 @@
+//! Importers for common mesh formats: `.3ds` (chunk reader written here), `.obj` with `.mtl`,
+//! and `.ply` (ASCII and binary). Each returns an [`ImportedModel`]; each error names the file
+//! and the line or byte offset. The readers bound their allocations by the input's size.
+
+pub mod obj;
+pub mod ply;
+pub mod tds;
+
+use crate::object::Material;
+use crate::{Error, Result};
+use coray_geom::Vec3;
+use std::path::Path;
+
+/// The largest mesh file the importers read.
+pub const MAX_MODEL_BYTES: u64 = 1 << 33;
+
+/// One triangle mesh from a model file.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImportedMesh {
+    pub name: String,
+    pub positions: Vec<Vec3>,
+    /// Per-vertex normals, if the file has them (same length as `positions`).
+    pub normals: Option<Vec<Vec3>>,
+    pub triangles: Vec<[u32; 3]>,
+    /// The material's name in [`ImportedModel::materials`].
+    pub material: Option<String>,
+}
+
+/// The meshes and materials of one model file.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImportedModel {
+    pub meshes: Vec<ImportedMesh>,
+    pub materials: Vec<Material>,
+}
+
+/// The formats the importers know.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelFormat {
+    Tds,
+    Obj,
+    Ply,
+}
+
+/// Guesses a model's format by its content, falling back to the extension.
+pub fn detect_format(path: &Path, head: &[u8]) -> Option<ModelFormat> {
+    if head.len() >= 6 && head[0] == 0x4d && head[1] == 0x4d {
+        return Some(ModelFormat::Tds);
+    }
+    if head.starts_with(b"ply") && head.get(3).is_some_and(|c| *c == b'\n' || *c == b'\r') {
+        return Some(ModelFormat::Ply);
+    }
+    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
+        Some("3ds") => Some(ModelFormat::Tds),
+        Some("ply") => Some(ModelFormat::Ply),
+        Some("obj") => Some(ModelFormat::Obj),
+        _ => {
+            // OBJ is plain text with lines starting with known keywords.
+            let text = std::str::from_utf8(&head[..head.len().min(4096)]).ok()?;
+            let looks_obj = text.lines().any(|l| {
+                let l = l.trim_start();
+                l.starts_with("v ") || l.starts_with("f ") || l.starts_with("o ") || l.starts_with("mtllib")
+            });
+            looks_obj.then_some(ModelFormat::Obj)
+        }
+    }
+}
+
+/// Reads a model file of any known format.
+pub fn import_model(path: &Path) -> Result<ImportedModel> {
+    let bytes = crate::error::read_limited(path, MAX_MODEL_BYTES)?;
+    match detect_format(path, &bytes) {
+        Some(ModelFormat::Tds) => tds::parse_3ds(path, &bytes),
+        Some(ModelFormat::Obj) => obj::parse_obj(path, &bytes),
+        Some(ModelFormat::Ply) => ply::parse_ply(path, &bytes),
+        None => Err(Error::in_file(path, "unknown model format: expected a .3ds, .obj or .ply file")),
+    }
+}
+
+/// Area-weighted smooth vertex normals (zero-area and non-finite triangles contribute nothing;
+/// a vertex no triangle lends a direction to gets a zero normal, which shading replaces by the
+/// geometric normal).
+pub fn smooth_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut n = vec![Vec3::ZERO; positions.len()];
+    for t in triangles {
+        let (a, b, c) = (positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]);
+        let fnrm = (b - a).cross(c - a);
+        if !fnrm.is_finite() {
+            continue;
+        }
+        for &i in t {
+            n[i as usize] += fnrm;
+        }
+    }
+    n.iter().map(|v| v.normalized()).collect()
+}
