@@ -69,12 +69,19 @@ impl MeshBlob {
     /// Opens and checks a blob. `expected_vertices` is the count its object file states.
     pub fn open(path: &Path, expected_vertices: Option<u32>) -> Result<MeshBlob> {
         if cfg!(target_endian = "big") {
-            return Err(Error::in_file(path, "mesh blobs are little-endian; this build runs on a big-endian machine"));
+            return Err(Error::in_file(
+                path,
+                "mesh blobs are little-endian; this build runs on a big-endian machine",
+            ));
         }
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
         if len < BLOB_HEADER_BYTES as u64 {
-            return Err(Error::at_byte(path, len, format!("file ends after {len} bytes, inside the 64-byte blob header")));
+            return Err(Error::at_byte(
+                path,
+                len,
+                format!("file ends after {len} bytes, inside the 64-byte blob header"),
+            ));
         }
         // SAFETY: the map is read-only; coray never writes blobs in place (it writes a temporary
         // file and renames it), so the mapped file does not change under us unless another program
@@ -86,25 +93,45 @@ impl MeshBlob {
         }
         let version = le32(b, 8);
         if version != BLOB_VERSION {
-            return Err(Error::at_byte(path, 8, format!("blob version {version}; this build reads version {BLOB_VERSION}")));
+            return Err(Error::at_byte(
+                path,
+                8,
+                format!("blob version {version}; this build reads version {BLOB_VERSION}"),
+            ));
         }
         let hcrc = le32(b, 32);
         if crc32fast::hash(&b[0..32]) != hcrc {
-            return Err(Error::at_byte(path, 32, "blob header checksum does not match: the header is damaged"));
+            return Err(Error::at_byte(
+                path,
+                32,
+                "blob header checksum does not match: the header is damaged",
+            ));
         }
         let flags = le32(b, 12);
         if flags != FLAG_NORMALS {
-            return Err(Error::at_byte(path, 12, format!("blob flags {flags:#x}: expected 0x1 (normals present)")));
+            return Err(Error::at_byte(
+                path,
+                12,
+                format!("blob flags {flags:#x}: expected 0x1 (normals present)"),
+            ));
         }
         let v = le32(b, 16) as u64;
         let t = le32(b, 20) as u64;
         let s = le32(b, 24);
         if v % 3 != 0 || t != v / 3 {
-            return Err(Error::at_byte(path, 16, format!("blob counts disagree: {v} vertices but {t} triangles")));
+            return Err(Error::at_byte(
+                path,
+                16,
+                format!("blob counts disagree: {v} vertices but {t} triangles"),
+            ));
         }
         if let Some(ev) = expected_vertices {
             if ev as u64 != v {
-                return Err(Error::at_byte(path, 16, format!("blob holds {v} vertices but its object file says {ev}")));
+                return Err(Error::at_byte(
+                    path,
+                    16,
+                    format!("blob holds {v} vertices but its object file says {ev}"),
+                ));
             }
         }
         let want = blob_size(v);
@@ -117,7 +144,11 @@ impl MeshBlob {
         }
         let crc = crc32fast::hash(&b[BLOB_HEADER_BYTES..]);
         if crc != le32(b, 28) {
-            return Err(Error::at_byte(path, 28, "blob payload checksum does not match: the data is damaged"));
+            return Err(Error::at_byte(
+                path,
+                28,
+                "blob payload checksum does not match: the data is damaged",
+            ));
         }
         let ids_off = BLOB_HEADER_BYTES + 24 * v as usize;
         for (i, id) in b[ids_off..].chunks_exact(4).enumerate() {

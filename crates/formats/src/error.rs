@@ -42,7 +42,11 @@ impl Error {
     }
 
     pub fn at_line(path: &Path, line: u32, col: u32, message: impl Into<String>) -> Error {
-        Error::Parse { path: path.to_path_buf(), location: Location::Line { line, col }, message: message.into() }
+        Error::Parse {
+            path: path.to_path_buf(),
+            location: Location::Line { line, col },
+            message: message.into(),
+        }
     }
 
     pub fn at_byte(path: &Path, offset: u64, message: impl Into<String>) -> Error {
@@ -67,7 +71,10 @@ pub type Result<T> = std::result::Result<T, Error>;
 pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>> {
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     if meta.len() > limit {
-        return Err(Error::in_file(path, format!("file is {} bytes, more than the {} this reader accepts", meta.len(), limit)));
+        return Err(Error::in_file(
+            path,
+            format!("file is {} bytes, more than the {} this reader accepts", meta.len(), limit),
+        ));
     }
     std::fs::read(path).map_err(|e| Error::io(path, e))
 }

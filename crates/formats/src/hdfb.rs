@@ -81,7 +81,10 @@ pub fn parse_hdfb(path: &Path, b: &[u8]) -> Result<FloatImage> {
             format!("{width}x{height}x{channels} needs {want} bytes, the file has {}", b.len()),
         ));
     }
-    let data = b[HDFB_HEADER_BYTES..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let data = b[HDFB_HEADER_BYTES..]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     Ok(FloatImage { width, height, channels, data })
 }
 

@@ -41,7 +41,11 @@ pub fn to_rgb8(img: &FloatImage, tm: ToneMap) -> Vec<u8> {
     let scale = match tm {
         ToneMap::ScaleToMax => {
             let m = img.data.iter().copied().filter(|v| v.is_finite()).fold(0.0f32, f32::max);
-            if m > 0.0 { 1.0 / m } else { 1.0 }
+            if m > 0.0 {
+                1.0 / m
+            } else {
+                1.0
+            }
         }
         ToneMap::Clamp { exposure } => exposure,
     };
@@ -58,8 +62,9 @@ pub fn to_rgb8(img: &FloatImage, tm: ToneMap) -> Vec<u8> {
 
 /// Writes a float image to `path` in the format its extension names, atomically.
 pub fn write_image(path: &Path, img: &FloatImage, tm: ToneMap) -> Result<()> {
-    let kind = OutputKind::from_path(path)
-        .ok_or_else(|| Error::in_file(path, "unknown output extension: expected .hdfb, .png, .tga or .exr"))?;
+    let kind = OutputKind::from_path(path).ok_or_else(|| {
+        Error::in_file(path, "unknown output extension: expected .hdfb, .png, .tga or .exr")
+    })?;
     let encode_err = |e: image::ImageError| Error::io(path, std::io::Error::other(e));
     match kind {
         OutputKind::Hdfb => write_hdfb(path, img),
@@ -73,7 +78,8 @@ pub fn write_image(path: &Path, img: &FloatImage, tm: ToneMap) -> Result<()> {
         }
         OutputKind::Exr => {
             let c = img.channels as usize;
-            let rgb: Vec<f32> = img.data.chunks_exact(c).flat_map(|p| [p[0], p[1.min(c - 1)], p[2.min(c - 1)]]).collect();
+            let rgb: Vec<f32> =
+                img.data.chunks_exact(c).flat_map(|p| [p[0], p[1.min(c - 1)], p[2.min(c - 1)]]).collect();
             let buf = image::Rgb32FImage::from_raw(img.width, img.height, rgb).expect("buffer size matches");
             let mut bytes = Vec::new();
             image::DynamicImage::ImageRgb32F(buf)
@@ -90,7 +96,8 @@ mod tests {
 
     #[test]
     fn scale_to_max_maps_brightest_to_white() {
-        let img = FloatImage { width: 2, height: 1, channels: 3, data: vec![4.0, 2.0, 0.0, 1.0, f32::NAN, -1.0] };
+        let img =
+            FloatImage { width: 2, height: 1, channels: 3, data: vec![4.0, 2.0, 0.0, 1.0, f32::NAN, -1.0] };
         assert_eq!(to_rgb8(&img, ToneMap::ScaleToMax), vec![255, 128, 0, 64, 0, 0]);
         assert_eq!(to_rgb8(&img, ToneMap::Clamp { exposure: 1.0 }), vec![255, 255, 0, 255, 0, 0]);
     }

@@ -51,7 +51,11 @@ pub fn parse_npy_f32(path: &Path, b: &[u8], cols: usize) -> Result<NpyF32> {
         .ok_or_else(|| Error::at_byte(path, hstart as u64, "the .npy header has no 'descr'"))?;
     if !(descr.starts_with("'<f4'") || descr.starts_with("\"<f4\"")) {
         let shown: String = descr.chars().take(8).collect();
-        return Err(Error::at_byte(path, hstart as u64, format!("array dtype {shown}: expected little-endian float32 '<f4'")));
+        return Err(Error::at_byte(
+            path,
+            hstart as u64,
+            format!("array dtype {shown}: expected little-endian float32 '<f4'"),
+        ));
     }
     let fortran = dict_value(header, "fortran_order")
         .ok_or_else(|| Error::at_byte(path, hstart as u64, "the .npy header has no 'fortran_order'"))?;
@@ -66,21 +70,31 @@ pub fn parse_npy_f32(path: &Path, b: &[u8], cols: usize) -> Result<NpyF32> {
         .ok_or_else(|| Error::at_byte(path, hstart as u64, "the .npy 'shape' is not a tuple"))?;
     let dims: Vec<&str> = inner.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
     let parse = |s: &str| {
-        s.parse::<u64>().map_err(|_| Error::at_byte(path, hstart as u64, format!("bad .npy shape entry \"{s}\"")))
+        s.parse::<u64>()
+            .map_err(|_| Error::at_byte(path, hstart as u64, format!("bad .npy shape entry \"{s}\"")))
     };
     let (rows, c) = match dims.as_slice() {
         [n] if cols == 1 => (parse(n)?, 1),
         [n, c] => (parse(n)?, parse(c)?),
         _ => {
-            return Err(Error::at_byte(path, hstart as u64, format!("array shape ({inner}): expected (N, {cols})")));
+            return Err(Error::at_byte(
+                path,
+                hstart as u64,
+                format!("array shape ({inner}): expected (N, {cols})"),
+            ));
         }
     };
     if c != cols as u64 {
-        return Err(Error::at_byte(path, hstart as u64, format!("array shape ({inner}): expected (N, {cols})")));
+        return Err(Error::at_byte(
+            path,
+            hstart as u64,
+            format!("array shape ({inner}): expected (N, {cols})"),
+        ));
     }
-    let need = rows.checked_mul(c).and_then(|n| n.checked_mul(4)).filter(|&n| n <= MAX_NPY_BYTES).ok_or_else(|| {
-        Error::at_byte(path, hstart as u64, format!("array shape ({inner}) is too large"))
-    })?;
+    let need =
+        rows.checked_mul(c).and_then(|n| n.checked_mul(4)).filter(|&n| n <= MAX_NPY_BYTES).ok_or_else(
+            || Error::at_byte(path, hstart as u64, format!("array shape ({inner}) is too large")),
+        )?;
     let have = (b.len() - hend) as u64;
     if have != need {
         return Err(Error::at_byte(
@@ -146,7 +160,10 @@ mod tests {
         assert_eq!((a.rows, a.cols), (2, 8));
         assert_eq!(a.data, data);
         assert!(parse_npy_f32(p, &b, 3).unwrap_err().to_string().contains("expected (N, 3)"));
-        assert!(parse_npy_f32(p, &b[..b.len() - 4], 8).unwrap_err().to_string().contains("needs 64 data bytes"));
+        assert!(parse_npy_f32(p, &b[..b.len() - 4], 8)
+            .unwrap_err()
+            .to_string()
+            .contains("needs 64 data bytes"));
         let f8 = npy_bytes("<f8", &[2, 8], &raw);
         assert!(parse_npy_f32(p, &f8, 8).unwrap_err().to_string().contains("float32"));
         let huge = npy_bytes("<f4", &[usize::MAX / 2, 8], &[]);

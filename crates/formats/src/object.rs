@@ -120,12 +120,18 @@ pub fn parse_object(path: &Path, text: &str) -> Result<ObjectDef> {
                 x.check_attrs(e, &["mesh", "material"])?;
                 let mesh = x.attr(e, "mesh")?;
                 if !obj.meshes.iter().any(|m| m.name == mesh) {
-                    return Err(x.err(e, format!("instance of mesh \"{mesh}\", but no <mesh> before it has that name")));
+                    return Err(x.err(
+                        e,
+                        format!("instance of mesh \"{mesh}\", but no <mesh> before it has that name"),
+                    ));
                 }
                 let material = e.attribute("material");
                 if let Some(mat) = material {
                     if !obj.materials.iter().any(|m| m.name == mat) {
-                        return Err(x.err(e, format!("instance uses material \"{mat}\", which is not defined before it")));
+                        return Err(x.err(
+                            e,
+                            format!("instance uses material \"{mat}\", which is not defined before it"),
+                        ));
                     }
                 }
                 if let Some(c) = x.elements(e)?.first() {
@@ -158,12 +164,12 @@ fn parse_material(x: &Xml, e: Node) -> Result<Material> {
                     "diffuse" => m.diffuse = v,
                     "specular" => m.specular = v,
                     "emission" => m.emission = v,
-                    _ => {
-                        return Err(x.err(
-                            c,
-                            format!("material color name \"{name}\": expected ambient, diffuse, specular or emission"),
-                        ))
-                    }
+                    _ => return Err(x.err(
+                        c,
+                        format!(
+                            "material color name \"{name}\": expected ambient, diffuse, specular or emission"
+                        ),
+                    )),
                 }
             }
             "shininess" => {
@@ -196,7 +202,10 @@ fn parse_mesh(x: &Xml, e: Node) -> Result<MeshDef> {
                 x.check_attrs(c, &["vertices", "src"])?;
                 let v = x.attr_u32(c, "vertices")?;
                 if v % 3 != 0 {
-                    return Err(x.err(c, format!("blob vertices=\"{v}\" is not a multiple of 3 (three per triangle)")));
+                    return Err(x.err(
+                        c,
+                        format!("blob vertices=\"{v}\" is not a multiple of 3 (three per triangle)"),
+                    ));
                 }
                 blob = Some((v, x.attr(c, "src")?.to_string()));
             }
@@ -238,9 +247,12 @@ fn parse_mesh(x: &Xml, e: Node) -> Result<MeshDef> {
             _ => return Err(x.unknown_element(c, "mesh", &["blob", "bounds", "grid"])),
         }
     }
-    let (vertices, blob_src) = blob.ok_or_else(|| x.err(e, format!("mesh \"{name}\" needs a <blob vertices src>")))?;
-    let origin = aabb_origin.ok_or_else(|| x.err(e, format!("mesh \"{name}\" needs <bounds type=\"aabb\" rel=\"origin\">")))?;
-    let extent = aabb_extent.ok_or_else(|| x.err(e, format!("mesh \"{name}\" needs <bounds type=\"aabb\" rel=\"extent\">")))?;
+    let (vertices, blob_src) =
+        blob.ok_or_else(|| x.err(e, format!("mesh \"{name}\" needs a <blob vertices src>")))?;
+    let origin = aabb_origin
+        .ok_or_else(|| x.err(e, format!("mesh \"{name}\" needs <bounds type=\"aabb\" rel=\"origin\">")))?;
+    let extent = aabb_extent
+        .ok_or_else(|| x.err(e, format!("mesh \"{name}\" needs <bounds type=\"aabb\" rel=\"extent\">")))?;
     let sphere = match (sph_origin, sph_radius) {
         (Some(o), Some(r)) => Some((o, r)),
         (None, None) => None,
@@ -299,26 +311,43 @@ fn parse_cells(x: &Xml, g: Node, dims: [u32; 3], vertices: u32) -> Result<Vec<Gr
                 }
                 let what = if n == 0 { "first" } else { "count" };
                 *slot = text[s..i].parse().map_err(|_| {
-                    x.err_at(base + s, format!("expected the whole number '{what}' in a ( first count ) pair"))
+                    x.err_at(
+                        base + s,
+                        format!("expected the whole number '{what}' in a ( first count ) pair"),
+                    )
                 })?;
             }
             skip_ws(&mut i);
             if i >= bytes.len() || bytes[i] != b')' {
-                return Err(x.err_at(base + i.min(bytes.len()), "expected ')' closing a ( first count ) pair"));
+                return Err(
+                    x.err_at(base + i.min(bytes.len()), "expected ')' closing a ( first count ) pair")
+                );
             }
             i += 1;
             let cell = GridCell { first: nums[0], count: nums[1] };
             if cell.count % 3 != 0 {
-                return Err(x.err_at(base + start, format!("voxel vertex count {} is not a multiple of 3", cell.count)));
+                return Err(x.err_at(
+                    base + start,
+                    format!("voxel vertex count {} is not a multiple of 3", cell.count),
+                ));
             }
             if cell.first as u64 + cell.count as u64 > vertices as u64 {
                 return Err(x.err_at(
                     base + start,
-                    format!("voxel ( {} {} ) reaches past the blob's {} vertices", cell.first, cell.count, vertices),
+                    format!(
+                        "voxel ( {} {} ) reaches past the blob's {} vertices",
+                        cell.first, cell.count, vertices
+                    ),
                 ));
             }
             if cells.len() as u64 >= expected {
-                return Err(x.err_at(base + start, format!("more than the {expected} ( first count ) pairs a {}x{}x{} grid has", dims[0], dims[1], dims[2])));
+                return Err(x.err_at(
+                    base + start,
+                    format!(
+                        "more than the {expected} ( first count ) pairs a {}x{}x{} grid has",
+                        dims[0], dims[1], dims[2]
+                    ),
+                ));
             }
             cells.push(cell);
         }
@@ -340,10 +369,19 @@ fn parse_cells(x: &Xml, g: Node, dims: [u32; 3], vertices: u32) -> Result<Vec<Gr
 
 pub fn object_to_string(o: &ObjectDef) -> String {
     let mut s = String::with_capacity(1024 + o.meshes.iter().map(|m| m.grid.cells.len() * 20).sum::<usize>());
-    let _ = writeln!(s, "<?xml version=\"1.0\"?>\n<object name=\"{}\">\n  <!-- MATERIALS -->", xml::escape(&o.name));
+    let _ = writeln!(
+        s,
+        "<?xml version=\"1.0\"?>\n<object name=\"{}\">\n  <!-- MATERIALS -->",
+        xml::escape(&o.name)
+    );
     for m in &o.materials {
         let _ = writeln!(s, "  <material name=\"{}\">", xml::escape(&m.name));
-        for (n, c) in [("ambient", m.ambient), ("diffuse", m.diffuse), ("specular", m.specular), ("emission", m.emission)] {
+        for (n, c) in [
+            ("ambient", m.ambient),
+            ("diffuse", m.diffuse),
+            ("specular", m.specular),
+            ("emission", m.emission),
+        ] {
             let _ = writeln!(s, "    <color name=\"{n}\" r=\"{}\" g=\"{}\" b=\"{}\" />", c.x, c.y, c.z);
         }
         let _ = writeln!(s, "    <shininess exponent=\"{}\" />", m.shininess);
@@ -357,10 +395,22 @@ pub fn object_to_string(o: &ObjectDef) -> String {
         }
         let _ = writeln!(s, "    <blob vertices=\"{}\" src=\"{}\" />", m.vertices, xml::escape(&m.blob_src));
         let (mn, ex) = (m.aabb.min, m.aabb.extent());
-        let _ = writeln!(s, "    <bounds type=\"aabb\" rel=\"origin\" x=\"{}\" y=\"{}\" z=\"{}\" />", mn.x, mn.y, mn.z);
-        let _ = writeln!(s, "    <bounds type=\"aabb\" rel=\"extent\" x=\"{}\" y=\"{}\" z=\"{}\" />", ex.x, ex.y, ex.z);
+        let _ = writeln!(
+            s,
+            "    <bounds type=\"aabb\" rel=\"origin\" x=\"{}\" y=\"{}\" z=\"{}\" />",
+            mn.x, mn.y, mn.z
+        );
+        let _ = writeln!(
+            s,
+            "    <bounds type=\"aabb\" rel=\"extent\" x=\"{}\" y=\"{}\" z=\"{}\" />",
+            ex.x, ex.y, ex.z
+        );
         if let Some((c, r)) = m.sphere {
-            let _ = writeln!(s, "    <bounds type=\"sphere\" rel=\"origin\" x=\"{}\" y=\"{}\" z=\"{}\" />", c.x, c.y, c.z);
+            let _ = writeln!(
+                s,
+                "    <bounds type=\"sphere\" rel=\"origin\" x=\"{}\" y=\"{}\" z=\"{}\" />",
+                c.x, c.y, c.z
+            );
             let _ = writeln!(s, "    <bounds type=\"sphere\" rel=\"radius\" val=\"{r}\" />");
         }
         let d = m.grid.dims;
@@ -378,7 +428,12 @@ pub fn object_to_string(o: &ObjectDef) -> String {
     for i in &o.instances {
         match &i.material {
             Some(mat) => {
-                let _ = writeln!(s, "  <instance mesh=\"{}\" material=\"{}\" />", xml::escape(&i.mesh), xml::escape(mat));
+                let _ = writeln!(
+                    s,
+                    "  <instance mesh=\"{}\" material=\"{}\" />",
+                    xml::escape(&i.mesh),
+                    xml::escape(mat)
+                );
             }
             None => {
                 let _ = writeln!(s, "  <instance mesh=\"{}\" />", xml::escape(&i.mesh));

@@ -20,6 +20,8 @@ pub struct ResourceDef {
     pub source: String,
     /// Resolved relative to the scene file.
     pub path: PathBuf,
+    /// Line of the element, for messages.
+    pub line: u32,
 }
 
 /// `<instance rsrc>`: a placement of an object, `world_from_object` given by its chain.
@@ -85,13 +87,16 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
                     id: id.into(),
                     source: source.into(),
                     path: xml::resolve(path, source),
+                    line: doc.text_pos_at(e.range().start).row,
                 });
             }
             "instance" => {
                 x.check_attrs(e, &["rsrc"])?;
                 let rsrc = x.attr(e, "rsrc")?;
                 if !scene.resources.iter().any(|r| r.id == rsrc) {
-                    return Err(x.err(e, format!("instance of \"{rsrc}\", but no <resource> before it has that id")));
+                    return Err(
+                        x.err(e, format!("instance of \"{rsrc}\", but no <resource> before it has that id"))
+                    );
                 }
                 let (transform, _) = x.transform_chain(e, &[])?;
                 let line = doc.text_pos_at(e.range().start).row;
@@ -113,12 +118,12 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
                                 "ambient" => &mut ambient,
                                 "diffuse" => &mut diffuse,
                                 "specular" => &mut specular,
-                                _ => {
-                                    return Err(x.err(
-                                        c,
-                                        format!("light color name \"{name}\": expected ambient, diffuse or specular"),
-                                    ))
-                                }
+                                _ => return Err(x.err(
+                                    c,
+                                    format!(
+                                        "light color name \"{name}\": expected ambient, diffuse or specular"
+                                    ),
+                                )),
                             };
                             if slot.is_some() {
                                 return Err(x.err(c, format!("light color \"{name}\" given twice")));
@@ -166,7 +171,11 @@ pub fn scene_to_string(s: &SceneDef) -> String {
     o.push_str("  <!-- LIGHTS -->\n");
     for l in &s.lights {
         o.push_str("  <light>\n");
-        let _ = writeln!(o, "    <position x=\"{}\" y=\"{}\" z=\"{}\" />", l.position.x, l.position.y, l.position.z);
+        let _ = writeln!(
+            o,
+            "    <position x=\"{}\" y=\"{}\" z=\"{}\" />",
+            l.position.x, l.position.y, l.position.z
+        );
         for (n, c) in [("ambient", l.ambient), ("diffuse", l.diffuse), ("specular", l.specular)] {
             let _ = writeln!(o, "    <color name=\"{n}\" r=\"{}\" g=\"{}\" b=\"{}\" />", c.x, c.y, c.z);
         }

@@ -5,7 +5,10 @@ use coray_geom::{Transform, Vec3};
 pub enum TransformOp {
     Translate(Vec3),
     /// A right-handed rotation about `axis` (any non-zero length).
-    Rotate { axis: Vec3, degrees: f32 },
+    Rotate {
+        axis: Vec3,
+        degrees: f32,
+    },
     /// Not in the thesis; non-zero factors only.
     Scale(Vec3),
     /// Inverts the chain built so far.

@@ -70,7 +70,10 @@ pub fn parse_view(path: &Path, text: &str) -> Result<ViewDef> {
                 let w = x.attr_u32(e, "width")?;
                 let h = x.attr_u32(e, "height")?;
                 if w == 0 || h == 0 || w > MAX_BUFFER_SIDE || h > MAX_BUFFER_SIDE {
-                    return Err(x.err(e, format!("buffer {w}x{h}: width and height must be from 1 to {MAX_BUFFER_SIDE}")));
+                    return Err(x.err(
+                        e,
+                        format!("buffer {w}x{h}: width and height must be from 1 to {MAX_BUFFER_SIDE}"),
+                    ));
                 }
                 buffer = Some((w, h));
             }
@@ -95,7 +98,10 @@ pub fn parse_view(path: &Path, text: &str) -> Result<ViewDef> {
                     None => 0,
                 };
                 if ms > 2 {
-                    return Err(x.err(e, format!("multisample {ms}: expected 0, 1 or 2 (1, 4 or 16 samples per pixel)")));
+                    return Err(x.err(
+                        e,
+                        format!("multisample {ms}: expected 0, 1 or 2 (1, 4 or 16 samples per pixel)"),
+                    ));
                 }
                 let (chain, _) = x.transform_chain(e, &[])?;
                 camera = Some((fov, near, ms, chain));
@@ -110,7 +116,8 @@ pub fn parse_view(path: &Path, text: &str) -> Result<ViewDef> {
             _ => return Err(x.unknown_element(e, "view", &["buffer", "camera", "output"])),
         }
     }
-    let (width, height) = buffer.ok_or_else(|| x.err(root, "<view> needs a <buffer width height> element"))?;
+    let (width, height) =
+        buffer.ok_or_else(|| x.err(root, "<view> needs a <buffer width height> element"))?;
     let (fov, near, multisample, camera) =
         camera.ok_or_else(|| x.err(root, "<view> needs a <camera fov> element"))?;
     let output_path = output.as_deref().map(|o| xml::resolve(path, o));
@@ -135,4 +142,3 @@ pub fn view_to_string(v: &ViewDef) -> String {
 pub fn write_view(path: &Path, v: &ViewDef) -> Result<()> {
     crate::atomic::write_bytes_atomic(path, view_to_string(v).as_bytes())
 }
-

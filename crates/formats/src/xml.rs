@@ -1,8 +1,8 @@
 //! Shared helpers for the three XML formats: strict element and attribute checks that report
 //! `file:line:column`, numbers, colours and transform chains.
 
-use crate::{Error, Result};
 use crate::transform_chain::{TransformChain, TransformOp};
+use crate::{Error, Result};
 use coray_geom::Vec3;
 use roxmltree::{Document, Node};
 use std::path::Path;
@@ -46,7 +46,10 @@ impl<'a, 'i> Xml<'a, 'i> {
     pub fn root(&self, name: &str) -> Result<Node<'a, 'i>> {
         let root = self.doc.root_element();
         if root.tag_name().name() != name {
-            return Err(self.err(root, format!("expected the root element <{name}>, found <{}>", root.tag_name().name())));
+            return Err(self.err(
+                root,
+                format!("expected the root element <{name}>, found <{}>", root.tag_name().name()),
+            ));
         }
         Ok(root)
     }
@@ -108,10 +111,16 @@ impl<'a, 'i> Xml<'a, 'i> {
     pub fn attr_f64(&self, node: Node, name: &str) -> Result<f64> {
         let s = self.attr(node, name)?;
         let v: f64 = s.trim().parse().map_err(|_| {
-            self.err_at(self.attr_pos(node, name), format!("attribute '{name}' must be a number, found \"{s}\""))
+            self.err_at(
+                self.attr_pos(node, name),
+                format!("attribute '{name}' must be a number, found \"{s}\""),
+            )
         })?;
         if !v.is_finite() {
-            return Err(self.err_at(self.attr_pos(node, name), format!("attribute '{name}' must be finite, found \"{s}\"")));
+            return Err(self.err_at(
+                self.attr_pos(node, name),
+                format!("attribute '{name}' must be finite, found \"{s}\""),
+            ));
         }
         Ok(v)
     }
@@ -119,7 +128,9 @@ impl<'a, 'i> Xml<'a, 'i> {
     pub fn attr_f32(&self, node: Node, name: &str) -> Result<f32> {
         let v = self.attr_f64(node, name)?;
         if v.abs() > f32::MAX as f64 {
-            return Err(self.err_at(self.attr_pos(node, name), format!("attribute '{name}' is out of f32 range")));
+            return Err(
+                self.err_at(self.attr_pos(node, name), format!("attribute '{name}' is out of f32 range"))
+            );
         }
         Ok(v as f32)
     }
@@ -135,7 +146,11 @@ impl<'a, 'i> Xml<'a, 'i> {
     }
 
     pub fn attr_vec3(&self, node: Node, names: [&str; 3]) -> Result<Vec3> {
-        Ok(Vec3::new(self.attr_f32(node, names[0])?, self.attr_f32(node, names[1])?, self.attr_f32(node, names[2])?))
+        Ok(Vec3::new(
+            self.attr_f32(node, names[0])?,
+            self.attr_f32(node, names[1])?,
+            self.attr_f32(node, names[2])?,
+        ))
     }
 
     /// A `<color name=".." r g b>` element: its name and value.
@@ -150,7 +165,10 @@ impl<'a, 'i> Xml<'a, 'i> {
     pub fn grid_dims(&self, node: Node, max_axis: u32, max_voxels: u64) -> Result<[u32; 3]> {
         let d = [self.attr_u32(node, "i")?, self.attr_u32(node, "j")?, self.attr_u32(node, "k")?];
         if d.iter().any(|&v| v == 0 || v > max_axis) {
-            return Err(self.err(node, format!("grid resolution {}x{}x{}: each must be from 1 to {max_axis}", d[0], d[1], d[2])));
+            return Err(self.err(
+                node,
+                format!("grid resolution {}x{}x{}: each must be from 1 to {max_axis}", d[0], d[1], d[2]),
+            ));
         }
         let n = d[0] as u64 * d[1] as u64 * d[2] as u64;
         if n > max_voxels {
@@ -197,7 +215,11 @@ impl<'a, 'i> Xml<'a, 'i> {
 
     /// Reads the `<transform>` children of `node` (other children are an error unless their
     /// names are in `others`, in which case they are returned for the caller).
-    pub fn transform_chain(&self, node: Node<'a, 'i>, others: &[&str]) -> Result<(TransformChain, Vec<Node<'a, 'i>>)> {
+    pub fn transform_chain(
+        &self,
+        node: Node<'a, 'i>,
+        others: &[&str],
+    ) -> Result<(TransformChain, Vec<Node<'a, 'i>>)> {
         let mut chain = TransformChain::default();
         let mut rest = Vec::new();
         for c in self.elements(node)? {
@@ -205,7 +227,9 @@ impl<'a, 'i> Xml<'a, 'i> {
             if name == "transform" {
                 chain.ops.push(self.transform_op(c)?);
                 if chain.matrix().is_none() {
-                    return Err(self.err(c, "the transform chain up to here is singular and cannot be inverted"));
+                    return Err(
+                        self.err(c, "the transform chain up to here is singular and cannot be inverted")
+                    );
                 }
             } else if others.contains(&name) {
                 rest.push(c);
@@ -250,7 +274,11 @@ pub(crate) fn write_chain(out: &mut String, chain: &TransformChain, indent: &str
     for op in &chain.ops {
         let _ = match op {
             TransformOp::Translate(t) => {
-                writeln!(out, "{indent}<transform type=\"translate\" x=\"{}\" y=\"{}\" z=\"{}\" />", t.x, t.y, t.z)
+                writeln!(
+                    out,
+                    "{indent}<transform type=\"translate\" x=\"{}\" y=\"{}\" z=\"{}\" />",
+                    t.x, t.y, t.z
+                )
             }
             TransformOp::Rotate { axis, degrees } => writeln!(
                 out,
@@ -258,7 +286,11 @@ pub(crate) fn write_chain(out: &mut String, chain: &TransformChain, indent: &str
                 axis.x, axis.y, axis.z, degrees
             ),
             TransformOp::Scale(s) => {
-                writeln!(out, "{indent}<transform type=\"scale\" x=\"{}\" y=\"{}\" z=\"{}\" />", s.x, s.y, s.z)
+                writeln!(
+                    out,
+                    "{indent}<transform type=\"scale\" x=\"{}\" y=\"{}\" z=\"{}\" />",
+                    s.x, s.y, s.z
+                )
             }
             TransformOp::Invert => writeln!(out, "{indent}<transform type=\"invert\" />"),
         };

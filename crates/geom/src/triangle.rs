@@ -102,9 +102,12 @@ mod tests {
         let back = Ray::new(Vec3::new(0.25, 0.25, -1.0), Vec3::new(0.0, 0.0, 1.0));
         assert!(intersect_triangle(&back, a, b, c).is_some());
         // Outside the triangle, behind the origin, parallel, degenerate, NaN.
-        assert!(intersect_triangle(&Ray::new(Vec3::new(0.8, 0.8, 1.0), Vec3::new(0.0, 0.0, -1.0)), a, b, c).is_none());
-        assert!(intersect_triangle(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::new(0.0, 0.0, 1.0)), a, b, c).is_none());
-        assert!(intersect_triangle(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::new(1.0, 0.0, 0.0)), a, b, c).is_none());
+        assert!(intersect_triangle(&Ray::new(Vec3::new(0.8, 0.8, 1.0), Vec3::new(0.0, 0.0, -1.0)), a, b, c)
+            .is_none());
+        assert!(intersect_triangle(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::new(0.0, 0.0, 1.0)), a, b, c)
+            .is_none());
+        assert!(intersect_triangle(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::new(1.0, 0.0, 0.0)), a, b, c)
+            .is_none());
         assert!(intersect_triangle(&r, a, b, b).is_none());
         assert!(intersect_triangle(&r, a, b, Vec3::new(f32::NAN, 0.0, 0.0)).is_none());
     }
@@ -119,14 +122,39 @@ mod tests {
         let c = Vec3::new(2.0, -0.5, 0.6);
         assert!(!triangle_box_overlap(&bx, a, b, c));
         // Through the middle.
-        assert!(triangle_box_overlap(&bx, Vec3::new(-1.0, 0.5, -1.0), Vec3::new(2.0, 0.5, -1.0), Vec3::new(0.5, 0.5, 3.0)));
+        assert!(triangle_box_overlap(
+            &bx,
+            Vec3::new(-1.0, 0.5, -1.0),
+            Vec3::new(2.0, 0.5, -1.0),
+            Vec3::new(0.5, 0.5, 3.0)
+        ));
         // Touching a face counts.
-        assert!(triangle_box_overlap(&bx, Vec3::new(1.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 0.0)));
+        assert!(triangle_box_overlap(
+            &bx,
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(2.0, 0.0, 0.0),
+            Vec3::new(1.0, 1.0, 0.0)
+        ));
         // Plane misses the box although the bounding boxes overlap.
-        assert!(!triangle_box_overlap(&bx, Vec3::new(3.5, 0.0, 0.0), Vec3::new(0.0, 3.5, 0.0), Vec3::new(0.0, 0.0, 3.5)));
-        assert!(triangle_box_overlap(&bx, Vec3::new(2.9, 0.0, 0.0), Vec3::new(0.0, 2.9, 0.0), Vec3::new(0.0, 0.0, 2.9)));
+        assert!(!triangle_box_overlap(
+            &bx,
+            Vec3::new(3.5, 0.0, 0.0),
+            Vec3::new(0.0, 3.5, 0.0),
+            Vec3::new(0.0, 0.0, 3.5)
+        ));
+        assert!(triangle_box_overlap(
+            &bx,
+            Vec3::new(2.9, 0.0, 0.0),
+            Vec3::new(0.0, 2.9, 0.0),
+            Vec3::new(0.0, 0.0, 2.9)
+        ));
         // Degenerate triangle (a segment) crossing the box.
-        assert!(triangle_box_overlap(&bx, Vec3::new(-1.0, 0.5, 0.5), Vec3::new(2.0, 0.5, 0.5), Vec3::new(2.0, 0.5, 0.5)));
+        assert!(triangle_box_overlap(
+            &bx,
+            Vec3::new(-1.0, 0.5, 0.5),
+            Vec3::new(2.0, 0.5, 0.5),
+            Vec3::new(2.0, 0.5, 0.5)
+        ));
     }
 
     /// Compare with a sampling reference: a triangle that overlaps the box must have a sample
@@ -167,7 +195,13 @@ mod tests {
                     for j in 0..=(n - i) {
                         let (u, v) = (i as f32 / n as f32, j as f32 / n as f32);
                         let p = a * (1.0 - u - v) + b * u + c * v;
-                        if p.x >= big.min.x && p.x <= big.max.x && p.y >= big.min.y && p.y <= big.max.y && p.z >= big.min.z && p.z <= big.max.z {
+                        if p.x >= big.min.x
+                            && p.x <= big.max.x
+                            && p.y >= big.min.y
+                            && p.y <= big.max.y
+                            && p.z >= big.min.z
+                            && p.z <= big.max.z
+                        {
                             near = true;
                         }
                     }

@@ -31,24 +31,42 @@ fn parse_floats<const N: usize>(path: &Path, line: u32, rest: &str, what: &str) 
     let mut out = [0f32; N];
     let mut it = rest.split_whitespace();
     for (i, slot) in out.iter_mut().enumerate() {
-        let tok = it.next().ok_or_else(|| Error::at_line(path, line, 1, format!("{what} needs {N} numbers, found {i}")))?;
-        *slot = tok.parse().map_err(|_| Error::at_line(path, line, 1, format!("{what}: \"{tok}\" is not a number")))?;
+        let tok = it
+            .next()
+            .ok_or_else(|| Error::at_line(path, line, 1, format!("{what} needs {N} numbers, found {i}")))?;
+        *slot = tok
+            .parse()
+            .map_err(|_| Error::at_line(path, line, 1, format!("{what}: \"{tok}\" is not a number")))?;
     }
     Ok(out)
 }
 
 /// Resolves a 1-based (or negative, relative) OBJ index against `n` elements.
 fn resolve_index(path: &Path, line: u32, tok: &str, n: usize, what: &str) -> Result<u32> {
-    let i: i64 = tok.parse().map_err(|_| Error::at_line(path, line, 1, format!("face {what} index \"{tok}\" is not a whole number")))?;
-    let r = if i > 0 { i - 1 } else if i < 0 { n as i64 + i } else { -1 };
+    let i: i64 = tok.parse().map_err(|_| {
+        Error::at_line(path, line, 1, format!("face {what} index \"{tok}\" is not a whole number"))
+    })?;
+    let r = if i > 0 {
+        i - 1
+    } else if i < 0 {
+        n as i64 + i
+    } else {
+        -1
+    };
     if r < 0 || r >= n as i64 {
-        return Err(Error::at_line(path, line, 1, format!("face {what} index {i} is out of range: {n} defined so far")));
+        return Err(Error::at_line(
+            path,
+            line,
+            1,
+            format!("face {what} index {i} is out of range: {n} defined so far"),
+        ));
     }
     Ok(r as u32)
 }
 
 pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
-    let text = std::str::from_utf8(bytes).map_err(|e| Error::at_byte(path, e.valid_up_to() as u64, "the file is not UTF-8 text"))?;
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| Error::at_byte(path, e.valid_up_to() as u64, "the file is not UTF-8 text"))?;
     let mut positions: Vec<Vec3> = Vec::new();
     let mut normals: Vec<Vec3> = Vec::new();
     let mut groups: Vec<Group> = vec![Group::new("default".into(), None)];
@@ -80,11 +98,18 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
                     let v = resolve_index(path, line, vtok, positions.len(), "vertex")?;
                     let _vt = parts.next();
                     let n = match parts.next() {
-                        Some(t) if !t.is_empty() => Some(resolve_index(path, line, t, normals.len(), "normal")?),
+                        Some(t) if !t.is_empty() => {
+                            Some(resolve_index(path, line, t, normals.len(), "normal")?)
+                        }
                         _ => None,
                     };
                     if parts.next().is_some() {
-                        return Err(Error::at_line(path, line, 1, format!("face corner \"{corner}\" has more than three parts")));
+                        return Err(Error::at_line(
+                            path,
+                            line,
+                            1,
+                            format!("face corner \"{corner}\" has more than three parts"),
+                        ));
                     }
                     let key = (v, n);
                     let idx = match g.lookup.get(&key) {
@@ -99,7 +124,12 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
                     poly.push(idx);
                 }
                 if poly.len() < 3 {
-                    return Err(Error::at_line(path, line, 1, format!("face has {} corners; at least 3 are needed", poly.len())));
+                    return Err(Error::at_line(
+                        path,
+                        line,
+                        1,
+                        format!("face has {} corners; at least 3 are needed", poly.len()),
+                    ));
                 }
                 for k in 1..poly.len() - 1 {
                     g.triangles.push([poly[0], poly[k], poly[k + 1]]);
@@ -149,14 +179,21 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
                 model.materials.push(Material::default_named(m));
             }
         }
-        model.meshes.push(ImportedMesh { name, positions: pos, normals: nrm, triangles: g.triangles, material: g.material });
+        model.meshes.push(ImportedMesh {
+            name,
+            positions: pos,
+            normals: nrm,
+            triangles: g.triangles,
+            material: g.material,
+        });
     }
     Ok(model)
 }
 
 /// Parses a `.mtl` file.
 pub fn parse_mtl(path: &Path, bytes: &[u8]) -> Result<Vec<Material>> {
-    let text = std::str::from_utf8(bytes).map_err(|e| Error::at_byte(path, e.valid_up_to() as u64, "the file is not UTF-8 text"))?;
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| Error::at_byte(path, e.valid_up_to() as u64, "the file is not UTF-8 text"))?;
     let mut out: Vec<Material> = Vec::new();
     for (ln, raw) in text.lines().enumerate() {
         let line = (ln + 1) as u32;

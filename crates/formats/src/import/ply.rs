@@ -83,7 +83,9 @@ impl<'a> Body<'a> {
 
     fn ascii_token(&mut self) -> Result<&'a str> {
         loop {
-            while self.pos < self.b.len() && (self.b[self.pos] == b' ' || self.b[self.pos] == b'\t' || self.b[self.pos] == b'\r') {
+            while self.pos < self.b.len()
+                && (self.b[self.pos] == b' ' || self.b[self.pos] == b'\t' || self.b[self.pos] == b'\r')
+            {
                 self.pos += 1;
             }
             if self.pos < self.b.len() && self.b[self.pos] == b'\n' {
@@ -142,7 +144,9 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
             Error::at_line(path, line_no + 1, 1, "file ends inside the PLY header (no end_header)")
         })?;
         line_no += 1;
-        let line = std::str::from_utf8(&b[pos..end]).map_err(|_| Error::at_line(path, line_no, 1, "header line is not text"))?.trim();
+        let line = std::str::from_utf8(&b[pos..end])
+            .map_err(|_| Error::at_line(path, line_no, 1, "header line is not text"))?
+            .trim();
         pos = end + 1;
         let err = |m: String| Error::at_line(path, line_no, 1, m);
         let toks: Vec<&str> = line.split_whitespace().collect();
@@ -159,14 +163,20 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
                     Some("ascii") => Encoding::Ascii,
                     Some("binary_little_endian") => Encoding::Le,
                     Some("binary_big_endian") => Encoding::Be,
-                    other => return Err(err(format!("format {other:?}: expected ascii, binary_little_endian or binary_big_endian"))),
+                    other => {
+                        return Err(err(format!(
+                            "format {other:?}: expected ascii, binary_little_endian or binary_big_endian"
+                        )))
+                    }
                 });
             }
             Some("element") => {
                 if toks.len() != 3 {
                     return Err(err("expected \"element NAME COUNT\"".into()));
                 }
-                let count: u64 = toks[2].parse().map_err(|_| err(format!("element count \"{}\" is not a whole number", toks[2])))?;
+                let count: u64 = toks[2]
+                    .parse()
+                    .map_err(|_| err(format!("element count \"{}\" is not a whole number", toks[2])))?;
                 elements.push(Element { name: toks[1].into(), count, props: Vec::new() });
             }
             Some("property") => {
@@ -175,8 +185,10 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
                     if toks.len() != 5 {
                         return Err(err("expected \"property list COUNT_TYPE ITEM_TYPE NAME\"".into()));
                     }
-                    let ct = Scalar::parse(toks[2]).ok_or_else(|| err(format!("unknown type \"{}\"", toks[2])))?;
-                    let it = Scalar::parse(toks[3]).ok_or_else(|| err(format!("unknown type \"{}\"", toks[3])))?;
+                    let ct =
+                        Scalar::parse(toks[2]).ok_or_else(|| err(format!("unknown type \"{}\"", toks[2])))?;
+                    let it =
+                        Scalar::parse(toks[3]).ok_or_else(|| err(format!("unknown type \"{}\"", toks[3])))?;
                     if matches!(ct, Scalar::F32 | Scalar::F64) {
                         return Err(err("a list count must have an integer type".into()));
                     }
@@ -185,7 +197,8 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
                     if toks.len() != 3 {
                         return Err(err("expected \"property TYPE NAME\"".into()));
                     }
-                    let t = Scalar::parse(toks[1]).ok_or_else(|| err(format!("unknown type \"{}\"", toks[1])))?;
+                    let t =
+                        Scalar::parse(toks[1]).ok_or_else(|| err(format!("unknown type \"{}\"", toks[1])))?;
                     Prop::Scalar(toks[2].into(), t)
                 };
                 el.props.push(p);
@@ -199,7 +212,15 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
     // Every element takes at least one byte (binary) or two (ASCII value and separator):
     // counts beyond that cannot be in the file, so refuse them before allocating.
     for e in &elements {
-        let min = e.props.iter().map(|p| match p { Prop::Scalar(_, t) => t.size(), Prop::List(_, c, _) => c.size() }).sum::<usize>().max(1) as u64;
+        let min = e
+            .props
+            .iter()
+            .map(|p| match p {
+                Prop::Scalar(_, t) => t.size(),
+                Prop::List(_, c, _) => c.size(),
+            })
+            .sum::<usize>()
+            .max(1) as u64;
         let min = if enc == Encoding::Ascii { 2 * e.props.len().max(1) as u64 } else { min };
         if e.count.saturating_mul(min) > remaining {
             return Err(Error::at_line(path, line_no, 1, format!("element \"{}\" claims {} entries, more than the file's {remaining} remaining bytes can hold", e.name, e.count)));
@@ -220,11 +241,19 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
         let with_normals = nxi.is_some() && nyi.is_some() && nzi.is_some();
         if is_vertex {
             if xi.is_none() || yi.is_none() || zi.is_none() {
-                return Err(Error::at_line(path, line_no, 1, "the vertex element needs x, y and z properties"));
+                return Err(Error::at_line(
+                    path,
+                    line_no,
+                    1,
+                    "the vertex element needs x, y and z properties",
+                ));
             }
             have_vertices = true;
         }
-        let face_list = e.props.iter().position(|p| matches!(p, Prop::List(n, _, _) if n == "vertex_indices" || n == "vertex_index"));
+        let face_list = e
+            .props
+            .iter()
+            .position(|p| matches!(p, Prop::List(n, _, _) if n == "vertex_indices" || n == "vertex_index"));
         if is_face && face_list.is_none() {
             return Err(Error::at_line(path, line_no, 1, "the face element needs a vertex_indices list"));
         }
@@ -244,7 +273,10 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
                             let v = body.read(*it)?;
                             if is_face && Some(pi) == face_list {
                                 if !(v >= 0.0 && v.fract() == 0.0 && v < positions.len() as f64) {
-                                    return Err(body.err(format!("face vertex index {v} is out of range: {} vertices", positions.len())));
+                                    return Err(body.err(format!(
+                                        "face vertex index {v} is out of range: {} vertices",
+                                        positions.len()
+                                    )));
                                 }
                                 poly.push(v as u32);
                             }

@@ -65,12 +65,18 @@ impl<'a> Reader<'a> {
         let mut p = from;
         while p < end {
             if end - p < 6 {
-                return Err(self.err(p, format!("{} stray bytes at the end of {parent}, too few for a chunk header", end - p)));
+                return Err(self.err(
+                    p,
+                    format!("{} stray bytes at the end of {parent}, too few for a chunk header", end - p),
+                ));
             }
             let id = u16::from_le_bytes([self.b[p], self.b[p + 1]]);
-            let len = u32::from_le_bytes([self.b[p + 2], self.b[p + 3], self.b[p + 4], self.b[p + 5]]) as usize;
+            let len =
+                u32::from_le_bytes([self.b[p + 2], self.b[p + 3], self.b[p + 4], self.b[p + 5]]) as usize;
             if len < 6 {
-                return Err(self.err(p + 2, format!("chunk {id:#06x} has length {len}, less than its 6-byte header")));
+                return Err(
+                    self.err(p + 2, format!("chunk {id:#06x} has length {len}, less than its 6-byte header"))
+                );
             }
             if len > end - p {
                 return Err(self.err(
@@ -98,7 +104,10 @@ impl<'a> Reader<'a> {
     /// A zero-terminated string starting at `off`; returns it and the offset after the zero.
     fn cstr(&self, off: usize, end: usize) -> Result<(String, usize)> {
         let rest = &self.b[off..end];
-        let n = rest.iter().position(|&c| c == 0).ok_or_else(|| self.err(off, "name is not zero-terminated within its chunk"))?;
+        let n = rest
+            .iter()
+            .position(|&c| c == 0)
+            .ok_or_else(|| self.err(off, "name is not zero-terminated within its chunk"))?;
         Ok((String::from_utf8_lossy(&rest[..n]).into_owned(), off + n + 1))
     }
 
@@ -110,14 +119,28 @@ impl<'a> Reader<'a> {
             match s.id {
                 COLOR_F32 | COLOR_F32_GAMMA if n >= 12 => {
                     let v = Vec3::new(self.f32_at(s.data), self.f32_at(s.data + 4), self.f32_at(s.data + 8));
-                    if s.id == COLOR_F32 { lin = Some(v) } else { gam = Some(v) }
+                    if s.id == COLOR_F32 {
+                        lin = Some(v)
+                    } else {
+                        gam = Some(v)
+                    }
                 }
                 COLOR_U8 | COLOR_U8_GAMMA if n >= 3 => {
-                    let v = Vec3::new(self.b[s.data] as f32, self.b[s.data + 1] as f32, self.b[s.data + 2] as f32) / 255.0;
-                    if s.id == COLOR_U8 { gam = gam.or(Some(v)) } else { lin = lin.or(Some(v)) }
+                    let v = Vec3::new(
+                        self.b[s.data] as f32,
+                        self.b[s.data + 1] as f32,
+                        self.b[s.data + 2] as f32,
+                    ) / 255.0;
+                    if s.id == COLOR_U8 {
+                        gam = gam.or(Some(v))
+                    } else {
+                        lin = lin.or(Some(v))
+                    }
                 }
                 COLOR_F32 | COLOR_F32_GAMMA | COLOR_U8 | COLOR_U8_GAMMA => {
-                    return Err(self.err(s.start, format!("colour chunk {:#06x} is too short ({n} bytes)", s.id)))
+                    return Err(
+                        self.err(s.start, format!("colour chunk {:#06x} is too short ({n} bytes)", s.id))
+                    )
                 }
                 _ => {}
             }
@@ -133,10 +156,16 @@ impl<'a> Reader<'a> {
     fn percent(&self, c: &Chunk) -> Result<f32> {
         for s in self.chunks(c.data, c.end, "a percentage chunk")? {
             match s.id {
-                PCT_U16 if s.end - s.data >= 2 => return Ok(self.u16_at(s.data, s.end, "percentage")? as f32 / 100.0),
+                PCT_U16 if s.end - s.data >= 2 => {
+                    return Ok(self.u16_at(s.data, s.end, "percentage")? as f32 / 100.0)
+                }
                 PCT_F32 if s.end - s.data >= 4 => {
                     let v = self.f32_at(s.data);
-                    return if v.is_finite() { Ok(v / 100.0) } else { Err(self.err(s.data, "percentage is not finite")) };
+                    return if v.is_finite() {
+                        Ok(v / 100.0)
+                    } else {
+                        Err(self.err(s.data, "percentage is not finite"))
+                    };
                 }
                 PCT_U16 | PCT_F32 => return Err(self.err(s.start, "percentage chunk is too short")),
                 _ => {}
@@ -175,7 +204,14 @@ impl<'a> Reader<'a> {
                 VERTICES => {
                     let n = self.u16_at(s.data, s.end, "vertex count")? as usize;
                     if s.data + 2 + 12 * n > s.end {
-                        return Err(self.err(s.data, format!("vertex list of {n} vertices needs {} bytes, the chunk has {}", 2 + 12 * n, s.end - s.data)));
+                        return Err(self.err(
+                            s.data,
+                            format!(
+                                "vertex list of {n} vertices needs {} bytes, the chunk has {}",
+                                2 + 12 * n,
+                                s.end - s.data
+                            ),
+                        ));
                     }
                     positions = (0..n)
                         .map(|i| {
@@ -188,12 +224,21 @@ impl<'a> Reader<'a> {
                     let n = self.u16_at(s.data, s.end, "face count")? as usize;
                     let list_end = s.data + 2 + 8 * n;
                     if list_end > s.end {
-                        return Err(self.err(s.data, format!("face list of {n} faces needs {} bytes, the chunk has {}", 2 + 8 * n, s.end - s.data)));
+                        return Err(self.err(
+                            s.data,
+                            format!(
+                                "face list of {n} faces needs {} bytes, the chunk has {}",
+                                2 + 8 * n,
+                                s.end - s.data
+                            ),
+                        ));
                     }
                     faces = (0..n)
                         .map(|i| {
                             let o = s.data + 2 + 8 * i;
-                            let idx = |k: usize| u16::from_le_bytes([self.b[o + 2 * k], self.b[o + 2 * k + 1]]) as u32;
+                            let idx = |k: usize| {
+                                u16::from_le_bytes([self.b[o + 2 * k], self.b[o + 2 * k + 1]]) as u32
+                            };
                             ([idx(0), idx(1), idx(2)], o)
                         })
                         .collect();
@@ -203,13 +248,19 @@ impl<'a> Reader<'a> {
                             let (mat, p) = self.cstr(g.data, g.end)?;
                             let k = self.u16_at(p, g.end, "face group count")? as usize;
                             if p + 2 + 2 * k > g.end {
-                                return Err(self.err(p, format!("material group of {k} faces is longer than its chunk")));
+                                return Err(self.err(
+                                    p,
+                                    format!("material group of {k} faces is longer than its chunk"),
+                                ));
                             }
                             let mut ids = Vec::with_capacity(k);
                             for i in 0..k {
                                 let f = self.u16_at(p + 2 + 2 * i, g.end, "face index")?;
                                 if f as usize >= n {
-                                    return Err(self.err(p + 2 + 2 * i, format!("material group names face {f}, but the list has {n} faces")));
+                                    return Err(self.err(
+                                        p + 2 + 2 * i,
+                                        format!("material group names face {f}, but the list has {n} faces"),
+                                    ));
                                 }
                                 ids.push(f);
                             }
@@ -222,7 +273,10 @@ impl<'a> Reader<'a> {
         }
         for (f, off) in &faces {
             if let Some(&bad) = f.iter().find(|&&i| i as usize >= positions.len()) {
-                return Err(self.err(*off, format!("face uses vertex {bad}, but the mesh has {} vertices", positions.len())));
+                return Err(self.err(
+                    *off,
+                    format!("face uses vertex {bad}, but the mesh has {} vertices", positions.len()),
+                ));
             }
         }
         if faces.is_empty() {
@@ -251,12 +305,25 @@ impl<'a> Reader<'a> {
                 (Some(m), true) => format!("{name}:{m}"),
                 _ => name.to_string(),
             };
-            out.push(ImportedMesh { name: mesh_name, positions: positions.clone(), normals: None, triangles: tris, material });
+            out.push(ImportedMesh {
+                name: mesh_name,
+                positions: positions.clone(),
+                normals: None,
+                triangles: tris,
+                material,
+            });
         }
         Ok(())
     }
 
-    fn walk(&self, from: usize, end: usize, parent: &str, depth: u32, model: &mut ImportedModel) -> Result<()> {
+    fn walk(
+        &self,
+        from: usize,
+        end: usize,
+        parent: &str,
+        depth: u32,
+        model: &mut ImportedModel,
+    ) -> Result<()> {
         if depth > MAX_DEPTH {
             return Err(self.err(from, "chunks nested too deeply"));
         }
@@ -288,9 +355,15 @@ impl<'a> Reader<'a> {
 pub fn parse_3ds(path: &Path, b: &[u8]) -> Result<ImportedModel> {
     let r = Reader { path, b };
     let top = r.chunks(0, b.len(), "the file")?;
-    let main = top.first().ok_or_else(|| Error::at_byte(path, 0, "empty file: expected a .3ds main chunk (0x4d4d)"))?;
+    let main = top
+        .first()
+        .ok_or_else(|| Error::at_byte(path, 0, "empty file: expected a .3ds main chunk (0x4d4d)"))?;
     if main.id != MAIN {
-        return Err(Error::at_byte(path, 0, format!("first chunk is {:#06x}: expected the .3ds main chunk 0x4d4d", main.id)));
+        return Err(Error::at_byte(
+            path,
+            0,
+            format!("first chunk is {:#06x}: expected the .3ds main chunk 0x4d4d", main.id),
+        ));
     }
     let mut model = ImportedModel::default();
     r.walk(main.data, main.end, "the main chunk", 0, &mut model)?;

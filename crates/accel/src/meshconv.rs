@@ -1,0 +1,103 @@
+//! `meshconv`'s pipeline: an imported model becomes an `.object` file plus one blob per mesh.
+
+use crate::build::{build_mesh_grid, clean_mesh, BuiltMesh, CleanMesh, GridStats};
+use coray_formats::blob::write_blob;
+use coray_formats::import::ImportedModel;
+use coray_formats::object::{write_object, Material, MeshDef, MeshInstanceDef, ObjectDef};
+use coray_formats::{Error, Result};
+use std::path::Path;
+
+/// Options for the conversion.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvertOptions {
+    /// Target triangles per voxel for the subdivision formula (the thesis's default, 10).
+    pub target: f64,
+    /// A fixed subdivision for every mesh instead of the formula.
+    pub grid: Option<[u32; 3]>,
+}
+
+impl Default for ConvertOptions {
+    fn default() -> Self {
+        ConvertOptions { target: 10.0, grid: None }
+    }
+}
+
+/// What the conversion did to one mesh.
+#[derive(Clone, Debug)]
+pub struct ConvertedMesh {
+    pub name: String,
+    pub blob_file: String,
+    pub stats: GridStats,
+}
+
+fn sanitize(s: &str) -> String {
+    let t: String = s
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' })
+        .collect();
+    if t.is_empty() {
+        "mesh".into()
+    } else {
+        t
+    }
+}
+
+/// Converts `model` into `out` (an `.object` path) and blobs beside it named
+/// `<stem>-<mesh>.blob`. `review` sees each built mesh and may ask for another subdivision
+/// (`Some(dims)`), as `--interactive` does; `None` accepts it.
+pub fn convert_model(
+    model: &ImportedModel,
+    out: &Path,
+    opts: ConvertOptions,
+    review: &mut dyn FnMut(&str, &BuiltMesh) -> Option<[u32; 3]>,
+) -> Result<Vec<ConvertedMesh>> {
+    let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "object".into());
+    let dir = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let mut obj = ObjectDef { name: stem.clone(), ..Default::default() };
+    let mut mat_names = std::collections::HashMap::new();
+    for m in &model.materials {
+        let name = format!("{stem}:{}", m.name);
+        mat_names.insert(m.name.clone(), name.clone());
+        obj.materials.push(Material { name, ..m.clone() });
+    }
+    let mut report = Vec::new();
+    let mut used_blobs = std::collections::HashSet::new();
+    for mesh in &model.meshes {
+        let clean: CleanMesh = clean_mesh(&mesh.positions, mesh.normals.as_deref(), &mesh.triangles);
+        let mut built = build_mesh_grid(&clean, opts.target, opts.grid);
+        while let Some(d) = review(&mesh.name, &built) {
+            built = build_mesh_grid(&clean, opts.target, Some(d));
+        }
+        let mut blob_file = format!("{stem}-{}.blob", sanitize(&mesh.name));
+        let mut n = 2;
+        while !used_blobs.insert(blob_file.clone()) {
+            blob_file = format!("{stem}-{}.{n}.blob", sanitize(&mesh.name));
+            n += 1;
+        }
+        if built.blob.positions.len() > u32::MAX as usize {
+            return Err(Error::in_file(
+                out,
+                format!("mesh \"{}\" needs more than 2^32 stored vertices; use a coarser grid", mesh.name),
+            ));
+        }
+        write_blob(&dir.join(&blob_file), &built.blob)?;
+        let name = format!("{stem}:{}", mesh.name);
+        obj.meshes.push(MeshDef {
+            name: name.clone(),
+            blob_src: blob_file.clone(),
+            blob_path: dir.join(&blob_file),
+            vertices: built.blob.positions.len() as u32,
+            aabb: built.bounds,
+            sphere: Some(built.sphere),
+            grid: built.grid.clone(),
+            stats_comment: Some(built.stats.comment()),
+        });
+        obj.instances.push(MeshInstanceDef {
+            mesh: name.clone(),
+            material: mesh.material.as_ref().and_then(|m| mat_names.get(m).cloned()),
+        });
+        report.push(ConvertedMesh { name, blob_file, stats: built.stats });
+    }
+    write_object(out, &obj)?;
+    Ok(report)
+}

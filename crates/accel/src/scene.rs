@@ -1,0 +1,449 @@
+//! The loaded scene and its two-tier grid: a scene grid of mesh instances built at load time
+//! from their world-space bounds, and each mesh's stored grid used as it is.
+
+use crate::build::suggest_dims;
+use crate::clock;
+use crate::grid::GridGeom;
+use coray_formats::blob::MeshBlob;
+use coray_formats::object::{read_object, GridCell, Material};
+use coray_formats::scene::{read_scene, LightDef, SceneDef};
+use coray_formats::{Error, Result};
+use coray_geom::{intersect_triangle, Aabb, Ray, Transform, Vec3};
+use std::collections::HashMap;
+use std::ops::ControlFlow;
+use std::path::Path;
+
+/// One mesh: its blob (memory-mapped) and its stored grid.
+#[derive(Debug)]
+pub struct Mesh {
+    pub name: String,
+    pub blob: MeshBlob,
+    pub grid: GridGeom,
+    pub cells: Vec<GridCell>,
+}
+
+/// A mesh placed in the world with a material.
+#[derive(Clone, Debug)]
+pub struct Instance {
+    pub mesh: u32,
+    pub material: u32,
+    pub world_from_object: Transform,
+    pub object_from_world: Transform,
+    /// World-space bounds, grown by a hair (a conservative box around the transformed mesh box).
+    pub world_bounds: Aabb,
+}
+
+/// The scene grid: for each voxel, the instances whose world bounds overlap it (CSR layout).
+#[derive(Clone, Debug)]
+pub struct SceneGrid {
+    pub geom: GridGeom,
+    pub offsets: Vec<u32>,
+    pub items: Vec<u32>,
+}
+
+/// A ray's closest hit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    pub t: f32,
+    pub u: f32,
+    pub v: f32,
+    pub instance: u32,
+    /// The stored triangle (index into the mesh blob's triangles).
+    pub stored: u32,
+    /// The source triangle id (the blob's id of `stored`).
+    pub prim: u32,
+}
+
+/// Ray classes the statistics tell apart.
+pub const PRIMARY: usize = 0;
+pub const SHADOW: usize = 1;
+
+/// Counters for one class of rays.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TraceStats {
+    pub rays: u64,
+    pub hits: u64,
+    /// Ray-triangle intersection tests.
+    pub tests: u64,
+    pub scene_voxels: u64,
+    pub mesh_voxels: u64,
+    /// Instances entered (mesh traversals).
+    pub instance_visits: u64,
+    /// Ticks spent in the triangle loops (only with profiling on).
+    pub isect_ticks: u64,
+    /// Ticks spent in whole traces (only with profiling on).
+    pub trace_ticks: u64,
+}
+
+impl TraceStats {
+    pub fn add(&mut self, o: &TraceStats) {
+        self.rays += o.rays;
+        self.hits += o.hits;
+        self.tests += o.tests;
+        self.scene_voxels += o.scene_voxels;
+        self.mesh_voxels += o.mesh_voxels;
+        self.instance_visits += o.instance_visits;
+        self.isect_ticks += o.isect_ticks;
+        self.trace_ticks += o.trace_ticks;
+    }
+}
+
+/// Per-thread scratch for tracing: the mailboxes that make sure no triangle and no instance is
+/// tested twice for one ray, and the statistics.
+pub struct TraceCtx {
+    tri_stamp: Vec<u32>,
+    tri_epoch: u32,
+    inst_stamp: Vec<u32>,
+    inst_epoch: u32,
+    pub class: usize,
+    pub profile: bool,
+    pub stats: [TraceStats; 2],
+}
+
+impl TraceCtx {
+    pub fn new(scene: &Scene) -> TraceCtx {
+        let max_tris = scene.meshes.iter().map(|m| m.blob.source_triangles()).max().unwrap_or(0) as usize;
+        TraceCtx {
+            tri_stamp: vec![0; max_tris],
+            tri_epoch: 0,
+            inst_stamp: vec![0; scene.instances.len()],
+            inst_epoch: 0,
+            class: PRIMARY,
+            profile: false,
+            stats: [TraceStats::default(); 2],
+        }
+    }
+
+    fn next_tri_epoch(&mut self) {
+        self.tri_epoch = self.tri_epoch.wrapping_add(1);
+        if self.tri_epoch == 0 {
+            self.tri_stamp.fill(0);
+            self.tri_epoch = 1;
+        }
+    }
+
+    fn next_inst_epoch(&mut self) {
+        self.inst_epoch = self.inst_epoch.wrapping_add(1);
+        if self.inst_epoch == 0 {
+            self.inst_stamp.fill(0);
+            self.inst_epoch = 1;
+        }
+    }
+}
+
+/// A scene ready to trace.
+pub struct Scene {
+    pub meshes: Vec<Mesh>,
+    pub materials: Vec<Material>,
+    pub instances: Vec<Instance>,
+    pub lights: Vec<LightDef>,
+    /// `None` when the scene has no instances.
+    pub grid: Option<SceneGrid>,
+    /// World bounds of everything.
+    pub bounds: Aabb,
+    /// Seconds spent loading (files, blobs, scene grid).
+    pub load_seconds: f64,
+}
+
+impl Mesh {
+    /// The three corners of a stored triangle.
+    #[inline]
+    pub fn triangle(&self, stored: usize) -> [Vec3; 3] {
+        let p = &self.blob.positions()[3 * stored..3 * stored + 3];
+        [Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2])]
+    }
+
+    /// The interpolated (unnormalised) vertex normal at a hit, in object space.
+    pub fn shading_normal(&self, stored: usize, u: f32, v: f32) -> Vec3 {
+        let n = &self.blob.normals()[3 * stored..3 * stored + 3];
+        Vec3::from_slice(&n[0]) * (1.0 - u - v) + Vec3::from_slice(&n[1]) * u + Vec3::from_slice(&n[2]) * v
+    }
+
+    /// Closest (or, with `ANY`, first) hit of an object-space ray against this mesh, walking its
+    /// grid. Returns the hit and the stored triangle index.
+    #[inline]
+    fn intersect<const ANY: bool>(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<(coray_geom::TriHit, u32)> {
+        ctx.next_tri_epoch();
+        let positions = self.blob.positions();
+        let ids = self.blob.prim_ids();
+        let mut r = *ray;
+        let mut best = None;
+        let epoch = ctx.tri_epoch;
+        let class = ctx.class;
+        let profile = ctx.profile;
+        let (stamps, stats) = (&mut ctx.tri_stamp, &mut ctx.stats[class]);
+        let _ = self.grid.traverse(ray, |vi, _t0, t1| {
+            stats.mesh_voxels += 1;
+            let cell = self.cells[vi];
+            if cell.count > 0 {
+                let c0 = if profile { clock::ticks() } else { 0 };
+                let first_tri = cell.first as usize / 3;
+                let n = cell.count as usize / 3;
+                for k in first_tri..first_tri + n {
+                    let id = ids[k] as usize;
+                    if stamps[id] == epoch {
+                        continue;
+                    }
+                    stamps[id] = epoch;
+                    stats.tests += 1;
+                    let p = &positions[3 * k..3 * k + 3];
+                    let (a, b, c) =
+                        (Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2]));
+                    if let Some(h) = intersect_triangle(&r, a, b, c) {
+                        r.tmax = h.t;
+                        best = Some((h, k as u32));
+                        if ANY {
+                            break;
+                        }
+                    }
+                }
+                if profile {
+                    stats.isect_ticks += clock::ticks().wrapping_sub(c0);
+                }
+                if ANY && best.is_some() {
+                    return ControlFlow::Break(());
+                }
+            }
+            // A hit inside this voxel (or before it) is final; one beyond it is not.
+            if r.tmax <= t1 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(r.tmax)
+            }
+        });
+        best
+    }
+}
+
+impl Scene {
+    /// Loads a scene file, its objects and their blobs, and builds the scene grid.
+    pub fn load(path: &Path) -> Result<Scene> {
+        let t0 = std::time::Instant::now();
+        let def = read_scene(path)?;
+        let mut s = Scene::from_def(path, &def)?;
+        s.load_seconds = t0.elapsed().as_secs_f64();
+        Ok(s)
+    }
+
+    /// Builds a scene from a parsed scene definition (`path` names it in errors).
+    pub fn from_def(path: &Path, def: &SceneDef) -> Result<Scene> {
+        let mut meshes: Vec<Mesh> = Vec::new();
+        let mut materials: Vec<Material> = vec![Material::default_named("coray:default")];
+        // Per resource: the (mesh, material) pairs of its object's instances.
+        let mut parts: HashMap<&str, Vec<(u32, u32)>> = HashMap::new();
+        for r in &def.resources {
+            let wrap = |e: Error| Error::at_line(path, r.line, 1, format!("resource \"{}\": {e}", r.id));
+            let obj = read_object(&r.path).map_err(wrap)?;
+            let mut mesh_index: HashMap<&str, u32> = HashMap::new();
+            for m in &obj.meshes {
+                let blob = MeshBlob::open(&m.blob_path, Some(m.vertices)).map_err(wrap)?;
+                let e = m.aabb.extent();
+                if !(e.x > 0.0 && e.y > 0.0 && e.z > 0.0) || !e.is_finite() || !m.aabb.min.is_finite() {
+                    return Err(wrap(Error::in_file(
+                        &r.path,
+                        format!(
+                            "mesh \"{}\": its box must have a positive, finite extent on every axis",
+                            m.name
+                        ),
+                    )));
+                }
+                mesh_index.insert(&m.name, meshes.len() as u32);
+                meshes.push(Mesh {
+                    name: format!("{}:{}", r.id, m.name),
+                    blob,
+                    grid: GridGeom::new(m.aabb, m.grid.dims),
+                    cells: m.grid.cells.clone(),
+                });
+            }
+            let mat_base = materials.len() as u32;
+            materials.extend(obj.materials.iter().cloned());
+            let list = obj
+                .instances
+                .iter()
+                .map(|i| {
+                    let mi = mesh_index[i.mesh.as_str()];
+                    let mat = match &i.material {
+                        Some(name) => {
+                            mat_base + obj.materials.iter().position(|m| &m.name == name).unwrap_or(0) as u32
+                        }
+                        None => 0,
+                    };
+                    (mi, mat)
+                })
+                .collect();
+            parts.insert(&r.id, list);
+        }
+        let mut instances = Vec::new();
+        for inst in &def.instances {
+            let world_from_object = inst.transform.matrix().ok_or_else(|| {
+                Error::at_line(path, inst.line, 1, "the instance's transform chain is singular")
+            })?;
+            let object_from_world = world_from_object.inverse().ok_or_else(|| {
+                Error::at_line(path, inst.line, 1, "the instance's transform cannot be inverted")
+            })?;
+            for &(mesh, material) in &parts[inst.rsrc.as_str()] {
+                let b = world_from_object.apply_aabb(&meshes[mesh as usize].grid.bounds);
+                let pad = b.extent().max_elem() * 1e-5 + b.min.abs().max(b.max.abs()).max_elem() * 1e-6;
+                instances.push(Instance {
+                    mesh,
+                    material,
+                    world_from_object,
+                    object_from_world,
+                    world_bounds: b.expanded(pad),
+                });
+            }
+        }
+        let bounds = instances.iter().fold(Aabb::EMPTY, |a, i| a.union(&i.world_bounds));
+        let grid =
+            if instances.is_empty() { None } else { Some(build_scene_grid(&instances, bounds, def.grid)) };
+        Ok(Scene {
+            meshes,
+            materials,
+            instances,
+            lights: def.lights.clone(),
+            grid,
+            bounds,
+            load_seconds: 0.0,
+        })
+    }
+
+    pub fn triangle_count(&self) -> u64 {
+        self.instances.iter().map(|i| self.meshes[i.mesh as usize].blob.source_triangles() as u64).sum()
+    }
+
+    /// The closest hit along the ray within `[tmin, tmax]`, through both grid tiers.
+    pub fn intersect(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
+        self.trace::<false>(ray, ctx)
+    }
+
+    /// Whether anything lies on the ray within `[tmin, tmax]` (stops at the first occluder).
+    pub fn occluded(&self, ray: &Ray, ctx: &mut TraceCtx) -> bool {
+        self.trace::<true>(ray, ctx).is_some()
+    }
+
+    fn trace<const ANY: bool>(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
+        let c0 = if ctx.profile { clock::ticks() } else { 0 };
+        ctx.stats[ctx.class].rays += 1;
+        let hit = self.trace_inner::<ANY>(ray, ctx);
+        let st = &mut ctx.stats[ctx.class];
+        if hit.is_some() {
+            st.hits += 1;
+        }
+        if ctx.profile {
+            st.trace_ticks += clock::ticks().wrapping_sub(c0);
+        }
+        hit
+    }
+
+    fn trace_inner<const ANY: bool>(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
+        let grid = self.grid.as_ref()?;
+        if !(ray.origin.is_finite() && ray.dir.is_finite()) || ray.tmin.is_nan() || ray.tmax.is_nan() {
+            return None;
+        }
+        ctx.next_inst_epoch();
+        let mut best: Option<Hit> = None;
+        let mut tmax = ray.tmax;
+        let _ = grid.geom.traverse(ray, |vi, _t0, t1| {
+            ctx.stats[ctx.class].scene_voxels += 1;
+            let (a, b) = (grid.offsets[vi] as usize, grid.offsets[vi + 1] as usize);
+            for &ii in &grid.items[a..b] {
+                if ctx.inst_stamp[ii as usize] == ctx.inst_epoch {
+                    continue;
+                }
+                ctx.inst_stamp[ii as usize] = ctx.inst_epoch;
+                let inst = &self.instances[ii as usize];
+                let wr = Ray { tmax, ..*ray };
+                if inst.world_bounds.intersect_ray(&wr).is_none() {
+                    continue;
+                }
+                ctx.stats[ctx.class].instance_visits += 1;
+                let mr = inst.object_from_world.apply_ray(&wr);
+                let mesh = &self.meshes[inst.mesh as usize];
+                if let Some((h, stored)) = mesh.intersect::<ANY>(&mr, ctx) {
+                    tmax = h.t;
+                    best = Some(Hit {
+                        t: h.t,
+                        u: h.u,
+                        v: h.v,
+                        instance: ii,
+                        stored,
+                        prim: mesh.blob.prim_ids()[stored as usize],
+                    });
+                    if ANY {
+                        return ControlFlow::Break(());
+                    }
+                }
+            }
+            if tmax <= t1 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(tmax)
+            }
+        });
+        best
+    }
+
+    /// The brute-force reference: every stored triangle of every instance, no grids. For tests.
+    pub fn intersect_brute_force(&self, ray: &Ray) -> Option<Hit> {
+        let mut best: Option<Hit> = None;
+        for (ii, inst) in self.instances.iter().enumerate() {
+            let mesh = &self.meshes[inst.mesh as usize];
+            let wr = Ray { tmax: best.map_or(ray.tmax, |b| b.t), ..*ray };
+            let mr = inst.object_from_world.apply_ray(&wr);
+            let mut r = mr;
+            for k in 0..mesh.blob.triangle_count() {
+                let [a, b, c] = mesh.triangle(k);
+                if let Some(h) = intersect_triangle(&r, a, b, c) {
+                    r.tmax = h.t;
+                    best = Some(Hit {
+                        t: h.t,
+                        u: h.u,
+                        v: h.v,
+                        instance: ii as u32,
+                        stored: k as u32,
+                        prim: mesh.blob.prim_ids()[k],
+                    });
+                }
+            }
+        }
+        best
+    }
+}
+
+/// Inserts each instance into the scene voxels its world bounds overlap.
+fn build_scene_grid(instances: &[Instance], bounds: Aabb, dims: Option<[u32; 3]>) -> SceneGrid {
+    let dims = dims.unwrap_or_else(|| {
+        let d = suggest_dims(instances.len(), 1.0, bounds.extent());
+        d.map(|v| v.min(64))
+    });
+    let geom = GridGeom::new(bounds, dims);
+    let n = geom.voxel_count();
+    let mut counts = vec![0u32; n + 1];
+    let ranges: Vec<_> = instances.iter().map(|i| geom.voxel_range(&i.world_bounds)).collect();
+    let each = |r: &([u32; 3], [u32; 3]), f: &mut dyn FnMut(usize)| {
+        for k in r.0[2]..=r.1[2] {
+            for j in r.0[1]..=r.1[1] {
+                for i in r.0[0]..=r.1[0] {
+                    f(geom.index([i, j, k]));
+                }
+            }
+        }
+    };
+    for r in ranges.iter().flatten() {
+        each(r, &mut |v| counts[v + 1] += 1);
+    }
+    for v in 0..n {
+        counts[v + 1] += counts[v];
+    }
+    let mut items = vec![0u32; counts[n] as usize];
+    let mut fill = counts.clone();
+    for (ii, r) in ranges.iter().enumerate() {
+        if let Some(r) = r {
+            each(r, &mut |v| {
+                items[fill[v] as usize] = ii as u32;
+                fill[v] += 1;
+            });
+        }
+    }
+    SceneGrid { geom, offsets: counts, items }
+}
