@@ -76,6 +76,20 @@ pub struct TraceStats {
 }
 
 impl TraceStats {
+    /// The counts accumulated since `earlier` (an older copy of the same counters).
+    pub fn since(&self, earlier: &TraceStats) -> TraceStats {
+        TraceStats {
+            rays: self.rays - earlier.rays,
+            hits: self.hits - earlier.hits,
+            tests: self.tests - earlier.tests,
+            scene_voxels: self.scene_voxels - earlier.scene_voxels,
+            mesh_voxels: self.mesh_voxels - earlier.mesh_voxels,
+            instance_visits: self.instance_visits - earlier.instance_visits,
+            isect_ticks: self.isect_ticks - earlier.isect_ticks,
+            trace_ticks: self.trace_ticks - earlier.trace_ticks,
+        }
+    }
+
     pub fn add(&mut self, o: &TraceStats) {
         self.rays += o.rays;
         self.hits += o.hits;

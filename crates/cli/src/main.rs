@@ -1,1 +1,398 @@
-fn main() {}
+//! The `coray` command: `gen`, `meshconv`, `render` (the thesis's `rt`), `fbconv`, `trace`
+//! and `bench`. Exit status: 0 on success, 1 on bad input or a failed run (the error chain on
+//! stderr), 2 on a usage error.
+
+mod bench;
+mod gen;
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use coray_accel::meshconv::{convert_model, ConvertOptions};
+use coray_accel::Scene;
+use coray_formats::image::{write_image, OutputKind, ToneMap};
+use coray_formats::import::import_model;
+use coray_render::camera::Camera;
+use coray_render::direct::{render, RenderOptions};
+use std::io::{BufRead, IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    name = "coray",
+    version,
+    about = "A ray tracer for large offline scenes, after \"FPGA Assisted Ray Tracing\" (Chalmers, 2007)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Tone {
+    /// Divide by the image's largest value (the thesis's fbconv).
+    Max,
+    /// Multiply by --exposure and clamp to [0, 1].
+    Clamp,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Generate a procedural scene through the real pipeline (.3ds -> meshconv -> XML).
+    Gen {
+        /// dragons (3 meshes x 2 instances, ~217k triangles, 4 lights) or colony (12 x 3, ~690k, 2 lights).
+        name: String,
+        #[arg(short, long, default_value = "out")]
+        output: PathBuf,
+        /// Scales the triangle counts (1 = the thesis's sizes).
+        #[arg(long, default_value_t = 1.0)]
+        detail: f32,
+        /// View size as WIDTHxHEIGHT (default 800x600).
+        #[arg(long, value_parser = parse_size)]
+        size: Option<(u32, u32)>,
+        /// View multisampling: 0, 1 or 2 (1, 4 or 16 samples per pixel; default 2).
+        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(0..=2))]
+        multisample: u32,
+    },
+    /// Convert a .3ds, .obj or .ply model to an .object file and mesh blobs.
+    Meshconv {
+        input: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Target triangles per voxel for the subdivision formula.
+        #[arg(long, default_value_t = 10.0)]
+        target: f64,
+        /// Fixed subdivision I,J,K for every mesh.
+        #[arg(long, value_parser = parse_grid)]
+        grid: Option<[u32; 3]>,
+        /// Show each mesh's grid statistics and let me choose the subdivision.
+        #[arg(long)]
+        interactive: bool,
+    },
+    /// Render a scene with the direct tracer (the thesis's rt).
+    #[command(alias = "rt")]
+    Render {
+        #[arg(short, long)]
+        scene: PathBuf,
+        #[arg(short, long)]
+        view: PathBuf,
+        /// Output file (.hdfb, .png, .tga or .exr); default: the view's <output file>.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print time per phase (the thesis's table 2).
+        #[arg(long)]
+        profile: bool,
+        /// 8-bit output mapping.
+        #[arg(long, value_enum, default_value_t = Tone::Max)]
+        tonemap: Tone,
+        #[arg(long, default_value_t = 1.0)]
+        exposure: f32,
+    },
+    /// Convert an .hdfb framebuffer to TGA, PNG or EXR (by the output's extension).
+    Fbconv {
+        input: PathBuf,
+        output: PathBuf,
+        #[arg(long, value_enum, default_value_t = Tone::Max)]
+        tonemap: Tone,
+        #[arg(long, default_value_t = 1.0)]
+        exposure: f32,
+    },
+    /// Trace rays from a NumPy (N, 8) float32 array: origin xyz, tmin, direction xyz, tmax.
+    Trace {
+        #[arg(short, long)]
+        scene: PathBuf,
+        #[arg(long)]
+        rays: PathBuf,
+        /// (N, 3) float32 t, u, v (t = inf on a miss); with --occlusion, (N,) uint8.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Also write (N, 2) uint32 instance and triangle ids (4294967295 on a miss).
+        #[arg(long)]
+        ids: Option<PathBuf>,
+        #[arg(long)]
+        occlusion: bool,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Measure rays per second (primary and shadow) and intersection tests per second.
+    Bench(bench::BenchArgs),
+}
+
+fn parse_grid(s: &str) -> std::result::Result<[u32; 3], String> {
+    let v: Vec<&str> = s.split(',').collect();
+    if v.len() != 3 {
+        return Err("expected I,J,K".into());
+    }
+    let mut d = [0u32; 3];
+    for (k, p) in v.iter().enumerate() {
+        d[k] = p.trim().parse().map_err(|_| format!("\"{p}\" is not a whole number"))?;
+        if d[k] == 0 || d[k] > coray_formats::object::MAX_MESH_GRID_SIDE {
+            return Err(format!(
+                "each of I,J,K must be from 1 to {}",
+                coray_formats::object::MAX_MESH_GRID_SIDE
+            ));
+        }
+    }
+    if d.iter().map(|&x| x as u64).product::<u64>() > coray_formats::object::MAX_MESH_GRID_VOXELS {
+        return Err(format!("more than {} voxels", coray_formats::object::MAX_MESH_GRID_VOXELS));
+    }
+    Ok(d)
+}
+
+fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+    let (w, h) = s.split_once('x').ok_or("expected WIDTHxHEIGHT")?;
+    let w: u32 = w.parse().map_err(|_| "bad width")?;
+    let h: u32 = h.parse().map_err(|_| "bad height")?;
+    if w == 0 || h == 0 || w > 65536 || h > 65536 {
+        return Err("width and height must be from 1 to 65536".into());
+    }
+    Ok((w, h))
+}
+
+fn tone(t: Tone, exposure: f32) -> ToneMap {
+    match t {
+        Tone::Max => ToneMap::ScaleToMax,
+        Tone::Clamp => ToneMap::Clamp { exposure },
+    }
+}
+
+fn set_threads(n: Option<usize>) -> Result<()> {
+    if let Some(n) = n {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    Ok(())
+}
+
+fn print_stats(name: &str, s: &coray_accel::build::GridStats) {
+    eprintln!(
+        "{name}: grid {}x{}x{}\n  * voxels: {} ({} empty)\n  * triangles: {} min, {} max, {:.1} average ({:.1} per non-empty voxel)\n  * {} triangles total ({} distinct; skipped {} degenerate, {} non-finite)",
+        s.dims[0], s.dims[1], s.dims[2], s.voxels, s.empty_voxels, s.min_per_voxel, s.max_per_voxel,
+        s.avg_per_voxel(), s.avg_per_nonempty(), s.references, s.triangles, s.skipped_degenerate, s.skipped_non_finite
+    );
+}
+
+fn meshconv(
+    input: &Path,
+    output: &Path,
+    target: f64,
+    grid: Option<[u32; 3]>,
+    interactive: bool,
+) -> Result<()> {
+    if !(target > 0.0 && target.is_finite()) {
+        bail!("--target must be a positive number");
+    }
+    let t0 = Instant::now();
+    let model = import_model(input)?;
+    if model.meshes.is_empty() {
+        bail!("{}: the file holds no triangle meshes", input.display());
+    }
+    let stdin = std::io::stdin();
+    let mut review = |name: &str, b: &coray_accel::build::BuiltMesh| -> Option<[u32; 3]> {
+        if !interactive {
+            return None;
+        }
+        print_stats(name, &b.stats);
+        loop {
+            eprint!(
+                "subdivision for {name} as I,J,K (Enter keeps {}x{}x{}): ",
+                b.stats.dims[0], b.stats.dims[1], b.stats.dims[2]
+            );
+            let _ = std::io::stderr().flush();
+            let mut line = String::new();
+            if stdin.lock().read_line(&mut line).unwrap_or(0) == 0 || line.trim().is_empty() {
+                return None;
+            }
+            match parse_grid(line.trim()) {
+                Ok(d) => return Some(d),
+                Err(e) => eprintln!("  {e}"),
+            }
+        }
+    };
+    let report = convert_model(&model, output, ConvertOptions { target, grid }, &mut review)?;
+    for m in &report {
+        print_stats(&m.name, &m.stats);
+    }
+    eprintln!(
+        "wrote {} and {} blob(s) in {:.2} s",
+        output.display(),
+        report.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn progress_bar(total: u64) -> indicatif::ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(total);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {wide_bar} {percent}% ({eta} left)",
+        )
+        .expect("valid template"),
+    );
+    pb
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render_cmd(
+    scene: &Path,
+    view: &Path,
+    output: Option<PathBuf>,
+    threads: Option<usize>,
+    profile: bool,
+    tm: ToneMap,
+) -> Result<()> {
+    set_threads(threads)?;
+    let v = coray_formats::view::read_view(view)?;
+    let out = output
+        .or_else(|| v.output_path.clone())
+        .ok_or_else(|| anyhow!("{}: the view has no <output file>; give one with -o", view.display()))?;
+    if OutputKind::from_path(&out).is_none() {
+        bail!("{}: unknown output extension: expected .hdfb, .png, .tga or .exr", out.display());
+    }
+    let s = Scene::load(scene)?;
+    eprintln!(
+        "loaded {} in {:.2} s: {} meshes, {} mesh instances, {} triangles, {} lights",
+        scene.display(),
+        s.load_seconds,
+        s.meshes.len(),
+        s.instances.len(),
+        s.triangle_count(),
+        s.lights.len()
+    );
+    let cam = Camera::from_view(&v);
+    let pb = progress_bar(v.width as u64 * v.height as u64);
+    let opts = RenderOptions { profile, ..Default::default() };
+    let t0 = Instant::now();
+    let r = render(&s, &cam, &opts, &|n| pb.inc(n));
+    pb.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    write_image(&out, &r.image, tm)?;
+    let rays = r.stats[0].rays + r.stats[1].rays;
+    eprintln!(
+        "rendered {}x{} at {} spp in {:.2} s on {} threads ({:.2} M rays/s); wrote {}",
+        v.width,
+        v.height,
+        cam.samples_per_side * cam.samples_per_side,
+        secs,
+        rayon::current_num_threads(),
+        rays as f64 / secs / 1e6,
+        out.display()
+    );
+    if profile {
+        print!("{}", r.profile.table());
+    }
+    Ok(())
+}
+
+fn trace_cmd(
+    scene: &Path,
+    rays: &Path,
+    output: &Path,
+    ids: Option<&Path>,
+    occlusion: bool,
+    threads: Option<usize>,
+) -> Result<()> {
+    set_threads(threads)?;
+    let t0 = Instant::now();
+    let s = Scene::load(scene)?;
+    let r = coray_formats::npy::read_npy_f32(rays, 8)?;
+    let load = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let (tests, hits) = if occlusion {
+        if ids.is_some() {
+            bail!("--ids goes with closest-hit queries, not --occlusion");
+        }
+        let (o, st) = coray_render::query::trace_occluded(&s, &r.data);
+        let trace = t1.elapsed().as_secs_f64();
+        coray_formats::npy::write_npy_u8(output, &[r.rows], &o)?;
+        (st.tests, (trace, o.iter().filter(|&&v| v != 0).count()))
+    } else {
+        let h = coray_render::query::trace_closest(&s, &r.data);
+        let trace = t1.elapsed().as_secs_f64();
+        let flat: Vec<f32> = h.tuv.iter().flatten().copied().collect();
+        coray_formats::npy::write_npy_f32(output, &[r.rows, 3], &flat)?;
+        if let Some(p) = ids {
+            let flat: Vec<u32> = h.ids.iter().flatten().copied().collect();
+            coray_formats::npy::write_npy_u32(p, &[r.rows, 2], &flat)?;
+        }
+        (h.stats.tests, (trace, h.tuv.iter().filter(|v| v[0].is_finite()).count()))
+    };
+    let (trace, nhit) = hits;
+    eprintln!(
+        "{}",
+        serde_json::json!({
+            "rays": r.rows,
+            "hits": nhit,
+            "mode": if occlusion { "occlusion" } else { "closest" },
+            "threads": rayon::current_num_threads(),
+            "load_seconds": load,
+            "trace_seconds": trace,
+            "rays_per_second": r.rows as f64 / trace.max(1e-9),
+            "intersection_tests": tests,
+        })
+    );
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Gen { name, output, detail, size, multisample } => {
+            let t0 = Instant::now();
+            let (w, h) = size.unwrap_or((800, 600));
+            let g = gen::generate(&name, &output, detail, Some((w, h, multisample)))?;
+            eprintln!(
+                "wrote {} and {} ({} meshes, {} instances, {} triangles) in {:.2} s",
+                g.scene.display(),
+                g.view.display(),
+                g.meshes,
+                g.instances,
+                g.triangles,
+                t0.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
+        Cmd::Meshconv { input, output, target, grid, interactive } => {
+            meshconv(&input, &output, target, grid, interactive)
+        }
+        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure } => {
+            render_cmd(&scene, &view, output, threads, profile, tone(tonemap, exposure))
+        }
+        Cmd::Fbconv { input, output, tonemap, exposure } => {
+            let img = coray_formats::hdfb::read_hdfb(&input)?;
+            if matches!(OutputKind::from_path(&output), None | Some(OutputKind::Hdfb)) {
+                bail!("{}: expected a .tga, .png or .exr output", output.display());
+            }
+            write_image(&output, &img, tone(tonemap, exposure))?;
+            Ok(())
+        }
+        Cmd::Trace { scene, rays, output, ids, occlusion, threads } => {
+            trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads)
+        }
+        Cmd::Bench(a) => bench::run(a),
+    }
+}
+
+fn main() {
+    std::panic::set_hook(Box::new(|info| {
+        eprintln!("coray: internal error (a bug, please report it): {info}");
+    }));
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("coray: error: {e}");
+        for cause in e.chain().skip(1) {
+            eprintln!("  caused by: {cause}");
+        }
+        std::process::exit(1);
+    }
+}

@@ -164,12 +164,14 @@ fn parse_material(x: &Xml, e: Node) -> Result<Material> {
                     "diffuse" => m.diffuse = v,
                     "specular" => m.specular = v,
                     "emission" => m.emission = v,
-                    _ => return Err(x.err(
-                        c,
-                        format!(
+                    _ => {
+                        return Err(x.err(
+                            c,
+                            format!(
                             "material color name \"{name}\": expected ambient, diffuse, specular or emission"
                         ),
-                    )),
+                        ))
+                    }
                 }
             }
             "shininess" => {

@@ -118,12 +118,14 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
                                 "ambient" => &mut ambient,
                                 "diffuse" => &mut diffuse,
                                 "specular" => &mut specular,
-                                _ => return Err(x.err(
-                                    c,
-                                    format!(
+                                _ => {
+                                    return Err(x.err(
+                                        c,
+                                        format!(
                                         "light color name \"{name}\": expected ambient, diffuse or specular"
                                     ),
-                                )),
+                                    ))
+                                }
                             };
                             if slot.is_some() {
                                 return Err(x.err(c, format!("light color \"{name}\" given twice")));

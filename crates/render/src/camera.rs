@@ -1,0 +1,64 @@
+//! The pinhole camera of a view definition.
+
+use coray_formats::view::ViewDef;
+use coray_geom::{Ray, Transform, Vec3};
+
+/// Generates primary rays. In camera space the eye is at the origin looking down `-z`, `+y` up,
+/// `+x` right; pixel `(0, 0)` is the top-left corner of the image. Ray directions have camera
+/// depth 1 (`z = -1` in camera space, not unit length), so `t` is the distance along the view
+/// axis and the near plane is simply `tmin = near`.
+#[derive(Clone, Copy, Debug)]
+pub struct Camera {
+    pub world_from_camera: Transform,
+    pub width: u32,
+    pub height: u32,
+    /// Samples along one side of a pixel: 1, 2 or 4.
+    pub samples_per_side: u32,
+    tan_half: f32,
+    aspect: f32,
+    near: f32,
+}
+
+impl Camera {
+    pub fn from_view(v: &ViewDef) -> Camera {
+        let camera_from_world = v.camera_from_world();
+        let world_from_camera = camera_from_world.inverse().expect("validated camera transform");
+        Camera::new(world_from_camera, v.width, v.height, v.fov, v.near, v.samples_per_side())
+    }
+
+    pub fn new(
+        world_from_camera: Transform,
+        width: u32,
+        height: u32,
+        fov_deg: f32,
+        near: f32,
+        samples_per_side: u32,
+    ) -> Camera {
+        Camera {
+            world_from_camera,
+            width,
+            height,
+            samples_per_side,
+            tan_half: (fov_deg.to_radians() * 0.5).tan(),
+            aspect: width as f32 / height as f32,
+            near,
+        }
+    }
+
+    /// The ray through sub-sample `(sx, sy)` of pixel `(px, py)`: sub-samples sit on a regular
+    /// `n x n` grid at the centres of the pixel's cells.
+    #[inline]
+    pub fn ray(&self, px: u32, py: u32, sx: u32, sy: u32) -> Ray {
+        let n = self.samples_per_side as f32;
+        let fx = (px as f32 + (sx as f32 + 0.5) / n) / self.width as f32;
+        let fy = (py as f32 + (sy as f32 + 0.5) / n) / self.height as f32;
+        let d =
+            Vec3::new((2.0 * fx - 1.0) * self.tan_half * self.aspect, (1.0 - 2.0 * fy) * self.tan_half, -1.0);
+        Ray::with_interval(
+            self.world_from_camera.apply_point(Vec3::ZERO),
+            self.world_from_camera.apply_vector(d),
+            self.near,
+            f32::INFINITY,
+        )
+    }
+}

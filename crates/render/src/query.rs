@@ -1,0 +1,76 @@
+//! The ray-query interface behind `coray trace`: many rays in, hits out, in parallel.
+
+use coray_accel::{Scene, TraceCtx, TraceStats};
+use coray_geom::{Ray, Vec3};
+use rayon::prelude::*;
+
+/// A ray from the query format: origin, tmin, direction, tmax.
+#[inline]
+pub fn ray_from_row(r: &[f32]) -> Ray {
+    Ray::with_interval(Vec3::new(r[0], r[1], r[2]), Vec3::new(r[4], r[5], r[6]), r[3], r[7])
+}
+
+/// Closest hits: per ray `(t, u, v)` (`t = inf` on a miss) and `(instance, triangle)` ids
+/// (`u32::MAX` on a miss; the triangle is the source triangle id within its mesh).
+pub struct ClosestHits {
+    pub tuv: Vec<[f32; 3]>,
+    pub ids: Vec<[u32; 2]>,
+    pub stats: TraceStats,
+}
+
+const CHUNK: usize = 4096;
+
+pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
+    let n = rays.len() / 8;
+    let mut tuv = vec![[f32::INFINITY, 0.0, 0.0]; n];
+    let mut ids = vec![[u32::MAX; 2]; n];
+    let stats = tuv
+        .par_chunks_mut(CHUNK)
+        .zip(ids.par_chunks_mut(CHUNK))
+        .enumerate()
+        .map_init(
+            || TraceCtx::new(scene),
+            |ctx, (ci, (tuv, ids))| {
+                let before = ctx.stats[0];
+                for (k, (o, id)) in tuv.iter_mut().zip(ids.iter_mut()).enumerate() {
+                    let i = ci * CHUNK + k;
+                    let ray = ray_from_row(&rays[8 * i..8 * i + 8]);
+                    if let Some(h) = scene.intersect(&ray, ctx) {
+                        *o = [h.t, h.u, h.v];
+                        *id = [h.instance, h.prim];
+                    }
+                }
+                ctx.stats[0].since(&before)
+            },
+        )
+        .reduce(TraceStats::default, |mut a, b| {
+            a.add(&b);
+            a
+        });
+    ClosestHits { tuv, ids, stats }
+}
+
+/// Occlusion: 1 where something lies within the ray's interval, else 0.
+pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
+    let n = rays.len() / 8;
+    let mut out = vec![0u8; n];
+    let stats = out
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .map_init(
+            || TraceCtx::new(scene),
+            |ctx, (ci, chunk)| {
+                let before = ctx.stats[0];
+                for (k, o) in chunk.iter_mut().enumerate() {
+                    let i = ci * CHUNK + k;
+                    *o = scene.occluded(&ray_from_row(&rays[8 * i..8 * i + 8]), ctx) as u8;
+                }
+                ctx.stats[0].since(&before)
+            },
+        )
+        .reduce(TraceStats::default, |mut a, b| {
+            a.add(&b);
+            a
+        });
+    (out, stats)
+}
