@@ -118,7 +118,7 @@ impl MeshBlob {
         let v = le32(b, 16) as u64;
         let t = le32(b, 20) as u64;
         let s = le32(b, 24);
-        if v % 3 != 0 || t != v / 3 {
+        if !v.is_multiple_of(3) || t != v / 3 {
             return Err(Error::at_byte(
                 path,
                 16,
@@ -161,7 +161,7 @@ impl MeshBlob {
                 ));
             }
         }
-        let storage = if (b.as_ptr() as usize) % 4 == 0 {
+        let storage = if (b.as_ptr() as usize).is_multiple_of(4) {
             Storage::Mapped(map)
         } else {
             let words = b.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect();

@@ -327,7 +327,7 @@ fn parse_cells(x: &Xml, g: Node, dims: [u32; 3], vertices: u32) -> Result<Vec<Gr
             }
             i += 1;
             let cell = GridCell { first: nums[0], count: nums[1] };
-            if cell.count % 3 != 0 {
+            if !cell.count.is_multiple_of(3) {
                 return Err(x.err_at(
                     base + start,
                     format!("voxel vertex count {} is not a multiple of 3", cell.count),

@@ -60,10 +60,8 @@ impl<'a, 'i> Xml<'a, 'i> {
         for c in node.children() {
             if c.is_element() {
                 out.push(c);
-            } else if c.is_text() {
-                if c.text().is_some_and(|t| !t.trim().is_empty()) {
-                    return Err(self.err(c, format!("unexpected text inside <{}>", node.tag_name().name())));
-                }
+            } else if c.is_text() && c.text().is_some_and(|t| !t.trim().is_empty()) {
+                return Err(self.err(c, format!("unexpected text inside <{}>", node.tag_name().name())));
             }
         }
         Ok(out)

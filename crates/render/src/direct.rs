@@ -26,6 +26,9 @@ impl Default for RenderOptions {
     }
 }
 
+/// One finished tile: its corner, pixels, ray statistics and time.
+type TileResult = (u32, u32, Vec<Vec3>, [TraceStats; 2], u64);
+
 /// A finished render.
 pub struct RenderOutput {
     pub image: FloatImage,
@@ -48,7 +51,7 @@ pub fn render(
         (0..h.div_ceil(ts)).flat_map(|ty| (0..w.div_ceil(ts)).map(move |tx| (tx * ts, ty * ts))).collect();
     let n = cam.samples_per_side;
     let inv = 1.0 / (n * n) as f32;
-    let results: Vec<(u32, u32, Vec<Vec3>, [TraceStats; 2], u64)> = tiles
+    let results: Vec<TileResult> = tiles
         .par_iter()
         .map_init(
             || {
