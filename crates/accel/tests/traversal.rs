@@ -54,7 +54,7 @@ fn make_scene(dir: &Path, seed: u64, grid: Option<[u32; 3]>) -> Scene {
     for o in 0..2 {
         let model = ImportedModel {
             meshes: vec![random_mesh(&mut rng, 300, "a"), random_mesh(&mut rng, 50, "b")],
-            materials: vec![],
+            ..Default::default()
         };
         let path = dir.join(format!("o{o}.object"));
         convert_model(&model, &path, ConvertOptions { target: 4.0, grid: None }, &mut |_, _| None).unwrap();
@@ -177,7 +177,7 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
         material: None,
     };
     mesh.positions.push(Vec3::new(10.0, 10.0, 10.0));
-    let model = ImportedModel { meshes: vec![mesh], materials: vec![] };
+    let model = ImportedModel { meshes: vec![mesh], ..Default::default() };
     let path = dir.path().join("m.object");
     convert_model(&model, &path, ConvertOptions { target: 1.0, grid: Some([8, 8, 8]) }, &mut |_, _| None)
         .unwrap();

@@ -269,6 +269,7 @@ fn write_and_convert(dir: &Path, m: &MeshSpec) -> Result<String> {
     let model = ImportedModel {
         meshes: split_mesh("OBJ", &m.pos, &m.tris, &m.mat.name, 60000),
         materials: vec![m.mat.clone()],
+        warnings: vec![],
     };
     let bytes = tds::model_to_3ds(&model).map_err(anyhow::Error::msg)?;
     let src = dir.join(format!("{}.3ds", m.name));

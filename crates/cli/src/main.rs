@@ -191,6 +191,9 @@ fn meshconv(
     }
     let t0 = Instant::now();
     let model = import_model(input)?;
+    for w in &model.warnings {
+        eprintln!("coray: warning: {w}");
+    }
     if model.meshes.is_empty() {
         bail!("{}: the file holds no triangle meshes", input.display());
     }

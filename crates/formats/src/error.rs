@@ -26,19 +26,15 @@ impl fmt::Display for Location {
 /// expected. Nothing in this crate panics on bad input.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{}: {err}", path.display())]
+    Io { path: PathBuf, err: std::io::Error },
     #[error("{}: {location}: {message}", path.display())]
     Parse { path: PathBuf, location: Location, message: String },
 }
 
 impl Error {
     pub fn io(path: &Path, source: std::io::Error) -> Error {
-        Error::Io { path: path.to_path_buf(), source }
+        Error::Io { path: path.to_path_buf(), err: source }
     }
 
     pub fn at_line(path: &Path, line: u32, col: u32, message: impl Into<String>) -> Error {

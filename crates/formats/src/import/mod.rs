@@ -31,6 +31,8 @@ pub struct ImportedMesh {
 pub struct ImportedModel {
     pub meshes: Vec<ImportedMesh>,
     pub materials: Vec<Material>,
+    /// Problems that did not stop the import (a missing material library, say).
+    pub warnings: Vec<String>,
 }
 
 /// The formats the importers know.

@@ -72,6 +72,7 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
     let mut groups: Vec<Group> = vec![Group::new("default".into(), None)];
     let mut materials: Vec<Material> = Vec::new();
     let mut current_name = String::from("default");
+    let mut warnings = Vec::new();
     for (ln, raw) in text.lines().enumerate() {
         let line = (ln + 1) as u32;
         let l = raw.split('#').next().unwrap_or("").trim();
@@ -146,7 +147,13 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
             "mtllib" => {
                 for name in rest.split_whitespace() {
                     let mpath = crate::xml::resolve(path, name);
-                    let mbytes = crate::error::read_limited(&mpath, 1 << 28)?;
+                    let mbytes = match crate::error::read_limited(&mpath, 1 << 28) {
+                        Ok(b) => b,
+                        Err(e) => {
+                            warnings.push(format!("{}: line {line}: material library not read, using default materials: {e}", path.display()));
+                            continue;
+                        }
+                    };
                     for m in parse_mtl(&mpath, &mbytes)? {
                         if !materials.iter().any(|o| o.name == m.name) {
                             materials.push(m);
@@ -158,7 +165,7 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
             _ => {}
         }
     }
-    let mut model = ImportedModel { meshes: Vec::new(), materials };
+    let mut model = ImportedModel { meshes: Vec::new(), materials, warnings };
     let has_normals = !normals.is_empty();
     let mut names_seen: HashMap<String, u32> = HashMap::new();
     for g in groups {

@@ -484,6 +484,7 @@ mod tests {
                 triangles: vec![[0, 1, 2]],
                 material: Some("red".into()),
             }],
+            warnings: vec![],
         }
     }
 
