@@ -53,7 +53,13 @@ fn thesis_object_sample_is_read_up_to_its_snipped_grid() {
     let p = data("thesis/example.object");
     let text = std::fs::read_to_string(&p).unwrap();
     let e = parse_object(&p, &text).unwrap_err().to_string();
-    assert!(e.contains("example.object") && e.contains("line 29") && e.contains("needs 4608") && e.contains("found 9"), "{e}");
+    assert!(
+        e.contains("example.object")
+            && e.contains("line 29")
+            && e.contains("needs 4608")
+            && e.contains("found 9"),
+        "{e}"
+    );
     // With the snipped cells filled in it loads whole.
     let cells: String = std::iter::repeat_n("( 0 0 ) ", 4608 - 9).collect();
     let full = text.replacen("<!-- snip -->", &cells, 1);
@@ -99,7 +105,10 @@ fn malformed_xml_gets_clear_errors() {
         ("<scene><resource rel=\"mesh\" id=\"x\" source=\"a\"/></scene>", "only rel=\"object\""),
         ("<scene><grid i=\"0\" j=\"1\" k=\"1\"/></scene>", "each must be from 1"),
         ("<scene><grid i=\"1024\" j=\"1024\" k=\"1024\"/></scene>", "more than the"),
-        ("<scene><light><color name=\"ambient\" r=\"1\" g=\"1\" b=\"1\"/></light></scene>", "needs a <position"),
+        (
+            "<scene><light><color name=\"ambient\" r=\"1\" g=\"1\" b=\"1\"/></light></scene>",
+            "needs a <position",
+        ),
         ("<scene><light><position x=\"1\" y=\"1\" z=\"1e999\"/></light></scene>", "must be finite"),
         ("<scene><ligth/></scene>", "unknown element <ligth>"),
     ];
@@ -124,8 +133,14 @@ fn malformed_xml_gets_clear_errors() {
         (mesh("<grid i=\"1\" j=\"1\" k=\"2\">( 0 3  ( 3 3 )</grid>"), "expected ')'"),
         (mesh("<grid i=\"4096\" j=\"4096\" k=\"4096\"></grid>"), "more than the"),
         (mesh(""), "needs a <grid"),
-        (mesh("<grid i=\"1\" j=\"1\" k=\"1\">( 0 6 )</grid>").replace("type=\"grid\"", "type=\"bvh\""), "only type=\"grid\""),
-        (mesh("<grid i=\"1\" j=\"1\" k=\"1\">( 0 6 )</grid>").replace("vertices=\"6\"", "vertices=\"7\""), "not a multiple of 3"),
+        (
+            mesh("<grid i=\"1\" j=\"1\" k=\"1\">( 0 6 )</grid>").replace("type=\"grid\"", "type=\"bvh\""),
+            "only type=\"grid\"",
+        ),
+        (
+            mesh("<grid i=\"1\" j=\"1\" k=\"1\">( 0 6 )</grid>").replace("vertices=\"6\"", "vertices=\"7\""),
+            "not a multiple of 3",
+        ),
     ];
     for (text, want) in &object_cases {
         let r = parse_object(Path::new("bad.object"), text);

@@ -9,8 +9,16 @@ pub struct TriHit {
     pub v: f32,
 }
 
+/// How far outside a triangle's edges (in barycentric units, so independent of the
+/// triangle's size) a hit is still accepted. Moller-Trumbore in `f32` is not watertight: a ray
+/// through the shared edge of two triangles can be rejected by both after rounding, leaving
+/// pinholes in surfaces (seen on transformed instances). Accepting `u, v >= -EDGE_EPS` and
+/// `u + v <= 1 + EDGE_EPS` closes them at the cost of a sliver of overlap.
+pub const EDGE_EPS: f32 = 1e-6;
+
 /// Moller-Trumbore ray-triangle intersection, two-sided, accepting hits with
-/// `ray.tmin <= t <= ray.tmax`. Degenerate triangles and rays never hit.
+/// `ray.tmin <= t <= ray.tmax` and barycentrics within [`EDGE_EPS`] of the triangle.
+/// Degenerate triangles and rays never hit.
 ///
 /// This exact sequence of operations is the reference every backend must match.
 #[inline]
@@ -26,12 +34,12 @@ pub fn intersect_triangle(ray: &Ray, a: Vec3, b: Vec3, c: Vec3) -> Option<TriHit
     let inv = 1.0 / det;
     let s = ray.origin - a;
     let u = s.dot(p) * inv;
-    if !(0.0..=1.0).contains(&u) {
+    if !(u >= -EDGE_EPS && u <= 1.0 + EDGE_EPS) {
         return None;
     }
     let q = s.cross(e1);
     let v = ray.dir.dot(q) * inv;
-    if !(v >= 0.0 && u + v <= 1.0) {
+    if !(v >= -EDGE_EPS && u + v <= 1.0 + EDGE_EPS) {
         return None;
     }
     let t = e2.dot(q) * inv;

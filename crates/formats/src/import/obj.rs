@@ -150,7 +150,10 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
                     let mbytes = match crate::error::read_limited(&mpath, 1 << 28) {
                         Ok(b) => b,
                         Err(e) => {
-                            warnings.push(format!("{}: line {line}: material library not read, using default materials: {e}", path.display()));
+                            warnings.push(format!(
+                                "{}: line {line}: material library not read, using default materials: {e}",
+                                path.display()
+                            ));
                             continue;
                         }
                     };

@@ -1,0 +1,278 @@
+//! Rendered images of small analytic scenes against independently computed expectations, and
+//! determinism across thread counts.
+//!
+//! Tolerance: 1e-4 absolute per channel where the expectation is exact (flat surfaces, no
+//! interpolation error); the differences come only from f32 rounding and the shadow-ray offset.
+
+use coray_accel::meshconv::{convert_model, ConvertOptions};
+use coray_accel::Scene;
+use coray_formats::import::{ImportedMesh, ImportedModel};
+use coray_formats::object::Material;
+use coray_formats::scene::{InstanceDef, LightDef, ResourceDef, SceneDef};
+use coray_formats::view::ViewDef;
+use coray_formats::{TransformChain, TransformOp};
+use coray_geom::Vec3;
+use coray_render::camera::Camera;
+use coray_render::direct::{render, RenderOptions};
+use std::path::Path;
+
+fn quad(name: &str, half: f32, z: f32, material: &str) -> ImportedMesh {
+    ImportedMesh {
+        name: name.into(),
+        positions: vec![
+            Vec3::new(-half, -half, z),
+            Vec3::new(half, -half, z),
+            Vec3::new(half, half, z),
+            Vec3::new(-half, half, z),
+        ],
+        normals: None,
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+        material: Some(material.into()),
+    }
+}
+
+fn mat(name: &str) -> Material {
+    Material {
+        name: name.into(),
+        ambient: Vec3::new(1.0, 0.5, 0.25),
+        diffuse: Vec3::new(0.5, 0.25, 1.0),
+        specular: Vec3::new(0.3, 0.3, 0.3),
+        emission: Vec3::new(0.05, 0.0, 0.0),
+        shininess: 10.0,
+    }
+}
+
+fn light(p: Vec3) -> LightDef {
+    LightDef {
+        position: p,
+        ambient: Vec3::splat(0.1),
+        diffuse: Vec3::new(1.0, 0.9, 0.8),
+        specular: Vec3::ONE,
+    }
+}
+
+fn scene_of(
+    dir: &Path,
+    meshes: Vec<ImportedMesh>,
+    transforms: Vec<TransformChain>,
+    lights: Vec<LightDef>,
+) -> Scene {
+    let model = ImportedModel { meshes, materials: vec![mat("m")], warnings: vec![] };
+    let path = dir.join("o.object");
+    convert_model(&model, &path, ConvertOptions { target: 1.0, grid: None }, &mut |_, _| None).unwrap();
+    let def = SceneDef {
+        grid: None,
+        resources: vec![ResourceDef {
+            rel: "object".into(),
+            id: "o".into(),
+            source: "o.object".into(),
+            path,
+            line: 1,
+        }],
+        instances: transforms
+            .into_iter()
+            .map(|t| InstanceDef { rsrc: "o".into(), transform: t, line: 1 })
+            .collect(),
+        lights,
+    };
+    Scene::from_def(&dir.join("s.scene"), &def).unwrap()
+}
+
+fn view(w: u32, h: u32, fov: f32, ms: u32, eye_z: f32) -> ViewDef {
+    ViewDef {
+        width: w,
+        height: h,
+        fov,
+        near: 0.1,
+        multisample: ms,
+        camera: TransformChain::new(vec![TransformOp::Translate(Vec3::new(0.0, 0.0, -eye_z))]),
+        output: None,
+        output_path: None,
+    }
+}
+
+/// The expected colour of the plane z = 0 (normal +z) seen from `eye` at a point `p`, lit by
+/// `l` with nothing in between: the formula written out independently of the renderer.
+fn expected_plane(p: Vec3, eye: Vec3, l: &LightDef, m: &Material) -> Vec3 {
+    let n = Vec3::new(0.0, 0.0, 1.0);
+    let ld = (l.position - p).normalized();
+    let v = (eye - p).normalized();
+    let ndl = n.dot(ld).max(0.0);
+    let r = n * (2.0 * ndl) - ld;
+    let spec = if ndl > 0.0 { r.dot(v).max(0.0).powf(m.shininess) } else { 0.0 };
+    m.emission
+        + l.ambient.mul_elem(m.ambient)
+        + l.diffuse.mul_elem(m.diffuse) * ndl
+        + l.specular.mul_elem(m.specular) * spec
+}
+
+/// Where the camera's sub-sample ray meets the plane z = 0 (camera at (0, 0, eye_z) looking down -z).
+fn plane_point(x: u32, y: u32, sx: u32, sy: u32, n: u32, w: u32, h: u32, fov: f32, eye_z: f32) -> Vec3 {
+    let t = (fov.to_radians() / 2.0).tan();
+    let fx = (x as f32 + (sx as f32 + 0.5) / n as f32) / w as f32 * 2.0 - 1.0;
+    let fy = 1.0 - (y as f32 + (sy as f32 + 0.5) / n as f32) / h as f32 * 2.0;
+    Vec3::new(fx * t * w as f32 / h as f32 * eye_z, fy * t * eye_z, 0.0)
+}
+
+#[test]
+fn lit_plane_matches_the_formula_at_every_multisample_setting() {
+    let dir = tempfile::tempdir().unwrap();
+    let l = light(Vec3::new(3.0, 2.0, 5.0));
+    let scene =
+        scene_of(dir.path(), vec![quad("floor", 10.0, 0.0, "m")], vec![TransformChain::default()], vec![l]);
+    let m = mat("m");
+    let (w, h, fov, ez) = (40, 30, 90.0, 10.0);
+    for ms in 0..=2 {
+        let v = view(w, h, fov, ms, ez);
+        let out = render(&scene, &Camera::from_view(&v), &RenderOptions::default(), &|_| {});
+        let n = 1u32 << ms;
+        let mut checked = 0;
+        for y in 0..h {
+            for x in 0..w {
+                let mut want = Vec3::ZERO;
+                let mut inside = true;
+                for sy in 0..n {
+                    for sx in 0..n {
+                        let p = plane_point(x, y, sx, sy, n, w, h, fov, ez);
+                        inside &= p.x.abs() < 9.9 && p.y.abs() < 9.9;
+                        want += expected_plane(p, Vec3::new(0.0, 0.0, ez), &l, &m);
+                    }
+                }
+                if !inside {
+                    continue;
+                }
+                let want = want / (n * n) as f32;
+                let got = out.image.pixel(x, y);
+                for k in 0..3 {
+                    assert!(
+                        (got[k] - want[k]).abs() < 1e-4,
+                        "ms {ms} pixel ({x}, {y}) channel {k}: {} vs {}",
+                        got[k],
+                        want[k]
+                    );
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked > 500);
+    }
+}
+
+#[test]
+fn hard_shadow_falls_where_geometry_says() {
+    // Light straight above at z = 6, a 2 x 2 occluder at z = 2: its shadow on the floor is the
+    // square |x|, |y| < 1.5. From the eye at z = 10 the occluder hides the floor inside 1.25.
+    let dir = tempfile::tempdir().unwrap();
+    let l = light(Vec3::new(0.0, 0.0, 6.0));
+    let scene = scene_of(
+        dir.path(),
+        vec![quad("floor", 10.0, 0.0, "m"), quad("occluder", 1.0, 2.0, "m")],
+        vec![TransformChain::default()],
+        vec![l],
+    );
+    let m = mat("m");
+    let (w, h, fov, ez) = (160, 160, 30.0, 10.0);
+    let out = render(&scene, &Camera::from_view(&view(w, h, fov, 0, ez)), &RenderOptions::default(), &|_| {});
+    let ambient_only = m.emission + l.ambient.mul_elem(m.ambient);
+    let (mut shadowed, mut lit) = (0, 0);
+    for y in 0..h {
+        for x in 0..w {
+            let p = plane_point(x, y, 0, 0, 1, w, h, fov, ez);
+            let r = p.x.abs().max(p.y.abs());
+            let got = Vec3::from_slice(out.image.pixel(x, y));
+            if r > 1.3 && r < 1.45 {
+                assert!(
+                    (got - ambient_only).abs().max_elem() < 1e-5,
+                    "({x}, {y}) at r={r} should be in shadow: {got:?}"
+                );
+                shadowed += 1;
+            } else if r > 1.55 {
+                let want = expected_plane(p, Vec3::new(0.0, 0.0, ez), &l, &m);
+                assert!(
+                    (got - want).abs().max_elem() < 1e-4,
+                    "({x}, {y}) at r={r} should be lit: {got:?} vs {want:?}"
+                );
+                lit += 1;
+            }
+        }
+    }
+    assert!(shadowed > 100 && lit > 1000, "{shadowed} shadowed, {lit} lit pixels checked");
+}
+
+#[test]
+fn instance_transforms_move_geometry_and_normals() {
+    // The floor tipped over and moved away, then brought back by an instance's inverse chain:
+    // renders like the untransformed floor. Pixel (19, 14) looks exactly along the diagonal the
+    // two triangles share, which plain Moller-Trumbore misses there after the transforms.
+    let dir = tempfile::tempdir().unwrap();
+    let l = light(Vec3::new(3.0, 2.0, 5.0));
+    let plain =
+        scene_of(dir.path(), vec![quad("floor", 10.0, 0.0, "m")], vec![TransformChain::default()], vec![l]);
+    let dir2 = tempfile::tempdir().unwrap();
+    let moved = TransformChain::new(vec![
+        TransformOp::Rotate { axis: Vec3::new(1.0, 2.0, 0.5), degrees: 73.0 },
+        TransformOp::Translate(Vec3::new(4.0, -3.0, 2.0)),
+        TransformOp::Invert,
+        TransformOp::Rotate { axis: Vec3::new(0.0, 0.0, 1.0), degrees: 90.0 },
+    ]);
+    // Pre-apply the forward part to the mesh so that the chain brings it back to z = 0, turned
+    // by 90 degrees about z (the square looks the same).
+    let fwd = TransformChain::new(moved.ops[..2].to_vec()).matrix().unwrap();
+    let mut q = quad("floor", 10.0, 0.0, "m");
+    for p in &mut q.positions {
+        *p = fwd.apply_point(*p);
+    }
+    let back = scene_of(dir2.path(), vec![q], vec![moved], vec![l]);
+    let v = view(40, 30, 90.0, 0, 10.0);
+    let a = render(&plain, &Camera::from_view(&v), &RenderOptions::default(), &|_| {});
+    let b = render(&back, &Camera::from_view(&v), &RenderOptions::default(), &|_| {});
+    let mut diff = 0f32;
+    for y in 2..28 {
+        for x in 2..38 {
+            for k in 0..3 {
+                diff = diff.max((a.image.pixel(x, y)[k] - b.image.pixel(x, y)[k]).abs());
+            }
+        }
+    }
+    assert!(diff < 1e-3, "max difference {diff}");
+}
+
+#[test]
+fn image_does_not_depend_on_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let l = light(Vec3::new(3.0, 2.0, 5.0));
+    let mut meshes = vec![quad("floor", 10.0, 0.0, "m")];
+    // Some clutter for shadows.
+    for i in 0..6 {
+        let mut q = quad(&format!("c{i}"), 1.0 + i as f32 * 0.2, 1.0 + i as f32 * 0.5, "m");
+        for p in &mut q.positions {
+            *p = *p + Vec3::new(i as f32 - 3.0, (i % 2) as f32, 0.0);
+        }
+        meshes.push(q);
+    }
+    let scene = scene_of(
+        dir.path(),
+        meshes,
+        vec![
+            TransformChain::default(),
+            TransformChain::new(vec![TransformOp::Translate(Vec3::new(1.0, 1.0, 0.5))]),
+        ],
+        vec![l, light(Vec3::new(-4.0, 1.0, 3.0))],
+    );
+    let cam = Camera::from_view(&view(64, 48, 70.0, 1, 12.0));
+    let images: Vec<Vec<u32>> = [1, 2, 3]
+        .iter()
+        .map(|&n| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+            let opts = RenderOptions { tile: 7, ..Default::default() };
+            pool.install(|| render(&scene, &cam, &opts, &|_| {}))
+                .image
+                .data
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        })
+        .collect();
+    assert_eq!(images[0], images[1]);
+    assert_eq!(images[0], images[2]);
+}
