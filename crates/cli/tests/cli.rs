@@ -1,0 +1,193 @@
+//! The `coray` binary end to end: generate, convert, render, convert framebuffers, trace rays;
+//! exit codes and error messages for bad input.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn coray(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_coray")).args(args).output().expect("runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = coray(args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "coray {args:?} failed: {err}");
+    err + &String::from_utf8_lossy(&o.stdout)
+}
+
+/// Fails with exit status 1 and a message containing `want`, without panicking.
+fn fails(args: &[&str], want: &str) {
+    let o = coray(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "coray {args:?}: {err}");
+    assert!(err.contains(want), "coray {args:?}: expected \"{want}\" in: {err}");
+    assert!(!err.contains("internal error"), "{err}");
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn gen_render_fbconv_trace() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "64x48", "--multisample", "1"]);
+    assert!(out.contains("3 meshes, 6 instances"), "{out}");
+    let scene = d.join("dragons.scene");
+    let view = d.join("dragons.view");
+    // Default output: the view's <output file>, resolved beside the view.
+    let out = ok(&["render", "-s", s(&scene), "-v", s(&view), "--profile", "--threads", "2"]);
+    assert!(out.contains("intersection tests, shadow rays"), "{out}");
+    let img = coray_formats::hdfb::read_hdfb(&d.join("dragons.hdfb")).unwrap();
+    assert_eq!((img.width, img.height), (64, 48));
+    assert!(img.data.iter().any(|&v| v > 0.0), "black image");
+    // PNG by extension, equal to fbconv of the hdfb.
+    ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("a.png"))]);
+    ok(&["fbconv", s(&d.join("dragons.hdfb")), s(&d.join("b.png"))]);
+    ok(&["fbconv", s(&d.join("dragons.hdfb")), s(&d.join("b.tga"))]);
+    ok(&["rt", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("c.exr"))]);
+    let a = std::fs::read(d.join("a.png")).unwrap();
+    let b = std::fs::read(d.join("b.png")).unwrap();
+    assert_eq!(a, b);
+    // No temporary files left behind.
+    assert!(std::fs::read_dir(d).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().contains(".tmp")));
+
+    // Ray queries: rays from the camera through the middle, and one that misses.
+    let rows: Vec<f32> = vec![
+        0.0, 0.0, 480.0, 0.0, 0.0, 0.0, -1.0, f32::INFINITY, //
+        0.0, 0.0, 480.0, 0.0, 0.0, 0.0, 1.0, f32::INFINITY, //
+        -210.0, -100.0, 480.0, 0.0, 0.0, 0.0, -1.0, 1000.0,
+    ];
+    let rays = d.join("rays.npy");
+    coray_formats::npy::write_npy_f32(&rays, &[3, 8], &rows).unwrap();
+    let hits = d.join("hits.npy");
+    let ids = d.join("ids.npy");
+    let out = ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&hits), "--ids", s(&ids)]);
+    let json: serde_json::Value = serde_json::from_str(out.lines().find(|l| l.starts_with('{')).unwrap()).unwrap();
+    assert_eq!(json["rays"], 3);
+    assert!(json["rays_per_second"].as_f64().unwrap() > 0.0);
+    let b = std::fs::read(&hits).unwrap();
+    let t: Vec<f32> = b[b.len() - 36..].chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+    assert!(t[3].is_infinite(), "the ray pointing away must miss: {t:?}");
+    let occ = d.join("occ.npy");
+    ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&occ), "--occlusion"]);
+    let b = std::fs::read(&occ).unwrap();
+    assert_eq!(b[b.len() - 2], 0, "the ray pointing away is not occluded");
+    assert_eq!(b[b.len() - 3] != 0, t[0].is_finite(), "occlusion agrees with the closest hit");
+}
+
+#[test]
+fn meshconv_round_trips_gen_3ds_and_takes_a_grid() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02"]);
+    let src = d.join("knot.3ds");
+    let model = coray_formats::import::import_model(&src).unwrap();
+    let out = ok(&["meshconv", s(&src), "-o", s(&d.join("k2.object")), "--grid", "3,4,5"]);
+    assert!(out.contains("grid 3x4x5") && out.contains("voxels: 60"), "{out}");
+    let obj = coray_formats::object::read_object(&d.join("k2.object")).unwrap();
+    assert_eq!(obj.meshes.len(), model.meshes.len());
+    // Every source triangle is stored at least once, with the same corners.
+    for (m, im) in obj.meshes.iter().zip(&model.meshes) {
+        let blob = coray_formats::blob::MeshBlob::open(&m.blob_path, Some(m.vertices)).unwrap();
+        assert_eq!(blob.source_triangles() as usize, im.triangles.len());
+        let mut seen = vec![false; im.triangles.len()];
+        for (k, &id) in blob.prim_ids().iter().enumerate() {
+            let want = im.triangles[id as usize].map(|v| im.positions[v as usize].to_array());
+            assert_eq!(&blob.positions()[3 * k..3 * k + 3], &want);
+            seen[id as usize] = true;
+        }
+        assert!(seen.iter().all(|&x| x));
+    }
+    // The same through an interactive session answering "2,2,2" and then accepting.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_coray"))
+        .args(["meshconv", s(&d.join("spikes.3ds")), "-o", s(&d.join("i.object")), "--interactive"])
+        .stdin(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    use std::io::Write;
+    child.stdin.take().unwrap().write_all(b"2,2,2\n\n\n\n").unwrap();
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("grid 2x2x2"), "{err}");
+}
+
+#[test]
+fn bad_input_exits_1_with_the_file_and_place() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "16x12", "--multisample", "0"]);
+    let scene = d.join("dragons.scene");
+    let view = d.join("dragons.view");
+    // A misspelt element in the view.
+    let bad_view = d.join("bad.view");
+    std::fs::write(&bad_view, std::fs::read_to_string(&view).unwrap().replace("<buffer", "<bufer")).unwrap();
+    fails(&["render", "-s", s(&scene), "-v", s(&bad_view)], "bad.view: line 3");
+    // A resource that does not exist.
+    let bad_scene = d.join("bad.scene");
+    std::fs::write(&bad_scene, std::fs::read_to_string(&scene).unwrap().replace("knot.object", "gone.object")).unwrap();
+    fails(&["render", "-s", s(&bad_scene), "-v", s(&view)], "gone.object");
+    // A blob cut short.
+    let blob = d.join("lump-OBJ01.blob");
+    let bytes = std::fs::read(&blob).unwrap();
+    std::fs::write(&blob, &bytes[..bytes.len() - 100]).unwrap();
+    fails(&["render", "-s", s(&scene), "-v", s(&view)], "truncated");
+    std::fs::write(&blob, &bytes).unwrap();
+    // A blob whose bytes changed.
+    let mut flipped = bytes.clone();
+    flipped[1000] ^= 0x40;
+    std::fs::write(&blob, &flipped).unwrap();
+    fails(&["render", "-s", s(&scene), "-v", s(&view)], "checksum");
+    std::fs::write(&blob, &bytes).unwrap();
+    // Unknown output extension, missing input, not an hdfb.
+    fails(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("x.jpg"))], "unknown output extension");
+    fails(&["fbconv", s(&d.join("nope.hdfb")), s(&d.join("x.png"))], "nope.hdfb");
+    fails(&["fbconv", s(&scene), s(&d.join("x.png"))], "magic");
+    fails(&["meshconv", s(&scene), "-o", s(&d.join("x.object"))], "unknown model format");
+    let rays = d.join("r.npy");
+    coray_formats::npy::write_npy_f32(&rays, &[2, 3], &[0.0; 6]).unwrap();
+    fails(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&d.join("h.npy"))], "expected (N, 8)");
+    fails(&["gen", "castle", "-o", s(d)], "unknown scene");
+    // Usage errors exit 2.
+    assert_eq!(coray(&["render"]).status.code(), Some(2));
+    assert_eq!(coray(&["meshconv", "x", "-o", "y", "--grid", "1,2"]).status.code(), Some(2));
+    assert_eq!(coray(&["frobnicate"]).status.code(), Some(2));
+}
+
+#[test]
+fn shared_testdata_3ds_converts_and_renders() {
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/testdata/3ds/fels.3ds");
+    if !shared.exists() {
+        eprintln!("skipped: ../shared/testdata not found");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = ok(&["meshconv", s(&shared), "-o", s(&d.join("fels.object"))]);
+    assert!(out.contains("768 distinct"), "{out}");
+    let obj = coray_formats::object::read_object(&d.join("fels.object")).unwrap();
+    let c = obj.meshes[0].aabb.center();
+    let r = obj.meshes[0].sphere.unwrap().1;
+    std::fs::write(
+        d.join("fels.scene"),
+        format!(
+            "<scene><resource rel=\"object\" id=\"f\" source=\"fels.object\"/><instance rsrc=\"f\">\
+             <transform type=\"translate\" x=\"{}\" y=\"{}\" z=\"{}\"/></instance>\
+             <light><position x=\"0\" y=\"0\" z=\"{}\"/><color name=\"diffuse\" r=\"1\" g=\"1\" b=\"1\"/></light></scene>",
+            -c.x,
+            -c.y,
+            -c.z,
+            3.0 * r
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("fels.view"),
+        format!("<view><buffer width=\"32\" height=\"24\"/><camera fov=\"60\"><transform type=\"translate\" x=\"0\" y=\"0\" z=\"{}\"/></camera></view>", -3.0 * r),
+    )
+    .unwrap();
+    ok(&["render", "-s", s(&d.join("fels.scene")), "-v", s(&d.join("fels.view")), "-o", s(&d.join("fels.png"))]);
+}
