@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 
 /// The largest framebuffer side the reader accepts.
 pub const MAX_BUFFER_SIDE: u32 = 65536;
+/// The largest framebuffer the reader accepts, in pixels (1.5 GiB of RGB floats).
+pub const MAX_BUFFER_PIXELS: u64 = 1 << 27;
 
 /// A view: framebuffer size, camera and output file.
 ///
@@ -74,6 +76,9 @@ pub fn parse_view(path: &Path, text: &str) -> Result<ViewDef> {
                         e,
                         format!("buffer {w}x{h}: width and height must be from 1 to {MAX_BUFFER_SIDE}"),
                     ));
+                }
+                if w as u64 * h as u64 > MAX_BUFFER_PIXELS {
+                    return Err(x.err(e, format!("buffer {w}x{h} has more than the {MAX_BUFFER_PIXELS} pixels allowed")));
                 }
                 buffer = Some((w, h));
             }
