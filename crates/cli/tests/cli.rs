@@ -32,7 +32,8 @@ fn s(p: &Path) -> &str {
 fn gen_render_fbconv_trace() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let out = ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "64x48", "--multisample", "1"]);
+    let out =
+        ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "64x48", "--multisample", "1"]);
     assert!(out.contains("3 meshes, 6 instances"), "{out}");
     let scene = d.join("dragons.scene");
     let view = d.join("dragons.view");
@@ -51,24 +52,51 @@ fn gen_render_fbconv_trace() {
     let b = std::fs::read(d.join("b.png")).unwrap();
     assert_eq!(a, b);
     // No temporary files left behind.
-    assert!(std::fs::read_dir(d).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().contains(".tmp")));
+    assert!(std::fs::read_dir(d).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .contains(".tmp")));
 
     // Ray queries: rays from the camera through the middle, and one that misses.
     let rows: Vec<f32> = vec![
-        0.0, 0.0, 480.0, 0.0, 0.0, 0.0, -1.0, f32::INFINITY, //
-        0.0, 0.0, 480.0, 0.0, 0.0, 0.0, 1.0, f32::INFINITY, //
-        -210.0, -100.0, 480.0, 0.0, 0.0, 0.0, -1.0, 1000.0,
+        0.0,
+        0.0,
+        480.0,
+        0.0,
+        0.0,
+        0.0,
+        -1.0,
+        f32::INFINITY, //
+        0.0,
+        0.0,
+        480.0,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        f32::INFINITY, //
+        -210.0,
+        -100.0,
+        480.0,
+        0.0,
+        0.0,
+        0.0,
+        -1.0,
+        1000.0,
     ];
     let rays = d.join("rays.npy");
     coray_formats::npy::write_npy_f32(&rays, &[3, 8], &rows).unwrap();
     let hits = d.join("hits.npy");
     let ids = d.join("ids.npy");
     let out = ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&hits), "--ids", s(&ids)]);
-    let json: serde_json::Value = serde_json::from_str(out.lines().find(|l| l.starts_with('{')).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(out.lines().find(|l| l.starts_with('{')).unwrap()).unwrap();
     assert_eq!(json["rays"], 3);
     assert!(json["rays_per_second"].as_f64().unwrap() > 0.0);
     let b = std::fs::read(&hits).unwrap();
-    let t: Vec<f32> = b[b.len() - 36..].chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+    let t: Vec<f32> =
+        b[b.len() - 36..].chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
     assert!(t[3].is_infinite(), "the ray pointing away must miss: {t:?}");
     let occ = d.join("occ.npy");
     ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&occ), "--occlusion"]);
@@ -128,7 +156,11 @@ fn bad_input_exits_1_with_the_file_and_place() {
     fails(&["render", "-s", s(&scene), "-v", s(&bad_view)], "bad.view: line 3");
     // A resource that does not exist.
     let bad_scene = d.join("bad.scene");
-    std::fs::write(&bad_scene, std::fs::read_to_string(&scene).unwrap().replace("knot.object", "gone.object")).unwrap();
+    std::fs::write(
+        &bad_scene,
+        std::fs::read_to_string(&scene).unwrap().replace("knot.object", "gone.object"),
+    )
+    .unwrap();
     fails(&["render", "-s", s(&bad_scene), "-v", s(&view)], "gone.object");
     // A blob cut short.
     let blob = d.join("lump-OBJ01.blob");
@@ -143,7 +175,10 @@ fn bad_input_exits_1_with_the_file_and_place() {
     fails(&["render", "-s", s(&scene), "-v", s(&view)], "checksum");
     std::fs::write(&blob, &bytes).unwrap();
     // Unknown output extension, missing input, not an hdfb.
-    fails(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("x.jpg"))], "unknown output extension");
+    fails(
+        &["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("x.jpg"))],
+        "unknown output extension",
+    );
     fails(&["fbconv", s(&d.join("nope.hdfb")), s(&d.join("x.png"))], "nope.hdfb");
     fails(&["fbconv", s(&scene), s(&d.join("x.png"))], "magic");
     fails(&["meshconv", s(&scene), "-o", s(&d.join("x.object"))], "unknown model format");
@@ -189,5 +224,13 @@ fn shared_testdata_3ds_converts_and_renders() {
         format!("<view><buffer width=\"32\" height=\"24\"/><camera fov=\"60\"><transform type=\"translate\" x=\"0\" y=\"0\" z=\"{}\"/></camera></view>", -3.0 * r),
     )
     .unwrap();
-    ok(&["render", "-s", s(&d.join("fels.scene")), "-v", s(&d.join("fels.view")), "-o", s(&d.join("fels.png"))]);
+    ok(&[
+        "render",
+        "-s",
+        s(&d.join("fels.scene")),
+        "-v",
+        s(&d.join("fels.view")),
+        "-o",
+        s(&d.join("fels.png")),
+    ]);
 }

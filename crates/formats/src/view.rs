@@ -78,7 +78,10 @@ pub fn parse_view(path: &Path, text: &str) -> Result<ViewDef> {
                     ));
                 }
                 if w as u64 * h as u64 > MAX_BUFFER_PIXELS {
-                    return Err(x.err(e, format!("buffer {w}x{h} has more than the {MAX_BUFFER_PIXELS} pixels allowed")));
+                    return Err(x.err(
+                        e,
+                        format!("buffer {w}x{h} has more than the {MAX_BUFFER_PIXELS} pixels allowed"),
+                    ));
                 }
                 buffer = Some((w, h));
             }

@@ -41,7 +41,8 @@ fn mutate(rng: &mut Rng, src: &[u8]) -> Vec<u8> {
             }
             _ => {
                 // Interesting values: zero, all ones, large lengths.
-                let v: [u8; 4] = [[0, 0, 0, 0], [0xff; 4], [0xff, 0xff, 0xff, 0x7f], [1, 0, 0, 0]][rng.below(4)];
+                let v: [u8; 4] =
+                    [[0, 0, 0, 0], [0xff; 4], [0xff, 0xff, 0xff, 0x7f], [1, 0, 0, 0]][rng.below(4)];
                 for (k, x) in v.iter().enumerate() {
                     if i + k < b.len() {
                         b[i + k] = *x;
@@ -138,7 +139,14 @@ fn blob_reader_never_panics_on_mutated_files() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("m.blob");
     let data = coray_formats::blob::BlobData {
-        positions: vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        positions: vec![
+            [0.0; 3],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0; 3],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ],
         normals: vec![[0.0, 0.0, 1.0]; 6],
         prim_ids: vec![0, 1],
         source_triangles: 2,

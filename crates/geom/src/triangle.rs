@@ -34,7 +34,7 @@ pub fn intersect_triangle(ray: &Ray, a: Vec3, b: Vec3, c: Vec3) -> Option<TriHit
     let inv = 1.0 / det;
     let s = ray.origin - a;
     let u = s.dot(p) * inv;
-    if !(u >= -EDGE_EPS && u <= 1.0 + EDGE_EPS) {
+    if !(-EDGE_EPS..=1.0 + EDGE_EPS).contains(&u) {
         return None;
     }
     let q = s.cross(e1);

@@ -107,6 +107,7 @@ fn expected_plane(p: Vec3, eye: Vec3, l: &LightDef, m: &Material) -> Vec3 {
 }
 
 /// Where the camera's sub-sample ray meets the plane z = 0 (camera at (0, 0, eye_z) looking down -z).
+#[allow(clippy::too_many_arguments)]
 fn plane_point(x: u32, y: u32, sx: u32, sy: u32, n: u32, w: u32, h: u32, fov: f32, eye_z: f32) -> Vec3 {
     let t = (fov.to_radians() / 2.0).tan();
     let fx = (x as f32 + (sx as f32 + 0.5) / n as f32) / w as f32 * 2.0 - 1.0;
@@ -246,7 +247,7 @@ fn image_does_not_depend_on_thread_count() {
     for i in 0..6 {
         let mut q = quad(&format!("c{i}"), 1.0 + i as f32 * 0.2, 1.0 + i as f32 * 0.5, "m");
         for p in &mut q.positions {
-            *p = *p + Vec3::new(i as f32 - 3.0, (i % 2) as f32, 0.0);
+            *p += Vec3::new(i as f32 - 3.0, (i % 2) as f32, 0.0);
         }
         meshes.push(q);
     }

@@ -1,0 +1,8 @@
+#![no_main]
+//! Fuzz target: the obj reader must return (an error or a value), never panic or hang.
+use libfuzzer_sys::fuzz_target;
+use std::path::Path;
+
+fuzz_target!(|data: &[u8]| {
+    let _ = coray_formats::import::obj::parse_obj(Path::new("fuzz.obj"), data);
+});

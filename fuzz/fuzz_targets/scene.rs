@@ -1,0 +1,8 @@
+#![no_main]
+//! Fuzz target: the scene reader must return (an error or a value), never panic or hang.
+use libfuzzer_sys::fuzz_target;
+use std::path::Path;
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(s) = std::str::from_utf8(data) { let _ = coray_formats::scene::parse_scene(Path::new("fuzz.scene"), s); }
+});
