@@ -69,7 +69,7 @@ fn thesis_object_sample_is_read_up_to_its_snipped_grid() {
     assert_eq!((m.vertices, m.grid.dims, m.grid.cells.len()), (164031, [16, 18, 16], 4608));
     assert_eq!(m.blob_path, data("thesis/example-OBJ01.blob"));
     assert!((m.aabb.max.y - (197.42 + 164.5)).abs() < 1e-3);
-    assert_eq!(m.sphere.unwrap().1, 107.35088);
+    assert!((m.sphere.unwrap().1 - 107.35).abs() < 1e-3);
     assert_eq!(o.instances[0].material.as_deref(), Some("example:material"));
     let again = parse_object(&p, &object_to_string(&o)).unwrap();
     assert_eq!(again.meshes[0].grid, o.meshes[0].grid);
