@@ -59,7 +59,9 @@ lights = "".join(f'<light><position x="{px * r}" y="{py * r}" z="{pz * r}"/><col
                  f'<color name="diffuse" r="{cr}" g="{cg}" b="{cb}"/><color name="specular" r="0.5" g="0.5" b="0.5"/></light>'
                  for (px, py, pz, cr, cg, cb) in [(4, 6, 8, 1, 0.9, 0.8), (-6, 3, 4, 0.4, 0.5, 0.9)])
 open(f"{d}/{name}{n}.scene", "w").write(f'<scene><resource rel="object" id="m" source="model.object"/>{"".join(inst)}{lights}</scene>\n')
-dist = 1.6 * r * max(n, 1.5) / 0.7
+# Frame the row of instances: half-width (n - 1) * 1.1 r + r at a horizontal half-angle of
+# atan(tan(25 deg) * 4 / 3).
+dist = 1.15 * ((n - 1) * 1.1 * r + r) / 0.62
 open(f"{d}/{name}{n}.view", "w").write(f'<view><buffer width="{w}" height="{h}"/><camera fov="50" near="{r * 0.01}" multisample="{ms}">'
                                   f'<transform type="translate" x="0" y="0" z="{-dist}"/></camera><output file="out.png"/></view>\n')
 PY

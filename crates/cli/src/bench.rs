@@ -68,8 +68,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
     let mut json = String::new();
     println!(
-        "{:<12} {:>10} {:>9} {:>12} {:>12} {:>13} {:>7}",
-        "scene", "triangles", "load s", "primary Mr/s", "shadow Mr/s", "tests M/s", "threads"
+        "{:<12} {:>10} {:>9} {:>9} {:>12} {:>12} {:>13} {:>7}",
+        "scene", "triangles", "load s", "hit %", "primary Mr/s", "shadow Mr/s", "tests M/s", "threads"
     );
     for (name, scene, view) in cases {
         let s = Scene::load(&scene)?;
@@ -79,11 +79,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let p = median(runs.iter().map(|r| r.primary_rays_per_second()).collect());
         let sh = median(runs.iter().map(|r| r.shadow_rays_per_second()).collect());
         let t = median(runs.iter().map(|r| r.tests_per_second()).collect());
+        let hit = 100.0 * runs[0].primary_hits as f64 / runs[0].primary_rays.max(1) as f64;
         println!(
-            "{:<12} {:>10} {:>9.2} {:>12.3} {:>12.3} {:>13.1} {:>7}",
+            "{:<12} {:>10} {:>9.2} {:>9.1} {:>12.3} {:>12.3} {:>13.1} {:>7}",
             name,
             s.triangle_count(),
             s.load_seconds,
+            hit,
             p / 1e6,
             sh / 1e6,
             t / 1e6,
@@ -92,7 +94,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         json.push_str(
             &serde_json::json!({
                 "scene": name, "triangles": s.triangle_count(), "load_seconds": s.load_seconds,
-                "primary_rays": runs[0].primary_rays, "shadow_rays": runs[0].shadow_rays,
+                "primary_rays": runs[0].primary_rays, "primary_hits": runs[0].primary_hits, "shadow_rays": runs[0].shadow_rays,
                 "primary_rays_per_second": p, "shadow_rays_per_second": sh, "tests_per_second": t,
                 "runs": runs.len(), "threads": rayon::current_num_threads(),
             })

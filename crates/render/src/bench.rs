@@ -12,6 +12,8 @@ pub struct BenchResult {
     pub primary_rays: u64,
     pub primary_seconds: f64,
     pub primary_tests: u64,
+    /// Primary rays that hit something.
+    pub primary_hits: u64,
     pub shadow_rays: u64,
     pub shadow_seconds: f64,
     pub shadow_tests: u64,
@@ -83,6 +85,7 @@ pub fn run(scene: &Scene, cam: &Camera) -> BenchResult {
         primary_rays: (rays.len() / 8) as u64,
         primary_seconds,
         primary_tests: hits.stats.tests,
+        primary_hits: hits.stats.hits,
         shadow_rays: (srays.len() / 8) as u64,
         shadow_seconds,
         shadow_tests: sstats.tests,
