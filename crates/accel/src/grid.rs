@@ -79,22 +79,14 @@ impl GridGeom {
         Aabb::new(mn, mx)
     }
 
-    /// Walks the voxels the ray passes through, in order, between `ray.tmin` and `ray.tmax`,
-    /// calling `visit(voxel_index, t_enter, t_exit)`; `visit` may stop the walk. `t_max` lets
-    /// the caller shorten the walk as it goes (a closer hit): it is read before each step.
-    /// Returns `Break` if `visit` stopped it.
+    /// Starts a walk along the ray (clipped to the grid box and to `[ray.tmin, ray.tmax]`), or
+    /// `None` if the ray misses the grid.
     #[inline]
-    pub fn traverse<F>(&self, ray: &Ray, mut visit: F) -> ControlFlow<()>
-    where
-        F: FnMut(usize, f32, f32) -> ControlFlow<(), f32>,
-    {
-        let Some((t0, t1)) = self.clip.intersect_ray(ray) else {
-            return ControlFlow::Continue(());
-        };
-        let mut t_end = t1;
+    pub fn start(&self, ray: &Ray) -> Option<Dda> {
+        let (t0, t1) = self.clip.intersect_ray(ray)?;
         let p = ray.at(t0);
-        let mut v = self.voxel_of(p);
-        let mut step = [0i32; 3];
+        let v = self.voxel_of(p);
+        let mut step = [0i8; 3];
         let mut t_next = [f32::INFINITY; 3];
         let mut t_delta = [f32::INFINITY; 3];
         for a in 0..3 {
@@ -111,35 +103,101 @@ impl GridGeom {
                 t_delta[a] = -self.cell[a] / d;
             }
         }
-        let mut t_enter = t0;
-        let dims = [self.dims[0] as i64, self.dims[1] as i64, self.dims[2] as i64];
-        loop {
-            let axis = if t_next[0] < t_next[1] {
-                if t_next[0] < t_next[2] {
-                    0
-                } else {
-                    2
-                }
-            } else if t_next[1] < t_next[2] {
-                1
+        Some(Dda { v, step, t_next, t_delta, t_enter: t0, t_end: t1, started: false })
+    }
+
+    /// Walks the voxels the ray passes through, in order, calling `visit(voxel_index, t_enter,
+    /// t_exit)`; `visit` stops the walk with `Break` or continues it with `Continue(t_end)`,
+    /// which may shorten the walk (a closer hit). Returns `Break` if `visit` stopped it.
+    #[inline]
+    pub fn traverse<F>(&self, ray: &Ray, mut visit: F) -> ControlFlow<()>
+    where
+        F: FnMut(usize, f32, f32) -> ControlFlow<(), f32>,
+    {
+        let Some(mut dda) = self.start(ray) else {
+            return ControlFlow::Continue(());
+        };
+        while let Some(step) = dda.next(self) {
+            match visit(self.index(step.voxel), step.t_enter, step.t_exit) {
+                ControlFlow::Break(()) => return ControlFlow::Break(()),
+                ControlFlow::Continue(t_end) => dda.shorten(t_end),
+            }
+        }
+        ControlFlow::Continue(())
+    }
+}
+
+/// One voxel of a walk: its coordinates and the ray interval inside it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DdaStep {
+    pub voxel: [u32; 3],
+    pub t_enter: f32,
+    pub t_exit: f32,
+}
+
+/// The state of an Amanatides-Woo walk through a [`GridGeom`], as a value: the direct tracer
+/// drives it in a loop, the deferred tracer keeps one per waiting ray. Both see the same voxels
+/// with the same intervals, by construction.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dda {
+    v: [u32; 3],
+    step: [i8; 3],
+    t_next: [f32; 3],
+    t_delta: [f32; 3],
+    t_enter: f32,
+    t_end: f32,
+    started: bool,
+}
+
+impl Dda {
+    /// The next voxel, or `None` when the walk has left the grid or passed `t_end`.
+    #[inline]
+    pub fn next(&mut self, grid: &GridGeom) -> Option<DdaStep> {
+        if self.started {
+            // Step out of the voxel returned last.
+            let axis = self.axis();
+            let t_exit = self.t_next[axis].min(self.t_end).max(self.t_enter);
+            if t_exit >= self.t_end {
+                return None;
+            }
+            let nv = self.v[axis] as i64 + self.step[axis] as i64;
+            if nv < 0 || nv >= grid.dims[axis] as i64 {
+                return None;
+            }
+            self.v[axis] = nv as u32;
+            self.t_enter = t_exit;
+            self.t_next[axis] += self.t_delta[axis];
+        }
+        self.started = true;
+        let axis = self.axis();
+        let t_exit = self.t_next[axis].min(self.t_end).max(self.t_enter);
+        Some(DdaStep { voxel: self.v, t_enter: self.t_enter, t_exit })
+    }
+
+    /// Ends the walk at `t` if that is sooner than its current end.
+    #[inline]
+    pub fn shorten(&mut self, t: f32) {
+        self.t_end = self.t_end.min(t);
+    }
+
+    /// The voxel returned last.
+    pub fn voxel(&self) -> [u32; 3] {
+        self.v
+    }
+
+    #[inline]
+    fn axis(&self) -> usize {
+        let t = &self.t_next;
+        if t[0] < t[1] {
+            if t[0] < t[2] {
+                0
             } else {
                 2
-            };
-            let t_exit = t_next[axis].min(t_end).max(t_enter);
-            match visit(self.index(v), t_enter, t_exit) {
-                ControlFlow::Break(()) => return ControlFlow::Break(()),
-                ControlFlow::Continue(new_end) => t_end = t_end.min(new_end),
             }
-            if t_exit >= t_end {
-                return ControlFlow::Continue(());
-            }
-            let nv = v[axis] as i64 + step[axis] as i64;
-            if nv < 0 || nv >= dims[axis] {
-                return ControlFlow::Continue(());
-            }
-            v[axis] = nv as u32;
-            t_enter = t_exit;
-            t_next[axis] += t_delta[axis];
+        } else if t[1] < t[2] {
+            1
+        } else {
+            2
         }
     }
 }

@@ -39,6 +39,22 @@ pub struct SceneGrid {
     pub geom: GridGeom,
     pub offsets: Vec<u32>,
     pub items: Vec<u32>,
+    /// Per instance, the box of scene voxels it was inserted into.
+    pub ranges: Vec<Option<([u32; 3], [u32; 3])>>,
+}
+
+impl SceneGrid {
+    /// Whether the ray met instance `ii` already, given the scene voxel it visited before the
+    /// current one. A ray's walk is monotone on each axis, so it passes through an instance's
+    /// box of voxels in one contiguous run: it has met the instance before if and only if the
+    /// previous voxel lies in that box. This is the instance mailbox, without per-ray storage.
+    #[inline]
+    pub fn seen_before(&self, ii: u32, prev: Option<[u32; 3]>) -> bool {
+        match (prev, &self.ranges[ii as usize]) {
+            (Some(p), Some((lo, hi))) => (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]),
+            _ => false,
+        }
+    }
 }
 
 /// A ray's closest hit.
@@ -52,6 +68,27 @@ pub struct Hit {
     pub stored: u32,
     /// The source triangle id (the blob's id of `stored`).
     pub prim: u32,
+}
+
+impl Hit {
+    /// The order that makes "closest" a total order: by `t`, then by instance, then by source
+    /// triangle. The closest hit is the least hit under it, so it does not depend on the order
+    /// in which triangles are tested, nor on a triangle being tested twice: the direct and the
+    /// deferred tracers, and every co-processor, find the same hit.
+    #[inline]
+    pub fn precedes(&self, other: &Hit) -> bool {
+        (self.t, self.instance, self.prim) < (other.t, other.instance, other.prim)
+    }
+}
+
+/// Whether a hit `(t, prim)` within one mesh instance replaces the best so far: the
+/// [`Hit::precedes`] order restricted to one instance.
+#[inline]
+pub fn replaces(t: f32, prim: u32, best: Option<(f32, u32)>) -> bool {
+    match best {
+        None => true,
+        Some((bt, bp)) => t < bt || (t == bt && prim < bp),
+    }
 }
 
 /// Ray classes the statistics tell apart.
@@ -107,8 +144,6 @@ impl TraceStats {
 pub struct TraceCtx {
     tri_stamp: Vec<u32>,
     tri_epoch: u32,
-    inst_stamp: Vec<u32>,
-    inst_epoch: u32,
     pub class: usize,
     pub profile: bool,
     pub stats: [TraceStats; 2],
@@ -120,8 +155,6 @@ impl TraceCtx {
         TraceCtx {
             tri_stamp: vec![0; max_tris],
             tri_epoch: 0,
-            inst_stamp: vec![0; scene.instances.len()],
-            inst_epoch: 0,
             class: PRIMARY,
             profile: false,
             stats: [TraceStats::default(); 2],
@@ -133,14 +166,6 @@ impl TraceCtx {
         if self.tri_epoch == 0 {
             self.tri_stamp.fill(0);
             self.tri_epoch = 1;
-        }
-    }
-
-    fn next_inst_epoch(&mut self) {
-        self.inst_epoch = self.inst_epoch.wrapping_add(1);
-        if self.inst_epoch == 0 {
-            self.inst_stamp.fill(0);
-            self.inst_epoch = 1;
         }
     }
 }
@@ -204,10 +229,17 @@ impl Mesh {
                     let (a, b, c) =
                         (Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2]));
                     if let Some(h) = intersect_triangle(&r, a, b, c) {
-                        r.tmax = h.t;
-                        best = Some((h, k as u32));
                         if ANY {
+                            best = Some((h, k as u32));
                             break;
+                        }
+                        if replaces(
+                            h.t,
+                            id as u32,
+                            best.map(|(b, k): (coray_geom::TriHit, u32)| (b.t, ids[k as usize])),
+                        ) {
+                            r.tmax = h.t;
+                            best = Some((h, k as u32));
                         }
                     }
                 }
@@ -354,17 +386,18 @@ impl Scene {
         if !(ray.origin.is_finite() && ray.dir.is_finite()) || ray.tmin.is_nan() || ray.tmax.is_nan() {
             return None;
         }
-        ctx.next_inst_epoch();
         let mut best: Option<Hit> = None;
         let mut tmax = ray.tmax;
-        let _ = grid.geom.traverse(ray, |vi, _t0, t1| {
+        let mut dda = grid.geom.start(ray)?;
+        let mut prev: Option<[u32; 3]> = None;
+        while let Some(step) = dda.next(&grid.geom) {
             ctx.stats[ctx.class].scene_voxels += 1;
+            let vi = grid.geom.index(step.voxel);
             let (a, b) = (grid.offsets[vi] as usize, grid.offsets[vi + 1] as usize);
             for &ii in &grid.items[a..b] {
-                if ctx.inst_stamp[ii as usize] == ctx.inst_epoch {
+                if grid.seen_before(ii, prev) {
                     continue;
                 }
-                ctx.inst_stamp[ii as usize] = ctx.inst_epoch;
                 let inst = &self.instances[ii as usize];
                 let wr = Ray { tmax, ..*ray };
                 if inst.world_bounds.intersect_ray(&wr).is_none() {
@@ -374,26 +407,30 @@ impl Scene {
                 let mr = inst.object_from_world.apply_ray(&wr);
                 let mesh = &self.meshes[inst.mesh as usize];
                 if let Some((h, stored)) = mesh.intersect::<ANY>(&mr, ctx) {
-                    tmax = h.t;
-                    best = Some(Hit {
+                    let hit = Hit {
                         t: h.t,
                         u: h.u,
                         v: h.v,
                         instance: ii,
                         stored,
                         prim: mesh.blob.prim_ids()[stored as usize],
-                    });
+                    };
                     if ANY {
-                        return ControlFlow::Break(());
+                        return Some(hit);
+                    }
+                    if best.is_none_or(|b| hit.precedes(&b)) {
+                        tmax = hit.t;
+                        best = Some(hit);
                     }
                 }
             }
-            if tmax <= t1 {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(tmax)
+            // A hit inside this voxel (or before it) is final; one beyond it is not.
+            if tmax <= step.t_exit {
+                break;
             }
-        });
+            dda.shorten(tmax);
+            prev = Some(step.voxel);
+        }
         best
     }
 
@@ -402,21 +439,15 @@ impl Scene {
         let mut best: Option<Hit> = None;
         for (ii, inst) in self.instances.iter().enumerate() {
             let mesh = &self.meshes[inst.mesh as usize];
-            let wr = Ray { tmax: best.map_or(ray.tmax, |b| b.t), ..*ray };
-            let mr = inst.object_from_world.apply_ray(&wr);
-            let mut r = mr;
+            let mr = inst.object_from_world.apply_ray(ray);
             for k in 0..mesh.blob.triangle_count() {
                 let [a, b, c] = mesh.triangle(k);
-                if let Some(h) = intersect_triangle(&r, a, b, c) {
-                    r.tmax = h.t;
-                    best = Some(Hit {
-                        t: h.t,
-                        u: h.u,
-                        v: h.v,
-                        instance: ii as u32,
-                        stored: k as u32,
-                        prim: mesh.blob.prim_ids()[k],
-                    });
+                if let Some(h) = intersect_triangle(&mr, a, b, c) {
+                    let prim = mesh.blob.prim_ids()[k];
+                    let hit = Hit { t: h.t, u: h.u, v: h.v, instance: ii as u32, stored: k as u32, prim };
+                    if best.is_none_or(|b| hit.precedes(&b)) {
+                        best = Some(hit);
+                    }
                 }
             }
         }
@@ -459,5 +490,5 @@ fn build_scene_grid(instances: &[Instance], bounds: Aabb, dims: Option<[u32; 3]>
             });
         }
     }
-    SceneGrid { geom, offsets: counts, items }
+    SceneGrid { geom, offsets: counts, items, ranges }
 }

@@ -90,7 +90,12 @@ fn check(scene: &Scene, ctx: &mut TraceCtx, ray: &Ray) {
     match (g, b) {
         (None, None) => {}
         (Some(g), Some(b)) => {
-            assert_eq!(g.t.to_bits(), b.t.to_bits(), "t differs for {ray:?}: grid {g:?} brute {b:?}");
+            // The same hit: closest is a total order (t, instance, triangle), so even ties agree.
+            assert_eq!(
+                (g.t.to_bits(), g.u.to_bits(), g.v.to_bits(), g.instance, g.prim),
+                (b.t.to_bits(), b.u.to_bits(), b.v.to_bits(), b.instance, b.prim),
+                "hit differs for {ray:?}: grid {g:?} brute {b:?}"
+            );
         }
         _ => panic!("hit/miss differs for {ray:?}: grid {g:?} brute {b:?}"),
     }
