@@ -1,0 +1,82 @@
+//! The co-processor seam: the wire protocol every backend speaks ([`protocol`]), the
+//! [`Coprocessor`] interface, and the CPU backend ([`cpu`]) with its SIMD batch [`kernel`].
+//!
+//! The interface mirrors the thesis's host steps (appendix B.1): allocate and program the
+//! co-processor (a backend's constructor), fill a buffer ([`protocol::TaskBuilder`]), start it
+//! ([`Coprocessor::start`]), wait or poll ([`Coprocessor::wait`], [`Coprocessor::poll`]), read
+//! the results, repeat. Unlike the thesis's Mithal API it can poll, and a backend has several
+//! buffer slots ([`Coprocessor::slots`], at least two: ping-pong), so the host fills and
+//! decodes buffers while the co-processor works on another.
+//!
+//! ```
+//! use coray_coproc::{cpu::CpuCoprocessor, protocol::*, Coprocessor};
+//! let mut co = CpuCoprocessor::new(None);
+//! let mut task = TaskBuilder::new(Program::ClosestHit, co.bundles());
+//! let ray = WireRay { origin: [0.2, 0.2, 1.0], dir: [0.0, 0.0, -1.0], tmin: 0.0, tmax: f32::INFINITY };
+//! task.push(vec![ray], vec![[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]]);
+//! co.start(1, task.encode()).unwrap();
+//! let done = co.wait().unwrap();
+//! assert_eq!((done.id, done.results[0].index, done.results[0].t), (1, 0, 1.0));
+//! ```
+
+pub mod cpu;
+pub mod kernel;
+pub mod protocol;
+
+use protocol::{Bundles, ProtocolError, WireHit};
+
+/// A task that came back.
+#[derive(Clone, Debug)]
+pub struct Completed {
+    /// The id given to [`Coprocessor::start`].
+    pub id: u64,
+    /// One result per ray, in task order.
+    pub results: Vec<WireHit>,
+    /// The task buffer, handed back for reuse.
+    pub buffer: Vec<u32>,
+    /// Ray-triangle tests performed.
+    pub tests: u64,
+    /// Seconds the co-processor spent on the task (decode, kernel, results).
+    pub busy_seconds: f64,
+    /// Bytes sent to the co-processor (the task) and back (the results).
+    pub bytes_in: u64,
+    pub bytes_out: u64,
+}
+
+/// What went wrong in a backend.
+#[derive(Debug, thiserror::Error)]
+pub enum CoprocError {
+    #[error("{backend}: task {task} refused: {source}")]
+    Protocol {
+        backend: String,
+        task: u64,
+        #[source]
+        source: ProtocolError,
+    },
+    #[error("{backend}: all {slots} buffer slots are in use; wait for a task first")]
+    Busy { backend: String, slots: usize },
+    #[error("{backend}: no task is running")]
+    Idle { backend: String },
+    #[error("{backend}: task {task} failed: {message}")]
+    Failed { backend: String, task: u64, message: String },
+}
+
+/// A co-processor that finds the closest (or any) hit of every ray in each batch of a task.
+pub trait Coprocessor: Send {
+    /// The backend's name, for messages and statistics.
+    fn name(&self) -> String;
+    /// The bundle sizes the host must pad rays and triangles to.
+    fn bundles(&self) -> Bundles;
+    /// How many tasks may be started before one is waited for (2 or more: ping-pong).
+    fn slots(&self) -> usize;
+    /// The largest task buffer the backend takes, in bytes.
+    fn max_task_bytes(&self) -> usize;
+    /// Hands a filled task buffer to the co-processor and starts it. Fails if every slot is busy.
+    fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError>;
+    /// A finished task if one is ready, without blocking.
+    fn poll(&mut self) -> Result<Option<Completed>, CoprocError>;
+    /// Blocks until a started task finishes (in the order they were started).
+    fn wait(&mut self) -> Result<Completed, CoprocError>;
+    /// Tasks started and not yet returned.
+    fn in_flight(&self) -> usize;
+}

@@ -1,0 +1,465 @@
+//! The co-processor wire protocol, version 1 (see `docs/coprocessor-protocol.md`).
+//!
+//! A task buffer is a sequence of little-endian 32-bit words:
+//!
+//! ```text
+//! word 0   magic 0x4B545243 ("CRTK")
+//! word 1   version (low 16 bits) = 1, program (high 16 bits): 0 closest hit, 1 any hit
+//! word 2   batch count B
+//! word 3   total rays R (unpadded)
+//! word 4   total triangles T (unpadded)
+//! word 5   total words W of the task, this header included
+//! word 6   ray bundle size (low 16 bits), triangle bundle size (high 16 bits)
+//! word 7   reserved, 0
+//! words 8 + 8 b .. 8 + 8 b + 7: batch control word b:
+//!          ray offset (words), ray count, ray bundles, triangle offset (words),
+//!          triangle count, triangle bundles, result offset (rays), reserved 0
+//! rays:      per bundle of RB rays, structure of arrays: RB origin x, RB origin y, RB origin z,
+//!            RB direction x, y, z, RB tmin, RB tmax (8 RB words); padding rays have
+//!            tmin = 1, tmax = 0 and a zero direction, and never hit
+//! triangles: per triangle 9 words (v0 xyz, v1 xyz, v2 xyz), padded with all-zero triangles to
+//!            a multiple of the triangle bundle size
+//! ```
+//!
+//! Results, one per real ray in task order (batch by batch): 4 words, `t`, `u`, `v` as f32 and
+//! the index of the hit triangle within its batch as u32 (`u32::MAX` and `t = +inf` on a miss).
+//! On equal `t` the lower triangle index wins; any-hit returns the first hit in triangle order.
+
+use thiserror::Error;
+
+pub const TASK_MAGIC: u32 = 0x4B54_5243;
+pub const PROTOCOL_VERSION: u16 = 1;
+pub const HEADER_WORDS: usize = 8;
+pub const BATCH_WORDS: usize = 8;
+pub const RAY_WORDS: usize = 8;
+pub const TRI_WORDS: usize = 9;
+pub const RESULT_WORDS: usize = 4;
+/// The index written for a ray that hit nothing.
+pub const MISS: u32 = u32::MAX;
+
+/// What the co-processor computes for each ray of a task.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Program {
+    /// The closest hit within `[tmin, tmax]`.
+    ClosestHit = 0,
+    /// Any hit within `[tmin, tmax]` (shadow rays): stops at the first.
+    AnyHit = 1,
+}
+
+/// A ray on the wire: origin, direction, interval.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct WireRay {
+    pub origin: [f32; 3],
+    pub dir: [f32; 3],
+    pub tmin: f32,
+    pub tmax: f32,
+}
+
+/// One ray's result.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WireHit {
+    pub t: f32,
+    pub u: f32,
+    pub v: f32,
+    pub index: u32,
+}
+
+impl WireHit {
+    pub const MISS: WireHit = WireHit { t: f32::INFINITY, u: 0.0, v: 0.0, index: MISS };
+    pub fn is_hit(&self) -> bool {
+        self.index != MISS
+    }
+}
+
+/// A decoded batch control word.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BatchHeader {
+    pub ray_offset: u32,
+    pub ray_count: u32,
+    pub ray_bundles: u32,
+    pub tri_offset: u32,
+    pub tri_count: u32,
+    pub tri_bundles: u32,
+    pub result_offset: u32,
+}
+
+/// Why a task buffer was refused: the field and what was wrong with it.
+#[derive(Debug, Error, PartialEq, Eq)]
+pub enum ProtocolError {
+    #[error("task buffer of {0} bytes is not a whole number of 32-bit words or is shorter than the 32-byte header")]
+    Size(usize),
+    #[error("task word 0 (magic) is {0:#010x}, expected 0x4b545243")]
+    Magic(u32),
+    #[error("task word 1: protocol version {0}, this build speaks version 1")]
+    Version(u16),
+    #[error("task word 1: program {0} is not 0 (closest hit) or 1 (any hit)")]
+    Program(u16),
+    #[error("task word 5: the header says {stated} words, the buffer holds {actual}")]
+    Length { stated: u32, actual: usize },
+    #[error("task word 6: bundle sizes {rays} rays / {tris} triangles must be 1 to 64")]
+    Bundle { rays: u32, tris: u32 },
+    #[error("task word 2: {0} batch control words do not fit in the buffer")]
+    Batches(u32),
+    #[error("batch {batch}: field {field} is {value}: {why}")]
+    Batch { batch: u32, field: &'static str, value: u32, why: &'static str },
+    #[error("task word {word}: {field} is {stated}, the batches add up to {actual}")]
+    Total { word: u32, field: &'static str, stated: u32, actual: u64 },
+    #[error("result buffer holds {actual} results, the task has {expected} rays")]
+    Results { expected: usize, actual: usize },
+}
+
+/// Bundle sizes a backend wants; the host pads to them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Bundles {
+    pub rays: u32,
+    pub tris: u32,
+}
+
+impl Default for Bundles {
+    fn default() -> Self {
+        Bundles { rays: 8, tris: 1 }
+    }
+}
+
+/// The bytes a batch of `rays` rays and `tris` triangles takes in a task (its control word,
+/// padded rays and padded triangles).
+pub fn batch_bytes(rays: usize, tris: usize, b: Bundles) -> usize {
+    4 * (BATCH_WORDS
+        + rays.div_ceil(b.rays as usize) * b.rays as usize * RAY_WORDS
+        + tris.div_ceil(b.tris as usize) * b.tris as usize * TRI_WORDS)
+}
+
+/// Builds a task buffer batch by batch.
+#[derive(Clone, Debug)]
+pub struct TaskBuilder {
+    program: Program,
+    bundles: Bundles,
+    batches: Vec<(Vec<WireRay>, Vec<[f32; 9]>)>,
+    words: usize,
+}
+
+impl TaskBuilder {
+    pub fn new(program: Program, bundles: Bundles) -> TaskBuilder {
+        TaskBuilder { program, bundles, batches: Vec::new(), words: HEADER_WORDS }
+    }
+
+    /// Bytes the task would take with one more batch of this size.
+    pub fn bytes_with(&self, rays: usize, tris: usize) -> usize {
+        4 * self.words + batch_bytes(rays, tris, self.bundles)
+    }
+
+    pub fn bytes(&self) -> usize {
+        4 * self.words
+    }
+
+    pub fn batch_count(&self) -> usize {
+        self.batches.len()
+    }
+
+    pub fn push(&mut self, rays: Vec<WireRay>, tris: Vec<[f32; 9]>) {
+        self.words += batch_bytes(rays.len(), tris.len(), self.bundles) / 4;
+        self.batches.push((rays, tris));
+    }
+
+    /// Encodes the task into `out` (cleared first), reusing its allocation.
+    pub fn encode_into(&self, out: &mut Vec<u32>) {
+        let b = self.bundles;
+        out.clear();
+        out.reserve(self.words);
+        let total_rays: usize = self.batches.iter().map(|x| x.0.len()).sum();
+        let total_tris: usize = self.batches.iter().map(|x| x.1.len()).sum();
+        out.extend_from_slice(&[
+            TASK_MAGIC,
+            PROTOCOL_VERSION as u32 | ((self.program as u32) << 16),
+            self.batches.len() as u32,
+            total_rays as u32,
+            total_tris as u32,
+            self.words as u32,
+            b.rays | (b.tris << 16),
+            0,
+        ]);
+        let mut off = HEADER_WORDS + BATCH_WORDS * self.batches.len();
+        let mut result = 0u32;
+        for (rays, tris) in &self.batches {
+            let rb = rays.len().div_ceil(b.rays as usize);
+            let tb = tris.len().div_ceil(b.tris as usize);
+            let ray_off = off;
+            let tri_off = ray_off + rb * b.rays as usize * RAY_WORDS;
+            off = tri_off + tb * b.tris as usize * TRI_WORDS;
+            out.extend_from_slice(&[
+                ray_off as u32,
+                rays.len() as u32,
+                rb as u32,
+                tri_off as u32,
+                tris.len() as u32,
+                tb as u32,
+                result,
+                0,
+            ]);
+            result += rays.len() as u32;
+        }
+        for (rays, tris) in &self.batches {
+            let n = b.rays as usize;
+            for bundle in 0..rays.len().div_ceil(n) {
+                let lane = |k: usize| {
+                    rays.get(bundle * n + k).copied().unwrap_or(WireRay {
+                        tmin: 1.0,
+                        tmax: 0.0,
+                        ..Default::default()
+                    })
+                };
+                for f in 0..RAY_WORDS {
+                    for k in 0..n {
+                        let r = lane(k);
+                        let v = match f {
+                            0..=2 => r.origin[f],
+                            3..=5 => r.dir[f - 3],
+                            6 => r.tmin,
+                            _ => r.tmax,
+                        };
+                        out.push(v.to_bits());
+                    }
+                }
+            }
+            for t in tris {
+                out.extend(t.iter().map(|v| v.to_bits()));
+            }
+            let padded = tris.len().div_ceil(b.tris as usize) * b.tris as usize;
+            out.resize(out.len() + (padded - tris.len()) * TRI_WORDS, 0);
+        }
+        debug_assert_eq!(out.len(), self.words);
+    }
+
+    pub fn encode(&self) -> Vec<u32> {
+        let mut v = Vec::new();
+        self.encode_into(&mut v);
+        v
+    }
+}
+
+/// A decoded, validated view of a task buffer. Every offset and count has been checked, so
+/// backends can index it without further checks.
+#[derive(Clone, Copy, Debug)]
+pub struct TaskView<'a> {
+    pub words: &'a [u32],
+    pub program: Program,
+    pub bundles: Bundles,
+    pub batch_count: u32,
+    pub total_rays: u32,
+    pub total_tris: u32,
+}
+
+impl<'a> TaskView<'a> {
+    /// Decodes and checks a task given as bytes.
+    pub fn from_bytes(bytes: &'a [u8]) -> Result<TaskView<'a>, ProtocolError> {
+        if bytes.len() % 4 != 0 || bytes.len() < 4 * HEADER_WORDS {
+            return Err(ProtocolError::Size(bytes.len()));
+        }
+        match bytemuck::try_cast_slice::<u8, u32>(bytes) {
+            Ok(w) if cfg!(target_endian = "little") => TaskView::parse(w),
+            _ => Err(ProtocolError::Size(bytes.len())),
+        }
+    }
+
+    /// Decodes and checks a task given as words.
+    pub fn parse(w: &'a [u32]) -> Result<TaskView<'a>, ProtocolError> {
+        if w.len() < HEADER_WORDS {
+            return Err(ProtocolError::Size(w.len() * 4));
+        }
+        if w[0] != TASK_MAGIC {
+            return Err(ProtocolError::Magic(w[0]));
+        }
+        let version = (w[1] & 0xffff) as u16;
+        if version != PROTOCOL_VERSION {
+            return Err(ProtocolError::Version(version));
+        }
+        let program = match (w[1] >> 16) as u16 {
+            0 => Program::ClosestHit,
+            1 => Program::AnyHit,
+            p => return Err(ProtocolError::Program(p)),
+        };
+        if w[5] as usize != w.len() {
+            return Err(ProtocolError::Length { stated: w[5], actual: w.len() });
+        }
+        let bundles = Bundles { rays: w[6] & 0xffff, tris: w[6] >> 16 };
+        if !(1..=64).contains(&bundles.rays) || !(1..=64).contains(&bundles.tris) {
+            return Err(ProtocolError::Bundle { rays: bundles.rays, tris: bundles.tris });
+        }
+        let nb = w[2];
+        let ctrl_end = HEADER_WORDS as u64 + BATCH_WORDS as u64 * nb as u64;
+        if ctrl_end > w.len() as u64 {
+            return Err(ProtocolError::Batches(nb));
+        }
+        let view =
+            TaskView { words: w, program, bundles, batch_count: nb, total_rays: w[3], total_tris: w[4] };
+        let (mut rays, mut tris) = (0u64, 0u64);
+        let len = w.len() as u64;
+        for b in 0..nb {
+            let h = view.raw_batch(b);
+            let bad = |field, value, why| Err(ProtocolError::Batch { batch: b, field, value, why });
+            if h.ray_bundles as u64 != (h.ray_count as u64).div_ceil(bundles.rays as u64) {
+                return bad("ray bundles", h.ray_bundles, "does not match the ray count and bundle size");
+            }
+            if h.tri_bundles as u64 != (h.tri_count as u64).div_ceil(bundles.tris as u64) {
+                return bad(
+                    "triangle bundles",
+                    h.tri_bundles,
+                    "does not match the triangle count and bundle size",
+                );
+            }
+            let ray_end = h.ray_offset as u64 + h.ray_bundles as u64 * bundles.rays as u64 * RAY_WORDS as u64;
+            if (h.ray_offset as u64) < ctrl_end || ray_end > len {
+                return bad("ray offset", h.ray_offset, "the rays lie outside the buffer's data area");
+            }
+            let tri_end = h.tri_offset as u64 + h.tri_bundles as u64 * bundles.tris as u64 * TRI_WORDS as u64;
+            if (h.tri_offset as u64) < ctrl_end || tri_end > len {
+                return bad(
+                    "triangle offset",
+                    h.tri_offset,
+                    "the triangles lie outside the buffer's data area",
+                );
+            }
+            if h.result_offset as u64 != rays {
+                return bad("result offset", h.result_offset, "must equal the rays of the batches before it");
+            }
+            rays += h.ray_count as u64;
+            tris += h.tri_count as u64;
+        }
+        if rays != w[3] as u64 {
+            return Err(ProtocolError::Total { word: 3, field: "total rays", stated: w[3], actual: rays });
+        }
+        if tris != w[4] as u64 {
+            return Err(ProtocolError::Total {
+                word: 4,
+                field: "total triangles",
+                stated: w[4],
+                actual: tris,
+            });
+        }
+        Ok(view)
+    }
+
+    fn raw_batch(&self, b: u32) -> BatchHeader {
+        let o = HEADER_WORDS + BATCH_WORDS * b as usize;
+        let w = &self.words[o..o + BATCH_WORDS];
+        BatchHeader {
+            ray_offset: w[0],
+            ray_count: w[1],
+            ray_bundles: w[2],
+            tri_offset: w[3],
+            tri_count: w[4],
+            tri_bundles: w[5],
+            result_offset: w[6],
+        }
+    }
+
+    /// Batch `b`'s control word.
+    pub fn batch(&self, b: u32) -> BatchHeader {
+        self.raw_batch(b)
+    }
+
+    /// The f32 words of a batch's ray bundles (SoA per bundle).
+    pub fn rays(&self, h: &BatchHeader) -> &'a [f32] {
+        let n = h.ray_bundles as usize * self.bundles.rays as usize * RAY_WORDS;
+        bytemuck::cast_slice(&self.words[h.ray_offset as usize..h.ray_offset as usize + n])
+    }
+
+    /// The f32 words of a batch's triangles, 9 per triangle (padding excluded).
+    pub fn tris(&self, h: &BatchHeader) -> &'a [f32] {
+        bytemuck::cast_slice(
+            &self.words[h.tri_offset as usize..h.tri_offset as usize + h.tri_count as usize * TRI_WORDS],
+        )
+    }
+
+    /// Ray `i` of a batch, read from its bundle.
+    pub fn ray(&self, h: &BatchHeader, i: usize) -> WireRay {
+        let n = self.bundles.rays as usize;
+        let r = self.rays(h);
+        let (b, k) = (i / n, i % n);
+        let f = |field: usize| r[b * n * RAY_WORDS + field * n + k];
+        WireRay { origin: [f(0), f(1), f(2)], dir: [f(3), f(4), f(5)], tmin: f(6), tmax: f(7) }
+    }
+}
+
+/// Encodes results (4 words per ray).
+pub fn encode_results(hits: &[WireHit], out: &mut Vec<u32>) {
+    out.clear();
+    for h in hits {
+        out.extend_from_slice(&[h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.index]);
+    }
+}
+
+/// Decodes results for a task of `rays` rays.
+pub fn decode_results(words: &[u32], rays: usize) -> Result<Vec<WireHit>, ProtocolError> {
+    if words.len() != rays * RESULT_WORDS {
+        return Err(ProtocolError::Results { expected: rays, actual: words.len() / RESULT_WORDS });
+    }
+    Ok(words
+        .chunks_exact(4)
+        .map(|w| WireHit {
+            t: f32::from_bits(w[0]),
+            u: f32::from_bits(w[1]),
+            v: f32::from_bits(w[2]),
+            index: w[3],
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(program: Program, bundles: Bundles) -> TaskBuilder {
+        let mut t = TaskBuilder::new(program, bundles);
+        let ray =
+            |k: f32| WireRay { origin: [k, 1.0, 2.0], dir: [0.0, 0.0, -1.0], tmin: 0.0, tmax: f32::INFINITY };
+        t.push((0..11).map(|k| ray(k as f32)).collect(), vec![[1.0; 9], [2.0; 9], [3.0; 9]]);
+        t.push(vec![ray(20.0)], vec![[4.0; 9]]);
+        t
+    }
+
+    #[test]
+    fn encode_decode_round_trip() {
+        for bundles in
+            [Bundles { rays: 8, tris: 1 }, Bundles { rays: 4, tris: 8 }, Bundles { rays: 1, tris: 1 }]
+        {
+            let t = sample(Program::AnyHit, bundles);
+            let w = t.encode();
+            assert_eq!(w.len() * 4, t.bytes());
+            let v = TaskView::parse(&w).unwrap();
+            assert_eq!((v.program, v.batch_count, v.total_rays, v.total_tris), (Program::AnyHit, 2, 12, 4));
+            let b0 = v.batch(0);
+            assert_eq!(v.ray(&b0, 10).origin[0], 10.0);
+            assert_eq!(v.tris(&b0)[9], 2.0);
+            let b1 = v.batch(1);
+            assert_eq!((b1.result_offset, v.ray(&b1, 0).origin[0]), (11, 20.0));
+            let bytes: Vec<u8> = w.iter().flat_map(|x| x.to_le_bytes()).collect();
+            assert!(TaskView::from_bytes(&bytes).is_ok());
+        }
+    }
+
+    #[test]
+    fn decoder_names_the_bad_field() {
+        let w = sample(Program::ClosestHit, Bundles::default()).encode();
+        let check = |f: &dyn Fn(&mut Vec<u32>), want: &str| {
+            let mut x = w.clone();
+            f(&mut x);
+            let e = TaskView::parse(&x).unwrap_err().to_string();
+            assert!(e.contains(want), "expected \"{want}\" in: {e}");
+        };
+        check(&|x| x[0] = 7, "magic");
+        check(&|x| x[1] = 2, "version 2");
+        check(&|x| x[1] = 1 | (5 << 16), "program 5");
+        check(&|x| x[2] = 1000, "batch control words");
+        check(&|x| x[3] = 99, "total rays");
+        check(&|x| x[5] += 1, "header says");
+        check(&|x| x.truncate(40), "header says");
+        check(&|x| x[6] = 0, "bundle sizes");
+        check(&|x| x[HEADER_WORDS] = 3, "ray offset");
+        check(&|x| x[HEADER_WORDS + 3] = u32::MAX, "triangle offset");
+        check(&|x| x[HEADER_WORDS + 1] = 40, "ray bundles");
+        check(&|x| x[HEADER_WORDS + 8 + 6] = 0, "result offset");
+        assert!(TaskView::from_bytes(&[1, 2, 3]).is_err());
+        assert!(decode_results(&[0; 8], 3).is_err());
+    }
+}

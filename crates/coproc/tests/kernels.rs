@@ -1,0 +1,163 @@
+//! Every SIMD kernel level against the scalar Moller-Trumbore, bit for bit, on random and
+//! degenerate rays and triangles, for both programs, through the protocol and the backend.
+
+use coray_coproc::cpu::{run_task_parallel, CpuCoprocessor};
+use coray_coproc::kernel::{run_task, Level};
+use coray_coproc::protocol::{Bundles, Program, TaskBuilder, WireHit, WireRay};
+use coray_coproc::Coprocessor;
+
+struct Rng(u64);
+impl Rng {
+    fn f(&mut self) -> f32 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
+    }
+    fn r(&mut self, a: f32, b: f32) -> f32 {
+        a + (b - a) * self.f()
+    }
+}
+
+fn special(rng: &mut Rng) -> f32 {
+    [0.0, -0.0, 1.0, f32::NAN, f32::INFINITY, -f32::INFINITY, 1e-30, -1e30, 0.5][(rng.f() * 9.0) as usize % 9]
+}
+
+fn random_task(rng: &mut Rng, program: Program, batches: usize) -> TaskBuilder {
+    let mut t = TaskBuilder::new(program, Bundles { rays: 8, tris: 1 });
+    for b in 0..batches {
+        let nr = [1, 7, 8, 9, 16, 17, 40, 3][b % 8];
+        let nt = [1, 2, 5, 13, 0, 30, 64, 3][b % 8];
+        let rays = (0..nr)
+            .map(|i| {
+                let mut r = WireRay {
+                    origin: [rng.r(-2.0, 2.0), rng.r(-2.0, 2.0), rng.r(-2.0, 2.0)],
+                    dir: [rng.r(-1.0, 1.0), rng.r(-1.0, 1.0), rng.r(-1.0, 1.0)],
+                    tmin: if i % 5 == 0 { rng.r(0.0, 1.0) } else { 0.0 },
+                    tmax: if i % 3 == 0 { rng.r(0.5, 4.0) } else { f32::INFINITY },
+                };
+                if i % 11 == 0 {
+                    r.dir[(i / 11) % 3] = special(rng);
+                }
+                if i % 13 == 0 {
+                    r.origin[i % 3] = special(rng);
+                }
+                r
+            })
+            .collect();
+        let tris = (0..nt)
+            .map(|j| {
+                let mut t = [0f32; 9];
+                for v in &mut t {
+                    *v = rng.r(-1.5, 1.5);
+                }
+                match j % 9 {
+                    // Degenerate: two equal corners, or a corner at infinity/NaN.
+                    1 => t.copy_within(0..3, 3),
+                    2 => t[4] = special(rng),
+                    // A duplicate of the previous triangle (ties in t).
+                    3 if j > 0 => {}
+                    _ => {}
+                }
+                t
+            })
+            .collect::<Vec<_>>();
+        // Duplicate some triangles to force equal t.
+        let mut tris = tris;
+        if tris.len() > 2 {
+            let d = tris[0];
+            tris.push(d);
+        }
+        t.push(rays, tris);
+    }
+    t
+}
+
+fn same(a: &[WireHit], b: &[WireHit]) -> bool {
+    a.len() == b.len()
+        && a.iter().zip(b).all(|(x, y)| {
+            x.index == y.index
+                && (x.index == u32::MAX
+                    || (x.t.to_bits(), x.u.to_bits(), x.v.to_bits())
+                        == (y.t.to_bits(), y.u.to_bits(), y.v.to_bits()))
+        })
+}
+
+#[test]
+fn simd_levels_match_scalar_bit_for_bit() {
+    let levels = Level::all_available();
+    eprintln!("kernel levels on this machine: {levels:?}");
+    let mut rng = Rng(42);
+    let mut hits = 0;
+    for round in 0..40 {
+        for program in [Program::ClosestHit, Program::AnyHit] {
+            let w = random_task(&mut rng, program, 8 + round % 5).encode();
+            let view = coray_coproc::protocol::TaskView::parse(&w).unwrap();
+            let (reference, _) = run_task(&view, Level::Scalar);
+            hits += reference.iter().filter(|h| h.is_hit()).count();
+            for &l in &levels {
+                let (got, _) = run_task(&view, l);
+                if program == Program::ClosestHit {
+                    assert!(same(&reference, &got), "{l:?} differs from scalar in round {round}");
+                } else {
+                    // Any hit: the same rays hit (which triangle is the first found may differ).
+                    let a: Vec<bool> = reference.iter().map(|h| h.is_hit()).collect();
+                    let b: Vec<bool> = got.iter().map(|h| h.is_hit()).collect();
+                    assert_eq!(a, b, "{l:?} any-hit differs in round {round}");
+                }
+                let (par, _) = run_task_parallel(&w, l).unwrap();
+                assert!(same(&got, &par), "{l:?} parallel run differs");
+            }
+        }
+    }
+    assert!(hits > 500, "only {hits} hits: the test would mean little");
+}
+
+#[test]
+fn closest_hit_agrees_with_intersect_triangle() {
+    // The kernel's closest hit equals the lowest-index minimum of geom's Moller-Trumbore.
+    let mut rng = Rng(7);
+    let w = random_task(&mut rng, Program::ClosestHit, 16).encode();
+    let view = coray_coproc::protocol::TaskView::parse(&w).unwrap();
+    let (res, _) = run_task(&view, Level::best());
+    for b in 0..view.batch_count {
+        let h = view.batch(b);
+        let tris = view.tris(&h);
+        for i in 0..h.ray_count as usize {
+            let r = view.ray(&h, i);
+            let ray = coray_geom::Ray::with_interval(r.origin.into(), r.dir.into(), r.tmin, r.tmax);
+            let mut best: Option<(f32, usize)> = None;
+            for (j, t) in tris.chunks_exact(9).enumerate() {
+                let v = |k: usize| coray_geom::Vec3::new(t[3 * k], t[3 * k + 1], t[3 * k + 2]);
+                if let Some(hit) = coray_geom::intersect_triangle(&ray, v(0), v(1), v(2)) {
+                    if best.is_none_or(|(bt, _)| hit.t < bt) {
+                        best = Some((hit.t, j));
+                    }
+                }
+            }
+            let got = res[h.result_offset as usize + i];
+            assert_eq!(best.map(|b| b.1 as u32).unwrap_or(u32::MAX), got.index);
+        }
+    }
+}
+
+#[test]
+fn backend_runs_tasks_in_flight_and_reports_bad_ones() {
+    let mut co = CpuCoprocessor::new(None);
+    assert!(co.slots() >= 2);
+    let mut rng = Rng(3);
+    let a = random_task(&mut rng, Program::ClosestHit, 5).encode();
+    let b = random_task(&mut rng, Program::AnyHit, 5).encode();
+    co.start(1, a.clone()).unwrap();
+    co.start(2, b).unwrap();
+    assert!(co.start(3, a.clone()).is_err(), "a third task must wait for a slot");
+    let first = co.wait().unwrap();
+    assert_eq!(first.id, 1);
+    assert_eq!(first.buffer, a);
+    assert!(first.tests > 0 && first.bytes_in == 4 * a.len() as u64);
+    assert_eq!(co.wait().unwrap().id, 2);
+    let mut bad = a.clone();
+    bad[2] = 9999;
+    co.start(4, bad).unwrap();
+    let e = co.wait().unwrap_err().to_string();
+    assert!(e.contains("task 4") && e.contains("batch control words"), "{e}");
+    assert!(co.wait().is_err());
+}
