@@ -54,7 +54,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     if a.scene.is_empty() {
         for name in ["dragons", "colony"] {
             let dir = a.dir.join(name);
-            let g = crate::gen::generate(name, &dir, a.detail, Some((a.width, a.height, a.multisample)))?;
+            let g = coray_gen::generate(name, &dir, a.detail, Some((a.width, a.height, a.multisample)))?;
             cases.push((name.to_string(), g.scene, g.view));
         }
     } else {

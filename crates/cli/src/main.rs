@@ -3,7 +3,6 @@
 //! stderr), 2 on a usage error.
 
 mod bench;
-mod gen;
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -353,7 +352,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Gen { name, output, detail, size, multisample } => {
             let t0 = Instant::now();
             let (w, h) = size.unwrap_or((800, 600));
-            let g = gen::generate(&name, &output, detail, Some((w, h, multisample)))?;
+            let g = coray_gen::generate(&name, &output, detail, Some((w, h, multisample)))?;
             eprintln!(
                 "wrote {} and {} ({} meshes, {} instances, {} triangles) in {:.2} s",
                 g.scene.display(),

@@ -14,6 +14,7 @@
 
 pub mod bench;
 pub mod camera;
+pub mod deferred;
 pub mod direct;
 pub mod profile;
 pub mod query;

@@ -4,8 +4,46 @@
 use coray_accel::{Hit, Scene, TraceCtx, SHADOW};
 use coray_geom::{Ray, Transform, Vec3};
 
-/// The colour seen along `ray` given its closest hit.
-pub fn shade(scene: &Scene, ray: &Ray, hit: &Hit, ctx: &mut TraceCtx, shadows: bool) -> Vec3 {
+/// One light's share of a shading point.
+#[derive(Clone, Copy, Debug)]
+pub struct LightTerm {
+    pub ambient: Vec3,
+    /// If the light is in front of the surface: the diffuse term, the specular term (if the
+    /// material has one and the highlight faces the viewer) and the shadow ray to the light.
+    pub lit: Option<(Vec3, Option<Vec3>, Ray)>,
+}
+
+/// Everything shading a hit needs except the shadow rays' answers: computed once per hit, so
+/// that the direct tracer (which traces each shadow ray at once) and the deferred tracer
+/// (which traces them all later, in batches) add up exactly the same numbers.
+#[derive(Clone, Debug)]
+pub struct ShadePoint {
+    pub emission: Vec3,
+    pub lights: Vec<LightTerm>,
+}
+
+impl ShadePoint {
+    /// The colour, given which lights' shadow rays were blocked.
+    pub fn finish(&self, mut occluded: impl FnMut(usize) -> bool) -> Vec3 {
+        let mut color = self.emission;
+        for (i, l) in self.lights.iter().enumerate() {
+            color += l.ambient;
+            if let Some((diffuse, specular, _)) = l.lit {
+                if occluded(i) {
+                    continue;
+                }
+                color += diffuse;
+                if let Some(s) = specular {
+                    color += s;
+                }
+            }
+        }
+        color
+    }
+}
+
+/// The terms of a hit: emission, and per light ambient, diffuse, specular and its shadow ray.
+pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
     let inst = &scene.instances[hit.instance as usize];
     let mesh = &scene.meshes[inst.mesh as usize];
     let mat = &scene.materials[inst.material as usize];
@@ -28,34 +66,43 @@ pub fn shade(scene: &Scene, ray: &Ray, hit: &Hit, ctx: &mut TraceCtx, shadows: b
         n = -n;
     }
     let view = -ray.dir.normalized();
-    let mut color = mat.emission;
     let eps = (p.abs().max_elem() * 4e-5).max(scene.bounds.extent().max_elem() * 1e-6);
     let origin = p + ng * eps;
+    let lights = scene
+        .lights
+        .iter()
+        .map(|light| {
+            let ambient = light.ambient.mul_elem(mat.ambient);
+            let to_light = light.position - origin;
+            let ldir = to_light.normalized();
+            let ndl = n.dot(ldir);
+            if ndl <= 0.0 || ng.dot(ldir) <= 0.0 {
+                return LightTerm { ambient, lit: None };
+            }
+            let diffuse = light.diffuse.mul_elem(mat.diffuse) * ndl;
+            let mut specular = None;
+            if mat.specular != Vec3::ZERO {
+                let r = n * (2.0 * ndl) - ldir;
+                let rv = r.dot(view);
+                if rv > 0.0 {
+                    specular = Some(light.specular.mul_elem(mat.specular) * rv.powf(mat.shininess));
+                }
+            }
+            LightTerm {
+                ambient,
+                lit: Some((diffuse, specular, Ray::with_interval(origin, to_light, 0.0, 1.0 - 1e-5))),
+            }
+        })
+        .collect();
+    ShadePoint { emission: mat.emission, lights }
+}
+
+/// The colour seen along `ray` given its closest hit, tracing shadow rays at once.
+pub fn shade(scene: &Scene, ray: &Ray, hit: &Hit, ctx: &mut TraceCtx, shadows: bool) -> Vec3 {
+    let sp = prepare(scene, ray, hit);
     let class = ctx.class;
-    for light in &scene.lights {
-        color += light.ambient.mul_elem(mat.ambient);
-        let to_light = light.position - origin;
-        let ldir = to_light.normalized();
-        let ndl = n.dot(ldir);
-        if ndl <= 0.0 || ng.dot(ldir) <= 0.0 {
-            continue;
-        }
-        if shadows {
-            ctx.class = SHADOW;
-            let occluded = scene.occluded(&Ray::with_interval(origin, to_light, 0.0, 1.0 - 1e-5), ctx);
-            ctx.class = class;
-            if occluded {
-                continue;
-            }
-        }
-        color += light.diffuse.mul_elem(mat.diffuse) * ndl;
-        if mat.specular != Vec3::ZERO {
-            let r = n * (2.0 * ndl) - ldir;
-            let rv = r.dot(view);
-            if rv > 0.0 {
-                color += light.specular.mul_elem(mat.specular) * rv.powf(mat.shininess);
-            }
-        }
-    }
+    ctx.class = SHADOW;
+    let color = sp.finish(|i| shadows && sp.lights[i].lit.is_some_and(|(_, _, r)| scene.occluded(&r, ctx)));
+    ctx.class = class;
     color
 }

@@ -1,4 +1,4 @@
-//! `coray gen`: procedural scenes written through the real pipeline. Meshes are generated,
+//! Procedural scenes for `coray gen`, tests and benchmarks written through the real pipeline. Meshes are generated,
 //! written as `.3ds` files, read back by the `.3ds` importer and converted by meshconv into
 //! `.object` files and blobs; then the scene and view XML are written.
 //!
