@@ -88,6 +88,11 @@ enum Cmd {
         tonemap: Tone,
         #[arg(long, default_value_t = 1.0)]
         exposure: f32,
+        /// Trace with the deferred tracer (batches sent to a co-processor); `coray rt_def` implies it.
+        #[arg(long)]
+        deferred: bool,
+        #[command(flatten)]
+        co: CoprocArgs,
     },
     /// Convert an .hdfb framebuffer to TGA, PNG or EXR (by the output's extension).
     Fbconv {
@@ -117,6 +122,51 @@ enum Cmd {
     },
     /// Measure rays per second (primary and shadow) and intersection tests per second.
     Bench(bench::BenchArgs),
+}
+
+/// Co-processor settings for the deferred tracer.
+#[derive(clap::Args, Clone, Debug)]
+pub struct CoprocArgs {
+    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, or auto.
+    #[arg(long, default_value = "cpu")]
+    backend: String,
+    /// Task buffer size in bytes (default 8 MB, as in the thesis).
+    #[arg(long, default_value_t = 8 << 20)]
+    task_bytes: usize,
+    /// Samples traced together per pass.
+    #[arg(long, default_value_t = 1 << 20)]
+    pass_rays: usize,
+}
+
+impl CoprocArgs {
+    pub fn options(&self) -> Result<coray_render::deferred::DeferredOptions> {
+        if self.task_bytes < 1024 {
+            bail!("--task-bytes must be at least 1024");
+        }
+        if self.pass_rays == 0 {
+            bail!("--pass-rays must be at least 1");
+        }
+        Ok(coray_render::deferred::DeferredOptions { task_bytes: self.task_bytes, pass_rays: self.pass_rays })
+    }
+
+    pub fn open(&self) -> Result<Box<dyn coray_coproc::Coprocessor>> {
+        use coray_coproc::{cpu::CpuCoprocessor, kernel::Level};
+        let level = match self.backend.as_str() {
+            "cpu" | "auto" => None,
+            "cpu-scalar" => Some(Level::Scalar),
+            "cpu-avx2" => Some(Level::Avx2),
+            "cpu-avx512" => Some(Level::Avx512),
+            other => {
+                bail!("unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar or auto")
+            }
+        };
+        if let Some(l) = level {
+            if !l.available() {
+                bail!("backend {}: this processor lacks {}", self.backend, l.name());
+            }
+        }
+        Ok(Box::new(CpuCoprocessor::new(level)))
+    }
 }
 
 fn parse_grid(s: &str) -> std::result::Result<[u32; 3], String> {
@@ -253,6 +303,7 @@ fn render_cmd(
     threads: Option<usize>,
     profile: bool,
     tm: ToneMap,
+    deferred: Option<&CoprocArgs>,
 ) -> Result<()> {
     set_threads(threads)?;
     let v = coray_formats::view::read_view(view)?;
@@ -276,6 +327,34 @@ fn render_cmd(
     let pb = progress_bar(v.width as u64 * v.height as u64);
     let opts = RenderOptions { profile, ..Default::default() };
     let t0 = Instant::now();
+    if let Some(args) = deferred {
+        let dopts = args.options()?;
+        let mut co = args.open()?;
+        let (image, st) =
+            coray_render::deferred::render(&s, &cam, &opts, &dopts, co.as_mut(), &|n| pb.inc(n))
+                .with_context(|| format!("deferred render with backend {}", co.name()))?;
+        pb.finish_and_clear();
+        let secs = t0.elapsed().as_secs_f64();
+        write_image(&out, &image, tm)?;
+        let rays: u64 = st.tasks.iter().map(|t| t.rays as u64).sum();
+        eprintln!(
+            "rendered {}x{} at {} spp deferred on {} in {:.2} s: {} tasks, {} batches, {} ray-voxel visits ({:.2} M/s); wrote {}",
+            v.width,
+            v.height,
+            cam.samples_per_side * cam.samples_per_side,
+            co.name(),
+            secs,
+            st.tasks.len(),
+            st.batches.len(),
+            rays,
+            rays as f64 / secs / 1e6,
+            out.display()
+        );
+        if profile {
+            print!("{}", coray_render::stats::phase_table(&st, secs));
+        }
+        return Ok(());
+    }
     let r = render(&s, &cam, &opts, &|n| pb.inc(n));
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
@@ -367,9 +446,15 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Meshconv { input, output, target, grid, interactive } => {
             meshconv(&input, &output, target, grid, interactive)
         }
-        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure } => {
-            render_cmd(&scene, &view, output, threads, profile, tone(tonemap, exposure))
-        }
+        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, co } => render_cmd(
+            &scene,
+            &view,
+            output,
+            threads,
+            profile,
+            tone(tonemap, exposure),
+            deferred.then_some(&co),
+        ),
         Cmd::Fbconv { input, output, tonemap, exposure } => {
             let img = coray_formats::hdfb::read_hdfb(&input)?;
             if matches!(OutputKind::from_path(&output), None | Some(OutputKind::Hdfb)) {
@@ -389,7 +474,13 @@ fn main() {
     std::panic::set_hook(Box::new(|info| {
         eprintln!("coray: internal error (a bug, please report it): {info}");
     }));
-    let cli = Cli::parse();
+    // `coray rt_def ...` is `coray render --deferred ...` (the thesis's deferred tracer).
+    let mut args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    if args.get(1).is_some_and(|a| a == "rt_def") {
+        args[1] = "render".into();
+        args.push("--deferred".into());
+    }
+    let cli = Cli::parse_from(args);
     if let Err(e) = run(cli) {
         eprintln!("coray: error: {e}");
         for cause in e.chain().skip(1) {

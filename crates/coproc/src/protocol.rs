@@ -163,70 +163,15 @@ impl TaskBuilder {
 
     /// Encodes the task into `out` (cleared first), reusing its allocation.
     pub fn encode_into(&self, out: &mut Vec<u32>) {
-        let b = self.bundles;
-        out.clear();
-        out.reserve(self.words);
-        let total_rays: usize = self.batches.iter().map(|x| x.0.len()).sum();
-        let total_tris: usize = self.batches.iter().map(|x| x.1.len()).sum();
-        out.extend_from_slice(&[
-            TASK_MAGIC,
-            PROTOCOL_VERSION as u32 | ((self.program as u32) << 16),
-            self.batches.len() as u32,
-            total_rays as u32,
-            total_tris as u32,
-            self.words as u32,
-            b.rays | (b.tris << 16),
-            0,
-        ]);
-        let mut off = HEADER_WORDS + BATCH_WORDS * self.batches.len();
-        let mut result = 0u32;
-        for (rays, tris) in &self.batches {
-            let rb = rays.len().div_ceil(b.rays as usize);
-            let tb = tris.len().div_ceil(b.tris as usize);
-            let ray_off = off;
-            let tri_off = ray_off + rb * b.rays as usize * RAY_WORDS;
-            off = tri_off + tb * b.tris as usize * TRI_WORDS;
-            out.extend_from_slice(&[
-                ray_off as u32,
-                rays.len() as u32,
-                rb as u32,
-                tri_off as u32,
-                tris.len() as u32,
-                tb as u32,
-                result,
-                0,
-            ]);
-            result += rays.len() as u32;
-        }
-        for (rays, tris) in &self.batches {
-            let n = b.rays as usize;
-            for bundle in 0..rays.len().div_ceil(n) {
-                let lane = |k: usize| {
-                    rays.get(bundle * n + k).copied().unwrap_or(WireRay {
-                        tmin: 1.0,
-                        tmax: 0.0,
-                        ..Default::default()
-                    })
-                };
-                for f in 0..RAY_WORDS {
-                    for k in 0..n {
-                        let r = lane(k);
-                        let v = match f {
-                            0..=2 => r.origin[f],
-                            3..=5 => r.dir[f - 3],
-                            6 => r.tmin,
-                            _ => r.tmax,
-                        };
-                        out.push(v.to_bits());
-                    }
-                }
-            }
-            for t in tris {
-                out.extend(t.iter().map(|v| v.to_bits()));
-            }
-            let padded = tris.len().div_ceil(b.tris as usize) * b.tris as usize;
-            out.resize(out.len() + (padded - tris.len()) * TRI_WORDS, 0);
-        }
+        let sizes: Vec<(usize, usize)> = self.batches.iter().map(|(r, t)| (r.len(), t.len())).collect();
+        encode_task(
+            self.program,
+            self.bundles,
+            &sizes,
+            |b, i| self.batches[b].0[i],
+            |b, j| self.batches[b].1[j],
+            out,
+        );
         debug_assert_eq!(out.len(), self.words);
     }
 
@@ -235,6 +180,72 @@ impl TaskBuilder {
         self.encode_into(&mut v);
         v
     }
+}
+
+/// Encodes a task whose batch `b` has `sizes[b] = (rays, triangles)`, asking `ray(b, i)` and
+/// `tri(b, j)` for the data: the one place the layout is written. `out` is cleared first.
+pub fn encode_task(
+    program: Program,
+    bundles: Bundles,
+    sizes: &[(usize, usize)],
+    ray: impl Fn(usize, usize) -> WireRay,
+    tri: impl Fn(usize, usize) -> [f32; 9],
+    out: &mut Vec<u32>,
+) {
+    let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
+    let words = HEADER_WORDS + sizes.iter().map(|&(r, t)| batch_bytes(r, t, bundles) / 4).sum::<usize>();
+    out.clear();
+    out.reserve(words);
+    let total_rays: usize = sizes.iter().map(|x| x.0).sum();
+    let total_tris: usize = sizes.iter().map(|x| x.1).sum();
+    out.extend_from_slice(&[
+        TASK_MAGIC,
+        PROTOCOL_VERSION as u32 | ((program as u32) << 16),
+        sizes.len() as u32,
+        total_rays as u32,
+        total_tris as u32,
+        words as u32,
+        bundles.rays | (bundles.tris << 16),
+        0,
+    ]);
+    let mut off = HEADER_WORDS + BATCH_WORDS * sizes.len();
+    let mut result = 0u32;
+    for &(nr, nt) in sizes {
+        let ray_off = off;
+        let tri_off = ray_off + nr.div_ceil(rb) * rb * RAY_WORDS;
+        off = tri_off + nt.div_ceil(tb) * tb * TRI_WORDS;
+        out.extend_from_slice(&[
+            ray_off as u32,
+            nr as u32,
+            nr.div_ceil(rb) as u32,
+            tri_off as u32,
+            nt as u32,
+            nt.div_ceil(tb) as u32,
+            result,
+            0,
+        ]);
+        result += nr as u32;
+    }
+    let pad = WireRay { tmin: 1.0, tmax: 0.0, ..Default::default() };
+    for (b, &(nr, nt)) in sizes.iter().enumerate() {
+        for bundle in 0..nr.div_ceil(rb) {
+            let base = out.len();
+            out.resize(base + rb * RAY_WORDS, 0);
+            for k in 0..rb {
+                let i = bundle * rb + k;
+                let r = if i < nr { ray(b, i) } else { pad };
+                let f = [r.origin[0], r.origin[1], r.origin[2], r.dir[0], r.dir[1], r.dir[2], r.tmin, r.tmax];
+                for (field, v) in f.iter().enumerate() {
+                    out[base + field * rb + k] = v.to_bits();
+                }
+            }
+        }
+        for j in 0..nt {
+            out.extend(tri(b, j).iter().map(|v| v.to_bits()));
+        }
+        out.resize(out.len() + (nt.div_ceil(tb) * tb - nt) * TRI_WORDS, 0);
+    }
+    debug_assert_eq!(out.len(), words);
 }
 
 /// A decoded, validated view of a task buffer. Every offset and count has been checked, so
@@ -252,7 +263,7 @@ pub struct TaskView<'a> {
 impl<'a> TaskView<'a> {
     /// Decodes and checks a task given as bytes.
     pub fn from_bytes(bytes: &'a [u8]) -> Result<TaskView<'a>, ProtocolError> {
-        if bytes.len() % 4 != 0 || bytes.len() < 4 * HEADER_WORDS {
+        if !bytes.len().is_multiple_of(4) || bytes.len() < 4 * HEADER_WORDS {
             return Err(ProtocolError::Size(bytes.len()));
         }
         match bytemuck::try_cast_slice::<u8, u32>(bytes) {

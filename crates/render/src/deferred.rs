@@ -18,10 +18,12 @@
 use coray_accel::grid::Dda;
 use coray_accel::{Hit, Scene};
 use coray_coproc::protocol::{
-    Program, TaskBuilder, WireHit, WireRay, BATCH_WORDS, HEADER_WORDS, RAY_WORDS, TRI_WORDS,
+    batch_bytes, encode_task, Bundles, Program, WireHit, WireRay, BATCH_WORDS, HEADER_WORDS, RAY_WORDS,
+    TRI_WORDS,
 };
-use coray_coproc::{Completed, CoprocError, Coprocessor};
+use coray_coproc::{CoprocError, Coprocessor};
 use coray_geom::Ray;
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// Settings of the deferred tracer.
@@ -111,6 +113,8 @@ struct RayState {
     step: Option<SceneStep>,
     inst: Option<InstWalk>,
     done: bool,
+    mesh_voxels: u32,
+    scene_voxels: u32,
 }
 
 impl RayState {
@@ -126,6 +130,8 @@ impl RayState {
             prev: None,
             step: None,
             inst: None,
+            mesh_voxels: 0,
+            scene_voxels: 0,
         }
     }
 
@@ -150,7 +156,7 @@ impl RayState {
 
     /// Walks on until the ray waits on a non-empty mesh voxel (returns `(mesh, voxel)`) or is
     /// done (returns `None`). Mirrors `Scene::trace_inner` and `Mesh::intersect`.
-    fn advance(&mut self, scene: &Scene, stats: &mut DeferredStats) -> Option<(u32, u32)> {
+    fn advance(&mut self, scene: &Scene) -> Option<(u32, u32)> {
         if self.done {
             return None;
         }
@@ -174,7 +180,7 @@ impl RayState {
                         continue 'walk;
                     }
                     Some(s) => {
-                        stats.mesh_voxels += 1;
+                        self.mesh_voxels += 1;
                         let vi = mesh.grid.index(s.voxel) as u32;
                         w.voxel = vi;
                         w.t_exit = s.t_exit;
@@ -231,7 +237,7 @@ impl RayState {
                     return None;
                 }
                 Some(s) => {
-                    stats.scene_voxels += 1;
+                    self.scene_voxels += 1;
                     let vi = grid.geom.index(s.voxel);
                     self.step = Some(SceneStep {
                         voxel: s.voxel,
@@ -255,32 +261,47 @@ impl RayState {
     }
 }
 
-/// A piece of a batch in a task: which rays (indices into the wave's sorted request list) and
-/// which of the voxel's triangles (the first's index within the voxel).
-struct Part {
-    req_start: u32,
-    req_end: u32,
-    tri_base: u32,
+/// A raw pointer shared by the threads of one parallel step, each using distinct elements.
+#[derive(Clone, Copy)]
+struct Shared<T>(*mut T);
+// SAFETY: used only where every thread touches distinct elements (see its uses).
+unsafe impl<T> Send for Shared<T> {}
+unsafe impl<T> Sync for Shared<T> {}
+impl<T> Shared<T> {
+    /// # Safety
+    /// `i` must be in bounds and no other thread may use element `i` at the same time.
+    unsafe fn at(self, i: usize) -> *mut T {
+        self.0.add(i)
+    }
 }
 
-struct PendingTask {
+/// A piece of a batch in a task: which rays (a range of the wave's sorted requests) and which
+/// of the voxel's triangles.
+#[derive(Clone, Copy, Debug)]
+struct Part {
+    key: u64,
+    req_start: u32,
+    req_end: u32,
+    tri_start: u32,
+    tri_end: u32,
+}
+
+#[derive(Default)]
+struct TaskPlan {
     parts: Vec<Part>,
-    program: Program,
-    batches: u32,
     rays: u32,
     tris: u32,
 }
 
 /// The merged answer for each waiting ray: `(t, u, v, triangle index within the voxel)`,
-/// lowest `(t, index)` first, and how many task parts are still out.
-#[derive(Clone, Copy)]
+/// lowest `(t, index)` first.
+#[derive(Clone, Copy, Default)]
 struct Acc {
     hit: Option<(f32, f32, f32, u32)>,
-    parts: u32,
+    waiting: bool,
 }
 
 fn merge(acc: &mut Acc, r: &WireHit, tri_base: u32, any: bool) {
-    acc.parts -= 1;
     if !r.is_hit() {
         return;
     }
@@ -315,6 +336,77 @@ pub fn trace(
     Ok(out)
 }
 
+/// Cuts a wave's sorted requests into batches (one per mesh voxel, split where a batch does not
+/// fit an empty task) and packs them into tasks of at most `budget` bytes.
+fn plan_wave(
+    scene: &Scene,
+    reqs: &[(u64, u32)],
+    bundles: Bundles,
+    budget: usize,
+    program: Program,
+    wave: u32,
+    stats: &mut DeferredStats,
+) -> Vec<TaskPlan> {
+    let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
+    let fixed = 4 * (HEADER_WORDS + BATCH_WORDS);
+    let max_tris = ((budget - fixed - 4 * rb * RAY_WORDS) / (4 * TRI_WORDS)) / tb * tb;
+    let mut tasks = Vec::new();
+    let mut cur = TaskPlan::default();
+    let mut cur_bytes = 4 * HEADER_WORDS;
+    let mut g = 0usize;
+    while g < reqs.len() {
+        let key = reqs[g].0;
+        let mut e = g;
+        while e < reqs.len() && reqs[e].0 == key {
+            e += 1;
+        }
+        let cell = scene.meshes[(key >> 32) as usize].cells[(key & 0xffff_ffff) as usize];
+        let ntris = cell.count as usize / 3;
+        if program == Program::ClosestHit {
+            stats.primary_voxels += 1;
+        }
+        stats.largest_batch_bytes = stats.largest_batch_bytes.max(batch_bytes(e - g, ntris, bundles) as u64);
+        let mut t0 = 0usize;
+        while t0 < ntris {
+            let t1 = (t0 + max_tris).min(ntris);
+            let tri_bytes = 4 * (t1 - t0).div_ceil(tb) * tb * TRI_WORDS;
+            let max_rays = ((budget - fixed - tri_bytes) / (4 * RAY_WORDS)) / rb * rb;
+            let mut r0 = g;
+            while r0 < e {
+                let r1 = (r0 + max_rays).min(e);
+                let bytes = batch_bytes(r1 - r0, t1 - t0, bundles);
+                if cur_bytes + bytes > budget && !cur.parts.is_empty() {
+                    tasks.push(std::mem::take(&mut cur));
+                    cur_bytes = 4 * HEADER_WORDS;
+                }
+                cur_bytes += bytes;
+                cur.parts.push(Part {
+                    key,
+                    req_start: r0 as u32,
+                    req_end: r1 as u32,
+                    tri_start: t0 as u32,
+                    tri_end: t1 as u32,
+                });
+                cur.rays += (r1 - r0) as u32;
+                cur.tris += (t1 - t0) as u32;
+                stats.batches.push(BatchRecord {
+                    program,
+                    wave,
+                    rays: (r1 - r0) as u32,
+                    tris: (t1 - t0) as u32,
+                });
+                r0 = r1;
+            }
+            t0 = t1;
+        }
+        g = e;
+    }
+    if !cur.parts.is_empty() {
+        tasks.push(cur);
+    }
+    tasks
+}
+
 fn trace_pass(
     scene: &Scene,
     rays: &[Ray],
@@ -326,10 +418,8 @@ fn trace_pass(
     let any = program == Program::AnyHit;
     let bundles = co.bundles();
     let budget = opts.task_bytes.min(co.max_task_bytes());
-    let rb = bundles.rays as usize;
-    let tb = bundles.tris as usize;
-    let fixed = 4 * (HEADER_WORDS + BATCH_WORDS);
-    if budget < fixed + 4 * (rb * RAY_WORDS + tb * TRI_WORDS) {
+    let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
+    if budget < 4 * (HEADER_WORDS + BATCH_WORDS + rb * RAY_WORDS + tb * TRI_WORDS) {
         return Err(CoprocError::Failed {
             backend: co.name(),
             task: 0,
@@ -338,227 +428,122 @@ fn trace_pass(
             ),
         });
     }
-    let mut states: Vec<RayState> = rays.iter().map(|r| RayState::new(scene, *r)).collect();
-    let mut acc = vec![Acc { hit: None, parts: 0 }; states.len()];
-    // (batch key, ray) requests of the coming wave.
-    let mut requests: Vec<(u64, u32)> = Vec::new();
-    for (i, s) in states.iter_mut().enumerate() {
-        if let Some((m, v)) = s.advance(scene, stats) {
-            requests.push((((m as u64) << 32) | v as u64, i as u32));
-        }
-    }
+    let mut states: Vec<RayState> = rays.par_iter().map(|r| RayState::new(scene, *r)).collect();
+    let mut acc = vec![Acc::default(); states.len()];
+    // Walks the rays of the last wave (their answers merged into `acc`) on to their next
+    // voxel, in parallel; returns the next wave's requests in the order of `rays`.
+    let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[(u64, u32)]| -> Vec<(u64, u32)> {
+        let st = Shared(states.as_mut_ptr());
+        let ac = Shared(acc.as_mut_ptr());
+        rays.par_iter()
+            .filter_map(|&(_, i)| {
+                // SAFETY: the ray ids of a wave are distinct (one request per waiting ray) and
+                // below `states.len()`, so each element is touched by one thread only.
+                let (s, a) = unsafe { (&mut *st.at(i as usize), &mut *ac.at(i as usize)) };
+                a.waiting = false;
+                s.apply(scene, any, a.hit.take());
+                s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i))
+            })
+            .collect()
+    };
+    let mut requests: Vec<(u64, u32)> = states
+        .par_iter_mut()
+        .enumerate()
+        .filter_map(|(i, s)| s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i as u32)))
+        .collect();
     let mut wave = 0u32;
-    let mut next_id = stats.tasks.len() as u64;
+    let mut spare: Vec<Vec<u32>> = Vec::new();
     while !requests.is_empty() {
         wave += 1;
-        requests.sort_unstable();
+        requests.par_sort_unstable();
         let reqs = std::mem::take(&mut requests);
-        let mut pending: std::collections::VecDeque<(u64, PendingTask)> = Default::default();
-        let mut task = TaskBuilder::new(program, bundles);
-        let mut parts: Vec<Part> = Vec::new();
-        let mut task_rays = 0u32;
-        let mut task_tris = 0u32;
-        let mut spare: Vec<Vec<u32>> = Vec::new();
-
-        // Sends the task being built, first waiting for a slot if all are busy.
-        macro_rules! flush {
-            () => {
-                if task.batch_count() > 0 {
-                    while co.in_flight() >= co.slots() {
-                        let t0 = Instant::now();
-                        let done = co.wait()?;
-                        stats.wait_seconds += t0.elapsed().as_secs_f64();
-                        finish(
-                            scene,
-                            any,
-                            &reqs,
-                            &mut states,
-                            &mut acc,
-                            &mut pending,
-                            done,
-                            stats,
-                            &mut requests,
-                            &mut spare,
-                        )?;
-                    }
-                    let mut buffer = spare.pop().unwrap_or_default();
-                    task.encode_into(&mut buffer);
-                    let id = next_id;
-                    next_id += 1;
-                    let p = PendingTask {
-                        parts: std::mem::take(&mut parts),
-                        program,
-                        batches: task.batch_count() as u32,
-                        rays: task_rays,
-                        tris: task_tris,
-                    };
-                    co.start(id, buffer)?;
-                    pending.push_back((id, p));
-                    task = TaskBuilder::new(program, bundles);
-                    #[allow(unused_assignments)]
-                    {
-                        task_rays = 0;
-                        task_tris = 0;
-                    }
-                }
-            };
+        for &(_, i) in &reqs {
+            acc[i as usize].waiting = true;
         }
-
-        // Every part a ray's batch is split into is counted before any is sent, so that no ray
-        // moves on while parts of its batch are still unsent.
-        let max_tris = ((budget - fixed - 4 * rb * RAY_WORDS) / (4 * TRI_WORDS)) / tb * tb;
+        let plans = plan_wave(scene, &reqs, bundles, budget, program, wave, stats);
+        // Encode every task of the wave in parallel.
+        let mut buffers: Vec<Vec<u32>> = (0..plans.len()).map(|_| spare.pop().unwrap_or_default()).collect();
         {
-            let mut g = 0usize;
-            while g < reqs.len() {
-                let key = reqs[g].0;
-                let mut e = g;
-                while e < reqs.len() && reqs[e].0 == key {
-                    e += 1;
-                }
-                let cell = scene.meshes[(key >> 32) as usize].cells[(key & 0xffff_ffff) as usize];
-                let chunks = (cell.count as usize / 3).div_ceil(max_tris) as u32;
-                for &(_, i) in &reqs[g..e] {
-                    acc[i as usize].parts = chunks;
-                }
-                g = e;
-            }
-        }
-        let mut g = 0usize;
-        while g < reqs.len() {
-            let key = reqs[g].0;
-            let mut e = g;
-            while e < reqs.len() && reqs[e].0 == key {
-                e += 1;
-            }
-            let (m, v) = ((key >> 32) as usize, (key & 0xffff_ffff) as usize);
-            let mesh = &scene.meshes[m];
-            let cell = mesh.cells[v];
-            let pos = &mesh.blob.positions()[cell.first as usize..(cell.first + cell.count) as usize];
-            let ntris = pos.len() / 3;
-            let nrays = e - g;
-            if program == Program::ClosestHit {
-                stats.primary_voxels += 1;
-            }
-            let whole = coray_coproc::protocol::batch_bytes(nrays, ntris, bundles) as u64;
-            stats.largest_batch_bytes = stats.largest_batch_bytes.max(whole);
-            // Split triangles so that one ray bundle and the triangles fit in an empty task;
-            // then rays so that they fit too.
-            let mut t0 = 0usize;
-            while t0 < ntris {
-                let t1 = (t0 + max_tris).min(ntris);
-                let tri_words: Vec<[f32; 9]> = (t0..t1)
-                    .map(|k| {
-                        let p = &pos[3 * k..3 * k + 3];
-                        [p[0][0], p[0][1], p[0][2], p[1][0], p[1][1], p[1][2], p[2][0], p[2][1], p[2][2]]
-                    })
+            let states = &states;
+            plans.par_iter().zip(buffers.par_iter_mut()).for_each(|(p, out)| {
+                let sizes: Vec<(usize, usize)> = p
+                    .parts
+                    .iter()
+                    .map(|x| ((x.req_end - x.req_start) as usize, (x.tri_end - x.tri_start) as usize))
                     .collect();
-                let tri_bytes = 4 * (t1 - t0).div_ceil(tb) * tb * TRI_WORDS;
-                let max_rays = ((budget - fixed - tri_bytes) / (4 * RAY_WORDS)) / rb * rb;
-                let mut r0 = g;
-                while r0 < e {
-                    let r1 = (r0 + max_rays).min(e);
-                    if task.bytes_with(r1 - r0, t1 - t0) > budget {
-                        flush!();
-                    }
-                    let wire: Vec<WireRay> =
-                        reqs[r0..r1].iter().map(|&(_, i)| states[i as usize].wire()).collect();
-                    stats.batches.push(BatchRecord {
-                        program,
-                        wave,
-                        rays: (r1 - r0) as u32,
-                        tris: (t1 - t0) as u32,
-                    });
-                    task.push(wire, tri_words.clone());
-                    task_rays += (r1 - r0) as u32;
-                    task_tris += (t1 - t0) as u32;
-                    parts.push(Part { req_start: r0 as u32, req_end: r1 as u32, tri_base: t0 as u32 });
-                    r0 = r1;
-                }
-                t0 = t1;
-            }
-            g = e;
+                encode_task(
+                    program,
+                    bundles,
+                    &sizes,
+                    |b, i| states[reqs[p.parts[b].req_start as usize + i].1 as usize].wire(),
+                    |b, j| {
+                        let part = &p.parts[b];
+                        let mesh = &scene.meshes[(part.key >> 32) as usize];
+                        let cell = mesh.cells[(part.key & 0xffff_ffff) as usize];
+                        let k = cell.first as usize + 3 * (part.tri_start as usize + j);
+                        let q = &mesh.blob.positions()[k..k + 3];
+                        [q[0][0], q[0][1], q[0][2], q[1][0], q[1][1], q[1][2], q[2][0], q[2][1], q[2][2]]
+                    },
+                    out,
+                );
+            });
         }
-        flush!();
-        while !pending.is_empty() {
+        // Send them, two or more in flight; merge each task's answers as it comes back.
+        let base = stats.tasks.len() as u64;
+        let mut next = 0usize;
+        let mut returned = 0usize;
+        let mut buffers = buffers.into_iter();
+        while returned < plans.len() {
+            if next < plans.len() && co.in_flight() < co.slots() {
+                co.start(base + next as u64, buffers.next().expect("one buffer per task"))?;
+                next += 1;
+                continue;
+            }
             let t0 = Instant::now();
             let done = co.wait()?;
             stats.wait_seconds += t0.elapsed().as_secs_f64();
-            finish(
-                scene,
-                any,
-                &reqs,
-                &mut states,
-                &mut acc,
-                &mut pending,
-                done,
-                stats,
-                &mut requests,
-                &mut spare,
-            )?;
+            let k = returned;
+            returned += 1;
+            let p = &plans[k];
+            if done.id != base + k as u64 || done.results.len() != p.rays as usize {
+                return Err(CoprocError::Failed {
+                    backend: co.name(),
+                    task: done.id,
+                    message: format!(
+                        "expected {} results for task {}, got {} for task {}",
+                        p.rays,
+                        base + k as u64,
+                        done.results.len(),
+                        done.id
+                    ),
+                });
+            }
+            stats.tasks.push(TaskRecord {
+                program,
+                batches: p.parts.len() as u32,
+                rays: p.rays,
+                tris: p.tris,
+                bytes_in: done.bytes_in,
+                bytes_out: done.bytes_out,
+                tests: done.tests,
+                busy_seconds: done.busy_seconds,
+            });
+            let mut r = 0usize;
+            for part in &p.parts {
+                for q in part.req_start..part.req_end {
+                    merge(&mut acc[reqs[q as usize].1 as usize], &done.results[r], part.tri_start, any);
+                    r += 1;
+                }
+            }
+            spare.push(done.buffer);
         }
+        requests = step(&mut states, &mut acc, &reqs);
     }
     let k = any as usize;
     stats.waves[k] = stats.waves[k].max(wave);
+    stats.mesh_voxels += states.iter().map(|s| s.mesh_voxels as u64).sum::<u64>();
+    stats.scene_voxels += states.iter().map(|s| s.scene_voxels as u64).sum::<u64>();
     Ok(states.into_iter().map(|s| s.best).collect())
-}
-
-/// Merges a finished task's results into its rays and walks the rays whose voxel is complete
-/// on to their next voxel (queued in `next`).
-#[allow(clippy::too_many_arguments)]
-fn finish(
-    scene: &Scene,
-    any: bool,
-    reqs: &[(u64, u32)],
-    states: &mut [RayState],
-    acc: &mut [Acc],
-    pending: &mut std::collections::VecDeque<(u64, PendingTask)>,
-    done: Completed,
-    stats: &mut DeferredStats,
-    next: &mut Vec<(u64, u32)>,
-    spare: &mut Vec<Vec<u32>>,
-) -> Result<(), CoprocError> {
-    let (id, task) = pending.pop_front().expect("a result comes for a task that was sent");
-    if id != done.id || done.results.len() != task.rays as usize {
-        return Err(CoprocError::Failed {
-            backend: "coprocessor".into(),
-            task: done.id,
-            message: format!(
-                "expected {} results for task {id}, got {} for task {}",
-                task.rays,
-                done.results.len(),
-                done.id
-            ),
-        });
-    }
-    stats.tasks.push(TaskRecord {
-        program: task.program,
-        batches: task.batches,
-        rays: task.rays,
-        tris: task.tris,
-        bytes_in: done.bytes_in,
-        bytes_out: done.bytes_out,
-        tests: done.tests,
-        busy_seconds: done.busy_seconds,
-    });
-    let mut k = 0usize;
-    for p in &task.parts {
-        for r in p.req_start..p.req_end {
-            let ray = reqs[r as usize].1 as usize;
-            let res = &done.results[k];
-            k += 1;
-            merge(&mut acc[ray], res, p.tri_base, any);
-            if acc[ray].parts == 0 {
-                let hit = acc[ray].hit.take();
-                let s = &mut states[ray];
-                s.apply(scene, any, hit);
-                if let Some((m, v)) = s.advance(scene, stats) {
-                    next.push((((m as u64) << 32) | v as u64, ray as u32));
-                }
-            }
-        }
-    }
-    spare.push(done.buffer);
-    Ok(())
 }
 
 /// Renders with the deferred tracer: the image in bands of about `pass_rays` samples; per band
@@ -585,40 +570,49 @@ pub fn render(
     let mut y0 = 0;
     while y0 < h {
         let y1 = (y0 + rows).min(h);
-        let mut rays = Vec::with_capacity(((y1 - y0) * w) as usize * spp);
-        for y in y0..y1 {
-            for x in 0..w {
-                for sy in 0..n {
-                    for sx in 0..n {
-                        rays.push(cam.ray(x, y, sx, sy));
+        let row_len = w as usize * spp;
+        let rays: Vec<Ray> = (y0..y1)
+            .into_par_iter()
+            .flat_map_iter(|y| {
+                (0..w)
+                    .flat_map(move |x| (0..n).flat_map(move |sy| (0..n).map(move |sx| cam.ray(x, y, sx, sy))))
+            })
+            .collect();
+        let hits = trace(scene, &rays, Program::ClosestHit, co, dopts, &mut stats)?;
+        // Shadow rays of every lit (sample, light), in sample order, built row by row in parallel.
+        let per_row: Vec<(Vec<Ray>, Vec<u32>)> = (0..(y1 - y0) as usize)
+            .into_par_iter()
+            .map(|r| {
+                let mut shadow = Vec::new();
+                let mut first = Vec::with_capacity(row_len);
+                for i in r * row_len..(r + 1) * row_len {
+                    first.push(shadow.len() as u32);
+                    if let (true, Some(hit)) = (opts.shadows, &hits[i]) {
+                        let sp = prepare(scene, &rays[i], hit);
+                        shadow.extend(sp.lights.iter().filter_map(|l| l.lit.map(|(_, _, r)| r)));
                     }
                 }
-            }
-        }
-        let hits = trace(scene, &rays, Program::ClosestHit, co, dopts, &mut stats)?;
-        // Shadow rays of every lit (sample, light), in order.
+                (shadow, first)
+            })
+            .collect();
+        let mut row_base = Vec::with_capacity(per_row.len());
         let mut shadow = Vec::new();
-        let mut first_shadow = vec![0u32; rays.len()];
-        if opts.shadows {
-            for (i, hit) in hits.iter().enumerate() {
-                first_shadow[i] = shadow.len() as u32;
-                if let Some(hit) = hit {
-                    let sp = prepare(scene, &rays[i], hit);
-                    shadow.extend(sp.lights.iter().filter_map(|l| l.lit.map(|(_, _, r)| r)));
-                }
-            }
+        for (s, _) in &per_row {
+            row_base.push(shadow.len());
+            shadow.extend_from_slice(s);
         }
         let occluded = trace(scene, &shadow, Program::AnyHit, co, dopts, &mut stats)?;
-        for y in y0..y1 {
-            for x in 0..w {
+        let band = &mut image.data[(y0 * w * 3) as usize..(y1 * w * 3) as usize];
+        band.par_chunks_mut((w * 3) as usize).enumerate().for_each(|(r, row)| {
+            for x in 0..w as usize {
                 let mut sum = Vec3::ZERO;
-                for s in 0..spp {
-                    let i = (((y - y0) * w + x) as usize) * spp + s;
+                for smp in 0..spp {
+                    let i = r * row_len + x * spp + smp;
                     if let Some(hit) = &hits[i] {
                         let sp = prepare(scene, &rays[i], hit);
-                        let mut k = first_shadow[i] as usize;
-                        sum += sp.finish(|l| {
-                            if !opts.shadows || sp.lights[l].lit.is_none() {
+                        let mut k = row_base[r] + per_row[r].1[x * spp + smp] as usize;
+                        sum += sp.finish(|_| {
+                            if !opts.shadows {
                                 return false;
                             }
                             k += 1;
@@ -626,10 +620,9 @@ pub fn render(
                         });
                     }
                 }
-                let o = ((y * w + x) * 3) as usize;
-                image.data[o..o + 3].copy_from_slice(&(sum * inv).to_array());
+                row[3 * x..3 * x + 3].copy_from_slice(&(sum * inv).to_array());
             }
-        }
+        });
         progress(((y1 - y0) * w) as u64);
         y0 = y1;
     }

@@ -19,3 +19,4 @@ pub mod direct;
 pub mod profile;
 pub mod query;
 pub mod shade;
+pub mod stats;

@@ -1,0 +1,155 @@
+//! The thesis's measurements as a feature: the batch statistics of its table 3, time per phase,
+//! bytes per task, and what fixed-size transfers (the Mithal limitation, thesis 3.1) would
+//! have cost.
+
+use crate::deferred::DeferredStats;
+use coray_coproc::protocol::Program;
+use std::fmt::Write;
+
+/// Figures summarised from a deferred run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Summary {
+    /// Mesh voxels that primary rays waited on (one batch each before any split), over waves.
+    pub primary_voxels: u64,
+    pub primary_batches: u64,
+    pub primary_avg_rays: f64,
+    pub primary_avg_tris: f64,
+    pub primary_max_rays: u64,
+    pub primary_max_tris: u64,
+    pub shadow_batches: u64,
+    pub shadow_avg_rays: f64,
+    pub shadow_avg_tris: f64,
+    pub largest_batch_bytes: u64,
+    pub tasks: u64,
+    pub primary_waves: u32,
+    pub shadow_waves: u32,
+    pub bytes_to: u64,
+    pub bytes_from: u64,
+    pub max_task_bytes_to: u64,
+    pub max_task_bytes_from: u64,
+    /// Bytes moved if every task sent and received a whole fixed-size buffer.
+    pub fixed_buffer_bytes: u64,
+    pub tests: u64,
+    pub coproc_seconds: f64,
+    pub host_seconds: f64,
+    pub wait_seconds: f64,
+}
+
+impl Summary {
+    pub fn new(s: &DeferredStats, task_bytes: usize) -> Summary {
+        let mut m = Summary {
+            primary_voxels: s.primary_voxels,
+            largest_batch_bytes: s.largest_batch_bytes,
+            ..Default::default()
+        };
+        let (mut pr, mut pt, mut sr, mut stt) = (0u64, 0u64, 0u64, 0u64);
+        for b in &s.batches {
+            if b.program == Program::ClosestHit {
+                m.primary_batches += 1;
+                pr += b.rays as u64;
+                pt += b.tris as u64;
+                m.primary_max_rays = m.primary_max_rays.max(b.rays as u64);
+                m.primary_max_tris = m.primary_max_tris.max(b.tris as u64);
+            } else {
+                m.shadow_batches += 1;
+                sr += b.rays as u64;
+                stt += b.tris as u64;
+            }
+        }
+        let avg = |a: u64, n: u64| if n > 0 { a as f64 / n as f64 } else { 0.0 };
+        m.primary_avg_rays = avg(pr, m.primary_batches);
+        m.primary_avg_tris = avg(pt, m.primary_batches);
+        m.shadow_avg_rays = avg(sr, m.shadow_batches);
+        m.shadow_avg_tris = avg(stt, m.shadow_batches);
+        m.tasks = s.tasks.len() as u64;
+        m.primary_waves = s.waves[0];
+        m.shadow_waves = s.waves[1];
+        for t in &s.tasks {
+            m.bytes_to += t.bytes_in;
+            m.bytes_from += t.bytes_out;
+            m.max_task_bytes_to = m.max_task_bytes_to.max(t.bytes_in);
+            m.max_task_bytes_from = m.max_task_bytes_from.max(t.bytes_out);
+            m.tests += t.tests;
+            m.coproc_seconds += t.busy_seconds;
+        }
+        m.fixed_buffer_bytes = 2 * m.tasks * task_bytes as u64;
+        m.host_seconds = s.host_seconds;
+        m.wait_seconds = s.wait_seconds;
+        m
+    }
+
+    /// The table as printed by `coray stats`.
+    pub fn table(&self) -> String {
+        let mut o = String::new();
+        let mut row = |k: &str, v: String| {
+            let _ = writeln!(o, "{k:<44} {v:>16}");
+        };
+        row("voxels hit by primary rays", self.primary_voxels.to_string());
+        row("primary batches (after splits)", self.primary_batches.to_string());
+        row("average triangles per batch (primary)", format!("{:.1}", self.primary_avg_tris));
+        row("average rays per batch (primary)", format!("{:.1}", self.primary_avg_rays));
+        row("maximal triangles per batch (primary)", self.primary_max_tris.to_string());
+        row("maximal rays per batch (primary)", self.primary_max_rays.to_string());
+        row("largest batch", format!("{} bytes", self.largest_batch_bytes));
+        row("shadow batches", self.shadow_batches.to_string());
+        row(
+            "average rays / triangles per shadow batch",
+            format!("{:.1} / {:.1}", self.shadow_avg_rays, self.shadow_avg_tris),
+        );
+        row("tasks", self.tasks.to_string());
+        row("waves (primary / shadow)", format!("{} / {}", self.primary_waves, self.shadow_waves));
+        let mb = |b: u64| format!("{:.2} MB", b as f64 / 1e6);
+        row("sent to the co-processor", mb(self.bytes_to));
+        row("received from the co-processor", mb(self.bytes_from));
+        row(
+            "per task, average sent / received",
+            format!(
+                "{:.0} / {:.0} B",
+                self.bytes_to as f64 / self.tasks.max(1) as f64,
+                self.bytes_from as f64 / self.tasks.max(1) as f64
+            ),
+        );
+        row(
+            "per task, largest sent / received",
+            format!("{} / {} B", self.max_task_bytes_to, self.max_task_bytes_from),
+        );
+        row("fixed-size buffers would move", mb(self.fixed_buffer_bytes));
+        let ours = self.bytes_to + self.bytes_from;
+        row(
+            "  of which wasted",
+            format!(
+                "{} ({:.1}%)",
+                mb(self.fixed_buffer_bytes.saturating_sub(ours)),
+                100.0 * self.fixed_buffer_bytes.saturating_sub(ours) as f64
+                    / self.fixed_buffer_bytes.max(1) as f64
+            ),
+        );
+        row("ray-triangle tests", self.tests.to_string());
+        row("co-processor busy", format!("{:.3} s", self.coproc_seconds));
+        row(
+            "co-processor tests per second",
+            format!("{:.1} M", self.tests as f64 / self.coproc_seconds.max(1e-9) / 1e6),
+        );
+        row("host: walking rays, packing tasks", format!("{:.3} s", self.host_seconds));
+        row("host: waiting for the co-processor", format!("{:.3} s", self.wait_seconds));
+        o
+    }
+}
+
+/// The time per phase of a deferred render (the analogue of table 2).
+pub fn phase_table(s: &DeferredStats, wall: f64) -> String {
+    let busy: f64 = s.tasks.iter().map(|t| t.busy_seconds).sum();
+    let mut o = String::new();
+    let _ = writeln!(o, "{:<44} {:>10}", "phase (deferred)", "seconds");
+    let _ = writeln!(o, "{:<44} {:>10.3}", "host: walking rays, packing and decoding tasks", s.host_seconds);
+    let _ = writeln!(o, "{:<44} {:>10.3}", "host: waiting for the co-processor", s.wait_seconds);
+    let _ = writeln!(o, "{:<44} {:>10.3}", "co-processor busy (overlaps the host)", busy);
+    let _ = writeln!(
+        o,
+        "{:<44} {:>10.3}",
+        "other (camera, shading)",
+        (wall - s.host_seconds - s.wait_seconds).max(0.0)
+    );
+    let _ = writeln!(o, "{:<44} {:>10.3}", "wall", wall);
+    o
+}
