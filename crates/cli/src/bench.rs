@@ -3,12 +3,20 @@
 
 use anyhow::Result;
 use coray_accel::Scene;
+use coray_coproc::Coprocessor;
 use coray_formats::view::read_view;
 use coray_render::camera::Camera;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
+    /// What to measure: `render` (rays per second of the direct and deferred tracers, the
+    /// default) or `kernel` (the co-processor batch kernel against the machine's peak).
+    #[arg(value_parser = ["render", "kernel"], default_value = "render")]
+    what: String,
+    /// Also time the deferred tracer (CPU co-processor) on each scene.
+    #[arg(long)]
+    deferred: bool,
     /// Scene files to measure (each needs --view in the same order); default: the generated
     /// dragons and colony scenes.
     #[arg(short, long)]
@@ -47,6 +55,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
     if let Some(n) = a.threads {
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global()?;
     }
+    if a.what == "kernel" {
+        return kernel(&a);
+    }
     if a.scene.len() != a.view.len() {
         anyhow::bail!("give one --view per --scene");
     }
@@ -76,6 +87,28 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let v = read_view(&view)?;
         let cam = Camera::from_view(&v);
         let runs: Vec<_> = (0..a.runs.max(1)).map(|_| coray_render::bench::run(&s, &cam)).collect();
+        if a.deferred {
+            // Whole renders, direct and deferred, alternating so that both see the same noise.
+            let opts = coray_render::direct::RenderOptions::default();
+            let mut co = coray_coproc::cpu::CpuCoprocessor::new(None);
+            let (mut td, mut tf) = (Vec::new(), Vec::new());
+            for _ in 0..a.runs.max(1) {
+                let t0 = std::time::Instant::now();
+                let d = coray_render::direct::render(&s, &cam, &opts, &|_| {});
+                td.push(t0.elapsed().as_secs_f64());
+                let t1 = std::time::Instant::now();
+                let (img, _) =
+                    coray_render::deferred::render(&s, &cam, &opts, &Default::default(), &mut co, &|_| {})?;
+                tf.push(t1.elapsed().as_secs_f64());
+                if img.data.iter().zip(&d.image.data).any(|(x, y)| x.to_bits() != y.to_bits()) {
+                    anyhow::bail!("{name}: the deferred image differs from the direct one");
+                }
+            }
+            let (md, mf) = (median(td), median(tf));
+            println!("{name:<12} render: direct {md:.3} s, deferred ({}) {mf:.3} s, deferred/direct {:.3}, images identical", co.name(), mf / md);
+            json.push_str(&serde_json::json!({"scene": name, "direct_render_seconds": md, "deferred_render_seconds": mf, "ratio": mf / md, "backend": co.name()}).to_string());
+            json.push('\n');
+        }
         let p = median(runs.iter().map(|r| r.primary_rays_per_second()).collect());
         let sh = median(runs.iter().map(|r| r.shadow_rays_per_second()).collect());
         let t = median(runs.iter().map(|r| r.tests_per_second()).collect());
@@ -104,6 +137,113 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
     if let Some(p) = a.json {
         coray_formats::atomic::write_bytes_atomic(&p, json.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// `coray bench kernel`: tests per second of each kernel level on one thread and on all, next
+/// to the measured multiply-add peaks, one JSON line per configuration.
+fn kernel(a: &BenchArgs) -> Result<()> {
+    use coray_coproc::cpu::run_task_parallel;
+    use coray_coproc::kernel::{run_task, Level};
+    use coray_coproc::peak::{measure, FLOPS_PER_TEST};
+    use coray_coproc::protocol::{Bundles, Program, TaskBuilder, TaskView, WireRay};
+    let threads = rayon::current_num_threads();
+    let peaks = measure();
+    // Thesis-like batches: 900 rays and 50 triangles each (its table 3), rays aimed at a
+    // small cluster of triangles so that some hit.
+    let mut seed = 1u64;
+    let mut rnd = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((seed >> 40) as f32) / (1u64 << 24) as f32
+    };
+    let mut task = TaskBuilder::new(Program::ClosestHit, Bundles { rays: 8, tris: 1 });
+    for _ in 0..40 {
+        let rays = (0..900)
+            .map(|_| WireRay {
+                origin: [rnd() - 0.5, rnd() - 0.5, 2.0],
+                dir: [0.1 * (rnd() - 0.5), 0.1 * (rnd() - 0.5), -1.0],
+                tmin: 0.0,
+                tmax: f32::INFINITY,
+            })
+            .collect();
+        let tris = (0..50)
+            .map(|_| {
+                let (cx, cy, cz) = (rnd() - 0.5, rnd() - 0.5, rnd() - 0.5);
+                [
+                    cx,
+                    cy,
+                    cz,
+                    cx + 0.2 * rnd(),
+                    cy + 0.05 * rnd(),
+                    cz,
+                    cx + 0.05 * rnd(),
+                    cy + 0.2 * rnd(),
+                    cz + 0.1 * rnd(),
+                ]
+            })
+            .collect();
+        task.push(rays, tris);
+    }
+    let words = task.encode();
+    let view = TaskView::parse(&words)?;
+    let mut lines = String::new();
+    let peak_json: Vec<_> = peaks
+        .iter()
+        .map(|p| serde_json::json!({"name": p.name, "gflops_one_thread": p.flops_per_second / 1e9}))
+        .collect();
+    for p in &peaks {
+        println!("peak {:<16} {:>8.1} GFLOP/s on one thread", p.name, p.flops_per_second / 1e9);
+    }
+    // The machine is shared and its clock moves: each run measures the FMA peak right before
+    // the kernel, and the fraction is taken per run (then the median).
+    let fma_peak = || measure().into_iter().find(|p| p.name.ends_with("-fma")).map(|p| p.flops_per_second);
+    for level in Level::all_available() {
+        for all in [false, true] {
+            let nthreads = if all { threads } else { 1 };
+            let (mut rates, mut fracs) = (Vec::new(), Vec::new());
+            for _ in 0..a.runs.max(1) {
+                let peak = fma_peak();
+                let t0 = std::time::Instant::now();
+                let mut tests = 0u64;
+                let mut n = 0;
+                while t0.elapsed().as_secs_f64() < 0.3 || n == 0 {
+                    tests += if all { run_task_parallel(&words, level)?.1 } else { run_task(&view, level).1 };
+                    n += 1;
+                }
+                let rate = tests as f64 / t0.elapsed().as_secs_f64();
+                rates.push(rate);
+                if let Some(p) = peak {
+                    fracs.push(rate * FLOPS_PER_TEST / (p * nthreads as f64));
+                }
+            }
+            let rate = median(rates);
+            let frac = (!fracs.is_empty()).then(|| median(fracs));
+            println!(
+                "kernel {:<7} {:>2} thread(s): {:>8.1} M tests/s{}",
+                level.name(),
+                nthreads,
+                rate / 1e6,
+                frac.map(|f| format!(
+                    ", {:.1}% of the FMA peak ({} flops per test)",
+                    100.0 * f,
+                    FLOPS_PER_TEST
+                ))
+                .unwrap_or_default()
+            );
+            lines.push_str(
+                &serde_json::json!({
+                    "kernel": level.name(), "threads": nthreads, "tests_per_second": rate,
+                    "flops_per_test": FLOPS_PER_TEST, "fraction_of_fma_peak": frac, "peaks": peak_json,
+                })
+                .to_string(),
+            );
+            lines.push('\n');
+        }
+    }
+    print!("{lines}");
+    if let Some(p) = &a.json {
+        coray_formats::atomic::write_bytes_atomic(p, lines.as_bytes())?;
     }
     Ok(())
 }

@@ -3,6 +3,7 @@
 //! stderr), 2 on a usage error.
 
 mod bench;
+mod plots;
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -122,6 +123,27 @@ enum Cmd {
     },
     /// Measure rays per second (primary and shadow) and intersection tests per second.
     Bench(bench::BenchArgs),
+    /// The thesis's measurements: batch statistics (table 3), time per phase (table 2),
+    /// bytes per task, and PNG plots.
+    Stats {
+        #[arg(short, long)]
+        scene: PathBuf,
+        #[arg(short, long)]
+        view: PathBuf,
+        /// Write the figures as one JSON object.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write PNG plots into this folder.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+        /// Skip the direct tracer's profile (table 2).
+        #[arg(long)]
+        no_direct: bool,
+        #[arg(long)]
+        threads: Option<usize>,
+        #[command(flatten)]
+        co: CoprocArgs,
+    },
 }
 
 /// Co-processor settings for the deferred tracer.
@@ -426,6 +448,96 @@ fn trace_cmd(
     Ok(())
 }
 
+fn stats_cmd(
+    scene: &Path,
+    view: &Path,
+    json: Option<&Path>,
+    plots: Option<&Path>,
+    no_direct: bool,
+    threads: Option<usize>,
+    co: &CoprocArgs,
+) -> Result<()> {
+    set_threads(threads)?;
+    let v = coray_formats::view::read_view(view)?;
+    let s = Scene::load(scene)?;
+    let cam = Camera::from_view(&v);
+    let opts = RenderOptions { profile: true, ..Default::default() };
+    let mut out = serde_json::Map::new();
+    out.insert("scene".into(), scene.display().to_string().into());
+    out.insert("width".into(), v.width.into());
+    out.insert("height".into(), v.height.into());
+    out.insert("samples_per_pixel".into(), (cam.samples_per_side * cam.samples_per_side).into());
+    out.insert("threads".into(), rayon::current_num_threads().into());
+    if !no_direct {
+        let r = render(&s, &cam, &opts, &|_| {});
+        let p = &r.profile;
+        println!("time per phase, direct tracer (thesis table 2):\n{}", p.table());
+        out.insert(
+            "direct_phases".into(),
+            serde_json::json!({
+                "grid_traversal_primary": p.primary_traversal, "intersection_primary": p.primary_intersection,
+                "grid_traversal_shadow": p.shadow_traversal, "intersection_shadow": p.shadow_intersection,
+                "other": p.other, "wall": p.render_wall_seconds,
+                "primary_rays": p.stats[0].rays, "shadow_rays": p.stats[1].rays,
+                "primary_tests": p.stats[0].tests, "shadow_tests": p.stats[1].tests,
+            }),
+        );
+    }
+    let dopts = co.options()?;
+    let mut backend = co.open()?;
+    let t0 = Instant::now();
+    let (_, st) = coray_render::deferred::render(&s, &cam, &opts, &dopts, backend.as_mut(), &|_| {})?;
+    let wall = t0.elapsed().as_secs_f64();
+    let sum = coray_render::stats::Summary::new(&st, dopts.task_bytes);
+    println!(
+        "deferred tracer on {} with {}-byte tasks (thesis table 3 and more):\n{}",
+        backend.name(),
+        dopts.task_bytes,
+        sum.table()
+    );
+    println!("{}", coray_render::stats::phase_table(&st, wall));
+    out.insert("backend".into(), backend.name().into());
+    out.insert("task_bytes".into(), dopts.task_bytes.into());
+    out.insert(
+        "batches".into(),
+        serde_json::json!({
+            "voxels_hit_by_primary_rays": sum.primary_voxels, "primary_batches": sum.primary_batches,
+            "average_triangles_per_batch": sum.primary_avg_tris, "average_rays_per_batch": sum.primary_avg_rays,
+            "maximal_triangles_per_batch": sum.primary_max_tris, "maximal_rays_per_batch": sum.primary_max_rays,
+            "largest_batch_bytes": sum.largest_batch_bytes, "shadow_batches": sum.shadow_batches,
+            "shadow_average_rays": sum.shadow_avg_rays, "shadow_average_triangles": sum.shadow_avg_tris,
+            "tasks": sum.tasks, "primary_waves": sum.primary_waves, "shadow_waves": sum.shadow_waves,
+        }),
+    );
+    out.insert(
+        "transfers".into(),
+        serde_json::json!({
+            "bytes_to_coprocessor": sum.bytes_to, "bytes_from_coprocessor": sum.bytes_from,
+            "fixed_buffer_bytes": sum.fixed_buffer_bytes,
+            "fixed_buffer_waste_bytes": sum.fixed_buffer_bytes.saturating_sub(sum.bytes_to + sum.bytes_from),
+            "per_task": st.tasks.iter().map(|t| serde_json::json!({
+                "program": if t.program == coray_coproc::protocol::Program::AnyHit { "any_hit" } else { "closest_hit" },
+                "batches": t.batches, "rays": t.rays, "triangles": t.tris, "bytes_in": t.bytes_in, "bytes_out": t.bytes_out,
+                "tests": t.tests, "busy_seconds": t.busy_seconds,
+            })).collect::<Vec<_>>(),
+        }),
+    );
+    out.insert(
+        "deferred_phases".into(),
+        serde_json::json!({"host": st.host_seconds, "wait": st.wait_seconds, "coprocessor_busy": sum.coproc_seconds, "wall": wall, "tests": sum.tests}),
+    );
+    if let Some(p) = json {
+        let text = serde_json::to_string_pretty(&serde_json::Value::Object(out))? + "\n";
+        coray_formats::atomic::write_bytes_atomic(p, text.as_bytes())?;
+        eprintln!("wrote {}", p.display());
+    }
+    if let Some(dir) = plots {
+        let files = plots::write(dir, &st)?;
+        eprintln!("wrote {} plots in {}", files.len(), dir.display());
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Gen { name, output, detail, size, multisample } => {
@@ -467,6 +579,9 @@ fn run(cli: Cli) -> Result<()> {
             trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads)
         }
         Cmd::Bench(a) => bench::run(a),
+        Cmd::Stats { scene, view, json, plots, no_direct, threads, co } => {
+            stats_cmd(&scene, &view, json.as_deref(), plots.as_deref(), no_direct, threads, &co)
+        }
     }
 }
 

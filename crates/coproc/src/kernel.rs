@@ -64,6 +64,27 @@ pub fn run_bundles(
     let rb = view.bundles.rays as usize;
     let rays = view.rays(h);
     let tris = view.tris(h);
+    // The SIMD paths read each triangle as (a, b - a, c - a): computed once per call here (the
+    // same f32 subtractions Moller-Trumbore does), not once per ray bundle.
+    let pre: Vec<f32> = if level == Level::Scalar {
+        Vec::new()
+    } else {
+        tris.chunks_exact(TRI_WORDS)
+            .flat_map(|t| {
+                [
+                    t[0],
+                    t[1],
+                    t[2],
+                    t[3] - t[0],
+                    t[4] - t[1],
+                    t[5] - t[2],
+                    t[6] - t[0],
+                    t[7] - t[1],
+                    t[8] - t[2],
+                ]
+            })
+            .collect()
+    };
     let any = view.program == Program::AnyHit;
     let mut tests = 0u64;
     let mut b = first_bundle;
@@ -79,7 +100,7 @@ pub fn run_bundles(
                 let next = &rays[(b + 1) * rb * RAY_WORDS..(b + 2) * rb * RAY_WORDS];
                 let mut res = [WireHit::MISS; 16];
                 // SAFETY: the level is only chosen when the processor has AVX-512F.
-                let done = unsafe { x86::bundle16(bundle, next, lanes, lanes2, tris, any, &mut res) };
+                let done = unsafe { x86::bundle16(bundle, next, lanes, lanes2, &pre, any, &mut res) };
                 tests += done * (lanes + lanes2) as u64;
                 out[o..o + lanes].copy_from_slice(&res[..lanes]);
                 out[o + rb..o + rb + lanes2].copy_from_slice(&res[8..8 + lanes2]);
@@ -89,7 +110,7 @@ pub fn run_bundles(
             if (level == Level::Avx2 || level == Level::Avx512) && rb == 8 {
                 let mut res = [WireHit::MISS; 8];
                 // SAFETY: the level is only chosen when the processor has AVX2.
-                let done = unsafe { x86::bundle8(bundle, lanes, tris, any, &mut res) };
+                let done = unsafe { x86::bundle8(bundle, lanes, &pre, any, &mut res) };
                 tests += done * lanes as u64;
                 out[o..o + lanes].copy_from_slice(&res[..lanes]);
                 b += 1;
@@ -134,13 +155,24 @@ pub fn scalar_ray(ray: &Ray, tris: &[f32], any: bool) -> (WireHit, u64) {
     (best, tests)
 }
 
+/// The conservative pre-test of the SIMD kernels. With `det` the determinant and `n = s . p`,
+/// the exact `u = n * (1 / det)` lies within about 2.4e-7 of `n / det` for `u` near the
+/// accepted range `[-EDGE_EPS, 1 + EDGE_EPS]`; so a lane with `n * sign(det)` outside
+/// `[MAY_LO |det|, MAY_HI |det|]` (margins of 1e-6) cannot pass the exact test, and a bundle in
+/// which no lane can pass skips the division. Below `MAY_TINY` the products could underflow,
+/// so such lanes always go to the exact test. The results are unchanged (tested bit for bit).
+const MAY_LO: f32 = -(coray_geom::EDGE_EPS + 1e-6);
+const MAY_HI: f32 = 1.0 + coray_geom::EDGE_EPS + 1e-6;
+const MAY_TINY: f32 = 1e-30;
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::*;
     use coray_geom::EDGE_EPS;
     use std::arch::x86_64::*;
 
-    /// Eight rays (one SoA bundle, the first `lanes` real) against all triangles. Returns the
+    /// Eight rays (one SoA bundle, the first `lanes` real) against all triangles, given as
+    /// (a, b - a, c - a). Returns the
     /// triangles processed (fewer than all when every ray found any hit).
     #[target_feature(enable = "avx2")]
     pub unsafe fn bundle8(r: &[f32], lanes: usize, tris: &[f32], any: bool, out: &mut [WireHit; 8]) -> u64 {
@@ -159,13 +191,16 @@ mod x86 {
         let neps = _mm256_set1_ps(-EDGE_EPS);
         let one_eps = _mm256_set1_ps(1.0 + EDGE_EPS);
         let ones = _mm256_set1_ps(1.0);
+        let lo_k = _mm256_set1_ps(MAY_LO);
+        let hi_k = _mm256_set1_ps(MAY_HI);
+        let tiny = _mm256_set1_ps(MAY_TINY);
         let mut tests = 0u64;
         for (j, t) in tris.chunks_exact(TRI_WORDS).enumerate() {
             tests += 1;
             let s = _mm256_set1_ps;
             let (ax, ay, az) = (s(t[0]), s(t[1]), s(t[2]));
-            let (e1x, e1y, e1z) = (s(t[3] - t[0]), s(t[4] - t[1]), s(t[5] - t[2]));
-            let (e2x, e2y, e2z) = (s(t[6] - t[0]), s(t[7] - t[1]), s(t[8] - t[2]));
+            let (e1x, e1y, e1z) = (s(t[3]), s(t[4]), s(t[5]));
+            let (e2x, e2y, e2z) = (s(t[6]), s(t[7]), s(t[8]));
             let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
             let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
             let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
@@ -176,17 +211,28 @@ mod x86 {
             let adet = _mm256_andnot_ps(sign, det);
             let mut ok =
                 _mm256_and_ps(_mm256_cmp_ps(adet, zero, _CMP_GT_OQ), _mm256_cmp_ps(adet, inf, _CMP_LT_OQ));
-            let inv = _mm256_div_ps(ones, det);
             let sx = _mm256_sub_ps(ox, ax);
             let sy = _mm256_sub_ps(oy, ay);
             let sz = _mm256_sub_ps(oz, az);
-            let u = _mm256_mul_ps(
-                _mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)),
-                    _mm256_mul_ps(sz, pz),
-                ),
-                inv,
+            let unum = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)),
+                _mm256_mul_ps(sz, pz),
             );
+            // A conservative test on the unscaled u skips the division when no lane can pass
+            // (see `MAY_LO`); lanes that pass it are decided exactly below.
+            let us = _mm256_xor_ps(unum, _mm256_and_ps(det, sign));
+            let may = _mm256_or_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps(us, _mm256_mul_ps(adet, lo_k), _CMP_GE_OQ),
+                    _mm256_cmp_ps(us, _mm256_mul_ps(adet, hi_k), _CMP_LE_OQ),
+                ),
+                _mm256_cmp_ps(adet, tiny, _CMP_LT_OQ),
+            );
+            if _mm256_movemask_ps(_mm256_and_ps(ok, may)) == 0 {
+                continue;
+            }
+            let inv = _mm256_div_ps(ones, det);
+            let u = _mm256_mul_ps(unum, inv);
             ok = _mm256_and_ps(
                 ok,
                 _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
@@ -259,7 +305,7 @@ mod x86 {
     }
 
     /// Sixteen rays (two SoA bundles of eight, `lanes0` and `lanes1` of them real) against all
-    /// triangles. Returns the triangles processed.
+    /// triangles, given as (a, b - a, c - a). Returns the triangles processed.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn bundle16(
         r0: &[f32],
@@ -291,13 +337,17 @@ mod x86 {
         let neps = _mm512_set1_ps(-EDGE_EPS);
         let one_eps = _mm512_set1_ps(1.0 + EDGE_EPS);
         let ones = _mm512_set1_ps(1.0);
+        let lo_k = _mm512_set1_ps(MAY_LO);
+        let hi_k = _mm512_set1_ps(MAY_HI);
+        let tiny = _mm512_set1_ps(MAY_TINY);
+        let sign = _mm512_set1_epi32(i32::MIN);
         let mut tests = 0u64;
         for (j, t) in tris.chunks_exact(TRI_WORDS).enumerate() {
             tests += 1;
             let s = _mm512_set1_ps;
             let (ax, ay, az) = (s(t[0]), s(t[1]), s(t[2]));
-            let (e1x, e1y, e1z) = (s(t[3] - t[0]), s(t[4] - t[1]), s(t[5] - t[2]));
-            let (e2x, e2y, e2z) = (s(t[6] - t[0]), s(t[7] - t[1]), s(t[8] - t[2]));
+            let (e1x, e1y, e1z) = (s(t[3]), s(t[4]), s(t[5]));
+            let (e2x, e2y, e2z) = (s(t[6]), s(t[7]), s(t[8]));
             let px = _mm512_sub_ps(_mm512_mul_ps(dy, e2z), _mm512_mul_ps(dz, e2y));
             let py = _mm512_sub_ps(_mm512_mul_ps(dz, e2x), _mm512_mul_ps(dx, e2z));
             let pz = _mm512_sub_ps(_mm512_mul_ps(dx, e2y), _mm512_mul_ps(dy, e2x));
@@ -308,17 +358,25 @@ mod x86 {
             let adet = _mm512_abs_ps(det);
             let mut ok =
                 _mm512_cmp_ps_mask(adet, zero, _CMP_GT_OQ) & _mm512_cmp_ps_mask(adet, inf, _CMP_LT_OQ);
-            let inv = _mm512_div_ps(ones, det);
             let sx = _mm512_sub_ps(ox, ax);
             let sy = _mm512_sub_ps(oy, ay);
             let sz = _mm512_sub_ps(oz, az);
-            let u = _mm512_mul_ps(
-                _mm512_add_ps(
-                    _mm512_add_ps(_mm512_mul_ps(sx, px), _mm512_mul_ps(sy, py)),
-                    _mm512_mul_ps(sz, pz),
-                ),
-                inv,
+            let unum = _mm512_add_ps(
+                _mm512_add_ps(_mm512_mul_ps(sx, px), _mm512_mul_ps(sy, py)),
+                _mm512_mul_ps(sz, pz),
             );
+            let us = _mm512_castsi512_ps(_mm512_xor_si512(
+                _mm512_castps_si512(unum),
+                _mm512_and_si512(_mm512_castps_si512(det), sign),
+            ));
+            let may = (_mm512_cmp_ps_mask(us, _mm512_mul_ps(adet, lo_k), _CMP_GE_OQ)
+                & _mm512_cmp_ps_mask(us, _mm512_mul_ps(adet, hi_k), _CMP_LE_OQ))
+                | _mm512_cmp_ps_mask(adet, tiny, _CMP_LT_OQ);
+            if ok & may == 0 {
+                continue;
+            }
+            let inv = _mm512_div_ps(ones, det);
+            let u = _mm512_mul_ps(unum, inv);
             ok &= _mm512_cmp_ps_mask(u, neps, _CMP_GE_OQ) & _mm512_cmp_ps_mask(u, one_eps, _CMP_LE_OQ);
             if ok == 0 {
                 continue;

@@ -21,6 +21,7 @@
 
 pub mod cpu;
 pub mod kernel;
+pub mod peak;
 pub mod protocol;
 
 use protocol::{Bundles, ProtocolError, WireHit};

@@ -1,0 +1,145 @@
+//! `coray stats --plots DIR`: PNG plots of the deferred tracer's batches and tasks, drawn with
+//! plotters and written atomically: histograms of rays and of triangles per batch, and
+//! co-processor time against task size (the analogue of the thesis's figure 12).
+
+use anyhow::{anyhow, bail, Context, Result};
+use coray_coproc::protocol::Program;
+use coray_render::deferred::DeferredStats;
+use plotters::prelude::*;
+use std::path::Path;
+
+const SIZE: (u32, u32) = (900, 600);
+
+/// Registers a TrueType font for the labels: `$CORAY_FONT`, or DejaVu Sans where Debian and
+/// most Linux systems put it.
+fn register_font() -> Result<()> {
+    let candidates = [
+        std::env::var("CORAY_FONT").unwrap_or_default(),
+        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into(),
+        "/usr/share/fonts/TTF/DejaVuSans.ttf".into(),
+        "/usr/share/fonts/dejavu/DejaVuSans.ttf".into(),
+        "/System/Library/Fonts/Supplemental/Arial.ttf".into(),
+    ];
+    for c in candidates.iter().filter(|c| !c.is_empty()) {
+        if let Ok(bytes) = std::fs::read(c) {
+            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+            plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+                .map_err(|_| anyhow!("{c}: not a usable TrueType font"))?;
+            return Ok(());
+        }
+    }
+    bail!("plots need a TrueType font for their labels: install DejaVu Sans (Debian: fonts-dejavu-core) or set CORAY_FONT to a .ttf file")
+}
+
+fn save(path: &Path, buf: &[u8]) -> Result<()> {
+    let img = image::RgbImage::from_raw(SIZE.0, SIZE.1, buf.to_vec()).expect("plot buffer size");
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    coray_formats::atomic::write_bytes_atomic(path, &png)?;
+    Ok(())
+}
+
+fn histogram(path: &Path, title: &str, xlabel: &str, values: &[u32]) -> Result<()> {
+    let max = values.iter().copied().max().unwrap_or(1).max(1);
+    let bins = 50u32;
+    let width = max.div_ceil(bins).max(1);
+    let mut counts = vec![0u32; bins as usize + 1];
+    for &v in values {
+        counts[(v / width) as usize] += 1;
+    }
+    let top = counts.iter().copied().max().unwrap_or(1).max(1);
+    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0u32..(bins + 1) * width, 0u32..top + top / 10 + 1)
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc(xlabel)
+            .y_desc("batches")
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .draw_series(counts.iter().enumerate().map(|(i, &c)| {
+                let x0 = i as u32 * width;
+                Rectangle::new([(x0, 0), (x0 + width, c)], BLUE.mix(0.6).filled())
+            }))
+            .map_err(|e| anyhow!("{e}"))?;
+        root.present().map_err(|e| anyhow!("{e}"))?;
+    }
+    save(path, &buf)
+}
+
+fn scatter(path: &Path, title: &str, xlabel: &str, points: &[(f64, f64)]) -> Result<()> {
+    let xmax = points.iter().map(|p| p.0).fold(1.0, f64::max);
+    let ymax = points.iter().map(|p| p.1).fold(1e-6, f64::max);
+    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(80)
+            .build_cartesian_2d(0.0..xmax * 1.05, 0.0..ymax * 1.1)
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc(xlabel)
+            .y_desc("co-processor time (ms)")
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .draw_series(points.iter().map(|&(x, y)| Circle::new((x, y), 3, RED.mix(0.7).filled())))
+            .map_err(|e| anyhow!("{e}"))?;
+        root.present().map_err(|e| anyhow!("{e}"))?;
+    }
+    save(path, &buf)
+}
+
+/// Writes the plots into `dir`; returns the files written.
+pub fn write(dir: &Path, s: &DeferredStats) -> Result<Vec<String>> {
+    register_font()?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let primary: Vec<_> = s.batches.iter().filter(|b| b.program == Program::ClosestHit).collect();
+    let rays: Vec<u32> = primary.iter().map(|b| b.rays).collect();
+    let tris: Vec<u32> = primary.iter().map(|b| b.tris).collect();
+    let mut files = Vec::new();
+    let mut out = |name: &str| {
+        files.push(name.to_string());
+        dir.join(name)
+    };
+    histogram(&out("rays-per-batch.png"), "Rays per batch (primary rays)", "rays", &rays)?;
+    histogram(&out("triangles-per-batch.png"), "Triangles per batch (primary rays)", "triangles", &tris)?;
+    let pts = |f: &dyn Fn(&coray_render::deferred::TaskRecord) -> f64| -> Vec<(f64, f64)> {
+        s.tasks.iter().map(|t| (f(t), t.busy_seconds * 1e3)).collect()
+    };
+    scatter(
+        &out("time-vs-tests.png"),
+        "Co-processor time per task against its ray-triangle tests",
+        "tests (millions)",
+        &pts(&|t| t.tests as f64 / 1e6),
+    )?;
+    scatter(
+        &out("time-vs-rays.png"),
+        "Co-processor time per task against its rays",
+        "rays",
+        &pts(&|t| t.rays as f64),
+    )?;
+    scatter(
+        &out("time-vs-triangles.png"),
+        "Co-processor time per task against its triangles",
+        "triangles",
+        &pts(&|t| t.tris as f64),
+    )?;
+    Ok(files)
+}
