@@ -234,3 +234,82 @@ fn shared_testdata_3ds_converts_and_renders() {
         s(&d.join("fels.png")),
     ]);
 }
+
+#[test]
+fn deferred_render_stats_and_kernel_bench() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.03", "--size", "40x30", "--multisample", "1"]);
+    let scene = d.join("dragons.scene");
+    let view = d.join("dragons.view");
+    ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("direct.hdfb"))]);
+    let out = ok(&[
+        "render",
+        "--deferred",
+        "-s",
+        s(&scene),
+        "-v",
+        s(&view),
+        "-o",
+        s(&d.join("def.hdfb")),
+        "--profile",
+    ]);
+    assert!(out.contains("co-processor busy"), "{out}");
+    ok(&[
+        "rt_def",
+        "-s",
+        s(&scene),
+        "-v",
+        s(&view),
+        "-o",
+        s(&d.join("small.hdfb")),
+        "--task-bytes",
+        "2048",
+        "--backend",
+        "cpu-scalar",
+    ]);
+    let direct = std::fs::read(d.join("direct.hdfb")).unwrap();
+    assert_eq!(direct, std::fs::read(d.join("def.hdfb")).unwrap(), "deferred image differs from direct");
+    assert_eq!(
+        direct,
+        std::fs::read(d.join("small.hdfb")).unwrap(),
+        "deferred image with small tasks differs"
+    );
+    fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--backend", "fpga"], "unknown backend");
+    fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--task-bytes", "100"], "at least 1024");
+
+    let json = d.join("stats.json");
+    let plots = d.join("plots");
+    let o = coray(&["stats", "-s", s(&scene), "-v", s(&view), "--json", s(&json), "--plots", s(&plots)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let out = String::from_utf8_lossy(&o.stdout);
+    if o.status.success() {
+        for f in ["rays-per-batch.png", "triangles-per-batch.png", "time-vs-tests.png"] {
+            let img = image::open(plots.join(f)).unwrap();
+            assert_eq!((img.width(), img.height()), (900, 600));
+        }
+    } else {
+        // Only a missing font may stop the plots; the table and JSON come first.
+        assert!(err.contains("TrueType font"), "{err}");
+        eprintln!("skipped plot checks: {err}");
+    }
+    assert!(
+        out.contains("voxels hit by primary rays") && out.contains("intersection tests, shadow rays"),
+        "{out}"
+    );
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let b = &v["batches"];
+    assert!(b["voxels_hit_by_primary_rays"].as_u64().unwrap() > 0);
+    assert!(b["tasks"].as_u64().unwrap() >= 2);
+    let t = &v["transfers"];
+    let per_task = t["per_task"].as_array().unwrap();
+    let sent: u64 = per_task.iter().map(|x| x["bytes_in"].as_u64().unwrap()).sum();
+    assert_eq!(sent, t["bytes_to_coprocessor"].as_u64().unwrap());
+    assert!(t["fixed_buffer_bytes"].as_u64().unwrap() > sent);
+
+    let out = ok(&["bench", "kernel", "--runs", "1"]);
+    let lines: Vec<serde_json::Value> =
+        out.lines().filter(|l| l.starts_with('{')).map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(lines.len() >= 2, "{out}");
+    assert!(lines.iter().all(|l| l["tests_per_second"].as_f64().unwrap() > 0.0));
+}

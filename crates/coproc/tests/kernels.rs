@@ -161,3 +161,36 @@ fn backend_runs_tasks_in_flight_and_reports_bad_ones() {
     assert!(e.contains("task 4") && e.contains("batch control words"), "{e}");
     assert!(co.wait().is_err());
 }
+
+#[test]
+fn decoder_refuses_or_runs_mutated_tasks() {
+    // A deterministic fuzz pass over the decoder: mutated tasks are refused with an error or
+    // decoded and run, never a panic.
+    let mut rng = Rng(99);
+    let good = random_task(&mut rng, Program::ClosestHit, 6).encode();
+    let mut state = 0x1234_5678u64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let mut accepted = 0;
+    for _ in 0..20000 {
+        let mut w = good.clone();
+        for _ in 0..1 + next() % 3 {
+            let i = (next() as usize) % w.len();
+            match next() % 4 {
+                0 => w[i] ^= 1 << (next() % 32),
+                1 => w[i] = next() as u32,
+                2 => w.truncate(i.max(1)),
+                _ => w[i] = [0, 1, u32::MAX, 0x7fff_ffff][(next() % 4) as usize],
+            }
+        }
+        if let Ok(view) = coray_coproc::protocol::TaskView::parse(&w) {
+            accepted += 1;
+            let _ = run_task(&view, Level::best());
+        }
+    }
+    assert!(accepted > 100, "only {accepted} mutations decoded: the run part was barely exercised");
+}
