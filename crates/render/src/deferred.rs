@@ -326,11 +326,34 @@ pub fn trace(
     opts: &DeferredOptions,
     stats: &mut DeferredStats,
 ) -> Result<Vec<Option<Hit>>, CoprocError> {
+    trace_with(&mut Scratch::default(), scene, rays, program, co, opts, stats)
+}
+
+/// Memory the deferred tracer reuses from pass to pass (the rays' walk states are a few hundred
+/// bytes each: allocating them afresh for every pass costs page faults).
+#[derive(Default)]
+pub struct Scratch {
+    states: Vec<RayState>,
+    acc: Vec<Acc>,
+    spare: Vec<Vec<u32>>,
+}
+
+/// [`trace`] with reusable memory.
+pub fn trace_with(
+    scratch: &mut Scratch,
+    scene: &Scene,
+    rays: &[Ray],
+    program: Program,
+    co: &mut dyn Coprocessor,
+    opts: &DeferredOptions,
+    stats: &mut DeferredStats,
+) -> Result<Vec<Option<Hit>>, CoprocError> {
     let t_host = Instant::now();
     let wait_before = stats.wait_seconds;
     let mut out = Vec::with_capacity(rays.len());
     for chunk in rays.chunks(opts.pass_rays.max(1)) {
-        out.extend(trace_pass(scene, chunk, program, co, opts, stats)?);
+        trace_pass(scratch, scene, chunk, program, co, opts, stats)?;
+        out.extend(scratch.states.iter().map(|s| s.best));
     }
     stats.host_seconds += t_host.elapsed().as_secs_f64() - (stats.wait_seconds - wait_before);
     Ok(out)
@@ -408,13 +431,14 @@ fn plan_wave(
 }
 
 fn trace_pass(
+    scratch: &mut Scratch,
     scene: &Scene,
     rays: &[Ray],
     program: Program,
     co: &mut dyn Coprocessor,
     opts: &DeferredOptions,
     stats: &mut DeferredStats,
-) -> Result<Vec<Option<Hit>>, CoprocError> {
+) -> Result<(), CoprocError> {
     let any = program == Program::AnyHit;
     let bundles = co.bundles();
     let budget = opts.task_bytes.min(co.max_task_bytes());
@@ -428,8 +452,11 @@ fn trace_pass(
             ),
         });
     }
-    let mut states: Vec<RayState> = rays.par_iter().map(|r| RayState::new(scene, *r)).collect();
-    let mut acc = vec![Acc::default(); states.len()];
+    let Scratch { states, acc, spare } = scratch;
+    states.clear();
+    states.par_extend(rays.par_iter().map(|r| RayState::new(scene, *r)));
+    acc.clear();
+    acc.resize(states.len(), Acc::default());
     // Walks the rays of the last wave (their answers merged into `acc`) on to their next
     // voxel, in parallel; returns the next wave's requests in the order of `rays`.
     let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[(u64, u32)]| -> Vec<(u64, u32)> {
@@ -452,7 +479,6 @@ fn trace_pass(
         .filter_map(|(i, s)| s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i as u32)))
         .collect();
     let mut wave = 0u32;
-    let mut spare: Vec<Vec<u32>> = Vec::new();
     while !requests.is_empty() {
         wave += 1;
         requests.par_sort_unstable();
@@ -471,17 +497,24 @@ fn trace_pass(
                     .iter()
                     .map(|x| ((x.req_end - x.req_start) as usize, (x.tri_end - x.tri_start) as usize))
                     .collect();
+                // Each part's triangles, as a slice of its mesh blob.
+                let tri_slices: Vec<&[[f32; 3]]> = p
+                    .parts
+                    .iter()
+                    .map(|part| {
+                        let mesh = &scene.meshes[(part.key >> 32) as usize];
+                        let first = mesh.cells[(part.key & 0xffff_ffff) as usize].first as usize;
+                        &mesh.blob.positions()
+                            [first + 3 * part.tri_start as usize..first + 3 * part.tri_end as usize]
+                    })
+                    .collect();
                 encode_task(
                     program,
                     bundles,
                     &sizes,
                     |b, i| states[reqs[p.parts[b].req_start as usize + i].1 as usize].wire(),
                     |b, j| {
-                        let part = &p.parts[b];
-                        let mesh = &scene.meshes[(part.key >> 32) as usize];
-                        let cell = mesh.cells[(part.key & 0xffff_ffff) as usize];
-                        let k = cell.first as usize + 3 * (part.tri_start as usize + j);
-                        let q = &mesh.blob.positions()[k..k + 3];
+                        let q = &tri_slices[b][3 * j..3 * j + 3];
                         [q[0][0], q[0][1], q[0][2], q[1][0], q[1][1], q[1][2], q[2][0], q[2][1], q[2][2]]
                     },
                     out,
@@ -537,13 +570,13 @@ fn trace_pass(
             }
             spare.push(done.buffer);
         }
-        requests = step(&mut states, &mut acc, &reqs);
+        requests = step(states, acc, &reqs);
     }
     let k = any as usize;
     stats.waves[k] = stats.waves[k].max(wave);
     stats.mesh_voxels += states.iter().map(|s| s.mesh_voxels as u64).sum::<u64>();
     stats.scene_voxels += states.iter().map(|s| s.scene_voxels as u64).sum::<u64>();
-    Ok(states.into_iter().map(|s| s.best).collect())
+    Ok(())
 }
 
 /// Renders with the deferred tracer: the image in bands of about `pass_rays` samples; per band
@@ -567,6 +600,7 @@ pub fn render(
     let rows = (dopts.pass_rays / (w as usize * spp)).max(1) as u32;
     let mut image = coray_formats::hdfb::FloatImage::new(w, h, 3);
     let mut stats = DeferredStats::default();
+    let mut scratch = Scratch::default();
     let mut y0 = 0;
     while y0 < h {
         let y1 = (y0 + rows).min(h);
@@ -578,7 +612,7 @@ pub fn render(
                     .flat_map(move |x| (0..n).flat_map(move |sy| (0..n).map(move |sx| cam.ray(x, y, sx, sy))))
             })
             .collect();
-        let hits = trace(scene, &rays, Program::ClosestHit, co, dopts, &mut stats)?;
+        let hits = trace_with(&mut scratch, scene, &rays, Program::ClosestHit, co, dopts, &mut stats)?;
         // Shadow rays of every lit (sample, light), in sample order, built row by row in parallel.
         let per_row: Vec<(Vec<Ray>, Vec<u32>)> = (0..(y1 - y0) as usize)
             .into_par_iter()
@@ -601,7 +635,7 @@ pub fn render(
             row_base.push(shadow.len());
             shadow.extend_from_slice(s);
         }
-        let occluded = trace(scene, &shadow, Program::AnyHit, co, dopts, &mut stats)?;
+        let occluded = trace_with(&mut scratch, scene, &shadow, Program::AnyHit, co, dopts, &mut stats)?;
         let band = &mut image.data[(y0 * w * 3) as usize..(y1 * w * 3) as usize];
         band.par_chunks_mut((w * 3) as usize).enumerate().for_each(|(r, row)| {
             for x in 0..w as usize {
