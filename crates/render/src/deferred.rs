@@ -359,11 +359,37 @@ pub fn trace_with(
     Ok(out)
 }
 
+/// A ray's request for a mesh voxel: `(mesh << 32 | voxel, ray, the ray as sent)`.
+type Req = (u64, u32, WireRay);
+
+/// Sorts a wave's requests by (mesh, voxel), keeping the ray order within a voxel: a counting
+/// sort over all meshes' voxels (`base[m]` is mesh `m`'s first voxel in one numbering), stable,
+/// so the order depends only on the requests.
+fn sort_requests(reqs: Vec<Req>, base: &[u32], counts: &mut Vec<u32>) -> Vec<Req> {
+    let total = *base.last().unwrap_or(&0) as usize;
+    let dense = |key: u64| (base[(key >> 32) as usize] + (key & 0xffff_ffff) as u32) as usize;
+    counts.clear();
+    counts.resize(total + 1, 0);
+    for &(k, _, _) in &reqs {
+        counts[dense(k) + 1] += 1;
+    }
+    for i in 0..total {
+        counts[i + 1] += counts[i];
+    }
+    let mut out = vec![(0u64, 0u32, WireRay::default()); reqs.len()];
+    for &(k, r, w) in &reqs {
+        let d = dense(k);
+        out[counts[d] as usize] = (k, r, w);
+        counts[d] += 1;
+    }
+    out
+}
+
 /// Cuts a wave's sorted requests into batches (one per mesh voxel, split where a batch does not
 /// fit an empty task) and packs them into tasks of at most `budget` bytes.
 fn plan_wave(
     scene: &Scene,
-    reqs: &[(u64, u32)],
+    reqs: &[Req],
     bundles: Bundles,
     budget: usize,
     program: Program,
@@ -459,38 +485,50 @@ fn trace_pass(
     acc.resize(states.len(), Acc::default());
     // Walks the rays of the last wave (their answers merged into `acc`) on to their next
     // voxel, in parallel; returns the next wave's requests in the order of `rays`.
-    let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[(u64, u32)]| -> Vec<(u64, u32)> {
+    let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[u32]| -> Vec<Req> {
         let st = Shared(states.as_mut_ptr());
         let ac = Shared(acc.as_mut_ptr());
         rays.par_iter()
-            .filter_map(|&(_, i)| {
+            .filter_map(|&i| {
                 // SAFETY: the ray ids of a wave are distinct (one request per waiting ray) and
                 // below `states.len()`, so each element is touched by one thread only.
                 let (s, a) = unsafe { (&mut *st.at(i as usize), &mut *ac.at(i as usize)) };
                 a.waiting = false;
                 s.apply(scene, any, a.hit.take());
-                s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i))
+                s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i, s.wire()))
             })
             .collect()
     };
-    let mut requests: Vec<(u64, u32)> = states
+    let mut requests: Vec<Req> = states
         .par_iter_mut()
         .enumerate()
-        .filter_map(|(i, s)| s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i as u32)))
+        .filter_map(|(i, s)| {
+            s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i as u32, s.wire()))
+        })
         .collect();
     let mut wave = 0u32;
+    // Each mesh's first voxel in one numbering of all meshes' voxels, for the counting sort.
+    let mut voxel_base = Vec::with_capacity(scene.meshes.len() + 1);
+    let mut total = 0u32;
+    for m in &scene.meshes {
+        voxel_base.push(total);
+        total += m.cells.len() as u32;
+    }
+    voxel_base.push(total);
+    let mut counts: Vec<u32> = Vec::new();
     while !requests.is_empty() {
         wave += 1;
-        requests.par_sort_unstable();
-        let reqs = std::mem::take(&mut requests);
-        for &(_, i) in &reqs {
+        // The wave's rays in ascending order (as the requests were made), so that walking them
+        // on reads their states front to back.
+        let order: Vec<u32> = requests.iter().map(|r| r.1).collect();
+        let reqs = sort_requests(std::mem::take(&mut requests), &voxel_base, &mut counts);
+        for &(_, i, _) in &reqs {
             acc[i as usize].waiting = true;
         }
         let plans = plan_wave(scene, &reqs, bundles, budget, program, wave, stats);
         // Encode every task of the wave in parallel.
         let mut buffers: Vec<Vec<u32>> = (0..plans.len()).map(|_| spare.pop().unwrap_or_default()).collect();
         {
-            let states = &states;
             plans.par_iter().zip(buffers.par_iter_mut()).for_each(|(p, out)| {
                 let sizes: Vec<(usize, usize)> = p
                     .parts
@@ -512,7 +550,7 @@ fn trace_pass(
                     program,
                     bundles,
                     &sizes,
-                    |b, i| states[reqs[p.parts[b].req_start as usize + i].1 as usize].wire(),
+                    |b, i| reqs[p.parts[b].req_start as usize + i].2,
                     |b, j| {
                         let q = &tri_slices[b][3 * j..3 * j + 3];
                         [q[0][0], q[0][1], q[0][2], q[1][0], q[1][1], q[1][2], q[2][0], q[2][1], q[2][2]]
@@ -570,7 +608,7 @@ fn trace_pass(
             }
             spare.push(done.buffer);
         }
-        requests = step(states, acc, &reqs);
+        requests = step(states, acc, &order);
     }
     let k = any as usize;
     stats.waves[k] = stats.waves[k].max(wave);
