@@ -149,7 +149,8 @@ enum Cmd {
 /// Co-processor settings for the deferred tracer.
 #[derive(clap::Args, Clone, Debug)]
 pub struct CoprocArgs {
-    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, or auto.
+    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, gpu (wgpu), or auto (the GPU
+    /// if one is found, else the CPU).
     #[arg(long, default_value = "cpu")]
     backend: String,
     /// Task buffer size in bytes (default 8 MB, as in the thesis).
@@ -173,6 +174,18 @@ impl CoprocArgs {
 
     pub fn open(&self) -> Result<Box<dyn coray_coproc::Coprocessor>> {
         use coray_coproc::{cpu::CpuCoprocessor, kernel::Level};
+        if self.backend == "gpu" || self.backend == "auto" {
+            #[cfg(feature = "gpu")]
+            match coray_gpu::GpuCoprocessor::new() {
+                Ok(g) => return Ok(Box::new(g)),
+                Err(e) if self.backend == "gpu" => bail!("backend gpu: {e}"),
+                Err(e) => eprintln!("coray: backend auto: {e}; using the CPU co-processor"),
+            }
+            #[cfg(not(feature = "gpu"))]
+            if self.backend == "gpu" {
+                bail!("backend gpu: this build of coray has no GPU support (build with the `gpu` feature)");
+            }
+        }
         let level = match self.backend.as_str() {
             "cpu" | "auto" => None,
             "cpu-scalar" => Some(Level::Scalar),

@@ -1,0 +1,399 @@
+//! The GPU co-processor: the wire protocol's batch kernel as a WGSL compute shader on wgpu
+//! (Vulkan, Metal, DX12; in tests and CI, Mesa's software Vulkan driver `llvmpipe`).
+//!
+//! The task buffer goes to the GPU as it is (the shader reads the protocol's words), with one
+//! extra word per ray naming its batch. Two buffer slots, so that the host fills one task while
+//! the GPU runs the other; results come back through a mapped read-back buffer. Every task is
+//! decoded and checked on the host first, so a bad task is refused with the field at fault
+//! before any GPU work.
+//!
+//! WGSL does not require a correctly rounded division, so hits agree with the CPU backend to a
+//! tolerance rather than to the bit: the same triangle except where two hits lie within
+//! `1e-5` relative of each other, and `t` within `1e-5` relative (see the tests).
+
+use coray_coproc::protocol::{Bundles, Program, TaskView, WireHit, RESULT_WORDS};
+use coray_coproc::{Completed, CoprocError, Coprocessor};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The uniform block of the shader: `Params` in `batch.wgsl` (16 bytes, checked by a test).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub total_rays: u32,
+    pub program: u32,
+    pub rays_per_bundle: u32,
+    pub row_stride: u32,
+}
+const _: () = assert!(std::mem::size_of::<Params>() == 16);
+
+/// The shader source.
+pub const BATCH_WGSL: &str = include_str!("batch.wgsl");
+const WORKGROUP: u32 = 64;
+
+/// Why the GPU backend could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("gpu: no adapter found ({0}); install a Vulkan driver (for a software one: Debian's mesa-vulkan-drivers and libvulkan1)")]
+    NoAdapter(String),
+    #[error("gpu: the adapter {adapter} refused a device: {message}")]
+    Device { adapter: String, message: String },
+}
+
+struct Slot {
+    capacity_words: u64,
+    capacity_rays: u64,
+    task: wgpu::Buffer,
+    ray_batch: wgpu::Buffer,
+    results: wgpu::Buffer,
+    readback: wgpu::Buffer,
+    params: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
+struct Pending {
+    id: u64,
+    slot: usize,
+    rays: usize,
+    words: Vec<u32>,
+    tests: u64,
+    started: Instant,
+    /// 0 waiting, 1 mapped, 2 failed.
+    state: Arc<AtomicU8>,
+    submission: wgpu::SubmissionIndex,
+}
+
+/// The wgpu batch co-processor.
+pub struct GpuCoprocessor {
+    adapter_name: String,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+    slots: Vec<Option<Slot>>,
+    free: Vec<usize>,
+    pending: VecDeque<Pending>,
+    max_binding: u64,
+    /// Errors wgpu reported asynchronously (validation, out of memory, device lost).
+    errors: Arc<std::sync::Mutex<Option<String>>>,
+}
+
+impl GpuCoprocessor {
+    /// Opens the first adapter wgpu finds (high performance preferred) and builds the pipeline.
+    pub fn new() -> Result<GpuCoprocessor, GpuError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            force_fallback_adapter: false,
+            compatible_surface: None,
+            ..Default::default()
+        }))
+        .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+        let info = adapter.get_info();
+        let adapter_name = format!("{} ({:?})", info.name, info.backend);
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("coray-gpu"),
+            required_features: wgpu::Features::empty(),
+            required_limits: wgpu::Limits {
+                max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
+                max_buffer_size: limits.max_buffer_size,
+                ..wgpu::Limits::downlevel_defaults()
+            },
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| GpuError::Device { adapter: adapter_name.clone(), message: e.to_string() })?;
+        let errors = Arc::new(std::sync::Mutex::new(None));
+        let e2 = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut g) = e2.lock() {
+                g.get_or_insert_with(|| e.to_string());
+            }
+        }));
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("batch.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(BATCH_WGSL.into()),
+        });
+        let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty,
+            count: None,
+        };
+        let storage = |read_only| wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("coray-gpu"),
+            entries: &[
+                entry(0, storage(true)),
+                entry(1, storage(true)),
+                entry(2, storage(false)),
+                entry(
+                    3,
+                    wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                ),
+            ],
+        });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("coray-gpu"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("coray-gpu batch"),
+            layout: Some(&pl),
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        let _ = device.poll(wgpu::PollType::wait_indefinitely());
+        if let Some(e) = errors.lock().ok().and_then(|mut g| g.take()) {
+            return Err(GpuError::Device {
+                adapter: adapter_name,
+                message: format!("building the batch kernel: {e}"),
+            });
+        }
+        let max_binding = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        Ok(GpuCoprocessor {
+            adapter_name,
+            device,
+            queue,
+            pipeline,
+            layout,
+            slots: vec![None, None],
+            free: vec![1, 0],
+            pending: VecDeque::new(),
+            max_binding,
+            errors,
+        })
+    }
+
+    /// The adapter's name and API.
+    pub fn adapter(&self) -> &str {
+        &self.adapter_name
+    }
+
+    fn make_slot(&self, words: u64, rays: u64) -> Slot {
+        let buf = |size: u64, usage| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("coray-gpu"),
+                size: size.max(16),
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        use wgpu::BufferUsages as U;
+        let task = buf(4 * words, U::STORAGE | U::COPY_DST);
+        let ray_batch = buf(4 * rays, U::STORAGE | U::COPY_DST);
+        let results = buf(16 * rays, U::STORAGE | U::COPY_SRC);
+        let readback = buf(16 * rays, U::MAP_READ | U::COPY_DST);
+        let params = buf(16, U::UNIFORM | U::COPY_DST);
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("coray-gpu"),
+            layout: &self.layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: task.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: ray_batch.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: results.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: params.as_entire_binding() },
+            ],
+        });
+        Slot { capacity_words: words, capacity_rays: rays, task, ray_batch, results, readback, params, bind }
+    }
+
+    fn finish(&mut self, p: Pending) -> Result<Completed, CoprocError> {
+        let fail = |m: String| CoprocError::Failed { backend: "gpu".into(), task: p.id, message: m };
+        if p.state.load(Ordering::Acquire) != 1 {
+            self.free.push(p.slot);
+            return Err(fail("reading the results back from the GPU failed (device lost?)".into()));
+        }
+        let slot = self.slots[p.slot].as_ref().expect("slot in use");
+        let results = match slot.readback.slice(0..(16 * p.rays.max(1)) as u64).get_mapped_range() {
+            Ok(view) => {
+                let words: &[u32] = bytemuck::cast_slice(&view);
+                Ok(words[..RESULT_WORDS * p.rays]
+                    .chunks_exact(4)
+                    .map(|w| WireHit {
+                        t: f32::from_bits(w[0]),
+                        u: f32::from_bits(w[1]),
+                        v: f32::from_bits(w[2]),
+                        index: w[3],
+                    })
+                    .collect::<Vec<_>>())
+            }
+            Err(e) => Err(fail(format!("mapping the results: {e}"))),
+        };
+        if results.is_ok() {
+            slot.readback.unmap();
+        }
+        if let Some(e) = self.errors.lock().ok().and_then(|mut g| g.take()) {
+            self.free.push(p.slot);
+            return Err(fail(format!("the GPU reported: {e}")));
+        }
+        let results = match results {
+            Ok(r) => r,
+            Err(e) => {
+                self.free.push(p.slot);
+                return Err(e);
+            }
+        };
+        self.free.push(p.slot);
+        Ok(Completed {
+            id: p.id,
+            bytes_in: 4 * p.words.len() as u64 + 4 * p.rays as u64,
+            bytes_out: 16 * p.rays as u64,
+            results,
+            buffer: p.words,
+            tests: p.tests,
+            busy_seconds: p.started.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+impl Coprocessor for GpuCoprocessor {
+    fn name(&self) -> String {
+        format!("gpu {}", self.adapter_name)
+    }
+
+    fn bundles(&self) -> Bundles {
+        Bundles { rays: 8, tris: 1 }
+    }
+
+    fn slots(&self) -> usize {
+        2
+    }
+
+    fn max_task_bytes(&self) -> usize {
+        self.max_binding.min(1 << 30) as usize
+    }
+
+    fn start(&mut self, id: u64, words: Vec<u32>) -> Result<(), CoprocError> {
+        let name = self.name();
+        let view = TaskView::parse(&words).map_err(|source| CoprocError::Protocol {
+            backend: name.clone(),
+            task: id,
+            source,
+        })?;
+        let Some(slot_index) = self.free.pop() else {
+            return Err(CoprocError::Busy { backend: name, slots: 2 });
+        };
+        let rays = view.total_rays as u64;
+        if 4 * words.len() as u64 > self.max_binding || 16 * rays > self.max_binding {
+            self.free.push(slot_index);
+            return Err(CoprocError::Failed {
+                backend: name,
+                task: id,
+                message: format!(
+                    "the task needs a {}-byte buffer; the device allows {} bytes per binding",
+                    4 * words.len().max(4 * rays as usize),
+                    self.max_binding
+                ),
+            });
+        }
+        let mut ray_batch = Vec::with_capacity(rays as usize);
+        let mut tests = 0u64;
+        for b in 0..view.batch_count {
+            let h = view.batch(b);
+            ray_batch.extend(std::iter::repeat_n(b, h.ray_count as usize));
+            tests += h.ray_count as u64 * h.tri_count as u64;
+        }
+        let fits = self.slots[slot_index]
+            .as_ref()
+            .is_some_and(|s| s.capacity_words >= words.len() as u64 && s.capacity_rays >= rays);
+        if !fits {
+            let w = (words.len() as u64).next_power_of_two().min(self.max_binding / 4);
+            let r = rays.next_power_of_two().max(64).min(self.max_binding / 16);
+            self.slots[slot_index] = Some(self.make_slot(w, r));
+        }
+        let slot = self.slots[slot_index].as_ref().expect("slot made");
+        let groups = (rays as u32).div_ceil(WORKGROUP).max(1);
+        let (gx, gy) = if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) };
+        let params = Params {
+            total_rays: rays as u32,
+            program: (view.program == Program::AnyHit) as u32,
+            rays_per_bundle: view.bundles.rays,
+            row_stride: gx * WORKGROUP,
+        };
+        self.queue.write_buffer(&slot.task, 0, bytemuck::cast_slice(&words));
+        if !ray_batch.is_empty() {
+            self.queue.write_buffer(&slot.ray_batch, 0, bytemuck::cast_slice(&ray_batch));
+        }
+        self.queue.write_buffer(&slot.params, 0, bytemuck::bytes_of(&params));
+        let mut enc =
+            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("coray-gpu") });
+        if rays > 0 {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("coray-gpu batch"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &slot.bind, &[]);
+            pass.dispatch_workgroups(gx, gy, 1);
+        }
+        let bytes = (16 * rays).max(16);
+        enc.copy_buffer_to_buffer(&slot.results, 0, &slot.readback, 0, bytes);
+        let submission = self.queue.submit([enc.finish()]);
+        let state = Arc::new(AtomicU8::new(0));
+        let s2 = state.clone();
+        slot.readback.slice(0..bytes).map_async(wgpu::MapMode::Read, move |r| {
+            s2.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release)
+        });
+        self.pending.push_back(Pending {
+            id,
+            slot: slot_index,
+            rays: rays as usize,
+            words,
+            tests,
+            started: Instant::now(),
+            state,
+            submission,
+        });
+        Ok(())
+    }
+
+    fn poll(&mut self) -> Result<Option<Completed>, CoprocError> {
+        let _ = self.device.poll(wgpu::PollType::Poll);
+        match self.pending.front() {
+            Some(p) if p.state.load(Ordering::Acquire) != 0 => {
+                let p = self.pending.pop_front().expect("front exists");
+                self.finish(p).map(Some)
+            }
+            _ => Ok(None),
+        }
+    }
+
+    fn wait(&mut self) -> Result<Completed, CoprocError> {
+        let Some(p) = self.pending.pop_front() else {
+            return Err(CoprocError::Idle { backend: self.name() });
+        };
+        if let Err(e) = self
+            .device
+            .poll(wgpu::PollType::Wait { submission_index: Some(p.submission.clone()), timeout: None })
+        {
+            self.free.push(p.slot);
+            let reported = self.errors.lock().ok().and_then(|mut g| g.take()).unwrap_or_default();
+            return Err(CoprocError::Failed {
+                backend: self.name(),
+                task: p.id,
+                message: format!("waiting for the GPU: {e} {reported}"),
+            });
+        }
+        self.finish(p)
+    }
+
+    fn in_flight(&self) -> usize {
+        self.pending.len()
+    }
+}
