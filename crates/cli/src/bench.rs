@@ -17,6 +17,10 @@ pub struct BenchArgs {
     /// Also time the deferred tracer (CPU co-processor) on each scene.
     #[arg(long)]
     deferred: bool,
+    /// For `kernel`: also measure this co-processor through the protocol (for example `gpu`),
+    /// transfers included.
+    #[arg(long)]
+    backend: Option<String>,
     /// Scene files to measure (each needs --view in the same order); default: the generated
     /// dragons and colony scenes.
     #[arg(short, long)]
@@ -240,6 +244,38 @@ fn kernel(a: &BenchArgs) -> Result<()> {
             );
             lines.push('\n');
         }
+    }
+    if let Some(b) = &a.backend {
+        // Through the whole interface: encode, transfer, kernel, read back; two tasks in flight.
+        let args = crate::CoprocArgs { backend: b.clone(), task_bytes: 8 << 20, pass_rays: 1 << 20 };
+        let mut co = args.open()?;
+        let t0 = std::time::Instant::now();
+        let (mut tests, mut n, mut busy, mut next) = (0u64, 0u64, 0.0f64, 0u64);
+        while t0.elapsed().as_secs_f64() < 2.0 || n == 0 {
+            while co.in_flight() < co.slots() {
+                co.start(next, words.clone())?;
+                next += 1;
+            }
+            let done = co.wait()?;
+            tests += done.tests;
+            busy += done.busy_seconds;
+            n += 1;
+        }
+        while co.in_flight() > 0 {
+            co.wait()?;
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        let rate = tests as f64 / secs;
+        println!(
+            "backend {}: {:.1} M tests/s through the protocol ({} tasks of {} bytes, {:.2} ms per task from start to results)",
+            co.name(),
+            rate / 1e6,
+            n,
+            4 * words.len(),
+            1e3 * busy / n as f64
+        );
+        lines.push_str(&serde_json::json!({"backend": co.name(), "tests_per_second": rate, "tasks": n, "task_bytes": 4 * words.len(), "seconds_per_task": busy / n as f64}).to_string());
+        lines.push('\n');
     }
     print!("{lines}");
     if let Some(p) = &a.json {

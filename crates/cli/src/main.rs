@@ -104,6 +104,17 @@ enum Cmd {
         #[arg(long, default_value_t = 1.0)]
         exposure: f32,
     },
+    /// Compare two .hdfb images: the largest difference and the share of pixels that differ by
+    /// more than the tolerance; exits 1 if more than --max-differing of them do.
+    Diff {
+        a: PathBuf,
+        b: PathBuf,
+        #[arg(long, default_value_t = 1e-3)]
+        tolerance: f32,
+        /// Largest share of differing pixels accepted (0 to 1).
+        #[arg(long, default_value_t = 0.0)]
+        max_differing: f64,
+    },
     /// Trace rays from a NumPy (N, 8) float32 array: origin xyz, tmin, direction xyz, tmax.
     Trace {
         #[arg(short, long)]
@@ -152,13 +163,13 @@ pub struct CoprocArgs {
     /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, gpu (wgpu), or auto (the GPU
     /// if one is found, else the CPU).
     #[arg(long, default_value = "cpu")]
-    backend: String,
+    pub backend: String,
     /// Task buffer size in bytes (default 8 MB, as in the thesis).
     #[arg(long, default_value_t = 8 << 20)]
-    task_bytes: usize,
+    pub task_bytes: usize,
     /// Samples traced together per pass.
     #[arg(long, default_value_t = 1 << 20)]
-    pass_rays: usize,
+    pub pass_rays: usize,
 }
 
 impl CoprocArgs {
@@ -592,6 +603,43 @@ fn run(cli: Cli) -> Result<()> {
             trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads)
         }
         Cmd::Bench(a) => bench::run(a),
+        Cmd::Diff { a, b, tolerance, max_differing } => {
+            let (x, y) = (coray_formats::hdfb::read_hdfb(&a)?, coray_formats::hdfb::read_hdfb(&b)?);
+            if (x.width, x.height, x.channels) != (y.width, y.height, y.channels) {
+                bail!(
+                    "{} is {}x{}x{} but {} is {}x{}x{}",
+                    a.display(),
+                    x.width,
+                    x.height,
+                    x.channels,
+                    b.display(),
+                    y.width,
+                    y.height,
+                    y.channels
+                );
+            }
+            let c = x.channels as usize;
+            let (mut max, mut differing) = (0f32, 0usize);
+            for (p, q) in x.data.chunks_exact(c).zip(y.data.chunks_exact(c)) {
+                let d = p
+                    .iter()
+                    .zip(q)
+                    .map(|(u, v)| if u.to_bits() == v.to_bits() { 0.0 } else { (u - v).abs() })
+                    .fold(0f32, f32::max);
+                max = max.max(if d.is_nan() { f32::INFINITY } else { d });
+                differing += (d > tolerance || d.is_nan()) as usize;
+            }
+            let pixels = (x.width * x.height) as usize;
+            let share = differing as f64 / pixels as f64;
+            println!(
+                "{}",
+                serde_json::json!({"pixels": pixels, "differing": differing, "share": share, "max_difference": max, "tolerance": tolerance, "identical": max == 0.0})
+            );
+            if share > max_differing {
+                bail!("{differing} of {pixels} pixels differ by more than {tolerance} (largest difference {max})");
+            }
+            Ok(())
+        }
         Cmd::Stats { scene, view, json, plots, no_direct, threads, co } => {
             stats_cmd(&scene, &view, json.as_deref(), plots.as_deref(), no_direct, threads, &co)
         }
