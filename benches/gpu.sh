@@ -2,8 +2,8 @@
 # The GPU benchmark, for a machine with an NVIDIA (or any Vulkan) GPU and its driver, run from
 # the repository root with the bundle from benches/gpu-prepare.sh in .gpu-bundle. In under ten
 # minutes it: installs the carried Vulkan loader, generates the scenes, checks the GPU
-# co-processor's images against the CPU co-processor's, and prints tests per second and rays
-# per second through the protocol (transfers included) and per render. Output in $OUT (or out/gpu).
+# co-processor's images (batch mode and device mode) against the CPU co-processor's, and prints
+# tests per second through the protocol (transfers included) and rays per second per render. Output in $OUT (or out/gpu).
 set -uo pipefail
 B=${BUNDLE:-.gpu-bundle}
 R=${OUT:-out/gpu}
@@ -44,6 +44,9 @@ for s in dragons colony dragon; do
     $C render --deferred --backend cpu -s "$R/$s/$s.scene" -v "$R/$s/$s.view" -o "$R/$s-cpu.hdfb" --profile
     $C render --deferred --backend gpu -s "$R/$s/$s.scene" -v "$R/$s/$s.view" -o "$R/$s-gpu.hdfb" --profile
     $C diff "$R/$s-cpu.hdfb" "$R/$s-gpu.hdfb" --max-differing 0.005
+    echo "== $s: device mode (camera rays, both grid tiers and shadow rays on the GPU)"
+    $C render --backend gpu-wavefront -s "$R/$s/$s.scene" -v "$R/$s/$s.view" -o "$R/$s-wavefront.hdfb"
+    $C diff "$R/$s-cpu.hdfb" "$R/$s-wavefront.hdfb" --max-differing 0.005
     $C stats --no-direct --backend gpu -s "$R/$s/$s.scene" -v "$R/$s/$s.view" --json "$R/$s-stats.json" | tail -8
 done
 echo "== done"

@@ -41,6 +41,16 @@ impl GridGeom {
         self.cell
     }
 
+    /// `1 / cell_size`, per axis, as the walk uses it.
+    pub fn inv_cell_size(&self) -> Vec3 {
+        self.inv_cell
+    }
+
+    /// The box rays are clipped to (the grid's box grown by a hair).
+    pub fn clip_bounds(&self) -> Aabb {
+        self.clip
+    }
+
     /// The voxel holding `p`, clamped into the grid.
     #[inline]
     pub fn voxel_of(&self, p: Vec3) -> [u32; 3] {

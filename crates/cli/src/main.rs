@@ -160,8 +160,8 @@ enum Cmd {
 /// Co-processor settings for the deferred tracer.
 #[derive(clap::Args, Clone, Debug)]
 pub struct CoprocArgs {
-    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, gpu (wgpu), or auto (the GPU
-    /// if one is found, else the CPU).
+    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, gpu (wgpu batches), auto (the
+    /// GPU if one is found, else the CPU), or gpu-wavefront (device mode: the whole walk on the GPU).
     #[arg(long, default_value = "cpu")]
     pub backend: String,
     /// Task buffer size in bytes (default 8 MB, as in the thesis).
@@ -185,6 +185,9 @@ impl CoprocArgs {
 
     pub fn open(&self) -> Result<Box<dyn coray_coproc::Coprocessor>> {
         use coray_coproc::{cpu::CpuCoprocessor, kernel::Level};
+        if self.backend == "gpu-wavefront" {
+            bail!("backend gpu-wavefront renders whole images (coray render); it takes no batches");
+        }
         if self.backend == "gpu" || self.backend == "auto" {
             #[cfg(feature = "gpu")]
             match coray_gpu::GpuCoprocessor::new() {
@@ -373,6 +376,31 @@ fn render_cmd(
     let pb = progress_bar(v.width as u64 * v.height as u64);
     let opts = RenderOptions { profile, ..Default::default() };
     let t0 = Instant::now();
+    #[cfg(feature = "gpu")]
+    if deferred.is_some_and(|a| a.backend == "gpu-wavefront") {
+        let dev = coray_gpu::device::DeviceScene::new(&s)?;
+        let upload = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let image =
+            coray_gpu::device::render(&dev, &s, &cam, &opts, &|n| pb.inc(n)).context("device-mode render")?;
+        pb.finish_and_clear();
+        let secs = t1.elapsed().as_secs_f64();
+        write_image(&out, &image, tm)?;
+        let samples = v.width as u64 * v.height as u64 * (cam.samples_per_side * cam.samples_per_side) as u64;
+        eprintln!(
+            "rendered {}x{} at {} spp in device mode on {} in {:.2} s (scene upload {:.2} s, {} MB): {:.2} M primary rays/s with host shading; wrote {}",
+            v.width,
+            v.height,
+            cam.samples_per_side * cam.samples_per_side,
+            dev.adapter(),
+            secs,
+            upload,
+            dev.scene_bytes / 1_000_000,
+            samples as f64 / secs / 1e6,
+            out.display()
+        );
+        return Ok(());
+    }
     if let Some(args) = deferred {
         let dopts = args.options()?;
         let mut co = args.open()?;
@@ -582,15 +610,19 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Meshconv { input, output, target, grid, interactive } => {
             meshconv(&input, &output, target, grid, interactive)
         }
-        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, co } => render_cmd(
-            &scene,
-            &view,
-            output,
-            threads,
-            profile,
-            tone(tonemap, exposure),
-            deferred.then_some(&co),
-        ),
+        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, co } => {
+            // A backend other than the default implies a co-processor render.
+            let deferred = deferred || co.backend != "cpu";
+            render_cmd(
+                &scene,
+                &view,
+                output,
+                threads,
+                profile,
+                tone(tonemap, exposure),
+                deferred.then_some(&co),
+            )
+        }
         Cmd::Fbconv { input, output, tonemap, exposure } => {
             let img = coray_formats::hdfb::read_hdfb(&input)?;
             if matches!(OutputKind::from_path(&output), None | Some(OutputKind::Hdfb)) {

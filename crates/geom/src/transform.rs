@@ -35,6 +35,11 @@ impl Transform {
         Transform { m, f }
     }
 
+    /// The top three rows in `f32`, as points and vectors are transformed with them.
+    pub fn rows_f32(&self) -> [[f32; 4]; 3] {
+        self.f
+    }
+
     /// The top three rows of the row-major 4x4 matrix.
     pub fn rows(&self) -> [[f64; 4]; 3] {
         self.m

@@ -11,6 +11,8 @@
 //! tolerance rather than to the bit: the same triangle except where two hits lie within
 //! `1e-5` relative of each other, and `t` within `1e-5` relative (see the tests).
 
+pub mod device;
+
 use coray_coproc::protocol::{Bundles, Program, TaskView, WireHit, RESULT_WORDS};
 use coray_coproc::{Completed, CoprocError, Coprocessor};
 use std::collections::VecDeque;
@@ -33,6 +35,53 @@ const _: () = assert!(std::mem::size_of::<Params>() == 16);
 pub const BATCH_WGSL: &str = include_str!("batch.wgsl");
 const WORKGROUP: u32 = 64;
 
+/// An opened device.
+pub(crate) struct Opened {
+    pub adapter_name: String,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub limits: wgpu::Limits,
+    pub errors: Arc<std::sync::Mutex<Option<String>>>,
+}
+
+/// Opens the first adapter wgpu finds (high performance preferred), with the adapter's own
+/// buffer limits, and collects wgpu's asynchronous errors.
+pub(crate) fn open_device() -> Result<Opened, GpuError> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        force_fallback_adapter: false,
+        compatible_surface: None,
+        ..Default::default()
+    }))
+    .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+    let info = adapter.get_info();
+    let adapter_name = format!("{} ({:?})", info.name, info.backend);
+    let limits = adapter.limits();
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("coray-gpu"),
+        required_features: wgpu::Features::empty(),
+        required_limits: wgpu::Limits {
+            max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
+            max_buffer_size: limits.max_buffer_size,
+            max_storage_buffers_per_shader_stage: limits.max_storage_buffers_per_shader_stage.min(16),
+            ..wgpu::Limits::downlevel_defaults()
+        },
+        experimental_features: wgpu::ExperimentalFeatures::disabled(),
+        memory_hints: wgpu::MemoryHints::Performance,
+        trace: wgpu::Trace::Off,
+    }))
+    .map_err(|e| GpuError::Device { adapter: adapter_name.clone(), message: e.to_string() })?;
+    let errors = Arc::new(std::sync::Mutex::new(None));
+    let e2 = errors.clone();
+    device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+        if let Ok(mut g) = e2.lock() {
+            g.get_or_insert_with(|| e.to_string());
+        }
+    }));
+    Ok(Opened { adapter_name, device, queue, limits, errors })
+}
+
 /// Why the GPU backend could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
@@ -40,6 +89,8 @@ pub enum GpuError {
     NoAdapter(String),
     #[error("gpu: the adapter {adapter} refused a device: {message}")]
     Device { adapter: String, message: String },
+    #[error("gpu {adapter}: {message}")]
+    Run { adapter: String, message: String },
 }
 
 struct Slot {
@@ -83,37 +134,7 @@ pub struct GpuCoprocessor {
 impl GpuCoprocessor {
     /// Opens the first adapter wgpu finds (high performance preferred) and builds the pipeline.
     pub fn new() -> Result<GpuCoprocessor, GpuError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            force_fallback_adapter: false,
-            compatible_surface: None,
-            ..Default::default()
-        }))
-        .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
-        let info = adapter.get_info();
-        let adapter_name = format!("{} ({:?})", info.name, info.backend);
-        let limits = adapter.limits();
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("coray-gpu"),
-            required_features: wgpu::Features::empty(),
-            required_limits: wgpu::Limits {
-                max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
-                max_buffer_size: limits.max_buffer_size,
-                ..wgpu::Limits::downlevel_defaults()
-            },
-            experimental_features: wgpu::ExperimentalFeatures::disabled(),
-            memory_hints: wgpu::MemoryHints::Performance,
-            trace: wgpu::Trace::Off,
-        }))
-        .map_err(|e| GpuError::Device { adapter: adapter_name.clone(), message: e.to_string() })?;
-        let errors = Arc::new(std::sync::Mutex::new(None));
-        let e2 = errors.clone();
-        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-            if let Ok(mut g) = e2.lock() {
-                g.get_or_insert_with(|| e.to_string());
-            }
-        }));
+        let Opened { adapter_name, device, queue, limits, errors } = open_device()?;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("batch.wgsl"),
             source: wgpu::ShaderSource::Wgsl(BATCH_WGSL.into()),
@@ -165,7 +186,7 @@ impl GpuCoprocessor {
                 message: format!("building the batch kernel: {e}"),
             });
         }
-        let max_binding = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        let max_binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         Ok(GpuCoprocessor {
             adapter_name,
             device,

@@ -185,3 +185,31 @@ fn deferred_render_on_the_gpu_matches_the_cpu() {
     assert!(differing * 200 <= px, "{differing} of {px} pixels differ");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn device_mode_matches_the_direct_tracer() {
+    let dev_check = coray_gpu::GpuCoprocessor::new();
+    if let Err(e) = dev_check {
+        eprintln!("skipped: {e}");
+        return;
+    }
+    for (name, ms) in [("dragons", 1), ("colony", 0)] {
+        let dir = std::env::temp_dir().join(format!("coray-gpu-dev-{}-{name}", std::process::id()));
+        let gen = coray_gen::generate(name, &dir, 0.03, Some((48, 36, ms))).unwrap();
+        let scene = coray_accel::Scene::load(&gen.scene).unwrap();
+        let cam =
+            coray_render::camera::Camera::from_view(&coray_formats::view::read_view(&gen.view).unwrap());
+        let opts = coray_render::direct::RenderOptions::default();
+        let a = coray_render::direct::render(&scene, &cam, &opts, &|_| {}).image;
+        let dev = coray_gpu::device::DeviceScene::new(&scene).unwrap();
+        let b = coray_gpu::device::render(&dev, &scene, &cam, &opts, &|_| {}).unwrap();
+        let px = a.data.len() / 3;
+        let lit = (0..px).filter(|&i| a.data[3 * i] + a.data[3 * i + 1] + a.data[3 * i + 2] > 0.0).count();
+        assert!(lit * 10 > px, "{name}: the image is mostly black");
+        let differing =
+            (0..px).filter(|&i| (0..3).any(|k| (a.data[3 * i + k] - b.data[3 * i + k]).abs() > 1e-3)).count();
+        eprintln!("{name}: {differing} of {px} pixels differ by more than 1e-3 ({lit} lit)");
+        assert!(differing * 200 <= px, "{name}: {differing} of {px} pixels differ");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -45,6 +45,11 @@ impl Camera {
         }
     }
 
+    /// `tan(fov / 2)`, the aspect ratio and the near distance, as `ray` uses them.
+    pub fn params(&self) -> (f32, f32, f32) {
+        (self.tan_half, self.aspect, self.near)
+    }
+
     /// The ray through sub-sample `(sx, sy)` of pixel `(px, py)`: sub-samples sit on a regular
     /// `n x n` grid at the centres of the pixel's cells.
     #[inline]

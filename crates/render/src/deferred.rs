@@ -629,16 +629,71 @@ pub fn render(
     co: &mut dyn Coprocessor,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<(coray_formats::hdfb::FloatImage, DeferredStats), CoprocError> {
+    let mut stats = DeferredStats::default();
+    let mut scratch = Scratch::default();
+    let stats_cell = std::cell::RefCell::new(&mut stats);
+    let scratch_cell = std::cell::RefCell::new(&mut scratch);
+    let co_cell = std::cell::RefCell::new(co);
+    let image = render_bands(
+        scene,
+        cam,
+        opts,
+        dopts.pass_rays,
+        &mut |rays, _first| {
+            trace_with(
+                &mut scratch_cell.borrow_mut(),
+                scene,
+                rays,
+                Program::ClosestHit,
+                *co_cell.borrow_mut(),
+                dopts,
+                &mut stats_cell.borrow_mut(),
+            )
+        },
+        &mut |rays| {
+            let o = trace_with(
+                &mut scratch_cell.borrow_mut(),
+                scene,
+                rays,
+                Program::AnyHit,
+                *co_cell.borrow_mut(),
+                dopts,
+                &mut stats_cell.borrow_mut(),
+            )?;
+            Ok(o.iter().map(|h| h.is_some()).collect())
+        },
+        progress,
+    )?;
+    Ok((image, stats))
+}
+
+/// Traces a band's camera rays: `(rays, index of the first sample in the image)` to hits.
+pub type PrimaryFn<'a> = dyn FnMut(&[Ray], u64) -> Result<Vec<Option<Hit>>, CoprocError> + 'a;
+/// Tells which shadow rays are blocked.
+pub type ShadowFn<'a> = dyn FnMut(&[Ray]) -> Result<Vec<bool>, CoprocError> + 'a;
+
+/// The band loop shared by the deferred tracer and the GPU's device mode: for each band of about
+/// `pass_rays` samples, `primary(rays, first_sample)` gives the camera rays' hits (`rays` are the
+/// host's copies of the band's camera rays, in sample order; `first_sample` is the first one's
+/// index in the image), `shadow(rays)` tells which shadow rays are blocked, and the pixels are
+/// shaded exactly as the direct tracer shades them.
+pub fn render_bands(
+    scene: &Scene,
+    cam: &crate::camera::Camera,
+    opts: &crate::direct::RenderOptions,
+    pass_rays: usize,
+    primary: &mut PrimaryFn<'_>,
+    shadow_fn: &mut ShadowFn<'_>,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<coray_formats::hdfb::FloatImage, CoprocError> {
     use crate::shade::prepare;
     use coray_geom::Vec3;
     let (w, h) = (cam.width, cam.height);
     let n = cam.samples_per_side;
     let spp = (n * n) as usize;
     let inv = 1.0 / (n * n) as f32;
-    let rows = (dopts.pass_rays / (w as usize * spp)).max(1) as u32;
+    let rows = (pass_rays / (w as usize * spp)).max(1) as u32;
     let mut image = coray_formats::hdfb::FloatImage::new(w, h, 3);
-    let mut stats = DeferredStats::default();
-    let mut scratch = Scratch::default();
     let mut y0 = 0;
     while y0 < h {
         let y1 = (y0 + rows).min(h);
@@ -650,7 +705,7 @@ pub fn render(
                     .flat_map(move |x| (0..n).flat_map(move |sy| (0..n).map(move |sx| cam.ray(x, y, sx, sy))))
             })
             .collect();
-        let hits = trace_with(&mut scratch, scene, &rays, Program::ClosestHit, co, dopts, &mut stats)?;
+        let hits = primary(&rays, y0 as u64 * w as u64 * spp as u64)?;
         // Shadow rays of every lit (sample, light), in sample order, built row by row in parallel.
         let per_row: Vec<(Vec<Ray>, Vec<u32>)> = (0..(y1 - y0) as usize)
             .into_par_iter()
@@ -673,7 +728,7 @@ pub fn render(
             row_base.push(shadow.len());
             shadow.extend_from_slice(s);
         }
-        let occluded = trace_with(&mut scratch, scene, &shadow, Program::AnyHit, co, dopts, &mut stats)?;
+        let occluded = shadow_fn(&shadow)?;
         let band = &mut image.data[(y0 * w * 3) as usize..(y1 * w * 3) as usize];
         band.par_chunks_mut((w * 3) as usize).enumerate().for_each(|(r, row)| {
             for x in 0..w as usize {
@@ -688,7 +743,7 @@ pub fn render(
                                 return false;
                             }
                             k += 1;
-                            occluded[k - 1].is_some()
+                            occluded[k - 1]
                         });
                     }
                 }
@@ -698,5 +753,5 @@ pub fn render(
         progress(((y1 - y0) * w) as u64);
         y0 = y1;
     }
-    Ok((image, stats))
+    Ok(image)
 }
