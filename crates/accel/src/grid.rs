@@ -1,5 +1,5 @@
 //! A uniform grid's geometry and the Amanatides-Woo 3D-DDA ("A fast voxel traversal algorithm
-//! for ray tracing", 1987; the thesis's [29]).
+//! for ray tracing", 1987; the thesis's reference 29).
 
 use coray_geom::{Aabb, Ray, Vec3};
 use std::ops::ControlFlow;

@@ -76,7 +76,7 @@ enum Cmd {
         scene: PathBuf,
         #[arg(short, long)]
         view: PathBuf,
-        /// Output file (.hdfb, .png, .tga or .exr); default: the view's <output file>.
+        /// Output file (.hdfb, .png, .tga or .exr); default: the view's `<output file>`.
         #[arg(short, long)]
         output: Option<PathBuf>,
         #[arg(long)]
@@ -404,17 +404,25 @@ fn render_cmd(
     if let Some(args) = deferred {
         let dopts = args.options()?;
         let mut co = args.open()?;
-        let (image, st) = match coray_render::deferred::render(&s, &cam, &opts, &dopts, co.as_mut(), &|n| pb.inc(n)) {
-            Ok(r) => r,
-            // With `--backend auto`, a co-processor that fails mid-render hands over to the CPU.
-            Err(e) if args.backend == "auto" && !co.name().starts_with("cpu") => {
-                eprintln!("coray: backend auto: {} failed ({e}); rendering again on the CPU co-processor", co.name());
-                co = Box::new(coray_coproc::cpu::CpuCoprocessor::new(None));
-                coray_render::deferred::render(&s, &cam, &opts, &dopts, co.as_mut(), &|_| {})
-                    .with_context(|| format!("deferred render with backend {}", co.name()))?
-            }
-            Err(e) => return Err(anyhow::Error::new(e).context(format!("deferred render with backend {}", co.name()))),
-        };
+        let (image, st) =
+            match coray_render::deferred::render(&s, &cam, &opts, &dopts, co.as_mut(), &|n| pb.inc(n)) {
+                Ok(r) => r,
+                // With `--backend auto`, a co-processor that fails mid-render hands over to the CPU.
+                Err(e) if args.backend == "auto" && !co.name().starts_with("cpu") => {
+                    eprintln!(
+                        "coray: backend auto: {} failed ({e}); rendering again on the CPU co-processor",
+                        co.name()
+                    );
+                    co = Box::new(coray_coproc::cpu::CpuCoprocessor::new(None));
+                    coray_render::deferred::render(&s, &cam, &opts, &dopts, co.as_mut(), &|_| {})
+                        .with_context(|| format!("deferred render with backend {}", co.name()))?
+                }
+                Err(e) => {
+                    return Err(
+                        anyhow::Error::new(e).context(format!("deferred render with backend {}", co.name()))
+                    )
+                }
+            };
         pb.finish_and_clear();
         let secs = t0.elapsed().as_secs_f64();
         write_image(&out, &image, tm)?;

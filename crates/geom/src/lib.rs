@@ -10,7 +10,7 @@
 //! - Ray directions are never renormalised when a ray moves between spaces: the same `t` names
 //!   the same point in world and in object space, so closest hits from different mesh instances
 //!   compare directly.
-//! - [`intersect_triangle`] is Moller-Trumbore (Moller and Trumbore 1997, the thesis's [32]);
+//! - [`intersect_triangle`] is Moller-Trumbore (Moller and Trumbore 1997, the thesis's reference 32);
 //!   [`triangle_box_overlap`] is the separating-axis test of Akenine-Moller (2001), used to
 //!   insert a triangle into exactly the voxels it overlaps.
 //!
