@@ -8,7 +8,7 @@
 //! WGSL declarations in `device.wgsl` (a test compiles the shader and checks the layout by
 //! rendering).
 
-use crate::{open_device, GpuError};
+use crate::{build_pipelines, dispatch_size, open_device, Binding, GpuError};
 use coray_accel::{Hit, Scene};
 use coray_coproc::CoprocError;
 use coray_formats::hdfb::FloatImage;
@@ -76,7 +76,6 @@ fn grid(g: &coray_accel::grid::GridGeom, first_cell: u32, first_tri: u32) -> Gpu
 
 /// Rays per dispatch.
 const CHUNK: usize = 1 << 20;
-const WORKGROUP: u32 = 64;
 
 /// A scene resident on the GPU.
 pub struct DeviceScene {
@@ -182,52 +181,12 @@ impl DeviceScene {
         let out = buf("hits", 32 * CHUNK as u64, U::STORAGE | U::COPY_SRC);
         let readback = buf("hits read back", 32 * CHUNK as u64, U::MAP_READ | U::COPY_DST);
         let params = buf("params", 96, U::UNIFORM | U::COPY_DST);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("device.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(DEVICE_WGSL.into()),
-        });
-        let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty,
-            count: None,
-        };
-        let storage = |read_only| wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Storage { read_only },
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        };
-        let mut entries: Vec<_> = (0..7).map(|i| entry(i, storage(true))).collect();
-        entries.push(entry(7, storage(false)));
-        entries.push(entry(
-            8,
-            wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Uniform,
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-        ));
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("device"),
-            entries: &entries,
-        });
-        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("device"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipe = |entry: &str| {
-            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(entry),
-                layout: Some(&pl),
-                module: &module,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            })
-        };
-        let primary = pipe("primary");
-        let shadow = pipe("shadow");
+        let mut bindings = vec![Binding::Read; 7];
+        bindings.extend([Binding::ReadWrite, Binding::Uniform]);
+        let (layout, mut pipes) =
+            build_pipelines(&device, "device.wgsl", DEVICE_WGSL, &bindings, &["primary", "shadow"]);
+        let shadow = pipes.pop().expect("two pipelines");
+        let primary = pipes.pop().expect("two pipelines");
         let all = [&b_grids, &b_inst, &b_scells, &b_mcells, &b_tris, &b_prims, &in_rays, &out, &params];
         let bind_entries: Vec<_> = all
             .iter()
@@ -284,9 +243,8 @@ impl DeviceScene {
             });
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &self.bind, &[]);
-            let groups = (n as u32).div_ceil(WORKGROUP).max(1);
-            let (gx, gy) = if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) };
-            debug_assert_eq!(params.count[1], gx * WORKGROUP);
+            let (gx, gy, stride) = dispatch_size(n);
+            debug_assert_eq!(params.count[1], stride);
             pass.dispatch_workgroups(gx, gy, 1);
         }
         let bytes = (32 * n as u64).max(32);
@@ -319,11 +277,6 @@ impl DeviceScene {
         Ok(out)
     }
 
-    fn stride(n: usize) -> u32 {
-        let groups = (n as u32).div_ceil(WORKGROUP).max(1);
-        (if groups <= 65535 { groups } else { 65535 }) * WORKGROUP
-    }
-
     /// Primary hits for `count` samples starting at sample `first` of the image.
     pub fn primary(&self, cam: &Camera, first: u64, count: usize) -> Result<Vec<Option<Hit>>, CoprocError> {
         let (tan_half, aspect, near) = cam.params();
@@ -336,7 +289,7 @@ impl DeviceScene {
                 cam: rows,
                 view: [tan_half, aspect, near, 0.0],
                 size: [cam.width, cam.height, cam.samples_per_side, (first + done as u64) as u32],
-                count: [n as u32, Self::stride(n), 0, 0],
+                count: [n as u32, dispatch_size(n).2, 0, 0],
             };
             out.extend(self.run(&self.primary, p, n)?.into_iter().map(decode));
             done += n;
@@ -354,7 +307,7 @@ impl DeviceScene {
                 .collect();
             self.queue.write_buffer(&self.in_rays, 0, bytemuck::cast_slice(&data));
             let p = GpuParams {
-                count: [chunk.len() as u32, Self::stride(chunk.len()), 0, 0],
+                count: [chunk.len() as u32, dispatch_size(chunk.len()).2, 0, 0],
                 ..Default::default()
             };
             out.extend(self.run(&self.shadow, p, chunk.len())?.into_iter().map(|h| h[3] != u32::MAX));

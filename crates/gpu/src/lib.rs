@@ -82,6 +82,76 @@ pub(crate) fn open_device() -> Result<Opened, GpuError> {
     Ok(Opened { adapter_name, device, queue, limits, errors })
 }
 
+/// How a shader binds one buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Binding {
+    Read,
+    ReadWrite,
+    Uniform,
+}
+
+/// Compiles `wgsl` and makes a compute pipeline per entry point over one bind group whose
+/// bindings 0, 1, ... are `bindings`.
+pub(crate) fn build_pipelines(
+    device: &wgpu::Device,
+    label: &str,
+    wgsl: &str,
+    bindings: &[Binding],
+    entry_points: &[&str],
+) -> (wgpu::BindGroupLayout, Vec<wgpu::ComputePipeline>) {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(wgsl.into()),
+    });
+    let entries: Vec<_> = bindings
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupLayoutEntry {
+            binding: i as u32,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: match b {
+                    Binding::Read => wgpu::BufferBindingType::Storage { read_only: true },
+                    Binding::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+                    Binding::Uniform => wgpu::BufferBindingType::Uniform,
+                },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        })
+        .collect();
+    let layout = device
+        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(label), entries: &entries });
+    let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(label),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    });
+    let pipelines = entry_points
+        .iter()
+        .map(|e| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(e),
+                layout: Some(&pl),
+                module: &module,
+                entry_point: Some(e),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        })
+        .collect();
+    (layout, pipelines)
+}
+
+/// Workgroups for `n` invocations of 64: `(x, y, invocations per row)`, rows of at most 65535
+/// workgroups.
+pub(crate) fn dispatch_size(n: usize) -> (u32, u32, u32) {
+    let groups = (n as u32).div_ceil(WORKGROUP).max(1);
+    let gx = groups.min(65535);
+    (gx, groups.div_ceil(gx), gx * WORKGROUP)
+}
+
 /// Why the GPU backend could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
@@ -135,50 +205,14 @@ impl GpuCoprocessor {
     /// Opens the first adapter wgpu finds (high performance preferred) and builds the pipeline.
     pub fn new() -> Result<GpuCoprocessor, GpuError> {
         let Opened { adapter_name, device, queue, limits, errors } = open_device()?;
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("batch.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(BATCH_WGSL.into()),
-        });
-        let entry = |binding, ty| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty,
-            count: None,
-        };
-        let storage = |read_only| wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Storage { read_only },
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        };
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("coray-gpu"),
-            entries: &[
-                entry(0, storage(true)),
-                entry(1, storage(true)),
-                entry(2, storage(false)),
-                entry(
-                    3,
-                    wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                ),
-            ],
-        });
-        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("coray-gpu"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("coray-gpu batch"),
-            layout: Some(&pl),
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let (layout, mut pipelines) = build_pipelines(
+            &device,
+            "batch.wgsl",
+            BATCH_WGSL,
+            &[Binding::Read, Binding::Read, Binding::ReadWrite, Binding::Uniform],
+            &["main"],
+        );
+        let pipeline = pipelines.remove(0);
         let _ = device.poll(wgpu::PollType::wait_indefinitely());
         if let Some(e) = errors.lock().ok().and_then(|mut g| g.take()) {
             return Err(GpuError::Device {
@@ -339,13 +373,12 @@ impl Coprocessor for GpuCoprocessor {
             self.slots[slot_index] = Some(self.make_slot(w, r));
         }
         let slot = self.slots[slot_index].as_ref().expect("slot made");
-        let groups = (rays as u32).div_ceil(WORKGROUP).max(1);
-        let (gx, gy) = if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) };
+        let (gx, gy, stride) = dispatch_size(rays as usize);
         let params = Params {
             total_rays: rays as u32,
             program: (view.program == Program::AnyHit) as u32,
             rays_per_bundle: view.bundles.rays,
-            row_stride: gx * WORKGROUP,
+            row_stride: stride,
         };
         self.queue.write_buffer(&slot.task, 0, bytemuck::cast_slice(&words));
         if !ray_batch.is_empty() {
@@ -416,5 +449,19 @@ impl Coprocessor for GpuCoprocessor {
 
     fn in_flight(&self) -> usize {
         self.pending.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dispatch_covers_every_invocation() {
+        for n in [0usize, 1, 63, 64, 65, 65535 * 64, 65535 * 64 + 1, 10_000_000] {
+            let (gx, gy, stride) = dispatch_size(n);
+            assert!(gx <= 65535 && gy >= 1 && stride == gx * WORKGROUP);
+            assert!((gx as u64) * (gy as u64) * WORKGROUP as u64 >= n as u64, "{n}");
+        }
     }
 }
