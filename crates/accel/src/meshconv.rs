@@ -53,6 +53,7 @@ pub fn convert_model(
 ) -> Result<Vec<ConvertedMesh>> {
     let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "object".into());
     let dir = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut obj = ObjectDef { name: stem.clone(), ..Default::default() };
     let mut mat_names = std::collections::HashMap::new();
     for m in &model.materials {
