@@ -192,7 +192,7 @@ impl CoprocArgs {
             #[cfg(feature = "gpu")]
             match coray_gpu::GpuCoprocessor::new() {
                 Ok(g) => return Ok(Box::new(g)),
-                Err(e) if self.backend == "gpu" => bail!("backend gpu: {e}"),
+                Err(e) if self.backend == "gpu" => bail!("{e}"),
                 Err(e) => eprintln!("coray: backend auto: {e}; using the CPU co-processor"),
             }
             #[cfg(not(feature = "gpu"))]

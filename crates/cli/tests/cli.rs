@@ -313,3 +313,52 @@ fn deferred_render_stats_and_kernel_bench() {
     assert!(lines.len() >= 2, "{out}");
     assert!(lines.iter().all(|l| l["tests_per_second"].as_f64().unwrap() > 0.0));
 }
+
+/// Without a Vulkan driver: `--backend gpu` stops with a clear message and exit 1; `--backend
+/// auto` says so and renders on the CPU, the same image as the CPU co-processor.
+#[cfg(feature = "gpu")]
+#[test]
+fn gpu_backend_without_a_driver() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "24x18", "--multisample", "0"]);
+    let (scene, view) = (d.join("dragons.scene"), d.join("dragons.view"));
+    let no_driver = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_coray"))
+            .args(args)
+            .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
+            .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
+            .env("WGPU_BACKEND", "vulkan")
+            .output()
+            .unwrap()
+    };
+    let o = no_driver(&[
+        "render",
+        "--backend",
+        "gpu",
+        "-s",
+        s(&scene),
+        "-v",
+        s(&view),
+        "-o",
+        s(&d.join("g.hdfb")),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("no adapter") && err.contains("mesa-vulkan-drivers"), "{err}");
+    let o = no_driver(&[
+        "render",
+        "--backend",
+        "auto",
+        "-s",
+        s(&scene),
+        "-v",
+        s(&view),
+        "-o",
+        s(&d.join("a.hdfb")),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success() && err.contains("using the CPU co-processor"), "{err}");
+    ok(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("c.hdfb"))]);
+    assert_eq!(std::fs::read(d.join("a.hdfb")).unwrap(), std::fs::read(d.join("c.hdfb")).unwrap());
+}
