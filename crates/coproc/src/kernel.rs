@@ -125,7 +125,6 @@ pub fn run_bundles(
             out[o + k] = hit;
             tests += n;
         }
-        let _ = level;
         b += 1;
     }
     tests

@@ -111,7 +111,7 @@ impl<'a> Reader<'a> {
         Ok((String::from_utf8_lossy(&rest[..n]).into_owned(), off + n + 1))
     }
 
-    fn color(&self, c: &Chunk, depth: u32) -> Result<Vec3> {
+    fn color(&self, c: &Chunk) -> Result<Vec3> {
         let mut lin = None;
         let mut gam = None;
         for s in self.chunks(c.data, c.end, "a colour chunk")? {
@@ -145,7 +145,6 @@ impl<'a> Reader<'a> {
                 _ => {}
             }
         }
-        let _ = depth;
         let v = lin.or(gam).unwrap_or(Vec3::ZERO);
         if !v.is_finite() {
             return Err(self.err(c.start, "colour is not finite"));
@@ -181,9 +180,9 @@ impl<'a> Reader<'a> {
         for s in self.chunks(c.data, c.end, "a material chunk")? {
             match s.id {
                 MAT_NAME => m.name = self.cstr(s.data, s.end)?.0,
-                MAT_AMBIENT => m.ambient = self.color(&s, 0)?,
-                MAT_DIFFUSE => m.diffuse = self.color(&s, 0)?,
-                MAT_SPECULAR => m.specular = self.color(&s, 0)?,
+                MAT_AMBIENT => m.ambient = self.color(&s)?,
+                MAT_DIFFUSE => m.diffuse = self.color(&s)?,
+                MAT_SPECULAR => m.specular = self.color(&s)?,
                 // 3ds shininess is a percentage; map 0..1 to a Phong exponent of 1..128.
                 MAT_SHININESS => m.shininess = 1.0 + 127.0 * self.percent(&s)?.clamp(0.0, 1.0),
                 MAT_SELF_ILPCT => self_illum = self.percent(&s)?.clamp(0.0, 1.0),
@@ -198,7 +197,6 @@ impl<'a> Reader<'a> {
         let mut positions: Vec<Vec3> = Vec::new();
         let mut faces: Vec<([u32; 3], usize)> = Vec::new();
         let mut groups: Vec<(String, Vec<u16>)> = Vec::new();
-        let mut faces_at = None;
         for s in self.chunks(c.data, c.end, "a triangle mesh chunk")? {
             match s.id {
                 VERTICES => {
@@ -242,7 +240,6 @@ impl<'a> Reader<'a> {
                             ([idx(0), idx(1), idx(2)], o)
                         })
                         .collect();
-                    faces_at = Some(s.start);
                     for g in self.chunks(list_end, s.end, "a face list chunk")? {
                         if g.id == FACE_MATERIAL {
                             let (mat, p) = self.cstr(g.data, g.end)?;
@@ -280,7 +277,6 @@ impl<'a> Reader<'a> {
             }
         }
         if faces.is_empty() {
-            let _ = faces_at;
             return Ok(());
         }
         // Split by material: faces in no group keep no material.
