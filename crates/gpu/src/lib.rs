@@ -13,7 +13,7 @@
 
 pub mod device;
 
-use coray_coproc::protocol::{Bundles, Program, TaskView, WireHit, RESULT_WORDS};
+use coray_coproc::protocol::{decode_results, Bundles, Program, TaskView, RESULT_WORDS};
 use coray_coproc::{Completed, CoprocError, Coprocessor};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -278,15 +278,7 @@ impl GpuCoprocessor {
         let results = match slot.readback.slice(0..(16 * p.rays.max(1)) as u64).get_mapped_range() {
             Ok(view) => {
                 let words: &[u32] = bytemuck::cast_slice(&view);
-                Ok(words[..RESULT_WORDS * p.rays]
-                    .chunks_exact(4)
-                    .map(|w| WireHit {
-                        t: f32::from_bits(w[0]),
-                        u: f32::from_bits(w[1]),
-                        v: f32::from_bits(w[2]),
-                        index: w[3],
-                    })
-                    .collect::<Vec<_>>())
+                decode_results(&words[..RESULT_WORDS * p.rays], p.rays).map_err(|e| fail(e.to_string()))
             }
             Err(e) => Err(fail(format!("mapping the results: {e}"))),
         };

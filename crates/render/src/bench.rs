@@ -54,14 +54,14 @@ pub fn camera_rays(cam: &Camera) -> Vec<f32> {
 /// renderer offsets them.
 pub fn shadow_rays(scene: &Scene, primary: &[f32], tuv: &[[f32; 3]]) -> Vec<f32> {
     let mut out = Vec::new();
-    let eps_scene = scene.bounds.extent().max_elem() * 1e-6;
+
     for (i, h) in tuv.iter().enumerate() {
         if !h[0].is_finite() {
             continue;
         }
         let r = crate::query::ray_from_row(&primary[8 * i..8 * i + 8]);
         let p = r.at(h[0]);
-        let eps = (p.abs().max_elem() * 4e-5).max(eps_scene);
+        let eps = crate::shade::shadow_offset(scene, p);
         let o = p - r.dir.normalized() * eps;
         for l in &scene.lights {
             let d = l.position - o;

@@ -91,7 +91,6 @@ struct InstWalk {
     /// The mesh voxel the ray waits on (or waited on last) and its exit.
     voxel: u32,
     t_exit: f32,
-    waiting: bool,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -139,7 +138,7 @@ impl RayState {
     /// the triangle within the voxel)`.
     fn apply(&mut self, scene: &Scene, any: bool, hit: Option<(f32, f32, f32, u32)>) {
         let w = self.inst.as_mut().expect("a waiting ray is inside an instance");
-        w.waiting = false;
+
         if let Some((t, u, v, idx)) = hit {
             let mesh = &scene.meshes[w.mesh as usize];
             let stored = mesh.cells[w.voxel as usize].first / 3 + idx;
@@ -185,7 +184,6 @@ impl RayState {
                         w.voxel = vi;
                         w.t_exit = s.t_exit;
                         if mesh.cells[vi as usize].count > 0 {
-                            w.waiting = true;
                             return Some((w.mesh, vi));
                         }
                         continue 'walk;
@@ -208,15 +206,8 @@ impl RayState {
                     let mray = inst.object_from_world.apply_ray(&wr);
                     let mesh = &scene.meshes[inst.mesh as usize];
                     if let Some(dda) = mesh.grid.start(&mray) {
-                        self.inst = Some(InstWalk {
-                            ii,
-                            mesh: inst.mesh,
-                            mray,
-                            dda,
-                            voxel: u32::MAX,
-                            t_exit: 0.0,
-                            waiting: false,
-                        });
+                        self.inst =
+                            Some(InstWalk { ii, mesh: inst.mesh, mray, dda, voxel: u32::MAX, t_exit: 0.0 });
                         continue 'walk;
                     }
                 }
@@ -298,7 +289,6 @@ struct TaskPlan {
 #[derive(Clone, Copy, Default)]
 struct Acc {
     hit: Option<(f32, f32, f32, u32)>,
-    waiting: bool,
 }
 
 fn merge(acc: &mut Acc, r: &WireHit, tri_base: u32, any: bool) {
@@ -493,7 +483,7 @@ fn trace_pass(
                 // SAFETY: the ray ids of a wave are distinct (one request per waiting ray) and
                 // below `states.len()`, so each element is touched by one thread only.
                 let (s, a) = unsafe { (&mut *st.at(i as usize), &mut *ac.at(i as usize)) };
-                a.waiting = false;
+
                 s.apply(scene, any, a.hit.take());
                 s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i, s.wire()))
             })
@@ -522,9 +512,7 @@ fn trace_pass(
         // on reads their states front to back.
         let order: Vec<u32> = requests.iter().map(|r| r.1).collect();
         let reqs = sort_requests(std::mem::take(&mut requests), &voxel_base, &mut counts);
-        for &(_, i, _) in &reqs {
-            acc[i as usize].waiting = true;
-        }
+
         let plans = plan_wave(scene, &reqs, bundles, budget, program, wave, stats);
         // Encode every task of the wave in parallel.
         let mut buffers: Vec<Vec<u32>> = (0..plans.len()).map(|_| spare.pop().unwrap_or_default()).collect();

@@ -42,6 +42,13 @@ impl ShadePoint {
     }
 }
 
+/// How far a shadow ray starts off the surface at `p`: relative to `p`'s magnitude (its f32
+/// rounding) and to the scene's size.
+#[inline]
+pub fn shadow_offset(scene: &Scene, p: Vec3) -> f32 {
+    (p.abs().max_elem() * 4e-5).max(scene.bounds.extent().max_elem() * 1e-6)
+}
+
 /// The terms of a hit: emission, and per light ambient, diffuse, specular and its shadow ray.
 pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
     let inst = &scene.instances[hit.instance as usize];
@@ -66,7 +73,7 @@ pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
         n = -n;
     }
     let view = -ray.dir.normalized();
-    let eps = (p.abs().max_elem() * 4e-5).max(scene.bounds.extent().max_elem() * 1e-6);
+    let eps = shadow_offset(scene, p);
     let origin = p + ng * eps;
     let lights = scene
         .lights
