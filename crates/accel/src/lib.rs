@@ -14,9 +14,10 @@
 //! [`scene::Scene::intersect_brute_force`].
 
 pub mod build;
+pub mod bvh;
 pub mod clock;
 pub mod grid;
 pub mod meshconv;
 pub mod scene;
 
-pub use scene::{Hit, Instance, Mesh, Scene, SceneGrid, TraceCtx, TraceStats, PRIMARY, SHADOW};
+pub use scene::{Accel, Hit, Instance, Mesh, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY, SHADOW};

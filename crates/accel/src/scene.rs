@@ -2,6 +2,7 @@
 //! from their world-space bounds, and each mesh's stored grid used as it is.
 
 use crate::build::suggest_dims;
+use crate::bvh::{InstanceBvh, MeshBvh, SourceTri, Width};
 use crate::clock;
 use crate::grid::GridGeom;
 use coray_formats::blob::MeshBlob;
@@ -13,13 +14,82 @@ use std::collections::HashMap;
 use std::ops::ControlFlow;
 use std::path::Path;
 
-/// One mesh: its blob (memory-mapped) and its stored grid.
+/// One mesh: its blob (memory-mapped), its stored grid and, when the mesh tier is a BVH, its
+/// BVH.
 #[derive(Debug)]
 pub struct Mesh {
     pub name: String,
     pub blob: MeshBlob,
     pub grid: GridGeom,
     pub cells: Vec<GridCell>,
+    /// Present when the mesh tier is [`Tier::Bvh`]; traversal then uses it instead of the grid.
+    pub bvh: Option<MeshBvh>,
+}
+
+/// The structure of one tier.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tier {
+    /// The thesis's uniform grid.
+    Grid,
+    /// A binned-SAH BVH (wide nodes, SIMD box tests).
+    Bvh,
+}
+
+impl Tier {
+    pub fn name(self) -> &'static str {
+        match self {
+            Tier::Grid => "grid",
+            Tier::Bvh => "bvh",
+        }
+    }
+}
+
+impl std::str::FromStr for Tier {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Tier, String> {
+        match s {
+            "grid" => Ok(Tier::Grid),
+            "bvh" => Ok(Tier::Bvh),
+            _ => Err(format!("unknown structure \"{s}\": expected grid or bvh")),
+        }
+    }
+}
+
+/// The structure chosen at each tier: the scene tier over instances, the mesh tier over
+/// triangles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Accel {
+    pub scene: Tier,
+    pub mesh: Tier,
+}
+
+impl Accel {
+    /// The thesis's two tiers of grids.
+    pub const GRIDS: Accel = Accel { scene: Tier::Grid, mesh: Tier::Grid };
+    /// BVHs at both tiers.
+    pub const BVHS: Accel = Accel { scene: Tier::Bvh, mesh: Tier::Bvh };
+    /// The default, chosen by measurement (docs/benchmarks.md): BVHs at both tiers.
+    pub const DEFAULT: Accel = Accel::BVHS;
+
+    /// Parses `grid`, `bvh`, or `SCENE,MESH` (for example `grid,bvh`: a scene grid over
+    /// instances whose meshes have BVHs).
+    pub fn parse(s: &str) -> std::result::Result<Accel, String> {
+        match s.split_once(',') {
+            None => {
+                let t: Tier = s.parse()?;
+                Ok(Accel { scene: t, mesh: t })
+            }
+            Some((a, b)) => Ok(Accel { scene: a.parse()?, mesh: b.parse()? }),
+        }
+    }
+
+    pub fn name(&self) -> String {
+        if self.scene == self.mesh {
+            self.scene.name().to_string()
+        } else {
+            format!("{},{}", self.scene.name(), self.mesh.name())
+        }
+    }
 }
 
 /// A mesh placed in the world with a material.
@@ -178,6 +248,10 @@ pub struct Scene {
     pub lights: Vec<LightDef>,
     /// `None` when the scene has no instances.
     pub grid: Option<SceneGrid>,
+    /// The instance BVH, present when the scene tier is [`Tier::Bvh`].
+    pub instance_bvh: Option<InstanceBvh>,
+    /// The structures traversal uses.
+    pub accel: Accel,
     /// World bounds of everything.
     pub bounds: Aabb,
     /// Seconds spent loading (files, blobs, scene grid).
@@ -185,6 +259,24 @@ pub struct Scene {
 }
 
 impl Mesh {
+    /// Each source triangle once (its first stored copy), for building a BVH.
+    pub fn distinct_triangles(&self) -> Vec<SourceTri> {
+        let ids = self.blob.prim_ids();
+        let n = ids.iter().map(|&i| i as usize + 1).max().unwrap_or(0);
+        let mut first = vec![u32::MAX; n];
+        for (k, &id) in ids.iter().enumerate() {
+            if first[id as usize] == u32::MAX {
+                first[id as usize] = k as u32;
+            }
+        }
+        first
+            .iter()
+            .enumerate()
+            .filter(|(_, &k)| k != u32::MAX)
+            .map(|(id, &k)| SourceTri { corners: self.triangle(k as usize), prim: id as u32, stored: k })
+            .collect()
+    }
+
     /// The three corners of a stored triangle.
     #[inline]
     pub fn triangle(&self, stored: usize) -> [Vec3; 3] {
@@ -202,6 +294,15 @@ impl Mesh {
     /// grid. Returns the hit and the stored triangle index.
     #[inline]
     fn intersect<const ANY: bool>(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<(coray_geom::TriHit, u32)> {
+        if let Some(bvh) = &self.bvh {
+            let c0 = if ctx.profile { clock::ticks() } else { 0 };
+            let st = &mut ctx.stats[ctx.class];
+            let r = bvh.intersect::<ANY>(ray, &mut st.tests).map(|(h, stored, _)| (h, stored));
+            if ctx.profile {
+                st.isect_ticks += clock::ticks().wrapping_sub(c0);
+            }
+            return r;
+        }
         ctx.next_tri_epoch();
         let positions = self.blob.positions();
         let ids = self.blob.prim_ids();
@@ -299,6 +400,7 @@ impl Scene {
                     blob,
                     grid: GridGeom::new(m.aabb, m.grid.dims),
                     cells: m.grid.cells.clone(),
+                    bvh: None,
                 });
             }
             let mat_base = materials.len() as u32;
@@ -348,9 +450,44 @@ impl Scene {
             instances,
             lights: def.lights.clone(),
             grid,
+            instance_bvh: None,
+            accel: Accel::GRIDS,
             bounds,
             load_seconds: 0.0,
         })
+    }
+
+    /// Loads a scene and prepares the structures `accel` names.
+    pub fn load_with(path: &Path, accel: Accel) -> Result<Scene> {
+        let t0 = std::time::Instant::now();
+        let mut s = Scene::load(path)?;
+        s.set_accel(accel);
+        s.load_seconds = t0.elapsed().as_secs_f64();
+        Ok(s)
+    }
+
+    /// Switches the structures traversal uses, building what is missing (mesh BVHs in
+    /// parallel) and dropping what is no longer used. The grids stay: the deferred tracer and
+    /// the co-processors batch rays by mesh voxel.
+    pub fn set_accel(&mut self, accel: Accel) {
+        self.accel = accel;
+        match accel.mesh {
+            Tier::Grid => self.meshes.iter_mut().for_each(|m| m.bvh = None),
+            Tier::Bvh => {
+                use rayon::prelude::*;
+                let width = Width::best();
+                self.meshes.par_iter_mut().filter(|m| m.bvh.is_none()).for_each(|m| {
+                    m.bvh = Some(MeshBvh::build(&m.distinct_triangles(), width));
+                });
+            }
+        }
+        self.instance_bvh = match accel.scene {
+            Tier::Grid => None,
+            Tier::Bvh => {
+                let boxes: Vec<Aabb> = self.instances.iter().map(|i| i.world_bounds).collect();
+                Some(InstanceBvh::build(&boxes))
+            }
+        };
     }
 
     pub fn triangle_count(&self) -> u64 {
@@ -382,10 +519,13 @@ impl Scene {
     }
 
     fn trace_inner<const ANY: bool>(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
-        let grid = self.grid.as_ref()?;
         if !(ray.origin.is_finite() && ray.dir.is_finite()) || ray.tmin.is_nan() || ray.tmax.is_nan() {
             return None;
         }
+        if let Some(ib) = &self.instance_bvh {
+            return self.trace_bvh::<ANY>(ib, ray, ctx);
+        }
+        let grid = self.grid.as_ref()?;
         let mut best: Option<Hit> = None;
         let mut tmax = ray.tmax;
         let mut dda = grid.geom.start(ray)?;
@@ -431,6 +571,37 @@ impl Scene {
             dda.shorten(tmax);
             prev = Some(step.voxel);
         }
+        best
+    }
+
+    /// The scene tier through the instance BVH.
+    fn trace_bvh<const ANY: bool>(&self, ib: &InstanceBvh, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
+        let mut best: Option<Hit> = None;
+        ib.walk(ray, ray.tmax, |ii, tmax| {
+            let inst = &self.instances[ii as usize];
+            ctx.stats[ctx.class].instance_visits += 1;
+            let mr = inst.object_from_world.apply_ray(&Ray { tmax: *tmax, ..*ray });
+            let mesh = &self.meshes[inst.mesh as usize];
+            if let Some((h, stored)) = mesh.intersect::<ANY>(&mr, ctx) {
+                let hit = Hit {
+                    t: h.t,
+                    u: h.u,
+                    v: h.v,
+                    instance: ii,
+                    stored,
+                    prim: mesh.blob.prim_ids()[stored as usize],
+                };
+                if ANY {
+                    best = Some(hit);
+                    return true;
+                }
+                if best.is_none_or(|b| hit.precedes(&b)) {
+                    *tmax = hit.t;
+                    best = Some(hit);
+                }
+            }
+            false
+        });
         best
     }
 

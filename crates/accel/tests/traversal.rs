@@ -1,8 +1,9 @@
 //! The two-tier grid traversal against the brute-force reference on random scenes and rays,
 //! including rays along voxel faces, rays starting inside grids, and degenerate input.
 
+use coray_accel::bvh::{MeshBvh, Width};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
-use coray_accel::{Scene, TraceCtx};
+use coray_accel::{Accel, Scene, TraceCtx};
 use coray_formats::import::{ImportedMesh, ImportedModel};
 use coray_formats::scene::{InstanceDef, LightDef, ResourceDef, SceneDef};
 use coray_formats::{TransformChain, TransformOp};
@@ -107,7 +108,39 @@ fn grids_agree_with_brute_force() {
     for (seed, grid) in [(1u64, None), (2, Some([7, 3, 5])), (3, Some([1, 1, 1]))] {
         let dir = tempfile::tempdir().unwrap();
         let scene = make_scene(dir.path(), seed, grid);
-        let mut ctx = TraceCtx::new(&scene);
+        random_rays_agree(&scene, seed);
+    }
+}
+
+/// Every structure at each tier, every node width, SIMD on and off.
+#[test]
+fn bvhs_agree_with_brute_force() {
+    let dir = tempfile::tempdir().unwrap();
+    for seed in [1u64, 4] {
+        let mut scene = make_scene(dir.path(), seed, None);
+        for accel in ["bvh", "grid,bvh", "bvh,grid"] {
+            scene.set_accel(Accel::parse(accel).unwrap());
+            random_rays_agree(&scene, seed);
+        }
+        scene.set_accel(Accel::BVHS);
+        for m in &scene.meshes {
+            m.bvh.as_ref().unwrap().validate().unwrap();
+        }
+        for (width, simd) in [(Width::W4, true), (Width::W4, false), (Width::W8, false)] {
+            for m in &mut scene.meshes {
+                let mut b = MeshBvh::build(&m.distinct_triangles(), width);
+                b.set_simd(simd);
+                b.validate().unwrap();
+                m.bvh = Some(b);
+            }
+            random_rays_agree(&scene, seed + 100);
+        }
+    }
+}
+
+fn random_rays_agree(scene: &Scene, seed: u64) {
+    {
+        let mut ctx = TraceCtx::new(scene);
         let mut rng = Rng(seed * 977);
         let mut hits = 0;
         for i in 0..3000 {
@@ -135,7 +168,7 @@ fn grids_agree_with_brute_force() {
                     Ray::new(o, Vec3::new(1.0, 0.0, 0.0))
                 }
             };
-            check(&scene, &mut ctx, &ray);
+            check(scene, &mut ctx, &ray);
             if scene.intersect_brute_force(&ray).is_some() {
                 hits += 1;
             }
@@ -149,16 +182,19 @@ fn grids_agree_with_brute_force() {
 #[test]
 fn degenerate_rays_and_empty_scenes() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = make_scene(dir.path(), 5, None);
-    let mut ctx = TraceCtx::new(&scene);
-    for ray in [
-        Ray::new(Vec3::ZERO, Vec3::ZERO),
-        Ray::new(Vec3::new(f32::NAN, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)),
-        Ray::new(Vec3::ZERO, Vec3::new(f32::INFINITY, 0.0, 0.0)),
-        Ray::with_interval(Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), 5.0, 1.0),
-    ] {
-        let _ = scene.intersect(&ray, &mut ctx);
-        let _ = scene.occluded(&ray, &mut ctx);
+    let mut scene = make_scene(dir.path(), 5, None);
+    for accel in [Accel::GRIDS, Accel::BVHS] {
+        scene.set_accel(accel);
+        let mut ctx = TraceCtx::new(&scene);
+        for ray in [
+            Ray::new(Vec3::ZERO, Vec3::ZERO),
+            Ray::new(Vec3::new(f32::NAN, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)),
+            Ray::new(Vec3::ZERO, Vec3::new(f32::INFINITY, 0.0, 0.0)),
+            Ray::with_interval(Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), 5.0, 1.0),
+        ] {
+            let _ = scene.intersect(&ray, &mut ctx);
+            let _ = scene.occluded(&ray, &mut ctx);
+        }
     }
     let empty = Scene::from_def(Path::new("e.scene"), &SceneDef::default()).unwrap();
     let mut ctx = TraceCtx::new(&empty);

@@ -45,6 +45,10 @@ pub struct BenchArgs {
     runs: usize,
     #[arg(long)]
     threads: Option<usize>,
+    /// Structures to measure (repeat to compare them side by side, runs alternating): grid,
+    /// bvh, or SCENE,MESH.
+    #[arg(long, value_parser = crate::parse_accel, default_value = "bvh")]
+    accel: Vec<coray_accel::Accel>,
     /// Also write the results as JSON lines to this file.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -83,61 +87,89 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
     let mut json = String::new();
     println!(
-        "{:<12} {:>10} {:>9} {:>9} {:>12} {:>12} {:>13} {:>7}",
-        "scene", "triangles", "load s", "hit %", "primary Mr/s", "shadow Mr/s", "tests M/s", "threads"
+        "{:<12} {:>9} {:>10} {:>9} {:>9} {:>12} {:>12} {:>13} {:>7}",
+        "scene",
+        "accel",
+        "triangles",
+        "load s",
+        "hit %",
+        "primary Mr/s",
+        "shadow Mr/s",
+        "tests M/s",
+        "threads"
     );
     for (name, scene, view) in cases {
-        let s = Scene::load(&scene)?;
         let v = read_view(&view)?;
         let cam = Camera::from_view(&v);
-        let runs: Vec<_> = (0..a.runs.max(1)).map(|_| coray_render::bench::run(&s, &cam)).collect();
-        if a.deferred {
-            // Whole renders, direct and deferred, alternating so that both see the same noise.
-            let opts = coray_render::direct::RenderOptions::default();
-            let mut co = coray_coproc::cpu::CpuCoprocessor::new(None);
-            let (mut td, mut tf) = (Vec::new(), Vec::new());
-            for _ in 0..a.runs.max(1) {
-                let t0 = std::time::Instant::now();
-                let d = coray_render::direct::render(&s, &cam, &opts, &|_| {});
-                td.push(t0.elapsed().as_secs_f64());
-                let t1 = std::time::Instant::now();
-                let (img, _) =
-                    coray_render::deferred::render(&s, &cam, &opts, &Default::default(), &mut co, &|_| {})?;
-                tf.push(t1.elapsed().as_secs_f64());
-                if img.data.iter().zip(&d.image.data).any(|(x, y)| x.to_bits() != y.to_bits()) {
-                    anyhow::bail!("{name}: the deferred image differs from the direct one");
-                }
+        // Every structure loaded up front, then runs alternating between them, so that all see
+        // the same machine noise.
+        let scenes: Vec<Scene> =
+            a.accel.iter().map(|&acc| Scene::load_with(&scene, acc)).collect::<Result<_, _>>()?;
+        let mut all_runs: Vec<Vec<coray_render::bench::BenchResult>> =
+            scenes.iter().map(|_| Vec::new()).collect();
+        for _ in 0..a.runs.max(1) {
+            for (k, s) in scenes.iter().enumerate() {
+                all_runs[k].push(coray_render::bench::run(s, &cam));
             }
-            let (md, mf) = (median(td), median(tf));
-            println!("{name:<12} render: direct {md:.3} s, deferred ({}) {mf:.3} s, deferred/direct {:.3}, images identical", co.name(), mf / md);
-            json.push_str(&serde_json::json!({"scene": name, "direct_render_seconds": md, "deferred_render_seconds": mf, "ratio": mf / md, "backend": co.name()}).to_string());
-            json.push('\n');
         }
-        let p = median(runs.iter().map(|r| r.primary_rays_per_second()).collect());
-        let sh = median(runs.iter().map(|r| r.shadow_rays_per_second()).collect());
-        let t = median(runs.iter().map(|r| r.tests_per_second()).collect());
-        let hit = 100.0 * runs[0].primary_hits as f64 / runs[0].primary_rays.max(1) as f64;
-        println!(
-            "{:<12} {:>10} {:>9.2} {:>9.1} {:>12.3} {:>12.3} {:>13.1} {:>7}",
-            name,
-            s.triangle_count(),
-            s.load_seconds,
-            hit,
-            p / 1e6,
-            sh / 1e6,
-            t / 1e6,
-            rayon::current_num_threads()
-        );
-        json.push_str(
+        for (k, s) in scenes.iter().enumerate() {
+            let runs = &all_runs[k];
+            let acc = a.accel[k];
+            if a.deferred {
+                // Whole renders, direct and deferred, alternating so that both see the same noise.
+                let opts = coray_render::direct::RenderOptions::default();
+                let mut co = coray_coproc::cpu::CpuCoprocessor::new(None);
+                let (mut td, mut tf) = (Vec::new(), Vec::new());
+                for _ in 0..a.runs.max(1) {
+                    let t0 = std::time::Instant::now();
+                    let d = coray_render::direct::render(s, &cam, &opts, &|_| {});
+                    td.push(t0.elapsed().as_secs_f64());
+                    let t1 = std::time::Instant::now();
+                    let (img, _) = coray_render::deferred::render(
+                        s,
+                        &cam,
+                        &opts,
+                        &Default::default(),
+                        &mut co,
+                        &|_| {},
+                    )?;
+                    tf.push(t1.elapsed().as_secs_f64());
+                    if img.data.iter().zip(&d.image.data).any(|(x, y)| x.to_bits() != y.to_bits()) {
+                        anyhow::bail!("{name}: the deferred image differs from the direct one");
+                    }
+                }
+                let (md, mf) = (median(td), median(tf));
+                println!("{name:<12} render: direct {md:.3} s, deferred ({}) {mf:.3} s, deferred/direct {:.3}, images identical", co.name(), mf / md);
+                json.push_str(&serde_json::json!({"scene": name, "direct_render_seconds": md, "deferred_render_seconds": mf, "ratio": mf / md, "backend": co.name()}).to_string());
+                json.push('\n');
+            }
+            let p = median(runs.iter().map(|r| r.primary_rays_per_second()).collect());
+            let sh = median(runs.iter().map(|r| r.shadow_rays_per_second()).collect());
+            let t = median(runs.iter().map(|r| r.tests_per_second()).collect());
+            let hit = 100.0 * runs[0].primary_hits as f64 / runs[0].primary_rays.max(1) as f64;
+            println!(
+                "{:<12} {:>9} {:>10} {:>9.2} {:>9.1} {:>12.3} {:>12.3} {:>13.1} {:>7}",
+                name,
+                acc.name(),
+                s.triangle_count(),
+                s.load_seconds,
+                hit,
+                p / 1e6,
+                sh / 1e6,
+                t / 1e6,
+                rayon::current_num_threads()
+            );
+            json.push_str(
             &serde_json::json!({
-                "scene": name, "triangles": s.triangle_count(), "load_seconds": s.load_seconds,
+                "scene": name, "accel": acc.name(), "triangles": s.triangle_count(), "load_seconds": s.load_seconds,
                 "primary_rays": runs[0].primary_rays, "primary_hits": runs[0].primary_hits, "shadow_rays": runs[0].shadow_rays,
                 "primary_rays_per_second": p, "shadow_rays_per_second": sh, "tests_per_second": t,
                 "runs": runs.len(), "threads": rayon::current_num_threads(),
             })
             .to_string(),
         );
-        json.push('\n');
+            json.push('\n');
+        }
     }
     if let Some(p) = a.json {
         coray_formats::atomic::write_bytes_atomic(&p, json.as_bytes())?;

@@ -8,7 +8,7 @@ mod plots;
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
-use coray_accel::Scene;
+use coray_accel::{Accel, Scene};
 use coray_formats::image::{write_image, OutputKind, ToneMap};
 use coray_formats::import::import_model;
 use coray_render::camera::Camera;
@@ -92,6 +92,9 @@ enum Cmd {
         /// Trace with the deferred tracer (batches sent to a co-processor); `coray rt_def` implies it.
         #[arg(long)]
         deferred: bool,
+        /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh.
+        #[arg(long, value_parser = parse_accel, default_value = "bvh")]
+        accel: Accel,
         #[command(flatten)]
         co: CoprocArgs,
     },
@@ -131,6 +134,9 @@ enum Cmd {
         occlusion: bool,
         #[arg(long)]
         threads: Option<usize>,
+        /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh.
+        #[arg(long, value_parser = parse_accel, default_value = "bvh")]
+        accel: Accel,
     },
     /// Measure rays per second (primary and shadow) and intersection tests per second.
     Bench(bench::BenchArgs),
@@ -344,6 +350,11 @@ fn progress_bar(total: u64) -> indicatif::ProgressBar {
     pb
 }
 
+/// Parses `--accel`.
+pub fn parse_accel(s: &str) -> std::result::Result<Accel, String> {
+    Accel::parse(s)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn render_cmd(
     scene: &Path,
@@ -353,6 +364,7 @@ fn render_cmd(
     profile: bool,
     tm: ToneMap,
     deferred: Option<&CoprocArgs>,
+    accel: Accel,
 ) -> Result<()> {
     set_threads(threads)?;
     let v = coray_formats::view::read_view(view)?;
@@ -362,11 +374,14 @@ fn render_cmd(
     if OutputKind::from_path(&out).is_none() {
         bail!("{}: unknown output extension: expected .hdfb, .png, .tga or .exr", out.display());
     }
-    let s = Scene::load(scene)?;
+    // The deferred tracer and the co-processors batch by mesh voxel: they use the grids.
+    let accel = if deferred.is_some() { Accel::GRIDS } else { accel };
+    let s = Scene::load_with(scene, accel)?;
     eprintln!(
-        "loaded {} in {:.2} s: {} meshes, {} mesh instances, {} triangles, {} lights",
+        "loaded {} in {:.2} s ({}): {} meshes, {} mesh instances, {} triangles, {} lights",
         scene.display(),
         s.load_seconds,
+        accel.name(),
         s.meshes.len(),
         s.instances.len(),
         s.triangle_count(),
@@ -473,10 +488,11 @@ fn trace_cmd(
     ids: Option<&Path>,
     occlusion: bool,
     threads: Option<usize>,
+    accel: Accel,
 ) -> Result<()> {
     set_threads(threads)?;
     let t0 = Instant::now();
-    let s = Scene::load(scene)?;
+    let s = Scene::load_with(scene, accel)?;
     let r = coray_formats::npy::read_npy_f32(rays, 8)?;
     let load = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
@@ -507,6 +523,7 @@ fn trace_cmd(
             "hits": nhit,
             "mode": if occlusion { "occlusion" } else { "closest" },
             "threads": rayon::current_num_threads(),
+            "accel": accel.name(),
             "load_seconds": load,
             "trace_seconds": trace,
             "rays_per_second": r.rows as f64 / trace.max(1e-9),
@@ -626,7 +643,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Meshconv { input, output, target, grid, interactive } => {
             meshconv(&input, &output, target, grid, interactive)
         }
-        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, co } => {
+        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, accel, co } => {
             // A backend other than the default implies a co-processor render.
             let deferred = deferred || co.backend != "cpu";
             render_cmd(
@@ -637,6 +654,7 @@ fn run(cli: Cli) -> Result<()> {
                 profile,
                 tone(tonemap, exposure),
                 deferred.then_some(&co),
+                accel,
             )
         }
         Cmd::Fbconv { input, output, tonemap, exposure } => {
@@ -647,8 +665,8 @@ fn run(cli: Cli) -> Result<()> {
             write_image(&output, &img, tone(tonemap, exposure))?;
             Ok(())
         }
-        Cmd::Trace { scene, rays, output, ids, occlusion, threads } => {
-            trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads)
+        Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel } => {
+            trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads, accel)
         }
         Cmd::Bench(a) => bench::run(a),
         Cmd::Diff { a, b, tolerance, max_differing } => {

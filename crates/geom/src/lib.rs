@@ -32,7 +32,7 @@ mod vec3;
 
 pub use aabb::Aabb;
 pub use transform::Transform;
-pub use triangle::{intersect_triangle, triangle_box_overlap, TriHit, EDGE_EPS};
+pub use triangle::{intersect_triangle, intersect_triangle_edges, triangle_box_overlap, TriHit, EDGE_EPS};
 pub use vec3::Vec3;
 
 /// A ray with a parametric interval: points `origin + t * dir` for `t` in `[tmin, tmax]`.

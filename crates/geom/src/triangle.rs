@@ -23,8 +23,14 @@ pub const EDGE_EPS: f32 = 1e-6;
 /// This exact sequence of operations is the reference every backend must match.
 #[inline]
 pub fn intersect_triangle(ray: &Ray, a: Vec3, b: Vec3, c: Vec3) -> Option<TriHit> {
-    let e1 = b - a;
-    let e2 = c - a;
+    intersect_triangle_edges(ray, a, b - a, c - a)
+}
+
+/// [`intersect_triangle`] for a triangle given as its first corner and its two edges
+/// `e1 = b - a`, `e2 = c - a` (computed in `f32` exactly as `intersect_triangle` computes them, so
+/// the two agree to the bit). Structures that store triangles this way (the BVH leaves) call it.
+#[inline]
+pub fn intersect_triangle_edges(ray: &Ray, a: Vec3, e1: Vec3, e2: Vec3) -> Option<TriHit> {
     let p = ray.dir.cross(e2);
     let det = e1.dot(p);
     // Also rejects NaN determinants.

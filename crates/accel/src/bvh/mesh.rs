@@ -1,0 +1,426 @@
+//! The mesh-level BVH: a wide tree over a mesh's distinct triangles, with the triangles laid
+//! out in 8-lane blocks (corner and two edges as structures of arrays) for the leaf kernel.
+
+use super::build::{BuildParams, Bvh};
+use super::wide::{cull_limit, push_sorted, BoxRay, Stack, WideBvh, WideNode, EMPTY, LEAF_BIT};
+use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
+
+/// The traversal loop, shared by the portable and the AVX2 paths (a macro so that each copy is
+/// compiled with its own target features). Evaluates to `Option<(TriHit, stored, prim)>`.
+macro_rules! traverse {
+    ($tree:expr, $ray:expr, $any:expr, $tests:expr,
+     |$br:ident, $node:ident, $tmax:ident, $tn:ident| $boxes:expr,
+     |$lr:ident, $lb:ident, $lh:ident| $leaf:expr, $blocks:expr) => {{
+        let tree = $tree;
+        let ray: &Ray = $ray;
+        let blocks: &[TriBlock] = &$blocks;
+        let br = BoxRay::new(ray);
+        let mut r = *ray;
+        let mut cull = cull_limit(r.tmax);
+        let mut best: Option<(TriHit, u32, u32)> = None;
+        let mut stack = Stack::new();
+        let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+        let mut tn = [0f32; _];
+        let mut hits = [TriHit { t: 0.0, u: 0.0, v: 0.0 }; LANES];
+        'outer: loop {
+            if cur == EMPTY {
+                break;
+            }
+            if cur & LEAF_BIT == 0 {
+                let node = &tree.nodes[cur as usize];
+                let mask = {
+                    let ($br, $node, $tmax, $tn) = (&br, node, cull, &mut tn);
+                    $boxes
+                };
+                match mask.count_ones() {
+                    0 => {}
+                    1 => {
+                        cur = node.child[mask.trailing_zeros() as usize];
+                        continue;
+                    }
+                    _ => {
+                        cur = push_sorted(node, mask, &tn, &mut stack);
+                        continue;
+                    }
+                }
+            } else {
+                let p = cur & !LEAF_BIT;
+                let (first, n) = ((p & ((1 << BLOCK_BITS) - 1)) as usize, (p >> BLOCK_BITS) as usize + 1);
+                for b in &blocks[first..first + n] {
+                    *$tests += LANES as u64;
+                    let mut m = {
+                        let ($lr, $lb, $lh) = (&r, b, &mut hits);
+                        $leaf
+                    };
+                    while m != 0 {
+                        let l = m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        let h = hits[l];
+                        if $any {
+                            best = Some((h, b.stored[l], b.prim[l]));
+                            break 'outer;
+                        }
+                        if best.is_none_or(|(bh, _, bp): (TriHit, u32, u32)| {
+                            h.t < bh.t || (h.t == bh.t && b.prim[l] < bp)
+                        }) {
+                            r.tmax = h.t;
+                            cull = cull_limit(h.t);
+                            best = Some((h, b.stored[l], b.prim[l]));
+                        }
+                    }
+                }
+            }
+            loop {
+                let Some((c, t)) = stack.pop() else { break 'outer };
+                if t <= cull {
+                    cur = c;
+                    break;
+                }
+            }
+        }
+        best
+    }};
+}
+
+/// Lanes per triangle block.
+pub const LANES: usize = 8;
+
+/// Eight triangles as structures of arrays: corner `a`, edges `e1 = b - a`, `e2 = c - a`
+/// (computed as Moller-Trumbore computes them), the source triangle id and a stored index in the
+/// mesh blob (for shading). Unused lanes have zero edges (which never hit) and id `u32::MAX`.
+#[repr(C, align(32))]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TriBlock {
+    pub a: [[f32; LANES]; 3],
+    pub e1: [[f32; LANES]; 3],
+    pub e2: [[f32; LANES]; 3],
+    pub prim: [u32; LANES],
+    pub stored: [u32; LANES],
+}
+
+impl TriBlock {
+    const BLANK: TriBlock = TriBlock {
+        a: [[0.0; LANES]; 3],
+        e1: [[0.0; LANES]; 3],
+        e2: [[0.0; LANES]; 3],
+        prim: [u32::MAX; LANES],
+        stored: [u32::MAX; LANES],
+    };
+}
+
+/// Node width of a mesh BVH.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Width {
+    W4,
+    W8,
+}
+
+impl Width {
+    /// 8-wide where AVX2 runs, else 4-wide (SSE).
+    pub fn best() -> Width {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Width::W8;
+        }
+        Width::W4
+    }
+}
+
+/// A leaf payload: the first block (26 bits) and the number of blocks less one (5 bits).
+const BLOCK_BITS: u32 = 26;
+
+/// The BVH of one mesh.
+#[derive(Clone, Debug)]
+pub struct MeshBvh {
+    pub width: Width,
+    pub nodes8: WideBvh<8>,
+    pub nodes4: WideBvh<4>,
+    pub blocks: Vec<TriBlock>,
+    /// Distinct triangles in the tree.
+    pub triangles: u32,
+    /// Whether this processor runs the AVX2 paths.
+    avx2: bool,
+}
+
+/// One triangle handed to [`MeshBvh::build`].
+#[derive(Clone, Copy, Debug)]
+pub struct SourceTri {
+    pub corners: [Vec3; 3],
+    pub prim: u32,
+    pub stored: u32,
+}
+
+/// The box a triangle is filed under: its corners' box grown so that every hit Moller-Trumbore
+/// accepts (up to [`EDGE_EPS`] outside the edges, after rounding) lies inside it.
+/// A triangle with a non-finite corner (which never hits) gets the empty box, which leaves it out.
+pub fn triangle_box(c: &[Vec3; 3]) -> Aabb {
+    if !c.iter().all(|p| p.is_finite()) {
+        return Aabb::EMPTY;
+    }
+    let b = Aabb::from_points(c.iter().copied());
+    let pad = b.extent().max_elem() * (4.0 * EDGE_EPS) + b.min.abs().max(b.max.abs()).max_elem() * 4e-7;
+    b.expanded(pad)
+}
+
+impl MeshBvh {
+    /// Builds the tree (SAH, in parallel) and its `width` layout.
+    pub fn build(tris: &[SourceTri], width: Width) -> MeshBvh {
+        let boxes: Vec<Aabb> = tris.iter().map(|t| triangle_box(&t.corners)).collect();
+        let bin = Bvh::build(&boxes, BuildParams::TRIANGLES);
+        Self::from_binary(&bin, tris, width)
+    }
+
+    /// The wide layout of a binary tree built over `tris` (leaves of at most 8 triangles each
+    /// become one block).
+    pub fn from_binary(bin: &Bvh, tris: &[SourceTri], width: Width) -> MeshBvh {
+        let mut blocks: Vec<TriBlock> = Vec::with_capacity(bin.leaf_count());
+        let mut leaf = |first: u32, count: u32| {
+            let at = blocks.len() as u32;
+            let idx = &bin.order[first as usize..(first + count) as usize];
+            for chunk in idx.chunks(LANES) {
+                let mut b = TriBlock::BLANK;
+                for (l, &ti) in chunk.iter().enumerate() {
+                    let t = &tris[ti as usize];
+                    let [a, p, q] = t.corners;
+                    let (e1, e2) = (p - a, q - a);
+                    for ax in 0..3 {
+                        b.a[ax][l] = a[ax];
+                        b.e1[ax][l] = e1[ax];
+                        b.e2[ax][l] = e2[ax];
+                    }
+                    b.prim[l] = t.prim;
+                    b.stored[l] = t.stored;
+                }
+                blocks.push(b);
+            }
+            let n = blocks.len() as u32 - at;
+            assert!(at < 1 << BLOCK_BITS && (1..=32).contains(&n), "too many triangle blocks");
+            at | (n - 1) << BLOCK_BITS
+        };
+        let (nodes8, nodes4) = match width {
+            Width::W8 => (WideBvh::collapse(bin, &mut leaf), WideBvh { nodes: Vec::new(), root_leaf: EMPTY }),
+            Width::W4 => (WideBvh { nodes: Vec::new(), root_leaf: EMPTY }, WideBvh::collapse(bin, &mut leaf)),
+        };
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx2 = false;
+        MeshBvh { width, nodes8, nodes4, blocks, triangles: bin.order.len() as u32, avx2 }
+    }
+
+    /// Turns the AVX2 paths off (for tests of the portable paths) or on (where available).
+    pub fn set_simd(&mut self, on: bool) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            self.avx2 = on && std::arch::is_x86_feature_detected!("avx2");
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = on;
+        }
+    }
+
+    /// Checks the layout: every block reached from exactly one leaf, and lane contents sane.
+    pub fn validate(&self) -> Result<(), String> {
+        let leaves = match self.width {
+            Width::W8 => self.nodes8.validate()?,
+            Width::W4 => self.nodes4.validate()?,
+        };
+        let mut seen = vec![false; self.blocks.len()];
+        let mut lanes = 0u32;
+        for p in leaves {
+            let (first, n) = ((p & ((1 << BLOCK_BITS) - 1)) as usize, (p >> BLOCK_BITS) as usize + 1);
+            if first + n > self.blocks.len() {
+                return Err(format!(
+                    "leaf blocks {first}..{} beyond {} blocks",
+                    first + n,
+                    self.blocks.len()
+                ));
+            }
+            for (b, s) in seen[first..first + n].iter_mut().enumerate() {
+                if std::mem::replace(s, true) {
+                    return Err(format!("block {} belongs to two leaves", first + b));
+                }
+                lanes += self.blocks[first + b].prim.iter().filter(|&&p| p != u32::MAX).count() as u32;
+            }
+        }
+        if let Some(b) = seen.iter().position(|s| !s) {
+            return Err(format!("block {b} belongs to no leaf"));
+        }
+        if lanes != self.triangles {
+            return Err(format!("blocks hold {lanes} triangles, the tree {}", self.triangles));
+        }
+        Ok(())
+    }
+
+    /// Closest (or with `ANY`, first) hit of an object-space ray: the hit and the stored
+    /// triangle index. `tests` counts ray-triangle tests (lanes of the blocks visited).
+    #[inline]
+    pub fn intersect<const ANY: bool>(&self, ray: &Ray, tests: &mut u64) -> Option<(TriHit, u32, u32)> {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 && self.width == Width::W8 {
+            // SAFETY: `avx2` is only set where the processor has AVX2.
+            return unsafe { self.intersect8_avx2::<ANY>(ray, tests) };
+        }
+        match self.width {
+            Width::W8 => self.intersect_portable::<8, ANY>(&self.nodes8, ray, tests),
+            Width::W4 => self.intersect_portable::<4, ANY>(&self.nodes4, ray, tests),
+        }
+    }
+
+    fn intersect_portable<const W: usize, const ANY: bool>(
+        &self,
+        tree: &WideBvh<W>,
+        ray: &Ray,
+        tests: &mut u64,
+    ) -> Option<(TriHit, u32, u32)> {
+        #[cfg(target_arch = "x86_64")]
+        let sse = W == 4;
+        #[cfg(not(target_arch = "x86_64"))]
+        let sse = false;
+        traverse!(
+            tree,
+            ray,
+            ANY,
+            tests,
+            |br, n, tmax, tn| box_portable::<W>(sse, br, n, tmax, tn),
+            |r, b, hits| leaf_portable(r, b, hits),
+            self.blocks
+        )
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn intersect8_avx2<const ANY: bool>(
+        &self,
+        ray: &Ray,
+        tests: &mut u64,
+    ) -> Option<(TriHit, u32, u32)> {
+        let tree = &self.nodes8;
+        traverse!(
+            tree,
+            ray,
+            ANY,
+            tests,
+            |br, n, tmax, tn| super::wide::box8_avx2!(br, n, tmax, tn),
+            |r, b, hits| leaf_avx2(r, b, hits),
+            self.blocks
+        )
+    }
+}
+
+/// The portable box test, or SSE for 4-wide nodes where `sse` says so.
+#[inline(always)]
+fn box_portable<const W: usize>(
+    sse: bool,
+    br: &BoxRay,
+    n: &WideNode<W>,
+    tmax: f32,
+    tn: &mut [f32; W],
+) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    if sse && W == 4 {
+        // SAFETY: W == 4, so the casts are between identical types.
+        let n4 = unsafe { &*(n as *const WideNode<W> as *const WideNode<4>) };
+        let tn4 = unsafe { &mut *(tn as *mut [f32; W] as *mut [f32; 4]) };
+        return br.test4_sse(n4, tmax, tn4);
+    }
+    let _ = sse;
+    br.test(n, tmax, tn)
+}
+
+/// One ray against a block's eight triangles, portable: a bit mask of the lanes that hit within
+/// the ray's interval, their hits in `hits`.
+#[inline(always)]
+fn leaf_portable(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
+    let mut m = 0;
+    for l in 0..LANES {
+        let v = |x: &[[f32; LANES]; 3]| Vec3::new(x[0][l], x[1][l], x[2][l]);
+        if let Some(h) = intersect_triangle_edges(r, v(&b.a), v(&b.e1), v(&b.e2)) {
+            hits[l] = h;
+            m |= 1 << l;
+        }
+    }
+    m
+}
+
+/// [`leaf_portable`] with AVX2: the same IEEE operations in the same order (no fused
+/// multiply-add, a true division), so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn leaf_avx2(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
+    use std::arch::x86_64::*;
+    let ld = |x: &[f32; LANES]| _mm256_load_ps(x.as_ptr());
+    let s = _mm256_set1_ps;
+    let (dx, dy, dz) = (s(r.dir.x), s(r.dir.y), s(r.dir.z));
+    let (e1x, e1y, e1z) = (ld(&b.e1[0]), ld(&b.e1[1]), ld(&b.e1[2]));
+    let (e2x, e2y, e2z) = (ld(&b.e2[0]), ld(&b.e2[1]), ld(&b.e2[2]));
+    let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
+    let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
+    let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
+    let det =
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e1x, px), _mm256_mul_ps(e1y, py)), _mm256_mul_ps(e1z, pz));
+    let adet = _mm256_andnot_ps(s(-0.0), det);
+    let mut ok = _mm256_and_ps(
+        _mm256_cmp_ps(adet, _mm256_setzero_ps(), _CMP_GT_OQ),
+        _mm256_cmp_ps(adet, s(f32::INFINITY), _CMP_LT_OQ),
+    );
+    if _mm256_movemask_ps(ok) == 0 {
+        return 0;
+    }
+    let inv = _mm256_div_ps(s(1.0), det);
+    let sx = _mm256_sub_ps(s(r.origin.x), ld(&b.a[0]));
+    let sy = _mm256_sub_ps(s(r.origin.y), ld(&b.a[1]));
+    let sz = _mm256_sub_ps(s(r.origin.z), ld(&b.a[2]));
+    let u = _mm256_mul_ps(
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)), _mm256_mul_ps(sz, pz)),
+        inv,
+    );
+    let (neps, one_eps) = (s(-EDGE_EPS), s(1.0 + EDGE_EPS));
+    ok = _mm256_and_ps(
+        ok,
+        _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
+    );
+    if _mm256_movemask_ps(ok) == 0 {
+        return 0;
+    }
+    let qx = _mm256_sub_ps(_mm256_mul_ps(sy, e1z), _mm256_mul_ps(sz, e1y));
+    let qy = _mm256_sub_ps(_mm256_mul_ps(sz, e1x), _mm256_mul_ps(sx, e1z));
+    let qz = _mm256_sub_ps(_mm256_mul_ps(sx, e1y), _mm256_mul_ps(sy, e1x));
+    let v = _mm256_mul_ps(
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)), _mm256_mul_ps(dz, qz)),
+        inv,
+    );
+    ok = _mm256_and_ps(
+        ok,
+        _mm256_and_ps(
+            _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
+            _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
+        ),
+    );
+    let t = _mm256_mul_ps(
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e2x, qx), _mm256_mul_ps(e2y, qy)), _mm256_mul_ps(e2z, qz)),
+        inv,
+    );
+    ok = _mm256_and_ps(
+        ok,
+        _mm256_and_ps(_mm256_cmp_ps(t, s(r.tmin), _CMP_GE_OQ), _mm256_cmp_ps(t, s(r.tmax), _CMP_LE_OQ)),
+    );
+    let m = _mm256_movemask_ps(ok) as u32;
+    if m != 0 {
+        let mut tt = [0f32; LANES];
+        let mut uu = [0f32; LANES];
+        let mut vv = [0f32; LANES];
+        _mm256_storeu_ps(tt.as_mut_ptr(), t);
+        _mm256_storeu_ps(uu.as_mut_ptr(), u);
+        _mm256_storeu_ps(vv.as_mut_ptr(), v);
+        let mut mm = m;
+        while mm != 0 {
+            let l = mm.trailing_zeros() as usize;
+            mm &= mm - 1;
+            hits[l] = TriHit { t: tt[l], u: uu[l], v: vv[l] };
+        }
+    }
+    m
+}

@@ -1,0 +1,365 @@
+//! Wide BVH layouts: the canonical binary tree collapsed into 4- or 8-wide nodes whose child
+//! boxes are stored as structures of arrays, so one ray tests all of a node's boxes with one
+//! SIMD instruction per slab (SSE for 4-wide, AVX2 for 8-wide, chosen at run time, with a
+//! portable fallback that computes the same answer).
+
+use super::build::{Bvh, MAX_DEPTH};
+use coray_geom::{Aabb, Ray, Vec3};
+
+/// The AVX2 8-wide box test of [`BoxRay::test8_avx2`], expanded in place; it must be used
+/// inside a function compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+macro_rules! box8_avx2 {
+    ($br:expr, $n:expr, $tmax:expr, $tn:expr) => {{
+        use std::arch::x86_64::*;
+        let br: &$crate::bvh::wide::BoxRay = $br;
+        let n: &$crate::bvh::wide::WideNode<8> = $n;
+        let tn: &mut [f32; 8] = $tn;
+        let t = |a: usize, plane: usize| {
+            let b = _mm256_load_ps(n.b[plane].as_ptr());
+            _mm256_mul_ps(_mm256_sub_ps(b, _mm256_set1_ps(br.o[a])), _mm256_set1_ps(br.inv[a]))
+        };
+        let tnear = _mm256_max_ps(
+            _mm256_max_ps(t(0, br.near[0]), t(1, br.near[1])),
+            _mm256_max_ps(t(2, br.near[2]), _mm256_set1_ps(br.tmin)),
+        );
+        let tfar = _mm256_mul_ps(
+            _mm256_min_ps(_mm256_min_ps(t(0, br.far[0]), t(1, br.far[1])), t(2, br.far[2])),
+            _mm256_set1_ps($crate::bvh::wide::FAR_SCALE),
+        );
+        let tfar = _mm256_min_ps(tfar, _mm256_set1_ps($tmax));
+        _mm256_storeu_ps(tn.as_mut_ptr(), tnear);
+        _mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32
+    }};
+}
+#[cfg(target_arch = "x86_64")]
+pub(crate) use box8_avx2;
+
+/// A child reference with this bit set is a leaf; its other bits are the layout's leaf payload.
+pub const LEAF_BIT: u32 = 1 << 31;
+/// An unused child slot.
+pub const EMPTY: u32 = u32::MAX;
+
+/// A `W`-wide node: child `k`'s box is `b[2a][k]..b[2a + 1][k]` on axis `a`. Unused slots have
+/// the empty box `(+inf, -inf)`, which no ray enters.
+#[repr(C, align(32))]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WideNode<const W: usize> {
+    pub b: [[f32; W]; 6],
+    pub child: [u32; W],
+}
+
+impl<const W: usize> WideNode<W> {
+    const BLANK: WideNode<W> = WideNode {
+        b: [
+            [f32::INFINITY; W],
+            [f32::NEG_INFINITY; W],
+            [f32::INFINITY; W],
+            [f32::NEG_INFINITY; W],
+            [f32::INFINITY; W],
+            [f32::NEG_INFINITY; W],
+        ],
+        child: [EMPTY; W],
+    };
+
+    pub fn child_bounds(&self, k: usize) -> Aabb {
+        Aabb::new(
+            Vec3::new(self.b[0][k], self.b[2][k], self.b[4][k]),
+            Vec3::new(self.b[1][k], self.b[3][k], self.b[5][k]),
+        )
+    }
+}
+
+/// A wide BVH: nodes (root first) and, through the leaf payloads, whatever the leaves hold.
+#[derive(Clone, Debug, Default)]
+pub struct WideBvh<const W: usize> {
+    pub nodes: Vec<WideNode<W>>,
+    /// The root when the whole tree is one leaf (`nodes` is then empty); `EMPTY` for no tree.
+    pub root_leaf: u32,
+}
+
+/// No wide traversal needs more stack entries than this (each level pushes at most `W - 1`).
+pub const STACK: usize = MAX_DEPTH * 15 + 1;
+
+impl<const W: usize> WideBvh<W> {
+    /// Collapses the binary tree: each wide node takes its binary node's two children and keeps
+    /// opening the interior child with the largest surface area until it has `W` children or
+    /// only leaves. `leaf(first, count)` gives the payload of a binary leaf (without
+    /// [`LEAF_BIT`], which this adds; it must fit in 31 bits).
+    pub fn collapse(bin: &Bvh, mut leaf: impl FnMut(u32, u32) -> u32) -> WideBvh<W> {
+        assert!((2..=16).contains(&W));
+        let mut out = WideBvh { nodes: Vec::new(), root_leaf: EMPTY };
+        let Some(root) = bin.nodes.first() else { return out };
+        if root.is_leaf() {
+            out.root_leaf = LEAF_BIT | leaf(root.first, root.count);
+            return out;
+        }
+        out.nodes.push(WideNode::BLANK);
+        let mut work = vec![(0usize, 0usize)];
+        while let Some((bi, wi)) = work.pop() {
+            let n = &bin.nodes[bi];
+            let mut kids: Vec<usize> = vec![n.first as usize, n.first as usize + 1];
+            while kids.len() < W {
+                let open = kids
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &k)| !bin.nodes[k].is_leaf())
+                    .max_by(|a, b| {
+                        let sa = bin.nodes[*a.1].bounds().surface_area();
+                        let sb = bin.nodes[*b.1].bounds().surface_area();
+                        sa.total_cmp(&sb)
+                    })
+                    .map(|(i, _)| i);
+                let Some(i) = open else { break };
+                let k = kids.swap_remove(i);
+                kids.push(bin.nodes[k].first as usize);
+                kids.push(bin.nodes[k].first as usize + 1);
+            }
+            let mut node = WideNode::<W>::BLANK;
+            for (slot, &k) in kids.iter().enumerate() {
+                let c = &bin.nodes[k];
+                for a in 0..3 {
+                    node.b[2 * a][slot] = c.min[a];
+                    node.b[2 * a + 1][slot] = c.max[a];
+                }
+                node.child[slot] = if c.is_leaf() {
+                    let p = leaf(c.first, c.count);
+                    assert!(p & LEAF_BIT == 0, "leaf payload {p:#x} does not fit in 31 bits");
+                    LEAF_BIT | p
+                } else {
+                    let ci = out.nodes.len();
+                    out.nodes.push(WideNode::BLANK);
+                    work.push((k, ci));
+                    ci as u32
+                };
+            }
+            out.nodes[wi] = node;
+        }
+        out
+    }
+
+    /// Checks the wide tree's structure: children after parents, every node reached once, each
+    /// child's box inside... (the boxes are the binary tree's, so containment holds by
+    /// construction and is checked by the binary `validate`); here: references in range, no
+    /// node reached twice or not at all, unused slots empty, depth bounded. Returns the leaf
+    /// payloads in traversal order.
+    pub fn validate(&self) -> Result<Vec<u32>, String> {
+        let mut leaves = Vec::new();
+        if self.nodes.is_empty() {
+            if self.root_leaf != EMPTY {
+                leaves.push(self.root_leaf & !LEAF_BIT);
+            }
+            return Ok(leaves);
+        }
+        let mut reached = vec![false; self.nodes.len()];
+        reached[0] = true;
+        let mut stack = vec![(0usize, 0usize)];
+        while let Some((i, d)) = stack.pop() {
+            if d > MAX_DEPTH {
+                return Err(format!("wide node {i} lies deeper than {MAX_DEPTH}"));
+            }
+            let n = &self.nodes[i];
+            let mut used = 0;
+            for k in 0..W {
+                let c = n.child[k];
+                if c == EMPTY {
+                    if n.b[0][k] != f32::INFINITY || n.b[1][k] != f32::NEG_INFINITY {
+                        return Err(format!("wide node {i} slot {k} is unused but has a box"));
+                    }
+                    continue;
+                }
+                used += 1;
+                let cb = n.child_bounds(k);
+                if !(cb.min.is_finite() && cb.max.is_finite()) {
+                    return Err(format!("wide node {i} slot {k} has a non-finite box"));
+                }
+                if c & LEAF_BIT != 0 {
+                    leaves.push(c & !LEAF_BIT);
+                } else {
+                    let c = c as usize;
+                    if c <= i || c >= self.nodes.len() || std::mem::replace(&mut reached[c], true) {
+                        return Err(format!(
+                            "wide node {i} slot {k} refers to node {c}: out of order or twice"
+                        ));
+                    }
+                    stack.push((c, d + 1));
+                }
+            }
+            if used < 2 {
+                return Err(format!("wide node {i} has {used} children"));
+            }
+        }
+        if let Some(k) = reached.iter().position(|r| !r) {
+            return Err(format!("wide node {k} is not reached from the root"));
+        }
+        Ok(leaves)
+    }
+}
+
+/// A ray prepared for box tests: reciprocal directions (zero components replaced by a tiny
+/// value of the same sign, so no slab computation gives NaN) and, per axis, which of a child's
+/// two planes the ray meets first.
+#[derive(Clone, Copy, Debug)]
+pub struct BoxRay {
+    pub o: [f32; 3],
+    pub inv: [f32; 3],
+    /// Per axis: index into `WideNode::b` of the near plane, then of the far plane.
+    pub near: [usize; 3],
+    pub far: [usize; 3],
+    pub tmin: f32,
+}
+
+/// Exit distances are scaled up by this before the comparison: the slab distances carry three
+/// roundings (a subtraction, a reciprocal and a product), so a ray that touches a box in exact
+/// arithmetic is never culled after rounding (PBRT's `1 + 2 gamma(3)`, with room to spare).
+pub const FAR_SCALE: f32 = 1.0 + 1e-6;
+
+/// How far beyond the closest hit so far a box may begin and still be entered. A hit's `t`
+/// from Moller-Trumbore carries a relative error of several ulps (more for grazing rays), so a
+/// neighbouring triangle that hits at the same computed `t` (a shared edge) can have a box
+/// whose computed entry lies just beyond it; culling at `t` exactly would lose that triangle,
+/// and with it the tie-break that makes the closest hit a total order. Found on a scaled
+/// instance seen from far away, where `t` is large and each ulp spans far more than any
+/// spatial padding of the boxes.
+#[inline(always)]
+pub fn cull_limit(tmax: f32) -> f32 {
+    tmax + tmax.abs() * 1e-5
+}
+
+impl BoxRay {
+    pub fn new(r: &Ray) -> BoxRay {
+        let mut inv = [0.0; 3];
+        let mut near = [0; 3];
+        let mut far = [0; 3];
+        for a in 0..3 {
+            let d = r.dir[a];
+            let d = if d.abs() < 1e-30 { 1e-30f32.copysign(d) } else { d };
+            inv[a] = 1.0 / d;
+            let neg = (inv[a] < 0.0) as usize;
+            near[a] = 2 * a + neg;
+            far[a] = 2 * a + 1 - neg;
+        }
+        BoxRay { o: r.origin.to_array(), inv, near, far, tmin: r.tmin }
+    }
+
+    /// The children of `n` the ray enters within `[tmin, tmax]`: a bit mask and the entry
+    /// distances. Portable; [`BoxRay::test8_avx2`] and [`BoxRay::test4_sse`] give the same
+    /// answer.
+    #[inline(always)]
+    pub fn test<const W: usize>(&self, n: &WideNode<W>, tmax: f32, tn: &mut [f32; W]) -> u32 {
+        let mut mask = 0;
+        #[allow(clippy::needless_range_loop)]
+        for k in 0..W {
+            let t = |a: usize, plane: usize| (n.b[plane][k] - self.o[a]) * self.inv[a];
+            let tnear = t(0, self.near[0]).max(t(1, self.near[1])).max(t(2, self.near[2]).max(self.tmin));
+            let tfar = t(0, self.far[0]).min(t(1, self.far[1])).min(t(2, self.far[2])) * FAR_SCALE;
+            tn[k] = tnear;
+            mask |= ((tnear <= tfar.min(tmax)) as u32) << k;
+        }
+        mask
+    }
+
+    /// [`BoxRay::test`] for 8-wide nodes with AVX2 (the body is [`box8_avx2!`], which AVX2
+    /// traversal loops expand in place: a `target_feature` function is not inlined reliably).
+    ///
+    /// # Safety
+    /// The processor must have AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn test8_avx2(&self, n: &WideNode<8>, tmax: f32, tn: &mut [f32; 8]) -> u32 {
+        box8_avx2!(self, n, tmax, tn)
+    }
+
+    /// [`BoxRay::test`] for 4-wide nodes with SSE (every x86-64 has it).
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    pub fn test4_sse(&self, n: &WideNode<4>, tmax: f32, tn: &mut [f32; 4]) -> u32 {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE is part of x86-64; the node is 32-byte aligned, so every row is 16-byte
+        // aligned.
+        unsafe {
+            let t = |a: usize, plane: usize| {
+                let b = _mm_load_ps(n.b[plane].as_ptr());
+                _mm_mul_ps(_mm_sub_ps(b, _mm_set1_ps(self.o[a])), _mm_set1_ps(self.inv[a]))
+            };
+            let tnear = _mm_max_ps(
+                _mm_max_ps(t(0, self.near[0]), t(1, self.near[1])),
+                _mm_max_ps(t(2, self.near[2]), _mm_set1_ps(self.tmin)),
+            );
+            let tfar = _mm_mul_ps(
+                _mm_min_ps(_mm_min_ps(t(0, self.far[0]), t(1, self.far[1])), t(2, self.far[2])),
+                _mm_set1_ps(FAR_SCALE),
+            );
+            let tfar = _mm_min_ps(tfar, _mm_set1_ps(tmax));
+            _mm_storeu_ps(tn.as_mut_ptr(), tnear);
+            _mm_movemask_ps(_mm_cmple_ps(tnear, tfar)) as u32
+        }
+    }
+}
+
+/// A traversal stack of (child reference, entry distance), never deeper than [`STACK`];
+/// uninitialised until pushed (a zeroed 10 KB array per ray cost more than the traversal).
+pub struct Stack {
+    items: [std::mem::MaybeUninit<(u32, f32)>; STACK],
+    len: usize,
+}
+
+impl Stack {
+    #[inline(always)]
+    pub fn new() -> Stack {
+        Stack { items: [const { std::mem::MaybeUninit::uninit() }; STACK], len: 0 }
+    }
+
+    #[inline(always)]
+    pub fn push(&mut self, item: (u32, f32)) {
+        // Bounded by construction: at most W - 1 pushes per level and MAX_DEPTH levels.
+        self.items[self.len] = std::mem::MaybeUninit::new(item);
+        self.len += 1;
+    }
+
+    #[inline(always)]
+    pub fn pop(&mut self) -> Option<(u32, f32)> {
+        if self.len == 0 {
+            return None;
+        }
+        self.len -= 1;
+        // SAFETY: items below `len` were written by `push`.
+        Some(unsafe { self.items[self.len].assume_init() })
+    }
+}
+
+impl Default for Stack {
+    fn default() -> Stack {
+        Stack::new()
+    }
+}
+
+/// Orders the children in `mask` by entry distance onto `stack`, farthest deepest, except the
+/// nearest, which it returns. `mask` has at least two bits set.
+#[inline(always)]
+pub fn push_sorted<const W: usize>(
+    node: &WideNode<W>,
+    mut mask: u32,
+    tn: &[f32; W],
+    stack: &mut Stack,
+) -> u32 {
+    let mut items = [(0u32, 0f32); 16];
+    let mut n = 0;
+    while mask != 0 {
+        let k = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        let item = (node.child[k], tn[k]);
+        // Insertion sort, farthest first.
+        let mut j = n;
+        while j > 0 && items[j - 1].1 < item.1 {
+            items[j] = items[j - 1];
+            j -= 1;
+        }
+        items[j] = item;
+        n += 1;
+    }
+    for &it in &items[..n - 1] {
+        stack.push(it);
+    }
+    items[n - 1].0
+}
