@@ -213,6 +213,7 @@ impl TraceStats {
 /// tested twice for one ray, and the statistics.
 pub struct TraceCtx {
     tri_stamp: Vec<u32>,
+    tri_stamp_len: usize,
     tri_epoch: u32,
     pub class: usize,
     pub profile: bool,
@@ -223,7 +224,9 @@ impl TraceCtx {
     pub fn new(scene: &Scene) -> TraceCtx {
         let max_tris = scene.meshes.iter().map(|m| m.blob.source_triangles()).max().unwrap_or(0) as usize;
         TraceCtx {
-            tri_stamp: vec![0; max_tris],
+            // Only grid traversal uses the triangle mailbox; it is sized on first use.
+            tri_stamp: Vec::new(),
+            tri_stamp_len: max_tris,
             tri_epoch: 0,
             class: PRIMARY,
             profile: false,
@@ -232,6 +235,9 @@ impl TraceCtx {
     }
 
     fn next_tri_epoch(&mut self) {
+        if self.tri_stamp.is_empty() {
+            self.tri_stamp = vec![0; self.tri_stamp_len];
+        }
         self.tri_epoch = self.tri_epoch.wrapping_add(1);
         if self.tri_epoch == 0 {
             self.tri_stamp.fill(0);
@@ -497,6 +503,38 @@ impl Scene {
     /// The closest hit along the ray within `[tmin, tmax]`, through both grid tiers.
     pub fn intersect(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
         self.trace::<false>(ray, ctx)
+    }
+
+    /// Closest hits of up to eight coherent rays (neighbouring camera samples) traced together
+    /// as a packet: the same hits as [`Scene::intersect`] ray by ray, bit for bit. Returns
+    /// `false`, leaving `out` untouched, where there is no packet path (a grid tier, or no
+    /// AVX2); then trace ray by ray.
+    pub fn intersect_packet(&self, rays: &[Ray], out: &mut [Option<Hit>], ctx: &mut TraceCtx) -> bool {
+        self.packet::<false>(rays, out, ctx)
+    }
+
+    /// [`Scene::occluded`] for up to eight rays at once; `out[k]` is `Some` where ray `k` is
+    /// blocked. Returns `false` where there is no packet path.
+    pub fn occluded_packet(&self, rays: &[Ray], out: &mut [Option<Hit>], ctx: &mut TraceCtx) -> bool {
+        self.packet::<true>(rays, out, ctx)
+    }
+
+    fn packet<const ANY: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>], ctx: &mut TraceCtx) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let st = &mut ctx.stats[ctx.class];
+            if crate::bvh::packet::trace_packet::<ANY>(self, rays, out, &mut st.tests).is_none() {
+                return false;
+            }
+            st.rays += rays.len() as u64;
+            st.hits += out[..rays.len()].iter().filter(|h| h.is_some()).count() as u64;
+            true
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (rays, out, ctx);
+            false
+        }
     }
 
     /// Whether anything lies on the ray within `[tmin, tmax]` (stops at the first occluder).

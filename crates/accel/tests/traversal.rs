@@ -138,6 +138,61 @@ fn bvhs_agree_with_brute_force() {
     }
 }
 
+/// Packets of eight rays get, ray by ray, exactly the single-ray hits: on coherent groups
+/// (neighbouring rays of a fan) and on incoherent ones.
+#[test]
+fn packets_agree_with_single_rays() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut scene = make_scene(dir.path(), 7, None);
+    scene.set_accel(Accel::BVHS);
+    let mut ctx = TraceCtx::new(&scene);
+    let mut rng = Rng(71);
+    let mut rays = Vec::new();
+    for g in 0..600 {
+        let o = rng.vec(-40.0, 40.0);
+        let aim = rng.vec(-6.0, 6.0);
+        for k in 0..8 {
+            rays.push(match g % 3 {
+                0 => Ray::new(
+                    o,
+                    (aim + Vec3::new(k as f32 * 0.05, (k / 4) as f32 * 0.05, 0.0) - o).normalized(),
+                ),
+                1 => Ray::with_interval(
+                    rng.vec(-12.0, 12.0),
+                    rng.vec(-1.0, 1.0),
+                    rng.range(0.0, 1.0),
+                    rng.range(5.0, 60.0),
+                ),
+                _ => Ray::new(Vec3::new((k as f32 - 4.0).round(), 2.0, -30.0), Vec3::new(0.0, 0.0, 1.0)),
+            });
+        }
+    }
+    // A few rays the single path rejects, and a short final packet.
+    rays[5].dir = Vec3::new(f32::NAN, 0.0, 0.0);
+    rays[13].tmax = f32::NAN;
+    let mut supported = false;
+    for group in rays.chunks(8).chain([&rays[..3]]) {
+        let mut got = [None; 8];
+        let mut occ = [None; 8];
+        if !scene.intersect_packet(group, &mut got, &mut ctx) {
+            continue;
+        }
+        supported = true;
+        assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
+        for (k, r) in group.iter().enumerate() {
+            let want = scene.intersect(r, &mut ctx);
+            let key = |h: Option<coray_accel::Hit>| {
+                h.map(|h| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.instance, h.prim, h.stored))
+            };
+            assert_eq!(key(got[k]), key(want), "packet lane {k}: {r:?}");
+            assert_eq!(occ[k].is_some(), scene.occluded(r, &mut ctx), "packet occlusion lane {k}: {r:?}");
+        }
+    }
+    if !supported {
+        eprintln!("packets_agree_with_single_rays: skipped, no AVX2 packet path on this processor");
+    }
+}
+
 fn random_rays_agree(scene: &Scene, seed: u64) {
     {
         let mut ctx = TraceCtx::new(scene);

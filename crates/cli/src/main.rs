@@ -138,6 +138,36 @@ enum Cmd {
         #[arg(long, value_parser = parse_accel, default_value = "bvh")]
         accel: Accel,
     },
+    /// Write a view's camera rays (and, optionally, the shadow rays of their hits) as NumPy
+    /// (N, 8) float32 arrays in the `trace` layout, for `coray trace` and for other tracers.
+    Rays {
+        #[arg(short, long)]
+        scene: PathBuf,
+        #[arg(short, long)]
+        view: PathBuf,
+        /// Override the view's multisampling: 0, 1 or 2 (1, 4 or 16 samples per pixel).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(0..=2))]
+        multisample: Option<u32>,
+        /// Override the view's image size, WxH.
+        #[arg(long, value_parser = parse_size)]
+        size: Option<(u32, u32)>,
+        /// The camera rays.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Also trace them and write a shadow ray from each hit to each light.
+        #[arg(long)]
+        shadow: Option<PathBuf>,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Export a scene as one flat binary file (indexed triangle meshes and instance transforms;
+    /// docs/formats.md) for other tracers, such as the Embree harness in benches/.
+    Export {
+        #[arg(short, long)]
+        scene: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Measure rays per second (primary and shadow) and intersection tests per second.
     Bench(bench::BenchArgs),
     /// The thesis's measurements: batch statistics (table 3), time per phase (table 2),
@@ -350,6 +380,14 @@ fn progress_bar(total: u64) -> indicatif::ProgressBar {
     pb
 }
 
+/// The process's peak resident set (VmHWM), where /proc tells it.
+fn peak_rss_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
 /// Parses `--accel`.
 pub fn parse_accel(s: &str) -> std::result::Result<Accel, String> {
     Accel::parse(s)
@@ -528,6 +566,7 @@ fn trace_cmd(
             "trace_seconds": trace,
             "rays_per_second": r.rows as f64 / trace.max(1e-9),
             "intersection_tests": tests,
+            "peak_rss_bytes": peak_rss_bytes(),
         })
     );
     Ok(())
@@ -667,6 +706,43 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel } => {
             trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads, accel)
+        }
+        Cmd::Rays { scene, view, multisample, size, output, shadow, threads } => {
+            set_threads(threads)?;
+            let mut v = coray_formats::view::read_view(&view)?;
+            if let Some((w, h)) = size {
+                v.width = w;
+                v.height = h;
+            }
+            let mut cam = Camera::from_view(&v);
+            if let Some(m) = multisample {
+                cam.samples_per_side = 1 << m;
+            }
+            let rays = coray_render::bench::camera_rays(&cam);
+            coray_formats::npy::write_npy_f32(&output, &[rays.len() / 8, 8], &rays)?;
+            let mut msg = format!("wrote {} camera rays to {}", rays.len() / 8, output.display());
+            if let Some(p) = shadow {
+                let s = Scene::load_with(&scene, Accel::DEFAULT)?;
+                let hits = coray_render::query::trace_closest(&s, &rays);
+                let sr = coray_render::bench::shadow_rays(&s, &rays, &hits.tuv);
+                coray_formats::npy::write_npy_f32(&p, &[sr.len() / 8, 8], &sr)?;
+                msg += &format!(" and {} shadow rays to {}", sr.len() / 8, p.display());
+            }
+            eprintln!("{msg}");
+            Ok(())
+        }
+        Cmd::Export { scene, output } => {
+            let s = Scene::load(&scene)?;
+            let bytes = coray_render::export::flat_scene(&s);
+            coray_formats::atomic::write_bytes_atomic(&output, &bytes)?;
+            eprintln!(
+                "wrote {} meshes and {} instances ({} bytes) to {}",
+                s.meshes.len(),
+                s.instances.len(),
+                bytes.len(),
+                output.display()
+            );
+            Ok(())
         }
         Cmd::Bench(a) => bench::run(a),
         Cmd::Diff { a, b, tolerance, max_differing } => {

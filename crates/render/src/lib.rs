@@ -16,6 +16,7 @@ pub mod bench;
 pub mod camera;
 pub mod deferred;
 pub mod direct;
+pub mod export;
 pub mod profile;
 pub mod query;
 pub mod shade;

@@ -19,6 +19,8 @@ pub struct ClosestHits {
 }
 
 const CHUNK: usize = 4096;
+/// Rays per packet.
+const PACKET: usize = 8;
 
 pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
     let n = rays.len() / 8;
@@ -32,13 +34,26 @@ pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
             || TraceCtx::new(scene),
             |ctx, (ci, (tuv, ids))| {
                 let before = ctx.stats[0];
-                for (k, (o, id)) in tuv.iter_mut().zip(ids.iter_mut()).enumerate() {
-                    let i = ci * CHUNK + k;
-                    let ray = ray_from_row(&rays[8 * i..8 * i + 8]);
-                    if let Some(h) = scene.intersect(&ray, ctx) {
-                        *o = [h.t, h.u, h.v];
-                        *id = [h.instance, h.prim];
+                let base = ci * CHUNK;
+                // Packets of eight neighbouring rays where the scene has a packet path.
+                let mut k = 0;
+                while k < tuv.len() {
+                    let m = (tuv.len() - k).min(PACKET);
+                    let group: [Ray; PACKET] =
+                        std::array::from_fn(|j| ray_from_row(&rays[8 * (base + k + j.min(m - 1))..][..8]));
+                    let mut hits = [None; PACKET];
+                    if !scene.intersect_packet(&group[..m], &mut hits, ctx) {
+                        for (j, h) in hits[..m].iter_mut().enumerate() {
+                            *h = scene.intersect(&group[j], ctx);
+                        }
                     }
+                    for (j, h) in hits[..m].iter().enumerate() {
+                        if let Some(h) = h {
+                            tuv[k + j] = [h.t, h.u, h.v];
+                            ids[k + j] = [h.instance, h.prim];
+                        }
+                    }
+                    k += m;
                 }
                 ctx.stats[0].since(&before)
             },
@@ -61,9 +76,23 @@ pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
             || TraceCtx::new(scene),
             |ctx, (ci, chunk)| {
                 let before = ctx.stats[0];
-                for (k, o) in chunk.iter_mut().enumerate() {
-                    let i = ci * CHUNK + k;
-                    *o = scene.occluded(&ray_from_row(&rays[8 * i..8 * i + 8]), ctx) as u8;
+                let base = ci * CHUNK;
+                let mut k = 0;
+                while k < chunk.len() {
+                    let m = (chunk.len() - k).min(PACKET);
+                    let group: [Ray; PACKET] =
+                        std::array::from_fn(|j| ray_from_row(&rays[8 * (base + k + j.min(m - 1))..][..8]));
+                    let mut hits = [None; PACKET];
+                    if scene.occluded_packet(&group[..m], &mut hits, ctx) {
+                        for (j, h) in hits[..m].iter().enumerate() {
+                            chunk[k + j] = h.is_some() as u8;
+                        }
+                    } else {
+                        for j in 0..m {
+                            chunk[k + j] = scene.occluded(&group[j], ctx) as u8;
+                        }
+                    }
+                    k += m;
                 }
                 ctx.stats[0].since(&before)
             },

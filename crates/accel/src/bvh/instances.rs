@@ -21,7 +21,7 @@ impl InstanceBvh {
             binary.order[first as usize]
         });
         #[cfg(target_arch = "x86_64")]
-        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
         InstanceBvh { tree, binary, avx2 }
@@ -40,7 +40,7 @@ impl InstanceBvh {
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
     unsafe fn walk_avx2(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, &mut f32) -> bool) {
         walk_body!(self, ray, tmax, visit, |br, node, t, tn| super::wide::box8_avx2!(br, node, t, tn))
     }

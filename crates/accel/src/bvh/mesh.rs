@@ -82,6 +82,14 @@ macro_rules! traverse {
     }};
 }
 
+/// The conservative pre-test of the AVX2 leaf: a lane whose unscaled `u` (or `v`, or `u + v`)
+/// lies outside `[MAY_LO |det|, MAY_HI |det|]` cannot pass the exact test (the margins of 1e-6
+/// dwarf the rounding of the division and products); below `MAY_TINY` the products could
+/// underflow, so such lanes always go to the exact test.
+pub(crate) const MAY_LO: f32 = -(EDGE_EPS + 1e-6);
+pub(crate) const MAY_HI: f32 = 1.0 + EDGE_EPS + 1e-6;
+pub(crate) const MAY_TINY: f32 = 1e-30;
+
 /// Lanes per triangle block.
 pub const LANES: usize = 8;
 
@@ -119,7 +127,7 @@ impl Width {
     /// 8-wide where AVX2 runs, else 4-wide (SSE).
     pub fn best() -> Width {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::bvh::wide::avx2_level() {
             return Width::W8;
         }
         Width::W4
@@ -202,7 +210,7 @@ impl MeshBvh {
             Width::W4 => (WideBvh { nodes: Vec::new(), root_leaf: EMPTY }, WideBvh::collapse(bin, &mut leaf)),
         };
         #[cfg(target_arch = "x86_64")]
-        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
         MeshBvh { width, nodes8, nodes4, blocks, triangles: bin.order.len() as u32, avx2 }
@@ -212,7 +220,7 @@ impl MeshBvh {
     pub fn set_simd(&mut self, on: bool) {
         #[cfg(target_arch = "x86_64")]
         {
-            self.avx2 = on && std::arch::is_x86_feature_detected!("avx2");
+            self.avx2 = on && crate::bvh::wide::avx2_level();
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
@@ -290,7 +298,7 @@ impl MeshBvh {
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
     unsafe fn intersect8_avx2<const ANY: bool>(
         &self,
         ray: &Ray,
@@ -347,7 +355,7 @@ fn leaf_portable(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
 /// [`leaf_portable`] with AVX2: the same IEEE operations in the same order (no fused
 /// multiply-add, a true division), so the same bits.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
 #[inline]
 unsafe fn leaf_avx2(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     use std::arch::x86_64::*;
@@ -369,34 +377,48 @@ unsafe fn leaf_avx2(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     if _mm256_movemask_ps(ok) == 0 {
         return 0;
     }
-    let inv = _mm256_div_ps(s(1.0), det);
     let sx = _mm256_sub_ps(s(r.origin.x), ld(&b.a[0]));
     let sy = _mm256_sub_ps(s(r.origin.y), ld(&b.a[1]));
     let sz = _mm256_sub_ps(s(r.origin.z), ld(&b.a[2]));
-    let u = _mm256_mul_ps(
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)), _mm256_mul_ps(sz, pz)),
-        inv,
-    );
-    let (neps, one_eps) = (s(-EDGE_EPS), s(1.0 + EDGE_EPS));
-    ok = _mm256_and_ps(
-        ok,
-        _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
-    );
-    if _mm256_movemask_ps(ok) == 0 {
-        return 0;
-    }
+    let unum =
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)), _mm256_mul_ps(sz, pz));
     let qx = _mm256_sub_ps(_mm256_mul_ps(sy, e1z), _mm256_mul_ps(sz, e1y));
     let qy = _mm256_sub_ps(_mm256_mul_ps(sz, e1x), _mm256_mul_ps(sx, e1z));
     let qz = _mm256_sub_ps(_mm256_mul_ps(sx, e1y), _mm256_mul_ps(sy, e1x));
-    let v = _mm256_mul_ps(
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)), _mm256_mul_ps(dz, qz)),
-        inv,
+    let vnum =
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)), _mm256_mul_ps(dz, qz));
+    // Before dividing: a conservative test on the unscaled u and v (see `MAY_LO`) drops the
+    // lanes that cannot pass; when none is left, the division is skipped. Lanes that pass are
+    // decided exactly below, so the answer is unchanged.
+    let dsign = _mm256_and_ps(det, s(-0.0));
+    let (us, vs) = (_mm256_xor_ps(unum, dsign), _mm256_xor_ps(vnum, dsign));
+    let (lo, hi) = (_mm256_mul_ps(adet, s(MAY_LO)), _mm256_mul_ps(adet, s(MAY_HI)));
+    let may = _mm256_or_ps(
+        _mm256_and_ps(
+            _mm256_and_ps(_mm256_cmp_ps(us, lo, _CMP_GE_OQ), _mm256_cmp_ps(vs, lo, _CMP_GE_OQ)),
+            _mm256_and_ps(
+                _mm256_cmp_ps(us, hi, _CMP_LE_OQ),
+                _mm256_cmp_ps(_mm256_add_ps(us, vs), hi, _CMP_LE_OQ),
+            ),
+        ),
+        _mm256_cmp_ps(adet, s(MAY_TINY), _CMP_LT_OQ),
     );
+    ok = _mm256_and_ps(ok, may);
+    if _mm256_movemask_ps(ok) == 0 {
+        return 0;
+    }
+    let inv = _mm256_div_ps(s(1.0), det);
+    let u = _mm256_mul_ps(unum, inv);
+    let (neps, one_eps) = (s(-EDGE_EPS), s(1.0 + EDGE_EPS));
+    let v = _mm256_mul_ps(vnum, inv);
     ok = _mm256_and_ps(
         ok,
         _mm256_and_ps(
-            _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
-            _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
+            _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
+            _mm256_and_ps(
+                _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
+                _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
+            ),
         ),
     );
     let t = _mm256_mul_ps(

@@ -10,6 +10,7 @@
 pub mod build;
 pub mod instances;
 pub mod mesh;
+pub mod packet;
 pub mod wide;
 
 pub use build::{BuildParams, Bvh, BvhNode};

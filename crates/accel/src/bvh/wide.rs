@@ -35,6 +35,21 @@ macro_rules! box8_avx2 {
 #[cfg(target_arch = "x86_64")]
 pub(crate) use box8_avx2;
 
+/// Whether the AVX2 traversal paths run here: AVX2 with the bit-manipulation instructions every
+/// AVX2 processor has (BMI1, BMI2, POPCNT, LZCNT), which those paths are compiled with.
+pub fn avx2_level() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("bmi1")
+            && std::arch::is_x86_feature_detected!("bmi2")
+            && std::arch::is_x86_feature_detected!("popcnt")
+            && std::arch::is_x86_feature_detected!("lzcnt")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// A child reference with this bit set is a leaf; its other bits are the layout's leaf payload.
 pub const LEAF_BIT: u32 = 1 << 31;
 /// An unused child slot.
@@ -265,7 +280,7 @@ impl BoxRay {
     /// # Safety
     /// The processor must have AVX2.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
     pub unsafe fn test8_avx2(&self, n: &WideNode<8>, tmax: f32, tn: &mut [f32; 8]) -> u32 {
         box8_avx2!(self, n, tmax, tn)
     }

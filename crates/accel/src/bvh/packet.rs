@@ -1,0 +1,459 @@
+//! Packet traversal: eight coherent rays (neighbouring camera samples) walk the instance BVH and
+//! the mesh BVHs together, one ray per AVX2 lane. A node is entered when any active ray enters
+//! it, so the rays share the node fetches, the decisions and the stack; each ray keeps its own
+//! interval and its own closest hit under the same total order as single-ray traversal
+//! ((t, instance, triangle)), and the leaf test is Moller-Trumbore's exact sequence of IEEE
+//! operations, so every ray gets the hit it gets alone, bit for bit.
+
+#![cfg(target_arch = "x86_64")]
+
+use super::mesh::{MeshBvh, TriBlock, Width, LANES};
+use super::wide::{Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use crate::scene::{Hit, Scene};
+use coray_geom::{Ray, EDGE_EPS};
+use std::arch::x86_64::*;
+
+/// Rays per packet.
+pub const PACKET: usize = 8;
+
+/// Eight rays as structures of arrays, with the reciprocal directions of the box test.
+#[derive(Clone, Copy)]
+struct Packet {
+    o: [__m256; 3],
+    d: [__m256; 3],
+    inv: [__m256; 3],
+    tmin: __m256,
+}
+
+/// Per ray: the closest hit so far (`inst == u32::MAX`: none yet), and `tmax`, its `t`.
+#[derive(Clone, Copy)]
+struct Best {
+    t: __m256,
+    u: __m256,
+    v: __m256,
+    inst: __m256i,
+    prim: __m256i,
+    stored: __m256i,
+    /// Lanes that have a hit (all ones) or not (zero).
+    found: __m256,
+}
+
+#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
+unsafe fn make_packet(o: [[f32; 8]; 3], d: [[f32; 8]; 3], tmin: [f32; 8]) -> Packet {
+    let ld = |x: &[f32; 8]| _mm256_loadu_ps(x.as_ptr());
+    let tiny = _mm256_set1_ps(1e-30);
+    let sign = _mm256_set1_ps(-0.0);
+    let mut inv = [_mm256_setzero_ps(); 3];
+    for a in 0..3 {
+        // As in `BoxRay::new`: components below 1e-30 become 1e-30 with their sign.
+        let v = ld(&d[a]);
+        let small = _mm256_cmp_ps(_mm256_andnot_ps(sign, v), tiny, _CMP_LT_OQ);
+        let v2 = _mm256_blendv_ps(v, _mm256_or_ps(tiny, _mm256_and_ps(v, sign)), small);
+        inv[a] = _mm256_div_ps(_mm256_set1_ps(1.0), v2);
+    }
+    Packet {
+        o: [ld(&o[0]), ld(&o[1]), ld(&o[2])],
+        d: [ld(&d[0]), ld(&d[1]), ld(&d[2])],
+        inv,
+        tmin: ld(&tmin),
+    }
+}
+
+/// Which of the `W = 8` children of `n` some active ray enters before its cull limit: a bit
+/// mask, and per child the entry distance of the first such ray (for ordering only).
+macro_rules! packet_node {
+    ($pk:expr, $n:expr, $cull:expr, $active:expr, $dist:expr) => {{
+        let pk: &Packet = $pk;
+        let n: &WideNode<8> = $n;
+        let mut mask = 0u32;
+        let mut tn = [0f32; 8];
+        for k in 0..8 {
+            if n.child[k] == EMPTY {
+                break;
+            }
+            let s = |row: usize| _mm256_set1_ps(n.b[row][k]);
+            let mut tnear = pk.tmin;
+            let mut tfar = _mm256_set1_ps(f32::INFINITY);
+            for a in 0..3 {
+                let t0 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
+                let t1 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
+                tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
+                tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
+            }
+            let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), $cull);
+            let m = (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32) & $active;
+            if m != 0 {
+                mask |= 1 << k;
+                _mm256_storeu_ps(tn.as_mut_ptr(), tnear);
+                $dist[k] = tn[m.trailing_zeros() as usize];
+            }
+        }
+        mask
+    }};
+}
+
+/// Pushes the children in `mask` nearest last (by `dist`) and returns the nearest.
+#[inline(always)]
+fn order(node: &WideNode<8>, mut mask: u32, dist: &[f32; 8], stack: &mut Stack) -> u32 {
+    let mut items = [(0u32, 0f32); 8];
+    let mut n = 0;
+    while mask != 0 {
+        let k = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        let item = (node.child[k], dist[k]);
+        let mut j = n;
+        while j > 0 && items[j - 1].1 < item.1 {
+            items[j] = items[j - 1];
+            j -= 1;
+        }
+        items[j] = item;
+        n += 1;
+    }
+    for &it in &items[..n - 1] {
+        stack.push(it);
+    }
+    items[n - 1].0
+}
+
+/// The largest cull limit over the active lanes (a popped node beyond it is skipped).
+#[inline(always)]
+unsafe fn max_cull(cull: __m256, active: u32) -> f32 {
+    let mut c = [0f32; 8];
+    _mm256_storeu_ps(c.as_mut_ptr(), cull);
+    let mut m = f32::NEG_INFINITY;
+    for (k, &v) in c.iter().enumerate() {
+        if active >> k & 1 != 0 && v > m {
+            m = v;
+        }
+    }
+    m
+}
+
+#[inline(always)]
+unsafe fn cull_of(t: __m256) -> __m256 {
+    // cull_limit, lane by lane: t + |t| 1e-5.
+    _mm256_add_ps(t, _mm256_mul_ps(_mm256_andnot_ps(_mm256_set1_ps(-0.0), t), _mm256_set1_ps(1e-5)))
+}
+
+/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit comes
+/// first under (t, instance, triangle). Returns the lanes that hit at all (for any-hit).
+#[inline(always)]
+unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
+    let s = _mm256_set1_ps;
+    let (e1x, e1y, e1z) = (s(b.e1[0][l]), s(b.e1[1][l]), s(b.e1[2][l]));
+    let (e2x, e2y, e2z) = (s(b.e2[0][l]), s(b.e2[1][l]), s(b.e2[2][l]));
+    let [dx, dy, dz] = pk.d;
+    let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
+    let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
+    let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
+    let det =
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e1x, px), _mm256_mul_ps(e1y, py)), _mm256_mul_ps(e1z, pz));
+    let adet = _mm256_andnot_ps(s(-0.0), det);
+    let ok0 = _mm256_and_ps(
+        _mm256_cmp_ps(adet, _mm256_setzero_ps(), _CMP_GT_OQ),
+        _mm256_cmp_ps(adet, s(f32::INFINITY), _CMP_LT_OQ),
+    );
+    let sx = _mm256_sub_ps(pk.o[0], s(b.a[0][l]));
+    let sy = _mm256_sub_ps(pk.o[1], s(b.a[1][l]));
+    let sz = _mm256_sub_ps(pk.o[2], s(b.a[2][l]));
+    let unum =
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)), _mm256_mul_ps(sz, pz));
+    let qx = _mm256_sub_ps(_mm256_mul_ps(sy, e1z), _mm256_mul_ps(sz, e1y));
+    let qy = _mm256_sub_ps(_mm256_mul_ps(sz, e1x), _mm256_mul_ps(sx, e1z));
+    let qz = _mm256_sub_ps(_mm256_mul_ps(sx, e1y), _mm256_mul_ps(sy, e1x));
+    let vnum =
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)), _mm256_mul_ps(dz, qz));
+    // The conservative pre-test of the single-ray leaf (see `mesh::MAY_LO`).
+    let dsign = _mm256_and_ps(det, s(-0.0));
+    let (us, vs) = (_mm256_xor_ps(unum, dsign), _mm256_xor_ps(vnum, dsign));
+    let (lo, hi) = (_mm256_mul_ps(adet, s(super::mesh::MAY_LO)), _mm256_mul_ps(adet, s(super::mesh::MAY_HI)));
+    let may = _mm256_or_ps(
+        _mm256_and_ps(
+            _mm256_and_ps(_mm256_cmp_ps(us, lo, _CMP_GE_OQ), _mm256_cmp_ps(vs, lo, _CMP_GE_OQ)),
+            _mm256_and_ps(
+                _mm256_cmp_ps(us, hi, _CMP_LE_OQ),
+                _mm256_cmp_ps(_mm256_add_ps(us, vs), hi, _CMP_LE_OQ),
+            ),
+        ),
+        _mm256_cmp_ps(adet, s(super::mesh::MAY_TINY), _CMP_LT_OQ),
+    );
+    let mut ok = _mm256_and_ps(ok0, may);
+    if (_mm256_movemask_ps(ok) as u32) & active == 0 {
+        return 0;
+    }
+    let inv = _mm256_div_ps(s(1.0), det);
+    let u = _mm256_mul_ps(unum, inv);
+    let v = _mm256_mul_ps(vnum, inv);
+    let (neps, one_eps) = (s(-EDGE_EPS), s(1.0 + EDGE_EPS));
+    ok = _mm256_and_ps(
+        ok,
+        _mm256_and_ps(
+            _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
+            _mm256_and_ps(
+                _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
+                _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
+            ),
+        ),
+    );
+    let t = _mm256_mul_ps(
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e2x, qx), _mm256_mul_ps(e2y, qy)), _mm256_mul_ps(e2z, qz)),
+        inv,
+    );
+    // t within [tmin, best t]; on a tie with an earlier hit, the lower (instance, triangle).
+    ok = _mm256_and_ps(
+        ok,
+        _mm256_and_ps(_mm256_cmp_ps(t, pk.tmin, _CMP_GE_OQ), _mm256_cmp_ps(t, best.t, _CMP_LE_OQ)),
+    );
+    let hit = (_mm256_movemask_ps(ok) as u32) & active;
+    if hit == 0 {
+        return 0;
+    }
+    let (iv, pv) = (_mm256_set1_epi32(inst as i32), _mm256_set1_epi32(b.prim[l] as i32));
+    // Ids are below 2^31, so signed comparisons order them.
+    let lower = _mm256_or_si256(
+        _mm256_cmpgt_epi32(best.inst, iv),
+        _mm256_and_si256(_mm256_cmpeq_epi32(best.inst, iv), _mm256_cmpgt_epi32(best.prim, pv)),
+    );
+    let replace = _mm256_and_ps(
+        ok,
+        _mm256_or_ps(
+            _mm256_or_ps(
+                _mm256_cmp_ps(t, best.t, _CMP_LT_OQ),
+                _mm256_xor_ps(best.found, _mm256_castsi256_ps(_mm256_set1_epi32(-1))),
+            ),
+            _mm256_castsi256_ps(lower),
+        ),
+    );
+    let rm = (_mm256_movemask_ps(replace) as u32) & active;
+    if rm != 0 {
+        let bits: [i32; 8] = std::array::from_fn(|k| if rm >> k & 1 != 0 { -1 } else { 0 });
+        let r = _mm256_loadu_ps(bits.as_ptr() as *const f32);
+        let ri = _mm256_castps_si256(r);
+        best.t = _mm256_blendv_ps(best.t, t, r);
+        best.u = _mm256_blendv_ps(best.u, u, r);
+        best.v = _mm256_blendv_ps(best.v, v, r);
+        let bl = |a: __m256i, b: __m256i| {
+            _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(a), _mm256_castsi256_ps(b), r))
+        };
+        best.inst = bl(best.inst, iv);
+        best.prim = bl(best.prim, pv);
+        best.stored = bl(best.stored, _mm256_set1_epi32(b.stored[l] as i32));
+        best.found = _mm256_or_ps(best.found, _mm256_castsi256_ps(ri));
+    }
+    hit
+}
+
+/// The packet through one mesh's 8-wide BVH, in object space. With `ANY`, lanes that hit are
+/// removed from `active` (which is returned).
+#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
+unsafe fn mesh_packet<const ANY: bool>(
+    bvh: &MeshBvh,
+    pk: &Packet,
+    inst: u32,
+    best: &mut Best,
+    mut active: u32,
+    tests: &mut u64,
+) -> u32 {
+    let tree = &bvh.nodes8;
+    let mut stack = Stack::new();
+    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut cull = cull_of(best.t);
+    let mut dist = [0f32; 8];
+    'outer: loop {
+        if cur == EMPTY {
+            break;
+        }
+        if cur & LEAF_BIT == 0 {
+            let node = &tree.nodes[cur as usize];
+            let mask = packet_node!(pk, node, cull, active, dist);
+            if mask != 0 {
+                cur = if mask & (mask - 1) == 0 {
+                    node.child[mask.trailing_zeros() as usize]
+                } else {
+                    order(node, mask, &dist, &mut stack)
+                };
+                continue;
+            }
+        } else {
+            let p = cur & !LEAF_BIT;
+            let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
+            for b in &bvh.blocks[first..first + n] {
+                for l in 0..LANES {
+                    if b.prim[l] == u32::MAX {
+                        break;
+                    }
+                    *tests += active.count_ones() as u64;
+                    let h = tri_vs_packet(pk, b, l, inst, best, active);
+                    if ANY && h != 0 {
+                        active &= !h;
+                        if active == 0 {
+                            break 'outer;
+                        }
+                    }
+                }
+            }
+            cull = cull_of(best.t);
+        }
+        let limit = max_cull(cull, active);
+        loop {
+            let Some((c, t)) = stack.pop() else { break 'outer };
+            if t <= limit {
+                cur = c;
+                break;
+            }
+        }
+    }
+    active
+}
+
+/// Closest hits (or with `ANY`, whether anything is hit) for up to eight rays at once, through
+/// the instance BVH and the 8-wide mesh BVHs. `None` when this scene or processor has no
+/// packet path (then trace ray by ray).
+pub fn trace_packet<const ANY: bool>(
+    scene: &Scene,
+    rays: &[Ray],
+    out: &mut [Option<Hit>],
+    tests: &mut u64,
+) -> Option<()> {
+    let ib = scene.instance_bvh.as_ref()?;
+    if !super::wide::avx2_level()
+        || rays.len() > PACKET
+        || scene.meshes.iter().any(|m| m.bvh.as_ref().is_none_or(|b| b.width != Width::W8))
+    {
+        return None;
+    }
+    // SAFETY: AVX2 and the bit-manipulation set were checked just above.
+    unsafe { trace_packet_avx2::<ANY>(scene, ib, rays, out, tests) };
+    Some(())
+}
+
+#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
+unsafe fn trace_packet_avx2<const ANY: bool>(
+    scene: &Scene,
+    ib: &super::InstanceBvh,
+    rays: &[Ray],
+    out: &mut [Option<Hit>],
+    tests: &mut u64,
+) {
+    let mut o = [[0f32; 8]; 3];
+    let mut d = [[0f32; 8]; 3];
+    let mut tmin = [0f32; 8];
+    let mut tmax = [f32::NEG_INFINITY; 8];
+    let mut active = 0u32;
+    for (k, r) in rays.iter().enumerate() {
+        out[k] = None;
+        // Rays the single-ray path rejects take no part (they stay misses).
+        if !(r.origin.is_finite() && r.dir.is_finite()) || r.tmin.is_nan() || r.tmax.is_nan() {
+            continue;
+        }
+        for a in 0..3 {
+            o[a][k] = r.origin[a];
+            d[a][k] = r.dir[a];
+        }
+        tmin[k] = r.tmin;
+        tmax[k] = r.tmax;
+        active |= 1 << k;
+    }
+    // Idle lanes copy a real ray (so no NaN appears) but never count.
+    if let Some(first) = (active != 0).then(|| active.trailing_zeros() as usize) {
+        for k in 0..8 {
+            if active >> k & 1 == 0 {
+                for a in 0..3 {
+                    o[a][k] = o[a][first];
+                    d[a][k] = d[a][first];
+                }
+                tmin[k] = tmin[first];
+            }
+        }
+    } else {
+        return;
+    }
+    let world = make_packet(o, d, tmin);
+    let mut best = Best {
+        t: _mm256_loadu_ps(tmax.as_ptr()),
+        u: _mm256_setzero_ps(),
+        v: _mm256_setzero_ps(),
+        inst: _mm256_set1_epi32(-1),
+        prim: _mm256_set1_epi32(-1),
+        stored: _mm256_set1_epi32(-1),
+        found: _mm256_setzero_ps(),
+    };
+    let tree = &ib.tree;
+    let mut stack = Stack::new();
+    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut dist = [0f32; 8];
+    'outer: loop {
+        if cur == EMPTY {
+            break;
+        }
+        let cull = cull_of(best.t);
+        if cur & LEAF_BIT == 0 {
+            let node = &tree.nodes[cur as usize];
+            let mask = packet_node!(&world, node, cull, active, dist);
+            if mask != 0 {
+                cur = if mask & (mask - 1) == 0 {
+                    node.child[mask.trailing_zeros() as usize]
+                } else {
+                    order(node, mask, &dist, &mut stack)
+                };
+                continue;
+            }
+        } else {
+            let ii = cur & !LEAF_BIT;
+            let inst = &scene.instances[ii as usize];
+            let mesh = &scene.meshes[inst.mesh as usize];
+            // The packet in object space: the same operations as `Transform::apply_ray`.
+            let f = inst.object_from_world.rows_f32();
+            let mut oo = [[0f32; 8]; 3];
+            let mut dd = [[0f32; 8]; 3];
+            for k in 0..8 {
+                let (p, v) = ([o[0][k], o[1][k], o[2][k]], [d[0][k], d[1][k], d[2][k]]);
+                for a in 0..3 {
+                    oo[a][k] = f[a][0] * p[0] + f[a][1] * p[1] + f[a][2] * p[2] + f[a][3];
+                    dd[a][k] = f[a][0] * v[0] + f[a][1] * v[1] + f[a][2] * v[2];
+                }
+            }
+            let local = make_packet(oo, dd, tmin);
+            let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
+            let left = mesh_packet::<ANY>(bvh, &local, ii, &mut best, active, tests);
+            if ANY {
+                active = left;
+                if active == 0 {
+                    break 'outer;
+                }
+            }
+        }
+        let limit = max_cull(cull_of(best.t), active);
+        loop {
+            let Some((c, t)) = stack.pop() else { break 'outer };
+            if t <= limit {
+                cur = c;
+                break;
+            }
+        }
+    }
+    let mut bt = [0f32; 8];
+    let mut bu = [0f32; 8];
+    let mut bv = [0f32; 8];
+    let mut bi = [0i32; 8];
+    let mut bp = [0i32; 8];
+    let mut bs = [0i32; 8];
+    _mm256_storeu_ps(bt.as_mut_ptr(), best.t);
+    _mm256_storeu_ps(bu.as_mut_ptr(), best.u);
+    _mm256_storeu_ps(bv.as_mut_ptr(), best.v);
+    _mm256_storeu_si256(bi.as_mut_ptr() as *mut __m256i, best.inst);
+    _mm256_storeu_si256(bp.as_mut_ptr() as *mut __m256i, best.prim);
+    _mm256_storeu_si256(bs.as_mut_ptr() as *mut __m256i, best.stored);
+    for k in 0..rays.len() {
+        if bi[k] >= 0 {
+            out[k] = Some(Hit {
+                t: bt[k],
+                u: bu[k],
+                v: bv[k],
+                instance: bi[k] as u32,
+                stored: bs[k] as u32,
+                prim: bp[k] as u32,
+            });
+        }
+    }
+}
