@@ -249,6 +249,8 @@ int main(int argc, char **argv) {
         p += (size_t)nv * 12;
         uint32_t *ib = rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 12, nt);
         memcpy(ib, p, (size_t)nt * 12);
+        for (size_t k = 0; k < 3 * (size_t)nt; k++)
+            if (ib[k] >= nv) die("vertex index out of range", scene_path);
         p += (size_t)nt * 12;
         prim_ids[m] = (const uint32_t *)p;
         p += (size_t)nt * 4;

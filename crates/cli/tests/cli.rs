@@ -362,3 +362,80 @@ fn gpu_backend_without_a_driver() {
     ok(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("c.hdfb"))]);
     assert_eq!(std::fs::read(d.join("a.hdfb")).unwrap(), std::fs::read(d.join("c.hdfb")).unwrap());
 }
+
+/// `rays` writes one row per sample; `trace` and `render` give identical answers with every
+/// `--accel` choice; `export` writes a flat file whose layout walks to its exact length.
+#[test]
+fn rays_accel_choices_and_export() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["gen", "colony", "-o", s(d), "--detail", "0.05", "--size", "48x32", "--multisample", "0"]);
+    let (scene, view) = (d.join("colony.scene"), d.join("colony.view"));
+    let (rays, shadow) = (d.join("p.npy"), d.join("s.npy"));
+    let out = ok(&[
+        "rays",
+        "-s",
+        s(&scene),
+        "-v",
+        s(&view),
+        "--multisample",
+        "1",
+        "-o",
+        s(&rays),
+        "--shadow",
+        s(&shadow),
+    ]);
+    assert!(out.contains(&format!("wrote {} camera rays", 48 * 32 * 4)), "{out}");
+    let p = coray_formats::npy::read_npy_f32(&rays, 8).unwrap();
+    assert_eq!(p.rows, 48 * 32 * 4);
+    let sh = coray_formats::npy::read_npy_f32(&shadow, 8).unwrap();
+    assert!(sh.rows > 0, "the colony is hit, so there are shadow rays");
+    let mut answers = Vec::new();
+    for accel in ["grid", "bvh", "grid,bvh", "bvh,grid"] {
+        let (h, i, o) = (
+            d.join(format!("h-{accel}.npy")),
+            d.join(format!("i-{accel}.npy")),
+            d.join(format!("o-{accel}.npy")),
+        );
+        ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&h), "--ids", s(&i), "--accel", accel]);
+        ok(&["trace", "-s", s(&scene), "--rays", s(&shadow), "-o", s(&o), "--occlusion", "--accel", accel]);
+        let img = d.join(format!("r-{accel}.hdfb"));
+        ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&img), "--accel", accel]);
+        answers.push([h, i, o, img].map(|f| std::fs::read(f).unwrap()));
+    }
+    for a in &answers[1..] {
+        assert!(a == &answers[0], "an --accel choice changed the answers");
+    }
+    let bad = coray(&[
+        "trace",
+        "-s",
+        s(&scene),
+        "--rays",
+        s(&rays),
+        "-o",
+        s(&d.join("x.npy")),
+        "--accel",
+        "octree",
+    ]);
+    assert_eq!(bad.status.code(), Some(2), "a bad --accel is a usage error");
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected grid or bvh"));
+
+    let flat = d.join("colony.flat");
+    ok(&["export", "-s", s(&scene), "-o", s(&flat)]);
+    let b = std::fs::read(&flat).unwrap();
+    let u = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap()) as usize;
+    assert_eq!(&b[..8], b"CORAYFLT");
+    assert_eq!(u(8), 1);
+    let (meshes, instances) = (u(12), u(16));
+    assert!(meshes > 0 && instances >= meshes);
+    let mut o = 24;
+    for _ in 0..meshes {
+        let (v, t) = (u(o), u(o + 4));
+        o += 8;
+        let idx = o + 12 * v;
+        assert!((0..3 * t).all(|k| u(idx + 4 * k) < v), "vertex index out of range");
+        o += 12 * v + 16 * t;
+    }
+    o += instances * 52;
+    assert_eq!(o, b.len());
+}

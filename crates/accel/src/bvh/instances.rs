@@ -46,7 +46,7 @@ impl InstanceBvh {
     }
 }
 
-/// The walk's loop, expanded once per target (see [`super::wide::box8_avx2!`]).
+/// The walk's loop, expanded once per target (see the `box8_avx2!` macro).
 macro_rules! walk_body {
     ($self:expr, $ray:expr, $tmax:expr, $visit:expr, |$br:ident, $node:ident, $t:ident, $tn:ident| $test:expr) => {{
         let tree = &$self.tree;

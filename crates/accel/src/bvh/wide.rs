@@ -274,7 +274,7 @@ impl BoxRay {
         mask
     }
 
-    /// [`BoxRay::test`] for 8-wide nodes with AVX2 (the body is [`box8_avx2!`], which AVX2
+    /// [`BoxRay::test`] for 8-wide nodes with AVX2 (the body is the `box8_avx2!` macro, which AVX2
     /// traversal loops expand in place: a `target_feature` function is not inlined reliably).
     ///
     /// # Safety
