@@ -581,18 +581,7 @@ impl Scene {
                 if inst.world_bounds.intersect_ray(&wr).is_none() {
                     continue;
                 }
-                ctx.stats[ctx.class].instance_visits += 1;
-                let mr = inst.object_from_world.apply_ray(&wr);
-                let mesh = &self.meshes[inst.mesh as usize];
-                if let Some((h, stored)) = mesh.intersect::<ANY>(&mr, ctx) {
-                    let hit = Hit {
-                        t: h.t,
-                        u: h.u,
-                        v: h.v,
-                        instance: ii,
-                        stored,
-                        prim: mesh.blob.prim_ids()[stored as usize],
-                    };
+                if let Some(hit) = self.hit_instance::<ANY>(ii, &wr, ctx) {
                     if ANY {
                         return Some(hit);
                     }
@@ -612,23 +601,30 @@ impl Scene {
         best
     }
 
+    /// The closest (or first) hit of a world-space ray inside instance `ii`: the ray moves into
+    /// object space and walks the mesh's structure. Both scene tiers call it.
+    #[inline]
+    fn hit_instance<const ANY: bool>(&self, ii: u32, world_ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
+        let inst = &self.instances[ii as usize];
+        ctx.stats[ctx.class].instance_visits += 1;
+        let mr = inst.object_from_world.apply_ray(world_ray);
+        let mesh = &self.meshes[inst.mesh as usize];
+        let (h, stored) = mesh.intersect::<ANY>(&mr, ctx)?;
+        Some(Hit {
+            t: h.t,
+            u: h.u,
+            v: h.v,
+            instance: ii,
+            stored,
+            prim: mesh.blob.prim_ids()[stored as usize],
+        })
+    }
+
     /// The scene tier through the instance BVH.
     fn trace_bvh<const ANY: bool>(&self, ib: &InstanceBvh, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
         let mut best: Option<Hit> = None;
         ib.walk(ray, ray.tmax, |ii, tmax| {
-            let inst = &self.instances[ii as usize];
-            ctx.stats[ctx.class].instance_visits += 1;
-            let mr = inst.object_from_world.apply_ray(&Ray { tmax: *tmax, ..*ray });
-            let mesh = &self.meshes[inst.mesh as usize];
-            if let Some((h, stored)) = mesh.intersect::<ANY>(&mr, ctx) {
-                let hit = Hit {
-                    t: h.t,
-                    u: h.u,
-                    v: h.v,
-                    instance: ii,
-                    stored,
-                    prim: mesh.blob.prim_ids()[stored as usize],
-                };
+            if let Some(hit) = self.hit_instance::<ANY>(ii, &Ray { tmax: *tmax, ..*ray }, ctx) {
                 if ANY {
                     best = Some(hit);
                     return true;

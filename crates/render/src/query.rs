@@ -22,6 +22,20 @@ const CHUNK: usize = 4096;
 /// Rays per packet.
 const PACKET: usize = 8;
 
+/// Calls `f(k, rays)` for the rays `[base + k, base + k + 8)` of `[base, base + len)`, in
+/// groups of eight neighbours (the last group may be shorter): the packets the scene traces
+/// together where it has a packet path.
+fn for_each_packet(rows: &[f32], base: usize, len: usize, mut f: impl FnMut(usize, &[Ray])) {
+    let mut k = 0;
+    while k < len {
+        let m = (len - k).min(PACKET);
+        let group: [Ray; PACKET] =
+            std::array::from_fn(|j| ray_from_row(&rows[8 * (base + k + j.min(m - 1))..][..8]));
+        f(k, &group[..m]);
+        k += m;
+    }
+}
+
 pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
     let n = rays.len() / 8;
     let mut tuv = vec![[f32::INFINITY, 0.0, 0.0]; n];
@@ -34,27 +48,20 @@ pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
             || TraceCtx::new(scene),
             |ctx, (ci, (tuv, ids))| {
                 let before = ctx.stats[0];
-                let base = ci * CHUNK;
-                // Packets of eight neighbouring rays where the scene has a packet path.
-                let mut k = 0;
-                while k < tuv.len() {
-                    let m = (tuv.len() - k).min(PACKET);
-                    let group: [Ray; PACKET] =
-                        std::array::from_fn(|j| ray_from_row(&rays[8 * (base + k + j.min(m - 1))..][..8]));
+                for_each_packet(rays, ci * CHUNK, tuv.len(), |k, group| {
                     let mut hits = [None; PACKET];
-                    if !scene.intersect_packet(&group[..m], &mut hits, ctx) {
-                        for (j, h) in hits[..m].iter_mut().enumerate() {
-                            *h = scene.intersect(&group[j], ctx);
+                    if !scene.intersect_packet(group, &mut hits, ctx) {
+                        for (h, r) in hits.iter_mut().zip(group) {
+                            *h = scene.intersect(r, ctx);
                         }
                     }
-                    for (j, h) in hits[..m].iter().enumerate() {
+                    for (j, h) in hits[..group.len()].iter().enumerate() {
                         if let Some(h) = h {
                             tuv[k + j] = [h.t, h.u, h.v];
                             ids[k + j] = [h.instance, h.prim];
                         }
                     }
-                    k += m;
-                }
+                });
                 ctx.stats[0].since(&before)
             },
         )
@@ -76,24 +83,18 @@ pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
             || TraceCtx::new(scene),
             |ctx, (ci, chunk)| {
                 let before = ctx.stats[0];
-                let base = ci * CHUNK;
-                let mut k = 0;
-                while k < chunk.len() {
-                    let m = (chunk.len() - k).min(PACKET);
-                    let group: [Ray; PACKET] =
-                        std::array::from_fn(|j| ray_from_row(&rays[8 * (base + k + j.min(m - 1))..][..8]));
+                for_each_packet(rays, ci * CHUNK, chunk.len(), |k, group| {
                     let mut hits = [None; PACKET];
-                    if scene.occluded_packet(&group[..m], &mut hits, ctx) {
-                        for (j, h) in hits[..m].iter().enumerate() {
-                            chunk[k + j] = h.is_some() as u8;
+                    if scene.occluded_packet(group, &mut hits, ctx) {
+                        for (o, h) in chunk[k..].iter_mut().zip(&hits[..group.len()]) {
+                            *o = h.is_some() as u8;
                         }
                     } else {
-                        for j in 0..m {
-                            chunk[k + j] = scene.occluded(&group[j], ctx) as u8;
+                        for (o, r) in chunk[k..].iter_mut().zip(group) {
+                            *o = scene.occluded(r, ctx) as u8;
                         }
                     }
-                    k += m;
-                }
+                });
                 ctx.stats[0].since(&before)
             },
         )

@@ -82,6 +82,105 @@ macro_rules! traverse {
     }};
 }
 
+/// Moller-Trumbore on eight lanes with AVX2: origins, directions, corners and edges as
+/// `[__m256; 3]` (each either broadcast or per lane), `tmin`, `tmax` as `__m256`, and the lanes
+/// that count. Performs the reference's IEEE operations in its order (no fused multiply-add, a
+/// true division), after the conservative pre-test below, which skips the division when no
+/// counted lane can pass. Expands to `(mask, u, v, t)`: the counted lanes that hit within
+/// `[tmin, tmax]`, and their barycentrics and distances. The single-ray leaf (one ray, eight
+/// triangles) and the packet leaf (eight rays, one triangle) both expand it; it must be
+/// expanded inside a function compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+macro_rules! mt8_avx2 {
+    ($o:expr, $d:expr, $a:expr, $e1:expr, $e2:expr, $tmin:expr, $tmax:expr, $active:expr) => {
+        'mt: {
+            use std::arch::x86_64::*;
+            let s = _mm256_set1_ps;
+            let zero = _mm256_setzero_ps();
+            let [ox, oy, oz]: [__m256; 3] = $o;
+            let [dx, dy, dz]: [__m256; 3] = $d;
+            let [ax, ay, az]: [__m256; 3] = $a;
+            let [e1x, e1y, e1z]: [__m256; 3] = $e1;
+            let [e2x, e2y, e2z]: [__m256; 3] = $e2;
+            let (tmin, tmax): (__m256, __m256) = ($tmin, $tmax);
+            let active: u32 = $active;
+            let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
+            let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
+            let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
+            let det = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(e1x, px), _mm256_mul_ps(e1y, py)),
+                _mm256_mul_ps(e1z, pz),
+            );
+            let adet = _mm256_andnot_ps(s(-0.0), det);
+            let valid = _mm256_and_ps(
+                _mm256_cmp_ps(adet, zero, _CMP_GT_OQ),
+                _mm256_cmp_ps(adet, s(f32::INFINITY), _CMP_LT_OQ),
+            );
+            let sx = _mm256_sub_ps(ox, ax);
+            let sy = _mm256_sub_ps(oy, ay);
+            let sz = _mm256_sub_ps(oz, az);
+            let unum = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)),
+                _mm256_mul_ps(sz, pz),
+            );
+            let qx = _mm256_sub_ps(_mm256_mul_ps(sy, e1z), _mm256_mul_ps(sz, e1y));
+            let qy = _mm256_sub_ps(_mm256_mul_ps(sz, e1x), _mm256_mul_ps(sx, e1z));
+            let qz = _mm256_sub_ps(_mm256_mul_ps(sx, e1y), _mm256_mul_ps(sy, e1x));
+            let vnum = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)),
+                _mm256_mul_ps(dz, qz),
+            );
+            // Before dividing: the conservative test on the unscaled u and v (see `MAY_LO`).
+            let dsign = _mm256_and_ps(det, s(-0.0));
+            let (us, vs) = (_mm256_xor_ps(unum, dsign), _mm256_xor_ps(vnum, dsign));
+            let lo = _mm256_mul_ps(adet, s($crate::bvh::mesh::MAY_LO));
+            let hi = _mm256_mul_ps(adet, s($crate::bvh::mesh::MAY_HI));
+            let may = _mm256_or_ps(
+                _mm256_and_ps(
+                    _mm256_and_ps(_mm256_cmp_ps(us, lo, _CMP_GE_OQ), _mm256_cmp_ps(vs, lo, _CMP_GE_OQ)),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps(us, hi, _CMP_LE_OQ),
+                        _mm256_cmp_ps(_mm256_add_ps(us, vs), hi, _CMP_LE_OQ),
+                    ),
+                ),
+                _mm256_cmp_ps(adet, s($crate::bvh::mesh::MAY_TINY), _CMP_LT_OQ),
+            );
+            let mut ok = _mm256_and_ps(valid, may);
+            if (_mm256_movemask_ps(ok) as u32) & active == 0 {
+                break 'mt (0u32, zero, zero, zero);
+            }
+            let inv = _mm256_div_ps(s(1.0), det);
+            let u = _mm256_mul_ps(unum, inv);
+            let v = _mm256_mul_ps(vnum, inv);
+            let (neps, one_eps) = (s(-::coray_geom::EDGE_EPS), s(1.0 + ::coray_geom::EDGE_EPS));
+            ok = _mm256_and_ps(
+                ok,
+                _mm256_and_ps(
+                    _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
+                        _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
+                    ),
+                ),
+            );
+            let t = _mm256_mul_ps(
+                _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(e2x, qx), _mm256_mul_ps(e2y, qy)),
+                    _mm256_mul_ps(e2z, qz),
+                ),
+                inv,
+            );
+            ok = _mm256_and_ps(
+                ok,
+                _mm256_and_ps(_mm256_cmp_ps(t, tmin, _CMP_GE_OQ), _mm256_cmp_ps(t, tmax, _CMP_LE_OQ)),
+            );
+            ((_mm256_movemask_ps(ok) as u32) & active, u, v, t)
+        }
+    };
+}
+#[cfg(target_arch = "x86_64")]
+pub(crate) use mt8_avx2;
+
 /// The conservative pre-test of the AVX2 leaf: a lane whose unscaled `u` (or `v`, or `u + v`)
 /// lies outside `[MAY_LO |det|, MAY_HI |det|]` cannot pass the exact test (the margins of 1e-6
 /// dwarf the rounding of the division and products); below `MAY_TINY` the products could
@@ -359,77 +458,20 @@ fn leaf_portable(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
 #[inline]
 unsafe fn leaf_avx2(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     use std::arch::x86_64::*;
-    let ld = |x: &[f32; LANES]| _mm256_load_ps(x.as_ptr());
-    let s = _mm256_set1_ps;
-    let (dx, dy, dz) = (s(r.dir.x), s(r.dir.y), s(r.dir.z));
-    let (e1x, e1y, e1z) = (ld(&b.e1[0]), ld(&b.e1[1]), ld(&b.e1[2]));
-    let (e2x, e2y, e2z) = (ld(&b.e2[0]), ld(&b.e2[1]), ld(&b.e2[2]));
-    let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
-    let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
-    let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
-    let det =
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e1x, px), _mm256_mul_ps(e1y, py)), _mm256_mul_ps(e1z, pz));
-    let adet = _mm256_andnot_ps(s(-0.0), det);
-    let mut ok = _mm256_and_ps(
-        _mm256_cmp_ps(adet, _mm256_setzero_ps(), _CMP_GT_OQ),
-        _mm256_cmp_ps(adet, s(f32::INFINITY), _CMP_LT_OQ),
+    let ld3 = |x: &[[f32; LANES]; 3]| {
+        [_mm256_load_ps(x[0].as_ptr()), _mm256_load_ps(x[1].as_ptr()), _mm256_load_ps(x[2].as_ptr())]
+    };
+    let s3 = |v: coray_geom::Vec3| [_mm256_set1_ps(v.x), _mm256_set1_ps(v.y), _mm256_set1_ps(v.z)];
+    let (m, u, v, t) = mt8_avx2!(
+        s3(r.origin),
+        s3(r.dir),
+        ld3(&b.a),
+        ld3(&b.e1),
+        ld3(&b.e2),
+        _mm256_set1_ps(r.tmin),
+        _mm256_set1_ps(r.tmax),
+        0xff
     );
-    if _mm256_movemask_ps(ok) == 0 {
-        return 0;
-    }
-    let sx = _mm256_sub_ps(s(r.origin.x), ld(&b.a[0]));
-    let sy = _mm256_sub_ps(s(r.origin.y), ld(&b.a[1]));
-    let sz = _mm256_sub_ps(s(r.origin.z), ld(&b.a[2]));
-    let unum =
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)), _mm256_mul_ps(sz, pz));
-    let qx = _mm256_sub_ps(_mm256_mul_ps(sy, e1z), _mm256_mul_ps(sz, e1y));
-    let qy = _mm256_sub_ps(_mm256_mul_ps(sz, e1x), _mm256_mul_ps(sx, e1z));
-    let qz = _mm256_sub_ps(_mm256_mul_ps(sx, e1y), _mm256_mul_ps(sy, e1x));
-    let vnum =
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)), _mm256_mul_ps(dz, qz));
-    // Before dividing: a conservative test on the unscaled u and v (see `MAY_LO`) drops the
-    // lanes that cannot pass; when none is left, the division is skipped. Lanes that pass are
-    // decided exactly below, so the answer is unchanged.
-    let dsign = _mm256_and_ps(det, s(-0.0));
-    let (us, vs) = (_mm256_xor_ps(unum, dsign), _mm256_xor_ps(vnum, dsign));
-    let (lo, hi) = (_mm256_mul_ps(adet, s(MAY_LO)), _mm256_mul_ps(adet, s(MAY_HI)));
-    let may = _mm256_or_ps(
-        _mm256_and_ps(
-            _mm256_and_ps(_mm256_cmp_ps(us, lo, _CMP_GE_OQ), _mm256_cmp_ps(vs, lo, _CMP_GE_OQ)),
-            _mm256_and_ps(
-                _mm256_cmp_ps(us, hi, _CMP_LE_OQ),
-                _mm256_cmp_ps(_mm256_add_ps(us, vs), hi, _CMP_LE_OQ),
-            ),
-        ),
-        _mm256_cmp_ps(adet, s(MAY_TINY), _CMP_LT_OQ),
-    );
-    ok = _mm256_and_ps(ok, may);
-    if _mm256_movemask_ps(ok) == 0 {
-        return 0;
-    }
-    let inv = _mm256_div_ps(s(1.0), det);
-    let u = _mm256_mul_ps(unum, inv);
-    let (neps, one_eps) = (s(-EDGE_EPS), s(1.0 + EDGE_EPS));
-    let v = _mm256_mul_ps(vnum, inv);
-    ok = _mm256_and_ps(
-        ok,
-        _mm256_and_ps(
-            _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
-            _mm256_and_ps(
-                _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
-                _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
-            ),
-        ),
-    );
-    let t = _mm256_mul_ps(
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e2x, qx), _mm256_mul_ps(e2y, qy)), _mm256_mul_ps(e2z, qz)),
-        inv,
-    );
-    ok = _mm256_and_ps(
-        ok,
-        _mm256_and_ps(_mm256_cmp_ps(t, s(r.tmin), _CMP_GE_OQ), _mm256_cmp_ps(t, s(r.tmax), _CMP_LE_OQ)),
-    );
-    let m = _mm256_movemask_ps(ok) as u32;
     if m != 0 {
         let mut tt = [0f32; LANES];
         let mut uu = [0f32; LANES];

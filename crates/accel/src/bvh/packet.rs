@@ -8,9 +8,9 @@
 #![cfg(target_arch = "x86_64")]
 
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
-use super::wide::{Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use super::wide::{push_sorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::{Hit, Scene};
-use coray_geom::{Ray, EDGE_EPS};
+use coray_geom::Ray;
 use std::arch::x86_64::*;
 
 /// Rays per packet.
@@ -92,29 +92,6 @@ macro_rules! packet_node {
     }};
 }
 
-/// Pushes the children in `mask` nearest last (by `dist`) and returns the nearest.
-#[inline(always)]
-fn order(node: &WideNode<8>, mut mask: u32, dist: &[f32; 8], stack: &mut Stack) -> u32 {
-    let mut items = [(0u32, 0f32); 8];
-    let mut n = 0;
-    while mask != 0 {
-        let k = mask.trailing_zeros() as usize;
-        mask &= mask - 1;
-        let item = (node.child[k], dist[k]);
-        let mut j = n;
-        while j > 0 && items[j - 1].1 < item.1 {
-            items[j] = items[j - 1];
-            j -= 1;
-        }
-        items[j] = item;
-        n += 1;
-    }
-    for &it in &items[..n - 1] {
-        stack.push(it);
-    }
-    items[n - 1].0
-}
-
 /// The largest cull limit over the active lanes (a popped node beyond it is skipped).
 #[inline(always)]
 unsafe fn max_cull(cull: __m256, active: u32) -> f32 {
@@ -140,71 +117,9 @@ unsafe fn cull_of(t: __m256) -> __m256 {
 #[inline(always)]
 unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
     let s = _mm256_set1_ps;
-    let (e1x, e1y, e1z) = (s(b.e1[0][l]), s(b.e1[1][l]), s(b.e1[2][l]));
-    let (e2x, e2y, e2z) = (s(b.e2[0][l]), s(b.e2[1][l]), s(b.e2[2][l]));
-    let [dx, dy, dz] = pk.d;
-    let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
-    let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
-    let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
-    let det =
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e1x, px), _mm256_mul_ps(e1y, py)), _mm256_mul_ps(e1z, pz));
-    let adet = _mm256_andnot_ps(s(-0.0), det);
-    let ok0 = _mm256_and_ps(
-        _mm256_cmp_ps(adet, _mm256_setzero_ps(), _CMP_GT_OQ),
-        _mm256_cmp_ps(adet, s(f32::INFINITY), _CMP_LT_OQ),
-    );
-    let sx = _mm256_sub_ps(pk.o[0], s(b.a[0][l]));
-    let sy = _mm256_sub_ps(pk.o[1], s(b.a[1][l]));
-    let sz = _mm256_sub_ps(pk.o[2], s(b.a[2][l]));
-    let unum =
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)), _mm256_mul_ps(sz, pz));
-    let qx = _mm256_sub_ps(_mm256_mul_ps(sy, e1z), _mm256_mul_ps(sz, e1y));
-    let qy = _mm256_sub_ps(_mm256_mul_ps(sz, e1x), _mm256_mul_ps(sx, e1z));
-    let qz = _mm256_sub_ps(_mm256_mul_ps(sx, e1y), _mm256_mul_ps(sy, e1x));
-    let vnum =
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)), _mm256_mul_ps(dz, qz));
-    // The conservative pre-test of the single-ray leaf (see `mesh::MAY_LO`).
-    let dsign = _mm256_and_ps(det, s(-0.0));
-    let (us, vs) = (_mm256_xor_ps(unum, dsign), _mm256_xor_ps(vnum, dsign));
-    let (lo, hi) = (_mm256_mul_ps(adet, s(super::mesh::MAY_LO)), _mm256_mul_ps(adet, s(super::mesh::MAY_HI)));
-    let may = _mm256_or_ps(
-        _mm256_and_ps(
-            _mm256_and_ps(_mm256_cmp_ps(us, lo, _CMP_GE_OQ), _mm256_cmp_ps(vs, lo, _CMP_GE_OQ)),
-            _mm256_and_ps(
-                _mm256_cmp_ps(us, hi, _CMP_LE_OQ),
-                _mm256_cmp_ps(_mm256_add_ps(us, vs), hi, _CMP_LE_OQ),
-            ),
-        ),
-        _mm256_cmp_ps(adet, s(super::mesh::MAY_TINY), _CMP_LT_OQ),
-    );
-    let mut ok = _mm256_and_ps(ok0, may);
-    if (_mm256_movemask_ps(ok) as u32) & active == 0 {
-        return 0;
-    }
-    let inv = _mm256_div_ps(s(1.0), det);
-    let u = _mm256_mul_ps(unum, inv);
-    let v = _mm256_mul_ps(vnum, inv);
-    let (neps, one_eps) = (s(-EDGE_EPS), s(1.0 + EDGE_EPS));
-    ok = _mm256_and_ps(
-        ok,
-        _mm256_and_ps(
-            _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
-            _mm256_and_ps(
-                _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
-                _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
-            ),
-        ),
-    );
-    let t = _mm256_mul_ps(
-        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(e2x, qx), _mm256_mul_ps(e2y, qy)), _mm256_mul_ps(e2z, qz)),
-        inv,
-    );
-    // t within [tmin, best t]; on a tie with an earlier hit, the lower (instance, triangle).
-    ok = _mm256_and_ps(
-        ok,
-        _mm256_and_ps(_mm256_cmp_ps(t, pk.tmin, _CMP_GE_OQ), _mm256_cmp_ps(t, best.t, _CMP_LE_OQ)),
-    );
-    let hit = (_mm256_movemask_ps(ok) as u32) & active;
+    let lane = |x: &[[f32; LANES]; 3]| [s(x[0][l]), s(x[1][l]), s(x[2][l])];
+    let (hit, u, v, t) =
+        super::mesh::mt8_avx2!(pk.o, pk.d, lane(&b.a), lane(&b.e1), lane(&b.e2), pk.tmin, best.t, active);
     if hit == 0 {
         return 0;
     }
@@ -214,17 +129,15 @@ unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &m
         _mm256_cmpgt_epi32(best.inst, iv),
         _mm256_and_si256(_mm256_cmpeq_epi32(best.inst, iv), _mm256_cmpgt_epi32(best.prim, pv)),
     );
-    let replace = _mm256_and_ps(
-        ok,
+    // Among the hits (t <= best t): strictly closer, the first, or a tie won by the ids.
+    let replace = _mm256_or_ps(
         _mm256_or_ps(
-            _mm256_or_ps(
-                _mm256_cmp_ps(t, best.t, _CMP_LT_OQ),
-                _mm256_xor_ps(best.found, _mm256_castsi256_ps(_mm256_set1_epi32(-1))),
-            ),
-            _mm256_castsi256_ps(lower),
+            _mm256_cmp_ps(t, best.t, _CMP_LT_OQ),
+            _mm256_xor_ps(best.found, _mm256_castsi256_ps(_mm256_set1_epi32(-1))),
         ),
+        _mm256_castsi256_ps(lower),
     );
-    let rm = (_mm256_movemask_ps(replace) as u32) & active;
+    let rm = (_mm256_movemask_ps(replace) as u32) & hit;
     if rm != 0 {
         let bits: [i32; 8] = std::array::from_fn(|k| if rm >> k & 1 != 0 { -1 } else { 0 });
         let r = _mm256_loadu_ps(bits.as_ptr() as *const f32);
@@ -270,7 +183,7 @@ unsafe fn mesh_packet<const ANY: bool>(
                 cur = if mask & (mask - 1) == 0 {
                     node.child[mask.trailing_zeros() as usize]
                 } else {
-                    order(node, mask, &dist, &mut stack)
+                    push_sorted(node, mask, &dist, &mut stack)
                 };
                 continue;
             }
@@ -394,7 +307,7 @@ unsafe fn trace_packet_avx2<const ANY: bool>(
                 cur = if mask & (mask - 1) == 0 {
                     node.child[mask.trailing_zeros() as usize]
                 } else {
-                    order(node, mask, &dist, &mut stack)
+                    push_sorted(node, mask, &dist, &mut stack)
                 };
                 continue;
             }
