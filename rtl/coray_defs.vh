@@ -1,0 +1,20 @@
+// Shared constants of the coray co-processor RTL: unit latencies (cycles from operands to
+// result, one operation accepted per cycle) and the wire protocol's fields.
+`ifndef CORAY_DEFS_VH
+`define CORAY_DEFS_VH
+
+`define FADD_LAT 5
+`define FMUL_LAT 5
+// Quotient bits per divider stage of the reciprocal (1, 2, 3, 4, 6, 8, 12 or 24).
+`ifndef RCP_PER_STAGE
+`define RCP_PER_STAGE 2
+`endif
+`define FRCP_LAT (3 + 24 / `RCP_PER_STAGE)
+// Moller-Trumbore: 5 adder levels, 3 multiplier levels, one reciprocal, one compare register.
+`define MT_LAT (5 * `FADD_LAT + 3 * `FMUL_LAT + `FRCP_LAT + 1)
+
+// Single-precision constants of coray_geom::intersect_triangle.
+`define F32_NEG_EDGE_EPS 32'hB58637BD
+`define F32_ONE_EDGE_EPS 32'h3F800008
+
+`endif

@@ -1,0 +1,382 @@
+// IEEE-754 single-precision units for the coray co-processor: add, multiply, reciprocal and
+// the compare used by Moller-Trumbore. Every unit is fully pipelined (one operation per cycle,
+// a fixed latency from coray_defs.vh) and exact: round to nearest, ties to even; subnormal
+// operands and results are supported (no flush to zero), so results equal an IEEE host's bit for
+// bit. A NaN result is always the quiet NaN 0x7FC00000 (the payload is not propagated; no caller
+// looks at it). No exception flags.
+`include "coray_defs.vh"
+`default_nettype none
+
+// Leading zeros of a 48-bit value (48 when zero).
+module coray_lzc48 (input wire [47:0] x, output reg [5:0] n);
+    integer i;
+    reg found;
+    always @(*) begin
+        n = 6'd48;
+        found = 1'b0;
+        for (i = 47; i >= 0; i = i - 1)
+            if (!found && x[i]) begin
+                n = 6'd47 - i[5:0];
+                found = 1'b1;
+            end
+    end
+endmodule
+
+// y = a + b, `FADD_LAT cycles later.
+module coray_fadd (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire [31:0] y
+);
+    // Stage 1: unpack, order by magnitude, classify.
+    wire a_nan = a[30:23] == 8'hff && a[22:0] != 0;
+    wire b_nan = b[30:23] == 8'hff && b[22:0] != 0;
+    wire a_inf = a[30:23] == 8'hff && a[22:0] == 0;
+    wire b_inf = b[30:23] == 8'hff && b[22:0] == 0;
+    wire swap = b[30:0] > a[30:0];
+    wire [31:0] x = swap ? b : a;
+    wire [31:0] z = swap ? a : b;
+    wire [7:0] xe = x[30:23] == 0 ? 8'd1 : x[30:23];
+    wire [7:0] ze = z[30:23] == 0 ? 8'd1 : z[30:23];
+    wire [7:0] d = xe - ze;
+    reg [23:0] s1_xm, s1_zm;
+    reg [7:0] s1_xe;
+    reg [4:0] s1_d;
+    reg s1_sub, s1_sign, s1_nan, s1_inf, s1_inf_sign;
+    always @(posedge clk) begin
+        s1_xm <= {x[30:23] != 0, x[22:0]};
+        s1_zm <= {z[30:23] != 0, z[22:0]};
+        s1_xe <= xe;
+        s1_d <= d > 8'd31 ? 5'd31 : d[4:0];
+        s1_sub <= a[31] ^ b[31];
+        s1_sign <= x[31];
+        s1_nan <= a_nan || b_nan || (a_inf && b_inf && a[31] != b[31]);
+        s1_inf <= a_inf || b_inf;
+        s1_inf_sign <= a_inf ? a[31] : b[31];
+    end
+
+    // Stage 2: align the smaller operand; 3 extra bits (guard, round, sticky).
+    wire [54:0] zsh = {s1_zm, 31'b0} >> s1_d;
+    reg [26:0] s2_xx, s2_zx;
+    reg [7:0] s2_xe;
+    reg s2_sub, s2_sign, s2_nan, s2_inf, s2_inf_sign;
+    always @(posedge clk) begin
+        s2_xx <= {s1_xm, 3'b000};
+        s2_zx <= {zsh[54:29], zsh[28] | (|zsh[27:0])};
+        s2_xe <= s1_xe;
+        s2_sub <= s1_sub;
+        s2_sign <= s1_sign;
+        s2_nan <= s1_nan;
+        s2_inf <= s1_inf;
+        s2_inf_sign <= s1_inf_sign;
+    end
+
+    // Stage 3: add or subtract (never negative: x has the larger magnitude).
+    reg [27:0] s3_sum;
+    reg [7:0] s3_xe;
+    reg s3_sub, s3_sign, s3_nan, s3_inf, s3_inf_sign;
+    always @(posedge clk) begin
+        s3_sum <= s2_sub ? {1'b0, s2_xx} - {1'b0, s2_zx} : {1'b0, s2_xx} + {1'b0, s2_zx};
+        s3_xe <= s2_xe;
+        s3_sub <= s2_sub;
+        s3_sign <= s2_sign;
+        s3_nan <= s2_nan;
+        s3_inf <= s2_inf;
+        s3_inf_sign <= s2_inf_sign;
+    end
+
+    // Stage 4: normalise (right by one on a carry, else left, but not below the smallest
+    // normal exponent: such results are subnormal).
+    wire [5:0] lz;
+    coray_lzc48 lzc (.x({s3_sum[26:0], 21'b0}), .n(lz));
+    wire [7:0] maxsh = s3_xe - 8'd1;
+    wire [7:0] sh = {2'b0, lz} < maxsh ? {2'b0, lz} : maxsh;
+    wire [26:0] left = s3_sum[26:0] << sh;
+    reg [26:0] s4_n;
+    reg [7:0] s4_e;
+    reg s4_zero, s4_sub, s4_sign, s4_nan, s4_inf, s4_inf_sign;
+    always @(posedge clk) begin
+        if (s3_sum[27]) begin
+            s4_n <= {s3_sum[27:2], s3_sum[1] | s3_sum[0]};
+            s4_e <= s3_xe + 8'd1;
+        end else begin
+            s4_n <= left;
+            s4_e <= left[26] ? s3_xe - sh : 8'd0;
+        end
+        s4_zero <= s3_sum == 0;
+        s4_sub <= s3_sub;
+        s4_sign <= s3_sign;
+        s4_nan <= s3_nan;
+        s4_inf <= s3_inf;
+        s4_inf_sign <= s3_inf_sign;
+    end
+
+    // Stage 5: round to nearest even and pack; the carry of the rounding increment runs into
+    // the exponent (subnormal to normal, or the largest finite to infinity).
+    wire inc = s4_n[2] & (s4_n[1] | s4_n[0] | s4_n[3]);
+    wire [30:0] pk = {s4_e, s4_n[25:3]} + {30'b0, inc};
+    reg [31:0] s5_y;
+    always @(posedge clk) begin
+        if (s4_nan) s5_y <= 32'h7fc00000;
+        else if (s4_inf) s5_y <= {s4_inf_sign, 8'hff, 23'b0};
+        else if (s4_zero) s5_y <= {s4_sign & ~s4_sub, 31'b0};
+        else if (s4_e == 8'hff) s5_y <= {s4_sign, 8'hff, 23'b0};
+        else s5_y <= {s4_sign, pk};
+    end
+    assign y = s5_y;
+endmodule
+
+// y = a * b, `FMUL_LAT cycles later.
+module coray_fmul (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire [31:0] y
+);
+    // Stage 1: unpack, classify, exponent sum (biased exponent if the product's top bit is 47).
+    wire a_nan = a[30:23] == 8'hff && a[22:0] != 0;
+    wire b_nan = b[30:23] == 8'hff && b[22:0] != 0;
+    wire a_inf = a[30:23] == 8'hff && a[22:0] == 0;
+    wire b_inf = b[30:23] == 8'hff && b[22:0] == 0;
+    wire a_zero = a[30:0] == 0;
+    wire b_zero = b[30:0] == 0;
+    reg [23:0] s1_am, s1_bm;
+    reg signed [11:0] s1_e;
+    reg s1_sign, s1_nan, s1_inf, s1_zero;
+    always @(posedge clk) begin
+        s1_am <= {a[30:23] != 0, a[22:0]};
+        s1_bm <= {b[30:23] != 0, b[22:0]};
+        s1_e <= $signed({4'b0, a[30:23] == 0 ? 8'd1 : a[30:23]}) + $signed({4'b0, b[30:23] == 0 ? 8'd1 : b[30:23]})
+            - 12'sd126;
+        s1_sign <= a[31] ^ b[31];
+        s1_nan <= a_nan || b_nan || (a_inf && b_zero) || (b_inf && a_zero);
+        s1_inf <= a_inf || b_inf;
+        s1_zero <= a_zero || b_zero;
+    end
+
+    // Stage 2: the 24 x 24 product.
+    reg [47:0] s2_p;
+    reg signed [11:0] s2_e;
+    reg s2_sign, s2_nan, s2_inf, s2_zero;
+    always @(posedge clk) begin
+        s2_p <= s1_am * s1_bm;
+        s2_e <= s1_e;
+        s2_sign <= s1_sign;
+        s2_nan <= s1_nan;
+        s2_inf <= s1_inf;
+        s2_zero <= s1_zero;
+    end
+
+    // Stage 3: normalise to a leading one at bit 47 (subnormal operands leave leading zeros).
+    wire [5:0] lz;
+    coray_lzc48 lzc (.x(s2_p), .n(lz));
+    reg [47:0] s3_n;
+    reg signed [11:0] s3_e;
+    reg s3_sign, s3_nan, s3_inf, s3_zero;
+    always @(posedge clk) begin
+        s3_n <= s2_p << lz;
+        s3_e <= s2_e - $signed({6'b0, lz});
+        s3_sign <= s2_sign;
+        s3_nan <= s2_nan;
+        s3_inf <= s2_inf;
+        s3_zero <= s2_zero;
+    end
+
+    // Stage 4: a result below the normal range is shifted right into subnormal position.
+    wire signed [11:0] k = 12'sd1 - s3_e;
+    wire [5:0] kc = k > 12'sd50 ? 6'd50 : k[5:0];
+    wire [95:0] den = {s3_n, 48'b0} >> kc;
+    reg [47:0] s4_n;
+    reg s4_sticky, s4_over;
+    reg [7:0] s4_e;
+    reg s4_sign, s4_nan, s4_inf, s4_zero;
+    always @(posedge clk) begin
+        if (s3_e <= 0) begin
+            s4_n <= den[95:48];
+            s4_sticky <= |den[47:0];
+            s4_e <= 8'd0;
+        end else begin
+            s4_n <= s3_n;
+            s4_sticky <= 1'b0;
+            s4_e <= s3_e[7:0];
+        end
+        s4_over <= s3_e >= 12'sd255;
+        s4_sign <= s3_sign;
+        s4_nan <= s3_nan;
+        s4_inf <= s3_inf;
+        s4_zero <= s3_zero;
+    end
+
+    // Stage 5: round to nearest even and pack.
+    wire inc = s4_n[23] & ((|s4_n[22:0]) | s4_sticky | s4_n[24]);
+    wire [30:0] pk = {s4_e, s4_n[46:24]} + {30'b0, inc};
+    reg [31:0] s5_y;
+    always @(posedge clk) begin
+        if (s4_nan) s5_y <= 32'h7fc00000;
+        else if (s4_inf || s4_over) s5_y <= {s4_sign, 8'hff, 23'b0};
+        else if (s4_zero) s5_y <= {s4_sign, 31'b0};
+        else s5_y <= {s4_sign, pk};
+    end
+    assign y = s5_y;
+endmodule
+
+// y = 1 / a (a true, correctly rounded division), `FRCP_LAT cycles later. The quotient comes
+// from a restoring divider, `RCP_PER_STAGE bits per pipeline stage.
+module coray_frcp (
+    input wire clk,
+    input wire [31:0] a,
+    output wire [31:0] y
+);
+    localparam K = `RCP_PER_STAGE;
+    localparam STAGES = 24 / K;
+
+    // Stage 1: unpack, normalise a subnormal operand, classify.
+    wire [23:0] m = {a[30:23] != 0, a[22:0]};
+    wire [5:0] lz;
+    coray_lzc48 lzc (.x({m, 24'b0}), .n(lz));
+    wire [23:0] mn = m << lz;
+    reg [23:0] s1_d;
+    reg signed [11:0] s1_e;
+    reg s1_sign, s1_nan, s1_inf, s1_zero, s1_pow2;
+    always @(posedge clk) begin
+        s1_d <= mn;
+        // 253 - e: the biased exponent of 1/a when its mantissa is not a power of two.
+        s1_e <= 12'sd253 - ($signed({4'b0, a[30:23] == 0 ? 8'd1 : a[30:23]}) - $signed({6'b0, lz}));
+        s1_sign <= a[31];
+        s1_nan <= a[30:23] == 8'hff && a[22:0] != 0;
+        s1_inf <= a[30:23] == 8'hff && a[22:0] == 0;
+        s1_zero <= a[30:0] == 0;
+        s1_pow2 <= mn == 24'h800000;
+    end
+
+    // The divider: 2^24 / d for d in (2^23, 2^24): the integer bit is 1 (remainder 2^24 - d),
+    // then 24 fraction bits, one per step.
+    wire [24:0] rem [0:24] /*verilator split_var*/;
+    wire [24:0] quo [0:24] /*verilator split_var*/;
+    wire [23:0] dv [0:24] /*verilator split_var*/;
+    wire signed [11:0] ev [0:24] /*verilator split_var*/;
+    wire [4:0] fl [0:24] /*verilator split_var*/;
+    assign rem[0] = 25'h1000000 - {1'b0, s1_d};
+    assign quo[0] = 25'd1;
+    assign dv[0] = s1_d;
+    assign ev[0] = s1_e;
+    assign fl[0] = {s1_sign, s1_nan, s1_inf, s1_zero, s1_pow2};
+    genvar i;
+    generate
+        for (i = 0; i < 24; i = i + 1) begin : step
+            wire [25:0] r2 = {rem[i], 1'b0};
+            wire ge = r2 >= {2'b0, dv[i]};
+            wire [25:0] diff = r2 - {2'b0, dv[i]};
+            wire [24:0] rn = ge ? diff[24:0] : r2[24:0];
+            wire [24:0] qn = {quo[i][23:0], ge};
+            if ((i + 1) % K == 0) begin : reg_stage
+                reg [24:0] r_rem, r_quo;
+                reg [23:0] r_dv;
+                reg signed [11:0] r_ev;
+                reg [4:0] r_fl;
+                always @(posedge clk) begin
+                    r_rem <= rn;
+                    r_quo <= qn;
+                    r_dv <= dv[i];
+                    r_ev <= ev[i];
+                    r_fl <= fl[i];
+                end
+                assign rem[i+1] = r_rem;
+                assign quo[i+1] = r_quo;
+                assign dv[i+1] = r_dv;
+                assign ev[i+1] = r_ev;
+                assign fl[i+1] = r_fl;
+            end else begin : comb_stage
+                assign rem[i+1] = rn;
+                assign quo[i+1] = qn;
+                assign dv[i+1] = dv[i];
+                assign ev[i+1] = ev[i];
+                assign fl[i+1] = fl[i];
+            end
+        end
+    endgenerate
+    wire sign = fl[24][4], nan = fl[24][3], inf = fl[24][2], zero = fl[24][1], pow2 = fl[24][0];
+
+    // Stage: {leading 1, 23 fraction bits, guard, sticky} and the biased exponent; results
+    // below the normal range shift right (by at most 2) into subnormal position.
+    wire [25:0] n0 = pow2 ? 26'h2000000 : {quo[24], rem[24] != 0};
+    wire signed [11:0] e0 = pow2 ? ev[24] + 12'sd1 : ev[24];
+    wire [1:0] k = e0 == 0 ? 2'd1 : 2'd2;
+    wire [27:0] den = {n0, 2'b0} >> k;
+    reg [25:0] sd_n;
+    reg [7:0] sd_e;
+    reg sd_over, sd_sign, sd_nan, sd_inf, sd_zero;
+    always @(posedge clk) begin
+        if (e0 <= 0) begin
+            sd_n <= {den[27:3], den[2] | den[1] | den[0]};
+            sd_e <= 8'd0;
+        end else begin
+            sd_n <= n0;
+            sd_e <= e0[7:0];
+        end
+        sd_over <= e0 >= 12'sd255;
+        sd_sign <= sign;
+        sd_nan <= nan;
+        sd_inf <= inf;
+        sd_zero <= zero;
+    end
+
+    // Stage: round to nearest even and pack.
+    wire inc = sd_n[1] & (sd_n[0] | sd_n[2]);
+    wire [30:0] pk = {sd_e, sd_n[24:2]} + {30'b0, inc};
+    reg [31:0] sr_y;
+    always @(posedge clk) begin
+        if (sd_nan) sr_y <= 32'h7fc00000;
+        else if (sd_zero || sd_over) sr_y <= {sd_sign, 8'hff, 23'b0};
+        else if (sd_inf) sr_y <= {sd_sign, 31'b0};
+        else sr_y <= {sd_sign, pk};
+    end
+    assign y = sr_y;
+endmodule
+
+// a <= b in IEEE order (false when either is NaN; -0 == +0). Combinational.
+module coray_fle (
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire le
+);
+    wire nan = (a[30:23] == 8'hff && a[22:0] != 0) || (b[30:23] == 8'hff && b[22:0] != 0);
+    wire zeros = a[30:0] == 0 && b[30:0] == 0;
+    reg r;
+    always @(*) begin
+        case ({a[31], b[31]})
+            2'b00: r = a[30:0] <= b[30:0];
+            2'b11: r = a[30:0] >= b[30:0];
+            2'b10: r = 1'b1;
+            default: r = zeros;
+        endcase
+    end
+    assign le = !nan && r;
+endmodule
+
+// D-cycle delay line (D = 0: a wire).
+module coray_delay #(
+    parameter W = 1,
+    parameter D = 1
+) (
+    input wire clk,
+    input wire [W-1:0] d,
+    output wire [W-1:0] q
+);
+    generate
+        if (D == 0) begin : wire_only
+            assign q = d;
+        end else begin : regs
+            reg [W-1:0] r[0:D-1];
+            integer j;
+            always @(posedge clk) begin
+                r[0] <= d;
+                for (j = 1; j < D; j = j + 1) r[j] <= r[j-1];
+            end
+            assign q = r[D-1];
+        end
+    endgenerate
+endmodule
+
+`default_nettype wire

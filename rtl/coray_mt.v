@@ -1,0 +1,173 @@
+// One Moller-Trumbore pipeline: accepts one ray-triangle pair per cycle and answers `MT_LAT
+// cycles later with the hit flag and t, u, v. It performs exactly the IEEE single-precision
+// operations of coray_geom::intersect_triangle, in the same order (27 multiplications, 20
+// additions, one true division as a reciprocal of the determinant), so its answers equal the
+// host's bit for bit:
+//   e1 = v1 - v0, e2 = v2 - v0, s = o - v0
+//   p = d x e2, q = s x e1                       (x: y*z' - z*y', z*x' - x*z', x*y' - y*x')
+//   det = e1 . p, inv = 1 / det                  (a . b = (ax*bx + ay*by) + az*bz)
+//   u = (s . p) * inv, v = (d . q) * inv, t = (e2 . q) * inv
+//   hit = det != 0, det finite, -eps <= u <= 1 + eps, v >= -eps, u + v <= 1 + eps,
+//         tmin <= t <= tmax
+// Rays are {tmax, tmin, dz, dy, dx, oz, oy, ox} (ox in the low word), triangles
+// {v2z, ..., v0y, v0x} (v0x in the low word), as they lie in the wire protocol's buffers.
+`include "coray_defs.vh"
+`default_nettype none
+
+module coray_mt #(
+    parameter TAGW = 16
+) (
+    input wire clk,
+    input wire in_valid,
+    input wire [TAGW-1:0] in_tag,
+    input wire [255:0] ray,
+    input wire [287:0] tria,
+    output wire out_valid,
+    output wire [TAGW-1:0] out_tag,
+    output reg out_hit,
+    output reg [31:0] out_t,
+    output reg [31:0] out_u,
+    output reg [31:0] out_v
+);
+    localparam LA = `FADD_LAT;
+    localparam LM = `FMUL_LAT;
+    localparam LR = `FRCP_LAT;
+
+    wire [31:0] ox = ray[31:0], oy = ray[63:32], oz = ray[95:64];
+    wire [31:0] dx = ray[127:96], dy = ray[159:128], dz = ray[191:160];
+    wire [31:0] tmin = ray[223:192], tmax = ray[255:224];
+    wire [31:0] ax = tria[31:0], ay = tria[63:32], az = tria[95:64];
+    wire [31:0] bx = tria[127:96], by = tria[159:128], bz = tria[191:160];
+    wire [31:0] cx = tria[223:192], cy = tria[255:224], cz = tria[287:256];
+    localparam [31:0] SIGN = 32'h80000000;
+
+    // Level 1 (adders): edges and the origin relative to v0. a - b is a + (-b), exactly.
+    wire [31:0] e1x, e1y, e1z, e2x, e2y, e2z, sx, sy, sz;
+    coray_fadd a_e1x (.clk(clk), .a(bx), .b(ax ^ SIGN), .y(e1x));
+    coray_fadd a_e1y (.clk(clk), .a(by), .b(ay ^ SIGN), .y(e1y));
+    coray_fadd a_e1z (.clk(clk), .a(bz), .b(az ^ SIGN), .y(e1z));
+    coray_fadd a_e2x (.clk(clk), .a(cx), .b(ax ^ SIGN), .y(e2x));
+    coray_fadd a_e2y (.clk(clk), .a(cy), .b(ay ^ SIGN), .y(e2y));
+    coray_fadd a_e2z (.clk(clk), .a(cz), .b(az ^ SIGN), .y(e2z));
+    coray_fadd a_sx (.clk(clk), .a(ox), .b(ax ^ SIGN), .y(sx));
+    coray_fadd a_sy (.clk(clk), .a(oy), .b(ay ^ SIGN), .y(sy));
+    coray_fadd a_sz (.clk(clk), .a(oz), .b(az ^ SIGN), .y(sz));
+    wire [95:0] d1;  // the direction, level with the edges
+    coray_delay #(.W(96), .D(LA)) dl_d1 (.clk(clk), .d({dz, dy, dx}), .q(d1));
+    wire [31:0] d1x = d1[31:0], d1y = d1[63:32], d1z = d1[95:64];
+
+    // Level 2 (multipliers): the cross products' terms.
+    wire [31:0] p0a, p0b, p1a, p1b, p2a, p2b, q0a, q0b, q1a, q1b, q2a, q2b;
+    coray_fmul m_p0a (.clk(clk), .a(d1y), .b(e2z), .y(p0a));
+    coray_fmul m_p0b (.clk(clk), .a(d1z), .b(e2y), .y(p0b));
+    coray_fmul m_p1a (.clk(clk), .a(d1z), .b(e2x), .y(p1a));
+    coray_fmul m_p1b (.clk(clk), .a(d1x), .b(e2z), .y(p1b));
+    coray_fmul m_p2a (.clk(clk), .a(d1x), .b(e2y), .y(p2a));
+    coray_fmul m_p2b (.clk(clk), .a(d1y), .b(e2x), .y(p2b));
+    coray_fmul m_q0a (.clk(clk), .a(sy), .b(e1z), .y(q0a));
+    coray_fmul m_q0b (.clk(clk), .a(sz), .b(e1y), .y(q0b));
+    coray_fmul m_q1a (.clk(clk), .a(sz), .b(e1x), .y(q1a));
+    coray_fmul m_q1b (.clk(clk), .a(sx), .b(e1z), .y(q1b));
+    coray_fmul m_q2a (.clk(clk), .a(sx), .b(e1y), .y(q2a));
+    coray_fmul m_q2b (.clk(clk), .a(sy), .b(e1x), .y(q2b));
+
+    // Level 3 (adders): p and q. The vectors needed later wait LM + LA cycles.
+    wire [31:0] px, py, pz, qx, qy, qz;
+    coray_fadd a_px (.clk(clk), .a(p0a), .b(p0b ^ SIGN), .y(px));
+    coray_fadd a_py (.clk(clk), .a(p1a), .b(p1b ^ SIGN), .y(py));
+    coray_fadd a_pz (.clk(clk), .a(p2a), .b(p2b ^ SIGN), .y(pz));
+    coray_fadd a_qx (.clk(clk), .a(q0a), .b(q0b ^ SIGN), .y(qx));
+    coray_fadd a_qy (.clk(clk), .a(q1a), .b(q1b ^ SIGN), .y(qy));
+    coray_fadd a_qz (.clk(clk), .a(q2a), .b(q2b ^ SIGN), .y(qz));
+    wire [383:0] v3;
+    coray_delay #(.W(384), .D(LM + LA)) dl_v3 (
+        .clk(clk),
+        .d({d1, sz, sy, sx, e2z, e2y, e2x, e1z, e1y, e1x}),
+        .q(v3)
+    );
+    wire [31:0] e1x3 = v3[31:0], e1y3 = v3[63:32], e1z3 = v3[95:64];
+    wire [31:0] e2x3 = v3[127:96], e2y3 = v3[159:128], e2z3 = v3[191:160];
+    wire [31:0] sx3 = v3[223:192], sy3 = v3[255:224], sz3 = v3[287:256];
+    wire [31:0] dx3 = v3[319:288], dy3 = v3[351:320], dz3 = v3[383:352];
+
+    // Level 4 (multipliers): the four dot products' terms.
+    wire [31:0] det0, det1, det2, u0, u1, u2, v0, v1, v2, t0, t1, t2;
+    coray_fmul m_det0 (.clk(clk), .a(e1x3), .b(px), .y(det0));
+    coray_fmul m_det1 (.clk(clk), .a(e1y3), .b(py), .y(det1));
+    coray_fmul m_det2 (.clk(clk), .a(e1z3), .b(pz), .y(det2));
+    coray_fmul m_u0 (.clk(clk), .a(sx3), .b(px), .y(u0));
+    coray_fmul m_u1 (.clk(clk), .a(sy3), .b(py), .y(u1));
+    coray_fmul m_u2 (.clk(clk), .a(sz3), .b(pz), .y(u2));
+    coray_fmul m_v0 (.clk(clk), .a(dx3), .b(qx), .y(v0));
+    coray_fmul m_v1 (.clk(clk), .a(dy3), .b(qy), .y(v1));
+    coray_fmul m_v2 (.clk(clk), .a(dz3), .b(qz), .y(v2));
+    coray_fmul m_t0 (.clk(clk), .a(e2x3), .b(qx), .y(t0));
+    coray_fmul m_t1 (.clk(clk), .a(e2y3), .b(qy), .y(t1));
+    coray_fmul m_t2 (.clk(clk), .a(e2z3), .b(qz), .y(t2));
+
+    // Levels 5 and 6 (adders): (x + y) + z.
+    wire [31:0] det01, u01, v01, t01, det, un, vn, tn;
+    coray_fadd a_det01 (.clk(clk), .a(det0), .b(det1), .y(det01));
+    coray_fadd a_u01 (.clk(clk), .a(u0), .b(u1), .y(u01));
+    coray_fadd a_v01 (.clk(clk), .a(v0), .b(v1), .y(v01));
+    coray_fadd a_t01 (.clk(clk), .a(t0), .b(t1), .y(t01));
+    wire [127:0] z5;
+    coray_delay #(.W(128), .D(LA)) dl_z5 (.clk(clk), .d({t2, v2, u2, det2}), .q(z5));
+    coray_fadd a_det (.clk(clk), .a(det01), .b(z5[31:0]), .y(det));
+    coray_fadd a_un (.clk(clk), .a(u01), .b(z5[63:32]), .y(un));
+    coray_fadd a_vn (.clk(clk), .a(v01), .b(z5[95:64]), .y(vn));
+    coray_fadd a_tn (.clk(clk), .a(t01), .b(z5[127:96]), .y(tn));
+
+    // Level 7: the reciprocal; the determinant's test and the numerators wait for it.
+    wire [31:0] inv;
+    coray_frcp r_inv (.clk(clk), .a(det), .y(inv));
+    wire det_ok = det[30:0] != 0 && det[30:23] != 8'hff;
+    wire [96:0] n7;
+    coray_delay #(.W(97), .D(LR)) dl_n7 (.clk(clk), .d({det_ok, tn, vn, un}), .q(n7));
+
+    // Level 8 (multipliers): u, v, t.
+    wire [31:0] u, v, t;
+    coray_fmul m_u (.clk(clk), .a(n7[31:0]), .b(inv), .y(u));
+    coray_fmul m_v (.clk(clk), .a(n7[63:32]), .b(inv), .y(v));
+    coray_fmul m_t (.clk(clk), .a(n7[95:64]), .b(inv), .y(t));
+    wire det_ok8;
+    coray_delay #(.W(1), .D(LM)) dl_ok8 (.clk(clk), .d(n7[96]), .q(det_ok8));
+    // The ray interval, level with t.
+    localparam LT = 4 * LA + 3 * LM + LR;
+    wire [63:0] iv;
+    coray_delay #(.W(64), .D(LT)) dl_iv (.clk(clk), .d({tmax, tmin}), .q(iv));
+
+    // Level 9 (adder): u + v; everything else is compared now and waits.
+    wire [31:0] uv;
+    coray_fadd a_uv (.clk(clk), .a(u), .b(v), .y(uv));
+    wire u_lo, u_hi, v_lo, t_lo, t_hi;
+    coray_fle c_u_lo (.a(`F32_NEG_EDGE_EPS), .b(u), .le(u_lo));
+    coray_fle c_u_hi (.a(u), .b(`F32_ONE_EDGE_EPS), .le(u_hi));
+    coray_fle c_v_lo (.a(`F32_NEG_EDGE_EPS), .b(v), .le(v_lo));
+    coray_fle c_t_lo (.a(iv[31:0]), .b(t), .le(t_lo));
+    coray_fle c_t_hi (.a(t), .b(iv[63:32]), .le(t_hi));
+    wire [96:0] w9;
+    coray_delay #(.W(97), .D(LA)) dl_w9 (
+        .clk(clk),
+        .d({det_ok8 && u_lo && u_hi && v_lo && t_lo && t_hi, t, v, u}),
+        .q(w9)
+    );
+    wire uv_ok;
+    coray_fle c_uv (.a(uv), .b(`F32_ONE_EDGE_EPS), .le(uv_ok));
+
+    always @(posedge clk) begin
+        out_hit <= w9[96] && uv_ok;
+        out_u <= w9[31:0];
+        out_v <= w9[63:32];
+        out_t <= w9[95:64];
+    end
+
+    // Valid and tag travel alongside.
+    coray_delay #(.W(TAGW + 1), .D(`MT_LAT)) dl_tag (
+        .clk(clk),
+        .d({in_valid, in_tag}),
+        .q({out_valid, out_tag})
+    );
+endmodule
+
+`default_nettype wire

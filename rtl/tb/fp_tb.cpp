@@ -1,0 +1,124 @@
+// The floating-point units against this host's IEEE-754 single precision (SSE: round to
+// nearest even, subnormals kept), on random, edge-case and tie-producing operands.
+// Usage: fp_tb [vectors] [seed]. Exit status 0 when every result matches bit for bit (any NaN
+// matches any NaN).
+#include "Vfp_tb_top.h"
+#include "verilated.h"
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <deque>
+
+static uint64_t rng_state;
+static uint32_t rnd() {
+    rng_state ^= rng_state << 13;
+    rng_state ^= rng_state >> 7;
+    rng_state ^= rng_state << 17;
+    return (uint32_t)(rng_state >> 16);
+}
+static float f(uint32_t u) { float x; memcpy(&x, &u, 4); return x; }
+static uint32_t u(float x) { uint32_t r; memcpy(&r, &x, 4); return r; }
+static bool is_nan(uint32_t x) { return (x & 0x7f800000) == 0x7f800000 && (x & 0x7fffff); }
+
+static const uint32_t SPECIAL[] = {
+    0x00000000, 0x80000000, 0x7f800000, 0xff800000, 0x7fc00000, 0x7f800001, 0xffc00000,
+    0x00000001, 0x80000001, 0x007fffff, 0x807fffff, 0x00800000, 0x80800000, 0x7f7fffff,
+    0xff7fffff, 0x3f800000, 0xbf800000, 0x00400000, 0x7f000000, 0x3f800001, 0x33800000,
+    0x34000000, 0x01000000, 0x5f800000, 0x1f800000, 0x7e800000, 0x00800001,
+};
+static const int NSPECIAL = sizeof(SPECIAL) / sizeof(SPECIAL[0]);
+
+static uint32_t operand(uint32_t other, int cls) {
+    uint32_t s = rnd() & 0x80000000u;
+    switch (cls) {
+    case 0: return rnd();
+    case 1: return SPECIAL[rnd() % NSPECIAL];
+    case 2: return s | ((rnd() % 4) << 23) | (rnd() & 0x7fffff);               // subnormal / tiny
+    case 3: return s | ((250 + rnd() % 5) << 23) | (rnd() & 0x7fffff);         // near overflow
+    case 4: {                                                                  // few mantissa bits
+        uint32_t e = 100 + rnd() % 56;
+        return s | (e << 23) | (rnd() & 0x7f0000);
+    }
+    case 5: {                                                                  // near the other
+        int e = (int)((other >> 23) & 0xff) + (int)(rnd() % 27) - 13;
+        if (e < 0) e = 0;
+        if (e > 254) e = 254;
+        uint32_t m = (rnd() % 2) ? (other & 0x7fffff) ^ (1u << (rnd() % 23)) : (rnd() & 0x7fffff);
+        return s | ((uint32_t)e << 23) | m;
+    }
+    case 6: return other ^ 0x80000000u;                                        // exact cancellation
+    case 7: {                                                                  // few bits, product underflows
+        uint32_t e = rnd() % 70;
+        uint32_t m = (1u << (rnd() % 23)) | (1u << (rnd() % 23));
+        return s | (e << 23) | (rnd() % 2 ? m : m | (rnd() & 0x7f0000));
+    }
+    default: {                                                                 // product / reciprocal near underflow
+        uint32_t e = 40 + rnd() % 50;
+        return s | (e << 23) | (rnd() & 0x7fffff);
+    }
+    }
+}
+
+struct Want { uint32_t a, b, add, mul, rcp; };
+
+int main(int argc, char** argv) {
+    long n = argc > 1 ? atol(argv[1]) : 2000000;
+    rng_state = argc > 2 ? strtoull(argv[2], 0, 0) : 0x9e3779b97f4a7c15ull;
+    if (!rng_state) rng_state = 1;
+    Vfp_tb_top top;
+    top.eval();
+    const int LAT_ADD = top.lat_add, LAT_MUL = top.lat_mul, LAT_RCP = top.lat_rcp;
+    std::deque<Want> hist;
+    long bad_add = 0, bad_mul = 0, bad_rcp = 0, bad_le = 0, checked = 0;
+    const int MAXLAT = 64;
+    for (long i = 0; i < n + MAXLAT; i++) {
+        uint32_t a, b;
+        if (i < n) {
+            int ca = rnd() % 9, cb = rnd() % 9;
+            if (cb == 7) ca = 7;
+            a = operand(0, ca == 5 || ca == 6 ? 0 : ca);
+            b = operand(a, cb);
+            if (rnd() % 16 == 0) {
+                // Sparse mantissas whose product lands just below the normal range: the
+                // rounding depends on bits shifted out when the product is made subnormal.
+                uint32_t ea = 30 + rnd() % 70, eb = 126 - ea + rnd() % 5 - 2;
+                a = (rnd() & 0x80000000u) | (ea << 23) | 1u | (1u << (rnd() % 23));
+                b = (rnd() & 0x80000000u) | (eb << 23) | 1u | (1u << (rnd() % 23));
+            }
+        } else {
+            a = b = 0;
+        }
+        top.a = a;
+        top.b = b;
+        top.clk = 0;
+        top.eval();
+        // The compare is combinational: check it on the operands now.
+        bool want_le = f(a) <= f(b);
+        if (i < n && (bool)top.le != want_le) {
+            if (bad_le++ < 10) printf("le   %08x %08x: rtl %d host %d\n", a, b, top.le, want_le);
+        }
+        Want w{a, b, u(f(a) + f(b)), u(f(a) * f(b)), u(1.0f / f(a))};
+        hist.push_front(w);
+        if (hist.size() > MAXLAT + 1) hist.pop_back();
+        top.clk = 1;
+        top.eval();
+        // After this edge, the output of an L-cycle unit belongs to the operands of L-1 cycles ago.
+        auto check = [&](int lat, uint32_t got, uint32_t Want::*field, long& bad, const char* name) {
+            long idx = i - (lat - 1);
+            if (idx < 0 || idx >= n || (size_t)(lat - 1) >= hist.size()) return;
+            const Want& x = hist[lat - 1];
+            uint32_t want = x.*field;
+            if (got == want || (is_nan(got) && is_nan(want))) return;
+            if (bad++ < 10) printf("%s %08x %08x: rtl %08x host %08x\n", name, x.a, x.b, got, want);
+        };
+        check(LAT_ADD, top.add_y, &Want::add, bad_add, "add ");
+        check(LAT_MUL, top.mul_y, &Want::mul, bad_mul, "mul ");
+        check(LAT_RCP, top.rcp_y, &Want::rcp, bad_rcp, "rcp ");
+        if (i < n) checked++;
+    }
+    printf("fp_tb: %ld operand pairs: add %ld, mul %ld, rcp %ld, le %ld mismatches\n", checked, bad_add,
+           bad_mul, bad_rcp, bad_le);
+    return bad_add || bad_mul || bad_rcp || bad_le ? 1 : 0;
+}

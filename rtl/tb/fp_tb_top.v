@@ -1,0 +1,23 @@
+// Test top for the floating-point units: every unit sees the same operands each cycle.
+`include "coray_defs.vh"
+module fp_tb_top (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire [31:0] add_y,
+    output wire [31:0] mul_y,
+    output wire [31:0] rcp_y,
+    output wire le,
+    // The units' latencies, so that the C++ side need not repeat them.
+    output wire [7:0] lat_add,
+    output wire [7:0] lat_mul,
+    output wire [7:0] lat_rcp
+);
+    assign lat_add = `FADD_LAT;
+    assign lat_mul = `FMUL_LAT;
+    assign lat_rcp = `FRCP_LAT;
+    coray_fadd u_add (.clk(clk), .a(a), .b(b), .y(add_y));
+    coray_fmul u_mul (.clk(clk), .a(a), .b(b), .y(mul_y));
+    coray_frcp u_rcp (.clk(clk), .a(a), .y(rcp_y));
+    coray_fle u_le (.a(a), .b(b), .le(le));
+endmodule

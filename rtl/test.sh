@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# The RTL unit tests under Verilator: the floating-point units against the host's f32, and the
+# Moller-Trumbore pipeline against the scalar reference. Builds into out/rtl/.
+# Usage: rtl/test.sh [vectors]
+set -euo pipefail
+cd "$(dirname "$0")"
+here=$(pwd)
+n=${1:-2000000}
+command -v verilator >/dev/null || { echo "rtl/test.sh: verilator not found (Debian: apt-get install verilator)" >&2; exit 1; }
+out=$here/../out/rtl
+mkdir -p "$out"
+build() { # top, testbench, sources...
+    local top=$1 tb=$2
+    shift 2
+    verilator --cc --exe --build -j 2 -O3 -Wall -Wno-DECLFILENAME -Wno-UNUSEDSIGNAL -Wno-UNUSEDPARAM \
+        -I$here --top-module "$top" -Mdir "$out/obj_$top" -CFLAGS "-O2 -ffp-contract=off -I$(pwd)/tb" \
+        "${@/#/$here/}" "$here/$tb" -o "$top" >"$out/build_$top.log" 2>&1 \
+        || { cat "$out/build_$top.log" >&2; exit 1; }
+}
+build fp_tb_top tb/fp_tb.cpp coray_fp.v tb/fp_tb_top.v
+"$out/obj_fp_tb_top/fp_tb_top" "$n" 0x1234567
+echo
+build coray_mt tb/mt_tb.cpp coray_fp.v coray_mt.v
+"$out/obj_coray_mt/coray_mt" "$((n / 4))" 0x89abcdef
