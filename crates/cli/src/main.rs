@@ -188,6 +188,9 @@ enum Cmd {
         no_direct: bool,
         #[arg(long)]
         threads: Option<usize>,
+        /// The clock that cycle counts (`--backend rtl-sim`) are projected at, in MHz.
+        #[arg(long, default_value_t = coray_render::stats::DEFAULT_CLOCK_MHZ)]
+        clock_mhz: f64,
         #[command(flatten)]
         co: CoprocArgs,
     },
@@ -197,7 +200,8 @@ enum Cmd {
 #[derive(clap::Args, Clone, Debug)]
 pub struct CoprocArgs {
     /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, gpu (wgpu batches), auto (the
-    /// GPU if one is found, else the CPU), or gpu-wavefront (device mode: the whole walk on the GPU).
+    /// GPU if one is found, else the CPU), gpu-wavefront (device mode: the whole walk on the GPU),
+    /// or rtl-sim (the FPGA design in cycle-accurate simulation; builds with `--features rtl-sim`).
     #[arg(long, default_value = "cpu")]
     pub backend: String,
     /// Task buffer size in bytes (default 8 MB, as in the thesis).
@@ -236,13 +240,18 @@ impl CoprocArgs {
                 bail!("backend gpu: this build of coray has no GPU support (build with the `gpu` feature)");
             }
         }
+        if self.backend == "rtl-sim" {
+            return Ok(Box::new(coray_rtl::RtlCoprocessor::open()?));
+        }
         let level = match self.backend.as_str() {
             "cpu" | "auto" => None,
             "cpu-scalar" => Some(Level::Scalar),
             "cpu-avx2" => Some(Level::Avx2),
             "cpu-avx512" => Some(Level::Avx512),
             other => {
-                bail!("unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar or auto")
+                bail!(
+                    "unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar, gpu, gpu-wavefront, rtl-sim or auto"
+                )
             }
         };
         if let Some(l) = level {
@@ -572,6 +581,7 @@ fn trace_cmd(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn stats_cmd(
     scene: &Path,
     view: &Path,
@@ -579,6 +589,7 @@ fn stats_cmd(
     plots: Option<&Path>,
     no_direct: bool,
     threads: Option<usize>,
+    clock_mhz: f64,
     co: &CoprocArgs,
 ) -> Result<()> {
     set_threads(threads)?;
@@ -612,7 +623,8 @@ fn stats_cmd(
     let t0 = Instant::now();
     let (_, st) = coray_render::deferred::render(&s, &cam, &opts, &dopts, backend.as_mut(), &|_| {})?;
     let wall = t0.elapsed().as_secs_f64();
-    let sum = coray_render::stats::Summary::new(&st, dopts.task_bytes);
+    let mut sum = coray_render::stats::Summary::new(&st, dopts.task_bytes);
+    sum.clock_mhz = clock_mhz;
     println!(
         "deferred tracer on {} with {}-byte tasks (thesis table 3 and more):\n{}",
         backend.name(),
@@ -650,6 +662,23 @@ fn stats_cmd(
         "deferred_phases".into(),
         serde_json::json!({"host": st.host_seconds, "wait": st.wait_seconds, "coprocessor_busy": sum.coproc_seconds, "wall": wall, "tests": sum.tests}),
     );
+    if let Some(c) = &sum.cycles {
+        let ph = |p: &coray_coproc::BatchCycles| serde_json::json!({"decode": p.decode, "rays": p.rays, "triangles": p.tris, "drain": p.drain, "results": p.write});
+        out.insert(
+            "cycles".into(),
+            serde_json::json!({
+                "total": c.total, "phases": ph(&c.phases), "tests_per_cycle": c.tests_per_cycle,
+                "clock_mhz": clock_mhz, "projected_seconds": c.seconds_at(clock_mhz),
+                "projected_tests_per_second": c.tests_per_cycle * clock_mhz * 1e6,
+                "bus_bytes_per_second": coray_render::stats::THESIS_BUS_BYTES_PER_SECOND,
+                "bus_seconds": (sum.bytes_to + sum.bytes_from) as f64 / coray_render::stats::THESIS_BUS_BYTES_PER_SECOND,
+                "per_batch": st.batches.iter().filter_map(|b| b.cycles.map(|c| serde_json::json!({
+                    "program": if b.program == coray_coproc::protocol::Program::AnyHit { "any_hit" } else { "closest_hit" },
+                    "rays": b.rays, "triangles": b.tris, "cycles": c.total(), "phases": ph(&c),
+                }))).collect::<Vec<_>>(),
+            }),
+        );
+    }
     if let Some(p) = json {
         let text = serde_json::to_string_pretty(&serde_json::Value::Object(out))? + "\n";
         coray_formats::atomic::write_bytes_atomic(p, text.as_bytes())?;
@@ -782,8 +811,11 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Stats { scene, view, json, plots, no_direct, threads, co } => {
-            stats_cmd(&scene, &view, json.as_deref(), plots.as_deref(), no_direct, threads, &co)
+        Cmd::Stats { scene, view, json, plots, no_direct, threads, clock_mhz, co } => {
+            if !(clock_mhz > 0.0 && clock_mhz.is_finite()) {
+                bail!("--clock-mhz must be a positive number");
+            }
+            stats_cmd(&scene, &view, json.as_deref(), plots.as_deref(), no_direct, threads, clock_mhz, &co)
         }
     }
 }

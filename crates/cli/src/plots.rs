@@ -1,6 +1,8 @@
 //! `coray stats --plots DIR`: PNG plots of the deferred tracer's batches and tasks, drawn with
 //! plotters and written atomically: histograms of rays and of triangles per batch, and
-//! co-processor time against task size (the analogue of the thesis's figure 12).
+//! co-processor time against task size (the analogue of the thesis's figure 12), and with a
+//! cycle-accurate backend (`--backend rtl-sim`) clock cycles per batch against its rays and
+//! its triangles.
 
 use anyhow::{anyhow, bail, Context, Result};
 use coray_coproc::protocol::Program;
@@ -77,7 +79,7 @@ fn histogram(path: &Path, title: &str, xlabel: &str, values: &[u32]) -> Result<(
     save(path, &buf)
 }
 
-fn scatter(path: &Path, title: &str, xlabel: &str, points: &[(f64, f64)]) -> Result<()> {
+fn scatter(path: &Path, title: &str, xlabel: &str, ylabel: &str, points: &[(f64, f64)]) -> Result<()> {
     let xmax = points.iter().map(|p| p.0).fold(1.0, f64::max);
     let ymax = points.iter().map(|p| p.1).fold(1e-6, f64::max);
     let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
@@ -94,7 +96,7 @@ fn scatter(path: &Path, title: &str, xlabel: &str, points: &[(f64, f64)]) -> Res
         chart
             .configure_mesh()
             .x_desc(xlabel)
-            .y_desc("co-processor time (ms)")
+            .y_desc(ylabel)
             .label_style(("sans-serif", 15))
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
@@ -127,19 +129,47 @@ pub fn write(dir: &Path, s: &DeferredStats) -> Result<Vec<String>> {
         &out("time-vs-tests.png"),
         "Co-processor time per task against its ray-triangle tests",
         "tests (millions)",
+        "co-processor time (ms)",
         &pts(&|t| t.tests as f64 / 1e6),
     )?;
     scatter(
         &out("time-vs-rays.png"),
         "Co-processor time per task against its rays",
         "rays",
+        "co-processor time (ms)",
         &pts(&|t| t.rays as f64),
     )?;
     scatter(
         &out("time-vs-triangles.png"),
         "Co-processor time per task against its triangles",
         "triangles",
+        "co-processor time (ms)",
         &pts(&|t| t.tris as f64),
     )?;
+    // Cycle-accurate backends (the RTL simulation): the clock cycles of every batch against
+    // its rays and its triangles (the thesis's figure 12, over a whole scene).
+    let counted: Vec<(f64, f64, f64)> = s
+        .batches
+        .iter()
+        .filter_map(|b| b.cycles.map(|c| (b.rays as f64, b.tris as f64, c.total() as f64 / 1e3)))
+        .collect();
+    if !counted.is_empty() {
+        let by_rays: Vec<_> = counted.iter().map(|c| (c.0, c.2)).collect();
+        let by_tris: Vec<_> = counted.iter().map(|c| (c.1, c.2)).collect();
+        scatter(
+            &out("cycles-vs-rays.png"),
+            "Co-processor cycles per batch against its rays",
+            "rays",
+            "thousand cycles",
+            &by_rays,
+        )?;
+        scatter(
+            &out("cycles-vs-triangles.png"),
+            "Co-processor cycles per batch against its triangles",
+            "triangles",
+            "thousand cycles",
+            &by_tris,
+        )?;
+    }
     Ok(files)
 }

@@ -439,3 +439,29 @@ fn rays_accel_choices_and_export() {
     o += instances * 52;
     assert_eq!(o, b.len());
 }
+
+/// A build without the `rtl-sim` feature says how to get the simulation and exits 1.
+#[cfg(not(feature = "rtl-sim"))]
+#[test]
+fn rtl_sim_backend_without_the_feature() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "24x18", "--multisample", "0"]);
+    let (scene, view) = (d.join("dragons.scene"), d.join("dragons.view"));
+    fails(
+        &[
+            "render",
+            "--deferred",
+            "--backend",
+            "rtl-sim",
+            "-s",
+            s(&scene),
+            "-v",
+            s(&view),
+            "-o",
+            s(&d.join("a.hdfb")),
+        ],
+        "--features rtl-sim",
+    );
+    assert!(!d.join("a.hdfb").exists());
+}

@@ -76,6 +76,7 @@ impl CpuCoprocessor {
                             buffer,
                             tests,
                             busy_seconds: t0.elapsed().as_secs_f64(),
+                            cycles: None,
                         }),
                         Err(source) => Err(CoprocError::Protocol { backend: name.clone(), task: id, source }),
                     };

@@ -42,6 +42,41 @@ pub struct Completed {
     /// Bytes sent to the co-processor (the task) and back (the results).
     pub bytes_in: u64,
     pub bytes_out: u64,
+    /// Clock cycles by phase, from a cycle-accurate backend (the RTL simulation); `None` for
+    /// the others.
+    pub cycles: Option<TaskCycles>,
+}
+
+/// Where a cycle-accurate co-processor's clock cycles went on one task.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct TaskCycles {
+    /// From start to done.
+    pub total: u64,
+    /// By phase, summed over the batches (see [`BatchCycles`]).
+    pub phases: BatchCycles,
+    /// Per batch, in task order.
+    pub batches: Vec<BatchCycles>,
+}
+
+/// Clock cycles of one batch on a cycle-accurate co-processor, by phase.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BatchCycles {
+    /// Reading and checking the header and the batch's control word.
+    pub decode: u64,
+    /// Loading the rays into the on-chip ray buffer.
+    pub rays: u64,
+    /// Streaming the triangles while the pipelines test them against the rays.
+    pub tris: u64,
+    /// Waiting for the pipelines to empty.
+    pub drain: u64,
+    /// Writing the results.
+    pub write: u64,
+}
+
+impl BatchCycles {
+    pub fn total(&self) -> u64 {
+        self.decode + self.rays + self.tris + self.drain + self.write
+    }
 }
 
 /// What went wrong in a backend.
@@ -80,4 +115,9 @@ pub trait Coprocessor: Send {
     fn wait(&mut self) -> Result<Completed, CoprocError>;
     /// Tasks started and not yet returned.
     fn in_flight(&self) -> usize;
+    /// The most rays one batch may hold (an on-chip ray buffer's size); the host splits larger
+    /// batches by rays.
+    fn max_batch_rays(&self) -> usize {
+        usize::MAX
+    }
 }

@@ -305,6 +305,7 @@ impl GpuCoprocessor {
             buffer: p.words,
             tests: p.tests,
             busy_seconds: p.started.elapsed().as_secs_f64(),
+            cycles: None,
         })
     }
 }

@@ -21,7 +21,7 @@ use coray_coproc::protocol::{
     batch_bytes, encode_task, Bundles, Program, WireHit, WireRay, BATCH_WORDS, HEADER_WORDS, RAY_WORDS,
     TRI_WORDS,
 };
-use coray_coproc::{CoprocError, Coprocessor};
+use coray_coproc::{BatchCycles, CoprocError, Coprocessor};
 use coray_geom::Ray;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -48,6 +48,8 @@ pub struct BatchRecord {
     pub wave: u32,
     pub rays: u32,
     pub tris: u32,
+    /// Its clock cycles by phase, from a cycle-accurate co-processor (the RTL simulation).
+    pub cycles: Option<BatchCycles>,
 }
 
 /// One task as sent and returned.
@@ -61,6 +63,8 @@ pub struct TaskRecord {
     pub bytes_out: u64,
     pub tests: u64,
     pub busy_seconds: f64,
+    /// Clock cycles from start to done and by phase, from a cycle-accurate co-processor.
+    pub cycles: Option<(u64, BatchCycles)>,
 }
 
 /// What the deferred tracer did: the thesis's table 3 and more.
@@ -280,6 +284,8 @@ struct Part {
 #[derive(Default)]
 struct TaskPlan {
     parts: Vec<Part>,
+    /// The index of its first part's record in `DeferredStats::batches`.
+    first_record: usize,
     rays: u32,
     tris: u32,
 }
@@ -377,11 +383,13 @@ fn sort_requests(reqs: Vec<Req>, base: &[u32], counts: &mut Vec<u32>) -> Vec<Req
 
 /// Cuts a wave's sorted requests into batches (one per mesh voxel, split where a batch does not
 /// fit an empty task) and packs them into tasks of at most `budget` bytes.
+#[allow(clippy::too_many_arguments)]
 fn plan_wave(
     scene: &Scene,
     reqs: &[Req],
     bundles: Bundles,
     budget: usize,
+    max_batch_rays: usize,
     program: Program,
     wave: u32,
     stats: &mut DeferredStats,
@@ -389,6 +397,8 @@ fn plan_wave(
     let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
     let fixed = 4 * (HEADER_WORDS + BATCH_WORDS);
     let max_tris = ((budget - fixed - 4 * rb * RAY_WORDS) / (4 * TRI_WORDS)) / tb * tb;
+    // The co-processor's own limit on rays per batch (an on-chip ray buffer), in whole bundles.
+    let batch_rays = (max_batch_rays / rb * rb).max(rb);
     let mut tasks = Vec::new();
     let mut cur = TaskPlan::default();
     let mut cur_bytes = 4 * HEADER_WORDS;
@@ -409,7 +419,7 @@ fn plan_wave(
         while t0 < ntris {
             let t1 = (t0 + max_tris).min(ntris);
             let tri_bytes = 4 * (t1 - t0).div_ceil(tb) * tb * TRI_WORDS;
-            let max_rays = ((budget - fixed - tri_bytes) / (4 * RAY_WORDS)) / rb * rb;
+            let max_rays = (((budget - fixed - tri_bytes) / (4 * RAY_WORDS)) / rb * rb).min(batch_rays);
             let mut r0 = g;
             while r0 < e {
                 let r1 = (r0 + max_rays).min(e);
@@ -417,6 +427,9 @@ fn plan_wave(
                 if cur_bytes + bytes > budget && !cur.parts.is_empty() {
                     tasks.push(std::mem::take(&mut cur));
                     cur_bytes = 4 * HEADER_WORDS;
+                }
+                if cur.parts.is_empty() {
+                    cur.first_record = stats.batches.len();
                 }
                 cur_bytes += bytes;
                 cur.parts.push(Part {
@@ -433,6 +446,7 @@ fn plan_wave(
                     wave,
                     rays: (r1 - r0) as u32,
                     tris: (t1 - t0) as u32,
+                    cycles: None,
                 });
                 r0 = r1;
             }
@@ -513,7 +527,7 @@ fn trace_pass(
         let order: Vec<u32> = requests.iter().map(|r| r.1).collect();
         let reqs = sort_requests(std::mem::take(&mut requests), &voxel_base, &mut counts);
 
-        let plans = plan_wave(scene, &reqs, bundles, budget, program, wave, stats);
+        let plans = plan_wave(scene, &reqs, bundles, budget, co.max_batch_rays(), program, wave, stats);
         // Encode every task of the wave in parallel.
         let mut buffers: Vec<Vec<u32>> = (0..plans.len()).map(|_| spare.pop().unwrap_or_default()).collect();
         {
@@ -586,7 +600,13 @@ fn trace_pass(
                 bytes_out: done.bytes_out,
                 tests: done.tests,
                 busy_seconds: done.busy_seconds,
+                cycles: done.cycles.as_ref().map(|c| (c.total, c.phases)),
             });
+            if let Some(c) = &done.cycles {
+                for (k, b) in c.batches.iter().enumerate().take(p.parts.len()) {
+                    stats.batches[p.first_record + k].cycles = Some(*b);
+                }
+            }
             let mut r = 0usize;
             for part in &p.parts {
                 for q in part.req_start..part.req_end {

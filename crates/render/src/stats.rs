@@ -33,6 +33,35 @@ pub struct Summary {
     pub coproc_seconds: f64,
     pub host_seconds: f64,
     pub wait_seconds: f64,
+    /// Clock cycles, where the co-processor counts them (the RTL simulation).
+    pub cycles: Option<CycleSummary>,
+    /// The clock the cycle counts are projected at, in MHz.
+    pub clock_mhz: f64,
+}
+
+/// Where a cycle-accurate co-processor's clock went, summed over the tasks.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CycleSummary {
+    /// From start to done, over all tasks.
+    pub total: u64,
+    /// By phase (see [`coray_coproc::BatchCycles`]).
+    pub phases: coray_coproc::BatchCycles,
+    /// Ray-triangle tests per cycle (at most the number of pipelines).
+    pub tests_per_cycle: f64,
+}
+
+/// The clock cycle counts are projected at unless told otherwise: the FPGA design's target
+/// (docs/fpga.md gives the clock place-and-route reaches).
+pub const DEFAULT_CLOCK_MHZ: f64 = 100.0;
+
+/// The bus the thesis measured: 8 MB moved in about 12 ms (thesis 2.8.4), in bytes per second.
+pub const THESIS_BUS_BYTES_PER_SECOND: f64 = 8.0 * 1048576.0 / 0.012;
+
+impl CycleSummary {
+    /// Seconds the co-processor would take at `mhz`.
+    pub fn seconds_at(&self, mhz: f64) -> f64 {
+        self.total as f64 / (mhz * 1e6)
+    }
 }
 
 impl Summary {
@@ -40,6 +69,7 @@ impl Summary {
         let mut m = Summary {
             primary_voxels: s.primary_voxels,
             largest_batch_bytes: s.largest_batch_bytes,
+            clock_mhz: DEFAULT_CLOCK_MHZ,
             ..Default::default()
         };
         let (mut pr, mut pt, mut sr, mut stt) = (0u64, 0u64, 0u64, 0u64);
@@ -73,6 +103,20 @@ impl Summary {
             m.coproc_seconds += t.busy_seconds;
         }
         m.fixed_buffer_bytes = 2 * m.tasks * task_bytes as u64;
+        let counted: Vec<_> = s.tasks.iter().filter_map(|t| t.cycles).collect();
+        if !counted.is_empty() && counted.len() == s.tasks.len() {
+            let mut c = CycleSummary::default();
+            for (total, p) in counted {
+                c.total += total;
+                c.phases.decode += p.decode;
+                c.phases.rays += p.rays;
+                c.phases.tris += p.tris;
+                c.phases.drain += p.drain;
+                c.phases.write += p.write;
+            }
+            c.tests_per_cycle = m.tests as f64 / c.total.max(1) as f64;
+            m.cycles = Some(c);
+        }
         m.host_seconds = s.host_seconds;
         m.wait_seconds = s.wait_seconds;
         m
@@ -130,6 +174,26 @@ impl Summary {
             "co-processor tests per second",
             format!("{:.1} M", self.tests as f64 / self.coproc_seconds.max(1e-9) / 1e6),
         );
+        if let Some(c) = &self.cycles {
+            row("co-processor clock cycles", c.total.to_string());
+            let pct = |x: u64| format!("{x} ({:.1}%)", 100.0 * x as f64 / c.total.max(1) as f64);
+            row("  decoding header and control words", pct(c.phases.decode));
+            row("  loading rays", pct(c.phases.rays));
+            row("  streaming triangles, intersecting", pct(c.phases.tris));
+            row("  draining the pipelines", pct(c.phases.drain));
+            row("  writing results", pct(c.phases.write));
+            row("ray-triangle tests per cycle", format!("{:.3}", c.tests_per_cycle));
+            let mhz = self.clock_mhz;
+            row(&format!("projected co-processor time at {mhz} MHz"), format!("{:.4} s", c.seconds_at(mhz)));
+            row(
+                &format!("projected tests per second at {mhz} MHz"),
+                format!("{:.1} M", c.tests_per_cycle * mhz),
+            );
+            row(
+                "bus transfers at 8 MB per 12 ms (thesis)",
+                format!("{:.4} s", (self.bytes_to + self.bytes_from) as f64 / THESIS_BUS_BYTES_PER_SECOND),
+            );
+        }
         row("host: walking rays, packing tasks", format!("{:.3} s", self.host_seconds));
         row("host: waiting for the co-processor", format!("{:.3} s", self.wait_seconds));
         o

@@ -1,0 +1,80 @@
+//! `--backend rtl-sim`: the FPGA design in cycle-accurate simulation renders a generated scene
+//! (primary rays closest hit, shadow rays any hit) to the same image as the CPU co-processor
+//! and the direct tracer, bit for bit; `coray stats` reports its cycles. Built only with the
+//! `rtl-sim` feature (Verilator): `.ci/run` runs it as
+//! `cargo test -p coray --features rtl-sim --test rtl_sim`.
+#![cfg(feature = "rtl-sim")]
+
+use std::path::Path;
+use std::process::Command;
+
+fn ok(args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_coray")).args(args).output().expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "coray {args:?} failed: {err}");
+    err + &String::from_utf8_lossy(&o.stdout)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn rtl_sim_renders_the_cpu_image_and_counts_cycles() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.03", "--size", "48x36", "--multisample", "0"]);
+    let (scene, view) = (d.join("dragons.scene"), d.join("dragons.view"));
+    let render = |backend: &str, out: &str| {
+        let mut args = vec!["render", "-s", s(&scene), "-v", s(&view), "-o"];
+        let path = d.join(out);
+        args.push(s(&path));
+        if !backend.is_empty() {
+            args.extend(["--deferred", "--backend", backend]);
+        }
+        // Small tasks, so that a render takes several and the ping-pong slots are used.
+        args.extend(["--task-bytes", "65536"]);
+        let log = ok(&args);
+        (std::fs::read(&path).unwrap(), log)
+    };
+    let (rtl, log) = render("rtl-sim", "rtl.hdfb");
+    assert!(log.contains("rtl-sim"), "{log}");
+    let (cpu, _) = render("cpu", "cpu.hdfb");
+    let direct = {
+        ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("direct.hdfb"))]);
+        std::fs::read(d.join("direct.hdfb")).unwrap()
+    };
+    assert!(rtl == cpu, "rtl-sim and cpu images differ");
+    assert!(rtl == direct, "rtl-sim and direct images differ");
+    let img = coray_formats::hdfb::read_hdfb(&d.join("rtl.hdfb")).unwrap();
+    assert!(img.data.iter().any(|&v| v > 0.0), "black image");
+
+    let json = d.join("stats.json");
+    let out = ok(&[
+        "stats",
+        "--backend",
+        "rtl-sim",
+        "--no-direct",
+        "--task-bytes",
+        "65536",
+        "-s",
+        s(&scene),
+        "-v",
+        s(&view),
+        "--json",
+        s(&json),
+    ]);
+    assert!(out.contains("co-processor clock cycles") && out.contains("projected tests per second"), "{out}");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let c = &v["cycles"];
+    let total = c["total"].as_u64().unwrap();
+    let per_batch: u64 =
+        c["per_batch"].as_array().unwrap().iter().map(|b| b["cycles"].as_u64().unwrap()).sum();
+    assert!(per_batch > 0 && per_batch <= total, "{c}");
+    let tpc = c["tests_per_cycle"].as_f64().unwrap();
+    assert!(tpc > 0.0 && tpc <= 2.0 + 1e-9, "{tpc}");
+    assert_eq!(
+        c["per_batch"].as_array().unwrap().len() as u64,
+        v["batches"]["primary_batches"].as_u64().unwrap() + v["batches"]["shadow_batches"].as_u64().unwrap()
+    );
+}

@@ -1,0 +1,214 @@
+//! The simulated core against the CPU co-processor's scalar reference: bit-identical results
+//! on random tasks (closest hit), the same hit or miss (any hit), refusals naming the rule, and
+//! cycle counts that add up. Runs only in builds with the `sim` feature (Verilator).
+#![cfg(feature = "sim")]
+
+use coray_coproc::cpu::run_task_parallel;
+use coray_coproc::kernel::Level;
+use coray_coproc::protocol::{Program, TaskBuilder, WireHit, WireRay};
+use coray_rtl::{Model, RunError};
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 16) as u32
+    }
+    fn f(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * (self.next() as f32 / 4294967296.0)
+    }
+    fn below(&mut self, n: u32) -> u32 {
+        self.next() % n
+    }
+}
+
+/// A batch: triangles around the origin (some degenerate, some coincident), rays aimed at them
+/// from outside (some random, some with NaN or a short interval).
+fn batch(rng: &mut Rng, rays: usize, tris: usize) -> (Vec<WireRay>, Vec<[f32; 9]>) {
+    let mut ts: Vec<[f32; 9]> = (0..tris)
+        .map(|_| {
+            let c = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)];
+            let mut t = [0f32; 9];
+            for k in 0..9 {
+                t[k] = c[k % 3] + rng.f(-0.6, 0.6);
+            }
+            t
+        })
+        .collect();
+    for j in 0..tris {
+        match rng.below(12) {
+            0 => {
+                let (a, b) = (ts[j][0..3].to_vec(), ts[j][3..6].to_vec());
+                ts[j][6..9].copy_from_slice(&a);
+                ts[j][3..6].copy_from_slice(&b);
+            }
+            1 if j > 0 => ts[j] = ts[j - 1],
+            2 => ts[j] = [0.0; 9],
+            _ => {}
+        }
+    }
+    let rs = (0..rays)
+        .map(|_| {
+            let o = [rng.f(-3.0, 3.0), rng.f(-3.0, 3.0), 3.0 + rng.f(0.0, 1.0)];
+            // A point of a random triangle (barycentrics a little beyond its edges), or anywhere.
+            let mut target = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)];
+            if tris > 0 && rng.below(4) != 0 {
+                let t = ts[rng.below(tris as u32) as usize];
+                let bu = rng.f(-0.05, 1.0);
+                let bv = rng.f(-0.05, 1.05 - bu);
+                for k in 0..3 {
+                    target[k] = (1.0 - bu - bv) * t[k] + bu * t[3 + k] + bv * t[6 + k];
+                }
+            }
+            let mut r = WireRay {
+                origin: o,
+                dir: [target[0] - o[0], target[1] - o[1], target[2] - o[2]],
+                tmin: 0.0,
+                tmax: f32::INFINITY,
+            };
+            match rng.below(16) {
+                0 => r.dir = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)],
+                1 => r.dir[0] = f32::NAN,
+                2 => r.tmax = rng.f(0.5, 1.0),
+                3 => r.tmin = rng.f(0.5, 1.0),
+                _ => {}
+            }
+            r
+        })
+        .collect();
+    (rs, ts)
+}
+
+fn task(rng: &mut Rng, program: Program, shapes: &[(usize, usize)], model: &Model) -> Vec<u32> {
+    let mut b = TaskBuilder::new(program, model.caps().bundles);
+    for &(r, t) in shapes {
+        let (rs, ts) = batch(rng, r, t);
+        b.push(rs, ts);
+    }
+    b.encode()
+}
+
+fn same(a: &WireHit, b: &WireHit) -> bool {
+    a.index == b.index
+        && a.t.to_bits() == b.t.to_bits()
+        && a.u.to_bits() == b.u.to_bits()
+        && a.v.to_bits() == b.v.to_bits()
+}
+
+#[test]
+fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
+    let mut model = Model::new();
+    let n = model.caps().pipelines as usize;
+    let mut rng = Rng(0x1234_5678_9abc_def1);
+    // Shapes that exercise the core's corners: one ray (a ray meets itself every cycle), fewer
+    // triangles than pipelines, a partial last group, triangles that are all padding but one,
+    // empty batches, a full ray buffer.
+    let cap = model.caps().ray_capacity as usize;
+    let mut shapes =
+        vec![(1, 1), (1, 9), (3, n - 1), (5, n + 1), (0, 7), (6, 0), (2, 17), (cap, 3), (40, 64)];
+    for _ in 0..12 {
+        shapes.push((1 + rng.below(60) as usize, 1 + rng.below(40) as usize));
+    }
+    let mut hits = 0;
+    for chunk in shapes.chunks(4) {
+        let words = task(&mut rng, Program::ClosestHit, chunk, &model);
+        let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
+        let got = model.run(&words).unwrap_or_else(|e| panic!("{chunk:?}: {e}"));
+        assert_eq!(got.results.len(), want.len());
+        for (i, (g, w)) in got.results.iter().zip(&want).enumerate() {
+            assert!(same(g, w), "shapes {chunk:?}, ray {i}: rtl {g:?}, cpu {w:?}");
+            hits += w.is_hit() as usize;
+        }
+    }
+    let total: usize = shapes.iter().map(|s| s.0).sum();
+    assert!(hits * 4 > total, "too few hits ({hits} of {total} rays) to mean anything");
+}
+
+#[test]
+fn any_hit_finds_the_same_rays() {
+    let mut model = Model::new();
+    let mut rng = Rng(0xfeed_beef_0bad_f00d);
+    let shapes = [(1, 30), (17, 40), (64, 5), (9, 0), (33, 100)];
+    let words = task(&mut rng, Program::AnyHit, &shapes, &model);
+    let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
+    let got = model.run(&words).unwrap();
+    let mut hits = 0;
+    for (i, (g, w)) in got.results.iter().zip(&want).enumerate() {
+        assert_eq!(g.is_hit(), w.is_hit(), "ray {i}: rtl {g:?}, cpu {w:?}");
+        hits += w.is_hit() as usize;
+    }
+    assert!(hits > 20);
+    // Once every ray of a batch hit, the core stops streaming its triangles: fewer tests than
+    // closest hit needs.
+    let mut b = TaskBuilder::new(Program::ClosestHit, model.caps().bundles);
+    let mut rng = Rng(0xfeed_beef_0bad_f00d);
+    for &(r, t) in &shapes {
+        let (rs, ts) = batch(&mut rng, r, t);
+        b.push(rs, ts);
+    }
+    let closest = model.run(&b.encode()).unwrap();
+    assert!(got.tests <= closest.tests, "any hit {} tests, closest {}", got.tests, closest.tests);
+}
+
+#[test]
+fn cycles_add_up() {
+    let mut model = Model::new();
+    let n = model.caps().pipelines as u64;
+    let mut rng = Rng(42);
+    let shapes = [(10usize, 20usize), (100, 3), (1, 50)];
+    let words = task(&mut rng, Program::ClosestHit, &shapes, &model);
+    let run = model.run(&words).unwrap();
+    let c = &run.cycles;
+    assert_eq!(c.batches.len(), shapes.len());
+    let sum: u64 = c.batches.iter().map(|b| b.total()).sum();
+    assert!(sum <= c.phases.total() && c.phases.total() <= c.total, "{c:?}");
+    for (b, &(r, t)) in c.batches.iter().zip(&shapes) {
+        let (r, t) = (r as u64, t as u64);
+        // Each group of N triangles meets every ray, one ray per cycle: a floor on the
+        // triangle phase; the rays load and the results leave one per cycle.
+        assert!(b.tris >= r * t.div_ceil(n), "{b:?} for {r} rays x {t} triangles");
+        assert!(b.rays >= r && b.write >= r, "{b:?}");
+    }
+    assert_eq!(run.tests, shapes.iter().map(|&(r, t)| (r * t) as u64).sum::<u64>());
+}
+
+#[test]
+fn refusals_name_the_rule() {
+    let mut model = Model::new();
+    let mut rng = Rng(7);
+    let good = task(&mut rng, Program::ClosestHit, &[(3, 4), (2, 9)], &model);
+    assert!(model.run(&good).is_ok());
+    let refused = |m: &mut Model, words: &[u32]| match m.run(words) {
+        Err(RunError::Refused { status, batch, .. }) => (status, batch),
+        other => panic!("expected a refusal, got {other:?}"),
+    };
+    let with = |f: &dyn Fn(&mut Vec<u32>)| {
+        let mut w = good.clone();
+        f(&mut w);
+        w
+    };
+    assert_eq!(refused(&mut model, &with(&|w| w[0] ^= 1)), (1, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[1] = 2)), (2, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[1] = 1 | (5 << 16))), (3, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[5] += 8)), (4, None));
+    assert_eq!(refused(&mut model, &[1, 2, 3]), (4, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[6] = 8 | (8 << 16))), (5, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[2] = 1 << 20)), (6, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[8 + 8 + 2] += 1)), (7, Some(1)));
+    assert_eq!(refused(&mut model, &with(&|w| w[8 + 5] = 0)), (8, Some(0)));
+    assert_eq!(refused(&mut model, &with(&|w| w[8 + 8] = 8)), (9, Some(1)));
+    assert_eq!(refused(&mut model, &with(&|w| w[8 + 8 + 3] = 1 << 28)), (10, Some(1)));
+    assert_eq!(refused(&mut model, &with(&|w| w[8 + 8 + 6] = 0)), (11, Some(1)));
+    assert_eq!(refused(&mut model, &with(&|w| w[3] += 1)), (12, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[4] -= 1)), (13, None));
+    assert_eq!(refused(&mut model, &with(&|w| w[8 + 3] += 4)), (15, Some(0)));
+    // A batch larger than the ray buffer is refused, not truncated.
+    let cap = model.caps().ray_capacity as usize;
+    let big = task(&mut rng, Program::ClosestHit, &[(cap + 1, 2)], &model);
+    assert_eq!(refused(&mut model, &big), (14, Some(0)));
+    // The core is usable after every refusal.
+    let again = model.run(&good).unwrap();
+    assert_eq!(again.results.len(), 5);
+}

@@ -1,0 +1,567 @@
+// The coray co-processor: runs one task of the wire protocol (docs/coprocessor-protocol.md,
+// version 1) from a task memory and writes one 4-word result per ray to a result memory.
+// The microarchitecture is described in docs/fpga.md. In short:
+//
+// - Two 128-bit read buses used in lockstep deliver one 8-word beat per cycle (the thesis's
+//   eight floats per cycle): bus 0 the even 4-word line, bus 1 the odd one. Requests may be
+//   issued every cycle; answers come back in order after any latency (rd_valid marks them, on
+//   both buses in the same cycle).
+// - This core takes tasks with 1 ray per ray bundle and 8 triangles per triangle bundle, so a
+//   ray is one beat and every offset is a multiple of 8 words.
+// - Per batch: the control word is checked; the rays are loaded into the on-chip ray buffer
+//   (RAY_CAP rays, one per cycle) and their best hits cleared; the triangles stream in, are cut
+//   from beats into 9-word triangles and gathered in groups of N; each group meets every ray of
+//   the batch, one ray per cycle, in N Moller-Trumbore pipelines (one pair per pipeline per
+//   cycle); the N answers for a ray are reduced (smallest t, then lowest triangle index) and
+//   merged into the ray's best hit. Any-hit batches stop streaming triangles once every ray hit.
+//   After the pipelines drain, the results are written, one per cycle.
+// - A task the decoder refuses stops with `status` naming the rule broken, `err_batch` the
+//   batch (or 0xFFFFFFFF for the header) and `err_value` the offending word.
+// - Cycle counters per phase (decode, rays, triangles, drain, results) and the tests performed.
+`include "coray_defs.vh"
+`default_nettype none
+
+module coray_core #(
+    parameter N = 2,           // Moller-Trumbore pipelines
+    parameter RAY_CAP = 512,   // rays the on-chip buffer holds (a power of two)
+    parameter FIFO_BEATS = 32  // read-ahead buffer, in beats (a power of two)
+) (
+    input wire clk,
+    input wire rst,
+    // Control.
+    input wire start,                 // pulse: run the task (task_words words at address 0)
+    input wire [31:0] task_words,
+    output reg busy,
+    output reg done,                  // pulse when the task finished or was refused
+    output reg [7:0] status,          // 0: ok; else the decoder rule broken (see docs/fpga.md)
+    output reg [31:0] err_batch,
+    output reg [31:0] err_value,
+    // Capabilities, for the host.
+    output wire [15:0] cap_pipelines,
+    output wire [31:0] cap_rays,
+    output wire [7:0] cap_ray_bundle,
+    output wire [7:0] cap_tri_bundle,
+    // Read buses: line (4-word) addresses.
+    output reg rd_req,
+    output reg [29:0] rd0_line,
+    output reg [29:0] rd1_line,
+    input wire rd_valid,
+    input wire [127:0] rd0_data,
+    input wire [127:0] rd1_data,
+    // Write bus: one result (t, u, v, index; t in the low word) per cycle.
+    output reg wr_en,
+    output reg [31:0] wr_index,
+    output reg [127:0] wr_data,
+    // Accounting (cycles since start, by phase) and a pulse at the end of each batch.
+    output reg [47:0] cyc_decode,
+    output reg [47:0] cyc_rays,
+    output reg [47:0] cyc_tris,
+    output reg [47:0] cyc_drain,
+    output reg [47:0] cyc_write,
+    output reg [47:0] tests,
+    output reg batch_done
+);
+    localparam RW = $clog2(RAY_CAP);
+    localparam FW = $clog2(FIFO_BEATS);
+    assign cap_pipelines = N[15:0];
+    assign cap_rays = RAY_CAP[31:0];
+    assign cap_ray_bundle = 8'd1;
+    assign cap_tri_bundle = 8'd8;
+
+    // Decoder rules (status codes).
+    localparam E_OK = 8'd0, E_MAGIC = 8'd1, E_VERSION = 8'd2, E_PROGRAM = 8'd3, E_LENGTH = 8'd4,
+        E_BUNDLES = 8'd5, E_BATCHES = 8'd6, E_RAY_BUNDLES = 8'd7, E_TRI_BUNDLES = 8'd8,
+        E_RAY_RANGE = 8'd9, E_TRI_RANGE = 8'd10, E_RESULT_OFFSET = 8'd11, E_RAY_TOTAL = 8'd12,
+        E_TRI_TOTAL = 8'd13, E_RAY_CAPACITY = 8'd14, E_ALIGN = 8'd15;
+
+    // ------------------------------------------------------------------------------------
+    // The beat reader: `rd_beats` beats from word `rd_word` (a multiple of 8), into a FIFO.
+    reg rd_go;                  // pulse: start a job
+    reg [31:0] rd_word_in, rd_beats_in;
+    reg [29:0] rd_next;         // next line pair (line index of the even line)
+    reg [31:0] rd_left;         // beats not yet requested
+    reg rd_abort;               // stop requesting (outstanding answers still arrive)
+    reg [FW:0] rd_outstanding;
+    reg [255:0] fifo[0:FIFO_BEATS-1];
+    reg [FW-1:0] f_wp, f_rp;
+    reg [FW:0] f_count;
+    wire f_pop;                 // consumer takes the head this cycle
+    wire [255:0] f_head = fifo[f_rp];
+    wire f_empty = f_count == 0;
+    wire can_req = rd_left != 0 && !rd_abort && (f_count + rd_outstanding) < FIFO_BEATS;
+    wire rd_idle = rd_left == 0 && rd_outstanding == 0;
+    always @(posedge clk) begin
+        rd_req <= 1'b0;
+        if (rst) begin
+            rd_left <= 0;
+            rd_outstanding <= 0;
+            f_wp <= 0;
+            f_rp <= 0;
+            f_count <= 0;
+        end else begin
+            if (rd_go) begin
+                rd_next <= rd_word_in[31:2];
+                rd_left <= rd_beats_in;
+            end else if (can_req) begin
+                rd_req <= 1'b1;
+                rd0_line <= rd_next;
+                rd1_line <= rd_next + 30'd1;
+                rd_next <= rd_next + 30'd2;
+                rd_left <= rd_left - 1;
+            end else if (rd_abort) begin
+                rd_left <= 0;
+            end
+            rd_outstanding <= rd_outstanding + {{FW{1'b0}}, can_req && !rd_go} - {{FW{1'b0}}, rd_valid};
+            if (rd_valid) begin
+                fifo[f_wp] <= {rd1_data, rd0_data};
+                f_wp <= f_wp + 1'b1;
+            end
+            if (f_pop) f_rp <= f_rp + 1'b1;
+            f_count <= f_count + {{FW{1'b0}}, rd_valid} - {{FW{1'b0}}, f_pop};
+        end
+    end
+
+    // ------------------------------------------------------------------------------------
+    // Memories: the batch's rays and their best hits ({hit, index, v, u, t}).
+    reg [255:0] ray_mem[0:RAY_CAP-1];
+    reg [128:0] hit_mem[0:RAY_CAP-1];
+
+    // ------------------------------------------------------------------------------------
+    // The main sequencer.
+    localparam S_IDLE = 4'd0, S_HDR = 4'd1, S_CTRL_REQ = 4'd2, S_CTRL = 4'd3, S_RAYS = 4'd4,
+        S_TRIS = 4'd5, S_DRAIN = 4'd6, S_WRITE = 4'd7, S_WRITE_LAST = 4'd8, S_FINISH = 4'd9;
+    reg [3:0] state;
+    reg any_hit;
+    reg [31:0] words, n_batches, want_rays, want_tris, ctrl_end;
+    reg [31:0] batch, sum_rays, sum_tris;
+    reg [31:0] b_rays, b_tris, b_tri_off, b_result;
+    reg [31:0] count;           // rays loaded / results written
+    reg [7:0] drain_left;
+    localparam [7:0] DRAIN = `MT_LAT + 4;  // the ray read, the pipelines, the merge
+
+    // The control beat of the current batch, and the rules it must keep (40-bit sums cannot
+    // overflow: counts are below 2^32).
+    wire [31:0] c_ray_off = f_head[31:0], c_rays = f_head[63:32], c_ray_bundles = f_head[95:64];
+    wire [31:0] c_tri_off = f_head[127:96], c_tris = f_head[159:128], c_tri_bundles = f_head[191:160];
+    wire [31:0] c_result = f_head[223:192];
+    wire [39:0] c_ray_end = {8'b0, c_ray_off} + {5'b0, c_rays, 3'b0};
+    wire [39:0] c_tri_end = {8'b0, c_tri_off} + {2'b0, c_tri_bundles, 6'b0} + {5'b0, c_tri_bundles, 3'b0};
+    wire [31:0] c_tri_bundles_want = {3'b0, c_tris[31:3]} + {31'b0, c_tris[2:0] != 0};
+
+    // Triangle stream state (S_TRIS).
+    reg [31:0] tri_beats_left;  // beats of triangles still to pop
+    reg [511:0] gb;             // gearbox: words not yet cut into triangles
+    reg [4:0] gb_n;
+    reg [31:0] tri_seen;        // triangles cut so far (padding included)
+    reg [288*N-1:0] fill;       // the group being gathered
+    reg [$clog2(N+1)-1:0] fill_n;
+    reg [31:0] fill_base;
+    reg [288*N-1:0] cur;        // the group meeting the rays
+    reg [$clog2(N+1)-1:0] cur_n;
+    reg [31:0] cur_base;
+    reg cur_valid;
+    reg [RW:0] ray_i;           // next ray of the current group
+    reg [31:0] hits_found;      // rays with a hit (any-hit early exit)
+    reg aborting;
+
+    wire in_tris = state == S_TRIS;
+    wire cut = in_tris && gb_n >= 5'd9;                       // a triangle leaves the gearbox
+    wire cut_real = cut && tri_seen < b_tris;                 // and is not padding
+    wire fill_full = fill_n == N[$clog2(N+1)-1:0];
+    wire stream_done = tri_beats_left == 0 && gb_n < 5'd9;
+    // Move the gathered group to the rays when the current one is finished (or absent).
+    wire cur_last = cur_valid && ray_i == b_rays[RW:0] - 1'b1;
+    wire cur_free = !cur_valid || cur_last;
+    wire promote = in_tris && !aborting && cur_free && fill_n != 0 && (fill_full || tri_seen >= b_tris);
+    wire cut_ok = !fill_full || promote;                      // room for the cut triangle
+    wire cut_take = cut && (cut_ok || !cut_real || aborting);
+    wire [4:0] gb_after = cut_take ? gb_n - 5'd9 : gb_n;
+    wire pop_tri = in_tris && !f_empty && tri_beats_left != 0 && gb_after <= 5'd8;
+    wire pop_ctrl = state == S_CTRL && !f_empty;
+    wire pop_hdr = state == S_HDR && !f_empty;
+    wire pop_ray = state == S_RAYS && !f_empty;
+    assign f_pop = pop_tri || pop_ctrl || pop_hdr || pop_ray || (aborting && !f_empty);
+    wire issue = in_tris && cur_valid && !aborting;
+
+    // Result merge (declared here, driven below).
+    reg mg_valid;
+    wire hit_new;
+    reg wb_valid;
+    reg [31:0] wb_i;
+    wire [128:0] wb_rd;
+    reg [RW-1:0] mg_addr;
+    reg mg_hit;
+    reg [127:0] mg_val;
+
+    integer k;
+    always @(posedge clk) begin
+        done <= 1'b0;
+        rd_go <= 1'b0;
+        wr_en <= 1'b0;
+        batch_done <= 1'b0;
+        if (rst) begin
+            state <= S_IDLE;
+            busy <= 1'b0;
+            status <= E_OK;
+            rd_abort <= 1'b0;
+        end else begin
+            case (state)
+                S_IDLE: if (start) begin
+                    busy <= 1'b1;
+                    status <= E_OK;
+                    err_batch <= 32'hffffffff;
+                    err_value <= 0;
+                    cyc_decode <= 0;
+                    cyc_rays <= 0;
+                    cyc_tris <= 0;
+                    cyc_drain <= 0;
+                    cyc_write <= 0;
+                    tests <= 0;
+                    words <= task_words;
+                    rd_abort <= 1'b0;
+                    if (task_words < 32'd8) begin
+                        status <= E_LENGTH;
+                        err_value <= task_words;
+                        state <= S_FINISH;
+                    end else begin
+                        rd_word_in <= 0;
+                        rd_beats_in <= 1;
+                        rd_go <= 1'b1;
+                        state <= S_HDR;
+                    end
+                end
+                S_HDR: if (pop_hdr) begin
+                    any_hit <= f_head[48];
+                    n_batches <= f_head[95:64];
+                    want_rays <= f_head[127:96];
+                    want_tris <= f_head[159:128];
+                    ctrl_end <= 32'd8 + {f_head[92:64], 3'b0};
+                    batch <= 0;
+                    sum_rays <= 0;
+                    sum_tris <= 0;
+                    if (f_head[31:0] != 32'h4B545243) begin
+                        status <= E_MAGIC;
+                        err_value <= f_head[31:0];
+                        state <= S_FINISH;
+                    end else if (f_head[47:32] != 16'd1) begin
+                        status <= E_VERSION;
+                        err_value <= {16'b0, f_head[47:32]};
+                        state <= S_FINISH;
+                    end else if (f_head[63:49] != 0) begin
+                        status <= E_PROGRAM;
+                        err_value <= {16'b0, f_head[63:48]};
+                        state <= S_FINISH;
+                    end else if (f_head[191:160] != words) begin
+                        status <= E_LENGTH;
+                        err_value <= f_head[191:160];
+                        state <= S_FINISH;
+                    end else if (f_head[207:192] != 16'd1 || f_head[223:208] != 16'd8) begin
+                        status <= E_BUNDLES;
+                        err_value <= f_head[223:192];
+                        state <= S_FINISH;
+                    end else if ({5'b0, f_head[95:64], 3'b0} + 40'd8 > {8'b0, words}) begin
+                        status <= E_BATCHES;
+                        err_value <= f_head[95:64];
+                        state <= S_FINISH;
+                    end else begin
+                        state <= S_CTRL_REQ;
+                    end
+                end
+                S_CTRL_REQ: begin
+                    if (batch == n_batches) begin
+                        err_batch <= 32'hffffffff;
+                        if (sum_rays != want_rays) begin
+                            status <= E_RAY_TOTAL;
+                            err_value <= want_rays;
+                        end else if (sum_tris != want_tris) begin
+                            status <= E_TRI_TOTAL;
+                            err_value <= want_tris;
+                        end
+                        state <= S_FINISH;
+                    end else begin
+                        rd_word_in <= 32'd8 + {batch[28:0], 3'b0};
+                        rd_beats_in <= 1;
+                        rd_go <= 1'b1;
+                        state <= S_CTRL;
+                    end
+                end
+                S_CTRL: if (pop_ctrl) begin
+                    b_rays <= c_rays;
+                    b_tris <= c_tris;
+                    b_tri_off <= c_tri_off;
+                    b_result <= c_result;
+                    count <= 0;
+                    err_batch <= batch;
+                    if (c_ray_bundles != c_rays) begin
+                        status <= E_RAY_BUNDLES;
+                        err_value <= c_ray_bundles;
+                        state <= S_FINISH;
+                    end else if (c_tri_bundles != c_tri_bundles_want) begin
+                        status <= E_TRI_BUNDLES;
+                        err_value <= c_tri_bundles;
+                        state <= S_FINISH;
+                    end else if (c_ray_off[2:0] != 0 || c_tri_off[2:0] != 0) begin
+                        status <= E_ALIGN;
+                        err_value <= c_ray_off[2:0] != 0 ? c_ray_off : c_tri_off;
+                        state <= S_FINISH;
+                    end else if (c_ray_off < ctrl_end || c_ray_end > {8'b0, words}) begin
+                        status <= E_RAY_RANGE;
+                        err_value <= c_ray_off;
+                        state <= S_FINISH;
+                    end else if (c_tri_off < ctrl_end || c_tri_end > {8'b0, words}) begin
+                        status <= E_TRI_RANGE;
+                        err_value <= c_tri_off;
+                        state <= S_FINISH;
+                    end else if (c_result != sum_rays) begin
+                        status <= E_RESULT_OFFSET;
+                        err_value <= c_result;
+                        state <= S_FINISH;
+                    end else if (c_rays > RAY_CAP) begin
+                        status <= E_RAY_CAPACITY;
+                        err_value <= c_rays;
+                        state <= S_FINISH;
+                    end else begin
+                        sum_rays <= sum_rays + c_rays;
+                        sum_tris <= sum_tris + c_tris;
+                        rd_word_in <= c_ray_off;
+                        rd_beats_in <= c_rays;
+                        rd_go <= 1'b1;
+                        state <= S_RAYS;
+                    end
+                end
+                S_RAYS: begin
+                    if (pop_ray) begin
+                        ray_mem[count[RW-1:0]] <= f_head;
+                        count <= count + 1;
+                    end
+                    if (count == b_rays || (pop_ray && count + 1 == b_rays)) begin
+                        // Rays in; stream the triangles unless nothing would meet them.
+                        if (b_rays == 0 || b_tris == 0) begin
+                            state <= S_WRITE;
+                            count <= 0;
+                        end else begin
+                            rd_word_in <= b_tri_off;
+                            rd_beats_in <= {b_tris[31:3] + {28'b0, b_tris[2:0] != 0}, 3'b0}
+                                + {3'b0, b_tris[31:3] + {28'b0, b_tris[2:0] != 0}};
+                            tri_beats_left <= {b_tris[31:3] + {28'b0, b_tris[2:0] != 0}, 3'b0}
+                                + {3'b0, b_tris[31:3] + {28'b0, b_tris[2:0] != 0}};
+                            rd_go <= 1'b1;
+                            gb_n <= 0;
+                            tri_seen <= 0;
+                            fill_n <= 0;
+                            fill_base <= 0;
+                            cur_valid <= 1'b0;
+                            ray_i <= 0;
+                            aborting <= 1'b0;
+                            state <= S_TRIS;
+                        end
+                    end
+                end
+                S_TRIS: begin
+                    // The gearbox: cut a triangle from the low 9 words, append a beat.
+                    if (cut_take) tri_seen <= tri_seen + 1;
+                    if (pop_tri) begin
+                        tri_beats_left <= tri_beats_left - 1;
+                        gb <= (cut_take ? gb >> 288 : gb) | ({256'b0, f_head} << (32 * gb_after));
+                        gb_n <= gb_after + 5'd8;
+                    end else if (cut_take) begin
+                        gb <= gb >> 288;
+                        gb_n <= gb_after;
+                    end
+                    // Groups: gather, promote, and walk the rays.
+                    if (promote) begin
+                        cur <= fill;
+                        cur_n <= fill_n;
+                        cur_base <= fill_base;
+                        cur_valid <= 1'b1;
+                        ray_i <= 0;
+                        fill_n <= (cut_real && !aborting) ? 1 : 0;
+                        fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
+                        if (cut_real && !aborting) fill[287:0] <= gb[287:0];
+                    end else begin
+                        if (cut_real && cut_ok && !aborting) begin
+                            for (k = 0; k < N; k = k + 1)
+                                if (fill_n == k[$clog2(N+1)-1:0]) fill[288*k+:288] <= gb[287:0];
+                            fill_n <= fill_n + 1'b1;
+                        end
+                        if (issue) begin
+                            if (cur_last) cur_valid <= 1'b0;
+                            else ray_i <= ray_i + 1'b1;
+                        end
+                    end
+                    if (issue) tests <= tests + {{(48 - $clog2(N + 1)) {1'b0}}, cur_n};
+                    if (any_hit && hits_found == b_rays && !aborting) begin
+                        aborting <= 1'b1;
+                        rd_abort <= 1'b1;
+                        cur_valid <= 1'b0;
+                    end
+                    if (aborting ? (rd_idle && f_empty && !rd_req)
+                                 : (stream_done && !cut && fill_n == 0 && !cur_valid)) begin
+                        rd_abort <= 1'b0;
+                        drain_left <= DRAIN;
+                        state <= S_DRAIN;
+                    end
+                end
+                S_DRAIN: begin
+                    drain_left <= drain_left - 1;
+                    if (drain_left == 0) begin
+                        count <= 0;
+                        state <= S_WRITE;
+                    end
+                end
+                S_WRITE: begin
+                    // Read address `count` now (hit_rd below), write it next cycle.
+                    if (count == b_rays) begin
+                        state <= S_WRITE_LAST;
+                    end else begin
+                        count <= count + 1;
+                    end
+                end
+                S_WRITE_LAST: begin
+                    batch <= batch + 1;
+                    batch_done <= 1'b1;
+                    state <= S_CTRL_REQ;
+                end
+                S_FINISH: if (rd_idle && !rd_req) begin
+                    // Refused tasks wait for outstanding reads, so the next task starts clean.
+                    if (f_empty) begin
+                        busy <= 1'b0;
+                        done <= 1'b1;
+                        state <= S_IDLE;
+                    end
+                end
+                default: state <= S_IDLE;
+            endcase
+            // Phase counters.
+            case (state)
+                S_HDR, S_CTRL_REQ, S_CTRL: cyc_decode <= cyc_decode + 1;
+                S_RAYS: cyc_rays <= cyc_rays + 1;
+                S_TRIS: cyc_tris <= cyc_tris + 1;
+                S_DRAIN: cyc_drain <= cyc_drain + 1;
+                S_WRITE, S_WRITE_LAST: cyc_write <= cyc_write + 1;
+                default: ;
+            endcase
+        end
+        // Results: hit_mem[count] was read last cycle (wb_*); write it out.
+        if (wb_valid) begin
+            wr_en <= 1'b1;
+            wr_index <= b_result + wb_i;
+            wr_data <= wb_rd[127:0];
+        end
+        // Rays that found their first hit (any-hit stops when all have one).
+        if (state == S_RAYS) hits_found <= 0;
+        else if (hit_new) hits_found <= hits_found + 1;
+    end
+
+    // ------------------------------------------------------------------------------------
+    // Ray reads for the pipelines: address ray_i now, data and group next cycle.
+    reg [255:0] ray_q;
+    reg [288*N-1:0] tri_q;
+    reg [N-1:0] valid_q;
+    reg [RW-1:0] idx_q;
+    reg [31:0] base_q;
+    always @(posedge clk) begin
+        ray_q <= ray_mem[ray_i[RW-1:0]];
+        tri_q <= cur;
+        for (k = 0; k < N; k = k + 1) valid_q[k] <= issue && (k < cur_n);
+        idx_q <= ray_i[RW-1:0];
+        base_q <= cur_base;
+    end
+
+    // The pipelines.
+    wire [N-1:0] p_hit;
+    wire [32*N-1:0] p_t, p_u, p_v;
+    genvar g;
+    generate
+        for (g = 0; g < N; g = g + 1) begin : pipe
+            wire dummy_valid;
+            wire [0:0] dummy_tag;
+            coray_mt #(.TAGW(1)) mt (
+                .clk(clk),
+                .in_valid(1'b0),
+                .in_tag(1'b0),
+                .ray(ray_q),
+                .tria(tri_q[288*g+:288]),
+                .out_valid(dummy_valid),
+                .out_tag(dummy_tag),
+                .out_hit(p_hit[g]),
+                .out_t(p_t[32*g+:32]),
+                .out_u(p_u[32*g+:32]),
+                .out_v(p_v[32*g+:32])
+            );
+        end
+    endgenerate
+    // What travels with the pairs: which pipelines held a triangle, the ray, the group's first
+    // triangle index.
+    wire [N-1:0] o_valid;
+    wire [RW-1:0] o_idx;
+    wire [31:0] o_base;
+    coray_delay #(.W(N + RW + 32), .D(`MT_LAT)) dl_tag (
+        .clk(clk),
+        .d({valid_q, idx_q, base_q}),
+        .q({o_valid, o_idx, o_base})
+    );
+
+    // Reduce the N answers for one ray: the smallest t; on equal t the lower pipeline (the
+    // lower triangle index) wins.
+    reg red_hit;
+    reg [31:0] red_t, red_u, red_v, red_j;
+    integer m;
+    always @(*) begin
+        red_hit = 1'b0;
+        red_t = 0;
+        red_u = 0;
+        red_v = 0;
+        red_j = 0;
+        for (m = 0; m < N; m = m + 1)
+            if (o_valid[m] && p_hit[m] && (!red_hit || flt(p_t[32*m+:32], red_t))) begin
+                red_hit = 1'b1;
+                red_t = p_t[32*m+:32];
+                red_u = p_u[32*m+:32];
+                red_v = p_v[32*m+:32];
+                red_j = o_base + m;
+            end
+    end
+    // a < b for non-NaN a, b (hit distances are never NaN).
+    function flt(input [31:0] a, input [31:0] b);
+        begin
+            if (a[30:0] == 0 && b[30:0] == 0) flt = 1'b0;
+            else if (a[31] != b[31]) flt = a[31];
+            else if (a[31]) flt = a[30:0] > b[30:0];
+            else flt = a[30:0] < b[30:0];
+        end
+    endfunction
+
+    // Merge into the ray's best hit: read now, compare next cycle (forwarding the previous
+    // cycle's write, which the read did not see).
+    reg [128:0] hm_q;
+    reg [RW-1:0] last_addr;
+    reg [128:0] last_val;
+    reg last_wr;
+    wire [128:0] old = (last_wr && last_addr == mg_addr) ? last_val : hm_q;
+    wire better = mg_hit && (!old[128] || (!any_hit && flt(mg_val[31:0], old[31:0])));
+    assign hit_new = mg_valid && better && !old[128];
+    assign wb_rd = hm_q;
+    always @(posedge clk) begin
+        mg_valid <= |o_valid;
+        mg_addr <= o_idx;
+        mg_hit <= red_hit;
+        mg_val <= {red_j, red_v, red_u, red_t};
+        // One read port: merges in S_TRIS/S_DRAIN, result reads in S_WRITE.
+        hm_q <= hit_mem[state == S_WRITE ? count[RW-1:0] : o_idx];
+        last_wr <= 1'b0;
+        if (pop_ray) begin
+            // A loaded ray starts with a miss.
+            hit_mem[count[RW-1:0]] <= {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000};
+        end else if (mg_valid && better) begin
+            hit_mem[mg_addr] <= {1'b1, mg_val};
+            last_wr <= 1'b1;
+            last_addr <= mg_addr;
+            last_val <= {1'b1, mg_val};
+        end
+        wb_valid <= state == S_WRITE && count != b_rays;
+        wb_i <= count;
+    end
+endmodule
+
+`default_nettype wire
