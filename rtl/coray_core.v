@@ -122,22 +122,32 @@ module coray_core #(
     end
 
     // ------------------------------------------------------------------------------------
-    // Memories: the batch's rays and their best hits ({hit, index, v, u, t}).
+    // The batch's rays. Their best hits ({hit, index, v, u, t}) live in two banks (below):
+    // batch b uses bank b mod 2, so that batch b + 1 loads and streams while batch b drains
+    // from the pipelines and its results are written.
     reg [255:0] ray_mem[0:RAY_CAP-1];
-    reg [128:0] hit_mem[0:RAY_CAP-1];
 
     // ------------------------------------------------------------------------------------
     // The main sequencer.
-    localparam S_IDLE = 4'd0, S_HDR = 4'd1, S_CTRL_REQ = 4'd2, S_CTRL = 4'd3, S_RAYS = 4'd4,
-        S_TRIS = 4'd5, S_DRAIN = 4'd6, S_WRITE = 4'd7, S_WRITE_LAST = 4'd8, S_FINISH = 4'd9;
-    reg [3:0] state;
+    localparam S_IDLE = 3'd0, S_HDR = 3'd1, S_CTRL_REQ = 3'd2, S_CTRL = 3'd3, S_RAYS = 3'd4,
+        S_TRIS = 3'd5, S_FINISH = 3'd6;
+    reg [2:0] state;
     reg any_hit;
     reg [31:0] words, n_batches, want_rays, want_tris, ctrl_end;
     reg [31:0] batch, sum_rays, sum_tris;
     reg [31:0] b_rays, b_tris, b_tri_off, b_result;
-    reg [31:0] count;           // rays loaded / results written
-    reg [7:0] drain_left;
+    reg [31:0] count;           // rays loaded
+    wire lb = batch[0];         // the current batch's hit bank
     localparam [7:0] DRAIN = `MT_LAT + 4;  // the ray read, the pipelines, the merge
+
+    // Write-back jobs, one per bank: a batch handed over waits DRAIN cycles for its last
+    // merges, then the writer sends its results, one per cycle, oldest bank first.
+    reg [1:0] job_valid;
+    reg [31:0] job_rays[0:1];
+    reg [31:0] job_result[0:1];
+    reg [7:0] job_wait[0:1];
+    reg w_bank, w_active;
+    reg [31:0] w_i;
 
     // The control beat of the current batch, and the rules it must keep (40-bit sums cannot
     // overflow: counts are below 2^32).
@@ -187,7 +197,7 @@ module coray_core #(
     reg mg_valid;
     wire hit_new;
     reg wb_valid;
-    reg [31:0] wb_i;
+    reg [31:0] wb_i, wb_base;
     wire [128:0] wb_rd;
     reg [RW-1:0] mg_addr;
     reg mg_hit;
@@ -219,6 +229,9 @@ module coray_core #(
                     tests <= 0;
                     words <= task_words;
                     rd_abort <= 1'b0;
+                    job_valid <= 2'b00;
+                    w_bank <= 1'b0;
+                    w_active <= 1'b0;
                     if (task_words < 32'd8) begin
                         status <= E_LENGTH;
                         err_value <= task_words;
@@ -278,7 +291,8 @@ module coray_core #(
                             err_value <= want_tris;
                         end
                         state <= S_FINISH;
-                    end else begin
+                    end else if (!job_valid[lb]) begin
+                        // (else: the bank still holds the results of batch - 2)
                         rd_word_in <= 32'd8 + {batch[28:0], 3'b0};
                         rd_beats_in <= 1;
                         rd_go <= 1'b1;
@@ -337,8 +351,14 @@ module coray_core #(
                     if (count == b_rays || (pop_ray && count + 1 == b_rays)) begin
                         // Rays in; stream the triangles unless nothing would meet them.
                         if (b_rays == 0 || b_tris == 0) begin
-                            state <= S_WRITE;
-                            count <= 0;
+                            // Nothing to test: straight to the writer (all misses).
+                            job_valid[lb] <= 1'b1;
+                            job_rays[lb] <= b_rays;
+                            job_result[lb] <= b_result;
+                            job_wait[lb] <= 8'd1;
+                            batch <= batch + 1;
+                            batch_done <= 1'b1;
+                            state <= S_CTRL_REQ;
                         end else begin
                             rd_word_in <= b_tri_off;
                             rd_beats_in <= {b_tris[31:3] + {28'b0, b_tris[2:0] != 0}, 3'b0}
@@ -397,58 +417,66 @@ module coray_core #(
                     end
                     if (aborting ? (rd_idle && f_empty && !rd_req)
                                  : (stream_done && !cut && fill_n == 0 && !cur_valid)) begin
+                        // Hand the batch to the writer and go on with the next one.
                         rd_abort <= 1'b0;
-                        drain_left <= DRAIN;
-                        state <= S_DRAIN;
+                        job_valid[lb] <= 1'b1;
+                        job_rays[lb] <= b_rays;
+                        job_result[lb] <= b_result;
+                        job_wait[lb] <= DRAIN;
+                        batch <= batch + 1;
+                        batch_done <= 1'b1;
+                        state <= S_CTRL_REQ;
                     end
                 end
-                S_DRAIN: begin
-                    drain_left <= drain_left - 1;
-                    if (drain_left == 0) begin
-                        count <= 0;
-                        state <= S_WRITE;
-                    end
-                end
-                S_WRITE: begin
-                    // Read address `count` now (hit_rd below), write it next cycle.
-                    if (count == b_rays) begin
-                        state <= S_WRITE_LAST;
-                    end else begin
-                        count <= count + 1;
-                    end
-                end
-                S_WRITE_LAST: begin
-                    batch <= batch + 1;
-                    batch_done <= 1'b1;
-                    state <= S_CTRL_REQ;
-                end
-                S_FINISH: if (rd_idle && !rd_req) begin
-                    // Refused tasks wait for outstanding reads, so the next task starts clean.
-                    if (f_empty) begin
-                        busy <= 1'b0;
-                        done <= 1'b1;
-                        state <= S_IDLE;
-                    end
+                S_FINISH: if (rd_idle && !rd_req && f_empty && job_valid == 2'b00) begin
+                    // Done once every result is out; refused tasks also wait for outstanding
+                    // reads, so the next task starts clean.
+                    busy <= 1'b0;
+                    done <= 1'b1;
+                    state <= S_IDLE;
                 end
                 default: state <= S_IDLE;
             endcase
             // Phase counters.
+            // Phase counters. Draining and writing overlap the next batch; they count only
+            // while the sequencer waits for them (a bank still in use, the end of the task).
             case (state)
-                S_HDR, S_CTRL_REQ, S_CTRL: cyc_decode <= cyc_decode + 1;
+                S_HDR, S_CTRL: cyc_decode <= cyc_decode + 1;
+                S_CTRL_REQ:
+                    if (batch != n_batches && job_valid[lb]) begin
+                        if (w_active) cyc_write <= cyc_write + 1;
+                        else cyc_drain <= cyc_drain + 1;
+                    end else cyc_decode <= cyc_decode + 1;
                 S_RAYS: cyc_rays <= cyc_rays + 1;
                 S_TRIS: cyc_tris <= cyc_tris + 1;
-                S_DRAIN: cyc_drain <= cyc_drain + 1;
-                S_WRITE, S_WRITE_LAST: cyc_write <= cyc_write + 1;
+                S_FINISH:
+                    if (w_active) cyc_write <= cyc_write + 1;
+                    else if (job_valid != 2'b00) cyc_drain <= cyc_drain + 1;
                 default: ;
             endcase
+            // The writer: wait out a job's drain, then one result per cycle (read now from
+            // its bank, sent next cycle).
+            for (k = 0; k < 2; k = k + 1)
+                if (job_valid[k] && job_wait[k] != 0) job_wait[k] <= job_wait[k] - 1;
+            if (!w_active) begin
+                if (job_valid[w_bank] && job_wait[w_bank] == 0) begin
+                    w_active <= 1'b1;
+                    w_i <= 0;
+                end
+            end else if (w_i == job_rays[w_bank]) begin
+                w_active <= 1'b0;
+                job_valid[w_bank] <= 1'b0;
+                w_bank <= ~w_bank;
+            end else begin
+                w_i <= w_i + 1;
+            end
         end
-        // Results: hit_mem[count] was read last cycle (wb_*); write it out.
         if (wb_valid) begin
             wr_en <= 1'b1;
-            wr_index <= b_result + wb_i;
+            wr_index <= wb_base + wb_i;
             wr_data <= wb_rd[127:0];
         end
-        // Rays that found their first hit (any-hit stops when all have one).
+        // Rays of the current batch that found their first hit (any-hit stops when all have).
         if (state == S_RAYS) hits_found <= 0;
         else if (hit_new) hits_found <= hits_found + 1;
     end
@@ -460,12 +488,15 @@ module coray_core #(
     reg [N-1:0] valid_q;
     reg [RW-1:0] idx_q;
     reg [31:0] base_q;
+    reg bank_q;
+    integer kq;
     always @(posedge clk) begin
         ray_q <= ray_mem[ray_i[RW-1:0]];
         tri_q <= cur;
-        for (k = 0; k < N; k = k + 1) valid_q[k] <= issue && (k < cur_n);
+        for (kq = 0; kq < N; kq = kq + 1) valid_q[kq] <= issue && (kq < cur_n);
         idx_q <= ray_i[RW-1:0];
         base_q <= cur_base;
+        bank_q <= lb;
     end
 
     // The pipelines.
@@ -496,10 +527,11 @@ module coray_core #(
     wire [N-1:0] o_valid;
     wire [RW-1:0] o_idx;
     wire [31:0] o_base;
-    coray_delay #(.W(N + RW + 32), .D(`MT_LAT)) dl_tag (
+    wire o_bank;
+    coray_delay #(.W(N + RW + 33), .D(`MT_LAT)) dl_tag (
         .clk(clk),
-        .d({valid_q, idx_q, base_q}),
-        .q({o_valid, o_idx, o_base})
+        .d({valid_q, bank_q, idx_q, base_q}),
+        .q({o_valid, o_bank, o_idx, o_base})
     );
 
     // Reduce the N answers for one ray: the smallest t; on equal t the lower pipeline (the
@@ -533,34 +565,55 @@ module coray_core #(
     endfunction
 
     // Merge into the ray's best hit: read now, compare next cycle (forwarding the previous
-    // cycle's write, which the read did not see).
-    reg [128:0] hm_q;
+    // cycle's write, which the read did not see). Each bank has one read port (the merges of
+    // its batch, later the writer) and one write port (the loader's clearing, then merges):
+    // never both users at once, as a bank is reloaded only after its results are out.
+    wire [128:0] hm_q0, hm_q1;
+    reg mg_bank, wb_bank;
     reg [RW-1:0] last_addr;
     reg [128:0] last_val;
-    reg last_wr;
-    wire [128:0] old = (last_wr && last_addr == mg_addr) ? last_val : hm_q;
+    reg last_wr, last_bank;
+    wire [128:0] cur_q = mg_bank ? hm_q1 : hm_q0;
+    wire [128:0] old = (last_wr && last_addr == mg_addr && last_bank == mg_bank) ? last_val : cur_q;
     wire better = mg_hit && (!old[128] || (!any_hit && flt(mg_val[31:0], old[31:0])));
-    assign hit_new = mg_valid && better && !old[128];
-    assign wb_rd = hm_q;
+    assign hit_new = mg_valid && better && !old[128] && mg_bank == lb;
+    assign wb_rd = wb_bank ? hm_q1 : hm_q0;
+    wire init_en = state == S_RAYS && !f_empty;
+    generate
+        for (g = 0; g < 2; g = g + 1) begin : bank
+            reg [128:0] hm[0:RAY_CAP-1];
+            reg [128:0] q;
+            wire [RW-1:0] raddr = (w_active && w_bank == g) ? w_i[RW-1:0] : o_idx;
+            if (g == 0) begin : q0
+                assign hm_q0 = q;
+            end else begin : q1
+                assign hm_q1 = q;
+            end
+            always @(posedge clk) begin
+                q <= hm[raddr];
+                if (init_en && lb == g) begin
+                    // A loaded ray starts with a miss.
+                    hm[count[RW-1:0]] <= {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000};
+                end else if (mg_valid && better && mg_bank == g) begin
+                    hm[mg_addr] <= {1'b1, mg_val};
+                end
+            end
+        end
+    endgenerate
     always @(posedge clk) begin
         mg_valid <= |o_valid;
         mg_addr <= o_idx;
+        mg_bank <= o_bank;
         mg_hit <= red_hit;
         mg_val <= {red_j, red_v, red_u, red_t};
-        // One read port: merges in S_TRIS/S_DRAIN, result reads in S_WRITE.
-        hm_q <= hit_mem[state == S_WRITE ? count[RW-1:0] : o_idx];
-        last_wr <= 1'b0;
-        if (pop_ray) begin
-            // A loaded ray starts with a miss.
-            hit_mem[count[RW-1:0]] <= {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000};
-        end else if (mg_valid && better) begin
-            hit_mem[mg_addr] <= {1'b1, mg_val};
-            last_wr <= 1'b1;
-            last_addr <= mg_addr;
-            last_val <= {1'b1, mg_val};
-        end
-        wb_valid <= state == S_WRITE && count != b_rays;
-        wb_i <= count;
+        last_wr <= mg_valid && better;
+        last_addr <= mg_addr;
+        last_bank <= mg_bank;
+        last_val <= {1'b1, mg_val};
+        wb_valid <= w_active && w_i != job_rays[w_bank];
+        wb_i <= w_i;
+        wb_base <= job_result[w_bank];
+        wb_bank <= w_bank;
     end
 endmodule
 

@@ -112,7 +112,13 @@ fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
         shapes.push((1 + rng.below(60) as usize, 1 + rng.below(40) as usize));
     }
     let mut hits = 0;
-    for chunk in shapes.chunks(4) {
+    // Many tiny batches in one task: a bank is reused while the writer still works on it.
+    let tiny: Vec<(usize, usize)> =
+        (0..40).map(|_| (1 + rng.below(3) as usize, 1 + rng.below(3) as usize)).collect();
+    let mut chunks: Vec<&[(usize, usize)]> = shapes.chunks(4).collect();
+    chunks.push(&tiny);
+    let total: usize = shapes.iter().chain(&tiny).map(|s| s.0).sum();
+    for chunk in chunks {
         let words = task(&mut rng, Program::ClosestHit, chunk, &model);
         let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
         let got = model.run(&words).unwrap_or_else(|e| panic!("{chunk:?}: {e}"));
@@ -122,7 +128,6 @@ fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
             hits += w.is_hit() as usize;
         }
     }
-    let total: usize = shapes.iter().map(|s| s.0).sum();
     assert!(hits * 4 > total, "too few hits ({hits} of {total} rays) to mean anything");
 }
 
@@ -164,12 +169,16 @@ fn cycles_add_up() {
     assert_eq!(c.batches.len(), shapes.len());
     let sum: u64 = c.batches.iter().map(|b| b.total()).sum();
     assert!(sum <= c.phases.total() && c.phases.total() <= c.total, "{c:?}");
+    // Every cycle but the few between start and the first read is accounted for; draining and
+    // writing overlap the next batch and count only where the core waits for them (the end).
+    assert!(c.phases.total() + 4 >= c.total, "{c:?}");
+    assert!(c.phases.write >= shapes.last().unwrap().0 as u64, "{c:?}");
     for (b, &(r, t)) in c.batches.iter().zip(&shapes) {
         let (r, t) = (r as u64, t as u64);
         // Each group of N triangles meets every ray, one ray per cycle: a floor on the
         // triangle phase; the rays load and the results leave one per cycle.
         assert!(b.tris >= r * t.div_ceil(n), "{b:?} for {r} rays x {t} triangles");
-        assert!(b.rays >= r && b.write >= r, "{b:?}");
+        assert!(b.rays >= r, "{b:?}");
     }
     assert_eq!(run.tests, shapes.iter().map(|&(r, t)| (r * t) as u64).sum::<u64>());
 }
