@@ -41,6 +41,7 @@ module coray_core #(
     output wire [31:0] cap_rays,
     output wire [7:0] cap_ray_bundle,
     output wire [7:0] cap_tri_bundle,
+    output wire cap_ftz,              // subnormals flushed to zero (the CORAY_FTZ variant)
     // Read buses: line (4-word) addresses.
     output reg rd_req,
     output reg [29:0] rd0_line,
@@ -67,6 +68,7 @@ module coray_core #(
     assign cap_rays = RAY_CAP[31:0];
     assign cap_ray_bundle = 8'd1;
     assign cap_tri_bundle = 8'd8;
+    assign cap_ftz = `CORAY_FTZ_BIT;
 
     // Decoder rules (status codes).
     localparam E_OK = 8'd0, E_MAGIC = 8'd1, E_VERSION = 8'd2, E_PROGRAM = 8'd3, E_LENGTH = 8'd4,

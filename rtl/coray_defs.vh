@@ -3,8 +3,21 @@
 `ifndef CORAY_DEFS_VH
 `define CORAY_DEFS_VH
 
+// CORAY_FTZ (defined on the command line) selects the flush-to-zero floating-point variant.
+`ifdef CORAY_FTZ
+`define CORAY_FTZ_BIT 1'b1
+`else
+`define CORAY_FTZ_BIT 1'b0
+`endif
+
 `define FADD_LAT 5
+// CORAY_MUL_DSP4: each 24 x 24 mantissa product as one `*` (four 18 x 18 DSP blocks); by
+// default one DSP block and LUTs (two more cycles).
+`ifdef CORAY_MUL_DSP4
 `define FMUL_LAT 5
+`else
+`define FMUL_LAT 7
+`endif
 // Quotient bits per divider stage of the reciprocal (1, 2, 3, 4, 6, 8, 12 or 24).
 `ifndef RCP_PER_STAGE
 `define RCP_PER_STAGE 2

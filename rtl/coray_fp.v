@@ -1,9 +1,13 @@
 // IEEE-754 single-precision units for the coray co-processor: add, multiply, reciprocal and
 // the compare used by Moller-Trumbore. Every unit is fully pipelined (one operation per cycle,
-// a fixed latency from coray_defs.vh) and exact: round to nearest, ties to even; subnormal
-// operands and results are supported (no flush to zero), so results equal an IEEE host's bit for
-// bit. A NaN result is always the quiet NaN 0x7FC00000 (the payload is not propagated; no caller
-// looks at it). No exception flags.
+// a fixed latency from coray_defs.vh) and exact: round to nearest, ties to even. A NaN result
+// is always the quiet NaN 0x7FC00000 (the payload is not propagated; no caller looks at it).
+// No exception flags.
+//
+// Subnormals: by default they are supported as operands and results (gradual underflow), so
+// results equal an IEEE host's bit for bit. Defining CORAY_FTZ builds the cheaper variant that
+// treats subnormal operands as zero and flushes subnormal results to zero (keeping the sign),
+// as x86's DAZ and FTZ modes do; docs/fpga.md measures what it saves.
 `include "coray_defs.vh"
 `default_nettype none
 
@@ -29,14 +33,17 @@ module coray_fadd (
     input wire [31:0] b,
     output wire [31:0] y
 );
-    // Stage 1: unpack, order by magnitude, classify.
-    wire a_nan = a[30:23] == 8'hff && a[22:0] != 0;
-    wire b_nan = b[30:23] == 8'hff && b[22:0] != 0;
-    wire a_inf = a[30:23] == 8'hff && a[22:0] == 0;
-    wire b_inf = b[30:23] == 8'hff && b[22:0] == 0;
-    wire swap = b[30:0] > a[30:0];
-    wire [31:0] x = swap ? b : a;
-    wire [31:0] z = swap ? a : b;
+    localparam FTZ = `CORAY_FTZ_BIT;
+    // Stage 1: unpack, order by magnitude, classify (with FTZ, subnormal operands are zeros).
+    wire [31:0] ai = FTZ && a[30:23] == 0 ? {a[31], 31'b0} : a;
+    wire [31:0] bi = FTZ && b[30:23] == 0 ? {b[31], 31'b0} : b;
+    wire a_nan = ai[30:23] == 8'hff && ai[22:0] != 0;
+    wire b_nan = bi[30:23] == 8'hff && bi[22:0] != 0;
+    wire a_inf = ai[30:23] == 8'hff && ai[22:0] == 0;
+    wire b_inf = bi[30:23] == 8'hff && bi[22:0] == 0;
+    wire swap = bi[30:0] > ai[30:0];
+    wire [31:0] x = swap ? bi : ai;
+    wire [31:0] z = swap ? ai : bi;
     wire [7:0] xe = x[30:23] == 0 ? 8'd1 : x[30:23];
     wire [7:0] ze = z[30:23] == 0 ? 8'd1 : z[30:23];
     wire [7:0] d = xe - ze;
@@ -49,11 +56,11 @@ module coray_fadd (
         s1_zm <= {z[30:23] != 0, z[22:0]};
         s1_xe <= xe;
         s1_d <= d > 8'd31 ? 5'd31 : d[4:0];
-        s1_sub <= a[31] ^ b[31];
+        s1_sub <= ai[31] ^ bi[31];
         s1_sign <= x[31];
-        s1_nan <= a_nan || b_nan || (a_inf && b_inf && a[31] != b[31]);
+        s1_nan <= a_nan || b_nan || (a_inf && b_inf && ai[31] != bi[31]);
         s1_inf <= a_inf || b_inf;
-        s1_inf_sign <= a_inf ? a[31] : b[31];
+        s1_inf_sign <= a_inf ? ai[31] : bi[31];
     end
 
     // Stage 2: align the smaller operand; 3 extra bits (guard, round, sticky).
@@ -91,20 +98,22 @@ module coray_fadd (
     wire [5:0] lz;
     coray_lzc48 lzc (.x({s3_sum[26:0], 21'b0}), .n(lz));
     wire [7:0] maxsh = s3_xe - 8'd1;
-    wire [7:0] sh = {2'b0, lz} < maxsh ? {2'b0, lz} : maxsh;
+    wire [5:0] sh = {2'b0, lz} < maxsh ? lz : maxsh[5:0];
     wire [26:0] left = s3_sum[26:0] << sh;
     reg [26:0] s4_n;
     reg [7:0] s4_e;
-    reg s4_zero, s4_sub, s4_sign, s4_nan, s4_inf, s4_inf_sign;
+    reg s4_zero, s4_tiny, s4_sub, s4_sign, s4_nan, s4_inf, s4_inf_sign;
     always @(posedge clk) begin
         if (s3_sum[27]) begin
             s4_n <= {s3_sum[27:2], s3_sum[1] | s3_sum[0]};
             s4_e <= s3_xe + 8'd1;
         end else begin
             s4_n <= left;
-            s4_e <= left[26] ? s3_xe - sh : 8'd0;
+            s4_e <= left[26] ? s3_xe - {2'b0, sh} : 8'd0;
         end
         s4_zero <= s3_sum == 0;
+        // A subnormal sum (always exact) is flushed in FTZ mode.
+        s4_tiny <= FTZ && !s3_sum[27] && !left[26];
         s4_sub <= s3_sub;
         s4_sign <= s3_sign;
         s4_nan <= s3_nan;
@@ -121,6 +130,7 @@ module coray_fadd (
         if (s4_nan) s5_y <= 32'h7fc00000;
         else if (s4_inf) s5_y <= {s4_inf_sign, 8'hff, 23'b0};
         else if (s4_zero) s5_y <= {s4_sign & ~s4_sub, 31'b0};
+        else if (s4_tiny) s5_y <= {s4_sign, 31'b0};
         else if (s4_e == 8'hff) s5_y <= {s4_sign, 8'hff, 23'b0};
         else s5_y <= {s4_sign, pk};
     end
@@ -134,13 +144,14 @@ module coray_fmul (
     input wire [31:0] b,
     output wire [31:0] y
 );
+    localparam FTZ = `CORAY_FTZ_BIT;
     // Stage 1: unpack, classify, exponent sum (biased exponent if the product's top bit is 47).
     wire a_nan = a[30:23] == 8'hff && a[22:0] != 0;
     wire b_nan = b[30:23] == 8'hff && b[22:0] != 0;
     wire a_inf = a[30:23] == 8'hff && a[22:0] == 0;
     wire b_inf = b[30:23] == 8'hff && b[22:0] == 0;
-    wire a_zero = a[30:0] == 0;
-    wire b_zero = b[30:0] == 0;
+    wire a_zero = FTZ ? a[30:23] == 0 : a[30:0] == 0;
+    wire b_zero = FTZ ? b[30:23] == 0 : b[30:0] == 0;
     reg [23:0] s1_am, s1_bm;
     reg signed [11:0] s1_e;
     reg s1_sign, s1_nan, s1_inf, s1_zero;
@@ -159,18 +170,65 @@ module coray_fmul (
     reg [47:0] s2_p;
     reg signed [11:0] s2_e;
     reg s2_sign, s2_nan, s2_inf, s2_zero;
+`ifdef CORAY_MUL_DSP4
+    // As one `*`: Yosys builds it from four 18 x 18 DSP blocks.
+    always @(posedge clk) s2_p <= s1_am * s1_bm;
+    wire [4:0] fl2 = {s1_sign, s1_nan, s1_inf, s1_zero, 1'b0};
+    wire signed [11:0] e2 = s1_e;
+`else
+    // With one 18 x 18 DSP block: a = a1 2^17 + a0, b = b1 2^17 + b0 (a0, b0 17 bits, a1, b1
+    // 7 bits); a0 b0 in the DSP block, the narrow products shift-and-add in LUTs, in halves.
+    function [23:0] mul4x17(input [3:0] p, input [16:0] q);
+        mul4x17 = ((p[0] ? {7'b0, q} : 24'b0) + (p[1] ? {6'b0, q, 1'b0} : 24'b0))
+            + ((p[2] ? {5'b0, q, 2'b0} : 24'b0) + (p[3] ? {4'b0, q, 3'b0} : 24'b0));
+    endfunction
+    function [13:0] mul7x7(input [6:0] p, input [6:0] q);
+        integer i;
+        reg [13:0] acc;
+        begin
+            acc = 0;
+            for (i = 0; i < 7; i = i + 1) acc = acc + (p[i] ? {7'b0, q} << i : 14'b0);
+            mul7x7 = acc;
+        end
+    endfunction
+    reg [33:0] m_00;
+    reg [23:0] m_10l, m_10h, m_01l, m_01h;
+    reg [13:0] m_11;
+    reg [47:0] m_sum0;
+    reg [24:0] m_mid;
+    reg [4:0] fl_a, fl_b;
+    reg signed [11:0] e_a, e_b;
     always @(posedge clk) begin
-        s2_p <= s1_am * s1_bm;
-        s2_e <= s1_e;
-        s2_sign <= s1_sign;
-        s2_nan <= s1_nan;
-        s2_inf <= s1_inf;
-        s2_zero <= s1_zero;
+        // 2a: the partial products.
+        m_00 <= s1_am[16:0] * s1_bm[16:0];
+        m_10l <= mul4x17(s1_am[20:17], s1_bm[16:0]);
+        m_10h <= mul4x17({1'b0, s1_am[23:21]}, s1_bm[16:0]);
+        m_01l <= mul4x17(s1_bm[20:17], s1_am[16:0]);
+        m_01h <= mul4x17({1'b0, s1_bm[23:21]}, s1_am[16:0]);
+        m_11 <= mul7x7(s1_am[23:17], s1_bm[23:17]);
+        fl_a <= {s1_sign, s1_nan, s1_inf, s1_zero, 1'b0};
+        e_a <= s1_e;
+        // 2b: the two cross products, and the outer terms.
+        m_mid <= ({1'b0, m_10l} + {m_10h[20:0], 4'b0}) + ({1'b0, m_01l} + {m_01h[20:0], 4'b0});
+        m_sum0 <= {m_11, m_00};
+        fl_b <= fl_a;
+        e_b <= e_a;
+        // 2c: the product.
+        s2_p <= m_sum0 + {6'b0, m_mid, 17'b0};
+    end
+    wire [4:0] fl2 = fl_b;
+    wire signed [11:0] e2 = e_b;
+`endif
+    always @(posedge clk) begin
+        s2_e <= e2;
+        {s2_sign, s2_nan, s2_inf, s2_zero} <= fl2[4:1];
     end
 
-    // Stage 3: normalise to a leading one at bit 47 (subnormal operands leave leading zeros).
-    wire [5:0] lz;
-    coray_lzc48 lzc (.x(s2_p), .n(lz));
+    // Stage 3: normalise to a leading one at bit 47 (subnormal operands leave leading zeros;
+    // the product of two normal numbers has at most one).
+    wire [5:0] lz_any;
+    coray_lzc48 lzc (.x(s2_p), .n(lz_any));
+    wire [5:0] lz = FTZ ? {5'b0, ~s2_p[47]} : lz_any;
     reg [47:0] s3_n;
     reg signed [11:0] s3_e;
     reg s3_sign, s3_nan, s3_inf, s3_zero;
@@ -188,11 +246,11 @@ module coray_fmul (
     wire [5:0] kc = k > 12'sd50 ? 6'd50 : k[5:0];
     wire [95:0] den = {s3_n, 48'b0} >> kc;
     reg [47:0] s4_n;
-    reg s4_sticky, s4_over;
+    reg s4_sticky, s4_over, s4_tiny, s4_e0;
     reg [7:0] s4_e;
     reg s4_sign, s4_nan, s4_inf, s4_zero;
     always @(posedge clk) begin
-        if (s3_e <= 0) begin
+        if (s3_e <= 0 && !FTZ) begin
             s4_n <= den[95:48];
             s4_sticky <= |den[47:0];
             s4_e <= 8'd0;
@@ -206,6 +264,10 @@ module coray_fmul (
         s4_nan <= s3_nan;
         s4_inf <= s3_inf;
         s4_zero <= s3_zero;
+        // FTZ: a product below the normal range is flushed, unless rounding (at full
+        // precision) carries it up to the smallest normal: x86 detects tininess after rounding.
+        s4_tiny <= FTZ && s3_e <= 0;
+        s4_e0 <= s3_e == 0;
     end
 
     // Stage 5: round to nearest even and pack.
@@ -216,6 +278,7 @@ module coray_fmul (
         if (s4_nan) s5_y <= 32'h7fc00000;
         else if (s4_inf || s4_over) s5_y <= {s4_sign, 8'hff, 23'b0};
         else if (s4_zero) s5_y <= {s4_sign, 31'b0};
+        else if (s4_tiny) s5_y <= {s4_sign, s4_e0 && (&s4_n[46:24]) && inc ? 8'd1 : 8'd0, 23'b0};
         else s5_y <= {s4_sign, pk};
     end
     assign y = s5_y;
@@ -230,11 +293,13 @@ module coray_frcp (
 );
     localparam K = `RCP_PER_STAGE;
     localparam STAGES = 24 / K;
+    localparam FTZ = `CORAY_FTZ_BIT;
 
-    // Stage 1: unpack, normalise a subnormal operand, classify.
+    // Stage 1: unpack, normalise a subnormal operand (FTZ: it is a zero), classify.
     wire [23:0] m = {a[30:23] != 0, a[22:0]};
-    wire [5:0] lz;
-    coray_lzc48 lzc (.x({m, 24'b0}), .n(lz));
+    wire [5:0] lz_any;
+    coray_lzc48 lzc (.x({m, 24'b0}), .n(lz_any));
+    wire [5:0] lz = FTZ ? 6'd0 : lz_any;
     wire [23:0] mn = m << lz;
     reg [23:0] s1_d;
     reg signed [11:0] s1_e;
@@ -246,7 +311,7 @@ module coray_frcp (
         s1_sign <= a[31];
         s1_nan <= a[30:23] == 8'hff && a[22:0] != 0;
         s1_inf <= a[30:23] == 8'hff && a[22:0] == 0;
-        s1_zero <= a[30:0] == 0;
+        s1_zero <= FTZ ? a[30:23] == 0 : a[30:0] == 0;
         s1_pow2 <= mn == 24'h800000;
     end
 
@@ -306,7 +371,7 @@ module coray_frcp (
     wire [27:0] den = {n0, 2'b0} >> k;
     reg [25:0] sd_n;
     reg [7:0] sd_e;
-    reg sd_over, sd_sign, sd_nan, sd_inf, sd_zero;
+    reg sd_over, sd_sign, sd_nan, sd_inf, sd_zero, sd_flush;
     always @(posedge clk) begin
         if (e0 <= 0) begin
             sd_n <= {den[27:3], den[2] | den[1] | den[0]};
@@ -316,6 +381,7 @@ module coray_frcp (
             sd_e <= e0[7:0];
         end
         sd_over <= e0 >= 12'sd255;
+        sd_flush <= FTZ && e0 <= 0;
         sd_sign <= sign;
         sd_nan <= nan;
         sd_inf <= inf;
@@ -329,7 +395,7 @@ module coray_frcp (
     always @(posedge clk) begin
         if (sd_nan) sr_y <= 32'h7fc00000;
         else if (sd_zero || sd_over) sr_y <= {sd_sign, 8'hff, 23'b0};
-        else if (sd_inf) sr_y <= {sd_sign, 31'b0};
+        else if (sd_inf || sd_flush) sr_y <= {sd_sign, 31'b0};
         else sr_y <= {sd_sign, pk};
     end
     assign y = sr_y;
@@ -341,13 +407,16 @@ module coray_fle (
     input wire [31:0] b,
     output wire le
 );
-    wire nan = (a[30:23] == 8'hff && a[22:0] != 0) || (b[30:23] == 8'hff && b[22:0] != 0);
-    wire zeros = a[30:0] == 0 && b[30:0] == 0;
+    // FTZ: subnormal operands compare as zeros.
+    wire [31:0] ai = `CORAY_FTZ_BIT && a[30:23] == 0 ? {a[31], 31'b0} : a;
+    wire [31:0] bi = `CORAY_FTZ_BIT && b[30:23] == 0 ? {b[31], 31'b0} : b;
+    wire nan = (ai[30:23] == 8'hff && ai[22:0] != 0) || (bi[30:23] == 8'hff && bi[22:0] != 0);
+    wire zeros = ai[30:0] == 0 && bi[30:0] == 0;
     reg r;
     always @(*) begin
-        case ({a[31], b[31]})
-            2'b00: r = a[30:0] <= b[30:0];
-            2'b11: r = a[30:0] >= b[30:0];
+        case ({ai[31], bi[31]})
+            2'b00: r = ai[30:0] <= bi[30:0];
+            2'b11: r = ai[30:0] >= bi[30:0];
             2'b10: r = 1'b1;
             default: r = zeros;
         endcase

@@ -6,6 +6,9 @@ set -euo pipefail
 cd "$(dirname "$0")"
 here=$(pwd)
 n=${1:-2000000}
+# FTZ=1: the flush-to-zero variant (CORAY_FTZ), against the host in DAZ + FTZ mode.
+variant=; defs=()
+if [ "${FTZ:-0}" = 1 ]; then variant=_ftz; defs=(+define+CORAY_FTZ -CFLAGS -DCORAY_FTZ); fi
 command -v verilator >/dev/null || { echo "rtl/test.sh: verilator not found (Debian: apt-get install verilator)" >&2; exit 1; }
 out=$here/../out/rtl
 mkdir -p "$out"
@@ -13,12 +16,12 @@ build() { # top, testbench, sources...
     local top=$1 tb=$2
     shift 2
     verilator --cc --exe --build -j 2 -O3 -Wall -Wno-DECLFILENAME -Wno-UNUSEDSIGNAL -Wno-UNUSEDPARAM \
-        -I$here --top-module "$top" -Mdir "$out/obj_$top" -CFLAGS "-O2 -ffp-contract=off -I$(pwd)/tb" \
-        "${@/#/$here/}" "$here/$tb" -o "$top" >"$out/build_$top.log" 2>&1 \
-        || { cat "$out/build_$top.log" >&2; exit 1; }
+        -I$here --top-module "$top" -Mdir "$out/obj_$top$variant" -CFLAGS "-O2 -ffp-contract=off -I$(pwd)/tb" \
+        "${defs[@]}" "${@/#/$here/}" "$here/$tb" -o "$top" >"$out/build_$top$variant.log" 2>&1 \
+        || { cat "$out/build_$top$variant.log" >&2; exit 1; }
 }
 build fp_tb_top tb/fp_tb.cpp coray_fp.v tb/fp_tb_top.v
-"$out/obj_fp_tb_top/fp_tb_top" "$n" 0x1234567
+"$out/obj_fp_tb_top$variant/fp_tb_top" "$n" 0x1234567
 echo
 build coray_mt tb/mt_tb.cpp coray_fp.v coray_mt.v
-"$out/obj_coray_mt/coray_mt" "$((n / 4))" 0x89abcdef
+"$out/obj_coray_mt$variant/coray_mt" "$((n / 4))" 0x89abcdef

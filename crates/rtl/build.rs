@@ -3,7 +3,8 @@
 //! links both. Without it: nothing (the default build needs no Verilator).
 //!
 //! `CORAY_RTL_PIPELINES` (default 2) and `CORAY_RTL_RAYS` (default 512) set the core's
-//! parameters N and RAY_CAP; `VERILATOR` names the verilator binary.
+//! parameters N and RAY_CAP; `CORAY_RTL_FTZ=1` builds the flush-to-zero variant;
+//! `VERILATOR` names the verilator binary.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -14,6 +15,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=CORAY_RTL_PIPELINES");
     println!("cargo:rerun-if-env-changed=CORAY_RTL_RAYS");
     println!("cargo:rerun-if-env-changed=VERILATOR");
+    println!("cargo:rerun-if-env-changed=CORAY_RTL_FTZ");
     if std::env::var_os("CARGO_FEATURE_SIM").is_none() {
         return;
     }
@@ -30,6 +32,9 @@ fn main() {
         .arg(format!("-GN={pipelines}"))
         .arg(format!("-GRAY_CAP={rays}"))
         .args(["-CFLAGS", "-O2 -fPIC"]);
+    if std::env::var("CORAY_RTL_FTZ").is_ok_and(|v| v == "1") {
+        cmd.arg("+define+CORAY_FTZ");
+    }
     for f in ["coray_fp.v", "coray_mt.v", "coray_core.v", "sim/harness.cpp"] {
         cmd.arg(rtl.join(f));
     }

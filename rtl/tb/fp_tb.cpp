@@ -10,6 +10,8 @@
 #include <cstdlib>
 #include <cstring>
 #include <deque>
+#include <xmmintrin.h>
+#include <pmmintrin.h>
 
 static uint64_t rng_state;
 static uint32_t rnd() {
@@ -67,6 +69,11 @@ int main(int argc, char** argv) {
     long n = argc > 1 ? atol(argv[1]) : 2000000;
     rng_state = argc > 2 ? strtoull(argv[2], 0, 0) : 0x9e3779b97f4a7c15ull;
     if (!rng_state) rng_state = 1;
+#ifdef CORAY_FTZ
+    // The RTL's FTZ variant against the host in DAZ + FTZ mode.
+    _mm_setcsr(_mm_getcsr() | 0x8040);
+    printf("fp_tb: FTZ variant (host in DAZ + FTZ mode)\n");
+#endif
     Vfp_tb_top top;
     top.eval();
     const int LAT_ADD = top.lat_add, LAT_MUL = top.lat_mul, LAT_RCP = top.lat_rcp;
@@ -80,6 +87,13 @@ int main(int argc, char** argv) {
             if (cb == 7) ca = 7;
             a = operand(0, ca == 5 || ca == 6 ? 0 : ca);
             b = operand(a, cb);
+            if (rnd() % 16 == 1) {
+                // Products just below the smallest normal that round up to it (after-rounding
+                // tininess: x86 does not flush these in FTZ mode).
+                uint32_t k = rnd() % 64;
+                a = (rnd() & 0x80000000u) | (0x3f7fff80u + 2 * k + (rnd() % 3));
+                b = (rnd() & 0x80000000u) | (0x00800040u - k - (rnd() % 3));
+            }
             if (rnd() % 16 == 0) {
                 // Sparse mantissas whose product lands just below the normal range: the
                 // rounding depends on bits shifted out when the product is made subnormal.

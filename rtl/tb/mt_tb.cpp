@@ -11,6 +11,7 @@
 #include <cstring>
 #include <deque>
 #include <vector>
+#include <xmmintrin.h>
 
 static uint64_t st;
 static uint32_t rnd() { st ^= st << 13; st ^= st >> 7; st ^= st << 17; return (uint32_t)(st >> 16); }
@@ -52,6 +53,10 @@ int main(int argc, char** argv) {
     long n = argc > 1 ? atol(argv[1]) : 1000000;
     st = argc > 2 ? strtoull(argv[2], 0, 0) : 0x243f6a8885a308d3ull;
     if (!st) st = 1;
+#ifdef CORAY_FTZ
+    _mm_setcsr(_mm_getcsr() | 0x8040);  // the FTZ variant against the host in DAZ + FTZ mode
+    printf("mt_tb: FTZ variant (host in DAZ + FTZ mode)\n");
+#endif
     Vcoray_mt top;
     std::vector<Case> cases(n);
     for (auto& c : cases) c = make_case();

@@ -8,7 +8,8 @@
 //!
 //! The design's arithmetic is IEEE-754 single precision with round to nearest even and
 //! subnormals, in the order of `coray_geom::intersect_triangle`, so its results equal the CPU
-//! co-processor's bit for bit (tested). Every task also reports where its clock cycles went
+//! co-processor's bit for bit (tested). `CORAY_RTL_FTZ=1` at build time selects the cheaper
+//! flush-to-zero variant (see [`Caps::ftz`]). Every task also reports where its clock cycles went
 //! ([`coray_coproc::TaskCycles`]).
 
 use coray_coproc::protocol::Bundles;
@@ -35,6 +36,9 @@ pub struct Caps {
     pub bundles: Bundles,
     /// The memory model's read latency in cycles.
     pub mem_latency: u32,
+    /// Whether the core is the flush-to-zero variant (built with `CORAY_RTL_FTZ=1`): subnormal
+    /// operands count as zero and subnormal results become zero, as in x86's DAZ and FTZ modes.
+    pub ftz: bool,
 }
 
 /// Whether this build has the simulation model.
@@ -103,6 +107,7 @@ mod ffi {
         pub ray_bundle: u32,
         pub tri_bundle: u32,
         pub mem_latency: u32,
+        pub ftz: u32,
     }
 
     extern "C" {
@@ -189,6 +194,7 @@ impl Model {
                 ray_capacity: c.ray_capacity,
                 bundles: Bundles { rays: c.ray_bundle, tris: c.tri_bundle },
                 mem_latency: c.mem_latency,
+                ftz: c.ftz != 0,
             };
             Model { handle, caps }
         }
@@ -379,7 +385,8 @@ impl Drop for RtlCoprocessor {
 
 impl Coprocessor for RtlCoprocessor {
     fn name(&self) -> String {
-        format!("{NAME} ({} pipelines)", self.caps.pipelines)
+        let ftz = if self.caps.ftz { ", flush to zero" } else { "" };
+        format!("{NAME} ({} pipelines{ftz})", self.caps.pipelines)
     }
 
     fn bundles(&self) -> Bundles {
