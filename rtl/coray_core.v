@@ -24,7 +24,8 @@
 module coray_core #(
     parameter N = 2,           // Moller-Trumbore pipelines
     parameter RAY_CAP = 512,   // rays the on-chip buffer holds (a power of two)
-    parameter FIFO_BEATS = 32  // read-ahead buffer, in beats (a power of two)
+    parameter FIFO_BEATS = 32, // read-ahead buffer, in beats (a power of two)
+    parameter BANKS = 4        // hit banks: batches in flight between load and write-back (2, 4 or 8)
 ) (
     input wire clk,
     input wire rst,
@@ -64,6 +65,7 @@ module coray_core #(
 );
     localparam RW = $clog2(RAY_CAP);
     localparam FW = $clog2(FIFO_BEATS);
+    localparam BW = $clog2(BANKS);
     assign cap_pipelines = N[15:0];
     assign cap_rays = RAY_CAP[31:0];
     assign cap_ray_bundle = 8'd1;
@@ -77,12 +79,20 @@ module coray_core #(
         E_TRI_TOTAL = 8'd13, E_RAY_CAPACITY = 8'd14, E_ALIGN = 8'd15;
 
     // ------------------------------------------------------------------------------------
-    // The beat reader: `rd_beats` beats from word `rd_word` (a multiple of 8), into a FIFO.
-    reg rd_go;                  // pulse: start a job
-    reg [31:0] rd_word_in, rd_beats_in;
+    // The beat reader. The sequencer hands it a plan per batch, at most three jobs, run in
+    // this order: the batch's rays, its triangles, and the next batch's control word (so that
+    // it waits in the FIFO behind the triangles when the sequencer gets there). Each job reads
+    // a number of beats from a word address (a multiple of 8) into the FIFO.
+    reg plan_go;                // pulse: take the plan below (the reader's plan is empty then)
+    reg [31:0] pl_rays_word, pl_rays_beats, pl_tris_word, pl_tris_beats, pl_ctrl_word;
+    reg pl_ctrl;
+    reg [31:0] p_rays_word, p_rays_beats, p_tris_word, p_tris_beats, p_ctrl_word;
+    reg p_ctrl;
     reg [29:0] rd_next;         // next line pair (line index of the even line)
-    reg [31:0] rd_left;         // beats not yet requested
-    reg rd_abort;               // stop requesting (outstanding answers still arrive)
+    reg [31:0] rd_left;         // beats of the current job not yet requested
+    reg cur_tris;               // the current job is the triangles
+    reg [31:0] tris_issued;     // triangle beats requested so far
+    reg rd_abort;               // any hit: stop requesting triangles (the rest is kept)
     reg [FW:0] rd_outstanding;
     reg [255:0] fifo[0:FIFO_BEATS-1];
     reg [FW-1:0] f_wp, f_rp;
@@ -90,8 +100,10 @@ module coray_core #(
     wire f_pop;                 // consumer takes the head this cycle
     wire [255:0] f_head = fifo[f_rp];
     wire f_empty = f_count == 0;
-    wire can_req = rd_left != 0 && !rd_abort && (f_count + rd_outstanding) < FIFO_BEATS;
-    wire rd_idle = rd_left == 0 && rd_outstanding == 0;
+    wire can_req = rd_left != 0 && !(rd_abort && cur_tris) && (f_count + rd_outstanding) < FIFO_BEATS;
+    wire plan_empty = p_rays_beats == 0 && p_tris_beats == 0 && !p_ctrl;
+    wire rd_idle = rd_left == 0 && rd_outstanding == 0 && plan_empty && !plan_go;
+    wire tris_requesting = (cur_tris && rd_left != 0) || p_tris_beats != 0;
     always @(posedge clk) begin
         rd_req <= 1'b0;
         if (rst) begin
@@ -100,20 +112,49 @@ module coray_core #(
             f_wp <= 0;
             f_rp <= 0;
             f_count <= 0;
+            p_rays_beats <= 0;
+            p_tris_beats <= 0;
+            p_ctrl <= 1'b0;
+            cur_tris <= 1'b0;
+            tris_issued <= 0;
         end else begin
-            if (rd_go) begin
-                rd_next <= rd_word_in[31:2];
-                rd_left <= rd_beats_in;
+            if (plan_go) begin
+                p_rays_word <= pl_rays_word;
+                p_rays_beats <= pl_rays_beats;
+                p_tris_word <= pl_tris_word;
+                p_tris_beats <= pl_tris_beats;
+                p_ctrl_word <= pl_ctrl_word;
+                p_ctrl <= pl_ctrl;
+                if (pl_tris_beats != 0) tris_issued <= 0;
             end else if (can_req) begin
                 rd_req <= 1'b1;
                 rd0_line <= rd_next;
                 rd1_line <= rd_next + 30'd1;
                 rd_next <= rd_next + 30'd2;
                 rd_left <= rd_left - 1;
-            end else if (rd_abort) begin
+                if (cur_tris) tris_issued <= tris_issued + 1;
+            end else if (rd_abort && cur_tris) begin
                 rd_left <= 0;
+            end else if (rd_left == 0) begin
+                // The next job of the plan.
+                if (p_rays_beats != 0) begin
+                    rd_next <= p_rays_word[31:2];
+                    rd_left <= p_rays_beats;
+                    cur_tris <= 1'b0;
+                    p_rays_beats <= 0;
+                end else if (p_tris_beats != 0) begin
+                    rd_next <= p_tris_word[31:2];
+                    rd_left <= rd_abort ? 32'd0 : p_tris_beats;
+                    cur_tris <= 1'b1;
+                    p_tris_beats <= 0;
+                end else if (p_ctrl) begin
+                    rd_next <= p_ctrl_word[31:2];
+                    rd_left <= 1;
+                    cur_tris <= 1'b0;
+                    p_ctrl <= 1'b0;
+                end
             end
-            rd_outstanding <= rd_outstanding + {{FW{1'b0}}, can_req && !rd_go} - {{FW{1'b0}}, rd_valid};
+            rd_outstanding <= rd_outstanding + {{FW{1'b0}}, can_req && !plan_go} - {{FW{1'b0}}, rd_valid};
             if (rd_valid) begin
                 fifo[f_wp] <= {rd1_data, rd0_data};
                 f_wp <= f_wp + 1'b1;
@@ -124,9 +165,9 @@ module coray_core #(
     end
 
     // ------------------------------------------------------------------------------------
-    // The batch's rays. Their best hits ({hit, index, v, u, t}) live in two banks (below):
-    // batch b uses bank b mod 2, so that batch b + 1 loads and streams while batch b drains
-    // from the pipelines and its results are written.
+    // The batch's rays. Their best hits ({hit, index, v, u, t}) live in BANKS banks (below):
+    // batch b uses bank b mod BANKS, so that the next batches load and stream while batch b
+    // drains from the pipelines and its results are written.
     reg [255:0] ray_mem[0:RAY_CAP-1];
 
     // ------------------------------------------------------------------------------------
@@ -139,16 +180,17 @@ module coray_core #(
     reg [31:0] batch, sum_rays, sum_tris;
     reg [31:0] b_rays, b_tris, b_tri_off, b_result;
     reg [31:0] count;           // rays loaded
-    wire lb = batch[0];         // the current batch's hit bank
+    wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
     localparam [7:0] DRAIN = `MT_LAT + 4;  // the ray read, the pipelines, the merge
 
     // Write-back jobs, one per bank: a batch handed over waits DRAIN cycles for its last
     // merges, then the writer sends its results, one per cycle, oldest bank first.
-    reg [1:0] job_valid;
-    reg [31:0] job_rays[0:1];
-    reg [31:0] job_result[0:1];
-    reg [7:0] job_wait[0:1];
-    reg w_bank, w_active;
+    reg [BANKS-1:0] job_valid;
+    reg [31:0] job_rays[0:BANKS-1];
+    reg [31:0] job_result[0:BANKS-1];
+    reg [7:0] job_wait[0:BANKS-1];
+    reg [BW-1:0] w_bank;
+    reg w_active;
     reg [31:0] w_i;
 
     // The control beat of the current batch, and the rules it must keep (40-bit sums cannot
@@ -162,6 +204,7 @@ module coray_core #(
 
     // Triangle stream state (S_TRIS).
     reg [31:0] tri_beats_left;  // beats of triangles still to pop
+    reg [31:0] tri_popped;      // beats of triangles popped
     reg [511:0] gb;             // gearbox: words not yet cut into triangles
     reg [4:0] gb_n;
     reg [31:0] tri_seen;        // triangles cut so far (padding included)
@@ -188,11 +231,15 @@ module coray_core #(
     wire cut_ok = !fill_full || promote;                      // room for the cut triangle
     wire cut_take = cut && (cut_ok || !cut_real || aborting);
     wire [4:0] gb_after = cut_take ? gb_n - 5'd9 : gb_n;
-    wire pop_tri = in_tris && !f_empty && tri_beats_left != 0 && gb_after <= 5'd8;
-    wire pop_ctrl = state == S_CTRL && !f_empty;
+    // In S_TRIS the FIFO's head is a triangle beat while fewer have been popped than requested
+    // (behind the triangles waits the next control word).
+    wire tri_head = !f_empty && tri_popped < tris_issued;
+    wire pop_tri = in_tris && tri_head && tri_beats_left != 0 && gb_after <= 5'd8;
+    wire pop_ctrl = state == S_CTRL && !f_empty && !job_valid[lb];
     wire pop_hdr = state == S_HDR && !f_empty;
     wire pop_ray = state == S_RAYS && !f_empty;
-    assign f_pop = pop_tri || pop_ctrl || pop_hdr || pop_ray || (aborting && !f_empty);
+    assign f_pop = pop_tri || pop_ctrl || pop_hdr || pop_ray || (in_tris && aborting && tri_head)
+        || (state == S_FINISH && !f_empty);
     wire issue = in_tris && cur_valid && !aborting;
 
     // Result merge (declared here, driven below).
@@ -208,7 +255,7 @@ module coray_core #(
     integer k;
     always @(posedge clk) begin
         done <= 1'b0;
-        rd_go <= 1'b0;
+        plan_go <= 1'b0;
         wr_en <= 1'b0;
         batch_done <= 1'b0;
         if (rst) begin
@@ -231,17 +278,20 @@ module coray_core #(
                     tests <= 0;
                     words <= task_words;
                     rd_abort <= 1'b0;
-                    job_valid <= 2'b00;
-                    w_bank <= 1'b0;
+                    job_valid <= 0;
+                    w_bank <= 0;
                     w_active <= 1'b0;
                     if (task_words < 32'd8) begin
                         status <= E_LENGTH;
                         err_value <= task_words;
                         state <= S_FINISH;
                     end else begin
-                        rd_word_in <= 0;
-                        rd_beats_in <= 1;
-                        rd_go <= 1'b1;
+                        // The header, as a one-beat control job at word 0.
+                        pl_rays_beats <= 0;
+                        pl_tris_beats <= 0;
+                        pl_ctrl <= 1'b1;
+                        pl_ctrl_word <= 0;
+                        plan_go <= 1'b1;
                         state <= S_HDR;
                     end
                 end
@@ -279,6 +329,12 @@ module coray_core #(
                         err_value <= f_head[95:64];
                         state <= S_FINISH;
                     end else begin
+                        // The first control word.
+                        pl_rays_beats <= 0;
+                        pl_tris_beats <= 0;
+                        pl_ctrl <= f_head[95:64] != 0;
+                        pl_ctrl_word <= 32'd8;
+                        plan_go <= 1'b1;
                         state <= S_CTRL_REQ;
                     end
                 end
@@ -293,11 +349,8 @@ module coray_core #(
                             err_value <= want_tris;
                         end
                         state <= S_FINISH;
-                    end else if (!job_valid[lb]) begin
-                        // (else: the bank still holds the results of batch - 2)
-                        rd_word_in <= 32'd8 + {batch[28:0], 3'b0};
-                        rd_beats_in <= 1;
-                        rd_go <= 1'b1;
+                    end else begin
+                        // Its control word is requested (or already waiting in the FIFO).
                         state <= S_CTRL;
                     end
                 end
@@ -339,9 +392,15 @@ module coray_core #(
                     end else begin
                         sum_rays <= sum_rays + c_rays;
                         sum_tris <= sum_tris + c_tris;
-                        rd_word_in <= c_ray_off;
-                        rd_beats_in <= c_rays;
-                        rd_go <= 1'b1;
+                        // The plan: the rays, the triangles (unless nothing would meet them),
+                        // the next control word.
+                        pl_rays_word <= c_ray_off;
+                        pl_rays_beats <= c_rays;
+                        pl_tris_word <= c_tri_off;
+                        pl_tris_beats <= c_rays == 0 ? 32'd0 : {c_tri_bundles[28:0], 3'b0} + c_tri_bundles;
+                        pl_ctrl_word <= 32'd16 + {batch[28:0], 3'b0};
+                        pl_ctrl <= batch + 1 != n_batches;
+                        plan_go <= 1'b1;
                         state <= S_RAYS;
                     end
                 end
@@ -362,12 +421,9 @@ module coray_core #(
                             batch_done <= 1'b1;
                             state <= S_CTRL_REQ;
                         end else begin
-                            rd_word_in <= b_tri_off;
-                            rd_beats_in <= {b_tris[31:3] + {28'b0, b_tris[2:0] != 0}, 3'b0}
-                                + {3'b0, b_tris[31:3] + {28'b0, b_tris[2:0] != 0}};
                             tri_beats_left <= {b_tris[31:3] + {28'b0, b_tris[2:0] != 0}, 3'b0}
                                 + {3'b0, b_tris[31:3] + {28'b0, b_tris[2:0] != 0}};
-                            rd_go <= 1'b1;
+                            tri_popped <= 0;
                             gb_n <= 0;
                             tri_seen <= 0;
                             fill_n <= 0;
@@ -417,7 +473,8 @@ module coray_core #(
                         rd_abort <= 1'b1;
                         cur_valid <= 1'b0;
                     end
-                    if (aborting ? (rd_idle && f_empty && !rd_req)
+                    if (f_pop) tri_popped <= tri_popped + 1;
+                    if (aborting ? (!tris_requesting && tri_popped == tris_issued && !(f_pop && !f_empty))
                                  : (stream_done && !cut && fill_n == 0 && !cur_valid)) begin
                         // Hand the batch to the writer and go on with the next one.
                         rd_abort <= 1'b0;
@@ -430,7 +487,7 @@ module coray_core #(
                         state <= S_CTRL_REQ;
                     end
                 end
-                S_FINISH: if (rd_idle && !rd_req && f_empty && job_valid == 2'b00) begin
+                S_FINISH: if (rd_idle && !rd_req && f_empty && job_valid == 0 && !plan_go) begin
                     // Done once every result is out; refused tasks also wait for outstanding
                     // reads, so the next task starts clean.
                     busy <= 1'b0;
@@ -443,9 +500,10 @@ module coray_core #(
             // Phase counters. Draining and writing overlap the next batch; they count only
             // while the sequencer waits for them (a bank still in use, the end of the task).
             case (state)
-                S_HDR, S_CTRL: cyc_decode <= cyc_decode + 1;
-                S_CTRL_REQ:
-                    if (batch != n_batches && job_valid[lb]) begin
+                S_HDR, S_CTRL_REQ: cyc_decode <= cyc_decode + 1;
+                S_CTRL:
+                    if (job_valid[lb]) begin
+                        // The bank still holds batch - 2's results.
                         if (w_active) cyc_write <= cyc_write + 1;
                         else cyc_drain <= cyc_drain + 1;
                     end else cyc_decode <= cyc_decode + 1;
@@ -453,12 +511,12 @@ module coray_core #(
                 S_TRIS: cyc_tris <= cyc_tris + 1;
                 S_FINISH:
                     if (w_active) cyc_write <= cyc_write + 1;
-                    else if (job_valid != 2'b00) cyc_drain <= cyc_drain + 1;
+                    else if (job_valid != 0) cyc_drain <= cyc_drain + 1;
                 default: ;
             endcase
             // The writer: wait out a job's drain, then one result per cycle (read now from
             // its bank, sent next cycle).
-            for (k = 0; k < 2; k = k + 1)
+            for (k = 0; k < BANKS; k = k + 1)
                 if (job_valid[k] && job_wait[k] != 0) job_wait[k] <= job_wait[k] - 1;
             if (!w_active) begin
                 if (job_valid[w_bank] && job_wait[w_bank] == 0) begin
@@ -468,7 +526,7 @@ module coray_core #(
             end else if (w_i == job_rays[w_bank]) begin
                 w_active <= 1'b0;
                 job_valid[w_bank] <= 1'b0;
-                w_bank <= ~w_bank;
+                w_bank <= w_bank + 1'b1;
             end else begin
                 w_i <= w_i + 1;
             end
@@ -490,7 +548,7 @@ module coray_core #(
     reg [N-1:0] valid_q;
     reg [RW-1:0] idx_q;
     reg [31:0] base_q;
-    reg bank_q;
+    reg [BW-1:0] bank_q;
     integer kq;
     always @(posedge clk) begin
         ray_q <= ray_mem[ray_i[RW-1:0]];
@@ -529,8 +587,8 @@ module coray_core #(
     wire [N-1:0] o_valid;
     wire [RW-1:0] o_idx;
     wire [31:0] o_base;
-    wire o_bank;
-    coray_delay #(.W(N + RW + 33), .D(`MT_LAT)) dl_tag (
+    wire [BW-1:0] o_bank;
+    coray_delay #(.W(N + BW + RW + 32), .D(`MT_LAT)) dl_tag (
         .clk(clk),
         .d({valid_q, bank_q, idx_q, base_q}),
         .q({o_valid, o_bank, o_idx, o_base})
@@ -570,27 +628,24 @@ module coray_core #(
     // cycle's write, which the read did not see). Each bank has one read port (the merges of
     // its batch, later the writer) and one write port (the loader's clearing, then merges):
     // never both users at once, as a bank is reloaded only after its results are out.
-    wire [128:0] hm_q0, hm_q1;
-    reg mg_bank, wb_bank;
+    wire [129*BANKS-1:0] hm_q;  // each bank's read data
+    reg [BW-1:0] mg_bank, wb_bank;
     reg [RW-1:0] last_addr;
     reg [128:0] last_val;
-    reg last_wr, last_bank;
-    wire [128:0] cur_q = mg_bank ? hm_q1 : hm_q0;
+    reg last_wr;
+    reg [BW-1:0] last_bank;
+    wire [128:0] cur_q = hm_q[129*mg_bank+:129];
     wire [128:0] old = (last_wr && last_addr == mg_addr && last_bank == mg_bank) ? last_val : cur_q;
     wire better = mg_hit && (!old[128] || (!any_hit && flt(mg_val[31:0], old[31:0])));
     assign hit_new = mg_valid && better && !old[128] && mg_bank == lb;
-    assign wb_rd = wb_bank ? hm_q1 : hm_q0;
+    assign wb_rd = hm_q[129*wb_bank+:129];
     wire init_en = state == S_RAYS && !f_empty;
     generate
-        for (g = 0; g < 2; g = g + 1) begin : bank
+        for (g = 0; g < BANKS; g = g + 1) begin : bank
             reg [128:0] hm[0:RAY_CAP-1];
             reg [128:0] q;
             wire [RW-1:0] raddr = (w_active && w_bank == g) ? w_i[RW-1:0] : o_idx;
-            if (g == 0) begin : q0
-                assign hm_q0 = q;
-            end else begin : q1
-                assign hm_q1 = q;
-            end
+            assign hm_q[129*g+:129] = q;
             always @(posedge clk) begin
                 q <= hm[raddr];
                 if (init_en && lb == g) begin

@@ -135,7 +135,8 @@ fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
 fn any_hit_finds_the_same_rays() {
     let mut model = Model::new();
     let mut rng = Rng(0xfeed_beef_0bad_f00d);
-    let shapes = [(1, 30), (17, 40), (64, 5), (9, 0), (33, 100)];
+    // Long triangle lists behind few rays: batches stop early with the next control word queued.
+    let shapes = [(1, 30), (17, 40), (64, 5), (9, 0), (33, 100), (2, 300), (1, 200), (3, 250), (1, 9)];
     let words = task(&mut rng, Program::AnyHit, &shapes, &model);
     let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
     let got = model.run(&words).unwrap();
