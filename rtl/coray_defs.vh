@@ -10,17 +10,17 @@
 `define CORAY_FTZ_BIT 1'b0
 `endif
 
-`define FADD_LAT 5
+`define FADD_LAT 6
 // CORAY_MUL_DSP4: each 24 x 24 mantissa product as one `*` (four 18 x 18 DSP blocks); by
-// default one DSP block and LUTs (two more cycles).
+// default two DSP blocks and LUTs (two more cycles).
 `ifdef CORAY_MUL_DSP4
-`define FMUL_LAT 5
-`else
 `define FMUL_LAT 7
+`else
+`define FMUL_LAT 9
 `endif
 // Quotient bits per divider stage of the reciprocal (1, 2, 3, 4, 6, 8, 12 or 24).
 `ifndef RCP_PER_STAGE
-`define RCP_PER_STAGE 2
+`define RCP_PER_STAGE 1
 `endif
 `define FRCP_LAT (3 + 24 / `RCP_PER_STAGE)
 // Moller-Trumbore: 5 adder levels, 3 multiplier levels, one reciprocal, one compare register.

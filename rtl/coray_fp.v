@@ -44,9 +44,13 @@ module coray_fadd (
     wire swap = bi[30:0] > ai[30:0];
     wire [31:0] x = swap ? bi : ai;
     wire [31:0] z = swap ? ai : bi;
-    wire [7:0] xe = x[30:23] == 0 ? 8'd1 : x[30:23];
-    wire [7:0] ze = z[30:23] == 0 ? 8'd1 : z[30:23];
-    wire [7:0] d = xe - ze;
+    // Both exponent differences beside the magnitude compare (not after it): one carry chain
+    // deep instead of two.
+    wire [7:0] ae = ai[30:23] == 0 ? 8'd1 : ai[30:23];
+    wire [7:0] be = bi[30:23] == 0 ? 8'd1 : bi[30:23];
+    wire [7:0] d_ab = ae - be, d_ba = be - ae;
+    wire [7:0] d = swap ? d_ba : d_ab;
+    wire [7:0] xe = swap ? be : ae;
     reg [23:0] s1_xm, s1_zm;
     reg [7:0] s1_xe;
     reg [4:0] s1_d;
@@ -55,7 +59,7 @@ module coray_fadd (
         s1_xm <= {x[30:23] != 0, x[22:0]};
         s1_zm <= {z[30:23] != 0, z[22:0]};
         s1_xe <= xe;
-        s1_d <= d > 8'd31 ? 5'd31 : d[4:0];
+        s1_d <= d[7:5] != 0 ? 5'd31 : d[4:0];
         s1_sub <= ai[31] ^ bi[31];
         s1_sign <= x[31];
         s1_nan <= a_nan || b_nan || (a_inf && b_inf && ai[31] != bi[31]);
@@ -93,32 +97,47 @@ module coray_fadd (
         s3_inf_sign <= s2_inf_sign;
     end
 
-    // Stage 4: normalise (right by one on a carry, else left, but not below the smallest
-    // normal exponent: such results are subnormal).
+    // Stage 4a: how far to normalise (right by one on a carry, else left, but not below the
+    // smallest normal exponent: such results are subnormal).
     wire [5:0] lz;
     coray_lzc48 lzc (.x({s3_sum[26:0], 21'b0}), .n(lz));
     wire [7:0] maxsh = s3_xe - 8'd1;
-    wire [5:0] sh = {2'b0, lz} < maxsh ? lz : maxsh[5:0];
-    wire [26:0] left = s3_sum[26:0] << sh;
+    reg [27:0] s3b_sum;
+    reg [7:0] s3b_xe;
+    reg [5:0] s3b_sh;
+    reg s3b_sub, s3b_sign, s3b_nan, s3b_inf, s3b_inf_sign;
+    always @(posedge clk) begin
+        s3b_sum <= s3_sum;
+        s3b_xe <= s3_xe;
+        s3b_sh <= {2'b0, lz} < maxsh ? lz : maxsh[5:0];
+        s3b_sub <= s3_sub;
+        s3b_sign <= s3_sign;
+        s3b_nan <= s3_nan;
+        s3b_inf <= s3_inf;
+        s3b_inf_sign <= s3_inf_sign;
+    end
+
+    // Stage 4b: normalise.
+    wire [26:0] left = s3b_sum[26:0] << s3b_sh;
     reg [26:0] s4_n;
     reg [7:0] s4_e;
     reg s4_zero, s4_tiny, s4_sub, s4_sign, s4_nan, s4_inf, s4_inf_sign;
     always @(posedge clk) begin
-        if (s3_sum[27]) begin
-            s4_n <= {s3_sum[27:2], s3_sum[1] | s3_sum[0]};
-            s4_e <= s3_xe + 8'd1;
+        if (s3b_sum[27]) begin
+            s4_n <= {s3b_sum[27:2], s3b_sum[1] | s3b_sum[0]};
+            s4_e <= s3b_xe + 8'd1;
         end else begin
             s4_n <= left;
-            s4_e <= left[26] ? s3_xe - {2'b0, sh} : 8'd0;
+            s4_e <= left[26] ? s3b_xe - {2'b0, s3b_sh} : 8'd0;
         end
-        s4_zero <= s3_sum == 0;
+        s4_zero <= s3b_sum == 0;
         // A subnormal sum (always exact) is flushed in FTZ mode.
-        s4_tiny <= FTZ && !s3_sum[27] && !left[26];
-        s4_sub <= s3_sub;
-        s4_sign <= s3_sign;
-        s4_nan <= s3_nan;
-        s4_inf <= s3_inf;
-        s4_inf_sign <= s3_inf_sign;
+        s4_tiny <= FTZ && !s3b_sum[27] && !left[26];
+        s4_sub <= s3b_sub;
+        s4_sign <= s3b_sign;
+        s4_nan <= s3b_nan;
+        s4_inf <= s3b_inf;
+        s4_inf_sign <= s3b_inf_sign;
     end
 
     // Stage 5: round to nearest even and pack; the carry of the rounding increment runs into
@@ -176,45 +195,34 @@ module coray_fmul (
     wire [4:0] fl2 = {s1_sign, s1_nan, s1_inf, s1_zero, 1'b0};
     wire signed [11:0] e2 = s1_e;
 `else
-    // With one 18 x 18 DSP block: a = a1 2^17 + a0, b = b1 2^17 + b0 (a0, b0 17 bits, a1, b1
-    // 7 bits); a0 b0 in the DSP block, the narrow products shift-and-add in LUTs, in halves.
-    function [23:0] mul4x17(input [3:0] p, input [16:0] q);
-        mul4x17 = ((p[0] ? {7'b0, q} : 24'b0) + (p[1] ? {6'b0, q, 1'b0} : 24'b0))
-            + ((p[2] ? {5'b0, q, 2'b0} : 24'b0) + (p[3] ? {4'b0, q, 3'b0} : 24'b0));
+    // With two 18 x 18 DSP blocks: a = a1 2^17 + a0 (a0 17 bits, a1 7 bits), b likewise;
+    // a b = a0 b0 + (a0 b1 + a1 b) 2^17, with a0 b0 and a0 b1 in DSP blocks and the narrow
+    // a1 b as shift-and-add in LUTs, in two halves.
+    function [27:0] mul4x24(input [3:0] p, input [23:0] q);
+        mul4x24 = ((p[0] ? {4'b0, q} : 28'b0) + (p[1] ? {3'b0, q, 1'b0} : 28'b0))
+            + ((p[2] ? {2'b0, q, 2'b0} : 28'b0) + (p[3] ? {1'b0, q, 3'b0} : 28'b0));
     endfunction
-    function [13:0] mul7x7(input [6:0] p, input [6:0] q);
-        integer i;
-        reg [13:0] acc;
-        begin
-            acc = 0;
-            for (i = 0; i < 7; i = i + 1) acc = acc + (p[i] ? {7'b0, q} << i : 14'b0);
-            mul7x7 = acc;
-        end
-    endfunction
-    reg [33:0] m_00;
-    reg [23:0] m_10l, m_10h, m_01l, m_01h;
-    reg [13:0] m_11;
-    reg [47:0] m_sum0;
-    reg [24:0] m_mid;
+    reg [33:0] m_00, m_lo;
+    reg [23:0] m_01;
+    reg [27:0] m_1l, m_1h;
+    reg [30:0] m_mid;
     reg [4:0] fl_a, fl_b;
     reg signed [11:0] e_a, e_b;
     always @(posedge clk) begin
         // 2a: the partial products.
         m_00 <= s1_am[16:0] * s1_bm[16:0];
-        m_10l <= mul4x17(s1_am[20:17], s1_bm[16:0]);
-        m_10h <= mul4x17({1'b0, s1_am[23:21]}, s1_bm[16:0]);
-        m_01l <= mul4x17(s1_bm[20:17], s1_am[16:0]);
-        m_01h <= mul4x17({1'b0, s1_bm[23:21]}, s1_am[16:0]);
-        m_11 <= mul7x7(s1_am[23:17], s1_bm[23:17]);
+        m_01 <= s1_am[16:0] * s1_bm[23:17];
+        m_1l <= mul4x24(s1_am[20:17], s1_bm);
+        m_1h <= mul4x24({1'b0, s1_am[23:21]}, s1_bm);
         fl_a <= {s1_sign, s1_nan, s1_inf, s1_zero, 1'b0};
         e_a <= s1_e;
-        // 2b: the two cross products, and the outer terms.
-        m_mid <= ({1'b0, m_10l} + {m_10h[20:0], 4'b0}) + ({1'b0, m_01l} + {m_01h[20:0], 4'b0});
-        m_sum0 <= {m_11, m_00};
+        // 2b: the middle terms.
+        m_mid <= ({7'b0, m_01} + {3'b0, m_1l}) + {m_1h[26:0], 4'b0};
+        m_lo <= m_00;
         fl_b <= fl_a;
         e_b <= e_a;
         // 2c: the product.
-        s2_p <= m_sum0 + {6'b0, m_mid, 17'b0};
+        s2_p <= {14'b0, m_lo} + {m_mid, 17'b0};
     end
     wire [4:0] fl2 = fl_b;
     wire signed [11:0] e2 = e_b;
@@ -228,46 +236,73 @@ module coray_fmul (
     // the product of two normal numbers has at most one).
     wire [5:0] lz_any;
     coray_lzc48 lzc (.x(s2_p), .n(lz_any));
-    wire [5:0] lz = FTZ ? {5'b0, ~s2_p[47]} : lz_any;
+    // (3a: the count, registered; 3: the shift.)
+    reg [47:0] s2b_p;
+    reg [5:0] s2b_lz;
+    reg signed [11:0] s2b_e;
+    reg s2b_sign, s2b_nan, s2b_inf, s2b_zero;
+    always @(posedge clk) begin
+        s2b_p <= s2_p;
+        s2b_lz <= FTZ ? {5'b0, ~s2_p[47]} : lz_any;
+        s2b_e <= s2_e;
+        s2b_sign <= s2_sign;
+        s2b_nan <= s2_nan;
+        s2b_inf <= s2_inf;
+        s2b_zero <= s2_zero;
+    end
     reg [47:0] s3_n;
     reg signed [11:0] s3_e;
     reg s3_sign, s3_nan, s3_inf, s3_zero;
     always @(posedge clk) begin
-        s3_n <= s2_p << lz;
-        s3_e <= s2_e - $signed({6'b0, lz});
-        s3_sign <= s2_sign;
-        s3_nan <= s2_nan;
-        s3_inf <= s2_inf;
-        s3_zero <= s2_zero;
+        s3_n <= s2b_p << s2b_lz;
+        s3_e <= s2b_e - $signed({6'b0, s2b_lz});
+        s3_sign <= s2b_sign;
+        s3_nan <= s2b_nan;
+        s3_inf <= s2b_inf;
+        s3_zero <= s2b_zero;
     end
 
-    // Stage 4: a result below the normal range is shifted right into subnormal position.
+    // Stage 3b: how far a result below the normal range must shift right.
     wire signed [11:0] k = 12'sd1 - s3_e;
-    wire [5:0] kc = k > 12'sd50 ? 6'd50 : k[5:0];
-    wire [95:0] den = {s3_n, 48'b0} >> kc;
+    reg [47:0] s3b_n;
+    reg signed [11:0] s3b_e;
+    reg [5:0] s3b_k;
+    reg s3b_sign, s3b_nan, s3b_inf, s3b_zero;
+    always @(posedge clk) begin
+        s3b_n <= s3_n;
+        s3b_e <= s3_e;
+        s3b_k <= k > 12'sd50 ? 6'd50 : k[5:0];
+        s3b_sign <= s3_sign;
+        s3b_nan <= s3_nan;
+        s3b_inf <= s3_inf;
+        s3b_zero <= s3_zero;
+    end
+
+    // Stage 4: such a result is shifted into subnormal position.
+    wire [95:0] den = {s3b_n, 48'b0} >> s3b_k;
     reg [47:0] s4_n;
     reg s4_sticky, s4_over, s4_tiny, s4_e0;
     reg [7:0] s4_e;
     reg s4_sign, s4_nan, s4_inf, s4_zero;
     always @(posedge clk) begin
-        if (s3_e <= 0 && !FTZ) begin
+        if (s3b_e <= 0 && !FTZ) begin
             s4_n <= den[95:48];
             s4_sticky <= |den[47:0];
             s4_e <= 8'd0;
         end else begin
-            s4_n <= s3_n;
+            s4_n <= s3b_n;
             s4_sticky <= 1'b0;
-            s4_e <= s3_e[7:0];
+            s4_e <= s3b_e[7:0];
         end
-        s4_over <= s3_e >= 12'sd255;
-        s4_sign <= s3_sign;
-        s4_nan <= s3_nan;
-        s4_inf <= s3_inf;
-        s4_zero <= s3_zero;
+        s4_over <= s3b_e >= 12'sd255;
+        s4_sign <= s3b_sign;
+        s4_nan <= s3b_nan;
+        s4_inf <= s3b_inf;
+        s4_zero <= s3b_zero;
         // FTZ: a product below the normal range is flushed, unless rounding (at full
         // precision) carries it up to the smallest normal: x86 detects tininess after rounding.
-        s4_tiny <= FTZ && s3_e <= 0;
-        s4_e0 <= s3_e == 0;
+        s4_tiny <= FTZ && s3b_e <= 0;
+        s4_e0 <= s3b_e == 0;
     end
 
     // Stage 5: round to nearest even and pack.
@@ -436,14 +471,14 @@ module coray_delay #(
     generate
         if (D == 0) begin : wire_only
             assign q = d;
+        end else if (D == 1) begin : one
+            reg [W-1:0] r;
+            always @(posedge clk) r <= d;
+            assign q = r;
         end else begin : regs
-            reg [W-1:0] r[0:D-1];
-            integer j;
-            always @(posedge clk) begin
-                r[0] <= d;
-                for (j = 1; j < D; j = j + 1) r[j] <= r[j-1];
-            end
-            assign q = r[D-1];
+            reg [W*D-1:0] r;
+            always @(posedge clk) r <= {r[W*(D-1)-1:0], d};
+            assign q = r[W*D-1-:W];
         end
     endgenerate
 endmodule
