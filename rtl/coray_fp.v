@@ -475,10 +475,27 @@ module coray_delay #(
             reg [W-1:0] r;
             always @(posedge clk) r <= d;
             assign q = r;
-        end else begin : regs
+        end else if (D < 4 || W < 16) begin : regs
             reg [W*D-1:0] r;
             always @(posedge clk) r <= {r[W*(D-1)-1:0], d};
             assign q = r[W*D-1-:W];
+        end else begin : ram
+            // Long, wide delays as a ring buffer in RAM (block or LUT RAM, as the synthesiser
+            // picks) instead of W * D flip-flops: written at p, read at p + 1, the entry
+            // written D - 1 cycles earlier, through an output register.
+            localparam PW = $clog2(D);
+            reg [W-1:0] mem[0:D-1];
+            reg [PW-1:0] p = 0;
+            reg [W-1:0] r;
+            /* verilator lint_off WIDTH */
+            wire [PW-1:0] pn = p == D - 1 ? {PW{1'b0}} : p + 1'b1;
+            /* verilator lint_on WIDTH */
+            always @(posedge clk) begin
+                mem[p] <= d;
+                r <= mem[pn];
+                p <= pn;
+            end
+            assign q = r;
         end
     endgenerate
 endmodule
