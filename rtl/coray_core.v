@@ -14,7 +14,9 @@
 //   the batch, one ray per cycle, in N Moller-Trumbore pipelines (one pair per pipeline per
 //   cycle); the N answers for a ray are reduced (smallest t, then lowest triangle index) and
 //   merged into the ray's best hit. Any-hit batches stop streaming triangles once every ray hit.
-//   After the pipelines drain, the results are written, one per cycle.
+//   The batch then goes to a background writer, which waits for the pipelines to drain and
+//   writes its results, one per cycle, while the next batches (BANKS hit banks) proceed; the
+//   reader already has the next control word in the FIFO.
 // - A task the decoder refuses stops with `status` naming the rule broken, `err_batch` the
 //   batch (or 0xFFFFFFFF for the header) and `err_value` the offending word.
 // - Cycle counters per phase (decode, rays, triangles, drain, results) and the tests performed.
