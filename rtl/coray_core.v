@@ -180,7 +180,7 @@ module coray_core #(
     reg any_hit;
     reg [31:0] words, n_batches, want_rays, want_tris, ctrl_end;
     reg [31:0] batch, sum_rays, sum_tris;
-    reg [31:0] b_rays, b_tris, b_tri_off, b_result;
+    reg [31:0] b_rays, b_tris, b_result;
     reg [31:0] count;           // rays loaded
     wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
     localparam [7:0] DRAIN = `MT_LAT + 4;  // the ray read, the pipelines, the merge
@@ -359,7 +359,6 @@ module coray_core #(
                 S_CTRL: if (pop_ctrl) begin
                     b_rays <= c_rays;
                     b_tris <= c_tris;
-                    b_tri_off <= c_tri_off;
                     b_result <= c_result;
                     count <= 0;
                     err_batch <= batch;

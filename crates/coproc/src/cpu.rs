@@ -4,9 +4,9 @@
 
 use crate::kernel::{run_bundles, Level};
 use crate::protocol::{Bundles, TaskView, WireHit, RESULT_WORDS};
+use crate::worker::Worker;
 use crate::{Completed, CoprocError, Coprocessor};
 use rayon::prelude::*;
-use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
 use std::time::Instant;
 
 /// Ray bundles per parallel work item.
@@ -14,12 +14,8 @@ const BUNDLES_PER_ITEM: usize = 16;
 
 pub struct CpuCoprocessor {
     level: Level,
-    slots: usize,
     max_bytes: usize,
-    to_worker: Option<Sender<(u64, Vec<u32>)>>,
-    from_worker: Receiver<Result<Completed, CoprocError>>,
-    worker: Option<std::thread::JoinHandle<()>>,
-    in_flight: usize,
+    worker: Worker,
 }
 
 /// Runs one task buffer: decode, kernel, results. Public for benchmarks and other backends' tests.
@@ -59,55 +55,32 @@ impl CpuCoprocessor {
     /// widest one.
     pub fn new(level: Option<Level>) -> CpuCoprocessor {
         let level = level.filter(|l| l.available()).unwrap_or_else(Level::best);
-        let (to_worker, rx) = channel::<(u64, Vec<u32>)>();
-        let (tx, from_worker) = channel();
         let name = format!("cpu-{}", level.name());
-        let worker = std::thread::Builder::new()
-            .name("coray-cpu-coproc".into())
-            .spawn(move || {
-                for (id, buffer) in rx {
-                    let t0 = Instant::now();
-                    let r = match run_task_parallel(&buffer, level) {
-                        Ok((results, tests)) => Ok(Completed {
-                            id,
-                            bytes_in: 4 * buffer.len() as u64,
-                            bytes_out: (4 * RESULT_WORDS * results.len()) as u64,
-                            results,
-                            buffer,
-                            tests,
-                            busy_seconds: t0.elapsed().as_secs_f64(),
-                            cycles: None,
-                        }),
-                        Err(source) => Err(CoprocError::Protocol { backend: name.clone(), task: id, source }),
-                    };
-                    if tx.send(r).is_err() {
-                        break;
-                    }
+        let backend = name.clone();
+        let worker = Worker::spawn(&name, "coray-cpu-coproc", 2, "the worker thread stopped", move || {
+            Box::new(move |id, buffer: Vec<u32>| {
+                let t0 = Instant::now();
+                match run_task_parallel(&buffer, level) {
+                    Ok((results, tests)) => Ok(Completed {
+                        id,
+                        bytes_in: 4 * buffer.len() as u64,
+                        bytes_out: (4 * RESULT_WORDS * results.len()) as u64,
+                        results,
+                        buffer,
+                        tests,
+                        busy_seconds: t0.elapsed().as_secs_f64(),
+                        cycles: None,
+                    }),
+                    Err(source) => Err(CoprocError::Protocol { backend: backend.clone(), task: id, source }),
                 }
             })
-            .expect("spawning the CPU co-processor thread");
-        CpuCoprocessor {
-            level,
-            slots: 2,
-            max_bytes: 1 << 30,
-            to_worker: Some(to_worker),
-            from_worker,
-            worker: Some(worker),
-            in_flight: 0,
-        }
+        })
+        .expect("spawning the CPU co-processor thread");
+        CpuCoprocessor { level, max_bytes: 1 << 30, worker }
     }
 
     pub fn level(&self) -> Level {
         self.level
-    }
-}
-
-impl Drop for CpuCoprocessor {
-    fn drop(&mut self) {
-        self.to_worker = None;
-        if let Some(w) = self.worker.take() {
-            let _ = w.join();
-        }
     }
 }
 
@@ -121,7 +94,7 @@ impl Coprocessor for CpuCoprocessor {
     }
 
     fn slots(&self) -> usize {
-        self.slots
+        self.worker.slots()
     }
 
     fn max_task_bytes(&self) -> usize {
@@ -129,48 +102,18 @@ impl Coprocessor for CpuCoprocessor {
     }
 
     fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError> {
-        if self.in_flight >= self.slots {
-            return Err(CoprocError::Busy { backend: self.name(), slots: self.slots });
-        }
-        let tx = self.to_worker.as_ref().expect("worker runs while the backend lives");
-        tx.send((id, task)).map_err(|_| CoprocError::Failed {
-            backend: self.name(),
-            task: id,
-            message: "the worker thread stopped".into(),
-        })?;
-        self.in_flight += 1;
-        Ok(())
+        self.worker.start(id, task)
     }
 
     fn poll(&mut self) -> Result<Option<Completed>, CoprocError> {
-        match self.from_worker.try_recv() {
-            Ok(r) => {
-                self.in_flight -= 1;
-                r.map(Some)
-            }
-            Err(TryRecvError::Empty) => Ok(None),
-            Err(TryRecvError::Disconnected) => Err(CoprocError::Failed {
-                backend: self.name(),
-                task: 0,
-                message: "the worker thread stopped".into(),
-            }),
-        }
+        self.worker.poll()
     }
 
     fn wait(&mut self) -> Result<Completed, CoprocError> {
-        if self.in_flight == 0 {
-            return Err(CoprocError::Idle { backend: self.name() });
-        }
-        let r = self.from_worker.recv().map_err(|_| CoprocError::Failed {
-            backend: self.name(),
-            task: 0,
-            message: "the worker thread stopped".into(),
-        })?;
-        self.in_flight -= 1;
-        r
+        self.worker.wait()
     }
 
     fn in_flight(&self) -> usize {
-        self.in_flight
+        self.worker.in_flight()
     }
 }

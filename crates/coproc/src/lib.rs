@@ -23,6 +23,7 @@ pub mod cpu;
 pub mod kernel;
 pub mod peak;
 pub mod protocol;
+pub mod worker;
 
 use protocol::{Bundles, ProtocolError, WireHit};
 
@@ -76,6 +77,16 @@ pub struct BatchCycles {
 impl BatchCycles {
     pub fn total(&self) -> u64 {
         self.decode + self.rays + self.tris + self.drain + self.write
+    }
+}
+
+impl std::ops::AddAssign for BatchCycles {
+    fn add_assign(&mut self, o: BatchCycles) {
+        self.decode += o.decode;
+        self.rays += o.rays;
+        self.tris += o.tris;
+        self.drain += o.drain;
+        self.write += o.write;
     }
 }
 

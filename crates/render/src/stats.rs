@@ -108,11 +108,7 @@ impl Summary {
             let mut c = CycleSummary::default();
             for (total, p) in counted {
                 c.total += total;
-                c.phases.decode += p.decode;
-                c.phases.rays += p.rays;
-                c.phases.tris += p.tris;
-                c.phases.drain += p.drain;
-                c.phases.write += p.write;
+                c.phases += p;
             }
             c.tests_per_cycle = m.tests as f64 / c.total.max(1) as f64;
             m.cycles = Some(c);

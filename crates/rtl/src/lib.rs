@@ -15,12 +15,10 @@
 use coray_coproc::protocol::Bundles;
 #[cfg(feature = "sim")]
 use coray_coproc::protocol::{WireHit, HEADER_WORDS, RESULT_WORDS};
+use coray_coproc::worker::Worker;
 #[cfg(feature = "sim")]
 use coray_coproc::{BatchCycles, TaskCycles};
 use coray_coproc::{Completed, CoprocError, Coprocessor};
-#[cfg(feature = "sim")]
-use std::sync::mpsc::channel;
-use std::sync::mpsc::{Receiver, Sender, TryRecvError};
 
 /// The backend's name on the command line and in messages.
 pub const NAME: &str = "rtl-sim";
@@ -292,10 +290,7 @@ impl Default for Model {
 /// order they were started. Two slots, so the host prepares the next task while the core runs.
 pub struct RtlCoprocessor {
     caps: Caps,
-    to_worker: Option<Sender<(u64, Vec<u32>)>>,
-    from_worker: Receiver<Result<Completed, CoprocError>>,
-    worker: Option<std::thread::JoinHandle<()>>,
-    in_flight: usize,
+    worker: Worker,
 }
 
 impl RtlCoprocessor {
@@ -313,73 +308,43 @@ impl RtlCoprocessor {
         }
         #[cfg(feature = "sim")]
         {
-            let (to_worker, rx) = channel::<(u64, Vec<u32>)>();
-            let (tx, from_worker) = channel();
-            let (caps_tx, caps_rx) = channel();
-            let worker = std::thread::Builder::new()
-                .name("coray-rtl-sim".into())
-                .spawn(move || {
-                    let mut model = Model::new();
-                    let _ = caps_tx.send(model.caps());
-                    for (id, buffer) in rx {
-                        let t0 = std::time::Instant::now();
-                        let r = match model.run(&buffer) {
-                            Ok(run) => Ok(Completed {
-                                id,
-                                bytes_in: 4 * buffer.len() as u64,
-                                bytes_out: (4 * RESULT_WORDS * run.results.len()) as u64,
-                                results: run.results,
-                                buffer,
-                                tests: run.tests,
-                                busy_seconds: t0.elapsed().as_secs_f64(),
-                                cycles: Some(run.cycles),
-                            }),
-                            Err(e) => Err(CoprocError::Failed {
-                                backend: NAME.into(),
-                                task: id,
-                                message: e.to_string(),
-                            }),
-                        };
-                        if tx.send(r).is_err() {
-                            break;
-                        }
+            let (caps_tx, caps_rx) = std::sync::mpsc::channel();
+            let stopped = "the simulation thread stopped";
+            let worker = Worker::spawn(NAME, "coray-rtl-sim", 2, stopped, move || {
+                let mut model = Model::new();
+                let _ = caps_tx.send(model.caps());
+                Box::new(move |id, buffer: Vec<u32>| {
+                    let t0 = std::time::Instant::now();
+                    match model.run(&buffer) {
+                        Ok(run) => Ok(Completed {
+                            id,
+                            bytes_in: 4 * buffer.len() as u64,
+                            bytes_out: (4 * RESULT_WORDS * run.results.len()) as u64,
+                            results: run.results,
+                            buffer,
+                            tests: run.tests,
+                            busy_seconds: t0.elapsed().as_secs_f64(),
+                            cycles: Some(run.cycles),
+                        }),
+                        Err(e) => Err(CoprocError::Failed {
+                            backend: NAME.into(),
+                            task: id,
+                            message: e.to_string(),
+                        }),
                     }
                 })
-                .map_err(|e| CoprocError::Failed {
-                    backend: NAME.into(),
-                    task: 0,
-                    message: format!("starting the simulation thread: {e}"),
-                })?;
+            })?;
             let caps = caps_rx.recv().map_err(|_| CoprocError::Failed {
                 backend: NAME.into(),
                 task: 0,
-                message: "the simulation thread stopped".into(),
+                message: stopped.into(),
             })?;
-            Ok(RtlCoprocessor {
-                caps,
-                to_worker: Some(to_worker),
-                from_worker,
-                worker: Some(worker),
-                in_flight: 0,
-            })
+            Ok(RtlCoprocessor { caps, worker })
         }
     }
 
     pub fn caps(&self) -> Caps {
         self.caps
-    }
-
-    fn stopped(&self, task: u64) -> CoprocError {
-        CoprocError::Failed { backend: NAME.into(), task, message: "the simulation thread stopped".into() }
-    }
-}
-
-impl Drop for RtlCoprocessor {
-    fn drop(&mut self) {
-        self.to_worker = None;
-        if let Some(w) = self.worker.take() {
-            let _ = w.join();
-        }
     }
 }
 
@@ -394,7 +359,7 @@ impl Coprocessor for RtlCoprocessor {
     }
 
     fn slots(&self) -> usize {
-        2
+        self.worker.slots()
     }
 
     fn max_task_bytes(&self) -> usize {
@@ -406,36 +371,18 @@ impl Coprocessor for RtlCoprocessor {
     }
 
     fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError> {
-        if self.in_flight >= 2 {
-            return Err(CoprocError::Busy { backend: NAME.into(), slots: 2 });
-        }
-        let tx = self.to_worker.as_ref().expect("the worker runs while the backend lives");
-        tx.send((id, task)).map_err(|_| self.stopped(id))?;
-        self.in_flight += 1;
-        Ok(())
+        self.worker.start(id, task)
     }
 
     fn poll(&mut self) -> Result<Option<Completed>, CoprocError> {
-        match self.from_worker.try_recv() {
-            Ok(r) => {
-                self.in_flight -= 1;
-                r.map(Some)
-            }
-            Err(TryRecvError::Empty) => Ok(None),
-            Err(TryRecvError::Disconnected) => Err(self.stopped(0)),
-        }
+        self.worker.poll()
     }
 
     fn wait(&mut self) -> Result<Completed, CoprocError> {
-        if self.in_flight == 0 {
-            return Err(CoprocError::Idle { backend: NAME.into() });
-        }
-        let r = self.from_worker.recv().map_err(|_| self.stopped(0))?;
-        self.in_flight -= 1;
-        r
+        self.worker.wait()
     }
 
     fn in_flight(&self) -> usize {
-        self.in_flight
+        self.worker.in_flight()
     }
 }
