@@ -14,7 +14,10 @@
 # matching occlusion calls. Both use the same number of threads.
 #
 # Prints a table (and $OUT/results.jsonl): rays per second for closest hit and occlusion, the
-# ratio coray / Embree, build or load time, peak memory, and agreement: the share of rays on
+# ratio coray / Embree, build or load time, peak memory (each process's peak resident set:
+# coray streams the rays through in blocks, the Embree harness holds them all), the memory of
+# the structures alone (coray's BVHs and grids; what Embree allocates, by its memory monitor,
+# which includes its copy of the vertices and indices), and agreement: the share of rays on
 # which both agree about hit or miss, the share of common hits on the same triangle, and the
 # largest relative difference in t on those.
 set -euo pipefail
@@ -77,6 +80,8 @@ row = {"instances": n, "spp": spp, "mode": mode, "rays": e["rays"], "threads": e
        "ratio": cr / e["best_rays_per_second"],
        "coray_load_seconds": statistics.median(x["load_seconds"] for x in c), "embree_build_seconds": e["build_seconds"],
        "coray_peak_rss_bytes": max(x.get("peak_rss_bytes") or 0 for x in c), "embree_peak_rss_bytes": e["peak_rss_bytes"],
+       "coray_structure_bytes": c[0].get("structure_bytes"), "embree_structure_bytes": e.get("structure_bytes"),
+       "embree_structure_peak_bytes": e.get("structure_peak_bytes"),
        "agree_share": e.get("agree_share"), "same_triangle_share": e.get("same_triangle_share"),
        "max_relative_t_difference_same_triangle": e.get("max_relative_t_difference_same_triangle")}
 print(json.dumps(row))
@@ -87,12 +92,13 @@ done
 python3 - "$RES" <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
-print("| instances | spp | query | coray Mrays/s | Embree Mrays/s (best way) | coray/Embree | coray load s | Embree build s | coray peak MB | Embree peak MB | agree | same triangle | max rel. t diff |")
-print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+print("| instances | spp | query | coray Mrays/s | Embree Mrays/s (best way) | coray/Embree | coray load s | Embree build s | coray peak MB | Embree peak MB | coray / Embree structure MB | agree | same triangle | max rel. t diff |")
+print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 for r in rows:
     st = "" if r["same_triangle_share"] is None else f'{100 * r["same_triangle_share"]:.3f}%'
     dt = "" if r["max_relative_t_difference_same_triangle"] is None else f'{r["max_relative_t_difference_same_triangle"]:.2g}'
     print(f'| {r["instances"]} | {r["spp"]} | {r["mode"]} | {r["coray_rays_per_second"] / 1e6:.2f} | {r["embree_rays_per_second"] / 1e6:.2f} ({r["embree_best"]}) '
           f'| {r["ratio"]:.2f} | {r["coray_load_seconds"]:.2f} | {r["embree_build_seconds"]:.2f} | {r["coray_peak_rss_bytes"] / 1e6:.0f} '
-          f'| {r["embree_peak_rss_bytes"] / 1e6:.0f} | {100 * r["agree_share"]:.4f}% | {st} | {dt} |')
+          f'| {r["embree_peak_rss_bytes"] / 1e6:.0f} | {r["coray_structure_bytes"] / 1e6:.0f} / {r["embree_structure_bytes"] / 1e6:.0f} '
+          f'| {100 * r["agree_share"]:.4f}% | {st} | {dt} |')
 PY

@@ -201,6 +201,20 @@ static uint32_t rd32(const unsigned char **p, const unsigned char *end) {
     return v;
 }
 
+/* Embree's own allocations (its BVHs, and the geometry buffers it allocates for us), counted
+   through its memory monitor: what it holds after the build and at most during it. */
+static long long embree_bytes, embree_peak_bytes;
+static bool memory_monitor(void *user, ssize_t bytes, bool post) {
+    (void)user;
+    (void)post;
+    long long now_bytes = __atomic_add_fetch(&embree_bytes, (long long)bytes, __ATOMIC_RELAXED);
+    long long peak = __atomic_load_n(&embree_peak_bytes, __ATOMIC_RELAXED);
+    while (now_bytes > peak &&
+           !__atomic_compare_exchange_n(&embree_peak_bytes, &peak, now_bytes, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+    }
+    return true;
+}
+
 int main(int argc, char **argv) {
     if (argc < 3) die("usage: embree_bench SCENE.flat RAYS.npy --mode closest|occluded [--threads N] [--runs R] [--quality high] [--ref-tuv F --ref-ids F | --ref-occ F]", NULL);
     const char *scene_path = argv[1], *rays_path = argv[2];
@@ -233,6 +247,7 @@ int main(int argc, char **argv) {
     snprintf(cfg, sizeof cfg, "threads=%d", threads);
     RTCDevice dev = rtcNewDevice(cfg);
     if (!dev) die("rtcNewDevice failed", NULL);
+    rtcSetDeviceMemoryMonitorFunction(dev, memory_monitor, NULL);
     enum RTCBuildQuality q = !strcmp(quality, "low") ? RTC_BUILD_QUALITY_LOW
                              : !strcmp(quality, "medium") ? RTC_BUILD_QUALITY_MEDIUM : RTC_BUILD_QUALITY_HIGH;
     double b0 = now();
@@ -280,6 +295,7 @@ int main(int argc, char **argv) {
     }
     rtcCommitScene(top);
     double build = now() - b0;
+    long long structure_bytes = __atomic_load_n(&embree_bytes, __ATOMIC_RELAXED);
 
     size_t rlen;
     void *rowner;
@@ -310,6 +326,8 @@ int main(int argc, char **argv) {
            "\"threads\": %d, \"runs\": %d, \"quality\": \"%s\", \"build_seconds\": %.4f, \"peak_rss_bytes\": %llu",
            RTC_VERSION_MAJOR, RTC_VERSION_MINOR, RTC_VERSION_PATCH, occluded ? "occluded" : "closest", n,
            (unsigned long long)triangles, ni, threads, runs, quality, build, (unsigned long long)ru.ru_maxrss * 1024);
+    printf(", \"structure_bytes\": %lld, \"structure_peak_bytes\": %lld", structure_bytes,
+           __atomic_load_n(&embree_peak_bytes, __ATOMIC_RELAXED));
     for (int mode = 0; mode < 3; mode++) printf(", \"%s_rays_per_second\": %.0f", names[mode], rps[mode]);
     printf(", \"best\": \"%s\", \"best_rays_per_second\": %.0f", names[best], rps[best]);
 

@@ -267,6 +267,11 @@ pub struct Scene {
 impl Mesh {
     /// Each source triangle once (its first stored copy), for building a BVH.
     pub fn distinct_triangles(&self) -> Vec<SourceTri> {
+        self.distinct_stored().iter().map(|&(prim, stored)| self.source_triangle(prim, stored)).collect()
+    }
+
+    /// Each source triangle once: its id and the index of its first stored copy, in id order.
+    pub fn distinct_stored(&self) -> Vec<(u32, u32)> {
         let ids = self.blob.prim_ids();
         let n = ids.iter().map(|&i| i as usize + 1).max().unwrap_or(0);
         let mut first = vec![u32::MAX; n];
@@ -275,12 +280,22 @@ impl Mesh {
                 first[id as usize] = k as u32;
             }
         }
-        first
-            .iter()
-            .enumerate()
-            .filter(|(_, &k)| k != u32::MAX)
-            .map(|(id, &k)| SourceTri { corners: self.triangle(k as usize), prim: id as u32, stored: k })
-            .collect()
+        first.iter().enumerate().filter(|(_, &k)| k != u32::MAX).map(|(id, &k)| (id as u32, k)).collect()
+    }
+
+    fn source_triangle(&self, prim: u32, stored: u32) -> SourceTri {
+        SourceTri { corners: self.triangle(stored as usize), prim, stored }
+    }
+
+    /// Builds this mesh's BVH from the mapped blob (no copy of the triangles is held).
+    pub fn build_bvh(&self, width: Width) -> MeshBvh {
+        let tris = self.distinct_stored();
+        MeshBvh::build_from(
+            tris.len(),
+            |i| self.source_triangle(tris[i].0, tris[i].1),
+            || self.blob.release_pages(),
+            width,
+        )
     }
 
     /// The three corners of a stored triangle.
@@ -483,7 +498,7 @@ impl Scene {
                 use rayon::prelude::*;
                 let width = Width::best();
                 self.meshes.par_iter_mut().filter(|m| m.bvh.is_none()).for_each(|m| {
-                    m.bvh = Some(MeshBvh::build(&m.distinct_triangles(), width));
+                    m.bvh = Some(m.build_bvh(width));
                 });
             }
         }
@@ -494,6 +509,33 @@ impl Scene {
                 Some(InstanceBvh::build(&boxes))
             }
         };
+    }
+
+    /// Bytes of memory the traversal structures hold: grids, BVH nodes and the BVHs' triangle
+    /// blocks (not the memory-mapped blobs, which the OS pages in and out).
+    pub fn structure_bytes(&self) -> u64 {
+        use std::mem::size_of_val;
+        let mesh: usize = self
+            .meshes
+            .iter()
+            .map(|m| {
+                let bvh = m.bvh.as_ref().map_or(0, |b| {
+                    size_of_val(&b.nodes8.nodes[..])
+                        + size_of_val(&b.nodes4.nodes[..])
+                        + size_of_val(&b.blocks[..])
+                });
+                size_of_val(&m.cells[..]) + bvh
+            })
+            .sum();
+        let grid = self.grid.as_ref().map_or(0, |g| {
+            size_of_val(&g.offsets[..]) + size_of_val(&g.items[..]) + size_of_val(&g.ranges[..])
+        });
+        let ibvh = self.instance_bvh.as_ref().map_or(0, |b| {
+            size_of_val(&b.tree.nodes[..])
+                + size_of_val(&b.binary.nodes[..])
+                + size_of_val(&b.binary.order[..])
+        });
+        (mesh + grid + ibvh + size_of_val(&self.instances[..])) as u64
     }
 
     pub fn triangle_count(&self) -> u64 {

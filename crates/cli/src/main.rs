@@ -137,6 +137,10 @@ enum Cmd {
         /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh.
         #[arg(long, value_parser = parse_accel, default_value = "bvh")]
         accel: Accel,
+        /// Rays read, traced and written at a time (ray files larger than memory stream
+        /// through in blocks of this many).
+        #[arg(long, default_value_t = 1 << 20, value_parser = clap::value_parser!(u64).range(1..=1 << 30))]
+        block_rays: u64,
     },
     /// Write a view's camera rays (and, optionally, the shadow rays of their hits) as NumPy
     /// (N, 8) float32 arrays in the `trace` layout, for `coray trace` and for other tracers.
@@ -528,6 +532,7 @@ fn render_cmd(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn trace_cmd(
     scene: &Path,
     rays: &Path,
@@ -536,49 +541,80 @@ fn trace_cmd(
     occlusion: bool,
     threads: Option<usize>,
     accel: Accel,
+    block_rays: usize,
 ) -> Result<()> {
+    use coray_formats::npy::{NpyF32Reader, NpyWriter};
     set_threads(threads)?;
+    if occlusion && ids.is_some() {
+        bail!("--ids goes with closest-hit queries, not --occlusion");
+    }
+    let mut reader = NpyF32Reader::open(rays, 8)?;
+    let rows = reader.header().rows;
     let t0 = Instant::now();
     let s = Scene::load_with(scene, accel)?;
-    let r = coray_formats::npy::read_npy_f32(rays, 8)?;
+    release_free_memory();
     let load = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    let (tests, hits) = if occlusion {
-        if ids.is_some() {
-            bail!("--ids goes with closest-hit queries, not --occlusion");
-        }
-        let (o, st) = coray_render::query::trace_occluded(&s, &r.data);
-        let trace = t1.elapsed().as_secs_f64();
-        coray_formats::npy::write_npy_u8(output, &[r.rows], &o)?;
-        (st.tests, (trace, o.iter().filter(|&&v| v != 0).count()))
+    let mut out = if occlusion {
+        NpyWriter::create(output, "|u1", &[rows])?
     } else {
-        let h = coray_render::query::trace_closest(&s, &r.data);
-        let trace = t1.elapsed().as_secs_f64();
-        let flat: Vec<f32> = h.tuv.iter().flatten().copied().collect();
-        coray_formats::npy::write_npy_f32(output, &[r.rows, 3], &flat)?;
-        if let Some(p) = ids {
-            let flat: Vec<u32> = h.ids.iter().flatten().copied().collect();
-            coray_formats::npy::write_npy_u32(p, &[r.rows, 2], &flat)?;
-        }
-        (h.stats.tests, (trace, h.tuv.iter().filter(|v| v[0].is_finite()).count()))
+        NpyWriter::create(output, "<f4", &[rows, 3])?
     };
-    let (trace, nhit) = hits;
+    let mut ids_out = match ids {
+        Some(p) => Some(NpyWriter::create(p, "<u4", &[rows, 2])?),
+        None => None,
+    };
+    let (mut trace, mut tests, mut nhit) = (0.0, 0u64, 0usize);
+    let mut block = Vec::new();
+    while reader.read_rows(block_rays, &mut block)? > 0 {
+        let t1 = Instant::now();
+        if occlusion {
+            let (o, st) = coray_render::query::trace_occluded(&s, &block);
+            trace += t1.elapsed().as_secs_f64();
+            tests += st.tests;
+            nhit += o.iter().filter(|&&v| v != 0).count();
+            out.write_u8(&o)?;
+        } else {
+            let h = coray_render::query::trace_closest(&s, &block);
+            trace += t1.elapsed().as_secs_f64();
+            tests += h.stats.tests;
+            nhit += h.tuv.iter().filter(|v| v[0].is_finite()).count();
+            out.write_f32(h.tuv.as_flattened())?;
+            if let Some(w) = ids_out.as_mut() {
+                w.write_u32(h.ids.as_flattened())?;
+            }
+        }
+    }
+    out.finish()?;
+    if let Some(w) = ids_out {
+        w.finish()?;
+    }
     eprintln!(
         "{}",
         serde_json::json!({
-            "rays": r.rows,
+            "rays": rows,
             "hits": nhit,
             "mode": if occlusion { "occlusion" } else { "closest" },
             "threads": rayon::current_num_threads(),
             "accel": accel.name(),
             "load_seconds": load,
             "trace_seconds": trace,
-            "rays_per_second": r.rows as f64 / trace.max(1e-9),
+            "rays_per_second": rows as f64 / trace.max(1e-9),
             "intersection_tests": tests,
+            "structure_bytes": s.structure_bytes(),
             "peak_rss_bytes": peak_rss_bytes(),
         })
     );
     Ok(())
+}
+
+/// Hands the memory freed after loading (the BVH builders' scratch space) back to the OS, so
+/// that what follows does not sit on top of it.
+fn release_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free heap pages to the kernel.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -733,8 +769,8 @@ fn run(cli: Cli) -> Result<()> {
             write_image(&output, &img, tone(tonemap, exposure))?;
             Ok(())
         }
-        Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel } => {
-            trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads, accel)
+        Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel, block_rays } => {
+            trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads, accel, block_rays as usize)
         }
         Cmd::Rays { scene, view, multisample, size, output, shadow, threads } => {
             set_threads(threads)?;

@@ -98,6 +98,29 @@ fn gen_render_fbconv_trace() {
     let t: Vec<f32> =
         b[b.len() - 36..].chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
     assert!(t[3].is_infinite(), "the ray pointing away must miss: {t:?}");
+    // Streamed in blocks of one ray and of two: the same files.
+    for block in ["1", "2"] {
+        let (h2, i2) = (d.join(format!("h{block}.npy")), d.join(format!("i{block}.npy")));
+        ok(&[
+            "trace",
+            "-s",
+            s(&scene),
+            "--rays",
+            s(&rays),
+            "-o",
+            s(&h2),
+            "--ids",
+            s(&i2),
+            "--block-rays",
+            block,
+        ]);
+        assert_eq!(std::fs::read(&h2).unwrap(), b, "hits with --block-rays {block}");
+        assert_eq!(
+            std::fs::read(&i2).unwrap(),
+            std::fs::read(&ids).unwrap(),
+            "ids with --block-rays {block}"
+        );
+    }
     let occ = d.join("occ.npy");
     ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&occ), "--occlusion"]);
     let b = std::fs::read(&occ).unwrap();

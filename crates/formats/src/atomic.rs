@@ -10,20 +10,62 @@ pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
 where
     F: FnOnce(&mut dyn Write) -> std::io::Result<()>,
 {
-    let tmp = temp_name(path);
-    let result = (|| {
-        let file = std::fs::File::create(&tmp)?;
-        let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
-        write(&mut w)?;
-        let file = w.into_inner().map_err(|e| e.into_error())?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
+    let mut f = AtomicFile::create(path)?;
+    let w = f.w.as_mut().expect("writer present until commit");
+    write(w).map_err(|e| Error::io(path, e))?;
+    f.commit()
+}
+
+/// A file written in several steps, atomically: the data goes to a temporary file next to
+/// `path`; [`AtomicFile::commit`] flushes it and renames it into place, and dropping it without
+/// committing removes the temporary file.
+pub struct AtomicFile {
+    path: PathBuf,
+    tmp: PathBuf,
+    w: Option<std::io::BufWriter<std::fs::File>>,
+}
+
+impl AtomicFile {
+    pub fn create(path: &Path) -> Result<AtomicFile> {
+        let tmp = temp_name(path);
+        let file = std::fs::File::create(&tmp).map_err(|e| Error::io(path, e))?;
+        Ok(AtomicFile {
+            path: path.to_path_buf(),
+            tmp,
+            w: Some(std::io::BufWriter::with_capacity(1 << 20, file)),
+        })
     }
-    Ok(())
+
+    /// The final path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn write_all(&mut self, bytes: &[u8]) -> Result<()> {
+        let w = self.w.as_mut().expect("writer present until commit");
+        w.write_all(bytes).map_err(|e| Error::io(&self.path, e))
+    }
+
+    pub fn commit(mut self) -> Result<()> {
+        let w = self.w.take().expect("writer present until commit");
+        let r = (|| {
+            let file = w.into_inner().map_err(|e| e.into_error())?;
+            file.sync_all()?;
+            std::fs::rename(&self.tmp, &self.path)
+        })();
+        r.map_err(|e| Error::io(&self.path, e))
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if self.w.take().is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        } else if self.tmp.exists() {
+            // A failed commit.
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// Writes bytes atomically.

@@ -167,7 +167,25 @@ impl MeshBlob {
             let words = b.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect();
             Storage::Owned(words)
         };
-        Ok(MeshBlob { storage, vertex_count: v as usize, source_triangles: s, path: path.to_path_buf() })
+        let blob =
+            MeshBlob { storage, vertex_count: v as usize, source_triangles: s, path: path.to_path_buf() };
+        // The checks above read every page; only what traversal and shading touch from now on
+        // needs to stay resident.
+        blob.release_pages();
+        Ok(blob)
+    }
+
+    /// Drops the mapped pages from this process's resident set (they stay in the OS page cache
+    /// and are read back on the next access). A scene calls this after it has copied what it
+    /// needs out of the blob (a BVH build), so that memory holds only what is still in use.
+    pub fn release_pages(&self) {
+        #[cfg(unix)]
+        if let Storage::Mapped(m) = &self.storage {
+            // SAFETY: the map is a read-only shared mapping of a file nobody writes in place (see
+            // `open`); MADV_DONTNEED on it discards no data: the next access reads the same
+            // bytes back from the file.
+            let _ = unsafe { m.unchecked_advise(memmap2::UncheckedAdvice::DontNeed) };
+        }
     }
 
     fn words(&self) -> &[u32] {

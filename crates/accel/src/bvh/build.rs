@@ -84,6 +84,13 @@ impl Tmp {
             Tmp::Leaf { bounds, .. } | Tmp::Inner { bounds, .. } => *bounds,
         }
     }
+
+    fn node_count(&self) -> usize {
+        match self {
+            Tmp::Leaf { .. } => 1,
+            Tmp::Inner { kids, .. } => 1 + kids[0].node_count() + kids[1].node_count(),
+        }
+    }
 }
 
 fn leaf_cost(n: usize, block: usize) -> f32 {
@@ -105,7 +112,8 @@ impl Bvh {
         let centroids: Vec<Vec3> = boxes.iter().map(|b| b.center()).collect();
         let ctx = Ctx { boxes, centroids: &centroids, params };
         let root = ctx.build(&mut order, 0, 0);
-        let mut nodes = Vec::with_capacity(2 * order.len() / params.max_leaf.max(1) + 1);
+        drop(centroids);
+        let mut nodes = Vec::with_capacity(root.node_count());
         nodes.push(BvhNode { min: [0.0; 3], first: 0, max: [0.0; 3], count: 0 });
         flatten(&root, 0, &mut nodes);
         Bvh { nodes, order }

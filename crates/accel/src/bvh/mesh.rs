@@ -233,6 +233,9 @@ impl Width {
     }
 }
 
+/// [`MeshBvh::build_from`] lets its triangle source drop its pages after this many triangles.
+pub const RELEASE_EVERY: usize = 1 << 16;
+
 /// A leaf payload: the first block (26 bits) and the number of blocks less one (5 bits).
 const BLOCK_BITS: u32 = 26;
 
@@ -272,22 +275,58 @@ pub fn triangle_box(c: &[Vec3; 3]) -> Aabb {
 impl MeshBvh {
     /// Builds the tree (SAH, in parallel) and its `width` layout.
     pub fn build(tris: &[SourceTri], width: Width) -> MeshBvh {
-        let boxes: Vec<Aabb> = tris.iter().map(|t| triangle_box(&t.corners)).collect();
+        Self::build_from(tris.len(), |i| tris[i], || {}, width)
+    }
+
+    /// [`MeshBvh::build`] over `n` triangles that `tri(i)` gives on demand (read from a mapped
+    /// blob, say), so that no copy of the whole mesh is held while the tree is built. The
+    /// builder reads the triangles twice, in order and then leaf by leaf, and calls `release`
+    /// every [`RELEASE_EVERY`] triangles: a mapped source can drop its resident pages there, so
+    /// that only a window of it is ever in memory.
+    pub fn build_from(
+        n: usize,
+        tri: impl Fn(usize) -> SourceTri + Sync,
+        release: impl Fn(),
+        width: Width,
+    ) -> MeshBvh {
+        use rayon::prelude::*;
+        let mut boxes: Vec<Aabb> = Vec::with_capacity(n);
+        for start in (0..n).step_by(RELEASE_EVERY) {
+            let end = (start + RELEASE_EVERY).min(n);
+            boxes.par_extend((start..end).into_par_iter().map(|i| triangle_box(&tri(i).corners)));
+            release();
+        }
         let bin = Bvh::build(&boxes, BuildParams::TRIANGLES);
-        Self::from_binary(&bin, tris, width)
+        drop(boxes);
+        Self::from_binary_with(&bin, tri, release, width)
     }
 
     /// The wide layout of a binary tree built over `tris` (leaves of at most 8 triangles each
     /// become one block).
     pub fn from_binary(bin: &Bvh, tris: &[SourceTri], width: Width) -> MeshBvh {
+        Self::from_binary_with(bin, |i| tris[i], || {}, width)
+    }
+
+    fn from_binary_with(
+        bin: &Bvh,
+        tri: impl Fn(usize) -> SourceTri,
+        release: impl Fn(),
+        width: Width,
+    ) -> MeshBvh {
         let mut blocks: Vec<TriBlock> = Vec::with_capacity(bin.leaf_count());
+        let mut read = 0usize;
         let mut leaf = |first: u32, count: u32| {
+            read += count as usize;
+            if read >= RELEASE_EVERY {
+                release();
+                read = 0;
+            }
             let at = blocks.len() as u32;
             let idx = &bin.order[first as usize..(first + count) as usize];
             for chunk in idx.chunks(LANES) {
                 let mut b = TriBlock::BLANK;
                 for (l, &ti) in chunk.iter().enumerate() {
-                    let t = &tris[ti as usize];
+                    let t = &tri(ti as usize);
                     let [a, p, q] = t.corners;
                     let (e1, e2) = (p - a, q - a);
                     for ax in 0..3 {
@@ -308,6 +347,8 @@ impl MeshBvh {
             Width::W8 => (WideBvh::collapse(bin, &mut leaf), WideBvh { nodes: Vec::new(), root_leaf: EMPTY }),
             Width::W4 => (WideBvh { nodes: Vec::new(), root_leaf: EMPTY }, WideBvh::collapse(bin, &mut leaf)),
         };
+        release();
+        blocks.shrink_to_fit();
         #[cfg(target_arch = "x86_64")]
         let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]

@@ -150,6 +150,7 @@ impl<const W: usize> WideBvh<W> {
             }
             out.nodes[wi] = node;
         }
+        out.nodes.shrink_to_fit();
         out
     }
 
