@@ -547,15 +547,24 @@ impl Scene {
         self.trace::<false>(ray, ctx)
     }
 
-    /// Closest hits of up to eight coherent rays (neighbouring camera samples) traced together
-    /// as a packet: the same hits as [`Scene::intersect`] ray by ray, bit for bit. Returns
-    /// `false`, leaving `out` untouched, where there is no packet path (a grid tier, or no
-    /// AVX2); then trace ray by ray.
+    /// The most rays [`Scene::intersect_packet`] takes at once here: 16 where AVX-512 runs, 8
+    /// with AVX2, 0 where there is no packet path (a grid tier, or another processor).
+    pub fn packet_size(&self) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        return crate::bvh::packet::packet_size(self);
+        #[cfg(not(target_arch = "x86_64"))]
+        0
+    }
+
+    /// Closest hits of up to [`Scene::packet_size`] coherent rays (neighbouring camera samples)
+    /// traced together as a packet: the same hits as [`Scene::intersect`] ray by ray, bit for
+    /// bit. Returns `false`, leaving `out` untouched, where there is no packet path for that
+    /// many rays; then trace ray by ray.
     pub fn intersect_packet(&self, rays: &[Ray], out: &mut [Option<Hit>], ctx: &mut TraceCtx) -> bool {
         self.packet::<false>(rays, out, ctx)
     }
 
-    /// [`Scene::occluded`] for up to eight rays at once; `out[k]` is `Some` where ray `k` is
+    /// [`Scene::occluded`] for up to [`Scene::packet_size`] rays at once; `out[k]` is `Some` where ray `k` is
     /// blocked. Returns `false` where there is no packet path.
     pub fn occluded_packet(&self, rays: &[Ray], out: &mut [Option<Hit>], ctx: &mut TraceCtx) -> bool {
         self.packet::<true>(rays, out, ctx)

@@ -138,8 +138,8 @@ fn bvhs_agree_with_brute_force() {
     }
 }
 
-/// Packets of eight rays get, ray by ray, exactly the single-ray hits: on coherent groups
-/// (neighbouring rays of a fan) and on incoherent ones.
+/// Packets of eight rays (AVX2) and of sixteen (AVX-512) get, ray by ray, exactly the
+/// single-ray hits: on coherent groups (neighbouring rays of a fan) and on incoherent ones.
 #[test]
 fn packets_agree_with_single_rays() {
     let dir = tempfile::tempdir().unwrap();
@@ -170,26 +170,38 @@ fn packets_agree_with_single_rays() {
     // A few rays the single path rejects, and a short final packet.
     rays[5].dir = Vec3::new(f32::NAN, 0.0, 0.0);
     rays[13].tmax = f32::NAN;
-    let mut supported = false;
-    for group in rays.chunks(8).chain([&rays[..3]]) {
-        let mut got = [None; 8];
-        let mut occ = [None; 8];
+    let mut supported = [false; 2];
+    let groups = rays.chunks(8).chain(rays[4..].chunks(8)).chain([&rays[..3]]);
+    let groups = groups.chain(rays.chunks(16)).chain(rays[4..].chunks(16));
+    for group in groups.chain([&rays[..11]]) {
+        let mut got = [None; 16];
+        let mut occ = [None; 16];
         if !scene.intersect_packet(group, &mut got, &mut ctx) {
+            assert!(group.len() > scene.packet_size());
             continue;
         }
-        supported = true;
+        supported[(group.len() > 8) as usize] = true;
         assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
         for (k, r) in group.iter().enumerate() {
             let want = scene.intersect(r, &mut ctx);
             let key = |h: Option<coray_accel::Hit>| {
                 h.map(|h| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.instance, h.prim, h.stored))
             };
-            assert_eq!(key(got[k]), key(want), "packet lane {k}: {r:?}");
+            assert_eq!(
+                key(got[k]),
+                key(want),
+                "packet lane {k} of {}: {r:?} got {:?} want {:?}",
+                group.len(),
+                got[k],
+                want
+            );
             assert_eq!(occ[k].is_some(), scene.occluded(r, &mut ctx), "packet occlusion lane {k}: {r:?}");
         }
     }
-    if !supported {
-        eprintln!("packets_agree_with_single_rays: skipped, no AVX2 packet path on this processor");
+    for (k, what) in [(0, "AVX2 packets of 8"), (1, "AVX-512 packets of 16")] {
+        if !supported[k] {
+            eprintln!("packets_agree_with_single_rays: {what} skipped, not on this processor");
+        }
     }
 }
 

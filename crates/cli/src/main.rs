@@ -137,6 +137,10 @@ enum Cmd {
         /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh.
         #[arg(long, value_parser = parse_accel, default_value = "bvh")]
         accel: Accel,
+        /// Largest packet of neighbouring rays traced together: 16 (AVX-512), 8 (AVX2), or 1 for
+        /// ray by ray; by default the largest this processor runs.
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=16))]
+        packet: Option<u64>,
         /// Rays read, traced and written at a time (ray files larger than memory stream
         /// through in blocks of this many).
         #[arg(long, default_value_t = 1 << 20, value_parser = clap::value_parser!(u64).range(1..=1 << 30))]
@@ -541,6 +545,7 @@ fn trace_cmd(
     occlusion: bool,
     threads: Option<usize>,
     accel: Accel,
+    packet: usize,
     block_rays: usize,
 ) -> Result<()> {
     use coray_formats::npy::{NpyF32Reader, NpyWriter};
@@ -568,13 +573,13 @@ fn trace_cmd(
     while reader.read_rows(block_rays, &mut block)? > 0 {
         let t1 = Instant::now();
         if occlusion {
-            let (o, st) = coray_render::query::trace_occluded(&s, &block);
+            let (o, st) = coray_render::query::trace_occluded_with(&s, &block, packet);
             trace += t1.elapsed().as_secs_f64();
             tests += st.tests;
             nhit += o.iter().filter(|&&v| v != 0).count();
             out.write_u8(&o)?;
         } else {
-            let h = coray_render::query::trace_closest(&s, &block);
+            let h = coray_render::query::trace_closest_with(&s, &block, packet);
             trace += t1.elapsed().as_secs_f64();
             tests += h.stats.tests;
             nhit += h.tuv.iter().filter(|v| v[0].is_finite()).count();
@@ -596,6 +601,7 @@ fn trace_cmd(
             "mode": if occlusion { "occlusion" } else { "closest" },
             "threads": rayon::current_num_threads(),
             "accel": accel.name(),
+            "packet": packet.min(s.packet_size()).max(1),
             "load_seconds": load,
             "trace_seconds": trace,
             "rays_per_second": rows as f64 / trace.max(1e-9),
@@ -769,8 +775,19 @@ fn run(cli: Cli) -> Result<()> {
             write_image(&output, &img, tone(tonemap, exposure))?;
             Ok(())
         }
-        Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel, block_rays } => {
-            trace_cmd(&scene, &rays, &output, ids.as_deref(), occlusion, threads, accel, block_rays as usize)
+        Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel, packet, block_rays } => {
+            let packet = packet.map_or(usize::MAX, |p| p as usize);
+            trace_cmd(
+                &scene,
+                &rays,
+                &output,
+                ids.as_deref(),
+                occlusion,
+                threads,
+                accel,
+                packet,
+                block_rays as usize,
+            )
         }
         Cmd::Rays { scene, view, multisample, size, output, shadow, threads } => {
             set_threads(threads)?;

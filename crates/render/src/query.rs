@@ -19,16 +19,16 @@ pub struct ClosestHits {
 }
 
 const CHUNK: usize = 4096;
-/// Rays per packet.
-const PACKET: usize = 8;
+/// The largest packet.
+const PACKET: usize = 16;
 
-/// Calls `f(k, rays)` for the rays `[base + k, base + k + 8)` of `[base, base + len)`, in
-/// groups of eight neighbours (the last group may be shorter): the packets the scene traces
-/// together where it has a packet path.
-fn for_each_packet(rows: &[f32], base: usize, len: usize, mut f: impl FnMut(usize, &[Ray])) {
+/// Calls `f(k, rays)` for the rays `[base + k, base + k + size)` of `[base, base + len)`, in
+/// groups of `size` neighbours (the last group may be shorter; `size <= 16`): the packets the
+/// scene traces together where it has a packet path.
+fn for_each_packet(rows: &[f32], base: usize, len: usize, size: usize, mut f: impl FnMut(usize, &[Ray])) {
     let mut k = 0;
     while k < len {
-        let m = (len - k).min(PACKET);
+        let m = (len - k).min(size);
         let group: [Ray; PACKET] =
             std::array::from_fn(|j| ray_from_row(&rows[8 * (base + k + j.min(m - 1))..][..8]));
         f(k, &group[..m]);
@@ -36,8 +36,15 @@ fn for_each_packet(rows: &[f32], base: usize, len: usize, mut f: impl FnMut(usiz
     }
 }
 
+/// Closest hits of the rays (rows of 8 floats), in packets of [`Scene::packet_size`] rays.
 pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
+    trace_closest_with(scene, rays, scene.packet_size())
+}
+
+/// [`trace_closest`] in packets of at most `packet` rays (1: ray by ray).
+pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> ClosestHits {
     let n = rays.len() / 8;
+    let size = packet.min(scene.packet_size()).clamp(1, PACKET);
     let mut tuv = vec![[f32::INFINITY, 0.0, 0.0]; n];
     let mut ids = vec![[u32::MAX; 2]; n];
     let stats = tuv
@@ -48,9 +55,9 @@ pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
             || TraceCtx::new(scene),
             |ctx, (ci, (tuv, ids))| {
                 let before = ctx.stats[0];
-                for_each_packet(rays, ci * CHUNK, tuv.len(), |k, group| {
+                for_each_packet(rays, ci * CHUNK, tuv.len(), size, |k, group| {
                     let mut hits = [None; PACKET];
-                    if !scene.intersect_packet(group, &mut hits, ctx) {
+                    if size == 1 || !scene.intersect_packet(group, &mut hits, ctx) {
                         for (h, r) in hits.iter_mut().zip(group) {
                             *h = scene.intersect(r, ctx);
                         }
@@ -74,7 +81,13 @@ pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
 
 /// Occlusion: 1 where something lies within the ray's interval, else 0.
 pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
+    trace_occluded_with(scene, rays, scene.packet_size())
+}
+
+/// [`trace_occluded`] in packets of at most `packet` rays (1: ray by ray).
+pub fn trace_occluded_with(scene: &Scene, rays: &[f32], packet: usize) -> (Vec<u8>, TraceStats) {
     let n = rays.len() / 8;
+    let size = packet.min(scene.packet_size()).clamp(1, PACKET);
     let mut out = vec![0u8; n];
     let stats = out
         .par_chunks_mut(CHUNK)
@@ -83,9 +96,9 @@ pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
             || TraceCtx::new(scene),
             |ctx, (ci, chunk)| {
                 let before = ctx.stats[0];
-                for_each_packet(rays, ci * CHUNK, chunk.len(), |k, group| {
+                for_each_packet(rays, ci * CHUNK, chunk.len(), size, |k, group| {
                     let mut hits = [None; PACKET];
-                    if scene.occluded_packet(group, &mut hits, ctx) {
+                    if size > 1 && scene.occluded_packet(group, &mut hits, ctx) {
                         for (o, h) in chunk[k..].iter_mut().zip(&hits[..group.len()]) {
                             *o = h.is_some() as u8;
                         }

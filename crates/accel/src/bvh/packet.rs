@@ -59,8 +59,21 @@ unsafe fn make_packet(o: [[f32; 8]; 3], d: [[f32; 8]; 3], tmin: [f32; 8]) -> Pac
     }
 }
 
+/// The smallest of `v[k]` over the lanes `k` set in `mask` (not empty).
+#[inline(always)]
+pub(super) fn min_lane(v: &[f32], mut mask: u32) -> f32 {
+    let mut m = f32::INFINITY;
+    while mask != 0 {
+        m = m.min(v[mask.trailing_zeros() as usize]);
+        mask &= mask - 1;
+    }
+    m
+}
+
 /// Which of the `W = 8` children of `n` some active ray enters before its cull limit: a bit
-/// mask, and per child the entry distance of the first such ray (for ordering only).
+/// mask, and per child the nearest entry distance of those rays (the stack orders by it, and a
+/// popped child is skipped only when it lies beyond every active ray's cull limit: the distance
+/// of the first such ray instead could skip a child that another ray enters nearer).
 macro_rules! packet_node {
     ($pk:expr, $n:expr, $cull:expr, $active:expr, $dist:expr) => {{
         let pk: &Packet = $pk;
@@ -85,7 +98,7 @@ macro_rules! packet_node {
             if m != 0 {
                 mask |= 1 << k;
                 _mm256_storeu_ps(tn.as_mut_ptr(), tnear);
-                $dist[k] = tn[m.trailing_zeros() as usize];
+                $dist[k] = min_lane(&tn, m);
             }
         }
         mask
@@ -219,9 +232,25 @@ unsafe fn mesh_packet<const ANY: bool>(
     active
 }
 
-/// Closest hits (or with `ANY`, whether anything is hit) for up to eight rays at once, through
-/// the instance BVH and the 8-wide mesh BVHs. `None` when this scene or processor has no
-/// packet path (then trace ray by ray).
+/// The most rays [`trace_packet`] takes at once on this processor for this scene: 16 with
+/// AVX-512, 8 with AVX2, 0 where there is no packet path (a grid tier, or neither).
+pub fn packet_size(scene: &Scene) -> usize {
+    if scene.instance_bvh.is_none()
+        || !super::wide::avx2_level()
+        || scene.meshes.iter().any(|m| m.bvh.as_ref().is_none_or(|b| b.width != Width::W8))
+    {
+        0
+    } else if super::packet16::available() {
+        super::packet16::PACKET16
+    } else {
+        PACKET
+    }
+}
+
+/// Closest hits (or with `ANY`, whether anything is hit) for up to [`packet_size`] rays at
+/// once, through the instance BVH and the 8-wide mesh BVHs: eight or fewer as one AVX2 packet,
+/// nine to sixteen as one AVX-512 packet. `None` when this scene or processor has no packet
+/// path for that many rays (then trace ray by ray).
 pub fn trace_packet<const ANY: bool>(
     scene: &Scene,
     rays: &[Ray],
@@ -229,14 +258,16 @@ pub fn trace_packet<const ANY: bool>(
     tests: &mut u64,
 ) -> Option<()> {
     let ib = scene.instance_bvh.as_ref()?;
-    if !super::wide::avx2_level()
-        || rays.len() > PACKET
-        || scene.meshes.iter().any(|m| m.bvh.as_ref().is_none_or(|b| b.width != Width::W8))
-    {
+    if rays.len() > packet_size(scene) {
         return None;
     }
-    // SAFETY: AVX2 and the bit-manipulation set were checked just above.
-    unsafe { trace_packet_avx2::<ANY>(scene, ib, rays, out, tests) };
+    if rays.len() > PACKET {
+        // SAFETY: packet_size is 16 only where AVX-512F, AVX2 and the bit-manipulation set run.
+        unsafe { super::packet16::trace_packet16::<ANY>(scene, ib, rays, out, tests) };
+    } else {
+        // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
+        unsafe { trace_packet_avx2::<ANY>(scene, ib, rays, out, tests) };
+    }
     Some(())
 }
 

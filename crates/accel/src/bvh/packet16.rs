@@ -1,0 +1,407 @@
+//! Packets of sixteen rays, one per AVX-512 lane: the traversal of [`super::packet`] at twice
+//! the width. Where eight rays share a node's eight box tests, sixteen halve the work per ray
+//! again, and one pixel's 4 x 4 samples (16 samples per pixel) travel as one packet. As there,
+//! every ray gets the hit it gets alone, bit for bit: the same box test, the same total order
+//! of hits, Moller-Trumbore's exact sequence of IEEE operations (no fused multiply-add).
+
+#![cfg(target_arch = "x86_64")]
+
+use super::mesh::{MeshBvh, TriBlock, LANES};
+use super::packet::min_lane;
+use super::wide::{push_sorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use crate::scene::{Hit, Scene};
+use coray_geom::Ray;
+use std::arch::x86_64::*;
+
+/// Rays per packet.
+pub const PACKET16: usize = 16;
+
+/// Whether this processor runs the 16-ray packets.
+pub fn available() -> bool {
+    static LEVEL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *LEVEL.get_or_init(|| super::wide::avx2_level() && std::arch::is_x86_feature_detected!("avx512f"))
+}
+
+#[derive(Clone, Copy)]
+struct Packet {
+    o: [__m512; 3],
+    d: [__m512; 3],
+    inv: [__m512; 3],
+    tmin: __m512,
+}
+
+#[derive(Clone, Copy)]
+struct Best {
+    t: __m512,
+    u: __m512,
+    v: __m512,
+    inst: __m512i,
+    prim: __m512i,
+    stored: __m512i,
+    found: __mmask16,
+}
+
+#[target_feature(enable = "avx512f,avx2,bmi1,bmi2,popcnt,lzcnt")]
+unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
+    let ld = |x: &[f32; 16]| _mm512_loadu_ps(x.as_ptr());
+    let tiny = _mm512_set1_ps(1e-30);
+    let mut inv = [_mm512_setzero_ps(); 3];
+    for a in 0..3 {
+        // As in `BoxRay::new`: components below 1e-30 become 1e-30 with their sign.
+        let v = ld(&d[a]);
+        let small = _mm512_cmp_ps_mask(_mm512_abs_ps(v), tiny, _CMP_LT_OQ);
+        let signed_tiny = _mm512_castsi512_ps(_mm512_or_si512(
+            _mm512_castps_si512(tiny),
+            _mm512_and_si512(_mm512_castps_si512(v), _mm512_set1_epi32(i32::MIN)),
+        ));
+        let v2 = _mm512_mask_blend_ps(small, v, signed_tiny);
+        inv[a] = _mm512_div_ps(_mm512_set1_ps(1.0), v2);
+    }
+    Packet { o: [ld(&o[0]), ld(&o[1]), ld(&o[2])], d: [ld(&d[0]), ld(&d[1]), ld(&d[2])], inv, tmin: ld(tmin) }
+}
+
+/// Which of the eight children of `n` some active ray enters before its cull limit, and per
+/// child the nearest entry distance of those rays (the stack orders by it, and a popped child
+/// is skipped only when it lies beyond every active ray's cull limit).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+unsafe fn packet_node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, dist: &mut [f32; 8]) -> u32 {
+    let mut mask = 0u32;
+    let mut tn = [0f32; 16];
+    for k in 0..8 {
+        if n.child[k] == EMPTY {
+            break;
+        }
+        let s = |row: usize| _mm512_set1_ps(n.b[row][k]);
+        let mut tnear = pk.tmin;
+        let mut tfar = _mm512_set1_ps(f32::INFINITY);
+        for a in 0..3 {
+            let t0 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
+            let t1 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
+            tnear = _mm512_max_ps(_mm512_min_ps(t0, t1), tnear);
+            tfar = _mm512_min_ps(_mm512_max_ps(t0, t1), tfar);
+        }
+        let tfar = _mm512_min_ps(_mm512_mul_ps(tfar, _mm512_set1_ps(FAR_SCALE)), cull);
+        let m = _mm512_cmp_ps_mask(tnear, tfar, _CMP_LE_OQ) as u32 & active;
+        if m != 0 {
+            mask |= 1 << k;
+            _mm512_storeu_ps(tn.as_mut_ptr(), tnear);
+            dist[k] = min_lane(&tn, m);
+        }
+    }
+    mask
+}
+
+/// The largest cull limit over the active lanes.
+#[inline(always)]
+unsafe fn max_cull(cull: __m512, active: u32) -> f32 {
+    let mut c = [0f32; 16];
+    _mm512_storeu_ps(c.as_mut_ptr(), cull);
+    let mut m = f32::NEG_INFINITY;
+    for (k, &v) in c.iter().enumerate() {
+        if active >> k & 1 != 0 && v > m {
+            m = v;
+        }
+    }
+    m
+}
+
+#[inline(always)]
+unsafe fn cull_of(t: __m512) -> __m512 {
+    // cull_limit, lane by lane: t + |t| 1e-5.
+    _mm512_add_ps(t, _mm512_mul_ps(_mm512_abs_ps(t), _mm512_set1_ps(1e-5)))
+}
+
+/// Moller-Trumbore of the sixteen rays against one triangle: the operations of the AVX2 leaf
+/// test (`mt8_avx2`), lane for lane. Returns the lanes of `active` that hit, and u, v, t.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn mt16(
+    pk: &Packet,
+    a: [f32; 3],
+    e1: [f32; 3],
+    e2: [f32; 3],
+    tmax: __m512,
+    active: u32,
+) -> (u32, __m512, __m512, __m512) {
+    use super::mesh::{MAY_HI, MAY_LO, MAY_TINY};
+    let s = _mm512_set1_ps;
+    let zero = _mm512_setzero_ps();
+    let [ox, oy, oz] = pk.o;
+    let [dx, dy, dz] = pk.d;
+    let (ax, ay, az) = (s(a[0]), s(a[1]), s(a[2]));
+    let (e1x, e1y, e1z) = (s(e1[0]), s(e1[1]), s(e1[2]));
+    let (e2x, e2y, e2z) = (s(e2[0]), s(e2[1]), s(e2[2]));
+    let px = _mm512_sub_ps(_mm512_mul_ps(dy, e2z), _mm512_mul_ps(dz, e2y));
+    let py = _mm512_sub_ps(_mm512_mul_ps(dz, e2x), _mm512_mul_ps(dx, e2z));
+    let pz = _mm512_sub_ps(_mm512_mul_ps(dx, e2y), _mm512_mul_ps(dy, e2x));
+    let det =
+        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(e1x, px), _mm512_mul_ps(e1y, py)), _mm512_mul_ps(e1z, pz));
+    let adet = _mm512_abs_ps(det);
+    let valid =
+        _mm512_cmp_ps_mask(adet, zero, _CMP_GT_OQ) & _mm512_cmp_ps_mask(adet, s(f32::INFINITY), _CMP_LT_OQ);
+    let sx = _mm512_sub_ps(ox, ax);
+    let sy = _mm512_sub_ps(oy, ay);
+    let sz = _mm512_sub_ps(oz, az);
+    let unum =
+        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(sx, px), _mm512_mul_ps(sy, py)), _mm512_mul_ps(sz, pz));
+    let qx = _mm512_sub_ps(_mm512_mul_ps(sy, e1z), _mm512_mul_ps(sz, e1y));
+    let qy = _mm512_sub_ps(_mm512_mul_ps(sz, e1x), _mm512_mul_ps(sx, e1z));
+    let qz = _mm512_sub_ps(_mm512_mul_ps(sx, e1y), _mm512_mul_ps(sy, e1x));
+    let vnum =
+        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, qx), _mm512_mul_ps(dy, qy)), _mm512_mul_ps(dz, qz));
+    // Before dividing: the conservative test on the unscaled u and v (see `MAY_LO`).
+    let dsign = _mm512_and_si512(_mm512_castps_si512(det), _mm512_set1_epi32(i32::MIN));
+    let flip = |x: __m512| _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(x), dsign));
+    let (us, vs) = (flip(unum), flip(vnum));
+    let lo = _mm512_mul_ps(adet, s(MAY_LO));
+    let hi = _mm512_mul_ps(adet, s(MAY_HI));
+    let may = (_mm512_cmp_ps_mask(us, lo, _CMP_GE_OQ)
+        & _mm512_cmp_ps_mask(vs, lo, _CMP_GE_OQ)
+        & _mm512_cmp_ps_mask(us, hi, _CMP_LE_OQ)
+        & _mm512_cmp_ps_mask(_mm512_add_ps(us, vs), hi, _CMP_LE_OQ))
+        | _mm512_cmp_ps_mask(adet, s(MAY_TINY), _CMP_LT_OQ);
+    let ok = valid & may;
+    if ok as u32 & active == 0 {
+        return (0, zero, zero, zero);
+    }
+    let inv = _mm512_div_ps(s(1.0), det);
+    let u = _mm512_mul_ps(unum, inv);
+    let v = _mm512_mul_ps(vnum, inv);
+    let (neps, one_eps) = (s(-coray_geom::EDGE_EPS), s(1.0 + coray_geom::EDGE_EPS));
+    let inside = _mm512_cmp_ps_mask(u, neps, _CMP_GE_OQ)
+        & _mm512_cmp_ps_mask(u, one_eps, _CMP_LE_OQ)
+        & _mm512_cmp_ps_mask(v, neps, _CMP_GE_OQ)
+        & _mm512_cmp_ps_mask(_mm512_add_ps(u, v), one_eps, _CMP_LE_OQ);
+    let t = _mm512_mul_ps(
+        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(e2x, qx), _mm512_mul_ps(e2y, qy)), _mm512_mul_ps(e2z, qz)),
+        inv,
+    );
+    let within = _mm512_cmp_ps_mask(t, pk.tmin, _CMP_GE_OQ) & _mm512_cmp_ps_mask(t, tmax, _CMP_LE_OQ);
+    ((ok & inside & within) as u32 & active, u, v, t)
+}
+
+/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit comes
+/// first under (t, instance, triangle). Returns the lanes that hit at all (for any-hit).
+#[inline(always)]
+unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
+    let lane = |x: &[[f32; LANES]; 3]| [x[0][l], x[1][l], x[2][l]];
+    let (hit, u, v, t) = mt16(pk, lane(&b.a), lane(&b.e1), lane(&b.e2), best.t, active);
+    if hit == 0 {
+        return 0;
+    }
+    let (iv, pv) = (_mm512_set1_epi32(inst as i32), _mm512_set1_epi32(b.prim[l] as i32));
+    // Ids are below 2^31, so signed comparisons order them.
+    let lower = _mm512_cmpgt_epi32_mask(best.inst, iv)
+        | (_mm512_cmpeq_epi32_mask(best.inst, iv) & _mm512_cmpgt_epi32_mask(best.prim, pv));
+    // Among the hits (t <= best t): strictly closer, the first, or a tie won by the ids.
+    let replace = _mm512_cmp_ps_mask(t, best.t, _CMP_LT_OQ) | !best.found | lower;
+    let r = replace & hit as __mmask16;
+    if r != 0 {
+        best.t = _mm512_mask_blend_ps(r, best.t, t);
+        best.u = _mm512_mask_blend_ps(r, best.u, u);
+        best.v = _mm512_mask_blend_ps(r, best.v, v);
+        best.inst = _mm512_mask_blend_epi32(r, best.inst, iv);
+        best.prim = _mm512_mask_blend_epi32(r, best.prim, pv);
+        best.stored = _mm512_mask_blend_epi32(r, best.stored, _mm512_set1_epi32(b.stored[l] as i32));
+        best.found |= r;
+    }
+    hit
+}
+
+/// The packet through one mesh's 8-wide BVH, in object space. With `ANY`, lanes that hit are
+/// removed from `active` (which is returned).
+#[target_feature(enable = "avx512f,avx2,bmi1,bmi2,popcnt,lzcnt")]
+unsafe fn mesh_packet<const ANY: bool>(
+    bvh: &MeshBvh,
+    pk: &Packet,
+    inst: u32,
+    best: &mut Best,
+    mut active: u32,
+    tests: &mut u64,
+) -> u32 {
+    let tree = &bvh.nodes8;
+    let mut stack = Stack::new();
+    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut cull = cull_of(best.t);
+    let mut dist = [0f32; 8];
+    'outer: loop {
+        if cur == EMPTY {
+            break;
+        }
+        if cur & LEAF_BIT == 0 {
+            let node = &tree.nodes[cur as usize];
+            let mask = packet_node(pk, node, cull, active, &mut dist);
+            if mask != 0 {
+                cur = if mask & (mask - 1) == 0 {
+                    node.child[mask.trailing_zeros() as usize]
+                } else {
+                    push_sorted(node, mask, &dist, &mut stack)
+                };
+                continue;
+            }
+        } else {
+            let p = cur & !LEAF_BIT;
+            let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
+            for b in &bvh.blocks[first..first + n] {
+                for l in 0..LANES {
+                    if b.prim[l] == u32::MAX {
+                        break;
+                    }
+                    *tests += active.count_ones() as u64;
+                    let h = tri_vs_packet(pk, b, l, inst, best, active);
+                    if ANY && h != 0 {
+                        active &= !h;
+                        if active == 0 {
+                            break 'outer;
+                        }
+                    }
+                }
+            }
+            cull = cull_of(best.t);
+        }
+        let limit = max_cull(cull, active);
+        loop {
+            let Some((c, t)) = stack.pop() else { break 'outer };
+            if t <= limit {
+                cur = c;
+                break;
+            }
+        }
+    }
+    active
+}
+
+/// Closest hits (or with `ANY`, whether anything is hit) for up to sixteen rays at once. The
+/// caller has checked [`available`], that the scene has an instance BVH and 8-wide mesh BVHs,
+/// and that `rays.len() <= 16`.
+#[target_feature(enable = "avx512f,avx2,bmi1,bmi2,popcnt,lzcnt")]
+pub(super) unsafe fn trace_packet16<const ANY: bool>(
+    scene: &Scene,
+    ib: &super::InstanceBvh,
+    rays: &[Ray],
+    out: &mut [Option<Hit>],
+    tests: &mut u64,
+) {
+    let mut o = [[0f32; 16]; 3];
+    let mut d = [[0f32; 16]; 3];
+    let mut tmin = [0f32; 16];
+    let mut tmax = [f32::NEG_INFINITY; 16];
+    let mut active = 0u32;
+    for (k, r) in rays.iter().enumerate() {
+        out[k] = None;
+        // Rays the single-ray path rejects take no part (they stay misses).
+        if !(r.origin.is_finite() && r.dir.is_finite()) || r.tmin.is_nan() || r.tmax.is_nan() {
+            continue;
+        }
+        for a in 0..3 {
+            o[a][k] = r.origin[a];
+            d[a][k] = r.dir[a];
+        }
+        tmin[k] = r.tmin;
+        tmax[k] = r.tmax;
+        active |= 1 << k;
+    }
+    if active == 0 {
+        return;
+    }
+    // Idle lanes copy a real ray (so no NaN appears) but never count.
+    let first = active.trailing_zeros() as usize;
+    for k in 0..16 {
+        if active >> k & 1 == 0 {
+            for a in 0..3 {
+                o[a][k] = o[a][first];
+                d[a][k] = d[a][first];
+            }
+            tmin[k] = tmin[first];
+        }
+    }
+    let world = make_packet(&o, &d, &tmin);
+    let mut best = Best {
+        t: _mm512_loadu_ps(tmax.as_ptr()),
+        u: _mm512_setzero_ps(),
+        v: _mm512_setzero_ps(),
+        inst: _mm512_set1_epi32(-1),
+        prim: _mm512_set1_epi32(-1),
+        stored: _mm512_set1_epi32(-1),
+        found: 0,
+    };
+    let tree = &ib.tree;
+    let mut stack = Stack::new();
+    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut dist = [0f32; 8];
+    'outer: loop {
+        if cur == EMPTY {
+            break;
+        }
+        let cull = cull_of(best.t);
+        if cur & LEAF_BIT == 0 {
+            let node = &tree.nodes[cur as usize];
+            let mask = packet_node(&world, node, cull, active, &mut dist);
+            if mask != 0 {
+                cur = if mask & (mask - 1) == 0 {
+                    node.child[mask.trailing_zeros() as usize]
+                } else {
+                    push_sorted(node, mask, &dist, &mut stack)
+                };
+                continue;
+            }
+        } else {
+            let ii = cur & !LEAF_BIT;
+            let inst = &scene.instances[ii as usize];
+            let mesh = &scene.meshes[inst.mesh as usize];
+            // The packet in object space: the same operations as `Transform::apply_ray`.
+            let f = inst.object_from_world.rows_f32();
+            let mut oo = [[0f32; 16]; 3];
+            let mut dd = [[0f32; 16]; 3];
+            for k in 0..16 {
+                let (p, v) = ([o[0][k], o[1][k], o[2][k]], [d[0][k], d[1][k], d[2][k]]);
+                for a in 0..3 {
+                    oo[a][k] = f[a][0] * p[0] + f[a][1] * p[1] + f[a][2] * p[2] + f[a][3];
+                    dd[a][k] = f[a][0] * v[0] + f[a][1] * v[1] + f[a][2] * v[2];
+                }
+            }
+            let local = make_packet(&oo, &dd, &tmin);
+            let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
+            let left = mesh_packet::<ANY>(bvh, &local, ii, &mut best, active, tests);
+            if ANY {
+                active = left;
+                if active == 0 {
+                    break 'outer;
+                }
+            }
+        }
+        let limit = max_cull(cull_of(best.t), active);
+        loop {
+            let Some((c, t)) = stack.pop() else { break 'outer };
+            if t <= limit {
+                cur = c;
+                break;
+            }
+        }
+    }
+    let mut bt = [0f32; 16];
+    let mut bu = [0f32; 16];
+    let mut bv = [0f32; 16];
+    let mut bi = [0i32; 16];
+    let mut bp = [0i32; 16];
+    let mut bs = [0i32; 16];
+    _mm512_storeu_ps(bt.as_mut_ptr(), best.t);
+    _mm512_storeu_ps(bu.as_mut_ptr(), best.u);
+    _mm512_storeu_ps(bv.as_mut_ptr(), best.v);
+    _mm512_storeu_si512(bi.as_mut_ptr() as *mut __m512i, best.inst);
+    _mm512_storeu_si512(bp.as_mut_ptr() as *mut __m512i, best.prim);
+    _mm512_storeu_si512(bs.as_mut_ptr() as *mut __m512i, best.stored);
+    for k in 0..rays.len() {
+        if bi[k] >= 0 {
+            out[k] = Some(Hit {
+                t: bt[k],
+                u: bu[k],
+                v: bv[k],
+                instance: bi[k] as u32,
+                stored: bs[k] as u32,
+                prim: bp[k] as u32,
+            });
+        }
+    }
+}
