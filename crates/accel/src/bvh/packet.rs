@@ -59,15 +59,16 @@ unsafe fn make_packet(o: [[f32; 8]; 3], d: [[f32; 8]; 3], tmin: [f32; 8]) -> Pac
     }
 }
 
-/// The smallest of `v[k]` over the lanes `k` set in `mask` (not empty).
+/// The smallest lane of `v` among those set in `mask` (not empty; those lanes are not NaN).
 #[inline(always)]
-pub(super) fn min_lane(v: &[f32], mut mask: u32) -> f32 {
-    let mut m = f32::INFINITY;
-    while mask != 0 {
-        m = m.min(v[mask.trailing_zeros() as usize]);
-        mask &= mask - 1;
-    }
-    m
+unsafe fn min_lane(v: __m256, mask: u32) -> f32 {
+    let bits: [i32; 8] = std::array::from_fn(|k| if mask >> k & 1 != 0 { -1 } else { 0 });
+    let keep = _mm256_loadu_ps(bits.as_ptr() as *const f32);
+    let x = _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), v, keep);
+    let x = _mm256_min_ps(x, _mm256_permute2f128_ps(x, x, 1));
+    let x = _mm256_min_ps(x, _mm256_shuffle_ps(x, x, 0b01_00_11_10));
+    let x = _mm256_min_ps(x, _mm256_shuffle_ps(x, x, 0b10_11_00_01));
+    _mm256_cvtss_f32(x)
 }
 
 /// Which of the `W = 8` children of `n` some active ray enters before its cull limit: a bit
@@ -79,7 +80,6 @@ macro_rules! packet_node {
         let pk: &Packet = $pk;
         let n: &WideNode<8> = $n;
         let mut mask = 0u32;
-        let mut tn = [0f32; 8];
         for k in 0..8 {
             if n.child[k] == EMPTY {
                 break;
@@ -97,8 +97,7 @@ macro_rules! packet_node {
             let m = (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32) & $active;
             if m != 0 {
                 mask |= 1 << k;
-                _mm256_storeu_ps(tn.as_mut_ptr(), tnear);
-                $dist[k] = min_lane(&tn, m);
+                $dist[k] = min_lane(tnear, m);
             }
         }
         mask

@@ -7,7 +7,6 @@
 #![cfg(target_arch = "x86_64")]
 
 use super::mesh::{MeshBvh, TriBlock, LANES};
-use super::packet::min_lane;
 use super::wide::{push_sorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::{Hit, Scene};
 use coray_geom::Ray;
@@ -67,7 +66,6 @@ unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) 
 #[allow(clippy::needless_range_loop)]
 unsafe fn packet_node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, dist: &mut [f32; 8]) -> u32 {
     let mut mask = 0u32;
-    let mut tn = [0f32; 16];
     for k in 0..8 {
         if n.child[k] == EMPTY {
             break;
@@ -85,8 +83,7 @@ unsafe fn packet_node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, d
         let m = _mm512_cmp_ps_mask(tnear, tfar, _CMP_LE_OQ) as u32 & active;
         if m != 0 {
             mask |= 1 << k;
-            _mm512_storeu_ps(tn.as_mut_ptr(), tnear);
-            dist[k] = min_lane(&tn, m);
+            dist[k] = _mm512_mask_reduce_min_ps(m as __mmask16, tnear);
         }
     }
     mask
