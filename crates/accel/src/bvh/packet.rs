@@ -39,8 +39,8 @@ struct Best {
 }
 
 #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-unsafe fn make_packet(o: [[f32; 8]; 3], d: [[f32; 8]; 3], tmin: [f32; 8]) -> Packet {
-    let ld = |x: &[f32; 8]| _mm256_loadu_ps(x.as_ptr());
+unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
+    let ld = |x: &[f32; 16]| _mm256_loadu_ps(x.as_ptr());
     let tiny = _mm256_set1_ps(1e-30);
     let sign = _mm256_set1_ps(-0.0);
     let mut inv = [_mm256_setzero_ps(); 3];
@@ -51,12 +51,7 @@ unsafe fn make_packet(o: [[f32; 8]; 3], d: [[f32; 8]; 3], tmin: [f32; 8]) -> Pac
         let v2 = _mm256_blendv_ps(v, _mm256_or_ps(tiny, _mm256_and_ps(v, sign)), small);
         inv[a] = _mm256_div_ps(_mm256_set1_ps(1.0), v2);
     }
-    Packet {
-        o: [ld(&o[0]), ld(&o[1]), ld(&o[2])],
-        d: [ld(&d[0]), ld(&d[1]), ld(&d[2])],
-        inv,
-        tmin: ld(&tmin),
-    }
+    Packet { o: [ld(&o[0]), ld(&o[1]), ld(&o[2])], d: [ld(&d[0]), ld(&d[1]), ld(&d[2])], inv, tmin: ld(tmin) }
 }
 
 /// The smallest lane of `v` among those set in `mask` (not empty; those lanes are not NaN).
@@ -168,21 +163,180 @@ unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &m
     hit
 }
 
+/// The SIMD parts of one packet width, for the traversal all widths share ([`trace`]): eight
+/// rays on AVX2 ([`Avx2x8`]) or sixteen on AVX-512 (`packet16::Avx512x16`). Rays come in and go
+/// out as arrays of 16 lanes, of which the first [`Lanes::N`] are used.
+///
+/// # Safety
+///
+/// Every method needs the processor features of its width; callers reach them only through a
+/// `#[target_feature]` entry point that the caller of that checked.
+pub(super) trait Lanes {
+    /// Rays per packet (at most 16).
+    const N: usize;
+    /// The rays, with what the box test needs.
+    type Packet;
+    /// Per ray, the closest hit so far.
+    type Best;
+    /// One `f32` per ray.
+    type Lane: Copy;
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Self::Packet;
+    /// No hit yet, each ray's interval ending at `tmax`.
+    unsafe fn best(tmax: &[f32; 16]) -> Self::Best;
+    /// Per ray, the distance beyond which a box is culled (`wide::cull_limit` of its best `t`).
+    unsafe fn cull(best: &Self::Best) -> Self::Lane;
+    /// The largest cull limit over the active rays (a popped node beyond it is skipped).
+    unsafe fn max_cull(cull: Self::Lane, active: u32) -> f32;
+    /// Which children of `n` some active ray enters before its cull limit, and per child the
+    /// nearest entry distance of those rays.
+    unsafe fn node(
+        pk: &Self::Packet,
+        n: &WideNode<8>,
+        cull: Self::Lane,
+        active: u32,
+        dist: &mut [f32; 8],
+    ) -> u32;
+    /// Triangle `l` of block `b` against the packet: updates the rays whose hit comes first
+    /// under (t, instance, triangle); returns the rays that hit it at all (for any-hit).
+    unsafe fn triangle(
+        pk: &Self::Packet,
+        b: &TriBlock,
+        l: usize,
+        inst: u32,
+        best: &mut Self::Best,
+        active: u32,
+    ) -> u32;
+    /// Writes the hits found, one per ray of `out`.
+    unsafe fn hits(best: &Self::Best, out: &mut [Option<Hit>]);
+}
+
+/// Eight rays, one per AVX2 lane.
+struct Avx2x8;
+
+impl Lanes for Avx2x8 {
+    const N: usize = PACKET;
+    type Packet = Packet;
+    type Best = Best;
+    type Lane = __m256;
+
+    #[inline(always)]
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
+        make_packet(o, d, tmin)
+    }
+
+    #[inline(always)]
+    unsafe fn best(tmax: &[f32; 16]) -> Best {
+        Best {
+            t: _mm256_loadu_ps(tmax.as_ptr()),
+            u: _mm256_setzero_ps(),
+            v: _mm256_setzero_ps(),
+            inst: _mm256_set1_epi32(-1),
+            prim: _mm256_set1_epi32(-1),
+            stored: _mm256_set1_epi32(-1),
+            found: _mm256_setzero_ps(),
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn cull(best: &Best) -> __m256 {
+        cull_of(best.t)
+    }
+
+    #[inline(always)]
+    unsafe fn max_cull(cull: __m256, active: u32) -> f32 {
+        max_cull(cull, active)
+    }
+
+    #[inline(always)]
+    unsafe fn node(pk: &Packet, n: &WideNode<8>, cull: __m256, active: u32, dist: &mut [f32; 8]) -> u32 {
+        packet_node!(pk, n, cull, active, dist)
+    }
+
+    #[inline(always)]
+    unsafe fn triangle(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
+        tri_vs_packet(pk, b, l, inst, best, active)
+    }
+
+    #[inline(always)]
+    unsafe fn hits(best: &Best, out: &mut [Option<Hit>]) {
+        let mut bt = [0f32; 8];
+        let mut bu = [0f32; 8];
+        let mut bv = [0f32; 8];
+        let mut bi = [0i32; 8];
+        let mut bp = [0i32; 8];
+        let mut bs = [0i32; 8];
+        _mm256_storeu_ps(bt.as_mut_ptr(), best.t);
+        _mm256_storeu_ps(bu.as_mut_ptr(), best.u);
+        _mm256_storeu_ps(bv.as_mut_ptr(), best.v);
+        _mm256_storeu_si256(bi.as_mut_ptr() as *mut __m256i, best.inst);
+        _mm256_storeu_si256(bp.as_mut_ptr() as *mut __m256i, best.prim);
+        _mm256_storeu_si256(bs.as_mut_ptr() as *mut __m256i, best.stored);
+        write_hits(&bt, &bu, &bv, &bi, &bp, &bs, out);
+    }
+}
+
+/// Writes `Some` hit for each ray `k` of `out` that has one (`inst[k] >= 0`).
+#[inline(always)]
+pub(super) fn write_hits(
+    t: &[f32],
+    u: &[f32],
+    v: &[f32],
+    inst: &[i32],
+    prim: &[i32],
+    stored: &[i32],
+    out: &mut [Option<Hit>],
+) {
+    for (k, o) in out.iter_mut().enumerate() {
+        if inst[k] >= 0 {
+            *o = Some(Hit {
+                t: t[k],
+                u: u[k],
+                v: v[k],
+                instance: inst[k] as u32,
+                stored: stored[k] as u32,
+                prim: prim[k] as u32,
+            });
+        }
+    }
+}
+
+/// Where the walk goes from an interior node whose children `mask` (not empty) some ray
+/// enters: the nearest, with the others on the stack.
+#[inline(always)]
+fn descend(node: &WideNode<8>, mask: u32, dist: &[f32; 8], stack: &mut Stack) -> u32 {
+    if mask & (mask - 1) == 0 {
+        node.child[mask.trailing_zeros() as usize]
+    } else {
+        push_sorted(node, mask, dist, stack)
+    }
+}
+
+/// The next stacked node that begins within `limit`; `None` when the stack runs out.
+#[inline(always)]
+fn pop_within(stack: &mut Stack, limit: f32) -> Option<u32> {
+    loop {
+        let (c, t) = stack.pop()?;
+        if t <= limit {
+            return Some(c);
+        }
+    }
+}
+
 /// The packet through one mesh's 8-wide BVH, in object space. With `ANY`, lanes that hit are
 /// removed from `active` (which is returned).
-#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-unsafe fn mesh_packet<const ANY: bool>(
+#[inline(always)]
+unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
     bvh: &MeshBvh,
-    pk: &Packet,
+    pk: &L::Packet,
     inst: u32,
-    best: &mut Best,
+    best: &mut L::Best,
     mut active: u32,
     tests: &mut u64,
 ) -> u32 {
     let tree = &bvh.nodes8;
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
-    let mut cull = cull_of(best.t);
+    let mut cull = L::cull(best);
     let mut dist = [0f32; 8];
     'outer: loop {
         if cur == EMPTY {
@@ -190,13 +344,9 @@ unsafe fn mesh_packet<const ANY: bool>(
         }
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
-            let mask = packet_node!(pk, node, cull, active, dist);
+            let mask = L::node(pk, node, cull, active, &mut dist);
             if mask != 0 {
-                cur = if mask & (mask - 1) == 0 {
-                    node.child[mask.trailing_zeros() as usize]
-                } else {
-                    push_sorted(node, mask, &dist, &mut stack)
-                };
+                cur = descend(node, mask, &dist, &mut stack);
                 continue;
             }
         } else {
@@ -208,7 +358,7 @@ unsafe fn mesh_packet<const ANY: bool>(
                         break;
                     }
                     *tests += active.count_ones() as u64;
-                    let h = tri_vs_packet(pk, b, l, inst, best, active);
+                    let h = L::triangle(pk, b, l, inst, best, active);
                     if ANY && h != 0 {
                         active &= !h;
                         if active == 0 {
@@ -217,18 +367,108 @@ unsafe fn mesh_packet<const ANY: bool>(
                     }
                 }
             }
-            cull = cull_of(best.t);
+            cull = L::cull(best);
         }
-        let limit = max_cull(cull, active);
-        loop {
-            let Some((c, t)) = stack.pop() else { break 'outer };
-            if t <= limit {
-                cur = c;
-                break;
-            }
+        match pop_within(&mut stack, L::max_cull(cull, active)) {
+            Some(c) => cur = c,
+            None => break,
         }
     }
     active
+}
+
+/// Closest hits (or with `ANY`, whether anything is hit) for up to `L::N` rays, through the
+/// instance BVH and the 8-wide mesh BVHs: the traversal every packet width shares.
+#[inline(always)]
+pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
+    scene: &Scene,
+    ib: &super::InstanceBvh,
+    rays: &[Ray],
+    out: &mut [Option<Hit>],
+    tests: &mut u64,
+) {
+    let mut o = [[0f32; 16]; 3];
+    let mut d = [[0f32; 16]; 3];
+    let mut tmin = [0f32; 16];
+    let mut tmax = [f32::NEG_INFINITY; 16];
+    let mut active = 0u32;
+    for (k, r) in rays.iter().enumerate() {
+        out[k] = None;
+        // Rays the single-ray path rejects take no part (they stay misses).
+        if !(r.origin.is_finite() && r.dir.is_finite()) || r.tmin.is_nan() || r.tmax.is_nan() {
+            continue;
+        }
+        for a in 0..3 {
+            o[a][k] = r.origin[a];
+            d[a][k] = r.dir[a];
+        }
+        tmin[k] = r.tmin;
+        tmax[k] = r.tmax;
+        active |= 1 << k;
+    }
+    if active == 0 {
+        return;
+    }
+    // Idle lanes copy a real ray (so no NaN appears) but never count.
+    let first = active.trailing_zeros() as usize;
+    for k in 0..L::N {
+        if active >> k & 1 == 0 {
+            for a in 0..3 {
+                o[a][k] = o[a][first];
+                d[a][k] = d[a][first];
+            }
+            tmin[k] = tmin[first];
+        }
+    }
+    let world = L::packet(&o, &d, &tmin);
+    let mut best = L::best(&tmax);
+    let tree = &ib.tree;
+    let mut stack = Stack::new();
+    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut dist = [0f32; 8];
+    loop {
+        if cur == EMPTY {
+            break;
+        }
+        let cull = L::cull(&best);
+        if cur & LEAF_BIT == 0 {
+            let node = &tree.nodes[cur as usize];
+            let mask = L::node(&world, node, cull, active, &mut dist);
+            if mask != 0 {
+                cur = descend(node, mask, &dist, &mut stack);
+                continue;
+            }
+        } else {
+            let ii = cur & !LEAF_BIT;
+            let inst = &scene.instances[ii as usize];
+            let mesh = &scene.meshes[inst.mesh as usize];
+            // The packet in object space: the same operations as `Transform::apply_ray`.
+            let f = inst.object_from_world.rows_f32();
+            let mut oo = [[0f32; 16]; 3];
+            let mut dd = [[0f32; 16]; 3];
+            for k in 0..L::N {
+                let (p, v) = ([o[0][k], o[1][k], o[2][k]], [d[0][k], d[1][k], d[2][k]]);
+                for a in 0..3 {
+                    oo[a][k] = f[a][0] * p[0] + f[a][1] * p[1] + f[a][2] * p[2] + f[a][3];
+                    dd[a][k] = f[a][0] * v[0] + f[a][1] * v[1] + f[a][2] * v[2];
+                }
+            }
+            let local = L::packet(&oo, &dd, &tmin);
+            let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
+            let left = mesh_packet::<L, ANY>(bvh, &local, ii, &mut best, active, tests);
+            if ANY {
+                active = left;
+                if active == 0 {
+                    break;
+                }
+            }
+        }
+        match pop_within(&mut stack, L::max_cull(L::cull(&best), active)) {
+            Some(c) => cur = c,
+            None => break,
+        }
+    }
+    L::hits(&best, &mut out[..rays.len()]);
 }
 
 /// The most rays [`trace_packet`] takes at once on this processor for this scene: 16 with
@@ -278,125 +518,5 @@ unsafe fn trace_packet_avx2<const ANY: bool>(
     out: &mut [Option<Hit>],
     tests: &mut u64,
 ) {
-    let mut o = [[0f32; 8]; 3];
-    let mut d = [[0f32; 8]; 3];
-    let mut tmin = [0f32; 8];
-    let mut tmax = [f32::NEG_INFINITY; 8];
-    let mut active = 0u32;
-    for (k, r) in rays.iter().enumerate() {
-        out[k] = None;
-        // Rays the single-ray path rejects take no part (they stay misses).
-        if !(r.origin.is_finite() && r.dir.is_finite()) || r.tmin.is_nan() || r.tmax.is_nan() {
-            continue;
-        }
-        for a in 0..3 {
-            o[a][k] = r.origin[a];
-            d[a][k] = r.dir[a];
-        }
-        tmin[k] = r.tmin;
-        tmax[k] = r.tmax;
-        active |= 1 << k;
-    }
-    // Idle lanes copy a real ray (so no NaN appears) but never count.
-    if let Some(first) = (active != 0).then(|| active.trailing_zeros() as usize) {
-        for k in 0..8 {
-            if active >> k & 1 == 0 {
-                for a in 0..3 {
-                    o[a][k] = o[a][first];
-                    d[a][k] = d[a][first];
-                }
-                tmin[k] = tmin[first];
-            }
-        }
-    } else {
-        return;
-    }
-    let world = make_packet(o, d, tmin);
-    let mut best = Best {
-        t: _mm256_loadu_ps(tmax.as_ptr()),
-        u: _mm256_setzero_ps(),
-        v: _mm256_setzero_ps(),
-        inst: _mm256_set1_epi32(-1),
-        prim: _mm256_set1_epi32(-1),
-        stored: _mm256_set1_epi32(-1),
-        found: _mm256_setzero_ps(),
-    };
-    let tree = &ib.tree;
-    let mut stack = Stack::new();
-    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
-    let mut dist = [0f32; 8];
-    'outer: loop {
-        if cur == EMPTY {
-            break;
-        }
-        let cull = cull_of(best.t);
-        if cur & LEAF_BIT == 0 {
-            let node = &tree.nodes[cur as usize];
-            let mask = packet_node!(&world, node, cull, active, dist);
-            if mask != 0 {
-                cur = if mask & (mask - 1) == 0 {
-                    node.child[mask.trailing_zeros() as usize]
-                } else {
-                    push_sorted(node, mask, &dist, &mut stack)
-                };
-                continue;
-            }
-        } else {
-            let ii = cur & !LEAF_BIT;
-            let inst = &scene.instances[ii as usize];
-            let mesh = &scene.meshes[inst.mesh as usize];
-            // The packet in object space: the same operations as `Transform::apply_ray`.
-            let f = inst.object_from_world.rows_f32();
-            let mut oo = [[0f32; 8]; 3];
-            let mut dd = [[0f32; 8]; 3];
-            for k in 0..8 {
-                let (p, v) = ([o[0][k], o[1][k], o[2][k]], [d[0][k], d[1][k], d[2][k]]);
-                for a in 0..3 {
-                    oo[a][k] = f[a][0] * p[0] + f[a][1] * p[1] + f[a][2] * p[2] + f[a][3];
-                    dd[a][k] = f[a][0] * v[0] + f[a][1] * v[1] + f[a][2] * v[2];
-                }
-            }
-            let local = make_packet(oo, dd, tmin);
-            let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
-            let left = mesh_packet::<ANY>(bvh, &local, ii, &mut best, active, tests);
-            if ANY {
-                active = left;
-                if active == 0 {
-                    break 'outer;
-                }
-            }
-        }
-        let limit = max_cull(cull_of(best.t), active);
-        loop {
-            let Some((c, t)) = stack.pop() else { break 'outer };
-            if t <= limit {
-                cur = c;
-                break;
-            }
-        }
-    }
-    let mut bt = [0f32; 8];
-    let mut bu = [0f32; 8];
-    let mut bv = [0f32; 8];
-    let mut bi = [0i32; 8];
-    let mut bp = [0i32; 8];
-    let mut bs = [0i32; 8];
-    _mm256_storeu_ps(bt.as_mut_ptr(), best.t);
-    _mm256_storeu_ps(bu.as_mut_ptr(), best.u);
-    _mm256_storeu_ps(bv.as_mut_ptr(), best.v);
-    _mm256_storeu_si256(bi.as_mut_ptr() as *mut __m256i, best.inst);
-    _mm256_storeu_si256(bp.as_mut_ptr() as *mut __m256i, best.prim);
-    _mm256_storeu_si256(bs.as_mut_ptr() as *mut __m256i, best.stored);
-    for k in 0..rays.len() {
-        if bi[k] >= 0 {
-            out[k] = Some(Hit {
-                t: bt[k],
-                u: bu[k],
-                v: bv[k],
-                instance: bi[k] as u32,
-                stored: bs[k] as u32,
-                prim: bp[k] as u32,
-            });
-        }
-    }
+    trace::<Avx2x8, ANY>(scene, ib, rays, out, tests)
 }

@@ -6,8 +6,9 @@
 
 #![cfg(target_arch = "x86_64")]
 
-use super::mesh::{MeshBvh, TriBlock, LANES};
-use super::wide::{push_sorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use super::mesh::{TriBlock, LANES};
+use super::packet::{trace, write_hits, Lanes};
+use super::wide::{WideNode, EMPTY, FAR_SCALE};
 use crate::scene::{Hit, Scene};
 use coray_geom::Ray;
 use std::arch::x86_64::*;
@@ -206,72 +207,74 @@ unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &m
     hit
 }
 
-/// The packet through one mesh's 8-wide BVH, in object space. With `ANY`, lanes that hit are
-/// removed from `active` (which is returned).
-#[target_feature(enable = "avx512f,avx2,bmi1,bmi2,popcnt,lzcnt")]
-unsafe fn mesh_packet<const ANY: bool>(
-    bvh: &MeshBvh,
-    pk: &Packet,
-    inst: u32,
-    best: &mut Best,
-    mut active: u32,
-    tests: &mut u64,
-) -> u32 {
-    let tree = &bvh.nodes8;
-    let mut stack = Stack::new();
-    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
-    let mut cull = cull_of(best.t);
-    let mut dist = [0f32; 8];
-    'outer: loop {
-        if cur == EMPTY {
-            break;
-        }
-        if cur & LEAF_BIT == 0 {
-            let node = &tree.nodes[cur as usize];
-            let mask = packet_node(pk, node, cull, active, &mut dist);
-            if mask != 0 {
-                cur = if mask & (mask - 1) == 0 {
-                    node.child[mask.trailing_zeros() as usize]
-                } else {
-                    push_sorted(node, mask, &dist, &mut stack)
-                };
-                continue;
-            }
-        } else {
-            let p = cur & !LEAF_BIT;
-            let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
-            for b in &bvh.blocks[first..first + n] {
-                for l in 0..LANES {
-                    if b.prim[l] == u32::MAX {
-                        break;
-                    }
-                    *tests += active.count_ones() as u64;
-                    let h = tri_vs_packet(pk, b, l, inst, best, active);
-                    if ANY && h != 0 {
-                        active &= !h;
-                        if active == 0 {
-                            break 'outer;
-                        }
-                    }
-                }
-            }
-            cull = cull_of(best.t);
-        }
-        let limit = max_cull(cull, active);
-        loop {
-            let Some((c, t)) = stack.pop() else { break 'outer };
-            if t <= limit {
-                cur = c;
-                break;
-            }
+/// Sixteen rays, one per AVX-512 lane.
+struct Avx512x16;
+
+impl Lanes for Avx512x16 {
+    const N: usize = PACKET16;
+    type Packet = Packet;
+    type Best = Best;
+    type Lane = __m512;
+
+    #[inline(always)]
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
+        make_packet(o, d, tmin)
+    }
+
+    #[inline(always)]
+    unsafe fn best(tmax: &[f32; 16]) -> Best {
+        Best {
+            t: _mm512_loadu_ps(tmax.as_ptr()),
+            u: _mm512_setzero_ps(),
+            v: _mm512_setzero_ps(),
+            inst: _mm512_set1_epi32(-1),
+            prim: _mm512_set1_epi32(-1),
+            stored: _mm512_set1_epi32(-1),
+            found: 0,
         }
     }
-    active
+
+    #[inline(always)]
+    unsafe fn cull(best: &Best) -> __m512 {
+        cull_of(best.t)
+    }
+
+    #[inline(always)]
+    unsafe fn max_cull(cull: __m512, active: u32) -> f32 {
+        max_cull(cull, active)
+    }
+
+    #[inline(always)]
+    unsafe fn node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, dist: &mut [f32; 8]) -> u32 {
+        packet_node(pk, n, cull, active, dist)
+    }
+
+    #[inline(always)]
+    unsafe fn triangle(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
+        tri_vs_packet(pk, b, l, inst, best, active)
+    }
+
+    #[inline(always)]
+    unsafe fn hits(best: &Best, out: &mut [Option<Hit>]) {
+        let mut bt = [0f32; 16];
+        let mut bu = [0f32; 16];
+        let mut bv = [0f32; 16];
+        let mut bi = [0i32; 16];
+        let mut bp = [0i32; 16];
+        let mut bs = [0i32; 16];
+        _mm512_storeu_ps(bt.as_mut_ptr(), best.t);
+        _mm512_storeu_ps(bu.as_mut_ptr(), best.u);
+        _mm512_storeu_ps(bv.as_mut_ptr(), best.v);
+        _mm512_storeu_si512(bi.as_mut_ptr() as *mut __m512i, best.inst);
+        _mm512_storeu_si512(bp.as_mut_ptr() as *mut __m512i, best.prim);
+        _mm512_storeu_si512(bs.as_mut_ptr() as *mut __m512i, best.stored);
+        write_hits(&bt, &bu, &bv, &bi, &bp, &bs, out);
+    }
 }
 
-/// Closest hits (or with `ANY`, whether anything is hit) for up to sixteen rays at once. The
-/// caller has checked [`available`], that the scene has an instance BVH and 8-wide mesh BVHs,
-/// and that `rays.len() <= 16`.
+/// Closest hits (or with `ANY`, whether anything is hit) for up to sixteen rays at once, by the
+/// traversal the packet widths share (`packet::trace`). The caller has checked [`available`],
+/// that the scene has an instance BVH and 8-wide mesh BVHs, and that `rays.len() <= 16`.
 #[target_feature(enable = "avx512f,avx2,bmi1,bmi2,popcnt,lzcnt")]
 pub(super) unsafe fn trace_packet16<const ANY: bool>(
     scene: &Scene,
@@ -280,125 +283,5 @@ pub(super) unsafe fn trace_packet16<const ANY: bool>(
     out: &mut [Option<Hit>],
     tests: &mut u64,
 ) {
-    let mut o = [[0f32; 16]; 3];
-    let mut d = [[0f32; 16]; 3];
-    let mut tmin = [0f32; 16];
-    let mut tmax = [f32::NEG_INFINITY; 16];
-    let mut active = 0u32;
-    for (k, r) in rays.iter().enumerate() {
-        out[k] = None;
-        // Rays the single-ray path rejects take no part (they stay misses).
-        if !(r.origin.is_finite() && r.dir.is_finite()) || r.tmin.is_nan() || r.tmax.is_nan() {
-            continue;
-        }
-        for a in 0..3 {
-            o[a][k] = r.origin[a];
-            d[a][k] = r.dir[a];
-        }
-        tmin[k] = r.tmin;
-        tmax[k] = r.tmax;
-        active |= 1 << k;
-    }
-    if active == 0 {
-        return;
-    }
-    // Idle lanes copy a real ray (so no NaN appears) but never count.
-    let first = active.trailing_zeros() as usize;
-    for k in 0..16 {
-        if active >> k & 1 == 0 {
-            for a in 0..3 {
-                o[a][k] = o[a][first];
-                d[a][k] = d[a][first];
-            }
-            tmin[k] = tmin[first];
-        }
-    }
-    let world = make_packet(&o, &d, &tmin);
-    let mut best = Best {
-        t: _mm512_loadu_ps(tmax.as_ptr()),
-        u: _mm512_setzero_ps(),
-        v: _mm512_setzero_ps(),
-        inst: _mm512_set1_epi32(-1),
-        prim: _mm512_set1_epi32(-1),
-        stored: _mm512_set1_epi32(-1),
-        found: 0,
-    };
-    let tree = &ib.tree;
-    let mut stack = Stack::new();
-    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
-    let mut dist = [0f32; 8];
-    'outer: loop {
-        if cur == EMPTY {
-            break;
-        }
-        let cull = cull_of(best.t);
-        if cur & LEAF_BIT == 0 {
-            let node = &tree.nodes[cur as usize];
-            let mask = packet_node(&world, node, cull, active, &mut dist);
-            if mask != 0 {
-                cur = if mask & (mask - 1) == 0 {
-                    node.child[mask.trailing_zeros() as usize]
-                } else {
-                    push_sorted(node, mask, &dist, &mut stack)
-                };
-                continue;
-            }
-        } else {
-            let ii = cur & !LEAF_BIT;
-            let inst = &scene.instances[ii as usize];
-            let mesh = &scene.meshes[inst.mesh as usize];
-            // The packet in object space: the same operations as `Transform::apply_ray`.
-            let f = inst.object_from_world.rows_f32();
-            let mut oo = [[0f32; 16]; 3];
-            let mut dd = [[0f32; 16]; 3];
-            for k in 0..16 {
-                let (p, v) = ([o[0][k], o[1][k], o[2][k]], [d[0][k], d[1][k], d[2][k]]);
-                for a in 0..3 {
-                    oo[a][k] = f[a][0] * p[0] + f[a][1] * p[1] + f[a][2] * p[2] + f[a][3];
-                    dd[a][k] = f[a][0] * v[0] + f[a][1] * v[1] + f[a][2] * v[2];
-                }
-            }
-            let local = make_packet(&oo, &dd, &tmin);
-            let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
-            let left = mesh_packet::<ANY>(bvh, &local, ii, &mut best, active, tests);
-            if ANY {
-                active = left;
-                if active == 0 {
-                    break 'outer;
-                }
-            }
-        }
-        let limit = max_cull(cull_of(best.t), active);
-        loop {
-            let Some((c, t)) = stack.pop() else { break 'outer };
-            if t <= limit {
-                cur = c;
-                break;
-            }
-        }
-    }
-    let mut bt = [0f32; 16];
-    let mut bu = [0f32; 16];
-    let mut bv = [0f32; 16];
-    let mut bi = [0i32; 16];
-    let mut bp = [0i32; 16];
-    let mut bs = [0i32; 16];
-    _mm512_storeu_ps(bt.as_mut_ptr(), best.t);
-    _mm512_storeu_ps(bu.as_mut_ptr(), best.u);
-    _mm512_storeu_ps(bv.as_mut_ptr(), best.v);
-    _mm512_storeu_si512(bi.as_mut_ptr() as *mut __m512i, best.inst);
-    _mm512_storeu_si512(bp.as_mut_ptr() as *mut __m512i, best.prim);
-    _mm512_storeu_si512(bs.as_mut_ptr() as *mut __m512i, best.stored);
-    for k in 0..rays.len() {
-        if bi[k] >= 0 {
-            out[k] = Some(Hit {
-                t: bt[k],
-                u: bu[k],
-                v: bv[k],
-                instance: bi[k] as u32,
-                stored: bs[k] as u32,
-                prim: bp[k] as u32,
-            });
-        }
-    }
+    trace::<Avx512x16, ANY>(scene, ib, rays, out, tests)
 }
