@@ -59,12 +59,9 @@ impl AtomicFile {
 
 impl Drop for AtomicFile {
     fn drop(&mut self) {
-        if self.w.take().is_some() {
-            let _ = std::fs::remove_file(&self.tmp);
-        } else if self.tmp.exists() {
-            // A failed commit.
-            let _ = std::fs::remove_file(&self.tmp);
-        }
+        // Not committed, or the commit failed: the temporary file goes. (After a commit it has
+        // been renamed, and there is nothing left to remove.)
+        let _ = std::fs::remove_file(&self.tmp);
     }
 }
 

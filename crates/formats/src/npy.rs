@@ -229,20 +229,24 @@ impl NpyWriter {
         self.file.write_all(raw)
     }
 
-    pub fn write_f32(&mut self, v: &[f32]) -> Result<()> {
+    /// 32-bit values, little-endian (as they are in memory on a little-endian host).
+    fn put_words(&mut self, words: &[u32]) -> Result<()> {
         debug_assert_eq!(self.elem, 4);
-        for c in v.chunks(1 << 16) {
-            self.put(&c.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>())?;
+        if cfg!(target_endian = "little") {
+            return self.put(bytemuck::cast_slice(words));
+        }
+        for c in words.chunks(1 << 16) {
+            self.put(&c.iter().flat_map(|w| w.to_le_bytes()).collect::<Vec<u8>>())?;
         }
         Ok(())
     }
 
+    pub fn write_f32(&mut self, v: &[f32]) -> Result<()> {
+        self.put_words(bytemuck::cast_slice(v))
+    }
+
     pub fn write_u32(&mut self, v: &[u32]) -> Result<()> {
-        debug_assert_eq!(self.elem, 4);
-        for c in v.chunks(1 << 16) {
-            self.put(&c.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>())?;
-        }
-        Ok(())
+        self.put_words(v)
     }
 
     pub fn write_u8(&mut self, v: &[u8]) -> Result<()> {
