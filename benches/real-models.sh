@@ -43,7 +43,9 @@ fi
 scene() {
     local name=$1 model=$2 n=$3 dir="$CACHE/$1"
     mkdir -p "$dir"
-    [ -f "$dir/model.object" ] || $CORAY meshconv "$model" -o "$dir/model.object" 2>/dev/null
+    # Converted once (with the mesh BVH stored next to the blob); objects converted before
+    # meshconv stored BVHs are converted again.
+    grep -qs '<bvh ' "$dir/model.object" || $CORAY meshconv "$model" -o "$dir/model.object" 2>/dev/null
     python3 - "$dir" "$n" "$W" "$H" "$MS" "$name" <<'PY'
 import re, sys
 d, n, w, h, ms, name = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5], sys.argv[6]

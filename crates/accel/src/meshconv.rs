@@ -1,7 +1,8 @@
 //! `meshconv`'s pipeline: an imported model becomes an `.object` file plus one blob per mesh.
 
 use crate::build::{build_mesh_grid, clean_mesh, BuiltMesh, CleanMesh, GridStats};
-use coray_formats::blob::write_blob;
+use crate::bvh::{MeshBvh, Width};
+use coray_formats::blob::{write_blob, MeshBlob};
 use coray_formats::import::ImportedModel;
 use coray_formats::object::{write_object, Material, MeshDef, MeshInstanceDef, ObjectDef};
 use coray_formats::{Error, Result};
@@ -14,11 +15,14 @@ pub struct ConvertOptions {
     pub target: f64,
     /// A fixed subdivision for every mesh instead of the formula.
     pub grid: Option<[u32; 3]>,
+    /// Also build each mesh's BVH and store it next to its blob (`<stem>-<mesh>.bvh`), so that
+    /// scenes load it with a memory map instead of building it.
+    pub bvh: bool,
 }
 
 impl Default for ConvertOptions {
     fn default() -> Self {
-        ConvertOptions { target: 10.0, grid: None }
+        ConvertOptions { target: 10.0, grid: None, bvh: true }
     }
 }
 
@@ -82,12 +86,22 @@ pub fn convert_model(
             ));
         }
         write_blob(&dir.join(&blob_file), &built.blob)?;
+        let bvh_src = if opts.bvh {
+            let src = format!("{}.bvh", blob_file.strip_suffix(".blob").unwrap_or(&blob_file));
+            let blob = MeshBlob::open(&dir.join(&blob_file), Some(built.blob.positions.len() as u32))?;
+            MeshBvh::build_from_blob(&blob, Width::best()).save(&dir.join(&src), &blob)?;
+            Some(src)
+        } else {
+            None
+        };
         let name = format!("{stem}:{}", mesh.name);
         obj.meshes.push(MeshDef {
             name: name.clone(),
             blob_src: blob_file.clone(),
             blob_path: dir.join(&blob_file),
             vertices: built.blob.positions.len() as u32,
+            bvh_path: bvh_src.as_ref().map(|b| dir.join(b)),
+            bvh_src,
             aabb: built.bounds,
             sphere: Some(built.sphere),
             grid: built.grid.clone(),

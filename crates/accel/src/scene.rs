@@ -12,7 +12,7 @@ use coray_formats::{Error, Result};
 use coray_geom::{intersect_triangle, Aabb, Ray, Transform, Vec3};
 use std::collections::HashMap;
 use std::ops::ControlFlow;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// One mesh: its blob (memory-mapped), its stored grid and, when the mesh tier is a BVH, its
 /// BVH.
@@ -24,6 +24,8 @@ pub struct Mesh {
     pub cells: Vec<GridCell>,
     /// Present when the mesh tier is [`Tier::Bvh`]; traversal then uses it instead of the grid.
     pub bvh: Option<MeshBvh>,
+    /// The stored BVH the object file names (meshconv writes one next to the blob).
+    pub bvh_path: Option<PathBuf>,
 }
 
 /// The structure of one tier.
@@ -262,6 +264,9 @@ pub struct Scene {
     pub bounds: Aabb,
     /// Seconds spent loading (files, blobs, scene grid).
     pub load_seconds: f64,
+    /// What went wrong but was recovered from while loading (a stored BVH that did not match
+    /// its blob and was rebuilt, say), for the caller to show.
+    pub warnings: Vec<String>,
 }
 
 impl Mesh {
@@ -272,30 +277,35 @@ impl Mesh {
 
     /// Each source triangle once: its id and the index of its first stored copy, in id order.
     pub fn distinct_stored(&self) -> Vec<(u32, u32)> {
-        let ids = self.blob.prim_ids();
-        let n = ids.iter().map(|&i| i as usize + 1).max().unwrap_or(0);
-        let mut first = vec![u32::MAX; n];
-        for (k, &id) in ids.iter().enumerate() {
-            if first[id as usize] == u32::MAX {
-                first[id as usize] = k as u32;
-            }
-        }
-        first.iter().enumerate().filter(|(_, &k)| k != u32::MAX).map(|(id, &k)| (id as u32, k)).collect()
+        crate::bvh::mesh::distinct_stored(&self.blob)
     }
 
     fn source_triangle(&self, prim: u32, stored: u32) -> SourceTri {
         SourceTri { corners: self.triangle(stored as usize), prim, stored }
     }
 
+    /// The mesh's stored BVH, mapped from its file, when it names one that matches its blob;
+    /// else a BVH built from the blob, and (when a stored one was named but refused) a warning
+    /// that says why.
+    pub fn stored_or_built_bvh(&self, width: Width) -> (MeshBvh, Option<String>) {
+        let Some(path) = &self.bvh_path else { return (self.build_bvh(width), None) };
+        match MeshBvh::load(path, &self.blob, width) {
+            Ok(b) => (b, None),
+            Err(e) => (
+                self.build_bvh(width),
+                Some(format!("{e}; built the BVH of mesh \"{}\" from its blob instead (run meshconv again to store a new one)", self.name)),
+            ),
+        }
+    }
+
+    /// Whether the BVH in use was mapped from a stored file rather than built.
+    pub fn bvh_is_stored(&self) -> bool {
+        self.bvh.as_ref().is_some_and(|b| b.blocks.is_mapped())
+    }
+
     /// Builds this mesh's BVH from the mapped blob (no copy of the triangles is held).
     pub fn build_bvh(&self, width: Width) -> MeshBvh {
-        let tris = self.distinct_stored();
-        MeshBvh::build_from(
-            tris.len(),
-            |i| self.source_triangle(tris[i].0, tris[i].1),
-            || self.blob.release_pages(),
-            width,
-        )
+        MeshBvh::build_from_blob(&self.blob, width)
     }
 
     /// The three corners of a stored triangle.
@@ -422,6 +432,7 @@ impl Scene {
                     grid: GridGeom::new(m.aabb, m.grid.dims),
                     cells: m.grid.cells.clone(),
                     bvh: None,
+                    bvh_path: m.bvh_path.clone(),
                 });
             }
             let mat_base = materials.len() as u32;
@@ -475,6 +486,7 @@ impl Scene {
             accel: Accel::GRIDS,
             bounds,
             load_seconds: 0.0,
+            warnings: Vec::new(),
         })
     }
 
@@ -497,9 +509,17 @@ impl Scene {
             Tier::Bvh => {
                 use rayon::prelude::*;
                 let width = Width::best();
-                self.meshes.par_iter_mut().filter(|m| m.bvh.is_none()).for_each(|m| {
-                    m.bvh = Some(m.build_bvh(width));
-                });
+                let warnings: Vec<String> = self
+                    .meshes
+                    .par_iter_mut()
+                    .filter(|m| m.bvh.is_none())
+                    .filter_map(|m| {
+                        let (bvh, warning) = m.stored_or_built_bvh(width);
+                        m.bvh = Some(bvh);
+                        warning
+                    })
+                    .collect();
+                self.warnings.extend(warnings);
             }
         }
         self.instance_bvh = match accel.scene {

@@ -58,7 +58,13 @@ fn make_scene(dir: &Path, seed: u64, grid: Option<[u32; 3]>) -> Scene {
             ..Default::default()
         };
         let path = dir.join(format!("o{o}.object"));
-        convert_model(&model, &path, ConvertOptions { target: 4.0, grid: None }, &mut |_, _| None).unwrap();
+        convert_model(
+            &model,
+            &path,
+            ConvertOptions { target: 4.0, grid: None, ..Default::default() },
+            &mut |_, _| None,
+        )
+        .unwrap();
         def.resources.push(ResourceDef {
             rel: "object".into(),
             id: format!("o{o}"),
@@ -124,6 +130,8 @@ fn bvhs_agree_with_brute_force() {
         }
         scene.set_accel(Accel::BVHS);
         for m in &scene.meshes {
+            // meshconv stored each mesh's tree: the scene mapped it rather than building one.
+            assert!(m.bvh_is_stored(), "{}", m.name);
             m.bvh.as_ref().unwrap().validate().unwrap();
         }
         for (width, simd) in [(Width::W4, true), (Width::W4, false), (Width::W8, false)] {
@@ -287,8 +295,13 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
     mesh.positions.push(Vec3::new(10.0, 10.0, 10.0));
     let model = ImportedModel { meshes: vec![mesh], ..Default::default() };
     let path = dir.path().join("m.object");
-    convert_model(&model, &path, ConvertOptions { target: 1.0, grid: Some([8, 8, 8]) }, &mut |_, _| None)
-        .unwrap();
+    convert_model(
+        &model,
+        &path,
+        ConvertOptions { target: 1.0, grid: Some([8, 8, 8]), ..Default::default() },
+        &mut |_, _| None,
+    )
+    .unwrap();
     let def = SceneDef {
         grid: Some([4, 4, 4]),
         resources: vec![ResourceDef {

@@ -104,7 +104,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         // Every structure loaded up front, then runs alternating between them, so that all see
         // the same machine noise.
         let scenes: Vec<Scene> =
-            a.accel.iter().map(|&acc| Scene::load_with(&scene, acc)).collect::<Result<_, _>>()?;
+            a.accel.iter().map(|&acc| crate::load_scene(&scene, acc)).collect::<Result<_, _>>()?;
         let mut all_runs: Vec<Vec<coray_render::bench::BenchResult>> =
             scenes.iter().map(|_| Vec::new()).collect();
         for _ in 0..a.runs.max(1) {

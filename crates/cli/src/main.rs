@@ -68,6 +68,10 @@ enum Cmd {
         /// Show each mesh's grid statistics and let me choose the subdivision.
         #[arg(long)]
         interactive: bool,
+        /// Do not build and store each mesh's BVH next to its blob (scenes then build it at
+        /// load time).
+        #[arg(long)]
+        no_bvh: bool,
     },
     /// Render a scene with the direct tracer (the thesis's rt).
     #[command(alias = "rt")]
@@ -330,14 +334,8 @@ fn print_stats(name: &str, s: &coray_accel::build::GridStats) {
     );
 }
 
-fn meshconv(
-    input: &Path,
-    output: &Path,
-    target: f64,
-    grid: Option<[u32; 3]>,
-    interactive: bool,
-) -> Result<()> {
-    if !(target > 0.0 && target.is_finite()) {
+fn meshconv(input: &Path, output: &Path, opts: ConvertOptions, interactive: bool) -> Result<()> {
+    if !(opts.target > 0.0 && opts.target.is_finite()) {
         bail!("--target must be a positive number");
     }
     let t0 = Instant::now();
@@ -370,14 +368,15 @@ fn meshconv(
             }
         }
     };
-    let report = convert_model(&model, output, ConvertOptions { target, grid }, &mut review)?;
+    let report = convert_model(&model, output, opts, &mut review)?;
     for m in &report {
         print_stats(&m.name, &m.stats);
     }
     eprintln!(
-        "wrote {} and {} blob(s) in {:.2} s",
+        "wrote {} and {} blob(s){} in {:.2} s",
         output.display(),
         report.len(),
+        if opts.bvh { " with their BVHs" } else { "" },
         t0.elapsed().as_secs_f64()
     );
     Ok(())
@@ -431,12 +430,16 @@ fn render_cmd(
     }
     // The deferred tracer and the co-processors batch by mesh voxel: they use the grids.
     let accel = if deferred.is_some() { Accel::GRIDS } else { accel };
-    let s = Scene::load_with(scene, accel)?;
+    let s = load_scene(scene, accel)?;
     eprintln!(
-        "loaded {} in {:.2} s ({}): {} meshes, {} mesh instances, {} triangles, {} lights",
+        "loaded {} in {:.2} s ({}{}): {} meshes, {} mesh instances, {} triangles, {} lights",
         scene.display(),
         s.load_seconds,
         accel.name(),
+        match s.meshes.iter().filter(|m| m.bvh_is_stored()).count() {
+            0 => String::new(),
+            n => format!(", {n} stored BVHs mapped"),
+        },
         s.meshes.len(),
         s.instances.len(),
         s.triangle_count(),
@@ -556,7 +559,7 @@ fn trace_cmd(
     let mut reader = NpyF32Reader::open(rays, 8)?;
     let rows = reader.header().rows;
     let t0 = Instant::now();
-    let s = Scene::load_with(scene, accel)?;
+    let s = load_scene(scene, accel)?;
     release_free_memory();
     let load = t0.elapsed().as_secs_f64();
     let mut out = if occlusion {
@@ -603,6 +606,7 @@ fn trace_cmd(
             "accel": accel.name(),
             "packet": packet.min(s.packet_size()).max(1),
             "load_seconds": load,
+            "stored_bvhs": s.meshes.iter().filter(|m| m.bvh_is_stored()).count(),
             "trace_seconds": trace,
             "rays_per_second": rows as f64 / trace.max(1e-9),
             "intersection_tests": tests,
@@ -611,6 +615,15 @@ fn trace_cmd(
         })
     );
     Ok(())
+}
+
+/// Loads a scene with the structures `accel` names and shows what loading recovered from.
+pub fn load_scene(path: &Path, accel: Accel) -> Result<Scene> {
+    let s = Scene::load_with(path, accel)?;
+    for w in &s.warnings {
+        eprintln!("coray: warning: {w}");
+    }
+    Ok(s)
 }
 
 /// Hands the memory freed after loading (the BVH builders' scratch space) back to the OS, so
@@ -750,8 +763,8 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Cmd::Meshconv { input, output, target, grid, interactive } => {
-            meshconv(&input, &output, target, grid, interactive)
+        Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => {
+            meshconv(&input, &output, ConvertOptions { target, grid, bvh: !no_bvh }, interactive)
         }
         Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, accel, co } => {
             // A backend other than the default implies a co-processor render.
@@ -804,7 +817,7 @@ fn run(cli: Cli) -> Result<()> {
             coray_formats::npy::write_npy_f32(&output, &[rays.len() / 8, 8], &rays)?;
             let mut msg = format!("wrote {} camera rays to {}", rays.len() / 8, output.display());
             if let Some(p) = shadow {
-                let s = Scene::load_with(&scene, Accel::DEFAULT)?;
+                let s = load_scene(&scene, Accel::DEFAULT)?;
                 let hits = coray_render::query::trace_closest(&s, &rays);
                 let sr = coray_render::bench::shadow_rays(&s, &rays, &hits.tuv);
                 coray_formats::npy::write_npy_f32(&p, &[sr.len() / 8, 8], &sr)?;

@@ -429,6 +429,34 @@ fn rays_accel_choices_and_export() {
     for a in &answers[1..] {
         assert!(a == &answers[0], "an --accel choice changed the answers");
     }
+    // The stored BVHs meshconv wrote were mapped; damaged ones are rebuilt with a warning and
+    // the answers stay the same.
+    let h = d.join("h-stored.npy");
+    let out = ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&h)]);
+    assert!(!out.contains("warning") && !out.contains("\"stored_bvhs\":0"), "{out}");
+    let bvhs: Vec<_> = std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "bvh"))
+        .collect();
+    assert!(!bvhs.is_empty());
+    let mut b = std::fs::read(&bvhs[0]).unwrap();
+    let n = b.len();
+    b[n - 1] ^= 0x10;
+    std::fs::write(&bvhs[0], &b).unwrap();
+    let out = ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&h)]);
+    assert!(
+        out.contains("warning") && out.contains("payload checksum") && out.contains("from its blob"),
+        "{out}"
+    );
+    assert!(std::fs::read(&h).unwrap() == answers[0][0]);
+    let nb = d.join("nobvh");
+    ok(&["meshconv", s(&d.join("hull0.3ds")), "-o", s(&nb.join("hull.object")), "--no-bvh"]);
+    assert!(std::fs::read_dir(&nb).unwrap().all(|e| e
+        .unwrap()
+        .path()
+        .extension()
+        .is_none_or(|e| e != "bvh")));
     let bad = coray(&[
         "trace",
         "-s",

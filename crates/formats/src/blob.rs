@@ -47,6 +47,7 @@ pub struct MeshBlob {
     storage: Storage,
     vertex_count: usize,
     source_triangles: u32,
+    payload_crc: u32,
     path: PathBuf,
 }
 
@@ -167,8 +168,13 @@ impl MeshBlob {
             let words = b.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect();
             Storage::Owned(words)
         };
-        let blob =
-            MeshBlob { storage, vertex_count: v as usize, source_triangles: s, path: path.to_path_buf() };
+        let blob = MeshBlob {
+            storage,
+            vertex_count: v as usize,
+            source_triangles: s,
+            payload_crc: crc,
+            path: path.to_path_buf(),
+        };
         // The checks above read every page; only what traversal and shading touch from now on
         // needs to stay resident.
         blob.release_pages();
@@ -209,6 +215,12 @@ impl MeshBlob {
 
     pub fn source_triangles(&self) -> u32 {
         self.source_triangles
+    }
+
+    /// The CRC-32 of the payload (header bytes 28..32): what a stored BVH records to tell
+    /// whether it was built from this blob.
+    pub fn payload_crc(&self) -> u32 {
+        self.payload_crc
     }
 
     /// Positions, three per stored triangle.

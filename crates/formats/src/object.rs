@@ -65,6 +65,9 @@ pub struct MeshDef {
     pub blob_path: PathBuf,
     /// Vertices in the blob (three per stored triangle, duplicates across voxels included).
     pub vertices: u32,
+    /// The stored BVH (`<bvh src>`, ours): as written, and resolved relative to the object file.
+    pub bvh_src: Option<String>,
+    pub bvh_path: Option<PathBuf>,
     /// The bounding box; the grid spans exactly this box.
     pub aabb: Aabb,
     /// The bounding sphere (centre, radius), if given.
@@ -196,6 +199,7 @@ fn parse_mesh(x: &Xml, e: Node) -> Result<MeshDef> {
         return Err(x.err(e, format!("mesh type \"{ty}\": only type=\"grid\" is known")));
     }
     let mut blob = None;
+    let mut bvh = None;
     let (mut aabb_origin, mut aabb_extent, mut sph_origin, mut sph_radius) = (None, None, None, None);
     let mut grid = None;
     for c in x.elements(e)? {
@@ -210,6 +214,13 @@ fn parse_mesh(x: &Xml, e: Node) -> Result<MeshDef> {
                     ));
                 }
                 blob = Some((v, x.attr(c, "src")?.to_string()));
+            }
+            "bvh" => {
+                x.check_attrs(c, &["src"])?;
+                if bvh.is_some() {
+                    return Err(x.err(c, format!("mesh \"{name}\" has a second <bvh>")));
+                }
+                bvh = Some(x.attr(c, "src")?.to_string());
             }
             "bounds" => {
                 let ty = x.attr(c, "type")?;
@@ -246,7 +257,7 @@ fn parse_mesh(x: &Xml, e: Node) -> Result<MeshDef> {
                 let dims = x.grid_dims(c, MAX_MESH_GRID_SIDE, MAX_MESH_GRID_VOXELS)?;
                 grid = Some((c, dims));
             }
-            _ => return Err(x.unknown_element(c, "mesh", &["blob", "bounds", "grid"])),
+            _ => return Err(x.unknown_element(c, "mesh", &["blob", "bvh", "bounds", "grid"])),
         }
     }
     let (vertices, blob_src) =
@@ -267,6 +278,8 @@ fn parse_mesh(x: &Xml, e: Node) -> Result<MeshDef> {
         blob_path: xml::resolve(x.path, &blob_src),
         blob_src,
         vertices,
+        bvh_path: bvh.as_ref().map(|b| xml::resolve(x.path, b)),
+        bvh_src: bvh,
         aabb: Aabb::new(origin, origin + extent),
         sphere,
         grid: GridDef { dims, cells },
@@ -396,6 +409,9 @@ pub fn object_to_string(o: &ObjectDef) -> String {
             let _ = writeln!(s, "    <!-- {} -->", c.replace("--", "- -"));
         }
         let _ = writeln!(s, "    <blob vertices=\"{}\" src=\"{}\" />", m.vertices, xml::escape(&m.blob_src));
+        if let Some(b) = &m.bvh_src {
+            let _ = writeln!(s, "    <bvh src=\"{}\" />", xml::escape(b));
+        }
         let (mn, ex) = (m.aabb.min, m.aabb.extent());
         let _ = writeln!(
             s,

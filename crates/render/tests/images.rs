@@ -59,7 +59,13 @@ fn scene_of(
 ) -> Scene {
     let model = ImportedModel { meshes, materials: vec![mat("m")], warnings: vec![] };
     let path = dir.join("o.object");
-    convert_model(&model, &path, ConvertOptions { target: 1.0, grid: None }, &mut |_, _| None).unwrap();
+    convert_model(
+        &model,
+        &path,
+        ConvertOptions { target: 1.0, grid: None, ..Default::default() },
+        &mut |_, _| None,
+    )
+    .unwrap();
     let def = SceneDef {
         grid: None,
         resources: vec![ResourceDef {

@@ -2,7 +2,9 @@
 //! out in 8-lane blocks (corner and two edges as structures of arrays) for the leaf kernel.
 
 use super::build::{BuildParams, Bvh};
+use super::store::{Plain, Store};
 use super::wide::{cull_limit, push_sorted, BoxRay, Stack, WideBvh, WideNode, EMPTY, LEAF_BIT};
+use coray_formats::blob::MeshBlob;
 use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
 
 /// The traversal loop, shared by the portable and the AVX2 paths (a macro so that each copy is
@@ -205,6 +207,9 @@ pub struct TriBlock {
     pub stored: [u32; LANES],
 }
 
+// SAFETY: `repr(C)` of `f32` and `u32` arrays.
+unsafe impl Plain for TriBlock {}
+
 impl TriBlock {
     const BLANK: TriBlock = TriBlock {
         a: [[0.0; LANES]; 3],
@@ -233,6 +238,20 @@ impl Width {
     }
 }
 
+/// Each source triangle of a blob once: its id and the index of its first stored copy, in id
+/// order.
+pub fn distinct_stored(blob: &MeshBlob) -> Vec<(u32, u32)> {
+    let ids = blob.prim_ids();
+    let n = ids.iter().map(|&i| i as usize + 1).max().unwrap_or(0);
+    let mut first = vec![u32::MAX; n];
+    for (k, &id) in ids.iter().enumerate() {
+        if first[id as usize] == u32::MAX {
+            first[id as usize] = k as u32;
+        }
+    }
+    first.iter().enumerate().filter(|(_, &k)| k != u32::MAX).map(|(id, &k)| (id as u32, k)).collect()
+}
+
 /// [`MeshBvh::build_from`] lets its triangle source drop its pages after this many triangles.
 pub const RELEASE_EVERY: usize = 1 << 16;
 
@@ -245,7 +264,7 @@ pub struct MeshBvh {
     pub width: Width,
     pub nodes8: WideBvh<8>,
     pub nodes4: WideBvh<4>,
-    pub blocks: Vec<TriBlock>,
+    pub blocks: Store<TriBlock>,
     /// Distinct triangles in the tree.
     pub triangles: u32,
     /// Whether this processor runs the AVX2 paths.
@@ -301,6 +320,23 @@ impl MeshBvh {
         Self::from_binary_with(&bin, tri, release, width)
     }
 
+    /// Builds the tree of a blob's distinct triangles (each source triangle once, its first
+    /// stored copy), reading them from the mapped blob and releasing its pages as it goes.
+    pub fn build_from_blob(blob: &MeshBlob, width: Width) -> MeshBvh {
+        let tris = distinct_stored(blob);
+        let pos = blob.positions();
+        let tri = |i: usize| {
+            let (prim, stored) = tris[i];
+            let p = &pos[3 * stored as usize..3 * stored as usize + 3];
+            SourceTri {
+                corners: [Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2])],
+                prim,
+                stored,
+            }
+        };
+        MeshBvh::build_from(tris.len(), tri, || blob.release_pages(), width)
+    }
+
     /// The wide layout of a binary tree built over `tris` (leaves of at most 8 triangles each
     /// become one block).
     pub fn from_binary(bin: &Bvh, tris: &[SourceTri], width: Width) -> MeshBvh {
@@ -344,16 +380,28 @@ impl MeshBvh {
             at | (n - 1) << BLOCK_BITS
         };
         let (nodes8, nodes4) = match width {
-            Width::W8 => (WideBvh::collapse(bin, &mut leaf), WideBvh { nodes: Vec::new(), root_leaf: EMPTY }),
-            Width::W4 => (WideBvh { nodes: Vec::new(), root_leaf: EMPTY }, WideBvh::collapse(bin, &mut leaf)),
+            Width::W8 => (WideBvh::collapse(bin, &mut leaf), WideBvh::default()),
+            Width::W4 => (WideBvh::default(), WideBvh::collapse(bin, &mut leaf)),
         };
         release();
         blocks.shrink_to_fit();
+        MeshBvh::assemble(width, nodes8, nodes4, blocks.into(), bin.order.len() as u32)
+    }
+
+    /// A tree from its parts (built, or mapped from a file by [`MeshBvh::load`]), with the
+    /// AVX2 paths on where the processor has them.
+    pub(crate) fn assemble(
+        width: Width,
+        nodes8: WideBvh<8>,
+        nodes4: WideBvh<4>,
+        blocks: Store<TriBlock>,
+        triangles: u32,
+    ) -> MeshBvh {
         #[cfg(target_arch = "x86_64")]
         let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
-        MeshBvh { width, nodes8, nodes4, blocks, triangles: bin.order.len() as u32, avx2 }
+        MeshBvh { width, nodes8, nodes4, blocks, triangles, avx2 }
     }
 
     /// Turns the AVX2 paths off (for tests of the portable paths) or on (where available).

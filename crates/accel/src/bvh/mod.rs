@@ -9,10 +9,12 @@
 //! every hit it accepts, and the box tests are conservative (see [`wide::FAR_SCALE`]).
 
 pub mod build;
+pub mod file;
 pub mod instances;
 pub mod mesh;
 pub mod packet;
 pub mod packet16;
+pub mod store;
 pub mod wide;
 
 pub use build::{BuildParams, Bvh, BvhNode};

@@ -4,6 +4,7 @@
 //! portable fallback that computes the same answer).
 
 use super::build::{Bvh, MAX_DEPTH};
+use super::store::{Plain, Store};
 use coray_geom::{Aabb, Ray, Vec3};
 
 /// The AVX2 8-wide box test of [`BoxRay::test8_avx2`], expanded in place; it must be used
@@ -85,12 +86,22 @@ impl<const W: usize> WideNode<W> {
     }
 }
 
+// SAFETY: `repr(C)` of `f32` and `u32` arrays.
+unsafe impl<const W: usize> Plain for WideNode<W> {}
+
 /// A wide BVH: nodes (root first) and, through the leaf payloads, whatever the leaves hold.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct WideBvh<const W: usize> {
-    pub nodes: Vec<WideNode<W>>,
+    pub nodes: Store<WideNode<W>>,
     /// The root when the whole tree is one leaf (`nodes` is then empty); `EMPTY` for no tree.
     pub root_leaf: u32,
+}
+
+impl<const W: usize> Default for WideBvh<W> {
+    /// The empty tree.
+    fn default() -> WideBvh<W> {
+        WideBvh { nodes: Store::default(), root_leaf: EMPTY }
+    }
 }
 
 /// No wide traversal needs more stack entries than this (each level pushes at most `W - 1`).
@@ -103,13 +114,14 @@ impl<const W: usize> WideBvh<W> {
     /// [`LEAF_BIT`], which this adds; it must fit in 31 bits).
     pub fn collapse(bin: &Bvh, mut leaf: impl FnMut(u32, u32) -> u32) -> WideBvh<W> {
         assert!((2..=16).contains(&W));
-        let mut out = WideBvh { nodes: Vec::new(), root_leaf: EMPTY };
+        let mut out = WideBvh { nodes: Store::default(), root_leaf: EMPTY };
+        let mut nodes: Vec<WideNode<W>> = Vec::new();
         let Some(root) = bin.nodes.first() else { return out };
         if root.is_leaf() {
             out.root_leaf = LEAF_BIT | leaf(root.first, root.count);
             return out;
         }
-        out.nodes.push(WideNode::BLANK);
+        nodes.push(WideNode::BLANK);
         let mut work = vec![(0usize, 0usize)];
         while let Some((bi, wi)) = work.pop() {
             let n = &bin.nodes[bi];
@@ -142,15 +154,16 @@ impl<const W: usize> WideBvh<W> {
                     assert!(p & LEAF_BIT == 0, "leaf payload {p:#x} does not fit in 31 bits");
                     LEAF_BIT | p
                 } else {
-                    let ci = out.nodes.len();
-                    out.nodes.push(WideNode::BLANK);
+                    let ci = nodes.len();
+                    nodes.push(WideNode::BLANK);
                     work.push((k, ci));
                     ci as u32
                 };
             }
-            out.nodes[wi] = node;
+            nodes[wi] = node;
         }
-        out.nodes.shrink_to_fit();
+        nodes.shrink_to_fit();
+        out.nodes = nodes.into();
         out
     }
 
@@ -162,6 +175,12 @@ impl<const W: usize> WideBvh<W> {
     pub fn validate(&self) -> Result<Vec<u32>, String> {
         let mut leaves = Vec::new();
         if self.nodes.is_empty() {
+            if self.root_leaf != EMPTY && self.root_leaf & LEAF_BIT == 0 {
+                return Err(format!(
+                    "the tree has no nodes but its root {:#x} is not a leaf",
+                    self.root_leaf
+                ));
+            }
             if self.root_leaf != EMPTY {
                 leaves.push(self.root_leaf & !LEAF_BIT);
             }

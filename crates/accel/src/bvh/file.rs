@@ -1,0 +1,352 @@
+//! The stored mesh BVH (`.bvh`, version 1): a [`MeshBvh`]'s wide nodes and triangle blocks as
+//! they lie in memory, so that loading is a memory map and a check, not a build. meshconv writes
+//! one next to each blob; a scene whose object names one uses it, and rebuilds from the blob
+//! (with a warning) when it does not match. All little-endian; byte by byte in
+//! `docs/formats.md`:
+//!
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 8 | magic `CORAYBVH` |
+//! | 8 | 4 | version, `1` |
+//! | 12 | 4 | node width `W`, 4 or 8 |
+//! | 16 | 4 | bytes per node (`32 W` for `W = 8`, 128 for `W = 4`) |
+//! | 20 | 4 | bytes per triangle block, 352 |
+//! | 24 | 4 | node count `N` |
+//! | 28 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
+//! | 32 | 4 | block count `B` |
+//! | 36 | 4 | triangles in the tree |
+//! | 40 | 4 | the blob's vertex count |
+//! | 44 | 4 | the blob's source triangle count |
+//! | 48 | 4 | the blob's payload CRC-32 (blob header bytes 28..32) |
+//! | 52 | 4 | flags, zero |
+//! | 56 | 8 | byte offset of the nodes, 128 |
+//! | 64 | 8 | byte offset of the blocks (the end of the nodes rounded up to 64) |
+//! | 72 | 8 | file length |
+//! | 80 | 4 | CRC-32 of bytes 128 to the end |
+//! | 84 | 4 | CRC-32 of header bytes 0..84 |
+//! | 88 | 40 | reserved, zero |
+
+use super::mesh::{MeshBvh, TriBlock, Width, LANES};
+use super::store::Store;
+use super::wide::{WideBvh, WideNode};
+use coray_formats::atomic::AtomicFile;
+use coray_formats::blob::MeshBlob;
+use coray_formats::{Error, Result};
+use std::path::Path;
+use std::sync::Arc;
+
+pub const BVH_MAGIC: &[u8; 8] = b"CORAYBVH";
+pub const BVH_VERSION: u32 = 1;
+pub const BVH_HEADER_BYTES: usize = 128;
+const BLOCK_BYTES: usize = 352;
+
+const _: () = assert!(size_of::<WideNode<8>>() == 224 && align_of::<WideNode<8>>() <= 64);
+const _: () = assert!(size_of::<WideNode<4>>() == 128 && align_of::<WideNode<4>>() <= 64);
+const _: () = assert!(size_of::<TriBlock>() == BLOCK_BYTES && align_of::<TriBlock>() <= 64);
+
+fn node_bytes(w: Width) -> usize {
+    match w {
+        Width::W8 => size_of::<WideNode<8>>(),
+        Width::W4 => size_of::<WideNode<4>>(),
+    }
+}
+
+fn blocks_offset(w: Width, nodes: usize) -> u64 {
+    (BVH_HEADER_BYTES as u64 + (nodes * node_bytes(w)) as u64).next_multiple_of(64)
+}
+
+fn le32(b: &[u8], off: usize) -> u32 {
+    u32::from_le_bytes(b[off..off + 4].try_into().expect("4 bytes"))
+}
+
+fn le64(b: &[u8], off: usize) -> u64 {
+    u64::from_le_bytes(b[off..off + 8].try_into().expect("8 bytes"))
+}
+
+/// Appends a node in the file's layout: six rows of `W` bounds, `W` child references, zero
+/// padding to the node size.
+fn put_node<const W: usize>(out: &mut Vec<u8>, n: &WideNode<W>) {
+    let start = out.len();
+    for row in &n.b {
+        row.iter().for_each(|f| out.extend_from_slice(&f.to_le_bytes()));
+    }
+    n.child.iter().for_each(|c| out.extend_from_slice(&c.to_le_bytes()));
+    out.resize(start + size_of::<WideNode<W>>(), 0);
+}
+
+fn put_block(out: &mut Vec<u8>, b: &TriBlock) {
+    for rows in [&b.a, &b.e1, &b.e2] {
+        rows.iter().flatten().for_each(|f| out.extend_from_slice(&f.to_le_bytes()));
+    }
+    b.prim.iter().chain(&b.stored).for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
+}
+
+impl MeshBvh {
+    /// Everything after the header, in chunks of about a megabyte.
+    fn payload_chunks(&self, mut f: impl FnMut(&[u8]) -> Result<()>) -> Result<()> {
+        const CHUNK: usize = 1 << 20;
+        let mut buf = Vec::with_capacity(CHUNK + 512);
+        let mut flush = |buf: &mut Vec<u8>, force: bool| -> Result<()> {
+            if force || buf.len() >= CHUNK {
+                f(buf)?;
+                buf.clear();
+            }
+            Ok(())
+        };
+        let nodes = match self.width {
+            Width::W8 => self.nodes8.nodes.len(),
+            Width::W4 => self.nodes4.nodes.len(),
+        };
+        match self.width {
+            Width::W8 => {
+                for n in self.nodes8.nodes.iter() {
+                    put_node(&mut buf, n);
+                    flush(&mut buf, false)?;
+                }
+            }
+            Width::W4 => {
+                for n in self.nodes4.nodes.iter() {
+                    put_node(&mut buf, n);
+                    flush(&mut buf, false)?;
+                }
+            }
+        }
+        let pad =
+            blocks_offset(self.width, nodes) as usize - BVH_HEADER_BYTES - nodes * node_bytes(self.width);
+        buf.resize(buf.len() + pad, 0);
+        for b in self.blocks.iter() {
+            put_block(&mut buf, b);
+            flush(&mut buf, false)?;
+        }
+        flush(&mut buf, true)
+    }
+
+    fn root_leaf(&self) -> u32 {
+        match self.width {
+            Width::W8 => self.nodes8.root_leaf,
+            Width::W4 => self.nodes4.root_leaf,
+        }
+    }
+
+    fn node_count(&self) -> usize {
+        match self.width {
+            Width::W8 => self.nodes8.nodes.len(),
+            Width::W4 => self.nodes4.nodes.len(),
+        }
+    }
+
+    /// Writes this tree, built from `blob`, to `path` (atomically).
+    pub fn save(&self, path: &Path, blob: &MeshBlob) -> Result<()> {
+        let (n, b) = (self.node_count(), self.blocks.len());
+        let too_big = || Error::in_file(path, "the BVH has more than 2^32 - 1 nodes or blocks");
+        let n32 = u32::try_from(n).map_err(|_| too_big())?;
+        let b32 = u32::try_from(b).map_err(|_| too_big())?;
+        let blocks_off = blocks_offset(self.width, n);
+        let len = blocks_off + (b * BLOCK_BYTES) as u64;
+        let mut crc = crc32fast::Hasher::new();
+        self.payload_chunks(|c| {
+            crc.update(c);
+            Ok(())
+        })?;
+        let mut h = Vec::with_capacity(BVH_HEADER_BYTES);
+        h.extend_from_slice(BVH_MAGIC);
+        let width = match self.width {
+            Width::W8 => 8u32,
+            Width::W4 => 4,
+        };
+        for w in [
+            BVH_VERSION,
+            width,
+            node_bytes(self.width) as u32,
+            BLOCK_BYTES as u32,
+            n32,
+            self.root_leaf(),
+            b32,
+            self.triangles,
+            blob.vertex_count() as u32,
+            blob.source_triangles(),
+            blob.payload_crc(),
+            0,
+        ] {
+            h.extend_from_slice(&w.to_le_bytes());
+        }
+        for w in [BVH_HEADER_BYTES as u64, blocks_off, len] {
+            h.extend_from_slice(&w.to_le_bytes());
+        }
+        h.extend_from_slice(&crc.finalize().to_le_bytes());
+        let hcrc = crc32fast::hash(&h);
+        h.extend_from_slice(&hcrc.to_le_bytes());
+        h.resize(BVH_HEADER_BYTES, 0);
+        let mut f = AtomicFile::create(path)?;
+        f.write_all(&h)?;
+        self.payload_chunks(|c| f.write_all(c))?;
+        f.commit()
+    }
+
+    /// Maps a stored tree and checks it against `blob` and against itself: header, sizes,
+    /// checksums, that it was built from this very blob, that its width is the one this
+    /// processor traverses (`width`), and every structural invariant (so no file can make
+    /// traversal read out of bounds or loop). Any mismatch is an error naming the file and the
+    /// byte or the invariant at fault; the caller then rebuilds from the blob.
+    pub fn load(path: &Path, blob: &MeshBlob, width: Width) -> Result<MeshBvh> {
+        if cfg!(target_endian = "big") {
+            return Err(Error::in_file(path, "stored BVHs are little-endian; this machine is big-endian"));
+        }
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let flen = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        if flen < BVH_HEADER_BYTES as u64 {
+            return Err(Error::at_byte(
+                path,
+                flen,
+                format!("file ends after {flen} bytes, inside the 128-byte BVH header"),
+            ));
+        }
+        // SAFETY: read-only map of a file coray writes only by rename (see `MeshBlob::open`).
+        let map = Arc::new(unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?);
+        let h = &map[..BVH_HEADER_BYTES];
+        if &h[0..8] != BVH_MAGIC {
+            return Err(Error::at_byte(path, 0, "not a coray BVH (expected the magic bytes CORAYBVH)"));
+        }
+        let version = le32(h, 8);
+        if version != BVH_VERSION {
+            return Err(Error::at_byte(
+                path,
+                8,
+                format!("BVH version {version}; this build reads version {BVH_VERSION}"),
+            ));
+        }
+        if crc32fast::hash(&h[0..84]) != le32(h, 84) {
+            return Err(Error::at_byte(
+                path,
+                84,
+                "BVH header checksum does not match: the header is damaged",
+            ));
+        }
+        let w = match le32(h, 12) {
+            8 => Width::W8,
+            4 => Width::W4,
+            x => return Err(Error::at_byte(path, 12, format!("node width {x}: expected 4 or 8"))),
+        };
+        if w != width {
+            return Err(Error::at_byte(
+                path,
+                12,
+                format!(
+                    "the stored tree is {}-wide; this processor traverses {}-wide trees",
+                    le32(h, 12),
+                    if width == Width::W8 { 8 } else { 4 }
+                ),
+            ));
+        }
+        if le32(h, 16) as usize != node_bytes(w) || le32(h, 20) as usize != BLOCK_BYTES {
+            return Err(Error::at_byte(
+                path,
+                16,
+                format!(
+                    "node and block sizes {} and {}: this build's are {} and {BLOCK_BYTES}",
+                    le32(h, 16),
+                    le32(h, 20),
+                    node_bytes(w)
+                ),
+            ));
+        }
+        let key = [blob.vertex_count() as u32, blob.source_triangles(), blob.payload_crc()];
+        if [le32(h, 40), le32(h, 44), le32(h, 48)] != key {
+            return Err(Error::at_byte(
+                path,
+                40,
+                format!(
+                    "built from another blob (vertices {}, source triangles {}, checksum {:08x}; {} has {}, {}, {:08x}): it is stale",
+                    le32(h, 40),
+                    le32(h, 44),
+                    le32(h, 48),
+                    blob.path().display(),
+                    key[0],
+                    key[1],
+                    key[2]
+                ),
+            ));
+        }
+        if le32(h, 52) != 0 {
+            return Err(Error::at_byte(path, 52, format!("flags {:#x}: expected 0", le32(h, 52))));
+        }
+        let (n, root, b, triangles) = (le32(h, 24) as usize, le32(h, 28), le32(h, 32) as usize, le32(h, 36));
+        let blocks_off = blocks_offset(w, n);
+        let want = blocks_off + (b * BLOCK_BYTES) as u64;
+        if le64(h, 56) != BVH_HEADER_BYTES as u64 || le64(h, 64) != blocks_off || le64(h, 72) != want {
+            return Err(Error::at_byte(
+                path,
+                56,
+                format!(
+                    "section offsets {}, {} and length {}: {n} nodes and {b} blocks need {BVH_HEADER_BYTES}, {blocks_off} and {want}",
+                    le64(h, 56),
+                    le64(h, 64),
+                    le64(h, 72)
+                ),
+            ));
+        }
+        if flen != want {
+            return Err(Error::at_byte(
+                path,
+                flen.min(want),
+                format!("file is {flen} bytes but its header says {want}: truncated or foreign"),
+            ));
+        }
+        if crc32fast::hash(&map[BVH_HEADER_BYTES..]) != le32(h, 80) {
+            return Err(Error::at_byte(path, 80, "BVH payload checksum does not match: the data is damaged"));
+        }
+        let bad_map = || Error::in_file(path, "the mapped file is not aligned for its nodes");
+        let (nodes8, nodes4) = match w {
+            Width::W8 => (
+                WideBvh {
+                    nodes: Store::mapped(map.clone(), BVH_HEADER_BYTES, n).ok_or_else(bad_map)?,
+                    root_leaf: root,
+                },
+                WideBvh::default(),
+            ),
+            Width::W4 => (
+                WideBvh::default(),
+                WideBvh {
+                    nodes: Store::mapped(map.clone(), BVH_HEADER_BYTES, n).ok_or_else(bad_map)?,
+                    root_leaf: root,
+                },
+            ),
+        };
+        let blocks = Store::mapped(map, blocks_off as usize, b).ok_or_else(bad_map)?;
+        let bvh = MeshBvh::assemble(w, nodes8, nodes4, blocks, triangles);
+        bvh.validate().map_err(|e| Error::in_file(path, format!("the stored tree is inconsistent: {e}")))?;
+        bvh.check_against(blob)
+            .map_err(|e| Error::in_file(path, format!("the stored tree does not fit its blob: {e}")))?;
+        Ok(bvh)
+    }
+
+    /// Checks the blocks' triangle references against `blob`: each used lane names a stored
+    /// triangle of the blob (at most once) whose source id is the lane's, and unused lanes are
+    /// blank, so that shading never looks up a triangle the blob does not have.
+    pub fn check_against(&self, blob: &MeshBlob) -> std::result::Result<(), String> {
+        let ids = blob.prim_ids();
+        let mut seen = vec![false; ids.len()];
+        for (bi, b) in self.blocks.iter().enumerate() {
+            for l in 0..LANES {
+                let (prim, stored) = (b.prim[l], b.stored[l]);
+                if prim == u32::MAX {
+                    if stored != u32::MAX {
+                        return Err(format!(
+                            "block {bi} lane {l} is unused but names stored triangle {stored}"
+                        ));
+                    }
+                    continue;
+                }
+                if ids.get(stored as usize) != Some(&prim) {
+                    return Err(format!(
+                        "block {bi} lane {l}: stored triangle {stored} is not a copy of source triangle {prim}"
+                    ));
+                }
+                if std::mem::replace(&mut seen[stored as usize], true) {
+                    return Err(format!("block {bi} lane {l}: stored triangle {stored} appears twice"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
