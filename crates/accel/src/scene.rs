@@ -2,7 +2,7 @@
 //! from their world-space bounds, and each mesh's stored grid used as it is.
 
 use crate::build::suggest_dims;
-use crate::bvh::{InstanceBvh, MeshBvh, SourceTri, Width};
+use crate::bvh::{InstanceBvh, MeshBvh, PacketHits, PacketRays, SourceTri, Width, MAX_PACKET};
 use crate::clock;
 use crate::grid::GridGeom;
 use coray_formats::blob::MeshBlob;
@@ -591,14 +591,53 @@ impl Scene {
     }
 
     fn packet<const ANY: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>], ctx: &mut TraceCtx) -> bool {
+        if rays.len() > MAX_PACKET {
+            return false;
+        }
+        let mut hits = PacketHits::MISS;
+        if !self.packet_soa::<ANY>(&PacketRays::from_rays(rays), &mut hits, ctx) {
+            return false;
+        }
+        for (k, o) in out[..rays.len()].iter_mut().enumerate() {
+            *o = hits.is_hit(k).then(|| Hit {
+                t: hits.t[k],
+                u: hits.u[k],
+                v: hits.v[k],
+                instance: hits.inst[k],
+                stored: hits.stored[k],
+                prim: hits.prim[k],
+            });
+        }
+        true
+    }
+
+    /// [`Scene::intersect_packet`] on rays already laid out lane by lane: the closest hits go
+    /// to `out` lane by lane. Returns `false`, leaving `out` untouched, where there is no packet
+    /// path for `rays.len` rays.
+    pub fn intersect_packet_soa(&self, rays: &PacketRays, out: &mut PacketHits, ctx: &mut TraceCtx) -> bool {
+        self.packet_soa::<false>(rays, out, ctx)
+    }
+
+    /// [`Scene::occluded_packet`] on rays laid out lane by lane: `out.is_hit(k)` where ray `k`
+    /// is blocked (only `out.inst` is meaningful).
+    pub fn occluded_packet_soa(&self, rays: &PacketRays, out: &mut PacketHits, ctx: &mut TraceCtx) -> bool {
+        self.packet_soa::<true>(rays, out, ctx)
+    }
+
+    fn packet_soa<const ANY: bool>(
+        &self,
+        rays: &PacketRays,
+        out: &mut PacketHits,
+        ctx: &mut TraceCtx,
+    ) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             let st = &mut ctx.stats[ctx.class];
             if crate::bvh::packet::trace_packet::<ANY>(self, rays, out, &mut st.tests).is_none() {
                 return false;
             }
-            st.rays += rays.len() as u64;
-            st.hits += out[..rays.len()].iter().filter(|h| h.is_some()).count() as u64;
+            st.rays += rays.len as u64;
+            st.hits += (0..rays.len).filter(|&k| out.is_hit(k)).count() as u64;
             true
         }
         #[cfg(not(target_arch = "x86_64"))]

@@ -1,7 +1,7 @@
 //! The two-tier grid traversal against the brute-force reference on random scenes and rays,
 //! including rays along voxel faces, rays starting inside grids, and degenerate input.
 
-use coray_accel::bvh::{MeshBvh, Width};
+use coray_accel::bvh::{MeshBvh, PacketRays, Width};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
 use coray_accel::{Accel, Scene, TraceCtx};
 use coray_formats::import::{ImportedMesh, ImportedModel};
@@ -189,6 +189,24 @@ fn packets_agree_with_single_rays() {
             continue;
         }
         supported[(group.len() > 8) as usize] = true;
+        // The same rays as rows of the query layout fill the same lanes.
+        let rows: Vec<f32> = group
+            .iter()
+            .flat_map(|r| {
+                let (o, d) = (r.origin, r.dir);
+                [o.x, o.y, o.z, r.tmin, d.x, d.y, d.z, r.tmax]
+            })
+            .collect();
+        let (a, b) = (PacketRays::from_rays(group), PacketRays::from_rows(&rows));
+        let lanes = |p: &PacketRays| {
+            let f = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            (f(p.o.as_flattened()), f(p.d.as_flattened()), f(&p.tmin), f(&p.tmax), p.len, p.active)
+        };
+        assert_eq!(lanes(&a), lanes(&b));
+        assert_eq!(
+            a.active.count_ones() as usize,
+            group.iter().filter(|r| r.dir.x.is_finite() && !r.tmax.is_nan()).count()
+        );
         assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
         for (k, r) in group.iter().enumerate() {
             let want = scene.intersect(r, &mut ctx);

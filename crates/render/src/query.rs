@@ -1,5 +1,6 @@
 //! The ray-query interface behind `coray trace`: many rays in, hits out, in parallel.
 
+use coray_accel::bvh::{PacketHits, PacketRays, MAX_PACKET};
 use coray_accel::{Scene, TraceCtx, TraceStats};
 use coray_geom::{Ray, Vec3};
 use rayon::prelude::*;
@@ -19,19 +20,16 @@ pub struct ClosestHits {
 }
 
 const CHUNK: usize = 4096;
-/// The largest packet.
-const PACKET: usize = 16;
 
-/// Calls `f(k, rays)` for the rays `[base + k, base + k + size)` of `[base, base + len)`, in
-/// groups of `size` neighbours (the last group may be shorter; `size <= 16`): the packets the
-/// scene traces together where it has a packet path.
-fn for_each_packet(rows: &[f32], base: usize, len: usize, size: usize, mut f: impl FnMut(usize, &[Ray])) {
+/// Calls `f(k, rows)` for the rays `[base + k, base + k + size)` of `[base, base + len)` (rows
+/// of 8 floats), in groups of `size` neighbours (the last group may be shorter; `size <= 16`):
+/// the packets the scene traces together where it has a packet path.
+#[inline(always)]
+fn for_each_packet(rows: &[f32], base: usize, len: usize, size: usize, mut f: impl FnMut(usize, &[f32])) {
     let mut k = 0;
     while k < len {
         let m = (len - k).min(size);
-        let group: [Ray; PACKET] =
-            std::array::from_fn(|j| ray_from_row(&rows[8 * (base + k + j.min(m - 1))..][..8]));
-        f(k, &group[..m]);
+        f(k, &rows[8 * (base + k)..8 * (base + k + m)]);
         k += m;
     }
 }
@@ -44,9 +42,11 @@ pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
 /// [`trace_closest`] in packets of at most `packet` rays (1: ray by ray).
 pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> ClosestHits {
     let n = rays.len() / 8;
-    let size = packet.min(scene.packet_size()).clamp(1, PACKET);
-    let mut tuv = vec![[f32::INFINITY, 0.0, 0.0]; n];
-    let mut ids = vec![[u32::MAX; 2]; n];
+    let size = packet.min(scene.packet_size()).clamp(1, MAX_PACKET);
+    // Zeroed (so the allocator hands out fresh pages without a pass over them); the loop
+    // below writes every entry, misses included.
+    let mut tuv = vec![[0f32; 3]; n];
+    let mut ids = vec![[0u32; 2]; n];
     let stats = tuv
         .par_chunks_mut(CHUNK)
         .zip(ids.par_chunks_mut(CHUNK))
@@ -55,17 +55,26 @@ pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> Closest
             || TraceCtx::new(scene),
             |ctx, (ci, (tuv, ids))| {
                 let before = ctx.stats[0];
+                let (mut packet, mut hits) = (PacketRays::empty(), PacketHits::MISS);
                 for_each_packet(rays, ci * CHUNK, tuv.len(), size, |k, group| {
-                    let mut hits = [None; PACKET];
-                    if size == 1 || !scene.intersect_packet(group, &mut hits, ctx) {
-                        for (h, r) in hits.iter_mut().zip(group) {
-                            *h = scene.intersect(r, ctx);
+                    let (tuv, ids) = (&mut tuv[k..k + group.len() / 8], &mut ids[k..k + group.len() / 8]);
+                    if size > 1 && {
+                        packet.load_rows(group);
+                        scene.intersect_packet_soa(&packet, &mut hits, ctx)
+                    } {
+                        for j in 0..tuv.len() {
+                            (tuv[j], ids[j]) = if hits.is_hit(j) {
+                                ([hits.t[j], hits.u[j], hits.v[j]], [hits.inst[j], hits.prim[j]])
+                            } else {
+                                MISS
+                            };
                         }
-                    }
-                    for (j, h) in hits[..group.len()].iter().enumerate() {
-                        if let Some(h) = h {
-                            tuv[k + j] = [h.t, h.u, h.v];
-                            ids[k + j] = [h.instance, h.prim];
+                    } else {
+                        for (j, row) in group.chunks_exact(8).enumerate() {
+                            (tuv[j], ids[j]) = match scene.intersect(&ray_from_row(row), ctx) {
+                                Some(h) => ([h.t, h.u, h.v], [h.instance, h.prim]),
+                                None => MISS,
+                            };
                         }
                     }
                 });
@@ -79,6 +88,9 @@ pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> Closest
     ClosestHits { tuv, ids, stats }
 }
 
+/// What a miss writes: `t = inf`, ids `u32::MAX`.
+const MISS: ([f32; 3], [u32; 2]) = ([f32::INFINITY, 0.0, 0.0], [u32::MAX; 2]);
+
 /// Occlusion: 1 where something lies within the ray's interval, else 0.
 pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
     trace_occluded_with(scene, rays, scene.packet_size())
@@ -87,7 +99,7 @@ pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
 /// [`trace_occluded`] in packets of at most `packet` rays (1: ray by ray).
 pub fn trace_occluded_with(scene: &Scene, rays: &[f32], packet: usize) -> (Vec<u8>, TraceStats) {
     let n = rays.len() / 8;
-    let size = packet.min(scene.packet_size()).clamp(1, PACKET);
+    let size = packet.min(scene.packet_size()).clamp(1, MAX_PACKET);
     let mut out = vec![0u8; n];
     let stats = out
         .par_chunks_mut(CHUNK)
@@ -96,15 +108,19 @@ pub fn trace_occluded_with(scene: &Scene, rays: &[f32], packet: usize) -> (Vec<u
             || TraceCtx::new(scene),
             |ctx, (ci, chunk)| {
                 let before = ctx.stats[0];
+                let (mut packet, mut hits) = (PacketRays::empty(), PacketHits::MISS);
                 for_each_packet(rays, ci * CHUNK, chunk.len(), size, |k, group| {
-                    let mut hits = [None; PACKET];
-                    if size > 1 && scene.occluded_packet(group, &mut hits, ctx) {
-                        for (o, h) in chunk[k..].iter_mut().zip(&hits[..group.len()]) {
-                            *o = h.is_some() as u8;
+                    let out = &mut chunk[k..k + group.len() / 8];
+                    if size > 1 && {
+                        packet.load_rows(group);
+                        scene.occluded_packet_soa(&packet, &mut hits, ctx)
+                    } {
+                        for (j, o) in out.iter_mut().enumerate() {
+                            *o = hits.is_hit(j) as u8;
                         }
                     } else {
-                        for (o, r) in chunk[k..].iter_mut().zip(group) {
-                            *o = scene.occluded(r, ctx) as u8;
+                        for (o, row) in out.iter_mut().zip(group.chunks_exact(8)) {
+                            *o = scene.occluded(&ray_from_row(row), ctx) as u8;
                         }
                     }
                 });

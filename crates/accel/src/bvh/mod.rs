@@ -14,9 +14,11 @@ pub mod instances;
 pub mod mesh;
 pub mod packet;
 pub mod packet16;
+pub mod soa;
 pub mod store;
 pub mod wide;
 
 pub use build::{BuildParams, Bvh, BvhNode};
 pub use instances::InstanceBvh;
 pub use mesh::{MeshBvh, SourceTri, Width};
+pub use soa::{PacketHits, PacketRays, MAX_PACKET};

@@ -8,9 +8,9 @@
 #![cfg(target_arch = "x86_64")]
 
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
+use super::soa::{PacketHits, PacketRays};
 use super::wide::{push_sorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
-use crate::scene::{Hit, Scene};
-use coray_geom::Ray;
+use crate::scene::Scene;
 use std::arch::x86_64::*;
 
 /// Rays per packet.
@@ -206,8 +206,8 @@ pub(super) trait Lanes {
         best: &mut Self::Best,
         active: u32,
     ) -> u32;
-    /// Writes the hits found, one per ray of `out`.
-    unsafe fn hits(best: &Self::Best, out: &mut [Option<Hit>]);
+    /// Writes the hits found, lane by lane (`L::N` lanes; a miss has `inst == u32::MAX`).
+    unsafe fn hits(best: &Self::Best, out: &mut PacketHits);
 }
 
 /// Eight rays, one per AVX2 lane.
@@ -258,45 +258,13 @@ impl Lanes for Avx2x8 {
     }
 
     #[inline(always)]
-    unsafe fn hits(best: &Best, out: &mut [Option<Hit>]) {
-        let mut bt = [0f32; 8];
-        let mut bu = [0f32; 8];
-        let mut bv = [0f32; 8];
-        let mut bi = [0i32; 8];
-        let mut bp = [0i32; 8];
-        let mut bs = [0i32; 8];
-        _mm256_storeu_ps(bt.as_mut_ptr(), best.t);
-        _mm256_storeu_ps(bu.as_mut_ptr(), best.u);
-        _mm256_storeu_ps(bv.as_mut_ptr(), best.v);
-        _mm256_storeu_si256(bi.as_mut_ptr() as *mut __m256i, best.inst);
-        _mm256_storeu_si256(bp.as_mut_ptr() as *mut __m256i, best.prim);
-        _mm256_storeu_si256(bs.as_mut_ptr() as *mut __m256i, best.stored);
-        write_hits(&bt, &bu, &bv, &bi, &bp, &bs, out);
-    }
-}
-
-/// Writes `Some` hit for each ray `k` of `out` that has one (`inst[k] >= 0`).
-#[inline(always)]
-pub(super) fn write_hits(
-    t: &[f32],
-    u: &[f32],
-    v: &[f32],
-    inst: &[i32],
-    prim: &[i32],
-    stored: &[i32],
-    out: &mut [Option<Hit>],
-) {
-    for (k, o) in out.iter_mut().enumerate() {
-        if inst[k] >= 0 {
-            *o = Some(Hit {
-                t: t[k],
-                u: u[k],
-                v: v[k],
-                instance: inst[k] as u32,
-                stored: stored[k] as u32,
-                prim: prim[k] as u32,
-            });
-        }
+    unsafe fn hits(best: &Best, out: &mut PacketHits) {
+        _mm256_storeu_ps(out.t.as_mut_ptr(), best.t);
+        _mm256_storeu_ps(out.u.as_mut_ptr(), best.u);
+        _mm256_storeu_ps(out.v.as_mut_ptr(), best.v);
+        _mm256_storeu_si256(out.inst.as_mut_ptr() as *mut __m256i, best.inst);
+        _mm256_storeu_si256(out.prim.as_mut_ptr() as *mut __m256i, best.prim);
+        _mm256_storeu_si256(out.stored.as_mut_ptr() as *mut __m256i, best.stored);
     }
 }
 
@@ -383,45 +351,18 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
 pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
     scene: &Scene,
     ib: &super::InstanceBvh,
-    rays: &[Ray],
-    out: &mut [Option<Hit>],
+    rays: &PacketRays,
+    out: &mut PacketHits,
     tests: &mut u64,
 ) {
-    let mut o = [[0f32; 16]; 3];
-    let mut d = [[0f32; 16]; 3];
-    let mut tmin = [0f32; 16];
-    let mut tmax = [f32::NEG_INFINITY; 16];
-    let mut active = 0u32;
-    for (k, r) in rays.iter().enumerate() {
-        out[k] = None;
-        // Rays the single-ray path rejects take no part (they stay misses).
-        if !(r.origin.is_finite() && r.dir.is_finite()) || r.tmin.is_nan() || r.tmax.is_nan() {
-            continue;
-        }
-        for a in 0..3 {
-            o[a][k] = r.origin[a];
-            d[a][k] = r.dir[a];
-        }
-        tmin[k] = r.tmin;
-        tmax[k] = r.tmax;
-        active |= 1 << k;
-    }
+    let mut active = rays.active & ((1u32 << L::N) - 1);
     if active == 0 {
+        *out = PacketHits::MISS;
         return;
     }
-    // Idle lanes copy a real ray (so no NaN appears) but never count.
-    let first = active.trailing_zeros() as usize;
-    for k in 0..L::N {
-        if active >> k & 1 == 0 {
-            for a in 0..3 {
-                o[a][k] = o[a][first];
-                d[a][k] = d[a][first];
-            }
-            tmin[k] = tmin[first];
-        }
-    }
-    let world = L::packet(&o, &d, &tmin);
-    let mut best = L::best(&tmax);
+    let (o, d, tmin, tmax) = (&rays.o, &rays.d, &rays.tmin, &rays.tmax);
+    let world = L::packet(o, d, tmin);
+    let mut best = L::best(tmax);
     let tree = &ib.tree;
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
@@ -453,7 +394,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                     dd[a][k] = f[a][0] * v[0] + f[a][1] * v[1] + f[a][2] * v[2];
                 }
             }
-            let local = L::packet(&oo, &dd, &tmin);
+            let local = L::packet(&oo, &dd, tmin);
             let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
             let left = mesh_packet::<L, ANY>(bvh, &local, ii, &mut best, active, tests);
             if ANY {
@@ -468,7 +409,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             None => break,
         }
     }
-    L::hits(&best, &mut out[..rays.len()]);
+    L::hits(&best, out);
 }
 
 /// The most rays [`trace_packet`] takes at once on this processor for this scene: 16 with
@@ -492,15 +433,15 @@ pub fn packet_size(scene: &Scene) -> usize {
 /// path for that many rays (then trace ray by ray).
 pub fn trace_packet<const ANY: bool>(
     scene: &Scene,
-    rays: &[Ray],
-    out: &mut [Option<Hit>],
+    rays: &PacketRays,
+    out: &mut PacketHits,
     tests: &mut u64,
 ) -> Option<()> {
     let ib = scene.instance_bvh.as_ref()?;
-    if rays.len() > packet_size(scene) {
+    if rays.len > packet_size(scene) {
         return None;
     }
-    if rays.len() > PACKET {
+    if rays.len > PACKET {
         // SAFETY: packet_size is 16 only where AVX-512F, AVX2 and the bit-manipulation set run.
         unsafe { super::packet16::trace_packet16::<ANY>(scene, ib, rays, out, tests) };
     } else {
@@ -514,8 +455,8 @@ pub fn trace_packet<const ANY: bool>(
 unsafe fn trace_packet_avx2<const ANY: bool>(
     scene: &Scene,
     ib: &super::InstanceBvh,
-    rays: &[Ray],
-    out: &mut [Option<Hit>],
+    rays: &PacketRays,
+    out: &mut PacketHits,
     tests: &mut u64,
 ) {
     trace::<Avx2x8, ANY>(scene, ib, rays, out, tests)

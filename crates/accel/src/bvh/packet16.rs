@@ -7,10 +7,10 @@
 #![cfg(target_arch = "x86_64")]
 
 use super::mesh::{TriBlock, LANES};
-use super::packet::{trace, write_hits, Lanes};
+use super::packet::{trace, Lanes};
+use super::soa::{PacketHits, PacketRays};
 use super::wide::{WideNode, EMPTY, FAR_SCALE};
-use crate::scene::{Hit, Scene};
-use coray_geom::Ray;
+use crate::scene::Scene;
 use std::arch::x86_64::*;
 
 /// Rays per packet.
@@ -255,20 +255,13 @@ impl Lanes for Avx512x16 {
     }
 
     #[inline(always)]
-    unsafe fn hits(best: &Best, out: &mut [Option<Hit>]) {
-        let mut bt = [0f32; 16];
-        let mut bu = [0f32; 16];
-        let mut bv = [0f32; 16];
-        let mut bi = [0i32; 16];
-        let mut bp = [0i32; 16];
-        let mut bs = [0i32; 16];
-        _mm512_storeu_ps(bt.as_mut_ptr(), best.t);
-        _mm512_storeu_ps(bu.as_mut_ptr(), best.u);
-        _mm512_storeu_ps(bv.as_mut_ptr(), best.v);
-        _mm512_storeu_si512(bi.as_mut_ptr() as *mut __m512i, best.inst);
-        _mm512_storeu_si512(bp.as_mut_ptr() as *mut __m512i, best.prim);
-        _mm512_storeu_si512(bs.as_mut_ptr() as *mut __m512i, best.stored);
-        write_hits(&bt, &bu, &bv, &bi, &bp, &bs, out);
+    unsafe fn hits(best: &Best, out: &mut PacketHits) {
+        _mm512_storeu_ps(out.t.as_mut_ptr(), best.t);
+        _mm512_storeu_ps(out.u.as_mut_ptr(), best.u);
+        _mm512_storeu_ps(out.v.as_mut_ptr(), best.v);
+        _mm512_storeu_si512(out.inst.as_mut_ptr() as *mut __m512i, best.inst);
+        _mm512_storeu_si512(out.prim.as_mut_ptr() as *mut __m512i, best.prim);
+        _mm512_storeu_si512(out.stored.as_mut_ptr() as *mut __m512i, best.stored);
     }
 }
 
@@ -279,8 +272,8 @@ impl Lanes for Avx512x16 {
 pub(super) unsafe fn trace_packet16<const ANY: bool>(
     scene: &Scene,
     ib: &super::InstanceBvh,
-    rays: &[Ray],
-    out: &mut [Option<Hit>],
+    rays: &PacketRays,
+    out: &mut PacketHits,
     tests: &mut u64,
 ) {
     trace::<Avx512x16, ANY>(scene, ib, rays, out, tests)

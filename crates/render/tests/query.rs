@@ -1,0 +1,40 @@
+//! `coray trace`'s query loop: packets of every size the scene takes give, row by row, the
+//! answers of ray-by-ray tracing, for closest hits and occlusion, with rows the tracer must
+//! reject (non-finite origin or direction, NaN bounds) and a short final packet.
+
+use coray_accel::{Accel, Scene};
+use coray_render::camera::Camera;
+use coray_render::query::{trace_closest_with, trace_occluded_with};
+
+#[test]
+fn packets_of_every_size_answer_as_single_rays() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = coray_gen::generate("dragons", dir.path(), 0.05, Some((40, 30, 1))).unwrap();
+    let scene = Scene::load_with(&g.scene, Accel::BVHS).unwrap();
+    let cam = Camera::from_view(&coray_formats::view::read_view(&g.view).unwrap());
+    let mut rows = coray_render::bench::camera_rays(&cam);
+    let n = rows.len() / 8;
+    assert!(n > 1000);
+    // Damaged rows: a NaN direction, an infinite origin, NaN bounds; and a ray cut short.
+    rows[8 * 5 + 4] = f32::NAN;
+    rows[8 * 20] = f32::INFINITY;
+    rows[8 * 33 + 3] = f32::NAN;
+    rows[8 * 47 + 7] = f32::NAN;
+    rows[8 * 60 + 7] = 1e-3;
+    let rows = &rows[..8 * (n - 3)];
+    let single = trace_closest_with(&scene, rows, 1);
+    let hits = single.tuv.iter().filter(|v| v[0].is_finite()).count();
+    assert!(hits > 100 && hits < n - 100, "{hits} of {n}");
+    for r in [5, 20, 33, 47] {
+        assert!(single.tuv[r][0].is_infinite() && single.ids[r] == [u32::MAX; 2]);
+    }
+    let (occ1, _) = trace_occluded_with(&scene, rows, 1);
+    for size in [2, 7, 8, 9, 16] {
+        let p = trace_closest_with(&scene, rows, size);
+        let bits = |v: &[[f32; 3]]| v.iter().map(|x| x.map(f32::to_bits)).collect::<Vec<_>>();
+        assert_eq!(bits(&p.tuv), bits(&single.tuv), "closest, packets of {size}");
+        assert_eq!(p.ids, single.ids, "ids, packets of {size}");
+        let (occ, _) = trace_occluded_with(&scene, rows, size);
+        assert_eq!(occ, occ1, "occlusion, packets of {size}");
+    }
+}
