@@ -2,6 +2,7 @@
 //! from their world-space bounds, and each mesh's stored grid used as it is.
 
 use crate::build::suggest_dims;
+use crate::bvh::treelets::Treelets;
 use crate::bvh::{InstanceBvh, MeshBvh, PacketHits, PacketRays, SourceTri, Width, MAX_PACKET};
 use crate::clock;
 use crate::grid::GridGeom;
@@ -26,6 +27,9 @@ pub struct Mesh {
     pub bvh: Option<MeshBvh>,
     /// The stored BVH the object file names (meshconv writes one next to the blob).
     pub bvh_path: Option<PathBuf>,
+    /// Present when the deferred tracer batches this mesh by BVH treelet instead of by voxel
+    /// ([`Scene::prepare_treelets`]).
+    pub treelets: Option<Treelets>,
 }
 
 /// The structure of one tier.
@@ -433,6 +437,7 @@ impl Scene {
                     cells: m.grid.cells.clone(),
                     bvh: None,
                     bvh_path: m.bvh_path.clone(),
+                    treelets: None,
                 });
             }
             let mat_base = materials.len() as u32;
@@ -529,6 +534,38 @@ impl Scene {
                 Some(InstanceBvh::build(&boxes))
             }
         };
+    }
+
+    /// Cuts every mesh into BVH treelets of at most `max_tris` triangles, so that the deferred
+    /// tracer batches rays by treelet instead of by mesh voxel (`None` goes back to voxels).
+    /// Uses each mesh's BVH (stored, built, or the one in use), which it does not keep unless
+    /// the mesh tier is a BVH.
+    pub fn prepare_treelets(&mut self, max_tris: Option<u32>) {
+        use rayon::prelude::*;
+        let width = Width::best();
+        let warnings: Vec<String> = self
+            .meshes
+            .par_iter_mut()
+            .filter_map(|m| {
+                let Some(max) = max_tris else {
+                    m.treelets = None;
+                    return None;
+                };
+                if m.treelets.as_ref().is_some_and(|t| t.max_tris == max) {
+                    return None;
+                }
+                let (bvh, warning) = match m.bvh.take() {
+                    Some(b) => (b, None),
+                    None => m.stored_or_built_bvh(width),
+                };
+                m.treelets = Some(Treelets::build(&bvh, &m.blob, max));
+                if self.accel.mesh == Tier::Bvh {
+                    m.bvh = Some(bvh);
+                }
+                warning
+            })
+            .collect();
+        self.warnings.extend(warnings);
     }
 
     /// Bytes of memory the traversal structures hold: grids, BVH nodes and the BVHs' triangle

@@ -279,7 +279,13 @@ fn kernel(a: &BenchArgs) -> Result<()> {
     }
     if let Some(b) = &a.backend {
         // Through the whole interface: encode, transfer, kernel, read back; two tasks in flight.
-        let args = crate::CoprocArgs { backend: b.clone(), task_bytes: 8 << 20, pass_rays: 1 << 20 };
+        let args = crate::CoprocArgs {
+            backend: b.clone(),
+            task_bytes: 8 << 20,
+            pass_rays: 1 << 20,
+            batch: "voxel".into(),
+            treelet_tris: 512,
+        };
         let mut co = args.open()?;
         let t0 = std::time::Instant::now();
         let (mut tests, mut n, mut busy, mut next) = (0u64, 0u64, 0.0f64, 0u64);

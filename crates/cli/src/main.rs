@@ -222,6 +222,13 @@ pub struct CoprocArgs {
     /// Samples traced together per pass.
     #[arg(long, default_value_t = 1 << 20)]
     pub pass_rays: usize,
+    /// The batch unit: `voxel` (the thesis's: rays waiting on one mesh-grid voxel) or
+    /// `treelet` (rays waiting on one subtree of the mesh's BVH, see --treelet-tris).
+    #[arg(long, default_value = "voxel", value_parser = ["voxel", "treelet"])]
+    pub batch: String,
+    /// The most triangles in a treelet (with --batch treelet).
+    #[arg(long, default_value_t = 512)]
+    pub treelet_tris: u32,
 }
 
 impl CoprocArgs {
@@ -233,6 +240,20 @@ impl CoprocArgs {
             bail!("--pass-rays must be at least 1");
         }
         Ok(coray_render::deferred::DeferredOptions { task_bytes: self.task_bytes, pass_rays: self.pass_rays })
+    }
+
+    /// Prepares the scene's batch units: treelets with `--batch treelet`.
+    pub fn prepare(&self, scene: &mut Scene) -> Result<()> {
+        if self.batch == "treelet" {
+            if self.treelet_tris == 0 {
+                bail!("--treelet-tris must be at least 1");
+            }
+            scene.prepare_treelets(Some(self.treelet_tris));
+            for w in std::mem::take(&mut scene.warnings) {
+                eprintln!("coray: warning: {w}");
+            }
+        }
+        Ok(())
     }
 
     pub fn open(&self) -> Result<Box<dyn coray_coproc::Coprocessor>> {
@@ -430,7 +451,11 @@ fn render_cmd(
     }
     // The deferred tracer and the co-processors batch by mesh voxel: they use the grids.
     let accel = if deferred.is_some() { Accel::GRIDS } else { accel };
-    let s = load_scene(scene, accel)?;
+    let mut s = load_scene(scene, accel)?;
+    if let Some(co) = deferred {
+        co.prepare(&mut s)?;
+    }
+    let s = s;
     eprintln!(
         "loaded {} in {:.2} s ({}{}): {} meshes, {} mesh instances, {} triangles, {} lights",
         scene.display(),
@@ -649,7 +674,9 @@ fn stats_cmd(
 ) -> Result<()> {
     set_threads(threads)?;
     let v = coray_formats::view::read_view(view)?;
-    let s = Scene::load(scene)?;
+    let mut s = Scene::load(scene)?;
+    co.prepare(&mut s)?;
+    let s = s;
     let cam = Camera::from_view(&v);
     let opts = RenderOptions { profile: true, ..Default::default() };
     let mut out = serde_json::Map::new();

@@ -15,6 +15,7 @@
 //! once; while it runs one, the host encodes the next and walks the rays of finished tasks on
 //! to their next voxel.
 
+use coray_accel::bvh::wide::cull_limit;
 use coray_accel::grid::Dda;
 use coray_accel::{Hit, Scene};
 use coray_coproc::protocol::{
@@ -91,8 +92,10 @@ struct InstWalk {
     ii: u32,
     mesh: u32,
     mray: Ray,
-    dda: Dda,
-    /// The mesh voxel the ray waits on (or waited on last) and its exit.
+    /// The walk through the mesh grid (`None` where the mesh is batched by treelet).
+    dda: Option<Dda>,
+    /// The batch unit the ray waits on (or waited on last): a mesh voxel and its exit, or a
+    /// treelet and its entry distance.
     voxel: u32,
     t_exit: f32,
 }
@@ -145,7 +148,7 @@ impl RayState {
 
         if let Some((t, u, v, idx)) = hit {
             let mesh = &scene.meshes[w.mesh as usize];
-            let stored = mesh.cells[w.voxel as usize].first / 3 + idx;
+            let stored = unit_stored(mesh, w.voxel, idx);
             let h = Hit { t, u, v, instance: w.ii, stored, prim: mesh.blob.prim_ids()[stored as usize] };
             if any {
                 self.best = Some(h);
@@ -168,6 +171,23 @@ impl RayState {
             // Inside an instance: the mesh grid.
             if let Some(w) = self.inst.as_mut() {
                 let mesh = &scene.meshes[w.mesh as usize];
+                if let Some(tl) = &mesh.treelets {
+                    // The next treelet in (entry, id) order within the cull limit of the
+                    // closest hit so far (the BVH tracers' limit), or out of the instance.
+                    let after = (w.voxel != u32::MAX).then_some((w.t_exit, w.voxel));
+                    match tl.next(&w.mray, after, cull_limit(self.tmax)) {
+                        None => {
+                            self.inst = None;
+                            continue 'walk;
+                        }
+                        Some((t, k)) => {
+                            self.mesh_voxels += 1;
+                            (w.voxel, w.t_exit) = (k, t);
+                            return Some((w.mesh, k));
+                        }
+                    }
+                }
+                let dda = w.dda.as_mut().expect("a mesh batched by voxel has a grid walk");
                 if w.voxel != u32::MAX {
                     // Leaving the voxel the ray waited on, or an empty one: a hit before its exit
                     // is final.
@@ -175,9 +195,9 @@ impl RayState {
                         self.inst = None;
                         continue 'walk;
                     }
-                    w.dda.shorten(self.tmax);
+                    dda.shorten(self.tmax);
                 }
-                match w.dda.next(&mesh.grid) {
+                match dda.next(&mesh.grid) {
                     None => {
                         self.inst = None;
                         continue 'walk;
@@ -209,7 +229,8 @@ impl RayState {
                     }
                     let mray = inst.object_from_world.apply_ray(&wr);
                     let mesh = &scene.meshes[inst.mesh as usize];
-                    if let Some(dda) = mesh.grid.start(&mray) {
+                    let dda = if mesh.treelets.is_some() { None } else { mesh.grid.start(&mray) };
+                    if dda.is_some() || mesh.treelets.is_some() {
                         self.inst =
                             Some(InstWalk { ii, mesh: inst.mesh, mray, dda, voxel: u32::MAX, t_exit: 0.0 });
                         continue 'walk;
@@ -253,6 +274,27 @@ impl RayState {
             tmin: self.ray.tmin,
             tmax: self.tmax,
         }
+    }
+}
+
+/// The batch units of a mesh: its treelets where it has them, else its grid's voxels.
+fn unit_count(mesh: &coray_accel::Mesh) -> u32 {
+    mesh.treelets.as_ref().map_or(mesh.cells.len(), |t| t.len()) as u32
+}
+
+/// Triangles in batch unit `u` of a mesh.
+fn unit_tris(mesh: &coray_accel::Mesh, u: u32) -> usize {
+    match &mesh.treelets {
+        Some(t) => t.triangles(u).len(),
+        None => mesh.cells[u as usize].count as usize / 3,
+    }
+}
+
+/// The stored triangle (blob index) of triangle `j` of batch unit `u`.
+fn unit_stored(mesh: &coray_accel::Mesh, u: u32, j: u32) -> u32 {
+    match &mesh.treelets {
+        Some(t) => t.triangles(u)[j as usize],
+        None => mesh.cells[u as usize].first / 3 + j,
     }
 }
 
@@ -409,8 +451,7 @@ fn plan_wave(
         while e < reqs.len() && reqs[e].0 == key {
             e += 1;
         }
-        let cell = scene.meshes[(key >> 32) as usize].cells[(key & 0xffff_ffff) as usize];
-        let ntris = cell.count as usize / 3;
+        let ntris = unit_tris(&scene.meshes[(key >> 32) as usize], (key & 0xffff_ffff) as u32);
         if program == Program::ClosestHit {
             stats.primary_voxels += 1;
         }
@@ -516,7 +557,7 @@ fn trace_pass(
     let mut total = 0u32;
     for m in &scene.meshes {
         voxel_base.push(total);
-        total += m.cells.len() as u32;
+        total += unit_count(m);
     }
     voxel_base.push(total);
     let mut counts: Vec<u32> = Vec::new();
@@ -537,16 +578,11 @@ fn trace_pass(
                     .iter()
                     .map(|x| ((x.req_end - x.req_start) as usize, (x.tri_end - x.tri_start) as usize))
                     .collect();
-                // Each part's triangles, as a slice of its mesh blob.
-                let tri_slices: Vec<&[[f32; 3]]> = p
+                // Each part's mesh and unit.
+                let units: Vec<(&coray_accel::Mesh, u32)> = p
                     .parts
                     .iter()
-                    .map(|part| {
-                        let mesh = &scene.meshes[(part.key >> 32) as usize];
-                        let first = mesh.cells[(part.key & 0xffff_ffff) as usize].first as usize;
-                        &mesh.blob.positions()
-                            [first + 3 * part.tri_start as usize..first + 3 * part.tri_end as usize]
-                    })
+                    .map(|part| (&scene.meshes[(part.key >> 32) as usize], (part.key & 0xffff_ffff) as u32))
                     .collect();
                 encode_task(
                     program,
@@ -554,7 +590,9 @@ fn trace_pass(
                     &sizes,
                     |b, i| reqs[p.parts[b].req_start as usize + i].2,
                     |b, j| {
-                        let q = &tri_slices[b][3 * j..3 * j + 3];
+                        let (mesh, unit) = units[b];
+                        let k = unit_stored(mesh, unit, p.parts[b].tri_start + j as u32) as usize;
+                        let q = &mesh.blob.positions()[3 * k..3 * k + 3];
                         [q[0][0], q[0][1], q[0][2], q[1][0], q[1][1], q[1][2], q[2][0], q[2][1], q[2][2]]
                     },
                     out,

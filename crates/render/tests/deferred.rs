@@ -16,38 +16,71 @@ fn bits(v: &[f32]) -> Vec<u32> {
 }
 
 fn check(name: &str, detail: f32, size: (u32, u32), ms: u32, configs: &[(usize, usize, Option<Level>)]) {
+    check_units(name, detail, size, ms, configs, &[None]);
+}
+
+/// [`check`] batching by voxel (`None`) and by treelets of each given size.
+fn check_units(
+    name: &str,
+    detail: f32,
+    size: (u32, u32),
+    ms: u32,
+    configs: &[(usize, usize, Option<Level>)],
+    units: &[Option<u32>],
+) {
     let dir = tempfile::tempdir().unwrap();
     let g = coray_gen::generate(name, dir.path(), detail, Some((size.0, size.1, ms))).unwrap();
-    let scene = Scene::load(&g.scene).unwrap();
+    let mut scene = Scene::load(&g.scene).unwrap();
     let cam = Camera::from_view(&read_view(&g.view).unwrap());
     let opts = RenderOptions::default();
     let direct = render(&scene, &cam, &opts, &|_| {});
     assert!(direct.image.data.iter().any(|&v| v > 0.0));
-    for &(task_bytes, pass_rays, level) in configs {
-        let mut co = CpuCoprocessor::new(level);
-        let dopts = DeferredOptions { task_bytes, pass_rays };
-        let (img, stats) = deferred::render(&scene, &cam, &opts, &dopts, &mut co, &|_| {}).unwrap();
-        let (a, b) = (bits(&direct.image.data), bits(&img.data));
-        let differing = a.iter().zip(&b).filter(|(x, y)| x != y).count();
-        assert_eq!(
+    for &unit in units {
+        scene.prepare_treelets(unit);
+        assert!(scene.meshes.iter().all(|m| m.treelets.is_some() == unit.is_some()));
+        for &(task_bytes, pass_rays, level) in configs {
+            let mut co = CpuCoprocessor::new(level);
+            let dopts = DeferredOptions { task_bytes, pass_rays };
+            let (img, stats) = deferred::render(&scene, &cam, &opts, &dopts, &mut co, &|_| {}).unwrap();
+            let (a, b) = (bits(&direct.image.data), bits(&img.data));
+            let differing = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+            assert_eq!(
             differing, 0,
             "{name} ms={ms} task_bytes={task_bytes} pass={pass_rays} {level:?}: {differing} values differ"
         );
-        assert!(
-            stats.tasks.len() > 1 && stats.waves[0] > 1 && stats.waves[1] >= 1,
-            "{:?}",
-            (stats.tasks.len(), stats.waves)
-        );
-        // Every task fits its buffer.
-        assert!(stats.tasks.iter().all(|t| t.bytes_in as usize <= task_bytes));
-        let rays: u64 = stats
-            .batches
-            .iter()
-            .filter(|b| b.program == Program::ClosestHit && b.wave == 1)
-            .map(|b| b.rays as u64)
-            .sum();
-        assert!(rays > 0);
+            assert!(
+                stats.tasks.len() > 1
+                    && stats.waves[0] > (unit == Some(u32::MAX)) as u32
+                    && stats.waves[1] >= 1,
+                "{unit:?}: {:?}",
+                (stats.tasks.len(), stats.waves)
+            );
+            // Every task fits its buffer.
+            assert!(stats.tasks.iter().all(|t| t.bytes_in as usize <= task_bytes));
+            let rays: u64 = stats
+                .batches
+                .iter()
+                .filter(|b| b.program == Program::ClosestHit && b.wave == 1)
+                .map(|b| b.rays as u64)
+                .sum();
+            assert!(rays > 0);
+        }
     }
+}
+
+/// Batches of rays waiting on BVH treelets (of one triangle, a few, many, and whole meshes)
+/// give the direct tracer's image too.
+#[test]
+fn deferred_by_treelet_equals_direct() {
+    check_units(
+        "dragons",
+        0.05,
+        (40, 30),
+        0,
+        &[(8 << 20, 1 << 20, None), (3000, 900, Some(Level::Scalar))],
+        &[Some(1), Some(7), Some(512), Some(u32::MAX)],
+    );
+    check_units("colony", 0.04, (32, 24), 1, &[(1 << 20, 1 << 20, None)], &[Some(64)]);
 }
 
 #[test]
@@ -109,5 +142,46 @@ fn deferred_ray_queries_match_direct_ones() {
             .unwrap();
     for (r, o) in short.iter().zip(&occ) {
         assert_eq!(scene.occluded(r, &mut ctx), o.is_some());
+    }
+}
+
+/// Incoherent rays (random origins inside the scene, random directions and intervals) batched
+/// by treelets of several sizes get exactly the direct tracer's closest hits and occlusion.
+#[test]
+fn treelet_batches_answer_random_rays_as_the_direct_tracer() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = coray_gen::generate("colony", dir.path(), 0.04, Some((16, 12, 0))).unwrap();
+    let mut scene = Scene::load(&g.scene).unwrap();
+    let (lo, ext) = (scene.bounds.min, scene.bounds.extent());
+    let mut s = 0x9e3779b97f4a7c15u64;
+    let mut f = move || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (s >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let rays: Vec<coray_geom::Ray> = (0..6000)
+        .map(|_| {
+            let o = lo + coray_geom::Vec3::new(f() * ext.x, f() * ext.y, f() * ext.z);
+            let d = coray_geom::Vec3::new(f() - 0.5, f() - 0.5, f() - 0.5);
+            coray_geom::Ray::with_interval(o, d, f() * 10.0, 50.0 + f() * 2000.0)
+        })
+        .collect();
+    // The BVH tracer's answers (a treelet, like the BVH, reports a triangle's first stored copy;
+    // the grid tracer the copy in the voxel where it hit).
+    scene.set_accel(coray_accel::Accel::BVHS);
+    let mut ctx = coray_accel::TraceCtx::new(&scene);
+    let want: Vec<_> = rays.iter().map(|r| scene.intersect(r, &mut ctx)).collect();
+    let occ: Vec<_> = rays.iter().map(|r| scene.occluded(r, &mut ctx)).collect();
+    assert!(want.iter().filter(|h| h.is_some()).count() > 500);
+    for unit in [2, 16, 300] {
+        scene.prepare_treelets(Some(unit));
+        let mut co = CpuCoprocessor::new(None);
+        let mut stats = DeferredStats::default();
+        let o = DeferredOptions { task_bytes: 1 << 16, pass_rays: 2500 };
+        let got = deferred::trace(&scene, &rays, Program::ClosestHit, &mut co, &o, &mut stats).unwrap();
+        for (k, (a, b)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(a, b, "treelets of {unit}: ray {k} {:?}", rays[k]);
+        }
+        let got = deferred::trace(&scene, &rays, Program::AnyHit, &mut co, &o, &mut stats).unwrap();
+        assert_eq!(got.iter().map(|h| h.is_some()).collect::<Vec<_>>(), occ, "occlusion, treelets of {unit}");
     }
 }

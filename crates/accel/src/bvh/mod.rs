@@ -16,6 +16,7 @@ pub mod packet;
 pub mod packet16;
 pub mod soa;
 pub mod store;
+pub mod treelets;
 pub mod wide;
 
 pub use build::{BuildParams, Bvh, BvhNode};

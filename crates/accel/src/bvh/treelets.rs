@@ -1,0 +1,220 @@
+//! Treelets: a mesh's triangles cut into spatially compact groups of at most a given size (the
+//! subtrees of its BVH), the batch unit of the deferred tracer when it batches by BVH instead of
+//! by grid voxel. Each treelet's triangles form one contiguous slice of [`Treelets::tris`],
+//! in source-id order (so that a co-processor's tie-break by index within a batch is the
+//! tracers' tie-break by triangle id), and a binary BVH over the treelets' boxes answers "the
+//! next treelet along this ray", so a ray waiting between waves keeps only the last treelet it
+//! was sent to, not a traversal stack.
+//!
+//! Treelets are visited in ascending (entry distance, id) and skipped beyond the cull limit of
+//! the ray's closest hit so far ([`super::wide::cull_limit`]); since every box holds every hit
+//! Moller-Trumbore accepts in its triangles (see [`super::mesh::triangle_box`]), the closest hit
+//! is the one the direct tracers find.
+
+use super::build::{BuildParams, Bvh, MAX_DEPTH};
+use super::mesh::{triangle_box, MeshBvh, Width, LANES};
+use super::wide::{BoxRay, WideBvh, EMPTY, FAR_SCALE, LEAF_BIT};
+use coray_formats::blob::MeshBlob;
+use coray_geom::{Aabb, Ray, Vec3};
+
+/// A mesh cut into treelets.
+#[derive(Clone, Debug, Default)]
+pub struct Treelets {
+    /// The stored triangle indices (into the blob) of every treelet, treelet after treelet,
+    /// each treelet's in ascending source id.
+    pub tris: Vec<u32>,
+    /// Treelet `k`'s triangles are `tris[start[k]..start[k + 1]]`.
+    pub start: Vec<u32>,
+    /// Treelet boxes (each the union of its triangles' boxes).
+    pub boxes: Vec<Aabb>,
+    /// The tree over the boxes (one treelet per leaf).
+    pub tree: Bvh,
+    /// The size the treelets were cut to.
+    pub max_tris: u32,
+}
+
+impl Treelets {
+    /// Cuts the mesh's BVH into treelets of at most `max_tris` triangles: the largest subtrees
+    /// that fit (a leaf larger than that, at most 256 triangles, is a treelet of its own).
+    pub fn build(bvh: &MeshBvh, blob: &MeshBlob, max_tris: u32) -> Treelets {
+        let max_tris = max_tris.max(1);
+        let groups = match bvh.width {
+            Width::W8 => cut(&bvh.nodes8, bvh, max_tris),
+            Width::W4 => cut(&bvh.nodes4, bvh, max_tris),
+        };
+        let ids = blob.prim_ids();
+        let pos = blob.positions();
+        let mut t = Treelets { max_tris, ..Default::default() };
+        t.start.push(0);
+        for mut g in groups {
+            g.sort_unstable_by_key(|&s| (ids[s as usize], s));
+            let b = g.iter().fold(Aabb::EMPTY, |b, &s| {
+                let p = &pos[3 * s as usize..3 * s as usize + 3];
+                b.union(&triangle_box(&[
+                    Vec3::from_slice(&p[0]),
+                    Vec3::from_slice(&p[1]),
+                    Vec3::from_slice(&p[2]),
+                ]))
+            });
+            t.tris.extend_from_slice(&g);
+            t.start.push(t.tris.len() as u32);
+            t.boxes.push(b);
+        }
+        t.tree = Bvh::build(&t.boxes, BuildParams::INSTANCES);
+        t
+    }
+
+    /// Number of treelets.
+    pub fn len(&self) -> usize {
+        self.boxes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.boxes.is_empty()
+    }
+
+    /// Treelet `k`'s stored triangles.
+    pub fn triangles(&self, k: u32) -> &[u32] {
+        &self.tris[self.start[k as usize] as usize..self.start[k as usize + 1] as usize]
+    }
+
+    /// The treelet the ray (object space) enters next: the least `(entry distance, id)` above
+    /// `after` (the last treelet it was sent to; `None` at first) among the treelets it enters
+    /// within `[ray.tmin, limit]`.
+    pub fn next(&self, ray: &Ray, after: Option<(f32, u32)>, limit: f32) -> Option<(f32, u32)> {
+        if self.tree.nodes.is_empty() {
+            return None;
+        }
+        let br = BoxRay::new(ray);
+        let after_t = after.map_or(f32::NEG_INFINITY, |a| a.0);
+        let beyond = |key: (f32, u32)| after.is_none_or(|a| key.0 > a.0 || (key.0 == a.0 && key.1 > a.1));
+        // A box's entry is at most that of any box inside it and its exit at least theirs (the
+        // slab arithmetic is monotonic in the planes), so a node entered beyond `limit`, left
+        // before the last treelet's entry, or entered after the best candidate so far holds no
+        // better treelet.
+        let wanted = |tn: f32, tf: f32| tn <= tf.min(limit) && tf >= after_t;
+        let mut best: Option<(f32, u32)> = None;
+        let mut stack = [(0u32, 0f32); 2 * MAX_DEPTH + 2];
+        let root = self.tree.nodes[0].bounds();
+        let (tn, tf) = slab(&br, &root);
+        if !wanted(tn, tf) {
+            return None;
+        }
+        stack[0] = (0, tn);
+        let mut sp = 1;
+        while sp > 0 {
+            sp -= 1;
+            let (ni, tn) = stack[sp];
+            if best.is_some_and(|b| tn > b.0) {
+                continue;
+            }
+            let node = &self.tree.nodes[ni as usize];
+            if node.is_leaf() {
+                // One treelet per leaf (the tree is built with leaves of one box), so the
+                // node's box is the treelet's.
+                for &k in &self.tree.order[node.first as usize..(node.first + node.count) as usize] {
+                    let tn = if node.count == 1 { tn } else { slab(&br, &self.boxes[k as usize]).0 };
+                    let key = (tn, k);
+                    if beyond(key) && best.is_none_or(|b| key < b) {
+                        best = Some(key);
+                    }
+                }
+                continue;
+            }
+            // Both children, the nearer on top.
+            let c = node.first;
+            let (a, b) = (self.tree.nodes[c as usize].bounds(), self.tree.nodes[c as usize + 1].bounds());
+            let (ta, tb) = (slab(&br, &a), slab(&br, &b));
+            let mut kids = [(c, ta), (c + 1, tb)];
+            if tb.0 > ta.0 {
+                kids.swap(0, 1);
+            }
+            for (k, (tn, tf)) in kids {
+                if wanted(tn, tf) {
+                    stack[sp] = (k, tn);
+                    sp += 1;
+                }
+            }
+        }
+        best
+    }
+}
+
+/// Entry and (conservatively scaled) exit distances of a box, by the arithmetic of
+/// [`BoxRay::test`].
+#[inline]
+fn slab(br: &BoxRay, b: &Aabb) -> (f32, f32) {
+    let plane = |a: usize, row: usize| if row & 1 == 0 { b.min[a] } else { b.max[a] };
+    let t = |a: usize, row: usize| (plane(a, row) - br.o[a]) * br.inv[a];
+    let tn = t(0, br.near[0]).max(t(1, br.near[1])).max(t(2, br.near[2]).max(br.tmin));
+    let tf = t(0, br.far[0]).min(t(1, br.far[1])).min(t(2, br.far[2])) * FAR_SCALE;
+    (tn, tf)
+}
+
+/// The stored triangles of each treelet, cut from a wide tree.
+fn cut<const W: usize>(tree: &WideBvh<W>, bvh: &MeshBvh, max_tris: u32) -> Vec<Vec<u32>> {
+    let leaf_tris = |payload: u32, out: &mut Vec<u32>| {
+        let p = payload & !LEAF_BIT;
+        let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
+        for b in &bvh.blocks[first..first + n] {
+            out.extend((0..LANES).filter(|&l| b.prim[l] != u32::MAX).map(|l| b.stored[l]));
+        }
+    };
+    let mut groups = Vec::new();
+    if tree.nodes.is_empty() {
+        if tree.root_leaf != EMPTY {
+            let mut g = Vec::new();
+            leaf_tris(tree.root_leaf, &mut g);
+            groups.push(g);
+        }
+        return groups;
+    }
+    // Triangles under each node: children come after their parents, so a backward pass.
+    let leaf_count = |payload: u32| {
+        let p = payload & !LEAF_BIT;
+        let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
+        bvh.blocks[first..first + n]
+            .iter()
+            .map(|b| b.prim.iter().filter(|&&x| x != u32::MAX).count() as u64)
+            .sum()
+    };
+    let mut count = vec![0u64; tree.nodes.len()];
+    for i in (0..tree.nodes.len()).rev() {
+        count[i] = tree.nodes[i]
+            .child
+            .iter()
+            .filter(|&&c| c != EMPTY)
+            .map(|&c| if c & LEAF_BIT != 0 { leaf_count(c) } else { count[c as usize] })
+            .sum();
+    }
+    // Collects a whole subtree.
+    let gather = |root: u32, out: &mut Vec<u32>| {
+        let mut stack = vec![root];
+        while let Some(c) = stack.pop() {
+            if c & LEAF_BIT != 0 {
+                leaf_tris(c, out);
+            } else {
+                stack.extend(tree.nodes[c as usize].child.iter().rev().filter(|&&k| k != EMPTY));
+            }
+        }
+    };
+    let mut todo = vec![0u32];
+    if count[0] <= max_tris as u64 {
+        let mut g = Vec::new();
+        gather(0, &mut g);
+        return vec![g];
+    }
+    while let Some(i) = todo.pop() {
+        for &c in tree.nodes[i as usize].child.iter().filter(|&&c| c != EMPTY) {
+            let n = if c & LEAF_BIT != 0 { leaf_count(c) } else { count[c as usize] };
+            if c & LEAF_BIT != 0 || n <= max_tris as u64 {
+                let mut g = Vec::new();
+                gather(c, &mut g);
+                groups.push(g);
+            } else {
+                todo.push(c);
+            }
+        }
+    }
+    groups
+}
