@@ -63,7 +63,7 @@ for n in $INSTANCES; do
             else
                 R=$SH; extra=(--occlusion); ref=(--ref-occ "$OUT/coray.npy")
             fi
-            # coray: one process per run (each loads the scene and builds its BVHs).
+            # coray: one process per run (each loads the scene, mapping the BVH meshconv stored).
             for r in $(seq "$RUNS"); do
                 $CORAY trace -s "$S" --rays "$R" -o "$OUT/coray.npy" "${extra[@]}" --threads "$THREADS" 2>&1 | tail -1 > "$OUT/coray.$r.json"
             done
