@@ -719,7 +719,7 @@ fn stats_cmd(
     out.insert(
         "batches".into(),
         serde_json::json!({
-            "voxels_hit_by_primary_rays": sum.primary_voxels, "primary_batches": sum.primary_batches,
+            "batch_unit": sum.unit, "voxels_hit_by_primary_rays": sum.primary_voxels, "primary_batches": sum.primary_batches,
             "average_triangles_per_batch": sum.primary_avg_tris, "average_rays_per_batch": sum.primary_avg_rays,
             "maximal_triangles_per_batch": sum.primary_max_tris, "maximal_rays_per_batch": sum.primary_max_rays,
             "largest_batch_bytes": sum.largest_batch_bytes, "shadow_batches": sum.shadow_batches,
@@ -794,8 +794,8 @@ fn run(cli: Cli) -> Result<()> {
             meshconv(&input, &output, ConvertOptions { target, grid, bvh: !no_bvh }, interactive)
         }
         Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, accel, co } => {
-            // A backend other than the default implies a co-processor render.
-            let deferred = deferred || co.backend != "cpu";
+            // A backend or batch unit other than the default implies a co-processor render.
+            let deferred = deferred || co.backend != "cpu" || co.batch != "voxel";
             render_cmd(
                 &scene,
                 &view,

@@ -298,6 +298,27 @@ fn deferred_render_stats_and_kernel_bench() {
         std::fs::read(d.join("small.hdfb")).unwrap(),
         "deferred image with small tasks differs"
     );
+    // Batching by treelet: the same image; the table counts treelets.
+    let tre = d.join("treelet.hdfb");
+    ok(&[
+        "render",
+        "--deferred",
+        "--batch",
+        "treelet",
+        "--treelet-tris",
+        "40",
+        "-s",
+        s(&scene),
+        "-v",
+        s(&view),
+        "-o",
+        s(&tre),
+    ]);
+    assert_eq!(direct, std::fs::read(&tre).unwrap(), "deferred image by treelet differs from direct");
+    let out = ok(&["stats", "--no-direct", "--batch", "treelet", "-s", s(&scene), "-v", s(&view)]);
+    assert!(out.contains("treelets hit by primary rays"), "{out}");
+    let bad = coray(&["render", "--deferred", "--batch", "octant", "-s", s(&scene), "-v", s(&view)]);
+    assert_eq!(bad.status.code(), Some(2), "a bad --batch is a usage error");
     fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--backend", "fpga"], "unknown backend");
     fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--task-bytes", "100"], "at least 1024");
 
@@ -323,6 +344,7 @@ fn deferred_render_stats_and_kernel_bench() {
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let b = &v["batches"];
     assert!(b["voxels_hit_by_primary_rays"].as_u64().unwrap() > 0);
+    assert_eq!(b["batch_unit"], "voxel");
     assert!(b["tasks"].as_u64().unwrap() >= 2);
     let t = &v["transfers"];
     let per_task = t["per_task"].as_array().unwrap();

@@ -85,6 +85,8 @@ pub struct DeferredStats {
     pub scene_voxels: u64,
     /// Largest batch in bytes (control word, rays, triangles), before any split.
     pub largest_batch_bytes: u64,
+    /// The batch unit: `"voxel"`, or `"treelet"` where the scene's meshes are cut into treelets.
+    pub unit: &'static str,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -523,6 +525,7 @@ fn trace_pass(
             ),
         });
     }
+    stats.unit = if scene.meshes.iter().any(|m| m.treelets.is_some()) { "treelet" } else { "voxel" };
     let Scratch { states, acc, spare } = scratch;
     states.clear();
     states.par_extend(rays.par_iter().map(|r| RayState::new(scene, *r)));

@@ -11,6 +11,8 @@ use std::fmt::Write;
 pub struct Summary {
     /// Mesh voxels that primary rays waited on (one batch each before any split), over waves.
     pub primary_voxels: u64,
+    /// The batch unit the voxel figures count (`"voxel"` or `"treelet"`).
+    pub unit: &'static str,
     pub primary_batches: u64,
     pub primary_avg_rays: f64,
     pub primary_avg_tris: f64,
@@ -68,6 +70,7 @@ impl Summary {
     pub fn new(s: &DeferredStats, task_bytes: usize) -> Summary {
         let mut m = Summary {
             primary_voxels: s.primary_voxels,
+            unit: if s.unit.is_empty() { "voxel" } else { s.unit },
             largest_batch_bytes: s.largest_batch_bytes,
             clock_mhz: DEFAULT_CLOCK_MHZ,
             ..Default::default()
@@ -124,7 +127,7 @@ impl Summary {
         let mut row = |k: &str, v: String| {
             let _ = writeln!(o, "{k:<44} {v:>16}");
         };
-        row("voxels hit by primary rays", self.primary_voxels.to_string());
+        row(&format!("{}s hit by primary rays", self.unit), self.primary_voxels.to_string());
         row("primary batches (after splits)", self.primary_batches.to_string());
         row("average triangles per batch (primary)", format!("{:.1}", self.primary_avg_tris));
         row("average rays per batch (primary)", format!("{:.1}", self.primary_avg_rays));
