@@ -44,8 +44,12 @@ scene() {
     local name=$1 model=$2 n=$3 dir="$CACHE/$1"
     mkdir -p "$dir"
     # Converted once (with the mesh BVH stored next to the blob); objects converted before
-    # meshconv stored BVHs are converted again.
-    grep -qs '<bvh ' "$dir/model.object" || $CORAY meshconv "$model" -o "$dir/model.object" 2>/dev/null
+    # meshconv stored BVHs get theirs from `coray bvh`.
+    if [ ! -f "$dir/model.object" ]; then
+        $CORAY meshconv "$model" -o "$dir/model.object" 2>/dev/null
+    elif ! grep -qs '<bvh ' "$dir/model.object"; then
+        $CORAY bvh "$dir/model.object"
+    fi
     python3 - "$dir" "$n" "$W" "$H" "$MS" "$name" <<'PY'
 import re, sys
 d, n, w, h, ms, name = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5], sys.argv[6]

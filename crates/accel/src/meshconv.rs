@@ -116,3 +116,44 @@ pub fn convert_model(
     write_object(out, &obj)?;
     Ok(report)
 }
+
+/// What [`store_bvhs`] did to one mesh.
+#[derive(Clone, Debug)]
+pub struct StoredBvh {
+    pub mesh: String,
+    pub file: String,
+    /// Whether a stored tree that matched its blob was already there (then nothing was built).
+    pub kept: bool,
+}
+
+/// Builds and stores the BVH of every mesh of an existing object (converted without them, or
+/// whose stored trees no longer match their blobs), next to each blob as meshconv names them,
+/// and rewrites the object file to name them where it did not. A stored tree that loads and matches its blob is
+/// kept as it is unless `rebuild`.
+pub fn store_bvhs(object: &Path, rebuild: bool) -> Result<Vec<StoredBvh>> {
+    let mut obj = coray_formats::object::read_object(object)?;
+    let dir = object.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let width = Width::best();
+    let mut report = Vec::new();
+    let mut renamed = false;
+    for m in &mut obj.meshes {
+        renamed |= m.bvh_src.is_none();
+        let blob = MeshBlob::open(&m.blob_path, Some(m.vertices))?;
+        let stem = m.blob_src.strip_suffix(".blob").unwrap_or(&m.blob_src);
+        let src = m.bvh_src.clone().unwrap_or_else(|| format!("{stem}.bvh"));
+        let path = dir.join(&src);
+        let kept = !rebuild && MeshBvh::load(&path, &blob, width).is_ok();
+        if !kept {
+            MeshBvh::build_from_blob(&blob, width).save(&path, &blob)?;
+        }
+        m.bvh_path = Some(path);
+        m.bvh_src = Some(src.clone());
+        report.push(StoredBvh { mesh: m.name.clone(), file: src, kept });
+    }
+    // Rewritten only when it did not name every tree (the grid statistics comment meshconv
+    // wrote is not read back, so a rewritten file lacks it).
+    if renamed {
+        write_object(object, &obj)?;
+    }
+    Ok(report)
+}

@@ -172,6 +172,16 @@ enum Cmd {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Build and store the mesh BVHs of objects converted without them (or whose stored trees
+    /// no longer match their blobs), and name them in the object files.
+    Bvh {
+        /// Object files (.object).
+        #[arg(required = true)]
+        objects: Vec<PathBuf>,
+        /// Rebuild even trees that are stored and match their blobs.
+        #[arg(long)]
+        rebuild: bool,
+    },
     /// Export a scene as one flat binary file (indexed triangle meshes and instance transforms;
     /// docs/formats.md) for other tracers, such as the Embree harness in benches/.
     Export {
@@ -851,6 +861,20 @@ fn run(cli: Cli) -> Result<()> {
                 msg += &format!(" and {} shadow rays to {}", sr.len() / 8, p.display());
             }
             eprintln!("{msg}");
+            Ok(())
+        }
+        Cmd::Bvh { objects, rebuild } => {
+            for o in &objects {
+                let t0 = Instant::now();
+                let report = coray_accel::meshconv::store_bvhs(o, rebuild)?;
+                let built = report.iter().filter(|r| !r.kept).count();
+                eprintln!(
+                    "{}: {built} BVH(s) built and stored, {} already stored, in {:.2} s",
+                    o.display(),
+                    report.len() - built,
+                    t0.elapsed().as_secs_f64()
+                );
+            }
             Ok(())
         }
         Cmd::Export { scene, output } => {

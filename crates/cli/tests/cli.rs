@@ -479,6 +479,17 @@ fn rays_accel_choices_and_export() {
         .path()
         .extension()
         .is_none_or(|e| e != "bvh")));
+    // `coray bvh` adds them afterwards, and keeps trees that match.
+    let out = ok(&["bvh", s(&nb.join("hull.object"))]);
+    assert!(out.contains("1 BVH(s) built and stored, 0 already stored"), "{out}");
+    let obj = coray_formats::object::read_object(&nb.join("hull.object")).unwrap();
+    let m = &obj.meshes[0];
+    let blob = coray_formats::blob::MeshBlob::open(&m.blob_path, None).unwrap();
+    let w = coray_accel::bvh::Width::best();
+    assert!(coray_accel::bvh::MeshBvh::load(m.bvh_path.as_ref().unwrap(), &blob, w).is_ok());
+    let out = ok(&["bvh", s(&nb.join("hull.object"))]);
+    assert!(out.contains("0 BVH(s) built and stored, 1 already stored"), "{out}");
+    fails(&["bvh", s(&nb.join("missing.object"))], "missing.object");
     let bad = coray(&[
         "trace",
         "-s",
