@@ -9,7 +9,7 @@
 //! | 0 | 8 | magic `CORAYBVH` |
 //! | 8 | 4 | version, `1` |
 //! | 12 | 4 | node width `W`, 4 or 8 |
-//! | 16 | 4 | bytes per node (`32 W` for `W = 8`, 128 for `W = 4`) |
+//! | 16 | 4 | bytes per node: 224 for `W = 8`, 128 for `W = 4` |
 //! | 20 | 4 | bytes per triangle block, 352 |
 //! | 24 | 4 | node count `N` |
 //! | 28 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
