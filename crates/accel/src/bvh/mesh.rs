@@ -46,9 +46,7 @@ macro_rules! traverse {
                     }
                 }
             } else {
-                let p = cur & !LEAF_BIT;
-                let (first, n) = ((p & ((1 << BLOCK_BITS) - 1)) as usize, (p >> BLOCK_BITS) as usize + 1);
-                for b in &blocks[first..first + n] {
+                for b in &blocks[leaf_blocks(cur)] {
                     *$tests += LANES as u64;
                     let mut m = {
                         let ($lr, $lb, $lh) = (&r, b, &mut hits);
@@ -258,6 +256,14 @@ pub const RELEASE_EVERY: usize = 1 << 16;
 /// A leaf payload: the first block (26 bits) and the number of blocks less one (5 bits).
 const BLOCK_BITS: u32 = 26;
 
+/// The blocks a leaf reference (with or without [`super::wide::LEAF_BIT`]) names.
+#[inline(always)]
+pub fn leaf_blocks(payload: u32) -> std::ops::Range<usize> {
+    let p = payload & !super::wide::LEAF_BIT;
+    let first = (p & ((1 << BLOCK_BITS) - 1)) as usize;
+    first..first + (p >> BLOCK_BITS) as usize + 1
+}
+
 /// The BVH of one mesh.
 #[derive(Clone, Debug)]
 pub struct MeshBvh {
@@ -425,7 +431,8 @@ impl MeshBvh {
         let mut seen = vec![false; self.blocks.len()];
         let mut lanes = 0u32;
         for p in leaves {
-            let (first, n) = ((p & ((1 << BLOCK_BITS) - 1)) as usize, (p >> BLOCK_BITS) as usize + 1);
+            let r = leaf_blocks(p);
+            let (first, n) = (r.start, r.len());
             if first + n > self.blocks.len() {
                 return Err(format!(
                     "leaf blocks {first}..{} beyond {} blocks",

@@ -318,9 +318,7 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
                 continue;
             }
         } else {
-            let p = cur & !LEAF_BIT;
-            let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
-            for b in &bvh.blocks[first..first + n] {
+            for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
                 for l in 0..LANES {
                     if b.prim[l] == u32::MAX {
                         break;

@@ -12,7 +12,7 @@
 //! is the one the direct tracers find.
 
 use super::build::{BuildParams, Bvh, MAX_DEPTH};
-use super::mesh::{triangle_box, MeshBvh, Width, LANES};
+use super::mesh::{leaf_blocks, triangle_box, MeshBvh, Width, LANES};
 use super::wide::{BoxRay, WideBvh, EMPTY, FAR_SCALE, LEAF_BIT};
 use coray_formats::blob::MeshBlob;
 use coray_geom::{Aabb, Ray, Vec3};
@@ -154,9 +154,7 @@ fn slab(br: &BoxRay, b: &Aabb) -> (f32, f32) {
 /// The stored triangles of each treelet, cut from a wide tree.
 fn cut<const W: usize>(tree: &WideBvh<W>, bvh: &MeshBvh, max_tris: u32) -> Vec<Vec<u32>> {
     let leaf_tris = |payload: u32, out: &mut Vec<u32>| {
-        let p = payload & !LEAF_BIT;
-        let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
-        for b in &bvh.blocks[first..first + n] {
+        for b in &bvh.blocks[leaf_blocks(payload)] {
             out.extend((0..LANES).filter(|&l| b.prim[l] != u32::MAX).map(|l| b.stored[l]));
         }
     };
@@ -171,9 +169,7 @@ fn cut<const W: usize>(tree: &WideBvh<W>, bvh: &MeshBvh, max_tris: u32) -> Vec<V
     }
     // Triangles under each node: children come after their parents, so a backward pass.
     let leaf_count = |payload: u32| {
-        let p = payload & !LEAF_BIT;
-        let (first, n) = ((p & ((1 << 26) - 1)) as usize, (p >> 26) as usize + 1);
-        bvh.blocks[first..first + n]
+        bvh.blocks[leaf_blocks(payload)]
             .iter()
             .map(|b| b.prim.iter().filter(|&&x| x != u32::MAX).count() as u64)
             .sum()
