@@ -607,23 +607,30 @@ fn trace_cmd(
         None => None,
     };
     let (mut trace, mut tests, mut nhit) = (0.0, 0u64, 0usize);
+    // One set of buffers for every block: fresh ones would fault in page by page each time.
     let mut block = Vec::new();
+    let (mut occ, mut tuv, mut hit_ids) = (Vec::new(), Vec::new(), Vec::new());
     while reader.read_rows(block_rays, &mut block)? > 0 {
-        let t1 = Instant::now();
+        let n = block.len() / 8;
         if occlusion {
-            let (o, st) = coray_render::query::trace_occluded_with(&s, &block, packet);
+            occ.resize(n, 0u8);
+            let t1 = Instant::now();
+            let st = coray_render::query::trace_occluded_into(&s, &block, packet, &mut occ);
             trace += t1.elapsed().as_secs_f64();
             tests += st.tests;
-            nhit += o.iter().filter(|&&v| v != 0).count();
-            out.write_u8(&o)?;
+            nhit += occ.iter().filter(|&&v| v != 0).count();
+            out.write_u8(&occ)?;
         } else {
-            let h = coray_render::query::trace_closest_with(&s, &block, packet);
+            tuv.resize(n, [0f32; 3]);
+            hit_ids.resize(n, [0u32; 2]);
+            let t1 = Instant::now();
+            let st = coray_render::query::trace_closest_into(&s, &block, packet, &mut tuv, &mut hit_ids);
             trace += t1.elapsed().as_secs_f64();
-            tests += h.stats.tests;
-            nhit += h.tuv.iter().filter(|v| v[0].is_finite()).count();
-            out.write_f32(h.tuv.as_flattened())?;
+            tests += st.tests;
+            nhit += tuv.iter().filter(|v| v[0].is_finite()).count();
+            out.write_f32(tuv.as_flattened())?;
             if let Some(w) = ids_out.as_mut() {
-                w.write_u32(h.ids.as_flattened())?;
+                w.write_u32(hit_ids.as_flattened())?;
             }
         }
     }

@@ -187,7 +187,8 @@ impl NpyF32Reader {
     pub fn read_rows(&mut self, max_rows: usize, out: &mut Vec<f32>) -> Result<usize> {
         use std::io::Read;
         let n = max_rows.min(self.rows_left);
-        out.clear();
+        // Every value is overwritten below: only a longer buffer's new tail is zeroed.
+        out.truncate(n * self.header.cols);
         out.resize(n * self.header.cols, 0.0);
         self.file.read_exact(bytemuck::cast_slice_mut(out)).map_err(|e| Error::io(&self.path, e))?;
         if cfg!(target_endian = "big") {

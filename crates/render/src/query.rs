@@ -42,13 +42,26 @@ pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
 /// [`trace_closest`] in packets of at most `packet` rays (1: ray by ray).
 pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> ClosestHits {
     let n = rays.len() / 8;
-    let size = packet.min(scene.packet_size()).clamp(1, MAX_PACKET);
-    // Zeroed (so the allocator hands out fresh pages without a pass over them); the loop
-    // below writes every entry, misses included.
     let mut tuv = vec![[0f32; 3]; n];
     let mut ids = vec![[0u32; 2]; n];
-    let stats = tuv
-        .par_chunks_mut(CHUNK)
+    let stats = trace_closest_into(scene, rays, packet, &mut tuv, &mut ids);
+    ClosestHits { tuv, ids, stats }
+}
+
+/// [`trace_closest_with`] into the caller's arrays (one entry per ray, every entry written,
+/// misses included), so that a caller streaming blocks of rays reuses them: fresh arrays of
+/// this size cost a page fault per 4 KiB, as much as tracing the rays on a miss-heavy scene.
+pub fn trace_closest_into(
+    scene: &Scene,
+    rays: &[f32],
+    packet: usize,
+    tuv: &mut [[f32; 3]],
+    ids: &mut [[u32; 2]],
+) -> TraceStats {
+    let n = rays.len() / 8;
+    assert!(tuv.len() == n && ids.len() == n, "{n} rays, {} and {} answers", tuv.len(), ids.len());
+    let size = packet.min(scene.packet_size()).clamp(1, MAX_PACKET);
+    tuv.par_chunks_mut(CHUNK)
         .zip(ids.par_chunks_mut(CHUNK))
         .enumerate()
         .map_init(
@@ -84,8 +97,7 @@ pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> Closest
         .reduce(TraceStats::default, |mut a, b| {
             a.add(&b);
             a
-        });
-    ClosestHits { tuv, ids, stats }
+        })
 }
 
 /// What a miss writes: `t = inf`, ids `u32::MAX`.
@@ -98,11 +110,17 @@ pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
 
 /// [`trace_occluded`] in packets of at most `packet` rays (1: ray by ray).
 pub fn trace_occluded_with(scene: &Scene, rays: &[f32], packet: usize) -> (Vec<u8>, TraceStats) {
+    let mut out = vec![0u8; rays.len() / 8];
+    let stats = trace_occluded_into(scene, rays, packet, &mut out);
+    (out, stats)
+}
+
+/// [`trace_occluded_with`] into the caller's array (one entry per ray, every entry written).
+pub fn trace_occluded_into(scene: &Scene, rays: &[f32], packet: usize, out: &mut [u8]) -> TraceStats {
     let n = rays.len() / 8;
+    assert!(out.len() == n, "{n} rays, {} answers", out.len());
     let size = packet.min(scene.packet_size()).clamp(1, MAX_PACKET);
-    let mut out = vec![0u8; n];
-    let stats = out
-        .par_chunks_mut(CHUNK)
+    out.par_chunks_mut(CHUNK)
         .enumerate()
         .map_init(
             || TraceCtx::new(scene),
@@ -130,6 +148,5 @@ pub fn trace_occluded_with(scene: &Scene, rays: &[f32], packet: usize) -> (Vec<u
         .reduce(TraceStats::default, |mut a, b| {
             a.add(&b);
             a
-        });
-    (out, stats)
+        })
 }

@@ -75,6 +75,18 @@ impl PacketRays {
             *self = PacketRays::empty();
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if n == MAX_PACKET && super::packet16::available() {
+            // SAFETY: AVX-512F runs here (checked above), and `rows` holds 16 rows of 8.
+            unsafe { self.load16_avx512(rows.as_ptr()) };
+            return;
+        }
+        self.load_rows_scalar(rows);
+    }
+
+    /// [`PacketRays::load_rows`] lane by lane (`rows` holds 1 to 16 rows).
+    fn load_rows_scalar(&mut self, rows: &[f32]) {
+        let n = rows.len() / 8;
         for k in 0..MAX_PACKET {
             let r: &[f32; 8] = rows[8 * k.min(n - 1)..][..8].try_into().expect("8 floats");
             for a in 0..3 {
@@ -86,6 +98,68 @@ impl PacketRays {
         }
         self.len = n;
         self.finish();
+    }
+
+    /// Sixteen rows of eight floats at `rows`, transposed into the lanes with AVX-512: the
+    /// vector holding rows `j` and `j + 8` goes through the 8-by-8 transpose of each of its
+    /// halves at once (unpack, shuffle, then one two-source permute per pair of columns), and
+    /// the lanes' checks are vector compares. The same lanes as the scalar path, bit for bit.
+    ///
+    /// # Safety
+    ///
+    /// AVX-512F must run, and `rows` must point to 128 readable floats.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn load16_avx512(&mut self, rows: *const f32) {
+        use std::arch::x86_64::*;
+        let y: [__m512; 8] = std::array::from_fn(|j| {
+            let lo = _mm512_castps256_ps512(_mm256_loadu_ps(rows.add(8 * j)));
+            _mm512_insertf32x8::<1>(lo, _mm256_loadu_ps(rows.add(8 * (j + 8))))
+        });
+        // Per 128-bit block: t pairs rows (0,1), (2,3), ...; s gathers one column of four rows.
+        let t: [__m512; 8] = std::array::from_fn(|i| {
+            let (a, b) = (y[2 * (i / 2)], y[2 * (i / 2) + 1]);
+            if i % 2 == 0 {
+                _mm512_unpacklo_ps(a, b)
+            } else {
+                _mm512_unpackhi_ps(a, b)
+            }
+        });
+        // s[4 * h + c]: column c (or c + 4 in the upper block of each half) of rows 4h..4h+3.
+        let s: [__m512; 8] = std::array::from_fn(|i| {
+            let (h, c) = (i / 4, i % 4);
+            let (a, b) = (t[4 * h + (c / 2)], t[4 * h + 2 + (c / 2)]);
+            if c % 2 == 0 {
+                _mm512_shuffle_ps::<0x44>(a, b)
+            } else {
+                _mm512_shuffle_ps::<0xEE>(a, b)
+            }
+        });
+        let lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27);
+        let hi = _mm512_setr_epi32(4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31);
+        let col: [__m512; 8] = std::array::from_fn(|c| {
+            _mm512_permutex2var_ps(s[c % 4], if c < 4 { lo } else { hi }, s[4 + c % 4])
+        });
+        let st = |dst: &mut [f32; MAX_PACKET], v: __m512| _mm512_storeu_ps(dst.as_mut_ptr(), v);
+        for a in 0..3 {
+            st(&mut self.o[a], col[a]);
+            st(&mut self.d[a], col[4 + a]);
+        }
+        st(&mut self.tmin, col[3]);
+        st(&mut self.tmax, col[7]);
+        let inf = _mm512_set1_ps(f32::INFINITY);
+        let abs = |v: __m512| {
+            _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(v), _mm512_set1_epi32(i32::MAX)))
+        };
+        let mut ok = _mm512_cmp_ps_mask::<_CMP_ORD_Q>(col[3], col[7]);
+        for &c in &[0, 1, 2, 4, 5, 6] {
+            ok &= _mm512_cmp_ps_mask::<_CMP_LT_OQ>(abs(col[c]), inf);
+        }
+        self.len = MAX_PACKET;
+        self.active = ok as u32;
+        if ok != u16::MAX {
+            self.fill_idle();
+        }
     }
 
     /// Marks the lanes that take part and, if some ray is rejected, gives the idle lanes a copy
@@ -111,6 +185,12 @@ impl PacketRays {
             // Lanes past `len` copy the last ray, which is active.
             return;
         }
+        self.fill_idle();
+    }
+
+    /// Gives the idle lanes (not in `active`) a copy of an active ray and an empty interval.
+    #[inline]
+    fn fill_idle(&mut self) {
         let first = self.active.trailing_zeros() as usize;
         for k in 0..MAX_PACKET {
             if self.active >> k & 1 == 0 {
@@ -161,5 +241,53 @@ impl PacketHits {
 impl Default for PacketHits {
     fn default() -> PacketHits {
         PacketHits::MISS
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn eq(a: &PacketRays, b: &PacketRays) -> bool {
+        let bits = |p: &PacketRays| {
+            let mut v: Vec<u32> = p.o.iter().chain(&p.d).flatten().map(|x| x.to_bits()).collect();
+            v.extend(p.tmin.iter().chain(&p.tmax).map(|x| x.to_bits()));
+            v.extend([p.len as u32, p.active]);
+            v
+        };
+        bits(a) == bits(b)
+    }
+
+    /// Sixteen rows take the vector path where AVX-512 runs: the same lanes as lane by lane,
+    /// with rejected rays (NaN, infinities) anywhere in the packet.
+    #[test]
+    fn sixteen_rows_load_as_lane_by_lane() {
+        let mut seed = 0x9e37_79b9u32;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        let odd = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, f32::MIN_POSITIVE / 4.0];
+        for round in 0..2000 {
+            let mut rows: Vec<f32> = (0..128).map(|_| (next() % 20001) as f32 / 100.0 - 100.0).collect();
+            for _ in 0..round % 4 {
+                let i = next() as usize % 128;
+                rows[i] = odd[next() as usize % odd.len()];
+            }
+            let mut fast = PacketRays::empty();
+            fast.load_rows(&rows);
+            let mut slow = PacketRays::empty();
+            slow.load_rows_scalar(&rows);
+            assert!(eq(&fast, &slow), "round {round}: {fast:?} against {slow:?}");
+            // The rows as they are, lane by lane, where the ray is accepted.
+            for k in 0..16 {
+                if fast.active >> k & 1 != 0 {
+                    assert_eq!(fast.o[1][k].to_bits(), rows[8 * k + 1].to_bits());
+                    assert_eq!(fast.tmax[k].to_bits(), rows[8 * k + 7].to_bits());
+                }
+            }
+        }
     }
 }
