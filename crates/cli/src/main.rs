@@ -149,6 +149,11 @@ enum Cmd {
         /// through in blocks of this many).
         #[arg(long, default_value_t = 1 << 20, value_parser = clap::value_parser!(u64).range(1..=1 << 30))]
         block_rays: u64,
+        /// Trace every block this many times and report the fastest pass over all the rays
+        /// (`trace_seconds`; each pass in `trace_seconds_runs`), as a benchmark reports its best
+        /// run; the answers are the same every time.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1000))]
+        repeat: u64,
     },
     /// Write a view's camera rays (and, optionally, the shadow rays of their hits) as NumPy
     /// (N, 8) float32 arrays in the `trace` layout, for `coray trace` and for other tracers.
@@ -585,6 +590,7 @@ fn trace_cmd(
     accel: Accel,
     packet: usize,
     block_rays: usize,
+    repeat: usize,
 ) -> Result<()> {
     use coray_formats::npy::{NpyF32Reader, NpyWriter};
     set_threads(threads)?;
@@ -606,7 +612,9 @@ fn trace_cmd(
         Some(p) => Some(NpyWriter::create(p, "<u4", &[rows, 2])?),
         None => None,
     };
-    let (mut trace, mut tests, mut nhit) = (0.0, 0u64, 0usize);
+    // Per pass over all the rays (`--repeat`), the seconds spent tracing.
+    let mut runs = vec![0.0f64; repeat.max(1)];
+    let (mut tests, mut nhit) = (0u64, 0usize);
     // One set of buffers for every block: fresh ones would fault in page by page each time.
     let mut block = Vec::new();
     let (mut occ, mut tuv, mut hit_ids) = (Vec::new(), Vec::new(), Vec::new());
@@ -614,18 +622,24 @@ fn trace_cmd(
         let n = block.len() / 8;
         if occlusion {
             occ.resize(n, 0u8);
-            let t1 = Instant::now();
-            let st = coray_render::query::trace_occluded_into(&s, &block, packet, &mut occ);
-            trace += t1.elapsed().as_secs_f64();
+            let mut st = Default::default();
+            for run in runs.iter_mut() {
+                let t1 = Instant::now();
+                st = coray_render::query::trace_occluded_into(&s, &block, packet, &mut occ);
+                *run += t1.elapsed().as_secs_f64();
+            }
             tests += st.tests;
             nhit += occ.iter().filter(|&&v| v != 0).count();
             out.write_u8(&occ)?;
         } else {
             tuv.resize(n, [0f32; 3]);
             hit_ids.resize(n, [0u32; 2]);
-            let t1 = Instant::now();
-            let st = coray_render::query::trace_closest_into(&s, &block, packet, &mut tuv, &mut hit_ids);
-            trace += t1.elapsed().as_secs_f64();
+            let mut st = Default::default();
+            for run in runs.iter_mut() {
+                let t1 = Instant::now();
+                st = coray_render::query::trace_closest_into(&s, &block, packet, &mut tuv, &mut hit_ids);
+                *run += t1.elapsed().as_secs_f64();
+            }
             tests += st.tests;
             nhit += tuv.iter().filter(|v| v[0].is_finite()).count();
             out.write_f32(tuv.as_flattened())?;
@@ -634,6 +648,7 @@ fn trace_cmd(
             }
         }
     }
+    let trace = runs.iter().copied().fold(f64::INFINITY, f64::min);
     out.finish()?;
     if let Some(w) = ids_out {
         w.finish()?;
@@ -650,6 +665,8 @@ fn trace_cmd(
             "load_seconds": load,
             "stored_bvhs": s.meshes.iter().filter(|m| m.bvh_is_stored()).count(),
             "trace_seconds": trace,
+            "repeat": runs.len(),
+            "trace_seconds_runs": runs,
             "rays_per_second": rows as f64 / trace.max(1e-9),
             "intersection_tests": tests,
             "structure_bytes": s.structure_bytes(),
@@ -832,7 +849,7 @@ fn run(cli: Cli) -> Result<()> {
             write_image(&output, &img, tone(tonemap, exposure))?;
             Ok(())
         }
-        Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel, packet, block_rays } => {
+        Cmd::Trace { scene, rays, output, ids, occlusion, threads, accel, packet, block_rays, repeat } => {
             let packet = packet.map_or(usize::MAX, |p| p as usize);
             trace_cmd(
                 &scene,
@@ -844,6 +861,7 @@ fn run(cli: Cli) -> Result<()> {
                 accel,
                 packet,
                 block_rays as usize,
+                repeat as usize,
             )
         }
         Cmd::Rays { scene, view, multisample, size, output, shadow, threads } => {

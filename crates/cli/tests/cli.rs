@@ -101,7 +101,7 @@ fn gen_render_fbconv_trace() {
     // Streamed in blocks of one ray and of two: the same files.
     for block in ["1", "2"] {
         let (h2, i2) = (d.join(format!("h{block}.npy")), d.join(format!("i{block}.npy")));
-        ok(&[
+        let out = ok(&[
             "trace",
             "-s",
             s(&scene),
@@ -113,7 +113,19 @@ fn gen_render_fbconv_trace() {
             s(&i2),
             "--block-rays",
             block,
+            "--repeat",
+            "3",
         ]);
+        // Each block traced three times: three passes timed, the fastest reported.
+        let json: serde_json::Value =
+            serde_json::from_str(out.lines().find(|l| l.starts_with('{')).unwrap()).unwrap();
+        let runs: Vec<f64> =
+            json["trace_seconds_runs"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(runs.len(), 3);
+        assert_eq!(
+            json["trace_seconds"].as_f64().unwrap(),
+            runs.iter().copied().fold(f64::INFINITY, f64::min)
+        );
         assert_eq!(std::fs::read(&h2).unwrap(), b, "hits with --block-rays {block}");
         assert_eq!(
             std::fs::read(&i2).unwrap(),

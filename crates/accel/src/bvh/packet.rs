@@ -77,7 +77,7 @@ macro_rules! packet_node {
         let mut mask = 0u32;
         for k in 0..8 {
             if n.child[k] == EMPTY {
-                break;
+                continue;
             }
             let s = |row: usize| _mm256_set1_ps(n.b[row][k]);
             let mut tnear = pk.tmin;
@@ -305,6 +305,8 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut cull = L::cull(best);
+    // The farthest a popped node may begin: changes only where a leaf changes `best`.
+    let mut limit = L::max_cull(cull, active);
     let mut dist = [0f32; 8];
     'outer: loop {
         if cur == EMPTY {
@@ -334,8 +336,9 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
                 }
             }
             cull = L::cull(best);
+            limit = L::max_cull(cull, active);
         }
-        match pop_within(&mut stack, L::max_cull(cull, active)) {
+        match pop_within(&mut stack, limit) {
             Some(c) => cur = c,
             None => break,
         }
@@ -383,13 +386,13 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             let mesh = &scene.meshes[inst.mesh as usize];
             // The packet in object space: the same operations as `Transform::apply_ray`.
             let f = inst.object_from_world.rows_f32();
+            // Axis by axis over all lanes, so that the loops vectorise.
             let mut oo = [[0f32; 16]; 3];
             let mut dd = [[0f32; 16]; 3];
-            for k in 0..L::N {
-                let (p, v) = ([o[0][k], o[1][k], o[2][k]], [d[0][k], d[1][k], d[2][k]]);
-                for a in 0..3 {
-                    oo[a][k] = f[a][0] * p[0] + f[a][1] * p[1] + f[a][2] * p[2] + f[a][3];
-                    dd[a][k] = f[a][0] * v[0] + f[a][1] * v[1] + f[a][2] * v[2];
+            for a in 0..3 {
+                for k in 0..16 {
+                    oo[a][k] = f[a][0] * o[0][k] + f[a][1] * o[1][k] + f[a][2] * o[2][k] + f[a][3];
+                    dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
                 }
             }
             let local = L::packet(&oo, &dd, tmin);

@@ -69,7 +69,7 @@ unsafe fn packet_node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, d
     let mut mask = 0u32;
     for k in 0..8 {
         if n.child[k] == EMPTY {
-            break;
+            continue;
         }
         let s = |row: usize| _mm512_set1_ps(n.b[row][k]);
         let mut tnear = pk.tmin;
@@ -90,18 +90,10 @@ unsafe fn packet_node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, d
     mask
 }
 
-/// The largest cull limit over the active lanes.
+/// The largest cull limit over the active lanes (`-inf` when none is).
 #[inline(always)]
 unsafe fn max_cull(cull: __m512, active: u32) -> f32 {
-    let mut c = [0f32; 16];
-    _mm512_storeu_ps(c.as_mut_ptr(), cull);
-    let mut m = f32::NEG_INFINITY;
-    for (k, &v) in c.iter().enumerate() {
-        if active >> k & 1 != 0 && v > m {
-            m = v;
-        }
-    }
-    m
+    _mm512_mask_reduce_max_ps(active as __mmask16, cull)
 }
 
 #[inline(always)]

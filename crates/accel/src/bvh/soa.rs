@@ -114,7 +114,10 @@ impl PacketRays {
         use std::arch::x86_64::*;
         let y: [__m512; 8] = std::array::from_fn(|j| {
             let lo = _mm512_castps256_ps512(_mm256_loadu_ps(rows.add(8 * j)));
-            _mm512_insertf32x8::<1>(lo, _mm256_loadu_ps(rows.add(8 * (j + 8))))
+            _mm512_castpd_ps(_mm512_insertf64x4::<1>(
+                _mm512_castps_pd(lo),
+                _mm256_castps_pd(_mm256_loadu_ps(rows.add(8 * (j + 8)))),
+            ))
         });
         // Per 128-bit block: t pairs rows (0,1), (2,3), ...; s gathers one column of four rows.
         let t: [__m512; 8] = std::array::from_fn(|i| {
