@@ -175,6 +175,22 @@ fn packets_agree_with_single_rays() {
             });
         }
     }
+    // Sixteen rays from one origin in a narrow cone, as a pixel's samples from a pinhole
+    // camera: the packets that take the frustum test (`bvh::packet::frustum_node`), aimed at
+    // the clustered triangles so that their edges and the boxes' faces fall inside the cone.
+    for g in 0..150 {
+        let o = rng.vec(-30.0, 30.0);
+        let aim = rng.vec(1.5, 4.5);
+        let spread = [1e-4, 1e-3, 2e-2][g % 3];
+        for _ in 0..16 {
+            let d = (aim - o).normalized() + rng.vec(-spread, spread);
+            rays.push(if g % 4 == 3 {
+                Ray::with_interval(o, d, rng.range(0.0, 20.0), 45.0)
+            } else {
+                Ray::new(o, d)
+            });
+        }
+    }
     // A few rays the single path rejects, and a short final packet.
     rays[5].dir = Vec3::new(f32::NAN, 0.0, 0.0);
     rays[13].tmax = f32::NAN;

@@ -4,6 +4,10 @@
 //! interval and its own closest hit under the same total order as single-ray traversal
 //! ((t, instance, triangle)), and the leaf test is Moller-Trumbore's exact sequence of IEEE
 //! operations, so every ray gets the hit it gets alone, bit for bit.
+//!
+//! A packet of sixteen whose rays share their origin and direction signs (camera rays) first
+//! tests each node as one frustum, eight children at once ([`Frustum`], exact by
+//! monotonicity), and runs the per-ray test only on the children the frustum may enter.
 
 #![cfg(target_arch = "x86_64")]
 
@@ -99,6 +103,52 @@ macro_rules! packet_node {
     }};
 }
 
+/// A packet whose rays share their origin and, on each axis, the sign of their direction (a
+/// pixel's samples or a row of pixels from a pinhole camera), bounded as one frustum for the
+/// node test: per axis the origin and the smallest and largest reciprocal direction over the
+/// rays, the near and far plane rows that sign selects, and the smallest `tmin`.
+#[derive(Clone, Copy)]
+pub(super) struct Frustum {
+    pub o: [__m256; 3],
+    pub inv_lo: [__m256; 3],
+    pub inv_hi: [__m256; 3],
+    pub tmin: __m256,
+    pub near: [usize; 3],
+    pub far: [usize; 3],
+}
+
+/// The children of `n` that some ray of the frustum may enter before `limit` (the largest
+/// cull limit of its rays), with eight lanes for eight children at once instead of one test
+/// per child; the distances are the frustum's entry distances.
+///
+/// Conservative by monotonicity, with no extra margin: the rays share `o`, so `b - o` is the
+/// very value each ray's own test (`packet_node`) computes, and rounding is monotonic, so
+/// `(b - o) * inv` over the rays ranges exactly between its values at the smallest and the
+/// largest `inv`; per axis the frustum's entry is the least of the rays' entries on the plane
+/// their sign makes near, its exit the greatest of their exits, so whenever one ray's interval
+/// is not empty, neither is the frustum's. Unused slots (`EMPTY`) are masked out.
+#[inline(always)]
+pub(super) unsafe fn frustum_node(f: &Frustum, n: &WideNode<8>, limit: f32, dist: &mut [f32; 8]) -> u32 {
+    let row = |r: usize| _mm256_loadu_ps(n.b[r].as_ptr());
+    let mut tnear = f.tmin;
+    let mut tfar = _mm256_set1_ps(f32::INFINITY);
+    for a in 0..3 {
+        let dn = _mm256_sub_ps(row(f.near[a]), f.o[a]);
+        let df = _mm256_sub_ps(row(f.far[a]), f.o[a]);
+        let (n0, n1) = (_mm256_mul_ps(dn, f.inv_lo[a]), _mm256_mul_ps(dn, f.inv_hi[a]));
+        let (f0, f1) = (_mm256_mul_ps(df, f.inv_lo[a]), _mm256_mul_ps(df, f.inv_hi[a]));
+        tnear = _mm256_max_ps(_mm256_min_ps(n0, n1), tnear);
+        tfar = _mm256_min_ps(_mm256_max_ps(f0, f1), tfar);
+    }
+    let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), _mm256_set1_ps(limit));
+    let hit = _mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32;
+    let child = _mm256_loadu_si256(n.child.as_ptr() as *const __m256i);
+    let unused =
+        _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1)))) as u32;
+    _mm256_storeu_ps(dist.as_mut_ptr(), tnear);
+    hit & !unused & 0xff
+}
+
 /// The largest cull limit over the active lanes (a popped node beyond it is skipped).
 #[inline(always)]
 unsafe fn max_cull(cull: __m256, active: u32) -> f32 {
@@ -180,19 +230,24 @@ pub(super) trait Lanes {
     type Best;
     /// One `f32` per ray.
     type Lane: Copy;
-    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Self::Packet;
+    /// `active`: the lanes that take part (the packet may prepare for those alone).
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Self::Packet;
     /// No hit yet, each ray's interval ending at `tmax`.
     unsafe fn best(tmax: &[f32; 16]) -> Self::Best;
     /// Per ray, the distance beyond which a box is culled (`wide::cull_limit` of its best `t`).
     unsafe fn cull(best: &Self::Best) -> Self::Lane;
     /// The largest cull limit over the active rays (a popped node beyond it is skipped).
     unsafe fn max_cull(cull: Self::Lane, active: u32) -> f32;
-    /// Which children of `n` some active ray enters before its cull limit, and per child the
-    /// nearest entry distance of those rays.
+    /// Which children of `n` some active ray may enter before its cull limit (`cull` per ray,
+    /// `limit` their largest: the traversal keeps both), and per child a distance no farther
+    /// than the nearest entry of those rays (the stack orders by it and skips a popped child
+    /// that lies beyond `limit`). The mask may hold children that no ray enters, never miss
+    /// one that some ray does.
     unsafe fn node(
         pk: &Self::Packet,
         n: &WideNode<8>,
         cull: Self::Lane,
+        limit: f32,
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32;
@@ -220,7 +275,7 @@ impl Lanes for Avx2x8 {
     type Lane = __m256;
 
     #[inline(always)]
-    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], _: u32) -> Packet {
         make_packet(o, d, tmin)
     }
 
@@ -248,7 +303,14 @@ impl Lanes for Avx2x8 {
     }
 
     #[inline(always)]
-    unsafe fn node(pk: &Packet, n: &WideNode<8>, cull: __m256, active: u32, dist: &mut [f32; 8]) -> u32 {
+    unsafe fn node(
+        pk: &Packet,
+        n: &WideNode<8>,
+        cull: __m256,
+        _: f32,
+        active: u32,
+        dist: &mut [f32; 8],
+    ) -> u32 {
         packet_node!(pk, n, cull, active, dist)
     }
 
@@ -314,7 +376,7 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
         }
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
-            let mask = L::node(pk, node, cull, active, &mut dist);
+            let mask = L::node(pk, node, cull, limit, active, &mut dist);
             if mask != 0 {
                 cur = descend(node, mask, &dist, &mut stack);
                 continue;
@@ -362,7 +424,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
         return;
     }
     let (o, d, tmin, tmax) = (&rays.o, &rays.d, &rays.tmin, &rays.tmax);
-    let world = L::packet(o, d, tmin);
+    let world = L::packet(o, d, tmin, active);
     let mut best = L::best(tmax);
     let tree = &ib.tree;
     let mut stack = Stack::new();
@@ -373,9 +435,10 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             break;
         }
         let cull = L::cull(&best);
+        let limit = L::max_cull(cull, active);
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
-            let mask = L::node(&world, node, cull, active, &mut dist);
+            let mask = L::node(&world, node, cull, limit, active, &mut dist);
             if mask != 0 {
                 cur = descend(node, mask, &dist, &mut stack);
                 continue;
@@ -395,7 +458,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                     dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
                 }
             }
-            let local = L::packet(&oo, &dd, tmin);
+            let local = L::packet(&oo, &dd, tmin, active);
             let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
             let left = mesh_packet::<L, ANY>(bvh, &local, ii, &mut best, active, tests);
             if ANY {
@@ -405,7 +468,10 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                 }
             }
         }
-        match pop_within(&mut stack, L::max_cull(L::cull(&best), active)) {
+        match pop_within(
+            &mut stack,
+            if cur & LEAF_BIT == 0 { limit } else { L::max_cull(L::cull(&best), active) },
+        ) {
             Some(c) => cur = c,
             None => break,
         }

@@ -7,7 +7,7 @@
 #![cfg(target_arch = "x86_64")]
 
 use super::mesh::{TriBlock, LANES};
-use super::packet::{trace, Lanes};
+use super::packet::{frustum_node, trace, Frustum, Lanes};
 use super::soa::{PacketHits, PacketRays};
 use super::wide::{WideNode, EMPTY, FAR_SCALE};
 use crate::scene::Scene;
@@ -28,6 +28,8 @@ struct Packet {
     d: [__m512; 3],
     inv: [__m512; 3],
     tmin: __m512,
+    /// The packet as one frustum, where its rays allow it (see `frustum_of`).
+    frustum: Option<Frustum>,
 }
 
 #[derive(Clone, Copy)]
@@ -42,7 +44,7 @@ struct Best {
 }
 
 #[target_feature(enable = "avx512f,avx2,bmi1,bmi2,popcnt,lzcnt")]
-unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
+unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Packet {
     let ld = |x: &[f32; 16]| _mm512_loadu_ps(x.as_ptr());
     let tiny = _mm512_set1_ps(1e-30);
     let mut inv = [_mm512_setzero_ps(); 3];
@@ -57,7 +59,51 @@ unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) 
         let v2 = _mm512_mask_blend_ps(small, v, signed_tiny);
         inv[a] = _mm512_div_ps(_mm512_set1_ps(1.0), v2);
     }
-    Packet { o: [ld(&o[0]), ld(&o[1]), ld(&o[2])], d: [ld(&d[0]), ld(&d[1]), ld(&d[2])], inv, tmin: ld(tmin) }
+    let (o, tmin) = ([ld(&o[0]), ld(&o[1]), ld(&o[2])], ld(tmin));
+    let frustum = frustum_of(&o, &inv, tmin, active);
+    Packet { o, d: [ld(&d[0]), ld(&d[1]), ld(&d[2])], inv, tmin, frustum }
+}
+
+/// The rays of `active` as one [`Frustum`], if they share their origin (bit for bit, up to the
+/// sign of zero, which no subtraction from it tells apart) and on each axis the sign of their
+/// reciprocal direction (never zero or NaN). Lanes outside `active` do not count, and a
+/// frustum of more rays than those still active later (any-hit) stays conservative.
+#[inline(always)]
+unsafe fn frustum_of(o: &[__m512; 3], inv: &[__m512; 3], tmin: __m512, active: u32) -> Option<Frustum> {
+    let act = active as __mmask16;
+    if act == 0 {
+        return None;
+    }
+    let first = active.trailing_zeros();
+    let lane = |v: __m512| _mm512_permutexvar_ps(_mm512_set1_epi32(first as i32), v);
+    let (mut near, mut far) = ([0usize; 3], [0usize; 3]);
+    let b8 = |x: f32| _mm256_set1_ps(x);
+    let mut f = Frustum {
+        o: [_mm256_setzero_ps(); 3],
+        inv_lo: [_mm256_setzero_ps(); 3],
+        inv_hi: [_mm256_setzero_ps(); 3],
+        tmin: b8(_mm512_mask_reduce_min_ps(act, tmin)),
+        near,
+        far,
+    };
+    for a in 0..3 {
+        let oa = lane(o[a]);
+        if _mm512_mask_cmp_ps_mask(act, o[a], oa, _CMP_EQ_OQ) != act {
+            return None;
+        }
+        let neg = _mm512_mask_cmp_ps_mask(act, inv[a], _mm512_setzero_ps(), _CMP_LT_OQ);
+        if neg != 0 && neg != act {
+            return None;
+        }
+        near[a] = 2 * a + (neg != 0) as usize;
+        far[a] = 2 * a + (neg == 0) as usize;
+        f.o[a] = _mm512_castps512_ps256(oa);
+        f.inv_lo[a] = b8(_mm512_mask_reduce_min_ps(act, inv[a]));
+        f.inv_hi[a] = b8(_mm512_mask_reduce_max_ps(act, inv[a]));
+    }
+    f.near = near;
+    f.far = far;
+    Some(f)
 }
 
 /// Which of the eight children of `n` some active ray enters before its cull limit, and per
@@ -65,9 +111,18 @@ unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) 
 /// is skipped only when it lies beyond every active ray's cull limit).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-unsafe fn packet_node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, dist: &mut [f32; 8]) -> u32 {
+unsafe fn packet_node(
+    pk: &Packet,
+    n: &WideNode<8>,
+    cull: __m512,
+    active: u32,
+    mut cand: u32,
+    dist: &mut [f32; 8],
+) -> u32 {
     let mut mask = 0u32;
-    for k in 0..8 {
+    while cand != 0 {
+        let k = cand.trailing_zeros() as usize;
+        cand &= cand - 1;
         if n.child[k] == EMPTY {
             continue;
         }
@@ -209,8 +264,8 @@ impl Lanes for Avx512x16 {
     type Lane = __m512;
 
     #[inline(always)]
-    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
-        make_packet(o, d, tmin)
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Packet {
+        make_packet(o, d, tmin, active)
     }
 
     #[inline(always)]
@@ -237,8 +292,24 @@ impl Lanes for Avx512x16 {
     }
 
     #[inline(always)]
-    unsafe fn node(pk: &Packet, n: &WideNode<8>, cull: __m512, active: u32, dist: &mut [f32; 8]) -> u32 {
-        packet_node(pk, n, cull, active, dist)
+    unsafe fn node(
+        pk: &Packet,
+        n: &WideNode<8>,
+        cull: __m512,
+        limit: f32,
+        active: u32,
+        dist: &mut [f32; 8],
+    ) -> u32 {
+        // The frustum's test of all eight children at once first; each ray's own test then
+        // only for the children the frustum may enter. Without the second, a frustum as wide
+        // as sixteen pixels enters every small node between its rays (1 spp on the dragon:
+        // up to twice the time); with it, a pixel's sixteen samples skip most children at the
+        // cost of one 8-lane test.
+        let cand = match &pk.frustum {
+            Some(f) => frustum_node(f, n, limit, dist),
+            None => 0xff,
+        };
+        packet_node(pk, n, cull, active, cand, dist)
     }
 
     #[inline(always)]
