@@ -6,7 +6,7 @@
 //! operations, so every ray gets the hit it gets alone, bit for bit.
 //!
 //! A packet of sixteen whose rays share their origin and direction signs (camera rays) first
-//! tests each node as one frustum, eight children at once ([`Frustum`], exact by
+//! tests each node as one frustum, eight children at once (`Frustum`, exact by
 //! monotonicity), and runs the per-ray test only on the children the frustum may enter.
 
 #![cfg(target_arch = "x86_64")]
