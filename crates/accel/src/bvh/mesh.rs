@@ -3,7 +3,9 @@
 
 use super::build::{BuildParams, Bvh};
 use super::store::{Plain, Store};
-use super::wide::{cull_limit, push_sorted, BoxRay, Stack, WideBvh, WideNode, EMPTY, LEAF_BIT};
+use super::wide::{
+    cull_limit, push_sorted, push_unsorted, BoxRay, Stack, WideBvh, WideNode, EMPTY, LEAF_BIT,
+};
 use coray_formats::blob::MeshBlob;
 use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
 
@@ -41,7 +43,11 @@ macro_rules! traverse {
                         continue;
                     }
                     _ => {
-                        cur = push_sorted(node, mask, &tn, &mut stack);
+                        cur = if $any {
+                            push_unsorted(node, mask, &tn, &mut stack)
+                        } else {
+                            push_sorted(node, mask, &tn, &mut stack)
+                        };
                         continue;
                     }
                 }

@@ -13,7 +13,7 @@
 
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
 use super::soa::{PacketHits, PacketRays};
-use super::wide::{push_sorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use super::wide::{push_sorted, push_unsorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::Scene;
 use std::arch::x86_64::*;
 
@@ -243,7 +243,9 @@ pub(super) trait Lanes {
     /// than the nearest entry of those rays (the stack orders by it and skips a popped child
     /// that lies beyond `limit`). The mask may hold children that no ray enters, never miss
     /// one that some ray does.
-    unsafe fn node(
+    /// With `ANY` (occlusion), the order of the children does not matter and no distances are
+    /// found: `descend` then stacks them as they come.
+    unsafe fn node<const ANY: bool>(
         pk: &Self::Packet,
         n: &WideNode<8>,
         cull: Self::Lane,
@@ -303,7 +305,7 @@ impl Lanes for Avx2x8 {
     }
 
     #[inline(always)]
-    unsafe fn node(
+    unsafe fn node<const ANY: bool>(
         pk: &Packet,
         n: &WideNode<8>,
         cull: __m256,
@@ -333,9 +335,13 @@ impl Lanes for Avx2x8 {
 /// Where the walk goes from an interior node whose children `mask` (not empty) some ray
 /// enters: the nearest, with the others on the stack.
 #[inline(always)]
-fn descend(node: &WideNode<8>, mask: u32, dist: &[f32; 8], stack: &mut Stack) -> u32 {
+fn descend<const ANY: bool>(node: &WideNode<8>, mask: u32, dist: &[f32; 8], stack: &mut Stack) -> u32 {
     if mask & (mask - 1) == 0 {
         node.child[mask.trailing_zeros() as usize]
+    } else if ANY {
+        // Any occluder will do: no order, and nothing popped is skipped for its distance (the
+        // cull limits of the rays still looking do not change), so none was found.
+        push_unsorted(node, mask, &[f32::NEG_INFINITY; 8], stack)
     } else {
         push_sorted(node, mask, dist, stack)
     }
@@ -376,9 +382,9 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
         }
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
-            let mask = L::node(pk, node, cull, limit, active, &mut dist);
+            let mask = L::node::<ANY>(pk, node, cull, limit, active, &mut dist);
             if mask != 0 {
-                cur = descend(node, mask, &dist, &mut stack);
+                cur = descend::<ANY>(node, mask, &dist, &mut stack);
                 continue;
             }
         } else {
@@ -438,9 +444,9 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
         let limit = L::max_cull(cull, active);
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
-            let mask = L::node(&world, node, cull, limit, active, &mut dist);
+            let mask = L::node::<ANY>(&world, node, cull, limit, active, &mut dist);
             if mask != 0 {
-                cur = descend(node, mask, &dist, &mut stack);
+                cur = descend::<ANY>(node, mask, &dist, &mut stack);
                 continue;
             }
         } else {

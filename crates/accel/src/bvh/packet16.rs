@@ -111,7 +111,7 @@ unsafe fn frustum_of(o: &[__m512; 3], inv: &[__m512; 3], tmin: __m512, active: u
 /// is skipped only when it lies beyond every active ray's cull limit).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-unsafe fn packet_node(
+unsafe fn packet_node<const ANY: bool>(
     pk: &Packet,
     n: &WideNode<8>,
     cull: __m512,
@@ -139,7 +139,9 @@ unsafe fn packet_node(
         let m = _mm512_cmp_ps_mask(tnear, tfar, _CMP_LE_OQ) as u32 & active;
         if m != 0 {
             mask |= 1 << k;
-            dist[k] = _mm512_mask_reduce_min_ps(m as __mmask16, tnear);
+            if !ANY {
+                dist[k] = _mm512_mask_reduce_min_ps(m as __mmask16, tnear);
+            }
         }
     }
     mask
@@ -292,7 +294,7 @@ impl Lanes for Avx512x16 {
     }
 
     #[inline(always)]
-    unsafe fn node(
+    unsafe fn node<const ANY: bool>(
         pk: &Packet,
         n: &WideNode<8>,
         cull: __m512,
@@ -309,7 +311,7 @@ impl Lanes for Avx512x16 {
             Some(f) => frustum_node(f, n, limit, dist),
             None => 0xff,
         };
-        packet_node(pk, n, cull, active, cand, dist)
+        packet_node::<ANY>(pk, n, cull, active, cand, dist)
     }
 
     #[inline(always)]

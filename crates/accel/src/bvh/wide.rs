@@ -369,6 +369,26 @@ impl Default for Stack {
     }
 }
 
+/// Pushes the children in `mask` onto `stack` in slot order with their entry distances, except
+/// the first, which it returns: for any-hit queries, where the order does not matter. `mask`
+/// has at least two bits set.
+#[inline(always)]
+pub fn push_unsorted<const W: usize>(
+    node: &WideNode<W>,
+    mut mask: u32,
+    tn: &[f32; W],
+    stack: &mut Stack,
+) -> u32 {
+    let first = node.child[mask.trailing_zeros() as usize];
+    mask &= mask - 1;
+    while mask != 0 {
+        let k = mask.trailing_zeros() as usize;
+        stack.push((node.child[k], tn[k]));
+        mask &= mask - 1;
+    }
+    first
+}
+
 /// Orders the children in `mask` by entry distance onto `stack`, farthest deepest, except the
 /// nearest, which it returns. `mask` has at least two bits set.
 #[inline(always)]
