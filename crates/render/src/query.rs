@@ -75,13 +75,7 @@ pub fn trace_closest_into(
                         packet.load_rows(group);
                         scene.intersect_packet_soa(&packet, &mut hits, ctx)
                     } {
-                        for j in 0..tuv.len() {
-                            (tuv[j], ids[j]) = if hits.is_hit(j) {
-                                ([hits.t[j], hits.u[j], hits.v[j]], [hits.inst[j], hits.prim[j]])
-                            } else {
-                                MISS
-                            };
-                        }
+                        hits.write_closest(tuv, ids);
                     } else {
                         for (j, row) in group.chunks_exact(8).enumerate() {
                             (tuv[j], ids[j]) = match scene.intersect(&ray_from_row(row), ctx) {

@@ -43,14 +43,18 @@ struct Best {
     found: __mmask16,
 }
 
-#[target_feature(enable = "avx512f,avx2,bmi1,bmi2,popcnt,lzcnt")]
+/// The rays with what the box tests need. Inlined into the traversal (no closures here: a
+/// closure would be compiled without the caller's processor features and call the intrinsics
+/// instead of inlining them).
+#[inline(always)]
 unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Packet {
-    let ld = |x: &[f32; 16]| _mm512_loadu_ps(x.as_ptr());
     let tiny = _mm512_set1_ps(1e-30);
     let mut inv = [_mm512_setzero_ps(); 3];
+    let mut dv = [_mm512_setzero_ps(); 3];
+    let mut ov = [_mm512_setzero_ps(); 3];
     for a in 0..3 {
         // As in `BoxRay::new`: components below 1e-30 become 1e-30 with their sign.
-        let v = ld(&d[a]);
+        let v = _mm512_loadu_ps(d[a].as_ptr());
         let small = _mm512_cmp_ps_mask(_mm512_abs_ps(v), tiny, _CMP_LT_OQ);
         let signed_tiny = _mm512_castsi512_ps(_mm512_or_si512(
             _mm512_castps_si512(tiny),
@@ -58,10 +62,12 @@ unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], 
         ));
         let v2 = _mm512_mask_blend_ps(small, v, signed_tiny);
         inv[a] = _mm512_div_ps(_mm512_set1_ps(1.0), v2);
+        dv[a] = v;
+        ov[a] = _mm512_loadu_ps(o[a].as_ptr());
     }
-    let (o, tmin) = ([ld(&o[0]), ld(&o[1]), ld(&o[2])], ld(tmin));
-    let frustum = frustum_of(&o, &inv, tmin, active);
-    Packet { o, d: [ld(&d[0]), ld(&d[1]), ld(&d[2])], inv, tmin, frustum }
+    let tmin = _mm512_loadu_ps(tmin.as_ptr());
+    let frustum = frustum_of(&ov, &inv, tmin, active);
+    Packet { o: ov, d: dv, inv, tmin, frustum }
 }
 
 /// The rays of `active` as one [`Frustum`], if they share their origin (bit for bit, up to the
@@ -74,20 +80,18 @@ unsafe fn frustum_of(o: &[__m512; 3], inv: &[__m512; 3], tmin: __m512, active: u
     if act == 0 {
         return None;
     }
-    let first = active.trailing_zeros();
-    let lane = |v: __m512| _mm512_permutexvar_ps(_mm512_set1_epi32(first as i32), v);
+    let first = _mm512_set1_epi32(active.trailing_zeros() as i32);
     let (mut near, mut far) = ([0usize; 3], [0usize; 3]);
-    let b8 = |x: f32| _mm256_set1_ps(x);
     let mut f = Frustum {
         o: [_mm256_setzero_ps(); 3],
         inv_lo: [_mm256_setzero_ps(); 3],
         inv_hi: [_mm256_setzero_ps(); 3],
-        tmin: b8(_mm512_mask_reduce_min_ps(act, tmin)),
+        tmin: _mm256_set1_ps(_mm512_mask_reduce_min_ps(act, tmin)),
         near,
         far,
     };
     for a in 0..3 {
-        let oa = lane(o[a]);
+        let oa = _mm512_permutexvar_ps(first, o[a]);
         if _mm512_mask_cmp_ps_mask(act, o[a], oa, _CMP_EQ_OQ) != act {
             return None;
         }
@@ -98,8 +102,8 @@ unsafe fn frustum_of(o: &[__m512; 3], inv: &[__m512; 3], tmin: __m512, active: u
         near[a] = 2 * a + (neg != 0) as usize;
         far[a] = 2 * a + (neg == 0) as usize;
         f.o[a] = _mm512_castps512_ps256(oa);
-        f.inv_lo[a] = b8(_mm512_mask_reduce_min_ps(act, inv[a]));
-        f.inv_hi[a] = b8(_mm512_mask_reduce_max_ps(act, inv[a]));
+        f.inv_lo[a] = _mm256_set1_ps(_mm512_mask_reduce_min_ps(act, inv[a]));
+        f.inv_hi[a] = _mm256_set1_ps(_mm512_mask_reduce_max_ps(act, inv[a]));
     }
     f.near = near;
     f.far = far;

@@ -241,6 +241,68 @@ impl PacketHits {
     }
 }
 
+impl PacketHits {
+    /// The closest-hit answers of the first `tuv.len()` lanes (at most 16) in the query
+    /// layout: per ray `(t, u, v)` and `(instance, triangle)`, a miss as `t = inf`, `u = v = 0`
+    /// and ids `u32::MAX`. Sixteen lanes are interleaved with AVX-512 where it runs.
+    #[inline]
+    pub fn write_closest(&self, tuv: &mut [[f32; 3]], ids: &mut [[u32; 2]]) {
+        let n = tuv.len();
+        assert!(n <= MAX_PACKET && ids.len() == n, "{n} and {} answers", ids.len());
+        #[cfg(target_arch = "x86_64")]
+        if n == MAX_PACKET && super::packet16::available() {
+            // SAFETY: AVX-512F runs here (checked above); both outputs hold 16 entries.
+            unsafe { self.write16_avx512(tuv.as_mut_ptr() as *mut f32, ids.as_mut_ptr() as *mut u32) };
+            return;
+        }
+        for j in 0..n {
+            (tuv[j], ids[j]) = if self.is_hit(j) {
+                ([self.t[j], self.u[j], self.v[j]], [self.inst[j], self.prim[j]])
+            } else {
+                ([f32::INFINITY, 0.0, 0.0], [u32::MAX; 2])
+            };
+        }
+    }
+
+    /// [`PacketHits::write_closest`] of sixteen lanes: misses masked, then `t, u, v` and the
+    /// two ids interleaved by two-source permutes into 48 and 32 consecutive values.
+    ///
+    /// # Safety
+    ///
+    /// AVX-512F must run; `tuv` must point to 48 writable floats and `ids` to 32 values.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn write16_avx512(&self, tuv: *mut f32, ids: *mut u32) {
+        use std::arch::x86_64::*;
+        let inst = _mm512_loadu_si512(self.inst.as_ptr() as *const __m512i);
+        let hit = _mm512_cmpneq_epi32_mask(inst, _mm512_set1_epi32(-1));
+        let t = _mm512_mask_blend_ps(hit, _mm512_set1_ps(f32::INFINITY), _mm512_loadu_ps(self.t.as_ptr()));
+        let u = _mm512_maskz_mov_ps(hit, _mm512_loadu_ps(self.u.as_ptr()));
+        let v = _mm512_maskz_mov_ps(hit, _mm512_loadu_ps(self.v.as_ptr()));
+        let prim = _mm512_loadu_si512(self.prim.as_ptr() as *const __m512i);
+        let prim = _mm512_mask_blend_epi32(hit, _mm512_set1_epi32(-1), prim);
+        for j in 0..3 {
+            // Output value p = 16 j + i is component p % 3 of ray p / 3.
+            let (mut tu, mut vi, mut is_v) = ([0i32; 16], [0i32; 16], 0u16);
+            for i in 0..16 {
+                let p = 16 * j + i;
+                let (ray, c) = ((p / 3) as i32, p % 3);
+                tu[i] = if c == 1 { 16 + ray } else { ray };
+                vi[i] = ray;
+                is_v |= ((c == 2) as u16) << i;
+            }
+            let idx = _mm512_loadu_si512(tu.as_ptr() as *const __m512i);
+            let w = _mm512_permutex2var_ps(t, idx, u);
+            let w = _mm512_mask_permutexvar_ps(w, is_v, _mm512_loadu_si512(vi.as_ptr() as *const __m512i), v);
+            _mm512_storeu_ps(tuv.add(16 * j), w);
+        }
+        let lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+        let hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+        _mm512_storeu_si512(ids as *mut __m512i, _mm512_permutex2var_epi32(inst, lo, prim));
+        _mm512_storeu_si512(ids.add(16) as *mut __m512i, _mm512_permutex2var_epi32(inst, hi, prim));
+    }
+}
+
 impl Default for PacketHits {
     fn default() -> PacketHits {
         PacketHits::MISS
@@ -259,6 +321,36 @@ mod tests {
             v
         };
         bits(a) == bits(b)
+    }
+
+    /// Sixteen lanes of answers written with AVX-512 where it runs: the same as lane by lane.
+    #[test]
+    fn sixteen_answers_write_as_lane_by_lane() {
+        let mut h = PacketHits::MISS;
+        for k in 0..16 {
+            if k % 3 != 1 {
+                (h.t[k], h.u[k], h.v[k]) = (k as f32 + 0.5, k as f32 * 0.01, 1.0 - k as f32 * 0.02);
+                (h.inst[k], h.prim[k]) = (k as u32 % 4, 1000 + k as u32);
+            } else {
+                // A miss whose other lanes hold leftovers: written as a miss all the same.
+                (h.t[k], h.u[k], h.prim[k]) = (3.0, 0.25, 7);
+            }
+        }
+        let (mut tuv, mut ids) = ([[9f32; 3]; 16], [[9u32; 2]; 16]);
+        h.write_closest(&mut tuv, &mut ids);
+        for k in 0..16 {
+            let want = if k % 3 != 1 {
+                ([k as f32 + 0.5, k as f32 * 0.01, 1.0 - k as f32 * 0.02], [k as u32 % 4, 1000 + k as u32])
+            } else {
+                ([f32::INFINITY, 0.0, 0.0], [u32::MAX; 2])
+            };
+            assert_eq!((tuv[k], ids[k]), want, "lane {k}");
+        }
+        // Fewer lanes: the others are left alone.
+        let (mut tuv, mut ids) = ([[9f32; 3]; 16], [[9u32; 2]; 16]);
+        h.write_closest(&mut tuv[..5], &mut ids[..5]);
+        assert_eq!((tuv[4], ids[4]), ([f32::INFINITY, 0.0, 0.0], [u32::MAX; 2]));
+        assert_eq!((tuv[5], ids[5]), ([9.0; 3], [9; 2]));
     }
 
     /// Sixteen rows take the vector path where AVX-512 runs: the same lanes as lane by lane,
