@@ -63,9 +63,11 @@ for n in $INSTANCES; do
             else
                 R=$SH; extra=(--occlusion); ref=(--ref-occ "$OUT/coray.npy")
             fi
-            # coray: one process per run (each loads the scene, mapping the BVH meshconv stored).
+            # coray: one process per run (each loads the scene, mapping the BVH meshconv stored),
+            # each tracing the rays --repeat times and reporting its best pass, as the Embree
+            # harness reports the best of its runs; the table takes the median over processes.
             for r in $(seq "$RUNS"); do
-                $CORAY trace -s "$S" --rays "$R" -o "$OUT/coray.npy" "${extra[@]}" --threads "$THREADS" 2>&1 | tail -1 > "$OUT/coray.$r.json"
+                $CORAY trace -s "$S" --rays "$R" -o "$OUT/coray.npy" "${extra[@]}" --threads "$THREADS" --repeat "$RUNS" 2>&1 | tail -1 > "$OUT/coray.$r.json"
             done
             "$OUT/embree_bench" "$OUT/dragon$n.flat" "$R" --mode $mode --threads "$THREADS" --runs "$RUNS" "${ref[@]}" > "$OUT/embree.json"
             python3 - "$OUT" "$RUNS" "$n" "$spp" "$mode" >> "$RES" <<'PY'
