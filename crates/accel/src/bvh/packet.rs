@@ -7,7 +7,8 @@
 //!
 //! A packet of sixteen whose rays share their origin and direction signs (camera rays) first
 //! tests each node as one frustum, eight children at once (`Frustum`, exact by
-//! monotonicity), and runs the per-ray test only on the children the frustum may enter.
+//! monotonicity), and runs the per-ray test only on the children the frustum may enter, or
+//! not at all when the rays lie within about a pixel of each other (`packet16::NARROW`).
 
 #![cfg(target_arch = "x86_64")]
 

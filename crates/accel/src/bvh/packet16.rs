@@ -30,6 +30,9 @@ struct Packet {
     tmin: __m512,
     /// The packet as one frustum, where its rays allow it (see `frustum_of`).
     frustum: Option<Frustum>,
+    /// Whether the frustum is narrow enough ([`NARROW`]) for its test alone to decide which
+    /// children to enter, without each ray's test after it.
+    narrow: bool,
 }
 
 #[derive(Clone, Copy)]
@@ -67,7 +70,29 @@ unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], 
     }
     let tmin = _mm512_loadu_ps(tmin.as_ptr());
     let frustum = frustum_of(&ov, &inv, tmin, active);
-    Packet { o: ov, d: dv, inv, tmin, frustum }
+    let narrow = frustum.is_some() && narrow(&dv, active);
+    Packet { o: ov, d: dv, inv, tmin, frustum, narrow }
+}
+
+/// How far apart a packet's directions may lie, relative to their size, for the frustum test
+/// to stand alone (`Packet::narrow`): about a tenth of a degree, which a pixel's samples at
+/// common resolutions are within (800 pixels across 50 degrees: 0.06 degrees a pixel) and a
+/// row of sixteen pixels is not.
+pub const NARROW: f32 = 2e-3;
+
+/// Whether every active ray's direction lies within [`NARROW`] of the first one's, on every
+/// axis, relative to the first one's largest component.
+#[inline(always)]
+unsafe fn narrow(d: &[__m512; 3], active: u32) -> bool {
+    let act = active as __mmask16;
+    let first = _mm512_set1_epi32(active.trailing_zeros() as i32);
+    let (mut spread, mut size) = (0f32, 0f32);
+    for &da in d {
+        let f = _mm512_permutexvar_ps(first, da);
+        spread = spread.max(_mm512_mask_reduce_max_ps(act, _mm512_abs_ps(_mm512_sub_ps(da, f))));
+        size = size.max(_mm512_cvtss_f32(_mm512_abs_ps(f)));
+    }
+    spread <= NARROW * size
 }
 
 /// The rays of `active` as one [`Frustum`], if they share their origin (bit for bit, up to the
@@ -307,14 +332,18 @@ impl Lanes for Avx512x16 {
         dist: &mut [f32; 8],
     ) -> u32 {
         // The frustum's test of all eight children at once first; each ray's own test then
-        // only for the children the frustum may enter. Without the second, a frustum as wide
-        // as sixteen pixels enters every small node between its rays (1 spp on the dragon:
-        // up to twice the time); with it, a pixel's sixteen samples skip most children at the
-        // cost of one 8-lane test.
+        // only for the children the frustum may enter, unless the frustum is narrow (a
+        // pixel's samples), when it decides alone. Alone, a frustum as wide as sixteen pixels
+        // would enter every small node between its rays (1 spp on the dragon: up to twice the
+        // time); followed by the rays' tests, a narrow one would mostly test again what it
+        // already knows.
         let cand = match &pk.frustum {
             Some(f) => frustum_node(f, n, limit, dist),
             None => 0xff,
         };
+        if pk.narrow {
+            return cand;
+        }
         packet_node::<ANY>(pk, n, cull, active, cand, dist)
     }
 
