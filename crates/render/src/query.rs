@@ -50,7 +50,7 @@ pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> Closest
 
 /// [`trace_closest_with`] into the caller's arrays (one entry per ray, every entry written,
 /// misses included), so that a caller streaming blocks of rays reuses them: fresh arrays of
-/// this size cost a page fault per 4 KiB, as much as tracing the rays on a miss-heavy scene.
+/// this size fault in a page at a time (about a tenth of a miss-heavy trace's time).
 pub fn trace_closest_into(
     scene: &Scene,
     rays: &[f32],

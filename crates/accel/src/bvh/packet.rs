@@ -437,12 +437,13 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut dist = [0f32; 8];
+    // As in `mesh_packet`: the cull limits change only where an instance's mesh changes `best`.
+    let mut cull = L::cull(&best);
+    let mut limit = L::max_cull(cull, active);
     loop {
         if cur == EMPTY {
             break;
         }
-        let cull = L::cull(&best);
-        let limit = L::max_cull(cull, active);
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
             let mask = L::node::<ANY>(&world, node, cull, limit, active, &mut dist);
@@ -474,11 +475,10 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                     break;
                 }
             }
+            cull = L::cull(&best);
+            limit = L::max_cull(cull, active);
         }
-        match pop_within(
-            &mut stack,
-            if cur & LEAF_BIT == 0 { limit } else { L::max_cull(L::cull(&best), active) },
-        ) {
+        match pop_within(&mut stack, limit) {
             Some(c) => cur = c,
             None => break,
         }
