@@ -595,6 +595,7 @@ impl Scene {
         (mesh + grid + ibvh + size_of_val(&self.instances[..])) as u64
     }
 
+    /// Triangles over all instances (a mesh instanced twice counts twice).
     pub fn triangle_count(&self) -> u64 {
         self.instances.iter().map(|i| self.meshes[i.mesh as usize].blob.source_triangles() as u64).sum()
     }

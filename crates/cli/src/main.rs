@@ -472,7 +472,7 @@ fn render_cmd(
     }
     let s = s;
     eprintln!(
-        "loaded {} in {:.2} s ({}{}): {} meshes, {} mesh instances, {} triangles, {} lights",
+        "loaded {} in {:.2} s ({}{}): {} meshes ({} triangles), {} mesh instances ({} triangles instanced), {} lights",
         scene.display(),
         s.load_seconds,
         accel.name(),
@@ -481,6 +481,7 @@ fn render_cmd(
             n => format!(", {n} stored BVHs mapped"),
         },
         s.meshes.len(),
+        s.meshes.iter().map(|m| m.blob.source_triangles() as u64).sum::<u64>(),
         s.instances.len(),
         s.triangle_count(),
         s.lights.len()

@@ -154,7 +154,8 @@ pub fn scalar_ray(ray: &Ray, tris: &[f32], any: bool) -> (WireHit, u64) {
     (best, tests)
 }
 
-/// The conservative pre-test of the SIMD kernels. With `det` the determinant and `n = s . p`,
+/// The conservative pre-test of the AVX2 kernel (the AVX-512 one runs every test to the end).
+/// With `det` the determinant and `n = s . p`,
 /// the exact `u = n * (1 / det)` lies within about 2.4e-7 of `n / det` for `u` near the
 /// accepted range `[-EDGE_EPS, 1 + EDGE_EPS]`; so a lane with `n * sign(det)` outside
 /// `[MAY_LO |det|, MAY_HI |det|]` (margins of 1e-6) cannot pass the exact test, and a bundle in
@@ -336,10 +337,6 @@ mod x86 {
         let neps = _mm512_set1_ps(-EDGE_EPS);
         let one_eps = _mm512_set1_ps(1.0 + EDGE_EPS);
         let ones = _mm512_set1_ps(1.0);
-        let lo_k = _mm512_set1_ps(MAY_LO);
-        let hi_k = _mm512_set1_ps(MAY_HI);
-        let tiny = _mm512_set1_ps(MAY_TINY);
-        let sign = _mm512_set1_epi32(i32::MIN);
         let mut tests = 0u64;
         for (j, t) in tris.chunks_exact(TRI_WORDS).enumerate() {
             tests += 1;
@@ -355,8 +352,9 @@ mod x86 {
                 _mm512_mul_ps(e1z, pz),
             );
             let adet = _mm512_abs_ps(det);
+            // Each further condition is a masked compare: the mask ANDs in for free.
             let mut ok =
-                _mm512_cmp_ps_mask(adet, zero, _CMP_GT_OQ) & _mm512_cmp_ps_mask(adet, inf, _CMP_LT_OQ);
+                _mm512_mask_cmp_ps_mask(_mm512_cmp_ps_mask(adet, zero, _CMP_GT_OQ), adet, inf, _CMP_LT_OQ);
             let sx = _mm512_sub_ps(ox, ax);
             let sy = _mm512_sub_ps(oy, ay);
             let sz = _mm512_sub_ps(oz, az);
@@ -364,22 +362,15 @@ mod x86 {
                 _mm512_add_ps(_mm512_mul_ps(sx, px), _mm512_mul_ps(sy, py)),
                 _mm512_mul_ps(sz, pz),
             );
-            let us = _mm512_castsi512_ps(_mm512_xor_si512(
-                _mm512_castps_si512(unum),
-                _mm512_and_si512(_mm512_castps_si512(det), sign),
-            ));
-            let may = (_mm512_cmp_ps_mask(us, _mm512_mul_ps(adet, lo_k), _CMP_GE_OQ)
-                & _mm512_cmp_ps_mask(us, _mm512_mul_ps(adet, hi_k), _CMP_LE_OQ))
-                | _mm512_cmp_ps_mask(adet, tiny, _CMP_LT_OQ);
-            if ok & may == 0 {
-                continue;
-            }
+            // No early exit: with thesis-like batches a bundle of sixteen goes on past these
+            // first checks for too many triangles for a branch to guess, so every test runs
+            // to the end and the masks decide (`coray bench kernel`: about 1.35 times the
+            // kernel with exits). The AVX2 kernel keeps its exits: without them it was no
+            // faster, its division costing twice as much per ray.
             let inv = _mm512_div_ps(ones, det);
             let u = _mm512_mul_ps(unum, inv);
-            ok &= _mm512_cmp_ps_mask(u, neps, _CMP_GE_OQ) & _mm512_cmp_ps_mask(u, one_eps, _CMP_LE_OQ);
-            if ok == 0 {
-                continue;
-            }
+            ok = _mm512_mask_cmp_ps_mask(ok, u, neps, _CMP_GE_OQ);
+            ok = _mm512_mask_cmp_ps_mask(ok, u, one_eps, _CMP_LE_OQ);
             let qx = _mm512_sub_ps(_mm512_mul_ps(sy, e1z), _mm512_mul_ps(sz, e1y));
             let qy = _mm512_sub_ps(_mm512_mul_ps(sz, e1x), _mm512_mul_ps(sx, e1z));
             let qz = _mm512_sub_ps(_mm512_mul_ps(sx, e1y), _mm512_mul_ps(sy, e1x));
@@ -390,8 +381,8 @@ mod x86 {
                 ),
                 inv,
             );
-            ok &= _mm512_cmp_ps_mask(v, neps, _CMP_GE_OQ)
-                & _mm512_cmp_ps_mask(_mm512_add_ps(u, v), one_eps, _CMP_LE_OQ);
+            ok = _mm512_mask_cmp_ps_mask(ok, v, neps, _CMP_GE_OQ);
+            ok = _mm512_mask_cmp_ps_mask(ok, _mm512_add_ps(u, v), one_eps, _CMP_LE_OQ);
             let tt = _mm512_mul_ps(
                 _mm512_add_ps(
                     _mm512_add_ps(_mm512_mul_ps(e2x, qx), _mm512_mul_ps(e2y, qy)),
@@ -399,12 +390,10 @@ mod x86 {
                 ),
                 inv,
             );
-            let closer = _mm512_cmp_ps_mask(tt, best_t, _CMP_LT_OQ)
-                | (!has & _mm512_cmp_ps_mask(tt, best_t, _CMP_LE_OQ));
-            ok &= _mm512_cmp_ps_mask(tt, tmin, _CMP_GE_OQ) & closer;
-            if ok == 0 {
-                continue;
-            }
+            // First hit: t <= tmax; later: strictly closer than the best.
+            let closer = _mm512_mask_cmp_ps_mask(ok, tt, best_t, _CMP_LT_OQ)
+                | _mm512_mask_cmp_ps_mask(ok & !has, tt, best_t, _CMP_LE_OQ);
+            ok = _mm512_mask_cmp_ps_mask(closer, tt, tmin, _CMP_GE_OQ);
             best_t = _mm512_mask_blend_ps(ok, best_t, tt);
             best_u = _mm512_mask_blend_ps(ok, best_u, u);
             best_v = _mm512_mask_blend_ps(ok, best_v, v);
