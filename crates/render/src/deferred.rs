@@ -369,14 +369,25 @@ pub fn trace(
     trace_with(&mut Scratch::default(), scene, rays, program, co, opts, stats)
 }
 
-/// Memory the deferred tracer reuses from pass to pass (the rays' walk states are a few hundred
-/// bytes each: allocating them afresh for every pass costs page faults).
+/// Memory the deferred tracer reuses from pass to pass and wave to wave (the rays' walk states
+/// are a few hundred bytes each, a wave's requests tens of megabytes: allocating them afresh
+/// each time costs page faults).
 #[derive(Default)]
 pub struct Scratch {
     states: Vec<RayState>,
     acc: Vec<Acc>,
     spare: Vec<Vec<u32>>,
+    /// A wave's requests as made, in runs of `REQ_CHUNK` rays, one per parallel job.
+    made: Vec<Vec<Req>>,
+    /// The same, sorted by (mesh, voxel).
+    sorted: Vec<Req>,
+    /// The rays of the wave, in ascending order.
+    order: Vec<u32>,
+    counts: Vec<u32>,
 }
+
+/// Rays per job when a wave's rays are walked on to their next voxel.
+const REQ_CHUNK: usize = 4096;
 
 /// [`trace`] with reusable memory.
 pub fn trace_with(
@@ -402,27 +413,28 @@ pub fn trace_with(
 /// A ray's request for a mesh voxel: `(mesh << 32 | voxel, ray, the ray as sent)`.
 type Req = (u64, u32, WireRay);
 
-/// Sorts a wave's requests by (mesh, voxel), keeping the ray order within a voxel: a counting
-/// sort over all meshes' voxels (`base[m]` is mesh `m`'s first voxel in one numbering), stable,
-/// so the order depends only on the requests.
-fn sort_requests(reqs: Vec<Req>, base: &[u32], counts: &mut Vec<u32>) -> Vec<Req> {
+/// Sorts a wave's requests (`made`, in runs) by (mesh, voxel) into `out`, keeping the ray
+/// order within a voxel: a counting sort over all meshes' voxels (`base[m]` is mesh `m`'s first
+/// voxel in one numbering), stable, so the order depends only on the requests.
+fn sort_requests(made: &[Vec<Req>], base: &[u32], counts: &mut Vec<u32>, out: &mut Vec<Req>) {
     let total = *base.last().unwrap_or(&0) as usize;
     let dense = |key: u64| (base[(key >> 32) as usize] + (key & 0xffff_ffff) as u32) as usize;
     counts.clear();
     counts.resize(total + 1, 0);
-    for &(k, _, _) in &reqs {
+    let all = || made.iter().flatten();
+    for &(k, _, _) in all() {
         counts[dense(k) + 1] += 1;
     }
     for i in 0..total {
         counts[i + 1] += counts[i];
     }
-    let mut out = vec![(0u64, 0u32, WireRay::default()); reqs.len()];
-    for &(k, r, w) in &reqs {
+    out.clear();
+    out.resize(made.iter().map(Vec::len).sum(), (0u64, 0u32, WireRay::default()));
+    for &(k, r, w) in all() {
         let d = dense(k);
         out[counts[d] as usize] = (k, r, w);
         counts[d] += 1;
     }
-    out
 }
 
 /// Cuts a wave's sorted requests into batches (one per mesh voxel, split where a batch does not
@@ -526,34 +538,39 @@ fn trace_pass(
         });
     }
     stats.unit = if scene.meshes.iter().any(|m| m.treelets.is_some()) { "treelet" } else { "voxel" };
-    let Scratch { states, acc, spare } = scratch;
+    let Scratch { states, acc, spare, made, sorted, order, counts } = scratch;
     states.clear();
     states.par_extend(rays.par_iter().map(|r| RayState::new(scene, *r)));
     acc.clear();
     acc.resize(states.len(), Acc::default());
     // Walks the rays of the last wave (their answers merged into `acc`) on to their next
-    // voxel, in parallel; returns the next wave's requests in the order of `rays`.
-    let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[u32]| -> Vec<Req> {
+    // voxel, in parallel; leaves the next wave's requests in `made`, in the order of `rays`.
+    let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[u32], made: &mut Vec<Vec<Req>>| {
         let st = Shared(states.as_mut_ptr());
         let ac = Shared(acc.as_mut_ptr());
-        rays.par_iter()
-            .filter_map(|&i| {
+        made.resize_with(rays.len().div_ceil(REQ_CHUNK), Vec::new);
+        rays.par_chunks(REQ_CHUNK).zip(made.par_iter_mut()).for_each(|(ids, out)| {
+            out.clear();
+            for &i in ids {
                 // SAFETY: the ray ids of a wave are distinct (one request per waiting ray) and
                 // below `states.len()`, so each element is touched by one thread only.
                 let (s, a) = unsafe { (&mut *st.at(i as usize), &mut *ac.at(i as usize)) };
-
                 s.apply(scene, any, a.hit.take());
-                s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i, s.wire()))
-            })
-            .collect()
+                if let Some((m, v)) = s.advance(scene) {
+                    out.push((((m as u64) << 32) | v as u64, i, s.wire()));
+                }
+            }
+        });
     };
-    let mut requests: Vec<Req> = states
-        .par_iter_mut()
-        .enumerate()
-        .filter_map(|(i, s)| {
-            s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i as u32, s.wire()))
-        })
-        .collect();
+    made.resize_with(states.len().div_ceil(REQ_CHUNK), Vec::new);
+    states.par_chunks_mut(REQ_CHUNK).zip(made.par_iter_mut()).enumerate().for_each(|(c, (chunk, out))| {
+        out.clear();
+        for (k, s) in chunk.iter_mut().enumerate() {
+            if let Some((m, v)) = s.advance(scene) {
+                out.push((((m as u64) << 32) | v as u64, (c * REQ_CHUNK + k) as u32, s.wire()));
+            }
+        }
+    });
     let mut wave = 0u32;
     // Each mesh's first voxel in one numbering of all meshes' voxels, for the counting sort.
     let mut voxel_base = Vec::with_capacity(scene.meshes.len() + 1);
@@ -563,15 +580,16 @@ fn trace_pass(
         total += unit_count(m);
     }
     voxel_base.push(total);
-    let mut counts: Vec<u32> = Vec::new();
-    while !requests.is_empty() {
+    while made.iter().any(|m| !m.is_empty()) {
         wave += 1;
         // The wave's rays in ascending order (as the requests were made), so that walking them
         // on reads their states front to back.
-        let order: Vec<u32> = requests.iter().map(|r| r.1).collect();
-        let reqs = sort_requests(std::mem::take(&mut requests), &voxel_base, &mut counts);
+        order.clear();
+        order.extend(made.iter().flatten().map(|r| r.1));
+        sort_requests(made, &voxel_base, counts, sorted);
+        let reqs: &[Req] = sorted;
 
-        let plans = plan_wave(scene, &reqs, bundles, budget, co.max_batch_rays(), program, wave, stats);
+        let plans = plan_wave(scene, reqs, bundles, budget, co.max_batch_rays(), program, wave, stats);
         // Encode every task of the wave in parallel.
         let mut buffers: Vec<Vec<u32>> = (0..plans.len()).map(|_| spare.pop().unwrap_or_default()).collect();
         {
@@ -581,11 +599,14 @@ fn trace_pass(
                     .iter()
                     .map(|x| ((x.req_end - x.req_start) as usize, (x.tri_end - x.tri_start) as usize))
                     .collect();
-                // Each part's mesh and unit.
-                let units: Vec<(&coray_accel::Mesh, u32)> = p
+                // Each part's mesh, unit and the mesh's vertex positions.
+                let units: Vec<(&coray_accel::Mesh, u32, &[[f32; 3]])> = p
                     .parts
                     .iter()
-                    .map(|part| (&scene.meshes[(part.key >> 32) as usize], (part.key & 0xffff_ffff) as u32))
+                    .map(|part| {
+                        let mesh = &scene.meshes[(part.key >> 32) as usize];
+                        (mesh, (part.key & 0xffff_ffff) as u32, mesh.blob.positions())
+                    })
                     .collect();
                 encode_task(
                     program,
@@ -593,9 +614,9 @@ fn trace_pass(
                     &sizes,
                     |b, i| reqs[p.parts[b].req_start as usize + i].2,
                     |b, j| {
-                        let (mesh, unit) = units[b];
+                        let (mesh, unit, pos) = units[b];
                         let k = unit_stored(mesh, unit, p.parts[b].tri_start + j as u32) as usize;
-                        let q = &mesh.blob.positions()[3 * k..3 * k + 3];
+                        let q = &pos[3 * k..3 * k + 3];
                         [q[0][0], q[0][1], q[0][2], q[1][0], q[1][1], q[1][2], q[2][0], q[2][1], q[2][2]]
                     },
                     out,
@@ -657,7 +678,7 @@ fn trace_pass(
             }
             spare.push(done.buffer);
         }
-        requests = step(states, acc, &order);
+        step(states, acc, order, made);
     }
     let k = any as usize;
     stats.waves[k] = stats.waves[k].max(wave);
