@@ -100,7 +100,13 @@ pub fn run_bundles(
                 let next = &rays[(b + 1) * rb * RAY_WORDS..(b + 2) * rb * RAY_WORDS];
                 let mut res = [WireHit::MISS; 16];
                 // SAFETY: the level is only chosen when the processor has AVX-512F.
-                let done = unsafe { x86::bundle16(bundle, next, lanes, lanes2, &pre, any, &mut res) };
+                let done = unsafe {
+                    if any {
+                        x86::bundle16::<true>(bundle, next, lanes, lanes2, &pre, &mut res)
+                    } else {
+                        x86::bundle16::<false>(bundle, next, lanes, lanes2, &pre, &mut res)
+                    }
+                };
                 tests += done * (lanes + lanes2) as u64;
                 out[o..o + lanes].copy_from_slice(&res[..lanes]);
                 out[o + rb..o + rb + lanes2].copy_from_slice(&res[8..8 + lanes2]);
@@ -307,13 +313,12 @@ mod x86 {
     /// Sixteen rays (two SoA bundles of eight, `lanes0` and `lanes1` of them real) against all
     /// triangles, given as (a, b - a, c - a). Returns the triangles processed.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn bundle16(
+    pub unsafe fn bundle16<const ANY: bool>(
         r0: &[f32],
         r1: &[f32],
         lanes0: usize,
         lanes1: usize,
         tris: &[f32],
-        any: bool,
         out: &mut [WireHit; 16],
     ) -> u64 {
         let ld = |f: usize| {
@@ -337,9 +342,9 @@ mod x86 {
         let neps = _mm512_set1_ps(-EDGE_EPS);
         let one_eps = _mm512_set1_ps(1.0 + EDGE_EPS);
         let ones = _mm512_set1_ps(1.0);
-        let mut tests = 0u64;
+        // The triangles processed: all of them, unless any-hit stops early.
+        let mut tests = (tris.len() / TRI_WORDS) as u64;
         for (j, t) in tris.chunks_exact(TRI_WORDS).enumerate() {
-            tests += 1;
             let s = _mm512_set1_ps;
             let (ax, ay, az) = (s(t[0]), s(t[1]), s(t[2]));
             let (e1x, e1y, e1z) = (s(t[3]), s(t[4]), s(t[5]));
@@ -399,7 +404,8 @@ mod x86 {
             best_v = _mm512_mask_blend_ps(ok, best_v, v);
             best_i = _mm512_mask_blend_epi32(ok, best_i, _mm512_set1_epi32(j as i32));
             has |= ok;
-            if any && has == 0xffff {
+            if ANY && has == 0xffff {
+                tests = j as u64 + 1;
                 break;
             }
         }

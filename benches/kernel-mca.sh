@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# The batch kernel's inner loop under LLVM's machine-code analyser: how many cycles per
+# iteration (sixteen ray-triangle tests for the AVX-512 kernel, eight for AVX2) the processor
+# model needs at best, and which execution ports bound it. `coray bench kernel` measures what
+# the kernel reaches; this says what it could reach, as a fraction of the FMA peak counted the
+# same way (46 flops per test; an FMA counts as 2; a 512-bit FMA peak of 64 flops per cycle on
+# two FMA ports).
+#
+#   benches/kernel-mca.sh [BINARY] [MCPU]    defaults: target/release/coray, skylake-avx512
+#
+# Needs objdump (binutils) and llvm-mca (Debian's `llvm` package; installed here if missing and
+# apt-get is available). The loop is found as the longest backward branch in each kernel
+# function of the binary's disassembly; its instructions go to llvm-mca as one block.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bin=${1:-target/release/coray}
+mcpu=${2:-skylake-avx512}
+[ -x "$bin" ] || { echo "no binary at $bin: run cargo build --release first" >&2; exit 1; }
+if ! command -v llvm-mca >/dev/null; then
+    if command -v apt-get >/dev/null; then
+        apt-get install -y -qq llvm >/dev/null
+    fi
+    command -v llvm-mca >/dev/null || { echo "llvm-mca not found (Debian: apt-get install llvm)" >&2; exit 1; }
+fi
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+objdump -d --no-show-raw-insn -M att "$bin" >"$tmp/all.s"
+# One entry per compiled instance (a kernel generic over its program compiles once for each).
+awk '/^[0-9a-f]+ <.*>:$/ { p = index($0, "kernel3x868bundle16") || index($0, "kernel3x867bundle8") } p' \
+    "$tmp/all.s" >"$tmp/fns.s"
+python3 - "$tmp/fns.s" "$tmp" <<'PY'
+import re, sys
+fns, cur = [], None
+for line in open(sys.argv[1]).read().splitlines():
+    m = re.match(r'^([0-9a-f]+) <(.*)>:$', line)
+    if m:
+        cur = (m.group(2), [])
+        fns.append(cur)
+        continue
+    m = re.match(r'\s+([0-9a-f]+):\s+(.*)', line)
+    if m and cur:
+        cur[1].append((int(m.group(1), 16), m.group(2).split('#')[0].strip()))
+for k, (name, ins) in enumerate(fns):
+    best = None
+    for a, t in ins:
+        m = re.match(r'j\w+\s+([0-9a-f]+)', t)
+        if m:
+            target = int(m.group(1), 16)
+            if target < a and (best is None or a - target > best[1] - best[0]):
+                best = (target, a)
+    if best is None:
+        continue
+    body = []
+    for a, t in ins:
+        if best[0] <= a <= best[1]:
+            t = re.sub(r'<[^>]*>', '', t).strip()
+            # llvm-mca needs no targets: every branch is modelled as not taken but the last.
+            body.append('jne 0' if t.startswith('j') else t)
+    kind = 'bundle16' if 'bundle16' in name else 'bundle8'
+    open(f'{sys.argv[2]}/loop{k}.s', 'w').write('\n'.join(body) + '\n')
+    open(f'{sys.argv[2]}/loop{k}.name', 'w').write(f'{kind} {name}\n')
+PY
+for f in "$tmp"/loop*.s; do
+    read -r sym name <"${f%.s}.name"
+    lanes=16
+    [ "$sym" = bundle8 ] && lanes=8
+    llvm-mca -mcpu="$mcpu" -iterations=500 "$f" >"$tmp/mca.txt" 2>/dev/null
+    python3 - "$tmp/mca.txt" "$sym" "$lanes" "$(wc -l <"$f")" "$mcpu" "$name" <<'PY'
+import re, sys
+text, sym, lanes, n, mcpu, name = open(sys.argv[1]).read(), sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5], sys.argv[6]
+it = int(re.search(r'Iterations:\s+(\d+)', text).group(1))
+cycles = int(re.search(r'Total Cycles:\s+(\d+)', text).group(1)) / it
+# Against the 512-bit FMA peak (two ports, 16 lanes, 2 flops), as `coray bench kernel` reports every level.
+frac = lanes * 46 / cycles / (2 * 16 * 2)
+print(f"{sym} ({name[-20:]}): {n} instructions per iteration, {cycles:.1f} cycles per iteration on {mcpu} "
+      f"({lanes} tests): at best {100 * frac:.1f}% of the 512-bit FMA peak (46 flops per test)")
+m = re.search(r'Resource pressure per iteration:\n(.*)\n(.*)\n', text)
+names = re.findall(r'\[(\d+)\]\s+- (\S+)', text)
+if m and names:
+    vals = m.group(2).split()
+    busy = sorted(((float(v), names[i][1]) for i, v in enumerate(vals) if v != '-'), reverse=True)[:3]
+    print("  busiest resources: " + ", ".join(f"{r} {v:.1f} cycles" for v, r in busy))
+PY
+done
