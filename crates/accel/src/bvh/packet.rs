@@ -9,6 +9,13 @@
 //! tests each node as one frustum, eight children at once (`Frustum`, exact by
 //! monotonicity), and runs the per-ray test only on the children the frustum may enter, or
 //! not at all when the rays lie within about a pixel of each other (`packet16::NARROW`).
+//!
+//! Occlusion packets (shadow rays, whose rays part ways soon after their origins) carry with
+//! every stacked node the rays that entered its box (`mesh_packet_any`), and below a node that
+//! few rays entered, each of them tests the eight children at once (`packet16`'s
+//! `few_lanes_node`) and a leaf's eight triangles at once (`Lanes::block_few`), as a single ray
+//! does, instead of every child and triangle being tested for all lanes (1-spp shadow rays on
+//! two and three dragons: 1.2 to 1.5 times faster).
 
 #![cfg(target_arch = "x86_64")]
 
@@ -98,6 +105,37 @@ macro_rules! packet_node {
             if m != 0 {
                 mask |= 1 << k;
                 $dist[k] = min_lane(tnear, m);
+            }
+        }
+        mask
+    }};
+}
+
+/// As `packet_node!`, for occlusion: which children some active ray enters, and per child
+/// the rays that enter it (`$lanes[k]`, set only for the children in the mask).
+macro_rules! packet_node_lanes {
+    ($pk:expr, $n:expr, $cull:expr, $active:expr, $lanes:expr) => {{
+        let pk: &Packet = $pk;
+        let n: &WideNode<8> = $n;
+        let mut mask = 0u32;
+        for k in 0..8 {
+            if n.child[k] == EMPTY {
+                continue;
+            }
+            let s = |row: usize| _mm256_set1_ps(n.b[row][k]);
+            let mut tnear = pk.tmin;
+            let mut tfar = _mm256_set1_ps(f32::INFINITY);
+            for a in 0..3 {
+                let t0 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
+                let t1 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
+                tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
+                tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
+            }
+            let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), $cull);
+            let m = (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32) & $active;
+            if m != 0 {
+                mask |= 1 << k;
+                $lanes[k] = m;
             }
         }
         mask
@@ -254,12 +292,34 @@ pub(super) trait Lanes {
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32;
+    /// For occlusion: which children of `n` some ray of `active` may enter before its cull
+    /// limit, as [`Lanes::node`], and per child in the mask the rays of `active` that may
+    /// enter it (`lanes[k]`; never missing one that does), so that the walk below it takes
+    /// only those.
+    unsafe fn node_lanes(
+        pk: &Self::Packet,
+        n: &WideNode<8>,
+        cull: Self::Lane,
+        limit: f32,
+        active: u32,
+        lanes: &mut [u32; 8],
+    ) -> u32;
     /// Triangle `l` of block `b` against the packet: updates the rays whose hit comes first
     /// under (t, instance, triangle); returns the rays that hit it at all (for any-hit).
     unsafe fn triangle(
         pk: &Self::Packet,
         b: &TriBlock,
         l: usize,
+        inst: u32,
+        best: &mut Self::Best,
+        active: u32,
+    ) -> u32;
+    /// For occlusion: the triangles of block `b` against the rays of `active`, which are few:
+    /// each ray against the block's triangles at once, as a single ray does. Records a hit for
+    /// every ray that hits one (which one does not matter) and returns those rays.
+    unsafe fn block_few(
+        pk: &Self::Packet,
+        b: &TriBlock,
         inst: u32,
         best: &mut Self::Best,
         active: u32,
@@ -318,8 +378,33 @@ impl Lanes for Avx2x8 {
     }
 
     #[inline(always)]
+    unsafe fn node_lanes(
+        pk: &Packet,
+        n: &WideNode<8>,
+        cull: __m256,
+        _: f32,
+        active: u32,
+        lanes: &mut [u32; 8],
+    ) -> u32 {
+        packet_node_lanes!(pk, n, cull, active, lanes)
+    }
+
+    #[inline(always)]
     unsafe fn triangle(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
         tri_vs_packet(pk, b, l, inst, best, active)
+    }
+
+    #[inline(always)]
+    unsafe fn block_few(pk: &Packet, b: &TriBlock, inst: u32, best: &mut Best, active: u32) -> u32 {
+        // Eight lanes are few already: triangle by triangle.
+        let mut hit = 0;
+        for l in 0..LANES {
+            if b.prim[l] == u32::MAX {
+                break;
+            }
+            hit |= tri_vs_packet(pk, b, l, inst, best, active & !hit);
+        }
+        hit
     }
 
     #[inline(always)]
@@ -371,6 +456,9 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
     tests: &mut u64,
 ) -> u32 {
     let tree = &bvh.nodes8;
+    if ANY {
+        return mesh_packet_any::<L>(bvh, pk, inst, best, active, tests);
+    }
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut cull = L::cull(best);
@@ -413,6 +501,122 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
         }
     }
     active
+}
+
+/// Occlusion for the packet through one mesh's 8-wide BVH: as `mesh_packet`, but every node
+/// on the stack carries the rays that entered its box, and only those (less the ones found
+/// occluded since) test its children and triangles. Rays that part ways stop costing each
+/// other work below the node where they did. Returns the rays not occluded.
+#[inline(always)]
+unsafe fn mesh_packet_any<L: Lanes>(
+    bvh: &MeshBvh,
+    pk: &L::Packet,
+    inst: u32,
+    best: &mut L::Best,
+    mut active: u32,
+    tests: &mut u64,
+) -> u32 {
+    let tree = &bvh.nodes8;
+    let mut stack = LaneStack::new();
+    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut here = active;
+    // No cull limit changes: a ray that finds an occluder leaves the packet.
+    let cull = L::cull(best);
+    let limit = L::max_cull(cull, active);
+    let mut lanes = [0u32; 8];
+    loop {
+        if cur != EMPTY && here != 0 {
+            if cur & LEAF_BIT == 0 {
+                let node = &tree.nodes[cur as usize];
+                let mut mask = L::node_lanes(pk, node, cull, limit, here, &mut lanes);
+                if mask != 0 {
+                    let k = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    while mask != 0 {
+                        let j = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        stack.push(node.child[j], lanes[j]);
+                    }
+                    cur = node.child[k];
+                    here = lanes[k];
+                    continue;
+                }
+            } else {
+                'leaf: for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
+                    if here.count_ones() <= FEW_LEAF {
+                        *tests += (b.prim.iter().take_while(|&&p| p != u32::MAX).count() as u32
+                            * here.count_ones()) as u64;
+                        let h = L::block_few(pk, b, inst, best, here);
+                        active &= !h;
+                        here &= !h;
+                        if here == 0 {
+                            break 'leaf;
+                        }
+                        continue;
+                    }
+                    for l in 0..LANES {
+                        if b.prim[l] == u32::MAX {
+                            break;
+                        }
+                        *tests += here.count_ones() as u64;
+                        let h = L::triangle(pk, b, l, inst, best, here);
+                        if h != 0 {
+                            active &= !h;
+                            here &= !h;
+                            if here == 0 {
+                                break 'leaf;
+                            }
+                        }
+                    }
+                }
+                if active == 0 {
+                    break;
+                }
+            }
+        }
+        match stack.pop() {
+            Some((c, m)) => {
+                cur = c;
+                here = m & active;
+            }
+            None => break,
+        }
+    }
+    active
+}
+
+/// Rays at or below this many meet a leaf's triangles one ray at a time, each against eight
+/// triangles at once (`Lanes::block_few`), instead of one triangle at a time for all lanes.
+const FEW_LEAF: u32 = 3;
+
+/// A traversal stack of (node, rays that entered it), for [`mesh_packet_any`].
+struct LaneStack {
+    items: [std::mem::MaybeUninit<(u32, u32)>; super::wide::STACK],
+    len: usize,
+}
+
+impl LaneStack {
+    #[inline(always)]
+    fn new() -> LaneStack {
+        LaneStack { items: [const { std::mem::MaybeUninit::uninit() }; super::wide::STACK], len: 0 }
+    }
+
+    #[inline(always)]
+    fn push(&mut self, node: u32, lanes: u32) {
+        // Bounded as `Stack` is: at most W - 1 pushes per level and MAX_DEPTH levels.
+        self.items[self.len] = std::mem::MaybeUninit::new((node, lanes));
+        self.len += 1;
+    }
+
+    #[inline(always)]
+    fn pop(&mut self) -> Option<(u32, u32)> {
+        if self.len == 0 {
+            return None;
+        }
+        self.len -= 1;
+        // SAFETY: items below `len` were written by `push`.
+        Some(unsafe { self.items[self.len].assume_init() })
+    }
 }
 
 /// Closest hits (or with `ANY`, whether anything is hit) for up to `L::N` rays, through the

@@ -30,6 +30,12 @@ struct Packet {
     tmin: __m512,
     /// The packet as one frustum, where its rays allow it (see `frustum_of`).
     frustum: Option<Frustum>,
+    /// The origins, reciprocal directions and `tmin`, lane by lane, for tests one ray at a
+    /// time (`few_lanes_node`).
+    oa: [[f32; 16]; 3],
+    da: [[f32; 16]; 3],
+    inva: [[f32; 16]; 3],
+    tmina: [f32; 16],
     /// Whether the frustum is narrow enough ([`NARROW`]) for its test alone to decide which
     /// children to enter, without each ray's test after it.
     narrow: bool,
@@ -71,7 +77,15 @@ unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], 
     let tmin = _mm512_loadu_ps(tmin.as_ptr());
     let frustum = frustum_of(&ov, &inv, tmin, active);
     let narrow = frustum.is_some() && narrow(&dv, active);
-    Packet { o: ov, d: dv, inv, tmin, frustum, narrow }
+    let (mut oa, mut da, mut inva, mut tmina) =
+        ([[0f32; 16]; 3], [[0f32; 16]; 3], [[0f32; 16]; 3], [0f32; 16]);
+    for a in 0..3 {
+        _mm512_storeu_ps(oa[a].as_mut_ptr(), ov[a]);
+        _mm512_storeu_ps(da[a].as_mut_ptr(), dv[a]);
+        _mm512_storeu_ps(inva[a].as_mut_ptr(), inv[a]);
+    }
+    _mm512_storeu_ps(tmina.as_mut_ptr(), tmin);
+    Packet { o: ov, d: dv, inv, tmin, frustum, oa, da, inva, tmina, narrow }
 }
 
 /// How far apart a packet's directions may lie, relative to their size, for the frustum test
@@ -171,6 +185,94 @@ unsafe fn packet_node<const ANY: bool>(
             if !ANY {
                 dist[k] = _mm512_mask_reduce_min_ps(m as __mmask16, tnear);
             }
+        }
+    }
+    mask
+}
+
+/// As `packet_node`, for occlusion: per child entered, the rays that enter it (`lanes[k]`).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+unsafe fn packet_node_lanes(
+    pk: &Packet,
+    n: &WideNode<8>,
+    cull: __m512,
+    active: u32,
+    mut cand: u32,
+    lanes: &mut [u32; 8],
+) -> u32 {
+    let mut mask = 0u32;
+    while cand != 0 {
+        let k = cand.trailing_zeros() as usize;
+        cand &= cand - 1;
+        if n.child[k] == EMPTY {
+            continue;
+        }
+        let s = |row: usize| _mm512_set1_ps(n.b[row][k]);
+        let mut tnear = pk.tmin;
+        let mut tfar = _mm512_set1_ps(f32::INFINITY);
+        for a in 0..3 {
+            let t0 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
+            let t1 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
+            tnear = _mm512_max_ps(_mm512_min_ps(t0, t1), tnear);
+            tfar = _mm512_min_ps(_mm512_max_ps(t0, t1), tfar);
+        }
+        let tfar = _mm512_min_ps(_mm512_mul_ps(tfar, _mm512_set1_ps(FAR_SCALE)), cull);
+        let m = _mm512_mask_cmp_ps_mask(active as __mmask16, tnear, tfar, _CMP_LE_OQ) as u32;
+        if m != 0 {
+            mask |= 1 << k;
+            lanes[k] = m;
+        }
+    }
+    mask
+}
+
+/// Rays at or below this many take [`few_lanes_node`] instead of `packet_node_lanes`.
+const FEW: u32 = 4;
+
+/// `packet_node_lanes` for a few rays: each ray tests all eight children at once (eight
+/// lanes, as a single ray does) instead of each child being tested for all sixteen lanes.
+/// Every ray gets the same values as there (the same operations on the same operands, lane
+/// for lane), so the same children.
+#[inline(always)]
+unsafe fn few_lanes_node(
+    pk: &Packet,
+    n: &WideNode<8>,
+    cull: __m512,
+    active: u32,
+    cand: u32,
+    lanes: &mut [u32; 8],
+) -> u32 {
+    let row = |r: usize| _mm256_loadu_ps(n.b[r].as_ptr());
+    let rows = [row(0), row(1), row(2), row(3), row(4), row(5)];
+    let child = _mm256_loadu_si256(n.child.as_ptr() as *const __m256i);
+    let unused =
+        _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1)))) as u32;
+    let allowed = cand & !unused & 0xff;
+    let mut ca = [0f32; 16];
+    _mm512_storeu_ps(ca.as_mut_ptr(), cull);
+    *lanes = [0; 8];
+    let mut mask = 0u32;
+    let mut rays = active;
+    while rays != 0 {
+        let l = rays.trailing_zeros() as usize;
+        rays &= rays - 1;
+        let s = _mm256_set1_ps;
+        let mut tnear = s(pk.tmina[l]);
+        let mut tfar = s(f32::INFINITY);
+        for a in 0..3 {
+            let (o, inv) = (s(pk.oa[a][l]), s(pk.inva[a][l]));
+            let t0 = _mm256_mul_ps(_mm256_sub_ps(rows[2 * a], o), inv);
+            let t1 = _mm256_mul_ps(_mm256_sub_ps(rows[2 * a + 1], o), inv);
+            tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
+            tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
+        }
+        let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, s(FAR_SCALE)), s(ca[l]));
+        let mut m = _mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32 & allowed;
+        mask |= m;
+        while m != 0 {
+            lanes[m.trailing_zeros() as usize] |= 1 << l;
+            m &= m - 1;
         }
     }
     mask
@@ -348,8 +450,76 @@ impl Lanes for Avx512x16 {
     }
 
     #[inline(always)]
+    unsafe fn node_lanes(
+        pk: &Packet,
+        n: &WideNode<8>,
+        cull: __m512,
+        limit: f32,
+        active: u32,
+        lanes: &mut [u32; 8],
+    ) -> u32 {
+        let mut dist = [0f32; 8];
+        let cand = match &pk.frustum {
+            Some(f) => frustum_node(f, n, limit, &mut dist),
+            None => 0xff,
+        };
+        if pk.narrow {
+            let mut m = cand;
+            while m != 0 {
+                lanes[m.trailing_zeros() as usize] = active;
+                m &= m - 1;
+            }
+            return cand;
+        }
+        if active.count_ones() <= FEW {
+            return few_lanes_node(pk, n, cull, active, cand, lanes);
+        }
+        packet_node_lanes(pk, n, cull, active, cand, lanes)
+    }
+
+    #[inline(always)]
     unsafe fn triangle(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
         tri_vs_packet(pk, b, l, inst, best, active)
+    }
+
+    #[inline(always)]
+    unsafe fn block_few(pk: &Packet, b: &TriBlock, inst: u32, best: &mut Best, active: u32) -> u32 {
+        let s = _mm256_set1_ps;
+        let ld = |x: &[[f32; LANES]; 3]| {
+            [_mm256_loadu_ps(x[0].as_ptr()), _mm256_loadu_ps(x[1].as_ptr()), _mm256_loadu_ps(x[2].as_ptr())]
+        };
+        let (a, e1, e2) = (ld(&b.a), ld(&b.e1), ld(&b.e2));
+        // The block's triangles (padding, `u32::MAX`, only at its end).
+        let tris = (0..LANES).take_while(|&l| b.prim[l] != u32::MAX).fold(0u32, |m, l| m | 1 << l);
+        let mut bt = [0f32; 16];
+        _mm512_storeu_ps(bt.as_mut_ptr(), best.t);
+        let mut hit = 0u32;
+        let mut rays = active;
+        while rays != 0 {
+            let r = rays.trailing_zeros() as usize;
+            rays &= rays - 1;
+            let o = [s(pk.oa[0][r]), s(pk.oa[1][r]), s(pk.oa[2][r])];
+            let d = [s(pk.da[0][r]), s(pk.da[1][r]), s(pk.da[2][r])];
+            let (h, u, v, t) = super::mesh::mt8_avx2!(o, d, a, e1, e2, s(pk.tmina[r]), s(bt[r]), tris);
+            if h == 0 {
+                continue;
+            }
+            let k = h.trailing_zeros() as usize;
+            let (mut tu, mut uu, mut vu) = ([0f32; 8], [0f32; 8], [0f32; 8]);
+            _mm256_storeu_ps(tu.as_mut_ptr(), t);
+            _mm256_storeu_ps(uu.as_mut_ptr(), u);
+            _mm256_storeu_ps(vu.as_mut_ptr(), v);
+            let m = 1u16 << r;
+            best.t = _mm512_mask_blend_ps(m, best.t, _mm512_set1_ps(tu[k]));
+            best.u = _mm512_mask_blend_ps(m, best.u, _mm512_set1_ps(uu[k]));
+            best.v = _mm512_mask_blend_ps(m, best.v, _mm512_set1_ps(vu[k]));
+            best.inst = _mm512_mask_blend_epi32(m, best.inst, _mm512_set1_epi32(inst as i32));
+            best.prim = _mm512_mask_blend_epi32(m, best.prim, _mm512_set1_epi32(b.prim[k] as i32));
+            best.stored = _mm512_mask_blend_epi32(m, best.stored, _mm512_set1_epi32(b.stored[k] as i32));
+            best.found |= m;
+            hit |= 1 << r;
+        }
+        hit
     }
 
     #[inline(always)]
