@@ -139,8 +139,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
                     }
                 }
                 let (md, mf) = (median(td), median(tf));
-                println!("{name:<12} render: direct {md:.3} s, deferred ({}) {mf:.3} s, deferred/direct {:.3}, images identical", co.name(), mf / md);
-                json.push_str(&serde_json::json!({"scene": name, "direct_render_seconds": md, "deferred_render_seconds": mf, "ratio": mf / md, "backend": co.name()}).to_string());
+                // The deferred tracer walks the grids whatever the scene was loaded with; the
+                // direct one the structure named.
+                println!("{name:<12} render: direct ({}) {md:.3} s, deferred ({}) {mf:.3} s, deferred/direct {:.3}, images identical", acc.name(), co.name(), mf / md);
+                json.push_str(&serde_json::json!({"scene": name, "direct_accel": acc.name(), "direct_render_seconds": md, "deferred_render_seconds": mf, "ratio": mf / md, "backend": co.name()}).to_string());
                 json.push('\n');
             }
             let p = median(runs.iter().map(|r| r.primary_rays_per_second()).collect());
