@@ -78,64 +78,44 @@ unsafe fn min_lane(v: __m256, mask: u32) -> f32 {
     _mm256_cvtss_f32(x)
 }
 
-/// Which of the `W = 8` children of `n` some active ray enters before its cull limit: a bit
-/// mask, and per child the nearest entry distance of those rays (the stack orders by it, and a
-/// popped child is skipped only when it lies beyond every active ray's cull limit: the distance
-/// of the first such ray instead could skip a child that another ray enters nearer).
-macro_rules! packet_node {
-    ($pk:expr, $n:expr, $cull:expr, $active:expr, $dist:expr) => {{
-        let pk: &Packet = $pk;
-        let n: &WideNode<8> = $n;
-        let mut mask = 0u32;
-        for k in 0..8 {
-            if n.child[k] == EMPTY {
-                continue;
-            }
-            let s = |row: usize| _mm256_set1_ps(n.b[row][k]);
-            let mut tnear = pk.tmin;
-            let mut tfar = _mm256_set1_ps(f32::INFINITY);
-            for a in 0..3 {
-                let t0 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
-                let t1 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
-                tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
-                tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
-            }
-            let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), $cull);
-            let m = (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32) & $active;
-            if m != 0 {
-                mask |= 1 << k;
-                $dist[k] = min_lane(tnear, m);
-            }
+/// Child `$k` of `$n` (not `EMPTY`) against every lane: each ray's entry distance, and the
+/// rays of `$active` that enter it before their cull limit.
+macro_rules! child_test8 {
+    ($pk:expr, $n:expr, $k:expr, $cull:expr, $active:expr) => {{
+        let (pk, n, k): (&Packet, &WideNode<8>, usize) = ($pk, $n, $k);
+        let s = |row: usize| _mm256_set1_ps(n.b[row][k]);
+        let mut tnear = pk.tmin;
+        let mut tfar = _mm256_set1_ps(f32::INFINITY);
+        for a in 0..3 {
+            let t0 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
+            let t1 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
+            tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
+            tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
         }
-        mask
+        let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), $cull);
+        (tnear, (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32) & $active)
     }};
 }
 
-/// As `packet_node!`, for occlusion: which children some active ray enters, and per child
-/// the rays that enter it (`$lanes[k]`, set only for the children in the mask).
-macro_rules! packet_node_lanes {
-    ($pk:expr, $n:expr, $cull:expr, $active:expr, $lanes:expr) => {{
-        let pk: &Packet = $pk;
+/// Which of the `W = 8` children of `n` some active ray enters before its cull limit, as a bit
+/// mask; for each child entered, `|k, tnear, m|` records what the caller keeps: the nearest
+/// entry distance of the rays `m` that enter it (the stack orders by it, and a popped child is
+/// skipped only when it lies beyond every active ray's cull limit: the distance of the first
+/// such ray instead could skip a child that another ray enters nearer), or for occlusion the
+/// rays themselves.
+macro_rules! packet_node {
+    ($pk:expr, $n:expr, $cull:expr, $active:expr, |$k:ident, $tnear:ident, $m:ident| $record:expr) => {{
         let n: &WideNode<8> = $n;
         let mut mask = 0u32;
         for k in 0..8 {
             if n.child[k] == EMPTY {
                 continue;
             }
-            let s = |row: usize| _mm256_set1_ps(n.b[row][k]);
-            let mut tnear = pk.tmin;
-            let mut tfar = _mm256_set1_ps(f32::INFINITY);
-            for a in 0..3 {
-                let t0 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
-                let t1 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
-                tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
-                tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
-            }
-            let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), $cull);
-            let m = (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32) & $active;
+            let (tnear, m) = child_test8!($pk, n, k, $cull, $active);
             if m != 0 {
                 mask |= 1 << k;
-                $lanes[k] = m;
+                let ($k, $tnear, $m) = (k, tnear, m);
+                $record;
             }
         }
         mask
@@ -374,7 +354,7 @@ impl Lanes for Avx2x8 {
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32 {
-        packet_node!(pk, n, cull, active, dist)
+        packet_node!(pk, n, cull, active, |k, tnear, m| dist[k] = min_lane(tnear, m))
     }
 
     #[inline(always)]
@@ -386,7 +366,7 @@ impl Lanes for Avx2x8 {
         active: u32,
         lanes: &mut [u32; 8],
     ) -> u32 {
-        packet_node_lanes!(pk, n, cull, active, lanes)
+        packet_node!(pk, n, cull, active, |k, _tnear, m| lanes[k] = m)
     }
 
     #[inline(always)]

@@ -149,56 +149,35 @@ unsafe fn frustum_of(o: &[__m512; 3], inv: &[__m512; 3], tmin: __m512, active: u
     Some(f)
 }
 
-/// Which of the eight children of `n` some active ray enters before its cull limit, and per
-/// child the nearest entry distance of those rays (the stack orders by it, and a popped child
-/// is skipped only when it lies beyond every active ray's cull limit).
+/// Child `k` of `n` (not `EMPTY`) against every lane: each ray's entry distance, and the rays
+/// of `active` that enter it before their cull limit.
 #[inline(always)]
-#[allow(clippy::needless_range_loop)]
-unsafe fn packet_node<const ANY: bool>(
+unsafe fn child_test(pk: &Packet, n: &WideNode<8>, k: usize, cull: __m512, active: u32) -> (__m512, u32) {
+    let s = |row: usize| _mm512_set1_ps(n.b[row][k]);
+    let mut tnear = pk.tmin;
+    let mut tfar = _mm512_set1_ps(f32::INFINITY);
+    for a in 0..3 {
+        let t0 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
+        let t1 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
+        tnear = _mm512_max_ps(_mm512_min_ps(t0, t1), tnear);
+        tfar = _mm512_min_ps(_mm512_max_ps(t0, t1), tfar);
+    }
+    let tfar = _mm512_min_ps(_mm512_mul_ps(tfar, _mm512_set1_ps(FAR_SCALE)), cull);
+    (tnear, _mm512_mask_cmp_ps_mask(active as __mmask16, tnear, tfar, _CMP_LE_OQ) as u32)
+}
+
+/// Which of the eight children of `cand` some active ray enters before its cull limit, and per
+/// child entered either the nearest entry distance of those rays (`dist[k]`, unless `ANY`: the
+/// stack orders by it, and a popped child is skipped only when it lies beyond every active
+/// ray's cull limit) or, with `LANES` (occlusion), the rays that enter it (`lanes[k]`).
+#[inline(always)]
+unsafe fn packet_node<const ANY: bool, const LANES: bool>(
     pk: &Packet,
     n: &WideNode<8>,
     cull: __m512,
     active: u32,
     mut cand: u32,
     dist: &mut [f32; 8],
-) -> u32 {
-    let mut mask = 0u32;
-    while cand != 0 {
-        let k = cand.trailing_zeros() as usize;
-        cand &= cand - 1;
-        if n.child[k] == EMPTY {
-            continue;
-        }
-        let s = |row: usize| _mm512_set1_ps(n.b[row][k]);
-        let mut tnear = pk.tmin;
-        let mut tfar = _mm512_set1_ps(f32::INFINITY);
-        for a in 0..3 {
-            let t0 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
-            let t1 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
-            tnear = _mm512_max_ps(_mm512_min_ps(t0, t1), tnear);
-            tfar = _mm512_min_ps(_mm512_max_ps(t0, t1), tfar);
-        }
-        let tfar = _mm512_min_ps(_mm512_mul_ps(tfar, _mm512_set1_ps(FAR_SCALE)), cull);
-        let m = _mm512_cmp_ps_mask(tnear, tfar, _CMP_LE_OQ) as u32 & active;
-        if m != 0 {
-            mask |= 1 << k;
-            if !ANY {
-                dist[k] = _mm512_mask_reduce_min_ps(m as __mmask16, tnear);
-            }
-        }
-    }
-    mask
-}
-
-/// As `packet_node`, for occlusion: per child entered, the rays that enter it (`lanes[k]`).
-#[inline(always)]
-#[allow(clippy::needless_range_loop)]
-unsafe fn packet_node_lanes(
-    pk: &Packet,
-    n: &WideNode<8>,
-    cull: __m512,
-    active: u32,
-    mut cand: u32,
     lanes: &mut [u32; 8],
 ) -> u32 {
     let mut mask = 0u32;
@@ -208,29 +187,23 @@ unsafe fn packet_node_lanes(
         if n.child[k] == EMPTY {
             continue;
         }
-        let s = |row: usize| _mm512_set1_ps(n.b[row][k]);
-        let mut tnear = pk.tmin;
-        let mut tfar = _mm512_set1_ps(f32::INFINITY);
-        for a in 0..3 {
-            let t0 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
-            let t1 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
-            tnear = _mm512_max_ps(_mm512_min_ps(t0, t1), tnear);
-            tfar = _mm512_min_ps(_mm512_max_ps(t0, t1), tfar);
-        }
-        let tfar = _mm512_min_ps(_mm512_mul_ps(tfar, _mm512_set1_ps(FAR_SCALE)), cull);
-        let m = _mm512_mask_cmp_ps_mask(active as __mmask16, tnear, tfar, _CMP_LE_OQ) as u32;
+        let (tnear, m) = child_test(pk, n, k, cull, active);
         if m != 0 {
             mask |= 1 << k;
-            lanes[k] = m;
+            if LANES {
+                lanes[k] = m;
+            } else if !ANY {
+                dist[k] = _mm512_mask_reduce_min_ps(m as __mmask16, tnear);
+            }
         }
     }
     mask
 }
 
-/// Rays at or below this many take [`few_lanes_node`] instead of `packet_node_lanes`.
+/// Rays at or below this many take [`few_lanes_node`] instead of `packet_node`.
 const FEW: u32 = 4;
 
-/// `packet_node_lanes` for a few rays: each ray tests all eight children at once (eight
+/// `packet_node` (occlusion) for a few rays: each ray tests all eight children at once (eight
 /// lanes, as a single ray does) instead of each child being tested for all sixteen lanes.
 /// Every ray gets the same values as there (the same operations on the same operands, lane
 /// for lane), so the same children.
@@ -446,7 +419,7 @@ impl Lanes for Avx512x16 {
         if pk.narrow {
             return cand;
         }
-        packet_node::<ANY>(pk, n, cull, active, cand, dist)
+        packet_node::<ANY, false>(pk, n, cull, active, cand, dist, &mut [0; 8])
     }
 
     #[inline(always)]
@@ -474,7 +447,7 @@ impl Lanes for Avx512x16 {
         if active.count_ones() <= FEW {
             return few_lanes_node(pk, n, cull, active, cand, lanes);
         }
-        packet_node_lanes(pk, n, cull, active, cand, lanes)
+        packet_node::<true, true>(pk, n, cull, active, cand, &mut dist, lanes)
     }
 
     #[inline(always)]
