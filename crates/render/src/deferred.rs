@@ -543,6 +543,10 @@ fn trace_pass(
     states.par_extend(rays.par_iter().map(|r| RayState::new(scene, *r)));
     acc.clear();
     acc.resize(states.len(), Acc::default());
+    // Ray `i` walked on to the voxel it waits on next, as a request; `None` when it is done.
+    let ask = |s: &mut RayState, i: u32| {
+        s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i, s.wire()))
+    };
     // Walks the rays of the last wave (their answers merged into `acc`) on to their next
     // voxel, in parallel; leaves the next wave's requests in `made`, in the order of `rays`.
     let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[u32], made: &mut Vec<Vec<Req>>| {
@@ -556,9 +560,7 @@ fn trace_pass(
                 // below `states.len()`, so each element is touched by one thread only.
                 let (s, a) = unsafe { (&mut *st.at(i as usize), &mut *ac.at(i as usize)) };
                 s.apply(scene, any, a.hit.take());
-                if let Some((m, v)) = s.advance(scene) {
-                    out.push((((m as u64) << 32) | v as u64, i, s.wire()));
-                }
+                out.extend(ask(s, i));
             }
         });
     };
@@ -566,9 +568,7 @@ fn trace_pass(
     states.par_chunks_mut(REQ_CHUNK).zip(made.par_iter_mut()).enumerate().for_each(|(c, (chunk, out))| {
         out.clear();
         for (k, s) in chunk.iter_mut().enumerate() {
-            if let Some((m, v)) = s.advance(scene) {
-                out.push((((m as u64) << 32) | v as u64, (c * REQ_CHUNK + k) as u32, s.wire()));
-            }
+            out.extend(ask(s, (c * REQ_CHUNK + k) as u32));
         }
     });
     let mut wave = 0u32;

@@ -294,12 +294,14 @@ pub(super) trait Lanes {
         best: &mut Self::Best,
         active: u32,
     ) -> u32;
-    /// For occlusion: the triangles of block `b` against the rays of `active`, which are few:
-    /// each ray against the block's triangles at once, as a single ray does. Records a hit for
-    /// every ray that hits one (which one does not matter) and returns those rays.
+    /// For occlusion: the triangles `tris` (a lane mask) of block `b` against the rays of
+    /// `active`, which are few: each ray against the block's triangles at once, as a single ray
+    /// does. Records a hit for every ray that hits one (which one does not matter) and returns
+    /// those rays.
     unsafe fn block_few(
         pk: &Self::Packet,
         b: &TriBlock,
+        tris: u32,
         inst: u32,
         best: &mut Self::Best,
         active: u32,
@@ -375,14 +377,19 @@ impl Lanes for Avx2x8 {
     }
 
     #[inline(always)]
-    unsafe fn block_few(pk: &Packet, b: &TriBlock, inst: u32, best: &mut Best, active: u32) -> u32 {
+    unsafe fn block_few(
+        pk: &Packet,
+        b: &TriBlock,
+        tris: u32,
+        inst: u32,
+        best: &mut Best,
+        active: u32,
+    ) -> u32 {
         // Eight lanes are few already: triangle by triangle.
-        let mut hit = 0;
-        for l in 0..LANES {
-            if b.prim[l] == u32::MAX {
-                break;
-            }
-            hit |= tri_vs_packet(pk, b, l, inst, best, active & !hit);
+        let (mut hit, mut m) = (0, tris);
+        while m != 0 {
+            hit |= tri_vs_packet(pk, b, m.trailing_zeros() as usize, inst, best, active & !hit);
+            m &= m - 1;
         }
         hit
     }
@@ -424,36 +431,33 @@ fn pop_within(stack: &mut Stack, limit: f32) -> Option<u32> {
     }
 }
 
-/// The packet through one mesh's 8-wide BVH, in object space. With `ANY`, lanes that hit are
-/// removed from `active` (which is returned).
+/// Closest hits for the packet through one mesh's 8-wide BVH, in object space (occlusion takes
+/// `mesh_packet_any`).
 #[inline(always)]
-unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
+unsafe fn mesh_packet<L: Lanes>(
     bvh: &MeshBvh,
     pk: &L::Packet,
     inst: u32,
     best: &mut L::Best,
-    mut active: u32,
+    active: u32,
     tests: &mut u64,
-) -> u32 {
+) {
     let tree = &bvh.nodes8;
-    if ANY {
-        return mesh_packet_any::<L>(bvh, pk, inst, best, active, tests);
-    }
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut cull = L::cull(best);
     // The farthest a popped node may begin: changes only where a leaf changes `best`.
     let mut limit = L::max_cull(cull, active);
     let mut dist = [0f32; 8];
-    'outer: loop {
+    loop {
         if cur == EMPTY {
             break;
         }
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
-            let mask = L::node::<ANY>(pk, node, cull, limit, active, &mut dist);
+            let mask = L::node::<false>(pk, node, cull, limit, active, &mut dist);
             if mask != 0 {
-                cur = descend::<ANY>(node, mask, &dist, &mut stack);
+                cur = descend::<false>(node, mask, &dist, &mut stack);
                 continue;
             }
         } else {
@@ -463,13 +467,7 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
                         break;
                     }
                     *tests += active.count_ones() as u64;
-                    let h = L::triangle(pk, b, l, inst, best, active);
-                    if ANY && h != 0 {
-                        active &= !h;
-                        if active == 0 {
-                            break 'outer;
-                        }
-                    }
+                    L::triangle(pk, b, l, inst, best, active);
                 }
             }
             cull = L::cull(best);
@@ -480,7 +478,6 @@ unsafe fn mesh_packet<L: Lanes, const ANY: bool>(
             None => break,
         }
     }
-    active
 }
 
 /// Occlusion for the packet through one mesh's 8-wide BVH: as `mesh_packet`, but every node
@@ -497,7 +494,8 @@ unsafe fn mesh_packet_any<L: Lanes>(
     tests: &mut u64,
 ) -> u32 {
     let tree = &bvh.nodes8;
-    let mut stack = LaneStack::new();
+    // (node, the rays that entered it).
+    let mut stack: Stack<(u32, u32)> = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut here = active;
     // No cull limit changes: a ray that finds an occluder leaves the packet.
@@ -515,7 +513,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
                     while mask != 0 {
                         let j = mask.trailing_zeros() as usize;
                         mask &= mask - 1;
-                        stack.push(node.child[j], lanes[j]);
+                        stack.push((node.child[j], lanes[j]));
                     }
                     cur = node.child[k];
                     here = lanes[k];
@@ -524,9 +522,11 @@ unsafe fn mesh_packet_any<L: Lanes>(
             } else {
                 'leaf: for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
                     if here.count_ones() <= FEW_LEAF {
-                        *tests += (b.prim.iter().take_while(|&&p| p != u32::MAX).count() as u32
-                            * here.count_ones()) as u64;
-                        let h = L::block_few(pk, b, inst, best, here);
+                        // The block's triangles (padding, `u32::MAX`, only at its end).
+                        let tris =
+                            (0..LANES).take_while(|&l| b.prim[l] != u32::MAX).fold(0u32, |m, l| m | 1 << l);
+                        *tests += (tris.count_ones() * here.count_ones()) as u64;
+                        let h = L::block_few(pk, b, tris, inst, best, here);
                         active &= !h;
                         here &= !h;
                         if here == 0 {
@@ -568,36 +568,6 @@ unsafe fn mesh_packet_any<L: Lanes>(
 /// Rays at or below this many meet a leaf's triangles one ray at a time, each against eight
 /// triangles at once (`Lanes::block_few`), instead of one triangle at a time for all lanes.
 const FEW_LEAF: u32 = 3;
-
-/// A traversal stack of (node, rays that entered it), for [`mesh_packet_any`].
-struct LaneStack {
-    items: [std::mem::MaybeUninit<(u32, u32)>; super::wide::STACK],
-    len: usize,
-}
-
-impl LaneStack {
-    #[inline(always)]
-    fn new() -> LaneStack {
-        LaneStack { items: [const { std::mem::MaybeUninit::uninit() }; super::wide::STACK], len: 0 }
-    }
-
-    #[inline(always)]
-    fn push(&mut self, node: u32, lanes: u32) {
-        // Bounded as `Stack` is: at most W - 1 pushes per level and MAX_DEPTH levels.
-        self.items[self.len] = std::mem::MaybeUninit::new((node, lanes));
-        self.len += 1;
-    }
-
-    #[inline(always)]
-    fn pop(&mut self) -> Option<(u32, u32)> {
-        if self.len == 0 {
-            return None;
-        }
-        self.len -= 1;
-        // SAFETY: items below `len` were written by `push`.
-        Some(unsafe { self.items[self.len].assume_init() })
-    }
-}
 
 /// Closest hits (or with `ANY`, whether anything is hit) for up to `L::N` rays, through the
 /// instance BVH and the 8-wide mesh BVHs: the traversal every packet width shares.
@@ -652,12 +622,13 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             }
             let local = L::packet(&oo, &dd, tmin, active);
             let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
-            let left = mesh_packet::<L, ANY>(bvh, &local, ii, &mut best, active, tests);
             if ANY {
-                active = left;
+                active = mesh_packet_any::<L>(bvh, &local, ii, &mut best, active, tests);
                 if active == 0 {
                     break;
                 }
+            } else {
+                mesh_packet::<L>(bvh, &local, ii, &mut best, active, tests);
             }
             cull = L::cull(&best);
             limit = L::max_cull(cull, active);

@@ -30,8 +30,8 @@ struct Packet {
     tmin: __m512,
     /// The packet as one frustum, where its rays allow it (see `frustum_of`).
     frustum: Option<Frustum>,
-    /// The origins, reciprocal directions and `tmin`, lane by lane, for tests one ray at a
-    /// time (`few_lanes_node`).
+    /// The origins, directions, reciprocal directions and `tmin`, lane by lane, for tests one
+    /// ray at a time (`few_lanes_node`, `block_few`).
     oa: [[f32; 16]; 3],
     da: [[f32; 16]; 3],
     inva: [[f32; 16]; 3],
@@ -456,14 +456,19 @@ impl Lanes for Avx512x16 {
     }
 
     #[inline(always)]
-    unsafe fn block_few(pk: &Packet, b: &TriBlock, inst: u32, best: &mut Best, active: u32) -> u32 {
+    unsafe fn block_few(
+        pk: &Packet,
+        b: &TriBlock,
+        tris: u32,
+        inst: u32,
+        best: &mut Best,
+        active: u32,
+    ) -> u32 {
         let s = _mm256_set1_ps;
         let ld = |x: &[[f32; LANES]; 3]| {
             [_mm256_loadu_ps(x[0].as_ptr()), _mm256_loadu_ps(x[1].as_ptr()), _mm256_loadu_ps(x[2].as_ptr())]
         };
         let (a, e1, e2) = (ld(&b.a), ld(&b.e1), ld(&b.e2));
-        // The block's triangles (padding, `u32::MAX`, only at its end).
-        let tris = (0..LANES).take_while(|&l| b.prim[l] != u32::MAX).fold(0u32, |m, l| m | 1 << l);
         let mut bt = [0f32; 16];
         _mm512_storeu_ps(bt.as_mut_ptr(), best.t);
         let mut hit = 0u32;

@@ -332,28 +332,30 @@ impl BoxRay {
     }
 }
 
-/// A traversal stack of (child reference, entry distance), never deeper than [`STACK`];
-/// uninitialised until pushed (a zeroed 10 KB array per ray cost more than the traversal).
-pub struct Stack {
-    items: [std::mem::MaybeUninit<(u32, f32)>; STACK],
+/// A traversal stack, never deeper than [`STACK`], of (child reference, entry distance) or,
+/// for packets, of what else a child carries (`(u32, u32)`: its reference and the rays that
+/// entered it); uninitialised until pushed (a zeroed 10 KB array per ray cost more than the
+/// traversal).
+pub struct Stack<T: Copy = (u32, f32)> {
+    items: [std::mem::MaybeUninit<T>; STACK],
     len: usize,
 }
 
-impl Stack {
+impl<T: Copy> Stack<T> {
     #[inline(always)]
-    pub fn new() -> Stack {
+    pub fn new() -> Stack<T> {
         Stack { items: [const { std::mem::MaybeUninit::uninit() }; STACK], len: 0 }
     }
 
     #[inline(always)]
-    pub fn push(&mut self, item: (u32, f32)) {
+    pub fn push(&mut self, item: T) {
         // Bounded by construction: at most W - 1 pushes per level and MAX_DEPTH levels.
         self.items[self.len] = std::mem::MaybeUninit::new(item);
         self.len += 1;
     }
 
     #[inline(always)]
-    pub fn pop(&mut self) -> Option<(u32, f32)> {
+    pub fn pop(&mut self) -> Option<T> {
         if self.len == 0 {
             return None;
         }
@@ -363,8 +365,8 @@ impl Stack {
     }
 }
 
-impl Default for Stack {
-    fn default() -> Stack {
+impl<T: Copy> Default for Stack<T> {
+    fn default() -> Stack<T> {
         Stack::new()
     }
 }
