@@ -218,25 +218,40 @@ module coray_core #(
     reg [31:0] cur_base;
     reg cur_valid;
     reg [RW:0] ray_i;           // next ray of the current group
+    // Registered a cycle ahead, so that the group decisions below (the critical path into the
+    // gearbox) start from flip-flops rather than from 32-bit compares.
+    reg [RW:0] b_last;          // b_rays - 1
+    reg b_one;                  // b_rays == 1
+    reg at_last;                // ray_i == b_last
+    reg seen_all;               // tri_seen >= b_tris: every real triangle has been cut
+    reg beats_nz;               // tri_beats_left != 0
     reg [31:0] hits_found;      // rays with a hit (any-hit early exit)
     reg aborting;
 
     wire in_tris = state == S_TRIS;
     wire cut = in_tris && gb_n >= 5'd9;                       // a triangle leaves the gearbox
-    wire cut_real = cut && tri_seen < b_tris;                 // and is not padding
+    wire cut_real = cut && !seen_all;                         // and is not padding
     wire fill_full = fill_n == N[$clog2(N+1)-1:0];
-    wire stream_done = tri_beats_left == 0 && gb_n < 5'd9;
+    wire stream_done = !beats_nz && gb_n < 5'd9;
     // Move the gathered group to the rays when the current one is finished (or absent).
-    wire cur_last = cur_valid && ray_i == b_rays[RW:0] - 1'b1;
+    wire cur_last = cur_valid && at_last;
     wire cur_free = !cur_valid || cur_last;
-    wire promote = in_tris && !aborting && cur_free && fill_n != 0 && (fill_full || tri_seen >= b_tris);
+    wire promote = in_tris && !aborting && cur_free && fill_n != 0 && (fill_full || seen_all);
     wire cut_ok = !fill_full || promote;                      // room for the cut triangle
     wire cut_take = cut && (cut_ok || !cut_real || aborting);
     wire [4:0] gb_after = cut_take ? gb_n - 5'd9 : gb_n;
     // In S_TRIS the FIFO's head is a triangle beat while fewer have been popped than requested
     // (behind the triangles waits the next control word).
     wire tri_head = !f_empty && tri_popped < tris_issued;
-    wire pop_tri = in_tris && tri_head && tri_beats_left != 0 && gb_after <= 5'd8;
+    // Unless aborting, the head is a triangle beat whenever some are left to pop (the rays are
+    // all in and the next control word is read behind the last triangle), so the gearbox needs
+    // no compare of counters; while aborting, the rest is popped below without the gearbox.
+    // After a cut at most 16 - 9 words are left (gb_n <= 16), so a cut always makes room.
+    wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || gb_n <= 5'd8);
+    // The beat's two possible places, both from registers; cut_take picks one last.
+    wire [3:0] sh_keep = gb_n[3:0], sh_cut = gb_n[3:0] - 4'd9;
+    wire [511:0] gb_keep = gb | ({256'b0, f_head} << (32 * sh_keep));
+    wire [511:0] gb_cut = (gb >> 288) | ({256'b0, f_head} << (32 * sh_cut));
     wire pop_ctrl = state == S_CTRL && !f_empty && !job_valid[lb];
     wire pop_hdr = state == S_HDR && !f_empty;
     wire pop_ray = state == S_RAYS && !f_empty;
@@ -358,6 +373,8 @@ module coray_core #(
                 end
                 S_CTRL: if (pop_ctrl) begin
                     b_rays <= c_rays;
+                    b_last <= c_rays[RW:0] - 1'b1;
+                    b_one <= c_rays == 1;
                     b_tris <= c_tris;
                     b_result <= c_result;
                     count <= 0;
@@ -425,8 +442,10 @@ module coray_core #(
                             tri_beats_left <= {b_tris[31:3] + {28'b0, b_tris[2:0] != 0}, 3'b0}
                                 + {3'b0, b_tris[31:3] + {28'b0, b_tris[2:0] != 0}};
                             tri_popped <= 0;
+                            beats_nz <= 1'b1;
                             gb_n <= 0;
                             tri_seen <= 0;
+                            seen_all <= 1'b0;
                             fill_n <= 0;
                             fill_base <= 0;
                             cur_valid <= 1'b0;
@@ -438,10 +457,14 @@ module coray_core #(
                 end
                 S_TRIS: begin
                     // The gearbox: cut a triangle from the low 9 words, append a beat.
-                    if (cut_take) tri_seen <= tri_seen + 1;
+                    if (cut_take) begin
+                        tri_seen <= tri_seen + 1;
+                        if (tri_seen + 1 == b_tris) seen_all <= 1'b1;
+                    end
                     if (pop_tri) begin
                         tri_beats_left <= tri_beats_left - 1;
-                        gb <= (cut_take ? gb >> 288 : gb) | ({256'b0, f_head} << (32 * gb_after));
+                        beats_nz <= tri_beats_left != 1;
+                        gb <= cut_take ? gb_cut : gb_keep;
                         gb_n <= gb_after + 5'd8;
                     end else if (cut_take) begin
                         gb <= gb >> 288;
@@ -454,6 +477,7 @@ module coray_core #(
                         cur_base <= fill_base;
                         cur_valid <= 1'b1;
                         ray_i <= 0;
+                        at_last <= b_one;
                         fill_n <= (cut_real && !aborting) ? 1 : 0;
                         fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
                         if (cut_real && !aborting) fill[287:0] <= gb[287:0];
@@ -465,7 +489,10 @@ module coray_core #(
                         end
                         if (issue) begin
                             if (cur_last) cur_valid <= 1'b0;
-                            else ray_i <= ray_i + 1'b1;
+                            else begin
+                                ray_i <= ray_i + 1'b1;
+                                at_last <= ray_i + 1'b1 == b_last;
+                            end
                         end
                     end
                     if (issue) tests <= tests + {{(48 - $clog2(N + 1)) {1'b0}}, cur_n};
