@@ -207,7 +207,11 @@ module coray_core #(
     // Triangle stream state (S_TRIS).
     reg [31:0] tri_beats_left;  // beats of triangles still to pop
     reg [31:0] tri_popped;      // beats of triangles popped
-    reg [511:0] gb;             // gearbox: words not yet cut into triangles
+    // The gearbox: a ring of 16 words. Beats go into its halves in turn (always whole halves:
+    // a beat is 8 words), triangles are cut from gb_rp on; gb_n words are waiting.
+    reg [255:0] gb_h0, gb_h1;   // words 0-7 and 8-15
+    reg gb_wh;                  // the half the next beat goes into
+    reg [3:0] gb_rp;            // the word the next triangle starts at
     reg [4:0] gb_n;
     reg [31:0] tri_seen;        // triangles cut so far (padding included)
     reg [288*N-1:0] fill;       // the group being gathered
@@ -248,10 +252,11 @@ module coray_core #(
     // no compare of counters; while aborting, the rest is popped below without the gearbox.
     // After a cut at most 16 - 9 words are left (gb_n <= 16), so a cut always makes room.
     wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || gb_n <= 5'd8);
-    // The beat's two possible places, both from registers; cut_take picks one last.
-    wire [3:0] sh_keep = gb_n[3:0], sh_cut = gb_n[3:0] - 4'd9;
-    wire [511:0] gb_keep = gb | ({256'b0, f_head} << (32 * sh_keep));
-    wire [511:0] gb_cut = (gb >> 288) | ({256'b0, f_head} << (32 * sh_cut));
+    // The triangle at gb_rp: nine words read round the ring, from registers only, so the
+    // decisions above reach the gearbox and the groups only as enables.
+    wire [511:0] gb_ring = {gb_h1, gb_h0};
+    wire [1023:0] gb_twice = {gb_ring, gb_ring};
+    wire [287:0] gb_tri = gb_twice[32 * gb_rp+:288];
     wire pop_ctrl = state == S_CTRL && !f_empty && !job_valid[lb];
     wire pop_hdr = state == S_HDR && !f_empty;
     wire pop_ray = state == S_RAYS && !f_empty;
@@ -444,6 +449,8 @@ module coray_core #(
                             tri_popped <= 0;
                             beats_nz <= 1'b1;
                             gb_n <= 0;
+                            gb_wh <= 1'b0;
+                            gb_rp <= 0;
                             tri_seen <= 0;
                             seen_all <= 1'b0;
                             fill_n <= 0;
@@ -456,18 +463,20 @@ module coray_core #(
                     end
                 end
                 S_TRIS: begin
-                    // The gearbox: cut a triangle from the low 9 words, append a beat.
+                    // The gearbox: cut the triangle at gb_rp, append a beat.
                     if (cut_take) begin
+                        gb_rp <= gb_rp + 4'd9;
                         tri_seen <= tri_seen + 1;
                         if (tri_seen + 1 == b_tris) seen_all <= 1'b1;
                     end
                     if (pop_tri) begin
                         tri_beats_left <= tri_beats_left - 1;
                         beats_nz <= tri_beats_left != 1;
-                        gb <= cut_take ? gb_cut : gb_keep;
+                        if (gb_wh) gb_h1 <= f_head;
+                        else gb_h0 <= f_head;
+                        gb_wh <= !gb_wh;
                         gb_n <= gb_after + 5'd8;
                     end else if (cut_take) begin
-                        gb <= gb >> 288;
                         gb_n <= gb_after;
                     end
                     // Groups: gather, promote, and walk the rays.
@@ -480,11 +489,11 @@ module coray_core #(
                         at_last <= b_one;
                         fill_n <= (cut_real && !aborting) ? 1 : 0;
                         fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
-                        if (cut_real && !aborting) fill[287:0] <= gb[287:0];
+                        if (cut_real && !aborting) fill[287:0] <= gb_tri;
                     end else begin
                         if (cut_real && cut_ok && !aborting) begin
                             for (k = 0; k < N; k = k + 1)
-                                if (fill_n == k[$clog2(N+1)-1:0]) fill[288*k+:288] <= gb[287:0];
+                                if (fill_n == k[$clog2(N+1)-1:0]) fill[288*k+:288] <= gb_tri;
                             fill_n <= fill_n + 1'b1;
                         end
                         if (issue) begin
