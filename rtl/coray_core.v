@@ -533,7 +533,6 @@ module coray_core #(
                 end
                 default: state <= S_IDLE;
             endcase
-            // Phase counters.
             // Phase counters. Draining and writing overlap the next batch; they count only
             // while the sequencer waits for them (a bank still in use, the end of the task).
             case (state)
