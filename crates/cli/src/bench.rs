@@ -285,6 +285,7 @@ fn kernel(a: &BenchArgs) -> Result<()> {
             backend: b.clone(),
             task_bytes: 8 << 20,
             pass_rays: 1 << 20,
+            lanes: 2,
             batch: "voxel".into(),
             treelet_tris: 512,
         };

@@ -234,9 +234,13 @@ pub struct CoprocArgs {
     /// Task buffer size in bytes (default 8 MB, as in the thesis).
     #[arg(long, default_value_t = 8 << 20)]
     pub task_bytes: usize,
-    /// Samples traced together per pass.
+    /// Samples in flight: a render traces its bands of `pass-rays / lanes` samples at once.
     #[arg(long, default_value_t = 1 << 20)]
     pub pass_rays: usize,
+    /// Host threads tracing bands at once through the one co-processor, so that the host walks
+    /// one band's rays while the co-processor intersects another's (1: one band at a time).
+    #[arg(long, default_value_t = 2)]
+    pub lanes: usize,
     /// The batch unit: `voxel` (the thesis's: rays waiting on one mesh-grid voxel) or
     /// `treelet` (rays waiting on one subtree of the mesh's BVH, see --treelet-tris).
     #[arg(long, default_value = "voxel", value_parser = ["voxel", "treelet"])]
@@ -254,7 +258,14 @@ impl CoprocArgs {
         if self.pass_rays == 0 {
             bail!("--pass-rays must be at least 1");
         }
-        Ok(coray_render::deferred::DeferredOptions { task_bytes: self.task_bytes, pass_rays: self.pass_rays })
+        if self.lanes == 0 || self.lanes > 64 {
+            bail!("--lanes must be 1 to 64");
+        }
+        Ok(coray_render::deferred::DeferredOptions {
+            task_bytes: self.task_bytes,
+            pass_rays: self.pass_rays,
+            lanes: self.lanes,
+        })
     }
 
     /// Prepares the scene's batch units: treelets with `--batch treelet`.
@@ -777,7 +788,7 @@ fn stats_cmd(
     );
     out.insert(
         "deferred_phases".into(),
-        serde_json::json!({"host": st.host_seconds, "wait": st.wait_seconds, "coprocessor_busy": sum.coproc_seconds, "wall": wall, "tests": sum.tests}),
+        serde_json::json!({"host": st.host_seconds, "wait": st.wait_seconds, "lanes": st.lanes.max(1), "coprocessor_busy": sum.coproc_seconds, "wall": wall, "tests": sum.tests}),
     );
     if let Some(c) = &sum.cycles {
         let ph = |p: &coray_coproc::BatchCycles| serde_json::json!({"decode": p.decode, "rays": p.rays, "triangles": p.tris, "drain": p.drain, "results": p.write});

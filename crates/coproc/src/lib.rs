@@ -21,6 +21,7 @@
 
 pub mod cpu;
 pub mod kernel;
+pub mod lanes;
 pub mod peak;
 pub mod protocol;
 pub mod worker;

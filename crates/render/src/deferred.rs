@@ -12,8 +12,10 @@
 //! image is identical bit for bit.
 //!
 //! Overlap (the thesis's ping-pong buffers, 3.2.2): the backend holds two or more tasks at
-//! once; while it runs one, the host encodes the next and walks the rays of finished tasks on
-//! to their next voxel.
+//! once, so it has the next task while the host merges the answers of the last one; and
+//! [`render`] traces its bands of samples in `lanes` host threads sharing the co-processor
+//! ([`coray_coproc::lanes`]), so while one band's batches are intersected the host walks
+//! another band's rays to their next voxels, sorts and packs them.
 
 use coray_accel::bvh::wide::cull_limit;
 use coray_accel::grid::Dda;
@@ -32,13 +34,17 @@ use std::time::Instant;
 pub struct DeferredOptions {
     /// The size of a task buffer (the thesis's 8 MB).
     pub task_bytes: usize,
-    /// Rays traced together (the image is traced in passes of this many samples).
+    /// Rays traced together: [`render`] keeps at most this many samples in flight, in `lanes`
+    /// bands of `pass_rays / lanes` each; [`trace`] goes through its rays in passes of this many.
     pub pass_rays: usize,
+    /// Host threads of [`render`], each tracing its own bands through the shared co-processor
+    /// (1: one band after another, nothing overlapping the co-processor but merging).
+    pub lanes: usize,
 }
 
 impl Default for DeferredOptions {
     fn default() -> Self {
-        DeferredOptions { task_bytes: 8 << 20, pass_rays: 1 << 20 }
+        DeferredOptions { task_bytes: 8 << 20, pass_rays: 1 << 20, lanes: 2 }
     }
 }
 
@@ -87,6 +93,29 @@ pub struct DeferredStats {
     pub largest_batch_bytes: u64,
     /// The batch unit: `"voxel"`, or `"treelet"` where the scene's meshes are cut into treelets.
     pub unit: &'static str,
+    /// Host threads (lanes) that traced bands at once; the host and wait times are their sums.
+    pub lanes: u32,
+}
+
+impl DeferredStats {
+    /// Adds another lane's statistics (its batches and tasks after these).
+    pub fn absorb(&mut self, o: DeferredStats) {
+        self.batches.extend(o.batches);
+        self.tasks.extend(o.tasks);
+        for k in 0..2 {
+            self.waves[k] = self.waves[k].max(o.waves[k]);
+        }
+        self.primary_voxels += o.primary_voxels;
+        self.host_seconds += o.host_seconds;
+        self.wait_seconds += o.wait_seconds;
+        self.mesh_voxels += o.mesh_voxels;
+        self.scene_voxels += o.scene_voxels;
+        self.largest_batch_bytes = self.largest_batch_bytes.max(o.largest_batch_bytes);
+        if self.unit.is_empty() {
+            self.unit = o.unit;
+        }
+        self.lanes += o.lanes;
+    }
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -590,10 +619,9 @@ fn trace_pass(
         let reqs: &[Req] = sorted;
 
         let plans = plan_wave(scene, reqs, bundles, budget, co.max_batch_rays(), program, wave, stats);
-        // Encode every task of the wave in parallel.
-        let mut buffers: Vec<Vec<u32>> = (0..plans.len()).map(|_| spare.pop().unwrap_or_default()).collect();
-        {
-            plans.par_iter().zip(buffers.par_iter_mut()).for_each(|(p, out)| {
+        // Encodes tasks `range` of the wave in parallel.
+        let encode = |range: std::ops::Range<usize>, buffers: &mut Vec<Vec<u32>>| {
+            plans[range].par_iter().zip(buffers.par_iter_mut()).for_each(|(p, out)| {
                 let sizes: Vec<(usize, usize)> = p
                     .parts
                     .iter()
@@ -622,15 +650,23 @@ fn trace_pass(
                     out,
                 );
             });
-        }
-        // Send them, two or more in flight; merge each task's answers as it comes back.
+        };
+        // Send them, two or more in flight, encoding a slot's worth at a time while the
+        // co-processor works on the last ones (so a wave's buffers are never all in memory);
+        // merge each task's answers as it comes back.
         let base = stats.tasks.len() as u64;
         let mut next = 0usize;
         let mut returned = 0usize;
-        let mut buffers = buffers.into_iter();
+        let mut ready: Vec<Vec<u32>> = Vec::new();
         while returned < plans.len() {
             if next < plans.len() && co.in_flight() < co.slots() {
-                co.start(base + next as u64, buffers.next().expect("one buffer per task"))?;
+                if ready.is_empty() {
+                    let end = (next + co.slots().max(1)).min(plans.len());
+                    ready.extend((next..end).map(|_| spare.pop().unwrap_or_default()));
+                    encode(next..end, &mut ready);
+                    ready.reverse();
+                }
+                co.start(base + next as u64, ready.pop().expect("an encoded task"))?;
                 next += 1;
                 continue;
             }
@@ -687,10 +723,13 @@ fn trace_pass(
     Ok(())
 }
 
-/// Renders with the deferred tracer: the image in bands of about `pass_rays` samples; per band
-/// the primary rays, then all their shadow rays, each traced deferred through `co`. Shading
-/// uses the same terms ([`crate::shade::prepare`]) and the same order of additions as the
-/// direct tracer, so with a bit-exact co-processor the image is identical.
+/// Renders with the deferred tracer: the image in bands of about `pass_rays / lanes` samples;
+/// per band the primary rays, then all their shadow rays, each traced deferred through `co`.
+/// Band `b` goes to lane `b mod lanes`; the lanes run at once on host threads of their own,
+/// sharing `co` ([`coray_coproc::lanes`]), and their statistics are joined in lane order, so
+/// the image and the figures do not depend on how the lanes' work interleaves. Shading uses the
+/// same terms ([`crate::shade::prepare`]) and the same order of additions as the direct tracer,
+/// so with a bit-exact co-processor the image is identical.
 pub fn render(
     scene: &Scene,
     cam: &crate::camera::Camera,
@@ -699,41 +738,60 @@ pub fn render(
     co: &mut dyn Coprocessor,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<(coray_formats::hdfb::FloatImage, DeferredStats), CoprocError> {
+    let rows = band_rows(cam, dopts.pass_rays / dopts.lanes.max(1));
+    let mut image = coray_formats::hdfb::FloatImage::new(cam.width, cam.height, 3);
+    let row_len = (cam.width * 3) as usize;
+    let bands: Vec<(u32, &mut [f32])> = image
+        .data
+        .chunks_mut(rows as usize * row_len)
+        .enumerate()
+        .map(|(b, band)| (b as u32 * rows, band))
+        .collect();
+    let lanes = dopts.lanes.clamp(1, bands.len().max(1));
+    let mut per_lane: Vec<Vec<(u32, &mut [f32])>> = (0..lanes).map(|_| Vec::new()).collect();
+    for (b, band) in bands.into_iter().enumerate() {
+        per_lane[b % lanes].push(band);
+    }
+    // One lane's bands, traced through `co`.
+    let lane = |co: &mut dyn Coprocessor, bands: Vec<(u32, &mut [f32])>| {
+        let mut stats = DeferredStats { lanes: 1, ..DeferredStats::default() };
+        let mut scratch = Scratch::default();
+        for (y0, band) in bands {
+            let y1 = y0 + (band.len() / row_len) as u32;
+            let mut run = |rays: &[Ray], program| {
+                trace_with(&mut scratch, scene, rays, program, &mut *co, dopts, &mut stats)
+            };
+            let mut primary = |rays: &[Ray], _first: u64| run(rays, Program::ClosestHit);
+            let hits = trace_band_primary(cam, y0, y1, &mut primary)?;
+            let mut shadow = |rays: &[Ray]| {
+                Ok(run(rays, Program::AnyHit)?.iter().map(|h| h.is_some()).collect::<Vec<bool>>())
+            };
+            shade_band(scene, cam, opts, y0, y1, &hits, &mut shadow, band)?;
+            progress(((y1 - y0) * cam.width) as u64);
+        }
+        Ok::<_, CoprocError>(stats)
+    };
+    let results: Vec<Result<DeferredStats, CoprocError>> = if lanes == 1 {
+        per_lane.into_iter().map(|bands| lane(co, bands)).collect()
+    } else {
+        coray_coproc::lanes::with_lanes(co, lanes, |handles| {
+            std::thread::scope(|s| {
+                let running: Vec<_> = handles
+                    .into_iter()
+                    .zip(per_lane)
+                    .map(|(mut h, bands)| s.spawn(move || lane(&mut h, bands)))
+                    .collect();
+                running
+                    .into_iter()
+                    .map(|r| r.join().expect("a lane of the deferred tracer panicked"))
+                    .collect()
+            })
+        })
+    };
     let mut stats = DeferredStats::default();
-    let mut scratch = Scratch::default();
-    let stats_cell = std::cell::RefCell::new(&mut stats);
-    let scratch_cell = std::cell::RefCell::new(&mut scratch);
-    let co_cell = std::cell::RefCell::new(co);
-    let image = render_bands(
-        scene,
-        cam,
-        opts,
-        dopts.pass_rays,
-        &mut |rays, _first| {
-            trace_with(
-                &mut scratch_cell.borrow_mut(),
-                scene,
-                rays,
-                Program::ClosestHit,
-                *co_cell.borrow_mut(),
-                dopts,
-                &mut stats_cell.borrow_mut(),
-            )
-        },
-        &mut |rays| {
-            let o = trace_with(
-                &mut scratch_cell.borrow_mut(),
-                scene,
-                rays,
-                Program::AnyHit,
-                *co_cell.borrow_mut(),
-                dopts,
-                &mut stats_cell.borrow_mut(),
-            )?;
-            Ok(o.iter().map(|h| h.is_some()).collect())
-        },
-        progress,
-    )?;
+    for r in results {
+        stats.absorb(r?);
+    }
     Ok((image, stats))
 }
 
@@ -742,11 +800,101 @@ pub type PrimaryFn<'a> = dyn FnMut(&[Ray], u64) -> Result<Vec<Option<Hit>>, Copr
 /// Tells which shadow rays are blocked.
 pub type ShadowFn<'a> = dyn FnMut(&[Ray]) -> Result<Vec<bool>, CoprocError> + 'a;
 
-/// The band loop shared by the deferred tracer and the GPU's device mode: for each band of about
-/// `pass_rays` samples, `primary(rays, first_sample)` gives the camera rays' hits (`rays` are the
-/// host's copies of the band's camera rays, in sample order; `first_sample` is the first one's
-/// index in the image), `shadow(rays)` tells which shadow rays are blocked, and the pixels are
-/// shaded exactly as the direct tracer shades them.
+/// Image rows per band of at most `samples` samples (at least one row).
+fn band_rows(cam: &crate::camera::Camera, samples: usize) -> u32 {
+    let spp = (cam.samples_per_side * cam.samples_per_side) as usize;
+    (samples / (cam.width as usize * spp)).clamp(1, cam.height.max(1) as usize) as u32
+}
+
+/// The camera rays of rows `y0..y1` in sample order, and their hits from `primary`.
+fn trace_band_primary(
+    cam: &crate::camera::Camera,
+    y0: u32,
+    y1: u32,
+    primary: &mut PrimaryFn<'_>,
+) -> Result<(Vec<Ray>, Vec<Option<Hit>>), CoprocError> {
+    let (w, n) = (cam.width, cam.samples_per_side);
+    let rays: Vec<Ray> = (y0..y1)
+        .into_par_iter()
+        .flat_map_iter(|y| {
+            (0..w).flat_map(move |x| (0..n).flat_map(move |sy| (0..n).map(move |sx| cam.ray(x, y, sx, sy))))
+        })
+        .collect();
+    let hits = primary(&rays, y0 as u64 * w as u64 * (n * n) as u64)?;
+    Ok((rays, hits))
+}
+
+/// Shades rows `y0..y1` into `band` (their pixels, 3 floats each) from their camera rays and
+/// hits, with `shadow_fn` telling which shadow rays are blocked, exactly as the direct tracer.
+#[allow(clippy::too_many_arguments)]
+fn shade_band(
+    scene: &Scene,
+    cam: &crate::camera::Camera,
+    opts: &crate::direct::RenderOptions,
+    y0: u32,
+    y1: u32,
+    (rays, hits): &(Vec<Ray>, Vec<Option<Hit>>),
+    shadow_fn: &mut ShadowFn<'_>,
+    band: &mut [f32],
+) -> Result<(), CoprocError> {
+    use crate::shade::prepare;
+    use coray_geom::Vec3;
+    let w = cam.width;
+    let n = cam.samples_per_side;
+    let spp = (n * n) as usize;
+    let inv = 1.0 / (n * n) as f32;
+    let row_len = w as usize * spp;
+    // Shadow rays of every lit (sample, light), in sample order, built row by row in parallel.
+    let per_row: Vec<(Vec<Ray>, Vec<u32>)> = (0..(y1 - y0) as usize)
+        .into_par_iter()
+        .map(|r| {
+            let mut shadow = Vec::new();
+            let mut first = Vec::with_capacity(row_len);
+            for i in r * row_len..(r + 1) * row_len {
+                first.push(shadow.len() as u32);
+                if let (true, Some(hit)) = (opts.shadows, &hits[i]) {
+                    let sp = prepare(scene, &rays[i], hit);
+                    shadow.extend(sp.lights.iter().filter_map(|l| l.lit.map(|(_, _, r)| r)));
+                }
+            }
+            (shadow, first)
+        })
+        .collect();
+    let mut row_base = Vec::with_capacity(per_row.len());
+    let mut shadow = Vec::new();
+    for (s, _) in &per_row {
+        row_base.push(shadow.len());
+        shadow.extend_from_slice(s);
+    }
+    let occluded = shadow_fn(&shadow)?;
+    band.par_chunks_mut((w * 3) as usize).enumerate().for_each(|(r, row)| {
+        for x in 0..w as usize {
+            let mut sum = Vec3::ZERO;
+            for smp in 0..spp {
+                let i = r * row_len + x * spp + smp;
+                if let Some(hit) = &hits[i] {
+                    let sp = prepare(scene, &rays[i], hit);
+                    let mut k = row_base[r] + per_row[r].1[x * spp + smp] as usize;
+                    sum += sp.finish(|_| {
+                        if !opts.shadows {
+                            return false;
+                        }
+                        k += 1;
+                        occluded[k - 1]
+                    });
+                }
+            }
+            row[3 * x..3 * x + 3].copy_from_slice(&(sum * inv).to_array());
+        }
+    });
+    Ok(())
+}
+
+/// The band loop shared with the GPU's device mode: for each band of about `pass_rays`
+/// samples, one after another, `primary(rays, first_sample)` gives the camera rays' hits
+/// (`rays` are the host's copies of the band's camera rays, in sample order; `first_sample` is
+/// the first one's index in the image), `shadow(rays)` tells which shadow rays are blocked, and
+/// the pixels are shaded exactly as the direct tracer shades them.
 pub fn render_bands(
     scene: &Scene,
     cam: &crate::camera::Camera,
@@ -756,70 +904,15 @@ pub fn render_bands(
     shadow_fn: &mut ShadowFn<'_>,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<coray_formats::hdfb::FloatImage, CoprocError> {
-    use crate::shade::prepare;
-    use coray_geom::Vec3;
     let (w, h) = (cam.width, cam.height);
-    let n = cam.samples_per_side;
-    let spp = (n * n) as usize;
-    let inv = 1.0 / (n * n) as f32;
-    let rows = (pass_rays / (w as usize * spp)).max(1) as u32;
+    let rows = band_rows(cam, pass_rays);
     let mut image = coray_formats::hdfb::FloatImage::new(w, h, 3);
     let mut y0 = 0;
     while y0 < h {
         let y1 = (y0 + rows).min(h);
-        let row_len = w as usize * spp;
-        let rays: Vec<Ray> = (y0..y1)
-            .into_par_iter()
-            .flat_map_iter(|y| {
-                (0..w)
-                    .flat_map(move |x| (0..n).flat_map(move |sy| (0..n).map(move |sx| cam.ray(x, y, sx, sy))))
-            })
-            .collect();
-        let hits = primary(&rays, y0 as u64 * w as u64 * spp as u64)?;
-        // Shadow rays of every lit (sample, light), in sample order, built row by row in parallel.
-        let per_row: Vec<(Vec<Ray>, Vec<u32>)> = (0..(y1 - y0) as usize)
-            .into_par_iter()
-            .map(|r| {
-                let mut shadow = Vec::new();
-                let mut first = Vec::with_capacity(row_len);
-                for i in r * row_len..(r + 1) * row_len {
-                    first.push(shadow.len() as u32);
-                    if let (true, Some(hit)) = (opts.shadows, &hits[i]) {
-                        let sp = prepare(scene, &rays[i], hit);
-                        shadow.extend(sp.lights.iter().filter_map(|l| l.lit.map(|(_, _, r)| r)));
-                    }
-                }
-                (shadow, first)
-            })
-            .collect();
-        let mut row_base = Vec::with_capacity(per_row.len());
-        let mut shadow = Vec::new();
-        for (s, _) in &per_row {
-            row_base.push(shadow.len());
-            shadow.extend_from_slice(s);
-        }
-        let occluded = shadow_fn(&shadow)?;
+        let hits = trace_band_primary(cam, y0, y1, primary)?;
         let band = &mut image.data[(y0 * w * 3) as usize..(y1 * w * 3) as usize];
-        band.par_chunks_mut((w * 3) as usize).enumerate().for_each(|(r, row)| {
-            for x in 0..w as usize {
-                let mut sum = Vec3::ZERO;
-                for smp in 0..spp {
-                    let i = r * row_len + x * spp + smp;
-                    if let Some(hit) = &hits[i] {
-                        let sp = prepare(scene, &rays[i], hit);
-                        let mut k = row_base[r] + per_row[r].1[x * spp + smp] as usize;
-                        sum += sp.finish(|_| {
-                            if !opts.shadows {
-                                return false;
-                            }
-                            k += 1;
-                            occluded[k - 1]
-                        });
-                    }
-                }
-                row[3 * x..3 * x + 3].copy_from_slice(&(sum * inv).to_array());
-            }
-        });
+        shade_band(scene, cam, opts, y0, y1, &hits, shadow_fn, band)?;
         progress(((y1 - y0) * w) as u64);
         y0 = y1;
     }

@@ -33,8 +33,10 @@ pub struct Summary {
     pub fixed_buffer_bytes: u64,
     pub tests: u64,
     pub coproc_seconds: f64,
+    /// Host time and waiting time, summed over the lanes (host threads tracing bands at once).
     pub host_seconds: f64,
     pub wait_seconds: f64,
+    pub lanes: u32,
     /// Clock cycles, where the co-processor counts them (the RTL simulation).
     pub cycles: Option<CycleSummary>,
     /// The clock the cycle counts are projected at, in MHz.
@@ -118,6 +120,7 @@ impl Summary {
         }
         m.host_seconds = s.host_seconds;
         m.wait_seconds = s.wait_seconds;
+        m.lanes = s.lanes.max(1);
         m
     }
 
@@ -193,26 +196,35 @@ impl Summary {
                 format!("{:.4} s", (self.bytes_to + self.bytes_from) as f64 / THESIS_BUS_BYTES_PER_SECOND),
             );
         }
-        row("host: walking rays, packing tasks", format!("{:.3} s", self.host_seconds));
-        row("host: waiting for the co-processor", format!("{:.3} s", self.wait_seconds));
+        let summed = if self.lanes > 1 { format!(" ({} lanes, summed)", self.lanes) } else { String::new() };
+        row(&format!("host: walking rays, packing tasks{summed}"), format!("{:.3} s", self.host_seconds));
+        row(&format!("host: waiting for the co-processor{summed}"), format!("{:.3} s", self.wait_seconds));
         o
     }
 }
 
-/// The time per phase of a deferred render (the analogue of table 2).
+/// The time per phase of a deferred render (the analogue of table 2). With several lanes the
+/// host and waiting times are sums over lanes that ran at once, so they are not parts of the
+/// wall time.
 pub fn phase_table(s: &DeferredStats, wall: f64) -> String {
     let busy: f64 = s.tasks.iter().map(|t| t.busy_seconds).sum();
     let mut o = String::new();
-    let _ = writeln!(o, "{:<44} {:>10}", "phase (deferred)", "seconds");
-    let _ = writeln!(o, "{:<44} {:>10.3}", "host: walking rays, packing and decoding tasks", s.host_seconds);
-    let _ = writeln!(o, "{:<44} {:>10.3}", "host: waiting for the co-processor", s.wait_seconds);
-    let _ = writeln!(o, "{:<44} {:>10.3}", "co-processor busy (overlaps the host)", busy);
-    let _ = writeln!(
-        o,
-        "{:<44} {:>10.3}",
-        "other (camera, shading)",
-        (wall - s.host_seconds - s.wait_seconds).max(0.0)
-    );
-    let _ = writeln!(o, "{:<44} {:>10.3}", "wall", wall);
+    let lanes = s.lanes.max(1);
+    let summed = if lanes > 1 { format!(", {lanes} lanes summed") } else { String::new() };
+    let _ = writeln!(o, "{:<52} {:>10}", "phase (deferred)", "seconds");
+    let _ =
+        writeln!(o, "{:<52} {:>10.3}", format!("host: walking rays, packing tasks{summed}"), s.host_seconds);
+    let _ =
+        writeln!(o, "{:<52} {:>10.3}", format!("host: waiting for the co-processor{summed}"), s.wait_seconds);
+    let _ = writeln!(o, "{:<52} {:>10.3}", "co-processor busy (overlaps the host)", busy);
+    if lanes == 1 {
+        let _ = writeln!(
+            o,
+            "{:<52} {:>10.3}",
+            "other (camera, shading)",
+            (wall - s.host_seconds - s.wait_seconds).max(0.0)
+        );
+    }
+    let _ = writeln!(o, "{:<52} {:>10.3}", "wall", wall);
     o
 }

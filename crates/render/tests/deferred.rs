@@ -38,15 +38,20 @@ fn check_units(
     for &unit in units {
         scene.prepare_treelets(unit);
         assert!(scene.meshes.iter().all(|m| m.treelets.is_some() == unit.is_some()));
-        for &(task_bytes, pass_rays, level) in configs {
+        // Small passes make several bands: one lane after another, and three lanes at once.
+        let runs = configs.iter().flat_map(|&(t, p, l)| {
+            let lanes: &[usize] = if p < 1 << 20 { &[1, 3] } else { &[2] };
+            lanes.iter().map(move |&n| (t, p, l, n))
+        });
+        for (task_bytes, pass_rays, level, lanes) in runs {
             let mut co = CpuCoprocessor::new(level);
-            let dopts = DeferredOptions { task_bytes, pass_rays };
+            let dopts = DeferredOptions { task_bytes, pass_rays, lanes };
             let (img, stats) = deferred::render(&scene, &cam, &opts, &dopts, &mut co, &|_| {}).unwrap();
             let (a, b) = (bits(&direct.image.data), bits(&img.data));
             let differing = a.iter().zip(&b).filter(|(x, y)| x != y).count();
             assert_eq!(
             differing, 0,
-            "{name} ms={ms} task_bytes={task_bytes} pass={pass_rays} {level:?}: {differing} values differ"
+            "{name} ms={ms} task_bytes={task_bytes} pass={pass_rays} lanes={lanes} {level:?}: {differing} values differ"
         );
             assert!(
                 stats.tasks.len() > 1
@@ -176,12 +181,76 @@ fn treelet_batches_answer_random_rays_as_the_direct_tracer() {
         scene.prepare_treelets(Some(unit));
         let mut co = CpuCoprocessor::new(None);
         let mut stats = DeferredStats::default();
-        let o = DeferredOptions { task_bytes: 1 << 16, pass_rays: 2500 };
+        let o = DeferredOptions { task_bytes: 1 << 16, pass_rays: 2500, lanes: 1 };
         let got = deferred::trace(&scene, &rays, Program::ClosestHit, &mut co, &o, &mut stats).unwrap();
         for (k, (a, b)) in got.iter().zip(&want).enumerate() {
             assert_eq!(a, b, "treelets of {unit}: ray {k} {:?}", rays[k]);
         }
         let got = deferred::trace(&scene, &rays, Program::AnyHit, &mut co, &o, &mut stats).unwrap();
         assert_eq!(got.iter().map(|h| h.is_some()).collect::<Vec<_>>(), occ, "occlusion, treelets of {unit}");
+    }
+}
+
+/// A co-processor that fails its `fail_at`-th task (counting from 1) and works otherwise.
+struct Flaky {
+    inner: CpuCoprocessor,
+    fail_at: u64,
+    seen: u64,
+}
+
+impl coray_coproc::Coprocessor for Flaky {
+    fn name(&self) -> String {
+        "flaky".into()
+    }
+    fn bundles(&self) -> coray_coproc::protocol::Bundles {
+        self.inner.bundles()
+    }
+    fn slots(&self) -> usize {
+        self.inner.slots()
+    }
+    fn max_task_bytes(&self) -> usize {
+        self.inner.max_task_bytes()
+    }
+    fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), coray_coproc::CoprocError> {
+        self.inner.start(id, task)
+    }
+    fn poll(&mut self) -> Result<Option<coray_coproc::Completed>, coray_coproc::CoprocError> {
+        unimplemented!("the deferred tracer waits")
+    }
+    fn wait(&mut self) -> Result<coray_coproc::Completed, coray_coproc::CoprocError> {
+        let d = self.inner.wait()?;
+        self.seen += 1;
+        if self.seen == self.fail_at {
+            return Err(coray_coproc::CoprocError::Failed {
+                backend: "flaky".into(),
+                task: d.id,
+                message: "injected fault".into(),
+            });
+        }
+        Ok(d)
+    }
+    fn in_flight(&self) -> usize {
+        self.inner.in_flight()
+    }
+}
+
+#[test]
+fn a_backend_failing_mid_render_stops_it_with_the_task_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = coray_gen::generate("dragons", dir.path(), 0.05, Some((32, 24, 1))).unwrap();
+    let scene = Scene::load(&g.scene).unwrap();
+    let cam = Camera::from_view(&read_view(&g.view).unwrap());
+    let opts = RenderOptions::default();
+    for lanes in [1, 3] {
+        for fail_at in [1, 5] {
+            let mut co = Flaky { inner: CpuCoprocessor::new(None), fail_at, seen: 0 };
+            let dopts = DeferredOptions { task_bytes: 1 << 14, pass_rays: 200, lanes };
+            let e = deferred::render(&scene, &cam, &opts, &dopts, &mut co, &|_| {}).unwrap_err().to_string();
+            assert!(
+                e.contains("flaky: task") && e.contains("injected fault"),
+                "lanes {lanes}, task {fail_at}: {e}"
+            );
+            assert!(co.seen >= fail_at, "the failing task was waited for");
+        }
     }
 }
