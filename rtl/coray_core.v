@@ -27,7 +27,8 @@ module coray_core #(
     parameter N = 2,           // Moller-Trumbore pipelines
     parameter RAY_CAP = 512,   // rays the on-chip buffer holds (a power of two)
     parameter FIFO_BEATS = 32, // read-ahead buffer, in beats (a power of two)
-    parameter BANKS = 4        // hit banks: batches in flight between load and write-back (2, 4 or 8)
+    parameter BANKS = 4,       // hit banks: batches in flight between load and write-back (2, 4 or 8)
+    parameter MUL3 = 0         // multipliers per pipeline with three DSP blocks (coray_mt)
 ) (
     input wire clk,
     input wire rst,
@@ -603,7 +604,7 @@ module coray_core #(
         for (g = 0; g < N; g = g + 1) begin : pipe
             wire dummy_valid;
             wire [0:0] dummy_tag;
-            coray_mt #(.TAGW(1)) mt (
+            coray_mt #(.TAGW(1), .MUL3(MUL3)) mt (
                 .clk(clk),
                 .in_valid(1'b0),
                 .in_tag(1'b0),

@@ -157,7 +157,11 @@ module coray_fadd (
 endmodule
 
 // y = a * b, `FMUL_LAT cycles later.
-module coray_fmul (
+module coray_fmul #(
+    // DSP blocks per mantissa product without CORAY_MUL_DSP4: 2 (the narrow a1 b in LUTs) or
+    // 3 (only the 7 x 7 a1 b1 in LUTs); same latency and same results either way.
+    parameter DSPS = 2
+) (
     input wire clk,
     input wire [31:0] a,
     input wire [31:0] b,
@@ -195,6 +199,41 @@ module coray_fmul (
     wire [4:0] fl2 = {s1_sign, s1_nan, s1_inf, s1_zero, 1'b0};
     wire signed [11:0] e2 = s1_e;
 `else
+    wire [47:0] p_mant;         // the product, registered in the generate block below
+    reg [4:0] fl_a, fl_b;
+    reg signed [11:0] e_a, e_b;
+    // With three 18 x 18 DSP blocks: a = a1 2^17 + a0, b = b1 2^17 + b0 (17 and 7 bits);
+    // a b = {a1 b1, a0 b0} + (a0 b1 + a1 b0) 2^17 (a0 b0 < 2^34, so the outer terms do not
+    // overlap), with a0 b0, a0 b1 and a1 b0 in DSP blocks and a1 b1 as shift-and-add in LUTs.
+    function [13:0] mul7x7(input [6:0] p, input [6:0] q);
+        mul7x7 = (((p[0] ? {7'b0, q} : 14'b0) + (p[1] ? {6'b0, q, 1'b0} : 14'b0))
+            + ((p[2] ? {5'b0, q, 2'b0} : 14'b0) + (p[3] ? {4'b0, q, 3'b0} : 14'b0)))
+            + (((p[4] ? {3'b0, q, 4'b0} : 14'b0) + (p[5] ? {2'b0, q, 5'b0} : 14'b0))
+            + (p[6] ? {1'b0, q, 6'b0} : 14'b0));
+    endfunction
+    generate
+        if (DSPS == 3) begin : dsp3
+            reg [33:0] d3_00, d3_lo;
+            reg [23:0] d3_01, d3_10;
+            reg [13:0] d3_11, d3_hi;
+            reg [24:0] d3_mid;
+            reg [47:0] p;
+            assign p_mant = p;
+            always @(posedge clk) begin
+                // 2a: the partial products.
+                d3_00 <= s1_am[16:0] * s1_bm[16:0];
+                d3_01 <= s1_am[16:0] * s1_bm[23:17];
+                d3_10 <= s1_am[23:17] * s1_bm[16:0];
+                d3_11 <= mul7x7(s1_am[23:17], s1_bm[23:17]);
+                // 2b: the middle terms.
+                d3_mid <= {1'b0, d3_01} + {1'b0, d3_10};
+                d3_lo <= d3_00;
+                d3_hi <= d3_11;
+                // 2c: the product.
+                p <= {d3_hi, d3_lo} + {6'b0, d3_mid, 17'b0};
+            end
+        end
+    endgenerate
     // With two 18 x 18 DSP blocks: a = a1 2^17 + a0 (a0 17 bits, a1 7 bits), b likewise;
     // a b = a0 b0 + (a0 b1 + a1 b) 2^17, with a0 b0 and a0 b1 in DSP blocks and the narrow
     // a1 b as shift-and-add in LUTs, in two halves.
@@ -202,28 +241,35 @@ module coray_fmul (
         mul4x24 = ((p[0] ? {4'b0, q} : 28'b0) + (p[1] ? {3'b0, q, 1'b0} : 28'b0))
             + ((p[2] ? {2'b0, q, 2'b0} : 28'b0) + (p[3] ? {1'b0, q, 3'b0} : 28'b0));
     endfunction
-    reg [33:0] m_00, m_lo;
-    reg [23:0] m_01;
-    reg [27:0] m_1l, m_1h;
-    reg [30:0] m_mid;
-    reg [4:0] fl_a, fl_b;
-    reg signed [11:0] e_a, e_b;
+    generate
+        if (DSPS != 3) begin : dsp2
+            reg [33:0] m_00, m_lo;
+            reg [23:0] m_01;
+            reg [27:0] m_1l, m_1h;
+            reg [30:0] m_mid;
+            reg [47:0] p;
+            assign p_mant = p;
+            always @(posedge clk) begin
+                // 2a: the partial products.
+                m_00 <= s1_am[16:0] * s1_bm[16:0];
+                m_01 <= s1_am[16:0] * s1_bm[23:17];
+                m_1l <= mul4x24(s1_am[20:17], s1_bm);
+                m_1h <= mul4x24({1'b0, s1_am[23:21]}, s1_bm);
+                // 2b: the middle terms.
+                m_mid <= ({7'b0, m_01} + {3'b0, m_1l}) + {m_1h[26:0], 4'b0};
+                m_lo <= m_00;
+                // 2c: the product.
+                p <= {14'b0, m_lo} + {m_mid, 17'b0};
+            end
+        end
+    endgenerate
     always @(posedge clk) begin
-        // 2a: the partial products.
-        m_00 <= s1_am[16:0] * s1_bm[16:0];
-        m_01 <= s1_am[16:0] * s1_bm[23:17];
-        m_1l <= mul4x24(s1_am[20:17], s1_bm);
-        m_1h <= mul4x24({1'b0, s1_am[23:21]}, s1_bm);
         fl_a <= {s1_sign, s1_nan, s1_inf, s1_zero, 1'b0};
         e_a <= s1_e;
-        // 2b: the middle terms.
-        m_mid <= ({7'b0, m_01} + {3'b0, m_1l}) + {m_1h[26:0], 4'b0};
-        m_lo <= m_00;
         fl_b <= fl_a;
         e_b <= e_a;
-        // 2c: the product.
-        s2_p <= {14'b0, m_lo} + {m_mid, 17'b0};
     end
+    always @(*) s2_p = p_mant;
     wire [4:0] fl2 = fl_b;
     wire signed [11:0] e2 = e_b;
 `endif

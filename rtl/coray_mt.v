@@ -15,7 +15,10 @@
 `default_nettype none
 
 module coray_mt #(
-    parameter TAGW = 16
+    parameter TAGW = 16,
+    // How many of the 27 multipliers build their mantissa product from three DSP blocks
+    // instead of two (fewer LUTs; see coray_fmul); the rest use two.
+    parameter MUL3 = 0
 ) (
     input wire clk,
     input wire in_valid,
@@ -58,18 +61,18 @@ module coray_mt #(
 
     // Level 2 (multipliers): the cross products' terms.
     wire [31:0] p0a, p0b, p1a, p1b, p2a, p2b, q0a, q0b, q1a, q1b, q2a, q2b;
-    coray_fmul m_p0a (.clk(clk), .a(d1y), .b(e2z), .y(p0a));
-    coray_fmul m_p0b (.clk(clk), .a(d1z), .b(e2y), .y(p0b));
-    coray_fmul m_p1a (.clk(clk), .a(d1z), .b(e2x), .y(p1a));
-    coray_fmul m_p1b (.clk(clk), .a(d1x), .b(e2z), .y(p1b));
-    coray_fmul m_p2a (.clk(clk), .a(d1x), .b(e2y), .y(p2a));
-    coray_fmul m_p2b (.clk(clk), .a(d1y), .b(e2x), .y(p2b));
-    coray_fmul m_q0a (.clk(clk), .a(sy), .b(e1z), .y(q0a));
-    coray_fmul m_q0b (.clk(clk), .a(sz), .b(e1y), .y(q0b));
-    coray_fmul m_q1a (.clk(clk), .a(sz), .b(e1x), .y(q1a));
-    coray_fmul m_q1b (.clk(clk), .a(sx), .b(e1z), .y(q1b));
-    coray_fmul m_q2a (.clk(clk), .a(sx), .b(e1y), .y(q2a));
-    coray_fmul m_q2b (.clk(clk), .a(sy), .b(e1x), .y(q2b));
+    coray_fmul #(.DSPS(0 < MUL3 ? 3 : 2)) m_p0a (.clk(clk), .a(d1y), .b(e2z), .y(p0a));
+    coray_fmul #(.DSPS(1 < MUL3 ? 3 : 2)) m_p0b (.clk(clk), .a(d1z), .b(e2y), .y(p0b));
+    coray_fmul #(.DSPS(2 < MUL3 ? 3 : 2)) m_p1a (.clk(clk), .a(d1z), .b(e2x), .y(p1a));
+    coray_fmul #(.DSPS(3 < MUL3 ? 3 : 2)) m_p1b (.clk(clk), .a(d1x), .b(e2z), .y(p1b));
+    coray_fmul #(.DSPS(4 < MUL3 ? 3 : 2)) m_p2a (.clk(clk), .a(d1x), .b(e2y), .y(p2a));
+    coray_fmul #(.DSPS(5 < MUL3 ? 3 : 2)) m_p2b (.clk(clk), .a(d1y), .b(e2x), .y(p2b));
+    coray_fmul #(.DSPS(6 < MUL3 ? 3 : 2)) m_q0a (.clk(clk), .a(sy), .b(e1z), .y(q0a));
+    coray_fmul #(.DSPS(7 < MUL3 ? 3 : 2)) m_q0b (.clk(clk), .a(sz), .b(e1y), .y(q0b));
+    coray_fmul #(.DSPS(8 < MUL3 ? 3 : 2)) m_q1a (.clk(clk), .a(sz), .b(e1x), .y(q1a));
+    coray_fmul #(.DSPS(9 < MUL3 ? 3 : 2)) m_q1b (.clk(clk), .a(sx), .b(e1z), .y(q1b));
+    coray_fmul #(.DSPS(10 < MUL3 ? 3 : 2)) m_q2a (.clk(clk), .a(sx), .b(e1y), .y(q2a));
+    coray_fmul #(.DSPS(11 < MUL3 ? 3 : 2)) m_q2b (.clk(clk), .a(sy), .b(e1x), .y(q2b));
 
     // Level 3 (adders): p and q. The vectors needed later wait LM + LA cycles.
     wire [31:0] px, py, pz, qx, qy, qz;
@@ -92,18 +95,18 @@ module coray_mt #(
 
     // Level 4 (multipliers): the four dot products' terms.
     wire [31:0] det0, det1, det2, u0, u1, u2, v0, v1, v2, t0, t1, t2;
-    coray_fmul m_det0 (.clk(clk), .a(e1x3), .b(px), .y(det0));
-    coray_fmul m_det1 (.clk(clk), .a(e1y3), .b(py), .y(det1));
-    coray_fmul m_det2 (.clk(clk), .a(e1z3), .b(pz), .y(det2));
-    coray_fmul m_u0 (.clk(clk), .a(sx3), .b(px), .y(u0));
-    coray_fmul m_u1 (.clk(clk), .a(sy3), .b(py), .y(u1));
-    coray_fmul m_u2 (.clk(clk), .a(sz3), .b(pz), .y(u2));
-    coray_fmul m_v0 (.clk(clk), .a(dx3), .b(qx), .y(v0));
-    coray_fmul m_v1 (.clk(clk), .a(dy3), .b(qy), .y(v1));
-    coray_fmul m_v2 (.clk(clk), .a(dz3), .b(qz), .y(v2));
-    coray_fmul m_t0 (.clk(clk), .a(e2x3), .b(qx), .y(t0));
-    coray_fmul m_t1 (.clk(clk), .a(e2y3), .b(qy), .y(t1));
-    coray_fmul m_t2 (.clk(clk), .a(e2z3), .b(qz), .y(t2));
+    coray_fmul #(.DSPS(12 < MUL3 ? 3 : 2)) m_det0 (.clk(clk), .a(e1x3), .b(px), .y(det0));
+    coray_fmul #(.DSPS(13 < MUL3 ? 3 : 2)) m_det1 (.clk(clk), .a(e1y3), .b(py), .y(det1));
+    coray_fmul #(.DSPS(14 < MUL3 ? 3 : 2)) m_det2 (.clk(clk), .a(e1z3), .b(pz), .y(det2));
+    coray_fmul #(.DSPS(15 < MUL3 ? 3 : 2)) m_u0 (.clk(clk), .a(sx3), .b(px), .y(u0));
+    coray_fmul #(.DSPS(16 < MUL3 ? 3 : 2)) m_u1 (.clk(clk), .a(sy3), .b(py), .y(u1));
+    coray_fmul #(.DSPS(17 < MUL3 ? 3 : 2)) m_u2 (.clk(clk), .a(sz3), .b(pz), .y(u2));
+    coray_fmul #(.DSPS(18 < MUL3 ? 3 : 2)) m_v0 (.clk(clk), .a(dx3), .b(qx), .y(v0));
+    coray_fmul #(.DSPS(19 < MUL3 ? 3 : 2)) m_v1 (.clk(clk), .a(dy3), .b(qy), .y(v1));
+    coray_fmul #(.DSPS(20 < MUL3 ? 3 : 2)) m_v2 (.clk(clk), .a(dz3), .b(qz), .y(v2));
+    coray_fmul #(.DSPS(21 < MUL3 ? 3 : 2)) m_t0 (.clk(clk), .a(e2x3), .b(qx), .y(t0));
+    coray_fmul #(.DSPS(22 < MUL3 ? 3 : 2)) m_t1 (.clk(clk), .a(e2y3), .b(qy), .y(t1));
+    coray_fmul #(.DSPS(23 < MUL3 ? 3 : 2)) m_t2 (.clk(clk), .a(e2z3), .b(qz), .y(t2));
 
     // Levels 5 and 6 (adders): (x + y) + z.
     wire [31:0] det01, u01, v01, t01, det, un, vn, tn;
@@ -127,9 +130,9 @@ module coray_mt #(
 
     // Level 8 (multipliers): u, v, t.
     wire [31:0] u, v, t;
-    coray_fmul m_u (.clk(clk), .a(n7[31:0]), .b(inv), .y(u));
-    coray_fmul m_v (.clk(clk), .a(n7[63:32]), .b(inv), .y(v));
-    coray_fmul m_t (.clk(clk), .a(n7[95:64]), .b(inv), .y(t));
+    coray_fmul #(.DSPS(24 < MUL3 ? 3 : 2)) m_u (.clk(clk), .a(n7[31:0]), .b(inv), .y(u));
+    coray_fmul #(.DSPS(25 < MUL3 ? 3 : 2)) m_v (.clk(clk), .a(n7[63:32]), .b(inv), .y(v));
+    coray_fmul #(.DSPS(26 < MUL3 ? 3 : 2)) m_t (.clk(clk), .a(n7[95:64]), .b(inv), .y(t));
     wire det_ok8;
     coray_delay #(.W(1), .D(LM)) dl_ok8 (.clk(clk), .d(n7[96]), .q(det_ok8));
     // The ray interval, level with t.

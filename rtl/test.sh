@@ -12,16 +12,22 @@ if [ "${FTZ:-0}" = 1 ]; then variant=_ftz; defs=(+define+CORAY_FTZ -CFLAGS -DCOR
 command -v verilator >/dev/null || { echo "rtl/test.sh: verilator not found (Debian: apt-get install verilator)" >&2; exit 1; }
 out=$here/../out/rtl
 mkdir -p "$out"
-build() { # top, testbench, sources...
+build() { # top, testbench, sources... (env: TAG names the build, GEN adds -G parameters)
     local top=$1 tb=$2
     shift 2
+    local name=$top$variant${TAG:-}
     verilator --cc --exe --build -j 2 -O3 -Wall -Wno-DECLFILENAME -Wno-UNUSEDSIGNAL -Wno-UNUSEDPARAM \
-        -I$here --top-module "$top" -Mdir "$out/obj_$top$variant" -CFLAGS "-O2 -ffp-contract=off -I$(pwd)/tb" \
-        "${defs[@]}" "${@/#/$here/}" "$here/$tb" -o "$top" >"$out/build_$top$variant.log" 2>&1 \
-        || { cat "$out/build_$top$variant.log" >&2; exit 1; }
+        -I$here --top-module "$top" -Mdir "$out/obj_$name" -CFLAGS "-O2 -ffp-contract=off -I$(pwd)/tb" \
+        ${GEN:-} "${defs[@]}" "${@/#/$here/}" "$here/$tb" -o "$top" >"$out/build_$name.log" 2>&1 \
+        || { cat "$out/build_$name.log" >&2; exit 1; }
 }
 build fp_tb_top tb/fp_tb.cpp coray_fp.v tb/fp_tb_top.v
 "$out/obj_fp_tb_top$variant/fp_tb_top" "$n" 0x1234567
 echo
 build coray_mt tb/mt_tb.cpp coray_fp.v coray_mt.v
 "$out/obj_coray_mt$variant/coray_mt" "$((n / 4))" 0x89abcdef
+echo
+# The pipeline with half its multipliers making the mantissa product from three DSP blocks.
+TAG=_mul3 GEN=-GMUL3=14 build coray_mt tb/mt_tb.cpp coray_fp.v coray_mt.v
+echo -n "MUL3=14: "
+"$out/obj_coray_mt${variant}_mul3/coray_mt" "$((n / 20))" 0x2468ace1

@@ -6,7 +6,8 @@
 `default_nettype none
 module coray_synth_top #(
     parameter N = 2,
-    parameter RAY_CAP = 512
+    parameter RAY_CAP = 512,
+    parameter MUL3 = 0
 ) (
     input wire clk,
     input wire din,
@@ -25,7 +26,7 @@ module coray_synth_top #(
     wire [29:0] rd0_line, rd1_line;
     wire [127:0] wr_data;
     wire [47:0] c0, c1, c2, c3, c4, tests;
-    coray_core #(.N(N), .RAY_CAP(RAY_CAP)) core (
+    coray_core #(.N(N), .RAY_CAP(RAY_CAP), .MUL3(MUL3)) core (
         .clk(clk),
         .rst(sh[0]),
         .start(sh[1]),

@@ -129,6 +129,7 @@ int main(int argc, char** argv) {
         };
         check(LAT_ADD, top.add_y, &Want::add, bad_add, "add ");
         check(LAT_MUL, top.mul_y, &Want::mul, bad_mul, "mul ");
+        check(LAT_MUL, top.mul3_y, &Want::mul, bad_mul, "mul3");
         check(LAT_RCP, top.rcp_y, &Want::rcp, bad_rcp, "rcp ");
         if (i < n) checked++;
     }

@@ -6,6 +6,7 @@ module fp_tb_top (
     input wire [31:0] b,
     output wire [31:0] add_y,
     output wire [31:0] mul_y,
+    output wire [31:0] mul3_y,
     output wire [31:0] rcp_y,
     output wire le,
     // The units' latencies, so that the C++ side need not repeat them.
@@ -18,6 +19,8 @@ module fp_tb_top (
     assign lat_rcp = `FRCP_LAT;
     coray_fadd u_add (.clk(clk), .a(a), .b(b), .y(add_y));
     coray_fmul u_mul (.clk(clk), .a(a), .b(b), .y(mul_y));
+    // The three-DSP-block mantissa product (the same results, the same latency).
+    coray_fmul #(.DSPS(3)) u_mul3 (.clk(clk), .a(a), .b(b), .y(mul3_y));
     coray_frcp u_rcp (.clk(clk), .a(a), .y(rcp_y));
     coray_fle u_le (.a(a), .b(b), .le(le));
 endmodule

@@ -457,8 +457,11 @@ fn sort_requests(made: &[Vec<Req>], base: &[u32], counts: &mut Vec<u32>, out: &m
     for i in 0..total {
         counts[i + 1] += counts[i];
     }
+    let n = made.iter().map(Vec::len).sum();
     out.clear();
-    out.resize(made.iter().map(Vec::len).sum(), (0u64, 0u32, WireRay::default()));
+    // Exactly what is needed (a growing vector would keep up to twice that, pass after pass).
+    out.reserve_exact(n);
+    out.resize(n, (0u64, 0u32, WireRay::default()));
     for &(k, r, w) in all() {
         let d = dense(k);
         out[counts[d] as usize] = (k, r, w);
@@ -568,9 +571,13 @@ fn trace_pass(
     }
     stats.unit = if scene.meshes.iter().any(|m| m.treelets.is_some()) { "treelet" } else { "voxel" };
     let Scratch { states, acc, spare, made, sorted, order, counts } = scratch;
+    // The walk states are a few hundred bytes per ray: reserve exactly, not the doubling growth
+    // would give when a later pass is a little larger.
     states.clear();
+    states.reserve_exact(rays.len());
     states.par_extend(rays.par_iter().map(|r| RayState::new(scene, *r)));
     acc.clear();
+    acc.reserve_exact(rays.len());
     acc.resize(states.len(), Acc::default());
     // Ray `i` walked on to the voxel it waits on next, as a request; `None` when it is done.
     let ask = |s: &mut RayState, i: u32| {
