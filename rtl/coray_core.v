@@ -184,7 +184,7 @@ module coray_core #(
     reg [31:0] b_rays, b_tris, b_result;
     reg [31:0] count;           // rays loaded
     wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
-    localparam [7:0] DRAIN = `MT_LAT + 4;  // the ray read, the pipelines, the merge
+    localparam [7:0] DRAIN = `MT_LAT + 5;  // the ray read, the pipelines, the merge
 
     // Write-back jobs, one per bank: a batch handed over waits DRAIN cycles for its last
     // merges, then the writer sends its results, one per cycle, oldest bank first.
@@ -666,15 +666,26 @@ module coray_core #(
     // its batch, later the writer) and one write port (the loader's clearing, then merges):
     // never both users at once, as a bank is reloaded only after its results are out.
     wire [129*BANKS-1:0] hm_q;  // each bank's read data
+    // Two stages: mg_* holds a ray's answer while its bank is read; mg2_* holds it with the read
+    // data registered (q2), compared and written. The read missed the writes of the two cycles
+    // before the compare (last_*, the newer, and last2_*); whether they are to the same ray is
+    // registered with q2, so the compare starts from flip-flops, not from the block RAM.
     reg [BW-1:0] mg_bank, wb_bank;
+    reg mg2_valid, mg2_hit;
+    reg [RW-1:0] mg2_addr;
+    reg [BW-1:0] mg2_bank;
+    reg [127:0] mg2_val;
+    reg [128:0] q2;
     reg [RW-1:0] last_addr;
-    reg [128:0] last_val;
+    reg [128:0] last_val, last2_val;
     reg last_wr;
     reg [BW-1:0] last_bank;
+    reg fw1, fw2;               // the newer and the older missed write are to this ray
     wire [128:0] cur_q = hm_q[129*mg_bank+:129];
-    wire [128:0] old = (last_wr && last_addr == mg_addr && last_bank == mg_bank) ? last_val : cur_q;
-    wire better = mg_hit && (!old[128] || (!any_hit && flt(mg_val[31:0], old[31:0])));
-    assign hit_new = mg_valid && better && !old[128] && mg_bank == lb;
+    wire [128:0] old = fw1 ? last_val : fw2 ? last2_val : q2;
+    wire better = mg2_hit && (!old[128] || (!any_hit && flt(mg2_val[31:0], old[31:0])));
+    wire merge_wr = mg2_valid && better;
+    assign hit_new = merge_wr && !old[128] && mg2_bank == lb;
     assign wb_rd = hm_q[129*wb_bank+:129];
     wire init_en = state == S_RAYS && !f_empty;
     generate
@@ -688,8 +699,8 @@ module coray_core #(
                 if (init_en && lb == g) begin
                     // A loaded ray starts with a miss.
                     hm[count[RW-1:0]] <= {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000};
-                end else if (mg_valid && better && mg_bank == g) begin
-                    hm[mg_addr] <= {1'b1, mg_val};
+                end else if (merge_wr && mg2_bank == g) begin
+                    hm[mg2_addr] <= {1'b1, mg2_val};
                 end
             end
         end
@@ -700,10 +711,20 @@ module coray_core #(
         mg_bank <= o_bank;
         mg_hit <= red_hit;
         mg_val <= {red_j, red_v, red_u, red_t};
-        last_wr <= mg_valid && better;
-        last_addr <= mg_addr;
-        last_bank <= mg_bank;
-        last_val <= {1'b1, mg_val};
+        mg2_valid <= mg_valid;
+        mg2_hit <= mg_hit;
+        mg2_addr <= mg_addr;
+        mg2_bank <= mg_bank;
+        mg2_val <= mg_val;
+        q2 <= cur_q;
+        // At the next compare, last_* is this cycle's write and last2_* the one before.
+        fw1 <= merge_wr && mg2_addr == mg_addr && mg2_bank == mg_bank;
+        fw2 <= last_wr && last_addr == mg_addr && last_bank == mg_bank;
+        last_wr <= merge_wr;
+        last_addr <= mg2_addr;
+        last_bank <= mg2_bank;
+        last_val <= {1'b1, mg2_val};
+        last2_val <= last_val;
         wb_valid <= w_active && w_i != job_rays[w_bank];
         wb_i <= w_i;
         wb_base <= job_result[w_bank];

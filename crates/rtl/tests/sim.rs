@@ -131,6 +131,40 @@ fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
     assert!(hits * 4 > total, "too few hits ({hits} of {total} rays) to mean anything");
 }
 
+/// Rays that hit every triangle of their batch, nearest first: each later group's hit is worse
+/// than the best so far, so a merge that missed an earlier write (the core forwards the last
+/// two) would keep a farther hit. One to four rays, so that a ray's answers follow each other
+/// one to four cycles apart.
+#[test]
+fn stacked_hits_keep_the_nearest() {
+    let mut model = Model::new();
+    let mut b = TaskBuilder::new(Program::ClosestHit, model.caps().bundles);
+    for rays in 1..=4usize {
+        let rs: Vec<WireRay> = (0..rays)
+            .map(|k| WireRay {
+                origin: [0.1 + 0.05 * k as f32, 0.2, 5.0],
+                dir: [0.0, 0.0, -1.0],
+                tmin: 0.0,
+                tmax: f32::INFINITY,
+            })
+            .collect();
+        let ts: Vec<[f32; 9]> = (0..40)
+            .map(|j| {
+                let z = 1.0 - 0.05 * j as f32;
+                [-1.0, -1.0, z, 2.0, -1.0, z, -1.0, 2.0, z]
+            })
+            .collect();
+        b.push(rs, ts);
+    }
+    let words = b.encode();
+    let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
+    let got = model.run(&words).unwrap();
+    for (i, (g, w)) in got.results.iter().zip(&want).enumerate() {
+        assert!(w.is_hit() && w.index == 0, "ray {i}: the nearest triangle is the first: {w:?}");
+        assert!(same(g, w), "ray {i}: rtl {g:?}, cpu {w:?}");
+    }
+}
+
 #[test]
 fn any_hit_finds_the_same_rays() {
     let mut model = Model::new();
