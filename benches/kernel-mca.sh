@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The batch kernel's inner loop under LLVM's machine-code analyser: how many cycles per
-# iteration (sixteen ray-triangle tests for the AVX-512 kernel, eight for AVX2) the processor
+# iteration (sixteen ray-triangle tests for the AVX-512 kernels, eight for AVX2) the processor
 # model needs at best, and which execution ports bound it. `coray bench kernel` measures what
 # the kernel reaches; this says what it could reach, as a fraction of the FMA peak counted the
-# same way (46 flops per test; an FMA counts as 2; a 512-bit FMA peak of 64 flops per cycle on
-# two FMA ports).
+# same way (46 flops per test for the exact kernels, 39 for the fast one, which is also given
+# in the exact kernel's 46; an FMA counts as 2; a 512-bit FMA peak of 64 flops per cycle on two
+# FMA ports).
 #
 #   benches/kernel-mca.sh [BINARY] [MCPU]    defaults: target/release/coray, skylake-avx512
 #
@@ -26,7 +27,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 objdump -d --no-show-raw-insn -M att "$bin" >"$tmp/all.s"
 # One entry per compiled instance (a kernel generic over its program compiles once for each).
-awk '/^[0-9a-f]+ <.*>:$/ { p = index($0, "kernel3x868bundle16") || index($0, "kernel3x867bundle8") } p' \
+awk '/^[0-9a-f]+ <.*>:$/ { p = index($0, "kernel3x868bundle16") || index($0, "kernel3x867bundle8") || index($0, "4fast3x868bundle16") } p' \
     "$tmp/all.s" >"$tmp/fns.s"
 python3 - "$tmp/fns.s" "$tmp" <<'PY'
 import re, sys
@@ -56,7 +57,7 @@ for k, (name, ins) in enumerate(fns):
             t = re.sub(r'<[^>]*>', '', t).strip()
             # llvm-mca needs no targets: every branch is modelled as not taken but the last.
             body.append('jne 0' if t.startswith('j') else t)
-    kind = 'bundle16' if 'bundle16' in name else 'bundle8'
+    kind = 'fast16' if 'fast3x86' in name else 'bundle16' if 'bundle16' in name else 'bundle8'
     open(f'{sys.argv[2]}/loop{k}.s', 'w').write('\n'.join(body) + '\n')
     open(f'{sys.argv[2]}/loop{k}.name', 'w').write(f'{kind} {name}\n')
 PY
@@ -70,10 +71,12 @@ import re, sys
 text, sym, lanes, n, mcpu, name = open(sys.argv[1]).read(), sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5], sys.argv[6]
 it = int(re.search(r'Iterations:\s+(\d+)', text).group(1))
 cycles = int(re.search(r'Total Cycles:\s+(\d+)', text).group(1)) / it
+flops = 39 if sym == 'fast16' else 46
 # Against the 512-bit FMA peak (two ports, 16 lanes, 2 flops), as `coray bench kernel` reports every level.
-frac = lanes * 46 / cycles / (2 * 16 * 2)
+frac = lanes * flops / cycles / (2 * 16 * 2)
+extra = f"; {100 * frac * 46 / flops:.1f}% counting 46" if flops != 46 else ""
 print(f"{sym} ({name[-20:]}): {n} instructions per iteration, {cycles:.1f} cycles per iteration on {mcpu} "
-      f"({lanes} tests): at best {100 * frac:.1f}% of the 512-bit FMA peak (46 flops per test)")
+      f"({lanes} tests): at best {100 * frac:.1f}% of the 512-bit FMA peak ({flops} flops per test{extra})")
 m = re.search(r'Resource pressure per iteration:\n(.*)\n(.*)\n', text)
 names = re.findall(r'\[(\d+)\]\s+- (\S+)', text)
 if m and names:

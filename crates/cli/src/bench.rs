@@ -183,6 +183,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
 /// to the measured multiply-add peaks, one JSON line per configuration.
 fn kernel(a: &BenchArgs) -> Result<()> {
     use coray_coproc::cpu::run_task_parallel;
+    use coray_coproc::fast::FAST_FLOPS_PER_TEST;
     use coray_coproc::kernel::{run_task, Level};
     use coray_coproc::peak::{measure, FLOPS_PER_TEST};
     use coray_coproc::protocol::{Bundles, Program, TaskBuilder, TaskView, WireRay};
@@ -237,6 +238,9 @@ fn kernel(a: &BenchArgs) -> Result<()> {
     // the kernel, and the fraction is taken per run (then the median).
     let fma_peak = || measure().into_iter().find(|p| p.name.ends_with("-fma")).map(|p| p.flops_per_second);
     for level in Level::all_available() {
+        // Each kernel's fraction counts its own arithmetic; the fast one's is also given in the
+        // exact kernel's flops (its tests per second against the same 46-flop test).
+        let flops = if level.is_exact() { FLOPS_PER_TEST } else { FAST_FLOPS_PER_TEST };
         for all in [false, true] {
             let nthreads = if all { threads } else { 1 };
             let (mut rates, mut fracs) = (Vec::new(), Vec::new());
@@ -252,27 +256,36 @@ fn kernel(a: &BenchArgs) -> Result<()> {
                 let rate = tests as f64 / t0.elapsed().as_secs_f64();
                 rates.push(rate);
                 if let Some(p) = peak {
-                    fracs.push(rate * FLOPS_PER_TEST / (p * nthreads as f64));
+                    fracs.push(rate * flops / (p * nthreads as f64));
                 }
             }
             let rate = median(rates);
             let frac = (!fracs.is_empty()).then(|| median(fracs));
             println!(
-                "kernel {:<7} {:>2} thread(s): {:>8.1} M tests/s{}",
+                "kernel {:<11} {:>2} thread(s): {:>8.1} M tests/s{}",
                 level.name(),
                 nthreads,
                 rate / 1e6,
                 frac.map(|f| format!(
-                    ", {:.1}% of the FMA peak ({} flops per test)",
+                    ", {:.1}% of the FMA peak ({} flops per test{})",
                     100.0 * f,
-                    FLOPS_PER_TEST
+                    flops,
+                    if level.is_exact() {
+                        String::new()
+                    } else {
+                        format!(
+                            "; {:.1}% counting {FLOPS_PER_TEST} as the exact kernel",
+                            100.0 * f * FLOPS_PER_TEST / flops
+                        )
+                    }
                 ))
                 .unwrap_or_default()
             );
             lines.push_str(
                 &serde_json::json!({
                     "kernel": level.name(), "threads": nthreads, "tests_per_second": rate,
-                    "flops_per_test": FLOPS_PER_TEST, "fraction_of_fma_peak": frac, "peaks": peak_json,
+                    "flops_per_test": flops, "fraction_of_fma_peak": frac, "exact": level.is_exact(),
+                    "fraction_in_exact_flops": frac.map(|f| f * FLOPS_PER_TEST / flops), "peaks": peak_json,
                 })
                 .to_string(),
             );

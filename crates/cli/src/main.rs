@@ -226,7 +226,9 @@ enum Cmd {
 /// Co-processor settings for the deferred tracer.
 #[derive(clap::Args, Clone, Debug)]
 pub struct CoprocArgs {
-    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, gpu (wgpu batches), auto (the
+    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast (the opt-in fast
+    /// kernel, AVX-512: fused multiply-adds, images within rounding of the exact ones rather than
+    /// equal; cpu-fast-avx512, cpu-fast-scalar name its levels), gpu (wgpu batches), auto (the
     /// GPU if one is found, else the CPU), gpu-wavefront (device mode: the whole walk on the GPU),
     /// or rtl-sim (the FPGA design in cycle-accurate simulation; builds with `--features rtl-sim`).
     #[arg(long, default_value = "cpu")]
@@ -307,9 +309,19 @@ impl CoprocArgs {
             "cpu-scalar" => Some(Level::Scalar),
             "cpu-avx2" => Some(Level::Avx2),
             "cpu-avx512" => Some(Level::Avx512),
+            "cpu-fast" => match Level::best_fast() {
+                Some(l) => Some(l),
+                None => bail!(
+                    "backend cpu-fast: this processor lacks AVX-512 (F and DQ), which the fast kernel needs; \
+                     use cpu (the exact kernel) or cpu-fast-scalar (the fast kernel's slow reference)"
+                ),
+            },
+            "cpu-fast-scalar" => Some(Level::FastScalar),
+            "cpu-fast-avx512" => Some(Level::FastAvx512),
             other => {
                 bail!(
-                    "unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar, gpu, gpu-wavefront, rtl-sim or auto"
+                    "unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast, \
+                     cpu-fast-avx512, cpu-fast-scalar, gpu, gpu-wavefront, rtl-sim or auto"
                 )
             }
         };

@@ -4,7 +4,9 @@
 //! `coray_geom::intersect_triangle` per pair), [`Level::Avx2`] (8 rays per instruction) and
 //! [`Level::Avx512`] (16 rays). The SIMD versions perform exactly the scalar sequence of IEEE
 //! operations (no fused multiply-add, a true division), so they agree to the bit; the level is
-//! chosen at run time, so one binary runs on any x86-64.
+//! chosen at run time, so one binary runs on any x86-64. Two further levels run the opt-in fast
+//! kernel ([`crate::fast`]: fused multiply-adds, no division per test), which is not
+//! bit-identical to these.
 
 use crate::protocol::{BatchHeader, Program, TaskView, WireHit, RAY_WORDS, TRI_WORDS};
 use coray_geom::{intersect_triangle, Ray, Vec3};
@@ -15,6 +17,10 @@ pub enum Level {
     Scalar,
     Avx2,
     Avx512,
+    /// The fast kernel in scalar code: the reference of [`Level::FastAvx512`].
+    FastScalar,
+    /// The fast kernel, sixteen rays per instruction.
+    FastAvx512,
 }
 
 impl Level {
@@ -23,13 +29,22 @@ impl Level {
             Level::Scalar => "scalar",
             Level::Avx2 => "avx2",
             Level::Avx512 => "avx512",
+            Level::FastScalar => "fast-scalar",
+            Level::FastAvx512 => "fast-avx512",
         }
+    }
+
+    /// Whether the level matches the scalar Moller-Trumbore (and so the direct tracer) bit for
+    /// bit; the fast levels do not.
+    pub fn is_exact(self) -> bool {
+        !matches!(self, Level::FastScalar | Level::FastAvx512)
     }
 
     /// Whether this processor can run the level.
     pub fn available(self) -> bool {
         match self {
-            Level::Scalar => true,
+            Level::Scalar | Level::FastScalar => true,
+            Level::FastAvx512 => crate::fast::avx512_available(),
             #[cfg(target_arch = "x86_64")]
             Level::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
             #[cfg(target_arch = "x86_64")]
@@ -39,14 +54,23 @@ impl Level {
         }
     }
 
-    /// The widest level this processor runs.
+    /// The widest exact level this processor runs.
     pub fn best() -> Level {
         [Level::Avx512, Level::Avx2].into_iter().find(|l| l.available()).unwrap_or(Level::Scalar)
     }
 
-    /// Every level this processor runs.
+    /// The fast level to use here: the AVX-512 one, or `None` where the processor lacks it (the
+    /// scalar fast level is a reference, slower than the exact SIMD kernels).
+    pub fn best_fast() -> Option<Level> {
+        Level::FastAvx512.available().then_some(Level::FastAvx512)
+    }
+
+    /// Every level this processor runs, exact ones first.
     pub fn all_available() -> Vec<Level> {
-        [Level::Scalar, Level::Avx2, Level::Avx512].into_iter().filter(|l| l.available()).collect()
+        [Level::Scalar, Level::Avx2, Level::Avx512, Level::FastScalar, Level::FastAvx512]
+            .into_iter()
+            .filter(|l| l.available())
+            .collect()
     }
 }
 
@@ -61,6 +85,9 @@ pub fn run_bundles(
     level: Level,
     out: &mut [WireHit],
 ) -> u64 {
+    if !level.is_exact() {
+        return crate::fast::run_bundles(view, h, first_bundle, n_bundles, level == Level::FastAvx512, out);
+    }
     let rb = view.bundles.rays as usize;
     let rays = view.rays(h);
     let tris = view.tris(h);

@@ -20,6 +20,7 @@
 //! ```
 
 pub mod cpu;
+pub mod fast;
 pub mod kernel;
 pub mod lanes;
 pub mod peak;

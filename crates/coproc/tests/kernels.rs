@@ -1,5 +1,7 @@
 //! Every SIMD kernel level against the scalar Moller-Trumbore, bit for bit, on random and
-//! degenerate rays and triangles, for both programs, through the protocol and the backend.
+//! degenerate rays and triangles, for both programs, through the protocol and the backend; the
+//! fast kernel's levels against its scalar level bit for bit, and against the exact kernel and
+//! a double-precision Moller-Trumbore within stated tolerances.
 
 use coray_coproc::cpu::{run_task_parallel, CpuCoprocessor};
 use coray_coproc::kernel::{run_task, Level};
@@ -91,12 +93,15 @@ fn simd_levels_match_scalar_bit_for_bit() {
         for program in [Program::ClosestHit, Program::AnyHit] {
             let w = random_task(&mut rng, program, 8 + round % 5).encode();
             let view = coray_coproc::protocol::TaskView::parse(&w).unwrap();
-            let (reference, _) = run_task(&view, Level::Scalar);
-            hits += reference.iter().filter(|h| h.is_hit()).count();
+            let (exact, _) = run_task(&view, Level::Scalar);
+            let (fast, _) = run_task(&view, Level::FastScalar);
+            hits += exact.iter().filter(|h| h.is_hit()).count();
             for &l in &levels {
+                // Each kernel's levels against its own scalar level.
+                let reference = if l.is_exact() { &exact } else { &fast };
                 let (got, _) = run_task(&view, l);
                 if program == Program::ClosestHit {
-                    assert!(same(&reference, &got), "{l:?} differs from scalar in round {round}");
+                    assert!(same(reference, &got), "{l:?} differs from scalar in round {round}");
                 } else {
                     // Any hit: the same rays hit (which triangle is the first found may differ).
                     let a: Vec<bool> = reference.iter().map(|h| h.is_hit()).collect();
@@ -109,6 +114,103 @@ fn simd_levels_match_scalar_bit_for_bit() {
         }
     }
     assert!(hits > 500, "only {hits} hits: the test would mean little");
+}
+
+/// Moller-Trumbore in double precision, without the edge tolerance: `(t, u, v, |det| / (|d|
+/// |e1| |e2|))`, the last a measure of how well conditioned the test is.
+fn mt64(o: [f32; 3], d: [f32; 3], t: &[f32]) -> Option<(f64, f64, f64, f64)> {
+    let v = |i: usize| [t[i] as f64, t[i + 1] as f64, t[i + 2] as f64];
+    let (a, b, c) = (v(0), v(3), v(6));
+    let sub = |x: [f64; 3], y: [f64; 3]| [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
+    let cross = |x: [f64; 3], y: [f64; 3]| {
+        [x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]]
+    };
+    let dot = |x: [f64; 3], y: [f64; 3]| x[0] * y[0] + x[1] * y[1] + x[2] * y[2];
+    let norm = |x: [f64; 3]| dot(x, x).sqrt();
+    let (o, d) = (o.map(|x| x as f64), d.map(|x| x as f64));
+    let (e1, e2) = (sub(b, a), sub(c, a));
+    let p = cross(d, e2);
+    let det = dot(e1, p);
+    let s = sub(o, a);
+    let q = cross(s, e1);
+    let (u, w, tt) = (dot(s, p) / det, dot(d, q) / det, dot(e2, q) / det);
+    let cond = det.abs() / (norm(d) * norm(e1) * norm(e2));
+    (u.is_finite() && w.is_finite() && tt.is_finite()).then_some((tt, u, w, cond))
+}
+
+/// The fast kernel against the exact one and against double precision, on random tasks: the
+/// same triangle wins except where double precision puts the ray within 1e-4 (barycentric) of
+/// an edge or of its interval's end, or two candidates within 1e-4 (relative) in `t`; and where
+/// the test is well conditioned (`|det| >= 1e-3 |d| |e1| |e2|`) `t`, `u`, `v` are within 1e-5
+/// (relative in `t`) of double precision, as close as the exact kernel's are.
+#[test]
+fn fast_kernel_agrees_with_the_exact_one_within_rounding() {
+    let mut rng = Rng(2024);
+    let (mut rays, mut hits, mut differ, mut checked) = (0, 0, 0, 0);
+    for round in 0..40 {
+        let w = random_task(&mut rng, Program::ClosestHit, 8 + round % 5).encode();
+        let view = coray_coproc::protocol::TaskView::parse(&w).unwrap();
+        let (exact, _) = run_task(&view, Level::Scalar);
+        let (fast, _) = run_task(&view, Level::FastScalar);
+        for b in 0..view.batch_count {
+            let h = view.batch(b);
+            let tris = view.tris(&h);
+            for i in 0..h.ray_count as usize {
+                let r = view.ray(&h, i);
+                let (e, f) = (exact[h.result_offset as usize + i], fast[h.result_offset as usize + i]);
+                rays += 1;
+                hits += f.is_hit() as usize;
+                let tri = |j: u32| &tris[9 * j as usize..9 * j as usize + 9];
+                let near_bound = |j: u32| {
+                    mt64(r.origin, r.dir, tri(j)).is_none_or(|(t, u, v, _)| {
+                        let m = 1e-4;
+                        u.abs() < m
+                            || v.abs() < m
+                            || (1.0 - u - v).abs() < m
+                            || (t - r.tmin as f64).abs() < m * (1.0 + t.abs())
+                            || (t - r.tmax as f64).abs() < m * (1.0 + t.abs())
+                    })
+                };
+                if e.index != f.index {
+                    differ += 1;
+                    let excused = match (e.is_hit(), f.is_hit()) {
+                        (true, true) => {
+                            let (te, tf) =
+                                (mt64(r.origin, r.dir, tri(e.index)), mt64(r.origin, r.dir, tri(f.index)));
+                            near_bound(e.index)
+                                || near_bound(f.index)
+                                || matches!((te, tf), (Some(a), Some(b)) if (a.0 - b.0).abs() < 1e-4 * (1.0 + a.0.abs()))
+                        }
+                        (true, false) => near_bound(e.index),
+                        (false, true) => near_bound(f.index),
+                        (false, false) => unreachable!(),
+                    };
+                    assert!(
+                        excused,
+                        "round {round} batch {b} ray {i}: exact {e:?} fast {f:?}, not near a boundary"
+                    );
+                    continue;
+                }
+                if !f.is_hit() {
+                    continue;
+                }
+                assert!(f.t >= r.tmin && f.t <= r.tmax, "t {} outside [{}, {}]", f.t, r.tmin, r.tmax);
+                if let Some((t, u, v, cond)) = mt64(r.origin, r.dir, tri(f.index)) {
+                    if cond >= 1e-3 {
+                        checked += 1;
+                        let tol = |x: f32, want: f64, scale: f64| (x as f64 - want).abs() <= 1e-5 * scale;
+                        assert!(
+                            tol(f.t, t, 1.0 + t.abs()) && tol(f.u, u, 1.0) && tol(f.v, v, 1.0),
+                            "fast {f:?} against double ({t}, {u}, {v}); exact {e:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+    eprintln!("{rays} rays, {hits} fast hits, {differ} differ from the exact kernel (all near a boundary), {checked} checked against double");
+    assert!(hits > 500 && checked > 300, "{hits} hits, {checked} checked: the test would mean little");
+    assert!(differ * 100 < rays, "{differ} of {rays} rays differ");
 }
 
 #[test]

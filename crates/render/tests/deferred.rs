@@ -115,6 +115,34 @@ fn deferred_equals_direct_colony() {
     check("colony", 0.04, (40, 30), 1, &[(1 << 20, 1 << 20, None), (3000, 1500, None)]);
 }
 
+/// The opt-in fast kernel (fused multiply-adds, not bit-identical) renders within rounding of
+/// the direct tracer: a value differs by more than 1e-3 (relative) only where a ray grazes a
+/// triangle edge or a shadow boundary, under 1% of them, and the image's mean is within 1e-3.
+#[test]
+fn deferred_with_the_fast_kernel_is_within_rounding_of_direct() {
+    let level = Level::best_fast().unwrap_or(Level::FastScalar);
+    for (name, detail, ms) in [("dragons", 0.05, 1), ("colony", 0.04, 0)] {
+        let dir = tempfile::tempdir().unwrap();
+        let g = coray_gen::generate(name, dir.path(), detail, Some((64, 48, ms))).unwrap();
+        let scene = Scene::load(&g.scene).unwrap();
+        let cam = Camera::from_view(&read_view(&g.view).unwrap());
+        let opts = RenderOptions::default();
+        let direct = render(&scene, &cam, &opts, &|_| {}).image.data;
+        let mut co = CpuCoprocessor::new(Some(level));
+        let (img, _) =
+            deferred::render(&scene, &cam, &opts, &DeferredOptions::default(), &mut co, &|_| {}).unwrap();
+        let lit = direct.iter().filter(|&&v| v > 0.0).count();
+        let far =
+            direct.iter().zip(&img.data).filter(|(a, b)| (*a - *b).abs() > 1e-3 * a.abs().max(1.0)).count();
+        let mean = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64;
+        let (ma, mb) = (mean(&direct), mean(&img.data));
+        eprintln!("{name} {level:?}: {far} of {} values differ ({lit} lit), means {ma} {mb}", direct.len());
+        assert!(lit * 10 > direct.len(), "{name}: only {lit} lit values: the test would mean little");
+        assert!(far * 100 < direct.len(), "{name}: {far} of {} values differ", direct.len());
+        assert!((ma - mb).abs() <= 1e-3 * ma.abs(), "{name}: means {ma} and {mb}");
+    }
+}
+
 #[test]
 fn deferred_ray_queries_match_direct_ones() {
     let dir = tempfile::tempdir().unwrap();

@@ -1,0 +1,383 @@
+//! The fast batch kernel: opt-in, not bit-identical to the Moller-Trumbore reference.
+//!
+//! The thesis leaves lower precision to future work (3.2.2); this is the CPU's version of it.
+//! The exact kernels ([`crate::kernel`]) must repeat the scalar Moller-Trumbore operation for
+//! operation (no fused multiply-add, a true division per test), which caps them at about a third
+//! of the processor's multiply-add peak. This kernel computes the same test differently:
+//!
+//! - per triangle, once per call: `a`, `e1 = b - a`, `-e2 = a - c` and the normal
+//!   `n = e1 x e2` (fused);
+//! - per ray and triangle: `s = a - o`, `c = d x s`, `den = d . n`, and the numerators
+//!   `U = -e2 . c`, `V = e1 . c`, `T = s . n` (so that `u = U / den`, `v = V / den`,
+//!   `t = T / den`: the same quantities as Moller-Trumbore's, rounded differently), every
+//!   product summed with a fused multiply-add;
+//! - the tests on the numerators with the sign of `den` folded in, against `|den|`: no division
+//!   in the loop; a closer hit is `T * best_den - best_T * den < 0` (fused), where the best
+//!   starts at the float just above `tmax` over 1 (so a hit at `tmax` counts, as in the
+//!   reference, up to the rounding of that product). A zero `den` fails these tests by itself
+//!   (`T >= 0` and `T < 0` at once), so only an infinite or NaN `den` needs its own;
+//! - the division once per ray at the end, for the winning triangle only (its numerators
+//!   recomputed by the same operations): `t`, `u`, `v` as correctly rounded quotients, `t`
+//!   clamped to the ray's `[tmin, tmax]` so the host's interval logic holds.
+//!
+//! The edge tolerance is the reference's ([`coray_geom::EDGE_EPS`], scaled by `|den|`). Every
+//! level of this kernel ([`fast_ray`] in scalar with `f32::mul_add`, the AVX-512 loop) performs
+//! the same IEEE operations, so they agree with each other to the bit; against the exact kernel
+//! hits agree except within rounding of an edge or of a tie in `t`, and `t`, `u`, `v` differ
+//! by a few units in the last place (tested in `tests/kernels.rs` with stated tolerances).
+
+use crate::protocol::{BatchHeader, Program, TaskView, WireHit, RAY_WORDS, TRI_WORDS};
+use coray_geom::EDGE_EPS;
+
+/// Floats per prepared triangle: `a`, `e1`, `-e2`, `n`.
+pub const PRE_WORDS: usize = 12;
+
+/// Floating-point operations in one test of this kernel, counted as [`crate::peak::FLOPS_PER_TEST`]
+/// counts the exact one (a fused multiply-add as 2, compares as none): `s` (3), the cross
+/// product `c` (3 products and 3 fused, 9), `den`, `U`, `V`, `T` (5 each), the scaled bounds
+/// `-eps |den|`, `(1 + eps) |den|`, `tmin |den|` (1 each), `U + V` (1) and the closer-hit
+/// difference (a product and a fused one, 3).
+pub const FAST_FLOPS_PER_TEST: f64 = 3.0 + 9.0 + 4.0 * 5.0 + 3.0 + 1.0 + 3.0;
+
+const HI: f32 = 1.0 + EDGE_EPS;
+
+/// The prepared triangles of a batch.
+pub fn prepare(tris: &[f32]) -> Vec<f32> {
+    let mut pre = Vec::with_capacity(tris.len() / TRI_WORDS * PRE_WORDS);
+    for t in tris.chunks_exact(TRI_WORDS) {
+        let e1 = [t[3] - t[0], t[4] - t[1], t[5] - t[2]];
+        let e2 = [t[6] - t[0], t[7] - t[1], t[8] - t[2]];
+        let n = [
+            e1[1].mul_add(e2[2], -(e1[2] * e2[1])),
+            e1[2].mul_add(e2[0], -(e1[0] * e2[2])),
+            e1[0].mul_add(e2[1], -(e1[1] * e2[0])),
+        ];
+        pre.extend_from_slice(&[
+            t[0], t[1], t[2], e1[0], e1[1], e1[2], -e2[0], -e2[1], -e2[2], n[0], n[1], n[2],
+        ]);
+    }
+    pre
+}
+
+/// The numerators of one ray against one prepared triangle, the sign of `den` folded in:
+/// `(U, V, T, |den|)`.
+#[inline(always)]
+fn pair(o: [f32; 3], d: [f32; 3], t: &[f32]) -> (f32, f32, f32, f32) {
+    let s = [t[0] - o[0], t[1] - o[1], t[2] - o[2]];
+    let c = [
+        d[1].mul_add(s[2], -(d[2] * s[1])),
+        d[2].mul_add(s[0], -(d[0] * s[2])),
+        d[0].mul_add(s[1], -(d[1] * s[0])),
+    ];
+    let dot = |x: &[f32], y: [f32; 3]| x[2].mul_add(y[2], x[1].mul_add(y[1], x[0] * y[0]));
+    let den = dot(&t[9..12], d);
+    let un = dot(&t[6..9], c);
+    let vn = dot(&t[3..6], c);
+    let tn = dot(&t[9..12], s);
+    let sign = den.to_bits() & 0x8000_0000;
+    let flip = |x: f32| f32::from_bits(x.to_bits() ^ sign);
+    (flip(un), flip(vn), flip(tn), f32::from_bits(den.to_bits() & 0x7fff_ffff))
+}
+
+/// Whether `(U, V, T, |den|)` is a hit within `[tmin, ...)` and closer than the best so far
+/// (`best_t / best_a`). The SIMD loop computes exactly these operations (`min` as `vminps`: the
+/// second operand unless the first is smaller).
+#[inline(always)]
+fn accepts(p: (f32, f32, f32, f32), tmin: f32, best_t: f32, best_a: f32) -> bool {
+    let (u, v, t, a) = p;
+    let lo = a * -EDGE_EPS;
+    let min = if u < v { u } else { v };
+    let diff = t.mul_add(best_a, -(best_t * a));
+    a < f32::INFINITY && min >= lo && u + v <= a * HI && t >= tmin * a && diff < 0.0
+}
+
+/// The answer for a ray whose winning triangle is `j` (`None`: a miss).
+#[inline(always)]
+fn finish(o: [f32; 3], d: [f32; 3], tmin: f32, tmax: f32, pre: &[f32], j: Option<usize>) -> WireHit {
+    let Some(j) = j else { return WireHit::MISS };
+    let (u, v, t, a) = pair(o, d, &pre[j * PRE_WORDS..(j + 1) * PRE_WORDS]);
+    let t = t / a;
+    let t = if t < tmin {
+        tmin
+    } else if t > tmax {
+        tmax
+    } else {
+        t
+    };
+    WireHit { t, u: u / a, v: v / a, index: j as u32 }
+}
+
+/// One ray against prepared triangles: the scalar level, and the reference of the SIMD one.
+/// Returns the answer and the tests performed. `f32::mul_add` is a library call where the
+/// build's target lacks FMA; [`run_bundles`] calls this through a copy compiled with it where
+/// the processor has it (the same results, correctly rounded either way).
+#[inline(always)]
+pub fn fast_ray(o: [f32; 3], d: [f32; 3], tmin: f32, tmax: f32, pre: &[f32], any: bool) -> (WireHit, u64) {
+    let (mut best_t, mut best_a, mut best) = (tmax.next_up(), 1.0f32, None);
+    let mut tests = 0;
+    for (j, t) in pre.chunks_exact(PRE_WORDS).enumerate() {
+        tests += 1;
+        let p = pair(o, d, t);
+        if accepts(p, tmin, best_t, best_a) {
+            (best_t, best_a, best) = (p.2, p.3, Some(j));
+            if any {
+                break;
+            }
+        }
+    }
+    (finish(o, d, tmin, tmax, pre, best), tests)
+}
+
+/// Whether the AVX-512 level of this kernel runs here (it needs AVX-512F and FMA).
+pub fn avx512_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// [`crate::kernel::run_bundles`] for this kernel: rays `[first_bundle, first_bundle +
+/// n_bundles)` of batch `h`, one result per real ray into `out`; `simd` picks the AVX-512 loop
+/// (the caller checked [`avx512_available`]). Returns the tests performed.
+pub fn run_bundles(
+    view: &TaskView,
+    h: &BatchHeader,
+    first_bundle: usize,
+    n_bundles: usize,
+    simd: bool,
+    out: &mut [WireHit],
+) -> u64 {
+    let rb = view.bundles.rays as usize;
+    let rays = view.rays(h);
+    let pre = prepare(view.tris(h));
+    let any = view.program == Program::AnyHit;
+    #[cfg(target_arch = "x86_64")]
+    let fma = std::arch::is_x86_feature_detected!("fma");
+    let mut tests = 0u64;
+    let mut b = first_bundle;
+    let end = first_bundle + n_bundles;
+    while b < end {
+        let lanes = (h.ray_count as usize - b * rb).min(rb);
+        let o = (b - first_bundle) * rb;
+        let bundle = &rays[b * rb * RAY_WORDS..(b + 1) * rb * RAY_WORDS];
+        let ray = |bundle: &[f32], k: usize| {
+            let f = |field: usize| bundle[field * rb + k];
+            ([f(0), f(1), f(2)], [f(3), f(4), f(5)], f(6), f(7))
+        };
+        // SAFETY (both calls below): the FMA copies are only called where the processor has
+        // FMA, and the AVX-512 loop only where `avx512_available()` (the caller's check).
+        #[cfg(target_arch = "x86_64")]
+        let fin = |bundle: &[f32], k: usize, i: i32| {
+            let (org, dir, tmin, tmax) = ray(bundle, k);
+            let j = (i >= 0).then_some(i as usize);
+            unsafe { x86::finish_fma(org, dir, tmin, tmax, &pre, j) }
+        };
+        #[cfg(target_arch = "x86_64")]
+        if simd && rb == 8 {
+            // Two bundles of eight per loop (the last one alone, its upper half padding).
+            let two = b + 1 < end;
+            let lanes2 = if two { (h.ray_count as usize - (b + 1) * rb).min(rb) } else { 0 };
+            let next = if two { &rays[(b + 1) * rb * RAY_WORDS..(b + 2) * rb * RAY_WORDS] } else { bundle };
+            let mut idx = [-1i32; 16];
+            let done = unsafe {
+                if any {
+                    x86::bundle16::<true>(bundle, next, lanes, lanes2, &pre, &mut idx)
+                } else {
+                    x86::bundle16::<false>(bundle, next, lanes, lanes2, &pre, &mut idx)
+                }
+            };
+            tests += done * (lanes + lanes2) as u64;
+            for (k, &i) in idx[..lanes].iter().enumerate() {
+                out[o + k] = fin(bundle, k, i);
+            }
+            for (k, &i) in idx[8..8 + lanes2].iter().enumerate() {
+                out[o + rb + k] = fin(next, k, i);
+            }
+            b += if two { 2 } else { 1 };
+            continue;
+        }
+        for k in 0..lanes {
+            let (org, dir, tmin, tmax) = ray(bundle, k);
+            #[cfg(target_arch = "x86_64")]
+            let (hit, n) = if fma {
+                unsafe { x86::fast_ray_fma(org, dir, tmin, tmax, &pre, any) }
+            } else {
+                fast_ray(org, dir, tmin, tmax, &pre, any)
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let (hit, n) = fast_ray(org, dir, tmin, tmax, &pre, any);
+            out[o + k] = hit;
+            tests += n;
+        }
+        b += 1;
+    }
+    let _ = simd;
+    tests
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::*;
+    use std::arch::x86_64::*;
+
+    /// [`finish`] compiled with FMA.
+    #[target_feature(enable = "fma")]
+    pub unsafe fn finish_fma(
+        o: [f32; 3],
+        d: [f32; 3],
+        tmin: f32,
+        tmax: f32,
+        pre: &[f32],
+        j: Option<usize>,
+    ) -> WireHit {
+        finish(o, d, tmin, tmax, pre, j)
+    }
+
+    /// [`fast_ray`] compiled with FMA.
+    #[target_feature(enable = "fma")]
+    pub unsafe fn fast_ray_fma(
+        o: [f32; 3],
+        d: [f32; 3],
+        tmin: f32,
+        tmax: f32,
+        pre: &[f32],
+        any: bool,
+    ) -> (WireHit, u64) {
+        fast_ray(o, d, tmin, tmax, pre, any)
+    }
+
+    /// `f32::next_up` of each lane.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn next_up(x: __m512) -> __m512 {
+        let bits = _mm512_castps_si512(x);
+        let one = _mm512_set1_epi32(1);
+        // Away from -inf by one unit: up for positive values, down in magnitude for negative.
+        let neg = _mm512_cmplt_epi32_mask(bits, _mm512_setzero_si512());
+        let r = _mm512_mask_sub_epi32(_mm512_add_epi32(bits, one), neg, bits, one);
+        // Either zero: the smallest positive subnormal; +inf and positive NaNs stay.
+        let zero = _mm512_cmpeq_epi32_mask(
+            _mm512_and_si512(bits, _mm512_set1_epi32(i32::MAX)),
+            _mm512_setzero_si512(),
+        );
+        let r = _mm512_mask_mov_epi32(r, zero, one);
+        let keep = _mm512_cmpge_epi32_mask(bits, _mm512_set1_epi32(0x7f80_0000));
+        _mm512_castsi512_ps(_mm512_mask_mov_epi32(r, keep, bits))
+    }
+
+    /// Sixteen rays (two SoA bundles of eight, `lanes0` and `lanes1` of them real) against the
+    /// prepared triangles: the winning triangle of each lane (-1: none) into `idx`. Returns the
+    /// triangles processed (fewer than all when any-hit found a hit for every ray).
+    #[target_feature(enable = "avx512f,fma")]
+    pub unsafe fn bundle16<const ANY: bool>(
+        r0: &[f32],
+        r1: &[f32],
+        lanes0: usize,
+        lanes1: usize,
+        pre: &[f32],
+        idx: &mut [i32; 16],
+    ) -> u64 {
+        let ld = |f: usize| {
+            let lo = _mm256_loadu_ps(r0[f * 8..f * 8 + 8].as_ptr());
+            let hi = _mm256_loadu_ps(r1[f * 8..f * 8 + 8].as_ptr());
+            _mm512_castpd_ps(_mm512_insertf64x4(
+                _mm512_castps_pd(_mm512_castps256_ps512(lo)),
+                _mm256_castps_pd(hi),
+                1,
+            ))
+        };
+        let (ox, oy, oz, dx, dy, dz, tmin) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6));
+        let mut best_t = next_up(ld(7));
+        let mut best_a = _mm512_set1_ps(1.0);
+        let mut best_i = _mm512_set1_epi32(-1);
+        let real: __mmask16 = ((1u32 << lanes0) - 1) as u16 | ((((1u32 << lanes1) - 1) as u16) << 8);
+        // Padding lanes count as having a hit: any-hit stops when every real ray has one.
+        let mut has: __mmask16 = !real;
+        let zero = _mm512_setzero_ps();
+        let inf = _mm512_set1_ps(f32::INFINITY);
+        let sign = _mm512_set1_epi32(i32::MIN);
+        let neps = _mm512_set1_ps(-EDGE_EPS);
+        let hi = _mm512_set1_ps(HI);
+        let mut tests = (pre.len() / PRE_WORDS) as u64;
+        for (j, t) in pre.chunks_exact(PRE_WORDS).enumerate() {
+            let s = _mm512_set1_ps;
+            let sx = _mm512_sub_ps(s(t[0]), ox);
+            let sy = _mm512_sub_ps(s(t[1]), oy);
+            let sz = _mm512_sub_ps(s(t[2]), oz);
+            let cx = _mm512_fmsub_ps(dy, sz, _mm512_mul_ps(dz, sy));
+            let cy = _mm512_fmsub_ps(dz, sx, _mm512_mul_ps(dx, sz));
+            let cz = _mm512_fmsub_ps(dx, sy, _mm512_mul_ps(dy, sx));
+            let (nx, ny, nz) = (s(t[9]), s(t[10]), s(t[11]));
+            let den = _mm512_fmadd_ps(dz, nz, _mm512_fmadd_ps(dy, ny, _mm512_mul_ps(dx, nx)));
+            let un = _mm512_fmadd_ps(s(t[8]), cz, _mm512_fmadd_ps(s(t[7]), cy, _mm512_mul_ps(s(t[6]), cx)));
+            let vn = _mm512_fmadd_ps(s(t[5]), cz, _mm512_fmadd_ps(s(t[4]), cy, _mm512_mul_ps(s(t[3]), cx)));
+            let tn = _mm512_fmadd_ps(nz, sz, _mm512_fmadd_ps(ny, sy, _mm512_mul_ps(nx, sx)));
+            let sg = _mm512_and_si512(_mm512_castps_si512(den), sign);
+            let flip = |x: __m512| _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(x), sg));
+            let (u, v, tt) = (flip(un), flip(vn), flip(tn));
+            let a = _mm512_abs_ps(den);
+            // An infinite or NaN |den|: no hit (a zero one fails the tests below).
+            let mut ok = _mm512_cmp_ps_mask(a, inf, _CMP_LT_OQ);
+            ok = _mm512_mask_cmp_ps_mask(ok, _mm512_min_ps(u, v), _mm512_mul_ps(a, neps), _CMP_GE_OQ);
+            ok = _mm512_mask_cmp_ps_mask(ok, _mm512_add_ps(u, v), _mm512_mul_ps(a, hi), _CMP_LE_OQ);
+            ok = _mm512_mask_cmp_ps_mask(ok, tt, _mm512_mul_ps(tmin, a), _CMP_GE_OQ);
+            let diff = _mm512_fmsub_ps(tt, best_a, _mm512_mul_ps(best_t, a));
+            let closer = _mm512_mask_cmp_ps_mask(ok, diff, zero, _CMP_LT_OQ);
+            best_t = _mm512_mask_blend_ps(closer, best_t, tt);
+            best_a = _mm512_mask_blend_ps(closer, best_a, a);
+            best_i = _mm512_mask_blend_epi32(closer, best_i, _mm512_set1_epi32(j as i32));
+            if ANY {
+                has |= closer;
+                if has == 0xffff {
+                    tests = j as u64 + 1;
+                    break;
+                }
+            }
+        }
+        _mm512_storeu_epi32(idx.as_mut_ptr(), best_i);
+        tests
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    #[test]
+    fn simd_next_up_is_f32_next_up() {
+        if !super::avx512_available() {
+            eprintln!("no AVX-512 here: skipped");
+            return;
+        }
+        let vals = [
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            f32::INFINITY,
+            -f32::INFINITY,
+            f32::NAN,
+            -f32::NAN,
+            f32::MAX,
+            -f32::MIN_POSITIVE,
+            f32::from_bits(1),
+            -f32::from_bits(1),
+            3.5,
+            1e-40,
+            -7e30,
+            0.1,
+        ];
+        let mut got = [0f32; 16];
+        // SAFETY: AVX-512F is present (checked above).
+        unsafe {
+            use std::arch::x86_64::*;
+            _mm512_storeu_ps(got.as_mut_ptr(), super::x86::next_up(_mm512_loadu_ps(vals.as_ptr())));
+        }
+        for (x, g) in vals.iter().zip(got) {
+            let want = x.next_up();
+            assert!(
+                want.to_bits() == g.to_bits() || (want.is_nan() && g.is_nan()),
+                "{x}: {g} against {want}"
+            );
+        }
+    }
+}
