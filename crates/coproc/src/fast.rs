@@ -16,9 +16,9 @@
 //!   starts at the float just above `tmax` over 1 (so a hit at `tmax` counts, as in the
 //!   reference, up to the rounding of that product). A zero `den` fails these tests by itself
 //!   (`T >= 0` and `T < 0` at once), so only an infinite or NaN `den` needs its own;
-//! - the division once per ray at the end, for the winning triangle only (its numerators
-//!   recomputed by the same operations): `t`, `u`, `v` as correctly rounded quotients, `t`
-//!   clamped to the ray's `[tmin, tmax]` so the host's interval logic holds.
+//! - the division once per ray at the end, for the winning triangle only (its numerators kept
+//!   beside the best one's): `t`, `u`, `v` as correctly rounded quotients, `t` clamped to the
+//!   ray's `[tmin, tmax]` so the host's interval logic holds.
 //!
 //! The edge tolerance is the reference's ([`coray_geom::EDGE_EPS`], scaled by `|den|`). Every
 //! level of this kernel ([`fast_ray`] in scalar with `f32::mul_add`, the AVX-512 loop) performs
@@ -91,11 +91,11 @@ fn accepts(p: (f32, f32, f32, f32), tmin: f32, best_t: f32, best_a: f32) -> bool
     a < f32::INFINITY && min >= lo && u + v <= a * HI && t >= tmin * a && diff < 0.0
 }
 
-/// The answer for a ray whose winning triangle is `j` (`None`: a miss).
+/// The answer from the winning numerators `(U, V, T, |den|)`: `t` clamped into `[tmin, tmax]`
+/// (`tmin` where both bounds apply, as the SIMD loop's masks do it).
 #[inline(always)]
-fn finish(o: [f32; 3], d: [f32; 3], tmin: f32, tmax: f32, pre: &[f32], j: Option<usize>) -> WireHit {
-    let Some(j) = j else { return WireHit::MISS };
-    let (u, v, t, a) = pair(o, d, &pre[j * PRE_WORDS..(j + 1) * PRE_WORDS]);
+fn finish(p: (f32, f32, f32, f32), tmin: f32, tmax: f32, j: usize) -> WireHit {
+    let (u, v, t, a) = p;
     let t = t / a;
     let t = if t < tmin {
         tmin
@@ -119,13 +119,13 @@ pub fn fast_ray(o: [f32; 3], d: [f32; 3], tmin: f32, tmax: f32, pre: &[f32], any
         tests += 1;
         let p = pair(o, d, t);
         if accepts(p, tmin, best_t, best_a) {
-            (best_t, best_a, best) = (p.2, p.3, Some(j));
+            (best_t, best_a, best) = (p.2, p.3, Some((p, j)));
             if any {
                 break;
             }
         }
     }
-    (finish(o, d, tmin, tmax, pre, best), tests)
+    (best.map_or(WireHit::MISS, |(p, j)| finish(p, tmin, tmax, j)), tests)
 }
 
 /// Whether the AVX-512 level of this kernel runs here (it needs AVX-512F and FMA).
@@ -151,10 +151,15 @@ pub fn run_bundles(
 ) -> u64 {
     let rb = view.bundles.rays as usize;
     let rays = view.rays(h);
-    let pre = prepare(view.tris(h));
     let any = view.program == Program::AnyHit;
     #[cfg(target_arch = "x86_64")]
     let fma = std::arch::is_x86_feature_detected!("fma");
+    // SAFETY (every FMA copy below): called only where the processor has FMA; the AVX-512
+    // loop only where `avx512_available()` (the caller's check).
+    #[cfg(target_arch = "x86_64")]
+    let pre = if fma { unsafe { x86::prepare_fma(view.tris(h)) } } else { prepare(view.tris(h)) };
+    #[cfg(not(target_arch = "x86_64"))]
+    let pre = prepare(view.tris(h));
     let mut tests = 0u64;
     let mut b = first_bundle;
     let end = first_bundle + n_bundles;
@@ -166,34 +171,24 @@ pub fn run_bundles(
             let f = |field: usize| bundle[field * rb + k];
             ([f(0), f(1), f(2)], [f(3), f(4), f(5)], f(6), f(7))
         };
-        // SAFETY (both calls below): the FMA copies are only called where the processor has
-        // FMA, and the AVX-512 loop only where `avx512_available()` (the caller's check).
-        #[cfg(target_arch = "x86_64")]
-        let fin = |bundle: &[f32], k: usize, i: i32| {
-            let (org, dir, tmin, tmax) = ray(bundle, k);
-            let j = (i >= 0).then_some(i as usize);
-            unsafe { x86::finish_fma(org, dir, tmin, tmax, &pre, j) }
-        };
         #[cfg(target_arch = "x86_64")]
         if simd && rb == 8 {
             // Two bundles of eight per loop (the last one alone, its upper half padding).
             let two = b + 1 < end;
             let lanes2 = if two { (h.ray_count as usize - (b + 1) * rb).min(rb) } else { 0 };
             let next = if two { &rays[(b + 1) * rb * RAY_WORDS..(b + 2) * rb * RAY_WORDS] } else { bundle };
-            let mut idx = [-1i32; 16];
+            let mut res = [WireHit::MISS; 16];
             let done = unsafe {
                 if any {
-                    x86::bundle16::<true>(bundle, next, lanes, lanes2, &pre, &mut idx)
+                    x86::bundle16::<true>(bundle, next, lanes, lanes2, &pre, &mut res)
                 } else {
-                    x86::bundle16::<false>(bundle, next, lanes, lanes2, &pre, &mut idx)
+                    x86::bundle16::<false>(bundle, next, lanes, lanes2, &pre, &mut res)
                 }
             };
             tests += done * (lanes + lanes2) as u64;
-            for (k, &i) in idx[..lanes].iter().enumerate() {
-                out[o + k] = fin(bundle, k, i);
-            }
-            for (k, &i) in idx[8..8 + lanes2].iter().enumerate() {
-                out[o + rb + k] = fin(next, k, i);
+            out[o..o + lanes].copy_from_slice(&res[..lanes]);
+            if two {
+                out[o + rb..o + rb + lanes2].copy_from_slice(&res[8..8 + lanes2]);
             }
             b += if two { 2 } else { 1 };
             continue;
@@ -222,17 +217,10 @@ mod x86 {
     use super::*;
     use std::arch::x86_64::*;
 
-    /// [`finish`] compiled with FMA.
+    /// [`prepare`] compiled with FMA.
     #[target_feature(enable = "fma")]
-    pub unsafe fn finish_fma(
-        o: [f32; 3],
-        d: [f32; 3],
-        tmin: f32,
-        tmax: f32,
-        pre: &[f32],
-        j: Option<usize>,
-    ) -> WireHit {
-        finish(o, d, tmin, tmax, pre, j)
+    pub unsafe fn prepare_fma(tris: &[f32]) -> Vec<f32> {
+        prepare(tris)
     }
 
     /// [`fast_ray`] compiled with FMA.
@@ -267,8 +255,8 @@ mod x86 {
     }
 
     /// Sixteen rays (two SoA bundles of eight, `lanes0` and `lanes1` of them real) against the
-    /// prepared triangles: the winning triangle of each lane (-1: none) into `idx`. Returns the
-    /// triangles processed (fewer than all when any-hit found a hit for every ray).
+    /// prepared triangles: each lane's answer into `out`. Returns the triangles processed (fewer
+    /// than all when any-hit found a hit for every ray).
     #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn bundle16<const ANY: bool>(
         r0: &[f32],
@@ -276,7 +264,7 @@ mod x86 {
         lanes0: usize,
         lanes1: usize,
         pre: &[f32],
-        idx: &mut [i32; 16],
+        out: &mut [WireHit; 16],
     ) -> u64 {
         let ld = |f: usize| {
             let lo = _mm256_loadu_ps(r0[f * 8..f * 8 + 8].as_ptr());
@@ -290,6 +278,8 @@ mod x86 {
         let (ox, oy, oz, dx, dy, dz, tmin) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6));
         let mut best_t = next_up(ld(7));
         let mut best_a = _mm512_set1_ps(1.0);
+        let mut best_u = _mm512_setzero_ps();
+        let mut best_v = _mm512_setzero_ps();
         let mut best_i = _mm512_set1_epi32(-1);
         let real: __mmask16 = ((1u32 << lanes0) - 1) as u16 | ((((1u32 << lanes1) - 1) as u16) << 8);
         // Padding lanes count as having a hit: any-hit stops when every real ray has one.
@@ -313,8 +303,11 @@ mod x86 {
             let un = _mm512_fmadd_ps(s(t[8]), cz, _mm512_fmadd_ps(s(t[7]), cy, _mm512_mul_ps(s(t[6]), cx)));
             let vn = _mm512_fmadd_ps(s(t[5]), cz, _mm512_fmadd_ps(s(t[4]), cy, _mm512_mul_ps(s(t[3]), cx)));
             let tn = _mm512_fmadd_ps(nz, sz, _mm512_fmadd_ps(ny, sy, _mm512_mul_ps(nx, sx)));
-            let sg = _mm512_and_si512(_mm512_castps_si512(den), sign);
-            let flip = |x: __m512| _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(x), sg));
+            // x ^ (den & sign) in one instruction (truth table 0xf0 ^ (0xcc & 0xaa) = 0x78).
+            let dbits = _mm512_castps_si512(den);
+            let flip = |x: __m512| {
+                _mm512_castsi512_ps(_mm512_ternarylogic_epi32(_mm512_castps_si512(x), dbits, sign, 0x78))
+            };
             let (u, v, tt) = (flip(un), flip(vn), flip(tn));
             let a = _mm512_abs_ps(den);
             // An infinite or NaN |den|: no hit (a zero one fails the tests below).
@@ -326,6 +319,8 @@ mod x86 {
             let closer = _mm512_mask_cmp_ps_mask(ok, diff, zero, _CMP_LT_OQ);
             best_t = _mm512_mask_blend_ps(closer, best_t, tt);
             best_a = _mm512_mask_blend_ps(closer, best_a, a);
+            best_u = _mm512_mask_blend_ps(closer, best_u, u);
+            best_v = _mm512_mask_blend_ps(closer, best_v, v);
             best_i = _mm512_mask_blend_epi32(closer, best_i, _mm512_set1_epi32(j as i32));
             if ANY {
                 has |= closer;
@@ -335,7 +330,22 @@ mod x86 {
                 }
             }
         }
-        _mm512_storeu_epi32(idx.as_mut_ptr(), best_i);
+        // The quotients, as `finish` computes them.
+        let t = _mm512_div_ps(best_t, best_a);
+        let tmax = ld(7);
+        let below = _mm512_cmp_ps_mask(t, tmin, _CMP_LT_OQ);
+        let above = _mm512_cmp_ps_mask(t, tmax, _CMP_GT_OQ);
+        let t = _mm512_mask_mov_ps(_mm512_mask_mov_ps(t, above, tmax), below, tmin);
+        let (mut bt, mut bu, mut bv, mut bi) = ([0f32; 16], [0f32; 16], [0f32; 16], [0i32; 16]);
+        _mm512_storeu_ps(bt.as_mut_ptr(), t);
+        _mm512_storeu_ps(bu.as_mut_ptr(), _mm512_div_ps(best_u, best_a));
+        _mm512_storeu_ps(bv.as_mut_ptr(), _mm512_div_ps(best_v, best_a));
+        _mm512_storeu_epi32(bi.as_mut_ptr(), best_i);
+        for k in 0..16 {
+            if bi[k] >= 0 {
+                out[k] = WireHit { t: bt[k], u: bu[k], v: bv[k], index: bi[k] as u32 };
+            }
+        }
         tests
     }
 }
