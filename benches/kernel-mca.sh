@@ -27,7 +27,7 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 objdump -d --no-show-raw-insn -M att "$bin" >"$tmp/all.s"
 # One entry per compiled instance (a kernel generic over its program compiles once for each).
-awk '/^[0-9a-f]+ <.*>:$/ { p = index($0, "kernel3x868bundle16") || index($0, "kernel3x867bundle8") || index($0, "4fast3x868bundle16") } p' \
+awk '/^[0-9a-f]+ <.*>:$/ { p = index($0, "kernel3x868bundle16") || index($0, "kernel3x867bundle8") || index($0, "4fast3x868bundle16") || index($0, "4fast3x867bundle8") } p' \
     "$tmp/all.s" >"$tmp/fns.s"
 python3 - "$tmp/fns.s" "$tmp" <<'PY'
 import re, sys
@@ -57,21 +57,22 @@ for k, (name, ins) in enumerate(fns):
             t = re.sub(r'<[^>]*>', '', t).strip()
             # llvm-mca needs no targets: every branch is modelled as not taken but the last.
             body.append('jne 0' if t.startswith('j') else t)
-    kind = 'fast16' if 'fast3x86' in name else 'bundle16' if 'bundle16' in name else 'bundle8'
+    fast = 'fast3x86' in name
+    kind = ('fast' if fast else 'bundle') + ('16' if 'bundle16' in name else '8')
     open(f'{sys.argv[2]}/loop{k}.s', 'w').write('\n'.join(body) + '\n')
     open(f'{sys.argv[2]}/loop{k}.name', 'w').write(f'{kind} {name}\n')
 PY
 for f in "$tmp"/loop*.s; do
     read -r sym name <"${f%.s}.name"
     lanes=16
-    [ "$sym" = bundle8 ] && lanes=8
+    case $sym in *8) lanes=8 ;; esac
     llvm-mca -mcpu="$mcpu" -iterations=500 "$f" >"$tmp/mca.txt" 2>/dev/null
     python3 - "$tmp/mca.txt" "$sym" "$lanes" "$(wc -l <"$f")" "$mcpu" "$name" <<'PY'
 import re, sys
 text, sym, lanes, n, mcpu, name = open(sys.argv[1]).read(), sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5], sys.argv[6]
 it = int(re.search(r'Iterations:\s+(\d+)', text).group(1))
 cycles = int(re.search(r'Total Cycles:\s+(\d+)', text).group(1)) / it
-flops = 39 if sym == 'fast16' else 46
+flops = 39 if sym.startswith('fast') else 46
 # Against the 512-bit FMA peak (two ports, 16 lanes, 2 flops), as `coray bench kernel` reports every level.
 frac = lanes * flops / cycles / (2 * 16 * 2)
 extra = f"; {100 * frac * 46 / flops:.1f}% counting 46" if flops != 46 else ""

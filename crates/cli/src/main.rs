@@ -227,8 +227,8 @@ enum Cmd {
 #[derive(clap::Args, Clone, Debug)]
 pub struct CoprocArgs {
     /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast (the opt-in fast
-    /// kernel, AVX-512: fused multiply-adds, images within rounding of the exact ones rather than
-    /// equal; cpu-fast-avx512, cpu-fast-scalar name its levels), gpu (wgpu batches), auto (the
+    /// kernel: fused multiply-adds, images within rounding of the exact ones rather than equal;
+    /// cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar name its levels), gpu (wgpu batches), auto (the
     /// GPU if one is found, else the CPU), gpu-wavefront (device mode: the whole walk on the GPU),
     /// or rtl-sim (the FPGA design in cycle-accurate simulation; builds with `--features rtl-sim`).
     #[arg(long, default_value = "cpu")]
@@ -312,16 +312,17 @@ impl CoprocArgs {
             "cpu-fast" => match Level::best_fast() {
                 Some(l) => Some(l),
                 None => bail!(
-                    "backend cpu-fast: this processor lacks AVX-512 (F and DQ), which the fast kernel needs; \
-                     use cpu (the exact kernel) or cpu-fast-scalar (the fast kernel's slow reference)"
+                    "backend cpu-fast: this processor lacks AVX-512 and AVX2 with FMA, which the fast kernel \
+                     needs; use cpu (the exact kernel) or cpu-fast-scalar (the fast kernel's slow reference)"
                 ),
             },
             "cpu-fast-scalar" => Some(Level::FastScalar),
+            "cpu-fast-avx2" => Some(Level::FastAvx2),
             "cpu-fast-avx512" => Some(Level::FastAvx512),
             other => {
                 bail!(
                     "unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast, \
-                     cpu-fast-avx512, cpu-fast-scalar, gpu, gpu-wavefront, rtl-sim or auto"
+                     cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar, gpu, gpu-wavefront, rtl-sim or auto"
                 )
             }
         };

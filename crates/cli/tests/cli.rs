@@ -332,8 +332,8 @@ fn deferred_render_stats_and_kernel_bench() {
     let bad = coray(&["render", "--deferred", "--batch", "octant", "-s", s(&scene), "-v", s(&view)]);
     assert_eq!(bad.status.code(), Some(2), "a bad --batch is a usage error");
     fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--backend", "fpga"], "unknown backend");
-    // The fast kernel: an image within rounding of the direct one where AVX-512 runs it, else a
-    // refusal that names the exact backends.
+    // The fast kernel: an image within rounding of the direct one where AVX-512 or AVX2 runs it,
+    // else a refusal that names the exact backends.
     let fast = d.join("fast.hdfb");
     let args =
         ["render", "--deferred", "--backend", "cpu-fast", "-s", s(&scene), "-v", s(&view), "-o", s(&fast)];
@@ -351,7 +351,7 @@ fn deferred_render_stats_and_kernel_bench() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
     } else {
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(err.contains("lacks AVX-512") && err.contains("cpu-fast-scalar"), "{err}");
+        assert!(err.contains("lacks AVX-512 and AVX2") && err.contains("cpu-fast-scalar"), "{err}");
     }
     fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--task-bytes", "100"], "at least 1024");
 

@@ -26,6 +26,7 @@
 //! hits agree except within rounding of an edge or of a tie in `t`, and `t`, `u`, `v` differ
 //! by a few units in the last place (tested in `tests/kernels.rs` with stated tolerances).
 
+use crate::kernel::Level;
 use crate::protocol::{BatchHeader, Program, TaskView, WireHit, RAY_WORDS, TRI_WORDS};
 use coray_geom::EDGE_EPS;
 
@@ -138,15 +139,25 @@ pub fn avx512_available() -> bool {
     false
 }
 
+/// Whether the AVX2 level of this kernel runs here (it needs AVX2 and FMA).
+pub fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// [`crate::kernel::run_bundles`] for this kernel: rays `[first_bundle, first_bundle +
-/// n_bundles)` of batch `h`, one result per real ray into `out`; `simd` picks the AVX-512 loop
-/// (the caller checked [`avx512_available`]). Returns the tests performed.
+/// n_bundles)` of batch `h`, one result per real ray into `out`, at `level` (a fast one the
+/// caller found available). Returns the tests performed.
 pub fn run_bundles(
     view: &TaskView,
     h: &BatchHeader,
     first_bundle: usize,
     n_bundles: usize,
-    simd: bool,
+    level: Level,
     out: &mut [WireHit],
 ) -> u64 {
     let rb = view.bundles.rays as usize;
@@ -154,8 +165,8 @@ pub fn run_bundles(
     let any = view.program == Program::AnyHit;
     #[cfg(target_arch = "x86_64")]
     let fma = std::arch::is_x86_feature_detected!("fma");
-    // SAFETY (every FMA copy below): called only where the processor has FMA; the AVX-512
-    // loop only where `avx512_available()` (the caller's check).
+    // SAFETY (every FMA copy below): called only where the processor has FMA; the SIMD loops
+    // only at a level the caller found available.
     #[cfg(target_arch = "x86_64")]
     let pre = if fma { unsafe { x86::prepare_fma(view.tris(h)) } } else { prepare(view.tris(h)) };
     #[cfg(not(target_arch = "x86_64"))]
@@ -172,7 +183,7 @@ pub fn run_bundles(
             ([f(0), f(1), f(2)], [f(3), f(4), f(5)], f(6), f(7))
         };
         #[cfg(target_arch = "x86_64")]
-        if simd && rb == 8 {
+        if level == Level::FastAvx512 && rb == 8 {
             // Two bundles of eight per loop (the last one alone, its upper half padding).
             let two = b + 1 < end;
             let lanes2 = if two { (h.ray_count as usize - (b + 1) * rb).min(rb) } else { 0 };
@@ -193,6 +204,21 @@ pub fn run_bundles(
             b += if two { 2 } else { 1 };
             continue;
         }
+        #[cfg(target_arch = "x86_64")]
+        if level == Level::FastAvx2 && rb == 8 {
+            let mut res = [WireHit::MISS; 8];
+            let done = unsafe {
+                if any {
+                    x86::bundle8::<true>(bundle, lanes, &pre, &mut res)
+                } else {
+                    x86::bundle8::<false>(bundle, lanes, &pre, &mut res)
+                }
+            };
+            tests += done * lanes as u64;
+            out[o..o + lanes].copy_from_slice(&res[..lanes]);
+            b += 1;
+            continue;
+        }
         for k in 0..lanes {
             let (org, dir, tmin, tmax) = ray(bundle, k);
             #[cfg(target_arch = "x86_64")]
@@ -208,7 +234,7 @@ pub fn run_bundles(
         }
         b += 1;
     }
-    let _ = simd;
+    let _ = level;
     tests
 }
 
@@ -234,6 +260,86 @@ mod x86 {
         any: bool,
     ) -> (WireHit, u64) {
         fast_ray(o, d, tmin, tmax, pre, any)
+    }
+
+    /// Eight rays (one SoA bundle, the first `lanes` real) against the prepared triangles: the
+    /// AVX2 form of [`bundle16`], the same operations with vector masks. Returns the triangles
+    /// processed.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn bundle8<const ANY: bool>(
+        r: &[f32],
+        lanes: usize,
+        pre: &[f32],
+        out: &mut [WireHit; 8],
+    ) -> u64 {
+        let ld = |f: usize| _mm256_loadu_ps(r[f * 8..f * 8 + 8].as_ptr());
+        let (ox, oy, oz, dx, dy, dz, tmin, tmax) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6), ld(7));
+        let up: [f32; 8] = std::array::from_fn(|k| r[56 + k].next_up());
+        let mut best_t = _mm256_loadu_ps(up.as_ptr());
+        let mut best_a = _mm256_set1_ps(1.0);
+        let mut best_u = _mm256_setzero_ps();
+        let mut best_v = _mm256_setzero_ps();
+        let mut best_i = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+        // Padding lanes count as having a hit: any-hit stops when every real ray has one.
+        let pad: [i32; 8] = std::array::from_fn(|k| if k < lanes { 0 } else { -1 });
+        let mut has = _mm256_castsi256_ps(_mm256_loadu_si256(pad.as_ptr() as *const __m256i));
+        let zero = _mm256_setzero_ps();
+        let sign = _mm256_set1_ps(-0.0);
+        let inf = _mm256_set1_ps(f32::INFINITY);
+        let neps = _mm256_set1_ps(-EDGE_EPS);
+        let hi = _mm256_set1_ps(HI);
+        let mut tests = (pre.len() / PRE_WORDS) as u64;
+        for (j, t) in pre.chunks_exact(PRE_WORDS).enumerate() {
+            let s = _mm256_set1_ps;
+            let sx = _mm256_sub_ps(s(t[0]), ox);
+            let sy = _mm256_sub_ps(s(t[1]), oy);
+            let sz = _mm256_sub_ps(s(t[2]), oz);
+            let cx = _mm256_fmsub_ps(dy, sz, _mm256_mul_ps(dz, sy));
+            let cy = _mm256_fmsub_ps(dz, sx, _mm256_mul_ps(dx, sz));
+            let cz = _mm256_fmsub_ps(dx, sy, _mm256_mul_ps(dy, sx));
+            let (nx, ny, nz) = (s(t[9]), s(t[10]), s(t[11]));
+            let den = _mm256_fmadd_ps(dz, nz, _mm256_fmadd_ps(dy, ny, _mm256_mul_ps(dx, nx)));
+            let un = _mm256_fmadd_ps(s(t[8]), cz, _mm256_fmadd_ps(s(t[7]), cy, _mm256_mul_ps(s(t[6]), cx)));
+            let vn = _mm256_fmadd_ps(s(t[5]), cz, _mm256_fmadd_ps(s(t[4]), cy, _mm256_mul_ps(s(t[3]), cx)));
+            let tn = _mm256_fmadd_ps(nz, sz, _mm256_fmadd_ps(ny, sy, _mm256_mul_ps(nx, sx)));
+            let sg = _mm256_and_ps(den, sign);
+            let (u, v, tt) = (_mm256_xor_ps(un, sg), _mm256_xor_ps(vn, sg), _mm256_xor_ps(tn, sg));
+            let a = _mm256_andnot_ps(sign, den);
+            let mut ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
+            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
+            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
+            ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+            let diff = _mm256_fmsub_ps(tt, best_a, _mm256_mul_ps(best_t, a));
+            let closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
+            best_t = _mm256_blendv_ps(best_t, tt, closer);
+            best_a = _mm256_blendv_ps(best_a, a, closer);
+            best_u = _mm256_blendv_ps(best_u, u, closer);
+            best_v = _mm256_blendv_ps(best_v, v, closer);
+            best_i = _mm256_blendv_ps(best_i, _mm256_castsi256_ps(_mm256_set1_epi32(j as i32)), closer);
+            if ANY {
+                has = _mm256_or_ps(has, closer);
+                if _mm256_movemask_ps(has) == 0xff {
+                    tests = j as u64 + 1;
+                    break;
+                }
+            }
+        }
+        // The quotients, as `finish` computes them.
+        let t = _mm256_div_ps(best_t, best_a);
+        let below = _mm256_cmp_ps(t, tmin, _CMP_LT_OQ);
+        let above = _mm256_cmp_ps(t, tmax, _CMP_GT_OQ);
+        let t = _mm256_blendv_ps(_mm256_blendv_ps(t, tmax, above), tmin, below);
+        let (mut bt, mut bu, mut bv, mut bi) = ([0f32; 8], [0f32; 8], [0f32; 8], [0i32; 8]);
+        _mm256_storeu_ps(bt.as_mut_ptr(), t);
+        _mm256_storeu_ps(bu.as_mut_ptr(), _mm256_div_ps(best_u, best_a));
+        _mm256_storeu_ps(bv.as_mut_ptr(), _mm256_div_ps(best_v, best_a));
+        _mm256_storeu_si256(bi.as_mut_ptr() as *mut __m256i, _mm256_castps_si256(best_i));
+        for k in 0..8 {
+            if bi[k] >= 0 {
+                out[k] = WireHit { t: bt[k], u: bu[k], v: bv[k], index: bi[k] as u32 };
+            }
+        }
+        tests
     }
 
     /// `f32::next_up` of each lane.

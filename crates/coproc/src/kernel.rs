@@ -17,8 +17,10 @@ pub enum Level {
     Scalar,
     Avx2,
     Avx512,
-    /// The fast kernel in scalar code: the reference of [`Level::FastAvx512`].
+    /// The fast kernel in scalar code: the reference of the SIMD fast levels.
     FastScalar,
+    /// The fast kernel, eight rays per instruction.
+    FastAvx2,
     /// The fast kernel, sixteen rays per instruction.
     FastAvx512,
 }
@@ -30,6 +32,7 @@ impl Level {
             Level::Avx2 => "avx2",
             Level::Avx512 => "avx512",
             Level::FastScalar => "fast-scalar",
+            Level::FastAvx2 => "fast-avx2",
             Level::FastAvx512 => "fast-avx512",
         }
     }
@@ -37,13 +40,14 @@ impl Level {
     /// Whether the level matches the scalar Moller-Trumbore (and so the direct tracer) bit for
     /// bit; the fast levels do not.
     pub fn is_exact(self) -> bool {
-        !matches!(self, Level::FastScalar | Level::FastAvx512)
+        !matches!(self, Level::FastScalar | Level::FastAvx2 | Level::FastAvx512)
     }
 
     /// Whether this processor can run the level.
     pub fn available(self) -> bool {
         match self {
             Level::Scalar | Level::FastScalar => true,
+            Level::FastAvx2 => crate::fast::avx2_available(),
             Level::FastAvx512 => crate::fast::avx512_available(),
             #[cfg(target_arch = "x86_64")]
             Level::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
@@ -59,15 +63,15 @@ impl Level {
         [Level::Avx512, Level::Avx2].into_iter().find(|l| l.available()).unwrap_or(Level::Scalar)
     }
 
-    /// The fast level to use here: the AVX-512 one, or `None` where the processor lacks it (the
-    /// scalar fast level is a reference, slower than the exact SIMD kernels).
+    /// The widest fast level to use here, or `None` where the processor has neither AVX-512 nor
+    /// AVX2 with FMA (the scalar fast level is a reference, slower than the exact SIMD kernels).
     pub fn best_fast() -> Option<Level> {
-        Level::FastAvx512.available().then_some(Level::FastAvx512)
+        [Level::FastAvx512, Level::FastAvx2].into_iter().find(|l| l.available())
     }
 
     /// Every level this processor runs, exact ones first.
     pub fn all_available() -> Vec<Level> {
-        [Level::Scalar, Level::Avx2, Level::Avx512, Level::FastScalar, Level::FastAvx512]
+        [Level::Scalar, Level::Avx2, Level::Avx512, Level::FastScalar, Level::FastAvx2, Level::FastAvx512]
             .into_iter()
             .filter(|l| l.available())
             .collect()
@@ -86,7 +90,7 @@ pub fn run_bundles(
     out: &mut [WireHit],
 ) -> u64 {
     if !level.is_exact() {
-        return crate::fast::run_bundles(view, h, first_bundle, n_bundles, level == Level::FastAvx512, out);
+        return crate::fast::run_bundles(view, h, first_bundle, n_bundles, level, out);
     }
     let rb = view.bundles.rays as usize;
     let rays = view.rays(h);
