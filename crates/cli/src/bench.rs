@@ -52,6 +52,13 @@ pub struct BenchArgs {
     /// Also write the results as JSON lines to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// For `kernel`: only these kernel levels (repeat; for example `avx512`, `fast-avx512`);
+    /// default: every level this processor runs.
+    #[arg(long)]
+    level: Vec<String>,
+    /// For `kernel`: the any-hit program (shadow rays) instead of closest hit.
+    #[arg(long)]
+    any_hit: bool,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -196,7 +203,16 @@ fn kernel(a: &BenchArgs) -> Result<()> {
         seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((seed >> 40) as f32) / (1u64 << 24) as f32
     };
-    let mut task = TaskBuilder::new(Program::ClosestHit, Bundles { rays: 8, tris: 1 });
+    let program = if a.any_hit { Program::AnyHit } else { Program::ClosestHit };
+    let levels: Vec<Level> = Level::all_available()
+        .into_iter()
+        .filter(|l| a.level.is_empty() || a.level.iter().any(|n| n == l.name()))
+        .collect();
+    if let Some(bad) = a.level.iter().find(|n| !levels.iter().any(|l| l.name() == n.as_str())) {
+        let names: Vec<_> = Level::all_available().iter().map(|l| l.name()).collect();
+        anyhow::bail!("--level {bad}: not a kernel level this processor runs ({})", names.join(", "));
+    }
+    let mut task = TaskBuilder::new(program, Bundles { rays: 8, tris: 1 });
     for _ in 0..40 {
         let rays = (0..900)
             .map(|_| WireRay {
@@ -237,7 +253,7 @@ fn kernel(a: &BenchArgs) -> Result<()> {
     // The machine is shared and its clock moves: each run measures the FMA peak right before
     // the kernel, and the fraction is taken per run (then the median).
     let fma_peak = || measure().into_iter().find(|p| p.name.ends_with("-fma")).map(|p| p.flops_per_second);
-    for level in Level::all_available() {
+    for level in levels {
         // Each kernel's fraction counts its own arithmetic; the fast one's is also given in the
         // exact kernel's flops (its tests per second against the same 46-flop test).
         let flops = if level.is_exact() { FLOPS_PER_TEST } else { FAST_FLOPS_PER_TEST };
@@ -283,7 +299,8 @@ fn kernel(a: &BenchArgs) -> Result<()> {
             );
             lines.push_str(
                 &serde_json::json!({
-                    "kernel": level.name(), "threads": nthreads, "tests_per_second": rate,
+                    "kernel": level.name(), "program": if a.any_hit { "any-hit" } else { "closest-hit" },
+                    "threads": nthreads, "tests_per_second": rate,
                     "flops_per_test": flops, "fraction_of_fma_peak": frac, "exact": level.is_exact(),
                     "fraction_in_exact_flops": frac.map(|f| f * FLOPS_PER_TEST / flops), "peaks": peak_json,
                 })

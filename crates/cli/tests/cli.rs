@@ -390,6 +390,16 @@ fn deferred_render_stats_and_kernel_bench() {
         out.lines().filter(|l| l.starts_with('{')).map(|l| serde_json::from_str(l).unwrap()).collect();
     assert!(lines.len() >= 2, "{out}");
     assert!(lines.iter().all(|l| l["tests_per_second"].as_f64().unwrap() > 0.0));
+    // One level, the any-hit program: its two lines (one thread, all); a level that does not
+    // exist is refused with the ones that do.
+    let out = ok(&["bench", "kernel", "--runs", "1", "--level", "fast-scalar", "--any-hit"]);
+    let lines: Vec<serde_json::Value> =
+        out.lines().filter(|l| l.starts_with('{')).map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    assert!(lines
+        .iter()
+        .all(|l| l["kernel"] == "fast-scalar" && l["program"] == "any-hit" && l["exact"] == false));
+    fails(&["bench", "kernel", "--level", "avx1024"], "fast-scalar");
 }
 
 /// Without a Vulkan driver: `--backend gpu` stops with a clear message and exit 1; `--backend
