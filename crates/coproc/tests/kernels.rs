@@ -267,7 +267,7 @@ fn backend_runs_tasks_in_flight_and_reports_bad_ones() {
 #[test]
 fn decoder_refuses_or_runs_mutated_tasks() {
     // A deterministic fuzz pass over the decoder: mutated tasks are refused with an error or
-    // decoded and run, never a panic.
+    // decoded and run (by the exact and the fast kernel), never a panic.
     let mut rng = Rng(99);
     let good = random_task(&mut rng, Program::ClosestHit, 6).encode();
     let mut state = 0x1234_5678u64;
@@ -292,6 +292,7 @@ fn decoder_refuses_or_runs_mutated_tasks() {
         if let Ok(view) = coray_coproc::protocol::TaskView::parse(&w) {
             accepted += 1;
             let _ = run_task(&view, Level::best());
+            let _ = run_task(&view, Level::best_fast().unwrap_or(Level::FastScalar));
         }
     }
     assert!(accepted > 100, "only {accepted} mutations decoded: the run part was barely exercised");
