@@ -56,7 +56,9 @@ impl GridGeom {
     pub fn voxel_of(&self, p: Vec3) -> [u32; 3] {
         let mut v = [0u32; 3];
         for a in 0..3 {
-            let f = ((p[a] - self.bounds.min[a]) * self.inv_cell[a]).floor();
+            // Truncation is the floor where it is taken (`f >= 0`; NaN and below 0 give voxel 0,
+            // `as` saturates): the same voxels as `floor()`, without its library call on x86-64.
+            let f = (p[a] - self.bounds.min[a]) * self.inv_cell[a];
             v[a] = if f >= 0.0 { (f as u32).min(self.dims[a] - 1) } else { 0 };
         }
         v
@@ -166,7 +168,7 @@ impl Dda {
         if self.started {
             // Step out of the voxel returned last.
             let axis = self.axis();
-            let t_exit = self.t_next[axis].min(self.t_end).max(self.t_enter);
+            let t_exit = self.exit(axis);
             if t_exit >= self.t_end {
                 return None;
             }
@@ -180,8 +182,24 @@ impl Dda {
         }
         self.started = true;
         let axis = self.axis();
-        let t_exit = self.t_next[axis].min(self.t_end).max(self.t_enter);
+        let t_exit = self.exit(axis);
         Some(DdaStep { voxel: self.v, t_enter: self.t_enter, t_exit })
+    }
+
+    /// The current voxel's exit: `t_next[axis]`, no later than `t_end`, no earlier than
+    /// `t_enter`. None of them is NaN (the clip's slab test never takes a NaN bound, and
+    /// `t_next` starts finite and grows by a positive `t_delta`, at most to +inf), so plain
+    /// compares give `f32::min`/`max`'s values without their NaN handling (one `minss` each
+    /// instead of four instructions).
+    #[inline]
+    fn exit(&self, axis: usize) -> f32 {
+        let t = self.t_next[axis];
+        let t = if t < self.t_end { t } else { self.t_end };
+        if t > self.t_enter {
+            t
+        } else {
+            self.t_enter
+        }
     }
 
     /// Ends the walk at `t` if that is sooner than its current end.
