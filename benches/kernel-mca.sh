@@ -7,7 +7,12 @@
 # in the exact kernel's 46; an FMA counts as 2; a 512-bit FMA peak of 64 flops per cycle on two
 # FMA ports).
 #
-#   benches/kernel-mca.sh [BINARY] [MCPU]    defaults: target/release/coray, skylake-avx512
+#   benches/kernel-mca.sh [BINARY] [MCPU] [PEAK]
+#       defaults: target/release/coray, skylake-avx512, 64 (the FMA peak in flops per cycle: 64
+#       for two 512-bit FMA ports, 32 for two 256-bit ones, as on an AVX2-only processor)
+#
+# Mind the model: LLVM's znver3 puts each 256-bit FMA on both of Zen 3's FMA pipes (one per
+# cycle, where the processor starts two), so its cycle counts for FMA-heavy loops are high.
 #
 # Needs objdump (binutils) and llvm-mca (Debian's `llvm` package; installed here if missing and
 # apt-get is available). The loop is found as the longest backward branch in each kernel
@@ -16,6 +21,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${1:-target/release/coray}
 mcpu=${2:-skylake-avx512}
+peak=${3:-64}
 [ -x "$bin" ] || { echo "no binary at $bin: run cargo build --release first" >&2; exit 1; }
 if ! command -v llvm-mca >/dev/null; then
     if command -v apt-get >/dev/null; then
@@ -66,20 +72,24 @@ for f in "$tmp"/loop*.s; do
     read -r sym name <"${f%.s}.name"
     lanes=16
     case $sym in *8) lanes=8 ;; esac
-    llvm-mca -mcpu="$mcpu" -iterations=500 "$f" >"$tmp/mca.txt" 2>/dev/null
-    python3 - "$tmp/mca.txt" "$sym" "$lanes" "$(wc -l <"$f")" "$mcpu" "$name" <<'PY'
+    if ! llvm-mca -mcpu="$mcpu" -iterations=500 "$f" >"$tmp/mca.txt" 2>/dev/null; then
+        echo "$sym (${name: -20}): llvm-mca cannot model it on $mcpu (an instruction set it lacks, e.g. AVX-512 on znver3)"
+        continue
+    fi
+    python3 - "$tmp/mca.txt" "$sym" "$lanes" "$(wc -l <"$f")" "$mcpu" "$name" "$peak" <<'PY'
 import re, sys
 text, sym, lanes, n, mcpu, name = open(sys.argv[1]).read(), sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5], sys.argv[6]
+peak = float(sys.argv[7])
 it = int(re.search(r'Iterations:\s+(\d+)', text).group(1))
 cycles = int(re.search(r'Total Cycles:\s+(\d+)', text).group(1)) / it
 flops = 39 if sym.startswith('fast') else 46
-# Against the 512-bit FMA peak (two ports, 16 lanes, 2 flops), as `coray bench kernel` reports every level.
-frac = lanes * flops / cycles / (2 * 16 * 2)
+# Against the FMA peak in flops per cycle (PEAK), as `coray bench kernel` reports every level.
+frac = lanes * flops / cycles / peak
 extra = f"; {100 * frac * 46 / flops:.1f}% counting 46" if flops != 46 else ""
 print(f"{sym} ({name[-20:]}): {n} instructions per iteration, {cycles:.1f} cycles per iteration on {mcpu} "
-      f"({lanes} tests): at best {100 * frac:.1f}% of the 512-bit FMA peak ({flops} flops per test{extra})")
+      f"({lanes} tests): at best {100 * frac:.1f}% of a {peak:g}-flop-per-cycle FMA peak ({flops} flops per test{extra})")
 m = re.search(r'Resource pressure per iteration:\n(.*)\n(.*)\n', text)
-names = re.findall(r'\[(\d+)\]\s+- (\S+)', text)
+names = re.findall(r'^\[([\d.]+)\]\s+- (\S+)', text, re.M)
 if m and names:
     vals = m.group(2).split()
     busy = sorted(((float(v), names[i][1]) for i, v in enumerate(vals) if v != '-'), reverse=True)[:3]
