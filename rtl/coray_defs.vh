@@ -22,7 +22,7 @@
 `ifndef RCP_PER_STAGE
 `define RCP_PER_STAGE 1
 `endif
-`define FRCP_LAT (3 + 24 / `RCP_PER_STAGE)
+`define FRCP_LAT (4 + 24 / `RCP_PER_STAGE)
 // Moller-Trumbore: 5 adder levels, 3 multiplier levels, one reciprocal, one compare register.
 `define MT_LAT (5 * `FADD_LAT + 3 * `FMUL_LAT + `FRCP_LAT + 1)
 

@@ -41,13 +41,15 @@ module coray_fadd (
     wire b_nan = bi[30:23] == 8'hff && bi[22:0] != 0;
     wire a_inf = ai[30:23] == 8'hff && ai[22:0] == 0;
     wire b_inf = bi[30:23] == 8'hff && bi[22:0] == 0;
-    wire swap = bi[30:0] > ai[30:0];
+    // The order and the exponents from the raw operands: a flushed subnormal keeps its zero
+    // exponent field, and the order of two flushed ones does not change the (zero) result.
+    wire swap = b[30:0] > a[30:0];
     wire [31:0] x = swap ? bi : ai;
     wire [31:0] z = swap ? ai : bi;
     // Both exponent differences beside the magnitude compare (not after it): one carry chain
     // deep instead of two.
-    wire [7:0] ae = ai[30:23] == 0 ? 8'd1 : ai[30:23];
-    wire [7:0] be = bi[30:23] == 0 ? 8'd1 : bi[30:23];
+    wire [7:0] ae = a[30:23] == 0 ? 8'd1 : a[30:23];
+    wire [7:0] be = b[30:23] == 0 ? 8'd1 : b[30:23];
     wire [7:0] d_ab = ae - be, d_ba = be - ae;
     wire [7:0] d = swap ? d_ba : d_ab;
     wire [7:0] xe = swap ? be : ae;
@@ -84,12 +86,17 @@ module coray_fadd (
     end
 
     // Stage 3: add or subtract (never negative: x has the larger magnitude).
+    // Beside it, from the exponent alone: the largest left shift that keeps the result normal
+    // (maxsh = xe - 1) and a mask of the sum's top maxsh bits (all 27 from maxsh = 27 on).
     reg [27:0] s3_sum;
-    reg [7:0] s3_xe;
+    reg [7:0] s3_xe, s3_maxsh;
+    reg [26:0] s3_mask;
     reg s3_sub, s3_sign, s3_nan, s3_inf, s3_inf_sign;
     always @(posedge clk) begin
         s3_sum <= s2_sub ? {1'b0, s2_xx} - {1'b0, s2_zx} : {1'b0, s2_xx} + {1'b0, s2_zx};
         s3_xe <= s2_xe;
+        s3_maxsh <= s2_xe - 8'd1;
+        s3_mask <= ~(27'h7ffffff >> (s2_xe - 8'd1));
         s3_sub <= s2_sub;
         s3_sign <= s2_sign;
         s3_nan <= s2_nan;
@@ -98,10 +105,11 @@ module coray_fadd (
     end
 
     // Stage 4a: how far to normalise (right by one on a carry, else left, but not below the
-    // smallest normal exponent: such results are subnormal).
+    // smallest normal exponent: such results are subnormal). The leading zeros are fewer than
+    // maxsh exactly when a bit under the mask is set: that test runs beside the count, not
+    // after it (for a zero sum the shift does not matter).
     wire [5:0] lz;
     coray_lzc48 lzc (.x({s3_sum[26:0], 21'b0}), .n(lz));
-    wire [7:0] maxsh = s3_xe - 8'd1;
     reg [27:0] s3b_sum;
     reg [7:0] s3b_xe;
     reg [5:0] s3b_sh;
@@ -109,7 +117,7 @@ module coray_fadd (
     always @(posedge clk) begin
         s3b_sum <= s3_sum;
         s3b_xe <= s3_xe;
-        s3b_sh <= {2'b0, lz} < maxsh ? lz : maxsh[5:0];
+        s3b_sh <= |(s3_sum[26:0] & s3_mask) ? lz : s3_maxsh[5:0];
         s3b_sub <= s3_sub;
         s3b_sign <= s3_sign;
         s3b_nan <= s3_nan;
@@ -324,8 +332,16 @@ module coray_fmul #(
         s3b_zero <= s3_zero;
     end
 
-    // Stage 4: such a result is shifted into subnormal position.
+    // Stage 4: such a result is shifted into subnormal position. The bits the shift drops
+    // (bit i where k > i) make the sticky bit: found beside the shift, not after it.
     wire [95:0] den = {s3b_n, 48'b0} >> s3b_k;
+    wire [47:0] dropped;
+    genvar di;
+    generate
+        for (di = 0; di < 48; di = di + 1) begin : drop
+            assign dropped[di] = s3b_n[di] && s3b_k > di;
+        end
+    endgenerate
     reg [47:0] s4_n;
     reg s4_sticky, s4_over, s4_tiny, s4_e0;
     reg [7:0] s4_e;
@@ -333,7 +349,7 @@ module coray_fmul #(
     always @(posedge clk) begin
         if (s3b_e <= 0 && !FTZ) begin
             s4_n <= den[95:48];
-            s4_sticky <= |den[47:0];
+            s4_sticky <= |dropped;
             s4_e <= 8'd0;
         end else begin
             s4_n <= s3b_n;
@@ -351,9 +367,13 @@ module coray_fmul #(
         s4_e0 <= s3b_e == 0;
     end
 
-    // Stage 5: round to nearest even and pack.
+    // Stage 5: round to nearest even and pack. The incremented packing is made beside the
+    // rounding decision (which needs the OR of 23 bits) and chosen by it, so the carry chain
+    // does not wait for that OR.
     wire inc = s4_n[23] & ((|s4_n[22:0]) | s4_sticky | s4_n[24]);
-    wire [30:0] pk = {s4_e, s4_n[46:24]} + {30'b0, inc};
+    wire [30:0] pk0 = {s4_e, s4_n[46:24]};
+    wire [30:0] pk1 = pk0 + 31'd1;
+    wire [30:0] pk = inc ? pk1 : pk0;
     reg [31:0] s5_y;
     always @(posedge clk) begin
         if (s4_nan) s5_y <= 32'h7fc00000;
@@ -376,24 +396,41 @@ module coray_frcp (
     localparam STAGES = 24 / K;
     localparam FTZ = `CORAY_FTZ_BIT;
 
-    // Stage 1: unpack, normalise a subnormal operand (FTZ: it is a zero), classify.
+    // Stage 1: unpack, count a subnormal mantissa's leading zeros (FTZ: it is a zero),
+    // classify. Whether the mantissa is a power of two is whether one bit of it is set (a
+    // shift does not change that), so it is known before the shift.
     wire [23:0] m = {a[30:23] != 0, a[22:0]};
     wire [5:0] lz_any;
     coray_lzc48 lzc (.x({m, 24'b0}), .n(lz_any));
-    wire [5:0] lz = FTZ ? 6'd0 : lz_any;
-    wire [23:0] mn = m << lz;
+    reg [23:0] s0_m;
+    reg [5:0] s0_lz;
+    reg signed [11:0] s0_e;
+    reg s0_sign, s0_nan, s0_inf, s0_zero, s0_pow2;
+    always @(posedge clk) begin
+        s0_m <= m;
+        s0_lz <= FTZ ? 6'd0 : lz_any;
+        // 253 - e, before the normalisation's shift: the biased exponent of 1/a when its
+        // mantissa is not a power of two is this plus lz.
+        s0_e <= 12'sd253 - $signed({4'b0, a[30:23] == 0 ? 8'd1 : a[30:23]});
+        s0_sign <= a[31];
+        s0_nan <= a[30:23] == 8'hff && a[22:0] != 0;
+        s0_inf <= a[30:23] == 8'hff && a[22:0] == 0;
+        s0_zero <= FTZ ? a[30:23] == 0 : a[30:0] == 0;
+        s0_pow2 <= FTZ ? a[30:23] != 0 && a[22:0] == 0 : m != 0 && (m & (m - 24'd1)) == 0;
+    end
+
+    // Stage 2: normalise (the shift by the leading zeros counted above).
     reg [23:0] s1_d;
     reg signed [11:0] s1_e;
     reg s1_sign, s1_nan, s1_inf, s1_zero, s1_pow2;
     always @(posedge clk) begin
-        s1_d <= mn;
-        // 253 - e: the biased exponent of 1/a when its mantissa is not a power of two.
-        s1_e <= 12'sd253 - ($signed({4'b0, a[30:23] == 0 ? 8'd1 : a[30:23]}) - $signed({6'b0, lz}));
-        s1_sign <= a[31];
-        s1_nan <= a[30:23] == 8'hff && a[22:0] != 0;
-        s1_inf <= a[30:23] == 8'hff && a[22:0] == 0;
-        s1_zero <= FTZ ? a[30:23] == 0 : a[30:0] == 0;
-        s1_pow2 <= mn == 24'h800000;
+        s1_d <= s0_m << s0_lz;
+        s1_e <= s0_e + $signed({6'b0, s0_lz});
+        s1_sign <= s0_sign;
+        s1_nan <= s0_nan;
+        s1_inf <= s0_inf;
+        s1_zero <= s0_zero;
+        s1_pow2 <= s0_pow2;
     end
 
     // The divider: 2^24 / d for d in (2^23, 2^24): the integer bit is 1 (remainder 2^24 - d),

@@ -29,6 +29,8 @@ static const uint32_t SPECIAL[] = {
     0x00000001, 0x80000001, 0x007fffff, 0x807fffff, 0x00800000, 0x80800000, 0x7f7fffff,
     0xff7fffff, 0x3f800000, 0xbf800000, 0x00400000, 0x7f000000, 0x3f800001, 0x33800000,
     0x34000000, 0x01000000, 0x5f800000, 0x1f800000, 0x7e800000, 0x00800001,
+    // Subnormal powers of two (the reciprocal tells them apart before normalising).
+    0x00000002, 0x00000100, 0x00010000, 0x00200000, 0x80000004, 0x80080000,
 };
 static const int NSPECIAL = sizeof(SPECIAL) / sizeof(SPECIAL[0]);
 
