@@ -175,9 +175,12 @@ module coray_core #(
 
     // ------------------------------------------------------------------------------------
     // The main sequencer.
-    localparam S_IDLE = 3'd0, S_HDR = 3'd1, S_CTRL_REQ = 3'd2, S_CTRL = 3'd3, S_RAYS = 3'd4,
-        S_TRIS = 3'd5, S_FINISH = 3'd6;
-    reg [2:0] state;
+    // A batch's control word is checked over three cycles after it leaves the FIFO (S_CHK1:
+    // the sums, S_CHK2: the rules, S_DEC: the first rule broken, or the plan), so that no
+    // cycle runs from the FIFO's read through the adders and compares into the decision.
+    localparam S_IDLE = 4'd0, S_HDR = 4'd1, S_CTRL_REQ = 4'd2, S_CTRL = 4'd3, S_RAYS = 4'd4,
+        S_TRIS = 4'd5, S_FINISH = 4'd6, S_CHK1 = 4'd7, S_CHK2 = 4'd8, S_DEC = 4'd9;
+    reg [3:0] state;
     reg any_hit;
     reg [31:0] words, n_batches, want_rays, want_tris, ctrl_end;
     reg [31:0] batch, sum_rays, sum_tris;
@@ -201,9 +204,10 @@ module coray_core #(
     wire [31:0] c_ray_off = f_head[31:0], c_rays = f_head[63:32], c_ray_bundles = f_head[95:64];
     wire [31:0] c_tri_off = f_head[127:96], c_tris = f_head[159:128], c_tri_bundles = f_head[191:160];
     wire [31:0] c_result = f_head[223:192];
-    wire [39:0] c_ray_end = {8'b0, c_ray_off} + {5'b0, c_rays, 3'b0};
-    wire [39:0] c_tri_end = {8'b0, c_tri_off} + {2'b0, c_tri_bundles, 6'b0} + {5'b0, c_tri_bundles, 3'b0};
-    wire [31:0] c_tri_bundles_want = {3'b0, c_tris[31:3]} + {31'b0, c_tris[2:0] != 0};
+    // Latched from it (with b_rays, b_tris, b_result), then its sums and its rules.
+    reg [31:0] k_ray_off, k_ray_bundles, k_tri_off, k_tri_bundles, k_tb_want, k_tri_beats;
+    reg [39:0] k_ray_end, k_tri_end;
+    reg ck_rb, ck_tb, ck_al, ck_rr, ck_tr, ck_res, ck_cap;
 
     // Triangle stream state (S_TRIS).
     reg [31:0] tri_beats_left;  // beats of triangles still to pop
@@ -383,45 +387,69 @@ module coray_core #(
                     b_one <= c_rays == 1;
                     b_tris <= c_tris;
                     b_result <= c_result;
+                    k_ray_off <= c_ray_off;
+                    k_ray_bundles <= c_ray_bundles;
+                    k_tri_off <= c_tri_off;
+                    k_tri_bundles <= c_tri_bundles;
                     count <= 0;
                     err_batch <= batch;
-                    if (c_ray_bundles != c_rays) begin
+                    state <= S_CHK1;
+                end
+                S_CHK1: begin
+                    k_ray_end <= {8'b0, k_ray_off} + {5'b0, b_rays, 3'b0};
+                    k_tri_end <= {8'b0, k_tri_off} + {2'b0, k_tri_bundles, 6'b0} + {5'b0, k_tri_bundles, 3'b0};
+                    k_tb_want <= {3'b0, b_tris[31:3]} + {31'b0, b_tris[2:0] != 0};
+                    k_tri_beats <= {k_tri_bundles[28:0], 3'b0} + k_tri_bundles;
+                    state <= S_CHK2;
+                end
+                S_CHK2: begin
+                    ck_rb <= k_ray_bundles != b_rays;
+                    ck_tb <= k_tri_bundles != k_tb_want;
+                    ck_al <= k_ray_off[2:0] != 0 || k_tri_off[2:0] != 0;
+                    ck_rr <= k_ray_off < ctrl_end || k_ray_end > {8'b0, words};
+                    ck_tr <= k_tri_off < ctrl_end || k_tri_end > {8'b0, words};
+                    ck_res <= b_result != sum_rays;
+                    ck_cap <= b_rays > RAY_CAP;
+                    state <= S_DEC;
+                end
+                S_DEC: begin
+                    if (ck_rb) begin
                         status <= E_RAY_BUNDLES;
-                        err_value <= c_ray_bundles;
+                        err_value <= k_ray_bundles;
                         state <= S_FINISH;
-                    end else if (c_tri_bundles != c_tri_bundles_want) begin
+                    end else if (ck_tb) begin
                         status <= E_TRI_BUNDLES;
-                        err_value <= c_tri_bundles;
+                        err_value <= k_tri_bundles;
                         state <= S_FINISH;
-                    end else if (c_ray_off[2:0] != 0 || c_tri_off[2:0] != 0) begin
+                    end else if (ck_al) begin
                         status <= E_ALIGN;
-                        err_value <= c_ray_off[2:0] != 0 ? c_ray_off : c_tri_off;
+                        err_value <= k_ray_off[2:0] != 0 ? k_ray_off : k_tri_off;
                         state <= S_FINISH;
-                    end else if (c_ray_off < ctrl_end || c_ray_end > {8'b0, words}) begin
+                    end else if (ck_rr) begin
                         status <= E_RAY_RANGE;
-                        err_value <= c_ray_off;
+                        err_value <= k_ray_off;
                         state <= S_FINISH;
-                    end else if (c_tri_off < ctrl_end || c_tri_end > {8'b0, words}) begin
+                    end else if (ck_tr) begin
                         status <= E_TRI_RANGE;
-                        err_value <= c_tri_off;
+                        err_value <= k_tri_off;
                         state <= S_FINISH;
-                    end else if (c_result != sum_rays) begin
+                    end else if (ck_res) begin
                         status <= E_RESULT_OFFSET;
-                        err_value <= c_result;
+                        err_value <= b_result;
                         state <= S_FINISH;
-                    end else if (c_rays > RAY_CAP) begin
+                    end else if (ck_cap) begin
                         status <= E_RAY_CAPACITY;
-                        err_value <= c_rays;
+                        err_value <= b_rays;
                         state <= S_FINISH;
                     end else begin
-                        sum_rays <= sum_rays + c_rays;
-                        sum_tris <= sum_tris + c_tris;
+                        sum_rays <= sum_rays + b_rays;
+                        sum_tris <= sum_tris + b_tris;
                         // The plan: the rays, the triangles (unless nothing would meet them),
                         // the next control word.
-                        pl_rays_word <= c_ray_off;
-                        pl_rays_beats <= c_rays;
-                        pl_tris_word <= c_tri_off;
-                        pl_tris_beats <= c_rays == 0 ? 32'd0 : {c_tri_bundles[28:0], 3'b0} + c_tri_bundles;
+                        pl_rays_word <= k_ray_off;
+                        pl_rays_beats <= b_rays;
+                        pl_tris_word <= k_tri_off;
+                        pl_tris_beats <= b_rays == 0 ? 32'd0 : k_tri_beats;
                         pl_ctrl_word <= 32'd16 + {batch[28:0], 3'b0};
                         pl_ctrl <= batch + 1 != n_batches;
                         plan_go <= 1'b1;
@@ -537,7 +565,7 @@ module coray_core #(
             // Phase counters. Draining and writing overlap the next batch; they count only
             // while the sequencer waits for them (a bank still in use, the end of the task).
             case (state)
-                S_HDR, S_CTRL_REQ: cyc_decode <= cyc_decode + 1;
+                S_HDR, S_CTRL_REQ, S_CHK1, S_CHK2, S_DEC: cyc_decode <= cyc_decode + 1;
                 S_CTRL:
                     if (job_valid[lb]) begin
                         // The bank still holds batch - 2's results.
