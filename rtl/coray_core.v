@@ -716,6 +716,18 @@ module coray_core #(
     assign hit_new = merge_wr && !old[128] && mg2_bank == lb;
     assign wb_rd = hm_q[129*wb_bank+:129];
     wire init_en = state == S_RAYS && !f_empty;
+    // The clearing write goes to the bank a cycle after the ray is popped (its address and
+    // bank registered), so "the FIFO is not empty" does not run into the block RAMs' write
+    // ports in the same cycle (the routed critical path). No merge reaches that bank before
+    // its triangles are in the pipelines, nor the writer before the drain.
+    reg init_q;
+    reg [RW-1:0] init_addr;
+    reg [BW-1:0] init_bank;
+    always @(posedge clk) begin
+        init_q <= !rst && init_en;
+        init_addr <= count[RW-1:0];
+        init_bank <= lb;
+    end
     generate
         for (g = 0; g < BANKS; g = g + 1) begin : bank
             reg [128:0] hm[0:RAY_CAP-1];
@@ -724,9 +736,9 @@ module coray_core #(
             assign hm_q[129*g+:129] = q;
             always @(posedge clk) begin
                 q <= hm[raddr];
-                if (init_en && lb == g) begin
+                if (init_q && init_bank == g) begin
                     // A loaded ray starts with a miss.
-                    hm[count[RW-1:0]] <= {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000};
+                    hm[init_addr] <= {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000};
                 end else if (merge_wr && mg2_bank == g) begin
                     hm[mg2_addr] <= {1'b1, mg2_val};
                 end
