@@ -92,11 +92,12 @@ module coray_fadd (
     reg [7:0] s3_xe, s3_maxsh;
     reg [26:0] s3_mask;
     reg s3_sub, s3_sign, s3_nan, s3_inf, s3_inf_sign;
+    wire [7:0] maxsh = s2_xe - 8'd1;
     always @(posedge clk) begin
         s3_sum <= s2_sub ? {1'b0, s2_xx} - {1'b0, s2_zx} : {1'b0, s2_xx} + {1'b0, s2_zx};
         s3_xe <= s2_xe;
-        s3_maxsh <= s2_xe - 8'd1;
-        s3_mask <= ~(27'h7ffffff >> (s2_xe - 8'd1));
+        s3_maxsh <= maxsh;
+        s3_mask <= ~(27'h7ffffff >> maxsh);
         s3_sub <= s2_sub;
         s3_sign <= s2_sign;
         s3_nan <= s2_nan;

@@ -372,15 +372,7 @@ mod x86 {
         pre: &[f32],
         out: &mut [WireHit; 16],
     ) -> u64 {
-        let ld = |f: usize| {
-            let lo = _mm256_loadu_ps(r0[f * 8..f * 8 + 8].as_ptr());
-            let hi = _mm256_loadu_ps(r1[f * 8..f * 8 + 8].as_ptr());
-            _mm512_castpd_ps(_mm512_insertf64x4(
-                _mm512_castps_pd(_mm512_castps256_ps512(lo)),
-                _mm256_castps_pd(hi),
-                1,
-            ))
-        };
+        let ld = |f: usize| crate::kernel::x86::load16(r0, r1, f);
         let (ox, oy, oz, dx, dy, dz, tmin) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6));
         let mut best_t = next_up(ld(7));
         let mut best_a = _mm512_set1_ps(1.0);

@@ -203,7 +203,7 @@ const MAY_HI: f32 = 1.0 + coray_geom::EDGE_EPS + 1e-6;
 const MAY_TINY: f32 = 1e-30;
 
 #[cfg(target_arch = "x86_64")]
-mod x86 {
+pub(crate) mod x86 {
     use super::*;
     use coray_geom::EDGE_EPS;
     use std::arch::x86_64::*;
@@ -341,6 +341,20 @@ mod x86 {
         tests
     }
 
+    /// Field `f` of two SoA bundles of eight rays as one sixteen-lane vector (`r0` in the low
+    /// half): how the AVX-512 loops, exact and fast, take two bundles at once.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(crate) unsafe fn load16(r0: &[f32], r1: &[f32], f: usize) -> __m512 {
+        let lo = _mm256_loadu_ps(r0[f * 8..f * 8 + 8].as_ptr());
+        let hi = _mm256_loadu_ps(r1[f * 8..f * 8 + 8].as_ptr());
+        _mm512_castpd_ps(_mm512_insertf64x4(
+            _mm512_castps_pd(_mm512_castps256_ps512(lo)),
+            _mm256_castps_pd(hi),
+            1,
+        ))
+    }
+
     /// Sixteen rays (two SoA bundles of eight, `lanes0` and `lanes1` of them real) against all
     /// triangles, given as (a, b - a, c - a). Returns the triangles processed.
     #[target_feature(enable = "avx512f")]
@@ -352,15 +366,7 @@ mod x86 {
         tris: &[f32],
         out: &mut [WireHit; 16],
     ) -> u64 {
-        let ld = |f: usize| {
-            let lo = _mm256_loadu_ps(r0[f * 8..f * 8 + 8].as_ptr());
-            let hi = _mm256_loadu_ps(r1[f * 8..f * 8 + 8].as_ptr());
-            _mm512_castpd_ps(_mm512_insertf64x4(
-                _mm512_castps_pd(_mm512_castps256_ps512(lo)),
-                _mm256_castps_pd(hi),
-                1,
-            ))
-        };
+        let ld = |f: usize| load16(r0, r1, f);
         let (ox, oy, oz, dx, dy, dz, tmin, tmax) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6), ld(7));
         let mut best_t = tmax;
         let mut best_u = _mm512_setzero_ps();
