@@ -15,8 +15,9 @@
 # cycle, where the processor starts two), so its cycle counts for FMA-heavy loops are high.
 #
 # Needs objdump (binutils) and llvm-mca (Debian's `llvm` package; installed here if missing and
-# apt-get is available). The loop is found as the longest backward branch in each kernel
-# function of the binary's disassembly; its instructions go to llvm-mca as one block.
+# apt-get is available). The loop is found, in each kernel function of the binary's
+# disassembly, as the backward branch whose body holds the most vector multiply-adds; its
+# instructions go to llvm-mca as one block.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${1:-target/release/coray}
@@ -48,13 +49,18 @@ for line in open(sys.argv[1]).read().splitlines():
     if m and cur:
         cur[1].append((int(m.group(1), 16), m.group(2).split('#')[0].strip()))
 for k, (name, ins) in enumerate(fns):
-    best = None
+    # The loop over triangles: of the backward branches, the one whose body holds the most
+    # vector multiply-adds (the answers' loop after it is scalar), the shorter on a tie.
+    best, score = None, None
     for a, t in ins:
         m = re.match(r'j\w+\s+([0-9a-f]+)', t)
         if m:
             target = int(m.group(1), 16)
-            if target < a and (best is None or a - target > best[1] - best[0]):
-                best = (target, a)
+            if target < a:
+                fmas = sum(1 for b, u in ins if target <= b <= a and u.startswith('vf') and ('%ymm' in u or '%zmm' in u))
+                key = (fmas, -(a - target))
+                if score is None or key > score:
+                    best, score = (target, a), key
     if best is None:
         continue
     body = []

@@ -16,9 +16,11 @@
 //!   starts at the float just above `tmax` over 1 (so a hit at `tmax` counts, as in the
 //!   reference, up to the rounding of that product). A zero `den` fails these tests by itself
 //!   (`T >= 0` and `T < 0` at once), so only an infinite or NaN `den` needs its own;
-//! - the division once per ray at the end, for the winning triangle only (its numerators kept
-//!   beside the best one's): `t`, `u`, `v` as correctly rounded quotients, `t` clamped to the
-//!   ray's `[tmin, tmax]` so the host's interval logic holds.
+//! - the division once per ray at the end, for the winning triangle only: the SIMD loops keep
+//!   only the best `T`, `|den|` and index per lane (three blends per test, the fewest that
+//!   decide), and recompute the winner's numerators from its index after the loop (the same
+//!   operations, so the same bits); then `t`, `u`, `v` as correctly rounded quotients, `t`
+//!   clamped to the ray's `[tmin, tmax]` so the host's interval logic holds.
 //!
 //! The edge tolerance is the reference's ([`coray_geom::EDGE_EPS`], scaled by `|den|`). Every
 //! level of this kernel ([`fast_ray`] in scalar with `f32::mul_add`, the AVX-512 loop) performs
@@ -42,7 +44,9 @@ pub const FAST_FLOPS_PER_TEST: f64 = 3.0 + 9.0 + 4.0 * 5.0 + 3.0 + 1.0 + 3.0;
 
 const HI: f32 = 1.0 + EDGE_EPS;
 
-/// The prepared triangles of a batch.
+/// The prepared triangles of a batch. Always inlined, so that [`run_bundles`]'s copy compiled
+/// with FMA fuses (not a call to the library's `fmaf` per product).
+#[inline(always)]
 pub fn prepare(tris: &[f32]) -> Vec<f32> {
     let mut pre = Vec::with_capacity(tris.len() / TRI_WORDS * PRE_WORDS);
     for t in tris.chunks_exact(TRI_WORDS) {
@@ -273,13 +277,12 @@ mod x86 {
         out: &mut [WireHit; 8],
     ) -> u64 {
         let ld = |f: usize| _mm256_loadu_ps(r[f * 8..f * 8 + 8].as_ptr());
-        let (ox, oy, oz, dx, dy, dz, tmin, tmax) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6), ld(7));
+        let (ox, oy, oz, dx, dy, dz, tmin) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6));
         let up: [f32; 8] = std::array::from_fn(|k| r[56 + k].next_up());
         let mut best_t = _mm256_loadu_ps(up.as_ptr());
         let mut best_a = _mm256_set1_ps(1.0);
-        let mut best_u = _mm256_setzero_ps();
-        let mut best_v = _mm256_setzero_ps();
         let mut best_i = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+        let mut jv = _mm256_set1_epi32(-1);
         // Padding lanes count as having a hit: any-hit stops when every real ray has one.
         let pad: [i32; 8] = std::array::from_fn(|k| if k < lanes { 0 } else { -1 });
         let mut has = _mm256_castsi256_ps(_mm256_loadu_si256(pad.as_ptr() as *const __m256i));
@@ -313,9 +316,9 @@ mod x86 {
             let closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
             best_t = _mm256_blendv_ps(best_t, tt, closer);
             best_a = _mm256_blendv_ps(best_a, a, closer);
-            best_u = _mm256_blendv_ps(best_u, u, closer);
-            best_v = _mm256_blendv_ps(best_v, v, closer);
-            best_i = _mm256_blendv_ps(best_i, _mm256_castsi256_ps(_mm256_set1_epi32(j as i32)), closer);
+            // The triangle's index counted in a vector (no move from an integer register).
+            jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
+            best_i = _mm256_blendv_ps(best_i, _mm256_castsi256_ps(jv), closer);
             if ANY {
                 has = _mm256_or_ps(has, closer);
                 if _mm256_movemask_ps(has) == 0xff {
@@ -324,22 +327,27 @@ mod x86 {
                 }
             }
         }
-        // The quotients, as `finish` computes them.
-        let t = _mm256_div_ps(best_t, best_a);
-        let below = _mm256_cmp_ps(t, tmin, _CMP_LT_OQ);
-        let above = _mm256_cmp_ps(t, tmax, _CMP_GT_OQ);
-        let t = _mm256_blendv_ps(_mm256_blendv_ps(t, tmax, above), tmin, below);
-        let (mut bt, mut bu, mut bv, mut bi) = ([0f32; 8], [0f32; 8], [0f32; 8], [0i32; 8]);
-        _mm256_storeu_ps(bt.as_mut_ptr(), t);
-        _mm256_storeu_ps(bu.as_mut_ptr(), _mm256_div_ps(best_u, best_a));
-        _mm256_storeu_ps(bv.as_mut_ptr(), _mm256_div_ps(best_v, best_a));
+        let mut bi = [0i32; 8];
         _mm256_storeu_si256(bi.as_mut_ptr() as *mut __m256i, _mm256_castps_si256(best_i));
-        for k in 0..8 {
-            if bi[k] >= 0 {
-                out[k] = WireHit { t: bt[k], u: bu[k], v: bv[k], index: bi[k] as u32 };
+        winners(r, &bi, pre, out);
+        tests
+    }
+
+    /// The answers of one bundle of eight rays (`r`, SoA) from their winning triangles (`bi`, -1
+    /// where none): each winner's numerators recomputed by [`pair`] (the operations of the
+    /// loops, so the same bits as theirs) and divided as [`finish`] does. Inlined into the
+    /// loops, so compiled with their FMA.
+    #[inline(always)]
+    fn winners(r: &[f32], bi: &[i32], pre: &[f32], out: &mut [WireHit]) {
+        for (k, (&j, o)) in bi.iter().zip(out).enumerate() {
+            if j >= 0 {
+                let f = |field: usize| r[field * 8 + k];
+                let j = j as usize;
+                let p =
+                    pair([f(0), f(1), f(2)], [f(3), f(4), f(5)], &pre[j * PRE_WORDS..(j + 1) * PRE_WORDS]);
+                *o = finish(p, f(6), f(7), j);
             }
         }
-        tests
     }
 
     /// `f32::next_up` of each lane.
@@ -376,9 +384,8 @@ mod x86 {
         let (ox, oy, oz, dx, dy, dz, tmin) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6));
         let mut best_t = next_up(ld(7));
         let mut best_a = _mm512_set1_ps(1.0);
-        let mut best_u = _mm512_setzero_ps();
-        let mut best_v = _mm512_setzero_ps();
         let mut best_i = _mm512_set1_epi32(-1);
+        let mut jv = _mm512_set1_epi32(-1);
         let real: __mmask16 = ((1u32 << lanes0) - 1) as u16 | ((((1u32 << lanes1) - 1) as u16) << 8);
         // Padding lanes count as having a hit: any-hit stops when every real ray has one.
         let mut has: __mmask16 = !real;
@@ -417,9 +424,8 @@ mod x86 {
             let closer = _mm512_mask_cmp_ps_mask(ok, diff, zero, _CMP_LT_OQ);
             best_t = _mm512_mask_blend_ps(closer, best_t, tt);
             best_a = _mm512_mask_blend_ps(closer, best_a, a);
-            best_u = _mm512_mask_blend_ps(closer, best_u, u);
-            best_v = _mm512_mask_blend_ps(closer, best_v, v);
-            best_i = _mm512_mask_blend_epi32(closer, best_i, _mm512_set1_epi32(j as i32));
+            jv = _mm512_sub_epi32(jv, _mm512_set1_epi32(-1));
+            best_i = _mm512_mask_blend_epi32(closer, best_i, jv);
             if ANY {
                 has |= closer;
                 if has == 0xffff {
@@ -428,22 +434,11 @@ mod x86 {
                 }
             }
         }
-        // The quotients, as `finish` computes them.
-        let t = _mm512_div_ps(best_t, best_a);
-        let tmax = ld(7);
-        let below = _mm512_cmp_ps_mask(t, tmin, _CMP_LT_OQ);
-        let above = _mm512_cmp_ps_mask(t, tmax, _CMP_GT_OQ);
-        let t = _mm512_mask_mov_ps(_mm512_mask_mov_ps(t, above, tmax), below, tmin);
-        let (mut bt, mut bu, mut bv, mut bi) = ([0f32; 16], [0f32; 16], [0f32; 16], [0i32; 16]);
-        _mm512_storeu_ps(bt.as_mut_ptr(), t);
-        _mm512_storeu_ps(bu.as_mut_ptr(), _mm512_div_ps(best_u, best_a));
-        _mm512_storeu_ps(bv.as_mut_ptr(), _mm512_div_ps(best_v, best_a));
+        let mut bi = [0i32; 16];
         _mm512_storeu_epi32(bi.as_mut_ptr(), best_i);
-        for k in 0..16 {
-            if bi[k] >= 0 {
-                out[k] = WireHit { t: bt[k], u: bu[k], v: bv[k], index: bi[k] as u32 };
-            }
-        }
+        let (lo, hi) = out.split_at_mut(8);
+        winners(r0, &bi[..8], pre, lo);
+        winners(r1, &bi[8..], pre, hi);
         tests
     }
 }
