@@ -102,7 +102,10 @@ module coray_core #(
     reg [FW:0] f_count;
     wire f_pop;                 // consumer takes the head this cycle
     wire [255:0] f_head = fifo[f_rp];
-    wire f_empty = f_count == 0;
+    // Whether the FIFO holds a beat, and exactly one, as flip-flops kept beside the count (every
+    // pop's decision reads them: a compare of the count there was on the critical path).
+    reg f_any, f_one;
+    wire f_empty = !f_any;
     wire can_req = rd_left != 0 && !(rd_abort && cur_tris) && (f_count + rd_outstanding) < FIFO_BEATS;
     wire plan_empty = p_rays_beats == 0 && p_tris_beats == 0 && !p_ctrl;
     wire rd_idle = rd_left == 0 && rd_outstanding == 0 && plan_empty && !plan_go;
@@ -115,6 +118,8 @@ module coray_core #(
             f_wp <= 0;
             f_rp <= 0;
             f_count <= 0;
+            f_any <= 1'b0;
+            f_one <= 1'b0;
             p_rays_beats <= 0;
             p_tris_beats <= 0;
             p_ctrl <= 1'b0;
@@ -164,6 +169,9 @@ module coray_core #(
             end
             if (f_pop) f_rp <= f_rp + 1'b1;
             f_count <= f_count + {{FW{1'b0}}, rd_valid} - {{FW{1'b0}}, f_pop};
+            // (A pop needs a beat, so the count never goes below zero.)
+            f_any <= rd_valid || (f_any && !(f_one && f_pop));
+            if (rd_valid != f_pop) f_one <= rd_valid ? !f_any : f_count == 2;
         end
     end
 
