@@ -106,15 +106,25 @@ module coray_core #(
     // pop's decision reads them: a compare of the count there was on the critical path).
     reg f_any, f_one;
     wire f_empty = !f_any;
-    wire can_req = rd_left != 0 && !(rd_abort && cur_tris) && (f_count + rd_outstanding) < FIFO_BEATS;
+    // Whether beats of the current job are left to request (rd_left != 0), and whether the FIFO
+    // has room for one more beat besides those it holds and those on their way (occ, their sum,
+    // below FIFO_BEATS): flip-flops kept beside the counts, so that the request decision reads
+    // no adder or compare.
+    reg rd_left_nz, room;
+    reg [FW:0] occ;
+    wire can_req = rd_left_nz && !(rd_abort && cur_tris) && room;
+    wire rd_issue = can_req && !plan_go;
     wire plan_empty = p_rays_beats == 0 && p_tris_beats == 0 && !p_ctrl;
-    wire rd_idle = rd_left == 0 && rd_outstanding == 0 && plan_empty && !plan_go;
-    wire tris_requesting = (cur_tris && rd_left != 0) || p_tris_beats != 0;
+    wire rd_idle = !rd_left_nz && rd_outstanding == 0 && plan_empty && !plan_go;
+    wire tris_requesting = (cur_tris && rd_left_nz) || p_tris_beats != 0;
     always @(posedge clk) begin
         rd_req <= 1'b0;
         if (rst) begin
             rd_left <= 0;
+            rd_left_nz <= 1'b0;
             rd_outstanding <= 0;
+            occ <= 0;
+            room <= 1'b1;
             f_wp <= 0;
             f_rp <= 0;
             f_count <= 0;
@@ -140,29 +150,38 @@ module coray_core #(
                 rd1_line <= rd_next + 30'd1;
                 rd_next <= rd_next + 30'd2;
                 rd_left <= rd_left - 1;
+                rd_left_nz <= rd_left != 1;
                 if (cur_tris) tris_issued <= tris_issued + 1;
             end else if (rd_abort && cur_tris) begin
                 rd_left <= 0;
-            end else if (rd_left == 0) begin
+                rd_left_nz <= 1'b0;
+            end else if (!rd_left_nz) begin
                 // The next job of the plan.
                 if (p_rays_beats != 0) begin
                     rd_next <= p_rays_word[31:2];
                     rd_left <= p_rays_beats;
+                    rd_left_nz <= 1'b1;
                     cur_tris <= 1'b0;
                     p_rays_beats <= 0;
                 end else if (p_tris_beats != 0) begin
                     rd_next <= p_tris_word[31:2];
                     rd_left <= rd_abort ? 32'd0 : p_tris_beats;
+                    rd_left_nz <= !rd_abort;
                     cur_tris <= 1'b1;
                     p_tris_beats <= 0;
                 end else if (p_ctrl) begin
                     rd_next <= p_ctrl_word[31:2];
                     rd_left <= 1;
+                    rd_left_nz <= 1'b1;
                     cur_tris <= 1'b0;
                     p_ctrl <= 1'b0;
                 end
             end
-            rd_outstanding <= rd_outstanding + {{FW{1'b0}}, can_req && !plan_go} - {{FW{1'b0}}, rd_valid};
+            rd_outstanding <= rd_outstanding + {{FW{1'b0}}, rd_issue} - {{FW{1'b0}}, rd_valid};
+            // occ + issue - pop; a beat is requested only with room, so occ <= FIFO_BEATS.
+            occ <= occ + {{FW{1'b0}}, rd_issue} - {{FW{1'b0}}, f_pop};
+            if (rd_issue && !f_pop) room <= occ < FIFO_BEATS - 1;
+            else if (f_pop && !rd_issue) room <= 1'b1;
             if (rd_valid) begin
                 fifo[f_wp] <= {rd1_data, rd0_data};
                 f_wp <= f_wp + 1'b1;
