@@ -205,8 +205,13 @@ module coray_core #(
     // A batch's control word is checked over three cycles after it leaves the FIFO (S_CHK1:
     // the sums, S_CHK2: the rules, S_DEC: the first rule broken, or the plan), so that no
     // cycle runs from the FIFO's read through the adders and compares into the decision.
+    // The task header likewise (S_HDR: taken from the FIFO into registers, S_HCHK: the rules,
+    // S_HDEC: the first rule broken, or the first control word's request).
     localparam S_IDLE = 4'd0, S_HDR = 4'd1, S_CTRL_REQ = 4'd2, S_CTRL = 4'd3, S_RAYS = 4'd4,
-        S_TRIS = 4'd5, S_FINISH = 4'd6, S_CHK1 = 4'd7, S_CHK2 = 4'd8, S_DEC = 4'd9;
+        S_TRIS = 4'd5, S_FINISH = 4'd6, S_CHK1 = 4'd7, S_CHK2 = 4'd8, S_DEC = 4'd9,
+        S_HCHK = 4'd10, S_HDEC = 4'd11;
+    reg [223:0] hdr;
+    reg h_magic, h_version, h_program, h_length, h_bundles, h_batches;
     reg [3:0] state;
     reg any_hit;
     reg [31:0] words, n_batches, want_rays, want_tris, ctrl_end;
@@ -350,43 +355,56 @@ module coray_core #(
                     end
                 end
                 S_HDR: if (pop_hdr) begin
-                    any_hit <= f_head[48];
-                    n_batches <= f_head[95:64];
-                    want_rays <= f_head[127:96];
-                    want_tris <= f_head[159:128];
-                    ctrl_end <= 32'd8 + {f_head[92:64], 3'b0};
+                    hdr <= f_head[223:0];
+                    state <= S_HCHK;
+                end
+                S_HCHK: begin
+                    any_hit <= hdr[48];
+                    n_batches <= hdr[95:64];
+                    want_rays <= hdr[127:96];
+                    want_tris <= hdr[159:128];
+                    ctrl_end <= 32'd8 + {hdr[92:64], 3'b0};
                     batch <= 0;
                     sum_rays <= 0;
                     sum_tris <= 0;
-                    if (f_head[31:0] != 32'h4B545243) begin
+                    h_magic <= hdr[31:0] != 32'h4B545243;
+                    h_version <= hdr[47:32] != 16'd1;
+                    h_program <= hdr[63:49] != 0;
+                    h_length <= hdr[191:160] != words;
+                    h_bundles <= hdr[207:192] != 16'd1 || hdr[223:208] != 16'd8;
+                    h_batches <= {5'b0, hdr[95:64], 3'b0} + 40'd8 > {8'b0, words};
+                    state <= S_HDEC;
+                end
+                S_HDEC: begin
+                    if (h_magic) begin
                         status <= E_MAGIC;
-                        err_value <= f_head[31:0];
+                        err_value <= hdr[31:0];
                         state <= S_FINISH;
-                    end else if (f_head[47:32] != 16'd1) begin
+                    end else if (h_version) begin
                         status <= E_VERSION;
-                        err_value <= {16'b0, f_head[47:32]};
+                        err_value <= {16'b0, hdr[47:32]};
                         state <= S_FINISH;
-                    end else if (f_head[63:49] != 0) begin
+                    end else if (h_program) begin
                         status <= E_PROGRAM;
-                        err_value <= {16'b0, f_head[63:48]};
+                        err_value <= {16'b0, hdr[63:48]};
                         state <= S_FINISH;
-                    end else if (f_head[191:160] != words) begin
+                    end else if (h_length) begin
                         status <= E_LENGTH;
-                        err_value <= f_head[191:160];
+                        err_value <= hdr[191:160];
                         state <= S_FINISH;
-                    end else if (f_head[207:192] != 16'd1 || f_head[223:208] != 16'd8) begin
+                    end else if (h_bundles) begin
                         status <= E_BUNDLES;
-                        err_value <= f_head[223:192];
+                        err_value <= hdr[223:192];
                         state <= S_FINISH;
-                    end else if ({5'b0, f_head[95:64], 3'b0} + 40'd8 > {8'b0, words}) begin
+                    end else if (h_batches) begin
                         status <= E_BATCHES;
-                        err_value <= f_head[95:64];
+                        err_value <= hdr[95:64];
                         state <= S_FINISH;
                     end else begin
                         // The first control word.
                         pl_rays_beats <= 0;
                         pl_tris_beats <= 0;
-                        pl_ctrl <= f_head[95:64] != 0;
+                        pl_ctrl <= hdr[95:64] != 0;
                         pl_ctrl_word <= 32'd8;
                         plan_go <= 1'b1;
                         state <= S_CTRL_REQ;
@@ -592,7 +610,7 @@ module coray_core #(
             // Phase counters. Draining and writing overlap the next batch; they count only
             // while the sequencer waits for them (a bank still in use, the end of the task).
             case (state)
-                S_HDR, S_CTRL_REQ, S_CHK1, S_CHK2, S_DEC: cyc_decode <= cyc_decode + 1;
+                S_HDR, S_HCHK, S_HDEC, S_CTRL_REQ, S_CHK1, S_CHK2, S_DEC: cyc_decode <= cyc_decode + 1;
                 S_CTRL:
                     if (job_valid[lb]) begin
                         // The bank still holds batch - 2's results.
