@@ -23,10 +23,11 @@
 //!   clamped to the ray's `[tmin, tmax]` so the host's interval logic holds.
 //!
 //! The edge tolerance is the reference's ([`coray_geom::EDGE_EPS`], scaled by `|den|`). Every
-//! level of this kernel ([`fast_ray`] in scalar with `f32::mul_add`, the AVX-512 loop) performs
-//! the same IEEE operations, so they agree with each other to the bit; against the exact kernel
-//! hits agree except within rounding of an edge or of a tie in `t`, and `t`, `u`, `v` differ
-//! by a few units in the last place (tested in `tests/kernels.rs` with stated tolerances).
+//! level of this kernel ([`fast_ray`] in scalar with `f32::mul_add`, the AVX2 and AVX-512
+//! loops) performs the same IEEE operations, so they agree with each other to the bit; against
+//! the exact kernel hits agree except within rounding of an edge or of a tie in `t`, and `t`,
+//! `u`, `v` differ by a few units in the last place (tested in `tests/kernels.rs` with stated
+//! tolerances).
 
 use crate::kernel::Level;
 use crate::protocol::{BatchHeader, Program, TaskView, WireHit, RAY_WORDS, TRI_WORDS};
@@ -96,8 +97,15 @@ fn accepts(p: (f32, f32, f32, f32), tmin: f32, best_t: f32, best_a: f32) -> bool
     a < f32::INFINITY && min >= lo && u + v <= a * HI && t >= tmin * a && diff < 0.0
 }
 
+/// Ray `k` of a SoA bundle of `rb` rays: origin, direction, `tmin`, `tmax`.
+#[inline(always)]
+fn ray_at(bundle: &[f32], rb: usize, k: usize) -> ([f32; 3], [f32; 3], f32, f32) {
+    let f = |field: usize| bundle[field * rb + k];
+    ([f(0), f(1), f(2)], [f(3), f(4), f(5)], f(6), f(7))
+}
+
 /// The answer from the winning numerators `(U, V, T, |den|)`: `t` clamped into `[tmin, tmax]`
-/// (`tmin` where both bounds apply, as the SIMD loop's masks do it).
+/// (`tmin` where both bounds apply). Every level ends with it, the SIMD loops per lane.
 #[inline(always)]
 fn finish(p: (f32, f32, f32, f32), tmin: f32, tmax: f32, j: usize) -> WireHit {
     let (u, v, t, a) = p;
@@ -182,10 +190,6 @@ pub fn run_bundles(
         let lanes = (h.ray_count as usize - b * rb).min(rb);
         let o = (b - first_bundle) * rb;
         let bundle = &rays[b * rb * RAY_WORDS..(b + 1) * rb * RAY_WORDS];
-        let ray = |bundle: &[f32], k: usize| {
-            let f = |field: usize| bundle[field * rb + k];
-            ([f(0), f(1), f(2)], [f(3), f(4), f(5)], f(6), f(7))
-        };
         #[cfg(target_arch = "x86_64")]
         if level == Level::FastAvx512 && rb == 8 {
             // Two bundles of eight per loop (the last one alone, its upper half padding).
@@ -224,7 +228,7 @@ pub fn run_bundles(
             continue;
         }
         for k in 0..lanes {
-            let (org, dir, tmin, tmax) = ray(bundle, k);
+            let (org, dir, tmin, tmax) = ray_at(bundle, rb, k);
             #[cfg(target_arch = "x86_64")]
             let (hit, n) = if fma {
                 unsafe { x86::fast_ray_fma(org, dir, tmin, tmax, &pre, any) }
@@ -341,11 +345,9 @@ mod x86 {
     fn winners(r: &[f32], bi: &[i32], pre: &[f32], out: &mut [WireHit]) {
         for (k, (&j, o)) in bi.iter().zip(out).enumerate() {
             if j >= 0 {
-                let f = |field: usize| r[field * 8 + k];
+                let (org, dir, tmin, tmax) = ray_at(r, 8, k);
                 let j = j as usize;
-                let p =
-                    pair([f(0), f(1), f(2)], [f(3), f(4), f(5)], &pre[j * PRE_WORDS..(j + 1) * PRE_WORDS]);
-                *o = finish(p, f(6), f(7), j);
+                *o = finish(pair(org, dir, &pre[j * PRE_WORDS..(j + 1) * PRE_WORDS]), tmin, tmax, j);
             }
         }
     }
