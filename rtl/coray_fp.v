@@ -26,8 +26,28 @@ module coray_lzc48 (input wire [47:0] x, output reg [5:0] n);
     end
 endmodule
 
-// y = a + b, `FADD_LAT cycles later.
+// y = a + b, `FADD_LAT cycles later (CORAY_FP_INREG: the operands registered first, one cycle
+// more, so that the route from the unit that made them is a path of its own).
 module coray_fadd (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire [31:0] y
+);
+`ifdef CORAY_FP_INREG
+    reg [31:0] ar, br;
+    always @(posedge clk) begin
+        ar <= a;
+        br <= b;
+    end
+    coray_fadd_core u (.clk(clk), .a(ar), .b(br), .y(y));
+`else
+    coray_fadd_core u (.clk(clk), .a(a), .b(b), .y(y));
+`endif
+endmodule
+
+// The adder itself: `FADD_LAT - `FP_IN cycles.
+module coray_fadd_core (
     input wire clk,
     input wire [31:0] a,
     input wire [31:0] b,
@@ -165,10 +185,31 @@ module coray_fadd (
     assign y = s5_y;
 endmodule
 
-// y = a * b, `FMUL_LAT cycles later.
+// y = a * b, `FMUL_LAT cycles later (CORAY_FP_INREG: the operands registered first).
 module coray_fmul #(
     // DSP blocks per mantissa product without CORAY_MUL_DSP4: 2 (the narrow a1 b in LUTs) or
     // 3 (only the 7 x 7 a1 b1 in LUTs); same latency and same results either way.
+    parameter DSPS = 2
+) (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire [31:0] y
+);
+`ifdef CORAY_FP_INREG
+    reg [31:0] ar, br;
+    always @(posedge clk) begin
+        ar <= a;
+        br <= b;
+    end
+    coray_fmul_core #(.DSPS(DSPS)) u (.clk(clk), .a(ar), .b(br), .y(y));
+`else
+    coray_fmul_core #(.DSPS(DSPS)) u (.clk(clk), .a(a), .b(b), .y(y));
+`endif
+endmodule
+
+// The multiplier itself: `FMUL_LAT - `FP_IN cycles.
+module coray_fmul_core #(
     parameter DSPS = 2
 ) (
     input wire clk,
@@ -387,8 +428,24 @@ module coray_fmul #(
 endmodule
 
 // y = 1 / a (a true, correctly rounded division), `FRCP_LAT cycles later. The quotient comes
-// from a restoring divider, `RCP_PER_STAGE bits per pipeline stage.
+// from a restoring divider, `RCP_PER_STAGE bits per pipeline stage (CORAY_FP_INREG: the
+// operand registered first).
 module coray_frcp (
+    input wire clk,
+    input wire [31:0] a,
+    output wire [31:0] y
+);
+`ifdef CORAY_FP_INREG
+    reg [31:0] ar;
+    always @(posedge clk) ar <= a;
+    coray_frcp_core u (.clk(clk), .a(ar), .y(y));
+`else
+    coray_frcp_core u (.clk(clk), .a(a), .y(y));
+`endif
+endmodule
+
+// The reciprocal itself: `FRCP_LAT - `FP_IN cycles.
+module coray_frcp_core (
     input wire clk,
     input wire [31:0] a,
     output wire [31:0] y
@@ -565,21 +622,26 @@ module coray_delay #(
             assign q = r[W*D-1-:W];
         end else begin : ram
             // Long, wide delays as a ring buffer in RAM (block or LUT RAM, as the synthesiser
-            // picks) instead of W * D flip-flops: written at p, read at p + 1, the entry
-            // written D - 1 cycles earlier, through an output register.
-            localparam PW = $clog2(D);
-            reg [W-1:0] mem[0:D-1];
+            // picks) instead of W * D flip-flops: a ring of L = D - 1 entries written at p and
+            // read at p + 1 (the entry written L - 1 cycles earlier) into the read register r,
+            // then one more register, so that the RAM's slow clock-to-output (5.8 ns for a
+            // block RAM on the ECP5 at speed 6, the routed critical path once) drives only a
+            // flip-flop, never logic.
+            localparam L = D - 1;
+            localparam PW = $clog2(L);
+            reg [W-1:0] mem[0:L-1];
             reg [PW-1:0] p = 0;
-            reg [W-1:0] r;
+            reg [W-1:0] r, r2;
             /* verilator lint_off WIDTH */
-            wire [PW-1:0] pn = p == D - 1 ? {PW{1'b0}} : p + 1'b1;
+            wire [PW-1:0] pn = p == L - 1 ? {PW{1'b0}} : p + 1'b1;
             /* verilator lint_on WIDTH */
             always @(posedge clk) begin
                 mem[p] <= d;
                 r <= mem[pn];
+                r2 <= r;
                 p <= pn;
             end
-            assign q = r;
+            assign q = r2;
         end
     endgenerate
 endmodule

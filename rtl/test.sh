@@ -9,18 +9,20 @@ n=${1:-2000000}
 # FTZ=1: the flush-to-zero variant (CORAY_FTZ), against the host in DAZ + FTZ mode.
 variant=; defs=()
 if [ "${FTZ:-0}" = 1 ]; then variant=_ftz; defs=(+define+CORAY_FTZ -CFLAGS -DCORAY_FTZ); fi
+# INREG=1: every floating-point unit registers its operands first (CORAY_FP_INREG).
+if [ "${INREG:-0}" = 1 ]; then variant=${variant}_inreg; defs+=(+define+CORAY_FP_INREG); fi
 command -v verilator >/dev/null || { echo "rtl/test.sh: verilator not found (Debian: apt-get install verilator)" >&2; exit 1; }
 out=$here/../out/rtl
 mkdir -p "$out"
 # A second elaboration of every RTL file by Icarus Verilog: Verilator 5.006 and Yosys both
 # accept a net declared twice in one module (and then drive the wrong one); Icarus refuses it.
 if command -v iverilog >/dev/null; then
-    for d in "" -DCORAY_FTZ -DCORAY_MUL_DSP4; do
+    for d in "" -DCORAY_FTZ -DCORAY_MUL_DSP4 -DCORAY_FP_INREG; do
         iverilog -g2005 $d -I"$here" -o /dev/null "$here"/coray_fp.v "$here"/coray_mt.v "$here"/coray_core.v \
             "$here"/synth/coray_synth_top.v "$here"/synth/coray_mt_top.v "$here"/synth/coray_units_top.v "$here"/tb/fp_tb_top.v \
             || { echo "rtl/test.sh: Icarus Verilog refuses the design (${d:-IEEE})" >&2; exit 1; }
     done
-    echo "iverilog: the design elaborates (IEEE, FTZ, DSP4)"
+    echo "iverilog: the design elaborates (IEEE, FTZ, DSP4, INREG)"
 else
     echo "iverilog not found (Debian: apt-get install iverilog): second elaboration skipped"
 fi

@@ -4,6 +4,7 @@
 //!
 //! `CORAY_RTL_PIPELINES` (default 2) and `CORAY_RTL_RAYS` (default 512) set the core's
 //! parameters N and RAY_CAP; `CORAY_RTL_FTZ=1` builds the flush-to-zero variant;
+//! `CORAY_RTL_INREG=1` the floating-point units with registered operands (`CORAY_FP_INREG`);
 //! `VERILATOR` names the verilator binary.
 
 use std::path::{Path, PathBuf};
@@ -16,6 +17,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=CORAY_RTL_RAYS");
     println!("cargo:rerun-if-env-changed=VERILATOR");
     println!("cargo:rerun-if-env-changed=CORAY_RTL_FTZ");
+    println!("cargo:rerun-if-env-changed=CORAY_RTL_INREG");
     if std::env::var_os("CARGO_FEATURE_SIM").is_none() {
         return;
     }
@@ -34,6 +36,9 @@ fn main() {
         .args(["-CFLAGS", "-O2 -fPIC"]);
     if std::env::var("CORAY_RTL_FTZ").is_ok_and(|v| v == "1") {
         cmd.arg("+define+CORAY_FTZ");
+    }
+    if std::env::var("CORAY_RTL_INREG").is_ok_and(|v| v == "1") {
+        cmd.arg("+define+CORAY_FP_INREG");
     }
     for f in ["coray_fp.v", "coray_mt.v", "coray_core.v", "sim/harness.cpp"] {
         cmd.arg(rtl.join(f));
