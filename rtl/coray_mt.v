@@ -149,10 +149,19 @@ module coray_mt #(
     coray_fle c_v_lo (.a(`F32_NEG_EDGE_EPS), .b(v), .le(v_lo));
     coray_fle c_t_lo (.a(iv[31:0]), .b(t), .le(t_lo));
     coray_fle c_t_hi (.a(t), .b(iv[63:32]), .le(t_hi));
+    // The compares into registers first, their AND a cycle later (the compares and the AND in
+    // one cycle, into the delay line's RAM, were a routed critical path), within the adder's
+    // latency: the same cycle count.
+    reg [5:0] c9;
+    reg [95:0] r9;
+    always @(posedge clk) begin
+        c9 <= {det_ok8, u_lo, u_hi, v_lo, t_lo, t_hi};
+        r9 <= {t, v, u};
+    end
     wire [96:0] w9;
-    coray_delay #(.W(97), .D(LA)) dl_w9 (
+    coray_delay #(.W(97), .D(LA - 1)) dl_w9 (
         .clk(clk),
-        .d({det_ok8 && u_lo && u_hi && v_lo && t_lo && t_hi, t, v, u}),
+        .d({&c9, r9}),
         .q(w9)
     );
     wire uv_ok;
