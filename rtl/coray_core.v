@@ -245,13 +245,10 @@ module coray_core #(
     reg [31:0] tri_beats_left;  // beats of triangles still to pop
     reg [31:0] tri_popped;      // beats of triangles popped
     // The gearbox: a ring of 16 words. Beats go into its halves in turn (always whole halves:
-    // a beat is 8 words), triangles are cut from word gb_sel[0] on; gb_n words are waiting.
+    // a beat is 8 words), triangles are cut from gb_rp on; gb_n words are waiting.
     reg [255:0] gb_h0, gb_h1;   // words 0-7 and 8-15
     reg gb_wh;                  // the half the next beat goes into
-    // Word w of the next triangle is ring word gb_sel[4w+:4] (= start + w, mod 16): one select
-    // register per word, each stepping by 9 itself, so that each drives one word's 32 muxes
-    // (a single 4-bit start drove all 288 and its routing led the critical path, 13 ns of 18).
-    reg [35:0] gb_sel;
+    reg [3:0] gb_rp;            // the word the next triangle starts at
     reg [4:0] gb_n;
     reg [31:0] tri_seen;        // triangles cut so far (padding included)
     reg [288*N-1:0] fill;       // the group being gathered
@@ -292,16 +289,11 @@ module coray_core #(
     // no compare of counters; while aborting, the rest is popped below without the gearbox.
     // After a cut at most 16 - 9 words are left (gb_n <= 16), so a cut always makes room.
     wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || gb_n <= 5'd8);
-    // The triangle at gb_sel: nine words read round the ring, from registers only, so the
+    // The triangle at gb_rp: nine words read round the ring, from registers only, so the
     // decisions above reach the gearbox and the groups only as enables.
     wire [511:0] gb_ring = {gb_h1, gb_h0};
-    wire [287:0] gb_tri;
-    genvar gw;
-    generate
-        for (gw = 0; gw < 9; gw = gw + 1) begin : gb_word
-            assign gb_tri[32*gw+:32] = gb_ring[32*gb_sel[4*gw+:4]+:32];
-        end
-    endgenerate
+    wire [1023:0] gb_twice = {gb_ring, gb_ring};
+    wire [287:0] gb_tri = gb_twice[32 * gb_rp+:288];
     wire pop_ctrl = state == S_CTRL && !f_empty && !job_valid[lb];
     wire pop_hdr = state == S_HDR && !f_empty;
     wire pop_ray = state == S_RAYS && !f_empty;
@@ -532,7 +524,7 @@ module coray_core #(
                             beats_nz <= 1'b1;
                             gb_n <= 0;
                             gb_wh <= 1'b0;
-                            for (k = 0; k < 9; k = k + 1) gb_sel[4*k+:4] <= k[3:0];
+                            gb_rp <= 0;
                             tri_seen <= 0;
                             seen_all <= 1'b0;
                             fill_n <= 0;
@@ -545,9 +537,9 @@ module coray_core #(
                     end
                 end
                 S_TRIS: begin
-                    // The gearbox: cut the triangle at gb_sel[0], append a beat.
+                    // The gearbox: cut the triangle at gb_rp, append a beat.
                     if (cut_take) begin
-                        for (k = 0; k < 9; k = k + 1) gb_sel[4*k+:4] <= gb_sel[4*k+:4] + 4'd9;
+                        gb_rp <= gb_rp + 4'd9;
                         tri_seen <= tri_seen + 1;
                         if (tri_seen + 1 == b_tris) seen_all <= 1'b1;
                     end
