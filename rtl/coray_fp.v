@@ -34,16 +34,9 @@ module coray_fadd (
     input wire [31:0] b,
     output wire [31:0] y
 );
-`ifdef CORAY_FP_INREG
-    reg [31:0] ar, br;
-    always @(posedge clk) begin
-        ar <= a;
-        br <= b;
-    end
-    coray_fadd_core u (.clk(clk), .a(ar), .b(br), .y(y));
-`else
-    coray_fadd_core u (.clk(clk), .a(a), .b(b), .y(y));
-`endif
+    wire [63:0] ab;
+    coray_delay #(.W(64), .D(`FP_IN)) dl_in (.clk(clk), .d({b, a}), .q(ab));
+    coray_fadd_core u (.clk(clk), .a(ab[31:0]), .b(ab[63:32]), .y(y));
 endmodule
 
 // The adder itself: `FADD_LAT - `FP_IN cycles.
@@ -196,16 +189,9 @@ module coray_fmul #(
     input wire [31:0] b,
     output wire [31:0] y
 );
-`ifdef CORAY_FP_INREG
-    reg [31:0] ar, br;
-    always @(posedge clk) begin
-        ar <= a;
-        br <= b;
-    end
-    coray_fmul_core #(.DSPS(DSPS)) u (.clk(clk), .a(ar), .b(br), .y(y));
-`else
-    coray_fmul_core #(.DSPS(DSPS)) u (.clk(clk), .a(a), .b(b), .y(y));
-`endif
+    wire [63:0] ab;
+    coray_delay #(.W(64), .D(`FP_IN)) dl_in (.clk(clk), .d({b, a}), .q(ab));
+    coray_fmul_core #(.DSPS(DSPS)) u (.clk(clk), .a(ab[31:0]), .b(ab[63:32]), .y(y));
 endmodule
 
 // The multiplier itself: `FMUL_LAT - `FP_IN cycles.
@@ -435,13 +421,9 @@ module coray_frcp (
     input wire [31:0] a,
     output wire [31:0] y
 );
-`ifdef CORAY_FP_INREG
-    reg [31:0] ar;
-    always @(posedge clk) ar <= a;
+    wire [31:0] ar;
+    coray_delay #(.W(32), .D(`FP_IN)) dl_in (.clk(clk), .d(a), .q(ar));
     coray_frcp_core u (.clk(clk), .a(ar), .y(y));
-`else
-    coray_frcp_core u (.clk(clk), .a(a), .y(y));
-`endif
 endmodule
 
 // The reciprocal itself: `FRCP_LAT - `FP_IN cycles.
