@@ -49,18 +49,25 @@ const HI: f32 = 1.0 + EDGE_EPS;
 /// with FMA fuses (not a call to the library's `fmaf` per product).
 #[inline(always)]
 pub fn prepare(tris: &[f32]) -> Vec<f32> {
-    let mut pre = Vec::with_capacity(tris.len() / TRI_WORDS * PRE_WORDS);
-    for t in tris.chunks_exact(TRI_WORDS) {
+    let n = tris.len() / TRI_WORDS;
+    let mut pre = vec![0.0f32; n * PRE_WORDS];
+    // Each field written in place (an array built per triangle and appended went through the
+    // stack).
+    for (t, p) in tris.chunks_exact(TRI_WORDS).zip(pre.chunks_exact_mut(PRE_WORDS)) {
         let e1 = [t[3] - t[0], t[4] - t[1], t[5] - t[2]];
         let e2 = [t[6] - t[0], t[7] - t[1], t[8] - t[2]];
-        let n = [
-            e1[1].mul_add(e2[2], -(e1[2] * e2[1])),
-            e1[2].mul_add(e2[0], -(e1[0] * e2[2])),
-            e1[0].mul_add(e2[1], -(e1[1] * e2[0])),
-        ];
-        pre.extend_from_slice(&[
-            t[0], t[1], t[2], e1[0], e1[1], e1[2], -e2[0], -e2[1], -e2[2], n[0], n[1], n[2],
-        ]);
+        p[0] = t[0];
+        p[1] = t[1];
+        p[2] = t[2];
+        p[3] = e1[0];
+        p[4] = e1[1];
+        p[5] = e1[2];
+        p[6] = -e2[0];
+        p[7] = -e2[1];
+        p[8] = -e2[2];
+        p[9] = e1[1].mul_add(e2[2], -(e1[2] * e2[1]));
+        p[10] = e1[2].mul_add(e2[0], -(e1[0] * e2[2]));
+        p[11] = e1[0].mul_add(e2[1], -(e1[1] * e2[0]));
     }
     pre
 }
@@ -343,12 +350,15 @@ mod x86 {
     /// loops, so compiled with their FMA.
     #[inline(always)]
     fn winners(r: &[f32], bi: &[i32], pre: &[f32], out: &mut [WireHit]) {
-        for (k, (&j, o)) in bi.iter().zip(out).enumerate() {
-            if j >= 0 {
-                let (org, dir, tmin, tmax) = ray_at(r, 8, k);
-                let j = j as usize;
-                *o = finish(pair(org, dir, &pre[j * PRE_WORDS..(j + 1) * PRE_WORDS]), tmin, tmax, j);
-            }
+        // Over the lanes with a winner as the set bits of a mask: one loop exit to predict
+        // per bundle, not a branch per lane on whether its ray hit.
+        let mut m = bi.iter().enumerate().fold(0u32, |m, (k, &j)| m | (u32::from(j >= 0) << k));
+        while m != 0 {
+            let k = m.trailing_zeros() as usize;
+            m &= m - 1;
+            let j = bi[k] as usize;
+            let (org, dir, tmin, tmax) = ray_at(r, 8, k);
+            out[k] = finish(pair(org, dir, &pre[j * PRE_WORDS..(j + 1) * PRE_WORDS]), tmin, tmax, j);
         }
     }
 
