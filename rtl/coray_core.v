@@ -245,10 +245,17 @@ module coray_core #(
     reg [31:0] tri_beats_left;  // beats of triangles still to pop
     reg [31:0] tri_popped;      // beats of triangles popped
     // The gearbox: a ring of 16 words. Beats go into its halves in turn (always whole halves:
-    // a beat is 8 words), triangles are cut from gb_rp on; gb_n words are waiting.
+    // a beat is 8 words), triangles are cut from the start word on; gb_n words are waiting.
     reg [255:0] gb_h0, gb_h1;   // words 0-7 and 8-15
     reg gb_wh;                  // the half the next beat goes into
-    reg [3:0] gb_rp;            // the word the next triangle starts at
+    // The word the next triangle starts at, in GB_COPIES identical copies (kept apart from
+    // Yosys's merging), each selecting a share of the rotator below: one copy fanning out to
+    // all 288 bits' muxes was the routed critical path (13 ns of one net).
+    localparam GB_COPIES = 3;
+    (* keep *) reg [3:0] gb_rp0;
+    (* keep *) reg [3:0] gb_rp1;
+    (* keep *) reg [3:0] gb_rp2;
+    wire [4*GB_COPIES-1:0] gb_rpc = {gb_rp2, gb_rp1, gb_rp0};
     reg [4:0] gb_n;
     reg [31:0] tri_seen;        // triangles cut so far (padding included)
     reg [288*N-1:0] fill;       // the group being gathered
@@ -289,11 +296,35 @@ module coray_core #(
     // no compare of counters; while aborting, the rest is popped below without the gearbox.
     // After a cut at most 16 - 9 words are left (gb_n <= 16), so a cut always makes room.
     wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || gb_n <= 5'd8);
-    // The triangle at gb_rp: nine words read round the ring, from registers only, so the
-    // decisions above reach the gearbox and the groups only as enables.
+    // The triangle at the start word: nine words read round the ring, from registers only, so
+    // the decisions above reach the gearbox and the groups only as enables. A rotator in four
+    // stages of 2:1 word muxes (by 8, 4, 2, 1 words: 16, 12, 10 and 9 words wide, stage s's
+    // word i selected by copy i * GB_COPIES / width of the start word):
+    // gb_tri word j = ring word (start + j) mod 16.
     wire [511:0] gb_ring = {gb_h1, gb_h0};
-    wire [1023:0] gb_twice = {gb_ring, gb_ring};
-    wire [287:0] gb_tri = gb_twice[32 * gb_rp+:288];
+    wire [511:0] gb_s3;
+    wire [383:0] gb_s2;
+    wire [319:0] gb_s1;
+    wire [287:0] gb_tri;
+    genvar gi;
+    generate
+        for (gi = 0; gi < 16; gi = gi + 1) begin : g_s3
+            assign gb_s3[32*gi+:32] = gb_rpc[4*(gi*GB_COPIES/16)+3]
+                ? gb_ring[32*((gi+8)%16)+:32] : gb_ring[32*gi+:32];
+        end
+        for (gi = 0; gi < 12; gi = gi + 1) begin : g_s2
+            assign gb_s2[32*gi+:32] = gb_rpc[4*(gi*GB_COPIES/12)+2]
+                ? gb_s3[32*(gi+4)+:32] : gb_s3[32*gi+:32];
+        end
+        for (gi = 0; gi < 10; gi = gi + 1) begin : g_s1
+            assign gb_s1[32*gi+:32] = gb_rpc[4*(gi*GB_COPIES/10)+1]
+                ? gb_s2[32*(gi+2)+:32] : gb_s2[32*gi+:32];
+        end
+        for (gi = 0; gi < 9; gi = gi + 1) begin : g_s0
+            assign gb_tri[32*gi+:32] = gb_rpc[4*(gi*GB_COPIES/9)]
+                ? gb_s1[32*(gi+1)+:32] : gb_s1[32*gi+:32];
+        end
+    endgenerate
     wire pop_ctrl = state == S_CTRL && !f_empty && !job_valid[lb];
     wire pop_hdr = state == S_HDR && !f_empty;
     wire pop_ray = state == S_RAYS && !f_empty;
@@ -524,7 +555,9 @@ module coray_core #(
                             beats_nz <= 1'b1;
                             gb_n <= 0;
                             gb_wh <= 1'b0;
-                            gb_rp <= 0;
+                            gb_rp0 <= 0;
+                            gb_rp1 <= 0;
+                            gb_rp2 <= 0;
                             tri_seen <= 0;
                             seen_all <= 1'b0;
                             fill_n <= 0;
@@ -537,9 +570,11 @@ module coray_core #(
                     end
                 end
                 S_TRIS: begin
-                    // The gearbox: cut the triangle at gb_rp, append a beat.
+                    // The gearbox: cut the triangle at the start word, append a beat.
                     if (cut_take) begin
-                        gb_rp <= gb_rp + 4'd9;
+                        gb_rp0 <= gb_rp0 + 4'd9;
+                        gb_rp1 <= gb_rp1 + 4'd9;
+                        gb_rp2 <= gb_rp2 + 4'd9;
                         tri_seen <= tri_seen + 1;
                         if (tri_seen + 1 == b_tris) seen_all <= 1'b1;
                     end
