@@ -286,6 +286,24 @@ module coray_core #(
     wire cur_free = !cur_valid || cur_last;
     wire promote = in_tris && !aborting && cur_free && fill_n != 0 && (fill_full || seen_all);
     wire cut_ok = !fill_full || promote;                      // room for the cut triangle
+    // The clock enables of the group registers, each in three copies for a third of the bits
+    // (kept apart as instances, so that no synthesis pass merges them): one promote net to
+    // all of cur's flip-flops was the routed critical path (10.9 ns of routing). fill's slot 0
+    // takes the cut triangle on a promote (it starts the next group) or when the group is
+    // empty; its slot k > 0 when k triangles are gathered and no promote.
+    wire fill_take = cut_real && !aborting;
+    wire promote_any = fill_full || seen_all;
+    wire fill_n0 = fill_n == 0;
+    wire fill_nz = !fill_n0;
+    wire [2:0] cur_en, fill0_en;
+    genvar ge;
+    generate
+        for (ge = 0; ge < 3; ge = ge + 1) begin : g_en
+            coray_and5 u_cur(.a(in_tris), .b(!aborting), .c(cur_free), .d(fill_nz), .e(promote_any),
+                .y(cur_en[ge]));
+            coray_take u_fill(.take(fill_take), .promote(cur_en[ge]), .empty(fill_n0), .y(fill0_en[ge]));
+        end
+    endgenerate
     wire cut_take = cut && (cut_ok || !cut_real || aborting);
     wire [4:0] gb_after = cut_take ? gb_n - 5'd9 : gb_n;
     // In S_TRIS the FIFO's head is a triangle beat while fewer have been popped than requested
@@ -590,7 +608,7 @@ module coray_core #(
                     end
                     // Groups: gather, promote, and walk the rays.
                     if (promote) begin
-                        cur <= fill;
+                        // cur and fill: in the block below, from the copied enables.
                         cur_n <= fill_n;
                         cur_base <= fill_base;
                         cur_valid <= 1'b1;
@@ -598,11 +616,8 @@ module coray_core #(
                         at_last <= b_one;
                         fill_n <= (cut_real && !aborting) ? 1 : 0;
                         fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
-                        if (cut_real && !aborting) fill[287:0] <= gb_tri;
                     end else begin
                         if (cut_real && cut_ok && !aborting) begin
-                            for (k = 0; k < N; k = k + 1)
-                                if (fill_n == k[$clog2(N+1)-1:0]) fill[288*k+:288] <= gb_tri;
                             fill_n <= fill_n + 1'b1;
                         end
                         if (issue) begin
@@ -692,6 +707,16 @@ module coray_core #(
     reg [288*N-1:0] tri_q;
     reg [N-1:0] valid_q;
     reg [RW-1:0] idx_q;
+    // The group registers (data only: no reset; promote and the cuts happen only in S_TRIS).
+    integer kc;
+    always @(posedge clk) begin
+        for (kc = 0; kc < 3; kc = kc + 1)
+            if (cur_en[kc]) cur[96*N*kc+:96*N] <= fill[96*N*kc+:96*N];
+        for (kc = 0; kc < 3; kc = kc + 1)
+            if (fill0_en[kc]) fill[96*kc+:96] <= gb_tri[96*kc+:96];
+        for (kc = 1; kc < N; kc = kc + 1)
+            if (fill_take && !promote && fill_n == kc[$clog2(N+1)-1:0]) fill[288*kc+:288] <= gb_tri;
+    end
     reg [31:0] base_q;
     reg [BW-1:0] bank_q;
     integer kq;
@@ -850,6 +875,18 @@ module coray_core #(
         wb_base <= job_result[w_bank];
         wb_bank <= w_bank;
     end
+endmodule
+
+// Copies of the group registers' clock enables (coray_core): kept as instances so that each
+// copy drives its own share of the flip-flops.
+(* keep_hierarchy *)
+module coray_and5(input wire a, input wire b, input wire c, input wire d, input wire e, output wire y);
+    assign y = a && b && c && d && e;
+endmodule
+
+(* keep_hierarchy *)
+module coray_take(input wire take, input wire promote, input wire empty, output wire y);
+    assign y = take && (promote || empty);
 endmodule
 
 `default_nettype wire

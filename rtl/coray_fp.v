@@ -247,6 +247,17 @@ module coray_fmul_core #(
             + (((p[4] ? {3'b0, q, 4'b0} : 14'b0) + (p[5] ? {2'b0, q, 5'b0} : 14'b0))
             + (p[6] ? {1'b0, q, 6'b0} : 14'b0));
     endfunction
+    // Each DSP block's operands as stage-1 registers of its own (each copy kept apart: Yosys
+    // merges registers with equal inputs), so that they can be placed beside their block:
+    // from the shared s1_am and s1_bm, the route into a block and its multiply in one cycle
+    // were the pipeline's routed critical path (8.5 ns of routing across the die, 3.9 in the
+    // block). Same latency.
+    wire [23:0] am_in = {a[30:23] != 0, a[22:0]}, bm_in = {b[30:23] != 0, b[22:0]};
+    reg [16:0] k00_a, k00_b, k01_a, k10_b;
+    reg [6:0] k01_b, k10_a;
+    (* keep *) always @(posedge clk) {k00_a, k00_b} <= {am_in[16:0], bm_in[16:0]};
+    (* keep *) always @(posedge clk) {k01_a, k01_b} <= {am_in[16:0], bm_in[23:17]};
+    (* keep *) always @(posedge clk) {k10_a, k10_b} <= {am_in[23:17], bm_in[16:0]};
     generate
         if (DSPS == 3) begin : dsp3
             reg [33:0] d3_00, d3_lo;
@@ -257,9 +268,9 @@ module coray_fmul_core #(
             assign p_mant = p;
             always @(posedge clk) begin
                 // 2a: the partial products.
-                d3_00 <= s1_am[16:0] * s1_bm[16:0];
-                d3_01 <= s1_am[16:0] * s1_bm[23:17];
-                d3_10 <= s1_am[23:17] * s1_bm[16:0];
+                d3_00 <= k00_a * k00_b;
+                d3_01 <= k01_a * k01_b;
+                d3_10 <= k10_a * k10_b;
                 d3_11 <= mul7x7(s1_am[23:17], s1_bm[23:17]);
                 // 2b: the middle terms.
                 d3_mid <= {1'b0, d3_01} + {1'b0, d3_10};
@@ -287,8 +298,8 @@ module coray_fmul_core #(
             assign p_mant = p;
             always @(posedge clk) begin
                 // 2a: the partial products.
-                m_00 <= s1_am[16:0] * s1_bm[16:0];
-                m_01 <= s1_am[16:0] * s1_bm[23:17];
+                m_00 <= k00_a * k00_b;
+                m_01 <= k01_a * k01_b;
                 m_1l <= mul4x24(s1_am[20:17], s1_bm);
                 m_1h <= mul4x24({1'b0, s1_am[23:21]}, s1_bm);
                 // 2b: the middle terms.
