@@ -360,11 +360,14 @@ module coray_fmul_core #(
     reg [47:0] s3b_n;
     reg signed [11:0] s3b_e;
     reg [5:0] s3b_k;
+    reg [47:0] s3b_m;           // the bits that shift drops: i < k
     reg s3b_sign, s3b_nan, s3b_inf, s3b_zero;
+    wire [5:0] kc = k > 12'sd50 ? 6'd50 : k[5:0];
     always @(posedge clk) begin
         s3b_n <= s3_n;
         s3b_e <= s3_e;
-        s3b_k <= k > 12'sd50 ? 6'd50 : k[5:0];
+        s3b_k <= kc;
+        s3b_m <= ~({48{1'b1}} << kc);
         s3b_sign <= s3_sign;
         s3b_nan <= s3_nan;
         s3b_inf <= s3_inf;
@@ -372,15 +375,11 @@ module coray_fmul_core #(
     end
 
     // Stage 4: such a result is shifted into subnormal position. The bits the shift drops
-    // (bit i where k > i) make the sticky bit: found beside the shift, not after it.
+    // (bit i where k > i) make the sticky bit: found beside the shift, not after it, from a
+    // mask made a stage earlier (48 compares of the registered shift amount here, fed by one
+    // register across the die, were the pipeline's routed critical path).
     wire [95:0] den = {s3b_n, 48'b0} >> s3b_k;
-    wire [47:0] dropped;
-    genvar di;
-    generate
-        for (di = 0; di < 48; di = di + 1) begin : drop
-            assign dropped[di] = s3b_n[di] && s3b_k > di;
-        end
-    endgenerate
+    wire [47:0] dropped = s3b_n & s3b_m;
     reg [47:0] s4_n;
     reg s4_sticky, s4_over, s4_tiny, s4_e0;
     reg [7:0] s4_e;

@@ -65,6 +65,38 @@ static uint32_t operand(uint32_t other, int cls) {
     }
 }
 
+// Two normal operands whose product is a tie when made subnormal, with a single bit i below
+// the kept bits deciding it (the sticky bit): the normalised 48-bit product N (leading one at
+// bit 47) is shifted right by k = i + d, and N mod 2^(24+k) = 2^(23+k) + 2^i. Built from a
+// modular inverse: A = a1 2^ta, B = b1 2^tb with ta + tb = i - s (s the normalising shift),
+// so that only 24 + d low bits of b1 are forced; false when no pair was found in a few tries.
+static bool sticky_tie(uint32_t* pa, uint32_t* pb) {
+    int d = 1 + rnd() % 4, i = rnd() % 24, k = i + d;  // i >= 24: k > 24, never a tie
+    for (int tries = 0; tries < 64; tries++) {
+        int s = rnd() % 2;
+        if (i < s) continue;
+        int ta = i - s < 22 ? i - s : 22, tb = i - s - ta;
+        uint64_t a1 = ((uint64_t)(rnd() | 1u)) & ((1ull << (24 - ta)) - 1);
+        a1 |= 1ull << (23 - ta);                      // A = a1 2^ta in [2^23, 2^24), a1 odd
+        uint64_t T = (((1ull << (23 + k)) + (1ull << i)) >> s) >> (ta + tb);
+        uint64_t inv = 1;                             // a1^-1 mod 2^64 (Newton)
+        for (int j = 0; j < 6; j++) inv *= 2 - a1 * inv;
+        uint64_t b1 = (inv * T) & ((1ull << (24 + d)) - 1);
+        uint64_t A = a1 << ta, B = b1 << tb;
+        if (B < (1ull << 23) || B >= (1ull << 24)) continue;
+        uint64_t P = A * B;
+        int sh = P >= (1ull << 47) ? 0 : 1;
+        uint64_t low = (P << sh) & ((1ull << (24 + k)) - 1);
+        if (low != (1ull << (23 + k)) + (1ull << i)) continue;
+        int ea = 1 + rnd() % 120, eb = 127 - k + sh - ea;
+        if (eb < 1 || eb > 254) continue;
+        *pa = (rnd() & 0x80000000u) | ((uint32_t)ea << 23) | (uint32_t)(A & 0x7fffff);
+        *pb = (rnd() & 0x80000000u) | ((uint32_t)eb << 23) | (uint32_t)(B & 0x7fffff);
+        return true;
+    }
+    return false;
+}
+
 struct Want { uint32_t a, b, add, mul, rcp; };
 
 int main(int argc, char** argv) {
@@ -102,6 +134,14 @@ int main(int argc, char** argv) {
                 uint32_t ea = 30 + rnd() % 70, eb = 126 - ea + rnd() % 5 - 2;
                 a = (rnd() & 0x80000000u) | (ea << 23) | 1u | (1u << (rnd() % 23));
                 b = (rnd() & 0x80000000u) | (eb << 23) | 1u | (1u << (rnd() % 23));
+            }
+            if (rnd() % 16 == 3) sticky_tie(&a, &b);
+            if (rnd() % 16 == 2) {
+                // The same, anywhere in the subnormal range: shifts by up to 26 bits, so that
+                // each dropped bit can decide a tie.
+                uint32_t ea = 30 + rnd() % 70, eb = 128 - ea - rnd() % 27;
+                a = (rnd() & 0x80000000u) | (ea << 23) | (1u << (rnd() % 23)) | (1u << (rnd() % 23));
+                b = (rnd() & 0x80000000u) | (eb << 23) | (1u << (rnd() % 23)) | (rnd() % 2);
             }
         } else {
             a = b = 0;
