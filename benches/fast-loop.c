@@ -43,114 +43,112 @@ static float ray[64] __attribute__((aligned(64)));
     __m256 u = _mm256_xor_ps(un, sg), v = _mm256_xor_ps(vn, sg), tt = _mm256_xor_ps(tn, sg); \
     __m256 a = _mm256_andnot_ps(sign, den);
 
+// The kernel's bounds on (u, v, T, |den|): `ok`, all ones where a lane passes.
+#define BOUNDS                                                                         \
+    __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);                                     \
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ)); \
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ)); \
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+// The best (T, |den|, index) per lane, and what a variant returns of it.
+#define BEST_INIT                                                                      \
+    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+#define BEST_RETURN return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+// The kernel's closer-hit test: the fused difference against zero.
+#define CLOSER                                                                         \
+    __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));                       \
+    __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
+// Its blends of T and |den|.
+#define BLEND_TA                                                                       \
+    bt = _mm256_blendv_ps(bt, tt, closer);                                             \
+    ba = _mm256_blendv_ps(ba, a, closer);
+
 // V0: as in fast.rs
 __attribute__((noinline)) __m256i v0(void) {
     LOADR
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     __m256i jv = _mm256_set1_epi32(-1);
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
-        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_blendv_ps(ba, a, closer);
+        BOUNDS
+        CLOSER
+        BLEND_TA
         jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 // V5: bitwise select
 __attribute__((noinline)) __m256i v5(void) {
     LOADR
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     __m256i jv = _mm256_set1_epi32(-1);
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
-        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
+        BOUNDS
+        CLOSER
         bt = _mm256_xor_ps(bt, _mm256_and_ps(_mm256_xor_ps(bt, tt), closer));
         ba = _mm256_xor_ps(ba, _mm256_and_ps(_mm256_xor_ps(ba, a), closer));
         jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
         bi = _mm256_xor_ps(bi, _mm256_and_ps(_mm256_xor_ps(bi, _mm256_castsi256_ps(jv)), closer));
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 // V6: sign of diff as the mask
 __attribute__((noinline)) __m256i v6(void) {
     LOADR
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     __m256i jv = _mm256_set1_epi32(-1);
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+        BOUNDS
         __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
         __m256 closer = _mm256_and_ps(ok, diff);
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_blendv_ps(ba, a, closer);
+        BLEND_TA
         jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 // V7: only t and index blended by blendv, a by select
 __attribute__((noinline)) __m256i v7(void) {
     LOADR
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     __m256i jv = _mm256_set1_epi32(-1);
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
-        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
+        BOUNDS
+        CLOSER
         bt = _mm256_blendv_ps(bt, tt, closer);
         ba = _mm256_xor_ps(ba, _mm256_and_ps(_mm256_xor_ps(ba, a), closer));
         jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 // V1: closer by two products compared (shorter chain)
 __attribute__((noinline)) __m256i v1(void) {
     LOADR
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     __m256i jv = _mm256_set1_epi32(-1);
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+        BOUNDS
         __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_mul_ps(tt, ba), _mm256_mul_ps(bt, a), _CMP_LT_OQ));
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_blendv_ps(ba, a, closer);
+        BLEND_TA
         jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 // V2: V0 with e = a*eps shared: min >= -e, u+v <= a + e
 __attribute__((noinline)) __m256i v2(void) {
     LOADR
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     __m256i jv = _mm256_set1_epi32(-1);
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
@@ -160,14 +158,12 @@ __attribute__((noinline)) __m256i v2(void) {
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_xor_ps(e, sign), _CMP_GE_OQ));
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_sub_ps(_mm256_add_ps(u, v), a), e, _CMP_LE_OQ));
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
-        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_blendv_ps(ba, a, closer);
+        CLOSER
+        BLEND_TA
         jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 // V3: V0 with two best states (even, odd triangles)
 __attribute__((noinline)) __m256i v3(void) {
@@ -179,10 +175,7 @@ __attribute__((noinline)) __m256i v3(void) {
         {
             const float *t = pre + 12 * j;
             COMMON(t)
-            __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+            BOUNDS
             __m256 diff = _mm256_fmsub_ps(tt, ba0, _mm256_mul_ps(bt0, a));
             __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
             bt0 = _mm256_blendv_ps(bt0, tt, closer);
@@ -193,10 +186,7 @@ __attribute__((noinline)) __m256i v3(void) {
         {
             const float *t = pre + 12 * (j + 1);
             COMMON(t)
-            __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+            BOUNDS
             __m256 diff = _mm256_fmsub_ps(tt, ba1, _mm256_mul_ps(bt1, a));
             __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
             bt1 = _mm256_blendv_ps(bt1, tt, closer);
@@ -214,10 +204,7 @@ __attribute__((noinline)) __m256i v4(void) {
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+        BOUNDS
         acc = _mm256_or_ps(acc, ok);
     }
     return _mm256_castps_si256(acc);
@@ -235,26 +222,22 @@ __attribute__((noinline)) __m256i v9(void) {
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+        BOUNDS
         _mm256_store_ps(ct + 8 * n, _mm256_or_ps(tt, _mm256_andnot_ps(ok, nan)));
         _mm256_store_ps(ca + 8 * n, a);
         cj[n] = j;
         n += _mm256_movemask_ps(ok) != 0;
     }
     n9 = n;
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     for (long k = 0; k < n; k++) {
         __m256 tt = _mm256_load_ps(ct + 8 * k), a = _mm256_load_ps(ca + 8 * k);
         __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
         __m256 closer = _mm256_cmp_ps(diff, zero, _CMP_LT_OQ);
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_blendv_ps(ba, a, closer);
+        BLEND_TA
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(_mm256_set1_epi32(cj[k])), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 
 // V10: pass 1 stores each triangle's ok mask (a byte); pass 2 repeats the whole test for the
@@ -265,28 +248,20 @@ __attribute__((noinline)) __m256i v10(void) {
     for (int j = 0; j < NT; j++) {
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+        BOUNDS
         cm[j] = _mm256_movemask_ps(ok);
     }
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     for (int j = 0; j < NT; j++) {
         if (!cm[j]) continue;
         const float *t = pre + 12 * j;
         COMMON(t)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
-        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_blendv_ps(ba, a, closer);
+        BOUNDS
+        CLOSER
+        BLEND_TA
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(_mm256_set1_epi32(j)), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 
 // V11: software-pipelined: the numerators of triangle j+1 computed beside the tests of j.
@@ -297,7 +272,7 @@ __attribute__((noinline)) __m256i v10(void) {
     }
 __attribute__((noinline)) __m256i v11(void) {
     LOADR
-    __m256 bt = _mm256_set1_ps(1e30f), ba = _mm256_set1_ps(1.0f), bi = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    BEST_INIT
     __m256i jv = _mm256_set1_epi32(-1);
     __m256 pu, pv, pt, pa;
     FRONT(pre, pu, pv, pt, pa)
@@ -305,18 +280,13 @@ __attribute__((noinline)) __m256i v11(void) {
         __m256 u = pu, v = pv, tt = pt, a = pa;
         const float *tn1 = pre + 12 * (j + 1 < NT ? j + 1 : j);
         FRONT(tn1, pu, pv, pt, pa)
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
-        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_blendv_ps(ba, a, closer);
+        BOUNDS
+        CLOSER
+        BLEND_TA
         jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
         bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
     }
-    return _mm256_castps_si256(_mm256_add_ps(bi, _mm256_add_ps(bt, ba)));
+    BEST_RETURN
 }
 typedef __m256i (*fn)(void);
 int main(int argc, char **argv) {

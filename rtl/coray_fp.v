@@ -211,12 +211,13 @@ module coray_fmul_core #(
     wire b_inf = b[30:23] == 8'hff && b[22:0] == 0;
     wire a_zero = FTZ ? a[30:23] == 0 : a[30:0] == 0;
     wire b_zero = FTZ ? b[30:23] == 0 : b[30:0] == 0;
+    wire [23:0] am_in = {a[30:23] != 0, a[22:0]}, bm_in = {b[30:23] != 0, b[22:0]};
     reg [23:0] s1_am, s1_bm;
     reg signed [11:0] s1_e;
     reg s1_sign, s1_nan, s1_inf, s1_zero;
     always @(posedge clk) begin
-        s1_am <= {a[30:23] != 0, a[22:0]};
-        s1_bm <= {b[30:23] != 0, b[22:0]};
+        s1_am <= am_in;
+        s1_bm <= bm_in;
         s1_e <= $signed({4'b0, a[30:23] == 0 ? 8'd1 : a[30:23]}) + $signed({4'b0, b[30:23] == 0 ? 8'd1 : b[30:23]})
             - 12'sd126;
         s1_sign <= a[31] ^ b[31];
@@ -251,15 +252,17 @@ module coray_fmul_core #(
     // merges registers with equal inputs), so that they can be placed beside their block:
     // from the shared s1_am and s1_bm, the route into a block and its multiply in one cycle
     // were the pipeline's routed critical path (8.5 ns of routing across the die, 3.9 in the
-    // block). Same latency.
-    wire [23:0] am_in = {a[30:23] != 0, a[22:0]}, bm_in = {b[30:23] != 0, b[22:0]};
-    reg [16:0] k00_a, k00_b, k01_a, k10_b;
-    reg [6:0] k01_b, k10_a;
+    // block). Same latency. (The third block's copy is in dsp3: kept registers are never
+    // removed, used or not.)
+    reg [16:0] k00_a, k00_b, k01_a;
+    reg [6:0] k01_b;
     (* keep *) always @(posedge clk) {k00_a, k00_b} <= {am_in[16:0], bm_in[16:0]};
     (* keep *) always @(posedge clk) {k01_a, k01_b} <= {am_in[16:0], bm_in[23:17]};
-    (* keep *) always @(posedge clk) {k10_a, k10_b} <= {am_in[23:17], bm_in[16:0]};
     generate
         if (DSPS == 3) begin : dsp3
+            reg [6:0] k10_a;
+            reg [16:0] k10_b;
+            (* keep *) always @(posedge clk) {k10_a, k10_b} <= {am_in[23:17], bm_in[16:0]};
             reg [33:0] d3_00, d3_lo;
             reg [23:0] d3_01, d3_10;
             reg [13:0] d3_11, d3_hi;

@@ -137,8 +137,8 @@ int main(int argc, char** argv) {
             }
             if (rnd() % 16 == 3) sticky_tie(&a, &b);
             if (rnd() % 16 == 2) {
-                // The same, anywhere in the subnormal range: shifts by up to 26 bits, so that
-                // each dropped bit can decide a tie.
+                // The same, anywhere in the subnormal range (shifts by up to 26 bits; such
+                // sparse products never make a tie that a lone low bit decides: sticky_tie does).
                 uint32_t ea = 30 + rnd() % 70, eb = 128 - ea - rnd() % 27;
                 a = (rnd() & 0x80000000u) | (ea << 23) | (1u << (rnd() % 23)) | (1u << (rnd() % 23));
                 b = (rnd() & 0x80000000u) | (eb << 23) | (1u << (rnd() % 23)) | (rnd() % 2);
