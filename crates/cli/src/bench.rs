@@ -59,6 +59,13 @@ pub struct BenchArgs {
     /// For `kernel`: the any-hit program (shadow rays) instead of closest hit.
     #[arg(long)]
     any_hit: bool,
+    /// For `kernel`: rays per batch (the thesis's table 3 has about 900; the colony scene's
+    /// small images have 5).
+    #[arg(long, default_value_t = 900, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    batch_rays: u32,
+    /// For `kernel`: triangles per batch.
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=65536))]
+    batch_tris: u32,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -196,8 +203,8 @@ fn kernel(a: &BenchArgs) -> Result<()> {
     use coray_coproc::protocol::{Bundles, Program, TaskBuilder, TaskView, WireRay};
     let threads = rayon::current_num_threads();
     let peaks = measure();
-    // Thesis-like batches: 900 rays and 50 triangles each (its table 3), rays aimed at a
-    // small cluster of triangles so that some hit.
+    // By default thesis-like batches: 900 rays and 50 triangles each (its table 3), rays
+    // aimed at a small cluster of triangles so that some hit; about 36,000 rays per task.
     let mut seed = 1u64;
     let mut rnd = move || {
         seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
@@ -213,8 +220,9 @@ fn kernel(a: &BenchArgs) -> Result<()> {
         anyhow::bail!("--level {bad}: not a kernel level this processor runs ({})", names.join(", "));
     }
     let mut task = TaskBuilder::new(program, Bundles { rays: 8, tris: 1 });
-    for _ in 0..40 {
-        let rays = (0..900)
+    let (nr, nt) = (a.batch_rays as usize, a.batch_tris as usize);
+    for _ in 0..(36_000 / nr).clamp(40, 20_000) {
+        let rays = (0..nr)
             .map(|_| WireRay {
                 origin: [rnd() - 0.5, rnd() - 0.5, 2.0],
                 dir: [0.1 * (rnd() - 0.5), 0.1 * (rnd() - 0.5), -1.0],
@@ -222,7 +230,7 @@ fn kernel(a: &BenchArgs) -> Result<()> {
                 tmax: f32::INFINITY,
             })
             .collect();
-        let tris = (0..50)
+        let tris = (0..nt)
             .map(|_| {
                 let (cx, cy, cz) = (rnd() - 0.5, rnd() - 0.5, rnd() - 0.5);
                 [
@@ -300,6 +308,7 @@ fn kernel(a: &BenchArgs) -> Result<()> {
             lines.push_str(
                 &serde_json::json!({
                     "kernel": level.name(), "program": if a.any_hit { "any-hit" } else { "closest-hit" },
+                    "batch_rays": nr, "batch_triangles": nt,
                     "threads": nthreads, "tests_per_second": rate,
                     "flops_per_test": flops, "fraction_of_fma_peak": frac, "exact": level.is_exact(),
                     "fraction_in_exact_flops": frac.map(|f| f * FLOPS_PER_TEST / flops), "peaks": peak_json,

@@ -169,7 +169,7 @@ impl TaskBuilder {
             self.bundles,
             &sizes,
             |b, i| self.batches[b].0[i],
-            |b, j| self.batches[b].1[j],
+            |b, out| out.copy_from_slice(bytemuck::cast_slice(&self.batches[b].1)),
             out,
         );
         debug_assert_eq!(out.len(), self.words);
@@ -182,23 +182,34 @@ impl TaskBuilder {
     }
 }
 
-/// Encodes a task whose batch `b` has `sizes[b] = (rays, triangles)`, asking `ray(b, i)` and
-/// `tri(b, j)` for the data: the one place the layout is written. `out` is cleared first.
+/// Encodes a task whose batch `b` has `sizes[b] = (rays, triangles)`, asking `ray(b, i)` for
+/// its rays and `tris(b, out)` to write its triangles into `out` (exactly `9 * sizes[b].1`
+/// words: the vertices' coordinates as f32 bits, in one copy where they lie together): the
+/// one place the layout is written. `out` is cleared first. The batches are written in
+/// parallel (a task's rays and triangles are megabytes; one thread copying them was a tenth of
+/// a deferred render whose waves make one task each).
 pub fn encode_task(
     program: Program,
     bundles: Bundles,
     sizes: &[(usize, usize)],
-    ray: impl Fn(usize, usize) -> WireRay,
-    tri: impl Fn(usize, usize) -> [f32; 9],
+    ray: impl Fn(usize, usize) -> WireRay + Sync,
+    tris: impl Fn(usize, &mut [u32]) + Sync,
     out: &mut Vec<u32>,
 ) {
+    use rayon::prelude::*;
     let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
     let words = HEADER_WORDS + sizes.iter().map(|&(r, t)| batch_bytes(r, t, bundles) / 4).sum::<usize>();
-    out.clear();
-    out.reserve(words);
+    // Every word is written below, padding included, so a reused buffer is not cleared first
+    // (a memset of megabytes per task): it is only cut or grown to size.
+    if out.len() > words {
+        out.truncate(words);
+    } else {
+        out.resize(words, 0);
+    }
+    let (control, payload) = out.split_at_mut(HEADER_WORDS + BATCH_WORDS * sizes.len());
     let total_rays: usize = sizes.iter().map(|x| x.0).sum();
     let total_tris: usize = sizes.iter().map(|x| x.1).sum();
-    out.extend_from_slice(&[
+    control[..HEADER_WORDS].copy_from_slice(&[
         TASK_MAGIC,
         PROTOCOL_VERSION as u32 | ((program as u32) << 16),
         sizes.len() as u32,
@@ -210,11 +221,11 @@ pub fn encode_task(
     ]);
     let mut off = HEADER_WORDS + BATCH_WORDS * sizes.len();
     let mut result = 0u32;
-    for &(nr, nt) in sizes {
+    for (&(nr, nt), cw) in sizes.iter().zip(control[HEADER_WORDS..].chunks_exact_mut(BATCH_WORDS)) {
         let ray_off = off;
         let tri_off = ray_off + nr.div_ceil(rb) * rb * RAY_WORDS;
         off = tri_off + nt.div_ceil(tb) * tb * TRI_WORDS;
-        out.extend_from_slice(&[
+        cw.copy_from_slice(&[
             ray_off as u32,
             nr as u32,
             nr.div_ceil(rb) as u32,
@@ -226,25 +237,33 @@ pub fn encode_task(
         ]);
         result += nr as u32;
     }
-    let pad = WireRay { tmin: 1.0, tmax: 0.0, ..Default::default() };
+    // The batches' payloads follow the control words in batch order: cut the rest of the
+    // buffer into one slice per batch and fill them at once.
+    let mut rest = payload;
+    let mut parts = Vec::with_capacity(sizes.len());
     for (b, &(nr, nt)) in sizes.iter().enumerate() {
-        for bundle in 0..nr.div_ceil(rb) {
-            let base = out.len();
-            out.resize(base + rb * RAY_WORDS, 0);
+        let (part, tail) = rest.split_at_mut(batch_bytes(nr, nt, bundles) / 4 - BATCH_WORDS);
+        parts.push((b, part));
+        rest = tail;
+    }
+    let pad = WireRay { tmin: 1.0, tmax: 0.0, ..Default::default() };
+    parts.into_par_iter().with_min_len(8).for_each(|(b, part)| {
+        let (nr, nt) = sizes[b];
+        let (ray_part, tri_part) = part.split_at_mut(nr.div_ceil(rb) * rb * RAY_WORDS);
+        for (bundle, words) in ray_part.chunks_exact_mut(rb * RAY_WORDS).enumerate() {
             for k in 0..rb {
                 let i = bundle * rb + k;
                 let r = if i < nr { ray(b, i) } else { pad };
                 let f = [r.origin[0], r.origin[1], r.origin[2], r.dir[0], r.dir[1], r.dir[2], r.tmin, r.tmax];
                 for (field, v) in f.iter().enumerate() {
-                    out[base + field * rb + k] = v.to_bits();
+                    words[field * rb + k] = v.to_bits();
                 }
             }
         }
-        for j in 0..nt {
-            out.extend(tri(b, j).iter().map(|v| v.to_bits()));
-        }
-        out.resize(out.len() + (nt.div_ceil(tb) * tb - nt) * TRI_WORDS, 0);
-    }
+        let (real, padding) = tri_part.split_at_mut(nt * TRI_WORDS);
+        tris(b, real);
+        padding.fill(0);
+    });
     debug_assert_eq!(out.len(), words);
 }
 
@@ -446,6 +465,20 @@ mod tests {
             assert_eq!((b1.result_offset, v.ray(&b1, 0).origin[0]), (11, 20.0));
             let bytes: Vec<u8> = w.iter().flat_map(|x| x.to_le_bytes()).collect();
             assert!(TaskView::from_bytes(&bytes).is_ok());
+        }
+    }
+
+    #[test]
+    fn a_reused_buffer_encodes_as_a_fresh_one() {
+        // Padding (ray lanes, triangle slots) is written, not left from the buffer's last task.
+        for bundles in [Bundles { rays: 8, tris: 1 }, Bundles { rays: 4, tris: 8 }] {
+            let t = sample(Program::ClosestHit, bundles);
+            let fresh = t.encode();
+            for len in [0, fresh.len() / 2, fresh.len(), 3 * fresh.len()] {
+                let mut reused = vec![0xdead_beef_u32; len];
+                t.encode_into(&mut reused);
+                assert_eq!(reused, fresh, "{bundles:?}, buffer of {len} words before");
+            }
         }
     }
 

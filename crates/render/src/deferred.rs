@@ -95,12 +95,45 @@ pub struct DeferredStats {
     pub unit: &'static str,
     /// Host threads (lanes) that traced bands at once; the host and wait times are their sums.
     pub lanes: u32,
+    /// Where the host time went (summed over lanes like `host_seconds`).
+    pub host_phases: HostPhases,
+}
+
+/// The host's time by step of a wave, in seconds (the parts of
+/// [`DeferredStats::host_seconds`]; what is left is bookkeeping between them).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HostPhases {
+    /// Walking rays to the voxel they wait on next (with the first wave's ray setup), merging
+    /// the answers of the last wave into them.
+    pub walk: f64,
+    /// Sorting a wave's requests by (mesh, voxel).
+    pub sort: f64,
+    /// Cutting batches and packing them into tasks.
+    pub plan: f64,
+    /// Encoding tasks (copying rays and triangles into the buffers).
+    pub encode: f64,
+    /// Taking in the answers of returned tasks.
+    pub merge: f64,
+}
+
+impl HostPhases {
+    fn add(&mut self, o: &HostPhases) {
+        self.walk += o.walk;
+        self.sort += o.sort;
+        self.plan += o.plan;
+        self.encode += o.encode;
+        self.merge += o.merge;
+    }
 }
 
 impl DeferredStats {
     /// Adds another lane's statistics (its batches and tasks after these).
     pub fn absorb(&mut self, o: DeferredStats) {
-        self.batches.extend(o.batches);
+        if self.batches.is_empty() {
+            self.batches = o.batches;
+        } else {
+            self.batches.extend(o.batches);
+        }
         self.tasks.extend(o.tasks);
         for k in 0..2 {
             self.waves[k] = self.waves[k].max(o.waves[k]);
@@ -115,6 +148,7 @@ impl DeferredStats {
             self.unit = o.unit;
         }
         self.lanes += o.lanes;
+        self.host_phases.add(&o.host_phases);
     }
 }
 
@@ -403,20 +437,35 @@ pub fn trace(
 /// each time costs page faults).
 #[derive(Default)]
 pub struct Scratch {
-    states: Vec<RayState>,
-    acc: Vec<Acc>,
+    /// The pass's rays that wait on voxels, per run of `REQ_CHUNK` rays (rays done at once,
+    /// most of them missing everything, get no walk state); ray `k` of run `c` to wait is slot
+    /// `c << SLOT_BITS | k`.
+    waiting: Vec<Vec<Waiting>>,
+    /// The pass's answers, one per ray.
+    results: Vec<Option<Hit>>,
     spare: Vec<Vec<u32>>,
     /// A wave's requests as made, in runs of `REQ_CHUNK` rays, one per parallel job.
     made: Vec<Vec<Req>>,
     /// The same, sorted by (mesh, voxel).
     sorted: Vec<Req>,
-    /// The rays of the wave, in ascending order.
+    /// The waiting rays of the wave (slots), in ascending order.
     order: Vec<u32>,
     counts: Vec<u32>,
 }
 
-/// Rays per job when a wave's rays are walked on to their next voxel.
-const REQ_CHUNK: usize = 4096;
+/// Rays per job when a wave's rays are walked on to their next voxel, and per run of
+/// [`Scratch::waiting`].
+const SLOT_BITS: u32 = 12;
+const REQ_CHUNK: usize = 1 << SLOT_BITS;
+
+/// A ray that waits on voxels: its walk state, the answer merged for the voxel it waits on, and
+/// its index in the pass.
+#[derive(Clone, Copy)]
+struct Waiting {
+    state: RayState,
+    acc: Acc,
+    ray: u32,
+}
 
 /// [`trace`] with reusable memory.
 pub fn trace_with(
@@ -430,16 +479,23 @@ pub fn trace_with(
 ) -> Result<Vec<Option<Hit>>, CoprocError> {
     let t_host = Instant::now();
     let wait_before = stats.wait_seconds;
-    let mut out = Vec::with_capacity(rays.len());
+    let mut out = Vec::new();
     for chunk in rays.chunks(opts.pass_rays.max(1)) {
         trace_pass(scratch, scene, chunk, program, co, opts, stats)?;
-        out.extend(scratch.states.iter().map(|s| s.best));
+        if rays.len() == chunk.len() {
+            // One pass: its answers are the answers (no copy into fresh memory).
+            out = std::mem::take(&mut scratch.results);
+        } else {
+            out.reserve_exact(rays.len());
+            out.extend_from_slice(&scratch.results);
+        }
     }
     stats.host_seconds += t_host.elapsed().as_secs_f64() - (stats.wait_seconds - wait_before);
     Ok(out)
 }
 
-/// A ray's request for a mesh voxel: `(mesh << 32 | voxel, ray, the ray as sent)`.
+/// A ray's request for a mesh voxel: `(mesh << 32 | voxel, its slot in
+/// [`Scratch::waiting`], the ray as sent)`.
 type Req = (u64, u32, WireRay);
 
 /// Sorts a wave's requests (`made`, in runs) by (mesh, voxel) into `out`, keeping the ray
@@ -570,43 +626,73 @@ fn trace_pass(
         });
     }
     stats.unit = if scene.meshes.iter().any(|m| m.treelets.is_some()) { "treelet" } else { "voxel" };
-    let Scratch { states, acc, spare, made, sorted, order, counts } = scratch;
-    // The walk states are a few hundred bytes per ray: reserve exactly, not the doubling growth
-    // would give when a later pass is a little larger.
-    states.clear();
-    states.reserve_exact(rays.len());
-    states.par_extend(rays.par_iter().map(|r| RayState::new(scene, *r)));
-    acc.clear();
-    acc.reserve_exact(rays.len());
-    acc.resize(states.len(), Acc::default());
-    // Ray `i` walked on to the voxel it waits on next, as a request; `None` when it is done.
+    let t_walk = Instant::now();
+    let Scratch { waiting, results, spare, made, sorted, order, counts } = scratch;
+    results.clear();
+    results.resize(rays.len(), None);
+    // A ray walked on to the voxel it waits on next, as a request from slot `i`; `None` when it
+    // is done.
     let ask = |s: &mut RayState, i: u32| {
         s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i, s.wire()))
     };
-    // Walks the rays of the last wave (their answers merged into `acc`) on to their next
-    // voxel, in parallel; leaves the next wave's requests in `made`, in the order of `rays`.
-    let step = |states: &mut [RayState], acc: &mut [Acc], rays: &[u32], made: &mut Vec<Vec<Req>>| {
-        let st = Shared(states.as_mut_ptr());
-        let ac = Shared(acc.as_mut_ptr());
-        made.resize_with(rays.len().div_ceil(REQ_CHUNK), Vec::new);
-        rays.par_chunks(REQ_CHUNK).zip(made.par_iter_mut()).for_each(|(ids, out)| {
+    // The first walk: every ray to the first voxel it waits on, in runs in parallel. Only
+    // those that wait keep a walk state (a few hundred bytes each, written back every wave);
+    // those done at once (they met no non-empty voxel, so they hit nothing) only count their
+    // voxels.
+    let chunks = rays.len().div_ceil(REQ_CHUNK);
+    made.resize_with(chunks, Vec::new);
+    waiting.resize_with(chunks, Vec::new);
+    let walked: (u64, u64) = rays
+        .par_chunks(REQ_CHUNK)
+        .zip(made.par_iter_mut())
+        .zip(waiting.par_iter_mut())
+        .enumerate()
+        .map(|(c, ((chunk, out), w))| {
+            out.clear();
+            w.clear();
+            // Room for the whole run at once: growing would copy states and touch fresh
+            // memory again (only the pages written are ever backed).
+            w.reserve_exact(chunk.len());
+            let mut voxels = (0u64, 0u64);
+            for (k, r) in chunk.iter().enumerate() {
+                let mut state = RayState::new(scene, *r);
+                match ask(&mut state, ((c << SLOT_BITS) | w.len()) as u32) {
+                    Some(q) => {
+                        out.push(q);
+                        w.push(Waiting { state, acc: Acc::default(), ray: (c * REQ_CHUNK + k) as u32 });
+                    }
+                    None => {
+                        voxels = (voxels.0 + state.mesh_voxels as u64, voxels.1 + state.scene_voxels as u64)
+                    }
+                }
+            }
+            voxels
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    stats.mesh_voxels += walked.0;
+    stats.scene_voxels += walked.1;
+    let waiting = &mut waiting[..chunks];
+    // Walks the rays of the last wave (their answers merged) on to their next voxel, in
+    // parallel; leaves the next wave's requests in `made`, in the order of `slots`.
+    let step = |waiting: &mut [Vec<Waiting>], slots: &[u32], made: &mut Vec<Vec<Req>>| {
+        let runs: Vec<(Shared<Waiting>, usize)> =
+            waiting.iter_mut().map(|w| (Shared(w.as_mut_ptr()), w.len())).collect();
+        made.resize_with(slots.len().div_ceil(REQ_CHUNK), Vec::new);
+        slots.par_chunks(REQ_CHUNK).zip(made.par_iter_mut()).for_each(|(ids, out)| {
             out.clear();
             for &i in ids {
-                // SAFETY: the ray ids of a wave are distinct (one request per waiting ray) and
-                // below `states.len()`, so each element is touched by one thread only.
-                let (s, a) = unsafe { (&mut *st.at(i as usize), &mut *ac.at(i as usize)) };
-                s.apply(scene, any, a.hit.take());
-                out.extend(ask(s, i));
+                let (run, len) = runs[(i >> SLOT_BITS) as usize];
+                let k = i as usize & (REQ_CHUNK - 1);
+                assert!(k < len, "slot {i} out of range");
+                // SAFETY: the slots of a wave are distinct (one request per waiting ray) and in
+                // bounds (checked above), so each element is touched by one thread only.
+                let w = unsafe { &mut *run.at(k) };
+                w.state.apply(scene, any, w.acc.hit.take());
+                out.extend(ask(&mut w.state, i));
             }
         });
     };
-    made.resize_with(states.len().div_ceil(REQ_CHUNK), Vec::new);
-    states.par_chunks_mut(REQ_CHUNK).zip(made.par_iter_mut()).enumerate().for_each(|(c, (chunk, out))| {
-        out.clear();
-        for (k, s) in chunk.iter_mut().enumerate() {
-            out.extend(ask(s, (c * REQ_CHUNK + k) as u32));
-        }
-    });
+    stats.host_phases.walk += t_walk.elapsed().as_secs_f64();
     let mut wave = 0u32;
     // Each mesh's first voxel in one numbering of all meshes' voxels, for the counting sort.
     let mut voxel_base = Vec::with_capacity(scene.meshes.len() + 1);
@@ -618,14 +704,18 @@ fn trace_pass(
     voxel_base.push(total);
     while made.iter().any(|m| !m.is_empty()) {
         wave += 1;
+        let t_sort = Instant::now();
         // The wave's rays in ascending order (as the requests were made), so that walking them
         // on reads their states front to back.
         order.clear();
         order.extend(made.iter().flatten().map(|r| r.1));
         sort_requests(made, &voxel_base, counts, sorted);
         let reqs: &[Req] = sorted;
+        let t_plan = Instant::now();
+        stats.host_phases.sort += (t_plan - t_sort).as_secs_f64();
 
         let plans = plan_wave(scene, reqs, bundles, budget, co.max_batch_rays(), program, wave, stats);
+        stats.host_phases.plan += t_plan.elapsed().as_secs_f64();
         // Encodes tasks `range` of the wave in parallel.
         let encode = |range: std::ops::Range<usize>, buffers: &mut Vec<Vec<u32>>| {
             plans[range].par_iter().zip(buffers.par_iter_mut()).for_each(|(p, out)| {
@@ -648,11 +738,23 @@ fn trace_pass(
                     bundles,
                     &sizes,
                     |b, i| reqs[p.parts[b].req_start as usize + i].2,
-                    |b, j| {
+                    |b, out| {
                         let (mesh, unit, pos) = units[b];
-                        let k = unit_stored(mesh, unit, p.parts[b].tri_start + j as u32) as usize;
-                        let q = &pos[3 * k..3 * k + 3];
-                        [q[0][0], q[0][1], q[0][2], q[1][0], q[1][1], q[1][2], q[2][0], q[2][1], q[2][2]]
+                        let (t0, t1) = (p.parts[b].tri_start, p.parts[b].tri_end);
+                        match &mesh.treelets {
+                            // A voxel's triangles lie together in the blob: one copy.
+                            None => {
+                                let k0 = (mesh.cells[unit as usize].first / 3 + t0) as usize;
+                                let k1 = k0 + (t1 - t0) as usize;
+                                out.copy_from_slice(bytemuck::cast_slice(&pos[3 * k0..3 * k1]));
+                            }
+                            Some(_) => {
+                                for (j, o) in (t0..t1).zip(out.chunks_exact_mut(TRI_WORDS)) {
+                                    let k = unit_stored(mesh, unit, j) as usize;
+                                    o.copy_from_slice(bytemuck::cast_slice(&pos[3 * k..3 * k + 3]));
+                                }
+                            }
+                        }
                     },
                     out,
                 );
@@ -668,10 +770,12 @@ fn trace_pass(
         while returned < plans.len() {
             if next < plans.len() && co.in_flight() < co.slots() {
                 if ready.is_empty() {
+                    let t_enc = Instant::now();
                     let end = (next + co.slots().max(1)).min(plans.len());
                     ready.extend((next..end).map(|_| spare.pop().unwrap_or_default()));
                     encode(next..end, &mut ready);
                     ready.reverse();
+                    stats.host_phases.encode += t_enc.elapsed().as_secs_f64();
                 }
                 co.start(base + next as u64, ready.pop().expect("an encoded task"))?;
                 next += 1;
@@ -679,7 +783,8 @@ fn trace_pass(
             }
             let t0 = Instant::now();
             let done = co.wait()?;
-            stats.wait_seconds += t0.elapsed().as_secs_f64();
+            let t_merge = Instant::now();
+            stats.wait_seconds += (t_merge - t0).as_secs_f64();
             let k = returned;
             returned += 1;
             let p = &plans[k];
@@ -715,18 +820,26 @@ fn trace_pass(
             let mut r = 0usize;
             for part in &p.parts {
                 for q in part.req_start..part.req_end {
-                    merge(&mut acc[reqs[q as usize].1 as usize], &done.results[r], part.tri_start, any);
+                    let i = reqs[q as usize].1;
+                    let w = &mut waiting[(i >> SLOT_BITS) as usize][i as usize & (REQ_CHUNK - 1)];
+                    merge(&mut w.acc, &done.results[r], part.tri_start, any);
                     r += 1;
                 }
             }
             spare.push(done.buffer);
+            stats.host_phases.merge += t_merge.elapsed().as_secs_f64();
         }
-        step(states, acc, order, made);
+        let t_walk = Instant::now();
+        step(waiting, order, made);
+        stats.host_phases.walk += t_walk.elapsed().as_secs_f64();
     }
     let k = any as usize;
     stats.waves[k] = stats.waves[k].max(wave);
-    stats.mesh_voxels += states.iter().map(|s| s.mesh_voxels as u64).sum::<u64>();
-    stats.scene_voxels += states.iter().map(|s| s.scene_voxels as u64).sum::<u64>();
+    for w in waiting.iter().flatten() {
+        stats.mesh_voxels += w.state.mesh_voxels as u64;
+        stats.scene_voxels += w.state.scene_voxels as u64;
+        results[w.ray as usize] = w.state.best;
+    }
     Ok(())
 }
 
@@ -821,10 +934,14 @@ fn trace_band_primary(
     primary: &mut PrimaryFn<'_>,
 ) -> Result<(Vec<Ray>, Vec<Option<Hit>>), CoprocError> {
     let (w, n) = (cam.width, cam.samples_per_side);
-    let rays: Vec<Ray> = (y0..y1)
+    // Sample `i` of the band: pixel (x, y), sub-sample (sx, sy); collected straight into place.
+    let per_row = (w * n * n) as usize;
+    let rays: Vec<Ray> = (0..(y1 - y0) as usize * per_row)
         .into_par_iter()
-        .flat_map_iter(|y| {
-            (0..w).flat_map(move |x| (0..n).flat_map(move |sy| (0..n).map(move |sx| cam.ray(x, y, sx, sy))))
+        .map(|i| {
+            let (y, r) = (y0 + (i / per_row) as u32, (i % per_row) as u32);
+            let (x, s) = (r / (n * n), r % (n * n));
+            cam.ray(x, y, s % n, s / n)
         })
         .collect();
     let hits = primary(&rays, y0 as u64 * w as u64 * (n * n) as u64)?;

@@ -32,10 +32,16 @@ pub struct Summary {
     /// Bytes moved if every task sent and received a whole fixed-size buffer.
     pub fixed_buffer_bytes: u64,
     pub tests: u64,
+    /// Mesh voxels and scene voxels the host walked through (primary and shadow rays; the
+    /// direct tracer on the same grids walks the same).
+    pub mesh_voxels: u64,
+    pub scene_voxels: u64,
     pub coproc_seconds: f64,
     /// Host time and waiting time, summed over the lanes (host threads tracing bands at once).
     pub host_seconds: f64,
     pub wait_seconds: f64,
+    /// The host time by step (summed over lanes).
+    pub host_phases: crate::deferred::HostPhases,
     pub lanes: u32,
     /// Clock cycles, where the co-processor counts them (the RTL simulation).
     pub cycles: Option<CycleSummary>,
@@ -120,6 +126,9 @@ impl Summary {
         }
         m.host_seconds = s.host_seconds;
         m.wait_seconds = s.wait_seconds;
+        m.host_phases = s.host_phases;
+        m.mesh_voxels = s.mesh_voxels;
+        m.scene_voxels = s.scene_voxels;
         m.lanes = s.lanes.max(1);
         m
     }
@@ -171,6 +180,7 @@ impl Summary {
             ),
         );
         row("ray-triangle tests", self.tests.to_string());
+        row("mesh voxels / scene voxels walked", format!("{} / {}", self.mesh_voxels, self.scene_voxels));
         row("co-processor busy", format!("{:.3} s", self.coproc_seconds));
         row(
             "co-processor tests per second",
@@ -198,6 +208,16 @@ impl Summary {
         }
         let summed = if self.lanes > 1 { format!(" ({} lanes, summed)", self.lanes) } else { String::new() };
         row(&format!("host: walking rays, packing tasks{summed}"), format!("{:.3} s", self.host_seconds));
+        let h = &self.host_phases;
+        for (k, v) in [
+            ("walking rays, merging answers", h.walk),
+            ("sorting requests", h.sort),
+            ("cutting batches, planning tasks", h.plan),
+            ("encoding tasks", h.encode),
+            ("taking in results", h.merge),
+        ] {
+            row(&format!("  {k}"), format!("{v:.3} s"));
+        }
         row(&format!("host: waiting for the co-processor{summed}"), format!("{:.3} s", self.wait_seconds));
         o
     }
@@ -214,6 +234,16 @@ pub fn phase_table(s: &DeferredStats, wall: f64) -> String {
     let _ = writeln!(o, "{:<52} {:>10}", "phase (deferred)", "seconds");
     let _ =
         writeln!(o, "{:<52} {:>10.3}", format!("host: walking rays, packing tasks{summed}"), s.host_seconds);
+    let h = &s.host_phases;
+    for (k, v) in [
+        ("walking rays, merging answers", h.walk),
+        ("sorting requests", h.sort),
+        ("cutting batches, planning tasks", h.plan),
+        ("encoding tasks", h.encode),
+        ("taking in results", h.merge),
+    ] {
+        let _ = writeln!(o, "{:<52} {:>10.3}", format!("  {k}"), v);
+    }
     let _ =
         writeln!(o, "{:<52} {:>10.3}", format!("host: waiting for the co-processor{summed}"), s.wait_seconds);
     let _ = writeln!(o, "{:<52} {:>10.3}", "co-processor busy (overlaps the host)", busy);

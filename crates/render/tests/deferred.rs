@@ -62,6 +62,13 @@ fn check_units(
             );
             // Every task fits its buffer.
             assert!(stats.tasks.iter().all(|t| t.bytes_in as usize <= task_bytes));
+            // The walk is the direct tracer's, voxel for voxel (by treelet the mesh tier is
+            // walked otherwise, but the scene grid the same).
+            let walked = |f: fn(&coray_accel::TraceStats) -> u64| f(&direct.stats[0]) + f(&direct.stats[1]);
+            assert_eq!(stats.scene_voxels, walked(|s| s.scene_voxels), "{name}: scene voxels walked");
+            if unit.is_none() {
+                assert_eq!(stats.mesh_voxels, walked(|s| s.mesh_voxels), "{name}: mesh voxels walked");
+            }
             let rays: u64 = stats
                 .batches
                 .iter()
