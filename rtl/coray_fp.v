@@ -248,21 +248,23 @@ module coray_fmul_core #(
             + (((p[4] ? {3'b0, q, 4'b0} : 14'b0) + (p[5] ? {2'b0, q, 5'b0} : 14'b0))
             + (p[6] ? {1'b0, q, 6'b0} : 14'b0));
     endfunction
-    // Each DSP block's operands as stage-1 registers of its own (each copy kept apart: Yosys
-    // merges registers with equal inputs), so that they can be placed beside their block:
-    // from the shared s1_am and s1_bm, the route into a block and its multiply in one cycle
-    // were the pipeline's routed critical path (8.5 ns of routing across the die, 3.9 in the
-    // block). Same latency. (The third block's copy is in dsp3: kept registers are never
-    // removed, used or not.)
-    reg [16:0] k00_a, k00_b, k01_a;
-    reg [6:0] k01_b;
-    (* keep *) always @(posedge clk) {k00_a, k00_b} <= {am_in[16:0], bm_in[16:0]};
-    (* keep *) always @(posedge clk) {k01_a, k01_b} <= {am_in[16:0], bm_in[23:17]};
+    // Each DSP block's operands as stage-1 registers of its own, so that they can be placed
+    // beside their block: from the shared s1_am and s1_bm, the route into a block and its
+    // multiply in one cycle were the pipeline's routed critical path (8.5 ns of routing across
+    // the die, 3.9 in the block). Same latency. Each copy is an instance of its own
+    // (coray_kreg): Yosys merges flip-flops with equal inputs across the flattened design, and
+    // `(* keep *)` did not stop it taking a block's operands from another multiplier's
+    // registers with the same operand (the routed critical path again, 6.4 ns across the die).
+    // (The third block's copy is in dsp3.)
+    wire [16:0] k00_a, k00_b, k01_a;
+    wire [6:0] k01_b;
+    coray_kreg #(.W(34)) u_k00 (.clk(clk), .d({am_in[16:0], bm_in[16:0]}), .q({k00_a, k00_b}));
+    coray_kreg #(.W(24)) u_k01 (.clk(clk), .d({am_in[16:0], bm_in[23:17]}), .q({k01_a, k01_b}));
     generate
         if (DSPS == 3) begin : dsp3
-            reg [6:0] k10_a;
-            reg [16:0] k10_b;
-            (* keep *) always @(posedge clk) {k10_a, k10_b} <= {am_in[23:17], bm_in[16:0]};
+            wire [6:0] k10_a;
+            wire [16:0] k10_b;
+            coray_kreg #(.W(24)) u_k10 (.clk(clk), .d({am_in[23:17], bm_in[16:0]}), .q({k10_a, k10_b}));
             reg [33:0] d3_00, d3_lo;
             reg [23:0] d3_01, d3_10;
             reg [13:0] d3_11, d3_hi;
@@ -336,11 +338,13 @@ module coray_fmul_core #(
     reg [47:0] s2b_p;
     reg [5:0] s2b_lz;
     reg signed [11:0] s2b_e;
+    reg signed [11:0] s2b_k1;   // 1 - s2_e: stage 3b's shift amount less the count
     reg s2b_sign, s2b_nan, s2b_inf, s2b_zero;
     always @(posedge clk) begin
         s2b_p <= s2_p;
         s2b_lz <= FTZ ? {5'b0, ~s2_p[47]} : lz_any;
         s2b_e <= s2_e;
+        s2b_k1 <= 12'sd1 - s2_e;
         s2b_sign <= s2_sign;
         s2b_nan <= s2_nan;
         s2b_inf <= s2_inf;
@@ -348,29 +352,33 @@ module coray_fmul_core #(
     end
     reg [47:0] s3_n;
     reg signed [11:0] s3_e;
+    // How far a result below the normal range must shift right, k = 1 - s3_e, clamped to 50
+    // (found here beside s3_e rather than from it: subtract, clamp and mask in one stage were
+    // the pipeline's routed critical path). Only used where s3_e <= 0, that is k >= 1.
+    reg [5:0] s3_kc;
+    wire signed [11:0] k = s2b_k1 + $signed({6'b0, s2b_lz});
     reg s3_sign, s3_nan, s3_inf, s3_zero;
     always @(posedge clk) begin
         s3_n <= s2b_p << s2b_lz;
         s3_e <= s2b_e - $signed({6'b0, s2b_lz});
+        s3_kc <= k > 12'sd50 ? 6'd50 : k[5:0];
         s3_sign <= s2b_sign;
         s3_nan <= s2b_nan;
         s3_inf <= s2b_inf;
         s3_zero <= s2b_zero;
     end
 
-    // Stage 3b: how far a result below the normal range must shift right.
-    wire signed [11:0] k = 12'sd1 - s3_e;
+    // Stage 3b: the mask of the bits that shift drops.
     reg [47:0] s3b_n;
     reg signed [11:0] s3b_e;
     reg [5:0] s3b_k;
     reg [47:0] s3b_m;           // the bits that shift drops: i < k
     reg s3b_sign, s3b_nan, s3b_inf, s3b_zero;
-    wire [5:0] kc = k > 12'sd50 ? 6'd50 : k[5:0];
     always @(posedge clk) begin
         s3b_n <= s3_n;
         s3b_e <= s3_e;
-        s3b_k <= kc;
-        s3b_m <= ~({48{1'b1}} << kc);
+        s3b_k <= s3_kc;
+        s3b_m <= ~({48{1'b1}} << s3_kc);
         s3b_sign <= s3_sign;
         s3b_nan <= s3_nan;
         s3b_inf <= s3_inf;
@@ -639,6 +647,13 @@ module coray_delay #(
             assign q = r2;
         end
     endgenerate
+endmodule
+
+// A register as an instance of its own, so that no synthesis pass merges it with an equal one
+// elsewhere (coray_fmul's DSP operand copies).
+(* keep_hierarchy *)
+module coray_kreg #(parameter W = 1) (input wire clk, input wire [W-1:0] d, output reg [W-1:0] q);
+    always @(posedge clk) q <= d;
 endmodule
 
 `default_nettype wire

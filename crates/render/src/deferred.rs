@@ -641,11 +641,15 @@ fn trace_pass(
     // voxels.
     let chunks = rays.len().div_ceil(REQ_CHUNK);
     made.resize_with(chunks, Vec::new);
-    waiting.resize_with(chunks, Vec::new);
+    // Never shortened: a shorter pass (a band's camera rays after its shadow rays) leaves the
+    // later runs' memory for the next longer one instead of freeing it.
+    if waiting.len() < chunks {
+        waiting.resize_with(chunks, Vec::new);
+    }
     let walked: (u64, u64) = rays
         .par_chunks(REQ_CHUNK)
         .zip(made.par_iter_mut())
-        .zip(waiting.par_iter_mut())
+        .zip(waiting[..chunks].par_iter_mut())
         .enumerate()
         .map(|(c, ((chunk, out), w))| {
             out.clear();
