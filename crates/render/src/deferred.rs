@@ -453,6 +453,32 @@ pub struct Scratch {
     counts: Vec<u32>,
 }
 
+impl Scratch {
+    /// Takes back an answer vector [`trace_with`] returned, once its answers are used, so the
+    /// next pass fills memory already backed rather than fresh pages.
+    pub fn recycle(&mut self, answers: Vec<Option<Hit>>) {
+        if answers.capacity() > self.results.capacity() {
+            self.results = answers;
+        }
+    }
+}
+
+/// Memory a band loop reuses from band to band: the camera rays and the shadow rays (tens of
+/// megabytes a band at the thesis's setting).
+#[derive(Default)]
+struct BandBuffers {
+    rays: Vec<Ray>,
+    shadow: ShadowBuffers,
+}
+
+#[derive(Default)]
+struct ShadowBuffers {
+    /// Each row's shadow rays, and where each sample's start.
+    rows: Vec<(Vec<Ray>, Vec<u32>)>,
+    /// All of them, in sample order.
+    rays: Vec<Ray>,
+}
+
 /// Rays per job when a wave's rays are walked on to their next voxel, and per run of
 /// [`Scratch::waiting`].
 const SLOT_BITS: u32 = 12;
@@ -880,17 +906,22 @@ pub fn render(
     let lane = |co: &mut dyn Coprocessor, bands: Vec<(u32, &mut [f32])>| {
         let mut stats = DeferredStats { lanes: 1, ..DeferredStats::default() };
         let mut scratch = Scratch::default();
+        let mut bufs = BandBuffers::default();
         for (y0, band) in bands {
             let y1 = y0 + (band.len() / row_len) as u32;
-            let mut run = |rays: &[Ray], program| {
-                trace_with(&mut scratch, scene, rays, program, &mut *co, dopts, &mut stats)
+            let mut primary = |rays: &[Ray], _first: u64| {
+                trace_with(&mut scratch, scene, rays, Program::ClosestHit, &mut *co, dopts, &mut stats)
             };
-            let mut primary = |rays: &[Ray], _first: u64| run(rays, Program::ClosestHit);
-            let hits = trace_band_primary(cam, y0, y1, &mut primary)?;
+            let hits = trace_band_primary(cam, y0, y1, &mut primary, &mut bufs.rays)?;
             let mut shadow = |rays: &[Ray]| {
-                Ok(run(rays, Program::AnyHit)?.iter().map(|h| h.is_some()).collect::<Vec<bool>>())
+                let answers =
+                    trace_with(&mut scratch, scene, rays, Program::AnyHit, &mut *co, dopts, &mut stats)?;
+                let occluded = answers.iter().map(|h| h.is_some()).collect::<Vec<bool>>();
+                scratch.recycle(answers);
+                Ok(occluded)
             };
-            shade_band(scene, cam, opts, y0, y1, &hits, &mut shadow, band)?;
+            shade_band(scene, cam, opts, y0, y1, &bufs.rays, &hits, &mut shadow, band, &mut bufs.shadow)?;
+            scratch.recycle(hits);
             progress(((y1 - y0) * cam.width) as u64);
         }
         Ok::<_, CoprocError>(stats)
@@ -936,20 +967,18 @@ fn trace_band_primary(
     y0: u32,
     y1: u32,
     primary: &mut PrimaryFn<'_>,
-) -> Result<(Vec<Ray>, Vec<Option<Hit>>), CoprocError> {
+    rays: &mut Vec<Ray>,
+) -> Result<Vec<Option<Hit>>, CoprocError> {
     let (w, n) = (cam.width, cam.samples_per_side);
-    // Sample `i` of the band: pixel (x, y), sub-sample (sx, sy); collected straight into place.
+    // Sample `i` of the band: pixel (x, y), sub-sample (sx, sy); written straight into place.
     let per_row = (w * n * n) as usize;
-    let rays: Vec<Ray> = (0..(y1 - y0) as usize * per_row)
-        .into_par_iter()
-        .map(|i| {
-            let (y, r) = (y0 + (i / per_row) as u32, (i % per_row) as u32);
-            let (x, s) = (r / (n * n), r % (n * n));
-            cam.ray(x, y, s % n, s / n)
-        })
-        .collect();
-    let hits = primary(&rays, y0 as u64 * w as u64 * (n * n) as u64)?;
-    Ok((rays, hits))
+    rays.clear();
+    rays.par_extend((0..(y1 - y0) as usize * per_row).into_par_iter().map(|i| {
+        let (y, r) = (y0 + (i / per_row) as u32, (i % per_row) as u32);
+        let (x, s) = (r / (n * n), r % (n * n));
+        cam.ray(x, y, s % n, s / n)
+    }));
+    primary(rays, y0 as u64 * w as u64 * (n * n) as u64)
 }
 
 /// Shades rows `y0..y1` into `band` (their pixels, 3 floats each) from their camera rays and
@@ -961,9 +990,11 @@ fn shade_band(
     opts: &crate::direct::RenderOptions,
     y0: u32,
     y1: u32,
-    (rays, hits): &(Vec<Ray>, Vec<Option<Hit>>),
+    rays: &[Ray],
+    hits: &[Option<Hit>],
     shadow_fn: &mut ShadowFn<'_>,
     band: &mut [f32],
+    bufs: &mut ShadowBuffers,
 ) -> Result<(), CoprocError> {
     use crate::shade::prepare;
     use coray_geom::Vec3;
@@ -972,29 +1003,28 @@ fn shade_band(
     let spp = (n * n) as usize;
     let inv = 1.0 / (n * n) as f32;
     let row_len = w as usize * spp;
-    // Shadow rays of every lit (sample, light), in sample order, built row by row in parallel.
-    let per_row: Vec<(Vec<Ray>, Vec<u32>)> = (0..(y1 - y0) as usize)
-        .into_par_iter()
-        .map(|r| {
-            let mut shadow = Vec::new();
-            let mut first = Vec::with_capacity(row_len);
-            for i in r * row_len..(r + 1) * row_len {
-                first.push(shadow.len() as u32);
-                if let (true, Some(hit)) = (opts.shadows, &hits[i]) {
-                    let sp = prepare(scene, &rays[i], hit);
-                    shadow.extend(sp.lights.iter().filter_map(|l| l.lit.map(|(_, _, r)| r)));
-                }
+    // Shadow rays of every lit (sample, light), in sample order, built row by row in parallel
+    // (into each row's vectors from the last band).
+    let ShadowBuffers { rows: per_row, rays: shadow } = bufs;
+    per_row.resize_with((y1 - y0) as usize, Default::default);
+    per_row.par_iter_mut().enumerate().for_each(|(r, (shadow, first))| {
+        shadow.clear();
+        first.clear();
+        for i in r * row_len..(r + 1) * row_len {
+            first.push(shadow.len() as u32);
+            if let (true, Some(hit)) = (opts.shadows, &hits[i]) {
+                let sp = prepare(scene, &rays[i], hit);
+                shadow.extend(sp.lights.iter().filter_map(|l| l.lit.map(|(_, _, r)| r)));
             }
-            (shadow, first)
-        })
-        .collect();
+        }
+    });
     let mut row_base = Vec::with_capacity(per_row.len());
-    let mut shadow = Vec::new();
-    for (s, _) in &per_row {
+    shadow.clear();
+    for (s, _) in per_row.iter() {
         row_base.push(shadow.len());
         shadow.extend_from_slice(s);
     }
-    let occluded = shadow_fn(&shadow)?;
+    let occluded = shadow_fn(shadow)?;
     band.par_chunks_mut((w * 3) as usize).enumerate().for_each(|(r, row)| {
         for x in 0..w as usize {
             let mut sum = Vec3::ZERO;
@@ -1035,12 +1065,13 @@ pub fn render_bands(
     let (w, h) = (cam.width, cam.height);
     let rows = band_rows(cam, pass_rays);
     let mut image = coray_formats::hdfb::FloatImage::new(w, h, 3);
+    let mut bufs = BandBuffers::default();
     let mut y0 = 0;
     while y0 < h {
         let y1 = (y0 + rows).min(h);
-        let hits = trace_band_primary(cam, y0, y1, primary)?;
+        let hits = trace_band_primary(cam, y0, y1, primary, &mut bufs.rays)?;
         let band = &mut image.data[(y0 * w * 3) as usize..(y1 * w * 3) as usize];
-        shade_band(scene, cam, opts, y0, y1, &hits, shadow_fn, band)?;
+        shade_band(scene, cam, opts, y0, y1, &bufs.rays, &hits, shadow_fn, band, &mut bufs.shadow)?;
         progress(((y1 - y0) * w) as u64);
         y0 = y1;
     }
