@@ -756,6 +756,8 @@ fn stats_cmd(
                 "other": p.other, "wall": p.render_wall_seconds,
                 "primary_rays": p.stats[0].rays, "shadow_rays": p.stats[1].rays,
                 "primary_tests": p.stats[0].tests, "shadow_tests": p.stats[1].tests,
+                "primary_mesh_voxels": p.stats[0].mesh_voxels, "shadow_mesh_voxels": p.stats[1].mesh_voxels,
+                "primary_scene_voxels": p.stats[0].scene_voxels, "shadow_scene_voxels": p.stats[1].scene_voxels,
             }),
         );
     }

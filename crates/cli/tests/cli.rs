@@ -384,6 +384,21 @@ fn deferred_render_stats_and_kernel_bench() {
     let sent: u64 = per_task.iter().map(|x| x["bytes_in"].as_u64().unwrap()).sum();
     assert_eq!(sent, t["bytes_to_coprocessor"].as_u64().unwrap());
     assert!(t["fixed_buffer_bytes"].as_u64().unwrap() > sent);
+    // The host's time by step, and the deferred walk's voxels equal to the direct tracer's.
+    let ph = &v["deferred_phases"];
+    let steps = ["walk", "sort", "plan", "encode", "merge"].map(|k| ph["host_by_step"][k].as_f64().unwrap());
+    assert!(
+        steps.iter().all(|&x| x >= 0.0) && steps.iter().sum::<f64>() <= ph["host"].as_f64().unwrap() + 1e-6
+    );
+    let direct = &v["direct_phases"];
+    for (k, a, b) in [
+        ("mesh_voxels", "primary_mesh_voxels", "shadow_mesh_voxels"),
+        ("scene_voxels", "primary_scene_voxels", "shadow_scene_voxels"),
+    ] {
+        let want = direct[a].as_u64().unwrap() + direct[b].as_u64().unwrap();
+        assert!(want > 0);
+        assert_eq!(ph[k].as_u64().unwrap(), want, "{k}");
+    }
 
     let out = ok(&["bench", "kernel", "--runs", "1"]);
     let lines: Vec<serde_json::Value> =
@@ -400,6 +415,28 @@ fn deferred_render_stats_and_kernel_bench() {
         .iter()
         .all(|l| l["kernel"] == "fast-scalar" && l["program"] == "any-hit" && l["exact"] == false));
     fails(&["bench", "kernel", "--level", "avx1024"], "fast-scalar");
+    // A batch shape of its own.
+    let out = ok(&[
+        "bench",
+        "kernel",
+        "--runs",
+        "1",
+        "--level",
+        "scalar",
+        "--batch-rays",
+        "3",
+        "--batch-tris",
+        "7",
+    ]);
+    let lines: Vec<serde_json::Value> =
+        out.lines().filter(|l| l.starts_with('{')).map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(
+        lines.len() == 2 && lines.iter().all(|l| l["batch_rays"] == 3 && l["batch_triangles"] == 7),
+        "{out}"
+    );
+    // (A usage error, clap's exit status 2.)
+    let o = coray(&["bench", "kernel", "--batch-rays", "0"]);
+    assert!(o.status.code() == Some(2) && String::from_utf8_lossy(&o.stderr).contains("--batch-rays"));
 }
 
 /// Without a Vulkan driver: `--backend gpu` stops with a clear message and exit 1; `--backend
