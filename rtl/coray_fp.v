@@ -368,36 +368,43 @@ module coray_fmul_core #(
         s3_zero <= s2b_zero;
     end
 
-    // Stage 3b: the mask of the bits that shift drops.
+    // Stage 3b: the coarse part of that shift (by a multiple of 8 bits), the mask of the bits
+    // the whole shift drops, and whether the result is below the normal range.
     reg [47:0] s3b_n;
+    reg [47:0] s3b_dc;          // s3_n >> (k rounded down to a multiple of 8)
     reg signed [11:0] s3b_e;
-    reg [5:0] s3b_k;
+    reg [2:0] s3b_kf;           // the rest of the shift
     reg [47:0] s3b_m;           // the bits that shift drops: i < k
+    reg s3b_sub;                // s3_e <= 0
     reg s3b_sign, s3b_nan, s3b_inf, s3b_zero;
     always @(posedge clk) begin
         s3b_n <= s3_n;
+        s3b_dc <= s3_n >> {s3_kc[5:3], 3'b000};
         s3b_e <= s3_e;
-        s3b_k <= s3_kc;
+        s3b_kf <= s3_kc[2:0];
         s3b_m <= ~({48{1'b1}} << s3_kc);
+        s3b_sub <= s3_e <= 0;
         s3b_sign <= s3_sign;
         s3b_nan <= s3_nan;
         s3b_inf <= s3_inf;
         s3b_zero <= s3_zero;
     end
 
-    // Stage 4: such a result is shifted into subnormal position. The bits the shift drops
-    // (bit i where k > i) make the sticky bit: found beside the shift, not after it, from a
-    // mask made a stage earlier (48 compares of the registered shift amount here, fed by one
-    // register across the die, were the pipeline's routed critical path).
-    wire [95:0] den = {s3b_n, 48'b0} >> s3b_k;
+    // Stage 4: such a result is shifted into subnormal position (the fine part of the shift
+    // here: the whole shift and the choice in one stage, seven levels of logic from s3b_e, were
+    // the pipeline's routed critical path). The bits the shift drops (bit i where k > i) make
+    // the sticky bit: found beside the shift, not after it, from a mask made a stage earlier
+    // (48 compares of the registered shift amount here, fed by one register across the die,
+    // were the critical path before).
+    wire [47:0] den = s3b_dc >> s3b_kf;
     wire [47:0] dropped = s3b_n & s3b_m;
     reg [47:0] s4_n;
     reg s4_sticky, s4_over, s4_tiny, s4_e0;
     reg [7:0] s4_e;
     reg s4_sign, s4_nan, s4_inf, s4_zero;
     always @(posedge clk) begin
-        if (s3b_e <= 0 && !FTZ) begin
-            s4_n <= den[95:48];
+        if (s3b_sub && !FTZ) begin
+            s4_n <= den;
             s4_sticky <= |dropped;
             s4_e <= 8'd0;
         end else begin
@@ -412,7 +419,7 @@ module coray_fmul_core #(
         s4_zero <= s3b_zero;
         // FTZ: a product below the normal range is flushed, unless rounding (at full
         // precision) carries it up to the smallest normal: x86 detects tininess after rounding.
-        s4_tiny <= FTZ && s3b_e <= 0;
+        s4_tiny <= FTZ && s3b_sub;
         s4_e0 <= s3b_e == 0;
     end
 
