@@ -803,7 +803,7 @@ fn stats_cmd(
     );
     out.insert(
         "deferred_phases".into(),
-        serde_json::json!({"host": st.host_seconds, "host_by_step": {"walk": st.host_phases.walk, "sort": st.host_phases.sort, "plan": st.host_phases.plan, "encode": st.host_phases.encode, "merge": st.host_phases.merge}, "wait": st.wait_seconds, "lanes": st.lanes.max(1), "coprocessor_busy": sum.coproc_seconds, "wall": wall, "tests": sum.tests, "mesh_voxels": sum.mesh_voxels, "scene_voxels": sum.scene_voxels}),
+        serde_json::json!({"host": st.host_seconds, "host_by_step": st.host_phases.steps().iter().map(|&(k, _, v)| (k.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(), "wait": st.wait_seconds, "lanes": st.lanes.max(1), "coprocessor_busy": sum.coproc_seconds, "wall": wall, "tests": sum.tests, "mesh_voxels": sum.mesh_voxels, "scene_voxels": sum.scene_voxels}),
     );
     if let Some(c) = &sum.cycles {
         let ph = |p: &coray_coproc::BatchCycles| serde_json::json!({"decode": p.decode, "rays": p.rays, "triangles": p.tris, "drain": p.drain, "results": p.write});

@@ -117,6 +117,17 @@ pub struct HostPhases {
 }
 
 impl HostPhases {
+    /// The steps as `(key, label, seconds)`, in the order the tables and the JSON give them.
+    pub fn steps(&self) -> [(&'static str, &'static str, f64); 5] {
+        [
+            ("walk", "walking rays, merging answers", self.walk),
+            ("sort", "sorting requests", self.sort),
+            ("plan", "cutting batches, planning tasks", self.plan),
+            ("encode", "encoding tasks", self.encode),
+            ("merge", "taking in results", self.merge),
+        ]
+    }
+
     fn add(&mut self, o: &HostPhases) {
         self.walk += o.walk;
         self.sort += o.sort;
@@ -484,6 +495,11 @@ struct ShadowBuffers {
 const SLOT_BITS: u32 = 12;
 const REQ_CHUNK: usize = 1 << SLOT_BITS;
 
+/// The run and the place in it of a waiting ray's slot.
+fn slot_parts(i: u32) -> (usize, usize) {
+    ((i >> SLOT_BITS) as usize, i as usize & (REQ_CHUNK - 1))
+}
+
 /// A ray that waits on voxels: its walk state, the answer merged for the voxel it waits on, and
 /// its index in the pass.
 #[derive(Clone, Copy)]
@@ -711,8 +727,8 @@ fn trace_pass(
         slots.par_chunks(REQ_CHUNK).zip(made.par_iter_mut()).for_each(|(ids, out)| {
             out.clear();
             for &i in ids {
-                let (run, len) = runs[(i >> SLOT_BITS) as usize];
-                let k = i as usize & (REQ_CHUNK - 1);
+                let (c, k) = slot_parts(i);
+                let (run, len) = runs[c];
                 assert!(k < len, "slot {i} out of range");
                 // SAFETY: the slots of a wave are distinct (one request per waiting ray) and in
                 // bounds (checked above), so each element is touched by one thread only.
@@ -774,7 +790,7 @@ fn trace_pass(
                         match &mesh.treelets {
                             // A voxel's triangles lie together in the blob: one copy.
                             None => {
-                                let k0 = (mesh.cells[unit as usize].first / 3 + t0) as usize;
+                                let k0 = unit_stored(mesh, unit, t0) as usize;
                                 let k1 = k0 + (t1 - t0) as usize;
                                 out.copy_from_slice(bytemuck::cast_slice(&pos[3 * k0..3 * k1]));
                             }
@@ -850,8 +866,8 @@ fn trace_pass(
             let mut r = 0usize;
             for part in &p.parts {
                 for q in part.req_start..part.req_end {
-                    let i = reqs[q as usize].1;
-                    let w = &mut waiting[(i >> SLOT_BITS) as usize][i as usize & (REQ_CHUNK - 1)];
+                    let (c, k) = slot_parts(reqs[q as usize].1);
+                    let w = &mut waiting[c][k];
                     merge(&mut w.acc, &done.results[r], part.tri_start, any);
                     r += 1;
                 }

@@ -208,14 +208,7 @@ impl Summary {
         }
         let summed = if self.lanes > 1 { format!(" ({} lanes, summed)", self.lanes) } else { String::new() };
         row(&format!("host: walking rays, packing tasks{summed}"), format!("{:.3} s", self.host_seconds));
-        let h = &self.host_phases;
-        for (k, v) in [
-            ("walking rays, merging answers", h.walk),
-            ("sorting requests", h.sort),
-            ("cutting batches, planning tasks", h.plan),
-            ("encoding tasks", h.encode),
-            ("taking in results", h.merge),
-        ] {
+        for (_, k, v) in self.host_phases.steps() {
             row(&format!("  {k}"), format!("{v:.3} s"));
         }
         row(&format!("host: waiting for the co-processor{summed}"), format!("{:.3} s", self.wait_seconds));
@@ -234,14 +227,7 @@ pub fn phase_table(s: &DeferredStats, wall: f64) -> String {
     let _ = writeln!(o, "{:<52} {:>10}", "phase (deferred)", "seconds");
     let _ =
         writeln!(o, "{:<52} {:>10.3}", format!("host: walking rays, packing tasks{summed}"), s.host_seconds);
-    let h = &s.host_phases;
-    for (k, v) in [
-        ("walking rays, merging answers", h.walk),
-        ("sorting requests", h.sort),
-        ("cutting batches, planning tasks", h.plan),
-        ("encoding tasks", h.encode),
-        ("taking in results", h.merge),
-    ] {
+    for (_, k, v) in s.host_phases.steps() {
         let _ = writeln!(o, "{:<52} {:>10.3}", format!("  {k}"), v);
     }
     let _ =
