@@ -327,6 +327,7 @@ fn kernel(a: &BenchArgs) -> Result<()> {
             lanes: 2,
             batch: "voxel".into(),
             treelet_tris: 512,
+            triangles: "inline".into(),
         };
         let mut co = args.open()?;
         let t0 = std::time::Instant::now();

@@ -236,7 +236,8 @@ pub struct CoprocArgs {
     /// Task buffer size in bytes (default 8 MB, as in the thesis).
     #[arg(long, default_value_t = 8 << 20)]
     pub task_bytes: usize,
-    /// Samples in flight: a render traces its bands of `pass-rays / lanes` samples at once.
+    /// Samples in flight: a render traces its bands of at most `pass-rays / lanes` samples at once
+    /// (smaller where a lane would get fewer than two bands).
     #[arg(long, default_value_t = 1 << 20)]
     pub pass_rays: usize,
     /// Host threads tracing bands at once through the one co-processor, so that the host walks
@@ -250,6 +251,12 @@ pub struct CoprocArgs {
     /// The most triangles in a treelet (with --batch treelet).
     #[arg(long, default_value_t = 512)]
     pub treelet_tris: u32,
+    /// Where a batch's triangles travel: `held` (the co-processor holds the scene's triangles,
+    /// tasks carry only rays: protocol version 2, where the backend can; the CPU co-processor
+    /// works in the host's memory) or `inline` (every task carries its batches' triangles,
+    /// version 1, as in the thesis). Backends that cannot hold triangles always get `inline`.
+    #[arg(long, default_value = "held", value_parser = ["held", "inline"])]
+    pub triangles: String,
 }
 
 impl CoprocArgs {
@@ -267,6 +274,7 @@ impl CoprocArgs {
             task_bytes: self.task_bytes,
             pass_rays: self.pass_rays,
             lanes: self.lanes,
+            hold: self.triangles == "held",
         })
     }
 
@@ -792,6 +800,7 @@ fn stats_cmd(
         "transfers".into(),
         serde_json::json!({
             "bytes_to_coprocessor": sum.bytes_to, "bytes_from_coprocessor": sum.bytes_from,
+            "held_triangle_bytes": sum.held_bytes,
             "fixed_buffer_bytes": sum.fixed_buffer_bytes,
             "fixed_buffer_waste_bytes": sum.fixed_buffer_bytes.saturating_sub(sum.bytes_to + sum.bytes_from),
             "per_task": st.tasks.iter().map(|t| serde_json::json!({

@@ -384,6 +384,15 @@ fn deferred_render_stats_and_kernel_bench() {
     let sent: u64 = per_task.iter().map(|x| x["bytes_in"].as_u64().unwrap()).sum();
     assert_eq!(sent, t["bytes_to_coprocessor"].as_u64().unwrap());
     assert!(t["fixed_buffer_bytes"].as_u64().unwrap() > sent);
+    // The CPU co-processor held the triangles; with `--triangles inline` the tasks carry them.
+    assert!(t["held_triangle_bytes"].as_u64().unwrap() > 0);
+    assert!(out.contains("triangles held by the co-processor"), "{out}");
+    let inline = d.join("stats-inline.json");
+    ok(&["stats", "-s", s(&scene), "-v", s(&view), "--triangles", "inline", "--json", s(&inline)]);
+    let vi: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&inline).unwrap()).unwrap();
+    assert_eq!(vi["transfers"]["held_triangle_bytes"].as_u64(), Some(0));
+    assert!(vi["transfers"]["bytes_to_coprocessor"].as_u64().unwrap() > 2 * sent);
+    assert_eq!(vi["batches"]["primary_waves"], v["batches"]["primary_waves"]);
     // The host's time by step, and the deferred walk's voxels equal to the direct tracer's.
     let ph = &v["deferred_phases"];
     let steps = ["walk", "sort", "plan", "encode", "merge"].map(|k| ph["host_by_step"][k].as_f64().unwrap());

@@ -3,10 +3,11 @@
 //! Two slots: while the worker runs one task the host fills the next.
 
 use crate::kernel::{run_bundles, Level};
-use crate::protocol::{Bundles, TaskView, WireHit, RESULT_WORDS};
+use crate::protocol::{Bundles, Held, TaskView, WireHit, RESULT_WORDS};
 use crate::worker::Worker;
 use crate::{Completed, CoprocError, Coprocessor};
 use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// Ray bundles per parallel work item.
@@ -16,6 +17,9 @@ pub struct CpuCoprocessor {
     level: Level,
     max_bytes: usize,
     worker: Worker,
+    /// The triangles of version 2 tasks: the host's own memory, shared with the worker.
+    held: Option<Held>,
+    shared: Arc<Mutex<Option<Held>>>,
 }
 
 /// Runs one task buffer: decode, kernel, results. Public for benchmarks and other backends' tests.
@@ -23,7 +27,16 @@ pub fn run_task_parallel(
     words: &[u32],
     level: Level,
 ) -> Result<(Vec<WireHit>, u64), crate::protocol::ProtocolError> {
-    let view = TaskView::parse(words)?;
+    run_task_held(words, level, None)
+}
+
+/// [`run_task_parallel`] for either protocol version, version 2 against `held`.
+pub fn run_task_held(
+    words: &[u32],
+    level: Level,
+    held: Option<&Held>,
+) -> Result<(Vec<WireHit>, u64), crate::protocol::ProtocolError> {
+    let view = TaskView::parse_held(words, held)?;
     let mut out = vec![WireHit::MISS; view.total_rays as usize];
     let rb = view.bundles.rays as usize;
     let mut items = Vec::new();
@@ -57,10 +70,13 @@ impl CpuCoprocessor {
         let level = level.filter(|l| l.available()).unwrap_or_else(Level::best);
         let name = format!("cpu-{}", level.name());
         let backend = name.clone();
+        let shared: Arc<Mutex<Option<Held>>> = Arc::default();
+        let held = shared.clone();
         let worker = Worker::spawn(&name, "coray-cpu-coproc", 2, "the worker thread stopped", move || {
             Box::new(move |id, buffer: Vec<u32>| {
                 let t0 = Instant::now();
-                match run_task_parallel(&buffer, level) {
+                let held = held.lock().unwrap_or_else(|e| e.into_inner()).clone();
+                match run_task_held(&buffer, level, held.as_ref()) {
                     Ok((results, tests)) => Ok(Completed {
                         id,
                         bytes_in: 4 * buffer.len() as u64,
@@ -76,7 +92,7 @@ impl CpuCoprocessor {
             })
         })
         .expect("spawning the CPU co-processor thread");
-        CpuCoprocessor { level, max_bytes: 1 << 30, worker }
+        CpuCoprocessor { level, max_bytes: 1 << 30, worker, held: None, shared }
     }
 
     pub fn level(&self) -> Level {
@@ -115,5 +131,19 @@ impl Coprocessor for CpuCoprocessor {
 
     fn in_flight(&self) -> usize {
         self.worker.in_flight()
+    }
+
+    /// Holds `held` (no copy: the co-processor works in the host's memory).
+    fn hold(&mut self, held: Held) -> bool {
+        if self.in_flight() > 0 {
+            return false;
+        }
+        *self.shared.lock().unwrap_or_else(|e| e.into_inner()) = Some(held.clone());
+        self.held = Some(held);
+        true
+    }
+
+    fn held(&self) -> Option<&Held> {
+        self.held.as_ref()
     }
 }

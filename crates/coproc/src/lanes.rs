@@ -27,7 +27,7 @@
 //! assert_eq!(ts, vec![(7, 1.0), (7, 2.0)]);
 //! ```
 
-use crate::protocol::Bundles;
+use crate::protocol::{Bundles, Held};
 use crate::{Completed, CoprocError, Coprocessor};
 use std::collections::VecDeque;
 use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
@@ -44,6 +44,7 @@ struct Info {
     slots: usize,
     max_task_bytes: usize,
     max_batch_rays: usize,
+    held: Option<Held>,
 }
 
 /// One host thread's handle on a shared co-processor (see the module documentation).
@@ -80,6 +81,13 @@ impl Coprocessor for Lane {
     }
     fn max_batch_rays(&self) -> usize {
         self.info.max_batch_rays
+    }
+    /// A lane cannot change what the shared co-processor holds (hold before sharing it).
+    fn hold(&mut self, _: Held) -> bool {
+        false
+    }
+    fn held(&self) -> Option<&Held> {
+        self.info.held.as_ref()
     }
     fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError> {
         if self.in_flight >= self.info.slots {
@@ -126,6 +134,7 @@ pub fn with_lanes<R>(co: &mut dyn Coprocessor, lanes: usize, f: impl FnOnce(Vec<
         slots: co.slots(),
         max_task_bytes: co.max_task_bytes(),
         max_batch_rays: co.max_batch_rays(),
+        held: co.held().cloned(),
     };
     let (to, starts) = channel::<Start>();
     let mut answers = Vec::new();

@@ -27,7 +27,7 @@ pub mod peak;
 pub mod protocol;
 pub mod worker;
 
-use protocol::{Bundles, ProtocolError, WireHit};
+use protocol::{Bundles, Held, ProtocolError, WireHit};
 
 /// A task that came back.
 #[derive(Clone, Debug)]
@@ -132,5 +132,18 @@ pub trait Coprocessor: Send {
     /// batches by rays.
     fn max_batch_rays(&self) -> usize {
         usize::MAX
+    }
+    /// Takes `held` as the triangles of later version 2 tasks (protocol version 2: the task
+    /// names a held mesh and a triangle range instead of carrying the triangles), replacing
+    /// what it held before; only while no task is in flight. Returns whether it now holds
+    /// them; a backend that cannot hold triangles (the default) returns `false` and takes
+    /// version 1 tasks only.
+    fn hold(&mut self, held: Held) -> bool {
+        let _ = held;
+        false
+    }
+    /// The triangles held for version 2 tasks, if any.
+    fn held(&self) -> Option<&Held> {
+        None
     }
 }

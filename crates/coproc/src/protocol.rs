@@ -1,10 +1,10 @@
-//! The co-processor wire protocol, version 1 (see `docs/coprocessor-protocol.md`).
+//! The co-processor wire protocol, versions 1 and 2 (see `docs/coprocessor-protocol.md`).
 //!
 //! A task buffer is a sequence of little-endian 32-bit words:
 //!
 //! ```text
 //! word 0   magic 0x4B545243 ("CRTK")
-//! word 1   version (low 16 bits) = 1, program (high 16 bits): 0 closest hit, 1 any hit
+//! word 1   version (low 16 bits) = 1 or 2, program (high 16 bits): 0 closest hit, 1 any hit
 //! word 2   batch count B
 //! word 3   total rays R (unpadded)
 //! word 4   total triangles T (unpadded)
@@ -21,14 +21,23 @@
 //!            a multiple of the triangle bundle size
 //! ```
 //!
+//! Version 2 is version 1 with the triangles held by the co-processor ([`Held`], given once
+//! before the tasks with [`crate::Coprocessor::hold`]; the thesis's 3.1: the models in the
+//! co-processor's own memory): a batch's triangle offset is the index of its first triangle in
+//! a held mesh, its control word's last word that mesh's index, and the task carries no
+//! triangles, only rays.
+//!
 //! Results, one per real ray in task order (batch by batch): 4 words, `t`, `u`, `v` as f32 and
 //! the index of the hit triangle within its batch as u32 (`u32::MAX` and `t = +inf` on a miss).
 //! On equal `t` the lower triangle index wins; any-hit returns the first hit in triangle order.
 
+use std::sync::Arc;
 use thiserror::Error;
 
 pub const TASK_MAGIC: u32 = 0x4B54_5243;
 pub const PROTOCOL_VERSION: u16 = 1;
+/// The version of tasks whose triangles the co-processor holds.
+pub const HELD_VERSION: u16 = 2;
 pub const HEADER_WORDS: usize = 8;
 pub const BATCH_WORDS: usize = 8;
 pub const RAY_WORDS: usize = 8;
@@ -81,6 +90,8 @@ pub struct BatchHeader {
     pub tri_count: u32,
     pub tri_bundles: u32,
     pub result_offset: u32,
+    /// The held mesh of its triangles (version 2; 0 in version 1).
+    pub mesh: u32,
 }
 
 /// Why a task buffer was refused: the field and what was wrong with it.
@@ -90,8 +101,10 @@ pub enum ProtocolError {
     Size(usize),
     #[error("task word 0 (magic) is {0:#010x}, expected 0x4b545243")]
     Magic(u32),
-    #[error("task word 1: protocol version {0}, this build speaks version 1")]
+    #[error("task word 1: protocol version {0}, this build speaks versions 1 and 2")]
     Version(u16),
+    #[error("task word 1: version 2 (triangles held by the co-processor), but this co-processor holds no triangles")]
+    NotHeld,
     #[error("task word 1: program {0} is not 0 (closest hit) or 1 (any hit)")]
     Program(u16),
     #[error("task word 5: the header says {stated} words, the buffer holds {actual}")]
@@ -124,9 +137,64 @@ impl Default for Bundles {
 /// The bytes a batch of `rays` rays and `tris` triangles takes in a task (its control word,
 /// padded rays and padded triangles).
 pub fn batch_bytes(rays: usize, tris: usize, b: Bundles) -> usize {
-    4 * (BATCH_WORDS
-        + rays.div_ceil(b.rays as usize) * b.rays as usize * RAY_WORDS
-        + tris.div_ceil(b.tris as usize) * b.tris as usize * TRI_WORDS)
+    held_batch_bytes(rays, b) + 4 * tris.div_ceil(b.tris as usize) * b.tris as usize * TRI_WORDS
+}
+
+/// The bytes a batch of `rays` rays takes in a version 2 task (its control word and padded
+/// rays; the triangles are held).
+pub fn held_batch_bytes(rays: usize, b: Bundles) -> usize {
+    4 * (BATCH_WORDS + rays.div_ceil(b.rays as usize) * b.rays as usize * RAY_WORDS)
+}
+
+/// A mesh's triangles as the co-processor holds them: 9 f32 per triangle, the layout of a
+/// task's triangles (unpadded).
+pub type HeldMesh = Arc<dyn AsRef<[f32]> + Send + Sync>;
+
+/// The triangles a co-processor holds for version 2 tasks: one slice per mesh, shared (the
+/// host's own copy, memory-mapped, for a co-processor in the host's memory).
+#[derive(Clone, Default)]
+pub struct Held {
+    meshes: Arc<[HeldMesh]>,
+}
+
+impl std::fmt::Debug for Held {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Held").field("meshes", &self.meshes.len()).field("bytes", &self.bytes()).finish()
+    }
+}
+
+impl Held {
+    pub fn new(meshes: Vec<HeldMesh>) -> Held {
+        Held { meshes: meshes.into() }
+    }
+
+    /// Mesh `m`'s triangles (9 words each), if it is held.
+    pub fn mesh(&self, m: u32) -> Option<&[f32]> {
+        self.meshes.get(m as usize).map(|x| (**x).as_ref())
+    }
+
+    pub fn len(&self) -> usize {
+        self.meshes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.meshes.is_empty()
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> u64 {
+        self.meshes.iter().map(|m| 4 * (**m).as_ref().len() as u64).sum()
+    }
+
+    /// Whether these are exactly `meshes` (the same memory, mesh by mesh). The held slices
+    /// keep their memory alive, so equal addresses mean equal triangles.
+    pub fn is(&self, meshes: &[&[f32]]) -> bool {
+        self.meshes.len() == meshes.len()
+            && self.meshes.iter().zip(meshes).all(|(h, m)| {
+                let h = (**h).as_ref();
+                std::ptr::eq(h.as_ptr(), m.as_ptr()) && h.len() == m.len()
+            })
+    }
 }
 
 /// Builds a task buffer batch by batch.
@@ -162,6 +230,33 @@ impl TaskBuilder {
     }
 
     /// Encodes the task into `out` (cleared first), reusing its allocation.
+    /// The same task in version 2: its batches' triangles, batch after batch, as one held mesh
+    /// (mesh `mesh` of the returned [`Held`], after `mesh` empty ones), and the task encoded
+    /// against it.
+    pub fn encode_held(&self, mesh: u32) -> (Held, Vec<u32>) {
+        let tris: Vec<f32> = self.batches.iter().flat_map(|(_, t)| t.iter().flatten().copied()).collect();
+        let mut meshes: Vec<HeldMesh> = (0..mesh).map(|_| Arc::new(Vec::<f32>::new()) as HeldMesh).collect();
+        meshes.push(Arc::new(tris));
+        let mut first = Vec::with_capacity(self.batches.len());
+        let mut n = 0u32;
+        for (_, t) in &self.batches {
+            first.push(n);
+            n += t.len() as u32;
+        }
+        let sizes: Vec<(usize, usize)> = self.batches.iter().map(|(r, t)| (r.len(), t.len())).collect();
+        let mut out = Vec::new();
+        let ray = |b: usize, i: usize| self.batches[b].0[i];
+        encode_task_from(
+            self.program,
+            self.bundles,
+            &sizes,
+            &ray,
+            TriSource::Held(&|b| (mesh, first[b])),
+            &mut out,
+        );
+        (Held::new(meshes), out)
+    }
+
     pub fn encode_into(&self, out: &mut Vec<u32>) {
         let sizes: Vec<(usize, usize)> = self.batches.iter().map(|(r, t)| (r.len(), t.len())).collect();
         encode_task(
@@ -184,10 +279,8 @@ impl TaskBuilder {
 
 /// Encodes a task whose batch `b` has `sizes[b] = (rays, triangles)`, asking `ray(b, i)` for
 /// its rays and `tris(b, out)` to write its triangles into `out` (exactly `9 * sizes[b].1`
-/// words: the vertices' coordinates as f32 bits, in one copy where they lie together): the
-/// one place the layout is written. `out` is cleared first. The batches are written in
-/// parallel (a task's rays and triangles are megabytes; one thread copying them was a tenth of
-/// a deferred render whose waves make one task each).
+/// words: the vertices' coordinates as f32 bits, in one copy where they lie together). A
+/// version 1 task; [`encode_task_from`] also writes version 2 ones.
 pub fn encode_task(
     program: Program,
     bundles: Bundles,
@@ -196,9 +289,41 @@ pub fn encode_task(
     tris: impl Fn(usize, &mut [u32]) + Sync,
     out: &mut Vec<u32>,
 ) {
+    encode_task_from(program, bundles, sizes, &ray, TriSource::Inline(&tris), out)
+}
+
+/// Where the triangles of the batches come from when a task is encoded.
+#[derive(Clone, Copy)]
+pub enum TriSource<'f> {
+    /// In the task (version 1): `f(b, out)` writes batch `b`'s triangles into `out`.
+    Inline(&'f (dyn Fn(usize, &mut [u32]) + Sync)),
+    /// Held by the co-processor (version 2): `f(b)` is batch `b`'s (held mesh, first triangle).
+    Held(&'f (dyn Fn(usize) -> (u32, u32) + Sync)),
+}
+
+/// Encodes a task (see [`encode_task`]) with its triangles from `tris`: the one place the
+/// layout is written. The batches are written in parallel (a task's rays and triangles are
+/// megabytes; one thread copying them was a tenth of a deferred render whose waves make one
+/// task each).
+pub fn encode_task_from(
+    program: Program,
+    bundles: Bundles,
+    sizes: &[(usize, usize)],
+    ray: &(dyn Fn(usize, usize) -> WireRay + Sync),
+    tris: TriSource<'_>,
+    out: &mut Vec<u32>,
+) {
     use rayon::prelude::*;
     let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
-    let words = HEADER_WORDS + sizes.iter().map(|&(r, t)| batch_bytes(r, t, bundles) / 4).sum::<usize>();
+    let held = matches!(tris, TriSource::Held(_));
+    let bytes = |nr: usize, nt: usize| {
+        if held {
+            held_batch_bytes(nr, bundles)
+        } else {
+            batch_bytes(nr, nt, bundles)
+        }
+    };
+    let words = HEADER_WORDS + sizes.iter().map(|&(r, t)| bytes(r, t) / 4).sum::<usize>();
     // Every word is written below, padding included, so a reused buffer is not cleared first
     // (a memset of megabytes per task): it is only cut or grown to size.
     if out.len() > words {
@@ -209,9 +334,10 @@ pub fn encode_task(
     let (control, payload) = out.split_at_mut(HEADER_WORDS + BATCH_WORDS * sizes.len());
     let total_rays: usize = sizes.iter().map(|x| x.0).sum();
     let total_tris: usize = sizes.iter().map(|x| x.1).sum();
+    let version = if held { HELD_VERSION } else { PROTOCOL_VERSION };
     control[..HEADER_WORDS].copy_from_slice(&[
         TASK_MAGIC,
-        PROTOCOL_VERSION as u32 | ((program as u32) << 16),
+        version as u32 | ((program as u32) << 16),
         sizes.len() as u32,
         total_rays as u32,
         total_tris as u32,
@@ -221,10 +347,22 @@ pub fn encode_task(
     ]);
     let mut off = HEADER_WORDS + BATCH_WORDS * sizes.len();
     let mut result = 0u32;
-    for (&(nr, nt), cw) in sizes.iter().zip(control[HEADER_WORDS..].chunks_exact_mut(BATCH_WORDS)) {
+    for (b, (&(nr, nt), cw)) in
+        sizes.iter().zip(control[HEADER_WORDS..].chunks_exact_mut(BATCH_WORDS)).enumerate()
+    {
         let ray_off = off;
-        let tri_off = ray_off + nr.div_ceil(rb) * rb * RAY_WORDS;
-        off = tri_off + nt.div_ceil(tb) * tb * TRI_WORDS;
+        let (tri_off, mesh) = match tris {
+            TriSource::Inline(_) => {
+                let t = ray_off + nr.div_ceil(rb) * rb * RAY_WORDS;
+                off = t + nt.div_ceil(tb) * tb * TRI_WORDS;
+                (t, 0)
+            }
+            TriSource::Held(at) => {
+                off = ray_off + nr.div_ceil(rb) * rb * RAY_WORDS;
+                let (mesh, first) = at(b);
+                (first as usize, mesh)
+            }
+        };
         cw.copy_from_slice(&[
             ray_off as u32,
             nr as u32,
@@ -233,7 +371,7 @@ pub fn encode_task(
             nt as u32,
             nt.div_ceil(tb) as u32,
             result,
-            0,
+            mesh,
         ]);
         result += nr as u32;
     }
@@ -242,7 +380,7 @@ pub fn encode_task(
     let mut rest = payload;
     let mut parts = Vec::with_capacity(sizes.len());
     for (b, &(nr, nt)) in sizes.iter().enumerate() {
-        let (part, tail) = rest.split_at_mut(batch_bytes(nr, nt, bundles) / 4 - BATCH_WORDS);
+        let (part, tail) = rest.split_at_mut(bytes(nr, nt) / 4 - BATCH_WORDS);
         parts.push((b, part));
         rest = tail;
     }
@@ -260,9 +398,11 @@ pub fn encode_task(
                 }
             }
         }
-        let (real, padding) = tri_part.split_at_mut(nt * TRI_WORDS);
-        tris(b, real);
-        padding.fill(0);
+        if let TriSource::Inline(write) = tris {
+            let (real, padding) = tri_part.split_at_mut(nt * TRI_WORDS);
+            write(b, real);
+            padding.fill(0);
+        }
     });
     debug_assert_eq!(out.len(), words);
 }
@@ -277,6 +417,8 @@ pub struct TaskView<'a> {
     pub batch_count: u32,
     pub total_rays: u32,
     pub total_tris: u32,
+    /// The triangles the co-processor holds, for a version 2 task (`None` for version 1).
+    pub held: Option<&'a Held>,
 }
 
 impl<'a> TaskView<'a> {
@@ -291,8 +433,14 @@ impl<'a> TaskView<'a> {
         }
     }
 
-    /// Decodes and checks a task given as words.
+    /// Decodes and checks a task given as words (version 1: a co-processor that holds no
+    /// triangles refuses version 2 tasks).
     pub fn parse(w: &'a [u32]) -> Result<TaskView<'a>, ProtocolError> {
+        TaskView::parse_held(w, None)
+    }
+
+    /// Decodes and checks a task of either version, version 2 against the triangles `held`.
+    pub fn parse_held(w: &'a [u32], held: Option<&'a Held>) -> Result<TaskView<'a>, ProtocolError> {
         if w.len() < HEADER_WORDS {
             return Err(ProtocolError::Size(w.len() * 4));
         }
@@ -300,9 +448,11 @@ impl<'a> TaskView<'a> {
             return Err(ProtocolError::Magic(w[0]));
         }
         let version = (w[1] & 0xffff) as u16;
-        if version != PROTOCOL_VERSION {
-            return Err(ProtocolError::Version(version));
-        }
+        let held = match version {
+            PROTOCOL_VERSION => None,
+            HELD_VERSION => Some(held.ok_or(ProtocolError::NotHeld)?),
+            _ => return Err(ProtocolError::Version(version)),
+        };
         let program = match (w[1] >> 16) as u16 {
             0 => Program::ClosestHit,
             1 => Program::AnyHit,
@@ -320,8 +470,15 @@ impl<'a> TaskView<'a> {
         if ctrl_end > w.len() as u64 {
             return Err(ProtocolError::Batches(nb));
         }
-        let view =
-            TaskView { words: w, program, bundles, batch_count: nb, total_rays: w[3], total_tris: w[4] };
+        let view = TaskView {
+            words: w,
+            program,
+            bundles,
+            batch_count: nb,
+            total_rays: w[3],
+            total_tris: w[4],
+            held,
+        };
         let (mut rays, mut tris) = (0u64, 0u64);
         let len = w.len() as u64;
         for b in 0..nb {
@@ -341,13 +498,30 @@ impl<'a> TaskView<'a> {
             if (h.ray_offset as u64) < ctrl_end || ray_end > len {
                 return bad("ray offset", h.ray_offset, "the rays lie outside the buffer's data area");
             }
-            let tri_end = h.tri_offset as u64 + h.tri_bundles as u64 * bundles.tris as u64 * TRI_WORDS as u64;
-            if (h.tri_offset as u64) < ctrl_end || tri_end > len {
-                return bad(
-                    "triangle offset",
-                    h.tri_offset,
-                    "the triangles lie outside the buffer's data area",
-                );
+            match held {
+                None => {
+                    let tri_end =
+                        h.tri_offset as u64 + h.tri_bundles as u64 * bundles.tris as u64 * TRI_WORDS as u64;
+                    if (h.tri_offset as u64) < ctrl_end || tri_end > len {
+                        return bad(
+                            "triangle offset",
+                            h.tri_offset,
+                            "the triangles lie outside the buffer's data area",
+                        );
+                    }
+                }
+                Some(held) => {
+                    let Some(mesh) = held.mesh(h.mesh) else {
+                        return bad("held mesh", h.mesh, "the co-processor holds no such mesh");
+                    };
+                    if h.tri_offset as u64 + h.tri_count as u64 > (mesh.len() / TRI_WORDS) as u64 {
+                        return bad(
+                            "triangle offset",
+                            h.tri_offset,
+                            "the triangles lie outside the held mesh",
+                        );
+                    }
+                }
             }
             if h.result_offset as u64 != rays {
                 return bad("result offset", h.result_offset, "must equal the rays of the batches before it");
@@ -380,6 +554,7 @@ impl<'a> TaskView<'a> {
             tri_count: w[4],
             tri_bundles: w[5],
             result_offset: w[6],
+            mesh: w[7],
         }
     }
 
@@ -394,11 +569,17 @@ impl<'a> TaskView<'a> {
         bytemuck::cast_slice(&self.words[h.ray_offset as usize..h.ray_offset as usize + n])
     }
 
-    /// The f32 words of a batch's triangles, 9 per triangle (padding excluded).
+    /// The f32 words of a batch's triangles, 9 per triangle (padding excluded): in the task, or
+    /// in the held mesh for version 2.
     pub fn tris(&self, h: &BatchHeader) -> &'a [f32] {
-        bytemuck::cast_slice(
-            &self.words[h.tri_offset as usize..h.tri_offset as usize + h.tri_count as usize * TRI_WORDS],
-        )
+        let (first, n) = (h.tri_offset as usize, h.tri_count as usize * TRI_WORDS);
+        match self.held {
+            None => bytemuck::cast_slice(&self.words[first..first + n]),
+            Some(held) => {
+                let mesh = held.mesh(h.mesh).expect("checked when parsed");
+                &mesh[first * TRI_WORDS..first * TRI_WORDS + n]
+            }
+        }
     }
 
     /// Ray `i` of a batch, read from its bundle.
@@ -483,6 +664,39 @@ mod tests {
     }
 
     #[test]
+    fn held_tasks_round_trip_and_name_the_bad_field() {
+        for bundles in [Bundles { rays: 8, tris: 1 }, Bundles { rays: 4, tris: 8 }] {
+            let t = sample(Program::ClosestHit, bundles);
+            let (held, w) = t.encode_held(2);
+            assert_eq!((held.len(), held.bytes()), (3, 4 * 9 * 4));
+            // Only the rays travel: header, two control words, 2 and 1 ray bundles.
+            let rb = bundles.rays as usize;
+            assert_eq!(w.len(), HEADER_WORDS + 2 * BATCH_WORDS + (11usize.div_ceil(rb) + 1) * rb * RAY_WORDS);
+            assert_eq!(TaskView::parse(&w).unwrap_err(), ProtocolError::NotHeld);
+            let v = TaskView::parse_held(&w, Some(&held)).unwrap();
+            assert_eq!((v.batch_count, v.total_rays, v.total_tris), (2, 12, 4));
+            let (b0, b1) = (v.batch(0), v.batch(1));
+            assert_eq!(v.tris(&b0), &[[1.0f32; 9], [2.0; 9], [3.0; 9]].concat()[..]);
+            assert_eq!(v.tris(&b1), &[4.0f32; 9][..]);
+            assert_eq!((b1.mesh, b1.tri_offset, v.ray(&b1, 0).origin[0]), (2, 3, 20.0));
+            // A version 1 task decodes the same against held triangles (they are not used).
+            let inline = t.encode();
+            let v1 = TaskView::parse_held(&inline, Some(&held)).unwrap();
+            assert_eq!(v1.tris(&v1.batch(0)), v.tris(&b0));
+            let check = |f: &dyn Fn(&mut Vec<u32>), want: &str| {
+                let mut x = w.clone();
+                f(&mut x);
+                let e = TaskView::parse_held(&x, Some(&held)).unwrap_err().to_string();
+                assert!(e.contains(want), "expected \"{want}\" in: {e}");
+            };
+            check(&|x| x[HEADER_WORDS + 8 + 7] = 3, "held mesh");
+            check(&|x| x[HEADER_WORDS + 8 + 3] = 4, "outside the held mesh");
+            check(&|x| x[HEADER_WORDS + 3] = u32::MAX, "outside the held mesh");
+            check(&|x| x[HEADER_WORDS] = 3, "ray offset");
+        }
+    }
+
+    #[test]
     fn decoder_names_the_bad_field() {
         let w = sample(Program::ClosestHit, Bundles::default()).encode();
         let check = |f: &dyn Fn(&mut Vec<u32>), want: &str| {
@@ -492,7 +706,8 @@ mod tests {
             assert!(e.contains(want), "expected \"{want}\" in: {e}");
         };
         check(&|x| x[0] = 7, "magic");
-        check(&|x| x[1] = 2, "version 2");
+        check(&|x| x[1] = 3, "version 3");
+        check(&|x| x[1] = 2, "holds no triangles");
         check(&|x| x[1] = 1 | (5 << 16), "program 5");
         check(&|x| x[2] = 1000, "batch control words");
         check(&|x| x[3] = 99, "total rays");

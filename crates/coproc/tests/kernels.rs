@@ -3,7 +3,7 @@
 //! fast kernel's levels against its scalar level bit for bit, and against the exact kernel and
 //! a double-precision Moller-Trumbore within stated tolerances.
 
-use coray_coproc::cpu::{run_task_parallel, CpuCoprocessor};
+use coray_coproc::cpu::{run_task_held, run_task_parallel, CpuCoprocessor};
 use coray_coproc::kernel::{run_task, Level};
 use coray_coproc::protocol::{Bundles, Program, TaskBuilder, WireHit, WireRay};
 use coray_coproc::Coprocessor;
@@ -91,7 +91,8 @@ fn simd_levels_match_scalar_bit_for_bit() {
     let mut hits = 0;
     for round in 0..40 {
         for program in [Program::ClosestHit, Program::AnyHit] {
-            let w = random_task(&mut rng, program, 8 + round % 5).encode();
+            let task = random_task(&mut rng, program, 8 + round % 5);
+            let w = task.encode();
             let view = coray_coproc::protocol::TaskView::parse(&w).unwrap();
             let (exact, _) = run_task(&view, Level::Scalar);
             let (fast, _) = run_task(&view, Level::FastScalar);
@@ -110,6 +111,10 @@ fn simd_levels_match_scalar_bit_for_bit() {
                 }
                 let (par, _) = run_task_parallel(&w, l).unwrap();
                 assert!(same(&got, &par), "{l:?} parallel run differs");
+                // The same task with its triangles held: the same answers.
+                let (held, hw) = task.encode_held(1);
+                let (h, _) = run_task_held(&hw, l, Some(&held)).unwrap();
+                assert!(same(&got, &h), "{l:?} held run differs");
             }
         }
     }
@@ -262,6 +267,23 @@ fn backend_runs_tasks_in_flight_and_reports_bad_ones() {
     let e = co.wait().unwrap_err().to_string();
     assert!(e.contains("task 4") && e.contains("batch control words"), "{e}");
     assert!(co.wait().is_err());
+    // Version 2: refused until the triangles are held, then answered as the version 1 task.
+    let t = random_task(&mut rng, Program::ClosestHit, 6);
+    let (held, hw) = t.encode_held(0);
+    co.start(5, hw.clone()).unwrap();
+    let e = co.wait().unwrap_err().to_string();
+    assert!(e.contains("task 5") && e.contains("holds no triangles"), "{e}");
+    assert!(co.held().is_none() && co.hold(held.clone()));
+    assert!(co.held().is_some());
+    co.start(6, t.encode()).unwrap();
+    co.start(7, hw).unwrap();
+    let (a, b) = (co.wait().unwrap(), co.wait().unwrap());
+    assert!(same(&a.results, &b.results) && a.results.iter().any(|h| h.is_hit()));
+    assert!(b.bytes_in < a.bytes_in);
+    // Not while tasks are in flight.
+    co.start(8, a.buffer).unwrap();
+    assert!(!co.hold(held));
+    co.wait().unwrap();
 }
 
 #[test]

@@ -22,6 +22,7 @@
 
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 pub const BLOB_MAGIC: &[u8; 8] = b"CORAYBLB";
 pub const BLOB_VERSION: u32 = 1;
@@ -42,9 +43,32 @@ enum Storage {
     Owned(Vec<u32>),
 }
 
+impl Storage {
+    fn words(&self) -> &[u32] {
+        match self {
+            Storage::Mapped(m) => bytemuck::cast_slice(&m[..m.len() & !3]),
+            Storage::Owned(w) => w,
+        }
+    }
+}
+
+/// A blob's vertex positions, sharing its memory ([`MeshBlob::shared_positions`]).
+#[derive(Clone)]
+pub struct SharedPositions {
+    storage: Arc<Storage>,
+    start: usize,
+    len: usize,
+}
+
+impl AsRef<[f32]> for SharedPositions {
+    fn as_ref(&self) -> &[f32] {
+        bytemuck::cast_slice(&self.storage.words()[self.start..self.start + self.len])
+    }
+}
+
 /// A loaded (memory-mapped) blob.
 pub struct MeshBlob {
-    storage: Storage,
+    storage: Arc<Storage>,
     vertex_count: usize,
     source_triangles: u32,
     payload_crc: u32,
@@ -169,7 +193,7 @@ impl MeshBlob {
             Storage::Owned(words)
         };
         let blob = MeshBlob {
-            storage,
+            storage: Arc::new(storage),
             vertex_count: v as usize,
             source_triangles: s,
             payload_crc: crc,
@@ -186,7 +210,7 @@ impl MeshBlob {
     /// needs out of the blob (a BVH build), so that memory holds only what is still in use.
     pub fn release_pages(&self) {
         #[cfg(unix)]
-        if let Storage::Mapped(m) = &self.storage {
+        if let Storage::Mapped(m) = &*self.storage {
             // SAFETY: the map is a read-only shared mapping of a file nobody writes in place (see
             // `open`); MADV_DONTNEED on it discards no data: the next access reads the same
             // bytes back from the file.
@@ -195,9 +219,17 @@ impl MeshBlob {
     }
 
     fn words(&self) -> &[u32] {
-        match &self.storage {
-            Storage::Mapped(m) => bytemuck::cast_slice(&m[..m.len() & !3]),
-            Storage::Owned(w) => w,
+        self.storage.words()
+    }
+
+    /// The vertex positions ([`MeshBlob::positions`], 9 floats per stored triangle) as a
+    /// handle that shares the blob's memory (no copy) and keeps it alive, for a co-processor
+    /// that holds a scene's triangles.
+    pub fn shared_positions(&self) -> SharedPositions {
+        SharedPositions {
+            storage: self.storage.clone(),
+            start: BLOB_HEADER_BYTES / 4,
+            len: 3 * self.vertex_count,
         }
     }
 

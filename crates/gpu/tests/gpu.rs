@@ -173,7 +173,12 @@ fn deferred_render_on_the_gpu_matches_the_cpu() {
     let cam = coray_render::camera::Camera::from_view(&coray_formats::view::read_view(&gen.view).unwrap());
     let opts = coray_render::direct::RenderOptions::default();
     let mut cpu = CpuCoprocessor::new(None);
-    let d = coray_render::deferred::DeferredOptions { task_bytes: 256 << 10, pass_rays: 1 << 20, lanes: 2 };
+    let d = coray_render::deferred::DeferredOptions {
+        task_bytes: 256 << 10,
+        pass_rays: 1 << 20,
+        lanes: 2,
+        hold: true,
+    };
     let (a, _) = coray_render::deferred::render(&scene, &cam, &opts, &d, &mut cpu, &|_| {}).unwrap();
     let (b, st) = coray_render::deferred::render(&scene, &cam, &opts, &d, &mut g, &|_| {}).unwrap();
     assert!(st.tasks.len() > 2);

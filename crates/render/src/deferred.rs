@@ -21,8 +21,8 @@ use coray_accel::bvh::wide::cull_limit;
 use coray_accel::grid::Dda;
 use coray_accel::{Hit, Scene};
 use coray_coproc::protocol::{
-    batch_bytes, encode_task, Bundles, Program, WireHit, WireRay, BATCH_WORDS, HEADER_WORDS, RAY_WORDS,
-    TRI_WORDS,
+    batch_bytes, encode_task_from, held_batch_bytes, Bundles, Program, TriSource, WireHit, WireRay,
+    BATCH_WORDS, HEADER_WORDS, RAY_WORDS, TRI_WORDS,
 };
 use coray_coproc::{BatchCycles, CoprocError, Coprocessor};
 use coray_geom::Ray;
@@ -35,17 +35,48 @@ pub struct DeferredOptions {
     /// The size of a task buffer (the thesis's 8 MB).
     pub task_bytes: usize,
     /// Rays traced together: [`render`] keeps at most this many samples in flight, in `lanes`
-    /// bands of `pass_rays / lanes` each; [`trace`] goes through its rays in passes of this many.
+    /// bands of at most `pass_rays / lanes` each (smaller where that would leave a lane fewer
+    /// than two bands); [`trace`] goes through its rays in passes of this many.
     pub pass_rays: usize,
     /// Host threads of [`render`], each tracing its own bands through the shared co-processor
     /// (1: one band after another, nothing overlapping the co-processor but merging).
     pub lanes: usize,
+    /// Let a co-processor that can hold the scene's triangles hold them ([`hold_scene`]), so
+    /// that tasks carry only rays (protocol version 2); otherwise every task carries its
+    /// batches' triangles (version 1).
+    pub hold: bool,
 }
 
 impl Default for DeferredOptions {
     fn default() -> Self {
-        DeferredOptions { task_bytes: 8 << 20, pass_rays: 1 << 20, lanes: 2 }
+        DeferredOptions { task_bytes: 8 << 20, pass_rays: 1 << 20, lanes: 2, hold: true }
     }
+}
+
+/// Each mesh's vertex positions as one slice (9 floats per stored triangle).
+fn mesh_positions(scene: &Scene) -> Vec<&[f32]> {
+    scene.meshes.iter().map(|m| bytemuck::cast_slice::<[f32; 3], f32>(m.blob.positions())).collect()
+}
+
+/// Gives `co` the scene's triangles to hold (mesh `m` of the scene as held mesh `m`), unless it
+/// holds them already; returns whether it holds them. Scenes whose meshes are batched by
+/// treelet are not held (a treelet's triangles do not lie together in the blob). Call it
+/// with no task in flight, before `co` is shared by lanes.
+pub fn hold_scene(scene: &Scene, co: &mut dyn Coprocessor) -> bool {
+    if scene.meshes.is_empty() || scene.meshes.iter().any(|m| m.treelets.is_some()) {
+        return false;
+    }
+    if holds_scene(scene, co) {
+        return true;
+    }
+    let meshes: Vec<coray_coproc::protocol::HeldMesh> =
+        scene.meshes.iter().map(|m| std::sync::Arc::new(m.blob.shared_positions()) as _).collect();
+    co.hold(coray_coproc::protocol::Held::new(meshes))
+}
+
+/// Whether `co` holds exactly this scene's triangles.
+fn holds_scene(scene: &Scene, co: &dyn Coprocessor) -> bool {
+    co.held().is_some_and(|h| h.is(&mesh_positions(scene)))
 }
 
 /// One batch as sent (after any split to fit the buffer).
@@ -91,6 +122,9 @@ pub struct DeferredStats {
     pub scene_voxels: u64,
     /// Largest batch in bytes (control word, rays, triangles), before any split.
     pub largest_batch_bytes: u64,
+    /// Bytes of triangles the co-processor held for the tasks (0: every task carried its
+    /// batches' triangles).
+    pub held_bytes: u64,
     /// The batch unit: `"voxel"`, or `"treelet"` where the scene's meshes are cut into treelets.
     pub unit: &'static str,
     /// Host threads (lanes) that traced bands at once; the host and wait times are their sums.
@@ -155,6 +189,7 @@ impl DeferredStats {
         self.mesh_voxels += o.mesh_voxels;
         self.scene_voxels += o.scene_voxels;
         self.largest_batch_bytes = self.largest_batch_bytes.max(o.largest_batch_bytes);
+        self.held_bytes = self.held_bytes.max(o.held_bytes);
         if self.unit.is_empty() {
             self.unit = o.unit;
         }
@@ -454,6 +489,8 @@ pub struct Scratch {
     waiting: Vec<Vec<Waiting>>,
     /// The pass's answers, one per ray.
     results: Vec<Option<Hit>>,
+    /// The same as flags ([`occluded_with`]).
+    blocked: Vec<bool>,
     spare: Vec<Vec<u32>>,
     /// A wave's requests as made, in runs of `REQ_CHUNK` rays, one per parallel job.
     made: Vec<Vec<Req>>,
@@ -523,7 +560,7 @@ pub fn trace_with(
     let wait_before = stats.wait_seconds;
     let mut out = Vec::new();
     for chunk in rays.chunks(opts.pass_rays.max(1)) {
-        trace_pass(scratch, scene, chunk, program, co, opts, stats)?;
+        trace_pass(scratch, scene, chunk, program, co, opts, stats, false)?;
         if rays.len() == chunk.len() {
             // One pass: its answers are the answers (no copy into fresh memory).
             out = std::mem::take(&mut scratch.results);
@@ -536,39 +573,108 @@ pub fn trace_with(
     Ok(out)
 }
 
+/// Which of `rays` are blocked (any hit, as [`trace_with`] with `Program::AnyHit`), as one
+/// flag per ray rather than a hit (a byte where a hit takes 28: shadow rays are the most
+/// numerous, and their answers fresh memory in every band).
+pub fn occluded_with(
+    scratch: &mut Scratch,
+    scene: &Scene,
+    rays: &[Ray],
+    co: &mut dyn Coprocessor,
+    opts: &DeferredOptions,
+    stats: &mut DeferredStats,
+) -> Result<Vec<bool>, CoprocError> {
+    let t_host = Instant::now();
+    let wait_before = stats.wait_seconds;
+    let mut out = Vec::with_capacity(rays.len());
+    for chunk in rays.chunks(opts.pass_rays.max(1)) {
+        trace_pass(scratch, scene, chunk, Program::AnyHit, co, opts, stats, true)?;
+        out.extend_from_slice(&scratch.blocked);
+    }
+    stats.host_seconds += t_host.elapsed().as_secs_f64() - (stats.wait_seconds - wait_before);
+    Ok(out)
+}
+
 /// A ray's request for a mesh voxel: `(mesh << 32 | voxel, its slot in
 /// [`Scratch::waiting`], the ray as sent)`.
 type Req = (u64, u32, WireRay);
 
 /// Sorts a wave's requests (`made`, in runs) by (mesh, voxel) into `out`, keeping the ray
-/// order within a voxel: a counting sort over all meshes' voxels (`base[m]` is mesh `m`'s first
-/// voxel in one numbering), stable, so the order depends only on the requests.
+/// order within a voxel (the slots ascend through `made`, so this is the order by (mesh, voxel,
+/// slot)); the order depends only on the requests. `base[m]` is mesh `m`'s first voxel in one
+/// numbering of all meshes' voxels.
+///
+/// A large wave is counted and scattered in parallel: the runs in as many groups as threads,
+/// each group counting its requests per voxel and writing them to the places those counts give
+/// it (after the earlier groups' requests for the same voxel). A small one (a few thousand
+/// requests, or far fewer than voxels, where counting would mostly clear and add up empty
+/// counts) is sorted by comparison.
 fn sort_requests(made: &[Vec<Req>], base: &[u32], counts: &mut Vec<u32>, out: &mut Vec<Req>) {
     let total = *base.last().unwrap_or(&0) as usize;
     let dense = |key: u64| (base[(key >> 32) as usize] + (key & 0xffff_ffff) as u32) as usize;
-    counts.clear();
-    counts.resize(total + 1, 0);
-    let all = || made.iter().flatten();
-    for &(k, _, _) in all() {
-        counts[dense(k) + 1] += 1;
-    }
-    for i in 0..total {
-        counts[i + 1] += counts[i];
-    }
-    let n = made.iter().map(Vec::len).sum();
+    let n: usize = made.iter().map(Vec::len).sum();
     out.clear();
     // Exactly what is needed (a growing vector would keep up to twice that, pass after pass).
     out.reserve_exact(n);
-    out.resize(n, (0u64, 0u32, WireRay::default()));
-    for &(k, r, w) in all() {
-        let d = dense(k);
-        out[counts[d] as usize] = (k, r, w);
-        counts[d] += 1;
+    if n < SORT_SMALL.max(total / 16) {
+        out.extend(made.iter().flatten().copied());
+        out.sort_unstable_by_key(|r| (r.0, r.1));
+        return;
     }
+    // The runs in groups of about equal requests, one per thread.
+    let groups = rayon::current_num_threads().clamp(1, made.len().max(1));
+    let mut bounds = vec![0usize];
+    let mut acc = 0usize;
+    for (i, m) in made.iter().enumerate() {
+        acc += m.len();
+        if acc * groups >= n * bounds.len() && bounds.len() < groups {
+            bounds.push(i + 1);
+        }
+    }
+    bounds.push(made.len());
+    bounds.dedup();
+    let g = bounds.len() - 1;
+    counts.clear();
+    counts.resize(g * total, 0);
+    counts.par_chunks_mut(total).zip(bounds.par_windows(2)).for_each(|(c, w)| {
+        for r in made[w[0]..w[1]].iter().flatten() {
+            c[dense(r.0)] += 1;
+        }
+    });
+    // Each group's first place per voxel: voxel-major, then group.
+    let mut at = 0u32;
+    for d in 0..total {
+        for k in 0..g {
+            let c = &mut counts[k * total + d];
+            let here = *c;
+            *c = at;
+            at += here;
+        }
+    }
+    let dst = Shared(out.spare_capacity_mut().as_mut_ptr());
+    counts.par_chunks_mut(total).zip(bounds.par_windows(2)).for_each(|(c, w)| {
+        for r in made[w[0]..w[1]].iter().flatten() {
+            let d = dense(r.0);
+            // SAFETY: the places are a permutation of 0..n (each request counted once, each
+            // group's places for a voxel after the earlier groups'), within the reserved n.
+            unsafe { (*dst.at(c[d] as usize)).write(*r) };
+            c[d] += 1;
+        }
+    });
+    // SAFETY: all n places were written above.
+    unsafe { out.set_len(n) };
 }
+
+/// From this many rays a task's answers are merged in parallel.
+const MERGE_PARALLEL: usize = 16_384;
+
+/// Below this many requests a wave is sorted by comparison.
+const SORT_SMALL: usize = 4096;
 
 /// Cuts a wave's sorted requests into batches (one per mesh voxel, split where a batch does not
 /// fit an empty task) and packs them into tasks of at most `budget` bytes.
+///
+/// With `held` triangles a batch takes only its rays' room, so it is never split by triangles.
 #[allow(clippy::too_many_arguments)]
 fn plan_wave(
     scene: &Scene,
@@ -576,13 +682,22 @@ fn plan_wave(
     bundles: Bundles,
     budget: usize,
     max_batch_rays: usize,
+    held: bool,
     program: Program,
     wave: u32,
     stats: &mut DeferredStats,
 ) -> Vec<TaskPlan> {
     let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
     let fixed = 4 * (HEADER_WORDS + BATCH_WORDS);
-    let max_tris = ((budget - fixed - 4 * rb * RAY_WORDS) / (4 * TRI_WORDS)) / tb * tb;
+    let max_tris =
+        if held { usize::MAX } else { ((budget - fixed - 4 * rb * RAY_WORDS) / (4 * TRI_WORDS)) / tb * tb };
+    let bytes_of = |rays: usize, tris: usize| {
+        if held {
+            held_batch_bytes(rays, bundles)
+        } else {
+            batch_bytes(rays, tris, bundles)
+        }
+    };
     // The co-processor's own limit on rays per batch (an on-chip ray buffer), in whole bundles.
     let batch_rays = (max_batch_rays / rb * rb).max(rb);
     let mut tasks = Vec::new();
@@ -599,16 +714,16 @@ fn plan_wave(
         if program == Program::ClosestHit {
             stats.primary_voxels += 1;
         }
-        stats.largest_batch_bytes = stats.largest_batch_bytes.max(batch_bytes(e - g, ntris, bundles) as u64);
+        stats.largest_batch_bytes = stats.largest_batch_bytes.max(bytes_of(e - g, ntris) as u64);
         let mut t0 = 0usize;
         while t0 < ntris {
-            let t1 = (t0 + max_tris).min(ntris);
-            let tri_bytes = 4 * (t1 - t0).div_ceil(tb) * tb * TRI_WORDS;
+            let t1 = t0.saturating_add(max_tris).min(ntris);
+            let tri_bytes = if held { 0 } else { 4 * (t1 - t0).div_ceil(tb) * tb * TRI_WORDS };
             let max_rays = (((budget - fixed - tri_bytes) / (4 * RAY_WORDS)) / rb * rb).min(batch_rays);
             let mut r0 = g;
             while r0 < e {
                 let r1 = (r0 + max_rays).min(e);
-                let bytes = batch_bytes(r1 - r0, t1 - t0, bundles);
+                let bytes = bytes_of(r1 - r0, t1 - t0);
                 if cur_bytes + bytes > budget && !cur.parts.is_empty() {
                     tasks.push(std::mem::take(&mut cur));
                     cur_bytes = 4 * HEADER_WORDS;
@@ -645,6 +760,9 @@ fn plan_wave(
     tasks
 }
 
+/// Traces one pass of rays: answers into `scratch.results`, or with `flags` into
+/// `scratch.blocked`.
+#[allow(clippy::too_many_arguments)]
 fn trace_pass(
     scratch: &mut Scratch,
     scene: &Scene,
@@ -653,6 +771,7 @@ fn trace_pass(
     co: &mut dyn Coprocessor,
     opts: &DeferredOptions,
     stats: &mut DeferredStats,
+    flags: bool,
 ) -> Result<(), CoprocError> {
     let any = program == Program::AnyHit;
     let bundles = co.bundles();
@@ -668,10 +787,19 @@ fn trace_pass(
         });
     }
     stats.unit = if scene.meshes.iter().any(|m| m.treelets.is_some()) { "treelet" } else { "voxel" };
+    // Tasks carry only rays where the co-processor holds this scene's triangles.
+    let held = opts.hold && holds_scene(scene, co);
+    stats.held_bytes = stats.held_bytes.max(if held { co.held().map_or(0, |h| h.bytes()) } else { 0 });
     let t_walk = Instant::now();
-    let Scratch { waiting, results, spare, made, sorted, order, counts } = scratch;
-    results.clear();
-    results.resize(rays.len(), None);
+    let Scratch { waiting, results, blocked, spare, made, sorted, order, counts } = scratch;
+    // The answers: hits, or with `flags` whether each ray hit anything.
+    if flags {
+        blocked.clear();
+        blocked.resize(rays.len(), false);
+    } else {
+        results.clear();
+        results.resize(rays.len(), None);
+    }
     // A ray walked on to the voxel it waits on next, as a request from slot `i`; `None` when it
     // is done.
     let ask = |s: &mut RayState, i: u32| {
@@ -760,7 +888,7 @@ fn trace_pass(
         let t_plan = Instant::now();
         stats.host_phases.sort += (t_plan - t_sort).as_secs_f64();
 
-        let plans = plan_wave(scene, reqs, bundles, budget, co.max_batch_rays(), program, wave, stats);
+        let plans = plan_wave(scene, reqs, bundles, budget, co.max_batch_rays(), held, program, wave, stats);
         stats.host_phases.plan += t_plan.elapsed().as_secs_f64();
         // Encodes tasks `range` of the wave in parallel.
         let encode = |range: std::ops::Range<usize>, buffers: &mut Vec<Vec<u32>>| {
@@ -779,31 +907,32 @@ fn trace_pass(
                         (mesh, (part.key & 0xffff_ffff) as u32, mesh.blob.positions())
                     })
                     .collect();
-                encode_task(
-                    program,
-                    bundles,
-                    &sizes,
-                    |b, i| reqs[p.parts[b].req_start as usize + i].2,
-                    |b, out| {
-                        let (mesh, unit, pos) = units[b];
-                        let (t0, t1) = (p.parts[b].tri_start, p.parts[b].tri_end);
-                        match &mesh.treelets {
-                            // A voxel's triangles lie together in the blob: one copy.
-                            None => {
-                                let k0 = unit_stored(mesh, unit, t0) as usize;
-                                let k1 = k0 + (t1 - t0) as usize;
-                                out.copy_from_slice(bytemuck::cast_slice(&pos[3 * k0..3 * k1]));
-                            }
-                            Some(_) => {
-                                for (j, o) in (t0..t1).zip(out.chunks_exact_mut(TRI_WORDS)) {
-                                    let k = unit_stored(mesh, unit, j) as usize;
-                                    o.copy_from_slice(bytemuck::cast_slice(&pos[3 * k..3 * k + 3]));
-                                }
+                let ray = |b: usize, i: usize| reqs[p.parts[b].req_start as usize + i].2;
+                // Held: a voxel's triangles are a range of its mesh's stored triangles.
+                let at = |b: usize| {
+                    let (mesh, unit, _) = units[b];
+                    ((p.parts[b].key >> 32) as u32, unit_stored(mesh, unit, p.parts[b].tri_start))
+                };
+                let copy = |b: usize, out: &mut [u32]| {
+                    let (mesh, unit, pos) = units[b];
+                    let (t0, t1) = (p.parts[b].tri_start, p.parts[b].tri_end);
+                    match &mesh.treelets {
+                        // A voxel's triangles lie together in the blob: one copy.
+                        None => {
+                            let k0 = unit_stored(mesh, unit, t0) as usize;
+                            let k1 = k0 + (t1 - t0) as usize;
+                            out.copy_from_slice(bytemuck::cast_slice(&pos[3 * k0..3 * k1]));
+                        }
+                        Some(_) => {
+                            for (j, o) in (t0..t1).zip(out.chunks_exact_mut(TRI_WORDS)) {
+                                let k = unit_stored(mesh, unit, j) as usize;
+                                o.copy_from_slice(bytemuck::cast_slice(&pos[3 * k..3 * k + 3]));
                             }
                         }
-                    },
-                    out,
-                );
+                    }
+                };
+                let tris = if held { TriSource::Held(&at) } else { TriSource::Inline(&copy) };
+                encode_task_from(program, bundles, &sizes, &ray, tris, out);
             });
         };
         // Send them, two or more in flight, encoding a slot's worth at a time while the
@@ -863,14 +992,39 @@ fn trace_pass(
                     stats.batches[p.first_record + k].cycles = Some(*b);
                 }
             }
+            // The answers in parallel by voxel: the parts of one voxel (split by triangles)
+            // answer for the same rays and are merged in order by one thread; different voxels
+            // have different rays (a ray waits on one voxel a wave).
+            let runs: Vec<(Shared<Waiting>, usize)> =
+                waiting.iter_mut().map(|w| (Shared(w.as_mut_ptr()), w.len())).collect();
+            let mut groups: Vec<(usize, usize, usize)> = Vec::new();
             let mut r = 0usize;
-            for part in &p.parts {
-                for q in part.req_start..part.req_end {
-                    let (c, k) = slot_parts(reqs[q as usize].1);
-                    let w = &mut waiting[c][k];
-                    merge(&mut w.acc, &done.results[r], part.tri_start, any);
-                    r += 1;
+            for (i, part) in p.parts.iter().enumerate() {
+                match groups.last_mut() {
+                    Some(g) if p.parts[g.0].key == part.key => g.1 = i + 1,
+                    _ => groups.push((i, i + 1, r)),
                 }
+                r += (part.req_end - part.req_start) as usize;
+            }
+            let results = &done.results;
+            let merge_group = |&(first, end, mut r): &(usize, usize, usize)| {
+                for part in &p.parts[first..end] {
+                    for q in part.req_start..part.req_end {
+                        let (c, k) = slot_parts(reqs[q as usize].1);
+                        let (run, len) = runs[c];
+                        assert!(k < len, "slot out of range");
+                        // SAFETY: in bounds (checked above); the rays of different groups are
+                        // distinct, and a group is merged by one thread.
+                        let w = unsafe { &mut *run.at(k) };
+                        merge(&mut w.acc, &results[r], part.tri_start, any);
+                        r += 1;
+                    }
+                }
+            };
+            if p.rays as usize >= MERGE_PARALLEL {
+                groups.par_iter().with_min_len(64).for_each(merge_group);
+            } else {
+                groups.iter().for_each(merge_group);
             }
             spare.push(done.buffer);
             stats.host_phases.merge += t_merge.elapsed().as_secs_f64();
@@ -884,18 +1038,24 @@ fn trace_pass(
     for w in waiting.iter().flatten() {
         stats.mesh_voxels += w.state.mesh_voxels as u64;
         stats.scene_voxels += w.state.scene_voxels as u64;
-        results[w.ray as usize] = w.state.best;
+        if flags {
+            blocked[w.ray as usize] = w.state.best.is_some();
+        } else {
+            results[w.ray as usize] = w.state.best;
+        }
     }
     Ok(())
 }
 
-/// Renders with the deferred tracer: the image in bands of about `pass_rays / lanes` samples;
-/// per band the primary rays, then all their shadow rays, each traced deferred through `co`.
+/// Renders with the deferred tracer: the image in bands of at most `pass_rays / lanes` samples
+/// (at least two per lane); per band the primary rays, then all their shadow rays, each traced
+/// deferred through `co`.
 /// Band `b` goes to lane `b mod lanes`; the lanes run at once on host threads of their own,
 /// sharing `co` ([`coray_coproc::lanes`]), and their statistics are joined in lane order, so
 /// the image and the figures do not depend on how the lanes' work interleaves. Shading uses the
 /// same terms ([`crate::shade::prepare`]) and the same order of additions as the direct tracer,
-/// so with a bit-exact co-processor the image is identical.
+/// so with a bit-exact co-processor the image is identical. With `dopts.hold`, a co-processor
+/// that can hold the scene's triangles is given them first ([`hold_scene`]).
 pub fn render(
     scene: &Scene,
     cam: &crate::camera::Camera,
@@ -904,7 +1064,15 @@ pub fn render(
     co: &mut dyn Coprocessor,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<(coray_formats::hdfb::FloatImage, DeferredStats), CoprocError> {
-    let rows = band_rows(cam, dopts.pass_rays / dopts.lanes.max(1));
+    if dopts.hold {
+        hold_scene(scene, co);
+    }
+    // Bands of at most `pass_rays / lanes` samples, and at least two per lane: a lane's later
+    // bands reuse its first band's memory, and the lanes' bands overlap from the start.
+    let lanes = dopts.lanes.max(1);
+    let samples =
+        cam.width as usize * cam.height as usize * (cam.samples_per_side * cam.samples_per_side) as usize;
+    let rows = band_rows(cam, (dopts.pass_rays / lanes).min(samples.div_ceil(2 * lanes)));
     let mut image = coray_formats::hdfb::FloatImage::new(cam.width, cam.height, 3);
     let row_len = (cam.width * 3) as usize;
     let bands: Vec<(u32, &mut [f32])> = image
@@ -929,13 +1097,8 @@ pub fn render(
                 trace_with(&mut scratch, scene, rays, Program::ClosestHit, &mut *co, dopts, &mut stats)
             };
             let hits = trace_band_primary(cam, y0, y1, &mut primary, &mut bufs.rays)?;
-            let mut shadow = |rays: &[Ray]| {
-                let answers =
-                    trace_with(&mut scratch, scene, rays, Program::AnyHit, &mut *co, dopts, &mut stats)?;
-                let occluded = answers.iter().map(|h| h.is_some()).collect::<Vec<bool>>();
-                scratch.recycle(answers);
-                Ok(occluded)
-            };
+            let mut shadow =
+                |rays: &[Ray]| occluded_with(&mut scratch, scene, rays, &mut *co, dopts, &mut stats);
             shade_band(scene, cam, opts, y0, y1, &bufs.rays, &hits, &mut shadow, band, &mut bufs.shadow)?;
             scratch.recycle(hits);
             progress(((y1 - y0) * cam.width) as u64);

@@ -29,6 +29,9 @@ pub struct Summary {
     pub bytes_from: u64,
     pub max_task_bytes_to: u64,
     pub max_task_bytes_from: u64,
+    /// Bytes of triangles the co-processor held, sent once rather than in the tasks (0: the
+    /// tasks carried them).
+    pub held_bytes: u64,
     /// Bytes moved if every task sent and received a whole fixed-size buffer.
     pub fixed_buffer_bytes: u64,
     pub tests: u64,
@@ -80,6 +83,7 @@ impl Summary {
             primary_voxels: s.primary_voxels,
             unit: if s.unit.is_empty() { "voxel" } else { s.unit },
             largest_batch_bytes: s.largest_batch_bytes,
+            held_bytes: s.held_bytes,
             clock_mhz: DEFAULT_CLOCK_MHZ,
             ..Default::default()
         };
@@ -156,6 +160,10 @@ impl Summary {
         let mb = |b: u64| format!("{:.2} MB", b as f64 / 1e6);
         row("sent to the co-processor", mb(self.bytes_to));
         row("received from the co-processor", mb(self.bytes_from));
+        row(
+            "triangles held by the co-processor",
+            if self.held_bytes > 0 { mb(self.held_bytes) } else { "none (in the tasks)".into() },
+        );
         row(
             "per task, average sent / received",
             format!(

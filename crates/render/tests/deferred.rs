@@ -43,16 +43,20 @@ fn check_units(
             let lanes: &[usize] = if p < 1 << 20 { &[1, 3] } else { &[2] };
             lanes.iter().map(move |&n| (t, p, l, n))
         });
-        for (task_bytes, pass_rays, level, lanes) in runs {
+        // Triangles held by the co-processor (tasks of rays only; the default) and in every
+        // task; by treelet they are never held.
+        let runs = runs.flat_map(|r| [true, false].map(move |hold| (r, hold)));
+        for ((task_bytes, pass_rays, level, lanes), hold) in runs {
             let mut co = CpuCoprocessor::new(level);
-            let dopts = DeferredOptions { task_bytes, pass_rays, lanes };
+            let dopts = DeferredOptions { task_bytes, pass_rays, lanes, hold };
             let (img, stats) = deferred::render(&scene, &cam, &opts, &dopts, &mut co, &|_| {}).unwrap();
             let (a, b) = (bits(&direct.image.data), bits(&img.data));
             let differing = a.iter().zip(&b).filter(|(x, y)| x != y).count();
             assert_eq!(
             differing, 0,
-            "{name} ms={ms} task_bytes={task_bytes} pass={pass_rays} lanes={lanes} {level:?}: {differing} values differ"
+            "{name} ms={ms} task_bytes={task_bytes} pass={pass_rays} lanes={lanes} {level:?} hold={hold}: {differing} values differ"
         );
+            assert_eq!(stats.held_bytes > 0, hold && unit.is_none(), "hold={hold} {unit:?}");
             assert!(
                 stats.tasks.len() > 1
                     && stats.waves[0] > (unit == Some(u32::MAX)) as u32
@@ -163,6 +167,40 @@ fn deferred_ray_queries_match_direct_ones() {
     let hits =
         deferred::trace(&scene, &rays, Program::ClosestHit, &mut co, &DeferredOptions::default(), &mut stats)
             .unwrap();
+    // Not held yet: the tasks carried the triangles. Held: the same answers from rays alone.
+    assert_eq!(stats.held_bytes, 0);
+    assert!(deferred::hold_scene(&scene, &mut co));
+    let mut held_stats = DeferredStats::default();
+    let held = deferred::trace(
+        &scene,
+        &rays,
+        Program::ClosestHit,
+        &mut co,
+        &DeferredOptions::default(),
+        &mut held_stats,
+    )
+    .unwrap();
+    assert_eq!(held, hits);
+    assert!(held_stats.held_bytes > 0);
+    let sent = |s: &DeferredStats| s.tasks.iter().map(|t| t.bytes_in).sum::<u64>();
+    assert!(sent(&held_stats) * 4 < sent(&stats), "{} {}", sent(&held_stats), sent(&stats));
+    // A co-processor holding another scene's triangles is sent this scene's in the tasks.
+    let g2 = coray_gen::generate("colony", &dir.path().join("other"), 0.04, Some((16, 12, 0))).unwrap();
+    let other = Scene::load(&g2.scene).unwrap();
+    assert!(deferred::hold_scene(&other, &mut co));
+    let mut other_stats = DeferredStats::default();
+    let again = deferred::trace(
+        &scene,
+        &rays,
+        Program::ClosestHit,
+        &mut co,
+        &DeferredOptions::default(),
+        &mut other_stats,
+    )
+    .unwrap();
+    assert_eq!(again, hits);
+    assert_eq!(other_stats.held_bytes, 0);
+    assert!(deferred::hold_scene(&scene, &mut co));
     let mut ctx = coray_accel::TraceCtx::new(&scene);
     let mut n = 0;
     for (r, h) in rays.iter().zip(&hits) {
@@ -216,7 +254,7 @@ fn treelet_batches_answer_random_rays_as_the_direct_tracer() {
         scene.prepare_treelets(Some(unit));
         let mut co = CpuCoprocessor::new(None);
         let mut stats = DeferredStats::default();
-        let o = DeferredOptions { task_bytes: 1 << 16, pass_rays: 2500, lanes: 1 };
+        let o = DeferredOptions { task_bytes: 1 << 16, pass_rays: 2500, lanes: 1, hold: true };
         let got = deferred::trace(&scene, &rays, Program::ClosestHit, &mut co, &o, &mut stats).unwrap();
         for (k, (a, b)) in got.iter().zip(&want).enumerate() {
             assert_eq!(a, b, "treelets of {unit}: ray {k} {:?}", rays[k]);
@@ -279,7 +317,7 @@ fn a_backend_failing_mid_render_stops_it_with_the_task_named() {
     for lanes in [1, 3] {
         for fail_at in [1, 5] {
             let mut co = Flaky { inner: CpuCoprocessor::new(None), fail_at, seen: 0 };
-            let dopts = DeferredOptions { task_bytes: 1 << 14, pass_rays: 200, lanes };
+            let dopts = DeferredOptions { task_bytes: 1 << 14, pass_rays: 200, lanes, hold: true };
             let e = deferred::render(&scene, &cam, &opts, &dopts, &mut co, &|_| {}).unwrap_err().to_string();
             assert!(
                 e.contains("flaky: task") && e.contains("injected fault"),
