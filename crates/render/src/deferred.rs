@@ -202,7 +202,9 @@ impl DeferredStats {
 struct InstWalk {
     ii: u32,
     mesh: u32,
-    mray: Ray,
+    /// The closest hit's distance when the ray entered the instance: the interval end of its
+    /// ray in the mesh's space ([`InstWalk::mray`], remade when needed rather than kept).
+    entry_tmax: f32,
     /// The walk through the mesh grid (`None` where the mesh is batched by treelet).
     dda: Option<Dda>,
     /// The batch unit the ray waits on (or waited on last): a mesh voxel and its exit, or a
@@ -211,45 +213,48 @@ struct InstWalk {
     t_exit: f32,
 }
 
+impl InstWalk {
+    /// The ray in the mesh's space, as made when it entered the instance (the same transform
+    /// of the same values, so the same bits).
+    fn mray(&self, scene: &Scene, ray: &Ray) -> Ray {
+        scene.instances[self.ii as usize].object_from_world.apply_ray(&Ray { tmax: self.entry_tmax, ..*ray })
+    }
+}
+
+/// The instances of the scene voxel a ray is in (the voxel is the scene walk's current one).
 #[derive(Clone, Copy, Debug)]
 struct SceneStep {
-    voxel: [u32; 3],
     t_exit: f32,
     item: u32,
     end: u32,
 }
 
-/// A ray's place in the two-tier walk, kept between waves.
+/// A ray's place in the two-tier walk, kept between waves (a few hundred bytes: what can be
+/// remade from the rest is not kept).
 #[derive(Clone, Copy, Debug)]
 struct RayState {
     ray: Ray,
     best: Option<Hit>,
-    tmax: f32,
     dda: Option<Dda>,
     prev: Option<[u32; 3]>,
     step: Option<SceneStep>,
     inst: Option<InstWalk>,
     done: bool,
-    mesh_voxels: u32,
-    scene_voxels: u32,
 }
+
+/// Mesh voxels and scene voxels a walk went through.
+type Walked = [u64; 2];
 
 impl RayState {
     fn new(scene: &Scene, ray: Ray) -> RayState {
         let valid = ray.origin.is_finite() && ray.dir.is_finite() && !ray.tmin.is_nan() && !ray.tmax.is_nan();
         let dda = if valid { scene.grid.as_ref().and_then(|g| g.geom.start(&ray)) } else { None };
-        RayState {
-            ray,
-            best: None,
-            tmax: ray.tmax,
-            done: dda.is_none(),
-            dda,
-            prev: None,
-            step: None,
-            inst: None,
-            mesh_voxels: 0,
-            scene_voxels: 0,
-        }
+        RayState { ray, best: None, done: dda.is_none(), dda, prev: None, step: None, inst: None }
+    }
+
+    /// The end of the ray's interval: its closest hit so far, else its own end.
+    fn tmax(&self) -> f32 {
+        self.best.map_or(self.ray.tmax, |b| b.t)
     }
 
     /// Applies the co-processor's answer for the voxel this ray waited on: `(t, u, v, index of
@@ -266,19 +271,20 @@ impl RayState {
                 self.done = true;
             } else if self.best.is_none_or(|b| h.precedes(&b)) {
                 self.best = Some(h);
-                self.tmax = h.t;
             }
         }
     }
 
     /// Walks on until the ray waits on a non-empty mesh voxel (returns `(mesh, voxel)`) or is
-    /// done (returns `None`). Mirrors `Scene::trace_inner` and `Mesh::intersect`.
-    fn advance(&mut self, scene: &Scene) -> Option<(u32, u32)> {
+    /// done (returns `None`), counting the voxels it goes through into `n`. Mirrors
+    /// `Scene::trace_inner` and `Mesh::intersect`.
+    fn advance(&mut self, scene: &Scene, n: &mut Walked) -> Option<(u32, u32)> {
         if self.done {
             return None;
         }
         let grid = scene.grid.as_ref().expect("rays are only walked in scenes with a grid");
         'walk: loop {
+            let tmax = self.tmax();
             // Inside an instance: the mesh grid.
             if let Some(w) = self.inst.as_mut() {
                 let mesh = &scene.meshes[w.mesh as usize];
@@ -286,13 +292,13 @@ impl RayState {
                     // The next treelet in (entry, id) order within the cull limit of the
                     // closest hit so far (the BVH tracers' limit), or out of the instance.
                     let after = (w.voxel != u32::MAX).then_some((w.t_exit, w.voxel));
-                    match tl.next(&w.mray, after, cull_limit(self.tmax)) {
+                    match tl.next(&w.mray(scene, &self.ray), after, cull_limit(tmax)) {
                         None => {
                             self.inst = None;
                             continue 'walk;
                         }
                         Some((t, k)) => {
-                            self.mesh_voxels += 1;
+                            n[0] += 1;
                             (w.voxel, w.t_exit) = (k, t);
                             return Some((w.mesh, k));
                         }
@@ -302,11 +308,11 @@ impl RayState {
                 if w.voxel != u32::MAX {
                     // Leaving the voxel the ray waited on, or an empty one: a hit before its exit
                     // is final.
-                    if self.tmax <= w.t_exit {
+                    if tmax <= w.t_exit {
                         self.inst = None;
                         continue 'walk;
                     }
-                    dda.shorten(self.tmax);
+                    dda.shorten(tmax);
                 }
                 match dda.next(&mesh.grid) {
                     None => {
@@ -314,7 +320,7 @@ impl RayState {
                         continue 'walk;
                     }
                     Some(s) => {
-                        self.mesh_voxels += 1;
+                        n[0] += 1;
                         let vi = mesh.grid.index(s.voxel) as u32;
                         w.voxel = vi;
                         w.t_exit = s.t_exit;
@@ -334,7 +340,7 @@ impl RayState {
                         continue;
                     }
                     let inst = &scene.instances[ii as usize];
-                    let wr = Ray { tmax: self.tmax, ..self.ray };
+                    let wr = Ray { tmax, ..self.ray };
                     if inst.world_bounds.intersect_ray(&wr).is_none() {
                         continue;
                     }
@@ -342,19 +348,25 @@ impl RayState {
                     let mesh = &scene.meshes[inst.mesh as usize];
                     let dda = if mesh.treelets.is_some() { None } else { mesh.grid.start(&mray) };
                     if dda.is_some() || mesh.treelets.is_some() {
-                        self.inst =
-                            Some(InstWalk { ii, mesh: inst.mesh, mray, dda, voxel: u32::MAX, t_exit: 0.0 });
+                        self.inst = Some(InstWalk {
+                            ii,
+                            mesh: inst.mesh,
+                            entry_tmax: tmax,
+                            dda,
+                            voxel: u32::MAX,
+                            t_exit: 0.0,
+                        });
                         continue 'walk;
                     }
                 }
                 let st = *st;
-                if self.tmax <= st.t_exit {
+                if tmax <= st.t_exit {
                     self.done = true;
                     return None;
                 }
                 let dda = self.dda.as_mut().expect("walking");
-                dda.shorten(self.tmax);
-                self.prev = Some(st.voxel);
+                dda.shorten(tmax);
+                self.prev = Some(dda.voxel());
                 self.step = None;
             }
             // The next scene voxel.
@@ -364,10 +376,9 @@ impl RayState {
                     return None;
                 }
                 Some(s) => {
-                    self.scene_voxels += 1;
+                    n[1] += 1;
                     let vi = grid.geom.index(s.voxel);
                     self.step = Some(SceneStep {
-                        voxel: s.voxel,
                         t_exit: s.t_exit,
                         item: grid.offsets[vi],
                         end: grid.offsets[vi + 1],
@@ -377,14 +388,10 @@ impl RayState {
         }
     }
 
-    fn wire(&self) -> WireRay {
+    fn wire(&self, scene: &Scene) -> WireRay {
         let w = self.inst.as_ref().expect("waiting");
-        WireRay {
-            origin: w.mray.origin.to_array(),
-            dir: w.mray.dir.to_array(),
-            tmin: self.ray.tmin,
-            tmax: self.tmax,
-        }
+        let m = w.mray(scene, &self.ray);
+        WireRay { origin: m.origin.to_array(), dir: m.dir.to_array(), tmin: self.ray.tmin, tmax: self.tmax() }
     }
 }
 
@@ -545,6 +552,10 @@ struct Waiting {
     acc: Acc,
     ray: u32,
 }
+
+// Every ray that waits keeps one between waves (a million or more per band at the thesis's
+// setting), so its size is memory first touched in every render: keep it from growing back.
+const _: () = assert!(std::mem::size_of::<Waiting>() <= 240);
 
 /// [`trace`] with reusable memory.
 pub fn trace_with(
@@ -802,8 +813,8 @@ fn trace_pass(
     }
     // A ray walked on to the voxel it waits on next, as a request from slot `i`; `None` when it
     // is done.
-    let ask = |s: &mut RayState, i: u32| {
-        s.advance(scene).map(|(m, v)| (((m as u64) << 32) | v as u64, i, s.wire()))
+    let ask = |s: &mut RayState, i: u32, n: &mut Walked| {
+        s.advance(scene, n).map(|(m, v)| (((m as u64) << 32) | v as u64, i, s.wire(scene)))
     };
     // The first walk: every ray to the first voxel it waits on, in runs in parallel. Only
     // those that wait keep a walk state (a few hundred bytes each, written back every wave);
@@ -816,7 +827,8 @@ fn trace_pass(
     if waiting.len() < chunks {
         waiting.resize_with(chunks, Vec::new);
     }
-    let walked: (u64, u64) = rays
+    let add = |a: Walked, b: Walked| [a[0] + b[0], a[1] + b[1]];
+    let walked: Walked = rays
         .par_chunks(REQ_CHUNK)
         .zip(made.par_iter_mut())
         .zip(waiting[..chunks].par_iter_mut())
@@ -827,24 +839,19 @@ fn trace_pass(
             // Room for the whole run at once: growing would copy states and touch fresh
             // memory again (only the pages written are ever backed).
             w.reserve_exact(chunk.len());
-            let mut voxels = (0u64, 0u64);
+            let mut voxels = [0u64; 2];
             for (k, r) in chunk.iter().enumerate() {
                 let mut state = RayState::new(scene, *r);
-                match ask(&mut state, ((c << SLOT_BITS) | w.len()) as u32) {
-                    Some(q) => {
-                        out.push(q);
-                        w.push(Waiting { state, acc: Acc::default(), ray: (c * REQ_CHUNK + k) as u32 });
-                    }
-                    None => {
-                        voxels = (voxels.0 + state.mesh_voxels as u64, voxels.1 + state.scene_voxels as u64)
-                    }
+                if let Some(q) = ask(&mut state, ((c << SLOT_BITS) | w.len()) as u32, &mut voxels) {
+                    out.push(q);
+                    w.push(Waiting { state, acc: Acc::default(), ray: (c * REQ_CHUNK + k) as u32 });
                 }
             }
             voxels
         })
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    stats.mesh_voxels += walked.0;
-    stats.scene_voxels += walked.1;
+        .reduce(|| [0; 2], add);
+    stats.mesh_voxels += walked[0];
+    stats.scene_voxels += walked[1];
     let waiting = &mut waiting[..chunks];
     // Walks the rays of the last wave (their answers merged) on to their next voxel, in
     // parallel; leaves the next wave's requests in `made`, in the order of `slots`.
@@ -852,19 +859,25 @@ fn trace_pass(
         let runs: Vec<(Shared<Waiting>, usize)> =
             waiting.iter_mut().map(|w| (Shared(w.as_mut_ptr()), w.len())).collect();
         made.resize_with(slots.len().div_ceil(REQ_CHUNK), Vec::new);
-        slots.par_chunks(REQ_CHUNK).zip(made.par_iter_mut()).for_each(|(ids, out)| {
-            out.clear();
-            for &i in ids {
-                let (c, k) = slot_parts(i);
-                let (run, len) = runs[c];
-                assert!(k < len, "slot {i} out of range");
-                // SAFETY: the slots of a wave are distinct (one request per waiting ray) and in
-                // bounds (checked above), so each element is touched by one thread only.
-                let w = unsafe { &mut *run.at(k) };
-                w.state.apply(scene, any, w.acc.hit.take());
-                out.extend(ask(&mut w.state, i));
-            }
-        });
+        slots
+            .par_chunks(REQ_CHUNK)
+            .zip(made.par_iter_mut())
+            .map(|(ids, out)| {
+                out.clear();
+                let mut voxels = [0u64; 2];
+                for &i in ids {
+                    let (c, k) = slot_parts(i);
+                    let (run, len) = runs[c];
+                    assert!(k < len, "slot {i} out of range");
+                    // SAFETY: the slots of a wave are distinct (one request per waiting ray) and in
+                    // bounds (checked above), so each element is touched by one thread only.
+                    let w = unsafe { &mut *run.at(k) };
+                    w.state.apply(scene, any, w.acc.hit.take());
+                    out.extend(ask(&mut w.state, i, &mut voxels));
+                }
+                voxels
+            })
+            .reduce(|| [0; 2], add)
     };
     stats.host_phases.walk += t_walk.elapsed().as_secs_f64();
     let mut wave = 0u32;
@@ -1030,14 +1043,14 @@ fn trace_pass(
             stats.host_phases.merge += t_merge.elapsed().as_secs_f64();
         }
         let t_walk = Instant::now();
-        step(waiting, order, made);
+        let n = step(waiting, order, made);
+        stats.mesh_voxels += n[0];
+        stats.scene_voxels += n[1];
         stats.host_phases.walk += t_walk.elapsed().as_secs_f64();
     }
     let k = any as usize;
     stats.waves[k] = stats.waves[k].max(wave);
     for w in waiting.iter().flatten() {
-        stats.mesh_voxels += w.state.mesh_voxels as u64;
-        stats.scene_voxels += w.state.scene_voxels as u64;
         if flags {
             blocked[w.ray as usize] = w.state.best.is_some();
         } else {
