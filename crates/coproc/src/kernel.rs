@@ -96,8 +96,11 @@ pub fn run_bundles(
     let rays = view.rays(h);
     let tris = view.tris(h);
     // The SIMD paths read each triangle as (a, b - a, c - a): computed once per call here (the
-    // same f32 subtractions Moller-Trumbore does), not once per ray bundle.
-    let pre: Vec<f32> = if level == Level::Scalar {
+    // same f32 subtractions Moller-Trumbore does), not once per ray bundle; for a single bundle
+    // (the small batches of scenes of many small voxels) the kernel subtracts as it goes
+    // instead, the same subtractions without a pass over the triangles first.
+    let raw = n_bundles == 1;
+    let pre: Vec<f32> = if level == Level::Scalar || raw {
         Vec::new()
     } else {
         tris.chunks_exact(TRI_WORDS)
@@ -147,7 +150,13 @@ pub fn run_bundles(
             if (level == Level::Avx2 || level == Level::Avx512) && rb == 8 {
                 let mut res = [WireHit::MISS; 8];
                 // SAFETY: the level is only chosen when the processor has AVX2.
-                let done = unsafe { x86::bundle8(bundle, lanes, &pre, any, &mut res) };
+                let done = unsafe {
+                    if raw {
+                        x86::bundle8::<true>(bundle, lanes, tris, any, &mut res)
+                    } else {
+                        x86::bundle8::<false>(bundle, lanes, &pre, any, &mut res)
+                    }
+                };
                 tests += done * lanes as u64;
                 out[o..o + lanes].copy_from_slice(&res[..lanes]);
                 b += 1;
@@ -212,7 +221,13 @@ pub(crate) mod x86 {
     /// (a, b - a, c - a). Returns the
     /// triangles processed (fewer than all when every ray found any hit).
     #[target_feature(enable = "avx2")]
-    pub unsafe fn bundle8(r: &[f32], lanes: usize, tris: &[f32], any: bool, out: &mut [WireHit; 8]) -> u64 {
+    pub unsafe fn bundle8<const RAW: bool>(
+        r: &[f32],
+        lanes: usize,
+        tris: &[f32],
+        any: bool,
+        out: &mut [WireHit; 8],
+    ) -> u64 {
         let ld = |f: usize| _mm256_loadu_ps(r[f * 8..f * 8 + 8].as_ptr());
         let (ox, oy, oz, dx, dy, dz, tmin, tmax) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6), ld(7));
         let mut best_t = tmax;
@@ -236,8 +251,10 @@ pub(crate) mod x86 {
             tests += 1;
             let s = _mm256_set1_ps;
             let (ax, ay, az) = (s(t[0]), s(t[1]), s(t[2]));
-            let (e1x, e1y, e1z) = (s(t[3]), s(t[4]), s(t[5]));
-            let (e2x, e2y, e2z) = (s(t[6]), s(t[7]), s(t[8]));
+            // Prepared: (a, b - a, c - a); raw: (a, b, c), subtracted here.
+            let e = |k: usize| if RAW { t[k] - t[k % 3] } else { t[k] };
+            let (e1x, e1y, e1z) = (s(e(3)), s(e(4)), s(e(5)));
+            let (e2x, e2y, e2z) = (s(e(6)), s(e(7)), s(e(8)));
             let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
             let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
             let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
