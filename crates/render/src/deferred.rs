@@ -1205,8 +1205,7 @@ fn shade_band(
         for i in r * row_len..(r + 1) * row_len {
             first.push(shadow.len() as u32);
             if let (true, Some(hit)) = (opts.shadows, &hits[i]) {
-                let sp = prepare(scene, &rays[i], hit);
-                shadow.extend(sp.lights.iter().filter_map(|l| l.lit.map(|(_, _, r)| r)));
+                crate::shade::shadow_rays(scene, &rays[i], hit, shadow);
             }
         }
     });

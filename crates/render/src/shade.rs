@@ -49,11 +49,17 @@ pub fn shadow_offset(scene: &Scene, p: Vec3) -> f32 {
     (p.abs().max_elem() * 4e-5).max(scene.bounds.extent().max_elem() * 1e-6)
 }
 
-/// The terms of a hit: emission, and per light ambient, diffuse, specular and its shadow ray.
-pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
+/// Where a hit is shaded from: its normals, facing the viewer, and the shadow rays' origin.
+struct Frame {
+    /// The shading normal and the geometric one.
+    n: Vec3,
+    ng: Vec3,
+    origin: Vec3,
+}
+
+fn frame(scene: &Scene, ray: &Ray, hit: &Hit) -> Frame {
     let inst = &scene.instances[hit.instance as usize];
     let mesh = &scene.meshes[inst.mesh as usize];
-    let mat = &scene.materials[inst.material as usize];
     let [a, b, c] = mesh.triangle(hit.stored as usize);
     let p = ray.at(hit.t);
     let mut ng =
@@ -72,36 +78,64 @@ pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
     } else if n.dot(ng) < 0.0 {
         n = -n;
     }
-    let view = -ray.dir.normalized();
     let eps = shadow_offset(scene, p);
-    let origin = p + ng * eps;
+    Frame { n, ng, origin: p + ng * eps }
+}
+
+impl Frame {
+    /// If `light` is in front of the surface: the way to it, its direction and `n . l`.
+    fn towards(&self, light: &coray_formats::scene::LightDef) -> Option<(Vec3, Vec3, f32)> {
+        let to_light = light.position - self.origin;
+        let ldir = to_light.normalized();
+        let ndl = self.n.dot(ldir);
+        if ndl <= 0.0 || self.ng.dot(ldir) <= 0.0 {
+            return None;
+        }
+        Some((to_light, ldir, ndl))
+    }
+
+    fn shadow_ray(&self, to_light: Vec3) -> Ray {
+        Ray::with_interval(self.origin, to_light, 0.0, 1.0 - 1e-5)
+    }
+}
+
+/// The terms of a hit: emission, and per light ambient, diffuse, specular and its shadow ray.
+pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
+    let inst = &scene.instances[hit.instance as usize];
+    let mat = &scene.materials[inst.material as usize];
+    let f = frame(scene, ray, hit);
+    let view = -ray.dir.normalized();
     let lights = scene
         .lights
         .iter()
         .map(|light| {
             let ambient = light.ambient.mul_elem(mat.ambient);
-            let to_light = light.position - origin;
-            let ldir = to_light.normalized();
-            let ndl = n.dot(ldir);
-            if ndl <= 0.0 || ng.dot(ldir) <= 0.0 {
+            let Some((to_light, ldir, ndl)) = f.towards(light) else {
                 return LightTerm { ambient, lit: None };
-            }
+            };
             let diffuse = light.diffuse.mul_elem(mat.diffuse) * ndl;
             let mut specular = None;
             if mat.specular != Vec3::ZERO {
-                let r = n * (2.0 * ndl) - ldir;
+                let r = f.n * (2.0 * ndl) - ldir;
                 let rv = r.dot(view);
                 if rv > 0.0 {
                     specular = Some(light.specular.mul_elem(mat.specular) * rv.powf(mat.shininess));
                 }
             }
-            LightTerm {
-                ambient,
-                lit: Some((diffuse, specular, Ray::with_interval(origin, to_light, 0.0, 1.0 - 1e-5))),
-            }
+            LightTerm { ambient, lit: Some((diffuse, specular, f.shadow_ray(to_light))) }
         })
         .collect();
     ShadePoint { emission: mat.emission, lights }
+}
+
+/// The shadow rays of a hit, in light order (those of [`prepare`]'s lit lights, the same
+/// rays), appended to `out`: for a tracer that traces them before it shades, without the
+/// colour terms.
+pub fn shadow_rays(scene: &Scene, ray: &Ray, hit: &Hit, out: &mut Vec<Ray>) {
+    let f = frame(scene, ray, hit);
+    out.extend(
+        scene.lights.iter().filter_map(|l| f.towards(l).map(|(to_light, _, _)| f.shadow_ray(to_light))),
+    );
 }
 
 /// The colour seen along `ray` given its closest hit, tracing shadow rays at once.
