@@ -615,12 +615,13 @@ type Req = (u64, u32, WireRay);
 /// slot)); the order depends only on the requests. `base[m]` is mesh `m`'s first voxel in one
 /// numbering of all meshes' voxels.
 ///
-/// A large wave is counted and scattered in parallel: the runs in as many groups as threads,
-/// each group counting its requests per voxel and writing them to the places those counts give
-/// it (after the earlier groups' requests for the same voxel). A small one (a few thousand
+/// With `parallel`, a large wave is counted and scattered in parallel: the runs in as many
+/// groups as threads, each group counting its requests per voxel and writing them to the
+/// places those counts give it (after the earlier groups' requests for the same voxel); else
+/// in one group, on this thread. A small one (a few thousand
 /// requests, or far fewer than voxels, where counting would mostly clear and add up empty
 /// counts) is sorted by comparison.
-fn sort_requests(made: &[Vec<Req>], base: &[u32], counts: &mut Vec<u32>, out: &mut Vec<Req>) {
+fn sort_requests(made: &[Vec<Req>], base: &[u32], parallel: bool, counts: &mut Vec<u32>, out: &mut Vec<Req>) {
     let total = *base.last().unwrap_or(&0) as usize;
     let dense = |key: u64| (base[(key >> 32) as usize] + (key & 0xffff_ffff) as u32) as usize;
     let n: usize = made.iter().map(Vec::len).sum();
@@ -633,7 +634,7 @@ fn sort_requests(made: &[Vec<Req>], base: &[u32], counts: &mut Vec<u32>, out: &m
         return;
     }
     // The runs in groups of about equal requests, one per thread.
-    let groups = rayon::current_num_threads().clamp(1, made.len().max(1));
+    let groups = if parallel { rayon::current_num_threads().clamp(1, made.len().max(1)) } else { 1 };
     let mut bounds = vec![0usize];
     let mut acc = 0usize;
     for (i, m) in made.iter().enumerate() {
@@ -798,6 +799,9 @@ fn trace_pass(
         });
     }
     stats.unit = if scene.meshes.iter().any(|m| m.treelets.is_some()) { "treelet" } else { "voxel" };
+    // Sorting and merging in parallel only pays where no other lane fills the cores meanwhile
+    // (at the thesis's setting with two lanes the threads' spinning cost more than it saved).
+    let parallel = opts.lanes <= 1;
     // Tasks carry only rays where the co-processor holds this scene's triangles.
     let held = opts.hold && holds_scene(scene, co);
     stats.held_bytes = stats.held_bytes.max(if held { co.held().map_or(0, |h| h.bytes()) } else { 0 });
@@ -896,7 +900,7 @@ fn trace_pass(
         // on reads their states front to back.
         order.clear();
         order.extend(made.iter().flatten().map(|r| r.1));
-        sort_requests(made, &voxel_base, counts, sorted);
+        sort_requests(made, &voxel_base, parallel, counts, sorted);
         let reqs: &[Req] = sorted;
         let t_plan = Instant::now();
         stats.host_phases.sort += (t_plan - t_sort).as_secs_f64();
@@ -1034,7 +1038,7 @@ fn trace_pass(
                     }
                 }
             };
-            if p.rays as usize >= MERGE_PARALLEL {
+            if parallel && p.rays as usize >= MERGE_PARALLEL {
                 groups.par_iter().with_min_len(64).for_each(merge_group);
             } else {
                 groups.iter().for_each(merge_group);
