@@ -677,9 +677,6 @@ fn sort_requests(made: &[Vec<Req>], base: &[u32], parallel: bool, counts: &mut V
     unsafe { out.set_len(n) };
 }
 
-/// From this many rays a task's answers are merged in parallel.
-const MERGE_PARALLEL: usize = 16_384;
-
 /// Below this many requests a wave is sorted by comparison.
 const SORT_SMALL: usize = 4096;
 
@@ -799,7 +796,7 @@ fn trace_pass(
         });
     }
     stats.unit = if scene.meshes.iter().any(|m| m.treelets.is_some()) { "treelet" } else { "voxel" };
-    // Sorting and merging in parallel only pays where no other lane fills the cores meanwhile
+    // Sorting in parallel only pays where no other lane fills the cores meanwhile
     // (at the thesis's setting with two lanes the threads' spinning cost more than it saved).
     let parallel = opts.lanes <= 1;
     // Tasks carry only rays where the co-processor holds this scene's triangles.
@@ -1009,39 +1006,13 @@ fn trace_pass(
                     stats.batches[p.first_record + k].cycles = Some(*b);
                 }
             }
-            // The answers in parallel by voxel: the parts of one voxel (split by triangles)
-            // answer for the same rays and are merged in order by one thread; different voxels
-            // have different rays (a ray waits on one voxel a wave).
-            let runs: Vec<(Shared<Waiting>, usize)> =
-                waiting.iter_mut().map(|w| (Shared(w.as_mut_ptr()), w.len())).collect();
-            let mut groups: Vec<(usize, usize, usize)> = Vec::new();
             let mut r = 0usize;
-            for (i, part) in p.parts.iter().enumerate() {
-                match groups.last_mut() {
-                    Some(g) if p.parts[g.0].key == part.key => g.1 = i + 1,
-                    _ => groups.push((i, i + 1, r)),
+            for part in &p.parts {
+                for q in part.req_start..part.req_end {
+                    let (c, k) = slot_parts(reqs[q as usize].1);
+                    merge(&mut waiting[c][k].acc, &done.results[r], part.tri_start, any);
+                    r += 1;
                 }
-                r += (part.req_end - part.req_start) as usize;
-            }
-            let results = &done.results;
-            let merge_group = |&(first, end, mut r): &(usize, usize, usize)| {
-                for part in &p.parts[first..end] {
-                    for q in part.req_start..part.req_end {
-                        let (c, k) = slot_parts(reqs[q as usize].1);
-                        let (run, len) = runs[c];
-                        assert!(k < len, "slot out of range");
-                        // SAFETY: in bounds (checked above); the rays of different groups are
-                        // distinct, and a group is merged by one thread.
-                        let w = unsafe { &mut *run.at(k) };
-                        merge(&mut w.acc, &results[r], part.tri_start, any);
-                        r += 1;
-                    }
-                }
-            };
-            if parallel && p.rays as usize >= MERGE_PARALLEL {
-                groups.par_iter().with_min_len(64).for_each(merge_group);
-            } else {
-                groups.iter().for_each(merge_group);
             }
             spare.push(done.buffer);
             stats.host_phases.merge += t_merge.elapsed().as_secs_f64();
@@ -1271,4 +1242,58 @@ pub fn render_bands(
         y0 = y1;
     }
     Ok(image)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Requests in runs as the walk makes them: slots ascending, keys over a few meshes.
+    fn requests(runs: usize, per_run: usize, voxels: &[u32], seed: u64) -> Vec<Vec<Req>> {
+        let mut s = seed;
+        let mut next = move || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 33) as u32
+        };
+        let mut made = Vec::new();
+        for c in 0..runs {
+            let mut run = Vec::new();
+            // Some rays of the run wait (ascending slots), the others are done.
+            for k in 0..per_run {
+                if next() % 4 == 0 {
+                    continue;
+                }
+                let m = next() as usize % voxels.len();
+                let v = next() % voxels[m];
+                let slot = ((c << SLOT_BITS) | k) as u32;
+                let ray = WireRay { tmin: slot as f32, ..Default::default() };
+                run.push((((m as u64) << 32) | v as u64, slot, ray));
+            }
+            made.push(run);
+        }
+        made
+    }
+
+    /// Every path of the sort (counting in parallel or on one thread, comparison for small
+    /// waves) gives the stable order by (mesh, voxel).
+    #[test]
+    fn sorting_requests_is_stable_on_every_path() {
+        let voxels = [300u32, 7, 1000];
+        let mut base = vec![0u32];
+        for v in voxels {
+            base.push(base.last().unwrap() + v);
+        }
+        for (runs, per_run) in [(1, 50), (3, 4096), (9, 3000), (2, 10)] {
+            let made = requests(runs, per_run, &voxels, runs as u64);
+            let mut want: Vec<Req> = made.iter().flatten().copied().collect();
+            want.sort_by_key(|r| r.0);
+            for parallel in [false, true] {
+                let (mut counts, mut out) = (Vec::new(), vec![(7u64, 7u32, WireRay::default()); 3]);
+                sort_requests(&made, &base, parallel, &mut counts, &mut out);
+                let same = out.len() == want.len()
+                    && out.iter().zip(&want).all(|(a, b)| a.0 == b.0 && a.1 == b.1 && a.2.tmin == b.2.tmin);
+                assert!(same, "{runs} runs of {per_run}, parallel {parallel}");
+            }
+        }
+    }
 }
