@@ -44,6 +44,9 @@ for s in dragons colony dragon; do
     $C render --deferred --backend cpu -s "$R/$s/$s.scene" -v "$R/$s/$s.view" -o "$R/$s-cpu.hdfb" --profile
     $C render --deferred --backend gpu -s "$R/$s/$s.scene" -v "$R/$s/$s.view" -o "$R/$s-gpu.hdfb" --profile
     $C diff "$R/$s-cpu.hdfb" "$R/$s-gpu.hdfb" --max-differing 0.005
+    echo "== $s: the GPU with every task carrying its triangles (protocol version 1) against held ones"
+    $C render --deferred --backend gpu --triangles inline -s "$R/$s/$s.scene" -v "$R/$s/$s.view" -o "$R/$s-gpu-inline.hdfb"
+    $C diff "$R/$s-gpu.hdfb" "$R/$s-gpu-inline.hdfb" --max-differing 0
     echo "== $s: device mode (camera rays, both grid tiers and shadow rays on the GPU)"
     $C render --backend gpu-wavefront -s "$R/$s/$s.scene" -v "$R/$s/$s.view" -o "$R/$s-wavefront.hdfb"
     $C diff "$R/$s-cpu.hdfb" "$R/$s-wavefront.hdfb" --max-differing 0.005

@@ -253,7 +253,7 @@ pub struct CoprocArgs {
     pub treelet_tris: u32,
     /// Where a batch's triangles travel: `held` (the co-processor holds the scene's triangles,
     /// tasks carry only rays: protocol version 2, where the backend can; the CPU co-processor
-    /// works in the host's memory) or `inline` (every task carries its batches' triangles,
+    /// works in the host's memory, the GPU uploads them once) or `inline` (every task carries its batches' triangles,
     /// version 1, as in the thesis). Backends that cannot hold triangles always get `inline`.
     #[arg(long, default_value = "held", value_parser = ["held", "inline"])]
     pub triangles: String,

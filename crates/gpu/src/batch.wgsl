@@ -1,5 +1,7 @@
 // The batch kernel of the co-processor protocol (docs/coprocessor-protocol.md), one invocation
-// per ray: the ray's batch comes from `ray_batch`, its triangles from the task buffer itself.
+// per ray: the ray's batch comes from `ray_batch`, its triangles from the task buffer itself
+// (version 1) or from the triangles the GPU holds (version 2: `held`, every held mesh one after
+// another, mesh m from float `held_base[m]`).
 // Moller-Trumbore in the same order of operations as coray_geom::intersect_triangle; WGSL does
 // not promise a correctly rounded division, so results agree with the CPU within a tolerance.
 
@@ -8,12 +10,19 @@ struct Params {
     program: u32,
     rays_per_bundle: u32,
     row_stride: u32,
+    // 1: the task's triangles are held (version 2).
+    held: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> task: array<u32>;
 @group(0) @binding(1) var<storage, read> ray_batch: array<u32>;
 @group(0) @binding(2) var<storage, read_write> results: array<vec4<u32>>;
 @group(0) @binding(3) var<uniform> params: Params;
+@group(0) @binding(4) var<storage, read> held: array<f32>;
+@group(0) @binding(5) var<storage, read> held_base: array<u32>;
 
 const EDGE_EPS: f32 = 1e-6;
 const HEADER_WORDS: u32 = 8u;
@@ -22,6 +31,14 @@ const MISS: u32 = 0xffffffffu;
 
 fn f(i: u32) -> f32 {
     return bitcast<f32>(task[i]);
+}
+
+// Float i of the batch's triangles: from the task or from the held ones (a uniform branch).
+fn tri(i: u32) -> f32 {
+    if (params.held == 1u) {
+        return held[i];
+    }
+    return f(i);
 }
 
 @compute @workgroup_size(64)
@@ -33,7 +50,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let b = ray_batch[i];
     let c = HEADER_WORDS + BATCH_WORDS * b;
     let ray_off = task[c];
-    let tri_off = task[c + 3u];
+    // Version 2: word 3 is the first triangle in held mesh task[c + 7].
+    var tri_off = task[c + 3u];
+    if (params.held == 1u) {
+        tri_off = held_base[task[c + 7u]] + 9u * tri_off;
+    }
     let tri_count = task[c + 4u];
     let k = i - task[c + 6u];
     let rb = params.rays_per_bundle;
@@ -46,9 +67,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let any = params.program == 1u;
     for (var j = 0u; j < tri_count; j = j + 1u) {
         let t0 = tri_off + 9u * j;
-        let a = vec3<f32>(f(t0), f(t0 + 1u), f(t0 + 2u));
-        let e1 = vec3<f32>(f(t0 + 3u), f(t0 + 4u), f(t0 + 5u)) - a;
-        let e2 = vec3<f32>(f(t0 + 6u), f(t0 + 7u), f(t0 + 8u)) - a;
+        let a = vec3<f32>(tri(t0), tri(t0 + 1u), tri(t0 + 2u));
+        let e1 = vec3<f32>(tri(t0 + 3u), tri(t0 + 4u), tri(t0 + 5u)) - a;
+        let e2 = vec3<f32>(tri(t0 + 6u), tri(t0 + 7u), tri(t0 + 8u)) - a;
         let p = vec3<f32>(d.y * e2.z - d.z * e2.y, d.z * e2.x - d.x * e2.z, d.x * e2.y - d.y * e2.x);
         let det = (e1.x * p.x + e1.y * p.y) + e1.z * p.z;
         let adet = abs(det);

@@ -2,7 +2,9 @@
 //! (Vulkan, Metal, DX12; in tests and CI, Mesa's software Vulkan driver `llvmpipe`).
 //!
 //! The task buffer goes to the GPU as it is (the shader reads the protocol's words), with one
-//! extra word per ray naming its batch. Two buffer slots, so that the host fills one task while
+//! extra word per ray naming its batch. The GPU can hold a scene's triangles
+//! ([`Coprocessor::hold`]: uploaded once into device memory, every mesh one after another), so
+//! that version 2 tasks carry only rays. Two buffer slots, so that the host fills one task while
 //! the GPU runs the other; results come back through a mapped read-back buffer. Every task is
 //! decoded and checked on the host first, so a bad task is refused with the field at fault
 //! before any GPU work.
@@ -20,7 +22,7 @@ use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// The uniform block of the shader: `Params` in `batch.wgsl` (16 bytes, checked by a test).
+/// The uniform block of the shader: `Params` in `batch.wgsl` (32 bytes, checked by a test).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
@@ -28,8 +30,11 @@ pub struct Params {
     pub program: u32,
     pub rays_per_bundle: u32,
     pub row_stride: u32,
+    /// 1 where the task's triangles are the held ones (protocol version 2).
+    pub held: u32,
+    pub pad: [u32; 3],
 }
-const _: () = assert!(std::mem::size_of::<Params>() == 16);
+const _: () = assert!(std::mem::size_of::<Params>() == 32);
 
 /// The shader source.
 pub const BATCH_WGSL: &str = include_str!("batch.wgsl");
@@ -199,6 +204,11 @@ pub struct GpuCoprocessor {
     max_binding: u64,
     /// Errors wgpu reported asynchronously (validation, out of memory, device lost).
     errors: Arc<std::sync::Mutex<Option<String>>>,
+    /// The triangles held, and their device buffers: every mesh's floats one after another,
+    /// and each mesh's first float (16-byte placeholders while nothing is held).
+    held: Option<coray_coproc::protocol::Held>,
+    held_tris: wgpu::Buffer,
+    held_base: wgpu::Buffer,
 }
 
 impl GpuCoprocessor {
@@ -209,7 +219,14 @@ impl GpuCoprocessor {
             &device,
             "batch.wgsl",
             BATCH_WGSL,
-            &[Binding::Read, Binding::Read, Binding::ReadWrite, Binding::Uniform],
+            &[
+                Binding::Read,
+                Binding::Read,
+                Binding::ReadWrite,
+                Binding::Uniform,
+                Binding::Read,
+                Binding::Read,
+            ],
             &["main"],
         );
         let pipeline = pipelines.remove(0);
@@ -221,6 +238,15 @@ impl GpuCoprocessor {
             });
         }
         let max_binding = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let placeholder = |label| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: 16,
+                usage: wgpu::BufferUsages::STORAGE,
+                mapped_at_creation: false,
+            })
+        };
+        let (held_tris, held_base) = (placeholder("coray-gpu held"), placeholder("coray-gpu held bases"));
         Ok(GpuCoprocessor {
             adapter_name,
             device,
@@ -232,6 +258,9 @@ impl GpuCoprocessor {
             pending: VecDeque::new(),
             max_binding,
             errors,
+            held: None,
+            held_tris,
+            held_base,
         })
     }
 
@@ -254,7 +283,7 @@ impl GpuCoprocessor {
         let ray_batch = buf(4 * rays, U::STORAGE | U::COPY_DST);
         let results = buf(16 * rays, U::STORAGE | U::COPY_SRC);
         let readback = buf(16 * rays, U::MAP_READ | U::COPY_DST);
-        let params = buf(16, U::UNIFORM | U::COPY_DST);
+        let params = buf(std::mem::size_of::<Params>() as u64, U::UNIFORM | U::COPY_DST);
         let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("coray-gpu"),
             layout: &self.layout,
@@ -263,6 +292,8 @@ impl GpuCoprocessor {
                 wgpu::BindGroupEntry { binding: 1, resource: ray_batch.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 2, resource: results.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 3, resource: params.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 4, resource: self.held_tris.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 5, resource: self.held_base.as_entire_binding() },
             ],
         });
         Slot { capacity_words: words, capacity_rays: rays, task, ray_batch, results, readback, params, bind }
@@ -329,11 +360,8 @@ impl Coprocessor for GpuCoprocessor {
 
     fn start(&mut self, id: u64, words: Vec<u32>) -> Result<(), CoprocError> {
         let name = self.name();
-        let view = TaskView::parse(&words).map_err(|source| CoprocError::Protocol {
-            backend: name.clone(),
-            task: id,
-            source,
-        })?;
+        let view = TaskView::parse_held(&words, self.held.as_ref())
+            .map_err(|source| CoprocError::Protocol { backend: name.clone(), task: id, source })?;
         let Some(slot_index) = self.free.pop() else {
             return Err(CoprocError::Busy { backend: name, slots: 2 });
         };
@@ -372,6 +400,8 @@ impl Coprocessor for GpuCoprocessor {
             program: (view.program == Program::AnyHit) as u32,
             rays_per_bundle: view.bundles.rays,
             row_stride: stride,
+            held: view.held.is_some() as u32,
+            pad: [0; 3],
         };
         self.queue.write_buffer(&slot.task, 0, bytemuck::cast_slice(&words));
         if !ray_batch.is_empty() {
@@ -438,6 +468,44 @@ impl Coprocessor for GpuCoprocessor {
             });
         }
         self.finish(p)
+    }
+
+    /// Uploads the triangles into device memory (one buffer, every mesh after the last),
+    /// unless they would not fit one binding; the slots' bind groups are made again.
+    fn hold(&mut self, held: coray_coproc::protocol::Held) -> bool {
+        if !self.pending.is_empty() {
+            return false;
+        }
+        let floats: u64 = (0..held.len() as u32).map(|m| held.mesh(m).map_or(0, |x| x.len() as u64)).sum();
+        if 4 * floats.max(4) > self.max_binding || floats > u32::MAX as u64 {
+            return false;
+        }
+        let mut all: Vec<f32> = Vec::with_capacity(floats as usize);
+        let mut base: Vec<u32> = Vec::with_capacity(held.len());
+        for m in 0..held.len() as u32 {
+            base.push(all.len() as u32);
+            all.extend_from_slice(held.mesh(m).unwrap_or(&[]));
+        }
+        all.resize(all.len().max(4), 0.0);
+        base.resize(base.len().max(4), 0);
+        use wgpu::util::DeviceExt;
+        let mk = |label, contents: &[u8]| {
+            self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents,
+                usage: wgpu::BufferUsages::STORAGE,
+            })
+        };
+        self.held_tris = mk("coray-gpu held", bytemuck::cast_slice(&all));
+        self.held_base = mk("coray-gpu held bases", bytemuck::cast_slice(&base));
+        self.held = Some(held);
+        // Bind groups name the held buffers: make each slot again when next used.
+        self.slots = vec![None, None];
+        true
+    }
+
+    fn held(&self) -> Option<&coray_coproc::protocol::Held> {
+        self.held.as_ref()
     }
 
     fn in_flight(&self) -> usize {

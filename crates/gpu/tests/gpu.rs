@@ -98,6 +98,15 @@ fn gpu_agrees_with_cpu() {
             let a = run(&mut cpu, w.clone());
             let b = run(&mut g, w.clone());
             assert_eq!(a.len(), b.len());
+            // The same task with its triangles held in device memory (version 2): the same
+            // shader on the same values, so the same bits as the task that carried them.
+            let (held, hw) = t.encode_held(round as u32 % 3);
+            assert!(g.hold(held));
+            let bh = run(&mut g, hw);
+            let bits = |v: &[WireHit]| {
+                v.iter().map(|h| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.index)).collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&bh), bits(&b), "round {round}: held triangles give other answers");
             let view = coray_coproc::protocol::TaskView::parse(&w).unwrap();
             for bi in 0..view.batch_count {
                 let h = view.batch(bi);
@@ -182,6 +191,8 @@ fn deferred_render_on_the_gpu_matches_the_cpu() {
     let (a, _) = coray_render::deferred::render(&scene, &cam, &opts, &d, &mut cpu, &|_| {}).unwrap();
     let (b, st) = coray_render::deferred::render(&scene, &cam, &opts, &d, &mut g, &|_| {}).unwrap();
     assert!(st.tasks.len() > 2);
+    // The GPU held the scene's triangles: its tasks carried only rays.
+    assert!(st.held_bytes > 0);
     let px = a.data.len() / 3;
     let differing =
         (0..px).filter(|&i| (0..3).any(|k| (a.data[3 * i + k] - b.data[3 * i + k]).abs() > 1e-3)).count();
