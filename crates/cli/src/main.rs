@@ -824,9 +824,9 @@ fn stats_cmd(
                 "projected_tests_per_second": c.tests_per_cycle * clock_mhz * 1e6,
                 "bus_bytes_per_second": coray_render::stats::THESIS_BUS_BYTES_PER_SECOND,
                 "bus_seconds": (sum.bytes_to + sum.bytes_from) as f64 / coray_render::stats::THESIS_BUS_BYTES_PER_SECOND,
-                "per_batch": st.batches.iter().filter_map(|b| b.cycles.map(|c| serde_json::json!({
+                "per_batch": st.batches.iter().filter_map(|b| b.cycles.as_deref().map(|c| serde_json::json!({
                     "program": if b.program == coray_coproc::protocol::Program::AnyHit { "any_hit" } else { "closest_hit" },
-                    "rays": b.rays, "triangles": b.tris, "cycles": c.total(), "phases": ph(&c),
+                    "rays": b.rays, "triangles": b.tris, "cycles": c.total(), "phases": ph(c),
                 }))).collect::<Vec<_>>(),
             }),
         );

@@ -151,7 +151,7 @@ pub fn write(dir: &Path, s: &DeferredStats) -> Result<Vec<String>> {
     let counted: Vec<(f64, f64, f64)> = s
         .batches
         .iter()
-        .filter_map(|b| b.cycles.map(|c| (b.rays as f64, b.tris as f64, c.total() as f64 / 1e3)))
+        .filter_map(|b| b.cycles.as_deref().map(|c| (b.rays as f64, b.tris as f64, c.total() as f64 / 1e3)))
         .collect();
     if !counted.is_empty() {
         let by_rays: Vec<_> = counted.iter().map(|c| (c.0, c.2)).collect();

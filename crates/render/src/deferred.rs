@@ -79,15 +79,16 @@ fn holds_scene(scene: &Scene, co: &dyn Coprocessor) -> bool {
     co.held().is_some_and(|h| h.is(&mesh_positions(scene)))
 }
 
-/// One batch as sent (after any split to fit the buffer).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// One batch as sent (after any split to fit the buffer). A render records hundreds of
+/// thousands, so the rarely present cycle counts are boxed (24 bytes a record, not 64).
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct BatchRecord {
     pub program: Program,
     pub wave: u32,
     pub rays: u32,
     pub tris: u32,
     /// Its clock cycles by phase, from a cycle-accurate co-processor (the RTL simulation).
-    pub cycles: Option<BatchCycles>,
+    pub cycles: Option<Box<BatchCycles>>,
 }
 
 /// One task as sent and returned.
@@ -1003,7 +1004,7 @@ fn trace_pass(
             });
             if let Some(c) = &done.cycles {
                 for (k, b) in c.batches.iter().enumerate().take(p.parts.len()) {
-                    stats.batches[p.first_record + k].cycles = Some(*b);
+                    stats.batches[p.first_record + k].cycles = Some(Box::new(*b));
                 }
             }
             let mut r = 0usize;
