@@ -491,9 +491,9 @@ pub fn trace(
 /// each time costs page faults).
 #[derive(Default)]
 pub struct Scratch {
-    /// The pass's rays that wait on voxels, per run of `REQ_CHUNK` rays (rays done at once,
-    /// most of them missing everything, get no walk state); ray `k` of run `c` to wait is slot
-    /// `c << SLOT_BITS | k`.
+    /// The pass's rays that wait on voxels, per run of at most `REQ_CHUNK` rays (rays done at
+    /// once, most of them missing everything, get no walk state); ray `k` of run `c` to wait
+    /// is slot `c << SLOT_BITS | k`.
     waiting: Vec<Vec<Waiting>>,
     /// The pass's answers, one per ray.
     results: Vec<Option<Hit>>,
@@ -539,6 +539,8 @@ struct ShadowBuffers {
 /// [`Scratch::waiting`].
 const SLOT_BITS: u32 = 12;
 const REQ_CHUNK: usize = 1 << SLOT_BITS;
+/// The fewest rays per run of a pass's first walk.
+const MIN_RUN: usize = 256;
 
 /// The run and the place in it of a waiting ray's slot.
 fn slot_parts(i: u32) -> (usize, usize) {
@@ -822,7 +824,16 @@ fn trace_pass(
     // those that wait keep a walk state (a few hundred bytes each, written back every wave);
     // those done at once (they met no non-empty voxel, so they hit nothing) only count their
     // voxels.
-    let chunks = rays.len().div_ceil(REQ_CHUNK);
+    //
+    // A pass spreads its rays over at least the runs kept from the last passes: a band's shadow
+    // rays (fewer than its camera rays, but nearly all of them waiting) would otherwise fill the
+    // first runs to the brim, in memory the camera rays' partly filled runs never touched, and
+    // a lane would back both (22 against 13 MB a lane on the small colony image).
+    let run = match waiting.len() {
+        0 => REQ_CHUNK,
+        kept => rays.len().div_ceil(kept).clamp(MIN_RUN, REQ_CHUNK),
+    };
+    let chunks = rays.len().div_ceil(run);
     made.resize_with(chunks, Vec::new);
     // Never shortened: a shorter pass (a band's camera rays after its shadow rays) leaves the
     // later runs' memory for the next longer one instead of freeing it.
@@ -831,7 +842,7 @@ fn trace_pass(
     }
     let add = |a: Walked, b: Walked| [a[0] + b[0], a[1] + b[1]];
     let walked: Walked = rays
-        .par_chunks(REQ_CHUNK)
+        .par_chunks(run)
         .zip(made.par_iter_mut())
         .zip(waiting[..chunks].par_iter_mut())
         .enumerate()
@@ -846,7 +857,7 @@ fn trace_pass(
                 let mut state = RayState::new(scene, *r);
                 if let Some(q) = ask(&mut state, ((c << SLOT_BITS) | w.len()) as u32, &mut voxels) {
                     out.push(q);
-                    w.push(Waiting { state, acc: Acc::default(), ray: (c * REQ_CHUNK + k) as u32 });
+                    w.push(Waiting { state, acc: Acc::default(), ray: (c * run + k) as u32 });
                 }
             }
             voxels
