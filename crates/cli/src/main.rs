@@ -237,7 +237,8 @@ pub struct CoprocArgs {
     #[arg(long, default_value_t = 8 << 20)]
     pub task_bytes: usize,
     /// Samples in flight: a render traces its bands of at most `pass-rays / lanes` samples at once
-    /// (smaller where a lane would get fewer than two bands).
+    /// (on the CPU co-processor with two or more lanes, smaller where a lane would get fewer than
+    /// two bands).
     #[arg(long, default_value_t = 1 << 20)]
     pub pass_rays: usize,
     /// Host threads tracing bands at once through the one co-processor, so that the host walks

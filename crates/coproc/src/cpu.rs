@@ -146,4 +146,8 @@ impl Coprocessor for CpuCoprocessor {
     fn held(&self) -> Option<&Held> {
         self.held.as_ref()
     }
+
+    fn runs_on_host(&self) -> bool {
+        true
+    }
 }

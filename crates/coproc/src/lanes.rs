@@ -45,6 +45,7 @@ struct Info {
     max_task_bytes: usize,
     max_batch_rays: usize,
     held: Option<Held>,
+    runs_on_host: bool,
 }
 
 /// One host thread's handle on a shared co-processor (see the module documentation).
@@ -88,6 +89,9 @@ impl Coprocessor for Lane {
     }
     fn held(&self) -> Option<&Held> {
         self.info.held.as_ref()
+    }
+    fn runs_on_host(&self) -> bool {
+        self.info.runs_on_host
     }
     fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError> {
         if self.in_flight >= self.info.slots {
@@ -135,6 +139,7 @@ pub fn with_lanes<R>(co: &mut dyn Coprocessor, lanes: usize, f: impl FnOnce(Vec<
         max_task_bytes: co.max_task_bytes(),
         max_batch_rays: co.max_batch_rays(),
         held: co.held().cloned(),
+        runs_on_host: co.runs_on_host(),
     };
     let (to, starts) = channel::<Start>();
     let mut answers = Vec::new();

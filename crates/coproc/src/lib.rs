@@ -146,4 +146,9 @@ pub trait Coprocessor: Send {
     fn held(&self) -> Option<&Held> {
         None
     }
+    /// Whether it computes on the host's own cores (the CPU co-processor), so that batches are
+    /// cheap to make small and the host's work and its own share the processors.
+    fn runs_on_host(&self) -> bool {
+        false
+    }
 }

@@ -35,8 +35,9 @@ pub struct DeferredOptions {
     /// The size of a task buffer (the thesis's 8 MB).
     pub task_bytes: usize,
     /// Rays traced together: [`render`] keeps at most this many samples in flight, in `lanes`
-    /// bands of at most `pass_rays / lanes` each (smaller where that would leave a lane fewer
-    /// than two bands); [`trace`] goes through its rays in passes of this many.
+    /// bands of at most `pass_rays / lanes` each (on a co-processor that runs on the host's
+    /// cores with two or more lanes, smaller where that would leave a lane fewer than two
+    /// bands); [`trace`] goes through its rays in passes of this many.
     pub pass_rays: usize,
     /// Host threads of [`render`], each tracing its own bands through the shared co-processor
     /// (1: one band after another, nothing overlapping the co-processor but merging).
@@ -1048,7 +1049,7 @@ fn trace_pass(
 }
 
 /// Renders with the deferred tracer: the image in bands of at most `pass_rays / lanes` samples
-/// (at least two per lane); per band the primary rays, then all their shadow rays, each traced
+/// (on the CPU co-processor with two or more lanes, at least two per lane); per band the primary rays, then all their shadow rays, each traced
 /// deferred through `co`.
 /// Band `b` goes to lane `b mod lanes`; the lanes run at once on host threads of their own,
 /// sharing `co` ([`coray_coproc::lanes`]), and their statistics are joined in lane order, so
@@ -1067,12 +1068,16 @@ pub fn render(
     if dopts.hold {
         hold_scene(scene, co);
     }
-    // Bands of at most `pass_rays / lanes` samples, and at least two per lane: a lane's later
-    // bands reuse its first band's memory, and the lanes' bands overlap from the start.
+    // Bands of at most `pass_rays / lanes` samples, and for a co-processor on the host's own
+    // cores with two or more lanes at least two per lane: a lane's later bands reuse its first
+    // band's memory, and the lanes' bands overlap from the start. (Smaller bands make smaller
+    // batches, which a co-processor across a bus pays for; there a small image stays one band,
+    // as the thesis batched the whole image.)
     let lanes = dopts.lanes.max(1);
     let samples =
         cam.width as usize * cam.height as usize * (cam.samples_per_side * cam.samples_per_side) as usize;
-    let rows = band_rows(cam, (dopts.pass_rays / lanes).min(samples.div_ceil(2 * lanes)));
+    let least = if lanes > 1 && co.runs_on_host() { samples.div_ceil(2 * lanes) } else { usize::MAX };
+    let rows = band_rows(cam, (dopts.pass_rays / lanes).min(least));
     let mut image = coray_formats::hdfb::FloatImage::new(cam.width, cam.height, 3);
     let row_len = (cam.width * 3) as usize;
     let bands: Vec<(u32, &mut [f32])> = image
