@@ -163,23 +163,17 @@ fn deferred_ray_queries_match_direct_ones() {
     let rays: Vec<_> =
         (0..24).flat_map(|y| (0..32).map(move |x| (x, y))).map(|(x, y)| cam.ray(x, y, 0, 0)).collect();
     let mut co = CpuCoprocessor::new(None);
-    let mut stats = DeferredStats::default();
-    let hits =
-        deferred::trace(&scene, &rays, Program::ClosestHit, &mut co, &DeferredOptions::default(), &mut stats)
-            .unwrap();
+    // Closest hits of `rays` and the statistics of tracing them.
+    let closest = |co: &mut CpuCoprocessor| {
+        let mut st = DeferredStats::default();
+        let h = deferred::trace(&scene, &rays, Program::ClosestHit, co, &DeferredOptions::default(), &mut st);
+        (h.unwrap(), st)
+    };
+    let (hits, stats) = closest(&mut co);
     // Not held yet: the tasks carried the triangles. Held: the same answers from rays alone.
     assert_eq!(stats.held_bytes, 0);
     assert!(deferred::hold_scene(&scene, &mut co));
-    let mut held_stats = DeferredStats::default();
-    let held = deferred::trace(
-        &scene,
-        &rays,
-        Program::ClosestHit,
-        &mut co,
-        &DeferredOptions::default(),
-        &mut held_stats,
-    )
-    .unwrap();
+    let (held, held_stats) = closest(&mut co);
     assert_eq!(held, hits);
     assert!(held_stats.held_bytes > 0);
     let sent = |s: &DeferredStats| s.tasks.iter().map(|t| t.bytes_in).sum::<u64>();
@@ -188,16 +182,7 @@ fn deferred_ray_queries_match_direct_ones() {
     let g2 = coray_gen::generate("colony", &dir.path().join("other"), 0.04, Some((16, 12, 0))).unwrap();
     let other = Scene::load(&g2.scene).unwrap();
     assert!(deferred::hold_scene(&other, &mut co));
-    let mut other_stats = DeferredStats::default();
-    let again = deferred::trace(
-        &scene,
-        &rays,
-        Program::ClosestHit,
-        &mut co,
-        &DeferredOptions::default(),
-        &mut other_stats,
-    )
-    .unwrap();
+    let (again, other_stats) = closest(&mut co);
     assert_eq!(again, hits);
     assert_eq!(other_stats.held_bytes, 0);
     assert!(deferred::hold_scene(&scene, &mut co));
@@ -215,6 +200,7 @@ fn deferred_ray_queries_match_direct_ones() {
         .zip(&hits)
         .map(|(r, h)| coray_geom::Ray { tmax: h.map_or(f32::INFINITY, |h| h.t * 0.999), ..*r })
         .collect();
+    let mut stats = DeferredStats::default();
     let occ =
         deferred::trace(&scene, &short, Program::AnyHit, &mut co, &DeferredOptions::default(), &mut stats)
             .unwrap();
