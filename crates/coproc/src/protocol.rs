@@ -140,6 +140,16 @@ pub fn batch_bytes(rays: usize, tris: usize, b: Bundles) -> usize {
     held_batch_bytes(rays, b) + 4 * tris.div_ceil(b.tris as usize) * b.tris as usize * TRI_WORDS
 }
 
+/// The bytes a batch of `rays` rays and `tris` triangles takes in a task of either version:
+/// [`held_batch_bytes`] where the triangles are `held`, else [`batch_bytes`].
+pub fn task_batch_bytes(held: bool, rays: usize, tris: usize, b: Bundles) -> usize {
+    if held {
+        held_batch_bytes(rays, b)
+    } else {
+        batch_bytes(rays, tris, b)
+    }
+}
+
 /// The bytes a batch of `rays` rays takes in a version 2 task (its control word and padded
 /// rays; the triangles are held).
 pub fn held_batch_bytes(rays: usize, b: Bundles) -> usize {
@@ -316,13 +326,7 @@ pub fn encode_task_from(
     use rayon::prelude::*;
     let (rb, tb) = (bundles.rays as usize, bundles.tris as usize);
     let held = matches!(tris, TriSource::Held(_));
-    let bytes = |nr: usize, nt: usize| {
-        if held {
-            held_batch_bytes(nr, bundles)
-        } else {
-            batch_bytes(nr, nt, bundles)
-        }
-    };
+    let bytes = |nr: usize, nt: usize| task_batch_bytes(held, nr, nt, bundles);
     let words = HEADER_WORDS + sizes.iter().map(|&(r, t)| bytes(r, t) / 4).sum::<usize>();
     // Every word is written below, padding included, so a reused buffer is not cleared first
     // (a memset of megabytes per task): it is only cut or grown to size.

@@ -476,7 +476,7 @@ impl Coprocessor for GpuCoprocessor {
         if !self.pending.is_empty() {
             return false;
         }
-        let floats: u64 = (0..held.len() as u32).map(|m| held.mesh(m).map_or(0, |x| x.len() as u64)).sum();
+        let floats = held.bytes() / 4;
         if 4 * floats.max(4) > self.max_binding || floats > u32::MAX as u64 {
             return false;
         }

@@ -21,8 +21,8 @@ use coray_accel::bvh::wide::cull_limit;
 use coray_accel::grid::Dda;
 use coray_accel::{Hit, Scene};
 use coray_coproc::protocol::{
-    batch_bytes, encode_task_from, held_batch_bytes, Bundles, Program, TriSource, WireHit, WireRay,
-    BATCH_WORDS, HEADER_WORDS, RAY_WORDS, TRI_WORDS,
+    encode_task_from, task_batch_bytes, Bundles, Program, TriSource, WireHit, WireRay, BATCH_WORDS,
+    HEADER_WORDS, RAY_WORDS, TRI_WORDS,
 };
 use coray_coproc::{BatchCycles, CoprocError, Coprocessor};
 use coray_geom::Ray;
@@ -571,21 +571,7 @@ pub fn trace_with(
     opts: &DeferredOptions,
     stats: &mut DeferredStats,
 ) -> Result<Vec<Option<Hit>>, CoprocError> {
-    let t_host = Instant::now();
-    let wait_before = stats.wait_seconds;
-    let mut out = Vec::new();
-    for chunk in rays.chunks(opts.pass_rays.max(1)) {
-        trace_pass(scratch, scene, chunk, program, co, opts, stats, false)?;
-        if rays.len() == chunk.len() {
-            // One pass: its answers are the answers (no copy into fresh memory).
-            out = std::mem::take(&mut scratch.results);
-        } else {
-            out.reserve_exact(rays.len());
-            out.extend_from_slice(&scratch.results);
-        }
-    }
-    stats.host_seconds += t_host.elapsed().as_secs_f64() - (stats.wait_seconds - wait_before);
-    Ok(out)
+    passes(scratch, scene, rays, program, co, opts, stats, (false, |s| &mut s.results))
 }
 
 /// Which of `rays` are blocked (any hit, as [`trace_with`] with `Program::AnyHit`), as one
@@ -599,12 +585,34 @@ pub fn occluded_with(
     opts: &DeferredOptions,
     stats: &mut DeferredStats,
 ) -> Result<Vec<bool>, CoprocError> {
+    passes(scratch, scene, rays, Program::AnyHit, co, opts, stats, (true, |s| &mut s.blocked))
+}
+
+/// Traces `rays` in passes of `pass_rays`, the answers of each pass left by [`trace_pass`] (with
+/// `flags` as given) in `answers(scratch)`, and returns them all, counting the host's time.
+#[allow(clippy::too_many_arguments)]
+fn passes<T: Copy>(
+    scratch: &mut Scratch,
+    scene: &Scene,
+    rays: &[Ray],
+    program: Program,
+    co: &mut dyn Coprocessor,
+    opts: &DeferredOptions,
+    stats: &mut DeferredStats,
+    (flags, answers): (bool, fn(&mut Scratch) -> &mut Vec<T>),
+) -> Result<Vec<T>, CoprocError> {
     let t_host = Instant::now();
     let wait_before = stats.wait_seconds;
-    let mut out = Vec::with_capacity(rays.len());
+    let mut out = Vec::new();
     for chunk in rays.chunks(opts.pass_rays.max(1)) {
-        trace_pass(scratch, scene, chunk, Program::AnyHit, co, opts, stats, true)?;
-        out.extend_from_slice(&scratch.blocked);
+        trace_pass(scratch, scene, chunk, program, co, opts, stats, flags)?;
+        if rays.len() == chunk.len() {
+            // One pass: its answers are the answers (no copy into fresh memory).
+            out = std::mem::take(answers(scratch));
+        } else {
+            out.reserve_exact(rays.len());
+            out.extend_from_slice(answers(scratch));
+        }
     }
     stats.host_seconds += t_host.elapsed().as_secs_f64() - (stats.wait_seconds - wait_before);
     Ok(out)
@@ -622,9 +630,8 @@ type Req = (u64, u32, WireRay);
 /// With `parallel`, a large wave is counted and scattered in parallel: the runs in as many
 /// groups as threads, each group counting its requests per voxel and writing them to the
 /// places those counts give it (after the earlier groups' requests for the same voxel); else
-/// in one group, on this thread. A small one (a few thousand
-/// requests, or far fewer than voxels, where counting would mostly clear and add up empty
-/// counts) is sorted by comparison.
+/// in one group, on this thread. A small one (a few thousand requests, or far fewer than
+/// voxels, where counting would mostly clear and add up empty counts) is sorted by comparison.
 fn sort_requests(made: &[Vec<Req>], base: &[u32], parallel: bool, counts: &mut Vec<u32>, out: &mut Vec<Req>) {
     let total = *base.last().unwrap_or(&0) as usize;
     let dense = |key: u64| (base[(key >> 32) as usize] + (key & 0xffff_ffff) as u32) as usize;
@@ -704,13 +711,7 @@ fn plan_wave(
     let fixed = 4 * (HEADER_WORDS + BATCH_WORDS);
     let max_tris =
         if held { usize::MAX } else { ((budget - fixed - 4 * rb * RAY_WORDS) / (4 * TRI_WORDS)) / tb * tb };
-    let bytes_of = |rays: usize, tris: usize| {
-        if held {
-            held_batch_bytes(rays, bundles)
-        } else {
-            batch_bytes(rays, tris, bundles)
-        }
-    };
+    let bytes_of = |rays: usize, tris: usize| task_batch_bytes(held, rays, tris, bundles);
     // The co-processor's own limit on rays per batch (an on-chip ray buffer), in whole bundles.
     let batch_rays = (max_batch_rays / rb * rb).max(rb);
     let mut tasks = Vec::new();
@@ -1049,9 +1050,8 @@ fn trace_pass(
 }
 
 /// Renders with the deferred tracer: the image in bands of at most `pass_rays / lanes` samples
-/// (on the CPU co-processor with two or more lanes, at least two per lane); per band the primary rays, then all their shadow rays, each traced
-/// deferred through `co`.
-/// Band `b` goes to lane `b mod lanes`; the lanes run at once on host threads of their own,
+/// (on the CPU co-processor with two or more lanes, at least two per lane); per band the
+/// primary rays, then all their shadow rays, each traced deferred through `co`. Band `b` goes to lane `b mod lanes`; the lanes run at once on host threads of their own,
 /// sharing `co` ([`coray_coproc::lanes`]), and their statistics are joined in lane order, so
 /// the image and the figures do not depend on how the lanes' work interleaves. Shading uses the
 /// same terms ([`crate::shade::prepare`]) and the same order of additions as the direct tracer,
