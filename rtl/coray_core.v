@@ -46,6 +46,7 @@ module coray_core #(
     output wire [7:0] cap_ray_bundle,
     output wire [7:0] cap_tri_bundle,
     output wire cap_ftz,              // subnormals flushed to zero (the CORAY_FTZ variant)
+    output wire [7:0] cap_frac,       // fraction bits of the arithmetic (23; CORAY_NARROW: fewer)
     // Read buses: line (4-word) addresses.
     output reg rd_req,
     output reg [29:0] rd0_line,
@@ -74,6 +75,7 @@ module coray_core #(
     assign cap_ray_bundle = 8'd1;
     assign cap_tri_bundle = 8'd8;
     assign cap_ftz = `CORAY_FTZ_BIT;
+    assign cap_frac = `FRAC_BITS;
 
     // Decoder rules (status codes).
     localparam E_OK = 8'd0, E_MAGIC = 8'd1, E_VERSION = 8'd2, E_PROGRAM = 8'd3, E_LENGTH = 8'd4,

@@ -3,6 +3,24 @@
 `ifndef CORAY_DEFS_VH
 `define CORAY_DEFS_VH
 
+// CORAY_NARROW (defined on the command line) selects the reduced-precision variant: every
+// operation rounds to CORAY_FRAC fraction bits (default 17: an 18-bit significand, one 18 x 18
+// DSP block per product), values travel as f32 bit patterns whose low 23 - CORAY_FRAC bits are
+// zero, and subnormals are flushed (it implies CORAY_FTZ). docs/fpga.md, "Reduced precision".
+`ifdef CORAY_NARROW
+`ifndef CORAY_FRAC
+`define CORAY_FRAC 17
+`endif
+`ifndef CORAY_FTZ
+`define CORAY_FTZ
+`endif
+`define FRAC_BITS `CORAY_FRAC
+`define NR_LAT 1
+`else
+`define FRAC_BITS 23
+`define NR_LAT 0
+`endif
+
 // CORAY_FTZ (defined on the command line) selects the flush-to-zero floating-point variant.
 `ifdef CORAY_FTZ
 `define CORAY_FTZ_BIT 1'b1
@@ -17,10 +35,16 @@
 `define FP_IN 0
 `endif
 
+`ifdef CORAY_NARROW
+`define FADD_LAT (7 + `FP_IN)
+`else
 `define FADD_LAT (6 + `FP_IN)
+`endif
 // CORAY_MUL_DSP4: each 24 x 24 mantissa product as one `*` (four 18 x 18 DSP blocks); by
 // default two DSP blocks and LUTs (two more cycles).
-`ifdef CORAY_MUL_DSP4
+`ifdef CORAY_NARROW
+`define FMUL_LAT (4 + `FP_IN)
+`elsif CORAY_MUL_DSP4
 `define FMUL_LAT (7 + `FP_IN)
 `else
 `define FMUL_LAT (9 + `FP_IN)
@@ -29,9 +53,15 @@
 `ifndef RCP_PER_STAGE
 `define RCP_PER_STAGE 1
 `endif
+`ifdef CORAY_NARROW
+// (The narrow divider: 1 + CORAY_FRAC quotient bits, a multiple of RCP_PER_STAGE.)
+`define FRCP_LAT (3 + (`CORAY_FRAC + 1) / `RCP_PER_STAGE + `FP_IN)
+`else
 `define FRCP_LAT (4 + 24 / `RCP_PER_STAGE + `FP_IN)
-// Moller-Trumbore: 5 adder levels, 3 multiplier levels, one reciprocal, one compare register.
-`define MT_LAT (5 * `FADD_LAT + 3 * `FMUL_LAT + `FRCP_LAT + 1)
+`endif
+// Moller-Trumbore: the narrow variant's rounding of its inputs, 5 adder levels, 3 multiplier
+// levels, one reciprocal, one compare register.
+`define MT_LAT (`NR_LAT + 5 * `FADD_LAT + 3 * `FMUL_LAT + `FRCP_LAT + 1)
 
 // Single-precision constants of coray_geom::intersect_triangle.
 `define F32_NEG_EDGE_EPS 32'hB58637BD

@@ -36,7 +36,11 @@ module coray_fadd (
 );
     wire [63:0] ab;
     coray_delay #(.W(64), .D(`FP_IN)) dl_in (.clk(clk), .d({b, a}), .q(ab));
+`ifdef CORAY_NARROW
+    coray_nadd_core #(.F(`CORAY_FRAC)) u (.clk(clk), .a(ab[31:0]), .b(ab[63:32]), .y(y));
+`else
     coray_fadd_core u (.clk(clk), .a(ab[31:0]), .b(ab[63:32]), .y(y));
+`endif
 endmodule
 
 // The adder itself: `FADD_LAT - `FP_IN cycles.
@@ -191,7 +195,11 @@ module coray_fmul #(
 );
     wire [63:0] ab;
     coray_delay #(.W(64), .D(`FP_IN)) dl_in (.clk(clk), .d({b, a}), .q(ab));
+`ifdef CORAY_NARROW
+    coray_nmul_core #(.F(`CORAY_FRAC)) u (.clk(clk), .a(ab[31:0]), .b(ab[63:32]), .y(y));
+`else
     coray_fmul_core #(.DSPS(DSPS)) u (.clk(clk), .a(ab[31:0]), .b(ab[63:32]), .y(y));
+`endif
 endmodule
 
 // The multiplier itself: `FMUL_LAT - `FP_IN cycles.
@@ -451,7 +459,11 @@ module coray_frcp (
 );
     wire [31:0] ar;
     coray_delay #(.W(32), .D(`FP_IN)) dl_in (.clk(clk), .d(a), .q(ar));
+`ifdef CORAY_NARROW
+    coray_nrcp_core #(.F(`CORAY_FRAC)) u (.clk(clk), .a(ar), .y(y));
+`else
     coray_frcp_core u (.clk(clk), .a(ar), .y(y));
+`endif
 endmodule
 
 // The reciprocal itself: `FRCP_LAT - `FP_IN cycles.
@@ -583,6 +595,382 @@ module coray_frcp_core (
         else if (sd_zero || sd_over) sr_y <= {sd_sign, 8'hff, 23'b0};
         else if (sd_inf || sd_flush) sr_y <= {sd_sign, 31'b0};
         else sr_y <= {sd_sign, pk};
+    end
+    assign y = sr_y;
+endmodule
+
+// ---------------------------------------------------------------------------------------------
+// The reduced-precision variant (CORAY_NARROW): F fraction bits (8 <= F <= 22), 8 exponent
+// bits, flush to zero. A value is an f32 bit pattern whose low L = 23 - F bits are zero; the
+// units read an operand's sign, exponent and top F fraction bits only (an operand's low bits are
+// taken as zeros), treat exponent 0 as zero, and return results rounded to nearest, ties to
+// even, at F bits, with the low L bits zero. A result whose magnitude after rounding is below
+// 2^-126 becomes a zero of its sign; one at or above 2^128 an infinity. NaN results are
+// 0x7FC00000. So every result equals the exact result rounded once to the narrow format
+// (the testbenches check that against a model that rounds the exact double-precision value).
+
+// Leading zeros of a W-bit value (W when zero).
+module coray_lzc #(parameter W = 8, parameter NW = 6) (input wire [W-1:0] x, output reg [NW-1:0] n);
+    localparam [NW-1:0] WN = W[NW-1:0];
+    integer i;
+    reg found;
+    always @(*) begin
+        n = WN;
+        found = 1'b0;
+        for (i = W - 1; i >= 0; i = i - 1)
+            if (!found && x[i]) begin
+                n = WN - 1'b1 - i[NW-1:0];
+                found = 1'b1;
+            end
+    end
+endmodule
+
+// y = x rounded from f32 to the narrow format (one cycle): the co-processor's inputs.
+module coray_nround #(parameter F = 17) (input wire clk, input wire [31:0] a, output reg [31:0] y);
+    localparam L = 23 - F;
+    wire nan = a[30:23] == 8'hff && a[22:0] != 0;
+    wire zero = a[30:23] == 0;
+    wire sticky = L >= 2 ? |(a[22:0] & ~(23'h7fffff << (L - 1))) : 1'b0;
+    wire inc = a[L-1] & (sticky | a[L]);
+    // The carry of the increment runs into the exponent: the largest values round to infinity
+    // (an infinity's fraction is zero, so it stays one).
+    wire [30-L:0] pk = a[30:L] + {{(30 - L){1'b0}}, inc};
+    always @(posedge clk) begin
+        if (nan) y <= 32'h7fc00000;
+        else if (zero) y <= {a[31], 31'b0};
+        else y <= {a[31], pk, {L{1'b0}}};
+    end
+endmodule
+
+// The narrow adder: 7 cycles (coray_fadd_core's stages, the first split in two).
+module coray_nadd_core #(parameter F = 17) (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire [31:0] y
+);
+    localparam L = 23 - F;
+    localparam M = F + 1;          // significand bits
+    // Stage 1a: the order by magnitude from the raw operands, beside both exponent differences
+    // and the classes (the routed critical path was the zero test, the compare and the swap's
+    // multiplexers in one cycle). An exponent-0 operand is a zero: it orders below every normal
+    // one, and the order of two of them does not change the (zero) result.
+    wire a_z = a[30:23] == 0, b_z = b[30:23] == 0;
+    wire a_nan = a[30:23] == 8'hff && a[22:L] != 0;
+    wire b_nan = b[30:23] == 8'hff && b[22:L] != 0;
+    wire a_inf = a[30:23] == 8'hff && a[22:L] == 0;
+    wire b_inf = b[30:23] == 8'hff && b[22:L] == 0;
+    // A zero's exponent counts as 1 (its significand is 0), so the difference is never negative.
+    wire [7:0] ae = a_z ? 8'd1 : a[30:23], be = b_z ? 8'd1 : b[30:23];
+    wire [7:0] d_ab = ae - be, d_ba = be - ae;
+    reg [31:L] r_a, r_b;
+    reg r_az, r_bz, r_swap;
+    reg [4:0] r_dab, r_dba;     // clamped to 31: beyond M + 2 everything is sticky anyway
+    reg r_sub, r_nan, r_inf, r_inf_sign;
+    always @(posedge clk) begin
+        r_a <= a[31:L];
+        r_b <= b[31:L];
+        r_az <= a_z;
+        r_bz <= b_z;
+        r_swap <= b[30:L] > a[30:L];
+        r_dab <= d_ab[7:5] != 0 ? 5'd31 : d_ab[4:0];
+        r_dba <= d_ba[7:5] != 0 ? 5'd31 : d_ba[4:0];
+        r_sub <= a[31] ^ b[31];
+        r_nan <= a_nan || b_nan || (a_inf && b_inf && a[31] != b[31]);
+        r_inf <= a_inf || b_inf;
+        r_inf_sign <= a_inf ? a[31] : b[31];
+    end
+
+    // Stage 1b: the larger operand x and the smaller z.
+    // (A zero's significand is 0, whatever its fraction field holds.)
+    wire [M-1:0] a_sig = r_az ? 0 : {1'b1, r_a[22:L]}, b_sig = r_bz ? 0 : {1'b1, r_b[22:L]};
+    // The bits of z that the alignment drops below the round bit (bits 0 to d - 3), as a mask
+    // made here, so that stage 2 finds the sticky bit beside the shift, not after it.
+    wire [4:0] d1 = r_swap ? r_dba : r_dab;
+    wire [M-1:0] drop = ~({M{1'b1}} << (d1 < 5'd2 ? 5'd0 : d1 - 5'd2));
+    reg [M-1:0] s1_xm, s1_zm, s1_drop;
+    reg [7:0] s1_xe;
+    reg [4:0] s1_d;
+    reg s1_sub, s1_sign, s1_nan, s1_inf, s1_inf_sign;
+    always @(posedge clk) begin
+        s1_drop <= drop;
+        s1_xm <= r_swap ? b_sig : a_sig;
+        s1_zm <= r_swap ? a_sig : b_sig;
+        s1_xe <= r_swap ? (r_bz ? 8'd1 : r_b[30:23]) : (r_az ? 8'd1 : r_a[30:23]);
+        s1_d <= d1;
+        s1_sub <= r_sub;
+        s1_sign <= r_swap ? r_b[31] : r_a[31];
+        s1_nan <= r_nan;
+        s1_inf <= r_inf;
+        s1_inf_sign <= r_inf_sign;
+    end
+
+    // Stage 2: align the smaller operand; guard, round and sticky bits below it.
+    wire [M+1:0] zsh = {s1_zm, 2'b00} >> s1_d;
+    reg [M+2:0] s2_xx, s2_zx;
+    reg [7:0] s2_xe;
+    reg s2_sub, s2_sign, s2_nan, s2_inf, s2_inf_sign;
+    always @(posedge clk) begin
+        s2_xx <= {s1_xm, 3'b000};
+        s2_zx <= {zsh, |(s1_zm & s1_drop)};
+        s2_xe <= s1_xe;
+        s2_sub <= s1_sub;
+        s2_sign <= s1_sign;
+        s2_nan <= s1_nan;
+        s2_inf <= s1_inf;
+        s2_inf_sign <= s1_inf_sign;
+    end
+
+    // Stage 3: add or subtract (never negative: x has the larger magnitude).
+    // Beside it, from the exponent alone: a mask of the sum's top xe bits (all from xe = M + 3
+    // on). A sum without a carry leaves the normal range exactly when none of them is set.
+    reg [M+3:0] s3_sum;
+    reg [7:0] s3_xe;
+    reg [M+2:0] s3_mask;
+    reg s3_sub, s3_sign, s3_nan, s3_inf, s3_inf_sign;
+    always @(posedge clk) begin
+        s3_sum <= s2_sub ? {1'b0, s2_xx} - {1'b0, s2_zx} : {1'b0, s2_xx} + {1'b0, s2_zx};
+        s3_xe <= s2_xe;
+        s3_mask <= ~({(M + 3){1'b1}} >> s2_xe);
+        s3_sub <= s2_sub;
+        s3_sign <= s2_sign;
+        s3_nan <= s2_nan;
+        s3_inf <= s2_inf;
+        s3_inf_sign <= s2_inf_sign;
+    end
+
+    // Stage 4a: how far to normalise left, and (beside the count, not after it) whether that
+    // leaves the normal range: such a sum is exact, and flushed.
+    wire [5:0] lz;
+    coray_lzc #(.W(M + 3), .NW(6)) lzc (.x(s3_sum[M+2:0]), .n(lz));
+    reg [M+3:0] s3b_sum;
+    reg [7:0] s3b_xe;
+    reg [5:0] s3b_sh;
+    reg s3b_tiny, s3b_sub, s3b_sign, s3b_nan, s3b_inf, s3b_inf_sign;
+    always @(posedge clk) begin
+        s3b_sum <= s3_sum;
+        s3b_xe <= s3_xe;
+        s3b_sh <= lz;
+        s3b_tiny <= !s3_sum[M+3] && (s3_sum[M+2:0] & s3_mask) == 0;
+        s3b_sub <= s3_sub;
+        s3b_sign <= s3_sign;
+        s3b_nan <= s3_nan;
+        s3b_inf <= s3_inf;
+        s3b_inf_sign <= s3_inf_sign;
+    end
+
+    // Stage 4b: normalise (right by one on a carry, else left).
+    wire [M+2:0] left = s3b_sum[M+2:0] << s3b_sh;
+    reg [M+2:0] s4_n;
+    reg [7:0] s4_e;
+    reg s4_zero, s4_tiny, s4_sub, s4_sign, s4_nan, s4_inf, s4_inf_sign;
+    always @(posedge clk) begin
+        if (s3b_sum[M+3]) begin
+            s4_n <= {s3b_sum[M+3:2], s3b_sum[1] | s3b_sum[0]};
+            s4_e <= s3b_xe + 8'd1;
+        end else begin
+            s4_n <= left;
+            s4_e <= s3b_xe - {2'b0, s3b_sh};
+        end
+        s4_zero <= s3b_sum == 0;
+        s4_tiny <= s3b_tiny;
+        s4_sub <= s3b_sub;
+        s4_sign <= s3b_sign;
+        s4_nan <= s3b_nan;
+        s4_inf <= s3b_inf;
+        s4_inf_sign <= s3b_inf_sign;
+    end
+
+    // Stage 5: round to nearest even and pack (the carry runs into the exponent).
+    wire inc = s4_n[2] & (s4_n[1] | s4_n[0] | s4_n[3]);
+    wire [30-L:0] pk = {s4_e, s4_n[M+1:3]} + {{(30 - L){1'b0}}, inc};
+    reg [31:0] s5_y;
+    always @(posedge clk) begin
+        if (s4_nan) s5_y <= 32'h7fc00000;
+        else if (s4_inf) s5_y <= {s4_inf_sign, 8'hff, 23'b0};
+        else if (s4_zero) s5_y <= {s4_sign & ~s4_sub, 31'b0};
+        else if (s4_tiny) s5_y <= {s4_sign, 31'b0};
+        else if (s4_e == 8'hff) s5_y <= {s4_sign, 8'hff, 23'b0};
+        else s5_y <= {s4_sign, pk, {L{1'b0}}};
+    end
+    assign y = s5_y;
+endmodule
+
+// The narrow multiplier: 4 cycles. The M x M significand product (M = F + 1 <= 18) is one
+// 18 x 18 DSP block, between registers of its own.
+module coray_nmul_core #(parameter F = 17) (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire [31:0] y
+);
+    localparam L = 23 - F;
+    localparam M = F + 1;
+    // Stage 1: unpack, classify, the exponent sum (biased, for a product in [1, 2)).
+    wire a_z = a[30:23] == 0, b_z = b[30:23] == 0;
+    wire a_nan = a[30:23] == 8'hff && a[22:L] != 0;
+    wire b_nan = b[30:23] == 8'hff && b[22:L] != 0;
+    wire a_inf = a[30:23] == 8'hff && a[22:L] == 0;
+    wire b_inf = b[30:23] == 8'hff && b[22:L] == 0;
+    reg [M-1:0] s1_am, s1_bm;
+    reg signed [10:0] s1_e;
+    reg s1_sign, s1_nan, s1_inf, s1_zero;
+    always @(posedge clk) begin
+        s1_am <= {1'b1, a[22:L]};
+        s1_bm <= {1'b1, b[22:L]};
+        s1_e <= $signed({3'b0, a[30:23]}) + $signed({3'b0, b[30:23]}) - 11'sd127;
+        s1_sign <= a[31] ^ b[31];
+        s1_nan <= a_nan || b_nan || (a_inf && b_z) || (b_inf && a_z);
+        s1_inf <= a_inf || b_inf;
+        s1_zero <= a_z || b_z;
+    end
+
+    // Stage 2: the product.
+    reg [2*M-1:0] s2_p;
+    reg signed [10:0] s2_e;
+    reg s2_sign, s2_nan, s2_inf, s2_zero;
+    always @(posedge clk) begin
+        s2_p <= s1_am * s1_bm;
+        s2_e <= s1_e;
+        s2_sign <= s1_sign;
+        s2_nan <= s1_nan;
+        s2_inf <= s1_inf;
+        s2_zero <= s1_zero;
+    end
+
+    // Stage 3: normalise (the product of two significands in [1, 2) is in [1, 4)); the guard
+    // and sticky bits.
+    wire hi = s2_p[2*M-1];
+    reg [M-1:0] s3_m;
+    reg s3_g, s3_st;
+    reg signed [10:0] s3_e;
+    reg s3_sign, s3_nan, s3_inf, s3_zero;
+    always @(posedge clk) begin
+        s3_m <= hi ? s2_p[2*M-1:M] : s2_p[2*M-2:M-1];
+        s3_g <= hi ? s2_p[M-1] : s2_p[M-2];
+        s3_st <= hi ? |s2_p[M-2:0] : |s2_p[M-3:0];
+        s3_e <= s2_e + (hi ? 11'sd1 : 11'sd0);
+        s3_sign <= s2_sign;
+        s3_nan <= s2_nan;
+        s3_inf <= s2_inf;
+        s3_zero <= s2_zero;
+    end
+
+    // Stage 4: round to nearest even and pack. Below the normal range the result is flushed,
+    // unless rounding carries it up to the smallest normal (tininess after rounding).
+    wire inc = s3_g & (s3_st | s3_m[0]);
+    wire [30-L:0] pk = {s3_e[7:0], s3_m[M-2:0]} + {{(30 - L){1'b0}}, inc};
+    reg [31:0] s4_y;
+    always @(posedge clk) begin
+        if (s3_nan) s4_y <= 32'h7fc00000;
+        else if (s3_inf || s3_e >= 11'sd255) s4_y <= {s3_sign, 8'hff, 23'b0};
+        else if (s3_zero) s4_y <= {s3_sign, 31'b0};
+        else if (s3_e <= 11'sd0)
+            s4_y <= {s3_sign, s3_e == 11'sd0 && (&s3_m) && inc ? 8'd1 : 8'd0, 23'b0};
+        else s4_y <= {s3_sign, pk, {L{1'b0}}};
+    end
+    assign y = s4_y;
+endmodule
+
+// The narrow reciprocal: 3 + M / RCP_PER_STAGE cycles; a restoring divider as coray_frcp_core's,
+// with no subnormals to normalise.
+module coray_nrcp_core #(parameter F = 17) (
+    input wire clk,
+    input wire [31:0] a,
+    output wire [31:0] y
+);
+    localparam L = 23 - F;
+    localparam M = F + 1;
+    localparam K = `RCP_PER_STAGE;
+
+    // Stage 1: unpack and classify; the biased exponent of 1/a (253 - e, one more for a power of
+    // two, whose reciprocal is exact).
+    reg [M-1:0] s0_d;
+    reg signed [10:0] s0_e;
+    reg s0_sign, s0_nan, s0_inf, s0_zero, s0_pow2;
+    always @(posedge clk) begin
+        s0_d <= {1'b1, a[22:L]};
+        s0_e <= 11'sd253 - $signed({3'b0, a[30:23]});
+        s0_sign <= a[31];
+        s0_nan <= a[30:23] == 8'hff && a[22:L] != 0;
+        s0_inf <= a[30:23] == 8'hff && a[22:L] == 0;
+        s0_zero <= a[30:23] == 0;
+        s0_pow2 <= a[22:L] == 0;
+    end
+
+    // The divider: 2^M / d for d in (2^(M-1), 2^M): the integer bit is 1 (remainder 2^M - d),
+    // then M fraction bits (F kept and a guard bit), one per step.
+    wire [M:0] rem [0:M] /*verilator split_var*/;
+    wire [M:0] quo [0:M] /*verilator split_var*/;
+    wire [M-1:0] dv [0:M] /*verilator split_var*/;
+    wire signed [10:0] ev [0:M] /*verilator split_var*/;
+    wire [4:0] fl [0:M] /*verilator split_var*/;
+    assign rem[0] = {1'b1, {M{1'b0}}} - {1'b0, s0_d};
+    assign quo[0] = {{M{1'b0}}, 1'b1};
+    assign dv[0] = s0_d;
+    assign ev[0] = s0_e;
+    assign fl[0] = {s0_sign, s0_nan, s0_inf, s0_zero, s0_pow2};
+    genvar i;
+    generate
+        for (i = 0; i < M; i = i + 1) begin : step
+            wire [M+1:0] r2 = {rem[i], 1'b0};
+            wire ge = r2 >= {2'b0, dv[i]};
+            wire [M+1:0] diff = r2 - {2'b0, dv[i]};
+            wire [M:0] rn = ge ? diff[M:0] : r2[M:0];
+            wire [M:0] qn = {quo[i][M-1:0], ge};
+            if ((i + 1) % K == 0) begin : reg_stage
+                reg [M:0] r_rem, r_quo;
+                reg [M-1:0] r_dv;
+                reg signed [10:0] r_ev;
+                reg [4:0] r_fl;
+                always @(posedge clk) begin
+                    r_rem <= rn;
+                    r_quo <= qn;
+                    r_dv <= dv[i];
+                    r_ev <= ev[i];
+                    r_fl <= fl[i];
+                end
+                assign rem[i+1] = r_rem;
+                assign quo[i+1] = r_quo;
+                assign dv[i+1] = r_dv;
+                assign ev[i+1] = r_ev;
+                assign fl[i+1] = r_fl;
+            end else begin : comb_stage
+                assign rem[i+1] = rn;
+                assign quo[i+1] = qn;
+                assign dv[i+1] = dv[i];
+                assign ev[i+1] = ev[i];
+                assign fl[i+1] = fl[i];
+            end
+        end
+    endgenerate
+    wire sign = fl[M][4], nan = fl[M][3], inf = fl[M][2], zero = fl[M][1], pow2 = fl[M][0];
+
+    // Stage: {leading 1, F fraction bits, guard, sticky} and the exponent. A quotient never
+    // rounds up to 2 (2 - 2^M / d > 2^-M for every d in (2^(M-1), 2^M)), so a result below the
+    // normal range before rounding stays below it: flushed.
+    reg [M+1:0] sd_n;
+    reg [7:0] sd_e;
+    reg sd_sign, sd_nan, sd_inf, sd_zero, sd_flush;
+    always @(posedge clk) begin
+        sd_n <= pow2 ? {1'b1, {(M + 1){1'b0}}} : {quo[M], rem[M] != 0};
+        sd_e <= pow2 ? ev[M][7:0] + 8'd1 : ev[M][7:0];
+        sd_flush <= pow2 ? ev[M] < 11'sd0 : ev[M] <= 11'sd0;
+        sd_sign <= sign;
+        sd_nan <= nan;
+        sd_inf <= inf;
+        sd_zero <= zero;
+    end
+
+    // Stage: round to nearest even and pack.
+    wire inc = sd_n[1] & (sd_n[0] | sd_n[2]);
+    wire [30-L:0] pk = {sd_e, sd_n[M:2]} + {{(30 - L){1'b0}}, inc};
+    reg [31:0] sr_y;
+    always @(posedge clk) begin
+        if (sd_nan) sr_y <= 32'h7fc00000;
+        else if (sd_zero) sr_y <= {sd_sign, 8'hff, 23'b0};
+        else if (sd_inf || sd_flush) sr_y <= {sd_sign, 31'b0};
+        else sr_y <= {sd_sign, pk, {L{1'b0}}};
     end
     assign y = sr_y;
 endmodule

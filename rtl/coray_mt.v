@@ -36,12 +36,31 @@ module coray_mt #(
     localparam LM = `FMUL_LAT;
     localparam LR = `FRCP_LAT;
 
-    wire [31:0] ox = ray[31:0], oy = ray[63:32], oz = ray[95:64];
-    wire [31:0] dx = ray[127:96], dy = ray[159:128], dz = ray[191:160];
-    wire [31:0] tmin = ray[223:192], tmax = ray[255:224];
-    wire [31:0] ax = tria[31:0], ay = tria[63:32], az = tria[95:64];
-    wire [31:0] bx = tria[127:96], by = tria[159:128], bz = tria[191:160];
-    wire [31:0] cx = tria[223:192], cy = tria[255:224], cz = tria[287:256];
+    // The reduced-precision variant (CORAY_NARROW) first rounds the ray's origin and direction
+    // and the triangle's corners to its format (`NR_LAT cycles); the interval stays f32.
+    wire [255:0] ray_n;
+    wire [287:0] tria_n;
+`ifdef CORAY_NARROW
+    genvar g;
+    generate
+        for (g = 0; g < 6; g = g + 1) begin : nr_ray
+            coray_nround #(.F(`CORAY_FRAC)) u (.clk(clk), .a(ray[32*g+:32]), .y(ray_n[32*g+:32]));
+        end
+        for (g = 0; g < 9; g = g + 1) begin : nr_tri
+            coray_nround #(.F(`CORAY_FRAC)) u (.clk(clk), .a(tria[32*g+:32]), .y(tria_n[32*g+:32]));
+        end
+    endgenerate
+    coray_delay #(.W(64), .D(`NR_LAT)) dl_nr_iv (.clk(clk), .d(ray[255:192]), .q(ray_n[255:192]));
+`else
+    assign ray_n = ray;
+    assign tria_n = tria;
+`endif
+    wire [31:0] ox = ray_n[31:0], oy = ray_n[63:32], oz = ray_n[95:64];
+    wire [31:0] dx = ray_n[127:96], dy = ray_n[159:128], dz = ray_n[191:160];
+    wire [31:0] tmin = ray_n[223:192], tmax = ray_n[255:224];
+    wire [31:0] ax = tria_n[31:0], ay = tria_n[63:32], az = tria_n[95:64];
+    wire [31:0] bx = tria_n[127:96], by = tria_n[159:128], bz = tria_n[191:160];
+    wire [31:0] cx = tria_n[223:192], cy = tria_n[255:224], cz = tria_n[287:256];
     localparam [31:0] SIGN = 32'h80000000;
 
     // Level 1 (adders): edges and the origin relative to v0. a - b is a + (-b), exactly.

@@ -9,6 +9,12 @@ n=${1:-2000000}
 # FTZ=1: the flush-to-zero variant (CORAY_FTZ), against the host in DAZ + FTZ mode.
 variant=; defs=()
 if [ "${FTZ:-0}" = 1 ]; then variant=_ftz; defs=(+define+CORAY_FTZ -CFLAGS -DCORAY_FTZ); fi
+# NARROW=1: the reduced-precision variant (CORAY_NARROW, FRAC fraction bits, default 17), against
+# the model in tb/narrow.h.
+if [ "${NARROW:-0}" = 1 ]; then
+    frac=${FRAC:-17}
+    variant=_narrow$frac; defs=(+define+CORAY_NARROW +define+CORAY_FRAC=$frac -CFLAGS "-DCORAY_NARROW -DCORAY_FTZ -DCORAY_FRAC=$frac")
+fi
 # INREG=1: every floating-point unit registers its operands first (CORAY_FP_INREG).
 if [ "${INREG:-0}" = 1 ]; then variant=${variant}_inreg; defs+=(+define+CORAY_FP_INREG); fi
 command -v verilator >/dev/null || { echo "rtl/test.sh: verilator not found (Debian: apt-get install verilator)" >&2; exit 1; }
@@ -17,12 +23,12 @@ mkdir -p "$out"
 # A second elaboration of every RTL file by Icarus Verilog: Verilator 5.006 and Yosys both
 # accept a net declared twice in one module (and then drive the wrong one); Icarus refuses it.
 if command -v iverilog >/dev/null; then
-    for d in "" -DCORAY_FTZ -DCORAY_MUL_DSP4 -DCORAY_FP_INREG; do
+    for d in "" -DCORAY_FTZ -DCORAY_MUL_DSP4 -DCORAY_FP_INREG -DCORAY_NARROW; do
         iverilog -g2005 $d -I"$here" -o /dev/null "$here"/coray_fp.v "$here"/coray_mt.v "$here"/coray_core.v \
             "$here"/synth/coray_synth_top.v "$here"/synth/coray_mt_top.v "$here"/synth/coray_units_top.v "$here"/tb/fp_tb_top.v \
             || { echo "rtl/test.sh: Icarus Verilog refuses the design (${d:-IEEE})" >&2; exit 1; }
     done
-    echo "iverilog: the design elaborates (IEEE, FTZ, DSP4, INREG)"
+    echo "iverilog: the design elaborates (IEEE, FTZ, DSP4, INREG, NARROW)"
 else
     echo "iverilog not found (Debian: apt-get install iverilog): second elaboration skipped"
 fi
@@ -41,7 +47,9 @@ echo
 build coray_mt tb/mt_tb.cpp coray_fp.v coray_mt.v
 "$out/obj_coray_mt$variant/coray_mt" "$((n / 4))" 0x89abcdef
 echo
-# The pipeline with half its multipliers making the mantissa product from three DSP blocks.
+# The pipeline with half its multipliers making the mantissa product from three DSP blocks (not
+# in the narrow variant, whose products are one block each).
+[ "${NARROW:-0}" = 1 ] && exit 0
 TAG=_mul3 GEN=-GMUL3=14 build coray_mt tb/mt_tb.cpp coray_fp.v coray_mt.v
 echo -n "MUL3=14: "
 "$out/obj_coray_mt${variant}_mul3/coray_mt" "$((n / 20))" 0x2468ace1

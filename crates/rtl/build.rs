@@ -4,6 +4,7 @@
 //!
 //! `CORAY_RTL_PIPELINES` (default 2) and `CORAY_RTL_RAYS` (default 512) set the core's
 //! parameters N and RAY_CAP; `CORAY_RTL_FTZ=1` builds the flush-to-zero variant;
+//! `CORAY_RTL_NARROW=1` the reduced-precision variant (`CORAY_NARROW`, 17 fraction bits);
 //! `CORAY_RTL_INREG=1` the floating-point units with registered operands (`CORAY_FP_INREG`);
 //! `VERILATOR` names the verilator binary.
 
@@ -18,6 +19,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=VERILATOR");
     println!("cargo:rerun-if-env-changed=CORAY_RTL_FTZ");
     println!("cargo:rerun-if-env-changed=CORAY_RTL_INREG");
+    println!("cargo:rerun-if-env-changed=CORAY_RTL_NARROW");
     if std::env::var_os("CARGO_FEATURE_SIM").is_none() {
         return;
     }
@@ -36,6 +38,9 @@ fn main() {
         .args(["-CFLAGS", "-O2 -fPIC"]);
     if std::env::var("CORAY_RTL_FTZ").is_ok_and(|v| v == "1") {
         cmd.arg("+define+CORAY_FTZ");
+    }
+    if std::env::var("CORAY_RTL_NARROW").is_ok_and(|v| v == "1") {
+        cmd.arg("+define+CORAY_NARROW");
     }
     if std::env::var("CORAY_RTL_INREG").is_ok_and(|v| v == "1") {
         cmd.arg("+define+CORAY_FP_INREG");

@@ -58,7 +58,7 @@ struct CorayRtlBatch {
 };
 
 struct CorayRtlCaps {
-    uint32_t pipelines, ray_capacity, ray_bundle, tri_bundle, mem_latency, ftz;
+    uint32_t pipelines, ray_capacity, ray_bundle, tri_bundle, mem_latency, ftz, frac;
 };
 
 void* coray_rtl_open(void) { return new Sim(); }
@@ -74,6 +74,7 @@ void coray_rtl_caps(void* h, CorayRtlCaps* caps) {
     caps->tri_bundle = s->top->cap_tri_bundle;
     caps->mem_latency = (uint32_t)MEM_LATENCY;
     caps->ftz = s->top->cap_ftz;
+    caps->frac = s->top->cap_frac;
 }
 
 // Runs one task to completion. Returns 0 when the core finished (see out->status for a

@@ -41,6 +41,7 @@ module coray_synth_top #(
         .cap_ray_bundle(cap_rb),
         .cap_tri_bundle(cap_tb),
         .cap_ftz(),
+        .cap_frac(),
         .rd_req(rd_req),
         .rd0_line(rd0_line),
         .rd1_line(rd1_line),

@@ -12,6 +12,9 @@
 #include <deque>
 #include <xmmintrin.h>
 #include <pmmintrin.h>
+#ifdef CORAY_NARROW
+#include "narrow.h"
+#endif
 
 static uint64_t rng_state;
 static uint32_t rnd() {
@@ -97,7 +100,7 @@ static bool sticky_tie(uint32_t* pa, uint32_t* pb) {
     return false;
 }
 
-struct Want { uint32_t a, b, add, mul, rcp; };
+struct Want { uint32_t a, b, add, mul, rcp, round; };
 
 int main(int argc, char** argv) {
     long n = argc > 1 ? atol(argv[1]) : 2000000;
@@ -112,7 +115,7 @@ int main(int argc, char** argv) {
     top.eval();
     const int LAT_ADD = top.lat_add, LAT_MUL = top.lat_mul, LAT_RCP = top.lat_rcp;
     std::deque<Want> hist;
-    long bad_add = 0, bad_mul = 0, bad_rcp = 0, bad_le = 0, checked = 0;
+    long bad_add = 0, bad_mul = 0, bad_rcp = 0, bad_le = 0, bad_round = 0, checked = 0;
     const int MAXLAT = 64;
     for (long i = 0; i < n + MAXLAT; i++) {
         uint32_t a, b;
@@ -136,6 +139,19 @@ int main(int argc, char** argv) {
                 b = (rnd() & 0x80000000u) | (eb << 23) | 1u | (1u << (rnd() % 23));
             }
             if (rnd() % 16 == 3) sticky_tie(&a, &b);
+#ifdef CORAY_NARROW
+            if (rnd() % 8 == 4) {
+                // Significands of about 10 bits: products of 20 bits and sums a few bits apart,
+                // so that rounding to the narrow width meets ties; low bits set at times (the
+                // units ignore them).
+                uint32_t ea = 100 + rnd() % 56, eb = (rnd() % 2) ? ea - 3 + rnd() % 7 : 100 + rnd() % 56;
+                a = (rnd() & 0x80000000u) | (ea << 23) | (rnd() & 0x7fe000u);
+                b = (rnd() & 0x80000000u) | (eb << 23) | (rnd() & 0x7fe000u);
+                if (rnd() % 4 == 0) a |= rnd() & 0x3f;
+                // Inputs of the rounder that are ties at the narrow width.
+                if (rnd() % 4 == 1) a = (a & ~0x3fu) | 0x20u;
+            }
+#endif
             if (rnd() % 16 == 2) {
                 // The same, anywhere in the subnormal range (shifts by up to 26 bits; such
                 // sparse products never make a tie that a lone low bit decides: sticky_tie does).
@@ -155,7 +171,13 @@ int main(int argc, char** argv) {
         if (i < n && (bool)top.le != want_le) {
             if (bad_le++ < 10) printf("le   %08x %08x: rtl %d host %d\n", a, b, top.le, want_le);
         }
-        Want w{a, b, u(f(a) + f(b)), u(f(a) * f(b)), u(1.0f / f(a))};
+#ifdef CORAY_NARROW
+        // The reduced-precision units against the model (narrow.h); a few operands first get
+        // few-bit significands, so that sums and products are ties at the narrow width.
+        Want w{a, b, nadd(a, b), nmul(a, b), nrcp(a), nfrom(a)};
+#else
+        Want w{a, b, u(f(a) + f(b)), u(f(a) * f(b)), u(1.0f / f(a)), 0};
+#endif
         hist.push_front(w);
         if (hist.size() > MAXLAT + 1) hist.pop_back();
         top.clk = 1;
@@ -173,9 +195,16 @@ int main(int argc, char** argv) {
         check(LAT_MUL, top.mul_y, &Want::mul, bad_mul, "mul ");
         check(LAT_MUL, top.mul3_y, &Want::mul, bad_mul, "mul3");
         check(LAT_RCP, top.rcp_y, &Want::rcp, bad_rcp, "rcp ");
+#ifdef CORAY_NARROW
+        check(1, top.round_y, &Want::round, bad_round, "rnd ");
+#endif
         if (i < n) checked++;
     }
+#ifdef CORAY_NARROW
+    printf("fp_tb: narrow variant, %d fraction bits: %ld operand pairs: round %ld mismatches\n", CORAY_FRAC, checked,
+           bad_round);
+#endif
     printf("fp_tb: %ld operand pairs: add %ld, mul %ld, rcp %ld, le %ld mismatches\n", checked, bad_add,
            bad_mul, bad_rcp, bad_le);
-    return bad_add || bad_mul || bad_rcp || bad_le ? 1 : 0;
+    return bad_add || bad_mul || bad_rcp || bad_le || bad_round ? 1 : 0;
 }

@@ -4,6 +4,9 @@
 // bit for bit on every hit.
 #include "Vcoray_mt.h"
 #include "mt_ref.h"
+#ifdef CORAY_NARROW
+#include "narrow.h"
+#endif
 #include "verilated.h"
 #include <cstdint>
 #include <cstdio>
@@ -74,7 +77,16 @@ int main(int argc, char** argv) {
         if (top.out_valid) {
             long j = got; long tag = top.out_tag;
             if (tag != (got & 0xffff)) { printf("mt_tb: out of order: tag %ld, expected %ld\n", tag, got & 0xffff); return 1; }
+#ifdef CORAY_NARROW
+            // The reduced-precision pipeline against the narrow model.
+            uint32_t rw[8], tw[9];
+            for (int k = 0; k < 8; k++) rw[k] = bits(cases[j].ray[k]);
+            for (int k = 0; k < 9; k++) tw[k] = bits(cases[j].tri[k]);
+            NarrowHit nw = mt_narrow(rw, tw);
+            MtHit want{nw.hit, fb(nw.t), fb(nw.u), fb(nw.v)};
+#else
             MtHit want = mt_ref(cases[j].ray, cases[j].tri);
+#endif
             bool ok = want.hit == (bool)top.out_hit &&
                       (!want.hit || (bits(want.t) == top.out_t && bits(want.u) == top.out_u && bits(want.v) == top.out_v));
             hits += want.hit;

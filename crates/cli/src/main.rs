@@ -96,6 +96,12 @@ enum Cmd {
         /// Trace with the deferred tracer (batches sent to a co-processor); `coray rt_def` implies it.
         #[arg(long)]
         deferred: bool,
+        /// Multiplies how far shadow rays start off the surface (the ray epsilon: 4e-5 of the
+        /// hit's magnitude, at least 1e-6 of the scene's size). A reduced-precision
+        /// co-processor (cpu-narrow, a narrow rtl-sim build) raises it to what its precision
+        /// needs (3.8 for 17 fraction bits) if this is smaller.
+        #[arg(long, default_value_t = 1.0)]
+        shadow_offset_scale: f32,
         /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh.
         #[arg(long, value_parser = parse_accel, default_value = "bvh")]
         accel: Accel,
@@ -228,7 +234,9 @@ enum Cmd {
 pub struct CoprocArgs {
     /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast (the opt-in fast
     /// kernel: fused multiply-adds, images within rounding of the exact ones rather than equal;
-    /// cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar name its levels), gpu (wgpu batches), auto (the
+    /// cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar name its levels), cpu-narrow (the FPGA
+    /// design's reduced-precision arithmetic, 17 fraction bits, emulated: its images, not the exact
+    /// ones), gpu (wgpu batches), auto (the
     /// GPU if one is found, else the CPU), gpu-wavefront (device mode: the whole walk on the GPU),
     /// or rtl-sim (the FPGA design in cycle-accurate simulation; builds with `--features rtl-sim`).
     #[arg(long, default_value = "cpu")]
@@ -328,10 +336,11 @@ impl CoprocArgs {
             "cpu-fast-scalar" => Some(Level::FastScalar),
             "cpu-fast-avx2" => Some(Level::FastAvx2),
             "cpu-fast-avx512" => Some(Level::FastAvx512),
+            "cpu-narrow" => Some(Level::Narrow),
             other => {
                 bail!(
                     "unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast, \
-                     cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar, gpu, gpu-wavefront, rtl-sim or auto"
+                     cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar, cpu-narrow, gpu, gpu-wavefront, rtl-sim or auto"
                 )
             }
         };
@@ -488,6 +497,7 @@ fn render_cmd(
     tm: ToneMap,
     deferred: Option<&CoprocArgs>,
     accel: Accel,
+    shadow_offset_scale: f32,
 ) -> Result<()> {
     set_threads(threads)?;
     let v = coray_formats::view::read_view(view)?;
@@ -521,7 +531,7 @@ fn render_cmd(
     );
     let cam = Camera::from_view(&v);
     let pb = progress_bar(v.width as u64 * v.height as u64);
-    let opts = RenderOptions { profile, ..Default::default() };
+    let opts = RenderOptions { profile, shadow_offset_scale, ..Default::default() };
     let t0 = Instant::now();
     #[cfg(feature = "gpu")]
     if deferred.is_some_and(|a| a.backend == "gpu-wavefront") {
@@ -864,7 +874,22 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => {
             meshconv(&input, &output, ConvertOptions { target, grid, bvh: !no_bvh }, interactive)
         }
-        Cmd::Render { scene, view, output, threads, profile, tonemap, exposure, deferred, accel, co } => {
+        Cmd::Render {
+            scene,
+            view,
+            output,
+            threads,
+            profile,
+            tonemap,
+            exposure,
+            deferred,
+            shadow_offset_scale,
+            accel,
+            co,
+        } => {
+            if !(shadow_offset_scale.is_finite() && shadow_offset_scale > 0.0) {
+                bail!("--shadow-offset-scale must be a positive number");
+            }
             // A backend or batch unit other than the default implies a co-processor render.
             let deferred = deferred || co.backend != "cpu" || co.batch != "voxel";
             render_cmd(
@@ -876,6 +901,7 @@ fn run(cli: Cli) -> Result<()> {
                 tone(tonemap, exposure),
                 deferred.then_some(&co),
                 accel,
+                shadow_offset_scale,
             )
         }
         Cmd::Fbconv { input, output, tonemap, exposure } => {

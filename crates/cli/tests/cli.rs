@@ -354,6 +354,18 @@ fn deferred_render_stats_and_kernel_bench() {
         assert!(err.contains("lacks AVX-512 and AVX2") && err.contains("cpu-fast-scalar"), "{err}");
     }
     fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--task-bytes", "100"], "at least 1024");
+    // The FPGA design's reduced-precision arithmetic, emulated: not the exact image, but close
+    // to it (docs/fpga.md measures 0.14% of pixels off by more than 0.1 at 400x300).
+    let narrow = d.join("narrow.hdfb");
+    ok(&["render", "--backend", "cpu-narrow", "-s", s(&scene), "-v", s(&view), "-o", s(&narrow)]);
+    let direct = d.join("direct.hdfb");
+    let same = coray(&["diff", s(&direct), s(&narrow), "--tolerance", "0"]);
+    assert_eq!(same.status.code(), Some(1), "the narrow image equals the exact one");
+    ok(&["diff", s(&direct), s(&narrow), "--tolerance", "0.1", "--max-differing", "0.02"]);
+    fails(
+        &["render", "-s", s(&scene), "-v", s(&view), "--shadow-offset-scale", "0"],
+        "must be a positive number",
+    );
 
     let json = d.join("stats.json");
     let plots = d.join("plots");

@@ -1,6 +1,7 @@
 //! `--backend rtl-sim`: the FPGA design in cycle-accurate simulation renders a generated scene
 //! (primary rays closest hit, shadow rays any hit) to the same image as the CPU co-processor
-//! and the direct tracer, bit for bit; `coray stats` reports its cycles. Built only with the
+//! and the direct tracer, bit for bit (the reduced-precision core, `CORAY_RTL_NARROW=1`, to
+//! the image of `--backend cpu-narrow`); `coray stats` reports its cycles. Built only with the
 //! `rtl-sim` feature (Verilator): `.ci/run` runs it as
 //! `cargo test -p coray --features rtl-sim --test rtl_sim`.
 #![cfg(feature = "rtl-sim")]
@@ -39,13 +40,21 @@ fn rtl_sim_renders_the_cpu_image_and_counts_cycles() {
     };
     let (rtl, log) = render("rtl-sim", "rtl.hdfb");
     assert!(log.contains("rtl-sim"), "{log}");
-    let (cpu, _) = render("cpu", "cpu.hdfb");
     let direct = {
         ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("direct.hdfb"))]);
         std::fs::read(d.join("direct.hdfb")).unwrap()
     };
-    assert!(rtl == cpu, "rtl-sim and cpu images differ");
-    assert!(rtl == direct, "rtl-sim and direct images differ");
+    if log.contains("narrow format") {
+        // The reduced-precision core (CORAY_RTL_NARROW=1) renders its model's image, which
+        // differs from the exact one.
+        let (narrow, _) = render("cpu-narrow", "narrow.hdfb");
+        assert!(rtl == narrow, "rtl-sim (narrow) and cpu-narrow images differ");
+        assert!(rtl != direct, "the narrow image equals the exact one: the variant is not in effect");
+    } else {
+        let (cpu, _) = render("cpu", "cpu.hdfb");
+        assert!(rtl == cpu, "rtl-sim and cpu images differ");
+        assert!(rtl == direct, "rtl-sim and direct images differ");
+    }
     let img = coray_formats::hdfb::read_hdfb(&d.join("rtl.hdfb")).unwrap();
     assert!(img.data.iter().any(|&v| v > 0.0), "black image");
 

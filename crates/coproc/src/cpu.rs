@@ -117,6 +117,14 @@ impl Coprocessor for CpuCoprocessor {
         self.max_bytes
     }
 
+    fn fraction_bits(&self) -> u32 {
+        if self.level == Level::Narrow {
+            coray_geom::narrow::NARROW_FRAC
+        } else {
+            23
+        }
+    }
+
     fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError> {
         self.worker.start(id, task)
     }

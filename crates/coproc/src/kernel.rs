@@ -23,6 +23,10 @@ pub enum Level {
     FastAvx2,
     /// The fast kernel, sixteen rays per instruction.
     FastAvx512,
+    /// The FPGA design's reduced-precision arithmetic (`coray_geom::narrow`, 17 fraction bits),
+    /// emulated in scalar code: the reference of `--backend rtl-sim` built with
+    /// `CORAY_RTL_NARROW=1`, and the way to see that format's images at CPU speed.
+    Narrow,
 }
 
 impl Level {
@@ -34,19 +38,20 @@ impl Level {
             Level::FastScalar => "fast-scalar",
             Level::FastAvx2 => "fast-avx2",
             Level::FastAvx512 => "fast-avx512",
+            Level::Narrow => "narrow",
         }
     }
 
     /// Whether the level matches the scalar Moller-Trumbore (and so the direct tracer) bit for
     /// bit; the fast levels do not.
     pub fn is_exact(self) -> bool {
-        !matches!(self, Level::FastScalar | Level::FastAvx2 | Level::FastAvx512)
+        !matches!(self, Level::FastScalar | Level::FastAvx2 | Level::FastAvx512 | Level::Narrow)
     }
 
     /// Whether this processor can run the level.
     pub fn available(self) -> bool {
         match self {
-            Level::Scalar | Level::FastScalar => true,
+            Level::Scalar | Level::FastScalar | Level::Narrow => true,
             Level::FastAvx2 => crate::fast::avx2_available(),
             Level::FastAvx512 => crate::fast::avx512_available(),
             #[cfg(target_arch = "x86_64")]
@@ -89,6 +94,9 @@ pub fn run_bundles(
     level: Level,
     out: &mut [WireHit],
 ) -> u64 {
+    if level == Level::Narrow {
+        return narrow_bundles(view, h, first_bundle, n_bundles, out);
+    }
     if !level.is_exact() {
         return crate::fast::run_bundles(view, h, first_bundle, n_bundles, level, out);
     }
@@ -176,8 +184,46 @@ pub fn run_bundles(
     tests
 }
 
+/// [`run_bundles`] for [`Level::Narrow`]: [`scalar_ray`] with the narrow-format test.
+fn narrow_bundles(
+    view: &TaskView,
+    h: &BatchHeader,
+    first_bundle: usize,
+    n_bundles: usize,
+    out: &mut [WireHit],
+) -> u64 {
+    let rb = view.bundles.rays as usize;
+    let rays = view.rays(h);
+    let tris = view.tris(h);
+    let any = view.program == Program::AnyHit;
+    let mut tests = 0;
+    for b in first_bundle..first_bundle + n_bundles {
+        let lanes = (h.ray_count as usize - b * rb).min(rb);
+        let bundle = &rays[b * rb * RAY_WORDS..(b + 1) * rb * RAY_WORDS];
+        for k in 0..lanes {
+            let f = |field: usize| bundle[field * rb + k];
+            let ray =
+                Ray::with_interval(Vec3::new(f(0), f(1), f(2)), Vec3::new(f(3), f(4), f(5)), f(6), f(7));
+            let (hit, n) = ray_against(&ray, tris, any, coray_geom::narrow::intersect_triangle_narrow);
+            out[(b - first_bundle) * rb + k] = hit;
+            tests += n;
+        }
+    }
+    tests
+}
+
 /// One ray against a triangle list: the reference.
 pub fn scalar_ray(ray: &Ray, tris: &[f32], any: bool) -> (WireHit, u64) {
+    ray_against(ray, tris, any, intersect_triangle)
+}
+
+/// One ray against a triangle list with the triangle test `test`.
+fn ray_against(
+    ray: &Ray,
+    tris: &[f32],
+    any: bool,
+    test: fn(&Ray, Vec3, Vec3, Vec3) -> Option<coray_geom::TriHit>,
+) -> (WireHit, u64) {
     let mut r = *ray;
     let mut best = WireHit::MISS;
     let mut tests = 0;
@@ -186,7 +232,7 @@ pub fn scalar_ray(ray: &Ray, tris: &[f32], any: bool) -> (WireHit, u64) {
         let a = Vec3::new(t[0], t[1], t[2]);
         let b = Vec3::new(t[3], t[4], t[5]);
         let c = Vec3::new(t[6], t[7], t[8]);
-        if let Some(h) = intersect_triangle(&r, a, b, c) {
+        if let Some(h) = test(&r, a, b, c) {
             // Triangles come in ascending index: on equal t the earlier one stays.
             if !best.is_hit() || h.t < best.t {
                 best = WireHit { t: h.t, u: h.u, v: h.v, index: j as u32 };

@@ -151,4 +151,10 @@ pub trait Coprocessor: Send {
     fn runs_on_host(&self) -> bool {
         false
     }
+    /// Fraction bits of its arithmetic: 23 (`f32`), or fewer for a reduced-precision
+    /// co-processor (the FPGA design's narrow variant: 17), whose hits the host must not trust
+    /// as closely (see `coray_render::shade::offset_scale`).
+    fn fraction_bits(&self) -> u32 {
+        23
+    }
 }

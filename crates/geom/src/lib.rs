@@ -26,6 +26,7 @@
 //! ```
 
 mod aabb;
+pub mod narrow;
 mod transform;
 mod triangle;
 mod vec3;

@@ -61,7 +61,7 @@ pub fn shadow_rays(scene: &Scene, primary: &[f32], tuv: &[[f32; 3]]) -> Vec<f32>
         }
         let r = crate::query::ray_from_row(&primary[8 * i..8 * i + 8]);
         let p = r.at(h[0]);
-        let eps = crate::shade::shadow_offset(scene, p);
+        let eps = crate::shade::shadow_offset(scene, p, 1.0);
         let o = p - r.dir.normalized() * eps;
         for l in &scene.lights {
             let d = l.position - o;

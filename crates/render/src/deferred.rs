@@ -1068,6 +1068,12 @@ pub fn render(
     if dopts.hold {
         hold_scene(scene, co);
     }
+    // A reduced-precision co-processor's hits lie less exactly on their surfaces: the shadow
+    // rays start further off them.
+    let opts = &crate::direct::RenderOptions {
+        shadow_offset_scale: opts.shadow_offset_scale.max(crate::shade::offset_scale(co.fraction_bits())),
+        ..*opts
+    };
     // Bands of at most `pass_rays / lanes` samples, and for a co-processor on the host's own
     // cores with two or more lanes at least two per lane: a lane's later bands reuse its first
     // band's memory, and the lanes' bands overlap from the start. (Smaller bands make smaller
@@ -1197,7 +1203,7 @@ fn shade_band(
         for i in r * row_len..(r + 1) * row_len {
             first.push(shadow.len() as u32);
             if let (true, Some(hit)) = (opts.shadows, &hits[i]) {
-                crate::shade::shadow_rays(scene, &rays[i], hit, shadow);
+                crate::shade::shadow_rays(scene, &rays[i], hit, opts.shadow_offset_scale, shadow);
             }
         }
     });
@@ -1214,7 +1220,7 @@ fn shade_band(
             for smp in 0..spp {
                 let i = r * row_len + x * spp + smp;
                 if let Some(hit) = &hits[i] {
-                    let sp = prepare(scene, &rays[i], hit);
+                    let sp = prepare(scene, &rays[i], hit, opts.shadow_offset_scale);
                     let mut k = row_base[r] + per_row[r].1[x * spp + smp] as usize;
                     sum += sp.finish(|_| {
                         if !opts.shadows {

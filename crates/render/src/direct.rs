@@ -18,11 +18,15 @@ pub struct RenderOptions {
     pub shadows: bool,
     /// Side of the square tiles the image is split into for the threads.
     pub tile: u32,
+    /// Multiplies the shadow rays' offset from the surface ([`crate::shade::shadow_offset`]):
+    /// 1 for `f32` hits; the deferred tracer raises it for a reduced-precision co-processor
+    /// ([`crate::shade::offset_scale`]).
+    pub shadow_offset_scale: f32,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        RenderOptions { profile: false, shadows: true, tile: 16 }
+        RenderOptions { profile: false, shadows: true, tile: 16, shadow_offset_scale: 1.0 }
     }
 }
 
@@ -72,7 +76,7 @@ pub fn render(
                                 let ray = cam.ray(x, y, sx, sy);
                                 ctx.class = PRIMARY;
                                 if let Some(hit) = scene.intersect(&ray, ctx) {
-                                    sum += shade(scene, &ray, &hit, ctx, opts.shadows);
+                                    sum += shade(scene, &ray, &hit, ctx, opts);
                                 }
                             }
                         }

@@ -1,6 +1,7 @@
 //! Shading: per light, ambient, diffuse and specular (Phong) terms with the material's colours,
 //! a shadow ray per light that stops at the first occluder, plus the material's emission.
 
+use crate::direct::RenderOptions;
 use coray_accel::{Hit, Scene, TraceCtx, SHADOW};
 use coray_geom::{Ray, Transform, Vec3};
 
@@ -43,10 +44,19 @@ impl ShadePoint {
 }
 
 /// How far a shadow ray starts off the surface at `p`: relative to `p`'s magnitude (its f32
-/// rounding) and to the scene's size.
+/// rounding) and to the scene's size, times `scale` (1 for `f32` hits; see [`offset_scale`]).
 #[inline]
-pub fn shadow_offset(scene: &Scene, p: Vec3) -> f32 {
-    (p.abs().max_elem() * 4e-5).max(scene.bounds.extent().max_elem() * 1e-6)
+pub fn shadow_offset(scene: &Scene, p: Vec3, scale: f32) -> f32 {
+    (p.abs().max_elem() * 4e-5).max(scene.bounds.extent().max_elem() * 1e-6) * scale
+}
+
+/// The shadow offset's scale for hits computed with `fraction_bits` of precision: the offset
+/// (`4e-5` of the hit's magnitude, about 335 `f32` ulps) is kept at 20 ulps of the
+/// co-processor's format or more. 1 for `f32` (23 bits); 3.8 for the FPGA design's narrow
+/// variant (17 bits), whose shadow rays otherwise find their own surface (measured in
+/// docs/fpga.md, "Reduced precision").
+pub fn offset_scale(fraction_bits: u32) -> f32 {
+    (20.0 * (-(fraction_bits.min(23) as f32)).exp2() / 4e-5).max(1.0)
 }
 
 /// Where a hit is shaded from: its normals, facing the viewer, and the shadow rays' origin.
@@ -57,7 +67,7 @@ struct Frame {
     origin: Vec3,
 }
 
-fn frame(scene: &Scene, ray: &Ray, hit: &Hit) -> Frame {
+fn frame(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> Frame {
     let inst = &scene.instances[hit.instance as usize];
     let mesh = &scene.meshes[inst.mesh as usize];
     let [a, b, c] = mesh.triangle(hit.stored as usize);
@@ -78,7 +88,7 @@ fn frame(scene: &Scene, ray: &Ray, hit: &Hit) -> Frame {
     } else if n.dot(ng) < 0.0 {
         n = -n;
     }
-    let eps = shadow_offset(scene, p);
+    let eps = shadow_offset(scene, p, offset_scale);
     Frame { n, ng, origin: p + ng * eps }
 }
 
@@ -100,10 +110,10 @@ impl Frame {
 }
 
 /// The terms of a hit: emission, and per light ambient, diffuse, specular and its shadow ray.
-pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
+pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> ShadePoint {
     let inst = &scene.instances[hit.instance as usize];
     let mat = &scene.materials[inst.material as usize];
-    let f = frame(scene, ray, hit);
+    let f = frame(scene, ray, hit, offset_scale);
     let view = -ray.dir.normalized();
     let lights = scene
         .lights
@@ -131,16 +141,17 @@ pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit) -> ShadePoint {
 /// The shadow rays of a hit, in light order (those of [`prepare`]'s lit lights, the same
 /// rays), appended to `out`: for a tracer that traces them before it shades, without the
 /// colour terms.
-pub fn shadow_rays(scene: &Scene, ray: &Ray, hit: &Hit, out: &mut Vec<Ray>) {
-    let f = frame(scene, ray, hit);
+pub fn shadow_rays(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32, out: &mut Vec<Ray>) {
+    let f = frame(scene, ray, hit, offset_scale);
     out.extend(
         scene.lights.iter().filter_map(|l| f.towards(l).map(|(to_light, _, _)| f.shadow_ray(to_light))),
     );
 }
 
 /// The colour seen along `ray` given its closest hit, tracing shadow rays at once.
-pub fn shade(scene: &Scene, ray: &Ray, hit: &Hit, ctx: &mut TraceCtx, shadows: bool) -> Vec3 {
-    let sp = prepare(scene, ray, hit);
+pub fn shade(scene: &Scene, ray: &Ray, hit: &Hit, ctx: &mut TraceCtx, opts: &RenderOptions) -> Vec3 {
+    let shadows = opts.shadows;
+    let sp = prepare(scene, ray, hit, opts.shadow_offset_scale);
     let class = ctx.class;
     ctx.class = SHADOW;
     let color = sp.finish(|i| shadows && sp.lights[i].lit.is_some_and(|(_, _, r)| scene.occluded(&r, ctx)));

@@ -9,7 +9,8 @@
 //! The design's arithmetic is IEEE-754 single precision with round to nearest even and
 //! subnormals, in the order of `coray_geom::intersect_triangle`, so its results equal the CPU
 //! co-processor's bit for bit (tested). `CORAY_RTL_FTZ=1` at build time selects the cheaper
-//! flush-to-zero variant (see [`Caps::ftz`]). Every task also reports where its clock cycles went
+//! flush-to-zero variant (see [`Caps::ftz`]), `CORAY_RTL_NARROW=1` the reduced-precision one
+//! (see [`Caps::frac`]). Every task also reports where its clock cycles went
 //! ([`coray_coproc::TaskCycles`]).
 
 use coray_coproc::protocol::Bundles;
@@ -37,6 +38,10 @@ pub struct Caps {
     /// Whether the core is the flush-to-zero variant (built with `CORAY_RTL_FTZ=1`): subnormal
     /// operands count as zero and subnormal results become zero, as in x86's DAZ and FTZ modes.
     pub ftz: bool,
+    /// Fraction bits of the core's arithmetic: 23 (IEEE single precision), or fewer for the
+    /// reduced-precision variant (built with `CORAY_RTL_NARROW=1`; always flush to zero), whose
+    /// results equal `coray_coproc::kernel::Level::Narrow`'s, not the exact kernel's.
+    pub frac: u32,
 }
 
 /// Whether this build has the simulation model.
@@ -106,6 +111,7 @@ mod ffi {
         pub tri_bundle: u32,
         pub mem_latency: u32,
         pub ftz: u32,
+        pub frac: u32,
     }
 
     extern "C" {
@@ -193,6 +199,7 @@ impl Model {
                 bundles: Bundles { rays: c.ray_bundle, tris: c.tri_bundle },
                 mem_latency: c.mem_latency,
                 ftz: c.ftz != 0,
+                frac: c.frac,
             };
             Model { handle, caps }
         }
@@ -350,8 +357,18 @@ impl RtlCoprocessor {
 
 impl Coprocessor for RtlCoprocessor {
     fn name(&self) -> String {
-        let ftz = if self.caps.ftz { ", flush to zero" } else { "" };
+        let ftz = if self.caps.frac < 23 {
+            format!(", narrow format: {} fraction bits", self.caps.frac)
+        } else if self.caps.ftz {
+            ", flush to zero".to_string()
+        } else {
+            String::new()
+        };
         format!("{NAME} ({} pipelines{ftz})", self.caps.pipelines)
+    }
+
+    fn fraction_bits(&self) -> u32 {
+        self.caps.frac
     }
 
     fn bundles(&self) -> Bundles {

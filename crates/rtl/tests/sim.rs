@@ -1,4 +1,5 @@
-//! The simulated core against the CPU co-processor's scalar reference: bit-identical results
+//! The simulated core against the CPU co-processor's scalar reference (or its narrow-format
+//! model, for the reduced-precision core): bit-identical results
 //! on random tasks (closest hit), the same hit or miss (any hit), refusals naming the rule, and
 //! cycle counts that add up. Runs only in builds with the `sim` feature (Verilator).
 #![cfg(feature = "sim")]
@@ -7,6 +8,16 @@ use coray_coproc::cpu::run_task_parallel;
 use coray_coproc::kernel::Level;
 use coray_coproc::protocol::{Program, TaskBuilder, WireHit, WireRay};
 use coray_rtl::{Model, RunError};
+
+/// The CPU co-processor's kernel that the core must match bit for bit: the scalar reference, or
+/// its narrow-format model for a core built with `CORAY_RTL_NARROW=1`.
+fn reference(model: &Model) -> Level {
+    if model.caps().frac < 23 {
+        Level::Narrow
+    } else {
+        Level::Scalar
+    }
+}
 
 struct Rng(u64);
 impl Rng {
@@ -120,7 +131,7 @@ fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
     let total: usize = shapes.iter().chain(&tiny).map(|s| s.0).sum();
     for chunk in chunks {
         let words = task(&mut rng, Program::ClosestHit, chunk, &model);
-        let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
+        let want = run_task_parallel(&words, reference(&model)).unwrap().0;
         let got = model.run(&words).unwrap_or_else(|e| panic!("{chunk:?}: {e}"));
         assert_eq!(got.results.len(), want.len());
         for (i, (g, w)) in got.results.iter().zip(&want).enumerate() {
@@ -157,7 +168,7 @@ fn stacked_hits_keep_the_nearest() {
         b.push(rs, ts);
     }
     let words = b.encode();
-    let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
+    let want = run_task_parallel(&words, reference(&model)).unwrap().0;
     let got = model.run(&words).unwrap();
     for (i, (g, w)) in got.results.iter().zip(&want).enumerate() {
         assert!(w.is_hit() && w.index == 0, "ray {i}: the nearest triangle is the first: {w:?}");
@@ -172,7 +183,7 @@ fn any_hit_finds_the_same_rays() {
     // Long triangle lists behind few rays: batches stop early with the next control word queued.
     let shapes = [(1, 30), (17, 40), (64, 5), (9, 0), (33, 100), (2, 300), (1, 200), (3, 250), (1, 9)];
     let words = task(&mut rng, Program::AnyHit, &shapes, &model);
-    let want = run_task_parallel(&words, Level::Scalar).unwrap().0;
+    let want = run_task_parallel(&words, reference(&model)).unwrap().0;
     let got = model.run(&words).unwrap();
     let mut hits = 0;
     for (i, (g, w)) in got.results.iter().zip(&want).enumerate() {
