@@ -60,8 +60,8 @@
 `define FRCP_LAT (4 + 24 / `RCP_PER_STAGE + `FP_IN)
 `endif
 // Moller-Trumbore: the narrow variant's rounding of its inputs, 5 adder levels, 3 multiplier
-// levels, one reciprocal, one compare register.
-`define MT_LAT (`NR_LAT + 5 * `FADD_LAT + 3 * `FMUL_LAT + `FRCP_LAT + 1)
+// levels, one reciprocal, the last compare's two registers.
+`define MT_LAT (`NR_LAT + 5 * `FADD_LAT + 3 * `FMUL_LAT + `FRCP_LAT + 2)
 
 // Single-precision constants of coray_geom::intersect_triangle.
 `define F32_NEG_EDGE_EPS 32'hB58637BD

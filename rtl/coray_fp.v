@@ -998,6 +998,40 @@ module coray_fle (
     assign le = !nan && r;
 endmodule
 
+// coray_fle with its terms registered: `le` is a <= b for the operands of one cycle earlier,
+// from registered magnitude compares, zero and NaN tests and signs (one level of logic after
+// them), so that a carry chain and the decision are not one cycle.
+module coray_fle_reg (
+    input wire clk,
+    input wire [31:0] a,
+    input wire [31:0] b,
+    output wire le
+);
+    // A zero (FTZ: also a subnormal, which counts as one).
+    wire az = `CORAY_FTZ_BIT ? a[30:23] == 0 : a[30:0] == 0;
+    wire bz = `CORAY_FTZ_BIT ? b[30:23] == 0 : b[30:0] == 0;
+    reg r_az, r_bz, r_nan, r_sa, r_sb, r_le, r_ge;
+    always @(posedge clk) begin
+        r_az <= az;
+        r_bz <= bz;
+        r_nan <= (a[30:23] == 8'hff && a[22:0] != 0) || (b[30:23] == 8'hff && b[22:0] != 0);
+        r_sa <= a[31];
+        r_sb <= b[31];
+        r_le <= a[30:0] <= b[30:0];
+        r_ge <= a[30:0] >= b[30:0];
+    end
+    reg r;
+    always @(*) begin
+        case ({r_sa, r_sb})
+            2'b00: r = r_az || (!r_bz && r_le);
+            2'b11: r = r_bz || (!r_az && r_ge);
+            2'b10: r = 1'b1;
+            default: r = r_az && r_bz;
+        endcase
+    end
+    assign le = !r_nan && r;
+endmodule
+
 // D-cycle delay line (D = 0: a wire).
 module coray_delay #(
     parameter W = 1,

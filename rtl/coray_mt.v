@@ -162,35 +162,42 @@ module coray_mt #(
     // Level 9 (adder): u + v; everything else is compared now and waits.
     wire [31:0] uv;
     coray_fadd a_uv (.clk(clk), .a(u), .b(v), .y(uv));
+    // The compares in two steps (coray_fle_reg: their terms registered, then combined into c9),
+    // then their AND a cycle later: the compares and the AND in one cycle, into the delay line's
+    // RAM, were a routed critical path once, and the compares alone into c9 later (the narrow
+    // pipeline alone at 89 MHz). All within the adder's latency.
     wire u_lo, u_hi, v_lo, t_lo, t_hi;
-    coray_fle c_u_lo (.a(`F32_NEG_EDGE_EPS), .b(u), .le(u_lo));
-    coray_fle c_u_hi (.a(u), .b(`F32_ONE_EDGE_EPS), .le(u_hi));
-    coray_fle c_v_lo (.a(`F32_NEG_EDGE_EPS), .b(v), .le(v_lo));
-    coray_fle c_t_lo (.a(iv[31:0]), .b(t), .le(t_lo));
-    coray_fle c_t_hi (.a(t), .b(iv[63:32]), .le(t_hi));
-    // The compares into registers first, their AND a cycle later (the compares and the AND in
-    // one cycle, into the delay line's RAM, were a routed critical path), within the adder's
-    // latency: the same cycle count.
+    coray_fle_reg c_u_lo (.clk(clk), .a(`F32_NEG_EDGE_EPS), .b(u), .le(u_lo));
+    coray_fle_reg c_u_hi (.clk(clk), .a(u), .b(`F32_ONE_EDGE_EPS), .le(u_hi));
+    coray_fle_reg c_v_lo (.clk(clk), .a(`F32_NEG_EDGE_EPS), .b(v), .le(v_lo));
+    coray_fle_reg c_t_lo (.clk(clk), .a(iv[31:0]), .b(t), .le(t_lo));
+    coray_fle_reg c_t_hi (.clk(clk), .a(t), .b(iv[63:32]), .le(t_hi));
+    reg ok9a;
     reg [5:0] c9;
-    reg [95:0] r9;
+    reg [95:0] r9a, r9;
     always @(posedge clk) begin
-        c9 <= {det_ok8, u_lo, u_hi, v_lo, t_lo, t_hi};
-        r9 <= {t, v, u};
+        ok9a <= det_ok8;
+        r9a <= {t, v, u};
+        c9 <= {ok9a, u_lo, u_hi, v_lo, t_lo, t_hi};
+        r9 <= r9a;
     end
     wire [96:0] w9;
-    coray_delay #(.W(97), .D(LA - 1)) dl_w9 (
+    coray_delay #(.W(97), .D(LA - 2)) dl_w9 (
         .clk(clk),
         .d({&c9, r9}),
         .q(w9)
     );
+    // u + v <= 1 + eps the same way: its terms registered beside the rest, one cycle more.
     wire uv_ok;
-    coray_fle c_uv (.a(uv), .b(`F32_ONE_EDGE_EPS), .le(uv_ok));
+    coray_fle_reg c_uv (.clk(clk), .a(uv), .b(`F32_ONE_EDGE_EPS), .le(uv_ok));
+    reg [96:0] w9b;
+    always @(posedge clk) w9b <= w9;
 
     always @(posedge clk) begin
-        out_hit <= w9[96] && uv_ok;
-        out_u <= w9[31:0];
-        out_v <= w9[63:32];
-        out_t <= w9[95:64];
+        out_hit <= w9b[96] && uv_ok;
+        out_u <= w9b[31:0];
+        out_v <= w9b[63:32];
+        out_t <= w9b[95:64];
     end
 
     // Valid and tag travel alongside.

@@ -182,6 +182,10 @@ int main(int argc, char** argv) {
         if (hist.size() > MAXLAT + 1) hist.pop_back();
         top.clk = 1;
         top.eval();
+        // The registered compare: its answer for these operands now.
+        if (i < n && (bool)top.le_reg != want_le) {
+            if (bad_le++ < 10) printf("le_r %08x %08x: rtl %d host %d\n", a, b, top.le_reg, want_le);
+        }
         // After this edge, the output of an L-cycle unit belongs to the operands of L-1 cycles ago.
         auto check = [&](int lat, uint32_t got, uint32_t Want::*field, long& bad, const char* name) {
             long idx = i - (lat - 1);

@@ -9,6 +9,7 @@ module fp_tb_top (
     output wire [31:0] mul3_y,
     output wire [31:0] rcp_y,
     output wire le,
+    output wire le_reg,             // coray_fle_reg: a <= b of the cycle before
     output wire [31:0] round_y,     // CORAY_NARROW: a rounded to the narrow format (1 cycle)
     // The units' latencies, so that the C++ side need not repeat them.
     output wire [7:0] lat_add,
@@ -24,6 +25,7 @@ module fp_tb_top (
     coray_fmul #(.DSPS(3)) u_mul3 (.clk(clk), .a(a), .b(b), .y(mul3_y));
     coray_frcp u_rcp (.clk(clk), .a(a), .y(rcp_y));
     coray_fle u_le (.a(a), .b(b), .le(le));
+    coray_fle_reg u_le_reg (.clk(clk), .a(a), .b(b), .le(le_reg));
 `ifdef CORAY_NARROW
     coray_nround #(.F(`CORAY_FRAC)) u_round (.clk(clk), .a(a), .y(round_y));
 `else
