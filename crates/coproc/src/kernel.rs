@@ -6,7 +6,8 @@
 //! operations (no fused multiply-add, a true division), so they agree to the bit; the level is
 //! chosen at run time, so one binary runs on any x86-64. Two further levels run the opt-in fast
 //! kernel ([`crate::fast`]: fused multiply-adds, no division per test), which is not
-//! bit-identical to these.
+//! bit-identical to these, and [`Level::Narrow`] emulates the FPGA design's reduced-precision
+//! arithmetic (`coray_geom::narrow`) in scalar code.
 
 use crate::protocol::{BatchHeader, Program, TaskView, WireHit, RAY_WORDS, TRI_WORDS};
 use coray_geom::{intersect_triangle, Ray, Vec3};
@@ -74,7 +75,8 @@ impl Level {
         [Level::FastAvx512, Level::FastAvx2].into_iter().find(|l| l.available())
     }
 
-    /// Every level this processor runs, exact ones first.
+    /// Every level this processor runs, exact ones first ([`Level::Narrow`], an emulation of
+    /// another machine's arithmetic rather than a kernel to measure, is left out).
     pub fn all_available() -> Vec<Level> {
         [Level::Scalar, Level::Avx2, Level::Avx512, Level::FastScalar, Level::FastAvx2, Level::FastAvx512]
             .into_iter()
