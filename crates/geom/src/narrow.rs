@@ -11,7 +11,7 @@
 //! Operands with a zero exponent field count as zeros.
 //!
 //! Sums, products and reciprocals are formed in `f64` and rounded from there. That is exact for
-//! products (two 18-bit significands) and for sums whose operands lie within 35 binades of each
+//! products (two 18-bit significands) and for sums whose operands lie within 34 binades of each
 //! other; a sum whose smaller operand lies further below cannot reach a rounding boundary of
 //! the narrow format, nor can a reciprocal (its `f64` value is within `2^-53`, and the exact
 //! one is more than `2^-39` away from a narrow midpoint). `rtl/tb/narrow.h` is the same model
