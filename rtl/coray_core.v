@@ -221,7 +221,7 @@ module coray_core #(
     reg [31:0] b_rays, b_tris, b_result;
     reg [31:0] count;           // rays loaded
     wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
-    localparam [7:0] DRAIN = `MT_LAT + 5;  // the ray read, the pipelines, the merge
+    localparam [7:0] DRAIN = `MT_LAT + 6;  // the ray read and its register, the pipelines, the merge
 
     // Write-back jobs, one per bank: a batch handed over waits DRAIN cycles for its last
     // merges, then the writer sends its results, one per cycle, oldest bank first.
@@ -722,13 +722,29 @@ module coray_core #(
     reg [31:0] base_q;
     reg [BW-1:0] bank_q;
     integer kq;
+    // The ray buffer's read register is the block RAM's own output (5.6 ns clock-to-output on
+    // the ECP5): it feeds one more register, level with the rest, and the pipelines take their
+    // operands from there (the block RAM into the first stage's carry chain was the routed
+    // critical path of the one-pipeline narrow core, 71 MHz).
+    reg [255:0] ray_m;
+    reg [288*N-1:0] tri_m;
+    reg [N-1:0] valid_m;
+    reg [RW-1:0] idx_m;
+    reg [31:0] base_m;
+    reg [BW-1:0] bank_m;
     always @(posedge clk) begin
-        ray_q <= ray_mem[ray_i[RW-1:0]];
-        tri_q <= cur;
-        for (kq = 0; kq < N; kq = kq + 1) valid_q[kq] <= issue && (kq < cur_n);
-        idx_q <= ray_i[RW-1:0];
-        base_q <= cur_base;
-        bank_q <= lb;
+        ray_m <= ray_mem[ray_i[RW-1:0]];
+        tri_m <= cur;
+        for (kq = 0; kq < N; kq = kq + 1) valid_m[kq] <= issue && (kq < cur_n);
+        idx_m <= ray_i[RW-1:0];
+        base_m <= cur_base;
+        bank_m <= lb;
+        ray_q <= ray_m;
+        tri_q <= tri_m;
+        valid_q <= valid_m;
+        idx_q <= idx_m;
+        base_q <= base_m;
+        bank_q <= bank_m;
     end
 
     // The pipelines.
