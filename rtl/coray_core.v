@@ -557,7 +557,10 @@ module coray_core #(
                         ray_mem[count[RW-1:0]] <= f_head;
                         count <= count + 1;
                     end
-                    if (count == b_rays || (pop_ray && count + 1 == b_rays)) begin
+                    // (count + 1 == b_rays as count == b_last: no adder before the compare, which
+                    // was the routed critical path of the one-pipeline narrow core at 74.4 MHz;
+                    // b_rays <= RAY_CAP here, so b_last holds b_rays - 1 exactly.)
+                    if (count == b_rays || (pop_ray && count[RW:0] == b_last)) begin
                         // Rays in; stream the triangles unless nothing would meet them.
                         if (b_rays == 0 || b_tris == 0) begin
                             // Nothing to test: straight to the writer (all misses).
