@@ -14,8 +14,9 @@
 #        operands registered (CORAY_FP_INREG); NARROW=1: the reduced-precision variant
 #        (CORAY_NARROW: 17 fraction bits, one DSP block per product); PNR=0: synthesis only;
 #        ROUTER (default router2; nextpnr's own default, router1, had not finished routing
-#        the core after 20 minutes here); SEED: nextpnr's placer seed (single runs of one
-#        design spread by 10% or more with it).
+#        the f32 core after 20 minutes here, but routed the narrow cores in 10 to 20 where
+#        router2 did not converge: use ROUTER=router1 with NARROW=1); SEED: nextpnr's placer
+#        seed (single runs of one design spread by 10% or more with it).
 #
 # Per N: out/fpga/nN[-ftz][-dsp4][-inreg][-narrow][-mM]/{yosys.log,stat.txt,nextpnr.log,report.json} (-mM: MUL3
 # = M where it is not 0); a table of LUTs, flip-flops,
