@@ -11,16 +11,17 @@
 `include "coray_defs.vh"
 `default_nettype none
 
-// Leading zeros of a 48-bit value (48 when zero).
-module coray_lzc48 (input wire [47:0] x, output reg [5:0] n);
+// Leading zeros of a W-bit value (W when zero).
+module coray_lzc #(parameter W = 8, parameter NW = 6) (input wire [W-1:0] x, output reg [NW-1:0] n);
+    localparam [NW-1:0] WN = W[NW-1:0];
     integer i;
     reg found;
     always @(*) begin
-        n = 6'd48;
+        n = WN;
         found = 1'b0;
-        for (i = 47; i >= 0; i = i - 1)
+        for (i = W - 1; i >= 0; i = i - 1)
             if (!found && x[i]) begin
-                n = 6'd47 - i[5:0];
+                n = WN - 1'b1 - i[NW-1:0];
                 found = 1'b1;
             end
     end
@@ -127,7 +128,7 @@ module coray_fadd_core (
     // maxsh exactly when a bit under the mask is set: that test runs beside the count, not
     // after it (for a zero sum the shift does not matter).
     wire [5:0] lz;
-    coray_lzc48 lzc (.x({s3_sum[26:0], 21'b0}), .n(lz));
+    coray_lzc #(.W(48), .NW(6)) lzc (.x({s3_sum[26:0], 21'b0}), .n(lz));
     reg [27:0] s3b_sum;
     reg [7:0] s3b_xe;
     reg [5:0] s3b_sh;
@@ -341,7 +342,7 @@ module coray_fmul_core #(
     // Stage 3: normalise to a leading one at bit 47 (subnormal operands leave leading zeros;
     // the product of two normal numbers has at most one).
     wire [5:0] lz_any;
-    coray_lzc48 lzc (.x(s2_p), .n(lz_any));
+    coray_lzc #(.W(48), .NW(6)) lzc (.x(s2_p), .n(lz_any));
     // (3a: the count, registered; 3: the shift.)
     reg [47:0] s2b_p;
     reg [5:0] s2b_lz;
@@ -481,7 +482,7 @@ module coray_frcp_core (
     // shift does not change that), so it is known before the shift.
     wire [23:0] m = {a[30:23] != 0, a[22:0]};
     wire [5:0] lz_any;
-    coray_lzc48 lzc (.x({m, 24'b0}), .n(lz_any));
+    coray_lzc #(.W(48), .NW(6)) lzc (.x({m, 24'b0}), .n(lz_any));
     reg [23:0] s0_m;
     reg [5:0] s0_lz;
     reg signed [11:0] s0_e;
@@ -513,58 +514,27 @@ module coray_frcp_core (
         s1_pow2 <= s0_pow2;
     end
 
-    // The divider: 2^24 / d for d in (2^23, 2^24): the integer bit is 1 (remainder 2^24 - d),
-    // then 24 fraction bits, one per step.
-    wire [24:0] rem [0:24] /*verilator split_var*/;
-    wire [24:0] quo [0:24] /*verilator split_var*/;
-    wire [23:0] dv [0:24] /*verilator split_var*/;
-    wire signed [11:0] ev [0:24] /*verilator split_var*/;
-    wire [4:0] fl [0:24] /*verilator split_var*/;
-    assign rem[0] = 25'h1000000 - {1'b0, s1_d};
-    assign quo[0] = 25'd1;
-    assign dv[0] = s1_d;
-    assign ev[0] = s1_e;
-    assign fl[0] = {s1_sign, s1_nan, s1_inf, s1_zero, s1_pow2};
-    genvar i;
-    generate
-        for (i = 0; i < 24; i = i + 1) begin : step
-            wire [25:0] r2 = {rem[i], 1'b0};
-            wire ge = r2 >= {2'b0, dv[i]};
-            wire [25:0] diff = r2 - {2'b0, dv[i]};
-            wire [24:0] rn = ge ? diff[24:0] : r2[24:0];
-            wire [24:0] qn = {quo[i][23:0], ge};
-            if ((i + 1) % K == 0) begin : reg_stage
-                reg [24:0] r_rem, r_quo;
-                reg [23:0] r_dv;
-                reg signed [11:0] r_ev;
-                reg [4:0] r_fl;
-                always @(posedge clk) begin
-                    r_rem <= rn;
-                    r_quo <= qn;
-                    r_dv <= dv[i];
-                    r_ev <= ev[i];
-                    r_fl <= fl[i];
-                end
-                assign rem[i+1] = r_rem;
-                assign quo[i+1] = r_quo;
-                assign dv[i+1] = r_dv;
-                assign ev[i+1] = r_ev;
-                assign fl[i+1] = r_fl;
-            end else begin : comb_stage
-                assign rem[i+1] = rn;
-                assign quo[i+1] = qn;
-                assign dv[i+1] = dv[i];
-                assign ev[i+1] = ev[i];
-                assign fl[i+1] = fl[i];
-            end
-        end
-    endgenerate
-    wire sign = fl[24][4], nan = fl[24][3], inf = fl[24][2], zero = fl[24][1], pow2 = fl[24][0];
+    // The divider: 2^24 / d for d in (2^23, 2^24), 24 fraction bits.
+    wire [24:0] quo;
+    wire rem_nz;
+    wire signed [11:0] ev;
+    wire [4:0] fl;
+    coray_rdiv #(.W(24), .EW(12), .K(K)) div (
+        .clk(clk),
+        .d(s1_d),
+        .e(s1_e),
+        .f({s1_sign, s1_nan, s1_inf, s1_zero, s1_pow2}),
+        .quo(quo),
+        .rem_nz(rem_nz),
+        .e_out(ev),
+        .f_out(fl)
+    );
+    wire sign = fl[4], nan = fl[3], inf = fl[2], zero = fl[1], pow2 = fl[0];
 
     // Stage: {leading 1, 23 fraction bits, guard, sticky} and the biased exponent; results
     // below the normal range shift right (by at most 2) into subnormal position.
-    wire [25:0] n0 = pow2 ? 26'h2000000 : {quo[24], rem[24] != 0};
-    wire signed [11:0] e0 = pow2 ? ev[24] + 12'sd1 : ev[24];
+    wire [25:0] n0 = pow2 ? 26'h2000000 : {quo, rem_nz};
+    wire signed [11:0] e0 = pow2 ? ev + 12'sd1 : ev;
     wire [1:0] k = e0 == 0 ? 2'd1 : 2'd2;
     wire [27:0] den = {n0, 2'b0} >> k;
     reg [25:0] sd_n;
@@ -608,22 +578,6 @@ endmodule
 // 2^-126 becomes a zero of its sign; one at or above 2^128 an infinity. NaN results are
 // 0x7FC00000. So every result equals the exact result rounded once to the narrow format
 // (the testbenches check that against a model that rounds the exact double-precision value).
-
-// Leading zeros of a W-bit value (W when zero).
-module coray_lzc #(parameter W = 8, parameter NW = 6) (input wire [W-1:0] x, output reg [NW-1:0] n);
-    localparam [NW-1:0] WN = W[NW-1:0];
-    integer i;
-    reg found;
-    always @(*) begin
-        n = WN;
-        found = 1'b0;
-        for (i = W - 1; i >= 0; i = i - 1)
-            if (!found && x[i]) begin
-                n = WN - 1'b1 - i[NW-1:0];
-                found = 1'b1;
-            end
-    end
-endmodule
 
 // y = x rounded from f32 to the narrow format (one cycle): the co-processor's inputs.
 module coray_nround #(parameter F = 17) (input wire clk, input wire [31:0] a, output reg [31:0] y);
@@ -898,53 +852,22 @@ module coray_nrcp_core #(parameter F = 17) (
         s0_pow2 <= a[22:L] == 0;
     end
 
-    // The divider: 2^M / d for d in (2^(M-1), 2^M): the integer bit is 1 (remainder 2^M - d),
-    // then M fraction bits (F kept and a guard bit), one per step.
-    wire [M:0] rem [0:M] /*verilator split_var*/;
-    wire [M:0] quo [0:M] /*verilator split_var*/;
-    wire [M-1:0] dv [0:M] /*verilator split_var*/;
-    wire signed [10:0] ev [0:M] /*verilator split_var*/;
-    wire [4:0] fl [0:M] /*verilator split_var*/;
-    assign rem[0] = {1'b1, {M{1'b0}}} - {1'b0, s0_d};
-    assign quo[0] = {{M{1'b0}}, 1'b1};
-    assign dv[0] = s0_d;
-    assign ev[0] = s0_e;
-    assign fl[0] = {s0_sign, s0_nan, s0_inf, s0_zero, s0_pow2};
-    genvar i;
-    generate
-        for (i = 0; i < M; i = i + 1) begin : step
-            wire [M+1:0] r2 = {rem[i], 1'b0};
-            wire ge = r2 >= {2'b0, dv[i]};
-            wire [M+1:0] diff = r2 - {2'b0, dv[i]};
-            wire [M:0] rn = ge ? diff[M:0] : r2[M:0];
-            wire [M:0] qn = {quo[i][M-1:0], ge};
-            if ((i + 1) % K == 0) begin : reg_stage
-                reg [M:0] r_rem, r_quo;
-                reg [M-1:0] r_dv;
-                reg signed [10:0] r_ev;
-                reg [4:0] r_fl;
-                always @(posedge clk) begin
-                    r_rem <= rn;
-                    r_quo <= qn;
-                    r_dv <= dv[i];
-                    r_ev <= ev[i];
-                    r_fl <= fl[i];
-                end
-                assign rem[i+1] = r_rem;
-                assign quo[i+1] = r_quo;
-                assign dv[i+1] = r_dv;
-                assign ev[i+1] = r_ev;
-                assign fl[i+1] = r_fl;
-            end else begin : comb_stage
-                assign rem[i+1] = rn;
-                assign quo[i+1] = qn;
-                assign dv[i+1] = dv[i];
-                assign ev[i+1] = ev[i];
-                assign fl[i+1] = fl[i];
-            end
-        end
-    endgenerate
-    wire sign = fl[M][4], nan = fl[M][3], inf = fl[M][2], zero = fl[M][1], pow2 = fl[M][0];
+    // The divider: 2^M / d for d in (2^(M-1), 2^M), M fraction bits (F kept and a guard bit).
+    wire [M:0] quo;
+    wire rem_nz;
+    wire signed [10:0] ev;
+    wire [4:0] fl;
+    coray_rdiv #(.W(M), .EW(11), .K(K)) div (
+        .clk(clk),
+        .d(s0_d),
+        .e(s0_e),
+        .f({s0_sign, s0_nan, s0_inf, s0_zero, s0_pow2}),
+        .quo(quo),
+        .rem_nz(rem_nz),
+        .e_out(ev),
+        .f_out(fl)
+    );
+    wire sign = fl[4], nan = fl[3], inf = fl[2], zero = fl[1], pow2 = fl[0];
 
     // Stage: {leading 1, F fraction bits, guard, sticky} and the exponent. A quotient never
     // rounds up to 2 (2 - 2^M / d > 2^-M for every d in (2^(M-1), 2^M)), so a result below the
@@ -953,9 +876,9 @@ module coray_nrcp_core #(parameter F = 17) (
     reg [7:0] sd_e;
     reg sd_sign, sd_nan, sd_inf, sd_zero, sd_flush;
     always @(posedge clk) begin
-        sd_n <= pow2 ? {1'b1, {(M + 1){1'b0}}} : {quo[M], rem[M] != 0};
-        sd_e <= pow2 ? ev[M][7:0] + 8'd1 : ev[M][7:0];
-        sd_flush <= pow2 ? ev[M] < 11'sd0 : ev[M] <= 11'sd0;
+        sd_n <= pow2 ? {1'b1, {(M + 1){1'b0}}} : {quo, rem_nz};
+        sd_e <= pow2 ? ev[7:0] + 8'd1 : ev[7:0];
+        sd_flush <= pow2 ? ev < 11'sd0 : ev <= 11'sd0;
         sd_sign <= sign;
         sd_nan <= nan;
         sd_inf <= inf;
@@ -973,6 +896,74 @@ module coray_nrcp_core #(parameter F = 17) (
         else sr_y <= {sd_sign, pk, {L{1'b0}}};
     end
     assign y = sr_y;
+endmodule
+
+// The reciprocals' restoring divider: 2^W / d for d in (2^(W-1), 2^W). The integer bit is 1
+// (remainder 2^W - d), then W fraction bits, one per step, with a register every K steps; an
+// exponent e and flags f travel alongside. Latency W / K cycles.
+module coray_rdiv #(
+    parameter W = 24,
+    parameter EW = 12,
+    parameter FW = 5,
+    parameter K = 1
+) (
+    input wire clk,
+    input wire [W-1:0] d,
+    input wire [EW-1:0] e,
+    input wire [FW-1:0] f,
+    output wire [W:0] quo,
+    output wire rem_nz,         // the remainder is not zero (the sticky bit)
+    output wire [EW-1:0] e_out,
+    output wire [FW-1:0] f_out
+);
+    wire [W:0] rem [0:W] /*verilator split_var*/;
+    wire [W:0] qv [0:W] /*verilator split_var*/;
+    wire [W-1:0] dv [0:W] /*verilator split_var*/;
+    wire [EW-1:0] ev [0:W] /*verilator split_var*/;
+    wire [FW-1:0] fl [0:W] /*verilator split_var*/;
+    assign rem[0] = {1'b1, {W{1'b0}}} - {1'b0, d};
+    assign qv[0] = {{W{1'b0}}, 1'b1};
+    assign dv[0] = d;
+    assign ev[0] = e;
+    assign fl[0] = f;
+    genvar i;
+    generate
+        for (i = 0; i < W; i = i + 1) begin : step
+            wire [W+1:0] r2 = {rem[i], 1'b0};
+            wire ge = r2 >= {2'b0, dv[i]};
+            wire [W+1:0] diff = r2 - {2'b0, dv[i]};
+            wire [W:0] rn = ge ? diff[W:0] : r2[W:0];
+            wire [W:0] qn = {qv[i][W-1:0], ge};
+            if ((i + 1) % K == 0) begin : reg_stage
+                reg [W:0] r_rem, r_quo;
+                reg [W-1:0] r_dv;
+                reg [EW-1:0] r_ev;
+                reg [FW-1:0] r_fl;
+                always @(posedge clk) begin
+                    r_rem <= rn;
+                    r_quo <= qn;
+                    r_dv <= dv[i];
+                    r_ev <= ev[i];
+                    r_fl <= fl[i];
+                end
+                assign rem[i+1] = r_rem;
+                assign qv[i+1] = r_quo;
+                assign dv[i+1] = r_dv;
+                assign ev[i+1] = r_ev;
+                assign fl[i+1] = r_fl;
+            end else begin : comb_stage
+                assign rem[i+1] = rn;
+                assign qv[i+1] = qn;
+                assign dv[i+1] = dv[i];
+                assign ev[i+1] = ev[i];
+                assign fl[i+1] = fl[i];
+            end
+        end
+    endgenerate
+    assign quo = qv[W];
+    assign rem_nz = rem[W] != 0;
+    assign e_out = ev[W];
+    assign f_out = fl[W];
 endmodule
 
 // a <= b in IEEE order (false when either is NaN; -0 == +0). Combinational.

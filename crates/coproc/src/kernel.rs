@@ -96,10 +96,7 @@ pub fn run_bundles(
     level: Level,
     out: &mut [WireHit],
 ) -> u64 {
-    if level == Level::Narrow {
-        return narrow_bundles(view, h, first_bundle, n_bundles, out);
-    }
-    if !level.is_exact() {
+    if !level.is_exact() && level != Level::Narrow {
         return crate::fast::run_bundles(view, h, first_bundle, n_bundles, level, out);
     }
     let rb = view.bundles.rays as usize;
@@ -110,7 +107,7 @@ pub fn run_bundles(
     // (the small batches of scenes of many small voxels) the kernel subtracts as it goes
     // instead, the same subtractions without a pass over the triangles first.
     let raw = n_bundles == 1;
-    let pre: Vec<f32> = if level == Level::Scalar || raw {
+    let pre: Vec<f32> = if matches!(level, Level::Scalar | Level::Narrow) || raw {
         Vec::new()
     } else {
         tris.chunks_exact(TRI_WORDS)
@@ -130,6 +127,7 @@ pub fn run_bundles(
             .collect()
     };
     let any = view.program == Program::AnyHit;
+    let narrow = level == Level::Narrow;
     let mut tests = 0u64;
     let mut b = first_bundle;
     let end = first_bundle + n_bundles;
@@ -177,39 +175,16 @@ pub fn run_bundles(
             let f = |field: usize| bundle[field * rb + k];
             let ray =
                 Ray::with_interval(Vec3::new(f(0), f(1), f(2)), Vec3::new(f(3), f(4), f(5)), f(6), f(7));
-            let (hit, n) = scalar_ray(&ray, tris, any);
+            // Where no SIMD path took the bundle: the reference, or the narrow model.
+            let (hit, n) = if narrow {
+                ray_against(&ray, tris, any, coray_geom::narrow::intersect_triangle_narrow)
+            } else {
+                scalar_ray(&ray, tris, any)
+            };
             out[o + k] = hit;
             tests += n;
         }
         b += 1;
-    }
-    tests
-}
-
-/// [`run_bundles`] for [`Level::Narrow`]: [`scalar_ray`] with the narrow-format test.
-fn narrow_bundles(
-    view: &TaskView,
-    h: &BatchHeader,
-    first_bundle: usize,
-    n_bundles: usize,
-    out: &mut [WireHit],
-) -> u64 {
-    let rb = view.bundles.rays as usize;
-    let rays = view.rays(h);
-    let tris = view.tris(h);
-    let any = view.program == Program::AnyHit;
-    let mut tests = 0;
-    for b in first_bundle..first_bundle + n_bundles {
-        let lanes = (h.ray_count as usize - b * rb).min(rb);
-        let bundle = &rays[b * rb * RAY_WORDS..(b + 1) * rb * RAY_WORDS];
-        for k in 0..lanes {
-            let f = |field: usize| bundle[field * rb + k];
-            let ray =
-                Ray::with_interval(Vec3::new(f(0), f(1), f(2)), Vec3::new(f(3), f(4), f(5)), f(6), f(7));
-            let (hit, n) = ray_against(&ray, tris, any, coray_geom::narrow::intersect_triangle_narrow);
-            out[(b - first_bundle) * rb + k] = hit;
-            tests += n;
-        }
     }
     tests
 }
@@ -220,11 +195,12 @@ pub fn scalar_ray(ray: &Ray, tris: &[f32], any: bool) -> (WireHit, u64) {
 }
 
 /// One ray against a triangle list with the triangle test `test`.
+#[inline]
 fn ray_against(
     ray: &Ray,
     tris: &[f32],
     any: bool,
-    test: fn(&Ray, Vec3, Vec3, Vec3) -> Option<coray_geom::TriHit>,
+    test: impl Fn(&Ray, Vec3, Vec3, Vec3) -> Option<coray_geom::TriHit>,
 ) -> (WireHit, u64) {
     let mut r = *ray;
     let mut best = WireHit::MISS;

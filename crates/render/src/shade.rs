@@ -47,8 +47,11 @@ impl ShadePoint {
 /// rounding) and to the scene's size, times `scale` (1 for `f32` hits; see [`offset_scale`]).
 #[inline]
 pub fn shadow_offset(scene: &Scene, p: Vec3, scale: f32) -> f32 {
-    (p.abs().max_elem() * 4e-5).max(scene.bounds.extent().max_elem() * 1e-6) * scale
+    (p.abs().max_elem() * SHADOW_OFFSET).max(scene.bounds.extent().max_elem() * 1e-6) * scale
 }
+
+/// The shadow offset relative to the hit's magnitude, for `f32` hits.
+const SHADOW_OFFSET: f32 = 4e-5;
 
 /// The shadow offset's scale for hits computed with `fraction_bits` of precision: the offset
 /// (`4e-5` of the hit's magnitude, about 335 `f32` ulps) is kept at 20 ulps of the
@@ -56,7 +59,7 @@ pub fn shadow_offset(scene: &Scene, p: Vec3, scale: f32) -> f32 {
 /// variant (17 bits), whose shadow rays otherwise find their own surface (measured in
 /// docs/fpga.md, "Reduced precision").
 pub fn offset_scale(fraction_bits: u32) -> f32 {
-    (20.0 * (-(fraction_bits.min(23) as f32)).exp2() / 4e-5).max(1.0)
+    (20.0 * (-(fraction_bits.min(23) as f32)).exp2() / SHADOW_OFFSET).max(1.0)
 }
 
 /// Where a hit is shaded from: its normals, facing the viewer, and the shadow rays' origin.

@@ -357,14 +357,14 @@ impl RtlCoprocessor {
 
 impl Coprocessor for RtlCoprocessor {
     fn name(&self) -> String {
-        let ftz = if self.caps.frac < 23 {
+        let variant = if self.caps.frac < 23 {
             format!(", narrow format: {} fraction bits", self.caps.frac)
         } else if self.caps.ftz {
             ", flush to zero".to_string()
         } else {
             String::new()
         };
-        format!("{NAME} ({} pipelines{ftz})", self.caps.pipelines)
+        format!("{NAME} ({} pipelines{variant})", self.caps.pipelines)
     }
 
     fn fraction_bits(&self) -> u32 {
