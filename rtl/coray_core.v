@@ -91,12 +91,20 @@ module coray_core #(
     reg plan_go;                // pulse: take the plan below (the reader's plan is empty then)
     reg [31:0] pl_rays_word, pl_rays_beats, pl_tris_word, pl_tris_beats, pl_ctrl_word;
     reg pl_ctrl;
+    // Whether the rays and the triangles jobs have beats (beats != 0), as flip-flops beside the
+    // counts: the reader's decisions read no 32-bit compare (one, from p_tris_beats through
+    // "the plan is empty" into `busy`, was the routed critical path of the one-pipeline narrow
+    // core at 80.4 MHz).
+    reg pl_rays_nz, pl_tris_nz;
     reg [31:0] p_rays_word, p_rays_beats, p_tris_word, p_tris_beats, p_ctrl_word;
-    reg p_ctrl;
+    reg p_ctrl, p_rays_nz, p_tris_nz;
     reg [29:0] rd_next;         // next line pair (line index of the even line)
     reg [31:0] rd_left;         // beats of the current job not yet requested
     reg cur_tris;               // the current job is the triangles
-    reg [31:0] tris_issued;     // triangle beats requested so far
+    // Triangle beats requested and not yet popped by the triangle stream (at most the FIFO's
+    // occupancy), for the any-hit early exit: the beats to throw away before the next control
+    // word.
+    reg [FW:0] owed;
     reg rd_abort;               // any hit: stop requesting triangles (the rest is kept)
     reg [FW:0] rd_outstanding;
     reg [255:0] fifo[0:FIFO_BEATS-1];
@@ -116,9 +124,9 @@ module coray_core #(
     reg [FW:0] occ;
     wire can_req = rd_left_nz && !(rd_abort && cur_tris) && room;
     wire rd_issue = can_req && !plan_go;
-    wire plan_empty = p_rays_beats == 0 && p_tris_beats == 0 && !p_ctrl;
+    wire plan_empty = !p_rays_nz && !p_tris_nz && !p_ctrl;
     wire rd_idle = !rd_left_nz && rd_outstanding == 0 && plan_empty && !plan_go;
-    wire tris_requesting = (cur_tris && rd_left_nz) || p_tris_beats != 0;
+    wire tris_requesting = (cur_tris && rd_left_nz) || p_tris_nz;
     always @(posedge clk) begin
         rd_req <= 1'b0;
         if (rst) begin
@@ -132,11 +140,11 @@ module coray_core #(
             f_count <= 0;
             f_any <= 1'b0;
             f_one <= 1'b0;
-            p_rays_beats <= 0;
-            p_tris_beats <= 0;
+            p_rays_nz <= 1'b0;
+            p_tris_nz <= 1'b0;
             p_ctrl <= 1'b0;
             cur_tris <= 1'b0;
-            tris_issued <= 0;
+            owed <= 0;
         end else begin
             if (plan_go) begin
                 p_rays_word <= pl_rays_word;
@@ -145,7 +153,8 @@ module coray_core #(
                 p_tris_beats <= pl_tris_beats;
                 p_ctrl_word <= pl_ctrl_word;
                 p_ctrl <= pl_ctrl;
-                if (pl_tris_beats != 0) tris_issued <= 0;
+                p_rays_nz <= pl_rays_nz;
+                p_tris_nz <= pl_tris_nz;
             end else if (can_req) begin
                 rd_req <= 1'b1;
                 rd0_line <= rd_next;
@@ -153,24 +162,23 @@ module coray_core #(
                 rd_next <= rd_next + 30'd2;
                 rd_left <= rd_left - 1;
                 rd_left_nz <= rd_left != 1;
-                if (cur_tris) tris_issued <= tris_issued + 1;
             end else if (rd_abort && cur_tris) begin
                 rd_left <= 0;
                 rd_left_nz <= 1'b0;
             end else if (!rd_left_nz) begin
                 // The next job of the plan.
-                if (p_rays_beats != 0) begin
+                if (p_rays_nz) begin
                     rd_next <= p_rays_word[31:2];
                     rd_left <= p_rays_beats;
                     rd_left_nz <= 1'b1;
                     cur_tris <= 1'b0;
-                    p_rays_beats <= 0;
-                end else if (p_tris_beats != 0) begin
+                    p_rays_nz <= 1'b0;
+                end else if (p_tris_nz) begin
                     rd_next <= p_tris_word[31:2];
                     rd_left <= rd_abort ? 32'd0 : p_tris_beats;
                     rd_left_nz <= !rd_abort;
                     cur_tris <= 1'b1;
-                    p_tris_beats <= 0;
+                    p_tris_nz <= 1'b0;
                 end else if (p_ctrl) begin
                     rd_next <= p_ctrl_word[31:2];
                     rd_left <= 1;
@@ -180,6 +188,7 @@ module coray_core #(
                 end
             end
             rd_outstanding <= rd_outstanding + {{FW{1'b0}}, rd_issue} - {{FW{1'b0}}, rd_valid};
+            owed <= owed + {{FW{1'b0}}, rd_issue && cur_tris} - {{FW{1'b0}}, f_pop && in_tris};
             // occ + issue - pop; a beat is requested only with room, so occ <= FIFO_BEATS.
             occ <= occ + {{FW{1'b0}}, rd_issue} - {{FW{1'b0}}, f_pop};
             if (rd_issue && !f_pop) room <= occ < FIFO_BEATS - 1;
@@ -200,10 +209,18 @@ module coray_core #(
     // The batch's rays. Their best hits ({hit, index, v, u, t}) live in BANKS banks (below):
     // batch b uses bank b mod BANKS, so that the next batches load and stream while batch b
     // drains from the pipelines and its results are written.
-    reg [255:0] ray_mem[0:RAY_CAP-1];
+    // (no_rw_check: a read of the address being written may return anything, which is all the
+    // core needs: the rays are written in S_RAYS and read in S_TRIS. Without it Yosys keeps
+    // the written word in flip-flops beside the block RAM to return the old one on a
+    // collision, with a multiplexer after the block RAM's output.)
+    (* no_rw_check *) reg [255:0] ray_mem[0:RAY_CAP-1];
 
     // ------------------------------------------------------------------------------------
     // The main sequencer.
+    // A batch's triangle phase ends in S_TEND, a cycle after the end is seen, so that the
+    // hand-over to the writer (the bank's job, the next batch) is not driven from the stream
+    // and abort decisions; from there the next batch starts in S_CTRL, skipping S_CTRL_REQ
+    // (so that the extra state costs no cycle), unless this was the last batch.
     // A batch's control word is checked over three cycles after it leaves the FIFO (S_CHK1:
     // the sums, S_CHK2: the rules, S_DEC: the first rule broken, or the plan), so that no
     // cycle runs from the FIFO's read through the adders and compares into the decision.
@@ -211,27 +228,43 @@ module coray_core #(
     // S_HDEC: the first rule broken, or the first control word's request).
     localparam S_IDLE = 4'd0, S_HDR = 4'd1, S_CTRL_REQ = 4'd2, S_CTRL = 4'd3, S_RAYS = 4'd4,
         S_TRIS = 4'd5, S_FINISH = 4'd6, S_CHK1 = 4'd7, S_CHK2 = 4'd8, S_DEC = 4'd9,
-        S_HCHK = 4'd10, S_HDEC = 4'd11;
+        S_HCHK = 4'd10, S_HDEC = 4'd11, S_TEND = 4'd12;
     reg [223:0] hdr;
     reg h_magic, h_version, h_program, h_length, h_bundles, h_batches;
     reg [3:0] state;
     reg any_hit;
     reg [31:0] words, n_batches, want_rays, want_tris, ctrl_end;
     reg [31:0] batch, sum_rays, sum_tris;
+    reg last_batch;             // batch + 1 == n_batches, registered
+    // The current batch's bank is free (!job_valid[lb]), registered: looked up for the next
+    // batch in S_TEND and S_CTRL_REQ, again every cycle of S_CTRL (a bank is freed only by the
+    // writer, so the flag can be late, never wrong), so that the control word's pop, the
+    // clock enable of every register it loads, reads no bank multiplexer.
+    reg ctrl_ok;
     reg [31:0] b_rays, b_tris, b_result;
     reg [31:0] count;           // rays loaded
+    // Registered with the control word (S_CTRL, S_CHK1), so that the loader's decisions read
+    // flip-flops: b_rays != 0, b_rays == 0 or b_tris == 0 (nothing to test), b_rays - 2, and
+    // count == b_rays - 1 (the next ray popped is the last).
+    reg b_nz, b_skip, at_lr;
+    reg [RW:0] b_last_m1;
     wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
-    localparam [7:0] DRAIN = `MT_LAT + 6;  // the ray read and its register, the pipelines, the merge
+    localparam [7:0] DRAIN = `MT_LAT + 7;  // the ray read and its register, the pipelines, the merge
 
     // Write-back jobs, one per bank: a batch handed over waits DRAIN cycles for its last
     // merges, then the writer sends its results, one per cycle, oldest bank first.
     reg [BANKS-1:0] job_valid;
-    reg [31:0] job_rays[0:BANKS-1];
+    reg [BANKS-1:0] job_nz;     // the job has rays
+    reg [RW:0] job_rays[0:BANKS-1];
     reg [31:0] job_result[0:BANKS-1];
     reg [7:0] job_wait[0:BANKS-1];
     reg [BW-1:0] w_bank;
     reg w_active;
     reg [31:0] w_i;
+    // Results of the job still to send (job_rays - w_i) and whether that is not zero: the
+    // writer's decisions read a flip-flop rather than a compare of w_i with job_rays.
+    reg [RW:0] w_left;
+    reg w_nz;
 
     // The control beat of the current batch, and the rules it must keep (40-bit sums cannot
     // overflow: counts are below 2^32).
@@ -242,10 +275,10 @@ module coray_core #(
     reg [31:0] k_ray_off, k_ray_bundles, k_tri_off, k_tri_bundles, k_tb_want, k_tri_beats;
     reg [39:0] k_ray_end, k_tri_end;
     reg ck_rb, ck_tb, ck_al, ck_rr, ck_tr, ck_res, ck_cap;
+    reg k_tris_nz;              // k_tri_bundles != 0
 
     // Triangle stream state (S_TRIS).
     reg [31:0] tri_beats_left;  // beats of triangles still to pop
-    reg [31:0] tri_popped;      // beats of triangles popped
     // The gearbox: a ring of 16 words. Beats go into its halves in turn (always whole halves:
     // a beat is 8 words), triangles are cut from the start word on; gb_n words are waiting.
     reg [255:0] gb_h0, gb_h1;   // words 0-7 and 8-15
@@ -259,6 +292,7 @@ module coray_core #(
     (* keep *) reg [3:0] gb_rp2;
     wire [4*GB_COPIES-1:0] gb_rpc = {gb_rp2, gb_rp1, gb_rp0};
     reg [4:0] gb_n;
+    reg gb_ge9;                 // gb_n >= 9: a triangle is there to cut (a flip-flop beside it)
     reg [31:0] tri_seen;        // triangles cut so far (padding included)
     reg [288*N-1:0] fill;       // the group being gathered
     reg [$clog2(N+1)-1:0] fill_n;
@@ -275,14 +309,22 @@ module coray_core #(
     reg at_last;                // ray_i == b_last
     reg seen_all;               // tri_seen >= b_tris: every real triangle has been cut
     reg beats_nz;               // tri_beats_left != 0
-    reg [31:0] hits_found;      // rays with a hit (any-hit early exit)
+    reg [RW:0] hits_found;      // rays with a hit (any-hit early exit), a cycle late
+    reg hit_new_q;
+    reg all_hit;                // hits_found == b_rays, a cycle later still
     reg aborting;
+    // While aborting, the rest of the requested triangle beats is popped every other cycle
+    // (ab_ph), by tri_more (owed != 0) registered in the cycle between, when
+    // nothing was popped; ab_end: nothing more to request and everything popped, registered
+    // (once true it stays true). No 32-bit compare reaches the FIFO's pop.
+    reg ab_ph, tri_more, ab_end;
 
-    wire in_tris = state == S_TRIS;
-    wire cut = in_tris && gb_n >= 5'd9;                       // a triangle leaves the gearbox
+    // state == S_TRIS, as a flip-flop of its own.
+    reg in_tris;
+    wire cut = in_tris && gb_ge9;                             // a triangle leaves the gearbox
     wire cut_real = cut && !seen_all;                         // and is not padding
     wire fill_full = fill_n == N[$clog2(N+1)-1:0];
-    wire stream_done = !beats_nz && gb_n < 5'd9;
+    wire stream_done = !beats_nz && !gb_ge9;
     // Move the gathered group to the rays when the current one is finished (or absent).
     wire cur_last = cur_valid && at_last;
     wire cur_free = !cur_valid || cur_last;
@@ -310,12 +352,13 @@ module coray_core #(
     wire [4:0] gb_after = cut_take ? gb_n - 5'd9 : gb_n;
     // In S_TRIS the FIFO's head is a triangle beat while fewer have been popped than requested
     // (behind the triangles waits the next control word).
-    wire tri_head = !f_empty && tri_popped < tris_issued;
+    wire ab_pop = in_tris && aborting && ab_ph && tri_more && !f_empty;
     // Unless aborting, the head is a triangle beat whenever some are left to pop (the rays are
     // all in and the next control word is read behind the last triangle), so the gearbox needs
     // no compare of counters; while aborting, the rest is popped below without the gearbox.
     // After a cut at most 16 - 9 words are left (gb_n <= 16), so a cut always makes room.
-    wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || gb_n <= 5'd8);
+    wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || !gb_ge9);
+    wire [4:0] gb_next = pop_tri ? gb_after + 5'd8 : gb_after;
     // The triangle at the start word: nine words read round the ring, from registers only, so
     // the decisions above reach the gearbox and the groups only as enables. A rotator in four
     // stages of 2:1 word muxes (by 8, 4, 2, 1 words: 16, 12, 10 and 9 words wide, stage s's
@@ -345,10 +388,10 @@ module coray_core #(
                 ? gb_s1[32*(gi+1)+:32] : gb_s1[32*gi+:32];
         end
     endgenerate
-    wire pop_ctrl = state == S_CTRL && !f_empty && !job_valid[lb];
+    wire pop_ctrl = state == S_CTRL && !f_empty && ctrl_ok;
     wire pop_hdr = state == S_HDR && !f_empty;
     wire pop_ray = state == S_RAYS && !f_empty;
-    assign f_pop = pop_tri || pop_ctrl || pop_hdr || pop_ray || (in_tris && aborting && tri_head)
+    assign f_pop = pop_tri || pop_ctrl || pop_hdr || pop_ray || ab_pop
         || (state == S_FINISH && !f_empty);
     wire issue = in_tris && cur_valid && !aborting;
 
@@ -370,6 +413,7 @@ module coray_core #(
         batch_done <= 1'b0;
         if (rst) begin
             state <= S_IDLE;
+            in_tris <= 1'b0;
             busy <= 1'b0;
             status <= E_OK;
             rd_abort <= 1'b0;
@@ -397,8 +441,8 @@ module coray_core #(
                         state <= S_FINISH;
                     end else begin
                         // The header, as a one-beat control job at word 0.
-                        pl_rays_beats <= 0;
-                        pl_tris_beats <= 0;
+                        pl_rays_nz <= 1'b0;
+                        pl_tris_nz <= 1'b0;
                         pl_ctrl <= 1'b1;
                         pl_ctrl_word <= 0;
                         plan_go <= 1'b1;
@@ -453,8 +497,8 @@ module coray_core #(
                         state <= S_FINISH;
                     end else begin
                         // The first control word.
-                        pl_rays_beats <= 0;
-                        pl_tris_beats <= 0;
+                        pl_rays_nz <= 1'b0;
+                        pl_tris_nz <= 1'b0;
                         pl_ctrl <= hdr[95:64] != 0;
                         pl_ctrl_word <= 32'd8;
                         plan_go <= 1'b1;
@@ -476,26 +520,35 @@ module coray_core #(
                         // Its control word is requested (or already waiting in the FIFO).
                         state <= S_CTRL;
                     end
+                    ctrl_ok <= !job_valid[lb];
                 end
-                S_CTRL: if (pop_ctrl) begin
-                    b_rays <= c_rays;
-                    b_last <= c_rays[RW:0] - 1'b1;
-                    b_one <= c_rays == 1;
-                    b_tris <= c_tris;
-                    b_result <= c_result;
-                    k_ray_off <= c_ray_off;
-                    k_ray_bundles <= c_ray_bundles;
-                    k_tri_off <= c_tri_off;
-                    k_tri_bundles <= c_tri_bundles;
-                    count <= 0;
-                    err_batch <= batch;
-                    state <= S_CHK1;
+                S_CTRL: begin
+                    ctrl_ok <= !job_valid[lb];
+                    if (pop_ctrl) begin
+                        b_rays <= c_rays;
+                        b_last <= c_rays[RW:0] - 1'b1;
+                        b_one <= c_rays == 1;
+                        at_lr <= c_rays == 1;
+                        b_nz <= c_rays != 0;
+                        b_skip <= c_rays == 0 || c_tris == 0;
+                        b_tris <= c_tris;
+                        b_result <= c_result;
+                        k_ray_off <= c_ray_off;
+                        k_ray_bundles <= c_ray_bundles;
+                        k_tri_off <= c_tri_off;
+                        k_tri_bundles <= c_tri_bundles;
+                        count <= 0;
+                        err_batch <= batch;
+                        state <= S_CHK1;
+                    end
                 end
                 S_CHK1: begin
                     k_ray_end <= {8'b0, k_ray_off} + {5'b0, b_rays, 3'b0};
                     k_tri_end <= {8'b0, k_tri_off} + {2'b0, k_tri_bundles, 6'b0} + {5'b0, k_tri_bundles, 3'b0};
                     k_tb_want <= {3'b0, b_tris[31:3]} + {31'b0, b_tris[2:0] != 0};
                     k_tri_beats <= {k_tri_bundles[28:0], 3'b0} + k_tri_bundles;
+                    k_tris_nz <= k_tri_bundles != 0;
+                    b_last_m1 <= b_rays[RW:0] - 2'd2;
                     state <= S_CHK2;
                 end
                 S_CHK2: begin
@@ -544,8 +597,10 @@ module coray_core #(
                         // the next control word.
                         pl_rays_word <= k_ray_off;
                         pl_rays_beats <= b_rays;
+                        pl_rays_nz <= b_nz;
                         pl_tris_word <= k_tri_off;
-                        pl_tris_beats <= b_rays == 0 ? 32'd0 : k_tri_beats;
+                        pl_tris_beats <= k_tri_beats;
+                        pl_tris_nz <= b_nz && k_tris_nz;
                         pl_ctrl_word <= 32'd16 + {batch[28:0], 3'b0};
                         pl_ctrl <= batch + 1 != n_batches;
                         plan_go <= 1'b1;
@@ -556,27 +611,29 @@ module coray_core #(
                     if (pop_ray) begin
                         ray_mem[count[RW-1:0]] <= f_head;
                         count <= count + 1;
+                        at_lr <= count[RW:0] == b_last_m1;
                     end
-                    // (count + 1 == b_rays as count == b_last: no adder before the compare, which
-                    // was the routed critical path of the one-pipeline narrow core at 74.4 MHz;
-                    // b_rays <= RAY_CAP here, so b_last holds b_rays - 1 exactly.)
-                    if (count == b_rays || (pop_ray && count[RW:0] == b_last)) begin
+                    // (count + 1 == b_rays as a flip-flop, at_lr: no adder or compare before the
+                    // decision; count + 1 == b_rays was the routed critical path of the
+                    // one-pipeline narrow core at 74.4 MHz. b_rays <= RAY_CAP here.)
+                    if (!b_nz || (pop_ray && at_lr)) begin
                         // Rays in; stream the triangles unless nothing would meet them.
-                        if (b_rays == 0 || b_tris == 0) begin
+                        if (b_skip) begin
                             // Nothing to test: straight to the writer (all misses).
                             job_valid[lb] <= 1'b1;
-                            job_rays[lb] <= b_rays;
+                            job_nz[lb] <= b_nz;
+                            job_rays[lb] <= b_rays[RW:0];
                             job_result[lb] <= b_result;
                             job_wait[lb] <= 8'd1;
                             batch <= batch + 1;
                             batch_done <= 1'b1;
                             state <= S_CTRL_REQ;
                         end else begin
-                            tri_beats_left <= {b_tris[31:3] + {28'b0, b_tris[2:0] != 0}, 3'b0}
-                                + {3'b0, b_tris[31:3] + {28'b0, b_tris[2:0] != 0}};
-                            tri_popped <= 0;
+                            // (k_tri_beats: 9 beats per bundle of 8, the control word's check.)
+                            tri_beats_left <= k_tri_beats;
                             beats_nz <= 1'b1;
                             gb_n <= 0;
+                            gb_ge9 <= 1'b0;
                             gb_wh <= 1'b0;
                             gb_rp0 <= 0;
                             gb_rp1 <= 0;
@@ -589,6 +646,7 @@ module coray_core #(
                             ray_i <= 0;
                             aborting <= 1'b0;
                             state <= S_TRIS;
+                            in_tris <= 1'b1;
                         end
                     end
                 end
@@ -607,9 +665,11 @@ module coray_core #(
                         if (gb_wh) gb_h1 <= f_head;
                         else gb_h0 <= f_head;
                         gb_wh <= !gb_wh;
-                        gb_n <= gb_after + 5'd8;
+                        gb_n <= gb_next;
+                        gb_ge9 <= gb_next >= 5'd9;
                     end else if (cut_take) begin
-                        gb_n <= gb_after;
+                        gb_n <= gb_next;
+                        gb_ge9 <= gb_next >= 5'd9;
                     end
                     // Groups: gather, promote, and walk the rays.
                     if (promote) begin
@@ -634,24 +694,31 @@ module coray_core #(
                         end
                     end
                     if (issue) tests <= tests + {{(48 - $clog2(N + 1)) {1'b0}}, cur_n};
-                    if (any_hit && hits_found == b_rays && !aborting) begin
+                    if (any_hit && all_hit && !aborting) begin
                         aborting <= 1'b1;
+                        ab_ph <= 1'b0;
                         rd_abort <= 1'b1;
                         cur_valid <= 1'b0;
                     end
-                    if (f_pop) tri_popped <= tri_popped + 1;
-                    if (aborting ? (!tris_requesting && tri_popped == tris_issued && !(f_pop && !f_empty))
-                                 : (stream_done && !cut && fill_n == 0 && !cur_valid)) begin
-                        // Hand the batch to the writer and go on with the next one.
-                        rd_abort <= 1'b0;
-                        job_valid[lb] <= 1'b1;
-                        job_rays[lb] <= b_rays;
-                        job_result[lb] <= b_result;
-                        job_wait[lb] <= DRAIN;
-                        batch <= batch + 1;
-                        batch_done <= 1'b1;
-                        state <= S_CTRL_REQ;
+                    if (aborting) ab_ph <= !ab_ph;
+                    if (aborting ? ab_end : (stream_done && !cut && fill_n == 0 && !cur_valid)) begin
+                        state <= S_TEND;
+                        in_tris <= 1'b0;
                     end
+                end
+                S_TEND: begin
+                    // Hand the batch to the writer and go on with the next one.
+                    ctrl_ok <= !job_valid[lb + 1'b1];
+                    rd_abort <= 1'b0;
+                    job_valid[lb] <= 1'b1;
+                    job_nz[lb] <= 1'b1;
+                    job_rays[lb] <= b_rays[RW:0];
+                    job_result[lb] <= b_result;
+                    job_wait[lb] <= DRAIN;
+                    batch <= batch + 1;
+                    batch_done <= 1'b1;
+                    // The next control word, or the end of the task (S_CTRL_REQ's checks).
+                    state <= last_batch ? S_CTRL_REQ : S_CTRL;
                 end
                 S_FINISH: if (rd_idle && !rd_req && f_empty && job_valid == 0 && !plan_go) begin
                     // Done once every result is out; refused tasks also wait for outstanding
@@ -673,7 +740,7 @@ module coray_core #(
                         else cyc_drain <= cyc_drain + 1;
                     end else cyc_decode <= cyc_decode + 1;
                 S_RAYS: cyc_rays <= cyc_rays + 1;
-                S_TRIS: cyc_tris <= cyc_tris + 1;
+                S_TRIS, S_TEND: cyc_tris <= cyc_tris + 1;
                 S_FINISH:
                     if (w_active) cyc_write <= cyc_write + 1;
                     else if (job_valid != 0) cyc_drain <= cyc_drain + 1;
@@ -687,13 +754,17 @@ module coray_core #(
                 if (job_valid[w_bank] && job_wait[w_bank] == 0) begin
                     w_active <= 1'b1;
                     w_i <= 0;
+                    w_left <= job_rays[w_bank];
+                    w_nz <= job_nz[w_bank];
                 end
-            end else if (w_i == job_rays[w_bank]) begin
+            end else if (!w_nz) begin
                 w_active <= 1'b0;
                 job_valid[w_bank] <= 1'b0;
                 w_bank <= w_bank + 1'b1;
             end else begin
                 w_i <= w_i + 1;
+                w_left <= w_left - 1'b1;
+                w_nz <= w_left != 1;
             end
         end
         if (wb_valid) begin
@@ -702,8 +773,13 @@ module coray_core #(
             wr_data <= wb_rd[127:0];
         end
         // Rays of the current batch that found their first hit (any-hit stops when all have).
+        hit_new_q <= hit_new;
+        last_batch <= batch + 1 == n_batches;
         if (state == S_RAYS) hits_found <= 0;
-        else if (hit_new) hits_found <= hits_found + 1;
+        else if (hit_new_q) hits_found <= hits_found + 1'b1;
+        all_hit <= in_tris && hits_found == b_rays[RW:0];
+        tri_more <= owed != 0;
+        ab_end <= !tris_requesting && owed == 0;
     end
 
     // ------------------------------------------------------------------------------------
@@ -815,31 +891,46 @@ module coray_core #(
         end
     endfunction
 
-    // Merge into the ray's best hit: read now, compare next cycle (forwarding the previous
-    // cycle's write, which the read did not see). Each bank has one read port (the merges of
-    // its batch, later the writer) and one write port (the loader's clearing, then merges):
-    // never both users at once, as a bank is reloaded only after its results are out.
+    // Merge into the ray's best hit. Each bank has one read port (the merges of its batch,
+    // later the writer) and one write port (the loader's clearing, then merges): never both
+    // users at once, as a bank is reloaded only after its results are out.
     wire [129*BANKS-1:0] hm_q;  // each bank's read data
-    // Two stages: mg_* holds a ray's answer while its bank is read; mg2_* holds it with the read
-    // data registered (q2), compared and written. The read missed the writes of the two cycles
-    // before the compare (last_*, the newer, and last2_*); whether they are to the same ray is
-    // registered with q2, so the compare starts from flip-flops, not from the block RAM.
+    // Three stages after the read: mg_* holds a ray's answer while its bank is read; mg2_*
+    // holds it with the read data registered (q2) and is compared; mg3_* holds the decision,
+    // registered, and writes. The read misses the writes of the three merges ahead of it (the
+    // one in mg3 now, last_*: the one before, last2_*: the one before that), so the answer is
+    // compared with each of them that wrote the same ray, and with q2, at once: as every write
+    // is better than the ray's best before it, the latest is the best, and better than all of
+    // them is better than the latest. Whether they are to the same ray is registered a stage
+    // ahead, so every compare starts from flip-flops.
+    //
+    // The compares are of integer keys (key(t) below: the order of the floats' bit patterns
+    // made unsigned, one carry chain and no sign or zero cases), with the answer's own key
+    // counting -0 as +0, so that -0 and +0 are equal as floats are (and the first stays).
     reg [BW-1:0] mg_bank, wb_bank;
     reg mg2_valid, mg2_hit;
     reg [RW-1:0] mg2_addr;
     reg [BW-1:0] mg2_bank;
     reg [127:0] mg2_val;
+    reg [31:0] mg2_ck;          // key(t), -0 as +0
     reg [128:0] q2;
+    reg mg3_wr;                 // the decision: mg3_* is written now
+    reg [RW-1:0] mg3_addr;
+    reg [BW-1:0] mg3_bank;
+    reg [127:0] mg3_val;
+    reg [31:0] mg3_key;
     reg [RW-1:0] last_addr;
-    reg [128:0] last_val, last2_val;
-    reg last_wr;
     reg [BW-1:0] last_bank;
-    reg fw1, fw2;               // the newer and the older missed write are to this ray
+    reg [31:0] last_key, last2_key;
+    reg last_wr;
+    reg fw1, fw2, fw3;          // mg3, last_* and last2_* are the same ray (fw2, fw3: and wrote)
     wire [128:0] cur_q = hm_q[129*mg_bank+:129];
-    wire [128:0] old = fw1 ? last_val : fw2 ? last2_val : q2;
-    wire better = mg2_hit && (!old[128] || (!any_hit && flt(mg2_val[31:0], old[31:0])));
-    wire merge_wr = mg2_valid && better;
-    assign hit_new = merge_wr && !old[128] && mg2_bank == lb;
+    wire [31:0] q2_key = key(q2[31:0]);
+    wire seen = q2[128] || (fw1 && mg3_wr) || fw2 || fw3;  // the ray has a hit already
+    wire better_closest = (!q2[128] || mg2_ck < q2_key) && (!(fw1 && mg3_wr) || mg2_ck < mg3_key)
+        && (!fw2 || mg2_ck < last_key) && (!fw3 || mg2_ck < last2_key);
+    wire merge_wr = mg2_valid && mg2_hit && (any_hit ? !seen : better_closest);
+    assign hit_new = mg2_valid && mg2_hit && !seen && mg2_bank == lb;
     assign wb_rd = hm_q[129*wb_bank+:129];
     wire init_en = state == S_RAYS && !f_empty;
     // The clearing write goes to the bank a cycle after the ray is popped (its address and
@@ -856,21 +947,30 @@ module coray_core #(
     end
     generate
         for (g = 0; g < BANKS; g = g + 1) begin : bank
-            reg [128:0] hm[0:RAY_CAP-1];
+            // (no_rw_check: a merge reading the ray that the merge three ahead writes in the
+            // same cycle takes that write from last2_* (fw3), and the clearing and the writer
+            // never meet the merges; see ray_mem.)
+            (* no_rw_check *) reg [128:0] hm[0:RAY_CAP-1];
             reg [128:0] q;
             wire [RW-1:0] raddr = (w_active && w_bank == g) ? w_i[RW-1:0] : o_idx;
             assign hm_q[129*g+:129] = q;
+            // One write port: a loaded ray starts with a miss; else a merge's better hit.
+            wire init_g = init_q && init_bank == g;
+            wire [RW-1:0] waddr = init_g ? init_addr : mg3_addr;
+            wire [128:0] wdata = init_g ? {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000}
+                : {1'b1, mg3_val};
+            wire we = init_g || (mg3_wr && mg3_bank == g);
             always @(posedge clk) begin
                 q <= hm[raddr];
-                if (init_q && init_bank == g) begin
-                    // A loaded ray starts with a miss.
-                    hm[init_addr] <= {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000};
-                end else if (merge_wr && mg2_bank == g) begin
-                    hm[mg2_addr] <= {1'b1, mg2_val};
-                end
+                if (we) hm[waddr] <= wdata;
             end
         end
     endgenerate
+    // The order of floats (not NaN) as unsigned integers: negatives reversed below the
+    // positives, -0 just below +0.
+    function [31:0] key(input [31:0] f);
+        key = f[31] ? ~f : {1'b1, f[30:0]};
+    endfunction
     always @(posedge clk) begin
         mg_valid <= |o_valid;
         mg_addr <= o_idx;
@@ -882,16 +982,24 @@ module coray_core #(
         mg2_addr <= mg_addr;
         mg2_bank <= mg_bank;
         mg2_val <= mg_val;
+        mg2_ck <= mg_val[31:0] == 32'h80000000 ? 32'h80000000 : key(mg_val[31:0]);
         q2 <= cur_q;
-        // At the next compare, last_* is this cycle's write and last2_* the one before.
-        fw1 <= merge_wr && mg2_addr == mg_addr && mg2_bank == mg_bank;
-        fw2 <= last_wr && last_addr == mg_addr && last_bank == mg_bank;
-        last_wr <= merge_wr;
-        last_addr <= mg2_addr;
-        last_bank <= mg2_bank;
-        last_val <= {1'b1, mg2_val};
-        last2_val <= last_val;
-        wb_valid <= w_active && w_i != job_rays[w_bank];
+        mg3_wr <= !rst && merge_wr;
+        mg3_addr <= mg2_addr;
+        mg3_bank <= mg2_bank;
+        mg3_val <= mg2_val;
+        mg3_key <= key(mg2_val[31:0]);
+        // At the next compare, mg3_* holds the merge now in mg2, last_* the one now in mg3
+        // (if it writes), last2_* the one now in last_*.
+        fw1 <= mg2_addr == mg_addr && mg2_bank == mg_bank;
+        fw2 <= mg3_wr && mg3_addr == mg_addr && mg3_bank == mg_bank;
+        fw3 <= last_wr && last_addr == mg_addr && last_bank == mg_bank;
+        last_wr <= mg3_wr;
+        last_addr <= mg3_addr;
+        last_bank <= mg3_bank;
+        last_key <= mg3_key;
+        last2_key <= last_key;
+        wb_valid <= w_active && w_nz;
         wb_i <= w_i;
         wb_base <= job_result[w_bank];
         wb_bank <= w_bank;

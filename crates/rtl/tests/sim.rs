@@ -176,6 +176,44 @@ fn stacked_hits_keep_the_nearest() {
     }
 }
 
+/// Rays that start on the triangles' plane hit at t = 0, as +0 or -0 by the vertex order
+/// (and the direction): equal as floats, so the first triangle's hit stays, whatever the signs
+/// (the core compares integer keys and must count -0 as +0).
+#[test]
+fn zero_distances_of_either_sign_tie() {
+    let mut model = Model::new();
+    let mut b = TaskBuilder::new(Program::ClosestHit, model.caps().bundles);
+    let tri = [-1.0, -1.0, 0.0, 2.0, -1.0, 0.0, -1.0, 2.0, 0.0];
+    // The same triangle with its winding reversed.
+    let rev = [tri[0], tri[1], tri[2], tri[6], tri[7], tri[8], tri[3], tri[4], tri[5]];
+    let mut signs = [0usize; 2];
+    for rays in 1..=4usize {
+        for order in 0..4 {
+            let rs: Vec<WireRay> = (0..rays)
+                .map(|k| WireRay {
+                    origin: [0.1 + 0.05 * k as f32, 0.2, 0.0],
+                    dir: [0.01 * k as f32, 0.02, if (order + k) % 2 == 0 { -1.0 } else { 1.0 }],
+                    tmin: 0.0,
+                    tmax: f32::INFINITY,
+                })
+                .collect();
+            let ts: Vec<[f32; 9]> = (0..6).map(|j| if (j + order) % 3 == 0 { rev } else { tri }).collect();
+            b.push(rs, ts);
+        }
+    }
+    let words = b.encode();
+    let want = run_task_parallel(&words, reference(&model)).unwrap().0;
+    let got = model.run(&words).unwrap();
+    for (i, (g, w)) in got.results.iter().zip(&want).enumerate() {
+        assert!(w.is_hit() && w.t == 0.0 && w.index == 0, "ray {i}: {w:?}");
+        assert!(same(g, w), "ray {i}: rtl {g:?}, cpu {w:?}");
+    }
+    for w in &want {
+        signs[w.t.is_sign_negative() as usize] += 1;
+    }
+    assert!(signs[0] > 0 && signs[1] > 0, "first hits at +0 and -0: {signs:?}");
+}
+
 #[test]
 fn any_hit_finds_the_same_rays() {
     let mut model = Model::new();
@@ -200,7 +238,7 @@ fn any_hit_finds_the_same_rays() {
         b.push(rs, ts);
     }
     let closest = model.run(&b.encode()).unwrap();
-    assert!(got.tests <= closest.tests, "any hit {} tests, closest {}", got.tests, closest.tests);
+    assert!(got.tests < closest.tests, "any hit {} tests, closest {}", got.tests, closest.tests);
 }
 
 #[test]
