@@ -548,7 +548,7 @@ module coray_core #(
                     k_tb_want <= {3'b0, b_tris[31:3]} + {31'b0, b_tris[2:0] != 0};
                     k_tri_beats <= {k_tri_bundles[28:0], 3'b0} + k_tri_bundles;
                     k_tris_nz <= k_tri_bundles != 0;
-                    b_last_m1 <= b_rays[RW:0] - 2'd2;
+                    b_last_m1 <= b_rays[RW:0] - {{(RW - 1) {1'b0}}, 2'd2};
                     state <= S_CHK2;
                 end
                 S_CHK2: begin

@@ -15,7 +15,7 @@
 `define CORAY_FTZ
 `endif
 `define FRAC_BITS `CORAY_FRAC
-`define NR_LAT 1
+`define NR_LAT 2
 `else
 `define FRAC_BITS 23
 `define NR_LAT 0

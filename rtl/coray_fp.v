@@ -582,17 +582,28 @@ endmodule
 // y = x rounded from f32 to the narrow format (one cycle): the co-processor's inputs.
 module coray_nround #(parameter F = 17) (input wire clk, input wire [31:0] a, output reg [31:0] y);
     localparam L = 23 - F;
+    // Two cycles (`NR_LAT): the classes and the increment from the operand, registered; then
+    // the increment's carry and the result. (In one cycle this was among the one-pipeline
+    // core's last paths above 10 ns: the pipelines' operands arrive from across the device.)
     wire nan = a[30:23] == 8'hff && a[22:0] != 0;
     wire zero = a[30:23] == 0;
     wire sticky = L >= 2 ? |(a[22:0] & ~(23'h7fffff << (L - 1))) : 1'b0;
     wire inc = a[L-1] & (sticky | a[L]);
+    reg [31:L] r_a;
+    reg r_nan, r_zero, r_inc;
+    always @(posedge clk) begin
+        r_a <= a[31:L];
+        r_nan <= nan;
+        r_zero <= zero;
+        r_inc <= inc;
+    end
     // The carry of the increment runs into the exponent: the largest values round to infinity
     // (an infinity's fraction is zero, so it stays one).
-    wire [30-L:0] pk = a[30:L] + {{(30 - L){1'b0}}, inc};
+    wire [30-L:0] pk = r_a[30:L] + {{(30 - L){1'b0}}, r_inc};
     always @(posedge clk) begin
-        if (nan) y <= 32'h7fc00000;
-        else if (zero) y <= {a[31], 31'b0};
-        else y <= {a[31], pk, {L{1'b0}}};
+        if (r_nan) y <= 32'h7fc00000;
+        else if (r_zero) y <= {r_a[31], 31'b0};
+        else y <= {r_a[31], pk, {L{1'b0}}};
     end
 endmodule
 

@@ -1,8 +1,8 @@
 // A synthesis wrapper for measuring coray_core on an FPGA: the core's wide buses would need
 // ~600 pins, so every input is driven from a shift register fed by one pin (each bit a
-// distinct flip-flop, so nothing folds to a constant) and every output is folded by XOR into
-// one registered pin (so no logic is optimised away). The wrapper adds about 700 flip-flops
-// and a few hundred LUTs; docs/fpga.md reports the core with it.
+// distinct flip-flop, so nothing folds to a constant) and every output is folded by XOR, over
+// two registered stages, into one pin (so no logic is optimised away). The wrapper adds about
+// 700 flip-flops and a few hundred LUTs; docs/fpga.md reports the core with it.
 `default_nettype none
 module coray_synth_top #(
     parameter N = 2,
@@ -59,8 +59,18 @@ module coray_synth_top #(
         .tests(tests),
         .batch_done(batch_done)
     );
-    always @(posedge clk)
-        dout <= ^{busy, done, rd_req, wr_en, batch_done, status, err_batch, err_value, wr_index, rd0_line,
-                  rd1_line, wr_data, c0, c1, c2, c3, c4, tests};
+    // The fold in two registered stages (16-bit XORs, then theirs), so that the wrapper's own
+    // XOR tree over ~700 bits (five LUT levels in one cycle) does not set the clock it measures:
+    // it did, at 96.8 MHz, once the core's paths were shorter.
+    localparam OUT_BITS = 5 + 8 + 3 * 32 + 2 * 30 + 128 + 6 * 48;
+    localparam CHUNKS = (OUT_BITS + 15) / 16;
+    wire [16*CHUNKS-1:0] outs = {{(16 * CHUNKS - OUT_BITS){1'b0}}, busy, done, rd_req, wr_en, batch_done,
+        status, err_batch, err_value, wr_index, rd0_line, rd1_line, wr_data, c0, c1, c2, c3, c4, tests};
+    reg [CHUNKS-1:0] fold;
+    integer i;
+    always @(posedge clk) begin
+        for (i = 0; i < CHUNKS; i = i + 1) fold[i] <= ^outs[16*i+:16];
+        dout <= ^fold;
+    end
 endmodule
 `default_nettype wire

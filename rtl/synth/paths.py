@@ -45,8 +45,9 @@ def route(fanout):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("netlist")
-    ap.add_argument("--budget", type=float, default=8.5,
-                    help="list registers whose estimated path exceeds this (ns; default 8.5)")
+    ap.add_argument("--budget", type=float, default=None,
+                    help="list registers whose path exceeds this (ns; default 8.5 estimated, "
+                    "10, the 100 MHz clock's period, routed)")
     ap.add_argument("--top", type=int, default=40, help="at most this many registers")
     ap.add_argument("--match", default=None, help="only endpoints whose name contains this")
     ap.add_argument("--module", default="coray_synth_top")
@@ -183,8 +184,12 @@ def main():
                             ends.append((f"{cn.split('.')[0]}:{t}", p, b))
 
     if a.routed:
+        if a.budget is None:
+            a.budget = 10.0
         routed(a, cells, name)
         return
+    if a.budget is None:
+        a.budget = 8.5
 
     worst = {}
     for reg, p, b in ends:

@@ -200,7 +200,7 @@ int main(int argc, char** argv) {
         check(LAT_MUL, top.mul3_y, &Want::mul, bad_mul, "mul3");
         check(LAT_RCP, top.rcp_y, &Want::rcp, bad_rcp, "rcp ");
 #ifdef CORAY_NARROW
-        check(1, top.round_y, &Want::round, bad_round, "rnd ");
+        check(top.lat_round, top.round_y, &Want::round, bad_round, "rnd ");
 #endif
         if (i < n) checked++;
     }

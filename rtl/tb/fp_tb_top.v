@@ -14,11 +14,13 @@ module fp_tb_top (
     // The units' latencies, so that the C++ side need not repeat them.
     output wire [7:0] lat_add,
     output wire [7:0] lat_mul,
-    output wire [7:0] lat_rcp
+    output wire [7:0] lat_rcp,
+    output wire [7:0] lat_round
 );
     assign lat_add = `FADD_LAT;
     assign lat_mul = `FMUL_LAT;
     assign lat_rcp = `FRCP_LAT;
+    assign lat_round = `NR_LAT;
     coray_fadd u_add (.clk(clk), .a(a), .b(b), .y(add_y));
     coray_fmul u_mul (.clk(clk), .a(a), .b(b), .y(mul_y));
     // The three-DSP-block mantissa product (the same results, the same latency).
