@@ -235,6 +235,9 @@ module coray_core #(
     reg any_hit;
     reg [31:0] words, n_batches, want_rays, want_tris, ctrl_end;
     reg [31:0] batch, sum_rays, sum_tris;
+    reg inc_decode, inc_rays, inc_tris, inc_drain, inc_write;  // the phase counted, a cycle late
+    reg issue_q;                // a group met a ray, a cycle late (for `tests`)
+    reg [$clog2(N+1)-1:0] issue_n;
     reg last_batch;             // batch + 1 == n_batches, registered
     // The current batch's bank is free (!job_valid[lb]), registered: looked up for the next
     // batch in S_TEND and S_CTRL_REQ, again every cycle of S_CTRL (a bank is freed only by the
@@ -693,7 +696,6 @@ module coray_core #(
                             end
                         end
                     end
-                    if (issue) tests <= tests + {{(48 - $clog2(N + 1)) {1'b0}}, cur_n};
                     if (any_hit && all_hit && !aborting) begin
                         aborting <= 1'b1;
                         ab_ph <= 1'b0;
@@ -731,21 +733,32 @@ module coray_core #(
             endcase
             // Phase counters. Draining and writing overlap the next batch; they count only
             // while the sequencer waits for them (a bank still in use, the end of the task).
+            // Which one counts a cycle is registered, and the counter adds it a cycle later
+            // (the decision into 48-bit counters' enables was the one-pipeline core's last
+            // path above 10 ns); the last cycle of a task counts nothing, so the totals are
+            // whole when `done` rises.
+            {inc_decode, inc_rays, inc_tris, inc_drain, inc_write} <= 5'b0;
             case (state)
-                S_HDR, S_HCHK, S_HDEC, S_CTRL_REQ, S_CHK1, S_CHK2, S_DEC: cyc_decode <= cyc_decode + 1;
+                S_HDR, S_HCHK, S_HDEC, S_CTRL_REQ, S_CHK1, S_CHK2, S_DEC: inc_decode <= 1'b1;
                 S_CTRL:
                     if (job_valid[lb]) begin
                         // The bank still holds batch - 2's results.
-                        if (w_active) cyc_write <= cyc_write + 1;
-                        else cyc_drain <= cyc_drain + 1;
-                    end else cyc_decode <= cyc_decode + 1;
-                S_RAYS: cyc_rays <= cyc_rays + 1;
-                S_TRIS, S_TEND: cyc_tris <= cyc_tris + 1;
+                        if (w_active) inc_write <= 1'b1;
+                        else inc_drain <= 1'b1;
+                    end else inc_decode <= 1'b1;
+                S_RAYS: inc_rays <= 1'b1;
+                S_TRIS, S_TEND: inc_tris <= 1'b1;
                 S_FINISH:
-                    if (w_active) cyc_write <= cyc_write + 1;
-                    else if (job_valid != 0) cyc_drain <= cyc_drain + 1;
+                    if (w_active) inc_write <= 1'b1;
+                    else if (job_valid != 0) inc_drain <= 1'b1;
                 default: ;
             endcase
+            if (inc_decode) cyc_decode <= cyc_decode + 1;
+            if (inc_rays) cyc_rays <= cyc_rays + 1;
+            if (inc_tris) cyc_tris <= cyc_tris + 1;
+            if (inc_drain) cyc_drain <= cyc_drain + 1;
+            if (inc_write) cyc_write <= cyc_write + 1;
+            if (issue_q) tests <= tests + {{(48 - $clog2(N + 1)) {1'b0}}, issue_n};
             // The writer: wait out a job's drain, then one result per cycle (read now from
             // its bank, sent next cycle).
             for (k = 0; k < BANKS; k = k + 1)
@@ -774,6 +787,8 @@ module coray_core #(
         end
         // Rays of the current batch that found their first hit (any-hit stops when all have).
         hit_new_q <= hit_new;
+        issue_q <= issue;
+        issue_n <= cur_n;
         last_batch <= batch + 1 == n_batches;
         if (state == S_RAYS) hits_found <= 0;
         else if (hit_new_q) hits_found <= hits_found + 1'b1;

@@ -47,6 +47,14 @@ echo
 build coray_mt tb/mt_tb.cpp coray_fp.v coray_mt.v
 "$out/obj_coray_mt$variant/coray_mt" "$((n / 4))" 0x89abcdef
 echo
+# The narrow multiplier as synthesis builds it (SYNTHESIS defined: the ECP5 DSP block
+# instantiated with its own registers), against a model of the block in that mode.
+if [ "${NARROW:-0}" = 1 ]; then
+    defs+=(+define+SYNTHESIS)
+    TAG=_dsp build fp_tb_top tb/fp_tb.cpp coray_fp.v tb/fp_tb_top.v tb/mult18x18d.v
+    echo -n "the DSP block instance: "
+    "$out/obj_fp_tb_top${variant}_dsp/fp_tb_top" "$((n / 4))" 0x7654321 | tail -1
+fi
 # The pipeline with half its multipliers making the mantissa product from three DSP blocks (not
 # in the narrow variant, whose products are one block each).
 [ "${NARROW:-0}" = 1 ] && exit 0
