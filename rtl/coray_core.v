@@ -252,7 +252,7 @@ module coray_core #(
     reg b_nz, b_skip, at_lr;
     reg [RW:0] b_last_m1;
     wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
-    localparam [7:0] DRAIN = `MT_LAT + 7;  // the ray read and its register, the pipelines, the merge
+    localparam [7:0] DRAIN = `MT_LAT + 8;  // the ray read and its register, the pipelines and their register, the merge
 
     // Write-back jobs, one per bank: a batch handed over waits DRAIN cycles for its last
     // merges, then the writer sends its results, one per cycle, oldest bank first.
@@ -401,9 +401,10 @@ module coray_core #(
     // Result merge (declared here, driven below).
     reg mg_valid;
     wire hit_new;
-    reg wb_valid;
-    reg [31:0] wb_i, wb_base;
-    wire [128:0] wb_rd;
+    reg wb_valid, wb2_valid;
+    reg [31:0] wb_i, wb_base, wb2_i, wb2_base;
+    reg [BW-1:0] wb2_bank;
+    wire [128*BANKS-1:0] wb_q;  // every bank's read data, registered for the writer
     reg [RW-1:0] mg_addr;
     reg mg_hit;
     reg [127:0] mg_val;
@@ -722,7 +723,8 @@ module coray_core #(
                     // The next control word, or the end of the task (S_CTRL_REQ's checks).
                     state <= last_batch ? S_CTRL_REQ : S_CTRL;
                 end
-                S_FINISH: if (rd_idle && !rd_req && f_empty && job_valid == 0 && !plan_go) begin
+                S_FINISH: if (rd_idle && !rd_req && f_empty && job_valid == 0 && !plan_go && !wb_valid
+                              && !wb2_valid) begin
                     // Done once every result is out; refused tasks also wait for outstanding
                     // reads, so the next task starts clean.
                     busy <= 1'b0;
@@ -780,10 +782,10 @@ module coray_core #(
                 w_nz <= w_left != 1;
             end
         end
-        if (wb_valid) begin
+        if (wb2_valid) begin
             wr_en <= 1'b1;
-            wr_index <= wb_base + wb_i;
-            wr_data <= wb_rd[127:0];
+            wr_index <= wb2_base + wb2_i;
+            wr_data <= wb_q[128*wb2_bank+:128];
         end
         // Rays of the current batch that found their first hit (any-hit stops when all have).
         hit_new_q <= hit_new;
@@ -870,7 +872,19 @@ module coray_core #(
     wire [RW-1:0] o_idx;
     wire [31:0] o_base;
     wire [BW-1:0] o_bank;
-    coray_delay #(.W(N + BW + RW + 32), .D(`MT_LAT)) dl_tag (
+    // (One cycle more than the pipelines: their answers pass through a register each, r_*,
+    // before the reduction, so that the routes from pipelines placed apart end in flip-flops
+    // rather than run on into the compare: the reduction was among the two-pipeline core's
+    // slowest paths, 12.6 ns.)
+    reg [N-1:0] r_hit;
+    reg [32*N-1:0] r_t, r_u, r_v;
+    always @(posedge clk) begin
+        r_hit <= p_hit;
+        r_t <= p_t;
+        r_u <= p_u;
+        r_v <= p_v;
+    end
+    coray_delay #(.W(N + BW + RW + 32), .D(`MT_LAT + 1)) dl_tag (
         .clk(clk),
         .d({valid_q, bank_q, idx_q, base_q}),
         .q({o_valid, o_bank, o_idx, o_base})
@@ -888,11 +902,11 @@ module coray_core #(
         red_v = 0;
         red_j = 0;
         for (m = 0; m < N; m = m + 1)
-            if (o_valid[m] && p_hit[m] && (!red_hit || flt(p_t[32*m+:32], red_t))) begin
+            if (o_valid[m] && r_hit[m] && (!red_hit || flt(r_t[32*m+:32], red_t))) begin
                 red_hit = 1'b1;
-                red_t = p_t[32*m+:32];
-                red_u = p_u[32*m+:32];
-                red_v = p_v[32*m+:32];
+                red_t = r_t[32*m+:32];
+                red_u = r_u[32*m+:32];
+                red_v = r_v[32*m+:32];
                 red_j = o_base + m;
             end
     end
@@ -946,7 +960,10 @@ module coray_core #(
         && (!fw2 || mg2_ck < last_key) && (!fw3 || mg2_ck < last2_key);
     wire merge_wr = mg2_valid && mg2_hit && (any_hit ? !seen : better_closest);
     assign hit_new = mg2_valid && mg2_hit && !seen && mg2_bank == lb;
-    assign wb_rd = hm_q[129*wb_bank+:129];
+    // The writer takes a bank's read data through a register of its own per bank, right behind
+    // the block RAM (5.6 ns clock-to-output), and chooses the bank a cycle later: the block
+    // RAMs through the bank multiplexer into wr_data was the one-pipeline narrow core's last
+    // path above 10 ns (10.85 ns, 92.19 MHz). One cycle more per result written, overlapped.
     wire init_en = state == S_RAYS && !f_empty;
     // The clearing write goes to the bank a cycle after the ray is popped (its address and
     // bank registered), so "the FIFO is not empty" does not run into the block RAMs' write
@@ -975,9 +992,12 @@ module coray_core #(
             wire [128:0] wdata = init_g ? {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000}
                 : {1'b1, mg3_val};
             wire we = init_g || (mg3_wr && mg3_bank == g);
+            reg [127:0] wq;
+            assign wb_q[128*g+:128] = wq;
             always @(posedge clk) begin
                 q <= hm[raddr];
                 if (we) hm[waddr] <= wdata;
+                wq <= q[127:0];
             end
         end
     endgenerate
@@ -1018,6 +1038,10 @@ module coray_core #(
         wb_i <= w_i;
         wb_base <= job_result[w_bank];
         wb_bank <= w_bank;
+        wb2_valid <= wb_valid;
+        wb2_i <= wb_i;
+        wb2_base <= wb_base;
+        wb2_bank <= wb_bank;
     end
 endmodule
 
