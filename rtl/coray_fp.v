@@ -799,9 +799,15 @@ module coray_nmul_core #(parameter F = 17) (
     wire [2*M-1:0] s2_p;
     reg signed [10:0] s2_e;
     reg s2_sign, s2_nan, s2_inf, s2_zero;
+    // The block instance in synthesis only (Yosys defines SYNTHESIS), where the significand
+    // fits its 18-bit operands; the behavioural product otherwise.
 `ifdef SYNTHESIS
+    localparam DSP = M <= 18;
+`else
+    localparam DSP = 0;
+`endif
     generate
-        if (M <= 18) begin : g_dsp
+        if (DSP) begin : g_dsp
             wire [17:0] dsp_a = {{(18 - M){1'b0}}, 1'b1, a[22:L]};
             wire [17:0] dsp_b = {{(18 - M){1'b0}}, 1'b1, b[22:L]};
             wire [35:0] dsp_p;
@@ -812,42 +818,42 @@ module coray_nmul_core #(parameter F = 17) (
             ) u_dsp (
                 .CLK0(clk), .CE0(1'b1), .RST0(1'b0),
                 .SIGNEDA(1'b0), .SIGNEDB(1'b0), .SOURCEA(1'b0), .SOURCEB(1'b0),
-            .A0(dsp_a[0]), .B0(dsp_b[0]),
-            .A1(dsp_a[1]), .B1(dsp_b[1]),
-            .A2(dsp_a[2]), .B2(dsp_b[2]),
-            .A3(dsp_a[3]), .B3(dsp_b[3]),
-            .A4(dsp_a[4]), .B4(dsp_b[4]),
-            .A5(dsp_a[5]), .B5(dsp_b[5]),
-            .A6(dsp_a[6]), .B6(dsp_b[6]),
-            .A7(dsp_a[7]), .B7(dsp_b[7]),
-            .A8(dsp_a[8]), .B8(dsp_b[8]),
-            .A9(dsp_a[9]), .B9(dsp_b[9]),
-            .A10(dsp_a[10]), .B10(dsp_b[10]),
-            .A11(dsp_a[11]), .B11(dsp_b[11]),
-            .A12(dsp_a[12]), .B12(dsp_b[12]),
-            .A13(dsp_a[13]), .B13(dsp_b[13]),
-            .A14(dsp_a[14]), .B14(dsp_b[14]),
-            .A15(dsp_a[15]), .B15(dsp_b[15]),
-            .A16(dsp_a[16]), .B16(dsp_b[16]),
-            .A17(dsp_a[17]), .B17(dsp_b[17]),
-            .P0(dsp_p[0]), .P1(dsp_p[1]),
-            .P2(dsp_p[2]), .P3(dsp_p[3]),
-            .P4(dsp_p[4]), .P5(dsp_p[5]),
-            .P6(dsp_p[6]), .P7(dsp_p[7]),
-            .P8(dsp_p[8]), .P9(dsp_p[9]),
-            .P10(dsp_p[10]), .P11(dsp_p[11]),
-            .P12(dsp_p[12]), .P13(dsp_p[13]),
-            .P14(dsp_p[14]), .P15(dsp_p[15]),
-            .P16(dsp_p[16]), .P17(dsp_p[17]),
-            .P18(dsp_p[18]), .P19(dsp_p[19]),
-            .P20(dsp_p[20]), .P21(dsp_p[21]),
-            .P22(dsp_p[22]), .P23(dsp_p[23]),
-            .P24(dsp_p[24]), .P25(dsp_p[25]),
-            .P26(dsp_p[26]), .P27(dsp_p[27]),
-            .P28(dsp_p[28]), .P29(dsp_p[29]),
-            .P30(dsp_p[30]), .P31(dsp_p[31]),
-            .P32(dsp_p[32]), .P33(dsp_p[33]),
-            .P34(dsp_p[34]), .P35(dsp_p[35])
+                .A0(dsp_a[0]), .B0(dsp_b[0]),
+                .A1(dsp_a[1]), .B1(dsp_b[1]),
+                .A2(dsp_a[2]), .B2(dsp_b[2]),
+                .A3(dsp_a[3]), .B3(dsp_b[3]),
+                .A4(dsp_a[4]), .B4(dsp_b[4]),
+                .A5(dsp_a[5]), .B5(dsp_b[5]),
+                .A6(dsp_a[6]), .B6(dsp_b[6]),
+                .A7(dsp_a[7]), .B7(dsp_b[7]),
+                .A8(dsp_a[8]), .B8(dsp_b[8]),
+                .A9(dsp_a[9]), .B9(dsp_b[9]),
+                .A10(dsp_a[10]), .B10(dsp_b[10]),
+                .A11(dsp_a[11]), .B11(dsp_b[11]),
+                .A12(dsp_a[12]), .B12(dsp_b[12]),
+                .A13(dsp_a[13]), .B13(dsp_b[13]),
+                .A14(dsp_a[14]), .B14(dsp_b[14]),
+                .A15(dsp_a[15]), .B15(dsp_b[15]),
+                .A16(dsp_a[16]), .B16(dsp_b[16]),
+                .A17(dsp_a[17]), .B17(dsp_b[17]),
+                .P0(dsp_p[0]), .P1(dsp_p[1]),
+                .P2(dsp_p[2]), .P3(dsp_p[3]),
+                .P4(dsp_p[4]), .P5(dsp_p[5]),
+                .P6(dsp_p[6]), .P7(dsp_p[7]),
+                .P8(dsp_p[8]), .P9(dsp_p[9]),
+                .P10(dsp_p[10]), .P11(dsp_p[11]),
+                .P12(dsp_p[12]), .P13(dsp_p[13]),
+                .P14(dsp_p[14]), .P15(dsp_p[15]),
+                .P16(dsp_p[16]), .P17(dsp_p[17]),
+                .P18(dsp_p[18]), .P19(dsp_p[19]),
+                .P20(dsp_p[20]), .P21(dsp_p[21]),
+                .P22(dsp_p[22]), .P23(dsp_p[23]),
+                .P24(dsp_p[24]), .P25(dsp_p[25]),
+                .P26(dsp_p[26]), .P27(dsp_p[27]),
+                .P28(dsp_p[28]), .P29(dsp_p[29]),
+                .P30(dsp_p[30]), .P31(dsp_p[31]),
+                .P32(dsp_p[32]), .P33(dsp_p[33]),
+                .P34(dsp_p[34]), .P35(dsp_p[35])
             );
             assign s2_p = dsp_p[2*M-1:0];
         end else begin : g_mul
@@ -856,11 +862,6 @@ module coray_nmul_core #(parameter F = 17) (
             assign s2_p = p_r;
         end
     endgenerate
-`else
-    reg [2*M-1:0] p_r;
-    always @(posedge clk) p_r <= s1_am * s1_bm;
-    assign s2_p = p_r;
-`endif
     always @(posedge clk) begin
         s2_e <= s1_e;
         s2_sign <= s1_sign;

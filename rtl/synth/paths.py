@@ -38,6 +38,16 @@ ROUTE_BASE = 0.55
 ROUTE_FANOUT = 0.20  # per doubling of the fan-out
 
 
+def short(name):
+    """A net name without the cell suffixes Yosys appends (`core.x_LUT4_Z_...` -> `core.x`)."""
+    return re.split(r"_(LUT4|CCU2C|TRELLIS|PFUMX|L6MUX)", name)[0]
+
+
+def register(name):
+    """A register's name without its bit or block RAM port index, to group its bits."""
+    return re.sub(r"(\[\d+\])+$|_?(DI[AB]|DO[AB]|Q_?)?\d+$", "", name)
+
+
 def route(fanout):
     return ROUTE_BASE + ROUTE_FANOUT * math.log2(max(fanout, 1))
 
@@ -165,6 +175,14 @@ def main():
         arrival[b] = res
         return res
 
+    if a.routed:
+        if a.budget is None:
+            a.budget = 10.0
+        routed(a, cells, name)
+        return
+    if a.budget is None:
+        a.budget = 8.5
+
     # Endpoints: flip-flop inputs, RAM write ports, block RAM inputs.
     ends = []
     for cn, c in cells.items():
@@ -183,21 +201,13 @@ def main():
                         if not isinstance(b, str):
                             ends.append((f"{cn.split('.')[0]}:{t}", p, b))
 
-    if a.routed:
-        if a.budget is None:
-            a.budget = 10.0
-        routed(a, cells, name)
-        return
-    if a.budget is None:
-        a.budget = 8.5
-
     worst = {}
     for reg, p, b in ends:
         if a.match and a.match not in reg:
             continue
         t, _ = arr(b)
         t += route(fanout[b])
-        key = re.sub(r"(\[\d+\])+$|_?(DI[AB]|DO[AB]|Q_?)?\d+$", "", reg)
+        key = register(reg)
         if key not in worst or t > worst[key][0]:
             worst[key] = (t, reg, p, b)
 
@@ -216,7 +226,7 @@ def main():
         for n in chain:
             if n.startswith("$") or n.startswith("net"):
                 continue
-            n = re.split(r"_(LUT4|CCU2C|TRELLIS|PFUMX|L6MUX)", n)[0]
+            n = short(n)
             if not shown or shown[-1] != n:
                 shown.append(n)
         print(f"{t:6.2f} ns  {reg}.{p}  levels {len(chain) - 1}: " + " -> ".join(shown))
@@ -251,10 +261,10 @@ def routed(a, cells, name):
             label = e["cell"]
             if c is not None and c["type"] == "TRELLIS_FF":
                 label = name(c["connections"]["Q"][0])
-            label = re.split(r"_(LUT4|CCU2C|TRELLIS|PFUMX|L6MUX)", label)[0]
+            label = short(label)
             if a.match and a.match not in label:
                 continue
-            key = re.sub(r"(\[\d+\])+$|_?(DI[AB]|DO[AB]|Q_?)?\d+$", "", label)
+            key = register(label)
             w = worst.setdefault(key, [0.0, 0, label, e["port"], net["driver"]])
             w[1] += 1
             if t > w[0]:
