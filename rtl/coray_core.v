@@ -252,7 +252,7 @@ module coray_core #(
     reg b_nz, b_skip, at_lr;
     reg [RW:0] b_last_m1;
     wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
-    localparam [7:0] DRAIN = `MT_LAT + 8;  // the ray read and its register, the pipelines and their register, the merge
+    localparam [7:0] DRAIN = `MT_LAT + 9;  // the ray read and its register, the pipelines and their register, the reduction, the merge
 
     // Write-back jobs, one per bank: a batch handed over waits DRAIN cycles for its last
     // merges, then the writer sends its results, one per cycle, oldest bank first.
@@ -396,7 +396,36 @@ module coray_core #(
     wire pop_ray = state == S_RAYS && !f_empty;
     assign f_pop = pop_tri || pop_ctrl || pop_hdr || pop_ray || ab_pop
         || (state == S_FINISH && !f_empty);
+    // A ray popped in S_RAYS is written a cycle later, from registers (the FIFO's read
+    // multiplexer into the block RAMs' data inputs was among the two-pipeline core's slowest
+    // routed paths, 10.1 ns); the first read of a batch's rays comes cycles after its last
+    // write, as the gearbox needs two beats before the first triangle.
+    reg rw_en;
+    reg [RW-1:0] rw_addr;
+    reg [255:0] rw_data;
+    always @(posedge clk) begin
+        rw_en <= !rst && pop_ray;
+        rw_addr <= count[RW-1:0];
+        rw_data <= f_head;
+        if (rw_en) ray_mem[rw_addr] <= rw_data;
+    end
     wire issue = in_tris && cur_valid && !aborting;
+    // The gearbox's halves take a beat under enables in GB_WE copies per half, each for a
+    // share of the 256 bits (kept apart as instances, like the group enables): pop_tri through
+    // one net into all 512 flip-flops' clock enables was among the two-pipeline core's slowest
+    // routed paths (9.9 to 11.8 ns). pop_tri implies in_tris, so no state test is needed.
+    localparam GB_WE = 4;
+    wire [GB_WE-1:0] gb_we0, gb_we1;
+    generate
+        for (ge = 0; ge < GB_WE; ge = ge + 1) begin : g_gbw
+            coray_take u_w0(.take(pop_tri), .promote(!gb_wh), .empty(1'b0), .y(gb_we0[ge]));
+            coray_take u_w1(.take(pop_tri), .promote(gb_wh), .empty(1'b0), .y(gb_we1[ge]));
+            always @(posedge clk) begin
+                if (gb_we0[ge]) gb_h0[256/GB_WE*ge+:256/GB_WE] <= f_head[256/GB_WE*ge+:256/GB_WE];
+                if (gb_we1[ge]) gb_h1[256/GB_WE*ge+:256/GB_WE] <= f_head[256/GB_WE*ge+:256/GB_WE];
+            end
+        end
+    endgenerate
 
     // Result merge (declared here, driven below).
     reg mg_valid;
@@ -613,7 +642,6 @@ module coray_core #(
                 end
                 S_RAYS: begin
                     if (pop_ray) begin
-                        ray_mem[count[RW-1:0]] <= f_head;
                         count <= count + 1;
                         at_lr <= count[RW:0] == b_last_m1;
                     end
@@ -666,9 +694,7 @@ module coray_core #(
                     if (pop_tri) begin
                         tri_beats_left <= tri_beats_left - 1;
                         beats_nz <= tri_beats_left != 1;
-                        if (gb_wh) gb_h1 <= f_head;
-                        else gb_h0 <= f_head;
-                        gb_wh <= !gb_wh;
+                        gb_wh <= !gb_wh;  // (the halves: below, from copied enables)
                         gb_n <= gb_next;
                         gb_ge9 <= gb_next >= 5'd9;
                     end else if (cut_take) begin
@@ -875,50 +901,66 @@ module coray_core #(
     // (One cycle more than the pipelines: their answers pass through a register each, r_*,
     // before the reduction, so that the routes from pipelines placed apart end in flip-flops
     // rather than run on into the compare: the reduction was among the two-pipeline core's
-    // slowest paths, 12.6 ns.)
+    // slowest paths, 12.6 ns.) With them, each answer's distance as an integer key (key(t)
+    // below, -0 as +0), so that the reduction's compares are single carry chains.
     reg [N-1:0] r_hit;
-    reg [32*N-1:0] r_t, r_u, r_v;
+    reg [32*N-1:0] r_t, r_u, r_v, r_k;
+    integer m;
     always @(posedge clk) begin
         r_hit <= p_hit;
         r_t <= p_t;
         r_u <= p_u;
         r_v <= p_v;
     end
+    generate
+        for (g = 0; g < N; g = g + 1) begin : g_rk
+            always @(posedge clk) r_k[32*g+:32] <= zkey(p_t[32*g+:32]);
+        end
+    endgenerate
     coray_delay #(.W(N + BW + RW + 32), .D(`MT_LAT + 1)) dl_tag (
         .clk(clk),
         .d({valid_q, bank_q, idx_q, base_q}),
         .q({o_valid, o_bank, o_idx, o_base})
     );
 
-    // Reduce the N answers for one ray: the smallest t; on equal t the lower pipeline (the
-    // lower triangle index) wins.
-    reg red_hit;
-    reg [31:0] red_t, red_u, red_v, red_j;
-    integer m;
+    // Reduce the N answers for one ray, in two cycles: which pipeline wins (the smallest t; on
+    // equal t the lower pipeline, the lower triangle index), registered as s_sel with the
+    // answers; then the winner's answer is selected into mg_*. (The compare and the 128-bit
+    // selection by its result in one cycle were the two-pipeline core's routed critical path,
+    // 11.14 ns into mg_val.)
+    reg rd_any;
+    reg [$clog2(N+1)-1:0] rd_sel;
+    reg [31:0] rd_k;
     always @(*) begin
-        red_hit = 1'b0;
-        red_t = 0;
-        red_u = 0;
-        red_v = 0;
-        red_j = 0;
+        rd_any = 1'b0;
+        rd_sel = 0;
+        rd_k = 0;
         for (m = 0; m < N; m = m + 1)
-            if (o_valid[m] && r_hit[m] && (!red_hit || flt(r_t[32*m+:32], red_t))) begin
-                red_hit = 1'b1;
-                red_t = r_t[32*m+:32];
-                red_u = r_u[32*m+:32];
-                red_v = r_v[32*m+:32];
-                red_j = o_base + m;
+            if (o_valid[m] && r_hit[m] && (!rd_any || r_k[32*m+:32] < rd_k)) begin
+                rd_any = 1'b1;
+                rd_sel = m[$clog2(N+1)-1:0];
+                rd_k = r_k[32*m+:32];
             end
     end
-    // a < b for non-NaN a, b (hit distances are never NaN).
-    function flt(input [31:0] a, input [31:0] b);
-        begin
-            if (a[30:0] == 0 && b[30:0] == 0) flt = 1'b0;
-            else if (a[31] != b[31]) flt = a[31];
-            else if (a[31]) flt = a[30:0] > b[30:0];
-            else flt = a[30:0] < b[30:0];
-        end
-    endfunction
+    reg s_valid, s_hit;
+    reg [$clog2(N+1)-1:0] s_sel;
+    reg [RW-1:0] s_idx;
+    reg [BW-1:0] s_bank;
+    reg [31:0] s_base;
+    reg [32*N-1:0] s_t, s_u, s_v;
+    always @(posedge clk) begin
+        s_valid <= |o_valid;
+        s_hit <= rd_any;
+        s_sel <= rd_sel;
+        s_idx <= o_idx;
+        s_bank <= o_bank;
+        s_base <= o_base;
+        s_t <= r_t;
+        s_u <= r_u;
+        s_v <= r_v;
+    end
+    wire [31:0] red_t = s_t[32*s_sel+:32], red_u = s_u[32*s_sel+:32], red_v = s_v[32*s_sel+:32];
+    wire [31:0] red_j = s_base + {{(32 - $clog2(N + 1)) {1'b0}}, s_sel};
 
     // Merge into the ray's best hit. Each bank has one read port (the merges of its batch,
     // later the writer) and one write port (the loader's clearing, then merges): never both
@@ -984,7 +1026,7 @@ module coray_core #(
             // never meet the merges; see ray_mem.)
             (* no_rw_check *) reg [128:0] hm[0:RAY_CAP-1];
             reg [128:0] q;
-            wire [RW-1:0] raddr = (w_active && w_bank == g) ? w_i[RW-1:0] : o_idx;
+            wire [RW-1:0] raddr = (w_active && w_bank == g) ? w_i[RW-1:0] : s_idx;
             assign hm_q[129*g+:129] = q;
             // One write port: a loaded ray starts with a miss; else a merge's better hit.
             wire init_g = init_q && init_bank == g;
@@ -1006,18 +1048,22 @@ module coray_core #(
     function [31:0] key(input [31:0] f);
         key = f[31] ? ~f : {1'b1, f[30:0]};
     endfunction
+    // The same with -0 counted as +0 (equal, as floats are).
+    function [31:0] zkey(input [31:0] f);
+        zkey = f == 32'h80000000 ? 32'h80000000 : key(f);
+    endfunction
     always @(posedge clk) begin
-        mg_valid <= |o_valid;
-        mg_addr <= o_idx;
-        mg_bank <= o_bank;
-        mg_hit <= red_hit;
+        mg_valid <= s_valid;
+        mg_addr <= s_idx;
+        mg_bank <= s_bank;
+        mg_hit <= s_hit;
         mg_val <= {red_j, red_v, red_u, red_t};
         mg2_valid <= mg_valid;
         mg2_hit <= mg_hit;
         mg2_addr <= mg_addr;
         mg2_bank <= mg_bank;
         mg2_val <= mg_val;
-        mg2_ck <= mg_val[31:0] == 32'h80000000 ? 32'h80000000 : key(mg_val[31:0]);
+        mg2_ck <= zkey(mg_val[31:0]);
         q2 <= cur_q;
         mg3_wr <= !rst && merge_wr;
         mg3_addr <= mg2_addr;

@@ -771,24 +771,27 @@ module coray_nmul_core #(parameter F = 17) (
 );
     localparam L = 23 - F;
     localparam M = F + 1;
-    // Stage 1: unpack, classify, the exponent sum (biased, for a product in [1, 2)).
-    wire a_z = a[30:23] == 0, b_z = b[30:23] == 0;
-    wire a_nan = a[30:23] == 8'hff && a[22:L] != 0;
-    wire b_nan = b[30:23] == 8'hff && b[22:L] != 0;
-    wire a_inf = a[30:23] == 8'hff && a[22:L] == 0;
-    wire b_inf = b[30:23] == 8'hff && b[22:L] == 0;
+    // Stage 1: unpack, the exponent sum (biased, for a product in [1, 2)), and each operand's
+    // field tests (exponent all ones, exponent zero, fraction zero) as flip-flops; stage 2
+    // combines them into the classes. (The classes from the raw operands in one cycle were
+    // among the two-pipeline core's slowest routed paths, 10.0 to 10.4 ns.)
     reg [M-1:0] s1_am, s1_bm;
     reg signed [10:0] s1_e;
-    reg s1_sign, s1_nan, s1_inf, s1_zero;
+    reg s1_sign, s1_a_ff, s1_a_z, s1_a_f0, s1_b_ff, s1_b_z, s1_b_f0;
     always @(posedge clk) begin
         s1_am <= {1'b1, a[22:L]};
         s1_bm <= {1'b1, b[22:L]};
         s1_e <= $signed({3'b0, a[30:23]}) + $signed({3'b0, b[30:23]}) - 11'sd127;
         s1_sign <= a[31] ^ b[31];
-        s1_nan <= a_nan || b_nan || (a_inf && b_z) || (b_inf && a_z);
-        s1_inf <= a_inf || b_inf;
-        s1_zero <= a_z || b_z;
+        s1_a_ff <= &a[30:23];
+        s1_a_z <= a[30:23] == 0;
+        s1_a_f0 <= a[22:L] == 0;
+        s1_b_ff <= &b[30:23];
+        s1_b_z <= b[30:23] == 0;
+        s1_b_f0 <= b[22:L] == 0;
     end
+    wire a_nan = s1_a_ff && !s1_a_f0, b_nan = s1_b_ff && !s1_b_f0;
+    wire a_inf = s1_a_ff && s1_a_f0, b_inf = s1_b_ff && s1_b_f0;
 
     // Stage 2: the product. In synthesis for the ECP5 (M <= 18) the DSP block is instantiated
     // with its own operand and product registers (REG_INPUTA/B, REG_OUTPUT: stage 1's
@@ -865,9 +868,9 @@ module coray_nmul_core #(parameter F = 17) (
     always @(posedge clk) begin
         s2_e <= s1_e;
         s2_sign <= s1_sign;
-        s2_nan <= s1_nan;
-        s2_inf <= s1_inf;
-        s2_zero <= s1_zero;
+        s2_nan <= a_nan || b_nan || (a_inf && s1_b_z) || (b_inf && s1_a_z);
+        s2_inf <= a_inf || b_inf;
+        s2_zero <= s1_a_z || s1_b_z;
     end
 
     // Stage 3: normalise (the product of two significands in [1, 2) is in [1, 4)); the guard
@@ -1123,21 +1126,24 @@ module coray_delay #(
             assign q = r[W*D-1-:W];
         end else begin : ram
             // Long, wide delays as a ring buffer in RAM (block or LUT RAM, as the synthesiser
-            // picks) instead of W * D flip-flops: a ring of L = D - 1 entries written at p and
-            // read at p + 1 (the entry written L - 1 cycles earlier) into the read register r,
-            // then one more register, so that the RAM's slow clock-to-output (5.8 ns for a
-            // block RAM on the ECP5 at speed 6, the routed critical path once) drives only a
-            // flip-flop, never logic.
-            localparam L = D - 1;
+            // picks) instead of W * D flip-flops: the input registered (d_r: placed beside the
+            // RAM, so that the route from wherever d is made ends in a flip-flop; into the LUT
+            // RAMs' write data it was among the two-pipeline core's slowest routed paths),
+            // then a ring of L = D - 2 entries written at p and read at p + 1 (the entry
+            // written L - 1 cycles earlier) into the read register r, then one more register,
+            // so that the RAM's slow clock-to-output (5.8 ns for a block RAM on the ECP5 at
+            // speed 6, the routed critical path once) drives only a flip-flop, never logic.
+            localparam L = D - 2;
             localparam PW = $clog2(L);
             reg [W-1:0] mem[0:L-1];
             reg [PW-1:0] p = 0;
-            reg [W-1:0] r, r2;
+            reg [W-1:0] d_r, r, r2;
             /* verilator lint_off WIDTH */
             wire [PW-1:0] pn = p == L - 1 ? {PW{1'b0}} : p + 1'b1;
             /* verilator lint_on WIDTH */
             always @(posedge clk) begin
-                mem[p] <= d;
+                d_r <= d;
+                mem[p] <= d_r;
                 r <= mem[pn];
                 r2 <= r;
                 p <= pn;
