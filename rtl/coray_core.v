@@ -352,7 +352,6 @@ module coray_core #(
         end
     endgenerate
     wire cut_take = cut && (cut_ok || !cut_real || aborting);
-    wire [4:0] gb_after = cut_take ? gb_n - 5'd9 : gb_n;
     // In S_TRIS the FIFO's head is a triangle beat while fewer have been popped than requested
     // (behind the triangles waits the next control word).
     wire ab_pop = in_tris && aborting && ab_ph && tri_more && !f_empty;
@@ -361,7 +360,13 @@ module coray_core #(
     // no compare of counters; while aborting, the rest is popped below without the gearbox.
     // After a cut at most 16 - 9 words are left (gb_n <= 16), so a cut always makes room.
     wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || !gb_ge9);
-    wire [4:0] gb_next = pop_tri ? gb_after + 5'd8 : gb_after;
+    // The next word count, and whether it is 9 or more, chosen among the four outcomes made
+    // from gb_n beside the decisions (cut and pop, from the decisions only through a 4:1
+    // multiplexer: the sum after them into gb_ge9 was 9.8 ns in the two-pipeline core).
+    wire [4:0] gb_c = gb_n - 5'd9, gb_p = gb_n + 5'd8, gb_cp = gb_n - 5'd1;
+    wire [4:0] gb_next = pop_tri ? (cut_take ? gb_cp : gb_p) : (cut_take ? gb_c : gb_n);
+    wire gb_next_ge9 = pop_tri ? (cut_take ? gb_cp >= 5'd9 : gb_p >= 5'd9)
+        : (cut_take ? gb_c >= 5'd9 : gb_n >= 5'd9);
     // The triangle at the start word: nine words read round the ring, from registers only, so
     // the decisions above reach the gearbox and the groups only as enables. A rotator in four
     // stages of 2:1 word muxes (by 8, 4, 2, 1 words: 16, 12, 10 and 9 words wide, stage s's
@@ -641,6 +646,27 @@ module coray_core #(
                     end
                 end
                 S_RAYS: begin
+                    // The triangle stream starts from here: set up in every cycle of the ray
+                    // load (none of it is used before S_TRIS), so that these registers' resets
+                    // and enables come from the state alone and not from the decision to go
+                    // on (whose fan-out into them was among the two-pipeline core's slowest
+                    // routed paths, 9.8 ns). (k_tri_beats: 9 beats per bundle of 8, the
+                    // control word's check.)
+                    tri_beats_left <= k_tri_beats;
+                    beats_nz <= 1'b1;
+                    gb_n <= 0;
+                    gb_ge9 <= 1'b0;
+                    gb_wh <= 1'b0;
+                    gb_rp0 <= 0;
+                    gb_rp1 <= 0;
+                    gb_rp2 <= 0;
+                    tri_seen <= 0;
+                    seen_all <= 1'b0;
+                    fill_n <= 0;
+                    fill_base <= 0;
+                    cur_valid <= 1'b0;
+                    ray_i <= 0;
+                    aborting <= 1'b0;
                     if (pop_ray) begin
                         count <= count + 1;
                         at_lr <= count[RW:0] == b_last_m1;
@@ -661,22 +687,6 @@ module coray_core #(
                             batch_done <= 1'b1;
                             state <= S_CTRL_REQ;
                         end else begin
-                            // (k_tri_beats: 9 beats per bundle of 8, the control word's check.)
-                            tri_beats_left <= k_tri_beats;
-                            beats_nz <= 1'b1;
-                            gb_n <= 0;
-                            gb_ge9 <= 1'b0;
-                            gb_wh <= 1'b0;
-                            gb_rp0 <= 0;
-                            gb_rp1 <= 0;
-                            gb_rp2 <= 0;
-                            tri_seen <= 0;
-                            seen_all <= 1'b0;
-                            fill_n <= 0;
-                            fill_base <= 0;
-                            cur_valid <= 1'b0;
-                            ray_i <= 0;
-                            aborting <= 1'b0;
                             state <= S_TRIS;
                             in_tris <= 1'b1;
                         end
@@ -696,10 +706,10 @@ module coray_core #(
                         beats_nz <= tri_beats_left != 1;
                         gb_wh <= !gb_wh;  // (the halves: below, from copied enables)
                         gb_n <= gb_next;
-                        gb_ge9 <= gb_next >= 5'd9;
+                        gb_ge9 <= gb_next_ge9;
                     end else if (cut_take) begin
                         gb_n <= gb_next;
-                        gb_ge9 <= gb_next >= 5'd9;
+                        gb_ge9 <= gb_next_ge9;
                     end
                     // Groups: gather, promote, and walk the rays.
                     if (promote) begin
