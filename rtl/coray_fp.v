@@ -620,31 +620,32 @@ module coray_nadd_core #(parameter F = 17) (
     // and the classes (the routed critical path was the zero test, the compare and the swap's
     // multiplexers in one cycle). An exponent-0 operand is a zero: it orders below every normal
     // one, and the order of two of them does not change the (zero) result.
+    // (The classes themselves a stage later, from each operand's field tests registered here:
+    // from the raw operands they were among the two-pipeline core's slower routed paths.)
     wire a_z = a[30:23] == 0, b_z = b[30:23] == 0;
-    wire a_nan = a[30:23] == 8'hff && a[22:L] != 0;
-    wire b_nan = b[30:23] == 8'hff && b[22:L] != 0;
-    wire a_inf = a[30:23] == 8'hff && a[22:L] == 0;
-    wire b_inf = b[30:23] == 8'hff && b[22:L] == 0;
     // A zero's exponent counts as 1 (its significand is 0), so the difference is never negative.
     wire [7:0] ae = a_z ? 8'd1 : a[30:23], be = b_z ? 8'd1 : b[30:23];
     wire [7:0] d_ab = ae - be, d_ba = be - ae;
     reg [31:L] r_a, r_b;
     reg r_az, r_bz, r_swap;
     reg [4:0] r_dab, r_dba;     // clamped to 31: beyond M + 2 everything is sticky anyway
-    reg r_sub, r_nan, r_inf, r_inf_sign;
+    reg r_sub, r_a_ff, r_a_f0, r_b_ff, r_b_f0;
     always @(posedge clk) begin
         r_a <= a[31:L];
         r_b <= b[31:L];
         r_az <= a_z;
         r_bz <= b_z;
+        r_a_ff <= &a[30:23];
+        r_a_f0 <= a[22:L] == 0;
+        r_b_ff <= &b[30:23];
+        r_b_f0 <= b[22:L] == 0;
         r_swap <= b[30:L] > a[30:L];
         r_dab <= d_ab[7:5] != 0 ? 5'd31 : d_ab[4:0];
         r_dba <= d_ba[7:5] != 0 ? 5'd31 : d_ba[4:0];
         r_sub <= a[31] ^ b[31];
-        r_nan <= a_nan || b_nan || (a_inf && b_inf && a[31] != b[31]);
-        r_inf <= a_inf || b_inf;
-        r_inf_sign <= a_inf ? a[31] : b[31];
     end
+    wire a_nan = r_a_ff && !r_a_f0, b_nan = r_b_ff && !r_b_f0;
+    wire a_inf = r_a_ff && r_a_f0, b_inf = r_b_ff && r_b_f0;
 
     // Stage 1b: the larger operand x and the smaller z.
     // (A zero's significand is 0, whatever its fraction field holds.)
@@ -665,9 +666,9 @@ module coray_nadd_core #(parameter F = 17) (
         s1_d <= d1;
         s1_sub <= r_sub;
         s1_sign <= r_swap ? r_b[31] : r_a[31];
-        s1_nan <= r_nan;
-        s1_inf <= r_inf;
-        s1_inf_sign <= r_inf_sign;
+        s1_nan <= a_nan || b_nan || (a_inf && b_inf && r_sub);
+        s1_inf <= a_inf || b_inf;
+        s1_inf_sign <= a_inf ? r_a[31] : r_b[31];
     end
 
     // Stage 2: align the smaller operand; guard, round and sticky bits below it.
