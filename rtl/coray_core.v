@@ -127,6 +127,17 @@ module coray_core #(
     wire plan_empty = !p_rays_nz && !p_tris_nz && !p_ctrl;
     wire rd_idle = !rd_left_nz && rd_outstanding == 0 && plan_empty && !plan_go;
     wire tris_requesting = (cur_tris && rd_left_nz) || p_tris_nz;
+    // The counters that the FIFO's pop moves (a late decision: the triangle stream's and the
+    // sequencer's) count by choosing among x, x + 1 and x - 1, each made from the register
+    // alone, so that the pop meets only a multiplexer: x + up - down, with the pop running into
+    // the carry chains, was the two-pipeline core's slowest routed path (owed, occ and
+    // f_count, 10.4 to 10.8 ns).
+    function [FW:0] updn(input [FW:0] x, input [FW:0] x_p1, input [FW:0] x_m1, input up, input dn);
+        updn = up == dn ? x : up ? x_p1 : x_m1;
+    endfunction
+    wire [FW:0] owed_p1 = owed + 1'b1, owed_m1 = owed - 1'b1;
+    wire [FW:0] occ_p1 = occ + 1'b1, occ_m1 = occ - 1'b1;
+    wire [FW:0] f_count_p1 = f_count + 1'b1, f_count_m1 = f_count - 1'b1;
     always @(posedge clk) begin
         rd_req <= 1'b0;
         if (rst) begin
@@ -188,9 +199,9 @@ module coray_core #(
                 end
             end
             rd_outstanding <= rd_outstanding + {{FW{1'b0}}, rd_issue} - {{FW{1'b0}}, rd_valid};
-            owed <= owed + {{FW{1'b0}}, rd_issue && cur_tris} - {{FW{1'b0}}, f_pop && in_tris};
+            owed <= updn(owed, owed_p1, owed_m1, rd_issue && cur_tris, f_pop && in_tris);
             // occ + issue - pop; a beat is requested only with room, so occ <= FIFO_BEATS.
-            occ <= occ + {{FW{1'b0}}, rd_issue} - {{FW{1'b0}}, f_pop};
+            occ <= updn(occ, occ_p1, occ_m1, rd_issue, f_pop);
             if (rd_issue && !f_pop) room <= occ < FIFO_BEATS - 1;
             else if (f_pop && !rd_issue) room <= 1'b1;
             if (rd_valid) begin
@@ -198,7 +209,7 @@ module coray_core #(
                 f_wp <= f_wp + 1'b1;
             end
             if (f_pop) f_rp <= f_rp + 1'b1;
-            f_count <= f_count + {{FW{1'b0}}, rd_valid} - {{FW{1'b0}}, f_pop};
+            f_count <= updn(f_count, f_count_p1, f_count_m1, rd_valid, f_pop);
             // (A pop needs a beat, so the count never goes below zero.)
             f_any <= rd_valid || (f_any && !(f_one && f_pop));
             if (rd_valid != f_pop) f_one <= rd_valid ? !f_any : f_count == 2;
@@ -976,11 +987,15 @@ module coray_core #(
     // later the writer) and one write port (the loader's clearing, then merges): never both
     // users at once, as a bank is reloaded only after its results are out.
     wire [129*BANKS-1:0] hm_q;  // each bank's read data
-    // Three stages after the read: mg_* holds a ray's answer while its bank is read; mg2_*
-    // holds it with the read data registered (q2) and is compared; mg3_* holds the decision,
-    // registered, and writes. The read misses the writes of the three merges ahead of it (the
-    // one in mg3 now, last_*: the one before, last2_*: the one before that), so the answer is
-    // compared with each of them that wrote the same ray, and with q2, at once: as every write
+    // The bank is read as the answers leave the pipelines (o_idx), beside the reduction; the
+    // read data passes a register of its own per bank (qr, right behind the block RAM: its
+    // 5.6 ns clock-to-output through the bank multiplexer into q2 was 10 ns in the
+    // two-pipeline core) while the reduced answer waits in mg_*, and reaches q2 through the
+    // bank multiplexer as the answer moves to mg2_*, which is compared; mg3_* holds the
+    // decision, registered, and writes. The read misses the writes of the four merges ahead of
+    // it (the one in mg3 now, last_*: the one before, last2_* and last3_*: the ones before
+    // that), so the answer is compared with each of them that wrote the same ray, and with q2,
+    // at once: as every write
     // is better than the ray's best before it, the latest is the best, and better than all of
     // them is better than the latest. Whether they are to the same ray is registered a stage
     // ahead, so every compare starts from flip-flops.
@@ -1002,18 +1017,21 @@ module coray_core #(
     reg [31:0] mg3_key;
     reg [RW-1:0] last_addr;
     reg [BW-1:0] last_bank;
-    reg [31:0] last_key, last2_key;
-    reg last_wr;
-    reg fw1, fw2, fw3;          // mg3, last_* and last2_* are the same ray (fw2, fw3: and wrote)
+    reg [RW-1:0] last2_addr;
+    reg [BW-1:0] last2_bank;
+    reg [31:0] last_key, last2_key, last3_key;
+    reg last_wr, last2_wr;
+    reg fw1, fw2, fw3, fw4;     // mg3, last_*, last2_*, last3_* are the same ray (fw2-4: and wrote)
     wire [128:0] cur_q = hm_q[129*mg_bank+:129];
     wire [31:0] q2_key = key(q2[31:0]);
-    wire seen = q2[128] || (fw1 && mg3_wr) || fw2 || fw3;  // the ray has a hit already
+    wire seen = q2[128] || (fw1 && mg3_wr) || fw2 || fw3 || fw4;  // the ray has a hit already
     wire better_closest = (!q2[128] || mg2_ck < q2_key) && (!(fw1 && mg3_wr) || mg2_ck < mg3_key)
-        && (!fw2 || mg2_ck < last_key) && (!fw3 || mg2_ck < last2_key);
+        && (!fw2 || mg2_ck < last_key) && (!fw3 || mg2_ck < last2_key)
+        && (!fw4 || mg2_ck < last3_key);
     wire merge_wr = mg2_valid && mg2_hit && (any_hit ? !seen : better_closest);
     assign hit_new = mg2_valid && mg2_hit && !seen && mg2_bank == lb;
-    // The writer takes a bank's read data through a register of its own per bank, right behind
-    // the block RAM (5.6 ns clock-to-output), and chooses the bank a cycle later: the block
+    // The writer takes a bank's read data through the same register per bank (qr), and
+    // chooses the bank a cycle later: the block
     // RAMs through the bank multiplexer into wr_data was the one-pipeline narrow core's last
     // path above 10 ns (10.85 ns, 92.19 MHz). One cycle more per result written, overlapped.
     wire init_en = state == S_RAYS && !f_empty;
@@ -1031,25 +1049,24 @@ module coray_core #(
     end
     generate
         for (g = 0; g < BANKS; g = g + 1) begin : bank
-            // (no_rw_check: a merge reading the ray that the merge three ahead writes in the
-            // same cycle takes that write from last2_* (fw3), and the clearing and the writer
+            // (no_rw_check: a merge reading the ray that the merge four ahead writes in the
+            // same cycle takes that write from last3_* (fw4), and the clearing and the writer
             // never meet the merges; see ray_mem.)
             (* no_rw_check *) reg [128:0] hm[0:RAY_CAP-1];
-            reg [128:0] q;
-            wire [RW-1:0] raddr = (w_active && w_bank == g) ? w_i[RW-1:0] : s_idx;
-            assign hm_q[129*g+:129] = q;
+            reg [128:0] q, qr;
+            wire [RW-1:0] raddr = (w_active && w_bank == g) ? w_i[RW-1:0] : o_idx;
+            assign hm_q[129*g+:129] = qr;
             // One write port: a loaded ray starts with a miss; else a merge's better hit.
             wire init_g = init_q && init_bank == g;
             wire [RW-1:0] waddr = init_g ? init_addr : mg3_addr;
             wire [128:0] wdata = init_g ? {1'b0, 32'hffffffff, 32'h0, 32'h0, 32'h7f800000}
                 : {1'b1, mg3_val};
             wire we = init_g || (mg3_wr && mg3_bank == g);
-            reg [127:0] wq;
-            assign wb_q[128*g+:128] = wq;
+            assign wb_q[128*g+:128] = qr[127:0];
             always @(posedge clk) begin
                 q <= hm[raddr];
                 if (we) hm[waddr] <= wdata;
-                wq <= q[127:0];
+                qr <= q;
             end
         end
     endgenerate
@@ -1081,11 +1098,16 @@ module coray_core #(
         mg3_val <= mg2_val;
         mg3_key <= key(mg2_val[31:0]);
         // At the next compare, mg3_* holds the merge now in mg2, last_* the one now in mg3
-        // (if it writes), last2_* the one now in last_*.
+        // (if it writes), last2_* the one now in last_*, last3_* the one now in last2_*.
         fw1 <= mg2_addr == mg_addr && mg2_bank == mg_bank;
         fw2 <= mg3_wr && mg3_addr == mg_addr && mg3_bank == mg_bank;
         fw3 <= last_wr && last_addr == mg_addr && last_bank == mg_bank;
+        fw4 <= last2_wr && last2_addr == mg_addr && last2_bank == mg_bank;
         last_wr <= mg3_wr;
+        last2_wr <= last_wr;
+        last2_addr <= last_addr;
+        last2_bank <= last_bank;
+        last3_key <= last2_key;
         last_addr <= mg3_addr;
         last_bank <= mg3_bank;
         last_key <= mg3_key;

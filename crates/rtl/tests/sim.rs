@@ -144,7 +144,7 @@ fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
 
 /// Rays that hit every triangle of their batch, nearest first: each later group's hit is worse
 /// than the best so far, so a merge that missed an earlier write (the core forwards the last
-/// two) would keep a farther hit. One to four rays, so that a ray's answers follow each other
+/// four) would keep a farther hit. One to four rays, so that a ray's answers follow each other
 /// one to four cycles apart.
 #[test]
 fn stacked_hits_keep_the_nearest() {
