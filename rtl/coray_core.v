@@ -335,6 +335,8 @@ module coray_core #(
 
     // state == S_TRIS, as a flip-flop of its own.
     reg in_tris;
+    // state == S_RAYS, and in_tris && !aborting (the stream runs), as flip-flops of their own.
+    reg in_rays, tr_run;
     wire cut = in_tris && gb_ge9;                             // a triangle leaves the gearbox
     wire cut_real = cut && !seen_all;                         // and is not padding
     wire fill_full = fill_n == N[$clog2(N+1)-1:0];
@@ -342,14 +344,14 @@ module coray_core #(
     // Move the gathered group to the rays when the current one is finished (or absent).
     wire cur_last = cur_valid && at_last;
     wire cur_free = !cur_valid || cur_last;
-    wire promote = in_tris && !aborting && cur_free && fill_n != 0 && (fill_full || seen_all);
+    wire promote = tr_run && cur_free && fill_n != 0 && (fill_full || seen_all);
     wire cut_ok = !fill_full || promote;                      // room for the cut triangle
     // The clock enables of the group registers, each in three copies for a third of the bits
     // (kept apart as instances, so that no synthesis pass merges them): one promote net to
     // all of cur's flip-flops was the routed critical path (10.9 ns of routing). fill's slot 0
     // takes the cut triangle on a promote (it starts the next group) or when the group is
     // empty; its slot k > 0 when k triangles are gathered and no promote.
-    wire fill_take = cut_real && !aborting;
+    wire fill_take = tr_run && gb_ge9 && !seen_all;           // cut_real && !aborting
     wire promote_any = fill_full || seen_all;
     wire fill_n0 = fill_n == 0;
     wire fill_nz = !fill_n0;
@@ -357,7 +359,7 @@ module coray_core #(
     genvar ge;
     generate
         for (ge = 0; ge < 3; ge = ge + 1) begin : g_en
-            coray_and5 u_cur(.a(in_tris), .b(!aborting), .c(cur_free), .d(fill_nz), .e(promote_any),
+            coray_and5 u_cur(.a(tr_run), .b(1'b1), .c(cur_free), .d(fill_nz), .e(promote_any),
                 .y(cur_en[ge]));
             coray_take u_fill(.take(fill_take), .promote(cur_en[ge]), .empty(fill_n0), .y(fill0_en[ge]));
         end
@@ -370,7 +372,7 @@ module coray_core #(
     // all in and the next control word is read behind the last triangle), so the gearbox needs
     // no compare of counters; while aborting, the rest is popped below without the gearbox.
     // After a cut at most 16 - 9 words are left (gb_n <= 16), so a cut always makes room.
-    wire pop_tri = in_tris && !aborting && !f_empty && beats_nz && (cut_take || !gb_ge9);
+    wire pop_tri = tr_run && !f_empty && beats_nz && (cut_take || !gb_ge9);
     // The next word count, and whether it is 9 or more, chosen among the four outcomes made
     // from gb_n beside the decisions (cut and pop, from the decisions only through a 4:1
     // multiplexer: the sum after them into gb_ge9 was 9.8 ns in the two-pipeline core).
@@ -425,7 +427,7 @@ module coray_core #(
         rw_data <= f_head;
         if (rw_en) ray_mem[rw_addr] <= rw_data;
     end
-    wire issue = in_tris && cur_valid && !aborting;
+    wire issue = tr_run && cur_valid;
     // The gearbox's halves take a beat under enables in GB_WE copies per half, each for a
     // share of the 256 bits (kept apart as instances, like the group enables): pop_tri through
     // one net into all 512 flip-flops' clock enables was among the two-pipeline core's slowest
@@ -462,11 +464,36 @@ module coray_core #(
         batch_done <= 1'b0;
         if (rst) begin
             state <= S_IDLE;
+            in_rays <= 1'b0;
             in_tris <= 1'b0;
+            tr_run <= 1'b0;
             busy <= 1'b0;
             status <= E_OK;
             rd_abort <= 1'b0;
         end else begin
+            // The triangle stream starts from here: set up in every cycle of the ray load (none
+            // of it is used before S_TRIS), so that these registers' resets and enables come
+            // from a flip-flop (in_rays) and not from the decision to go on or the state's
+            // decoding (either's fan-out into them was among the two-pipeline core's slowest
+            // routed paths, 9.8 to 12 ns). (k_tri_beats: 9 beats per bundle of 8, the control
+            // word's check.) S_TRIS's assignments below never meet these (in_rays is 0 there).
+            if (in_rays) begin
+                tri_beats_left <= k_tri_beats;
+                beats_nz <= 1'b1;
+                gb_n <= 0;
+                gb_ge9 <= 1'b0;
+                gb_wh <= 1'b0;
+                gb_rp0 <= 0;
+                gb_rp1 <= 0;
+                gb_rp2 <= 0;
+                tri_seen <= 0;
+                seen_all <= 1'b0;
+                fill_n <= 0;
+                fill_base <= 0;
+                cur_valid <= 1'b0;
+                ray_i <= 0;
+                aborting <= 1'b0;
+            end
             case (state)
                 S_IDLE: if (start) begin
                     busy <= 1'b1;
@@ -654,30 +681,11 @@ module coray_core #(
                         pl_ctrl <= batch + 1 != n_batches;
                         plan_go <= 1'b1;
                         state <= S_RAYS;
+                        in_rays <= 1'b1;
                     end
                 end
                 S_RAYS: begin
-                    // The triangle stream starts from here: set up in every cycle of the ray
-                    // load (none of it is used before S_TRIS), so that these registers' resets
-                    // and enables come from the state alone and not from the decision to go
-                    // on (whose fan-out into them was among the two-pipeline core's slowest
-                    // routed paths, 9.8 ns). (k_tri_beats: 9 beats per bundle of 8, the
-                    // control word's check.)
-                    tri_beats_left <= k_tri_beats;
-                    beats_nz <= 1'b1;
-                    gb_n <= 0;
-                    gb_ge9 <= 1'b0;
-                    gb_wh <= 1'b0;
-                    gb_rp0 <= 0;
-                    gb_rp1 <= 0;
-                    gb_rp2 <= 0;
-                    tri_seen <= 0;
-                    seen_all <= 1'b0;
-                    fill_n <= 0;
-                    fill_base <= 0;
-                    cur_valid <= 1'b0;
-                    ray_i <= 0;
-                    aborting <= 1'b0;
+                    // (The triangle stream's set-up: below, under in_rays.)
                     if (pop_ray) begin
                         count <= count + 1;
                         at_lr <= count[RW:0] == b_last_m1;
@@ -697,9 +705,12 @@ module coray_core #(
                             batch <= batch + 1;
                             batch_done <= 1'b1;
                             state <= S_CTRL_REQ;
+                            in_rays <= 1'b0;
                         end else begin
                             state <= S_TRIS;
+                            in_rays <= 1'b0;
                             in_tris <= 1'b1;
+                            tr_run <= 1'b1;
                         end
                     end
                 end
@@ -730,10 +741,10 @@ module coray_core #(
                         cur_valid <= 1'b1;
                         ray_i <= 0;
                         at_last <= b_one;
-                        fill_n <= (cut_real && !aborting) ? 1 : 0;
+                        fill_n <= fill_take ? 1 : 0;
                         fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
                     end else begin
-                        if (cut_real && cut_ok && !aborting) begin
+                        if (fill_take && cut_ok) begin
                             fill_n <= fill_n + 1'b1;
                         end
                         if (issue) begin
@@ -746,6 +757,7 @@ module coray_core #(
                     end
                     if (any_hit && all_hit && !aborting) begin
                         aborting <= 1'b1;
+                        tr_run <= 1'b0;
                         ab_ph <= 1'b0;
                         rd_abort <= 1'b1;
                         cur_valid <= 1'b0;
@@ -754,6 +766,7 @@ module coray_core #(
                     if (aborting ? ab_end : (stream_done && !cut && fill_n == 0 && !cur_valid)) begin
                         state <= S_TEND;
                         in_tris <= 1'b0;
+                        tr_run <= 1'b0;
                     end
                 end
                 S_TEND: begin

@@ -919,17 +919,19 @@ module coray_nrcp_core #(parameter F = 17) (
     localparam M = F + 1;
     localparam K = `RCP_PER_STAGE;
 
-    // Stage 1: unpack and classify; the biased exponent of 1/a (253 - e, one more for a power of
-    // two, whose reciprocal is exact).
+    // Stage 1: unpack and the field tests; the biased exponent of 1/a (253 - e, one more for a
+    // power of two, whose reciprocal is exact). The field tests travel through the divider and
+    // make the classes after it (NaN: exponent all ones and a fraction; infinity: all ones and
+    // none), so that no cycle runs from the operand through the whole classification (among
+    // the two-pipeline core's slower routed paths).
     reg [M-1:0] s0_d;
     reg signed [10:0] s0_e;
-    reg s0_sign, s0_nan, s0_inf, s0_zero, s0_pow2;
+    reg s0_sign, s0_ff, s0_zero, s0_pow2;
     always @(posedge clk) begin
         s0_d <= {1'b1, a[22:L]};
         s0_e <= 11'sd253 - $signed({3'b0, a[30:23]});
         s0_sign <= a[31];
-        s0_nan <= a[30:23] == 8'hff && a[22:L] != 0;
-        s0_inf <= a[30:23] == 8'hff && a[22:L] == 0;
+        s0_ff <= &a[30:23];
         s0_zero <= a[30:23] == 0;
         s0_pow2 <= a[22:L] == 0;
     end
@@ -943,13 +945,13 @@ module coray_nrcp_core #(parameter F = 17) (
         .clk(clk),
         .d(s0_d),
         .e(s0_e),
-        .f({s0_sign, s0_nan, s0_inf, s0_zero, s0_pow2}),
+        .f({s0_sign, s0_ff, 1'b0, s0_zero, s0_pow2}),
         .quo(quo),
         .rem_nz(rem_nz),
         .e_out(ev),
         .f_out(fl)
     );
-    wire sign = fl[4], nan = fl[3], inf = fl[2], zero = fl[1], pow2 = fl[0];
+    wire sign = fl[4], nan = fl[3] && !fl[0], inf = fl[3] && fl[0], zero = fl[1], pow2 = fl[0];
 
     // Stage: {leading 1, F fraction bits, guard, sticky} and the exponent. A quotient never
     // rounds up to 2 (2 - 2^M / d > 2^-M for every d in (2^(M-1), 2^M)), so a result below the
