@@ -602,11 +602,6 @@ module coray_core #(
                     ctrl_ok <= !job_valid[lb];
                     if (pop_ctrl) begin
                         b_rays <= c_rays;
-                        b_last <= c_rays[RW:0] - 1'b1;
-                        b_one <= c_rays == 1;
-                        at_lr <= c_rays == 1;
-                        b_nz <= c_rays != 0;
-                        b_skip <= c_rays == 0 || c_tris == 0;
                         b_tris <= c_tris;
                         b_result <= c_result;
                         k_ray_off <= c_ray_off;
@@ -625,6 +620,13 @@ module coray_core #(
                     k_tri_beats <= {k_tri_bundles[28:0], 3'b0} + k_tri_bundles;
                     k_tris_nz <= k_tri_bundles != 0;
                     b_last_m1 <= b_rays[RW:0] - {{(RW - 1) {1'b0}}, 2'd2};
+                    // From the latched counts, not the FIFO's head (its read through the 32-bit
+                    // zero tests into b_skip was the two-pipeline core's last path above 10 ns).
+                    b_last <= b_rays[RW:0] - 1'b1;
+                    b_one <= b_rays == 1;
+                    at_lr <= b_rays == 1;
+                    b_nz <= b_rays != 0;
+                    b_skip <= b_rays == 0 || b_tris == 0;
                     state <= S_CHK2;
                 end
                 S_CHK2: begin
