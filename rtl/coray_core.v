@@ -346,22 +346,26 @@ module coray_core #(
     wire cur_free = !cur_valid || cur_last;
     wire promote = tr_run && cur_free && fill_n != 0 && (fill_full || seen_all);
     wire cut_ok = !fill_full || promote;                      // room for the cut triangle
-    // The clock enables of the group registers, each in three copies for a third of the bits
-    // (kept apart as instances, so that no synthesis pass merges them): one promote net to
-    // all of cur's flip-flops was the routed critical path (10.9 ns of routing). fill's slot 0
-    // takes the cut triangle on a promote (it starts the next group) or when the group is
-    // empty; its slot k > 0 when k triangles are gathered and no promote.
+    // The clock enables of the group registers, in GE copies, each for a share of the bits and
+    // each made from the flip-flops themselves inside its own instance (coray_grp_en, kept
+    // apart so that no synthesis pass merges them), so that a copy placed beside its share
+    // reads no shared logic placed elsewhere: one promote net to all of cur's flip-flops was
+    // the routed critical path once (10.9 ns of routing), and with three copies fed from
+    // shared terms their routes were again the slowest of a placement (11.6 ns: 4.5 ns from
+    // the shared term to a copy, 3.9 ns from the copy to its share). fill's slot 0 takes the
+    // cut triangle on a promote (it starts the next group) or when the group is empty; its
+    // slot k > 0 when k triangles are gathered and no promote.
     wire fill_take = tr_run && gb_ge9 && !seen_all;           // cut_real && !aborting
-    wire promote_any = fill_full || seen_all;
     wire fill_n0 = fill_n == 0;
-    wire fill_nz = !fill_n0;
-    wire [2:0] cur_en, fill0_en;
+    localparam GE = 6;
+    wire [GE-1:0] cur_en, fill0_en;
+    wire [GE*N-1:0] fillk_en;   // copy e's enable of slot k at bit N * e + k (k >= 1)
     genvar ge;
     generate
-        for (ge = 0; ge < 3; ge = ge + 1) begin : g_en
-            coray_and5 u_cur(.a(tr_run), .b(1'b1), .c(cur_free), .d(fill_nz), .e(promote_any),
-                .y(cur_en[ge]));
-            coray_take u_fill(.take(fill_take), .promote(cur_en[ge]), .empty(fill_n0), .y(fill0_en[ge]));
+        for (ge = 0; ge < GE; ge = ge + 1) begin : g_en
+            coray_grp_en #(.N(N)) u_en(.tr_run(tr_run), .cur_valid(cur_valid), .at_last(at_last),
+                .seen_all(seen_all), .gb_ge9(gb_ge9), .fill_n(fill_n), .cur_en(cur_en[ge]),
+                .fill0_en(fill0_en[ge]), .fillk_en(fillk_en[N*ge+:N]));
         end
     endgenerate
     wire cut_take = cut && (cut_ok || !cut_real || aborting);
@@ -429,15 +433,17 @@ module coray_core #(
     end
     wire issue = tr_run && cur_valid;
     // The gearbox's halves take a beat under enables in GB_WE copies per half, each for a
-    // share of the 256 bits (kept apart as instances, like the group enables): pop_tri through
-    // one net into all 512 flip-flops' clock enables was among the two-pipeline core's slowest
-    // routed paths (9.9 to 11.8 ns). pop_tri implies in_tris, so no state test is needed.
+    // share of the 256 bits, each made from the flip-flops in an instance of its own
+    // (coray_pop_en, like the group enables): pop_tri through one net into all 512
+    // flip-flops' clock enables was among the two-pipeline core's slowest routed paths (9.9 to
+    // 11.8 ns), and the copies fed from the shared pop_tri still 11.2 ns in one placement.
     localparam GB_WE = 4;
     wire [GB_WE-1:0] gb_we0, gb_we1;
     generate
         for (ge = 0; ge < GB_WE; ge = ge + 1) begin : g_gbw
-            coray_take u_w0(.take(pop_tri), .promote(!gb_wh), .empty(1'b0), .y(gb_we0[ge]));
-            coray_take u_w1(.take(pop_tri), .promote(gb_wh), .empty(1'b0), .y(gb_we1[ge]));
+            coray_pop_en #(.N(N)) u_w(.tr_run(tr_run), .f_any(f_any), .beats_nz(beats_nz),
+                .gb_ge9(gb_ge9), .fill_n(fill_n), .cur_valid(cur_valid), .at_last(at_last),
+                .seen_all(seen_all), .gb_wh(gb_wh), .we0(gb_we0[ge]), .we1(gb_we1[ge]));
             always @(posedge clk) begin
                 if (gb_we0[ge]) gb_h0[256/GB_WE*ge+:256/GB_WE] <= f_head[256/GB_WE*ge+:256/GB_WE];
                 if (gb_we1[ge]) gb_h1[256/GB_WE*ge+:256/GB_WE] <= f_head[256/GB_WE*ge+:256/GB_WE];
@@ -870,13 +876,29 @@ module coray_core #(
     // The group registers (data only: no reset; promote and the cuts happen only in S_TRIS).
     integer kc;
     always @(posedge clk) begin
-        for (kc = 0; kc < 3; kc = kc + 1)
-            if (cur_en[kc]) cur[96*N*kc+:96*N] <= fill[96*N*kc+:96*N];
-        for (kc = 0; kc < 3; kc = kc + 1)
-            if (fill0_en[kc]) fill[96*kc+:96] <= gb_tri[96*kc+:96];
-        for (kc = 1; kc < N; kc = kc + 1)
-            if (fill_take && !promote && fill_n == kc[$clog2(N+1)-1:0]) fill[288*kc+:288] <= gb_tri;
+        for (kc = 0; kc < GE; kc = kc + 1)
+            if (cur_en[kc]) cur[288*N/GE*kc+:288*N/GE] <= fill[288*N/GE*kc+:288*N/GE];
+        for (kc = 0; kc < GE; kc = kc + 1)
+            if (fill0_en[kc]) fill[288/GE*kc+:288/GE] <= gb_tri[288/GE*kc+:288/GE];
+        for (kc = 0; kc < GE * N; kc = kc + 1)
+            if (kc % N != 0 && fillk_en[kc])
+                fill[288*(kc%N)+288/GE*(kc/N)+:288/GE] <= gb_tri[288/GE*(kc/N)+:288/GE];
     end
+`ifndef SYNTHESIS
+    // The copies are the decisions the sequencer takes (checked every cycle in simulation).
+    integer kv;
+    always @(posedge clk) if (!rst) begin
+        for (kv = 0; kv < GE; kv = kv + 1) begin
+            if (cur_en[kv] != promote || fill0_en[kv] != (fill_take && (promote || fill_n0)))
+                $fatal(1, "coray_core: group enable copy %0d differs", kv);
+            if (gb_we0[kv % GB_WE] != (pop_tri && !gb_wh) || gb_we1[kv % GB_WE] != (pop_tri && gb_wh))
+                $fatal(1, "coray_core: gearbox enable copy differs");
+        end
+        for (kv = 0; kv < GE * N; kv = kv + 1)
+            if (kv % N != 0 && fillk_en[kv] != (fill_take && !promote && fill_n == kv % N))
+                $fatal(1, "coray_core: fill slot enable copy %0d differs", kv);
+    end
+`endif
     reg [31:0] base_q;
     reg [BW-1:0] bank_q;
     integer kq;
@@ -1138,16 +1160,44 @@ module coray_core #(
     end
 endmodule
 
-// Copies of the group registers' clock enables (coray_core): kept as instances so that each
-// copy drives its own share of the flip-flops.
+// A copy of the group registers' clock enables (coray_core), from the flip-flops: kept as an
+// instance so that each copy drives its own share of the flip-flops. cur_en: promote (the
+// gathered group moves to the rays: the current one is finished or absent, and the gathered
+// one is full or the last); fill0_en: slot 0 takes the cut triangle (on a promote, or into an
+// empty group); fillk_en[k], k >= 1: slot k takes it (k gathered, no promote).
 (* keep_hierarchy *)
-module coray_and5(input wire a, input wire b, input wire c, input wire d, input wire e, output wire y);
-    assign y = a && b && c && d && e;
+module coray_grp_en #(parameter N = 2) (
+    input wire tr_run, input wire cur_valid, input wire at_last, input wire seen_all,
+    input wire gb_ge9, input wire [$clog2(N+1)-1:0] fill_n,
+    output wire cur_en, output wire fill0_en, output wire [N-1:0] fillk_en
+);
+    wire fill_nz = fill_n != 0;
+    wire fill_full = fill_n == N[$clog2(N+1)-1:0];
+    assign cur_en = tr_run && (!cur_valid || at_last) && fill_nz && (fill_full || seen_all);
+    wire take = tr_run && gb_ge9 && !seen_all;
+    assign fill0_en = take && (cur_en || !fill_nz);
+    genvar k;
+    generate
+        for (k = 0; k < N; k = k + 1) begin : g_k
+            assign fillk_en[k] = k != 0 && take && !cur_en && fill_n == k;
+        end
+    endgenerate
 endmodule
 
+// A copy of the gearbox halves' clock enables (coray_core): pop_tri made from the flip-flops
+// (the stream runs, the FIFO holds a beat, beats are left, and the ring has room: no triangle
+// waits, or it leaves now: the group is not full, or it moves on, or the triangle is
+// padding), and the half the beat goes into.
 (* keep_hierarchy *)
-module coray_take(input wire take, input wire promote, input wire empty, output wire y);
-    assign y = take && (promote || empty);
+module coray_pop_en #(parameter N = 2) (
+    input wire tr_run, input wire f_any, input wire beats_nz, input wire gb_ge9,
+    input wire [$clog2(N+1)-1:0] fill_n, input wire cur_valid, input wire at_last,
+    input wire seen_all, input wire gb_wh, output wire we0, output wire we1
+);
+    wire pop = tr_run && f_any && beats_nz
+        && (!gb_ge9 || fill_n != N[$clog2(N+1)-1:0] || !cur_valid || at_last || seen_all);
+    assign we0 = pop && !gb_wh;
+    assign we1 = pop && gb_wh;
 endmodule
 
 `default_nettype wire
