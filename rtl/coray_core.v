@@ -494,7 +494,6 @@ module coray_core #(
                 gb_rp2 <= 0;
                 tri_seen <= 0;
                 seen_all <= 1'b0;
-                fill_n <= 0;
                 fill_base <= 0;
                 cur_valid <= 1'b0;
                 ray_i <= 0;
@@ -749,12 +748,8 @@ module coray_core #(
                         cur_valid <= 1'b1;
                         ray_i <= 0;
                         at_last <= b_one;
-                        fill_n <= fill_take ? 1 : 0;
                         fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
                     end else begin
-                        if (fill_take && cut_ok) begin
-                            fill_n <= fill_n + 1'b1;
-                        end
                         if (issue) begin
                             if (cur_last) cur_valid <= 1'b0;
                             else begin
@@ -883,6 +878,14 @@ module coray_core #(
         for (kc = 0; kc < GE * N; kc = kc + 1)
             if (kc % N != 0 && fillk_en[kc])
                 fill[288*(kc%N)+288/GE*(kc/N)+:288/GE] <= gb_tri[288/GE*(kc/N)+:288/GE];
+    end
+    // The group's count in a block of its own, from flip-flops and the decisions only (in the
+    // sequencer's case and priority structure it was the two-pipeline core's last path after
+    // 10 ns, 10.85 ns). promote and fill_take imply the stream runs (S_TRIS).
+    always @(posedge clk) begin
+        if (in_rays) fill_n <= 0;
+        else if (promote) fill_n <= fill_take ? 1 : 0;
+        else if (fill_take && !fill_full) fill_n <= fill_n + 1'b1;
     end
 `ifndef SYNTHESIS
     // The copies are the decisions the sequencer takes (checked every cycle in simulation).
