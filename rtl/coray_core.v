@@ -368,6 +368,8 @@ module coray_core #(
                 .fill0_en(fill0_en[ge]), .fillk_en(fillk_en[N*ge+:N]));
         end
     endgenerate
+    // Every real triangle's rays found a hit (any-hit): stop the stream.
+    wire ab_go = in_tris && any_hit && all_hit && !aborting;
     wire cut_take = cut && (cut_ok || !cut_real || aborting);
     // In S_TRIS the FIFO's head is a triangle beat while fewer have been popped than requested
     // (behind the triangles waits the next control word).
@@ -494,9 +496,6 @@ module coray_core #(
                 gb_rp2 <= 0;
                 tri_seen <= 0;
                 seen_all <= 1'b0;
-                fill_base <= 0;
-                cur_valid <= 1'b0;
-                ray_i <= 0;
                 aborting <= 1'b0;
             end
             case (state)
@@ -740,30 +739,12 @@ module coray_core #(
                         gb_n <= gb_next;
                         gb_ge9 <= gb_next_ge9;
                     end
-                    // Groups: gather, promote, and walk the rays.
-                    if (promote) begin
-                        // cur and fill: in the block below, from the copied enables.
-                        cur_n <= fill_n;
-                        cur_base <= fill_base;
-                        cur_valid <= 1'b1;
-                        ray_i <= 0;
-                        at_last <= b_one;
-                        fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
-                    end else begin
-                        if (issue) begin
-                            if (cur_last) cur_valid <= 1'b0;
-                            else begin
-                                ray_i <= ray_i + 1'b1;
-                                at_last <= ray_i + 1'b1 == b_last;
-                            end
-                        end
-                    end
-                    if (any_hit && all_hit && !aborting) begin
+                    // Groups (gather, promote, walk the rays): in the blocks below.
+                    if (ab_go) begin
                         aborting <= 1'b1;
                         tr_run <= 1'b0;
                         ab_ph <= 1'b0;
                         rd_abort <= 1'b1;
-                        cur_valid <= 1'b0;
                     end
                     if (aborting) ab_ph <= !ab_ph;
                     if (aborting ? ab_end : (stream_done && !cut && fill_n == 0 && !cur_valid)) begin
@@ -887,12 +868,40 @@ module coray_core #(
         else if (promote) fill_n <= fill_take ? 1 : 0;
         else if (fill_take && !fill_full) fill_n <= fill_n + 1'b1;
     end
+    // The current group's bookkeeping, also in blocks of their own from the flip-flops and the
+    // decisions (in the sequencer's case they were among the slowest routed paths of the
+    // placements that went badly: ray_i 12.5 ns, the promote into cur_base's and cur_n's
+    // enables 11.2 ns). The 66 flip-flops of cur_n, cur_base and fill_base take their enable
+    // from a copy of promote of their own (coray_grp_en's cur_en). issue and promote imply the
+    // stream runs (S_TRIS); an abort empties the group in the cycle it starts.
+    wire cur_en_w;
+    coray_grp_en #(.N(N)) u_en_w(.tr_run(tr_run), .cur_valid(cur_valid), .at_last(at_last),
+        .seen_all(seen_all), .gb_ge9(gb_ge9), .fill_n(fill_n), .cur_en(cur_en_w),
+        .fill0_en(), .fillk_en());
+    always @(posedge clk) begin
+        if (in_rays || ab_go) cur_valid <= 1'b0;
+        else if (promote) cur_valid <= 1'b1;
+        else if (issue && cur_last) cur_valid <= 1'b0;
+        if (in_rays || promote) ray_i <= 0;
+        else if (issue && !cur_last) ray_i <= ray_i + 1'b1;
+        if (promote) at_last <= b_one;
+        else if (issue && !cur_last) at_last <= ray_i + 1'b1 == b_last;
+    end
+    always @(posedge clk) begin
+        if (cur_en_w) begin
+            cur_n <= fill_n;
+            cur_base <= fill_base;
+        end
+        if (in_rays) fill_base <= 0;
+        else if (cur_en_w) fill_base <= fill_base + {{(32 - $clog2(N + 1)) {1'b0}}, fill_n};
+    end
 `ifndef SYNTHESIS
     // The copies are the decisions the sequencer takes (checked every cycle in simulation).
     integer kv;
     always @(posedge clk) if (!rst) begin
         for (kv = 0; kv < GE; kv = kv + 1) begin
-            if (cur_en[kv] != promote || fill0_en[kv] != (fill_take && (promote || fill_n0)))
+            if (cur_en[kv] != promote || cur_en_w != promote
+                || fill0_en[kv] != (fill_take && (promote || fill_n0)))
                 $fatal(1, "coray_core: group enable copy %0d differs", kv);
             if (gb_we0[kv % GB_WE] != (pop_tri && !gb_wh) || gb_we1[kv % GB_WE] != (pop_tri && gb_wh))
                 $fatal(1, "coray_core: gearbox enable copy differs");
