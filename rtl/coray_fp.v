@@ -623,9 +623,12 @@ module coray_nadd_core #(parameter F = 17) (
     // (The classes themselves a stage later, from each operand's field tests registered here:
     // from the raw operands they were among the two-pipeline core's slower routed paths.)
     wire a_z = a[30:23] == 0, b_z = b[30:23] == 0;
-    // A zero's exponent counts as 1 (its significand is 0), so the difference is never negative.
-    wire [7:0] ae = a_z ? 8'd1 : a[30:23], be = b_z ? 8'd1 : b[30:23];
-    wire [7:0] d_ab = ae - be, d_ba = be - ae;
+    // The exponent differences from the raw fields, beside the zero tests (not after them:
+    // the test, the exponent's multiplexer and the subtraction in a row were the two-pipeline
+    // core's slowest pipeline path, 9.7 ns). The one used (larger minus smaller) is never
+    // negative, and where an operand is a zero it is the smaller one, whose significand is 0:
+    // its shift moves nothing and drops nothing, so its exponent field does not matter.
+    wire [7:0] d_ab = a[30:23] - b[30:23], d_ba = b[30:23] - a[30:23];
     reg [31:L] r_a, r_b;
     reg r_az, r_bz, r_swap;
     reg [4:0] r_dab, r_dba;     // clamped to 31: beyond M + 2 everything is sticky anyway
