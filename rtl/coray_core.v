@@ -259,7 +259,8 @@ module coray_core #(
     reg [31:0] count;           // rays loaded
     // Registered with the control word (S_CTRL, S_CHK1), so that the loader's decisions read
     // flip-flops: b_rays != 0, b_rays == 0 or b_tris == 0 (nothing to test), b_rays - 2, and
-    // count == b_rays - 1 (the next ray popped is the last).
+    // count == b_rays - 1 (the next ray popped is the last); b_last_m1 also tells the ray
+    // walk its last ray a cycle ahead (ray_i == b_rays - 2: no increment before the compare).
     reg b_nz, b_skip, at_lr;
     reg [RW:0] b_last_m1;
     wire [BW-1:0] lb = batch[BW-1:0];  // the current batch's hit bank
@@ -318,9 +319,8 @@ module coray_core #(
     reg [RW:0] ray_i;           // next ray of the current group
     // Registered a cycle ahead, so that the group decisions below (the critical path into the
     // gearbox) start from flip-flops rather than from 32-bit compares.
-    reg [RW:0] b_last;          // b_rays - 1
     reg b_one;                  // b_rays == 1
-    reg at_last;                // ray_i == b_last
+    reg at_last;                // ray_i == b_rays - 1 (the group's last ray)
     reg seen_all;               // tri_seen >= b_tris: every real triangle has been cut
     reg beats_nz;               // tri_beats_left != 0
     reg [RW:0] hits_found;      // rays with a hit (any-hit early exit), a cycle late
@@ -626,7 +626,6 @@ module coray_core #(
                     b_last_m1 <= b_rays[RW:0] - {{(RW - 1) {1'b0}}, 2'd2};
                     // From the latched counts, not the FIFO's head (its read through the 32-bit
                     // zero tests into b_skip was the two-pipeline core's last path above 10 ns).
-                    b_last <= b_rays[RW:0] - 1'b1;
                     b_one <= b_rays == 1;
                     at_lr <= b_rays == 1;
                     b_nz <= b_rays != 0;
@@ -885,7 +884,7 @@ module coray_core #(
         if (in_rays || promote) ray_i <= 0;
         else if (issue && !cur_last) ray_i <= ray_i + 1'b1;
         if (promote) at_last <= b_one;
-        else if (issue && !cur_last) at_last <= ray_i + 1'b1 == b_last;
+        else if (issue && !cur_last) at_last <= ray_i == b_last_m1;  // ray_i + 1 == b_last
     end
     always @(posedge clk) begin
         if (cur_en_w) begin
