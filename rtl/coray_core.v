@@ -309,6 +309,12 @@ module coray_core #(
     reg [4:0] gb_n;
     reg gb_ge9;                 // gb_n >= 9: a triangle is there to cut (a flip-flop beside it)
     reg [31:0] tri_seen;        // triangles cut so far (padding included)
+    // tri_seen == b_tris - 1 (the next real triangle cut is the last), as a flip-flop moved
+    // with tri_seen from a compare with b_tris - 2 (registered with the control word): the
+    // increment and the 32-bit compare before seen_all's enable were the slowest routed path
+    // of one two-pipeline placement (9.97 ns).
+    reg at_lt;
+    reg [31:0] b_tris_m2;
     reg [288*N-1:0] fill;       // the group being gathered
     reg [$clog2(N+1)-1:0] fill_n;
     reg [31:0] fill_base;
@@ -628,6 +634,8 @@ module coray_core #(
                     // zero tests into b_skip was the two-pipeline core's last path above 10 ns).
                     b_one <= b_rays == 1;
                     at_lr <= b_rays == 1;
+                    at_lt <= b_tris == 1;
+                    b_tris_m2 <= b_tris - 32'd2;
                     b_nz <= b_rays != 0;
                     b_skip <= b_rays == 0 || b_tris == 0;
                     state <= S_CHK2;
@@ -726,7 +734,8 @@ module coray_core #(
                         gb_rp1 <= gb_rp1 + 4'd9;
                         gb_rp2 <= gb_rp2 + 4'd9;
                         tri_seen <= tri_seen + 1;
-                        if (tri_seen + 1 == b_tris) seen_all <= 1'b1;
+                        at_lt <= tri_seen == b_tris_m2;
+                        if (at_lt) seen_all <= 1'b1;
                     end
                     if (pop_tri) begin
                         tri_beats_left <= tri_beats_left - 1;
