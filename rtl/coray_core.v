@@ -315,6 +315,7 @@ module coray_core #(
     // of one two-pipeline placement (9.97 ns).
     reg at_lt;
     reg [31:0] b_tris_m2;
+    reg b_tris_one;             // b_tris == 1 (with the control word, like b_tris_m2)
     reg [288*N-1:0] fill;       // the group being gathered
     reg [$clog2(N+1)-1:0] fill_n;
     reg [31:0] fill_base;
@@ -377,6 +378,38 @@ module coray_core #(
     // Every real triangle's rays found a hit (any-hit): stop the stream.
     wire ab_go = in_tris && any_hit && all_hit && !aborting;
     wire cut_take = cut && (cut_ok || !cut_real || aborting);
+    // cut_take in copies made from the flip-flops (coray_cut_en, kept apart like the group
+    // enables): one for each copy of the start word and one for the triangle count (the
+    // decisions' route into the start word's copies was the slowest of one two-pipeline
+    // placement, 10.8 ns).
+    wire [GB_COPIES:0] cut_en;
+    generate
+        for (ge = 0; ge <= GB_COPIES; ge = ge + 1) begin : g_cut
+            coray_cut_en #(.N(N)) u_c(.in_tris(in_tris), .gb_ge9(gb_ge9), .fill_n(fill_n),
+                .seen_all(seen_all), .aborting(aborting), .cur_valid(cur_valid),
+                .at_last(at_last), .cut_take(cut_en[ge]));
+        end
+    endgenerate
+    // The start word moves 9 words round the ring with every cut; the count of triangles cut,
+    // and "the next real one is the last" (at_lt) with it. Both start at zero while the rays
+    // load (in_rays; none of it is used before S_TRIS).
+    always @(posedge clk) begin
+        if (in_rays) gb_rp0 <= 0;
+        else if (cut_en[0]) gb_rp0 <= gb_rp0 + 4'd9;
+        if (in_rays) gb_rp1 <= 0;
+        else if (cut_en[1]) gb_rp1 <= gb_rp1 + 4'd9;
+        if (in_rays) gb_rp2 <= 0;
+        else if (cut_en[2]) gb_rp2 <= gb_rp2 + 4'd9;
+        if (in_rays) begin
+            tri_seen <= 0;
+            seen_all <= 1'b0;
+            at_lt <= b_tris_one;
+        end else if (cut_en[GB_COPIES]) begin
+            tri_seen <= tri_seen + 1;
+            at_lt <= tri_seen == b_tris_m2;
+            if (at_lt) seen_all <= 1'b1;
+        end
+    end
     // In S_TRIS the FIFO's head is a triangle beat while fewer have been popped than requested
     // (behind the triangles waits the next control word).
     wire ab_pop = in_tris && aborting && ab_ph && tri_more && !f_empty;
@@ -497,11 +530,6 @@ module coray_core #(
                 gb_n <= 0;
                 gb_ge9 <= 1'b0;
                 gb_wh <= 1'b0;
-                gb_rp0 <= 0;
-                gb_rp1 <= 0;
-                gb_rp2 <= 0;
-                tri_seen <= 0;
-                seen_all <= 1'b0;
                 aborting <= 1'b0;
             end
             case (state)
@@ -634,7 +662,7 @@ module coray_core #(
                     // zero tests into b_skip was the two-pipeline core's last path above 10 ns).
                     b_one <= b_rays == 1;
                     at_lr <= b_rays == 1;
-                    at_lt <= b_tris == 1;
+                    b_tris_one <= b_tris == 1;
                     b_tris_m2 <= b_tris - 32'd2;
                     b_nz <= b_rays != 0;
                     b_skip <= b_rays == 0 || b_tris == 0;
@@ -729,14 +757,8 @@ module coray_core #(
                 end
                 S_TRIS: begin
                     // The gearbox: cut the triangle at the start word, append a beat.
-                    if (cut_take) begin
-                        gb_rp0 <= gb_rp0 + 4'd9;
-                        gb_rp1 <= gb_rp1 + 4'd9;
-                        gb_rp2 <= gb_rp2 + 4'd9;
-                        tri_seen <= tri_seen + 1;
-                        at_lt <= tri_seen == b_tris_m2;
-                        if (at_lt) seen_all <= 1'b1;
-                    end
+                    // (The start word and the triangles cut: in the block below the gearbox,
+                    // from copies of cut_take.)
                     if (pop_tri) begin
                         tri_beats_left <= tri_beats_left - 1;
                         beats_nz <= tri_beats_left != 1;
@@ -914,6 +936,8 @@ module coray_core #(
             if (gb_we0[kv % GB_WE] != (pop_tri && !gb_wh) || gb_we1[kv % GB_WE] != (pop_tri && gb_wh))
                 $fatal(1, "coray_core: gearbox enable copy differs");
         end
+        for (kv = 0; kv <= GB_COPIES; kv = kv + 1)
+            if (cut_en[kv] != cut_take) $fatal(1, "coray_core: cut_take copy %0d differs", kv);
         for (kv = 0; kv < GE * N; kv = kv + 1)
             if (kv % N != 0 && fillk_en[kv] != (fill_take && !promote && fill_n == kv % N))
                 $fatal(1, "coray_core: fill slot enable copy %0d differs", kv);
@@ -1202,6 +1226,21 @@ module coray_grp_en #(parameter N = 2) (
             assign fillk_en[k] = k != 0 && take && !cur_en && fill_n == k;
         end
     endgenerate
+endmodule
+
+// A copy of cut_take (coray_core: the triangle at the start word leaves the gearbox), from
+// the flip-flops: in S_TRIS with nine words or more gathered, when the group has room, or
+// moves on now (the current group is finished or absent; fill_n == N so the promote needs
+// nothing else: the stream runs unless aborting), or the triangle is padding, or the stream
+// is being aborted.
+(* keep_hierarchy *)
+module coray_cut_en #(parameter N = 2) (
+    input wire in_tris, input wire gb_ge9, input wire [$clog2(N+1)-1:0] fill_n,
+    input wire seen_all, input wire aborting, input wire cur_valid, input wire at_last,
+    output wire cut_take
+);
+    assign cut_take = in_tris && gb_ge9
+        && (fill_n != N[$clog2(N+1)-1:0] || seen_all || aborting || !cur_valid || at_last);
 endmodule
 
 // A copy of the gearbox halves' clock enables (coray_core): pop_tri made from the flip-flops
