@@ -915,7 +915,7 @@ module coray_core #(
         if (in_rays || promote) ray_i <= 0;
         else if (issue && !cur_last) ray_i <= ray_i + 1'b1;
         if (promote) at_last <= b_one;
-        else if (issue && !cur_last) at_last <= ray_i == b_last_m1;  // ray_i + 1 == b_last
+        else if (issue && !cur_last) at_last <= ray_i == b_last_m1;  // ray_i + 1 == b_rays - 1
     end
     always @(posedge clk) begin
         if (cur_en_w) begin
