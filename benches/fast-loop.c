@@ -62,138 +62,75 @@ static float ray[64] __attribute__((aligned(64)));
     bt = _mm256_blendv_ps(bt, tt, closer);                                             \
     ba = _mm256_blendv_ps(ba, a, closer);
 
+// The triangle's index counted in a vector, blended into `bi` where `closer` (as fast.rs).
+#define INDEX(bi, closer)                                                              \
+    jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));                                  \
+    bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
+// A variant that is one pass over the triangles with the kernel's best state: after COMMON(t),
+// the variant's own statements (the bounds, `closer` and the blends).
+#define ONE_PASS(name, ...)                                                            \
+    __attribute__((noinline)) __m256i name(void) {                                     \
+        LOADR                                                                          \
+        BEST_INIT                                                                      \
+        __m256i jv = _mm256_set1_epi32(-1);                                            \
+        for (int j = 0; j < NT; j++) {                                                 \
+            const float *t = pre + 12 * j;                                             \
+            COMMON(t)                                                                  \
+            __VA_ARGS__                                                                \
+        }                                                                              \
+        BEST_RETURN                                                                    \
+    }
+
 // V0: as in fast.rs
-__attribute__((noinline)) __m256i v0(void) {
-    LOADR
-    BEST_INIT
-    __m256i jv = _mm256_set1_epi32(-1);
-    for (int j = 0; j < NT; j++) {
-        const float *t = pre + 12 * j;
-        COMMON(t)
-        BOUNDS
-        CLOSER
-        BLEND_TA
-        jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-        bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
-    }
-    BEST_RETURN
-}
+ONE_PASS(v0, BOUNDS CLOSER BLEND_TA INDEX(bi, closer))
 // V5: bitwise select
-__attribute__((noinline)) __m256i v5(void) {
-    LOADR
-    BEST_INIT
-    __m256i jv = _mm256_set1_epi32(-1);
-    for (int j = 0; j < NT; j++) {
-        const float *t = pre + 12 * j;
-        COMMON(t)
-        BOUNDS
-        CLOSER
-        bt = _mm256_xor_ps(bt, _mm256_and_ps(_mm256_xor_ps(bt, tt), closer));
-        ba = _mm256_xor_ps(ba, _mm256_and_ps(_mm256_xor_ps(ba, a), closer));
-        jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-        bi = _mm256_xor_ps(bi, _mm256_and_ps(_mm256_xor_ps(bi, _mm256_castsi256_ps(jv)), closer));
-    }
-    BEST_RETURN
-}
+ONE_PASS(v5, BOUNDS CLOSER
+    bt = _mm256_xor_ps(bt, _mm256_and_ps(_mm256_xor_ps(bt, tt), closer));
+    ba = _mm256_xor_ps(ba, _mm256_and_ps(_mm256_xor_ps(ba, a), closer));
+    jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
+    bi = _mm256_xor_ps(bi, _mm256_and_ps(_mm256_xor_ps(bi, _mm256_castsi256_ps(jv)), closer));)
 // V6: sign of diff as the mask
-__attribute__((noinline)) __m256i v6(void) {
-    LOADR
-    BEST_INIT
-    __m256i jv = _mm256_set1_epi32(-1);
-    for (int j = 0; j < NT; j++) {
-        const float *t = pre + 12 * j;
-        COMMON(t)
-        BOUNDS
-        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
-        __m256 closer = _mm256_and_ps(ok, diff);
-        BLEND_TA
-        jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-        bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
-    }
-    BEST_RETURN
-}
+ONE_PASS(v6, BOUNDS
+    __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));
+    __m256 closer = _mm256_and_ps(ok, diff);
+    BLEND_TA INDEX(bi, closer))
 // V7: only t and index blended by blendv, a by select
-__attribute__((noinline)) __m256i v7(void) {
-    LOADR
-    BEST_INIT
-    __m256i jv = _mm256_set1_epi32(-1);
-    for (int j = 0; j < NT; j++) {
-        const float *t = pre + 12 * j;
-        COMMON(t)
-        BOUNDS
-        CLOSER
-        bt = _mm256_blendv_ps(bt, tt, closer);
-        ba = _mm256_xor_ps(ba, _mm256_and_ps(_mm256_xor_ps(ba, a), closer));
-        jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-        bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
-    }
-    BEST_RETURN
-}
+ONE_PASS(v7, BOUNDS CLOSER
+    bt = _mm256_blendv_ps(bt, tt, closer);
+    ba = _mm256_xor_ps(ba, _mm256_and_ps(_mm256_xor_ps(ba, a), closer));
+    INDEX(bi, closer))
 // V1: closer by two products compared (shorter chain)
-__attribute__((noinline)) __m256i v1(void) {
-    LOADR
-    BEST_INIT
-    __m256i jv = _mm256_set1_epi32(-1);
-    for (int j = 0; j < NT; j++) {
-        const float *t = pre + 12 * j;
-        COMMON(t)
-        BOUNDS
-        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_mul_ps(tt, ba), _mm256_mul_ps(bt, a), _CMP_LT_OQ));
-        BLEND_TA
-        jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-        bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
-    }
-    BEST_RETURN
-}
+ONE_PASS(v1, BOUNDS
+    __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_mul_ps(tt, ba), _mm256_mul_ps(bt, a), _CMP_LT_OQ));
+    BLEND_TA INDEX(bi, closer))
 // V2: V0 with e = a*eps shared: min >= -e, u+v <= a + e
-__attribute__((noinline)) __m256i v2(void) {
-    LOADR
-    BEST_INIT
-    __m256i jv = _mm256_set1_epi32(-1);
-    for (int j = 0; j < NT; j++) {
-        const float *t = pre + 12 * j;
-        COMMON(t)
-        __m256 e = _mm256_mul_ps(a, epsv);
-        __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_xor_ps(e, sign), _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_sub_ps(_mm256_add_ps(u, v), a), e, _CMP_LE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-        CLOSER
-        BLEND_TA
-        jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-        bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
+ONE_PASS(v2,
+    __m256 e = _mm256_mul_ps(a, epsv);
+    __m256 ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_xor_ps(e, sign), _CMP_GE_OQ));
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_sub_ps(_mm256_add_ps(u, v), a), e, _CMP_LE_OQ));
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
+    CLOSER BLEND_TA INDEX(bi, closer))
+// V3: V0 with two best states (even, odd triangles): triangle `jj` into state (bt, ba, bi).
+#define HALF(jj, bt, ba, bi)                                                           \
+    {                                                                                  \
+        const float *t = pre + 12 * (jj);                                              \
+        COMMON(t)                                                                      \
+        BOUNDS                                                                         \
+        __m256 diff = _mm256_fmsub_ps(tt, ba, _mm256_mul_ps(bt, a));                   \
+        __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));      \
+        bt = _mm256_blendv_ps(bt, tt, closer);                                         \
+        ba = _mm256_blendv_ps(ba, a, closer);                                          \
+        INDEX(bi, closer)                                                              \
     }
-    BEST_RETURN
-}
-// V3: V0 with two best states (even, odd triangles)
 __attribute__((noinline)) __m256i v3(void) {
     LOADR
     __m256 bt0 = _mm256_set1_ps(1e30f), ba0 = _mm256_set1_ps(1.0f), bi0 = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
     __m256 bt1 = bt0, ba1 = ba0, bi1 = bi0;
     __m256i jv = _mm256_set1_epi32(-1);
     for (int j = 0; j < NT; j += 2) {
-        {
-            const float *t = pre + 12 * j;
-            COMMON(t)
-            BOUNDS
-            __m256 diff = _mm256_fmsub_ps(tt, ba0, _mm256_mul_ps(bt0, a));
-            __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
-            bt0 = _mm256_blendv_ps(bt0, tt, closer);
-            ba0 = _mm256_blendv_ps(ba0, a, closer);
-            jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-            bi0 = _mm256_blendv_ps(bi0, _mm256_castsi256_ps(jv), closer);
-        }
-        {
-            const float *t = pre + 12 * (j + 1);
-            COMMON(t)
-            BOUNDS
-            __m256 diff = _mm256_fmsub_ps(tt, ba1, _mm256_mul_ps(bt1, a));
-            __m256 closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
-            bt1 = _mm256_blendv_ps(bt1, tt, closer);
-            ba1 = _mm256_blendv_ps(ba1, a, closer);
-            jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-            bi1 = _mm256_blendv_ps(bi1, _mm256_castsi256_ps(jv), closer);
-        }
+        HALF(j, bt0, ba0, bi0)
+        HALF(j + 1, bt1, ba1, bi1)
     }
     return _mm256_castps_si256(_mm256_add_ps(_mm256_add_ps(bi0, bi1), _mm256_add_ps(_mm256_add_ps(bt0, ba0), _mm256_add_ps(bt1, ba1))));
 }
@@ -283,8 +220,7 @@ __attribute__((noinline)) __m256i v11(void) {
         BOUNDS
         CLOSER
         BLEND_TA
-        jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
-        bi = _mm256_blendv_ps(bi, _mm256_castsi256_ps(jv), closer);
+        INDEX(bi, closer)
     }
     BEST_RETURN
 }

@@ -1,23 +1,34 @@
-//! Acceleration structures: the thesis's two tiers of uniform grids.
+//! Acceleration structures and the walk through them: uniform grids (the thesis's) and BVHs,
+//! at either of the two tiers (instances over the scene, triangles within a mesh).
 //!
 //! - [`grid::GridGeom`] is one uniform grid's geometry with the Amanatides-Woo 3D-DDA.
 //! - [`build`] subdivides a mesh by the thesis's formula and inserts each triangle into every
 //!   voxel it truly overlaps (a separating-axis triangle-box test), laying the triangles out in
 //!   voxel order for the blob: this is `meshconv`'s core.
-//! - [`scene::Scene`] is a loaded scene: a scene grid of mesh instances built at load time from
-//!   their world bounds, each mesh's stored grid used as it is, world-to-mesh transforms per
-//!   instance, and closest-hit and any-hit traversal through both tiers.
+//! - [`bvh`] holds the binned-SAH BVHs: over a mesh's triangles (wide nodes, SIMD leaves,
+//!   packets, treelets, stored next to the blob) and over a scene's instances.
+//! - [`walk::Walk`] is the one resumable two-tier walk: it stops at each unit with triangles
+//!   (a grid voxel, a BVH treelet, or a whole mesh behind its BVH) and asks for it to be
+//!   intersected. The direct tracer answers at once; the deferred tracer (crates/render) parks
+//!   the walk and answers with a co-processor's results.
+//! - [`hit::Hit`] and [`hit::Hit::precedes`]: the closest hit and the one tie rule (t, instance,
+//!   triangle) that every tracer and backend keeps; [`hit::ray_is_valid`] says which rays can be
+//!   traced at all.
+//! - [`scene::Scene`] is a loaded scene: its meshes (blobs mapped, stored grids and BVHs), its
+//!   instances with their transforms, the scene grid or instance BVH, and closest-hit and any-hit
+//!   queries, ray by ray or in packets.
 //!
-//! Closest hit is exact across voxels and instances: a hit beyond the current voxel does not end
-//! the search, and per-ray mailboxes ([`scene::TraceCtx`]) make sure no triangle and no instance
-//! is tested twice for one ray. Tests compare every traversal with
+//! Every structure returns the same hits bit for bit: tests compare each with
 //! [`scene::Scene::intersect_brute_force`].
 
 pub mod build;
 pub mod bvh;
 pub mod clock;
 pub mod grid;
+pub mod hit;
 pub mod meshconv;
 pub mod scene;
+pub mod walk;
 
-pub use scene::{Accel, Hit, Instance, Mesh, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY, SHADOW};
+pub use hit::Hit;
+pub use scene::{Accel, Instance, Mesh, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY, SHADOW};

@@ -6,13 +6,14 @@ use crate::bvh::treelets::Treelets;
 use crate::bvh::{InstanceBvh, MeshBvh, PacketHits, PacketRays, SourceTri, Width, MAX_PACKET};
 use crate::clock;
 use crate::grid::GridGeom;
+use crate::hit::{ray_is_valid, replaces, Hit};
+use crate::walk::{Driver, Unit, Walk, Walked};
 use coray_formats::blob::MeshBlob;
 use coray_formats::object::{read_object, GridCell, Material};
 use coray_formats::scene::{read_scene, LightDef, SceneDef};
 use coray_formats::{Error, Result};
 use coray_geom::{intersect_triangle, Aabb, Ray, Transform, Vec3};
 use std::collections::HashMap;
-use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 /// One mesh: its blob (memory-mapped), its stored grid and, when the mesh tier is a BVH, its
@@ -130,40 +131,6 @@ impl SceneGrid {
             (Some(p), Some((lo, hi))) => (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]),
             _ => false,
         }
-    }
-}
-
-/// A ray's closest hit.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Hit {
-    pub t: f32,
-    pub u: f32,
-    pub v: f32,
-    pub instance: u32,
-    /// The stored triangle (index into the mesh blob's triangles).
-    pub stored: u32,
-    /// The source triangle id (the blob's id of `stored`).
-    pub prim: u32,
-}
-
-impl Hit {
-    /// The order that makes "closest" a total order: by `t`, then by instance, then by source
-    /// triangle. The closest hit is the least hit under it, so it does not depend on the order
-    /// in which triangles are tested, nor on a triangle being tested twice: the direct and the
-    /// deferred tracers, and every co-processor, find the same hit.
-    #[inline]
-    pub fn precedes(&self, other: &Hit) -> bool {
-        (self.t, self.instance, self.prim) < (other.t, other.instance, other.prim)
-    }
-}
-
-/// Whether a hit `(t, prim)` within one mesh instance replaces the best so far: the
-/// [`Hit::precedes`] order restricted to one instance.
-#[inline]
-pub fn replaces(t: f32, prim: u32, best: Option<(f32, u32)>) -> bool {
-    match best {
-        None => true,
-        Some((bt, bp)) => t < bt || (t == bt && prim < bp),
     }
 }
 
@@ -325,75 +292,80 @@ impl Mesh {
         Vec3::from_slice(&n[0]) * (1.0 - u - v) + Vec3::from_slice(&n[1]) * u + Vec3::from_slice(&n[2]) * v
     }
 
-    /// Closest (or, with `ANY`, first) hit of an object-space ray against this mesh, walking its
-    /// grid. Returns the hit and the stored triangle index.
+    /// The one immediate intersection of a mesh-space ray with a unit of this mesh (the direct
+    /// tracer's answer to a walk's [`Request`]): the closest (or, with `ANY`, first) hit as
+    /// `(t, u, v, stored triangle)`. A grid voxel's triangles are tested once per instance
+    /// entry (the triangle mailbox in `ctx`, which the caller renews on entry).
     #[inline]
-    fn intersect<const ANY: bool>(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<(coray_geom::TriHit, u32)> {
-        if let Some(bvh) = &self.bvh {
-            let c0 = if ctx.profile { clock::ticks() } else { 0 };
-            let st = &mut ctx.stats[ctx.class];
-            let r = bvh.intersect::<ANY>(ray, &mut st.tests).map(|(h, stored, _)| (h, stored));
-            if ctx.profile {
-                st.isect_ticks += clock::ticks().wrapping_sub(c0);
-            }
-            return r;
-        }
-        ctx.next_tri_epoch();
-        let positions = self.blob.positions();
-        let ids = self.blob.prim_ids();
-        let mut r = *ray;
-        let mut best = None;
-        let epoch = ctx.tri_epoch;
-        let class = ctx.class;
-        let profile = ctx.profile;
+    fn intersect_unit<const ANY: bool>(
+        &self,
+        unit: Unit,
+        ray: &Ray,
+        ctx: &mut TraceCtx,
+    ) -> Option<(f32, f32, f32, u32)> {
+        let c0 = if ctx.profile { clock::ticks() } else { 0 };
+        let (epoch, class, profile) = (ctx.tri_epoch, ctx.class, ctx.profile);
         let (stamps, stats) = (&mut ctx.tri_stamp, &mut ctx.stats[class]);
-        let _ = self.grid.traverse(ray, |vi, _t0, t1| {
-            stats.mesh_voxels += 1;
-            let cell = self.cells[vi];
-            if cell.count > 0 {
-                let c0 = if profile { clock::ticks() } else { 0 };
-                let first_tri = cell.first as usize / 3;
-                let n = cell.count as usize / 3;
-                for k in first_tri..first_tri + n {
+        let (ids, positions) = (self.blob.prim_ids(), self.blob.positions());
+        let mut r = *ray;
+        let mut best: Option<(coray_geom::TriHit, u32)> = None;
+        match unit {
+            Unit::Mesh => {
+                let bvh = self.bvh.as_ref().expect("a mesh walked whole has a BVH");
+                best =
+                    bvh.intersect::<ANY>(ray, &mut ctx.stats[class].tests).map(|(h, stored, _)| (h, stored));
+            }
+            Unit::Voxel(vi) => {
+                let cell = self.cells[vi as usize];
+                let first = cell.first as usize / 3;
+                for k in first..first + cell.count as usize / 3 {
                     let id = ids[k] as usize;
                     if stamps[id] == epoch {
                         continue;
                     }
                     stamps[id] = epoch;
-                    stats.tests += 1;
-                    let p = &positions[3 * k..3 * k + 3];
-                    let (a, b, c) =
-                        (Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2]));
-                    if let Some(h) = intersect_triangle(&r, a, b, c) {
-                        if ANY {
-                            best = Some((h, k as u32));
-                            break;
-                        }
-                        if replaces(
-                            h.t,
-                            id as u32,
-                            best.map(|(b, k): (coray_geom::TriHit, u32)| (b.t, ids[k as usize])),
-                        ) {
-                            r.tmax = h.t;
-                            best = Some((h, k as u32));
-                        }
+                    test_triangle::<ANY>(positions, ids, k, &mut r, &mut best, &mut stats.tests);
+                    if ANY && best.is_some() {
+                        break;
                     }
                 }
-                if profile {
-                    stats.isect_ticks += clock::ticks().wrapping_sub(c0);
-                }
-                if ANY && best.is_some() {
-                    return ControlFlow::Break(());
+            }
+            Unit::Treelet(tk) => {
+                let tl = self.treelets.as_ref().expect("a mesh walked by treelet has treelets");
+                for &k in tl.triangles(tk) {
+                    test_triangle::<ANY>(positions, ids, k as usize, &mut r, &mut best, &mut stats.tests);
+                    if ANY && best.is_some() {
+                        break;
+                    }
                 }
             }
-            // A hit inside this voxel (or before it) is final; one beyond it is not.
-            if r.tmax <= t1 {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(r.tmax)
-            }
-        });
-        best
+        }
+        if profile {
+            ctx.stats[class].isect_ticks += clock::ticks().wrapping_sub(c0);
+        }
+        best.map(|(h, k)| (h.t, h.u, h.v, k))
+    }
+}
+
+/// Stored triangle `k` against `r`: a hit that replaces the best (or, with `ANY`, any hit)
+/// becomes the best and shortens `r`.
+#[inline(always)]
+fn test_triangle<const ANY: bool>(
+    positions: &[[f32; 3]],
+    ids: &[u32],
+    k: usize,
+    r: &mut Ray,
+    best: &mut Option<(coray_geom::TriHit, u32)>,
+    tests: &mut u64,
+) {
+    *tests += 1;
+    let p = &positions[3 * k..3 * k + 3];
+    let (a, b, c) = (Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2]));
+    if let Some(h) = intersect_triangle(r, a, b, c) {
+        if ANY || replaces(h.t, ids[k], best.map(|(b, k)| (b.t, ids[k as usize]))) {
+            r.tmax = h.t;
+            *best = Some((h, k as u32));
+        }
     }
 }
 
@@ -705,67 +677,58 @@ impl Scene {
     }
 
     fn trace_inner<const ANY: bool>(&self, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
-        if !(ray.origin.is_finite() && ray.dir.is_finite()) || ray.tmin.is_nan() || ray.tmax.is_nan() {
+        if !ray_is_valid(ray) {
             return None;
         }
-        if let Some(ib) = &self.instance_bvh {
-            return self.trace_bvh::<ANY>(ib, ray, ctx);
+        match &self.instance_bvh {
+            Some(ib) => self.trace_bvh::<ANY>(ib, ray, ctx),
+            None => self.walk::<ANY>(Walk::new(self, *ray, Driver::Direct), ctx),
         }
-        let grid = self.grid.as_ref()?;
-        let mut best: Option<Hit> = None;
-        let mut tmax = ray.tmax;
-        let mut dda = grid.geom.start(ray)?;
-        let mut prev: Option<[u32; 3]> = None;
-        while let Some(step) = dda.next(&grid.geom) {
-            ctx.stats[ctx.class].scene_voxels += 1;
-            let vi = grid.geom.index(step.voxel);
-            let (a, b) = (grid.offsets[vi] as usize, grid.offsets[vi + 1] as usize);
-            for &ii in &grid.items[a..b] {
-                if grid.seen_before(ii, prev) {
-                    continue;
-                }
-                let inst = &self.instances[ii as usize];
-                let wr = Ray { tmax, ..*ray };
-                if inst.world_bounds.intersect_ray(&wr).is_none() {
-                    continue;
-                }
-                if let Some(hit) = self.hit_instance::<ANY>(ii, &wr, ctx) {
-                    if ANY {
-                        return Some(hit);
-                    }
-                    if best.is_none_or(|b| hit.precedes(&b)) {
-                        tmax = hit.t;
-                        best = Some(hit);
-                    }
-                }
-            }
-            // A hit inside this voxel (or before it) is final; one beyond it is not.
-            if tmax <= step.t_exit {
-                break;
-            }
-            dda.shorten(tmax);
-            prev = Some(step.voxel);
-        }
-        best
     }
 
-    /// The closest (or first) hit of a world-space ray inside instance `ii`: the ray moves into
-    /// object space and walks the mesh's structure. Both scene tiers call it.
+    /// Drives a walk to its end, answering each request at once ([`Mesh::intersect_unit`]).
+    #[inline]
+    fn walk<const ANY: bool>(&self, mut walk: Walk, ctx: &mut TraceCtx) -> Option<Hit> {
+        let mut n = Walked::default();
+        // The instance the walk is in and its ray in the mesh's space, made once per entry.
+        let mut cur: Option<(u32, Ray)> = None;
+        while let Some(req) = walk.advance(self, &mut n) {
+            let mray = match cur {
+                Some((ii, r)) if ii == req.instance => r,
+                _ => {
+                    if matches!(req.unit, Unit::Voxel(_)) {
+                        ctx.next_tri_epoch();
+                    }
+                    let r = walk.mesh_ray(self);
+                    cur = Some((req.instance, r));
+                    r
+                }
+            };
+            let r = Ray { tmax: walk.tmax(), ..mray };
+            let hit = self.meshes[req.mesh as usize].intersect_unit::<ANY>(req.unit, &r, ctx);
+            walk.offer(self, ANY, hit);
+        }
+        let st = &mut ctx.stats[ctx.class];
+        st.scene_voxels += n.scene_voxels;
+        st.mesh_voxels += n.mesh_voxels;
+        st.instance_visits += n.instances;
+        walk.best()
+    }
+
+    /// The closest (or first) hit of a world-space ray inside instance `ii` (the instance BVH's
+    /// leaves): the walk of that instance's mesh alone.
     #[inline]
     fn hit_instance<const ANY: bool>(&self, ii: u32, world_ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
-        let inst = &self.instances[ii as usize];
         ctx.stats[ctx.class].instance_visits += 1;
-        let mr = inst.object_from_world.apply_ray(world_ray);
+        let inst = &self.instances[ii as usize];
         let mesh = &self.meshes[inst.mesh as usize];
-        let (h, stored) = mesh.intersect::<ANY>(&mr, ctx)?;
-        Some(Hit {
-            t: h.t,
-            u: h.u,
-            v: h.v,
-            instance: ii,
-            stored,
-            prim: mesh.blob.prim_ids()[stored as usize],
-        })
+        if mesh.walked_whole(Driver::Direct) {
+            // Behind its BVH a mesh's walk is one stop (`Unit::Mesh`): answered here at once,
+            // without a walk's state (the default structures' hot path).
+            let r = inst.object_from_world.apply_ray(world_ray);
+            return mesh.intersect_unit::<ANY>(Unit::Mesh, &r, ctx).map(|h| mesh.hit(ii, h));
+        }
+        self.walk::<ANY>(Walk::in_instance(self, *world_ray, ii, Driver::Direct), ctx)
     }
 
     /// The scene tier through the instance BVH.
@@ -777,7 +740,7 @@ impl Scene {
                     best = Some(hit);
                     return true;
                 }
-                if best.is_none_or(|b| hit.precedes(&b)) {
+                if hit.beats(best) {
                     *tmax = hit.t;
                     best = Some(hit);
                 }
@@ -798,7 +761,7 @@ impl Scene {
                 if let Some(h) = intersect_triangle(&mr, a, b, c) {
                     let prim = mesh.blob.prim_ids()[k];
                     let hit = Hit { t: h.t, u: h.u, v: h.v, instance: ii as u32, stored: k as u32, prim };
-                    if best.is_none_or(|b| hit.precedes(&b)) {
+                    if hit.beats(best) {
                         best = Some(hit);
                     }
                 }

@@ -5,17 +5,7 @@ use coray_accel::bvh::build::{BuildParams, Bvh, MAX_DEPTH};
 use coray_accel::bvh::mesh::triangle_box;
 use coray_accel::bvh::{InstanceBvh, MeshBvh, SourceTri, Width};
 use coray_geom::{intersect_triangle, Aabb, Ray, Vec3};
-
-struct Rng(u64);
-impl Rng {
-    fn f(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-    }
-    fn vec(&mut self, a: f32, b: f32) -> Vec3 {
-        Vec3::new(a + (b - a) * self.f(), a + (b - a) * self.f(), a + (b - a) * self.f())
-    }
-}
+use coray_testkit::Rng;
 
 fn tris_from(corners: Vec<[Vec3; 3]>) -> Vec<SourceTri> {
     corners
@@ -81,7 +71,7 @@ fn random_rays(rng: &mut Rng, n: usize) -> Vec<Ray> {
 
 #[test]
 fn random_soup_agrees_with_brute_force() {
-    let mut rng = Rng(11);
+    let mut rng = Rng::lcg(11);
     let corners: Vec<[Vec3; 3]> = (0..3000)
         .map(|i| {
             let c = if i % 7 == 0 { rng.vec(-8.0, 8.0) } else { rng.vec(-2.0, 2.0) };
@@ -125,7 +115,7 @@ fn grid_of_axis_aligned_squares_and_shared_edges() {
 
 #[test]
 fn degenerate_nan_and_coincident_triangles() {
-    let mut rng = Rng(3);
+    let mut rng = Rng::lcg(3);
     let mut corners = Vec::new();
     // 500 copies of one triangle (every centroid equal: median splits), points, slivers.
     let t = [Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)];
@@ -173,7 +163,7 @@ fn empty_single_and_deep_inputs() {
 
 #[test]
 fn validate_catches_broken_trees() {
-    let mut rng = Rng(5);
+    let mut rng = Rng::lcg(5);
     let bx: Vec<Aabb> = (0..100)
         .map(|_| {
             let p = rng.vec(0.0, 10.0);
@@ -196,7 +186,7 @@ fn validate_catches_broken_trees() {
 
 #[test]
 fn instance_walk_visits_exactly_the_boxes_a_ray_enters() {
-    let mut rng = Rng(9);
+    let mut rng = Rng::lcg(9);
     let bx: Vec<Aabb> = (0..300)
         .map(|_| {
             let p = rng.vec(-10.0, 10.0);

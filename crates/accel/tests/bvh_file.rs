@@ -9,21 +9,11 @@ use coray_accel::{Accel, Scene, TraceCtx};
 use coray_formats::blob::MeshBlob;
 use coray_formats::import::{ImportedMesh, ImportedModel};
 use coray_formats::object::read_object;
-use coray_formats::scene::{InstanceDef, ResourceDef, SceneDef};
+use coray_formats::scene::SceneDef;
 use coray_formats::TransformChain;
-use coray_geom::{Ray, Vec3};
+use coray_geom::Ray;
+use coray_testkit::{objects, Rng};
 use std::path::{Path, PathBuf};
-
-struct Rng(u64);
-impl Rng {
-    fn f(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-    }
-    fn vec(&mut self, a: f32, b: f32) -> Vec3 {
-        Vec3::new(a + (b - a) * self.f(), a + (b - a) * self.f(), a + (b - a) * self.f())
-    }
-}
 
 fn mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
     let mut positions = Vec::new();
@@ -41,7 +31,7 @@ fn mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
 
 /// Converts a model of two meshes into `dir/o.object`; returns the object path.
 fn convert(dir: &Path, seed: u64, bvh: bool) -> PathBuf {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::lcg(seed);
     let model = ImportedModel {
         meshes: vec![mesh(&mut rng, 400, "a"), mesh(&mut rng, 3, "b")],
         ..Default::default()
@@ -53,14 +43,8 @@ fn convert(dir: &Path, seed: u64, bvh: bool) -> PathBuf {
 
 fn scene(object: &Path) -> Scene {
     let def = SceneDef {
-        resources: vec![ResourceDef {
-            rel: "object".into(),
-            id: "o".into(),
-            source: String::new(),
-            path: object.to_path_buf(),
-            line: 1,
-        }],
-        instances: vec![InstanceDef { rsrc: "o".into(), transform: TransformChain::default(), line: 1 }],
+        resources: vec![objects::resource("o", object)],
+        instances: vec![objects::instance("o", TransformChain::default())],
         ..Default::default()
     };
     let mut s = Scene::from_def(&object.with_extension("scene"), &def).unwrap();
@@ -68,14 +52,15 @@ fn scene(object: &Path) -> Scene {
     s
 }
 
-/// The first mesh's blob and stored BVH paths.
-fn paths(object: &Path) -> (PathBuf, PathBuf) {
+/// The first mesh's blob, opened, and the path of its stored BVH.
+fn first_mesh(object: &Path) -> (MeshBlob, PathBuf) {
     let o = read_object(object).unwrap();
-    (o.meshes[0].blob_path.clone(), o.meshes[0].bvh_path.clone().expect("meshconv stores a BVH"))
+    let m = &o.meshes[0];
+    (MeshBlob::open(&m.blob_path, None).unwrap(), m.bvh_path.clone().expect("meshconv stores a BVH"))
 }
 
 fn rays(n: usize) -> Vec<Ray> {
-    let mut rng = Rng(99);
+    let mut rng = Rng::lcg(99);
     (0..n)
         .map(|_| {
             let o = rng.vec(-12.0, 12.0);
@@ -96,8 +81,7 @@ fn hits(s: &Scene) -> Vec<Option<(u32, u32, u32)>> {
 fn saved_tree_maps_back_equal_and_traces_the_same() {
     let dir = tempfile::tempdir().unwrap();
     let obj = convert(dir.path(), 1, true);
-    let (blob_path, bvh_path) = paths(&obj);
-    let blob = MeshBlob::open(&blob_path, None).unwrap();
+    let (blob, bvh_path) = first_mesh(&obj);
     for width in [Width::W8, Width::W4] {
         let built = MeshBvh::build_from_blob(&blob, width);
         built.save(&bvh_path, &blob).unwrap();
@@ -146,8 +130,7 @@ fn reseal(b: &mut [u8]) {
 fn damage_is_refused_with_the_place_at_fault() {
     let dir = tempfile::tempdir().unwrap();
     let obj = convert(dir.path(), 2, true);
-    let (blob_path, bvh_path) = paths(&obj);
-    let blob = MeshBlob::open(&blob_path, None).unwrap();
+    let (blob, bvh_path) = first_mesh(&obj);
     let w = Width::best();
     let good = std::fs::read(&bvh_path).unwrap();
     let try_load = |bytes: &[u8]| {
@@ -162,136 +145,59 @@ fn damage_is_refused_with_the_place_at_fault() {
     let node_bytes = le(&good, 16) as usize;
     let blocks_off = u64::from_le_bytes(good[64..72].try_into().unwrap()) as usize;
 
+    // `good` with one change, its checksums left as they were or made right again.
+    let edited = |f: &dyn Fn(&mut Vec<u8>)| {
+        let mut b = good.clone();
+        f(&mut b);
+        b
+    };
+    let resealed = |f: &dyn Fn(&mut Vec<u8>)| {
+        let mut b = edited(f);
+        reseal(&mut b);
+        b
+    };
     let cases: Vec<(&str, Vec<u8>, &str)> = vec![
         ("empty", vec![], "byte 0"),
         ("short header", good[..100].to_vec(), "inside the 128-byte BVH header"),
         ("foreign", vec![b'x'; 300], "magic"),
         ("truncated", good[..good.len() - 8].to_vec(), "truncated"),
         ("longer", [&good[..], &[0u8; 64]].concat(), "truncated or foreign"),
-        (
-            "payload bit",
-            {
-                let mut b = good.clone();
-                b[200] ^= 4;
-                b
-            },
-            "payload checksum",
-        ),
-        (
-            "header bit",
-            {
-                let mut b = good.clone();
-                b[25] ^= 1;
-                b
-            },
-            "header checksum",
-        ),
-        (
-            "version",
-            {
-                let mut b = good.clone();
-                b[8] = 2;
-                reseal(&mut b);
-                b
-            },
-            "version 2",
-        ),
-        (
-            "width",
-            {
-                let mut b = good.clone();
-                b[12] = 6;
-                reseal(&mut b);
-                b
-            },
-            "node width 6",
-        ),
-        (
-            "node size",
-            {
-                let mut b = good.clone();
-                b[16] ^= 8;
-                reseal(&mut b);
-                b
-            },
-            "node and block sizes",
-        ),
-        (
-            "stale",
-            {
-                let mut b = good.clone();
-                b[48] ^= 1;
-                reseal(&mut b);
-                b
-            },
-            "stale",
-        ),
-        (
-            "flags",
-            {
-                let mut b = good.clone();
-                b[52] = 1;
-                reseal(&mut b);
-                b
-            },
-            "flags",
-        ),
-        (
-            "counts",
-            {
-                let mut b = good.clone();
-                b[24] ^= 1;
-                reseal(&mut b);
-                b
-            },
-            "section offsets",
-        ),
-        (
-            "huge count",
-            {
-                let mut b = good.clone();
-                b[32..36].copy_from_slice(&u32::MAX.to_le_bytes());
-                reseal(&mut b);
-                b
-            },
-            "section offsets",
-        ),
+        ("payload bit", edited(&|b| b[200] ^= 4), "payload checksum"),
+        ("header bit", edited(&|b| b[25] ^= 1), "header checksum"),
+        ("version", resealed(&|b| b[8] = 2), "version 2"),
+        ("width", resealed(&|b| b[12] = 6), "node width 6"),
+        ("node size", resealed(&|b| b[16] ^= 8), "node and block sizes"),
+        ("stale", resealed(&|b| b[48] ^= 1), "stale"),
+        ("flags", resealed(&|b| b[52] = 1), "flags"),
+        ("counts", resealed(&|b| b[24] ^= 1), "section offsets"),
+        ("huge count", resealed(&|b| b[32..36].copy_from_slice(&u32::MAX.to_le_bytes())), "section offsets"),
         (
             // The root's first child refers back to the root: a cycle.
             "cycle",
-            {
-                let mut b = good.clone();
+            resealed(&|b| {
                 let at = BVH_HEADER_BYTES + node_bytes - 4 * (node_bytes / 56);
                 let first_child =
-                    (0..node_bytes / 56).map(|k| at + 4 * k).find(|&o| le(&b, o) < (1 << 31)).unwrap();
+                    (0..node_bytes / 56).map(|k| at + 4 * k).find(|&o| le(b, o) < (1 << 31)).unwrap();
                 b[first_child..first_child + 4].copy_from_slice(&0u32.to_le_bytes());
-                reseal(&mut b);
-                b
-            },
+            }),
             "out of order or twice",
         ),
         (
             // A node's box made NaN.
             "nan box",
-            {
-                let mut b = good.clone();
+            resealed(&|b| {
                 let o = BVH_HEADER_BYTES;
                 b[o..o + 4].copy_from_slice(&f32::NAN.to_le_bytes());
-                reseal(&mut b);
-                b
-            },
+            }),
             "non-finite box",
         ),
         (
             // The first block's first lane names a stored triangle beyond the blob.
             "stored index",
-            {
-                let mut b = good.clone();
+            resealed(&|b| {
                 let o = blocks_off + 320;
                 b[o..o + 4].copy_from_slice(&(1u32 << 30).to_le_bytes());
-                reseal(&mut b);
-                b
-            },
+            }),
             "is not a copy of source triangle",
         ),
     ];
@@ -307,11 +213,10 @@ fn damage_is_refused_with_the_place_at_fault() {
 fn resealed_random_damage_never_panics() {
     let dir = tempfile::tempdir().unwrap();
     let obj = convert(dir.path(), 3, true);
-    let (blob_path, bvh_path) = paths(&obj);
-    let blob = MeshBlob::open(&blob_path, None).unwrap();
+    let (blob, bvh_path) = first_mesh(&obj);
     let good = std::fs::read(&bvh_path).unwrap();
     let p = dir.path().join("r.bvh");
-    let mut rng = Rng(7);
+    let mut rng = Rng::lcg(7);
     let rs = rays(50);
     let mut loaded = 0;
     for i in 0..300 {
@@ -341,7 +246,7 @@ fn scene_rebuilds_a_refused_tree_with_a_warning() {
     let dir = tempfile::tempdir().unwrap();
     let obj = convert(dir.path(), 4, true);
     let reference = hits(&scene(&obj));
-    let (_, bvh_path) = paths(&obj);
+    let (_, bvh_path) = first_mesh(&obj);
     let mut b = std::fs::read(&bvh_path).unwrap();
     let n = b.len();
     b[n - 100] ^= 1;

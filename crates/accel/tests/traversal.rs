@@ -2,27 +2,14 @@
 //! including rays along voxel faces, rays starting inside grids, and degenerate input.
 
 use coray_accel::bvh::{MeshBvh, PacketRays, Width};
-use coray_accel::meshconv::{convert_model, ConvertOptions};
+use coray_accel::meshconv::ConvertOptions;
 use coray_accel::{Accel, Scene, TraceCtx};
 use coray_formats::import::{ImportedMesh, ImportedModel};
-use coray_formats::scene::{InstanceDef, LightDef, ResourceDef, SceneDef};
+use coray_formats::scene::{LightDef, SceneDef};
 use coray_formats::{TransformChain, TransformOp};
 use coray_geom::{Ray, Vec3};
+use coray_testkit::{objects, Rng};
 use std::path::Path;
-
-struct Rng(u64);
-impl Rng {
-    fn f(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-    }
-    fn range(&mut self, a: f32, b: f32) -> f32 {
-        a + (b - a) * self.f()
-    }
-    fn vec(&mut self, a: f32, b: f32) -> Vec3 {
-        Vec3::new(self.range(a, b), self.range(a, b), self.range(a, b))
-    }
-}
 
 /// Triangles clustered unevenly: most in a small blob, a few spread out, some big ones.
 fn random_mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
@@ -50,38 +37,25 @@ fn random_mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
 }
 
 fn make_scene(dir: &Path, seed: u64, grid: Option<[u32; 3]>) -> Scene {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::lcg(seed);
     let mut def = SceneDef { grid, ..Default::default() };
     for o in 0..2 {
         let model = ImportedModel {
             meshes: vec![random_mesh(&mut rng, 300, "a"), random_mesh(&mut rng, 50, "b")],
             ..Default::default()
         };
-        let path = dir.join(format!("o{o}.object"));
-        convert_model(
-            &model,
-            &path,
-            ConvertOptions { target: 4.0, grid: None, ..Default::default() },
-            &mut |_, _| None,
-        )
-        .unwrap();
-        def.resources.push(ResourceDef {
-            rel: "object".into(),
-            id: format!("o{o}"),
-            source: String::new(),
-            path,
-            line: 1,
-        });
+        let (id, opts) = (format!("o{o}"), ConvertOptions { target: 4.0, grid: None, ..Default::default() });
+        def.resources.push(objects::convert(&model, &dir.join(format!("{id}.object")), opts, &id));
         for _ in 0..3 {
             let chain = TransformChain::new(vec![
                 TransformOp::Rotate { axis: rng.vec(-1.0, 1.0), degrees: rng.range(0.0, 360.0) },
                 TransformOp::Translate(rng.vec(-15.0, 15.0)),
             ]);
-            def.instances.push(InstanceDef { rsrc: format!("o{o}"), transform: chain, line: 1 });
+            def.instances.push(objects::instance(&format!("o{o}"), chain));
         }
     }
     // One instance without rotation, so that axis-aligned rays run along its voxel faces.
-    def.instances.push(InstanceDef { rsrc: "o0".into(), transform: TransformChain::default(), line: 1 });
+    def.instances.push(objects::instance("o0", TransformChain::default()));
     def.lights.push(LightDef {
         position: Vec3::ZERO,
         ambient: Vec3::ZERO,
@@ -154,7 +128,7 @@ fn packets_agree_with_single_rays() {
     let mut scene = make_scene(dir.path(), 7, None);
     scene.set_accel(Accel::BVHS);
     let mut ctx = TraceCtx::new(&scene);
-    let mut rng = Rng(71);
+    let mut rng = Rng::lcg(71);
     let mut rays = Vec::new();
     for g in 0..600 {
         let o = rng.vec(-40.0, 40.0);
@@ -250,7 +224,7 @@ fn packets_agree_with_single_rays() {
 fn random_rays_agree(scene: &Scene, seed: u64) {
     {
         let mut ctx = TraceCtx::new(scene);
-        let mut rng = Rng(seed * 977);
+        let mut rng = Rng::lcg(seed * 977);
         let mut hits = 0;
         for i in 0..3000 {
             let ray = match i % 4 {
@@ -328,24 +302,11 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
     };
     mesh.positions.push(Vec3::new(10.0, 10.0, 10.0));
     let model = ImportedModel { meshes: vec![mesh], ..Default::default() };
-    let path = dir.path().join("m.object");
-    convert_model(
-        &model,
-        &path,
-        ConvertOptions { target: 1.0, grid: Some([8, 8, 8]), ..Default::default() },
-        &mut |_, _| None,
-    )
-    .unwrap();
+    let opts = ConvertOptions { target: 1.0, grid: Some([8, 8, 8]), ..Default::default() };
     let def = SceneDef {
         grid: Some([4, 4, 4]),
-        resources: vec![ResourceDef {
-            rel: "object".into(),
-            id: "m".into(),
-            source: String::new(),
-            path,
-            line: 1,
-        }],
-        instances: vec![InstanceDef { rsrc: "m".into(), transform: TransformChain::default(), line: 1 }],
+        resources: vec![objects::convert(&model, &dir.path().join("m.object"), opts, "m")],
+        instances: vec![objects::instance("m", TransformChain::default())],
         lights: vec![],
     };
     let scene = Scene::from_def(Path::new("m.scene"), &def).unwrap();

@@ -19,8 +19,8 @@ pub struct BenchArgs {
     deferred: bool,
     /// For `kernel`: also measure this co-processor through the protocol (for example `gpu`),
     /// transfers included.
-    #[arg(long)]
-    backend: Option<String>,
+    #[arg(long, value_enum)]
+    backend: Option<crate::Backend>,
     /// Scene files to measure (each needs --view in the same order); default: the generated
     /// dragons and colony scenes.
     #[arg(short, long)]
@@ -318,18 +318,9 @@ fn kernel(a: &BenchArgs) -> Result<()> {
             lines.push('\n');
         }
     }
-    if let Some(b) = &a.backend {
+    if let Some(b) = a.backend {
         // Through the whole interface: encode, transfer, kernel, read back; two tasks in flight.
-        let args = crate::CoprocArgs {
-            backend: b.clone(),
-            task_bytes: 8 << 20,
-            pass_rays: 1 << 20,
-            lanes: 2,
-            batch: "voxel".into(),
-            treelet_tris: 512,
-            triangles: "inline".into(),
-        };
-        let mut co = args.open()?;
+        let mut co = b.open()?.co;
         let t0 = std::time::Instant::now();
         let (mut tests, mut n, mut busy, mut next) = (0u64, 0u64, 0.0f64, 0u64);
         while t0.elapsed().as_secs_f64() < 2.0 || n == 0 {

@@ -2,13 +2,15 @@
 //! and `bench`. Exit status: 0 on success, 1 on bad input or a failed run (the error chain on
 //! stderr), 2 on a usage error.
 
+mod backend;
 mod bench;
 mod plots;
 
 use anyhow::{anyhow, bail, Context, Result};
+use backend::{Backend, CoprocArgs};
 use clap::{Parser, Subcommand, ValueEnum};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
-use coray_accel::{Accel, Scene};
+use coray_accel::{Accel, Scene, Tier};
 use coray_formats::image::{write_image, OutputKind, ToneMap};
 use coray_formats::import::import_model;
 use coray_render::camera::Camera;
@@ -39,8 +41,16 @@ enum Tone {
 #[derive(Subcommand)]
 enum Cmd {
     /// Generate a procedural scene through the real pipeline (.3ds -> meshconv -> XML).
+    ///
+    /// Both scenes stand in for the thesis's scenes of the same names, at their triangle counts;
+    /// neither holds the thesis's models (benches/real-models.sh renders the real Stanford dragon).
     Gen {
-        /// dragons (3 meshes x 2 instances, ~217k triangles, 4 lights) or colony (12 x 3, ~690k, 2 lights).
+        /// `dragons`: no dragon, but three procedural meshes, each placed twice (~217k triangles
+        /// at --detail 1, 4 lights): a knotted tube (a (2, 3) torus knot), a lumpy blob whose
+        /// triangles crowd towards one pole, and a terrain (a height field) with a dense cluster
+        /// of spikes in one corner. `colony`: twelve meshes, each placed three times (~690k
+        /// triangles, 2 lights): four hulls (lumpy blobs), four conduits (torus-knot tubes) and
+        /// four antenna fields (spiky terrains).
         name: String,
         #[arg(short, long, default_value = "out")]
         output: PathBuf,
@@ -102,9 +112,12 @@ enum Cmd {
         /// needs (3.8 for 17 fraction bits) if this is smaller.
         #[arg(long, default_value_t = 1.0)]
         shadow_offset_scale: f32,
-        /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh.
-        #[arg(long, value_parser = parse_accel, default_value = "bvh")]
-        accel: Accel,
+        /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh
+        /// (default bvh). With --deferred the scene tier is walked as given (default grid, the
+        /// thesis's) and each mesh is batched by grid voxel or treelet (--batch); device mode
+        /// walks the grids.
+        #[arg(long, value_parser = parse_accel)]
+        accel: Option<Accel>,
         #[command(flatten)]
         co: CoprocArgs,
     },
@@ -227,130 +240,6 @@ enum Cmd {
         #[command(flatten)]
         co: CoprocArgs,
     },
-}
-
-/// Co-processor settings for the deferred tracer.
-#[derive(clap::Args, Clone, Debug)]
-pub struct CoprocArgs {
-    /// cpu (widest SIMD level), cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast (the opt-in fast
-    /// kernel: fused multiply-adds, images within rounding of the exact ones rather than equal;
-    /// cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar name its levels), cpu-narrow (the FPGA
-    /// design's reduced-precision arithmetic, 17 fraction bits, emulated: its images, not the exact
-    /// ones), gpu (wgpu batches), auto (the
-    /// GPU if one is found, else the CPU), gpu-wavefront (device mode: the whole walk on the GPU),
-    /// or rtl-sim (the FPGA design in cycle-accurate simulation; builds with `--features rtl-sim`).
-    #[arg(long, default_value = "cpu")]
-    pub backend: String,
-    /// Task buffer size in bytes (default 8 MB, as in the thesis).
-    #[arg(long, default_value_t = 8 << 20)]
-    pub task_bytes: usize,
-    /// Samples in flight: a render traces its bands of at most `pass-rays / lanes` samples at once
-    /// (on the CPU co-processor with two or more lanes, smaller where a lane would get fewer than
-    /// two bands).
-    #[arg(long, default_value_t = 1 << 20)]
-    pub pass_rays: usize,
-    /// Host threads tracing bands at once through the one co-processor, so that the host walks
-    /// one band's rays while the co-processor intersects another's (1: one band at a time).
-    #[arg(long, default_value_t = 2)]
-    pub lanes: usize,
-    /// The batch unit: `voxel` (the thesis's: rays waiting on one mesh-grid voxel) or
-    /// `treelet` (rays waiting on one subtree of the mesh's BVH, see --treelet-tris).
-    #[arg(long, default_value = "voxel", value_parser = ["voxel", "treelet"])]
-    pub batch: String,
-    /// The most triangles in a treelet (with --batch treelet).
-    #[arg(long, default_value_t = 512)]
-    pub treelet_tris: u32,
-    /// Where a batch's triangles travel: `held` (the co-processor holds the scene's triangles,
-    /// tasks carry only rays: protocol version 2, where the backend can; the CPU co-processor
-    /// works in the host's memory, the GPU uploads them once) or `inline` (every task carries its batches' triangles,
-    /// version 1, as in the thesis). Backends that cannot hold triangles always get `inline`.
-    #[arg(long, default_value = "held", value_parser = ["held", "inline"])]
-    pub triangles: String,
-}
-
-impl CoprocArgs {
-    pub fn options(&self) -> Result<coray_render::deferred::DeferredOptions> {
-        if self.task_bytes < 1024 {
-            bail!("--task-bytes must be at least 1024");
-        }
-        if self.pass_rays == 0 {
-            bail!("--pass-rays must be at least 1");
-        }
-        if self.lanes == 0 || self.lanes > 64 {
-            bail!("--lanes must be 1 to 64");
-        }
-        Ok(coray_render::deferred::DeferredOptions {
-            task_bytes: self.task_bytes,
-            pass_rays: self.pass_rays,
-            lanes: self.lanes,
-            hold: self.triangles == "held",
-        })
-    }
-
-    /// Prepares the scene's batch units: treelets with `--batch treelet`.
-    pub fn prepare(&self, scene: &mut Scene) -> Result<()> {
-        if self.batch == "treelet" {
-            if self.treelet_tris == 0 {
-                bail!("--treelet-tris must be at least 1");
-            }
-            scene.prepare_treelets(Some(self.treelet_tris));
-            for w in std::mem::take(&mut scene.warnings) {
-                eprintln!("coray: warning: {w}");
-            }
-        }
-        Ok(())
-    }
-
-    pub fn open(&self) -> Result<Box<dyn coray_coproc::Coprocessor>> {
-        use coray_coproc::{cpu::CpuCoprocessor, kernel::Level};
-        if self.backend == "gpu-wavefront" {
-            bail!("backend gpu-wavefront renders whole images (coray render); it takes no batches");
-        }
-        if self.backend == "gpu" || self.backend == "auto" {
-            #[cfg(feature = "gpu")]
-            match coray_gpu::GpuCoprocessor::new() {
-                Ok(g) => return Ok(Box::new(g)),
-                Err(e) if self.backend == "gpu" => bail!("{e}"),
-                Err(e) => eprintln!("coray: backend auto: {e}; using the CPU co-processor"),
-            }
-            #[cfg(not(feature = "gpu"))]
-            if self.backend == "gpu" {
-                bail!("backend gpu: this build of coray has no GPU support (build with the `gpu` feature)");
-            }
-        }
-        if self.backend == "rtl-sim" {
-            return Ok(Box::new(coray_rtl::RtlCoprocessor::open()?));
-        }
-        let level = match self.backend.as_str() {
-            "cpu" | "auto" => None,
-            "cpu-scalar" => Some(Level::Scalar),
-            "cpu-avx2" => Some(Level::Avx2),
-            "cpu-avx512" => Some(Level::Avx512),
-            "cpu-fast" => match Level::best_fast() {
-                Some(l) => Some(l),
-                None => bail!(
-                    "backend cpu-fast: this processor lacks AVX-512 and AVX2 with FMA, which the fast kernel \
-                     needs; use cpu (the exact kernel) or cpu-fast-scalar (the fast kernel's slow reference)"
-                ),
-            },
-            "cpu-fast-scalar" => Some(Level::FastScalar),
-            "cpu-fast-avx2" => Some(Level::FastAvx2),
-            "cpu-fast-avx512" => Some(Level::FastAvx512),
-            "cpu-narrow" => Some(Level::Narrow),
-            other => {
-                bail!(
-                    "unknown backend \"{other}\": expected cpu, cpu-avx512, cpu-avx2, cpu-scalar, cpu-fast, \
-                     cpu-fast-avx512, cpu-fast-avx2, cpu-fast-scalar, cpu-narrow, gpu, gpu-wavefront, rtl-sim or auto"
-                )
-            }
-        };
-        if let Some(l) = level {
-            if !l.available() {
-                bail!("backend {}: this processor lacks {}", self.backend, l.name());
-            }
-        }
-        Ok(Box::new(CpuCoprocessor::new(level)))
-    }
 }
 
 fn parse_grid(s: &str) -> std::result::Result<[u32; 3], String> {
@@ -496,7 +385,7 @@ fn render_cmd(
     profile: bool,
     tm: ToneMap,
     deferred: Option<&CoprocArgs>,
-    accel: Accel,
+    accel: Option<Accel>,
     shadow_offset_scale: f32,
 ) -> Result<()> {
     set_threads(threads)?;
@@ -507,8 +396,13 @@ fn render_cmd(
     if OutputKind::from_path(&out).is_none() {
         bail!("{}: unknown output extension: expected .hdfb, .png, .tga or .exr", out.display());
     }
-    // The deferred tracer and the co-processors batch by mesh voxel: they use the grids.
-    let accel = if deferred.is_some() { Accel::GRIDS } else { accel };
+    // The deferred tracer batches by mesh voxel or treelet, through the scene tier asked for
+    // (the thesis's grid unless told); device mode walks both grid tiers on the GPU.
+    let accel = match deferred {
+        None => accel.unwrap_or(Accel::DEFAULT),
+        Some(co) if co.backend.is_device_mode() => Accel::GRIDS,
+        Some(_) => Accel { scene: accel.map_or(Tier::Grid, |a| a.scene), mesh: Tier::Grid },
+    };
     let mut s = load_scene(scene, accel)?;
     if let Some(co) = deferred {
         co.prepare(&mut s)?;
@@ -533,41 +427,21 @@ fn render_cmd(
     let pb = progress_bar(v.width as u64 * v.height as u64);
     let opts = RenderOptions { profile, shadow_offset_scale, ..Default::default() };
     let t0 = Instant::now();
-    #[cfg(feature = "gpu")]
-    if deferred.is_some_and(|a| a.backend == "gpu-wavefront") {
-        let dev = coray_gpu::device::DeviceScene::new(&s)?;
-        let upload = t0.elapsed().as_secs_f64();
-        let t1 = Instant::now();
-        let image =
-            coray_gpu::device::render(&dev, &s, &cam, &opts, &|n| pb.inc(n)).context("device-mode render")?;
-        pb.finish_and_clear();
-        let secs = t1.elapsed().as_secs_f64();
-        write_image(&out, &image, tm)?;
-        let samples = v.width as u64 * v.height as u64 * (cam.samples_per_side * cam.samples_per_side) as u64;
-        eprintln!(
-            "rendered {}x{} at {} spp in device mode on {} in {:.2} s (scene upload {:.2} s, {} MB): {:.2} M primary rays/s with host shading; wrote {}",
-            v.width,
-            v.height,
-            cam.samples_per_side * cam.samples_per_side,
-            dev.adapter(),
-            secs,
-            upload,
-            dev.scene_bytes / 1_000_000,
-            samples as f64 / secs / 1e6,
-            out.display()
-        );
-        return Ok(());
+    if deferred.is_some_and(|a| a.backend.is_device_mode()) {
+        return render_device_mode(&s, &v, &cam, &opts, &out, tm, &pb);
     }
     if let Some(args) = deferred {
         let dopts = args.options()?;
-        let mut co = args.open()?;
+        let opened = args.backend.open()?;
+        let mut co = opened.co;
         let (image, st) =
             match coray_render::deferred::render(&s, &cam, &opts, &dopts, co.as_mut(), &|n| pb.inc(n)) {
                 Ok(r) => r,
                 // With `--backend auto`, a co-processor that fails mid-render hands over to the CPU.
-                Err(e) if args.backend == "auto" && !co.name().starts_with("cpu") => {
+                Err(e) if args.backend.falls_back_to_cpu() && !opened.backend.is_cpu() => {
                     eprintln!(
-                        "coray: backend auto: {} failed ({e}); rendering again on the CPU co-processor",
+                        "coray: backend {}: {} failed ({e}); rendering again on the CPU co-processor",
+                        args.backend,
                         co.name()
                     );
                     co = Box::new(coray_coproc::cpu::CpuCoprocessor::new(None));
@@ -620,6 +494,47 @@ fn render_cmd(
     if profile {
         print!("{}", r.profile.table());
     }
+    Ok(())
+}
+
+/// Device mode (`--backend gpu-wavefront`): the whole walk on the GPU, shading on the host.
+fn render_device_mode(
+    s: &Scene,
+    v: &coray_formats::view::ViewDef,
+    cam: &Camera,
+    opts: &RenderOptions,
+    out: &Path,
+    tm: ToneMap,
+    pb: &indicatif::ProgressBar,
+) -> Result<()> {
+    Backend::GpuWavefront.check_built()?;
+    #[cfg(feature = "gpu")]
+    {
+        let t0 = Instant::now();
+        let mut dev = coray_gpu::device::DeviceScene::new(s)?;
+        let upload = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let image = coray_render::bands::render_bands(s, cam, opts, &mut dev, &|n| pb.inc(n))
+            .context("device-mode render")?;
+        pb.finish_and_clear();
+        let secs = t1.elapsed().as_secs_f64();
+        write_image(out, &image, tm)?;
+        let samples = v.width as u64 * v.height as u64 * (cam.samples_per_side * cam.samples_per_side) as u64;
+        eprintln!(
+            "rendered {}x{} at {} spp in device mode on {} in {:.2} s (scene upload {:.2} s, {} MB): {:.2} M primary rays/s with host shading; wrote {}",
+            v.width,
+            v.height,
+            cam.samples_per_side * cam.samples_per_side,
+            dev.adapter(),
+            secs,
+            upload,
+            dev.scene_bytes / 1_000_000,
+            samples as f64 / secs / 1e6,
+            out.display()
+        );
+    }
+    #[cfg(not(feature = "gpu"))]
+    let _ = (s, v, cam, opts, out, tm, pb);
     Ok(())
 }
 
@@ -781,7 +696,7 @@ fn stats_cmd(
         );
     }
     let dopts = co.options()?;
-    let mut backend = co.open()?;
+    let mut backend = co.backend.open()?.co;
     let t0 = Instant::now();
     let (_, st) = coray_render::deferred::render(&s, &cam, &opts, &dopts, backend.as_mut(), &|_| {})?;
     let wall = t0.elapsed().as_secs_f64();
@@ -891,7 +806,7 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--shadow-offset-scale must be a positive number");
             }
             // A backend or batch unit other than the default implies a co-processor render.
-            let deferred = deferred || co.backend != "cpu" || co.batch != "voxel";
+            let deferred = deferred || co.imply_deferred();
             render_cmd(
                 &scene,
                 &view,

@@ -7,6 +7,7 @@
 use anyhow::{anyhow, bail, Context, Result};
 use coray_coproc::protocol::Program;
 use coray_render::deferred::DeferredStats;
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -41,6 +42,47 @@ fn save(path: &Path, buf: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// A plot on a white bitmap of `SIZE`, written to `path` as a PNG: titled, its axes labelled,
+/// over `x` by `y` (the y labels `y_label_width` pixels wide), its marks drawn by `series`.
+fn plot<X, Y>(
+    path: &Path,
+    (title, xlabel, ylabel): (&str, &str, &str),
+    y_label_width: u32,
+    (x, y): (X, Y),
+    series: impl FnOnce(
+        &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<X::CoordDescType, Y::CoordDescType>>,
+    ) -> Result<()>,
+) -> Result<()>
+where
+    X: AsRangedCoord,
+    Y: AsRangedCoord,
+    X::CoordDescType: ValueFormatter<X::Value>,
+    Y::CoordDescType: ValueFormatter<Y::Value>,
+{
+    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(y_label_width)
+            .build_cartesian_2d(x, y)
+            .map_err(|e| anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc(xlabel)
+            .y_desc(ylabel)
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        series(&mut chart)?;
+        root.present().map_err(|e| anyhow!("{e}"))?;
+    }
+    save(path, &buf)
+}
+
 fn histogram(path: &Path, title: &str, xlabel: &str, values: &[u32]) -> Result<()> {
     let max = values.iter().copied().max().unwrap_or(1).max(1);
     let bins = 50u32;
@@ -50,62 +92,27 @@ fn histogram(path: &Path, title: &str, xlabel: &str, values: &[u32]) -> Result<(
         counts[(v / width) as usize] += 1;
     }
     let top = counts.iter().copied().max().unwrap_or(1).max(1);
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 24))
-            .margin(15)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0u32..(bins + 1) * width, 0u32..top + top / 10 + 1)
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .configure_mesh()
-            .x_desc(xlabel)
-            .y_desc("batches")
-            .label_style(("sans-serif", 15))
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
+    let ranges = (0u32..(bins + 1) * width, 0u32..top + top / 10 + 1);
+    plot(path, (title, xlabel, "batches"), 70, ranges, |chart| {
         chart
             .draw_series(counts.iter().enumerate().map(|(i, &c)| {
                 let x0 = i as u32 * width;
                 Rectangle::new([(x0, 0), (x0 + width, c)], BLUE.mix(0.6).filled())
             }))
             .map_err(|e| anyhow!("{e}"))?;
-        root.present().map_err(|e| anyhow!("{e}"))?;
-    }
-    save(path, &buf)
+        Ok(())
+    })
 }
 
 fn scatter(path: &Path, title: &str, xlabel: &str, ylabel: &str, points: &[(f64, f64)]) -> Result<()> {
     let xmax = points.iter().map(|p| p.0).fold(1.0, f64::max);
     let ymax = points.iter().map(|p| p.1).fold(1e-6, f64::max);
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 24))
-            .margin(15)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(0.0..xmax * 1.05, 0.0..ymax * 1.1)
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .configure_mesh()
-            .x_desc(xlabel)
-            .y_desc(ylabel)
-            .label_style(("sans-serif", 15))
-            .draw()
-            .map_err(|e| anyhow!("{e}"))?;
+    plot(path, (title, xlabel, ylabel), 80, (0.0..xmax * 1.05, 0.0..ymax * 1.1), |chart| {
         chart
             .draw_series(points.iter().map(|&(x, y)| Circle::new((x, y), 3, RED.mix(0.7).filled())))
             .map_err(|e| anyhow!("{e}"))?;
-        root.present().map_err(|e| anyhow!("{e}"))?;
-    }
-    save(path, &buf)
+        Ok(())
+    })
 }
 
 /// Writes the plots into `dir`; returns the files written.

@@ -1,53 +1,34 @@
 //! The `coray` binary end to end: generate, convert, render, convert framebuffers, trace rays;
 //! exit codes and error messages for bad input.
 
+use coray_testkit::cli::{on, s, Coray};
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn coray(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_coray")).args(args).output().expect("runs")
-}
+const CORAY: Coray = Coray::new(env!("CARGO_BIN_EXE_coray"));
 
-fn ok(args: &[&str]) -> String {
-    let o = coray(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(o.status.success(), "coray {args:?} failed: {err}");
-    err + &String::from_utf8_lossy(&o.stdout)
-}
-
-/// Fails with exit status 1 and a message containing `want`, without panicking.
-fn fails(args: &[&str], want: &str) {
-    let o = coray(args);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "coray {args:?}: {err}");
-    assert!(err.contains(want), "coray {args:?}: expected \"{want}\" in: {err}");
-    assert!(!err.contains("internal error"), "{err}");
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+/// `trace -s scene --rays rays -o out args...`.
+fn trace<'a>(scene: &'a Path, rays: &'a Path, out: &'a Path, args: &[&'a str]) -> Vec<&'a str> {
+    let mut all = vec!["trace", "-s", s(scene), "--rays", s(rays), "-o", s(out)];
+    all.extend(args);
+    all
 }
 
 #[test]
 fn gen_render_fbconv_trace() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let out =
-        ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "64x48", "--multisample", "1"]);
-    assert!(out.contains("3 meshes, 6 instances"), "{out}");
-    let scene = d.join("dragons.scene");
-    let view = d.join("dragons.view");
+    let g = CORAY.gen("dragons", &["--detail", "0.02", "--size", "64x48", "--multisample", "1"]);
+    assert!(g.log.contains("3 meshes, 6 instances"), "{}", g.log);
+    let (d, scene, view) = (g.dir(), &g.scene, &g.view);
     // Default output: the view's <output file>, resolved beside the view.
-    let out = ok(&["render", "-s", s(&scene), "-v", s(&view), "--profile", "--threads", "2"]);
+    let out = CORAY.ok(&on("render", scene, view, &["--profile", "--threads", "2"]));
     assert!(out.contains("intersection tests, shadow rays"), "{out}");
     let img = coray_formats::hdfb::read_hdfb(&d.join("dragons.hdfb")).unwrap();
     assert_eq!((img.width, img.height), (64, 48));
     assert!(img.data.iter().any(|&v| v > 0.0), "black image");
     // PNG by extension, equal to fbconv of the hdfb.
-    ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("a.png"))]);
-    ok(&["fbconv", s(&d.join("dragons.hdfb")), s(&d.join("b.png"))]);
-    ok(&["fbconv", s(&d.join("dragons.hdfb")), s(&d.join("b.tga"))]);
-    ok(&["rt", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("c.exr"))]);
+    CORAY.ok(&on("render", scene, view, &["-o", s(&d.join("a.png"))]));
+    CORAY.ok(&["fbconv", s(&d.join("dragons.hdfb")), s(&d.join("b.png"))]);
+    CORAY.ok(&["fbconv", s(&d.join("dragons.hdfb")), s(&d.join("b.tga"))]);
+    CORAY.ok(&on("rt", scene, view, &["-o", s(&d.join("c.exr"))]));
     let a = std::fs::read(d.join("a.png")).unwrap();
     let b = std::fs::read(d.join("b.png")).unwrap();
     assert_eq!(a, b);
@@ -59,37 +40,17 @@ fn gen_render_fbconv_trace() {
         .contains(".tmp")));
 
     // Ray queries: rays from the camera through the middle, and one that misses.
-    let rows: Vec<f32> = vec![
-        0.0,
-        0.0,
-        480.0,
-        0.0,
-        0.0,
-        0.0,
-        -1.0,
-        f32::INFINITY, //
-        0.0,
-        0.0,
-        480.0,
-        0.0,
-        0.0,
-        0.0,
-        1.0,
-        f32::INFINITY, //
-        -210.0,
-        -100.0,
-        480.0,
-        0.0,
-        0.0,
-        0.0,
-        -1.0,
-        1000.0,
-    ];
+    let rows: Vec<f32> = [
+        [0.0, 0.0, 480.0, 0.0, 0.0, 0.0, -1.0, f32::INFINITY],
+        [0.0, 0.0, 480.0, 0.0, 0.0, 0.0, 1.0, f32::INFINITY],
+        [-210.0, -100.0, 480.0, 0.0, 0.0, 0.0, -1.0, 1000.0],
+    ]
+    .concat();
     let rays = d.join("rays.npy");
     coray_formats::npy::write_npy_f32(&rays, &[3, 8], &rows).unwrap();
     let hits = d.join("hits.npy");
     let ids = d.join("ids.npy");
-    let out = ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&hits), "--ids", s(&ids)]);
+    let out = CORAY.ok(&trace(scene, &rays, &hits, &["--ids", s(&ids)]));
     let json: serde_json::Value =
         serde_json::from_str(out.lines().find(|l| l.starts_with('{')).unwrap()).unwrap();
     assert_eq!(json["rays"], 3);
@@ -101,21 +62,8 @@ fn gen_render_fbconv_trace() {
     // Streamed in blocks of one ray and of two: the same files.
     for block in ["1", "2"] {
         let (h2, i2) = (d.join(format!("h{block}.npy")), d.join(format!("i{block}.npy")));
-        let out = ok(&[
-            "trace",
-            "-s",
-            s(&scene),
-            "--rays",
-            s(&rays),
-            "-o",
-            s(&h2),
-            "--ids",
-            s(&i2),
-            "--block-rays",
-            block,
-            "--repeat",
-            "3",
-        ]);
+        let out =
+            CORAY.ok(&trace(scene, &rays, &h2, &["--ids", s(&i2), "--block-rays", block, "--repeat", "3"]));
         // Each block traced three times: three passes timed, the fastest reported.
         let json: serde_json::Value =
             serde_json::from_str(out.lines().find(|l| l.starts_with('{')).unwrap()).unwrap();
@@ -134,7 +82,7 @@ fn gen_render_fbconv_trace() {
         );
     }
     let occ = d.join("occ.npy");
-    ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&occ), "--occlusion"]);
+    CORAY.ok(&trace(scene, &rays, &occ, &["--occlusion"]));
     let b = std::fs::read(&occ).unwrap();
     assert_eq!(b[b.len() - 2], 0, "the ray pointing away is not occluded");
     assert_eq!(b[b.len() - 3] != 0, t[0].is_finite(), "occlusion agrees with the closest hit");
@@ -142,12 +90,11 @@ fn gen_render_fbconv_trace() {
 
 #[test]
 fn meshconv_round_trips_gen_3ds_and_takes_a_grid() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02"]);
+    let g = CORAY.gen("dragons", &["--detail", "0.02"]);
+    let d = g.dir();
     let src = d.join("knot.3ds");
     let model = coray_formats::import::import_model(&src).unwrap();
-    let out = ok(&["meshconv", s(&src), "-o", s(&d.join("k2.object")), "--grid", "3,4,5"]);
+    let out = CORAY.ok(&["meshconv", s(&src), "-o", s(&d.join("k2.object")), "--grid", "3,4,5"]);
     assert!(out.contains("grid 3x4x5") && out.contains("voxels: 60"), "{out}");
     let obj = coray_formats::object::read_object(&d.join("k2.object")).unwrap();
     assert_eq!(obj.meshes.len(), model.meshes.len());
@@ -164,7 +111,8 @@ fn meshconv_round_trips_gen_3ds_and_takes_a_grid() {
         assert!(seen.iter().all(|&x| x));
     }
     // The same through an interactive session answering "2,2,2" and then accepting.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_coray"))
+    let mut child = CORAY
+        .command()
         .args(["meshconv", s(&d.join("spikes.3ds")), "-o", s(&d.join("i.object")), "--interactive"])
         .stdin(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -180,51 +128,42 @@ fn meshconv_round_trips_gen_3ds_and_takes_a_grid() {
 
 #[test]
 fn bad_input_exits_1_with_the_file_and_place() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "16x12", "--multisample", "0"]);
-    let scene = d.join("dragons.scene");
-    let view = d.join("dragons.view");
+    let g = CORAY.gen("dragons", &["--detail", "0.02", "--size", "16x12", "--multisample", "0"]);
+    let (d, scene, view) = (g.dir(), &g.scene, &g.view);
     // A misspelt element in the view.
     let bad_view = d.join("bad.view");
-    std::fs::write(&bad_view, std::fs::read_to_string(&view).unwrap().replace("<buffer", "<bufer")).unwrap();
-    fails(&["render", "-s", s(&scene), "-v", s(&bad_view)], "bad.view: line 3");
+    std::fs::write(&bad_view, std::fs::read_to_string(view).unwrap().replace("<buffer", "<bufer")).unwrap();
+    CORAY.fails(&["render", "-s", s(scene), "-v", s(&bad_view)], "bad.view: line 3");
     // A resource that does not exist.
     let bad_scene = d.join("bad.scene");
-    std::fs::write(
-        &bad_scene,
-        std::fs::read_to_string(&scene).unwrap().replace("knot.object", "gone.object"),
-    )
-    .unwrap();
-    fails(&["render", "-s", s(&bad_scene), "-v", s(&view)], "gone.object");
+    std::fs::write(&bad_scene, std::fs::read_to_string(scene).unwrap().replace("knot.object", "gone.object"))
+        .unwrap();
+    CORAY.fails(&["render", "-s", s(&bad_scene), "-v", s(view)], "gone.object");
     // A blob cut short.
     let blob = d.join("lump-OBJ01.blob");
     let bytes = std::fs::read(&blob).unwrap();
     std::fs::write(&blob, &bytes[..bytes.len() - 100]).unwrap();
-    fails(&["render", "-s", s(&scene), "-v", s(&view)], "truncated");
+    CORAY.fails(&on("render", scene, view, &[]), "truncated");
     std::fs::write(&blob, &bytes).unwrap();
     // A blob whose bytes changed.
     let mut flipped = bytes.clone();
     flipped[1000] ^= 0x40;
     std::fs::write(&blob, &flipped).unwrap();
-    fails(&["render", "-s", s(&scene), "-v", s(&view)], "checksum");
+    CORAY.fails(&on("render", scene, view, &[]), "checksum");
     std::fs::write(&blob, &bytes).unwrap();
     // Unknown output extension, missing input, not an hdfb.
-    fails(
-        &["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("x.jpg"))],
-        "unknown output extension",
-    );
-    fails(&["fbconv", s(&d.join("nope.hdfb")), s(&d.join("x.png"))], "nope.hdfb");
-    fails(&["fbconv", s(&scene), s(&d.join("x.png"))], "magic");
-    fails(&["meshconv", s(&scene), "-o", s(&d.join("x.object"))], "unknown model format");
+    CORAY.fails(&on("render", scene, view, &["-o", s(&d.join("x.jpg"))]), "unknown output extension");
+    CORAY.fails(&["fbconv", s(&d.join("nope.hdfb")), s(&d.join("x.png"))], "nope.hdfb");
+    CORAY.fails(&["fbconv", s(scene), s(&d.join("x.png"))], "magic");
+    CORAY.fails(&["meshconv", s(scene), "-o", s(&d.join("x.object"))], "unknown model format");
     let rays = d.join("r.npy");
     coray_formats::npy::write_npy_f32(&rays, &[2, 3], &[0.0; 6]).unwrap();
-    fails(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&d.join("h.npy"))], "expected (N, 8)");
-    fails(&["gen", "castle", "-o", s(d)], "unknown scene");
+    CORAY.fails(&trace(scene, &rays, &d.join("h.npy"), &[]), "expected (N, 8)");
+    CORAY.fails(&["gen", "castle", "-o", s(d)], "unknown scene");
     // Usage errors exit 2.
-    assert_eq!(coray(&["render"]).status.code(), Some(2));
-    assert_eq!(coray(&["meshconv", "x", "-o", "y", "--grid", "1,2"]).status.code(), Some(2));
-    assert_eq!(coray(&["frobnicate"]).status.code(), Some(2));
+    assert_eq!(CORAY.run(&["render"]).status.code(), Some(2));
+    assert_eq!(CORAY.run(&["meshconv", "x", "-o", "y", "--grid", "1,2"]).status.code(), Some(2));
+    assert_eq!(CORAY.run(&["frobnicate"]).status.code(), Some(2));
 }
 
 #[test]
@@ -236,7 +175,7 @@ fn shared_testdata_3ds_converts_and_renders() {
     }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let out = ok(&["meshconv", s(&shared), "-o", s(&d.join("fels.object"))]);
+    let out = CORAY.ok(&["meshconv", s(&shared), "-o", s(&d.join("fels.object"))]);
     assert!(out.contains("768 distinct"), "{out}");
     let obj = coray_formats::object::read_object(&d.join("fels.object")).unwrap();
     let c = obj.meshes[0].aabb.center();
@@ -259,7 +198,7 @@ fn shared_testdata_3ds_converts_and_renders() {
         format!("<view><buffer width=\"32\" height=\"24\"/><camera fov=\"60\"><transform type=\"translate\" x=\"0\" y=\"0\" z=\"{}\"/></camera></view>", -3.0 * r),
     )
     .unwrap();
-    ok(&[
+    CORAY.ok(&[
         "render",
         "-s",
         s(&d.join("fels.scene")),
@@ -272,37 +211,18 @@ fn shared_testdata_3ds_converts_and_renders() {
 
 #[test]
 fn deferred_render_stats_and_kernel_bench() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.03", "--size", "40x30", "--multisample", "1"]);
-    let scene = d.join("dragons.scene");
-    let view = d.join("dragons.view");
-    ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("direct.hdfb"))]);
-    let out = ok(&[
-        "render",
-        "--deferred",
-        "-s",
-        s(&scene),
-        "-v",
-        s(&view),
-        "-o",
-        s(&d.join("def.hdfb")),
-        "--profile",
-    ]);
+    let g = CORAY.gen("dragons", &["--detail", "0.03", "--size", "40x30", "--multisample", "1"]);
+    let (d, scene, view) = (g.dir(), &g.scene, &g.view);
+    CORAY.ok(&on("render", scene, view, &["-o", s(&d.join("direct.hdfb"))]));
+    let out =
+        CORAY.ok(&on("render", scene, view, &["--deferred", "-o", s(&d.join("def.hdfb")), "--profile"]));
     assert!(out.contains("co-processor busy"), "{out}");
-    ok(&[
+    CORAY.ok(&on(
         "rt_def",
-        "-s",
-        s(&scene),
-        "-v",
-        s(&view),
-        "-o",
-        s(&d.join("small.hdfb")),
-        "--task-bytes",
-        "2048",
-        "--backend",
-        "cpu-scalar",
-    ]);
+        scene,
+        view,
+        &["-o", s(&d.join("small.hdfb")), "--task-bytes", "2048", "--backend", "cpu-scalar"],
+    ));
     let direct = std::fs::read(d.join("direct.hdfb")).unwrap();
     assert_eq!(direct, std::fs::read(d.join("def.hdfb")).unwrap(), "deferred image differs from direct");
     assert_eq!(
@@ -312,34 +232,48 @@ fn deferred_render_stats_and_kernel_bench() {
     );
     // Batching by treelet: the same image; the table counts treelets.
     let tre = d.join("treelet.hdfb");
-    ok(&[
+    CORAY.ok(&on(
         "render",
-        "--deferred",
-        "--batch",
-        "treelet",
-        "--treelet-tris",
-        "40",
-        "-s",
-        s(&scene),
-        "-v",
-        s(&view),
-        "-o",
-        s(&tre),
-    ]);
+        scene,
+        view,
+        &["--deferred", "--batch", "treelet", "--treelet-tris", "40", "-o", s(&tre)],
+    ));
     assert_eq!(direct, std::fs::read(&tre).unwrap(), "deferred image by treelet differs from direct");
-    let out = ok(&["stats", "--no-direct", "--batch", "treelet", "-s", s(&scene), "-v", s(&view)]);
+    // Through the instance BVH instead of the scene grid, by voxel and by treelet: the same image.
+    for batch in ["voxel", "treelet"] {
+        let ib = d.join(format!("ib-{batch}.hdfb"));
+        CORAY.ok(&on(
+            "render",
+            scene,
+            view,
+            &["--deferred", "--accel", "bvh", "--batch", batch, "-o", s(&ib)],
+        ));
+        assert_eq!(
+            direct,
+            std::fs::read(&ib).unwrap(),
+            "deferred image through the instance BVH ({batch}) differs"
+        );
+    }
+    let out = CORAY.ok(&on("stats", scene, view, &["--no-direct", "--batch", "treelet"]));
     assert!(out.contains("treelets hit by primary rays"), "{out}");
-    let bad = coray(&["render", "--deferred", "--batch", "octant", "-s", s(&scene), "-v", s(&view)]);
+    let bad = CORAY.run(&on("render", scene, view, &["--deferred", "--batch", "octant"]));
     assert_eq!(bad.status.code(), Some(2), "a bad --batch is a usage error");
-    fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--backend", "fpga"], "unknown backend");
+    // A misspelt backend is a usage error that lists the backends.
+    let bad = CORAY.run(&on("render", scene, view, &["--deferred", "--backend", "fpga"]));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "a bad --backend is a usage error: {err}");
+    assert!(
+        err.contains("'fpga'") && err.contains("cpu-fast-scalar") && err.contains("gpu-wavefront"),
+        "{err}"
+    );
     // The fast kernel: an image within rounding of the direct one where AVX-512 or AVX2 runs it,
     // else a refusal that names the exact backends.
     let fast = d.join("fast.hdfb");
     let args =
-        ["render", "--deferred", "--backend", "cpu-fast", "-s", s(&scene), "-v", s(&view), "-o", s(&fast)];
-    let o = coray(&args);
+        ["render", "--deferred", "--backend", "cpu-fast", "-s", s(scene), "-v", s(view), "-o", s(&fast)];
+    let o = CORAY.run(&args);
     if o.status.success() {
-        let o = coray(&[
+        let o = CORAY.run(&[
             "diff",
             s(&d.join("direct.hdfb")),
             s(&fast),
@@ -353,23 +287,20 @@ fn deferred_render_stats_and_kernel_bench() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains("lacks AVX-512 and AVX2") && err.contains("cpu-fast-scalar"), "{err}");
     }
-    fails(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "--task-bytes", "100"], "at least 1024");
+    CORAY.fails(&on("render", scene, view, &["--deferred", "--task-bytes", "100"]), "at least 1024");
     // The FPGA design's reduced-precision arithmetic, emulated: not the exact image, but close
     // to it (docs/fpga.md measures 0.14% of pixels off by more than 0.1 at 400x300).
     let narrow = d.join("narrow.hdfb");
-    ok(&["render", "--backend", "cpu-narrow", "-s", s(&scene), "-v", s(&view), "-o", s(&narrow)]);
+    CORAY.ok(&on("render", scene, view, &["--backend", "cpu-narrow", "-o", s(&narrow)]));
     let direct = d.join("direct.hdfb");
-    let same = coray(&["diff", s(&direct), s(&narrow), "--tolerance", "0"]);
+    let same = CORAY.run(&["diff", s(&direct), s(&narrow), "--tolerance", "0"]);
     assert_eq!(same.status.code(), Some(1), "the narrow image equals the exact one");
-    ok(&["diff", s(&direct), s(&narrow), "--tolerance", "0.1", "--max-differing", "0.02"]);
-    fails(
-        &["render", "-s", s(&scene), "-v", s(&view), "--shadow-offset-scale", "0"],
-        "must be a positive number",
-    );
+    CORAY.ok(&["diff", s(&direct), s(&narrow), "--tolerance", "0.1", "--max-differing", "0.02"]);
+    CORAY.fails(&on("render", scene, view, &["--shadow-offset-scale", "0"]), "must be a positive number");
 
     let json = d.join("stats.json");
     let plots = d.join("plots");
-    let o = coray(&["stats", "-s", s(&scene), "-v", s(&view), "--json", s(&json), "--plots", s(&plots)]);
+    let o = CORAY.run(&on("stats", scene, view, &["--json", s(&json), "--plots", s(&plots)]));
     let err = String::from_utf8_lossy(&o.stderr);
     let out = String::from_utf8_lossy(&o.stdout);
     if o.status.success() {
@@ -400,7 +331,7 @@ fn deferred_render_stats_and_kernel_bench() {
     assert!(t["held_triangle_bytes"].as_u64().unwrap() > 0);
     assert!(out.contains("triangles held by the co-processor"), "{out}");
     let inline = d.join("stats-inline.json");
-    ok(&["stats", "-s", s(&scene), "-v", s(&view), "--triangles", "inline", "--json", s(&inline)]);
+    CORAY.ok(&on("stats", scene, view, &["--triangles", "inline", "--json", s(&inline)]));
     let vi: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&inline).unwrap()).unwrap();
     assert_eq!(vi["transfers"]["held_triangle_bytes"].as_u64(), Some(0));
     assert!(vi["transfers"]["bytes_to_coprocessor"].as_u64().unwrap() > 2 * sent);
@@ -421,23 +352,23 @@ fn deferred_render_stats_and_kernel_bench() {
         assert_eq!(ph[k].as_u64().unwrap(), want, "{k}");
     }
 
-    let out = ok(&["bench", "kernel", "--runs", "1"]);
+    let out = CORAY.ok(&["bench", "kernel", "--runs", "1"]);
     let lines: Vec<serde_json::Value> =
         out.lines().filter(|l| l.starts_with('{')).map(|l| serde_json::from_str(l).unwrap()).collect();
     assert!(lines.len() >= 2, "{out}");
     assert!(lines.iter().all(|l| l["tests_per_second"].as_f64().unwrap() > 0.0));
     // One level, the any-hit program: its two lines (one thread, all); a level that does not
     // exist is refused with the ones that do.
-    let out = ok(&["bench", "kernel", "--runs", "1", "--level", "fast-scalar", "--any-hit"]);
+    let out = CORAY.ok(&["bench", "kernel", "--runs", "1", "--level", "fast-scalar", "--any-hit"]);
     let lines: Vec<serde_json::Value> =
         out.lines().filter(|l| l.starts_with('{')).map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 2, "{out}");
     assert!(lines
         .iter()
         .all(|l| l["kernel"] == "fast-scalar" && l["program"] == "any-hit" && l["exact"] == false));
-    fails(&["bench", "kernel", "--level", "avx1024"], "fast-scalar");
+    CORAY.fails(&["bench", "kernel", "--level", "avx1024"], "fast-scalar");
     // A batch shape of its own.
-    let out = ok(&[
+    let out = CORAY.ok(&[
         "bench",
         "kernel",
         "--runs",
@@ -456,7 +387,7 @@ fn deferred_render_stats_and_kernel_bench() {
         "{out}"
     );
     // (A usage error, clap's exit status 2.)
-    let o = coray(&["bench", "kernel", "--batch-rays", "0"]);
+    let o = CORAY.run(&["bench", "kernel", "--batch-rays", "0"]);
     assert!(o.status.code() == Some(2) && String::from_utf8_lossy(&o.stderr).contains("--batch-rays"));
 }
 
@@ -465,12 +396,11 @@ fn deferred_render_stats_and_kernel_bench() {
 #[cfg(feature = "gpu")]
 #[test]
 fn gpu_backend_without_a_driver() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "24x18", "--multisample", "0"]);
-    let (scene, view) = (d.join("dragons.scene"), d.join("dragons.view"));
+    let g = CORAY.gen("dragons", &["--detail", "0.02", "--size", "24x18", "--multisample", "0"]);
+    let (d, scene, view) = (g.dir(), &g.scene, &g.view);
     let no_driver = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_coray"))
+        CORAY
+            .command()
             .args(args)
             .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
             .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
@@ -478,34 +408,14 @@ fn gpu_backend_without_a_driver() {
             .output()
             .unwrap()
     };
-    let o = no_driver(&[
-        "render",
-        "--backend",
-        "gpu",
-        "-s",
-        s(&scene),
-        "-v",
-        s(&view),
-        "-o",
-        s(&d.join("g.hdfb")),
-    ]);
+    let o = no_driver(&on("render", scene, view, &["--backend", "gpu", "-o", s(&d.join("g.hdfb"))]));
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("no adapter") && err.contains("mesa-vulkan-drivers"), "{err}");
-    let o = no_driver(&[
-        "render",
-        "--backend",
-        "auto",
-        "-s",
-        s(&scene),
-        "-v",
-        s(&view),
-        "-o",
-        s(&d.join("a.hdfb")),
-    ]);
+    let o = no_driver(&on("render", scene, view, &["--backend", "auto", "-o", s(&d.join("a.hdfb"))]));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success() && err.contains("using the CPU co-processor"), "{err}");
-    ok(&["render", "--deferred", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("c.hdfb"))]);
+    CORAY.ok(&on("render", scene, view, &["--deferred", "-o", s(&d.join("c.hdfb"))]));
     assert_eq!(std::fs::read(d.join("a.hdfb")).unwrap(), std::fs::read(d.join("c.hdfb")).unwrap());
 }
 
@@ -513,24 +423,11 @@ fn gpu_backend_without_a_driver() {
 /// `--accel` choice; `export` writes a flat file whose layout walks to its exact length.
 #[test]
 fn rays_accel_choices_and_export() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    ok(&["gen", "colony", "-o", s(d), "--detail", "0.05", "--size", "48x32", "--multisample", "0"]);
-    let (scene, view) = (d.join("colony.scene"), d.join("colony.view"));
+    let g = CORAY.gen("colony", &["--detail", "0.05", "--size", "48x32", "--multisample", "0"]);
+    let (d, scene, view) = (g.dir(), &g.scene, &g.view);
     let (rays, shadow) = (d.join("p.npy"), d.join("s.npy"));
-    let out = ok(&[
-        "rays",
-        "-s",
-        s(&scene),
-        "-v",
-        s(&view),
-        "--multisample",
-        "1",
-        "-o",
-        s(&rays),
-        "--shadow",
-        s(&shadow),
-    ]);
+    let out =
+        CORAY.ok(&on("rays", scene, view, &["--multisample", "1", "-o", s(&rays), "--shadow", s(&shadow)]));
     assert!(out.contains(&format!("wrote {} camera rays", 48 * 32 * 4)), "{out}");
     let p = coray_formats::npy::read_npy_f32(&rays, 8).unwrap();
     assert_eq!(p.rows, 48 * 32 * 4);
@@ -543,10 +440,10 @@ fn rays_accel_choices_and_export() {
             d.join(format!("i-{accel}.npy")),
             d.join(format!("o-{accel}.npy")),
         );
-        ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&h), "--ids", s(&i), "--accel", accel]);
-        ok(&["trace", "-s", s(&scene), "--rays", s(&shadow), "-o", s(&o), "--occlusion", "--accel", accel]);
+        CORAY.ok(&trace(scene, &rays, &h, &["--ids", s(&i), "--accel", accel]));
+        CORAY.ok(&trace(scene, &shadow, &o, &["--occlusion", "--accel", accel]));
         let img = d.join(format!("r-{accel}.hdfb"));
-        ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&img), "--accel", accel]);
+        CORAY.ok(&on("render", scene, view, &["-o", s(&img), "--accel", accel]));
         answers.push([h, i, o, img].map(|f| std::fs::read(f).unwrap()));
     }
     for a in &answers[1..] {
@@ -555,7 +452,7 @@ fn rays_accel_choices_and_export() {
     // The stored BVHs meshconv wrote were mapped; damaged ones are rebuilt with a warning and
     // the answers stay the same.
     let h = d.join("h-stored.npy");
-    let out = ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&h)]);
+    let out = CORAY.ok(&trace(scene, &rays, &h, &[]));
     assert!(!out.contains("warning") && !out.contains("\"stored_bvhs\":0"), "{out}");
     let bvhs: Vec<_> = std::fs::read_dir(d)
         .unwrap()
@@ -567,46 +464,36 @@ fn rays_accel_choices_and_export() {
     let n = b.len();
     b[n - 1] ^= 0x10;
     std::fs::write(&bvhs[0], &b).unwrap();
-    let out = ok(&["trace", "-s", s(&scene), "--rays", s(&rays), "-o", s(&h)]);
+    let out = CORAY.ok(&trace(scene, &rays, &h, &[]));
     assert!(
         out.contains("warning") && out.contains("payload checksum") && out.contains("from its blob"),
         "{out}"
     );
     assert!(std::fs::read(&h).unwrap() == answers[0][0]);
     let nb = d.join("nobvh");
-    ok(&["meshconv", s(&d.join("hull0.3ds")), "-o", s(&nb.join("hull.object")), "--no-bvh"]);
+    CORAY.ok(&["meshconv", s(&d.join("hull0.3ds")), "-o", s(&nb.join("hull.object")), "--no-bvh"]);
     assert!(std::fs::read_dir(&nb).unwrap().all(|e| e
         .unwrap()
         .path()
         .extension()
         .is_none_or(|e| e != "bvh")));
     // `coray bvh` adds them afterwards, and keeps trees that match.
-    let out = ok(&["bvh", s(&nb.join("hull.object"))]);
+    let out = CORAY.ok(&["bvh", s(&nb.join("hull.object"))]);
     assert!(out.contains("1 BVH(s) built and stored, 0 already stored"), "{out}");
     let obj = coray_formats::object::read_object(&nb.join("hull.object")).unwrap();
     let m = &obj.meshes[0];
     let blob = coray_formats::blob::MeshBlob::open(&m.blob_path, None).unwrap();
     let w = coray_accel::bvh::Width::best();
     assert!(coray_accel::bvh::MeshBvh::load(m.bvh_path.as_ref().unwrap(), &blob, w).is_ok());
-    let out = ok(&["bvh", s(&nb.join("hull.object"))]);
+    let out = CORAY.ok(&["bvh", s(&nb.join("hull.object"))]);
     assert!(out.contains("0 BVH(s) built and stored, 1 already stored"), "{out}");
-    fails(&["bvh", s(&nb.join("missing.object"))], "missing.object");
-    let bad = coray(&[
-        "trace",
-        "-s",
-        s(&scene),
-        "--rays",
-        s(&rays),
-        "-o",
-        s(&d.join("x.npy")),
-        "--accel",
-        "octree",
-    ]);
+    CORAY.fails(&["bvh", s(&nb.join("missing.object"))], "missing.object");
+    let bad = CORAY.run(&trace(scene, &rays, &d.join("x.npy"), &["--accel", "octree"]));
     assert_eq!(bad.status.code(), Some(2), "a bad --accel is a usage error");
     assert!(String::from_utf8_lossy(&bad.stderr).contains("expected grid or bvh"));
 
     let flat = d.join("colony.flat");
-    ok(&["export", "-s", s(&scene), "-o", s(&flat)]);
+    CORAY.ok(&["export", "-s", s(scene), "-o", s(&flat)]);
     let b = std::fs::read(&flat).unwrap();
     let u = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap()) as usize;
     assert_eq!(&b[..8], b"CORAYFLT");
@@ -629,24 +516,39 @@ fn rays_accel_choices_and_export() {
 #[cfg(not(feature = "rtl-sim"))]
 #[test]
 fn rtl_sim_backend_without_the_feature() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.02", "--size", "24x18", "--multisample", "0"]);
-    let (scene, view) = (d.join("dragons.scene"), d.join("dragons.view"));
-    fails(
-        &[
-            "render",
-            "--deferred",
-            "--backend",
-            "rtl-sim",
-            "-s",
-            s(&scene),
-            "-v",
-            s(&view),
-            "-o",
-            s(&d.join("a.hdfb")),
-        ],
+    let g = CORAY.gen("dragons", &["--detail", "0.02", "--size", "24x18", "--multisample", "0"]);
+    let (d, scene, view) = (g.dir(), &g.scene, &g.view);
+    CORAY.fails(
+        &on("render", scene, view, &["--deferred", "--backend", "rtl-sim", "-o", s(&d.join("a.hdfb"))]),
         "--features rtl-sim",
     );
     assert!(!d.join("a.hdfb").exists());
+}
+
+/// The help names every backend and says what the generated scenes hold (no dragon in
+/// "dragons").
+#[test]
+fn help_lists_the_backends_and_the_scenes_contents() {
+    let render = CORAY.ok(&["render", "--help"]);
+    for b in [
+        "cpu",
+        "cpu-avx512",
+        "cpu-avx2",
+        "cpu-scalar",
+        "cpu-fast",
+        "cpu-fast-avx512",
+        "cpu-fast-avx2",
+        "cpu-fast-scalar",
+        "cpu-narrow",
+        "gpu",
+        "gpu-wavefront",
+        "rtl-sim",
+        "auto",
+    ] {
+        assert!(render.contains(&format!("- {b}:")), "render --help lacks backend {b}: {render}");
+    }
+    let gen = CORAY.ok(&["gen", "--help"]);
+    for want in ["no dragon", "torus knot", "blob", "terrain", "real-models.sh", "colony", "hulls"] {
+        assert!(gen.contains(want), "gen --help lacks \"{want}\": {gen}");
+    }
 }

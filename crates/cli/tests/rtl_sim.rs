@@ -6,28 +6,16 @@
 //! `cargo test -p coray --features rtl-sim --test rtl_sim`.
 #![cfg(feature = "rtl-sim")]
 
-use std::path::Path;
-use std::process::Command;
+use coray_testkit::cli::{on, s, Coray};
 
-fn ok(args: &[&str]) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_coray")).args(args).output().expect("runs");
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(o.status.success(), "coray {args:?} failed: {err}");
-    err + &String::from_utf8_lossy(&o.stdout)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+const CORAY: Coray = Coray::new(env!("CARGO_BIN_EXE_coray"));
 
 #[test]
 fn rtl_sim_renders_the_cpu_image_and_counts_cycles() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    ok(&["gen", "dragons", "-o", s(d), "--detail", "0.03", "--size", "48x36", "--multisample", "0"]);
-    let (scene, view) = (d.join("dragons.scene"), d.join("dragons.view"));
+    let g = CORAY.gen("dragons", &["--detail", "0.03", "--size", "48x36", "--multisample", "0"]);
+    let (d, scene, view) = (g.dir(), &g.scene, &g.view);
     let render = |backend: &str, out: &str| {
-        let mut args = vec!["render", "-s", s(&scene), "-v", s(&view), "-o"];
+        let mut args = on("render", scene, view, &["-o"]);
         let path = d.join(out);
         args.push(s(&path));
         if !backend.is_empty() {
@@ -35,13 +23,13 @@ fn rtl_sim_renders_the_cpu_image_and_counts_cycles() {
         }
         // Small tasks, so that a render takes several and the ping-pong slots are used.
         args.extend(["--task-bytes", "65536"]);
-        let log = ok(&args);
+        let log = CORAY.ok(&args);
         (std::fs::read(&path).unwrap(), log)
     };
     let (rtl, log) = render("rtl-sim", "rtl.hdfb");
     assert!(log.contains("rtl-sim"), "{log}");
     let direct = {
-        ok(&["render", "-s", s(&scene), "-v", s(&view), "-o", s(&d.join("direct.hdfb"))]);
+        CORAY.ok(&on("render", scene, view, &["-o", s(&d.join("direct.hdfb"))]));
         std::fs::read(d.join("direct.hdfb")).unwrap()
     };
     if log.contains("narrow format") {
@@ -59,20 +47,12 @@ fn rtl_sim_renders_the_cpu_image_and_counts_cycles() {
     assert!(img.data.iter().any(|&v| v > 0.0), "black image");
 
     let json = d.join("stats.json");
-    let out = ok(&[
+    let out = CORAY.ok(&on(
         "stats",
-        "--backend",
-        "rtl-sim",
-        "--no-direct",
-        "--task-bytes",
-        "65536",
-        "-s",
-        s(&scene),
-        "-v",
-        s(&view),
-        "--json",
-        s(&json),
-    ]);
+        scene,
+        view,
+        &["--backend", "rtl-sim", "--no-direct", "--task-bytes", "65536", "--json", s(&json)],
+    ));
     assert!(out.contains("co-processor clock cycles") && out.contains("projected tests per second"), "{out}");
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let c = &v["cycles"];

@@ -101,16 +101,14 @@ impl CpuCoprocessor {
 }
 
 impl Coprocessor for CpuCoprocessor {
+    crate::worker_methods!(worker);
+
     fn name(&self) -> String {
         format!("cpu-{}", self.level.name())
     }
 
     fn bundles(&self) -> Bundles {
         Bundles { rays: 8, tris: 1 }
-    }
-
-    fn slots(&self) -> usize {
-        self.worker.slots()
     }
 
     fn max_task_bytes(&self) -> usize {
@@ -123,22 +121,6 @@ impl Coprocessor for CpuCoprocessor {
         } else {
             23
         }
-    }
-
-    fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError> {
-        self.worker.start(id, task)
-    }
-
-    fn poll(&mut self) -> Result<Option<Completed>, CoprocError> {
-        self.worker.poll()
-    }
-
-    fn wait(&mut self) -> Result<Completed, CoprocError> {
-        self.worker.wait()
-    }
-
-    fn in_flight(&self) -> usize {
-        self.worker.in_flight()
     }
 
     /// Holds `held` (no copy: the co-processor works in the host's memory).

@@ -24,17 +24,19 @@
 //!
 //! The edge tolerance is the reference's ([`coray_geom::EDGE_EPS`], scaled by `|den|`). Every
 //! level of this kernel ([`fast_ray`] in scalar with `f32::mul_add`, the AVX2 and AVX-512
-//! loops) performs the same IEEE operations, so they agree with each other to the bit; against
-//! the exact kernel hits agree except within rounding of an edge or of a tie in `t`, and `t`,
-//! `u`, `v` differ by a few units in the last place (tested in `tests/kernels.rs` with stated
-//! tolerances).
+//! loops) performs the same IEEE operations (`coray_geom::mt::fused_numerators` and
+//! `fused_accepts`, written once for every width), so they agree with each other to the bit;
+//! against the exact kernel hits agree except within rounding of an edge or of a tie in `t`,
+//! and `t`, `u`, `v` differ by a few units in the last place (tested in `tests/kernels.rs` with
+//! stated tolerances).
 
-use crate::kernel::Level;
-use crate::protocol::{BatchHeader, Program, TaskView, WireHit, RAY_WORDS, TRI_WORDS};
-use coray_geom::EDGE_EPS;
+use crate::bundle::{ray_at, Kernel, Two, Widths};
+use crate::level::Level;
+use crate::protocol::{BatchHeader, Program, TaskView, WireHit, TRI_WORDS};
+use coray_geom::mt::{fused_accepts, fused_numerators, FUSED_WORDS};
 
 /// Floats per prepared triangle: `a`, `e1`, `-e2`, `n`.
-pub const PRE_WORDS: usize = 12;
+pub const PRE_WORDS: usize = FUSED_WORDS;
 
 /// Floating-point operations in one test of this kernel, counted as [`crate::peak::FLOPS_PER_TEST`]
 /// counts the exact one (a fused multiply-add as 2, compares as none): `s` (3), the cross
@@ -42,8 +44,6 @@ pub const PRE_WORDS: usize = 12;
 /// `-eps |den|`, `(1 + eps) |den|`, `tmin |den|` (1 each), `U + V` (1) and the closer-hit
 /// difference (a product and a fused one, 3).
 pub const FAST_FLOPS_PER_TEST: f64 = 3.0 + 9.0 + 4.0 * 5.0 + 3.0 + 1.0 + 3.0;
-
-const HI: f32 = 1.0 + EDGE_EPS;
 
 /// The prepared triangles of a batch. Always inlined, so that [`run_bundles`]'s copy compiled
 /// with FMA fuses (not a call to the library's `fmaf` per product).
@@ -73,42 +73,11 @@ pub fn prepare(tris: &[f32]) -> Vec<f32> {
 }
 
 /// The numerators of one ray against one prepared triangle, the sign of `den` folded in:
-/// `(U, V, T, |den|)`.
+/// `(U, V, T, |den|)` ([`coray_geom::mt::fused_numerators`] in one lane).
 #[inline(always)]
 fn pair(o: [f32; 3], d: [f32; 3], t: &[f32]) -> (f32, f32, f32, f32) {
-    let s = [t[0] - o[0], t[1] - o[1], t[2] - o[2]];
-    let c = [
-        d[1].mul_add(s[2], -(d[2] * s[1])),
-        d[2].mul_add(s[0], -(d[0] * s[2])),
-        d[0].mul_add(s[1], -(d[1] * s[0])),
-    ];
-    let dot = |x: &[f32], y: [f32; 3]| x[2].mul_add(y[2], x[1].mul_add(y[1], x[0] * y[0]));
-    let den = dot(&t[9..12], d);
-    let un = dot(&t[6..9], c);
-    let vn = dot(&t[3..6], c);
-    let tn = dot(&t[9..12], s);
-    let sign = den.to_bits() & 0x8000_0000;
-    let flip = |x: f32| f32::from_bits(x.to_bits() ^ sign);
-    (flip(un), flip(vn), flip(tn), f32::from_bits(den.to_bits() & 0x7fff_ffff))
-}
-
-/// Whether `(U, V, T, |den|)` is a hit within `[tmin, ...)` and closer than the best so far
-/// (`best_t / best_a`). The SIMD loop computes exactly these operations (`min` as `vminps`: the
-/// second operand unless the first is smaller).
-#[inline(always)]
-fn accepts(p: (f32, f32, f32, f32), tmin: f32, best_t: f32, best_a: f32) -> bool {
-    let (u, v, t, a) = p;
-    let lo = a * -EDGE_EPS;
-    let min = if u < v { u } else { v };
-    let diff = t.mul_add(best_a, -(best_t * a));
-    a < f32::INFINITY && min >= lo && u + v <= a * HI && t >= tmin * a && diff < 0.0
-}
-
-/// Ray `k` of a SoA bundle of `rb` rays: origin, direction, `tmin`, `tmax`.
-#[inline(always)]
-fn ray_at(bundle: &[f32], rb: usize, k: usize) -> ([f32; 3], [f32; 3], f32, f32) {
-    let f = |field: usize| bundle[field * rb + k];
-    ([f(0), f(1), f(2)], [f(3), f(4), f(5)], f(6), f(7))
+    // SAFETY: `f32` lanes need no processor features.
+    unsafe { fused_numerators::<f32>(&o, &d, t) }
 }
 
 /// The answer from the winning numerators `(U, V, T, |den|)`: `t` clamped into `[tmin, tmax]`
@@ -138,7 +107,8 @@ pub fn fast_ray(o: [f32; 3], d: [f32; 3], tmin: f32, tmax: f32, pre: &[f32], any
     for (j, t) in pre.chunks_exact(PRE_WORDS).enumerate() {
         tests += 1;
         let p = pair(o, d, t);
-        if accepts(p, tmin, best_t, best_a) {
+        // SAFETY: `f32` lanes need no processor features.
+        if unsafe { fused_accepts::<f32>(p, tmin, best_t, best_a) } {
             (best_t, best_a, best) = (p.2, p.3, Some((p, j)));
             if any {
                 break;
@@ -146,26 +116,6 @@ pub fn fast_ray(o: [f32; 3], d: [f32; 3], tmin: f32, tmax: f32, pre: &[f32], any
         }
     }
     (best.map_or(WireHit::MISS, |(p, j)| finish(p, tmin, tmax, j)), tests)
-}
-
-/// Whether the AVX-512 level of this kernel runs here (it needs AVX-512F and FMA).
-pub fn avx512_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
-}
-
-/// Whether the AVX2 level of this kernel runs here (it needs AVX2 and FMA).
-pub fn avx2_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
 }
 
 /// [`crate::kernel::run_bundles`] for this kernel: rays `[first_bundle, first_bundle +
@@ -179,8 +129,6 @@ pub fn run_bundles(
     level: Level,
     out: &mut [WireHit],
 ) -> u64 {
-    let rb = view.bundles.rays as usize;
-    let rays = view.rays(h);
     let any = view.program == Program::AnyHit;
     #[cfg(target_arch = "x86_64")]
     let fma = std::arch::is_x86_feature_detected!("fma");
@@ -190,72 +138,69 @@ pub fn run_bundles(
     let pre = if fma { unsafe { x86::prepare_fma(view.tris(h)) } } else { prepare(view.tris(h)) };
     #[cfg(not(target_arch = "x86_64"))]
     let pre = prepare(view.tris(h));
-    let mut tests = 0u64;
-    let mut b = first_bundle;
-    let end = first_bundle + n_bundles;
-    while b < end {
-        let lanes = (h.ray_count as usize - b * rb).min(rb);
-        let o = (b - first_bundle) * rb;
-        let bundle = &rays[b * rb * RAY_WORDS..(b + 1) * rb * RAY_WORDS];
-        #[cfg(target_arch = "x86_64")]
-        if level == Level::FastAvx512 && rb == 8 {
-            // Two bundles of eight per loop (the last one alone, its upper half padding).
-            let two = b + 1 < end;
-            let lanes2 = if two { (h.ray_count as usize - (b + 1) * rb).min(rb) } else { 0 };
-            let next = if two { &rays[(b + 1) * rb * RAY_WORDS..(b + 2) * rb * RAY_WORDS] } else { bundle };
-            let mut res = [WireHit::MISS; 16];
-            let done = unsafe {
-                if any {
-                    x86::bundle16::<true>(bundle, next, lanes, lanes2, &pre, &mut res)
-                } else {
-                    x86::bundle16::<false>(bundle, next, lanes, lanes2, &pre, &mut res)
-                }
-            };
-            tests += done * (lanes + lanes2) as u64;
-            out[o..o + lanes].copy_from_slice(&res[..lanes]);
-            if two {
-                out[o + rb..o + rb + lanes2].copy_from_slice(&res[8..8 + lanes2]);
-            }
-            b += if two { 2 } else { 1 };
-            continue;
-        }
-        #[cfg(target_arch = "x86_64")]
-        if level == Level::FastAvx2 && rb == 8 {
-            let mut res = [WireHit::MISS; 8];
-            let done = unsafe {
-                if any {
-                    x86::bundle8::<true>(bundle, lanes, &pre, &mut res)
-                } else {
-                    x86::bundle8::<false>(bundle, lanes, &pre, &mut res)
-                }
-            };
-            tests += done * lanes as u64;
-            out[o..o + lanes].copy_from_slice(&res[..lanes]);
-            b += 1;
-            continue;
-        }
-        for k in 0..lanes {
-            let (org, dir, tmin, tmax) = ray_at(bundle, rb, k);
-            #[cfg(target_arch = "x86_64")]
-            let (hit, n) = if fma {
-                unsafe { x86::fast_ray_fma(org, dir, tmin, tmax, &pre, any) }
+    let widths =
+        Widths { sixteen: level == Level::FastAvx512, lone_sixteen: true, eight: level == Level::FastAvx2 };
+    #[cfg(target_arch = "x86_64")]
+    let mut kernel = Fast { pre: &pre, any, fma };
+    #[cfg(not(target_arch = "x86_64"))]
+    let mut kernel = Fast { pre: &pre, any };
+    crate::bundle::walk(view, h, first_bundle, n_bundles, widths, &mut kernel, out)
+}
+
+/// This kernel over one batch's prepared triangles, as the bundle walk takes it.
+struct Fast<'a> {
+    pre: &'a [f32],
+    any: bool,
+    /// Whether the processor has FMA (for the copy of [`fast_ray`] compiled with it).
+    #[cfg(target_arch = "x86_64")]
+    fma: bool,
+}
+
+impl Kernel for Fast<'_> {
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    fn sixteen(&mut self, two: Two<'_>, res: &mut [WireHit; 16]) -> u64 {
+        // SAFETY: the walk takes sixteen lanes only at the AVX-512 level, which the caller
+        // found available.
+        unsafe {
+            if self.any {
+                x86::bundle16::<true>(two.r0, two.r1, two.lanes0, two.lanes1, self.pre, res)
             } else {
-                fast_ray(org, dir, tmin, tmax, &pre, any)
-            };
-            #[cfg(not(target_arch = "x86_64"))]
-            let (hit, n) = fast_ray(org, dir, tmin, tmax, &pre, any);
-            out[o + k] = hit;
-            tests += n;
+                x86::bundle16::<false>(two.r0, two.r1, two.lanes0, two.lanes1, self.pre, res)
+            }
         }
-        b += 1;
     }
-    let _ = level;
-    tests
+
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    fn eight(&mut self, r: &[f32], lanes: usize, res: &mut [WireHit; 8]) -> u64 {
+        // SAFETY: the walk takes eight lanes only at the AVX2 level, which the caller found
+        // available.
+        unsafe {
+            if self.any {
+                x86::bundle8::<true>(r, lanes, self.pre, res)
+            } else {
+                x86::bundle8::<false>(r, lanes, self.pre, res)
+            }
+        }
+    }
+
+    #[inline]
+    fn one(&mut self, bundle: &[f32], rb: usize, k: usize) -> (WireHit, u64) {
+        let (org, dir, tmin, tmax) = ray_at(bundle, rb, k);
+        // SAFETY: the copy compiled with FMA runs only where the processor has it.
+        #[cfg(target_arch = "x86_64")]
+        if self.fma {
+            return unsafe { x86::fast_ray_fma(org, dir, tmin, tmax, self.pre, self.any) };
+        }
+        fast_ray(org, dir, tmin, tmax, self.pre, self.any)
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::*;
+    use crate::bundle::x86::{load16, load8, padding8};
     use std::arch::x86_64::*;
 
     /// [`prepare`] compiled with FMA.
@@ -287,46 +232,21 @@ mod x86 {
         pre: &[f32],
         out: &mut [WireHit; 8],
     ) -> u64 {
-        let ld = |f: usize| _mm256_loadu_ps(r[f * 8..f * 8 + 8].as_ptr());
-        let (ox, oy, oz, dx, dy, dz, tmin) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6));
+        let ld = |f: usize| load8(r, f);
+        let (o, d, tmin) = ([ld(0), ld(1), ld(2)], [ld(3), ld(4), ld(5)], ld(6));
         let up: [f32; 8] = std::array::from_fn(|k| r[56 + k].next_up());
         let mut best_t = _mm256_loadu_ps(up.as_ptr());
         let mut best_a = _mm256_set1_ps(1.0);
         let mut best_i = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
         let mut jv = _mm256_set1_epi32(-1);
         // Padding lanes count as having a hit: any-hit stops when every real ray has one.
-        let pad: [i32; 8] = std::array::from_fn(|k| if k < lanes { 0 } else { -1 });
-        let mut has = _mm256_castsi256_ps(_mm256_loadu_si256(pad.as_ptr() as *const __m256i));
-        let zero = _mm256_setzero_ps();
-        let sign = _mm256_set1_ps(-0.0);
-        let inf = _mm256_set1_ps(f32::INFINITY);
-        let neps = _mm256_set1_ps(-EDGE_EPS);
-        let hi = _mm256_set1_ps(HI);
+        let mut has = padding8(lanes);
         let mut tests = (pre.len() / PRE_WORDS) as u64;
         for (j, t) in pre.chunks_exact(PRE_WORDS).enumerate() {
-            let s = _mm256_set1_ps;
-            let sx = _mm256_sub_ps(s(t[0]), ox);
-            let sy = _mm256_sub_ps(s(t[1]), oy);
-            let sz = _mm256_sub_ps(s(t[2]), oz);
-            let cx = _mm256_fmsub_ps(dy, sz, _mm256_mul_ps(dz, sy));
-            let cy = _mm256_fmsub_ps(dz, sx, _mm256_mul_ps(dx, sz));
-            let cz = _mm256_fmsub_ps(dx, sy, _mm256_mul_ps(dy, sx));
-            let (nx, ny, nz) = (s(t[9]), s(t[10]), s(t[11]));
-            let den = _mm256_fmadd_ps(dz, nz, _mm256_fmadd_ps(dy, ny, _mm256_mul_ps(dx, nx)));
-            let un = _mm256_fmadd_ps(s(t[8]), cz, _mm256_fmadd_ps(s(t[7]), cy, _mm256_mul_ps(s(t[6]), cx)));
-            let vn = _mm256_fmadd_ps(s(t[5]), cz, _mm256_fmadd_ps(s(t[4]), cy, _mm256_mul_ps(s(t[3]), cx)));
-            let tn = _mm256_fmadd_ps(nz, sz, _mm256_fmadd_ps(ny, sy, _mm256_mul_ps(nx, sx)));
-            let sg = _mm256_and_ps(den, sign);
-            let (u, v, tt) = (_mm256_xor_ps(un, sg), _mm256_xor_ps(vn, sg), _mm256_xor_ps(tn, sg));
-            let a = _mm256_andnot_ps(sign, den);
-            let mut ok = _mm256_cmp_ps(a, inf, _CMP_LT_OQ);
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_min_ps(u, v), _mm256_mul_ps(a, neps), _CMP_GE_OQ));
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_add_ps(u, v), _mm256_mul_ps(a, hi), _CMP_LE_OQ));
-            ok = _mm256_and_ps(ok, _mm256_cmp_ps(tt, _mm256_mul_ps(tmin, a), _CMP_GE_OQ));
-            let diff = _mm256_fmsub_ps(tt, best_a, _mm256_mul_ps(best_t, a));
-            let closer = _mm256_and_ps(ok, _mm256_cmp_ps(diff, zero, _CMP_LT_OQ));
-            best_t = _mm256_blendv_ps(best_t, tt, closer);
-            best_a = _mm256_blendv_ps(best_a, a, closer);
+            let p = fused_numerators::<__m256>(&o, &d, t);
+            let closer = fused_accepts(p, tmin, best_t, best_a);
+            best_t = _mm256_blendv_ps(best_t, p.2, closer);
+            best_a = _mm256_blendv_ps(best_a, p.3, closer);
             // The triangle's index counted in a vector (no move from an integer register).
             jv = _mm256_sub_epi32(jv, _mm256_set1_epi32(-1));
             best_i = _mm256_blendv_ps(best_i, _mm256_castsi256_ps(jv), closer);
@@ -392,50 +312,20 @@ mod x86 {
         pre: &[f32],
         out: &mut [WireHit; 16],
     ) -> u64 {
-        let ld = |f: usize| crate::kernel::x86::load16(r0, r1, f);
-        let (ox, oy, oz, dx, dy, dz, tmin) = (ld(0), ld(1), ld(2), ld(3), ld(4), ld(5), ld(6));
+        let ld = |f: usize| load16(r0, r1, f);
+        let (o, d, tmin) = ([ld(0), ld(1), ld(2)], [ld(3), ld(4), ld(5)], ld(6));
         let mut best_t = next_up(ld(7));
         let mut best_a = _mm512_set1_ps(1.0);
         let mut best_i = _mm512_set1_epi32(-1);
         let mut jv = _mm512_set1_epi32(-1);
-        let real: __mmask16 = ((1u32 << lanes0) - 1) as u16 | ((((1u32 << lanes1) - 1) as u16) << 8);
         // Padding lanes count as having a hit: any-hit stops when every real ray has one.
-        let mut has: __mmask16 = !real;
-        let zero = _mm512_setzero_ps();
-        let inf = _mm512_set1_ps(f32::INFINITY);
-        let sign = _mm512_set1_epi32(i32::MIN);
-        let neps = _mm512_set1_ps(-EDGE_EPS);
-        let hi = _mm512_set1_ps(HI);
+        let mut has: __mmask16 = !crate::bundle::real16(lanes0, lanes1);
         let mut tests = (pre.len() / PRE_WORDS) as u64;
         for (j, t) in pre.chunks_exact(PRE_WORDS).enumerate() {
-            let s = _mm512_set1_ps;
-            let sx = _mm512_sub_ps(s(t[0]), ox);
-            let sy = _mm512_sub_ps(s(t[1]), oy);
-            let sz = _mm512_sub_ps(s(t[2]), oz);
-            let cx = _mm512_fmsub_ps(dy, sz, _mm512_mul_ps(dz, sy));
-            let cy = _mm512_fmsub_ps(dz, sx, _mm512_mul_ps(dx, sz));
-            let cz = _mm512_fmsub_ps(dx, sy, _mm512_mul_ps(dy, sx));
-            let (nx, ny, nz) = (s(t[9]), s(t[10]), s(t[11]));
-            let den = _mm512_fmadd_ps(dz, nz, _mm512_fmadd_ps(dy, ny, _mm512_mul_ps(dx, nx)));
-            let un = _mm512_fmadd_ps(s(t[8]), cz, _mm512_fmadd_ps(s(t[7]), cy, _mm512_mul_ps(s(t[6]), cx)));
-            let vn = _mm512_fmadd_ps(s(t[5]), cz, _mm512_fmadd_ps(s(t[4]), cy, _mm512_mul_ps(s(t[3]), cx)));
-            let tn = _mm512_fmadd_ps(nz, sz, _mm512_fmadd_ps(ny, sy, _mm512_mul_ps(nx, sx)));
-            // x ^ (den & sign) in one instruction (truth table 0xf0 ^ (0xcc & 0xaa) = 0x78).
-            let dbits = _mm512_castps_si512(den);
-            let flip = |x: __m512| {
-                _mm512_castsi512_ps(_mm512_ternarylogic_epi32(_mm512_castps_si512(x), dbits, sign, 0x78))
-            };
-            let (u, v, tt) = (flip(un), flip(vn), flip(tn));
-            let a = _mm512_abs_ps(den);
-            // An infinite or NaN |den|: no hit (a zero one fails the tests below).
-            let mut ok = _mm512_cmp_ps_mask(a, inf, _CMP_LT_OQ);
-            ok = _mm512_mask_cmp_ps_mask(ok, _mm512_min_ps(u, v), _mm512_mul_ps(a, neps), _CMP_GE_OQ);
-            ok = _mm512_mask_cmp_ps_mask(ok, _mm512_add_ps(u, v), _mm512_mul_ps(a, hi), _CMP_LE_OQ);
-            ok = _mm512_mask_cmp_ps_mask(ok, tt, _mm512_mul_ps(tmin, a), _CMP_GE_OQ);
-            let diff = _mm512_fmsub_ps(tt, best_a, _mm512_mul_ps(best_t, a));
-            let closer = _mm512_mask_cmp_ps_mask(ok, diff, zero, _CMP_LT_OQ);
-            best_t = _mm512_mask_blend_ps(closer, best_t, tt);
-            best_a = _mm512_mask_blend_ps(closer, best_a, a);
+            let p = fused_numerators::<__m512>(&o, &d, t);
+            let closer = fused_accepts(p, tmin, best_t, best_a);
+            best_t = _mm512_mask_blend_ps(closer, best_t, p.2);
+            best_a = _mm512_mask_blend_ps(closer, best_a, p.3);
             jv = _mm512_sub_epi32(jv, _mm512_set1_epi32(-1));
             best_i = _mm512_mask_blend_epi32(closer, best_i, jv);
             if ANY {
@@ -459,7 +349,7 @@ mod x86 {
 mod tests {
     #[test]
     fn simd_next_up_is_f32_next_up() {
-        if !super::avx512_available() {
+        if !crate::level::fast_avx512_available() {
             eprintln!("no AVX-512 here: skipped");
             return;
         }

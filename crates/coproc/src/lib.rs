@@ -19,10 +19,12 @@
 //! assert_eq!((done.id, done.results[0].index, done.results[0].t), (1, 0, 1.0));
 //! ```
 
+mod bundle;
 pub mod cpu;
 pub mod fast;
 pub mod kernel;
 pub mod lanes;
+pub mod level;
 pub mod peak;
 pub mod protocol;
 pub mod worker;

@@ -17,58 +17,61 @@ const ITERS: u64 = 4_000_000;
 mod x86 {
     use std::arch::x86_64::*;
 
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn fma512(iters: u64, seed: f32) -> f32 {
-        let m = _mm512_set1_ps(0.999_999);
-        let a = _mm512_set1_ps(seed * 1e-7);
-        let mut acc = [_mm512_set1_ps(seed); 12];
-        for _ in 0..iters {
-            for x in acc.iter_mut() {
-                *x = _mm512_fmadd_ps(*x, m, a);
+    /// One peak loop: 12 independent accumulators, each stepped `iters` times by
+    /// `$step(x, m, a)`, then summed to one lane by `$reduce`.
+    macro_rules! peak_loop {
+        ($name:ident, $feature:literal, $set1:ident, $zero:ident, $add:ident,
+         |$x:ident, $m:ident, $a:ident| $step:expr, |$s:ident| $reduce:expr) => {
+            #[target_feature(enable = $feature)]
+            pub unsafe fn $name(iters: u64, seed: f32) -> f32 {
+                let $m = $set1(0.999_999);
+                let $a = $set1(seed * 1e-7);
+                let mut acc = [$set1(seed); 12];
+                for _ in 0..iters {
+                    for $x in acc.iter_mut() {
+                        *$x = $step;
+                    }
+                }
+                let mut $s = $zero();
+                for x in acc {
+                    $s = $add($s, x);
+                }
+                $reduce
             }
-        }
-        let mut s = _mm512_setzero_ps();
-        for x in acc {
-            s = _mm512_add_ps(s, x);
-        }
-        _mm512_reduce_add_ps(s)
+        };
     }
 
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn muladd512(iters: u64, seed: f32) -> f32 {
-        let m = _mm512_set1_ps(0.999_999);
-        let a = _mm512_set1_ps(seed * 1e-7);
-        let mut acc = [_mm512_set1_ps(seed); 12];
-        for _ in 0..iters {
-            for x in acc.iter_mut() {
-                *x = _mm512_add_ps(_mm512_mul_ps(*x, m), a);
-            }
+    peak_loop!(
+        fma512,
+        "avx512f",
+        _mm512_set1_ps,
+        _mm512_setzero_ps,
+        _mm512_add_ps,
+        |x, m, a| _mm512_fmadd_ps(*x, m, a),
+        |s| _mm512_reduce_add_ps(s)
+    );
+    peak_loop!(
+        muladd512,
+        "avx512f",
+        _mm512_set1_ps,
+        _mm512_setzero_ps,
+        _mm512_add_ps,
+        |x, m, a| _mm512_add_ps(_mm512_mul_ps(*x, m), a),
+        |s| _mm512_reduce_add_ps(s)
+    );
+    peak_loop!(
+        fma256,
+        "avx2,fma",
+        _mm256_set1_ps,
+        _mm256_setzero_ps,
+        _mm256_add_ps,
+        |x, m, a| _mm256_fmadd_ps(*x, m, a),
+        |s| {
+            let mut o = [0f32; 8];
+            _mm256_storeu_ps(o.as_mut_ptr(), s);
+            o.iter().sum()
         }
-        let mut s = _mm512_setzero_ps();
-        for x in acc {
-            s = _mm512_add_ps(s, x);
-        }
-        _mm512_reduce_add_ps(s)
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn fma256(iters: u64, seed: f32) -> f32 {
-        let m = _mm256_set1_ps(0.999_999);
-        let a = _mm256_set1_ps(seed * 1e-7);
-        let mut acc = [_mm256_set1_ps(seed); 12];
-        for _ in 0..iters {
-            for x in acc.iter_mut() {
-                *x = _mm256_fmadd_ps(*x, m, a);
-            }
-        }
-        let mut s = _mm256_setzero_ps();
-        for x in acc {
-            s = _mm256_add_ps(s, x);
-        }
-        let mut o = [0f32; 8];
-        _mm256_storeu_ps(o.as_mut_ptr(), s);
-        o.iter().sum()
-    }
+    );
 }
 
 fn time(flops_per_iter: f64, f: impl Fn(u64) -> f32) -> f64 {

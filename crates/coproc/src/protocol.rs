@@ -55,7 +55,9 @@ pub enum Program {
     AnyHit = 1,
 }
 
-/// A ray on the wire: origin, direction, interval.
+/// A ray on the wire: origin, direction, interval (its fields in their order in a ray bundle,
+/// `#[repr(C)]` so that the GPU kernel's field indices are read off it).
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct WireRay {
     pub origin: [f32; 3],
@@ -80,7 +82,9 @@ impl WireHit {
     }
 }
 
-/// A decoded batch control word.
+/// A decoded batch control word (its fields in their order in the word, `#[repr(C)]` so that
+/// the GPU kernel's field indices are read off it).
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct BatchHeader {
     pub ray_offset: u32,

@@ -6,6 +6,34 @@
 use crate::{Completed, CoprocError};
 use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
 
+/// Writes, inside an `impl Coprocessor for ...` block, the methods a backend hands straight to
+/// its [`Worker`] field: `slots`, `start`, `poll`, `wait` and `in_flight`. Name the field:
+/// `coray_coproc::worker_methods!(worker);` (the CPU co-processor and the RTL simulation do).
+#[macro_export]
+macro_rules! worker_methods {
+    ($field:ident) => {
+        fn slots(&self) -> usize {
+            self.$field.slots()
+        }
+
+        fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), $crate::CoprocError> {
+            self.$field.start(id, task)
+        }
+
+        fn poll(&mut self) -> Result<Option<$crate::Completed>, $crate::CoprocError> {
+            self.$field.poll()
+        }
+
+        fn wait(&mut self) -> Result<$crate::Completed, $crate::CoprocError> {
+            self.$field.wait()
+        }
+
+        fn in_flight(&self) -> usize {
+            self.$field.in_flight()
+        }
+    };
+}
+
 /// Runs one task on the worker thread.
 pub type RunTask = Box<dyn FnMut(u64, Vec<u32>) -> Result<Completed, CoprocError>>;
 

@@ -7,17 +7,7 @@ use coray_coproc::cpu::{run_task_held, run_task_parallel, CpuCoprocessor};
 use coray_coproc::kernel::{run_task, Level};
 use coray_coproc::protocol::{Bundles, Program, TaskBuilder, WireHit, WireRay};
 use coray_coproc::Coprocessor;
-
-struct Rng(u64);
-impl Rng {
-    fn f(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-    }
-    fn r(&mut self, a: f32, b: f32) -> f32 {
-        a + (b - a) * self.f()
-    }
-}
+use coray_testkit::Rng;
 
 fn special(rng: &mut Rng) -> f32 {
     [0.0, -0.0, 1.0, f32::NAN, f32::INFINITY, -f32::INFINITY, 1e-30, -1e30, 0.5][(rng.f() * 9.0) as usize % 9]
@@ -31,10 +21,10 @@ fn random_task(rng: &mut Rng, program: Program, batches: usize) -> TaskBuilder {
         let rays = (0..nr)
             .map(|i| {
                 let mut r = WireRay {
-                    origin: [rng.r(-2.0, 2.0), rng.r(-2.0, 2.0), rng.r(-2.0, 2.0)],
-                    dir: [rng.r(-1.0, 1.0), rng.r(-1.0, 1.0), rng.r(-1.0, 1.0)],
-                    tmin: if i % 5 == 0 { rng.r(0.0, 1.0) } else { 0.0 },
-                    tmax: if i % 3 == 0 { rng.r(0.5, 4.0) } else { f32::INFINITY },
+                    origin: [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), rng.range(-2.0, 2.0)],
+                    dir: [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)],
+                    tmin: if i % 5 == 0 { rng.range(0.0, 1.0) } else { 0.0 },
+                    tmax: if i % 3 == 0 { rng.range(0.5, 4.0) } else { f32::INFINITY },
                 };
                 if i % 11 == 0 {
                     r.dir[(i / 11) % 3] = special(rng);
@@ -49,7 +39,7 @@ fn random_task(rng: &mut Rng, program: Program, batches: usize) -> TaskBuilder {
             .map(|j| {
                 let mut t = [0f32; 9];
                 for v in &mut t {
-                    *v = rng.r(-1.5, 1.5);
+                    *v = rng.range(-1.5, 1.5);
                 }
                 match j % 9 {
                     // Degenerate: two equal corners, or a corner at infinity/NaN.
@@ -87,7 +77,7 @@ fn same(a: &[WireHit], b: &[WireHit]) -> bool {
 fn simd_levels_match_scalar_bit_for_bit() {
     let levels = Level::all_available();
     eprintln!("kernel levels on this machine: {levels:?}");
-    let mut rng = Rng(42);
+    let mut rng = Rng::lcg(42);
     let mut hits = 0;
     for round in 0..40 {
         for program in [Program::ClosestHit, Program::AnyHit] {
@@ -150,7 +140,7 @@ fn mt64(o: [f32; 3], d: [f32; 3], t: &[f32]) -> Option<(f64, f64, f64, f64)> {
 /// (relative in `t`) of double precision, as close as the exact kernel's are.
 #[test]
 fn fast_kernel_agrees_with_the_exact_one_within_rounding() {
-    let mut rng = Rng(2024);
+    let mut rng = Rng::lcg(2024);
     let (mut rays, mut hits, mut differ, mut checked) = (0, 0, 0, 0);
     for round in 0..40 {
         let w = random_task(&mut rng, Program::ClosestHit, 8 + round % 5).encode();
@@ -221,7 +211,7 @@ fn fast_kernel_agrees_with_the_exact_one_within_rounding() {
 #[test]
 fn closest_hit_agrees_with_intersect_triangle() {
     // The kernel's closest hit equals the lowest-index minimum of geom's Moller-Trumbore.
-    let mut rng = Rng(7);
+    let mut rng = Rng::lcg(7);
     let w = random_task(&mut rng, Program::ClosestHit, 16).encode();
     let view = coray_coproc::protocol::TaskView::parse(&w).unwrap();
     let (res, _) = run_task(&view, Level::best());
@@ -250,7 +240,7 @@ fn closest_hit_agrees_with_intersect_triangle() {
 fn backend_runs_tasks_in_flight_and_reports_bad_ones() {
     let mut co = CpuCoprocessor::new(None);
     assert!(co.slots() >= 2);
-    let mut rng = Rng(3);
+    let mut rng = Rng::lcg(3);
     let a = random_task(&mut rng, Program::ClosestHit, 5).encode();
     let b = random_task(&mut rng, Program::AnyHit, 5).encode();
     co.start(1, a.clone()).unwrap();
@@ -290,15 +280,10 @@ fn backend_runs_tasks_in_flight_and_reports_bad_ones() {
 fn decoder_refuses_or_runs_mutated_tasks() {
     // A deterministic fuzz pass over the decoder: mutated tasks are refused with an error or
     // decoded and run (by the exact and the fast kernel), never a panic.
-    let mut rng = Rng(99);
+    let mut rng = Rng::lcg(99);
     let good = random_task(&mut rng, Program::ClosestHit, 6).encode();
-    let mut state = 0x1234_5678u64;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        state
-    };
+    let mut edits = Rng::xorshift(0x1234_5678);
+    let mut next = || edits.next_u64();
     let mut accepted = 0;
     for _ in 0..20000 {
         let mut w = good.clone();

@@ -20,6 +20,7 @@
 //! A triangle that overlaps several voxels is stored once per voxel; the id says which source
 //! triangle it is, so a tracer can test each triangle once per ray (mailboxing).
 
+use crate::binary::{self, Header};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -99,31 +100,12 @@ impl MeshBlob {
                 "mesh blobs are little-endian; this build runs on a big-endian machine",
             ));
         }
-        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-        if len < BLOB_HEADER_BYTES as u64 {
-            return Err(Error::at_byte(
-                path,
-                len,
-                format!("file ends after {len} bytes, inside the 64-byte blob header"),
-            ));
-        }
-        // SAFETY: the map is read-only; coray never writes blobs in place (it writes a temporary
-        // file and renames it), so the mapped file does not change under us unless another program
-        // truncates it, which the OS reports as a bus error rather than undefined data.
-        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+        let map = binary::map(
+            path,
+            &Header::new(BLOB_HEADER_BYTES, BLOB_MAGIC, BLOB_VERSION, "mesh blob", "blob"),
+        )?;
         let b: &[u8] = &map;
-        if &b[0..8] != BLOB_MAGIC {
-            return Err(Error::at_byte(path, 0, "not a coray mesh blob (expected the magic bytes CORAYBLB)"));
-        }
-        let version = le32(b, 8);
-        if version != BLOB_VERSION {
-            return Err(Error::at_byte(
-                path,
-                8,
-                format!("blob version {version}; this build reads version {BLOB_VERSION}"),
-            ));
-        }
+        let len = b.len() as u64;
         let hcrc = le32(b, 32);
         if crc32fast::hash(&b[0..32]) != hcrc {
             return Err(Error::at_byte(

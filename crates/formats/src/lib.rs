@@ -26,6 +26,7 @@
 //! ```
 
 pub mod atomic;
+pub mod binary;
 pub mod blob;
 mod error;
 pub mod hdfb;

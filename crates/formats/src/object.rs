@@ -92,60 +92,61 @@ pub struct ObjectDef {
     pub instances: Vec<MeshInstanceDef>,
 }
 
+/// Reads an object file.
 pub fn read_object(path: &Path) -> Result<ObjectDef> {
-    let text = xml::read_text(path)?;
-    parse_object(path, &text)
+    xml::read(path, parse_object)
 }
 
+/// Parses object XML; `path` names the file in errors and anchors relative paths.
 pub fn parse_object(path: &Path, text: &str) -> Result<ObjectDef> {
-    let doc = xml::parse_doc(path, text)?;
-    let x = Xml { path, doc: &doc };
-    let root = x.root("object")?;
-    x.check_attrs(root, &["name"])?;
-    let mut obj = ObjectDef { name: root.attribute("name").unwrap_or("").to_string(), ..Default::default() };
-    for e in x.elements(root)? {
-        match e.tag_name().name() {
-            "material" => {
-                let m = parse_material(&x, e)?;
-                if obj.materials.iter().any(|o| o.name == m.name) {
-                    return Err(x.err(e, format!("material \"{}\" is defined twice", m.name)));
+    xml::with_root(path, text, "object", &["name"], |x, root| {
+        let mut obj =
+            ObjectDef { name: root.attribute("name").unwrap_or("").to_string(), ..Default::default() };
+        for e in x.elements(root)? {
+            match e.tag_name().name() {
+                "material" => {
+                    let m = parse_material(&x, e)?;
+                    if obj.materials.iter().any(|o| o.name == m.name) {
+                        return Err(x.err(e, format!("material \"{}\" is defined twice", m.name)));
+                    }
+                    obj.materials.push(m);
                 }
-                obj.materials.push(m);
-            }
-            "mesh" => {
-                let m = parse_mesh(&x, e)?;
-                if obj.meshes.iter().any(|o| o.name == m.name) {
-                    return Err(x.err(e, format!("mesh \"{}\" is defined twice", m.name)));
+                "mesh" => {
+                    let m = parse_mesh(&x, e)?;
+                    if obj.meshes.iter().any(|o| o.name == m.name) {
+                        return Err(x.err(e, format!("mesh \"{}\" is defined twice", m.name)));
+                    }
+                    obj.meshes.push(m);
                 }
-                obj.meshes.push(m);
-            }
-            "instance" => {
-                x.check_attrs(e, &["mesh", "material"])?;
-                let mesh = x.attr(e, "mesh")?;
-                if !obj.meshes.iter().any(|m| m.name == mesh) {
-                    return Err(x.err(
-                        e,
-                        format!("instance of mesh \"{mesh}\", but no <mesh> before it has that name"),
-                    ));
-                }
-                let material = e.attribute("material");
-                if let Some(mat) = material {
-                    if !obj.materials.iter().any(|m| m.name == mat) {
+                "instance" => {
+                    x.check_attrs(e, &["mesh", "material"])?;
+                    let mesh = x.attr(e, "mesh")?;
+                    if !obj.meshes.iter().any(|m| m.name == mesh) {
                         return Err(x.err(
                             e,
-                            format!("instance uses material \"{mat}\", which is not defined before it"),
+                            format!("instance of mesh \"{mesh}\", but no <mesh> before it has that name"),
                         ));
                     }
+                    let material = e.attribute("material");
+                    if let Some(mat) = material {
+                        if !obj.materials.iter().any(|m| m.name == mat) {
+                            return Err(x.err(
+                                e,
+                                format!("instance uses material \"{mat}\", which is not defined before it"),
+                            ));
+                        }
+                    }
+                    if let Some(c) = x.elements(e)?.first() {
+                        return Err(x.err(*c, "object instances take no transforms (the thesis removed them); place objects in the scene"));
+                    }
+                    obj.instances
+                        .push(MeshInstanceDef { mesh: mesh.into(), material: material.map(Into::into) });
                 }
-                if let Some(c) = x.elements(e)?.first() {
-                    return Err(x.err(*c, "object instances take no transforms (the thesis removed them); place objects in the scene"));
-                }
-                obj.instances.push(MeshInstanceDef { mesh: mesh.into(), material: material.map(Into::into) });
+                _ => return Err(x.unknown_element(e, "object", &["material", "mesh", "instance"])),
             }
-            _ => return Err(x.unknown_element(e, "object", &["material", "mesh", "instance"])),
         }
-    }
-    Ok(obj)
+        Ok(obj)
+    })
 }
 
 fn parse_material(x: &Xml, e: Node) -> Result<Material> {

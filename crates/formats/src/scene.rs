@@ -1,7 +1,7 @@
 //! The scene definition (thesis appendix C.2).
 
 use crate::transform_chain::TransformChain;
-use crate::xml::{self, Xml};
+use crate::xml;
 use crate::Result;
 use coray_geom::Vec3;
 use std::fmt::Write;
@@ -51,102 +51,102 @@ pub struct SceneDef {
     pub lights: Vec<LightDef>,
 }
 
+/// Reads a scene file.
 pub fn read_scene(path: &Path) -> Result<SceneDef> {
-    let text = xml::read_text(path)?;
-    parse_scene(path, &text)
+    xml::read(path, parse_scene)
 }
 
+/// Parses scene XML; `path` names the file in errors and anchors relative paths.
 pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
-    let doc = xml::parse_doc(path, text)?;
-    let x = Xml { path, doc: &doc };
-    let root = x.root("scene")?;
-    x.check_attrs(root, &[])?;
-    let mut scene = SceneDef::default();
-    for e in x.elements(root)? {
-        match e.tag_name().name() {
-            "grid" => {
-                if scene.grid.is_some() {
-                    return Err(x.err(e, "<grid> appears more than once in <scene>"));
+    xml::with_root(path, text, "scene", &[], |x, root| {
+        let mut scene = SceneDef::default();
+        for e in x.elements(root)? {
+            match e.tag_name().name() {
+                "grid" => {
+                    if scene.grid.is_some() {
+                        return Err(x.err(e, "<grid> appears more than once in <scene>"));
+                    }
+                    x.check_attrs(e, &["i", "j", "k"])?;
+                    scene.grid = Some(x.grid_dims(e, MAX_SCENE_GRID_SIDE, MAX_SCENE_GRID_VOXELS)?);
                 }
-                x.check_attrs(e, &["i", "j", "k"])?;
-                scene.grid = Some(x.grid_dims(e, MAX_SCENE_GRID_SIDE, MAX_SCENE_GRID_VOXELS)?);
-            }
-            "resource" => {
-                x.check_attrs(e, &["rel", "id", "source"])?;
-                let rel = x.attr(e, "rel")?;
-                if rel != "object" {
-                    return Err(x.err(e, format!("resource rel=\"{rel}\": only rel=\"object\" is known")));
+                "resource" => {
+                    x.check_attrs(e, &["rel", "id", "source"])?;
+                    let rel = x.attr(e, "rel")?;
+                    if rel != "object" {
+                        return Err(x.err(e, format!("resource rel=\"{rel}\": only rel=\"object\" is known")));
+                    }
+                    let id = x.attr(e, "id")?;
+                    if scene.resources.iter().any(|r| r.id == id) {
+                        return Err(x.err(e, format!("resource id \"{id}\" is defined twice")));
+                    }
+                    let source = x.attr(e, "source")?;
+                    scene.resources.push(ResourceDef {
+                        rel: rel.into(),
+                        id: id.into(),
+                        source: source.into(),
+                        path: xml::resolve(path, source),
+                        line: x.doc.text_pos_at(e.range().start).row,
+                    });
                 }
-                let id = x.attr(e, "id")?;
-                if scene.resources.iter().any(|r| r.id == id) {
-                    return Err(x.err(e, format!("resource id \"{id}\" is defined twice")));
+                "instance" => {
+                    x.check_attrs(e, &["rsrc"])?;
+                    let rsrc = x.attr(e, "rsrc")?;
+                    if !scene.resources.iter().any(|r| r.id == rsrc) {
+                        return Err(x.err(
+                            e,
+                            format!("instance of \"{rsrc}\", but no <resource> before it has that id"),
+                        ));
+                    }
+                    let (transform, _) = x.transform_chain(e, &[])?;
+                    let line = x.doc.text_pos_at(e.range().start).row;
+                    scene.instances.push(InstanceDef { rsrc: rsrc.into(), transform, line });
                 }
-                let source = x.attr(e, "source")?;
-                scene.resources.push(ResourceDef {
-                    rel: rel.into(),
-                    id: id.into(),
-                    source: source.into(),
-                    path: xml::resolve(path, source),
-                    line: doc.text_pos_at(e.range().start).row,
-                });
-            }
-            "instance" => {
-                x.check_attrs(e, &["rsrc"])?;
-                let rsrc = x.attr(e, "rsrc")?;
-                if !scene.resources.iter().any(|r| r.id == rsrc) {
-                    return Err(
-                        x.err(e, format!("instance of \"{rsrc}\", but no <resource> before it has that id"))
-                    );
-                }
-                let (transform, _) = x.transform_chain(e, &[])?;
-                let line = doc.text_pos_at(e.range().start).row;
-                scene.instances.push(InstanceDef { rsrc: rsrc.into(), transform, line });
-            }
-            "light" => {
-                x.check_attrs(e, &[])?;
-                let mut position = None;
-                let (mut ambient, mut diffuse, mut specular) = (None, None, None);
-                for c in x.elements(e)? {
-                    match c.tag_name().name() {
-                        "position" => {
-                            x.check_attrs(c, &["x", "y", "z"])?;
-                            position = Some(x.attr_vec3(c, ["x", "y", "z"])?);
-                        }
-                        "color" => {
-                            let (name, v) = x.color(c)?;
-                            let slot = match name {
-                                "ambient" => &mut ambient,
-                                "diffuse" => &mut diffuse,
-                                "specular" => &mut specular,
-                                _ => {
-                                    return Err(x.err(
-                                        c,
-                                        format!(
+                "light" => {
+                    x.check_attrs(e, &[])?;
+                    let mut position = None;
+                    let (mut ambient, mut diffuse, mut specular) = (None, None, None);
+                    for c in x.elements(e)? {
+                        match c.tag_name().name() {
+                            "position" => {
+                                x.check_attrs(c, &["x", "y", "z"])?;
+                                position = Some(x.attr_vec3(c, ["x", "y", "z"])?);
+                            }
+                            "color" => {
+                                let (name, v) = x.color(c)?;
+                                let slot = match name {
+                                    "ambient" => &mut ambient,
+                                    "diffuse" => &mut diffuse,
+                                    "specular" => &mut specular,
+                                    _ => {
+                                        return Err(x.err(
+                                            c,
+                                            format!(
                                         "light color name \"{name}\": expected ambient, diffuse or specular"
                                     ),
-                                    ))
+                                        ))
+                                    }
+                                };
+                                if slot.is_some() {
+                                    return Err(x.err(c, format!("light color \"{name}\" given twice")));
                                 }
-                            };
-                            if slot.is_some() {
-                                return Err(x.err(c, format!("light color \"{name}\" given twice")));
+                                *slot = Some(v);
                             }
-                            *slot = Some(v);
+                            _ => return Err(x.unknown_element(c, "light", &["position", "color"])),
                         }
-                        _ => return Err(x.unknown_element(c, "light", &["position", "color"])),
                     }
+                    let position = position.ok_or_else(|| x.err(e, "<light> needs a <position x y z>"))?;
+                    scene.lights.push(LightDef {
+                        position,
+                        ambient: ambient.unwrap_or(Vec3::ZERO),
+                        diffuse: diffuse.unwrap_or(Vec3::ZERO),
+                        specular: specular.unwrap_or(Vec3::ZERO),
+                    });
                 }
-                let position = position.ok_or_else(|| x.err(e, "<light> needs a <position x y z>"))?;
-                scene.lights.push(LightDef {
-                    position,
-                    ambient: ambient.unwrap_or(Vec3::ZERO),
-                    diffuse: diffuse.unwrap_or(Vec3::ZERO),
-                    specular: specular.unwrap_or(Vec3::ZERO),
-                });
+                _ => return Err(x.unknown_element(e, "scene", &["grid", "resource", "instance", "light"])),
             }
-            _ => return Err(x.unknown_element(e, "scene", &["grid", "resource", "instance", "light"])),
         }
-    }
-    Ok(scene)
+        Ok(scene)
+    })
 }
 
 pub fn scene_to_string(s: &SceneDef) -> String {

@@ -1,7 +1,7 @@
 //! The view definition (thesis appendix C.1).
 
 use crate::transform_chain::TransformChain;
-use crate::xml::{self, Xml};
+use crate::xml;
 use crate::Result;
 use coray_geom::Transform;
 use std::fmt::Write;
@@ -48,88 +48,85 @@ impl ViewDef {
 
 /// Reads a view file.
 pub fn read_view(path: &Path) -> Result<ViewDef> {
-    let text = xml::read_text(path)?;
-    parse_view(path, &text)
+    xml::read(path, parse_view)
 }
 
 /// Parses view XML; `path` names the file in errors and anchors relative paths.
 pub fn parse_view(path: &Path, text: &str) -> Result<ViewDef> {
-    let doc = xml::parse_doc(path, text)?;
-    let x = Xml { path, doc: &doc };
-    let root = x.root("view")?;
-    x.check_attrs(root, &[])?;
-    let mut buffer = None;
-    let mut camera = None;
-    let mut output = None;
-    for e in x.elements(root)? {
-        let dup = |what: &str| x.err(e, format!("<{what}> appears more than once in <view>"));
-        match e.tag_name().name() {
-            "buffer" => {
-                if buffer.is_some() {
-                    return Err(dup("buffer"));
+    xml::with_root(path, text, "view", &[], |x, root| {
+        let mut buffer = None;
+        let mut camera = None;
+        let mut output = None;
+        for e in x.elements(root)? {
+            let dup = |what: &str| x.err(e, format!("<{what}> appears more than once in <view>"));
+            match e.tag_name().name() {
+                "buffer" => {
+                    if buffer.is_some() {
+                        return Err(dup("buffer"));
+                    }
+                    x.check_attrs(e, &["width", "height"])?;
+                    let w = x.attr_u32(e, "width")?;
+                    let h = x.attr_u32(e, "height")?;
+                    if w == 0 || h == 0 || w > MAX_BUFFER_SIDE || h > MAX_BUFFER_SIDE {
+                        return Err(x.err(
+                            e,
+                            format!("buffer {w}x{h}: width and height must be from 1 to {MAX_BUFFER_SIDE}"),
+                        ));
+                    }
+                    if w as u64 * h as u64 > MAX_BUFFER_PIXELS {
+                        return Err(x.err(
+                            e,
+                            format!("buffer {w}x{h} has more than the {MAX_BUFFER_PIXELS} pixels allowed"),
+                        ));
+                    }
+                    buffer = Some((w, h));
                 }
-                x.check_attrs(e, &["width", "height"])?;
-                let w = x.attr_u32(e, "width")?;
-                let h = x.attr_u32(e, "height")?;
-                if w == 0 || h == 0 || w > MAX_BUFFER_SIDE || h > MAX_BUFFER_SIDE {
-                    return Err(x.err(
-                        e,
-                        format!("buffer {w}x{h}: width and height must be from 1 to {MAX_BUFFER_SIDE}"),
-                    ));
+                "camera" => {
+                    if camera.is_some() {
+                        return Err(dup("camera"));
+                    }
+                    x.check_attrs(e, &["fov", "near", "multisample"])?;
+                    let fov = x.attr_f32(e, "fov")?;
+                    if !(fov > 0.0 && fov < 180.0) {
+                        return Err(x.err(e, format!("fov {fov}: must be between 0 and 180 degrees")));
+                    }
+                    let near = match e.attribute("near") {
+                        Some(_) => x.attr_f32(e, "near")?,
+                        None => 0.0,
+                    };
+                    if near < 0.0 {
+                        return Err(x.err(e, "near must not be negative"));
+                    }
+                    let ms = match e.attribute("multisample") {
+                        Some(_) => x.attr_u32(e, "multisample")?,
+                        None => 0,
+                    };
+                    if ms > 2 {
+                        return Err(x.err(
+                            e,
+                            format!("multisample {ms}: expected 0, 1 or 2 (1, 4 or 16 samples per pixel)"),
+                        ));
+                    }
+                    let (chain, _) = x.transform_chain(e, &[])?;
+                    camera = Some((fov, near, ms, chain));
                 }
-                if w as u64 * h as u64 > MAX_BUFFER_PIXELS {
-                    return Err(x.err(
-                        e,
-                        format!("buffer {w}x{h} has more than the {MAX_BUFFER_PIXELS} pixels allowed"),
-                    ));
+                "output" => {
+                    if output.is_some() {
+                        return Err(dup("output"));
+                    }
+                    x.check_attrs(e, &["file"])?;
+                    output = Some(x.attr(e, "file")?.to_string());
                 }
-                buffer = Some((w, h));
+                _ => return Err(x.unknown_element(e, "view", &["buffer", "camera", "output"])),
             }
-            "camera" => {
-                if camera.is_some() {
-                    return Err(dup("camera"));
-                }
-                x.check_attrs(e, &["fov", "near", "multisample"])?;
-                let fov = x.attr_f32(e, "fov")?;
-                if !(fov > 0.0 && fov < 180.0) {
-                    return Err(x.err(e, format!("fov {fov}: must be between 0 and 180 degrees")));
-                }
-                let near = match e.attribute("near") {
-                    Some(_) => x.attr_f32(e, "near")?,
-                    None => 0.0,
-                };
-                if near < 0.0 {
-                    return Err(x.err(e, "near must not be negative"));
-                }
-                let ms = match e.attribute("multisample") {
-                    Some(_) => x.attr_u32(e, "multisample")?,
-                    None => 0,
-                };
-                if ms > 2 {
-                    return Err(x.err(
-                        e,
-                        format!("multisample {ms}: expected 0, 1 or 2 (1, 4 or 16 samples per pixel)"),
-                    ));
-                }
-                let (chain, _) = x.transform_chain(e, &[])?;
-                camera = Some((fov, near, ms, chain));
-            }
-            "output" => {
-                if output.is_some() {
-                    return Err(dup("output"));
-                }
-                x.check_attrs(e, &["file"])?;
-                output = Some(x.attr(e, "file")?.to_string());
-            }
-            _ => return Err(x.unknown_element(e, "view", &["buffer", "camera", "output"])),
         }
-    }
-    let (width, height) =
-        buffer.ok_or_else(|| x.err(root, "<view> needs a <buffer width height> element"))?;
-    let (fov, near, multisample, camera) =
-        camera.ok_or_else(|| x.err(root, "<view> needs a <camera fov> element"))?;
-    let output_path = output.as_deref().map(|o| xml::resolve(path, o));
-    Ok(ViewDef { width, height, fov, near, multisample, camera, output, output_path })
+        let (width, height) =
+            buffer.ok_or_else(|| x.err(root, "<view> needs a <buffer width height> element"))?;
+        let (fov, near, multisample, camera) =
+            camera.ok_or_else(|| x.err(root, "<view> needs a <camera fov> element"))?;
+        let output_path = output.as_deref().map(|o| xml::resolve(path, o));
+        Ok(ViewDef { width, height, fov, near, multisample, camera, output, output_path })
+    })
 }
 
 /// Serialises a view.

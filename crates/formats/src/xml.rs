@@ -32,6 +32,27 @@ pub(crate) fn parse_doc<'i>(path: &Path, text: &'i str) -> Result<Document<'i>> 
     })
 }
 
+/// Parses `text` as XML whose root element is `name` with only the attributes `attrs`, and
+/// hands the document and the root to `body`.
+pub(crate) fn with_root<'i, T>(
+    path: &Path,
+    text: &'i str,
+    name: &str,
+    attrs: &[&str],
+    body: impl for<'a> FnOnce(Xml<'a, 'i>, Node<'a, 'i>) -> Result<T>,
+) -> Result<T> {
+    let doc = parse_doc(path, text)?;
+    let x = Xml { path, doc: &doc };
+    let root = x.root(name)?;
+    x.check_attrs(root, attrs)?;
+    body(x, root)
+}
+
+/// Reads the file at `path` as text and parses it with `parse`.
+pub(crate) fn read<T>(path: &Path, parse: impl FnOnce(&Path, &str) -> Result<T>) -> Result<T> {
+    parse(path, &read_text(path)?)
+}
+
 impl<'a, 'i> Xml<'a, 'i> {
     pub fn err_at(&self, pos: usize, msg: impl Into<String>) -> Error {
         let p = self.doc.text_pos_at(pos);

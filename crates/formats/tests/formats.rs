@@ -76,6 +76,13 @@ fn thesis_object_sample_is_read_up_to_its_snipped_grid() {
     assert_eq!(again.materials, o.materials);
 }
 
+/// `r` is an error that names the file `name` and a line first, then says `want`.
+fn refused<T: std::fmt::Debug>(r: coray_formats::Result<T>, name: &str, want: &str) {
+    let e = r.unwrap_err().to_string();
+    assert!(e.starts_with(&format!("{name}: line ")), "{e}");
+    assert!(e.contains(want), "expected \"{want}\" in: {e}");
+}
+
 /// Malformed XML: each case gives an error that names the file and a line, and says what was
 /// expected.
 #[test]
@@ -96,9 +103,7 @@ fn malformed_xml_gets_clear_errors() {
         ("<scene/>".replace("scene", "sceen"), "expected the root element <view>"),
     ];
     for (text, want) in &cases {
-        let e = parse_view(Path::new("bad.view"), text).unwrap_err().to_string();
-        assert!(e.starts_with("bad.view: line "), "{e}");
-        assert!(e.contains(want), "expected \"{want}\" in: {e}");
+        refused(parse_view(Path::new("bad.view"), text), "bad.view", want);
     }
     let scene_cases = [
         ("<scene><instance rsrc=\"x\"/></scene>", "no <resource> before it"),
@@ -113,9 +118,7 @@ fn malformed_xml_gets_clear_errors() {
         ("<scene><ligth/></scene>", "unknown element <ligth>"),
     ];
     for (text, want) in scene_cases {
-        let e = parse_scene(Path::new("bad.scene"), text).unwrap_err().to_string();
-        assert!(e.starts_with("bad.scene: line "), "{e}");
-        assert!(e.contains(want), "expected \"{want}\" in: {e}");
+        refused(parse_scene(Path::new("bad.scene"), text), "bad.scene", want);
     }
     let mesh = |grid: &str| {
         format!(
@@ -146,11 +149,9 @@ fn malformed_xml_gets_clear_errors() {
         let r = parse_object(Path::new("bad.object"), text);
         if want.is_empty() {
             r.unwrap();
-            continue;
+        } else {
+            refused(r, "bad.object", want);
         }
-        let e = r.unwrap_err().to_string();
-        assert!(e.starts_with("bad.object: line "), "{e}");
-        assert!(e.contains(want), "expected \"{want}\" in: {e}");
     }
 }
 

@@ -4,31 +4,19 @@
 
 use coray_formats::import::{obj::parse_obj, ply::parse_ply, tds, ImportedMesh, ImportedModel};
 use coray_geom::Vec3;
+use coray_testkit::Rng;
 use std::path::Path;
-
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
 
 fn mutate(rng: &mut Rng, src: &[u8]) -> Vec<u8> {
     let mut b = src.to_vec();
     for _ in 0..1 + rng.below(4) {
         if b.is_empty() {
-            b.push(rng.next() as u8);
+            b.push(rng.next_u64() as u8);
         }
         let i = rng.below(b.len());
         match rng.below(6) {
             0 => b[i] ^= 1 << rng.below(8),
-            1 => b[i] = rng.next() as u8,
+            1 => b[i] = rng.next_u64() as u8,
             2 => b.truncate(i),
             3 => {
                 let j = (i + rng.below(16)).min(b.len());
@@ -55,7 +43,7 @@ fn mutate(rng: &mut Rng, src: &[u8]) -> Vec<u8> {
 }
 
 fn run(name: &str, seed: u64, n: usize, src: &[u8], parse: impl Fn(&[u8])) {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift(seed);
     parse(src);
     for k in 0..n {
         let m = mutate(&mut rng, src);
@@ -152,7 +140,7 @@ fn blob_reader_never_panics_on_mutated_files() {
         source_triangles: 2,
     };
     let good = coray_formats::blob::blob_to_bytes(&data);
-    let mut rng = Rng(10);
+    let mut rng = Rng::xorshift(10);
     for _ in 0..3000 {
         let m = mutate(&mut rng, &good);
         std::fs::write(&path, &m).unwrap();

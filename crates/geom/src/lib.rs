@@ -10,7 +10,9 @@
 //! - Ray directions are never renormalised when a ray moves between spaces: the same `t` names
 //!   the same point in world and in object space, so closest hits from different mesh instances
 //!   compare directly.
-//! - [`intersect_triangle`] is Moller-Trumbore (Moller and Trumbore 1997, the thesis's reference 32);
+//! - [`intersect_triangle`] is Moller-Trumbore (Moller and Trumbore 1997, the thesis's reference 32),
+//!   written once in [`mt`], generic over the lane width (1, 8 or 16) and the arithmetic (exact
+//!   `f32`, fused multiply-adds, the FPGA's [`narrow`] format), and used by every backend;
 //!   [`triangle_box_overlap`] is the separating-axis test of Akenine-Moller (2001), used to
 //!   insert a triangle into exactly the voxels it overlaps.
 //!
@@ -26,6 +28,7 @@
 //! ```
 
 mod aabb;
+pub mod mt;
 pub mod narrow;
 mod transform;
 mod triangle;

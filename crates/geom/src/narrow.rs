@@ -17,7 +17,8 @@
 //! one is more than `2^-39` away from a narrow midpoint). `rtl/tb/narrow.h` is the same model
 //! in C++, which the RTL's unit testbenches check the hardware against.
 
-use crate::{Ray, TriHit, Vec3, EDGE_EPS};
+use crate::mt::{bool_mask, moller_trumbore_in, sub3, Cmp, NoExit, SimdF32};
+use crate::{Ray, TriHit, Vec3};
 
 /// Fraction bits of the narrow format (the RTL's default `CORAY_FRAC`).
 pub const NARROW_FRAC: u32 = 17;
@@ -101,54 +102,70 @@ pub fn rcp(a: f32) -> f32 {
     round(1.0 / operand(a), NARROW_FRAC)
 }
 
-/// `a <= b` with subnormal operands compared as zeros (the RTL's flush-to-zero compare).
-#[inline]
-fn le(a: f32, b: f32) -> bool {
-    operand(a) <= operand(b)
-}
+/// One lane of the narrow format, for [`crate::mt::moller_trumbore`]: every sum, product and
+/// reciprocal rounded as the RTL rounds it ([`add`], [`mul`], [`rcp`]; a difference is the sum
+/// with the negated operand, as the RTL's subtractor), and comparisons with subnormal operands
+/// taken as zeros (the RTL's flush-to-zero compare). [`SimdF32::splat`] does not round: the
+/// edge bounds `-EDGE_EPS` and `1 + EDGE_EPS` and the ray's interval compare as `f32` values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Narrow(pub f32);
 
-fn cross(x: [f32; 3], y: [f32; 3]) -> [f32; 3] {
-    [
-        add(mul(x[1], y[2]), -mul(x[2], y[1])),
-        add(mul(x[2], y[0]), -mul(x[0], y[2])),
-        add(mul(x[0], y[1]), -mul(x[1], y[0])),
-    ]
-}
-
-fn dot(x: [f32; 3], y: [f32; 3]) -> f32 {
-    add(add(mul(x[0], y[0]), mul(x[1], y[1])), mul(x[2], y[2]))
-}
-
-fn narrow3(v: Vec3) -> [f32; 3] {
-    [from_f32(v.x), from_f32(v.y), from_f32(v.z)]
+impl SimdF32 for Narrow {
+    bool_mask!();
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Narrow {
+        Narrow(x)
+    }
+    #[inline(always)]
+    unsafe fn add(self, o: Narrow) -> Narrow {
+        Narrow(add(self.0, o.0))
+    }
+    #[inline(always)]
+    unsafe fn sub(self, o: Narrow) -> Narrow {
+        Narrow(add(self.0, -o.0))
+    }
+    #[inline(always)]
+    unsafe fn mul(self, o: Narrow) -> Narrow {
+        Narrow(mul(self.0, o.0))
+    }
+    #[inline(always)]
+    unsafe fn recip(self) -> Narrow {
+        Narrow(rcp(self.0))
+    }
+    #[inline(always)]
+    unsafe fn abs(self) -> Narrow {
+        Narrow(self.0.abs())
+    }
+    #[inline(always)]
+    unsafe fn flip_sign(self, by: Narrow) -> Narrow {
+        Narrow(self.0.flip_sign(by.0))
+    }
+    /// As `f32`, with each operand as the narrow units read it (subnormals are zeros).
+    #[inline(always)]
+    unsafe fn cmp(self, o: Narrow, p: Cmp) -> bool {
+        // (`f64` to `f32` is exact here: the operand came from an `f32`, or is a zero.)
+        let flushed = |a: f32| operand(a) as f32;
+        flushed(self.0).cmp(flushed(o.0), p)
+    }
 }
 
 /// Moller-Trumbore in the narrow format, operation for operation as the RTL's pipeline
 /// (`rtl/coray_mt.v`) computes it: the ray's origin and direction and the corners rounded to the
-/// format, then the steps of [`crate::intersect_triangle`] in the same order, every result
-/// rounded; the interval `[tmin, tmax]` stays `f32`. The returned `t`, `u`, `v` are narrow values.
+/// format, the edges subtracted in it, then [`crate::mt::moller_trumbore`] in [`Narrow`] lanes
+/// (the steps of [`crate::intersect_triangle`] in the same order, every result rounded, all of
+/// them computed before the tests decide, as in the pipeline); the interval `[tmin, tmax]`
+/// stays `f32`. The returned `t`, `u`, `v` are narrow values.
 pub fn intersect_triangle_narrow(ray: &Ray, a: Vec3, b: Vec3, c: Vec3) -> Option<TriHit> {
+    let narrow3 = |v: Vec3| [Narrow(from_f32(v.x)), Narrow(from_f32(v.y)), Narrow(from_f32(v.z))];
     let (o, d) = (narrow3(ray.origin), narrow3(ray.dir));
     let (v0, v1, v2) = (narrow3(a), narrow3(b), narrow3(c));
-    let sub = |x: [f32; 3], y: [f32; 3]| [add(x[0], -y[0]), add(x[1], -y[1]), add(x[2], -y[2])];
-    let (e1, e2, s) = (sub(v1, v0), sub(v2, v0), sub(o, v0));
-    let p = cross(d, e2);
-    let q = cross(s, e1);
-    let det = dot(e1, p);
-    let inv = rcp(det);
-    let u = mul(dot(s, p), inv);
-    let v = mul(dot(d, q), inv);
-    let t = mul(dot(e2, q), inv);
-    let uv = add(u, v);
-    let det_ok = det != 0.0 && det.is_finite();
-    let hit = det_ok
-        && le(-EDGE_EPS, u)
-        && le(u, 1.0 + EDGE_EPS)
-        && le(-EDGE_EPS, v)
-        && le(uv, 1.0 + EDGE_EPS)
-        && le(ray.tmin, t)
-        && le(t, ray.tmax);
-    hit.then_some(TriHit { t, u, v })
+    let (tmin, tmax) = (Narrow(ray.tmin), Narrow(ray.tmax));
+    // SAFETY: narrow lanes are scalar code, which needs no processor features.
+    let c = unsafe {
+        let (e1, e2) = (sub3(&v1, &v0), sub3(&v2, &v0));
+        moller_trumbore_in::<Narrow, NoExit>(&o, &d, &v0, &e1, &e2, tmin, tmax, 1)?
+    };
+    c.ok.then_some(TriHit { t: c.t.0, u: c.u.0, v: c.v.0 })
 }
 
 #[cfg(test)]

@@ -121,24 +121,14 @@ impl Transform {
 
     #[inline]
     pub fn apply_vector(&self, v: Vec3) -> Vec3 {
-        let f = &self.f;
-        Vec3::new(
-            f[0][0] * v.x + f[0][1] * v.y + f[0][2] * v.z,
-            f[1][0] * v.x + f[1][1] * v.y + f[1][2] * v.z,
-            f[2][0] * v.x + f[2][1] * v.y + f[2][2] * v.z,
-        )
+        linear(|i, j| self.f[i][j], v)
     }
 
     /// Transforms a normal of the source space into the destination space, given this
     /// transform's inverse (`n' = inverse^T n`). The result is not normalised.
     #[inline]
     pub fn apply_normal_with_inverse(inverse: &Transform, n: Vec3) -> Vec3 {
-        let f = &inverse.f;
-        Vec3::new(
-            f[0][0] * n.x + f[1][0] * n.y + f[2][0] * n.z,
-            f[0][1] * n.x + f[1][1] * n.y + f[2][1] * n.z,
-            f[0][2] * n.x + f[1][2] * n.y + f[2][2] * n.z,
-        )
+        linear(|i, j| inverse.f[j][i], n)
     }
 
     /// The ray in the destination space. The direction is not renormalised, so `t` keeps
@@ -179,6 +169,13 @@ impl Mul for Transform {
         }
         Transform::from_rows(r)
     }
+}
+
+/// The 3x3 matrix `m(row, column)` times `v`, each row summed left to right.
+#[inline(always)]
+fn linear(m: impl Fn(usize, usize) -> f32, v: Vec3) -> Vec3 {
+    let row = |i| m(i, 0) * v.x + m(i, 1) * v.y + m(i, 2) * v.z;
+    Vec3::new(row(0), row(1), row(2))
 }
 
 #[cfg(test)]

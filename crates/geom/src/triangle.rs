@@ -1,4 +1,4 @@
-use crate::{Aabb, Ray, Vec3};
+use crate::{mt, Aabb, Ray, Vec3};
 
 /// A ray-triangle hit: the ray parameter and the barycentric coordinates of the hit point
 /// (`p = (1 - u - v) a + u b + v c`).
@@ -20,7 +20,8 @@ pub const EDGE_EPS: f32 = 1e-6;
 /// `ray.tmin <= t <= ray.tmax` and barycentrics within [`EDGE_EPS`] of the triangle.
 /// Degenerate triangles and rays never hit.
 ///
-/// This exact sequence of operations is the reference every backend must match.
+/// This exact sequence of operations ([`mt::moller_trumbore`] in `f32` lanes) is the reference
+/// every backend must match.
 #[inline]
 pub fn intersect_triangle(ray: &Ray, a: Vec3, b: Vec3, c: Vec3) -> Option<TriHit> {
     intersect_triangle_edges(ray, a, b - a, c - a)
@@ -31,29 +32,12 @@ pub fn intersect_triangle(ray: &Ray, a: Vec3, b: Vec3, c: Vec3) -> Option<TriHit
 /// the two agree to the bit). Structures that store triangles this way (the BVH leaves) call it.
 #[inline]
 pub fn intersect_triangle_edges(ray: &Ray, a: Vec3, e1: Vec3, e2: Vec3) -> Option<TriHit> {
-    let p = ray.dir.cross(e2);
-    let det = e1.dot(p);
-    // Also rejects NaN determinants.
-    if !(det != 0.0) || !det.is_finite() {
-        return None;
-    }
-    let inv = 1.0 / det;
-    let s = ray.origin - a;
-    let u = s.dot(p) * inv;
-    if !(-EDGE_EPS..=1.0 + EDGE_EPS).contains(&u) {
-        return None;
-    }
-    let q = s.cross(e1);
-    let v = ray.dir.dot(q) * inv;
-    if !(v >= -EDGE_EPS && u + v <= 1.0 + EDGE_EPS) {
-        return None;
-    }
-    let t = e2.dot(q) * inv;
-    if t >= ray.tmin && t <= ray.tmax {
-        Some(TriHit { t, u, v })
-    } else {
-        None
-    }
+    let v = |x: Vec3| [x.x, x.y, x.z];
+    let (o, d, tmin, tmax) = (v(ray.origin), v(ray.dir), ray.tmin, ray.tmax);
+    // SAFETY: `f32` lanes need no processor features.
+    let c =
+        unsafe { mt::moller_trumbore_in::<f32, mt::Scalar>(&o, &d, &v(a), &v(e1), &v(e2), tmin, tmax, 1) }?;
+    c.ok.then_some(TriHit { t: c.t, u: c.u, v: c.v })
 }
 
 /// Whether the closed triangle `abc` and the closed box overlap: the separating-axis test of
@@ -129,46 +113,21 @@ mod tests {
     #[test]
     fn tri_box_exact_not_bbox() {
         let bx = Aabb::new(Vec3::ZERO, Vec3::ONE);
+        let overlaps = |a: [f32; 3], b: [f32; 3], c: [f32; 3]| {
+            triangle_box_overlap(&bx, Vec3::from(a), Vec3::from(b), Vec3::from(c))
+        };
         // A diagonal triangle whose bounding box covers the unit box corner, but which passes
         // beside it.
-        let a = Vec3::new(1.5, -0.6, 0.5);
-        let b = Vec3::new(2.6, 0.5, 0.5);
-        let c = Vec3::new(2.0, -0.5, 0.6);
-        assert!(!triangle_box_overlap(&bx, a, b, c));
+        assert!(!overlaps([1.5, -0.6, 0.5], [2.6, 0.5, 0.5], [2.0, -0.5, 0.6]));
         // Through the middle.
-        assert!(triangle_box_overlap(
-            &bx,
-            Vec3::new(-1.0, 0.5, -1.0),
-            Vec3::new(2.0, 0.5, -1.0),
-            Vec3::new(0.5, 0.5, 3.0)
-        ));
+        assert!(overlaps([-1.0, 0.5, -1.0], [2.0, 0.5, -1.0], [0.5, 0.5, 3.0]));
         // Touching a face counts.
-        assert!(triangle_box_overlap(
-            &bx,
-            Vec3::new(1.0, 0.0, 0.0),
-            Vec3::new(2.0, 0.0, 0.0),
-            Vec3::new(1.0, 1.0, 0.0)
-        ));
+        assert!(overlaps([1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [1.0, 1.0, 0.0]));
         // Plane misses the box although the bounding boxes overlap.
-        assert!(!triangle_box_overlap(
-            &bx,
-            Vec3::new(3.5, 0.0, 0.0),
-            Vec3::new(0.0, 3.5, 0.0),
-            Vec3::new(0.0, 0.0, 3.5)
-        ));
-        assert!(triangle_box_overlap(
-            &bx,
-            Vec3::new(2.9, 0.0, 0.0),
-            Vec3::new(0.0, 2.9, 0.0),
-            Vec3::new(0.0, 0.0, 2.9)
-        ));
+        assert!(!overlaps([3.5, 0.0, 0.0], [0.0, 3.5, 0.0], [0.0, 0.0, 3.5]));
+        assert!(overlaps([2.9, 0.0, 0.0], [0.0, 2.9, 0.0], [0.0, 0.0, 2.9]));
         // Degenerate triangle (a segment) crossing the box.
-        assert!(triangle_box_overlap(
-            &bx,
-            Vec3::new(-1.0, 0.5, 0.5),
-            Vec3::new(2.0, 0.5, 0.5),
-            Vec3::new(2.0, 0.5, 0.5)
-        ));
+        assert!(overlaps([-1.0, 0.5, 0.5], [2.0, 0.5, 0.5], [2.0, 0.5, 0.5]));
     }
 
     /// Compare with a sampling reference: a triangle that overlaps the box must have a sample

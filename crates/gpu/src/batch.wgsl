@@ -1,11 +1,12 @@
 // The batch kernel of the co-processor protocol (docs/coprocessor-protocol.md), one invocation
 // per ray: the ray's batch comes from `ray_batch`, its triangles from the task buffer itself
 // (version 1) or from the triangles the GPU holds (version 2: `held`, every held mesh one after
-// another, mesh m from float `held_base[m]`).
-// Moller-Trumbore in the same order of operations as coray_geom::intersect_triangle; WGSL does
-// not promise a correctly rounded division, so results agree with the CPU within a tolerance.
+// another, mesh m from float `held_base[m]`). The constants (HEADER_WORDS, BATCH_*, RAY_*, ...)
+// come from the prelude generated from the Rust definitions (coray_gpu::layout), the triangle
+// test from mt.wgsl.
 
-struct Params {
+// coray_gpu::layout::BatchParams (checked by a test).
+struct BatchParams {
     total_rays: u32,
     program: u32,
     rays_per_bundle: u32,
@@ -20,14 +21,9 @@ struct Params {
 @group(0) @binding(0) var<storage, read> task: array<u32>;
 @group(0) @binding(1) var<storage, read> ray_batch: array<u32>;
 @group(0) @binding(2) var<storage, read_write> results: array<vec4<u32>>;
-@group(0) @binding(3) var<uniform> params: Params;
+@group(0) @binding(3) var<uniform> params: BatchParams;
 @group(0) @binding(4) var<storage, read> held: array<f32>;
 @group(0) @binding(5) var<storage, read> held_base: array<u32>;
-
-const EDGE_EPS: f32 = 1e-6;
-const HEADER_WORDS: u32 = 8u;
-const BATCH_WORDS: u32 = 8u;
-const MISS: u32 = 0xffffffffu;
 
 fn f(i: u32) -> f32 {
     return bitcast<f32>(task[i]);
@@ -41,7 +37,12 @@ fn tri(i: u32) -> f32 {
     return f(i);
 }
 
-@compute @workgroup_size(64)
+// Vertex k (0, 1, 2) of the triangle whose floats start at t0.
+fn vertex(t0: u32, k: u32) -> vec3<f32> {
+    return vec3<f32>(tri(t0 + 3u * k), tri(t0 + 3u * k + 1u), tri(t0 + 3u * k + 2u));
+}
+
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x + gid.y * params.row_stride;
     if (i >= params.total_rays) {
@@ -49,50 +50,34 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let b = ray_batch[i];
     let c = HEADER_WORDS + BATCH_WORDS * b;
-    let ray_off = task[c];
-    // Version 2: word 3 is the first triangle in held mesh task[c + 7].
-    var tri_off = task[c + 3u];
+    let ray_off = task[c + BATCH_RAY_OFFSET];
+    // Version 2: the triangle offset is the first triangle in the held mesh BATCH_MESH.
+    var tri_off = task[c + BATCH_TRI_OFFSET];
     if (params.held == 1u) {
-        tri_off = held_base[task[c + 7u]] + 9u * tri_off;
+        tri_off = held_base[task[c + BATCH_MESH]] + TRI_WORDS * tri_off;
     }
-    let tri_count = task[c + 4u];
-    let k = i - task[c + 6u];
+    let tri_count = task[c + BATCH_TRI_COUNT];
+    let k = i - task[c + BATCH_RESULT_OFFSET];
     let rb = params.rays_per_bundle;
-    let base = ray_off + (k / rb) * rb * 8u + (k % rb);
-    let o = vec3<f32>(f(base), f(base + rb), f(base + 2u * rb));
-    let d = vec3<f32>(f(base + 3u * rb), f(base + 4u * rb), f(base + 5u * rb));
-    let tmin = f(base + 6u * rb);
-    var tmax = f(base + 7u * rb);
+    // Field j of the ray is word j * rb of its place in the bundle.
+    let base = ray_off + (k / rb) * rb * RAY_WORDS + (k % rb);
+    let o = vec3<f32>(f(base + RAY_ORIGIN * rb), f(base + (RAY_ORIGIN + 1u) * rb), f(base + (RAY_ORIGIN + 2u) * rb));
+    let d = vec3<f32>(f(base + RAY_DIR * rb), f(base + (RAY_DIR + 1u) * rb), f(base + (RAY_DIR + 2u) * rb));
+    let tmin = f(base + RAY_TMIN * rb);
+    var tmax = f(base + RAY_TMAX * rb);
     var best = vec4<u32>(bitcast<u32>(0x7f800000u), 0u, 0u, MISS);
-    let any = params.program == 1u;
+    let any = params.program == PROGRAM_ANY_HIT;
     for (var j = 0u; j < tri_count; j = j + 1u) {
-        let t0 = tri_off + 9u * j;
-        let a = vec3<f32>(tri(t0), tri(t0 + 1u), tri(t0 + 2u));
-        let e1 = vec3<f32>(tri(t0 + 3u), tri(t0 + 4u), tri(t0 + 5u)) - a;
-        let e2 = vec3<f32>(tri(t0 + 6u), tri(t0 + 7u), tri(t0 + 8u)) - a;
-        let p = vec3<f32>(d.y * e2.z - d.z * e2.y, d.z * e2.x - d.x * e2.z, d.x * e2.y - d.y * e2.x);
-        let det = (e1.x * p.x + e1.y * p.y) + e1.z * p.z;
-        let adet = abs(det);
-        // Rejects zero, infinite and NaN determinants (NaN fails both comparisons).
-        if (!(adet > 0.0 && adet <= 3.4028235e38)) {
+        let t0 = tri_off + TRI_WORDS * j;
+        let h = intersect_triangle(o, d, vertex(t0, 0u), vertex(t0, 1u), vertex(t0, 2u));
+        if (!h.hit) {
             continue;
         }
-        let inv = 1.0 / det;
-        let s = o - a;
-        let u = ((s.x * p.x + s.y * p.y) + s.z * p.z) * inv;
-        if (!(u >= -EDGE_EPS && u <= 1.0 + EDGE_EPS)) {
-            continue;
-        }
-        let q = vec3<f32>(s.y * e1.z - s.z * e1.y, s.z * e1.x - s.x * e1.z, s.x * e1.y - s.y * e1.x);
-        let v = ((d.x * q.x + d.y * q.y) + d.z * q.z) * inv;
-        if (!(v >= -EDGE_EPS && u + v <= 1.0 + EDGE_EPS)) {
-            continue;
-        }
-        let t = ((e2.x * q.x + e2.y * q.y) + e2.z * q.z) * inv;
+        // On equal t the lower triangle index wins.
         let first = best.w == MISS;
-        if (t >= tmin && t <= tmax && (first || t < tmax)) {
-            best = vec4<u32>(bitcast<u32>(t), bitcast<u32>(u), bitcast<u32>(v), j);
-            tmax = t;
+        if (h.t >= tmin && h.t <= tmax && (first || h.t < tmax)) {
+            best = vec4<u32>(bitcast<u32>(h.t), bitcast<u32>(h.u), bitcast<u32>(h.v), j);
+            tmax = h.t;
             if (any) {
                 break;
             }

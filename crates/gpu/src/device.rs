@@ -1,61 +1,22 @@
 //! Device mode (`--backend gpu-wavefront`): the scene is uploaded once (the scene grid, the
 //! instances, every mesh grid and its triangles), primary rays are generated on the GPU from
-//! the camera, both grid tiers are walked and intersected there, and shadow rays get an
-//! any-hit kernel. The host only shades, with the same terms and order as the direct tracer
-//! (the band loop of `coray_render::deferred::render_bands`).
+//! the camera's numbers ([`GpuCamera`]), both grid tiers are walked and intersected there, and
+//! shadow rays get an any-hit kernel. The host shades: `coray_render::bands` drives
+//! [`DeviceScene::primary`] and [`DeviceScene::occluded`] band by band (this crate knows
+//! nothing of rendering).
 //!
-//! GPU-visible structs are `#[repr(C)]` + `Pod`; their sizes are asserted here and match the
-//! WGSL declarations in `device.wgsl` (a test compiles the shader and checks the layout by
-//! rendering).
+//! The GPU-visible structs are [`crate::layout`]'s, which a test checks against the WGSL
+//! declarations in `device.wgsl`.
 
-use crate::{build_pipelines, dispatch_size, open_device, Binding, GpuError};
+use crate::layout::{self, DeviceParams, GpuCamera, GpuGrid, GpuHit, GpuInstance, GpuRay};
+use crate::{build_pipelines, dispatch_size, open_device, Dispatch, GpuError};
 use coray_accel::{Hit, Scene};
+use coray_coproc::protocol::MISS;
 use coray_coproc::CoprocError;
-use coray_formats::hdfb::FloatImage;
 use coray_geom::Ray;
-use coray_render::camera::Camera;
-use coray_render::direct::RenderOptions;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::mem::size_of;
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
-
-pub const DEVICE_WGSL: &str = include_str!("device.wgsl");
-
-/// `Grid` in device.wgsl: 7 vec4 = 112 bytes.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GpuGrid {
-    pub bmin: [f32; 4],
-    pub cmin: [f32; 4],
-    pub cmax: [f32; 4],
-    pub cell: [f32; 4],
-    pub inv_cell: [f32; 4],
-    pub dims: [u32; 4],
-    pub base: [u32; 4],
-}
-const _: () = assert!(std::mem::size_of::<GpuGrid>() == 112);
-
-/// `Instance` in device.wgsl: 7 vec4 = 112 bytes.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GpuInstance {
-    pub m: [[f32; 4]; 3],
-    pub wmin: [f32; 4],
-    pub wmax: [f32; 4],
-    pub rlo: [u32; 4],
-    pub rhi: [u32; 4],
-}
-const _: () = assert!(std::mem::size_of::<GpuInstance>() == 112);
-
-/// `Params` in device.wgsl: 6 vec4 = 96 bytes.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GpuParams {
-    pub cam: [[f32; 4]; 3],
-    pub view: [f32; 4],
-    pub size: [u32; 4],
-    pub count: [u32; 4],
-}
-const _: () = assert!(std::mem::size_of::<GpuParams>() == 96);
 
 fn v4(v: coray_geom::Vec3, w: f32) -> [f32; 4] {
     [v.x, v.y, v.z, w]
@@ -74,8 +35,9 @@ fn grid(g: &coray_accel::grid::GridGeom, first_cell: u32, first_tri: u32) -> Gpu
     }
 }
 
-/// Rays per dispatch.
-const CHUNK: usize = 1 << 20;
+/// The most rays per dispatch (larger batches are split): a band of at most this many samples
+/// is one dispatch of primary rays.
+pub const DISPATCH_RAYS: usize = 1 << 20;
 
 /// A scene resident on the GPU.
 pub struct DeviceScene {
@@ -122,8 +84,11 @@ impl DeviceScene {
                     Some((lo, hi)) => (lo, hi, 1),
                     None => ([0; 3], [0; 3], 0),
                 };
+                let [m0, m1, m2] = m;
                 GpuInstance {
-                    m,
+                    m0,
+                    m1,
+                    m2,
                     wmin: v4(inst.world_bounds.min, f32::from_bits(inst.mesh)),
                     wmax: v4(inst.world_bounds.max, 0.0),
                     rlo: [lo[0], lo[1], lo[2], flag],
@@ -160,8 +125,8 @@ impl DeviceScene {
         let b_tris = mk("triangles", bytemuck::cast_slice(&tris), U::STORAGE)?;
         let b_prims = mk("triangle ids", bytemuck::cast_slice(&prims), U::STORAGE)?;
         let scene_bytes = [
-            grids.len() * 112,
-            instances.len() * 112,
+            grids.len() * size_of::<GpuGrid>(),
+            instances.len() * size_of::<GpuInstance>(),
             scene_cells.len() * 4,
             mesh_cells.len() * 8,
             tris.len() * 4,
@@ -177,14 +142,18 @@ impl DeviceScene {
                 mapped_at_creation: false,
             })
         };
-        let in_rays = buf("shadow rays", 32 * CHUNK as u64, U::STORAGE | U::COPY_DST);
-        let out = buf("hits", 32 * CHUNK as u64, U::STORAGE | U::COPY_SRC);
-        let readback = buf("hits read back", 32 * CHUNK as u64, U::MAP_READ | U::COPY_DST);
-        let params = buf("params", 96, U::UNIFORM | U::COPY_DST);
-        let mut bindings = vec![Binding::Read; 7];
-        bindings.extend([Binding::ReadWrite, Binding::Uniform]);
-        let (layout, mut pipes) =
-            build_pipelines(&device, "device.wgsl", DEVICE_WGSL, &bindings, &["primary", "shadow"]);
+        let (ray_bytes, hit_bytes) = (size_of::<GpuRay>() as u64, size_of::<GpuHit>() as u64);
+        let in_rays = buf("shadow rays", ray_bytes * DISPATCH_RAYS as u64, U::STORAGE | U::COPY_DST);
+        let out = buf("hits", hit_bytes * DISPATCH_RAYS as u64, U::STORAGE | U::COPY_SRC);
+        let readback = buf("hits read back", hit_bytes * DISPATCH_RAYS as u64, U::MAP_READ | U::COPY_DST);
+        let params = buf("params", size_of::<DeviceParams>() as u64, U::UNIFORM | U::COPY_DST);
+        let (layout, mut pipes) = build_pipelines(
+            &device,
+            "device.wgsl",
+            &layout::device_source(),
+            &layout::DEVICE_BINDINGS,
+            &["primary", "shadow"],
+        );
         let shadow = pipes.pop().expect("two pipelines");
         let primary = pipes.pop().expect("two pipelines");
         let all = [&b_grids, &b_inst, &b_scells, &b_mcells, &b_tris, &b_prims, &in_rays, &out, &params];
@@ -226,35 +195,26 @@ impl DeviceScene {
         CoprocError::Failed { backend: format!("gpu-wavefront {}", self.adapter), task: 0, message: m }
     }
 
-    /// Runs one dispatch of `n` rays and reads back `n` hits (8 words each).
+    /// Runs one dispatch of `n` rays and reads back their `n` hits.
     fn run(
         &self,
         pipeline: &wgpu::ComputePipeline,
-        params: GpuParams,
+        params: DeviceParams,
         n: usize,
-    ) -> Result<Vec<[u32; 8]>, CoprocError> {
+    ) -> Result<Vec<GpuHit>, CoprocError> {
         self.queue.write_buffer(&self.params, 0, bytemuck::bytes_of(&params));
-        let mut enc =
-            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("device") });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("device"),
-                timestamp_writes: None,
-            });
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, &self.bind, &[]);
-            let (gx, gy, stride) = dispatch_size(n);
-            debug_assert_eq!(params.count[1], stride);
-            pass.dispatch_workgroups(gx, gy, 1);
+        debug_assert_eq!(params.row_stride, dispatch_size(n).2);
+        let bytes = (size_of::<GpuHit>() * n.max(1)) as u64;
+        let (sub, state) = Dispatch {
+            label: "device",
+            pipeline,
+            bind: &self.bind,
+            invocations: n,
+            results: &self.out,
+            readback: &self.readback,
+            bytes,
         }
-        let bytes = (32 * n as u64).max(32);
-        enc.copy_buffer_to_buffer(&self.out, 0, &self.readback, 0, bytes);
-        let sub = self.queue.submit([enc.finish()]);
-        let state = Arc::new(AtomicU8::new(0));
-        let s2 = state.clone();
-        self.readback.slice(0..bytes).map_async(wgpu::MapMode::Read, move |r| {
-            s2.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release)
-        });
+        .submit(&self.device, &self.queue);
         self.device
             .poll(wgpu::PollType::Wait { submission_index: Some(sub), timeout: None })
             .map_err(|e| self.fail(format!("waiting for the GPU: {e}")))?;
@@ -270,26 +230,31 @@ impl DeviceScene {
                 .slice(0..bytes)
                 .get_mapped_range()
                 .map_err(|e| self.fail(format!("mapping the hits: {e}")))?;
-            let w: &[u32] = bytemuck::cast_slice(&view);
-            w[..8 * n].chunks_exact(8).map(|c| <[u32; 8]>::try_from(c).expect("8 words")).collect()
+            bytemuck::cast_slice::<u8, GpuHit>(&view)[..n].to_vec()
         };
         self.readback.unmap();
         Ok(out)
     }
 
-    /// Primary hits for `count` samples starting at sample `first` of the image.
-    pub fn primary(&self, cam: &Camera, first: u64, count: usize) -> Result<Vec<Option<Hit>>, CoprocError> {
-        let (tan_half, aspect, near) = cam.params();
-        let rows = cam.world_from_camera.rows_f32();
+    /// The closest hits of the camera rays of image samples `first_sample..first_sample +
+    /// count` (sample order as [`GpuCamera`] describes; made on the GPU), in dispatches of at
+    /// most [`DISPATCH_RAYS`].
+    pub fn primary(
+        &self,
+        camera: &GpuCamera,
+        first_sample: u64,
+        count: usize,
+    ) -> Result<Vec<Option<Hit>>, CoprocError> {
         let mut out = Vec::with_capacity(count);
         let mut done = 0usize;
         while done < count {
-            let n = (count - done).min(CHUNK);
-            let p = GpuParams {
-                cam: rows,
-                view: [tan_half, aspect, near, 0.0],
-                size: [cam.width, cam.height, cam.samples_per_side, (first + done as u64) as u32],
-                count: [n as u32, dispatch_size(n).2, 0, 0],
+            let n = (count - done).min(DISPATCH_RAYS);
+            let p = DeviceParams {
+                camera: *camera,
+                rays: n as u32,
+                row_stride: dispatch_size(n).2,
+                first_sample: (first_sample + done as u64) as u32,
+                pad0: 0,
             };
             out.extend(self.run(&self.primary, p, n)?.into_iter().map(decode));
             done += n;
@@ -297,51 +262,38 @@ impl DeviceScene {
         Ok(out)
     }
 
-    /// Whether each ray (origin, tmin, direction, tmax) meets anything.
+    /// Whether each ray meets anything within its interval.
     pub fn occluded(&self, rays: &[Ray]) -> Result<Vec<bool>, CoprocError> {
         let mut out = Vec::with_capacity(rays.len());
-        for chunk in rays.chunks(CHUNK) {
-            let data: Vec<[f32; 8]> = chunk
+        for chunk in rays.chunks(DISPATCH_RAYS) {
+            let data: Vec<GpuRay> = chunk
                 .iter()
-                .map(|r| [r.origin.x, r.origin.y, r.origin.z, r.tmin, r.dir.x, r.dir.y, r.dir.z, r.tmax])
+                .map(|r| GpuRay {
+                    origin: r.origin.to_array(),
+                    tmin: r.tmin,
+                    dir: r.dir.to_array(),
+                    tmax: r.tmax,
+                })
                 .collect();
             self.queue.write_buffer(&self.in_rays, 0, bytemuck::cast_slice(&data));
-            let p = GpuParams {
-                count: [chunk.len() as u32, dispatch_size(chunk.len()).2, 0, 0],
+            let p = DeviceParams {
+                rays: chunk.len() as u32,
+                row_stride: dispatch_size(chunk.len()).2,
                 ..Default::default()
             };
-            out.extend(self.run(&self.shadow, p, chunk.len())?.into_iter().map(|h| h[3] != u32::MAX));
+            out.extend(self.run(&self.shadow, p, chunk.len())?.into_iter().map(|h| h.instance != MISS));
         }
         Ok(out)
     }
 }
 
-fn decode(h: [u32; 8]) -> Option<Hit> {
-    (h[3] != u32::MAX).then(|| Hit {
-        t: f32::from_bits(h[0]),
-        u: f32::from_bits(h[1]),
-        v: f32::from_bits(h[2]),
-        instance: h[3],
-        stored: h[4],
-        prim: h[5],
+fn decode(h: GpuHit) -> Option<Hit> {
+    (h.instance != MISS).then_some(Hit {
+        t: h.t,
+        u: h.u,
+        v: h.v,
+        instance: h.instance,
+        stored: h.stored,
+        prim: h.prim,
     })
-}
-
-/// Renders in device mode: primary rays and traversal on the GPU, shading on the host.
-pub fn render(
-    dev: &DeviceScene,
-    scene: &Scene,
-    cam: &Camera,
-    opts: &RenderOptions,
-    progress: &(dyn Fn(u64) + Sync),
-) -> Result<FloatImage, CoprocError> {
-    coray_render::deferred::render_bands(
-        scene,
-        cam,
-        opts,
-        CHUNK,
-        &mut |rays, first| dev.primary(cam, first, rays.len()),
-        &mut |rays| dev.occluded(rays),
-        progress,
-    )
 }

@@ -3,17 +3,18 @@
 // any-hit program. The walk mirrors coray_accel's Dda and Scene::trace_inner step for step;
 // results match the CPU within the tolerance of f32 arithmetic on the device.
 
-struct Grid {
+// The host-visible structs are coray_gpu::layout's, member for member (checked by a test).
+struct GpuGrid {
     bmin: vec4<f32>,      // xyz: the grid box's minimum (for voxel coordinates)
     cmin: vec4<f32>,      // xyz: the clip box's minimum
     cmax: vec4<f32>,      // xyz: the clip box's maximum
     cell: vec4<f32>,      // xyz: the cell size
     inv_cell: vec4<f32>,  // xyz: 1 / cell size
     dims: vec4<u32>,      // xyz: resolution; w: first cell (meshes) or unused
-    base: vec4<u32>,      // x: first stored triangle (meshes); y: first triangle id
+    base: vec4<u32>,      // x: first stored triangle (meshes)
 }
 
-struct Instance {
+struct GpuInstance {
     m0: vec4<f32>,        // object_from_world rows
     m1: vec4<f32>,
     m2: vec4<f32>,
@@ -23,28 +24,41 @@ struct Instance {
     rhi: vec4<u32>,
 }
 
-struct Params {
-    cam0: vec4<f32>,      // world_from_camera rows
-    cam1: vec4<f32>,
-    cam2: vec4<f32>,
-    view: vec4<f32>,      // tan_half, aspect, near, unused
-    size: vec4<u32>,      // width, height, samples per side, first sample of this dispatch
-    count: vec4<u32>,     // rays in this dispatch, row stride, instances, unused
+struct GpuCamera {
+    world_from_camera: array<vec4<f32>, 3>,  // rows
+    tan_half: f32,
+    aspect: f32,
+    near: f32,
+    pad0: f32,
+    width: u32,
+    height: u32,
+    samples_per_side: u32,
+    pad1: u32,
 }
 
-@group(0) @binding(0) var<storage, read> grids: array<Grid>;          // [0] scene, [1 + m] mesh m
-@group(0) @binding(1) var<storage, read> instances: array<Instance>;
+struct DeviceParams {
+    camera: GpuCamera,
+    rays: u32,            // rays in this dispatch
+    row_stride: u32,
+    first_sample: u32,    // the image sample of this dispatch's first primary ray
+    pad0: u32,
+}
+
+struct GpuRay { origin: vec3<f32>, tmin: f32, dir: vec3<f32>, tmax: f32 }
+
+struct GpuHit { t: f32, u: f32, v: f32, instance: u32, stored: u32, prim: u32, pad0: u32, pad1: u32 }
+
+@group(0) @binding(0) var<storage, read> grids: array<GpuGrid>;          // [0] scene, [1 + m] mesh m
+@group(0) @binding(1) var<storage, read> instances: array<GpuInstance>;
 @group(0) @binding(2) var<storage, read> scene_cells: array<u32>;    // offsets (V + 1), then items
 @group(0) @binding(3) var<storage, read> mesh_cells: array<vec2<u32>>;
 @group(0) @binding(4) var<storage, read> tris: array<f32>;           // 9 per stored triangle
 @group(0) @binding(5) var<storage, read> prims: array<u32>;
-@group(0) @binding(6) var<storage, read> in_rays: array<vec4<f32>>;  // origin+tmin, dir+tmax
-@group(0) @binding(7) var<storage, read_write> out: array<vec4<u32>>;
-@group(0) @binding(8) var<uniform> params: Params;
+@group(0) @binding(6) var<storage, read> in_rays: array<GpuRay>;
+@group(0) @binding(7) var<storage, read_write> out: array<GpuHit>;
+@group(0) @binding(8) var<uniform> params: DeviceParams;
 
-const EDGE_EPS: f32 = 1e-6;
 const INF_BITS: u32 = 0x7f800000u;
-const NONE: u32 = 0xffffffffu;
 
 struct Ray { o: vec3<f32>, d: vec3<f32>, tmin: f32, tmax: f32 }
 
@@ -83,7 +97,7 @@ fn slab(bmin: vec3<f32>, bmax: vec3<f32>, r: Ray) -> vec3<f32> {
     return vec3<f32>(t0, t1, 1.0);
 }
 
-fn dda_start(g: Grid, r: Ray) -> Dda {
+fn dda_start(g: GpuGrid, r: Ray) -> Dda {
     var s: Dda;
     s.ok = false;
     let c = slab(g.cmin.xyz, g.cmax.xyz, r);
@@ -128,7 +142,7 @@ fn dda_axis(s: Dda) -> i32 {
 }
 
 // Advances; returns the exit t of the new current voxel, or -1 when the walk is over.
-fn dda_next(s: ptr<function, Dda>, g: Grid) -> f32 {
+fn dda_next(s: ptr<function, Dda>, g: GpuGrid) -> f32 {
     if ((*s).started) {
         let a = dda_axis(*s);
         let t_exit = max(min((*s).t_next[a], (*s).t_end), (*s).t_enter);
@@ -144,38 +158,27 @@ fn dda_next(s: ptr<function, Dda>, g: Grid) -> f32 {
     return max(min((*s).t_next[a], (*s).t_end), (*s).t_enter);
 }
 
-fn vindex(g: Grid, v: vec3<i32>) -> u32 {
+fn vindex(g: GpuGrid, v: vec3<i32>) -> u32 {
     return u32(v.x) + g.dims.x * (u32(v.y) + g.dims.y * u32(v.z));
 }
 
 struct Best { t: f32, u: f32, v: f32, inst: u32, stored: u32, prim: u32 }
 
 fn mt(r: Ray, k: u32) -> vec3<f32> {
-    // x: t, y: u, z: v; t = -inf if no hit
-    let b = 9u * k;
-    let a = vec3<f32>(tris[b], tris[b + 1u], tris[b + 2u]);
-    let e1 = vec3<f32>(tris[b + 3u], tris[b + 4u], tris[b + 5u]) - a;
-    let e2 = vec3<f32>(tris[b + 6u], tris[b + 7u], tris[b + 8u]) - a;
-    let d = r.d;
-    let p = vec3<f32>(d.y * e2.z - d.z * e2.y, d.z * e2.x - d.x * e2.z, d.x * e2.y - d.y * e2.x);
-    let det = (e1.x * p.x + e1.y * p.y) + e1.z * p.z;
-    let adet = abs(det);
-    let miss = vec3<f32>(-inf(), 0.0, 0.0);
-    if (!(adet > 0.0 && adet <= 3.4028235e38)) { return miss; }
-    let inv = 1.0 / det;
-    let s = r.o - a;
-    let u = ((s.x * p.x + s.y * p.y) + s.z * p.z) * inv;
-    if (!(u >= -EDGE_EPS && u <= 1.0 + EDGE_EPS)) { return miss; }
-    let q = vec3<f32>(s.y * e1.z - s.z * e1.y, s.z * e1.x - s.x * e1.z, s.x * e1.y - s.y * e1.x);
-    let v = ((d.x * q.x + d.y * q.y) + d.z * q.z) * inv;
-    if (!(v >= -EDGE_EPS && u + v <= 1.0 + EDGE_EPS)) { return miss; }
-    let t = ((e2.x * q.x + e2.y * q.y) + e2.z * q.z) * inv;
-    if (t >= r.tmin && t <= r.tmax) { return vec3<f32>(t, u, v); }
-    return miss;
+    // x: t, y: u, z: v; t = -inf if no hit within the ray's interval
+    let b = TRI_WORDS * k;
+    let h = intersect_triangle(
+        r.o,
+        r.d,
+        vec3<f32>(tris[b], tris[b + 1u], tris[b + 2u]),
+        vec3<f32>(tris[b + 3u], tris[b + 4u], tris[b + 5u]),
+        vec3<f32>(tris[b + 6u], tris[b + 7u], tris[b + 8u]));
+    if (h.hit && h.t >= r.tmin && h.t <= r.tmax) { return vec3<f32>(h.t, h.u, h.v); }
+    return vec3<f32>(-inf(), 0.0, 0.0);
 }
 
 fn precedes(t: f32, inst: u32, prim: u32, b: Best) -> bool {
-    if (b.inst == NONE) { return true; }
+    if (b.inst == MISS) { return true; }
     if (t != b.t) { return t < b.t; }
     if (inst != b.inst) { return inst < b.inst; }
     return prim < b.prim;
@@ -183,7 +186,7 @@ fn precedes(t: f32, inst: u32, prim: u32, b: Best) -> bool {
 
 fn trace(world: Ray, any: bool) -> Best {
     var best: Best;
-    best.inst = NONE;
+    best.inst = MISS;
     best.t = inf();
     var tmax = world.tmax;
     let sg = grids[0];
@@ -252,43 +255,43 @@ fn trace(world: Ray, any: bool) -> Best {
 }
 
 fn write(i: u32, b: Best) {
-    out[2u * i] = vec4<u32>(bitcast<u32>(b.t), bitcast<u32>(b.u), bitcast<u32>(b.v), b.inst);
-    out[2u * i + 1u] = vec4<u32>(b.stored, b.prim, 0u, 0u);
+    out[i] = GpuHit(b.t, b.u, b.v, b.inst, b.stored, b.prim, 0u, 0u);
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn primary(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let local = gid.x + gid.y * params.count.y;
-    if (local >= params.count.x) { return; }
-    let i = params.size.w + local;
-    let n = params.size.z;
+    let local = gid.x + gid.y * params.row_stride;
+    if (local >= params.rays) { return; }
+    let cam = params.camera;
+    let i = params.first_sample + local;
+    let n = cam.samples_per_side;
     let sx = i % n;
     let sy = (i / n) % n;
-    let px = (i / (n * n)) % params.size.x;
-    let py = i / (n * n * params.size.x);
+    let px = (i / (n * n)) % cam.width;
+    let py = i / (n * n * cam.width);
     let nf = f32(n);
-    let fx = (f32(px) + (f32(sx) + 0.5) / nf) / f32(params.size.x);
-    let fy = (f32(py) + (f32(sy) + 0.5) / nf) / f32(params.size.y);
-    let th = params.view.x;
-    let dc = vec3<f32>((2.0 * fx - 1.0) * th * params.view.y, (1.0 - 2.0 * fy) * th, -1.0);
+    let fx = (f32(px) + (f32(sx) + 0.5) / nf) / f32(cam.width);
+    let fy = (f32(py) + (f32(sy) + 0.5) / nf) / f32(cam.height);
+    let th = cam.tan_half;
+    let dc = vec3<f32>((2.0 * fx - 1.0) * th * cam.aspect, (1.0 - 2.0 * fy) * th, -1.0);
+    let m = cam.world_from_camera;
     var r: Ray;
-    r.o = vec3<f32>(params.cam0.w, params.cam1.w, params.cam2.w);
+    r.o = vec3<f32>(m[0].w, m[1].w, m[2].w);
     r.d = vec3<f32>(
-        (params.cam0.x * dc.x + params.cam0.y * dc.y) + params.cam0.z * dc.z,
-        (params.cam1.x * dc.x + params.cam1.y * dc.y) + params.cam1.z * dc.z,
-        (params.cam2.x * dc.x + params.cam2.y * dc.y) + params.cam2.z * dc.z);
-    r.tmin = params.view.z;
+        (m[0].x * dc.x + m[0].y * dc.y) + m[0].z * dc.z,
+        (m[1].x * dc.x + m[1].y * dc.y) + m[1].z * dc.z,
+        (m[2].x * dc.x + m[2].y * dc.y) + m[2].z * dc.z);
+    r.tmin = cam.near;
     r.tmax = inf();
     write(local, trace(r, false));
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn shadow(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let local = gid.x + gid.y * params.count.y;
-    if (local >= params.count.x) { return; }
-    let a = in_rays[2u * local];
-    let b = in_rays[2u * local + 1u];
+    let local = gid.x + gid.y * params.row_stride;
+    if (local >= params.rays) { return; }
+    let a = in_rays[local];
     var r: Ray;
-    r.o = a.xyz; r.tmin = a.w; r.d = b.xyz; r.tmax = b.w;
+    r.o = a.origin; r.tmin = a.tmin; r.d = a.dir; r.tmax = a.tmax;
     write(local, trace(r, true));
 }

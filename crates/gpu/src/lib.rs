@@ -12,33 +12,28 @@
 //! WGSL does not require a correctly rounded division, so hits agree with the CPU backend to a
 //! tolerance rather than to the bit: the same triangle except where two hits lie within
 //! `1e-5` relative of each other, and `t` within `1e-5` relative (see the tests).
+//!
+//! Device mode ([`device`]) walks whole scenes on the GPU and answers batches of camera rays
+//! and shadow rays; `coray_render::bands` drives it (this crate depends on the protocol, not
+//! on rendering). Every GPU-visible struct and every constant the shaders share with the host
+//! is defined once, in [`layout`]: the constants' WGSL is generated from it, the WGSL structs
+//! are checked against it by a naga test, and both kernels share one triangle test
+//! (`mt.wgsl`).
+//!
+//! Tests that need an adapter go through [`opened_or_skip`]: without one they skip locally and
+//! fail under `CI=true`.
 
 pub mod device;
+pub mod layout;
 
-use coray_coproc::protocol::{decode_results, Bundles, Program, TaskView, RESULT_WORDS};
+use coray_coproc::protocol::{decode_results, Bundles, TaskView, RESULT_WORDS};
 use coray_coproc::{Completed, CoprocError, Coprocessor};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-/// The uniform block of the shader: `Params` in `batch.wgsl` (32 bytes, checked by a test).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub total_rays: u32,
-    pub program: u32,
-    pub rays_per_bundle: u32,
-    pub row_stride: u32,
-    /// 1 where the task's triangles are the held ones (protocol version 2).
-    pub held: u32,
-    pub pad: [u32; 3],
-}
-const _: () = assert!(std::mem::size_of::<Params>() == 32);
-
-/// The shader source.
-pub const BATCH_WGSL: &str = include_str!("batch.wgsl");
-const WORKGROUP: u32 = 64;
+use layout::{BatchParams, WORKGROUP};
 
 /// An opened device.
 pub(crate) struct Opened {
@@ -157,6 +152,49 @@ pub(crate) fn dispatch_size(n: usize) -> (u32, u32, u32) {
     (gx, groups.div_ceil(gx), gx * WORKGROUP)
 }
 
+/// One compute dispatch whose results are read back: `invocations` of `pipeline` over `bind`
+/// (none for 0), then the first `bytes` of `results` copied into `readback` and mapped.
+pub(crate) struct Dispatch<'a> {
+    pub label: &'a str,
+    pub pipeline: &'a wgpu::ComputePipeline,
+    pub bind: &'a wgpu::BindGroup,
+    pub invocations: usize,
+    pub results: &'a wgpu::Buffer,
+    pub readback: &'a wgpu::Buffer,
+    pub bytes: u64,
+}
+
+impl Dispatch<'_> {
+    /// Submits the work: its submission, and the state of the read-back's mapping (0 waiting,
+    /// 1 mapped, 2 failed).
+    pub(crate) fn submit(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+    ) -> (wgpu::SubmissionIndex, Arc<AtomicU8>) {
+        let mut enc =
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(self.label) });
+        if self.invocations > 0 {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(self.label),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(self.pipeline);
+            pass.set_bind_group(0, self.bind, &[]);
+            let (gx, gy, _) = dispatch_size(self.invocations);
+            pass.dispatch_workgroups(gx, gy, 1);
+        }
+        enc.copy_buffer_to_buffer(self.results, 0, self.readback, 0, self.bytes);
+        let submission = queue.submit([enc.finish()]);
+        let state = Arc::new(AtomicU8::new(0));
+        let s2 = state.clone();
+        self.readback.slice(0..self.bytes).map_async(wgpu::MapMode::Read, move |r| {
+            s2.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release)
+        });
+        (submission, state)
+    }
+}
+
 /// Why the GPU backend could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
@@ -166,6 +204,30 @@ pub enum GpuError {
     Device { adapter: String, message: String },
     #[error("gpu {adapter}: {message}")]
     Run { adapter: String, message: String },
+}
+
+/// For tests that need an adapter: what `opened` gave, or where it failed `None`, after saying
+/// why on stderr (the test then skips), except under `CI=true` (or `CI=1`), where the driver
+/// is installed on purpose: there a missing adapter fails the test.
+///
+/// ```
+/// let Some(gpu) = coray_gpu::opened_or_skip(coray_gpu::GpuCoprocessor::new()) else { return };
+/// assert!(!gpu.adapter().is_empty());
+/// ```
+pub fn opened_or_skip<T>(opened: Result<T, GpuError>) -> Option<T> {
+    match opened {
+        Ok(t) => Some(t),
+        Err(e) if in_ci() => panic!("CI=true, where a GPU driver is installed on purpose, but: {e}"),
+        Err(e) => {
+            eprintln!("skipped (no GPU; under CI=true this fails): {e}");
+            None
+        }
+    }
+}
+
+/// Whether the environment says it is CI (`CI=true` or `CI=1`).
+fn in_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| v.eq_ignore_ascii_case("true") || v == "1")
 }
 
 struct Slot {
@@ -218,15 +280,8 @@ impl GpuCoprocessor {
         let (layout, mut pipelines) = build_pipelines(
             &device,
             "batch.wgsl",
-            BATCH_WGSL,
-            &[
-                Binding::Read,
-                Binding::Read,
-                Binding::ReadWrite,
-                Binding::Uniform,
-                Binding::Read,
-                Binding::Read,
-            ],
+            &layout::batch_source(),
+            &layout::BATCH_BINDINGS,
             &["main"],
         );
         let pipeline = pipelines.remove(0);
@@ -283,7 +338,7 @@ impl GpuCoprocessor {
         let ray_batch = buf(4 * rays, U::STORAGE | U::COPY_DST);
         let results = buf(16 * rays, U::STORAGE | U::COPY_SRC);
         let readback = buf(16 * rays, U::MAP_READ | U::COPY_DST);
-        let params = buf(std::mem::size_of::<Params>() as u64, U::UNIFORM | U::COPY_DST);
+        let params = buf(std::mem::size_of::<BatchParams>() as u64, U::UNIFORM | U::COPY_DST);
         let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("coray-gpu"),
             layout: &self.layout,
@@ -394,39 +449,30 @@ impl Coprocessor for GpuCoprocessor {
             self.slots[slot_index] = Some(self.make_slot(w, r));
         }
         let slot = self.slots[slot_index].as_ref().expect("slot made");
-        let (gx, gy, stride) = dispatch_size(rays as usize);
-        let params = Params {
+        let stride = dispatch_size(rays as usize).2;
+        let params = BatchParams {
             total_rays: rays as u32,
-            program: (view.program == Program::AnyHit) as u32,
+            program: view.program as u32,
             rays_per_bundle: view.bundles.rays,
             row_stride: stride,
             held: view.held.is_some() as u32,
-            pad: [0; 3],
+            ..Default::default()
         };
         self.queue.write_buffer(&slot.task, 0, bytemuck::cast_slice(&words));
         if !ray_batch.is_empty() {
             self.queue.write_buffer(&slot.ray_batch, 0, bytemuck::cast_slice(&ray_batch));
         }
         self.queue.write_buffer(&slot.params, 0, bytemuck::bytes_of(&params));
-        let mut enc =
-            self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("coray-gpu") });
-        if rays > 0 {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("coray-gpu batch"),
-                timestamp_writes: None,
-            });
-            pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &slot.bind, &[]);
-            pass.dispatch_workgroups(gx, gy, 1);
+        let (submission, state) = Dispatch {
+            label: "coray-gpu batch",
+            pipeline: &self.pipeline,
+            bind: &slot.bind,
+            invocations: rays as usize,
+            results: &slot.results,
+            readback: &slot.readback,
+            bytes: (16 * rays).max(16),
         }
-        let bytes = (16 * rays).max(16);
-        enc.copy_buffer_to_buffer(&slot.results, 0, &slot.readback, 0, bytes);
-        let submission = self.queue.submit([enc.finish()]);
-        let state = Arc::new(AtomicU8::new(0));
-        let s2 = state.clone();
-        slot.readback.slice(0..bytes).map_async(wgpu::MapMode::Read, move |r| {
-            s2.store(if r.is_ok() { 1 } else { 2 }, Ordering::Release)
-        });
+        .submit(&self.device, &self.queue);
         self.pending.push_back(Pending {
             id,
             slot: slot_index,

@@ -1,6 +1,8 @@
-//! The GPU backend against the CPU backend on random and degenerate tasks. Without an adapter
-//! (no Vulkan driver) the tests say so and skip; CI installs Mesa's software driver (llvmpipe)
-//! so that they run there for real.
+//! The GPU backend against the CPU backend on random and degenerate tasks, and device mode
+//! against the scene's own traversal. Without an adapter (no Vulkan driver) the tests say so
+//! and skip, except under `CI=true`, where they fail ([`coray_gpu::opened_or_skip`]); CI
+//! installs Mesa's software driver (llvmpipe) so that they run there for real. (Rendering on
+//! the GPU is tested in coray-render, whose band loop drives device mode.)
 //!
 //! Tolerance: WGSL does not promise a correctly rounded division, so a ray must hit the same
 //! triangle as on the CPU unless another triangle's hit lies within 1e-5 relative in t, and t
@@ -10,30 +12,14 @@
 use coray_coproc::cpu::CpuCoprocessor;
 use coray_coproc::protocol::{Bundles, Program, TaskBuilder, WireHit, WireRay};
 use coray_coproc::Coprocessor;
+use coray_gpu::layout::GpuCamera;
 use coray_gpu::GpuCoprocessor;
+use coray_testkit::Rng;
 
 fn gpu() -> Option<GpuCoprocessor> {
-    match GpuCoprocessor::new() {
-        Ok(g) => {
-            eprintln!("gpu tests run on {}", g.adapter());
-            Some(g)
-        }
-        Err(e) => {
-            eprintln!("skipped: {e}");
-            None
-        }
-    }
-}
-
-struct Rng(u64);
-impl Rng {
-    fn f(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
-    }
-    fn r(&mut self, a: f32, b: f32) -> f32 {
-        a + (b - a) * self.f()
-    }
+    let g = coray_gpu::opened_or_skip(GpuCoprocessor::new())?;
+    eprintln!("gpu tests run on {}", g.adapter());
+    Some(g)
 }
 
 fn task(rng: &mut Rng, program: Program, batches: usize) -> TaskBuilder {
@@ -44,10 +30,10 @@ fn task(rng: &mut Rng, program: Program, batches: usize) -> TaskBuilder {
         let rays = (0..nr)
             .map(|i| {
                 let mut r = WireRay {
-                    origin: [rng.r(-2.0, 2.0), rng.r(-2.0, 2.0), 3.0],
-                    dir: [rng.r(-0.3, 0.3), rng.r(-0.3, 0.3), -1.0],
+                    origin: [rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), 3.0],
+                    dir: [rng.range(-0.3, 0.3), rng.range(-0.3, 0.3), -1.0],
                     tmin: 0.0,
-                    tmax: if i % 4 == 0 { rng.r(2.0, 4.0) } else { f32::INFINITY },
+                    tmax: if i % 4 == 0 { rng.range(2.0, 4.0) } else { f32::INFINITY },
                 };
                 if i % 17 == 0 {
                     r.dir = [0.0, 0.0, 0.0];
@@ -57,16 +43,16 @@ fn task(rng: &mut Rng, program: Program, batches: usize) -> TaskBuilder {
             .collect();
         let tris = (0..nt)
             .map(|j| {
-                let c = [rng.r(-1.5, 1.5), rng.r(-1.5, 1.5), rng.r(-1.0, 1.0)];
+                let c = [rng.range(-1.5, 1.5), rng.range(-1.5, 1.5), rng.range(-1.0, 1.0)];
                 let mut t = [
                     c[0],
                     c[1],
                     c[2],
-                    c[0] + rng.r(0.1, 0.8),
+                    c[0] + rng.range(0.1, 0.8),
                     c[1],
-                    c[2] + rng.r(-0.2, 0.2),
+                    c[2] + rng.range(-0.2, 0.2),
                     c[0],
-                    c[1] + rng.r(0.1, 0.8),
+                    c[1] + rng.range(0.1, 0.8),
                     c[2],
                 ];
                 if j % 13 == 5 {
@@ -89,7 +75,7 @@ fn run(co: &mut dyn Coprocessor, words: Vec<u32>) -> Vec<WireHit> {
 fn gpu_agrees_with_cpu() {
     let Some(mut g) = gpu() else { return };
     let mut cpu = CpuCoprocessor::new(None);
-    let mut rng = Rng(5);
+    let mut rng = Rng::lcg(5);
     let mut hits = 0;
     for round in 0..12 {
         for program in [Program::ClosestHit, Program::AnyHit] {
@@ -158,7 +144,7 @@ fn gpu_agrees_with_cpu() {
 #[test]
 fn gpu_keeps_two_tasks_in_flight_and_refuses_bad_ones() {
     let Some(mut g) = gpu() else { return };
-    let mut rng = Rng(9);
+    let mut rng = Rng::lcg(9);
     let a = task(&mut rng, Program::ClosestHit, 5).encode();
     let b = task(&mut rng, Program::AnyHit, 5).encode();
     g.start(10, a.clone()).unwrap();
@@ -173,59 +159,84 @@ fn gpu_keeps_two_tasks_in_flight_and_refuses_bad_ones() {
     assert!(g.wait().is_err());
 }
 
+/// Device mode's closest hits of the camera rays and its blocked flags of rays towards the
+/// lights, against the scene's own traversal on the host ([`Scene::intersect`],
+/// [`Scene::occluded`]): the same instance and triangle and `t` within 1e-5 relative, except
+/// for at most 1 in 200 rays (near ties, grazed edges).
 #[test]
-fn deferred_render_on_the_gpu_matches_the_cpu() {
-    let Some(mut g) = gpu() else { return };
-    let dir = std::env::temp_dir().join(format!("coray-gpu-test-{}", std::process::id()));
-    let gen = coray_gen::generate("dragons", &dir, 0.03, Some((40, 30, 1))).unwrap();
-    let scene = coray_accel::Scene::load(&gen.scene).unwrap();
-    let cam = coray_render::camera::Camera::from_view(&coray_formats::view::read_view(&gen.view).unwrap());
-    let opts = coray_render::direct::RenderOptions::default();
-    let mut cpu = CpuCoprocessor::new(None);
-    let d = coray_render::deferred::DeferredOptions {
-        task_bytes: 256 << 10,
-        pass_rays: 1 << 20,
-        lanes: 2,
-        hold: true,
-    };
-    let (a, _) = coray_render::deferred::render(&scene, &cam, &opts, &d, &mut cpu, &|_| {}).unwrap();
-    let (b, st) = coray_render::deferred::render(&scene, &cam, &opts, &d, &mut g, &|_| {}).unwrap();
-    assert!(st.tasks.len() > 2);
-    // The GPU held the scene's triangles: its tasks carried only rays.
-    assert!(st.held_bytes > 0);
-    let px = a.data.len() / 3;
-    let differing =
-        (0..px).filter(|&i| (0..3).any(|k| (a.data[3 * i + k] - b.data[3 * i + k]).abs() > 1e-3)).count();
-    // Near-ties may pick another triangle (and shadow rays grazing an edge may differ): a few
-    // pixels, never a silently wrong image.
-    assert!(differing * 200 <= px, "{differing} of {px} pixels differ");
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-#[test]
-fn device_mode_matches_the_direct_tracer() {
-    let dev_check = coray_gpu::GpuCoprocessor::new();
-    if let Err(e) = dev_check {
-        eprintln!("skipped: {e}");
-        return;
-    }
+fn device_mode_agrees_with_the_host_traversal() {
+    use coray_accel::{Scene, TraceCtx};
+    use coray_geom::{Ray, Vec3};
     for (name, ms) in [("dragons", 1), ("colony", 0)] {
         let dir = std::env::temp_dir().join(format!("coray-gpu-dev-{}-{name}", std::process::id()));
         let gen = coray_gen::generate(name, &dir, 0.03, Some((48, 36, ms))).unwrap();
-        let scene = coray_accel::Scene::load(&gen.scene).unwrap();
-        let cam =
-            coray_render::camera::Camera::from_view(&coray_formats::view::read_view(&gen.view).unwrap());
-        let opts = coray_render::direct::RenderOptions::default();
-        let a = coray_render::direct::render(&scene, &cam, &opts, &|_| {}).image;
-        let dev = coray_gpu::device::DeviceScene::new(&scene).unwrap();
-        let b = coray_gpu::device::render(&dev, &scene, &cam, &opts, &|_| {}).unwrap();
-        let px = a.data.len() / 3;
-        let lit = (0..px).filter(|&i| a.data[3 * i] + a.data[3 * i + 1] + a.data[3 * i + 2] > 0.0).count();
-        assert!(lit * 10 > px, "{name}: the image is mostly black");
-        let differing =
-            (0..px).filter(|&i| (0..3).any(|k| (a.data[3 * i + k] - b.data[3 * i + k]).abs() > 1e-3)).count();
-        eprintln!("{name}: {differing} of {px} pixels differ by more than 1e-3 ({lit} lit)");
-        assert!(differing * 200 <= px, "{name}: {differing} of {px} pixels differ");
+        let scene = Scene::load(&gen.scene).unwrap();
+        let Some(dev) = coray_gpu::opened_or_skip(coray_gpu::device::DeviceScene::new(&scene)) else {
+            return;
+        };
+        let view = coray_formats::view::read_view(&gen.view).unwrap();
+        let world_from_camera = view.camera_from_world().inverse().unwrap();
+        let (w, h, n) = (view.width, view.height, view.samples_per_side());
+        let tan_half = (view.fov.to_radians() * 0.5).tan();
+        let aspect = w as f32 / h as f32;
+        let cam = GpuCamera::new(&world_from_camera, [w, h], n, tan_half, aspect, view.near);
+        // The rays as GpuCamera describes them, sample by sample, made here on the host.
+        let samples = (w * h * n * n) as usize;
+        let rays: Vec<Ray> = (0..samples as u32)
+            .map(|i| {
+                let (px, py, s) = ((i / (n * n)) % w, i / (n * n * w), i % (n * n));
+                let fx = (px as f32 + ((s % n) as f32 + 0.5) / n as f32) / w as f32;
+                let fy = (py as f32 + ((s / n) as f32 + 0.5) / n as f32) / h as f32;
+                let d = Vec3::new((2.0 * fx - 1.0) * tan_half * aspect, (1.0 - 2.0 * fy) * tan_half, -1.0);
+                let o = world_from_camera.apply_point(Vec3::ZERO);
+                Ray::with_interval(o, world_from_camera.apply_vector(d), view.near, f32::INFINITY)
+            })
+            .collect();
+        // Two dispatches' worth of samples would take long on a software driver: the image in
+        // two calls, the second starting mid-image.
+        let half = samples / 2 + 7;
+        let mut gpu = dev.primary(&cam, 0, half).unwrap();
+        gpu.extend(dev.primary(&cam, half as u64, samples - half).unwrap());
+        let mut ctx = TraceCtx::new(&scene);
+        let host: Vec<_> = rays.iter().map(|r| scene.intersect(r, &mut ctx)).collect();
+        let agree = |a: &Option<coray_accel::Hit>, b: &Option<coray_accel::Hit>| match (a, b) {
+            (None, None) => true,
+            (Some(a), Some(b)) => {
+                (a.t - b.t).abs() <= 1e-5 * a.t.abs().max(1.0) && (a.instance, a.prim) == (b.instance, b.prim)
+            }
+            _ => false,
+        };
+        let differing = host.iter().zip(&gpu).filter(|(a, b)| !agree(a, b)).count();
+        let hits = host.iter().flatten().count();
+        eprintln!("{name}: {differing} of {samples} primary hits differ ({hits} hits)");
+        assert!(
+            hits * 8 > samples && hits > 200,
+            "{name}: only {hits} of {samples} rays hit, which would mean little"
+        );
+        assert!(differing * 200 <= samples, "{name}: {differing} of {samples} primary hits differ");
+        // Shadow rays: from each hit a little off the surface towards each light.
+        let shadow: Vec<Ray> = rays
+            .iter()
+            .zip(&host)
+            .filter_map(|(r, h)| h.map(|h| r.origin + r.dir * (h.t * (1.0 - 1e-4))))
+            .flat_map(|p| {
+                scene.lights.iter().map(move |l| {
+                    let to = l.position - p;
+                    Ray::with_interval(p, to, 0.0, 1.0 - 1e-4)
+                })
+            })
+            .collect();
+        let blocked = dev.occluded(&shadow).unwrap();
+        let want: Vec<bool> = shadow.iter().map(|r| scene.occluded(r, &mut ctx)).collect();
+        let differing = blocked.iter().zip(&want).filter(|(a, b)| a != b).count();
+        let n_blocked = want.iter().filter(|&&b| b).count();
+        eprintln!("{name}: {differing} of {} shadow rays differ ({n_blocked} blocked)", shadow.len());
+        assert!(
+            n_blocked > 20 && n_blocked + 20 < want.len(),
+            "{name}: {n_blocked} of {} blocked would mean little",
+            want.len()
+        );
+        assert!(differing * 200 <= want.len(), "{name}: {differing} of {} shadow rays differ", want.len());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

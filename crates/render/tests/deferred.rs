@@ -2,14 +2,12 @@
 //! scenes at 1 and 16 samples per pixel, with several task buffer sizes, including buffers
 //! smaller than one batch (which must then be split) and every CPU kernel level.
 
-use coray_accel::Scene;
 use coray_coproc::cpu::CpuCoprocessor;
 use coray_coproc::kernel::Level;
 use coray_coproc::protocol::Program;
-use coray_formats::view::read_view;
-use coray_render::camera::Camera;
 use coray_render::deferred::{self, DeferredOptions, DeferredStats};
 use coray_render::direct::{render, RenderOptions};
+use coray_testkit::{generated, Rng};
 
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
@@ -29,9 +27,7 @@ fn check_units(
     units: &[Option<u32>],
 ) {
     let dir = tempfile::tempdir().unwrap();
-    let g = coray_gen::generate(name, dir.path(), detail, Some((size.0, size.1, ms))).unwrap();
-    let mut scene = Scene::load(&g.scene).unwrap();
-    let cam = Camera::from_view(&read_view(&g.view).unwrap());
+    let (mut scene, cam) = generated::load(name, dir.path(), detail, (size.0, size.1, ms));
     let opts = RenderOptions::default();
     let direct = render(&scene, &cam, &opts, &|_| {});
     assert!(direct.image.data.iter().any(|&v| v > 0.0));
@@ -134,9 +130,7 @@ fn deferred_with_the_fast_kernel_is_within_rounding_of_direct() {
     let level = Level::best_fast().unwrap_or(Level::FastScalar);
     for (name, detail, ms) in [("dragons", 0.05, 1), ("colony", 0.04, 0)] {
         let dir = tempfile::tempdir().unwrap();
-        let g = coray_gen::generate(name, dir.path(), detail, Some((64, 48, ms))).unwrap();
-        let scene = Scene::load(&g.scene).unwrap();
-        let cam = Camera::from_view(&read_view(&g.view).unwrap());
+        let (scene, cam) = generated::load(name, dir.path(), detail, (64, 48, ms));
         let opts = RenderOptions::default();
         let direct = render(&scene, &cam, &opts, &|_| {}).image.data;
         let mut co = CpuCoprocessor::new(Some(level));
@@ -157,9 +151,7 @@ fn deferred_with_the_fast_kernel_is_within_rounding_of_direct() {
 #[test]
 fn deferred_ray_queries_match_direct_ones() {
     let dir = tempfile::tempdir().unwrap();
-    let g = coray_gen::generate("dragons", dir.path(), 0.05, Some((32, 24, 0))).unwrap();
-    let scene = Scene::load(&g.scene).unwrap();
-    let cam = Camera::from_view(&read_view(&g.view).unwrap());
+    let (scene, cam) = generated::load("dragons", dir.path(), 0.05, (32, 24, 0));
     let rays: Vec<_> =
         (0..24).flat_map(|y| (0..32).map(move |x| (x, y))).map(|(x, y)| cam.ray(x, y, 0, 0)).collect();
     let mut co = CpuCoprocessor::new(None);
@@ -179,8 +171,7 @@ fn deferred_ray_queries_match_direct_ones() {
     let sent = |s: &DeferredStats| s.tasks.iter().map(|t| t.bytes_in).sum::<u64>();
     assert!(sent(&held_stats) * 4 < sent(&stats), "{} {}", sent(&held_stats), sent(&stats));
     // A co-processor holding another scene's triangles is sent this scene's in the tasks.
-    let g2 = coray_gen::generate("colony", &dir.path().join("other"), 0.04, Some((16, 12, 0))).unwrap();
-    let other = Scene::load(&g2.scene).unwrap();
+    let (other, _) = generated::load("colony", &dir.path().join("other"), 0.04, (16, 12, 0));
     assert!(deferred::hold_scene(&other, &mut co));
     let (again, other_stats) = closest(&mut co);
     assert_eq!(again, hits);
@@ -214,14 +205,10 @@ fn deferred_ray_queries_match_direct_ones() {
 #[test]
 fn treelet_batches_answer_random_rays_as_the_direct_tracer() {
     let dir = tempfile::tempdir().unwrap();
-    let g = coray_gen::generate("colony", dir.path(), 0.04, Some((16, 12, 0))).unwrap();
-    let mut scene = Scene::load(&g.scene).unwrap();
+    let (mut scene, _) = generated::load("colony", dir.path(), 0.04, (16, 12, 0));
     let (lo, ext) = (scene.bounds.min, scene.bounds.extent());
-    let mut s = 0x9e3779b97f4a7c15u64;
-    let mut f = move || {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (s >> 40) as f32 / (1u64 << 24) as f32
-    };
+    let mut rng = Rng::lcg(0x9e3779b97f4a7c15);
+    let mut f = move || rng.f();
     let rays: Vec<coray_geom::Ray> = (0..6000)
         .map(|_| {
             let o = lo + coray_geom::Vec3::new(f() * ext.x, f() * ext.y, f() * ext.z);
@@ -296,9 +283,7 @@ impl coray_coproc::Coprocessor for Flaky {
 #[test]
 fn a_backend_failing_mid_render_stops_it_with_the_task_named() {
     let dir = tempfile::tempdir().unwrap();
-    let g = coray_gen::generate("dragons", dir.path(), 0.05, Some((32, 24, 1))).unwrap();
-    let scene = Scene::load(&g.scene).unwrap();
-    let cam = Camera::from_view(&read_view(&g.view).unwrap());
+    let (scene, cam) = generated::load("dragons", dir.path(), 0.05, (32, 24, 1));
     let opts = RenderOptions::default();
     for lanes in [1, 3] {
         for fail_at in [1, 5] {

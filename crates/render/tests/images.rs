@@ -4,16 +4,17 @@
 //! Tolerance: 1e-4 absolute per channel where the expectation is exact (flat surfaces, no
 //! interpolation error); the differences come only from f32 rounding and the shadow-ray offset.
 
-use coray_accel::meshconv::{convert_model, ConvertOptions};
+use coray_accel::meshconv::ConvertOptions;
 use coray_accel::Scene;
 use coray_formats::import::{ImportedMesh, ImportedModel};
 use coray_formats::object::Material;
-use coray_formats::scene::{InstanceDef, LightDef, ResourceDef, SceneDef};
+use coray_formats::scene::{LightDef, SceneDef};
 use coray_formats::view::ViewDef;
 use coray_formats::{TransformChain, TransformOp};
 use coray_geom::Vec3;
 use coray_render::camera::Camera;
 use coray_render::direct::{render, RenderOptions};
+use coray_testkit::objects;
 use std::path::Path;
 
 fn quad(name: &str, half: f32, z: f32, material: &str) -> ImportedMesh {
@@ -58,30 +59,21 @@ fn scene_of(
     lights: Vec<LightDef>,
 ) -> Scene {
     let model = ImportedModel { meshes, materials: vec![mat("m")], warnings: vec![] };
-    let path = dir.join("o.object");
-    convert_model(
-        &model,
-        &path,
-        ConvertOptions { target: 1.0, grid: None, ..Default::default() },
-        &mut |_, _| None,
-    )
-    .unwrap();
+    let opts = ConvertOptions { target: 1.0, grid: None, ..Default::default() };
     let def = SceneDef {
         grid: None,
-        resources: vec![ResourceDef {
-            rel: "object".into(),
-            id: "o".into(),
-            source: "o.object".into(),
-            path,
-            line: 1,
-        }],
-        instances: transforms
-            .into_iter()
-            .map(|t| InstanceDef { rsrc: "o".into(), transform: t, line: 1 })
-            .collect(),
+        resources: vec![objects::convert(&model, &dir.join("o.object"), opts, "o")],
+        instances: transforms.into_iter().map(|t| objects::instance("o", t)).collect(),
         lights,
     };
     Scene::from_def(&dir.join("s.scene"), &def).unwrap()
+}
+
+/// The floor: a 20 x 20 square at z = 0 (normal +z), once, lit by one light at (3, 2, 5).
+fn lit_floor(dir: &Path) -> (Scene, LightDef) {
+    let l = light(Vec3::new(3.0, 2.0, 5.0));
+    let scene = scene_of(dir, vec![quad("floor", 10.0, 0.0, "m")], vec![TransformChain::default()], vec![l]);
+    (scene, l)
 }
 
 fn view(w: u32, h: u32, fov: f32, ms: u32, eye_z: f32) -> ViewDef {
@@ -124,9 +116,7 @@ fn plane_point(x: u32, y: u32, sx: u32, sy: u32, n: u32, w: u32, h: u32, fov: f3
 #[test]
 fn lit_plane_matches_the_formula_at_every_multisample_setting() {
     let dir = tempfile::tempdir().unwrap();
-    let l = light(Vec3::new(3.0, 2.0, 5.0));
-    let scene =
-        scene_of(dir.path(), vec![quad("floor", 10.0, 0.0, "m")], vec![TransformChain::default()], vec![l]);
+    let (scene, l) = lit_floor(dir.path());
     let m = mat("m");
     let (w, h, fov, ez) = (40, 30, 90.0, 10.0);
     for ms in 0..=2 {
@@ -212,9 +202,7 @@ fn instance_transforms_move_geometry_and_normals() {
     // renders like the untransformed floor. Pixel (19, 14) looks exactly along the diagonal the
     // two triangles share, which plain Moller-Trumbore misses there after the transforms.
     let dir = tempfile::tempdir().unwrap();
-    let l = light(Vec3::new(3.0, 2.0, 5.0));
-    let plain =
-        scene_of(dir.path(), vec![quad("floor", 10.0, 0.0, "m")], vec![TransformChain::default()], vec![l]);
+    let (plain, l) = lit_floor(dir.path());
     let dir2 = tempfile::tempdir().unwrap();
     let moved = TransformChain::new(vec![
         TransformOp::Rotate { axis: Vec3::new(1.0, 2.0, 0.5), degrees: 73.0 },

@@ -2,16 +2,14 @@
 //! answers of ray-by-ray tracing, for closest hits and occlusion, with rows the tracer must
 //! reject (non-finite origin or direction, NaN bounds) and a short final packet.
 
-use coray_accel::{Accel, Scene};
-use coray_render::camera::Camera;
+use coray_accel::Accel;
 use coray_render::query::{trace_closest_with, trace_occluded_with};
 
 #[test]
 fn packets_of_every_size_answer_as_single_rays() {
     let dir = tempfile::tempdir().unwrap();
-    let g = coray_gen::generate("dragons", dir.path(), 0.05, Some((40, 30, 1))).unwrap();
-    let scene = Scene::load_with(&g.scene, Accel::BVHS).unwrap();
-    let cam = Camera::from_view(&coray_formats::view::read_view(&g.view).unwrap());
+    let (mut scene, cam) = coray_testkit::generated::load("dragons", dir.path(), 0.05, (40, 30, 1));
+    scene.set_accel(Accel::BVHS);
     let mut rows = coray_render::bench::camera_rays(&cam);
     let n = rows.len() / 8;
     assert!(n > 1000);

@@ -18,8 +18,8 @@ use coray_coproc::protocol::Bundles;
 use coray_coproc::protocol::{WireHit, HEADER_WORDS, RESULT_WORDS};
 use coray_coproc::worker::Worker;
 #[cfg(feature = "sim")]
-use coray_coproc::{BatchCycles, TaskCycles};
-use coray_coproc::{Completed, CoprocError, Coprocessor};
+use coray_coproc::{BatchCycles, Completed, TaskCycles};
+use coray_coproc::{CoprocError, Coprocessor};
 
 /// The backend's name on the command line and in messages.
 pub const NAME: &str = "rtl-sim";
@@ -356,6 +356,8 @@ impl RtlCoprocessor {
 }
 
 impl Coprocessor for RtlCoprocessor {
+    coray_coproc::worker_methods!(worker);
+
     fn name(&self) -> String {
         let variant = if self.caps.frac < 23 {
             format!(", narrow format: {} fraction bits", self.caps.frac)
@@ -375,31 +377,11 @@ impl Coprocessor for RtlCoprocessor {
         self.caps.bundles
     }
 
-    fn slots(&self) -> usize {
-        self.worker.slots()
-    }
-
     fn max_task_bytes(&self) -> usize {
         1 << 30
     }
 
     fn max_batch_rays(&self) -> usize {
         self.caps.ray_capacity as usize
-    }
-
-    fn start(&mut self, id: u64, task: Vec<u32>) -> Result<(), CoprocError> {
-        self.worker.start(id, task)
-    }
-
-    fn poll(&mut self) -> Result<Option<Completed>, CoprocError> {
-        self.worker.poll()
-    }
-
-    fn wait(&mut self) -> Result<Completed, CoprocError> {
-        self.worker.wait()
-    }
-
-    fn in_flight(&self) -> usize {
-        self.worker.in_flight()
     }
 }

@@ -8,6 +8,7 @@ use coray_coproc::cpu::run_task_parallel;
 use coray_coproc::kernel::Level;
 use coray_coproc::protocol::{Program, TaskBuilder, WireHit, WireRay};
 use coray_rtl::{Model, RunError};
+use coray_testkit::Rng;
 
 /// The CPU co-processor's kernel that the core must match bit for bit: the scalar reference, or
 /// its narrow-format model for a core built with `CORAY_RTL_NARROW=1`.
@@ -19,37 +20,21 @@ fn reference(model: &Model) -> Level {
     }
 }
 
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u32 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 16) as u32
-    }
-    fn f(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * (self.next() as f32 / 4294967296.0)
-    }
-    fn below(&mut self, n: u32) -> u32 {
-        self.next() % n
-    }
-}
-
 /// A batch: triangles around the origin (some degenerate, some coincident), rays aimed at them
 /// from outside (some random, some with NaN or a short interval).
 fn batch(rng: &mut Rng, rays: usize, tris: usize) -> (Vec<WireRay>, Vec<[f32; 9]>) {
     let mut ts: Vec<[f32; 9]> = (0..tris)
         .map(|_| {
-            let c = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)];
+            let c = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
             let mut t = [0f32; 9];
             for k in 0..9 {
-                t[k] = c[k % 3] + rng.f(-0.6, 0.6);
+                t[k] = c[k % 3] + rng.range(-0.6, 0.6);
             }
             t
         })
         .collect();
     for j in 0..tris {
-        match rng.below(12) {
+        match rng.next_u32() % 12 {
             0 => {
                 let (a, b) = (ts[j][0..3].to_vec(), ts[j][3..6].to_vec());
                 ts[j][6..9].copy_from_slice(&a);
@@ -62,13 +47,13 @@ fn batch(rng: &mut Rng, rays: usize, tris: usize) -> (Vec<WireRay>, Vec<[f32; 9]
     }
     let rs = (0..rays)
         .map(|_| {
-            let o = [rng.f(-3.0, 3.0), rng.f(-3.0, 3.0), 3.0 + rng.f(0.0, 1.0)];
+            let o = [rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), 3.0 + rng.range(0.0, 1.0)];
             // A point of a random triangle (barycentrics a little beyond its edges), or anywhere.
-            let mut target = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)];
-            if tris > 0 && rng.below(4) != 0 {
-                let t = ts[rng.below(tris as u32) as usize];
-                let bu = rng.f(-0.05, 1.0);
-                let bv = rng.f(-0.05, 1.05 - bu);
+            let mut target = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+            if tris > 0 && rng.next_u32() % 4 != 0 {
+                let t = ts[(rng.next_u32() % tris as u32) as usize];
+                let bu = rng.range(-0.05, 1.0);
+                let bv = rng.range(-0.05, 1.05 - bu);
                 for k in 0..3 {
                     target[k] = (1.0 - bu - bv) * t[k] + bu * t[3 + k] + bv * t[6 + k];
                 }
@@ -79,11 +64,11 @@ fn batch(rng: &mut Rng, rays: usize, tris: usize) -> (Vec<WireRay>, Vec<[f32; 9]
                 tmin: 0.0,
                 tmax: f32::INFINITY,
             };
-            match rng.below(16) {
-                0 => r.dir = [rng.f(-1.0, 1.0), rng.f(-1.0, 1.0), rng.f(-1.0, 1.0)],
+            match rng.next_u32() % 16 {
+                0 => r.dir = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)],
                 1 => r.dir[0] = f32::NAN,
-                2 => r.tmax = rng.f(0.5, 1.0),
-                3 => r.tmin = rng.f(0.5, 1.0),
+                2 => r.tmax = rng.range(0.5, 1.0),
+                3 => r.tmin = rng.range(0.5, 1.0),
                 _ => {}
             }
             r
@@ -112,7 +97,7 @@ fn same(a: &WireHit, b: &WireHit) -> bool {
 fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
     let mut model = Model::new();
     let n = model.caps().pipelines as usize;
-    let mut rng = Rng(0x1234_5678_9abc_def1);
+    let mut rng = Rng::xorshift(0x1234_5678_9abc_def1);
     // Shapes that exercise the core's corners: one ray (a ray meets itself every cycle), fewer
     // triangles than pipelines, a partial last group, triangles that are all padding but one,
     // empty batches, a full ray buffer.
@@ -120,12 +105,12 @@ fn closest_hits_equal_the_cpu_reference_bit_for_bit() {
     let mut shapes =
         vec![(1, 1), (1, 9), (3, n - 1), (5, n + 1), (0, 7), (6, 0), (2, 17), (cap, 3), (40, 64)];
     for _ in 0..12 {
-        shapes.push((1 + rng.below(60) as usize, 1 + rng.below(40) as usize));
+        shapes.push((1 + (rng.next_u32() % 60) as usize, 1 + (rng.next_u32() % 40) as usize));
     }
     let mut hits = 0;
     // Many tiny batches in one task: a bank is reused while the writer still works on it.
     let tiny: Vec<(usize, usize)> =
-        (0..40).map(|_| (1 + rng.below(3) as usize, 1 + rng.below(3) as usize)).collect();
+        (0..40).map(|_| (1 + (rng.next_u32() % 3) as usize, 1 + (rng.next_u32() % 3) as usize)).collect();
     let mut chunks: Vec<&[(usize, usize)]> = shapes.chunks(4).collect();
     chunks.push(&tiny);
     let total: usize = shapes.iter().chain(&tiny).map(|s| s.0).sum();
@@ -217,7 +202,7 @@ fn zero_distances_of_either_sign_tie() {
 #[test]
 fn any_hit_finds_the_same_rays() {
     let mut model = Model::new();
-    let mut rng = Rng(0xfeed_beef_0bad_f00d);
+    let mut rng = Rng::xorshift(0xfeed_beef_0bad_f00d);
     // Long triangle lists behind few rays: batches stop early with the next control word queued.
     let shapes = [(1, 30), (17, 40), (64, 5), (9, 0), (33, 100), (2, 300), (1, 200), (3, 250), (1, 9)];
     let words = task(&mut rng, Program::AnyHit, &shapes, &model);
@@ -232,7 +217,7 @@ fn any_hit_finds_the_same_rays() {
     // Once every ray of a batch hit, the core stops streaming its triangles: fewer tests than
     // closest hit needs.
     let mut b = TaskBuilder::new(Program::ClosestHit, model.caps().bundles);
-    let mut rng = Rng(0xfeed_beef_0bad_f00d);
+    let mut rng = Rng::xorshift(0xfeed_beef_0bad_f00d);
     for &(r, t) in &shapes {
         let (rs, ts) = batch(&mut rng, r, t);
         b.push(rs, ts);
@@ -245,7 +230,7 @@ fn any_hit_finds_the_same_rays() {
 fn cycles_add_up() {
     let mut model = Model::new();
     let n = model.caps().pipelines as u64;
-    let mut rng = Rng(42);
+    let mut rng = Rng::xorshift(42);
     let shapes = [(10usize, 20usize), (100, 3), (1, 50)];
     let words = task(&mut rng, Program::ClosestHit, &shapes, &model);
     let run = model.run(&words).unwrap();
@@ -270,7 +255,7 @@ fn cycles_add_up() {
 #[test]
 fn refusals_name_the_rule() {
     let mut model = Model::new();
-    let mut rng = Rng(7);
+    let mut rng = Rng::xorshift(7);
     let good = task(&mut rng, Program::ClosestHit, &[(3, 4), (2, 9)], &model);
     assert!(model.run(&good).is_ok());
     let refused = |m: &mut Model, words: &[u32]| match m.run(words) {

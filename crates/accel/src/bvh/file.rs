@@ -30,6 +30,7 @@ use super::mesh::{MeshBvh, TriBlock, Width, LANES};
 use super::store::Store;
 use super::wide::{WideBvh, WideNode};
 use coray_formats::atomic::AtomicFile;
+use coray_formats::binary::{self, Header};
 use coray_formats::blob::MeshBlob;
 use coray_formats::{Error, Result};
 use std::path::Path;
@@ -192,29 +193,12 @@ impl MeshBvh {
         if cfg!(target_endian = "big") {
             return Err(Error::in_file(path, "stored BVHs are little-endian; this machine is big-endian"));
         }
-        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        let flen = file.metadata().map_err(|e| Error::io(path, e))?.len();
-        if flen < BVH_HEADER_BYTES as u64 {
-            return Err(Error::at_byte(
-                path,
-                flen,
-                format!("file ends after {flen} bytes, inside the 128-byte BVH header"),
-            ));
-        }
-        // SAFETY: read-only map of a file coray writes only by rename (see `MeshBlob::open`).
-        let map = Arc::new(unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?);
+        let map = Arc::new(binary::map(
+            path,
+            &Header::new(BVH_HEADER_BYTES, BVH_MAGIC, BVH_VERSION, "BVH", "BVH"),
+        )?);
+        let flen = map.len() as u64;
         let h = &map[..BVH_HEADER_BYTES];
-        if &h[0..8] != BVH_MAGIC {
-            return Err(Error::at_byte(path, 0, "not a coray BVH (expected the magic bytes CORAYBVH)"));
-        }
-        let version = le32(h, 8);
-        if version != BVH_VERSION {
-            return Err(Error::at_byte(
-                path,
-                8,
-                format!("BVH version {version}; this build reads version {BVH_VERSION}"),
-            ));
-        }
         if crc32fast::hash(&h[0..84]) != le32(h, 84) {
             return Err(Error::at_byte(
                 path,

@@ -2,7 +2,7 @@
 //! instances pays for the instances a ray meets, not for empty scene voxels.
 
 use super::build::{BuildParams, Bvh};
-use super::wide::{cull_limit, push_sorted, BoxRay, Stack, WideBvh, EMPTY, LEAF_BIT};
+use super::wide::{cull_limit, walk, BoxRay, WideBvh, WideNode};
 use coray_geom::{Aabb, Ray};
 
 /// The tree over the instances (one per leaf).
@@ -36,58 +36,29 @@ impl InstanceBvh {
             // SAFETY: `avx2` is only set where the processor has AVX2.
             return unsafe { self.walk_avx2(ray, tmax, visit) };
         }
-        walk_body!(self, ray, tmax, visit, |br, node, t, tn| br.test(node, t, tn))
+        let br = BoxRay::new(ray);
+        walk_with(&self.tree, tmax, |node, t, tn| br.test(node, t, tn), visit)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
     unsafe fn walk_avx2(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, &mut f32) -> bool) {
-        walk_body!(self, ray, tmax, visit, |br, node, t, tn| super::wide::box8_avx2!(br, node, t, tn))
+        let br = BoxRay::new(ray);
+        walk_with(&self.tree, tmax, |node, t, tn| super::wide::box8_avx2!(&br, node, t, tn), visit)
     }
 }
 
-/// The walk's loop, expanded once per target (see the `box8_avx2!` macro).
-macro_rules! walk_body {
-    ($self:expr, $ray:expr, $tmax:expr, $visit:expr, |$br:ident, $node:ident, $t:ident, $tn:ident| $test:expr) => {{
-        let tree = &$self.tree;
-        let mut visit = $visit;
-        let mut tmax: f32 = $tmax;
-        let br = BoxRay::new($ray);
-        let mut stack = Stack::new();
-        let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
-        let mut tn = [0f32; 8];
-        loop {
-            if cur == EMPTY {
-                return;
-            }
-            if cur & LEAF_BIT == 0 {
-                let node = &tree.nodes[cur as usize];
-                let mask = {
-                    let ($br, $node, $t, $tn) = (&br, node, cull_limit(tmax), &mut tn);
-                    $test
-                };
-                match mask.count_ones() {
-                    0 => {}
-                    1 => {
-                        cur = node.child[mask.trailing_zeros() as usize];
-                        continue;
-                    }
-                    _ => {
-                        cur = push_sorted(node, mask, &tn, &mut stack);
-                        continue;
-                    }
-                }
-            } else if visit(cur & !LEAF_BIT, &mut tmax) {
-                return;
-            }
-            loop {
-                let Some((c, t)) = stack.pop() else { return };
-                if t <= cull_limit(tmax) {
-                    cur = c;
-                    break;
-                }
-            }
-        }
-    }};
+/// [`walk`] with the instance visitor: the cull limit follows the `tmax` it lowers.
+#[inline(always)]
+fn walk_with(
+    tree: &WideBvh<8>,
+    mut tmax: f32,
+    boxes: impl FnMut(&WideNode<8>, f32, &mut [f32; 8]) -> u32,
+    mut visit: impl FnMut(u32, &mut f32) -> bool,
+) {
+    walk(tree, false, cull_limit(tmax), boxes, |inst, cull| {
+        let stop = visit(inst, &mut tmax);
+        *cull = cull_limit(tmax);
+        stop
+    })
 }
-use walk_body;

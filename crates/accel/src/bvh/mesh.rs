@@ -3,57 +3,37 @@
 
 use super::build::{BuildParams, Bvh};
 use super::store::{Plain, Store};
-use super::wide::{
-    cull_limit, push_sorted, push_unsorted, BoxRay, Stack, WideBvh, WideNode, EMPTY, LEAF_BIT,
-};
+use super::wide::{cull_limit, walk, BoxRay, WideBvh, WideNode};
 use coray_formats::blob::MeshBlob;
+#[cfg(target_arch = "x86_64")]
+use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
 use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
 
-/// The traversal loop, shared by the portable and the AVX2 paths (a macro so that each copy is
-/// compiled with its own target features). Evaluates to `Option<(TriHit, stored, prim)>`.
+/// The mesh tree's traversal: [`walk`] with the closest-hit (or with `$any`, any-hit) leaf, for
+/// the portable and the AVX2 paths (a macro so that the box and leaf tests are written in, and
+/// compiled with, each caller's target features). Evaluates to `Option<(TriHit, stored, prim)>`.
 macro_rules! traverse {
     ($tree:expr, $ray:expr, $any:expr, $tests:expr,
      |$br:ident, $node:ident, $tmax:ident, $tn:ident| $boxes:expr,
      |$lr:ident, $lb:ident, $lh:ident| $leaf:expr, $blocks:expr) => {{
-        let tree = $tree;
         let ray: &Ray = $ray;
         let blocks: &[TriBlock] = &$blocks;
+        let tests: &mut u64 = $tests;
         let br = BoxRay::new(ray);
         let mut r = *ray;
-        let mut cull = cull_limit(r.tmax);
         let mut best: Option<(TriHit, u32, u32)> = None;
-        let mut stack = Stack::new();
-        let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
-        let mut tn = [0f32; _];
         let mut hits = [TriHit { t: 0.0, u: 0.0, v: 0.0 }; LANES];
-        'outer: loop {
-            if cur == EMPTY {
-                break;
-            }
-            if cur & LEAF_BIT == 0 {
-                let node = &tree.nodes[cur as usize];
-                let mask = {
-                    let ($br, $node, $tmax, $tn) = (&br, node, cull, &mut tn);
-                    $boxes
-                };
-                match mask.count_ones() {
-                    0 => {}
-                    1 => {
-                        cur = node.child[mask.trailing_zeros() as usize];
-                        continue;
-                    }
-                    _ => {
-                        cur = if $any {
-                            push_unsorted(node, mask, &tn, &mut stack)
-                        } else {
-                            push_sorted(node, mask, &tn, &mut stack)
-                        };
-                        continue;
-                    }
-                }
-            } else {
-                for b in &blocks[leaf_blocks(cur)] {
-                    *$tests += LANES as u64;
+        walk(
+            $tree,
+            $any,
+            cull_limit(r.tmax),
+            |$node, $tmax, $tn| {
+                let $br = &br;
+                $boxes
+            },
+            |leaf, cull| {
+                for b in &blocks[leaf_blocks(leaf)] {
+                    *tests += LANES as u64;
                     let mut m = {
                         let ($lr, $lb, $lh) = (&r, b, &mut hits);
                         $leaf
@@ -64,136 +44,23 @@ macro_rules! traverse {
                         let h = hits[l];
                         if $any {
                             best = Some((h, b.stored[l], b.prim[l]));
-                            break 'outer;
+                            return true;
                         }
                         if best.is_none_or(|(bh, _, bp): (TriHit, u32, u32)| {
                             h.t < bh.t || (h.t == bh.t && b.prim[l] < bp)
                         }) {
                             r.tmax = h.t;
-                            cull = cull_limit(h.t);
+                            *cull = cull_limit(h.t);
                             best = Some((h, b.stored[l], b.prim[l]));
                         }
                     }
                 }
-            }
-            loop {
-                let Some((c, t)) = stack.pop() else { break 'outer };
-                if t <= cull {
-                    cur = c;
-                    break;
-                }
-            }
-        }
+                false
+            },
+        );
         best
     }};
 }
-
-/// Moller-Trumbore on eight lanes with AVX2: origins, directions, corners and edges as
-/// `[__m256; 3]` (each either broadcast or per lane), `tmin`, `tmax` as `__m256`, and the lanes
-/// that count. Performs the reference's IEEE operations in its order (no fused multiply-add, a
-/// true division), after the conservative pre-test below, which skips the division when no
-/// counted lane can pass. Expands to `(mask, u, v, t)`: the counted lanes that hit within
-/// `[tmin, tmax]`, and their barycentrics and distances. The single-ray leaf (one ray, eight
-/// triangles) and the packet leaf (eight rays, one triangle) both expand it; it must be
-/// expanded inside a function compiled with AVX2.
-#[cfg(target_arch = "x86_64")]
-macro_rules! mt8_avx2 {
-    ($o:expr, $d:expr, $a:expr, $e1:expr, $e2:expr, $tmin:expr, $tmax:expr, $active:expr) => {
-        'mt: {
-            use std::arch::x86_64::*;
-            let s = _mm256_set1_ps;
-            let zero = _mm256_setzero_ps();
-            let [ox, oy, oz]: [__m256; 3] = $o;
-            let [dx, dy, dz]: [__m256; 3] = $d;
-            let [ax, ay, az]: [__m256; 3] = $a;
-            let [e1x, e1y, e1z]: [__m256; 3] = $e1;
-            let [e2x, e2y, e2z]: [__m256; 3] = $e2;
-            let (tmin, tmax): (__m256, __m256) = ($tmin, $tmax);
-            let active: u32 = $active;
-            let px = _mm256_sub_ps(_mm256_mul_ps(dy, e2z), _mm256_mul_ps(dz, e2y));
-            let py = _mm256_sub_ps(_mm256_mul_ps(dz, e2x), _mm256_mul_ps(dx, e2z));
-            let pz = _mm256_sub_ps(_mm256_mul_ps(dx, e2y), _mm256_mul_ps(dy, e2x));
-            let det = _mm256_add_ps(
-                _mm256_add_ps(_mm256_mul_ps(e1x, px), _mm256_mul_ps(e1y, py)),
-                _mm256_mul_ps(e1z, pz),
-            );
-            let adet = _mm256_andnot_ps(s(-0.0), det);
-            let valid = _mm256_and_ps(
-                _mm256_cmp_ps(adet, zero, _CMP_GT_OQ),
-                _mm256_cmp_ps(adet, s(f32::INFINITY), _CMP_LT_OQ),
-            );
-            let sx = _mm256_sub_ps(ox, ax);
-            let sy = _mm256_sub_ps(oy, ay);
-            let sz = _mm256_sub_ps(oz, az);
-            let unum = _mm256_add_ps(
-                _mm256_add_ps(_mm256_mul_ps(sx, px), _mm256_mul_ps(sy, py)),
-                _mm256_mul_ps(sz, pz),
-            );
-            let qx = _mm256_sub_ps(_mm256_mul_ps(sy, e1z), _mm256_mul_ps(sz, e1y));
-            let qy = _mm256_sub_ps(_mm256_mul_ps(sz, e1x), _mm256_mul_ps(sx, e1z));
-            let qz = _mm256_sub_ps(_mm256_mul_ps(sx, e1y), _mm256_mul_ps(sy, e1x));
-            let vnum = _mm256_add_ps(
-                _mm256_add_ps(_mm256_mul_ps(dx, qx), _mm256_mul_ps(dy, qy)),
-                _mm256_mul_ps(dz, qz),
-            );
-            // Before dividing: the conservative test on the unscaled u and v (see `MAY_LO`).
-            let dsign = _mm256_and_ps(det, s(-0.0));
-            let (us, vs) = (_mm256_xor_ps(unum, dsign), _mm256_xor_ps(vnum, dsign));
-            let lo = _mm256_mul_ps(adet, s($crate::bvh::mesh::MAY_LO));
-            let hi = _mm256_mul_ps(adet, s($crate::bvh::mesh::MAY_HI));
-            let may = _mm256_or_ps(
-                _mm256_and_ps(
-                    _mm256_and_ps(_mm256_cmp_ps(us, lo, _CMP_GE_OQ), _mm256_cmp_ps(vs, lo, _CMP_GE_OQ)),
-                    _mm256_and_ps(
-                        _mm256_cmp_ps(us, hi, _CMP_LE_OQ),
-                        _mm256_cmp_ps(_mm256_add_ps(us, vs), hi, _CMP_LE_OQ),
-                    ),
-                ),
-                _mm256_cmp_ps(adet, s($crate::bvh::mesh::MAY_TINY), _CMP_LT_OQ),
-            );
-            let mut ok = _mm256_and_ps(valid, may);
-            if (_mm256_movemask_ps(ok) as u32) & active == 0 {
-                break 'mt (0u32, zero, zero, zero);
-            }
-            let inv = _mm256_div_ps(s(1.0), det);
-            let u = _mm256_mul_ps(unum, inv);
-            let v = _mm256_mul_ps(vnum, inv);
-            let (neps, one_eps) = (s(-::coray_geom::EDGE_EPS), s(1.0 + ::coray_geom::EDGE_EPS));
-            ok = _mm256_and_ps(
-                ok,
-                _mm256_and_ps(
-                    _mm256_and_ps(_mm256_cmp_ps(u, neps, _CMP_GE_OQ), _mm256_cmp_ps(u, one_eps, _CMP_LE_OQ)),
-                    _mm256_and_ps(
-                        _mm256_cmp_ps(v, neps, _CMP_GE_OQ),
-                        _mm256_cmp_ps(_mm256_add_ps(u, v), one_eps, _CMP_LE_OQ),
-                    ),
-                ),
-            );
-            let t = _mm256_mul_ps(
-                _mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(e2x, qx), _mm256_mul_ps(e2y, qy)),
-                    _mm256_mul_ps(e2z, qz),
-                ),
-                inv,
-            );
-            ok = _mm256_and_ps(
-                ok,
-                _mm256_and_ps(_mm256_cmp_ps(t, tmin, _CMP_GE_OQ), _mm256_cmp_ps(t, tmax, _CMP_LE_OQ)),
-            );
-            ((_mm256_movemask_ps(ok) as u32) & active, u, v, t)
-        }
-    };
-}
-#[cfg(target_arch = "x86_64")]
-pub(crate) use mt8_avx2;
-
-/// The conservative pre-test of the AVX2 leaf: a lane whose unscaled `u` (or `v`, or `u + v`)
-/// lies outside `[MAY_LO |det|, MAY_HI |det|]` cannot pass the exact test (the margins of 1e-6
-/// dwarf the rounding of the division and products); below `MAY_TINY` the products could
-/// underflow, so such lanes always go to the exact test.
-pub(crate) const MAY_LO: f32 = -(EDGE_EPS + 1e-6);
-pub(crate) const MAY_HI: f32 = 1.0 + EDGE_EPS + 1e-6;
-pub(crate) const MAY_TINY: f32 = 1e-30;
 
 /// Lanes per triangle block.
 pub const LANES: usize = 8;
@@ -553,8 +420,9 @@ fn leaf_portable(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     m
 }
 
-/// [`leaf_portable`] with AVX2: the same IEEE operations in the same order (no fused
-/// multiply-add, a true division), so the same bits.
+/// [`leaf_portable`] with AVX2: Moller-Trumbore in eight lanes (`coray_geom::mt`), the same IEEE
+/// operations in the same order (no fused multiply-add, a true division), so the same bits;
+/// it leaves after the conservative pre-test ([`PretestUv`]) when no triangle can be hit.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
 #[inline]
@@ -564,23 +432,28 @@ unsafe fn leaf_avx2(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
         [_mm256_load_ps(x[0].as_ptr()), _mm256_load_ps(x[1].as_ptr()), _mm256_load_ps(x[2].as_ptr())]
     };
     let s3 = |v: coray_geom::Vec3| [_mm256_set1_ps(v.x), _mm256_set1_ps(v.y), _mm256_set1_ps(v.z)];
-    let (m, u, v, t) = mt8_avx2!(
-        s3(r.origin),
-        s3(r.dir),
-        ld3(&b.a),
-        ld3(&b.e1),
-        ld3(&b.e2),
-        _mm256_set1_ps(r.tmin),
-        _mm256_set1_ps(r.tmax),
-        0xff
-    );
+    let (tmin, tmax) = (_mm256_set1_ps(r.tmin), _mm256_set1_ps(r.tmax));
+    let (o, d) = (s3(r.origin), s3(r.dir));
+    let Some(c) = moller_trumbore_in::<__m256, PretestUv>(
+        &o,
+        &d,
+        &ld3(&b.a),
+        &ld3(&b.e1),
+        &ld3(&b.e2),
+        tmin,
+        tmax,
+        0xff,
+    ) else {
+        return 0;
+    };
+    let m = __m256::bits(c.ok);
     if m != 0 {
         let mut tt = [0f32; LANES];
         let mut uu = [0f32; LANES];
         let mut vv = [0f32; LANES];
-        _mm256_storeu_ps(tt.as_mut_ptr(), t);
-        _mm256_storeu_ps(uu.as_mut_ptr(), u);
-        _mm256_storeu_ps(vv.as_mut_ptr(), v);
+        _mm256_storeu_ps(tt.as_mut_ptr(), c.t);
+        _mm256_storeu_ps(uu.as_mut_ptr(), c.u);
+        _mm256_storeu_ps(vv.as_mut_ptr(), c.v);
         let mut mm = m;
         while mm != 0 {
             let l = mm.trailing_zeros() as usize;

@@ -8,9 +8,11 @@
 //! perform Moller-Trumbore's IEEE operations in its order, triangle boxes are grown to hold
 //! every hit it accepts, and the box tests are conservative (see [`wide::FAR_SCALE`]).
 
+pub mod along;
 pub mod build;
 pub mod file;
 pub mod instances;
+mod lane;
 pub mod mesh;
 pub mod packet;
 pub mod packet16;

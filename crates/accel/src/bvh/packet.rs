@@ -19,107 +19,193 @@
 
 #![cfg(target_arch = "x86_64")]
 
+use super::lane::PacketLane;
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
 use super::soa::{PacketHits, PacketRays};
 use super::wide::{push_sorted, push_unsorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::Scene;
+use coray_geom::mt::{moller_trumbore_in, PretestUv};
 use std::arch::x86_64::*;
 
 /// Rays per packet.
 pub const PACKET: usize = 8;
 
-/// Eight rays as structures of arrays, with the reciprocal directions of the box test.
+/// A packet's rays in `L`'s lanes (one ray per lane), with the reciprocal directions of the
+/// box test.
 #[derive(Clone, Copy)]
-struct Packet {
-    o: [__m256; 3],
-    d: [__m256; 3],
-    inv: [__m256; 3],
-    tmin: __m256,
+pub(super) struct Rays<L> {
+    pub o: [L; 3],
+    pub d: [L; 3],
+    pub inv: [L; 3],
+    pub tmin: L,
+}
+
+impl<L: PacketLane> Rays<L> {
+    /// The first `L`'s lanes of the rays.
+    #[inline(always)]
+    pub unsafe fn new(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Self {
+        let tiny = L::splat(1e-30);
+        let mut r = Rays { o: [tiny; 3], d: [tiny; 3], inv: [tiny; 3], tmin: L::load(tmin) };
+        for a in 0..3 {
+            // As in `BoxRay::new`: components below 1e-30 become 1e-30 with their sign.
+            let v = L::load(&d[a]);
+            let small = v.abs().lt(tiny);
+            r.inv[a] = L::blend(small, v, tiny.flip_sign(v)).recip();
+            r.d[a] = v;
+            r.o[a] = L::load(&o[a]);
+        }
+        r
+    }
 }
 
 /// Per ray: the closest hit so far (`inst == u32::MAX`: none yet), and `tmax`, its `t`.
 #[derive(Clone, Copy)]
-struct Best {
-    t: __m256,
-    u: __m256,
-    v: __m256,
-    inst: __m256i,
-    prim: __m256i,
-    stored: __m256i,
-    /// Lanes that have a hit (all ones) or not (zero).
-    found: __m256,
+pub(super) struct Best<L: PacketLane> {
+    pub t: L,
+    pub u: L,
+    pub v: L,
+    pub inst: L::Int,
+    pub prim: L::Int,
+    pub stored: L::Int,
+    /// The rays that have a hit.
+    pub found: L::Mask,
 }
 
-#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16]) -> Packet {
-    let ld = |x: &[f32; 16]| _mm256_loadu_ps(x.as_ptr());
-    let tiny = _mm256_set1_ps(1e-30);
-    let sign = _mm256_set1_ps(-0.0);
-    let mut inv = [_mm256_setzero_ps(); 3];
-    for a in 0..3 {
-        // As in `BoxRay::new`: components below 1e-30 become 1e-30 with their sign.
-        let v = ld(&d[a]);
-        let small = _mm256_cmp_ps(_mm256_andnot_ps(sign, v), tiny, _CMP_LT_OQ);
-        let v2 = _mm256_blendv_ps(v, _mm256_or_ps(tiny, _mm256_and_ps(v, sign)), small);
-        inv[a] = _mm256_div_ps(_mm256_set1_ps(1.0), v2);
+impl<L: PacketLane> Best<L> {
+    /// No hit yet, each ray's interval ending at `tmax`.
+    #[inline(always)]
+    pub unsafe fn new(tmax: &[f32; 16]) -> Self {
+        let none = L::splat_i(-1);
+        let zero = L::splat(0.0);
+        Best { t: L::load(tmax), u: zero, v: zero, inst: none, prim: none, stored: none, found: L::mask(0) }
     }
-    Packet { o: [ld(&o[0]), ld(&o[1]), ld(&o[2])], d: [ld(&d[0]), ld(&d[1]), ld(&d[2])], inv, tmin: ld(tmin) }
+
+    /// The hit `(t, u, v, inst, prim, stored)` for the rays of `m`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn set(&mut self, m: L::Mask, t: L, u: L, v: L, inst: L::Int, prim: L::Int, stored: L::Int) {
+        self.t = L::blend(m, self.t, t);
+        self.u = L::blend(m, self.u, u);
+        self.v = L::blend(m, self.v, v);
+        self.inst = L::blend_i(m, self.inst, inst);
+        self.prim = L::blend_i(m, self.prim, prim);
+        self.stored = L::blend_i(m, self.stored, stored);
+        self.found = L::or(self.found, m);
+    }
+
+    /// Per ray, the distance beyond which a box is culled (`wide::cull_limit` of its `t`,
+    /// lane by lane: t + |t| 1e-5).
+    #[inline(always)]
+    pub unsafe fn cull(&self) -> L {
+        self.t.add(self.t.abs().mul(L::splat(1e-5)))
+    }
+
+    /// Writes the hits, lane by lane (a miss has `inst == u32::MAX`).
+    #[inline(always)]
+    pub unsafe fn write(&self, out: &mut PacketHits) {
+        self.t.store(&mut out.t);
+        self.u.store(&mut out.u);
+        self.v.store(&mut out.v);
+        L::store_i(self.inst, &mut out.inst);
+        L::store_i(self.prim, &mut out.prim);
+        L::store_i(self.stored, &mut out.stored);
+    }
 }
 
-/// The smallest lane of `v` among those set in `mask` (not empty; those lanes are not NaN).
+/// Child `k` of `n` (not `EMPTY`) against every lane: each ray's entry distance, and the rays
+/// of `active` that enter it before their cull limit.
 #[inline(always)]
-unsafe fn min_lane(v: __m256, mask: u32) -> f32 {
-    let bits: [i32; 8] = std::array::from_fn(|k| if mask >> k & 1 != 0 { -1 } else { 0 });
-    let keep = _mm256_loadu_ps(bits.as_ptr() as *const f32);
-    let x = _mm256_blendv_ps(_mm256_set1_ps(f32::INFINITY), v, keep);
-    let x = _mm256_min_ps(x, _mm256_permute2f128_ps(x, x, 1));
-    let x = _mm256_min_ps(x, _mm256_shuffle_ps(x, x, 0b01_00_11_10));
-    let x = _mm256_min_ps(x, _mm256_shuffle_ps(x, x, 0b10_11_00_01));
-    _mm256_cvtss_f32(x)
+unsafe fn child_test<L: PacketLane>(
+    r: &Rays<L>,
+    n: &WideNode<8>,
+    k: usize,
+    cull: L,
+    active: u32,
+) -> (L, u32) {
+    let mut tnear = r.tmin;
+    let mut tfar = L::splat(f32::INFINITY);
+    for a in 0..3 {
+        let t0 = L::splat(n.b[2 * a][k]).sub(r.o[a]).mul(r.inv[a]);
+        let t1 = L::splat(n.b[2 * a + 1][k]).sub(r.o[a]).mul(r.inv[a]);
+        tnear = t0.min(t1).max(tnear);
+        tfar = t0.max(t1).min(tfar);
+    }
+    let tfar = tfar.mul(L::splat(FAR_SCALE)).min(cull);
+    (tnear, tnear.le_bits(tfar, active))
 }
 
-/// Child `$k` of `$n` (not `EMPTY`) against every lane: each ray's entry distance, and the
-/// rays of `$active` that enter it before their cull limit.
-macro_rules! child_test8 {
-    ($pk:expr, $n:expr, $k:expr, $cull:expr, $active:expr) => {{
-        let (pk, n, k): (&Packet, &WideNode<8>, usize) = ($pk, $n, $k);
-        let s = |row: usize| _mm256_set1_ps(n.b[row][k]);
-        let mut tnear = pk.tmin;
-        let mut tfar = _mm256_set1_ps(f32::INFINITY);
-        for a in 0..3 {
-            let t0 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
-            let t1 = _mm256_mul_ps(_mm256_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
-            tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
-            tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
+/// Which of the children `cand` of `n` some active ray enters before its cull limit, as a bit
+/// mask, and per child entered either the nearest entry distance of those rays (`dist[k]`,
+/// unless `ANY`: the stack orders by it, and a popped child is skipped only when it lies
+/// beyond every active ray's cull limit: the distance of the first such ray instead could
+/// skip a child that another ray enters nearer) or, with `LANES` (occlusion), the rays that
+/// enter it (`lanes[k]`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn packet_node<L: PacketLane, const ANY: bool, const LANES: bool>(
+    r: &Rays<L>,
+    n: &WideNode<8>,
+    cull: L,
+    active: u32,
+    cand: u32,
+    dist: &mut [f32; 8],
+    lanes: &mut [u32; 8],
+) -> u32 {
+    let mut mask = 0u32;
+    for k in 0..8 {
+        if cand >> k & 1 == 0 || n.child[k] == EMPTY {
+            continue;
         }
-        let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), $cull);
-        (tnear, (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32) & $active)
-    }};
+        let (tnear, m) = child_test(r, n, k, cull, active);
+        if m != 0 {
+            mask |= 1 << k;
+            if LANES {
+                lanes[k] = m;
+            } else if !ANY {
+                dist[k] = tnear.min_in(m);
+            }
+        }
+    }
+    mask
 }
 
-/// Which of the `W = 8` children of `n` some active ray enters before its cull limit, as a bit
-/// mask; for each child entered, `|k, tnear, m|` records what the caller keeps: the nearest
-/// entry distance of the rays `m` that enter it (the stack orders by it, and a popped child is
-/// skipped only when it lies beyond every active ray's cull limit: the distance of the first
-/// such ray instead could skip a child that another ray enters nearer), or for occlusion the
-/// rays themselves.
-macro_rules! packet_node {
-    ($pk:expr, $n:expr, $cull:expr, $active:expr, |$k:ident, $tnear:ident, $m:ident| $record:expr) => {{
-        let n: &WideNode<8> = $n;
-        let mut mask = 0u32;
-        for k in 0..8 {
-            if n.child[k] == EMPTY {
-                continue;
-            }
-            let (tnear, m) = child_test8!($pk, n, k, $cull, $active);
-            if m != 0 {
-                mask |= 1 << k;
-                let ($k, $tnear, $m) = (k, tnear, m);
-                $record;
-            }
-        }
-        mask
-    }};
+/// Lane `l` of each of the three rows of `x`, in every lane.
+#[inline(always)]
+pub(super) unsafe fn splat3<L: PacketLane>(x: &[[f32; LANES]; 3], l: usize) -> [L; 3] {
+    [L::splat(x[0][l]), L::splat(x[1][l]), L::splat(x[2][l])]
+}
+
+/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit comes
+/// first under (t, instance, triangle). Returns the lanes that hit at all (for any-hit).
+#[inline(always)]
+pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
+    r: &Rays<L>,
+    b: &TriBlock,
+    l: usize,
+    inst: u32,
+    best: &mut Best<L>,
+    active: u32,
+) -> u32 {
+    // Moller-Trumbore (`coray_geom::mt`) in the packet's lanes: the operations of the
+    // single-ray leaf, lane for lane.
+    let (a, e1, e2) = (splat3(&b.a, l), splat3(&b.e1, l), splat3(&b.e2, l));
+    let Some(c) = moller_trumbore_in::<L, PretestUv>(&r.o, &r.d, &a, &e1, &e2, r.tmin, best.t, active) else {
+        return 0;
+    };
+    let hit = L::bits(c.ok) & active;
+    if hit == 0 {
+        return 0;
+    }
+    let (iv, pv) = (L::splat_i(inst as i32), L::splat_i(b.prim[l] as i32));
+    // Ids are below 2^31, so signed comparisons order them.
+    let lower = L::or(L::gt_i(best.inst, iv), L::and(L::eq_i(best.inst, iv), L::gt_i(best.prim, pv)));
+    // Among the hits (t <= best t): strictly closer, the first, or a tie won by the ids.
+    let replace = L::or(L::or(c.t.lt(best.t), L::not(best.found)), lower);
+    let rm = L::bits(replace) & hit;
+    if rm != 0 {
+        best.set(L::mask(rm), c.t, c.u, c.v, iv, pv, L::splat_i(b.stored[l] as i32));
+    }
+    hit
 }
 
 /// A packet whose rays share their origin and, on each axis, the sign of their direction (a
@@ -168,70 +254,6 @@ pub(super) unsafe fn frustum_node(f: &Frustum, n: &WideNode<8>, limit: f32, dist
     hit & !unused & 0xff
 }
 
-/// The largest cull limit over the active lanes (a popped node beyond it is skipped).
-#[inline(always)]
-unsafe fn max_cull(cull: __m256, active: u32) -> f32 {
-    let mut c = [0f32; 8];
-    _mm256_storeu_ps(c.as_mut_ptr(), cull);
-    let mut m = f32::NEG_INFINITY;
-    for (k, &v) in c.iter().enumerate() {
-        if active >> k & 1 != 0 && v > m {
-            m = v;
-        }
-    }
-    m
-}
-
-#[inline(always)]
-unsafe fn cull_of(t: __m256) -> __m256 {
-    // cull_limit, lane by lane: t + |t| 1e-5.
-    _mm256_add_ps(t, _mm256_mul_ps(_mm256_andnot_ps(_mm256_set1_ps(-0.0), t), _mm256_set1_ps(1e-5)))
-}
-
-/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit comes
-/// first under (t, instance, triangle). Returns the lanes that hit at all (for any-hit).
-#[inline(always)]
-unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
-    let s = _mm256_set1_ps;
-    let lane = |x: &[[f32; LANES]; 3]| [s(x[0][l]), s(x[1][l]), s(x[2][l])];
-    let (hit, u, v, t) =
-        super::mesh::mt8_avx2!(pk.o, pk.d, lane(&b.a), lane(&b.e1), lane(&b.e2), pk.tmin, best.t, active);
-    if hit == 0 {
-        return 0;
-    }
-    let (iv, pv) = (_mm256_set1_epi32(inst as i32), _mm256_set1_epi32(b.prim[l] as i32));
-    // Ids are below 2^31, so signed comparisons order them.
-    let lower = _mm256_or_si256(
-        _mm256_cmpgt_epi32(best.inst, iv),
-        _mm256_and_si256(_mm256_cmpeq_epi32(best.inst, iv), _mm256_cmpgt_epi32(best.prim, pv)),
-    );
-    // Among the hits (t <= best t): strictly closer, the first, or a tie won by the ids.
-    let replace = _mm256_or_ps(
-        _mm256_or_ps(
-            _mm256_cmp_ps(t, best.t, _CMP_LT_OQ),
-            _mm256_xor_ps(best.found, _mm256_castsi256_ps(_mm256_set1_epi32(-1))),
-        ),
-        _mm256_castsi256_ps(lower),
-    );
-    let rm = (_mm256_movemask_ps(replace) as u32) & hit;
-    if rm != 0 {
-        let bits: [i32; 8] = std::array::from_fn(|k| if rm >> k & 1 != 0 { -1 } else { 0 });
-        let r = _mm256_loadu_ps(bits.as_ptr() as *const f32);
-        let ri = _mm256_castps_si256(r);
-        best.t = _mm256_blendv_ps(best.t, t, r);
-        best.u = _mm256_blendv_ps(best.u, u, r);
-        best.v = _mm256_blendv_ps(best.v, v, r);
-        let bl = |a: __m256i, b: __m256i| {
-            _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(a), _mm256_castsi256_ps(b), r))
-        };
-        best.inst = bl(best.inst, iv);
-        best.prim = bl(best.prim, pv);
-        best.stored = bl(best.stored, _mm256_set1_epi32(b.stored[l] as i32));
-        best.found = _mm256_or_ps(best.found, _mm256_castsi256_ps(ri));
-    }
-    hit
-}
-
 /// The SIMD parts of one packet width, for the traversal all widths share ([`trace`]): eight
 /// rays on AVX2 ([`Avx2x8`]) or sixteen on AVX-512 (`packet16::Avx512x16`). Rays come in and go
 /// out as arrays of 16 lanes, of which the first [`Lanes::N`] are used.
@@ -245,18 +267,12 @@ pub(super) trait Lanes {
     const N: usize;
     /// The rays, with what the box test needs.
     type Packet;
-    /// Per ray, the closest hit so far.
-    type Best;
     /// One `f32` per ray.
-    type Lane: Copy;
+    type Lane: PacketLane;
     /// `active`: the lanes that take part (the packet may prepare for those alone).
     unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Self::Packet;
-    /// No hit yet, each ray's interval ending at `tmax`.
-    unsafe fn best(tmax: &[f32; 16]) -> Self::Best;
-    /// Per ray, the distance beyond which a box is culled (`wide::cull_limit` of its best `t`).
-    unsafe fn cull(best: &Self::Best) -> Self::Lane;
-    /// The largest cull limit over the active rays (a popped node beyond it is skipped).
-    unsafe fn max_cull(cull: Self::Lane, active: u32) -> f32;
+    /// The rays, for the tests all widths share ([`tri_vs_packet`], [`packet_node`]).
+    fn rays(pk: &Self::Packet) -> &Rays<Self::Lane>;
     /// Which children of `n` some active ray may enter before its cull limit (`cull` per ray,
     /// `limit` their largest: the traversal keeps both), and per child a distance no farther
     /// than the nearest entry of those rays (the stack orders by it and skips a popped child
@@ -284,16 +300,6 @@ pub(super) trait Lanes {
         active: u32,
         lanes: &mut [u32; 8],
     ) -> u32;
-    /// Triangle `l` of block `b` against the packet: updates the rays whose hit comes first
-    /// under (t, instance, triangle); returns the rays that hit it at all (for any-hit).
-    unsafe fn triangle(
-        pk: &Self::Packet,
-        b: &TriBlock,
-        l: usize,
-        inst: u32,
-        best: &mut Self::Best,
-        active: u32,
-    ) -> u32;
     /// For occlusion: the triangles `tris` (a lane mask) of block `b` against the rays of
     /// `active`, which are few: each ray against the block's triangles at once, as a single ray
     /// does. Records a hit for every ray that hits one (which one does not matter) and returns
@@ -303,11 +309,9 @@ pub(super) trait Lanes {
         b: &TriBlock,
         tris: u32,
         inst: u32,
-        best: &mut Self::Best,
+        best: &mut Best<Self::Lane>,
         active: u32,
     ) -> u32;
-    /// Writes the hits found, lane by lane (`L::N` lanes; a miss has `inst == u32::MAX`).
-    unsafe fn hits(best: &Self::Best, out: &mut PacketHits);
 }
 
 /// Eight rays, one per AVX2 lane.
@@ -315,74 +319,50 @@ struct Avx2x8;
 
 impl Lanes for Avx2x8 {
     const N: usize = PACKET;
-    type Packet = Packet;
-    type Best = Best;
+    type Packet = Rays<__m256>;
     type Lane = __m256;
 
     #[inline(always)]
-    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], _: u32) -> Packet {
-        make_packet(o, d, tmin)
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], _: u32) -> Rays<__m256> {
+        Rays::new(o, d, tmin)
     }
 
     #[inline(always)]
-    unsafe fn best(tmax: &[f32; 16]) -> Best {
-        Best {
-            t: _mm256_loadu_ps(tmax.as_ptr()),
-            u: _mm256_setzero_ps(),
-            v: _mm256_setzero_ps(),
-            inst: _mm256_set1_epi32(-1),
-            prim: _mm256_set1_epi32(-1),
-            stored: _mm256_set1_epi32(-1),
-            found: _mm256_setzero_ps(),
-        }
-    }
-
-    #[inline(always)]
-    unsafe fn cull(best: &Best) -> __m256 {
-        cull_of(best.t)
-    }
-
-    #[inline(always)]
-    unsafe fn max_cull(cull: __m256, active: u32) -> f32 {
-        max_cull(cull, active)
+    fn rays(pk: &Rays<__m256>) -> &Rays<__m256> {
+        pk
     }
 
     #[inline(always)]
     unsafe fn node<const ANY: bool>(
-        pk: &Packet,
+        pk: &Rays<__m256>,
         n: &WideNode<8>,
         cull: __m256,
         _: f32,
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32 {
-        packet_node!(pk, n, cull, active, |k, tnear, m| dist[k] = min_lane(tnear, m))
+        packet_node::<__m256, ANY, false>(pk, n, cull, active, 0xff, dist, &mut [0; 8])
     }
 
     #[inline(always)]
     unsafe fn node_lanes(
-        pk: &Packet,
+        pk: &Rays<__m256>,
         n: &WideNode<8>,
         cull: __m256,
         _: f32,
         active: u32,
         lanes: &mut [u32; 8],
     ) -> u32 {
-        packet_node!(pk, n, cull, active, |k, _tnear, m| lanes[k] = m)
-    }
-
-    #[inline(always)]
-    unsafe fn triangle(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
-        tri_vs_packet(pk, b, l, inst, best, active)
+        packet_node::<__m256, true, true>(pk, n, cull, active, 0xff, &mut [0.0; 8], lanes)
     }
 
     #[inline(always)]
     unsafe fn block_few(
-        pk: &Packet,
+        pk: &Rays<__m256>,
         b: &TriBlock,
         tris: u32,
         inst: u32,
-        best: &mut Best,
+        best: &mut Best<__m256>,
         active: u32,
     ) -> u32 {
         // Eight lanes are few already: triangle by triangle.
@@ -392,16 +372,6 @@ impl Lanes for Avx2x8 {
             m &= m - 1;
         }
         hit
-    }
-
-    #[inline(always)]
-    unsafe fn hits(best: &Best, out: &mut PacketHits) {
-        _mm256_storeu_ps(out.t.as_mut_ptr(), best.t);
-        _mm256_storeu_ps(out.u.as_mut_ptr(), best.u);
-        _mm256_storeu_ps(out.v.as_mut_ptr(), best.v);
-        _mm256_storeu_si256(out.inst.as_mut_ptr() as *mut __m256i, best.inst);
-        _mm256_storeu_si256(out.prim.as_mut_ptr() as *mut __m256i, best.prim);
-        _mm256_storeu_si256(out.stored.as_mut_ptr() as *mut __m256i, best.stored);
     }
 }
 
@@ -438,16 +408,16 @@ unsafe fn mesh_packet<L: Lanes>(
     bvh: &MeshBvh,
     pk: &L::Packet,
     inst: u32,
-    best: &mut L::Best,
+    best: &mut Best<L::Lane>,
     active: u32,
     tests: &mut u64,
 ) {
     let tree = &bvh.nodes8;
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
-    let mut cull = L::cull(best);
+    let mut cull = best.cull();
     // The farthest a popped node may begin: changes only where a leaf changes `best`.
-    let mut limit = L::max_cull(cull, active);
+    let mut limit = cull.max_in(active);
     let mut dist = [0f32; 8];
     loop {
         if cur == EMPTY {
@@ -467,11 +437,11 @@ unsafe fn mesh_packet<L: Lanes>(
                         break;
                     }
                     *tests += active.count_ones() as u64;
-                    L::triangle(pk, b, l, inst, best, active);
+                    tri_vs_packet(L::rays(pk), b, l, inst, best, active);
                 }
             }
-            cull = L::cull(best);
-            limit = L::max_cull(cull, active);
+            cull = best.cull();
+            limit = cull.max_in(active);
         }
         match pop_within(&mut stack, limit) {
             Some(c) => cur = c,
@@ -489,7 +459,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
     bvh: &MeshBvh,
     pk: &L::Packet,
     inst: u32,
-    best: &mut L::Best,
+    best: &mut Best<L::Lane>,
     mut active: u32,
     tests: &mut u64,
 ) -> u32 {
@@ -499,8 +469,8 @@ unsafe fn mesh_packet_any<L: Lanes>(
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut here = active;
     // No cull limit changes: a ray that finds an occluder leaves the packet.
-    let cull = L::cull(best);
-    let limit = L::max_cull(cull, active);
+    let cull = best.cull();
+    let limit = cull.max_in(active);
     let mut lanes = [0u32; 8];
     loop {
         if cur != EMPTY && here != 0 {
@@ -539,7 +509,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
                             break;
                         }
                         *tests += here.count_ones() as u64;
-                        let h = L::triangle(pk, b, l, inst, best, here);
+                        let h = tri_vs_packet(L::rays(pk), b, l, inst, best, here);
                         if h != 0 {
                             active &= !h;
                             here &= !h;
@@ -586,14 +556,14 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
     }
     let (o, d, tmin, tmax) = (&rays.o, &rays.d, &rays.tmin, &rays.tmax);
     let world = L::packet(o, d, tmin, active);
-    let mut best = L::best(tmax);
+    let mut best = Best::<L::Lane>::new(tmax);
     let tree = &ib.tree;
     let mut stack = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut dist = [0f32; 8];
     // As in `mesh_packet`: the cull limits change only where an instance's mesh changes `best`.
-    let mut cull = L::cull(&best);
-    let mut limit = L::max_cull(cull, active);
+    let mut cull = best.cull();
+    let mut limit = cull.max_in(active);
     loop {
         if cur == EMPTY {
             break;
@@ -630,15 +600,15 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             } else {
                 mesh_packet::<L>(bvh, &local, ii, &mut best, active, tests);
             }
-            cull = L::cull(&best);
-            limit = L::max_cull(cull, active);
+            cull = best.cull();
+            limit = cull.max_in(active);
         }
         match pop_within(&mut stack, limit) {
             Some(c) => cur = c,
             None => break,
         }
     }
-    L::hits(&best, out);
+    best.write(out);
 }
 
 /// The most rays [`trace_packet`] takes at once on this processor for this scene: 16 with
@@ -660,6 +630,7 @@ pub fn packet_size(scene: &Scene) -> usize {
 /// once, through the instance BVH and the 8-wide mesh BVHs: eight or fewer as one AVX2 packet,
 /// nine to sixteen as one AVX-512 packet. `None` when this scene or processor has no packet
 /// path for that many rays (then trace ray by ray).
+#[inline]
 pub fn trace_packet<const ANY: bool>(
     scene: &Scene,
     rays: &PacketRays,

@@ -6,11 +6,13 @@
 
 #![cfg(target_arch = "x86_64")]
 
+use super::lane::PacketLane;
 use super::mesh::{TriBlock, LANES};
-use super::packet::{frustum_node, trace, Frustum, Lanes};
+use super::packet::{frustum_node, packet_node, trace, Best, Frustum, Lanes, Rays};
 use super::soa::{PacketHits, PacketRays};
-use super::wide::{WideNode, EMPTY, FAR_SCALE};
+use super::wide::{WideNode, FAR_SCALE};
 use crate::scene::Scene;
+use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
 use std::arch::x86_64::*;
 
 /// Rays per packet.
@@ -22,12 +24,10 @@ pub fn available() -> bool {
     *LEVEL.get_or_init(|| super::wide::avx2_level() && std::arch::is_x86_feature_detected!("avx512f"))
 }
 
+/// The rays, and what the frustum test and the tests one ray at a time need.
 #[derive(Clone, Copy)]
 struct Packet {
-    o: [__m512; 3],
-    d: [__m512; 3],
-    inv: [__m512; 3],
-    tmin: __m512,
+    rays: Rays<__m512>,
     /// The packet as one frustum, where its rays allow it (see `frustum_of`).
     frustum: Option<Frustum>,
     /// The origins, directions, reciprocal directions and `tmin`, lane by lane, for tests one
@@ -41,51 +41,23 @@ struct Packet {
     narrow: bool,
 }
 
-#[derive(Clone, Copy)]
-struct Best {
-    t: __m512,
-    u: __m512,
-    v: __m512,
-    inst: __m512i,
-    prim: __m512i,
-    stored: __m512i,
-    found: __mmask16,
-}
-
 /// The rays with what the box tests need. Inlined into the traversal (no closures here: a
 /// closure would be compiled without the caller's processor features and call the intrinsics
 /// instead of inlining them).
 #[inline(always)]
 unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Packet {
-    let tiny = _mm512_set1_ps(1e-30);
-    let mut inv = [_mm512_setzero_ps(); 3];
-    let mut dv = [_mm512_setzero_ps(); 3];
-    let mut ov = [_mm512_setzero_ps(); 3];
-    for a in 0..3 {
-        // As in `BoxRay::new`: components below 1e-30 become 1e-30 with their sign.
-        let v = _mm512_loadu_ps(d[a].as_ptr());
-        let small = _mm512_cmp_ps_mask(_mm512_abs_ps(v), tiny, _CMP_LT_OQ);
-        let signed_tiny = _mm512_castsi512_ps(_mm512_or_si512(
-            _mm512_castps_si512(tiny),
-            _mm512_and_si512(_mm512_castps_si512(v), _mm512_set1_epi32(i32::MIN)),
-        ));
-        let v2 = _mm512_mask_blend_ps(small, v, signed_tiny);
-        inv[a] = _mm512_div_ps(_mm512_set1_ps(1.0), v2);
-        dv[a] = v;
-        ov[a] = _mm512_loadu_ps(o[a].as_ptr());
-    }
-    let tmin = _mm512_loadu_ps(tmin.as_ptr());
-    let frustum = frustum_of(&ov, &inv, tmin, active);
-    let narrow = frustum.is_some() && narrow(&dv, active);
+    let rays = Rays::<__m512>::new(o, d, tmin);
+    let frustum = frustum_of(&rays.o, &rays.inv, rays.tmin, active);
+    let narrow = frustum.is_some() && narrow(&rays.d, active);
     let (mut oa, mut da, mut inva, mut tmina) =
         ([[0f32; 16]; 3], [[0f32; 16]; 3], [[0f32; 16]; 3], [0f32; 16]);
     for a in 0..3 {
-        _mm512_storeu_ps(oa[a].as_mut_ptr(), ov[a]);
-        _mm512_storeu_ps(da[a].as_mut_ptr(), dv[a]);
-        _mm512_storeu_ps(inva[a].as_mut_ptr(), inv[a]);
+        rays.o[a].store(&mut oa[a]);
+        rays.d[a].store(&mut da[a]);
+        rays.inv[a].store(&mut inva[a]);
     }
-    _mm512_storeu_ps(tmina.as_mut_ptr(), tmin);
-    Packet { o: ov, d: dv, inv, tmin, frustum, oa, da, inva, tmina, narrow }
+    rays.tmin.store(&mut tmina);
+    Packet { rays, frustum, oa, da, inva, tmina, narrow }
 }
 
 /// How far apart a packet's directions may lie, relative to their size, for the frustum test
@@ -149,57 +121,6 @@ unsafe fn frustum_of(o: &[__m512; 3], inv: &[__m512; 3], tmin: __m512, active: u
     Some(f)
 }
 
-/// Child `k` of `n` (not `EMPTY`) against every lane: each ray's entry distance, and the rays
-/// of `active` that enter it before their cull limit.
-#[inline(always)]
-unsafe fn child_test(pk: &Packet, n: &WideNode<8>, k: usize, cull: __m512, active: u32) -> (__m512, u32) {
-    let s = |row: usize| _mm512_set1_ps(n.b[row][k]);
-    let mut tnear = pk.tmin;
-    let mut tfar = _mm512_set1_ps(f32::INFINITY);
-    for a in 0..3 {
-        let t0 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a), pk.o[a]), pk.inv[a]);
-        let t1 = _mm512_mul_ps(_mm512_sub_ps(s(2 * a + 1), pk.o[a]), pk.inv[a]);
-        tnear = _mm512_max_ps(_mm512_min_ps(t0, t1), tnear);
-        tfar = _mm512_min_ps(_mm512_max_ps(t0, t1), tfar);
-    }
-    let tfar = _mm512_min_ps(_mm512_mul_ps(tfar, _mm512_set1_ps(FAR_SCALE)), cull);
-    (tnear, _mm512_mask_cmp_ps_mask(active as __mmask16, tnear, tfar, _CMP_LE_OQ) as u32)
-}
-
-/// Which of the eight children of `cand` some active ray enters before its cull limit, and per
-/// child entered either the nearest entry distance of those rays (`dist[k]`, unless `ANY`: the
-/// stack orders by it, and a popped child is skipped only when it lies beyond every active
-/// ray's cull limit) or, with `LANES` (occlusion), the rays that enter it (`lanes[k]`).
-#[inline(always)]
-unsafe fn packet_node<const ANY: bool, const LANES: bool>(
-    pk: &Packet,
-    n: &WideNode<8>,
-    cull: __m512,
-    active: u32,
-    mut cand: u32,
-    dist: &mut [f32; 8],
-    lanes: &mut [u32; 8],
-) -> u32 {
-    let mut mask = 0u32;
-    while cand != 0 {
-        let k = cand.trailing_zeros() as usize;
-        cand &= cand - 1;
-        if n.child[k] == EMPTY {
-            continue;
-        }
-        let (tnear, m) = child_test(pk, n, k, cull, active);
-        if m != 0 {
-            mask |= 1 << k;
-            if LANES {
-                lanes[k] = m;
-            } else if !ANY {
-                dist[k] = _mm512_mask_reduce_min_ps(m as __mmask16, tnear);
-            }
-        }
-    }
-    mask
-}
-
 /// Rays at or below this many take [`few_lanes_node`] instead of `packet_node`.
 const FEW: u32 = 4;
 
@@ -251,122 +172,12 @@ unsafe fn few_lanes_node(
     mask
 }
 
-/// The largest cull limit over the active lanes (`-inf` when none is).
-#[inline(always)]
-unsafe fn max_cull(cull: __m512, active: u32) -> f32 {
-    _mm512_mask_reduce_max_ps(active as __mmask16, cull)
-}
-
-#[inline(always)]
-unsafe fn cull_of(t: __m512) -> __m512 {
-    // cull_limit, lane by lane: t + |t| 1e-5.
-    _mm512_add_ps(t, _mm512_mul_ps(_mm512_abs_ps(t), _mm512_set1_ps(1e-5)))
-}
-
-/// Moller-Trumbore of the sixteen rays against one triangle: the operations of the AVX2 leaf
-/// test (`mt8_avx2`), lane for lane. Returns the lanes of `active` that hit, and u, v, t.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-unsafe fn mt16(
-    pk: &Packet,
-    a: [f32; 3],
-    e1: [f32; 3],
-    e2: [f32; 3],
-    tmax: __m512,
-    active: u32,
-) -> (u32, __m512, __m512, __m512) {
-    use super::mesh::{MAY_HI, MAY_LO, MAY_TINY};
-    let s = _mm512_set1_ps;
-    let zero = _mm512_setzero_ps();
-    let [ox, oy, oz] = pk.o;
-    let [dx, dy, dz] = pk.d;
-    let (ax, ay, az) = (s(a[0]), s(a[1]), s(a[2]));
-    let (e1x, e1y, e1z) = (s(e1[0]), s(e1[1]), s(e1[2]));
-    let (e2x, e2y, e2z) = (s(e2[0]), s(e2[1]), s(e2[2]));
-    let px = _mm512_sub_ps(_mm512_mul_ps(dy, e2z), _mm512_mul_ps(dz, e2y));
-    let py = _mm512_sub_ps(_mm512_mul_ps(dz, e2x), _mm512_mul_ps(dx, e2z));
-    let pz = _mm512_sub_ps(_mm512_mul_ps(dx, e2y), _mm512_mul_ps(dy, e2x));
-    let det =
-        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(e1x, px), _mm512_mul_ps(e1y, py)), _mm512_mul_ps(e1z, pz));
-    let adet = _mm512_abs_ps(det);
-    let valid =
-        _mm512_cmp_ps_mask(adet, zero, _CMP_GT_OQ) & _mm512_cmp_ps_mask(adet, s(f32::INFINITY), _CMP_LT_OQ);
-    let sx = _mm512_sub_ps(ox, ax);
-    let sy = _mm512_sub_ps(oy, ay);
-    let sz = _mm512_sub_ps(oz, az);
-    let unum =
-        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(sx, px), _mm512_mul_ps(sy, py)), _mm512_mul_ps(sz, pz));
-    let qx = _mm512_sub_ps(_mm512_mul_ps(sy, e1z), _mm512_mul_ps(sz, e1y));
-    let qy = _mm512_sub_ps(_mm512_mul_ps(sz, e1x), _mm512_mul_ps(sx, e1z));
-    let qz = _mm512_sub_ps(_mm512_mul_ps(sx, e1y), _mm512_mul_ps(sy, e1x));
-    let vnum =
-        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, qx), _mm512_mul_ps(dy, qy)), _mm512_mul_ps(dz, qz));
-    // Before dividing: the conservative test on the unscaled u and v (see `MAY_LO`).
-    let dsign = _mm512_and_si512(_mm512_castps_si512(det), _mm512_set1_epi32(i32::MIN));
-    let flip = |x: __m512| _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(x), dsign));
-    let (us, vs) = (flip(unum), flip(vnum));
-    let lo = _mm512_mul_ps(adet, s(MAY_LO));
-    let hi = _mm512_mul_ps(adet, s(MAY_HI));
-    let may = (_mm512_cmp_ps_mask(us, lo, _CMP_GE_OQ)
-        & _mm512_cmp_ps_mask(vs, lo, _CMP_GE_OQ)
-        & _mm512_cmp_ps_mask(us, hi, _CMP_LE_OQ)
-        & _mm512_cmp_ps_mask(_mm512_add_ps(us, vs), hi, _CMP_LE_OQ))
-        | _mm512_cmp_ps_mask(adet, s(MAY_TINY), _CMP_LT_OQ);
-    let ok = valid & may;
-    if ok as u32 & active == 0 {
-        return (0, zero, zero, zero);
-    }
-    let inv = _mm512_div_ps(s(1.0), det);
-    let u = _mm512_mul_ps(unum, inv);
-    let v = _mm512_mul_ps(vnum, inv);
-    let (neps, one_eps) = (s(-coray_geom::EDGE_EPS), s(1.0 + coray_geom::EDGE_EPS));
-    let inside = _mm512_cmp_ps_mask(u, neps, _CMP_GE_OQ)
-        & _mm512_cmp_ps_mask(u, one_eps, _CMP_LE_OQ)
-        & _mm512_cmp_ps_mask(v, neps, _CMP_GE_OQ)
-        & _mm512_cmp_ps_mask(_mm512_add_ps(u, v), one_eps, _CMP_LE_OQ);
-    let t = _mm512_mul_ps(
-        _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(e2x, qx), _mm512_mul_ps(e2y, qy)), _mm512_mul_ps(e2z, qz)),
-        inv,
-    );
-    let within = _mm512_cmp_ps_mask(t, pk.tmin, _CMP_GE_OQ) & _mm512_cmp_ps_mask(t, tmax, _CMP_LE_OQ);
-    ((ok & inside & within) as u32 & active, u, v, t)
-}
-
-/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit comes
-/// first under (t, instance, triangle). Returns the lanes that hit at all (for any-hit).
-#[inline(always)]
-unsafe fn tri_vs_packet(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
-    let lane = |x: &[[f32; LANES]; 3]| [x[0][l], x[1][l], x[2][l]];
-    let (hit, u, v, t) = mt16(pk, lane(&b.a), lane(&b.e1), lane(&b.e2), best.t, active);
-    if hit == 0 {
-        return 0;
-    }
-    let (iv, pv) = (_mm512_set1_epi32(inst as i32), _mm512_set1_epi32(b.prim[l] as i32));
-    // Ids are below 2^31, so signed comparisons order them.
-    let lower = _mm512_cmpgt_epi32_mask(best.inst, iv)
-        | (_mm512_cmpeq_epi32_mask(best.inst, iv) & _mm512_cmpgt_epi32_mask(best.prim, pv));
-    // Among the hits (t <= best t): strictly closer, the first, or a tie won by the ids.
-    let replace = _mm512_cmp_ps_mask(t, best.t, _CMP_LT_OQ) | !best.found | lower;
-    let r = replace & hit as __mmask16;
-    if r != 0 {
-        best.t = _mm512_mask_blend_ps(r, best.t, t);
-        best.u = _mm512_mask_blend_ps(r, best.u, u);
-        best.v = _mm512_mask_blend_ps(r, best.v, v);
-        best.inst = _mm512_mask_blend_epi32(r, best.inst, iv);
-        best.prim = _mm512_mask_blend_epi32(r, best.prim, pv);
-        best.stored = _mm512_mask_blend_epi32(r, best.stored, _mm512_set1_epi32(b.stored[l] as i32));
-        best.found |= r;
-    }
-    hit
-}
-
 /// Sixteen rays, one per AVX-512 lane.
 struct Avx512x16;
 
 impl Lanes for Avx512x16 {
     const N: usize = PACKET16;
     type Packet = Packet;
-    type Best = Best;
     type Lane = __m512;
 
     #[inline(always)]
@@ -375,26 +186,8 @@ impl Lanes for Avx512x16 {
     }
 
     #[inline(always)]
-    unsafe fn best(tmax: &[f32; 16]) -> Best {
-        Best {
-            t: _mm512_loadu_ps(tmax.as_ptr()),
-            u: _mm512_setzero_ps(),
-            v: _mm512_setzero_ps(),
-            inst: _mm512_set1_epi32(-1),
-            prim: _mm512_set1_epi32(-1),
-            stored: _mm512_set1_epi32(-1),
-            found: 0,
-        }
-    }
-
-    #[inline(always)]
-    unsafe fn cull(best: &Best) -> __m512 {
-        cull_of(best.t)
-    }
-
-    #[inline(always)]
-    unsafe fn max_cull(cull: __m512, active: u32) -> f32 {
-        max_cull(cull, active)
+    fn rays(pk: &Packet) -> &Rays<__m512> {
+        &pk.rays
     }
 
     #[inline(always)]
@@ -419,7 +212,7 @@ impl Lanes for Avx512x16 {
         if pk.narrow {
             return cand;
         }
-        packet_node::<ANY, false>(pk, n, cull, active, cand, dist, &mut [0; 8])
+        packet_node::<__m512, ANY, false>(&pk.rays, n, cull, active, cand, dist, &mut [0; 8])
     }
 
     #[inline(always)]
@@ -447,12 +240,7 @@ impl Lanes for Avx512x16 {
         if active.count_ones() <= FEW {
             return few_lanes_node(pk, n, cull, active, cand, lanes);
         }
-        packet_node::<true, true>(pk, n, cull, active, cand, &mut dist, lanes)
-    }
-
-    #[inline(always)]
-    unsafe fn triangle(pk: &Packet, b: &TriBlock, l: usize, inst: u32, best: &mut Best, active: u32) -> u32 {
-        tri_vs_packet(pk, b, l, inst, best, active)
+        packet_node::<__m512, true, true>(&pk.rays, n, cull, active, cand, &mut dist, lanes)
     }
 
     #[inline(always)]
@@ -461,7 +249,7 @@ impl Lanes for Avx512x16 {
         b: &TriBlock,
         tris: u32,
         inst: u32,
-        best: &mut Best,
+        best: &mut Best<__m512>,
         active: u32,
     ) -> u32 {
         let s = _mm256_set1_ps;
@@ -478,7 +266,12 @@ impl Lanes for Avx512x16 {
             rays &= rays - 1;
             let o = [s(pk.oa[0][r]), s(pk.oa[1][r]), s(pk.oa[2][r])];
             let d = [s(pk.da[0][r]), s(pk.da[1][r]), s(pk.da[2][r])];
-            let (h, u, v, t) = super::mesh::mt8_avx2!(o, d, a, e1, e2, s(pk.tmina[r]), s(bt[r]), tris);
+            let (tmin, tmax) = (s(pk.tmina[r]), s(bt[r]));
+            let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, &a, &e1, &e2, tmin, tmax, tris)
+            else {
+                continue;
+            };
+            let (h, u, v, t) = (__m256::bits(c.ok) & tris, c.u, c.v, c.t);
             if h == 0 {
                 continue;
             }
@@ -487,27 +280,13 @@ impl Lanes for Avx512x16 {
             _mm256_storeu_ps(tu.as_mut_ptr(), t);
             _mm256_storeu_ps(uu.as_mut_ptr(), u);
             _mm256_storeu_ps(vu.as_mut_ptr(), v);
-            let m = 1u16 << r;
-            best.t = _mm512_mask_blend_ps(m, best.t, _mm512_set1_ps(tu[k]));
-            best.u = _mm512_mask_blend_ps(m, best.u, _mm512_set1_ps(uu[k]));
-            best.v = _mm512_mask_blend_ps(m, best.v, _mm512_set1_ps(vu[k]));
-            best.inst = _mm512_mask_blend_epi32(m, best.inst, _mm512_set1_epi32(inst as i32));
-            best.prim = _mm512_mask_blend_epi32(m, best.prim, _mm512_set1_epi32(b.prim[k] as i32));
-            best.stored = _mm512_mask_blend_epi32(m, best.stored, _mm512_set1_epi32(b.stored[k] as i32));
-            best.found |= m;
+            let sp = _mm512_set1_ps;
+            let si = _mm512_set1_epi32;
+            let (ids, stored) = ((si(inst as i32), si(b.prim[k] as i32)), si(b.stored[k] as i32));
+            best.set(1u16 << r, sp(tu[k]), sp(uu[k]), sp(vu[k]), ids.0, ids.1, stored);
             hit |= 1 << r;
         }
         hit
-    }
-
-    #[inline(always)]
-    unsafe fn hits(best: &Best, out: &mut PacketHits) {
-        _mm512_storeu_ps(out.t.as_mut_ptr(), best.t);
-        _mm512_storeu_ps(out.u.as_mut_ptr(), best.u);
-        _mm512_storeu_ps(out.v.as_mut_ptr(), best.v);
-        _mm512_storeu_si512(out.inst.as_mut_ptr() as *mut __m512i, best.inst);
-        _mm512_storeu_si512(out.prim.as_mut_ptr() as *mut __m512i, best.prim);
-        _mm512_storeu_si512(out.stored.as_mut_ptr() as *mut __m512i, best.stored);
     }
 }
 

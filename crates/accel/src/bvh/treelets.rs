@@ -11,9 +11,9 @@
 //! Moller-Trumbore accepts in its triangles (see [`super::mesh::triangle_box`]), the closest hit
 //! is the one the direct tracers find.
 
-use super::build::{BuildParams, Bvh, MAX_DEPTH};
+use super::build::{BuildParams, Bvh};
 use super::mesh::{leaf_blocks, triangle_box, MeshBvh, Width, LANES};
-use super::wide::{BoxRay, WideBvh, EMPTY, FAR_SCALE, LEAF_BIT};
+use super::wide::{WideBvh, EMPTY, LEAF_BIT};
 use coray_formats::blob::MeshBlob;
 use coray_geom::{Aabb, Ray, Vec3};
 
@@ -80,75 +80,10 @@ impl Treelets {
 
     /// The treelet the ray (object space) enters next: the least `(entry distance, id)` above
     /// `after` (the last treelet it was sent to; `None` at first) among the treelets it enters
-    /// within `[ray.tmin, limit]`.
+    /// within `[ray.tmin, limit]` ([`Bvh::next_along`]).
     pub fn next(&self, ray: &Ray, after: Option<(f32, u32)>, limit: f32) -> Option<(f32, u32)> {
-        if self.tree.nodes.is_empty() {
-            return None;
-        }
-        let br = BoxRay::new(ray);
-        let after_t = after.map_or(f32::NEG_INFINITY, |a| a.0);
-        let beyond = |key: (f32, u32)| after.is_none_or(|a| key.0 > a.0 || (key.0 == a.0 && key.1 > a.1));
-        // A box's entry is at most that of any box inside it and its exit at least theirs (the
-        // slab arithmetic is monotonic in the planes), so a node entered beyond `limit`, left
-        // before the last treelet's entry, or entered after the best candidate so far holds no
-        // better treelet.
-        let wanted = |tn: f32, tf: f32| tn <= tf.min(limit) && tf >= after_t;
-        let mut best: Option<(f32, u32)> = None;
-        let mut stack = [(0u32, 0f32); 2 * MAX_DEPTH + 2];
-        let root = self.tree.nodes[0].bounds();
-        let (tn, tf) = slab(&br, &root);
-        if !wanted(tn, tf) {
-            return None;
-        }
-        stack[0] = (0, tn);
-        let mut sp = 1;
-        while sp > 0 {
-            sp -= 1;
-            let (ni, tn) = stack[sp];
-            if best.is_some_and(|b| tn > b.0) {
-                continue;
-            }
-            let node = &self.tree.nodes[ni as usize];
-            if node.is_leaf() {
-                // One treelet per leaf (the tree is built with leaves of one box), so the
-                // node's box is the treelet's.
-                for &k in &self.tree.order[node.first as usize..(node.first + node.count) as usize] {
-                    let tn = if node.count == 1 { tn } else { slab(&br, &self.boxes[k as usize]).0 };
-                    let key = (tn, k);
-                    if beyond(key) && best.is_none_or(|b| key < b) {
-                        best = Some(key);
-                    }
-                }
-                continue;
-            }
-            // Both children, the nearer on top.
-            let c = node.first;
-            let (a, b) = (self.tree.nodes[c as usize].bounds(), self.tree.nodes[c as usize + 1].bounds());
-            let (ta, tb) = (slab(&br, &a), slab(&br, &b));
-            let mut kids = [(c, ta), (c + 1, tb)];
-            if tb.0 > ta.0 {
-                kids.swap(0, 1);
-            }
-            for (k, (tn, tf)) in kids {
-                if wanted(tn, tf) {
-                    stack[sp] = (k, tn);
-                    sp += 1;
-                }
-            }
-        }
-        best
+        self.tree.next_along(ray, |k| self.boxes[k as usize], after, limit)
     }
-}
-
-/// Entry and (conservatively scaled) exit distances of a box, by the arithmetic of
-/// [`BoxRay::test`].
-#[inline]
-fn slab(br: &BoxRay, b: &Aabb) -> (f32, f32) {
-    let plane = |a: usize, row: usize| if row & 1 == 0 { b.min[a] } else { b.max[a] };
-    let t = |a: usize, row: usize| (plane(a, row) - br.o[a]) * br.inv[a];
-    let tn = t(0, br.near[0]).max(t(1, br.near[1])).max(t(2, br.near[2]).max(br.tmin));
-    let tf = t(0, br.far[0]).min(t(1, br.far[1])).min(t(2, br.far[2])) * FAR_SCALE;
-    (tn, tf)
 }
 
 /// The stored triangles of each treelet, cut from a wide tree.

@@ -371,6 +371,61 @@ impl<T: Copy> Default for Stack<T> {
     }
 }
 
+/// The walk of a wide BVH for one ray, written once for the mesh tree (`mesh.rs`) and the
+/// instance tree (`instances.rs`), and inlined into each caller so that each
+/// `#[target_feature]` caller gets its own copy of the loop with its own box test.
+///
+/// From the root: `boxes(node, cull, &mut dist)` gives the children of `node` the ray enters
+/// before `cull`, as a bit mask, and their entry distances; the walk goes to the nearest and
+/// stacks the others (with `any`, in slot order: an any-hit query takes whichever it meets).
+/// `leaf(payload, &mut cull)` meets a leaf (its payload without `LEAF_BIT`), may lower `cull`
+/// (a closer hit), and returns `true` to end the walk. A popped node beyond `cull` is skipped.
+#[inline(always)]
+pub fn walk<const W: usize>(
+    tree: &WideBvh<W>,
+    any: bool,
+    mut cull: f32,
+    mut boxes: impl FnMut(&WideNode<W>, f32, &mut [f32; W]) -> u32,
+    mut leaf: impl FnMut(u32, &mut f32) -> bool,
+) {
+    let mut stack = Stack::new();
+    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut tn = [0f32; W];
+    loop {
+        if cur == EMPTY {
+            return;
+        }
+        if cur & LEAF_BIT == 0 {
+            let node = &tree.nodes[cur as usize];
+            let mask = boxes(node, cull, &mut tn);
+            match mask.count_ones() {
+                0 => {}
+                1 => {
+                    cur = node.child[mask.trailing_zeros() as usize];
+                    continue;
+                }
+                _ => {
+                    cur = if any {
+                        push_unsorted(node, mask, &tn, &mut stack)
+                    } else {
+                        push_sorted(node, mask, &tn, &mut stack)
+                    };
+                    continue;
+                }
+            }
+        } else if leaf(cur & !LEAF_BIT, &mut cull) {
+            return;
+        }
+        loop {
+            let Some((c, t)) = stack.pop() else { return };
+            if t <= cull {
+                cur = c;
+                break;
+            }
+        }
+    }
+}
+
 /// Pushes the children in `mask` onto `stack` in slot order with their entry distances, except
 /// the first, which it returns: for any-hit queries, where the order does not matter. `mask`
 /// has at least two bits set.

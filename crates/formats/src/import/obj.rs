@@ -73,13 +73,7 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
     let mut materials: Vec<Material> = Vec::new();
     let mut current_name = String::from("default");
     let mut warnings = Vec::new();
-    for (ln, raw) in text.lines().enumerate() {
-        let line = (ln + 1) as u32;
-        let l = raw.split('#').next().unwrap_or("").trim();
-        if l.is_empty() {
-            continue;
-        }
-        let (kw, rest) = l.split_once(char::is_whitespace).unwrap_or((l, ""));
+    for (line, kw, rest) in keyword_lines(text) {
         let rest = rest.trim();
         match kw {
             "v" => {
@@ -200,18 +194,25 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
     Ok(model)
 }
 
+/// The non-empty lines of an OBJ or MTL file without their `#` comments: line number (from 1),
+/// the keyword, and the rest of the line.
+fn keyword_lines(text: &str) -> impl Iterator<Item = (u32, &str, &str)> {
+    text.lines().enumerate().filter_map(|(ln, raw)| {
+        let l = raw.split('#').next().unwrap_or("").trim();
+        if l.is_empty() {
+            return None;
+        }
+        let (kw, rest) = l.split_once(char::is_whitespace).unwrap_or((l, ""));
+        Some(((ln + 1) as u32, kw, rest))
+    })
+}
+
 /// Parses a `.mtl` file.
 pub fn parse_mtl(path: &Path, bytes: &[u8]) -> Result<Vec<Material>> {
     let text = std::str::from_utf8(bytes)
         .map_err(|e| Error::at_byte(path, e.valid_up_to() as u64, "the file is not UTF-8 text"))?;
     let mut out: Vec<Material> = Vec::new();
-    for (ln, raw) in text.lines().enumerate() {
-        let line = (ln + 1) as u32;
-        let l = raw.split('#').next().unwrap_or("").trim();
-        if l.is_empty() {
-            continue;
-        }
-        let (kw, rest) = l.split_once(char::is_whitespace).unwrap_or((l, ""));
+    for (line, kw, rest) in keyword_lines(text) {
         if kw == "newmtl" {
             let mut m = Material::default_named(rest.trim());
             m.specular = Vec3::ZERO;

@@ -59,6 +59,23 @@ impl<'a> Reader<'a> {
         Error::at_byte(self.path, off as u64, msg)
     }
 
+    /// The count of a list chunk `s` (a u16, then `count` items of `item_bytes` each), checked
+    /// against the chunk's size.
+    fn list(&self, s: Chunk, list: &str, items: &str, item_bytes: usize) -> Result<usize> {
+        let n = self.u16_at(s.data, s.end, &format!("{list} count"))? as usize;
+        if s.data + 2 + item_bytes * n > s.end {
+            return Err(self.err(
+                s.data,
+                format!(
+                    "{list} list of {n} {items} needs {} bytes, the chunk has {}",
+                    2 + item_bytes * n,
+                    s.end - s.data
+                ),
+            ));
+        }
+        Ok(n)
+    }
+
     /// The chunks between `from` and `end`.
     fn chunks(&self, from: usize, end: usize, parent: &str) -> Result<Vec<Chunk>> {
         let mut out = Vec::new();
@@ -200,17 +217,7 @@ impl<'a> Reader<'a> {
         for s in self.chunks(c.data, c.end, "a triangle mesh chunk")? {
             match s.id {
                 VERTICES => {
-                    let n = self.u16_at(s.data, s.end, "vertex count")? as usize;
-                    if s.data + 2 + 12 * n > s.end {
-                        return Err(self.err(
-                            s.data,
-                            format!(
-                                "vertex list of {n} vertices needs {} bytes, the chunk has {}",
-                                2 + 12 * n,
-                                s.end - s.data
-                            ),
-                        ));
-                    }
+                    let n = self.list(s, "vertex", "vertices", 12)?;
                     positions = (0..n)
                         .map(|i| {
                             let o = s.data + 2 + 12 * i;
@@ -219,18 +226,8 @@ impl<'a> Reader<'a> {
                         .collect();
                 }
                 FACES => {
-                    let n = self.u16_at(s.data, s.end, "face count")? as usize;
+                    let n = self.list(s, "face", "faces", 8)?;
                     let list_end = s.data + 2 + 8 * n;
-                    if list_end > s.end {
-                        return Err(self.err(
-                            s.data,
-                            format!(
-                                "face list of {n} faces needs {} bytes, the chunk has {}",
-                                2 + 8 * n,
-                                s.end - s.data
-                            ),
-                        ));
-                    }
                     faces = (0..n)
                         .map(|i| {
                             let o = s.data + 2 + 8 * i;

@@ -1,0 +1,199 @@
+//! The lane operations the packet traversal needs beyond [`SimdF32`] (what the triangle test
+//! needs): loads and stores of a packet's rays, `min`/`max` in `minps`/`maxps`'s operand order,
+//! reductions over a lane mask, blends, and the integer lanes of a hit's ids. One ray per lane:
+//! eight on AVX2 (`__m256`, masks as all-ones lanes) or sixteen on AVX-512 (`__m512`, masks in
+//! mask registers), so that [`super::packet`] writes the box test and the closest-hit update once
+//! for both widths.
+
+#![cfg(target_arch = "x86_64")]
+
+use coray_geom::mt::SimdF32;
+use std::arch::x86_64::*;
+
+/// One `f32` per ray of a packet, with what the packet traversal does to it.
+///
+/// # Safety
+///
+/// As for [`SimdF32`]: every method needs the processor features of its width, which the
+/// `#[target_feature]` entry point of that width enables.
+pub(super) trait PacketLane: SimdF32 {
+    /// One `i32` per ray (instance and triangle ids, below 2^31).
+    type Int: Copy;
+    /// The first lanes of `x`.
+    unsafe fn load(x: &[f32; 16]) -> Self;
+    /// Into the first lanes of `x`.
+    unsafe fn store(self, x: &mut [f32; 16]);
+    /// `minps(self, o)`: `o` where either is NaN.
+    unsafe fn min(self, o: Self) -> Self;
+    /// `maxps(self, o)`: `o` where either is NaN.
+    unsafe fn max(self, o: Self) -> Self;
+    /// `self <= o` (ordered) in the lanes of `active`, as bits.
+    unsafe fn le_bits(self, o: Self, active: u32) -> u32;
+    /// The smallest lane among those of `m` (not empty; those lanes are not NaN).
+    unsafe fn min_in(self, m: u32) -> f32;
+    /// The largest lane among those of `m` (`-inf` when `m` is empty).
+    unsafe fn max_in(self, m: u32) -> f32;
+    /// The mask of the lanes set in `bits`.
+    unsafe fn mask(bits: u32) -> Self::Mask;
+    /// The lanes not in `m`.
+    unsafe fn not(m: Self::Mask) -> Self::Mask;
+    /// `b` in the lanes of `m`, `a` in the others.
+    unsafe fn blend(m: Self::Mask, a: Self, b: Self) -> Self;
+    /// `x` in every lane.
+    unsafe fn splat_i(x: i32) -> Self::Int;
+    /// `b` in the lanes of `m`, `a` in the others.
+    unsafe fn blend_i(m: Self::Mask, a: Self::Int, b: Self::Int) -> Self::Int;
+    /// `a > b`, signed.
+    unsafe fn gt_i(a: Self::Int, b: Self::Int) -> Self::Mask;
+    /// `a == b`.
+    unsafe fn eq_i(a: Self::Int, b: Self::Int) -> Self::Mask;
+    /// Into the first lanes of `x`.
+    unsafe fn store_i(a: Self::Int, x: &mut [u32; 16]);
+}
+
+/// The methods of [`PacketLane`] that are one intrinsic each: `$v` the type, `$i` its integer
+/// lanes, then its `loadu`, `storeu`, `min`, `max` and `set1_epi32` intrinsics.
+macro_rules! one_op {
+    ($v:ty, $i:ty, $load:ident, $store:ident, $min:ident, $max:ident, $set1_epi32:ident) => {
+        type Int = $i;
+        #[inline(always)]
+        unsafe fn load(x: &[f32; 16]) -> $v {
+            $load(x.as_ptr())
+        }
+        #[inline(always)]
+        unsafe fn store(self, x: &mut [f32; 16]) {
+            $store(x.as_mut_ptr(), self)
+        }
+        #[inline(always)]
+        unsafe fn min(self, o: $v) -> $v {
+            $min(self, o)
+        }
+        #[inline(always)]
+        unsafe fn max(self, o: $v) -> $v {
+            $max(self, o)
+        }
+        #[inline(always)]
+        unsafe fn splat_i(x: i32) -> $i {
+            $set1_epi32(x)
+        }
+    };
+}
+
+/// Eight rays, AVX2.
+impl PacketLane for __m256 {
+    one_op!(
+        __m256,
+        __m256i,
+        _mm256_loadu_ps,
+        _mm256_storeu_ps,
+        _mm256_min_ps,
+        _mm256_max_ps,
+        _mm256_set1_epi32
+    );
+    #[inline(always)]
+    unsafe fn le_bits(self, o: __m256, active: u32) -> u32 {
+        (_mm256_movemask_ps(_mm256_cmp_ps(self, o, _CMP_LE_OQ)) as u32) & active
+    }
+    #[inline(always)]
+    unsafe fn min_in(self, m: u32) -> f32 {
+        let x = Self::blend(Self::mask(m), _mm256_set1_ps(f32::INFINITY), self);
+        let x = _mm256_min_ps(x, _mm256_permute2f128_ps(x, x, 1));
+        let x = _mm256_min_ps(x, _mm256_shuffle_ps(x, x, 0b01_00_11_10));
+        let x = _mm256_min_ps(x, _mm256_shuffle_ps(x, x, 0b10_11_00_01));
+        _mm256_cvtss_f32(x)
+    }
+    #[inline(always)]
+    unsafe fn max_in(self, m: u32) -> f32 {
+        let mut c = [0f32; 16];
+        self.store(&mut c);
+        let mut x = f32::NEG_INFINITY;
+        for (k, &v) in c[..8].iter().enumerate() {
+            if m >> k & 1 != 0 && v > x {
+                x = v;
+            }
+        }
+        x
+    }
+    #[inline(always)]
+    unsafe fn mask(bits: u32) -> __m256 {
+        let b: [i32; 8] = std::array::from_fn(|k| if bits >> k & 1 != 0 { -1 } else { 0 });
+        _mm256_loadu_ps(b.as_ptr() as *const f32)
+    }
+    #[inline(always)]
+    unsafe fn not(m: __m256) -> __m256 {
+        _mm256_xor_ps(m, _mm256_castsi256_ps(_mm256_set1_epi32(-1)))
+    }
+    #[inline(always)]
+    unsafe fn blend(m: __m256, a: __m256, b: __m256) -> __m256 {
+        _mm256_blendv_ps(a, b, m)
+    }
+    #[inline(always)]
+    unsafe fn blend_i(m: __m256, a: __m256i, b: __m256i) -> __m256i {
+        _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(a), _mm256_castsi256_ps(b), m))
+    }
+    #[inline(always)]
+    unsafe fn gt_i(a: __m256i, b: __m256i) -> __m256 {
+        _mm256_castsi256_ps(_mm256_cmpgt_epi32(a, b))
+    }
+    #[inline(always)]
+    unsafe fn eq_i(a: __m256i, b: __m256i) -> __m256 {
+        _mm256_castsi256_ps(_mm256_cmpeq_epi32(a, b))
+    }
+    #[inline(always)]
+    unsafe fn store_i(a: __m256i, x: &mut [u32; 16]) {
+        _mm256_storeu_si256(x.as_mut_ptr() as *mut __m256i, a)
+    }
+}
+
+/// Sixteen rays, AVX-512F.
+impl PacketLane for __m512 {
+    one_op!(
+        __m512,
+        __m512i,
+        _mm512_loadu_ps,
+        _mm512_storeu_ps,
+        _mm512_min_ps,
+        _mm512_max_ps,
+        _mm512_set1_epi32
+    );
+    #[inline(always)]
+    unsafe fn le_bits(self, o: __m512, active: u32) -> u32 {
+        _mm512_mask_cmp_ps_mask(active as __mmask16, self, o, _CMP_LE_OQ) as u32
+    }
+    #[inline(always)]
+    unsafe fn min_in(self, m: u32) -> f32 {
+        _mm512_mask_reduce_min_ps(m as __mmask16, self)
+    }
+    #[inline(always)]
+    unsafe fn max_in(self, m: u32) -> f32 {
+        _mm512_mask_reduce_max_ps(m as __mmask16, self)
+    }
+    #[inline(always)]
+    unsafe fn mask(bits: u32) -> __mmask16 {
+        bits as __mmask16
+    }
+    #[inline(always)]
+    unsafe fn not(m: __mmask16) -> __mmask16 {
+        !m
+    }
+    #[inline(always)]
+    unsafe fn blend(m: __mmask16, a: __m512, b: __m512) -> __m512 {
+        _mm512_mask_blend_ps(m, a, b)
+    }
+    #[inline(always)]
+    unsafe fn blend_i(m: __mmask16, a: __m512i, b: __m512i) -> __m512i {
+        _mm512_mask_blend_epi32(m, a, b)
+    }
+    #[inline(always)]
+    unsafe fn gt_i(a: __m512i, b: __m512i) -> __mmask16 {
+        _mm512_cmpgt_epi32_mask(a, b)
+    }
+    #[inline(always)]
+    unsafe fn eq_i(a: __m512i, b: __m512i) -> __mmask16 {
+        _mm512_cmpeq_epi32_mask(a, b)
+    }
+    #[inline(always)]
+    unsafe fn store_i(a: __m512i, x: &mut [u32; 16]) {
+        _mm512_storeu_si512(x.as_mut_ptr() as *mut __m512i, a)
+    }
+}

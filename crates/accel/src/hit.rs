@@ -1,0 +1,59 @@
+//! A ray's closest hit and the rule that orders hits: the one place where "closest" is defined.
+//!
+//! Every tracer and every co-processor keeps the least hit under [`Hit::precedes`] (by `t`,
+//! then instance, then source triangle), so the hit a ray gets does not depend on the order in
+//! which triangles, voxels, treelets or instances are visited, nor on a triangle being tested
+//! twice. That is why the direct tracer, the deferred tracer and every exact backend give the
+//! same image bit for bit. The SIMD leaf tests apply the same order lane by lane, and the GPU's
+//! shaders restate it in WGSL (crates/gpu, checked against these tracers by its tests).
+
+use coray_geom::Ray;
+
+/// A ray's closest hit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    pub t: f32,
+    pub u: f32,
+    pub v: f32,
+    pub instance: u32,
+    /// The stored triangle (index into the mesh blob's triangles).
+    pub stored: u32,
+    /// The source triangle id (the blob's id of `stored`).
+    pub prim: u32,
+}
+
+impl Hit {
+    /// The order that makes "closest" a total order: by `t`, then by instance, then by source
+    /// triangle. The closest hit is the least hit under it, so it does not depend on the order
+    /// in which triangles are tested, nor on a triangle being tested twice: the direct and the
+    /// deferred tracers, and every co-processor, find the same hit.
+    #[inline]
+    pub fn precedes(&self, other: &Hit) -> bool {
+        (self.t, self.instance, self.prim) < (other.t, other.instance, other.prim)
+    }
+
+    /// Whether this hit is closer than `best` (or there is none yet): [`Hit::precedes`] as the
+    /// test every tracer keeps its best hit with.
+    #[inline]
+    pub fn beats(&self, best: Option<Hit>) -> bool {
+        best.is_none_or(|b| self.precedes(&b))
+    }
+}
+
+/// Whether a hit `(t, triangle)` within one mesh instance (or one batch of triangles, numbered
+/// in source-id order) replaces the best so far: the [`Hit::precedes`] order restricted to one
+/// instance.
+#[inline]
+pub fn replaces(t: f32, prim: u32, best: Option<(f32, u32)>) -> bool {
+    match best {
+        None => true,
+        Some((bt, bp)) => t < bt || (t == bt && prim < bp),
+    }
+}
+
+/// Whether a ray can be traced at all: finite origin and direction, an interval that is not NaN.
+/// Any other ray hits nothing, in every tracer.
+#[inline]
+pub fn ray_is_valid(ray: &Ray) -> bool {
+    ray.origin.is_finite() && ray.dir.is_finite() && !ray.tmin.is_nan() && !ray.tmax.is_nan()
+}

@@ -1,0 +1,66 @@
+//! Rendering on the GPU (with the `gpu` feature): the deferred tracer through the GPU
+//! co-processor against the CPU one, and device mode's band loop against the direct tracer.
+//! Without an adapter the tests say so and skip, except under `CI=true`, where they fail
+//! ([`coray_gpu::opened_or_skip`]).
+//!
+//! Tolerance: WGSL does not promise a correctly rounded division, so near-ties may pick another
+//! triangle and shadow rays grazing an edge may differ: at most 1 pixel in 200 may differ by
+//! more than 1e-3, never a silently wrong image.
+#![cfg(feature = "gpu")]
+
+use coray_coproc::cpu::CpuCoprocessor;
+use coray_formats::hdfb::FloatImage;
+use coray_formats::view::read_view;
+use coray_render::camera::Camera;
+use coray_render::direct::RenderOptions;
+use coray_render::{bands, deferred};
+
+/// Pixels of `b` that differ from `a` by more than 1e-3 in a channel.
+fn differing(a: &FloatImage, b: &FloatImage) -> usize {
+    a.data
+        .chunks(3)
+        .zip(b.data.chunks(3))
+        .filter(|(p, q)| p.iter().zip(*q).any(|(x, y)| (x - y).abs() > 1e-3))
+        .count()
+}
+
+#[test]
+fn deferred_render_on_the_gpu_matches_the_cpu() {
+    let Some(mut g) = coray_gpu::opened_or_skip(coray_gpu::GpuCoprocessor::new()) else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let gen = coray_gen::generate("dragons", dir.path(), 0.03, Some((40, 30, 1))).unwrap();
+    let scene = coray_accel::Scene::load(&gen.scene).unwrap();
+    let cam = Camera::from_view(&read_view(&gen.view).unwrap());
+    let opts = RenderOptions::default();
+    let mut cpu = CpuCoprocessor::new(None);
+    let d = deferred::DeferredOptions { task_bytes: 256 << 10, pass_rays: 1 << 20, lanes: 2, hold: true };
+    let (a, _) = deferred::render(&scene, &cam, &opts, &d, &mut cpu, &|_| {}).unwrap();
+    let (b, st) = deferred::render(&scene, &cam, &opts, &d, &mut g, &|_| {}).unwrap();
+    assert!(st.tasks.len() > 2);
+    // The GPU held the scene's triangles: its tasks carried only rays.
+    assert!(st.held_bytes > 0);
+    let (n, px) = (differing(&a, &b), a.data.len() / 3);
+    assert!(n * 200 <= px, "{n} of {px} pixels differ");
+}
+
+#[test]
+fn device_mode_matches_the_direct_tracer() {
+    for (name, ms) in [("dragons", 1), ("colony", 0)] {
+        let dir = tempfile::tempdir().unwrap();
+        let gen = coray_gen::generate(name, dir.path(), 0.03, Some((48, 36, ms))).unwrap();
+        let scene = coray_accel::Scene::load(&gen.scene).unwrap();
+        let Some(mut dev) = coray_gpu::opened_or_skip(coray_gpu::device::DeviceScene::new(&scene)) else {
+            return;
+        };
+        let cam = Camera::from_view(&read_view(&gen.view).unwrap());
+        let opts = RenderOptions::default();
+        let a = coray_render::direct::render(&scene, &cam, &opts, &|_| {}).image;
+        let b = bands::render_bands(&scene, &cam, &opts, &mut dev, &|_| {}).unwrap();
+        let px = a.data.len() / 3;
+        let lit = a.data.chunks(3).filter(|p| p.iter().sum::<f32>() > 0.0).count();
+        assert!(lit * 10 > px, "{name}: the image is mostly black");
+        let n = differing(&a, &b);
+        eprintln!("{name}: {n} of {px} pixels differ by more than 1e-3 ({lit} lit)");
+        assert!(n * 200 <= px, "{name}: {n} of {px} pixels differ");
+    }
+}
