@@ -586,6 +586,17 @@ impl Scene {
         0
     }
 
+    /// How [`Scene::intersect_packet`] traces here, as `coray trace` reports it: `"avx512"`
+    /// (packets of 16), `"avx2"` (packets of 8) or `"single"` (ray by ray). The processor picks
+    /// it at run time; the hits are the same whichever runs.
+    pub fn packet_isa(&self) -> &'static str {
+        match self.packet_size() {
+            16 => "avx512",
+            8 => "avx2",
+            _ => "single",
+        }
+    }
+
     /// Closest hits of up to [`Scene::packet_size`] coherent rays (neighbouring camera samples)
     /// traced together as a packet: the same hits as [`Scene::intersect`] ray by ray, bit for
     /// bit. Returns `false`, leaving `out` untouched, where there is no packet path for that

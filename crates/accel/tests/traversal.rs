@@ -165,6 +165,18 @@ fn packets_agree_with_single_rays() {
             });
         }
     }
+    // Shadow rays of neighbouring samples towards one light: origins a little apart on the
+    // clustered triangles, ending just short of the light, so that a packet's frustum spreads
+    // over its origins (`Frustum::spread`), narrow or not.
+    for g in 0..150 {
+        let light = rng.vec(-40.0, 40.0);
+        let at = rng.vec(1.5, 4.5);
+        let spread = [1e-4, 1e-2, 0.3][g % 3];
+        for _ in 0..16 {
+            let o = at + rng.vec(-spread, spread);
+            rays.push(Ray::with_interval(o, light - o, 0.0, 1.0 - 1e-5));
+        }
+    }
     // A few rays the single path rejects, and a short final packet.
     rays[5].dir = Vec3::new(f32::NAN, 0.0, 0.0);
     rays[13].tmax = f32::NAN;

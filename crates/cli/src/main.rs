@@ -482,12 +482,17 @@ fn render_cmd(
     write_image(&out, &r.image, tm)?;
     let rays = r.stats[0].rays + r.stats[1].rays;
     eprintln!(
-        "rendered {}x{} at {} spp in {:.2} s on {} threads ({:.2} M rays/s); wrote {}",
+        "rendered {}x{} at {} spp in {:.2} s on {} threads, {} ({:.2} M rays/s); wrote {}",
         v.width,
         v.height,
         cam.samples_per_side * cam.samples_per_side,
         secs,
         rayon::current_num_threads(),
+        match s.packet_size() {
+            _ if profile => "ray by ray".to_owned(),
+            0 | 1 => "ray by ray".to_owned(),
+            p => format!("packets of {p} ({})", s.packet_isa()),
+        },
         rays as f64 / secs / 1e6,
         out.display()
     );
@@ -621,6 +626,7 @@ fn trace_cmd(
             "threads": rayon::current_num_threads(),
             "accel": accel.name(),
             "packet": packet.min(s.packet_size()).max(1),
+            "packet_isa": if packet.min(s.packet_size()) > 1 { s.packet_isa() } else { "single" },
             "load_seconds": load,
             "stored_bvhs": s.meshes.iter().filter(|m| m.bvh_is_stored()).count(),
             "trace_seconds": trace,

@@ -1,12 +1,13 @@
 //! The direct (reference) tracer, the thesis's `rt`: every sample's primary ray and shadow rays
-//! are traced one at a time through the two-tier grid, in parallel over image tiles.
+//! traced through the scene's two tiers at once (in packets where the scene has a packet path),
+//! in parallel over image tiles.
 
 use crate::camera::Camera;
 use crate::profile::Profile;
-use crate::shade::shade;
-use coray_accel::{clock, Scene, TraceCtx, TraceStats, PRIMARY};
+use crate::shade::{finish, prepare_into, LightTerm};
+use coray_accel::{clock, Hit, Scene, TraceCtx, TraceStats, PRIMARY, SHADOW};
 use coray_formats::hdfb::FloatImage;
-use coray_geom::Vec3;
+use coray_geom::{Ray, Vec3};
 use rayon::prelude::*;
 
 /// Options for a render.
@@ -22,11 +23,13 @@ pub struct RenderOptions {
     /// 1 for `f32` hits; the deferred tracer raises it for a reduced-precision co-processor
     /// ([`crate::shade::offset_scale`]).
     pub shadow_offset_scale: f32,
+    /// Trace in packets where the scene has a packet path (the same image; off: ray by ray).
+    pub packets: bool,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        RenderOptions { profile: false, shadows: true, tile: 16, shadow_offset_scale: 1.0 }
+        RenderOptions { profile: false, shadows: true, tile: 16, shadow_offset_scale: 1.0, packets: true }
     }
 }
 
@@ -43,6 +46,14 @@ pub struct RenderOutput {
 /// Renders the scene. `progress(pixels)` is called as tiles finish (from worker threads). The
 /// image does not depend on the number of threads: each pixel is computed the same way
 /// whatever thread computes it, and samples are averaged in a fixed order.
+///
+/// Each tile is traced in stages: its camera rays, then their closest hits, then every
+/// shadow ray of those hits light by light, then the shading. Where the scene has a packet
+/// path ([`Scene::packet_size`]: both BVH tiers on an AVX2 or AVX-512 processor), the rays of
+/// each stage go through it in packets of neighbours (a pixel's samples, or neighbouring
+/// pixels; the shadow rays of neighbouring samples towards one light); the packets' hits are
+/// the one-ray hits bit for bit, so the image is the same either way. With `opts.profile`
+/// (which times each ray) or `!opts.packets`, every ray is traced alone.
 pub fn render(
     scene: &Scene,
     cam: &Camera,
@@ -53,36 +64,20 @@ pub fn render(
     let (w, h, ts) = (cam.width, cam.height, opts.tile.max(1));
     let tiles: Vec<(u32, u32)> =
         (0..h.div_ceil(ts)).flat_map(|ty| (0..w.div_ceil(ts)).map(move |tx| (tx * ts, ty * ts))).collect();
-    let n = cam.samples_per_side;
-    let inv = 1.0 / (n * n) as f32;
+    let packet = if opts.profile || !opts.packets { 1 } else { scene.packet_size().max(1) };
     let results: Vec<TileResult> = tiles
         .par_iter()
         .map_init(
             || {
                 let mut c = TraceCtx::new(scene);
                 c.profile = opts.profile;
-                c
+                (c, TileBuffers::default())
             },
-            |ctx, &(x0, y0)| {
+            |(ctx, bufs), &(x0, y0)| {
                 let c0 = if opts.profile { clock::ticks() } else { 0 };
                 let before = ctx.stats;
                 let (x1, y1) = ((x0 + ts).min(w), (y0 + ts).min(h));
-                let mut px = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
-                for y in y0..y1 {
-                    for x in x0..x1 {
-                        let mut sum = Vec3::ZERO;
-                        for sy in 0..n {
-                            for sx in 0..n {
-                                let ray = cam.ray(x, y, sx, sy);
-                                ctx.class = PRIMARY;
-                                if let Some(hit) = scene.intersect(&ray, ctx) {
-                                    sum += shade(scene, &ray, &hit, ctx, opts);
-                                }
-                            }
-                        }
-                        px.push(sum * inv);
-                    }
-                }
+                let px = bufs.tile(scene, cam, opts, packet, [x0, y0, x1, y1], ctx);
                 progress(px.len() as u64);
                 let mut delta = ctx.stats;
                 for k in 0..2 {
@@ -110,4 +105,113 @@ pub fn render(
     let profile =
         Profile::new(scene.load_seconds, wall.elapsed().as_secs_f64(), tile_ticks, &stats, opts.profile);
     RenderOutput { image, stats, profile }
+}
+
+/// What a thread reuses from tile to tile: a tile's samples in order (pixel by pixel along each
+/// row, each pixel's sub-samples row by row), their hits and shading terms, the shadow rays.
+#[derive(Default)]
+struct TileBuffers {
+    rays: Vec<Ray>,
+    hits: Vec<Option<Hit>>,
+    /// Per hit (in sample order) its emission, and its light terms, one per light.
+    emission: Vec<Vec3>,
+    terms: Vec<LightTerm>,
+    /// The shadow rays, light by light, and the light term each belongs to.
+    shadow: Vec<Ray>,
+    slot: Vec<u32>,
+    blocked: Vec<bool>,
+    /// Per light term, whether its shadow ray is blocked.
+    occluded: Vec<bool>,
+}
+
+impl TileBuffers {
+    /// The pixels of the tile `[x0, y0, x1, y1)`, row by row.
+    fn tile(
+        &mut self,
+        scene: &Scene,
+        cam: &Camera,
+        opts: &RenderOptions,
+        packet: usize,
+        [x0, y0, x1, y1]: [u32; 4],
+        ctx: &mut TraceCtx,
+    ) -> Vec<Vec3> {
+        let n = cam.samples_per_side;
+        let spp = (n * n) as usize;
+        self.rays.clear();
+        for y in y0..y1 {
+            for x in x0..x1 {
+                for sy in 0..n {
+                    for sx in 0..n {
+                        self.rays.push(cam.ray(x, y, sx, sy));
+                    }
+                }
+            }
+        }
+        ctx.class = PRIMARY;
+        self.hits.clear();
+        self.hits.resize(self.rays.len(), None);
+        for (rays, hits) in self.rays.chunks(packet).zip(self.hits.chunks_mut(packet)) {
+            if packet == 1 || !scene.intersect_packet(rays, hits, ctx) {
+                for (r, h) in rays.iter().zip(hits) {
+                    *h = scene.intersect(r, ctx);
+                }
+            }
+        }
+        let lights = scene.lights.len();
+        self.emission.clear();
+        self.terms.clear();
+        for (r, hit) in self.rays.iter().zip(&self.hits) {
+            if let Some(hit) = hit {
+                self.emission.push(prepare_into(scene, r, hit, opts.shadow_offset_scale, &mut self.terms));
+            }
+        }
+        self.shadow.clear();
+        self.slot.clear();
+        if opts.shadows {
+            for l in 0..lights {
+                for (k, term) in self.terms.iter().enumerate().skip(l).step_by(lights) {
+                    if let Some((_, _, r)) = term.lit {
+                        self.shadow.push(r);
+                        self.slot.push(k as u32);
+                    }
+                }
+            }
+        }
+        ctx.class = SHADOW;
+        self.blocked.clear();
+        self.blocked.resize(self.shadow.len(), false);
+        let mut answers = [None; coray_accel::bvh::MAX_PACKET];
+        for (rays, blocked) in self.shadow.chunks(packet).zip(self.blocked.chunks_mut(packet)) {
+            if packet > 1 && scene.occluded_packet(rays, &mut answers, ctx) {
+                for (b, a) in blocked.iter_mut().zip(&answers) {
+                    *b = a.is_some();
+                }
+            } else {
+                for (r, b) in rays.iter().zip(blocked) {
+                    *b = scene.occluded(r, ctx);
+                }
+            }
+        }
+        ctx.class = PRIMARY;
+        self.occluded.clear();
+        self.occluded.resize(self.terms.len(), false);
+        for (&k, &b) in self.slot.iter().zip(&self.blocked) {
+            self.occluded[k as usize] = b;
+        }
+        // Samples are summed in order, misses adding nothing, as one ray at a time would.
+        let inv = 1.0 / spp as f32;
+        let mut point = 0;
+        let mut px = Vec::with_capacity(self.rays.len() / spp);
+        for hits in self.hits.chunks(spp) {
+            let mut sum = Vec3::ZERO;
+            for _ in hits.iter().filter(|h| h.is_some()) {
+                let terms = &self.terms[point * lights..(point + 1) * lights];
+                let occluded = &self.occluded[point * lights..(point + 1) * lights];
+                sum += finish(self.emission[point], terms, |l| occluded[l]);
+                point += 1;
+            }
+            px.push(sum * inv);
+        }
+        px
+    }
 }

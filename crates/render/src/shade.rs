@@ -1,8 +1,7 @@
 //! Shading: per light, ambient, diffuse and specular (Phong) terms with the material's colours,
 //! a shadow ray per light that stops at the first occluder, plus the material's emission.
 
-use crate::direct::RenderOptions;
-use coray_accel::{Hit, Scene, TraceCtx, SHADOW};
+use coray_accel::{Hit, Scene};
 use coray_geom::{Ray, Transform, Vec3};
 
 /// One light's share of a shading point.
@@ -25,22 +24,29 @@ pub struct ShadePoint {
 
 impl ShadePoint {
     /// The colour, given which lights' shadow rays were blocked.
-    pub fn finish(&self, mut occluded: impl FnMut(usize) -> bool) -> Vec3 {
-        let mut color = self.emission;
-        for (i, l) in self.lights.iter().enumerate() {
-            color += l.ambient;
-            if let Some((diffuse, specular, _)) = l.lit {
-                if occluded(i) {
-                    continue;
-                }
-                color += diffuse;
-                if let Some(s) = specular {
-                    color += s;
-                }
+    pub fn finish(&self, occluded: impl FnMut(usize) -> bool) -> Vec3 {
+        finish(self.emission, &self.lights, occluded)
+    }
+}
+
+/// The colour of a shading point from its emission and its lights' terms (in light order),
+/// given which lights' shadow rays were blocked (asked only of lit lights, in order).
+#[inline]
+pub fn finish(emission: Vec3, lights: &[LightTerm], mut occluded: impl FnMut(usize) -> bool) -> Vec3 {
+    let mut color = emission;
+    for (i, l) in lights.iter().enumerate() {
+        color += l.ambient;
+        if let Some((diffuse, specular, _)) = l.lit {
+            if occluded(i) {
+                continue;
+            }
+            color += diffuse;
+            if let Some(s) = specular {
+                color += s;
             }
         }
-        color
     }
+    color
 }
 
 /// How far a shadow ray starts off the surface at `p`: relative to `p`'s magnitude (its f32
@@ -114,31 +120,41 @@ impl Frame {
 
 /// The terms of a hit: emission, and per light ambient, diffuse, specular and its shadow ray.
 pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> ShadePoint {
+    let mut lights = Vec::with_capacity(scene.lights.len());
+    let emission = prepare_into(scene, ray, hit, offset_scale, &mut lights);
+    ShadePoint { emission, lights }
+}
+
+/// [`prepare`] into the caller's array: the hit's light terms (one per light, in order) are
+/// appended to `lights`, and its emission returned.
+pub fn prepare_into(
+    scene: &Scene,
+    ray: &Ray,
+    hit: &Hit,
+    offset_scale: f32,
+    lights: &mut Vec<LightTerm>,
+) -> Vec3 {
     let inst = &scene.instances[hit.instance as usize];
     let mat = &scene.materials[inst.material as usize];
     let f = frame(scene, ray, hit, offset_scale);
     let view = -ray.dir.normalized();
-    let lights = scene
-        .lights
-        .iter()
-        .map(|light| {
-            let ambient = light.ambient.mul_elem(mat.ambient);
-            let Some((to_light, ldir, ndl)) = f.towards(light) else {
-                return LightTerm { ambient, lit: None };
-            };
-            let diffuse = light.diffuse.mul_elem(mat.diffuse) * ndl;
-            let mut specular = None;
-            if mat.specular != Vec3::ZERO {
-                let r = f.n * (2.0 * ndl) - ldir;
-                let rv = r.dot(view);
-                if rv > 0.0 {
-                    specular = Some(light.specular.mul_elem(mat.specular) * rv.powf(mat.shininess));
-                }
+    lights.extend(scene.lights.iter().map(|light| {
+        let ambient = light.ambient.mul_elem(mat.ambient);
+        let Some((to_light, ldir, ndl)) = f.towards(light) else {
+            return LightTerm { ambient, lit: None };
+        };
+        let diffuse = light.diffuse.mul_elem(mat.diffuse) * ndl;
+        let mut specular = None;
+        if mat.specular != Vec3::ZERO {
+            let r = f.n * (2.0 * ndl) - ldir;
+            let rv = r.dot(view);
+            if rv > 0.0 {
+                specular = Some(light.specular.mul_elem(mat.specular) * rv.powf(mat.shininess));
             }
-            LightTerm { ambient, lit: Some((diffuse, specular, f.shadow_ray(to_light))) }
-        })
-        .collect();
-    ShadePoint { emission: mat.emission, lights }
+        }
+        LightTerm { ambient, lit: Some((diffuse, specular, f.shadow_ray(to_light))) }
+    }));
+    mat.emission
 }
 
 /// The shadow rays of a hit, in light order (those of [`prepare`]'s lit lights, the same
@@ -149,15 +165,4 @@ pub fn shadow_rays(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32, out: 
     out.extend(
         scene.lights.iter().filter_map(|l| f.towards(l).map(|(to_light, _, _)| f.shadow_ray(to_light))),
     );
-}
-
-/// The colour seen along `ray` given its closest hit, tracing shadow rays at once.
-pub fn shade(scene: &Scene, ray: &Ray, hit: &Hit, ctx: &mut TraceCtx, opts: &RenderOptions) -> Vec3 {
-    let shadows = opts.shadows;
-    let sp = prepare(scene, ray, hit, opts.shadow_offset_scale);
-    let class = ctx.class;
-    ctx.class = SHADOW;
-    let color = sp.finish(|i| shadows && sp.lights[i].lit.is_some_and(|(_, _, r)| scene.occluded(&r, ctx)));
-    ctx.class = class;
-    color
 }

@@ -208,42 +208,55 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
     hit
 }
 
-/// A packet whose rays share their origin and, on each axis, the sign of their direction (a
-/// pixel's samples or a row of pixels from a pinhole camera), bounded as one frustum for the
-/// node test: per axis the origin and the smallest and largest reciprocal direction over the
-/// rays, the near and far plane rows that sign selects, and the smallest `tmin`.
+/// A packet whose rays share, on each axis, the sign of their direction, bounded as one frustum
+/// for the node test: per axis the smallest and largest origin and reciprocal direction over
+/// the rays, the near and far plane rows that sign selects, and the smallest `tmin`. Camera
+/// rays share their origin (`spread` false: `o_lo == o_hi`); shadow rays from neighbouring
+/// samples towards one light start a little apart.
 #[derive(Clone, Copy)]
 pub(super) struct Frustum {
-    pub o: [__m256; 3],
+    pub o_lo: [__m256; 3],
+    pub o_hi: [__m256; 3],
     pub inv_lo: [__m256; 3],
     pub inv_hi: [__m256; 3],
     pub tmin: __m256,
     pub near: [usize; 3],
     pub far: [usize; 3],
+    /// Whether the origins differ (bit for bit, up to the sign of zero).
+    pub spread: bool,
 }
 
 /// The children of `n` that some ray of the frustum may enter before `limit` (the largest
 /// cull limit of its rays), with eight lanes for eight children at once instead of one test
 /// per child; the distances are the frustum's entry distances.
 ///
-/// Conservative by monotonicity, with no extra margin: the rays share `o`, so `b - o` is the
-/// very value each ray's own test (`packet_node`) computes, and rounding is monotonic, so
-/// `(b - o) * inv` over the rays ranges exactly between its values at the smallest and the
-/// largest `inv`; per axis the frustum's entry is the least of the rays' entries on the plane
-/// their sign makes near, its exit the greatest of their exits, so whenever one ray's interval
-/// is not empty, neither is the frustum's. Unused slots (`EMPTY`) are masked out.
+/// Conservative by monotonicity, with no extra margin: each ray's own test (`packet_node`)
+/// computes `(b - o) * inv` per plane, and rounding is monotonic, so `b - o` over the rays lies
+/// between its values at the largest and the smallest origin, and a product over the rays
+/// between the products of those bounds with the smallest and the largest `inv` (the four
+/// corners; two where the origins are one). Per axis the frustum's entry is the least of the
+/// rays' entries on the plane their sign makes near, its exit the greatest of their exits, so
+/// whenever one ray's interval is not empty, neither is the frustum's. Unused slots (`EMPTY`)
+/// are masked out.
 #[inline(always)]
 pub(super) unsafe fn frustum_node(f: &Frustum, n: &WideNode<8>, limit: f32, dist: &mut [f32; 8]) -> u32 {
     let row = |r: usize| _mm256_loadu_ps(n.b[r].as_ptr());
     let mut tnear = f.tmin;
     let mut tfar = _mm256_set1_ps(f32::INFINITY);
     for a in 0..3 {
-        let dn = _mm256_sub_ps(row(f.near[a]), f.o[a]);
-        let df = _mm256_sub_ps(row(f.far[a]), f.o[a]);
-        let (n0, n1) = (_mm256_mul_ps(dn, f.inv_lo[a]), _mm256_mul_ps(dn, f.inv_hi[a]));
-        let (f0, f1) = (_mm256_mul_ps(df, f.inv_lo[a]), _mm256_mul_ps(df, f.inv_hi[a]));
-        tnear = _mm256_max_ps(_mm256_min_ps(n0, n1), tnear);
-        tfar = _mm256_min_ps(_mm256_max_ps(f0, f1), tfar);
+        let (lo, hi) = (f.inv_lo[a], f.inv_hi[a]);
+        let (bn, bf) = (row(f.near[a]), row(f.far[a]));
+        // The plane's distances over the rays: at the largest origin (`_hi`) `b - o` is least.
+        let (dn, df) = (_mm256_sub_ps(bn, f.o_hi[a]), _mm256_sub_ps(bf, f.o_hi[a]));
+        let mut near = _mm256_min_ps(_mm256_mul_ps(dn, lo), _mm256_mul_ps(dn, hi));
+        let mut far = _mm256_max_ps(_mm256_mul_ps(df, lo), _mm256_mul_ps(df, hi));
+        if f.spread {
+            let (dn, df) = (_mm256_sub_ps(bn, f.o_lo[a]), _mm256_sub_ps(bf, f.o_lo[a]));
+            near = _mm256_min_ps(near, _mm256_min_ps(_mm256_mul_ps(dn, lo), _mm256_mul_ps(dn, hi)));
+            far = _mm256_max_ps(far, _mm256_max_ps(_mm256_mul_ps(df, lo), _mm256_mul_ps(df, hi)));
+        }
+        tnear = _mm256_max_ps(near, tnear);
+        tfar = _mm256_min_ps(far, tfar);
     }
     let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, _mm256_set1_ps(FAR_SCALE)), _mm256_set1_ps(limit));
     let hit = _mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32;
@@ -252,6 +265,172 @@ pub(super) unsafe fn frustum_node(f: &Frustum, n: &WideNode<8>, limit: f32, dist
         _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1)))) as u32;
     _mm256_storeu_ps(dist.as_mut_ptr(), tnear);
     hit & !unused & 0xff
+}
+
+/// A packet's rays with what the node tests need: the rays in the lanes, the packet as one
+/// [`Frustum`] where its rays allow it ([`frustum_of`]), and the rays lane by lane for the tests
+/// one ray at a time (`packet16`'s `few_lanes_node` and `block_few`).
+#[derive(Clone, Copy)]
+pub(super) struct Packet<L> {
+    pub rays: Rays<L>,
+    pub frustum: Option<Frustum>,
+    pub oa: [[f32; 16]; 3],
+    pub da: [[f32; 16]; 3],
+    pub inva: [[f32; 16]; 3],
+    pub tmina: [f32; 16],
+    /// Whether the frustum is narrow enough ([`NARROW`]) for its test alone to decide which
+    /// children to enter, without each ray's test after it.
+    pub narrow: bool,
+}
+
+/// The packet of the rays `active` of `o, d, tmin`. Inlined into the traversal (no closures
+/// here: a closure would be compiled without the caller's processor features and call the
+/// intrinsics instead of inlining them).
+#[inline(always)]
+pub(super) unsafe fn make_packet<L: PacketLane>(
+    o: &[[f32; 16]; 3],
+    d: &[[f32; 16]; 3],
+    tmin: &[f32; 16],
+    active: u32,
+) -> Packet<L> {
+    let rays = Rays::<L>::new(o, d, tmin);
+    let (mut oa, mut da, mut inva, mut tmina) =
+        ([[0f32; 16]; 3], [[0f32; 16]; 3], [[0f32; 16]; 3], [0f32; 16]);
+    for a in 0..3 {
+        rays.o[a].store(&mut oa[a]);
+        rays.d[a].store(&mut da[a]);
+        rays.inv[a].store(&mut inva[a]);
+    }
+    rays.tmin.store(&mut tmina);
+    let frustum = frustum_of(&oa, &inva, &tmina, active);
+    let narrow = frustum.is_some() && narrow(&oa, &da, active);
+    Packet { rays, frustum, oa, da, inva, tmina, narrow }
+}
+
+/// How far apart a packet's directions may lie, relative to their size, for the frustum test
+/// to stand alone (`Packet::narrow`): about a tenth of a degree, which a pixel's samples at
+/// common resolutions are within (800 pixels across 50 degrees: 0.06 degrees a pixel) and a
+/// row of eight or sixteen pixels is not.
+pub const NARROW: f32 = 2e-3;
+
+/// Whether every active ray's direction, and its origin, lies within [`NARROW`] of the first
+/// one's on every axis, relative to the first direction's largest component (for shadow rays,
+/// whose direction is the way to the light, the origins within that share of the distance).
+#[inline(always)]
+fn narrow(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], active: u32) -> bool {
+    let first = active.trailing_zeros() as usize;
+    let (mut spread, mut size) = (0f32, 0f32);
+    for x in o.iter().chain(d) {
+        let f = x[first];
+        for (k, &v) in x.iter().enumerate() {
+            if active >> k & 1 != 0 {
+                spread = spread.max((v - f).abs());
+            }
+        }
+    }
+    for x in d {
+        size = size.max(x[first].abs());
+    }
+    spread <= NARROW * size
+}
+
+/// The rays of `active` as one [`Frustum`], if on each axis they share the sign of their
+/// reciprocal direction (never zero or NaN). Lanes outside `active` do not count, and a
+/// frustum of more rays than those still active later (any-hit) stays conservative.
+#[inline(always)]
+unsafe fn frustum_of(
+    o: &[[f32; 16]; 3],
+    inv: &[[f32; 16]; 3],
+    tmin: &[f32; 16],
+    active: u32,
+) -> Option<Frustum> {
+    if active == 0 {
+        return None;
+    }
+    let lanes = || (0..16).filter(move |k| active >> k & 1 != 0);
+    let lo = |x: &[f32; 16]| lanes().map(|k| x[k]).fold(f32::INFINITY, f32::min);
+    let hi = |x: &[f32; 16]| lanes().map(|k| x[k]).fold(f32::NEG_INFINITY, f32::max);
+    let zero = _mm256_setzero_ps();
+    let mut f = Frustum {
+        o_lo: [zero; 3],
+        o_hi: [zero; 3],
+        inv_lo: [zero; 3],
+        inv_hi: [zero; 3],
+        tmin: _mm256_set1_ps(lo(tmin)),
+        near: [0; 3],
+        far: [0; 3],
+        spread: false,
+    };
+    for a in 0..3 {
+        let neg = lanes().filter(|&k| inv[a][k] < 0.0).count();
+        if neg != 0 && neg != active.count_ones() as usize {
+            return None;
+        }
+        f.near[a] = 2 * a + (neg != 0) as usize;
+        f.far[a] = 2 * a + (neg == 0) as usize;
+        let (olo, ohi) = (lo(&o[a]), hi(&o[a]));
+        f.spread |= olo != ohi;
+        f.o_lo[a] = _mm256_set1_ps(olo);
+        f.o_hi[a] = _mm256_set1_ps(ohi);
+        f.inv_lo[a] = _mm256_set1_ps(lo(&inv[a]));
+        f.inv_hi[a] = _mm256_set1_ps(hi(&inv[a]));
+    }
+    Some(f)
+}
+
+/// The children of `n` that the frustum of the packet may enter (all eight without a frustum),
+/// with its entry distances in `dist`.
+#[inline(always)]
+pub(super) unsafe fn candidates<L>(pk: &Packet<L>, n: &WideNode<8>, limit: f32, dist: &mut [f32; 8]) -> u32 {
+    match &pk.frustum {
+        Some(f) => frustum_node(f, n, limit, dist),
+        None => 0xff,
+    }
+}
+
+/// The children of `n` that the packet's rays of `active` may enter: the frustum's
+/// [`candidates`], then, unless the frustum is narrow and decides alone, each ray's own test of
+/// those (`packet_node`). Alone, a frustum as wide as eight or sixteen pixels would enter every
+/// small node between its rays (1 spp on the dragon: up to twice the time); followed by the
+/// rays' tests, a narrow one (a pixel's samples) would mostly test again what it already knows.
+#[inline(always)]
+pub(super) unsafe fn frustum_then_rays<L: PacketLane, const ANY: bool>(
+    pk: &Packet<L>,
+    n: &WideNode<8>,
+    cull: L,
+    limit: f32,
+    active: u32,
+    dist: &mut [f32; 8],
+) -> u32 {
+    let cand = candidates(pk, n, limit, dist);
+    if pk.narrow {
+        return cand;
+    }
+    packet_node::<L, ANY, false>(&pk.rays, n, cull, active, cand, dist, &mut [0; 8])
+}
+
+/// As [`frustum_then_rays`], for occlusion: per child in the mask the rays of `active` that may
+/// enter it (`lanes[k]`; all of them where the narrow frustum decides alone).
+#[inline(always)]
+pub(super) unsafe fn frustum_then_rays_lanes<L: PacketLane>(
+    pk: &Packet<L>,
+    n: &WideNode<8>,
+    cull: L,
+    limit: f32,
+    active: u32,
+    lanes: &mut [u32; 8],
+) -> u32 {
+    let mut dist = [0f32; 8];
+    let cand = candidates(pk, n, limit, &mut dist);
+    if pk.narrow {
+        let mut m = cand;
+        while m != 0 {
+            lanes[m.trailing_zeros() as usize] = active;
+            m &= m - 1;
+        }
+        return cand;
+    }
+    packet_node::<L, true, true>(&pk.rays, n, cull, active, cand, &mut dist, lanes)
 }
 
 /// The SIMD parts of one packet width, for the traversal all widths share ([`trace`]): eight
@@ -319,46 +498,51 @@ struct Avx2x8;
 
 impl Lanes for Avx2x8 {
     const N: usize = PACKET;
-    type Packet = Rays<__m256>;
+    type Packet = Packet<__m256>;
     type Lane = __m256;
 
     #[inline(always)]
-    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], _: u32) -> Rays<__m256> {
-        Rays::new(o, d, tmin)
+    unsafe fn packet(
+        o: &[[f32; 16]; 3],
+        d: &[[f32; 16]; 3],
+        tmin: &[f32; 16],
+        active: u32,
+    ) -> Packet<__m256> {
+        make_packet(o, d, tmin, active)
     }
 
     #[inline(always)]
-    fn rays(pk: &Rays<__m256>) -> &Rays<__m256> {
-        pk
+    fn rays(pk: &Packet<__m256>) -> &Rays<__m256> {
+        &pk.rays
     }
 
     #[inline(always)]
     unsafe fn node<const ANY: bool>(
-        pk: &Rays<__m256>,
+        pk: &Packet<__m256>,
         n: &WideNode<8>,
         cull: __m256,
-        _: f32,
+        limit: f32,
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32 {
-        packet_node::<__m256, ANY, false>(pk, n, cull, active, 0xff, dist, &mut [0; 8])
+        frustum_then_rays::<__m256, ANY>(pk, n, cull, limit, active, dist)
     }
 
     #[inline(always)]
     unsafe fn node_lanes(
-        pk: &Rays<__m256>,
+        pk: &Packet<__m256>,
         n: &WideNode<8>,
         cull: __m256,
-        _: f32,
+        limit: f32,
         active: u32,
         lanes: &mut [u32; 8],
     ) -> u32 {
-        packet_node::<__m256, true, true>(pk, n, cull, active, 0xff, &mut [0.0; 8], lanes)
+        frustum_then_rays_lanes(pk, n, cull, limit, active, lanes)
     }
 
     #[inline(always)]
     unsafe fn block_few(
-        pk: &Rays<__m256>,
+        pk: &Packet<__m256>,
         b: &TriBlock,
         tris: u32,
         inst: u32,
@@ -368,7 +552,7 @@ impl Lanes for Avx2x8 {
         // Eight lanes are few already: triangle by triangle.
         let (mut hit, mut m) = (0, tris);
         while m != 0 {
-            hit |= tri_vs_packet(pk, b, m.trailing_zeros() as usize, inst, best, active & !hit);
+            hit |= tri_vs_packet(&pk.rays, b, m.trailing_zeros() as usize, inst, best, active & !hit);
             m &= m - 1;
         }
         hit

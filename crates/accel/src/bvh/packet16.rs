@@ -6,9 +6,10 @@
 
 #![cfg(target_arch = "x86_64")]
 
-use super::lane::PacketLane;
 use super::mesh::{TriBlock, LANES};
-use super::packet::{frustum_node, packet_node, trace, Best, Frustum, Lanes, Rays};
+use super::packet::{
+    candidates, frustum_then_rays, frustum_then_rays_lanes, make_packet, trace, Best, Lanes, Rays,
+};
 use super::soa::{PacketHits, PacketRays};
 use super::wide::{WideNode, FAR_SCALE};
 use crate::scene::Scene;
@@ -22,103 +23,6 @@ pub const PACKET16: usize = 16;
 pub fn available() -> bool {
     static LEVEL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *LEVEL.get_or_init(|| super::wide::avx2_level() && std::arch::is_x86_feature_detected!("avx512f"))
-}
-
-/// The rays, and what the frustum test and the tests one ray at a time need.
-#[derive(Clone, Copy)]
-struct Packet {
-    rays: Rays<__m512>,
-    /// The packet as one frustum, where its rays allow it (see `frustum_of`).
-    frustum: Option<Frustum>,
-    /// The origins, directions, reciprocal directions and `tmin`, lane by lane, for tests one
-    /// ray at a time (`few_lanes_node`, `block_few`).
-    oa: [[f32; 16]; 3],
-    da: [[f32; 16]; 3],
-    inva: [[f32; 16]; 3],
-    tmina: [f32; 16],
-    /// Whether the frustum is narrow enough ([`NARROW`]) for its test alone to decide which
-    /// children to enter, without each ray's test after it.
-    narrow: bool,
-}
-
-/// The rays with what the box tests need. Inlined into the traversal (no closures here: a
-/// closure would be compiled without the caller's processor features and call the intrinsics
-/// instead of inlining them).
-#[inline(always)]
-unsafe fn make_packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Packet {
-    let rays = Rays::<__m512>::new(o, d, tmin);
-    let frustum = frustum_of(&rays.o, &rays.inv, rays.tmin, active);
-    let narrow = frustum.is_some() && narrow(&rays.d, active);
-    let (mut oa, mut da, mut inva, mut tmina) =
-        ([[0f32; 16]; 3], [[0f32; 16]; 3], [[0f32; 16]; 3], [0f32; 16]);
-    for a in 0..3 {
-        rays.o[a].store(&mut oa[a]);
-        rays.d[a].store(&mut da[a]);
-        rays.inv[a].store(&mut inva[a]);
-    }
-    rays.tmin.store(&mut tmina);
-    Packet { rays, frustum, oa, da, inva, tmina, narrow }
-}
-
-/// How far apart a packet's directions may lie, relative to their size, for the frustum test
-/// to stand alone (`Packet::narrow`): about a tenth of a degree, which a pixel's samples at
-/// common resolutions are within (800 pixels across 50 degrees: 0.06 degrees a pixel) and a
-/// row of sixteen pixels is not.
-pub const NARROW: f32 = 2e-3;
-
-/// Whether every active ray's direction lies within [`NARROW`] of the first one's, on every
-/// axis, relative to the first one's largest component.
-#[inline(always)]
-unsafe fn narrow(d: &[__m512; 3], active: u32) -> bool {
-    let act = active as __mmask16;
-    let first = _mm512_set1_epi32(active.trailing_zeros() as i32);
-    let (mut spread, mut size) = (0f32, 0f32);
-    for &da in d {
-        let f = _mm512_permutexvar_ps(first, da);
-        spread = spread.max(_mm512_mask_reduce_max_ps(act, _mm512_abs_ps(_mm512_sub_ps(da, f))));
-        size = size.max(_mm512_cvtss_f32(_mm512_abs_ps(f)));
-    }
-    spread <= NARROW * size
-}
-
-/// The rays of `active` as one [`Frustum`], if they share their origin (bit for bit, up to the
-/// sign of zero, which no subtraction from it tells apart) and on each axis the sign of their
-/// reciprocal direction (never zero or NaN). Lanes outside `active` do not count, and a
-/// frustum of more rays than those still active later (any-hit) stays conservative.
-#[inline(always)]
-unsafe fn frustum_of(o: &[__m512; 3], inv: &[__m512; 3], tmin: __m512, active: u32) -> Option<Frustum> {
-    let act = active as __mmask16;
-    if act == 0 {
-        return None;
-    }
-    let first = _mm512_set1_epi32(active.trailing_zeros() as i32);
-    let (mut near, mut far) = ([0usize; 3], [0usize; 3]);
-    let mut f = Frustum {
-        o: [_mm256_setzero_ps(); 3],
-        inv_lo: [_mm256_setzero_ps(); 3],
-        inv_hi: [_mm256_setzero_ps(); 3],
-        tmin: _mm256_set1_ps(_mm512_mask_reduce_min_ps(act, tmin)),
-        near,
-        far,
-    };
-    for a in 0..3 {
-        let oa = _mm512_permutexvar_ps(first, o[a]);
-        if _mm512_mask_cmp_ps_mask(act, o[a], oa, _CMP_EQ_OQ) != act {
-            return None;
-        }
-        let neg = _mm512_mask_cmp_ps_mask(act, inv[a], _mm512_setzero_ps(), _CMP_LT_OQ);
-        if neg != 0 && neg != act {
-            return None;
-        }
-        near[a] = 2 * a + (neg != 0) as usize;
-        far[a] = 2 * a + (neg == 0) as usize;
-        f.o[a] = _mm512_castps512_ps256(oa);
-        f.inv_lo[a] = _mm256_set1_ps(_mm512_mask_reduce_min_ps(act, inv[a]));
-        f.inv_hi[a] = _mm256_set1_ps(_mm512_mask_reduce_max_ps(act, inv[a]));
-    }
-    f.near = near;
-    f.far = far;
-    Some(f)
 }
 
 /// Rays at or below this many take [`few_lanes_node`] instead of `packet_node`.
@@ -175,6 +79,9 @@ unsafe fn few_lanes_node(
 /// Sixteen rays, one per AVX-512 lane.
 struct Avx512x16;
 
+/// Sixteen rays' packet.
+type Packet = super::packet::Packet<__m512>;
+
 impl Lanes for Avx512x16 {
     const N: usize = PACKET16;
     type Packet = Packet;
@@ -199,20 +106,7 @@ impl Lanes for Avx512x16 {
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32 {
-        // The frustum's test of all eight children at once first; each ray's own test then
-        // only for the children the frustum may enter, unless the frustum is narrow (a
-        // pixel's samples), when it decides alone. Alone, a frustum as wide as sixteen pixels
-        // would enter every small node between its rays (1 spp on the dragon: up to twice the
-        // time); followed by the rays' tests, a narrow one would mostly test again what it
-        // already knows.
-        let cand = match &pk.frustum {
-            Some(f) => frustum_node(f, n, limit, dist),
-            None => 0xff,
-        };
-        if pk.narrow {
-            return cand;
-        }
-        packet_node::<__m512, ANY, false>(&pk.rays, n, cull, active, cand, dist, &mut [0; 8])
+        frustum_then_rays::<__m512, ANY>(pk, n, cull, limit, active, dist)
     }
 
     #[inline(always)]
@@ -224,23 +118,11 @@ impl Lanes for Avx512x16 {
         active: u32,
         lanes: &mut [u32; 8],
     ) -> u32 {
-        let mut dist = [0f32; 8];
-        let cand = match &pk.frustum {
-            Some(f) => frustum_node(f, n, limit, &mut dist),
-            None => 0xff,
-        };
-        if pk.narrow {
-            let mut m = cand;
-            while m != 0 {
-                lanes[m.trailing_zeros() as usize] = active;
-                m &= m - 1;
-            }
-            return cand;
-        }
-        if active.count_ones() <= FEW {
+        if !pk.narrow && active.count_ones() <= FEW {
+            let cand = candidates(pk, n, limit, &mut [0f32; 8]);
             return few_lanes_node(pk, n, cull, active, cand, lanes);
         }
-        packet_node::<__m512, true, true>(&pk.rays, n, cull, active, cand, &mut dist, lanes)
+        frustum_then_rays_lanes(pk, n, cull, limit, active, lanes)
     }
 
     #[inline(always)]
