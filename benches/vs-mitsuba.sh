@@ -61,7 +61,9 @@ echo "# benches/vs-mitsuba.sh --runs $RUNS --threads $THREADS --instances \"$INS
 RES="$OUT/results.jsonl"
 : > "$RES"
 for n in $INSTANCES; do
-    S="$CACHE/dragon/dragon$n.scene" V="$CACHE/dragon/dragon$n.view"
+    # The prepared view at 16 samples per pixel (multisample 2), beside the results.
+    S="$CACHE/dragon/dragon$n.scene" V="$OUT/dragon$n.view"
+    sed 's/multisample="[0-9]"/multisample="2"/' "$CACHE/dragon/dragon$n.view" > "$V"
     $CORAY export -s "$S" -o "$OUT/dragon$n.flat" 2>/dev/null
     "$VENV/bin/python" - "$OUT" "$CORAY" "$S" "$V" "$n" "$RUNS" "$THREADS" "$VARIANT" "$SIZE" >> "$RES" <<'PY'
 import json, re, statistics, struct, subprocess, sys, time
@@ -138,6 +140,7 @@ def coray_run():
     return float(m.group(2))
 
 warm, img = mitsuba()
+mitsuba()  # a second warm-up: the first render after the compiling one ran slow (1.5 s against 0.7 s)
 mi.util.write_bitmap(f"{out}/mitsuba{n}.exr", img)
 coray_run()
 tc, tm = [], []

@@ -104,20 +104,17 @@ impl PacketLane for __m256 {
     }
     #[inline(always)]
     unsafe fn max_in(self, m: u32) -> f32 {
-        let mut c = [0f32; 16];
-        self.store(&mut c);
-        let mut x = f32::NEG_INFINITY;
-        for (k, &v) in c[..8].iter().enumerate() {
-            if m >> k & 1 != 0 && v > x {
-                x = v;
-            }
-        }
-        x
+        let x = Self::blend(Self::mask(m), _mm256_set1_ps(f32::NEG_INFINITY), self);
+        let x = _mm256_max_ps(x, _mm256_permute2f128_ps(x, x, 1));
+        let x = _mm256_max_ps(x, _mm256_shuffle_ps(x, x, 0b01_00_11_10));
+        let x = _mm256_max_ps(x, _mm256_shuffle_ps(x, x, 0b10_11_00_01));
+        _mm256_cvtss_f32(x)
     }
     #[inline(always)]
     unsafe fn mask(bits: u32) -> __m256 {
-        let b: [i32; 8] = std::array::from_fn(|k| if bits >> k & 1 != 0 { -1 } else { 0 });
-        _mm256_loadu_ps(b.as_ptr() as *const f32)
+        let lane = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+        let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane);
+        _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane))
     }
     #[inline(always)]
     unsafe fn not(m: __m256) -> __m256 {

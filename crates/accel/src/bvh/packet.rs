@@ -302,8 +302,10 @@ pub(super) unsafe fn make_packet<L: PacketLane>(
         rays.inv[a].store(&mut inva[a]);
     }
     rays.tmin.store(&mut tmina);
-    let frustum = frustum_of(&oa, &inva, &tmina, active);
-    let narrow = frustum.is_some() && narrow(&oa, &da, active);
+    let frustum = frustum_of(&rays, active);
+    let k = (active.trailing_zeros() as usize).min(15);
+    let first = [[oa[0][k], oa[1][k], oa[2][k]], [da[0][k], da[1][k], da[2][k]]];
+    let narrow = frustum.is_some() && narrow(&rays, first, active);
     Packet { rays, frustum, oa, da, inva, tmina, narrow }
 }
 
@@ -316,64 +318,50 @@ pub const NARROW: f32 = 2e-3;
 /// Whether every active ray's direction, and its origin, lies within [`NARROW`] of the first
 /// one's on every axis, relative to the first direction's largest component (for shadow rays,
 /// whose direction is the way to the light, the origins within that share of the distance).
+/// `first` is the first active ray's origin and direction.
 #[inline(always)]
-fn narrow(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], active: u32) -> bool {
-    let first = active.trailing_zeros() as usize;
-    let (mut spread, mut size) = (0f32, 0f32);
-    for x in o.iter().chain(d) {
-        let f = x[first];
-        for (k, &v) in x.iter().enumerate() {
-            if active >> k & 1 != 0 {
-                spread = spread.max((v - f).abs());
-            }
-        }
+unsafe fn narrow<L: PacketLane>(r: &Rays<L>, first: [[f32; 3]; 2], active: u32) -> bool {
+    let mut spread = L::splat(0.0);
+    let mut size = 0f32;
+    for a in 0..3 {
+        spread = spread.max(r.o[a].sub(L::splat(first[0][a])).abs());
+        spread = spread.max(r.d[a].sub(L::splat(first[1][a])).abs());
+        size = size.max(first[1][a].abs());
     }
-    for x in d {
-        size = size.max(x[first].abs());
-    }
-    spread <= NARROW * size
+    spread.max_in(active) <= NARROW * size
 }
 
 /// The rays of `active` as one [`Frustum`], if on each axis they share the sign of their
 /// reciprocal direction (never zero or NaN). Lanes outside `active` do not count, and a
 /// frustum of more rays than those still active later (any-hit) stays conservative.
 #[inline(always)]
-unsafe fn frustum_of(
-    o: &[[f32; 16]; 3],
-    inv: &[[f32; 16]; 3],
-    tmin: &[f32; 16],
-    active: u32,
-) -> Option<Frustum> {
+unsafe fn frustum_of<L: PacketLane>(r: &Rays<L>, active: u32) -> Option<Frustum> {
     if active == 0 {
         return None;
     }
-    let lanes = || (0..16).filter(move |k| active >> k & 1 != 0);
-    let lo = |x: &[f32; 16]| lanes().map(|k| x[k]).fold(f32::INFINITY, f32::min);
-    let hi = |x: &[f32; 16]| lanes().map(|k| x[k]).fold(f32::NEG_INFINITY, f32::max);
+    let s = _mm256_set1_ps;
     let zero = _mm256_setzero_ps();
     let mut f = Frustum {
         o_lo: [zero; 3],
         o_hi: [zero; 3],
         inv_lo: [zero; 3],
         inv_hi: [zero; 3],
-        tmin: _mm256_set1_ps(lo(tmin)),
+        tmin: s(r.tmin.min_in(active)),
         near: [0; 3],
         far: [0; 3],
         spread: false,
     };
     for a in 0..3 {
-        let neg = lanes().filter(|&k| inv[a][k] < 0.0).count();
-        if neg != 0 && neg != active.count_ones() as usize {
+        let neg = L::bits(r.inv[a].lt(L::splat(0.0))) & active;
+        if neg != 0 && neg != active {
             return None;
         }
         f.near[a] = 2 * a + (neg != 0) as usize;
         f.far[a] = 2 * a + (neg == 0) as usize;
-        let (olo, ohi) = (lo(&o[a]), hi(&o[a]));
+        let (olo, ohi) = (r.o[a].min_in(active), r.o[a].max_in(active));
         f.spread |= olo != ohi;
-        f.o_lo[a] = _mm256_set1_ps(olo);
-        f.o_hi[a] = _mm256_set1_ps(ohi);
-        f.inv_lo[a] = _mm256_set1_ps(lo(&inv[a]));
-        f.inv_hi[a] = _mm256_set1_ps(hi(&inv[a]));
+        (f.o_lo[a], f.o_hi[a]) = (s(olo), s(ohi));
+        (f.inv_lo[a], f.inv_hi[a]) = (s(r.inv[a].min_in(active)), s(r.inv[a].max_in(active)));
     }
     Some(f)
 }
