@@ -323,10 +323,10 @@ pub const NARROW: f32 = 2e-3;
 unsafe fn narrow<L: PacketLane>(r: &Rays<L>, first: [[f32; 3]; 2], active: u32) -> bool {
     let mut spread = L::splat(0.0);
     let mut size = 0f32;
-    for a in 0..3 {
-        spread = spread.max(r.o[a].sub(L::splat(first[0][a])).abs());
-        spread = spread.max(r.d[a].sub(L::splat(first[1][a])).abs());
-        size = size.max(first[1][a].abs());
+    for (a, (&o, &d)) in first[0].iter().zip(&first[1]).enumerate() {
+        spread = spread.max(r.o[a].sub(L::splat(o)).abs());
+        spread = spread.max(r.d[a].sub(L::splat(d)).abs());
+        size = size.max(d.abs());
     }
     spread.max_in(active) <= NARROW * size
 }
