@@ -577,8 +577,9 @@ impl Scene {
         self.trace::<false>(ray, ctx)
     }
 
-    /// The most rays [`Scene::intersect_packet`] takes at once here: 16 where AVX-512 runs, 8
-    /// with AVX2, 0 where there is no packet path (a grid tier, or another processor).
+    /// The most rays [`Scene::intersect_packet`] takes at once here: 16 where AVX2 runs (in one
+    /// AVX-512 register, or in two AVX2 halves), 0 where there is no packet path (a grid tier,
+    /// or another processor).
     pub fn packet_size(&self) -> usize {
         #[cfg(target_arch = "x86_64")]
         return crate::bvh::packet::packet_size(self);
@@ -587,14 +588,15 @@ impl Scene {
     }
 
     /// How [`Scene::intersect_packet`] traces here, as `coray trace` reports it: `"avx512"`
-    /// (packets of 16), `"avx2"` (packets of 8) or `"single"` (ray by ray). The processor picks
-    /// it at run time; the hits are the same whichever runs.
+    /// (one ray per lane of a 16-lane register), `"avx2"` (8 lanes; a packet of more than eight
+    /// rays in two halves) or `"single"` (no packet path: ray by ray). The processor picks it
+    /// at run time; the hits are the same whichever runs.
     pub fn packet_isa(&self) -> &'static str {
-        match self.packet_size() {
-            16 => "avx512",
-            8 => "avx2",
-            _ => "single",
+        #[cfg(target_arch = "x86_64")]
+        if self.packet_size() > 0 {
+            return if crate::bvh::packet16::available() { "avx512" } else { "avx2" };
         }
+        "single"
     }
 
     /// Closest hits of up to [`Scene::packet_size`] coherent rays (neighbouring camera samples)

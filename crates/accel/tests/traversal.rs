@@ -120,7 +120,7 @@ fn bvhs_agree_with_brute_force() {
     }
 }
 
-/// Packets of eight rays (AVX2) and of sixteen (AVX-512) get, ray by ray, exactly the
+/// Packets of eight rays and of sixteen (two AVX2 halves, or AVX-512) get, ray by ray, exactly the
 /// single-ray hits: on coherent groups (neighbouring rays of a fan) and on incoherent ones.
 #[test]
 fn packets_agree_with_single_rays() {
@@ -200,9 +200,12 @@ fn packets_agree_with_single_rays() {
             })
             .collect();
         let (a, b) = (PacketRays::from_rays(group), PacketRays::from_rows(&rows));
+        // The lanes the packet is traced in: eight for up to eight rays, else sixteen.
+        let width = if group.len() > 8 { 16 } else { 8 };
         let lanes = |p: &PacketRays| {
-            let f = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-            (f(p.o.as_flattened()), f(p.d.as_flattened()), f(&p.tmin), f(&p.tmax), p.len, p.active)
+            let f = |x: &[f32]| x[..width].iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            let axes = |x: &[[f32; 16]; 3]| x.iter().flat_map(|a| f(a)).collect::<Vec<_>>();
+            (axes(&p.o), axes(&p.d), f(&p.tmin), f(&p.tmax), p.len, p.active)
         };
         assert_eq!(lanes(&a), lanes(&b));
         assert_eq!(
@@ -226,7 +229,7 @@ fn packets_agree_with_single_rays() {
             assert_eq!(occ[k].is_some(), scene.occluded(r, &mut ctx), "packet occlusion lane {k}: {r:?}");
         }
     }
-    for (k, what) in [(0, "AVX2 packets of 8"), (1, "AVX-512 packets of 16")] {
+    for (k, what) in [(0, "AVX2 packets of 8"), (1, "packets of 16")] {
         if !supported[k] {
             eprintln!("packets_agree_with_single_rays: {what} skipped, not on this processor");
         }

@@ -194,3 +194,132 @@ impl PacketLane for __m512 {
         _mm512_storeu_si512(x.as_mut_ptr() as *mut __m512i, a)
     }
 }
+
+/// Sixteen rays on AVX2: two halves of eight lanes (lane `k` in half `k / 8`), so that a pixel's
+/// 4 x 4 samples travel as one packet where AVX-512 is not there. Every operation is the
+/// `__m256` one on each half, so each lane gets exactly the values it gets in a packet of eight.
+#[derive(Clone, Copy)]
+pub(super) struct M256x2(pub [__m256; 2]);
+
+impl SimdF32 for M256x2 {
+    type Mask = M256x2;
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> M256x2 {
+        M256x2([_mm256_set1_ps(x); 2])
+    }
+    #[inline(always)]
+    unsafe fn add(self, o: M256x2) -> M256x2 {
+        M256x2([self.0[0].add(o.0[0]), self.0[1].add(o.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn sub(self, o: M256x2) -> M256x2 {
+        M256x2([self.0[0].sub(o.0[0]), self.0[1].sub(o.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn mul(self, o: M256x2) -> M256x2 {
+        M256x2([self.0[0].mul(o.0[0]), self.0[1].mul(o.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn recip(self) -> M256x2 {
+        M256x2([self.0[0].recip(), self.0[1].recip()])
+    }
+    #[inline(always)]
+    unsafe fn abs(self) -> M256x2 {
+        M256x2([self.0[0].abs(), self.0[1].abs()])
+    }
+    #[inline(always)]
+    unsafe fn flip_sign(self, by: M256x2) -> M256x2 {
+        M256x2([self.0[0].flip_sign(by.0[0]), self.0[1].flip_sign(by.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn cmp(self, o: M256x2, p: coray_geom::mt::Cmp) -> M256x2 {
+        M256x2([self.0[0].cmp(o.0[0], p), self.0[1].cmp(o.0[1], p)])
+    }
+    #[inline(always)]
+    unsafe fn and(m: M256x2, n: M256x2) -> M256x2 {
+        M256x2([_mm256_and_ps(m.0[0], n.0[0]), _mm256_and_ps(m.0[1], n.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn or(m: M256x2, n: M256x2) -> M256x2 {
+        M256x2([_mm256_or_ps(m.0[0], n.0[0]), _mm256_or_ps(m.0[1], n.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn bits(m: M256x2) -> u32 {
+        (_mm256_movemask_ps(m.0[0]) as u32) | (_mm256_movemask_ps(m.0[1]) as u32) << 8
+    }
+}
+
+impl PacketLane for M256x2 {
+    type Int = [__m256i; 2];
+    #[inline(always)]
+    unsafe fn load(x: &[f32; 16]) -> M256x2 {
+        M256x2([_mm256_loadu_ps(x.as_ptr()), _mm256_loadu_ps(x.as_ptr().add(8))])
+    }
+    #[inline(always)]
+    unsafe fn store(self, x: &mut [f32; 16]) {
+        _mm256_storeu_ps(x.as_mut_ptr(), self.0[0]);
+        _mm256_storeu_ps(x.as_mut_ptr().add(8), self.0[1]);
+    }
+    #[inline(always)]
+    unsafe fn min(self, o: M256x2) -> M256x2 {
+        M256x2([_mm256_min_ps(self.0[0], o.0[0]), _mm256_min_ps(self.0[1], o.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn max(self, o: M256x2) -> M256x2 {
+        M256x2([_mm256_max_ps(self.0[0], o.0[0]), _mm256_max_ps(self.0[1], o.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn le_bits(self, o: M256x2, active: u32) -> u32 {
+        (self.0[0].le_bits(o.0[0], active) | self.0[1].le_bits(o.0[1], active >> 8) << 8) & active
+    }
+    #[inline(always)]
+    unsafe fn min_in(self, m: u32) -> f32 {
+        // Each half's lanes of `m` (an empty half gives +inf), then the smaller.
+        let x = _mm256_min_ps(
+            __m256::blend(__m256::mask(m), _mm256_set1_ps(f32::INFINITY), self.0[0]),
+            __m256::blend(__m256::mask(m >> 8), _mm256_set1_ps(f32::INFINITY), self.0[1]),
+        );
+        x.min_in(0xff)
+    }
+    #[inline(always)]
+    unsafe fn max_in(self, m: u32) -> f32 {
+        let x = _mm256_max_ps(
+            __m256::blend(__m256::mask(m), _mm256_set1_ps(f32::NEG_INFINITY), self.0[0]),
+            __m256::blend(__m256::mask(m >> 8), _mm256_set1_ps(f32::NEG_INFINITY), self.0[1]),
+        );
+        x.max_in(0xff)
+    }
+    #[inline(always)]
+    unsafe fn mask(bits: u32) -> M256x2 {
+        M256x2([__m256::mask(bits), __m256::mask(bits >> 8)])
+    }
+    #[inline(always)]
+    unsafe fn not(m: M256x2) -> M256x2 {
+        M256x2([__m256::not(m.0[0]), __m256::not(m.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn blend(m: M256x2, a: M256x2, b: M256x2) -> M256x2 {
+        M256x2([__m256::blend(m.0[0], a.0[0], b.0[0]), __m256::blend(m.0[1], a.0[1], b.0[1])])
+    }
+    #[inline(always)]
+    unsafe fn splat_i(x: i32) -> [__m256i; 2] {
+        [_mm256_set1_epi32(x); 2]
+    }
+    #[inline(always)]
+    unsafe fn blend_i(m: M256x2, a: [__m256i; 2], b: [__m256i; 2]) -> [__m256i; 2] {
+        [__m256::blend_i(m.0[0], a[0], b[0]), __m256::blend_i(m.0[1], a[1], b[1])]
+    }
+    #[inline(always)]
+    unsafe fn gt_i(a: [__m256i; 2], b: [__m256i; 2]) -> M256x2 {
+        M256x2([__m256::gt_i(a[0], b[0]), __m256::gt_i(a[1], b[1])])
+    }
+    #[inline(always)]
+    unsafe fn eq_i(a: [__m256i; 2], b: [__m256i; 2]) -> M256x2 {
+        M256x2([__m256::eq_i(a[0], b[0]), __m256::eq_i(a[1], b[1])])
+    }
+    #[inline(always)]
+    unsafe fn store_i(a: [__m256i; 2], x: &mut [u32; 16]) {
+        _mm256_storeu_si256(x.as_mut_ptr() as *mut __m256i, a[0]);
+        _mm256_storeu_si256(x.as_mut_ptr().add(8) as *mut __m256i, a[1]);
+    }
+}

@@ -1,25 +1,27 @@
-//! Packet traversal: eight coherent rays (neighbouring camera samples) walk the instance BVH and
-//! the mesh BVHs together, one ray per AVX2 lane. A node is entered when any active ray enters
-//! it, so the rays share the node fetches, the decisions and the stack; each ray keeps its own
-//! interval and its own closest hit under the same total order as single-ray traversal
+//! Packet traversal: up to sixteen coherent rays (neighbouring camera samples, or the shadow
+//! rays of neighbouring samples towards one light) walk the instance BVH and the mesh BVHs
+//! together, one ray per lane: eight in one AVX2 register ([`Avx2x8`]), sixteen in two
+//! ([`Avx2x16`]) or in one AVX-512 register (`packet16`). A node is entered when any active ray
+//! enters it, so the rays share the node fetches, the decisions and the stack; each ray keeps
+//! its own interval and its own closest hit under the same total order as single-ray traversal
 //! ((t, instance, triangle)), and the leaf test is Moller-Trumbore's exact sequence of IEEE
 //! operations, so every ray gets the hit it gets alone, bit for bit.
 //!
-//! A packet of sixteen whose rays share their origin and direction signs (camera rays) first
-//! tests each node as one frustum, eight children at once (`Frustum`, exact by
-//! monotonicity), and runs the per-ray test only on the children the frustum may enter, or
-//! not at all when the rays lie within about a pixel of each other (`packet16::NARROW`).
+//! A packet whose rays share their direction signs first tests each node as one frustum, eight
+//! children at once ([`Frustum`], exact by monotonicity, over their origins' spread where they
+//! do not share one), and runs the per-ray test only on the children the frustum may enter, or
+//! not at all when the rays lie within about a tenth of a degree of each other ([`NARROW`]: a
+//! pixel's samples).
 //!
-//! Occlusion packets (shadow rays, whose rays part ways soon after their origins) carry with
-//! every stacked node the rays that entered its box (`mesh_packet_any`), and below a node that
-//! few rays entered, each of them tests the eight children at once (`packet16`'s
-//! `few_lanes_node`) and a leaf's eight triangles at once (`Lanes::block_few`), as a single ray
-//! does, instead of every child and triangle being tested for all lanes (1-spp shadow rays on
-//! two and three dragons: 1.2 to 1.5 times faster).
+//! Occlusion packets carry with every stacked node the rays that entered its box
+//! (`mesh_packet_any`), and on AVX-512, below a node that few rays entered, each of them tests
+//! the eight children at once (`packet16`'s `few_lanes_node`) and a leaf's eight triangles at
+//! once (`Lanes::block_few`), as a single ray does, instead of every child and triangle being
+//! tested for all lanes (1-spp shadow rays on two and three dragons: 1.2 to 1.5 times faster).
 
 #![cfg(target_arch = "x86_64")]
 
-use super::lane::PacketLane;
+use super::lane::{M256x2, PacketLane};
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
 use super::soa::{PacketHits, PacketRays};
 use super::wide::{push_sorted, push_unsorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
@@ -547,6 +549,72 @@ impl Lanes for Avx2x8 {
     }
 }
 
+/// Sixteen rays on AVX2, in two halves of eight lanes ([`M256x2`]): a pixel's 4 x 4 samples as
+/// one packet, sharing each node's frustum test between sixteen rays instead of eight.
+struct Avx2x16;
+
+impl Lanes for Avx2x16 {
+    const N: usize = 16;
+    type Packet = Packet<M256x2>;
+    type Lane = M256x2;
+
+    #[inline(always)]
+    unsafe fn packet(
+        o: &[[f32; 16]; 3],
+        d: &[[f32; 16]; 3],
+        tmin: &[f32; 16],
+        active: u32,
+    ) -> Packet<M256x2> {
+        make_packet(o, d, tmin, active)
+    }
+
+    #[inline(always)]
+    fn rays(pk: &Packet<M256x2>) -> &Rays<M256x2> {
+        &pk.rays
+    }
+
+    #[inline(always)]
+    unsafe fn node<const ANY: bool>(
+        pk: &Packet<M256x2>,
+        n: &WideNode<8>,
+        cull: M256x2,
+        limit: f32,
+        active: u32,
+        dist: &mut [f32; 8],
+    ) -> u32 {
+        frustum_then_rays::<M256x2, ANY>(pk, n, cull, limit, active, dist)
+    }
+
+    #[inline(always)]
+    unsafe fn node_lanes(
+        pk: &Packet<M256x2>,
+        n: &WideNode<8>,
+        cull: M256x2,
+        limit: f32,
+        active: u32,
+        lanes: &mut [u32; 8],
+    ) -> u32 {
+        frustum_then_rays_lanes(pk, n, cull, limit, active, lanes)
+    }
+
+    #[inline(always)]
+    unsafe fn block_few(
+        pk: &Packet<M256x2>,
+        b: &TriBlock,
+        tris: u32,
+        inst: u32,
+        best: &mut Best<M256x2>,
+        active: u32,
+    ) -> u32 {
+        let (mut hit, mut m) = (0, tris);
+        while m != 0 {
+            hit |= tri_vs_packet(&pk.rays, b, m.trailing_zeros() as usize, inst, best, active & !hit);
+            m &= m - 1;
+        }
+        hit
+    }
+}
+
 /// Where the walk goes from an interior node whose children `mask` (not empty) some ray
 /// enters: the nearest, with the others on the stack.
 #[inline(always)]
@@ -784,23 +852,24 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
 }
 
 /// The most rays [`trace_packet`] takes at once on this processor for this scene: 16 with
-/// AVX-512, 8 with AVX2, 0 where there is no packet path (a grid tier, or neither).
+/// AVX2 (in one AVX-512 register where it runs, else in two AVX2 halves), 0 where there is no
+/// packet path (a grid tier, or no AVX2). Sixteen in two halves against eight (AMD EPYC, AVX2,
+/// the Stanford dragon, `coray trace`, medians of 5 alternating): 1.28 times the camera rays per
+/// second at 16 spp (a pixel's samples share each node's frustum test), the same at 1 spp.
 pub fn packet_size(scene: &Scene) -> usize {
     if scene.instance_bvh.is_none()
         || !super::wide::avx2_level()
         || scene.meshes.iter().any(|m| m.bvh.as_ref().is_none_or(|b| b.width != Width::W8))
     {
         0
-    } else if super::packet16::available() {
-        super::packet16::PACKET16
     } else {
-        PACKET
+        super::packet16::PACKET16
     }
 }
 
 /// Closest hits (or with `ANY`, whether anything is hit) for up to [`packet_size`] rays at
 /// once, through the instance BVH and the 8-wide mesh BVHs: eight or fewer as one AVX2 packet,
-/// nine to sixteen as one AVX-512 packet. `None` when this scene or processor has no packet
+/// nine to sixteen as one AVX-512 packet or two AVX2 halves. `None` when this scene or processor has no packet
 /// path for that many rays (then trace ray by ray).
 #[inline]
 pub fn trace_packet<const ANY: bool>(
@@ -813,9 +882,13 @@ pub fn trace_packet<const ANY: bool>(
     if rays.len > packet_size(scene) {
         return None;
     }
-    if rays.len > PACKET {
-        // SAFETY: packet_size is 16 only where AVX-512F, AVX2 and the bit-manipulation set run.
+    if rays.len > PACKET && super::packet16::available() {
+        // SAFETY: AVX-512F, AVX2 and the bit-manipulation set run (checked above and by
+        // packet_size).
         unsafe { super::packet16::trace_packet16::<ANY>(scene, ib, rays, out, tests) };
+    } else if rays.len > PACKET {
+        // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
+        unsafe { trace_packet_avx2x16::<ANY>(scene, ib, rays, out, tests) };
     } else {
         // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
         unsafe { trace_packet_avx2::<ANY>(scene, ib, rays, out, tests) };
@@ -832,4 +905,15 @@ unsafe fn trace_packet_avx2<const ANY: bool>(
     tests: &mut u64,
 ) {
     trace::<Avx2x8, ANY>(scene, ib, rays, out, tests)
+}
+
+#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
+unsafe fn trace_packet_avx2x16<const ANY: bool>(
+    scene: &Scene,
+    ib: &super::InstanceBvh,
+    rays: &PacketRays,
+    out: &mut PacketHits,
+    tests: &mut u64,
+) {
+    trace::<Avx2x16, ANY>(scene, ib, rays, out, tests)
 }

@@ -7,10 +7,23 @@ use coray_geom::Ray;
 /// The most rays in one packet.
 pub const MAX_PACKET: usize = 16;
 
+/// The lanes a packet of `len` rays is traced in: eight (AVX2's width, and AVX-512's packets
+/// of eight or fewer) or sixteen.
+#[inline(always)]
+fn lanes_for(len: usize) -> usize {
+    if len > 8 {
+        MAX_PACKET
+    } else {
+        8
+    }
+}
+
 /// Up to [`MAX_PACKET`] rays, lane by lane. Lanes past `len`, and rays the single-ray path
 /// rejects (a non-finite origin or direction, a NaN bound), are idle: they are not in
 /// `active`, carry a copy of an active ray (so no NaN enters the arithmetic) and an empty
-/// interval, and come back as misses.
+/// interval, and come back as misses. A packet of eight rays or fewer is traced in eight
+/// lanes: its lanes 8 to 15 are never read, and [`PacketRays::from_rays`] leaves them idle
+/// with the empty packet's values.
 #[derive(Clone, Copy, Debug)]
 pub struct PacketRays {
     pub o: [[f32; MAX_PACKET]; 3],
@@ -43,12 +56,12 @@ impl PacketRays {
         if rays.is_empty() {
             return p;
         }
-        for k in 0..MAX_PACKET {
+        // The lanes a packet of this many rays is traced in (eight, or sixteen past eight);
+        // lanes beyond those keep the empty packet's idle values.
+        for k in 0..lanes_for(rays.len()) {
             let r = &rays[k.min(rays.len() - 1)];
-            for a in 0..3 {
-                p.o[a][k] = r.origin[a];
-                p.d[a][k] = r.dir[a];
-            }
+            [p.o[0][k], p.o[1][k], p.o[2][k]] = [r.origin.x, r.origin.y, r.origin.z];
+            [p.d[0][k], p.d[1][k], p.d[2][k]] = [r.dir.x, r.dir.y, r.dir.z];
             p.tmin[k] = r.tmin;
             p.tmax[k] = if k < rays.len() { r.tmax } else { f32::NEG_INFINITY };
         }
@@ -170,7 +183,7 @@ impl PacketRays {
     #[inline]
     fn finish(&mut self) {
         let mut ok = 0u32;
-        for k in 0..MAX_PACKET {
+        for k in 0..lanes_for(self.len) {
             let f = |x: f32| (x.abs() < f32::INFINITY) as u32;
             let lane = f(self.o[0][k])
                 & f(self.o[1][k])
