@@ -855,7 +855,8 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
 /// AVX2 (in one AVX-512 register where it runs, else in two AVX2 halves), 0 where there is no
 /// packet path (a grid tier, or no AVX2). Sixteen in two halves against eight (AMD EPYC, AVX2,
 /// the Stanford dragon, `coray trace`, medians of 5 alternating): 1.28 times the camera rays per
-/// second at 16 spp (a pixel's samples share each node's frustum test), the same at 1 spp.
+/// second at 16 spp (a pixel's samples share each node's frustum test). Sixteen rays that are
+/// not [`NARROW`] together go as two packets of eight on AVX2.
 pub fn packet_size(scene: &Scene) -> usize {
     if scene.instance_bvh.is_none()
         || !super::wide::avx2_level()
@@ -886,9 +887,20 @@ pub fn trace_packet<const ANY: bool>(
         // SAFETY: AVX-512F, AVX2 and the bit-manipulation set run (checked above and by
         // packet_size).
         unsafe { super::packet16::trace_packet16::<ANY>(scene, ib, rays, out, tests) };
-    } else if rays.len > PACKET {
+    } else if rays.len > PACKET && rays.is_narrow(NARROW) {
         // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
         unsafe { trace_packet_avx2x16::<ANY>(scene, ib, rays, out, tests) };
+    } else if rays.len > PACKET {
+        // Sixteen rays that part ways (a row of pixels, shadow rays of different points) as two
+        // packets of eight: in sixteen, each would pay for the nodes the other half enters.
+        let (lo, hi) = rays.halves();
+        let mut upper = PacketHits::MISS;
+        // SAFETY: as below.
+        unsafe {
+            trace_packet_avx2::<ANY>(scene, ib, &lo, out, tests);
+            trace_packet_avx2::<ANY>(scene, ib, &hi, &mut upper, tests);
+        }
+        out.set_upper(&upper);
     } else {
         // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
         unsafe { trace_packet_avx2::<ANY>(scene, ib, rays, out, tests) };

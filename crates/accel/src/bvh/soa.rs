@@ -221,6 +221,45 @@ impl PacketRays {
     }
 }
 
+impl PacketRays {
+    /// Whether every active ray's origin and direction lie within `within` of the first active
+    /// ray's on every axis, relative to that ray's largest direction component: the packets
+    /// whose rays walk the same nodes (a pixel's samples; its samples' shadow rays towards one
+    /// light). True for a packet of no active rays.
+    pub fn is_narrow(&self, within: f32) -> bool {
+        if self.active == 0 {
+            return true;
+        }
+        let first = self.active.trailing_zeros() as usize;
+        let size = (0..3).map(|a| self.d[a][first].abs()).fold(0.0, f32::max);
+        let limit = within * size;
+        (0..MAX_PACKET).filter(|k| self.active >> k & 1 != 0).all(|k| {
+            (0..3).all(|a| {
+                (self.o[a][k] - self.o[a][first]).abs() <= limit
+                    && (self.d[a][k] - self.d[a][first]).abs() <= limit
+            })
+        })
+    }
+
+    /// Lanes 0 to 7 and lanes 8 to 15 as two packets of up to eight rays (the second's lanes
+    /// moved down to 0 to 7), each with its rays' interval and activity.
+    pub fn halves(&self) -> (PacketRays, PacketRays) {
+        let mut lo = *self;
+        lo.len = self.len.min(8);
+        lo.active = self.active & 0xff;
+        let mut hi = *self;
+        for a in 0..3 {
+            hi.o[a].copy_within(8.., 0);
+            hi.d[a].copy_within(8.., 0);
+        }
+        hi.tmin.copy_within(8.., 0);
+        hi.tmax.copy_within(8.., 0);
+        hi.len = self.len.saturating_sub(8);
+        hi.active = self.active >> 8;
+        (lo, hi)
+    }
+}
+
 /// The closest hits of a packet, lane by lane: `inst[k] == u32::MAX` where ray `k` hit nothing
 /// (its other values are then meaningless). For occlusion queries only `inst` is set.
 #[derive(Clone, Copy, Debug)]
@@ -246,6 +285,16 @@ impl PacketHits {
         prim: [u32::MAX; MAX_PACKET],
         stored: [u32::MAX; MAX_PACKET],
     };
+
+    /// Lanes 8 to 15 from lanes 0 to 7 of `upper` (the hits of [`PacketRays::halves`]'s second).
+    pub fn set_upper(&mut self, upper: &PacketHits) {
+        self.t[8..].copy_from_slice(&upper.t[..8]);
+        self.u[8..].copy_from_slice(&upper.u[..8]);
+        self.v[8..].copy_from_slice(&upper.v[..8]);
+        self.inst[8..].copy_from_slice(&upper.inst[..8]);
+        self.prim[8..].copy_from_slice(&upper.prim[..8]);
+        self.stored[8..].copy_from_slice(&upper.stored[..8]);
+    }
 
     /// Whether lane `k` hit something.
     #[inline(always)]
