@@ -4,6 +4,7 @@
 
 mod backend;
 mod bench;
+mod import;
 mod plots;
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -82,6 +83,24 @@ enum Cmd {
         /// load time).
         #[arg(long)]
         no_bvh: bool,
+    },
+    /// Import a glTF 2.0 scene (.gltf or .glb): one .object per mesh, DIR/NAME.scene with its
+    /// instances and lights, DIR/NAME.view from its camera.
+    Import {
+        input: PathBuf,
+        /// The folder to write into.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Which of the scene's perspective cameras (in node order) the view takes (default:
+        /// the first; without one, a camera framing the scene).
+        #[arg(long)]
+        camera: Option<usize>,
+        /// The view's image size, WxH (default: 800 wide at the camera's aspect ratio).
+        #[arg(long, value_parser = parse_size)]
+        size: Option<(u32, u32)>,
+        /// The view's multisample level: 0, 1 or 2 (1, 4 or 16 samples per pixel).
+        #[arg(long, default_value_t = 1)]
+        multisample: u32,
     },
     /// Render a scene with the direct tracer (the thesis's rt).
     #[command(alias = "rt")]
@@ -791,6 +810,9 @@ fn run(cli: Cli) -> Result<()> {
                 t0.elapsed().as_secs_f64()
             );
             Ok(())
+        }
+        Cmd::Import { input, output, camera, size, multisample } => {
+            import::import(&import::ImportArgs { input: &input, output: &output, camera, size, multisample })
         }
         Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => {
             meshconv(&input, &output, ConvertOptions { target, grid, bvh: !no_bvh }, interactive)

@@ -552,3 +552,62 @@ fn help_lists_the_backends_and_the_scenes_contents() {
         assert!(gen.contains(want), "gen --help lacks \"{want}\": {gen}");
     }
 }
+
+/// `coray import` on a glTF node hierarchy (../shared/testdata: four cubes under two parents,
+/// one mesh placed twice): the scene renders with both structures and the deferred tracer to
+/// one image, and that image is the one of the same scene written by hand in our XML (each
+/// node's transform as rotations and translations) within rounding of the transforms.
+#[test]
+fn gltf_import_renders_as_the_hand_written_scene() {
+    let gltf = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/testdata/gltf/CubeHierarchy/CubeHierarchy.gltf");
+    if !gltf.exists() {
+        eprintln!("skipped: ../shared/testdata not found");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let log = CORAY.ok(&["import", s(&gltf), "-o", s(d), "--size", "64x48", "--multisample", "0"]);
+    assert!(log.contains("3 meshes (36 triangles), 4 instances"), "{log}");
+    let (scene, view) = (d.join("CubeHierarchy.scene"), d.join("CubeHierarchy.view"));
+    let render = |scene: &Path, name: &str, extra: &[&str]| {
+        let out = d.join(name);
+        let mut args = vec!["render", "-s", s(scene), "-v", s(&view), "-o", s(&out)];
+        args.extend_from_slice(extra);
+        CORAY.ok(&args);
+        coray_formats::hdfb::read_hdfb(&out).unwrap().data
+    };
+    let direct = render(&scene, "bvh.hdfb", &[]);
+    assert_eq!(direct, render(&scene, "grid.hdfb", &["--accel", "grid"]));
+    assert_eq!(direct, render(&scene, "deferred.hdfb", &["--deferred"]));
+    let lit = direct.chunks(3).filter(|p| p.iter().any(|&c| c > 0.0)).count();
+    assert!(lit > 64 * 48 / 10, "{lit} lit pixels");
+    // The same scene by hand: the imported objects and lights, each node's world matrix as the
+    // rotation and translation it is.
+    let text = std::fs::read_to_string(&scene).unwrap();
+    let lights = &text[text.find("<light>").unwrap()..text.rfind("</light>").unwrap() + 8];
+    let inst = |id: &str, axis_deg: f32, t: [f32; 3]| {
+        format!(
+            "<instance rsrc=\"{id}\"><transform type=\"rotate\" x=\"1\" y=\"0\" z=\"0\" degrees=\"{axis_deg}\"/>\
+             <transform type=\"translate\" x=\"{}\" y=\"{}\" z=\"{}\"/></instance>",
+            t[0], t[1], t[2]
+        )
+    };
+    let hand = d.join("hand.scene");
+    std::fs::write(
+        &hand,
+        format!(
+            "<scene><resource rel=\"object\" id=\"g\" source=\"Green_cube.object\"/>\
+             <resource rel=\"object\" id=\"b\" source=\"Blue_cube.object\"/>\
+             <resource rel=\"object\" id=\"r\" source=\"Red_cube.object\"/>{}{}{}{}{lights}</scene>",
+            inst("g", 180.0, [2.0, 0.0, 0.0]),
+            inst("b", 180.0, [0.0, 0.0, -2.0]),
+            inst("r", -90.0, [0.0, 0.0, 0.0]),
+            inst("r", -90.0, [0.0, 2.0, 0.0]),
+        ),
+    )
+    .unwrap();
+    let by_hand = render(&hand, "hand.hdfb", &[]);
+    let differing = direct.iter().zip(&by_hand).filter(|(a, b)| (**a - **b).abs() > 1e-3).count();
+    assert!(differing * 200 < direct.len(), "{differing} of {} values differ", direct.len());
+}

@@ -13,6 +13,10 @@ pub enum TransformOp {
     Scale(Vec3),
     /// Inverts the chain built so far.
     Invert,
+    /// An affine matrix, three rows of four (row-major; the fourth column the translation),
+    /// applied as `m * p` (not in the thesis; imported scenes' node transforms). Its 3 x 3
+    /// part is invertible.
+    Matrix([[f32; 4]; 3]),
 }
 
 /// A chain of transforms as written in a file, applied in order: the first element is applied
@@ -36,6 +40,7 @@ impl TransformChain {
                 TransformOp::Rotate { axis, degrees } => Transform::rotate(axis, degrees as f64)? * m,
                 TransformOp::Scale(s) => Transform::scale(s) * m,
                 TransformOp::Invert => m.inverse()?,
+                TransformOp::Matrix(r) => Transform::from_rows(r.map(|row| row.map(f64::from))) * m,
             };
         }
         Some(m)

@@ -225,9 +225,35 @@ impl<'a, 'i> Xml<'a, 'i> {
                 self.check_attrs(node, &["type"])?;
                 Ok(TransformOp::Invert)
             }
+            "matrix" => {
+                self.check_attrs(node, &["type", "m"])?;
+                let text = self.attr(node, "m")?;
+                let bad = |what: String| Err(self.err_at(self.attr_pos(node, "m"), what));
+                let mut v = Vec::with_capacity(12);
+                for w in text.split_whitespace() {
+                    match w.parse::<f32>() {
+                        Ok(x) if x.is_finite() && v.len() < 12 => v.push(x),
+                        Ok(x) if x.is_finite() => {
+                            return bad("matrix needs 12 numbers (3 rows of 4), got more".into())
+                        }
+                        _ => return bad(format!("matrix: \"{w}\" is not a finite number")),
+                    }
+                }
+                if v.len() != 12 {
+                    return bad(format!("matrix needs 12 numbers (3 rows of 4), got {}", v.len()));
+                }
+                let rows: [[f32; 4]; 3] = std::array::from_fn(|r| std::array::from_fn(|c| v[4 * r + c]));
+                let t = coray_geom::Transform::from_rows(rows.map(|row| row.map(f64::from)));
+                if t.inverse().is_none() {
+                    return bad("matrix is singular (its 3 x 3 part has no inverse)".into());
+                }
+                Ok(TransformOp::Matrix(rows))
+            }
             other => Err(self.err(
                 node,
-                format!("unknown transform type \"{other}\"; expected translate, rotate, scale or invert"),
+                format!(
+                    "unknown transform type \"{other}\"; expected translate, rotate, scale, invert or matrix"
+                ),
             )),
         }
     }
@@ -312,6 +338,10 @@ pub(crate) fn write_chain(out: &mut String, chain: &TransformChain, indent: &str
                 )
             }
             TransformOp::Invert => writeln!(out, "{indent}<transform type=\"invert\" />"),
+            TransformOp::Matrix(r) => {
+                let m: Vec<String> = r.iter().flatten().map(|x| x.to_string()).collect();
+                writeln!(out, "{indent}<transform type=\"matrix\" m=\"{}\" />", m.join(" "))
+            }
         };
     }
 }

@@ -1,7 +1,8 @@
 //! Importers for common mesh formats: `.3ds` (chunk reader written here), `.obj` with `.mtl`,
-//! and `.ply` (ASCII and binary). Each returns an [`ImportedModel`]; each error names the file
+//! and `.ply` (ASCII and binary); and for whole scenes, glTF 2.0 ([`gltf`]). Each returns an [`ImportedModel`]; each error names the file
 //! and the line or byte offset. The readers bound their allocations by the input's size.
 
+pub mod gltf;
 pub mod obj;
 pub mod ply;
 pub mod tds;

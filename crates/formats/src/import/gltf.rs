@@ -1,0 +1,466 @@
+//! glTF 2.0 scenes (`.gltf` with external or embedded buffers, `.glb`): the node tree flattened
+//! into instances of meshes with their world transforms, the cameras, `KHR_lights_punctual`
+//! lights and each material's base colour and emission.
+//!
+//! The `gltf` crate parses and validates the document (JSON or GLB container, indices between
+//! its objects); buffers and accessors are read here, every range checked against the bytes
+//! there are before it is read, so that a hostile file gives an error naming its JSON path,
+//! never a panic or an allocation larger than the file.
+//!
+//! A glTF mesh becomes one object (one mesh per triangle primitive, each with its material);
+//! every node that uses it becomes an instance. What our shading cannot show (textures,
+//! transparency, light falloff, spot cones) is listed once in the warnings.
+
+use super::{ImportedMesh, ImportedModel};
+use crate::object::Material;
+use crate::scene::LightDef;
+use crate::{Error, Result};
+use coray_geom::{Aabb, Transform, Vec3};
+use gltf::accessor::{DataType, Dimensions};
+use gltf::mesh::Mode;
+use std::collections::BTreeSet;
+use std::path::Path;
+
+/// The largest glTF file (or external buffer) read.
+pub const MAX_GLTF_BYTES: u64 = 1 << 33;
+
+/// A camera of the scene, placed by its node.
+#[derive(Clone, Debug)]
+pub struct ImportedCamera {
+    pub name: String,
+    pub world_from_camera: Transform,
+    /// The vertical field of view in degrees.
+    pub yfov_degrees: f32,
+    /// Width over height, where the file gives it.
+    pub aspect: Option<f32>,
+    pub znear: f32,
+}
+
+/// A glTF scene, flattened.
+#[derive(Clone, Debug, Default)]
+pub struct ImportedScene {
+    /// Per glTF mesh with triangles: its name and its primitives as meshes.
+    pub objects: Vec<(String, ImportedModel)>,
+    /// `(object, world_from_object)` per node that places a mesh.
+    pub instances: Vec<(usize, Transform)>,
+    pub cameras: Vec<ImportedCamera>,
+    /// The lights as point lights (directional ones far away against their direction).
+    pub lights: Vec<LightDef>,
+    /// The world bounds of the instances.
+    pub bounds: Aabb,
+    pub warnings: Vec<String>,
+}
+
+/// Reads a `.gltf` or `.glb` file and the buffers it names.
+pub fn read_gltf(path: &Path) -> Result<ImportedScene> {
+    parse_gltf(path, &crate::error::read_limited(path, MAX_GLTF_BYTES)?)
+}
+
+/// [`read_gltf`] on the file's bytes; `path` names it in errors and anchors its external
+/// buffers.
+pub fn parse_gltf(path: &Path, bytes: &[u8]) -> Result<ImportedScene> {
+    let gltf = gltf::Gltf::from_slice(bytes)
+        .map_err(|e| Error::in_file(path, format!("not a valid glTF 2.0 file: {e}")))?;
+    // The crate's accessors trust the document it validated; a panic in it on a file it let
+    // through is still an error here, not a crash.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| flatten(path, &gltf))) {
+        Ok(r) => r,
+        Err(_) => Err(Error::in_file(path, "the glTF reader failed on a malformed document")),
+    }
+}
+
+/// Walks the default scene (or the first) and reads what it uses.
+fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
+    let doc = &gltf.document;
+    let err = |at: &str, what: String| Error::in_file(path, format!("{at}: {what}"));
+    let mut warnings = BTreeSet::new();
+    for ext in doc.extensions_required() {
+        if ext != "KHR_lights_punctual" {
+            return Err(err("extensionsRequired", format!("extension {ext} is not supported")));
+        }
+    }
+    for ext in doc.extensions_used() {
+        if !matches!(ext, "KHR_lights_punctual" | "KHR_materials_emissive_strength") {
+            warnings.insert(format!("extension {ext} is ignored"));
+        }
+    }
+    let buffers = read_buffers(path, doc, gltf.blob.as_deref())?;
+    let scene = doc.default_scene().or_else(|| doc.scenes().next());
+    let mut out = ImportedScene { bounds: Aabb::EMPTY, ..Default::default() };
+    let Some(scene) = scene else {
+        return Err(err("scenes", "the file has no scene".into()));
+    };
+    // Meshes are read once, the first time a node uses them.
+    let mut object_of: Vec<Option<Option<usize>>> = vec![None; doc.meshes().len()];
+    let mut seen = vec![false; doc.nodes().len()];
+    let mut stack: Vec<(gltf::Node, Transform)> = scene.nodes().map(|n| (n, Transform::IDENTITY)).collect();
+    stack.reverse();
+    while let Some((node, parent)) = stack.pop() {
+        let at = format!("nodes[{}]", node.index());
+        if std::mem::replace(&mut seen[node.index()], true) {
+            return Err(err(
+                &at,
+                "reached twice in the node tree (a cycle, or a node with two parents)".into(),
+            ));
+        }
+        let cols = node.transform().matrix();
+        let local = Transform::from_rows(std::array::from_fn(|r| std::array::from_fn(|c| cols[c][r] as f64)));
+        let world = parent * local;
+        if node.skin().is_some() || node.weights().is_some() {
+            warnings
+                .insert("skins and morph targets are ignored (meshes are taken in their rest pose)".into());
+        }
+        if let Some(mesh) = node.mesh() {
+            let k = mesh.index();
+            if object_of[k].is_none() {
+                let model = read_mesh(path, &mesh, &buffers, &mut warnings)?;
+                object_of[k] = Some(if model.meshes.is_empty() {
+                    None
+                } else {
+                    let name = mesh.name().map(str::to_owned).unwrap_or_else(|| format!("mesh{k}"));
+                    out.objects.push((name, model));
+                    Some(out.objects.len() - 1)
+                });
+            }
+            if let Some(Some(obj)) = object_of[k] {
+                if world.inverse().is_none() {
+                    warnings.insert(format!("{at}: a singular transform; its mesh is left out"));
+                } else {
+                    for m in &out.objects[obj].1.meshes {
+                        for p in &m.positions {
+                            out.bounds.extend(world.apply_point(*p));
+                        }
+                    }
+                    out.instances.push((obj, world));
+                }
+            }
+        }
+        if let Some(cam) = node.camera() {
+            match cam.projection() {
+                gltf::camera::Projection::Perspective(p) => out.cameras.push(ImportedCamera {
+                    name: cam.name().map(str::to_owned).unwrap_or_else(|| format!("camera{}", cam.index())),
+                    world_from_camera: world,
+                    yfov_degrees: p.yfov().to_degrees(),
+                    aspect: p.aspect_ratio(),
+                    znear: p.znear(),
+                }),
+                gltf::camera::Projection::Orthographic(_) => {
+                    warnings.insert(format!("{at}: orthographic cameras are not supported; left out"));
+                }
+            }
+        }
+        if let Some(light) = node.light() {
+            read_light(&light, &world, &at, &mut out, &mut warnings);
+        }
+        for child in node.children().collect::<Vec<_>>().into_iter().rev() {
+            stack.push((child, world));
+        }
+    }
+    out.warnings = warnings.into_iter().collect();
+    Ok(out)
+}
+
+/// A `KHR_lights_punctual` light as our point light: point and spot lights at their node's
+/// position, directional ones placed far away against their direction once the bounds are
+/// known (here: at the node, marked for [`place_directional`]).
+fn read_light(
+    light: &gltf::khr_lights_punctual::Light,
+    world: &Transform,
+    at: &str,
+    out: &mut ImportedScene,
+    warnings: &mut BTreeSet<String>,
+) {
+    use gltf::khr_lights_punctual::Kind;
+    let c = light.color();
+    let color = Vec3::new(c[0], c[1], c[2]);
+    warnings.insert(
+        "light intensities and falloff are not modelled: each light shines with its colour at full strength"
+            .into(),
+    );
+    let position = world.apply_point(Vec3::ZERO);
+    let kind = light.kind();
+    let position = match kind {
+        Kind::Directional => {
+            // Far along +z of the node (the light shines down -z), placed by the bounds later.
+            let dir = world.apply_vector(Vec3::new(0.0, 0.0, 1.0)).normalized();
+            warnings.insert("directional lights become point lights far away against their direction".into());
+            out.lights.push(LightDef { position: dir * f32::INFINITY, ..lightdef(color) });
+            return;
+        }
+        Kind::Spot { .. } => {
+            warnings.insert(format!("{at}: spot lights shine as point lights (no cone)"));
+            position
+        }
+        Kind::Point => position,
+    };
+    out.lights.push(LightDef { position, ..lightdef(color) });
+}
+
+fn lightdef(color: Vec3) -> LightDef {
+    LightDef { position: Vec3::ZERO, ambient: color * 0.05, diffuse: color, specular: color }
+}
+
+/// Gives directional lights (their position an infinite direction) a place: at ten times the
+/// scene's radius from its centre, against their direction.
+pub fn place_directional(scene: &mut ImportedScene) {
+    let (c, r) = (scene.bounds.center(), scene.bounds.extent().length().max(1e-3));
+    for l in &mut scene.lights {
+        if !l.position.is_finite() {
+            let dir = Vec3::new(
+                l.position.x.signum() * (l.position.x.is_infinite() as u8 as f32),
+                l.position.y.signum() * (l.position.y.is_infinite() as u8 as f32),
+                l.position.z.signum() * (l.position.z.is_infinite() as u8 as f32),
+            );
+            let dir = if dir == Vec3::ZERO { Vec3::new(0.0, 1.0, 0.0) } else { dir.normalized() };
+            l.position = c + dir * (10.0 * r);
+        }
+    }
+}
+
+/// The bytes of every buffer: the GLB's `BIN` chunk, a `data:` URI, or a file beside the glTF.
+fn read_buffers(path: &Path, doc: &gltf::Document, blob: Option<&[u8]>) -> Result<Vec<Vec<u8>>> {
+    let mut out = Vec::new();
+    for b in doc.buffers() {
+        let at = format!("buffers[{}]", b.index());
+        let err = |what: String| Error::in_file(path, format!("{at}: {what}"));
+        let data = match b.source() {
+            gltf::buffer::Source::Bin => blob
+                .ok_or_else(|| err("refers to the GLB's binary chunk, which the file does not have".into()))?
+                .to_vec(),
+            gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
+                let Some((_, data)) = uri.split_once(";base64,") else {
+                    return Err(err("a data: URI that is not base64".into()));
+                };
+                use base64::Engine;
+                base64::engine::general_purpose::STANDARD
+                    .decode(data)
+                    .map_err(|e| err(format!("its base64 data does not decode: {e}")))?
+            }
+            gltf::buffer::Source::Uri(uri) => {
+                let name = percent_decode(uri);
+                if name.contains("://") {
+                    return Err(err(format!("the URI \"{uri}\" is not a file beside the glTF")));
+                }
+                let file = path.parent().unwrap_or(Path::new(".")).join(&name);
+                crate::error::read_limited(&file, MAX_GLTF_BYTES).map_err(|e| err(format!("{e}")))?
+            }
+        };
+        if data.len() < b.length() {
+            return Err(err(format!("declares {} bytes but has {}", b.length(), data.len())));
+        }
+        out.push(data);
+    }
+    Ok(out)
+}
+
+/// `%xx` escapes in a relative URI, decoded (other bytes kept).
+fn percent_decode(s: &str) -> String {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        let hex = |c: u8| (c as char).to_digit(16);
+        if b[i] == b'%' && i + 2 < b.len() {
+            if let (Some(h), Some(l)) = (hex(b[i + 1]), hex(b[i + 2])) {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+                continue;
+            }
+        }
+        out.push(b[i]);
+        i += 1;
+    }
+    String::from_utf8_lossy(&out).into_owned()
+}
+
+/// The bytes of each element of an accessor (`count` slices of `size` bytes), checked against
+/// its view and buffer.
+fn elements<'b>(
+    path: &Path,
+    acc: &gltf::Accessor,
+    buffers: &'b [Vec<u8>],
+    at: &str,
+) -> Result<Vec<&'b [u8]>> {
+    let err = |what: String| Error::in_file(path, format!("{at} (accessor {}): {what}", acc.index()));
+    if acc.sparse().is_some() {
+        return Err(err("sparse accessors are not supported".into()));
+    }
+    let Some(view) = acc.view() else {
+        return Err(err("has no buffer view".into()));
+    };
+    let comp = match acc.data_type() {
+        DataType::I8 | DataType::U8 => 1,
+        DataType::I16 | DataType::U16 => 2,
+        DataType::U32 | DataType::F32 => 4,
+    };
+    let size = comp * acc.dimensions().multiplicity();
+    let stride = view.stride().unwrap_or(size);
+    if stride < size {
+        return Err(err(format!("byteStride {stride} is less than an element's {size} bytes")));
+    }
+    let data = &buffers[view.buffer().index()];
+    let (start, len) = (view.offset(), view.length());
+    let Some(view_bytes) = start.checked_add(len).and_then(|end| data.get(start..end)) else {
+        return Err(err(format!(
+            "its view (bytes {start} + {len}) lies outside its buffer of {}",
+            data.len()
+        )));
+    };
+    let count = acc.count();
+    let need = if count == 0 {
+        0
+    } else {
+        (count - 1).checked_mul(stride).and_then(|n| n.checked_add(acc.offset() + size)).unwrap_or(usize::MAX)
+    };
+    if need > view_bytes.len() {
+        return Err(err(format!(
+            "{count} elements of {size} bytes at stride {stride} from offset {} need {need} bytes; its view has {}",
+            acc.offset(),
+            view_bytes.len()
+        )));
+    }
+    Ok((0..count).map(|i| &view_bytes[acc.offset() + i * stride..][..size]).collect())
+}
+
+/// An accessor of `VEC3` floats (positions, normals).
+fn read_vec3(path: &Path, acc: &gltf::Accessor, buffers: &[Vec<u8>], at: &str) -> Result<Vec<Vec3>> {
+    if acc.data_type() != DataType::F32 || acc.dimensions() != Dimensions::Vec3 {
+        return Err(Error::in_file(
+            path,
+            format!(
+                "{at} (accessor {}): expected VEC3 of FLOAT (quantized attributes are not supported)",
+                acc.index()
+            ),
+        ));
+    }
+    let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    Ok(elements(path, acc, buffers, at)?
+        .into_iter()
+        .map(|e| Vec3::new(f(e), f(&e[4..]), f(&e[8..])))
+        .collect())
+}
+
+/// An accessor of unsigned `SCALAR` indices.
+fn read_indices(path: &Path, acc: &gltf::Accessor, buffers: &[Vec<u8>], at: &str) -> Result<Vec<u32>> {
+    let read: fn(&[u8]) -> u32 = match (acc.data_type(), acc.dimensions()) {
+        (DataType::U8, Dimensions::Scalar) => |b| b[0] as u32,
+        (DataType::U16, Dimensions::Scalar) => |b| u16::from_le_bytes([b[0], b[1]]) as u32,
+        (DataType::U32, Dimensions::Scalar) => |b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+        _ => {
+            return Err(Error::in_file(
+                path,
+                format!(
+                    "{at} (accessor {}): indices must be SCALAR of UNSIGNED_BYTE, SHORT or INT",
+                    acc.index()
+                ),
+            ))
+        }
+    };
+    Ok(elements(path, acc, buffers, at)?.into_iter().map(read).collect())
+}
+
+/// A glTF mesh's triangle primitives as meshes with their materials.
+fn read_mesh(
+    path: &Path,
+    mesh: &gltf::Mesh,
+    buffers: &[Vec<u8>],
+    warnings: &mut BTreeSet<String>,
+) -> Result<ImportedModel> {
+    let mut model = ImportedModel::default();
+    let mesh_name = mesh.name().map(str::to_owned).unwrap_or_else(|| format!("mesh{}", mesh.index()));
+    for prim in mesh.primitives() {
+        let at = format!("meshes[{}].primitives[{}]", mesh.index(), prim.index());
+        let mode = prim.mode();
+        if !matches!(mode, Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+            warnings.insert(format!("{at}: points and lines are not rendered"));
+            continue;
+        }
+        let Some(pos) = prim.get(&gltf::Semantic::Positions) else {
+            return Err(Error::in_file(path, format!("{at}: has no POSITION attribute")));
+        };
+        let positions = read_vec3(path, &pos, buffers, &format!("{at}.attributes.POSITION"))?;
+        let normals = match prim.get(&gltf::Semantic::Normals) {
+            Some(n) => {
+                let n = read_vec3(path, &n, buffers, &format!("{at}.attributes.NORMAL"))?;
+                (n.len() == positions.len()).then_some(n)
+            }
+            None => None,
+        };
+        let order: Vec<u32> = match prim.indices() {
+            Some(acc) => {
+                let idx = read_indices(path, &acc, buffers, &format!("{at}.indices"))?;
+                if let Some((k, &i)) = idx.iter().enumerate().find(|(_, &i)| i as usize >= positions.len()) {
+                    return Err(Error::in_file(
+                        path,
+                        format!(
+                            "{at}.indices (accessor {}): index {k} is {i}, beyond the {} vertices",
+                            acc.index(),
+                            positions.len()
+                        ),
+                    ));
+                }
+                idx
+            }
+            None => (0..positions.len() as u32).collect(),
+        };
+        let triangles: Vec<[u32; 3]> = match mode {
+            Mode::Triangles => order.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+            Mode::TriangleStrip => (0..order.len().saturating_sub(2))
+                .map(|i| {
+                    if i % 2 == 0 {
+                        [order[i], order[i + 1], order[i + 2]]
+                    } else {
+                        [order[i + 1], order[i], order[i + 2]]
+                    }
+                })
+                .collect(),
+            _ => (1..order.len().saturating_sub(1)).map(|i| [order[0], order[i], order[i + 1]]).collect(),
+        };
+        if prim.get(&gltf::Semantic::TexCoords(0)).is_some()
+            && prim.material().pbr_metallic_roughness().base_color_texture().is_some()
+        {
+            warnings.insert(
+                "base colour textures are not shown yet: materials use their base colour factor".into(),
+            );
+        }
+        let material = material(&prim.material(), warnings);
+        if !model.materials.iter().any(|m| m.name == material.name) {
+            model.materials.push(material.clone());
+        }
+        model.meshes.push(ImportedMesh {
+            name: format!("{mesh_name}-{}", prim.index()),
+            positions,
+            normals,
+            triangles,
+            material: Some(material.name),
+        });
+    }
+    Ok(model)
+}
+
+/// A glTF material in our shading: the base colour as the diffuse (and ambient) colour, a
+/// specular colour and exponent from metalness and roughness (Phong's exponent of the
+/// roughness: `2 / a^2 - 2` with `a = roughness^2`), the emissive factor as emission.
+fn material(m: &gltf::Material, warnings: &mut BTreeSet<String>) -> Material {
+    let pbr = m.pbr_metallic_roughness();
+    let [r, g, b, a] = pbr.base_color_factor();
+    if a < 1.0 || !matches!(m.alpha_mode(), gltf::material::AlphaMode::Opaque) {
+        warnings.insert("transparency (alpha) is not shown: surfaces are opaque".into());
+    }
+    let base = Vec3::new(r, g, b);
+    let metal = pbr.metallic_factor().clamp(0.0, 1.0);
+    let alpha = pbr.roughness_factor().clamp(0.05, 1.0).powi(2);
+    let e = m.emissive_factor();
+    let strength = m.emissive_strength().unwrap_or(1.0);
+    Material {
+        name: match m.index() {
+            Some(k) => m.name().map(|n| format!("{k}-{n}")).unwrap_or_else(|| format!("material{k}")),
+            None => "default".into(),
+        },
+        ambient: base,
+        diffuse: base * (1.0 - metal),
+        specular: Vec3::splat(0.04 * (1.0 - metal)) + base * metal,
+        emission: Vec3::new(e[0], e[1], e[2]) * strength,
+        shininess: (2.0 / (alpha * alpha) - 2.0).clamp(1.0, 1e4),
+    }
+}
