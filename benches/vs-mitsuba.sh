@@ -13,7 +13,9 @@
 # positions; integrator `direct` with 2 emitter samples and no BSDF samples (two shadow rays
 # per hit, as coray's two lights give), a `stratified` sampler without jitter (cell centres,
 # as coray's), a box filter; timed around `mi.render` after one warm-up render (the JIT's
-# kernels compiled and cached), loading excluded. The shading models differ (Phong with
+# kernels compiled and cached), loading excluded. The BSDF is two-sided, as coray shades both
+# sides (the dragon's triangles face inwards: a one-sided BSDF leaves it black and skips its
+# shadow rays). The shading models differ (Phong with
 # ambient against diffuse); the rays traced are the same in number and nearly in direction.
 #
 # The runs alternate (coray, Mitsuba, coray, ...) so that both see the same noise; the table
@@ -119,9 +121,10 @@ d = {"type": "scene",
                 "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}}}}
 for k, (mesh, m) in enumerate(instances):
     d[f"dragon{k}"] = {"type": "ply", "filename": plys[mesh], "face_normals": True,
-                       "to_world": T(m.tolist()), "bsdf": {"type": "diffuse"}}
+                       "to_world": T(m.tolist()),
+                       "bsdf": {"type": "twosided", "material": {"type": "diffuse"}}}
 for k, p in enumerate(lights):
-    d[f"light{k}"] = {"type": "point", "position": p, "intensity": {"type": "rgb", "value": [1e6, 1e6, 1e6]}}
+    d[f"light{k}"] = {"type": "point", "position": p, "intensity": {"type": "rgb", "value": [5.0, 5.0, 5.0]}}
 t0 = time.perf_counter()
 scene = mi.load_dict(d)
 load = time.perf_counter() - t0
