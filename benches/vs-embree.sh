@@ -7,7 +7,7 @@
 # 871k triangles; fetched by benches/real-models.sh --prepare, never committed). Rays: the
 # view's camera rays at 1, 4 and 16 samples per pixel (--spp takes the multisample levels 0, 1,
 # 2) and the shadow rays of their hits, written by `coray rays`. coray traces them with
-# `coray trace` (BVHs at both tiers, packets of 16 on AVX-512, else 8); Embree 3 (Debian's libembree-dev, installed
+# `coray trace` (BVHs at both tiers, packets of 16: AVX-512, or two AVX2 halves); Embree 3 (Debian's libembree-dev, installed
 # here if missing) with our C harness benches/embree/embree_bench.c, which reads the same
 # scene (`coray export`) and rays, builds two-level instancing at build quality high, and
 # reports the best of rtcIntersect1, rtcIntersect16 and rtcIntersect1M (coherent), and of the

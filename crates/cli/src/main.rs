@@ -179,8 +179,8 @@ enum Cmd {
         /// Structure at each tier: grid (the thesis's), bvh, or SCENE,MESH such as grid,bvh.
         #[arg(long, value_parser = parse_accel, default_value = "bvh")]
         accel: Accel,
-        /// Largest packet of neighbouring rays traced together: 16 (AVX-512), 8 (AVX2), or 1 for
-        /// ray by ray; by default the largest this processor runs.
+        /// Largest packet of neighbouring rays traced together: 16 (one AVX-512 register, or two
+        /// AVX2 halves), 8, or 1 for ray by ray; by default 16 wherever AVX2 runs.
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..=16))]
         packet: Option<u64>,
         /// Rays read, traced and written at a time (ray files larger than memory stream

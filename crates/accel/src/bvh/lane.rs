@@ -17,6 +17,8 @@ use std::arch::x86_64::*;
 /// As for [`SimdF32`]: every method needs the processor features of its width, which the
 /// `#[target_feature]` entry point of that width enables.
 pub(super) trait PacketLane: SimdF32 {
+    /// Rays (lanes) per packet.
+    const N: usize;
     /// One `i32` per ray (instance and triangle ids, below 2^31).
     type Int: Copy;
     /// The first lanes of `x`.
@@ -81,6 +83,7 @@ macro_rules! one_op {
 
 /// Eight rays, AVX2.
 impl PacketLane for __m256 {
+    const N: usize = 8;
     one_op!(
         __m256,
         __m256i,
@@ -144,6 +147,7 @@ impl PacketLane for __m256 {
 
 /// Sixteen rays, AVX-512F.
 impl PacketLane for __m512 {
+    const N: usize = 16;
     one_op!(
         __m512,
         __m512i,
@@ -250,6 +254,7 @@ impl SimdF32 for M256x2 {
 }
 
 impl PacketLane for M256x2 {
+    const N: usize = 16;
     type Int = [__m256i; 2];
     #[inline(always)]
     unsafe fn load(x: &[f32; 16]) -> M256x2 {

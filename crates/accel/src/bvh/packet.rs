@@ -1,14 +1,14 @@
 //! Packet traversal: up to sixteen coherent rays (neighbouring camera samples, or the shadow
 //! rays of neighbouring samples towards one light) walk the instance BVH and the mesh BVHs
-//! together, one ray per lane: eight in one AVX2 register ([`Avx2x8`]), sixteen in two
-//! ([`Avx2x16`]) or in one AVX-512 register (`packet16`). A node is entered when any active ray
+//! together, one ray per lane: eight in one AVX2 register or sixteen in two (`Avx2`), or
+//! sixteen in one AVX-512 register (`packet16`). A node is entered when any active ray
 //! enters it, so the rays share the node fetches, the decisions and the stack; each ray keeps
 //! its own interval and its own closest hit under the same total order as single-ray traversal
 //! ((t, instance, triangle)), and the leaf test is Moller-Trumbore's exact sequence of IEEE
 //! operations, so every ray gets the hit it gets alone, bit for bit.
 //!
 //! A packet whose rays share their direction signs first tests each node as one frustum, eight
-//! children at once ([`Frustum`], exact by monotonicity, over their origins' spread where they
+//! children at once (`Frustum`, exact by monotonicity, over their origins' spread where they
 //! do not share one), and runs the per-ray test only on the children the frustum may enter, or
 //! not at all when the rays lie within about a tenth of a degree of each other ([`NARROW`]: a
 //! pixel's samples).
@@ -424,7 +424,7 @@ pub(super) unsafe fn frustum_then_rays_lanes<L: PacketLane>(
 }
 
 /// The SIMD parts of one packet width, for the traversal all widths share ([`trace`]): eight
-/// rays on AVX2 ([`Avx2x8`]) or sixteen on AVX-512 (`packet16::Avx512x16`). Rays come in and go
+/// or sixteen rays on AVX2 ([`Avx2`]) or sixteen on AVX-512 (`packet16::Avx512x16`). Rays come in and go
 /// out as arrays of 16 lanes, of which the first [`Lanes::N`] are used.
 ///
 /// # Safety
@@ -483,46 +483,43 @@ pub(super) trait Lanes {
     ) -> u32;
 }
 
-/// Eight rays, one per AVX2 lane.
-struct Avx2x8;
+/// Rays on AVX2, one per lane of `L`: eight in one register (`__m256`) or sixteen in two
+/// ([`M256x2`]: a pixel's 4 x 4 samples as one packet, sharing each node's frustum test between
+/// sixteen rays instead of eight).
+struct Avx2<L>(std::marker::PhantomData<L>);
 
-impl Lanes for Avx2x8 {
-    const N: usize = PACKET;
-    type Packet = Packet<__m256>;
-    type Lane = __m256;
+impl<L: PacketLane> Lanes for Avx2<L> {
+    const N: usize = L::N;
+    type Packet = Packet<L>;
+    type Lane = L;
 
     #[inline(always)]
-    unsafe fn packet(
-        o: &[[f32; 16]; 3],
-        d: &[[f32; 16]; 3],
-        tmin: &[f32; 16],
-        active: u32,
-    ) -> Packet<__m256> {
+    unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Packet<L> {
         make_packet(o, d, tmin, active)
     }
 
     #[inline(always)]
-    fn rays(pk: &Packet<__m256>) -> &Rays<__m256> {
+    fn rays(pk: &Packet<L>) -> &Rays<L> {
         &pk.rays
     }
 
     #[inline(always)]
     unsafe fn node<const ANY: bool>(
-        pk: &Packet<__m256>,
+        pk: &Packet<L>,
         n: &WideNode<8>,
-        cull: __m256,
+        cull: L,
         limit: f32,
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32 {
-        frustum_then_rays::<__m256, ANY>(pk, n, cull, limit, active, dist)
+        frustum_then_rays::<L, ANY>(pk, n, cull, limit, active, dist)
     }
 
     #[inline(always)]
     unsafe fn node_lanes(
-        pk: &Packet<__m256>,
+        pk: &Packet<L>,
         n: &WideNode<8>,
-        cull: __m256,
+        cull: L,
         limit: f32,
         active: u32,
         lanes: &mut [u32; 8],
@@ -532,80 +529,14 @@ impl Lanes for Avx2x8 {
 
     #[inline(always)]
     unsafe fn block_few(
-        pk: &Packet<__m256>,
+        pk: &Packet<L>,
         b: &TriBlock,
         tris: u32,
         inst: u32,
-        best: &mut Best<__m256>,
+        best: &mut Best<L>,
         active: u32,
     ) -> u32 {
-        // Eight lanes are few already: triangle by triangle.
-        let (mut hit, mut m) = (0, tris);
-        while m != 0 {
-            hit |= tri_vs_packet(&pk.rays, b, m.trailing_zeros() as usize, inst, best, active & !hit);
-            m &= m - 1;
-        }
-        hit
-    }
-}
-
-/// Sixteen rays on AVX2, in two halves of eight lanes ([`M256x2`]): a pixel's 4 x 4 samples as
-/// one packet, sharing each node's frustum test between sixteen rays instead of eight.
-struct Avx2x16;
-
-impl Lanes for Avx2x16 {
-    const N: usize = 16;
-    type Packet = Packet<M256x2>;
-    type Lane = M256x2;
-
-    #[inline(always)]
-    unsafe fn packet(
-        o: &[[f32; 16]; 3],
-        d: &[[f32; 16]; 3],
-        tmin: &[f32; 16],
-        active: u32,
-    ) -> Packet<M256x2> {
-        make_packet(o, d, tmin, active)
-    }
-
-    #[inline(always)]
-    fn rays(pk: &Packet<M256x2>) -> &Rays<M256x2> {
-        &pk.rays
-    }
-
-    #[inline(always)]
-    unsafe fn node<const ANY: bool>(
-        pk: &Packet<M256x2>,
-        n: &WideNode<8>,
-        cull: M256x2,
-        limit: f32,
-        active: u32,
-        dist: &mut [f32; 8],
-    ) -> u32 {
-        frustum_then_rays::<M256x2, ANY>(pk, n, cull, limit, active, dist)
-    }
-
-    #[inline(always)]
-    unsafe fn node_lanes(
-        pk: &Packet<M256x2>,
-        n: &WideNode<8>,
-        cull: M256x2,
-        limit: f32,
-        active: u32,
-        lanes: &mut [u32; 8],
-    ) -> u32 {
-        frustum_then_rays_lanes(pk, n, cull, limit, active, lanes)
-    }
-
-    #[inline(always)]
-    unsafe fn block_few(
-        pk: &Packet<M256x2>,
-        b: &TriBlock,
-        tris: u32,
-        inst: u32,
-        best: &mut Best<M256x2>,
-        active: u32,
-    ) -> u32 {
+        // A packet of AVX2 lanes is few rays already: triangle by triangle.
         let (mut hit, mut m) = (0, tris);
         while m != 0 {
             hit |= tri_vs_packet(&pk.rays, b, m.trailing_zeros() as usize, inst, best, active & !hit);
@@ -889,7 +820,7 @@ pub fn trace_packet<const ANY: bool>(
         unsafe { super::packet16::trace_packet16::<ANY>(scene, ib, rays, out, tests) };
     } else if rays.len > PACKET && rays.is_narrow(NARROW) {
         // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
-        unsafe { trace_packet_avx2x16::<ANY>(scene, ib, rays, out, tests) };
+        unsafe { trace_packet_avx2::<M256x2, ANY>(scene, ib, rays, out, tests) };
     } else if rays.len > PACKET {
         // Sixteen rays that part ways (a row of pixels, shadow rays of different points) as two
         // packets of eight: in sixteen, each would pay for the nodes the other half enters.
@@ -897,35 +828,25 @@ pub fn trace_packet<const ANY: bool>(
         let mut upper = PacketHits::MISS;
         // SAFETY: as below.
         unsafe {
-            trace_packet_avx2::<ANY>(scene, ib, &lo, out, tests);
-            trace_packet_avx2::<ANY>(scene, ib, &hi, &mut upper, tests);
+            trace_packet_avx2::<__m256, ANY>(scene, ib, &lo, out, tests);
+            trace_packet_avx2::<__m256, ANY>(scene, ib, &hi, &mut upper, tests);
         }
         out.set_upper(&upper);
     } else {
         // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
-        unsafe { trace_packet_avx2::<ANY>(scene, ib, rays, out, tests) };
+        unsafe { trace_packet_avx2::<__m256, ANY>(scene, ib, rays, out, tests) };
     }
     Some(())
 }
 
+/// The AVX2 packets' entry point, eight rays (`L = __m256`) or sixteen (`M256x2`).
 #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-unsafe fn trace_packet_avx2<const ANY: bool>(
+unsafe fn trace_packet_avx2<L: PacketLane, const ANY: bool>(
     scene: &Scene,
     ib: &super::InstanceBvh,
     rays: &PacketRays,
     out: &mut PacketHits,
     tests: &mut u64,
 ) {
-    trace::<Avx2x8, ANY>(scene, ib, rays, out, tests)
-}
-
-#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-unsafe fn trace_packet_avx2x16<const ANY: bool>(
-    scene: &Scene,
-    ib: &super::InstanceBvh,
-    rays: &PacketRays,
-    out: &mut PacketHits,
-    tests: &mut u64,
-) {
-    trace::<Avx2x16, ANY>(scene, ib, rays, out, tests)
+    trace::<Avx2<L>, ANY>(scene, ib, rays, out, tests)
 }
