@@ -12,7 +12,7 @@
 # (`coray export`, written out as a PLY), the same instance transforms, camera and light
 # positions; integrator `direct` with 2 emitter samples and no BSDF samples (two shadow rays
 # per hit, as coray's two lights give), a `stratified` sampler without jitter (cell centres,
-# as coray's), a box filter; timed around `mi.render` after one warm-up render (the JIT's
+# as coray's), a box filter; timed around `mi.render` after two warm-up renders (the JIT's
 # kernels compiled and cached), loading excluded. The BSDF is two-sided, as coray shades both
 # sides (the dragon's triangles face inwards: a one-sided BSDF leaves it black and skips its
 # shadow rays). The shading models differ (Phong with
