@@ -299,3 +299,67 @@ fn broken_files_are_errors_that_say_where() {
     }
     assert!(errors >= cases.len() - 1, "{errors} errors of {} cases", cases.len());
 }
+
+/// `EXT_mesh_gpu_instancing`: a node with 2,000 instances (translations on a grid, turns about
+/// an axis, scales) under a parent's translation gives 2,000 instances of one object, each box
+/// where the independently composed node, translation, rotation and scale put it.
+#[test]
+fn gpu_instancing_gives_an_instance_per_entry() {
+    let n = 2000usize;
+    let mut b = triangle_buffer([0, 1, 2]);
+    b.extend_from_slice(&[0, 0]); // align the instance data to 4 bytes
+    let (mut t, mut r, mut s) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..n {
+        let a = i as f32 * 0.01;
+        t.push([(i % 50) as f32 * 2.0, 0.5, (i / 50) as f32 * 2.0]);
+        r.push([0.0, (a / 2.0).sin(), 0.0, (a / 2.0).cos()]);
+        s.push([1.0 + (i % 3) as f32, 1.0, 0.5]);
+    }
+    let base = b.len();
+    for v in t.iter().flatten().chain(r.iter().flatten()).chain(s.iter().flatten()) {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    let doc = gltf_with(&b, |d| {
+        d["extensionsUsed"] = serde_json::json!(["EXT_mesh_gpu_instancing"]);
+        d["nodes"] = serde_json::json!([
+            {"children": [1], "translation": [10.0, -3.0, 0.0]},
+            {"mesh": 0, "extensions": {"EXT_mesh_gpu_instancing": {"attributes": {"TRANSLATION": 2, "ROTATION": 3, "SCALE": 4}}}}
+        ]);
+        let views = d["bufferViews"].as_array_mut().unwrap();
+        views.push(serde_json::json!({"buffer": 0, "byteOffset": base, "byteLength": 12 * n}));
+        views.push(serde_json::json!({"buffer": 0, "byteOffset": base + 12 * n, "byteLength": 16 * n}));
+        views.push(serde_json::json!({"buffer": 0, "byteOffset": base + 28 * n, "byteLength": 12 * n}));
+        let accs = d["accessors"].as_array_mut().unwrap();
+        accs.push(serde_json::json!({"bufferView": 2, "componentType": 5126, "count": n, "type": "VEC3"}));
+        accs.push(serde_json::json!({"bufferView": 3, "componentType": 5126, "count": n, "type": "VEC4"}));
+        accs.push(serde_json::json!({"bufferView": 4, "componentType": 5126, "count": n, "type": "VEC3"}));
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("instanced.gltf");
+    std::fs::write(&p, &doc).unwrap();
+    let scene = read_gltf(&p).unwrap();
+    assert_eq!(scene.objects.len(), 1);
+    assert_eq!(scene.instances.len(), n);
+    let parent = node_matrix(&serde_json::json!({"translation": [10.0, -3.0, 0.0]}));
+    let tri = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+    for (i, (obj, world)) in scene.instances.iter().enumerate() {
+        let local = node_matrix(&serde_json::json!({"translation": t[i], "rotation": r[i], "scale": s[i]}));
+        let m = mul(&parent, &local);
+        let want = Aabb::from_points(tri.iter().map(|v: &[f64; 3]| {
+            let w: Vec<f64> =
+                (0..3).map(|row| (0..3).map(|c| m[c][row] * v[c]).sum::<f64>() + m[3][row]).collect();
+            Vec3::new(w[0] as f32, w[1] as f32, w[2] as f32)
+        }));
+        let got = Aabb::from_points(
+            scene.objects[*obj].1.meshes[0].positions.iter().map(|p| world.apply_point(*p)),
+        );
+        assert!(close(&got, &want), "instance {i}: {got:?} against {want:?}");
+    }
+    // Accessors of different counts are an error naming the extension.
+    let bad = String::from_utf8(doc)
+        .unwrap()
+        .replace(&format!("\"count\":{n},\"type\":\"VEC4\""), "\"count\":7,\"type\":\"VEC4\"");
+    std::fs::write(&p, bad).unwrap();
+    let e = read_gltf(&p).unwrap_err().to_string();
+    assert!(e.contains("EXT_mesh_gpu_instancing") && e.contains("counts differ"), "{e}");
+}

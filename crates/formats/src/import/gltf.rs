@@ -8,7 +8,8 @@
 //! never a panic or an allocation larger than the file.
 //!
 //! A glTF mesh becomes one object (one mesh per triangle primitive, each with its material);
-//! every node that uses it becomes an instance. What our shading cannot show (textures,
+//! every node that uses it becomes an instance (one per entry where it has
+//! `EXT_mesh_gpu_instancing`). What our shading cannot show (textures,
 //! transparency, light falloff, spot cones) is listed once in the warnings.
 
 use super::{ImportedMesh, ImportedModel};
@@ -80,7 +81,10 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
         }
     }
     for ext in doc.extensions_used() {
-        if !matches!(ext, "KHR_lights_punctual" | "KHR_materials_emissive_strength") {
+        if !matches!(
+            ext,
+            "KHR_lights_punctual" | "KHR_materials_emissive_strength" | "EXT_mesh_gpu_instancing"
+        ) {
             warnings.insert(format!("extension {ext} is ignored"));
         }
     }
@@ -123,15 +127,27 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
                 });
             }
             if let Some(Some(obj)) = object_of[k] {
-                if world.inverse().is_none() {
-                    warnings.insert(format!("{at}: a singular transform; its mesh is left out"));
-                } else {
-                    for m in &out.objects[obj].1.meshes {
-                        for p in &m.positions {
-                            out.bounds.extend(world.apply_point(*p));
-                        }
+                // EXT_mesh_gpu_instancing: one instance per entry of its accessors, each in the
+                // node's space; else the node's own.
+                let places = match instancing(path, doc, &node, &buffers, &at)? {
+                    Some(locals) => locals.into_iter().map(|l| world * l).collect(),
+                    None => vec![world],
+                };
+                let mesh_box = Aabb::from_points(
+                    out.objects[obj].1.meshes.iter().flat_map(|m| m.positions.iter().copied()),
+                );
+                let mut singular = 0usize;
+                for place in places {
+                    if place.inverse().is_none() {
+                        singular += 1;
+                        continue;
                     }
-                    out.instances.push((obj, world));
+                    out.bounds = out.bounds.union(&place.apply_aabb(&mesh_box));
+                    out.instances.push((obj, place));
+                }
+                if singular > 0 {
+                    warnings
+                        .insert(format!("{at}: {singular} instances with a singular transform are left out"));
                 }
             }
         }
@@ -158,6 +174,65 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
     }
     out.warnings = warnings.into_iter().collect();
     Ok(out)
+}
+
+/// The local transforms of a node's `EXT_mesh_gpu_instancing` instances (its `TRANSLATION`,
+/// `ROTATION` and `SCALE` accessors, float; each missing one the identity), or `None` where the
+/// node has none.
+fn instancing(
+    path: &Path,
+    doc: &gltf::Document,
+    node: &gltf::Node,
+    buffers: &[Vec<u8>],
+    at: &str,
+) -> Result<Option<Vec<Transform>>> {
+    let Some(ext) = node.extension_value("EXT_mesh_gpu_instancing") else {
+        return Ok(None);
+    };
+    let at = format!("{at}.extensions.EXT_mesh_gpu_instancing");
+    let err = |what: String| Error::in_file(path, format!("{at}: {what}"));
+    let attrs =
+        ext.get("attributes").and_then(|a| a.as_object()).ok_or_else(|| err("no attributes".into()))?;
+    let read = |name: &str, dims: Dimensions| -> Result<Option<Vec<[f32; 4]>>> {
+        let Some(v) = attrs.get(name) else { return Ok(None) };
+        let index = v.as_u64().ok_or_else(|| err(format!("{name} is not an accessor index")))? as usize;
+        let acc = doc.accessors().nth(index).ok_or_else(|| err(format!("{name}: no accessor {index}")))?;
+        let at = format!("{at}.attributes.{name}");
+        if acc.data_type() != DataType::F32 || acc.dimensions() != dims {
+            return Err(Error::in_file(
+                path,
+                format!("{at} (accessor {index}): expected {dims:?} of FLOAT (quantized instances are not supported)"),
+            ));
+        }
+        let f = |b: &[u8], k: usize| f32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]]);
+        let n = dims.multiplicity();
+        Ok(Some(
+            elements(path, &acc, buffers, &at)?
+                .into_iter()
+                .map(|e| std::array::from_fn(|k| if k < n { f(e, k) } else { 0.0 }))
+                .collect(),
+        ))
+    };
+    let t = read("TRANSLATION", Dimensions::Vec3)?;
+    let r = read("ROTATION", Dimensions::Vec4)?;
+    let s = read("SCALE", Dimensions::Vec3)?;
+    let counts: Vec<usize> = [&t, &r, &s].iter().filter_map(|a| a.as_ref().map(Vec::len)).collect();
+    let Some(&n) = counts.first() else { return Err(err("none of TRANSLATION, ROTATION, SCALE".into())) };
+    if counts.iter().any(|&c| c != n) {
+        return Err(err(format!("its accessors' counts differ ({counts:?})")));
+    }
+    Ok(Some(
+        (0..n)
+            .map(|i| {
+                let tr = t.as_ref().map_or([0.0; 3], |t| [t[i][0], t[i][1], t[i][2]]);
+                let rot = r.as_ref().map_or([0.0, 0.0, 0.0, 1.0], |r| r[i]);
+                let sc = s.as_ref().map_or([1.0; 3], |s| [s[i][0], s[i][1], s[i][2]]);
+                let cols =
+                    gltf::scene::Transform::Decomposed { translation: tr, rotation: rot, scale: sc }.matrix();
+                Transform::from_rows(std::array::from_fn(|r| std::array::from_fn(|c| cols[c][r] as f64)))
+            })
+            .collect(),
+    ))
 }
 
 /// A `KHR_lights_punctual` light as our point light: point and spot lights at their node's
