@@ -276,7 +276,22 @@ fn broken_files_are_errors_that_say_where() {
             }),
             "",
         ),
-        ("truncated GLB", b"glTF\x02\x00\x00\x00\xff\xff\x00\x00".to_vec(), "not a valid glTF"),
+        ("truncated GLB", b"glTF\x02\x00\x00\x00\xff\xff\x00\x00".to_vec(), "byte 8: GLB length 65535"),
+        (
+            "GLB length below its header",
+            b"glTF\x02\x00\x00\x00\x06\x00\x00\x00JSON".to_vec(),
+            "byte 8: GLB length 6",
+        ),
+        ("GLB version 1", b"glTF\x01\x00\x00\x00\x0c\x00\x00\x00".to_vec(), "GLB version 1"),
+        // The gltf crate's validation indexed this one without a check (a panic, found by the
+        // mutation test); the importer checks it first.
+        (
+            "POSITION naming no accessor",
+            gltf_with(&good, |d| {
+                d.as_object_mut().unwrap().remove("accessors");
+            }),
+            "accessor 0 does not exist",
+        ),
     ];
     let mut errors = 0;
     for (what, bytes, says) in &cases {

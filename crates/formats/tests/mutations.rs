@@ -116,6 +116,11 @@ fn parsers_never_panic_on_mutated_input() {
     run("hdfb", 8, 20000, &coray_formats::hdfb::hdfb_to_bytes(&img), |b| {
         let _ = coray_formats::hdfb::parse_hdfb(p, b);
     });
+    // A self-contained glTF (its buffer a data: URI): a node tree, an indexed triangle.
+    let gltf = br#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "children": [1]}, {"mesh": 0, "translation": [1, 2, 3]}], "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}], "buffers": [{"uri": "data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAAAAABAAIA", "byteLength": 42}], "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}, {"buffer": 0, "byteOffset": 36, "byteLength": 6}], "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]}, {"bufferView": 1, "componentType": 5123, "count": 3, "type": "SCALAR"}]}"#;
+    run("gltf", 10, 5000, gltf, |b| {
+        let _ = coray_formats::import::gltf::parse_gltf(p, b);
+    });
     let raw: Vec<u8> = [1f32; 16].iter().flat_map(|v| v.to_le_bytes()).collect();
     run("npy", 9, 20000, &coray_formats::npy::npy_bytes("<f4", &[2, 8], &raw), |b| {
         let _ = coray_formats::npy::parse_npy_f32(p, b, 8);

@@ -60,14 +60,85 @@ pub fn read_gltf(path: &Path) -> Result<ImportedScene> {
 /// [`read_gltf`] on the file's bytes; `path` names it in errors and anchors its external
 /// buffers.
 pub fn parse_gltf(path: &Path, bytes: &[u8]) -> Result<ImportedScene> {
-    let gltf = gltf::Gltf::from_slice(bytes)
-        .map_err(|e| Error::in_file(path, format!("not a valid glTF 2.0 file: {e}")))?;
-    // The crate's accessors trust the document it validated; a panic in it on a file it let
-    // through is still an error here, not a crash.
-    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| flatten(path, &gltf))) {
-        Ok(r) => r,
-        Err(_) => Err(Error::in_file(path, "the glTF reader failed on a malformed document")),
+    // The crate's validation indexes some references before checking them (a primitive's
+    // POSITION accessor), and its accessors trust what it validated: those references are
+    // checked first, and a panic in the crate on a file it let through is still an error here,
+    // not a crash (nor a message on stderr).
+    if bytes.starts_with(b"glTF") {
+        // The GLB header, checked before the crate subtracts its own size from its length.
+        let word =
+            |k: usize| bytes.get(4 * k..4 * k + 4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]));
+        match (word(1), word(2)) {
+            (Some(2), Some(len)) if (12..=bytes.len() as u64).contains(&(len as u64)) => {}
+            (Some(2), Some(len)) => {
+                return Err(Error::at_byte(
+                    path,
+                    8,
+                    format!("GLB length {len}: the file has {} bytes", bytes.len()),
+                ))
+            }
+            (Some(v), Some(_)) => {
+                return Err(Error::at_byte(path, 4, format!("GLB version {v}: expected 2")))
+            }
+            _ => return Err(Error::at_byte(path, 0, "a GLB header needs 12 bytes")),
+        }
     }
+    let raw = quietly(|| gltf::Gltf::from_slice_without_validation(bytes));
+    if let Some(Ok(raw)) = &raw {
+        let json = raw.document.as_json();
+        for (m, mesh) in json.meshes.iter().enumerate() {
+            for (k, prim) in mesh.primitives.iter().enumerate() {
+                for (semantic, acc) in &prim.attributes {
+                    if acc.value() >= json.accessors.len() {
+                        return Err(Error::in_file(
+                            path,
+                            format!(
+                                "meshes[{m}].primitives[{k}].attributes.{semantic:?}: accessor {} does not exist ({} accessors)",
+                                acc.value(),
+                                json.accessors.len()
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    let failed = || Error::in_file(path, "the glTF reader failed on a malformed document");
+    let gltf = quietly(|| gltf::Gltf::from_slice(bytes))
+        .ok_or_else(failed)?
+        .map_err(|e| Error::in_file(path, format!("not a valid glTF 2.0 file: {e}")))?;
+    quietly(|| flatten(path, &gltf)).ok_or_else(failed)?
+}
+
+#[cfg(not(fuzzing))]
+thread_local! {
+    /// Set while [`quietly`] runs on this thread: its panics print nothing.
+    static QUIET: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// `f()`, or `None` if it panicked, without the panic's message (the default hook's, kept for
+/// every other panic).
+#[cfg(not(fuzzing))]
+fn quietly<T>(f: impl FnOnce() -> T) -> Option<T> {
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !QUIET.with(|q| q.get()) {
+                previous(info);
+            }
+        }));
+    });
+    let was = QUIET.with(|q| q.replace(true));
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    QUIET.with(|q| q.set(was));
+    r.ok()
+}
+
+/// Under the fuzzer (`--cfg fuzzing`) a panic is what it looks for: let it through.
+#[cfg(fuzzing)]
+fn quietly<T>(f: impl FnOnce() -> T) -> Option<T> {
+    Some(f())
 }
 
 /// Walks the default scene (or the first) and reads what it uses.
