@@ -1,12 +1,13 @@
-//! `coray import`: a glTF 2.0 scene into our formats. Each glTF mesh goes through meshconv's
+//! `coray import`: a glTF 2.0 or pbrt-v4 scene into our formats. Each of its objects (a glTF
+//! mesh; a pbrt object definition, and pbrt's shapes outside any as one) goes through meshconv's
 //! pipeline (an `.object`, mesh blobs and stored BVHs); the scene file places one instance per
-//! node that uses it (its world transform as a `matrix`), with the file's lights (or one beside
-//! the camera); the view is the file's first camera (or `--camera N`), else one framing the
-//! scene.
+//! node or `ObjectInstance` (its world transform as a `matrix`), with the file's lights (or two
+//! beside the camera); the view is the file's first camera (or `--camera N`), else one framing
+//! the scene.
 
 use anyhow::{bail, Context, Result};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
-use coray_formats::import::gltf::{place_directional, read_gltf};
+use coray_formats::import::read_scene;
 use coray_formats::scene::{write_scene, InstanceDef, LightDef, ResourceDef, SceneDef};
 use coray_formats::view::{write_view, ViewDef};
 use coray_formats::{TransformChain, TransformOp};
@@ -20,7 +21,14 @@ pub struct ImportArgs<'a> {
     pub output: &'a Path,
     pub camera: Option<usize>,
     pub size: Option<(u32, u32)>,
-    pub multisample: u32,
+    /// The multisample level; `None`: the one nearest the file's samples per pixel, else 1.
+    pub multisample: Option<u32>,
+}
+
+/// The multisample level (1, 4 or 16 samples per pixel) nearest `spp` on a log scale.
+pub fn nearest_multisample(spp: u32) -> u32 {
+    let l = (spp.max(1) as f64).log2();
+    (0..3u32).min_by(|&a, &b| (l - 2.0 * a as f64).abs().total_cmp(&(l - 2.0 * b as f64).abs())).unwrap_or(1)
 }
 
 /// The matrix op of a transform (its rows rounded to `f32`).
@@ -45,15 +53,11 @@ fn file_name(name: &str, used: &mut std::collections::HashSet<String>) -> String
 
 pub fn import(a: &ImportArgs) -> Result<()> {
     let t0 = Instant::now();
-    let ext = a.input.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    if !matches!(ext.as_deref(), Some("gltf" | "glb")) {
-        bail!("{}: expected a .gltf or .glb file (pbrt-v4 import is not written yet)", a.input.display());
-    }
-    if a.multisample > 2 {
+    if a.multisample.is_some_and(|m| m > 2) {
         bail!("--multisample must be 0, 1 or 2");
     }
-    let mut scene = read_gltf(a.input)?;
-    place_directional(&mut scene);
+    let mut scene = read_scene(a.input)?;
+    scene.place_distant_lights();
     for w in &scene.warnings {
         eprintln!("coray: warning: {w}");
     }
@@ -98,24 +102,38 @@ pub fn import(a: &ImportArgs) -> Result<()> {
     }
     // The view: a camera of the file, else one framing the bounds from +z.
     let (c, r) = (scene.bounds.center(), 0.5 * scene.bounds.extent().length().max(1e-6));
-    let (world_from_camera, fov, aspect, near) = match (a.camera, scene.cameras.first()) {
-        (Some(k), _) => {
-            let Some(cam) = scene.cameras.get(k) else {
-                bail!("--camera {k}: the scene has {} perspective cameras", scene.cameras.len());
-            };
-            (cam.world_from_camera, cam.yfov_degrees, cam.aspect, cam.znear)
-        }
-        (None, Some(cam)) => (cam.world_from_camera, cam.yfov_degrees, cam.aspect, cam.znear),
-        (None, None) => {
-            let fov = 50f32;
-            let dist = r / (fov.to_radians() * 0.5).sin();
-            (Transform::translate(c + Vec3::new(0.0, 0.0, dist)), fov, None, dist * 1e-3)
-        }
+    let camera = match (a.camera, scene.cameras.first()) {
+        (Some(k), _) => match scene.cameras.get(k) {
+            Some(cam) => Some(cam),
+            None => bail!("--camera {k}: the scene has {} perspective cameras", scene.cameras.len()),
+        },
+        (None, cam) => cam,
     };
-    let (width, height) = a.size.unwrap_or_else(|| {
+    let aspect = camera.and_then(|c| c.aspect);
+    let (width, height) = a.size.or(scene.resolution).unwrap_or_else(|| {
         let aspect = aspect.filter(|x| x.is_finite() && *x > 0.05 && *x < 20.0).unwrap_or(4.0 / 3.0);
         (800, ((800.0 / aspect).round() as u32).clamp(1, 16384))
     });
+    let (world_from_camera, fov, near) = match camera {
+        Some(cam) => (cam.world_from_camera, cam.yfov_degrees(width, height), cam.znear),
+        None => {
+            let fov = 50f32;
+            let dist = r / (fov.to_radians() * 0.5).sin();
+            (Transform::translate(c + Vec3::new(0.0, 0.0, dist)), fov, dist * 1e-3)
+        }
+    };
+    let multisample = match (a.multisample, scene.samples_per_pixel) {
+        (Some(m), _) => m,
+        (None, Some(spp)) => {
+            let m = nearest_multisample(spp);
+            eprintln!(
+                "coray: {spp} samples per pixel asked for: the view takes {} (multisample {m})",
+                1 << (2 * m)
+            );
+            m
+        }
+        (None, None) => 1,
+    };
     let eye = world_from_camera.apply_point(Vec3::ZERO);
     // Without lights of its own, the scene is lit from beside the camera and from above.
     if scene.lights.is_empty() {
@@ -139,7 +157,7 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         height,
         fov: fov.clamp(0.1, 179.0),
         near: near.max(0.0),
-        multisample: a.multisample,
+        multisample,
         camera: TransformChain::new(vec![matrix(&world_from_camera), TransformOp::Invert]),
         output: Some(format!("{stem}.png")),
         output_path: None,

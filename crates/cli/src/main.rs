@@ -84,7 +84,8 @@ enum Cmd {
         #[arg(long)]
         no_bvh: bool,
     },
-    /// Import a glTF 2.0 scene (.gltf or .glb): one .object per mesh, DIR/NAME.scene with its
+    /// Import a glTF 2.0 (.gltf, .glb) or pbrt-v4 (.pbrt) scene: one .object per mesh (pbrt: per
+    /// object definition, and one for the shapes outside them), DIR/NAME.scene with its
     /// instances and lights, DIR/NAME.view from its camera.
     Import {
         input: PathBuf,
@@ -95,12 +96,14 @@ enum Cmd {
         /// the first; without one, a camera framing the scene).
         #[arg(long)]
         camera: Option<usize>,
-        /// The view's image size, WxH (default: 800 wide at the camera's aspect ratio).
+        /// The view's image size, WxH (default: pbrt's Film resolution; else 800 wide at the
+        /// camera's aspect ratio).
         #[arg(long, value_parser = parse_size)]
         size: Option<(u32, u32)>,
-        /// The view's multisample level: 0, 1 or 2 (1, 4 or 16 samples per pixel).
-        #[arg(long, default_value_t = 1)]
-        multisample: u32,
+        /// The view's multisample level: 0, 1 or 2 (1, 4 or 16 samples per pixel; default:
+        /// the nearest to pbrt's Sampler "pixelsamples", else 1).
+        #[arg(long)]
+        multisample: Option<u32>,
     },
     /// Render a scene with the direct tracer (the thesis's rt).
     #[command(alias = "rt")]

@@ -611,3 +611,133 @@ fn gltf_import_renders_as_the_hand_written_scene() {
     let differing = direct.iter().zip(&by_hand).filter(|(a, b)| (**a - **b).abs() > 1e-3).count();
     assert!(differing * 200 < direct.len(), "{differing} of {} values differ", direct.len());
 }
+
+/// `coray import` on a pbrt-v4 scene that is not symmetric (a red square at world +x, an
+/// instanced grey one at upper -x, seen from +z): pbrt's camera is left-handed, so world +x
+/// shows on the image's left, as pbrt renders it. The scene renders with both structures and
+/// the deferred tracer to one image, which is that of the same scene written by hand in our
+/// XML.
+#[test]
+fn pbrt_import_renders_as_pbrt_and_as_the_hand_written_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let src = d.join("asym.pbrt");
+    std::fs::write(
+        &src,
+        r#"LookAt 0 0 6  0 0 0  0 1 0
+Camera "perspective" "float fov" 40
+Film "rgb" "integer xresolution" 64 "integer yresolution" 48
+Sampler "independent" "integer pixelsamples" 1
+WorldBegin
+LightSource "point" "point3 from" [0 0 6] "rgb I" [2 2 2]
+ObjectBegin "sq"
+  Shape "bilinearmesh" "point3 P" [0 0 0  1 0 0  0 1 0  1 1 0]
+ObjectEnd
+AttributeBegin
+  Material "diffuse" "rgb reflectance" [0.9 0.1 0.1]
+  Shape "trianglemesh" "point3 P" [1 -0.5 0  2 -0.5 0  2 0.5 0  1 0.5 0] "integer indices" [0 1 2  0 2 3]
+AttributeEnd
+AttributeBegin
+  Translate -2 0.5 0
+  ObjectInstance "sq"
+AttributeEnd
+"#,
+    )
+    .unwrap();
+    let out = d.join("imp");
+    let log = CORAY.ok(&["import", s(&src), "-o", s(&out)]);
+    assert!(log.contains("2 meshes (4 triangles), 2 instances"), "{log}");
+    assert!(log.contains("1 samples per pixel asked for: the view takes 1 (multisample 0)"), "{log}");
+    let (scene, view) = (out.join("asym.scene"), out.join("asym.view"));
+    let render = |scene: &Path, view: &Path, name: &str, extra: &[&str]| {
+        let o = d.join(name);
+        let mut args = vec!["render", "-s", s(scene), "-v", s(view), "-o", s(&o)];
+        args.extend_from_slice(extra);
+        CORAY.ok(&args);
+        let img = coray_formats::hdfb::read_hdfb(&o).unwrap();
+        assert_eq!((img.width, img.height), (64, 48));
+        img.data
+    };
+    let direct = render(&scene, &view, "bvh.hdfb", &[]);
+    assert_eq!(direct, render(&scene, &view, "grid.hdfb", &["--accel", "grid"]));
+    assert_eq!(direct, render(&scene, &view, "deferred.hdfb", &["--deferred"]));
+    // Red pixels (the square at world +x) on the left; grey ones (the instance at world -x,
+    // above the middle) on the right, in the upper half.
+    let (mut red, mut grey) = (Vec::new(), Vec::new());
+    for (k, p) in direct.chunks(3).enumerate() {
+        let (x, y) = ((k % 64) as f32, (k / 64) as f32);
+        if p[0] > 0.2 && p[1] < 0.3 * p[0] {
+            red.push((x, y));
+        } else if p[0] > 0.2 && (p[0] - p[1]).abs() < 0.01 {
+            grey.push((x, y));
+        }
+    }
+    let mean = |v: &[(f32, f32)]| {
+        let n = v.len().max(1) as f32;
+        (v.iter().map(|p| p.0).sum::<f32>() / n, v.iter().map(|p| p.1).sum::<f32>() / n)
+    };
+    assert!(red.len() > 30 && grey.len() > 30, "{} red, {} grey pixels", red.len(), grey.len());
+    let ((rx, ry), (gx, gy)) = (mean(&red), mean(&grey));
+    assert!(rx < 28.0 && gx > 36.0, "red at x {rx}, grey at x {gx}: the image is mirrored");
+    assert!(gy < ry && gy < 24.0, "grey at y {gy}, red at y {ry}");
+    // The same scene by hand: the imported objects, the instance as a translation, and a
+    // camera at +z whose x axis is world -x (pbrt's LookAt).
+    let hand_scene = out.join("hand.scene");
+    std::fs::write(
+        &hand_scene,
+        "<scene><resource rel=\"object\" id=\"sq\" source=\"sq.object\"/>\
+         <resource rel=\"object\" id=\"w\" source=\"world.object\"/>\
+         <instance rsrc=\"sq\"><transform type=\"translate\" x=\"-2\" y=\"0.5\" z=\"0\"/></instance>\
+         <instance rsrc=\"w\"/>\
+         <light><position x=\"0\" y=\"0\" z=\"6\"/><color name=\"ambient\" r=\"0.05\" g=\"0.05\" b=\"0.05\"/>\
+         <color name=\"diffuse\" r=\"1\" g=\"1\" b=\"1\"/><color name=\"specular\" r=\"1\" g=\"1\" b=\"1\"/></light></scene>",
+    )
+    .unwrap();
+    let hand_view = out.join("hand.view");
+    std::fs::write(
+        &hand_view,
+        "<view><buffer width=\"64\" height=\"48\"/><camera fov=\"40\" near=\"0\" multisample=\"0\">\
+         <transform type=\"scale\" x=\"-1\" y=\"1\" z=\"1\"/><transform type=\"translate\" x=\"0\" y=\"0\" z=\"6\"/>\
+         <transform type=\"invert\"/></camera></view>",
+    )
+    .unwrap();
+    let by_hand = render(&hand_scene, &hand_view, "hand.hdfb", &[]);
+    let differing = direct.iter().zip(&by_hand).filter(|(a, b)| (**a - **b).abs() > 1e-3).count();
+    assert!(differing * 200 < direct.len(), "{differing} of {} values differ", direct.len());
+}
+
+/// The glTF counterpart of the pbrt test above: glTF's camera space is right-handed (looking
+/// down -z, +x right), so a red triangle at world +x seen from +z shows on the image's right.
+#[test]
+fn gltf_import_is_not_mirrored() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let src = d.join("asym.gltf");
+    std::fs::write(
+        &src,
+        r#"{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+  "nodes": [{"mesh": 0}, {"camera": 0, "translation": [0, 0, 6]}],
+  "cameras": [{"type": "perspective", "perspective": {"yfov": 0.7, "aspectRatio": 1.3333, "znear": 0.1}}],
+  "materials": [{"pbrMetallicRoughness": {"baseColorFactor": [0.9, 0.1, 0.1, 1], "metallicFactor": 0}}],
+  "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "material": 0}]}],
+  "buffers": [{"uri": "data:application/octet-stream;base64,AACAPwAAAL8AAAAAAAAAQAAAAL8AAAAAAADAPwAAAD8AAAAA", "byteLength": 36}],
+  "bufferViews": [{"buffer": 0, "byteLength": 36}],
+  "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [1, -0.5, 0], "max": [2, 0.5, 0]}]}"#,
+    )
+    .unwrap();
+    let out = d.join("imp");
+    CORAY.ok(&["import", s(&src), "-o", s(&out), "--size", "64x48", "--multisample", "0"]);
+    let o = d.join("a.hdfb");
+    CORAY.ok(&["render", "-s", s(&out.join("asym.scene")), "-v", s(&out.join("asym.view")), "-o", s(&o)]);
+    let img = coray_formats::hdfb::read_hdfb(&o).unwrap();
+    let red: Vec<f32> = img
+        .data
+        .chunks(3)
+        .enumerate()
+        .filter(|(_, p)| p[0] > 0.2 && p[1] < 0.3 * p[0])
+        .map(|(k, _)| (k % 64) as f32)
+        .collect();
+    assert!(red.len() > 20, "{} red pixels", red.len());
+    let x = red.iter().sum::<f32>() / red.len() as f32;
+    assert!(x > 36.0, "red at x {x}: the image is mirrored");
+}

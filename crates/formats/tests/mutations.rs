@@ -121,6 +121,33 @@ fn parsers_never_panic_on_mutated_input() {
     run("gltf", 10, 5000, gltf, |b| {
         let _ = coray_formats::import::gltf::parse_gltf(p, b);
     });
+    // A pbrt-v4 scene touching most directives (its includes resolve nowhere).
+    let pbrt = br#"LookAt 0 0 5  0 0 0  0 1 0
+Camera "perspective" "float fov" [ 45 ]
+Film "rgb" "integer xresolution" 64 "integer yresolution" 48
+WorldBegin
+LightSource "point" "point3 from" [1 2 3] "blackbody I" 5000
+MakeNamedMaterial "m" "string type" "coateddiffuse" "rgb reflectance" [0.5 0.2 0.1]
+Texture "t" "spectrum" "constant" "rgb value" [0 0 1]
+AttributeBegin
+  Translate 1 2 3 Rotate 30 0 1 0 Scale 2 2 2
+  NamedMaterial "m"
+  AreaLightSource "diffuse" "rgb L" [4 4 4]
+  Shape "trianglemesh" "point3 P" [0 0 0 1 0 0 0 1 0 1 1 0] "integer indices" [0 1 2 2 1 3] "normal N" [0 0 1 0 0 1 0 0 1 0 0 1]
+AttributeEnd
+ObjectBegin "o"
+  Material "diffuse" "texture reflectance" "t"
+  Shape "bilinearmesh" "point3 P" [0 0 0 1 0 0 0 1 0 1 1 0]
+ObjectEnd
+ConcatTransform [1 0 0 0 0 1 0 0 0 0 1 0 5 6 7 1]
+ObjectInstance "o"
+Shape "sphere"
+"#;
+    let seed = coray_formats::import::pbrt::parse_pbrt(Path::new("/nonexistent/m.pbrt"), pbrt).unwrap();
+    assert_eq!((seed.objects.len(), seed.instances.len()), (2, 2));
+    run("pbrt", 11, 5000, pbrt, |b| {
+        let _ = coray_formats::import::pbrt::parse_pbrt(Path::new("/nonexistent/m.pbrt"), b);
+    });
     let raw: Vec<u8> = [1f32; 16].iter().flat_map(|v| v.to_le_bytes()).collect();
     run("npy", 9, 20000, &coray_formats::npy::npy_bytes("<f4", &[2, 8], &raw), |b| {
         let _ = coray_formats::npy::parse_npy_f32(p, b, 8);

@@ -12,6 +12,7 @@
 //! `EXT_mesh_gpu_instancing`). What our shading cannot show (textures,
 //! transparency, light falloff, spot cones) is listed once in the warnings.
 
+use super::scene::{FovAxis, ImportedCamera, ImportedScene};
 use super::{ImportedMesh, ImportedModel};
 use crate::object::Material;
 use crate::scene::LightDef;
@@ -24,33 +25,6 @@ use std::path::Path;
 
 /// The largest glTF file (or external buffer) read.
 pub const MAX_GLTF_BYTES: u64 = 1 << 33;
-
-/// A camera of the scene, placed by its node.
-#[derive(Clone, Debug)]
-pub struct ImportedCamera {
-    pub name: String,
-    pub world_from_camera: Transform,
-    /// The vertical field of view in degrees.
-    pub yfov_degrees: f32,
-    /// Width over height, where the file gives it.
-    pub aspect: Option<f32>,
-    pub znear: f32,
-}
-
-/// A glTF scene, flattened.
-#[derive(Clone, Debug, Default)]
-pub struct ImportedScene {
-    /// Per glTF mesh with triangles: its name and its primitives as meshes.
-    pub objects: Vec<(String, ImportedModel)>,
-    /// `(object, world_from_object)` per node that places a mesh.
-    pub instances: Vec<(usize, Transform)>,
-    pub cameras: Vec<ImportedCamera>,
-    /// The lights as point lights (directional ones far away against their direction).
-    pub lights: Vec<LightDef>,
-    /// The world bounds of the instances.
-    pub bounds: Aabb,
-    pub warnings: Vec<String>,
-}
 
 /// Reads a `.gltf` or `.glb` file and the buffers it names.
 pub fn read_gltf(path: &Path) -> Result<ImportedScene> {
@@ -227,7 +201,8 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
                 gltf::camera::Projection::Perspective(p) => out.cameras.push(ImportedCamera {
                     name: cam.name().map(str::to_owned).unwrap_or_else(|| format!("camera{}", cam.index())),
                     world_from_camera: world,
-                    yfov_degrees: p.yfov().to_degrees(),
+                    fov_degrees: p.yfov().to_degrees(),
+                    fov_axis: FovAxis::Vertical,
                     aspect: p.aspect_ratio(),
                     znear: p.znear(),
                 }),
@@ -308,7 +283,7 @@ fn instancing(
 
 /// A `KHR_lights_punctual` light as our point light: point and spot lights at their node's
 /// position, directional ones placed far away against their direction once the bounds are
-/// known (here: at the node, marked for [`place_directional`]).
+/// known ([`ImportedScene::place_distant_lights`]).
 fn read_light(
     light: &gltf::khr_lights_punctual::Light,
     world: &Transform,
@@ -327,10 +302,10 @@ fn read_light(
     let kind = light.kind();
     let position = match kind {
         Kind::Directional => {
-            // Far along +z of the node (the light shines down -z), placed by the bounds later.
+            // Towards +z of the node (the light shines down -z), placed by the bounds later.
             let dir = world.apply_vector(Vec3::new(0.0, 0.0, 1.0)).normalized();
             warnings.insert("directional lights become point lights far away against their direction".into());
-            out.lights.push(LightDef { position: dir * f32::INFINITY, ..lightdef(color) });
+            out.distant.push((dir, lightdef(color)));
             return;
         }
         Kind::Spot { .. } => {
@@ -344,23 +319,6 @@ fn read_light(
 
 fn lightdef(color: Vec3) -> LightDef {
     LightDef { position: Vec3::ZERO, ambient: color * 0.05, diffuse: color, specular: color }
-}
-
-/// Gives directional lights (their position an infinite direction) a place: at ten times the
-/// scene's radius from its centre, against their direction.
-pub fn place_directional(scene: &mut ImportedScene) {
-    let (c, r) = (scene.bounds.center(), scene.bounds.extent().length().max(1e-3));
-    for l in &mut scene.lights {
-        if !l.position.is_finite() {
-            let dir = Vec3::new(
-                l.position.x.signum() * (l.position.x.is_infinite() as u8 as f32),
-                l.position.y.signum() * (l.position.y.is_infinite() as u8 as f32),
-                l.position.z.signum() * (l.position.z.is_infinite() as u8 as f32),
-            );
-            let dir = if dir == Vec3::ZERO { Vec3::new(0.0, 1.0, 0.0) } else { dir.normalized() };
-            l.position = c + dir * (10.0 * r);
-        }
-    }
 }
 
 /// The bytes of every buffer: the GLB's `BIN` chunk, a `data:` URI, or a file beside the glTF.

@@ -1,11 +1,17 @@
 //! Importers for common mesh formats: `.3ds` (chunk reader written here), `.obj` with `.mtl`,
-//! and `.ply` (ASCII and binary); and for whole scenes, glTF 2.0 ([`gltf`]). Each returns an [`ImportedModel`]; each error names the file
-//! and the line or byte offset. The readers bound their allocations by the input's size.
+//! and `.ply` (ASCII and binary, gzipped too) each return an [`ImportedModel`]; whole scenes,
+//! glTF 2.0 ([`gltf`]) and pbrt-v4 ([`pbrt`]), an [`ImportedScene`] ([`read_scene`] takes
+//! either). Each error names the file and the line, byte offset or JSON path. The readers bound
+//! their allocations by the input's size.
 
 pub mod gltf;
 pub mod obj;
+pub mod pbrt;
 pub mod ply;
+pub mod scene;
 pub mod tds;
+
+pub use scene::{FovAxis, ImportedCamera, ImportedScene};
 
 use crate::object::Material;
 use crate::{Error, Result};
@@ -70,13 +76,48 @@ pub fn detect_format(path: &Path, head: &[u8]) -> Option<ModelFormat> {
 
 /// Reads a model file of any known format.
 pub fn import_model(path: &Path) -> Result<ImportedModel> {
-    let bytes = crate::error::read_limited(path, MAX_MODEL_BYTES)?;
+    let bytes = read_maybe_gz(path, MAX_MODEL_BYTES)?;
     match detect_format(path, &bytes) {
         Some(ModelFormat::Tds) => tds::parse_3ds(path, &bytes),
         Some(ModelFormat::Obj) => obj::parse_obj(path, &bytes),
         Some(ModelFormat::Ply) => ply::parse_ply(path, &bytes),
         None => Err(Error::in_file(path, "unknown model format: expected a .3ds, .obj or .ply file")),
     }
+}
+
+/// Reads a whole scene: glTF 2.0 (`.gltf`, `.glb`) or pbrt-v4 (`.pbrt`, `.pbrt.gz`), by its
+/// extension.
+pub fn read_scene(path: &Path) -> Result<ImportedScene> {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+    if name.ends_with(".gltf") || name.ends_with(".glb") {
+        gltf::read_gltf(path)
+    } else if name.ends_with(".pbrt") || name.ends_with(".pbrt.gz") {
+        pbrt::read_pbrt(path)
+    } else {
+        Err(Error::in_file(path, "unknown scene format: expected a .gltf, .glb or .pbrt file"))
+    }
+}
+
+/// A file's bytes, decompressed where it is gzipped (by its magic number), refusing more than
+/// `limit` bytes either way.
+pub fn read_maybe_gz(path: &Path, limit: u64) -> Result<Vec<u8>> {
+    let bytes = crate::error::read_limited(path, limit)?;
+    if !bytes.starts_with(&[0x1f, 0x8b]) {
+        return Ok(bytes);
+    }
+    use std::io::Read;
+    let mut out = Vec::new();
+    flate2::read::MultiGzDecoder::new(&bytes[..])
+        .take(limit + 1)
+        .read_to_end(&mut out)
+        .map_err(|e| Error::in_file(path, format!("gzip data does not decompress: {e}")))?;
+    if out.len() as u64 > limit {
+        return Err(Error::in_file(
+            path,
+            format!("decompresses to more than the {limit} bytes this reader accepts"),
+        ));
+    }
+    Ok(out)
 }
 
 /// Area-weighted smooth vertex normals (zero-area and non-finite triangles contribute nothing;

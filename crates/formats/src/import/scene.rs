@@ -1,0 +1,81 @@
+//! A whole scene as an importer reads it (glTF 2.0, pbrt-v4): objects of meshes, instances of
+//! them with their world transforms, cameras, lights, and what the file asks of the image.
+
+use super::ImportedModel;
+use crate::scene::LightDef;
+use coray_geom::{Aabb, Transform, Vec3};
+
+/// Which side of the image a camera's field of view spans.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FovAxis {
+    /// The vertical one (glTF's `yfov`, and ours).
+    Vertical,
+    /// The shorter one (pbrt's `fov`).
+    Shorter,
+}
+
+/// A camera of the scene, placed in the world.
+#[derive(Clone, Debug)]
+pub struct ImportedCamera {
+    pub name: String,
+    /// In our camera convention: looking down `-z`, `+y` up, `+x` to the image's right.
+    pub world_from_camera: Transform,
+    /// The field of view in degrees, across `fov_axis`.
+    pub fov_degrees: f32,
+    pub fov_axis: FovAxis,
+    /// Width over height, where the file gives it.
+    pub aspect: Option<f32>,
+    pub znear: f32,
+}
+
+impl ImportedCamera {
+    /// The vertical field of view in degrees of an image `width` by `height`.
+    pub fn yfov_degrees(&self, width: u32, height: u32) -> f32 {
+        match self.fov_axis {
+            FovAxis::Vertical => self.fov_degrees,
+            FovAxis::Shorter if width >= height => self.fov_degrees,
+            FovAxis::Shorter => {
+                let half = (self.fov_degrees.to_radians() * 0.5).tan() * height as f32 / width as f32;
+                2.0 * half.atan().to_degrees()
+            }
+        }
+    }
+}
+
+/// A scene, flattened to two tiers: objects and instances of them.
+#[derive(Clone, Debug, Default)]
+pub struct ImportedScene {
+    /// Per object: its name and its meshes (each with its material).
+    pub objects: Vec<(String, ImportedModel)>,
+    /// `(object, world_from_object)` per instance.
+    pub instances: Vec<(usize, Transform)>,
+    pub cameras: Vec<ImportedCamera>,
+    /// Lights at a place.
+    pub lights: Vec<LightDef>,
+    /// Directional lights: the world direction towards the light, and its colours (placed by
+    /// [`ImportedScene::place_distant_lights`] once the bounds are known).
+    pub distant: Vec<(Vec3, LightDef)>,
+    /// The world bounds of the instances.
+    pub bounds: Aabb,
+    /// The image size the file asks for.
+    pub resolution: Option<(u32, u32)>,
+    /// The samples per pixel the file asks for.
+    pub samples_per_pixel: Option<u32>,
+    pub warnings: Vec<String>,
+}
+
+impl ImportedScene {
+    /// Gives directional lights a place as point lights: ten times the scene's radius from its
+    /// centre, towards the light.
+    pub fn place_distant_lights(&mut self) {
+        let (c, r) = (self.bounds.center(), self.bounds.extent().length().max(1e-3));
+        for (dir, light) in self.distant.drain(..) {
+            let dir = if dir.is_finite() && dir != Vec3::ZERO {
+                dir.normalized()
+            } else {
+                Vec3::new(0.0, 1.0, 0.0)
+            };
+            self.lights.push(LightDef { position: c + dir * (10.0 * r), ..light });
+        }
+    }
+}
