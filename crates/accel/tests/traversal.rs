@@ -56,12 +56,7 @@ fn make_scene(dir: &Path, seed: u64, grid: Option<[u32; 3]>) -> Scene {
     }
     // One instance without rotation, so that axis-aligned rays run along its voxel faces.
     def.instances.push(objects::instance("o0", TransformChain::default()));
-    def.lights.push(LightDef {
-        position: Vec3::ZERO,
-        ambient: Vec3::ZERO,
-        diffuse: Vec3::ONE,
-        specular: Vec3::ZERO,
-    });
+    def.lights.push(LightDef::point(Vec3::ZERO, Vec3::ZERO, Vec3::ONE, Vec3::ZERO));
     Scene::from_def(&dir.join("x.scene"), &def).unwrap()
 }
 

@@ -64,12 +64,7 @@ fn run(out: &str) -> anyhow::Result<()> {
             line: 0,
         }],
         instances: vec![place(-1.5, 20.0), place(1.5, -35.0)],
-        lights: vec![LightDef {
-            position: Vec3::new(2.0, 4.0, 6.0),
-            ambient: Vec3::splat(0.1),
-            diffuse: Vec3::ONE,
-            specular: Vec3::ONE,
-        }],
+        lights: vec![LightDef::point(Vec3::new(2.0, 4.0, 6.0), Vec3::splat(0.1), Vec3::ONE, Vec3::ONE)],
     };
     let scene = Scene::from_def(&dir.join("minimal.scene"), &def)?;
 

@@ -57,7 +57,6 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         bail!("--multisample must be 0, 1 or 2");
     }
     let mut scene = read_scene(a.input)?;
-    scene.place_distant_lights();
     for w in &scene.warnings {
         eprintln!("coray: warning: {w}");
     }
@@ -140,11 +139,8 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         eprintln!(
             "coray: warning: the scene has no lights: two are placed, at the camera and above the scene"
         );
-        let light = |position: Vec3, k: f32| LightDef {
-            position,
-            ambient: Vec3::splat(0.05),
-            diffuse: Vec3::splat(k),
-            specular: Vec3::splat(k * 0.5),
+        let light = |position: Vec3, k: f32| {
+            LightDef::point(position, Vec3::splat(0.05), Vec3::splat(k), Vec3::splat(k * 0.5))
         };
         scene.lights.push(light(eye, 0.6));
         scene.lights.push(light(c + Vec3::new(0.3 * r, 4.0 * r, 2.0 * r), 0.6));

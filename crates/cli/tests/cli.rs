@@ -630,6 +630,8 @@ Film "rgb" "integer xresolution" 64 "integer yresolution" 48
 Sampler "independent" "integer pixelsamples" 1
 WorldBegin
 LightSource "point" "point3 from" [0 0 6] "rgb I" [2 2 2]
+LightSource "distant" "point3 from" [-1 1 1] "point3 to" [0 0 0] "rgb L" [3 3 3]
+LightSource "infinite" "rgb L" [0.1 0.1 0.1]
 ObjectBegin "sq"
   Shape "bilinearmesh" "point3 P" [0 0 0  1 0 0  0 1 0  1 1 0]
 ObjectEnd
@@ -658,7 +660,10 @@ AttributeEnd
         assert_eq!((img.width, img.height), (64, 48));
         img.data
     };
+    assert!(std::fs::read_to_string(&scene).unwrap().contains("<light type=\"directional\">"));
     let direct = render(&scene, &view, "bvh.hdfb", &[]);
+    // The environment is what the rays that miss see.
+    assert_eq!(&direct[..3], &[0.1, 0.1, 0.1], "the corner sees the environment");
     assert_eq!(direct, render(&scene, &view, "grid.hdfb", &["--accel", "grid"]));
     assert_eq!(direct, render(&scene, &view, "deferred.hdfb", &["--deferred"]));
     // Red pixels (the square at world +x) on the left; grey ones (the instance at world -x,
@@ -685,12 +690,15 @@ AttributeEnd
     let hand_scene = out.join("hand.scene");
     std::fs::write(
         &hand_scene,
-        "<scene><resource rel=\"object\" id=\"sq\" source=\"sq.object\"/>\
+        "<scene version=\"2\"><resource rel=\"object\" id=\"sq\" source=\"sq.object\"/>\
          <resource rel=\"object\" id=\"w\" source=\"world.object\"/>\
          <instance rsrc=\"sq\"><transform type=\"translate\" x=\"-2\" y=\"0.5\" z=\"0\"/></instance>\
          <instance rsrc=\"w\"/>\
          <light><position x=\"0\" y=\"0\" z=\"6\"/><color name=\"ambient\" r=\"0.05\" g=\"0.05\" b=\"0.05\"/>\
-         <color name=\"diffuse\" r=\"1\" g=\"1\" b=\"1\"/><color name=\"specular\" r=\"1\" g=\"1\" b=\"1\"/></light></scene>",
+         <color name=\"diffuse\" r=\"1\" g=\"1\" b=\"1\"/><color name=\"specular\" r=\"1\" g=\"1\" b=\"1\"/></light>\
+         <light type=\"directional\"><direction x=\"1\" y=\"-1\" z=\"-1\"/><color name=\"ambient\" r=\"0.05\" g=\"0.05\" b=\"0.05\"/>\
+         <color name=\"diffuse\" r=\"1\" g=\"1\" b=\"1\"/><color name=\"specular\" r=\"1\" g=\"1\" b=\"1\"/></light>\
+         <light type=\"environment\"><color name=\"diffuse\" r=\"0.1\" g=\"0.1\" b=\"0.1\"/></light></scene>",
     )
     .unwrap();
     let hand_view = out.join("hand.view");

@@ -33,14 +33,60 @@ pub struct InstanceDef {
     pub line: u32,
 }
 
-/// `<light>`: a point light.
+/// What kind of light a `<light>` is, and where it shines from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LightKind {
+    /// A point light (the thesis's only kind): shines from `position` in every direction.
+    Point { position: Vec3 },
+    /// A spot light at `position` shining along `direction`: at full strength within
+    /// `inner_degrees` of it, falling off smoothly (pbrt's smoothstep of the cosine) to nothing at
+    /// `outer_degrees`.
+    Spot { position: Vec3, direction: Vec3, inner_degrees: f32, outer_degrees: f32 },
+    /// A light infinitely far away whose light travels along `direction` (a sun).
+    Directional { direction: Vec3 },
+    /// A constant environment: its diffuse colour lights every surface from all around, without
+    /// shadows, and is what rays that hit nothing see.
+    Environment,
+}
+
+/// `<light>`: a light of one of the [`LightKind`]s, with its ambient, diffuse and specular
+/// colours.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LightDef {
-    pub position: Vec3,
+    pub kind: LightKind,
     pub ambient: Vec3,
     pub diffuse: Vec3,
     pub specular: Vec3,
 }
+
+impl LightDef {
+    /// A point light at `position`.
+    pub fn point(position: Vec3, ambient: Vec3, diffuse: Vec3, specular: Vec3) -> LightDef {
+        LightDef { kind: LightKind::Point { position }, ambient, diffuse, specular }
+    }
+
+    /// Its place, for the kinds that have one.
+    pub fn position(&self) -> Option<Vec3> {
+        match self.kind {
+            LightKind::Point { position } | LightKind::Spot { position, .. } => Some(position),
+            LightKind::Directional { .. } | LightKind::Environment => None,
+        }
+    }
+
+    /// The `type` attribute naming its kind.
+    pub fn type_name(&self) -> &'static str {
+        match self.kind {
+            LightKind::Point { .. } => "point",
+            LightKind::Spot { .. } => "spot",
+            LightKind::Directional { .. } => "directional",
+            LightKind::Environment => "environment",
+        }
+    }
+}
+
+/// The scene format's version: 1 is the thesis's (point lights only), 2 adds `<light type>`
+/// (spot, directional and environment lights). A file without `version` is version 1.
+pub const SCENE_VERSION: u32 = 2;
 
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct SceneDef {
@@ -58,7 +104,19 @@ pub fn read_scene(path: &Path) -> Result<SceneDef> {
 
 /// Parses scene XML; `path` names the file in errors and anchors relative paths.
 pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
-    xml::with_root(path, text, "scene", &[], |x, root| {
+    xml::with_root(path, text, "scene", &["version"], |x, root| {
+        let version = match root.attribute("version") {
+            None => 1,
+            Some(v) => match v.trim().parse::<u32>() {
+                Ok(n @ 1..=SCENE_VERSION) => n,
+                _ => {
+                    return Err(x.err(
+                        root,
+                        format!("scene version \"{v}\": this reader knows versions 1 to {SCENE_VERSION}"),
+                    ))
+                }
+            },
+        };
         let mut scene = SceneDef::default();
         for e in x.elements(root)? {
             match e.tag_name().name() {
@@ -101,47 +159,7 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
                     let line = x.doc.text_pos_at(e.range().start).row;
                     scene.instances.push(InstanceDef { rsrc: rsrc.into(), transform, line });
                 }
-                "light" => {
-                    x.check_attrs(e, &[])?;
-                    let mut position = None;
-                    let (mut ambient, mut diffuse, mut specular) = (None, None, None);
-                    for c in x.elements(e)? {
-                        match c.tag_name().name() {
-                            "position" => {
-                                x.check_attrs(c, &["x", "y", "z"])?;
-                                position = Some(x.attr_vec3(c, ["x", "y", "z"])?);
-                            }
-                            "color" => {
-                                let (name, v) = x.color(c)?;
-                                let slot = match name {
-                                    "ambient" => &mut ambient,
-                                    "diffuse" => &mut diffuse,
-                                    "specular" => &mut specular,
-                                    _ => {
-                                        return Err(x.err(
-                                            c,
-                                            format!(
-                                        "light color name \"{name}\": expected ambient, diffuse or specular"
-                                    ),
-                                        ))
-                                    }
-                                };
-                                if slot.is_some() {
-                                    return Err(x.err(c, format!("light color \"{name}\" given twice")));
-                                }
-                                *slot = Some(v);
-                            }
-                            _ => return Err(x.unknown_element(c, "light", &["position", "color"])),
-                        }
-                    }
-                    let position = position.ok_or_else(|| x.err(e, "<light> needs a <position x y z>"))?;
-                    scene.lights.push(LightDef {
-                        position,
-                        ambient: ambient.unwrap_or(Vec3::ZERO),
-                        diffuse: diffuse.unwrap_or(Vec3::ZERO),
-                        specular: specular.unwrap_or(Vec3::ZERO),
-                    });
-                }
+                "light" => scene.lights.push(parse_light(&x, e, version)?),
                 _ => return Err(x.unknown_element(e, "scene", &["grid", "resource", "instance", "light"])),
             }
         }
@@ -149,8 +167,113 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
     })
 }
 
+/// A `<light>` element of a version-`version` scene file.
+fn parse_light(x: &xml::Xml, e: roxmltree::Node, version: u32) -> Result<LightDef> {
+    x.check_attrs(e, &["type"])?;
+    let ty = e.attribute("type").unwrap_or("point");
+    if !["point", "spot", "directional", "environment"].contains(&ty) {
+        return Err(
+            x.err(e, format!("light type \"{ty}\": expected point, spot, directional or environment"))
+        );
+    }
+    if e.attribute("type").is_some() && version < 2 {
+        return Err(x.err(e, "<light type> needs <scene version=\"2\"> (version 1 has point lights only)"));
+    }
+    let (mut position, mut direction, mut cone) = (None, None, None);
+    let (mut ambient, mut diffuse, mut specular) = (None, None, None);
+    for c in x.elements(e)? {
+        let tag = c.tag_name().name();
+        let (wanted, slot) = match tag {
+            "position" => (ty == "point" || ty == "spot", &mut position),
+            "direction" => (ty == "spot" || ty == "directional", &mut direction),
+            "cone" => {
+                if ty != "spot" {
+                    return Err(x.err(c, format!("<cone> is for spot lights, not a {ty} light")));
+                }
+                if cone.is_some() {
+                    return Err(x.err(c, "<cone> given twice"));
+                }
+                x.check_attrs(c, &["inner", "outer"])?;
+                let (inner, outer) = (x.attr_f32(c, "inner")?, x.attr_f32(c, "outer")?);
+                if !(0.0 <= inner && inner <= outer && outer > 0.0 && outer < 180.0) {
+                    return Err(x.err(
+                        c,
+                        format!("cone inner=\"{inner}\" outer=\"{outer}\": expected 0 <= inner <= outer, 0 < outer < 180 degrees"),
+                    ));
+                }
+                cone = Some((inner, outer));
+                continue;
+            }
+            "color" => {
+                let (name, v) = x.color(c)?;
+                let slot = match name {
+                    "ambient" => &mut ambient,
+                    "diffuse" => &mut diffuse,
+                    "specular" => &mut specular,
+                    _ => {
+                        return Err(x.err(
+                            c,
+                            format!("light color name \"{name}\": expected ambient, diffuse or specular"),
+                        ))
+                    }
+                };
+                if slot.is_some() {
+                    return Err(x.err(c, format!("light color \"{name}\" given twice")));
+                }
+                *slot = Some(v);
+                continue;
+            }
+            _ => return Err(x.unknown_element(c, "light", &["position", "direction", "cone", "color"])),
+        };
+        if !wanted {
+            return Err(x.err(c, format!("<{tag}> is not for a {ty} light")));
+        }
+        if slot.is_some() {
+            return Err(x.err(c, format!("<{tag}> given twice")));
+        }
+        x.check_attrs(c, &["x", "y", "z"])?;
+        *slot = Some(x.attr_vec3(c, ["x", "y", "z"])?);
+    }
+    let needs = |v: Option<Vec3>, what: &str| {
+        v.ok_or_else(|| x.err(e, format!("a {ty} light needs a <{what} x y z>")))
+    };
+    let dir_of = |v: Option<Vec3>| {
+        let d = needs(v, "direction")?;
+        if d.length() == 0.0 || !d.length().is_finite() {
+            return Err(x.err(e, format!("a {ty} light's <direction> must be a non-zero vector")));
+        }
+        Ok(d)
+    };
+    let kind = match ty {
+        "point" => LightKind::Point { position: needs(position, "position")? },
+        "spot" => {
+            let (inner_degrees, outer_degrees) =
+                cone.ok_or_else(|| x.err(e, "a spot light needs a <cone inner outer> (degrees)"))?;
+            LightKind::Spot {
+                position: needs(position, "position")?,
+                direction: dir_of(direction)?,
+                inner_degrees,
+                outer_degrees,
+            }
+        }
+        "directional" => LightKind::Directional { direction: dir_of(direction)? },
+        _ => LightKind::Environment,
+    };
+    Ok(LightDef {
+        kind,
+        ambient: ambient.unwrap_or(Vec3::ZERO),
+        diffuse: diffuse.unwrap_or(Vec3::ZERO),
+        specular: specular.unwrap_or(Vec3::ZERO),
+    })
+}
+
 pub fn scene_to_string(s: &SceneDef) -> String {
-    let mut o = String::from("<?xml version=\"1.0\" ?>\n<scene>\n  <!-- SETTINGS -->\n");
+    // Version 1 where it is enough, so that thesis-era readers still read what they can.
+    let mut o = if s.lights.iter().all(|l| matches!(l.kind, LightKind::Point { .. })) {
+        String::from("<?xml version=\"1.0\" ?>\n<scene>\n  <!-- SETTINGS -->\n")
+    } else {
+        format!("<?xml version=\"1.0\" ?>\n<scene version=\"{SCENE_VERSION}\">\n  <!-- SETTINGS -->\n")
+    };
     if let Some(g) = s.grid {
         let _ = writeln!(o, "  <grid i=\"{}\" j=\"{}\" k=\"{}\" />", g[0], g[1], g[2]);
     }
@@ -171,13 +294,26 @@ pub fn scene_to_string(s: &SceneDef) -> String {
         o.push_str("  </instance>\n");
     }
     o.push_str("  <!-- LIGHTS -->\n");
+    let v3 = |o: &mut String, tag: &str, v: Vec3| {
+        let _ = writeln!(o, "    <{tag} x=\"{}\" y=\"{}\" z=\"{}\" />", v.x, v.y, v.z);
+    };
     for l in &s.lights {
-        o.push_str("  <light>\n");
-        let _ = writeln!(
-            o,
-            "    <position x=\"{}\" y=\"{}\" z=\"{}\" />",
-            l.position.x, l.position.y, l.position.z
-        );
+        match l.kind {
+            LightKind::Point { .. } => o.push_str("  <light>\n"),
+            _ => {
+                let _ = writeln!(o, "  <light type=\"{}\">", l.type_name());
+            }
+        }
+        match l.kind {
+            LightKind::Point { position } => v3(&mut o, "position", position),
+            LightKind::Spot { position, direction, inner_degrees, outer_degrees } => {
+                v3(&mut o, "position", position);
+                v3(&mut o, "direction", direction);
+                let _ = writeln!(o, "    <cone inner=\"{inner_degrees}\" outer=\"{outer_degrees}\" />");
+            }
+            LightKind::Directional { direction } => v3(&mut o, "direction", direction),
+            LightKind::Environment => {}
+        }
         for (n, c) in [("ambient", l.ambient), ("diffuse", l.diffuse), ("specular", l.specular)] {
             let _ = writeln!(o, "    <color name=\"{n}\" r=\"{}\" g=\"{}\" b=\"{}\" />", c.x, c.y, c.z);
         }

@@ -4,7 +4,7 @@
 
 use coray_formats::import::import_model;
 use coray_formats::object::{object_to_string, parse_object};
-use coray_formats::scene::{parse_scene, read_scene, scene_to_string};
+use coray_formats::scene::{parse_scene, read_scene, scene_to_string, LightDef, LightKind, SceneDef};
 use coray_formats::view::{parse_view, read_view, view_to_string};
 use coray_geom::Vec3;
 use std::path::{Path, PathBuf};
@@ -39,10 +39,48 @@ fn thesis_scene_sample_loads_as_printed() {
     // Rotate 180 about x, then translate: (0, 10, 0) -> (0, -10, 0) -> (0, -190, 0).
     assert!((m.apply_point(Vec3::new(0.0, 10.0, 0.0)) - Vec3::new(0.0, -190.0, 0.0)).length() < 1e-3);
     assert_eq!(s.lights.len(), 2);
-    assert_eq!(s.lights[1].position, Vec3::new(-400.0, 0.0, 0.0));
+    assert_eq!(s.lights[1].position().unwrap(), Vec3::new(-400.0, 0.0, 0.0));
     assert_eq!(s.lights[0].specular, Vec3::splat(4.0));
     let again = parse_scene(Path::new("x.scene"), &scene_to_string(&s)).unwrap();
     assert_eq!(again.instances[0].transform, s.instances[0].transform);
+    assert_eq!(again.lights, s.lights);
+}
+
+/// Version 2's lights (spot, directional, environment) are written and read back as they were;
+/// a scene of point lights only is still written as version 1.
+#[test]
+fn version_2_lights_round_trip() {
+    let c = |r: f32, g: f32, b: f32| Vec3::new(r, g, b);
+    let mut s = SceneDef::default();
+    s.lights.push(LightDef::point(c(1.0, 2.0, 3.0), c(0.1, 0.1, 0.1), c(1.0, 0.5, 0.25), Vec3::ONE));
+    let text = scene_to_string(&s);
+    assert!(text.contains("<scene>\n"), "{text}");
+    s.lights.push(LightDef {
+        kind: LightKind::Spot {
+            position: c(0.0, 10.0, 0.0),
+            direction: c(0.0, -1.0, 0.1),
+            inner_degrees: 12.5,
+            outer_degrees: 30.0,
+        },
+        ambient: Vec3::ZERO,
+        diffuse: c(0.3, 0.6, 0.9),
+        specular: c(0.3, 0.3, 0.3),
+    });
+    s.lights.push(LightDef {
+        kind: LightKind::Directional { direction: c(0.3, -1.0, -0.2) },
+        ambient: c(0.01, 0.02, 0.03),
+        diffuse: Vec3::ONE,
+        specular: Vec3::ONE,
+    });
+    s.lights.push(LightDef {
+        kind: LightKind::Environment,
+        ambient: Vec3::ZERO,
+        diffuse: c(0.2, 0.3, 0.5),
+        specular: Vec3::ZERO,
+    });
+    let text = scene_to_string(&s);
+    assert!(text.contains("<scene version=\"2\">"), "{text}");
+    let again = parse_scene(Path::new("x.scene"), &text).unwrap();
     assert_eq!(again.lights, s.lights);
 }
 
@@ -116,6 +154,16 @@ fn malformed_xml_gets_clear_errors() {
         ),
         ("<scene><light><position x=\"1\" y=\"1\" z=\"1e999\"/></light></scene>", "must be finite"),
         ("<scene><ligth/></scene>", "unknown element <ligth>"),
+        ("<scene version=\"3\"/>", "knows versions 1 to 2"),
+        ("<scene><light type=\"directional\"><direction x=\"0\" y=\"-1\" z=\"0\"/></light></scene>", "needs <scene version=\"2\">"),
+        ("<scene version=\"2\"><light type=\"area\"/></scene>", "expected point, spot, directional or environment"),
+        ("<scene version=\"2\"><light type=\"directional\"/></scene>", "needs a <direction x y z>"),
+        ("<scene version=\"2\"><light type=\"directional\"><direction x=\"0\" y=\"0\" z=\"0\"/></light></scene>", "non-zero vector"),
+        ("<scene version=\"2\"><light type=\"directional\"><position x=\"0\" y=\"0\" z=\"0\"/></light></scene>", "not for a directional light"),
+        ("<scene version=\"2\"><light type=\"spot\"><position x=\"0\" y=\"0\" z=\"0\"/><direction x=\"0\" y=\"-1\" z=\"0\"/></light></scene>", "needs a <cone inner outer>"),
+        ("<scene version=\"2\"><light type=\"spot\"><cone inner=\"50\" outer=\"40\"/></light></scene>", "0 <= inner <= outer"),
+        ("<scene version=\"2\"><light type=\"point\"><cone inner=\"5\" outer=\"40\"/></light></scene>", "is for spot lights"),
+        ("<scene version=\"2\"><light type=\"environment\"><direction x=\"0\" y=\"1\" z=\"0\"/></light></scene>", "not for a environment light"),
     ];
     for (text, want) in scene_cases {
         refused(parse_scene(Path::new("bad.scene"), text), "bad.scene", want);

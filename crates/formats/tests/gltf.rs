@@ -378,3 +378,55 @@ fn gpu_instancing_gives_an_instance_per_entry() {
     let e = read_gltf(&p).unwrap_err().to_string();
     assert!(e.contains("EXT_mesh_gpu_instancing") && e.contains("counts differ"), "{e}");
 }
+
+/// `KHR_lights_punctual`: a point light at its node's place, a spot light there shining down the
+/// node's -z with its cone (radians in the file, degrees in ours), a directional light down its
+/// node's -z; each node turned so that -z is not an axis the reader could assume.
+#[test]
+fn punctual_lights_keep_their_kind_place_direction_and_cone() {
+    use coray_formats::scene::LightKind;
+    // A quarter turn about x takes -z to +y; a quarter turn about y takes -z to -x.
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let doc = gltf_with(&triangle_buffer([0, 1, 2]), |d| {
+        d["extensionsUsed"] = serde_json::json!(["KHR_lights_punctual"]);
+        d["extensions"] = serde_json::json!({"KHR_lights_punctual": {"lights": [
+            {"type": "point", "color": [1.0, 0.5, 0.25]},
+            {"type": "spot", "spot": {"innerConeAngle": 0.25, "outerConeAngle": 0.5}},
+            {"type": "directional"}
+        ]}});
+        d["scenes"][0]["nodes"] = serde_json::json!([0, 1, 2, 3]);
+        d["nodes"] = serde_json::json!([
+            {"mesh": 0},
+            {"translation": [1.0, 2.0, 3.0], "extensions": {"KHR_lights_punctual": {"light": 0}}},
+            {"translation": [0.0, 5.0, 0.0], "rotation": [h, 0.0, 0.0, h],
+             "extensions": {"KHR_lights_punctual": {"light": 1}}},
+            {"rotation": [0.0, h, 0.0, h], "extensions": {"KHR_lights_punctual": {"light": 2}}}
+        ]);
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("lights.gltf");
+    std::fs::write(&p, &doc).unwrap();
+    let s = read_gltf(&p).unwrap();
+    assert_eq!(s.lights.len(), 3);
+    let near = |a: Vec3, b: Vec3| (a - b).length() < 1e-5;
+    match s.lights[0].kind {
+        LightKind::Point { position } => assert!(near(position, Vec3::new(1.0, 2.0, 3.0))),
+        k => panic!("light 0 is {k:?}"),
+    }
+    assert_eq!(s.lights[0].diffuse, Vec3::new(1.0, 0.5, 0.25));
+    match s.lights[1].kind {
+        LightKind::Spot { position, direction, inner_degrees, outer_degrees } => {
+            assert!(near(position, Vec3::new(0.0, 5.0, 0.0)), "{position:?}");
+            assert!(near(direction.normalized(), Vec3::new(0.0, 1.0, 0.0)), "{direction:?}");
+            assert!((inner_degrees - 0.25f32.to_degrees()).abs() < 1e-4, "{inner_degrees}");
+            assert!((outer_degrees - 0.5f32.to_degrees()).abs() < 1e-4, "{outer_degrees}");
+        }
+        k => panic!("light 1 is {k:?}"),
+    }
+    match s.lights[2].kind {
+        LightKind::Directional { direction } => {
+            assert!(near(direction.normalized(), Vec3::new(-1.0, 0.0, 0.0)), "{direction:?}")
+        }
+        k => panic!("light 2 is {k:?}"),
+    }
+}

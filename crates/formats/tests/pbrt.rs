@@ -5,6 +5,7 @@
 
 use coray_formats::import::pbrt::read_pbrt;
 use coray_formats::import::{FovAxis, ImportedScene};
+use coray_formats::scene::LightKind;
 use coray_geom::Vec3;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -82,9 +83,9 @@ WorldBegin
 LightSource "point" "point3 from" [1 2 3] "rgb I" [10 5 0]
 AttributeBegin
   Translate 0 10 0
-  LightSource "spot" "point3 from" [0 0 0] "point3 to" [0 -1 0]
+  LightSource "spot" "point3 from" [0 0 0] "point3 to" [0 -1 0] "float coneangle" 40 "float conedelta" 10
 AttributeEnd
-LightSource "distant" "point3 from" [0 0 0] "point3 to" [0 -1 0]
+LightSource "distant" "point3 from" [0 0 0] "point3 to" [0 -1 0] LightSource "infinite" "rgb L" [0.2 0.4 0.8]
 AttributeBegin
   Translate 1 2 3
   Shape "trianglemesh" "point3 P" [0 0 0 1 0 0 0 1 0] "integer indices" [0 1 2]
@@ -194,21 +195,30 @@ Shape "curve" "point3 P" [0 0 0 1 1 1 2 2 2 3 3 3]
     assert_eq!(cam.yfov_degrees(200, 100), 60.0);
     assert_eq!(s.resolution, Some((100, 200)));
     assert_eq!(s.samples_per_pixel, Some(64));
-    // Lights: the point light at its place with its colour scaled to 1; the spot light as a
-    // point; the distant one towards -to.
-    assert_eq!(s.lights.len(), 2);
-    assert_eq!(s.lights[0].position, Vec3::new(1.0, 2.0, 3.0));
+    // Lights: the point light at its place with its colour scaled to 1; the spot light at its
+    // place down -y with its cone (40 degrees, full within 30); the distant one shining along
+    // to - from; the infinite one as an environment of its radiance.
+    assert_eq!(s.lights.len(), 4);
+    assert_eq!(s.lights[0].kind, LightKind::Point { position: Vec3::new(1.0, 2.0, 3.0) });
     assert_eq!(s.lights[0].diffuse, Vec3::new(1.0, 0.5, 0.0));
-    assert_eq!(s.lights[1].position, Vec3::new(0.0, 10.0, 0.0));
-    assert_eq!(s.distant.len(), 1);
-    assert!(close(s.distant[0].0.normalized(), Vec3::new(0.0, 1.0, 0.0)));
+    assert_eq!(
+        s.lights[1].kind,
+        LightKind::Spot {
+            position: Vec3::new(0.0, 10.0, 0.0),
+            direction: Vec3::new(0.0, -1.0, 0.0),
+            inner_degrees: 30.0,
+            outer_degrees: 40.0
+        }
+    );
+    assert_eq!(s.lights[2].kind, LightKind::Directional { direction: Vec3::new(0.0, -1.0, 0.0) });
+    assert_eq!(s.lights[3].kind, LightKind::Environment);
+    assert_eq!(s.lights[3].diffuse, Vec3::new(0.2, 0.4, 0.8));
     // What is not shown is said, by name, with a count and the first place.
     let w = s.warnings.join("\n");
     let at = |line: u32| format!("{}:{line}", main.display());
     for want in [
         format!("Shape \"sphere\": 2 times, first at {}", at(71)),
         format!("Shape \"curve\": 1 time, first at {}", at(73)),
-        format!("LightSource \"spot\" (shown as a point light): 1 time, first at {}", at(10)),
         format!("Integrator (no effect on what coray renders): 1 time, first at {}", at(5)),
         "TransformBegin/End".to_owned(),
         "area lights".to_owned(),
@@ -325,6 +335,20 @@ fn broken_files_are_errors_that_say_where() {
         ("deep", "Include \"deep0.pbrt\"\n".into(), "deep", 1, "more than 64 deep"),
         ("rotate", format!("{w}Rotate 90 0 1\n"), "f.pbrt", 2, "expected 4"),
         ("lookat", "LookAt 0 0 5  0 0 0  0 0 1\n".into(), "f.pbrt", 1, "parallel"),
+        (
+            "spot cone",
+            format!("{w}LightSource \"spot\" \"float coneangle\" 200\n"),
+            "f.pbrt",
+            2,
+            "expected 0 < coneangle < 180",
+        ),
+        (
+            "zero distant",
+            format!("{w}LightSource \"distant\" \"point3 from\" [1 1 1] \"point3 to\" [1 1 1]\n"),
+            "f.pbrt",
+            2,
+            "not finite or zero",
+        ),
         ("projective", "Transform [1 0 0 1  0 1 0 0  0 0 1 0  0 0 0 1]\n".into(), "f.pbrt", 1, "projective"),
         ("bracket", format!("{w}Translate 1 2 3 ]\n"), "f.pbrt", 2, "without its ["),
         (

@@ -293,7 +293,7 @@ fn tr(x: f32, y: f32, z: f32) -> TransformOp {
 }
 
 fn light(p: Vec3, c: Vec3) -> LightDef {
-    LightDef { position: p, ambient: c * 0.1, diffuse: c, specular: c }
+    LightDef::point(p, c * 0.1, c, c)
 }
 
 /// What `gen` wrote.

@@ -221,7 +221,7 @@ fn device_mode_agrees_with_the_host_traversal() {
             .filter_map(|(r, h)| h.map(|h| r.origin + r.dir * (h.t * (1.0 - 1e-4))))
             .flat_map(|p| {
                 scene.lights.iter().map(move |l| {
-                    let to = l.position - p;
+                    let to = l.position().expect("the generated scenes have point lights") - p;
                     Ray::with_interval(p, to, 0.0, 1.0 - 1e-4)
                 })
             })

@@ -107,11 +107,15 @@ pub(crate) fn shade_band(
         shadow.extend_from_slice(s);
     }
     let occluded = shadow_fn(shadow)?;
+    let background = crate::shade::background(scene);
     band.par_chunks_mut((w * 3) as usize).enumerate().for_each(|(r, row)| {
         for x in 0..w as usize {
             let mut sum = Vec3::ZERO;
             for smp in 0..spp {
                 let i = r * row_len + x * spp + smp;
+                if hits[i].is_none() && background != Vec3::ZERO {
+                    sum += background;
+                }
                 if let Some(hit) = &hits[i] {
                     let sp = prepare(scene, &rays[i], hit, opts.shadow_offset_scale);
                     let mut k = row_base[r] + per_row[r].1[x * spp + smp] as usize;

@@ -64,8 +64,9 @@ pub fn shadow_rays(scene: &Scene, primary: &[f32], tuv: &[[f32; 3]]) -> Vec<f32>
         let eps = crate::shade::shadow_offset(scene, p, 1.0);
         let o = p - r.dir.normalized() * eps;
         for l in &scene.lights {
-            let d = l.position - o;
-            out.extend_from_slice(&[o.x, o.y, o.z, 0.0, d.x, d.y, d.z, 1.0 - 1e-5]);
+            if let Some((d, _)) = crate::shade::to_light(scene, l, o) {
+                out.extend_from_slice(&[o.x, o.y, o.z, 0.0, d.x, d.y, d.z, 1.0 - 1e-5]);
+            }
         }
     }
     out

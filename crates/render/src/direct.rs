@@ -198,13 +198,21 @@ impl TileBuffers {
         for (&k, &b) in self.slot.iter().zip(&self.blocked) {
             self.occluded[k as usize] = b;
         }
-        // Samples are summed in order, misses adding nothing, as one ray at a time would.
+        // Samples are summed in order, misses adding the background (nothing without an
+        // environment light), as one ray at a time would.
         let inv = 1.0 / spp as f32;
+        let background = crate::shade::background(scene);
         let mut point = 0;
         let mut px = Vec::with_capacity(self.rays.len() / spp);
         for hits in self.hits.chunks(spp) {
             let mut sum = Vec3::ZERO;
-            for _ in hits.iter().filter(|h| h.is_some()) {
+            for h in hits {
+                if h.is_none() {
+                    if background != Vec3::ZERO {
+                        sum += background;
+                    }
+                    continue;
+                }
                 let terms = &self.terms[point * lights..(point + 1) * lights];
                 let occluded = &self.occluded[point * lights..(point + 1) * lights];
                 sum += finish(self.emission[point], terms, |l| occluded[l]);

@@ -1,7 +1,11 @@
 //! Shading: per light, ambient, diffuse and specular (Phong) terms with the material's colours,
 //! a shadow ray per light that stops at the first occluder, plus the material's emission.
+//! Point, spot and directional lights cast shadows; an environment light adds its diffuse
+//! colour times the material's everywhere, unshadowed, and is what rays that miss see
+//! ([`background`]).
 
 use coray_accel::{Hit, Scene};
+use coray_formats::scene::{LightDef, LightKind};
 use coray_geom::{Ray, Transform, Vec3};
 
 /// One light's share of a shading point.
@@ -101,16 +105,64 @@ fn frame(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> Frame {
     Frame { n, ng, origin: p + ng * eps }
 }
 
+/// The way from `origin` to `light` as a shadow ray's direction over `[0, 1)`, and the light's
+/// strength there (1, or a spot light's falloff): to a point or spot light's place; towards a
+/// directional light, past the scene's bounds. `None` for an environment light (it casts no
+/// shadow) and where a spot light does not reach.
+#[inline]
+pub fn to_light(scene: &Scene, light: &LightDef, origin: Vec3) -> Option<(Vec3, f32)> {
+    match light.kind {
+        LightKind::Point { position } => Some((position - origin, 1.0)),
+        LightKind::Spot { position, direction, inner_degrees, outer_degrees } => {
+            let to_light = position - origin;
+            let cos = (-to_light).normalized().dot(direction.normalized());
+            let (cos_inner, cos_outer) = (inner_degrees.to_radians().cos(), outer_degrees.to_radians().cos());
+            let f = smoothstep(cos_outer, cos_inner, cos);
+            (f > 0.0).then_some((to_light, f))
+        }
+        LightKind::Directional { direction } => {
+            // Far enough to leave the scene's bounds from anywhere inside them.
+            let b = &scene.bounds;
+            let reach = 2.0 * (b.extent().length() + (origin - b.center()).length()) + 1.0;
+            let reach = if reach.is_finite() { reach } else { f32::MAX.sqrt() };
+            Some((-direction.normalized() * reach, 1.0))
+        }
+        LightKind::Environment => None,
+    }
+}
+
+/// pbrt's smoothstep: 0 at or below `a`, 1 at or above `b`, a cubic between.
+#[inline]
+fn smoothstep(a: f32, b: f32, x: f32) -> f32 {
+    if a == b {
+        return if x < a { 0.0 } else { 1.0 };
+    }
+    let t = ((x - a) / (b - a)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// What rays that hit nothing see: the environment lights' diffuse colours (black without).
+pub fn background(scene: &Scene) -> Vec3 {
+    let mut c = Vec3::ZERO;
+    for l in &scene.lights {
+        if l.kind == LightKind::Environment {
+            c += l.diffuse;
+        }
+    }
+    c
+}
+
 impl Frame {
-    /// If `light` is in front of the surface: the way to it, its direction and `n . l`.
-    fn towards(&self, light: &coray_formats::scene::LightDef) -> Option<(Vec3, Vec3, f32)> {
-        let to_light = light.position - self.origin;
+    /// If `light` is in front of the surface: the way to it, its direction, `n . l` and the
+    /// light's strength.
+    fn towards(&self, scene: &Scene, light: &LightDef) -> Option<(Vec3, Vec3, f32, f32)> {
+        let (to_light, strength) = to_light(scene, light, self.origin)?;
         let ldir = to_light.normalized();
         let ndl = self.n.dot(ldir);
         if ndl <= 0.0 || self.ng.dot(ldir) <= 0.0 {
             return None;
         }
-        Some((to_light, ldir, ndl))
+        Some((to_light, ldir, ndl, strength))
     }
 
     fn shadow_ray(&self, to_light: Vec3) -> Ray {
@@ -140,16 +192,19 @@ pub fn prepare_into(
     let view = -ray.dir.normalized();
     lights.extend(scene.lights.iter().map(|light| {
         let ambient = light.ambient.mul_elem(mat.ambient);
-        let Some((to_light, ldir, ndl)) = f.towards(light) else {
+        if light.kind == LightKind::Environment {
+            return LightTerm { ambient: ambient + light.diffuse.mul_elem(mat.diffuse), lit: None };
+        }
+        let Some((to_light, ldir, ndl, strength)) = f.towards(scene, light) else {
             return LightTerm { ambient, lit: None };
         };
-        let diffuse = light.diffuse.mul_elem(mat.diffuse) * ndl;
+        let diffuse = light.diffuse.mul_elem(mat.diffuse) * (ndl * strength);
         let mut specular = None;
         if mat.specular != Vec3::ZERO {
             let r = f.n * (2.0 * ndl) - ldir;
             let rv = r.dot(view);
             if rv > 0.0 {
-                specular = Some(light.specular.mul_elem(mat.specular) * rv.powf(mat.shininess));
+                specular = Some(light.specular.mul_elem(mat.specular) * (rv.powf(mat.shininess) * strength));
             }
         }
         LightTerm { ambient, lit: Some((diffuse, specular, f.shadow_ray(to_light))) }
@@ -163,6 +218,6 @@ pub fn prepare_into(
 pub fn shadow_rays(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32, out: &mut Vec<Ray>) {
     let f = frame(scene, ray, hit, offset_scale);
     out.extend(
-        scene.lights.iter().filter_map(|l| f.towards(l).map(|(to_light, _, _)| f.shadow_ray(to_light))),
+        scene.lights.iter().filter_map(|l| f.towards(scene, l).map(|(to_light, ..)| f.shadow_ray(to_light))),
     );
 }

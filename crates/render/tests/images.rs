@@ -44,12 +44,7 @@ fn mat(name: &str) -> Material {
 }
 
 fn light(p: Vec3) -> LightDef {
-    LightDef {
-        position: p,
-        ambient: Vec3::splat(0.1),
-        diffuse: Vec3::new(1.0, 0.9, 0.8),
-        specular: Vec3::ONE,
-    }
+    LightDef::point(p, Vec3::splat(0.1), Vec3::new(1.0, 0.9, 0.8), Vec3::ONE)
 }
 
 fn scene_of(
@@ -93,7 +88,7 @@ fn view(w: u32, h: u32, fov: f32, ms: u32, eye_z: f32) -> ViewDef {
 /// `l` with nothing in between: the formula written out independently of the renderer.
 fn expected_plane(p: Vec3, eye: Vec3, l: &LightDef, m: &Material) -> Vec3 {
     let n = Vec3::new(0.0, 0.0, 1.0);
-    let ld = (l.position - p).normalized();
+    let ld = (l.position().unwrap() - p).normalized();
     let v = (eye - p).normalized();
     let ndl = n.dot(ld).max(0.0);
     let r = n * (2.0 * ndl) - ld;
@@ -270,4 +265,143 @@ fn image_does_not_depend_on_thread_count() {
         .collect();
     assert_eq!(images[0], images[1]);
     assert_eq!(images[0], images[2]);
+}
+
+/// pbrt's smoothstep, written out again: 0 at or below `a`, 1 at or above `b`.
+fn smooth(a: f32, b: f32, x: f32) -> f32 {
+    let t = ((x - a) / (b - a)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// Whether the segment from `p` along `d` (to `p + d`) passes through the square
+/// `|x|, |y| < half` at height `z`.
+fn crosses_square(p: Vec3, d: Vec3, half: f32, z: f32) -> bool {
+    let s = (z - p.z) / d.z;
+    if !(s > 0.0 && s < 1.0) {
+        return false;
+    }
+    let q = p + d * s;
+    q.x.abs() < half && q.y.abs() < half
+}
+
+/// A spot, a directional and an environment light over a floor with an occluder above it: every
+/// floor pixel against the formula written out here (the spot's cone and smoothstep falloff,
+/// the directional light's shadow cast along its direction, the environment's unshadowed
+/// diffuse term), the pixels that see nothing show the environment, and the deferred tracer
+/// gives the same image bit for bit.
+#[test]
+fn spot_directional_and_environment_lights_match_the_formula() {
+    use coray_formats::scene::LightKind;
+    let dir = tempfile::tempdir().unwrap();
+    let spot = LightDef {
+        kind: LightKind::Spot {
+            position: Vec3::new(0.0, 0.0, 8.0),
+            direction: Vec3::new(0.0, 0.0, -1.0),
+            inner_degrees: 15.0,
+            outer_degrees: 25.0,
+        },
+        ambient: Vec3::splat(0.02),
+        diffuse: Vec3::new(0.6, 0.5, 0.4),
+        specular: Vec3::splat(0.3),
+    };
+    let sun = LightDef {
+        kind: LightKind::Directional { direction: Vec3::new(-1.0, 0.0, -1.0) },
+        ambient: Vec3::splat(0.01),
+        diffuse: Vec3::new(0.2, 0.3, 0.2),
+        specular: Vec3::splat(0.1),
+    };
+    let sky = LightDef {
+        kind: LightKind::Environment,
+        ambient: Vec3::ZERO,
+        diffuse: Vec3::new(0.1, 0.15, 0.2),
+        specular: Vec3::ZERO,
+    };
+    let lights = vec![spot, sun, sky];
+    let scene = scene_of(
+        dir.path(),
+        vec![quad("floor", 6.0, 0.0, "m"), quad("occluder", 1.0, 2.0, "m")],
+        vec![TransformChain::default()],
+        lights.clone(),
+    );
+    let m = mat("m");
+    let (w, h, fov, ez) = (120, 120, 90.0, 10.0);
+    let eye = Vec3::new(0.0, 0.0, ez);
+    let cam = Camera::from_view(&view(w, h, fov, 0, ez));
+    let out = render(&scene, &cam, &RenderOptions::default(), &|_| {});
+    let n = Vec3::new(0.0, 0.0, 1.0);
+    let (mut floor, mut sky_px, mut spot_edge, mut sun_shadow) = (0, 0, 0, 0);
+    for y in 0..h {
+        for x in 0..w {
+            let p = plane_point(x, y, 0, 0, 1, w, h, fov, ez);
+            let got = Vec3::from_slice(out.image.pixel(x, y));
+            if p.x.abs().max(p.y.abs()) > 6.05 {
+                assert_eq!(got, sky.diffuse, "({x}, {y}) sees nothing: the environment");
+                sky_px += 1;
+                continue;
+            }
+            // Off the floor's edge, where the occluder hides it from the eye, or near a shadow's
+            // edge: not checked.
+            if p.x.abs().max(p.y.abs()) > 5.95 || crosses_square(eye, p - eye, 1.05, 2.0) {
+                continue;
+            }
+            let near_edge = |to: Vec3| crosses_square(p, to, 1.05, 2.0) != crosses_square(p, to, 0.95, 2.0);
+            let mut want = m.emission;
+            for l in &lights {
+                want += l.ambient.mul_elem(m.ambient);
+                let (to, f) = match l.kind {
+                    LightKind::Environment => {
+                        want += l.diffuse.mul_elem(m.diffuse);
+                        continue;
+                    }
+                    LightKind::Spot { position, direction, inner_degrees, outer_degrees } => {
+                        let to = position - p;
+                        let cos = (-to.normalized()).dot(direction.normalized());
+                        let f =
+                            smooth(outer_degrees.to_radians().cos(), inner_degrees.to_radians().cos(), cos);
+                        if f > 0.0 && f < 1.0 {
+                            spot_edge += 1;
+                        }
+                        (to, f)
+                    }
+                    LightKind::Directional { direction } => (-direction.normalized() * 100.0, 1.0),
+                    LightKind::Point { .. } => unreachable!(),
+                };
+                if near_edge(to) {
+                    want = Vec3::splat(f32::NAN);
+                    break;
+                }
+                if crosses_square(p, to, 1.0, 2.0) {
+                    if matches!(l.kind, LightKind::Directional { .. }) {
+                        sun_shadow += 1;
+                    }
+                    continue;
+                }
+                let ld = to.normalized();
+                let ndl = n.dot(ld);
+                if f <= 0.0 || ndl <= 0.0 {
+                    continue;
+                }
+                let r = n * (2.0 * ndl) - ld;
+                let spec = r.dot((eye - p).normalized()).max(0.0).powf(m.shininess);
+                want += (l.diffuse.mul_elem(m.diffuse) * ndl + l.specular.mul_elem(m.specular) * spec) * f;
+            }
+            if !want.is_finite() {
+                continue;
+            }
+            assert!((got - want).abs().max_elem() < 1e-4, "({x}, {y}) at {p:?}: {got:?} vs {want:?}");
+            floor += 1;
+        }
+    }
+    assert!(
+        floor > 4000 && sky_px > 2000 && spot_edge > 300 && sun_shadow > 100,
+        "{floor} floor, {sky_px} sky, {spot_edge} spot-edge, {sun_shadow} sun-shadowed pixels checked"
+    );
+    // The deferred tracer: the same image, bit for bit.
+    let mut co = coray_coproc::cpu::CpuCoprocessor::new(None);
+    let dopts = coray_render::deferred::DeferredOptions { pass_rays: 4096, ..Default::default() };
+    let (img, _) =
+        coray_render::deferred::render(&scene, &cam, &RenderOptions::default(), &dopts, &mut co, &|_| {})
+            .unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert!(bits(&img.data) == bits(&out.image.data), "the deferred image differs");
 }

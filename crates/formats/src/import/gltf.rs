@@ -15,7 +15,7 @@
 use super::scene::{FovAxis, ImportedCamera, ImportedScene};
 use super::{ImportedMesh, ImportedModel};
 use crate::object::Material;
-use crate::scene::LightDef;
+use crate::scene::{LightDef, LightKind};
 use crate::{Error, Result};
 use coray_geom::{Aabb, Transform, Vec3};
 use gltf::accessor::{DataType, Dimensions};
@@ -281,9 +281,8 @@ fn instancing(
     ))
 }
 
-/// A `KHR_lights_punctual` light as our point light: point and spot lights at their node's
-/// position, directional ones placed far away against their direction once the bounds are
-/// known ([`ImportedScene::place_distant_lights`]).
+/// A `KHR_lights_punctual` light: a point light at its node's place, a spot light there
+/// shining down the node's `-z` with its cone, a directional light shining down `-z`.
 fn read_light(
     light: &gltf::khr_lights_punctual::Light,
     world: &Transform,
@@ -295,30 +294,35 @@ fn read_light(
     let c = light.color();
     let color = Vec3::new(c[0], c[1], c[2]);
     warnings.insert(
-        "light intensities and falloff are not modelled: each light shines with its colour at full strength"
+        "light intensities and distance falloff are not modelled: each light shines with its colour at full strength"
             .into(),
     );
     let position = world.apply_point(Vec3::ZERO);
-    let kind = light.kind();
-    let position = match kind {
-        Kind::Directional => {
-            // Towards +z of the node (the light shines down -z), placed by the bounds later.
-            let dir = world.apply_vector(Vec3::new(0.0, 0.0, 1.0)).normalized();
-            warnings.insert("directional lights become point lights far away against their direction".into());
-            out.distant.push((dir, lightdef(color)));
-            return;
+    let down = world.apply_vector(Vec3::new(0.0, 0.0, -1.0));
+    let kind = match light.kind() {
+        Kind::Point => LightKind::Point { position },
+        Kind::Spot { inner_cone_angle, outer_cone_angle } => {
+            // The schema's bounds: 0 <= inner < outer <= pi/2 (a file that breaks them is kept
+            // within them).
+            let outer = outer_cone_angle.to_degrees();
+            let outer = if outer.is_finite() { outer.clamp(1e-3, 90.0) } else { 45.0 };
+            let inner = inner_cone_angle.to_degrees();
+            let inner = if inner.is_finite() { inner.clamp(0.0, outer) } else { 0.0 };
+            LightKind::Spot { position, direction: down, inner_degrees: inner, outer_degrees: outer }
         }
-        Kind::Spot { .. } => {
-            warnings.insert(format!("{at}: spot lights shine as point lights (no cone)"));
-            position
-        }
-        Kind::Point => position,
+        Kind::Directional => LightKind::Directional { direction: down },
     };
-    out.lights.push(LightDef { position, ..lightdef(color) });
-}
-
-fn lightdef(color: Vec3) -> LightDef {
-    LightDef { position: Vec3::ZERO, ambient: color * 0.05, diffuse: color, specular: color }
+    let direction_ok = match kind {
+        LightKind::Spot { direction, .. } | LightKind::Directional { direction } => {
+            direction.is_finite() && direction != Vec3::ZERO
+        }
+        _ => true,
+    };
+    if !position.is_finite() || !direction_ok {
+        warnings.insert(format!("{at}: a light whose node transform is degenerate is left out"));
+        return;
+    }
+    out.lights.push(LightDef { kind, ambient: color * 0.05, diffuse: color, specular: color });
 }
 
 /// The bytes of every buffer: the GLB's `BIN` chunk, a `data:` URI, or a file beside the glTF.

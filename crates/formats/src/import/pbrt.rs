@@ -7,8 +7,9 @@
 //! `ActiveTransform`); `ObjectBegin/End` and `ObjectInstance` as our objects and instances
 //! (never flattened); the shapes `trianglemesh`, `plymesh` (ASCII or binary, gzipped too) and
 //! `bilinearmesh` (two triangles per patch); `Camera "perspective"`, `Film`'s resolution and
-//! `Sampler`'s pixel samples; `LightSource` `point`, `spot`, `distant` and `infinite`;
-//! `AreaLightSource "diffuse"` as emission; materials' base reflectance where it is a constant or
+//! `Sampler`'s pixel samples; `LightSource` `point`, `spot` (with its cone), `distant` (a
+//! directional light) and `infinite` (a constant environment light: its `L`, or its image's
+//! average); `AreaLightSource "diffuse"` as emission; materials' base reflectance where it is a constant or
 //! an image texture (the image's average colour).
 //!
 //! Shapes outside an object definition go into one object, `world`, baked into world space;
@@ -26,7 +27,7 @@
 use super::scene::{FovAxis, ImportedCamera, ImportedScene};
 use super::{ply, read_maybe_gz, ImportedMesh, ImportedModel};
 use crate::object::Material;
-use crate::scene::LightDef;
+use crate::scene::{LightDef, LightKind};
 use crate::{Error, Result};
 use coray_geom::{Aabb, Transform, Vec3};
 use std::collections::{BTreeMap, HashMap};
@@ -424,7 +425,6 @@ struct Builder {
     samples: Option<u32>,
     world_begun: bool,
     lights: Vec<LightDef>,
-    distant: Vec<(Vec3, LightDef)>,
     /// Read but not shown, by what it is.
     skipped: BTreeMap<String, Seen>,
     /// Files being read, outermost first (for `Include` cycles).
@@ -458,8 +458,8 @@ fn light_colour(c: Vec3) -> Vec3 {
     }
 }
 
-fn lightdef(position: Vec3, colour: Vec3) -> LightDef {
-    LightDef { position, ambient: colour * 0.05, diffuse: colour, specular: colour }
+fn lightdef(kind: LightKind, colour: Vec3) -> LightDef {
+    LightDef { kind, ambient: colour * 0.05, diffuse: colour, specular: colour }
 }
 
 /// The top three rows of the matrix a `Transform`/`ConcatTransform` gives (16 numbers, pbrt's
@@ -527,7 +527,6 @@ impl Builder {
             samples: None,
             world_begun: false,
             lights: Vec::new(),
-            distant: Vec::new(),
             skipped: BTreeMap::new(),
             open: Vec::new(),
             image_averages: HashMap::new(),
@@ -1085,40 +1084,95 @@ impl Builder {
         avg
     }
 
-    fn light(&mut self, ty: &str, p: &Params, at: &str, from: &Path) -> std::result::Result<(), Step> {
+    fn light(&mut self, ty: &str, p: &Params, at: &str, from_file: &Path) -> std::result::Result<(), Step> {
         let ctm = self.attrs.ctm;
         let origin = |p: &Params, name: &str, d: Vec3| p.point3(name, d).map_err(Step::Msg);
-        match ty {
-            "point" | "spot" | "goniometric" | "projection" => {
+        let (from, to) = (origin(p, "from", Vec3::ZERO)?, origin(p, "to", Vec3::new(0.0, 0.0, 1.0))?);
+        let light = match ty {
+            "point" | "goniometric" | "projection" => {
                 if ty != "point" {
                     self.skip(format!("LightSource \"{ty}\" (shown as a point light)"), at);
                 }
                 let colour = light_colour(self.spectrum(p, "I", Vec3::ONE, at));
-                let pos = ctm.apply_point(origin(p, "from", Vec3::ZERO)?);
-                self.lights.push(lightdef(pos, colour));
+                lightdef(LightKind::Point { position: ctm.apply_point(from) }, colour)
+            }
+            "spot" => {
+                let colour = light_colour(self.spectrum(p, "I", Vec3::ONE, at));
+                let outer = p.float("coneangle", 30.0) as f32;
+                let delta = p.float("conedelta", 5.0) as f32;
+                if !(outer > 0.0 && outer < 180.0 && delta >= 0.0) {
+                    return Err(Step::Msg(format!(
+                        "spot light \"coneangle\" {outer} and \"conedelta\" {delta}: expected 0 < coneangle < 180, conedelta >= 0"
+                    )));
+                }
+                let kind = LightKind::Spot {
+                    position: ctm.apply_point(from),
+                    direction: ctm.apply_vector(to - from),
+                    inner_degrees: (outer - delta).max(0.0),
+                    outer_degrees: outer,
+                };
+                lightdef(kind, colour)
             }
             "distant" => {
                 let colour = light_colour(self.spectrum(p, "L", Vec3::ONE, at));
-                let towards = origin(p, "from", Vec3::ZERO)? - origin(p, "to", Vec3::new(0.0, 0.0, 1.0))?;
-                self.distant.push((ctm.apply_vector(towards), lightdef(Vec3::ZERO, colour)));
+                lightdef(LightKind::Directional { direction: ctm.apply_vector(to - from) }, colour)
             }
             "infinite" => {
                 let c = match p.string("filename") {
                     Some(name) => {
-                        let file = self.resolve(name, from);
-                        self.image_average(&file)
+                        let file = self.resolve(name, from_file);
+                        match self.image_average(&file) {
+                            Some(c) => c,
+                            None => {
+                                self.skip(
+                                    format!(
+                                        "the infinite light's image {} (unreadable: shown as white)",
+                                        clip(&file.display().to_string())
+                                    ),
+                                    at,
+                                );
+                                Vec3::ONE
+                            }
+                        }
                     }
-                    None => Some(self.spectrum(p, "L", Vec3::ONE, at)),
+                    None => self.spectrum(p, "L", Vec3::ONE, at),
                 };
-                let what = match c {
-                    Some(c) => format!("the infinite light (constant {:.3} {:.3} {:.3})", c.x, c.y, c.z),
-                    None => "the infinite light".into(),
-                };
-                self.skip(format!("{what}: the scene format has no environment light yet"), at);
+                // Radiance, as pbrt has it (times its `scale`): unlike the other lights, which
+                // have no falloff here and are scaled to 1, an unshadowed surface of albedo `a`
+                // under it shows `a L` in pbrt too.
+                let colour = c * p.float("scale", 1.0) as f32;
+                if !(colour.is_finite() && colour.x >= 0.0 && colour.y >= 0.0 && colour.z >= 0.0) {
+                    return Err(Step::Msg(format!(
+                        "the infinite light's radiance times its scale is {:?}: expected finite, not negative",
+                        colour.to_array()
+                    )));
+                }
+                LightDef {
+                    kind: LightKind::Environment,
+                    ambient: Vec3::ZERO,
+                    diffuse: colour,
+                    specular: Vec3::ZERO,
+                }
             }
-            other => self.skip(format!("LightSource \"{}\"", clip(other)), at),
+            other => {
+                self.skip(format!("LightSource \"{}\"", clip(other)), at);
+                return Ok(());
+            }
+        };
+        let finite = |v: Vec3| v.is_finite();
+        let ok = match light.kind {
+            LightKind::Point { position } => finite(position),
+            LightKind::Spot { position, direction, .. } => {
+                finite(position) && finite(direction) && direction != Vec3::ZERO
+            }
+            LightKind::Directional { direction } => finite(direction) && direction != Vec3::ZERO,
+            LightKind::Environment => true,
+        };
+        if !ok {
+            return Err(Step::Msg("the light's place or direction is not finite or zero".into()));
         }
-        self.lights.retain(|l| l.position.is_finite());
+        self.lights.push(light);
+
         Ok(())
     }
 
@@ -1316,7 +1370,6 @@ impl Builder {
         }
         out.cameras.extend(self.camera);
         out.lights = self.lights;
-        out.distant = self.distant;
         out.resolution = self.resolution;
         out.samples_per_pixel = self.samples;
         out.warnings = warnings;

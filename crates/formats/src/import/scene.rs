@@ -3,7 +3,7 @@
 
 use super::ImportedModel;
 use crate::scene::LightDef;
-use coray_geom::{Aabb, Transform, Vec3};
+use coray_geom::{Aabb, Transform};
 
 /// Which side of the image a camera's field of view spans.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -50,11 +50,7 @@ pub struct ImportedScene {
     /// `(object, world_from_object)` per instance.
     pub instances: Vec<(usize, Transform)>,
     pub cameras: Vec<ImportedCamera>,
-    /// Lights at a place.
     pub lights: Vec<LightDef>,
-    /// Directional lights: the world direction towards the light, and its colours (placed by
-    /// [`ImportedScene::place_distant_lights`] once the bounds are known).
-    pub distant: Vec<(Vec3, LightDef)>,
     /// The world bounds of the instances.
     pub bounds: Aabb,
     /// The image size the file asks for.
@@ -62,20 +58,4 @@ pub struct ImportedScene {
     /// The samples per pixel the file asks for.
     pub samples_per_pixel: Option<u32>,
     pub warnings: Vec<String>,
-}
-
-impl ImportedScene {
-    /// Gives directional lights a place as point lights: ten times the scene's radius from its
-    /// centre, towards the light.
-    pub fn place_distant_lights(&mut self) {
-        let (c, r) = (self.bounds.center(), self.bounds.extent().length().max(1e-3));
-        for (dir, light) in self.distant.drain(..) {
-            let dir = if dir.is_finite() && dir != Vec3::ZERO {
-                dir.normalized()
-            } else {
-                Vec3::new(0.0, 1.0, 0.0)
-            };
-            self.lights.push(LightDef { position: c + dir * (10.0 * r), ..light });
-        }
-    }
 }
