@@ -8,11 +8,11 @@
 use anyhow::{bail, Context, Result};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
 use coray_formats::import::read_scene;
-use coray_formats::scene::{write_scene, InstanceDef, LightDef, ResourceDef, SceneDef};
+use coray_formats::scene::{write_scene, InstanceDef, LightDef, LightKind, ResourceDef, SceneDef};
 use coray_formats::view::{write_view, ViewDef};
 use coray_formats::{TransformChain, TransformOp};
 use coray_geom::{Transform, Vec3};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// What `coray import` is asked for.
@@ -51,7 +51,14 @@ fn file_name(name: &str, used: &mut std::collections::HashSet<String>) -> String
     name
 }
 
-pub fn import(a: &ImportArgs) -> Result<()> {
+/// What an import wrote, and the files it read.
+pub struct Imported {
+    pub scene: PathBuf,
+    pub view: PathBuf,
+    pub sources: Vec<PathBuf>,
+}
+
+pub fn import(a: &ImportArgs) -> Result<Imported> {
     let t0 = Instant::now();
     if a.multisample.is_some_and(|m| m > 2) {
         bail!("--multisample must be 0, 1 or 2");
@@ -134,10 +141,11 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         (None, None) => 1,
     };
     let eye = world_from_camera.apply_point(Vec3::ZERO);
-    // Without lights of its own, the scene is lit from beside the camera and from above.
-    if scene.lights.is_empty() {
+    // Without lights of its own that cast shadows (an environment light casts none), the scene
+    // is lit from beside the camera and from above.
+    if scene.lights.iter().all(|l| l.kind == LightKind::Environment) {
         eprintln!(
-            "coray: warning: the scene has no lights: two are placed, at the camera and above the scene"
+            "coray: warning: the scene has no lights that cast shadows: two are placed, at the camera and above the scene"
         );
         let light = |position: Vec3, k: f32| {
             LightDef::point(position, Vec3::splat(0.05), Vec3::splat(k), Vec3::splat(k * 0.5))
@@ -172,5 +180,95 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         scene_file.display(),
         view_file.display()
     );
-    Ok(())
+    Ok(Imported { scene: scene_file, view: view_file, sources: scene.sources })
+}
+
+/// The first line of a cache's stamp: what wrote it (a later coray may import differently).
+const STAMP_HEAD: &str = concat!("coray-import 1 ", env!("CARGO_PKG_VERSION"));
+const STAMP: &str = "import.stamp";
+
+/// Where `coray render` keeps the import of a scene file it is given directly: the folder
+/// `NAME.coray` beside it.
+pub fn cache_dir(input: &Path) -> PathBuf {
+    let mut name = input.file_name().unwrap_or_default().to_os_string();
+    name.push(".coray");
+    input.with_file_name(name)
+}
+
+/// One line of the stamp: a source file's size, modification time (ns) and path.
+fn stamp_line(path: &Path) -> Option<String> {
+    let m = std::fs::metadata(path).ok()?;
+    let t = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?.as_nanos();
+    Some(format!("{} {t} {}", m.len(), path.display()))
+}
+
+/// Whether the cache's stamp names this coray and every file it lists is as it was.
+fn cache_is_current(dir: &Path) -> bool {
+    let Ok(text) = std::fs::read_to_string(dir.join(STAMP)) else {
+        return false;
+    };
+    let mut lines = text.lines();
+    if lines.next() != Some(STAMP_HEAD) {
+        return false;
+    }
+    let mut any = false;
+    for line in lines {
+        let path = line.splitn(3, ' ').nth(2).unwrap_or("");
+        if stamp_line(Path::new(path)).as_deref() != Some(line) {
+            return false;
+        }
+        any = true;
+    }
+    any
+}
+
+/// The scene and view of `input` (a glTF or pbrt file) imported into [`cache_dir`], importing
+/// it first where the cache is missing or any file the import read has changed since (by size
+/// and modification time). A new import is written beside the cache and renamed into place, so
+/// an interrupted one leaves the old cache (or none), never half of one.
+pub fn cached_import(input: &Path) -> Result<(PathBuf, PathBuf)> {
+    let dir = cache_dir(input);
+    let stem = input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
+    // The names `import` gives them.
+    let files = |d: &Path| (d.join(format!("{stem}.scene")), d.join(format!("{stem}.view")));
+    if cache_is_current(&dir) {
+        eprintln!("coray: {} is unchanged: rendering its import in {}", input.display(), dir.display());
+        return Ok(files(&dir));
+    }
+    let mut tmp = dir.clone().into_os_string();
+    tmp.push(format!(".tmp-{}", std::process::id()));
+    let tmp = PathBuf::from(tmp);
+    let _ = std::fs::remove_dir_all(&tmp);
+    eprintln!("coray: importing {} into {}", input.display(), dir.display());
+    let done = import(&ImportArgs { input, output: &tmp, camera: None, size: None, multisample: None })
+        .and_then(|imported| {
+            let named = |f: &Path| dir.join(f.file_name().unwrap_or_default());
+            let files = (named(&imported.scene), named(&imported.view));
+            let mut stamp = format!("{STAMP_HEAD}\n");
+            for src in &imported.sources {
+                let line =
+                    stamp_line(src).with_context(|| format!("reading {}'s metadata", src.display()))?;
+                stamp.push_str(&line);
+                stamp.push('\n');
+            }
+            coray_formats::atomic::write_bytes_atomic(&tmp.join(STAMP), stamp.as_bytes())?;
+            if dir.exists() {
+                std::fs::remove_dir_all(&dir)
+                    .with_context(|| format!("removing the old {}", dir.display()))?;
+            }
+            std::fs::rename(&tmp, &dir)
+                .with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()))?;
+            Ok(files)
+        });
+    match done {
+        Ok(files) => Ok(files),
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            // Another coray may have put a current import in place meanwhile.
+            if cache_is_current(&dir) {
+                return Ok(files(&dir));
+            }
+            Err(e)
+        }
+    }
 }

@@ -108,11 +108,16 @@ enum Cmd {
     /// Render a scene with the direct tracer (the thesis's rt).
     #[command(alias = "rt")]
     Render {
+        /// A .scene file, or a glTF (.gltf, .glb) or pbrt-v4 (.pbrt) file: imported into the
+        /// folder NAME.coray beside it (as `coray import` would), which later renders reuse
+        /// while none of the files the import read has changed.
         #[arg(short, long)]
         scene: PathBuf,
+        /// The view; for a glTF or pbrt scene, default: its imported view.
         #[arg(short, long)]
-        view: PathBuf,
-        /// Output file (.hdfb, .png, .tga or .exr); default: the view's `<output file>`.
+        view: Option<PathBuf>,
+        /// Output file (.hdfb, .png, .tga or .exr); default: the view's `<output file>` (for a
+        /// glTF or pbrt scene, NAME.png beside it).
         #[arg(short, long)]
         output: Option<PathBuf>,
         #[arg(long)]
@@ -816,6 +821,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Import { input, output, camera, size, multisample } => {
             import::import(&import::ImportArgs { input: &input, output: &output, camera, size, multisample })
+                .map(|_| ())
         }
         Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => {
             meshconv(&input, &output, ConvertOptions { target, grid, bvh: !no_bvh }, interactive)
@@ -838,6 +844,15 @@ fn run(cli: Cli) -> Result<()> {
             }
             // A backend or batch unit other than the default implies a co-processor render.
             let deferred = deferred || co.imply_deferred();
+            let (scene, view, output) = if coray_formats::import::SceneFormat::of(&scene).is_some() {
+                let (s, v) = import::cached_import(&scene)?;
+                let stem = scene.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+                let output = output.unwrap_or_else(|| scene.with_file_name(format!("{stem}.png")));
+                (s, view.unwrap_or(v), Some(output))
+            } else {
+                let view = view.ok_or_else(|| anyhow!("--view is needed with a .scene file"))?;
+                (scene, view, output)
+            };
             render_cmd(
                 &scene,
                 &view,

@@ -714,6 +714,52 @@ AttributeEnd
     assert!(differing * 200 < direct.len(), "{differing} of {} values differ", direct.len());
 }
 
+/// `coray render -s SCENE.pbrt`: the import goes into SCENE.pbrt.coray beside it and the image
+/// to SCENE.png; a second render reuses the import; changing a file it includes imports again,
+/// and the image follows the change.
+#[test]
+fn render_takes_a_pbrt_file_and_reuses_its_import_until_a_source_changes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let src = d.join("room.pbrt");
+    std::fs::write(
+        &src,
+        "LookAt 0 0 5  0 0 0  0 1 0\nCamera \"perspective\" \"float fov\" 50\n\
+         Film \"rgb\" \"integer xresolution\" 32 \"integer yresolution\" 24\n\
+         WorldBegin\nLightSource \"point\" \"point3 from\" [0 0 5]\nInclude \"geometry.pbrt\"\n",
+    )
+    .unwrap();
+    let geometry = |colour: &str| {
+        std::fs::write(
+            d.join("geometry.pbrt"),
+            format!(
+                "Material \"diffuse\" \"rgb reflectance\" [{colour}]\n\
+                 Shape \"trianglemesh\" \"point3 P\" [-1 -1 0  1 -1 0  1 1 0  -1 1 0] \"integer indices\" [0 1 2  0 2 3]\n"
+            ),
+        )
+        .unwrap()
+    };
+    geometry("0.8 0.2 0.2");
+    let png = d.join("room.png");
+    let log = CORAY.ok(&["render", "-s", s(&src), "-o", s(&d.join("a.hdfb"))]);
+    assert!(log.contains("importing") && d.join("room.pbrt.coray/room.scene").exists(), "{log}");
+    let stamp = std::fs::read_to_string(d.join("room.pbrt.coray/import.stamp")).unwrap();
+    assert!(stamp.contains("geometry.pbrt"), "the stamp lists the included file:\n{stamp}");
+    let log = CORAY.ok(&["render", "-s", s(&src)]);
+    assert!(log.contains("is unchanged") && png.exists(), "{log}");
+    let a = coray_formats::hdfb::read_hdfb(&d.join("a.hdfb")).unwrap();
+    let centre = |img: &coray_formats::hdfb::FloatImage| img.pixel(16, 12).to_vec();
+    assert!(centre(&a)[0] > 2.0 * centre(&a)[1], "red: {:?}", centre(&a));
+    // A changed included file (another size, so no clock granularity can hide it).
+    geometry("0.1 0.9 0.15");
+    let log = CORAY.ok(&["render", "-s", s(&src), "-o", s(&d.join("b.hdfb"))]);
+    assert!(log.contains("importing") && !log.contains("unchanged"), "{log}");
+    let b = coray_formats::hdfb::read_hdfb(&d.join("b.hdfb")).unwrap();
+    assert!(centre(&b)[1] > 2.0 * centre(&b)[0], "green after the change: {:?}", centre(&b));
+    // A scene file still needs its view.
+    CORAY.fails(&["render", "-s", s(&d.join("room.pbrt.coray/room.scene"))], "--view is needed");
+}
+
 /// The glTF counterpart of the pbrt test above: glTF's camera space is right-handed (looking
 /// down -z, +x right), so a red triangle at world +x seen from +z shows on the image's right.
 #[test]

@@ -143,7 +143,7 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
                         id: id.into(),
                         source: source.into(),
                         path: xml::resolve(path, source),
-                        line: x.doc.text_pos_at(e.range().start).row,
+                        line: x.line(e),
                     });
                 }
                 "instance" => {
@@ -156,7 +156,7 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
                         ));
                     }
                     let (transform, _) = x.transform_chain(e, &[])?;
-                    let line = x.doc.text_pos_at(e.range().start).row;
+                    let line = x.line(e);
                     scene.instances.push(InstanceDef { rsrc: rsrc.into(), transform, line });
                 }
                 "light" => scene.lights.push(parse_light(&x, e, version)?),

@@ -14,6 +14,10 @@ pub const MAX_XML_BYTES: u64 = 1 << 30;
 pub(crate) struct Xml<'a, 'input> {
     pub path: &'a Path,
     pub doc: &'a Document<'input>,
+    /// The last byte offset [`Xml::line`] was asked for and its line: asked in document order,
+    /// each element's line costs the newlines since the last one, not a scan from the start
+    /// (a scene of 35,000 instances took 20 s that way).
+    cursor: std::cell::Cell<(usize, u32)>,
 }
 
 pub(crate) fn read_text(path: &Path) -> Result<String> {
@@ -42,7 +46,7 @@ pub(crate) fn with_root<'i, T>(
     body: impl for<'a> FnOnce(Xml<'a, 'i>, Node<'a, 'i>) -> Result<T>,
 ) -> Result<T> {
     let doc = parse_doc(path, text)?;
-    let x = Xml { path, doc: &doc };
+    let x = Xml { path, doc: &doc, cursor: std::cell::Cell::new((0, 1)) };
     let root = x.root(name)?;
     x.check_attrs(root, attrs)?;
     body(x, root)
@@ -57,6 +61,20 @@ impl<'a, 'i> Xml<'a, 'i> {
     pub fn err_at(&self, pos: usize, msg: impl Into<String>) -> Error {
         let p = self.doc.text_pos_at(pos);
         Error::at_line(self.path, p.row, p.col, msg)
+    }
+
+    /// The line `node` starts on.
+    pub fn line(&self, node: Node) -> u32 {
+        let pos = node.range().start;
+        let (mut at, mut line) = self.cursor.get();
+        if pos < at {
+            (at, line) = (0, 1);
+        }
+        let text = self.doc.input_text().as_bytes();
+        let pos = pos.min(text.len());
+        line += text[at..pos].iter().filter(|&&b| b == b'\n').count() as u32;
+        self.cursor.set((pos, line));
+        line
     }
 
     pub fn err(&self, node: Node, msg: impl Into<String>) -> Error {

@@ -46,6 +46,22 @@ fn thesis_scene_sample_loads_as_printed() {
     assert_eq!(again.lights, s.lights);
 }
 
+/// Each resource and instance knows its line (for later messages), counted in one pass.
+#[test]
+fn scene_elements_know_their_lines() {
+    let mut text = String::from("<scene>\n<resource rel=\"object\" id=\"a\" source=\"a.object\"/>\n");
+    for _ in 0..1000 {
+        text.push_str("<instance rsrc=\"a\">\n</instance>\n\n");
+    }
+    text.push_str("<resource rel=\"object\" id=\"b\" source=\"b.object\"/></scene>\n");
+    let s = parse_scene(Path::new("x.scene"), &text).unwrap();
+    assert_eq!(s.resources[0].line, 2);
+    for (k, i) in s.instances.iter().enumerate() {
+        assert_eq!(i.line, 3 + 3 * k as u32);
+    }
+    assert_eq!(s.resources[1].line, 3003);
+}
+
 /// Version 2's lights (spot, directional, environment) are written and read back as they were;
 /// a scene of point lights only is still written as version 1.
 #[test]

@@ -21,7 +21,7 @@ use coray_geom::{Aabb, Transform, Vec3};
 use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 use std::collections::BTreeSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The largest glTF file (or external buffer) read.
 pub const MAX_GLTF_BYTES: u64 = 1 << 33;
@@ -133,7 +133,8 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
             warnings.insert(format!("extension {ext} is ignored"));
         }
     }
-    let buffers = read_buffers(path, doc, gltf.blob.as_deref())?;
+    let mut sources = vec![path.to_path_buf()];
+    let buffers = read_buffers(path, doc, gltf.blob.as_deref(), &mut sources)?;
     let scene = doc.default_scene().or_else(|| doc.scenes().next());
     let mut out = ImportedScene { bounds: Aabb::EMPTY, ..Default::default() };
     let Some(scene) = scene else {
@@ -219,6 +220,7 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
         }
     }
     out.warnings = warnings.into_iter().collect();
+    out.sources = sources;
     Ok(out)
 }
 
@@ -326,7 +328,13 @@ fn read_light(
 }
 
 /// The bytes of every buffer: the GLB's `BIN` chunk, a `data:` URI, or a file beside the glTF.
-fn read_buffers(path: &Path, doc: &gltf::Document, blob: Option<&[u8]>) -> Result<Vec<Vec<u8>>> {
+/// The files read are added to `sources`.
+fn read_buffers(
+    path: &Path,
+    doc: &gltf::Document,
+    blob: Option<&[u8]>,
+    sources: &mut Vec<PathBuf>,
+) -> Result<Vec<Vec<u8>>> {
     let mut out = Vec::new();
     for b in doc.buffers() {
         let at = format!("buffers[{}]", b.index());
@@ -350,6 +358,7 @@ fn read_buffers(path: &Path, doc: &gltf::Document, blob: Option<&[u8]>) -> Resul
                     return Err(err(format!("the URI \"{uri}\" is not a file beside the glTF")));
                 }
                 let file = path.parent().unwrap_or(Path::new(".")).join(&name);
+                sources.push(file.clone());
                 crate::error::read_limited(&file, MAX_GLTF_BYTES).map_err(|e| err(format!("{e}")))?
             }
         };

@@ -85,16 +85,34 @@ pub fn import_model(path: &Path) -> Result<ImportedModel> {
     }
 }
 
+/// The scene formats [`read_scene`] reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SceneFormat {
+    Gltf,
+    Pbrt,
+}
+
+impl SceneFormat {
+    /// The format of a scene file by its extension (`.gltf`, `.glb`; `.pbrt`, `.pbrt.gz`).
+    pub fn of(path: &Path) -> Option<SceneFormat> {
+        let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+        if name.ends_with(".gltf") || name.ends_with(".glb") {
+            Some(SceneFormat::Gltf)
+        } else if name.ends_with(".pbrt") || name.ends_with(".pbrt.gz") {
+            Some(SceneFormat::Pbrt)
+        } else {
+            None
+        }
+    }
+}
+
 /// Reads a whole scene: glTF 2.0 (`.gltf`, `.glb`) or pbrt-v4 (`.pbrt`, `.pbrt.gz`), by its
 /// extension.
 pub fn read_scene(path: &Path) -> Result<ImportedScene> {
-    let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
-    if name.ends_with(".gltf") || name.ends_with(".glb") {
-        gltf::read_gltf(path)
-    } else if name.ends_with(".pbrt") || name.ends_with(".pbrt.gz") {
-        pbrt::read_pbrt(path)
-    } else {
-        Err(Error::in_file(path, "unknown scene format: expected a .gltf, .glb or .pbrt file"))
+    match SceneFormat::of(path) {
+        Some(SceneFormat::Gltf) => gltf::read_gltf(path),
+        Some(SceneFormat::Pbrt) => pbrt::read_pbrt(path),
+        None => Err(Error::in_file(path, "unknown scene format: expected a .gltf, .glb or .pbrt file")),
     }
 }
 

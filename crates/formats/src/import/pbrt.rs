@@ -430,6 +430,8 @@ struct Builder {
     /// Files being read, outermost first (for `Include` cycles).
     open: Vec<PathBuf>,
     image_averages: HashMap<PathBuf, Option<Vec3>>,
+    /// Every file read besides the main one.
+    sources: std::collections::BTreeSet<PathBuf>,
 }
 
 fn grey(v: f32) -> Vec3 {
@@ -530,6 +532,7 @@ impl Builder {
             skipped: BTreeMap::new(),
             open: Vec::new(),
             image_averages: HashMap::new(),
+            sources: Default::default(),
         }
     }
 
@@ -611,6 +614,7 @@ impl Builder {
         if self.open.contains(&canon) {
             return Err(Step::Msg(format!("\"{name}\" includes itself (through {} files)", self.open.len())));
         }
+        self.sources.insert(file.clone());
         let bytes =
             read_maybe_gz(&file, MAX_PBRT_BYTES).map_err(|e| Step::Msg(format!("\"{name}\": {e}")))?;
         self.total += bytes.len() as u64;
@@ -1064,6 +1068,7 @@ impl Builder {
         if let Some(c) = self.image_averages.get(file) {
             return *c;
         }
+        self.sources.insert(file.to_path_buf());
         let avg = (|| {
             let mut reader = image::ImageReader::open(file).ok()?.with_guessed_format().ok()?;
             let mut limits = image::Limits::default();
@@ -1209,6 +1214,7 @@ impl Builder {
             "plymesh" => {
                 let name = p.string("filename").ok_or_else(|| Step::Msg("no \"filename\"".into()))?;
                 let file = self.resolve(name, from);
+                self.sources.insert(file.clone());
                 let bytes = read_maybe_gz(&file, MAX_PBRT_BYTES)
                     .map_err(|e| Step::Msg(format!("\"{name}\": {e}")))?;
                 let model = ply::parse_ply(&file, &bytes).map_err(|e| Step::Msg(e.to_string()))?;
@@ -1312,6 +1318,7 @@ impl Builder {
             return Err(Error::in_file(path, "the file ends inside ObjectBegin (no ObjectEnd)"));
         }
         let mut out = ImportedScene { bounds: Aabb::EMPTY, ..Default::default() };
+        out.sources = std::iter::once(path.to_path_buf()).chain(std::mem::take(&mut self.sources)).collect();
         let finals = std::mem::take(&mut self.finals);
         let model = |b: ObjectBuild| {
             let meshes: Vec<ImportedMesh> = b.meshes.into_values().flatten().collect();

@@ -58,4 +58,7 @@ pub struct ImportedScene {
     /// The samples per pixel the file asks for.
     pub samples_per_pixel: Option<u32>,
     pub warnings: Vec<String>,
+    /// Every file read: the scene file first, then what it includes and references (pbrt's
+    /// `Include`d files, PLY meshes and images; glTF's external buffers).
+    pub sources: Vec<std::path::PathBuf>,
 }
