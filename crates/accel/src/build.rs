@@ -88,13 +88,22 @@ pub struct BuiltMesh {
 pub struct CleanMesh {
     pub corners: Vec<[Vec3; 3]>,
     pub normals: Vec<[Vec3; 3]>,
+    /// Per triangle its corners' texture coordinates; empty for a mesh without them.
+    pub texcoords: Vec<[[f32; 2]; 3]>,
     pub skipped_degenerate: usize,
     pub skipped_non_finite: usize,
 }
 
 /// Drops zero-area and non-finite triangles; fills in per-vertex normals (given, else smooth),
-/// replacing unusable ones by the face normal.
-pub fn clean_mesh(positions: &[Vec3], normals: Option<&[Vec3]>, triangles: &[[u32; 3]]) -> CleanMesh {
+/// replacing unusable ones by the face normal; keeps texture coordinates where given (one per
+/// position; a non-finite one becomes 0).
+pub fn clean_mesh(
+    positions: &[Vec3],
+    normals: Option<&[Vec3]>,
+    texcoords: Option<&[[f32; 2]]>,
+    triangles: &[[u32; 3]],
+) -> CleanMesh {
+    let texcoords = texcoords.filter(|t| t.len() == positions.len());
     let smooth;
     let normals = match normals {
         Some(n) if n.len() == positions.len() => n,
@@ -103,8 +112,13 @@ pub fn clean_mesh(positions: &[Vec3], normals: Option<&[Vec3]>, triangles: &[[u3
             &smooth
         }
     };
-    let mut out =
-        CleanMesh { corners: Vec::new(), normals: Vec::new(), skipped_degenerate: 0, skipped_non_finite: 0 };
+    let mut out = CleanMesh {
+        corners: Vec::new(),
+        normals: Vec::new(),
+        texcoords: Vec::new(),
+        skipped_degenerate: 0,
+        skipped_non_finite: 0,
+    };
     for t in triangles {
         let p = [positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]];
         if !p.iter().all(|v| v.is_finite()) {
@@ -127,6 +141,10 @@ pub fn clean_mesh(positions: &[Vec3], normals: Option<&[Vec3]>, triangles: &[[u3
         });
         out.corners.push(p);
         out.normals.push(n);
+        if let Some(uv) = texcoords {
+            out.texcoords
+                .push([0, 1, 2].map(|k| uv[t[k] as usize].map(|c| if c.is_finite() { c } else { 0.0 })));
+        }
     }
     out
 }
@@ -184,6 +202,7 @@ pub fn build_mesh_grid(mesh: &CleanMesh, target: f64, dims: Option<[u32; 3]>) ->
     let mut blob = BlobData {
         positions: Vec::with_capacity(pairs.len() * 3),
         normals: Vec::with_capacity(pairs.len() * 3),
+        texcoords: Vec::with_capacity(if mesh.texcoords.is_empty() { 0 } else { pairs.len() * 3 }),
         prim_ids: Vec::with_capacity(pairs.len()),
         source_triangles: mesh.corners.len() as u32,
     };
@@ -195,6 +214,9 @@ pub fn build_mesh_grid(mesh: &CleanMesh, target: f64, dims: Option<[u32; 3]>) ->
             for k in 0..3 {
                 blob.positions.push(mesh.corners[ti][k].to_array());
                 blob.normals.push(mesh.normals[ti][k].to_array());
+                if let Some(t) = mesh.texcoords.get(ti) {
+                    blob.texcoords.push(t[k]);
+                }
             }
             blob.prim_ids.push(ti as u32);
             p += 1;
@@ -247,7 +269,7 @@ mod tests {
             Vec3::new(f32::NAN, 0.0, 0.0),
         ];
         let t = vec![[0, 1, 2], [0, 1, 3], [0, 1, 4], [2, 2, 2]];
-        let m = clean_mesh(&p, None, &t);
+        let m = clean_mesh(&p, None, None, &t);
         assert_eq!((m.corners.len(), m.skipped_degenerate, m.skipped_non_finite), (1, 2, 1));
         let b = build_mesh_grid(&m, 10.0, None);
         assert_eq!(b.stats.references, 1);
@@ -258,7 +280,7 @@ mod tests {
 
     #[test]
     fn empty_mesh_builds_an_empty_grid() {
-        let m = clean_mesh(&[], None, &[]);
+        let m = clean_mesh(&[], None, None, &[]);
         let b = build_mesh_grid(&m, 10.0, None);
         assert_eq!(b.grid.dims, [1, 1, 1]);
         assert_eq!(b.stats.references, 0);

@@ -4,7 +4,7 @@ use crate::build::{build_mesh_grid, clean_mesh, BuiltMesh, CleanMesh, GridStats}
 use crate::bvh::{MeshBvh, Width};
 use coray_formats::blob::{write_blob, MeshBlob};
 use coray_formats::import::ImportedModel;
-use coray_formats::object::{write_object, Material, MeshDef, MeshInstanceDef, ObjectDef};
+use coray_formats::object::{write_object, Material, MeshDef, MeshInstanceDef, ObjectDef, TextureDef};
 use coray_formats::{Error, Result};
 use std::path::Path;
 
@@ -60,15 +60,33 @@ pub fn convert_model(
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut obj = ObjectDef { name: stem.clone(), ..Default::default() };
     let mut mat_names = std::collections::HashMap::new();
+    // Textures are written beside the object, `<stem>-tex<k>.<ext>`, each once.
+    let mut texture_files: Vec<(&[u8], String)> = Vec::new();
     for m in &model.materials {
         let name = format!("{stem}:{}", m.name);
         mat_names.insert(m.name.clone(), name.clone());
-        obj.materials.push(Material { name, ..m.clone() });
+        let texture = match model.textures.iter().find(|(n, _)| n == &m.name) {
+            Some((_, t)) => {
+                let file = match texture_files.iter().find(|(b, _)| *b == t.bytes.as_slice()) {
+                    Some((_, f)) => f.clone(),
+                    None => {
+                        let f = format!("{stem}-tex{}.{}", texture_files.len(), t.extension);
+                        coray_formats::atomic::write_bytes_atomic(&dir.join(&f), &t.bytes)?;
+                        texture_files.push((&t.bytes, f.clone()));
+                        f
+                    }
+                };
+                Some(TextureDef { path: dir.join(&file), source: file })
+            }
+            None => m.texture.clone(),
+        };
+        obj.materials.push(Material { name, texture, ..m.clone() });
     }
     let mut report = Vec::new();
     let mut used_blobs = std::collections::HashSet::new();
     for mesh in &model.meshes {
-        let clean: CleanMesh = clean_mesh(&mesh.positions, mesh.normals.as_deref(), &mesh.triangles);
+        let clean: CleanMesh =
+            clean_mesh(&mesh.positions, mesh.normals.as_deref(), mesh.texcoords.as_deref(), &mesh.triangles);
         let mut built = build_mesh_grid(&clean, opts.target, opts.grid);
         while let Some(d) = review(&mesh.name, &built) {
             built = build_mesh_grid(&clean, opts.target, Some(d));

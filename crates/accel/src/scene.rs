@@ -11,6 +11,7 @@ use crate::walk::{Driver, Unit, Walk, Walked};
 use coray_formats::blob::MeshBlob;
 use coray_formats::object::{read_object, GridCell, Material};
 use coray_formats::scene::{read_scene, LightDef, SceneDef};
+use coray_formats::texture::Texture;
 use coray_formats::{Error, Result};
 use coray_geom::{intersect_triangle, Aabb, Ray, Transform, Vec3};
 use std::collections::HashMap;
@@ -219,10 +220,35 @@ impl TraceCtx {
     }
 }
 
+/// Each material's texture (an index into the second list), every file decoded once, in
+/// parallel.
+fn load_textures(materials: &[Material]) -> Result<(Vec<Option<u32>>, Vec<Texture>)> {
+    use rayon::prelude::*;
+    let mut index: HashMap<&Path, u32> = HashMap::new();
+    let mut files: Vec<&Path> = Vec::new();
+    let of: Vec<Option<u32>> = materials
+        .iter()
+        .map(|m| {
+            m.texture.as_ref().map(|t| {
+                *index.entry(t.path.as_path()).or_insert_with(|| {
+                    files.push(t.path.as_path());
+                    files.len() as u32 - 1
+                })
+            })
+        })
+        .collect();
+    let textures = files.par_iter().map(|f| Texture::read(f)).collect::<Result<Vec<_>>>()?;
+    Ok((of, textures))
+}
+
 /// A scene ready to trace.
 pub struct Scene {
     pub meshes: Vec<Mesh>,
     pub materials: Vec<Material>,
+    /// Per material, its texture's index in `textures`.
+    pub material_textures: Vec<Option<u32>>,
+    /// The materials' textures, each file decoded once.
+    pub textures: Vec<Texture>,
     pub instances: Vec<Instance>,
     pub lights: Vec<LightDef>,
     /// `None` when the scene has no instances.
@@ -284,6 +310,14 @@ impl Mesh {
     pub fn triangle(&self, stored: usize) -> [Vec3; 3] {
         let p = &self.blob.positions()[3 * stored..3 * stored + 3];
         [Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2])]
+    }
+
+    /// The interpolated texture coordinates at a hit, where the mesh has them.
+    #[inline]
+    pub fn texcoord(&self, stored: usize, u: f32, v: f32) -> Option<[f32; 2]> {
+        let t = &self.blob.texcoords()?[3 * stored..3 * stored + 3];
+        let w = 1.0 - u - v;
+        Some([0, 1].map(|k| t[0][k] * w + t[1][k] * u + t[2][k] * v))
     }
 
     /// The interpolated (unnormalised) vertex normal at a hit, in object space.
@@ -453,9 +487,12 @@ impl Scene {
         let bounds = instances.iter().fold(Aabb::EMPTY, |a, i| a.union(&i.world_bounds));
         let grid =
             if instances.is_empty() { None } else { Some(build_scene_grid(&instances, bounds, def.grid)) };
+        let (material_textures, textures) = load_textures(&materials)?;
         Ok(Scene {
             meshes,
             materials,
+            material_textures,
+            textures,
             instances,
             lights: def.lights.clone(),
             grid,

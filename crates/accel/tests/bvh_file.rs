@@ -26,7 +26,7 @@ fn mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
         }
         triangles.push([base, base + 1, base + 2]);
     }
-    ImportedMesh { name: name.into(), positions, normals: None, triangles, material: None }
+    ImportedMesh { name: name.into(), positions, normals: None, triangles, texcoords: None, material: None }
 }
 
 /// Converts a model of two meshes into `dir/o.object`; returns the object path.

@@ -33,7 +33,7 @@ fn random_mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
         Vec3::new(1.0, 1.0, 1.0),
     ]);
     triangles.extend([[base, base + 1, base + 2], [base, base, base + 1], [base + 3, base + 3, base + 3]]);
-    ImportedMesh { name: name.into(), positions, normals: None, triangles, material: None }
+    ImportedMesh { name: name.into(), positions, normals: None, triangles, texcoords: None, material: None }
 }
 
 fn make_scene(dir: &Path, seed: u64, grid: Option<[u32; 3]>) -> Scene {
@@ -308,6 +308,7 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
         ],
         normals: None,
         triangles: vec![[0, 1, 2], [0, 1, 3]],
+        texcoords: None,
         material: None,
     };
     mesh.positions.push(Vec3::new(10.0, 10.0, 10.0));

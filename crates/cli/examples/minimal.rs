@@ -35,6 +35,7 @@ fn run(out: &str) -> anyhow::Result<()> {
         positions,
         normals: None,
         triangles: vec![[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]],
+        texcoords: None,
         material: None,
     };
     let object = dir.join("tet.object");

@@ -795,3 +795,119 @@ fn gltf_import_is_not_mirrored() {
     let x = red.iter().sum::<f32>() / red.len() as f32;
     assert!(x > 36.0, "red at x {x}: the image is mirrored");
 }
+
+/// A glTF quad with a 2 x 2 base colour texture (a PNG beside it) and texture coordinates:
+/// imported (the blob gains its texture coordinates, the object its texture), lit by an
+/// environment light only, every pixel is the light times the base colour factor times the
+/// texture sampled bilinearly at the hit, both written out again here; the deferred tracer
+/// gives the same image.
+#[test]
+fn gltf_base_colour_texture_is_sampled_at_each_hit() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The quad [-1, 1]^2 at z = 0, u along +x, v down (glTF's convention), two triangles.
+    let mut bin = Vec::new();
+    for p in [[-1f32, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]] {
+        p.iter().for_each(|c| bin.extend_from_slice(&c.to_le_bytes()));
+    }
+    for t in [[0f32, 1.0], [1.0, 1.0], [1.0, 0.0], [0.0, 0.0]] {
+        t.iter().for_each(|c| bin.extend_from_slice(&c.to_le_bytes()));
+    }
+    for i in [0u16, 1, 2, 0, 2, 3] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    std::fs::write(d.join("quad.bin"), &bin).unwrap();
+    let texels: [[u8; 3]; 4] = [[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255]];
+    image::RgbImage::from_raw(2, 2, texels.concat()).unwrap().save(d.join("tex.png")).unwrap();
+    let (fov, eye) = (0.9f32, 2.2f32);
+    let doc = serde_json::json!({
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0, 1]}],
+        "nodes": [{"mesh": 0}, {"camera": 0, "translation": [0.0, 0.0, eye]}],
+        "cameras": [{"type": "perspective", "perspective": {"yfov": fov, "znear": 0.01, "aspectRatio": 1.0}}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0}]}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.75, 1.0, 1.0], "metallicFactor": 0.0,
+            "baseColorTexture": {"index": 0}}}],
+        "textures": [{"source": 0}],
+        "images": [{"uri": "tex.png"}],
+        "buffers": [{"uri": "quad.bin", "byteLength": bin.len()}],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": 48},
+            {"buffer": 0, "byteOffset": 48, "byteLength": 32},
+            {"buffer": 0, "byteOffset": 80, "byteLength": 12}
+        ],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3", "min": [-1, -1, 0], "max": [1, 1, 0]},
+            {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC2"},
+            {"bufferView": 2, "componentType": 5123, "count": 6, "type": "SCALAR"}
+        ]
+    });
+    let src = d.join("quad.gltf");
+    std::fs::write(&src, serde_json::to_vec(&doc).unwrap()).unwrap();
+    let out = d.join("imp");
+    let (w, h) = (40u32, 40u32);
+    let log = CORAY.ok(&["import", s(&src), "-o", s(&out), "--size", "40x40", "--multisample", "0"]);
+    assert!(!log.contains("texture"), "no texture warning: {log}");
+    let object = std::fs::read_to_string(out.join("mesh0.object")).unwrap();
+    assert!(
+        object.contains("<object name=\"mesh0\" version=\"2\">")
+            && object.contains("<texture src=\"mesh0-tex0.png\""),
+        "{object}"
+    );
+    // Lit by a white environment only: a pixel is the albedo.
+    let scene_file = out.join("quad.scene");
+    let scene = std::fs::read_to_string(&scene_file).unwrap();
+    let start = scene.find("  <!-- LIGHTS -->").unwrap();
+    let scene = format!(
+        "{}  <light type=\"environment\"><color name=\"diffuse\" r=\"1\" g=\"1\" b=\"1\"/></light>\n</scene>\n",
+        scene[..start].replace("<scene>", "<scene version=\"2\">")
+    );
+    std::fs::write(&scene_file, scene).unwrap();
+    let view = out.join("quad.view");
+    let render = |name: &str, extra: &[&str]| {
+        let o = d.join(name);
+        let mut args = vec!["render", "-s", s(&scene_file), "-v", s(&view), "-o", s(&o)];
+        args.extend_from_slice(extra);
+        CORAY.ok(&args);
+        coray_formats::hdfb::read_hdfb(&o).unwrap()
+    };
+    let img = render("direct.hdfb", &[]);
+    assert_eq!(img.data, render("deferred.hdfb", &["--deferred"]).data, "the deferred image differs");
+    // sRGB 0 and 255 decode to 0 and 1; bilinear between texel centres, repeating.
+    let texel = |x: i64, y: i64| {
+        let t = texels[(y.rem_euclid(2) * 2 + x.rem_euclid(2)) as usize];
+        [0, 1, 2].map(|k| t[k] as f32 / 255.0)
+    };
+    let base = [0.5f32, 0.75, 1.0];
+    let t = (fov / 2.0).tan();
+    let mut checked = 0;
+    for y in 0..h {
+        for x in 0..w {
+            // Where the pixel's ray meets z = 0, and its texture coordinates there.
+            let px = ((x as f32 + 0.5) / w as f32 * 2.0 - 1.0) * t * eye;
+            let py = (1.0 - (y as f32 + 0.5) / h as f32 * 2.0) * t * eye;
+            if px.abs() > 0.98 || py.abs() > 0.98 {
+                continue;
+            }
+            let (u, v) = ((px + 1.0) / 2.0, (1.0 - py) / 2.0);
+            let (sx, sy) = (u * 2.0 - 0.5, v * 2.0 - 0.5);
+            let (x0, y0) = (sx.floor(), sy.floor());
+            let (fx, fy) = (sx - x0, sy - y0);
+            let (x0, y0) = (x0 as i64, y0 as i64);
+            let got = img.pixel(x, y);
+            for k in 0..3 {
+                let top = texel(x0, y0)[k] * (1.0 - fx) + texel(x0 + 1, y0)[k] * fx;
+                let bottom = texel(x0, y0 + 1)[k] * (1.0 - fx) + texel(x0 + 1, y0 + 1)[k] * fx;
+                let want = base[k] * (top * (1.0 - fy) + bottom * fy);
+                assert!(
+                    (got[k] - want).abs() < 2e-3,
+                    "pixel ({x}, {y}) channel {k}: {} against {want}",
+                    got[k]
+                );
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked > 1000, "{checked} pixels checked");
+}

@@ -10,8 +10,8 @@ pub struct Header<'a> {
     pub bytes: usize,
     /// The magic bytes at offset 0.
     pub magic: &'a [u8; 8],
-    /// The only version (u32 LE at offset 8) this build reads.
-    pub version: u32,
+    /// The oldest and newest versions (u32 LE at offset 8) this build reads.
+    pub versions: std::ops::RangeInclusive<u32>,
     /// The file kind in the magic error: "not a coray {what} (...)".
     pub what: &'a str,
     /// The file kind in the size and version errors: "{short} header", "{short} version".
@@ -19,8 +19,9 @@ pub struct Header<'a> {
 }
 
 impl<'a> Header<'a> {
+    /// A header of one version.
     pub const fn new(bytes: usize, magic: &'a [u8; 8], version: u32, what: &'a str, short: &'a str) -> Self {
-        Header { bytes, magic, version, what, short }
+        Header { bytes, magic, versions: version..=version, what, short }
     }
 }
 
@@ -49,11 +50,13 @@ pub fn map(path: &Path, header: &Header) -> Result<memmap2::Mmap> {
         ));
     }
     let version = u32::from_le_bytes([map[8], map[9], map[10], map[11]]);
-    if version != header.version {
+    if !header.versions.contains(&version) {
+        let (lo, hi) = (header.versions.start(), header.versions.end());
+        let reads = if lo == hi { format!("version {hi}") } else { format!("versions {lo} to {hi}") };
         return Err(Error::at_byte(
             path,
             8,
-            format!("{} version {version}; this build reads version {}", header.short, header.version),
+            format!("{} version {version}; this build reads {reads}", header.short),
         ));
     }
     Ok(map)

@@ -1,12 +1,14 @@
 //! The mesh blob: one mesh's triangles in voxel order, read through a memory map.
 //!
-//! Version 1, all little-endian (see `docs/formats.md`):
+//! Versions 1 and 2, all little-endian (see `docs/formats.md`); version 2 adds texture
+//! coordinates, and is written only for a mesh that has them (a mesh without them is written as
+//! version 1, byte for byte as before):
 //!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `CORAYBLB` |
-//! | 8 | 4 | version, `1` |
-//! | 12 | 4 | flags, `1` (normals present); other bits reserved, zero |
+//! | 8 | 4 | version, `1` or `2` |
+//! | 12 | 4 | flags: bit 0 normals present (always set), bit 1 texture coordinates present (version 2 only); other bits reserved, zero |
 //! | 16 | 4 | vertex count `V` (three per stored triangle) |
 //! | 20 | 4 | stored triangle count `T = V / 3` |
 //! | 24 | 4 | source triangle count `S` (distinct triangles; every id is below it) |
@@ -15,7 +17,8 @@
 //! | 36 | 28 | reserved, zero |
 //! | 64 | 12 V | positions, `f32` x y z per vertex |
 //! | 64 + 12 V | 12 V | normals, `f32` x y z per vertex |
-//! | 64 + 24 V | 4 T | source triangle id per stored triangle, `u32` |
+//! | 64 + 24 V | 8 V | texture coordinates, `f32` u v per vertex (only with bit 1) |
+//! | 64 + 24 V (+ 8 V) | 4 T | source triangle id per stored triangle, `u32` |
 //!
 //! A triangle that overlaps several voxels is stored once per voxel; the id says which source
 //! triangle it is, so a tracer can test each triangle once per ray (mailboxing).
@@ -26,15 +29,19 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 pub const BLOB_MAGIC: &[u8; 8] = b"CORAYBLB";
-pub const BLOB_VERSION: u32 = 1;
+/// The newest version: 2, with texture coordinates.
+pub const BLOB_VERSION: u32 = 2;
 pub const BLOB_HEADER_BYTES: usize = 64;
 const FLAG_NORMALS: u32 = 1;
+const FLAG_TEXCOORDS: u32 = 2;
 
 /// Triangles in the form the blob stores them, for writing.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct BlobData {
     pub positions: Vec<[f32; 3]>,
     pub normals: Vec<[f32; 3]>,
+    /// Texture coordinates per vertex, or empty for a mesh without them.
+    pub texcoords: Vec<[f32; 2]>,
     pub prim_ids: Vec<u32>,
     pub source_triangles: u32,
 }
@@ -71,6 +78,7 @@ impl AsRef<[f32]> for SharedPositions {
 pub struct MeshBlob {
     storage: Arc<Storage>,
     vertex_count: usize,
+    texcoords: bool,
     source_triangles: u32,
     payload_crc: u32,
     path: PathBuf,
@@ -86,9 +94,9 @@ fn le32(b: &[u8], off: usize) -> u32 {
     u32::from_le_bytes([b[off], b[off + 1], b[off + 2], b[off + 3]])
 }
 
-/// The blob's size in bytes for `v` vertices.
-pub fn blob_size(v: u64) -> u64 {
-    BLOB_HEADER_BYTES as u64 + 24 * v + 4 * (v / 3)
+/// The blob's size in bytes for `v` vertices, with or without texture coordinates.
+pub fn blob_size(v: u64, texcoords: bool) -> u64 {
+    BLOB_HEADER_BYTES as u64 + (24 + 8 * texcoords as u64) * v + 4 * (v / 3)
 }
 
 impl MeshBlob {
@@ -102,7 +110,13 @@ impl MeshBlob {
         }
         let map = binary::map(
             path,
-            &Header::new(BLOB_HEADER_BYTES, BLOB_MAGIC, BLOB_VERSION, "mesh blob", "blob"),
+            &Header {
+                bytes: BLOB_HEADER_BYTES,
+                magic: BLOB_MAGIC,
+                versions: 1..=BLOB_VERSION,
+                what: "mesh blob",
+                short: "blob",
+            },
         )?;
         let b: &[u8] = &map;
         let len = b.len() as u64;
@@ -115,13 +129,21 @@ impl MeshBlob {
             ));
         }
         let flags = le32(b, 12);
-        if flags != FLAG_NORMALS {
+        let version = le32(b, 8);
+        let allowed: &[u32] =
+            if version == 1 { &[FLAG_NORMALS] } else { &[FLAG_NORMALS, FLAG_NORMALS | FLAG_TEXCOORDS] };
+        if !allowed.contains(&flags) {
             return Err(Error::at_byte(
                 path,
                 12,
-                format!("blob flags {flags:#x}: expected 0x1 (normals present)"),
+                if version == 1 {
+                    format!("blob flags {flags:#x}: expected 0x1 (normals present) in version 1")
+                } else {
+                    format!("blob flags {flags:#x}: expected 0x1 (normals) or 0x3 (normals and texture coordinates)")
+                },
             ));
         }
+        let texcoords = flags & FLAG_TEXCOORDS != 0;
         let v = le32(b, 16) as u64;
         let t = le32(b, 20) as u64;
         let s = le32(b, 24);
@@ -141,7 +163,7 @@ impl MeshBlob {
                 ));
             }
         }
-        let want = blob_size(v);
+        let want = blob_size(v, texcoords);
         if len != want {
             return Err(Error::at_byte(
                 path,
@@ -157,7 +179,7 @@ impl MeshBlob {
                 "blob payload checksum does not match: the data is damaged",
             ));
         }
-        let ids_off = BLOB_HEADER_BYTES + 24 * v as usize;
+        let ids_off = BLOB_HEADER_BYTES + (24 + 8 * texcoords as usize) * v as usize;
         for (i, id) in b[ids_off..].chunks_exact(4).enumerate() {
             let id = u32::from_le_bytes([id[0], id[1], id[2], id[3]]);
             if id >= s {
@@ -177,6 +199,7 @@ impl MeshBlob {
         let blob = MeshBlob {
             storage: Arc::new(storage),
             vertex_count: v as usize,
+            texcoords,
             source_triangles: s,
             payload_crc: crc,
             path: path.to_path_buf(),
@@ -248,26 +271,48 @@ impl MeshBlob {
         bytemuck::cast_slice(&w[..3 * self.vertex_count])
     }
 
+    /// Texture coordinates, three per stored triangle, where the mesh has them.
+    pub fn texcoords(&self) -> Option<&[[f32; 2]]> {
+        if !self.texcoords {
+            return None;
+        }
+        let w = &self.words()[BLOB_HEADER_BYTES / 4 + 6 * self.vertex_count..];
+        Some(bytemuck::cast_slice(&w[..2 * self.vertex_count]))
+    }
+
     /// Source triangle id of each stored triangle.
     pub fn prim_ids(&self) -> &[u32] {
-        let w = &self.words()[BLOB_HEADER_BYTES / 4 + 6 * self.vertex_count..];
+        let w =
+            &self.words()[BLOB_HEADER_BYTES / 4 + (6 + 2 * self.texcoords as usize) * self.vertex_count..];
         &w[..self.vertex_count / 3]
     }
 }
 
-/// Serialises blob data (positions, normals and ids must agree in length).
+/// Serialises blob data (positions, normals, texture coordinates where there are any, and ids
+/// must agree in length): version 1 without texture coordinates, 2 with them.
 pub fn blob_to_bytes(d: &BlobData) -> Vec<u8> {
     assert_eq!(d.positions.len(), d.normals.len(), "positions and normals differ in length");
     assert_eq!(d.positions.len(), 3 * d.prim_ids.len(), "need three vertices per triangle id");
+    let uv = !d.texcoords.is_empty();
+    assert!(
+        !uv || d.texcoords.len() == d.positions.len(),
+        "positions and texture coordinates differ in length"
+    );
     let v = d.positions.len() as u32;
-    let mut out = Vec::with_capacity(blob_size(v as u64) as usize);
+    let mut out = Vec::with_capacity(blob_size(v as u64, uv) as usize);
     out.extend_from_slice(BLOB_MAGIC);
-    for w in [BLOB_VERSION, FLAG_NORMALS, v, v / 3, d.source_triangles, 0] {
+    let (version, flags) = if uv { (2, FLAG_NORMALS | FLAG_TEXCOORDS) } else { (1, FLAG_NORMALS) };
+    for w in [version, flags, v, v / 3, d.source_triangles, 0] {
         out.extend_from_slice(&w.to_le_bytes());
     }
     out.resize(BLOB_HEADER_BYTES, 0);
     for p in d.positions.iter().chain(d.normals.iter()) {
         for c in p {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    for t in &d.texcoords {
+        for c in t {
             out.extend_from_slice(&c.to_le_bytes());
         }
     }
@@ -297,9 +342,52 @@ mod tests {
         BlobData {
             positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
             normals: vec![[0.0, 0.0, 1.0]; 3],
+            texcoords: Vec::new(),
             prim_ids: vec![0],
             source_triangles: 1,
         }
+    }
+
+    #[test]
+    fn texture_coordinates_make_version_2_and_nothing_else_changes() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.blob");
+        let plain = blob_to_bytes(&sample());
+        assert_eq!(le32(&plain, 8), 1, "a mesh without texture coordinates stays version 1");
+        let mut d = sample();
+        d.texcoords = vec![[0.0, 0.0], [1.0, 0.0], [0.25, 0.75]];
+        write_blob(&p, &d).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        assert_eq!((le32(&bytes, 8), le32(&bytes, 12)), (2, 3));
+        assert_eq!(bytes.len() as u64, blob_size(3, true));
+        let b = MeshBlob::open(&p, Some(3)).unwrap();
+        assert_eq!(b.texcoords().unwrap()[2], [0.25, 0.75]);
+        assert_eq!(b.prim_ids(), &[0]);
+        assert_eq!(b.normals()[0], [0.0, 0.0, 1.0]);
+        assert!(MeshBlob::open(
+            &{
+                let q = dir.path().join("plain.blob");
+                std::fs::write(&q, &plain).unwrap();
+                q
+            },
+            None
+        )
+        .unwrap()
+        .texcoords()
+        .is_none());
+        // Version 1 with the texture-coordinate flag, and version 3, are refused where they say.
+        let mut bad = plain.clone();
+        bad[12] = 3;
+        let hcrc = crc32fast::hash(&bad[0..32]);
+        bad[32..36].copy_from_slice(&hcrc.to_le_bytes());
+        std::fs::write(&p, &bad).unwrap();
+        let e = MeshBlob::open(&p, None).unwrap_err().to_string();
+        assert!(e.contains("byte 12") && e.contains("version 1"), "{e}");
+        let mut bad = bytes.clone();
+        bad[8] = 3;
+        std::fs::write(&p, &bad).unwrap();
+        let e = MeshBlob::open(&p, None).unwrap_err().to_string();
+        assert!(e.contains("byte 8") && e.contains("versions 1 to 2"), "{e}");
     }
 
     #[test]

@@ -35,6 +35,7 @@ pub mod import;
 pub mod npy;
 pub mod object;
 pub mod scene;
+pub mod texture;
 mod transform_chain;
 pub mod view;
 mod xml;

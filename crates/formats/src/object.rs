@@ -14,6 +14,8 @@ pub const MAX_MESH_GRID_VOXELS: u64 = 1 << 26;
 
 /// A material. `shininess` (the specular exponent) is an addition to the thesis's format,
 /// written as `<shininess exponent="..">`; files without it get [`Material::DEFAULT_SHININESS`].
+/// `texture` (version 2) is a base colour image that multiplies the ambient and diffuse
+/// colours at each hit's texture coordinates.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Material {
     pub name: String,
@@ -22,7 +24,20 @@ pub struct Material {
     pub specular: Vec3,
     pub emission: Vec3,
     pub shininess: f32,
+    pub texture: Option<TextureDef>,
 }
+
+/// `<texture src>` in a material: an image file (PNG, JPEG, TGA or EXR), `source` as written,
+/// `path` resolved relative to the object file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TextureDef {
+    pub source: String,
+    pub path: PathBuf,
+}
+
+/// The object format's version: 1 is the thesis's, 2 adds material textures. A file without
+/// `version` is version 1.
+pub const OBJECT_VERSION: u32 = 2;
 
 impl Material {
     pub const DEFAULT_SHININESS: f32 = 32.0;
@@ -36,6 +51,7 @@ impl Material {
             specular: Vec3::ZERO,
             emission: Vec3::ZERO,
             shininess: Material::DEFAULT_SHININESS,
+            texture: None,
         }
     }
 }
@@ -99,13 +115,25 @@ pub fn read_object(path: &Path) -> Result<ObjectDef> {
 
 /// Parses object XML; `path` names the file in errors and anchors relative paths.
 pub fn parse_object(path: &Path, text: &str) -> Result<ObjectDef> {
-    xml::with_root(path, text, "object", &["name"], |x, root| {
+    xml::with_root(path, text, "object", &["name", "version"], |x, root| {
+        let version = match root.attribute("version") {
+            None => 1,
+            Some(v) => match v.trim().parse::<u32>() {
+                Ok(n @ 1..=OBJECT_VERSION) => n,
+                _ => {
+                    return Err(x.err(
+                        root,
+                        format!("object version \"{v}\": this reader knows versions 1 to {OBJECT_VERSION}"),
+                    ))
+                }
+            },
+        };
         let mut obj =
             ObjectDef { name: root.attribute("name").unwrap_or("").to_string(), ..Default::default() };
         for e in x.elements(root)? {
             match e.tag_name().name() {
                 "material" => {
-                    let m = parse_material(&x, e)?;
+                    let m = parse_material(&x, e, version)?;
                     if obj.materials.iter().any(|o| o.name == m.name) {
                         return Err(x.err(e, format!("material \"{}\" is defined twice", m.name)));
                     }
@@ -149,7 +177,7 @@ pub fn parse_object(path: &Path, text: &str) -> Result<ObjectDef> {
     })
 }
 
-fn parse_material(x: &Xml, e: Node) -> Result<Material> {
+fn parse_material(x: &Xml, e: Node, version: u32) -> Result<Material> {
     x.check_attrs(e, &["name"])?;
     let mut m = Material {
         name: x.attr(e, "name")?.to_string(),
@@ -158,6 +186,7 @@ fn parse_material(x: &Xml, e: Node) -> Result<Material> {
         specular: Vec3::ZERO,
         emission: Vec3::ZERO,
         shininess: Material::DEFAULT_SHININESS,
+        texture: None,
     };
     for c in x.elements(e)? {
         match c.tag_name().name() {
@@ -186,7 +215,20 @@ fn parse_material(x: &Xml, e: Node) -> Result<Material> {
                 }
                 m.shininess = s;
             }
-            _ => return Err(x.unknown_element(c, "material", &["color", "shininess"])),
+            "texture" => {
+                if version < 2 {
+                    return Err(
+                        x.err(c, "<texture> needs <object version=\"2\"> (version 1 has no textures)")
+                    );
+                }
+                if m.texture.is_some() {
+                    return Err(x.err(c, "<texture> given twice"));
+                }
+                x.check_attrs(c, &["src"])?;
+                let source = x.attr(c, "src")?;
+                m.texture = Some(TextureDef { source: source.into(), path: xml::resolve(x.path, source) });
+            }
+            _ => return Err(x.unknown_element(c, "material", &["color", "shininess", "texture"])),
         }
     }
     Ok(m)
@@ -385,9 +427,15 @@ fn parse_cells(x: &Xml, g: Node, dims: [u32; 3], vertices: u32) -> Result<Vec<Gr
 
 pub fn object_to_string(o: &ObjectDef) -> String {
     let mut s = String::with_capacity(1024 + o.meshes.iter().map(|m| m.grid.cells.len() * 20).sum::<usize>());
+    // Version 1 where it is enough, so that thesis-era readers still read what they can.
+    let version = if o.materials.iter().any(|m| m.texture.is_some()) {
+        format!(" version=\"{OBJECT_VERSION}\"")
+    } else {
+        String::new()
+    };
     let _ = writeln!(
         s,
-        "<?xml version=\"1.0\"?>\n<object name=\"{}\">\n  <!-- MATERIALS -->",
+        "<?xml version=\"1.0\"?>\n<object name=\"{}\"{version}>\n  <!-- MATERIALS -->",
         xml::escape(&o.name)
     );
     for m in &o.materials {
@@ -401,6 +449,9 @@ pub fn object_to_string(o: &ObjectDef) -> String {
             let _ = writeln!(s, "    <color name=\"{n}\" r=\"{}\" g=\"{}\" b=\"{}\" />", c.x, c.y, c.z);
         }
         let _ = writeln!(s, "    <shininess exponent=\"{}\" />", m.shininess);
+        if let Some(t) = &m.texture {
+            let _ = writeln!(s, "    <texture src=\"{}\" />", xml::escape(&t.source));
+        }
         s.push_str("  </material>\n");
     }
     s.push_str("  <!-- MESHES -->\n");

@@ -283,6 +283,36 @@ fn broken_files_are_errors_that_say_where() {
             "byte 8: GLB length 6",
         ),
         ("GLB version 1", b"glTF\x01\x00\x00\x00\x0c\x00\x00\x00".to_vec(), "GLB version 1"),
+        (
+            "texture coordinates as VEC3",
+            gltf_with(&good, |d| {
+                d["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"] = 0.into();
+                d["materials"] =
+                    serde_json::json!([{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]);
+                d["meshes"][0]["primitives"][0]["material"] = 0.into();
+                d["textures"] = serde_json::json!([{"source": 0}]);
+                d["images"] = serde_json::json!([{"bufferView": 1, "mimeType": "image/png"}]);
+            }),
+            "TEXCOORD_0 (accessor 0): expected VEC2",
+        ),
+        (
+            "image view outside its buffer",
+            gltf_with(&good, |d| {
+                d["accessors"].as_array_mut().unwrap().push(serde_json::json!(
+                    {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC2"}
+                ));
+                d["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"] = 2.into();
+                d["materials"] =
+                    serde_json::json!([{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]);
+                d["meshes"][0]["primitives"][0]["material"] = 0.into();
+                d["textures"] = serde_json::json!([{"source": 0}]);
+                d["bufferViews"].as_array_mut().unwrap().push(serde_json::json!(
+                    {"buffer": 0, "byteOffset": 40, "byteLength": 4000}
+                ));
+                d["images"] = serde_json::json!([{"bufferView": 2, "mimeType": "image/png"}]);
+            }),
+            "images[0]: its view (bytes 40 + 4000) lies outside its buffer of 42",
+        ),
         // The gltf crate's validation indexed this one without a check (a panic, found by the
         // mutation test); the importer checks it first.
         (

@@ -62,8 +62,10 @@ fn model() -> ImportedModel {
             positions: vec![Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0), Vec3::ONE],
             normals: None,
             triangles: vec![[0, 1, 2], [1, 2, 3]],
+            texcoords: None,
             material: Some("m".into()),
         }],
+        textures: Vec::new(),
         warnings: vec![],
     }
 }
@@ -168,18 +170,25 @@ fn blob_reader_never_panics_on_mutated_files() {
             [0.0, 1.0, 0.0],
         ],
         normals: vec![[0.0, 0.0, 1.0]; 6],
+        texcoords: Vec::new(),
         prim_ids: vec![0, 1],
         source_triangles: 2,
     };
-    let good = coray_formats::blob::blob_to_bytes(&data);
+    // Version 1, and version 2 with texture coordinates.
+    let v1 = coray_formats::blob::blob_to_bytes(&data);
+    let v2 = coray_formats::blob::blob_to_bytes(&coray_formats::blob::BlobData {
+        texcoords: vec![[0.5, 0.25]; 6],
+        ..data.clone()
+    });
     let mut rng = Rng::xorshift(10);
-    for _ in 0..3000 {
-        let m = mutate(&mut rng, &good);
+    for k in 0..6000 {
+        let m = mutate(&mut rng, if k % 2 == 0 { &v1 } else { &v2 });
         std::fs::write(&path, &m).unwrap();
         let r = std::panic::catch_unwind(|| {
             if let Ok(b) = coray_formats::blob::MeshBlob::open(&path, None) {
                 // Whatever opened must be fully readable.
                 let _ = (b.positions().len(), b.normals().len(), b.prim_ids().iter().sum::<u32>());
+                let _ = b.texcoords().map(|t| t.iter().map(|c| c[0] + c[1]).sum::<f32>());
             }
         });
         assert!(r.is_ok(), "blob mutation panicked: {m:?}");

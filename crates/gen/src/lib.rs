@@ -189,6 +189,7 @@ fn material(name: &str, diffuse: Vec3, specular: f32) -> Material {
         specular: Vec3::splat(specular),
         emission: Vec3::ZERO,
         shininess: 40.0,
+        texture: None,
     }
 }
 
@@ -269,6 +270,7 @@ fn write_and_convert(dir: &Path, m: &MeshSpec) -> Result<String> {
     let model = ImportedModel {
         meshes: split_mesh("OBJ", &m.pos, &m.tris, &m.mat.name, 60000),
         materials: vec![m.mat.clone()],
+        textures: Vec::new(),
         warnings: vec![],
     };
     let bytes = tds::model_to_3ds(&model).map_err(anyhow::Error::msg)?;

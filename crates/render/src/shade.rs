@@ -170,6 +170,22 @@ impl Frame {
     }
 }
 
+/// The material's ambient and diffuse colours at a hit: times its texture at the hit's texture
+/// coordinates where it has a texture and the mesh has coordinates.
+#[inline]
+fn base_colours(scene: &Scene, hit: &Hit) -> (Vec3, Vec3) {
+    let inst = &scene.instances[hit.instance as usize];
+    let mat = &scene.materials[inst.material as usize];
+    let texel = scene.material_textures[inst.material as usize].and_then(|t| {
+        let [u, v] = scene.meshes[inst.mesh as usize].texcoord(hit.stored as usize, hit.u, hit.v)?;
+        Some(scene.textures[t as usize].sample(u, v))
+    });
+    match texel {
+        Some(c) => (mat.ambient.mul_elem(c), mat.diffuse.mul_elem(c)),
+        None => (mat.ambient, mat.diffuse),
+    }
+}
+
 /// The terms of a hit: emission, and per light ambient, diffuse, specular and its shadow ray.
 pub fn prepare(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> ShadePoint {
     let mut lights = Vec::with_capacity(scene.lights.len());
@@ -188,17 +204,18 @@ pub fn prepare_into(
 ) -> Vec3 {
     let inst = &scene.instances[hit.instance as usize];
     let mat = &scene.materials[inst.material as usize];
+    let (mat_ambient, mat_diffuse) = base_colours(scene, hit);
     let f = frame(scene, ray, hit, offset_scale);
     let view = -ray.dir.normalized();
     lights.extend(scene.lights.iter().map(|light| {
-        let ambient = light.ambient.mul_elem(mat.ambient);
+        let ambient = light.ambient.mul_elem(mat_ambient);
         if light.kind == LightKind::Environment {
-            return LightTerm { ambient: ambient + light.diffuse.mul_elem(mat.diffuse), lit: None };
+            return LightTerm { ambient: ambient + light.diffuse.mul_elem(mat_diffuse), lit: None };
         }
         let Some((to_light, ldir, ndl, strength)) = f.towards(scene, light) else {
             return LightTerm { ambient, lit: None };
         };
-        let diffuse = light.diffuse.mul_elem(mat.diffuse) * (ndl * strength);
+        let diffuse = light.diffuse.mul_elem(mat_diffuse) * (ndl * strength);
         let mut specular = None;
         if mat.specular != Vec3::ZERO {
             let r = f.n * (2.0 * ndl) - ldir;

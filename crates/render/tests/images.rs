@@ -28,6 +28,7 @@ fn quad(name: &str, half: f32, z: f32, material: &str) -> ImportedMesh {
         ],
         normals: None,
         triangles: vec![[0, 1, 2], [0, 2, 3]],
+        texcoords: None,
         material: Some(material.into()),
     }
 }
@@ -40,6 +41,7 @@ fn mat(name: &str) -> Material {
         specular: Vec3::new(0.3, 0.3, 0.3),
         emission: Vec3::new(0.05, 0.0, 0.0),
         shininess: 10.0,
+        texture: None,
     }
 }
 
@@ -53,7 +55,7 @@ fn scene_of(
     transforms: Vec<TransformChain>,
     lights: Vec<LightDef>,
 ) -> Scene {
-    let model = ImportedModel { meshes, materials: vec![mat("m")], warnings: vec![] };
+    let model = ImportedModel { meshes, materials: vec![mat("m")], textures: Vec::new(), warnings: vec![] };
     let opts = ConvertOptions { target: 1.0, grid: None, ..Default::default() };
     let def = SceneDef {
         grid: None,

@@ -140,6 +140,7 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
     let Some(scene) = scene else {
         return Err(err("scenes", "the file has no scene".into()));
     };
+    let mut images = Images { sources: &mut sources, read: vec![None; doc.images().len()] };
     // Meshes are read once, the first time a node uses them.
     let mut object_of: Vec<Option<Option<usize>>> = vec![None; doc.meshes().len()];
     let mut seen = vec![false; doc.nodes().len()];
@@ -163,7 +164,7 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
         if let Some(mesh) = node.mesh() {
             let k = mesh.index();
             if object_of[k].is_none() {
-                let model = read_mesh(path, &mesh, &buffers, &mut warnings)?;
+                let model = read_mesh(path, &mesh, &buffers, &mut images, &mut warnings)?;
                 object_of[k] = Some(if model.meshes.is_empty() {
                     None
                 } else {
@@ -219,6 +220,7 @@ fn flatten(path: &Path, gltf: &gltf::Gltf) -> Result<ImportedScene> {
             stack.push((child, world));
         }
     }
+    drop(images);
     out.warnings = warnings.into_iter().collect();
     out.sources = sources;
     Ok(out)
@@ -481,6 +483,7 @@ fn read_mesh(
     path: &Path,
     mesh: &gltf::Mesh,
     buffers: &[Vec<u8>],
+    images: &mut Images,
     warnings: &mut BTreeSet<String>,
 ) -> Result<ImportedModel> {
     let mut model = ImportedModel::default();
@@ -533,14 +536,50 @@ fn read_mesh(
                 .collect(),
             _ => (1..order.len().saturating_sub(1)).map(|i| [order[0], order[i], order[i + 1]]).collect(),
         };
-        if prim.get(&gltf::Semantic::TexCoords(0)).is_some()
-            && prim.material().pbr_metallic_roughness().base_color_texture().is_some()
-        {
-            warnings.insert(
-                "base colour textures are not shown yet: materials use their base colour factor".into(),
-            );
-        }
         let material = material(&prim.material(), warnings);
+        // The base colour texture, where the primitive has the coordinates it is sampled at.
+        let texture = match prim.material().pbr_metallic_roughness().base_color_texture() {
+            Some(info) => {
+                let at = format!("materials[{}]", prim.material().index().unwrap_or(0));
+                match prim.get(&gltf::Semantic::TexCoords(info.tex_coord())) {
+                    None => {
+                        warnings.insert(format!(
+                            "{at}: its base colour texture is left out where a primitive has no TEXCOORD_{}",
+                            info.tex_coord()
+                        ));
+                        None
+                    }
+                    Some(acc) => {
+                        let at_uv = format!("{at}.attributes.TEXCOORD_{}", info.tex_coord());
+                        let uv = read_texcoords(path, &acc, buffers, &at_uv)?;
+                        match images.texture(path, &info.texture(), buffers, &at, warnings)? {
+                            Some(t) if uv.len() == positions.len() => Some((t, uv)),
+                            Some(_) => {
+                                warnings.insert(format!(
+                                    "{at_uv}: {} coordinates for {} vertices; the texture is left out",
+                                    uv.len(),
+                                    positions.len()
+                                ));
+                                None
+                            }
+                            None => None,
+                        }
+                    }
+                }
+            }
+            None => None,
+        };
+        let (texcoords, material) = match texture {
+            Some((t, uv)) => {
+                // A textured and an untextured use of one glTF material are two of ours.
+                let name = format!("{}+texture", material.name);
+                if !model.textures.iter().any(|(n, _)| *n == name) {
+                    model.textures.push((name.clone(), t));
+                }
+                (Some(uv), Material { name, ..material })
+            }
+            None => (None, material),
+        };
         if !model.materials.iter().any(|m| m.name == material.name) {
             model.materials.push(material.clone());
         }
@@ -549,10 +588,123 @@ fn read_mesh(
             positions,
             normals,
             triangles,
+            texcoords,
             material: Some(material.name),
         });
     }
     Ok(model)
+}
+
+/// The images textures use, each read once, and the files read for them.
+struct Images<'s> {
+    sources: &'s mut Vec<PathBuf>,
+    /// Per image: not yet looked at, or what it gave.
+    read: Vec<Option<Option<super::ImportedTexture>>>,
+}
+
+impl Images<'_> {
+    /// A texture's image as a PNG or JPEG file's bytes: from its buffer view, a `data:` URI or
+    /// a file beside the glTF. A view outside its buffer is an error; an image that is missing,
+    /// of another format or whose header does not read is left out with a warning naming it.
+    fn texture(
+        &mut self,
+        path: &Path,
+        tex: &gltf::Texture,
+        buffers: &[Vec<u8>],
+        at: &str,
+        warnings: &mut BTreeSet<String>,
+    ) -> Result<Option<super::ImportedTexture>> {
+        use gltf::texture::WrappingMode;
+        let s = tex.sampler();
+        if s.wrap_s() != WrappingMode::Repeat || s.wrap_t() != WrappingMode::Repeat {
+            warnings.insert("texture wrap modes other than REPEAT are shown as REPEAT".into());
+        }
+        let image = tex.source();
+        let k = image.index();
+        if let Some(done) = &self.read[k] {
+            return Ok(done.clone());
+        }
+        let at = format!("{at}: images[{k}]");
+        let bytes = match image.source() {
+            gltf::image::Source::View { view, .. } => {
+                let data = &buffers[view.buffer().index()];
+                let (start, len) = (view.offset(), view.length());
+                let Some(b) = start.checked_add(len).and_then(|end| data.get(start..end)) else {
+                    return Err(Error::in_file(
+                        path,
+                        format!(
+                            "{at}: its view (bytes {start} + {len}) lies outside its buffer of {}",
+                            data.len()
+                        ),
+                    ));
+                };
+                Some(b.to_vec())
+            }
+            gltf::image::Source::Uri { uri, .. } if uri.starts_with("data:") => {
+                use base64::Engine;
+                uri.split_once(";base64,")
+                    .and_then(|(_, d)| base64::engine::general_purpose::STANDARD.decode(d).ok())
+            }
+            gltf::image::Source::Uri { uri, .. } => {
+                let name = percent_decode(uri);
+                if name.contains("://") {
+                    None
+                } else {
+                    let file = path.parent().unwrap_or(Path::new(".")).join(&name);
+                    self.sources.push(file.clone());
+                    crate::error::read_limited(&file, MAX_GLTF_BYTES).ok()
+                }
+            }
+        };
+        let texture = bytes.and_then(|bytes| {
+            let extension = if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+                "png"
+            } else if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
+                "jpg"
+            } else {
+                return None;
+            };
+            // The header must read (its size within the texture limits); the pixels are decoded
+            // when a scene loads.
+            let (w, h) = image::ImageReader::new(std::io::Cursor::new(&bytes))
+                .with_guessed_format()
+                .ok()?
+                .into_dimensions()
+                .ok()?;
+            let max = crate::texture::MAX_TEXTURE_SIDE;
+            (w > 0 && h > 0 && w <= max && h <= max).then_some(super::ImportedTexture { bytes, extension })
+        });
+        if texture.is_none() {
+            warnings.insert(format!(
+                "{at}: the image is missing, not a PNG or JPEG, or unreadable: the material shows its base colour factor"
+            ));
+        }
+        self.read[k] = Some(texture.clone());
+        Ok(texture)
+    }
+}
+
+/// An accessor of `VEC2` texture coordinates: FLOAT, or normalized UNSIGNED_BYTE or SHORT.
+fn read_texcoords(path: &Path, acc: &gltf::Accessor, buffers: &[Vec<u8>], at: &str) -> Result<Vec<[f32; 2]>> {
+    let read: fn(&[u8]) -> [f32; 2] = match (acc.data_type(), acc.dimensions(), acc.normalized()) {
+        (DataType::F32, Dimensions::Vec2, _) => {
+            |b| [f32::from_le_bytes([b[0], b[1], b[2], b[3]]), f32::from_le_bytes([b[4], b[5], b[6], b[7]])]
+        }
+        (DataType::U8, Dimensions::Vec2, true) => |b| [b[0] as f32 / 255.0, b[1] as f32 / 255.0],
+        (DataType::U16, Dimensions::Vec2, true) => |b| {
+            [u16::from_le_bytes([b[0], b[1]]) as f32 / 65535.0, u16::from_le_bytes([b[2], b[3]]) as f32 / 65535.0]
+        },
+        _ => {
+            return Err(Error::in_file(
+                path,
+                format!(
+                    "{at} (accessor {}): expected VEC2 of FLOAT, or of normalized UNSIGNED_BYTE or UNSIGNED_SHORT",
+                    acc.index()
+                ),
+            ))
+        }
+    };
+    Ok(elements(path, acc, buffers, at)?.into_iter().map(read).collect())
 }
 
 /// A glTF material in our shading: the base colour as the diffuse (and ambient) colour, a
@@ -579,5 +731,6 @@ fn material(m: &gltf::Material, warnings: &mut BTreeSet<String>) -> Material {
         specular: Vec3::splat(0.04 * (1.0 - metal)) + base * metal,
         emission: Vec3::new(e[0], e[1], e[2]) * strength,
         shininess: (2.0 / (alpha * alpha) - 2.0).clamp(1.0, 1e4),
+        texture: None,
     }
 }

@@ -28,6 +28,9 @@ pub struct ImportedMesh {
     pub positions: Vec<Vec3>,
     /// Per-vertex normals, if the file has them (same length as `positions`).
     pub normals: Option<Vec<Vec3>>,
+    /// Per-vertex texture coordinates, if the file has them (same length as `positions`), in
+    /// glTF's convention: (0, 0) is the image's top-left corner, `v` grows downwards.
+    pub texcoords: Option<Vec<[f32; 2]>>,
     pub triangles: Vec<[u32; 3]>,
     /// The material's name in [`ImportedModel::materials`].
     pub material: Option<String>,
@@ -38,8 +41,19 @@ pub struct ImportedMesh {
 pub struct ImportedModel {
     pub meshes: Vec<ImportedMesh>,
     pub materials: Vec<Material>,
+    /// Base colour textures: a material's name and its image.
+    pub textures: Vec<(String, ImportedTexture)>,
     /// Problems that did not stop the import (a missing material library, say).
     pub warnings: Vec<String>,
+}
+
+/// A material's base colour texture as its image file's bytes (PNG or JPEG), which meshconv
+/// writes beside the object and a scene decodes when it loads.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImportedTexture {
+    pub bytes: Vec<u8>,
+    /// The file extension its bytes call for: `png` or `jpg`.
+    pub extension: &'static str,
 }
 
 /// The formats the importers know.

@@ -162,7 +162,7 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
             _ => {}
         }
     }
-    let mut model = ImportedModel { meshes: Vec::new(), materials, warnings };
+    let mut model = ImportedModel { meshes: Vec::new(), materials, textures: Vec::new(), warnings };
     let has_normals = !normals.is_empty();
     let mut names_seen: HashMap<String, u32> = HashMap::new();
     for g in groups {
@@ -188,6 +188,7 @@ pub fn parse_obj(path: &Path, bytes: &[u8]) -> Result<ImportedModel> {
             positions: pos,
             normals: nrm,
             triangles: g.triangles,
+            texcoords: None,
             material: g.material,
         });
     }

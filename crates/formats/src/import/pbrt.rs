@@ -446,6 +446,7 @@ fn diffuse(colour: Vec3) -> Material {
         specular: Vec3::ZERO,
         emission: Vec3::ZERO,
         shininess: Material::DEFAULT_SHININESS,
+        texture: None,
     }
 }
 
@@ -1298,6 +1299,7 @@ impl Builder {
         if list.last().is_none_or(|m| m.positions.len() + positions.len() > MESH_VERTICES) {
             list.push(ImportedMesh {
                 name: format!("{}-m{fin}", obj.name),
+                texcoords: None,
                 material: Some(format!("m{fin}")),
                 ..Default::default()
             });
@@ -1325,7 +1327,7 @@ impl Builder {
             let mut used: Vec<usize> = b_materials(&meshes);
             used.dedup();
             let materials = used.iter().map(|&k| finals[k].clone()).collect();
-            (b.name, ImportedModel { meshes, materials, warnings: Vec::new() })
+            (b.name, ImportedModel { meshes, materials, textures: Vec::new(), warnings: Vec::new() })
         };
         let mut object_index = vec![None; self.objects.len()];
         let mut boxes = Vec::new();

@@ -306,7 +306,14 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
     let normals = (normals.len() == positions.len() && !normals.is_empty()).then_some(normals);
     let mut model = ImportedModel::default();
     if !triangles.is_empty() {
-        model.meshes.push(ImportedMesh { name, positions, normals, triangles, material: None });
+        model.meshes.push(ImportedMesh {
+            name,
+            positions,
+            normals,
+            triangles,
+            texcoords: None,
+            material: None,
+        });
     }
     Ok(model)
 }

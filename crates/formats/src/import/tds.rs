@@ -303,6 +303,7 @@ impl<'a> Reader<'a> {
                 positions: positions.clone(),
                 normals: None,
                 triangles: tris,
+                texcoords: None,
                 material,
             });
         }
@@ -475,8 +476,10 @@ mod tests {
                 positions: vec![Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)],
                 normals: None,
                 triangles: vec![[0, 1, 2]],
+                texcoords: None,
                 material: Some("red".into()),
             }],
+            textures: Vec::new(),
             warnings: vec![],
         }
     }
