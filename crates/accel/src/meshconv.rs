@@ -85,8 +85,15 @@ pub fn convert_model(
     let mut report = Vec::new();
     let mut used_blobs = std::collections::HashSet::new();
     for mesh in &model.meshes {
+        // Texture coordinates are kept only where the mesh's material has a texture to sample.
+        let textured = mesh
+            .material
+            .as_ref()
+            .and_then(|m| mat_names.get(m))
+            .is_some_and(|name| obj.materials.iter().any(|om| &om.name == name && om.texture.is_some()));
+        let texcoords = mesh.texcoords.as_deref().filter(|_| textured);
         let clean: CleanMesh =
-            clean_mesh(&mesh.positions, mesh.normals.as_deref(), mesh.texcoords.as_deref(), &mesh.triangles);
+            clean_mesh(&mesh.positions, mesh.normals.as_deref(), texcoords, &mesh.triangles);
         let mut built = build_mesh_grid(&clean, opts.target, opts.grid);
         while let Some(d) = review(&mesh.name, &built) {
             built = build_mesh_grid(&clean, opts.target, Some(d));

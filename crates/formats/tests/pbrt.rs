@@ -336,6 +336,13 @@ fn broken_files_are_errors_that_say_where() {
         ("rotate", format!("{w}Rotate 90 0 1\n"), "f.pbrt", 2, "expected 4"),
         ("lookat", "LookAt 0 0 5  0 0 0  0 0 1\n".into(), "f.pbrt", 1, "parallel"),
         (
+            "uv count",
+            format!("{w}{ok_tri} \"integer indices\" [0 1 2] \"point2 uv\" [0 0 1 0]\n"),
+            "f.pbrt",
+            2,
+            "\"uv\" has 4 values for 3 points",
+        ),
+        (
             "spot cone",
             format!("{w}LightSource \"spot\" \"float coneangle\" 200\n"),
             "f.pbrt",
@@ -395,4 +402,55 @@ fn broken_files_are_errors_that_say_where() {
         assert!(e.contains(phrase), "{what}: the error lacks \"{phrase}\": {e}");
     }
     assert!(n >= 30, "{n} cases");
+}
+
+/// An image texture as a material's reflectance: shapes with texture coordinates (a
+/// trianglemesh's "uv", a PLY's u v) get the image itself (their v flipped to ours: down the
+/// image), with the texture's scale (here a "scale" texture's times the image map's) as the
+/// colour it multiplies; a shape without coordinates gets the image's average colour.
+#[test]
+fn image_textures_on_shapes_with_and_without_texture_coordinates() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    image::RgbImage::from_raw(2, 1, vec![255, 0, 0, 0, 0, 255]).unwrap().save(d.join("tex.png")).unwrap();
+    write(
+        d,
+        "uv.ply",
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+         property float u\nproperty float v\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n\
+         0 0 2 0.25 0.25\n1 0 2 0.5 0.25\n0 1 2 0.25 1\n3 0 1 2\n",
+    );
+    let main = write(
+        d,
+        "main.pbrt",
+        r#"WorldBegin
+Texture "wood-img" "spectrum" "imagemap" "string filename" "tex.png" "float scale" 0.25
+Texture "wood" "spectrum" "scale" "texture tex" "wood-img" "float scale" 2
+Material "diffuse" "texture reflectance" "wood"
+Shape "trianglemesh" "point3 P" [0 0 0 1 0 0 0 1 0] "integer indices" [0 1 2] "point2 uv" [0 0 1 0 0 1]
+Shape "plymesh" "string filename" "uv.ply"
+Shape "trianglemesh" "point3 P" [0 0 1 1 0 1 0 1 1] "integer indices" [0 1 2]
+"#,
+    );
+    let s = read_pbrt(&main).unwrap();
+    assert_eq!(s.objects.len(), 1);
+    let model = &s.objects[0].1;
+    assert_eq!(model.meshes.len(), 2, "{:?}", model.meshes.iter().map(|m| &m.name).collect::<Vec<_>>());
+    let textured = model.meshes.iter().find(|m| m.texcoords.is_some()).expect("a textured mesh");
+    let plain = model.meshes.iter().find(|m| m.texcoords.is_none()).expect("an untextured mesh");
+    // The trianglemesh's and the PLY's coordinates, v flipped.
+    assert_eq!(
+        textured.texcoords.as_deref().unwrap(),
+        &[[0.0, 1.0], [1.0, 1.0], [0.0, 0.0], [0.25, 0.75], [0.5, 0.75], [0.25, 0.0]]
+    );
+    let mat =
+        |name: &Option<String>| model.materials.iter().find(|m| Some(&m.name) == name.as_ref()).unwrap();
+    assert_eq!(mat(&textured.material).diffuse, Vec3::splat(0.5));
+    assert_eq!(mat(&plain.material).diffuse, Vec3::new(0.25, 0.0, 0.25));
+    assert_eq!(model.textures.len(), 1);
+    let (name, tex) = &model.textures[0];
+    assert_eq!(Some(name), textured.material.as_ref());
+    assert_eq!((tex.extension, &tex.bytes), ("png", &std::fs::read(d.join("tex.png")).unwrap()));
+    assert!(s.sources.contains(&d.join("tex.png")), "{:?}", s.sources);
+    assert!(s.warnings.join("\n").contains("image textures on shapes without texture coordinates"));
 }

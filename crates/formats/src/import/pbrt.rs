@@ -10,7 +10,8 @@
 //! `Sampler`'s pixel samples; `LightSource` `point`, `spot` (with its cone), `distant` (a
 //! directional light) and `infinite` (a constant environment light: its `L`, or its image's
 //! average); `AreaLightSource "diffuse"` as emission; materials' base reflectance where it is a constant or
-//! an image texture (the image's average colour).
+//! an image texture (the image itself on shapes with `uv` coordinates, PLY's `u v` too; its
+//! average colour on shapes without).
 //!
 //! Shapes outside an object definition go into one object, `world`, baked into world space;
 //! those inside one into that object, in the space `ObjectInstance` places. Shapes of one
@@ -26,7 +27,7 @@
 
 use super::scene::{FovAxis, ImportedCamera, ImportedScene};
 use super::{ply, read_maybe_gz, ImportedMesh, ImportedModel};
-use crate::object::Material;
+use crate::object::{Material, TextureDef};
 use crate::scene::{LightDef, LightKind};
 use crate::{Error, Result};
 use coray_geom::{Aabb, Transform, Vec3};
@@ -377,13 +378,26 @@ struct Attrs {
 #[derive(Clone, Debug, PartialEq)]
 enum Surface {
     Shown(Material),
+    /// A material whose reflectance is an image texture: as shown where a shape has texture
+    /// coordinates (its colour the texture's scale, the texture in `texture`), and where it
+    /// has none (the image's average colour).
+    Textured {
+        with: Material,
+        without: Material,
+    },
     Interface,
 }
 
 /// A texture, as far as a base colour goes.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 enum Texture {
     Colour(Vec3),
+    /// An image: its average colour times its scale, the file and the scale.
+    Image {
+        average: Vec3,
+        file: PathBuf,
+        scale: f32,
+    },
     Unknown,
 }
 
@@ -413,7 +427,8 @@ struct Builder {
     named_materials: HashMap<String, usize>,
     textures: HashMap<String, Texture>,
     /// (surface, emission bits) -> index in `finals`.
-    final_of: HashMap<(usize, Option<[u32; 3]>), usize>,
+    /// (surface, emission bits, textured) -> index in `finals`.
+    final_of: HashMap<(usize, Option<[u32; 3]>, bool), usize>,
     finals: Vec<Material>,
     world: ObjectBuild,
     objects: Vec<ObjectBuild>,
@@ -448,6 +463,20 @@ fn diffuse(colour: Vec3) -> Material {
         shininess: Material::DEFAULT_SHININESS,
         texture: None,
     }
+}
+
+/// An image file's bytes as a texture meshconv can write beside the object: PNG, JPEG or
+/// OpenEXR by their content, TGA by its extension.
+fn image_file(path: &Path) -> Option<super::ImportedTexture> {
+    let bytes = crate::error::read_limited(path, crate::texture::MAX_TEXTURE_BYTES).ok()?;
+    let extension = match image::guess_format(&bytes) {
+        Ok(image::ImageFormat::Png) => "png",
+        Ok(image::ImageFormat::Jpeg) => "jpg",
+        Ok(image::ImageFormat::OpenExr) => "exr",
+        _ if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tga")) => "tga",
+        _ => return None,
+    };
+    Some(super::ImportedTexture { bytes, extension })
 }
 
 /// A light's colour scaled so that its largest component is 1 (our lights have no falloff and
@@ -949,6 +978,7 @@ impl Builder {
             }
             ("texture", Val::Strs(s)) if !s.is_empty() => match self.textures.get(&s[0]) {
                 Some(Texture::Colour(c)) => *c,
+                Some(Texture::Image { average, .. }) => *average,
                 Some(Texture::Unknown) => grey(0.5),
                 None => {
                     self.skip("a texture that is not defined (grey 0.5 used)".into(), at);
@@ -1025,15 +1055,52 @@ impl Builder {
                 diffuse(self.spectrum(p, "reflectance", grey(0.5), at))
             }
         };
-        Surface::Shown(m)
+        // A reflectance given by an image texture: the image itself where a shape has texture
+        // coordinates (as pbrt samples it), its average elsewhere.
+        let image = match p.get("reflectance").map(|q| (&q.ty, &q.val)) {
+            Some((ty, Val::Strs(s))) if ty == "texture" && !s.is_empty() => match self.textures.get(&s[0]) {
+                Some(Texture::Image { file, scale, average }) if m.diffuse == *average => {
+                    Some((file.clone(), *scale))
+                }
+                _ => None,
+            },
+            _ => None,
+        };
+        match image {
+            Some((file, scale)) => {
+                // The colours `material` took from the average, from the scale instead.
+                let with = Material {
+                    ambient: grey(scale),
+                    diffuse: grey(scale),
+                    texture: Some(TextureDef { source: file.display().to_string(), path: file }),
+                    ..m.clone()
+                };
+                Surface::Textured { with, without: m }
+            }
+            None => Surface::Shown(m),
+        }
     }
 
     fn texture(&mut self, class: &str, p: &Params, at: &str, from: &Path) -> Texture {
         match class {
             "constant" => Texture::Colour(self.spectrum(p, "value", grey(1.0), at)),
             "scale" => {
-                let t = self.spectrum(p, "tex", grey(1.0), at);
-                Texture::Colour(t * p.float("scale", 1.0) as f32)
+                let k = p.float("scale", 1.0) as f32;
+                // A scaled image stays an image (pbrt's exports wrap their image maps so).
+                let image = match p.get("tex").map(|q| (&q.ty, &q.val)) {
+                    Some((ty, Val::Strs(s))) if ty == "texture" && !s.is_empty() => {
+                        match self.textures.get(&s[0]) {
+                            Some(Texture::Image { average, file, scale }) => Some(Texture::Image {
+                                average: *average * k,
+                                file: file.clone(),
+                                scale: scale * k,
+                            }),
+                            _ => None,
+                        }
+                    }
+                    _ => None,
+                };
+                image.unwrap_or_else(|| Texture::Colour(self.spectrum(p, "tex", grey(1.0), at) * k))
             }
             "imagemap" => {
                 let Some(name) = p.string("filename") else {
@@ -1042,9 +1109,9 @@ impl Builder {
                 };
                 let file = self.resolve(name, from);
                 let avg = self.image_average(&file);
-                self.skip("image textures (shown as their image's average colour)".into(), at);
+                let scale = p.float("scale", 1.0) as f32;
                 match avg {
-                    Some(c) => Texture::Colour(c * p.float("scale", 1.0) as f32),
+                    Some(c) => Texture::Image { average: c * scale, file, scale },
                     None => {
                         self.skip(
                             format!(
@@ -1183,7 +1250,7 @@ impl Builder {
     }
 
     fn shape(&mut self, ty: &str, p: &Params, at: &str, from: &Path) -> std::result::Result<(), Step> {
-        let (positions, normals, triangles) = match ty {
+        let (positions, normals, texcoords, triangles) = match ty {
             "trianglemesh" | "bilinearmesh" => {
                 let group = if ty == "trianglemesh" { 3 } else { 4 };
                 let positions =
@@ -1207,10 +1274,21 @@ impl Builder {
                     // A patch's corners are p00 p10 p01 p11.
                     idx.chunks_exact(4).flat_map(|q| [[q[0], q[1], q[3]], [q[0], q[3], q[2]]]).collect()
                 };
-                if p.get("uv").is_some() {
-                    self.skip("texture coordinates (not kept: shading uses no textures yet)".into(), at);
-                }
-                (positions, normals, triangles)
+                // pbrt's (u, v) has v up the image; ours (glTF's) down it.
+                let texcoords = match p.nums("uv") {
+                    None => None,
+                    Some(v) if v.len() == 2 * positions.len() => {
+                        Some(v.chunks_exact(2).map(|c| [c[0] as f32, 1.0 - c[1] as f32]).collect::<Vec<_>>())
+                    }
+                    Some(v) => {
+                        return Err(Step::Msg(format!(
+                            "\"uv\" has {} values for {} points (expected two per point)",
+                            v.len(),
+                            positions.len()
+                        )))
+                    }
+                };
+                (positions, normals, texcoords, triangles)
             }
             "plymesh" => {
                 let name = p.string("filename").ok_or_else(|| Step::Msg("no \"filename\"".into()))?;
@@ -1224,6 +1302,7 @@ impl Builder {
                 }
                 let mut positions = Vec::new();
                 let mut normals = Some(Vec::new());
+                let mut texcoords = Some(Vec::new());
                 let mut triangles = Vec::new();
                 for m in model.meshes {
                     let base = positions.len() as u32;
@@ -1233,9 +1312,15 @@ impl Builder {
                         (Some(_), None) => normals = None,
                         _ => {}
                     }
+                    // The PLY reader gives them in our convention already.
+                    match (&mut texcoords, m.texcoords) {
+                        (Some(t), Some(mt)) => t.extend(mt),
+                        (Some(_), None) => texcoords = None,
+                        _ => {}
+                    }
                     positions.extend(m.positions);
                 }
-                (positions, normals, triangles)
+                (positions, normals, texcoords, triangles)
             }
             other => {
                 self.skip(format!("Shape \"{}\"", clip(other)), at);
@@ -1245,7 +1330,7 @@ impl Builder {
         if p.get("alpha").is_some() {
             self.skip("alpha cut-outs (surfaces are opaque)".into(), at);
         }
-        self.add_mesh(positions, normals, triangles, at)
+        self.add_mesh(positions, normals, texcoords, triangles, at)
     }
 
     /// A shape's triangles into the object being defined (or the world), in its material.
@@ -1253,13 +1338,29 @@ impl Builder {
         &mut self,
         positions: Vec<Vec3>,
         normals: Option<Vec<Vec3>>,
+        texcoords: Option<Vec<[f32; 2]>>,
         triangles: Vec<[u32; 3]>,
         at: &str,
     ) -> std::result::Result<(), Step> {
         let surface = self.attrs.material;
-        let Surface::Shown(material) = &self.surfaces[surface] else {
-            self.skip("shapes of material \"interface\" (medium boundaries; left out)".into(), at);
-            return Ok(());
+        let (material, texcoords) = match &self.surfaces[surface] {
+            Surface::Shown(m) => (m.clone(), None),
+            Surface::Textured { with, without } => match texcoords {
+                Some(t) => (with.clone(), Some(t)),
+                None => {
+                    let m = without.clone();
+                    self.skip(
+                        "image textures on shapes without texture coordinates (shown as the image's average colour)"
+                            .into(),
+                        at,
+                    );
+                    (m, None)
+                }
+            },
+            Surface::Interface => {
+                self.skip("shapes of material \"interface\" (medium boundaries; left out)".into(), at);
+                return Ok(());
+            }
         };
         if triangles.is_empty() {
             return Ok(());
@@ -1277,7 +1378,11 @@ impl Builder {
             }
             None => None,
         };
-        let key = (surface, self.attrs.area.map(|e| [e.x.to_bits(), e.y.to_bits(), e.z.to_bits()]));
+        let key = (
+            surface,
+            self.attrs.area.map(|e| [e.x.to_bits(), e.y.to_bits(), e.z.to_bits()]),
+            texcoords.is_some(),
+        );
         let fin = match self.final_of.get(&key) {
             Some(&k) => k,
             None => {
@@ -1310,6 +1415,10 @@ impl Builder {
         // replaces by the geometric one.
         let part_normals = normals.unwrap_or_else(|| vec![Vec3::ZERO; positions.len()]);
         mesh.normals.get_or_insert_with(Vec::new).extend(part_normals);
+        // Every part of a textured final material has coordinates; of another, none are kept.
+        if let Some(t) = texcoords {
+            mesh.texcoords.get_or_insert_with(Vec::new).extend(t);
+        }
         mesh.triangles.extend(triangles.iter().map(|t| t.map(|i| i + base)));
         mesh.positions.extend(positions);
         Ok(())
@@ -1321,13 +1430,34 @@ impl Builder {
         }
         let mut out = ImportedScene { bounds: Aabb::EMPTY, ..Default::default() };
         out.sources = std::iter::once(path.to_path_buf()).chain(std::mem::take(&mut self.sources)).collect();
-        let finals = std::mem::take(&mut self.finals);
+        let mut finals = std::mem::take(&mut self.finals);
+        // Textured materials' images, read once each (they decoded for their averages already).
+        let mut images: HashMap<PathBuf, Option<super::ImportedTexture>> = HashMap::new();
+        for m in &mut finals {
+            let Some(t) = &m.texture else { continue };
+            let image = images.entry(t.path.clone()).or_insert_with(|| image_file(&t.path)).clone();
+            if image.is_none() {
+                self.skip(
+                    format!("the image texture {} (not PNG, JPEG, TGA or EXR: not shown)", clip(&t.source)),
+                    &t.source,
+                );
+                m.texture = None;
+            }
+        }
         let model = |b: ObjectBuild| {
             let meshes: Vec<ImportedMesh> = b.meshes.into_values().flatten().collect();
             let mut used: Vec<usize> = b_materials(&meshes);
             used.dedup();
-            let materials = used.iter().map(|&k| finals[k].clone()).collect();
-            (b.name, ImportedModel { meshes, materials, textures: Vec::new(), warnings: Vec::new() })
+            let materials: Vec<Material> = used.iter().map(|&k| finals[k].clone()).collect();
+            let textures = materials
+                .iter()
+                .filter_map(|m| {
+                    let t = images.get(&m.texture.as_ref()?.path)?.clone()?;
+                    Some((m.name.clone(), t))
+                })
+                .collect();
+            let materials = materials.into_iter().map(|m| Material { texture: None, ..m }).collect();
+            (b.name, ImportedModel { meshes, materials, textures, warnings: Vec::new() })
         };
         let mut object_index = vec![None; self.objects.len()];
         let mut boxes = Vec::new();

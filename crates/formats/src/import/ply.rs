@@ -1,6 +1,8 @@
 //! Stanford `.ply`, ASCII and binary (both byte orders). Reads the `vertex` element's `x y z`
-//! (and `nx ny nz` when all three are present) and the `face` element's `vertex_indices` (or
-//! `vertex_index`) list, fan-triangulating polygons; other elements and properties are skipped.
+//! (and `nx ny nz` when all three are present, and texture coordinates `u v`, `s t`,
+//! `texture_u texture_v` or `texture_s texture_t`, flipped to ours: `v` down the image) and the
+//! `face` element's `vertex_indices` (or `vertex_index`) list, fan-triangulating polygons;
+//! other elements and properties are skipped.
 
 use super::{ImportedMesh, ImportedModel};
 use crate::{Error, Result};
@@ -229,6 +231,7 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
     let mut body = Body { path, b, pos, enc, line: line_no + 1 };
     let mut positions: Vec<Vec3> = Vec::new();
     let mut normals: Vec<Vec3> = Vec::new();
+    let mut texcoords: Vec<[f32; 2]> = Vec::new();
     let mut triangles: Vec<[u32; 3]> = Vec::new();
     let mut have_vertices = false;
     let mut vals: Vec<f64> = Vec::new();
@@ -239,6 +242,10 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
         let (xi, yi, zi) = (find("x"), find("y"), find("z"));
         let (nxi, nyi, nzi) = (find("nx"), find("ny"), find("nz"));
         let with_normals = nxi.is_some() && nyi.is_some() && nzi.is_some();
+        // Texture coordinates under any of their usual names.
+        let uv = [("u", "v"), ("s", "t"), ("texture_u", "texture_v"), ("texture_s", "texture_t")]
+            .iter()
+            .find_map(|(a, b)| Some((find(a)?, find(b)?)));
         if is_vertex {
             if xi.is_none() || yi.is_none() || zi.is_none() {
                 return Err(Error::at_line(
@@ -290,6 +297,10 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
                 if with_normals {
                     normals.push(Vec3::new(g(nxi), g(nyi), g(nzi)));
                 }
+                // PLY's v runs up the image, ours (glTF's) down it.
+                if let Some((ui, vi)) = uv {
+                    texcoords.push([vals[ui] as f32, 1.0 - vals[vi] as f32]);
+                }
             } else if is_face {
                 if !have_vertices {
                     return Err(body.err("faces come before the vertex element"));
@@ -304,16 +315,10 @@ pub fn parse_ply(path: &Path, b: &[u8]) -> Result<ImportedModel> {
     }
     let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "mesh".into());
     let normals = (normals.len() == positions.len() && !normals.is_empty()).then_some(normals);
+    let texcoords = (texcoords.len() == positions.len() && !texcoords.is_empty()).then_some(texcoords);
     let mut model = ImportedModel::default();
     if !triangles.is_empty() {
-        model.meshes.push(ImportedMesh {
-            name,
-            positions,
-            normals,
-            triangles,
-            texcoords: None,
-            material: None,
-        });
+        model.meshes.push(ImportedMesh { name, positions, normals, triangles, texcoords, material: None });
     }
     Ok(model)
 }
