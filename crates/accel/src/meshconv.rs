@@ -60,23 +60,20 @@ pub fn convert_model(
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut obj = ObjectDef { name: stem.clone(), ..Default::default() };
     let mut mat_names = std::collections::HashMap::new();
-    // Textures are written beside the object, `<stem>-tex<k>.<ext>`, each once.
-    let mut texture_files: Vec<(&[u8], String)> = Vec::new();
+    // Textures are written beside the object, named by their content (`tex-<crc>-<len>.<ext>`):
+    // one image that several objects use is one file, which a scene decodes once.
     for m in &model.materials {
         let name = format!("{stem}:{}", m.name);
         mat_names.insert(m.name.clone(), name.clone());
         let texture = match model.textures.iter().find(|(n, _)| n == &m.name) {
             Some((_, t)) => {
-                let file = match texture_files.iter().find(|(b, _)| *b == t.bytes.as_slice()) {
-                    Some((_, f)) => f.clone(),
-                    None => {
-                        let f = format!("{stem}-tex{}.{}", texture_files.len(), t.extension);
-                        coray_formats::atomic::write_bytes_atomic(&dir.join(&f), &t.bytes)?;
-                        texture_files.push((&t.bytes, f.clone()));
-                        f
-                    }
-                };
-                Some(TextureDef { path: dir.join(&file), source: file })
+                let file = format!("tex-{:08x}-{}.{}", crc32fast::hash(&t.bytes), t.bytes.len(), t.extension);
+                let path = dir.join(&file);
+                let same = std::fs::read(&path).is_ok_and(|b| b[..] == t.bytes[..]);
+                if !same {
+                    coray_formats::atomic::write_bytes_atomic(&path, &t.bytes)?;
+                }
+                Some(TextureDef { path, source: file })
             }
             None => m.texture.clone(),
         };

@@ -195,11 +195,18 @@ pub fn cache_dir(input: &Path) -> PathBuf {
     input.with_file_name(name)
 }
 
-/// One line of the stamp: a source file's size, modification time (ns) and path.
-fn stamp_line(path: &Path) -> Option<String> {
-    let m = std::fs::metadata(path).ok()?;
-    let t = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?.as_nanos();
-    Some(format!("{} {t} {}", m.len(), path.display()))
+/// One line of the stamp: a source file's size, modification time (ns) and path, or `missing`
+/// and its path for a file the import looked for and did not find (an image left out with a
+/// warning), so that the file turning up later also makes a new import.
+fn stamp_line(path: &Path) -> String {
+    let meta = std::fs::metadata(path).ok().and_then(|m| {
+        let t = m.modified().ok()?.duration_since(std::time::UNIX_EPOCH).ok()?.as_nanos();
+        Some((m.len(), t))
+    });
+    match meta {
+        Some((len, t)) => format!("{len} {t} {}", path.display()),
+        None => format!("missing - {}", path.display()),
+    }
 }
 
 /// Whether the cache's stamp names this coray and every file it lists is as it was.
@@ -214,7 +221,7 @@ fn cache_is_current(dir: &Path) -> bool {
     let mut any = false;
     for line in lines {
         let path = line.splitn(3, ' ').nth(2).unwrap_or("");
-        if stamp_line(Path::new(path)).as_deref() != Some(line) {
+        if stamp_line(Path::new(path)) != line {
             return false;
         }
         any = true;
@@ -228,6 +235,13 @@ fn cache_is_current(dir: &Path) -> bool {
 /// an interrupted one leaves the old cache (or none), never half of one.
 pub fn cached_import(input: &Path) -> Result<(PathBuf, PathBuf)> {
     let dir = cache_dir(input);
+    // A folder of that name that is not an import (no stamp) is the user's: never replaced.
+    if dir.exists() && !dir.join(STAMP).is_file() {
+        bail!(
+            "{} exists and is not an import coray made (it has no {STAMP}); move it, or import with `coray import -o DIR`",
+            dir.display()
+        );
+    }
     let stem = input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
     // The names `import` gives them.
     let files = |d: &Path| (d.join(format!("{stem}.scene")), d.join(format!("{stem}.view")));
@@ -246,18 +260,21 @@ pub fn cached_import(input: &Path) -> Result<(PathBuf, PathBuf)> {
             let files = (named(&imported.scene), named(&imported.view));
             let mut stamp = format!("{STAMP_HEAD}\n");
             for src in &imported.sources {
-                let line =
-                    stamp_line(src).with_context(|| format!("reading {}'s metadata", src.display()))?;
-                stamp.push_str(&line);
+                stamp.push_str(&stamp_line(src));
                 stamp.push('\n');
             }
             coray_formats::atomic::write_bytes_atomic(&tmp.join(STAMP), stamp.as_bytes())?;
-            if dir.exists() {
-                std::fs::remove_dir_all(&dir)
-                    .with_context(|| format!("removing the old {}", dir.display()))?;
-            }
+            // The old import is renamed aside first (a render still reading it keeps its open
+            // files), then removed.
+            let mut old = dir.clone().into_os_string();
+            old.push(format!(".old-{}", std::process::id()));
+            let old = PathBuf::from(old);
+            let had_old = dir.exists() && std::fs::rename(&dir, &old).is_ok();
             std::fs::rename(&tmp, &dir)
                 .with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()))?;
+            if had_old {
+                let _ = std::fs::remove_dir_all(&old);
+            }
             Ok(files)
         });
     match done {

@@ -846,9 +846,20 @@ fn run(cli: Cli) -> Result<()> {
             let deferred = deferred || co.imply_deferred();
             let (scene, view, output) = if coray_formats::import::SceneFormat::of(&scene).is_some() {
                 let (s, v) = import::cached_import(&scene)?;
-                let stem = scene.file_stem().unwrap_or_default().to_string_lossy().into_owned();
-                let output = output.unwrap_or_else(|| scene.with_file_name(format!("{stem}.png")));
-                (s, view.unwrap_or(v), Some(output))
+                // Without -o: the given view's <output file>, else NAME.png beside the scene.
+                let output = match (&output, &view) {
+                    (Some(_), _) | (None, Some(_)) => output,
+                    (None, None) => {
+                        let name = scene.file_name().unwrap_or_default().to_string_lossy().into_owned();
+                        let lower = name.to_ascii_lowercase();
+                        let stem = [".pbrt.gz", ".pbrt", ".gltf", ".glb"]
+                            .iter()
+                            .find(|e| lower.ends_with(*e))
+                            .map_or(name.as_str(), |e| &name[..name.len() - e.len()]);
+                        Some(scene.with_file_name(format!("{stem}.png")))
+                    }
+                };
+                (s, view.unwrap_or(v), output)
             } else {
                 let view = view.ok_or_else(|| anyhow!("--view is needed with a .scene file"))?;
                 (scene, view, output)

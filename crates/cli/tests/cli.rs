@@ -726,7 +726,11 @@ fn render_takes_a_pbrt_file_and_reuses_its_import_until_a_source_changes() {
         &src,
         "LookAt 0 0 5  0 0 0  0 1 0\nCamera \"perspective\" \"float fov\" 50\n\
          Film \"rgb\" \"integer xresolution\" 32 \"integer yresolution\" 24\n\
-         WorldBegin\nLightSource \"point\" \"point3 from\" [0 0 5]\nInclude \"geometry.pbrt\"\n",
+         WorldBegin\nLightSource \"point\" \"point3 from\" [0 0 5]\n\
+         Texture \"gone\" \"spectrum\" \"imagemap\" \"string filename\" \"nothere.png\"\n\
+         AttributeBegin\nMaterial \"diffuse\" \"texture reflectance\" \"gone\"\n\
+         Shape \"trianglemesh\" \"point3 P\" [5 5 0  6 5 0  5 6 0] \"integer indices\" [0 1 2]\nAttributeEnd\n\
+         Include \"geometry.pbrt\"\n",
     )
     .unwrap();
     let geometry = |colour: &str| {
@@ -745,6 +749,8 @@ fn render_takes_a_pbrt_file_and_reuses_its_import_until_a_source_changes() {
     assert!(log.contains("importing") && d.join("room.pbrt.coray/room.scene").exists(), "{log}");
     let stamp = std::fs::read_to_string(d.join("room.pbrt.coray/import.stamp")).unwrap();
     assert!(stamp.contains("geometry.pbrt"), "the stamp lists the included file:\n{stamp}");
+    // A texture the import looked for and did not find is listed as missing.
+    assert!(stamp.contains("missing - ") && stamp.contains("nothere.png"), "{stamp}");
     let log = CORAY.ok(&["render", "-s", s(&src)]);
     assert!(log.contains("is unchanged") && png.exists(), "{log}");
     let a = coray_formats::hdfb::read_hdfb(&d.join("a.hdfb")).unwrap();
@@ -758,6 +764,12 @@ fn render_takes_a_pbrt_file_and_reuses_its_import_until_a_source_changes() {
     assert!(centre(&b)[1] > 2.0 * centre(&b)[0], "green after the change: {:?}", centre(&b));
     // A scene file still needs its view.
     CORAY.fails(&["render", "-s", s(&d.join("room.pbrt.coray/room.scene"))], "--view is needed");
+    // A folder of the cache's name that coray did not make is never replaced.
+    std::fs::copy(&src, d.join("other.pbrt")).unwrap();
+    std::fs::create_dir(d.join("other.pbrt.coray")).unwrap();
+    std::fs::write(d.join("other.pbrt.coray/notes.txt"), "mine").unwrap();
+    CORAY.fails(&["render", "-s", s(&d.join("other.pbrt"))], "is not an import coray made");
+    assert!(d.join("other.pbrt.coray/notes.txt").exists());
 }
 
 /// The glTF counterpart of the pbrt test above: glTF's camera space is right-handed (looking
@@ -794,6 +806,32 @@ fn gltf_import_is_not_mirrored() {
     assert!(red.len() > 20, "{} red pixels", red.len());
     let x = red.iter().sum::<f32>() / red.len() as f32;
     assert!(x > 36.0, "red at x {x}: the image is mirrored");
+    // The same scene by hand: the imported object where the node puts it (nowhere else), the
+    // import's lights (the file has none: they are placed beside the camera), and a camera at
+    // +z looking down -z with glTF's yfov of 0.7 radians.
+    let imported = std::fs::read_to_string(out.join("asym.scene")).unwrap();
+    let lights = &imported[imported.find("<light>").unwrap()..imported.rfind("</light>").unwrap() + 8];
+    let hand_scene = out.join("hand.scene");
+    std::fs::write(
+        &hand_scene,
+        format!("<scene><resource rel=\"object\" id=\"m\" source=\"mesh0.object\"/><instance rsrc=\"m\"/>{lights}</scene>"),
+    )
+    .unwrap();
+    let hand_view = out.join("hand.view");
+    std::fs::write(
+        &hand_view,
+        format!(
+            "<view><buffer width=\"64\" height=\"48\"/><camera fov=\"{}\" near=\"0.1\" multisample=\"0\">\
+             <transform type=\"translate\" x=\"0\" y=\"0\" z=\"-6\"/></camera></view>",
+            0.7f32.to_degrees()
+        ),
+    )
+    .unwrap();
+    let h = d.join("hand.hdfb");
+    CORAY.ok(&["render", "-s", s(&hand_scene), "-v", s(&hand_view), "-o", s(&h)]);
+    let by_hand = coray_formats::hdfb::read_hdfb(&h).unwrap();
+    let differing = img.data.iter().zip(&by_hand.data).filter(|(a, b)| (**a - **b).abs() > 1e-3).count();
+    assert!(differing * 200 < img.data.len(), "{differing} of {} values differ", img.data.len());
 }
 
 /// A glTF quad with a 2 x 2 base colour texture (a PNG beside it) and texture coordinates:
@@ -851,8 +889,7 @@ fn gltf_base_colour_texture_is_sampled_at_each_hit() {
     assert!(!log.contains("texture"), "no texture warning: {log}");
     let object = std::fs::read_to_string(out.join("mesh0.object")).unwrap();
     assert!(
-        object.contains("<object name=\"mesh0\" version=\"2\">")
-            && object.contains("<texture src=\"mesh0-tex0.png\""),
+        object.contains("<object name=\"mesh0\" version=\"2\">") && object.contains("<texture src=\"tex-"),
         "{object}"
     );
     // Lit by a white environment only: a pixel is the albedo.

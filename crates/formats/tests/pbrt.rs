@@ -450,7 +450,7 @@ Shape "trianglemesh" "point3 P" [0 0 1 1 0 1 0 1 1] "integer indices" [0 1 2]
     assert_eq!(model.textures.len(), 1);
     let (name, tex) = &model.textures[0];
     assert_eq!(Some(name), textured.material.as_ref());
-    assert_eq!((tex.extension, &tex.bytes), ("png", &std::fs::read(d.join("tex.png")).unwrap()));
+    assert_eq!((tex.extension, &tex.bytes[..]), ("png", &std::fs::read(d.join("tex.png")).unwrap()[..]));
     assert!(s.sources.contains(&d.join("tex.png")), "{:?}", s.sources);
     assert!(s.warnings.join("\n").contains("image textures on shapes without texture coordinates"));
 }

@@ -550,7 +550,12 @@ fn read_mesh(
                         None
                     }
                     Some(acc) => {
-                        let at_uv = format!("{at}.attributes.TEXCOORD_{}", info.tex_coord());
+                        let at_uv = format!(
+                            "meshes[{}].primitives[{}].attributes.TEXCOORD_{}",
+                            mesh.index(),
+                            prim.index(),
+                            info.tex_coord()
+                        );
                         let uv = read_texcoords(path, &acc, buffers, &at_uv)?;
                         match images.texture(path, &info.texture(), buffers, &at, warnings)? {
                             Some(t) if uv.len() == positions.len() => Some((t, uv)),
@@ -672,7 +677,8 @@ impl Images<'_> {
                 .into_dimensions()
                 .ok()?;
             let max = crate::texture::MAX_TEXTURE_SIDE;
-            (w > 0 && h > 0 && w <= max && h <= max).then_some(super::ImportedTexture { bytes, extension })
+            (w > 0 && h > 0 && w <= max && h <= max)
+                .then_some(super::ImportedTexture { bytes: bytes.into(), extension })
         });
         if texture.is_none() {
             warnings.insert(format!(

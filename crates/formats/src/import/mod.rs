@@ -51,7 +51,8 @@ pub struct ImportedModel {
 /// writes beside the object and a scene decodes when it loads.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ImportedTexture {
-    pub bytes: Vec<u8>,
+    /// Shared: one image may serve many meshes.
+    pub bytes: std::sync::Arc<[u8]>,
     /// The file extension its bytes call for: `png` or `jpg`.
     pub extension: &'static str,
 }

@@ -9,9 +9,9 @@
 //! `bilinearmesh` (two triangles per patch); `Camera "perspective"`, `Film`'s resolution and
 //! `Sampler`'s pixel samples; `LightSource` `point`, `spot` (with its cone), `distant` (a
 //! directional light) and `infinite` (a constant environment light: its `L`, or its image's
-//! average); `AreaLightSource "diffuse"` as emission; materials' base reflectance where it is a constant or
-//! an image texture (the image itself on shapes with `uv` coordinates, PLY's `u v` too; its
-//! average colour on shapes without).
+//! average); `AreaLightSource "diffuse"` as emission; materials' base reflectance where it is
+//! a constant or an image texture (the image itself on shapes with `uv` coordinates, PLY's
+//! `u v` too; its average colour on shapes without).
 //!
 //! Shapes outside an object definition go into one object, `world`, baked into world space;
 //! those inside one into that object, in the space `ObjectInstance` places. Shapes of one
@@ -465,18 +465,26 @@ fn diffuse(colour: Vec3) -> Material {
     }
 }
 
-/// An image file's bytes as a texture meshconv can write beside the object: PNG, JPEG or
-/// OpenEXR by their content, TGA by its extension.
+/// The extension of an image file a scene can decode as a texture: PNG, JPEG or OpenEXR by
+/// its first bytes, TGA by its name; `None` for others.
+fn texture_format(path: &Path) -> Option<&'static str> {
+    use std::io::Read;
+    let mut head = [0u8; 16];
+    let n = std::fs::File::open(path).ok()?.read(&mut head).ok()?;
+    match image::guess_format(&head[..n]) {
+        Ok(image::ImageFormat::Png) => Some("png"),
+        Ok(image::ImageFormat::Jpeg) => Some("jpg"),
+        Ok(image::ImageFormat::OpenExr) => Some("exr"),
+        _ if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tga")) => Some("tga"),
+        _ => None,
+    }
+}
+
+/// An image file's bytes as a texture meshconv can write beside the object.
 fn image_file(path: &Path) -> Option<super::ImportedTexture> {
+    let extension = texture_format(path)?;
     let bytes = crate::error::read_limited(path, crate::texture::MAX_TEXTURE_BYTES).ok()?;
-    let extension = match image::guess_format(&bytes) {
-        Ok(image::ImageFormat::Png) => "png",
-        Ok(image::ImageFormat::Jpeg) => "jpg",
-        Ok(image::ImageFormat::OpenExr) => "exr",
-        _ if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tga")) => "tga",
-        _ => return None,
-    };
-    Some(super::ImportedTexture { bytes, extension })
+    Some(super::ImportedTexture { bytes: bytes.into(), extension })
 }
 
 /// A light's colour scaled so that its largest component is 1 (our lights have no falloff and
@@ -1111,7 +1119,17 @@ impl Builder {
                 let avg = self.image_average(&file);
                 let scale = p.float("scale", 1.0) as f32;
                 match avg {
-                    Some(c) => Texture::Image { average: c * scale, file, scale },
+                    // Shown as an image only where a scene can decode its file; else by its average.
+                    Some(c) if texture_format(&file).is_some() => {
+                        Texture::Image { average: c * scale, file, scale }
+                    }
+                    Some(c) => {
+                        self.skip(
+                            "image textures of a format scenes do not decode (not PNG, JPEG, TGA or EXR: shown as their average colour)".into(),
+                            at,
+                        );
+                        Texture::Colour(c * scale)
+                    }
                     None => {
                         self.skip(
                             format!(
@@ -1142,12 +1160,25 @@ impl Builder {
             let mut limits = image::Limits::default();
             limits.max_alloc = Some(1 << 30);
             reader.limits(limits);
-            let img = reader.decode().ok()?.to_rgb32f();
+            let img = reader.decode().ok()?;
+            // 8- and 16-bit images are sRGB-encoded (pbrt's default encoding for them), float
+            // ones linear: the average is of linear values, as textures are sampled.
+            let srgb = !matches!(img.color(), image::ColorType::Rgb32F | image::ColorType::Rgba32F);
+            let img = img.to_rgb32f();
             let n = (img.width() as f64 * img.height() as f64).max(1.0);
             let mut s = [0f64; 3];
+            let decode = |c: f32| {
+                if !srgb {
+                    c as f64
+                } else if c <= 0.04045 {
+                    c as f64 / 12.92
+                } else {
+                    ((c as f64 + 0.055) / 1.055).powf(2.4)
+                }
+            };
             for px in img.pixels() {
                 for (acc, &c) in s.iter_mut().zip(&px.0) {
-                    *acc += c as f64;
+                    *acc += decode(c);
                 }
             }
             let c = Vec3::new((s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32);
