@@ -17,10 +17,10 @@ pub const MAX_TEXTURE_SIDE: u32 = 16384;
 pub const MAX_TEXTURE_BYTES: u64 = 1 << 30;
 
 enum Texels {
-    /// sRGB-encoded bytes, three per texel.
-    Srgb8(Vec<[u8; 3]>),
-    /// Linear values.
-    Linear(Vec<[f32; 3]>),
+    /// sRGB-encoded bytes, three per texel, rows top to bottom.
+    Srgb8(Vec<u8>),
+    /// Linear values, three per texel.
+    Linear(Vec<f32>),
 }
 
 /// A decoded texture.
@@ -51,6 +51,30 @@ fn srgb_table() -> &'static [f32; 256] {
     })
 }
 
+/// Whether an image file's header reads and describes a texture [`Texture::read`] accepts: at
+/// most [`MAX_TEXTURE_SIDE`] a side and [`MAX_TEXTURE_BYTES`] decoded.
+pub fn within_limits(bytes: &[u8]) -> bool {
+    image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .is_ok_and(decodes_within_limits)
+}
+
+/// [`within_limits`] of an image file, reading only its header.
+pub fn file_within_limits(path: &Path) -> bool {
+    image::ImageReader::open(path).and_then(|r| r.with_guessed_format()).is_ok_and(decodes_within_limits)
+}
+
+fn decodes_within_limits<R: std::io::BufRead + std::io::Seek>(reader: image::ImageReader<R>) -> bool {
+    use image::ImageDecoder;
+    let Ok(decoder) = reader.into_decoder() else { return false };
+    let (w, h) = decoder.dimensions();
+    w > 0
+        && h > 0
+        && w <= MAX_TEXTURE_SIDE
+        && h <= MAX_TEXTURE_SIDE
+        && decoder.total_bytes() <= MAX_TEXTURE_BYTES
+}
+
 impl Texture {
     /// Reads and decodes an image file (by its content: PNG, JPEG, TGA or OpenEXR), refusing
     /// sides above [`MAX_TEXTURE_SIDE`] and decodes above [`MAX_TEXTURE_BYTES`].
@@ -70,13 +94,22 @@ impl Texture {
         if width == 0 || height == 0 {
             return Err(err("the texture has no pixels".into()));
         }
-        let float = matches!(img.color(), image::ColorType::Rgb32F | image::ColorType::Rgba32F);
-        let texels = if float {
-            Texels::Linear(
-                img.to_rgb32f().pixels().map(|p| p.0.map(|c| if c.is_finite() { c } else { 0.0 })).collect(),
-            )
-        } else {
-            Texels::Srgb8(img.to_rgb8().pixels().map(|p| p.0).collect())
+        // The decoded buffer is kept as it is where it is already RGB (no copy), else converted
+        // once (the decoded image is dropped as soon as the conversion is made).
+        let texels = match img {
+            image::DynamicImage::ImageRgb8(b) => Texels::Srgb8(b.into_raw()),
+            image::DynamicImage::ImageRgb32F(b) => Texels::Linear(b.into_raw()),
+            img if matches!(img.color(), image::ColorType::Rgba32F) => {
+                Texels::Linear(img.into_rgb32f().into_raw())
+            }
+            img => Texels::Srgb8(img.into_rgb8().into_raw()),
+        };
+        let texels = match texels {
+            Texels::Linear(mut v) => {
+                v.iter_mut().filter(|c| !c.is_finite()).for_each(|c| *c = 0.0);
+                Texels::Linear(v)
+            }
+            t => t,
         };
         Ok(Texture { width, height, texels })
     }
@@ -84,7 +117,7 @@ impl Texture {
     /// A texture of linear texels, `width` by `height`, rows top to bottom.
     pub fn from_linear(width: u32, height: u32, texels: Vec<[f32; 3]>) -> Texture {
         assert!(width > 0 && height > 0 && texels.len() == width as usize * height as usize);
-        Texture { width, height, texels: Texels::Linear(texels) }
+        Texture { width, height, texels: Texels::Linear(texels.into_iter().flatten().collect()) }
     }
 
     pub fn width(&self) -> u32 {
@@ -97,14 +130,13 @@ impl Texture {
 
     /// The linear value of the texel in column `x`, row `y`.
     pub fn texel(&self, x: u32, y: u32) -> Vec3 {
-        let i = y as usize * self.width as usize + x as usize;
+        let i = 3 * (y as usize * self.width as usize + x as usize);
         match &self.texels {
             Texels::Srgb8(t) => {
                 let lut = srgb_table();
-                let [r, g, b] = t[i];
-                Vec3::new(lut[r as usize], lut[g as usize], lut[b as usize])
+                Vec3::new(lut[t[i] as usize], lut[t[i + 1] as usize], lut[t[i + 2] as usize])
             }
-            Texels::Linear(t) => Vec3::from_slice(&t[i]),
+            Texels::Linear(t) => Vec3::new(t[i], t[i + 1], t[i + 2]),
         }
     }
 

@@ -64,3 +64,56 @@ fn device_mode_matches_the_direct_tracer() {
         assert!(n * 200 <= px, "{name}: {n} of {px} pixels differ");
     }
 }
+
+/// Device mode with the scene format's other lights (a spot, a directional light and an
+/// environment, whose colour the missing rays show): the host shades what the GPU traced, so
+/// the image is the direct tracer's, within the division tolerance above.
+#[test]
+fn device_mode_matches_the_direct_tracer_with_spot_directional_and_environment_lights() {
+    use coray_formats::scene::{LightDef, LightKind};
+    use coray_geom::Vec3;
+    let dir = tempfile::tempdir().unwrap();
+    let gen = coray_gen::generate("dragons", dir.path(), 0.03, Some((48, 36, 1))).unwrap();
+    let mut scene = coray_accel::Scene::load(&gen.scene).unwrap();
+    let (c, r) = (scene.bounds.center(), scene.bounds.extent().length());
+    let colour = Vec3::new(0.8, 0.7, 0.6);
+    scene.lights = vec![
+        LightDef {
+            kind: LightKind::Spot {
+                position: c + Vec3::new(0.0, r, 0.5 * r),
+                direction: Vec3::new(0.0, -1.0, -0.5),
+                inner_degrees: 10.0,
+                outer_degrees: 30.0,
+            },
+            ambient: Vec3::splat(0.02),
+            diffuse: colour,
+            specular: colour,
+        },
+        LightDef {
+            kind: LightKind::Directional { direction: Vec3::new(-0.3, -1.0, -0.4) },
+            ambient: Vec3::ZERO,
+            diffuse: colour * 0.5,
+            specular: Vec3::ZERO,
+        },
+        LightDef {
+            kind: LightKind::Environment,
+            ambient: Vec3::ZERO,
+            diffuse: Vec3::splat(0.1),
+            specular: Vec3::ZERO,
+        },
+    ];
+    let Some(mut dev) = coray_gpu::opened_or_skip(coray_gpu::device::DeviceScene::new(&scene)) else {
+        return;
+    };
+    let cam = Camera::from_view(&read_view(&gen.view).unwrap());
+    let opts = RenderOptions::default();
+    let a = coray_render::direct::render(&scene, &cam, &opts, &|_| {}).image;
+    let b = bands::render_bands(&scene, &cam, &opts, &mut dev, &|_| {}).unwrap();
+    let px = a.data.len() / 3;
+    // Some pixels see only the environment; some are lit beyond it.
+    let sky = a.data.chunks(3).filter(|p| p.iter().all(|&v| v == 0.1)).count();
+    let lit = a.data.chunks(3).filter(|p| p.iter().sum::<f32>() > 0.5).count();
+    assert!(sky > 0 && lit * 20 > px, "{sky} sky and {lit} lit pixels of {px}");
+    let n = differing(&a, &b);
+    assert!(n * 200 <= px, "{n} of {px} pixels differ");
+}

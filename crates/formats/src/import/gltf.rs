@@ -669,16 +669,10 @@ impl Images<'_> {
             } else {
                 return None;
             };
-            // The header must read (its size within the texture limits); the pixels are decoded
-            // when a scene loads.
-            let (w, h) = image::ImageReader::new(std::io::Cursor::new(&bytes))
-                .with_guessed_format()
-                .ok()?
-                .into_dimensions()
-                .ok()?;
-            let max = crate::texture::MAX_TEXTURE_SIDE;
-            (w > 0 && h > 0 && w <= max && h <= max)
-                .then_some(super::ImportedTexture { bytes: bytes.into(), extension })
+            // The header must read and its size be within what a scene decodes; the pixels
+            // are decoded when a scene loads.
+            crate::texture::within_limits(&bytes)
+                .then(|| super::ImportedTexture { bytes: bytes.into(), extension })
         });
         if texture.is_none() {
             warnings.insert(format!(

@@ -480,11 +480,13 @@ fn texture_format(path: &Path) -> Option<&'static str> {
     }
 }
 
-/// An image file's bytes as a texture meshconv can write beside the object.
+/// An image file's bytes as a texture meshconv can write beside the object, where a scene can
+/// decode it ([`crate::texture::file_within_limits`]).
 fn image_file(path: &Path) -> Option<super::ImportedTexture> {
     let extension = texture_format(path)?;
     let bytes = crate::error::read_limited(path, crate::texture::MAX_TEXTURE_BYTES).ok()?;
-    Some(super::ImportedTexture { bytes: bytes.into(), extension })
+    crate::texture::file_within_limits(path)
+        .then(|| super::ImportedTexture { bytes: bytes.into(), extension })
 }
 
 /// A light's colour scaled so that its largest component is 1 (our lights have no falloff and
@@ -1120,12 +1122,14 @@ impl Builder {
                 let scale = p.float("scale", 1.0) as f32;
                 match avg {
                     // Shown as an image only where a scene can decode its file; else by its average.
-                    Some(c) if texture_format(&file).is_some() => {
+                    Some(c)
+                        if texture_format(&file).is_some() && crate::texture::file_within_limits(&file) =>
+                    {
                         Texture::Image { average: c * scale, file, scale }
                     }
                     Some(c) => {
                         self.skip(
-                            "image textures of a format scenes do not decode (not PNG, JPEG, TGA or EXR: shown as their average colour)".into(),
+                            "image textures scenes do not decode (not PNG, JPEG, TGA or EXR, or beyond 16384 a side or 1 GiB: shown as their average colour)".into(),
                             at,
                         );
                         Texture::Colour(c * scale)
