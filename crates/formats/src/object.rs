@@ -116,18 +116,7 @@ pub fn read_object(path: &Path) -> Result<ObjectDef> {
 /// Parses object XML; `path` names the file in errors and anchors relative paths.
 pub fn parse_object(path: &Path, text: &str) -> Result<ObjectDef> {
     xml::with_root(path, text, "object", &["name", "version"], |x, root| {
-        let version = match root.attribute("version") {
-            None => 1,
-            Some(v) => match v.trim().parse::<u32>() {
-                Ok(n @ 1..=OBJECT_VERSION) => n,
-                _ => {
-                    return Err(x.err(
-                        root,
-                        format!("object version \"{v}\": this reader knows versions 1 to {OBJECT_VERSION}"),
-                    ))
-                }
-            },
-        };
+        let version = x.version(root, OBJECT_VERSION)?;
         let mut obj =
             ObjectDef { name: root.attribute("name").unwrap_or("").to_string(), ..Default::default() };
         for e in x.elements(root)? {

@@ -105,18 +105,7 @@ pub fn read_scene(path: &Path) -> Result<SceneDef> {
 /// Parses scene XML; `path` names the file in errors and anchors relative paths.
 pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
     xml::with_root(path, text, "scene", &["version"], |x, root| {
-        let version = match root.attribute("version") {
-            None => 1,
-            Some(v) => match v.trim().parse::<u32>() {
-                Ok(n @ 1..=SCENE_VERSION) => n,
-                _ => {
-                    return Err(x.err(
-                        root,
-                        format!("scene version \"{v}\": this reader knows versions 1 to {SCENE_VERSION}"),
-                    ))
-                }
-            },
-        };
+        let version = x.version(root, SCENE_VERSION)?;
         let mut scene = SceneDef::default();
         for e in x.elements(root)? {
             match e.tag_name().name() {

@@ -63,6 +63,21 @@ impl<'a, 'i> Xml<'a, 'i> {
         Error::at_line(self.path, p.row, p.col, msg)
     }
 
+    /// The root's `version` attribute: 1 where it has none, else a number from 1 to `newest`.
+    pub fn version(&self, root: Node, newest: u32) -> Result<u32> {
+        let Some(v) = root.attribute("version") else { return Ok(1) };
+        match v.trim().parse::<u32>() {
+            Ok(n) if (1..=newest).contains(&n) => Ok(n),
+            _ => Err(self.err(
+                root,
+                format!(
+                    "{} version \"{v}\": this reader knows versions 1 to {newest}",
+                    root.tag_name().name()
+                ),
+            )),
+        }
+    }
+
     /// The line `node` starts on.
     pub fn line(&self, node: Node) -> u32 {
         let pos = node.range().start;
