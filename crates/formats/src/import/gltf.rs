@@ -329,6 +329,32 @@ fn read_light(
     out.lights.push(LightDef { kind, ambient: color * 0.05, diffuse: color, specular: color });
 }
 
+/// The bytes a URI names: a base64 `data:` URI, or a file beside the glTF (percent-decoded, at
+/// most `limit` bytes; added to `sources`), or why not.
+fn uri_bytes(
+    path: &Path,
+    uri: &str,
+    limit: u64,
+    sources: &mut Vec<PathBuf>,
+) -> std::result::Result<Vec<u8>, String> {
+    if uri.starts_with("data:") {
+        let Some((_, data)) = uri.split_once(";base64,") else {
+            return Err("a data: URI that is not base64".into());
+        };
+        use base64::Engine;
+        return base64::engine::general_purpose::STANDARD
+            .decode(data)
+            .map_err(|e| format!("its base64 data does not decode: {e}"));
+    }
+    let name = percent_decode(uri);
+    if name.contains("://") {
+        return Err(format!("the URI \"{uri}\" is not a file beside the glTF"));
+    }
+    let file = path.parent().unwrap_or(Path::new(".")).join(&name);
+    sources.push(file.clone());
+    crate::error::read_limited(&file, limit).map_err(|e| format!("{e}"))
+}
+
 /// The bytes of every buffer: the GLB's `BIN` chunk, a `data:` URI, or a file beside the glTF.
 /// The files read are added to `sources`.
 fn read_buffers(
@@ -345,24 +371,7 @@ fn read_buffers(
             gltf::buffer::Source::Bin => blob
                 .ok_or_else(|| err("refers to the GLB's binary chunk, which the file does not have".into()))?
                 .to_vec(),
-            gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
-                let Some((_, data)) = uri.split_once(";base64,") else {
-                    return Err(err("a data: URI that is not base64".into()));
-                };
-                use base64::Engine;
-                base64::engine::general_purpose::STANDARD
-                    .decode(data)
-                    .map_err(|e| err(format!("its base64 data does not decode: {e}")))?
-            }
-            gltf::buffer::Source::Uri(uri) => {
-                let name = percent_decode(uri);
-                if name.contains("://") {
-                    return Err(err(format!("the URI \"{uri}\" is not a file beside the glTF")));
-                }
-                let file = path.parent().unwrap_or(Path::new(".")).join(&name);
-                sources.push(file.clone());
-                crate::error::read_limited(&file, MAX_GLTF_BYTES).map_err(|e| err(format!("{e}")))?
-            }
+            gltf::buffer::Source::Uri(uri) => uri_bytes(path, uri, MAX_GLTF_BYTES, sources).map_err(err)?,
         };
         if data.len() < b.length() {
             return Err(err(format!("declares {} bytes but has {}", b.length(), data.len())));
@@ -645,20 +654,8 @@ impl Images<'_> {
                 };
                 Some(b.to_vec())
             }
-            gltf::image::Source::Uri { uri, .. } if uri.starts_with("data:") => {
-                use base64::Engine;
-                uri.split_once(";base64,")
-                    .and_then(|(_, d)| base64::engine::general_purpose::STANDARD.decode(d).ok())
-            }
             gltf::image::Source::Uri { uri, .. } => {
-                let name = percent_decode(uri);
-                if name.contains("://") {
-                    None
-                } else {
-                    let file = path.parent().unwrap_or(Path::new(".")).join(&name);
-                    self.sources.push(file.clone());
-                    crate::error::read_limited(&file, MAX_GLTF_BYTES).ok()
-                }
+                uri_bytes(path, uri, crate::texture::MAX_TEXTURE_BYTES, self.sources).ok()
             }
         };
         let texture = bytes.and_then(|bytes| {
