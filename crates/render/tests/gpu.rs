@@ -43,19 +43,24 @@ fn deferred_render_on_the_gpu_matches_the_cpu() {
     assert!(n * 200 <= px, "{n} of {px} pixels differ");
 }
 
+/// The direct tracer's image of `scene` through the view at `view`, and device mode's; `None`
+/// where no adapter opens (outside CI).
+fn direct_and_device(scene: &coray_accel::Scene, view: &std::path::Path) -> Option<(FloatImage, FloatImage)> {
+    let mut dev = coray_gpu::opened_or_skip(coray_gpu::device::DeviceScene::new(scene))?;
+    let cam = Camera::from_view(&read_view(view).unwrap());
+    let opts = RenderOptions::default();
+    let a = coray_render::direct::render(scene, &cam, &opts, &|_| {}).image;
+    let b = bands::render_bands(scene, &cam, &opts, &mut dev, &|_| {}).unwrap();
+    Some((a, b))
+}
+
 #[test]
 fn device_mode_matches_the_direct_tracer() {
     for (name, ms) in [("dragons", 1), ("colony", 0)] {
         let dir = tempfile::tempdir().unwrap();
         let gen = coray_gen::generate(name, dir.path(), 0.03, Some((48, 36, ms))).unwrap();
         let scene = coray_accel::Scene::load(&gen.scene).unwrap();
-        let Some(mut dev) = coray_gpu::opened_or_skip(coray_gpu::device::DeviceScene::new(&scene)) else {
-            return;
-        };
-        let cam = Camera::from_view(&read_view(&gen.view).unwrap());
-        let opts = RenderOptions::default();
-        let a = coray_render::direct::render(&scene, &cam, &opts, &|_| {}).image;
-        let b = bands::render_bands(&scene, &cam, &opts, &mut dev, &|_| {}).unwrap();
+        let Some((a, b)) = direct_and_device(&scene, &gen.view) else { return };
         let px = a.data.len() / 3;
         let lit = a.data.chunks(3).filter(|p| p.iter().sum::<f32>() > 0.0).count();
         assert!(lit * 10 > px, "{name}: the image is mostly black");
@@ -102,13 +107,7 @@ fn device_mode_matches_the_direct_tracer_with_spot_directional_and_environment_l
             specular: Vec3::ZERO,
         },
     ];
-    let Some(mut dev) = coray_gpu::opened_or_skip(coray_gpu::device::DeviceScene::new(&scene)) else {
-        return;
-    };
-    let cam = Camera::from_view(&read_view(&gen.view).unwrap());
-    let opts = RenderOptions::default();
-    let a = coray_render::direct::render(&scene, &cam, &opts, &|_| {}).image;
-    let b = bands::render_bands(&scene, &cam, &opts, &mut dev, &|_| {}).unwrap();
+    let Some((a, b)) = direct_and_device(&scene, &gen.view) else { return };
     let px = a.data.len() / 3;
     // Some pixels see only the environment; some are lit beyond it.
     let sky = a.data.chunks(3).filter(|p| p.iter().all(|&v| v == 0.1)).count();
