@@ -90,6 +90,8 @@ pub struct CleanMesh {
     pub normals: Vec<[Vec3; 3]>,
     /// Per triangle its corners' texture coordinates; empty for a mesh without them.
     pub texcoords: Vec<[[f32; 2]; 3]>,
+    /// Per kept triangle, its index in the input's triangle list.
+    pub source: Vec<u32>,
     pub skipped_degenerate: usize,
     pub skipped_non_finite: usize,
 }
@@ -116,10 +118,11 @@ pub fn clean_mesh(
         corners: Vec::new(),
         normals: Vec::new(),
         texcoords: Vec::new(),
+        source: Vec::new(),
         skipped_degenerate: 0,
         skipped_non_finite: 0,
     };
-    for t in triangles {
+    for (ti, t) in triangles.iter().enumerate() {
         let p = [positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]];
         if !p.iter().all(|v| v.is_finite()) {
             out.skipped_non_finite += 1;
@@ -141,6 +144,7 @@ pub fn clean_mesh(
         });
         out.corners.push(p);
         out.normals.push(n);
+        out.source.push(ti as u32);
         if let Some(uv) = texcoords {
             out.texcoords
                 .push([0, 1, 2].map(|k| uv[t[k] as usize].map(|c| if c.is_finite() { c } else { 0.0 })));

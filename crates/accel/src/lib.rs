@@ -26,9 +26,12 @@ pub mod bvh;
 pub mod clock;
 pub mod grid;
 pub mod hit;
+pub mod import;
 pub mod meshconv;
 pub mod scene;
 pub mod walk;
 
 pub use hit::Hit;
-pub use scene::{Accel, Instance, Mesh, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY, SHADOW};
+pub use scene::{
+    Accel, ArrayMesh, Instance, Mesh, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY, SHADOW,
+};

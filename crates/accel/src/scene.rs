@@ -111,6 +111,28 @@ pub struct Instance {
     pub world_bounds: Aabb,
 }
 
+impl Instance {
+    /// `mesh` (index `mi`) placed in the world with a material: its world bounds are its
+    /// grid's box transformed, grown by a hair.
+    pub fn place(
+        mesh: &Mesh,
+        mi: u32,
+        material: u32,
+        world_from_object: Transform,
+        object_from_world: Transform,
+    ) -> Instance {
+        let b = world_from_object.apply_aabb(&mesh.grid.bounds);
+        let pad = b.extent().max_elem() * 1e-5 + b.min.abs().max(b.max.abs()).max_elem() * 1e-6;
+        Instance { mesh: mi, material, world_from_object, object_from_world, world_bounds: b.expanded(pad) }
+    }
+}
+
+/// A mesh given as arrays ([`Scene::from_arrays`]): vertex positions and triangles by index.
+pub struct ArrayMesh<'a> {
+    pub positions: &'a [Vec3],
+    pub triangles: &'a [[u32; 3]],
+}
+
 /// The scene grid: for each voxel, the instances whose world bounds overlap it (CSR layout).
 #[derive(Clone, Debug)]
 pub struct SceneGrid {
@@ -473,35 +495,125 @@ impl Scene {
                 Error::at_line(path, inst.line, 1, "the instance's transform cannot be inverted")
             })?;
             for &(mesh, material) in &parts[inst.rsrc.as_str()] {
-                let b = world_from_object.apply_aabb(&meshes[mesh as usize].grid.bounds);
-                let pad = b.extent().max_elem() * 1e-5 + b.min.abs().max(b.max.abs()).max_elem() * 1e-6;
-                instances.push(Instance {
+                instances.push(Instance::place(
+                    &meshes[mesh as usize],
                     mesh,
                     material,
                     world_from_object,
                     object_from_world,
-                    world_bounds: b.expanded(pad),
-                });
+                ));
             }
         }
-        let bounds = instances.iter().fold(Aabb::EMPTY, |a, i| a.union(&i.world_bounds));
-        let grid =
-            if instances.is_empty() { None } else { Some(build_scene_grid(&instances, bounds, def.grid)) };
         let (material_textures, textures) = load_textures(&materials)?;
-        Ok(Scene {
+        Ok(Scene::assemble(
             meshes,
             materials,
             material_textures,
             textures,
             instances,
-            lights: def.lights.clone(),
+            def.lights.clone(),
+            def.grid,
+        ))
+    }
+
+    /// The scene of its parts, with its scene grid (over `grid_dims` voxels, or as many as the
+    /// thesis's formula gives) and the thesis's grids at both tiers.
+    fn assemble(
+        meshes: Vec<Mesh>,
+        materials: Vec<Material>,
+        material_textures: Vec<Option<u32>>,
+        textures: Vec<Texture>,
+        instances: Vec<Instance>,
+        lights: Vec<LightDef>,
+        grid_dims: Option<[u32; 3]>,
+    ) -> Scene {
+        let bounds = instances.iter().fold(Aabb::EMPTY, |a, i| a.union(&i.world_bounds));
+        let grid =
+            if instances.is_empty() { None } else { Some(build_scene_grid(&instances, bounds, grid_dims)) };
+        Scene {
+            meshes,
+            materials,
+            material_textures,
+            textures,
+            instances,
+            lights,
             grid,
             instance_bvh: None,
             accel: Accel::GRIDS,
             bounds,
             load_seconds: 0.0,
             warnings: Vec::new(),
-        })
+        }
+    }
+
+    /// A scene built in memory from meshes given as arrays and instances of them (a mesh index
+    /// and its world-from-object transform), lit by `lights`, with the structures `accel`
+    /// names. Each mesh goes through meshconv's steps (cleaned, gridded by the thesis's
+    /// formula, its blob held in memory instead of written), so it traces exactly as the same
+    /// mesh converted by `coray meshconv` would. A hit's triangle id is the triangle's index in
+    /// its mesh's `triangles`; zero-area and non-finite triangles, which no ray can hit, are
+    /// left out. Errors name the mesh or instance (`label` stands for the file).
+    pub fn from_arrays(
+        label: &Path,
+        meshes: &[ArrayMesh],
+        instances: &[(u32, Transform)],
+        lights: Vec<LightDef>,
+        accel: Accel,
+    ) -> Result<Scene> {
+        use rayon::prelude::*;
+        let t0 = std::time::Instant::now();
+        for (k, m) in meshes.iter().enumerate() {
+            let n = m.positions.len();
+            if let Some((f, t)) =
+                m.triangles.iter().enumerate().find(|(_, t)| t.iter().any(|&i| i as usize >= n))
+            {
+                return Err(Error::in_file(
+                    label,
+                    format!("mesh {k}: triangle {f} is {t:?}, but the mesh has {n} vertices"),
+                ));
+            }
+        }
+        let built: Vec<Mesh> = meshes
+            .par_iter()
+            .enumerate()
+            .map(|(k, m)| {
+                let clean = crate::build::clean_mesh(m.positions, None, None, m.triangles);
+                let mut b = crate::build::build_mesh_grid(&clean, 10.0, None);
+                for id in &mut b.blob.prim_ids {
+                    *id = clean.source[*id as usize];
+                }
+                b.blob.source_triangles = m.triangles.len() as u32;
+                let name = format!("mesh {k}");
+                let blob = MeshBlob::from_data(&b.blob, &label.join(&name))?;
+                Ok(Mesh {
+                    name,
+                    blob,
+                    grid: GridGeom::new(b.bounds, b.grid.dims),
+                    cells: b.grid.cells,
+                    bvh: None,
+                    bvh_path: None,
+                    treelets: None,
+                })
+            })
+            .collect::<Result<_>>()?;
+        let mut placed = Vec::with_capacity(instances.len());
+        for (k, &(mesh, world_from_object)) in instances.iter().enumerate() {
+            let Some(m) = built.get(mesh as usize) else {
+                return Err(Error::in_file(
+                    label,
+                    format!("instance {k}: mesh {mesh} does not exist (there are {})", built.len()),
+                ));
+            };
+            let object_from_world = world_from_object.inverse().ok_or_else(|| {
+                Error::in_file(label, format!("instance {k}: its transform cannot be inverted"))
+            })?;
+            placed.push(Instance::place(m, mesh, 0, world_from_object, object_from_world));
+        }
+        let materials = vec![Material::default_named("coray:default")];
+        let mut s = Scene::assemble(built, materials, vec![None], Vec::new(), placed, lights, None);
+        s.set_accel(accel);
+        s.load_seconds = t0.elapsed().as_secs_f64();
+        Ok(s)
     }
 
     /// Loads a scene and prepares the structures `accel` names.

@@ -4,12 +4,12 @@
 
 mod backend;
 mod bench;
-mod import;
 mod plots;
 
 use anyhow::{anyhow, bail, Context, Result};
 use backend::{Backend, CoprocArgs};
 use clap::{Parser, Subcommand, ValueEnum};
+use coray_accel::import;
 use coray_accel::meshconv::{convert_model, ConvertOptions};
 use coray_accel::{Accel, Scene, Tier};
 use coray_formats::image::{write_image, OutputKind, ToneMap};
@@ -704,92 +704,14 @@ fn stats_cmd(
     co.prepare(&mut s)?;
     let s = s;
     let cam = Camera::from_view(&v);
-    let opts = RenderOptions { profile: true, ..Default::default() };
-    let mut out = serde_json::Map::new();
-    out.insert("scene".into(), scene.display().to_string().into());
-    out.insert("width".into(), v.width.into());
-    out.insert("height".into(), v.height.into());
-    out.insert("samples_per_pixel".into(), (cam.samples_per_side * cam.samples_per_side).into());
-    out.insert("threads".into(), rayon::current_num_threads().into());
-    if !no_direct {
-        let r = render(&s, &cam, &opts, &|_| {});
-        let p = &r.profile;
-        println!("time per phase, direct tracer (thesis table 2):\n{}", p.table());
-        out.insert(
-            "direct_phases".into(),
-            serde_json::json!({
-                "grid_traversal_primary": p.primary_traversal, "intersection_primary": p.primary_intersection,
-                "grid_traversal_shadow": p.shadow_traversal, "intersection_shadow": p.shadow_intersection,
-                "other": p.other, "wall": p.render_wall_seconds,
-                "primary_rays": p.stats[0].rays, "shadow_rays": p.stats[1].rays,
-                "primary_tests": p.stats[0].tests, "shadow_tests": p.stats[1].tests,
-                "primary_mesh_voxels": p.stats[0].mesh_voxels, "shadow_mesh_voxels": p.stats[1].mesh_voxels,
-                "primary_scene_voxels": p.stats[0].scene_voxels, "shadow_scene_voxels": p.stats[1].scene_voxels,
-            }),
-        );
-    }
     let dopts = co.options()?;
     let mut backend = co.backend.open()?.co;
-    let t0 = Instant::now();
-    let (_, st) = coray_render::deferred::render(&s, &cam, &opts, &dopts, backend.as_mut(), &|_| {})?;
-    let wall = t0.elapsed().as_secs_f64();
-    let mut sum = coray_render::stats::Summary::new(&st, dopts.task_bytes);
-    sum.clock_mhz = clock_mhz;
-    println!(
-        "deferred tracer on {} with {}-byte tasks (thesis table 3 and more):\n{}",
-        backend.name(),
-        dopts.task_bytes,
-        sum.table()
-    );
-    println!("{}", coray_render::stats::phase_table(&st, wall));
-    out.insert("backend".into(), backend.name().into());
-    out.insert("task_bytes".into(), dopts.task_bytes.into());
-    out.insert(
-        "batches".into(),
-        serde_json::json!({
-            "batch_unit": sum.unit, "voxels_hit_by_primary_rays": sum.primary_voxels, "primary_batches": sum.primary_batches,
-            "average_triangles_per_batch": sum.primary_avg_tris, "average_rays_per_batch": sum.primary_avg_rays,
-            "maximal_triangles_per_batch": sum.primary_max_tris, "maximal_rays_per_batch": sum.primary_max_rays,
-            "largest_batch_bytes": sum.largest_batch_bytes, "shadow_batches": sum.shadow_batches,
-            "shadow_average_rays": sum.shadow_avg_rays, "shadow_average_triangles": sum.shadow_avg_tris,
-            "tasks": sum.tasks, "primary_waves": sum.primary_waves, "shadow_waves": sum.shadow_waves,
-        }),
-    );
-    out.insert(
-        "transfers".into(),
-        serde_json::json!({
-            "bytes_to_coprocessor": sum.bytes_to, "bytes_from_coprocessor": sum.bytes_from,
-            "held_triangle_bytes": sum.held_bytes,
-            "fixed_buffer_bytes": sum.fixed_buffer_bytes,
-            "fixed_buffer_waste_bytes": sum.fixed_buffer_bytes.saturating_sub(sum.bytes_to + sum.bytes_from),
-            "per_task": st.tasks.iter().map(|t| serde_json::json!({
-                "program": if t.program == coray_coproc::protocol::Program::AnyHit { "any_hit" } else { "closest_hit" },
-                "batches": t.batches, "rays": t.rays, "triangles": t.tris, "bytes_in": t.bytes_in, "bytes_out": t.bytes_out,
-                "tests": t.tests, "busy_seconds": t.busy_seconds,
-            })).collect::<Vec<_>>(),
-        }),
-    );
-    out.insert(
-        "deferred_phases".into(),
-        serde_json::json!({"host": st.host_seconds, "host_by_step": st.host_phases.steps().iter().map(|&(k, _, v)| (k.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(), "wait": st.wait_seconds, "lanes": st.lanes.max(1), "coprocessor_busy": sum.coproc_seconds, "wall": wall, "tests": sum.tests, "mesh_voxels": sum.mesh_voxels, "scene_voxels": sum.scene_voxels}),
-    );
-    if let Some(c) = &sum.cycles {
-        let ph = |p: &coray_coproc::BatchCycles| serde_json::json!({"decode": p.decode, "rays": p.rays, "triangles": p.tris, "drain": p.drain, "results": p.write});
-        out.insert(
-            "cycles".into(),
-            serde_json::json!({
-                "total": c.total, "phases": ph(&c.phases), "tests_per_cycle": c.tests_per_cycle,
-                "clock_mhz": clock_mhz, "projected_seconds": c.seconds_at(clock_mhz),
-                "projected_tests_per_second": c.tests_per_cycle * clock_mhz * 1e6,
-                "bus_bytes_per_second": coray_render::stats::THESIS_BUS_BYTES_PER_SECOND,
-                "bus_seconds": (sum.bytes_to + sum.bytes_from) as f64 / coray_render::stats::THESIS_BUS_BYTES_PER_SECOND,
-                "per_batch": st.batches.iter().filter_map(|b| b.cycles.as_deref().map(|c| serde_json::json!({
-                    "program": if b.program == coray_coproc::protocol::Program::AnyHit { "any_hit" } else { "closest_hit" },
-                    "rays": b.rays, "triangles": b.tris, "cycles": c.total(), "phases": ph(c),
-                }))).collect::<Vec<_>>(),
-            }),
-        );
-    }
+    let r = coray_render::stats::report(&s, &cam, !no_direct, &dopts, backend.as_mut(), clock_mhz)?;
+    print!("{}", r.text);
+    let mut out = serde_json::Map::new();
+    out.insert("scene".into(), scene.display().to_string().into());
+    out.extend(r.json);
+    let st = r.deferred;
     if let Some(p) = json {
         let text = serde_json::to_string_pretty(&serde_json::Value::Object(out))? + "\n";
         coray_formats::atomic::write_bytes_atomic(p, text.as_bytes())?;
@@ -820,8 +742,17 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Cmd::Import { input, output, camera, size, multisample } => {
-            import::import(&import::ImportArgs { input: &input, output: &output, camera, size, multisample })
-                .map(|_| ())
+            if multisample.is_some_and(|m| m > 2) {
+                bail!("--multisample must be 0, 1 or 2");
+            }
+            import::import(&import::ImportArgs {
+                input: &input,
+                output: &output,
+                camera,
+                size,
+                multisample,
+            })?;
+            Ok(())
         }
         Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => {
             meshconv(&input, &output, ConvertOptions { target, grid, bvh: !no_bvh }, interactive)

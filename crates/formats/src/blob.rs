@@ -210,6 +210,38 @@ impl MeshBlob {
         Ok(blob)
     }
 
+    /// A blob held in memory rather than mapped from a file (a scene built from arrays, as the
+    /// Python package builds them): the bytes [`blob_to_bytes`] would write, checked as
+    /// [`MeshBlob::open`] checks a file. `label` stands for the path in messages.
+    pub fn from_data(d: &BlobData, label: &Path) -> Result<MeshBlob> {
+        if d.positions.len() > u32::MAX as usize / 3 * 3 {
+            return Err(Error::in_file(
+                label,
+                "mesh is too large for one blob (more than 4294967295 vertices)",
+            ));
+        }
+        if let Some((k, id)) = d.prim_ids.iter().enumerate().find(|(_, &id)| id >= d.source_triangles) {
+            return Err(Error::in_file(
+                label,
+                format!(
+                    "stored triangle {k}: id {id} is not below the source triangle count {}",
+                    d.source_triangles
+                ),
+            ));
+        }
+        let bytes = blob_to_bytes(d);
+        let words: Vec<u32> =
+            bytes.chunks_exact(4).map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]])).collect();
+        Ok(MeshBlob {
+            storage: Arc::new(Storage::Owned(words)),
+            vertex_count: d.positions.len(),
+            texcoords: !d.texcoords.is_empty(),
+            source_triangles: d.source_triangles,
+            payload_crc: le32(&bytes, 28),
+            path: label.to_path_buf(),
+        })
+    }
+
     /// Drops the mapped pages from this process's resident set (they stay in the OS page cache
     /// and are read back on the next access). A scene calls this after it has copied what it
     /// needs out of the blob (a BVH build), so that memory holds only what is still in use.

@@ -144,3 +144,46 @@ pub fn trace_occluded_into(scene: &Scene, rays: &[f32], packet: usize, out: &mut
             a
         })
 }
+
+/// One hit of [`trace_all`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AllHit {
+    pub t: f32,
+    pub u: f32,
+    pub v: f32,
+    pub instance: u32,
+    /// The source triangle id within its mesh.
+    pub prim: u32,
+}
+
+/// Every hit along each ray (rows of 8 floats), nearest first, at most `max_hits` per ray:
+/// closest-hit queries one after another, each starting just past the last hit's `t` (the next
+/// float up). Triangles hit at exactly the same `t` (a ray through a shared edge or vertex, or
+/// coincident faces) give one hit, the one the tie rule picks, so a ray through an edge of a
+/// closed mesh counts one crossing there where both triangles round to the same `t`.
+pub fn trace_all(scene: &Scene, rays: &[f32], max_hits: usize) -> Vec<Vec<AllHit>> {
+    rays.par_chunks(8 * 1024)
+        .map_init(
+            || TraceCtx::new(scene),
+            |ctx, chunk| {
+                chunk
+                    .chunks_exact(8)
+                    .map(|row| {
+                        let mut ray = ray_from_row(row);
+                        let mut out = Vec::new();
+                        while out.len() < max_hits {
+                            let Some(h) = scene.intersect(&ray, ctx) else { break };
+                            out.push(AllHit { t: h.t, u: h.u, v: h.v, instance: h.instance, prim: h.prim });
+                            ray.tmin = h.t.next_up();
+                            if !(ray.tmin <= ray.tmax) {
+                                break;
+                            }
+                        }
+                        out
+                    })
+                    .collect::<Vec<_>>()
+            },
+        )
+        .flatten()
+        .collect()
+}

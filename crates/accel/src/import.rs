@@ -1,15 +1,15 @@
-//! `coray import`: a glTF 2.0 or pbrt-v4 scene into our formats. Each of its objects (a glTF
+//! A scene file's import (`coray import`, and `coray render` of a scene file): a glTF 2.0 or pbrt-v4 scene into our formats. Each of its objects (a glTF
 //! mesh; a pbrt object definition, and pbrt's shapes outside any as one) goes through meshconv's
 //! pipeline (an `.object`, mesh blobs and stored BVHs); the scene file places one instance per
 //! node or `ObjectInstance` (its world transform as a `matrix`), with the file's lights (or two
 //! beside the camera); the view is the file's first camera (or `--camera N`), else one framing
 //! the scene.
 
-use anyhow::{bail, Context, Result};
-use coray_accel::meshconv::{convert_model, ConvertOptions};
+use crate::meshconv::{convert_model, ConvertOptions};
 use coray_formats::import::read_scene;
 use coray_formats::scene::{write_scene, InstanceDef, LightDef, LightKind, ResourceDef, SceneDef};
 use coray_formats::view::{write_view, ViewDef};
+use coray_formats::{Error, Result};
 use coray_formats::{TransformChain, TransformOp};
 use coray_geom::{Transform, Vec3};
 use std::path::{Path, PathBuf};
@@ -60,20 +60,20 @@ pub struct Imported {
 
 pub fn import(a: &ImportArgs) -> Result<Imported> {
     let t0 = Instant::now();
-    if a.multisample.is_some_and(|m| m > 2) {
-        bail!("--multisample must be 0, 1 or 2");
+    if let Some(m) = a.multisample.filter(|&m| m > 2) {
+        return Err(Error::in_file(a.input, format!("multisample level {m}: expected 0, 1 or 2")));
     }
     let mut scene = read_scene(a.input)?;
     for w in &scene.warnings {
         eprintln!("coray: warning: {w}");
     }
     if scene.instances.is_empty() {
-        bail!("{}: the scene places no triangle meshes", a.input.display());
+        return Err(Error::in_file(a.input, "the scene places no triangle meshes"));
     }
     let stem =
         a.input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
     let dir = a.output;
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     // One object per glTF mesh that some node places.
     let mut used = std::collections::HashSet::new();
     let mut def = SceneDef::default();
@@ -86,8 +86,7 @@ pub fn import(a: &ImportArgs) -> Result<Imported> {
         let (name, model) = &scene.objects[obj];
         let id = file_name(name, &mut used);
         let file = dir.join(format!("{id}.object"));
-        convert_model(model, &file, ConvertOptions::default(), &mut |_, _| None)
-            .with_context(|| format!("converting mesh \"{name}\""))?;
+        convert_model(model, &file, ConvertOptions::default(), &mut |_, _| None)?;
         triangles += model.meshes.iter().map(|m| m.triangles.len() as u64).sum::<u64>();
         def.resources.push(ResourceDef {
             rel: "object".into(),
@@ -111,7 +110,15 @@ pub fn import(a: &ImportArgs) -> Result<Imported> {
     let camera = match (a.camera, scene.cameras.first()) {
         (Some(k), _) => match scene.cameras.get(k) {
             Some(cam) => Some(cam),
-            None => bail!("--camera {k}: the scene has {} perspective cameras", scene.cameras.len()),
+            None => {
+                return Err(Error::in_file(
+                    a.input,
+                    format!(
+                        "camera {k} asked for: the scene has {} perspective cameras",
+                        scene.cameras.len()
+                    ),
+                ))
+            }
         },
         (None, cam) => cam,
     };
@@ -237,10 +244,10 @@ pub fn cached_import(input: &Path) -> Result<(PathBuf, PathBuf)> {
     let dir = cache_dir(input);
     // A folder of that name that is not an import (no stamp) is the user's: never replaced.
     if dir.exists() && !dir.join(STAMP).is_file() {
-        bail!(
-            "{} exists and is not an import coray made (it has no {STAMP}); move it, or import with `coray import -o DIR`",
-            dir.display()
-        );
+        return Err(Error::in_file(
+            &dir,
+            format!("this folder exists and is not an import coray made (it has no {STAMP}); move it, or import with `coray import -o DIR`"),
+        ));
     }
     let stem = input.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
     // The names `import` gives them.
@@ -270,8 +277,7 @@ pub fn cached_import(input: &Path) -> Result<(PathBuf, PathBuf)> {
             old.push(format!(".old-{}", std::process::id()));
             let old = PathBuf::from(old);
             let had_old = dir.exists() && std::fs::rename(&dir, &old).is_ok();
-            std::fs::rename(&tmp, &dir)
-                .with_context(|| format!("renaming {} to {}", tmp.display(), dir.display()))?;
+            std::fs::rename(&tmp, &dir).map_err(|e| Error::io(&dir, e))?;
             if had_old {
                 let _ = std::fs::remove_dir_all(&old);
             }
