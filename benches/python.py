@@ -25,9 +25,9 @@ included), warm, medians of --runs in one run, interleaved case by case:
 The other tracers have no instancing here: they get the instances' triangles in world space
 (from `coray export`), 2.6 M triangles for three dragons.
 
-Setup (first run, or when a package is missing): a virtual environment in out/pybench with
-coray (`pip install .`), numpy, trimesh, rtree, embreex, open3d and mitsuba from PyPI; the script
-then runs itself in it. A tracer that does not install is reported as missing, not left out
+Setup (every run; pip skips what is installed): a virtual environment in out/pybench with coray
+(`pip install .`), numpy, trimesh, rtree, embreex, open3d and mitsuba from PyPI (and Debian's
+libusb-1.0-0, which Open3D's wheel links); the script then runs itself in it. A tracer that does not install is reported as missing, not left out
 silently.
 """
 
@@ -60,6 +60,10 @@ def setup():
         if r.returncode != 0:
             print(f"# warning: pip install {p} failed: {r.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
     subprocess.run([str(py), "-m", "pip", "install", "-q", str(ROOT)], check=True)
+    # Open3D's wheel links libusb-1.0 (Debian's libusb-1.0-0), which slim systems lack.
+    if subprocess.run([str(py), "-c", "import open3d"], capture_output=True).returncode != 0 \
+            and os.path.exists("/usr/bin/apt-get") and os.geteuid() == 0:
+        subprocess.run(["apt-get", "install", "-y", "-qq", "libusb-1.0-0"], capture_output=True)
     os.execv(str(py), [str(py), __file__, "--in-venv", *sys.argv[1:]])
 
 

@@ -218,16 +218,19 @@ class Scene:
         within its mesh; -1 on a miss), ``inst_id`` (-1 on a miss) and ``normal`` (``(..., 3)``,
         the unit geometric normal in world space; zero on a miss; left out with ``normals=False``)."""
         args, lead = _rays(origins, directions, tmin, tmax)
-        out = self._native.intersect(*args, threads=threads, normals=normals)
-        for k, v in out.items():
-            out[k] = v.reshape(lead + v.shape[1:])
+        native = self._native.intersect(*args, threads=threads, normals=normals)
+        # Columns of the traced arrays, as views (no copies); ids of u32::MAX read as -1.
+        tuv, ids = native["tuv"].reshape(lead + (3,)), native["ids"].view(np.int32).reshape(lead + (2,))
+        out = {"t": tuv[..., 0], "u": tuv[..., 1], "v": tuv[..., 2], "prim_id": ids[..., 1], "inst_id": ids[..., 0]}
+        if normals:
+            out["normal"] = native["normal"].reshape(lead + (3,))
         return out
 
     def occluded(self, origins, directions=None, tmin=0.0, tmax=math.inf, *, threads=None):
         """Whether anything lies on each ray within ``[tmin, tmax]`` (any hit; stops at the
         first): a bool array of the rays' shape. Rays as for ``intersect``."""
         args, lead = _rays(origins, directions, tmin, tmax)
-        return self._native.occluded(*args, threads=threads).reshape(lead)
+        return self._native.occluded(*args, threads=threads).view(np.bool_).reshape(lead)
 
     def intersect_all(self, origins, directions=None, tmin=0.0, tmax=math.inf, *, max_hits=256, threads=None):
         """Every hit along each ray, nearest first (at most ``max_hits`` per ray). Triangles hit at

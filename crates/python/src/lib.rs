@@ -231,8 +231,9 @@ impl NativeScene {
         Ok(NativeScene::wrap(s.map_err(py_err)?))
     }
 
-    /// Closest hits: a dict of `t` (inf on a miss), `u`, `v`, `prim_id`, `inst_id` (-1 on a
-    /// miss) and, with `normals`, `normal` (unit geometric normals in world space, zero on a miss).
+    /// Closest hits: a dict of `tuv` ((N, 3): t, inf on a miss, u, v), `ids` ((N, 2) uint32:
+    /// instance and triangle, `u32::MAX` on a miss) and, with `normals`, `normal` (unit geometric
+    /// normals in world space, zero on a miss).
     #[pyo3(signature = (origins, directions, tmin, tmax, threads = None, normals = true))]
     #[allow(clippy::too_many_arguments)]
     fn intersect<'py>(
@@ -253,21 +254,19 @@ impl NativeScene {
                 (hits, nrm)
             })
         })?;
+        // The answers as they were traced, without a copy: `tuv` (N, 3) and `ids` (N, 2); the
+        // Python layer takes its columns as views.
         let n = hits.tuv.len();
         let d = PyDict::new(py);
-        let col = |k: usize| hits.tuv.iter().map(|h| h[k]).collect::<Vec<f32>>();
-        d.set_item("t", col(0).into_pyarray(py))?;
-        d.set_item("u", col(1).into_pyarray(py))?;
-        d.set_item("v", col(2).into_pyarray(py))?;
-        d.set_item("prim_id", hits.ids.iter().map(|i| i[1] as i32).collect::<Vec<i32>>().into_pyarray(py))?;
-        d.set_item("inst_id", hits.ids.iter().map(|i| i[0] as i32).collect::<Vec<i32>>().into_pyarray(py))?;
+        d.set_item("tuv", hits.tuv.into_flattened().into_pyarray(py).reshape([n, 3])?)?;
+        d.set_item("ids", hits.ids.into_flattened().into_pyarray(py).reshape([n, 2])?)?;
         if let Some(nrm) = nrm {
             d.set_item("normal", nrm.into_pyarray(py).reshape([n, 3])?)?;
         }
         Ok(d)
     }
 
-    /// Whether anything lies on each ray within its interval.
+    /// Whether anything lies on each ray within its interval: 1 or 0 per ray.
     #[pyo3(signature = (origins, directions, tmin, tmax, threads = None))]
     fn occluded<'py>(
         &self,
@@ -277,11 +276,12 @@ impl NativeScene {
         tmin: PyReadonlyArray1<'py, f32>,
         tmax: PyReadonlyArray1<'py, f32>,
         threads: Option<usize>,
-    ) -> PyResult<Bound<'py, PyArray1<bool>>> {
+    ) -> PyResult<Bound<'py, PyArray1<u8>>> {
         let rays = query_rows(&origins, directions.as_ref(), &tmin, &tmax)?;
         let scene = &*self.scene;
         let (occ, _) = py.detach(|| in_pool(threads, || query::trace_occluded(scene, &rays)))?;
-        Ok(occ.into_iter().map(|o| o != 0).collect::<Vec<bool>>().into_pyarray(py))
+        // 0 or 1 per ray; the Python layer views it as bool.
+        Ok(occ.into_pyarray(py))
     }
 
     /// Every hit along each ray, nearest first, at most `max_hits` per ray: a dict of

@@ -42,8 +42,7 @@ pub fn trace_closest(scene: &Scene, rays: &[f32]) -> ClosestHits {
 /// [`trace_closest`] in packets of at most `packet` rays (1: ray by ray).
 pub fn trace_closest_with(scene: &Scene, rays: &[f32], packet: usize) -> ClosestHits {
     let n = rays.len() / 8;
-    let mut tuv = vec![[0f32; 3]; n];
-    let mut ids = vec![[0u32; 2]; n];
+    let (mut tuv, mut ids) = (answers::<[f32; 3]>(n), answers::<[u32; 2]>(n));
     let stats = trace_closest_into(scene, rays, packet, &mut tuv, &mut ids);
     ClosestHits { tuv, ids, stats }
 }
@@ -94,6 +93,34 @@ pub fn trace_closest_into(
         })
 }
 
+/// A zeroed array for `n` answers, which the tracing threads fault in as they write. A large
+/// one is asked to live on huge pages (Linux, where transparent huge pages are on `madvise`): a
+/// fresh array is otherwise faulted in 4 KiB at a time, which took about a third of the time of
+/// tracing 7.7 M coherent rays into new arrays (the Python package's queries, which return new
+/// arrays every call).
+fn answers<T: Clone + Default>(n: usize) -> Vec<T> {
+    // `vec!` of zeroes is `calloc`: fresh pages from the kernel, not touched here.
+    let v = vec![T::default(); n];
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let (start, len) = (v.as_ptr() as usize, std::mem::size_of_val(&v[..]));
+        let first = start.next_multiple_of(HUGE);
+        if len >= 4 * HUGE && first < start + len {
+            // SAFETY: the range lies inside the vector's allocation; MADV_HUGEPAGE changes only
+            // how the kernel backs the pages, never their contents.
+            unsafe {
+                libc::madvise(
+                    first as *mut libc::c_void,
+                    (start + len - first) / HUGE * HUGE,
+                    libc::MADV_HUGEPAGE,
+                )
+            };
+        }
+    }
+    v
+}
+
 /// What a miss writes: `t = inf`, ids `u32::MAX`.
 const MISS: ([f32; 3], [u32; 2]) = ([f32::INFINITY, 0.0, 0.0], [u32::MAX; 2]);
 
@@ -104,7 +131,7 @@ pub fn trace_occluded(scene: &Scene, rays: &[f32]) -> (Vec<u8>, TraceStats) {
 
 /// [`trace_occluded`] in packets of at most `packet` rays (1: ray by ray).
 pub fn trace_occluded_with(scene: &Scene, rays: &[f32], packet: usize) -> (Vec<u8>, TraceStats) {
-    let mut out = vec![0u8; rays.len() / 8];
+    let mut out = answers::<u8>(rays.len() / 8);
     let stats = trace_occluded_into(scene, rays, packet, &mut out);
     (out, stats)
 }
