@@ -4,6 +4,7 @@
 
 mod backend;
 mod bench;
+mod parts;
 mod plots;
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -145,8 +146,33 @@ enum Cmd {
         /// walks the grids.
         #[arg(long, value_parser = parse_accel)]
         accel: Option<Accel>,
+        /// Render only the pixels X0..X1, Y0..Y1 (X1, Y1 excluded) into an .hdfb fragment that
+        /// records where it belongs and the render's fingerprint; `coray merge` assembles them.
+        #[arg(long, value_parser = parts::parse_region, conflicts_with = "tile")]
+        region: Option<[u32; 4]>,
+        /// Render part I (0 to N-1) of N: a band of whole rows of tiles, as a fragment (see --region).
+        #[arg(long, value_parser = parts::parse_tile)]
+        tile: Option<(u32, u32)>,
+        /// Keep each finished 64-pixel tile in DIR as a fragment (written atomically); the same
+        /// command run again renders only the tiles DIR lacks, and the image is the
+        /// uninterrupted one bit for bit. DIR holding another render's tiles is refused.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
         #[command(flatten)]
         co: CoprocArgs,
+    },
+    /// Assemble .hdfb fragments of one render (--region, --tile, --checkpoint) into the whole
+    /// image, bit for bit the single render's; fragments of different renders, overlapping
+    /// fragments and missing parts are refused.
+    Merge {
+        fragments: Vec<PathBuf>,
+        /// The image (.hdfb, .png, .tga or .exr).
+        #[arg(short, long)]
+        output: PathBuf,
+        #[arg(long, value_enum, default_value_t = Tone::Max)]
+        tonemap: Tone,
+        #[arg(long, default_value_t = 1.0)]
+        exposure: f32,
     },
     /// Convert an .hdfb framebuffer to TGA, PNG or EXR (by the output's extension).
     Fbconv {
@@ -414,9 +440,14 @@ fn render_cmd(
     deferred: Option<&CoprocArgs>,
     accel: Option<Accel>,
     shadow_offset_scale: f32,
+    parts: Parts,
 ) -> Result<()> {
     set_threads(threads)?;
     let v = coray_formats::view::read_view(view)?;
+    let in_parts = parts.region.is_some() || parts.tile.is_some() || parts.checkpoint.is_some();
+    if in_parts && deferred.is_some() {
+        bail!("--region, --tile and --checkpoint work with the direct tracer (no --deferred or --backend): the deferred tracer and device mode render whole images");
+    }
     let out = output
         .or_else(|| v.output_path.clone())
         .ok_or_else(|| anyhow!("{}: the view has no <output file>; give one with -o", view.display()))?;
@@ -503,6 +534,9 @@ fn render_cmd(
         }
         return Ok(());
     }
+    if in_parts {
+        return render_parts(&s, &cam, opts, &out, tm, &parts, &pb);
+    }
     let r = render(&s, &cam, &opts, &|n| pb.inc(n));
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
@@ -526,6 +560,88 @@ fn render_cmd(
     if profile {
         print!("{}", r.profile.table());
     }
+    Ok(())
+}
+
+/// What part of the image a render makes, and where it keeps finished tiles.
+struct Parts {
+    region: Option<[u32; 4]>,
+    tile: Option<(u32, u32)>,
+    checkpoint: Option<PathBuf>,
+}
+
+/// The direct tracer on a region (`--region`, `--tile`: written as an .hdfb fragment) and/or
+/// with a checkpoint (finished tiles kept; those already kept are not rendered again).
+fn render_parts(
+    s: &Scene,
+    cam: &Camera,
+    mut opts: RenderOptions,
+    out: &Path,
+    tm: ToneMap,
+    parts: &Parts,
+    pb: &indicatif::ProgressBar,
+) -> Result<()> {
+    use coray_formats::hdfb::{write_fragment, Fragment};
+    let (w, h) = (cam.width, cam.height);
+    let region = match (parts.region, parts.tile) {
+        (Some(r), _) => {
+            parts::check_region(r, w, h)?;
+            Some(r)
+        }
+        (None, Some((i, n))) => Some(parts::tile_region(i, n, w, h, opts.tile)?),
+        (None, None) => None,
+    };
+    if region.is_some() && OutputKind::from_path(out) != Some(OutputKind::Hdfb) {
+        bail!(
+            "{}: a part of an image (--region, --tile) is written as an .hdfb fragment: name a .hdfb output",
+            out.display()
+        );
+    }
+    let rect = region.unwrap_or([0, 0, w, h]);
+    let fingerprint = coray_render::direct::fingerprint(s, cam, &opts);
+    let t0 = Instant::now();
+    let ck = match &parts.checkpoint {
+        Some(dir) => {
+            opts.tile = parts::CHECKPOINT_TILE;
+            let tiles = coray_render::direct::region_tiles(rect, opts.tile);
+            let ck = parts::Checkpoint::open(dir, fingerprint, [w, h], &tiles)?;
+            eprintln!(
+                "checkpoint {}: {} of {} tiles already rendered",
+                dir.display(),
+                ck.done.len(),
+                tiles.len()
+            );
+            Some(ck)
+        }
+        None => None,
+    };
+    let skip = |t: [u32; 4]| ck.as_ref().is_some_and(|c| c.done.contains_key(&t));
+    let keep = |t: [u32; 4], px: &[coray_geom::Vec3]| {
+        if let Some(c) = &ck {
+            c.keep(t, px);
+        }
+    };
+    let mut r = coray_render::direct::render_region(s, cam, &opts, rect, &skip, &|n| pb.inc(n), &keep);
+    pb.finish_and_clear();
+    if let Some(c) = &ck {
+        c.finish()?;
+        c.fill(&mut r.image, rect);
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    match region {
+        Some(rect) => {
+            let f = Fragment { image: r.image, full: [w, h], origin: [rect[0], rect[1]], fingerprint };
+            write_fragment(out, &f)?;
+        }
+        None => write_image(out, &r.image, tm)?,
+    }
+    eprintln!(
+        "rendered pixels {rect:?} of {w}x{h} at {} spp in {:.2} s on {} threads (fingerprint {fingerprint:016x}); wrote {}",
+        cam.samples_per_side * cam.samples_per_side,
+        secs,
+        rayon::current_num_threads(),
+        out.display()
+    );
     Ok(())
 }
 
@@ -768,6 +884,9 @@ fn run(cli: Cli) -> Result<()> {
             deferred,
             shadow_offset_scale,
             accel,
+            region,
+            tile,
+            checkpoint,
             co,
         } => {
             if !(shadow_offset_scale.is_finite() && shadow_offset_scale > 0.0) {
@@ -805,7 +924,23 @@ fn run(cli: Cli) -> Result<()> {
                 deferred.then_some(&co),
                 accel,
                 shadow_offset_scale,
+                Parts { region, tile, checkpoint },
             )
+        }
+        Cmd::Merge { fragments, output, tonemap, exposure } => {
+            if OutputKind::from_path(&output).is_none() {
+                bail!("{}: unknown output extension: expected .hdfb, .png, .tga or .exr", output.display());
+            }
+            let image = parts::merge(&fragments)?;
+            write_image(&output, &image, tone(tonemap, exposure))?;
+            eprintln!(
+                "merged {} fragments into {} ({}x{})",
+                fragments.len(),
+                output.display(),
+                image.width,
+                image.height
+            );
+            Ok(())
         }
         Cmd::Fbconv { input, output, tonemap, exposure } => {
             let img = coray_formats::hdfb::read_hdfb(&input)?;

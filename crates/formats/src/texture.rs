@@ -124,6 +124,14 @@ impl Texture {
         self.width
     }
 
+    /// The CRC-32 of the texels as held (a render's fingerprint includes it).
+    pub fn checksum(&self) -> u32 {
+        match &self.texels {
+            Texels::Srgb8(t) => crc32fast::hash(t),
+            Texels::Linear(t) => crc32fast::hash(bytemuck::cast_slice(t)),
+        }
+    }
+
     pub fn height(&self) -> u32 {
         self.height
     }

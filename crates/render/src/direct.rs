@@ -33,8 +33,8 @@ impl Default for RenderOptions {
     }
 }
 
-/// One finished tile: its corner, pixels, ray statistics and time.
-type TileResult = (u32, u32, Vec<Vec3>, [TraceStats; 2], u64);
+/// One finished tile: its rectangle, pixels, ray statistics and time.
+type TileResult = (Rect, Vec<Vec3>, [TraceStats; 2], u64);
 
 /// A finished render.
 pub struct RenderOutput {
@@ -60,10 +60,53 @@ pub fn render(
     opts: &RenderOptions,
     progress: &(dyn Fn(u64) + Sync),
 ) -> RenderOutput {
+    render_region(scene, cam, opts, [0, 0, cam.width, cam.height], &|_| false, progress, &|_, _| {})
+}
+
+/// A rectangle of pixels `[x0, y0, x1, y1)`.
+pub type Rect = [u32; 4];
+
+/// The tiles of `region`: the whole image's tiles of side `tile` (from its top-left corner),
+/// cut to the region, row by row.
+pub fn region_tiles(region: Rect, tile: u32) -> Vec<Rect> {
+    let [x0, y0, x1, y1] = region;
+    let ts = tile.max(1);
+    if x0 >= x1 || y0 >= y1 {
+        return Vec::new();
+    }
+    (y0 / ts..=(y1 - 1) / ts)
+        .flat_map(|ty| {
+            (x0 / ts..=(x1 - 1) / ts).map(move |tx| {
+                [(tx * ts).max(x0), (ty * ts).max(y0), ((tx + 1) * ts).min(x1), ((ty + 1) * ts).min(y1)]
+            })
+        })
+        .collect()
+}
+
+/// [`render`] of the pixels in `region` (inside the camera's image) only, into an image of the
+/// region's size: each pixel is the whole render's, bit for bit, since a pixel is computed the
+/// same way whatever tile or thread computes it. The tiles are the whole image's
+/// ([`region_tiles`]); a tile for which `skip` holds is not rendered (its pixels stay zero: a
+/// caller that has them, from a checkpoint, fills them in), and `on_tile(rect, pixels)` sees
+/// every rendered tile's pixels, row by row, as it finishes (from worker threads).
+pub fn render_region(
+    scene: &Scene,
+    cam: &Camera,
+    opts: &RenderOptions,
+    region: Rect,
+    skip: &(dyn Fn(Rect) -> bool + Sync),
+    progress: &(dyn Fn(u64) + Sync),
+    on_tile: &(dyn Fn(Rect, &[Vec3]) + Sync),
+) -> RenderOutput {
     let wall = std::time::Instant::now();
-    let (w, h, ts) = (cam.width, cam.height, opts.tile.max(1));
-    let tiles: Vec<(u32, u32)> =
-        (0..h.div_ceil(ts)).flat_map(|ty| (0..w.div_ceil(ts)).map(move |tx| (tx * ts, ty * ts))).collect();
+    let [rx0, ry0, rx1, ry1] = region;
+    assert!(
+        rx0 < rx1 && ry0 < ry1 && rx1 <= cam.width && ry1 <= cam.height,
+        "region {region:?} is not a non-empty part of the {}x{} image",
+        cam.width,
+        cam.height
+    );
+    let tiles: Vec<Rect> = region_tiles(region, opts.tile).into_iter().filter(|&t| !skip(t)).collect();
     let packet = if opts.profile || !opts.packets { 1 } else { scene.packet_size().max(1) };
     let results: Vec<TileResult> = tiles
         .par_iter()
@@ -73,28 +116,29 @@ pub fn render(
                 c.profile = opts.profile;
                 (c, TileBuffers::default())
             },
-            |(ctx, bufs), &(x0, y0)| {
+            |(ctx, bufs), &rect| {
                 let c0 = if opts.profile { clock::ticks() } else { 0 };
                 let before = ctx.stats;
-                let (x1, y1) = ((x0 + ts).min(w), (y0 + ts).min(h));
-                let px = bufs.tile(scene, cam, opts, packet, [x0, y0, x1, y1], ctx);
+                let px = bufs.tile(scene, cam, opts, packet, rect, ctx);
+                on_tile(rect, &px);
                 progress(px.len() as u64);
                 let mut delta = ctx.stats;
                 for k in 0..2 {
                     delta[k] = ctx.stats[k].since(&before[k]);
                 }
                 let ticks = if opts.profile { clock::ticks().wrapping_sub(c0) } else { 0 };
-                (x0, y0, px, delta, ticks)
+                (rect, px, delta, ticks)
             },
         )
         .collect();
+    let (w, h) = (rx1 - rx0, ry1 - ry0);
     let mut image = FloatImage::new(w, h, 3);
     let mut stats = [TraceStats::default(); 2];
     let mut tile_ticks = 0u64;
-    for (x0, y0, px, st, ticks) in results {
-        let tw = (x0 + ts).min(w) - x0;
+    for ([x0, y0, x1, _], px, st, ticks) in results {
+        let tw = x1 - x0;
         for (i, c) in px.iter().enumerate() {
-            let (x, y) = (x0 + i as u32 % tw, y0 + i as u32 / tw);
+            let (x, y) = (x0 - rx0 + i as u32 % tw, y0 - ry0 + i as u32 / tw);
             let o = ((y * w + x) * 3) as usize;
             image.data[o..o + 3].copy_from_slice(&c.to_array());
         }
@@ -105,6 +149,50 @@ pub fn render(
     let profile =
         Profile::new(scene.load_seconds, wall.elapsed().as_secs_f64(), tile_ticks, &stats, opts.profile);
     RenderOutput { image, stats, profile }
+}
+
+/// A fingerprint of what a render computes: the scene as loaded (every mesh's blob by its
+/// checksum and counts, the instances' transforms, materials, textures' pixels, lights, the
+/// structures), the camera and the options that change pixels. Renders with the same
+/// fingerprint give the same pixels; `coray merge` and `--checkpoint` refuse parts whose
+/// fingerprints differ.
+pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
+    // FNV-1a, 64 bits, over a textual description (Debug of f32/f64 prints every bit).
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+        }
+    };
+    eat(b"coray-fingerprint 1\n");
+    for m in &scene.meshes {
+        eat(format!(
+            "mesh {} {} {:08x}\n",
+            m.blob.vertex_count(),
+            m.blob.source_triangles(),
+            m.blob.payload_crc()
+        )
+        .as_bytes());
+    }
+    for i in &scene.instances {
+        eat(format!("instance {} {} {:?}\n", i.mesh, i.material, i.world_from_object.rows()).as_bytes());
+    }
+    eat(format!("{:?}\n{:?}\n{:?}\n", scene.materials, scene.material_textures, scene.lights).as_bytes());
+    for t in &scene.textures {
+        eat(format!("texture {}x{} {:08x}\n", t.width(), t.height(), t.checksum()).as_bytes());
+    }
+    let (tan, aspect, near) = cam.params();
+    eat(format!(
+        "camera {:?} {} {} {} {tan:?} {aspect:?} {near:?}\n",
+        cam.world_from_camera.rows(),
+        cam.width,
+        cam.height,
+        cam.samples_per_side
+    )
+    .as_bytes());
+    eat(format!("options {} {} {:?}\n", scene.accel.name(), opts.shadows, opts.shadow_offset_scale)
+        .as_bytes());
+    h
 }
 
 /// What a thread reuses from tile to tile: a tile's samples in order (pixel by pixel along each
