@@ -284,7 +284,9 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0)):
     return np.ascontiguousarray(np.column_stack([r, u, -f, eye]))
 
 
-def _camera(scene, view, eye, target, up, fov, width, height, spp, near):
+def _camera(bounds, view, eye, target, up, fov, width, height, spp, near):
+    """The native camera arguments: (world_from_camera (3, 4), width, height, fov, near,
+    samples per pixel side). ``bounds()`` gives the scene's box, asked for only to frame it."""
     if view is not None:
         if eye is not None or target is not None:
             _fail("view: give a view file or eye and target, not both")
@@ -293,13 +295,14 @@ def _camera(scene, view, eye, target, up, fov, width, height, spp, near):
         w, h = (width or w), (height or h)
         sides = sides if spp is None else _sides(spp)
         return m, w, h, float(fov if fov is not None else vfov), float(near if near is not None else vnear), sides
-    lo, hi = scene.bounds
-    c, r = 0.5 * (lo + hi), 0.5 * max(float(np.linalg.norm(hi - lo)), 1e-6)
     fov = 45.0 if fov is None else float(fov)
-    if target is None:
-        target = c
-    if eye is None:
-        eye = c + np.array([0.0, 0.0, r / math.sin(math.radians(fov) / 2)])
+    if target is None or eye is None:
+        lo, hi = bounds()
+        c, r = 0.5 * (lo + hi), 0.5 * max(float(np.linalg.norm(hi - lo)), 1e-6)
+        if target is None:
+            target = c
+        if eye is None:
+            eye = c + np.array([0.0, 0.0, r / math.sin(math.radians(fov) / 2)])
     m = look_at(eye, target, up)
     if near is None:
         near = 0.0
@@ -357,16 +360,26 @@ def render(
     near=None,
     threads=None,
     progress=True,
+    region=None,
 ):
     """Renders ``scene`` into an (H, W, 3) float32 array of linear RGB (row 0 at the top), as
     ``coray render`` does: shading with shadow rays from every light, ``spp`` of 1, 4 or 16
     samples per pixel on a regular grid (16 by default). The camera is a view file (``view``),
     or ``eye`` and ``target`` (``fov`` degrees vertically, 45 by default), or without either one
     framing the scene from +z. ``progress``: True shows a bar (tqdm where installed), False
-    none, a callable is called as ``progress(done_pixels, total_pixels)``."""
+    none, a callable is called as ``progress(done_pixels, total_pixels)``. ``region`` (x0, y0, x1,
+    y1) renders those pixels only, the whole render's bit for bit, into a (y1 - y0, x1 - x0, 3)
+    array (as ``coray render --region`` does; coray.distributed renders by regions)."""
     if not isinstance(scene, Scene):
         _fail(f"scene: expected a coray.Scene, got {type(scene).__name__}")
-    m, w, h, fov, near, sides = _camera(scene, view, eye, target, up, fov, width, height, spp, near)
+    m, w, h, fov, near, sides = _camera(lambda: scene.bounds, view, eye, target, up, fov, width, height, spp, near)
+    if region is not None:
+        try:
+            region = tuple(int(x) for x in region)
+        except (TypeError, ValueError):
+            _fail(f"region: expected (x0, y0, x1, y1), got {region!r}")
+        if len(region) != 4 or min(region) < 0:
+            _fail(f"region: expected (x0, y0, x1, y1) of whole numbers, got {region!r}")
     bar = None
     if progress is True:
         bar = _Bar(w * h, "coray render")
@@ -378,7 +391,7 @@ def render(
     else:
         _fail("progress: expected True, False or a callable")
     try:
-        return scene._native.render(m, w, h, fov, near, sides, threads=threads, progress=cb)
+        return scene._native.render(m, w, h, fov, near, sides, threads=threads, progress=cb, region=region)
     finally:
         if bar is not None:
             bar.close()
@@ -393,7 +406,7 @@ def stats(scene, view=None, *, eye=None, target=None, up=(0.0, 1.0, 0.0), fov=No
     camera as for ``render``."""
     if not isinstance(scene, Scene):
         _fail(f"scene: expected a coray.Scene, got {type(scene).__name__}")
-    m, w, h, fov, near, sides = _camera(scene, view, eye, target, up, fov, width, height, spp, near)
+    m, w, h, fov, near, sides = _camera(lambda: scene.bounds, view, eye, target, up, fov, width, height, spp, near)
     text, tables = scene._native.stats(m, w, h, fov, near, sides, threads=threads, direct=direct,
                                        task_bytes=int(task_bytes))
     out = json.loads(text)

@@ -8,7 +8,7 @@ use coray_accel::{Accel, ArrayMesh, Scene as CoreScene};
 use coray_formats::scene::LightDef;
 use coray_geom::{Transform, Vec3};
 use coray_render::camera::Camera;
-use coray_render::direct::{render as render_image, RenderOptions};
+use coray_render::direct::{render_region, RenderOptions};
 use coray_render::query;
 use numpy::{
     IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
@@ -316,8 +316,9 @@ impl NativeScene {
 
     /// Renders the scene through a camera (`world_from_camera` rows, looking down -z with +y up)
     /// into (H, W, 3) float32 linear RGB, calling `progress(done_pixels, total)` about ten times
-    /// a second from the calling thread.
-    #[pyo3(signature = (world_from_camera, width, height, fov, near, samples_per_side, threads = None, progress = None))]
+    /// a second from the calling thread. With `region` (x0, y0, x1, y1), only those pixels, the
+    /// whole render's bit for bit, into a (y1 - y0, x1 - x0, 3) array.
+    #[pyo3(signature = (world_from_camera, width, height, fov, near, samples_per_side, threads = None, progress = None, region = None))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
         &self,
@@ -330,11 +331,19 @@ impl NativeScene {
         samples_per_side: u32,
         threads: Option<usize>,
         progress: Option<Bound<'py, PyAny>>,
+        region: Option<[u32; 4]>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let cam = camera(&world_from_camera, width, height, fov, near, samples_per_side)?;
+        let region = region.unwrap_or([0, 0, width, height]);
+        let [x0, y0, x1, y1] = region;
+        if !(x0 < x1 && y0 < y1 && x1 <= width && y1 <= height) {
+            return Err(PyValueError::new_err(format!(
+                "region {region:?}: expected x0 < x1 <= {width} and y0 < y1 <= {height}"
+            )));
+        }
         let scene = &*self.scene;
         let progress: Option<Py<PyAny>> = progress.map(Bound::unbind);
-        let total = width as u64 * height as u64;
+        let total = (x1 - x0) as u64 * (y1 - y0) as u64;
         let done = AtomicU64::new(0);
         let finished = std::sync::atomic::AtomicBool::new(false);
         let opts = RenderOptions::default();
@@ -342,9 +351,17 @@ impl NativeScene {
             std::thread::scope(|s| {
                 let worker = s.spawn(|| {
                     let out = in_pool(threads, || {
-                        render_image(scene, &cam, &opts, &|px| {
-                            done.fetch_add(px, Ordering::Relaxed);
-                        })
+                        render_region(
+                            scene,
+                            &cam,
+                            &opts,
+                            region,
+                            &|_| false,
+                            &|px| {
+                                done.fetch_add(px, Ordering::Relaxed);
+                            },
+                            &|_, _| {},
+                        )
                     });
                     finished.store(true, Ordering::Release);
                     out
@@ -411,6 +428,23 @@ impl NativeScene {
         let json = serde_json::to_string(&serde_json::Value::Object(r.json))
             .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         Ok((json, r.text))
+    }
+
+    /// The fingerprint of a render of this scene through this camera (as `coray render
+    /// --region` records it in fragments).
+    #[pyo3(signature = (world_from_camera, width, height, fov, near, samples_per_side))]
+    #[allow(clippy::too_many_arguments)]
+    fn fingerprint(
+        &self,
+        world_from_camera: PyReadonlyArray2<'_, f64>,
+        width: u32,
+        height: u32,
+        fov: f32,
+        near: f32,
+        samples_per_side: u32,
+    ) -> PyResult<u64> {
+        let cam = camera(&world_from_camera, width, height, fov, near, samples_per_side)?;
+        Ok(coray_render::direct::fingerprint(&self.scene, &cam, &RenderOptions::default()))
     }
 
     /// Triangles over all instances (a mesh instanced twice counts twice).
@@ -529,10 +563,37 @@ fn read_view(path: std::path::PathBuf) -> PyResult<([[f64; 4]; 3], u32, u32, f32
     Ok((cam.world_from_camera.rows(), v.width, v.height, v.fov, v.near, v.samples_per_side()))
 }
 
+/// Writes an (H, W, 3) float32 image by the path's extension (.hdfb, .png, .tga, .exr; 8-bit
+/// ones scaled by the largest value, as `coray render` writes them), atomically.
+#[pyfunction]
+fn write_image(
+    py: Python<'_>,
+    path: std::path::PathBuf,
+    image: PyReadonlyArray2<'_, f32>,
+    width: u32,
+) -> PyResult<()> {
+    use coray_formats::image::{OutputKind, ToneMap};
+    if OutputKind::from_path(&path).is_none() {
+        return Err(PyValueError::new_err(format!(
+            "{}: unknown output extension: expected .hdfb, .png, .tga or .exr",
+            path.display()
+        )));
+    }
+    let data =
+        image.as_slice().map_err(|_| PyValueError::new_err("image: expected a C-contiguous array"))?.to_vec();
+    let h = image.shape()[0] as u32;
+    if image.shape()[1] != 3 * width as usize {
+        return Err(PyValueError::new_err("image: expected rows of width x 3 values"));
+    }
+    let img = coray_formats::hdfb::FloatImage { width, height: h, channels: 3, data };
+    py.detach(|| coray_formats::image::write_image(&path, &img, ToneMap::ScaleToMax)).map_err(py_err)
+}
+
 #[pymodule]
 fn _coray(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeScene>()?;
     m.add_function(wrap_pyfunction!(read_view, m)?)?;
+    m.add_function(wrap_pyfunction!(write_image, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

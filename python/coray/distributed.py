@@ -1,0 +1,178 @@
+"""Renders spread over a Dask cluster: one task per tile, the image assembled on the client.
+
+>>> from dask.distributed import Client
+>>> import coray.distributed
+>>> client = Client("tcp://scheduler:8786")                        # doctest: +SKIP
+>>> image = coray.distributed.render("/shared/scene/x.scene", "/shared/scene/x.view",
+...                                  client=client, tile=128)      # doctest: +SKIP
+
+Workers open the scene by its path (on storage they share: the scene folder, its objects, blobs
+and stored BVHs, mapped rather than read), once per worker process, and keep it open for the
+tasks that follow; nothing of the scene is pickled or scattered. Each task renders one tile
+with ``coray.render(..., region=...)`` (the whole render's pixels bit for bit) on the worker's
+threads and returns its pixels. A worker lost mid-task is replaced by Dask and its tiles are
+computed again (``retries``); a tile computed twice gives the same pixels, so the image is the
+single-machine render's whatever happens.
+
+As a command: ``python -m coray.distributed --scheduler tcp://HOST:8786 -s SCENE -v VIEW -o OUT``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import uuid
+
+import numpy as np
+
+from . import Scene, _Bar, _camera, _coray, _fail
+
+__all__ = ["render", "tiles"]
+
+# Per worker process: the scenes opened, by (path, accel, size, modification time).
+_OPEN: dict = {}
+
+
+def _open(path, accel):
+    st = os.stat(path)
+    key = (path, accel, st.st_size, st.st_mtime_ns)
+    s = _OPEN.get(key)
+    if s is None:
+        for k in [k for k in _OPEN if k[:2] == (path, accel)]:
+            del _OPEN[k]  # the file changed: the old one is let go
+        s = Scene.load(path, accel=accel)
+        _OPEN[key] = s
+    return s
+
+
+def _worker_threads():
+    try:
+        from distributed import get_worker
+
+        return get_worker().state.nthreads
+    except Exception:
+        return None
+
+
+def _render_tile(path, accel, cam, region, threads):
+    """One task: the pixels of ``region``; returns (region, pixels, seconds opening, seconds
+    rendering)."""
+    t0 = time.perf_counter()
+    s = _open(path, accel)
+    t1 = time.perf_counter()
+    m, w, h, fov, near, sides = cam
+    m = np.ascontiguousarray(np.array(m, np.float64))
+    px = s._native.render(m, w, h, fov, near, sides, threads=threads or _worker_threads(), progress=None,
+                          region=region)
+    return region, px, t1 - t0, time.perf_counter() - t1
+
+
+def tiles(width, height, tile):
+    """The tiles of a ``width`` x ``height`` image: squares of side ``tile`` from its top-left
+    corner, cut at its edges, row by row, as (x0, y0, x1, y1)."""
+    if isinstance(tile, bool) or not isinstance(tile, (int, np.integer)) or tile < 1:
+        _fail(f"tile: expected a positive number of pixels, got {tile!r}")
+    return [(x, y, min(x + tile, width), min(y + tile, height))
+            for y in range(0, height, tile) for x in range(0, width, tile)]
+
+
+def render(scene, view=None, *, client=None, tile=128, retries=3, progress=True, threads=None, accel="bvh",
+           report=None, eye=None, target=None, up=(0.0, 1.0, 0.0), fov=None, width=None, height=None, spp=None,
+           near=None):
+    """Renders the scene file ``scene`` (a path the workers can open: coray's ``.scene``, or a
+    glTF or pbrt file, imported beside itself once) on a Dask cluster, as ``coray.render`` would
+    on this machine, and returns the (H, W, 3) float32 image, bit for bit ``coray.render``'s.
+
+    ``client``: a ``dask.distributed.Client`` (default: the current one). ``tile``: the side of
+    each task's square, in pixels (128: at 800x600, 35 tasks, each long enough that Dask's
+    per-task cost is small; see docs/benchmarks.md). ``retries``: how often a task lost with its
+    worker is run again. ``threads``: per task (default: the worker's ``nthreads``). The camera
+    as for ``coray.render``: a view file, or ``eye``/``target``/``fov``/``width``/``height``/``spp``.
+    ``report``: a dict to fill with the tasks' timings (per task: seconds opening the scene and
+    rendering; the wall time). A worker that cannot open the scene raises its error here.
+    """
+    if isinstance(scene, Scene):
+        _fail("scene: expected the scene file's path (workers open it from shared storage), not a coray.Scene")
+    path = os.path.abspath(os.fspath(scene))
+    if client is None:
+        from distributed import get_client
+
+        try:
+            client = get_client()
+        except ValueError:
+            _fail("client: no Dask client is running here; pass client= (dask.distributed.Client(...))")
+
+    def bounds():
+        return Scene.load(path, accel=accel).bounds
+
+    cam = _camera(bounds, view, eye, target, up, fov, width, height, spp, near)
+    cam = (cam[0].tolist(),) + tuple(cam[1:])  # plain values travel to the workers exactly (repr of f64)
+    w, h = cam[1], cam[2]
+    parts = tiles(w, h, tile)
+    token = uuid.uuid4().hex[:12]
+    t0 = time.perf_counter()
+    futures = [
+        client.submit(_render_tile, path, accel, cam, r, threads, key=f"coray-tile-{token}-{r[0]}-{r[1]}",
+                      retries=retries, pure=False)
+        for r in parts
+    ]
+    from distributed import as_completed
+
+    image = np.zeros((h, w, 3), np.float32)
+    bar = _Bar(w * h, "coray.distributed") if progress is True else None
+    cb = bar if bar is not None else (progress if callable(progress) else None)
+    done, timings = 0, []
+    try:
+        for fut in as_completed(futures):
+            (x0, y0, x1, y1), px, opened, rendered = fut.result()
+            image[y0:y1, x0:x1] = px
+            done += (x1 - x0) * (y1 - y0)
+            timings.append({"region": (x0, y0, x1, y1), "open_seconds": opened, "render_seconds": rendered})
+            if cb is not None:
+                cb(done, w * h)
+    except BaseException:
+        client.cancel(futures)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    if report is not None:
+        report.update(tasks=len(parts), tile=tile, wall_seconds=time.perf_counter() - t0, per_task=timings)
+    return image
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(
+        prog="python -m coray.distributed",
+        description="Render a scene on a Dask cluster (workers open the scene from shared storage).")
+    ap.add_argument("--scheduler", required=True, help="the Dask scheduler, such as tcp://HOST:8786")
+    ap.add_argument("-s", "--scene", required=True, help="the scene file (.scene, .gltf, .glb, .pbrt), shared")
+    ap.add_argument("-v", "--view", help="the view file (default: the imported view of a glTF or pbrt scene)")
+    ap.add_argument("-o", "--output", required=True, help="the image: .hdfb, .png, .tga or .exr")
+    ap.add_argument("--tile", type=int, default=128, help="pixels on a side of each task's tile (default 128)")
+    ap.add_argument("--retries", type=int, default=3, help="runs of a task lost with its worker (default 3)")
+    a = ap.parse_args(argv)
+    from distributed import Client
+
+    view = a.view
+    if view is None:
+        stem = os.path.basename(a.scene)
+        for ext in (".pbrt.gz", ".pbrt", ".gltf", ".glb"):
+            if stem.lower().endswith(ext):
+                stem = stem[: -len(ext)]
+                break
+        view = os.path.join(a.scene + ".coray", stem + ".view")
+        if not os.path.exists(view):
+            Scene.load(a.scene)  # the import, once, here
+    with Client(a.scheduler) as client:
+        report = {}
+        image = render(a.scene, view, client=client, tile=a.tile, retries=a.retries, report=report)
+    _coray.write_image(a.output, np.ascontiguousarray(image.reshape(image.shape[0], -1)), image.shape[1])
+    print(f"rendered {image.shape[1]}x{image.shape[0]} in {report['tasks']} tasks in {report['wall_seconds']:.2f} s;"
+          f" wrote {a.output}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
