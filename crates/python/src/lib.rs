@@ -345,16 +345,18 @@ impl NativeScene {
         let progress: Option<Py<PyAny>> = progress.map(Bound::unbind);
         let total = (x1 - x0) as u64 * (y1 - y0) as u64;
         let done = AtomicU64::new(0);
-        let finished = std::sync::atomic::AtomicBool::new(false);
         let opts = RenderOptions::default();
+        let progress: Option<Py<PyAny>> = progress;
         let image = py.detach(|| {
             std::thread::scope(|s| {
-                let worker = s.spawn(|| {
+                let (tx, rx) = std::sync::mpsc::channel::<()>();
+                let (done, opts, cam) = (&done, &opts, &cam);
+                let worker = s.spawn(move || {
                     let out = in_pool(threads, || {
                         render_region(
                             scene,
-                            &cam,
-                            &opts,
+                            cam,
+                            opts,
                             region,
                             &|_| false,
                             &|px| {
@@ -363,15 +365,16 @@ impl NativeScene {
                             &|_, _| {},
                         )
                     });
-                    finished.store(true, Ordering::Release);
+                    drop(tx); // wakes the waiting thread at once
                     out
                 });
-                // The progress callback runs on this (the calling) thread, with the GIL, while
-                // the render runs on the pool.
+                // The progress callback runs on this (the calling) thread, with the GIL, about
+                // ten times a second while the render runs on the pool.
                 let mut shown = 0u64;
                 let mut failed = None;
-                while !finished.load(Ordering::Acquire) {
-                    std::thread::sleep(std::time::Duration::from_millis(100));
+                while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) =
+                    rx.recv_timeout(std::time::Duration::from_millis(100))
+                {
                     let now = done.load(Ordering::Relaxed);
                     if let (Some(cb), true, None) = (&progress, now != shown, &failed) {
                         shown = now;
