@@ -121,6 +121,34 @@ fn answers<T: Clone + Default>(n: usize) -> Vec<T> {
     v
 }
 
+/// Rows of 8 floats grouped by the octant of their direction (the signs of x, y, z), keeping
+/// their order within each: `order[j]` is the row that lands at place `j` of `sorted`.
+fn by_octant(rows: &[f32], order: &mut Vec<u32>, sorted: &mut Vec<f32>) {
+    let n = rows.len() / 8;
+    let octant = |r: &[f32]| {
+        (r[4].is_sign_negative() as usize)
+            | (r[5].is_sign_negative() as usize) << 1
+            | (r[6].is_sign_negative() as usize) << 2
+    };
+    let mut start = [0u32; 9];
+    for r in rows.chunks_exact(8) {
+        start[octant(r) + 1] += 1;
+    }
+    for k in 0..8 {
+        start[k + 1] += start[k];
+    }
+    order.resize(n, 0);
+    for (i, r) in rows.chunks_exact(8).enumerate() {
+        let o = octant(r);
+        order[start[o] as usize] = i as u32;
+        start[o] += 1;
+    }
+    sorted.resize(rows.len(), 0.0);
+    for (j, &i) in order.iter().enumerate() {
+        sorted[8 * j..8 * j + 8].copy_from_slice(&rows[8 * i as usize..8 * i as usize + 8]);
+    }
+}
+
 /// What a miss writes: `t = inf`, ids `u32::MAX`.
 const MISS: ([f32; 3], [u32; 2]) = ([f32::INFINITY, 0.0, 0.0], [u32::MAX; 2]);
 
@@ -144,12 +172,20 @@ pub fn trace_occluded_into(scene: &Scene, rays: &[f32], packet: usize, out: &mut
     out.par_chunks_mut(CHUNK)
         .enumerate()
         .map_init(
-            || TraceCtx::new(scene),
-            |ctx, (ci, chunk)| {
+            || (TraceCtx::new(scene), (Vec::new(), Vec::new())),
+            |(ctx, local), (ci, chunk)| {
                 let before = ctx.stats[0];
                 let (mut packet, mut hits) = (PacketRays::empty(), PacketHits::MISS);
-                for_each_packet(rays, ci * CHUNK, chunk.len(), size, |k, group| {
-                    let out = &mut chunk[k..k + group.len() / 8];
+                // The chunk's rays grouped by direction octant (in order within each): shadow
+                // rays of neighbouring points towards different lights come interleaved, and a
+                // packet of one octant's rays walks the tree together. Each ray's answer goes
+                // back to its own place, so the order never shows.
+                let base = ci * CHUNK;
+                let (order, sorted) = (&mut local.0, &mut local.1);
+                by_octant(&rays[8 * base..8 * (base + chunk.len())], order, sorted);
+                let mut sorted_out = [0u8; CHUNK];
+                for_each_packet(sorted, 0, chunk.len(), size, |k, group| {
+                    let out = &mut sorted_out[k..k + group.len() / 8];
                     if size > 1 && {
                         packet.load_rows(group);
                         scene.occluded_packet_soa(&packet, &mut hits, ctx)
@@ -163,6 +199,9 @@ pub fn trace_occluded_into(scene: &Scene, rays: &[f32], packet: usize, out: &mut
                         }
                     }
                 });
+                for (j, &i) in order.iter().enumerate() {
+                    chunk[i as usize] = sorted_out[j];
+                }
                 ctx.stats[0].since(&before)
             },
         )

@@ -36,3 +36,30 @@ fn packets_of_every_size_answer_as_single_rays() {
         assert_eq!(occ, occ1, "occlusion, packets of {size}");
     }
 }
+
+/// Shadow rays towards the scene's four lights, interleaved as `coray rays --shadow` writes them
+/// (directions in several octants, which the occlusion query groups into packets by octant):
+/// every answer lands on its own row, the ray-by-ray answer, across chunk boundaries.
+#[test]
+fn occlusion_of_interleaved_shadow_rays_answers_row_by_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut scene, cam) = coray_testkit::generated::load("dragons", dir.path(), 0.05, (64, 48, 1));
+    scene.set_accel(Accel::BVHS);
+    let cam_rows = coray_render::bench::camera_rays(&cam);
+    let hits = trace_closest_with(&scene, &cam_rows, 16);
+    let rows = coray_render::bench::shadow_rays(&scene, &cam_rows, &hits.tuv);
+    let n = rows.len() / 8;
+    assert!(n > 2 * 4096, "{n} shadow rays");
+    let octants: std::collections::HashSet<u8> = rows
+        .chunks_exact(8)
+        .map(|r| (r[4] < 0.0) as u8 | ((r[5] < 0.0) as u8) << 1 | ((r[6] < 0.0) as u8) << 2)
+        .collect();
+    assert!(octants.len() >= 3, "{octants:?}");
+    let (single, _) = trace_occluded_with(&scene, &rows, 1);
+    let blocked = single.iter().filter(|&&o| o != 0).count();
+    assert!(blocked > n / 20 && blocked < n - n / 20, "{blocked} of {n} blocked");
+    for size in [8, 16] {
+        let (occ, _) = trace_occluded_with(&scene, &rows, size);
+        assert_eq!(occ, single, "packets of {size}");
+    }
+}
