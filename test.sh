@@ -42,6 +42,8 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 "$venv/bin/python" -m pip install --quiet --upgrade ".[test]" rtree
 step pytest
-CORAY_BIN="$PWD/target/debug/coray" "$venv/bin/python" -m pytest -q python/tests
-"$venv/bin/python" -m doctest python/coray/__init__.py
+CORAY_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/coray" "$venv/bin/python" -m pytest -q python/tests
+# The package's docstring examples, on the installed package.
+"$venv/bin/python" -c 'import doctest, sys, coray, coray.distributed; sys.exit(doctest.testmod(coray).failed + doctest.testmod(coray.distributed).failed)'
+
 step done

@@ -2,6 +2,9 @@
 
 The work is done by coray's Rust crates (the same code as the ``coray`` command) with the GIL
 released: ``Scene.intersect`` answers bit for bit what ``coray trace`` answers on the same rays.
+Ray arrays that are already float32 and C-contiguous are read in place, not copied: do not write
+to them from another thread while a query on them runs. Ctrl-C stops a render (the tiles under
+way finish first).
 
 >>> import numpy as np, coray
 >>> v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
@@ -382,7 +385,8 @@ def render(
             _fail(f"region: expected (x0, y0, x1, y1) of whole numbers, got {region!r}")
     bar = None
     if progress is True:
-        bar = _Bar(w * h, "coray render")
+        x0, y0, x1, y1 = region if region is not None else (0, 0, w, h)
+        bar = _Bar(max(x1 - x0, 0) * max(y1 - y0, 0), "coray render")
         cb = bar
     elif progress is False or progress is None:
         cb = None

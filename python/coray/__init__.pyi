@@ -95,6 +95,7 @@ def render(
     near: Optional[float] = None,
     threads: Optional[int] = None,
     progress: Progress = True,
+    region: Optional[Tuple[int, int, int, int]] = None,
 ) -> npt.NDArray[np.float32]: ...
 def stats(
     scene: Scene,

@@ -10,9 +10,11 @@ Workers open the scene by its path (on storage they share: the scene folder, its
 and stored BVHs, mapped rather than read), once per worker process, and keep it open for the
 tasks that follow; nothing of the scene is pickled or scattered. Each task renders one tile
 with ``coray.render(..., region=...)`` (the whole render's pixels bit for bit) on the worker's
-threads and returns its pixels. A worker lost mid-task is replaced by Dask and its tiles are
-computed again (``retries``); a tile computed twice gives the same pixels, so the image is the
-single-machine render's whatever happens.
+threads and returns its pixels. A worker lost mid-task is replaced by Dask (its nanny) and the
+scheduler runs its tiles again elsewhere (up to ``distributed.scheduler.allowed-failures`` times,
+3 by default); ``retries`` re-runs a task that raised. A tile computed twice gives the same
+pixels, and every tile's fingerprint is checked against the others', so the image is the
+single-machine render's or an error.
 
 As a command: ``python -m coray.distributed --scheduler tcp://HOST:8786 -s SCENE -v VIEW -o OUT``.
 """
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
 import time
 import uuid
 
@@ -31,19 +34,22 @@ from . import Scene, _Bar, _camera, _coray, _fail
 
 __all__ = ["render", "tiles"]
 
-# Per worker process: the scenes opened, by (path, accel, size, modification time).
+# Per worker process: the scenes opened, by (path, accel, size, modification time), and the
+# lock that a worker's task threads take to look them up.
 _OPEN: dict = {}
+_OPEN_LOCK = threading.Lock()
 
 
 def _open(path, accel):
     st = os.stat(path)
     key = (path, accel, st.st_size, st.st_mtime_ns)
-    s = _OPEN.get(key)
-    if s is None:
-        for k in [k for k in _OPEN if k[:2] == (path, accel)]:
-            del _OPEN[k]  # the file changed: the old one is let go
-        s = Scene.load(path, accel=accel)
-        _OPEN[key] = s
+    with _OPEN_LOCK:
+        s = _OPEN.get(key)
+        if s is None:
+            for k in [k for k in _OPEN if k[:2] == (path, accel)]:
+                del _OPEN[k]  # the file changed: the old one is let go
+            s = Scene.load(path, accel=accel)
+            _OPEN[key] = s
     return s
 
 
@@ -57,8 +63,8 @@ def _worker_threads():
 
 
 def _render_tile(path, accel, cam, region, threads):
-    """One task: the pixels of ``region``; returns (region, pixels, seconds opening, seconds
-    rendering)."""
+    """One task: the pixels of ``region``; returns (region, pixels, the render's fingerprint,
+    seconds opening, seconds rendering)."""
     t0 = time.perf_counter()
     s = _open(path, accel)
     t1 = time.perf_counter()
@@ -66,7 +72,7 @@ def _render_tile(path, accel, cam, region, threads):
     m = np.ascontiguousarray(np.array(m, np.float64))
     px = s._native.render(m, w, h, fov, near, sides, threads=threads or _worker_threads(), progress=None,
                           region=region)
-    return region, px, t1 - t0, time.perf_counter() - t1
+    return region, px, s._native.fingerprint(m, w, h, fov, near, sides), t1 - t0, time.perf_counter() - t1
 
 
 def tiles(width, height, tile):
@@ -87,8 +93,8 @@ def render(scene, view=None, *, client=None, tile=128, retries=3, progress=True,
 
     ``client``: a ``dask.distributed.Client`` (default: the current one). ``tile``: the side of
     each task's square, in pixels (128: at 800x600, 35 tasks, each long enough that Dask's
-    per-task cost is small; see docs/benchmarks.md). ``retries``: how often a task lost with its
-    worker is run again. ``threads``: per task (default: the worker's ``nthreads``). The camera
+    per-task cost is small; see docs/benchmarks.md). ``retries``: how often a task that raised is
+    run again (tasks of a lost worker are rescheduled by Dask anyway). ``threads``: per task (default: the worker's ``nthreads``). The camera
     as for ``coray.render``: a view file, or ``eye``/``target``/``fov``/``width``/``height``/``spp``.
     ``report``: a dict to fill with the tasks' timings (per task: seconds opening the scene and
     rendering; the wall time). A worker that cannot open the scene raises its error here.
@@ -123,10 +129,17 @@ def render(scene, view=None, *, client=None, tile=128, retries=3, progress=True,
     image = np.zeros((h, w, 3), np.float32)
     bar = _Bar(w * h, "coray.distributed") if progress is True else None
     cb = bar if bar is not None else (progress if callable(progress) else None)
-    done, timings = 0, []
+    done, timings, first = 0, [], None
     try:
         for fut in as_completed(futures):
-            (x0, y0, x1, y1), px, opened, rendered = fut.result()
+            (x0, y0, x1, y1), px, fingerprint, opened, rendered = fut.result()
+            # Every worker must have rendered the same scene (a worker holding an older copy of
+            # its files would not).
+            first = fingerprint if first is None else first
+            if fingerprint != first:
+                raise RuntimeError(
+                    f"tile {(x0, y0, x1, y1)} was rendered from another version of {path} (fingerprint"
+                    f" {fingerprint:016x}, others {first:016x}): do all workers see the same files?")
             image[y0:y1, x0:x1] = px
             done += (x1 - x0) * (y1 - y0)
             timings.append({"region": (x0, y0, x1, y1), "open_seconds": opened, "render_seconds": rendered})
@@ -152,17 +165,14 @@ def main(argv=None):
     ap.add_argument("-v", "--view", help="the view file (default: the imported view of a glTF or pbrt scene)")
     ap.add_argument("-o", "--output", required=True, help="the image: .hdfb, .png, .tga or .exr")
     ap.add_argument("--tile", type=int, default=128, help="pixels on a side of each task's tile (default 128)")
-    ap.add_argument("--retries", type=int, default=3, help="runs of a task lost with its worker (default 3)")
+    ap.add_argument("--retries", type=int, default=3, help="re-runs of a task that raised (default 3)")
     a = ap.parse_args(argv)
     from distributed import Client
 
     view = a.view
     if view is None:
-        stem = os.path.basename(a.scene)
-        for ext in (".pbrt.gz", ".pbrt", ".gltf", ".glb"):
-            if stem.lower().endswith(ext):
-                stem = stem[: -len(ext)]
-                break
+        # The import's names: NAME.coray/STEM.view, STEM the file's name less its last extension.
+        stem = os.path.splitext(os.path.basename(a.scene))[0]
         view = os.path.join(a.scene + ".coray", stem + ".view")
         if not os.path.exists(view):
             Scene.load(a.scene)  # the import, once, here

@@ -293,6 +293,8 @@ def test_arrays_are_copied_and_scene_outlives_its_inputs():
 
 
 def test_scene_freed_while_a_query_runs_elsewhere():
+    import weakref
+
     v, f = sphere(4)
     s = coray.Scene([(v, f)])
     rays = np.zeros((400_000, 8), np.float32)
@@ -301,17 +303,49 @@ def test_scene_freed_while_a_query_runs_elsewhere():
     rays[:, 4:7] = rng.normal(scale=0.3, size=(len(rays), 3)) + [0, 0, -1.0]
     rays[:, 7] = np.inf
     ref = s.intersect(rays[:1000])["t"]
-    out = {}
+    out, started = {}, threading.Event()
+    holder = [s]
+    gone = weakref.ref(s)
 
-    def work(scene):
+    def work():
+        scene = holder.pop()
+        started.set()
         out["t"] = scene.intersect(rays)["t"]
 
-    th = threading.Thread(target=work, args=(s,))
-    th.start()
+    th = threading.Thread(target=work)
     del s
-    gc.collect()
+    th.start()
+    started.wait()
+    gc.collect()  # the last reference outside the query is gone while it runs
     th.join()
     np.testing.assert_array_equal(out["t"][:1000], ref)
+    gc.collect()
+    assert gone() is None, "the scene was not freed after its last query"
+
+
+def test_render_region_and_a_failing_progress_callback():
+    v, f = sphere(3)
+    s = coray.Scene([(v, f)])
+    kw = dict(eye=(0, 0, 4), target=(0, 0, 0), width=48, height=36, spp=4, progress=False)
+    whole = coray.render(s, **kw)
+    part = coray.render(s, region=(5, 7, 30, 36), **kw)
+    assert part.shape == (29, 25, 3)
+    np.testing.assert_array_equal(part.view(np.uint32), whole[7:36, 5:30].view(np.uint32))
+    with pytest.raises(ValueError, match="region"):
+        coray.render(s, region=(0, 0, 49, 10), **kw)
+    with pytest.raises(ValueError, match="region"):
+        coray.render(s, region=(10, 0, 10, 5), **kw)
+
+    # An exception from the progress callback stops the render and is raised as it was.
+    class Stop(Exception):
+        pass
+
+    def stop(done, total):
+        raise Stop(f"{done} of {total}")
+
+    big = coray.Scene([(*sphere(5),)])
+    with pytest.raises(Stop):
+        coray.render(big, eye=(0, 0, 4), target=(0, 0, 0), width=800, height=600, spp=16, progress=stop, threads=1)
 
 
 # --- bad arguments --------------------------------------------------------------------------

@@ -101,6 +101,8 @@ fn checkpoint_resumes_after_sigkill_with_the_same_image() {
     let full = t0.elapsed();
     // Kill times spread over the render's own duration (seeded, so a failure repeats).
     let mut rng = coray_testkit::Rng::xorshift(0x5eed);
+    // 400x300 in 64-pixel tiles.
+    let (tiles, mut partial) = (7 * 5, 0);
     for run in 0..4 {
         let ck = d.join(format!("ck{run}"));
         let out = d.join(format!("out{run}.hdfb"));
@@ -113,10 +115,13 @@ fn checkpoint_resumes_after_sigkill_with_the_same_image() {
         let _ = child.wait();
         let kept = std::fs::read_dir(&ck).map(|r| r.count()).unwrap_or(0);
         eprintln!("run {run}: killed after {wait:?} of {full:?}, {kept} tiles kept");
+        partial += (kept > 0 && kept < tiles) as u32;
         let log = CORAY.ok(&args);
         assert!(log.contains("already rendered"), "{log}");
         assert_eq!(bytes(&out), bytes(&whole), "run {run}: killed after {wait:?} with {kept} files kept");
     }
+    // At least one kill came while the render was under way (tiles kept, others not).
+    assert!(partial > 0, "no run was killed part way");
     // A checkpoint of another render is refused.
     let (ck, x) = (d.join("ck0"), d.join("x.hdfb"));
     let args =

@@ -248,9 +248,12 @@ impl NativeScene {
     ) -> PyResult<Bound<'py, PyDict>> {
         let rays = query_rows(&origins, directions.as_ref(), &tmin, &tmax)?;
         let (hits, nrm) = py.detach(|| {
+            // Made (once) outside the query's pool: a worker of it waiting on another's
+            // initialisation could pick up that same query's work and wait on itself.
+            let first = normals.then(|| self.first_stored());
             in_pool(threads, || {
                 let hits = query::trace_closest(&self.scene, &rays);
-                let nrm = normals.then(|| world_normals(&self.scene, self.first_stored(), &hits.ids));
+                let nrm = first.map(|first| world_normals(&self.scene, first, &hits.ids));
                 (hits, nrm)
             })
         })?;
@@ -347,10 +350,13 @@ impl NativeScene {
         let done = AtomicU64::new(0);
         let opts = RenderOptions::default();
         let progress: Option<Py<PyAny>> = progress;
+        // Set when Python asks to stop (Ctrl-C, an exception from the callback): the tiles not
+        // yet started are skipped and the error is raised once the started ones finish.
+        let cancel = std::sync::atomic::AtomicBool::new(false);
         let image = py.detach(|| {
             std::thread::scope(|s| {
                 let (tx, rx) = std::sync::mpsc::channel::<()>();
-                let (done, opts, cam) = (&done, &opts, &cam);
+                let (done, opts, cam, cancel) = (&done, &opts, &cam, &cancel);
                 let worker = s.spawn(move || {
                     let out = in_pool(threads, || {
                         render_region(
@@ -358,7 +364,7 @@ impl NativeScene {
                             cam,
                             opts,
                             region,
-                            &|_| false,
+                            &|_| cancel.load(Ordering::Relaxed),
                             &|px| {
                                 done.fetch_add(px, Ordering::Relaxed);
                             },
@@ -368,18 +374,28 @@ impl NativeScene {
                     drop(tx); // wakes the waiting thread at once
                     out
                 });
-                // The progress callback runs on this (the calling) thread, with the GIL, about
-                // ten times a second while the render runs on the pool.
+                // The calling thread checks for signals and calls the progress callback, with
+                // the GIL, about ten times a second while the render runs on the pool.
                 let mut shown = 0u64;
-                let mut failed = None;
+                let mut failed: Option<PyErr> = None;
                 while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) =
                     rx.recv_timeout(std::time::Duration::from_millis(100))
                 {
+                    if failed.is_some() {
+                        continue;
+                    }
                     let now = done.load(Ordering::Relaxed);
-                    if let (Some(cb), true, None) = (&progress, now != shown, &failed) {
-                        shown = now;
-                        failed =
-                            Python::attach(|py| cb.bind(py).call1((now, total)).err().map(|e| e.to_string()));
+                    failed = Python::attach(|py| {
+                        py.check_signals()?;
+                        match &progress {
+                            Some(cb) if now != shown => cb.bind(py).call1((now, total)).map(|_| ()),
+                            _ => Ok(()),
+                        }
+                    })
+                    .err();
+                    shown = now;
+                    if failed.is_some() {
+                        cancel.store(true, Ordering::Relaxed);
                     }
                 }
                 let out = worker.join().map_err(|_| PyRuntimeError::new_err("the render panicked"))??;
@@ -388,7 +404,7 @@ impl NativeScene {
         });
         let (out, failed) = image?;
         if let Some(e) = failed {
-            return Err(PyRuntimeError::new_err(format!("progress callback: {e}")));
+            return Err(e);
         }
         if let Some(cb) = &progress {
             cb.bind(py).call1((total, total))?;

@@ -7,6 +7,7 @@ use crate::profile::Profile;
 use crate::shade::{finish, prepare_into, LightTerm};
 use coray_accel::{clock, Hit, Scene, TraceCtx, TraceStats, PRIMARY, SHADOW};
 use coray_formats::hdfb::FloatImage;
+use coray_formats::object::Material;
 use coray_geom::{Ray, Vec3};
 use rayon::prelude::*;
 
@@ -86,8 +87,9 @@ pub fn region_tiles(region: Rect, tile: u32) -> Vec<Rect> {
 /// [`render`] of the pixels in `region` (inside the camera's image) only, into an image of the
 /// region's size: each pixel is the whole render's, bit for bit, since a pixel is computed the
 /// same way whatever tile or thread computes it. The tiles are the whole image's
-/// ([`region_tiles`]); a tile for which `skip` holds is not rendered (its pixels stay zero: a
-/// caller that has them, from a checkpoint, fills them in), and `on_tile(rect, pixels)` sees
+/// ([`region_tiles`]); a tile for which `skip` holds when its turn comes is not rendered (its
+/// pixels stay zero: a caller that has them, from a checkpoint, fills them in; a caller that
+/// cancels the render makes `skip` hold for the rest), and `on_tile(rect, pixels)` sees
 /// every rendered tile's pixels, row by row, as it finishes (from worker threads).
 pub fn render_region(
     scene: &Scene,
@@ -106,10 +108,11 @@ pub fn render_region(
         cam.width,
         cam.height
     );
-    let tiles: Vec<Rect> = region_tiles(region, opts.tile).into_iter().filter(|&t| !skip(t)).collect();
+    let tiles = region_tiles(region, opts.tile);
     let packet = if opts.profile || !opts.packets { 1 } else { scene.packet_size().max(1) };
     let results: Vec<TileResult> = tiles
         .par_iter()
+        .filter(|&&t| !skip(t))
         .map_init(
             || {
                 let mut c = TraceCtx::new(scene);
@@ -177,7 +180,10 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
     for i in &scene.instances {
         eat(format!("instance {} {} {:?}\n", i.mesh, i.material, i.world_from_object.rows()).as_bytes());
     }
-    eat(format!("{:?}\n{:?}\n{:?}\n", scene.materials, scene.material_textures, scene.lights).as_bytes());
+    // Materials without their textures' paths (the texels' checksums stand for them), so that
+    // copies of a scene at other paths agree.
+    let materials: Vec<_> = scene.materials.iter().map(|m| Material { texture: None, ..m.clone() }).collect();
+    eat(format!("{materials:?}\n{:?}\n{:?}\n", scene.material_textures, scene.lights).as_bytes());
     for t in &scene.textures {
         eat(format!("texture {}x{} {:08x}\n", t.width(), t.height(), t.checksum()).as_bytes());
     }

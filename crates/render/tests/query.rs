@@ -55,10 +55,15 @@ fn occlusion_of_interleaved_shadow_rays_answers_row_by_row() {
         .map(|r| (r[4] < 0.0) as u8 | ((r[5] < 0.0) as u8) << 1 | ((r[6] < 0.0) as u8) << 2)
         .collect();
     assert!(octants.len() >= 3, "{octants:?}");
-    let (single, _) = trace_occluded_with(&scene, &rows, 1);
+    // The reference: each row alone through the scene's one-ray query (no chunks, no grouping).
+    let mut ctx = coray_accel::TraceCtx::new(&scene);
+    let single: Vec<u8> = rows
+        .chunks_exact(8)
+        .map(|r| scene.occluded(&coray_render::query::ray_from_row(r), &mut ctx) as u8)
+        .collect();
     let blocked = single.iter().filter(|&&o| o != 0).count();
     assert!(blocked > n / 20 && blocked < n - n / 20, "{blocked} of {n} blocked");
-    for size in [8, 16] {
+    for size in [1, 8, 16] {
         let (occ, _) = trace_occluded_with(&scene, &rows, size);
         assert_eq!(occ, single, "packets of {size}");
     }
