@@ -33,5 +33,6 @@ pub mod walk;
 
 pub use hit::Hit;
 pub use scene::{
-    Accel, ArrayMesh, Instance, Mesh, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY, SHADOW,
+    Accel, ArrayMesh, Instance, MemoryLine, Mesh, Per, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY,
+    SHADOW,
 };

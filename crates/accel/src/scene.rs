@@ -127,6 +127,27 @@ impl Instance {
     }
 }
 
+/// What a line of [`Scene::memory`] grows with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Per {
+    /// The distinct triangles (a mesh's, however often it is instanced).
+    Triangle,
+    /// The instances.
+    Instance,
+    /// Neither (textures).
+    Scene,
+}
+
+/// One line of [`Scene::memory`].
+#[derive(Clone, Debug)]
+pub struct MemoryLine {
+    pub what: &'static str,
+    pub bytes: u64,
+    /// Mapped from a file (paged in as used) rather than held in memory.
+    pub mapped: bool,
+    pub per: Per,
+}
+
 /// A mesh given as arrays ([`Scene::from_arrays`]): vertex positions and triangles by index.
 pub struct ArrayMesh<'a> {
     pub positions: &'a [Vec3],
@@ -714,6 +735,91 @@ impl Scene {
                 + size_of_val(&b.binary.order[..])
         });
         (mesh + grid + ibvh + size_of_val(&self.instances[..])) as u64
+    }
+
+    /// Where a loaded scene's bytes go, structure by structure (`coray render --memory`): each
+    /// line's bytes, whether they are mapped from files (paged in by the OS as traversal
+    /// touches them, and out again under memory pressure) or held, and whether they grow with
+    /// the distinct triangles or with the instances.
+    pub fn memory(&self) -> Vec<MemoryLine> {
+        use std::mem::size_of_val;
+        let mut out = Vec::new();
+        let mut line = |what: &'static str, bytes: u64, mapped: bool, per: Per| {
+            if bytes > 0 {
+                out.push(MemoryLine { what, bytes, mapped, per });
+            }
+        };
+        let blob = |f: &dyn Fn(&MeshBlob) -> u64, mapped: bool| -> u64 {
+            self.meshes.iter().filter(|m| m.blob.is_mapped() == mapped).map(|m| f(&m.blob)).sum()
+        };
+        for mapped in [true, false] {
+            line("blob positions", blob(&|b| 12 * b.vertex_count() as u64, mapped), mapped, Per::Triangle);
+            line("blob normals", blob(&|b| 12 * b.vertex_count() as u64, mapped), mapped, Per::Triangle);
+            let uv = |b: &MeshBlob| if b.has_texcoords() { 8 * b.vertex_count() as u64 } else { 0 };
+            line("blob texture coordinates", blob(&uv, mapped), mapped, Per::Triangle);
+            line(
+                "blob triangle ids",
+                blob(&|b| 4 * b.triangle_count() as u64, mapped),
+                mapped,
+                Per::Triangle,
+            );
+        }
+        let cells: usize = self.meshes.iter().map(|m| size_of_val(&m.cells[..])).sum();
+        line("mesh grid cells", cells as u64, false, Per::Triangle);
+        for mapped in [true, false] {
+            let bvh = |f: &dyn Fn(&MeshBvh) -> (usize, bool)| -> u64 {
+                self.meshes
+                    .iter()
+                    .filter_map(|m| m.bvh.as_ref())
+                    .map(f)
+                    .filter(|&(_, m)| m == mapped)
+                    .map(|(b, _)| b as u64)
+                    .sum()
+            };
+            line(
+                "mesh BVH 8-wide nodes",
+                bvh(&|b| (size_of_val(&b.nodes8.nodes[..]), b.nodes8.nodes.is_mapped())),
+                mapped,
+                Per::Triangle,
+            );
+            line(
+                "mesh BVH 4-wide nodes",
+                bvh(&|b| (size_of_val(&b.nodes4.nodes[..]), b.nodes4.nodes.is_mapped())),
+                mapped,
+                Per::Triangle,
+            );
+            line(
+                "mesh BVH triangle blocks",
+                bvh(&|b| (size_of_val(&b.blocks[..]), b.blocks.is_mapped())),
+                mapped,
+                Per::Triangle,
+            );
+        }
+        let treelets: usize = self.meshes.iter().filter_map(|m| m.treelets.as_ref()).map(|t| t.bytes()).sum();
+        line("mesh BVH treelets (deferred tracer)", treelets as u64, false, Per::Triangle);
+        line(
+            "instances (transforms both ways, bounds)",
+            size_of_val(&self.instances[..]) as u64,
+            false,
+            Per::Instance,
+        );
+        if let Some(g) = &self.grid {
+            let b = size_of_val(&g.offsets[..]) + size_of_val(&g.items[..]) + size_of_val(&g.ranges[..]);
+            line("scene grid", b as u64, false, Per::Instance);
+        }
+        if let Some(b) = &self.instance_bvh {
+            let n = size_of_val(&b.tree.nodes[..])
+                + size_of_val(&b.binary.nodes[..])
+                + size_of_val(&b.binary.order[..]);
+            line("instance BVH", n as u64, false, Per::Instance);
+        }
+        line("textures", self.textures.iter().map(|t| t.bytes()).sum(), false, Per::Scene);
+        out
+    }
+
+    /// Distinct triangles: each mesh's source triangles once, however often it is instanced.
+    pub fn distinct_triangles(&self) -> u64 {
+        self.meshes.iter().map(|m| m.blob.source_triangles() as u64).sum()
     }
 
     /// Triangles over all instances (a mesh instanced twice counts twice).

@@ -158,6 +158,10 @@ enum Cmd {
         /// uninterrupted one bit for bit. DIR holding another render's tiles is refused.
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// Print where the scene's bytes go (per structure, mapped or held, per distinct
+        /// triangle and per instance) and the process's peak resident memory after the render.
+        #[arg(long)]
+        memory: bool,
         #[command(flatten)]
         co: CoprocArgs,
     },
@@ -481,6 +485,7 @@ fn render_cmd(
         s.triangle_count(),
         s.lights.len()
     );
+    *MEMORY_TABLE.lock().unwrap_or_else(|p| p.into_inner()) = Some(memory_table(&s));
     let cam = Camera::from_view(&v);
     let pb = progress_bar(v.width as u64 * v.height as u64);
     let opts = RenderOptions { profile, shadow_offset_scale, ..Default::default() };
@@ -561,6 +566,54 @@ fn render_cmd(
         print!("{}", r.profile.table());
     }
     Ok(())
+}
+
+/// The loaded scene's memory table, printed after the render with `--memory`.
+static MEMORY_TABLE: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
+/// Where a loaded scene's bytes go ([`Scene::memory`]), as a table.
+fn memory_table(s: &Scene) -> String {
+    use coray_accel::Per;
+    let (tris, insts) = (s.distinct_triangles().max(1) as f64, s.instances.len().max(1) as f64);
+    let mut out = format!(
+        "memory of the scene: {} distinct triangles, {} instances ({} triangles instanced)\n{:<42} {:>12} {:>7} {:>14}\n",
+        s.distinct_triangles(),
+        s.instances.len(),
+        s.triangle_count(),
+        "structure",
+        "MB",
+        "",
+        "bytes per"
+    );
+    let mut sums = [(0f64, 0f64); 3];
+    for l in s.memory() {
+        let (per, n, unit) = match l.per {
+            Per::Triangle => (0, tris, "triangle"),
+            Per::Instance => (1, insts, "instance"),
+            Per::Scene => (2, 1.0, ""),
+        };
+        sums[per].0 += l.bytes as f64;
+        if !l.mapped {
+            sums[per].1 += l.bytes as f64;
+        }
+        let each =
+            if unit.is_empty() { String::new() } else { format!("{:.1} / {unit}", l.bytes as f64 / n) };
+        out += &format!(
+            "{:<42} {:>12.2} {:>7} {:>14}\n",
+            l.what,
+            l.bytes as f64 / 1e6,
+            if l.mapped { "mapped" } else { "held" },
+            each
+        );
+    }
+    out += &format!(
+        "per distinct triangle: {:.1} bytes ({:.1} held); per instance: {:.1} bytes; textures {:.2} MB\n",
+        sums[0].0 / tris,
+        sums[0].1 / tris,
+        sums[1].0 / insts,
+        sums[2].0 / 1e6
+    );
+    out
 }
 
 /// What part of the image a render makes, and where it keeps finished tiles.
@@ -887,6 +940,7 @@ fn run(cli: Cli) -> Result<()> {
             region,
             tile,
             checkpoint,
+            memory,
             co,
         } => {
             if !(shadow_offset_scale.is_finite() && shadow_offset_scale > 0.0) {
@@ -925,7 +979,18 @@ fn run(cli: Cli) -> Result<()> {
                 accel,
                 shadow_offset_scale,
                 Parts { region, tile, checkpoint },
-            )
+            )?;
+            if memory {
+                eprint!(
+                    "{}",
+                    MEMORY_TABLE.lock().unwrap_or_else(|p| p.into_inner()).take().unwrap_or_default()
+                );
+                match peak_rss_bytes() {
+                    Some(b) => eprintln!("peak resident memory: {:.1} MB", b as f64 / 1e6),
+                    None => eprintln!("peak resident memory: not known on this system"),
+                }
+            }
+            Ok(())
         }
         Cmd::Merge { fragments, output, tonemap, exposure } => {
             if OutputKind::from_path(&output).is_none() {

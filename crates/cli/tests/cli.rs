@@ -948,3 +948,32 @@ fn gltf_base_colour_texture_is_sampled_at_each_hit() {
     }
     assert!(checked > 1000, "{checked} pixels checked");
 }
+
+/// `render --memory`: where the scene's bytes go, line by line, with the totals per distinct
+/// triangle and per instance that the lines add up to.
+#[test]
+fn render_memory_report() {
+    let g = CORAY.gen("dragons", &["--detail", "0.02", "--size", "32x24", "--multisample", "0"]);
+    let out = CORAY.ok(&on("render", &g.scene, &g.view, &["-o", s(&g.dir().join("m.hdfb")), "--memory"]));
+    for want in ["blob positions", "mesh BVH triangle blocks", "instance BVH", "peak resident memory"] {
+        assert!(out.contains(want), "{want}: {out}");
+    }
+    // The per-triangle lines add up to the stated total.
+    let per_tri: f64 = out
+        .lines()
+        .filter(|l| l.ends_with("/ triangle"))
+        .map(|l| l.split_whitespace().rev().nth(2).unwrap().parse::<f64>().unwrap())
+        .sum();
+    let total: f64 = out
+        .lines()
+        .find_map(|l| l.strip_prefix("per distinct triangle: "))
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        (per_tri - total).abs() < 0.1 * out.lines().filter(|l| l.ends_with("/ triangle")).count() as f64,
+        "{per_tri} against {total}: {out}"
+    );
+    assert!(total > 50.0, "{out}");
+}

@@ -274,6 +274,17 @@ impl MeshBlob {
         &self.path
     }
 
+    /// Whether the blob is mapped from its file (paged in and out by the OS) rather than held
+    /// in memory (built from arrays, or copied from a misaligned map).
+    pub fn is_mapped(&self) -> bool {
+        matches!(*self.storage, Storage::Mapped(_))
+    }
+
+    /// Whether the blob holds texture coordinates.
+    pub fn has_texcoords(&self) -> bool {
+        self.texcoords
+    }
+
     pub fn vertex_count(&self) -> usize {
         self.vertex_count
     }

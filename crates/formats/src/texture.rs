@@ -124,6 +124,14 @@ impl Texture {
         self.width
     }
 
+    /// Bytes of the texels as held.
+    pub fn bytes(&self) -> u64 {
+        match &self.texels {
+            Texels::Srgb8(t) => t.len() as u64,
+            Texels::Linear(t) => 4 * t.len() as u64,
+        }
+    }
+
     /// The CRC-32 of the texels as held (a render's fingerprint includes it).
     pub fn checksum(&self) -> u32 {
         match &self.texels {

@@ -34,6 +34,18 @@ pub struct Treelets {
 }
 
 impl Treelets {
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        use std::mem::size_of_val;
+        size_of_val(&self.tris[..])
+            + size_of_val(&self.start[..])
+            + size_of_val(&self.boxes[..])
+            + size_of_val(&self.tree.nodes[..])
+            + size_of_val(&self.tree.order[..])
+    }
+}
+
+impl Treelets {
     /// Cuts the mesh's BVH into treelets of at most `max_tris` triangles: the largest subtrees
     /// that fit (a leaf larger than that, at most 256 triangles, is a treelet of its own).
     pub fn build(bvh: &MeshBvh, blob: &MeshBlob, max_tris: u32) -> Treelets {
