@@ -294,8 +294,10 @@ pub struct Scene {
     pub textures: Vec<Texture>,
     pub instances: Vec<Instance>,
     pub lights: Vec<LightDef>,
-    /// `None` when the scene has no instances.
+    /// Present when the scene tier is [`Tier::Grid`] and the scene has instances.
     pub grid: Option<SceneGrid>,
+    /// The scene grid's subdivision the scene file asks for (else the thesis's formula).
+    grid_dims: Option<[u32; 3]>,
     /// The instance BVH, present when the scene tier is [`Tier::Bvh`].
     pub instance_bvh: Option<InstanceBvh>,
     /// The structures traversal uses.
@@ -447,7 +449,7 @@ fn test_triangle<const ANY: bool>(
 }
 
 impl Scene {
-    /// Loads a scene file, its objects and their blobs, and builds the scene grid.
+    /// Loads a scene file, its objects and their blobs, with the thesis's grids at both tiers.
     pub fn load(path: &Path) -> Result<Scene> {
         let t0 = std::time::Instant::now();
         let def = read_scene(path)?;
@@ -456,8 +458,16 @@ impl Scene {
         Ok(s)
     }
 
-    /// Builds a scene from a parsed scene definition (`path` names it in errors).
+    /// Builds a scene from a parsed scene definition (`path` names it in errors), with the
+    /// thesis's grids at both tiers.
     pub fn from_def(path: &Path, def: &SceneDef) -> Result<Scene> {
+        let mut s = Scene::from_def_parts(path, def)?;
+        s.set_accel(Accel::GRIDS);
+        Ok(s)
+    }
+
+    /// The scene of a definition, before any structure is built.
+    fn from_def_parts(path: &Path, def: &SceneDef) -> Result<Scene> {
         let mut meshes: Vec<Mesh> = Vec::new();
         let mut materials: Vec<Material> = vec![Material::default_named("coray:default")];
         // Per resource: the (mesh, material) pairs of its object's instances.
@@ -537,8 +547,8 @@ impl Scene {
         ))
     }
 
-    /// The scene of its parts, with its scene grid (over `grid_dims` voxels, or as many as the
-    /// thesis's formula gives) and the thesis's grids at both tiers.
+    /// The scene of its parts, with no structure built yet ([`Scene::set_accel`] builds them;
+    /// the scene grid over `grid_dims` voxels, or as many as the thesis's formula gives).
     fn assemble(
         meshes: Vec<Mesh>,
         materials: Vec<Material>,
@@ -549,8 +559,6 @@ impl Scene {
         grid_dims: Option<[u32; 3]>,
     ) -> Scene {
         let bounds = instances.iter().fold(Aabb::EMPTY, |a, i| a.union(&i.world_bounds));
-        let grid =
-            if instances.is_empty() { None } else { Some(build_scene_grid(&instances, bounds, grid_dims)) };
         Scene {
             meshes,
             materials,
@@ -558,7 +566,8 @@ impl Scene {
             textures,
             instances,
             lights,
-            grid,
+            grid: None,
+            grid_dims,
             instance_bvh: None,
             accel: Accel::GRIDS,
             bounds,
@@ -637,18 +646,21 @@ impl Scene {
         Ok(s)
     }
 
-    /// Loads a scene and prepares the structures `accel` names.
+    /// Loads a scene and prepares the structures `accel` names (and only those: with BVHs at
+    /// the scene tier no scene grid is built).
     pub fn load_with(path: &Path, accel: Accel) -> Result<Scene> {
         let t0 = std::time::Instant::now();
-        let mut s = Scene::load(path)?;
+        let def = read_scene(path)?;
+        let mut s = Scene::from_def_parts(path, &def)?;
         s.set_accel(accel);
         s.load_seconds = t0.elapsed().as_secs_f64();
         Ok(s)
     }
 
     /// Switches the structures traversal uses, building what is missing (mesh BVHs in
-    /// parallel) and dropping what is no longer used. The grids stay: the deferred tracer and
-    /// the co-processors batch rays by mesh voxel.
+    /// parallel) and dropping what is no longer used: the scene tier keeps only its own
+    /// structure (the scene grid or the instance BVH). The mesh grids stay: the deferred tracer
+    /// and the co-processors batch rays by mesh voxel.
     pub fn set_accel(&mut self, accel: Accel) {
         self.accel = accel;
         match accel.mesh {
@@ -669,13 +681,22 @@ impl Scene {
                 self.warnings.extend(warnings);
             }
         }
-        self.instance_bvh = match accel.scene {
-            Tier::Grid => None,
-            Tier::Bvh => {
-                let boxes: Vec<Aabb> = self.instances.iter().map(|i| i.world_bounds).collect();
-                Some(InstanceBvh::build(&boxes))
+        // The scene tier's structure, built where missing; the other one is dropped.
+        match accel.scene {
+            Tier::Grid => {
+                self.instance_bvh = None;
+                if self.grid.is_none() && !self.instances.is_empty() {
+                    self.grid = Some(build_scene_grid(&self.instances, self.bounds, self.grid_dims));
+                }
             }
-        };
+            Tier::Bvh => {
+                self.grid = None;
+                if self.instance_bvh.is_none() {
+                    let boxes: Vec<Aabb> = self.instances.iter().map(|i| i.world_bounds).collect();
+                    self.instance_bvh = Some(InstanceBvh::build(&boxes));
+                }
+            }
+        }
     }
 
     /// Cuts every mesh into BVH treelets of at most `max_tris` triangles, so that the deferred
