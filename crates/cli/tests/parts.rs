@@ -120,6 +120,16 @@ fn checkpoint_resumes_after_sigkill_with_the_same_image() {
         assert!(log.contains("already rendered"), "{log}");
         assert_eq!(bytes(&out), bytes(&whole), "run {run}: killed after {wait:?} with {kept} files kept");
     }
+    // A checkpointed part (--tile with --checkpoint), run twice: the same fragment as without.
+    let (plain, part, ckp) = (d.join("plain.hdfb"), d.join("part.hdfb"), d.join("ckpart"));
+    CORAY.ok(&on("render", &g.scene, &g.view, &["--tile", "1/2", "-o", s(&plain)]));
+    let args = on("render", &g.scene, &g.view, &["--tile", "1/2", "--checkpoint", s(&ckp), "-o", s(&part)]);
+    CORAY.ok(&args);
+    assert_eq!(bytes(&part), bytes(&plain));
+    let again = CORAY.ok(&args);
+    assert!(again.contains("checkpoint") && again.contains("already rendered"), "{again}");
+    assert!(!again.contains(": 0 of"), "the second run found no tiles: {again}");
+    assert_eq!(bytes(&part), bytes(&plain));
     // At least one kill came while the render was under way (tiles kept, others not).
     assert!(partial > 0, "no run was killed part way");
     // A checkpoint of another render is refused.

@@ -156,7 +156,7 @@ pub fn render_region(
 
 /// A fingerprint of what a render computes: the scene as loaded (every mesh's blob by its
 /// checksum and counts, the instances' transforms, materials, textures' pixels, lights, the
-/// structures), the camera and the options that change pixels. Renders with the same
+/// structures), the camera, the options that change pixels and coray's version. Renders with the same
 /// fingerprint give the same pixels; `coray merge` and `--checkpoint` refuse parts whose
 /// fingerprints differ.
 pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
@@ -167,7 +167,8 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
             h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
         }
     };
-    eat(b"coray-fingerprint 1\n");
+    // The version too: another coray may compute other pixels from the same inputs.
+    eat(concat!("coray-fingerprint 1 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
     for m in &scene.meshes {
         eat(format!(
             "mesh {} {} {:08x}\n",
