@@ -288,13 +288,12 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0)):
 
 
 def _camera(bounds, view, eye, target, up, fov, width, height, spp, near):
-    """The native camera arguments: (world_from_camera (3, 4), width, height, fov, near,
-    samples per pixel side). ``bounds()`` gives the scene's box, asked for only to frame it."""
+    """The native camera: (world_from_camera (3, 4), width, height, fov, near, samples per pixel
+    side). ``bounds()`` gives the scene's box, asked for only to frame it."""
     if view is not None:
         if eye is not None or target is not None:
             _fail("view: give a view file or eye and target, not both")
-        rows, w, h, vfov, vnear, sides = _coray.read_view(os.fspath(view))
-        m = np.ascontiguousarray(np.array(rows, np.float64))
+        m, w, h, vfov, vnear, sides = _coray.read_view(os.fspath(view))
         w, h = (width or w), (height or h)
         sides = sides if spp is None else _sides(spp)
         return m, w, h, float(fov if fov is not None else vfov), float(near if near is not None else vnear), sides
@@ -375,7 +374,8 @@ def render(
     array (as ``coray render --region`` does; coray.distributed renders by regions)."""
     if not isinstance(scene, Scene):
         _fail(f"scene: expected a coray.Scene, got {type(scene).__name__}")
-    m, w, h, fov, near, sides = _camera(lambda: scene.bounds, view, eye, target, up, fov, width, height, spp, near)
+    cam = _camera(lambda: scene.bounds, view, eye, target, up, fov, width, height, spp, near)
+    w, h = cam[1], cam[2]
     if region is not None:
         try:
             region = tuple(int(x) for x in region)
@@ -395,7 +395,7 @@ def render(
     else:
         _fail("progress: expected True, False or a callable")
     try:
-        return scene._native.render(m, w, h, fov, near, sides, threads=threads, progress=cb, region=region)
+        return scene._native.render(cam, threads=threads, progress=cb, region=region)
     finally:
         if bar is not None:
             bar.close()
@@ -410,8 +410,8 @@ def stats(scene, view=None, *, eye=None, target=None, up=(0.0, 1.0, 0.0), fov=No
     camera as for ``render``."""
     if not isinstance(scene, Scene):
         _fail(f"scene: expected a coray.Scene, got {type(scene).__name__}")
-    m, w, h, fov, near, sides = _camera(lambda: scene.bounds, view, eye, target, up, fov, width, height, spp, near)
-    text, tables = scene._native.stats(m, w, h, fov, near, sides, threads=threads, direct=direct,
+    cam = _camera(lambda: scene.bounds, view, eye, target, up, fov, width, height, spp, near)
+    text, tables = scene._native.stats(cam, threads=threads, direct=direct,
                                        task_bytes=int(task_bytes))
     out = json.loads(text)
     out["tables"] = tables

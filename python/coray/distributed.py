@@ -68,11 +68,8 @@ def _render_tile(path, accel, cam, region, threads):
     t0 = time.perf_counter()
     s = _open(path, accel)
     t1 = time.perf_counter()
-    m, w, h, fov, near, sides = cam
-    m = np.ascontiguousarray(np.array(m, np.float64))
-    px = s._native.render(m, w, h, fov, near, sides, threads=threads or _worker_threads(), progress=None,
-                          region=region)
-    return region, px, s._native.fingerprint(m, w, h, fov, near, sides), t1 - t0, time.perf_counter() - t1
+    px = s._native.render(cam, threads=threads or _worker_threads(), progress=None, region=region)
+    return region, px, s._native.fingerprint(cam), t1 - t0, time.perf_counter() - t1
 
 
 def tiles(width, height, tile):
@@ -114,7 +111,6 @@ def render(scene, view=None, *, client=None, tile=128, retries=3, progress=True,
         return Scene.load(path, accel=accel).bounds
 
     cam = _camera(bounds, view, eye, target, up, fov, width, height, spp, near)
-    cam = (cam[0].tolist(),) + tuple(cam[1:])  # plain values travel to the workers exactly (repr of f64)
     w, h = cam[1], cam[2]
     parts = tiles(w, h, tile)
     token = uuid.uuid4().hex[:12]
@@ -179,7 +175,7 @@ def main(argv=None):
     with Client(a.scheduler) as client:
         report = {}
         image = render(a.scene, view, client=client, tile=a.tile, retries=a.retries, report=report)
-    _coray.write_image(a.output, np.ascontiguousarray(image.reshape(image.shape[0], -1)), image.shape[1])
+    _coray.write_image(a.output, image)
     print(f"rendered {image.shape[1]}x{image.shape[0]} in {report['tasks']} tasks in {report['wall_seconds']:.2f} s;"
           f" wrote {a.output}", file=sys.stderr)
 

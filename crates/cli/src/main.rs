@@ -480,7 +480,7 @@ fn render_cmd(
             n => format!(", {n} stored BVHs mapped"),
         },
         s.meshes.len(),
-        s.meshes.iter().map(|m| m.blob.source_triangles() as u64).sum::<u64>(),
+        s.distinct_triangles(),
         s.instances.len(),
         s.triangle_count(),
         s.lights.len()

@@ -62,10 +62,38 @@ pub fn hdfb_to_bytes(img: &FloatImage) -> Vec<u8> {
     for w in [HDFB_VERSION, img.width, img.height, img.channels] {
         out.extend_from_slice(&w.to_le_bytes());
     }
-    for v in &img.data {
+    push_pixels(&mut out, &img.data);
+    out
+}
+
+fn push_pixels(out: &mut Vec<u8>, data: &[f32]) {
+    for v in data {
         out.extend_from_slice(&v.to_le_bytes());
     }
-    out
+}
+
+/// The pixels after a `header`-byte header, for an image of `width` x `height` x `channels`
+/// (the channel count at byte 16): the file must hold exactly them.
+fn parse_pixels(
+    path: &Path,
+    b: &[u8],
+    header: usize,
+    width: u32,
+    height: u32,
+    channels: u32,
+) -> Result<Vec<f32>> {
+    if !(1..=4).contains(&channels) {
+        return Err(Error::at_byte(path, 16, format!("{channels} channels: expected 1 to 4")));
+    }
+    let want = header as u64 + 4 * width as u64 * height as u64 * channels as u64;
+    if b.len() as u64 != want {
+        return Err(Error::at_byte(
+            path,
+            (b.len() as u64).min(want),
+            format!("{width}x{height}x{channels} needs {want} bytes, the file has {}", b.len()),
+        ));
+    }
+    Ok(b[header..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
 }
 
 pub fn write_hdfb(path: &Path, img: &FloatImage) -> Result<()> {
@@ -87,22 +115,7 @@ pub fn parse_hdfb(path: &Path, b: &[u8]) -> Result<FloatImage> {
     if width == 0 || height == 0 || (width as u64 * height as u64) > MAX_HDFB_PIXELS {
         return Err(Error::at_byte(path, 8, format!("image size {width}x{height} is empty or too large")));
     }
-    if !(1..=4).contains(&channels) {
-        return Err(Error::at_byte(path, 16, format!("{channels} channels: expected 1 to 4")));
-    }
-    let n = width as u64 * height as u64 * channels as u64;
-    let want = HDFB_HEADER_BYTES as u64 + 4 * n;
-    if b.len() as u64 != want {
-        return Err(Error::at_byte(
-            path,
-            (b.len() as u64).min(want),
-            format!("{width}x{height}x{channels} needs {want} bytes, the file has {}", b.len()),
-        ));
-    }
-    let data = b[HDFB_HEADER_BYTES..]
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let data = parse_pixels(path, b, HDFB_HEADER_BYTES, width, height, channels)?;
     Ok(FloatImage { width, height, channels, data })
 }
 
@@ -160,9 +173,7 @@ pub fn fragment_to_bytes(f: &Fragment) -> Vec<u8> {
     }
     out.extend_from_slice(&f.fingerprint.to_le_bytes());
     out.resize(FRAGMENT_HEADER_BYTES, 0);
-    for v in &img.data {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
+    push_pixels(&mut out, &img.data);
     out
 }
 
@@ -201,24 +212,10 @@ pub fn parse_fragment(path: &Path, b: &[u8]) -> Result<Fragment> {
             format!("fragment {width}x{height} at ({x0}, {y0}) does not lie inside the {fw}x{fh} image"),
         ));
     }
-    if !(1..=4).contains(&channels) {
-        return Err(Error::at_byte(path, 16, format!("{channels} channels: expected 1 to 4")));
-    }
     if b[44..FRAGMENT_HEADER_BYTES].iter().any(|&x| x != 0) {
         return Err(Error::at_byte(path, 44, "reserved header bytes 44..64 are not zero"));
     }
-    let want = FRAGMENT_HEADER_BYTES as u64 + 4 * width as u64 * height as u64 * channels as u64;
-    if b.len() as u64 != want {
-        return Err(Error::at_byte(
-            path,
-            (b.len() as u64).min(want),
-            format!("{width}x{height}x{channels} needs {want} bytes, the file has {}", b.len()),
-        ));
-    }
-    let data = b[FRAGMENT_HEADER_BYTES..]
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let data = parse_pixels(path, b, FRAGMENT_HEADER_BYTES, width, height, channels)?;
     let fingerprint = u64::from_le_bytes(b[36..44].try_into().expect("8 bytes"));
     Ok(Fragment {
         image: FloatImage { width, height, channels, data },

@@ -11,7 +11,8 @@ use coray_render::camera::Camera;
 use coray_render::direct::{render_region, RenderOptions};
 use coray_render::query;
 use numpy::{
-    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
@@ -138,13 +139,11 @@ fn query_rows<'a>(
                     d.len() / 3
                 )));
             }
-            let contiguous = |a: &PyReadonlyArray1<'_, f32>, name: &str| {
+            fn contiguous<'b>(a: &'b PyReadonlyArray1<'_, f32>, name: &str) -> PyResult<&'b [f32]> {
                 a.as_slice()
-                    .map(<[f32]>::to_vec)
                     .map_err(|_| PyValueError::new_err(format!("{name}: expected a contiguous array")))
-            };
+            }
             let (lo, hi) = (contiguous(tmin, "tmin")?, contiguous(tmax, "tmax")?);
-            let (lo, hi) = (&lo[..], &hi[..]);
             Ok(std::borrow::Cow::Owned(pack(o, d, lo, hi)?))
         }
     }
@@ -317,26 +316,20 @@ impl NativeScene {
         Ok(d)
     }
 
-    /// Renders the scene through a camera (`world_from_camera` rows, looking down -z with +y up)
-    /// into (H, W, 3) float32 linear RGB, calling `progress(done_pixels, total)` about ten times
+    /// Renders the scene through a camera ([`CameraArgs`]) into (H, W, 3) float32 linear RGB, calling `progress(done_pixels, total)` about ten times
     /// a second from the calling thread. With `region` (x0, y0, x1, y1), only those pixels, the
     /// whole render's bit for bit, into a (y1 - y0, x1 - x0, 3) array.
-    #[pyo3(signature = (world_from_camera, width, height, fov, near, samples_per_side, threads = None, progress = None, region = None))]
-    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (cam, threads = None, progress = None, region = None))]
     fn render<'py>(
         &self,
         py: Python<'py>,
-        world_from_camera: PyReadonlyArray2<'py, f64>,
-        width: u32,
-        height: u32,
-        fov: f32,
-        near: f32,
-        samples_per_side: u32,
+        cam: CameraArgs,
         threads: Option<usize>,
         progress: Option<Bound<'py, PyAny>>,
         region: Option<[u32; 4]>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let cam = camera(&world_from_camera, width, height, fov, near, samples_per_side)?;
+        let (width, height) = (cam.1, cam.2);
+        let cam = camera(cam)?;
         let region = region.unwrap_or([0, 0, width, height]);
         let [x0, y0, x1, y1] = region;
         if !(x0 < x1 && y0 < y1 && x1 <= width && y1 <= height) {
@@ -416,22 +409,16 @@ impl NativeScene {
     /// The thesis's tables for this scene and camera (as `coray stats --json` writes them): the
     /// direct tracer's phases and the deferred tracer's batches, transfers and phases on the
     /// CPU co-processor. Returns the JSON text and the printed tables.
-    #[pyo3(signature = (world_from_camera, width, height, fov, near, samples_per_side, threads = None, direct = true, task_bytes = 1 << 20))]
-    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (cam, threads = None, direct = true, task_bytes = 1 << 20))]
     fn stats(
         &self,
         py: Python<'_>,
-        world_from_camera: PyReadonlyArray2<'_, f64>,
-        width: u32,
-        height: u32,
-        fov: f32,
-        near: f32,
-        samples_per_side: u32,
+        cam: CameraArgs,
         threads: Option<usize>,
         direct: bool,
         task_bytes: usize,
     ) -> PyResult<(String, String)> {
-        let cam = camera(&world_from_camera, width, height, fov, near, samples_per_side)?;
+        let cam = camera(cam)?;
         if task_bytes < 1024 {
             return Err(PyValueError::new_err("task_bytes: expected at least 1024"));
         }
@@ -451,18 +438,8 @@ impl NativeScene {
 
     /// The fingerprint of a render of this scene through this camera (as `coray render
     /// --region` records it in fragments).
-    #[pyo3(signature = (world_from_camera, width, height, fov, near, samples_per_side))]
-    #[allow(clippy::too_many_arguments)]
-    fn fingerprint(
-        &self,
-        world_from_camera: PyReadonlyArray2<'_, f64>,
-        width: u32,
-        height: u32,
-        fov: f32,
-        near: f32,
-        samples_per_side: u32,
-    ) -> PyResult<u64> {
-        let cam = camera(&world_from_camera, width, height, fov, near, samples_per_side)?;
+    fn fingerprint(&self, cam: CameraArgs) -> PyResult<u64> {
+        let cam = camera(cam)?;
         Ok(coray_render::direct::fingerprint(&self.scene, &cam, &RenderOptions::default()))
     }
 
@@ -528,17 +505,14 @@ fn world_normals(scene: &CoreScene, first: &[Vec<u32>], ids: &[[u32; 2]]) -> Vec
     out
 }
 
-/// The pinhole camera of a `world_from_camera` (3, 4) transform.
-fn camera(
-    m: &PyReadonlyArray2<'_, f64>,
-    width: u32,
-    height: u32,
-    fov: f32,
-    near: f32,
-    samples_per_side: u32,
-) -> PyResult<Camera> {
-    let m = m.as_slice().map_err(|_| PyValueError::new_err("camera: expected a C-contiguous array"))?;
-    if m.len() != 12 || !m.iter().all(|x| x.is_finite()) {
+/// A camera as the Python layer passes it (`coray._camera`): world_from_camera rows (3, 4;
+/// looking down -z with +y up), width, height, vertical field of view in degrees, near
+/// distance, samples per pixel side.
+type CameraArgs = ([[f64; 4]; 3], u32, u32, f32, f32, u32);
+
+/// The pinhole camera of [`CameraArgs`], checked.
+fn camera((rows, width, height, fov, near, samples_per_side): CameraArgs) -> PyResult<Camera> {
+    if !rows.as_flattened().iter().all(|x| x.is_finite()) {
         return Err(PyValueError::new_err("camera: expected a finite (3, 4) transform"));
     }
     if width == 0 || height == 0 || width > 1 << 15 || height > 1 << 15 {
@@ -557,7 +531,7 @@ fn camera(
     if ![1, 2, 4].contains(&samples_per_side) {
         return Err(PyValueError::new_err("spp: expected 1, 4 or 16 samples per pixel"));
     }
-    let t = Transform::from_rows([0, 1, 2].map(|r| [m[4 * r], m[4 * r + 1], m[4 * r + 2], m[4 * r + 3]]));
+    let t = Transform::from_rows(rows);
     if t.inverse().is_none() {
         return Err(PyValueError::new_err("camera: the transform cannot be inverted"));
     }
@@ -572,11 +546,9 @@ fn default_lights(b: &coray_geom::Aabb) -> Vec<LightDef> {
     vec![light(c + Vec3::new(0.5 * r, 1.5 * r, 2.0 * r)), light(c + Vec3::new(-2.0 * r, 1.0 * r, 0.5 * r))]
 }
 
-/// A view file's camera: (world_from_camera rows (3, 4), width, height, fov, near, samples per
-/// pixel side).
+/// A view file's camera, as [`CameraArgs`].
 #[pyfunction]
-#[allow(clippy::type_complexity)]
-fn read_view(path: std::path::PathBuf) -> PyResult<([[f64; 4]; 3], u32, u32, f32, f32, u32)> {
+fn read_view(path: std::path::PathBuf) -> PyResult<CameraArgs> {
     let v = coray_formats::view::read_view(&path).map_err(py_err)?;
     let cam = Camera::from_view(&v);
     Ok((cam.world_from_camera.rows(), v.width, v.height, v.fov, v.near, v.samples_per_side()))
@@ -585,12 +557,7 @@ fn read_view(path: std::path::PathBuf) -> PyResult<([[f64; 4]; 3], u32, u32, f32
 /// Writes an (H, W, 3) float32 image by the path's extension (.hdfb, .png, .tga, .exr; 8-bit
 /// ones scaled by the largest value, as `coray render` writes them), atomically.
 #[pyfunction]
-fn write_image(
-    py: Python<'_>,
-    path: std::path::PathBuf,
-    image: PyReadonlyArray2<'_, f32>,
-    width: u32,
-) -> PyResult<()> {
+fn write_image(py: Python<'_>, path: std::path::PathBuf, image: PyReadonlyArray3<'_, f32>) -> PyResult<()> {
     use coray_formats::image::{OutputKind, ToneMap};
     if OutputKind::from_path(&path).is_none() {
         return Err(PyValueError::new_err(format!(
@@ -598,13 +565,15 @@ fn write_image(
             path.display()
         )));
     }
+    let &[h, w, 3] = image.shape() else {
+        return Err(PyValueError::new_err(format!(
+            "image: expected shape (H, W, 3), got {:?}",
+            image.shape()
+        )));
+    };
     let data =
         image.as_slice().map_err(|_| PyValueError::new_err("image: expected a C-contiguous array"))?.to_vec();
-    let h = image.shape()[0] as u32;
-    if image.shape()[1] != 3 * width as usize {
-        return Err(PyValueError::new_err("image: expected rows of width x 3 values"));
-    }
-    let img = coray_formats::hdfb::FloatImage { width, height: h, channels: 3, data };
+    let img = coray_formats::hdfb::FloatImage { width: w as u32, height: h as u32, channels: 3, data };
     py.detach(|| coray_formats::image::write_image(&path, &img, ToneMap::ScaleToMax)).map_err(py_err)
 }
 
