@@ -9,11 +9,12 @@ use crate::grid::GridGeom;
 use crate::hit::{ray_is_valid, replaces, Hit};
 use crate::walk::{Driver, Unit, Walk, Walked};
 use coray_formats::blob::MeshBlob;
+use coray_formats::instances::InstanceTable;
 use coray_formats::object::{read_object, GridCell, Material};
 use coray_formats::scene::{read_scene, LightDef, SceneDef};
 use coray_formats::texture::Texture;
 use coray_formats::{Error, Result};
-use coray_geom::{intersect_triangle, Aabb, Ray, Transform, Vec3};
+use coray_geom::{intersect_triangle, Aabb, Affine, Ray, Transform, Vec3};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -100,15 +101,16 @@ impl Accel {
     }
 }
 
-/// A mesh placed in the world with a material.
+/// A mesh placed in the world with a material: 80 bytes, kept per instance.
 #[derive(Clone, Debug)]
 pub struct Instance {
-    pub mesh: u32,
-    pub material: u32,
-    pub world_from_object: Transform,
-    pub object_from_world: Transform,
+    /// The `f32` rows that take world-space rays into the mesh's space (the inverse of its
+    /// placement, computed in `f64` and rounded once): all that traversal and shading use.
+    pub object_from_world: Affine,
     /// World-space bounds, grown by a hair (a conservative box around the transformed mesh box).
     pub world_bounds: Aabb,
+    pub mesh: u32,
+    pub material: u32,
 }
 
 impl Instance {
@@ -123,7 +125,18 @@ impl Instance {
     ) -> Instance {
         let b = world_from_object.apply_aabb(&mesh.grid.bounds);
         let pad = b.extent().max_elem() * 1e-5 + b.min.abs().max(b.max.abs()).max_elem() * 1e-6;
-        Instance { mesh: mi, material, world_from_object, object_from_world, world_bounds: b.expanded(pad) }
+        Instance {
+            object_from_world: object_from_world.affine(),
+            world_bounds: b.expanded(pad),
+            mesh: mi,
+            material,
+        }
+    }
+
+    /// The placement (world from object), as the inverse of the rows kept: within rounding of
+    /// the transform the scene gave, for exporting the scene to other tracers.
+    pub fn world_from_object(&self) -> Transform {
+        self.object_from_world.to_transform().inverse().unwrap_or(Transform::IDENTITY)
     }
 }
 
@@ -282,6 +295,102 @@ fn load_textures(materials: &[Material]) -> Result<(Vec<Option<u32>>, Vec<Textur
         .collect();
     let textures = files.par_iter().map(|f| Texture::read(f)).collect::<Result<Vec<_>>>()?;
     Ok((of, textures))
+}
+
+/// Appends the instances of a binary instance table, records converted in parallel (each
+/// record's resource gives one instance per mesh of its object, as an `<instance>` does). An
+/// error names the first bad record by its byte.
+fn place_table(
+    table: &InstanceTable,
+    parts: &[&[(u32, u32)]],
+    meshes: &[Mesh],
+    instances: &mut Vec<Instance>,
+) -> Result<()> {
+    use rayon::prelude::*;
+    const BLOCK: usize = 1 << 16;
+    let n = table.len();
+    let blocks: Vec<std::ops::Range<usize>> =
+        (0..n.div_ceil(BLOCK)).map(|b| b * BLOCK..n.min((b + 1) * BLOCK)).collect();
+    let per_block: Vec<usize> = blocks
+        .par_iter()
+        .map(|r| r.clone().map(|i| parts.get(table.record(i).resource as usize).map_or(0, |p| p.len())).sum())
+        .collect();
+    let total: usize = per_block.iter().sum();
+    if (instances.len() + total) as u64 > u32::MAX as u64 {
+        return Err(Error::in_file(
+            table.path(),
+            format!(
+                "{} instances in all; instance ids are 32-bit, at most {}",
+                instances.len() + total,
+                u32::MAX
+            ),
+        ));
+    }
+    instances.try_reserve_exact(total).map_err(|_| {
+        let gb = (total * std::mem::size_of::<Instance>()) as f64 / 1e9;
+        Error::in_file(
+            table.path(),
+            format!("its {total} instances need {gb:.1} GB, which could not be allocated"),
+        )
+    })?;
+    let start = instances.len();
+    let blank = Instance {
+        object_from_world: Transform::IDENTITY.affine(),
+        world_bounds: Aabb::EMPTY,
+        mesh: 0,
+        material: 0,
+    };
+    instances.resize(start + total, blank);
+    let mut rest = &mut instances[start..];
+    let mut slices = Vec::with_capacity(blocks.len());
+    for &k in &per_block {
+        let (a, b) = rest.split_at_mut(k);
+        slices.push(a);
+        rest = b;
+    }
+    let results: Vec<Result<()>> = blocks
+        .into_par_iter()
+        .zip(slices)
+        .map(|(range, out)| {
+            let mut out = out.iter_mut();
+            for i in range {
+                let rec = table.record(i);
+                let at =
+                    |msg: String| Error::at_byte(table.path(), table.offset(i), format!("record {i}: {msg}"));
+                let Some(list) = parts.get(rec.resource as usize) else {
+                    return Err(at(format!(
+                        "resource index {}, but the scene has {} resources",
+                        rec.resource,
+                        parts.len()
+                    )));
+                };
+                if !rec.rows.iter().flatten().all(|v| v.is_finite()) {
+                    return Err(at("its transform has a value that is not finite".into()));
+                }
+                let world_from_object = Transform::from_rows(rec.rows.map(|r| r.map(f64::from)));
+                let object_from_world = world_from_object
+                    .inverse()
+                    .ok_or_else(|| at("its transform cannot be inverted".into()))?;
+                for &(mesh, material) in list.iter() {
+                    *out.next().expect("counted") = Instance::place(
+                        &meshes[mesh as usize],
+                        mesh,
+                        material,
+                        world_from_object,
+                        object_from_world,
+                    );
+                }
+            }
+            Ok(())
+        })
+        .collect();
+    match results.into_iter().find(|r| r.is_err()) {
+        Some(e) => {
+            instances.truncate(start);
+            e
+        }
+        None => Ok(()),
+    }
 }
 
 /// A scene ready to trace.
@@ -535,6 +644,16 @@ impl Scene {
                 ));
             }
         }
+        if !def.instance_tables.is_empty() {
+            let by_index: Vec<&[(u32, u32)]> =
+                def.resources.iter().map(|r| parts[r.id.as_str()].as_slice()).collect();
+            for t in &def.instance_tables {
+                let wrap =
+                    |e: Error| Error::at_line(path, t.line, 1, format!("instances \"{}\": {e}", t.source));
+                let table = InstanceTable::open(&t.path).map_err(wrap)?;
+                place_table(&table, &by_index, &meshes, &mut instances).map_err(wrap)?;
+            }
+        }
         let (material_textures, textures) = load_textures(&materials)?;
         Ok(Scene::assemble(
             meshes,
@@ -750,11 +869,7 @@ impl Scene {
         let grid = self.grid.as_ref().map_or(0, |g| {
             size_of_val(&g.offsets[..]) + size_of_val(&g.items[..]) + size_of_val(&g.ranges[..])
         });
-        let ibvh = self.instance_bvh.as_ref().map_or(0, |b| {
-            size_of_val(&b.tree.nodes[..])
-                + size_of_val(&b.binary.nodes[..])
-                + size_of_val(&b.binary.order[..])
-        });
+        let ibvh = self.instance_bvh.as_ref().map_or(0, |b| b.bytes());
         (mesh + grid + ibvh + size_of_val(&self.instances[..])) as u64
     }
 
@@ -819,7 +934,7 @@ impl Scene {
         let treelets: usize = self.meshes.iter().filter_map(|m| m.treelets.as_ref()).map(|t| t.bytes()).sum();
         line("mesh BVH treelets (deferred tracer)", treelets as u64, false, Per::Triangle);
         line(
-            "instances (transforms both ways, bounds)",
+            "instances (object-from-world rows, bounds, mesh, material)",
             size_of_val(&self.instances[..]) as u64,
             false,
             Per::Instance,
@@ -829,10 +944,7 @@ impl Scene {
             line("scene grid", b as u64, false, Per::Instance);
         }
         if let Some(b) = &self.instance_bvh {
-            let n = size_of_val(&b.tree.nodes[..])
-                + size_of_val(&b.binary.nodes[..])
-                + size_of_val(&b.binary.order[..]);
-            line("instance BVH", n as u64, false, Per::Instance);
+            line("instance BVH", b.bytes() as u64, false, Per::Instance);
         }
         line("textures", self.textures.iter().map(|t| t.bytes()).sum(), false, Per::Scene);
         out

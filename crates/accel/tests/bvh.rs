@@ -194,7 +194,7 @@ fn instance_walk_visits_exactly_the_boxes_a_ray_enters() {
         })
         .collect();
     let ib = InstanceBvh::build(&bx);
-    ib.binary.validate(&bx, BuildParams::INSTANCES).unwrap();
+    ib.binary(|| bx.clone()).validate(&bx, BuildParams::INSTANCES).unwrap();
     for r in random_rays(&mut rng, 500) {
         let mut got = Vec::new();
         ib.walk(&r, r.tmax, |i, _| {

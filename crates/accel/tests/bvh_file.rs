@@ -45,6 +45,7 @@ fn scene(object: &Path) -> Scene {
     let def = SceneDef {
         resources: vec![objects::resource("o", object)],
         instances: vec![objects::instance("o", TransformChain::default())],
+        instance_tables: Vec::new(),
         ..Default::default()
     };
     let mut s = Scene::from_def(&object.with_extension("scene"), &def).unwrap();

@@ -318,6 +318,7 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
         grid: Some([4, 4, 4]),
         resources: vec![objects::convert(&model, &dir.path().join("m.object"), opts, "m")],
         instances: vec![objects::instance("m", TransformChain::default())],
+        instance_tables: Vec::new(),
         lights: vec![],
     };
     let scene = Scene::from_def(Path::new("m.scene"), &def).unwrap();

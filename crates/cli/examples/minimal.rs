@@ -65,6 +65,7 @@ fn run(out: &str) -> anyhow::Result<()> {
             line: 0,
         }],
         instances: vec![place(-1.5, 20.0), place(1.5, -35.0)],
+        instance_tables: Vec::new(),
         lights: vec![LightDef::point(Vec3::new(2.0, 4.0, 6.0), Vec3::splat(0.1), Vec3::ONE, Vec3::ONE)],
     };
     let scene = Scene::from_def(&dir.join("minimal.scene"), &def)?;

@@ -52,13 +52,18 @@ enum Cmd {
         /// triangles crowd towards one pole, and a terrain (a height field) with a dense cluster
         /// of spikes in one corner. `colony`: twelve meshes, each placed three times (~690k
         /// triangles, 2 lights): four hulls (lumpy blobs), four conduits (torus-knot tubes) and
-        /// four antenna fields (spiky terrains).
+        /// four antenna fields (spiky terrains). `island`: a scene of the Moana Island's class
+        /// (at --scale 1 about 24 M distinct triangles in ~300 meshes, ~10 M instances in a
+        /// binary instance table, ~190 G instanced triangles, a sun and a sky).
         name: String,
         #[arg(short, long, default_value = "out")]
         output: PathBuf,
-        /// Scales the triangle counts (1 = the thesis's sizes).
+        /// Scales the triangle counts (1 = the thesis's sizes; dragons and colony).
         #[arg(long, default_value_t = 1.0)]
         detail: f32,
+        /// Scales the island (instances by F, meshes and their triangles by the square root of F).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
         /// View size as WIDTHxHEIGHT (default 800x600).
         #[arg(long, value_parser = parse_size)]
         size: Option<(u32, u32)>,
@@ -446,6 +451,7 @@ fn render_cmd(
     shadow_offset_scale: f32,
     parts: Parts,
 ) -> Result<()> {
+    let started = Instant::now();
     set_threads(threads)?;
     let v = coray_formats::view::read_view(view)?;
     let in_parts = parts.region.is_some() || parts.tile.is_some() || parts.checkpoint.is_some();
@@ -542,13 +548,18 @@ fn render_cmd(
     if in_parts {
         return render_parts(&s, &cam, opts, &out, tm, &parts, &pb);
     }
-    let r = render(&s, &cam, &opts, &|n| pb.inc(n));
+    // From the command's start (reading the view, loading the scene) to the first tile done.
+    let first_tile = std::sync::OnceLock::new();
+    let r = render(&s, &cam, &opts, &|n| {
+        first_tile.get_or_init(|| started.elapsed().as_secs_f64());
+        pb.inc(n)
+    });
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
     write_image(&out, &r.image, tm)?;
     let rays = r.stats[0].rays + r.stats[1].rays;
     eprintln!(
-        "rendered {}x{} at {} spp in {:.2} s on {} threads, {} ({:.2} M rays/s); wrote {}",
+        "rendered {}x{} at {} spp in {:.2} s on {} threads, {} ({:.2} M rays/s; first tile {:.2} s after the start); wrote {}",
         v.width,
         v.height,
         cam.samples_per_side * cam.samples_per_side,
@@ -560,6 +571,7 @@ fn render_cmd(
             p => format!("packets of {p} ({})", s.packet_isa()),
         },
         rays as f64 / secs / 1e6,
+        first_tile.get().copied().unwrap_or(f64::NAN),
         out.display()
     );
     if profile {
@@ -895,10 +907,14 @@ fn stats_cmd(
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::Gen { name, output, detail, size, multisample } => {
+        Cmd::Gen { name, output, detail, scale, size, multisample } => {
             let t0 = Instant::now();
             let (w, h) = size.unwrap_or((800, 600));
-            let g = coray_gen::generate(&name, &output, detail, Some((w, h, multisample)))?;
+            let g = if name == "island" {
+                coray_gen::generate_island(&output, scale, Some((w, h, multisample)))?
+            } else {
+                coray_gen::generate(&name, &output, detail, Some((w, h, multisample)))?
+            };
             eprintln!(
                 "wrote {} and {} ({} meshes, {} instances, {} triangles) in {:.2} s",
                 g.scene.display(),

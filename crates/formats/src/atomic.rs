@@ -46,6 +46,23 @@ impl AtomicFile {
         w.write_all(bytes).map_err(|e| Error::io(&self.path, e))
     }
 
+    /// Writes `bytes` over the start of the file (a header whose contents are known only once
+    /// the rest is written), leaving the end where it was.
+    pub fn write_at_start(&mut self, bytes: &[u8]) -> Result<()> {
+        use std::io::{Seek, SeekFrom};
+        let w = self.w.as_mut().expect("writer present until commit");
+        let r = (|| {
+            w.flush()?;
+            let f = w.get_mut();
+            let end = f.stream_position()?;
+            f.seek(SeekFrom::Start(0))?;
+            f.write_all(bytes)?;
+            f.seek(SeekFrom::Start(end))?;
+            Ok(())
+        })();
+        r.map_err(|e| Error::io(&self.path, e))
+    }
+
     pub fn commit(mut self) -> Result<()> {
         let w = self.w.take().expect("writer present until commit");
         let r = (|| {

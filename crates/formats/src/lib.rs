@@ -8,6 +8,7 @@
 //!   checksummed, read through a memory map;
 //! - the [`hdfb`] float framebuffer, [`npy`] arrays for the ray-query interface, and 8-bit
 //!   [`image`] output (PNG, TGA) plus OpenEXR;
+//! - the binary [`instances`] table a scene file may name for millions of instances;
 //! - importers for `.3ds`, `.obj` and `.ply` ([`import`]).
 //!
 //! Resource paths are resolved relative to the file that names them. Every output is written
@@ -32,6 +33,7 @@ mod error;
 pub mod hdfb;
 pub mod image;
 pub mod import;
+pub mod instances;
 pub mod npy;
 pub mod object;
 pub mod scene;

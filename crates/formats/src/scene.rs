@@ -33,6 +33,18 @@ pub struct InstanceDef {
     pub line: u32,
 }
 
+/// `<instances source>`: a binary instance table ([`crate::instances`]) of placements of the
+/// scene's resources, which follow the `<instance>` elements in the scene's instance order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InstanceTableDef {
+    /// As written in the file.
+    pub source: String,
+    /// Resolved relative to the scene file.
+    pub path: PathBuf,
+    /// Line of the element, for messages.
+    pub line: u32,
+}
+
 /// What kind of light a `<light>` is, and where it shines from.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum LightKind {
@@ -85,8 +97,9 @@ impl LightDef {
 }
 
 /// The scene format's version: 1 is the thesis's (point lights only), 2 adds `<light type>`
-/// (spot, directional and environment lights). A file without `version` is version 1.
-pub const SCENE_VERSION: u32 = 2;
+/// (spot, directional and environment lights), 3 adds `<instances source>` (binary instance
+/// tables). A file without `version` is version 1.
+pub const SCENE_VERSION: u32 = 3;
 
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct SceneDef {
@@ -94,6 +107,8 @@ pub struct SceneDef {
     pub grid: Option<[u32; 3]>,
     pub resources: Vec<ResourceDef>,
     pub instances: Vec<InstanceDef>,
+    /// Instance tables, whose instances come after the `<instance>` elements', table by table.
+    pub instance_tables: Vec<InstanceTableDef>,
     pub lights: Vec<LightDef>,
 }
 
@@ -148,8 +163,26 @@ pub fn parse_scene(path: &Path, text: &str) -> Result<SceneDef> {
                     let line = x.line(e);
                     scene.instances.push(InstanceDef { rsrc: rsrc.into(), transform, line });
                 }
+                "instances" => {
+                    x.check_attrs(e, &["source"])?;
+                    if version < 3 {
+                        return Err(x.err(e, "<instances> needs <scene version=\"3\"> (binary instance tables came in version 3)"));
+                    }
+                    let source = x.attr(e, "source")?;
+                    scene.instance_tables.push(InstanceTableDef {
+                        source: source.into(),
+                        path: xml::resolve(path, source),
+                        line: x.line(e),
+                    });
+                }
                 "light" => scene.lights.push(parse_light(&x, e, version)?),
-                _ => return Err(x.unknown_element(e, "scene", &["grid", "resource", "instance", "light"])),
+                _ => {
+                    return Err(x.unknown_element(
+                        e,
+                        "scene",
+                        &["grid", "resource", "instance", "instances", "light"],
+                    ))
+                }
             }
         }
         Ok(scene)
@@ -257,11 +290,18 @@ fn parse_light(x: &xml::Xml, e: roxmltree::Node, version: u32) -> Result<LightDe
 }
 
 pub fn scene_to_string(s: &SceneDef) -> String {
-    // Version 1 where it is enough, so that thesis-era readers still read what they can.
-    let mut o = if s.lights.iter().all(|l| matches!(l.kind, LightKind::Point { .. })) {
+    // The oldest version that holds it, so that older readers still read what they can.
+    let version = if !s.instance_tables.is_empty() {
+        3
+    } else if s.lights.iter().any(|l| !matches!(l.kind, LightKind::Point { .. })) {
+        2
+    } else {
+        1
+    };
+    let mut o = if version == 1 {
         String::from("<?xml version=\"1.0\" ?>\n<scene>\n  <!-- SETTINGS -->\n")
     } else {
-        format!("<?xml version=\"1.0\" ?>\n<scene version=\"{SCENE_VERSION}\">\n  <!-- SETTINGS -->\n")
+        format!("<?xml version=\"1.0\" ?>\n<scene version=\"{version}\">\n  <!-- SETTINGS -->\n")
     };
     if let Some(g) = s.grid {
         let _ = writeln!(o, "  <grid i=\"{}\" j=\"{}\" k=\"{}\" />", g[0], g[1], g[2]);
@@ -281,6 +321,9 @@ pub fn scene_to_string(s: &SceneDef) -> String {
         let _ = writeln!(o, "  <instance rsrc=\"{}\">", xml::escape(&i.rsrc));
         xml::write_chain(&mut o, &i.transform, "    ");
         o.push_str("  </instance>\n");
+    }
+    for t in &s.instance_tables {
+        let _ = writeln!(o, "  <instances source=\"{}\" />", xml::escape(&t.source));
     }
     o.push_str("  <!-- LIGHTS -->\n");
     let v3 = |o: &mut String, tag: &str, v: Vec3| {

@@ -98,6 +98,20 @@ fn version_2_lights_round_trip() {
     assert!(text.contains("<scene version=\"2\">"), "{text}");
     let again = parse_scene(Path::new("x.scene"), &text).unwrap();
     assert_eq!(again.lights, s.lights);
+    // An instance table makes it version 3, and reads back resolved beside the scene.
+    s.instance_tables.push(coray_formats::scene::InstanceTableDef {
+        source: "many.instances".into(),
+        path: Path::new("dir").join("many.instances"),
+        line: 0,
+    });
+    let text = scene_to_string(&s);
+    assert!(
+        text.contains("<scene version=\"3\">") && text.contains("<instances source=\"many.instances\" />"),
+        "{text}"
+    );
+    let again = parse_scene(Path::new("dir/x.scene"), &text).unwrap();
+    assert_eq!(again.instance_tables[0].path, Path::new("dir").join("many.instances"));
+    assert_eq!(again.lights, s.lights);
 }
 
 #[test]
@@ -170,7 +184,9 @@ fn malformed_xml_gets_clear_errors() {
         ),
         ("<scene><light><position x=\"1\" y=\"1\" z=\"1e999\"/></light></scene>", "must be finite"),
         ("<scene><ligth/></scene>", "unknown element <ligth>"),
-        ("<scene version=\"3\"/>", "knows versions 1 to 2"),
+        ("<scene version=\"4\"/>", "knows versions 1 to 3"),
+        ("<scene version=\"2\"><instances source=\"a.instances\"/></scene>", "needs <scene version=\"3\">"),
+        ("<scene version=\"3\"><instances/></scene>", "source"),
         ("<scene><light type=\"directional\"><direction x=\"0\" y=\"-1\" z=\"0\"/></light></scene>", "needs <scene version=\"2\">"),
         ("<scene version=\"2\"><light type=\"area\"/></scene>", "expected point, spot, directional or environment"),
         ("<scene version=\"2\"><light type=\"directional\"/></scene>", "needs a <direction x y z>"),

@@ -16,6 +16,10 @@ use coray_geom::Vec3;
 use std::f32::consts::PI;
 use std::path::Path;
 
+pub mod island;
+pub mod island_scene;
+pub use island_scene::generate_island;
+
 /// A tube along a (p, q) torus knot; its radius swells and shrinks along the curve.
 pub fn torus_knot(
     p: f32,
@@ -337,7 +341,7 @@ pub fn generate(name: &str, dir: &Path, detail: f32, view: Option<(u32, u32, u32
             [16, 16, 16],
             -760.0,
         ),
-        other => bail!("unknown scene \"{other}\": expected dragons or colony"),
+        other => bail!("unknown scene \"{other}\": expected dragons, colony or island"),
     };
     let mut def = SceneDef { grid: Some(grid), ..Default::default() };
     let mut triangles = 0;

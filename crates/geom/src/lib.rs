@@ -35,7 +35,7 @@ mod triangle;
 mod vec3;
 
 pub use aabb::Aabb;
-pub use transform::Transform;
+pub use transform::{Affine, Transform};
 pub use triangle::{intersect_triangle, intersect_triangle_edges, triangle_box_overlap, TriHit, EDGE_EPS};
 pub use vec3::Vec3;
 

@@ -9,7 +9,58 @@ use std::ops::Mul;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Transform {
     m: [[f64; 4]; 3],
-    f: [[f32; 4]; 3],
+    f: Affine,
+}
+
+/// The `f32` half of a [`Transform`]: the top three rows of its matrix, which is all that
+/// applying it takes (48 bytes, as a scene keeps one per instance).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Affine {
+    pub rows: [[f32; 4]; 3],
+}
+
+impl Affine {
+    #[inline]
+    pub fn apply_point(&self, p: Vec3) -> Vec3 {
+        let f = &self.rows;
+        Vec3::new(
+            f[0][0] * p.x + f[0][1] * p.y + f[0][2] * p.z + f[0][3],
+            f[1][0] * p.x + f[1][1] * p.y + f[1][2] * p.z + f[1][3],
+            f[2][0] * p.x + f[2][1] * p.y + f[2][2] * p.z + f[2][3],
+        )
+    }
+
+    #[inline]
+    pub fn apply_vector(&self, v: Vec3) -> Vec3 {
+        linear(|i, j| self.rows[i][j], v)
+    }
+
+    /// Transforms a normal of the source space into the destination space, given this
+    /// transform's inverse (`n' = inverse^T n`). The result is not normalised.
+    #[inline]
+    pub fn apply_normal_with_inverse(inverse: &Affine, n: Vec3) -> Vec3 {
+        linear(|i, j| inverse.rows[j][i], n)
+    }
+
+    /// The ray in the destination space. The direction is not renormalised, so `t` keeps
+    /// its meaning and the interval carries over unchanged.
+    #[inline]
+    pub fn apply_ray(&self, r: &Ray) -> Ray {
+        Ray { origin: self.apply_point(r.origin), dir: self.apply_vector(r.dir), tmin: r.tmin, tmax: r.tmax }
+    }
+
+    /// The axis-aligned bounds of a transformed box (the box of its eight transformed corners).
+    pub fn apply_aabb(&self, b: &Aabb) -> Aabb {
+        if b.is_empty() {
+            return Aabb::EMPTY;
+        }
+        Aabb::from_points(b.corners().iter().map(|&c| self.apply_point(c)))
+    }
+
+    /// The transform of these rows, its `f64` matrix their exact values.
+    pub fn to_transform(&self) -> Transform {
+        Transform::from_rows(self.rows.map(|r| r.map(f64::from)))
+    }
 }
 
 impl Default for Transform {
@@ -21,7 +72,7 @@ impl Default for Transform {
 impl Transform {
     pub const IDENTITY: Transform = Transform {
         m: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
-        f: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+        f: Affine { rows: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]] },
     };
 
     /// From the top three rows of a row-major 4x4 matrix.
@@ -32,11 +83,16 @@ impl Transform {
                 f[r][c] = m[r][c] as f32;
             }
         }
-        Transform { m, f }
+        Transform { m, f: Affine { rows: f } }
     }
 
     /// The top three rows in `f32`, as points and vectors are transformed with them.
     pub fn rows_f32(&self) -> [[f32; 4]; 3] {
+        self.f.rows
+    }
+
+    /// The `f32` matrix that applying this transform uses.
+    pub fn affine(&self) -> Affine {
         self.f
     }
 
@@ -111,39 +167,30 @@ impl Transform {
 
     #[inline]
     pub fn apply_point(&self, p: Vec3) -> Vec3 {
-        let f = &self.f;
-        Vec3::new(
-            f[0][0] * p.x + f[0][1] * p.y + f[0][2] * p.z + f[0][3],
-            f[1][0] * p.x + f[1][1] * p.y + f[1][2] * p.z + f[1][3],
-            f[2][0] * p.x + f[2][1] * p.y + f[2][2] * p.z + f[2][3],
-        )
+        self.f.apply_point(p)
     }
 
     #[inline]
     pub fn apply_vector(&self, v: Vec3) -> Vec3 {
-        linear(|i, j| self.f[i][j], v)
+        self.f.apply_vector(v)
     }
 
     /// Transforms a normal of the source space into the destination space, given this
     /// transform's inverse (`n' = inverse^T n`). The result is not normalised.
     #[inline]
     pub fn apply_normal_with_inverse(inverse: &Transform, n: Vec3) -> Vec3 {
-        linear(|i, j| inverse.f[j][i], n)
+        Affine::apply_normal_with_inverse(&inverse.f, n)
     }
 
-    /// The ray in the destination space. The direction is not renormalised, so `t` keeps
-    /// its meaning and the interval carries over unchanged.
+    /// The ray in the destination space (see [`Affine::apply_ray`]).
     #[inline]
     pub fn apply_ray(&self, r: &Ray) -> Ray {
-        Ray { origin: self.apply_point(r.origin), dir: self.apply_vector(r.dir), tmin: r.tmin, tmax: r.tmax }
+        self.f.apply_ray(r)
     }
 
     /// The axis-aligned bounds of a transformed box (the box of its eight transformed corners).
     pub fn apply_aabb(&self, b: &Aabb) -> Aabb {
-        if b.is_empty() {
-            return Aabb::EMPTY;
-        }
-        Aabb::from_points(b.corners().iter().map(|&c| self.apply_point(c)))
+        self.f.apply_aabb(b)
     }
 
     /// Whether every matrix entry is finite.

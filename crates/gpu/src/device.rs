@@ -79,7 +79,7 @@ impl DeviceScene {
             .iter()
             .enumerate()
             .map(|(ii, inst)| {
-                let m = inst.object_from_world.rows_f32();
+                let m = inst.object_from_world.rows;
                 let (lo, hi, flag) = match sg.ranges[ii] {
                     Some((lo, hi)) => (lo, hi, 1),
                     None => ([0; 3], [0; 3], 0),

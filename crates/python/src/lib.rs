@@ -6,7 +6,7 @@
 
 use coray_accel::{Accel, ArrayMesh, Scene as CoreScene};
 use coray_formats::scene::LightDef;
-use coray_geom::{Transform, Vec3};
+use coray_geom::{Affine, Transform, Vec3};
 use coray_render::camera::Camera;
 use coray_render::direct::{render_region, RenderOptions};
 use coray_render::query;
@@ -498,7 +498,7 @@ fn world_normals(scene: &CoreScene, first: &[Vec<u32>], ids: &[[u32; 2]]) -> Vec
             let mesh = &scene.meshes[inst.mesh as usize];
             let Some(&stored) = first[inst.mesh as usize].get(prim as usize) else { continue };
             let [a, b, c] = mesh.triangle(stored as usize);
-            let n = Transform::apply_normal_with_inverse(&inst.object_from_world, (b - a).cross(c - a));
+            let n = Affine::apply_normal_with_inverse(&inst.object_from_world, (b - a).cross(c - a));
             o.copy_from_slice(&n.normalized().to_array());
         }
     });

@@ -179,7 +179,11 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
         .as_bytes());
     }
     for i in &scene.instances {
-        eat(format!("instance {} {} {:?}\n", i.mesh, i.material, i.world_from_object.rows()).as_bytes());
+        eat(format!(
+            "instance {} {} {:?} {:?}\n",
+            i.mesh, i.material, i.object_from_world.rows, i.world_bounds
+        )
+        .as_bytes());
     }
     // Materials without their textures' paths (the texels' checksums stand for them), so that
     // copies of a scene at other paths agree.

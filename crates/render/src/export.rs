@@ -61,7 +61,7 @@ pub fn flat_scene(scene: &Scene) -> Vec<u8> {
     }
     for i in &scene.instances {
         u(&mut out, i.mesh);
-        for row in i.world_from_object.rows_f32() {
+        for row in i.world_from_object().rows_f32() {
             row.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes()));
         }
     }

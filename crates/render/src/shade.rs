@@ -6,7 +6,7 @@
 
 use coray_accel::{Hit, Scene};
 use coray_formats::scene::{LightDef, LightKind};
-use coray_geom::{Ray, Transform, Vec3};
+use coray_geom::{Affine, Ray, Vec3};
 
 /// One light's share of a shading point.
 #[derive(Clone, Copy, Debug)]
@@ -86,8 +86,8 @@ fn frame(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> Frame {
     let [a, b, c] = mesh.triangle(hit.stored as usize);
     let p = ray.at(hit.t);
     let mut ng =
-        Transform::apply_normal_with_inverse(&inst.object_from_world, (b - a).cross(c - a)).normalized();
-    let mut n = Transform::apply_normal_with_inverse(
+        Affine::apply_normal_with_inverse(&inst.object_from_world, (b - a).cross(c - a)).normalized();
+    let mut n = Affine::apply_normal_with_inverse(
         &inst.object_from_world,
         mesh.shading_normal(hit.stored as usize, hit.u, hit.v),
     )

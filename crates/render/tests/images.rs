@@ -61,6 +61,7 @@ fn scene_of(
         grid: None,
         resources: vec![objects::convert(&model, &dir.join("o.object"), opts, "o")],
         instances: transforms.into_iter().map(|t| objects::instance("o", t)).collect(),
+        instance_tables: Vec::new(),
         lights,
     };
     Scene::from_def(&dir.join("s.scene"), &def).unwrap()

@@ -9,7 +9,10 @@ use coray_geom::{Aabb, Ray};
 #[derive(Clone, Debug)]
 pub struct InstanceBvh {
     pub tree: WideBvh<8>,
-    pub binary: Bvh,
+    /// The binary tree the wide one was collapsed from, which the resumable walk
+    /// ([`crate::walk`]) steps through: dropped after the build (it is twice the wide tree's
+    /// size) and built again, the same tree, the first time a walk asks for it.
+    binary: std::sync::OnceLock<Bvh>,
     avx2: bool,
 }
 
@@ -24,7 +27,20 @@ impl InstanceBvh {
         let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
-        InstanceBvh { tree, binary, avx2 }
+        InstanceBvh { tree, binary: std::sync::OnceLock::new(), avx2 }
+    }
+
+    /// The binary tree over the same boxes (`world_bounds` gives them again where it has to be
+    /// rebuilt).
+    pub fn binary(&self, world_bounds: impl FnOnce() -> Vec<Aabb>) -> &Bvh {
+        self.binary.get_or_init(|| Bvh::build(&world_bounds(), BuildParams::INSTANCES))
+    }
+
+    /// Bytes held: the wide tree, and the binary one where a walk has built it.
+    pub fn bytes(&self) -> usize {
+        use std::mem::size_of_val;
+        size_of_val(&self.tree.nodes[..])
+            + self.binary.get().map_or(0, |b| size_of_val(&b.nodes[..]) + size_of_val(&b.order[..]))
     }
 
     /// Walks the instances whose boxes the ray enters within `[ray.tmin, tmax]`, nearest box

@@ -317,20 +317,29 @@ pub(super) unsafe fn make_packet<L: PacketLane>(
 /// row of eight or sixteen pixels is not.
 pub const NARROW: f32 = 2e-3;
 
-/// Whether every active ray's direction, and its origin, lies within [`NARROW`] of the first
-/// one's on every axis, relative to the first direction's largest component (for shadow rays,
-/// whose direction is the way to the light, the origins within that share of the distance).
+/// Whether every active ray's direction lies within [`NARROW`] of the first one's on every
+/// axis, relative to the first direction's largest component, and their origins are one or
+/// their beam narrows towards its far end: the origins within that share too, and the far ends
+/// (`o + d`) closer together than the origins. Shadow rays towards a point light (their
+/// direction the way to the light, so their far ends meet) pass; a pixel's camera samples
+/// (one origin) pass; parallel shadow rays towards a directional light from spread origins do
+/// not: their beam is as wide all the way as at its start, and the frustum alone would enter
+/// every node across it (an island's sun shadows, 16 spp: sixty times the per-ray time).
 /// `first` is the first active ray's origin and direction.
 #[inline(always)]
 unsafe fn narrow<L: PacketLane>(r: &Rays<L>, first: [[f32; 3]; 2], active: u32) -> bool {
-    let mut spread = L::splat(0.0);
+    let (mut ospread, mut dspread, mut espread) = (L::splat(0.0), L::splat(0.0), L::splat(0.0));
     let mut size = 0f32;
     for (a, (&o, &d)) in first[0].iter().zip(&first[1]).enumerate() {
-        spread = spread.max(r.o[a].sub(L::splat(o)).abs());
-        spread = spread.max(r.d[a].sub(L::splat(d)).abs());
+        ospread = ospread.max(r.o[a].sub(L::splat(o)).abs());
+        dspread = dspread.max(r.d[a].sub(L::splat(d)).abs());
+        espread = espread.max(r.o[a].add(r.d[a]).sub(L::splat(o + d)).abs());
         size = size.max(d.abs());
     }
-    spread.max_in(active) <= NARROW * size
+    let (os, ds) = (ospread.max_in(active), dspread.max_in(active));
+    ds <= NARROW * size
+        && (os == 0.0
+            || (os <= NARROW * size && espread.max_in(active) <= 0.5 * os.max(1e-2 * NARROW * size)))
 }
 
 /// The rays of `active` as one [`Frustum`], if on each axis they share the sign of their
@@ -751,7 +760,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             let inst = &scene.instances[ii as usize];
             let mesh = &scene.meshes[inst.mesh as usize];
             // The packet in object space: the same operations as `Transform::apply_ray`.
-            let f = inst.object_from_world.rows_f32();
+            let f = inst.object_from_world.rows;
             // Axis by axis over all lanes, so that the loops vectorise.
             let mut oo = [[0f32; 16]; 3];
             let mut dd = [[0f32; 16]; 3];

@@ -222,10 +222,12 @@ impl PacketRays {
 }
 
 impl PacketRays {
-    /// Whether every active ray's origin and direction lie within `within` of the first active
-    /// ray's on every axis, relative to that ray's largest direction component: the packets
-    /// whose rays walk the same nodes (a pixel's samples; its samples' shadow rays towards one
-    /// light). True for a packet of no active rays.
+    /// Whether the active rays walk the same nodes (a pixel's samples; its samples' shadow rays
+    /// towards one point light), by the packet traversal's rule (`packet::narrow`): every
+    /// direction within `within` of the first active ray's on every axis, relative to its
+    /// largest direction component, and the origins one, or within that share and with their
+    /// far ends (`o + d`) closer together than they are (a beam that narrows). True for a
+    /// packet of no active rays.
     pub fn is_narrow(&self, within: f32) -> bool {
         if self.active == 0 {
             return true;
@@ -233,12 +235,16 @@ impl PacketRays {
         let first = self.active.trailing_zeros() as usize;
         let size = (0..3).map(|a| self.d[a][first].abs()).fold(0.0, f32::max);
         let limit = within * size;
-        (0..MAX_PACKET).filter(|k| self.active >> k & 1 != 0).all(|k| {
-            (0..3).all(|a| {
-                (self.o[a][k] - self.o[a][first]).abs() <= limit
-                    && (self.d[a][k] - self.d[a][first]).abs() <= limit
-            })
-        })
+        let (mut os, mut ds, mut es) = (0f32, 0f32, 0f32);
+        for k in (0..MAX_PACKET).filter(|k| self.active >> k & 1 != 0) {
+            for a in 0..3 {
+                let (o0, d0) = (self.o[a][first], self.d[a][first]);
+                os = os.max((self.o[a][k] - o0).abs());
+                ds = ds.max((self.d[a][k] - d0).abs());
+                es = es.max((self.o[a][k] + self.d[a][k] - (o0 + d0)).abs());
+            }
+        }
+        ds <= limit && (os == 0.0 || (os <= limit && es <= 0.5 * os.max(1e-2 * limit)))
     }
 
     /// Lanes 0 to 7 and lanes 8 to 15 as two packets of up to eight rays (the second's lanes

@@ -1,0 +1,81 @@
+//! `coray gen island` at a small scale: its binary instance table, and one image whatever
+//! traces it (stored structures or rebuilt ones, BVHs or grids, direct or deferred).
+
+use coray_formats::instances::{write_instance_table, InstanceRecord, InstanceTable};
+use coray_testkit::cli::{on, s, Coray};
+
+const CORAY: Coray = Coray::new(env!("CARGO_BIN_EXE_coray"));
+
+#[test]
+fn island_renders_alike_with_rebuilt_structures_grids_and_the_deferred_tracer() {
+    let g = CORAY.gen("island", &["--scale", "1e-3", "--size", "64x48", "--multisample", "1"]);
+    let d = g.dir();
+    let table = InstanceTable::open(&d.join("island.instances")).unwrap();
+    assert!(table.len() > 300, "{}", table.len());
+    let render = |name: &str, args: &[&str]| {
+        let out = d.join(name);
+        let mut a = vec!["-o", s(&out)];
+        a.extend(args);
+        let log = CORAY.ok(&on("render", &g.scene, &g.view, &a));
+        (std::fs::read(&out).unwrap(), log)
+    };
+    let (stored, log) = render("stored.hdfb", &["--memory"]);
+    assert!(log.contains("stored BVHs mapped"), "{log}");
+    let img = coray_formats::hdfb::read_hdfb(&d.join("stored.hdfb")).unwrap();
+    // Sky above, lit ground and plants below: not one colour.
+    let px = |x: usize, y: usize| &img.data[3 * (y * 64 + x)..3 * (y * 64 + x) + 3];
+    assert_ne!(px(32, 2), px(32, 40), "one colour");
+    for (name, args) in [
+        ("grid.hdfb", vec!["--accel", "grid"]),
+        ("deferred.hdfb", vec!["--deferred", "--accel", "bvh"]),
+        ("deferred-grid.hdfb", vec!["--deferred"]),
+        ("threads.hdfb", vec!["--threads", "1"]),
+    ] {
+        assert!(render(name, &args).0 == stored, "{name} differs from the render with stored BVHs");
+    }
+    // Without the stored BVHs, built at load: the same image.
+    for e in std::fs::read_dir(d).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "bvh") {
+            std::fs::remove_file(p).unwrap();
+        }
+    }
+    let (rebuilt, log) = render("rebuilt.hdfb", &[]);
+    assert!(!log.contains("stored BVHs mapped"), "{log}");
+    assert!(rebuilt == stored, "the render with rebuilt BVHs differs");
+}
+
+#[test]
+fn bad_instance_tables_name_the_file_and_the_record() {
+    let g = CORAY.gen("island", &["--scale", "1e-4", "--size", "16x12", "--multisample", "0"]);
+    let (d, table) = (g.dir(), g.dir().join("island.instances"));
+    let t = InstanceTable::open(&table).unwrap();
+    let good: Vec<InstanceRecord> = (0..t.len()).map(|i| t.record(i)).collect();
+    drop(t);
+    let resources = std::fs::read_to_string(&g.scene).unwrap().matches("<resource ").count();
+    let render = on("render", &g.scene, &g.view, &["-o", "x.hdfb"]);
+    let mut bad = good.clone();
+    bad[3].resource = resources as u32;
+    write_instance_table(&table, &bad).unwrap();
+    CORAY.fails(
+        &render,
+        &format!("island.instances: byte {}: record 3: resource index {resources}", 40 + 3 * 52),
+    );
+    let mut bad = good.clone();
+    bad[1].rows[1] = [0.0; 4];
+    write_instance_table(&table, &bad).unwrap();
+    CORAY.fails(&render, "record 1: its transform cannot be inverted");
+    let mut bad = good.clone();
+    bad[2].rows[0][3] = f32::NAN;
+    write_instance_table(&table, &bad).unwrap();
+    CORAY.fails(&render, "record 2: its transform has a value that is not finite");
+    // Cut short: the header's count and the file's size disagree.
+    let bytes = std::fs::read(&table).unwrap();
+    std::fs::write(&table, &bytes[..bytes.len() - 10]).unwrap();
+    CORAY.fails(&render, "island.instances: byte 16: the header counts");
+    // The scene's line is named too, and an old scene version refuses the element.
+    let text = std::fs::read_to_string(&g.scene).unwrap();
+    std::fs::write(&g.scene, text.replace("<scene version=\"3\">", "<scene version=\"2\">")).unwrap();
+    CORAY.fails(&render, "<instances> needs <scene version=\"3\">");
+    let _ = d;
+}
