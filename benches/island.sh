@@ -30,14 +30,10 @@ if [ ! -f "$dir/island.scene" ]; then
     echo "gen: $(grep '^wrote' out/island-gen.log); peak $(peak out/island-gen.log)"
 fi
 echo "files: $(du -sh "$dir" | cut -f1) in $dir"
-# The first render reads the files from disk as it goes (or from the page cache where a
-# previous run left them); the second one is warm.
-for run in 1 2; do
-    /usr/bin/time -v "$coray" render -s "$dir/island.scene" -v "$dir/island.view" -o "$dir/render.hdfb" --memory \
-        > out/island-render.log 2>&1
-    echo "render $run: $(grep '^loaded' out/island-render.log)"
-    echo "  $(grep '^rendered' out/island-render.log); peak $(peak out/island-render.log)"
-done
+/usr/bin/time -v "$coray" render -s "$dir/island.scene" -v "$dir/island.view" -o "$dir/render.hdfb" --memory \
+    > out/island-render.log 2>&1
+echo "render: $(grep '^loaded' out/island-render.log)"
+echo "  $(grep '^rendered' out/island-render.log); peak $(peak out/island-render.log)"
 grep -A30 '^memory of the scene' out/island-render.log | grep -v '^peak resident'
 "$coray" fbconv "$dir/render.hdfb" "$dir/island.png"
 if [ "$limit" = 1 ]; then

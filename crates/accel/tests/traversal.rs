@@ -182,7 +182,12 @@ fn packets_agree_with_single_rays() {
         let mut got = [None; 16];
         let mut occ = [None; 16];
         if !scene.intersect_packet(group, &mut got, &mut ctx) {
-            assert!(group.len() > scene.packet_size());
+            // Refused: too many rays, or parallel rays from spread origins (ray by ray).
+            #[cfg(target_arch = "x86_64")]
+            let apart = PacketRays::from_rays(group).apart_and_parallel(coray_accel::bvh::packet::NARROW);
+            #[cfg(not(target_arch = "x86_64"))]
+            let apart = false;
+            assert!(group.len() > scene.packet_size() || apart);
             continue;
         }
         supported[(group.len() > 8) as usize] = true;

@@ -105,14 +105,20 @@ impl Bvh {
     /// Builds the tree over `boxes`.
     pub fn build(boxes: &[Aabb], params: BuildParams) -> Bvh {
         assert!(params.block >= 1 && params.max_leaf >= 1);
-        let mut order: Vec<u32> = (0..boxes.len() as u32).filter(|&i| usable(&boxes[i as usize])).collect();
-        if order.is_empty() {
+        // The primitives with their boxes, partitioned in place as the tree is built, so that
+        // each pass reads them in order (indices into `boxes` would miss the cache at every
+        // primitive: ten million instances took 40 s instead of a few).
+        let mut prims: Vec<Prim> = (0..boxes.len() as u32)
+            .filter(|&i| usable(&boxes[i as usize]))
+            .map(|i| Prim { b: boxes[i as usize], idx: i })
+            .collect();
+        if prims.is_empty() {
             return Bvh::default();
         }
-        let centroids: Vec<Vec3> = boxes.iter().map(|b| b.center()).collect();
-        let ctx = Ctx { boxes, centroids: &centroids, params };
-        let root = ctx.build(&mut order, 0, 0);
-        drop(centroids);
+        let ctx = Ctx { params };
+        let root = ctx.build(&mut prims, 0, 0);
+        let order: Vec<u32> = prims.iter().map(|p| p.idx).collect();
+        drop(prims);
         let mut nodes = Vec::with_capacity(root.node_count());
         nodes.push(BvhNode { min: [0.0; 3], first: 0, max: [0.0; 3], count: 0 });
         flatten(&root, 0, &mut nodes);
@@ -244,10 +250,22 @@ fn contains(outer: &Aabb, inner: &Aabb) -> bool {
     (0..3).all(|a| outer.min[a] <= inner.min[a] && inner.max[a] <= outer.max[a])
 }
 
-struct Ctx<'a> {
-    boxes: &'a [Aabb],
-    centroids: &'a [Vec3],
+struct Ctx {
     params: BuildParams,
+}
+
+/// A primitive being sorted into the tree: its box and its index in the input.
+#[derive(Clone, Copy)]
+struct Prim {
+    b: Aabb,
+    idx: u32,
+}
+
+impl Prim {
+    #[inline(always)]
+    fn centroid(&self) -> Vec3 {
+        self.b.center()
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -256,16 +274,11 @@ struct Bin {
     count: usize,
 }
 
-impl Ctx<'_> {
+impl Ctx {
     /// Builds the subtree over `prims`, which start at index `offset` of the final order.
-    fn build(&self, prims: &mut [u32], offset: usize, depth: usize) -> Tmp {
+    fn build(&self, prims: &mut [Prim], offset: usize, depth: usize) -> Tmp {
         let n = prims.len();
-        let mut bounds = Aabb::EMPTY;
-        let mut cb = Aabb::EMPTY;
-        for &p in prims.iter() {
-            bounds = bounds.union(&self.boxes[p as usize]);
-            cb.extend(self.centroids[p as usize]);
-        }
+        let (bounds, cb) = bounds_of(prims);
         let leaf = || Tmp::Leaf { bounds, first: offset as u32, count: n as u32 };
         let p = self.params;
         if n <= 1 {
@@ -279,7 +292,7 @@ impl Ctx<'_> {
                     }
                     let (lo, ext) = (cb.min[axis], cb.extent()[axis]);
                     let k = BINS as f32 / ext;
-                    let m = partition(prims, |q| bin_of(self.centroids[q as usize][axis], lo, k) < bin);
+                    let m = partition(prims, |q| bin_of(q.centroid()[axis], lo, k) < bin);
                     if m == 0 || m == n {
                         n / 2
                     } else {
@@ -301,8 +314,7 @@ impl Ctx<'_> {
             } else {
                 2
             };
-            let c = self.centroids;
-            prims.select_nth_unstable_by(n / 2, |a, b| c[*a as usize][axis].total_cmp(&c[*b as usize][axis]));
+            prims.select_nth_unstable_by(n / 2, |a, b| a.centroid()[axis].total_cmp(&b.centroid()[axis]));
             n / 2
         };
         let (l, r) = prims.split_at_mut(mid);
@@ -316,20 +328,14 @@ impl Ctx<'_> {
 
     /// The best SAH split: (cost, axis, first bin of the right side), or `None` when all
     /// centroids coincide.
-    fn sah_split(&self, prims: &[u32], bounds: &Aabb, cb: &Aabb) -> Option<(f32, usize, usize)> {
+    fn sah_split(&self, prims: &[Prim], bounds: &Aabb, cb: &Aabb) -> Option<(f32, usize, usize)> {
         let ext = cb.extent();
         let area = bounds.surface_area().max(f32::MIN_POSITIVE);
         let mut best: Option<(f32, usize, usize)> = None;
-        for axis in 0..3 {
+        let all = bin_all(prims, cb);
+        for (axis, bins) in all.iter().enumerate() {
             if !(ext[axis] > 0.0) {
                 continue;
-            }
-            let (lo, k) = (cb.min[axis], BINS as f32 / ext[axis]);
-            let mut bins = [Bin { bounds: Aabb::EMPTY, count: 0 }; BINS];
-            for &p in prims {
-                let b = &mut bins[bin_of(self.centroids[p as usize][axis], lo, k)];
-                b.bounds = b.bounds.union(&self.boxes[p as usize]);
-                b.count += 1;
             }
             // Right-to-left sweep: areas and counts of bins[i..].
             let mut right = [(0.0f32, 0usize); BINS];
@@ -362,6 +368,64 @@ impl Ctx<'_> {
     }
 }
 
+/// The primitives' bins on the three axes (those of zero centroid extent left empty), in one
+/// pass, on several threads for many primitives: the bins' boxes are unions and their counts
+/// sums, so any split of the work gives the same bins.
+fn bin_all(prims: &[Prim], cb: &Aabb) -> [[Bin; BINS]; 3] {
+    use rayon::prelude::*;
+    let ext = cb.extent();
+    let scale: [f32; 3] = std::array::from_fn(|a| if ext[a] > 0.0 { BINS as f32 / ext[a] } else { 0.0 });
+    let blank = || [[Bin { bounds: Aabb::EMPTY, count: 0 }; BINS]; 3];
+    let fill = |mut bins: [[Bin; BINS]; 3], chunk: &[Prim]| {
+        for p in chunk {
+            let c = p.centroid();
+            for a in 0..3 {
+                if scale[a] > 0.0 {
+                    let b = &mut bins[a][bin_of(c[a], cb.min[a], scale[a])];
+                    b.bounds = b.bounds.union(&p.b);
+                    b.count += 1;
+                }
+            }
+        }
+        bins
+    };
+    let merge = |mut x: [[Bin; BINS]; 3], y: [[Bin; BINS]; 3]| {
+        for (xa, ya) in x.iter_mut().zip(&y) {
+            for (xb, yb) in xa.iter_mut().zip(ya) {
+                xb.bounds = xb.bounds.union(&yb.bounds);
+                xb.count += yb.count;
+            }
+        }
+        x
+    };
+    if prims.len() > 4 * PARALLEL_MIN {
+        prims.par_chunks(PARALLEL_MIN).fold(blank, fill).reduce(blank, merge)
+    } else {
+        fill(blank(), prims)
+    }
+}
+
+/// The bounds of the primitives' boxes and of their centroids, on several threads for many.
+fn bounds_of(prims: &[Prim]) -> (Aabb, Aabb) {
+    use rayon::prelude::*;
+    let one = |(mut b, mut c): (Aabb, Aabb), chunk: &[Prim]| {
+        for p in chunk {
+            b = b.union(&p.b);
+            c.extend(p.centroid());
+        }
+        (b, c)
+    };
+    let empty = || (Aabb::EMPTY, Aabb::EMPTY);
+    if prims.len() > 4 * PARALLEL_MIN {
+        prims
+            .par_chunks(PARALLEL_MIN)
+            .fold(empty, one)
+            .reduce(empty, |x, y| (x.0.union(&y.0), x.1.union(&y.1)))
+    } else {
+        one(empty(), prims)
+    }
+}
+
 #[inline]
 fn bin_of(c: f32, lo: f32, k: f32) -> usize {
     let b = ((c - lo) * k) as isize;
@@ -369,10 +433,10 @@ fn bin_of(c: f32, lo: f32, k: f32) -> usize {
 }
 
 /// Moves the items for which `left` holds to the front; returns how many there are.
-fn partition(items: &mut [u32], left: impl Fn(u32) -> bool) -> usize {
+fn partition<T>(items: &mut [T], left: impl Fn(&T) -> bool) -> usize {
     let mut m = 0;
     for i in 0..items.len() {
-        if left(items[i]) {
+        if left(&items[i]) {
             items.swap(i, m);
             m += 1;
         }

@@ -317,29 +317,20 @@ pub(super) unsafe fn make_packet<L: PacketLane>(
 /// row of eight or sixteen pixels is not.
 pub const NARROW: f32 = 2e-3;
 
-/// Whether every active ray's direction lies within [`NARROW`] of the first one's on every
-/// axis, relative to the first direction's largest component, and their origins are one or
-/// their beam narrows towards its far end: the origins within that share too, and the far ends
-/// (`o + d`) closer together than the origins. Shadow rays towards a point light (their
-/// direction the way to the light, so their far ends meet) pass; a pixel's camera samples
-/// (one origin) pass; parallel shadow rays towards a directional light from spread origins do
-/// not: their beam is as wide all the way as at its start, and the frustum alone would enter
-/// every node across it (an island's sun shadows, 16 spp: sixty times the per-ray time).
+/// Whether every active ray's direction, and its origin, lies within [`NARROW`] of the first
+/// one's on every axis, relative to the first direction's largest component (for shadow rays,
+/// whose direction is the way to the light, the origins within that share of the distance).
 /// `first` is the first active ray's origin and direction.
 #[inline(always)]
 unsafe fn narrow<L: PacketLane>(r: &Rays<L>, first: [[f32; 3]; 2], active: u32) -> bool {
-    let (mut ospread, mut dspread, mut espread) = (L::splat(0.0), L::splat(0.0), L::splat(0.0));
+    let mut spread = L::splat(0.0);
     let mut size = 0f32;
     for (a, (&o, &d)) in first[0].iter().zip(&first[1]).enumerate() {
-        ospread = ospread.max(r.o[a].sub(L::splat(o)).abs());
-        dspread = dspread.max(r.d[a].sub(L::splat(d)).abs());
-        espread = espread.max(r.o[a].add(r.d[a]).sub(L::splat(o + d)).abs());
+        spread = spread.max(r.o[a].sub(L::splat(o)).abs());
+        spread = spread.max(r.d[a].sub(L::splat(d)).abs());
         size = size.max(d.abs());
     }
-    let (os, ds) = (ospread.max_in(active), dspread.max_in(active));
-    ds <= NARROW * size
-        && (os == 0.0
-            || (os <= NARROW * size && espread.max_in(active) <= 0.5 * os.max(1e-2 * NARROW * size)))
+    spread.max_in(active) <= NARROW * size
 }
 
 /// The rays of `active` as one [`Frustum`], if on each axis they share the sign of their
@@ -811,7 +802,8 @@ pub fn packet_size(scene: &Scene) -> usize {
 /// Closest hits (or with `ANY`, whether anything is hit) for up to [`packet_size`] rays at
 /// once, through the instance BVH and the 8-wide mesh BVHs: eight or fewer as one AVX2 packet,
 /// nine to sixteen as one AVX-512 packet or two AVX2 halves. `None` when this scene or processor has no packet
-/// path for that many rays (then trace ray by ray).
+/// path for that many rays, or the rays are parallel from spread origins
+/// ([`PacketRays::apart_and_parallel`]): then trace them ray by ray.
 #[inline]
 pub fn trace_packet<const ANY: bool>(
     scene: &Scene,
@@ -820,7 +812,7 @@ pub fn trace_packet<const ANY: bool>(
     tests: &mut u64,
 ) -> Option<()> {
     let ib = scene.instance_bvh.as_ref()?;
-    if rays.len > packet_size(scene) {
+    if rays.len > packet_size(scene) || rays.apart_and_parallel(NARROW) {
         return None;
     }
     if rays.len > PACKET && super::packet16::available() {

@@ -222,12 +222,10 @@ impl PacketRays {
 }
 
 impl PacketRays {
-    /// Whether the active rays walk the same nodes (a pixel's samples; its samples' shadow rays
-    /// towards one point light), by the packet traversal's rule (`packet::narrow`): every
-    /// direction within `within` of the first active ray's on every axis, relative to its
-    /// largest direction component, and the origins one, or within that share and with their
-    /// far ends (`o + d`) closer together than they are (a beam that narrows). True for a
-    /// packet of no active rays.
+    /// Whether every active ray's origin and direction lie within `within` of the first active
+    /// ray's on every axis, relative to that ray's largest direction component: the packets
+    /// whose rays walk the same nodes (a pixel's samples; its samples' shadow rays towards one
+    /// light). True for a packet of no active rays.
     pub fn is_narrow(&self, within: f32) -> bool {
         if self.active == 0 {
             return true;
@@ -235,16 +233,38 @@ impl PacketRays {
         let first = self.active.trailing_zeros() as usize;
         let size = (0..3).map(|a| self.d[a][first].abs()).fold(0.0, f32::max);
         let limit = within * size;
-        let (mut os, mut ds, mut es) = (0f32, 0f32, 0f32);
-        for k in (0..MAX_PACKET).filter(|k| self.active >> k & 1 != 0) {
-            for a in 0..3 {
-                let (o0, d0) = (self.o[a][first], self.d[a][first]);
-                os = os.max((self.o[a][k] - o0).abs());
-                ds = ds.max((self.d[a][k] - d0).abs());
-                es = es.max((self.o[a][k] + self.d[a][k] - (o0 + d0)).abs());
-            }
+        (0..MAX_PACKET).filter(|k| self.active >> k & 1 != 0).all(|k| {
+            (0..3).all(|a| {
+                (self.o[a][k] - self.o[a][first]).abs() <= limit
+                    && (self.d[a][k] - self.d[a][first]).abs() <= limit
+            })
+        })
+    }
+
+    /// Whether the active rays start apart (the first and last rays' origins differ), their
+    /// directions lie within `within` of each other (as [`PacketRays::is_narrow`] measures) and
+    /// their beam does not narrow towards its far ends (`o + d`): shadow rays towards a
+    /// directional light, parallel from spread origins. The packet traversal's frustum alone
+    /// would enter every node across such a beam all the way (an island's sun shadows: sixty
+    /// times the time of tracing them one by one), so they go ray by ray. Shadow rays towards a point light meet at it, and camera rays
+    /// share their origin: neither is refused.
+    pub fn apart_and_parallel(&self, within: f32) -> bool {
+        if self.active == 0 {
+            return false;
         }
-        ds <= limit && (os == 0.0 || (os <= limit && es <= 0.5 * os.max(1e-2 * limit)))
+        let (first, last) =
+            (self.active.trailing_zeros() as usize, 31 - self.active.leading_zeros() as usize);
+        // Judged by the first and the last ray alone: cheap enough for every packet, and
+        // neighbouring samples' rays are alike.
+        let (f, l) = (first, last);
+        let (mut os, mut ds, mut es, mut size) = (0f32, 0f32, 0f32, 0f32);
+        for a in 0..3 {
+            os = os.max((self.o[a][l] - self.o[a][f]).abs());
+            ds = ds.max((self.d[a][l] - self.d[a][f]).abs());
+            es = es.max((self.o[a][l] + self.d[a][l] - (self.o[a][f] + self.d[a][f])).abs());
+            size = size.max(self.d[a][f].abs());
+        }
+        os > 0.0 && ds <= within * size && es > 0.5 * os
     }
 
     /// Lanes 0 to 7 and lanes 8 to 15 as two packets of up to eight rays (the second's lanes
@@ -379,6 +399,27 @@ impl Default for PacketHits {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn sun_shadow_packets_go_ray_by_ray_and_point_light_and_camera_packets_do_not() {
+        use coray_geom::{Ray, Vec3};
+        let origins: Vec<Vec3> =
+            (0..16).map(|k| Vec3::new(k as f32 * 0.7, 0.1 * k as f32, -0.3 * k as f32)).collect();
+        // Towards a sun: one direction, as far as the scene reaches (the length varies a little).
+        let sun = Vec3::new(0.4, 1.0, 0.3).normalized();
+        let sun_rays: Vec<Ray> =
+            origins.iter().map(|&o| Ray::with_interval(o, sun * (12000.0 + o.x), 0.0, 1.0)).collect();
+        assert!(PacketRays::from_rays(&sun_rays).apart_and_parallel(2e-3));
+        // Towards a point light: the far ends meet.
+        let light = Vec3::new(300.0, 400.0, 200.0);
+        let point_rays: Vec<Ray> =
+            origins.iter().map(|&o| Ray::with_interval(o, light - o, 0.0, 1.0)).collect();
+        assert!(!PacketRays::from_rays(&point_rays).apart_and_parallel(2e-3));
+        // Camera rays: one origin.
+        let cam: Vec<Ray> =
+            (0..16).map(|k| Ray::new(Vec3::ZERO, Vec3::new(1e-4 * k as f32, 0.0, -1.0))).collect();
+        assert!(!PacketRays::from_rays(&cam).apart_and_parallel(2e-3));
+    }
     use super::*;
 
     fn eq(a: &PacketRays, b: &PacketRays) -> bool {
