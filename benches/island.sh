@@ -34,7 +34,7 @@ echo "files: $(du -sh "$dir" | cut -f1) in $dir"
     > out/island-render.log 2>&1
 echo "render: $(grep '^loaded' out/island-render.log)"
 echo "  $(grep '^rendered' out/island-render.log); peak $(peak out/island-render.log)"
-grep -A30 '^memory of the scene' out/island-render.log | grep -v '^peak resident'
+sed -n '/^memory of the scene/,/^per distinct/p' out/island-render.log
 "$coray" fbconv "$dir/render.hdfb" "$dir/island.png"
 if [ "$limit" = 1 ]; then
     cg=/sys/fs/cgroup/memory/coray-island
