@@ -21,6 +21,7 @@ while [ $# -gt 0 ]; do
     esac
 done
 dir=${dir:-out/island-$scale}
+mkdir -p out
 cargo build --release --locked -q -p coray
 coray=$PWD/target/release/coray
 echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores, $(free -g | awk '/Mem:/{print $2}') GiB"

@@ -134,7 +134,8 @@ impl Instance {
     }
 
     /// The placement (world from object), as the inverse of the rows kept: within rounding of
-    /// the transform the scene gave, for exporting the scene to other tracers.
+    /// the transform the scene gave, for exporting the scene to other tracers (the identity
+    /// where the rounded rows are singular, which only a placement near singular gives).
     pub fn world_from_object(&self) -> Transform {
         self.object_from_world.to_transform().inverse().unwrap_or(Transform::IDENTITY)
     }
@@ -316,13 +317,14 @@ fn place_table(
         .map(|r| r.clone().map(|i| parts.get(table.record(i).resource as usize).map_or(0, |p| p.len())).sum())
         .collect();
     let total: usize = per_block.iter().sum();
-    if (instances.len() + total) as u64 > u32::MAX as u64 {
+    // The instance BVH's leaves name instances in 31 bits.
+    const MAX_INSTANCES: usize = (1 << 31) - 1;
+    if instances.len() + total > MAX_INSTANCES {
         return Err(Error::in_file(
             table.path(),
             format!(
-                "{} instances in all; instance ids are 32-bit, at most {}",
-                instances.len() + total,
-                u32::MAX
+                "{} instances in all; a scene holds at most {MAX_INSTANCES} (the instance BVH names them in 31 bits)",
+                instances.len() + total
             ),
         ));
     }
@@ -372,13 +374,20 @@ fn place_table(
                     .inverse()
                     .ok_or_else(|| at("its transform cannot be inverted".into()))?;
                 for &(mesh, material) in list.iter() {
-                    *out.next().expect("counted") = Instance::place(
+                    let inst = Instance::place(
                         &meshes[mesh as usize],
                         mesh,
                         material,
                         world_from_object,
                         object_from_world,
                     );
+                    let finite = inst.object_from_world.rows.iter().flatten().all(|v| v.is_finite())
+                        && inst.world_bounds.min.is_finite()
+                        && inst.world_bounds.max.is_finite();
+                    if !finite {
+                        return Err(at("its transform or its inverse is beyond f32's range".into()));
+                    }
+                    *out.next().expect("counted") = inst;
                 }
             }
             Ok(())
@@ -948,6 +957,21 @@ impl Scene {
         }
         line("textures", self.textures.iter().map(|t| t.bytes()).sum(), false, Per::Scene);
         out
+    }
+
+    /// The binary tree of the instance BVH that the resumable walk ([`crate::walk`]) steps
+    /// through, built on first use (`None` without an instance BVH). A caller that walks on
+    /// several threads calls [`Scene::prepare_walk`] first.
+    pub fn instance_binary_bvh(&self) -> Option<&crate::bvh::Bvh> {
+        let ib = self.instance_bvh.as_ref()?;
+        Some(ib.binary(|| self.instances.iter().map(|i| i.world_bounds).collect()))
+    }
+
+    /// Builds what the resumable walk needs and the direct tracer does not (the instance BVH's
+    /// binary tree), on this thread: a walk that built it inside a thread pool's task would
+    /// wait on that pool (its build is parallel).
+    pub fn prepare_walk(&self) {
+        let _ = self.instance_binary_bvh();
     }
 
     /// Distinct triangles: each mesh's source triangles once, however often it is instanced.

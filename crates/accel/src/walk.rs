@@ -300,8 +300,7 @@ impl Walk {
                 }
                 SceneWalk::Bvh { after } => {
                     // The next instance box in (entry, instance) order within the cull limit.
-                    let ib = scene.instance_bvh.as_ref().expect("a walk by instance BVH has one");
-                    let binary = ib.binary(|| scene.instances.iter().map(|i| i.world_bounds).collect());
+                    let binary = scene.instance_binary_bvh().expect("a walk by instance BVH has one");
                     let boxes = |ii: u32| scene.instances[ii as usize].world_bounds;
                     let Some((t, ii)) = binary.next_along(&self.ray, boxes, *after, cull_limit(tmax)) else {
                         self.done = true;

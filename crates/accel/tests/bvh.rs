@@ -212,3 +212,25 @@ fn instance_walk_visits_exactly_the_boxes_a_ray_enters() {
         assert!(got.len() <= want.len() + 2, "{} visited, {} entered", got.len(), want.len());
     }
 }
+
+/// Large builds go parallel inside (binning, bounds, subtrees): the tree is the same on one
+/// thread and on several.
+#[test]
+fn a_large_build_is_the_same_tree_on_one_thread_and_on_four() {
+    let mut rng = Rng::lcg(31);
+    let bx: Vec<Aabb> = (0..300_000)
+        .map(|_| {
+            let p = rng.vec(-1000.0, 1000.0);
+            Aabb::new(p, p + rng.vec(0.01, 5.0))
+        })
+        .collect();
+    let build = |threads: usize, params: BuildParams| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| Bvh::build(&bx, params))
+    };
+    for params in [BuildParams::INSTANCES, BuildParams::TRIANGLES] {
+        let (one, four) = (build(1, params), build(4, params));
+        assert!(one == four, "the trees differ");
+        one.validate(&bx, params).unwrap();
+    }
+}

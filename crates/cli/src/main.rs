@@ -54,14 +54,15 @@ enum Cmd {
         /// triangles, 2 lights): four hulls (lumpy blobs), four conduits (torus-knot tubes) and
         /// four antenna fields (spiky terrains). `island`: a scene of the Moana Island's class
         /// (at --scale 1 about 24 M distinct triangles in ~300 meshes, ~10 M instances in a
-        /// binary instance table, ~190 G instanced triangles, a sun and a sky).
+        /// binary instance table, ~207 G instanced triangles, a sun and a sky).
         name: String,
         #[arg(short, long, default_value = "out")]
         output: PathBuf,
         /// Scales the triangle counts (1 = the thesis's sizes; dragons and colony).
         #[arg(long, default_value_t = 1.0)]
         detail: f32,
-        /// Scales the island (instances by F, meshes and their triangles by the square root of F).
+        /// Scales the island: the placements of each mesh by F, the mesh counts and their triangles
+        /// by the square root of F (so the instances by F^1.5).
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
         /// View size as WIDTHxHEIGHT (default 800x600).

@@ -69,6 +69,17 @@ fn bad_instance_tables_name_the_file_and_the_record() {
     bad[2].rows[0][3] = f32::NAN;
     write_instance_table(&table, &bad).unwrap();
     CORAY.fails(&render, "record 2: its transform has a value that is not finite");
+    // A scale too small for f32's inverse.
+    let mut bad = good.clone();
+    bad[0].rows = [[1e-39, 0.0, 0.0, 0.0], [0.0, 1e-39, 0.0, 0.0], [0.0, 0.0, 1e-39, 0.0]];
+    write_instance_table(&table, &bad).unwrap();
+    CORAY.fails(&render, "record 0: its transform or its inverse is beyond f32's range");
+    // Many records (converted in blocks on several threads): a bad one in a late block is the
+    // one named.
+    let mut many: Vec<InstanceRecord> = (0..150_000).map(|i| good[i % good.len()]).collect();
+    many[140_001].resource = 1000;
+    write_instance_table(&table, &many).unwrap();
+    CORAY.fails(&render, &format!("byte {}: record 140001: resource index 1000", 40 + 140_001 * 52));
     // Cut short: the header's count and the file's size disagree.
     let bytes = std::fs::read(&table).unwrap();
     std::fs::write(&table, &bytes[..bytes.len() - 10]).unwrap();

@@ -73,12 +73,6 @@ impl InstanceTable {
     /// Maps the table and checks its header, its size against the record count and the
     /// records' checksum; each mismatch is an error naming the file and the byte.
     pub fn open(path: &Path) -> Result<InstanceTable> {
-        if cfg!(target_endian = "big") {
-            return Err(Error::in_file(
-                path,
-                "instance tables are little-endian; this build runs on a big-endian machine",
-            ));
-        }
         let map = binary::map(
             path,
             &Header::new(
@@ -104,6 +98,9 @@ impl InstanceTable {
                 12,
                 format!("instance table flags {flags:#x}; version 1 has none (0)"),
             ));
+        }
+        if le32(b, 36) != 0 {
+            return Err(Error::at_byte(path, 36, "bytes 36 to 39 must be zero in version 1"));
         }
         let size = le32(b, 24);
         if size as usize != RECORD_BYTES {

@@ -1,14 +1,15 @@
 //! `coray gen island`: a scene of the Moana Island's class through the real pipeline. A
 //! terrain, a few hundred distinct plant and rock meshes ([`crate::island`]) converted by
-//! meshconv with their stored BVHs, and tens of millions of placements of them (random turns
+//! meshconv with their stored BVHs, and about ten million placements of them (random turns
 //! about the vertical and scales, standing on the ground) in a binary instance table
 //! ([`coray_formats::instances`]) that the scene file names.
 //!
 //! At `--scale 1`: about 24 million distinct triangles (terrain 2 M, four 2 M-triangle trees,
 //! sixteen large plants of 300 k, eighty of 50 k, a hundred and sixty small ones of 12 k, forty
-//! rocks) and about 10 million instances, some 190 billion instanced triangles. `--scale F`
-//! multiplies the instance counts by F and the mesh counts and triangle counts by the square
-//! root of F (CI renders one at 1e-4).
+//! rocks) and about 10 million placements (11 million mesh instances: meshes above 60 k
+//! triangles are several `.3ds` parts), some 207 billion instanced triangles. `--scale F`
+//! multiplies each mesh's placements by F and the mesh counts and triangle counts by the
+//! square root of F (the tests render one at 1e-3).
 
 use crate::island::{plant, rock, terrain, terrain_height, Rng};
 use crate::{material, write_and_convert, Generated, MeshSpec};

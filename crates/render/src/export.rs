@@ -9,7 +9,8 @@
 //! u32      reserved (0)
 //! M times: u32 vertex count V, u32 triangle count T, V x 3 f32 positions,
 //!          T x 3 u32 vertex indices, T x u32 source triangle ids
-//! I times: u32 mesh index, 12 f32 world-from-object (3 x 4, row-major)
+//! I times: u32 mesh index, 12 f32 world-from-object (3 x 4, row-major), the inverse of the
+//!          f32 object-from-world rows coray traces with (within rounding of the scene's own)
 //! ```
 //!
 //! Each source triangle appears once (the blob may hold copies per voxel); vertices with equal

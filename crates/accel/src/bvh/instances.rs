@@ -10,7 +10,7 @@ use coray_geom::{Aabb, Ray};
 pub struct InstanceBvh {
     pub tree: WideBvh<8>,
     /// The binary tree the wide one was collapsed from, which the resumable walk
-    /// ([`crate::walk`]) steps through: dropped after the build (it is twice the wide tree's
+    /// ([`crate::walk`]) steps through: dropped after the build (it is as large as the wide tree
     /// size) and built again, the same tree, the first time a walk asks for it.
     binary: std::sync::OnceLock<Bvh>,
     avx2: bool,

@@ -181,6 +181,9 @@ pub fn render(
     co: &mut dyn Coprocessor,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<(coray_formats::hdfb::FloatImage, DeferredStats), CoprocError> {
+    // The resumable walk's binary instance tree, built here before the passes' threads walk it
+    // (built lazily by the first walk inside them, it would wait on the pool it runs on).
+    scene.prepare_walk();
     if dopts.hold {
         hold_scene(scene, co);
     }
