@@ -187,12 +187,7 @@ fn validate_catches_broken_trees() {
 #[test]
 fn instance_walk_visits_exactly_the_boxes_a_ray_enters() {
     let mut rng = Rng::lcg(9);
-    let bx: Vec<Aabb> = (0..300)
-        .map(|_| {
-            let p = rng.vec(-10.0, 10.0);
-            Aabb::new(p, p + rng.vec(0.1, 3.0))
-        })
-        .collect();
+    let bx = random_boxes(&mut rng, 300, 10.0, (0.1, 3.0));
     let ib = InstanceBvh::build(&bx);
     ib.binary(|| bx.clone()).validate(&bx, BuildParams::INSTANCES).unwrap();
     for r in random_rays(&mut rng, 500) {
@@ -217,13 +212,7 @@ fn instance_walk_visits_exactly_the_boxes_a_ray_enters() {
 /// thread and on several.
 #[test]
 fn a_large_build_is_the_same_tree_on_one_thread_and_on_four() {
-    let mut rng = Rng::lcg(31);
-    let bx: Vec<Aabb> = (0..300_000)
-        .map(|_| {
-            let p = rng.vec(-1000.0, 1000.0);
-            Aabb::new(p, p + rng.vec(0.01, 5.0))
-        })
-        .collect();
+    let bx = random_boxes(&mut Rng::lcg(31), 300_000, 1000.0, (0.01, 5.0));
     let build = |threads: usize, params: BuildParams| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| Bvh::build(&bx, params))
@@ -233,4 +222,14 @@ fn a_large_build_is_the_same_tree_on_one_thread_and_on_four() {
         assert!(one == four, "the trees differ");
         one.validate(&bx, params).unwrap();
     }
+}
+
+/// `n` boxes with corners in `[-reach, reach]` and sides in `side`.
+fn random_boxes(rng: &mut Rng, n: usize, reach: f32, side: (f32, f32)) -> Vec<Aabb> {
+    (0..n)
+        .map(|_| {
+            let p = rng.vec(-reach, reach);
+            Aabb::new(p, p + rng.vec(side.0, side.1))
+        })
+        .collect()
 }

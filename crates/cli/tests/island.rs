@@ -48,7 +48,7 @@ fn island_renders_alike_with_rebuilt_structures_grids_and_the_deferred_tracer() 
 #[test]
 fn bad_instance_tables_name_the_file_and_the_record() {
     let g = CORAY.gen("island", &["--scale", "1e-4", "--size", "16x12", "--multisample", "0"]);
-    let (d, table) = (g.dir(), g.dir().join("island.instances"));
+    let table = g.dir().join("island.instances");
     let t = InstanceTable::open(&table).unwrap();
     let good: Vec<InstanceRecord> = (0..t.len()).map(|i| t.record(i)).collect();
     drop(t);
@@ -88,5 +88,4 @@ fn bad_instance_tables_name_the_file_and_the_record() {
     let text = std::fs::read_to_string(&g.scene).unwrap();
     std::fs::write(&g.scene, text.replace("<scene version=\"3\">", "<scene version=\"2\">")).unwrap();
     CORAY.fails(&render, "<instances> needs <scene version=\"3\">");
-    let _ = d;
 }

@@ -12,14 +12,11 @@
 //! square root of F (the tests render one at 1e-3).
 
 use crate::island::{plant, rock, terrain, terrain_height, Rng};
-use crate::{material, write_and_convert, Generated, MeshSpec};
+use crate::{chain, material, rot, tr, write_and_convert, write_scene_and_view, Generated, MeshSpec};
 use anyhow::{bail, Context, Result};
 use coray_formats::instances::{InstanceRecord, InstanceTableWriter};
-use coray_formats::scene::{
-    write_scene, InstanceDef, InstanceTableDef, LightDef, LightKind, ResourceDef, SceneDef,
-};
-use coray_formats::view::{write_view, ViewDef};
-use coray_formats::{TransformChain, TransformOp};
+use coray_formats::scene::{InstanceDef, InstanceTableDef, LightDef, LightKind, ResourceDef, SceneDef};
+use coray_formats::TransformChain;
 use coray_geom::Vec3;
 use rayon::prelude::*;
 use std::path::Path;
@@ -144,25 +141,9 @@ pub fn generate_island(dir: &Path, scale: f64, view: Option<(u32, u32, u32)>) ->
             specular: Vec3::ZERO,
         },
     ];
-    let scene = dir.join("island.scene");
-    write_scene(&scene, &def)?;
-    let (width, height, multisample) = view.unwrap_or((800, 600, 2));
-    let v = ViewDef {
-        width,
-        height,
-        fov: 60.0,
-        near: 1.0,
-        multisample,
-        // From above the southern shore (+z), looking north and 14 degrees down.
-        camera: TransformChain::new(vec![
-            TransformOp::Translate(Vec3::new(0.0, -0.085 * SIZE, -0.42 * SIZE)),
-            TransformOp::Rotate { axis: Vec3::new(1.0, 0.0, 0.0), degrees: 14.0 },
-        ]),
-        output: Some("island.hdfb".into()),
-        output_path: None,
-    };
-    let view = dir.join("island.view");
-    write_view(&view, &v)?;
+    // From above the southern shore (+z), looking north and 14 degrees down.
+    let camera = chain(vec![tr(0.0, -0.085 * SIZE, -0.42 * SIZE), rot(1.0, 0.0, 0.0, 14.0)]);
+    let (scene, view) = write_scene_and_view(dir, "island", &def, view, (60.0, 1.0), camera)?;
     let triangles = objects.iter().map(|o| o.1).sum();
     Ok(Generated { scene, view, triangles, meshes: objects.len(), instances: records as usize + 1 })
 }

@@ -381,20 +381,35 @@ pub fn generate(name: &str, dir: &Path, detail: f32, view: Option<(u32, u32, u32
         }
     }
     def.lights = lights;
+    let camera = chain(vec![rot(1.0, 0.0, 0.0, 18.0), tr(0.0, 0.0, cam_z)]);
+    let (scene, view) = write_scene_and_view(dir, name, &def, view, (70.0, 4.0), camera)?;
+    Ok(Generated { scene, view, triangles, meshes: n, instances: n * per_mesh })
+}
+
+/// Writes `DIR/NAME.scene` and its view `DIR/NAME.view` (its size and multisampling `view`, by
+/// default 800x600 at 16 spp; `fov` and `near` in `lens`), which renders to `NAME.hdfb`.
+fn write_scene_and_view(
+    dir: &Path,
+    name: &str,
+    def: &SceneDef,
+    view: Option<(u32, u32, u32)>,
+    (fov, near): (f32, f32),
+    camera: TransformChain,
+) -> Result<(std::path::PathBuf, std::path::PathBuf)> {
     let scene = dir.join(format!("{name}.scene"));
-    write_scene(&scene, &def)?;
+    write_scene(&scene, def)?;
     let (width, height, multisample) = view.unwrap_or((800, 600, 2));
     let v = ViewDef {
         width,
         height,
-        fov: 70.0,
-        near: 4.0,
+        fov,
+        near,
         multisample,
-        camera: chain(vec![rot(1.0, 0.0, 0.0, 18.0), tr(0.0, 0.0, cam_z)]),
+        camera,
         output: Some(format!("{name}.hdfb")),
         output_path: None,
     };
     let view = dir.join(format!("{name}.view"));
     write_view(&view, &v)?;
-    Ok(Generated { scene, view, triangles, meshes: n, instances: n * per_mesh })
+    Ok((scene, view))
 }

@@ -252,8 +252,7 @@ impl PacketRays {
         if self.active == 0 {
             return false;
         }
-        let (first, last) =
-            (self.active.trailing_zeros() as usize, 31 - self.active.leading_zeros() as usize);
+        let (first, last) = (self.active.trailing_zeros() as usize, self.active.ilog2() as usize);
         // Judged by the first and the last ray alone: cheap enough for every packet, and
         // neighbouring samples' rays are alike.
         let (f, l) = (first, last);
