@@ -5,7 +5,11 @@
 //! which triangles, voxels, treelets or instances are visited, nor on a triangle being tested
 //! twice. That is why the direct tracer, the deferred tracer and every exact backend give the
 //! same image bit for bit. The SIMD leaf tests apply the same order lane by lane, and the GPU's
-//! shaders restate it in WGSL (crates/gpu, checked against these tracers by its tests).
+//! shaders restate it in WGSL (crates/gpu, checked against these tracers by its tests). One
+//! exception: hits that Moller-Trumbore accepts through rounding outside their triangle's box
+//! (far away, grazing) count in the BVH tracers only from boxes that begin within them
+//! (`bvh::wide::counts`, which makes single rays and packets agree), and as any other hit in
+//! the grids and batches, so on such rays alone the structures may differ.
 
 use coray_geom::Ray;
 

@@ -36,3 +36,13 @@ pub use scene::{
     Accel, ArrayMesh, Instance, MemoryLine, Mesh, Per, Scene, SceneGrid, Tier, TraceCtx, TraceStats, PRIMARY,
     SHADOW,
 };
+
+/// Hands the heap memory freed so far (a builder's scratch space) back to the OS, so that what
+/// follows does not sit on top of it (glibc keeps freed small blocks for reuse otherwise).
+pub fn release_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free heap pages to the kernel.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}

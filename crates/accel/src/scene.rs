@@ -498,6 +498,7 @@ impl Mesh {
         &self,
         unit: Unit,
         ray: &Ray,
+        near: f32,
         ctx: &mut TraceCtx,
     ) -> Option<(f32, f32, f32, u32)> {
         let c0 = if ctx.profile { clock::ticks() } else { 0 };
@@ -509,8 +510,9 @@ impl Mesh {
         match unit {
             Unit::Mesh => {
                 let bvh = self.bvh.as_ref().expect("a mesh walked whole has a BVH");
-                best =
-                    bvh.intersect::<ANY>(ray, &mut ctx.stats[class].tests).map(|(h, stored, _)| (h, stored));
+                best = bvh
+                    .intersect_in::<ANY>(ray, near, &mut ctx.stats[class].tests)
+                    .map(|(h, stored, _)| (h, stored));
             }
             Unit::Voxel(vi) => {
                 let cell = self.cells[vi as usize];
@@ -820,8 +822,8 @@ impl Scene {
             Tier::Bvh => {
                 self.grid = None;
                 if self.instance_bvh.is_none() {
-                    let boxes: Vec<Aabb> = self.instances.iter().map(|i| i.world_bounds).collect();
-                    self.instance_bvh = Some(InstanceBvh::build(&boxes));
+                    let inst = &self.instances;
+                    self.instance_bvh = Some(InstanceBvh::build_with(inst.len(), |i| inst[i].world_bounds));
                 }
             }
         }
@@ -964,7 +966,7 @@ impl Scene {
     /// several threads calls [`Scene::prepare_walk`] first.
     pub fn instance_binary_bvh(&self) -> Option<&crate::bvh::Bvh> {
         let ib = self.instance_bvh.as_ref()?;
-        Some(ib.binary(|| self.instances.iter().map(|i| i.world_bounds).collect()))
+        Some(ib.binary(self.instances.len(), |i| self.instances[i].world_bounds))
     }
 
     /// Builds what the resumable walk needs and the direct tracer does not (the instance BVH's
@@ -1130,7 +1132,8 @@ impl Scene {
                 }
             };
             let r = Ray { tmax: walk.tmax(), ..mray };
-            let hit = self.meshes[req.mesh as usize].intersect_unit::<ANY>(req.unit, &r, ctx);
+            let hit =
+                self.meshes[req.mesh as usize].intersect_unit::<ANY>(req.unit, &r, f32::NEG_INFINITY, ctx);
             walk.offer(self, ANY, hit);
         }
         let st = &mut ctx.stats[ctx.class];
@@ -1143,7 +1146,14 @@ impl Scene {
     /// The closest (or first) hit of a world-space ray inside instance `ii` (the instance BVH's
     /// leaves): the walk of that instance's mesh alone.
     #[inline]
-    fn hit_instance<const ANY: bool>(&self, ii: u32, world_ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
+    /// `near`: where the ray enters the instance's box ([`crate::bvh::wide::counts`]).
+    fn hit_instance<const ANY: bool>(
+        &self,
+        ii: u32,
+        near: f32,
+        world_ray: &Ray,
+        ctx: &mut TraceCtx,
+    ) -> Option<Hit> {
         ctx.stats[ctx.class].instance_visits += 1;
         let inst = &self.instances[ii as usize];
         let mesh = &self.meshes[inst.mesh as usize];
@@ -1151,7 +1161,7 @@ impl Scene {
             // Behind its BVH a mesh's walk is one stop (`Unit::Mesh`): answered here at once,
             // without a walk's state (the default structures' hot path).
             let r = inst.object_from_world.apply_ray(world_ray);
-            return mesh.intersect_unit::<ANY>(Unit::Mesh, &r, ctx).map(|h| mesh.hit(ii, h));
+            return mesh.intersect_unit::<ANY>(Unit::Mesh, &r, near, ctx).map(|h| mesh.hit(ii, h));
         }
         self.walk::<ANY>(Walk::in_instance(self, *world_ray, ii, Driver::Direct), ctx)
     }
@@ -1159,8 +1169,8 @@ impl Scene {
     /// The scene tier through the instance BVH.
     fn trace_bvh<const ANY: bool>(&self, ib: &InstanceBvh, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
         let mut best: Option<Hit> = None;
-        ib.walk(ray, ray.tmax, |ii, tmax| {
-            if let Some(hit) = self.hit_instance::<ANY>(ii, &Ray { tmax: *tmax, ..*ray }, ctx) {
+        ib.walk(ray, ray.tmax, |ii, near, tmax| {
+            if let Some(hit) = self.hit_instance::<ANY>(ii, near, &Ray { tmax: *tmax, ..*ray }, ctx) {
                 if ANY {
                     best = Some(hit);
                     return true;

@@ -189,10 +189,10 @@ fn instance_walk_visits_exactly_the_boxes_a_ray_enters() {
     let mut rng = Rng::lcg(9);
     let bx = random_boxes(&mut rng, 300, 10.0, (0.1, 3.0));
     let ib = InstanceBvh::build(&bx);
-    ib.binary(|| bx.clone()).validate(&bx, BuildParams::INSTANCES).unwrap();
+    ib.binary(bx.len(), |i| bx[i]).validate(&bx, BuildParams::INSTANCES).unwrap();
     for r in random_rays(&mut rng, 500) {
         let mut got = Vec::new();
-        ib.walk(&r, r.tmax, |i, _| {
+        ib.walk(&r, r.tmax, |i, _, _| {
             got.push(i);
             false
         });

@@ -334,3 +334,71 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
     assert!(ctx.stats[0].tests <= 2, "{} tests for 2 triangles", ctx.stats[0].tests);
     assert_eq!(ctx.stats[0].instance_visits, 1);
 }
+
+/// Tiny triangles seen from far away, as the island's leaves are: Moller-Trumbore's rounding
+/// grows with the distance to the origin, so it accepts some hits whose exact point lies outside
+/// the triangle's box, which one traversal meets and another does not (a packet's rays visit
+/// the boxes of their neighbours). Only the hits that count from the boxes they were met in
+/// (`bvh::wide::counts`) count, so packets of pixel samples, rows of pixels and rays alone
+/// agree bit for bit, and occlusion with the closest hit.
+#[test]
+fn far_tiny_triangles_agree_in_packets_and_alone() {
+    let mut rng = Rng::lcg(23);
+    let mut positions = Vec::new();
+    let mut triangles = Vec::new();
+    for _ in 0..20000 {
+        let c = rng.vec(-0.5, 0.5);
+        let k = positions.len() as u32;
+        for _ in 0..3 {
+            positions.push(c + rng.vec(-0.03, 0.03));
+        }
+        triangles.push([k, k + 1, k + 2]);
+    }
+    let mesh = coray_accel::scene::ArrayMesh { positions: &positions, triangles: &triangles };
+    let instances: Vec<(u32, coray_geom::Transform)> =
+        (0..4).map(|i| (0, coray_geom::Transform::translate(Vec3::new(i as f32 * 1.2, 0.0, 0.0)))).collect();
+    let scene = Scene::from_arrays(Path::new("far"), &[mesh], &instances, Vec::new(), Accel::BVHS).unwrap();
+    let mut ctx = TraceCtx::new(&scene);
+    let (mut differ, mut groups, mut hits) = (0u32, 0, 0);
+    for g in 0..400 {
+        let o = Vec3::new(1.8, 0.0, 0.0) + rng.vec(-1.0, 1.0).normalized() * 20000.0;
+        let aim = Vec3::new(rng.range(-0.4, 4.0), rng.range(-0.4, 0.4), rng.range(-0.4, 0.4));
+        let (fwd, side) = ((aim - o).normalized(), Vec3::new(0.0, 0.0, 1.0));
+        // A pixel's 4 x 4 samples (1e-5 radians apart), or a row of 16 pixels (1e-4).
+        let step = if g % 2 == 0 { 1e-5 } else { 1e-4 };
+        let up = fwd.cross(side).normalized();
+        let side = up.cross(fwd);
+        let rays: Vec<Ray> = (0..16)
+            .map(|k| {
+                let (x, y) = if g % 2 == 0 { (k % 4, k / 4) } else { (k, 0) };
+                Ray::new(o, fwd + side * (x as f32 * step) + up * (y as f32 * step))
+            })
+            .collect();
+        for group in [&rays[..], &rays[..8]] {
+            let (mut got, mut occ) = ([None; 16], [None; 16]);
+            if !scene.intersect_packet(group, &mut got, &mut ctx) {
+                return; // No packet path on this processor.
+            }
+            assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
+            groups += 1;
+            for (k, r) in group.iter().enumerate() {
+                let want = scene.intersect(r, &mut ctx);
+                let key = |h: Option<coray_accel::Hit>| {
+                    h.map(|h| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.instance, h.prim))
+                };
+                differ += (key(got[k]) != key(want)) as u32;
+                hits += want.is_some() as u32;
+                assert_eq!(key(got[k]), key(want), "group {g} lane {k} of {}: {r:?}", group.len());
+                assert_eq!(occ[k].is_some(), want.is_some(), "group {g} lane {k}: occlusion");
+                assert_eq!(
+                    scene.occluded(r, &mut ctx),
+                    want.is_some(),
+                    "group {g} lane {k}: occlusion alone"
+                );
+            }
+        }
+    }
+    // Without the rule 14 of these rays differ between a packet and alone.
+    assert_eq!((differ, groups), (0, 800));
+    assert!(hits > 3000, "{hits} hits");
+}

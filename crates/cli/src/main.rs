@@ -774,7 +774,7 @@ fn trace_cmd(
     let rows = reader.header().rows;
     let t0 = Instant::now();
     let s = load_scene(scene, accel)?;
-    release_free_memory();
+    coray_accel::release_free_memory();
     let load = t0.elapsed().as_secs_f64();
     let mut out = if occlusion {
         NpyWriter::create(output, "|u1", &[rows])?
@@ -857,16 +857,6 @@ pub fn load_scene(path: &Path, accel: Accel) -> Result<Scene> {
         eprintln!("coray: warning: {w}");
     }
     Ok(s)
-}
-
-/// Hands the memory freed after loading (the BVH builders' scratch space) back to the OS, so
-/// that what follows does not sit on top of it.
-fn release_free_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: malloc_trim only returns free heap pages to the kernel.
-    unsafe {
-        libc::malloc_trim(0);
-    }
 }
 
 #[allow(clippy::too_many_arguments)]

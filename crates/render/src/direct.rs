@@ -53,9 +53,9 @@ pub struct RenderOutput {
 /// path ([`Scene::packet_size`]: both BVH tiers on an AVX2 or AVX-512 processor), the rays of
 /// each stage go through it in packets of neighbours (a pixel's samples, or neighbouring
 /// pixels; the shadow rays of neighbouring samples towards one light); the packets' hits are
-/// meant to be the one-ray hits bit for bit, so that the image is the same either way (tested
-/// on the dragons; on the island, 19 of 7.68 M closest hits still differ: docs/benchmarks.md). With `opts.profile`
-/// (which times each ray) or `!opts.packets`, every ray is traced alone.
+/// the one-ray hits bit for bit, so that the image is the same either way (tested on the
+/// dragons and the island). With `opts.profile` (which times each ray) or `!opts.packets`,
+/// every ray is traced alone.
 pub fn render(
     scene: &Scene,
     cam: &Camera,

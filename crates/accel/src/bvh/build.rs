@@ -73,22 +73,57 @@ pub struct Bvh {
     pub order: Vec<u32>,
 }
 
-enum Tmp {
-    Leaf { bounds: Aabb, first: u32, count: u32 },
-    Inner { bounds: Aabb, kids: Box<[Tmp; 2]> },
+/// A subtree being built: below [`PARALLEL_MIN`] primitives its nodes in [`emit`]'s order
+/// (`Seq`: its own node, and the nodes below it with child indices relative to `body`), above
+/// it two halves built on two threads (`Join`), put together once at the end (`emit`). The
+/// nodes of the tree are written once and copied once; a tree of boxed nodes took more time
+/// in the allocator, and three times the memory, than the build itself (ten million
+/// instances: a gigabyte).
+enum Part {
+    Seq { node: BvhNode, body: Vec<BvhNode> },
+    Join { bounds: Aabb, kids: Box<[Part; 2]> },
 }
 
-impl Tmp {
-    fn bounds(&self) -> Aabb {
-        match self {
-            Tmp::Leaf { bounds, .. } | Tmp::Inner { bounds, .. } => *bounds,
-        }
-    }
-
+impl Part {
     fn node_count(&self) -> usize {
         match self {
-            Tmp::Leaf { .. } => 1,
-            Tmp::Inner { kids, .. } => 1 + kids[0].node_count() + kids[1].node_count(),
+            Part::Seq { body, .. } => 1 + body.len(),
+            Part::Join { kids, .. } => 1 + kids[0].node_count() + kids[1].node_count(),
+        }
+    }
+}
+
+/// An interior node over `bounds` whose children are nodes `first` and `first + 1`.
+fn inner(bounds: &Aabb, first: usize) -> BvhNode {
+    BvhNode { min: bounds.min.to_array(), first: first as u32, max: bounds.max.to_array(), count: 0 }
+}
+
+/// Writes `part`'s node at `at` and the nodes below it at the end of `nodes`: the layout of a
+/// preorder walk in which each node's two children lie side by side (root first, then its
+/// children, then the first child's subtree, then the second's).
+fn emit(part: Part, at: usize, nodes: &mut Vec<BvhNode>) {
+    match part {
+        Part::Seq { mut node, body } => {
+            let base = nodes.len() as u32;
+            if !node.is_leaf() {
+                node.first += base;
+            }
+            nodes[at] = node;
+            nodes.extend(body.iter().map(|n| {
+                if n.is_leaf() {
+                    *n
+                } else {
+                    BvhNode { first: n.first + base, ..*n }
+                }
+            }));
+        }
+        Part::Join { bounds, kids } => {
+            let c = nodes.len();
+            nodes[at] = inner(&bounds, c);
+            nodes.extend([nodes[at]; 2]);
+            let [a, b] = *kids;
+            emit(a, c, nodes);
+            emit(b, c + 1, nodes);
         }
     }
 }
@@ -104,14 +139,23 @@ fn usable(b: &Aabb) -> bool {
 impl Bvh {
     /// Builds the tree over `boxes`.
     pub fn build(boxes: &[Aabb], params: BuildParams) -> Bvh {
+        Bvh::build_with(boxes.len(), |i| boxes[i], params)
+    }
+
+    /// Builds the tree over the `n` boxes `box_of(0..n)` (for boxes that live elsewhere, such
+    /// as in the instances: no copy of them all is made).
+    pub fn build_with(n: usize, box_of: impl Fn(usize) -> Aabb + Sync, params: BuildParams) -> Bvh {
+        use rayon::prelude::*;
         assert!(params.block >= 1 && params.max_leaf >= 1);
         // The primitives with their boxes, partitioned in place as the tree is built, so that
         // each pass reads them in order (indices into `boxes` would miss the cache at every
         // primitive: ten million instances took 40 s instead of a few).
-        let mut prims: Vec<Prim> = (0..boxes.len() as u32)
-            .filter(|&i| usable(&boxes[i as usize]))
-            .map(|i| Prim { b: boxes[i as usize], idx: i })
-            .collect();
+        let prim = |i: usize| Some(box_of(i)).filter(usable).map(|b| Prim { b, idx: i as u32 });
+        let mut prims: Vec<Prim> = if n > 4 * PARALLEL_MIN {
+            (0..n).into_par_iter().filter_map(prim).collect()
+        } else {
+            (0..n).filter_map(prim).collect()
+        };
         if prims.is_empty() {
             return Bvh::default();
         }
@@ -121,7 +165,12 @@ impl Bvh {
         drop(prims);
         let mut nodes = Vec::with_capacity(root.node_count());
         nodes.push(BvhNode { min: [0.0; 3], first: 0, max: [0.0; 3], count: 0 });
-        flatten(&root, 0, &mut nodes);
+        emit(root, 0, &mut nodes);
+        if n >= 1 << 20 {
+            // The subtrees' nodes, copied into `nodes` and freed: ten million instances' worth
+            // is 700 MB, which would otherwise stay held through what follows (the wide tree).
+            crate::release_free_memory();
+        }
         Bvh { nodes, order }
     }
 
@@ -275,20 +324,61 @@ struct Bin {
 }
 
 impl Ctx {
-    /// Builds the subtree over `prims`, which start at index `offset` of the final order.
-    fn build(&self, prims: &mut [Prim], offset: usize, depth: usize) -> Tmp {
+    /// Builds the subtree over `prims`, which start at index `offset` of the final order: on
+    /// two threads while it is large, then on one ([`Ctx::build_seq`]).
+    fn build(&self, prims: &mut [Prim], offset: usize, depth: usize) -> Part {
+        if prims.len() <= PARALLEL_MIN {
+            let mut body = Vec::new();
+            let node = self.build_seq(prims, offset, depth, &mut body);
+            return Part::Seq { node, body };
+        }
+        let (bounds, split) = self.split(prims, depth);
+        let Some(mid) = split else {
+            let leaf = BvhNode { first: offset as u32, count: prims.len() as u32, ..inner(&bounds, 0) };
+            return Part::Seq { node: leaf, body: Vec::new() };
+        };
+        let (l, r) = prims.split_at_mut(mid);
+        let (a, b) =
+            rayon::join(|| self.build(l, offset, depth + 1), || self.build(r, offset + mid, depth + 1));
+        Part::Join { bounds, kids: Box::new([a, b]) }
+    }
+
+    /// Builds the subtree over `prims` on this thread: returns its node and appends the nodes
+    /// below it to `nodes` (child indices into `nodes`), in [`emit`]'s order.
+    fn build_seq(
+        &self,
+        prims: &mut [Prim],
+        offset: usize,
+        depth: usize,
+        nodes: &mut Vec<BvhNode>,
+    ) -> BvhNode {
+        let (bounds, split) = self.split(prims, depth);
+        let Some(mid) = split else {
+            return BvhNode { first: offset as u32, count: prims.len() as u32, ..inner(&bounds, 0) };
+        };
+        let (l, r) = prims.split_at_mut(mid);
+        let c = nodes.len();
+        let node = inner(&bounds, c);
+        nodes.extend([node; 2]);
+        nodes[c] = self.build_seq(l, offset, depth + 1, nodes);
+        nodes[c + 1] = self.build_seq(r, offset + mid, depth + 1, nodes);
+        node
+    }
+
+    /// The bounds of `prims`' boxes, and where they split (`None`: they make a leaf), having
+    /// partitioned them so: by SAH down to [`SAH_DEPTH`], then by object median.
+    fn split(&self, prims: &mut [Prim], depth: usize) -> (Aabb, Option<usize>) {
         let n = prims.len();
         let (bounds, cb) = bounds_of(prims);
-        let leaf = || Tmp::Leaf { bounds, first: offset as u32, count: n as u32 };
         let p = self.params;
         if n <= 1 {
-            return leaf();
+            return (bounds, None);
         }
         let mid = if depth < SAH_DEPTH {
             match self.sah_split(prims, &bounds, &cb) {
                 Some((cost, axis, bin)) => {
                     if cost >= leaf_cost(n, p.block) && n <= p.max_leaf {
-                        return leaf();
+                        return (bounds, None);
                     }
                     let (lo, ext) = (cb.min[axis], cb.extent()[axis]);
                     let k = BINS as f32 / ext;
@@ -299,11 +389,11 @@ impl Ctx {
                         m
                     }
                 }
-                None if n <= p.max_leaf => return leaf(),
+                None if n <= p.max_leaf => return (bounds, None),
                 None => n / 2,
             }
         } else if n <= p.max_leaf {
-            return leaf();
+            return (bounds, None);
         } else {
             // Object median on the widest centroid axis.
             let e = cb.extent();
@@ -317,13 +407,7 @@ impl Ctx {
             prims.select_nth_unstable_by(n / 2, |a, b| a.centroid()[axis].total_cmp(&b.centroid()[axis]));
             n / 2
         };
-        let (l, r) = prims.split_at_mut(mid);
-        let (a, b) = if n > PARALLEL_MIN {
-            rayon::join(|| self.build(l, offset, depth + 1), || self.build(r, offset + mid, depth + 1))
-        } else {
-            (self.build(l, offset, depth + 1), self.build(r, offset + mid, depth + 1))
-        };
-        Tmp::Inner { bounds, kids: Box::new([a, b]) }
+        (bounds, Some(mid))
     }
 
     /// The best SAH split: (cost, axis, first bin of the right side), or `None` when all
@@ -442,21 +526,4 @@ fn partition<T>(items: &mut [T], left: impl Fn(&T) -> bool) -> usize {
         }
     }
     m
-}
-
-fn flatten(t: &Tmp, at: usize, nodes: &mut Vec<BvhNode>) {
-    let b = t.bounds();
-    let (min, max) = (b.min.to_array(), b.max.to_array());
-    match t {
-        Tmp::Leaf { first, count, .. } => nodes[at] = BvhNode { min, first: *first, max, count: *count },
-        Tmp::Inner { kids, .. } => {
-            let c = nodes.len();
-            nodes[at] = BvhNode { min, first: c as u32, max, count: 0 };
-            let blank = nodes[at];
-            nodes.push(blank);
-            nodes.push(blank);
-            flatten(&kids[0], c, nodes);
-            flatten(&kids[1], c + 1, nodes);
-        }
-    }
 }

@@ -296,11 +296,20 @@ impl MeshBvh {
                 },
             ),
         };
-        let blocks = Store::mapped(map, blocks_off as usize, b).ok_or_else(bad_map)?;
+        let blocks = Store::mapped(map.clone(), blocks_off as usize, b).ok_or_else(bad_map)?;
         let bvh = MeshBvh::assemble(w, nodes8, nodes4, blocks, triangles);
         bvh.validate().map_err(|e| Error::in_file(path, format!("the stored tree is inconsistent: {e}")))?;
         bvh.check_against(blob)
             .map_err(|e| Error::in_file(path, format!("the stored tree does not fit its blob: {e}")))?;
+        // The checks read every page of both files: out of this process's resident set again
+        // (they stay in the page cache), so that it holds what the rays touch, not the scene's
+        // files whole (1.5 GB of the island's peak).
+        #[cfg(unix)]
+        // SAFETY: a read-only shared mapping of a file nobody writes in place (files are
+        // replaced by renaming): MADV_DONTNEED discards no data, the next access reads the same
+        // bytes back.
+        let _ = unsafe { map.unchecked_advise(memmap2::UncheckedAdvice::DontNeed) };
+        blob.release_pages();
         Ok(bvh)
     }
 

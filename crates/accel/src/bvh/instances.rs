@@ -18,7 +18,12 @@ pub struct InstanceBvh {
 
 impl InstanceBvh {
     pub fn build(world_bounds: &[Aabb]) -> InstanceBvh {
-        let binary = Bvh::build(world_bounds, BuildParams::INSTANCES);
+        InstanceBvh::build_with(world_bounds.len(), |i| world_bounds[i])
+    }
+
+    /// The tree over the `n` boxes `world_bounds(0..n)`.
+    pub fn build_with(n: usize, world_bounds: impl Fn(usize) -> Aabb + Sync) -> InstanceBvh {
+        let binary = Bvh::build_with(n, world_bounds, BuildParams::INSTANCES);
         let tree = WideBvh::collapse(&binary, |first, count| {
             debug_assert_eq!(count, 1);
             binary.order[first as usize]
@@ -30,10 +35,10 @@ impl InstanceBvh {
         InstanceBvh { tree, binary: std::sync::OnceLock::new(), avx2 }
     }
 
-    /// The binary tree over the same boxes (`world_bounds` gives them again where it has to be
-    /// rebuilt).
-    pub fn binary(&self, world_bounds: impl FnOnce() -> Vec<Aabb>) -> &Bvh {
-        self.binary.get_or_init(|| Bvh::build(&world_bounds(), BuildParams::INSTANCES))
+    /// The binary tree over the same `n` boxes (`world_bounds` gives them again where it has to
+    /// be rebuilt).
+    pub fn binary(&self, n: usize, world_bounds: impl Fn(usize) -> Aabb + Sync) -> &Bvh {
+        self.binary.get_or_init(|| Bvh::build_with(n, world_bounds, BuildParams::INSTANCES))
     }
 
     /// Bytes held: the wide tree, and the binary one where a walk has built it.
@@ -44,9 +49,10 @@ impl InstanceBvh {
     }
 
     /// Walks the instances whose boxes the ray enters within `[ray.tmin, tmax]`, nearest box
-    /// first. `visit(instance, &mut tmax)` may lower `tmax` (a closer hit was found), which culls
-    /// boxes beyond it, and returns `true` to stop the walk.
-    pub fn walk(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, &mut f32) -> bool) {
+    /// first. `visit(instance, entry, &mut tmax)`, given where the ray enters the instance's
+    /// box, may lower `tmax` (a closer hit was found), which culls boxes beyond it, and returns
+    /// `true` to stop the walk.
+    pub fn walk(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, f32, &mut f32) -> bool) {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: `avx2` is only set where the processor has AVX2.
@@ -58,7 +64,7 @@ impl InstanceBvh {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-    unsafe fn walk_avx2(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, &mut f32) -> bool) {
+    unsafe fn walk_avx2(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, f32, &mut f32) -> bool) {
         let br = BoxRay::new(ray);
         walk_with(&self.tree, tmax, |node, t, tn| super::wide::box8_avx2!(&br, node, t, tn), visit)
     }
@@ -70,10 +76,10 @@ fn walk_with(
     tree: &WideBvh<8>,
     mut tmax: f32,
     boxes: impl FnMut(&WideNode<8>, f32, &mut [f32; 8]) -> u32,
-    mut visit: impl FnMut(u32, &mut f32) -> bool,
+    mut visit: impl FnMut(u32, f32, &mut f32) -> bool,
 ) {
-    walk(tree, false, cull_limit(tmax), boxes, |inst, cull| {
-        let stop = visit(inst, &mut tmax);
+    walk(tree, false, cull_limit(tmax), boxes, |inst, entry, cull| {
+        let stop = visit(inst, entry, &mut tmax);
         *cull = cull_limit(tmax);
         stop
     })

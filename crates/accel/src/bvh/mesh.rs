@@ -3,7 +3,7 @@
 
 use super::build::{BuildParams, Bvh};
 use super::store::{Plain, Store};
-use super::wide::{cull_limit, walk, BoxRay, WideBvh, WideNode};
+use super::wide::{counts, cull_limit, walk, BoxRay, WideBvh, WideNode};
 use coray_formats::blob::MeshBlob;
 #[cfg(target_arch = "x86_64")]
 use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
@@ -13,12 +13,13 @@ use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
 /// the portable and the AVX2 paths (a macro so that the box and leaf tests are written in, and
 /// compiled with, each caller's target features). Evaluates to `Option<(TriHit, stored, prim)>`.
 macro_rules! traverse {
-    ($tree:expr, $ray:expr, $any:expr, $tests:expr,
+    ($tree:expr, $ray:expr, $near:expr, $any:expr, $tests:expr,
      |$br:ident, $node:ident, $tmax:ident, $tn:ident| $boxes:expr,
      |$lr:ident, $lb:ident, $lh:ident| $leaf:expr, $blocks:expr) => {{
         let ray: &Ray = $ray;
         let blocks: &[TriBlock] = &$blocks;
         let tests: &mut u64 = $tests;
+        let near: f32 = $near;
         let br = BoxRay::new(ray);
         let mut r = *ray;
         let mut best: Option<(TriHit, u32, u32)> = None;
@@ -31,7 +32,9 @@ macro_rules! traverse {
                 let $br = &br;
                 $boxes
             },
-            |leaf, cull| {
+            |leaf, entry, cull| {
+                // The hits that count ([`counts`]) from this leaf's box and the instance's.
+                let entry = entry.max(near);
                 for b in &blocks[leaf_blocks(leaf)] {
                     *tests += LANES as u64;
                     let mut m = {
@@ -42,6 +45,9 @@ macro_rules! traverse {
                         let l = m.trailing_zeros() as usize;
                         m &= m - 1;
                         let h = hits[l];
+                        if !counts(h.t, entry) {
+                            continue;
+                        }
                         if $any {
                             best = Some((h, b.stored[l], b.prim[l]));
                             return true;
@@ -148,6 +154,10 @@ pub struct MeshBvh {
     pub triangles: u32,
     /// Whether this processor runs the AVX2 paths.
     avx2: bool,
+    /// The typical size of a leaf's box (the geometric mean of their largest extents;
+    /// infinite for a tree that is one leaf): a packet of rays whose beam is wider than this
+    /// where it meets the mesh parts ways inside it (`bvh::packet`).
+    pub leaf_size: f32,
 }
 
 /// One triangle handed to [`MeshBvh::build`].
@@ -280,7 +290,11 @@ impl MeshBvh {
         let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
-        MeshBvh { width, nodes8, nodes4, blocks, triangles, avx2 }
+        let leaf_size = match width {
+            Width::W8 => typical_leaf(&nodes8),
+            Width::W4 => typical_leaf(&nodes4),
+        };
+        MeshBvh { width, nodes8, nodes4, blocks, triangles, avx2, leaf_size }
     }
 
     /// Turns the AVX2 paths off (for tests of the portable paths) or on (where available).
@@ -329,18 +343,31 @@ impl MeshBvh {
         Ok(())
     }
 
-    /// Closest (or with `ANY`, first) hit of an object-space ray: the hit and the stored
-    /// triangle index. `tests` counts ray-triangle tests (lanes of the blocks visited).
+    /// Closest (or with `ANY`, first) hit of an object-space ray: the hit, the stored triangle
+    /// index and the source id. `tests` counts ray-triangle tests (lanes of the blocks visited).
     #[inline]
     pub fn intersect<const ANY: bool>(&self, ray: &Ray, tests: &mut u64) -> Option<(TriHit, u32, u32)> {
+        self.intersect_in::<ANY>(ray, f32::NEG_INFINITY, tests)
+    }
+
+    /// [`MeshBvh::intersect`] for the mesh of an instance whose box the world ray enters at
+    /// `near` (the instance BVH's entry distance): hits that do not count from that box
+    /// ([`super::wide::counts`]) are left out, as from the leaves' boxes.
+    #[inline]
+    pub fn intersect_in<const ANY: bool>(
+        &self,
+        ray: &Ray,
+        near: f32,
+        tests: &mut u64,
+    ) -> Option<(TriHit, u32, u32)> {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 && self.width == Width::W8 {
             // SAFETY: `avx2` is only set where the processor has AVX2.
-            return unsafe { self.intersect8_avx2::<ANY>(ray, tests) };
+            return unsafe { self.intersect8_avx2::<ANY>(ray, near, tests) };
         }
         match self.width {
-            Width::W8 => self.intersect_portable::<8, ANY>(&self.nodes8, ray, tests),
-            Width::W4 => self.intersect_portable::<4, ANY>(&self.nodes4, ray, tests),
+            Width::W8 => self.intersect_portable::<8, ANY>(&self.nodes8, ray, near, tests),
+            Width::W4 => self.intersect_portable::<4, ANY>(&self.nodes4, ray, near, tests),
         }
     }
 
@@ -348,6 +375,7 @@ impl MeshBvh {
         &self,
         tree: &WideBvh<W>,
         ray: &Ray,
+        near: f32,
         tests: &mut u64,
     ) -> Option<(TriHit, u32, u32)> {
         #[cfg(target_arch = "x86_64")]
@@ -357,6 +385,7 @@ impl MeshBvh {
         traverse!(
             tree,
             ray,
+            near,
             ANY,
             tests,
             |br, n, tmax, tn| box_portable::<W>(sse, br, n, tmax, tn),
@@ -370,18 +399,40 @@ impl MeshBvh {
     unsafe fn intersect8_avx2<const ANY: bool>(
         &self,
         ray: &Ray,
+        near: f32,
         tests: &mut u64,
     ) -> Option<(TriHit, u32, u32)> {
         let tree = &self.nodes8;
         traverse!(
             tree,
             ray,
+            near,
             ANY,
             tests,
             |br, n, tmax, tn| super::wide::box8_avx2!(br, n, tmax, tn),
             |r, b, hits| leaf_avx2(r, b, hits),
             self.blocks
         )
+    }
+}
+
+/// The geometric mean of the largest extents of the tree's leaf boxes (infinite without any).
+fn typical_leaf<const W: usize>(tree: &WideBvh<W>) -> f32 {
+    let (mut sum, mut n) = (0f64, 0u64);
+    for node in tree.nodes.iter() {
+        for k in 0..W {
+            let c = node.child[k];
+            if c != super::wide::EMPTY && c & super::wide::LEAF_BIT != 0 {
+                let e = (0..3).map(|a| node.b[2 * a + 1][k] - node.b[2 * a][k]).fold(0f32, f32::max);
+                sum += f64::from(e.max(1e-30)).ln();
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        f32::INFINITY
+    } else {
+        (sum / n as f64).exp() as f32
     }
 }
 

@@ -5,7 +5,10 @@
 //! enters it, so the rays share the node fetches, the decisions and the stack; each ray keeps
 //! its own interval and its own closest hit under the same total order as single-ray traversal
 //! ((t, instance, triangle)), and the leaf test is Moller-Trumbore's exact sequence of IEEE
-//! operations, so every ray gets the hit it gets alone, bit for bit.
+//! operations. An instance's mesh and a leaf's triangles meet only the rays that enter its box,
+//! each by the single ray's own box test, and a hit counts only from the boxes it was met in
+//! (`wide::counts`), as for a single ray: so every ray gets the hit it gets alone, bit for bit,
+//! whichever boxes its neighbours bring the packet through.
 //!
 //! A packet whose rays share their direction signs first tests each node as one frustum, eight
 //! children at once (`Frustum`, exact by monotonicity, over their origins' spread where they
@@ -24,9 +27,9 @@
 use super::lane::{M256x2, PacketLane};
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
 use super::soa::{PacketHits, PacketRays};
-use super::wide::{push_sorted, push_unsorted, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use super::wide::{Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::Scene;
-use coray_geom::mt::{moller_trumbore_in, PretestUv};
+use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
 use std::arch::x86_64::*;
 
 /// Rays per packet.
@@ -95,6 +98,31 @@ impl<L: PacketLane> Best<L> {
         self.found = L::or(self.found, m);
     }
 
+    /// The hit `(t, u, v)` on triangle `prim` (`stored`) of instance `inst` for ray `r` alone.
+    #[inline(always)]
+    pub unsafe fn set_lane(
+        &mut self,
+        r: usize,
+        (t, u, v): (f32, f32, f32),
+        inst: u32,
+        prim: u32,
+        stored: u32,
+    ) {
+        let si = L::splat_i;
+        let (t, u, v) = (L::splat(t), L::splat(u), L::splat(v));
+        self.set(L::mask(1 << r), t, u, v, si(inst as i32), si(prim as i32), si(stored as i32));
+    }
+
+    /// The hits so far lane by lane, for the tests that take the packet's rays one at a time.
+    #[inline(always)]
+    pub unsafe fn lanes(&self) -> BestLanes {
+        let mut b = BestLanes { t: [0.0; 16], inst: [0; 16], prim: [0; 16], found: L::bits(self.found) };
+        self.t.store(&mut b.t);
+        L::store_i(self.inst, &mut b.inst);
+        L::store_i(self.prim, &mut b.prim);
+        b
+    }
+
     /// Per ray, the distance beyond which a box is culled (`wide::cull_limit` of its `t`,
     /// lane by lane: t + |t| 1e-5).
     #[inline(always)]
@@ -111,6 +139,28 @@ impl<L: PacketLane> Best<L> {
         L::store_i(self.inst, &mut out.inst);
         L::store_i(self.prim, &mut out.prim);
         L::store_i(self.stored, &mut out.stored);
+    }
+}
+
+/// [`Best`] lane by lane ([`Best::lanes`]).
+pub(super) struct BestLanes {
+    pub t: [f32; 16],
+    inst: [u32; 16],
+    prim: [u32; 16],
+    found: u32,
+}
+
+impl BestLanes {
+    /// Whether a hit at `t` on triangle `prim` of instance `inst` comes before ray `r`'s best
+    /// under (t, instance, triangle), `Hit::precedes`; if so it becomes the best here.
+    #[inline(always)]
+    pub fn offer(&mut self, r: usize, t: f32, inst: u32, prim: u32) -> bool {
+        let wins = self.found >> r & 1 == 0 || (t, inst, prim) < (self.t[r], self.inst[r], self.prim[r]);
+        if wins {
+            (self.t[r], self.inst[r], self.prim[r]) = (t, inst, prim);
+            self.found |= 1 << r;
+        }
+        wins
     }
 }
 
@@ -177,8 +227,16 @@ pub(super) unsafe fn splat3<L: PacketLane>(x: &[[f32; LANES]; 3], l: usize) -> [
     [L::splat(x[0][l]), L::splat(x[1][l]), L::splat(x[2][l])]
 }
 
-/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit comes
-/// first under (t, instance, triangle). Returns the lanes that hit at all (for any-hit).
+/// Per lane, whether a hit at `t` counts from boxes entered at `entry` (`wide::counts`, the
+/// same operations).
+#[inline(always)]
+unsafe fn counts<L: PacketLane>(t: L, entry: L) -> L::Mask {
+    t.add(t.abs().mul(L::splat(1e-5))).ge(entry)
+}
+
+/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit counts
+/// from boxes entered at `entry` (`wide::counts`) and comes first under (t, instance,
+/// triangle). Returns the lanes whose hit counts at all (for any-hit).
 #[inline(always)]
 pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
     r: &Rays<L>,
@@ -187,6 +245,7 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
     inst: u32,
     best: &mut Best<L>,
     active: u32,
+    entry: L,
 ) -> u32 {
     // Moller-Trumbore (`coray_geom::mt`) in the packet's lanes: the operations of the
     // single-ray leaf, lane for lane.
@@ -195,6 +254,10 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
         return 0;
     };
     let hit = L::bits(c.ok) & active;
+    if hit == 0 {
+        return 0;
+    }
+    let hit = hit & L::bits(counts(c.t, entry));
     if hit == 0 {
         return 0;
     }
@@ -208,6 +271,86 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
         best.set(L::mask(rm), c.t, c.u, c.v, iv, pv, L::splat_i(b.stored[l] as i32));
     }
     hit
+}
+
+/// A block's corners and edges in AVX2 registers, for [`ray_vs_block`].
+pub(super) type BlockRegs = [[__m256; 3]; 3];
+
+/// The corners and edges of block `b`'s eight triangles.
+#[inline(always)]
+pub(super) unsafe fn block_regs(b: &TriBlock) -> BlockRegs {
+    let ld = |x: &[[f32; LANES]; 3]| {
+        [_mm256_loadu_ps(x[0].as_ptr()), _mm256_loadu_ps(x[1].as_ptr()), _mm256_loadu_ps(x[2].as_ptr())]
+    };
+    [ld(&b.a), ld(&b.e1), ld(&b.e2)]
+}
+
+/// Ray `r` of the packet alone against the triangles `tris` (a lane mask) of a block at once, as
+/// a single ray's leaf (the same operations, so the same values as [`tri_vs_packet`]'s), within
+/// its interval ending at `tmax`: the triangles whose hit counts from `entry`
+/// (`wide::counts`), with every lane's t, u and v.
+#[inline(always)]
+pub(super) unsafe fn ray_vs_block<L>(
+    pk: &Packet<L>,
+    r: usize,
+    tri: &BlockRegs,
+    tris: u32,
+    tmax: f32,
+    entry: f32,
+) -> (u32, [[f32; 8]; 3]) {
+    let s = _mm256_set1_ps;
+    let o = [s(pk.oa[0][r]), s(pk.oa[1][r]), s(pk.oa[2][r])];
+    let d = [s(pk.da[0][r]), s(pk.da[1][r]), s(pk.da[2][r])];
+    let mut tuv = [[0f32; 8]; 3];
+    let [a, e1, e2] = tri;
+    let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, a, e1, e2, s(pk.tmina[r]), s(tmax), tris)
+    else {
+        return (0, tuv);
+    };
+    let h = __m256::bits(c.ok) & tris;
+    if h == 0 {
+        return (0, tuv);
+    }
+    for (x, v) in tuv.iter_mut().zip([c.t, c.u, c.v]) {
+        _mm256_storeu_ps(x.as_mut_ptr(), v);
+    }
+    (h & __m256::bits(counts(c.t, s(entry))), tuv)
+}
+
+/// The triangles `tris` (a lane mask) of block `b` against each ray of `active`, which are few,
+/// for closest hits: each ray against the eight triangles at once ([`ray_vs_block`]), keeping
+/// per ray the hit that counts from `entry` and comes first under (t, instance, triangle).
+#[inline(always)]
+pub(super) unsafe fn block_closest_few<L: PacketLane>(
+    pk: &Packet<L>,
+    b: &TriBlock,
+    tris: u32,
+    inst: u32,
+    best: &mut Best<L>,
+    active: u32,
+    entry: L,
+) {
+    let tri = block_regs(b);
+    let mut en = [0f32; 16];
+    entry.store(&mut en);
+    let mut lanes = best.lanes();
+    let mut rays = active;
+    while rays != 0 {
+        let r = rays.trailing_zeros() as usize;
+        rays &= rays - 1;
+        let (mut h, [tt, uu, vv]) = ray_vs_block(pk, r, &tri, tris, lanes.t[r], en[r]);
+        let mut won = None;
+        while h != 0 {
+            let k = h.trailing_zeros() as usize;
+            h &= h - 1;
+            if lanes.offer(r, tt[k], inst, b.prim[k]) {
+                won = Some(k);
+            }
+        }
+        if let Some(k) = won {
+            best.set_lane(r, (tt[k], uu[k], vv[k]), inst, b.prim[k], b.stored[k]);
+        }
+    }
 }
 
 /// A packet whose rays share, on each axis, the sign of their direction, bounded as one frustum
@@ -442,6 +585,8 @@ pub(super) trait Lanes {
     unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Self::Packet;
     /// The rays, for the tests all widths share ([`tri_vs_packet`], [`packet_node`]).
     fn rays(pk: &Self::Packet) -> &Rays<Self::Lane>;
+    /// The whole packet (its rays lane by lane as well: [`block_closest_few`]).
+    fn full(pk: &Self::Packet) -> &Packet<Self::Lane>;
     /// Which children of `n` some active ray may enter before its cull limit (`cull` per ray,
     /// `limit` their largest: the traversal keeps both), and per child a distance no farther
     /// than the nearest entry of those rays (the stack orders by it and skips a popped child
@@ -471,8 +616,8 @@ pub(super) trait Lanes {
     ) -> u32;
     /// For occlusion: the triangles `tris` (a lane mask) of block `b` against the rays of
     /// `active`, which are few: each ray against the block's triangles at once, as a single ray
-    /// does. Records a hit for every ray that hits one (which one does not matter) and returns
-    /// those rays.
+    /// does. Records a hit for every ray that has one that counts from `entry`
+    /// (`wide::counts`; which one does not matter) and returns those rays.
     unsafe fn block_few(
         pk: &Self::Packet,
         b: &TriBlock,
@@ -480,6 +625,7 @@ pub(super) trait Lanes {
         inst: u32,
         best: &mut Best<Self::Lane>,
         active: u32,
+        entry: Self::Lane,
     ) -> u32;
 }
 
@@ -501,6 +647,11 @@ impl<L: PacketLane> Lanes for Avx2<L> {
     #[inline(always)]
     fn rays(pk: &Packet<L>) -> &Rays<L> {
         &pk.rays
+    }
+
+    #[inline(always)]
+    fn full(pk: &Packet<L>) -> &Packet<L> {
+        pk
     }
 
     #[inline(always)]
@@ -535,57 +686,122 @@ impl<L: PacketLane> Lanes for Avx2<L> {
         inst: u32,
         best: &mut Best<L>,
         active: u32,
+        entry: L,
     ) -> u32 {
         // A packet of AVX2 lanes is few rays already: triangle by triangle.
         let (mut hit, mut m) = (0, tris);
         while m != 0 {
-            hit |= tri_vs_packet(&pk.rays, b, m.trailing_zeros() as usize, inst, best, active & !hit);
+            hit |= tri_vs_packet(&pk.rays, b, m.trailing_zeros() as usize, inst, best, active & !hit, entry);
             m &= m - 1;
         }
         hit
     }
 }
 
-/// Where the walk goes from an interior node whose children `mask` (not empty) some ray
-/// enters: the nearest, with the others on the stack.
+/// A node on a packet walk's stack: the node, its entry distance (the nearest of the rays that
+/// may enter it, which orders the stack), and where it hangs (`from`).
+type Item = (u32, f32, u32);
+
+/// Where a node hangs: `parent << 3 | slot` in its tree's nodes, or [`ROOT`] for a tree that is
+/// one leaf. A leaf's rays test its box again from there, each alone (`leaf_rays`).
+const ROOT: u32 = u32::MAX;
+
+/// Where the walk goes from interior node `ni` (`node`) whose children `mask` (not empty) some
+/// ray enters: the nearest (with where it hangs), with the others on the stack.
 #[inline(always)]
-fn descend<const ANY: bool>(node: &WideNode<8>, mask: u32, dist: &[f32; 8], stack: &mut Stack) -> u32 {
-    if mask & (mask - 1) == 0 {
-        node.child[mask.trailing_zeros() as usize]
-    } else if ANY {
+fn descend<const ANY: bool>(
+    node: &WideNode<8>,
+    ni: u32,
+    mut mask: u32,
+    dist: &[f32; 8],
+    stack: &mut Stack<Item>,
+) -> (u32, u32) {
+    // Node indices below 2^29 (a tree of 2^29 8-wide nodes would take 120 GB).
+    debug_assert!(ni < (1 << 29) - 1);
+    let item = |k: usize| (node.child[k], dist[k], ni << 3 | k as u32);
+    if mask & (mask - 1) == 0 || ANY {
         // Any occluder will do: no order, and nothing popped is skipped for its distance (the
         // cull limits of the rays still looking do not change), so none was found.
-        push_unsorted(node, mask, &[f32::NEG_INFINITY; 8], stack)
-    } else {
-        push_sorted(node, mask, dist, stack)
+        let k = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        while mask != 0 {
+            let j = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            stack.push((node.child[j], f32::NEG_INFINITY, ni << 3 | j as u32));
+        }
+        return (node.child[k], ni << 3 | k as u32);
     }
+    // Farthest deepest (insertion sort, farthest first), as `wide::push_sorted`.
+    let mut items = [(0u32, 0f32, 0u32); 8];
+    let mut n = 0;
+    while mask != 0 {
+        let k = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        let it = item(k);
+        let mut j = n;
+        while j > 0 && items[j - 1].1 < it.1 {
+            items[j] = items[j - 1];
+            j -= 1;
+        }
+        items[j] = it;
+        n += 1;
+    }
+    for &it in &items[..n - 1] {
+        stack.push(it);
+    }
+    (items[n - 1].0, items[n - 1].2)
 }
 
-/// The next stacked node that begins within `limit`; `None` when the stack runs out.
+/// The next stacked node that begins within `limit`, with where it hangs; `None` when the
+/// stack runs out.
 #[inline(always)]
-fn pop_within(stack: &mut Stack, limit: f32) -> Option<u32> {
+fn pop_within(stack: &mut Stack<Item>, limit: f32) -> Option<(u32, u32)> {
     loop {
-        let (c, t) = stack.pop()?;
+        let (c, t, from) = stack.pop()?;
         if t <= limit {
-            return Some(c);
+            return Some((c, from));
         }
     }
 }
 
-/// Closest hits for the packet through one mesh's 8-wide BVH, in object space (occlusion takes
-/// `mesh_packet_any`).
+/// The rays of `active` that enter the box of the leaf (or instance) hanging at `from` in
+/// `nodes` before their cull limits, each by its own test (the single-ray test's operations,
+/// so the same answer), with their entry distances: the boxes a hit must count from
+/// (`wide::counts`). A frustum or the packet's other rays may have brought the walk here; only
+/// these rays meet what the box holds. A tree that is one leaf ([`ROOT`]) has no box.
 #[inline(always)]
+unsafe fn leaf_rays<L: PacketLane>(
+    r: &Rays<L>,
+    nodes: &[WideNode<8>],
+    from: u32,
+    cull: L,
+    active: u32,
+) -> (L, u32) {
+    if from == ROOT {
+        return (L::splat(f32::NEG_INFINITY), active);
+    }
+    child_test(r, &nodes[(from >> 3) as usize], (from & 7) as usize, cull, active)
+}
+
+/// Closest hits for the rays `active` of the packet through one mesh's 8-wide BVH, in object
+/// space (occlusion takes `mesh_packet_any`); `near`: where each ray entered the instance's
+/// box. A leaf's triangles meet only the rays that enter its box, and where those are few,
+/// each of them meets its eight triangles at once ([`block_closest_few`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
 unsafe fn mesh_packet<L: Lanes>(
     bvh: &MeshBvh,
     pk: &L::Packet,
     inst: u32,
     best: &mut Best<L::Lane>,
     active: u32,
+    near: L::Lane,
     tests: &mut u64,
 ) {
     let tree = &bvh.nodes8;
-    let mut stack = Stack::new();
+    let mut stack: Stack<Item> = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut from = ROOT;
     let mut cull = best.cull();
     // The farthest a popped node may begin: changes only where a leaf changes `best`.
     let mut limit = cull.max_in(active);
@@ -598,27 +814,43 @@ unsafe fn mesh_packet<L: Lanes>(
             let node = &tree.nodes[cur as usize];
             let mask = L::node::<false>(pk, node, cull, limit, active, &mut dist);
             if mask != 0 {
-                cur = descend::<false>(node, mask, &dist, &mut stack);
+                (cur, from) = descend::<false>(node, cur, mask, &dist, &mut stack);
                 continue;
             }
         } else {
-            for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
-                for l in 0..LANES {
-                    if b.prim[l] == u32::MAX {
-                        break;
+            let (entry, here) = leaf_rays(L::rays(pk), &tree.nodes, from, cull, active);
+            if here != 0 {
+                let entry = entry.max(near);
+                for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
+                    if here.count_ones() <= FEW_LEAF {
+                        let tris = block_tris(b);
+                        *tests += (tris.count_ones() * here.count_ones()) as u64;
+                        block_closest_few(L::full(pk), b, tris, inst, best, here, entry);
+                        continue;
                     }
-                    *tests += active.count_ones() as u64;
-                    tri_vs_packet(L::rays(pk), b, l, inst, best, active);
+                    for l in 0..LANES {
+                        if b.prim[l] == u32::MAX {
+                            break;
+                        }
+                        *tests += here.count_ones() as u64;
+                        tri_vs_packet(L::rays(pk), b, l, inst, best, here, entry);
+                    }
                 }
+                cull = best.cull();
+                limit = cull.max_in(active);
             }
-            cull = best.cull();
-            limit = cull.max_in(active);
         }
         match pop_within(&mut stack, limit) {
-            Some(c) => cur = c,
+            Some(c) => (cur, from) = c,
             None => break,
         }
     }
+}
+
+/// The triangles of block `b` as a lane mask (padding, `u32::MAX`, only at its end).
+#[inline(always)]
+fn block_tris(b: &TriBlock) -> u32 {
+    (0..LANES).take_while(|&l| b.prim[l] != u32::MAX).fold(0u32, |m, l| m | 1 << l)
 }
 
 /// Occlusion for the packet through one mesh's 8-wide BVH: as `mesh_packet`, but every node
@@ -626,18 +858,21 @@ unsafe fn mesh_packet<L: Lanes>(
 /// occluded since) test its children and triangles. Rays that part ways stop costing each
 /// other work below the node where they did. Returns the rays not occluded.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 unsafe fn mesh_packet_any<L: Lanes>(
     bvh: &MeshBvh,
     pk: &L::Packet,
     inst: u32,
     best: &mut Best<L::Lane>,
     mut active: u32,
+    near: L::Lane,
     tests: &mut u64,
 ) -> u32 {
     let tree = &bvh.nodes8;
-    // (node, the rays that entered it).
-    let mut stack: Stack<(u32, u32)> = Stack::new();
+    // (node, the rays that entered it, where it hangs).
+    let mut stack: Stack<(u32, u32, u32)> = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut from = ROOT;
     let mut here = active;
     // No cull limit changes: a ray that finds an occluder leaves the packet.
     let cull = best.cull();
@@ -654,25 +889,25 @@ unsafe fn mesh_packet_any<L: Lanes>(
                     while mask != 0 {
                         let j = mask.trailing_zeros() as usize;
                         mask &= mask - 1;
-                        stack.push((node.child[j], lanes[j]));
+                        stack.push((node.child[j], lanes[j], cur << 3 | j as u32));
                     }
-                    cur = node.child[k];
-                    here = lanes[k];
+                    (from, cur, here) = (cur << 3 | k as u32, node.child[k], lanes[k]);
                     continue;
                 }
             } else {
+                let (entry, entered) = leaf_rays(L::rays(pk), &tree.nodes, from, cull, here);
+                here = entered;
+                let entry = entry.max(near);
                 'leaf: for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
+                    if here == 0 {
+                        break 'leaf;
+                    }
                     if here.count_ones() <= FEW_LEAF {
-                        // The block's triangles (padding, `u32::MAX`, only at its end).
-                        let tris =
-                            (0..LANES).take_while(|&l| b.prim[l] != u32::MAX).fold(0u32, |m, l| m | 1 << l);
+                        let tris = block_tris(b);
                         *tests += (tris.count_ones() * here.count_ones()) as u64;
-                        let h = L::block_few(pk, b, tris, inst, best, here);
+                        let h = L::block_few(pk, b, tris, inst, best, here, entry);
                         active &= !h;
                         here &= !h;
-                        if here == 0 {
-                            break 'leaf;
-                        }
                         continue;
                     }
                     for l in 0..LANES {
@@ -680,7 +915,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
                             break;
                         }
                         *tests += here.count_ones() as u64;
-                        let h = tri_vs_packet(L::rays(pk), b, l, inst, best, here);
+                        let h = tri_vs_packet(L::rays(pk), b, l, inst, best, here, entry);
                         if h != 0 {
                             active &= !h;
                             here &= !h;
@@ -696,8 +931,8 @@ unsafe fn mesh_packet_any<L: Lanes>(
             }
         }
         match stack.pop() {
-            Some((c, m)) => {
-                cur = c;
+            Some((c, m, f)) => {
+                (cur, from) = (c, f);
                 here = m & active;
             }
             None => break,
@@ -707,8 +942,88 @@ unsafe fn mesh_packet_any<L: Lanes>(
 }
 
 /// Rays at or below this many meet a leaf's triangles one ray at a time, each against eight
-/// triangles at once (`Lanes::block_few`), instead of one triangle at a time for all lanes.
+/// triangles at once (`Lanes::block_few`, [`block_closest_few`]), instead of one triangle at a
+/// time for all lanes.
 const FEW_LEAF: u32 = 3;
+
+/// Instances that this many rays of a packet or fewer enter are walked by each of those rays
+/// alone (`rays_alone`): a packet's setup and its frustum would cost them more than they
+/// share (the island at scale 1, where a pixel's beam crosses many instances that few of its
+/// samples enter).
+const FEW_INSTANCE: u32 = 2;
+
+/// How much wider than its mesh's leaves (`leaf`, `MeshBvh::leaf_size`) a packet's beam may be
+/// where it enters an instance and still walk the mesh as one: beyond it the rays part ways
+/// among the leaves, and each walks the mesh alone (`rays_alone`; the island at scale 1,
+/// where a pixel's samples reach leaves and grasses smaller than the pixel, was twice as slow
+/// in packets as ray by ray).
+const BEAM_LEAF: f32 = 1.0;
+
+/// Whether the beam of the rays `lanes` (object space: origins `o`, directions `d`) is wider
+/// than [`BEAM_LEAF`] leaves where they enter the instance's box (`near`): the spread of their
+/// directions times the farthest entry distance, plus the spread of their origins.
+#[inline(always)]
+unsafe fn wider_than<L: PacketLane>(
+    o: &[[f32; 16]; 3],
+    d: &[[f32; 16]; 3],
+    lanes: u32,
+    near: L,
+    leaf: f32,
+) -> bool {
+    let k = lanes.trailing_zeros() as usize;
+    let (mut dir, mut orig) = (0f32, 0f32);
+    let mut m = lanes;
+    while m != 0 {
+        let r = m.trailing_zeros() as usize;
+        m &= m - 1;
+        for a in 0..3 {
+            dir = dir.max((d[a][r] - d[a][k]).abs());
+            orig = orig.max((o[a][r] - o[a][k]).abs());
+        }
+    }
+    dir * near.max_in(lanes).max(0.0) + orig > BEAM_LEAF * leaf
+}
+
+/// The rays `lanes` (object space: `od`, the origins and directions), each alone through the
+/// mesh's BVH as a single ray goes (`MeshBvh::intersect_in`, from where it entered the
+/// instance's box, `near`), their hits kept in `best` under (t, instance, triangle). Returns
+/// the rays whose best hit this is now (with `ANY`: those occluded).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn rays_alone<L: PacketLane, const ANY: bool>(
+    bvh: &MeshBvh,
+    od: [&[[f32; 16]; 3]; 2],
+    tmin: &[f32; 16],
+    inst: u32,
+    best: &mut Best<L>,
+    lanes: u32,
+    near: L,
+    tests: &mut u64,
+) -> u32 {
+    let mut ne = [0f32; 16];
+    near.store(&mut ne);
+    let mut lanes_best = best.lanes();
+    let (o, d) = (od[0], od[1]);
+    let (mut hit, mut m) = (0u32, lanes);
+    while m != 0 {
+        let r = m.trailing_zeros() as usize;
+        m &= m - 1;
+        let ray = coray_geom::Ray {
+            origin: coray_geom::Vec3::new(o[0][r], o[1][r], o[2][r]),
+            dir: coray_geom::Vec3::new(d[0][r], d[1][r], d[2][r]),
+            tmin: tmin[r],
+            tmax: lanes_best.t[r],
+        };
+        let Some((h, stored, prim)) = bvh.intersect_in::<ANY>(&ray, ne[r], tests) else {
+            continue;
+        };
+        if ANY || lanes_best.offer(r, h.t, inst, prim) {
+            best.set_lane(r, (h.t, h.u, h.v), inst, prim, stored);
+            hit |= 1 << r;
+        }
+    }
+    hit
+}
 
 /// Closest hits (or with `ANY`, whether anything is hit) for up to `L::N` rays, through the
 /// instance BVH and the 8-wide mesh BVHs: the traversal every packet width shares.
@@ -729,8 +1044,9 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
     let world = L::packet(o, d, tmin, active);
     let mut best = Best::<L::Lane>::new(tmax);
     let tree = &ib.tree;
-    let mut stack = Stack::new();
+    let mut stack: Stack<Item> = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut from = ROOT;
     let mut dist = [0f32; 8];
     // As in `mesh_packet`: the cull limits change only where an instance's mesh changes `best`.
     let mut cull = best.cull();
@@ -743,39 +1059,64 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             let node = &tree.nodes[cur as usize];
             let mask = L::node::<ANY>(&world, node, cull, limit, active, &mut dist);
             if mask != 0 {
-                cur = descend::<ANY>(node, mask, &dist, &mut stack);
+                (cur, from) = descend::<ANY>(node, cur, mask, &dist, &mut stack);
                 continue;
             }
         } else {
-            let ii = cur & !LEAF_BIT;
-            let inst = &scene.instances[ii as usize];
-            let mesh = &scene.meshes[inst.mesh as usize];
-            // The packet in object space: the same operations as `Transform::apply_ray`.
-            let f = inst.object_from_world.rows;
-            // Axis by axis over all lanes, so that the loops vectorise.
-            let mut oo = [[0f32; 16]; 3];
-            let mut dd = [[0f32; 16]; 3];
-            for a in 0..3 {
-                for k in 0..16 {
-                    oo[a][k] = f[a][0] * o[0][k] + f[a][1] * o[1][k] + f[a][2] * o[2][k] + f[a][3];
-                    dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
+            // The rays that enter the instance's box, each by its own test.
+            let (near, entered) = leaf_rays(L::rays(&world), &tree.nodes, from, cull, active);
+            if entered != 0 {
+                let ii = cur & !LEAF_BIT;
+                let inst = &scene.instances[ii as usize];
+                let mesh = &scene.meshes[inst.mesh as usize];
+                // The packet in object space: the same operations as `Transform::apply_ray`.
+                let f = inst.object_from_world.rows;
+                // Axis by axis over all lanes, so that the loops vectorise.
+                let mut oo = [[0f32; 16]; 3];
+                let mut dd = [[0f32; 16]; 3];
+                for a in 0..3 {
+                    for k in 0..16 {
+                        oo[a][k] = f[a][0] * o[0][k] + f[a][1] * o[1][k] + f[a][2] * o[2][k] + f[a][3];
+                        dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
+                    }
                 }
-            }
-            let local = L::packet(&oo, &dd, tmin, active);
-            let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
-            if ANY {
-                active = mesh_packet_any::<L>(bvh, &local, ii, &mut best, active, tests);
-                if active == 0 {
-                    break;
+                let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
+                let alone = entered.count_ones() <= FEW_INSTANCE
+                    || wider_than(&oo, &dd, entered, near, bvh.leaf_size);
+                // The rays of `entered` still looking for an occluder (any-hit).
+                let open = if alone {
+                    entered
+                        & !rays_alone::<L::Lane, ANY>(
+                            bvh,
+                            [&oo, &dd],
+                            tmin,
+                            ii,
+                            &mut best,
+                            entered,
+                            near,
+                            tests,
+                        )
+                } else {
+                    let local = L::packet(&oo, &dd, tmin, entered);
+                    if ANY {
+                        mesh_packet_any::<L>(bvh, &local, ii, &mut best, entered, near, tests)
+                    } else {
+                        mesh_packet::<L>(bvh, &local, ii, &mut best, entered, near, tests);
+                        entered
+                    }
+                };
+                if ANY {
+                    active &= !entered | open;
+                    if active == 0 {
+                        break;
+                    }
                 }
-            } else {
-                mesh_packet::<L>(bvh, &local, ii, &mut best, active, tests);
+                cull = best.cull();
+                limit = cull.max_in(active);
             }
-            cull = best.cull();
-            limit = cull.max_in(active);
         }
         match pop_within(&mut stack, limit) {
-            Some(c) => cur = c,
+            Some(c) => (cur, from) = c,
             None => break,
         }
     }

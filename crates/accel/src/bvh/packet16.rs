@@ -6,14 +6,14 @@
 
 #![cfg(target_arch = "x86_64")]
 
-use super::mesh::{TriBlock, LANES};
+use super::mesh::TriBlock;
 use super::packet::{
-    candidates, frustum_then_rays, frustum_then_rays_lanes, make_packet, trace, Best, Lanes, Rays,
+    block_regs, candidates, frustum_then_rays, frustum_then_rays_lanes, make_packet, ray_vs_block, trace,
+    Best, Lanes, Rays,
 };
 use super::soa::{PacketHits, PacketRays};
 use super::wide::{WideNode, FAR_SCALE};
 use crate::scene::Scene;
-use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
 use std::arch::x86_64::*;
 
 /// Rays per packet.
@@ -98,6 +98,11 @@ impl Lanes for Avx512x16 {
     }
 
     #[inline(always)]
+    fn full(pk: &Packet) -> &Packet {
+        pk
+    }
+
+    #[inline(always)]
     unsafe fn node<const ANY: bool>(
         pk: &Packet,
         n: &WideNode<8>,
@@ -133,40 +138,23 @@ impl Lanes for Avx512x16 {
         inst: u32,
         best: &mut Best<__m512>,
         active: u32,
+        entry: __m512,
     ) -> u32 {
-        let s = _mm256_set1_ps;
-        let ld = |x: &[[f32; LANES]; 3]| {
-            [_mm256_loadu_ps(x[0].as_ptr()), _mm256_loadu_ps(x[1].as_ptr()), _mm256_loadu_ps(x[2].as_ptr())]
-        };
-        let (a, e1, e2) = (ld(&b.a), ld(&b.e1), ld(&b.e2));
-        let mut bt = [0f32; 16];
+        let tri = block_regs(b);
+        let (mut bt, mut en) = ([0f32; 16], [0f32; 16]);
         _mm512_storeu_ps(bt.as_mut_ptr(), best.t);
+        _mm512_storeu_ps(en.as_mut_ptr(), entry);
         let mut hit = 0u32;
         let mut rays = active;
         while rays != 0 {
             let r = rays.trailing_zeros() as usize;
             rays &= rays - 1;
-            let o = [s(pk.oa[0][r]), s(pk.oa[1][r]), s(pk.oa[2][r])];
-            let d = [s(pk.da[0][r]), s(pk.da[1][r]), s(pk.da[2][r])];
-            let (tmin, tmax) = (s(pk.tmina[r]), s(bt[r]));
-            let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, &a, &e1, &e2, tmin, tmax, tris)
-            else {
-                continue;
-            };
-            let (h, u, v, t) = (__m256::bits(c.ok) & tris, c.u, c.v, c.t);
-            if h == 0 {
-                continue;
+            let (h, [t, u, v]) = ray_vs_block(pk, r, &tri, tris, bt[r], en[r]);
+            if h != 0 {
+                let k = h.trailing_zeros() as usize;
+                best.set_lane(r, (t[k], u[k], v[k]), inst, b.prim[k], b.stored[k]);
+                hit |= 1 << r;
             }
-            let k = h.trailing_zeros() as usize;
-            let (mut tu, mut uu, mut vu) = ([0f32; 8], [0f32; 8], [0f32; 8]);
-            _mm256_storeu_ps(tu.as_mut_ptr(), t);
-            _mm256_storeu_ps(uu.as_mut_ptr(), u);
-            _mm256_storeu_ps(vu.as_mut_ptr(), v);
-            let sp = _mm512_set1_ps;
-            let si = _mm512_set1_epi32;
-            let (ids, stored) = ((si(inst as i32), si(b.prim[k] as i32)), si(b.stored[k] as i32));
-            best.set(1u16 << r, sp(tu[k]), sp(uu[k]), sp(vu[k]), ids.0, ids.1, stored);
-            hit |= 1 << r;
         }
         hit
     }

@@ -378,18 +378,21 @@ impl<T: Copy> Default for Stack<T> {
 /// From the root: `boxes(node, cull, &mut dist)` gives the children of `node` the ray enters
 /// before `cull`, as a bit mask, and their entry distances; the walk goes to the nearest and
 /// stacks the others (with `any`, in slot order: an any-hit query takes whichever it meets).
-/// `leaf(payload, &mut cull)` meets a leaf (its payload without `LEAF_BIT`), may lower `cull`
-/// (a closer hit), and returns `true` to end the walk. A popped node beyond `cull` is skipped.
+/// `leaf(payload, entry, &mut cull)` meets a leaf (its payload without `LEAF_BIT`) whose box
+/// the ray enters at `entry` (`-inf` for a tree that is one leaf; see [`counts`]), may lower
+/// `cull` (a closer hit), and returns `true` to end the walk. A popped node beyond `cull` is
+/// skipped.
 #[inline(always)]
 pub fn walk<const W: usize>(
     tree: &WideBvh<W>,
     any: bool,
     mut cull: f32,
     mut boxes: impl FnMut(&WideNode<W>, f32, &mut [f32; W]) -> u32,
-    mut leaf: impl FnMut(u32, &mut f32) -> bool,
+    mut leaf: impl FnMut(u32, f32, &mut f32) -> bool,
 ) {
     let mut stack = Stack::new();
-    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let (mut cur, mut entry) =
+        if tree.nodes.is_empty() { (tree.root_leaf, f32::NEG_INFINITY) } else { (0, 0.0) };
     let mut tn = [0f32; W];
     loop {
         if cur == EMPTY {
@@ -401,11 +404,12 @@ pub fn walk<const W: usize>(
             match mask.count_ones() {
                 0 => {}
                 1 => {
-                    cur = node.child[mask.trailing_zeros() as usize];
+                    let k = mask.trailing_zeros() as usize;
+                    (cur, entry) = (node.child[k], tn[k]);
                     continue;
                 }
                 _ => {
-                    cur = if any {
+                    (cur, entry) = if any {
                         push_unsorted(node, mask, &tn, &mut stack)
                     } else {
                         push_sorted(node, mask, &tn, &mut stack)
@@ -413,30 +417,49 @@ pub fn walk<const W: usize>(
                     continue;
                 }
             }
-        } else if leaf(cur & !LEAF_BIT, &mut cull) {
+        } else if leaf(cur & !LEAF_BIT, entry, &mut cull) {
             return;
         }
         loop {
             let Some((c, t)) = stack.pop() else { return };
             if t <= cull {
-                cur = c;
+                (cur, entry) = (c, t);
                 break;
             }
         }
     }
 }
 
+/// Whether a hit at `t` counts, given the entry distance `entry` of a box the ray met it in
+/// (the leaf's, and for an instance's mesh the instance's too): it counts unless the box
+/// begins beyond the hit's cull limit ([`cull_limit`]).
+///
+/// Moller-Trumbore accepts, through rounding, some hits whose exact point lies outside the
+/// triangle's padded box: from far away (the error grows with the distance to the origin,
+/// the triangle and its box do not) and at grazing angles. Which of those a traversal meets
+/// would depend on the order it visits boxes in and on what it has found so far, and a packet
+/// of rays visits other boxes than each of its rays alone. With this rule no traversal's order
+/// matters: a box that holds a hit that counts begins within the hit's cull limit, so every
+/// traversal (each ray alone, in a packet, from any node down) enters it before its own cull
+/// limit falls below that, and so finds the same closest hit among those that count. Hits
+/// from inside the box (all of them but the rounding's) always count.
+#[inline(always)]
+pub fn counts(t: f32, entry: f32) -> bool {
+    cull_limit(t) >= entry
+}
+
 /// Pushes the children in `mask` onto `stack` in slot order with their entry distances, except
-/// the first, which it returns: for any-hit queries, where the order does not matter. `mask`
-/// has at least two bits set.
+/// the first, which it returns with its entry distance: for any-hit queries, where the order
+/// does not matter. `mask` has at least two bits set.
 #[inline(always)]
 pub fn push_unsorted<const W: usize>(
     node: &WideNode<W>,
     mut mask: u32,
     tn: &[f32; W],
     stack: &mut Stack,
-) -> u32 {
-    let first = node.child[mask.trailing_zeros() as usize];
+) -> (u32, f32) {
+    let k0 = mask.trailing_zeros() as usize;
+    let first = (node.child[k0], tn[k0]);
     mask &= mask - 1;
     while mask != 0 {
         let k = mask.trailing_zeros() as usize;
@@ -447,14 +470,14 @@ pub fn push_unsorted<const W: usize>(
 }
 
 /// Orders the children in `mask` by entry distance onto `stack`, farthest deepest, except the
-/// nearest, which it returns. `mask` has at least two bits set.
+/// nearest, which it returns with its entry distance. `mask` has at least two bits set.
 #[inline(always)]
 pub fn push_sorted<const W: usize>(
     node: &WideNode<W>,
     mut mask: u32,
     tn: &[f32; W],
     stack: &mut Stack,
-) -> u32 {
+) -> (u32, f32) {
     let mut items = [(0u32, 0f32); 16];
     let mut n = 0;
     while mask != 0 {
@@ -473,5 +496,5 @@ pub fn push_sorted<const W: usize>(
     for &it in &items[..n - 1] {
         stack.push(it);
     }
-    items[n - 1].0
+    items[n - 1]
 }
