@@ -29,6 +29,7 @@ pub mod hit;
 pub mod import;
 pub mod meshconv;
 pub mod scene;
+pub mod surface;
 pub mod walk;
 
 pub use hit::Hit;

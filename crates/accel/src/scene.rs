@@ -7,6 +7,7 @@ use crate::bvh::{InstanceBvh, MeshBvh, PacketHits, PacketRays, SourceTri, Width,
 use crate::clock;
 use crate::grid::GridGeom;
 use crate::hit::{ray_is_valid, replaces, Hit};
+use crate::surface::Surface;
 use crate::walk::{Driver, Unit, Walk, Walked};
 use coray_formats::blob::MeshBlob;
 use coray_formats::instances::InstanceTable;
@@ -160,6 +161,9 @@ pub struct MemoryLine {
     /// Mapped from a file (paged in as used) rather than held in memory.
     pub mapped: bool,
     pub per: Per,
+    /// Read by the direct tracer's render (traversal and shading); the other lines are kept
+    /// for the other tracers (the deferred one, the grid tier) or for checks at load.
+    pub read: bool,
 }
 
 /// A mesh given as arrays ([`Scene::from_arrays`]): vertex positions and triangles by index.
@@ -475,18 +479,40 @@ impl Mesh {
         [Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2])]
     }
 
+    /// The shading table the stored BVH carries (version 2 files), if any.
+    #[inline]
+    fn surface(&self) -> Option<&Surface> {
+        self.bvh.as_ref()?.surface.as_ref()
+    }
+
+    /// The unnormalised face normal `(b - a) × (c - a)` of a hit's triangle (source id `prim`,
+    /// stored copy `stored`), in object space: from the shading table where the stored BVH
+    /// carries one, else from the blob; the same bits either way.
+    #[inline]
+    pub fn face_normal(&self, prim: u32, stored: u32) -> Vec3 {
+        self.surface().and_then(|s| s.face(prim)).unwrap_or_else(|| {
+            let [a, b, c] = self.triangle(stored as usize);
+            crate::surface::face_normal(a, b, c)
+        })
+    }
+
     /// The interpolated texture coordinates at a hit, where the mesh has them.
     #[inline]
-    pub fn texcoord(&self, stored: usize, u: f32, v: f32) -> Option<[f32; 2]> {
-        let t = &self.blob.texcoords()?[3 * stored..3 * stored + 3];
-        let w = 1.0 - u - v;
-        Some([0, 1].map(|k| t[0][k] * w + t[1][k] * u + t[2][k] * v))
+    pub fn texcoord(&self, prim: u32, stored: u32, u: f32, v: f32) -> Option<[f32; 2]> {
+        if let Some(s) = self.surface() {
+            return s.texcoord(prim, u, v);
+        }
+        let t = &self.blob.texcoords()?[3 * stored as usize..3 * stored as usize + 3];
+        Some(crate::surface::interpolate_texcoord([t[0], t[1], t[2]], u, v))
     }
 
     /// The interpolated (unnormalised) vertex normal at a hit, in object space.
-    pub fn shading_normal(&self, stored: usize, u: f32, v: f32) -> Vec3 {
-        let n = &self.blob.normals()[3 * stored..3 * stored + 3];
-        Vec3::from_slice(&n[0]) * (1.0 - u - v) + Vec3::from_slice(&n[1]) * u + Vec3::from_slice(&n[2]) * v
+    #[inline]
+    pub fn shading_normal(&self, prim: u32, stored: u32, u: f32, v: f32) -> Vec3 {
+        self.surface().and_then(|s| s.normal(prim, u, v)).unwrap_or_else(|| {
+            let n = &self.blob.normals()[3 * stored as usize..3 * stored as usize + 3];
+            crate::surface::interpolate_normal([n[0], n[1], n[2]], u, v)
+        })
     }
 
     /// The one immediate intersection of a mesh-space ray with a unit of this mesh (the direct
@@ -500,7 +526,7 @@ impl Mesh {
         ray: &Ray,
         near: f32,
         ctx: &mut TraceCtx,
-    ) -> Option<(f32, f32, f32, u32)> {
+    ) -> Option<(f32, f32, f32, u32, u32)> {
         let c0 = if ctx.profile { clock::ticks() } else { 0 };
         let (epoch, class, profile) = (ctx.tri_epoch, ctx.class, ctx.profile);
         let (stamps, stats) = (&mut ctx.tri_stamp, &mut ctx.stats[class]);
@@ -509,10 +535,13 @@ impl Mesh {
         let mut best: Option<(coray_geom::TriHit, u32)> = None;
         match unit {
             Unit::Mesh => {
+                // The BVH's blocks name the source triangle: the blob is not read.
                 let bvh = self.bvh.as_ref().expect("a mesh walked whole has a BVH");
-                best = bvh
-                    .intersect_in::<ANY>(ray, near, &mut ctx.stats[class].tests)
-                    .map(|(h, stored, _)| (h, stored));
+                let hit = bvh.intersect_in::<ANY>(ray, near, &mut ctx.stats[class].tests);
+                if profile {
+                    ctx.stats[class].isect_ticks += clock::ticks().wrapping_sub(c0);
+                }
+                return hit.map(|(h, stored, prim)| (h.t, h.u, h.v, stored, prim));
             }
             Unit::Voxel(vi) => {
                 let cell = self.cells[vi as usize];
@@ -542,7 +571,7 @@ impl Mesh {
         if profile {
             ctx.stats[class].isect_ticks += clock::ticks().wrapping_sub(c0);
         }
-        best.map(|(h, k)| (h.t, h.u, h.v, k))
+        best.map(|(h, k)| (h.t, h.u, h.v, k, ids[k as usize]))
     }
 }
 
@@ -891,73 +920,72 @@ impl Scene {
     pub fn memory(&self) -> Vec<MemoryLine> {
         use std::mem::size_of_val;
         let mut out = Vec::new();
-        let mut line = |what: &'static str, bytes: u64, mapped: bool, per: Per| {
+        let mut line = |what: &'static str, bytes: u64, mapped: bool, per: Per, read: bool| {
             if bytes > 0 {
-                out.push(MemoryLine { what, bytes, mapped, per });
+                out.push(MemoryLine { what, bytes, mapped, per, read });
             }
         };
-        let blob = |f: &dyn Fn(&MeshBlob) -> u64, mapped: bool| -> u64 {
-            self.meshes.iter().filter(|m| m.blob.is_mapped() == mapped).map(|m| f(&m.blob)).sum()
+        // Per mesh structure, whether mapped and whether the direct tracer's render reads it:
+        // a mesh's BVH and shading table where it has them (a BVH render then leaves the blob
+        // alone), else its grid and blob. Summed over the meshes, in the order first met.
+        let mut parts: Vec<(&'static str, bool, bool, u64)> = Vec::new();
+        let mut add = |what: &'static str, bytes: usize, mapped: bool, read: bool| match parts
+            .iter_mut()
+            .find(|p| (p.0, p.1, p.2) == (what, mapped, read))
+        {
+            Some(p) => p.3 += bytes as u64,
+            None => parts.push((what, mapped, read, bytes as u64)),
         };
-        for mapped in [true, false] {
-            line("blob positions", blob(&|b| 12 * b.vertex_count() as u64, mapped), mapped, Per::Triangle);
-            line("blob normals", blob(&|b| 12 * b.vertex_count() as u64, mapped), mapped, Per::Triangle);
-            let uv = |b: &MeshBlob| if b.has_texcoords() { 8 * b.vertex_count() as u64 } else { 0 };
-            line("blob texture coordinates", blob(&uv, mapped), mapped, Per::Triangle);
-            line(
-                "blob triangle ids",
-                blob(&|b| 4 * b.triangle_count() as u64, mapped),
-                mapped,
-                Per::Triangle,
-            );
+        for m in &self.meshes {
+            let (v, mapped) = (m.blob.vertex_count(), m.blob.is_mapped());
+            let shades_from_blob = m.bvh.as_ref().is_none_or(|b| b.surface.is_none());
+            add("blob positions", 12 * v, mapped, shades_from_blob);
+            add("blob normals", 12 * v, mapped, shades_from_blob);
+            if m.blob.has_texcoords() {
+                add("blob texture coordinates", 8 * v, mapped, shades_from_blob);
+            }
+            add("blob triangle ids", 4 * m.blob.triangle_count(), mapped, m.bvh.is_none());
+            add("mesh grid cells", size_of_val(&m.cells[..]), false, m.bvh.is_none());
+            if let Some(b) = &m.bvh {
+                add(
+                    "mesh BVH 8-wide nodes",
+                    size_of_val(&b.nodes8.nodes[..]),
+                    b.nodes8.nodes.is_mapped(),
+                    true,
+                );
+                add(
+                    "mesh BVH 4-wide nodes",
+                    size_of_val(&b.nodes4.nodes[..]),
+                    b.nodes4.nodes.is_mapped(),
+                    true,
+                );
+                add("mesh BVH triangle blocks", size_of_val(&b.blocks[..]), b.blocks.is_mapped(), true);
+                if let Some(s) = &b.surface {
+                    add("shading tables (face normals, corners, vertices)", s.bytes(), s.is_mapped(), true);
+                }
+            }
+            if let Some(t) = &m.treelets {
+                add("mesh BVH treelets (deferred tracer)", t.bytes(), false, false);
+            }
         }
-        let cells: usize = self.meshes.iter().map(|m| size_of_val(&m.cells[..])).sum();
-        line("mesh grid cells", cells as u64, false, Per::Triangle);
-        for mapped in [true, false] {
-            let bvh = |f: &dyn Fn(&MeshBvh) -> (usize, bool)| -> u64 {
-                self.meshes
-                    .iter()
-                    .filter_map(|m| m.bvh.as_ref())
-                    .map(f)
-                    .filter(|&(_, m)| m == mapped)
-                    .map(|(b, _)| b as u64)
-                    .sum()
-            };
-            line(
-                "mesh BVH 8-wide nodes",
-                bvh(&|b| (size_of_val(&b.nodes8.nodes[..]), b.nodes8.nodes.is_mapped())),
-                mapped,
-                Per::Triangle,
-            );
-            line(
-                "mesh BVH 4-wide nodes",
-                bvh(&|b| (size_of_val(&b.nodes4.nodes[..]), b.nodes4.nodes.is_mapped())),
-                mapped,
-                Per::Triangle,
-            );
-            line(
-                "mesh BVH triangle blocks",
-                bvh(&|b| (size_of_val(&b.blocks[..]), b.blocks.is_mapped())),
-                mapped,
-                Per::Triangle,
-            );
+        for (what, mapped, read, bytes) in parts {
+            line(what, bytes, mapped, Per::Triangle, read);
         }
-        let treelets: usize = self.meshes.iter().filter_map(|m| m.treelets.as_ref()).map(|t| t.bytes()).sum();
-        line("mesh BVH treelets (deferred tracer)", treelets as u64, false, Per::Triangle);
         line(
             "instances (object-from-world rows, bounds, mesh, material)",
             size_of_val(&self.instances[..]) as u64,
             false,
             Per::Instance,
+            true,
         );
         if let Some(g) = &self.grid {
             let b = size_of_val(&g.offsets[..]) + size_of_val(&g.items[..]) + size_of_val(&g.ranges[..]);
-            line("scene grid", b as u64, false, Per::Instance);
+            line("scene grid", b as u64, false, Per::Instance, true);
         }
         if let Some(b) = &self.instance_bvh {
-            line("instance BVH", b.bytes() as u64, false, Per::Instance);
+            line("instance BVH", b.bytes() as u64, false, Per::Instance, true);
         }
-        line("textures", self.textures.iter().map(|t| t.bytes()).sum(), false, Per::Scene);
+        line("textures", self.textures.iter().map(|t| t.bytes()).sum(), false, Per::Scene, true);
         out
     }
 
@@ -1134,7 +1162,7 @@ impl Scene {
             let r = Ray { tmax: walk.tmax(), ..mray };
             let hit =
                 self.meshes[req.mesh as usize].intersect_unit::<ANY>(req.unit, &r, f32::NEG_INFINITY, ctx);
-            walk.offer(self, ANY, hit);
+            walk.offer(self, ANY, hit.map(|(t, u, v, stored, _)| (t, u, v, stored)));
         }
         let st = &mut ctx.stats[ctx.class];
         st.scene_voxels += n.scene_voxels;
@@ -1161,7 +1189,9 @@ impl Scene {
             // Behind its BVH a mesh's walk is one stop (`Unit::Mesh`): answered here at once,
             // without a walk's state (the default structures' hot path).
             let r = inst.object_from_world.apply_ray(world_ray);
-            return mesh.intersect_unit::<ANY>(Unit::Mesh, &r, near, ctx).map(|h| mesh.hit(ii, h));
+            return mesh
+                .intersect_unit::<ANY>(Unit::Mesh, &r, near, ctx)
+                .map(|(t, u, v, stored, prim)| Hit { t, u, v, instance: ii, stored, prim });
         }
         self.walk::<ANY>(Walk::in_instance(self, *world_ray, ii, Driver::Direct), ctx)
     }

@@ -1,17 +1,18 @@
 //! The stored BVH (`.bvh`): a saved tree maps back equal to the built one and traces the same;
-//! every kind of damage is refused with the byte or invariant at fault (never a panic), and a
-//! scene whose stored tree is refused rebuilds it from the blob with a warning.
+//! its shading table gives what the blob gives, bit for bit, and version 1 files (without one)
+//! still load; every kind of damage is refused with the byte or invariant at fault (never a
+//! panic), and a scene whose stored tree is refused rebuilds it from the blob with a warning.
 
 use coray_accel::bvh::file::BVH_HEADER_BYTES;
 use coray_accel::bvh::{MeshBvh, Width};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
 use coray_accel::{Accel, Scene, TraceCtx};
 use coray_formats::blob::MeshBlob;
-use coray_formats::import::{ImportedMesh, ImportedModel};
-use coray_formats::object::read_object;
+use coray_formats::import::{ImportedMesh, ImportedModel, ImportedTexture};
+use coray_formats::object::{read_object, Material};
 use coray_formats::scene::SceneDef;
 use coray_formats::TransformChain;
-use coray_geom::Ray;
+use coray_geom::{Ray, Vec3};
 use coray_testkit::{objects, Rng};
 use std::path::{Path, PathBuf};
 
@@ -119,12 +120,168 @@ fn saved_tree_maps_back_equal_and_traces_the_same() {
     assert!(hits(&stored).iter().filter(|h| h.is_some()).count() > 100);
 }
 
-/// Rewrites both checksums so that a change gets past them to the checks behind.
+/// Rewrites both checksums so that a change gets past them to the checks behind (the header's
+/// covers bytes 0..84, and 88..128 from version 2 on).
 fn reseal(b: &mut [u8]) {
     let pcrc = crc32fast::hash(&b[BVH_HEADER_BYTES..]);
     b[80..84].copy_from_slice(&pcrc.to_le_bytes());
-    let hcrc = crc32fast::hash(&b[0..84]);
+    let mut h = crc32fast::Hasher::new();
+    h.update(&b[0..84]);
+    if b[8] >= 2 {
+        h.update(&b[88..BVH_HEADER_BYTES]);
+    }
+    let hcrc = h.finalize();
     b[84..88].copy_from_slice(&hcrc.to_le_bytes());
+}
+
+/// A mesh of shared vertices (a bumpy sheet) with normals and texture coordinates, converted
+/// into `dir/t.object`; its object path.
+fn convert_textured(dir: &Path) -> PathBuf {
+    let n = 24u32;
+    let mut positions = Vec::new();
+    let (mut normals, mut texcoords) = (Vec::new(), Vec::new());
+    for j in 0..=n {
+        for i in 0..=n {
+            let (x, y) = (i as f32 / n as f32 * 8.0 - 4.0, j as f32 / n as f32 * 8.0 - 4.0);
+            positions.push(Vec3::new(x, y, (x * 1.3).sin() * (y * 0.7).cos()));
+            normals.push(Vec3::new((x * 0.5).sin(), (y * 0.3).cos(), 1.0).normalized());
+            texcoords.push([i as f32 / n as f32, j as f32 / n as f32]);
+        }
+    }
+    let mut triangles = Vec::new();
+    for j in 0..n {
+        for i in 0..n {
+            let k = j * (n + 1) + i;
+            triangles.push([k, k + 1, k + n + 2]);
+            triangles.push([k, k + n + 2, k + n + 1]);
+        }
+    }
+    let m = ImportedMesh {
+        name: "sheet".into(),
+        positions,
+        normals: Some(normals),
+        triangles,
+        texcoords: Some(texcoords),
+        material: Some("m".into()),
+    };
+    // Texture coordinates are kept where the material has a texture.
+    let png = dir.join("src.png");
+    image::RgbImage::from_raw(2, 1, vec![0, 128, 255, 255, 255, 255]).unwrap().save(&png).unwrap();
+    let texture = ImportedTexture { bytes: std::fs::read(&png).unwrap().into(), extension: "png" };
+    let material = Material {
+        name: "m".into(),
+        ambient: Vec3::ZERO,
+        diffuse: Vec3::new(0.5, 0.5, 0.5),
+        specular: Vec3::ZERO,
+        emission: Vec3::ZERO,
+        shininess: 1.0,
+        texture: None,
+    };
+    let path = dir.join("t.object");
+    let model = ImportedModel {
+        meshes: vec![m],
+        materials: vec![material],
+        textures: vec![("m".into(), texture)],
+        ..Default::default()
+    };
+    convert_model(&model, &path, ConvertOptions { target: 4.0, grid: None, bvh: true }, &mut |_, _| None)
+        .unwrap();
+    path
+}
+
+/// What shading reads at each of `rays`' hits on `s`: face normal, shading normal and texture
+/// coordinates, as bits.
+fn shading(s: &Scene, rays: &[Ray]) -> Vec<Option<Vec<u32>>> {
+    let mut ctx = TraceCtx::new(s);
+    rays.iter()
+        .map(|r| {
+            s.intersect(r, &mut ctx).map(|h| {
+                let m = &s.meshes[s.instances[h.instance as usize].mesh as usize];
+                let n = m.face_normal(h.prim, h.stored).to_array();
+                let sn = m.shading_normal(h.prim, h.stored, h.u, h.v).to_array();
+                let uv = m.texcoord(h.prim, h.stored, h.u, h.v).unwrap_or([-1.0; 2]);
+                n.iter().chain(&sn).chain(&uv).map(|f| f.to_bits()).collect()
+            })
+        })
+        .collect()
+}
+
+/// A version 2 file as version 1 writes it: no shading table, bytes 88..128 zero.
+fn as_version_1(v2: &[u8]) -> Vec<u8> {
+    let end = u64::from_le_bytes(v2[88..96].try_into().unwrap()) as usize;
+    let blocks_end = {
+        let blocks = u32::from_le_bytes(v2[32..36].try_into().unwrap()) as usize;
+        u64::from_le_bytes(v2[64..72].try_into().unwrap()) as usize + blocks * 352
+    };
+    assert!(blocks_end <= end);
+    let mut b = v2[..blocks_end].to_vec();
+    b[8] = 1;
+    b[72..80].copy_from_slice(&(blocks_end as u64).to_le_bytes());
+    b[88..BVH_HEADER_BYTES].fill(0);
+    reseal(&mut b);
+    b
+}
+
+#[test]
+fn shading_table_gives_the_blobs_values_and_version_1_still_loads() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = convert_textured(dir.path());
+    let (blob, bvh_path) = first_mesh(&obj);
+    assert!(blob.has_texcoords());
+    let table = coray_accel::surface::Surface::from_blob(&blob);
+    table.check().unwrap();
+    // Shared corners are one vertex: the sheet's 625 vertices, not 3 per triangle.
+    assert_eq!(table.faces.len(), blob.source_triangles() as usize);
+    assert_eq!(table.normals.len(), 25 * 25);
+    // Every stored copy of every triangle reads the same bits from the table as from the blob.
+    let (pos, nrm, uv, ids) = (blob.positions(), blob.normals(), blob.texcoords().unwrap(), blob.prim_ids());
+    let mut copies = 0;
+    for (k, &id) in ids.iter().enumerate() {
+        let p = |j: usize| Vec3::from_slice(&pos[3 * k + j]);
+        let face = coray_accel::surface::face_normal(p(0), p(1), p(2));
+        assert_eq!(table.face(id).unwrap().to_array().map(f32::to_bits), face.to_array().map(f32::to_bits));
+        for (u, v) in [(0.25f32, 0.5f32), (0.0, 0.0), (1.0, 0.0), (0.1, 0.9)] {
+            let n =
+                coray_accel::surface::interpolate_normal([nrm[3 * k], nrm[3 * k + 1], nrm[3 * k + 2]], u, v);
+            assert_eq!(
+                table.normal(id, u, v).unwrap().to_array().map(f32::to_bits),
+                n.to_array().map(f32::to_bits)
+            );
+            let t =
+                coray_accel::surface::interpolate_texcoord([uv[3 * k], uv[3 * k + 1], uv[3 * k + 2]], u, v);
+            assert_eq!(table.texcoord(id, u, v).unwrap().map(f32::to_bits), t.map(f32::to_bits));
+        }
+        copies += 1;
+    }
+    assert!(copies > table.faces.len(), "the grid stores some triangles twice");
+
+    // The stored file carries the table; a scene shades its hits from it exactly as from the
+    // blob (a scene that builds its trees has no table).
+    let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
+    assert!(loaded.surface.as_ref().is_some_and(|s| s.is_mapped()));
+    let rs: Vec<Ray> = (0..3000)
+        .map(|i| {
+            let (x, y) = ((i % 60) as f32 / 7.5 - 4.0, (i / 60) as f32 / 6.25 - 4.0);
+            Ray::new(Vec3::new(x * 0.9, y * 1.1, 5.0), Vec3::new(0.01 * x, -0.02 * y, -1.0))
+        })
+        .collect();
+    let with_table = shading(&scene(&obj), &rs);
+    assert!(with_table.iter().filter(|h| h.is_some()).count() > 2000);
+    let d2 = tempfile::tempdir().unwrap();
+    let obj2 = convert_textured(d2.path());
+    let o2 = read_object(&obj2).unwrap();
+    std::fs::remove_file(o2.meshes[0].bvh_path.as_ref().unwrap()).unwrap();
+    let built = scene(&obj2);
+    assert!(built.meshes.iter().all(|m| m.bvh.as_ref().is_some_and(|b| b.surface.is_none())));
+    assert_eq!(with_table, shading(&built, &rs));
+
+    // Version 1 (no table): loads, traces and shades the same.
+    std::fs::write(&bvh_path, as_version_1(&std::fs::read(&bvh_path).unwrap())).unwrap();
+    let v1 = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
+    assert!(v1.surface.is_none() && v1.blocks.is_mapped());
+    let s1 = scene(&obj);
+    assert!(s1.warnings.is_empty() && s1.meshes[0].bvh_is_stored(), "{:?}", s1.warnings);
+    assert_eq!(with_table, shading(&s1, &rs));
 }
 
 #[test]
@@ -165,12 +322,27 @@ fn damage_is_refused_with_the_place_at_fault() {
         ("longer", [&good[..], &[0u8; 64]].concat(), "truncated or foreign"),
         ("payload bit", edited(&|b| b[200] ^= 4), "payload checksum"),
         ("header bit", edited(&|b| b[25] ^= 1), "header checksum"),
-        ("version", resealed(&|b| b[8] = 2), "version 2"),
+        ("version", resealed(&|b| b[8] = 3), "version 3"),
         ("width", resealed(&|b| b[12] = 6), "node width 6"),
         ("node size", resealed(&|b| b[16] ^= 8), "node and block sizes"),
         ("stale", resealed(&|b| b[48] ^= 1), "stale"),
         ("flags", resealed(&|b| b[52] = 1), "flags"),
         ("counts", resealed(&|b| b[24] ^= 1), "section offsets"),
+        ("table counts", resealed(&|b| b[100] ^= 1), "section offsets"),
+        ("table offset", resealed(&|b| b[88] ^= 64), "section offsets"),
+        ("table flags", resealed(&|b| b[104] = 2), "byte 104"),
+        ("reserved", resealed(&|b| b[120] = 1), "byte 120"),
+        ("table texcoords", resealed(&|b| b[104] = 1), "section offsets"),
+        (
+            // The last triangle's corner names a vertex beyond the table.
+            "table corner",
+            resealed(&|b| {
+                let t = le(b, 96) as usize;
+                let at = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize + 24 * t - 4;
+                b[at..at + 4].copy_from_slice(&(1u32 << 30).to_le_bytes());
+            }),
+            "shading table is inconsistent",
+        ),
         ("huge count", resealed(&|b| b[32..36].copy_from_slice(&u32::MAX.to_le_bytes())), "section offsets"),
         (
             // The root's first child refers back to the root: a cycle.
@@ -235,6 +407,12 @@ fn resealed_random_damage_never_panics() {
             for r in &rs {
                 let _ = t.intersect::<false>(r, &mut tests);
                 let _ = t.intersect::<true>(r, &mut tests);
+            }
+            // Its shading table answers every id, in range or not, without a panic.
+            if let Some(s) = &t.surface {
+                for id in (0..blob.source_triangles() + 2).chain([u32::MAX]) {
+                    let _ = (s.face(id), s.normal(id, 0.3, 0.3), s.texcoord(id, 0.3, 0.3));
+                }
             }
         }
     }

@@ -589,7 +589,7 @@ fn memory_table(s: &Scene) -> String {
     use coray_accel::Per;
     let (tris, insts) = (s.distinct_triangles().max(1) as f64, s.instances.len().max(1) as f64);
     let mut out = format!(
-        "memory of the scene: {} distinct triangles, {} instances ({} triangles instanced)\n{:<42} {:>12} {:>7} {:>14}\n",
+        "memory of the scene: {} distinct triangles, {} instances ({} triangles instanced)\n{:<58} {:>10} {:>7} {:>14}\n",
         s.distinct_triangles(),
         s.instances.len(),
         s.triangle_count(),
@@ -598,7 +598,7 @@ fn memory_table(s: &Scene) -> String {
         "",
         "bytes per"
     );
-    let mut sums = [(0f64, 0f64); 3];
+    let mut sums = [(0f64, 0f64, 0f64); 3];
     for l in s.memory() {
         let (per, n, unit) = match l.per {
             Per::Triangle => (0, tris, "triangle"),
@@ -609,20 +609,25 @@ fn memory_table(s: &Scene) -> String {
         if !l.mapped {
             sums[per].1 += l.bytes as f64;
         }
+        if l.read {
+            sums[per].2 += l.bytes as f64;
+        }
         let each =
             if unit.is_empty() { String::new() } else { format!("{:.1} / {unit}", l.bytes as f64 / n) };
         out += &format!(
-            "{:<42} {:>12.2} {:>7} {:>14}\n",
+            "{:<58} {:>10.2} {:>7} {:>14}{}\n",
             l.what,
             l.bytes as f64 / 1e6,
             if l.mapped { "mapped" } else { "held" },
-            each
+            each,
+            if l.read { "" } else { "  (not read by the render)" }
         );
     }
     out += &format!(
-        "per distinct triangle: {:.1} bytes ({:.1} held); per instance: {:.1} bytes; textures {:.2} MB\n",
+        "per distinct triangle: {:.1} bytes ({:.1} held, {:.1} read by the render); per instance: {:.1} bytes; textures {:.2} MB\n",
         sums[0].0 / tris,
         sums[0].1 / tris,
+        sums[0].2 / tris,
         sums[1].0 / insts,
         sums[2].0 / 1e6
     );

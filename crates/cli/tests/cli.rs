@@ -950,30 +950,44 @@ fn gltf_base_colour_texture_is_sampled_at_each_hit() {
 }
 
 /// `render --memory`: where the scene's bytes go, line by line, with the totals per distinct
-/// triangle and per instance that the lines add up to.
+/// triangle and per instance that the lines add up to, and what the render reads of them (with
+/// stored BVHs and their shading tables, nothing of the blobs).
 #[test]
 fn render_memory_report() {
     let g = CORAY.gen("dragons", &["--detail", "0.02", "--size", "32x24", "--multisample", "0"]);
     let out = CORAY.ok(&on("render", &g.scene, &g.view, &["-o", s(&g.dir().join("m.hdfb")), "--memory"]));
-    for want in ["blob positions", "mesh BVH triangle blocks", "instance BVH", "peak resident memory"] {
+    for want in [
+        "blob positions",
+        "mesh BVH triangle blocks",
+        "shading tables",
+        "instance BVH",
+        "peak resident memory",
+    ] {
         assert!(out.contains(want), "{want}: {out}");
     }
-    // The per-triangle lines add up to the stated total.
-    let per_tri: f64 = out
+    let unread = |l: &str| l.ends_with("(not read by the render)");
+    for l in out.lines().filter(|l| l.starts_with("blob ")) {
+        assert!(unread(l), "{l}: {out}");
+    }
+    // The per-triangle lines add up to the stated totals.
+    let tri_lines: Vec<(f64, bool)> = out
         .lines()
-        .filter(|l| l.ends_with("/ triangle"))
-        .map(|l| l.split_whitespace().rev().nth(2).unwrap().parse::<f64>().unwrap())
-        .sum();
-    let total: f64 = out
-        .lines()
-        .find_map(|l| l.strip_prefix("per distinct triangle: "))
-        .and_then(|r| r.split_whitespace().next())
-        .unwrap()
-        .parse()
-        .unwrap();
-    assert!(
-        (per_tri - total).abs() < 0.1 * out.lines().filter(|l| l.ends_with("/ triangle")).count() as f64,
-        "{per_tri} against {total}: {out}"
-    );
+        .filter_map(|l| {
+            let (before, _) = l.split_once("/ triangle")?;
+            Some((before.split_whitespace().last().unwrap().parse::<f64>().unwrap(), !unread(l)))
+        })
+        .collect();
+    let per_tri: f64 = tri_lines.iter().map(|t| t.0).sum();
+    let per_tri_read: f64 = tri_lines.iter().filter(|t| t.1).map(|t| t.0).sum();
+    let totals = out.lines().find_map(|l| l.strip_prefix("per distinct triangle: ")).unwrap();
+    let number = |after: &str| -> f64 {
+        let at = totals.find(after).unwrap_or_else(|| panic!("{after}: {totals}"));
+        totals[..at].split([' ', '(']).rfind(|w| !w.is_empty()).unwrap().parse().unwrap()
+    };
+    let (total, read) = (number(" bytes ("), number(" read by the render"));
+    let slack = 0.1 * tri_lines.len() as f64;
+    assert!((per_tri - total).abs() < slack, "{per_tri} against {total}: {out}");
+    assert!((per_tri_read - read).abs() < slack, "{per_tri_read} against {read}: {out}");
+    assert!(read < total && read > 30.0, "{out}");
     assert!(total > 50.0, "{out}");
 }

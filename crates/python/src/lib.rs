@@ -497,8 +497,8 @@ fn world_normals(scene: &CoreScene, first: &[Vec<u32>], ids: &[[u32; 2]]) -> Vec
             let Some(inst) = scene.instances.get(ii as usize) else { continue };
             let mesh = &scene.meshes[inst.mesh as usize];
             let Some(&stored) = first[inst.mesh as usize].get(prim as usize) else { continue };
-            let [a, b, c] = mesh.triangle(stored as usize);
-            let n = Affine::apply_normal_with_inverse(&inst.object_from_world, (b - a).cross(c - a));
+            let n =
+                Affine::apply_normal_with_inverse(&inst.object_from_world, mesh.face_normal(prim, stored));
             o.copy_from_slice(&n.normalized().to_array());
         }
     });

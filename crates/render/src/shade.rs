@@ -83,13 +83,13 @@ struct Frame {
 fn frame(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> Frame {
     let inst = &scene.instances[hit.instance as usize];
     let mesh = &scene.meshes[inst.mesh as usize];
-    let [a, b, c] = mesh.triangle(hit.stored as usize);
     let p = ray.at(hit.t);
     let mut ng =
-        Affine::apply_normal_with_inverse(&inst.object_from_world, (b - a).cross(c - a)).normalized();
+        Affine::apply_normal_with_inverse(&inst.object_from_world, mesh.face_normal(hit.prim, hit.stored))
+            .normalized();
     let mut n = Affine::apply_normal_with_inverse(
         &inst.object_from_world,
-        mesh.shading_normal(hit.stored as usize, hit.u, hit.v),
+        mesh.shading_normal(hit.prim, hit.stored, hit.u, hit.v),
     )
     .normalized();
     // Two-sided: face the viewer.
@@ -177,7 +177,7 @@ fn base_colours(scene: &Scene, hit: &Hit) -> (Vec3, Vec3) {
     let inst = &scene.instances[hit.instance as usize];
     let mat = &scene.materials[inst.material as usize];
     let texel = scene.material_textures[inst.material as usize].and_then(|t| {
-        let [u, v] = scene.meshes[inst.mesh as usize].texcoord(hit.stored as usize, hit.u, hit.v)?;
+        let [u, v] = scene.meshes[inst.mesh as usize].texcoord(hit.prim, hit.stored, hit.u, hit.v)?;
         Some(scene.textures[t as usize].sample(u, v))
     });
     match texel {

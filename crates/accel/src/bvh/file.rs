@@ -1,13 +1,14 @@
-//! The stored mesh BVH (`.bvh`, version 1): a [`MeshBvh`]'s wide nodes and triangle blocks as
-//! they lie in memory, so that loading is a memory map and a check, not a build. meshconv writes
-//! one next to each blob; a scene whose object names one uses it, and rebuilds from the blob
-//! (with a warning) when it does not match. All little-endian; byte by byte in
-//! `docs/formats.md`:
+//! The stored mesh BVH (`.bvh`, version 2; version 1 is still read): a [`MeshBvh`]'s wide nodes
+//! and triangle blocks as they lie in memory, and (version 2) the mesh's shading table
+//! ([`Surface`]), so that loading is a memory map and a check, not a build, and shading reads
+//! no blob. meshconv writes one next to each blob; a scene whose object names one uses it, and
+//! rebuilds from the blob (with a warning) when it does not match. All little-endian; byte by
+//! byte in `docs/formats.md`:
 //!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `CORAYBVH` |
-//! | 8 | 4 | version, `1` |
+//! | 8 | 4 | version, `2` (or `1`: no shading table, bytes 88..128 zero) |
 //! | 12 | 4 | node width `W`, 4 or 8 |
 //! | 16 | 4 | bytes per node: 224 for `W = 8`, 128 for `W = 4` |
 //! | 20 | 4 | bytes per triangle block, 352 |
@@ -23,12 +24,21 @@
 //! | 64 | 8 | byte offset of the blocks (the end of the nodes rounded up to 64) |
 //! | 72 | 8 | file length |
 //! | 80 | 4 | CRC-32 of bytes 128 to the end |
-//! | 84 | 4 | CRC-32 of header bytes 0..84 |
-//! | 88 | 40 | reserved, zero |
+//! | 84 | 4 | CRC-32 of header bytes 0..84 and (version 2) 88..128 |
+//! | 88 | 8 | byte offset `S` of the shading table (the end of the blocks rounded up to 64) |
+//! | 96 | 4 | the table's triangles `T` (source triangle ids 0..T) |
+//! | 100 | 4 | the table's distinct vertices `V` |
+//! | 104 | 4 | table flags: bit 0, vertices carry texture coordinates |
+//! | 108 | 20 | reserved, zero |
+//!
+//! The shading table: `T` face normals (3 `f32`) at `S`, `T` corner triples (3 `u32`, vertex
+//! indices) at `S + 12T`, `V` vertex normals (3 `f32`) at `S + 24T`, and with bit 0 `V` texture
+//! coordinates (2 `f32`) at `S + 24T + 12V`; the file ends there.
 
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
 use super::store::Store;
 use super::wide::{WideBvh, WideNode};
+use crate::surface::Surface;
 use coray_formats::atomic::AtomicFile;
 use coray_formats::binary::{self, Header};
 use coray_formats::blob::MeshBlob;
@@ -37,7 +47,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 pub const BVH_MAGIC: &[u8; 8] = b"CORAYBVH";
-pub const BVH_VERSION: u32 = 1;
+pub const BVH_VERSION: u32 = 2;
 pub const BVH_HEADER_BYTES: usize = 128;
 const BLOCK_BYTES: usize = 352;
 
@@ -54,6 +64,23 @@ fn node_bytes(w: Width) -> usize {
 
 fn blocks_offset(w: Width, nodes: usize) -> u64 {
     (BVH_HEADER_BYTES as u64 + (nodes * node_bytes(w)) as u64).next_multiple_of(64)
+}
+
+/// Where a shading table of `t` triangles and `v` vertices lies after `blocks_end`: its offset
+/// and the file's length.
+fn surface_span(blocks_end: u64, t: u64, v: u64, texcoords: bool) -> (u64, u64) {
+    let s = blocks_end.next_multiple_of(64);
+    (s, s + 24 * t + (12 + 8 * texcoords as u64) * v)
+}
+
+/// The header bytes its checksum at 84 covers.
+fn header_crc(h: &[u8], version: u32) -> u32 {
+    let mut c = crc32fast::Hasher::new();
+    c.update(&h[0..84]);
+    if version >= 2 {
+        c.update(&h[88..BVH_HEADER_BYTES]);
+    }
+    c.finalize()
 }
 
 fn le32(b: &[u8], off: usize) -> u32 {
@@ -84,7 +111,7 @@ fn put_block(out: &mut Vec<u8>, b: &TriBlock) {
 
 impl MeshBvh {
     /// Everything after the header, in chunks of about a megabyte.
-    fn payload_chunks(&self, mut f: impl FnMut(&[u8]) -> Result<()>) -> Result<()> {
+    fn payload_chunks(&self, surface: &Surface, mut f: impl FnMut(&[u8]) -> Result<()>) -> Result<()> {
         const CHUNK: usize = 1 << 20;
         let mut buf = Vec::with_capacity(CHUNK + 512);
         let mut flush = |buf: &mut Vec<u8>, force: bool| -> Result<()> {
@@ -119,6 +146,22 @@ impl MeshBvh {
             put_block(&mut buf, b);
             flush(&mut buf, false)?;
         }
+        let blocks_end = blocks_offset(self.width, nodes) + (self.blocks.len() * BLOCK_BYTES) as u64;
+        buf.resize(buf.len() + (blocks_end.next_multiple_of(64) - blocks_end) as usize, 0);
+        for x in surface.faces.iter().flatten() {
+            buf.extend_from_slice(&x.to_le_bytes());
+            flush(&mut buf, false)?;
+        }
+        for w in surface.corners.iter().flatten() {
+            buf.extend_from_slice(&w.to_le_bytes());
+            flush(&mut buf, false)?;
+        }
+        for x in
+            surface.normals.iter().flatten().chain(surface.texcoords.iter().flat_map(|t| t.iter().flatten()))
+        {
+            buf.extend_from_slice(&x.to_le_bytes());
+            flush(&mut buf, false)?;
+        }
         flush(&mut buf, true)
     }
 
@@ -143,9 +186,14 @@ impl MeshBvh {
         let n32 = u32::try_from(n).map_err(|_| too_big())?;
         let b32 = u32::try_from(b).map_err(|_| too_big())?;
         let blocks_off = blocks_offset(self.width, n);
-        let len = blocks_off + (b * BLOCK_BYTES) as u64;
+        let surface = Surface::from_blob(blob);
+        let t32 = u32::try_from(surface.faces.len()).map_err(|_| too_big())?;
+        let v32 = u32::try_from(surface.normals.len()).map_err(|_| too_big())?;
+        let uv = surface.texcoords.is_some();
+        let (surface_off, len) =
+            surface_span(blocks_off + (b * BLOCK_BYTES) as u64, t32 as u64, v32 as u64, uv);
         let mut crc = crc32fast::Hasher::new();
-        self.payload_chunks(|c| {
+        self.payload_chunks(&surface, |c| {
             crc.update(c);
             Ok(())
         })?;
@@ -175,12 +223,17 @@ impl MeshBvh {
             h.extend_from_slice(&w.to_le_bytes());
         }
         h.extend_from_slice(&crc.finalize().to_le_bytes());
-        let hcrc = crc32fast::hash(&h);
-        h.extend_from_slice(&hcrc.to_le_bytes());
+        h.extend_from_slice(&[0; 4]);
+        h.extend_from_slice(&surface_off.to_le_bytes());
+        for w in [t32, v32, uv as u32] {
+            h.extend_from_slice(&w.to_le_bytes());
+        }
         h.resize(BVH_HEADER_BYTES, 0);
+        let hcrc = header_crc(&h, BVH_VERSION);
+        h[84..88].copy_from_slice(&hcrc.to_le_bytes());
         let mut f = AtomicFile::create(path)?;
         f.write_all(&h)?;
-        self.payload_chunks(|c| f.write_all(c))?;
+        self.payload_chunks(&surface, |c| f.write_all(c))?;
         f.commit()
     }
 
@@ -195,11 +248,15 @@ impl MeshBvh {
         }
         let map = Arc::new(binary::map(
             path,
-            &Header::new(BVH_HEADER_BYTES, BVH_MAGIC, BVH_VERSION, "BVH", "BVH"),
+            &Header {
+                versions: 1..=BVH_VERSION,
+                ..Header::new(BVH_HEADER_BYTES, BVH_MAGIC, 0, "BVH", "BVH")
+            },
         )?);
         let flen = map.len() as u64;
         let h = &map[..BVH_HEADER_BYTES];
-        if crc32fast::hash(&h[0..84]) != le32(h, 84) {
+        let version = le32(h, 8);
+        if header_crc(h, version) != le32(h, 84) {
             return Err(Error::at_byte(
                 path,
                 84,
@@ -256,15 +313,41 @@ impl MeshBvh {
         }
         let (n, root, b, triangles) = (le32(h, 24) as usize, le32(h, 28), le32(h, 32) as usize, le32(h, 36));
         let blocks_off = blocks_offset(w, n);
-        let want = blocks_off + (b * BLOCK_BYTES) as u64;
-        if le64(h, 56) != BVH_HEADER_BYTES as u64 || le64(h, 64) != blocks_off || le64(h, 72) != want {
+        let blocks_end = blocks_off + (b * BLOCK_BYTES) as u64;
+        let (surface_t, surface_v, uv) = (le32(h, 96) as u64, le32(h, 100) as u64, le32(h, 104));
+        let (surface_off, want) = match version {
+            1 => (0, blocks_end),
+            _ => {
+                if uv > 1 {
+                    return Err(Error::at_byte(
+                        path,
+                        104,
+                        format!("shading table flags {uv:#x}: expected 0 or 1"),
+                    ));
+                }
+                if let Some(k) = (108..BVH_HEADER_BYTES).find(|&k| h[k] != 0) {
+                    return Err(Error::at_byte(
+                        path,
+                        k as u64,
+                        "reserved header bytes 108..128 are not zero",
+                    ));
+                }
+                surface_span(blocks_end, surface_t, surface_v, uv == 1)
+            }
+        };
+        if le64(h, 56) != BVH_HEADER_BYTES as u64
+            || le64(h, 64) != blocks_off
+            || le64(h, 72) != want
+            || (version >= 2 && le64(h, 88) != surface_off)
+        {
             return Err(Error::at_byte(
                 path,
                 56,
                 format!(
-                    "section offsets {}, {} and length {}: {n} nodes and {b} blocks need {BVH_HEADER_BYTES}, {blocks_off} and {want}",
+                    "section offsets {}, {}, {} and length {}: {n} nodes, {b} blocks and a shading table of {surface_t} triangles and {surface_v} vertices need {BVH_HEADER_BYTES}, {blocks_off}, {surface_off} and {want}",
                     le64(h, 56),
                     le64(h, 64),
+                    le64(h, 88),
                     le64(h, 72)
                 ),
             ));
@@ -297,7 +380,36 @@ impl MeshBvh {
             ),
         };
         let blocks = Store::mapped(map.clone(), blocks_off as usize, b).ok_or_else(bad_map)?;
-        let bvh = MeshBvh::assemble(w, nodes8, nodes4, blocks, triangles);
+        let mut bvh = MeshBvh::assemble(w, nodes8, nodes4, blocks, triangles);
+        if version >= 2 {
+            let (so, t, v) = (surface_off as usize, surface_t as usize, surface_v as usize);
+            let surface = Surface {
+                faces: Store::mapped(map.clone(), so, t).ok_or_else(bad_map)?,
+                corners: Store::mapped(map.clone(), so + 12 * t, t).ok_or_else(bad_map)?,
+                normals: Store::mapped(map.clone(), so + 24 * t, v).ok_or_else(bad_map)?,
+                texcoords: match uv {
+                    1 => Some(Store::mapped(map.clone(), so + 24 * t + 12 * v, v).ok_or_else(bad_map)?),
+                    _ => None,
+                },
+            };
+            surface
+                .check()
+                .map_err(|e| Error::in_file(path, format!("the shading table is inconsistent: {e}")))?;
+            if surface.texcoords.is_some() != blob.has_texcoords()
+                || surface.faces.len() != blob.source_triangles() as usize
+            {
+                return Err(Error::in_file(
+                    path,
+                    format!(
+                        "the shading table ({t} triangles, texture coordinates {}) does not fit its blob ({} source triangles, texture coordinates {})",
+                        surface.texcoords.is_some(),
+                        blob.source_triangles(),
+                        blob.has_texcoords()
+                    ),
+                ));
+            }
+            bvh.surface = Some(surface);
+        }
         bvh.validate().map_err(|e| Error::in_file(path, format!("the stored tree is inconsistent: {e}")))?;
         bvh.check_against(blob)
             .map_err(|e| Error::in_file(path, format!("the stored tree does not fit its blob: {e}")))?;

@@ -158,6 +158,9 @@ pub struct MeshBvh {
     /// infinite for a tree that is one leaf): a packet of rays whose beam is wider than this
     /// where it meets the mesh parts ways inside it (`bvh::packet`).
     pub leaf_size: f32,
+    /// What shading reads of the mesh's triangles, where the stored file carries it (version
+    /// 2): shading then leaves the blob alone.
+    pub surface: Option<crate::surface::Surface>,
 }
 
 /// One triangle handed to [`MeshBvh::build`].
@@ -294,7 +297,7 @@ impl MeshBvh {
             Width::W8 => typical_leaf(&nodes8),
             Width::W4 => typical_leaf(&nodes4),
         };
-        MeshBvh { width, nodes8, nodes4, blocks, triangles, avx2, leaf_size }
+        MeshBvh { width, nodes8, nodes4, blocks, triangles, avx2, leaf_size, surface: None }
     }
 
     /// Turns the AVX2 paths off (for tests of the portable paths) or on (where available).

@@ -21,6 +21,13 @@ enum Repr<T: 'static> {
 /// Implementors must be `repr(C)` aggregates of `f32`, `u32` and arrays of them.
 pub unsafe trait Plain: Copy + 'static {}
 
+// SAFETY: arrays of `f32` and `u32`.
+unsafe impl Plain for [f32; 3] {}
+// SAFETY: as above.
+unsafe impl Plain for [f32; 2] {}
+// SAFETY: as above.
+unsafe impl Plain for [u32; 3] {}
+
 impl<T: Plain> Store<T> {
     /// `len` values of `T` starting `offset` bytes into `map`; `None` if that range does not
     /// lie inside the map or is not aligned for `T`.

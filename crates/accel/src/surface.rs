@@ -1,0 +1,148 @@
+//! What shading reads of a mesh's triangles, by source triangle id: each triangle's face normal
+//! `(b - a) × (c - a)` as its blob corners give it, and its corners' vertices (normal, and
+//! texture coordinates where the mesh has them) in a table of distinct vertices. The values are
+//! the blob's, bit for bit, so shading from this table or from the blob gives the same pixels.
+//!
+//! The blob holds every triangle once per grid voxel it touches, with its three positions and
+//! three normals (114 bytes per distinct triangle on the island): rays that hit a scene's
+//! triangles here and there touch nearly every page of it. This table holds what shading needs
+//! in 24 bytes per triangle and 12 (20 with texture coordinates) per distinct vertex. A stored
+//! BVH (`.bvh`, version 2) carries it, so a BVH render reads neither the blob's positions nor
+//! its normals.
+
+use crate::bvh::store::Store;
+use coray_formats::blob::MeshBlob;
+use coray_geom::Vec3;
+use std::collections::HashMap;
+
+/// A mesh's shading table (see the module's documentation).
+#[derive(Clone, Debug)]
+pub struct Surface {
+    /// Per source triangle id (the blob's source triangle count of them): `(b - a) × (c - a)`
+    /// of its first stored copy (zero for an id the blob holds no copy of).
+    pub faces: Store<[f32; 3]>,
+    /// Per source triangle id: its corners' entries in `normals` (and `texcoords`).
+    pub corners: Store<[u32; 3]>,
+    /// The distinct vertices' normals.
+    pub normals: Store<[f32; 3]>,
+    /// The distinct vertices' texture coordinates, where the mesh has them.
+    pub texcoords: Option<Store<[f32; 2]>>,
+}
+
+/// The unnormalised face normal of a triangle: the one formula every caller shades with.
+#[inline]
+pub fn face_normal(a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
+    (b - a).cross(c - a)
+}
+
+/// The corner values interpolated at barycentrics `(u, v)`, as shading interpolates them.
+#[inline]
+pub fn interpolate_normal(n: [[f32; 3]; 3], u: f32, v: f32) -> Vec3 {
+    Vec3::from_slice(&n[0]) * (1.0 - u - v) + Vec3::from_slice(&n[1]) * u + Vec3::from_slice(&n[2]) * v
+}
+
+/// Texture coordinates interpolated at barycentrics `(u, v)`.
+#[inline]
+pub fn interpolate_texcoord(t: [[f32; 2]; 3], u: f32, v: f32) -> [f32; 2] {
+    let w = 1.0 - u - v;
+    [0, 1].map(|k| t[0][k] * w + t[1][k] * u + t[2][k] * v)
+}
+
+impl Surface {
+    /// The table of `blob`'s triangles: each source id's first stored copy, its corners'
+    /// vertices shared where they are bit for bit the same.
+    pub fn from_blob(blob: &MeshBlob) -> Surface {
+        let stored = crate::bvh::mesh::distinct_stored(blob);
+        let ids = blob.source_triangles() as usize;
+        let (pos, nrm, uv) = (blob.positions(), blob.normals(), blob.texcoords());
+        let mut faces = vec![[0f32; 3]; ids];
+        let mut corners = vec![[0u32; 3]; ids];
+        let mut normals: Vec<[f32; 3]> = Vec::new();
+        let mut texcoords: Vec<[f32; 2]> = Vec::new();
+        let mut seen: HashMap<[u32; 5], u32> = HashMap::new();
+        for &(id, k) in stored.iter().filter(|&&(id, _)| (id as usize) < ids) {
+            let k = 3 * k as usize;
+            let p = |j: usize| Vec3::from_slice(&pos[k + j]);
+            faces[id as usize] = face_normal(p(0), p(1), p(2)).to_array();
+            for j in 0..3 {
+                let n = nrm[k + j];
+                let t = uv.map_or([0.0; 2], |t| t[k + j]);
+                let key = [n[0], n[1], n[2], t[0], t[1]].map(f32::to_bits);
+                corners[id as usize][j] = *seen.entry(key).or_insert_with(|| {
+                    normals.push(n);
+                    texcoords.push(t);
+                    (normals.len() - 1) as u32
+                });
+            }
+        }
+        Surface {
+            faces: faces.into(),
+            corners: corners.into(),
+            normals: normals.into(),
+            texcoords: uv.map(|_| texcoords.into()),
+        }
+    }
+
+    /// Checks what traversal's hits will index: as many faces as corner triples, every corner
+    /// a vertex of the table, texture coordinates for each vertex where there are any.
+    pub fn check(&self) -> Result<(), String> {
+        if self.faces.len() != self.corners.len() {
+            return Err(format!(
+                "{} face normals but {} corner triples",
+                self.faces.len(),
+                self.corners.len()
+            ));
+        }
+        if let Some(t) = &self.texcoords {
+            if t.len() != self.normals.len() {
+                return Err(format!(
+                    "{} vertex normals but {} texture coordinates",
+                    self.normals.len(),
+                    t.len()
+                ));
+            }
+        }
+        let v = self.normals.len() as u32;
+        match self.corners.iter().enumerate().find(|(_, c)| c.iter().any(|&i| i >= v)) {
+            Some((id, c)) => Err(format!("triangle {id}'s corners {c:?}: the table has {v} vertices")),
+            None => Ok(()),
+        }
+    }
+
+    /// The face normal of source triangle `prim`, if the table holds it.
+    #[inline]
+    pub fn face(&self, prim: u32) -> Option<Vec3> {
+        self.faces.get(prim as usize).map(|f| Vec3::from_slice(f))
+    }
+
+    /// The interpolated vertex normal of source triangle `prim` at `(u, v)`.
+    #[inline]
+    pub fn normal(&self, prim: u32, u: f32, v: f32) -> Option<Vec3> {
+        let c = self.corners.get(prim as usize)?;
+        let n = c.map(|i| self.normals.get(i as usize).copied());
+        Some(interpolate_normal([n[0]?, n[1]?, n[2]?], u, v))
+    }
+
+    /// The interpolated texture coordinates of source triangle `prim` at `(u, v)`.
+    #[inline]
+    pub fn texcoord(&self, prim: u32, u: f32, v: f32) -> Option<[f32; 2]> {
+        let t = self.texcoords.as_ref()?;
+        let c = self.corners.get(prim as usize)?;
+        let n = c.map(|i| t.get(i as usize).copied());
+        Some(interpolate_texcoord([n[0]?, n[1]?, n[2]?], u, v))
+    }
+
+    /// Bytes the table holds (or maps).
+    pub fn bytes(&self) -> usize {
+        use std::mem::size_of_val;
+        size_of_val(&self.faces[..])
+            + size_of_val(&self.corners[..])
+            + size_of_val(&self.normals[..])
+            + self.texcoords.as_ref().map_or(0, |t| size_of_val(&t[..]))
+    }
+
+    /// Whether the table is read from a mapped file.
+    pub fn is_mapped(&self) -> bool {
+        self.faces.is_mapped()
+    }
+}
