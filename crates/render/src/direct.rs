@@ -161,15 +161,12 @@ pub fn render_region(
 /// fingerprint give the same pixels; `coray merge` and `--checkpoint` refuse parts whose
 /// fingerprints differ.
 pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
-    // FNV-1a, 64 bits, over a textual description (Debug of f32/f64 prints every bit).
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
-        }
-    };
+    // FNV-1a, 64 bits, over a textual description (Debug of f32/f64 prints every bit), and the
+    // instances' bits.
+    let mut h: u64 = FNV_OFFSET;
+    let mut eat = |bytes: &[u8]| h = fnv1a(h, bytes);
     // The version too: another coray may compute other pixels from the same inputs.
-    eat(concat!("coray-fingerprint 1 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
+    eat(concat!("coray-fingerprint 2 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
     for m in &scene.meshes {
         eat(format!(
             "mesh {} {} {:08x}\n",
@@ -179,13 +176,25 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
         )
         .as_bytes());
     }
-    for i in &scene.instances {
-        eat(format!(
-            "instance {} {} {:?} {:?}\n",
-            i.mesh, i.material, i.object_from_world.rows, i.world_bounds
-        )
-        .as_bytes());
-    }
+    // The instances as their bits (mesh, material, rows, world box), in chunks hashed in
+    // parallel and then in order: the island's eleven million took 10 s as text.
+    let chunks: Vec<u64> = scene
+        .instances
+        .par_chunks(1 << 16)
+        .map(|c| {
+            let mut bytes = Vec::with_capacity(c.len() * 80);
+            for i in c {
+                let rows = i.object_from_world.rows.iter().flatten();
+                let bounds = [i.world_bounds.min, i.world_bounds.max].into_iter().flat_map(|v| v.to_array());
+                bytes.extend_from_slice(&i.mesh.to_le_bytes());
+                bytes.extend_from_slice(&i.material.to_le_bytes());
+                rows.copied().chain(bounds).for_each(|f| bytes.extend_from_slice(&f.to_bits().to_le_bytes()));
+            }
+            fnv1a(FNV_OFFSET, &bytes)
+        })
+        .collect();
+    eat(format!("instances {}\n", scene.instances.len()).as_bytes());
+    chunks.iter().for_each(|c| eat(&c.to_le_bytes()));
     // Materials without their textures' paths (the texels' checksums stand for them), so that
     // copies of a scene at other paths agree.
     let materials: Vec<_> = scene.materials.iter().map(|m| Material { texture: None, ..m.clone() }).collect();
@@ -204,6 +213,16 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
     .as_bytes());
     eat(format!("options {} {} {:?}\n", scene.accel.name(), opts.shadows, opts.shadow_offset_scale)
         .as_bytes());
+    h
+}
+
+const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// FNV-1a, 64 bits, of `bytes` from state `h`.
+fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
+    for &b in bytes {
+        h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+    }
     h
 }
 
