@@ -2,6 +2,7 @@
 //! from their world-space bounds, and each mesh's stored grid used as it is.
 
 use crate::build::suggest_dims;
+use crate::bvh::instances_file::ibvh_path;
 use crate::bvh::treelets::Treelets;
 use crate::bvh::{InstanceBvh, MeshBvh, PacketHits, PacketRays, SourceTri, Width, MAX_PACKET};
 use crate::clock;
@@ -422,6 +423,9 @@ pub struct Scene {
     grid_dims: Option<[u32; 3]>,
     /// The instance BVH, present when the scene tier is [`Tier::Bvh`].
     pub instance_bvh: Option<InstanceBvh>,
+    /// The stored instance BVH beside the scene file (`.ibvh`), where there is one: mapped
+    /// instead of built when it fits the instances.
+    stored_instance_bvh: Option<PathBuf>,
     /// The structures traversal uses.
     pub accel: Accel,
     /// World bounds of everything.
@@ -695,7 +699,7 @@ impl Scene {
             }
         }
         let (material_textures, textures) = load_textures(&materials)?;
-        Ok(Scene::assemble(
+        let mut s = Scene::assemble(
             meshes,
             materials,
             material_textures,
@@ -703,7 +707,9 @@ impl Scene {
             instances,
             def.lights.clone(),
             def.grid,
-        ))
+        );
+        s.stored_instance_bvh = Some(ibvh_path(path)).filter(|p| p.is_file());
+        Ok(s)
     }
 
     /// The scene of its parts, with no structure built yet ([`Scene::set_accel`] builds them;
@@ -728,6 +734,7 @@ impl Scene {
             grid: None,
             grid_dims,
             instance_bvh: None,
+            stored_instance_bvh: None,
             accel: Accel::GRIDS,
             bounds,
             load_seconds: 0.0,
@@ -807,6 +814,21 @@ impl Scene {
 
     /// Loads a scene and prepares the structures `accel` names (and only those: with BVHs at
     /// the scene tier no scene grid is built).
+    /// Stores the instance BVH of the scene file at `path` beside it (`.ibvh`, read by later
+    /// loads instead of building the tree), unless a stored one already fits its instances
+    /// (`rebuild` writes it anew). Returns the instance count and whether it wrote the file.
+    pub fn store_instance_bvh(path: &Path, rebuild: bool) -> Result<(usize, bool)> {
+        let def = read_scene(path)?;
+        let s = Scene::from_def_parts(path, &def)?;
+        let (inst, out) = (&s.instances, ibvh_path(path));
+        let boxes = |i: usize| inst[i].world_bounds;
+        if !rebuild && out.is_file() && InstanceBvh::load(&out, inst.len(), boxes).is_ok() {
+            return Ok((inst.len(), false));
+        }
+        InstanceBvh::build_with(inst.len(), boxes).save(&out, inst.len(), boxes)?;
+        Ok((inst.len(), true))
+    }
+
     pub fn load_with(path: &Path, accel: Accel) -> Result<Scene> {
         let t0 = std::time::Instant::now();
         let def = read_scene(path)?;
@@ -852,7 +874,19 @@ impl Scene {
                 self.grid = None;
                 if self.instance_bvh.is_none() {
                     let inst = &self.instances;
-                    self.instance_bvh = Some(InstanceBvh::build_with(inst.len(), |i| inst[i].world_bounds));
+                    let boxes = |i: usize| inst[i].world_bounds;
+                    let stored =
+                        self.stored_instance_bvh.as_ref().map(|p| InstanceBvh::load(p, inst.len(), boxes));
+                    self.instance_bvh = Some(match stored {
+                        Some(Ok(b)) => b,
+                        Some(Err(e)) => {
+                            self.warnings.push(format!(
+                                "{e}; built the instance BVH instead (`coray bvh` on the scene stores a new one)"
+                            ));
+                            InstanceBvh::build_with(inst.len(), boxes)
+                        }
+                        None => InstanceBvh::build_with(inst.len(), boxes),
+                    });
                 }
             }
         }
@@ -909,7 +943,7 @@ impl Scene {
         let grid = self.grid.as_ref().map_or(0, |g| {
             size_of_val(&g.offsets[..]) + size_of_val(&g.items[..]) + size_of_val(&g.ranges[..])
         });
-        let ibvh = self.instance_bvh.as_ref().map_or(0, |b| b.bytes());
+        let ibvh = self.instance_bvh.as_ref().map_or(0, |b| b.bytes() + b.binary_bytes());
         (mesh + grid + ibvh + size_of_val(&self.instances[..])) as u64
     }
 
@@ -983,7 +1017,14 @@ impl Scene {
             line("scene grid", b as u64, false, Per::Instance, true);
         }
         if let Some(b) = &self.instance_bvh {
-            line("instance BVH", b.bytes() as u64, false, Per::Instance, true);
+            line("instance BVH", b.bytes() as u64, b.is_stored(), Per::Instance, true);
+            line(
+                "instance BVH binary tree (deferred tracer)",
+                b.binary_bytes() as u64,
+                false,
+                Per::Instance,
+                false,
+            );
         }
         line("textures", self.textures.iter().map(|t| t.bytes()).sum(), false, Per::Scene, true);
         out

@@ -262,7 +262,8 @@ enum Cmd {
     /// Build and store the mesh BVHs of objects converted without them (or whose stored trees
     /// no longer match their blobs), and name them in the object files.
     Bvh {
-        /// Object files (.object).
+        /// Object files (.object): their meshes' BVHs; scene files (.scene): the instance BVH,
+        /// stored beside the scene as <scene>.ibvh.
         #[arg(required = true)]
         objects: Vec<PathBuf>,
         /// Rebuild even trees that are stored and match their blobs.
@@ -478,7 +479,7 @@ fn render_cmd(
     }
     let s = s;
     eprintln!(
-        "loaded {} in {:.2} s ({}{}): {} meshes ({} triangles), {} mesh instances ({} triangles instanced), {} lights",
+        "loaded {} in {:.2} s ({}{}{}): {} meshes ({} triangles), {} mesh instances ({} triangles instanced), {} lights",
         scene.display(),
         s.load_seconds,
         accel.name(),
@@ -486,6 +487,7 @@ fn render_cmd(
             0 => String::new(),
             n => format!(", {n} stored BVHs mapped"),
         },
+        if s.instance_bvh.as_ref().is_some_and(|b| b.is_stored()) { ", the stored instance BVH mapped" } else { "" },
         s.meshes.len(),
         s.distinct_triangles(),
         s.instances.len(),
@@ -1069,6 +1071,17 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Bvh { objects, rebuild } => {
             for o in &objects {
                 let t0 = Instant::now();
+                if o.extension().is_some_and(|e| e == "scene") {
+                    let (n, wrote) = Scene::store_instance_bvh(o, rebuild)?;
+                    eprintln!(
+                        "{}: the instance BVH over {n} instances {} {}, in {:.2} s",
+                        o.display(),
+                        if wrote { "built and stored in" } else { "already stored in" },
+                        coray_accel::bvh::instances_file::ibvh_path(o).display(),
+                        t0.elapsed().as_secs_f64()
+                    );
+                    continue;
+                }
                 let report = coray_accel::meshconv::store_bvhs(o, rebuild)?;
                 let built = report.iter().filter(|r| !r.kept).count();
                 eprintln!(

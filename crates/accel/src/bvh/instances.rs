@@ -28,11 +28,21 @@ impl InstanceBvh {
             debug_assert_eq!(count, 1);
             binary.order[first as usize]
         });
+        InstanceBvh::from_tree(tree)
+    }
+
+    /// The instance BVH of a wide tree (built, or mapped from a stored file).
+    pub(crate) fn from_tree(tree: WideBvh<8>) -> InstanceBvh {
         #[cfg(target_arch = "x86_64")]
         let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
         InstanceBvh { tree, binary: std::sync::OnceLock::new(), avx2 }
+    }
+
+    /// Whether the tree was mapped from a stored file.
+    pub fn is_stored(&self) -> bool {
+        self.tree.nodes.is_mapped()
     }
 
     /// The binary tree over the same `n` boxes (`world_bounds` gives them again where it has to
@@ -41,11 +51,15 @@ impl InstanceBvh {
         self.binary.get_or_init(|| Bvh::build_with(n, world_bounds, BuildParams::INSTANCES))
     }
 
-    /// Bytes held: the wide tree, and the binary one where a walk has built it.
+    /// Bytes of the wide tree (held, or mapped where [`InstanceBvh::is_stored`]).
     pub fn bytes(&self) -> usize {
+        std::mem::size_of_val(&self.tree.nodes[..])
+    }
+
+    /// Bytes held for the binary tree, where a walk has built it.
+    pub fn binary_bytes(&self) -> usize {
         use std::mem::size_of_val;
-        size_of_val(&self.tree.nodes[..])
-            + self.binary.get().map_or(0, |b| size_of_val(&b.nodes[..]) + size_of_val(&b.order[..]))
+        self.binary.get().map_or(0, |b| size_of_val(&b.nodes[..]) + size_of_val(&b.order[..]))
     }
 
     /// Walks the instances whose boxes the ray enters within `[ray.tmin, tmax]`, nearest box

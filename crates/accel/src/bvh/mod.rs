@@ -12,6 +12,7 @@ pub mod along;
 pub mod build;
 pub mod file;
 pub mod instances;
+pub mod instances_file;
 mod lane;
 pub mod mesh;
 pub mod packet;

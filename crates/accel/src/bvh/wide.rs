@@ -198,7 +198,9 @@ impl<const W: usize> WideBvh<W> {
             for k in 0..W {
                 let c = n.child[k];
                 if c == EMPTY {
-                    if n.b[0][k] != f32::INFINITY || n.b[1][k] != f32::NEG_INFINITY {
+                    // All six rows empty, as the builder leaves them: a NaN in one row of an
+                    // unused slot (a stored instance BVH with one flipped bit) lost hits.
+                    if (0..6).any(|r| n.b[r][k].to_bits() != WideNode::<W>::BLANK.b[r][k].to_bits()) {
                         return Err(format!("wide node {i} slot {k} is unused but has a box"));
                     }
                     continue;

@@ -1,0 +1,279 @@
+//! The stored instance BVH (`.ibvh`, version 1): a scene's [`InstanceBvh`] nodes as they lie in
+//! memory, beside the scene file (`island.scene` -> `island.ibvh`), so that loading a scene of
+//! millions of instances maps the tree instead of building it (the island's 11 M: a 15 s build
+//! and 1.4 GB of transients). `coray bvh SCENE` and `coray gen island` write it; a scene uses it
+//! when it matches its instances' boxes and rebuilds (with a warning) when it does not. All
+//! little-endian; byte by byte in `docs/formats.md`:
+//!
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 8 | magic `CORAYIBV` |
+//! | 8 | 4 | version, `1` |
+//! | 12 | 4 | bytes per node, 224 (8-wide) |
+//! | 16 | 4 | node count `N` |
+//! | 20 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
+//! | 24 | 8 | the scene's instance count |
+//! | 32 | 4 | CRC-32 of the instances' world boxes (min x, y, z, max x, y, z as `f32`, in order) |
+//! | 36 | 4 | flags, zero |
+//! | 40 | 8 | file length, `128 + 224 N` |
+//! | 48 | 4 | CRC-32 of bytes 128 to the end |
+//! | 52 | 4 | CRC-32 of header bytes 0..52 and 56..128 |
+//! | 56 | 72 | reserved, zero |
+
+use super::instances::InstanceBvh;
+use super::store::Store;
+use super::wide::{WideBvh, WideNode, EMPTY, LEAF_BIT};
+use coray_formats::atomic::AtomicFile;
+use coray_formats::binary::{self, Header};
+use coray_formats::{Error, Result};
+use coray_geom::Aabb;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+pub const IBVH_MAGIC: &[u8; 8] = b"CORAYIBV";
+pub const IBVH_VERSION: u32 = 1;
+pub const IBVH_HEADER_BYTES: usize = 128;
+const NODE_BYTES: usize = 224;
+
+const _: () = assert!(size_of::<WideNode<8>>() == NODE_BYTES);
+
+/// Where a scene's stored instance BVH lies: beside it, its extension `.ibvh`.
+pub fn ibvh_path(scene: &Path) -> PathBuf {
+    scene.with_extension("ibvh")
+}
+
+/// The CRC-32 of `n` world boxes, the key that ties a stored tree to its scene's instances.
+pub fn boxes_crc(n: usize, world_bounds: impl Fn(usize) -> Aabb) -> u32 {
+    let mut crc = crc32fast::Hasher::new();
+    let mut buf = Vec::with_capacity(24 << 12);
+    for i in 0..n {
+        let b = world_bounds(i);
+        for v in [b.min, b.max] {
+            v.to_array().iter().for_each(|f| buf.extend_from_slice(&f.to_le_bytes()));
+        }
+        if buf.len() >= 24 << 12 {
+            crc.update(&buf);
+            buf.clear();
+        }
+    }
+    crc.update(&buf);
+    crc.finalize()
+}
+
+fn le32(b: &[u8], off: usize) -> u32 {
+    u32::from_le_bytes(b[off..off + 4].try_into().expect("4 bytes"))
+}
+
+fn le64(b: &[u8], off: usize) -> u64 {
+    u64::from_le_bytes(b[off..off + 8].try_into().expect("8 bytes"))
+}
+
+fn header_crc(h: &[u8]) -> u32 {
+    let mut c = crc32fast::Hasher::new();
+    c.update(&h[0..52]);
+    c.update(&h[56..IBVH_HEADER_BYTES]);
+    c.finalize()
+}
+
+impl InstanceBvh {
+    /// Writes the tree over the `n` boxes `world_bounds(0..n)` to `path` (atomically).
+    pub fn save(&self, path: &Path, n: usize, world_bounds: impl Fn(usize) -> Aabb) -> Result<()> {
+        let nodes = &self.tree.nodes;
+        let count = u32::try_from(nodes.len())
+            .map_err(|_| Error::in_file(path, "the instance BVH has more than 2^32 - 1 nodes"))?;
+        let mut payload = crc32fast::Hasher::new();
+        let mut chunk = Vec::with_capacity(NODE_BYTES << 12);
+        let mut chunks = |f: &mut dyn FnMut(&[u8]) -> Result<()>| -> Result<()> {
+            for part in nodes.chunks(1 << 12) {
+                chunk.clear();
+                for n in part {
+                    n.b.iter().flatten().for_each(|x| chunk.extend_from_slice(&x.to_le_bytes()));
+                    n.child.iter().for_each(|c| chunk.extend_from_slice(&c.to_le_bytes()));
+                }
+                f(&chunk)?;
+            }
+            Ok(())
+        };
+        chunks(&mut |c| {
+            payload.update(c);
+            Ok(())
+        })?;
+        let mut h = Vec::with_capacity(IBVH_HEADER_BYTES);
+        h.extend_from_slice(IBVH_MAGIC);
+        for w in [IBVH_VERSION, NODE_BYTES as u32, count, self.tree.root_leaf] {
+            h.extend_from_slice(&w.to_le_bytes());
+        }
+        h.extend_from_slice(&(n as u64).to_le_bytes());
+        for w in [boxes_crc(n, world_bounds), 0] {
+            h.extend_from_slice(&w.to_le_bytes());
+        }
+        h.extend_from_slice(&((IBVH_HEADER_BYTES + NODE_BYTES * nodes.len()) as u64).to_le_bytes());
+        h.extend_from_slice(&payload.finalize().to_le_bytes());
+        h.resize(IBVH_HEADER_BYTES, 0);
+        let hcrc = header_crc(&h);
+        h[52..56].copy_from_slice(&hcrc.to_le_bytes());
+        let mut f = AtomicFile::create(path)?;
+        f.write_all(&h)?;
+        chunks(&mut |c| f.write_all(c))?;
+        f.commit()
+    }
+
+    /// Maps a stored tree and checks it against the scene's `n` instance boxes: header, sizes,
+    /// checksums, that it was built over these very boxes, the tree's invariants, and that its
+    /// leaves name every instance with a usable box once, each under its box to the bit (so
+    /// it answers every ray as the tree built here would). Any mismatch is an error naming the
+    /// file and the byte or invariant at fault; the caller then builds the tree.
+    pub fn load(path: &Path, n: usize, world_bounds: impl Fn(usize) -> Aabb) -> Result<InstanceBvh> {
+        if cfg!(target_endian = "big") {
+            return Err(Error::in_file(path, "stored BVHs are little-endian; this machine is big-endian"));
+        }
+        let header = Header::new(IBVH_HEADER_BYTES, IBVH_MAGIC, IBVH_VERSION, "instance BVH", "instance BVH");
+        let map = Arc::new(binary::map(path, &header)?);
+        let h = &map[..IBVH_HEADER_BYTES];
+        if header_crc(h) != le32(h, 52) {
+            return Err(Error::at_byte(
+                path,
+                52,
+                "instance BVH header checksum does not match: the header is damaged",
+            ));
+        }
+        if le32(h, 12) as usize != NODE_BYTES {
+            return Err(Error::at_byte(
+                path,
+                12,
+                format!("{} bytes per node: expected {NODE_BYTES}", le32(h, 12)),
+            ));
+        }
+        if le64(h, 24) != n as u64 {
+            return Err(Error::at_byte(
+                path,
+                24,
+                format!("built over {} instances; the scene has {n}: it is stale", le64(h, 24)),
+            ));
+        }
+        if le32(h, 36) != 0 {
+            return Err(Error::at_byte(path, 36, format!("flags {:#x}: expected 0", le32(h, 36))));
+        }
+        if let Some(k) = (56..IBVH_HEADER_BYTES).find(|&k| h[k] != 0) {
+            return Err(Error::at_byte(path, k as u64, "reserved header bytes 56..128 are not zero"));
+        }
+        let (count, root) = (le32(h, 16) as usize, le32(h, 20));
+        let want = (IBVH_HEADER_BYTES + NODE_BYTES * count) as u64;
+        if le64(h, 40) != want || map.len() as u64 != want {
+            return Err(Error::at_byte(
+                path,
+                40,
+                format!(
+                    "file is {} bytes, its header says {}; {count} nodes need {want}: truncated or foreign",
+                    map.len(),
+                    le64(h, 40)
+                ),
+            ));
+        }
+        if crc32fast::hash(&map[IBVH_HEADER_BYTES..]) != le32(h, 48) {
+            return Err(Error::at_byte(
+                path,
+                48,
+                "instance BVH payload checksum does not match: the data is damaged",
+            ));
+        }
+        let key = boxes_crc(n, &world_bounds);
+        if le32(h, 32) != key {
+            return Err(Error::at_byte(
+                path,
+                32,
+                format!(
+                    "built over other instance boxes (checksum {:08x}; the scene's are {key:08x}): it is stale",
+                    le32(h, 32)
+                ),
+            ));
+        }
+        let nodes = Store::mapped(map.clone(), IBVH_HEADER_BYTES, count)
+            .ok_or_else(|| Error::in_file(path, "the mapped file is not aligned for its nodes"))?;
+        let bvh = InstanceBvh::from_tree(WideBvh { nodes, root_leaf: root });
+        bvh.check(n, &world_bounds)
+            .map_err(|e| Error::in_file(path, format!("the stored tree does not fit the scene: {e}")))?;
+        // The checks read every page: out of this process's resident set again (they stay in
+        // the page cache), so that it holds what the rays touch.
+        #[cfg(unix)]
+        // SAFETY: a read-only shared mapping of a file nobody writes in place (files are
+        // replaced by renaming): MADV_DONTNEED discards no data.
+        let _ = unsafe { map.unchecked_advise(memmap2::UncheckedAdvice::DontNeed) };
+        Ok(bvh)
+    }
+
+    /// The tree's invariants ([`WideBvh::validate`]), and that its leaves name each instance
+    /// whose box is usable exactly once, in a slot whose box is that instance's box to the bit.
+    pub fn check(&self, n: usize, world_bounds: impl Fn(usize) -> Aabb) -> std::result::Result<(), String> {
+        let t = &self.tree;
+        t.validate()?;
+        let usable = |b: &Aabb| {
+            b.min.is_finite()
+                && b.max.is_finite()
+                && b.min.x <= b.max.x
+                && b.min.y <= b.max.y
+                && b.min.z <= b.max.z
+        };
+        let mut seen = vec![false; n];
+        let mut named = 0usize;
+        let mut name = |ii: u32, slot: Option<Aabb>| -> std::result::Result<(), String> {
+            let i = ii as usize;
+            if i >= n || std::mem::replace(&mut seen[i], true) {
+                return Err(format!("a leaf names instance {ii}: beyond the {n} instances, or twice"));
+            }
+            let b = world_bounds(i);
+            if !usable(&b) {
+                return Err(format!("a leaf names instance {ii}, whose box is empty or not finite"));
+            }
+            if let Some(s) = slot {
+                let bits = |a: &Aabb| [a.min, a.max].map(|v| v.to_array().map(f32::to_bits));
+                if bits(&s) != bits(&b) {
+                    return Err(format!("instance {ii}'s leaf box {s:?} is not its box {b:?}"));
+                }
+            }
+            named += 1;
+            Ok(())
+        };
+        if t.nodes.is_empty() {
+            if t.root_leaf != EMPTY {
+                name(t.root_leaf & !LEAF_BIT, None)?;
+            }
+        } else {
+            let holds = |outer: &Aabb, inner: &Aabb| {
+                outer.min.x <= inner.min.x
+                    && outer.min.y <= inner.min.y
+                    && outer.min.z <= inner.min.z
+                    && outer.max.x >= inner.max.x
+                    && outer.max.y >= inner.max.y
+                    && outer.max.z >= inner.max.z
+            };
+            for (i, node) in t.nodes.iter().enumerate() {
+                for k in 0..8 {
+                    let c = node.child[k];
+                    if c == EMPTY {
+                        continue;
+                    }
+                    let slot = node.child_bounds(k);
+                    if c & LEAF_BIT != 0 {
+                        name(c & !LEAF_BIT, Some(slot))?;
+                    } else {
+                        // `validate` checked that `c` is a node.
+                        let child = &t.nodes[c as usize];
+                        if let Some(j) =
+                            (0..8).find(|&j| child.child[j] != EMPTY && !holds(&slot, &child.child_bounds(j)))
+                        {
+                            return Err(format!(
+                                "wide node {i} slot {k}'s box does not hold node {c}'s child {j}"
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        let want = (0..n).filter(|&i| usable(&world_bounds(i))).count();
+        if named != want {
+            return Err(format!("its leaves name {named} instances; {want} have usable boxes"));
+        }
+        Ok(())
+    }
+}
