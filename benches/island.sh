@@ -43,8 +43,8 @@ if [ "$limit" = 1 ]; then
         echo "memory limit: skipped (needs root and the cgroup v1 memory controller)"
         exit 0
     fi
-    # The mapped files: blobs, stored BVHs and the instance table.
-    mapped=$(du -cb "$dir"/*.blob "$dir"/*.bvh "$dir"/*.instances | tail -1 | cut -f1)
+    # The mapped files: blobs, stored BVHs, the instance table and its stored BVH.
+    mapped=$(du -cb "$dir"/*.blob "$dir"/*.bvh "$dir"/*.instances "$dir"/*.ibvh | tail -1 | cut -f1)
     bytes=$(python3 -c "print(int($mapped * $share))")
     mkdir -p "$cg"
     echo 0 > "$cg/memory.swappiness" 2>/dev/null || true
