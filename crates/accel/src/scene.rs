@@ -812,8 +812,6 @@ impl Scene {
         Ok(s)
     }
 
-    /// Loads a scene and prepares the structures `accel` names (and only those: with BVHs at
-    /// the scene tier no scene grid is built).
     /// Stores the instance BVH of the scene file at `path` beside it (`.ibvh`, read by later
     /// loads instead of building the tree), unless a stored one already fits its instances
     /// (`rebuild` writes it anew). Returns the instance count and whether it wrote the file.
@@ -829,6 +827,8 @@ impl Scene {
         Ok((inst.len(), true))
     }
 
+    /// Loads a scene and prepares the structures `accel` names (and only those: with BVHs at
+    /// the scene tier no scene grid is built).
     pub fn load_with(path: &Path, accel: Accel) -> Result<Scene> {
         let t0 = std::time::Instant::now();
         let def = read_scene(path)?;

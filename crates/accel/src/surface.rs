@@ -21,13 +21,17 @@ pub struct Surface {
     /// Per source triangle id (the blob's source triangle count of them): `(b - a) × (c - a)`
     /// of its first stored copy (zero for an id the blob holds no copy of).
     pub faces: Store<[f32; 3]>,
-    /// Per source triangle id: its corners' entries in `normals` (and `texcoords`).
+    /// Per source triangle id: its corners' entries in `normals` (and `texcoords`), or
+    /// [`ABSENT`] three times.
     pub corners: Store<[u32; 3]>,
     /// The distinct vertices' normals.
     pub normals: Store<[f32; 3]>,
     /// The distinct vertices' texture coordinates, where the mesh has them.
     pub texcoords: Option<Store<[f32; 2]>>,
 }
+
+/// The corners of an id the blob holds no copy of (no ray hits it; lookups find nothing).
+pub const ABSENT: u32 = u32::MAX;
 
 /// The unnormalised face normal of a triangle: the one formula every caller shades with.
 #[inline]
@@ -56,7 +60,7 @@ impl Surface {
         let ids = blob.source_triangles() as usize;
         let (pos, nrm, uv) = (blob.positions(), blob.normals(), blob.texcoords());
         let mut faces = vec![[0f32; 3]; ids];
-        let mut corners = vec![[0u32; 3]; ids];
+        let mut corners = vec![[ABSENT; 3]; ids];
         let mut normals: Vec<[f32; 3]> = Vec::new();
         let mut texcoords: Vec<[f32; 2]> = Vec::new();
         let mut seen: HashMap<[u32; 5], u32> = HashMap::new();
@@ -103,8 +107,52 @@ impl Surface {
             }
         }
         let v = self.normals.len() as u32;
-        match self.corners.iter().enumerate().find(|(_, c)| c.iter().any(|&i| i >= v)) {
+        let bad = |c: &[u32; 3]| *c != [ABSENT; 3] && c.iter().any(|&i| i >= v);
+        match self.corners.iter().enumerate().find(|(_, c)| bad(c)) {
             Some((id, c)) => Err(format!("triangle {id}'s corners {c:?}: the table has {v} vertices")),
+            None => Ok(()),
+        }
+    }
+
+    /// Checks the table's values against `blob`: each id the blob holds, its face normal and
+    /// its corners' values are the blob's first copy's, bit for bit; every other id is
+    /// [`ABSENT`]. (Run after [`Surface::check`].) So a stored table, whatever its checksums,
+    /// shades as the blob does.
+    pub fn check_against(&self, blob: &MeshBlob) -> Result<(), String> {
+        if self.faces.len() != blob.source_triangles() as usize
+            || self.texcoords.is_some() != blob.has_texcoords()
+        {
+            return Err(format!(
+                "{} triangles, texture coordinates {}; the blob has {} source triangles, texture coordinates {}",
+                self.faces.len(),
+                self.texcoords.is_some(),
+                blob.source_triangles(),
+                blob.has_texcoords()
+            ));
+        }
+        let (pos, nrm, uv) = (blob.positions(), blob.normals(), blob.texcoords());
+        let bits3 = |v: [f32; 3]| v.map(f32::to_bits);
+        let mut held = vec![false; self.faces.len()];
+        for (id, k) in crate::bvh::mesh::distinct_stored(blob) {
+            let (id, k) = (id as usize, 3 * k as usize);
+            held[id] = true;
+            let p = |j: usize| Vec3::from_slice(&pos[k + j]);
+            if bits3(self.faces[id]) != bits3(face_normal(p(0), p(1), p(2)).to_array()) {
+                return Err(format!("triangle {id}'s face normal is not the blob's"));
+            }
+            for (j, &c) in self.corners[id].iter().enumerate() {
+                let c = c as usize;
+                let same_uv = match (&self.texcoords, uv) {
+                    (Some(t), Some(b)) => t[c].map(f32::to_bits) == b[k + j].map(f32::to_bits),
+                    _ => true,
+                };
+                if c >= self.normals.len() || bits3(self.normals[c]) != bits3(nrm[k + j]) || !same_uv {
+                    return Err(format!("triangle {id}'s corner {j} is not the blob's"));
+                }
+            }
+        }
+        match held.iter().zip(self.corners.iter()).position(|(&h, c)| !h && *c != [ABSENT; 3]) {
+            Some(id) => Err(format!("triangle {id} is not in the blob but has corners")),
             None => Ok(()),
         }
     }

@@ -265,7 +265,10 @@ fn shading_table_gives_the_blobs_values_and_version_1_still_loads() {
             Ray::new(Vec3::new(x * 0.9, y * 1.1, 5.0), Vec3::new(0.01 * x, -0.02 * y, -1.0))
         })
         .collect();
-    let with_table = shading(&scene(&obj), &rs);
+    let stored = scene(&obj);
+    assert!(stored.warnings.is_empty(), "{:?}", stored.warnings);
+    assert!(stored.meshes[0].bvh.as_ref().is_some_and(|b| b.surface.as_ref().is_some_and(|s| s.is_mapped())));
+    let with_table = shading(&stored, &rs);
     assert!(with_table.iter().filter(|h| h.is_some()).count() > 2000);
     let d2 = tempfile::tempdir().unwrap();
     let obj2 = convert_textured(d2.path());
@@ -282,6 +285,11 @@ fn shading_table_gives_the_blobs_values_and_version_1_still_loads() {
     let s1 = scene(&obj);
     assert!(s1.warnings.is_empty() && s1.meshes[0].bvh_is_stored(), "{:?}", s1.warnings);
     assert_eq!(with_table, shading(&s1, &rs));
+    // `coray bvh` replaces a version 1 file (it lacks the table), and keeps a version 2 one.
+    let report = coray_accel::meshconv::store_bvhs(&obj, false).unwrap();
+    assert!(!report[0].kept);
+    assert_eq!(std::fs::read(&bvh_path).unwrap()[8], 2);
+    assert!(coray_accel::meshconv::store_bvhs(&obj, false).unwrap()[0].kept);
 }
 
 #[test]
@@ -333,6 +341,15 @@ fn damage_is_refused_with_the_place_at_fault() {
         ("table flags", resealed(&|b| b[104] = 2), "byte 104"),
         ("reserved", resealed(&|b| b[120] = 1), "byte 120"),
         ("table texcoords", resealed(&|b| b[104] = 1), "section offsets"),
+        (
+            // The first triangle's face normal is not the blob's.
+            "table value",
+            resealed(&|b| {
+                let at = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize;
+                b[at] ^= 1;
+            }),
+            "does not fit its blob",
+        ),
         (
             // The last triangle's corner names a vertex beyond the table.
             "table corner",
@@ -408,10 +425,14 @@ fn resealed_random_damage_never_panics() {
                 let _ = t.intersect::<false>(r, &mut tests);
                 let _ = t.intersect::<true>(r, &mut tests);
             }
-            // Its shading table answers every id, in range or not, without a panic.
+            // Its shading table answers every id, in range or not, without a panic, and as
+            // the blob does: a table that passes the checks is the one written.
             if let Some(s) = &t.surface {
+                let fresh = coray_accel::surface::Surface::from_blob(&blob);
                 for id in (0..blob.source_triangles() + 2).chain([u32::MAX]) {
-                    let _ = (s.face(id), s.normal(id, 0.3, 0.3), s.texcoord(id, 0.3, 0.3));
+                    let got = (s.face(id), s.normal(id, 0.3, 0.3), s.texcoord(id, 0.3, 0.3));
+                    let want = (fresh.face(id), fresh.normal(id, 0.3, 0.3), fresh.texcoord(id, 0.3, 0.3));
+                    assert_eq!(format!("{got:?}"), format!("{want:?}"), "damage {i}, triangle {id}");
                 }
             }
         }

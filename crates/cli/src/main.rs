@@ -263,7 +263,7 @@ enum Cmd {
     /// no longer match their blobs), and name them in the object files.
     Bvh {
         /// Object files (.object): their meshes' BVHs; scene files (.scene): the instance BVH,
-        /// stored beside the scene as <scene>.ibvh.
+        /// stored beside the scene as `SCENE.ibvh`.
         #[arg(required = true)]
         objects: Vec<PathBuf>,
         /// Rebuild even trees that are stored and match their blobs.

@@ -25,15 +25,16 @@
 //! | 72 | 8 | file length |
 //! | 80 | 4 | CRC-32 of bytes 128 to the end |
 //! | 84 | 4 | CRC-32 of header bytes 0..84 and (version 2) 88..128 |
-//! | 88 | 8 | byte offset `S` of the shading table (the end of the blocks rounded up to 64) |
+//! | 88 | 8 | byte offset `O` of the shading table (the end of the blocks rounded up to 64) |
 //! | 96 | 4 | the table's triangles `T` (source triangle ids 0..T) |
 //! | 100 | 4 | the table's distinct vertices `V` |
 //! | 104 | 4 | table flags: bit 0, vertices carry texture coordinates |
 //! | 108 | 20 | reserved, zero |
 //!
-//! The shading table: `T` face normals (3 `f32`) at `S`, `T` corner triples (3 `u32`, vertex
-//! indices) at `S + 12T`, `V` vertex normals (3 `f32`) at `S + 24T`, and with bit 0 `V` texture
-//! coordinates (2 `f32`) at `S + 24T + 12V`; the file ends there.
+//! The shading table: `T` face normals (3 `f32`) at `O`, `T` corner triples (3 `u32`, vertex
+//! indices) at `O + 12T`, `V` vertex normals (3 `f32`) at `O + 24T`, and with bit 0 `V` texture
+//! coordinates (2 `f32`) at `O + 24T + 12V`; the file ends there. Loading checks its values
+//! against the blob ([`Surface::check_against`]).
 
 use super::mesh::{MeshBvh, TriBlock, Width, LANES};
 use super::store::Store;
@@ -395,19 +396,9 @@ impl MeshBvh {
             surface
                 .check()
                 .map_err(|e| Error::in_file(path, format!("the shading table is inconsistent: {e}")))?;
-            if surface.texcoords.is_some() != blob.has_texcoords()
-                || surface.faces.len() != blob.source_triangles() as usize
-            {
-                return Err(Error::in_file(
-                    path,
-                    format!(
-                        "the shading table ({t} triangles, texture coordinates {}) does not fit its blob ({} source triangles, texture coordinates {})",
-                        surface.texcoords.is_some(),
-                        blob.source_triangles(),
-                        blob.has_texcoords()
-                    ),
-                ));
-            }
+            surface
+                .check_against(blob)
+                .map_err(|e| Error::in_file(path, format!("the shading table does not fit its blob: {e}")))?;
             bvh.surface = Some(surface);
         }
         bvh.validate().map_err(|e| Error::in_file(path, format!("the stored tree is inconsistent: {e}")))?;
