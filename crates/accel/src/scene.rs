@@ -485,7 +485,7 @@ impl Mesh {
 
     /// The shading table the stored BVH carries (version 2 files), if any.
     #[inline]
-    fn surface(&self) -> Option<&Surface> {
+    pub fn surface(&self) -> Option<&Surface> {
         self.bvh.as_ref()?.surface.as_ref()
     }
 

@@ -68,7 +68,8 @@ fn rows<'a>(a: &'a PyReadonlyArray2<'_, f32>, name: &str, k: usize) -> PyResult<
 #[pyclass(frozen, module = "coray._coray")]
 struct NativeScene {
     scene: Arc<CoreScene>,
-    /// Per mesh, the first stored copy of each source triangle (for normals), made on first use.
+    /// Per mesh without a shading table, the first stored copy of each source triangle (for
+    /// normals from its blob), made on first use; empty for meshes with one.
     first_stored: OnceLock<Vec<Vec<u32>>>,
 }
 
@@ -83,6 +84,9 @@ impl NativeScene {
                 .meshes
                 .par_iter()
                 .map(|m| {
+                    if m.surface().is_some() {
+                        return Vec::new();
+                    }
                     let mut v = vec![u32::MAX; m.blob.source_triangles() as usize];
                     for (prim, stored) in m.distinct_stored() {
                         v[prim as usize] = stored;
@@ -496,9 +500,14 @@ fn world_normals(scene: &CoreScene, first: &[Vec<u32>], ids: &[[u32; 2]]) -> Vec
         for (o, &[ii, prim]) in o.chunks_exact_mut(3).zip(ids) {
             let Some(inst) = scene.instances.get(ii as usize) else { continue };
             let mesh = &scene.meshes[inst.mesh as usize];
-            let Some(&stored) = first[inst.mesh as usize].get(prim as usize) else { continue };
-            let n =
-                Affine::apply_normal_with_inverse(&inst.object_from_world, mesh.face_normal(prim, stored));
+            let face = match mesh.surface().and_then(|s| s.face(prim)) {
+                Some(f) => f,
+                None => {
+                    let Some(&stored) = first[inst.mesh as usize].get(prim as usize) else { continue };
+                    mesh.face_normal(prim, stored)
+                }
+            };
+            let n = Affine::apply_normal_with_inverse(&inst.object_from_world, face);
             o.copy_from_slice(&n.normalized().to_array());
         }
     });
