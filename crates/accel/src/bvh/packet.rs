@@ -956,8 +956,11 @@ const FEW_INSTANCE: u32 = 2;
 /// where it enters an instance and still walk the mesh as one: beyond it the rays part ways
 /// among the leaves, and each walks the mesh alone (`rays_alone`; the island at scale 1,
 /// where a pixel's samples reach leaves and grasses smaller than the pixel, was twice as slow
-/// in packets as ray by ray).
-const BEAM_LEAF: f32 = 1.0;
+/// in packets as ray by ray). Four leaves (AMD EPYC, AVX2, `coray trace --threads 2` against
+/// one leaf): the Stanford dragon's 1-spp camera rays on two instances 16.5 -> 22.7 M rays/s,
+/// its 1-spp shadow rays on one 7.1 -> 8.2; 16 spp and three instances within noise; the
+/// island's renders within 3% (scale 1) or faster (scale 0.1). Images are the same either way.
+const BEAM_LEAF: f32 = 4.0;
 
 /// Whether the beam of the rays `lanes` (object space: origins `o`, directions `d`) is wider
 /// than [`BEAM_LEAF`] leaves where they enter the instance's box (`near`): the spread of their
