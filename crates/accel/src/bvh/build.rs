@@ -132,7 +132,7 @@ fn leaf_cost(n: usize, block: usize) -> f32 {
     n.div_ceil(block) as f32
 }
 
-fn usable(b: &Aabb) -> bool {
+pub(super) fn usable(b: &Aabb) -> bool {
     b.min.is_finite() && b.max.is_finite() && b.min.x <= b.max.x && b.min.y <= b.max.y && b.min.z <= b.max.z
 }
 
@@ -295,7 +295,7 @@ impl Bvh {
     }
 }
 
-fn contains(outer: &Aabb, inner: &Aabb) -> bool {
+pub(super) fn contains(outer: &Aabb, inner: &Aabb) -> bool {
     (0..3).all(|a| outer.min[a] <= inner.min[a] && inner.max[a] <= outer.max[a])
 }
 

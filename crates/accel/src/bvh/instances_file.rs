@@ -20,6 +20,7 @@
 //! | 52 | 4 | CRC-32 of header bytes 0..52 and 56..128 |
 //! | 56 | 72 | reserved, zero |
 
+use super::build::{contains, usable};
 use super::instances::InstanceBvh;
 use super::store::Store;
 use super::wide::{WideBvh, WideNode, EMPTY, LEAF_BIT};
@@ -207,13 +208,6 @@ impl InstanceBvh {
     pub fn check(&self, n: usize, world_bounds: impl Fn(usize) -> Aabb) -> std::result::Result<(), String> {
         let t = &self.tree;
         t.validate()?;
-        let usable = |b: &Aabb| {
-            b.min.is_finite()
-                && b.max.is_finite()
-                && b.min.x <= b.max.x
-                && b.min.y <= b.max.y
-                && b.min.z <= b.max.z
-        };
         let mut seen = vec![false; n];
         let mut named = 0usize;
         let mut name = |ii: u32, slot: Option<Aabb>| -> std::result::Result<(), String> {
@@ -239,14 +233,6 @@ impl InstanceBvh {
                 name(t.root_leaf & !LEAF_BIT, None)?;
             }
         } else {
-            let holds = |outer: &Aabb, inner: &Aabb| {
-                outer.min.x <= inner.min.x
-                    && outer.min.y <= inner.min.y
-                    && outer.min.z <= inner.min.z
-                    && outer.max.x >= inner.max.x
-                    && outer.max.y >= inner.max.y
-                    && outer.max.z >= inner.max.z
-            };
             for (i, node) in t.nodes.iter().enumerate() {
                 for k in 0..8 {
                     let c = node.child[k];
@@ -259,8 +245,8 @@ impl InstanceBvh {
                     } else {
                         // `validate` checked that `c` is a node.
                         let child = &t.nodes[c as usize];
-                        if let Some(j) =
-                            (0..8).find(|&j| child.child[j] != EMPTY && !holds(&slot, &child.child_bounds(j)))
+                        if let Some(j) = (0..8)
+                            .find(|&j| child.child[j] != EMPTY && !contains(&slot, &child.child_bounds(j)))
                         {
                             return Err(format!(
                                 "wide node {i} slot {k}'s box does not hold node {c}'s child {j}"
