@@ -109,8 +109,8 @@ pub const STACK: usize = MAX_DEPTH * 15 + 1;
 
 impl<const W: usize> WideBvh<W> {
     /// Collapses the binary tree: each wide node takes its binary node's two children and keeps
-    /// opening the interior child with the largest surface area until it has `W` children or
-    /// only leaves. `leaf(first, count)` gives the payload of a binary leaf (without
+    /// opening an interior child until it has `W` children or only leaves: the largest (surface
+    /// area) of those whose leaves all fit in the slots left, else the largest. `leaf(first, count)` gives the payload of a binary leaf (without
     /// [`LEAF_BIT`], which this adds; it must fit in 31 bits).
     pub fn collapse(bin: &Bvh, mut leaf: impl FnMut(u32, u32) -> u32) -> WideBvh<W> {
         assert!((2..=16).contains(&W));
@@ -122,21 +122,33 @@ impl<const W: usize> WideBvh<W> {
             return out;
         }
         nodes.push(WideNode::BLANK);
+        // Leaves under each binary node (children come after their parents).
+        let mut under = vec![1u32; bin.nodes.len()];
+        for i in (0..bin.nodes.len()).rev() {
+            let n = &bin.nodes[i];
+            if !n.is_leaf() {
+                under[i] = under[n.first as usize] + under[n.first as usize + 1];
+            }
+        }
+        let area = |k: usize| bin.nodes[k].bounds().surface_area();
         let mut work = vec![(0usize, 0usize)];
         while let Some((bi, wi)) = work.pop() {
             let n = &bin.nodes[bi];
             let mut kids: Vec<usize> = vec![n.first as usize, n.first as usize + 1];
             while kids.len() < W {
-                let open = kids
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &k)| !bin.nodes[k].is_leaf())
-                    .max_by(|a, b| {
-                        let sa = bin.nodes[*a.1].bounds().surface_area();
-                        let sb = bin.nodes[*b.1].bounds().surface_area();
-                        sa.total_cmp(&sb)
-                    })
-                    .map(|(i, _)| i);
+                // A child whose leaves all fit in the slots left opens first (the largest such):
+                // left closed, it would become a node of its own with few children (the
+                // instance tree of `coray gen island` had 3.4 instances per node, 71 bytes per
+                // instance; 4.5 and 50 this way). Otherwise the largest child opens.
+                let room = (W - kids.len() + 1) as u32;
+                let largest = |fits: bool| {
+                    kids.iter()
+                        .enumerate()
+                        .filter(|&(_, &k)| !bin.nodes[k].is_leaf() && (!fits || under[k] <= room))
+                        .max_by(|a, b| area(*a.1).total_cmp(&area(*b.1)))
+                        .map(|(i, _)| i)
+                };
+                let open = largest(true).or_else(|| largest(false));
                 let Some(i) = open else { break };
                 let k = kids.swap_remove(i);
                 kids.push(bin.nodes[k].first as usize);
