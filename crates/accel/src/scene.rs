@@ -103,36 +103,48 @@ impl Accel {
     }
 }
 
-/// A mesh placed in the world with a material: 80 bytes, kept per instance.
+/// A mesh placed in the world with a material: 56 bytes, kept per instance. Its world box is
+/// a function of these ([`Instance::world_bounds`]), held by the structure that tests it (the
+/// instance BVH's leaves, or the scene grid), not here.
 #[derive(Clone, Debug)]
 pub struct Instance {
     /// The `f32` rows that take world-space rays into the mesh's space (the inverse of its
     /// placement, computed in `f64` and rounded once): all that traversal and shading use.
     pub object_from_world: Affine,
-    /// World-space bounds, grown by a hair (a conservative box around the transformed mesh box).
-    pub world_bounds: Aabb,
     pub mesh: u32,
     pub material: u32,
 }
 
 impl Instance {
-    /// `mesh` (index `mi`) placed in the world with a material: its world bounds are its
-    /// grid's box transformed, grown by a hair.
+    /// `mesh` (index `mi`) placed in the world with a material by `object_from_world` (the
+    /// inverse of its placement), with its world bounds; `None` where the rounded rows, or the
+    /// box, are not finite, or the rows cannot be inverted.
     pub fn place(
         mesh: &Mesh,
         mi: u32,
         material: u32,
-        world_from_object: Transform,
-        object_from_world: Transform,
-    ) -> Instance {
-        let b = world_from_object.apply_aabb(&mesh.grid.bounds);
-        let pad = b.extent().max_elem() * 1e-5 + b.min.abs().max(b.max.abs()).max_elem() * 1e-6;
-        Instance {
-            object_from_world: object_from_world.affine(),
-            world_bounds: b.expanded(pad),
-            mesh: mi,
-            material,
+        object_from_world: &Transform,
+    ) -> Option<(Instance, Aabb)> {
+        let inst = Instance { object_from_world: object_from_world.affine(), mesh: mi, material };
+        let b = inst.try_world_bounds(mesh)?;
+        Some((inst, b))
+    }
+
+    /// World-space bounds of this instance of `mesh`: the mesh grid's box through the inverse
+    /// of the kept rows (in `f64`, so the box is the preimage of what the rows see), grown by a
+    /// hair; empty where [`Instance::place`] would have refused the instance.
+    pub fn world_bounds(&self, mesh: &Mesh) -> Aabb {
+        self.try_world_bounds(mesh).unwrap_or(Aabb::EMPTY)
+    }
+
+    fn try_world_bounds(&self, mesh: &Mesh) -> Option<Aabb> {
+        if !self.object_from_world.rows.iter().flatten().all(|v| v.is_finite()) {
+            return None;
         }
+        let b = self.object_from_world.to_transform().inverse()?.apply_aabb(&mesh.grid.bounds);
+        let pad = b.extent().max_elem() * 1e-5 + b.min.abs().max(b.max.abs()).max_elem() * 1e-6;
+        let b = b.expanded(pad);
+        (b.min.is_finite() && b.max.is_finite()).then_some(b)
     }
 
     /// The placement (world from object), as the inverse of the rows kept: within rounding of
@@ -181,6 +193,8 @@ pub struct SceneGrid {
     pub items: Vec<u32>,
     /// Per instance, the box of scene voxels it was inserted into.
     pub ranges: Vec<Option<([u32; 3], [u32; 3])>>,
+    /// Per instance, its world box ([`Instance::world_bounds`]), which the walk tests.
+    pub boxes: Vec<Aabb>,
 }
 
 impl SceneGrid {
@@ -196,6 +210,10 @@ impl SceneGrid {
         }
     }
 }
+
+/// Why [`Instance::place`] refuses an instance.
+const PLACE_ERROR: &str =
+    "its transform or its inverse is beyond f32's range, or singular once rounded to f32";
 
 /// Ray classes the statistics tell apart.
 pub const PRIMARY: usize = 0;
@@ -311,6 +329,7 @@ fn place_table(
     parts: &[&[(u32, u32)]],
     meshes: &[Mesh],
     instances: &mut Vec<Instance>,
+    boxes: &mut Vec<Aabb>,
 ) -> Result<()> {
     use rayon::prelude::*;
     const BLOCK: usize = 1 << 16;
@@ -341,25 +360,29 @@ fn place_table(
         )
     })?;
     let start = instances.len();
-    let blank = Instance {
-        object_from_world: Transform::IDENTITY.affine(),
-        world_bounds: Aabb::EMPTY,
-        mesh: 0,
-        material: 0,
-    };
+    boxes.try_reserve_exact(total).map_err(|_| {
+        let gb = (total * std::mem::size_of::<Aabb>()) as f64 / 1e9;
+        Error::in_file(
+            table.path(),
+            format!("its {total} instances' boxes need {gb:.1} GB, which could not be allocated"),
+        )
+    })?;
+    let blank = Instance { object_from_world: Transform::IDENTITY.affine(), mesh: 0, material: 0 };
     instances.resize(start + total, blank);
-    let mut rest = &mut instances[start..];
+    boxes.resize(start + total, Aabb::EMPTY);
+    let (mut rest, mut rest_boxes) = (&mut instances[start..], &mut boxes[start..]);
     let mut slices = Vec::with_capacity(blocks.len());
     for &k in &per_block {
         let (a, b) = rest.split_at_mut(k);
-        slices.push(a);
-        rest = b;
+        let (ab, bb) = rest_boxes.split_at_mut(k);
+        slices.push((a, ab));
+        (rest, rest_boxes) = (b, bb);
     }
     let results: Vec<Result<()>> = blocks
         .into_par_iter()
         .zip(slices)
-        .map(|(range, out)| {
-            let mut out = out.iter_mut();
+        .map(|(range, (out, out_boxes))| {
+            let mut out = out.iter_mut().zip(out_boxes.iter_mut());
             for i in range {
                 let rec = table.record(i);
                 let at =
@@ -379,20 +402,13 @@ fn place_table(
                     .inverse()
                     .ok_or_else(|| at("its transform cannot be inverted".into()))?;
                 for &(mesh, material) in list.iter() {
-                    let inst = Instance::place(
-                        &meshes[mesh as usize],
-                        mesh,
-                        material,
-                        world_from_object,
-                        object_from_world,
-                    );
-                    let finite = inst.object_from_world.rows.iter().flatten().all(|v| v.is_finite())
-                        && inst.world_bounds.min.is_finite()
-                        && inst.world_bounds.max.is_finite();
-                    if !finite {
-                        return Err(at("its transform or its inverse is beyond f32's range".into()));
-                    }
-                    *out.next().expect("counted") = inst;
+                    let Some(placed) =
+                        Instance::place(&meshes[mesh as usize], mesh, material, &object_from_world)
+                    else {
+                        return Err(at(PLACE_ERROR.into()));
+                    };
+                    let (inst, b) = out.next().expect("counted");
+                    (*inst, *b) = placed;
                 }
             }
             Ok(())
@@ -426,6 +442,9 @@ pub struct Scene {
     /// The stored instance BVH beside the scene file (`.ibvh`), where there is one: mapped
     /// instead of built when it fits the instances.
     stored_instance_bvh: Option<PathBuf>,
+    /// The instances' world boxes computed at loading, until [`Scene::set_accel`] gives them
+    /// to the structure it builds (and drops them).
+    pending_boxes: Option<Vec<Aabb>>,
     /// The structures traversal uses.
     pub accel: Accel,
     /// World bounds of everything.
@@ -670,7 +689,7 @@ impl Scene {
                 .collect();
             parts.insert(&r.id, list);
         }
-        let mut instances = Vec::new();
+        let (mut instances, mut boxes) = (Vec::new(), Vec::new());
         for inst in &def.instances {
             let world_from_object = inst.transform.matrix().ok_or_else(|| {
                 Error::at_line(path, inst.line, 1, "the instance's transform chain is singular")
@@ -679,13 +698,10 @@ impl Scene {
                 Error::at_line(path, inst.line, 1, "the instance's transform cannot be inverted")
             })?;
             for &(mesh, material) in &parts[inst.rsrc.as_str()] {
-                instances.push(Instance::place(
-                    &meshes[mesh as usize],
-                    mesh,
-                    material,
-                    world_from_object,
-                    object_from_world,
-                ));
+                let (placed, b) = Instance::place(&meshes[mesh as usize], mesh, material, &object_from_world)
+                    .ok_or_else(|| Error::at_line(path, inst.line, 1, PLACE_ERROR))?;
+                instances.push(placed);
+                boxes.push(b);
             }
         }
         if !def.instance_tables.is_empty() {
@@ -695,7 +711,7 @@ impl Scene {
                 let wrap =
                     |e: Error| Error::at_line(path, t.line, 1, format!("instances \"{}\": {e}", t.source));
                 let table = InstanceTable::open(&t.path).map_err(wrap)?;
-                place_table(&table, &by_index, &meshes, &mut instances).map_err(wrap)?;
+                place_table(&table, &by_index, &meshes, &mut instances, &mut boxes).map_err(wrap)?;
             }
         }
         let (material_textures, textures) = load_textures(&materials)?;
@@ -704,7 +720,7 @@ impl Scene {
             materials,
             material_textures,
             textures,
-            instances,
+            (instances, boxes),
             def.lights.clone(),
             def.grid,
         );
@@ -719,11 +735,11 @@ impl Scene {
         materials: Vec<Material>,
         material_textures: Vec<Option<u32>>,
         textures: Vec<Texture>,
-        instances: Vec<Instance>,
+        (instances, boxes): (Vec<Instance>, Vec<Aabb>),
         lights: Vec<LightDef>,
         grid_dims: Option<[u32; 3]>,
     ) -> Scene {
-        let bounds = instances.iter().fold(Aabb::EMPTY, |a, i| a.union(&i.world_bounds));
+        let bounds = boxes.iter().fold(Aabb::EMPTY, |a, b| a.union(b));
         Scene {
             meshes,
             materials,
@@ -735,6 +751,7 @@ impl Scene {
             grid_dims,
             instance_bvh: None,
             stored_instance_bvh: None,
+            pending_boxes: Some(boxes),
             accel: Accel::GRIDS,
             bounds,
             load_seconds: 0.0,
@@ -792,7 +809,8 @@ impl Scene {
                 })
             })
             .collect::<Result<_>>()?;
-        let mut placed = Vec::with_capacity(instances.len());
+        let (mut placed, mut boxes) =
+            (Vec::with_capacity(instances.len()), Vec::with_capacity(instances.len()));
         for (k, &(mesh, world_from_object)) in instances.iter().enumerate() {
             let Some(m) = built.get(mesh as usize) else {
                 return Err(Error::in_file(
@@ -803,10 +821,13 @@ impl Scene {
             let object_from_world = world_from_object.inverse().ok_or_else(|| {
                 Error::in_file(label, format!("instance {k}: its transform cannot be inverted"))
             })?;
-            placed.push(Instance::place(m, mesh, 0, world_from_object, object_from_world));
+            let (inst, b) = Instance::place(m, mesh, 0, &object_from_world)
+                .ok_or_else(|| Error::in_file(label, format!("instance {k}: {PLACE_ERROR}")))?;
+            placed.push(inst);
+            boxes.push(b);
         }
         let materials = vec![Material::default_named("coray:default")];
-        let mut s = Scene::assemble(built, materials, vec![None], Vec::new(), placed, lights, None);
+        let mut s = Scene::assemble(built, materials, vec![None], Vec::new(), (placed, boxes), lights, None);
         s.set_accel(accel);
         s.load_seconds = t0.elapsed().as_secs_f64();
         Ok(s)
@@ -817,14 +838,14 @@ impl Scene {
     /// (`rebuild` writes it anew). Returns the instance count and whether it wrote the file.
     pub fn store_instance_bvh(path: &Path, rebuild: bool) -> Result<(usize, bool)> {
         let def = read_scene(path)?;
-        let s = Scene::from_def_parts(path, &def)?;
-        let (inst, out) = (&s.instances, ibvh_path(path));
-        let boxes = |i: usize| inst[i].world_bounds;
-        if !rebuild && out.is_file() && InstanceBvh::load(&out, inst.len(), boxes).is_ok() {
-            return Ok((inst.len(), false));
+        let mut s = Scene::from_def_parts(path, &def)?;
+        let (held, out) = (s.instance_boxes(), ibvh_path(path));
+        let (n, boxes) = (held.len(), |i: usize| held[i]);
+        if !rebuild && out.is_file() && InstanceBvh::load(&out, n, boxes).is_ok() {
+            return Ok((n, false));
         }
-        InstanceBvh::build_with(inst.len(), boxes).save(&out, inst.len(), boxes)?;
-        Ok((inst.len(), true))
+        InstanceBvh::build_with(n, boxes).save(&out, n, boxes)?;
+        Ok((n, true))
     }
 
     /// Loads a scene and prepares the structures `accel` names (and only those: with BVHs at
@@ -867,27 +888,50 @@ impl Scene {
             Tier::Grid => {
                 self.instance_bvh = None;
                 if self.grid.is_none() && !self.instances.is_empty() {
-                    self.grid = Some(build_scene_grid(&self.instances, self.bounds, self.grid_dims));
+                    let boxes = self.instance_boxes();
+                    self.grid = Some(build_scene_grid(boxes, self.bounds, self.grid_dims));
                 }
             }
             Tier::Bvh => {
                 self.grid = None;
                 if self.instance_bvh.is_none() {
-                    let inst = &self.instances;
-                    let boxes = |i: usize| inst[i].world_bounds;
-                    let stored =
-                        self.stored_instance_bvh.as_ref().map(|p| InstanceBvh::load(p, inst.len(), boxes));
+                    let held = self.instance_boxes();
+                    let (n, boxes) = (held.len(), |i: usize| held[i]);
+                    let stored = self.stored_instance_bvh.as_ref().map(|p| InstanceBvh::load(p, n, boxes));
                     self.instance_bvh = Some(match stored {
                         Some(Ok(b)) => b,
                         Some(Err(e)) => {
                             self.warnings.push(format!(
                                 "{e}; built the instance BVH instead (`coray bvh` on the scene stores a new one)"
                             ));
-                            InstanceBvh::build_with(inst.len(), boxes)
+                            InstanceBvh::build_with(n, boxes)
                         }
-                        None => InstanceBvh::build_with(inst.len(), boxes),
+                        None => InstanceBvh::build_with(n, boxes),
                     });
                 }
+            }
+        }
+        self.pending_boxes = None;
+    }
+
+    /// The instances' world boxes ([`Instance::world_bounds`]): those computed at loading,
+    /// where a structure has not yet taken them, else computed again.
+    fn instance_boxes(&mut self) -> Vec<Aabb> {
+        use rayon::prelude::*;
+        self.pending_boxes.take().unwrap_or_else(|| {
+            let meshes = &self.meshes;
+            self.instances.par_iter().map(|i| i.world_bounds(&meshes[i.mesh as usize])).collect()
+        })
+    }
+
+    /// Instance `ii`'s world box ([`Instance::world_bounds`]): the scene grid's copy where it
+    /// has one, else computed.
+    pub fn instance_box(&self, ii: usize) -> Aabb {
+        match &self.grid {
+            Some(g) => g.boxes[ii],
+            None => {
+                let i = &self.instances[ii];
+                i.world_bounds(&self.meshes[i.mesh as usize])
             }
         }
     }
@@ -941,7 +985,10 @@ impl Scene {
             })
             .sum();
         let grid = self.grid.as_ref().map_or(0, |g| {
-            size_of_val(&g.offsets[..]) + size_of_val(&g.items[..]) + size_of_val(&g.ranges[..])
+            size_of_val(&g.offsets[..])
+                + size_of_val(&g.items[..])
+                + size_of_val(&g.ranges[..])
+                + size_of_val(&g.boxes[..])
         });
         let ibvh = self.instance_bvh.as_ref().map_or(0, |b| b.bytes() + b.binary_bytes());
         (mesh + grid + ibvh + size_of_val(&self.instances[..])) as u64
@@ -1006,15 +1053,18 @@ impl Scene {
             line(what, bytes, mapped, Per::Triangle, read);
         }
         line(
-            "instances (object-from-world rows, bounds, mesh, material)",
+            "instances (object-from-world rows, mesh, material)",
             size_of_val(&self.instances[..]) as u64,
             false,
             Per::Instance,
             true,
         );
         if let Some(g) = &self.grid {
-            let b = size_of_val(&g.offsets[..]) + size_of_val(&g.items[..]) + size_of_val(&g.ranges[..]);
-            line("scene grid", b as u64, false, Per::Instance, true);
+            let b = size_of_val(&g.offsets[..])
+                + size_of_val(&g.items[..])
+                + size_of_val(&g.ranges[..])
+                + size_of_val(&g.boxes[..]);
+            line("scene grid (and its instances' boxes)", b as u64, false, Per::Instance, true);
         }
         if let Some(b) = &self.instance_bvh {
             line("instance BVH", b.bytes() as u64, b.is_stored(), Per::Instance, true);
@@ -1035,7 +1085,7 @@ impl Scene {
     /// several threads calls [`Scene::prepare_walk`] first.
     pub fn instance_binary_bvh(&self) -> Option<&crate::bvh::Bvh> {
         let ib = self.instance_bvh.as_ref()?;
-        Some(ib.binary(self.instances.len(), |i| self.instances[i].world_bounds))
+        Some(ib.binary(self.instances.len(), |i| self.instance_box(i)))
     }
 
     /// Builds what the resumable walk needs and the direct tracer does not (the instance BVH's
@@ -1277,16 +1327,17 @@ impl Scene {
     }
 }
 
-/// Inserts each instance into the scene voxels its world bounds overlap.
-fn build_scene_grid(instances: &[Instance], bounds: Aabb, dims: Option<[u32; 3]>) -> SceneGrid {
+/// Inserts each instance into the scene voxels its world box (`boxes`, one per instance)
+/// overlaps.
+fn build_scene_grid(boxes: Vec<Aabb>, bounds: Aabb, dims: Option<[u32; 3]>) -> SceneGrid {
     let dims = dims.unwrap_or_else(|| {
-        let d = suggest_dims(instances.len(), 1.0, bounds.extent());
+        let d = suggest_dims(boxes.len(), 1.0, bounds.extent());
         d.map(|v| v.min(64))
     });
     let geom = GridGeom::new(bounds, dims);
     let n = geom.voxel_count();
     let mut counts = vec![0u32; n + 1];
-    let ranges: Vec<_> = instances.iter().map(|i| geom.voxel_range(&i.world_bounds)).collect();
+    let ranges: Vec<_> = boxes.iter().map(|b| geom.voxel_range(b)).collect();
     let each = |r: &([u32; 3], [u32; 3]), f: &mut dyn FnMut(usize)| {
         for k in r.0[2]..=r.1[2] {
             for j in r.0[1]..=r.1[1] {
@@ -1312,5 +1363,5 @@ fn build_scene_grid(instances: &[Instance], bounds: Aabb, dims: Option<[u32; 3]>
             });
         }
     }
-    SceneGrid { geom, offsets: counts, items, ranges }
+    SceneGrid { geom, offsets: counts, items, ranges, boxes }
 }

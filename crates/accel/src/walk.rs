@@ -301,7 +301,7 @@ impl Walk {
                 SceneWalk::Bvh { after } => {
                     // The next instance box in (entry, instance) order within the cull limit.
                     let binary = scene.instance_binary_bvh().expect("a walk by instance BVH has one");
-                    let boxes = |ii: u32| scene.instances[ii as usize].world_bounds;
+                    let boxes = |ii: u32| scene.instance_box(ii as usize);
                     let Some((t, ii)) = binary.next_along(&self.ray, boxes, *after, cull_limit(tmax)) else {
                         self.done = true;
                         return None;
@@ -321,7 +321,7 @@ impl Walk {
                                 continue;
                             }
                             let wr = Ray { tmax, ..self.ray };
-                            if scene.instances[ii as usize].world_bounds.intersect_ray(&wr).is_none() {
+                            if grid.boxes[ii as usize].intersect_ray(&wr).is_none() {
                                 continue;
                             }
                             n.instances += 1;

@@ -111,7 +111,7 @@ fn damage_and_staleness_are_refused_with_the_place_at_fault() {
     let reference = hits(&s);
     let good = std::fs::read(ibvh_path(&path)).unwrap();
     let n = s.instances.len();
-    let boxes = |i: usize| s.instances[i].world_bounds;
+    let boxes = |i: usize| s.instance_box(i);
     let try_load = |bytes: &[u8]| {
         let p = dir.path().join("t.ibvh");
         std::fs::write(&p, bytes).unwrap();
@@ -247,8 +247,8 @@ fn resealed_random_damage_never_panics() {
         }
         reseal(&mut b);
         std::fs::write(&p, &b).unwrap();
-        let inst = &s.instances;
-        if let Ok(t) = InstanceBvh::load(&p, n, |i| inst[i].world_bounds) {
+        let held: Vec<_> = (0..n).map(|i| s.instance_box(i)).collect();
+        if let Ok(t) = InstanceBvh::load(&p, n, |i| held[i]) {
             // What passes the checks answers as the built tree does.
             s.instance_bvh = Some(t);
             let h = hits(&s);

@@ -89,8 +89,8 @@ impl DeviceScene {
                     m0,
                     m1,
                     m2,
-                    wmin: v4(inst.world_bounds.min, f32::from_bits(inst.mesh)),
-                    wmax: v4(inst.world_bounds.max, 0.0),
+                    wmin: v4(sg.boxes[ii].min, f32::from_bits(inst.mesh)),
+                    wmax: v4(sg.boxes[ii].max, 0.0),
                     rlo: [lo[0], lo[1], lo[2], flag],
                     rhi: [hi[0], hi[1], hi[2], 0],
                 }

@@ -166,7 +166,7 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
     let mut h: u64 = FNV_OFFSET;
     let mut eat = |bytes: &[u8]| h = fnv1a(h, bytes);
     // The version too: another coray may compute other pixels from the same inputs.
-    eat(concat!("coray-fingerprint 2 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
+    eat(concat!("coray-fingerprint 3 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
     for m in &scene.meshes {
         eat(format!(
             "mesh {} {} {:08x}\n",
@@ -176,19 +176,22 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
         )
         .as_bytes());
     }
-    // The instances as their bits (mesh, material, rows, world box), in chunks hashed in
-    // parallel and then in order: the island's eleven million took 10 s as text.
+    // The instances as their bits (mesh, material, rows: their world boxes follow from these
+    // and the meshes), in chunks hashed in parallel and then in order: the island's eleven
+    // million took 10 s as text.
     let chunks: Vec<u64> = scene
         .instances
         .par_chunks(1 << 16)
         .map(|c| {
-            let mut bytes = Vec::with_capacity(c.len() * 80);
+            let mut bytes = Vec::with_capacity(c.len() * 56);
             for i in c {
-                let rows = i.object_from_world.rows.iter().flatten();
-                let bounds = [i.world_bounds.min, i.world_bounds.max].into_iter().flat_map(|v| v.to_array());
                 bytes.extend_from_slice(&i.mesh.to_le_bytes());
                 bytes.extend_from_slice(&i.material.to_le_bytes());
-                rows.copied().chain(bounds).for_each(|f| bytes.extend_from_slice(&f.to_bits().to_le_bytes()));
+                i.object_from_world
+                    .rows
+                    .iter()
+                    .flatten()
+                    .for_each(|f| bytes.extend_from_slice(&f.to_bits().to_le_bytes()));
             }
             fnv1a(FNV_OFFSET, &bytes)
         })
