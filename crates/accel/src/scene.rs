@@ -130,9 +130,10 @@ impl Instance {
         Some((inst, b))
     }
 
-    /// World-space bounds of this instance of `mesh`: the mesh grid's box through the inverse
-    /// of the kept rows (in `f64`, so the box is the preimage of what the rows see), grown by a
-    /// hair; empty where [`Instance::place`] would have refused the instance.
+    /// World-space bounds of this instance of `mesh`: the mesh grid's corners through the
+    /// inverse of the kept rows (inverted in `f64`, rounded to `f32` rows and applied in `f32`,
+    /// so within rounding of the preimage of what the rows see, which the growth covers), grown
+    /// by a hair; empty where [`Instance::place`] would have refused the instance.
     pub fn world_bounds(&self, mesh: &Mesh) -> Aabb {
         self.try_world_bounds(mesh).unwrap_or(Aabb::EMPTY)
     }
@@ -149,7 +150,8 @@ impl Instance {
 
     /// The placement (world from object), as the inverse of the rows kept: within rounding of
     /// the transform the scene gave, for exporting the scene to other tracers (the identity
-    /// where the rounded rows are singular, which only a placement near singular gives).
+    /// where the rows are singular, which [`Instance::place`] refuses: only an instance made
+    /// by hand can have them).
     pub fn world_from_object(&self) -> Transform {
         self.object_from_world.to_transform().inverse().unwrap_or(Transform::IDENTITY)
     }
@@ -893,9 +895,10 @@ impl Scene {
                 }
             }
             Tier::Bvh => {
-                self.grid = None;
+                // The grid's copy of the boxes, where it had one, saves computing them again.
+                let from_grid = self.grid.take().map(|g| g.boxes);
                 if self.instance_bvh.is_none() {
-                    let held = self.instance_boxes();
+                    let held = from_grid.unwrap_or_else(|| self.instance_boxes());
                     let (n, boxes) = (held.len(), |i: usize| held[i]);
                     let stored = self.stored_instance_bvh.as_ref().map(|p| InstanceBvh::load(p, n, boxes));
                     self.instance_bvh = Some(match stored {

@@ -167,9 +167,13 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
     let mut eat = |bytes: &[u8]| h = fnv1a(h, bytes);
     // The version too: another coray may compute other pixels from the same inputs.
     eat(concat!("coray-fingerprint 3 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
+    // Each mesh with its box's bits (from the object file, not the blob): the instances' world
+    // boxes, and so the scene's bounds and the shadow offset, follow from it.
     for m in &scene.meshes {
+        let b = m.grid.bounds;
+        let bits: Vec<u32> = [b.min, b.max].iter().flat_map(|v| v.to_array()).map(f32::to_bits).collect();
         eat(format!(
-            "mesh {} {} {:08x}\n",
+            "mesh {} {} {:08x} {bits:08x?}\n",
             m.blob.vertex_count(),
             m.blob.source_triangles(),
             m.blob.payload_crc()
