@@ -405,24 +405,28 @@ pub fn walk<const W: usize>(
     mut leaf: impl FnMut(u32, f32, &mut f32) -> bool,
 ) {
     let mut stack = Stack::new();
-    let (mut cur, mut entry) =
-        if tree.nodes.is_empty() { (tree.root_leaf, f32::NEG_INFINITY) } else { (0, 0.0) };
+    let nodes: &[WideNode<W>] = &tree.nodes;
+    let (mut cur, mut entry) = if nodes.is_empty() { (tree.root_leaf, f32::NEG_INFINITY) } else { (0, 0.0) };
     let mut tn = [0f32; W];
+    if cur == EMPTY {
+        return;
+    }
     loop {
-        if cur == EMPTY {
-            return;
-        }
         if cur & LEAF_BIT == 0 {
-            let node = &tree.nodes[cur as usize];
+            let node = &nodes[cur as usize];
             let mask = boxes(node, cull, &mut tn);
-            match mask.count_ones() {
-                0 => {}
-                1 => {
+            if mask != 0 {
+                if mask & (mask - 1) == 0 {
                     let k = mask.trailing_zeros() as usize;
-                    (cur, entry) = (node.child[k], tn[k]);
-                    continue;
-                }
-                _ => {
+                    let c = node.child[k];
+                    if c & LEAF_BIT == 0 {
+                        cur = c;
+                        continue;
+                    }
+                    if leaf(c & !LEAF_BIT, tn[k], &mut cull) {
+                        return;
+                    }
+                } else {
                     (cur, entry) = if any {
                         push_unsorted(node, mask, &tn, &mut stack)
                     } else {
