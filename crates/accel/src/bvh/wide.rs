@@ -496,6 +496,16 @@ pub fn push_sorted<const W: usize>(
     tn: &[f32; W],
     stack: &mut Stack,
 ) -> (u32, f32) {
+    let rest = mask & (mask - 1);
+    if rest & (rest - 1) == 0 {
+        // Two children, the commonest case: one comparison, the order the sort below gives
+        // (the nearer returned; on a tie the later slot).
+        let (k0, k1) = (mask.trailing_zeros() as usize, rest.trailing_zeros() as usize);
+        let (a, b) = ((node.child[k0], tn[k0]), (node.child[k1], tn[k1]));
+        let (near, far) = if a.1 < b.1 { (a, b) } else { (b, a) };
+        stack.push(far);
+        return near;
+    }
     let mut items = [(0u32, 0f32); 16];
     let mut n = 0;
     while mask != 0 {
