@@ -412,30 +412,31 @@ pub fn walk<const W: usize>(
         return;
     }
     loop {
-        if cur & LEAF_BIT == 0 {
+        let at_leaf = loop {
+            if cur & LEAF_BIT != 0 {
+                break true;
+            }
             let node = &nodes[cur as usize];
             let mask = boxes(node, cull, &mut tn);
-            if mask != 0 {
-                if mask & (mask - 1) == 0 {
-                    let k = mask.trailing_zeros() as usize;
-                    let c = node.child[k];
-                    if c & LEAF_BIT == 0 {
-                        cur = c;
-                        continue;
-                    }
-                    if leaf(c & !LEAF_BIT, tn[k], &mut cull) {
-                        return;
-                    }
-                } else {
-                    (cur, entry) = if any {
-                        push_unsorted(node, mask, &tn, &mut stack)
-                    } else {
-                        push_sorted(node, mask, &tn, &mut stack)
-                    };
-                    continue;
-                }
+            if mask == 0 {
+                break false;
             }
-        } else if leaf(cur & !LEAF_BIT, entry, &mut cull) {
+            if mask & (mask - 1) == 0 {
+                let k = mask.trailing_zeros() as usize;
+                cur = node.child[k];
+                if cur & LEAF_BIT != 0 {
+                    entry = tn[k];
+                    break true;
+                }
+            } else {
+                (cur, entry) = if any {
+                    push_unsorted(node, mask, &tn, &mut stack)
+                } else {
+                    push_sorted(node, mask, &tn, &mut stack)
+                };
+            }
+        };
+        if at_leaf && leaf(cur & !LEAF_BIT, entry, &mut cull) {
             return;
         }
         loop {
