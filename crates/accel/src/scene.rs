@@ -554,20 +554,21 @@ impl Mesh {
     ) -> Option<(f32, f32, f32, u32, u32)> {
         let c0 = if ctx.profile { clock::ticks() } else { 0 };
         let (epoch, class, profile) = (ctx.tri_epoch, ctx.class, ctx.profile);
+        if let Unit::Mesh = unit {
+            // The BVH's blocks name the source triangle: the blob is not read.
+            let bvh = self.bvh.as_ref().expect("a mesh walked whole has a BVH");
+            let hit = bvh.intersect_in::<ANY>(ray, near, &mut ctx.stats[class].tests);
+            if profile {
+                ctx.stats[class].isect_ticks += clock::ticks().wrapping_sub(c0);
+            }
+            return hit.map(|(h, stored, prim)| (h.t, h.u, h.v, stored, prim));
+        }
         let (stamps, stats) = (&mut ctx.tri_stamp, &mut ctx.stats[class]);
         let (ids, positions) = (self.blob.prim_ids(), self.blob.positions());
         let mut r = *ray;
         let mut best: Option<(coray_geom::TriHit, u32)> = None;
         match unit {
-            Unit::Mesh => {
-                // The BVH's blocks name the source triangle: the blob is not read.
-                let bvh = self.bvh.as_ref().expect("a mesh walked whole has a BVH");
-                let hit = bvh.intersect_in::<ANY>(ray, near, &mut ctx.stats[class].tests);
-                if profile {
-                    ctx.stats[class].isect_ticks += clock::ticks().wrapping_sub(c0);
-                }
-                return hit.map(|(h, stored, prim)| (h.t, h.u, h.v, stored, prim));
-            }
+            Unit::Mesh => {} // answered above
             Unit::Voxel(vi) => {
                 let cell = self.cells[vi as usize];
                 let first = cell.first as usize / 3;
@@ -1274,6 +1275,7 @@ impl Scene {
         ii: u32,
         near: f32,
         world_ray: &Ray,
+        tmax: f32,
         ctx: &mut TraceCtx,
     ) -> Option<Hit> {
         ctx.stats[ctx.class].instance_visits += 1;
@@ -1282,19 +1284,21 @@ impl Scene {
         if mesh.walked_whole(Driver::Direct) {
             // Behind its BVH a mesh's walk is one stop (`Unit::Mesh`): answered here at once,
             // without a walk's state (the default structures' hot path).
-            let r = inst.object_from_world.apply_ray(world_ray);
+            let r = Ray { tmax, ..inst.object_from_world.apply_ray(world_ray) };
             return mesh
                 .intersect_unit::<ANY>(Unit::Mesh, &r, near, ctx)
                 .map(|(t, u, v, stored, prim)| Hit { t, u, v, instance: ii, stored, prim });
         }
-        self.walk::<ANY>(Walk::in_instance(self, *world_ray, ii, Driver::Direct), ctx)
+        self.walk::<ANY>(Walk::in_instance(self, Ray { tmax, ..*world_ray }, ii, Driver::Direct), ctx)
     }
 
     /// The scene tier through the instance BVH.
     fn trace_bvh<const ANY: bool>(&self, ib: &InstanceBvh, ray: &Ray, ctx: &mut TraceCtx) -> Option<Hit> {
         let mut best: Option<Hit> = None;
         ib.walk(ray, ray.tmax, |ii, near, tmax| {
-            if let Some(hit) = self.hit_instance::<ANY>(ii, near, &Ray { tmax: *tmax, ..*ray }, ctx) {
+            // The caller's ray and the bound apart: a fresh ray built here and read back at
+            // once stalled on store forwarding (a tenth of the time of rays that miss).
+            if let Some(hit) = self.hit_instance::<ANY>(ii, near, ray, *tmax, ctx) {
                 if ANY {
                     best = Some(hit);
                     return true;

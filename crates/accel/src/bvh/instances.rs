@@ -66,7 +66,16 @@ impl InstanceBvh {
     /// first. `visit(instance, entry, &mut tmax)`, given where the ray enters the instance's
     /// box, may lower `tmax` (a closer hit was found), which culls boxes beyond it, and returns
     /// `true` to stop the walk.
-    pub fn walk(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, f32, &mut f32) -> bool) {
+    pub fn walk(&self, ray: &Ray, tmax: f32, mut visit: impl FnMut(u32, f32, &mut f32) -> bool) {
+        if self.tree.nodes.is_empty() {
+            // One instance (or none): visited without a box test, as `walk` would, but without
+            // preparing the ray for box tests first.
+            let (root, mut tmax) = (self.tree.root_leaf, tmax);
+            if root != super::wide::EMPTY {
+                visit(root & !super::wide::LEAF_BIT, f32::NEG_INFINITY, &mut tmax);
+            }
+            return;
+        }
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: `avx2` is only set where the processor has AVX2.
