@@ -101,9 +101,16 @@ fn walk_with(
     boxes: impl FnMut(&WideNode<8>, f32, &mut [f32; 8]) -> u32,
     mut visit: impl FnMut(u32, f32, &mut f32) -> bool,
 ) {
-    walk(tree, false, cull_limit(tmax), boxes, |inst, entry, cull| {
-        let stop = visit(inst, entry, &mut tmax);
-        *cull = cull_limit(tmax);
-        stop
-    })
+    walk(
+        tree,
+        false,
+        cull_limit(tmax),
+        boxes,
+        |inst, entry, cull| {
+            let stop = visit(inst, entry, &mut tmax);
+            *cull = cull_limit(tmax);
+            stop
+        },
+        |_| {},
+    )
 }

@@ -63,6 +63,14 @@ macro_rules! traverse {
                 }
                 false
             },
+            |leaf| {
+                if let Some(b) = blocks.get(leaf_blocks(leaf).start) {
+                    crate::bvh::wide::prefetch_bytes(
+                        b as *const TriBlock as *const u8,
+                        size_of::<TriBlock>(),
+                    );
+                }
+            },
         );
         best
     }};

@@ -395,7 +395,7 @@ impl<T: Copy> Default for Stack<T> {
 /// `leaf(payload, entry, &mut cull)` meets a leaf (its payload without `LEAF_BIT`) whose box
 /// the ray enters at `entry` (`-inf` for a tree that is one leaf; see [`counts`]), may lower
 /// `cull` (a closer hit), and returns `true` to end the walk. A popped node beyond `cull` is
-/// skipped.
+/// skipped. `prefetch_leaf(payload)` may ask for a leaf's data ahead of its visit (a hint).
 #[inline(always)]
 pub fn walk<const W: usize>(
     tree: &WideBvh<W>,
@@ -403,6 +403,7 @@ pub fn walk<const W: usize>(
     mut cull: f32,
     mut boxes: impl FnMut(&WideNode<W>, f32, &mut [f32; W]) -> u32,
     mut leaf: impl FnMut(u32, f32, &mut f32) -> bool,
+    prefetch_leaf: impl Fn(u32),
 ) {
     let mut stack = Stack::new();
     let nodes: &[WideNode<W>] = &tree.nodes;
@@ -429,6 +430,20 @@ pub fn walk<const W: usize>(
                     break true;
                 }
             } else {
+                // Every child entered starts on its way from memory now, those stacked too, so
+                // that a later pop finds it near (three dragons' 1-spp rays, ray by ray: 1.02 to
+                // 1.05 times; one dragon within 2% either way).
+                let mut m = mask;
+                while m != 0 {
+                    let k = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    let c = node.child[k];
+                    if c & LEAF_BIT != 0 {
+                        prefetch_leaf(c & !LEAF_BIT);
+                    } else if let Some(n) = nodes.get(c as usize) {
+                        prefetch_bytes(n as *const WideNode<W> as *const u8, size_of::<WideNode<W>>());
+                    }
+                }
                 (cur, entry) = if any {
                     push_unsorted(node, mask, &tn, &mut stack)
                 } else {
@@ -447,6 +462,23 @@ pub fn walk<const W: usize>(
             }
         }
     }
+}
+
+/// Asks the processor to fetch `len` bytes from `p` into its caches: a hint, which reads
+/// nothing and cannot fault.
+#[inline(always)]
+pub fn prefetch_bytes(p: *const u8, len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for line in (0..len).step_by(64) {
+        // SAFETY: a prefetch reads nothing and cannot fault, whatever the address.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                p.wrapping_add(line) as *const i8
+            )
+        };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (p, len);
 }
 
 /// Whether a hit at `t` counts, given the entry distance `entry` of a box the ray met it in
