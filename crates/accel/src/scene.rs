@@ -542,7 +542,7 @@ impl Mesh {
 
     /// The one immediate intersection of a mesh-space ray with a unit of this mesh (the direct
     /// tracer's answer to a walk's [`Request`]): the closest (or, with `ANY`, first) hit as
-    /// `(t, u, v, stored triangle)`. A grid voxel's triangles are tested once per instance
+    /// `(t, u, v, stored triangle, source triangle id)`. A grid voxel's triangles are tested once per instance
     /// entry (the triangle mailbox in `ctx`, which the caller renews on entry).
     #[inline]
     fn intersect_unit<const ANY: bool>(
@@ -1267,9 +1267,10 @@ impl Scene {
     }
 
     /// The closest (or first) hit of a world-space ray inside instance `ii` (the instance BVH's
-    /// leaves): the walk of that instance's mesh alone.
+    /// leaves), up to `tmax` (which stands for `world_ray.tmax`): the walk of that instance's
+    /// mesh alone. `near`: where the ray enters the instance's box
+    /// ([`crate::bvh::wide::counts`]).
     #[inline]
-    /// `near`: where the ray enters the instance's box ([`crate::bvh::wide::counts`]).
     fn hit_instance<const ANY: bool>(
         &self,
         ii: u32,

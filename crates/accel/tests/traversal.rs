@@ -402,3 +402,50 @@ fn far_tiny_triangles_agree_in_packets_and_alone() {
     assert_eq!((differ, groups), (0, 800));
     assert!(hits > 3000, "{hits} hits");
 }
+
+/// A valid world ray whose direction overflows to infinity in an instance's space (a huge
+/// direction, an instance shrunk by four): its slab distances are NaN, which enter every box,
+/// unused slots' empty ones too. The walk ends there instead of treating the unused slot as a
+/// leaf (which indexed past the leaf blocks); the answers are those of brute force, ray by
+/// ray and in packets.
+#[test]
+fn directions_that_overflow_in_an_instance_end_the_walk() {
+    let mut rng = Rng::lcg(5);
+    let mut positions = Vec::new();
+    let mut triangles = Vec::new();
+    for _ in 0..3000 {
+        let c = rng.vec(-0.5, 0.5);
+        let k = positions.len() as u32;
+        for _ in 0..3 {
+            positions.push(c + rng.vec(-0.05, 0.05));
+        }
+        triangles.push([k, k + 1, k + 2]);
+    }
+    let mesh = coray_accel::scene::ArrayMesh { positions: &positions, triangles: &triangles };
+    let shrink = coray_geom::Transform::scale(Vec3::new(0.25, 0.25, 0.25));
+    let instances = [(0u32, shrink), (0u32, coray_geom::Transform::translate(Vec3::new(3.0, 0.0, 0.0)))];
+    let scene =
+        Scene::from_arrays(Path::new("overflow"), &[mesh], &instances, Vec::new(), Accel::BVHS).unwrap();
+    let mut ctx = TraceCtx::new(&scene);
+    let mut rays = Vec::new();
+    for k in 0..64 {
+        let d = Vec3::new(1e38, 1e38 * (k % 3) as f32, -1e38 * (k % 5) as f32);
+        rays.push(Ray::new(rng.vec(-2.0, 2.0), d));
+    }
+    for r in &rays {
+        let want = scene.intersect_brute_force(r).map(|h| (h.t.to_bits(), h.instance, h.prim));
+        assert_eq!(scene.intersect(r, &mut ctx).map(|h| (h.t.to_bits(), h.instance, h.prim)), want, "{r:?}");
+        assert_eq!(scene.occluded(r, &mut ctx), want.is_some(), "{r:?}");
+    }
+    for group in rays.chunks(16) {
+        let (mut got, mut occ) = ([None; 16], [None; 16]);
+        if scene.intersect_packet(group, &mut got, &mut ctx) {
+            assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
+            for (k, r) in group.iter().enumerate() {
+                let want = scene.intersect_brute_force(r).map(|h| (h.t.to_bits(), h.instance, h.prim));
+                assert_eq!(got[k].map(|h| (h.t.to_bits(), h.instance, h.prim)), want, "{r:?}");
+                assert_eq!(occ[k].is_some(), want.is_some(), "{r:?}");
+            }
+        }
+    }
+}

@@ -451,8 +451,13 @@ pub fn walk<const W: usize>(
                 };
             }
         };
-        if at_leaf && leaf(cur & !LEAF_BIT, entry, &mut cull) {
-            return;
+        if at_leaf {
+            // An unused slot's empty box is entered only by a ray whose slab distances are NaN
+            // (a direction that overflowed in an instance's space): the walk ends there, as it
+            // always has.
+            if cur == EMPTY || leaf(cur & !LEAF_BIT, entry, &mut cull) {
+                return;
+            }
         }
         loop {
             let Some((c, t)) = stack.pop() else { return };
@@ -471,6 +476,7 @@ pub fn prefetch_bytes(p: *const u8, len: usize) {
     #[cfg(target_arch = "x86_64")]
     for line in (0..len).step_by(64) {
         // SAFETY: a prefetch reads nothing and cannot fault, whatever the address.
+        #[allow(unused_unsafe)]
         unsafe {
             std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
                 p.wrapping_add(line) as *const i8
