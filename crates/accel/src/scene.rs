@@ -354,21 +354,19 @@ fn place_table(
             ),
         ));
     }
-    instances.try_reserve_exact(total).map_err(|_| {
-        let gb = (total * std::mem::size_of::<Instance>()) as f64 / 1e9;
-        Error::in_file(
-            table.path(),
-            format!("its {total} instances need {gb:.1} GB, which could not be allocated"),
-        )
-    })?;
+    // Room for the table's records, or an error saying how much it would take.
+    fn reserve<T>(v: &mut Vec<T>, total: usize, table: &InstanceTable, what: &str) -> Result<()> {
+        v.try_reserve_exact(total).map_err(|_| {
+            let gb = (total * std::mem::size_of::<T>()) as f64 / 1e9;
+            Error::in_file(
+                table.path(),
+                format!("its {total} {what} need {gb:.1} GB, which could not be allocated"),
+            )
+        })
+    }
+    reserve(instances, total, table, "instances")?;
+    reserve(boxes, total, table, "instances' boxes")?;
     let start = instances.len();
-    boxes.try_reserve_exact(total).map_err(|_| {
-        let gb = (total * std::mem::size_of::<Aabb>()) as f64 / 1e9;
-        Error::in_file(
-            table.path(),
-            format!("its {total} instances' boxes need {gb:.1} GB, which could not be allocated"),
-        )
-    })?;
     let blank = Instance { object_from_world: Transform::IDENTITY.affine(), mesh: 0, material: 0 };
     instances.resize(start + total, blank);
     boxes.resize(start + total, Aabb::EMPTY);

@@ -17,16 +17,7 @@ use coray_testkit::{objects, Rng};
 use std::path::{Path, PathBuf};
 
 fn mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
-    let mut positions = Vec::new();
-    let mut triangles = Vec::new();
-    for _ in 0..n {
-        let c = rng.vec(-5.0, 5.0);
-        let base = positions.len() as u32;
-        for _ in 0..3 {
-            positions.push(c + rng.vec(-0.7, 0.7));
-        }
-        triangles.push([base, base + 1, base + 2]);
-    }
+    let (positions, triangles) = rng.triangle_soup(n, -5.0, 5.0, 0.7);
     ImportedMesh { name: name.into(), positions, normals: None, triangles, texcoords: None, material: None }
 }
 

@@ -17,16 +17,7 @@ use std::path::{Path, PathBuf};
 /// A scene of 300 instances of one small mesh, scattered, rotated and scaled, in `dir`.
 fn scene_file(dir: &Path, seed: u64) -> PathBuf {
     let mut rng = Rng::lcg(seed);
-    let mut positions = Vec::new();
-    let mut triangles = Vec::new();
-    for _ in 0..60 {
-        let c = rng.vec(-1.0, 1.0);
-        let base = positions.len() as u32;
-        for _ in 0..3 {
-            positions.push(c + rng.vec(-0.3, 0.3));
-        }
-        triangles.push([base, base + 1, base + 2]);
-    }
+    let (positions, triangles) = rng.triangle_soup(60, -1.0, 1.0, 0.3);
     let m = ImportedMesh {
         name: "m".into(),
         positions,

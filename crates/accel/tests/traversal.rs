@@ -344,16 +344,7 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
 #[test]
 fn far_tiny_triangles_agree_in_packets_and_alone() {
     let mut rng = Rng::lcg(23);
-    let mut positions = Vec::new();
-    let mut triangles = Vec::new();
-    for _ in 0..20000 {
-        let c = rng.vec(-0.5, 0.5);
-        let k = positions.len() as u32;
-        for _ in 0..3 {
-            positions.push(c + rng.vec(-0.03, 0.03));
-        }
-        triangles.push([k, k + 1, k + 2]);
-    }
+    let (positions, triangles) = rng.triangle_soup(20000, -0.5, 0.5, 0.03);
     let mesh = coray_accel::scene::ArrayMesh { positions: &positions, triangles: &triangles };
     let instances: Vec<(u32, coray_geom::Transform)> =
         (0..4).map(|i| (0, coray_geom::Transform::translate(Vec3::new(i as f32 * 1.2, 0.0, 0.0)))).collect();
@@ -411,16 +402,7 @@ fn far_tiny_triangles_agree_in_packets_and_alone() {
 #[test]
 fn directions_that_overflow_in_an_instance_end_the_walk() {
     let mut rng = Rng::lcg(5);
-    let mut positions = Vec::new();
-    let mut triangles = Vec::new();
-    for _ in 0..3000 {
-        let c = rng.vec(-0.5, 0.5);
-        let k = positions.len() as u32;
-        for _ in 0..3 {
-            positions.push(c + rng.vec(-0.05, 0.05));
-        }
-        triangles.push([k, k + 1, k + 2]);
-    }
+    let (positions, triangles) = rng.triangle_soup(3000, -0.5, 0.5, 0.05);
     let mesh = coray_accel::scene::ArrayMesh { positions: &positions, triangles: &triangles };
     let shrink = coray_geom::Transform::scale(Vec3::new(0.25, 0.25, 0.25));
     let instances = [(0u32, shrink), (0u32, coray_geom::Transform::translate(Vec3::new(3.0, 0.0, 0.0)))];

@@ -79,6 +79,21 @@ impl Rng {
         Vec3::new(self.range(a, b), self.range(a, b), self.range(a, b))
     }
 
+    /// `n` separate triangles (a soup): each a centre drawn by `vec(lo, hi)`, then three corners
+    /// `centre + vec(-spread, spread)`; positions and index triples, in drawing order.
+    pub fn triangle_soup(&mut self, n: usize, lo: f32, hi: f32, spread: f32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+        let (mut positions, mut triangles) = (Vec::with_capacity(3 * n), Vec::with_capacity(n));
+        for _ in 0..n {
+            let c = self.vec(lo, hi);
+            let k = positions.len() as u32;
+            for _ in 0..3 {
+                positions.push(c + self.vec(-spread, spread));
+            }
+            triangles.push([k, k + 1, k + 2]);
+        }
+        (positions, triangles)
+    }
+
     /// The next state modulo `n` (at least 1): an index below `n`, nearly uniform for small `n`.
     pub fn below(&mut self, n: usize) -> usize {
         (self.next_u64() % n.max(1) as u64) as usize
