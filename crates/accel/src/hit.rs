@@ -20,11 +20,20 @@ pub struct Hit {
     pub u: f32,
     pub v: f32,
     pub instance: u32,
-    /// The stored triangle (index into the mesh blob's triangles).
+    /// Where the structure that found the hit keeps its triangle, for shading: the index of
+    /// a stored copy among the mesh blob's triangles (grids, batches, co-processors), or, with
+    /// [`IN_BLOCKS`] set, the triangle's place in the mesh BVH's blocks (`block * 8 + lane`).
     pub stored: u32,
     /// The source triangle id (the blob's id of `stored`).
     pub prim: u32,
 }
+
+/// The bit of [`Hit::stored`] that says the rest is a place in the mesh BVH's triangle blocks
+/// (`block * 8 + lane`) rather than an index into the blob: a mesh BVH keeps no blob indices,
+/// its blocks hold the corner and edges the face normal is made of. Both fit below it: a blob
+/// holds under 2^32 / 3 stored triangles (its vertex count is a `u32`), a tree under 2^26
+/// blocks (its leaf references).
+pub const IN_BLOCKS: u32 = 1 << 31;
 
 impl Hit {
     /// The order that makes "closest" a total order: by `t`, then by instance, then by source

@@ -468,7 +468,7 @@ impl Mesh {
     }
 
     fn source_triangle(&self, prim: u32, stored: u32) -> SourceTri {
-        SourceTri { corners: self.triangle(stored as usize), prim, stored }
+        SourceTri { corners: self.triangle(stored as usize), prim }
     }
 
     /// The mesh's stored BVH, mapped from its file, when it names one that matches its blob;
@@ -508,34 +508,76 @@ impl Mesh {
         self.bvh.as_ref()?.surface.as_ref()
     }
 
-    /// The unnormalised face normal `(b - a) × (c - a)` of a hit's triangle (source id `prim`,
-    /// stored copy `stored`), in object space: from the shading table where the stored BVH
-    /// carries one, else from the blob; the same bits either way.
-    #[inline]
-    pub fn face_normal(&self, prim: u32, stored: u32) -> Vec3 {
-        self.surface().and_then(|s| s.face(prim)).unwrap_or_else(|| {
-            let [a, b, c] = self.triangle(stored as usize);
-            crate::surface::face_normal(a, b, c)
-        })
+    /// Per source triangle id, a [`Hit::stored`] that names it, for shading hits that carry
+    /// only ids: its place in the BVH's blocks where the mesh has a BVH, else its first copy
+    /// in the blob; `u32::MAX` for an id neither holds.
+    pub fn places(&self) -> Vec<u32> {
+        let mut v = vec![u32::MAX; self.blob.source_triangles() as usize];
+        match &self.bvh {
+            Some(bvh) => {
+                for (bi, b) in bvh.blocks.iter().enumerate() {
+                    for (l, &prim) in b.prim.iter().enumerate() {
+                        if let Some(p) = v.get_mut(prim as usize) {
+                            *p = crate::bvh::mesh::place(bi, l);
+                        }
+                    }
+                }
+            }
+            None => {
+                for (prim, stored) in self.distinct_stored() {
+                    v[prim as usize] = stored;
+                }
+            }
+        }
+        v
     }
 
-    /// The interpolated texture coordinates at a hit, where the mesh has them.
+    /// The blob's stored triangle a hit names (`stored`, [`Hit::stored`]), if it names one
+    /// rather than a place in the BVH's blocks.
+    #[inline]
+    fn blob_triangle(&self, stored: u32) -> Option<usize> {
+        let k = stored as usize;
+        (stored & crate::hit::IN_BLOCKS == 0 && k < self.blob.triangle_count()).then_some(k)
+    }
+
+    /// The unnormalised face normal `(b - a) × (c - a)` of a hit's triangle (`stored`, as
+    /// [`Hit::stored`] names it), in object space: from the BVH's block for a BVH's hit, else
+    /// from the blob's copy; the same bits either way (zero for a triangle neither holds).
+    #[inline]
+    pub fn face_normal(&self, stored: u32) -> Vec3 {
+        if let Some(k) = self.blob_triangle(stored) {
+            let [a, b, c] = self.triangle(k);
+            return crate::surface::face_normal(a, b, c);
+        }
+        self.bvh.as_ref().and_then(|b| b.face_normal(stored)).unwrap_or(Vec3::ZERO)
+    }
+
+    /// The interpolated texture coordinates at a hit, where the mesh has them: from the
+    /// shading table by source id `prim` where the BVH carries one, else from the blob's copy.
     #[inline]
     pub fn texcoord(&self, prim: u32, stored: u32, u: f32, v: f32) -> Option<[f32; 2]> {
         if let Some(s) = self.surface() {
             return s.texcoord(prim, u, v);
         }
-        let t = &self.blob.texcoords()?[3 * stored as usize..3 * stored as usize + 3];
+        let k = self.blob_triangle(stored)?;
+        let t = &self.blob.texcoords()?[3 * k..3 * k + 3];
         Some(crate::surface::interpolate_texcoord([t[0], t[1], t[2]], u, v))
     }
 
-    /// The interpolated (unnormalised) vertex normal at a hit, in object space.
+    /// The interpolated (unnormalised) vertex normal at a hit, in object space: as
+    /// [`Mesh::texcoord`] finds its corners (the face normal for a triangle neither holds).
     #[inline]
     pub fn shading_normal(&self, prim: u32, stored: u32, u: f32, v: f32) -> Vec3 {
-        self.surface().and_then(|s| s.normal(prim, u, v)).unwrap_or_else(|| {
-            let n = &self.blob.normals()[3 * stored as usize..3 * stored as usize + 3];
-            crate::surface::interpolate_normal([n[0], n[1], n[2]], u, v)
-        })
+        if let Some(n) = self.surface().and_then(|s| s.normal(prim, u, v)) {
+            return n;
+        }
+        match self.blob_triangle(stored) {
+            Some(k) => {
+                let n = &self.blob.normals()[3 * k..3 * k + 3];
+                crate::surface::interpolate_normal([n[0], n[1], n[2]], u, v)
+            }
+            None => self.face_normal(stored),
+        }
     }
 
     /// The one immediate intersection of a mesh-space ray with a unit of this mesh (the direct
@@ -1044,7 +1086,7 @@ impl Scene {
                 );
                 add("mesh BVH triangle blocks", size_of_val(&b.blocks[..]), b.blocks.is_mapped(), true);
                 if let Some(s) = &b.surface {
-                    add("shading tables (face normals, corners, vertices)", s.bytes(), s.is_mapped(), true);
+                    add("shading tables (corners, vertices)", s.bytes(), s.is_mapped(), true);
                 }
             }
             if let Some(t) = &m.treelets {
@@ -1255,7 +1297,7 @@ impl Scene {
             let r = Ray { tmax: walk.tmax(), ..mray };
             let hit =
                 self.meshes[req.mesh as usize].intersect_unit::<ANY>(req.unit, &r, f32::NEG_INFINITY, ctx);
-            walk.offer(self, ANY, hit.map(|(t, u, v, stored, _)| (t, u, v, stored)));
+            walk.offer_hit(ANY, hit);
         }
         let st = &mut ctx.stats[ctx.class];
         st.scene_voxels += n.scene_voxels;

@@ -1,13 +1,14 @@
-//! What shading reads of a mesh's triangles, by source triangle id: each triangle's face normal
-//! `(b - a) × (c - a)` as its blob corners give it, and its corners' vertices (normal, and
-//! texture coordinates where the mesh has them) in a table of distinct vertices. The values are
-//! the blob's, bit for bit, so shading from this table or from the blob gives the same pixels.
+//! What shading reads of a mesh's triangles besides the face normal, by source triangle id: its
+//! corners' vertices (normal, and texture coordinates where the mesh has them) in a table of
+//! distinct vertices. The values are the blob's, bit for bit, so shading from this table or from
+//! the blob gives the same pixels. The face normal `(b - a) × (c - a)` comes from the hit's BVH
+//! block, whose edges are `b - a` and `c - a` ([`crate::bvh::mesh::MeshBvh::face_normal`]).
 //!
 //! The blob holds every triangle once per grid voxel it touches, with its three positions and
 //! three normals (114 bytes per distinct triangle on the island): rays that hit a scene's
 //! triangles here and there touch nearly every page of it. This table holds what shading needs
-//! in 24 bytes per triangle and 12 (20 with texture coordinates) per distinct vertex. A stored
-//! BVH (`.bvh`, version 2) carries it, so a BVH render reads neither the blob's positions nor
+//! in 12 bytes per triangle and 12 (20 with texture coordinates) per distinct vertex. A stored
+//! BVH (`.bvh`, version 3) carries it, so a BVH render reads neither the blob's positions nor
 //! its normals.
 
 use crate::bvh::store::Store;
@@ -18,11 +19,8 @@ use std::collections::HashMap;
 /// A mesh's shading table (see the module's documentation).
 #[derive(Clone, Debug)]
 pub struct Surface {
-    /// Per source triangle id (the blob's source triangle count of them): `(b - a) × (c - a)`
-    /// of its first stored copy (zero for an id the blob holds no copy of).
-    pub faces: Store<[f32; 3]>,
-    /// Per source triangle id: its corners' entries in `normals` (and `texcoords`), or
-    /// [`ABSENT`] three times.
+    /// Per source triangle id (the blob's source triangle count of them): its first stored
+    /// copy's corners' entries in `normals` (and `texcoords`), or [`ABSENT`] three times.
     pub corners: Store<[u32; 3]>,
     /// The distinct vertices' normals.
     pub normals: Store<[f32; 3]>,
@@ -58,16 +56,13 @@ impl Surface {
     pub fn from_blob(blob: &MeshBlob) -> Surface {
         let stored = crate::bvh::mesh::distinct_stored(blob);
         let ids = blob.source_triangles() as usize;
-        let (pos, nrm, uv) = (blob.positions(), blob.normals(), blob.texcoords());
-        let mut faces = vec![[0f32; 3]; ids];
+        let (nrm, uv) = (blob.normals(), blob.texcoords());
         let mut corners = vec![[ABSENT; 3]; ids];
         let mut normals: Vec<[f32; 3]> = Vec::new();
         let mut texcoords: Vec<[f32; 2]> = Vec::new();
         let mut seen: HashMap<[u32; 5], u32> = HashMap::new();
         for &(id, k) in stored.iter().filter(|&&(id, _)| (id as usize) < ids) {
             let k = 3 * k as usize;
-            let p = |j: usize| Vec3::from_slice(&pos[k + j]);
-            faces[id as usize] = face_normal(p(0), p(1), p(2)).to_array();
             for j in 0..3 {
                 let n = nrm[k + j];
                 let t = uv.map_or([0.0; 2], |t| t[k + j]);
@@ -79,24 +74,12 @@ impl Surface {
                 });
             }
         }
-        Surface {
-            faces: faces.into(),
-            corners: corners.into(),
-            normals: normals.into(),
-            texcoords: uv.map(|_| texcoords.into()),
-        }
+        Surface { corners: corners.into(), normals: normals.into(), texcoords: uv.map(|_| texcoords.into()) }
     }
 
-    /// Checks what traversal's hits will index: as many faces as corner triples, every corner
-    /// a vertex of the table, texture coordinates for each vertex where there are any.
+    /// Checks what traversal's hits will index: every corner a vertex of the table, texture
+    /// coordinates for each vertex where there are any.
     pub fn check(&self) -> Result<(), String> {
-        if self.faces.len() != self.corners.len() {
-            return Err(format!(
-                "{} face normals but {} corner triples",
-                self.faces.len(),
-                self.corners.len()
-            ));
-        }
         if let Some(t) = &self.texcoords {
             if t.len() != self.normals.len() {
                 return Err(format!(
@@ -114,32 +97,27 @@ impl Surface {
         }
     }
 
-    /// Checks the table's values against `blob`: each id the blob holds, its face normal and
-    /// its corners' values are the blob's first copy's, bit for bit; every other id is
-    /// [`ABSENT`]. (Run after [`Surface::check`].) So a stored table, whatever its checksums,
-    /// shades as the blob does.
+    /// Checks the table's values against `blob`: each id the blob holds, its corners' values
+    /// are the blob's first copy's, bit for bit; every other id is [`ABSENT`]. (Run after
+    /// [`Surface::check`].) So a stored table, whatever its checksums, shades as the blob does.
     pub fn check_against(&self, blob: &MeshBlob) -> Result<(), String> {
-        if self.faces.len() != blob.source_triangles() as usize
+        if self.corners.len() != blob.source_triangles() as usize
             || self.texcoords.is_some() != blob.has_texcoords()
         {
             return Err(format!(
                 "{} triangles, texture coordinates {}; the blob has {} source triangles, texture coordinates {}",
-                self.faces.len(),
+                self.corners.len(),
                 self.texcoords.is_some(),
                 blob.source_triangles(),
                 blob.has_texcoords()
             ));
         }
-        let (pos, nrm, uv) = (blob.positions(), blob.normals(), blob.texcoords());
+        let (nrm, uv) = (blob.normals(), blob.texcoords());
         let bits3 = |v: [f32; 3]| v.map(f32::to_bits);
-        let mut held = vec![false; self.faces.len()];
+        let mut held = vec![false; self.corners.len()];
         for (id, k) in crate::bvh::mesh::distinct_stored(blob) {
             let (id, k) = (id as usize, 3 * k as usize);
             held[id] = true;
-            let p = |j: usize| Vec3::from_slice(&pos[k + j]);
-            if bits3(self.faces[id]) != bits3(face_normal(p(0), p(1), p(2)).to_array()) {
-                return Err(format!("triangle {id}'s face normal is not the blob's"));
-            }
             for (j, &c) in self.corners[id].iter().enumerate() {
                 let c = c as usize;
                 let same_uv = match (&self.texcoords, uv) {
@@ -155,12 +133,6 @@ impl Surface {
             Some(id) => Err(format!("triangle {id} is not in the blob but has corners")),
             None => Ok(()),
         }
-    }
-
-    /// The face normal of source triangle `prim`, if the table holds it.
-    #[inline]
-    pub fn face(&self, prim: u32) -> Option<Vec3> {
-        self.faces.get(prim as usize).map(|f| Vec3::from_slice(f))
     }
 
     /// The interpolated vertex normal of source triangle `prim` at `(u, v)`.
@@ -183,14 +155,13 @@ impl Surface {
     /// Bytes the table holds (or maps).
     pub fn bytes(&self) -> usize {
         use std::mem::size_of_val;
-        size_of_val(&self.faces[..])
-            + size_of_val(&self.corners[..])
+        size_of_val(&self.corners[..])
             + size_of_val(&self.normals[..])
             + self.texcoords.as_ref().map_or(0, |t| size_of_val(&t[..]))
     }
 
     /// Whether the table is read from a mapped file.
     pub fn is_mapped(&self) -> bool {
-        self.faces.is_mapped()
+        self.corners.is_mapped()
     }
 }

@@ -207,13 +207,24 @@ impl Walk {
         Ray { tmax: self.tmax(), ..w.mray(scene, &self.ray) }
     }
 
-    /// The answer for the unit the walk waits on: the hit on stored triangle `stored` of the
-    /// mesh, if any. With `any` a hit ends the walk; otherwise it is kept if it precedes the
-    /// best so far.
+    /// The answer for the unit the walk waits on: the hit `(t, u, v, stored)` on the mesh's
+    /// stored triangle `stored` (an index into its blob), if any. With `any` a hit ends the
+    /// walk; otherwise it is kept if it precedes the best so far.
     pub fn offer(&mut self, scene: &Scene, any: bool, hit: Option<(f32, f32, f32, u32)>) {
         let w = self.inst.as_ref().expect("a waiting walk is inside an instance");
-        if let Some(hit) = hit {
-            let h = scene.meshes[w.mesh as usize].hit(w.ii, hit);
+        let mesh = &scene.meshes[w.mesh as usize];
+        self.offer_hit(
+            any,
+            hit.map(|(t, u, v, stored)| (t, u, v, stored, mesh.blob.prim_ids()[stored as usize])),
+        );
+    }
+
+    /// [`Walk::offer`] of a hit `(t, u, v, stored, prim)` that names its source triangle
+    /// `prim`, and its triangle as [`Hit::stored`] does (a mesh BVH's answer).
+    pub fn offer_hit(&mut self, any: bool, hit: Option<(f32, f32, f32, u32, u32)>) {
+        let w = self.inst.as_ref().expect("a waiting walk is inside an instance");
+        if let Some((t, u, v, stored, prim)) = hit {
+            let h = Hit { t, u, v, instance: w.ii, stored, prim };
             if any {
                 self.best = Some(h);
                 self.done = true;
@@ -361,12 +372,6 @@ impl Mesh {
     #[inline]
     pub fn walked_whole(&self, driver: Driver) -> bool {
         Units::of(self, driver) == Units::Whole
-    }
-
-    /// The hit `(t, u, v, stored triangle)` on this mesh in instance `instance`.
-    #[inline]
-    pub fn hit(&self, instance: u32, (t, u, v, stored): (f32, f32, f32, u32)) -> Hit {
-        Hit { t, u, v, instance, stored, prim: self.blob.prim_ids()[stored as usize] }
     }
 
     /// The units the deferred tracer batches this mesh by: its treelets where it has them, else

@@ -8,11 +8,7 @@ use coray_geom::{intersect_triangle, Aabb, Ray, Vec3};
 use coray_testkit::Rng;
 
 fn tris_from(corners: Vec<[Vec3; 3]>) -> Vec<SourceTri> {
-    corners
-        .into_iter()
-        .enumerate()
-        .map(|(i, c)| SourceTri { corners: c, prim: i as u32, stored: i as u32 })
-        .collect()
+    corners.into_iter().enumerate().map(|(i, c)| SourceTri { corners: c, prim: i as u32 }).collect()
 }
 
 fn boxes(tris: &[SourceTri]) -> Vec<Aabb> {

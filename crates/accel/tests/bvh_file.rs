@@ -34,6 +34,10 @@ fn convert(dir: &Path, seed: u64, bvh: bool) -> PathBuf {
 }
 
 fn scene(object: &Path) -> Scene {
+    scene_with(object, Accel::BVHS)
+}
+
+fn scene_with(object: &Path, accel: Accel) -> Scene {
     let def = SceneDef {
         resources: vec![objects::resource("o", object)],
         instances: vec![objects::instance("o", TransformChain::default())],
@@ -41,7 +45,7 @@ fn scene(object: &Path) -> Scene {
         ..Default::default()
     };
     let mut s = Scene::from_def(&object.with_extension("scene"), &def).unwrap();
-    s.set_accel(Accel::BVHS);
+    s.set_accel(accel);
     s
 }
 
@@ -118,9 +122,7 @@ fn reseal(b: &mut [u8]) {
     b[80..84].copy_from_slice(&pcrc.to_le_bytes());
     let mut h = crc32fast::Hasher::new();
     h.update(&b[0..84]);
-    if b[8] >= 2 {
-        h.update(&b[88..BVH_HEADER_BYTES]);
-    }
+    h.update(&b[88..BVH_HEADER_BYTES]);
     let hcrc = h.finalize();
     b[84..88].copy_from_slice(&hcrc.to_le_bytes());
 }
@@ -188,7 +190,7 @@ fn shading(s: &Scene, rays: &[Ray]) -> Vec<Option<Vec<u32>>> {
         .map(|r| {
             s.intersect(r, &mut ctx).map(|h| {
                 let m = &s.meshes[s.instances[h.instance as usize].mesh as usize];
-                let n = m.face_normal(h.prim, h.stored).to_array();
+                let n = m.face_normal(h.stored).to_array();
                 let sn = m.shading_normal(h.prim, h.stored, h.u, h.v).to_array();
                 let uv = m.texcoord(h.prim, h.stored, h.u, h.v).unwrap_or([-1.0; 2]);
                 n.iter().chain(&sn).chain(&uv).map(|f| f.to_bits()).collect()
@@ -197,24 +199,8 @@ fn shading(s: &Scene, rays: &[Ray]) -> Vec<Option<Vec<u32>>> {
         .collect()
 }
 
-/// A version 2 file as version 1 writes it: no shading table, bytes 88..128 zero.
-fn as_version_1(v2: &[u8]) -> Vec<u8> {
-    let end = u64::from_le_bytes(v2[88..96].try_into().unwrap()) as usize;
-    let blocks_end = {
-        let blocks = u32::from_le_bytes(v2[32..36].try_into().unwrap()) as usize;
-        u64::from_le_bytes(v2[64..72].try_into().unwrap()) as usize + blocks * 352
-    };
-    assert!(blocks_end <= end);
-    let mut b = v2[..blocks_end].to_vec();
-    b[8] = 1;
-    b[72..80].copy_from_slice(&(blocks_end as u64).to_le_bytes());
-    b[88..BVH_HEADER_BYTES].fill(0);
-    reseal(&mut b);
-    b
-}
-
 #[test]
-fn shading_table_gives_the_blobs_values_and_version_1_still_loads() {
+fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
     let dir = tempfile::tempdir().unwrap();
     let obj = convert_textured(dir.path());
     let (blob, bvh_path) = first_mesh(&obj);
@@ -222,15 +208,29 @@ fn shading_table_gives_the_blobs_values_and_version_1_still_loads() {
     let table = coray_accel::surface::Surface::from_blob(&blob);
     table.check().unwrap();
     // Shared corners are one vertex: the sheet's 625 vertices, not 3 per triangle.
-    assert_eq!(table.faces.len(), blob.source_triangles() as usize);
+    assert_eq!(table.corners.len(), blob.source_triangles() as usize);
     assert_eq!(table.normals.len(), 25 * 25);
-    // Every stored copy of every triangle reads the same bits from the table as from the blob.
+    // Each source triangle's face normal from the stored tree's block, by its place there.
+    let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
+    let mut face_of = vec![None; blob.source_triangles() as usize];
+    for (bi, b) in loaded.blocks.iter().enumerate() {
+        for (l, &prim) in b.prim.iter().enumerate() {
+            if prim != u32::MAX {
+                assert!(face_of[prim as usize].is_none(), "triangle {prim} in two lanes");
+                face_of[prim as usize] = loaded.face_normal(coray_accel::bvh::mesh::place(bi, l));
+            }
+        }
+    }
+    assert_eq!(loaded.face_normal(u32::MAX), None);
+    // Every stored copy of every triangle reads the same bits from the table and the blocks as
+    // from the blob.
     let (pos, nrm, uv, ids) = (blob.positions(), blob.normals(), blob.texcoords().unwrap(), blob.prim_ids());
     let mut copies = 0;
     for (k, &id) in ids.iter().enumerate() {
         let p = |j: usize| Vec3::from_slice(&pos[3 * k + j]);
         let face = coray_accel::surface::face_normal(p(0), p(1), p(2));
-        assert_eq!(table.face(id).unwrap().to_array().map(f32::to_bits), face.to_array().map(f32::to_bits));
+        let from_block = face_of[id as usize].expect("every triangle is in a block");
+        assert_eq!(from_block.to_array().map(f32::to_bits), face.to_array().map(f32::to_bits));
         for (u, v) in [(0.25f32, 0.5f32), (0.0, 0.0), (1.0, 0.0), (0.1, 0.9)] {
             let n =
                 coray_accel::surface::interpolate_normal([nrm[3 * k], nrm[3 * k + 1], nrm[3 * k + 2]], u, v);
@@ -244,11 +244,11 @@ fn shading_table_gives_the_blobs_values_and_version_1_still_loads() {
         }
         copies += 1;
     }
-    assert!(copies > table.faces.len(), "the grid stores some triangles twice");
+    assert!(copies > table.corners.len(), "the grid stores some triangles twice");
 
-    // The stored file carries the table; a scene shades its hits from it exactly as from the
-    // blob (a scene that builds its trees has no table).
-    let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
+    // The stored file carries the table; a scene shades its hits from it and the blocks exactly
+    // as a scene that builds its trees (and their tables from the blob), and as the grids,
+    // which shade from the blob.
     assert!(loaded.surface.as_ref().is_some_and(|s| s.is_mapped()));
     let rs: Vec<Ray> = (0..3000)
         .map(|i| {
@@ -266,20 +266,29 @@ fn shading_table_gives_the_blobs_values_and_version_1_still_loads() {
     let o2 = read_object(&obj2).unwrap();
     std::fs::remove_file(o2.meshes[0].bvh_path.as_ref().unwrap()).unwrap();
     let built = scene(&obj2);
-    assert!(built.meshes.iter().all(|m| m.bvh.as_ref().is_some_and(|b| b.surface.is_none())));
+    assert!(built
+        .meshes
+        .iter()
+        .all(|m| m.bvh.as_ref().is_some_and(|b| b.surface.as_ref().is_some_and(|s| !s.is_mapped()))));
     assert_eq!(with_table, shading(&built, &rs));
+    let grids = scene_with(&obj, Accel::GRIDS);
+    assert_eq!(with_table, shading(&grids, &rs));
 
-    // Version 1 (no table): loads, traces and shades the same.
-    std::fs::write(&bvh_path, as_version_1(&std::fs::read(&bvh_path).unwrap())).unwrap();
-    let v1 = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
-    assert!(v1.surface.is_none() && v1.blocks.is_mapped());
-    let s1 = scene(&obj);
-    assert!(s1.warnings.is_empty() && s1.meshes[0].bvh_is_stored(), "{:?}", s1.warnings);
-    assert_eq!(with_table, shading(&s1, &rs));
-    // `coray bvh` replaces a version 1 file (it lacks the table), and keeps a version 2 one.
+    // A file of an earlier version (blocks that named stored copies, a table with face normals)
+    // is refused, so the scene rebuilds the tree with a warning and shades the same; `coray bvh`
+    // replaces the file, and keeps a current one.
+    let mut old = std::fs::read(&bvh_path).unwrap();
+    old[8] = 2;
+    reseal(&mut old);
+    std::fs::write(&bvh_path, &old).unwrap();
+    let e = MeshBvh::load(&bvh_path, &blob, Width::best()).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("BVH version 2; this build reads version 3"), "{e}");
+    let s2 = scene(&obj);
+    assert!(s2.warnings.len() == 1 && !s2.meshes[0].bvh_is_stored(), "{:?}", s2.warnings);
+    assert_eq!(with_table, shading(&s2, &rs));
     let report = coray_accel::meshconv::store_bvhs(&obj, false).unwrap();
     assert!(!report[0].kept);
-    assert_eq!(std::fs::read(&bvh_path).unwrap()[8], 2);
+    assert_eq!(std::fs::read(&bvh_path).unwrap()[8], 3);
     assert!(coray_accel::meshconv::store_bvhs(&obj, false).unwrap()[0].kept);
 }
 
@@ -321,7 +330,7 @@ fn damage_is_refused_with_the_place_at_fault() {
         ("longer", [&good[..], &[0u8; 64]].concat(), "truncated or foreign"),
         ("payload bit", edited(&|b| b[200] ^= 4), "payload checksum"),
         ("header bit", edited(&|b| b[25] ^= 1), "header checksum"),
-        ("version", resealed(&|b| b[8] = 3), "version 3"),
+        ("version", resealed(&|b| b[8] = 4), "version 4"),
         ("width", resealed(&|b| b[12] = 6), "node width 6"),
         ("node size", resealed(&|b| b[16] ^= 8), "node and block sizes"),
         ("stale", resealed(&|b| b[48] ^= 1), "stale"),
@@ -333,7 +342,7 @@ fn damage_is_refused_with_the_place_at_fault() {
         ("reserved", resealed(&|b| b[120] = 1), "byte 120"),
         ("table texcoords", resealed(&|b| b[104] = 1), "section offsets"),
         (
-            // The first triangle's face normal is not the blob's.
+            // The first triangle's first corner is another vertex.
             "table value",
             resealed(&|b| {
                 let at = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize;
@@ -346,7 +355,7 @@ fn damage_is_refused_with_the_place_at_fault() {
             "table corner",
             resealed(&|b| {
                 let t = le(b, 96) as usize;
-                let at = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize + 24 * t - 4;
+                let at = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize + 12 * t - 4;
                 b[at..at + 4].copy_from_slice(&(1u32 << 30).to_le_bytes());
             }),
             "shading table is inconsistent",
@@ -373,13 +382,37 @@ fn damage_is_refused_with_the_place_at_fault() {
             "non-finite box",
         ),
         (
-            // The first block's first lane names a stored triangle beyond the blob.
-            "stored index",
+            // The first block's first lane names a triangle beyond the blob.
+            "block id",
             resealed(&|b| {
-                let o = blocks_off + 320;
+                let o = blocks_off + 288;
                 b[o..o + 4].copy_from_slice(&(1u32 << 30).to_le_bytes());
             }),
-            "is not a copy of source triangle",
+            "is not in the blob",
+        ),
+        (
+            // The first block's second lane names its first lane's triangle.
+            "block id twice",
+            resealed(&|b| {
+                let o = blocks_off + 288;
+                let first: [u8; 4] = b[o..o + 4].try_into().unwrap();
+                b[o + 4..o + 8].copy_from_slice(&first);
+            }),
+            "appears twice",
+        ),
+        (
+            // An unused lane that could be hit.
+            "blank lane",
+            resealed(&|b| {
+                let blocks = le(b, 32) as usize;
+                let (bi, l) = (0..blocks * 8)
+                    .map(|p| (p / 8, p % 8))
+                    .find(|&(bi, l)| le(b, blocks_off + 320 * bi + 288 + 4 * l) == u32::MAX)
+                    .expect("a block with an unused lane");
+                let o = blocks_off + 320 * bi + 96 + 4 * l;
+                b[o..o + 4].copy_from_slice(&1f32.to_le_bytes());
+            }),
+            "unused but not blank",
         ),
     ];
     for (name, bytes, want) in cases {
@@ -417,14 +450,18 @@ fn resealed_random_damage_never_panics() {
                 let _ = t.intersect::<true>(r, &mut tests);
             }
             // Its shading table answers every id, in range or not, without a panic, and as
-            // the blob does: a table that passes the checks is the one written.
-            if let Some(s) = &t.surface {
-                let fresh = coray_accel::surface::Surface::from_blob(&blob);
-                for id in (0..blob.source_triangles() + 2).chain([u32::MAX]) {
-                    let got = (s.face(id), s.normal(id, 0.3, 0.3), s.texcoord(id, 0.3, 0.3));
-                    let want = (fresh.face(id), fresh.normal(id, 0.3, 0.3), fresh.texcoord(id, 0.3, 0.3));
-                    assert_eq!(format!("{got:?}"), format!("{want:?}"), "damage {i}, triangle {id}");
-                }
+            // the blob does: a table that passes the checks is the one written. Its blocks
+            // give a face normal for every place, in range or not, without one.
+            let s = t.surface.as_ref().expect("a loaded tree has its table");
+            let fresh = coray_accel::surface::Surface::from_blob(&blob);
+            for id in (0..blob.source_triangles() + 2).chain([u32::MAX]) {
+                let got = (s.normal(id, 0.3, 0.3), s.texcoord(id, 0.3, 0.3));
+                let want = (fresh.normal(id, 0.3, 0.3), fresh.texcoord(id, 0.3, 0.3));
+                assert_eq!(format!("{got:?}"), format!("{want:?}"), "damage {i}, triangle {id}");
+            }
+            let places = 8 * t.blocks.len() as u32;
+            for p in (0..places + 2).chain([u32::MAX, coray_accel::hit::IN_BLOCKS]) {
+                let _ = t.face_normal(p);
             }
         }
     }

@@ -68,33 +68,18 @@ fn rows<'a>(a: &'a PyReadonlyArray2<'_, f32>, name: &str, k: usize) -> PyResult<
 #[pyclass(frozen, module = "coray._coray")]
 struct NativeScene {
     scene: Arc<CoreScene>,
-    /// Per mesh without a shading table, the first stored copy of each source triangle (for
-    /// normals from its blob), made on first use; empty for meshes with one.
-    first_stored: OnceLock<Vec<Vec<u32>>>,
+    /// Per mesh, where each source triangle lies for its face normal (`Mesh::places`), made
+    /// on first use.
+    places: OnceLock<Vec<Vec<u32>>>,
 }
 
 impl NativeScene {
     fn wrap(scene: CoreScene) -> NativeScene {
-        NativeScene { scene: Arc::new(scene), first_stored: OnceLock::new() }
+        NativeScene { scene: Arc::new(scene), places: OnceLock::new() }
     }
 
-    fn first_stored(&self) -> &[Vec<u32>] {
-        self.first_stored.get_or_init(|| {
-            self.scene
-                .meshes
-                .par_iter()
-                .map(|m| {
-                    if m.surface().is_some() {
-                        return Vec::new();
-                    }
-                    let mut v = vec![u32::MAX; m.blob.source_triangles() as usize];
-                    for (prim, stored) in m.distinct_stored() {
-                        v[prim as usize] = stored;
-                    }
-                    v
-                })
-                .collect()
-        })
+    fn places(&self) -> &[Vec<u32>] {
+        self.places.get_or_init(|| self.scene.meshes.par_iter().map(|m| m.places()).collect())
     }
 }
 
@@ -253,7 +238,7 @@ impl NativeScene {
         let (hits, nrm) = py.detach(|| {
             // Made (once) outside the query's pool: a worker of it waiting on another's
             // initialisation could pick up that same query's work and wait on itself.
-            let first = normals.then(|| self.first_stored());
+            let first = normals.then(|| self.places());
             in_pool(threads, || {
                 let hits = query::trace_closest(&self.scene, &rays);
                 let nrm = first.map(|first| world_normals(&self.scene, first, &hits.ids));
@@ -500,13 +485,8 @@ fn world_normals(scene: &CoreScene, first: &[Vec<u32>], ids: &[[u32; 2]]) -> Vec
         for (o, &[ii, prim]) in o.chunks_exact_mut(3).zip(ids) {
             let Some(inst) = scene.instances.get(ii as usize) else { continue };
             let mesh = &scene.meshes[inst.mesh as usize];
-            let face = match mesh.surface().and_then(|s| s.face(prim)) {
-                Some(f) => f,
-                None => {
-                    let Some(&stored) = first[inst.mesh as usize].get(prim as usize) else { continue };
-                    mesh.face_normal(prim, stored)
-                }
-            };
+            let Some(&stored) = first[inst.mesh as usize].get(prim as usize) else { continue };
+            let face = mesh.face_normal(stored);
             let n = Affine::apply_normal_with_inverse(&inst.object_from_world, face);
             o.copy_from_slice(&n.normalized().to_array());
         }

@@ -85,8 +85,7 @@ fn frame(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> Frame {
     let mesh = &scene.meshes[inst.mesh as usize];
     let p = ray.at(hit.t);
     let mut ng =
-        Affine::apply_normal_with_inverse(&inst.object_from_world, mesh.face_normal(hit.prim, hit.stored))
-            .normalized();
+        Affine::apply_normal_with_inverse(&inst.object_from_world, mesh.face_normal(hit.stored)).normalized();
     let mut n = Affine::apply_normal_with_inverse(
         &inst.object_from_world,
         mesh.shading_normal(hit.prim, hit.stored, hit.u, hit.v),

@@ -216,9 +216,23 @@ fn treelet_batches_answer_random_rays_as_the_direct_tracer() {
             coray_geom::Ray::with_interval(o, d, f() * 10.0, 50.0 + f() * 2000.0)
         })
         .collect();
-    // The BVH tracer's answers (a treelet, like the BVH, reports a triangle's first stored copy;
-    // the grid tracer the copy in the voxel where it hit).
+    // The BVH tracer's answers. It names a hit's triangle by its place in its blocks, a treelet
+    // by its first stored copy in the blob: the same triangle, the same face normal.
     scene.set_accel(coray_accel::Accel::BVHS);
+    let same =
+        |scene: &coray_accel::Scene, a: &Option<coray_accel::Hit>, b: &Option<coray_accel::Hit>| match (a, b)
+        {
+            (Some(a), Some(b)) => {
+                let face = |h: &coray_accel::Hit| {
+                    let m = &scene.meshes[scene.instances[h.instance as usize].mesh as usize];
+                    m.face_normal(h.stored).to_array().map(f32::to_bits)
+                };
+                let key =
+                    |h: &coray_accel::Hit| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.instance, h.prim);
+                key(a) == key(b) && face(a) == face(b)
+            }
+            (a, b) => a.is_none() && b.is_none(),
+        };
     let mut ctx = coray_accel::TraceCtx::new(&scene);
     let want: Vec<_> = rays.iter().map(|r| scene.intersect(r, &mut ctx)).collect();
     let occ: Vec<_> = rays.iter().map(|r| scene.occluded(r, &mut ctx)).collect();
@@ -230,7 +244,7 @@ fn treelet_batches_answer_random_rays_as_the_direct_tracer() {
         let o = DeferredOptions { task_bytes: 1 << 16, pass_rays: 2500, lanes: 1, hold: true };
         let got = deferred::trace(&scene, &rays, Program::ClosestHit, &mut co, &o, &mut stats).unwrap();
         for (k, (a, b)) in got.iter().zip(&want).enumerate() {
-            assert_eq!(a, b, "treelets of {unit}: ray {k} {:?}", rays[k]);
+            assert!(same(&scene, a, b), "treelets of {unit}: ray {k} {:?}: {a:?} against {b:?}", rays[k]);
         }
         let got = deferred::trace(&scene, &rays, Program::AnyHit, &mut co, &o, &mut stats).unwrap();
         assert_eq!(got.iter().map(|h| h.is_some()).collect::<Vec<_>>(), occ, "occlusion, treelets of {unit}");

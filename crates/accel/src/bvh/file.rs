@@ -1,17 +1,18 @@
-//! The stored mesh BVH (`.bvh`, version 2; version 1 is still read): a [`MeshBvh`]'s wide nodes
-//! and triangle blocks as they lie in memory, and (version 2) the mesh's shading table
-//! ([`Surface`]), so that loading is a memory map and a check, not a build, and shading reads
-//! no blob. meshconv writes one next to each blob; a scene whose object names one uses it, and
-//! rebuilds from the blob (with a warning) when it does not match. All little-endian; byte by
-//! byte in `docs/formats.md`:
+//! The stored mesh BVH (`.bvh`, version 3): a [`MeshBvh`]'s wide nodes and triangle blocks as
+//! they lie in memory, and the mesh's shading table ([`Surface`]), so that loading is a memory
+//! map and a check, not a build, and shading reads no blob. meshconv writes one next to each
+//! blob; a scene whose object names one uses it, and rebuilds from the blob (with a warning)
+//! when it does not match. Files of versions 1 and 2 (blocks of 352 bytes that named stored
+//! copies in the blob, and a table with face normals) are refused the same way: `coray bvh`
+//! writes them again. All little-endian; byte by byte in `docs/formats.md`:
 //!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `CORAYBVH` |
-//! | 8 | 4 | version, `2` (or `1`: no shading table, bytes 88..128 zero) |
+//! | 8 | 4 | version, `3` |
 //! | 12 | 4 | node width `W`, 4 or 8 |
 //! | 16 | 4 | bytes per node: 224 for `W = 8`, 128 for `W = 4` |
-//! | 20 | 4 | bytes per triangle block, 352 |
+//! | 20 | 4 | bytes per triangle block, 320 |
 //! | 24 | 4 | node count `N` |
 //! | 28 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
 //! | 32 | 4 | block count `B` |
@@ -24,19 +25,19 @@
 //! | 64 | 8 | byte offset of the blocks (the end of the nodes rounded up to 64) |
 //! | 72 | 8 | file length |
 //! | 80 | 4 | CRC-32 of bytes 128 to the end |
-//! | 84 | 4 | CRC-32 of header bytes 0..84 and (version 2) 88..128 |
+//! | 84 | 4 | CRC-32 of header bytes 0..84 and 88..128 |
 //! | 88 | 8 | byte offset `O` of the shading table (the end of the blocks rounded up to 64) |
 //! | 96 | 4 | the table's triangles `T` (source triangle ids 0..T) |
 //! | 100 | 4 | the table's distinct vertices `V` |
 //! | 104 | 4 | table flags: bit 0, vertices carry texture coordinates |
 //! | 108 | 20 | reserved, zero |
 //!
-//! The shading table: `T` face normals (3 `f32`) at `O`, `T` corner triples (3 `u32`, vertex
-//! indices) at `O + 12T`, `V` vertex normals (3 `f32`) at `O + 24T`, and with bit 0 `V` texture
-//! coordinates (2 `f32`) at `O + 24T + 12V`; the file ends there. Loading checks its values
-//! against the blob ([`Surface::check_against`]).
+//! The shading table: `T` corner triples (3 `u32`, vertex indices) at `O`, `V` vertex normals
+//! (3 `f32`) at `O + 12T`, and with bit 0 `V` texture coordinates (2 `f32`) at `O + 12T + 12V`;
+//! the file ends there. Loading checks its values against the blob ([`Surface::check_against`])
+//! and the blocks' source ids against the blob's ([`MeshBvh::check_against`]).
 
-use super::mesh::{MeshBvh, TriBlock, Width, LANES};
+use super::mesh::{MeshBvh, TriBlock, Width};
 use super::store::Store;
 use super::wide::{WideBvh, WideNode};
 use crate::surface::Surface;
@@ -48,9 +49,9 @@ use std::path::Path;
 use std::sync::Arc;
 
 pub const BVH_MAGIC: &[u8; 8] = b"CORAYBVH";
-pub const BVH_VERSION: u32 = 2;
+pub const BVH_VERSION: u32 = 3;
 pub const BVH_HEADER_BYTES: usize = 128;
-const BLOCK_BYTES: usize = 352;
+const BLOCK_BYTES: usize = 320;
 
 const _: () = assert!(size_of::<WideNode<8>>() == 224 && align_of::<WideNode<8>>() <= 64);
 const _: () = assert!(size_of::<WideNode<4>>() == 128 && align_of::<WideNode<4>>() <= 64);
@@ -71,16 +72,14 @@ fn blocks_offset(w: Width, nodes: usize) -> u64 {
 /// and the file's length.
 fn surface_span(blocks_end: u64, t: u64, v: u64, texcoords: bool) -> (u64, u64) {
     let s = blocks_end.next_multiple_of(64);
-    (s, s + 24 * t + (12 + 8 * texcoords as u64) * v)
+    (s, s + 12 * t + (12 + 8 * texcoords as u64) * v)
 }
 
 /// The header bytes its checksum at 84 covers.
-fn header_crc(h: &[u8], version: u32) -> u32 {
+fn header_crc(h: &[u8]) -> u32 {
     let mut c = crc32fast::Hasher::new();
     c.update(&h[0..84]);
-    if version >= 2 {
-        c.update(&h[88..BVH_HEADER_BYTES]);
-    }
+    c.update(&h[88..BVH_HEADER_BYTES]);
     c.finalize()
 }
 
@@ -107,7 +106,7 @@ fn put_block(out: &mut Vec<u8>, b: &TriBlock) {
     for rows in [&b.a, &b.e1, &b.e2] {
         rows.iter().flatten().for_each(|f| out.extend_from_slice(&f.to_le_bytes()));
     }
-    b.prim.iter().chain(&b.stored).for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
+    b.prim.iter().for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
 }
 
 impl MeshBvh {
@@ -149,10 +148,6 @@ impl MeshBvh {
         }
         let blocks_end = blocks_offset(self.width, nodes) + (self.blocks.len() * BLOCK_BYTES) as u64;
         buf.resize(buf.len() + (blocks_end.next_multiple_of(64) - blocks_end) as usize, 0);
-        for x in surface.faces.iter().flatten() {
-            buf.extend_from_slice(&x.to_le_bytes());
-            flush(&mut buf, false)?;
-        }
         for w in surface.corners.iter().flatten() {
             buf.extend_from_slice(&w.to_le_bytes());
             flush(&mut buf, false)?;
@@ -180,21 +175,29 @@ impl MeshBvh {
         }
     }
 
-    /// Writes this tree, built from `blob`, to `path` (atomically).
+    /// Writes this tree, built from `blob`, to `path` (atomically), with its shading table
+    /// (made from `blob` if the tree has none).
     pub fn save(&self, path: &Path, blob: &MeshBlob) -> Result<()> {
         let (n, b) = (self.node_count(), self.blocks.len());
         let too_big = || Error::in_file(path, "the BVH has more than 2^32 - 1 nodes or blocks");
         let n32 = u32::try_from(n).map_err(|_| too_big())?;
         let b32 = u32::try_from(b).map_err(|_| too_big())?;
         let blocks_off = blocks_offset(self.width, n);
-        let surface = Surface::from_blob(blob);
-        let t32 = u32::try_from(surface.faces.len()).map_err(|_| too_big())?;
+        let made;
+        let surface = match &self.surface {
+            Some(s) => s,
+            None => {
+                made = Surface::from_blob(blob);
+                &made
+            }
+        };
+        let t32 = u32::try_from(surface.corners.len()).map_err(|_| too_big())?;
         let v32 = u32::try_from(surface.normals.len()).map_err(|_| too_big())?;
         let uv = surface.texcoords.is_some();
         let (surface_off, len) =
             surface_span(blocks_off + (b * BLOCK_BYTES) as u64, t32 as u64, v32 as u64, uv);
         let mut crc = crc32fast::Hasher::new();
-        self.payload_chunks(&surface, |c| {
+        self.payload_chunks(surface, |c| {
             crc.update(c);
             Ok(())
         })?;
@@ -230,11 +233,11 @@ impl MeshBvh {
             h.extend_from_slice(&w.to_le_bytes());
         }
         h.resize(BVH_HEADER_BYTES, 0);
-        let hcrc = header_crc(&h, BVH_VERSION);
+        let hcrc = header_crc(&h);
         h[84..88].copy_from_slice(&hcrc.to_le_bytes());
         let mut f = AtomicFile::create(path)?;
         f.write_all(&h)?;
-        self.payload_chunks(&surface, |c| f.write_all(c))?;
+        self.payload_chunks(surface, |c| f.write_all(c))?;
         f.commit()
     }
 
@@ -249,15 +252,11 @@ impl MeshBvh {
         }
         let map = Arc::new(binary::map(
             path,
-            &Header {
-                versions: 1..=BVH_VERSION,
-                ..Header::new(BVH_HEADER_BYTES, BVH_MAGIC, 0, "BVH", "BVH")
-            },
+            &Header::new(BVH_HEADER_BYTES, BVH_MAGIC, BVH_VERSION, "BVH", "BVH"),
         )?);
         let flen = map.len() as u64;
         let h = &map[..BVH_HEADER_BYTES];
-        let version = le32(h, 8);
-        if header_crc(h, version) != le32(h, 84) {
+        if header_crc(h) != le32(h, 84) {
             return Err(Error::at_byte(
                 path,
                 84,
@@ -316,30 +315,17 @@ impl MeshBvh {
         let blocks_off = blocks_offset(w, n);
         let blocks_end = blocks_off + (b * BLOCK_BYTES) as u64;
         let (surface_t, surface_v, uv) = (le32(h, 96) as u64, le32(h, 100) as u64, le32(h, 104));
-        let (surface_off, want) = match version {
-            1 => (0, blocks_end),
-            _ => {
-                if uv > 1 {
-                    return Err(Error::at_byte(
-                        path,
-                        104,
-                        format!("shading table flags {uv:#x}: expected 0 or 1"),
-                    ));
-                }
-                if let Some(k) = (108..BVH_HEADER_BYTES).find(|&k| h[k] != 0) {
-                    return Err(Error::at_byte(
-                        path,
-                        k as u64,
-                        "reserved header bytes 108..128 are not zero",
-                    ));
-                }
-                surface_span(blocks_end, surface_t, surface_v, uv == 1)
-            }
-        };
+        if uv > 1 {
+            return Err(Error::at_byte(path, 104, format!("shading table flags {uv:#x}: expected 0 or 1")));
+        }
+        if let Some(k) = (108..BVH_HEADER_BYTES).find(|&k| h[k] != 0) {
+            return Err(Error::at_byte(path, k as u64, "reserved header bytes 108..128 are not zero"));
+        }
+        let (surface_off, want) = surface_span(blocks_end, surface_t, surface_v, uv == 1);
         if le64(h, 56) != BVH_HEADER_BYTES as u64
             || le64(h, 64) != blocks_off
             || le64(h, 72) != want
-            || (version >= 2 && le64(h, 88) != surface_off)
+            || le64(h, 88) != surface_off
         {
             return Err(Error::at_byte(
                 path,
@@ -382,25 +368,22 @@ impl MeshBvh {
         };
         let blocks = Store::mapped(map.clone(), blocks_off as usize, b).ok_or_else(bad_map)?;
         let mut bvh = MeshBvh::assemble(w, nodes8, nodes4, blocks, triangles);
-        if version >= 2 {
-            let (so, t, v) = (surface_off as usize, surface_t as usize, surface_v as usize);
-            let surface = Surface {
-                faces: Store::mapped(map.clone(), so, t).ok_or_else(bad_map)?,
-                corners: Store::mapped(map.clone(), so + 12 * t, t).ok_or_else(bad_map)?,
-                normals: Store::mapped(map.clone(), so + 24 * t, v).ok_or_else(bad_map)?,
-                texcoords: match uv {
-                    1 => Some(Store::mapped(map.clone(), so + 24 * t + 12 * v, v).ok_or_else(bad_map)?),
-                    _ => None,
-                },
-            };
-            surface
-                .check()
-                .map_err(|e| Error::in_file(path, format!("the shading table is inconsistent: {e}")))?;
-            surface
-                .check_against(blob)
-                .map_err(|e| Error::in_file(path, format!("the shading table does not fit its blob: {e}")))?;
-            bvh.surface = Some(surface);
-        }
+        let (so, t, v) = (surface_off as usize, surface_t as usize, surface_v as usize);
+        let surface = Surface {
+            corners: Store::mapped(map.clone(), so, t).ok_or_else(bad_map)?,
+            normals: Store::mapped(map.clone(), so + 12 * t, v).ok_or_else(bad_map)?,
+            texcoords: match uv {
+                1 => Some(Store::mapped(map.clone(), so + 12 * t + 12 * v, v).ok_or_else(bad_map)?),
+                _ => None,
+            },
+        };
+        surface
+            .check()
+            .map_err(|e| Error::in_file(path, format!("the shading table is inconsistent: {e}")))?;
+        surface
+            .check_against(blob)
+            .map_err(|e| Error::in_file(path, format!("the shading table does not fit its blob: {e}")))?;
+        bvh.surface = Some(surface);
         bvh.validate().map_err(|e| Error::in_file(path, format!("the stored tree is inconsistent: {e}")))?;
         bvh.check_against(blob)
             .map_err(|e| Error::in_file(path, format!("the stored tree does not fit its blob: {e}")))?;
@@ -416,30 +399,34 @@ impl MeshBvh {
         Ok(bvh)
     }
 
-    /// Checks the blocks' triangle references against `blob`: each used lane names a stored
-    /// triangle of the blob (at most once) whose source id is the lane's, and unused lanes are
-    /// blank, so that shading never looks up a triangle the blob does not have.
+    /// Checks the blocks' triangles against `blob`: each used lane names a source triangle the
+    /// blob holds, no two lanes the same one, and unused lanes are blank, so that no hit names
+    /// a triangle the shading table does not have.
     pub fn check_against(&self, blob: &MeshBlob) -> std::result::Result<(), String> {
-        let ids = blob.prim_ids();
-        let mut seen = vec![false; ids.len()];
+        // 0: not in the blob, 1: in the blob, 2: in the blob and met in a block.
+        let mut state = vec![0u8; blob.source_triangles() as usize];
+        for &id in blob.prim_ids() {
+            state[id as usize] = 1;
+        }
         for (bi, b) in self.blocks.iter().enumerate() {
-            for l in 0..LANES {
-                let (prim, stored) = (b.prim[l], b.stored[l]);
+            for (l, &prim) in b.prim.iter().enumerate() {
                 if prim == u32::MAX {
-                    if stored != u32::MAX {
-                        return Err(format!(
-                            "block {bi} lane {l} is unused but names stored triangle {stored}"
-                        ));
+                    // A blank lane (zero edges) never hits, so no hit names it.
+                    if [&b.a, &b.e1, &b.e2].iter().any(|x| x.iter().any(|row| row[l].to_bits() != 0)) {
+                        return Err(format!("block {bi} lane {l} is unused but not blank"));
                     }
                     continue;
                 }
-                if ids.get(stored as usize) != Some(&prim) {
-                    return Err(format!(
-                        "block {bi} lane {l}: stored triangle {stored} is not a copy of source triangle {prim}"
-                    ));
-                }
-                if std::mem::replace(&mut seen[stored as usize], true) {
-                    return Err(format!("block {bi} lane {l}: stored triangle {stored} appears twice"));
+                match state.get(prim as usize) {
+                    Some(1) => state[prim as usize] = 2,
+                    Some(2) => {
+                        return Err(format!("block {bi} lane {l}: source triangle {prim} appears twice"))
+                    }
+                    _ => {
+                        return Err(format!(
+                            "block {bi} lane {l}: source triangle {prim} is not in the blob"
+                        ));
+                    }
                 }
             }
         }

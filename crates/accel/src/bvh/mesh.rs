@@ -11,7 +11,8 @@ use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
 
 /// The mesh tree's traversal: [`walk`] with the closest-hit (or with `$any`, any-hit) leaf, for
 /// the portable and the AVX2 paths (a macro so that the box and leaf tests are written in, and
-/// compiled with, each caller's target features). Evaluates to `Option<(TriHit, stored, prim)>`.
+/// compiled with, each caller's target features). Evaluates to `Option<(TriHit, place, prim)>`,
+/// the place in the blocks as [`crate::hit::Hit::stored`] gives it.
 macro_rules! traverse {
     ($tree:expr, $ray:expr, $near:expr, $any:expr, $tests:expr,
      |$br:ident, $node:ident, $tmax:ident, $tn:ident| $boxes:expr,
@@ -35,7 +36,9 @@ macro_rules! traverse {
             |leaf, entry, cull| {
                 // The hits that count ([`counts`]) from this leaf's box and the instance's.
                 let entry = entry.max(near);
-                for b in &blocks[leaf_blocks(leaf)] {
+                let range = leaf_blocks(leaf);
+                let first = range.start;
+                for (j, b) in blocks[range].iter().enumerate() {
                     *tests += LANES as u64;
                     let mut m = {
                         let ($lr, $lb, $lh) = (&r, b, &mut hits);
@@ -49,7 +52,7 @@ macro_rules! traverse {
                             continue;
                         }
                         if $any {
-                            best = Some((h, b.stored[l], b.prim[l]));
+                            best = Some((h, place(first + j, l), b.prim[l]));
                             return true;
                         }
                         if best.is_none_or(|(bh, _, bp): (TriHit, u32, u32)| {
@@ -57,7 +60,7 @@ macro_rules! traverse {
                         }) {
                             r.tmax = h.t;
                             *cull = cull_limit(h.t);
-                            best = Some((h, b.stored[l], b.prim[l]));
+                            best = Some((h, place(first + j, l), b.prim[l]));
                         }
                     }
                 }
@@ -80,16 +83,23 @@ macro_rules! traverse {
 pub const LANES: usize = 8;
 
 /// Eight triangles as structures of arrays: corner `a`, edges `e1 = b - a`, `e2 = c - a`
-/// (computed as Moller-Trumbore computes them), the source triangle id and a stored index in the
-/// mesh blob (for shading). Unused lanes have zero edges (which never hit) and id `u32::MAX`.
-#[repr(C, align(32))]
+/// (computed as Moller-Trumbore computes them) and the source triangle id: 320 bytes, five
+/// cache lines. Unused lanes have zero edges (which never hit) and id `u32::MAX`. Shading
+/// finds a hit's triangle here by its place ([`place`]): the face normal is `e1 × e2`, and the
+/// shading table ([`crate::surface::Surface`]) holds the rest by source id.
+#[repr(C, align(64))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TriBlock {
     pub a: [[f32; LANES]; 3],
     pub e1: [[f32; LANES]; 3],
     pub e2: [[f32; LANES]; 3],
     pub prim: [u32; LANES],
-    pub stored: [u32; LANES],
+}
+
+/// Lane `lane` of block `block` as a hit names it ([`crate::hit::Hit::stored`]).
+#[inline(always)]
+pub fn place(block: usize, lane: usize) -> u32 {
+    crate::hit::IN_BLOCKS | (block * LANES + lane) as u32
 }
 
 // SAFETY: `repr(C)` of `f32` and `u32` arrays.
@@ -101,7 +111,6 @@ impl TriBlock {
         e1: [[0.0; LANES]; 3],
         e2: [[0.0; LANES]; 3],
         prim: [u32::MAX; LANES],
-        stored: [u32::MAX; LANES],
     };
 }
 
@@ -166,8 +175,9 @@ pub struct MeshBvh {
     /// infinite for a tree that is one leaf): a packet of rays whose beam is wider than this
     /// where it meets the mesh parts ways inside it (`bvh::packet`).
     pub leaf_size: f32,
-    /// What shading reads of the mesh's triangles, where the stored file carries it (version
-    /// 2): shading then leaves the blob alone.
+    /// What shading reads of the mesh's triangles besides the face normal (which the blocks
+    /// give): mapped from the stored file, or made from the blob with the tree. Shading then
+    /// leaves the blob alone. A tree built from bare triangles has none.
     pub surface: Option<crate::surface::Surface>,
 }
 
@@ -176,7 +186,6 @@ pub struct MeshBvh {
 pub struct SourceTri {
     pub corners: [Vec3; 3],
     pub prim: u32,
-    pub stored: u32,
 }
 
 /// The box a triangle is filed under: its corners' box grown so that every hit Moller-Trumbore
@@ -221,7 +230,8 @@ impl MeshBvh {
     }
 
     /// Builds the tree of a blob's distinct triangles (each source triangle once, its first
-    /// stored copy), reading them from the mapped blob and releasing its pages as it goes.
+    /// stored copy), reading them from the mapped blob and releasing its pages as it goes, and
+    /// the blob's shading table with it.
     pub fn build_from_blob(blob: &MeshBlob, width: Width) -> MeshBvh {
         let tris = distinct_stored(blob);
         let pos = blob.positions();
@@ -231,10 +241,28 @@ impl MeshBvh {
             SourceTri {
                 corners: [Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2])],
                 prim,
-                stored,
             }
         };
-        MeshBvh::build_from(tris.len(), tri, || blob.release_pages(), width)
+        let mut bvh = MeshBvh::build_from(tris.len(), tri, || blob.release_pages(), width);
+        drop(tris);
+        bvh.surface = Some(crate::surface::Surface::from_blob(blob));
+        blob.release_pages();
+        bvh
+    }
+
+    /// The unnormalised face normal `(b - a) × (c - a)` of the triangle at `place` (a hit's
+    /// [`crate::hit::Hit::stored`], [`IN_BLOCKS`](crate::hit::IN_BLOCKS) set or not), from its
+    /// block's edges: the bits [`crate::surface::face_normal`] gives for its corners, since
+    /// the edges were computed as it computes them. `None` for a place not in the blocks.
+    #[inline]
+    pub fn face_normal(&self, place: u32) -> Option<Vec3> {
+        let p = (place & !crate::hit::IN_BLOCKS) as usize;
+        let (b, l) = (self.blocks.get(p / LANES)?, p % LANES);
+        if b.prim[l] == u32::MAX {
+            return None;
+        }
+        let v = |x: &[[f32; LANES]; 3]| Vec3::new(x[0][l], x[1][l], x[2][l]);
+        Some(v(&b.e1).cross(v(&b.e2)))
     }
 
     /// The wide layout of a binary tree built over `tris` (leaves of at most 8 triangles each
@@ -271,7 +299,6 @@ impl MeshBvh {
                         b.e2[ax][l] = e2[ax];
                     }
                     b.prim[l] = t.prim;
-                    b.stored[l] = t.stored;
                 }
                 blocks.push(b);
             }
@@ -354,8 +381,8 @@ impl MeshBvh {
         Ok(())
     }
 
-    /// Closest (or with `ANY`, first) hit of an object-space ray: the hit, the stored triangle
-    /// index and the source id. `tests` counts ray-triangle tests (lanes of the blocks visited).
+    /// Closest (or with `ANY`, first) hit of an object-space ray: the hit, its triangle's place
+    /// in the blocks ([`place`]) and the source id. `tests` counts ray-triangle tests (lanes of the blocks visited).
     #[inline]
     pub fn intersect<const ANY: bool>(&self, ray: &Ray, tests: &mut u64) -> Option<(TriHit, u32, u32)> {
         self.intersect_in::<ANY>(ray, f32::NEG_INFINITY, tests)

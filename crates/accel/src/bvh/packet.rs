@@ -25,7 +25,7 @@
 #![cfg(target_arch = "x86_64")]
 
 use super::lane::{M256x2, PacketLane};
-use super::mesh::{MeshBvh, TriBlock, Width, LANES};
+use super::mesh::{place, MeshBvh, TriBlock, Width, LANES};
 use super::soa::{PacketHits, PacketRays};
 use super::wide::{Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::Scene;
@@ -234,13 +234,15 @@ unsafe fn counts<L: PacketLane>(t: L, entry: L) -> L::Mask {
     t.add(t.abs().mul(L::splat(1e-5))).ge(entry)
 }
 
-/// One triangle (lane `l` of block `b`) against the packet: updates the lanes whose hit counts
+/// One triangle (lane `l` of block `b`, whose first lane's place is `at`: `mesh::place`) against the packet: updates the lanes whose hit counts
 /// from boxes entered at `entry` (`wide::counts`) and comes first under (t, instance,
 /// triangle). Returns the lanes whose hit counts at all (for any-hit).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
     r: &Rays<L>,
     b: &TriBlock,
+    at: u32,
     l: usize,
     inst: u32,
     best: &mut Best<L>,
@@ -268,7 +270,7 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
     let replace = L::or(L::or(c.t.lt(best.t), L::not(best.found)), lower);
     let rm = L::bits(replace) & hit;
     if rm != 0 {
-        best.set(L::mask(rm), c.t, c.u, c.v, iv, pv, L::splat_i(b.stored[l] as i32));
+        best.set(L::mask(rm), c.t, c.u, c.v, iv, pv, L::splat_i((at + l as u32) as i32));
     }
     hit
 }
@@ -317,13 +319,15 @@ pub(super) unsafe fn ray_vs_block<L>(
     (h & __m256::bits(counts(c.t, s(entry))), tuv)
 }
 
-/// The triangles `tris` (a lane mask) of block `b` against each ray of `active`, which are few,
-/// for closest hits: each ray against the eight triangles at once ([`ray_vs_block`]), keeping
+/// The triangles `tris` (a lane mask) of block `b` (its first lane's place `at`) against each
+/// ray of `active`, which are few, for closest hits: each ray against the eight triangles at once ([`ray_vs_block`]), keeping
 /// per ray the hit that counts from `entry` and comes first under (t, instance, triangle).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn block_closest_few<L: PacketLane>(
     pk: &Packet<L>,
     b: &TriBlock,
+    at: u32,
     tris: u32,
     inst: u32,
     best: &mut Best<L>,
@@ -348,7 +352,7 @@ pub(super) unsafe fn block_closest_few<L: PacketLane>(
             }
         }
         if let Some(k) = won {
-            best.set_lane(r, (tt[k], uu[k], vv[k]), inst, b.prim[k], b.stored[k]);
+            best.set_lane(r, (tt[k], uu[k], vv[k]), inst, b.prim[k], at + k as u32);
         }
     }
 }
@@ -614,13 +618,16 @@ pub(super) trait Lanes {
         active: u32,
         lanes: &mut [u32; 8],
     ) -> u32;
-    /// For occlusion: the triangles `tris` (a lane mask) of block `b` against the rays of
+    /// For occlusion: the triangles `tris` (a lane mask) of block `b` (its first lane's place
+    /// `at`, `mesh::place`) against the rays of
     /// `active`, which are few: each ray against the block's triangles at once, as a single ray
     /// does. Records a hit for every ray that has one that counts from `entry`
     /// (`wide::counts`; which one does not matter) and returns those rays.
+    #[allow(clippy::too_many_arguments)]
     unsafe fn block_few(
         pk: &Self::Packet,
         b: &TriBlock,
+        at: u32,
         tris: u32,
         inst: u32,
         best: &mut Best<Self::Lane>,
@@ -682,6 +689,7 @@ impl<L: PacketLane> Lanes for Avx2<L> {
     unsafe fn block_few(
         pk: &Packet<L>,
         b: &TriBlock,
+        at: u32,
         tris: u32,
         inst: u32,
         best: &mut Best<L>,
@@ -691,7 +699,8 @@ impl<L: PacketLane> Lanes for Avx2<L> {
         // A packet of AVX2 lanes is few rays already: triangle by triangle.
         let (mut hit, mut m) = (0, tris);
         while m != 0 {
-            hit |= tri_vs_packet(&pk.rays, b, m.trailing_zeros() as usize, inst, best, active & !hit, entry);
+            hit |=
+                tri_vs_packet(&pk.rays, b, at, m.trailing_zeros() as usize, inst, best, active & !hit, entry);
             m &= m - 1;
         }
         hit
@@ -821,11 +830,14 @@ unsafe fn mesh_packet<L: Lanes>(
             let (entry, here) = leaf_rays(L::rays(pk), &tree.nodes, from, cull, active);
             if here != 0 {
                 let entry = entry.max(near);
-                for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
+                let range = super::mesh::leaf_blocks(cur);
+                let first = range.start;
+                for (j, b) in bvh.blocks[range].iter().enumerate() {
+                    let at = place(first + j, 0);
                     if here.count_ones() <= FEW_LEAF {
                         let tris = block_tris(b);
                         *tests += (tris.count_ones() * here.count_ones()) as u64;
-                        block_closest_few(L::full(pk), b, tris, inst, best, here, entry);
+                        block_closest_few(L::full(pk), b, at, tris, inst, best, here, entry);
                         continue;
                     }
                     for l in 0..LANES {
@@ -833,7 +845,7 @@ unsafe fn mesh_packet<L: Lanes>(
                             break;
                         }
                         *tests += here.count_ones() as u64;
-                        tri_vs_packet(L::rays(pk), b, l, inst, best, here, entry);
+                        tri_vs_packet(L::rays(pk), b, at, l, inst, best, here, entry);
                     }
                 }
                 cull = best.cull();
@@ -898,14 +910,17 @@ unsafe fn mesh_packet_any<L: Lanes>(
                 let (entry, entered) = leaf_rays(L::rays(pk), &tree.nodes, from, cull, here);
                 here = entered;
                 let entry = entry.max(near);
-                'leaf: for b in &bvh.blocks[super::mesh::leaf_blocks(cur)] {
+                let range = super::mesh::leaf_blocks(cur);
+                let first = range.start;
+                'leaf: for (j, b) in bvh.blocks[range].iter().enumerate() {
                     if here == 0 {
                         break 'leaf;
                     }
+                    let at = place(first + j, 0);
                     if here.count_ones() <= FEW_LEAF {
                         let tris = block_tris(b);
                         *tests += (tris.count_ones() * here.count_ones()) as u64;
-                        let h = L::block_few(pk, b, tris, inst, best, here, entry);
+                        let h = L::block_few(pk, b, at, tris, inst, best, here, entry);
                         active &= !h;
                         here &= !h;
                         continue;
@@ -915,7 +930,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
                             break;
                         }
                         *tests += here.count_ones() as u64;
-                        let h = tri_vs_packet(L::rays(pk), b, l, inst, best, here, entry);
+                        let h = tri_vs_packet(L::rays(pk), b, at, l, inst, best, here, entry);
                         if h != 0 {
                             active &= !h;
                             here &= !h;

@@ -134,6 +134,7 @@ impl Lanes for Avx512x16 {
     unsafe fn block_few(
         pk: &Packet,
         b: &TriBlock,
+        at: u32,
         tris: u32,
         inst: u32,
         best: &mut Best<__m512>,
@@ -152,7 +153,7 @@ impl Lanes for Avx512x16 {
             let (h, [t, u, v]) = ray_vs_block(pk, r, &tri, tris, bt[r], en[r]);
             if h != 0 {
                 let k = h.trailing_zeros() as usize;
-                best.set_lane(r, (t[k], u[k], v[k]), inst, b.prim[k], b.stored[k]);
+                best.set_lane(r, (t[k], u[k], v[k]), inst, b.prim[k], at + k as u32);
                 hit |= 1 << r;
             }
         }

@@ -52,9 +52,14 @@ impl Treelets {
     /// that fit (a leaf larger than that, at most 256 triangles, is a treelet of its own).
     pub fn build(bvh: &MeshBvh, blob: &MeshBlob, max_tris: u32) -> Treelets {
         let max_tris = max_tris.max(1);
+        // The blocks name source triangles; a treelet lists their first stored copies.
+        let mut first = vec![u32::MAX; blob.source_triangles() as usize];
+        for (prim, stored) in super::mesh::distinct_stored(blob) {
+            first[prim as usize] = stored;
+        }
         let groups = match bvh.width {
-            Width::W8 => cut(&bvh.nodes8, bvh, max_tris),
-            Width::W4 => cut(&bvh.nodes4, bvh, max_tris),
+            Width::W8 => cut(&bvh.nodes8, bvh, &first, max_tris),
+            Width::W4 => cut(&bvh.nodes4, bvh, &first, max_tris),
         };
         let ids = blob.prim_ids();
         let pos = blob.positions();
@@ -100,11 +105,12 @@ impl Treelets {
     }
 }
 
-/// The stored triangles of each treelet, cut from a wide tree.
-fn cut<const W: usize>(tree: &WideBvh<W>, bvh: &MeshBvh, max_tris: u32) -> Vec<Vec<u32>> {
+/// The stored triangles of each treelet (`first`: each source triangle's first stored copy),
+/// cut from a wide tree.
+fn cut<const W: usize>(tree: &WideBvh<W>, bvh: &MeshBvh, first: &[u32], max_tris: u32) -> Vec<Vec<u32>> {
     let leaf_tris = |payload: u32, out: &mut Vec<u32>| {
         for b in &bvh.blocks[leaf_blocks(payload)] {
-            out.extend((0..LANES).filter(|&l| b.prim[l] != u32::MAX).map(|l| b.stored[l]));
+            out.extend((0..LANES).filter(|&l| b.prim[l] != u32::MAX).map(|l| first[b.prim[l] as usize]));
         }
     };
     let mut groups = Vec::new();
