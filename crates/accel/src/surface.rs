@@ -7,7 +7,8 @@
 //! The blob holds every triangle once per grid voxel it touches, with its three positions and
 //! three normals (114 bytes per distinct triangle on the island): rays that hit a scene's
 //! triangles here and there touch nearly every page of it. This table holds what shading needs
-//! in 12 bytes per triangle and 12 (20 with texture coordinates) per distinct vertex. A stored
+//! in 12 bytes per triangle (6 where the mesh has fewer than 65,535 distinct vertices: [`Corners`])
+//! and 12 (20 with texture coordinates) per distinct vertex. A stored
 //! BVH (`.bvh`, version 3) carries it, so a BVH render reads neither the blob's positions nor
 //! its normals.
 
@@ -21,7 +22,7 @@ use std::collections::HashMap;
 pub struct Surface {
     /// Per source triangle id (the blob's source triangle count of them): its first stored
     /// copy's corners' entries in `normals` (and `texcoords`), or [`ABSENT`] three times.
-    pub corners: Store<[u32; 3]>,
+    pub corners: Corners,
     /// The distinct vertices' normals.
     pub normals: Store<[f32; 3]>,
     /// The distinct vertices' texture coordinates, where the mesh has them.
@@ -30,6 +31,80 @@ pub struct Surface {
 
 /// The corners of an id the blob holds no copy of (no ray hits it; lookups find nothing).
 pub const ABSENT: u32 = u32::MAX;
+
+/// A table's corner indices: two bytes each where the table has fewer than 65,535 vertices
+/// (`u16::MAX` standing for [`ABSENT`]), else four. Half the bytes for most meshes of a large
+/// scene: the island's are all below it (meshes are cut into `.3ds` parts, which index their
+/// vertices with 16 bits).
+#[derive(Clone, Debug)]
+pub enum Corners {
+    Narrow(Store<[u16; 3]>),
+    Wide(Store<[u32; 3]>),
+}
+
+impl Corners {
+    /// Whether a table of `vertices` vertices indexes them with two bytes.
+    pub fn narrow_for(vertices: usize) -> bool {
+        vertices < u16::MAX as usize
+    }
+
+    /// `c` in the width [`Corners::narrow_for`] picks for `vertices` vertices (every index in
+    /// `c` below `vertices`, or [`ABSENT`]).
+    pub fn of(c: Vec<[u32; 3]>, vertices: usize) -> Corners {
+        if Corners::narrow_for(vertices) {
+            Corners::Narrow(
+                c.iter().map(|c| c.map(|i| i.min(u16::MAX as u32) as u16)).collect::<Vec<_>>().into(),
+            )
+        } else {
+            Corners::Wide(c.into())
+        }
+    }
+
+    /// Source triangle ids in the table.
+    pub fn len(&self) -> usize {
+        match self {
+            Corners::Narrow(c) => c.len(),
+            Corners::Wide(c) => c.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The corners of source triangle `id`, if the table has the id.
+    #[inline]
+    pub fn get(&self, id: usize) -> Option<[u32; 3]> {
+        match self {
+            Corners::Narrow(c) => c.get(id).map(|c| c.map(|i| if i == u16::MAX { ABSENT } else { i as u32 })),
+            Corners::Wide(c) => c.get(id).copied(),
+        }
+    }
+
+    /// Every id's corners, in id order.
+    pub fn iter(&self) -> impl Iterator<Item = [u32; 3]> + '_ {
+        (0..self.len()).map(|id| self.get(id).expect("an id below the length"))
+    }
+
+    pub fn is_narrow(&self) -> bool {
+        matches!(self, Corners::Narrow(_))
+    }
+
+    /// Bytes of the indices.
+    pub fn bytes(&self) -> usize {
+        match self {
+            Corners::Narrow(c) => size_of_val(&c[..]),
+            Corners::Wide(c) => size_of_val(&c[..]),
+        }
+    }
+
+    pub fn is_mapped(&self) -> bool {
+        match self {
+            Corners::Narrow(c) => c.is_mapped(),
+            Corners::Wide(c) => c.is_mapped(),
+        }
+    }
+}
 
 /// The unnormalised face normal of a triangle: the one formula every caller shades with.
 #[inline]
@@ -74,12 +149,21 @@ impl Surface {
                 });
             }
         }
-        Surface { corners: corners.into(), normals: normals.into(), texcoords: uv.map(|_| texcoords.into()) }
+        let corners = Corners::of(corners, normals.len());
+        Surface { corners, normals: normals.into(), texcoords: uv.map(|_| texcoords.into()) }
     }
 
     /// Checks what traversal's hits will index: every corner a vertex of the table, texture
-    /// coordinates for each vertex where there are any.
+    /// coordinates for each vertex where there are any, the indices as wide as the vertex
+    /// count makes them ([`Corners::narrow_for`]).
     pub fn check(&self) -> Result<(), String> {
+        if self.corners.is_narrow() != Corners::narrow_for(self.normals.len()) {
+            return Err(format!(
+                "{}-byte corner indices for {} vertices",
+                if self.corners.is_narrow() { 2 } else { 4 },
+                self.normals.len()
+            ));
+        }
         if let Some(t) = &self.texcoords {
             if t.len() != self.normals.len() {
                 return Err(format!(
@@ -118,7 +202,8 @@ impl Surface {
         for (id, k) in crate::bvh::mesh::distinct_stored(blob) {
             let (id, k) = (id as usize, 3 * k as usize);
             held[id] = true;
-            for (j, &c) in self.corners[id].iter().enumerate() {
+            let corners = self.corners.get(id).ok_or_else(|| format!("triangle {id} is not in the table"))?;
+            for (j, &c) in corners.iter().enumerate() {
                 let c = c as usize;
                 let same_uv = match (&self.texcoords, uv) {
                     (Some(t), Some(b)) => t[c].map(f32::to_bits) == b[k + j].map(f32::to_bits),
@@ -129,7 +214,7 @@ impl Surface {
                 }
             }
         }
-        match held.iter().zip(self.corners.iter()).position(|(&h, c)| !h && *c != [ABSENT; 3]) {
+        match held.iter().zip(self.corners.iter()).position(|(&h, c)| !h && c != [ABSENT; 3]) {
             Some(id) => Err(format!("triangle {id} is not in the blob but has corners")),
             None => Ok(()),
         }
@@ -154,8 +239,7 @@ impl Surface {
 
     /// Bytes the table holds (or maps).
     pub fn bytes(&self) -> usize {
-        use std::mem::size_of_val;
-        size_of_val(&self.corners[..])
+        self.corners.bytes()
             + size_of_val(&self.normals[..])
             + self.texcoords.as_ref().map_or(0, |t| size_of_val(&t[..]))
     }

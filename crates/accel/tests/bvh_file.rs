@@ -130,7 +130,11 @@ fn reseal(b: &mut [u8]) {
 /// A mesh of shared vertices (a bumpy sheet) with normals and texture coordinates, converted
 /// into `dir/t.object`; its object path.
 fn convert_textured(dir: &Path) -> PathBuf {
-    let n = 24u32;
+    convert_sheet(dir, 24)
+}
+
+/// [`convert_textured`] with `(n + 1)^2` vertices.
+fn convert_sheet(dir: &Path, n: u32) -> PathBuf {
     let mut positions = Vec::new();
     let (mut normals, mut texcoords) = (Vec::new(), Vec::new());
     for j in 0..=n {
@@ -292,6 +296,40 @@ fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
     assert!(coray_accel::meshconv::store_bvhs(&obj, false).unwrap()[0].kept);
 }
 
+/// A mesh of 65,535 vertices or more keeps four-byte corner indices (fewer take two: the
+/// sheets above); both shade the blob's values.
+#[test]
+fn wide_corner_indices_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = convert_sheet(dir.path(), 255);
+    let (blob, bvh_path) = first_mesh(&obj);
+    let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
+    let table = loaded.surface.as_ref().unwrap();
+    assert_eq!(table.normals.len(), 256 * 256);
+    assert!(!table.corners.is_narrow() && table.corners.is_mapped());
+    assert_eq!(table.corners.bytes(), 12 * blob.source_triangles() as usize);
+    let fresh = coray_accel::surface::Surface::from_blob(&blob);
+    assert!(fresh.corners.iter().eq(table.corners.iter()));
+    let (nrm, ids) = (blob.normals(), blob.prim_ids());
+    for (k, &id) in ids.iter().enumerate().step_by(97) {
+        let n =
+            coray_accel::surface::interpolate_normal([nrm[3 * k], nrm[3 * k + 1], nrm[3 * k + 2]], 0.3, 0.2);
+        assert_eq!(
+            table.normal(id, 0.3, 0.2).unwrap().to_array().map(f32::to_bits),
+            n.to_array().map(f32::to_bits)
+        );
+    }
+    // One vertex fewer than that takes two-byte indices.
+    let d2 = tempfile::tempdir().unwrap();
+    let obj2 = convert_sheet(d2.path(), 24);
+    let (blob2, _) = first_mesh(&obj2);
+    let narrow = coray_accel::surface::Surface::from_blob(&blob2);
+    assert!(narrow.corners.is_narrow() && narrow.corners.bytes() == 6 * blob2.source_triangles() as usize);
+    assert!(
+        coray_accel::surface::Corners::narrow_for(65534) && !coray_accel::surface::Corners::narrow_for(65535)
+    );
+}
+
 #[test]
 fn damage_is_refused_with_the_place_at_fault() {
     let dir = tempfile::tempdir().unwrap();
@@ -338,9 +376,10 @@ fn damage_is_refused_with_the_place_at_fault() {
         ("counts", resealed(&|b| b[24] ^= 1), "section offsets"),
         ("table counts", resealed(&|b| b[100] ^= 1), "section offsets"),
         ("table offset", resealed(&|b| b[88] ^= 64), "section offsets"),
-        ("table flags", resealed(&|b| b[104] = 2), "byte 104"),
+        ("table flags", resealed(&|b| b[104] = 4), "byte 104"),
+        ("table index width", resealed(&|b| b[104] ^= 2), "corner indices"),
         ("reserved", resealed(&|b| b[120] = 1), "byte 120"),
-        ("table texcoords", resealed(&|b| b[104] = 1), "section offsets"),
+        ("table texcoords", resealed(&|b| b[104] ^= 1), "section offsets"),
         (
             // The first triangle's first corner is another vertex.
             "table value",
@@ -351,12 +390,15 @@ fn damage_is_refused_with_the_place_at_fault() {
             "does not fit its blob",
         ),
         (
-            // The last triangle's corner names a vertex beyond the table.
+            // The last triangle's corner names a vertex beyond the table (two-byte indices:
+            // the mesh has few vertices).
             "table corner",
             resealed(&|b| {
+                assert_eq!(le(b, 104) & 2, 2);
                 let t = le(b, 96) as usize;
-                let at = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize + 12 * t - 4;
-                b[at..at + 4].copy_from_slice(&(1u32 << 30).to_le_bytes());
+                let at = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize + 6 * t - 2;
+                let beyond = le(b, 100) as u16;
+                b[at..at + 2].copy_from_slice(&beyond.to_le_bytes());
             }),
             "shading table is inconsistent",
         ),

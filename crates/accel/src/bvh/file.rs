@@ -29,18 +29,19 @@
 //! | 88 | 8 | byte offset `O` of the shading table (the end of the blocks rounded up to 64) |
 //! | 96 | 4 | the table's triangles `T` (source triangle ids 0..T) |
 //! | 100 | 4 | the table's distinct vertices `V` |
-//! | 104 | 4 | table flags: bit 0, vertices carry texture coordinates |
+//! | 104 | 4 | table flags: bit 0, vertices carry texture coordinates; bit 1, corner indices are `u16` (exactly when `V < 65535`) |
 //! | 108 | 20 | reserved, zero |
 //!
-//! The shading table: `T` corner triples (3 `u32`, vertex indices) at `O`, `V` vertex normals
-//! (3 `f32`) at `O + 12T`, and with bit 0 `V` texture coordinates (2 `f32`) at `O + 12T + 12V`;
-//! the file ends there. Loading checks its values against the blob ([`Surface::check_against`])
+//! The shading table: `T` corner triples (3 `u32` vertex indices, or with bit 1 3 `u16`,
+//! `0xFFFF` for `0xFFFFFFFF`) at `O`, `V` vertex normals (3 `f32`) at `C = O + 12T` (with bit
+//! 1, `O + 6T` rounded up to a multiple of 4), and with bit 0 `V` texture coordinates (2 `f32`)
+//! at `C + 12V`; the file ends there. Loading checks its values against the blob ([`Surface::check_against`])
 //! and the blocks' source ids against the blob's ([`MeshBvh::check_against`]).
 
 use super::mesh::{MeshBvh, TriBlock, Width};
 use super::store::Store;
 use super::wide::{WideBvh, WideNode};
-use crate::surface::Surface;
+use crate::surface::{Corners, Surface};
 use coray_formats::atomic::AtomicFile;
 use coray_formats::binary::{self, Header};
 use coray_formats::blob::MeshBlob;
@@ -68,11 +69,18 @@ fn blocks_offset(w: Width, nodes: usize) -> u64 {
     (BVH_HEADER_BYTES as u64 + (nodes * node_bytes(w)) as u64).next_multiple_of(64)
 }
 
-/// Where a shading table of `t` triangles and `v` vertices lies after `blocks_end`: its offset
-/// and the file's length.
-fn surface_span(blocks_end: u64, t: u64, v: u64, texcoords: bool) -> (u64, u64) {
+/// Table flag: vertices carry texture coordinates.
+const TABLE_TEXCOORDS: u32 = 1;
+/// Table flag: corner indices are `u16`.
+const TABLE_NARROW: u32 = 2;
+
+/// Where a shading table of `t` triangles and `v` vertices lies after `blocks_end`: its offset,
+/// where its vertices begin, and the file's length.
+fn surface_span(blocks_end: u64, t: u64, v: u64, flags: u32) -> (u64, u64, u64) {
     let s = blocks_end.next_multiple_of(64);
-    (s, s + 12 * t + (12 + 8 * texcoords as u64) * v)
+    let corners = if flags & TABLE_NARROW != 0 { (6 * t).next_multiple_of(4) } else { 12 * t };
+    let texcoords = flags & TABLE_TEXCOORDS != 0;
+    (s, s + corners, s + corners + (12 + 8 * texcoords as u64) * v)
 }
 
 /// The header bytes its checksum at 84 covers.
@@ -148,9 +156,22 @@ impl MeshBvh {
         }
         let blocks_end = blocks_offset(self.width, nodes) + (self.blocks.len() * BLOCK_BYTES) as u64;
         buf.resize(buf.len() + (blocks_end.next_multiple_of(64) - blocks_end) as usize, 0);
-        for w in surface.corners.iter().flatten() {
-            buf.extend_from_slice(&w.to_le_bytes());
-            flush(&mut buf, false)?;
+        match &surface.corners {
+            Corners::Wide(c) => {
+                for w in c.iter().flatten() {
+                    buf.extend_from_slice(&w.to_le_bytes());
+                    flush(&mut buf, false)?;
+                }
+            }
+            Corners::Narrow(c) => {
+                for w in c.iter().flatten() {
+                    buf.extend_from_slice(&w.to_le_bytes());
+                    flush(&mut buf, false)?;
+                }
+                if c.len() % 2 == 1 {
+                    buf.extend_from_slice(&[0; 2]);
+                }
+            }
         }
         for x in
             surface.normals.iter().flatten().chain(surface.texcoords.iter().flat_map(|t| t.iter().flatten()))
@@ -193,9 +214,10 @@ impl MeshBvh {
         };
         let t32 = u32::try_from(surface.corners.len()).map_err(|_| too_big())?;
         let v32 = u32::try_from(surface.normals.len()).map_err(|_| too_big())?;
-        let uv = surface.texcoords.is_some();
-        let (surface_off, len) =
-            surface_span(blocks_off + (b * BLOCK_BYTES) as u64, t32 as u64, v32 as u64, uv);
+        let flags = if surface.texcoords.is_some() { TABLE_TEXCOORDS } else { 0 }
+            | if surface.corners.is_narrow() { TABLE_NARROW } else { 0 };
+        let (surface_off, _, len) =
+            surface_span(blocks_off + (b * BLOCK_BYTES) as u64, t32 as u64, v32 as u64, flags);
         let mut crc = crc32fast::Hasher::new();
         self.payload_chunks(surface, |c| {
             crc.update(c);
@@ -229,7 +251,7 @@ impl MeshBvh {
         h.extend_from_slice(&crc.finalize().to_le_bytes());
         h.extend_from_slice(&[0; 4]);
         h.extend_from_slice(&surface_off.to_le_bytes());
-        for w in [t32, v32, uv as u32] {
+        for w in [t32, v32, flags] {
             h.extend_from_slice(&w.to_le_bytes());
         }
         h.resize(BVH_HEADER_BYTES, 0);
@@ -315,13 +337,24 @@ impl MeshBvh {
         let blocks_off = blocks_offset(w, n);
         let blocks_end = blocks_off + (b * BLOCK_BYTES) as u64;
         let (surface_t, surface_v, uv) = (le32(h, 96) as u64, le32(h, 100) as u64, le32(h, 104));
-        if uv > 1 {
-            return Err(Error::at_byte(path, 104, format!("shading table flags {uv:#x}: expected 0 or 1")));
+        if uv > TABLE_TEXCOORDS | TABLE_NARROW {
+            return Err(Error::at_byte(path, 104, format!("shading table flags {uv:#x}: expected 0 to 3")));
+        }
+        if (uv & TABLE_NARROW != 0) != Corners::narrow_for(surface_v as usize) {
+            return Err(Error::at_byte(
+                path,
+                104,
+                format!(
+                    "shading table flags {uv:#x}: {} vertices take {}-byte corner indices",
+                    surface_v,
+                    if Corners::narrow_for(surface_v as usize) { 2 } else { 4 }
+                ),
+            ));
         }
         if let Some(k) = (108..BVH_HEADER_BYTES).find(|&k| h[k] != 0) {
             return Err(Error::at_byte(path, k as u64, "reserved header bytes 108..128 are not zero"));
         }
-        let (surface_off, want) = surface_span(blocks_end, surface_t, surface_v, uv == 1);
+        let (surface_off, vertices_off, want) = surface_span(blocks_end, surface_t, surface_v, uv);
         if le64(h, 56) != BVH_HEADER_BYTES as u64
             || le64(h, 64) != blocks_off
             || le64(h, 72) != want
@@ -368,13 +401,17 @@ impl MeshBvh {
         };
         let blocks = Store::mapped(map.clone(), blocks_off as usize, b).ok_or_else(bad_map)?;
         let mut bvh = MeshBvh::assemble(w, nodes8, nodes4, blocks, triangles);
-        let (so, t, v) = (surface_off as usize, surface_t as usize, surface_v as usize);
+        let (so, vo, t, v) =
+            (surface_off as usize, vertices_off as usize, surface_t as usize, surface_v as usize);
         let surface = Surface {
-            corners: Store::mapped(map.clone(), so, t).ok_or_else(bad_map)?,
-            normals: Store::mapped(map.clone(), so + 12 * t, v).ok_or_else(bad_map)?,
-            texcoords: match uv {
-                1 => Some(Store::mapped(map.clone(), so + 12 * t + 12 * v, v).ok_or_else(bad_map)?),
-                _ => None,
+            corners: match uv & TABLE_NARROW {
+                0 => Corners::Wide(Store::mapped(map.clone(), so, t).ok_or_else(bad_map)?),
+                _ => Corners::Narrow(Store::mapped(map.clone(), so, t).ok_or_else(bad_map)?),
+            },
+            normals: Store::mapped(map.clone(), vo, v).ok_or_else(bad_map)?,
+            texcoords: match uv & TABLE_TEXCOORDS {
+                0 => None,
+                _ => Some(Store::mapped(map.clone(), vo + 12 * v, v).ok_or_else(bad_map)?),
             },
         };
         surface

@@ -13,12 +13,12 @@ enum Repr<T: 'static> {
     Mapped { map: Arc<memmap2::Mmap>, offset: usize, len: usize },
 }
 
-/// Types whose every bit pattern is a valid value (plain `f32` and `u32` fields, `repr(C)`), so
+/// Types whose every bit pattern is a valid value (plain `f32`, `u32` and `u16` fields, `repr(C)`), so
 /// that mapping them from a file is sound whatever the file holds. Padding bytes are allowed:
 /// they are never read as values.
 ///
 /// # Safety
-/// Implementors must be `repr(C)` aggregates of `f32`, `u32` and arrays of them.
+/// Implementors must be `repr(C)` aggregates of `f32`, `u32`, `u16` and arrays of them.
 pub unsafe trait Plain: Copy + 'static {}
 
 // SAFETY: arrays of `f32` and `u32`.
@@ -27,6 +27,8 @@ unsafe impl Plain for [f32; 3] {}
 unsafe impl Plain for [f32; 2] {}
 // SAFETY: as above.
 unsafe impl Plain for [u32; 3] {}
+// SAFETY: an array of `u16`.
+unsafe impl Plain for [u16; 3] {}
 
 impl<T: Plain> Store<T> {
     /// `len` values of `T` starting `offset` bytes into `map`; `None` if that range does not
