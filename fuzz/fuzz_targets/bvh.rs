@@ -1,8 +1,9 @@
 #![no_main]
 //! Fuzz target: the stored BVH loader, with the input's checksums rewritten so that the fuzzer
-//! reaches the checks behind them (offsets, the tree's structure, the blocks' references into
-//! the blob). It must return an error or a tree for any input, never panic or hang, and a tree
-//! it returns must trace rays without either.
+//! reaches the checks behind them (offsets, the tree's structure, the blocks' triangles and the
+//! shading table against the blob). It must return an error or a tree for any input, never
+//! panic or hang, and a tree it returns must trace rays and shade every place and id, and cut
+//! into treelets, without either.
 use coray_accel::bvh::{file::BVH_HEADER_BYTES, MeshBvh, Width};
 use coray_formats::blob::{write_blob, BlobData, MeshBlob};
 use coray_geom::{Ray, Vec3};
@@ -31,8 +32,10 @@ fuzz_target!(|data: &[u8]| {
     if b.len() >= BVH_HEADER_BYTES {
         let p = crc32fast::hash(&b[BVH_HEADER_BYTES..]);
         b[80..84].copy_from_slice(&p.to_le_bytes());
-        let h = crc32fast::hash(&b[0..84]);
-        b[84..88].copy_from_slice(&h.to_le_bytes());
+        let mut h = crc32fast::Hasher::new();
+        h.update(&b[0..84]);
+        h.update(&b[88..BVH_HEADER_BYTES]);
+        b[84..88].copy_from_slice(&h.finalize().to_le_bytes());
     }
     let path = std::env::temp_dir().join(format!("coray-fuzz-{}.bvh", std::process::id()));
     if std::fs::write(&path, &b).is_ok() {
@@ -45,6 +48,16 @@ fuzz_target!(|data: &[u8]| {
                     let _ = t.intersect::<false>(&r, &mut tests);
                     let _ = t.intersect::<true>(&r, &mut tests);
                 }
+                for p in (0..8 * t.blocks.len() as u32 + 2).chain([u32::MAX, coray_accel::hit::IN_BLOCKS]) {
+                    let _ = t.face_normal(p | coray_accel::hit::IN_BLOCKS);
+                    let _ = t.face_normal(p);
+                }
+                if let Some(s) = &t.surface {
+                    for id in (0..blob().source_triangles() + 2).chain([u32::MAX]) {
+                        let _ = (s.normal(id, 0.3, 0.3), s.texcoord(id, 0.3, 0.3));
+                    }
+                }
+                let _ = coray_accel::bvh::treelets::Treelets::build(&t, blob(), 5);
             }
         }
     }

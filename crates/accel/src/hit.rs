@@ -23,8 +23,10 @@ pub struct Hit {
     /// Where the structure that found the hit keeps its triangle, for shading: the index of
     /// a stored copy among the mesh blob's triangles (grids, batches, co-processors), or, with
     /// [`IN_BLOCKS`] set, the triangle's place in the mesh BVH's blocks (`block * 8 + lane`).
+    /// So it depends on the structure (and the BVH's width and build) where the rest of the hit
+    /// does not: compare hits across structures without it.
     pub stored: u32,
-    /// The source triangle id (the blob's id of `stored`).
+    /// The source triangle id (the mesh's id of the triangle `stored` names).
     pub prim: u32,
 }
 

@@ -164,9 +164,8 @@ pub fn store_bvhs(object: &Path, rebuild: bool) -> Result<Vec<StoredBvh>> {
         let stem = m.blob_src.strip_suffix(".blob").unwrap_or(&m.blob_src);
         let src = m.bvh_src.clone().unwrap_or_else(|| format!("{stem}.bvh"));
         let path = dir.join(&src);
-        // A tree kept must fit its blob and be of this version (an older file lacks the
-        // shading table).
-        let kept = !rebuild && MeshBvh::load(&path, &blob, width).is_ok_and(|b| b.surface.is_some());
+        // A tree kept must load: fit its blob and be of this version.
+        let kept = !rebuild && MeshBvh::load(&path, &blob, width).is_ok();
         if !kept {
             MeshBvh::build_from_blob(&blob, width).save(&path, &blob)?;
         }

@@ -29,7 +29,10 @@ pub struct Mesh {
     pub grid: GridGeom,
     pub cells: Vec<GridCell>,
     /// Present when the mesh tier is [`Tier::Bvh`]; traversal then uses it instead of the grid.
-    pub bvh: Option<MeshBvh>,
+    /// Installed by [`Mesh::set_bvh`], which gives it a shading table (a BVH's hits name their
+    /// triangles by their places in its blocks, which only the table resolves): read it with
+    /// [`Mesh::bvh`].
+    pub(crate) bvh: Option<MeshBvh>,
     /// The stored BVH the object file names (meshconv writes one next to the blob).
     pub bvh_path: Option<PathBuf>,
     /// Present when the deferred tracer batches this mesh by BVH treelet instead of by voxel
@@ -502,10 +505,25 @@ impl Mesh {
         [Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2])]
     }
 
-    /// The shading table the stored BVH carries (version 2 files), if any.
+    /// The shading table of the BVH in use (mapped from its file, or made with it), if any.
     #[inline]
     pub fn surface(&self) -> Option<&Surface> {
         self.bvh.as_ref()?.surface.as_ref()
+    }
+
+    /// The BVH the mesh tier traverses, if it is one.
+    #[inline]
+    pub fn bvh(&self) -> Option<&MeshBvh> {
+        self.bvh.as_ref()
+    }
+
+    /// Makes `bvh` (built from this mesh's blob, or mapped from its file) the mesh's tree,
+    /// with the blob's shading table where it has none (a tree built from bare triangles).
+    pub fn set_bvh(&mut self, mut bvh: MeshBvh) {
+        if bvh.surface.is_none() {
+            bvh.surface = Some(Surface::from_blob(&self.blob));
+        }
+        self.bvh = Some(bvh);
     }
 
     /// Per source triangle id, a [`Hit::stored`] that names it, for shading hits that carry
@@ -549,6 +567,9 @@ impl Mesh {
             let [a, b, c] = self.triangle(k);
             return crate::surface::face_normal(a, b, c);
         }
+        if stored & crate::hit::IN_BLOCKS == 0 {
+            return Vec3::ZERO;
+        }
         self.bvh.as_ref().and_then(|b| b.face_normal(stored)).unwrap_or(Vec3::ZERO)
     }
 
@@ -582,7 +603,8 @@ impl Mesh {
 
     /// The one immediate intersection of a mesh-space ray with a unit of this mesh (the direct
     /// tracer's answer to a walk's [`Request`]): the closest (or, with `ANY`, first) hit as
-    /// `(t, u, v, stored triangle, source triangle id)`. A grid voxel's triangles are tested once per instance
+    /// `(t, u, v, stored, source triangle id)`, `stored` as [`Hit::stored`] names the triangle
+    /// (a place in the blocks for [`Unit::Mesh`], a blob index for the others). A grid voxel's triangles are tested once per instance
     /// entry (the triangle mailbox in `ctx`, which the caller renews on entry).
     #[inline]
     fn intersect_unit<const ANY: bool>(
@@ -919,7 +941,7 @@ impl Scene {
                     .filter(|m| m.bvh.is_none())
                     .filter_map(|m| {
                         let (bvh, warning) = m.stored_or_built_bvh(width);
-                        m.bvh = Some(bvh);
+                        m.set_bvh(bvh);
                         warning
                     })
                     .collect();

@@ -1,6 +1,6 @@
 //! The stored BVH (`.bvh`): a saved tree maps back equal to the built one and traces the same;
-//! its shading table gives what the blob gives, bit for bit, and version 1 files (without one)
-//! still load; every kind of damage is refused with the byte or invariant at fault (never a
+//! its shading table and blocks give what the blob gives, bit for bit, and files of earlier
+//! versions are refused and rebuilt; every kind of damage is refused with the byte or invariant at fault (never a
 //! panic), and a scene whose stored tree is refused rebuilds it from the blob with a warning.
 
 use coray_accel::bvh::file::BVH_HEADER_BYTES;
@@ -116,7 +116,7 @@ fn saved_tree_maps_back_equal_and_traces_the_same() {
 }
 
 /// Rewrites both checksums so that a change gets past them to the checks behind (the header's
-/// covers bytes 0..84, and 88..128 from version 2 on).
+/// covers bytes 0..84 and 88..128).
 fn reseal(b: &mut [u8]) {
     let pcrc = crc32fast::hash(&b[BVH_HEADER_BYTES..]);
     b[80..84].copy_from_slice(&pcrc.to_le_bytes());
@@ -262,7 +262,7 @@ fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
         .collect();
     let stored = scene(&obj);
     assert!(stored.warnings.is_empty(), "{:?}", stored.warnings);
-    assert!(stored.meshes[0].bvh.as_ref().is_some_and(|b| b.surface.as_ref().is_some_and(|s| s.is_mapped())));
+    assert!(stored.meshes[0].bvh().is_some_and(|b| b.surface.as_ref().is_some_and(|s| s.is_mapped())));
     let with_table = shading(&stored, &rs);
     assert!(with_table.iter().filter(|h| h.is_some()).count() > 2000);
     let d2 = tempfile::tempdir().unwrap();
@@ -273,7 +273,7 @@ fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
     assert!(built
         .meshes
         .iter()
-        .all(|m| m.bvh.as_ref().is_some_and(|b| b.surface.as_ref().is_some_and(|s| !s.is_mapped()))));
+        .all(|m| m.bvh().is_some_and(|b| b.surface.as_ref().is_some_and(|s| !s.is_mapped()))));
     assert_eq!(with_table, shading(&built, &rs));
     let grids = scene_with(&obj, Accel::GRIDS);
     assert_eq!(with_table, shading(&grids, &rs));
@@ -431,6 +431,17 @@ fn damage_is_refused_with_the_place_at_fault() {
                 b[o..o + 4].copy_from_slice(&(1u32 << 30).to_le_bytes());
             }),
             "is not in the blob",
+        ),
+        (
+            // The first block's first lane's edge is not the blob's (a face normal shading
+            // would take from it).
+            "block edge",
+            resealed(&|b| {
+                let o = blocks_off + 96;
+                let e = f32::from_le_bytes(b[o..o + 4].try_into().unwrap());
+                b[o..o + 4].copy_from_slice(&(e * 1.5 + 0.25).to_le_bytes());
+            }),
+            "corner and edges are not the blob's",
         ),
         (
             // The first block's second lane names its first lane's triangle.

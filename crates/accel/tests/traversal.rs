@@ -101,14 +101,14 @@ fn bvhs_agree_with_brute_force() {
         for m in &scene.meshes {
             // meshconv stored each mesh's tree: the scene mapped it rather than building one.
             assert!(m.bvh_is_stored(), "{}", m.name);
-            m.bvh.as_ref().unwrap().validate().unwrap();
+            m.bvh().unwrap().validate().unwrap();
         }
         for (width, simd) in [(Width::W4, true), (Width::W4, false), (Width::W8, false)] {
             for m in &mut scene.meshes {
                 let mut b = MeshBvh::build(&m.distinct_triangles(), width);
                 b.set_simd(simd);
                 b.validate().unwrap();
-                m.bvh = Some(b);
+                m.set_bvh(b);
             }
             random_rays_agree(&scene, seed + 100);
         }

@@ -46,6 +46,7 @@ use coray_formats::atomic::AtomicFile;
 use coray_formats::binary::{self, Header};
 use coray_formats::blob::MeshBlob;
 use coray_formats::{Error, Result};
+use coray_geom::Vec3;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -437,14 +438,18 @@ impl MeshBvh {
     }
 
     /// Checks the blocks' triangles against `blob`: each used lane names a source triangle the
-    /// blob holds, no two lanes the same one, and unused lanes are blank, so that no hit names
-    /// a triangle the shading table does not have.
+    /// blob holds, no two lanes the same one, with its first stored copy's corner and edges
+    /// bit for bit (so the face normal shading takes from them is the blob's), and unused lanes
+    /// are blank, so that no hit names a triangle the shading table does not have.
     pub fn check_against(&self, blob: &MeshBlob) -> std::result::Result<(), String> {
-        // 0: not in the blob, 1: in the blob, 2: in the blob and met in a block.
-        let mut state = vec![0u8; blob.source_triangles() as usize];
-        for &id in blob.prim_ids() {
-            state[id as usize] = 1;
+        // Per source id: its first stored copy (u32::MAX: not in the blob), and whether a
+        // block has named it.
+        let mut first = vec![u32::MAX; blob.source_triangles() as usize];
+        for (prim, stored) in super::mesh::distinct_stored(blob) {
+            first[prim as usize] = stored;
         }
+        let mut met = vec![false; first.len()];
+        let pos = blob.positions();
         for (bi, b) in self.blocks.iter().enumerate() {
             for (l, &prim) in b.prim.iter().enumerate() {
                 if prim == u32::MAX {
@@ -454,16 +459,20 @@ impl MeshBvh {
                     }
                     continue;
                 }
-                match state.get(prim as usize) {
-                    Some(1) => state[prim as usize] = 2,
-                    Some(2) => {
-                        return Err(format!("block {bi} lane {l}: source triangle {prim} appears twice"))
-                    }
-                    _ => {
-                        return Err(format!(
-                            "block {bi} lane {l}: source triangle {prim} is not in the blob"
-                        ));
-                    }
+                let Some(&k) = first.get(prim as usize).filter(|&&k| k != u32::MAX) else {
+                    return Err(format!("block {bi} lane {l}: source triangle {prim} is not in the blob"));
+                };
+                if std::mem::replace(&mut met[prim as usize], true) {
+                    return Err(format!("block {bi} lane {l}: source triangle {prim} appears twice"));
+                }
+                let p = |j: usize| Vec3::from_slice(&pos[3 * k as usize + j]);
+                let (a, e1, e2) = (p(0), p(1) - p(0), p(2) - p(0));
+                let lane = |x: &[[f32; 8]; 3]| [x[0][l], x[1][l], x[2][l]].map(f32::to_bits);
+                let bits = |v: Vec3| v.to_array().map(f32::to_bits);
+                if lane(&b.a) != bits(a) || lane(&b.e1) != bits(e1) || lane(&b.e2) != bits(e2) {
+                    return Err(format!(
+                        "block {bi} lane {l}: source triangle {prim}'s corner and edges are not the blob's"
+                    ));
                 }
             }
         }

@@ -176,8 +176,8 @@ pub struct MeshBvh {
     /// where it meets the mesh parts ways inside it (`bvh::packet`).
     pub leaf_size: f32,
     /// What shading reads of the mesh's triangles besides the face normal (which the blocks
-    /// give): mapped from the stored file, or made from the blob with the tree. Shading then
-    /// leaves the blob alone. A tree built from bare triangles has none.
+    /// give): mapped from the stored file, or made from the blob when a built tree is put in
+    /// its mesh ([`crate::scene::Mesh::set_bvh`]). Shading then leaves the blob alone.
     pub surface: Option<crate::surface::Surface>,
 }
 
@@ -230,8 +230,8 @@ impl MeshBvh {
     }
 
     /// Builds the tree of a blob's distinct triangles (each source triangle once, its first
-    /// stored copy), reading them from the mapped blob and releasing its pages as it goes, and
-    /// the blob's shading table with it.
+    /// stored copy), reading them from the mapped blob and releasing its pages as it goes
+    /// (without a shading table: [`crate::scene::Mesh::set_bvh`] and [`MeshBvh::save`] make it).
     pub fn build_from_blob(blob: &MeshBlob, width: Width) -> MeshBvh {
         let tris = distinct_stored(blob);
         let pos = blob.positions();
@@ -243,19 +243,19 @@ impl MeshBvh {
                 prim,
             }
         };
-        let mut bvh = MeshBvh::build_from(tris.len(), tri, || blob.release_pages(), width);
-        drop(tris);
-        bvh.surface = Some(crate::surface::Surface::from_blob(blob));
-        blob.release_pages();
-        bvh
+        MeshBvh::build_from(tris.len(), tri, || blob.release_pages(), width)
     }
 
     /// The unnormalised face normal `(b - a) × (c - a)` of the triangle at `place` (a hit's
-    /// [`crate::hit::Hit::stored`], [`IN_BLOCKS`](crate::hit::IN_BLOCKS) set or not), from its
+    /// [`crate::hit::Hit::stored`], [`IN_BLOCKS`](crate::hit::IN_BLOCKS) set), from its
     /// block's edges: the bits [`crate::surface::face_normal`] gives for its corners, since
-    /// the edges were computed as it computes them. `None` for a place not in the blocks.
+    /// the edges were computed as it computes them (and a stored tree's are checked to be the
+    /// blob's). `None` for anything else (a blob index, a place not in the blocks).
     #[inline]
     pub fn face_normal(&self, place: u32) -> Option<Vec3> {
+        if place & crate::hit::IN_BLOCKS == 0 {
+            return None;
+        }
         let p = (place & !crate::hit::IN_BLOCKS) as usize;
         let (b, l) = (self.blocks.get(p / LANES)?, p % LANES);
         if b.prim[l] == u32::MAX {

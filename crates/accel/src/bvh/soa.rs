@@ -296,7 +296,8 @@ pub struct PacketHits {
     pub inst: [u32; MAX_PACKET],
     /// The source triangle id within its mesh.
     pub prim: [u32; MAX_PACKET],
-    /// The stored triangle (index into the mesh blob's triangles).
+    /// Where the hit's triangle lies, as [`crate::hit::Hit::stored`] names it (packets walk mesh
+    /// BVHs: places in their blocks).
     pub stored: [u32; MAX_PACKET],
 }
 
