@@ -91,9 +91,11 @@ def test_intersect_matches_coray_trace(tmp_path, dragons, coray_cmd):
         np.testing.assert_array_equal(h["inst_id"], np.where(ids[:, 0] == 2**32 - 1, -1, ids[:, 0]))
         np.testing.assert_array_equal(h["prim_id"], np.where(ids[:, 1] == 2**32 - 1, -1, ids[:, 1]))
     np.testing.assert_array_equal(s.occluded(rays), np.load(tmp_path / "occ.npy").astype(bool))
-    # The grid structures give the same hits.
-    g = coray.Scene.load(scene_file, accel="grid").intersect(rays, normals=False)
+    # The grid structures give the same hits, and the same normals bit for bit: the grids take
+    # a hit's face normal from the blob's copy of its triangle, the BVHs from their blocks.
+    g = coray.Scene.load(scene_file, accel="grid").intersect(rays)
     np.testing.assert_array_equal(g["t"].view(np.uint32), tuv[:, 0].view(np.uint32))
+    np.testing.assert_array_equal(g["normal"].view(np.uint32), h["normal"].view(np.uint32))
 
 
 def test_render_matches_coray_render(tmp_path, dragons, coray_cmd):
