@@ -483,7 +483,7 @@ impl Mesh {
             Ok(b) => (b, None),
             Err(e) => (
                 self.build_bvh(width),
-                Some(format!("{e}; built the BVH of mesh \"{}\" from its blob instead (`coray bvh` on its object stores a new one)", self.name)),
+                Some(format!("{e}; built the BVH of mesh \"{}\" from its blob instead (`coray bvh` on its object, or on the scene, stores a new one)", self.name)),
             ),
         }
     }

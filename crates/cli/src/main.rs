@@ -262,8 +262,9 @@ enum Cmd {
     /// Build and store the mesh BVHs of objects converted without them (or whose stored trees
     /// no longer match their blobs), and name them in the object files.
     Bvh {
-        /// Object files (.object): their meshes' BVHs; scene files (.scene): the instance BVH,
-        /// stored beside the scene as `SCENE.ibvh`.
+        /// Object files (.object): their meshes' BVHs; scene files (.scene): the mesh BVHs of
+        /// every object the scene names, then the instance BVH, stored beside the scene as
+        /// `SCENE.ibvh`.
         #[arg(required = true)]
         objects: Vec<PathBuf>,
         /// Rebuild even trees that are stored and match their blobs.
@@ -1072,10 +1073,20 @@ fn run(cli: Cli) -> Result<()> {
             for o in &objects {
                 let t0 = Instant::now();
                 if o.extension().is_some_and(|e| e == "scene") {
+                    // Its objects' trees first (kept where stored and current), each once.
+                    let def = coray_formats::scene::read_scene(o)?;
+                    let mut seen = std::collections::HashSet::new();
+                    let (mut built, mut kept) = (0, 0);
+                    for r in def.resources.iter().filter(|r| seen.insert(r.path.clone())) {
+                        let report = coray_accel::meshconv::store_bvhs(&r.path, rebuild)?;
+                        built += report.iter().filter(|r| !r.kept).count();
+                        kept += report.iter().filter(|r| r.kept).count();
+                    }
                     let (n, wrote) = Scene::store_instance_bvh(o, rebuild)?;
                     eprintln!(
-                        "{}: the instance BVH over {n} instances {} {}, in {:.2} s",
+                        "{}: {built} mesh BVH(s) of its {} objects built and stored, {kept} already stored; the instance BVH over {n} instances {} {}, in {:.2} s",
                         o.display(),
+                        seen.len(),
                         if wrote { "built and stored in" } else { "already stored in" },
                         coray_accel::bvh::instances_file::ibvh_path(o).display(),
                         t0.elapsed().as_secs_f64()

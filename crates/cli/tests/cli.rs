@@ -470,6 +470,16 @@ fn rays_accel_choices_and_export() {
         "{out}"
     );
     assert!(std::fs::read(&h).unwrap() == answers[0][0]);
+    // `coray bvh SCENE` stores that tree again, keeping the scene's others and its instance
+    // tree; then loads map them all without a warning.
+    let out = CORAY.ok(&["bvh", s(scene)]);
+    assert!(
+        out.contains("1 mesh BVH(s) of its") && out.contains("already stored; the instance BVH"),
+        "{out}"
+    );
+    let out = CORAY.ok(&trace(scene, &rays, &h, &[]));
+    assert!(!out.contains("warning"), "{out}");
+    assert!(std::fs::read(&h).unwrap() == answers[0][0]);
     let nb = d.join("nobvh");
     CORAY.ok(&["meshconv", s(&d.join("hull0.3ds")), "-o", s(&nb.join("hull.object")), "--no-bvh"]);
     assert!(std::fs::read_dir(&nb).unwrap().all(|e| e
