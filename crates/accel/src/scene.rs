@@ -1026,7 +1026,7 @@ impl Scene {
                 };
                 m.treelets = Some(Treelets::build(&bvh, &m.blob, max));
                 if self.accel.mesh == Tier::Bvh {
-                    m.bvh = Some(bvh);
+                    m.set_bvh(bvh);
                 }
                 warning
             })

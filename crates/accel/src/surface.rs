@@ -52,9 +52,14 @@ impl Corners {
     /// `c` below `vertices`, or [`ABSENT`]).
     pub fn of(c: Vec<[u32; 3]>, vertices: usize) -> Corners {
         if Corners::narrow_for(vertices) {
-            Corners::Narrow(
-                c.iter().map(|c| c.map(|i| i.min(u16::MAX as u32) as u16)).collect::<Vec<_>>().into(),
-            )
+            let narrow = |i: u32| match i {
+                ABSENT => u16::MAX,
+                i => u16::try_from(i)
+                    .ok()
+                    .filter(|&i| (i as usize) < vertices)
+                    .expect("a corner names a vertex"),
+            };
+            Corners::Narrow(c.iter().map(|c| c.map(narrow)).collect::<Vec<_>>().into())
         } else {
             Corners::Wide(c.into())
         }
@@ -205,11 +210,15 @@ impl Surface {
             let corners = self.corners.get(id).ok_or_else(|| format!("triangle {id} is not in the table"))?;
             for (j, &c) in corners.iter().enumerate() {
                 let c = c as usize;
+                // An index beyond the table (ABSENT, say) is no vertex, whatever else holds.
                 let same_uv = match (&self.texcoords, uv) {
-                    (Some(t), Some(b)) => t[c].map(f32::to_bits) == b[k + j].map(f32::to_bits),
+                    (Some(t), Some(b)) => {
+                        t.get(c).is_some_and(|t| t.map(f32::to_bits) == b[k + j].map(f32::to_bits))
+                    }
                     _ => true,
                 };
-                if c >= self.normals.len() || bits3(self.normals[c]) != bits3(nrm[k + j]) || !same_uv {
+                let same_n = self.normals.get(c).is_some_and(|&n| bits3(n) == bits3(nrm[k + j]));
+                if !same_n || !same_uv {
                     return Err(format!("triangle {id}'s corner {j} is not the blob's"));
                 }
             }

@@ -278,6 +278,23 @@ fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
     let grids = scene_with(&obj, Accel::GRIDS);
     assert_eq!(with_table, shading(&grids, &rs));
 
+    // A held triangle whose corners read as absent is refused, texture coordinates and all
+    // (their lookup once indexed the table with the absent index).
+    let good = std::fs::read(&bvh_path).unwrap();
+    let mut absent = good.clone();
+    assert_eq!(
+        u32::from_le_bytes(absent[104..108].try_into().unwrap()),
+        3,
+        "texture coordinates, 2-byte indices"
+    );
+    let at = u64::from_le_bytes(absent[88..96].try_into().unwrap()) as usize;
+    absent[at..at + 6].fill(0xFF);
+    reseal(&mut absent);
+    std::fs::write(&bvh_path, &absent).unwrap();
+    let e = MeshBvh::load(&bvh_path, &blob, Width::best()).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("triangle 0's corner 0 is not the blob's"), "{e}");
+    std::fs::write(&bvh_path, &good).unwrap();
+
     // A file of an earlier version (blocks that named stored copies, a table with face normals)
     // is refused, so the scene rebuilds the tree with a warning and shades the same; `coray bvh`
     // replaces the file, and keeps a current one.
@@ -319,7 +336,7 @@ fn wide_corner_indices_round_trip() {
             n.to_array().map(f32::to_bits)
         );
     }
-    // One vertex fewer than that takes two-byte indices.
+    // A sheet of 625 vertices takes two-byte indices.
     let d2 = tempfile::tempdir().unwrap();
     let obj2 = convert_sheet(d2.path(), 24);
     let (blob2, _) = first_mesh(&obj2);
@@ -466,6 +483,49 @@ fn damage_is_refused_with_the_place_at_fault() {
                 b[o..o + 4].copy_from_slice(&1f32.to_le_bytes());
             }),
             "unused but not blank",
+        ),
+        (
+            // A triangle left out: the last used lane of the first block blanked, the tree's
+            // count lowered to match.
+            "left out",
+            resealed(&|b| {
+                let o = blocks_off;
+                let l = (0..8).rev().find(|&l| le(b, o + 288 + 4 * l) != u32::MAX).unwrap();
+                for row in 0..9 {
+                    b[o + 32 * row + 4 * l..o + 32 * row + 4 * l + 4].fill(0);
+                }
+                b[o + 288 + 4 * l..o + 292 + 4 * l].copy_from_slice(&u32::MAX.to_le_bytes());
+                let t = le(b, 36) - 1;
+                b[36..40].copy_from_slice(&t.to_le_bytes());
+            }),
+            "is in no block",
+        ),
+        (
+            // The first block's first lane blanked, its others used.
+            "blank first",
+            resealed(&|b| {
+                let o = blocks_off;
+                assert_ne!(le(b, o + 292), u32::MAX, "a block of two triangles or more");
+                for row in 0..9 {
+                    b[o + 32 * row..o + 32 * row + 4].fill(0);
+                }
+                b[o + 288..o + 292].copy_from_slice(&u32::MAX.to_le_bytes());
+                let t = le(b, 36) - 1;
+                b[36..40].copy_from_slice(&t.to_le_bytes());
+            }),
+            "used after an unused lane",
+        ),
+        (
+            // A padding byte set (between the nodes and the blocks, or the blocks and the table).
+            "padding",
+            resealed(&|b| {
+                let (blocks, nodes_end) = (le(b, 32) as usize, BVH_HEADER_BYTES + nodes * node_bytes);
+                let table = u64::from_le_bytes(b[88..96].try_into().unwrap()) as usize;
+                let at = if nodes_end < blocks_off { nodes_end } else { blocks_off + 320 * blocks };
+                assert!(at < table, "a padded gap");
+                b[at] = 1;
+            }),
+            "padding between sections is not zero",
         ),
     ];
     for (name, bytes, want) in cases {

@@ -1073,12 +1073,15 @@ fn run(cli: Cli) -> Result<()> {
             for o in &objects {
                 let t0 = Instant::now();
                 if o.extension().is_some_and(|e| e == "scene") {
-                    // Its objects' trees first (kept where stored and current), each once.
+                    // Its objects' trees first (kept where stored and current), each file once.
                     let def = coray_formats::scene::read_scene(o)?;
                     let mut seen = std::collections::HashSet::new();
                     let (mut built, mut kept) = (0, 0);
-                    for r in def.resources.iter().filter(|r| seen.insert(r.path.clone())) {
-                        let report = coray_accel::meshconv::store_bvhs(&r.path, rebuild)?;
+                    let same = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+                    for r in def.resources.iter().filter(|r| seen.insert(same(&r.path))) {
+                        let report = coray_accel::meshconv::store_bvhs(&r.path, rebuild).map_err(|e| {
+                            coray_formats::Error::at_line(o, r.line, 1, format!("resource \"{}\": {e}", r.id))
+                        })?;
                         built += report.iter().filter(|r| !r.kept).count();
                         kept += report.iter().filter(|r| r.kept).count();
                     }

@@ -470,15 +470,23 @@ fn rays_accel_choices_and_export() {
         "{out}"
     );
     assert!(std::fs::read(&h).unwrap() == answers[0][0]);
-    // `coray bvh SCENE` stores that tree again, keeping the scene's others and its instance
-    // tree; then loads map them all without a warning.
+    // `coray bvh SCENE` stores that tree again, keeping the scene's other trees, and stores
+    // its instance tree; then loads map them all without a warning, and a second run keeps all.
+    let def = coray_formats::scene::read_scene(scene).unwrap();
+    let objects = def.resources.len();
+    let meshes: usize =
+        def.resources.iter().map(|r| coray_formats::object::read_object(&r.path).unwrap().meshes.len()).sum();
     let out = CORAY.ok(&["bvh", s(scene)]);
-    assert!(
-        out.contains("1 mesh BVH(s) of its") && out.contains("already stored; the instance BVH"),
-        "{out}"
+    let want = format!(
+        "1 mesh BVH(s) of its {objects} objects built and stored, {} already stored; the instance BVH over",
+        meshes - 1
     );
+    assert!(out.contains(&want) && out.contains("built and stored in"), "{out}\n(wanted {want})");
     let out = CORAY.ok(&trace(scene, &rays, &h, &[]));
-    assert!(!out.contains("warning"), "{out}");
+    assert!(!out.contains("warning") && !out.contains("\"stored_bvhs\":0"), "{out}");
+    let out = CORAY.ok(&["bvh", s(scene)]);
+    let want = format!("0 mesh BVH(s) of its {objects} objects built and stored, {meshes} already stored");
+    assert!(out.contains(&want) && out.contains("already stored in"), "{out}");
     assert!(std::fs::read(&h).unwrap() == answers[0][0]);
     let nb = d.join("nobvh");
     CORAY.ok(&["meshconv", s(&d.join("hull0.3ds")), "-o", s(&nb.join("hull.object")), "--no-bvh"]);

@@ -35,8 +35,9 @@
 //! The shading table: `T` corner triples (3 `u32` vertex indices, or with bit 1 3 `u16`,
 //! `0xFFFF` for `0xFFFFFFFF`) at `O`, `V` vertex normals (3 `f32`) at `C = O + 12T` (with bit
 //! 1, `O + 6T` rounded up to a multiple of 4), and with bit 0 `V` texture coordinates (2 `f32`)
-//! at `C + 12V`; the file ends there. Loading checks its values against the blob ([`Surface::check_against`])
-//! and the blocks' source ids against the blob's ([`MeshBvh::check_against`]).
+//! at `C + 12V`; the file ends there. Padding between sections is zero. Loading checks the
+//! table's values against the blob ([`Surface::check_against`]) and the blocks' triangles (ids,
+//! corners and edges, bit for bit) against the blob's first copies ([`MeshBvh::check_against`]).
 
 use super::mesh::{MeshBvh, TriBlock, Width};
 use super::store::Store;
@@ -383,6 +384,17 @@ impl MeshBvh {
         if crc32fast::hash(&map[BVH_HEADER_BYTES..]) != le32(h, 80) {
             return Err(Error::at_byte(path, 80, "BVH payload checksum does not match: the data is damaged"));
         }
+        // The padding between sections is zero (the file has one form).
+        let corners_end = surface_off + if uv & TABLE_NARROW != 0 { 6 } else { 12 } * surface_t;
+        for (from, to) in [
+            (BVH_HEADER_BYTES as u64 + (n * node_bytes(w)) as u64, blocks_off),
+            (blocks_end, surface_off),
+            (corners_end, vertices_off),
+        ] {
+            if let Some(k) = (from..to).find(|&k| map[k as usize] != 0) {
+                return Err(Error::at_byte(path, k, "padding between sections is not zero"));
+            }
+        }
         let bad_map = || Error::in_file(path, "the mapped file is not aligned for its nodes");
         let (nodes8, nodes4) = match w {
             Width::W8 => (
@@ -439,8 +451,9 @@ impl MeshBvh {
 
     /// Checks the blocks' triangles against `blob`: each used lane names a source triangle the
     /// blob holds, no two lanes the same one, with its first stored copy's corner and edges
-    /// bit for bit (so the face normal shading takes from them is the blob's), and unused lanes
-    /// are blank, so that no hit names a triangle the shading table does not have.
+    /// bit for bit (so the face normal shading takes from them is the blob's), unused lanes are
+    /// blank and last in their block, so that no hit names a triangle the shading table does
+    /// not have, and no triangle the build would file is missing.
     pub fn check_against(&self, blob: &MeshBlob) -> std::result::Result<(), String> {
         // Per source id: its first stored copy (u32::MAX: not in the blob), and whether a
         // block has named it.
@@ -459,6 +472,10 @@ impl MeshBvh {
                     }
                     continue;
                 }
+                if l > 0 && b.prim[l - 1] == u32::MAX {
+                    // The packets stop at a block's first unused lane.
+                    return Err(format!("block {bi} lane {l} is used after an unused lane"));
+                }
                 let Some(&k) = first.get(prim as usize).filter(|&&k| k != u32::MAX) else {
                     return Err(format!("block {bi} lane {l}: source triangle {prim} is not in the blob"));
                 };
@@ -473,6 +490,15 @@ impl MeshBvh {
                     return Err(format!(
                         "block {bi} lane {l}: source triangle {prim}'s corner and edges are not the blob's"
                     ));
+                }
+            }
+        }
+        // And every triangle the build files (a usable box) is in a block: none left out.
+        for (prim, (&k, &m)) in first.iter().zip(&met).enumerate() {
+            if k != u32::MAX && !m {
+                let p = |j: usize| Vec3::from_slice(&pos[3 * k as usize + j]);
+                if super::build::usable(&super::mesh::triangle_box(&[p(0), p(1), p(2)])) {
+                    return Err(format!("source triangle {prim} is in no block"));
                 }
             }
         }
