@@ -262,9 +262,9 @@ enum Cmd {
     /// Build and store the mesh BVHs of objects converted without them (or whose stored trees
     /// no longer match their blobs), and name them in the object files.
     Bvh {
-        /// Object files (.object): their meshes' BVHs; scene files (.scene): the mesh BVHs of
-        /// every object the scene names, then the instance BVH, stored beside the scene as
-        /// `SCENE.ibvh`.
+        /// Object files (.object): their meshes' BVHs; scene files (.scene, or a glTF or pbrt
+        /// file: its import's scene): the mesh BVHs of every object the scene names, then the
+        /// instance BVH, stored beside the scene as `SCENE.ibvh`.
         #[arg(required = true)]
         objects: Vec<PathBuf>,
         /// Rebuild even trees that are stored and match their blobs.
@@ -1072,6 +1072,14 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Bvh { objects, rebuild } => {
             for o in &objects {
                 let t0 = Instant::now();
+                // A glTF or pbrt scene: its import's scene (made or brought up to date first).
+                let imported;
+                let o = if coray_formats::import::SceneFormat::of(o).is_some() {
+                    imported = import::cached_import(o)?.0;
+                    &imported
+                } else {
+                    o
+                };
                 if o.extension().is_some_and(|e| e == "scene") {
                     // Its objects' trees first (kept where stored and current), each file once.
                     let def = coray_formats::scene::read_scene(o)?;

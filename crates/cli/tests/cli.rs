@@ -628,6 +628,21 @@ fn gltf_import_renders_as_the_hand_written_scene() {
     let by_hand = render(&hand, "hand.hdfb", &[]);
     let differing = direct.iter().zip(&by_hand).filter(|(a, b)| (**a - **b).abs() > 1e-3).count();
     assert!(differing * 200 < direct.len(), "{differing} of {} values differ", direct.len());
+    // `coray bvh` on the glTF file (a copy: its import is cached beside it) stores the trees of
+    // its import's scene: the meshes' (which the import stored) and the instance tree.
+    let src = d.join("src");
+    std::fs::create_dir(&src).unwrap();
+    for e in std::fs::read_dir(gltf.parent().unwrap()).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_file() {
+            std::fs::copy(&p, src.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let out = CORAY.ok(&["bvh", s(&src.join("CubeHierarchy.gltf"))]);
+    assert!(
+        out.contains("0 mesh BVH(s) of its 3 objects built and stored, 3 already stored; the instance BVH over 4 instances built and stored"),
+        "{out}"
+    );
 }
 
 /// `coray import` on a pbrt-v4 scene that is not symmetric (a red square at world +x, an
