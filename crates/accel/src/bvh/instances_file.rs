@@ -124,7 +124,7 @@ impl InstanceBvh {
     /// leaves name every instance with a usable box once, each under its box to the bit (so
     /// it answers every ray as the tree built here would). Any mismatch is an error naming the
     /// file and the byte or invariant at fault; the caller then builds the tree.
-    pub fn load(path: &Path, n: usize, world_bounds: impl Fn(usize) -> Aabb) -> Result<InstanceBvh> {
+    pub fn load(path: &Path, n: usize, world_bounds: impl Fn(usize) -> Aabb + Sync) -> Result<InstanceBvh> {
         if cfg!(target_endian = "big") {
             return Err(Error::in_file(path, "stored BVHs are little-endian; this machine is big-endian"));
         }
@@ -205,14 +205,21 @@ impl InstanceBvh {
 
     /// The tree's invariants ([`WideBvh::validate`]), and that its leaves name each instance
     /// whose box is usable exactly once, in a slot whose box is that instance's box to the bit.
-    pub fn check(&self, n: usize, world_bounds: impl Fn(usize) -> Aabb) -> std::result::Result<(), String> {
+    pub fn check(
+        &self,
+        n: usize,
+        world_bounds: impl Fn(usize) -> Aabb + Sync,
+    ) -> std::result::Result<(), String> {
+        use rayon::prelude::*;
+        use std::sync::atomic::{AtomicBool, Ordering};
         let t = &self.tree;
         t.validate()?;
-        let mut seen = vec![false; n];
-        let mut named = 0usize;
-        let mut name = |ii: u32, slot: Option<Aabb>| -> std::result::Result<(), String> {
+        // The nodes are checked in parallel (tens of millions of instances: their boxes are
+        // read in the tree's order, scattered), each instance marked once.
+        let seen: Vec<AtomicBool> = (0..n).map(|_| AtomicBool::new(false)).collect();
+        let name = |ii: u32, slot: Option<Aabb>| -> std::result::Result<(), String> {
             let i = ii as usize;
-            if i >= n || std::mem::replace(&mut seen[i], true) {
+            if i >= n || seen[i].swap(true, Ordering::Relaxed) {
                 return Err(format!("a leaf names instance {ii}: beyond the {n} instances, or twice"));
             }
             let b = world_bounds(i);
@@ -225,38 +232,50 @@ impl InstanceBvh {
                     return Err(format!("instance {ii}'s leaf box {s:?} is not its box {b:?}"));
                 }
             }
-            named += 1;
             Ok(())
         };
-        if t.nodes.is_empty() {
-            if t.root_leaf != EMPTY {
-                name(t.root_leaf & !LEAF_BIT, None)?;
-            }
-        } else {
-            for (i, node) in t.nodes.iter().enumerate() {
-                for k in 0..8 {
-                    let c = node.child[k];
-                    if c == EMPTY {
-                        continue;
-                    }
-                    let slot = node.child_bounds(k);
-                    if c & LEAF_BIT != 0 {
-                        name(c & !LEAF_BIT, Some(slot))?;
-                    } else {
-                        // `validate` checked that `c` is a node.
-                        let child = &t.nodes[c as usize];
-                        if let Some(j) = (0..8)
-                            .find(|&j| child.child[j] != EMPTY && !contains(&slot, &child.child_bounds(j)))
-                        {
-                            return Err(format!(
-                                "wide node {i} slot {k}'s box does not hold node {c}'s child {j}"
-                            ));
-                        }
+        // Instances named by the node (or the root leaf).
+        let node = |i: usize| -> std::result::Result<usize, String> {
+            let node = &t.nodes[i];
+            let mut named = 0;
+            for k in 0..8 {
+                let c = node.child[k];
+                if c == EMPTY {
+                    continue;
+                }
+                let slot = node.child_bounds(k);
+                if c & LEAF_BIT != 0 {
+                    name(c & !LEAF_BIT, Some(slot))?;
+                    named += 1;
+                } else {
+                    // `validate` checked that `c` is a node.
+                    let child = &t.nodes[c as usize];
+                    if let Some(j) =
+                        (0..8).find(|&j| child.child[j] != EMPTY && !contains(&slot, &child.child_bounds(j)))
+                    {
+                        return Err(format!(
+                            "wide node {i} slot {k}'s box does not hold node {c}'s child {j}"
+                        ));
                     }
                 }
             }
-        }
-        let want = (0..n).filter(|&i| usable(&world_bounds(i))).count();
+            Ok(named)
+        };
+        let named = if t.nodes.is_empty() {
+            if t.root_leaf != EMPTY {
+                name(t.root_leaf & !LEAF_BIT, None)?;
+                1
+            } else {
+                0
+            }
+        } else {
+            (0..t.nodes.len())
+                .into_par_iter()
+                .with_min_len(1 << 12)
+                .map(node)
+                .try_reduce(|| 0, |a, b| Ok(a + b))?
+        };
+        let want = (0..n).into_par_iter().filter(|&i| usable(&world_bounds(i))).count();
         if named != want {
             return Err(format!("its leaves name {named} instances; {want} have usable boxes"));
         }
