@@ -530,20 +530,14 @@ impl Mesh {
     /// only ids: its place in the BVH's blocks where the mesh has a BVH, else its first copy
     /// in the blob; `u32::MAX` for an id neither holds.
     pub fn places(&self) -> Vec<u32> {
+        let Some(bvh) = &self.bvh else {
+            return crate::bvh::mesh::first_copies(&self.blob);
+        };
         let mut v = vec![u32::MAX; self.blob.source_triangles() as usize];
-        match &self.bvh {
-            Some(bvh) => {
-                for (bi, b) in bvh.blocks.iter().enumerate() {
-                    for (l, &prim) in b.prim.iter().enumerate() {
-                        if let Some(p) = v.get_mut(prim as usize) {
-                            *p = crate::bvh::mesh::place(bi, l);
-                        }
-                    }
-                }
-            }
-            None => {
-                for (prim, stored) in self.distinct_stored() {
-                    v[prim as usize] = stored;
+        for (bi, b) in bvh.blocks.iter().enumerate() {
+            for (l, &prim) in b.prim.iter().enumerate() {
+                if let Some(p) = v.get_mut(prim as usize) {
+                    *p = crate::bvh::mesh::place(bi, l);
                 }
             }
         }
@@ -566,9 +560,6 @@ impl Mesh {
         if let Some(k) = self.blob_triangle(stored) {
             let [a, b, c] = self.triangle(k);
             return crate::surface::face_normal(a, b, c);
-        }
-        if stored & crate::hit::IN_BLOCKS == 0 {
-            return Vec3::ZERO;
         }
         self.bvh.as_ref().and_then(|b| b.face_normal(stored)).unwrap_or(Vec3::ZERO)
     }

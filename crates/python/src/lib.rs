@@ -238,10 +238,10 @@ impl NativeScene {
         let (hits, nrm) = py.detach(|| {
             // Made (once) outside the query's pool: a worker of it waiting on another's
             // initialisation could pick up that same query's work and wait on itself.
-            let first = normals.then(|| self.places());
+            let places = normals.then(|| self.places());
             in_pool(threads, || {
                 let hits = query::trace_closest(&self.scene, &rays);
-                let nrm = first.map(|first| world_normals(&self.scene, first, &hits.ids));
+                let nrm = places.map(|places| world_normals(&self.scene, places, &hits.ids));
                 (hits, nrm)
             })
         })?;
@@ -479,13 +479,13 @@ impl NativeScene {
 }
 
 /// Unit geometric normals in world space of the hits (zero on a miss).
-fn world_normals(scene: &CoreScene, first: &[Vec<u32>], ids: &[[u32; 2]]) -> Vec<f32> {
+fn world_normals(scene: &CoreScene, places: &[Vec<u32>], ids: &[[u32; 2]]) -> Vec<f32> {
     let mut out = vec![0f32; 3 * ids.len()];
     out.par_chunks_mut(3 * 4096).zip(ids.par_chunks(4096)).for_each(|(o, ids)| {
         for (o, &[ii, prim]) in o.chunks_exact_mut(3).zip(ids) {
             let Some(inst) = scene.instances.get(ii as usize) else { continue };
             let mesh = &scene.meshes[inst.mesh as usize];
-            let Some(&stored) = first[inst.mesh as usize].get(prim as usize) else { continue };
+            let Some(&stored) = places[inst.mesh as usize].get(prim as usize) else { continue };
             let face = mesh.face_normal(stored);
             let n = Affine::apply_normal_with_inverse(&inst.object_from_world, face);
             o.copy_from_slice(&n.normalized().to_array());

@@ -457,12 +457,10 @@ impl MeshBvh {
     pub fn check_against(&self, blob: &MeshBlob) -> std::result::Result<(), String> {
         // Per source id: its first stored copy (u32::MAX: not in the blob), and whether a
         // block has named it.
-        let mut first = vec![u32::MAX; blob.source_triangles() as usize];
-        for (prim, stored) in super::mesh::distinct_stored(blob) {
-            first[prim as usize] = stored;
-        }
+        let first = super::mesh::first_copies(blob);
         let mut met = vec![false; first.len()];
         let pos = blob.positions();
+        let corners = |k: u32| [0, 1, 2].map(|j| Vec3::from_slice(&pos[3 * k as usize + j]));
         for (bi, b) in self.blocks.iter().enumerate() {
             for (l, &prim) in b.prim.iter().enumerate() {
                 if prim == u32::MAX {
@@ -482,8 +480,8 @@ impl MeshBvh {
                 if std::mem::replace(&mut met[prim as usize], true) {
                     return Err(format!("block {bi} lane {l}: source triangle {prim} appears twice"));
                 }
-                let p = |j: usize| Vec3::from_slice(&pos[3 * k as usize + j]);
-                let (a, e1, e2) = (p(0), p(1) - p(0), p(2) - p(0));
+                let [a, p, q] = corners(k);
+                let (e1, e2) = (p - a, q - a);
                 let lane = |x: &[[f32; 8]; 3]| [x[0][l], x[1][l], x[2][l]].map(f32::to_bits);
                 let bits = |v: Vec3| v.to_array().map(f32::to_bits);
                 if lane(&b.a) != bits(a) || lane(&b.e1) != bits(e1) || lane(&b.e2) != bits(e2) {
@@ -495,11 +493,8 @@ impl MeshBvh {
         }
         // And every triangle the build files (a usable box) is in a block: none left out.
         for (prim, (&k, &m)) in first.iter().zip(&met).enumerate() {
-            if k != u32::MAX && !m {
-                let p = |j: usize| Vec3::from_slice(&pos[3 * k as usize + j]);
-                if super::build::usable(&super::mesh::triangle_box(&[p(0), p(1), p(2)])) {
-                    return Err(format!("source triangle {prim} is in no block"));
-                }
+            if k != u32::MAX && !m && super::build::usable(&super::mesh::triangle_box(&corners(k))) {
+                return Err(format!("source triangle {prim} is in no block"));
             }
         }
         Ok(())

@@ -132,17 +132,23 @@ impl Width {
     }
 }
 
-/// Each source triangle of a blob once: its id and the index of its first stored copy, in id
-/// order.
-pub fn distinct_stored(blob: &MeshBlob) -> Vec<(u32, u32)> {
-    let ids = blob.prim_ids();
-    let n = ids.iter().map(|&i| i as usize + 1).max().unwrap_or(0);
-    let mut first = vec![u32::MAX; n];
-    for (k, &id) in ids.iter().enumerate() {
+/// Per source triangle id of a blob (its source triangle count of them), the index of its first
+/// stored copy, or `u32::MAX` for an id the blob holds no copy of.
+pub fn first_copies(blob: &MeshBlob) -> Vec<u32> {
+    // The blob's ids are below its source triangle count (checked when it was opened).
+    let mut first = vec![u32::MAX; blob.source_triangles() as usize];
+    for (k, &id) in blob.prim_ids().iter().enumerate() {
         if first[id as usize] == u32::MAX {
             first[id as usize] = k as u32;
         }
     }
+    first
+}
+
+/// Each source triangle of a blob once: its id and the index of its first stored copy, in id
+/// order.
+pub fn distinct_stored(blob: &MeshBlob) -> Vec<(u32, u32)> {
+    let first = first_copies(blob);
     first.iter().enumerate().filter(|(_, &k)| k != u32::MAX).map(|(id, &k)| (id as u32, k)).collect()
 }
 

@@ -53,10 +53,7 @@ impl Treelets {
     pub fn build(bvh: &MeshBvh, blob: &MeshBlob, max_tris: u32) -> Treelets {
         let max_tris = max_tris.max(1);
         // The blocks name source triangles; a treelet lists their first stored copies.
-        let mut first = vec![u32::MAX; blob.source_triangles() as usize];
-        for (prim, stored) in super::mesh::distinct_stored(blob) {
-            first[prim as usize] = stored;
-        }
+        let first = super::mesh::first_copies(blob);
         let groups = match bvh.width {
             Width::W8 => cut(&bvh.nodes8, bvh, &first, max_tris),
             Width::W4 => cut(&bvh.nodes4, bvh, &first, max_tris),
