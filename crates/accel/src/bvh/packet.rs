@@ -17,10 +17,11 @@
 //! pixel's samples).
 //!
 //! Occlusion packets carry with every stacked node the rays that entered its box
-//! (`mesh_packet_any`), and on AVX-512, below a node that few rays entered, each of them tests
-//! the eight children at once (`packet16`'s `few_lanes_node`) and a leaf's eight triangles at
-//! once (`Lanes::block_few`), as a single ray does, instead of every child and triangle being
-//! tested for all lanes (1-spp shadow rays on two and three dragons: 1.2 to 1.5 times faster).
+//! (`mesh_packet_any`), and below a node that few rays entered, each of them tests the eight
+//! children at once (`few_lanes_node`) and a leaf's eight triangles at once (`block_few`), as a
+//! single ray does, instead of every child and triangle being tested for all lanes (1-spp
+//! shadow rays on two and three dragons: 1.2 to 1.5 times faster on AVX-512; on one dragon 1.2
+//! to 1.3 times with AVX2).
 
 #![cfg(target_arch = "x86_64")]
 
@@ -547,14 +548,17 @@ pub(super) unsafe fn frustum_then_rays<L: PacketLane, const ANY: bool>(
 }
 
 /// As [`frustum_then_rays`], for occlusion: per child in the mask the rays of `active` that may
-/// enter it (`lanes[k]`; all of them where the narrow frustum decides alone).
+/// enter it (`lanes[k]`; all of them where the narrow frustum decides alone). Where `few` or
+/// fewer rays are active (and the frustum does not decide alone), each of them tests the
+/// children at once ([`few_lanes_node`]) instead of each child being tested for all lanes.
 #[inline(always)]
-pub(super) unsafe fn frustum_then_rays_lanes<L: PacketLane>(
+unsafe fn frustum_then_rays_lanes<L: PacketLane>(
     pk: &Packet<L>,
     n: &WideNode<8>,
     cull: L,
     limit: f32,
     active: u32,
+    few: u32,
     lanes: &mut [u32; 8],
 ) -> u32 {
     let mut dist = [0f32; 8];
@@ -567,7 +571,94 @@ pub(super) unsafe fn frustum_then_rays_lanes<L: PacketLane>(
         }
         return cand;
     }
+    if active.count_ones() <= few {
+        return few_lanes_node(pk, n, cull, active, cand, lanes);
+    }
     packet_node::<L, true, true>(&pk.rays, n, cull, active, cand, &mut dist, lanes)
+}
+
+/// [`packet_node`] (occlusion) for a few rays: each ray of `active` tests the children `cand`
+/// of `n` at once (eight lanes, as a single ray does) instead of each child being tested for
+/// every lane. Every ray gets the same values as there (the same operations on the same
+/// operands, lane for lane), so the same children.
+#[inline(always)]
+unsafe fn few_lanes_node<L: PacketLane>(
+    pk: &Packet<L>,
+    n: &WideNode<8>,
+    cull: L,
+    active: u32,
+    cand: u32,
+    lanes: &mut [u32; 8],
+) -> u32 {
+    let row = |r: usize| _mm256_loadu_ps(n.b[r].as_ptr());
+    let rows = [row(0), row(1), row(2), row(3), row(4), row(5)];
+    let child = _mm256_loadu_si256(n.child.as_ptr() as *const __m256i);
+    let unused =
+        _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1)))) as u32;
+    let allowed = cand & !unused & 0xff;
+    let mut ca = [0f32; 16];
+    cull.store(&mut ca);
+    *lanes = [0; 8];
+    let mut mask = 0u32;
+    let mut rays = active;
+    while rays != 0 {
+        let l = rays.trailing_zeros() as usize;
+        rays &= rays - 1;
+        let s = _mm256_set1_ps;
+        let mut tnear = s(pk.tmina[l]);
+        let mut tfar = s(f32::INFINITY);
+        for a in 0..3 {
+            let (o, inv) = (s(pk.oa[a][l]), s(pk.inva[a][l]));
+            let t0 = _mm256_mul_ps(_mm256_sub_ps(rows[2 * a], o), inv);
+            let t1 = _mm256_mul_ps(_mm256_sub_ps(rows[2 * a + 1], o), inv);
+            tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
+            tfar = _mm256_min_ps(_mm256_max_ps(t0, t1), tfar);
+        }
+        let tfar = _mm256_min_ps(_mm256_mul_ps(tfar, s(FAR_SCALE)), s(ca[l]));
+        let mut m = _mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) as u32 & allowed;
+        mask |= m;
+        while m != 0 {
+            lanes[m.trailing_zeros() as usize] |= 1 << l;
+            m &= m - 1;
+        }
+    }
+    mask
+}
+
+/// For occlusion: the triangles `tris` (a lane mask) of block `b` (its first lane's place `at`,
+/// `mesh::place`) against the rays of `active`, which are few: each ray against the block's
+/// triangles at once ([`ray_vs_block`]), as a single ray does. Records a hit for every ray
+/// that has one that counts from `entry` (`wide::counts`; which one does not matter) and
+/// returns those rays.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn block_few<L: PacketLane>(
+    pk: &Packet<L>,
+    b: &TriBlock,
+    at: u32,
+    tris: u32,
+    inst: u32,
+    best: &mut Best<L>,
+    active: u32,
+    entry: L,
+) -> u32 {
+    let tri = block_regs(b);
+    let (mut bt, mut en) = ([0f32; 16], [0f32; 16]);
+    best.t.store(&mut bt);
+    entry.store(&mut en);
+    let mut hit = 0u32;
+    let mut rays = active;
+    while rays != 0 {
+        let r = rays.trailing_zeros() as usize;
+        rays &= rays - 1;
+        let (h, [t, u, v]) = ray_vs_block(pk, r, &tri, tris, bt[r], en[r]);
+        if h != 0 {
+            let k = h.trailing_zeros() as usize;
+            best.set_lane(r, (t[k], u[k], v[k]), inst, b.prim[k], at + k as u32);
+            hit |= 1 << r;
+        }
+    }
+    hit
 }
 
 /// The SIMD parts of one packet width, for the traversal all widths share ([`trace`]): eight
@@ -581,6 +672,16 @@ pub(super) unsafe fn frustum_then_rays_lanes<L: PacketLane>(
 pub(super) trait Lanes {
     /// Rays per packet (at most 16).
     const N: usize;
+    /// Occlusion packets with this many rays or fewer still walking test a node's children one
+    /// ray at a time ([`few_lanes_node`]).
+    const FEW_NODE: u32;
+    /// Rays at or below this many meet a leaf's triangles one ray at a time, each against eight
+    /// triangles at once ([`block_few`], [`block_closest_few`]), instead of one triangle at a
+    /// time for all lanes.
+    const FEW_LEAF: u32;
+    /// [`BEAM_LEAF`] for occlusion packets, whose rays stop costing each other work where they
+    /// part ways ([`mesh_packet_any`]).
+    const BEAM_LEAF_ANY: f32;
     /// The rays, with what the box test needs.
     type Packet;
     /// One `f32` per ray.
@@ -606,34 +707,6 @@ pub(super) trait Lanes {
         active: u32,
         dist: &mut [f32; 8],
     ) -> u32;
-    /// For occlusion: which children of `n` some ray of `active` may enter before its cull
-    /// limit, as [`Lanes::node`], and per child in the mask the rays of `active` that may
-    /// enter it (`lanes[k]`; never missing one that does), so that the walk below it takes
-    /// only those.
-    unsafe fn node_lanes(
-        pk: &Self::Packet,
-        n: &WideNode<8>,
-        cull: Self::Lane,
-        limit: f32,
-        active: u32,
-        lanes: &mut [u32; 8],
-    ) -> u32;
-    /// For occlusion: the triangles `tris` (a lane mask) of block `b` (its first lane's place
-    /// `at`, `mesh::place`) against the rays of
-    /// `active`, which are few: each ray against the block's triangles at once, as a single ray
-    /// does. Records a hit for every ray that has one that counts from `entry`
-    /// (`wide::counts`; which one does not matter) and returns those rays.
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn block_few(
-        pk: &Self::Packet,
-        b: &TriBlock,
-        at: u32,
-        tris: u32,
-        inst: u32,
-        best: &mut Best<Self::Lane>,
-        active: u32,
-        entry: Self::Lane,
-    ) -> u32;
 }
 
 /// Rays on AVX2, one per lane of `L`: eight in one register (`__m256`) or sixteen in two
@@ -643,6 +716,14 @@ struct Avx2<L>(std::marker::PhantomData<L>);
 
 impl<L: PacketLane> Lanes for Avx2<L> {
     const N: usize = L::N;
+    // Eight lanes (AMD EPYC, AVX2, `coray trace --threads 2`, medians of seven alternating
+    // runs against the AVX-512 settings 4, 3 and 4, which walked a node's children and a
+    // leaf's triangles for all lanes however few rays were left): the Stanford dragon's 1-spp
+    // shadow rays 1.2 to 1.3 times as fast on one instance, about 1.1 on two, within noise on
+    // three; its camera rays and the island's renders within noise.
+    const FEW_NODE: u32 = 4;
+    const FEW_LEAF: u32 = 6;
+    const BEAM_LEAF_ANY: f32 = 8.0;
     type Packet = Packet<L>;
     type Lane = L;
 
@@ -671,39 +752,6 @@ impl<L: PacketLane> Lanes for Avx2<L> {
         dist: &mut [f32; 8],
     ) -> u32 {
         frustum_then_rays::<L, ANY>(pk, n, cull, limit, active, dist)
-    }
-
-    #[inline(always)]
-    unsafe fn node_lanes(
-        pk: &Packet<L>,
-        n: &WideNode<8>,
-        cull: L,
-        limit: f32,
-        active: u32,
-        lanes: &mut [u32; 8],
-    ) -> u32 {
-        frustum_then_rays_lanes(pk, n, cull, limit, active, lanes)
-    }
-
-    #[inline(always)]
-    unsafe fn block_few(
-        pk: &Packet<L>,
-        b: &TriBlock,
-        at: u32,
-        tris: u32,
-        inst: u32,
-        best: &mut Best<L>,
-        active: u32,
-        entry: L,
-    ) -> u32 {
-        // A packet of AVX2 lanes is few rays already: triangle by triangle.
-        let (mut hit, mut m) = (0, tris);
-        while m != 0 {
-            hit |=
-                tri_vs_packet(&pk.rays, b, at, m.trailing_zeros() as usize, inst, best, active & !hit, entry);
-            m &= m - 1;
-        }
-        hit
     }
 }
 
@@ -834,7 +882,7 @@ unsafe fn mesh_packet<L: Lanes>(
                 let first = range.start;
                 for (j, b) in bvh.blocks[range].iter().enumerate() {
                     let at = place(first + j, 0);
-                    if here.count_ones() <= FEW_LEAF {
+                    if here.count_ones() <= L::FEW_LEAF {
                         let tris = block_tris(b);
                         *tests += (tris.count_ones() * here.count_ones()) as u64;
                         block_closest_few(L::full(pk), b, at, tris, inst, best, here, entry);
@@ -894,7 +942,8 @@ unsafe fn mesh_packet_any<L: Lanes>(
         if cur != EMPTY && here != 0 {
             if cur & LEAF_BIT == 0 {
                 let node = &tree.nodes[cur as usize];
-                let mut mask = L::node_lanes(pk, node, cull, limit, here, &mut lanes);
+                let mut mask =
+                    frustum_then_rays_lanes(L::full(pk), node, cull, limit, here, L::FEW_NODE, &mut lanes);
                 if mask != 0 {
                     let k = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
@@ -917,10 +966,10 @@ unsafe fn mesh_packet_any<L: Lanes>(
                         break 'leaf;
                     }
                     let at = place(first + j, 0);
-                    if here.count_ones() <= FEW_LEAF {
+                    if here.count_ones() <= L::FEW_LEAF {
                         let tris = block_tris(b);
                         *tests += (tris.count_ones() * here.count_ones()) as u64;
-                        let h = L::block_few(pk, b, at, tris, inst, best, here, entry);
+                        let h = block_few(L::full(pk), b, at, tris, inst, best, here, entry);
                         active &= !h;
                         here &= !h;
                         continue;
@@ -956,11 +1005,6 @@ unsafe fn mesh_packet_any<L: Lanes>(
     active
 }
 
-/// Rays at or below this many meet a leaf's triangles one ray at a time, each against eight
-/// triangles at once (`Lanes::block_few`, [`block_closest_few`]), instead of one triangle at a
-/// time for all lanes.
-const FEW_LEAF: u32 = 3;
-
 /// Instances that this many rays of a packet or fewer enter are walked by each of those rays
 /// alone (`rays_alone`): a packet's setup and its frustum would cost them more than they
 /// share (the island at scale 1, where a pixel's beam crosses many instances that few of its
@@ -975,10 +1019,10 @@ const FEW_INSTANCE: u32 = 2;
 /// one leaf): the Stanford dragon's 1-spp camera rays on two instances 16.5 -> 22.7 M rays/s,
 /// its 1-spp shadow rays on one 7.1 -> 8.2; 16 spp and three instances within noise; the
 /// island's renders within 3% (scale 1) or faster (scale 0.1). Images are the same either way.
-const BEAM_LEAF: f32 = 4.0;
+pub(super) const BEAM_LEAF: f32 = 4.0;
 
 /// Whether the beam of the rays `lanes` (object space: origins `o`, directions `d`) is wider
-/// than [`BEAM_LEAF`] leaves where they enter the instance's box (`near`): the spread of their
+/// than `beam` leaves where they enter the instance's box (`near`): the spread of their
 /// directions times the farthest entry distance, plus the spread of their origins.
 #[inline(always)]
 unsafe fn wider_than<L: PacketLane>(
@@ -987,6 +1031,7 @@ unsafe fn wider_than<L: PacketLane>(
     lanes: u32,
     near: L,
     leaf: f32,
+    beam: f32,
 ) -> bool {
     let k = lanes.trailing_zeros() as usize;
     let (mut dir, mut orig) = (0f32, 0f32);
@@ -999,7 +1044,7 @@ unsafe fn wider_than<L: PacketLane>(
             orig = orig.max((o[a][r] - o[a][k]).abs());
         }
     }
-    dir * near.max_in(lanes).max(0.0) + orig > BEAM_LEAF * leaf
+    dir * near.max_in(lanes).max(0.0) + orig > beam * leaf
 }
 
 /// The rays `lanes` (object space: `od`, the origins and directions), each alone through the
@@ -1100,7 +1145,14 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                 }
                 let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
                 let alone = entered.count_ones() <= FEW_INSTANCE
-                    || wider_than(&oo, &dd, entered, near, bvh.leaf_size);
+                    || wider_than(
+                        &oo,
+                        &dd,
+                        entered,
+                        near,
+                        bvh.leaf_size,
+                        if ANY { L::BEAM_LEAF_ANY } else { BEAM_LEAF },
+                    );
                 // The rays of `entered` still looking for an occluder (any-hit).
                 let open = if alone {
                     entered
