@@ -94,6 +94,12 @@ impl PacketRays {
             unsafe { self.load16_avx512(rows.as_ptr()) };
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if n == MAX_PACKET && super::wide::avx2_level() {
+            // SAFETY: AVX2 runs here (checked above), and `rows` holds 16 rows of 8.
+            unsafe { self.load16_avx2(rows.as_ptr()) };
+            return;
+        }
         self.load_rows_scalar(rows);
     }
 
@@ -174,6 +180,71 @@ impl PacketRays {
         self.len = MAX_PACKET;
         self.active = ok as u32;
         if ok != u16::MAX {
+            self.fill_idle();
+        }
+    }
+
+    /// [`PacketRays::load16_avx512`] with AVX2: each eight rows go through the 8-by-8
+    /// transpose of two 128-bit halves at a time (unpack, shuffle, then one cross-half permute
+    /// per column), and the lanes' checks are vector compares. The same lanes as the scalar
+    /// path, bit for bit (the fast path of `coray trace` on processors without AVX-512, where
+    /// the rows' scalar transpose took a twentieth of the time of three dragons' 1-spp camera
+    /// rays).
+    ///
+    /// # Safety
+    ///
+    /// AVX2 must run, and `rows` must point to 128 readable floats.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn load16_avx2(&mut self, rows: *const f32) {
+        use std::arch::x86_64::*;
+        let inf = _mm256_set1_ps(f32::INFINITY);
+        let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+        let mut ok = 0u32;
+        for half in 0..2 {
+            let r: [__m256; 8] = std::array::from_fn(|j| _mm256_loadu_ps(rows.add(8 * (8 * half + j))));
+            // t: rows (0,1), (2,3), ... interleaved per 128-bit half.
+            let t: [__m256; 8] = std::array::from_fn(|i| {
+                let (a, b) = (r[2 * (i / 2)], r[2 * (i / 2) + 1]);
+                if i % 2 == 0 {
+                    _mm256_unpacklo_ps(a, b)
+                } else {
+                    _mm256_unpackhi_ps(a, b)
+                }
+            });
+            // s[4 * h + c]: columns c (low half) and c + 4 (high half) of rows 4h..4h+3.
+            let s: [__m256; 8] = std::array::from_fn(|i| {
+                let (h, c) = (i / 4, i % 4);
+                let (a, b) = (t[4 * h + (c / 2)], t[4 * h + 2 + (c / 2)]);
+                if c % 2 == 0 {
+                    _mm256_shuffle_ps::<0x44>(a, b)
+                } else {
+                    _mm256_shuffle_ps::<0xEE>(a, b)
+                }
+            });
+            let col: [__m256; 8] = std::array::from_fn(|c| {
+                if c < 4 {
+                    _mm256_permute2f128_ps::<0x20>(s[c], s[4 + c])
+                } else {
+                    _mm256_permute2f128_ps::<0x31>(s[c - 4], s[c])
+                }
+            });
+            let k = 8 * half;
+            for a in 0..3 {
+                _mm256_storeu_ps(self.o[a][k..].as_mut_ptr(), col[a]);
+                _mm256_storeu_ps(self.d[a][k..].as_mut_ptr(), col[4 + a]);
+            }
+            _mm256_storeu_ps(self.tmin[k..].as_mut_ptr(), col[3]);
+            _mm256_storeu_ps(self.tmax[k..].as_mut_ptr(), col[7]);
+            let mut good = _mm256_cmp_ps::<_CMP_ORD_Q>(col[3], col[7]);
+            for &c in &[0, 1, 2, 4, 5, 6] {
+                good = _mm256_and_ps(good, _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(col[c], abs_mask), inf));
+            }
+            ok |= (_mm256_movemask_ps(good) as u32) << k;
+        }
+        self.len = MAX_PACKET;
+        self.active = ok;
+        if ok != 0xffff {
             self.fill_idle();
         }
     }
