@@ -41,8 +41,10 @@ pub use vec3::Vec3;
 
 /// A ray with a parametric interval: points `origin + t * dir` for `t` in `[tmin, tmax]`.
 ///
-/// `dir` need not be unit length; `t` is measured in multiples of `dir`.
+/// `dir` need not be unit length; `t` is measured in multiples of `dir`. Laid out as eight
+/// `f32`s in this order (packets transpose sixteen at a time).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
 pub struct Ray {
     pub origin: Vec3,
     pub dir: Vec3,

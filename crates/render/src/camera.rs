@@ -66,4 +66,72 @@ impl Camera {
             f32::INFINITY,
         )
     }
+
+    /// The rays of the pixels `[x0, x1) x [y0, y1)` appended to `out`, row by row, each pixel's
+    /// sub-samples row by row: [`Camera::ray`]'s rays, bit for bit (the same operations; only
+    /// what every ray shares is computed once).
+    pub fn tile_rays(&self, [x0, y0, x1, y1]: [u32; 4], out: &mut Vec<Ray>) {
+        let n = self.samples_per_side as f32;
+        let side = self.samples_per_side as usize;
+        let origin = self.world_from_camera.apply_point(Vec3::ZERO);
+        let offsets: Vec<f32> = (0..self.samples_per_side).map(|s| (s as f32 + 0.5) / n).collect();
+        let (w, h) = (self.width as f32, self.height as f32);
+        out.reserve(((x1 - x0) * (y1 - y0)) as usize * side * side);
+        for py in y0..y1 {
+            for px in x0..x1 {
+                for &oy in &offsets {
+                    let fy = (py as f32 + oy) / h;
+                    let dy = (1.0 - 2.0 * fy) * self.tan_half;
+                    for &ox in &offsets {
+                        let fx = (px as f32 + ox) / w;
+                        let d = Vec3::new((2.0 * fx - 1.0) * self.tan_half * self.aspect, dy, -1.0);
+                        out.push(Ray::with_interval(
+                            origin,
+                            self.world_from_camera.apply_vector(d),
+                            self.near,
+                            f32::INFINITY,
+                        ));
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tile's rays made at once are each pixel's rays one by one, bit for bit.
+    #[test]
+    fn tile_rays_are_the_rays_one_by_one() {
+        let turn = Transform::rotate(Vec3::new(0.3, 1.0, -0.2), 37.0).expect("a rotation");
+        let moved = Transform::translate(Vec3::new(1.5, -0.25, 7.0));
+        for (world_from_camera, n) in [(turn, 1), (moved, 2), (turn, 4)] {
+            let cam = Camera::new(world_from_camera, 97, 61, 43.0, 0.01, n);
+            let tile = [13, 7, 45, 29];
+            let mut rays = Vec::new();
+            cam.tile_rays(tile, &mut rays);
+            let mut k = 0;
+            for y in tile[1]..tile[3] {
+                for x in tile[0]..tile[2] {
+                    for sy in 0..n {
+                        for sx in 0..n {
+                            let (a, b) = (rays[k], cam.ray(x, y, sx, sy));
+                            let bits = |r: Ray| {
+                                [
+                                    r.origin.x, r.origin.y, r.origin.z, r.dir.x, r.dir.y, r.dir.z, r.tmin,
+                                    r.tmax,
+                                ]
+                                .map(f32::to_bits)
+                            };
+                            assert_eq!(bits(a), bits(b), "pixel ({x}, {y}) sample ({sx}, {sy})");
+                            k += 1;
+                        }
+                    }
+                }
+            }
+            assert_eq!(k, rays.len());
+        }
+    }
 }

@@ -264,15 +264,7 @@ impl TileBuffers {
         let n = cam.samples_per_side;
         let spp = (n * n) as usize;
         self.rays.clear();
-        for y in y0..y1 {
-            for x in x0..x1 {
-                for sy in 0..n {
-                    for sx in 0..n {
-                        self.rays.push(cam.ray(x, y, sx, sy));
-                    }
-                }
-            }
-        }
+        cam.tile_rays([x0, y0, x1, y1], &mut self.rays);
         ctx.class = PRIMARY;
         self.hits.clear();
         self.hits.resize(self.rays.len(), None);

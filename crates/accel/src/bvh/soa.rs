@@ -18,6 +18,13 @@ fn lanes_for(len: usize) -> usize {
     }
 }
 
+/// Where the query layout's columns (origin, `tmin`, direction, `tmax`) lie in a row of a ray
+/// file (the same layout) and in a [`Ray`] (origin, direction, `tmin`, `tmax`).
+#[cfg(target_arch = "x86_64")]
+const ROW_COLUMNS: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 7];
+#[cfg(target_arch = "x86_64")]
+const RAY_COLUMNS: [usize; 8] = [0, 1, 2, 6, 3, 4, 5, 7];
+
 /// Up to [`MAX_PACKET`] rays, lane by lane. Lanes past `len`, and rays the single-ray path
 /// rejects (a non-finite origin or direction, a NaN bound), are idle: they are not in
 /// `active`, carry a copy of an active ray (so no NaN enters the arithmetic) and an empty
@@ -53,8 +60,22 @@ impl PacketRays {
     pub fn from_rays(rays: &[Ray]) -> PacketRays {
         assert!(rays.len() <= MAX_PACKET, "{} rays in one packet", rays.len());
         let mut p = PacketRays::empty();
-        if rays.is_empty() {
+        #[cfg(target_arch = "x86_64")]
+        if rays.len() == MAX_PACKET && super::wide::avx2_level() {
+            // SAFETY: AVX2 runs here (checked above); `Ray` is `repr(C)`, eight `f32`s (origin,
+            // direction, tmin, tmax), so the sixteen rays are 128 readable floats.
+            unsafe { p.load16_avx2(rays.as_ptr() as *const f32, RAY_COLUMNS) };
             return p;
+        }
+        p.load_rays_scalar(rays);
+        p
+    }
+
+    /// [`PacketRays::from_rays`] lane by lane, into a packet fresh from [`PacketRays::empty`].
+    fn load_rays_scalar(&mut self, rays: &[Ray]) {
+        let p = self;
+        if rays.is_empty() {
+            return;
         }
         // The lanes a packet of this many rays is traced in (eight, or sixteen past eight);
         // lanes beyond those keep the empty packet's idle values.
@@ -67,7 +88,6 @@ impl PacketRays {
         }
         p.len = rays.len();
         p.finish();
-        p
     }
 
     /// Rays from rows of eight floats in the query layout (origin, `tmin`, direction, `tmax`;
@@ -97,7 +117,7 @@ impl PacketRays {
         #[cfg(target_arch = "x86_64")]
         if n == MAX_PACKET && super::wide::avx2_level() {
             // SAFETY: AVX2 runs here (checked above), and `rows` holds 16 rows of 8.
-            unsafe { self.load16_avx2(rows.as_ptr()) };
+            unsafe { self.load16_avx2(rows.as_ptr(), ROW_COLUMNS) };
             return;
         }
         self.load_rows_scalar(rows);
@@ -184,7 +204,9 @@ impl PacketRays {
         }
     }
 
-    /// [`PacketRays::load16_avx512`] with AVX2: each eight rows go through the 8-by-8
+    /// [`PacketRays::load16_avx512`] with AVX2, for rows whose query-layout column `c` (origin,
+    /// `tmin`, direction, `tmax`) is at `columns[c]` (rows of a ray file, or [`Ray`]s): each
+    /// eight rows go through the 8-by-8
     /// transpose of two 128-bit halves at a time (unpack, shuffle, then one cross-half permute
     /// per column), and the lanes' checks are vector compares. The same lanes as the scalar
     /// path, bit for bit (the fast path of `coray trace` on processors without AVX-512, where
@@ -196,7 +218,7 @@ impl PacketRays {
     /// AVX2 must run, and `rows` must point to 128 readable floats.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn load16_avx2(&mut self, rows: *const f32) {
+    unsafe fn load16_avx2(&mut self, rows: *const f32, columns: [usize; 8]) {
         use std::arch::x86_64::*;
         let inf = _mm256_set1_ps(f32::INFINITY);
         let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
@@ -229,6 +251,8 @@ impl PacketRays {
                     _mm256_permute2f128_ps::<0x31>(s[c - 4], s[c])
                 }
             });
+            // The query layout's columns: origin, tmin, direction, tmax.
+            let col: [__m256; 8] = std::array::from_fn(|c| col[columns[c]]);
             let k = 8 * half;
             for a in 0..3 {
                 _mm256_storeu_ps(self.o[a][k..].as_mut_ptr(), col[a]);
@@ -304,12 +328,17 @@ impl PacketRays {
         let first = self.active.trailing_zeros() as usize;
         let size = (0..3).map(|a| self.d[a][first].abs()).fold(0.0, f32::max);
         let limit = within * size;
-        (0..MAX_PACKET).filter(|k| self.active >> k & 1 != 0).all(|k| {
-            (0..3).all(|a| {
-                (self.o[a][k] - self.o[a][first]).abs() <= limit
-                    && (self.d[a][k] - self.d[a][first]).abs() <= limit
-            })
-        })
+        // Every lane at once, without early exits, so that the loop vectorises (a packet's
+        // check came to a thirtieth of a render's time lane by lane).
+        let mut far = 0u32;
+        for a in 0..3 {
+            let (o0, d0) = (self.o[a][first], self.d[a][first]);
+            for k in 0..MAX_PACKET {
+                let near = ((self.o[a][k] - o0).abs() <= limit) & ((self.d[a][k] - d0).abs() <= limit);
+                far |= (!near as u32) << k;
+            }
+        }
+        far & self.active == 0
     }
 
     /// Whether the active rays start apart (the first and last rays' origins differ), their
@@ -556,6 +585,37 @@ mod tests {
             let mut slow = PacketRays::empty();
             slow.load_rows_scalar(&rows);
             assert!(eq(&fast, &slow), "round {round}: {fast:?} against {slow:?}");
+            // The same rows as `Ray`s: the same lanes, fast and lane by lane.
+            let rays: Vec<Ray> = rows
+                .chunks_exact(8)
+                .map(|r| Ray {
+                    origin: coray_geom::Vec3::new(r[0], r[1], r[2]),
+                    dir: coray_geom::Vec3::new(r[4], r[5], r[6]),
+                    tmin: r[3],
+                    tmax: r[7],
+                })
+                .collect();
+            let from_rays = PacketRays::from_rays(&rays);
+            assert!(eq(&from_rays, &slow), "round {round}: {from_rays:?} against {slow:?}");
+            let mut rays_slow = PacketRays::empty();
+            rays_slow.load_rays_scalar(&rays);
+            assert!(eq(&rays_slow, &slow), "round {round}: {rays_slow:?} against {slow:?}");
+            // The narrow test, against its definition lane by lane.
+            let narrow = |p: &PacketRays, within: f32| {
+                if p.active == 0 {
+                    return true;
+                }
+                let f = p.active.trailing_zeros() as usize;
+                let limit = within * (0..3).map(|a| p.d[a][f].abs()).fold(0.0, f32::max);
+                (0..16).filter(|k| p.active >> k & 1 != 0).all(|k| {
+                    (0..3).all(|a| {
+                        (p.o[a][k] - p.o[a][f]).abs() <= limit && (p.d[a][k] - p.d[a][f]).abs() <= limit
+                    })
+                })
+            };
+            for within in [0.0, 2e-3, 0.5, 3.0, 1e30] {
+                assert_eq!(fast.is_narrow(within), narrow(&fast, within), "round {round} within {within}");
+            }
             // The rows as they are, lane by lane, where the ray is accepted.
             for k in 0..16 {
                 if fast.active >> k & 1 != 0 {
