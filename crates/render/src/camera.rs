@@ -76,7 +76,7 @@ impl Camera {
         let origin = self.world_from_camera.apply_point(Vec3::ZERO);
         let offsets: Vec<f32> = (0..self.samples_per_side).map(|s| (s as f32 + 0.5) / n).collect();
         let (w, h) = (self.width as f32, self.height as f32);
-        out.reserve(((x1 - x0) * (y1 - y0)) as usize * side * side);
+        out.reserve(x1.saturating_sub(x0) as usize * y1.saturating_sub(y0) as usize * side * side);
         for py in y0..y1 {
             for px in x0..x1 {
                 for &oy in &offsets {

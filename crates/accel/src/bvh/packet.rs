@@ -277,11 +277,11 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
 }
 
 /// A block's corners and edges in AVX2 registers, for [`ray_vs_block`].
-pub(super) type BlockRegs = [[__m256; 3]; 3];
+type BlockRegs = [[__m256; 3]; 3];
 
 /// The corners and edges of block `b`'s eight triangles.
 #[inline(always)]
-pub(super) unsafe fn block_regs(b: &TriBlock) -> BlockRegs {
+unsafe fn block_regs(b: &TriBlock) -> BlockRegs {
     let ld = |x: &[[f32; LANES]; 3]| {
         [_mm256_loadu_ps(x[0].as_ptr()), _mm256_loadu_ps(x[1].as_ptr()), _mm256_loadu_ps(x[2].as_ptr())]
     };
@@ -293,7 +293,7 @@ pub(super) unsafe fn block_regs(b: &TriBlock) -> BlockRegs {
 /// its interval ending at `tmax`: the triangles whose hit counts from `entry`
 /// (`wide::counts`), with every lane's t, u and v.
 #[inline(always)]
-pub(super) unsafe fn ray_vs_block<L>(
+unsafe fn ray_vs_block<L>(
     pk: &Packet<L>,
     r: usize,
     tri: &BlockRegs,
@@ -419,7 +419,7 @@ pub(super) unsafe fn frustum_node(f: &Frustum, n: &WideNode<8>, limit: f32, dist
 
 /// A packet's rays with what the node tests need: the rays in the lanes, the packet as one
 /// [`Frustum`] where its rays allow it ([`frustum_of`]), and the rays lane by lane for the tests
-/// one ray at a time (`packet16`'s `few_lanes_node` and `block_few`).
+/// one ray at a time ([`few_lanes_node`], [`block_few`], [`block_closest_few`]).
 #[derive(Clone, Copy)]
 pub(super) struct Packet<L> {
     pub rays: Rays<L>,
@@ -519,7 +519,7 @@ unsafe fn frustum_of<L: PacketLane>(r: &Rays<L>, active: u32) -> Option<Frustum>
 /// The children of `n` that the frustum of the packet may enter (all eight without a frustum),
 /// with its entry distances in `dist`.
 #[inline(always)]
-pub(super) unsafe fn candidates<L>(pk: &Packet<L>, n: &WideNode<8>, limit: f32, dist: &mut [f32; 8]) -> u32 {
+unsafe fn candidates<L>(pk: &Packet<L>, n: &WideNode<8>, limit: f32, dist: &mut [f32; 8]) -> u32 {
     match &pk.frustum {
         Some(f) => frustum_node(f, n, limit, dist),
         None => 0xff,
@@ -690,7 +690,8 @@ pub(super) trait Lanes {
     unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Self::Packet;
     /// The rays, for the tests all widths share ([`tri_vs_packet`], [`packet_node`]).
     fn rays(pk: &Self::Packet) -> &Rays<Self::Lane>;
-    /// The whole packet (its rays lane by lane as well: [`block_closest_few`]).
+    /// The whole packet (its rays lane by lane as well: [`few_lanes_node`], [`block_few`],
+    /// [`block_closest_few`]).
     fn full(pk: &Self::Packet) -> &Packet<Self::Lane>;
     /// Which children of `n` some active ray may enter before its cull limit (`cull` per ray,
     /// `limit` their largest: the traversal keeps both), and per child a distance no farther

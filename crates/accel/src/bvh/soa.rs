@@ -25,6 +25,16 @@ const ROW_COLUMNS: [usize; 8] = [0, 1, 2, 3, 4, 5, 6, 7];
 #[cfg(target_arch = "x86_64")]
 const RAY_COLUMNS: [usize; 8] = [0, 1, 2, 6, 3, 4, 5, 7];
 
+// `PacketRays::from_rays` reads sixteen `Ray`s as 128 floats: they must be eight `f32`s each,
+// in the order `RAY_COLUMNS` names.
+const _: () = {
+    use std::mem::{align_of, offset_of, size_of};
+    assert!(size_of::<Ray>() == 32 && align_of::<Ray>() == 4);
+    assert!(offset_of!(Ray, origin) == 0 && offset_of!(Ray, dir) == 12);
+    assert!(offset_of!(Ray, tmin) == 24 && offset_of!(Ray, tmax) == 28);
+    assert!(size_of::<coray_geom::Vec3>() == 12);
+};
+
 /// Up to [`MAX_PACKET`] rays, lane by lane. Lanes past `len`, and rays the single-ray path
 /// rejects (a non-finite origin or direction, a NaN bound), are idle: they are not in
 /// `active`, carry a copy of an active ray (so no NaN enters the arithmetic) and an empty
@@ -562,8 +572,8 @@ mod tests {
         assert_eq!((tuv[5], ids[5]), ([9.0; 3], [9; 2]));
     }
 
-    /// Sixteen rows take the vector path where AVX-512 runs: the same lanes as lane by lane,
-    /// with rejected rays (NaN, infinities) anywhere in the packet.
+    /// Sixteen rows (and sixteen `Ray`s) take the vector path where AVX-512 or AVX2 runs: the
+    /// same lanes as lane by lane, with rejected rays (NaN, infinities) anywhere in the packet.
     #[test]
     fn sixteen_rows_load_as_lane_by_lane() {
         let mut seed = 0x9e37_79b9u32;
