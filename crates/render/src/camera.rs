@@ -54,47 +54,48 @@ impl Camera {
     /// `n x n` grid at the centres of the pixel's cells.
     #[inline]
     pub fn ray(&self, px: u32, py: u32, sx: u32, sy: u32) -> Ray {
-        let n = self.samples_per_side as f32;
-        let fx = (px as f32 + (sx as f32 + 0.5) / n) / self.width as f32;
-        let fy = (py as f32 + (sy as f32 + 0.5) / n) / self.height as f32;
-        let d =
-            Vec3::new((2.0 * fx - 1.0) * self.tan_half * self.aspect, (1.0 - 2.0 * fy) * self.tan_half, -1.0);
-        Ray::with_interval(
-            self.world_from_camera.apply_point(Vec3::ZERO),
-            self.world_from_camera.apply_vector(d),
-            self.near,
-            f32::INFINITY,
-        )
+        let (fx, fy) = self.film(px, py, self.sample_offset(sx), self.sample_offset(sy));
+        self.through(self.world_from_camera.apply_point(Vec3::ZERO), fx, fy)
     }
 
     /// The rays of the pixels `[x0, x1) x [y0, y1)` appended to `out`, row by row, each pixel's
     /// sub-samples row by row: [`Camera::ray`]'s rays, bit for bit (the same operations; only
     /// what every ray shares is computed once).
     pub fn tile_rays(&self, [x0, y0, x1, y1]: [u32; 4], out: &mut Vec<Ray>) {
-        let n = self.samples_per_side as f32;
         let side = self.samples_per_side as usize;
         let origin = self.world_from_camera.apply_point(Vec3::ZERO);
-        let offsets: Vec<f32> = (0..self.samples_per_side).map(|s| (s as f32 + 0.5) / n).collect();
-        let (w, h) = (self.width as f32, self.height as f32);
+        let offsets: Vec<f32> = (0..self.samples_per_side).map(|s| self.sample_offset(s)).collect();
         out.reserve(x1.saturating_sub(x0) as usize * y1.saturating_sub(y0) as usize * side * side);
         for py in y0..y1 {
             for px in x0..x1 {
                 for &oy in &offsets {
-                    let fy = (py as f32 + oy) / h;
-                    let dy = (1.0 - 2.0 * fy) * self.tan_half;
                     for &ox in &offsets {
-                        let fx = (px as f32 + ox) / w;
-                        let d = Vec3::new((2.0 * fx - 1.0) * self.tan_half * self.aspect, dy, -1.0);
-                        out.push(Ray::with_interval(
-                            origin,
-                            self.world_from_camera.apply_vector(d),
-                            self.near,
-                            f32::INFINITY,
-                        ));
+                        let (fx, fy) = self.film(px, py, ox, oy);
+                        out.push(self.through(origin, fx, fy));
                     }
                 }
             }
         }
+    }
+
+    /// Where sub-sample `s` sits within its pixel along one side, in pixels.
+    #[inline(always)]
+    fn sample_offset(&self, s: u32) -> f32 {
+        (s as f32 + 0.5) / self.samples_per_side as f32
+    }
+
+    /// The film position (0 to 1 across, 0 to 1 down) of pixel `(px, py)` offset by `(ox, oy)`.
+    #[inline(always)]
+    fn film(&self, px: u32, py: u32, ox: f32, oy: f32) -> (f32, f32) {
+        ((px as f32 + ox) / self.width as f32, (py as f32 + oy) / self.height as f32)
+    }
+
+    /// The ray from the eye at `origin` through film position `(fx, fy)`.
+    #[inline(always)]
+    fn through(&self, origin: Vec3, fx: f32, fy: f32) -> Ray {
+        let d =
+            Vec3::new((2.0 * fx - 1.0) * self.tan_half * self.aspect, (1.0 - 2.0 * fy) * self.tan_half, -1.0);
+        Ray::with_interval(origin, self.world_from_camera.apply_vector(d), self.near, f32::INFINITY)
     }
 }
 

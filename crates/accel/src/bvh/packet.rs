@@ -320,44 +320,6 @@ unsafe fn ray_vs_block<L>(
     (h & __m256::bits(counts(c.t, s(entry))), tuv)
 }
 
-/// The triangles `tris` (a lane mask) of block `b` (its first lane's place `at`) against each
-/// ray of `active`, which are few, for closest hits: each ray against the eight triangles at once ([`ray_vs_block`]), keeping
-/// per ray the hit that counts from `entry` and comes first under (t, instance, triangle).
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-pub(super) unsafe fn block_closest_few<L: PacketLane>(
-    pk: &Packet<L>,
-    b: &TriBlock,
-    at: u32,
-    tris: u32,
-    inst: u32,
-    best: &mut Best<L>,
-    active: u32,
-    entry: L,
-) {
-    let tri = block_regs(b);
-    let mut en = [0f32; 16];
-    entry.store(&mut en);
-    let mut lanes = best.lanes();
-    let mut rays = active;
-    while rays != 0 {
-        let r = rays.trailing_zeros() as usize;
-        rays &= rays - 1;
-        let (mut h, [tt, uu, vv]) = ray_vs_block(pk, r, &tri, tris, lanes.t[r], en[r]);
-        let mut won = None;
-        while h != 0 {
-            let k = h.trailing_zeros() as usize;
-            h &= h - 1;
-            if lanes.offer(r, tt[k], inst, b.prim[k]) {
-                won = Some(k);
-            }
-        }
-        if let Some(k) = won {
-            best.set_lane(r, (tt[k], uu[k], vv[k]), inst, b.prim[k], at + k as u32);
-        }
-    }
-}
-
 /// A packet whose rays share, on each axis, the sign of their direction, bounded as one frustum
 /// for the node test: per axis the smallest and largest origin and reciprocal direction over
 /// the rays, the near and far plane rows that sign selects, and the smallest `tmin`. Camera
@@ -419,7 +381,7 @@ pub(super) unsafe fn frustum_node(f: &Frustum, n: &WideNode<8>, limit: f32, dist
 
 /// A packet's rays with what the node tests need: the rays in the lanes, the packet as one
 /// [`Frustum`] where its rays allow it ([`frustum_of`]), and the rays lane by lane for the tests
-/// one ray at a time ([`few_lanes_node`], [`block_few`], [`block_closest_few`]).
+/// one ray at a time ([`few_lanes_node`], [`block_few`]).
 #[derive(Clone, Copy)]
 pub(super) struct Packet<L> {
     pub rays: Rays<L>,
@@ -625,14 +587,15 @@ unsafe fn few_lanes_node<L: PacketLane>(
     mask
 }
 
-/// For occlusion: the triangles `tris` (a lane mask) of block `b` (its first lane's place `at`,
-/// `mesh::place`) against the rays of `active`, which are few: each ray against the block's
-/// triangles at once ([`ray_vs_block`]), as a single ray does. Records a hit for every ray
-/// that has one that counts from `entry` (`wide::counts`; which one does not matter) and
-/// returns those rays.
+/// The triangles `tris` (a lane mask) of block `b` (its first lane's place `at`,
+/// `mesh::place`) against each ray of `active`, which are few: each ray against the block's
+/// triangles at once ([`ray_vs_block`]), as a single ray does. For closest hits it keeps per ray
+/// the hit that counts from `entry` (`wide::counts`) and comes first under (t, instance,
+/// triangle); with `ANY` (occlusion) it records for every ray a hit that counts (which one does
+/// not matter). Returns the rays whose hit it recorded.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn block_few<L: PacketLane>(
+unsafe fn block_few<L: PacketLane, const ANY: bool>(
     pk: &Packet<L>,
     b: &TriBlock,
     at: u32,
@@ -643,18 +606,29 @@ unsafe fn block_few<L: PacketLane>(
     entry: L,
 ) -> u32 {
     let tri = block_regs(b);
-    let (mut bt, mut en) = ([0f32; 16], [0f32; 16]);
-    best.t.store(&mut bt);
+    let mut en = [0f32; 16];
     entry.store(&mut en);
+    let mut lanes = best.lanes();
     let mut hit = 0u32;
     let mut rays = active;
     while rays != 0 {
         let r = rays.trailing_zeros() as usize;
         rays &= rays - 1;
-        let (h, [t, u, v]) = ray_vs_block(pk, r, &tri, tris, bt[r], en[r]);
-        if h != 0 {
-            let k = h.trailing_zeros() as usize;
-            best.set_lane(r, (t[k], u[k], v[k]), inst, b.prim[k], at + k as u32);
+        let (mut h, [tt, uu, vv]) = ray_vs_block(pk, r, &tri, tris, lanes.t[r], en[r]);
+        let mut won = None;
+        if ANY {
+            won = (h != 0).then(|| h.trailing_zeros() as usize);
+        } else {
+            while h != 0 {
+                let k = h.trailing_zeros() as usize;
+                h &= h - 1;
+                if lanes.offer(r, tt[k], inst, b.prim[k]) {
+                    won = Some(k);
+                }
+            }
+        }
+        if let Some(k) = won {
+            best.set_lane(r, (tt[k], uu[k], vv[k]), inst, b.prim[k], at + k as u32);
             hit |= 1 << r;
         }
     }
@@ -676,7 +650,7 @@ pub(super) trait Lanes {
     /// ray at a time ([`few_lanes_node`]).
     const FEW_NODE: u32;
     /// Rays at or below this many meet a leaf's triangles one ray at a time, each against eight
-    /// triangles at once ([`block_few`], [`block_closest_few`]), instead of one triangle at a
+    /// triangles at once ([`block_few`]), instead of one triangle at a
     /// time for all lanes.
     const FEW_LEAF: u32;
     /// [`BEAM_LEAF`] for occlusion packets, whose rays stop costing each other work where they
@@ -690,8 +664,7 @@ pub(super) trait Lanes {
     unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Self::Packet;
     /// The rays, for the tests all widths share ([`tri_vs_packet`], [`packet_node`]).
     fn rays(pk: &Self::Packet) -> &Rays<Self::Lane>;
-    /// The whole packet (its rays lane by lane as well: [`few_lanes_node`], [`block_few`],
-    /// [`block_closest_few`]).
+    /// The whole packet (its rays lane by lane as well: [`few_lanes_node`], [`block_few`]).
     fn full(pk: &Self::Packet) -> &Packet<Self::Lane>;
     /// Which children of `n` some active ray may enter before its cull limit (`cull` per ray,
     /// `limit` their largest: the traversal keeps both), and per child a distance no farther
@@ -844,7 +817,7 @@ unsafe fn leaf_rays<L: PacketLane>(
 /// Closest hits for the rays `active` of the packet through one mesh's 8-wide BVH, in object
 /// space (occlusion takes `mesh_packet_any`); `near`: where each ray entered the instance's
 /// box. A leaf's triangles meet only the rays that enter its box, and where those are few,
-/// each of them meets its eight triangles at once ([`block_closest_few`]).
+/// each of them meets its eight triangles at once ([`block_few`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn mesh_packet<L: Lanes>(
@@ -886,7 +859,7 @@ unsafe fn mesh_packet<L: Lanes>(
                     if here.count_ones() <= L::FEW_LEAF {
                         let tris = block_tris(b);
                         *tests += (tris.count_ones() * here.count_ones()) as u64;
-                        block_closest_few(L::full(pk), b, at, tris, inst, best, here, entry);
+                        block_few::<_, false>(L::full(pk), b, at, tris, inst, best, here, entry);
                         continue;
                     }
                     for l in 0..LANES {
@@ -970,7 +943,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
                     if here.count_ones() <= L::FEW_LEAF {
                         let tris = block_tris(b);
                         *tests += (tris.count_ones() * here.count_ones()) as u64;
-                        let h = block_few(L::full(pk), b, at, tris, inst, best, here, entry);
+                        let h = block_few::<_, true>(L::full(pk), b, at, tris, inst, best, here, entry);
                         active &= !h;
                         here &= !h;
                         continue;
