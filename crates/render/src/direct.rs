@@ -4,7 +4,7 @@
 
 use crate::camera::Camera;
 use crate::profile::Profile;
-use crate::shade::{finish, prepare_into, LightTerm};
+use crate::shade::{prepare_many, Terms};
 use coray_accel::{clock, Hit, Scene, TraceCtx, TraceStats, PRIMARY, SHADOW};
 use coray_formats::hdfb::FloatImage;
 use coray_formats::object::Material;
@@ -239,13 +239,9 @@ fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
 struct TileBuffers {
     rays: Vec<Ray>,
     hits: Vec<Option<Hit>>,
-    /// Per hit (in sample order) its emission, and its light terms, one per light.
-    emission: Vec<Vec3>,
-    terms: Vec<LightTerm>,
-    /// The shadow rays, light by light, and the light term each belongs to.
-    shadow: Vec<Ray>,
-    slot: Vec<u32>,
-    blocked: Vec<bool>,
+    /// Per hit (in sample order) its emission and light terms, one per light, and per light
+    /// its shadow rays.
+    terms: Terms,
     /// Per light term, whether its shadow ray is blocked.
     occluded: Vec<bool>,
 }
@@ -276,46 +272,27 @@ impl TileBuffers {
             }
         }
         let lights = scene.lights.len();
-        self.emission.clear();
-        self.terms.clear();
-        for (r, hit) in self.rays.iter().zip(&self.hits) {
-            if let Some(hit) = hit {
-                self.emission.push(prepare_into(scene, r, hit, opts.shadow_offset_scale, &mut self.terms));
-            }
-        }
-        self.shadow.clear();
-        self.slot.clear();
-        if opts.shadows {
-            for l in 0..lights {
-                for (k, term) in self.terms.iter().enumerate().skip(l).step_by(lights) {
-                    if let Some((_, _, r)) = term.lit {
-                        self.shadow.push(r);
-                        self.slot.push(k as u32);
+        prepare_many(scene, &self.rays, &self.hits, opts.shadow_offset_scale, &mut self.terms);
+        ctx.class = SHADOW;
+        self.occluded.clear();
+        self.occluded.resize(self.terms.hits() * lights, false);
+        let mut answers = [None; coray_accel::bvh::MAX_PACKET];
+        // Light by light, each light's shadow rays in hit order.
+        for l in 0..lights * opts.shadows as usize {
+            let (shadow, entries) = self.terms.shadow(l);
+            for (rays, entries) in shadow.chunks(packet).zip(entries.chunks(packet)) {
+                if packet > 1 && scene.occluded_packet(rays, &mut answers, ctx) {
+                    for (&e, a) in entries.iter().zip(&answers) {
+                        self.occluded[e as usize] = a.is_some();
+                    }
+                } else {
+                    for (r, &e) in rays.iter().zip(entries) {
+                        self.occluded[e as usize] = scene.occluded(r, ctx);
                     }
                 }
             }
         }
-        ctx.class = SHADOW;
-        self.blocked.clear();
-        self.blocked.resize(self.shadow.len(), false);
-        let mut answers = [None; coray_accel::bvh::MAX_PACKET];
-        for (rays, blocked) in self.shadow.chunks(packet).zip(self.blocked.chunks_mut(packet)) {
-            if packet > 1 && scene.occluded_packet(rays, &mut answers, ctx) {
-                for (b, a) in blocked.iter_mut().zip(&answers) {
-                    *b = a.is_some();
-                }
-            } else {
-                for (r, b) in rays.iter().zip(blocked) {
-                    *b = scene.occluded(r, ctx);
-                }
-            }
-        }
         ctx.class = PRIMARY;
-        self.occluded.clear();
-        self.occluded.resize(self.terms.len(), false);
-        for (&k, &b) in self.slot.iter().zip(&self.blocked) {
-            self.occluded[k as usize] = b;
-        }
         // Samples are summed in order, misses adding the background (nothing without an
         // environment light), as one ray at a time would.
         let inv = 1.0 / spp as f32;
@@ -331,9 +308,8 @@ impl TileBuffers {
                     }
                     continue;
                 }
-                let terms = &self.terms[point * lights..(point + 1) * lights];
                 let occluded = &self.occluded[point * lights..(point + 1) * lights];
-                sum += finish(self.emission[point], terms, |l| occluded[l]);
+                sum += self.terms.finish(point, |l| occluded[l]);
                 point += 1;
             }
             px.push(sum * inv);

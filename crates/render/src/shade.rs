@@ -5,6 +5,7 @@
 //! ([`background`]).
 
 use coray_accel::{Hit, Scene};
+use coray_formats::object::Material;
 use coray_formats::scene::{LightDef, LightKind};
 use coray_geom::{Affine, Ray, Vec3};
 
@@ -36,11 +37,29 @@ impl ShadePoint {
 /// The colour of a shading point from its emission and its lights' terms (in light order),
 /// given which lights' shadow rays were blocked (asked only of lit lights, in order).
 #[inline]
-pub fn finish(emission: Vec3, lights: &[LightTerm], mut occluded: impl FnMut(usize) -> bool) -> Vec3 {
+pub fn finish(emission: Vec3, lights: &[LightTerm], occluded: impl FnMut(usize) -> bool) -> Vec3 {
+    finish_with(
+        emission,
+        lights.len(),
+        |i| (lights[i].ambient, lights[i].lit.map(|(d, s, _)| (d, s))),
+        occluded,
+    )
+}
+
+/// [`finish`] of `n` terms that `term(i)` gives as `(ambient, lit: (diffuse, specular))`: the
+/// order of the additions, which every tracer keeps.
+#[inline(always)]
+fn finish_with(
+    emission: Vec3,
+    n: usize,
+    mut term: impl FnMut(usize) -> (Vec3, Option<(Vec3, Option<Vec3>)>),
+    mut occluded: impl FnMut(usize) -> bool,
+) -> Vec3 {
     let mut color = emission;
-    for (i, l) in lights.iter().enumerate() {
-        color += l.ambient;
-        if let Some((diffuse, specular, _)) = l.lit {
+    for i in 0..n {
+        let (ambient, lit) = term(i);
+        color += ambient;
+        if let Some((diffuse, specular)) = lit {
             if occluded(i) {
                 continue;
             }
@@ -57,7 +76,19 @@ pub fn finish(emission: Vec3, lights: &[LightTerm], mut occluded: impl FnMut(usi
 /// rounding) and to the scene's size, times `scale` (1 for `f32` hits; see [`offset_scale`]).
 #[inline]
 pub fn shadow_offset(scene: &Scene, p: Vec3, scale: f32) -> f32 {
-    (p.abs().max_elem() * SHADOW_OFFSET).max(scene.bounds.extent().max_elem() * 1e-6) * scale
+    offset_at(p, offset_floor(scene), scale)
+}
+
+/// The least shadow offset in `scene`: a millionth of its size.
+#[inline]
+fn offset_floor(scene: &Scene) -> f32 {
+    scene.bounds.extent().max_elem() * 1e-6
+}
+
+/// [`shadow_offset`] given the scene's [`offset_floor`].
+#[inline(always)]
+fn offset_at(p: Vec3, floor: f32, scale: f32) -> f32 {
+    (p.abs().max_elem() * SHADOW_OFFSET).max(floor) * scale
 }
 
 /// The shadow offset relative to the hit's magnitude, for `f32` hits.
@@ -82,17 +113,35 @@ struct Frame {
 
 fn frame(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> Frame {
     let inst = &scene.instances[hit.instance as usize];
-    let mesh = &scene.meshes[inst.mesh as usize];
-    let p = ray.at(hit.t);
-    let mut ng =
-        Affine::apply_normal_with_inverse(&inst.object_from_world, mesh.face_normal(hit.stored)).normalized();
-    let mut n = Affine::apply_normal_with_inverse(
-        &inst.object_from_world,
-        mesh.shading_normal(hit.prim, hit.stored, hit.u, hit.v),
-    )
-    .normalized();
+    let (ng, n) = object_normals(scene, hit);
+    frame_at(ray.dir, ray.at(hit.t), ng, n, &inst.object_from_world, offset_floor(scene), offset_scale)
+}
+
+/// A hit's face normal and interpolated vertex normal in its mesh's space.
+#[inline]
+fn object_normals(scene: &Scene, hit: &Hit) -> (Vec3, Vec3) {
+    let mesh = &scene.meshes[scene.instances[hit.instance as usize].mesh as usize];
+    (mesh.face_normal(hit.stored), mesh.shading_normal(hit.prim, hit.stored, hit.u, hit.v))
+}
+
+/// The frame of a hit at `p` on a ray along `dir`, from its object-space face normal `ng`
+/// and vertex normal `n` and its instance's `object_from_world` (whose transpose takes
+/// normals to world space); `floor` is the scene's [`offset_floor`]. One hit at a time and
+/// lanes of them ([`prepare_many`]) compute it with this, so they agree bit for bit.
+#[inline(always)]
+fn frame_at(
+    dir: Vec3,
+    p: Vec3,
+    ng: Vec3,
+    n: Vec3,
+    object_from_world: &Affine,
+    floor: f32,
+    scale: f32,
+) -> Frame {
+    let mut ng = Affine::apply_normal_with_inverse(object_from_world, ng).normalized();
+    let mut n = Affine::apply_normal_with_inverse(object_from_world, n).normalized();
     // Two-sided: face the viewer.
-    if ng.dot(ray.dir) > 0.0 {
+    if ng.dot(dir) > 0.0 {
         ng = -ng;
     }
     if n == Vec3::ZERO {
@@ -100,7 +149,7 @@ fn frame(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32) -> Frame {
     } else if n.dot(ng) < 0.0 {
         n = -n;
     }
-    let eps = shadow_offset(scene, p, offset_scale);
+    let eps = offset_at(p, floor, scale);
     Frame { n, ng, origin: p + ng * eps }
 }
 
@@ -154,8 +203,15 @@ pub fn background(scene: &Scene) -> Vec3 {
 impl Frame {
     /// If `light` is in front of the surface: the way to it, its direction, `n . l` and the
     /// light's strength.
+    #[inline]
     fn towards(&self, scene: &Scene, light: &LightDef) -> Option<(Vec3, Vec3, f32, f32)> {
-        let (to_light, strength) = to_light(scene, light, self.origin)?;
+        self.facing(to_light(scene, light, self.origin))
+    }
+
+    /// [`Frame::towards`] given the light's way from here ([`to_light`]).
+    #[inline(always)]
+    fn facing(&self, way: Option<(Vec3, f32)>) -> Option<(Vec3, Vec3, f32, f32)> {
+        let (to_light, strength) = way?;
         let ldir = to_light.normalized();
         let ndl = self.n.dot(ldir);
         if ndl <= 0.0 || self.ng.dot(ldir) <= 0.0 {
@@ -164,9 +220,58 @@ impl Frame {
         Some((to_light, ldir, ndl, strength))
     }
 
+    #[inline(always)]
     fn shadow_ray(&self, to_light: Vec3) -> Ray {
-        Ray::with_interval(self.origin, to_light, 0.0, 1.0 - 1e-5)
+        shadow_ray(self.origin, to_light)
     }
+
+    /// What a light whose way from here is `way` adds besides its ambient term, where it is
+    /// in front of the surface: its diffuse term (`diffuse`: the light's diffuse colour times
+    /// the material's), the way to it, its strength and the cosine of the highlight, which
+    /// [`highlight`] raises to the material's power where the material has a specular colour
+    /// and the cosine is positive. `view` points back along the camera ray.
+    #[inline(always)]
+    fn lit(&self, way: Option<(Vec3, f32)>, diffuse: Vec3, view: Vec3) -> Option<Lit> {
+        let (to_light, ldir, ndl, strength) = self.facing(way)?;
+        let r = self.n * (2.0 * ndl) - ldir;
+        Some(Lit { diffuse: diffuse * (ndl * strength), to_light, strength, rv: r.dot(view) })
+    }
+}
+
+/// The shadow ray from a shading point's `origin` along the way to a light.
+#[inline(always)]
+fn shadow_ray(origin: Vec3, to_light: Vec3) -> Ray {
+    Ray::with_interval(origin, to_light, 0.0, 1.0 - 1e-5)
+}
+
+/// A light's share of a lit shading point ([`Frame::lit`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct Lit {
+    diffuse: Vec3,
+    to_light: Vec3,
+    strength: f32,
+    rv: f32,
+}
+
+/// A light's specular term: the light's specular colour times the material's, the highlight's
+/// cosine `rv` to the material's `shininess`, times the light's strength.
+#[inline]
+fn highlight(light: &LightDef, mat: &Material, rv: f32, strength: f32) -> Vec3 {
+    light.specular.mul_elem(mat.specular) * (rv.powf(mat.shininess) * strength)
+}
+
+/// An environment light's term (it has no other): its ambient term (`ambient`) plus its
+/// diffuse colour times the material's, unshadowed.
+#[inline(always)]
+fn environment(light: &LightDef, ambient: Vec3, mat_diffuse: Vec3) -> Vec3 {
+    ambient + light.diffuse.mul_elem(mat_diffuse)
+}
+
+/// A light's specular term where it has one: where the material has a specular colour and
+/// the highlight's cosine is positive.
+#[inline(always)]
+fn specular(light: &LightDef, mat: &Material, lit: &Lit) -> Option<Vec3> {
+    (mat.specular != Vec3::ZERO && lit.rv > 0.0).then(|| highlight(light, mat, lit.rv, lit.strength))
 }
 
 /// The material's ambient and diffuse colours at a hit: times its texture at the hit's texture
@@ -209,21 +314,13 @@ pub fn prepare_into(
     lights.extend(scene.lights.iter().map(|light| {
         let ambient = light.ambient.mul_elem(mat_ambient);
         if light.kind == LightKind::Environment {
-            return LightTerm { ambient: ambient + light.diffuse.mul_elem(mat_diffuse), lit: None };
+            return LightTerm { ambient: environment(light, ambient, mat_diffuse), lit: None };
         }
-        let Some((to_light, ldir, ndl, strength)) = f.towards(scene, light) else {
-            return LightTerm { ambient, lit: None };
-        };
-        let diffuse = light.diffuse.mul_elem(mat_diffuse) * (ndl * strength);
-        let mut specular = None;
-        if mat.specular != Vec3::ZERO {
-            let r = f.n * (2.0 * ndl) - ldir;
-            let rv = r.dot(view);
-            if rv > 0.0 {
-                specular = Some(light.specular.mul_elem(mat.specular) * (rv.powf(mat.shininess) * strength));
-            }
+        let lit = f.lit(to_light(scene, light, f.origin), light.diffuse.mul_elem(mat_diffuse), view);
+        LightTerm {
+            ambient,
+            lit: lit.map(|l| (l.diffuse, specular(light, mat, &l), f.shadow_ray(l.to_light))),
         }
-        LightTerm { ambient, lit: Some((diffuse, specular, f.shadow_ray(to_light))) }
     }));
     mat.emission
 }
@@ -236,4 +333,267 @@ pub fn shadow_rays(scene: &Scene, ray: &Ray, hit: &Hit, offset_scale: f32, out: 
     out.extend(
         scene.lights.iter().filter_map(|l| f.towards(scene, l).map(|(to_light, ..)| f.shadow_ray(to_light))),
     );
+}
+
+/// Hits [`prepare_many`] shades at once.
+const LANES: usize = 16;
+
+/// Three coordinates of [`LANES`] vectors.
+type V3s = [[f32; LANES]; 3];
+
+#[inline(always)]
+fn get(a: &V3s, k: usize) -> Vec3 {
+    Vec3::new(a[0][k], a[1][k], a[2][k])
+}
+
+#[inline(always)]
+fn put(a: &mut V3s, k: usize, v: Vec3) {
+    (a[0][k], a[1][k], a[2][k]) = (v.x, v.y, v.z);
+}
+
+/// What [`prepare_many`] reads of [`LANES`] hits, and their frames, as structures of arrays.
+#[derive(Default)]
+struct HitLanes {
+    dir: V3s,
+    origin: V3s,
+    t: [f32; LANES],
+    /// Object-space face and vertex normals.
+    ng: V3s,
+    n: V3s,
+    /// The instances' object-from-world rows' first three columns, row by row.
+    m: [[f32; LANES]; 9],
+    ambient: V3s,
+    diffuse: V3s,
+    /// The frames.
+    f_n: V3s,
+    f_ng: V3s,
+    f_origin: V3s,
+    view: V3s,
+}
+
+/// A light's terms at [`LANES`] frames.
+#[derive(Default)]
+struct LightLanes {
+    lit: [bool; LANES],
+    ambient: V3s,
+    diffuse: V3s,
+    to_light: V3s,
+    strength: [f32; LANES],
+    rv: [f32; LANES],
+}
+
+impl HitLanes {
+    /// Lane `k`'s frame.
+    #[inline(always)]
+    fn frame(&self, k: usize) -> Frame {
+        Frame { n: get(&self.f_n, k), ng: get(&self.f_ng, k), origin: get(&self.f_origin, k) }
+    }
+
+    /// Every lane's frame and view direction (lanes past the hits compute zeros).
+    #[inline(always)]
+    fn frames(&mut self, floor: f32, scale: f32) {
+        for k in 0..LANES {
+            let m = &self.m;
+            let rows = Affine {
+                rows: [
+                    [m[0][k], m[1][k], m[2][k], 0.0],
+                    [m[3][k], m[4][k], m[5][k], 0.0],
+                    [m[6][k], m[7][k], m[8][k], 0.0],
+                ],
+            };
+            let dir = get(&self.dir, k);
+            let p = Ray::new(get(&self.origin, k), dir).at(self.t[k]);
+            let f = frame_at(dir, p, get(&self.ng, k), get(&self.n, k), &rows, floor, scale);
+            put(&mut self.f_n, k, f.n);
+            put(&mut self.f_ng, k, f.ng);
+            put(&mut self.f_origin, k, f.origin);
+            put(&mut self.view, k, -dir.normalized());
+        }
+    }
+
+    /// Every lane's terms of a light that is not an environment light, its way from each
+    /// frame given by `way` ([`to_light`]).
+    #[inline(always)]
+    fn light(&self, light: &LightDef, out: &mut LightLanes, way: impl Fn(Vec3) -> Option<(Vec3, f32)>) {
+        for k in 0..LANES {
+            let f = self.frame(k);
+            let lit = f.lit(way(f.origin), light.diffuse.mul_elem(get(&self.diffuse, k)), get(&self.view, k));
+            out.lit[k] = lit.is_some();
+            let l = lit.unwrap_or_default();
+            put(&mut out.ambient, k, light.ambient.mul_elem(get(&self.ambient, k)));
+            put(&mut out.diffuse, k, l.diffuse);
+            put(&mut out.to_light, k, l.to_light);
+            out.strength[k] = l.strength;
+            out.rv[k] = l.rv;
+        }
+    }
+}
+
+/// The light terms of many hits, as [`prepare_many`] writes them for the direct tracer's
+/// tiles: per hit its emission, per hit and light (hit by hit, one entry per light in order)
+/// the terms of a [`LightTerm`], and per light the shadow rays of the hits it lights (in hit
+/// order) with the entries they belong to.
+#[derive(Default)]
+pub struct Terms {
+    lights: usize,
+    emission: Vec<Vec3>,
+    ambient: Vec<Vec3>,
+    diffuse: Vec<Vec3>,
+    specular: Vec<Vec3>,
+    /// [`LIT`] and [`SPECULAR`].
+    flags: Vec<u8>,
+    shadow: Vec<(Vec<Ray>, Vec<u32>)>,
+}
+
+/// The light is in front of the surface (the term has a diffuse term and a shadow ray).
+const LIT: u8 = 1;
+/// The term has a specular term.
+const SPECULAR: u8 = 2;
+
+impl Terms {
+    /// Hits with terms.
+    pub fn hits(&self) -> usize {
+        self.emission.len()
+    }
+
+    /// Light `light`'s shadow rays, and for each the entry (`hit * lights + light`) it
+    /// belongs to.
+    pub fn shadow(&self, light: usize) -> (&[Ray], &[u32]) {
+        let (rays, entries) = &self.shadow[light];
+        (rays, entries)
+    }
+
+    /// Hit `hit`'s colour ([`finish`]), given which lights' shadow rays were blocked.
+    #[inline]
+    pub fn finish(&self, hit: usize, occluded: impl FnMut(usize) -> bool) -> Vec3 {
+        let first = hit * self.lights;
+        finish_with(
+            self.emission[hit],
+            self.lights,
+            |l| {
+                let (i, f) = (first + l, self.flags[first + l]);
+                let specular = (f & SPECULAR != 0).then(|| self.specular[i]);
+                (self.ambient[i], (f & LIT != 0).then(|| (self.diffuse[i], specular)))
+            },
+            occluded,
+        )
+    }
+
+    fn clear(&mut self, lights: usize) {
+        self.lights = lights;
+        for v in [&mut self.emission, &mut self.ambient, &mut self.diffuse, &mut self.specular] {
+            v.clear();
+        }
+        self.flags.clear();
+        self.shadow.resize_with(lights, Default::default);
+        for (rays, entries) in &mut self.shadow {
+            rays.clear();
+            entries.clear();
+        }
+    }
+}
+
+/// [`prepare_into`] of every hit of `hits` (`None`: a miss, skipped) on its ray of `rays`,
+/// in order, [`LANES`] at a time, into `terms` (cleared first). The same numbers bit for bit
+/// (the same functions compute them), the arithmetic as structures of arrays, which the
+/// compiler vectorises.
+pub fn prepare_many(scene: &Scene, rays: &[Ray], hits: &[Option<Hit>], offset_scale: f32, terms: &mut Terms) {
+    #[cfg(target_arch = "x86_64")]
+    if coray_accel::bvh::wide::avx2_level() {
+        // SAFETY: the processor has AVX2 (and the bit-manipulation set).
+        return unsafe { prepare_many_avx2(scene, rays, hits, offset_scale, terms) };
+    }
+    prepare_lanes(scene, rays, hits, offset_scale, terms)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
+unsafe fn prepare_many_avx2(
+    scene: &Scene,
+    rays: &[Ray],
+    hits: &[Option<Hit>],
+    offset_scale: f32,
+    terms: &mut Terms,
+) {
+    prepare_lanes(scene, rays, hits, offset_scale, terms)
+}
+
+#[inline(always)]
+fn prepare_lanes(scene: &Scene, rays: &[Ray], hits: &[Option<Hit>], offset_scale: f32, terms: &mut Terms) {
+    let floor = offset_floor(scene);
+    let nl = scene.lights.len();
+    terms.clear(nl);
+    let mut lanes = HitLanes::default();
+    let mut out = LightLanes::default();
+    // Each lane's material.
+    let mut material = [0u32; LANES];
+    let mut pending = rays.iter().zip(hits).filter_map(|(r, h)| h.as_ref().map(|h| (r, h))).peekable();
+    while pending.peek().is_some() {
+        // Gather: what each hit reads from the scene.
+        let mut len = 0;
+        for (r, h) in pending.by_ref().take(LANES) {
+            let k = len;
+            let inst = &scene.instances[h.instance as usize];
+            let (ng, n) = object_normals(scene, h);
+            let (ambient, diffuse) = base_colours(scene, h);
+            put(&mut lanes.dir, k, r.dir);
+            put(&mut lanes.origin, k, r.origin);
+            lanes.t[k] = h.t;
+            put(&mut lanes.ng, k, ng);
+            put(&mut lanes.n, k, n);
+            let rows = &inst.object_from_world.rows;
+            for i in 0..9 {
+                lanes.m[i][k] = rows[i / 3][i % 3];
+            }
+            put(&mut lanes.ambient, k, ambient);
+            put(&mut lanes.diffuse, k, diffuse);
+            material[k] = inst.material;
+            len += 1;
+        }
+        lanes.frames(floor, offset_scale);
+        let base = terms.hits();
+        for &m in &material[..len] {
+            terms.emission.push(scene.materials[m as usize].emission);
+        }
+        let blank = Vec3::ZERO;
+        for v in [&mut terms.ambient, &mut terms.diffuse, &mut terms.specular] {
+            v.resize((base + len) * nl, blank);
+        }
+        terms.flags.resize((base + len) * nl, 0);
+        for (l, light) in scene.lights.iter().enumerate() {
+            match light.kind {
+                LightKind::Environment => {
+                    for k in 0..len {
+                        let ambient = light.ambient.mul_elem(get(&lanes.ambient, k));
+                        terms.ambient[(base + k) * nl + l] =
+                            environment(light, ambient, get(&lanes.diffuse, k));
+                    }
+                    continue;
+                }
+                // `to_light`'s way to a point light, written out so that the loop vectorises.
+                LightKind::Point { position } => lanes.light(light, &mut out, |o| Some((position - o, 1.0))),
+                _ => lanes.light(light, &mut out, |o| to_light(scene, light, o)),
+            }
+            for (k, &m) in material[..len].iter().enumerate() {
+                let i = (base + k) * nl + l;
+                terms.ambient[i] = get(&out.ambient, k);
+                if !out.lit[k] {
+                    continue;
+                }
+                let lit = Lit {
+                    diffuse: get(&out.diffuse, k),
+                    to_light: get(&out.to_light, k),
+                    strength: out.strength[k],
+                    rv: out.rv[k],
+                };
+                let spec = specular(light, &scene.materials[m as usize], &lit);
+                terms.diffuse[i] = lit.diffuse;
+                terms.flags[i] = LIT | if spec.is_some() { SPECULAR } else { 0 };
+                terms.specular[i] = spec.unwrap_or(blank);
+                let (rays, entries) = &mut terms.shadow[l];
+                rays.push(shadow_ray(get(&lanes.f_origin, k), lit.to_light));
+                entries.push(i as u32);
+            }
+        }
+    }
 }

@@ -408,3 +408,91 @@ fn spot_directional_and_environment_lights_match_the_formula() {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert!(bits(&img.data) == bits(&out.image.data), "the deferred image differs");
 }
+
+/// The direct tracer's tiles shade many hits at once (`shade::prepare_many`, structures of
+/// arrays) and the deferred tracer one at a time (`shade::prepare`): the same colours for
+/// every pattern of blocked shadow rays and the same shadow rays, bit for bit, on the dragons
+/// scene's hits (its BVHs' blocks and shading tables) under lights of every kind, misses
+/// interleaved, in batches that end part way.
+#[test]
+fn hits_shaded_at_once_equal_hits_shaded_one_by_one() {
+    use coray_formats::scene::LightKind;
+    use coray_render::shade::{prepare, prepare_many, Terms};
+    let dir = tempfile::tempdir().unwrap();
+    let (mut scene, cam) = coray_testkit::generated::load("dragons", dir.path(), 0.25, (64, 48, 1));
+    let c = scene.bounds.center();
+    let e = scene.bounds.extent();
+    scene.lights.extend([
+        LightDef {
+            kind: LightKind::Spot {
+                position: c + Vec3::new(0.0, e.y, 0.0),
+                direction: Vec3::new(0.1, -1.0, 0.2),
+                inner_degrees: 20.0,
+                outer_degrees: 35.0,
+            },
+            ambient: Vec3::splat(0.02),
+            diffuse: Vec3::new(0.6, 0.5, 0.4),
+            specular: Vec3::splat(0.3),
+        },
+        LightDef {
+            kind: LightKind::Directional { direction: Vec3::new(-1.0, -0.5, -1.0) },
+            ambient: Vec3::splat(0.01),
+            diffuse: Vec3::new(0.2, 0.3, 0.2),
+            specular: Vec3::splat(0.1),
+        },
+        LightDef {
+            kind: LightKind::Environment,
+            ambient: Vec3::splat(0.03),
+            diffuse: Vec3::new(0.1, 0.15, 0.2),
+            specular: Vec3::ZERO,
+        },
+    ]);
+    let nl = scene.lights.len();
+    assert!(scene.lights.iter().any(|l| matches!(l.kind, LightKind::Point { .. })));
+    let mut ctx = coray_accel::TraceCtx::new(&scene);
+    let mut rng = coray_testkit::Rng::xorshift(7);
+    let rays: Vec<_> = (0..6000)
+        .map(|_| {
+            let (x, y) = (rng.below(cam.width as usize) as u32, rng.below(cam.height as usize) as u32);
+            cam.ray(x, y, 0, 0)
+        })
+        .collect();
+    let hits: Vec<_> = rays.iter().map(|r| scene.intersect(r, &mut ctx)).collect();
+    let (found, missed) = (hits.iter().flatten().count(), hits.iter().filter(|h| h.is_none()).count());
+    assert!(found > 1200 && missed > 100, "{found} hits, {missed} misses");
+    let mut terms = Terms::default();
+    // Lengths that are not a multiple of the lanes, from a reused buffer.
+    for range in [0..1usize, 0..rays.len(), 17..1200, 5..6] {
+        prepare_many(&scene, &rays[range.clone()], &hits[range.clone()], 1.0, &mut terms);
+        let mut shadow = vec![Vec::new(); nl];
+        let mut k = 0;
+        for (r, h) in rays[range.clone()].iter().zip(&hits[range.clone()]) {
+            let Some(h) = h else { continue };
+            let sp = prepare(&scene, r, h, 1.0);
+            for pattern in [0u32, !0, 0b0101, 0b1010, rng.next_u32()] {
+                let a = sp.finish(|l| pattern >> l & 1 != 0);
+                let b = terms.finish(k, |l| pattern >> l & 1 != 0);
+                assert_eq!(
+                    a.to_array().map(f32::to_bits),
+                    b.to_array().map(f32::to_bits),
+                    "hit {k}, pattern {pattern:b}"
+                );
+            }
+            for (l, t) in sp.lights.iter().enumerate() {
+                if let Some((_, _, ray)) = t.lit {
+                    shadow[l].push(((k * nl + l) as u32, ray));
+                }
+            }
+            k += 1;
+        }
+        assert_eq!(k, terms.hits());
+        let mut lit = 0;
+        for (l, want) in shadow.iter().enumerate() {
+            let (rays, entries) = terms.shadow(l);
+            let got: Vec<_> = entries.iter().copied().zip(rays.iter().copied()).collect();
+            assert!(got == *want, "light {l}'s shadow rays differ");
+            lit += want.len();
+        }
+        assert!(k < 100 || lit > k, "{lit} lit terms of {k} hits");
+    }
+}
