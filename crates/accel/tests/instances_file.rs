@@ -127,23 +127,23 @@ fn damage_and_staleness_are_refused_with_the_place_at_fault() {
         (0..nodes)
             .flat_map(|i| (0..8).map(move |k| (i, k)))
             .find(|&(i, k)| {
-                let c = le(&good, IBVH_HEADER_BYTES + 224 * i + 192 + 4 * k);
+                let c = le(&good, IBVH_HEADER_BYTES + 96 * i + 64 + 4 * k);
                 c != u32::MAX && (c >> 31 == 1) == want_leaf
             })
             .unwrap()
     };
     let (leaf_node, leaf_k) = slot(true);
     let (inner_node, inner_k) = slot(false);
-    // Row r (min x, max x, min y, ...) of slot k of node i.
-    let at = |i: usize, r: usize, k: usize| IBVH_HEADER_BYTES + 224 * i + 32 * r + 4 * k;
+    // The grid line of row r (min x, max x, min y, ...) of slot k of node i.
+    let at = |i: usize, r: usize, k: usize| IBVH_HEADER_BYTES + 96 * i + 16 + 8 * r + k;
     let cases: Vec<(&str, Vec<u8>, &str)> = vec![
         ("empty", vec![], "byte 0"),
         ("foreign", vec![b'x'; 300], "magic"),
         ("truncated", good[..good.len() - 8].to_vec(), "truncated"),
-        ("longer", [&good[..], &[0u8; 224]].concat(), "truncated or foreign"),
+        ("longer", [&good[..], &[0u8; 96]].concat(), "truncated or foreign"),
         ("payload bit", edited(&|b| b[300] ^= 4), "payload checksum"),
         ("header bit", edited(&|b| b[17] ^= 1), "header checksum"),
-        ("version", resealed(&|b| b[8] = 2), "version 2"),
+        ("version", resealed(&|b| b[8] = 1), "version 1"),
         ("node size", resealed(&|b| b[12] = 128), "bytes per node"),
         ("count", resealed(&|b| b[24] ^= 1), "instances"),
         ("stale boxes", resealed(&|b| b[32] ^= 1), "stale"),
@@ -154,26 +154,30 @@ fn damage_and_staleness_are_refused_with_the_place_at_fault() {
             "leaf box",
             resealed(&|b| {
                 let o = at(leaf_node, 1, leaf_k);
-                let x = f32::from_le_bytes(b[o..o + 4].try_into().unwrap()) - 0.01;
-                b[o..o + 4].copy_from_slice(&x.to_le_bytes());
+                b[o] = b[o].wrapping_sub(1);
             }),
-            "is not its box",
+            "is not the node its children's boxes give",
         ),
         (
             "inner box",
             resealed(&|b| {
                 let o = at(inner_node, 1, inner_k);
-                let x = f32::from_le_bytes(b[o..o + 4].try_into().unwrap()) - 1.0;
-                b[o..o + 4].copy_from_slice(&x.to_le_bytes());
+                b[o] = b[o].wrapping_add(1);
             }),
-            "does not hold",
+            "is not the node its children's boxes give",
         ),
+        (
+            "grid",
+            resealed(&|b| b[IBVH_HEADER_BYTES + 96 * inner_node + 13] ^= 1),
+            "is not the node its children's boxes give",
+        ),
+        ("exponent", resealed(&|b| b[IBVH_HEADER_BYTES + 96 * inner_node + 12] = 0x80), "exponent"),
         (
             "leaf twice",
             resealed(&|b| {
-                let o = IBVH_HEADER_BYTES + 224 * leaf_node + 192 + 4 * leaf_k;
+                let o = IBVH_HEADER_BYTES + 96 * leaf_node + 64 + 4 * leaf_k;
                 let other = (0..8)
-                    .map(|k| IBVH_HEADER_BYTES + 224 * leaf_node + 192 + 4 * k)
+                    .map(|k| IBVH_HEADER_BYTES + 96 * leaf_node + 64 + 4 * k)
                     .find(|&p| p != o && le(b, p) >> 31 == 1 && le(b, p) != u32::MAX)
                     .unwrap();
                 let v = le(b, o);
@@ -232,8 +236,8 @@ fn resealed_random_damage_never_panics() {
             flips.push((
                 at,
                 bit,
-                (at.saturating_sub(IBVH_HEADER_BYTES)) / 224,
-                (at.saturating_sub(IBVH_HEADER_BYTES)) % 224,
+                (at.saturating_sub(IBVH_HEADER_BYTES)) / 96,
+                (at.saturating_sub(IBVH_HEADER_BYTES)) % 96,
             ));
         }
         reseal(&mut b);

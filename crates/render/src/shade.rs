@@ -494,7 +494,7 @@ impl Terms {
 }
 
 /// [`prepare_into`] of every hit of `hits` (`None`: a miss, skipped) on its ray of `rays`,
-/// in order, [`LANES`] at a time, into `terms` (cleared first). The same numbers bit for bit
+/// in order, sixteen at a time, into `terms` (cleared first). The same numbers bit for bit
 /// (the same functions compute them), the arithmetic as structures of arrays, which the
 /// compiler vectorises.
 pub fn prepare_many(scene: &Scene, rays: &[Ray], hits: &[Option<Hit>], offset_scale: f32, terms: &mut Terms) {

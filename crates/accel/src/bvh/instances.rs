@@ -2,13 +2,16 @@
 //! instances pays for the instances a ray meets, not for empty scene voxels.
 
 use super::build::{BuildParams, Bvh};
-use super::wide::{cull_limit, walk, BoxRay, WideBvh, WideNode};
+use super::quant::{QNode8, QuantBvh};
+use super::wide::{cull_limit, prefetch_bytes, walk_nodes, BoxRay, WideBvh};
 use coray_geom::{Aabb, Ray};
 
-/// The tree over the instances (one per leaf).
+/// The tree over the instances (one per leaf), its nodes quantised ([`super::quant`]: 96
+/// bytes a node where a [`super::wide::WideNode`] takes 224; the island at scale 1 holds 2.4
+/// million).
 #[derive(Clone, Debug)]
 pub struct InstanceBvh {
-    pub tree: WideBvh<8>,
+    pub tree: QuantBvh,
     /// The binary tree the wide one was collapsed from, which the resumable walk
     /// ([`crate::walk`]) steps through: dropped after the build (it is as large as the wide tree
     /// size) and built again, the same tree, the first time a walk asks for it.
@@ -28,11 +31,11 @@ impl InstanceBvh {
             debug_assert_eq!(count, 1);
             binary.order[first as usize]
         });
-        InstanceBvh::from_tree(tree)
+        InstanceBvh::from_tree(QuantBvh::quantise(&tree))
     }
 
-    /// The instance BVH of a wide tree (built, or mapped from a stored file).
-    pub(crate) fn from_tree(tree: WideBvh<8>) -> InstanceBvh {
+    /// The instance BVH of a tree (built, or mapped from a stored file).
+    pub(crate) fn from_tree(tree: QuantBvh) -> InstanceBvh {
         #[cfg(target_arch = "x86_64")]
         let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
@@ -51,9 +54,9 @@ impl InstanceBvh {
         self.binary.get_or_init(|| Bvh::build_with(n, world_bounds, BuildParams::INSTANCES))
     }
 
-    /// Bytes of the wide tree (held, or mapped where [`InstanceBvh::is_stored`]).
+    /// Bytes of the tree (held, or mapped where [`InstanceBvh::is_stored`]).
     pub fn bytes(&self) -> usize {
-        std::mem::size_of_val(&self.tree.nodes[..])
+        self.tree.bytes()
     }
 
     /// Bytes held for the binary tree, where a walk has built it.
@@ -82,27 +85,35 @@ impl InstanceBvh {
             return unsafe { self.walk_avx2(ray, tmax, visit) };
         }
         let br = BoxRay::new(ray);
-        walk_with(&self.tree, tmax, |node, t, tn| br.test(node, t, tn), visit)
+        walk_with(&self.tree, tmax, |node, t, tn| br.test(&node.decode(), t, tn), visit)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
     unsafe fn walk_avx2(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, f32, &mut f32) -> bool) {
         let br = BoxRay::new(ray);
-        walk_with(&self.tree, tmax, |node, t, tn| super::wide::box8_avx2!(&br, node, t, tn), visit)
+        walk_with(&self.tree, tmax, |node, t, tn| super::quant::qbox8_avx2!(&br, node, t, tn), visit)
     }
 }
 
-/// [`walk`] with the instance visitor: the cull limit follows the `tmax` it lowers.
+/// [`walk_nodes`] with the instance visitor: the cull limit follows the `tmax` it lowers.
 #[inline(always)]
 fn walk_with(
-    tree: &WideBvh<8>,
+    tree: &QuantBvh,
     mut tmax: f32,
-    boxes: impl FnMut(&WideNode<8>, f32, &mut [f32; 8]) -> u32,
+    boxes: impl FnMut(&QNode8, f32, &mut [f32; 8]) -> u32,
     mut visit: impl FnMut(u32, f32, &mut f32) -> bool,
 ) {
-    walk(
-        tree,
+    let nodes: &[QNode8] = &tree.nodes;
+    walk_nodes(
+        nodes.len(),
+        tree.root_leaf,
+        |i| &nodes[i as usize],
+        |i| {
+            if let Some(n) = nodes.get(i as usize) {
+                prefetch_bytes(n as *const QNode8 as *const u8, size_of::<QNode8>());
+            }
+        },
         false,
         cull_limit(tmax),
         boxes,

@@ -1,5 +1,5 @@
-//! The stored instance BVH (`.ibvh`, version 1): a scene's [`InstanceBvh`] nodes as they lie in
-//! memory, beside the scene file (`island.scene` -> `island.ibvh`), so that loading a scene of
+//! The stored instance BVH (`.ibvh`, version 2): a scene's [`InstanceBvh`] nodes (quantised,
+//! [`QNode8`]) as they lie in memory, beside the scene file (`island.scene` -> `island.ibvh`), so that loading a scene of
 //! millions of instances maps the tree instead of building it (the island's 11 M: a load of 19
 //! to 22 s became 4.5 to 6.6 s, see docs/benchmarks.md). `coray bvh SCENE` and `coray gen island` write it; a scene uses it
 //! when it matches its instances' boxes and rebuilds (with a warning) when it does not. All
@@ -8,22 +8,23 @@
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `CORAYIBV` |
-//! | 8 | 4 | version, `1` |
-//! | 12 | 4 | bytes per node, 224 (8-wide) |
+//! | 8 | 4 | version, `2` (version 1 held 224-byte nodes of `f32` boxes) |
+//! | 12 | 4 | bytes per node, 96 (8-wide, quantised) |
 //! | 16 | 4 | node count `N` |
 //! | 20 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
 //! | 24 | 8 | the scene's instance count |
 //! | 32 | 4 | CRC-32 of the instances' world boxes (min x, y, z, max x, y, z as `f32`, in order) |
 //! | 36 | 4 | flags, zero |
-//! | 40 | 8 | file length, `128 + 224 N` |
+//! | 40 | 8 | file length, `128 + 96 N` |
 //! | 48 | 4 | CRC-32 of bytes 128 to the end |
 //! | 52 | 4 | CRC-32 of header bytes 0..52 and 56..128 |
 //! | 56 | 72 | reserved, zero |
 
-use super::build::{contains, usable};
+use super::build::usable;
 use super::instances::InstanceBvh;
+use super::quant::{QNode8, QuantBvh, QNODE_BYTES};
 use super::store::Store;
-use super::wide::{WideBvh, WideNode, EMPTY, LEAF_BIT};
+use super::wide::{WideNode, EMPTY, LEAF_BIT};
 use coray_formats::atomic::AtomicFile;
 use coray_formats::binary::{self, Header};
 use coray_formats::{Error, Result};
@@ -32,11 +33,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 pub const IBVH_MAGIC: &[u8; 8] = b"CORAYIBV";
-pub const IBVH_VERSION: u32 = 1;
+pub const IBVH_VERSION: u32 = 2;
 pub const IBVH_HEADER_BYTES: usize = 128;
-const NODE_BYTES: usize = 224;
-
-const _: () = assert!(size_of::<WideNode<8>>() == NODE_BYTES);
+const NODE_BYTES: usize = QNODE_BYTES;
 
 /// Where a scene's stored instance BVH lies: beside it, its extension `.ibvh`.
 pub fn ibvh_path(scene: &Path) -> PathBuf {
@@ -88,7 +87,10 @@ impl InstanceBvh {
             for part in nodes.chunks(1 << 12) {
                 chunk.clear();
                 for n in part {
-                    n.b.iter().flatten().for_each(|x| chunk.extend_from_slice(&x.to_le_bytes()));
+                    n.origin.iter().for_each(|x| chunk.extend_from_slice(&x.to_le_bytes()));
+                    chunk.extend(n.exp.map(|e| e as u8));
+                    chunk.push(n.pad);
+                    n.q.iter().for_each(|r| chunk.extend_from_slice(r));
                     n.child.iter().for_each(|c| chunk.extend_from_slice(&c.to_le_bytes()));
                 }
                 f(&chunk)?;
@@ -120,10 +122,11 @@ impl InstanceBvh {
     }
 
     /// Maps a stored tree and checks it against the scene's `n` instance boxes: header, sizes,
-    /// checksums, that it was built over these very boxes, the tree's invariants, and that its
-    /// leaves name every instance with a usable box once, each under its box to the bit (so
-    /// it answers every ray as the tree built here would). Any mismatch is an error naming the
-    /// file and the byte or invariant at fault; the caller then builds the tree.
+    /// checksums, that it was built over these very boxes, the tree's invariants, that its
+    /// leaves name every instance with a usable box once, and that every node is the one its
+    /// children's exact boxes give ([`InstanceBvh::check`]; so a tree `coray bvh` wrote is the
+    /// tree a build here makes, and answers every ray as it would). Any mismatch is an error
+    /// naming the file and the byte or invariant at fault; the caller then builds the tree.
     pub fn load(path: &Path, n: usize, world_bounds: impl Fn(usize) -> Aabb + Sync) -> Result<InstanceBvh> {
         if cfg!(target_endian = "big") {
             return Err(Error::in_file(path, "stored BVHs are little-endian; this machine is big-endian"));
@@ -191,7 +194,7 @@ impl InstanceBvh {
         }
         let nodes = Store::mapped(map.clone(), IBVH_HEADER_BYTES, count)
             .ok_or_else(|| Error::in_file(path, "the mapped file is not aligned for its nodes"))?;
-        let bvh = InstanceBvh::from_tree(WideBvh { nodes, root_leaf: root });
+        let bvh = InstanceBvh::from_tree(QuantBvh { nodes, root_leaf: root });
         bvh.check(n, &world_bounds)
             .map_err(|e| Error::in_file(path, format!("the stored tree does not fit the scene: {e}")))?;
         // The checks read every page: out of this process's resident set again (they stay in
@@ -203,21 +206,22 @@ impl InstanceBvh {
         Ok(bvh)
     }
 
-    /// The tree's invariants ([`WideBvh::validate`]), and that its leaves name each instance
-    /// whose box is usable exactly once, in a slot whose box is that instance's box to the bit.
+    /// The tree's invariants ([`QuantBvh::validate`]), that its leaves name each instance whose
+    /// box is usable exactly once, and that every node is the one a build gives: the node
+    /// [`QNode8::quantise`] makes of its children's exact boxes (an instance's box, or the
+    /// union of those below a child node), so its grid and every child's lines to the bit.
     pub fn check(
         &self,
         n: usize,
         world_bounds: impl Fn(usize) -> Aabb + Sync,
     ) -> std::result::Result<(), String> {
         use rayon::prelude::*;
-        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
         let t = &self.tree;
         t.validate()?;
-        // The nodes are checked in parallel (tens of millions of instances: their boxes are
-        // read in the tree's order, scattered), each instance marked once.
         let seen: Vec<AtomicBool> = (0..n).map(|_| AtomicBool::new(false)).collect();
-        let name = |ii: u32, slot: Option<Aabb>| -> std::result::Result<(), String> {
+        let named = AtomicUsize::new(0);
+        let name = |ii: u32| -> std::result::Result<Aabb, String> {
             let i = ii as usize;
             if i >= n || seen[i].swap(true, Ordering::Relaxed) {
                 return Err(format!("a leaf names instance {ii}: beyond the {n} instances, or twice"));
@@ -226,59 +230,65 @@ impl InstanceBvh {
             if !usable(&b) {
                 return Err(format!("a leaf names instance {ii}, whose box is empty or not finite"));
             }
-            if let Some(s) = slot {
-                let bits = |a: &Aabb| [a.min, a.max].map(|v| v.to_array().map(f32::to_bits));
-                if bits(&s) != bits(&b) {
-                    return Err(format!("instance {ii}'s leaf box {s:?} is not its box {b:?}"));
-                }
-            }
-            Ok(())
+            named.fetch_add(1, Ordering::Relaxed);
+            Ok(b)
         };
-        // Instances named by the node (or the root leaf).
-        let node = |i: usize| -> std::result::Result<usize, String> {
-            let node = &t.nodes[i];
-            let mut named = 0;
-            for k in 0..8 {
-                let c = node.child[k];
-                if c == EMPTY {
-                    continue;
-                }
-                let slot = node.child_bounds(k);
-                if c & LEAF_BIT != 0 {
-                    name(c & !LEAF_BIT, Some(slot))?;
-                    named += 1;
-                } else {
-                    // `validate` checked that `c` is a node.
-                    let child = &t.nodes[c as usize];
-                    if let Some(j) =
-                        (0..8).find(|&j| child.child[j] != EMPTY && !contains(&slot, &child.child_bounds(j)))
-                    {
-                        return Err(format!(
-                            "wide node {i} slot {k}'s box does not hold node {c}'s child {j}"
-                        ));
-                    }
-                }
-            }
-            Ok(named)
-        };
-        let named = if t.nodes.is_empty() {
+        if t.nodes.is_empty() {
             if t.root_leaf != EMPTY {
-                name(t.root_leaf & !LEAF_BIT, None)?;
-                1
-            } else {
-                0
+                name(t.root_leaf & !LEAF_BIT)?;
             }
         } else {
-            (0..t.nodes.len())
-                .into_par_iter()
-                .with_min_len(1 << 12)
-                .map(node)
-                .try_reduce(|| 0, |a, b| Ok(a + b))?
-        };
+            check_node(t, 0, 0, &name)?;
+        }
+        let named = named.into_inner();
         let want = (0..n).into_par_iter().filter(|&i| usable(&world_bounds(i))).count();
         if named != want {
             return Err(format!("its leaves name {named} instances; {want} have usable boxes"));
         }
         Ok(())
     }
+}
+
+/// Checks node `i` (at depth `depth`) and those below it against the boxes of the instances
+/// its leaves name (`name`, which also counts them): the node must be what
+/// [`QNode8::quantise`] makes of its children's exact boxes. Returns the union of those boxes.
+/// The tree is valid ([`QuantBvh::validate`]: every node reached once, depth bounded); its
+/// top levels are checked in parallel.
+fn check_node(
+    t: &QuantBvh,
+    i: usize,
+    depth: usize,
+    name: &(impl Fn(u32) -> std::result::Result<Aabb, String> + Sync),
+) -> std::result::Result<Aabb, String> {
+    use rayon::prelude::*;
+    let node = &t.nodes[i];
+    let slot = |k: usize| -> std::result::Result<Option<Aabb>, String> {
+        let c = node.child[k];
+        if c == EMPTY {
+            Ok(None)
+        } else if c & LEAF_BIT != 0 {
+            name(c & !LEAF_BIT).map(Some)
+        } else {
+            check_node(t, c as usize, depth + 1, name).map(Some)
+        }
+    };
+    let boxes: Vec<Option<Aabb>> = if depth < 6 {
+        (0..8).into_par_iter().map(slot).collect::<std::result::Result<_, _>>()?
+    } else {
+        (0..8).map(slot).collect::<std::result::Result<_, _>>()?
+    };
+    let mut exact = WideNode::<8> { child: node.child, ..WideNode::BLANK };
+    let mut union = Aabb::EMPTY;
+    for (k, b) in boxes.iter().enumerate() {
+        if let Some(b) = b {
+            for a in 0..3 {
+                (exact.b[2 * a][k], exact.b[2 * a + 1][k]) = (b.min[a], b.max[a]);
+            }
+            union = union.union(b);
+        }
+    }
+    if QNode8::quantise(&exact) != *node {
+        return Err(format!("quantised node {i} is not the node its children's boxes give"));
+    }
+    Ok(union)
 }

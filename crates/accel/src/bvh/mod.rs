@@ -17,6 +17,7 @@ mod lane;
 pub mod mesh;
 pub mod packet;
 pub mod packet16;
+pub mod quant;
 pub mod soa;
 pub mod store;
 pub mod treelets;

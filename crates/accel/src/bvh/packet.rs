@@ -175,11 +175,17 @@ unsafe fn child_test<L: PacketLane>(
     cull: L,
     active: u32,
 ) -> (L, u32) {
+    box_test(r, std::array::from_fn(|p| n.b[p][k]), cull, active)
+}
+
+/// [`child_test`] of the box with planes `b` (min x, max x, min y, ...).
+#[inline(always)]
+unsafe fn box_test<L: PacketLane>(r: &Rays<L>, b: [f32; 6], cull: L, active: u32) -> (L, u32) {
     let mut tnear = r.tmin;
     let mut tfar = L::splat(f32::INFINITY);
     for a in 0..3 {
-        let t0 = L::splat(n.b[2 * a][k]).sub(r.o[a]).mul(r.inv[a]);
-        let t1 = L::splat(n.b[2 * a + 1][k]).sub(r.o[a]).mul(r.inv[a]);
+        let t0 = L::splat(b[2 * a]).sub(r.o[a]).mul(r.inv[a]);
+        let t1 = L::splat(b[2 * a + 1]).sub(r.o[a]).mul(r.inv[a]);
         tnear = t0.min(t1).max(tnear);
         tfar = t0.max(t1).min(tfar);
     }
@@ -814,6 +820,21 @@ unsafe fn leaf_rays<L: PacketLane>(
     child_test(r, &nodes[(from >> 3) as usize], (from & 7) as usize, cull, active)
 }
 
+/// [`leaf_rays`] of an instance hanging in the instance BVH's quantised nodes.
+#[inline(always)]
+unsafe fn instance_rays<L: PacketLane>(
+    r: &Rays<L>,
+    nodes: &[super::quant::QNode8],
+    from: u32,
+    cull: L,
+    active: u32,
+) -> (L, u32) {
+    if from == ROOT {
+        return (L::splat(f32::NEG_INFINITY), active);
+    }
+    box_test(r, nodes[(from >> 3) as usize].slot(from as usize & 7), cull, active)
+}
+
 /// Closest hits for the rays `active` of the packet through one mesh's 8-wide BVH, in object
 /// space (occlusion takes `mesh_packet_any`); `near`: where each ray entered the instance's
 /// box. A leaf's triangles meet only the rays that enter its box, and where those are few,
@@ -1093,7 +1114,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             break;
         }
         if cur & LEAF_BIT == 0 {
-            let node = &tree.nodes[cur as usize];
+            let node = &super::quant::qdecode_avx2!(&tree.nodes[cur as usize]);
             let mask = L::node::<ANY>(&world, node, cull, limit, active, &mut dist);
             if mask != 0 {
                 (cur, from) = descend::<ANY>(node, cur, mask, &dist, &mut stack);
@@ -1101,7 +1122,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             }
         } else {
             // The rays that enter the instance's box, each by its own test.
-            let (near, entered) = leaf_rays(L::rays(&world), &tree.nodes, from, cull, active);
+            let (near, entered) = instance_rays(L::rays(&world), &tree.nodes, from, cull, active);
             if entered != 0 {
                 let ii = cur & !LEAF_BIT;
                 let inst = &scene.instances[ii as usize];

@@ -66,7 +66,8 @@ pub struct WideNode<const W: usize> {
 }
 
 impl<const W: usize> WideNode<W> {
-    const BLANK: WideNode<W> = WideNode {
+    /// A node with every slot unused.
+    pub const BLANK: WideNode<W> = WideNode {
         b: [
             [f32::INFINITY; W],
             [f32::NEG_INFINITY; W],
@@ -88,6 +89,19 @@ impl<const W: usize> WideNode<W> {
 
 // SAFETY: `repr(C)` of `f32` and `u32` arrays.
 unsafe impl<const W: usize> Plain for WideNode<W> {}
+
+/// What a walk reads of a node besides its boxes ([`walk_nodes`]): its children's references.
+pub trait Children {
+    /// Slot `k`'s reference ([`LEAF_BIT`] for a leaf, [`EMPTY`] for an unused slot).
+    fn child(&self, k: usize) -> u32;
+}
+
+impl<const W: usize> Children for WideNode<W> {
+    #[inline(always)]
+    fn child(&self, k: usize) -> u32 {
+        self.child[k]
+    }
+}
 
 /// A wide BVH: nodes (root first) and, through the leaf payloads, whatever the leaves hold.
 #[derive(Clone, Debug)]
@@ -185,64 +199,69 @@ impl<const W: usize> WideBvh<W> {
     /// node reached twice or not at all, unused slots empty, depth bounded. Returns the leaf
     /// payloads in traversal order.
     pub fn validate(&self) -> Result<Vec<u32>, String> {
-        let mut leaves = Vec::new();
-        if self.nodes.is_empty() {
-            if self.root_leaf != EMPTY && self.root_leaf & LEAF_BIT == 0 {
-                return Err(format!(
-                    "the tree has no nodes but its root {:#x} is not a leaf",
-                    self.root_leaf
-                ));
-            }
-            if self.root_leaf != EMPTY {
-                leaves.push(self.root_leaf & !LEAF_BIT);
-            }
-            return Ok(leaves);
-        }
-        let mut reached = vec![false; self.nodes.len()];
-        reached[0] = true;
-        let mut stack = vec![(0usize, 0usize)];
-        while let Some((i, d)) = stack.pop() {
-            if d > MAX_DEPTH {
-                return Err(format!("wide node {i} lies deeper than {MAX_DEPTH}"));
-            }
-            let n = &self.nodes[i];
-            let mut used = 0;
-            for k in 0..W {
-                let c = n.child[k];
-                if c == EMPTY {
-                    // All six rows empty, as the builder leaves them: a NaN in one row of an
-                    // unused slot (a stored instance BVH with one flipped bit) lost hits.
-                    if (0..6).any(|r| n.b[r][k].to_bits() != WideNode::<W>::BLANK.b[r][k].to_bits()) {
-                        return Err(format!("wide node {i} slot {k} is unused but has a box"));
-                    }
-                    continue;
-                }
-                used += 1;
-                let cb = n.child_bounds(k);
-                if !(cb.min.is_finite() && cb.max.is_finite()) {
-                    return Err(format!("wide node {i} slot {k} has a non-finite box"));
-                }
-                if c & LEAF_BIT != 0 {
-                    leaves.push(c & !LEAF_BIT);
-                } else {
-                    let c = c as usize;
-                    if c <= i || c >= self.nodes.len() || std::mem::replace(&mut reached[c], true) {
-                        return Err(format!(
-                            "wide node {i} slot {k} refers to node {c}: out of order or twice"
-                        ));
-                    }
-                    stack.push((c, d + 1));
-                }
-            }
-            if used < 2 {
-                return Err(format!("wide node {i} has {used} children"));
-            }
-        }
-        if let Some(k) = reached.iter().position(|r| !r) {
-            return Err(format!("wide node {k} is not reached from the root"));
-        }
-        Ok(leaves)
+        validate_nodes(self.nodes.len(), self.root_leaf, |i| &self.nodes[i])
     }
+}
+
+/// [`WideBvh::validate`] of a tree of `len` nodes, `node(i)` each (a reference, or a node
+/// decoded from another layout), its root `root_leaf` where it has none.
+pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNode<W>>>(
+    len: usize,
+    root_leaf: u32,
+    node: impl Fn(usize) -> N,
+) -> Result<Vec<u32>, String> {
+    let mut leaves = Vec::new();
+    if len == 0 {
+        if root_leaf != EMPTY && root_leaf & LEAF_BIT == 0 {
+            return Err(format!("the tree has no nodes but its root {root_leaf:#x} is not a leaf"));
+        }
+        if root_leaf != EMPTY {
+            leaves.push(root_leaf & !LEAF_BIT);
+        }
+        return Ok(leaves);
+    }
+    let mut reached = vec![false; len];
+    reached[0] = true;
+    let mut stack = vec![(0usize, 0usize)];
+    while let Some((i, d)) = stack.pop() {
+        if d > MAX_DEPTH {
+            return Err(format!("wide node {i} lies deeper than {MAX_DEPTH}"));
+        }
+        let n = node(i);
+        let mut used = 0;
+        for k in 0..W {
+            let c = n.child[k];
+            if c == EMPTY {
+                // All six rows empty, as the builder leaves them: a NaN in one row of an
+                // unused slot (a stored instance BVH with one flipped bit) lost hits.
+                if (0..6).any(|r| n.b[r][k].to_bits() != WideNode::<W>::BLANK.b[r][k].to_bits()) {
+                    return Err(format!("wide node {i} slot {k} is unused but has a box"));
+                }
+                continue;
+            }
+            used += 1;
+            let cb = n.child_bounds(k);
+            if !(cb.min.is_finite() && cb.max.is_finite()) {
+                return Err(format!("wide node {i} slot {k} has a non-finite box"));
+            }
+            if c & LEAF_BIT != 0 {
+                leaves.push(c & !LEAF_BIT);
+            } else {
+                let c = c as usize;
+                if c <= i || c >= len || std::mem::replace(&mut reached[c], true) {
+                    return Err(format!("wide node {i} slot {k} refers to node {c}: out of order or twice"));
+                }
+                stack.push((c, d + 1));
+            }
+        }
+        if used < 2 {
+            return Err(format!("wide node {i} has {used} children"));
+        }
+    }
+    if let Some(k) = reached.iter().position(|r| !r) {
+        return Err(format!("wide node {k} is not reached from the root"));
+    }
+    Ok(leaves)
 }
 
 /// A ray prepared for box tests: reciprocal directions (zero components replaced by a tiny
@@ -400,14 +419,48 @@ impl<T: Copy> Default for Stack<T> {
 pub fn walk<const W: usize>(
     tree: &WideBvh<W>,
     any: bool,
+    cull: f32,
+    boxes: impl FnMut(&WideNode<W>, f32, &mut [f32; W]) -> u32,
+    leaf: impl FnMut(u32, f32, &mut f32) -> bool,
+    prefetch_leaf: impl Fn(u32),
+) {
+    let nodes: &[WideNode<W>] = &tree.nodes;
+    let prefetch_node = |c: u32| {
+        if let Some(n) = nodes.get(c as usize) {
+            prefetch_bytes(n as *const WideNode<W> as *const u8, size_of::<WideNode<W>>());
+        }
+    };
+    walk_nodes(
+        nodes.len(),
+        tree.root_leaf,
+        |i| &nodes[i as usize],
+        prefetch_node,
+        any,
+        cull,
+        boxes,
+        leaf,
+        prefetch_leaf,
+    )
+}
+
+/// [`walk`] of a tree of `len` nodes that `node(i)` gives (a reference, or a node decoded from
+/// another layout: the instance BVH's [`super::quant::QNode8`]), its root `root_leaf` where it
+/// has none; `prefetch_node(i)` may ask for node `i` ahead of its visit.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub fn walk_nodes<const W: usize, T: Children, N: std::ops::Deref<Target = T>>(
+    len: usize,
+    root_leaf: u32,
+    node: impl Fn(u32) -> N,
+    prefetch_node: impl Fn(u32),
+    any: bool,
     mut cull: f32,
-    mut boxes: impl FnMut(&WideNode<W>, f32, &mut [f32; W]) -> u32,
+    mut boxes: impl FnMut(&T, f32, &mut [f32; W]) -> u32,
     mut leaf: impl FnMut(u32, f32, &mut f32) -> bool,
     prefetch_leaf: impl Fn(u32),
 ) {
     let mut stack = Stack::new();
-    let nodes: &[WideNode<W>] = &tree.nodes;
-    let (mut cur, mut entry) = if nodes.is_empty() { (tree.root_leaf, f32::NEG_INFINITY) } else { (0, 0.0) };
+    let (mut cur, mut entry) = if len == 0 { (root_leaf, f32::NEG_INFINITY) } else { (0, 0.0) };
     let mut tn = [0f32; W];
     if cur == EMPTY {
         return;
@@ -417,14 +470,15 @@ pub fn walk<const W: usize>(
             if cur & LEAF_BIT != 0 {
                 break true;
             }
-            let node = &nodes[cur as usize];
+            let node = node(cur);
+            let node = &*node;
             let mask = boxes(node, cull, &mut tn);
             if mask == 0 {
                 break false;
             }
             if mask & (mask - 1) == 0 {
                 let k = mask.trailing_zeros() as usize;
-                cur = node.child[k];
+                cur = node.child(k);
                 if cur & LEAF_BIT != 0 {
                     entry = tn[k];
                     break true;
@@ -437,11 +491,11 @@ pub fn walk<const W: usize>(
                 while m != 0 {
                     let k = m.trailing_zeros() as usize;
                     m &= m - 1;
-                    let c = node.child[k];
+                    let c = node.child(k);
                     if c & LEAF_BIT != 0 {
                         prefetch_leaf(c & !LEAF_BIT);
-                    } else if let Some(n) = nodes.get(c as usize) {
-                        prefetch_bytes(n as *const WideNode<W> as *const u8, size_of::<WideNode<W>>());
+                    } else {
+                        prefetch_node(c);
                     }
                 }
                 (cur, entry) = if any {
@@ -510,17 +564,17 @@ pub fn counts(t: f32, entry: f32) -> bool {
 /// does not matter. `mask` has at least two bits set.
 #[inline(always)]
 pub fn push_unsorted<const W: usize>(
-    node: &WideNode<W>,
+    node: &impl Children,
     mut mask: u32,
     tn: &[f32; W],
     stack: &mut Stack,
 ) -> (u32, f32) {
     let k0 = mask.trailing_zeros() as usize;
-    let first = (node.child[k0], tn[k0]);
+    let first = (node.child(k0), tn[k0]);
     mask &= mask - 1;
     while mask != 0 {
         let k = mask.trailing_zeros() as usize;
-        stack.push((node.child[k], tn[k]));
+        stack.push((node.child(k), tn[k]));
         mask &= mask - 1;
     }
     first
@@ -530,7 +584,7 @@ pub fn push_unsorted<const W: usize>(
 /// nearest, which it returns with its entry distance. `mask` has at least two bits set.
 #[inline(always)]
 pub fn push_sorted<const W: usize>(
-    node: &WideNode<W>,
+    node: &impl Children,
     mut mask: u32,
     tn: &[f32; W],
     stack: &mut Stack,
@@ -540,7 +594,7 @@ pub fn push_sorted<const W: usize>(
         // Two children, the commonest case: one comparison, the order the sort below gives
         // (the nearer returned; on a tie the later slot).
         let (k0, k1) = (mask.trailing_zeros() as usize, rest.trailing_zeros() as usize);
-        let (a, b) = ((node.child[k0], tn[k0]), (node.child[k1], tn[k1]));
+        let (a, b) = ((node.child(k0), tn[k0]), (node.child(k1), tn[k1]));
         let (near, far) = if a.1 < b.1 { (a, b) } else { (b, a) };
         stack.push(far);
         return near;
@@ -550,7 +604,7 @@ pub fn push_sorted<const W: usize>(
     while mask != 0 {
         let k = mask.trailing_zeros() as usize;
         mask &= mask - 1;
-        let item = (node.child[k], tn[k]);
+        let item = (node.child(k), tn[k]);
         // Insertion sort, farthest first.
         let mut j = n;
         while j > 0 && items[j - 1].1 < item.1 {
@@ -564,4 +618,17 @@ pub fn push_sorted<const W: usize>(
         stack.push(it);
     }
     items[n - 1]
+}
+
+/// A node held by value where a walk takes nodes by reference ([`walk_nodes`]): one decoded
+/// from another layout.
+pub struct Owned<T>(pub T);
+
+impl<T> std::ops::Deref for Owned<T> {
+    type Target = T;
+
+    #[inline(always)]
+    fn deref(&self) -> &T {
+        &self.0
+    }
 }

@@ -1,0 +1,308 @@
+//! Quantised 8-wide nodes, for the instance BVH (a scene of tens of millions of instances
+//! holds more of them than of anything else per instance): 96 bytes where a [`WideNode`] takes
+//! 224. A node keeps a grid per axis, its origin the least coordinate of its children's boxes
+//! and its step a power of two (`2^exp`, the least that spans them in 255 steps), and each
+//! child's box as grid lines: the greatest at or below the box's minimum and the least at or
+//! above its maximum. A plane is `origin + q * 2^exp` (the product exact, the sum rounded once),
+//! so the boxes grow outwards by less than a step and a traversal decodes the node
+//! ([`QNode8::decode`], or the AVX2 `qdecode_avx2!`) into the [`WideNode`] its box tests read.
+//!
+//! Everything about a node follows from its children's exact boxes (for the instance BVH, the
+//! union of the instance boxes below each), so a tree loaded from a file is checked to be
+//! exactly the tree a build over the same boxes gives (`InstanceBvh::check`).
+
+use super::store::{Plain, Store};
+use super::wide::{validate_nodes, Children, Owned, WideBvh, WideNode, EMPTY};
+
+/// Bytes of a [`QNode8`].
+pub const QNODE_BYTES: usize = 96;
+
+/// An 8-wide node with quantised child boxes. `q[2a][k]..q[2a + 1][k]` are child `k`'s grid
+/// lines on axis `a`; an unused slot (`child[k] == EMPTY`) has zero lines and decodes to the
+/// empty box. `pad` is zero.
+#[repr(C, align(32))]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QNode8 {
+    pub origin: [f32; 3],
+    pub exp: [i8; 3],
+    pub pad: u8,
+    pub q: [[u8; 8]; 6],
+    pub child: [u32; 8],
+}
+
+// SAFETY: `repr(C)` of `f32`, `i8`, `u8` and `u32` arrays, with no padding (96 bytes).
+unsafe impl Plain for QNode8 {}
+const _: () = assert!(size_of::<QNode8>() == QNODE_BYTES);
+
+/// The exponents a grid may have: its step `2^exp` is a normal `f32` (at 127, 255 steps
+/// overflow to infinity, which still bounds any box from above).
+pub const EXP_RANGE: std::ops::RangeInclusive<i32> = -126..=127;
+
+/// The step `2^exp` (`exp` in [`EXP_RANGE`]).
+#[inline(always)]
+pub fn step(exp: i8) -> f32 {
+    f32::from_bits(((exp as i32 + 127) as u32) << 23)
+}
+
+/// Grid line `q` of an axis: `origin + q * step`, as every decoder computes it.
+#[inline(always)]
+pub fn plane(origin: f32, step: f32, q: u8) -> f32 {
+    origin + q as f32 * step
+}
+
+/// The least exponent whose grid from `lo` reaches `hi` in 255 steps.
+fn axis_exp(lo: f32, hi: f32) -> i8 {
+    let covers = |e: i32| plane(lo, step(e as i8), 255) >= hi;
+    if !(hi > lo) {
+        return *EXP_RANGE.start() as i8;
+    }
+    // An estimate (a saturating cast: an infinite span gives the largest), then the least.
+    let mut e = (((hi - lo) / 255.0).log2().floor() as i32).clamp(*EXP_RANGE.start(), *EXP_RANGE.end());
+    while e > *EXP_RANGE.start() && covers(e - 1) {
+        e -= 1;
+    }
+    while e < *EXP_RANGE.end() && !covers(e) {
+        e += 1;
+    }
+    e as i8
+}
+
+/// The grid lines of `lo..hi` on an axis with `origin` at or below `lo` and 255 steps reaching
+/// `hi`: the greatest line at or below `lo` and the least at or above `hi`.
+fn lines(origin: f32, step: f32, lo: f32, hi: f32) -> (u8, u8) {
+    let at = |q: i32| plane(origin, step, q as u8);
+    // Estimates (saturating casts), then the exact lines: a plane grows with `q`.
+    let mut a = (((lo - origin) / step) as i32).clamp(0, 255);
+    while a > 0 && at(a) > lo {
+        a -= 1;
+    }
+    while a < 255 && at(a + 1) <= lo {
+        a += 1;
+    }
+    let mut b = (((hi - origin) / step).ceil() as i32).clamp(a, 255);
+    while b > a && at(b - 1) >= hi {
+        b -= 1;
+    }
+    while b < 255 && at(b) < hi {
+        b += 1;
+    }
+    (a as u8, b as u8)
+}
+
+impl QNode8 {
+    /// The node whose children's exact boxes and references are `n`'s.
+    pub fn quantise(n: &WideNode<8>) -> QNode8 {
+        let used = |k: usize| n.child[k] != EMPTY;
+        let mut q = QNode8 { origin: [0.0; 3], exp: [0; 3], pad: 0, q: [[0; 8]; 6], child: n.child };
+        for a in 0..3 {
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for k in (0..8).filter(|&k| used(k)) {
+                (lo, hi) = (lo.min(n.b[2 * a][k]), hi.max(n.b[2 * a + 1][k]));
+            }
+            let lo = if lo.is_finite() { lo } else { 0.0 };
+            q.origin[a] = lo;
+            q.exp[a] = axis_exp(lo, hi);
+            let s = step(q.exp[a]);
+            for k in (0..8).filter(|&k| used(k)) {
+                (q.q[2 * a][k], q.q[2 * a + 1][k]) = lines(lo, s, n.b[2 * a][k], n.b[2 * a + 1][k]);
+            }
+        }
+        q
+    }
+
+    /// Slot `k`'s box as planes (min x, max x, min y, ...), as [`QNode8::decode`] gives them.
+    #[inline(always)]
+    pub fn slot(&self, k: usize) -> [f32; 6] {
+        if self.child[k] == EMPTY {
+            return std::array::from_fn(|r| if r % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY });
+        }
+        std::array::from_fn(|r| plane(self.origin[r / 2], step(self.exp[r / 2]), self.q[r][k]))
+    }
+
+    /// The node's boxes as planes (unused slots empty), portably; the AVX2 decoder
+    /// (`qdecode_avx2!`) gives the same bits.
+    #[inline]
+    pub fn decode(&self) -> WideNode<8> {
+        let mut n = WideNode::<8> { b: [[0.0; 8]; 6], child: self.child };
+        for r in 0..6 {
+            let (o, s) = (self.origin[r / 2], step(self.exp[r / 2]));
+            let blank = if r % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY };
+            for k in 0..8 {
+                n.b[r][k] = if self.child[k] == EMPTY { blank } else { plane(o, s, self.q[r][k]) };
+            }
+        }
+        n
+    }
+}
+
+impl Children for QNode8 {
+    #[inline(always)]
+    fn child(&self, k: usize) -> u32 {
+        self.child[k]
+    }
+}
+
+/// The single-ray box test (`wide::box8_avx2!`) of a quantised node, its planes decoded in
+/// registers as [`QNode8::decode`] decodes them (so the same distances and mask), unused
+/// slots left out of the mask. Expanded in place (inside a function compiled with AVX2).
+#[cfg(target_arch = "x86_64")]
+macro_rules! qbox8_avx2 {
+    ($br:expr, $n:expr, $tmax:expr, $tn:expr) => {{
+        use std::arch::x86_64::*;
+        let br: &$crate::bvh::wide::BoxRay = $br;
+        let n: &$crate::bvh::quant::QNode8 = $n;
+        let tn: &mut [f32; 8] = $tn;
+        let row = |r: usize| {
+            let a = r / 2;
+            let q =
+                _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(n.q[r].as_ptr() as *const __m128i)));
+            _mm256_add_ps(
+                _mm256_set1_ps(n.origin[a]),
+                _mm256_mul_ps(q, _mm256_set1_ps($crate::bvh::quant::step(n.exp[a]))),
+            )
+        };
+        let t = |a: usize, plane: usize| {
+            _mm256_mul_ps(_mm256_sub_ps(row(plane), _mm256_set1_ps(br.o[a])), _mm256_set1_ps(br.inv[a]))
+        };
+        let tnear = _mm256_max_ps(
+            _mm256_max_ps(t(0, br.near[0]), t(1, br.near[1])),
+            _mm256_max_ps(t(2, br.near[2]), _mm256_set1_ps(br.tmin)),
+        );
+        let tfar = _mm256_mul_ps(
+            _mm256_min_ps(_mm256_min_ps(t(0, br.far[0]), t(1, br.far[1])), t(2, br.far[2])),
+            _mm256_set1_ps($crate::bvh::wide::FAR_SCALE),
+        );
+        let tfar = _mm256_min_ps(tfar, _mm256_set1_ps($tmax));
+        _mm256_storeu_ps(tn.as_mut_ptr(), tnear);
+        let child = _mm256_loadu_si256(n.child.as_ptr() as *const __m256i);
+        let unused =
+            _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1))));
+        (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) & !unused) as u32
+    }};
+}
+#[cfg(target_arch = "x86_64")]
+pub(crate) use qbox8_avx2;
+
+/// [`QNode8::decode`] with AVX2, expanded in place (inside a function compiled with AVX2).
+#[cfg(target_arch = "x86_64")]
+macro_rules! qdecode_avx2 {
+    ($n:expr) => {{
+        use std::arch::x86_64::*;
+        let n: &$crate::bvh::quant::QNode8 = $n;
+        let child = _mm256_loadu_si256(n.child.as_ptr() as *const __m256i);
+        let empty = _mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1)));
+        let mut out = $crate::bvh::wide::WideNode::<8> { b: [[0.0; 8]; 6], child: n.child };
+        for r in 0..6 {
+            let a = r / 2;
+            let q =
+                _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(n.q[r].as_ptr() as *const __m128i)));
+            let s = _mm256_set1_ps($crate::bvh::quant::step(n.exp[a]));
+            let v = _mm256_add_ps(_mm256_set1_ps(n.origin[a]), _mm256_mul_ps(q, s));
+            let blank = _mm256_set1_ps(if r % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY });
+            _mm256_store_ps(out.b[r].as_mut_ptr(), _mm256_blendv_ps(v, blank, empty));
+        }
+        out
+    }};
+}
+#[cfg(target_arch = "x86_64")]
+pub(crate) use qdecode_avx2;
+
+/// A tree of quantised nodes: nodes (root first) and, through the leaf payloads, whatever the
+/// leaves hold (the instance BVH's: instance indices).
+#[derive(Clone, Debug, Default)]
+pub struct QuantBvh {
+    pub nodes: Store<QNode8>,
+    /// The root when the whole tree is one leaf (`nodes` is then empty); `EMPTY` for no tree.
+    pub root_leaf: u32,
+}
+
+impl QuantBvh {
+    /// The wide tree's nodes quantised, in its order.
+    pub fn quantise(tree: &WideBvh<8>) -> QuantBvh {
+        use rayon::prelude::*;
+        let nodes: Vec<QNode8> = tree.nodes.par_iter().with_min_len(1 << 12).map(QNode8::quantise).collect();
+        QuantBvh { nodes: nodes.into(), root_leaf: tree.root_leaf }
+    }
+
+    /// The structure's invariants ([`WideBvh::validate`], on the decoded nodes), exponents in
+    /// range, padding and unused slots zero. Returns the leaf payloads in traversal order.
+    pub fn validate(&self) -> Result<Vec<u32>, String> {
+        for (i, n) in self.nodes.iter().enumerate() {
+            if let Some(a) = (0..3).find(|&a| !EXP_RANGE.contains(&(n.exp[a] as i32))) {
+                return Err(format!("quantised node {i} axis {a} has exponent {}", n.exp[a]));
+            }
+            if n.pad != 0 || !n.origin.iter().all(|o| o.is_finite()) {
+                return Err(format!("quantised node {i} has a non-zero pad or a non-finite origin"));
+            }
+            if let Some(k) = (0..8).find(|&k| n.child[k] == EMPTY && (0..6).any(|r| n.q[r][k] != 0)) {
+                return Err(format!("quantised node {i} slot {k} is unused but has a box"));
+            }
+        }
+        validate_nodes(self.nodes.len(), self.root_leaf, |i| Owned(self.nodes[i].decode()))
+    }
+
+    /// Bytes of the nodes (held, or mapped).
+    pub fn bytes(&self) -> usize {
+        std::mem::size_of_val(&self.nodes[..])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rng(seed: &mut u64) -> f32 {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32) / (1u64 << 24) as f32
+    }
+
+    /// Random nodes, some slots unused, at scales from tiny to huge: every decoded box holds its
+    /// child's box, lies within a step of it, and the AVX2 decoder gives the portable bits.
+    #[test]
+    fn quantised_boxes_hold_their_children_within_a_step() {
+        let mut seed = 5;
+        for t in 0..3000 {
+            let scale = [1e-30f32, 1e-3, 1.0, 1e3, 1e20, 1e37][t % 6];
+            let shift = [0.0f32, 1.0, -1e6, 3e5][t / 6 % 4] * scale.min(1e30);
+            let mut n = WideNode::<8>::BLANK;
+            for k in 0..8 {
+                if k > 1 && rng(&mut seed) < 0.3 {
+                    continue;
+                }
+                n.child[k] = k as u32 * 3;
+                for a in 0..3 {
+                    let x = shift + (rng(&mut seed) - 0.5) * scale;
+                    let w = if rng(&mut seed) < 0.2 { 0.0 } else { rng(&mut seed) * scale * 0.3 };
+                    (n.b[2 * a][k], n.b[2 * a + 1][k]) = (x, x + w);
+                }
+            }
+            let q = QNode8::quantise(&n);
+            let d = q.decode();
+            for k in 0..8 {
+                if n.child[k] == EMPTY {
+                    assert_eq!(d.child_bounds(k).min.x, f32::INFINITY);
+                    continue;
+                }
+                for a in 0..3 {
+                    let s = step(q.exp[a]);
+                    let (lo, hi) = (d.b[2 * a][k], d.b[2 * a + 1][k]);
+                    let (xl, xh) = (n.b[2 * a][k], n.b[2 * a + 1][k]);
+                    assert!(lo <= xl && hi >= xh, "node {t} slot {k} axis {a}: {lo}..{hi} holds {xl}..{xh}");
+                    assert!(xl - lo <= 2.0 * s && hi - xh <= 2.0 * s || hi.is_infinite(), "node {t}: loose");
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            if crate::bvh::wide::avx2_level() {
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2(q: &QNode8) -> WideNode<8> {
+                    qdecode_avx2!(q)
+                }
+                // SAFETY: AVX2 runs here.
+                let v = unsafe { avx2(&q) };
+                let bits = |w: &WideNode<8>| w.b.map(|r| r.map(f32::to_bits));
+                assert_eq!(bits(&v), bits(&d));
+                assert_eq!(v.child, d.child);
+            }
+        }
+    }
+}
