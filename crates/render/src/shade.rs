@@ -389,7 +389,8 @@ impl HitLanes {
         Frame { n: get(&self.f_n, k), ng: get(&self.f_ng, k), origin: get(&self.f_origin, k) }
     }
 
-    /// Every lane's frame and view direction (lanes past the hits compute zeros).
+    /// Every lane's frame and view direction (lanes past a batch's hits compute whatever an
+    /// earlier batch left there, which nothing reads).
     #[inline(always)]
     fn frames(&mut self, floor: f32, scale: f32) {
         for k in 0..LANES {

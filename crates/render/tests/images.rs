@@ -489,8 +489,12 @@ fn hits_shaded_at_once_equal_hits_shaded_one_by_one() {
         let mut lit = 0;
         for (l, want) in shadow.iter().enumerate() {
             let (rays, entries) = terms.shadow(l);
-            let got: Vec<_> = entries.iter().copied().zip(rays.iter().copied()).collect();
-            assert!(got == *want, "light {l}'s shadow rays differ");
+            let bits = |(e, r): &(u32, coray_geom::Ray)| {
+                let f = [r.origin.to_array(), r.dir.to_array(), [r.tmin, r.tmax, 0.0]];
+                (*e, f.map(|v| v.map(f32::to_bits)))
+            };
+            let got: Vec<_> = entries.iter().copied().zip(rays.iter().copied()).map(|x| bits(&x)).collect();
+            assert!(got == want.iter().map(bits).collect::<Vec<_>>(), "light {l}'s shadow rays differ");
             lit += want.len();
         }
         assert!(k < 100 || lit > k, "{lit} lit terms of {k} hits");

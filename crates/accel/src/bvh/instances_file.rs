@@ -1,8 +1,9 @@
 //! The stored instance BVH (`.ibvh`, version 2): a scene's [`InstanceBvh`] nodes (quantised,
-//! [`QNode8`]) as they lie in memory, beside the scene file (`island.scene` -> `island.ibvh`), so that loading a scene of
-//! millions of instances maps the tree instead of building it (the island's 11 M: a load of 19
-//! to 22 s became 4.5 to 6.6 s, see docs/benchmarks.md). `coray bvh SCENE` and `coray gen island` write it; a scene uses it
-//! when it matches its instances' boxes and rebuilds (with a warning) when it does not. All
+//! [`QNode8`]) as they lie in memory, beside the scene file (`island.scene` -> `island.ibvh`),
+//! so that loading a scene of millions of instances maps the tree instead of building it (the
+//! island's 11 M: a load of 19 to 22 s became 4.5 to 6.6 s, see docs/benchmarks.md). `coray
+//! bvh SCENE` and `coray gen island` write it; a scene uses it when it matches its instances'
+//! boxes and rebuilds (with a warning) when it does not. All
 //! little-endian; byte by byte in `docs/formats.md`:
 //!
 //! | offset | size | field |

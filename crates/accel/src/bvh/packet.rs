@@ -740,7 +740,8 @@ impl<L: PacketLane> Lanes for Avx2<L> {
 type Item = (u32, f32, u32);
 
 /// Where a node hangs: `parent << 3 | slot` in its tree's nodes, or [`ROOT`] for a tree that is
-/// one leaf. A leaf's rays test its box again from there, each alone (`leaf_rays`).
+/// one leaf. A leaf's rays test its box again from there, each alone (`leaf_rays`; an
+/// instance's, `instance_rays`).
 const ROOT: u32 = u32::MAX;
 
 /// Where the walk goes from interior node `ni` (`node`) whose children `mask` (not empty) some

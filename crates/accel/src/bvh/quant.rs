@@ -1,11 +1,14 @@
 //! Quantised 8-wide nodes, for the instance BVH (a scene of tens of millions of instances
 //! holds more of them than of anything else per instance): 96 bytes where a [`WideNode`] takes
 //! 224. A node keeps a grid per axis, its origin the least coordinate of its children's boxes
-//! and its step a power of two (`2^exp`, the least that spans them in 255 steps), and each
-//! child's box as grid lines: the greatest at or below the box's minimum and the least at or
-//! above its maximum. A plane is `origin + q * 2^exp` (the product exact, the sum rounded once),
-//! so the boxes grow outwards by less than a step and a traversal decodes the node
-//! ([`QNode8::decode`], or the AVX2 `qdecode_avx2!`) into the [`WideNode`] its box tests read.
+//! and its step a power of two (`2^exp`: the least that spans them in 255 steps, and at least
+//! four units in the last place of their largest magnitude, so that no two lines coincide), and
+//! each child's box as grid lines: the greatest at or below the box's minimum and the least at
+//! or above its maximum. A plane is `origin + q * 2^exp` in `f32` (the product exact unless it
+//! overflows to infinity, which only bounds a box from above; the sum rounded once), so the
+//! boxes grow outwards by under a step. The packets decode a node into the [`WideNode`] their
+//! tests read ([`QNode8::decode`], or the AVX2 `qdecode_avx2!`); the single-ray walk decodes
+//! the planes in registers inside its box test (`qbox8_avx2!`).
 //!
 //! Everything about a node follows from its children's exact boxes (for the instance BVH, the
 //! union of the instance boxes below each), so a tree loaded from a file is checked to be
@@ -34,8 +37,8 @@ pub struct QNode8 {
 unsafe impl Plain for QNode8 {}
 const _: () = assert!(size_of::<QNode8>() == QNODE_BYTES);
 
-/// The exponents a grid may have: its step `2^exp` is a normal `f32` (at 127, 255 steps
-/// overflow to infinity, which still bounds any box from above).
+/// The exponents a grid may have: its step `2^exp` is a normal `f32` (from 121 up, lines far
+/// enough along overflow to infinity, which still bounds any box from above).
 pub const EXP_RANGE: std::ops::RangeInclusive<i32> = -126..=127;
 
 /// The step `2^exp` (`exp` in [`EXP_RANGE`]).
@@ -50,15 +53,19 @@ pub fn plane(origin: f32, step: f32, q: u8) -> f32 {
     origin + q as f32 * step
 }
 
-/// The least exponent whose grid from `lo` reaches `hi` in 255 steps.
+/// The least exponent whose grid from `lo` reaches `hi` in 255 steps and whose step is at least
+/// four units in the last place of `lo` and `hi` (so that its lines, rounded, are all distinct).
 fn axis_exp(lo: f32, hi: f32) -> i8 {
     let covers = |e: i32| plane(lo, step(e as i8), 255) >= hi;
+    // 4 ulp(x) = 2^(biased exponent - 127 - 23 + 2) for a normal x; 2^-126 below.
+    let ulp4 = |x: f32| ((x.to_bits() >> 23 & 0xff) as i32 - 148).max(*EXP_RANGE.start());
+    let floor = ulp4(lo).max(ulp4(hi));
     if !(hi > lo) {
-        return *EXP_RANGE.start() as i8;
+        return floor as i8;
     }
     // An estimate (a saturating cast: an infinite span gives the largest), then the least.
-    let mut e = (((hi - lo) / 255.0).log2().floor() as i32).clamp(*EXP_RANGE.start(), *EXP_RANGE.end());
-    while e > *EXP_RANGE.start() && covers(e - 1) {
+    let mut e = (((hi - lo) / 255.0).log2().floor() as i32).clamp(floor, *EXP_RANGE.end());
+    while e > floor && covers(e - 1) {
         e -= 1;
     }
     while e < *EXP_RANGE.end() && !covers(e) {
@@ -68,7 +75,8 @@ fn axis_exp(lo: f32, hi: f32) -> i8 {
 }
 
 /// The grid lines of `lo..hi` on an axis with `origin` at or below `lo` and 255 steps reaching
-/// `hi`: the greatest line at or below `lo` and the least at or above `hi`.
+/// `hi`: the greatest line at or below `lo` and the least at or above `hi` (the lines are
+/// distinct, [`axis_exp`], so a few steps from the estimates find them).
 fn lines(origin: f32, step: f32, lo: f32, hi: f32) -> (u8, u8) {
     let at = |q: i32| plane(origin, step, q as u8);
     // Estimates (saturating casts), then the exact lines: a plane grows with `q`.
@@ -99,7 +107,8 @@ impl QNode8 {
             for k in (0..8).filter(|&k| used(k)) {
                 (lo, hi) = (lo.min(n.b[2 * a][k]), hi.max(n.b[2 * a + 1][k]));
             }
-            let lo = if lo.is_finite() { lo } else { 0.0 };
+            // A finite origin, and +0 for a zero (`min` may give either zero).
+            let lo = if lo.is_finite() && lo != 0.0 { lo } else { 0.0 };
             q.origin[a] = lo;
             q.exp[a] = axis_exp(lo, hi);
             let s = step(q.exp[a]);
@@ -110,7 +119,8 @@ impl QNode8 {
         q
     }
 
-    /// Slot `k`'s box as planes (min x, max x, min y, ...), as [`QNode8::decode`] gives them.
+    /// Slot `k`'s box as planes (min x, max x, min y, ...), as [`QNode8::decode`] gives them
+    /// (an unused slot's box empty).
     #[inline(always)]
     pub fn slot(&self, k: usize) -> [f32; 6] {
         if self.child[k] == EMPTY {
@@ -124,11 +134,9 @@ impl QNode8 {
     #[inline]
     pub fn decode(&self) -> WideNode<8> {
         let mut n = WideNode::<8> { b: [[0.0; 8]; 6], child: self.child };
-        for r in 0..6 {
-            let (o, s) = (self.origin[r / 2], step(self.exp[r / 2]));
-            let blank = if r % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY };
-            for k in 0..8 {
-                n.b[r][k] = if self.child[k] == EMPTY { blank } else { plane(o, s, self.q[r][k]) };
+        for k in 0..8 {
+            for (row, p) in n.b.iter_mut().zip(self.slot(k)) {
+                row[k] = p;
             }
         }
         n
@@ -142,9 +150,26 @@ impl Children for QNode8 {
     }
 }
 
+/// Row `r` (min x, max x, min y, ...) of a quantised node's planes with AVX2, unused slots
+/// not blanked: [`plane`] lane by lane. Expanded in place (inside a function compiled with
+/// AVX2).
+#[cfg(target_arch = "x86_64")]
+macro_rules! qrow_avx2 {
+    ($n:expr, $r:expr) => {{
+        use std::arch::x86_64::*;
+        let (n, r): (&$crate::bvh::quant::QNode8, usize) = ($n, $r);
+        let q = _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(n.q[r].as_ptr() as *const __m128i)));
+        let s = _mm256_set1_ps($crate::bvh::quant::step(n.exp[r / 2]));
+        _mm256_add_ps(_mm256_set1_ps(n.origin[r / 2]), _mm256_mul_ps(q, s))
+    }};
+}
+#[cfg(target_arch = "x86_64")]
+pub(crate) use qrow_avx2;
+
 /// The single-ray box test (`wide::box8_avx2!`) of a quantised node, its planes decoded in
-/// registers as [`QNode8::decode`] decodes them (so the same distances and mask), unused
-/// slots left out of the mask. Expanded in place (inside a function compiled with AVX2).
+/// registers as [`QNode8::decode`] decodes them (so the same mask, and the same entry
+/// distances for the slots in use), unused slots left out of the mask. Expanded in place
+/// (inside a function compiled with AVX2).
 #[cfg(target_arch = "x86_64")]
 macro_rules! qbox8_avx2 {
     ($br:expr, $n:expr, $tmax:expr, $tn:expr) => {{
@@ -152,15 +177,7 @@ macro_rules! qbox8_avx2 {
         let br: &$crate::bvh::wide::BoxRay = $br;
         let n: &$crate::bvh::quant::QNode8 = $n;
         let tn: &mut [f32; 8] = $tn;
-        let row = |r: usize| {
-            let a = r / 2;
-            let q =
-                _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(n.q[r].as_ptr() as *const __m128i)));
-            _mm256_add_ps(
-                _mm256_set1_ps(n.origin[a]),
-                _mm256_mul_ps(q, _mm256_set1_ps($crate::bvh::quant::step(n.exp[a]))),
-            )
-        };
+        let row = |r: usize| $crate::bvh::quant::qrow_avx2!(n, r);
         let t = |a: usize, plane: usize| {
             _mm256_mul_ps(_mm256_sub_ps(row(plane), _mm256_set1_ps(br.o[a])), _mm256_set1_ps(br.inv[a]))
         };
@@ -193,11 +210,7 @@ macro_rules! qdecode_avx2 {
         let empty = _mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1)));
         let mut out = $crate::bvh::wide::WideNode::<8> { b: [[0.0; 8]; 6], child: n.child };
         for r in 0..6 {
-            let a = r / 2;
-            let q =
-                _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(n.q[r].as_ptr() as *const __m128i)));
-            let s = _mm256_set1_ps($crate::bvh::quant::step(n.exp[a]));
-            let v = _mm256_add_ps(_mm256_set1_ps(n.origin[a]), _mm256_mul_ps(q, s));
+            let v = $crate::bvh::quant::qrow_avx2!(n, r);
             let blank = _mm256_set1_ps(if r % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY });
             _mm256_store_ps(out.b[r].as_mut_ptr(), _mm256_blendv_ps(v, blank, empty));
         }
@@ -238,7 +251,8 @@ impl QuantBvh {
                 return Err(format!("quantised node {i} slot {k} is unused but has a box"));
             }
         }
-        validate_nodes(self.nodes.len(), self.root_leaf, |i| Owned(self.nodes[i].decode()))
+        // A maximum may decode to infinity (an overflowing line), which bounds it still.
+        validate_nodes(self.nodes.len(), self.root_leaf, true, |i| Owned(self.nodes[i].decode()))
     }
 
     /// Bytes of the nodes (held, or mapped).
@@ -262,8 +276,9 @@ mod tests {
     fn quantised_boxes_hold_their_children_within_a_step() {
         let mut seed = 5;
         for t in 0..3000 {
-            let scale = [1e-30f32, 1e-3, 1.0, 1e3, 1e20, 1e37][t % 6];
-            let shift = [0.0f32, 1.0, -1e6, 3e5][t / 6 % 4] * scale.min(1e30);
+            let scale = [1e-30f32, 1e-3, 1.0, 1e3, 1e20, 1e37, f32::MAX][t % 7];
+            // Far from the origin too (boxes a few ulps wide), and out to f32::MAX.
+            let shift = [0.0f32, 1.0, -1e6, 3e5, 1e12][t / 7 % 5] * scale.min(1e25);
             let mut n = WideNode::<8>::BLANK;
             for k in 0..8 {
                 if k > 1 && rng(&mut seed) < 0.3 {
@@ -271,9 +286,9 @@ mod tests {
                 }
                 n.child[k] = k as u32 * 3;
                 for a in 0..3 {
-                    let x = shift + (rng(&mut seed) - 0.5) * scale;
+                    let x = (shift + (rng(&mut seed) - 0.5) * scale).clamp(-f32::MAX, f32::MAX);
                     let w = if rng(&mut seed) < 0.2 { 0.0 } else { rng(&mut seed) * scale * 0.3 };
-                    (n.b[2 * a][k], n.b[2 * a + 1][k]) = (x, x + w);
+                    (n.b[2 * a][k], n.b[2 * a + 1][k]) = (x, (x + w).min(f32::MAX));
                 }
             }
             let q = QNode8::quantise(&n);
@@ -304,5 +319,41 @@ mod tests {
                 assert_eq!(v.child, d.child);
             }
         }
+    }
+
+    /// Instance boxes out to the largest floats: the quantised tree (whose maxima may decode to
+    /// infinity) validates and checks as the tree of these boxes, and one flat on an axis too.
+    #[test]
+    fn trees_of_huge_and_flat_boxes_check() {
+        use coray_geom::{Aabb, Vec3};
+        let mut seed = 9;
+        for (spread, flat) in [(3e38f32, false), (1e30, false), (1.0, true), (1e-3, false)] {
+            let boxes: Vec<Aabb> = (0..200)
+                .map(|_| {
+                    let c =
+                        Vec3::new(rng(&mut seed) - 0.5, rng(&mut seed) - 0.5, rng(&mut seed) - 0.5) * spread;
+                    let e =
+                        Vec3::new(rng(&mut seed), rng(&mut seed), if flat { 0.0 } else { rng(&mut seed) })
+                            * (spread * 0.01);
+                    let min = Vec3::new(c.x, c.y, if flat { 2.0 } else { c.z });
+                    Aabb::new(
+                        min,
+                        Vec3::new((min.x + e.x).min(f32::MAX), (min.y + e.y).min(f32::MAX), min.z + e.z),
+                    )
+                })
+                .collect();
+            let bvh = crate::bvh::InstanceBvh::build(&boxes);
+            bvh.check(boxes.len(), |i| boxes[i]).unwrap_or_else(|e| panic!("spread {spread}: {e}"));
+        }
+        // Spanning nearly all the floats: lines beyond the largest overflow to infinity.
+        let boxes = [
+            Aabb::new(Vec3::splat(-3.0e38), Vec3::splat(-2.9e38)),
+            Aabb::new(Vec3::splat(2.9e38), Vec3::splat(3.3e38)),
+            Aabb::new(Vec3::splat(-1.0), Vec3::splat(1.0)),
+        ];
+        let bvh = crate::bvh::InstanceBvh::build(&boxes);
+        let root = bvh.tree.nodes[0].decode();
+        assert!((0..8).any(|k| root.child[k] != EMPTY && root.b[1][k] == f32::INFINITY));
+        bvh.check(boxes.len(), |i| boxes[i]).unwrap();
     }
 }

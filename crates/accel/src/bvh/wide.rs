@@ -199,15 +199,17 @@ impl<const W: usize> WideBvh<W> {
     /// node reached twice or not at all, unused slots empty, depth bounded. Returns the leaf
     /// payloads in traversal order.
     pub fn validate(&self) -> Result<Vec<u32>, String> {
-        validate_nodes(self.nodes.len(), self.root_leaf, |i| &self.nodes[i])
+        validate_nodes(self.nodes.len(), self.root_leaf, false, |i| &self.nodes[i])
     }
 }
 
 /// [`WideBvh::validate`] of a tree of `len` nodes, `node(i)` each (a reference, or a node
-/// decoded from another layout), its root `root_leaf` where it has none.
+/// decoded from another layout), its root `root_leaf` where it has none; with `infinite_max`,
+/// a box's maximum may be `+inf` (a quantised node's overflowing line).
 pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNode<W>>>(
     len: usize,
     root_leaf: u32,
+    infinite_max: bool,
     node: impl Fn(usize) -> N,
 ) -> Result<Vec<u32>, String> {
     let mut leaves = Vec::new();
@@ -233,7 +235,9 @@ pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNod
             let c = n.child[k];
             if c == EMPTY {
                 // All six rows empty, as the builder leaves them: a NaN in one row of an
-                // unused slot (a stored instance BVH with one flipped bit) lost hits.
+                // unused slot (a stored instance BVH of `f32` boxes with one flipped bit) lost
+                // hits. (A quantised node's unused slots decode empty whatever their bytes;
+                // `QuantBvh::validate` checks those are zero.)
                 if (0..6).any(|r| n.b[r][k].to_bits() != WideNode::<W>::BLANK.b[r][k].to_bits()) {
                     return Err(format!("wide node {i} slot {k} is unused but has a box"));
                 }
@@ -241,7 +245,8 @@ pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNod
             }
             used += 1;
             let cb = n.child_bounds(k);
-            if !(cb.min.is_finite() && cb.max.is_finite()) {
+            let max_ok = |x: f32| x.is_finite() || (infinite_max && x == f32::INFINITY);
+            if !(cb.min.is_finite() && (0..3).all(|a| max_ok(cb.max[a]))) {
                 return Err(format!("wide node {i} slot {k} has a non-finite box"));
             }
             if c & LEAF_BIT != 0 {
