@@ -77,6 +77,30 @@ fn stored_tree_is_the_built_one_and_traces_the_same() {
     let h = hits(&stored);
     assert!(h.iter().filter(|h| h.is_some()).count() > 200);
     assert_eq!(h, hits(&built));
+    // A small tree is walked through its decoded nodes; walked through the quantised ones it
+    // answers the same, ray by ray and in packets.
+    let mut quantised = Scene::load_with(&path, Accel::BVHS).unwrap();
+    assert!(quantised.instance_bvh.as_ref().unwrap().decoded.is_some());
+    let packets = |s: &Scene| {
+        let mut rng = Rng::lcg(8);
+        let mut ctx = TraceCtx::new(s);
+        let eye = rng.vec(-30.0, 30.0);
+        let rays: Vec<Ray> = (0..4096).map(|_| Ray::new(eye, rng.vec(-15.0, 15.0) - eye)).collect();
+        let mut out = vec![None; rays.len()];
+        for (r, o) in rays.chunks(16).zip(out.chunks_mut(16)) {
+            if !s.intersect_packet(r, o, &mut ctx) {
+                for (r, o) in r.iter().zip(o) {
+                    *o = s.intersect(r, &mut ctx);
+                }
+            }
+        }
+        out.iter().map(|h| h.map(|h| (h.t.to_bits(), h.instance, h.prim))).collect::<Vec<_>>()
+    };
+    let want = packets(&stored);
+    quantised.instance_bvh.as_mut().unwrap().decoded = None;
+    assert_eq!(hits(&quantised), h);
+    assert_eq!(packets(&quantised), want);
+    assert!(want.iter().filter(|h| h.is_some()).count() > 200);
     // The grid tier ignores it.
     let grid = Scene::load_with(&path, Accel::GRIDS).unwrap();
     assert!(grid.instance_bvh.is_none());

@@ -3,7 +3,7 @@
 
 use super::build::{BuildParams, Bvh};
 use super::quant::{QNode8, QuantBvh};
-use super::wide::{cull_limit, prefetch_bytes, walk_nodes, BoxRay, WideBvh};
+use super::wide::{cull_limit, prefetch_bytes, walk_nodes, BoxRay, WideBvh, WideNode};
 use coray_geom::{Aabb, Ray};
 
 /// The tree over the instances (one per leaf), its nodes quantised ([`super::quant`]: 96
@@ -12,12 +12,19 @@ use coray_geom::{Aabb, Ray};
 #[derive(Clone, Debug)]
 pub struct InstanceBvh {
     pub tree: QuantBvh,
+    /// A small tree's nodes decoded ([`QNode8::decode`], the same planes), which its walks
+    /// read instead: a scene of a few instances traces every ray through them, and decoding
+    /// costs each ray's first box test its latency (up to [`DECODED_NODES`] nodes).
+    pub decoded: Option<Vec<WideNode<8>>>,
     /// The binary tree the wide one was collapsed from, which the resumable walk
     /// ([`crate::walk`]) steps through: dropped after the build (it is as large as the wide tree
     /// size) and built again, the same tree, the first time a walk asks for it.
     binary: std::sync::OnceLock<Bvh>,
     avx2: bool,
 }
+
+/// The most nodes an instance BVH keeps decoded as well ([`InstanceBvh::decoded`]): 224 KB.
+pub const DECODED_NODES: usize = 1024;
 
 impl InstanceBvh {
     pub fn build(world_bounds: &[Aabb]) -> InstanceBvh {
@@ -40,7 +47,9 @@ impl InstanceBvh {
         let avx2 = crate::bvh::wide::avx2_level();
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
-        InstanceBvh { tree, binary: std::sync::OnceLock::new(), avx2 }
+        let decoded =
+            (tree.nodes.len() <= DECODED_NODES).then(|| tree.nodes.iter().map(QNode8::decode).collect());
+        InstanceBvh { tree, decoded, binary: std::sync::OnceLock::new(), avx2 }
     }
 
     /// Whether the tree was mapped from a stored file.
@@ -54,9 +63,10 @@ impl InstanceBvh {
         self.binary.get_or_init(|| Bvh::build_with(n, world_bounds, BuildParams::INSTANCES))
     }
 
-    /// Bytes of the tree (held, or mapped where [`InstanceBvh::is_stored`]).
+    /// Bytes of the tree (held, or mapped where [`InstanceBvh::is_stored`]), and of its decoded
+    /// nodes where it keeps them.
     pub fn bytes(&self) -> usize {
-        self.tree.bytes()
+        self.tree.bytes() + self.decoded.as_ref().map_or(0, |d| std::mem::size_of_val(&d[..]))
     }
 
     /// Bytes held for the binary tree, where a walk has built it.
@@ -85,33 +95,48 @@ impl InstanceBvh {
             return unsafe { self.walk_avx2(ray, tmax, visit) };
         }
         let br = BoxRay::new(ray);
-        walk_with(&self.tree, tmax, |node, t, tn| br.test(&node.decode(), t, tn), visit)
+        if let Some(d) = &self.decoded {
+            return walk_with(d, self.tree.root_leaf, tmax, |node, t, tn| br.test(node, t, tn), visit);
+        }
+        walk_with(
+            &self.tree.nodes,
+            self.tree.root_leaf,
+            tmax,
+            |node, t, tn| br.test(&node.decode(), t, tn),
+            visit,
+        )
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
     unsafe fn walk_avx2(&self, ray: &Ray, tmax: f32, visit: impl FnMut(u32, f32, &mut f32) -> bool) {
         let br = BoxRay::new(ray);
-        walk_with(&self.tree, tmax, |node, t, tn| super::quant::qbox8_avx2!(&br, node, t, tn), visit)
+        if let Some(d) = &self.decoded {
+            let boxes = |node: &WideNode<8>, t, tn: &mut [f32; 8]| super::wide::box8_avx2!(&br, node, t, tn);
+            return walk_with(d, self.tree.root_leaf, tmax, boxes, visit);
+        }
+        let boxes = |node: &QNode8, t, tn: &mut [f32; 8]| super::quant::qbox8_avx2!(&br, node, t, tn);
+        walk_with(&self.tree.nodes, self.tree.root_leaf, tmax, boxes, visit)
     }
 }
 
-/// [`walk_nodes`] with the instance visitor: the cull limit follows the `tmax` it lowers.
+/// [`walk_nodes`] over `nodes` (quantised or decoded) with the instance visitor: the cull limit
+/// follows the `tmax` it lowers.
 #[inline(always)]
-fn walk_with(
-    tree: &QuantBvh,
+fn walk_with<T: super::wide::Children>(
+    nodes: &[T],
+    root_leaf: u32,
     mut tmax: f32,
-    boxes: impl FnMut(&QNode8, f32, &mut [f32; 8]) -> u32,
+    boxes: impl FnMut(&T, f32, &mut [f32; 8]) -> u32,
     mut visit: impl FnMut(u32, f32, &mut f32) -> bool,
 ) {
-    let nodes: &[QNode8] = &tree.nodes;
     walk_nodes(
         nodes.len(),
-        tree.root_leaf,
+        root_leaf,
         |i| &nodes[i as usize],
         |i| {
             if let Some(n) = nodes.get(i as usize) {
-                prefetch_bytes(n as *const QNode8 as *const u8, size_of::<QNode8>());
+                prefetch_bytes(n as *const T as *const u8, size_of::<T>());
             }
         },
         false,

@@ -1115,7 +1115,14 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             break;
         }
         if cur & LEAF_BIT == 0 {
-            let node = &super::quant::qdecode_avx2!(&tree.nodes[cur as usize]);
+            let quantised;
+            let node = match &ib.decoded {
+                Some(d) => &d[cur as usize],
+                None => {
+                    quantised = super::quant::qdecode_avx2!(&tree.nodes[cur as usize]);
+                    &quantised
+                }
+            };
             let mask = L::node::<ANY>(&world, node, cull, limit, active, &mut dist);
             if mask != 0 {
                 (cur, from) = descend::<ANY>(node, cur, mask, &dist, &mut stack);
@@ -1123,7 +1130,10 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
             }
         } else {
             // The rays that enter the instance's box, each by its own test.
-            let (near, entered) = instance_rays(L::rays(&world), &tree.nodes, from, cull, active);
+            let (near, entered) = match &ib.decoded {
+                Some(d) => leaf_rays(L::rays(&world), d, from, cull, active),
+                None => instance_rays(L::rays(&world), &tree.nodes, from, cull, active),
+            };
             if entered != 0 {
                 let ii = cur & !LEAF_BIT;
                 let inst = &scene.instances[ii as usize];
