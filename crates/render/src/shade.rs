@@ -160,7 +160,7 @@ fn frame_at(
 #[inline]
 pub fn to_light(scene: &Scene, light: &LightDef, origin: Vec3) -> Option<(Vec3, f32)> {
     match light.kind {
-        LightKind::Point { position } => Some((position - origin, 1.0)),
+        LightKind::Point { position } => point_way(position, origin),
         LightKind::Spot { position, direction, inner_degrees, outer_degrees } => {
             let to_light = position - origin;
             let cos = (-to_light).normalized().dot(direction.normalized());
@@ -177,6 +177,12 @@ pub fn to_light(scene: &Scene, light: &LightDef, origin: Vec3) -> Option<(Vec3, 
         }
         LightKind::Environment => None,
     }
+}
+
+/// [`to_light`]'s way to a point light at `position`.
+#[inline(always)]
+fn point_way(position: Vec3, origin: Vec3) -> Option<(Vec3, f32)> {
+    Some((position - origin, 1.0))
 }
 
 /// pbrt's smoothstep: 0 at or below `a`, 1 at or above `b`, a cubic between.
@@ -571,8 +577,8 @@ fn prepare_lanes(scene: &Scene, rays: &[Ray], hits: &[Option<Hit>], offset_scale
                     }
                     continue;
                 }
-                // `to_light`'s way to a point light, written out so that the loop vectorises.
-                LightKind::Point { position } => lanes.light(light, &mut out, |o| Some((position - o, 1.0))),
+                // Point lights without `to_light`'s match per lane, so that the loop vectorises.
+                LightKind::Point { position } => lanes.light(light, &mut out, |o| point_way(position, o)),
                 _ => lanes.light(light, &mut out, |o| to_light(scene, light, o)),
             }
             for (k, &m) in material[..len].iter().enumerate() {

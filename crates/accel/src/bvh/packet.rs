@@ -175,7 +175,7 @@ unsafe fn child_test<L: PacketLane>(
     cull: L,
     active: u32,
 ) -> (L, u32) {
-    box_test(r, std::array::from_fn(|p| n.b[p][k]), cull, active)
+    box_test(r, n.slot(k), cull, active)
 }
 
 /// [`child_test`] of the box with planes `b` (min x, max x, min y, ...).
@@ -740,8 +740,7 @@ impl<L: PacketLane> Lanes for Avx2<L> {
 type Item = (u32, f32, u32);
 
 /// Where a node hangs: `parent << 3 | slot` in its tree's nodes, or [`ROOT`] for a tree that is
-/// one leaf. A leaf's rays test its box again from there, each alone (`leaf_rays`; an
-/// instance's, `instance_rays`).
+/// one leaf. A leaf's rays test its box again from there, each alone (`leaf_rays`).
 const ROOT: u32 = u32::MAX;
 
 /// Where the walk goes from interior node `ni` (`node`) whose children `mask` (not empty) some
@@ -802,15 +801,16 @@ fn pop_within(stack: &mut Stack<Item>, limit: f32) -> Option<(u32, u32)> {
     }
 }
 
-/// The rays of `active` that enter the box of the leaf (or instance) hanging at `from` in
-/// `nodes` before their cull limits, each by its own test (the single-ray test's operations,
+/// The rays of `active` that enter the box of the leaf (or instance) hanging at `from` (slot
+/// `k` of node `i`, whose planes `slot(i, k)` gives: a wide node's, or a quantised one's
+/// decoded) before their cull limits, each by its own test (the single-ray test's operations,
 /// so the same answer), with their entry distances: the boxes a hit must count from
 /// (`wide::counts`). A frustum or the packet's other rays may have brought the walk here; only
 /// these rays meet what the box holds. A tree that is one leaf ([`ROOT`]) has no box.
 #[inline(always)]
 unsafe fn leaf_rays<L: PacketLane>(
     r: &Rays<L>,
-    nodes: &[WideNode<8>],
+    slot: impl Fn(usize, usize) -> [f32; 6],
     from: u32,
     cull: L,
     active: u32,
@@ -818,22 +818,7 @@ unsafe fn leaf_rays<L: PacketLane>(
     if from == ROOT {
         return (L::splat(f32::NEG_INFINITY), active);
     }
-    child_test(r, &nodes[(from >> 3) as usize], (from & 7) as usize, cull, active)
-}
-
-/// [`leaf_rays`] of an instance hanging in the instance BVH's quantised nodes.
-#[inline(always)]
-unsafe fn instance_rays<L: PacketLane>(
-    r: &Rays<L>,
-    nodes: &[super::quant::QNode8],
-    from: u32,
-    cull: L,
-    active: u32,
-) -> (L, u32) {
-    if from == ROOT {
-        return (L::splat(f32::NEG_INFINITY), active);
-    }
-    box_test(r, nodes[(from >> 3) as usize].slot(from as usize & 7), cull, active)
+    box_test(r, slot((from >> 3) as usize, (from & 7) as usize), cull, active)
 }
 
 /// Closest hits for the rays `active` of the packet through one mesh's 8-wide BVH, in object
@@ -871,7 +856,7 @@ unsafe fn mesh_packet<L: Lanes>(
                 continue;
             }
         } else {
-            let (entry, here) = leaf_rays(L::rays(pk), &tree.nodes, from, cull, active);
+            let (entry, here) = leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, active);
             if here != 0 {
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
@@ -952,7 +937,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
                     continue;
                 }
             } else {
-                let (entry, entered) = leaf_rays(L::rays(pk), &tree.nodes, from, cull, here);
+                let (entry, entered) = leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, here);
                 here = entered;
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
@@ -1131,8 +1116,8 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
         } else {
             // The rays that enter the instance's box, each by its own test.
             let (near, entered) = match &ib.decoded {
-                Some(d) => leaf_rays(L::rays(&world), d, from, cull, active),
-                None => instance_rays(L::rays(&world), &tree.nodes, from, cull, active),
+                Some(d) => leaf_rays(L::rays(&world), |i, k| d[i].slot(k), from, cull, active),
+                None => leaf_rays(L::rays(&world), |i, k| tree.nodes[i].slot(k), from, cull, active),
             };
             if entered != 0 {
                 let ii = cur & !LEAF_BIT;

@@ -177,24 +177,12 @@ macro_rules! qbox8_avx2 {
         let br: &$crate::bvh::wide::BoxRay = $br;
         let n: &$crate::bvh::quant::QNode8 = $n;
         let tn: &mut [f32; 8] = $tn;
-        let row = |r: usize| $crate::bvh::quant::qrow_avx2!(n, r);
-        let t = |a: usize, plane: usize| {
-            _mm256_mul_ps(_mm256_sub_ps(row(plane), _mm256_set1_ps(br.o[a])), _mm256_set1_ps(br.inv[a]))
-        };
-        let tnear = _mm256_max_ps(
-            _mm256_max_ps(t(0, br.near[0]), t(1, br.near[1])),
-            _mm256_max_ps(t(2, br.near[2]), _mm256_set1_ps(br.tmin)),
-        );
-        let tfar = _mm256_mul_ps(
-            _mm256_min_ps(_mm256_min_ps(t(0, br.far[0]), t(1, br.far[1])), t(2, br.far[2])),
-            _mm256_set1_ps($crate::bvh::wide::FAR_SCALE),
-        );
-        let tfar = _mm256_min_ps(tfar, _mm256_set1_ps($tmax));
-        _mm256_storeu_ps(tn.as_mut_ptr(), tnear);
+        let mask =
+            $crate::bvh::wide::slab8_avx2!(br, |r: usize| $crate::bvh::quant::qrow_avx2!(n, r), $tmax, tn);
         let child = _mm256_loadu_si256(n.child.as_ptr() as *const __m256i);
         let unused =
             _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpeq_epi32(child, _mm256_set1_epi32(-1))));
-        (_mm256_movemask_ps(_mm256_cmp_ps(tnear, tfar, _CMP_LE_OQ)) & !unused) as u32
+        mask & !(unused as u32)
     }};
 }
 #[cfg(target_arch = "x86_64")]

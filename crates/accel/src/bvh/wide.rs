@@ -12,13 +12,31 @@ use coray_geom::{Aabb, Ray, Vec3};
 #[cfg(target_arch = "x86_64")]
 macro_rules! box8_avx2 {
     ($br:expr, $n:expr, $tmax:expr, $tn:expr) => {{
-        use std::arch::x86_64::*;
         let br: &$crate::bvh::wide::BoxRay = $br;
         let n: &$crate::bvh::wide::WideNode<8> = $n;
+        $crate::bvh::wide::slab8_avx2!(
+            br,
+            |plane: usize| std::arch::x86_64::_mm256_load_ps(n.b[plane].as_ptr()),
+            $tmax,
+            $tn
+        )
+    }};
+}
+#[cfg(target_arch = "x86_64")]
+pub(crate) use box8_avx2;
+
+/// The slab test of [`BoxRay::test8_avx2`] for eight boxes whose planes `row(plane)` gives (a
+/// row of `WideNode::b`, or one decoded from a quantised node): the mask of the boxes entered
+/// and their entry distances in `tn`. Expanded in place (inside a function compiled with AVX2).
+#[cfg(target_arch = "x86_64")]
+macro_rules! slab8_avx2 {
+    ($br:expr, $row:expr, $tmax:expr, $tn:expr) => {{
+        use std::arch::x86_64::*;
+        let br: &$crate::bvh::wide::BoxRay = $br;
+        let row = $row;
         let tn: &mut [f32; 8] = $tn;
         let t = |a: usize, plane: usize| {
-            let b = _mm256_load_ps(n.b[plane].as_ptr());
-            _mm256_mul_ps(_mm256_sub_ps(b, _mm256_set1_ps(br.o[a])), _mm256_set1_ps(br.inv[a]))
+            _mm256_mul_ps(_mm256_sub_ps(row(plane), _mm256_set1_ps(br.o[a])), _mm256_set1_ps(br.inv[a]))
         };
         let tnear = _mm256_max_ps(
             _mm256_max_ps(t(0, br.near[0]), t(1, br.near[1])),
@@ -34,7 +52,7 @@ macro_rules! box8_avx2 {
     }};
 }
 #[cfg(target_arch = "x86_64")]
-pub(crate) use box8_avx2;
+pub(crate) use slab8_avx2;
 
 /// Whether the AVX2 traversal paths run here: AVX2 with the bit-manipulation instructions every
 /// AVX2 processor has (BMI1, BMI2, POPCNT, LZCNT), which those paths are compiled with.
@@ -78,6 +96,12 @@ impl<const W: usize> WideNode<W> {
         ],
         child: [EMPTY; W],
     };
+
+    /// Child `k`'s box as planes (min x, max x, min y, ...).
+    #[inline(always)]
+    pub fn slot(&self, k: usize) -> [f32; 6] {
+        std::array::from_fn(|r| self.b[r][k])
+    }
 
     pub fn child_bounds(&self, k: usize) -> Aabb {
         Aabb::new(
