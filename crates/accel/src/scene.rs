@@ -277,6 +277,9 @@ pub struct TraceCtx {
     pub class: usize,
     pub profile: bool,
     pub stats: [TraceStats; 2],
+    /// [`Scene::packet_size`] of the scene the context was made for, asked once (it looks at
+    /// every mesh: hundreds per packet on the island).
+    packet: usize,
 }
 
 impl TraceCtx {
@@ -290,6 +293,7 @@ impl TraceCtx {
             class: PRIMARY,
             profile: false,
             stats: [TraceStats::default(); 2],
+            packet: scene.packet_size(),
         }
     }
 
@@ -1246,11 +1250,11 @@ impl Scene {
         #[cfg(target_arch = "x86_64")]
         {
             let st = &mut ctx.stats[ctx.class];
-            if crate::bvh::packet::trace_packet::<ANY>(self, rays, out, &mut st.tests).is_none() {
+            if crate::bvh::packet::trace_packet::<ANY>(self, ctx.packet, rays, out, &mut st.tests).is_none() {
                 return false;
             }
             st.rays += rays.len as u64;
-            st.hits += (0..rays.len).filter(|&k| out.is_hit(k)).count() as u64;
+            st.hits += out.hits(rays.len) as u64;
             true
         }
         #[cfg(not(target_arch = "x86_64"))]

@@ -1205,36 +1205,41 @@ pub fn packet_size(scene: &Scene) -> usize {
 /// once, through the instance BVH and the 8-wide mesh BVHs: eight or fewer as one AVX2 packet,
 /// nine to sixteen as one AVX-512 packet or two AVX2 halves. `None` when this scene or processor has no packet
 /// path for that many rays, or the rays are parallel from spread origins
-/// ([`PacketRays::apart_and_parallel`]): then trace them ray by ray.
+/// ([`PacketRays::apart_and_parallel`]): then trace them ray by ray. `size` is
+/// [`packet_size`] of `scene`, which the caller asked once (`TraceCtx`).
 #[inline]
 pub fn trace_packet<const ANY: bool>(
     scene: &Scene,
+    size: usize,
     rays: &PacketRays,
     out: &mut PacketHits,
     tests: &mut u64,
 ) -> Option<()> {
+    debug_assert_eq!(size, packet_size(scene));
     let ib = scene.instance_bvh.as_ref()?;
-    if rays.len > packet_size(scene) || rays.apart_and_parallel(NARROW) {
+    if rays.len > size || rays.apart_and_parallel(NARROW) {
         return None;
     }
     if rays.len > PACKET && super::packet16::available() {
         // SAFETY: AVX-512F, AVX2 and the bit-manipulation set run (checked above and by
         // packet_size).
         unsafe { super::packet16::trace_packet16::<ANY>(scene, ib, rays, out, tests) };
-    } else if rays.len > PACKET && rays.is_narrow(NARROW) {
-        // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
-        unsafe { trace_packet_avx2::<M256x2, ANY>(scene, ib, rays, out, tests) };
     } else if rays.len > PACKET {
-        // Sixteen rays that part ways (a row of pixels, shadow rays of different points) as two
-        // packets of eight: in sixteen, each would pay for the nodes the other half enters.
-        let (lo, hi) = rays.halves();
-        let mut upper = PacketHits::MISS;
-        // SAFETY: as below.
+        // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
         unsafe {
-            trace_packet_avx2::<__m256, ANY>(scene, ib, &lo, out, tests);
-            trace_packet_avx2::<__m256, ANY>(scene, ib, &hi, &mut upper, tests);
+            if rays.is_narrow_avx2(NARROW) {
+                trace_packet_avx2::<M256x2, ANY>(scene, ib, rays, out, tests);
+            } else {
+                // Sixteen rays that part ways (a row of pixels, shadow rays of different points)
+                // as two packets of eight: in sixteen, each would pay for the nodes the other
+                // half enters. The first is the packet itself (a walk of eight lanes reads
+                // lanes 0 to 7 and `active`'s low eight bits alone).
+                let mut upper = PacketHits::MISS;
+                trace_packet_avx2::<__m256, ANY>(scene, ib, rays, out, tests);
+                trace_packet_avx2::<__m256, ANY>(scene, ib, &rays.upper(), &mut upper, tests);
+                out.set_upper(&upper);
+            }
         }
-        out.set_upper(&upper);
     } else {
         // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
         unsafe { trace_packet_avx2::<__m256, ANY>(scene, ib, rays, out, tests) };

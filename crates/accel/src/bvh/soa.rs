@@ -351,6 +351,37 @@ impl PacketRays {
         far & self.active == 0
     }
 
+    /// [`PacketRays::is_narrow`] with AVX2: the same comparisons, eight lanes at a time.
+    ///
+    /// # Safety
+    ///
+    /// AVX2 must run.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn is_narrow_avx2(&self, within: f32) -> bool {
+        use std::arch::x86_64::*;
+        if self.active == 0 {
+            return true;
+        }
+        let first = self.active.trailing_zeros() as usize;
+        let size = (0..3).map(|a| self.d[a][first].abs()).fold(0.0, f32::max);
+        let limit = _mm256_set1_ps(within * size);
+        let abs = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+        let mut near = 0xffff_u32;
+        for a in 0..3 {
+            let (o0, d0) = (_mm256_set1_ps(self.o[a][first]), _mm256_set1_ps(self.d[a][first]));
+            for h in 0..2 {
+                let off = |x: &[f32; MAX_PACKET], x0| {
+                    let gap = _mm256_and_ps(_mm256_sub_ps(_mm256_loadu_ps(x[8 * h..].as_ptr()), x0), abs);
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(gap, limit)
+                };
+                let lanes = _mm256_and_ps(off(&self.o[a], o0), off(&self.d[a], d0));
+                near &= !((!_mm256_movemask_ps(lanes) as u32 & 0xff) << (8 * h));
+            }
+        }
+        !near & self.active == 0
+    }
+
     /// Whether the active rays start apart (the first and last rays' origins differ), their
     /// directions lie within `within` of each other (as [`PacketRays::is_narrow`] measures) and
     /// their beam does not narrow towards its far ends (`o + d`): shadow rays towards a
@@ -382,6 +413,14 @@ impl PacketRays {
         let mut lo = *self;
         lo.len = self.len.min(8);
         lo.active = self.active & 0xff;
+        (lo, self.upper())
+    }
+
+    /// Lanes 8 to 15 moved down to 0 to 7, as a packet of up to eight rays (lanes 8 to 15 keep
+    /// their rays, never read by a walk of eight lanes): the second of [`PacketRays::halves`],
+    /// whose first, to a walk of eight lanes, is the packet itself.
+    #[inline]
+    pub fn upper(&self) -> PacketRays {
         let mut hi = *self;
         for a in 0..3 {
             hi.o[a].copy_within(8.., 0);
@@ -391,7 +430,7 @@ impl PacketRays {
         hi.tmax.copy_within(8.., 0);
         hi.len = self.len.saturating_sub(8);
         hi.active = self.active >> 8;
-        (lo, hi)
+        hi
     }
 }
 
@@ -453,6 +492,18 @@ impl PacketHits {
             unsafe { self.write16_avx512(tuv.as_mut_ptr() as *mut f32, ids.as_mut_ptr() as *mut u32) };
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if n == MAX_PACKET && super::wide::avx2_level() {
+            // SAFETY: AVX2 runs here (checked above); both outputs hold 16 entries.
+            unsafe { self.write16_avx2(tuv.as_mut_ptr() as *mut f32, ids.as_mut_ptr() as *mut u32) };
+            return;
+        }
+        self.write_closest_scalar(tuv, ids);
+    }
+
+    /// [`PacketHits::write_closest`] lane by lane.
+    fn write_closest_scalar(&self, tuv: &mut [[f32; 3]], ids: &mut [[u32; 2]]) {
+        let n = tuv.len();
         for j in 0..n {
             (tuv[j], ids[j]) = if self.is_hit(j) {
                 ([self.t[j], self.u[j], self.v[j]], [self.inst[j], self.prim[j]])
@@ -498,6 +549,63 @@ impl PacketHits {
         let hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
         _mm512_storeu_si512(ids as *mut __m512i, _mm512_permutex2var_epi32(inst, lo, prim));
         _mm512_storeu_si512(ids.add(16) as *mut __m512i, _mm512_permutex2var_epi32(inst, hi, prim));
+    }
+}
+
+impl PacketHits {
+    /// [`PacketHits::write_closest`] of sixteen lanes with AVX2, eight at a time: misses
+    /// masked, then `t, u, v` interleaved into 24 values (output value `p` is component `p % 3`
+    /// of ray `p / 3`: one permute of each array and two blends per eight values) and the ids
+    /// into 16.
+    ///
+    /// # Safety
+    ///
+    /// AVX2 must run; `tuv` must point to 48 writable floats and `ids` to 32 values.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn write16_avx2(&self, tuv: *mut f32, ids: *mut u32) {
+        use std::arch::x86_64::*;
+        for h in 0..2 {
+            let k = 8 * h;
+            let inst = _mm256_loadu_si256(self.inst[k..].as_ptr() as *const __m256i);
+            let miss = _mm256_cmpeq_epi32(inst, _mm256_set1_epi32(-1));
+            let missf = _mm256_castsi256_ps(miss);
+            let t =
+                _mm256_blendv_ps(_mm256_loadu_ps(self.t[k..].as_ptr()), _mm256_set1_ps(f32::INFINITY), missf);
+            let u = _mm256_andnot_ps(missf, _mm256_loadu_ps(self.u[k..].as_ptr()));
+            let v = _mm256_andnot_ps(missf, _mm256_loadu_ps(self.v[k..].as_ptr()));
+            let prim = _mm256_or_si256(_mm256_loadu_si256(self.prim[k..].as_ptr() as *const __m256i), miss);
+            // Output block j (values 8 j to 8 j + 7): the rays' indices, and the blends that
+            // take `u` (component 1) and then `v` (component 2).
+            macro_rules! block {
+                ($j:expr, $idx:expr, $u:expr, $v:expr) => {{
+                    let idx = _mm256_setr_epi32(
+                        $idx[0], $idx[1], $idx[2], $idx[3], $idx[4], $idx[5], $idx[6], $idx[7],
+                    );
+                    let w = _mm256_permutevar8x32_ps(t, idx);
+                    let w = _mm256_blend_ps::<$u>(w, _mm256_permutevar8x32_ps(u, idx));
+                    let w = _mm256_blend_ps::<$v>(w, _mm256_permutevar8x32_ps(v, idx));
+                    _mm256_storeu_ps(tuv.add(24 * h + 8 * $j), w);
+                }};
+            }
+            block!(0, [0, 0, 0, 1, 1, 1, 2, 2], 0b1001_0010, 0b0010_0100);
+            block!(1, [2, 3, 3, 3, 4, 4, 4, 5], 0b0010_0100, 0b0100_1001);
+            block!(2, [5, 5, 6, 6, 6, 7, 7, 7], 0b0100_1001, 0b1001_0010);
+            // (inst, prim) pairs: unpacking interleaves within each 128-bit half.
+            let (lo, hi) = (_mm256_unpacklo_epi32(inst, prim), _mm256_unpackhi_epi32(inst, prim));
+            _mm256_storeu_si256(ids.add(16 * h) as *mut __m256i, _mm256_permute2x128_si256::<0x20>(lo, hi));
+            _mm256_storeu_si256(
+                ids.add(16 * h + 8) as *mut __m256i,
+                _mm256_permute2x128_si256::<0x31>(lo, hi),
+            );
+        }
+    }
+
+    /// How many of the first `len` lanes hit something (a sum over every lane, which
+    /// vectorises: counted per packet for the statistics).
+    #[inline]
+    pub fn hits(&self, len: usize) -> u32 {
+        (0..MAX_PACKET).map(|k| (k < len && self.inst[k] != u32::MAX) as u32).sum()
     }
 }
 
@@ -570,6 +678,59 @@ mod tests {
         h.write_closest(&mut tuv[..5], &mut ids[..5]);
         assert_eq!((tuv[4], ids[4]), ([f32::INFINITY, 0.0, 0.0], [u32::MAX; 2]));
         assert_eq!((tuv[5], ids[5]), ([9.0; 3], [9; 2]));
+    }
+
+    /// The AVX2 writer of sixteen answers and the AVX2 narrowness test give the lane-by-lane
+    /// results bit for bit (misses holding leftovers, negative zeros, NaN payloads; packets of
+    /// rays alike and apart, idle lanes anywhere).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_answers_and_narrowness_are_the_lane_by_lane_ones() {
+        if !crate::bvh::wide::avx2_level() {
+            return;
+        }
+        let mut seed = 0x2545_f491u32;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        for round in 0..3000 {
+            let mut h = PacketHits::MISS;
+            for k in 0..16 {
+                h.t[k] = f32::from_bits(next());
+                (h.u[k], h.v[k]) =
+                    (f32::from_bits(next()), if k % 5 == 0 { -0.0 } else { f32::from_bits(next()) });
+                h.prim[k] = next();
+                h.inst[k] = if next() % 3 == 0 { u32::MAX } else { next() % 7 };
+            }
+            let (mut fast, mut slow) =
+                (([[0f32; 3]; 16], [[0u32; 2]; 16]), ([[1f32; 3]; 16], [[1u32; 2]; 16]));
+            // SAFETY: AVX2 runs (checked above); both arrays hold sixteen answers.
+            unsafe { h.write16_avx2(fast.0.as_mut_ptr() as *mut f32, fast.1.as_mut_ptr() as *mut u32) };
+            h.write_closest_scalar(&mut slow.0, &mut slow.1);
+            let bits = |a: &[[f32; 3]; 16]| a.map(|r| r.map(f32::to_bits));
+            assert_eq!((bits(&fast.0), fast.1), (bits(&slow.0), slow.1), "round {round}");
+
+            // Rays spread by a random power of ten around a first one, some lanes idle.
+            let spread = 10f32.powi(-((next() % 6) as i32));
+            let mut p = PacketRays::empty();
+            for k in 0..16 {
+                for a in 0..3 {
+                    let jitter = |x: u32| (x % 2001) as f32 / 1000.0 - 1.0;
+                    p.o[a][k] = 1.0 + (k > 0 && next() % 4 == 0) as u32 as f32 * spread * jitter(next());
+                    p.d[a][k] = [0.3, -0.8, 0.5][a] + (k > 0) as u32 as f32 * spread * jitter(next());
+                }
+            }
+            p.len = 16;
+            p.active = if round % 7 == 0 { 0 } else { next() & 0xffff | 1 << (next() % 16) };
+            for within in [2e-3, 1e-4, 0.5] {
+                // SAFETY: AVX2 runs (checked above).
+                let fast = unsafe { p.is_narrow_avx2(within) };
+                assert_eq!(fast, p.is_narrow(within), "round {round}, within {within}: {p:?}");
+            }
+        }
     }
 
     /// Sixteen rows (and sixteen `Ray`s) take the vector path where AVX-512 or AVX2 runs: the

@@ -56,14 +56,18 @@ pub(crate) use slab8_avx2;
 
 /// Whether the AVX2 traversal paths run here: AVX2 with the bit-manipulation instructions every
 /// AVX2 processor has (BMI1, BMI2, POPCNT, LZCNT), which those paths are compiled with.
+/// Asked once (every packet asks several times).
 pub fn avx2_level() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("bmi1")
-            && std::arch::is_x86_feature_detected!("bmi2")
-            && std::arch::is_x86_feature_detected!("popcnt")
-            && std::arch::is_x86_feature_detected!("lzcnt")
+        static LEVEL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *LEVEL.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("bmi1")
+                && std::arch::is_x86_feature_detected!("bmi2")
+                && std::arch::is_x86_feature_detected!("popcnt")
+                && std::arch::is_x86_feature_detected!("lzcnt")
+        })
     }
     #[cfg(not(target_arch = "x86_64"))]
     false
@@ -142,8 +146,13 @@ impl<const W: usize> Default for WideBvh<W> {
     }
 }
 
-/// No wide traversal needs more stack entries than this (each level pushes at most `W - 1`).
-pub const STACK: usize = MAX_DEPTH * 15 + 1;
+/// No wide traversal needs more stack entries than this: a node pushes at most `W - 1 = 7` of
+/// its children (no walk is over a tree wider than eight: [`walk_nodes`] checks at compile time) and a path from the root
+/// has at most `MAX_DEPTH + 1` nodes (`validate_nodes`; a built tree is no deeper than its
+/// binary one). Sized for eight where it once was for sixteen, the packets' two stacks take
+/// 14 KB of a walk's frame instead of 29 (the stack probe of each packet's call, and L1 lines,
+/// three dragons' camera rays that miss everything).
+pub const STACK: usize = (MAX_DEPTH + 1) * 7 + 1;
 
 impl<const W: usize> WideBvh<W> {
     /// Collapses the binary tree: each wide node takes its binary node's two children and keeps
@@ -488,6 +497,7 @@ pub fn walk_nodes<const W: usize, T: Children, N: std::ops::Deref<Target = T>>(
     mut leaf: impl FnMut(u32, f32, &mut f32) -> bool,
     prefetch_leaf: impl Fn(u32),
 ) {
+    const { assert!(W <= 8, "STACK is sized for trees at most eight wide") };
     let mut stack = Stack::new();
     let (mut cur, mut entry) = if len == 0 { (root_leaf, f32::NEG_INFINITY) } else { (0, 0.0) };
     let mut tn = [0f32; W];
