@@ -1084,12 +1084,25 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
         *out = PacketHits::MISS;
         return;
     }
-    let (o, d, tmin, tmax) = (&rays.o, &rays.d, &rays.tmin, &rays.tmax);
-    let world = L::packet(o, d, tmin, active);
-    let mut best = Best::<L::Lane>::new(tmax);
     let tree = &ib.tree;
+    let (o, d, tmin, tmax) = (&rays.o, &rays.d, &rays.tmin, &rays.tmax);
+    let mut best = Best::<L::Lane>::new(tmax);
+    if tree.nodes.is_empty() && tree.root_leaf == EMPTY {
+        best.write(out);
+        return;
+    }
+    if tree.nodes.is_empty() {
+        // One instance, which every ray meets without a box test (as a single ray does): no
+        // packet in world space to make (its frustum and reciprocals were a tenth of one
+        // dragon's 1-spp camera rays).
+        let near = L::Lane::splat(f32::NEG_INFINITY);
+        instance::<L, ANY>(scene, tree.root_leaf & !LEAF_BIT, [o, d], tmin, &mut best, active, near, tests);
+        best.write(out);
+        return;
+    }
+    let world = L::packet(o, d, tmin, active);
     let mut stack: Stack<Item> = Stack::new();
-    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut cur = 0;
     let mut from = ROOT;
     let mut dist = [0f32; 8];
     // As in `mesh_packet`: the cull limits change only where an instance's mesh changes `best`.
@@ -1120,52 +1133,8 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                 None => leaf_rays(L::rays(&world), |i, k| tree.nodes[i].slot(k), from, cull, active),
             };
             if entered != 0 {
-                let ii = cur & !LEAF_BIT;
-                let inst = &scene.instances[ii as usize];
-                let mesh = &scene.meshes[inst.mesh as usize];
-                // The packet in object space: the same operations as `Transform::apply_ray`.
-                let f = inst.object_from_world.rows;
-                // Axis by axis over all lanes, so that the loops vectorise.
-                let mut oo = [[0f32; 16]; 3];
-                let mut dd = [[0f32; 16]; 3];
-                for a in 0..3 {
-                    for k in 0..16 {
-                        oo[a][k] = f[a][0] * o[0][k] + f[a][1] * o[1][k] + f[a][2] * o[2][k] + f[a][3];
-                        dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
-                    }
-                }
-                let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
-                let alone = entered.count_ones() <= FEW_INSTANCE
-                    || wider_than(
-                        &oo,
-                        &dd,
-                        entered,
-                        near,
-                        bvh.leaf_size,
-                        if ANY { L::BEAM_LEAF_ANY } else { BEAM_LEAF },
-                    );
-                // The rays of `entered` still looking for an occluder (any-hit).
-                let open = if alone {
-                    entered
-                        & !rays_alone::<L::Lane, ANY>(
-                            bvh,
-                            [&oo, &dd],
-                            tmin,
-                            ii,
-                            &mut best,
-                            entered,
-                            near,
-                            tests,
-                        )
-                } else {
-                    let local = L::packet(&oo, &dd, tmin, entered);
-                    if ANY {
-                        mesh_packet_any::<L>(bvh, &local, ii, &mut best, entered, near, tests)
-                    } else {
-                        mesh_packet::<L>(bvh, &local, ii, &mut best, entered, near, tests);
-                        entered
-                    }
-                };
+                let open =
+                    instance::<L, ANY>(scene, cur & !LEAF_BIT, [o, d], tmin, &mut best, entered, near, tests);
                 if ANY {
                     active &= !entered | open;
                     if active == 0 {
@@ -1182,6 +1151,52 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
         }
     }
     best.write(out);
+}
+
+/// The rays `entered` (world space: origins and directions `od`, `tmin`) through instance
+/// `ii`'s mesh, in a packet or each alone, their hits kept in `best`; `near`: where each
+/// entered the instance's box. Returns (with `ANY`) the rays of `entered` still looking for
+/// an occluder.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn instance<L: Lanes, const ANY: bool>(
+    scene: &Scene,
+    ii: u32,
+    od: [&[[f32; 16]; 3]; 2],
+    tmin: &[f32; 16],
+    best: &mut Best<L::Lane>,
+    entered: u32,
+    near: L::Lane,
+    tests: &mut u64,
+) -> u32 {
+    let (o, d) = (od[0], od[1]);
+    let inst = &scene.instances[ii as usize];
+    let mesh = &scene.meshes[inst.mesh as usize];
+    // The packet in object space: the same operations as `Transform::apply_ray`.
+    let f = inst.object_from_world.rows;
+    // Axis by axis over all lanes, so that the loops vectorise.
+    let mut oo = [[0f32; 16]; 3];
+    let mut dd = [[0f32; 16]; 3];
+    for a in 0..3 {
+        for k in 0..16 {
+            oo[a][k] = f[a][0] * o[0][k] + f[a][1] * o[1][k] + f[a][2] * o[2][k] + f[a][3];
+            dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
+        }
+    }
+    let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
+    let alone = entered.count_ones() <= FEW_INSTANCE
+        || wider_than(&oo, &dd, entered, near, bvh.leaf_size, if ANY { L::BEAM_LEAF_ANY } else { BEAM_LEAF });
+    if alone {
+        entered & !rays_alone::<L::Lane, ANY>(bvh, [&oo, &dd], tmin, ii, best, entered, near, tests)
+    } else {
+        let local = L::packet(&oo, &dd, tmin, entered);
+        if ANY {
+            mesh_packet_any::<L>(bvh, &local, ii, best, entered, near, tests)
+        } else {
+            mesh_packet::<L>(bvh, &local, ii, best, entered, near, tests);
+            entered
+        }
+    }
 }
 
 /// The most rays [`trace_packet`] takes at once on this processor for this scene: 16 with
