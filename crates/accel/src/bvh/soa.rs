@@ -601,11 +601,15 @@ impl PacketHits {
         }
     }
 
-    /// How many of the first `len` lanes hit something (a sum over every lane, which
-    /// vectorises: counted per packet for the statistics).
-    #[inline]
+    /// How many of the first `len` lanes hit something (a sum over every lane without
+    /// branches, which vectorises: counted per packet for the statistics).
+    #[inline(always)]
     pub fn hits(&self, len: usize) -> u32 {
-        (0..MAX_PACKET).map(|k| (k < len && self.inst[k] != u32::MAX) as u32).sum()
+        let mut n = 0u32;
+        for k in 0..MAX_PACKET {
+            n += ((self.inst[k] != u32::MAX) & (k < len)) as u32;
+        }
+        n
     }
 }
 
