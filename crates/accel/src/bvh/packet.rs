@@ -1174,11 +1174,12 @@ unsafe fn instance<L: Lanes, const ANY: bool>(
     let mesh = &scene.meshes[inst.mesh as usize];
     // The packet in object space: the same operations as `Transform::apply_ray`.
     let f = inst.object_from_world.rows;
-    // Axis by axis over all lanes, so that the loops vectorise.
+    // Axis by axis over the walk's lanes (eight or sixteen; an eight-lane walk reads no
+    // others), so that the loops vectorise.
     let mut oo = [[0f32; 16]; 3];
     let mut dd = [[0f32; 16]; 3];
     for a in 0..3 {
-        for k in 0..16 {
+        for k in 0..L::N {
             oo[a][k] = f[a][0] * o[0][k] + f[a][1] * o[1][k] + f[a][2] * o[2][k] + f[a][3];
             dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
         }
