@@ -269,7 +269,9 @@ impl TraceStats {
 }
 
 /// Per-thread scratch for tracing: the mailboxes that make sure no triangle and no instance is
-/// tested twice for one ray, and the statistics.
+/// tested twice for one ray, and the statistics. A context is made for a scene as it is (its
+/// meshes' sizes, whether packets can walk it): make a new one after changing the scene's
+/// structures (`Scene::set_accel`, `Mesh::set_bvh`).
 pub struct TraceCtx {
     tri_stamp: Vec<u32>,
     tri_stamp_len: usize,

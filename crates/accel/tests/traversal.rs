@@ -37,13 +37,18 @@ fn random_mesh(rng: &mut Rng, n: usize, name: &str) -> ImportedMesh {
 }
 
 fn make_scene(dir: &Path, seed: u64, grid: Option<[u32; 3]>) -> Scene {
+    make_scene_of(dir, seed, grid, usize::MAX)
+}
+
+/// [`make_scene`] with its first `keep` instances only (with one, of an object of one mesh).
+fn make_scene_of(dir: &Path, seed: u64, grid: Option<[u32; 3]>, keep: usize) -> Scene {
     let mut rng = Rng::lcg(seed);
     let mut def = SceneDef { grid, ..Default::default() };
     for o in 0..2 {
-        let model = ImportedModel {
-            meshes: vec![random_mesh(&mut rng, 300, "a"), random_mesh(&mut rng, 50, "b")],
-            ..Default::default()
-        };
+        let mut meshes = vec![random_mesh(&mut rng, 300, "a"), random_mesh(&mut rng, 50, "b")];
+        // One instance is one mesh's (an object of two meshes makes two).
+        meshes.truncate(if keep == 1 { 1 } else { 2 });
+        let model = ImportedModel { meshes, ..Default::default() };
         let (id, opts) = (format!("o{o}"), ConvertOptions { target: 4.0, grid: None, ..Default::default() });
         def.resources.push(objects::convert(&model, &dir.join(format!("{id}.object")), opts, &id));
         for _ in 0..3 {
@@ -56,6 +61,7 @@ fn make_scene(dir: &Path, seed: u64, grid: Option<[u32; 3]>) -> Scene {
     }
     // One instance without rotation, so that axis-aligned rays run along its voxel faces.
     def.instances.push(objects::instance("o0", TransformChain::default()));
+    def.instances.truncate(keep);
     def.lights.push(LightDef::point(Vec3::ZERO, Vec3::ZERO, Vec3::ONE, Vec3::ZERO));
     Scene::from_def(&dir.join("x.scene"), &def).unwrap()
 }
@@ -116,13 +122,24 @@ fn bvhs_agree_with_brute_force() {
 }
 
 /// Packets of eight rays and of sixteen (two AVX2 halves, or AVX-512) get, ray by ray, exactly the
-/// single-ray hits: on coherent groups (neighbouring rays of a fan) and on incoherent ones.
+/// single-ray hits: on coherent groups (neighbouring rays of a fan) and on incoherent ones; in
+/// a scene of seven instances and in one of a single instance (whose tree is one leaf, met
+/// without a box test).
 #[test]
 fn packets_agree_with_single_rays() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut scene = make_scene(dir.path(), 7, None);
-    scene.set_accel(Accel::BVHS);
-    let mut ctx = TraceCtx::new(&scene);
+    for keep in [usize::MAX, 1] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut scene = make_scene_of(dir.path(), 7, None, keep);
+        scene.set_accel(Accel::BVHS);
+        let ib = scene.instance_bvh.as_ref().expect("an instance BVH");
+        assert_eq!(ib.tree.nodes.is_empty(), scene.instances.len() == 1, "{keep} instances");
+        assert_eq!(scene.instances.len() == 1, keep == 1);
+        packets_agree_on(&scene);
+    }
+}
+
+fn packets_agree_on(scene: &Scene) {
+    let mut ctx = TraceCtx::new(scene);
     let mut rng = Rng::lcg(71);
     let mut rays = Vec::new();
     for g in 0..600 {
@@ -176,6 +193,7 @@ fn packets_agree_with_single_rays() {
     rays[5].dir = Vec3::new(f32::NAN, 0.0, 0.0);
     rays[13].tmax = f32::NAN;
     let mut supported = [false; 2];
+    let mut hit_lanes = 0;
     let groups = rays.chunks(8).chain(rays[4..].chunks(8)).chain([&rays[..3]]);
     let groups = groups.chain(rays.chunks(16)).chain(rays[4..].chunks(16));
     for group in groups.chain([&rays[..11]]) {
@@ -227,6 +245,7 @@ fn packets_agree_with_single_rays() {
                 want
             );
             assert_eq!(occ[k].is_some(), scene.occluded(r, &mut ctx), "packet occlusion lane {k}: {r:?}");
+            hit_lanes += got[k].is_some() as usize;
         }
     }
     for (k, what) in [(0, "AVX2 packets of 8"), (1, "packets of 16")] {
@@ -234,6 +253,8 @@ fn packets_agree_with_single_rays() {
             eprintln!("packets_agree_with_single_rays: {what} skipped, not on this processor");
         }
     }
+    // The packets met the geometry (the rays aim at it), not only empty space.
+    assert!(hit_lanes > 300 || !supported[0], "{hit_lanes} lanes hit");
 }
 
 fn random_rays_agree(scene: &Scene, seed: u64) {

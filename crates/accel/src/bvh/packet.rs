@@ -1184,8 +1184,13 @@ unsafe fn instance<L: Lanes, const ANY: bool>(
             dd[a][k] = f[a][0] * d[0][k] + f[a][1] * d[1][k] + f[a][2] * d[2][k];
         }
     }
-    let bvh = mesh.bvh.as_ref().expect("checked by trace_packet");
-    let alone = entered.count_ones() <= FEW_INSTANCE
+    // Every mesh has a BVH where a packet path exists (`packet_size`; a context made for the
+    // scene as it is, `TraceCtx::new`).
+    let bvh = mesh.bvh.as_ref().expect("a mesh BVH (packet_size)");
+    // The packet walks read the 8-wide tree; a 4-wide one (not on this path unless the scene
+    // changed under its context) goes ray by ray, which reads whichever the mesh has.
+    let alone = bvh.width != super::Width::W8
+        || entered.count_ones() <= FEW_INSTANCE
         || wider_than(&oo, &dd, entered, near, bvh.leaf_size, if ANY { L::BEAM_LEAF_ANY } else { BEAM_LEAF });
     if alone {
         entered & !rays_alone::<L::Lane, ANY>(bvh, [&oo, &dd], tmin, ii, best, entered, near, tests)
@@ -1219,10 +1224,11 @@ pub fn packet_size(scene: &Scene) -> usize {
 
 /// Closest hits (or with `ANY`, whether anything is hit) for up to [`packet_size`] rays at
 /// once, through the instance BVH and the 8-wide mesh BVHs: eight or fewer as one AVX2 packet,
-/// nine to sixteen as one AVX-512 packet or two AVX2 halves. `None` when this scene or processor has no packet
-/// path for that many rays, or the rays are parallel from spread origins
-/// ([`PacketRays::apart_and_parallel`]): then trace them ray by ray. `size` is
-/// [`packet_size`] of `scene`, which the caller asked once (`TraceCtx`).
+/// nine to sixteen as one AVX-512 packet or two AVX2 halves. `size` is [`packet_size`] of
+/// `scene`, which the caller asked once (`TraceCtx::new`, whose context holds for the scene as
+/// it was then). `None` when there is no packet path for that many rays (`size`; always
+/// without AVX2, whatever `size` says), or the rays are parallel from spread origins
+/// ([`PacketRays::apart_and_parallel`]): then trace them ray by ray.
 #[inline]
 pub fn trace_packet<const ANY: bool>(
     scene: &Scene,
@@ -1233,15 +1239,16 @@ pub fn trace_packet<const ANY: bool>(
 ) -> Option<()> {
     debug_assert_eq!(size, packet_size(scene));
     let ib = scene.instance_bvh.as_ref()?;
-    if rays.len > size || rays.apart_and_parallel(NARROW) {
+    // The AVX2 level is asked again (once per process, then a load): the paths below need it
+    // whatever the caller's `size`.
+    if size == 0 || rays.len > size || !super::wide::avx2_level() || rays.apart_and_parallel(NARROW) {
         return None;
     }
     if rays.len > PACKET && super::packet16::available() {
-        // SAFETY: AVX-512F, AVX2 and the bit-manipulation set run (checked above and by
-        // packet_size).
+        // SAFETY: AVX-512F, AVX2 and the bit-manipulation set run (`packet16::available`).
         unsafe { super::packet16::trace_packet16::<ANY>(scene, ib, rays, out, tests) };
     } else if rays.len > PACKET {
-        // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
+        // SAFETY: AVX2 and the bit-manipulation set run (`avx2_level`, checked above).
         unsafe {
             if rays.is_narrow_avx2(NARROW) {
                 trace_packet_avx2::<M256x2, ANY>(scene, ib, rays, out, tests);
@@ -1257,7 +1264,7 @@ pub fn trace_packet<const ANY: bool>(
             }
         }
     } else {
-        // SAFETY: packet_size is non-zero only where AVX2 and the bit-manipulation set run.
+        // SAFETY: AVX2 and the bit-manipulation set run (`avx2_level`, checked above).
         unsafe { trace_packet_avx2::<__m256, ANY>(scene, ib, rays, out, tests) };
     }
     Some(())

@@ -735,6 +735,54 @@ mod tests {
                 assert_eq!(fast, p.is_narrow(within), "round {round}, within {within}: {p:?}");
             }
         }
+        // Values on the edge: a gap exactly at the limit (near), one ulp beyond (far), NaN and
+        // infinities (never near), a zero direction, in active lanes and in idle ones.
+        let base = |p: &mut PacketRays| {
+            for k in 0..16 {
+                (p.o[0][k], p.o[1][k], p.o[2][k]) = (1.0, 2.0, -3.0);
+                (p.d[0][k], p.d[1][k], p.d[2][k]) = (0.5, -1.0, 0.25);
+            }
+            (p.len, p.active) = (16, 0xffff);
+        };
+        // Within 0.5 of the largest component (1.0): the limit is 0.5, exactly.
+        let edge: [(usize, usize, f32, bool); 9] = [
+            (0, 3, 1.0, true),
+            (0, 3, 1.0f32.next_up(), false),
+            (1, 7, -1.5, true),
+            (1, 7, (-1.5f32).next_down(), false),
+            (2, 9, f32::NAN, false),
+            (0, 12, f32::INFINITY, false),
+            (1, 15, f32::NEG_INFINITY, false),
+            (2, 4, 0.75, true),
+            (0, 1, 0.0, true),
+        ];
+        for (a, k, x, near) in edge {
+            for in_d in [true, false] {
+                for idle in [false, true] {
+                    let mut p = PacketRays::empty();
+                    base(&mut p);
+                    if in_d {
+                        p.d[a][k] = x;
+                    } else {
+                        // The origins' first coordinates are 1.0, 2.0, -3.0: shift the same gap.
+                        p.o[a][k] = [1.0, 2.0, -3.0][a] + (x - [0.5, -1.0, 0.25][a]);
+                    }
+                    if idle {
+                        p.active &= !(1 << k);
+                    }
+                    let want = p.is_narrow(0.5);
+                    // SAFETY: AVX2 runs (checked above).
+                    let fast = unsafe { p.is_narrow_avx2(0.5) };
+                    assert_eq!(fast, want, "axis {a} lane {k} value {x} (direction {in_d}, idle {idle})");
+                    if in_d && !idle {
+                        assert_eq!(want, near, "axis {a} lane {k} value {x}");
+                    }
+                    if idle {
+                        assert!(want, "an idle lane never counts: axis {a} lane {k} value {x}");
+                    }
+                }
+            }
+        }
     }
 
     /// Sixteen rows (and sixteen `Ray`s) take the vector path where AVX-512 or AVX2 runs: the

@@ -420,7 +420,8 @@ impl<T: Copy> Stack<T> {
 
     #[inline(always)]
     pub fn push(&mut self, item: T) {
-        // Bounded by construction: at most W - 1 pushes per level and MAX_DEPTH levels.
+        // Bounded by construction ([`STACK`]): at most 7 pushes per level (trees at most eight
+        // wide) and MAX_DEPTH + 1 levels.
         self.items[self.len] = std::mem::MaybeUninit::new(item);
         self.len += 1;
     }
