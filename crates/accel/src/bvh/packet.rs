@@ -1087,16 +1087,23 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
     let tree = &ib.tree;
     let (o, d, tmin, tmax) = (&rays.o, &rays.d, &rays.tmin, &rays.tmax);
     let mut best = Best::<L::Lane>::new(tmax);
-    if tree.nodes.is_empty() && tree.root_leaf == EMPTY {
-        best.write(out);
-        return;
-    }
     if tree.nodes.is_empty() {
-        // One instance, which every ray meets without a box test (as a single ray does): no
-        // packet in world space to make (its frustum and reciprocals were a tenth of one
-        // dragon's 1-spp camera rays).
-        let near = L::Lane::splat(f32::NEG_INFINITY);
-        instance::<L, ANY>(scene, tree.root_leaf & !LEAF_BIT, [o, d], tmin, &mut best, active, near, tests);
+        // No instance, or one, which every ray meets without a box test (as a single ray
+        // does): no packet in world space to make (its frustum and reciprocals were a tenth
+        // of one dragon's 1-spp camera rays).
+        if tree.root_leaf != EMPTY {
+            let near = L::Lane::splat(f32::NEG_INFINITY);
+            instance::<L, ANY>(
+                scene,
+                tree.root_leaf & !LEAF_BIT,
+                [o, d],
+                tmin,
+                &mut best,
+                active,
+                near,
+                tests,
+            );
+        }
         best.write(out);
         return;
     }
@@ -1241,7 +1248,7 @@ pub fn trace_packet<const ANY: bool>(
     let ib = scene.instance_bvh.as_ref()?;
     // The AVX2 level is asked again (once per process, then a load): the paths below need it
     // whatever the caller's `size`.
-    if size == 0 || rays.len > size || !super::wide::avx2_level() || rays.apart_and_parallel(NARROW) {
+    if rays.len > size || !super::wide::avx2_level() || rays.apart_and_parallel(NARROW) {
         return None;
     }
     if rays.len > PACKET && super::packet16::available() {

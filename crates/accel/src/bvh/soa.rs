@@ -407,18 +407,9 @@ impl PacketRays {
         os > 0.0 && ds <= within * size && es > 0.5 * os
     }
 
-    /// Lanes 0 to 7 and lanes 8 to 15 as two packets of up to eight rays (the second's lanes
-    /// moved down to 0 to 7), each with its rays' interval and activity.
-    pub fn halves(&self) -> (PacketRays, PacketRays) {
-        let mut lo = *self;
-        lo.len = self.len.min(8);
-        lo.active = self.active & 0xff;
-        (lo, self.upper())
-    }
-
     /// Lanes 8 to 15 moved down to 0 to 7, as a packet of up to eight rays (lanes 8 to 15 keep
-    /// their rays, never read by a walk of eight lanes): the second of [`PacketRays::halves`],
-    /// whose first, to a walk of eight lanes, is the packet itself.
+    /// their rays, never read by a walk of eight lanes): the second half of a packet of sixteen
+    /// traced as two of eight, whose first, to a walk of eight lanes, is the packet itself.
     #[inline]
     pub fn upper(&self) -> PacketRays {
         let mut hi = *self;
@@ -461,7 +452,7 @@ impl PacketHits {
         stored: [u32::MAX; MAX_PACKET],
     };
 
-    /// Lanes 8 to 15 from lanes 0 to 7 of `upper` (the hits of [`PacketRays::halves`]'s second).
+    /// Lanes 8 to 15 from lanes 0 to 7 of `upper` (the hits of [`PacketRays::upper`]'s packet).
     pub fn set_upper(&mut self, upper: &PacketHits) {
         self.t[8..].copy_from_slice(&upper.t[..8]);
         self.u[8..].copy_from_slice(&upper.u[..8]);
@@ -693,13 +684,8 @@ mod tests {
         if !crate::bvh::wide::avx2_level() {
             return;
         }
-        let mut seed = 0x2545_f491u32;
-        let mut next = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            seed
-        };
+        let mut rng = coray_testkit::Rng::xorshift(0x2545_f491);
+        let mut next = || rng.next_u32();
         for round in 0..3000 {
             let mut h = PacketHits::MISS;
             for k in 0..16 {
