@@ -51,6 +51,15 @@ pub(super) trait PacketLane: SimdF32 {
     unsafe fn eq_i(a: Self::Int, b: Self::Int) -> Self::Mask;
     /// Into the first lanes of `x`.
     unsafe fn store_i(a: Self::Int, x: &mut [u32; 16]);
+    /// Lane `k` (below [`PacketLane::N`]), read where the value lies: a packet's rays one at a
+    /// time without a copy of them lane by lane.
+    #[inline(always)]
+    unsafe fn lane(&self, k: usize) -> f32 {
+        debug_assert!(k < Self::N);
+        // SAFETY: every width is `N` contiguous `f32` lanes (`M256x2` is transparent over two
+        // `__m256`), and `k < N`.
+        unsafe { (self as *const Self as *const f32).add(k).read() }
+    }
 }
 
 /// The methods of [`PacketLane`] that are one intrinsic each: `$v` the type, `$i` its integer
@@ -203,6 +212,7 @@ impl PacketLane for __m512 {
 /// 4 x 4 samples travel as one packet where AVX-512 is not there. Every operation is the
 /// `__m256` one on each half, so each lane gets exactly the values it gets in a packet of eight.
 #[derive(Clone, Copy)]
+#[repr(transparent)]
 pub(super) struct M256x2(pub [__m256; 2]);
 
 impl SimdF32 for M256x2 {

@@ -299,7 +299,7 @@ unsafe fn block_regs(b: &TriBlock) -> BlockRegs {
 /// its interval ending at `tmax`: the triangles whose hit counts from `entry`
 /// (`wide::counts`), with every lane's t, u and v.
 #[inline(always)]
-unsafe fn ray_vs_block<L>(
+unsafe fn ray_vs_block<L: PacketLane>(
     pk: &Packet<L>,
     r: usize,
     tri: &BlockRegs,
@@ -308,11 +308,13 @@ unsafe fn ray_vs_block<L>(
     entry: f32,
 ) -> (u32, [[f32; 8]; 3]) {
     let s = _mm256_set1_ps;
-    let o = [s(pk.oa[0][r]), s(pk.oa[1][r]), s(pk.oa[2][r])];
-    let d = [s(pk.da[0][r]), s(pk.da[1][r]), s(pk.da[2][r])];
+    let (ro, rd) = (&pk.rays.o, &pk.rays.d);
+    let o = [s(ro[0].lane(r)), s(ro[1].lane(r)), s(ro[2].lane(r))];
+    let d = [s(rd[0].lane(r)), s(rd[1].lane(r)), s(rd[2].lane(r))];
     let mut tuv = [[0f32; 8]; 3];
     let [a, e1, e2] = tri;
-    let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, a, e1, e2, s(pk.tmina[r]), s(tmax), tris)
+    let Some(c) =
+        moller_trumbore_in::<__m256, PretestUv>(&o, &d, a, e1, e2, s(pk.rays.tmin.lane(r)), s(tmax), tris)
     else {
         return (0, tuv);
     };
@@ -385,17 +387,13 @@ pub(super) unsafe fn frustum_node(f: &Frustum, n: &WideNode<8>, limit: f32, dist
     hit & !unused & 0xff
 }
 
-/// A packet's rays with what the node tests need: the rays in the lanes, the packet as one
-/// [`Frustum`] where its rays allow it ([`frustum_of`]), and the rays lane by lane for the tests
-/// one ray at a time ([`few_lanes_node`], [`block_few`]).
+/// A packet's rays with what the node tests need: the rays in the lanes (which the tests one
+/// ray at a time, [`few_lanes_node`] and [`block_few`], read lane by lane where they lie) and
+/// the packet as one [`Frustum`] where its rays allow it ([`frustum_of`]).
 #[derive(Clone, Copy)]
 pub(super) struct Packet<L> {
     pub rays: Rays<L>,
     pub frustum: Option<Frustum>,
-    pub oa: [[f32; 16]; 3],
-    pub da: [[f32; 16]; 3],
-    pub inva: [[f32; 16]; 3],
-    pub tmina: [f32; 16],
     /// Whether the frustum is narrow enough ([`NARROW`]) for its test alone to decide which
     /// children to enter, without each ray's test after it.
     pub narrow: bool,
@@ -412,19 +410,11 @@ pub(super) unsafe fn make_packet<L: PacketLane>(
     active: u32,
 ) -> Packet<L> {
     let rays = Rays::<L>::new(o, d, tmin);
-    let (mut oa, mut da, mut inva, mut tmina) =
-        ([[0f32; 16]; 3], [[0f32; 16]; 3], [[0f32; 16]; 3], [0f32; 16]);
-    for a in 0..3 {
-        rays.o[a].store(&mut oa[a]);
-        rays.d[a].store(&mut da[a]);
-        rays.inv[a].store(&mut inva[a]);
-    }
-    rays.tmin.store(&mut tmina);
     let frustum = frustum_of(&rays, active);
-    let k = (active.trailing_zeros() as usize).min(15);
-    let first = [[oa[0][k], oa[1][k], oa[2][k]], [da[0][k], da[1][k], da[2][k]]];
+    let k = (active.trailing_zeros() as usize).min(L::N - 1);
+    let first = [[o[0][k], o[1][k], o[2][k]], [d[0][k], d[1][k], d[2][k]]];
     let narrow = frustum.is_some() && narrow(&rays, first, active);
-    Packet { rays, frustum, oa, da, inva, tmina, narrow }
+    Packet { rays, frustum, narrow }
 }
 
 /// How far apart a packet's directions may lie, relative to their size, for the frustum test
@@ -573,10 +563,10 @@ unsafe fn few_lanes_node<L: PacketLane>(
         let l = rays.trailing_zeros() as usize;
         rays &= rays - 1;
         let s = _mm256_set1_ps;
-        let mut tnear = s(pk.tmina[l]);
+        let mut tnear = s(pk.rays.tmin.lane(l));
         let mut tfar = s(f32::INFINITY);
         for a in 0..3 {
-            let (o, inv) = (s(pk.oa[a][l]), s(pk.inva[a][l]));
+            let (o, inv) = (s(pk.rays.o[a].lane(l)), s(pk.rays.inv[a].lane(l)));
             let t0 = _mm256_mul_ps(_mm256_sub_ps(rows[2 * a], o), inv);
             let t1 = _mm256_mul_ps(_mm256_sub_ps(rows[2 * a + 1], o), inv);
             tnear = _mm256_max_ps(_mm256_min_ps(t0, t1), tnear);
@@ -1014,18 +1004,17 @@ unsafe fn wider_than<L: PacketLane>(
     leaf: f32,
     beam: f32,
 ) -> bool {
+    // Lane by lane in the registers, one reduction each at the end (a loop over the rays and
+    // axes was a thirteenth of the 16-spp camera rays' packet time). `maxps(new, so_far)`
+    // passes over a NaN difference as `f32::max` does (a direction that overflowed in the
+    // instance's space), so the choice is the one a loop over the rays makes.
     let k = lanes.trailing_zeros() as usize;
-    let (mut dir, mut orig) = (0f32, 0f32);
-    let mut m = lanes;
-    while m != 0 {
-        let r = m.trailing_zeros() as usize;
-        m &= m - 1;
-        for a in 0..3 {
-            dir = dir.max((d[a][r] - d[a][k]).abs());
-            orig = orig.max((o[a][r] - o[a][k]).abs());
-        }
+    let (mut dir, mut orig) = (L::splat(0.0), L::splat(0.0));
+    for a in 0..3 {
+        dir = L::load(&d[a]).sub(L::splat(d[a][k])).abs().max(dir);
+        orig = L::load(&o[a]).sub(L::splat(o[a][k])).abs().max(orig);
     }
-    dir * near.max_in(lanes).max(0.0) + orig > beam * leaf
+    dir.max_in(lanes) * near.max_in(lanes).max(0.0) + orig.max_in(lanes) > beam * leaf
 }
 
 /// The rays `lanes` (object space: `od`, the origins and directions), each alone through the
