@@ -59,19 +59,41 @@ impl Camera {
     }
 
     /// The rays of the pixels `[x0, x1) x [y0, y1)` appended to `out`, row by row, each pixel's
-    /// sub-samples row by row: [`Camera::ray`]'s rays, bit for bit (the same operations; only
-    /// what every ray shares is computed once).
+    /// sub-samples row by row: [`Camera::ray`]'s rays, bit for bit. Only what every ray shares
+    /// is computed once: a sample column's share of each direction component (`m[i][0] * x`,
+    /// its film position's division included), a sample row's (`m[i][1] * y`) and the view
+    /// axis's (`m[i][2] * -1`), which [`Camera::ray`] adds in this order; a ray is then six
+    /// additions (the divisions per ray were a twentieth of three dragons' 16-spp render).
     pub fn tile_rays(&self, [x0, y0, x1, y1]: [u32; 4], out: &mut Vec<Ray>) {
         let side = self.samples_per_side as usize;
         let origin = self.world_from_camera.apply_point(Vec3::ZERO);
+        let m = self.world_from_camera.affine().rows;
         let offsets: Vec<f32> = (0..self.samples_per_side).map(|s| self.sample_offset(s)).collect();
-        out.reserve(x1.saturating_sub(x0) as usize * y1.saturating_sub(y0) as usize * side * side);
+        // As `through` computes the camera-space direction's x (from the film's x) and y.
+        let dx = |fx: f32| (2.0 * fx - 1.0) * self.tan_half * self.aspect;
+        let dy = |fy: f32| (1.0 - 2.0 * fy) * self.tan_half;
+        let columns: Vec<[f32; 3]> = (x0..x1)
+            .flat_map(|px| offsets.iter().map(move |&ox| (px, ox)))
+            .map(|(px, ox)| {
+                let x = dx(self.film(px, 0, ox, 0.0).0);
+                [m[0][0] * x, m[1][0] * x, m[2][0] * x]
+            })
+            .collect();
+        let z = [m[0][2] * -1.0, m[1][2] * -1.0, m[2][2] * -1.0];
+        out.reserve(columns.len() * y1.saturating_sub(y0) as usize * side);
         for py in y0..y1 {
-            for px in x0..x1 {
-                for &oy in &offsets {
-                    for &ox in &offsets {
-                        let (fx, fy) = self.film(px, py, ox, oy);
-                        out.push(self.through(origin, fx, fy));
+            let rows: Vec<[f32; 3]> = offsets
+                .iter()
+                .map(|&oy| {
+                    let y = dy(self.film(0, py, 0.0, oy).1);
+                    [m[0][1] * y, m[1][1] * y, m[2][1] * y]
+                })
+                .collect();
+            for pixel in columns.chunks_exact(side) {
+                for r in &rows {
+                    for c in pixel {
+                        let dir = Vec3::new(c[0] + r[0] + z[0], c[1] + r[1] + z[1], c[2] + r[2] + z[2]);
+                        out.push(Ray::with_interval(origin, dir, self.near, f32::INFINITY));
                     }
                 }
             }
