@@ -106,29 +106,59 @@ impl Accel {
     }
 }
 
-/// A mesh placed in the world with a material: 56 bytes, kept per instance. Its world box is
-/// a function of these ([`Instance::world_bounds`]), held by the structure that tests it (the
-/// instance BVH's leaves, or the scene grid), not here.
+/// A mesh placed in the world: 52 bytes, kept per instance (its material is the scene's
+/// [`InstanceMaterials`]). Its world box is a function of these ([`Instance::world_bounds`]),
+/// held by the structure that tests it (the instance BVH's leaves, or the scene grid), not
+/// here.
 #[derive(Clone, Debug)]
 pub struct Instance {
     /// The `f32` rows that take world-space rays into the mesh's space (the inverse of its
     /// placement, computed in `f64` and rounded once): all that traversal and shading use.
     pub object_from_world: Affine,
     pub mesh: u32,
-    pub material: u32,
+}
+
+/// Which material each instance shades with: one per mesh where every instance of a mesh
+/// shades with the same one (the materials come with the meshes' objects: the island's ten
+/// million instances need no copy each), else one per instance (an object that places one
+/// mesh twice with two materials, say).
+#[derive(Clone, Debug)]
+pub enum InstanceMaterials {
+    /// Indexed by mesh (a mesh without instances: 0).
+    PerMesh(Vec<u32>),
+    /// Indexed by instance.
+    PerInstance(Vec<u32>),
+}
+
+impl InstanceMaterials {
+    /// From each instance's material (`materials[i]` is `instances[i]`'s) over `meshes` meshes.
+    pub fn new(instances: &[Instance], materials: Vec<u32>, meshes: usize) -> InstanceMaterials {
+        debug_assert_eq!(instances.len(), materials.len());
+        let mut per_mesh: Vec<Option<u32>> = vec![None; meshes];
+        for (inst, &m) in instances.iter().zip(&materials) {
+            match per_mesh.get_mut(inst.mesh as usize) {
+                Some(slot @ None) => *slot = Some(m),
+                Some(Some(had)) if *had == m => {}
+                _ => return InstanceMaterials::PerInstance(materials),
+            }
+        }
+        InstanceMaterials::PerMesh(per_mesh.into_iter().map(|m| m.unwrap_or(0)).collect())
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        match self {
+            InstanceMaterials::PerMesh(v) | InstanceMaterials::PerInstance(v) => size_of_val(&v[..]),
+        }
+    }
 }
 
 impl Instance {
-    /// `mesh` (index `mi`) placed in the world with a material by `object_from_world` (the
+    /// `mesh` (index `mi`) placed in the world by `object_from_world` (the
     /// inverse of its placement), with its world bounds; `None` where the rounded rows, or the
     /// box, are not finite, or the rows cannot be inverted.
-    pub fn place(
-        mesh: &Mesh,
-        mi: u32,
-        material: u32,
-        object_from_world: &Transform,
-    ) -> Option<(Instance, Aabb)> {
-        let inst = Instance { object_from_world: object_from_world.affine(), mesh: mi, material };
+    pub fn place(mesh: &Mesh, mi: u32, object_from_world: &Transform) -> Option<(Instance, Aabb)> {
+        let inst = Instance { object_from_world: object_from_world.affine(), mesh: mi };
         let b = inst.try_world_bounds(mesh)?;
         Some((inst, b))
     }
@@ -167,7 +197,7 @@ pub enum Per {
     Triangle,
     /// The instances.
     Instance,
-    /// Neither (textures).
+    /// Neither (textures, materials one per mesh).
     Scene,
 }
 
@@ -341,6 +371,7 @@ fn place_table(
     meshes: &[Mesh],
     instances: &mut Vec<Instance>,
     boxes: &mut Vec<Aabb>,
+    materials: &mut Vec<u32>,
 ) -> Result<()> {
     use rayon::prelude::*;
     const BLOCK: usize = 1 << 16;
@@ -375,23 +406,27 @@ fn place_table(
     }
     reserve(instances, total, table, "instances")?;
     reserve(boxes, total, table, "instances' boxes")?;
+    reserve(materials, total, table, "instances' materials")?;
     let start = instances.len();
-    let blank = Instance { object_from_world: Transform::IDENTITY.affine(), mesh: 0, material: 0 };
+    let blank = Instance { object_from_world: Transform::IDENTITY.affine(), mesh: 0 };
     instances.resize(start + total, blank);
     boxes.resize(start + total, Aabb::EMPTY);
-    let (mut rest, mut rest_boxes) = (&mut instances[start..], &mut boxes[start..]);
+    materials.resize(start + total, 0);
+    let (mut rest, mut rest_boxes, mut rest_mats) =
+        (&mut instances[start..], &mut boxes[start..], &mut materials[start..]);
     let mut slices = Vec::with_capacity(blocks.len());
     for &k in &per_block {
         let (a, b) = rest.split_at_mut(k);
         let (ab, bb) = rest_boxes.split_at_mut(k);
-        slices.push((a, ab));
-        (rest, rest_boxes) = (b, bb);
+        let (am, bm) = rest_mats.split_at_mut(k);
+        slices.push((a, ab, am));
+        (rest, rest_boxes, rest_mats) = (b, bb, bm);
     }
     let results: Vec<Result<()>> = blocks
         .into_par_iter()
         .zip(slices)
-        .map(|(range, (out, out_boxes))| {
-            let mut out = out.iter_mut().zip(out_boxes.iter_mut());
+        .map(|(range, (out, out_boxes, out_mats))| {
+            let mut out = out.iter_mut().zip(out_boxes.iter_mut()).zip(out_mats.iter_mut());
             for i in range {
                 let rec = table.record(i);
                 let at =
@@ -411,13 +446,12 @@ fn place_table(
                     .inverse()
                     .ok_or_else(|| at("its transform cannot be inverted".into()))?;
                 for &(mesh, material) in list.iter() {
-                    let Some(placed) =
-                        Instance::place(&meshes[mesh as usize], mesh, material, &object_from_world)
+                    let Some(placed) = Instance::place(&meshes[mesh as usize], mesh, &object_from_world)
                     else {
                         return Err(at(PLACE_ERROR.into()));
                     };
-                    let (inst, b) = out.next().expect("counted");
-                    (*inst, *b) = placed;
+                    let ((inst, b), m) = out.next().expect("counted");
+                    ((*inst, *b), *m) = (placed, material);
                 }
             }
             Ok(())
@@ -426,6 +460,8 @@ fn place_table(
     match results.into_iter().find(|r| r.is_err()) {
         Some(e) => {
             instances.truncate(start);
+            boxes.truncate(start);
+            materials.truncate(start);
             e
         }
         None => Ok(()),
@@ -441,6 +477,8 @@ pub struct Scene {
     /// The materials' textures, each file decoded once.
     pub textures: Vec<Texture>,
     pub instances: Vec<Instance>,
+    /// The instances' materials.
+    pub instance_materials: InstanceMaterials,
     pub lights: Vec<LightDef>,
     /// Present when the scene tier is [`Tier::Grid`] and the scene has instances.
     pub grid: Option<SceneGrid>,
@@ -683,6 +721,18 @@ fn test_triangle<const ANY: bool>(
 }
 
 impl Scene {
+    /// The material instance `ii` shades with ([`InstanceMaterials`]; 0 for an instance the
+    /// table does not cover: one pushed onto `instances` by hand).
+    #[inline]
+    pub fn material_of(&self, ii: u32) -> u32 {
+        match &self.instance_materials {
+            InstanceMaterials::PerMesh(v) => {
+                self.instances.get(ii as usize).and_then(|i| v.get(i.mesh as usize)).copied().unwrap_or(0)
+            }
+            InstanceMaterials::PerInstance(v) => v.get(ii as usize).copied().unwrap_or(0),
+        }
+    }
+
     /// Loads a scene file, its objects and their blobs, with the thesis's grids at both tiers.
     pub fn load(path: &Path) -> Result<Scene> {
         let t0 = std::time::Instant::now();
@@ -751,7 +801,7 @@ impl Scene {
                 .collect();
             parts.insert(&r.id, list);
         }
-        let (mut instances, mut boxes) = (Vec::new(), Vec::new());
+        let (mut instances, mut boxes, mut inst_materials) = (Vec::new(), Vec::new(), Vec::new());
         for inst in &def.instances {
             let world_from_object = inst.transform.matrix().ok_or_else(|| {
                 Error::at_line(path, inst.line, 1, "the instance's transform chain is singular")
@@ -760,10 +810,11 @@ impl Scene {
                 Error::at_line(path, inst.line, 1, "the instance's transform cannot be inverted")
             })?;
             for &(mesh, material) in &parts[inst.rsrc.as_str()] {
-                let (placed, b) = Instance::place(&meshes[mesh as usize], mesh, material, &object_from_world)
+                let (placed, b) = Instance::place(&meshes[mesh as usize], mesh, &object_from_world)
                     .ok_or_else(|| Error::at_line(path, inst.line, 1, PLACE_ERROR))?;
                 instances.push(placed);
                 boxes.push(b);
+                inst_materials.push(material);
             }
         }
         if !def.instance_tables.is_empty() {
@@ -773,7 +824,8 @@ impl Scene {
                 let wrap =
                     |e: Error| Error::at_line(path, t.line, 1, format!("instances \"{}\": {e}", t.source));
                 let table = InstanceTable::open(&t.path).map_err(wrap)?;
-                place_table(&table, &by_index, &meshes, &mut instances, &mut boxes).map_err(wrap)?;
+                place_table(&table, &by_index, &meshes, &mut instances, &mut boxes, &mut inst_materials)
+                    .map_err(wrap)?;
             }
         }
         let (material_textures, textures) = load_textures(&materials)?;
@@ -782,7 +834,7 @@ impl Scene {
             materials,
             material_textures,
             textures,
-            (instances, boxes),
+            (instances, boxes, inst_materials),
             def.lights.clone(),
             def.grid,
         );
@@ -797,17 +849,19 @@ impl Scene {
         materials: Vec<Material>,
         material_textures: Vec<Option<u32>>,
         textures: Vec<Texture>,
-        (instances, boxes): (Vec<Instance>, Vec<Aabb>),
+        (instances, boxes, inst_materials): (Vec<Instance>, Vec<Aabb>, Vec<u32>),
         lights: Vec<LightDef>,
         grid_dims: Option<[u32; 3]>,
     ) -> Scene {
         let bounds = boxes.iter().fold(Aabb::EMPTY, |a, b| a.union(b));
+        let instance_materials = InstanceMaterials::new(&instances, inst_materials, meshes.len());
         Scene {
             meshes,
             materials,
             material_textures,
             textures,
             instances,
+            instance_materials,
             lights,
             grid: None,
             grid_dims,
@@ -883,13 +937,22 @@ impl Scene {
             let object_from_world = world_from_object.inverse().ok_or_else(|| {
                 Error::in_file(label, format!("instance {k}: its transform cannot be inverted"))
             })?;
-            let (inst, b) = Instance::place(m, mesh, 0, &object_from_world)
+            let (inst, b) = Instance::place(m, mesh, &object_from_world)
                 .ok_or_else(|| Error::in_file(label, format!("instance {k}: {PLACE_ERROR}")))?;
             placed.push(inst);
             boxes.push(b);
         }
         let materials = vec![Material::default_named("coray:default")];
-        let mut s = Scene::assemble(built, materials, vec![None], Vec::new(), (placed, boxes), lights, None);
+        let shade_with = vec![0; placed.len()];
+        let mut s = Scene::assemble(
+            built,
+            materials,
+            vec![None],
+            Vec::new(),
+            (placed, boxes, shade_with),
+            lights,
+            None,
+        );
         s.set_accel(accel);
         s.load_seconds = t0.elapsed().as_secs_f64();
         Ok(s)
@@ -1116,10 +1179,23 @@ impl Scene {
             line(what, bytes, mapped, Per::Triangle, read);
         }
         line(
-            "instances (object-from-world rows, mesh, material)",
+            "instances (object-from-world rows, mesh)",
             size_of_val(&self.instances[..]) as u64,
             false,
             Per::Instance,
+            true,
+        );
+        line(
+            match self.instance_materials {
+                InstanceMaterials::PerMesh(_) => "instances' materials (one per mesh)",
+                InstanceMaterials::PerInstance(_) => "instances' materials (one per instance)",
+            },
+            self.instance_materials.bytes() as u64,
+            false,
+            match self.instance_materials {
+                InstanceMaterials::PerMesh(_) => Per::Scene,
+                InstanceMaterials::PerInstance(_) => Per::Instance,
+            },
             true,
         );
         if let Some(g) = &self.grid {

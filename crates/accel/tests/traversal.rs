@@ -452,3 +452,52 @@ fn directions_that_overflow_in_an_instance_end_the_walk() {
         }
     }
 }
+
+/// An instance's material: one per mesh where every instance of each mesh has the same (two
+/// scene instances of one object), one per instance where an object places a mesh twice with
+/// two materials (its `.object` edited to add the second placement); `material_of` names
+/// each instance's own either way.
+#[test]
+fn instance_materials_are_per_mesh_unless_a_mesh_has_two() {
+    use coray_accel::scene::InstanceMaterials;
+    use coray_formats::object::Material;
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = Rng::lcg(5);
+    let material = |name: &str| Material { name: name.into(), ..Material::default_named(name) };
+    let mut mesh = random_mesh(&mut rng, 40, "m");
+    mesh.material = Some("red".into());
+    let model = ImportedModel {
+        meshes: vec![mesh],
+        materials: vec![material("red"), material("blue")],
+        ..Default::default()
+    };
+    let path = dir.path().join("o.object");
+    let opts = ConvertOptions { target: 4.0, grid: None, ..Default::default() };
+    let def = SceneDef {
+        resources: vec![objects::convert(&model, &path, opts, "o")],
+        instances: vec![
+            objects::instance("o", TransformChain::default()),
+            objects::instance(
+                "o",
+                TransformChain::new(vec![TransformOp::Translate(Vec3::new(30.0, 0.0, 0.0))]),
+            ),
+        ],
+        ..Default::default()
+    };
+    let names = |s: &Scene| -> Vec<String> {
+        (0..s.instances.len() as u32).map(|i| s.materials[s.material_of(i) as usize].name.clone()).collect()
+    };
+    let scene = Scene::from_def(&dir.path().join("s.scene"), &def).unwrap();
+    assert!(matches!(scene.instance_materials, InstanceMaterials::PerMesh(ref v) if v.len() == 1));
+    assert_eq!(names(&scene), ["o:red", "o:red"].map(String::from));
+    // The object places its mesh a second time, in blue.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let placed = text.lines().find(|l| l.trim_start().starts_with("<instance mesh=")).unwrap().to_string();
+    let blue = placed.replace("red", "blue");
+    assert_ne!(blue, placed, "the placement names its material: {placed}");
+    std::fs::write(&path, text.replace(&placed, &format!("{placed}\n{blue}"))).unwrap();
+    let scene = Scene::from_def(&dir.path().join("s.scene"), &def).unwrap();
+    assert_eq!(scene.instances.len(), 4);
+    assert!(matches!(scene.instance_materials, InstanceMaterials::PerInstance(ref v) if v.len() == 4));
+    assert_eq!(names(&scene), ["o:red", "o:blue", "o:red", "o:blue"].map(String::from));
+}

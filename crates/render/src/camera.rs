@@ -79,6 +79,8 @@ impl Camera {
                 [m[0][0] * x, m[1][0] * x, m[2][0] * x]
             })
             .collect();
+        // The products `Camera::ray` computes (its direction's z is -1), written as it writes them.
+        #[allow(clippy::neg_multiply)]
         let z = [m[0][2] * -1.0, m[1][2] * -1.0, m[2][2] * -1.0];
         out.reserve(columns.len() * y1.saturating_sub(y0) as usize * side);
         for py in y0..y1 {

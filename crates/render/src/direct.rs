@@ -183,14 +183,16 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
     // The instances as their bits (mesh, material, rows: their world boxes follow from these
     // and the meshes), in chunks hashed in parallel and then in order: the island's eleven
     // million took 10 s as text.
+    const CHUNK: usize = 1 << 16;
     let chunks: Vec<u64> = scene
         .instances
-        .par_chunks(1 << 16)
-        .map(|c| {
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(k, c)| {
             let mut bytes = Vec::with_capacity(c.len() * 56);
-            for i in c {
+            for (j, i) in c.iter().enumerate() {
                 bytes.extend_from_slice(&i.mesh.to_le_bytes());
-                bytes.extend_from_slice(&i.material.to_le_bytes());
+                bytes.extend_from_slice(&scene.material_of((k * CHUNK + j) as u32).to_le_bytes());
                 i.object_from_world
                     .rows
                     .iter()

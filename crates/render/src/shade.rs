@@ -285,8 +285,9 @@ fn specular(light: &LightDef, mat: &Material, lit: &Lit) -> Option<Vec3> {
 #[inline]
 fn base_colours(scene: &Scene, hit: &Hit) -> (Vec3, Vec3) {
     let inst = &scene.instances[hit.instance as usize];
-    let mat = &scene.materials[inst.material as usize];
-    let texel = scene.material_textures[inst.material as usize].and_then(|t| {
+    let material = scene.material_of(hit.instance) as usize;
+    let mat = &scene.materials[material];
+    let texel = scene.material_textures[material].and_then(|t| {
         let [u, v] = scene.meshes[inst.mesh as usize].texcoord(hit.prim, hit.stored, hit.u, hit.v)?;
         Some(scene.textures[t as usize].sample(u, v))
     });
@@ -312,8 +313,7 @@ pub fn prepare_into(
     offset_scale: f32,
     lights: &mut Vec<LightTerm>,
 ) -> Vec3 {
-    let inst = &scene.instances[hit.instance as usize];
-    let mat = &scene.materials[inst.material as usize];
+    let mat = &scene.materials[scene.material_of(hit.instance) as usize];
     let (mat_ambient, mat_diffuse) = base_colours(scene, hit);
     let f = frame(scene, ray, hit, offset_scale);
     let view = -ray.dir.normalized();
@@ -554,7 +554,7 @@ fn prepare_lanes(scene: &Scene, rays: &[Ray], hits: &[Option<Hit>], offset_scale
             }
             put(&mut lanes.ambient, k, ambient);
             put(&mut lanes.diffuse, k, diffuse);
-            material[k] = inst.material;
+            material[k] = scene.material_of(h.instance);
             len += 1;
         }
         lanes.frames(floor, offset_scale);
