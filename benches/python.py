@@ -26,7 +26,7 @@ The other tracers have no instancing here: they get the instances' triangles in 
 (from `coray export`), 2.6 M triangles for three dragons.
 
 Setup (every run; pip skips what is installed): a virtual environment in out/pybench with coray
-(`pip install .`), numpy, trimesh, rtree, embreex, open3d and mitsuba from PyPI (and Debian's
+(`pip install .`, built again whenever this checkout's sources differ from the last install's), numpy, trimesh, rtree, embreex, open3d and mitsuba from PyPI (and Debian's
 libusb-1.0-0, which Open3D's wheel links); the script then runs itself in it. A tracer that does not install is reported as missing, not left out
 silently.
 """
@@ -59,12 +59,32 @@ def setup():
         r = subprocess.run([str(py), "-m", "pip", "install", "-q", p], capture_output=True, text=True)
         if r.returncode != 0:
             print(f"# warning: pip install {p} failed: {r.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
-    subprocess.run([str(py), "-m", "pip", "install", "-q", str(ROOT)], check=True)
+    # pip keeps an installed coray of the same version however the checkout changed: it is
+    # built anew whenever the sources differ from those of the last install (the commit and any
+    # uncommitted change), so that the figures are this checkout's.
+    stamp, sources = VENV / ".coray-sources", checkout_sources()
+    fresh = sources is None or not stamp.exists() or stamp.read_text() != sources
+    extra = ["--force-reinstall", "--no-deps"] if fresh else []
+    subprocess.run([str(py), "-m", "pip", "install", "-q", *extra, str(ROOT)], check=True)
+    if sources is not None:
+        stamp.write_text(sources)
     # Open3D's wheel links libusb-1.0 (Debian's libusb-1.0-0), which slim systems lack.
     if subprocess.run([str(py), "-c", "import open3d"], capture_output=True).returncode != 0 \
             and os.path.exists("/usr/bin/apt-get") and os.geteuid() == 0:
         subprocess.run(["apt-get", "install", "-y", "-qq", "libusb-1.0-0"], capture_output=True)
     os.execv(str(py), [str(py), __file__, "--in-venv", *sys.argv[1:]])
+
+
+def checkout_sources():
+    """The checkout's commit and uncommitted changes (`None` outside git)."""
+    try:
+        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout
+        diff = subprocess.run(["git", "-C", str(ROOT), "diff", "HEAD", "--", "crates", "Cargo.toml",
+                               "Cargo.lock", "pyproject.toml"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + diff
 
 
 def cpu_model():
