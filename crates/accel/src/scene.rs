@@ -721,8 +721,9 @@ fn test_triangle<const ANY: bool>(
 }
 
 impl Scene {
-    /// The material instance `ii` shades with ([`InstanceMaterials`]; 0 for an instance the
-    /// table does not cover: one pushed onto `instances` by hand).
+    /// The material instance `ii` shades with ([`InstanceMaterials`]). An instance pushed onto
+    /// `instances` by hand shades with its mesh's material where they are one per mesh, and
+    /// with material 0 where they are one per instance and the table ends before it.
     #[inline]
     pub fn material_of(&self, ii: u32) -> u32 {
         match &self.instance_materials {
@@ -1117,7 +1118,7 @@ impl Scene {
                 + size_of_val(&g.boxes[..])
         });
         let ibvh = self.instance_bvh.as_ref().map_or(0, |b| b.bytes() + b.binary_bytes());
-        (mesh + grid + ibvh + size_of_val(&self.instances[..])) as u64
+        (mesh + grid + ibvh + size_of_val(&self.instances[..]) + self.instance_materials.bytes()) as u64
     }
 
     /// Where a loaded scene's bytes go, structure by structure (`coray render --memory`): each

@@ -454,27 +454,27 @@ fn directions_that_overflow_in_an_instance_end_the_walk() {
 }
 
 /// An instance's material: one per mesh where every instance of each mesh has the same (two
-/// scene instances of one object), one per instance where an object places a mesh twice with
-/// two materials (its `.object` edited to add the second placement); `material_of` names
-/// each instance's own either way.
+/// scene instances of one object, or a binary table's records of it), one per instance where
+/// an object places a mesh twice with two materials (its `.object` edited to add the second
+/// placement); `material_of` names each instance's own either way, through `<instance>`s and
+/// through a table of more records than its loader converts in one block.
 #[test]
 fn instance_materials_are_per_mesh_unless_a_mesh_has_two() {
     use coray_accel::scene::InstanceMaterials;
+    use coray_formats::instances::{write_instance_table, InstanceRecord};
     use coray_formats::object::Material;
+    use coray_formats::scene::InstanceTableDef;
     let dir = tempfile::tempdir().unwrap();
     let mut rng = Rng::lcg(5);
-    let material = |name: &str| Material { name: name.into(), ..Material::default_named(name) };
     let mut mesh = random_mesh(&mut rng, 40, "m");
     mesh.material = Some("red".into());
-    let model = ImportedModel {
-        meshes: vec![mesh],
-        materials: vec![material("red"), material("blue")],
-        ..Default::default()
-    };
+    let materials = vec![Material::default_named("red"), Material::default_named("blue")];
+    let model = ImportedModel { meshes: vec![mesh], materials, ..Default::default() };
     let path = dir.path().join("o.object");
     let opts = ConvertOptions { target: 4.0, grid: None, ..Default::default() };
-    let def = SceneDef {
-        resources: vec![objects::convert(&model, &path, opts, "o")],
+    let resource = objects::convert(&model, &path, opts, "o");
+    let by_elements = SceneDef {
+        resources: vec![resource.clone()],
         instances: vec![
             objects::instance("o", TransformChain::default()),
             objects::instance(
@@ -484,20 +484,46 @@ fn instance_materials_are_per_mesh_unless_a_mesh_has_two() {
         ],
         ..Default::default()
     };
+    // 70,000 records: more than one of the loader's blocks of 65,536.
+    let records: Vec<InstanceRecord> = (0..70_000)
+        .map(|i| {
+            let x = (i % 300) as f32 * 30.0;
+            let z = (i / 300) as f32 * 30.0;
+            InstanceRecord {
+                resource: 0,
+                rows: [[1.0, 0.0, 0.0, x], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, z]],
+            }
+        })
+        .collect();
+    let table = dir.path().join("t.instances");
+    write_instance_table(&table, &records).unwrap();
+    let by_table = SceneDef {
+        resources: vec![resource],
+        instance_tables: vec![InstanceTableDef { source: "t.instances".into(), path: table, line: 1 }],
+        ..Default::default()
+    };
     let names = |s: &Scene| -> Vec<String> {
         (0..s.instances.len() as u32).map(|i| s.materials[s.material_of(i) as usize].name.clone()).collect()
     };
-    let scene = Scene::from_def(&dir.path().join("s.scene"), &def).unwrap();
-    assert!(matches!(scene.instance_materials, InstanceMaterials::PerMesh(ref v) if v.len() == 1));
-    assert_eq!(names(&scene), ["o:red", "o:red"].map(String::from));
+    let load = |def: &SceneDef| Scene::from_def(&dir.path().join("s.scene"), def).unwrap();
+    for (def, n) in [(&by_elements, 2), (&by_table, 70_000)] {
+        let scene = load(def);
+        assert!(matches!(scene.instance_materials, InstanceMaterials::PerMesh(ref v) if v.len() == 1));
+        assert_eq!(names(&scene), vec!["o:red".to_string(); n]);
+    }
     // The object places its mesh a second time, in blue.
     let text = std::fs::read_to_string(&path).unwrap();
     let placed = text.lines().find(|l| l.trim_start().starts_with("<instance mesh=")).unwrap().to_string();
     let blue = placed.replace("red", "blue");
     assert_ne!(blue, placed, "the placement names its material: {placed}");
     std::fs::write(&path, text.replace(&placed, &format!("{placed}\n{blue}"))).unwrap();
-    let scene = Scene::from_def(&dir.path().join("s.scene"), &def).unwrap();
-    assert_eq!(scene.instances.len(), 4);
-    assert!(matches!(scene.instance_materials, InstanceMaterials::PerInstance(ref v) if v.len() == 4));
-    assert_eq!(names(&scene), ["o:red", "o:blue", "o:red", "o:blue"].map(String::from));
+    for (def, n) in [(&by_elements, 2), (&by_table, 70_000)] {
+        let scene = load(def);
+        assert_eq!(scene.instances.len(), 2 * n);
+        assert!(
+            matches!(scene.instance_materials, InstanceMaterials::PerInstance(ref v) if v.len() == 2 * n)
+        );
+        let want: Vec<String> = (0..2 * n).map(|i| ["o:red", "o:blue"][i % 2].to_string()).collect();
+        assert_eq!(names(&scene), want);
+    }
 }

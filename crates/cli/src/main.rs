@@ -627,7 +627,7 @@ fn memory_table(s: &Scene) -> String {
         );
     }
     out += &format!(
-        "per distinct triangle: {:.1} bytes ({:.1} held, {:.1} read by the render); per instance: {:.1} bytes; textures {:.2} MB\n",
+        "per distinct triangle: {:.1} bytes ({:.1} held, {:.1} read by the render); per instance: {:.1} bytes; textures and per-mesh materials {:.2} MB\n",
         sums[0].0 / tris,
         sums[0].1 / tris,
         sums[0].2 / tris,

@@ -66,6 +66,9 @@ impl Camera {
     /// additions (the divisions per ray were a twentieth of three dragons' 16-spp render).
     pub fn tile_rays(&self, [x0, y0, x1, y1]: [u32; 4], out: &mut Vec<Ray>) {
         let side = self.samples_per_side as usize;
+        if side == 0 {
+            return;
+        }
         let origin = self.world_from_camera.apply_point(Vec3::ZERO);
         let m = self.world_from_camera.affine().rows;
         let offsets: Vec<f32> = (0..self.samples_per_side).map(|s| self.sample_offset(s)).collect();
@@ -83,14 +86,13 @@ impl Camera {
         #[allow(clippy::neg_multiply)]
         let z = [m[0][2] * -1.0, m[1][2] * -1.0, m[2][2] * -1.0];
         out.reserve(columns.len() * y1.saturating_sub(y0) as usize * side);
+        let mut rows = Vec::with_capacity(side);
         for py in y0..y1 {
-            let rows: Vec<[f32; 3]> = offsets
-                .iter()
-                .map(|&oy| {
-                    let y = dy(self.film(0, py, 0.0, oy).1);
-                    [m[0][1] * y, m[1][1] * y, m[2][1] * y]
-                })
-                .collect();
+            rows.clear();
+            rows.extend(offsets.iter().map(|&oy| {
+                let y = dy(self.film(0, py, 0.0, oy).1);
+                [m[0][1] * y, m[1][1] * y, m[2][1] * y]
+            }));
             for pixel in columns.chunks_exact(side) {
                 for r in &rows {
                     for c in pixel {

@@ -15,7 +15,9 @@ use std::arch::x86_64::*;
 /// # Safety
 ///
 /// As for [`SimdF32`]: every method needs the processor features of its width, which the
-/// `#[target_feature]` entry point of that width enables.
+/// `#[target_feature]` entry point of that width enables. An implementor is `N` contiguous
+/// `f32` lanes, lane 0 first (as its `store` writes them), which [`PacketLane::lane`] reads in
+/// place.
 pub(super) trait PacketLane: SimdF32 {
     /// Rays (lanes) per packet.
     const N: usize;
@@ -56,8 +58,8 @@ pub(super) trait PacketLane: SimdF32 {
     #[inline(always)]
     unsafe fn lane(&self, k: usize) -> f32 {
         debug_assert!(k < Self::N);
-        // SAFETY: every width is `N` contiguous `f32` lanes (`M256x2` is transparent over two
-        // `__m256`), and `k < N`.
+        // SAFETY: an implementor is `N` contiguous `f32` lanes (the trait's contract; `M256x2`
+        // is transparent over two `__m256`), and `k < N`.
         unsafe { (self as *const Self as *const f32).add(k).read() }
     }
 }

@@ -660,7 +660,8 @@ pub(super) trait Lanes {
     unsafe fn packet(o: &[[f32; 16]; 3], d: &[[f32; 16]; 3], tmin: &[f32; 16], active: u32) -> Self::Packet;
     /// The rays, for the tests all widths share ([`tri_vs_packet`], [`packet_node`]).
     fn rays(pk: &Self::Packet) -> &Rays<Self::Lane>;
-    /// The whole packet (its rays lane by lane as well: [`few_lanes_node`], [`block_few`]).
+    /// The whole packet (with its frustum: [`few_lanes_node`] and [`block_few`] read its rays
+    /// lane by lane).
     fn full(pk: &Self::Packet) -> &Packet<Self::Lane>;
     /// Which children of `n` some active ray may enter before its cull limit (`cull` per ray,
     /// `limit` their largest: the traversal keeps both), and per child a distance no farther
