@@ -1186,19 +1186,11 @@ impl Scene {
             Per::Instance,
             true,
         );
-        line(
-            match self.instance_materials {
-                InstanceMaterials::PerMesh(_) => "instances' materials (one per mesh)",
-                InstanceMaterials::PerInstance(_) => "instances' materials (one per instance)",
-            },
-            self.instance_materials.bytes() as u64,
-            false,
-            match self.instance_materials {
-                InstanceMaterials::PerMesh(_) => Per::Scene,
-                InstanceMaterials::PerInstance(_) => Per::Instance,
-            },
-            true,
-        );
+        let (what, per) = match self.instance_materials {
+            InstanceMaterials::PerMesh(_) => ("instances' materials (one per mesh)", Per::Scene),
+            InstanceMaterials::PerInstance(_) => ("instances' materials (one per instance)", Per::Instance),
+        };
+        line(what, self.instance_materials.bytes() as u64, false, per, true);
         if let Some(g) = &self.grid {
             let b = size_of_val(&g.offsets[..])
                 + size_of_val(&g.items[..])

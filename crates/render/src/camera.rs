@@ -72,13 +72,10 @@ impl Camera {
         let origin = self.world_from_camera.apply_point(Vec3::ZERO);
         let m = self.world_from_camera.affine().rows;
         let offsets: Vec<f32> = (0..self.samples_per_side).map(|s| self.sample_offset(s)).collect();
-        // As `through` computes the camera-space direction's x (from the film's x) and y.
-        let dx = |fx: f32| (2.0 * fx - 1.0) * self.tan_half * self.aspect;
-        let dy = |fy: f32| (1.0 - 2.0 * fy) * self.tan_half;
         let columns: Vec<[f32; 3]> = (x0..x1)
             .flat_map(|px| offsets.iter().map(move |&ox| (px, ox)))
             .map(|(px, ox)| {
-                let x = dx(self.film(px, 0, ox, 0.0).0);
+                let x = self.camera_x(self.film(px, 0, ox, 0.0).0);
                 [m[0][0] * x, m[1][0] * x, m[2][0] * x]
             })
             .collect();
@@ -90,7 +87,7 @@ impl Camera {
         for py in y0..y1 {
             rows.clear();
             rows.extend(offsets.iter().map(|&oy| {
-                let y = dy(self.film(0, py, 0.0, oy).1);
+                let y = self.camera_y(self.film(0, py, 0.0, oy).1);
                 [m[0][1] * y, m[1][1] * y, m[2][1] * y]
             }));
             for pixel in columns.chunks_exact(side) {
@@ -116,11 +113,22 @@ impl Camera {
         ((px as f32 + ox) / self.width as f32, (py as f32 + oy) / self.height as f32)
     }
 
+    /// The camera-space direction's x at film position `fx` (its z is -1).
+    #[inline(always)]
+    fn camera_x(&self, fx: f32) -> f32 {
+        (2.0 * fx - 1.0) * self.tan_half * self.aspect
+    }
+
+    /// The camera-space direction's y at film position `fy`.
+    #[inline(always)]
+    fn camera_y(&self, fy: f32) -> f32 {
+        (1.0 - 2.0 * fy) * self.tan_half
+    }
+
     /// The ray from the eye at `origin` through film position `(fx, fy)`.
     #[inline(always)]
     fn through(&self, origin: Vec3, fx: f32, fy: f32) -> Ray {
-        let d =
-            Vec3::new((2.0 * fx - 1.0) * self.tan_half * self.aspect, (1.0 - 2.0 * fy) * self.tan_half, -1.0);
+        let d = Vec3::new(self.camera_x(fx), self.camera_y(fy), -1.0);
         Ray::with_interval(origin, self.world_from_camera.apply_vector(d), self.near, f32::INFINITY)
     }
 }
