@@ -365,6 +365,20 @@ fn load_textures(materials: &[Material]) -> Result<(Vec<Option<u32>>, Vec<Textur
 /// Appends the instances of a binary instance table, records converted in parallel (each
 /// record's resource gives one instance per mesh of its object, as an `<instance>` does). An
 /// error names the first bad record by its byte.
+/// An error unless a scene of `n` instances fits the instance BVH's leaves (at most
+/// [`crate::bvh::instances::MAX_INSTANCES`]).
+fn instance_count_fits(path: &Path, n: usize) -> Result<()> {
+    use crate::bvh::instances::{LEAF_COUNT_BITS, MAX_INSTANCES};
+    if n > MAX_INSTANCES {
+        let bits = 31 - LEAF_COUNT_BITS;
+        return Err(Error::in_file(
+            path,
+            format!("{n} instances in all; a scene holds at most {MAX_INSTANCES} (the instance BVH's leaves name them in {bits} bits)"),
+        ));
+    }
+    Ok(())
+}
+
 fn place_table(
     table: &InstanceTable,
     parts: &[&[(u32, u32)]],
@@ -383,17 +397,7 @@ fn place_table(
         .map(|r| r.clone().map(|i| parts.get(table.record(i).resource as usize).map_or(0, |p| p.len())).sum())
         .collect();
     let total: usize = per_block.iter().sum();
-    // The instance BVH's leaves name instances in 31 bits.
-    const MAX_INSTANCES: usize = (1 << 31) - 1;
-    if instances.len() + total > MAX_INSTANCES {
-        return Err(Error::in_file(
-            table.path(),
-            format!(
-                "{} instances in all; a scene holds at most {MAX_INSTANCES} (the instance BVH names them in 31 bits)",
-                instances.len() + total
-            ),
-        ));
-    }
+    instance_count_fits(table.path(), instances.len() + total)?;
     // Room for the table's records, or an error saying how much it would take.
     fn reserve<T>(v: &mut Vec<T>, total: usize, table: &InstanceTable, what: &str) -> Result<()> {
         v.try_reserve_exact(total).map_err(|_| {
@@ -818,6 +822,7 @@ impl Scene {
                 inst_materials.push(material);
             }
         }
+        instance_count_fits(path, instances.len())?;
         if !def.instance_tables.is_empty() {
             let by_index: Vec<&[(u32, u32)]> =
                 def.resources.iter().map(|r| parts[r.id.as_str()].as_slice()).collect();
@@ -943,6 +948,7 @@ impl Scene {
             placed.push(inst);
             boxes.push(b);
         }
+        instance_count_fits(label, placed.len())?;
         let materials = vec![Material::default_named("coray:default")];
         let shade_with = vec![0; placed.len()];
         let mut s = Scene::assemble(
@@ -961,16 +967,23 @@ impl Scene {
 
     /// Stores the instance BVH of the scene file at `path` beside it (`.ibvh`, read by later
     /// loads instead of building the tree), unless a stored one already fits its instances
-    /// (`rebuild` writes it anew). Returns the instance count and whether it wrote the file.
-    pub fn store_instance_bvh(path: &Path, rebuild: bool) -> Result<(usize, bool)> {
+    /// (and is compact, where `compact` asks for that; `rebuild` writes it anew, compact only
+    /// where asked). `compact`: leaves of up to [`crate::bvh::instances::COMPACT_LEAF`]
+    /// instances, for scenes whose memory matters more than their speed. Returns the instance
+    /// count and whether it wrote the file.
+    pub fn store_instance_bvh(path: &Path, rebuild: bool, compact: bool) -> Result<(usize, bool)> {
         let def = read_scene(path)?;
         let mut s = Scene::from_def_parts(path, &def)?;
         let (held, out) = (s.instance_boxes(), ibvh_path(path));
         let (n, boxes) = (held.len(), |i: usize| held[i]);
-        if !rebuild && out.is_file() && InstanceBvh::load(&out, n, boxes).is_ok() {
+        if !rebuild
+            && out.is_file()
+            && InstanceBvh::load(&out, n, boxes).is_ok_and(|b| b.leaves.is_some() || !compact)
+        {
             return Ok((n, false));
         }
-        InstanceBvh::build_with(n, boxes).save(&out, n, boxes)?;
+        let group = if compact { crate::bvh::instances::COMPACT_LEAF } else { 1 };
+        InstanceBvh::build_grouped(n, boxes, group).save(&out, n, boxes)?;
         Ok((n, true))
     }
 
@@ -1199,7 +1212,11 @@ impl Scene {
             line("scene grid (and its instances' boxes)", b as u64, false, Per::Instance, true);
         }
         if let Some(b) = &self.instance_bvh {
-            line("instance BVH", b.bytes() as u64, b.is_stored(), Per::Instance, true);
+            let what = match b.leaves {
+                Some(_) => "instance BVH (compact: its nodes and leaf order)",
+                None => "instance BVH",
+            };
+            line(what, b.bytes() as u64, b.is_stored(), Per::Instance, true);
             line(
                 "instance BVH binary tree (deferred tracer)",
                 b.binary_bytes() as u64,

@@ -204,6 +204,45 @@ fn instance_walk_visits_exactly_the_boxes_a_ray_enters() {
     }
 }
 
+/// A compact tree (leaves of up to four instances, a coarsened binary tree) walks every
+/// instance whose box a ray enters, each once, and its leaf order names each instance once.
+#[test]
+fn a_compact_instance_tree_visits_every_box_a_ray_enters_once() {
+    let mut rng = Rng::lcg(19);
+    let bx = random_boxes(&mut rng, 2000, 10.0, (0.1, 2.0));
+    let plain = Bvh::build(&bx, BuildParams::INSTANCES);
+    for group in [2, 3, 4] {
+        let coarse = plain.clone().coarsened(group);
+        coarse.validate(&bx, BuildParams { max_leaf: group as usize, ..BuildParams::INSTANCES }).unwrap();
+        assert_eq!(coarse.order, plain.order);
+        assert!(coarse.nodes.len() < plain.nodes.len() * 2 / 3, "{group}: {} nodes", coarse.nodes.len());
+        assert!(coarse.nodes.iter().any(|n| n.count == group));
+        let ib = InstanceBvh::build_grouped(bx.len(), |i| bx[i], group);
+        let order = ib.leaves.as_ref().expect("a compact tree has a leaf order");
+        let mut sorted = order.to_vec();
+        sorted.sort();
+        assert_eq!(sorted, (0..bx.len() as u32).collect::<Vec<_>>());
+        let one = InstanceBvh::build(&bx);
+        assert!(ib.tree.nodes.len() * 3 < one.tree.nodes.len() * 2, "{group}: {} nodes", ib.tree.nodes.len());
+        for r in random_rays(&mut rng, 300) {
+            let mut got = Vec::new();
+            ib.walk(&r, r.tmax, |i, _, _| {
+                got.push(i);
+                false
+            });
+            got.sort();
+            let len = got.len();
+            got.dedup();
+            assert_eq!(got.len(), len, "an instance visited twice");
+            for w in (0..bx.len() as u32).filter(|&i| bx[i as usize].intersect_ray(&r).is_some()) {
+                assert!(got.contains(&w), "{group}: box {w} missed by {r:?}");
+            }
+        }
+    }
+    // A group of one is the plain tree.
+    assert!(plain.clone().coarsened(1) == plain);
+}
+
 /// Large builds go parallel inside (binning, bounds, subtrees): the tree is the same on one
 /// thread and on several.
 #[test]

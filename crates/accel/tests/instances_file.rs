@@ -63,11 +63,11 @@ fn stored_tree_is_the_built_one_and_traces_the_same() {
     let path = scene_file(dir.path(), 1);
     let built = Scene::load_with(&path, Accel::BVHS).unwrap();
     assert!(!built.instance_bvh.as_ref().unwrap().is_stored());
-    assert_eq!(Scene::store_instance_bvh(&path, false).unwrap(), (300, true));
+    assert_eq!(Scene::store_instance_bvh(&path, false, false).unwrap(), (300, true));
     // A second call finds it stored and fitting; `rebuild` writes it again, the same bytes.
     let bytes = std::fs::read(ibvh_path(&path)).unwrap();
-    assert_eq!(Scene::store_instance_bvh(&path, false).unwrap(), (300, false));
-    assert_eq!(Scene::store_instance_bvh(&path, true).unwrap(), (300, true));
+    assert_eq!(Scene::store_instance_bvh(&path, false, false).unwrap(), (300, false));
+    assert_eq!(Scene::store_instance_bvh(&path, true, false).unwrap(), (300, true));
     assert_eq!(bytes, std::fs::read(ibvh_path(&path)).unwrap());
     let stored = Scene::load_with(&path, Accel::BVHS).unwrap();
     assert!(stored.warnings.is_empty(), "{:?}", stored.warnings);
@@ -104,6 +104,31 @@ fn stored_tree_is_the_built_one_and_traces_the_same() {
     // The grid tier ignores it.
     let grid = Scene::load_with(&path, Accel::GRIDS).unwrap();
     assert!(grid.instance_bvh.is_none());
+
+    // A compact tree (`coray bvh --compact`): stored in place of the plain one, kept by a
+    // later call with or without `compact`, fewer nodes and a leaf order, the same answers ray
+    // by ray and in packets, through decoded and quantised nodes.
+    assert_eq!(Scene::store_instance_bvh(&path, false, true).unwrap(), (300, true));
+    assert_eq!(Scene::store_instance_bvh(&path, false, true).unwrap(), (300, false));
+    assert_eq!(Scene::store_instance_bvh(&path, false, false).unwrap(), (300, false));
+    let mut compact = Scene::load_with(&path, Accel::BVHS).unwrap();
+    assert!(compact.warnings.is_empty(), "{:?}", compact.warnings);
+    let cb = compact.instance_bvh.as_ref().unwrap();
+    assert!(cb.is_stored() && cb.leaves.as_ref().is_some_and(|l| l.len() == 300));
+    assert!(
+        cb.tree.nodes.len() * 2 < sb.tree.nodes.len(),
+        "{} against {}",
+        cb.tree.nodes.len(),
+        sb.tree.nodes.len()
+    );
+    assert_eq!(hits(&compact), h);
+    assert_eq!(packets(&compact), want);
+    compact.instance_bvh.as_mut().unwrap().decoded = None;
+    assert_eq!(hits(&compact), h);
+    assert_eq!(packets(&compact), want);
+    // `rebuild` without `compact` stores the plain tree again, the same bytes as before.
+    assert_eq!(Scene::store_instance_bvh(&path, true, false).unwrap(), (300, true));
+    assert_eq!(bytes, std::fs::read(ibvh_path(&path)).unwrap());
 }
 
 /// Rewrites both checksums so that a change gets past them to the checks behind.
@@ -121,7 +146,7 @@ fn reseal(b: &mut [u8]) {
 fn damage_and_staleness_are_refused_with_the_place_at_fault() {
     let dir = tempfile::tempdir().unwrap();
     let path = scene_file(dir.path(), 2);
-    Scene::store_instance_bvh(&path, false).unwrap();
+    Scene::store_instance_bvh(&path, false, false).unwrap();
     let s = Scene::load_with(&path, Accel::BVHS).unwrap();
     let reference = hits(&s);
     let good = std::fs::read(ibvh_path(&path)).unwrap();
@@ -171,7 +196,8 @@ fn damage_and_staleness_are_refused_with_the_place_at_fault() {
         ("node size", resealed(&|b| b[12] = 128), "bytes per node"),
         ("count", resealed(&|b| b[24] ^= 1), "instances"),
         ("stale boxes", resealed(&|b| b[32] ^= 1), "stale"),
-        ("flags", resealed(&|b| b[36] = 1), "flags"),
+        ("flags", resealed(&|b| b[36] = 2), "flags"),
+        ("leaf order without its flag", resealed(&|b| b[56] = 3), "leaf order of 3 entries"),
         ("reserved", resealed(&|b| b[100] = 1), "byte 100"),
         ("node count", resealed(&|b| b[16] ^= 1), "truncated or foreign"),
         (
@@ -236,18 +262,84 @@ fn damage_and_staleness_are_refused_with_the_place_at_fault() {
     assert_ne!(hits(&moved), reference);
 }
 
+/// A compact tree's leaf order, damaged behind valid checksums, is refused with what is wrong.
+#[test]
+fn a_damaged_leaf_order_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = scene_file(dir.path(), 4);
+    Scene::store_instance_bvh(&path, false, true).unwrap();
+    let s = Scene::load_with(&path, Accel::BVHS).unwrap();
+    let good = std::fs::read(ibvh_path(&path)).unwrap();
+    let n = s.instances.len();
+    let le = |b: &[u8], o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap());
+    assert_eq!(le(&good, 36), 1, "flag bit 0: a leaf order");
+    let order = IBVH_HEADER_BYTES + 96 * le(&good, 16) as usize;
+    assert_eq!(good.len(), order + 4 * n);
+    let try_load = |bytes: &[u8]| {
+        let p = dir.path().join("t.ibvh");
+        std::fs::write(&p, bytes).unwrap();
+        InstanceBvh::load(&p, n, |i| s.instance_box(i)).map(|_| ()).map_err(|e| e.to_string())
+    };
+    assert_eq!(try_load(&good), Ok(()));
+    let resealed = |f: &dyn Fn(&mut Vec<u8>)| {
+        let mut b = good.clone();
+        f(&mut b);
+        reseal(&mut b);
+        b
+    };
+    let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+        ("an entry twice", resealed(&|b| b.copy_within(order..order + 4, order + 4)), "twice"),
+        (
+            "an entry beyond",
+            resealed(&|b| b[order..order + 4].copy_from_slice(&(n as u32 + 5).to_le_bytes())),
+            "beyond",
+        ),
+        ("no flag", resealed(&|b| b[36] = 0), "leaf order of 300 entries"),
+        (
+            "shorter",
+            resealed(&|b| {
+                b.truncate(b.len() - 4);
+                b[56] = (n - 1) as u8;
+                let len = b.len() as u64;
+                b[40..48].copy_from_slice(&len.to_le_bytes());
+            }),
+            "of a leaf order of 299",
+        ),
+        (
+            "swapped entries",
+            resealed(&|b| {
+                let (x, y) = (le(b, order), le(b, order + 4 * (n - 1)));
+                b[order..order + 4].copy_from_slice(&y.to_le_bytes());
+                b[order + 4 * (n - 1)..order + 4 * n].copy_from_slice(&x.to_le_bytes());
+            }),
+            "is not the node its children's boxes give",
+        ),
+    ];
+    for (name, bytes, want) in cases {
+        let e = try_load(&bytes).expect_err(name);
+        assert!(e.contains("t.ibvh") && e.contains(want), "{name}: {e}");
+    }
+}
+
 /// Random damage behind valid checksums: every result is a tree or an error, never a panic,
 /// and a tree that loads traces as the built one.
 #[test]
 fn resealed_random_damage_never_panics() {
     let dir = tempfile::tempdir().unwrap();
     let path = scene_file(dir.path(), 3);
-    Scene::store_instance_bvh(&path, false).unwrap();
-    let good = std::fs::read(ibvh_path(&path)).unwrap();
-    let mut s = Scene::load_with(&path, Accel::BVHS).unwrap();
+    for compact in [false, true] {
+        damage_tree(&path, compact, dir.path());
+    }
+}
+
+fn damage_tree(path: &Path, compact: bool, dir: &Path) {
+    Scene::store_instance_bvh(path, true, compact).unwrap();
+    let good = std::fs::read(ibvh_path(path)).unwrap();
+    let mut s = Scene::load_with(path, Accel::BVHS).unwrap();
+    assert_eq!(s.instance_bvh.as_ref().unwrap().leaves.is_some(), compact);
     let reference = hits(&s);
     let n = s.instances.len();
-    let p = dir.path().join("r.ibvh");
+    let p = dir.join("r.ibvh");
     let mut rng = Rng::lcg(11);
     for i in 0..300 {
         let mut b = good.clone();
@@ -279,7 +371,10 @@ fn resealed_random_damage_never_panics() {
                 .map(|(k, (a, b))| (k, *a, *b))
                 .take(3)
                 .collect();
-            assert!(d.is_empty(), "damage {i} {flips:?} passed the checks but changed hits {d:?}");
+            assert!(
+                d.is_empty(),
+                "damage {i} {flips:?} (compact {compact}) passed the checks but changed hits {d:?}"
+            );
         }
     }
 }

@@ -270,6 +270,12 @@ enum Cmd {
         /// Rebuild even trees that are stored and match their blobs.
         #[arg(long)]
         rebuild: bool,
+        /// A scene's instance BVH with leaves of up to four instances, which a ray that enters
+        /// a leaf's box visits in turn: about a third of its bytes per instance (11 against 21 on
+        /// `coray gen island`'s), for rays traced about 1.2 to 1.3 times slower. A stored tree
+        /// that fits is kept, compact or not, unless this or --rebuild asks for another.
+        #[arg(long)]
+        compact: bool,
     },
     /// Export a scene as one flat binary file (indexed triangle meshes and instance transforms;
     /// docs/formats.md) for other tracers, such as the Embree harness in benches/.
@@ -1069,7 +1075,7 @@ fn run(cli: Cli) -> Result<()> {
             eprintln!("{msg}");
             Ok(())
         }
-        Cmd::Bvh { objects, rebuild } => {
+        Cmd::Bvh { objects, rebuild, compact } => {
             for o in &objects {
                 let t0 = Instant::now();
                 // A glTF or pbrt scene: its import's scene (made or brought up to date first).
@@ -1093,11 +1099,12 @@ fn run(cli: Cli) -> Result<()> {
                         built += report.iter().filter(|r| !r.kept).count();
                         kept += report.iter().filter(|r| r.kept).count();
                     }
-                    let (n, wrote) = Scene::store_instance_bvh(o, rebuild)?;
+                    let (n, wrote) = Scene::store_instance_bvh(o, rebuild, compact)?;
                     eprintln!(
-                        "{}: {built} mesh BVH(s) of its {} objects built and stored, {kept} already stored; the instance BVH over {n} instances {} {}, in {:.2} s",
+                        "{}: {built} mesh BVH(s) of its {} objects built and stored, {kept} already stored; the {}instance BVH over {n} instances {} {}, in {:.2} s",
                         o.display(),
                         seen.len(),
+                        if compact { "compact " } else { "" },
                         if wrote { "built and stored in" } else { "already stored in" },
                         coray_accel::bvh::instances_file::ibvh_path(o).display(),
                         t0.elapsed().as_secs_f64()

@@ -33,6 +33,12 @@ fn island_renders_alike_with_rebuilt_structures_grids_and_the_deferred_tracer() 
     ] {
         assert!(render(name, &args).0 == stored, "{name} differs from the render with stored BVHs");
     }
+    // A compact instance BVH (leaves of several instances): the same image.
+    let log = CORAY.ok(&["bvh", "--compact", s(&g.scene)]);
+    assert!(log.contains("the compact instance BVH over"), "{log}");
+    let (compact, log) = render("compact.hdfb", &["--memory"]);
+    assert!(log.contains("instance BVH (compact"), "{log}");
+    assert!(compact == stored, "the render with a compact instance BVH differs");
     // Without the stored BVHs, built at load: the same image.
     for e in std::fs::read_dir(d).unwrap() {
         let p = e.unwrap().path();

@@ -174,6 +174,46 @@ impl Bvh {
         Bvh { nodes, order }
     }
 
+    /// The tree with each subtree of at most `max_leaf` primitives made one leaf of them (a
+    /// subtree's primitives lie side by side in `order`, as the builder lays them out): fewer
+    /// nodes, and each such leaf's primitives visited together. `max_leaf` 1 keeps the tree.
+    pub fn coarsened(self, max_leaf: u32) -> Bvh {
+        if max_leaf <= 1 || self.nodes.is_empty() {
+            return self;
+        }
+        let n = self.nodes.len();
+        // The first primitive under each node and their count (children after parents); a
+        // subtree whose halves are not side by side (no build makes one) is never one leaf.
+        let mut under = vec![(0u32, 0u32); n];
+        for i in (0..n).rev() {
+            let node = &self.nodes[i];
+            under[i] = if node.is_leaf() {
+                (node.first, node.count)
+            } else {
+                let (a, b) = (under[node.first as usize], under[node.first as usize + 1]);
+                let count =
+                    if a.0.checked_add(a.1) == Some(b.0) { a.1.saturating_add(b.1) } else { u32::MAX };
+                (a.0, count)
+            };
+        }
+        let mut nodes = vec![self.nodes[0]];
+        let mut work = vec![(0usize, 0usize)];
+        while let Some((old, at)) = work.pop() {
+            let node = self.nodes[old];
+            let (first, count) = under[old];
+            if node.is_leaf() || count <= max_leaf {
+                nodes[at] = BvhNode { first, count, ..node };
+                continue;
+            }
+            let (k, c) = (node.first as usize, nodes.len());
+            nodes.extend([self.nodes[k], self.nodes[k + 1]]);
+            nodes[at] = BvhNode { first: c as u32, ..node };
+            work.push((k + 1, c + 1));
+            work.push((k, c));
+        }
+        Bvh { nodes, order: self.order }
+    }
+
     /// Number of leaves.
     pub fn leaf_count(&self) -> usize {
         self.nodes.iter().filter(|n| n.is_leaf()).count()

@@ -1,25 +1,32 @@
-//! The stored instance BVH (`.ibvh`, version 2): a scene's [`InstanceBvh`] nodes (quantised,
-//! [`QNode8`]) as they lie in memory, beside the scene file (`island.scene` -> `island.ibvh`),
-//! so that loading a scene of millions of instances maps the tree instead of building it (the
-//! island's 11 M: a load of 19 to 22 s became 4.5 to 6.6 s, see docs/benchmarks.md). `coray
-//! bvh SCENE` and `coray gen island` write it; a scene uses it when it matches its instances'
-//! boxes and rebuilds (with a warning) when it does not. All
+//! The stored instance BVH (`.ibvh`, version 3): a scene's [`InstanceBvh`] nodes (quantised,
+//! [`QNode8`]) and its leaf order as they lie in memory, beside the scene file
+//! (`island.scene` -> `island.ibvh`), so that loading a scene of millions of instances maps the
+//! tree instead of building it (the island's 11 M: a load of 19 to 22 s became 4.5 to 6.6 s,
+//! see docs/benchmarks.md). `coray bvh SCENE` and `coray gen island` write it; a scene uses it
+//! when it matches its instances' boxes and rebuilds (with a warning) when it does not. All
 //! little-endian; byte by byte in `docs/formats.md`:
 //!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `CORAYIBV` |
-//! | 8 | 4 | version, `2` (version 1 held 224-byte nodes of `f32` boxes) |
+//! | 8 | 4 | version, `3` (version 2 had one instance per leaf and no leaf order; 1 held 224-byte nodes of `f32` boxes) |
 //! | 12 | 4 | bytes per node, 96 (8-wide, quantised) |
 //! | 16 | 4 | node count `N` |
 //! | 20 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
 //! | 24 | 8 | the scene's instance count |
 //! | 32 | 4 | CRC-32 of the instances' world boxes (min x, y, z, max x, y, z as `f32`, in order) |
-//! | 36 | 4 | flags, zero |
-//! | 40 | 8 | file length, `128 + 96 N` |
+//! | 36 | 4 | flags: bit 0, the tree has a leaf order (a compact tree's) |
+//! | 40 | 8 | file length, `128 + 96 N + 4 K` |
 //! | 48 | 4 | CRC-32 of bytes 128 to the end |
 //! | 52 | 4 | CRC-32 of header bytes 0..52 and 56..128 |
-//! | 56 | 72 | reserved, zero |
+//! | 56 | 8 | `K`, the leaf order's length: the instances with usable boxes, or 0 without bit 0 |
+//! | 64 | 64 | reserved, zero |
+//! | 128 | 96 N | the nodes |
+//! | 128 + 96 N | 4 K | the leaf order: instance indices (`u32`) |
+//!
+//! A leaf reference is `0x80000000 | first << 2 | (count - 1)`: the `count` instances at
+//! places `first..first + count` of the leaf order, or without one the instances
+//! `first..first + count` themselves.
 
 use super::build::usable;
 use super::instances::InstanceBvh;
@@ -34,7 +41,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 pub const IBVH_MAGIC: &[u8; 8] = b"CORAYIBV";
-pub const IBVH_VERSION: u32 = 2;
+pub const IBVH_VERSION: u32 = 3;
+/// Flag: the tree has a leaf order.
+const LEAF_ORDER: u32 = 1;
 pub const IBVH_HEADER_BYTES: usize = 128;
 const NODE_BYTES: usize = QNODE_BYTES;
 
@@ -98,27 +107,44 @@ impl InstanceBvh {
             }
             Ok(())
         };
-        chunks(&mut |c| {
+        let leaves: &[u32] = self.leaves.as_deref().unwrap_or(&[]);
+        let mut order_bytes = Vec::with_capacity(4 << 14);
+        let mut order = |f: &mut dyn FnMut(&[u8]) -> Result<()>| -> Result<()> {
+            for part in leaves.chunks(1 << 14) {
+                order_bytes.clear();
+                part.iter().for_each(|i| order_bytes.extend_from_slice(&i.to_le_bytes()));
+                f(&order_bytes)?;
+            }
+            Ok(())
+        };
+        let mut eat = |c: &[u8]| {
             payload.update(c);
             Ok(())
-        })?;
+        };
+        chunks(&mut eat)?;
+        order(&mut eat)?;
         let mut h = Vec::with_capacity(IBVH_HEADER_BYTES);
         h.extend_from_slice(IBVH_MAGIC);
         for w in [IBVH_VERSION, NODE_BYTES as u32, count, self.tree.root_leaf] {
             h.extend_from_slice(&w.to_le_bytes());
         }
         h.extend_from_slice(&(n as u64).to_le_bytes());
-        for w in [boxes_crc(n, world_bounds), 0] {
+        let flags = if self.leaves.is_some() { LEAF_ORDER } else { 0 };
+        for w in [boxes_crc(n, world_bounds), flags] {
             h.extend_from_slice(&w.to_le_bytes());
         }
-        h.extend_from_slice(&((IBVH_HEADER_BYTES + NODE_BYTES * nodes.len()) as u64).to_le_bytes());
+        let len = IBVH_HEADER_BYTES + NODE_BYTES * nodes.len() + 4 * leaves.len();
+        h.extend_from_slice(&(len as u64).to_le_bytes());
         h.extend_from_slice(&payload.finalize().to_le_bytes());
+        h.extend_from_slice(&[0; 4]);
+        h.extend_from_slice(&(leaves.len() as u64).to_le_bytes());
         h.resize(IBVH_HEADER_BYTES, 0);
         let hcrc = header_crc(&h);
         h[52..56].copy_from_slice(&hcrc.to_le_bytes());
         let mut f = AtomicFile::create(path)?;
         f.write_all(&h)?;
         chunks(&mut |c| f.write_all(c))?;
+        order(&mut |c| f.write_all(c))?;
         f.commit()
     }
 
@@ -156,20 +182,32 @@ impl InstanceBvh {
                 format!("built over {} instances; the scene has {n}: it is stale", le64(h, 24)),
             ));
         }
-        if le32(h, 36) != 0 {
-            return Err(Error::at_byte(path, 36, format!("flags {:#x}: expected 0", le32(h, 36))));
+        let flags = le32(h, 36);
+        if flags & !LEAF_ORDER != 0 {
+            return Err(Error::at_byte(path, 36, format!("flags {flags:#x}: only bit 0 is defined")));
         }
-        if let Some(k) = (56..IBVH_HEADER_BYTES).find(|&k| h[k] != 0) {
-            return Err(Error::at_byte(path, k as u64, "reserved header bytes 56..128 are not zero"));
+        let k = le64(h, 56);
+        if k > n as u64 || (flags & LEAF_ORDER == 0 && k != 0) {
+            return Err(Error::at_byte(
+                path,
+                56,
+                format!(
+                    "a leaf order of {k} entries for {n} instances (flags {flags:#x}): expected at most {n}, and none without flag bit 0"
+                ),
+            ));
+        }
+        let k = k as usize;
+        if let Some(b) = (64..IBVH_HEADER_BYTES).find(|&b| h[b] != 0) {
+            return Err(Error::at_byte(path, b as u64, "reserved header bytes 64..128 are not zero"));
         }
         let (count, root) = (le32(h, 16) as usize, le32(h, 20));
-        let want = (IBVH_HEADER_BYTES + NODE_BYTES * count) as u64;
+        let want = (IBVH_HEADER_BYTES + NODE_BYTES * count + 4 * k) as u64;
         if le64(h, 40) != want || map.len() as u64 != want {
             return Err(Error::at_byte(
                 path,
                 40,
                 format!(
-                    "file is {} bytes, its header says {}; {count} nodes need {want}: truncated or foreign",
+                    "file is {} bytes, its header says {}; {count} nodes and a leaf order of {k} need {want}: truncated or foreign",
                     map.len(),
                     le64(h, 40)
                 ),
@@ -193,9 +231,16 @@ impl InstanceBvh {
                 ),
             ));
         }
-        let nodes = Store::mapped(map.clone(), IBVH_HEADER_BYTES, count)
-            .ok_or_else(|| Error::in_file(path, "the mapped file is not aligned for its nodes"))?;
-        let bvh = InstanceBvh::from_tree(QuantBvh { nodes, root_leaf: root });
+        let unaligned = || Error::in_file(path, "the mapped file is not aligned for its nodes");
+        let nodes = Store::mapped(map.clone(), IBVH_HEADER_BYTES, count).ok_or_else(unaligned)?;
+        let leaves = match flags & LEAF_ORDER {
+            0 => None,
+            _ => Some(
+                Store::mapped(map.clone(), IBVH_HEADER_BYTES + NODE_BYTES * count, k)
+                    .ok_or_else(unaligned)?,
+            ),
+        };
+        let bvh = InstanceBvh::from_tree(QuantBvh { nodes, root_leaf: root }, leaves);
         bvh.check(n, &world_bounds)
             .map_err(|e| Error::in_file(path, format!("the stored tree does not fit the scene: {e}")))?;
         // The checks read every page: out of this process's resident set again (they stay in
@@ -222,29 +267,43 @@ impl InstanceBvh {
         t.validate()?;
         let seen: Vec<AtomicBool> = (0..n).map(|_| AtomicBool::new(false)).collect();
         let named = AtomicUsize::new(0);
-        let name = |ii: u32| -> std::result::Result<Aabb, String> {
-            let i = ii as usize;
-            if i >= n || seen[i].swap(true, Ordering::Relaxed) {
-                return Err(format!("a leaf names instance {ii}: beyond the {n} instances, or twice"));
+        let places = self.leaves.as_ref().map_or(n, |l| l.len());
+        let name = |leaf: u32| -> std::result::Result<Aabb, String> {
+            let (first, count) = super::instances::leaf_run(leaf);
+            if first as usize + count as usize > places {
+                return Err(format!(
+                    "a leaf names places {first}..{} of a leaf order of {places}",
+                    first + count
+                ));
             }
-            let b = world_bounds(i);
-            if !usable(&b) {
-                return Err(format!("a leaf names instance {ii}, whose box is empty or not finite"));
+            let mut union = Aabb::EMPTY;
+            for ii in self.leaf_instances(leaf) {
+                let i = ii as usize;
+                if i >= n || seen[i].swap(true, Ordering::Relaxed) {
+                    return Err(format!("a leaf names instance {ii}: beyond the {n} instances, or twice"));
+                }
+                let b = world_bounds(i);
+                if !usable(&b) {
+                    return Err(format!("a leaf names instance {ii}, whose box is empty or not finite"));
+                }
+                named.fetch_add(1, Ordering::Relaxed);
+                union = union.union(&b);
             }
-            named.fetch_add(1, Ordering::Relaxed);
-            Ok(b)
+            Ok(union)
         };
         if t.nodes.is_empty() {
             if t.root_leaf != EMPTY {
-                name(t.root_leaf & !LEAF_BIT)?;
+                name(t.root_leaf)?;
             }
         } else {
             check_node(t, 0, 0, &name)?;
         }
         let named = named.into_inner();
         let want = (0..n).into_par_iter().filter(|&i| usable(&world_bounds(i))).count();
-        if named != want {
-            return Err(format!("its leaves name {named} instances; {want} have usable boxes"));
+        if named != want || self.leaves.as_ref().is_some_and(|l| l.len() != want) {
+            return Err(format!(
+                "its leaves name {named} instances and its leaf order holds {places}; {want} have usable boxes"
+            ));
         }
         Ok(())
     }
@@ -268,7 +327,7 @@ fn check_node(
         if c == EMPTY {
             Ok(None)
         } else if c & LEAF_BIT != 0 {
-            name(c & !LEAF_BIT).map(Some)
+            name(c).map(Some)
         } else {
             check_node(t, c as usize, depth + 1, name).map(Some)
         }

@@ -1078,21 +1078,12 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
     let (o, d, tmin, tmax) = (&rays.o, &rays.d, &rays.tmin, &rays.tmax);
     let mut best = Best::<L::Lane>::new(tmax);
     if tree.nodes.is_empty() {
-        // No instance, or one, which every ray meets without a box test (as a single ray
-        // does): no packet in world space to make (its frustum and reciprocals were a tenth
-        // of one dragon's 1-spp camera rays).
+        // No instance, or one leaf, whose instances every ray meets without a box test (as a
+        // single ray does): no packet in world space to make (its frustum and reciprocals were
+        // a tenth of one dragon's 1-spp camera rays).
         if tree.root_leaf != EMPTY {
             let near = L::Lane::splat(f32::NEG_INFINITY);
-            instance::<L, ANY>(
-                scene,
-                tree.root_leaf & !LEAF_BIT,
-                [o, d],
-                tmin,
-                &mut best,
-                active,
-                near,
-                tests,
-            );
+            leaf::<L, ANY>(scene, ib, tree.root_leaf, [o, d], tmin, &mut best, active, near, tests);
         }
         best.write(out);
         return;
@@ -1130,8 +1121,7 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                 None => leaf_rays(L::rays(&world), |i, k| tree.nodes[i].slot(k), from, cull, active),
             };
             if entered != 0 {
-                let open =
-                    instance::<L, ANY>(scene, cur & !LEAF_BIT, [o, d], tmin, &mut best, entered, near, tests);
+                let open = leaf::<L, ANY>(scene, ib, cur, [o, d], tmin, &mut best, entered, near, tests);
                 if ANY {
                     active &= !entered | open;
                     if active == 0 {
@@ -1148,6 +1138,35 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
         }
     }
     best.write(out);
+}
+
+/// The rays `entered` through the instances of the leaf `payload` names, in turn ([`instance`]
+/// of each, all from the leaf box's entry `near`). Returns (with `ANY`) the rays of `entered`
+/// still looking for an occluder.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn leaf<L: Lanes, const ANY: bool>(
+    scene: &Scene,
+    ib: &super::InstanceBvh,
+    payload: u32,
+    od: [&[[f32; 16]; 3]; 2],
+    tmin: &[f32; 16],
+    best: &mut Best<L::Lane>,
+    entered: u32,
+    near: L::Lane,
+    tests: &mut u64,
+) -> u32 {
+    let mut open = entered;
+    for ii in ib.leaf_instances(payload) {
+        let left = instance::<L, ANY>(scene, ii, od, tmin, best, open, near, tests);
+        if ANY {
+            open = left;
+            if open == 0 {
+                break;
+            }
+        }
+    }
+    open
 }
 
 /// The rays `entered` (world space: origins and directions `od`, `tmin`) through instance

@@ -21,6 +21,8 @@ enum Repr<T: 'static> {
 /// Implementors must be `repr(C)` aggregates of `f32`, `u32`, `u16` and arrays of them.
 pub unsafe trait Plain: Copy + 'static {}
 
+// SAFETY: a `u32`.
+unsafe impl Plain for u32 {}
 // SAFETY: arrays of `f32` and `u32`.
 unsafe impl Plain for [f32; 3] {}
 // SAFETY: as above.
