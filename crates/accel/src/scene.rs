@@ -362,9 +362,6 @@ fn load_textures(materials: &[Material]) -> Result<(Vec<Option<u32>>, Vec<Textur
     Ok((of, textures))
 }
 
-/// Appends the instances of a binary instance table, records converted in parallel (each
-/// record's resource gives one instance per mesh of its object, as an `<instance>` does). An
-/// error names the first bad record by its byte.
 /// An error unless a scene of `n` instances fits the instance BVH's leaves (at most
 /// [`crate::bvh::instances::MAX_INSTANCES`]).
 fn instance_count_fits(path: &Path, n: usize) -> Result<()> {
@@ -379,6 +376,9 @@ fn instance_count_fits(path: &Path, n: usize) -> Result<()> {
     Ok(())
 }
 
+/// Appends the instances of a binary instance table, records converted in parallel (each
+/// record's resource gives one instance per mesh of its object, as an `<instance>` does). An
+/// error names the first bad record by its byte.
 fn place_table(
     table: &InstanceTable,
     parts: &[&[(u32, u32)]],
@@ -1413,8 +1413,8 @@ impl Scene {
 
     /// The closest (or first) hit of a world-space ray inside instance `ii` (the instance BVH's
     /// leaves), up to `tmax` (which stands for `world_ray.tmax`): the walk of that instance's
-    /// mesh alone. `near`: where the ray enters the instance's box
-    /// ([`crate::bvh::wide::counts`]).
+    /// mesh alone. `near`: where the ray enters the instance's box, or its leaf's in a compact
+    /// tree ([`crate::bvh::wide::counts`]).
     #[inline]
     fn hit_instance<const ANY: bool>(
         &self,

@@ -303,7 +303,7 @@ fn a_damaged_leaf_order_is_refused() {
                 let len = b.len() as u64;
                 b[40..48].copy_from_slice(&len.to_le_bytes());
             }),
-            "of a leaf order of 299",
+            "places of a leaf order of 299",
         ),
         (
             "swapped entries",

@@ -14,7 +14,7 @@ use coray_geom::{Aabb, Ray};
 /// ([`InstanceBvh::build_grouped`], `coray bvh --compact`) makes each subtree of the binary
 /// tree with up to [`COMPACT_LEAF`] instances one leaf, whose instances a ray that enters its
 /// box visits in turn without a box test each, and names them as places in a leaf order kept
-/// beside the nodes: a third of the bytes per instance, for slower rays (the island at scale
+/// beside the nodes: about half the bytes per instance, for slower rays (the island at scale
 /// 1, docs/benchmarks.md).
 #[derive(Clone, Debug)]
 pub struct InstanceBvh {
@@ -26,9 +26,11 @@ pub struct InstanceBvh {
     /// read instead: a scene of a few instances traces every ray through them, and decoding
     /// costs each ray's first box test its latency (up to [`DECODED_NODES`] nodes).
     pub decoded: Option<Vec<WideNode<8>>>,
-    /// The binary tree the wide one was collapsed from (one instance per leaf), which the
-    /// resumable walk ([`crate::walk`]) steps through: dropped after the build (it is as large
-    /// as the wide tree) and built again, the same tree, the first time a walk asks for it.
+    /// The binary tree over the instances, one per leaf (the plain wide tree was collapsed
+    /// from it, a compact one from it coarsened), which the resumable walk ([`crate::walk`])
+    /// steps through: dropped after the build (it is as large as the wide tree) and built
+    /// again, the same tree, the first time a walk asks for it (for a compact tree too: the
+    /// deferred tracer does not save its bytes).
     binary: std::sync::OnceLock<Bvh>,
     avx2: bool,
 }
@@ -147,10 +149,11 @@ impl InstanceBvh {
         self.binary.get().map_or(0, |b| size_of_val(&b.nodes[..]) + size_of_val(&b.order[..]))
     }
 
-    /// Walks the instances whose boxes the ray enters within `[ray.tmin, tmax]`, nearest box
-    /// first. `visit(instance, entry, &mut tmax)`, given where the ray enters the instance's
-    /// box, may lower `tmax` (a closer hit was found), which culls boxes beyond it, and returns
-    /// `true` to stop the walk.
+    /// Walks the instances whose leaves' boxes the ray enters within `[ray.tmin, tmax]`,
+    /// nearest box first (a compact tree's leaf's instances in its order).
+    /// `visit(instance, entry, &mut tmax)`, given where the ray enters the leaf's box (the
+    /// instance's, in a plain tree), may lower `tmax` (a closer hit was found), which culls
+    /// boxes beyond it, and returns `true` to stop the walk.
     pub fn walk(&self, ray: &Ray, tmax: f32, mut visit: impl FnMut(u32, f32, &mut f32) -> bool) {
         if self.tree.nodes.is_empty() {
             // One leaf (or none): its instances visited without a box test, as `walk` would,

@@ -254,8 +254,9 @@ impl InstanceBvh {
 
     /// The tree's invariants ([`QuantBvh::validate`]), that its leaves name each instance whose
     /// box is usable exactly once, and that every node is the one a build gives: the node
-    /// [`QNode8::quantise`] makes of its children's exact boxes (an instance's box, or the
-    /// union of those below a child node), so its grid and every child's lines to the bit.
+    /// [`QNode8::quantise`] makes of its children's exact boxes (the union of the boxes of the
+    /// instances a leaf names, or of those below a child node), so its grid and every child's
+    /// lines to the bit.
     pub fn check(
         &self,
         n: usize,
@@ -271,10 +272,8 @@ impl InstanceBvh {
         let name = |leaf: u32| -> std::result::Result<Aabb, String> {
             let (first, count) = super::instances::leaf_run(leaf);
             if first as usize + count as usize > places {
-                return Err(format!(
-                    "a leaf names places {first}..{} of a leaf order of {places}",
-                    first + count
-                ));
+                let of = if self.leaves.is_some() { "places of a leaf order of" } else { "instances of" };
+                return Err(format!("a leaf names {first}..{}, {of} {places}", first + count));
             }
             let mut union = Aabb::EMPTY;
             for ii in self.leaf_instances(leaf) {
@@ -300,10 +299,11 @@ impl InstanceBvh {
         }
         let named = named.into_inner();
         let want = (0..n).into_par_iter().filter(|&i| usable(&world_bounds(i))).count();
-        if named != want || self.leaves.as_ref().is_some_and(|l| l.len() != want) {
-            return Err(format!(
-                "its leaves name {named} instances and its leaf order holds {places}; {want} have usable boxes"
-            ));
+        if named != want {
+            return Err(format!("its leaves name {named} instances; {want} have usable boxes"));
+        }
+        if self.leaves.as_ref().is_some_and(|l| l.len() != want) {
+            return Err(format!("its leaf order holds {places} instances; {want} have usable boxes"));
         }
         Ok(())
     }

@@ -1115,7 +1115,8 @@ pub(super) unsafe fn trace<L: Lanes, const ANY: bool>(
                 continue;
             }
         } else {
-            // The rays that enter the instance's box, each by its own test.
+            // The rays that enter the leaf's box (its instance's, or a compact tree's union of
+            // its instances'), each by its own test.
             let (near, entered) = match &ib.decoded {
                 Some(d) => leaf_rays(L::rays(&world), |i, k| d[i].slot(k), from, cull, active),
                 None => leaf_rays(L::rays(&world), |i, k| tree.nodes[i].slot(k), from, cull, active),
@@ -1171,7 +1172,7 @@ unsafe fn leaf<L: Lanes, const ANY: bool>(
 
 /// The rays `entered` (world space: origins and directions `od`, `tmin`) through instance
 /// `ii`'s mesh, in a packet or each alone, their hits kept in `best`; `near`: where each
-/// entered the instance's box. Returns (with `ANY`) the rays of `entered` still looking for
+/// entered the instance's box (or its leaf's). Returns (with `ANY`) the rays of `entered` still looking for
 /// an occluder.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]

@@ -209,7 +209,7 @@ macro_rules! qdecode_avx2 {
 pub(crate) use qdecode_avx2;
 
 /// A tree of quantised nodes: nodes (root first) and, through the leaf payloads, whatever the
-/// leaves hold (the instance BVH's: instance indices).
+/// leaves hold (the instance BVH's: runs of instances, [`super::instances::leaf_run`]).
 #[derive(Clone, Debug, Default)]
 pub struct QuantBvh {
     pub nodes: Store<QNode8>,

@@ -582,7 +582,8 @@ pub fn prefetch_bytes(p: *const u8, len: usize) {
 }
 
 /// Whether a hit at `t` counts, given the entry distance `entry` of a box the ray met it in
-/// (the leaf's, and for an instance's mesh the instance's too): it counts unless the box
+/// (the leaf's, and for an instance's mesh the instance's too, or in a compact instance BVH
+/// the box of the instance's leaf): it counts unless the box
 /// begins beyond the hit's cull limit ([`cull_limit`]).
 ///
 /// Moller-Trumbore accepts, through rounding, some hits whose exact point lies outside the
