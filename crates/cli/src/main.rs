@@ -71,6 +71,10 @@ enum Cmd {
         /// View multisampling: 0, 1 or 2 (1, 4 or 16 samples per pixel; default 2).
         #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(0..=2))]
         multisample: u32,
+        /// Store the scene's instance BVH compact, as `coray bvh --compact` does (about half its
+        /// bytes per instance, for slower rays).
+        #[arg(long)]
+        compact: bool,
     },
     /// Convert a .3ds, .obj or .ply model to an .object file and mesh blobs.
     Meshconv {
@@ -912,13 +916,17 @@ fn stats_cmd(
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::Gen { name, output, detail, scale, size, multisample } => {
+        Cmd::Gen { name, output, detail, scale, size, multisample, compact } => {
             let t0 = Instant::now();
             let (w, h) = size.unwrap_or((800, 600));
             let g = if name == "island" {
-                coray_gen::generate_island(&output, scale, Some((w, h, multisample)))?
+                coray_gen::generate_island(&output, scale, Some((w, h, multisample)), compact)?
             } else {
-                coray_gen::generate(&name, &output, detail, Some((w, h, multisample)))?
+                let g = coray_gen::generate(&name, &output, detail, Some((w, h, multisample)))?;
+                if compact {
+                    Scene::store_instance_bvh(&g.scene, true, true)?;
+                }
+                g
             };
             eprintln!(
                 "wrote {} and {} ({} meshes, {} instances, {} triangles) in {:.2} s",

@@ -95,3 +95,19 @@ fn bad_instance_tables_name_the_file_and_the_record() {
     std::fs::write(&g.scene, text.replace("<scene version=\"3\">", "<scene version=\"2\">")).unwrap();
     CORAY.fails(&render, "<instances> needs <scene version=\"3\">");
 }
+
+/// `coray gen --compact` stores the compact instance BVH (the island's at once; a small scene's
+/// after it is written), which a render maps.
+#[test]
+fn gen_compact_stores_a_compact_instance_bvh() {
+    for (name, args) in [
+        ("island", vec!["--scale", "1e-4", "--size", "16x12", "--multisample", "0", "--compact"]),
+        ("dragons", vec!["--detail", "0.05", "--size", "16x12", "--multisample", "0", "--compact"]),
+    ] {
+        let g = CORAY.gen(name, &args);
+        let out = g.dir().join("x.hdfb");
+        let log = CORAY.ok(&on("render", &g.scene, &g.view, &["-o", s(&out), "--memory"]));
+        assert!(log.contains("the stored instance BVH mapped"), "{name}: {log}");
+        assert!(log.contains("instance BVH (compact"), "{name}: {log}");
+    }
+}

@@ -60,9 +60,14 @@ fn tiers(f: f64) -> Vec<Tier> {
     ]
 }
 
-/// Writes the island into `dir` (`island.scene`, `island.instances`, `island.view`, and an
-/// object and blobs per mesh).
-pub fn generate_island(dir: &Path, scale: f64, view: Option<(u32, u32, u32)>) -> Result<Generated> {
+/// Writes the island into `dir` (`island.scene`, `island.instances`, `island.view`, an object
+/// and blobs per mesh, and the instance BVH, `compact` as `coray bvh --compact` stores it).
+pub fn generate_island(
+    dir: &Path,
+    scale: f64,
+    view: Option<(u32, u32, u32)>,
+    compact: bool,
+) -> Result<Generated> {
     if !(scale > 0.0 && scale <= 4.0) {
         bail!("--scale must be above 0 and at most 4");
     }
@@ -145,7 +150,7 @@ pub fn generate_island(dir: &Path, scale: f64, view: Option<(u32, u32, u32)>) ->
     let camera = chain(vec![tr(0.0, -0.085 * SIZE, -0.42 * SIZE), rot(1.0, 0.0, 0.0, 14.0)]);
     let (scene, view) = write_scene_and_view(dir, "island", &def, view, (60.0, 1.0), camera)?;
     // The instance BVH stored beside the scene: a render maps it instead of building it.
-    coray_accel::Scene::store_instance_bvh(&scene, true, false)?;
+    coray_accel::Scene::store_instance_bvh(&scene, true, compact)?;
     let triangles = objects.iter().map(|o| o.1).sum();
     Ok(Generated { scene, view, triangles, meshes: objects.len(), instances: records as usize + 1 })
 }
