@@ -160,11 +160,7 @@ impl InstanceBvh {
             // but without preparing the ray for box tests first.
             let (root, mut tmax) = (self.tree.root_leaf, tmax);
             if root != super::wide::EMPTY {
-                for ii in self.leaf_instances(root) {
-                    if visit(ii, f32::NEG_INFINITY, &mut tmax) {
-                        return;
-                    }
-                }
+                self.visit_leaf(root, f32::NEG_INFINITY, &mut tmax, &mut visit);
             }
             return;
         }
@@ -216,15 +212,24 @@ impl InstanceBvh {
             cull_limit(tmax),
             boxes,
             |leaf, entry, cull| {
-                for ii in self.leaf_instances(leaf) {
-                    if visit(ii, entry, &mut tmax) {
-                        return true;
-                    }
-                }
+                let stop = self.visit_leaf(leaf, entry, &mut tmax, &mut visit);
                 *cull = cull_limit(tmax);
-                false
+                stop
             },
             |_| {},
         )
+    }
+
+    /// `visit` of each instance the leaf `payload` names, in turn, all at the leaf box's
+    /// `entry`, until one returns `true` (and so does this).
+    #[inline(always)]
+    fn visit_leaf(
+        &self,
+        payload: u32,
+        entry: f32,
+        tmax: &mut f32,
+        visit: &mut impl FnMut(u32, f32, &mut f32) -> bool,
+    ) -> bool {
+        self.leaf_instances(payload).any(|ii| visit(ii, entry, tmax))
     }
 }
