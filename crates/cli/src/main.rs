@@ -276,7 +276,7 @@ enum Cmd {
         rebuild: bool,
         /// A scene's instance BVH with leaves of up to four instances, which a ray that enters
         /// a leaf's box visits in turn: about half its bytes per instance (11 against 21 on
-        /// `coray gen island`'s), for rays traced about 1.1 to 1.3 times slower. A stored tree
+        /// `coray gen island`'s), for rays traced about 1.1 to 1.3 times slower (AMD EPYC, AVX2; not measured on AVX-512). A stored tree
         /// that fits is kept, compact or not, unless this or --rebuild asks for another.
         #[arg(long)]
         compact: bool,
