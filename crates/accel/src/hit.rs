@@ -5,13 +5,28 @@
 //! which triangles, voxels, treelets or instances are visited, nor on a triangle being tested
 //! twice. That is why the direct tracer, the deferred tracer and every exact backend give the
 //! same image bit for bit. The SIMD leaf tests apply the same order lane by lane, and the GPU's
-//! shaders restate it in WGSL (crates/gpu, checked against these tracers by its tests). One
-//! exception: hits that Moller-Trumbore accepts through rounding outside their triangle's box
-//! (far away, grazing) count in the BVH tracers only from boxes that begin within them
-//! (`bvh::wide::counts`, which makes single rays and packets agree), and as any other hit in
-//! the grids and batches, so on such rays alone the structures may differ.
+//! shaders restate it in WGSL (crates/gpu, checked against these tracers by its tests).
+//!
+//! Where a hit lies is defined once too: Moller-Trumbore puts some hits, through rounding,
+//! before their triangle's box (slivers, grazing rays, far away), and such a hit counts where
+//! the ray enters its triangle's own box ([`intersect_own`], `bvh::wide::own_t`). The BVH
+//! leaves, the grids' voxels, the treelets and the co-processors' answers (checked as they
+//! come back, [`crate::walk::Walk::offer`]) all place a hit so, whatever box they met its
+//! triangle in.
 
-use coray_geom::Ray;
+use crate::bvh::wide::{own_t, BoxRay};
+use coray_geom::{intersect_triangle_edges, Ray, TriHit, Vec3};
+
+/// Moller-Trumbore's hit of `ray` on the triangle `abc`, at the distance it counts at
+/// (`bvh::wide::own_t`) if that is within the ray's interval: the test of the grids, the
+/// treelets, the check of a co-processor's answer and the brute-force reference.
+#[inline]
+pub fn intersect_own(ray: &Ray, a: Vec3, b: Vec3, c: Vec3) -> Option<TriHit> {
+    let (e1, e2) = (b - a, c - a);
+    let h = intersect_triangle_edges(ray, a, e1, e2)?;
+    let t = own_t(&BoxRay::new(ray), h.t, a.to_array(), e1.to_array(), e2.to_array())?;
+    (t <= ray.tmax).then_some(TriHit { t, ..h })
+}
 
 /// A ray's closest hit.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -7,7 +7,7 @@ use crate::bvh::treelets::Treelets;
 use crate::bvh::{InstanceBvh, MeshBvh, PacketHits, PacketRays, SourceTri, Width, MAX_PACKET};
 use crate::clock;
 use crate::grid::GridGeom;
-use crate::hit::{ray_is_valid, replaces, Hit};
+use crate::hit::{intersect_own, ray_is_valid, replaces, Hit};
 use crate::surface::Surface;
 use crate::walk::{Driver, Unit, Walk, Walked};
 use coray_formats::blob::MeshBlob;
@@ -16,7 +16,7 @@ use coray_formats::object::{read_object, GridCell, Material};
 use coray_formats::scene::{read_scene, LightDef, SceneDef};
 use coray_formats::texture::Texture;
 use coray_formats::{Error, Result};
-use coray_geom::{intersect_triangle, Aabb, Affine, Ray, Transform, Vec3};
+use coray_geom::{Aabb, Affine, Ray, Transform, Vec3};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -716,7 +716,7 @@ fn test_triangle<const ANY: bool>(
     *tests += 1;
     let p = &positions[3 * k..3 * k + 3];
     let (a, b, c) = (Vec3::from_slice(&p[0]), Vec3::from_slice(&p[1]), Vec3::from_slice(&p[2]));
-    if let Some(h) = intersect_triangle(r, a, b, c) {
+    if let Some(h) = intersect_own(r, a, b, c) {
         if ANY || replaces(h.t, ids[k], best.map(|(b, k)| (b.t, ids[k as usize]))) {
             r.tmax = h.t;
             *best = Some((h, k as u32));
@@ -1467,7 +1467,7 @@ impl Scene {
             let mr = inst.object_from_world.apply_ray(ray);
             for k in 0..mesh.blob.triangle_count() {
                 let [a, b, c] = mesh.triangle(k);
-                if let Some(h) = intersect_triangle(&mr, a, b, c) {
+                if let Some(h) = intersect_own(&mr, a, b, c) {
                     let prim = mesh.blob.prim_ids()[k];
                     let hit = Hit { t: h.t, u: h.u, v: h.v, instance: ii as u32, stored: k as u32, prim };
                     if hit.beats(best) {

@@ -12,9 +12,9 @@
 //! final), skip instances met before (the scene grid's mailbox) and keep the least hit under
 //! [`Hit::precedes`], so they find the same hit bit for bit.
 
-use crate::bvh::wide::cull_limit;
+use crate::bvh::wide::{cull_limit, own_t, BoxRay};
 use crate::grid::Dda;
-use crate::hit::{ray_is_valid, Hit};
+use crate::hit::{intersect_own, ray_is_valid, replaces, Hit};
 use crate::scene::{Mesh, Scene};
 use coray_geom::Ray;
 
@@ -210,9 +210,22 @@ impl Walk {
     /// The answer for the unit the walk waits on: the hit `(t, u, v, stored)` on the mesh's
     /// stored triangle `stored` (an index into its blob), if any. With `any` a hit ends the
     /// walk; otherwise it is kept if it precedes the best so far.
+    ///
+    /// A co-processor answers with Moller-Trumbore's closest (or first) hit among the unit's
+    /// triangles. Where that hit does not count where it was computed but where the ray
+    /// enters its triangle's box ([`crate::hit::intersect_own`]: rare, on slivers and far,
+    /// grazing rays), the unit is answered again here with every hit so placed, so the walk
+    /// keeps the hit the direct tracer keeps.
     pub fn offer(&mut self, scene: &Scene, any: bool, hit: Option<(f32, f32, f32, u32)>) {
         let w = self.inst.as_ref().expect("a waiting walk is inside an instance");
         let mesh = &scene.meshes[w.mesh as usize];
+        let hit = match hit {
+            Some((t, _, _, stored)) if !mesh.counts_at(&self.mesh_ray(scene), t, stored) => {
+                let unit = self.waiting_on().expect("a walk with an answer waits on a unit").unit;
+                mesh.answer_unit(unit, &self.mesh_ray(scene), any)
+            }
+            hit => hit,
+        };
         self.offer_hit(
             any,
             hit.map(|(t, u, v, stored)| (t, u, v, stored, mesh.blob.prim_ids()[stored as usize])),
@@ -368,6 +381,36 @@ impl Walk {
 }
 
 impl Mesh {
+    /// Whether a hit that Moller-Trumbore puts at `t` on stored triangle `stored` (a blob
+    /// index) counts there for the mesh-space `ray` (`bvh::wide::own_t`).
+    pub fn counts_at(&self, ray: &Ray, t: f32, stored: u32) -> bool {
+        let [a, b, c] = self.triangle(stored as usize);
+        own_t(&BoxRay::new(ray), t, a.to_array(), (b - a).to_array(), (c - a).to_array()) == Some(t)
+    }
+
+    /// Unit `unit`'s answer for the mesh-space `ray`, as a co-processor gives it but with each
+    /// hit where it counts ([`crate::hit::intersect_own`]): the closest under
+    /// [`Hit::precedes`] (or, with `any`, the first) as `(t, u, v, stored)`.
+    pub fn answer_unit(&self, unit: Unit, ray: &Ray, any: bool) -> Option<(f32, f32, f32, u32)> {
+        let ids = self.blob.prim_ids();
+        let mut r = *ray;
+        let mut best: Option<(f32, f32, f32, u32)> = None;
+        for j in 0..self.unit_tris(unit.index()) as u32 {
+            let k = self.unit_stored(unit.index(), j);
+            let [a, b, c] = self.triangle(k as usize);
+            if let Some(h) = intersect_own(&r, a, b, c) {
+                if any {
+                    return Some((h.t, h.u, h.v, k));
+                }
+                if replaces(h.t, ids[k as usize], best.map(|x| (x.0, ids[x.3 as usize]))) {
+                    r.tmax = h.t;
+                    best = Some((h.t, h.u, h.v, k));
+                }
+            }
+        }
+        best
+    }
+
     /// Whether a walk driven by `driver` stops at this mesh once, as a whole ([`Unit::Mesh`]).
     #[inline]
     pub fn walked_whole(&self, driver: Driver) -> bool {

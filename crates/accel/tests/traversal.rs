@@ -359,9 +359,10 @@ fn mailboxing_tests_each_triangle_once_per_ray() {
 /// Tiny triangles seen from far away, as the island's leaves are: Moller-Trumbore's rounding
 /// grows with the distance to the origin, so it accepts some hits whose exact point lies outside
 /// the triangle's box, which one traversal meets and another does not (a packet's rays visit
-/// the boxes of their neighbours). Only the hits that count from the boxes they were met in
-/// (`bvh::wide::counts`) count, so packets of pixel samples, rows of pixels and rays alone
-/// agree bit for bit, and occlusion with the closest hit.
+/// the boxes of their neighbours). Every hit is placed by its own triangle's box
+/// (`bvh::wide::own_t`) and counts only from the instance's box (`bvh::wide::counts`), so
+/// packets of pixel samples, rows of pixels and rays alone agree bit for bit, and occlusion
+/// with the closest hit.
 #[test]
 fn far_tiny_triangles_agree_in_packets_and_alone() {
     let mut rng = Rng::lcg(23);
@@ -413,6 +414,162 @@ fn far_tiny_triangles_agree_in_packets_and_alone() {
     // Without the rule 14 of these rays differ between a packet and alone.
     assert_eq!((differ, groups), (0, 800));
     assert!(hits > 3000, "{hits} hits");
+}
+
+/// Far and grazing rays at small triangles and slivers, where Moller-Trumbore's `t`, `u` and
+/// `v` are ill-conditioned: it accepts rays that pass beside a triangle and puts hits before
+/// the triangle's box. Every structure places each hit by its own triangle's box
+/// (`bvh::wide::own_t`), so the mesh BVHs (ray by ray and in packets), the mesh grids, both
+/// scene tiers and the deferred walk answered unit by unit as a co-processor answers (plain
+/// Moller-Trumbore, checked as the answers come back) all give brute force's hit, bit for
+/// bit. Before that rule the grids and the BVHs parted on such rays (the island at scale 0.1
+/// in 7 of 480,000 pixels).
+#[test]
+fn far_grazing_rays_at_slivers_agree_across_structures() {
+    use coray_accel::walk::{Driver, Walk, Walked};
+    let mut rng = Rng::lcg(31);
+    // A height field of 40 x 40 quads (shared edges and vertices) and a fan of slivers.
+    let n = 40;
+    let mut field = Vec::new();
+    for j in 0..=n {
+        for i in 0..=n {
+            field.push(Vec3::new(i as f32 / n as f32, rng.range(0.0, 0.02), j as f32 / n as f32));
+        }
+    }
+    let at = |i: u32, j: u32| j * (n + 1) + i;
+    let quads = (0..n).flat_map(|j| (0..n).map(move |i| (i, j)));
+    let field_tris: Vec<[u32; 3]> = quads
+        .flat_map(|(i, j)| {
+            [[at(i, j), at(i + 1, j), at(i + 1, j + 1)], [at(i, j), at(i + 1, j + 1), at(i, j + 1)]]
+        })
+        .collect();
+    let (mut slivers, mut sliver_tris) = (Vec::new(), Vec::new());
+    for k in 0..400u32 {
+        let a = rng.vec(0.0, 1.0);
+        let b = a + rng.vec(-0.05, 0.05);
+        let c = b + rng.vec(-1e-6, 1e-6) + (b - a) * rng.range(-0.5, 0.5);
+        slivers.extend([a, b, c]);
+        sliver_tris.push([3 * k, 3 * k + 1, 3 * k + 2]);
+    }
+    let meshes = [
+        coray_accel::scene::ArrayMesh { positions: &field, triangles: &field_tris },
+        coray_accel::scene::ArrayMesh { positions: &slivers, triangles: &sliver_tris },
+    ];
+    let instances: Vec<(u32, coray_geom::Transform)> = (0..8)
+        .map(|i| {
+            let t = TransformChain::new(vec![
+                TransformOp::Scale(Vec3::splat(rng.range(0.1, 1.0))),
+                TransformOp::Rotate { axis: rng.vec(-1.0, 1.0), degrees: rng.range(0.0, 360.0) },
+                TransformOp::Translate(Vec3::new(1.5 * i as f32, 0.0, 0.0) + rng.vec(-0.2, 0.2)),
+            ]);
+            (i % 2, t.matrix().unwrap())
+        })
+        .collect();
+    let mut scene =
+        Scene::from_arrays(Path::new("far"), &meshes, &instances, Vec::new(), Accel::GRIDS).unwrap();
+    let key = |h: Option<coray_accel::Hit>| {
+        h.map(|h| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.instance, h.prim))
+    };
+    // Rays from far away at points on the triangles' edges and corners (within the rounding
+    // of a far origin's transform, 1e-4 or so: beside the slivers, mostly), some along the
+    // world's horizontal.
+    let mut rays = Vec::new();
+    for k in 0..3000 {
+        let (ii, inst) = {
+            let ii = rng.below(instances.len());
+            (ii, &scene.instances[ii])
+        };
+        let mesh = &scene.meshes[inst.mesh as usize];
+        let [a, b, c] = mesh.triangle(rng.below(mesh.blob.triangle_count()));
+        let (p, q) = [(a, b), (b, c), (c, a)][k % 3];
+        let local = if k % 4 == 0 { p } else { p + (q - p) * rng.f() };
+        let world = scene.instances[ii].world_from_object().apply_point(local);
+        let from = if k % 2 == 0 {
+            rng.vec(-1.0, 1.0)
+        } else {
+            Vec3::new(rng.range(-1.0, 1.0), rng.range(-0.01, 0.01), rng.range(-1.0, 1.0))
+        };
+        let o = world + from.normalized() * rng.range(20.0, 500.0);
+        rays.push(Ray::new(o, world - o + rng.vec(-1e-6, 1e-6)));
+    }
+    let want: Vec<_> = rays.iter().map(|r| scene.intersect_brute_force(r)).collect();
+    // What plain Moller-Trumbore finds: the rays on which the rule decides.
+    let raw = |r: &Ray| {
+        let mut best: Option<(f32, u32, u32)> = None;
+        for (ii, inst) in scene.instances.iter().enumerate() {
+            let mesh = &scene.meshes[inst.mesh as usize];
+            let mr = inst.object_from_world.apply_ray(r);
+            for k in 0..mesh.blob.triangle_count() {
+                let [a, b, c] = mesh.triangle(k);
+                if let Some(h) = coray_geom::intersect_triangle(&mr, a, b, c) {
+                    let id = (h.t, ii as u32, mesh.blob.prim_ids()[k]);
+                    if best.is_none_or(|b| (id.0, id.1, id.2) < b) {
+                        best = Some(id);
+                    }
+                }
+            }
+        }
+        best
+    };
+    let decided = rays
+        .iter()
+        .zip(&want)
+        .filter(|(r, w)| {
+            raw(r).map(|b| (b.0.to_bits(), b.1, b.2)) != w.map(|h| (h.t.to_bits(), h.instance, h.prim))
+        })
+        .count();
+    for accel in ["grid", "bvh", "bvh,grid", "grid,bvh"] {
+        scene.set_accel(Accel::parse(accel).unwrap());
+        let mut ctx = TraceCtx::new(&scene);
+        for (k, (r, w)) in rays.iter().zip(&want).enumerate() {
+            assert_eq!(key(scene.intersect(r, &mut ctx)), key(*w), "{accel}: ray {k} {r:?}");
+            assert_eq!(scene.occluded(r, &mut ctx), w.is_some(), "{accel}: occlusion of ray {k} {r:?}");
+        }
+        if accel == "bvh" {
+            for (g, group) in rays.chunks(16).enumerate() {
+                let (mut got, mut occ) = ([None; 16], [None; 16]);
+                if !scene.intersect_packet(group, &mut got, &mut ctx) {
+                    break; // No packet path on this processor.
+                }
+                assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
+                for (k, w) in want[16 * g..16 * g + group.len()].iter().enumerate() {
+                    assert_eq!(key(got[k]), key(*w), "packet {g} lane {k}");
+                    assert_eq!(occ[k].is_some(), w.is_some(), "packet {g} lane {k}: occlusion");
+                }
+            }
+        }
+        // The deferred walk, each unit answered by plain Moller-Trumbore as a co-processor does.
+        for any in [false, true] {
+            for (k, (r, w)) in rays.iter().zip(&want).enumerate() {
+                let mut walk = Walk::new(&scene, *r, Driver::Batched);
+                while let Some(q) = walk.advance(&scene, &mut Walked::default()) {
+                    let mesh = &scene.meshes[q.mesh as usize];
+                    let mr = walk.mesh_ray(&scene);
+                    let mut best: Option<(f32, f32, f32, u32)> = None;
+                    for j in 0..mesh.unit_tris(q.unit.index()) as u32 {
+                        let s = mesh.unit_stored(q.unit.index(), j);
+                        let [a, b, c] = mesh.triangle(s as usize);
+                        if let Some(h) = coray_geom::intersect_triangle(&mr, a, b, c) {
+                            if best.is_none_or(|x| h.t < x.0) {
+                                best = Some((h.t, h.u, h.v, s));
+                            }
+                        }
+                    }
+                    walk.offer(&scene, any, best);
+                }
+                if any {
+                    assert_eq!(walk.best().is_some(), w.is_some(), "{accel}: deferred occlusion of ray {k}");
+                } else {
+                    assert_eq!(key(walk.best()), key(*w), "{accel}: deferred ray {k} {r:?}");
+                }
+            }
+        }
+    }
+    let hits = want.iter().filter(|h| h.is_some()).count();
+    assert!(hits > 1200, "{hits} of {} rays hit", rays.len());
+    // The rule decided (plain Moller-Trumbore's closest hit is another, or elsewhere) on rays
+    // enough to mean something.
+    assert!(decided >= 20, "the rule decided {decided} rays");
 }
 
 /// A valid world ray whose direction overflows to infinity in an instance's space (a huge

@@ -7,8 +7,28 @@
 
 #![cfg(target_arch = "x86_64")]
 
+use super::wide::Slab;
 use coray_geom::mt::SimdF32;
 use std::arch::x86_64::*;
+
+/// The box test's `minps` and `maxps` (`wide::triangle_slab`): the packet's own `min` and `max`.
+macro_rules! slab {
+    ($v:ty) => {
+        impl Slab for $v {
+            #[inline(always)]
+            unsafe fn least(self, o: $v) -> $v {
+                PacketLane::min(self, o)
+            }
+            #[inline(always)]
+            unsafe fn most(self, o: $v) -> $v {
+                PacketLane::max(self, o)
+            }
+        }
+    };
+}
+slab!(__m256);
+slab!(__m512);
+slab!(M256x2);
 
 /// One `f32` per ray of a packet, with what the packet traversal does to it.
 ///
@@ -18,7 +38,7 @@ use std::arch::x86_64::*;
 /// `#[target_feature]` entry point of that width enables. An implementor is `N` contiguous
 /// `f32` lanes, lane 0 first (as its `store` writes them), which [`PacketLane::lane`] reads in
 /// place.
-pub(super) trait PacketLane: SimdF32 {
+pub(super) trait PacketLane: Slab {
     /// Rays (lanes) per packet.
     const N: usize;
     /// One `i32` per ray (instance and triangle ids, below 2^31).

@@ -3,7 +3,7 @@
 
 use super::build::{BuildParams, Bvh};
 use super::store::{Plain, Store};
-use super::wide::{counts, cull_limit, walk, BoxRay, WideBvh, WideNode};
+use super::wide::{counts, cull_limit, own_t, walk, BoxRay, WideBvh, WideNode};
 use coray_formats::blob::MeshBlob;
 #[cfg(target_arch = "x86_64")]
 use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
@@ -16,7 +16,7 @@ use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
 macro_rules! traverse {
     ($tree:expr, $ray:expr, $near:expr, $any:expr, $tests:expr,
      |$br:ident, $node:ident, $tmax:ident, $tn:ident| $boxes:expr,
-     |$lr:ident, $lb:ident, $lh:ident| $leaf:expr, $blocks:expr) => {{
+     |$lr:ident, $lbr:ident, $lb:ident, $lh:ident| $leaf:expr, $blocks:expr) => {{
         let ray: &Ray = $ray;
         let blocks: &[TriBlock] = &$blocks;
         let tests: &mut u64 = $tests;
@@ -41,14 +41,14 @@ macro_rules! traverse {
                 for (j, b) in blocks[range].iter().enumerate() {
                     *tests += LANES as u64;
                     let mut m = {
-                        let ($lr, $lb, $lh) = (&r, b, &mut hits);
+                        let ($lr, $lbr, $lb, $lh) = (&r, &br, b, &mut hits);
                         $leaf
                     };
                     while m != 0 {
                         let l = m.trailing_zeros() as usize;
                         m &= m - 1;
                         let h = hits[l];
-                        if !counts(h.t, entry) {
+                        if h.t > r.tmax || !counts(h.t, entry) {
                             continue;
                         }
                         if $any {
@@ -106,6 +106,24 @@ pub fn place(block: usize, lane: usize) -> u32 {
 unsafe impl Plain for TriBlock {}
 
 impl TriBlock {
+    /// Lane `l`'s corner `a`.
+    #[inline(always)]
+    pub fn corner(&self, l: usize) -> [f32; 3] {
+        [self.a[0][l], self.a[1][l], self.a[2][l]]
+    }
+
+    /// Lane `l`'s first edge `e1 = b - a`.
+    #[inline(always)]
+    pub fn edge1(&self, l: usize) -> [f32; 3] {
+        [self.e1[0][l], self.e1[1][l], self.e1[2][l]]
+    }
+
+    /// Lane `l`'s second edge `e2 = c - a`.
+    #[inline(always)]
+    pub fn edge2(&self, l: usize) -> [f32; 3] {
+        [self.e2[0][l], self.e2[1][l], self.e2[2][l]]
+    }
+
     const BLANK: TriBlock = TriBlock {
         a: [[0.0; LANES]; 3],
         e1: [[0.0; LANES]; 3],
@@ -433,7 +451,7 @@ impl MeshBvh {
             ANY,
             tests,
             |br, n, tmax, tn| box_portable::<W>(sse, br, n, tmax, tn),
-            |r, b, hits| leaf_portable(r, b, hits),
+            |r, br, b, hits| leaf_portable(r, br, b, hits),
             self.blocks
         )
     }
@@ -454,7 +472,7 @@ impl MeshBvh {
             ANY,
             tests,
             |br, n, tmax, tn| super::wide::box8_avx2!(br, n, tmax, tn),
-            |r, b, hits| leaf_avx2(r, b, hits),
+            |r, br, b, hits| leaf_avx2(r, br, b, hits),
             self.blocks
         )
     }
@@ -500,16 +518,19 @@ fn box_portable<const W: usize>(
     br.test(n, tmax, tn)
 }
 
-/// One ray against a block's eight triangles, portable: a bit mask of the lanes that hit within
-/// the ray's interval, their hits in `hits`.
+/// One ray (`br`, its box test's view) against a block's eight triangles, portable: a bit mask
+/// of the lanes that hit, their hits in `hits`, each where it counts (`wide::own_t`, which
+/// may put it beyond the ray's interval).
 #[inline(always)]
-fn leaf_portable(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
+fn leaf_portable(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     let mut m = 0;
     for l in 0..LANES {
         let v = |x: &[[f32; LANES]; 3]| Vec3::new(x[0][l], x[1][l], x[2][l]);
         if let Some(h) = intersect_triangle_edges(r, v(&b.a), v(&b.e1), v(&b.e2)) {
-            hits[l] = h;
-            m |= 1 << l;
+            if let Some(t) = own_t(br, h.t, b.corner(l), b.edge1(l), b.edge2(l)) {
+                hits[l] = TriHit { t, ..h };
+                m |= 1 << l;
+            }
         }
     }
     m
@@ -521,7 +542,7 @@ fn leaf_portable(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
 #[inline]
-unsafe fn leaf_avx2(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
+unsafe fn leaf_avx2(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     use std::arch::x86_64::*;
     let ld3 = |x: &[[f32; LANES]; 3]| {
         [_mm256_load_ps(x[0].as_ptr()), _mm256_load_ps(x[1].as_ptr()), _mm256_load_ps(x[2].as_ptr())]
@@ -529,24 +550,20 @@ unsafe fn leaf_avx2(r: &Ray, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     let s3 = |v: coray_geom::Vec3| [_mm256_set1_ps(v.x), _mm256_set1_ps(v.y), _mm256_set1_ps(v.z)];
     let (tmin, tmax) = (_mm256_set1_ps(r.tmin), _mm256_set1_ps(r.tmax));
     let (o, d) = (s3(r.origin), s3(r.dir));
-    let Some(c) = moller_trumbore_in::<__m256, PretestUv>(
-        &o,
-        &d,
-        &ld3(&b.a),
-        &ld3(&b.e1),
-        &ld3(&b.e2),
-        tmin,
-        tmax,
-        0xff,
-    ) else {
+    let (a, e1, e2) = (ld3(&b.a), ld3(&b.e1), ld3(&b.e2));
+    let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, &a, &e1, &e2, tmin, tmax, 0xff) else {
         return 0;
     };
-    let m = __m256::bits(c.ok);
+    let mut m = __m256::bits(c.ok);
     if m != 0 {
+        let inv = s3(coray_geom::Vec3::from(br.inv));
+        let (t, met) =
+            super::packet::own_t_in(&s3(coray_geom::Vec3::from(br.o)), &inv, tmin, [&a, &e1, &e2], c.t);
+        m &= __m256::bits(met);
         let mut tt = [0f32; LANES];
         let mut uu = [0f32; LANES];
         let mut vv = [0f32; LANES];
-        _mm256_storeu_ps(tt.as_mut_ptr(), c.t);
+        _mm256_storeu_ps(tt.as_mut_ptr(), t);
         _mm256_storeu_ps(uu.as_mut_ptr(), c.u);
         _mm256_storeu_ps(vv.as_mut_ptr(), c.v);
         let mut mm = m;

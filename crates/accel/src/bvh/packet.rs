@@ -28,7 +28,7 @@
 use super::lane::{M256x2, PacketLane};
 use super::mesh::{place, MeshBvh, TriBlock, Width, LANES};
 use super::soa::{PacketHits, PacketRays};
-use super::wide::{Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use super::wide::{slab_of, triangle_planes, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::Scene;
 use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
 use std::arch::x86_64::*;
@@ -237,8 +237,27 @@ pub(super) unsafe fn splat3<L: PacketLane>(x: &[[f32; LANES]; 3], l: usize) -> [
 /// Per lane, whether a hit at `t` counts from boxes entered at `entry` (`wide::counts`, the
 /// same operations).
 #[inline(always)]
-unsafe fn counts<L: PacketLane>(t: L, entry: L) -> L::Mask {
+unsafe fn counts_in<L: PacketLane>(t: L, entry: L) -> L::Mask {
     t.add(t.abs().mul(L::splat(1e-5))).ge(entry)
+}
+
+/// Per lane, where a hit that Moller-Trumbore puts at `t` counts (`wide::own_t`: the single
+/// ray's operations, `wide::triangle_slab`), and whether the ray meets its triangle's box at all.
+#[inline(always)]
+pub(super) unsafe fn own_t_in<L: PacketLane>(
+    o: &[L; 3],
+    inv: &[L; 3],
+    tmin: L,
+    tri: [&[L; 3]; 3],
+    t: L,
+) -> (L, L::Mask) {
+    own_t_of(slab_of(o, inv, tmin, &triangle_planes(tri[0], tri[1], tri[2])), t)
+}
+
+/// [`own_t_in`] from where the rays enter and leave the triangle's box.
+#[inline(always)]
+unsafe fn own_t_of<L: PacketLane>((tnear, tfar): (L, L), t: L) -> (L, L::Mask) {
+    (L::blend(counts_in(t, tnear), tnear, t), tnear.le(tfar))
 }
 
 /// One triangle (lane `l` of block `b`, whose first lane's place is `at`: `mesh::place`) against the packet: updates the lanes whose hit counts
@@ -266,7 +285,11 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
     if hit == 0 {
         return 0;
     }
-    let hit = hit & L::bits(counts(c.t, entry));
+    // The triangle's box once (the single ray's operations, in one lane), then each ray's test.
+    let planes =
+        triangle_planes::<f32>(&b.corner(l), &b.edge1(l), &b.edge2(l)).map(|p| p.map(|x| L::splat(x)));
+    let (t, met) = own_t_of(slab_of(&r.o, &r.inv, r.tmin, &planes), c.t);
+    let hit = hit & L::bits(L::and(L::and(met, t.le(best.t)), counts_in(t, entry)));
     if hit == 0 {
         return 0;
     }
@@ -274,10 +297,10 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
     // Ids are below 2^31, so signed comparisons order them.
     let lower = L::or(L::gt_i(best.inst, iv), L::and(L::eq_i(best.inst, iv), L::gt_i(best.prim, pv)));
     // Among the hits (t <= best t): strictly closer, the first, or a tie won by the ids.
-    let replace = L::or(L::or(c.t.lt(best.t), L::not(best.found)), lower);
+    let replace = L::or(L::or(t.lt(best.t), L::not(best.found)), lower);
     let rm = L::bits(replace) & hit;
     if rm != 0 {
-        best.set(L::mask(rm), c.t, c.u, c.v, iv, pv, L::splat_i((at + l as u32) as i32));
+        best.set(L::mask(rm), t, c.u, c.v, iv, pv, L::splat_i((at + l as u32) as i32));
     }
     hit
 }
@@ -313,19 +336,22 @@ unsafe fn ray_vs_block<L: PacketLane>(
     let d = [s(rd[0].lane(r)), s(rd[1].lane(r)), s(rd[2].lane(r))];
     let mut tuv = [[0f32; 8]; 3];
     let [a, e1, e2] = tri;
-    let Some(c) =
-        moller_trumbore_in::<__m256, PretestUv>(&o, &d, a, e1, e2, s(pk.rays.tmin.lane(r)), s(tmax), tris)
-    else {
+    let tmin = s(pk.rays.tmin.lane(r));
+    let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, a, e1, e2, tmin, s(tmax), tris) else {
         return (0, tuv);
     };
     let h = __m256::bits(c.ok) & tris;
     if h == 0 {
         return (0, tuv);
     }
-    for (x, v) in tuv.iter_mut().zip([c.t, c.u, c.v]) {
+    let ri = &pk.rays.inv;
+    let inv = [s(ri[0].lane(r)), s(ri[1].lane(r)), s(ri[2].lane(r))];
+    let (t, met) = own_t_in(&o, &inv, tmin, [a, e1, e2], c.t);
+    let ok = __m256::and(__m256::and(met, t.le(s(tmax))), counts_in(t, s(entry)));
+    for (x, v) in tuv.iter_mut().zip([t, c.u, c.v]) {
         _mm256_storeu_ps(x.as_mut_ptr(), v);
     }
-    (h & __m256::bits(counts(c.t, s(entry))), tuv)
+    (h & __m256::bits(ok), tuv)
 }
 
 /// A packet whose rays share, on each axis, the sign of their direction, bounded as one frustum

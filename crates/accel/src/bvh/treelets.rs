@@ -7,11 +7,10 @@
 //! was sent to, not a traversal stack.
 //!
 //! Treelets are visited in ascending (entry distance, id) and skipped beyond the cull limit of
-//! the ray's closest hit so far ([`super::wide::cull_limit`]); since every box holds the hits
-//! Moller-Trumbore accepts in its triangles (see [`super::mesh::triangle_box`]), the closest hit
-//! is the one the direct tracers find, except on the rare hits that rounding puts outside their
-//! boxes, which the BVH tracers count only from boxes that begin within them
-//! ([`super::wide::counts`]) and a treelet's batch counts as any other hit.
+//! the ray's closest hit so far ([`super::wide::cull_limit`]); since every treelet's box holds
+//! its triangles' boxes (see [`super::mesh::triangle_box`]), which hold every hit where it
+//! counts ([`super::wide::own_t`], applied to a batch's answers as they come back), the closest
+//! hit is the one the direct tracers find.
 
 use super::build::{BuildParams, Bvh};
 use super::mesh::{leaf_blocks, triangle_box, MeshBvh, Width, LANES};

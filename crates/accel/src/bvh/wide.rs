@@ -5,7 +5,8 @@
 
 use super::build::{Bvh, MAX_DEPTH};
 use super::store::{Plain, Store};
-use coray_geom::{Aabb, Ray, Vec3};
+use coray_geom::mt::SimdF32;
+use coray_geom::{Aabb, Ray, Vec3, EDGE_EPS};
 
 /// The AVX2 8-wide box test of [`BoxRay::test8_avx2`], expanded in place; it must be used
 /// inside a function compiled with AVX2.
@@ -581,23 +582,145 @@ pub fn prefetch_bytes(p: *const u8, len: usize) {
     let _ = (p, len);
 }
 
-/// Whether a hit at `t` counts, given the entry distance `entry` of a box the ray met it in
-/// (the leaf's, and for an instance's mesh the instance's too, or in a compact instance BVH
-/// the box of the instance's leaf): it counts unless the box
-/// begins beyond the hit's cull limit ([`cull_limit`]).
+/// Whether a hit at `t` counts, given the entry distance `entry` of a box the ray met it in:
+/// unless the box begins beyond the hit's cull limit ([`cull_limit`]).
 ///
-/// Moller-Trumbore accepts, through rounding, some hits whose exact point lies outside the
-/// triangle's padded box: from far away (the error grows with the distance to the origin,
-/// the triangle and its box do not) and at grazing angles. Which of those a traversal meets
-/// would depend on the order it visits boxes in and on what it has found so far, and a packet
-/// of rays visits other boxes than each of its rays alone. With this rule no traversal's order
-/// matters: a box that holds a hit that counts begins within the hit's cull limit, so every
-/// traversal (each ray alone, in a packet, from any node down) enters it before its own cull
-/// limit falls below that, and so finds the same closest hit among those that count. Hits
-/// from inside the box (all of them but the rounding's) always count.
+/// Every hit is first placed where it counts from its own triangle's box ([`own_t`]), which
+/// lies inside the leaf's; the BVH tracers then judge it by the box of the instance it lies in
+/// too (or, in a compact instance BVH, of the instance's leaf), whose entry is in the world's
+/// space. No traversal's order matters then: a box that holds a hit that counts begins within
+/// the hit's cull limit, so every traversal (each ray alone, in a packet, from any node down)
+/// enters it before its own cull limit falls below that, and so finds the same closest hit
+/// among those that count.
 #[inline(always)]
 pub fn counts(t: f32, entry: f32) -> bool {
     cull_limit(t) >= entry
+}
+
+/// The lane operations of [`triangle_slab`]: Moller-Trumbore's ([`SimdF32`]) and `minps` and
+/// `maxps`, so that one ray (`f32`) and a packet's lanes compute the same bits.
+pub trait Slab: SimdF32 {
+    /// `minps(self, o)`: `self < o ? self : o`.
+    ///
+    /// # Safety
+    /// The processor features of the lane type.
+    unsafe fn least(self, o: Self) -> Self;
+    /// `maxps(self, o)`: `self > o ? self : o`.
+    ///
+    /// # Safety
+    /// The processor features of the lane type.
+    unsafe fn most(self, o: Self) -> Self;
+}
+
+impl Slab for f32 {
+    #[inline(always)]
+    unsafe fn least(self, o: f32) -> f32 {
+        if self < o {
+            self
+        } else {
+            o
+        }
+    }
+    #[inline(always)]
+    unsafe fn most(self, o: f32) -> f32 {
+        if self > o {
+            self
+        } else {
+            o
+        }
+    }
+}
+
+/// Where rays (per lane: origin `o`, reciprocal direction `inv` as [`BoxRay::new`] makes it,
+/// interval start `tmin`) enter and leave the box a hit on the triangle with corner `a` and
+/// edges `e1`, `e2` (as Moller-Trumbore computes them) is judged by ([`own_t`]), as the BVH
+/// nodes' box test computes them (the exit scaled by [`FAR_SCALE`]): the box of `a`, `a + e1`
+/// and `a + e2`, grown by three [`EDGE_EPS`] of its extent (the hits Moller-Trumbore accepts
+/// outside the edges) and by 0.7e-7 of its largest coordinate (the rounding of `a + e1`). One
+/// ray, a packet's rays against one triangle, or one ray against a block's triangles: the same
+/// operations in the same order, so the same bits in each lane.
+///
+/// The box lies inside the box a BVH files the triangle under ([`super::mesh::triangle_box`],
+/// grown by four `EDGE_EPS` and 4e-7: the corners `a + e1` and `b` part by at most 1.8e-7 of
+/// the largest coordinate, the additions round by 0.6e-7 more), so a ray that meets it meets
+/// every box that holds the triangle, and enters them no later.
+///
+/// # Safety
+/// The processor features of the lane type.
+#[inline(always)]
+pub unsafe fn triangle_slab<L: Slab>(
+    o: &[L; 3],
+    inv: &[L; 3],
+    tmin: L,
+    a: &[L; 3],
+    e1: &[L; 3],
+    e2: &[L; 3],
+) -> (L, L) {
+    slab_of(o, inv, tmin, &triangle_planes(a, e1, e2))
+}
+
+/// The planes of [`triangle_slab`]'s box: per axis its low, then its high plane.
+///
+/// # Safety
+/// The processor features of the lane type.
+#[inline(always)]
+pub unsafe fn triangle_planes<L: Slab>(a: &[L; 3], e1: &[L; 3], e2: &[L; 3]) -> [[L; 2]; 3] {
+    let (mut lo, mut hi) = ([a[0]; 3], [a[0]; 3]);
+    for k in 0..3 {
+        let (b, c) = (a[k].add(e1[k]), a[k].add(e2[k]));
+        lo[k] = a[k].least(b).least(c);
+        hi[k] = a[k].most(b).most(c);
+    }
+    let ext = hi[0].sub(lo[0]).most(hi[1].sub(lo[1])).most(hi[2].sub(lo[2]));
+    let big = |k: usize| lo[k].abs().most(hi[k].abs());
+    let pad = ext.mul(L::splat(3.0 * EDGE_EPS)).add(big(0).most(big(1)).most(big(2)).mul(L::splat(0.7e-7)));
+    [0, 1, 2].map(|k| [lo[k].sub(pad), hi[k].add(pad)])
+}
+
+/// [`triangle_slab`]'s box test of the planes [`triangle_planes`] gives.
+///
+/// # Safety
+/// The processor features of the lane type.
+#[inline(always)]
+pub unsafe fn slab_of<L: Slab>(o: &[L; 3], inv: &[L; 3], tmin: L, planes: &[[L; 2]; 3]) -> (L, L) {
+    let (mut tnear, mut tfar) = (tmin, L::splat(f32::INFINITY));
+    for k in 0..3 {
+        let t0 = planes[k][0].sub(o[k]).mul(inv[k]);
+        let t1 = planes[k][1].sub(o[k]).mul(inv[k]);
+        tnear = t0.least(t1).most(tnear);
+        tfar = t0.most(t1).least(tfar);
+    }
+    (tnear, tfar.mul(L::splat(FAR_SCALE)))
+}
+
+/// [`triangle_slab`] for one ray: where it enters the triangle's box, if it meets it.
+#[inline]
+pub fn triangle_entry(br: &BoxRay, a: [f32; 3], e1: [f32; 3], e2: [f32; 3]) -> Option<f32> {
+    // SAFETY: `f32` lanes need no processor features.
+    let (tnear, tfar) = unsafe { triangle_slab::<f32>(&br.o, &br.inv, br.tmin, &a, &e1, &e2) };
+    (tnear <= tfar).then_some(tnear)
+}
+
+/// The distance a hit that Moller-Trumbore puts at `t` on the triangle `(a, e1, e2)` counts
+/// at for `br`, if at all: none where the ray misses the triangle's own box
+/// ([`triangle_entry`]), else `t` itself where that counts ([`counts`]) from the box's
+/// entry, else that entry.
+///
+/// Moller-Trumbore's `t`, `u` and `v` are ill-conditioned on slivers, on grazing rays and
+/// from far away, where it accepts some rays that pass beside the triangle, and puts some
+/// hits before the triangle's box. A BVH never meets the first (its boxes hold the
+/// triangle's), so no structure keeps them. The second are neither dropped (the ray does
+/// pass through the triangle's box, and dropping them opened holes in slivers) nor kept where
+/// they were computed (where no box holds them, so structures that meet the triangle in other
+/// boxes would judge them apart): they move to where the ray enters the triangle's box. So
+/// every structure (a mesh BVH's leaves, a grid's voxels, treelets, a co-processor's batch,
+/// single rays and packets) keeps the same hits at the same distances, whatever box it met
+/// the triangle in, and a hit is never before a box that holds its triangle: every traversal
+/// enters the leaf of the hit that comes first.
+#[inline]
+pub fn own_t(br: &BoxRay, t: f32, a: [f32; 3], e1: [f32; 3], e2: [f32; 3]) -> Option<f32> {
+    let entry = triangle_entry(br, a, e1, e2)?;
+    Some(if counts(t, entry) { t } else { entry })
 }
 
 /// Pushes the children in `mask` onto `stack` in slot order with their entry distances, except
