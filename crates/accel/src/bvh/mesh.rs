@@ -539,9 +539,12 @@ fn leaf_portable(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANES])
 /// [`leaf_portable`] with AVX2: Moller-Trumbore in eight lanes (`coray_geom::mt`), the same IEEE
 /// operations in the same order (no fused multiply-add, a true division), so the same bits;
 /// it leaves after the conservative pre-test ([`PretestUv`]) when no triangle can be hit.
+///
+/// # Safety
+/// The processor must have AVX2; the caller is compiled with it (this is inlined into it, as a
+/// `target_feature` function would not reliably be).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-#[inline]
+#[inline(always)]
 unsafe fn leaf_avx2(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     use std::arch::x86_64::*;
     let ld3 = |x: &[[f32; LANES]; 3]| {
@@ -554,24 +557,43 @@ unsafe fn leaf_avx2(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANE
     let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, &a, &e1, &e2, tmin, tmax, 0xff) else {
         return 0;
     };
-    let mut m = __m256::bits(c.ok);
-    if m != 0 {
-        let inv = s3(coray_geom::Vec3::from(br.inv));
-        let (t, met) =
-            super::packet::own_t_in(&s3(coray_geom::Vec3::from(br.o)), &inv, tmin, [&a, &e1, &e2], c.t);
-        m &= __m256::bits(met);
-        let mut tt = [0f32; LANES];
-        let mut uu = [0f32; LANES];
-        let mut vv = [0f32; LANES];
-        _mm256_storeu_ps(tt.as_mut_ptr(), t);
-        _mm256_storeu_ps(uu.as_mut_ptr(), c.u);
-        _mm256_storeu_ps(vv.as_mut_ptr(), c.v);
-        let mut mm = m;
-        while mm != 0 {
-            let l = mm.trailing_zeros() as usize;
-            mm &= mm - 1;
-            hits[l] = TriHit { t: tt[l], u: uu[l], v: vv[l] };
-        }
+    let m = __m256::bits(c.ok);
+    if m == 0 {
+        return 0;
+    }
+    leaf_hits_avx2(br, [&a, &e1, &e2], tmin, &c, m, hits)
+}
+
+/// The hits `m` of [`leaf_avx2`]'s candidates `c`, each where it counts (`wide::own_t`, in the
+/// eight lanes), into `hits`; returns the lanes whose ray meets their triangle's box. Apart
+/// from the leaf, which stays small enough to be inlined into the walk: most blocks a ray
+/// meets it does not hit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
+#[inline(never)]
+unsafe fn leaf_hits_avx2(
+    br: &BoxRay,
+    tri: [&[std::arch::x86_64::__m256; 3]; 3],
+    tmin: std::arch::x86_64::__m256,
+    c: &coray_geom::mt::Candidate<std::arch::x86_64::__m256>,
+    mut m: u32,
+    hits: &mut [TriHit; LANES],
+) -> u32 {
+    use std::arch::x86_64::*;
+    let s3 = |v: [f32; 3]| [_mm256_set1_ps(v[0]), _mm256_set1_ps(v[1]), _mm256_set1_ps(v[2])];
+    let (t, met) = super::packet::own_t_in(&s3(br.o), &s3(br.inv), tmin, tri, c.t);
+    m &= __m256::bits(met);
+    let mut tt = [0f32; LANES];
+    let mut uu = [0f32; LANES];
+    let mut vv = [0f32; LANES];
+    _mm256_storeu_ps(tt.as_mut_ptr(), t);
+    _mm256_storeu_ps(uu.as_mut_ptr(), c.u);
+    _mm256_storeu_ps(vv.as_mut_ptr(), c.v);
+    let mut mm = m;
+    while mm != 0 {
+        let l = mm.trailing_zeros() as usize;
+        mm &= mm - 1;
+        hits[l] = TriHit { t: tt[l], u: uu[l], v: vv[l] };
     }
     m
 }

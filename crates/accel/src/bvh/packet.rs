@@ -286,8 +286,11 @@ pub(super) unsafe fn tri_vs_packet<L: PacketLane>(
         return 0;
     }
     // The triangle's box once (the single ray's operations, in one lane), then each ray's test.
-    let planes =
-        triangle_planes::<f32>(&b.corner(l), &b.edge1(l), &b.edge2(l)).map(|p| p.map(|x| L::splat(x)));
+    let p = triangle_planes::<f32>(&b.corner(l), &b.edge1(l), &b.edge2(l));
+    let mut planes = [[r.tmin; 2]; 3];
+    for k in 0..3 {
+        planes[k] = [L::splat(p[k][0]), L::splat(p[k][1])];
+    }
     let (t, met) = own_t_of(slab_of(&r.o, &r.inv, r.tmin, &planes), c.t);
     let hit = hit & L::bits(L::and(L::and(met, t.le(best.t)), counts_in(t, entry)));
     if hit == 0 {

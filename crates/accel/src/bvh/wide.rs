@@ -672,9 +672,16 @@ pub unsafe fn triangle_planes<L: Slab>(a: &[L; 3], e1: &[L; 3], e2: &[L; 3]) -> 
         hi[k] = a[k].most(b).most(c);
     }
     let ext = hi[0].sub(lo[0]).most(hi[1].sub(lo[1])).most(hi[2].sub(lo[2]));
-    let big = |k: usize| lo[k].abs().most(hi[k].abs());
-    let pad = ext.mul(L::splat(3.0 * EDGE_EPS)).add(big(0).most(big(1)).most(big(2)).mul(L::splat(0.7e-7)));
-    [0, 1, 2].map(|k| [lo[k].sub(pad), hi[k].add(pad)])
+    // Written out rather than through closures, which would not be compiled with the
+    // caller's processor features.
+    let big =
+        lo[0].abs().most(hi[0].abs()).most(lo[1].abs().most(hi[1].abs())).most(lo[2].abs().most(hi[2].abs()));
+    let pad = ext.mul(L::splat(3.0 * EDGE_EPS)).add(big.mul(L::splat(0.7e-7)));
+    let mut planes = [[pad; 2]; 3];
+    for k in 0..3 {
+        planes[k] = [lo[k].sub(pad), hi[k].add(pad)];
+    }
+    planes
 }
 
 /// [`triangle_slab`]'s box test of the planes [`triangle_planes`] gives.
