@@ -1327,3 +1327,116 @@ unsafe fn trace_packet_avx2<L: PacketLane, const ANY: bool>(
 ) {
     trace::<Avx2<L>, ANY>(scene, ib, rays, out, tests)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bvh::wide::{own_t, BoxRay};
+    use coray_geom::{Ray, Vec3};
+
+    /// The own-box rule in a packet's lanes (eight, sixteen as two halves, sixteen AVX-512)
+    /// gives each lane the single ray's bits: the distance a hit counts at and whether it
+    /// counts, on slivers, far and grazing rays, directions with zero and tiny components.
+    #[test]
+    fn own_box_lanes_match_the_single_ray() {
+        if !crate::bvh::wide::avx2_level() {
+            eprintln!("own_box_lanes_match_the_single_ray: no AVX2 here");
+            return;
+        }
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut f = |lo: f32, hi: f32| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            lo + (hi - lo) * ((seed >> 40) as f32 / (1u64 << 24) as f32)
+        };
+        let (mut moved, mut missed) = (0, 0);
+        for case in 0..4000 {
+            let scale = [1e-3, 1.0, 1e3][case % 3];
+            let a = [f(-1.0, 1.0) * scale, f(-1.0, 1.0) * scale, f(-1.0, 1.0) * scale];
+            let e1 = [f(-0.1, 0.1) * scale, f(-0.1, 0.1) * scale, f(-0.1, 0.1) * scale];
+            // Every fourth a sliver along the first edge.
+            let e2 = if case % 4 == 0 {
+                e1.map(|x| x * f(-0.5, 1.5) + f(-1e-7, 1e-7) * scale)
+            } else {
+                [f(-0.1, 0.1) * scale, f(-0.1, 0.1) * scale, f(-0.1, 0.1) * scale]
+            };
+            let mut rays = [[0f32; 7]; 16];
+            let mut ts = [0f32; 16];
+            for (k, r) in rays.iter_mut().enumerate() {
+                let far = [1.0, 1e2, 1e4][k % 3] * scale;
+                let mut d = [f(-1.0, 1.0), f(-1.0, 1.0), f(-1.0, 1.0)];
+                match k % 5 {
+                    0 => d[k % 3] = 0.0,
+                    1 => d[(k + 1) % 3] = 1e-32,
+                    _ => {}
+                }
+                let o = [a[0] - d[0] * far, a[1] - d[1] * far, a[2] - d[2] * far];
+                *r = [o[0], o[1], o[2], d[0], d[1], d[2], if k % 7 == 0 { 0.5 } else { 0.0 }];
+                // A hit near where the ray passes the corner, a little before or after.
+                ts[k] = far * (1.0 + f(-3e-5, 3e-5));
+            }
+            let want: Vec<Option<f32>> = (0..16)
+                .map(|k| {
+                    let r = rays[k];
+                    let ray = Ray::with_interval(
+                        Vec3::new(r[0], r[1], r[2]),
+                        Vec3::new(r[3], r[4], r[5]),
+                        r[6],
+                        f32::INFINITY,
+                    );
+                    own_t(&BoxRay::new(&ray), ts[k], a, e1, e2)
+                })
+                .collect();
+            moved += want.iter().zip(&ts).filter(|(w, t)| w.is_some_and(|w| w != **t)).count();
+            missed += want.iter().filter(|w| w.is_none()).count();
+            let cols = |j: usize| {
+                let mut x = [0f32; 16];
+                for k in 0..16 {
+                    x[k] = rays[k][j];
+                }
+                x
+            };
+            let (o, d, tmin) = ([cols(0), cols(1), cols(2)], [cols(3), cols(4), cols(5)], cols(6));
+            // SAFETY: AVX2 checked above; AVX-512 below.
+            unsafe fn lanes<L: PacketLane>(
+                o: &[[f32; 16]; 3],
+                d: &[[f32; 16]; 3],
+                tmin: &[f32; 16],
+                tri: [[f32; 3]; 3],
+                ts: &[f32; 16],
+            ) -> Vec<Option<f32>> {
+                let r = Rays::<L>::new(o, d, tmin);
+                let s = |v: [f32; 3]| [L::splat(v[0]), L::splat(v[1]), L::splat(v[2])];
+                let (a, e1, e2) = (s(tri[0]), s(tri[1]), s(tri[2]));
+                let (t, met) = own_t_in(&r.o, &r.inv, r.tmin, [&a, &e1, &e2], L::load(ts));
+                let (mut out, bits) = ([0f32; 16], L::bits(met));
+                t.store(&mut out);
+                (0..L::N).map(|k| (bits >> k & 1 == 1).then_some(out[k])).collect()
+            }
+            let bits = |v: &[Option<f32>]| v.iter().map(|x| x.map(f32::to_bits)).collect::<Vec<_>>();
+            unsafe {
+                assert_eq!(
+                    bits(&lanes::<__m256>(&o, &d, &tmin, [a, e1, e2], &ts)),
+                    bits(&want[..8]),
+                    "case {case}: eight lanes"
+                );
+                assert_eq!(
+                    bits(&lanes::<M256x2>(&o, &d, &tmin, [a, e1, e2], &ts)),
+                    bits(&want),
+                    "case {case}: two halves"
+                );
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    assert_eq!(
+                        bits(&lanes::<__m512>(&o, &d, &tmin, [a, e1, e2], &ts)),
+                        bits(&want),
+                        "case {case}: AVX-512"
+                    );
+                }
+            }
+        }
+        // The rule moved some of these hits (to their box's entry), dropped some (rays beside
+        // the box) and kept the others.
+        assert!(moved > 1000 && missed > 1000 && moved + missed < 48000, "{moved} moved, {missed} dropped");
+    }
+}
