@@ -12,7 +12,8 @@
 //! the ray enters its triangle's own box ([`intersect_own`], `bvh::wide::own_t`). The BVH
 //! leaves, the grids' voxels, the treelets and the co-processors' answers (checked as they
 //! come back, [`crate::walk::Walk::offer`]) all place a hit so, whatever box they met its
-//! triangle in.
+//! triangle in. (A grid can still miss a moved hit that lies in voxels its triangle does not
+//! overlap: see `bvh::wide::own_t`.)
 
 use crate::bvh::wide::{own_t, BoxRay};
 use coray_geom::{intersect_triangle_edges, Ray, TriHit, Vec3};

@@ -163,10 +163,12 @@ impl Instance {
         Some((inst, b))
     }
 
-    /// World-space bounds of this instance of `mesh`: the mesh grid's corners through the
-    /// inverse of the kept rows (inverted in `f64`, rounded to `f32` rows and applied in `f32`,
-    /// so within rounding of the preimage of what the rows see, which the growth covers), grown
-    /// by a hair; empty where [`Instance::place`] would have refused the instance.
+    /// World-space bounds of this instance of `mesh`: the corners of the mesh grid's box, grown
+    /// as a BVH grows its triangles' boxes ([`crate::bvh::mesh::triangle_box`], which hold the
+    /// boxes every hit is placed by, `bvh::wide::own_t`), through the inverse of the kept rows
+    /// (inverted in `f64`, rounded to `f32` rows and applied in `f32`, so within rounding of the
+    /// preimage of what the rows see, which the growth covers), grown by a hair; empty where
+    /// [`Instance::place`] would have refused the instance.
     pub fn world_bounds(&self, mesh: &Mesh) -> Aabb {
         self.try_world_bounds(mesh).unwrap_or(Aabb::EMPTY)
     }
@@ -175,7 +177,10 @@ impl Instance {
         if !self.object_from_world.rows.iter().flatten().all(|v| v.is_finite()) {
             return None;
         }
-        let b = self.object_from_world.to_transform().inverse()?.apply_aabb(&mesh.grid.bounds);
+        let m = mesh.grid.bounds;
+        let grow = m.extent().max_elem() * (4.0 * coray_geom::EDGE_EPS)
+            + m.min.abs().max(m.max.abs()).max_elem() * 4e-7;
+        let b = self.object_from_world.to_transform().inverse()?.apply_aabb(&m.expanded(grow));
         let pad = b.extent().max_elem() * 1e-5 + b.min.abs().max(b.max.abs()).max_elem() * 1e-6;
         let b = b.expanded(pad);
         (b.min.is_finite() && b.max.is_finite()).then_some(b)

@@ -220,11 +220,16 @@ impl Walk {
         let w = self.inst.as_ref().expect("a waiting walk is inside an instance");
         let mesh = &scene.meshes[w.mesh as usize];
         let hit = match hit {
-            Some((t, _, _, stored)) if !mesh.counts_at(&self.mesh_ray(scene), t, stored) => {
-                let unit = self.waiting_on().expect("a walk with an answer waits on a unit").unit;
-                mesh.answer_unit(unit, &self.mesh_ray(scene), any)
+            Some((t, _, _, stored)) => {
+                let ray = self.mesh_ray(scene);
+                if mesh.counts_at(&ray, t, stored) {
+                    hit
+                } else {
+                    let unit = self.waiting_on().expect("a walk with an answer waits on a unit").unit;
+                    mesh.answer_unit(unit, &ray, any)
+                }
             }
-            hit => hit,
+            None => None,
         };
         self.offer_hit(
             any,

@@ -420,10 +420,17 @@ fn far_tiny_triangles_agree_in_packets_and_alone() {
 /// `v` are ill-conditioned: it accepts rays that pass beside a triangle and puts hits before
 /// the triangle's box. Every structure places each hit by its own triangle's box
 /// (`bvh::wide::own_t`), so the mesh BVHs (ray by ray and in packets), the mesh grids, both
-/// scene tiers and the deferred walk answered unit by unit as a co-processor answers (plain
-/// Moller-Trumbore, checked as the answers come back) all give brute force's hit, bit for
-/// bit. Before that rule the grids and the BVHs parted on such rays (the island at scale 0.1
-/// in 7 of 480,000 pixels).
+/// scene tiers and the deferred walk by voxel and by treelet, answered unit by unit as a
+/// co-processor answers (plain Moller-Trumbore, checked as the answers come back), all give
+/// brute force's hit, bit for bit. Before that rule the grids and the BVHs parted on such rays
+/// (the island at scale 0.1 in 7 of 480,000 pixels). One mesh lies 1e5 from its origin and is
+/// instanced back near the world's: its triangles' boxes, grown for the rounding of such
+/// coordinates, stick out of the mesh's box, and its instances' boxes hold them.
+///
+/// A hit the rule moves lies where the ray enters its triangle's box, which may be in a voxel
+/// that does not list the triangle (a sliver's box is mostly empty), so a grid finds it only
+/// on its way to the triangle: rays whose interval ends between the two (here: at their hit,
+/// the shadow rays of a surface behind) are left to the BVHs and the treelets.
 #[test]
 fn far_grazing_rays_at_slivers_agree_across_structures() {
     use coray_accel::walk::{Driver, Walk, Walked};
@@ -451,18 +458,23 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
         slivers.extend([a, b, c]);
         sliver_tris.push([3 * k, 3 * k + 1, 3 * k + 2]);
     }
+    let away = Vec3::new(1e5, 0.0, 0.0);
+    let far_field: Vec<Vec3> = field.iter().map(|&p| p + away).collect();
     let meshes = [
         coray_accel::scene::ArrayMesh { positions: &field, triangles: &field_tris },
         coray_accel::scene::ArrayMesh { positions: &slivers, triangles: &sliver_tris },
+        coray_accel::scene::ArrayMesh { positions: &far_field, triangles: &field_tris },
     ];
-    let instances: Vec<(u32, coray_geom::Transform)> = (0..8)
+    let instances: Vec<(u32, coray_geom::Transform)> = (0..10)
         .map(|i| {
+            let back = if i >= 8 { away * -1.0 } else { Vec3::ZERO };
             let t = TransformChain::new(vec![
+                TransformOp::Translate(back),
                 TransformOp::Scale(Vec3::splat(rng.range(0.1, 1.0))),
                 TransformOp::Rotate { axis: rng.vec(-1.0, 1.0), degrees: rng.range(0.0, 360.0) },
                 TransformOp::Translate(Vec3::new(1.5 * i as f32, 0.0, 0.0) + rng.vec(-0.2, 0.2)),
             ]);
-            (i % 2, t.matrix().unwrap())
+            (if i >= 8 { 2 } else { i % 2 }, t.matrix().unwrap())
         })
         .collect();
     let mut scene =
@@ -475,11 +487,8 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
     // world's horizontal.
     let mut rays = Vec::new();
     for k in 0..3000 {
-        let (ii, inst) = {
-            let ii = rng.below(instances.len());
-            (ii, &scene.instances[ii])
-        };
-        let mesh = &scene.meshes[inst.mesh as usize];
+        let ii = rng.below(instances.len());
+        let mesh = &scene.meshes[scene.instances[ii].mesh as usize];
         let [a, b, c] = mesh.triangle(rng.below(mesh.blob.triangle_count()));
         let (p, q) = [(a, b), (b, c), (c, a)][k % 3];
         let local = if k % 4 == 0 { p } else { p + (q - p) * rng.f() };
@@ -493,8 +502,15 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
         rays.push(Ray::new(o, world - o + rng.vec(-1e-6, 1e-6)));
     }
     let want: Vec<_> = rays.iter().map(|r| scene.intersect_brute_force(r)).collect();
+    // The same rays ending at their hit: the hit counts within them, a moved hit too.
+    let (ends, end_want): (Vec<Ray>, Vec<_>) =
+        rays.iter().zip(&want).filter_map(|(r, w)| w.map(|h| (Ray { tmax: h.t, ..*r }, Some(h)))).unzip();
+    assert_eq!(
+        ends.iter().map(|r| key(scene.intersect_brute_force(r))).collect::<Vec<_>>(),
+        end_want.iter().map(|w| key(*w)).collect::<Vec<_>>()
+    );
     // What plain Moller-Trumbore finds: the rays on which the rule decides.
-    let raw = |r: &Ray| {
+    let raw = |scene: &Scene, r: &Ray| {
         let mut best: Option<(f32, u32, u32)> = None;
         for (ii, inst) in scene.instances.iter().enumerate() {
             let mesh = &scene.meshes[inst.mesh as usize];
@@ -503,7 +519,7 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
                 let [a, b, c] = mesh.triangle(k);
                 if let Some(h) = coray_geom::intersect_triangle(&mr, a, b, c) {
                     let id = (h.t, ii as u32, mesh.blob.prim_ids()[k]);
-                    if best.is_none_or(|b| (id.0, id.1, id.2) < b) {
+                    if best.is_none_or(|b| id < b) {
                         best = Some(id);
                     }
                 }
@@ -515,54 +531,80 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
         .iter()
         .zip(&want)
         .filter(|(r, w)| {
-            raw(r).map(|b| (b.0.to_bits(), b.1, b.2)) != w.map(|h| (h.t.to_bits(), h.instance, h.prim))
+            raw(&scene, r).map(|b| (b.0.to_bits(), b.1, b.2))
+                != w.map(|h| (h.t.to_bits(), h.instance, h.prim))
         })
         .count();
+    // The deferred walk of `ray`, each unit answered by plain Moller-Trumbore as a co-processor
+    // does: the closest hit, or with `any` the first it meets.
+    let deferred = |scene: &Scene, ray: &Ray, any: bool| {
+        let mut walk = Walk::new(scene, *ray, Driver::Batched);
+        while let Some(q) = walk.advance(scene, &mut Walked::default()) {
+            let mesh = &scene.meshes[q.mesh as usize];
+            let mr = walk.mesh_ray(scene);
+            let mut best: Option<(f32, f32, f32, u32)> = None;
+            for j in 0..mesh.unit_tris(q.unit.index()) as u32 {
+                let s = mesh.unit_stored(q.unit.index(), j);
+                let [a, b, c] = mesh.triangle(s as usize);
+                if let Some(h) = coray_geom::intersect_triangle(&mr, a, b, c) {
+                    if best.is_none_or(|x| h.t < x.0) {
+                        best = Some((h.t, h.u, h.v, s));
+                    }
+                    if any {
+                        break;
+                    }
+                }
+            }
+            walk.offer(scene, any, best);
+        }
+        walk.best()
+    };
+    // `batches`: whether the deferred walk is checked too (by mesh voxel without `treelets`).
+    let check = |scene: &mut Scene,
+                 what: &str,
+                 rays: &[Ray],
+                 want: &[Option<coray_accel::Hit>],
+                 batches: bool,
+                 treelets: bool| {
+        if treelets {
+            scene.prepare_treelets(Some(16));
+        }
+        let mut ctx = TraceCtx::new(scene);
+        for (k, (r, w)) in rays.iter().zip(want).enumerate() {
+            assert_eq!(key(scene.intersect(r, &mut ctx)), key(*w), "{what}: ray {k} {r:?}");
+            assert_eq!(scene.occluded(r, &mut ctx), w.is_some(), "{what}: occlusion of ray {k} {r:?}");
+            if batches {
+                assert_eq!(key(deferred(scene, r, false)), key(*w), "{what}: deferred ray {k} {r:?}");
+                assert_eq!(
+                    deferred(scene, r, true).is_some(),
+                    w.is_some(),
+                    "{what}: deferred occlusion of ray {k}"
+                );
+            }
+        }
+        for (g, group) in rays.chunks(16).enumerate() {
+            let (mut got, mut occ) = ([None; 16], [None; 16]);
+            if !scene.intersect_packet(group, &mut got, &mut ctx) {
+                break; // No packets here (grids at the mesh tier, or this processor).
+            }
+            assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
+            for (k, w) in want[16 * g..16 * g + group.len()].iter().enumerate() {
+                assert_eq!(key(got[k]), key(*w), "{what}: packet {g} lane {k}");
+                assert_eq!(occ[k].is_some(), w.is_some(), "{what}: packet {g} lane {k}: occlusion");
+            }
+        }
+        if treelets {
+            scene.prepare_treelets(None);
+        }
+    };
     for accel in ["grid", "bvh", "bvh,grid", "grid,bvh"] {
         scene.set_accel(Accel::parse(accel).unwrap());
-        let mut ctx = TraceCtx::new(&scene);
-        for (k, (r, w)) in rays.iter().zip(&want).enumerate() {
-            assert_eq!(key(scene.intersect(r, &mut ctx)), key(*w), "{accel}: ray {k} {r:?}");
-            assert_eq!(scene.occluded(r, &mut ctx), w.is_some(), "{accel}: occlusion of ray {k} {r:?}");
-        }
-        if accel == "bvh" {
-            for (g, group) in rays.chunks(16).enumerate() {
-                let (mut got, mut occ) = ([None; 16], [None; 16]);
-                if !scene.intersect_packet(group, &mut got, &mut ctx) {
-                    break; // No packet path on this processor.
-                }
-                assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
-                for (k, w) in want[16 * g..16 * g + group.len()].iter().enumerate() {
-                    assert_eq!(key(got[k]), key(*w), "packet {g} lane {k}");
-                    assert_eq!(occ[k].is_some(), w.is_some(), "packet {g} lane {k}: occlusion");
-                }
-            }
-        }
-        // The deferred walk, each unit answered by plain Moller-Trumbore as a co-processor does.
-        for any in [false, true] {
-            for (k, (r, w)) in rays.iter().zip(&want).enumerate() {
-                let mut walk = Walk::new(&scene, *r, Driver::Batched);
-                while let Some(q) = walk.advance(&scene, &mut Walked::default()) {
-                    let mesh = &scene.meshes[q.mesh as usize];
-                    let mr = walk.mesh_ray(&scene);
-                    let mut best: Option<(f32, f32, f32, u32)> = None;
-                    for j in 0..mesh.unit_tris(q.unit.index()) as u32 {
-                        let s = mesh.unit_stored(q.unit.index(), j);
-                        let [a, b, c] = mesh.triangle(s as usize);
-                        if let Some(h) = coray_geom::intersect_triangle(&mr, a, b, c) {
-                            if best.is_none_or(|x| h.t < x.0) {
-                                best = Some((h.t, h.u, h.v, s));
-                            }
-                        }
-                    }
-                    walk.offer(&scene, any, best);
-                }
-                if any {
-                    assert_eq!(walk.best().is_some(), w.is_some(), "{accel}: deferred occlusion of ray {k}");
-                } else {
-                    assert_eq!(key(walk.best()), key(*w), "{accel}: deferred ray {k} {r:?}");
-                }
-            }
+        check(&mut scene, accel, &rays, &want, true, false);
+        check(&mut scene, &format!("{accel}, treelets"), &rays, &want, true, true);
+        // Rays that end at their hit, where the mesh tier is a BVH, and batched by treelet.
+        if accel.ends_with("bvh") {
+            check(&mut scene, &format!("{accel}, ending at the hit"), &ends, &end_want, false, false);
+            check(&mut scene, &format!("{accel}, treelets, ending at the hit"), &ends, &end_want, true, true);
         }
     }
     let hits = want.iter().filter(|h| h.is_some()).count();
@@ -570,6 +612,80 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
     // The rule decided (plain Moller-Trumbore's closest hit is another, or elsewhere) on rays
     // enough to mean something.
     assert!(decided >= 20, "the rule decided {decided} rays");
+}
+
+/// Hits the own-box rule moves (`bvh::wide::own_t`) on a long sliver of a flat mesh that lies
+/// 1e4 from its origin and is instanced back to the world's: the triangles' boxes are grown for
+/// the rounding of such coordinates, far beyond what the instances' world boxes would be grown
+/// for the world's. The instances' boxes hold their triangles' grown boxes, so the instance
+/// tiers (which keep a hit only from its instance's box, `bvh::wide::counts`) keep every moved
+/// hit that brute force keeps, ray by ray and in packets, whether the ray ends at the moved hit,
+/// beyond it or an ulp before it.
+#[test]
+fn moved_hits_in_instances_far_from_their_mesh_origin() {
+    let mut rng = Rng::lcg(777);
+    let off = Vec3::new(1e4, 0.0, 0.0);
+    let (a, b) = (off, Vec3::new(1.0, 0.002, 1.0) + off);
+    let c = a + (b - a) * 0.6 + Vec3::new(2e-6, 0.0, -2e-6);
+    let mut positions = vec![a, b, c];
+    for _ in 0..3000 {
+        let p = Vec3::new(rng.range(0.0, 1.0), rng.range(0.0, 0.002), rng.range(0.0, 1.0)) + off;
+        positions.extend([p, p + Vec3::new(1e-4, 0.0, 0.0), p + Vec3::new(0.0, 0.0, 1e-4)]);
+    }
+    let triangles: Vec<[u32; 3]> =
+        (0..positions.len() as u32 / 3).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
+    let mesh = coray_accel::scene::ArrayMesh { positions: &positions, triangles: &triangles };
+    let back = coray_geom::Transform::translate(off * -1.0);
+    let instances =
+        [(0, back), (0, coray_geom::Transform::translate(off * -1.0 + Vec3::new(0.0, 50.0, 0.0)))];
+    let mut scene =
+        Scene::from_arrays(Path::new("far-origin"), &[mesh], &instances, Vec::new(), Accel::BVHS).unwrap();
+    // Grazing rays at the sliver whose hit the rule moves, each with its interval ending at the
+    // moved hit, beyond it and an ulp before it.
+    let mut rays = Vec::new();
+    while rays.len() < 3 * 400 {
+        let target = a + (b - a) * rng.f() + (c - a) * rng.f() - off;
+        let az = rng.range(0.0, std::f32::consts::TAU);
+        let dir = Vec3::new(az.cos(), rng.range(-0.006, 0.006), az.sin());
+        let o = target - dir * rng.range(5.0, 500.0);
+        let ray = Ray::new(o, target - o);
+        let mr = scene.instances[0].object_from_world.apply_ray(&ray);
+        let Some(h) = coray_geom::intersect_triangle(&mr, a, b, c) else { continue };
+        let br = coray_accel::bvh::wide::BoxRay::new(&mr);
+        let Some(t) =
+            coray_accel::bvh::wide::own_t(&br, h.t, a.to_array(), (b - a).to_array(), (c - a).to_array())
+        else {
+            continue;
+        };
+        if t != h.t {
+            rays.extend([Ray { tmax: t, ..ray }, ray, Ray { tmax: f32::from_bits(t.to_bits() - 1), ..ray }]);
+        }
+    }
+    let want: Vec<_> = rays.iter().map(|r| scene.intersect_brute_force(r)).collect();
+    let key = |h: Option<coray_accel::Hit>| {
+        h.map(|h| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.instance, h.prim))
+    };
+    let on_sliver = want.iter().filter(|w| w.is_some_and(|h| h.prim == 0)).count();
+    assert!(on_sliver > 600, "{on_sliver} of {} rays keep the moved hit", rays.len());
+    for accel in ["bvh", "grid,bvh"] {
+        scene.set_accel(Accel::parse(accel).unwrap());
+        let mut ctx = TraceCtx::new(&scene);
+        for (k, (r, w)) in rays.iter().zip(&want).enumerate() {
+            assert_eq!(key(scene.intersect(r, &mut ctx)), key(*w), "{accel}: ray {k} {r:?}");
+            assert_eq!(scene.occluded(r, &mut ctx), w.is_some(), "{accel}: occlusion of ray {k}");
+        }
+        for (g, group) in rays.chunks(16).enumerate() {
+            let (mut got, mut occ) = ([None; 16], [None; 16]);
+            if !scene.intersect_packet(group, &mut got, &mut ctx) {
+                break; // No packets on this processor.
+            }
+            assert!(scene.occluded_packet(group, &mut occ, &mut ctx));
+            for (k, w) in want[16 * g..16 * g + group.len()].iter().enumerate() {
+                assert_eq!(key(got[k]), key(*w), "{accel}: packet {g} lane {k}");
+                assert_eq!(occ[k].is_some(), w.is_some(), "{accel}: packet {g} lane {k}: occlusion");
+            }
+        }
+    }
 }
 
 /// A valid world ray whose direction overflows to infinity in an instance's space (a huge

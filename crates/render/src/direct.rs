@@ -165,8 +165,9 @@ pub fn fingerprint(scene: &Scene, cam: &Camera, opts: &RenderOptions) -> u64 {
     // instances' bits.
     let mut h: u64 = FNV_OFFSET;
     let mut eat = |bytes: &[u8]| h = fnv1a(h, bytes);
-    // The version too: another coray may compute other pixels from the same inputs.
-    eat(concat!("coray-fingerprint 3 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
+    // The version too: another coray may compute other pixels from the same inputs (tag 4:
+    // hits placed by their own triangle's box, instance boxes that hold those boxes).
+    eat(concat!("coray-fingerprint 4 ", env!("CARGO_PKG_VERSION"), "\n").as_bytes());
     // Each mesh with its box's bits (from the object file, not the blob): the instances' world
     // boxes, and so the scene's bounds and the shadow offset, follow from it.
     for m in &scene.meshes {

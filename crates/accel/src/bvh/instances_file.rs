@@ -1,4 +1,4 @@
-//! The stored instance BVH (`.ibvh`, version 3): a scene's [`InstanceBvh`] nodes (quantised,
+//! The stored instance BVH (`.ibvh`, version 4): a scene's [`InstanceBvh`] nodes (quantised,
 //! [`QNode8`]) and its leaf order as they lie in memory, beside the scene file
 //! (`island.scene` -> `island.ibvh`), so that loading a scene of millions of instances maps the
 //! tree instead of building it (the island's 11 M: a load of 19 to 22 s became 4.5 to 6.6 s,
@@ -9,7 +9,7 @@
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `CORAYIBV` |
-//! | 8 | 4 | version, `3` (version 2 had one instance per leaf and no leaf order; 1 held 224-byte nodes of `f32` boxes) |
+//! | 8 | 4 | version, `4` (3 had the same layout over instance boxes that did not hold their triangles' grown boxes; 2 had one instance per leaf and no leaf order; 1 held 224-byte nodes of `f32` boxes) |
 //! | 12 | 4 | bytes per node, 96 (8-wide, quantised) |
 //! | 16 | 4 | node count `N` |
 //! | 20 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
@@ -41,7 +41,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 pub const IBVH_MAGIC: &[u8; 8] = b"CORAYIBV";
-pub const IBVH_VERSION: u32 = 3;
+pub const IBVH_VERSION: u32 = 4;
 /// Flag: the tree has a leaf order.
 const LEAF_ORDER: u32 = 1;
 pub const IBVH_HEADER_BYTES: usize = 128;

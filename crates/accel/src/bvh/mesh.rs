@@ -34,7 +34,9 @@ macro_rules! traverse {
                 $boxes
             },
             |leaf, entry, cull| {
-                // The hits that count ([`counts`]) from this leaf's box and the instance's.
+                // The hits that count ([`counts`]) from the instance's box. The leaf's always
+                // does for a hit placed by its triangle's own box (`own_t`, in the leaf test),
+                // which lies inside the leaf's; kept, as it costs nothing.
                 let entry = entry.max(near);
                 let range = leaf_blocks(leaf);
                 let first = range.start;

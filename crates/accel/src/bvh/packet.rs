@@ -6,7 +6,8 @@
 //! its own interval and its own closest hit under the same total order as single-ray traversal
 //! ((t, instance, triangle)), and the leaf test is Moller-Trumbore's exact sequence of IEEE
 //! operations. An instance's mesh and a leaf's triangles meet only the rays that enter its box,
-//! each by the single ray's own box test, and a hit counts only from the boxes it was met in
+//! each by the single ray's own box test, and a hit is placed by its own triangle's box
+//! (`wide::own_t`, in the packet's lanes) and counts only from its instance's box
 //! (`wide::counts`), as for a single ray: so every ray gets the hit it gets alone, bit for bit,
 //! whichever boxes its neighbours bring the packet through.
 //!

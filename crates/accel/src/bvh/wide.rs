@@ -642,8 +642,10 @@ impl Slab for f32 {
 ///
 /// The box lies inside the box a BVH files the triangle under ([`super::mesh::triangle_box`],
 /// grown by four `EDGE_EPS` and 4e-7: the corners `a + e1` and `b` part by at most 1.8e-7 of
-/// the largest coordinate, the additions round by 0.6e-7 more), so a ray that meets it meets
-/// every box that holds the triangle, and enters them no later.
+/// the largest coordinate, the additions round by 0.6e-7 more), and so inside the boxes made
+/// of those: BVH leaves and nodes (quantised ones round outwards), treelets, and instances'
+/// world boxes (`Instance::world_bounds` grows the mesh's box as `triangle_box` grows a
+/// triangle's). A ray that meets it meets all of those, and enters them no later.
 ///
 /// # Safety
 /// The processor features of the lane type.
@@ -719,11 +721,19 @@ pub fn triangle_entry(br: &BoxRay, a: [f32; 3], e1: [f32; 3], e2: [f32; 3]) -> O
 /// triangle's), so no structure keeps them. The second are neither dropped (the ray does
 /// pass through the triangle's box, and dropping them opened holes in slivers) nor kept where
 /// they were computed (where no box holds them, so structures that meet the triangle in other
-/// boxes would judge them apart): they move to where the ray enters the triangle's box. So
-/// every structure (a mesh BVH's leaves, a grid's voxels, treelets, a co-processor's batch,
-/// single rays and packets) keeps the same hits at the same distances, whatever box it met
-/// the triangle in, and a hit is never before a box that holds its triangle: every traversal
-/// enters the leaf of the hit that comes first.
+/// boxes would judge them apart): they move to where the ray enters the triangle's box. Every
+/// structure (a mesh BVH's leaves, a grid's voxels, treelets, a co-processor's batch, single
+/// rays and packets) so gives a hit the same distance, whatever box it met the triangle in,
+/// never more than the cull limit's margin before a box that holds the triangle: every BVH
+/// traversal enters the leaf of the hit that comes first, and the treelets' walk its treelet.
+///
+/// A grid finds a hit only in the voxels its triangle overlaps. A moved hit lies where the ray
+/// enters the triangle's box, which on a sliver or a long diagonal triangle can be far from
+/// the triangle, in voxels that do not list it: a grid meets the triangle on its way there
+/// only if the ray goes on that far. So a ray whose interval ends between the box's entry and
+/// the triangle, or that meets another triangle there, can get another answer from a grid (the
+/// scene tier aside) than from the BVHs and brute force; on the island and the dragons none
+/// does (docs/benchmarks.md).
 #[inline]
 pub fn own_t(br: &BoxRay, t: f32, a: [f32; 3], e1: [f32; 3], e2: [f32; 3]) -> Option<f32> {
     let entry = triangle_entry(br, a, e1, e2)?;
