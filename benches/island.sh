@@ -30,6 +30,9 @@ if [ ! -f "$dir/island.scene" ]; then
     /usr/bin/time -v "$coray" gen island -o "$dir" --scale "$scale" 2> out/island-gen.log
     echo "gen: $(grep '^wrote' out/island-gen.log); peak $(peak out/island-gen.log)"
 fi
+# A folder from an earlier build may hold an instance BVH this build refuses (then rebuilt at
+# every load): store it anew where it does not fit (a no-op where it does).
+"$coray" bvh "$dir/island.scene" > /dev/null
 echo "files: $(du -sh "$dir" | cut -f1) in $dir"
 /usr/bin/time -v "$coray" render -s "$dir/island.scene" -v "$dir/island.view" -o "$dir/render.hdfb" --memory \
     > out/island-render.log 2>&1

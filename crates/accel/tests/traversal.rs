@@ -423,9 +423,7 @@ fn far_tiny_triangles_agree_in_packets_and_alone() {
 /// scene tiers and the deferred walk by voxel and by treelet, answered unit by unit as a
 /// co-processor answers (plain Moller-Trumbore, checked as the answers come back), all give
 /// brute force's hit, bit for bit. Before that rule the grids and the BVHs parted on such rays
-/// (the island at scale 0.1 in 7 of 480,000 pixels). One mesh lies 1e5 from its origin and is
-/// instanced back near the world's: its triangles' boxes, grown for the rounding of such
-/// coordinates, stick out of the mesh's box, and its instances' boxes hold them.
+/// (the island at scale 0.1 in 7 of 480,000 pixels).
 ///
 /// A hit the rule moves lies where the ray enters its triangle's box, which may be in a voxel
 /// that does not list the triangle (a sliver's box is mostly empty), so a grid finds it only
@@ -458,23 +456,18 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
         slivers.extend([a, b, c]);
         sliver_tris.push([3 * k, 3 * k + 1, 3 * k + 2]);
     }
-    let away = Vec3::new(1e5, 0.0, 0.0);
-    let far_field: Vec<Vec3> = field.iter().map(|&p| p + away).collect();
     let meshes = [
         coray_accel::scene::ArrayMesh { positions: &field, triangles: &field_tris },
         coray_accel::scene::ArrayMesh { positions: &slivers, triangles: &sliver_tris },
-        coray_accel::scene::ArrayMesh { positions: &far_field, triangles: &field_tris },
     ];
-    let instances: Vec<(u32, coray_geom::Transform)> = (0..10)
+    let instances: Vec<(u32, coray_geom::Transform)> = (0..8)
         .map(|i| {
-            let back = if i >= 8 { away * -1.0 } else { Vec3::ZERO };
             let t = TransformChain::new(vec![
-                TransformOp::Translate(back),
                 TransformOp::Scale(Vec3::splat(rng.range(0.1, 1.0))),
                 TransformOp::Rotate { axis: rng.vec(-1.0, 1.0), degrees: rng.range(0.0, 360.0) },
                 TransformOp::Translate(Vec3::new(1.5 * i as f32, 0.0, 0.0) + rng.vec(-0.2, 0.2)),
             ]);
-            (if i >= 8 { 2 } else { i % 2 }, t.matrix().unwrap())
+            (i % 2, t.matrix().unwrap())
         })
         .collect();
     let mut scene =

@@ -549,13 +549,21 @@ fn leaf_portable(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANES])
 #[inline(always)]
 unsafe fn leaf_avx2(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     use std::arch::x86_64::*;
-    let ld3 = |x: &[[f32; LANES]; 3]| {
-        [_mm256_load_ps(x[0].as_ptr()), _mm256_load_ps(x[1].as_ptr()), _mm256_load_ps(x[2].as_ptr())]
-    };
-    let s3 = |v: coray_geom::Vec3| [_mm256_set1_ps(v.x), _mm256_set1_ps(v.y), _mm256_set1_ps(v.z)];
+    // Macros, not closures: a closure is not compiled with the caller's AVX2 (and this
+    // function, inlined into AVX2 callers, has no features of its own).
+    macro_rules! ld3 {
+        ($x:expr) => {
+            [_mm256_load_ps($x[0].as_ptr()), _mm256_load_ps($x[1].as_ptr()), _mm256_load_ps($x[2].as_ptr())]
+        };
+    }
+    macro_rules! s3 {
+        ($v:expr) => {
+            [_mm256_set1_ps($v.x), _mm256_set1_ps($v.y), _mm256_set1_ps($v.z)]
+        };
+    }
     let (tmin, tmax) = (_mm256_set1_ps(r.tmin), _mm256_set1_ps(r.tmax));
-    let (o, d) = (s3(r.origin), s3(r.dir));
-    let (a, e1, e2) = (ld3(&b.a), ld3(&b.e1), ld3(&b.e2));
+    let (o, d) = (s3!(r.origin), s3!(r.dir));
+    let (a, e1, e2) = (ld3!(b.a), ld3!(b.e1), ld3!(b.e2));
     let Some(c) = moller_trumbore_in::<__m256, PretestUv>(&o, &d, &a, &e1, &e2, tmin, tmax, 0xff) else {
         return 0;
     };
@@ -567,12 +575,9 @@ unsafe fn leaf_avx2(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANE
 }
 
 /// The hits `m` of [`leaf_avx2`]'s candidates `c`, each where it counts (`wide::own_t`, in the
-/// eight lanes), into `hits`; returns the lanes whose ray meets their triangle's box. Apart
-/// from the leaf, which stays small enough to be inlined into the walk: most blocks a ray
-/// meets it does not hit.
+/// eight lanes), into `hits`; returns the lanes whose ray meets their triangle's box.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,bmi1,bmi2,popcnt,lzcnt")]
-#[inline(never)]
 unsafe fn leaf_hits_avx2(
     br: &BoxRay,
     tri: [&[std::arch::x86_64::__m256; 3]; 3],
@@ -582,8 +587,9 @@ unsafe fn leaf_hits_avx2(
     hits: &mut [TriHit; LANES],
 ) -> u32 {
     use std::arch::x86_64::*;
-    let s3 = |v: [f32; 3]| [_mm256_set1_ps(v[0]), _mm256_set1_ps(v[1]), _mm256_set1_ps(v[2])];
-    let (t, met) = super::packet::own_t_in(&s3(br.o), &s3(br.inv), tmin, tri, c.t);
+    let o = [_mm256_set1_ps(br.o[0]), _mm256_set1_ps(br.o[1]), _mm256_set1_ps(br.o[2])];
+    let inv = [_mm256_set1_ps(br.inv[0]), _mm256_set1_ps(br.inv[1]), _mm256_set1_ps(br.inv[2])];
+    let (t, met) = super::packet::own_t_in(&o, &inv, tmin, tri, c.t);
     m &= __m256::bits(met);
     let mut tt = [0f32; LANES];
     let mut uu = [0f32; LANES];
