@@ -431,7 +431,6 @@ fn far_tiny_triangles_agree_in_packets_and_alone() {
 /// the shadow rays of a surface behind) are left to the BVHs and the treelets.
 #[test]
 fn far_grazing_rays_at_slivers_agree_across_structures() {
-    use coray_accel::walk::{Driver, Walk, Walked};
     let mut rng = Rng::lcg(31);
     // A height field of 40 x 40 quads (shared edges and vertices) and a fan of slivers.
     let n = 40;
@@ -528,30 +527,8 @@ fn far_grazing_rays_at_slivers_agree_across_structures() {
                 != w.map(|h| (h.t.to_bits(), h.instance, h.prim))
         })
         .count();
-    // The deferred walk of `ray`, each unit answered by plain Moller-Trumbore as a co-processor
-    // does: the closest hit, or with `any` the first it meets.
-    let deferred = |scene: &Scene, ray: &Ray, any: bool| {
-        let mut walk = Walk::new(scene, *ray, Driver::Batched);
-        while let Some(q) = walk.advance(scene, &mut Walked::default()) {
-            let mesh = &scene.meshes[q.mesh as usize];
-            let mr = walk.mesh_ray(scene);
-            let mut best: Option<(f32, f32, f32, u32)> = None;
-            for j in 0..mesh.unit_tris(q.unit.index()) as u32 {
-                let s = mesh.unit_stored(q.unit.index(), j);
-                let [a, b, c] = mesh.triangle(s as usize);
-                if let Some(h) = coray_geom::intersect_triangle(&mr, a, b, c) {
-                    if best.is_none_or(|x| h.t < x.0) {
-                        best = Some((h.t, h.u, h.v, s));
-                    }
-                    if any {
-                        break;
-                    }
-                }
-            }
-            walk.offer(scene, any, best);
-        }
-        walk.best()
-    };
+    let deferred =
+        |scene: &Scene, ray: &Ray, any: bool| coray_testkit::objects::deferred_walk(scene, ray, any).0;
     // `batches`: whether the deferred walk is checked too (by mesh voxel without `treelets`).
     let check = |scene: &mut Scene,
                  what: &str,

@@ -2,7 +2,6 @@
 //! as the scene grid, by voxel and by treelet, and gets the direct tracer's image bit for bit;
 //! the walk driven at once (the direct tracer) gets the brute-force hits.
 
-use coray_accel::walk::{Driver, Walk, Walked};
 use coray_accel::{Accel, Scene, Tier, TraceCtx};
 use coray_coproc::cpu::CpuCoprocessor;
 use coray_geom::{Ray, Vec3};
@@ -99,25 +98,9 @@ fn the_walk_driven_at_once_finds_the_brute_force_hits() {
         // The walk through either scene tier, answered here by brute force over each requested
         // voxel's triangles.
         for s in &scenes {
-            let mut walk = Walk::new(s, ray, Driver::Batched);
-            let mut n = Walked::default();
-            while let Some(q) = walk.advance(s, &mut n) {
-                requests += 1;
-                let mesh = &s.meshes[q.mesh as usize];
-                let r = walk.mesh_ray(s);
-                let mut best: Option<(f32, f32, f32, u32)> = None;
-                for j in 0..mesh.unit_tris(q.unit.index()) as u32 {
-                    let k = mesh.unit_stored(q.unit.index(), j);
-                    let [a, b, c] = mesh.triangle(k as usize);
-                    if let Some(h) = coray_geom::intersect_triangle(&r, a, b, c) {
-                        if coray_accel::hit::replaces(h.t, j, best.map(|x| (x.0, x.3))) {
-                            best = Some((h.t, h.u, h.v, j));
-                        }
-                    }
-                }
-                walk.offer(s, false, best.map(|(t, u, v, j)| (t, u, v, mesh.unit_stored(q.unit.index(), j))));
-            }
-            assert_eq!(key(walk.best()), key(want), "{:?} ray {ray:?}", s.accel);
+            let (got, units) = coray_testkit::objects::deferred_walk(s, &ray, false);
+            requests += units;
+            assert_eq!(key(got), key(want), "{:?} ray {ray:?}", s.accel);
         }
         hits += want.is_some() as u32;
         // The direct tracer's walks, at every pair of structures.

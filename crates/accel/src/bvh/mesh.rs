@@ -526,11 +526,11 @@ fn box_portable<const W: usize>(
 #[inline(always)]
 fn leaf_portable(r: &Ray, br: &BoxRay, b: &TriBlock, hits: &mut [TriHit; LANES]) -> u32 {
     let mut m = 0;
-    for l in 0..LANES {
-        let v = |x: &[[f32; LANES]; 3]| Vec3::new(x[0][l], x[1][l], x[2][l]);
-        if let Some(h) = intersect_triangle_edges(r, v(&b.a), v(&b.e1), v(&b.e2)) {
-            if let Some(t) = own_t(br, h.t, b.corner(l), b.edge1(l), b.edge2(l)) {
-                hits[l] = TriHit { t, ..h };
+    for (l, hit) in hits.iter_mut().enumerate() {
+        let (a, e1, e2) = (b.corner(l), b.edge1(l), b.edge2(l));
+        if let Some(h) = intersect_triangle_edges(r, Vec3::from(a), Vec3::from(e1), Vec3::from(e2)) {
+            if let Some(t) = own_t(br, h.t, a, e1, e2) {
+                *hit = TriHit { t, ..h };
                 m |= 1 << l;
             }
         }

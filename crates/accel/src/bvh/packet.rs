@@ -29,7 +29,7 @@
 use super::lane::{M256x2, PacketLane};
 use super::mesh::{place, MeshBvh, TriBlock, Width, LANES};
 use super::soa::{PacketHits, PacketRays};
-use super::wide::{slab_of, triangle_planes, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
+use super::wide::{slab_of, triangle_planes, triangle_slab, Stack, WideNode, EMPTY, FAR_SCALE, LEAF_BIT};
 use crate::scene::Scene;
 use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
 use std::arch::x86_64::*;
@@ -243,7 +243,7 @@ unsafe fn counts_in<L: PacketLane>(t: L, entry: L) -> L::Mask {
 }
 
 /// Per lane, where a hit that Moller-Trumbore puts at `t` counts (`wide::own_t`: the single
-/// ray's operations, `wide::triangle_slab`), and whether the ray meets its triangle's box at all.
+/// ray's operations, [`triangle_slab`]), and whether the ray meets its triangle's box at all.
 #[inline(always)]
 pub(super) unsafe fn own_t_in<L: PacketLane>(
     o: &[L; 3],
@@ -252,7 +252,7 @@ pub(super) unsafe fn own_t_in<L: PacketLane>(
     tri: [&[L; 3]; 3],
     t: L,
 ) -> (L, L::Mask) {
-    own_t_of(slab_of(o, inv, tmin, &triangle_planes(tri[0], tri[1], tri[2])), t)
+    own_t_of(triangle_slab(o, inv, tmin, tri[0], tri[1], tri[2]), t)
 }
 
 /// [`own_t_in`] from where the rays enter and leave the triangle's box.
