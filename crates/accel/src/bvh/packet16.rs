@@ -31,7 +31,15 @@ impl Lanes for Avx512x16 {
     const N: usize = PACKET16;
     const FEW_NODE: u32 = 4;
     const FEW_LEAF: u32 = 3;
-    const BEAM_LEAF_ANY: f32 = super::packet::BEAM_LEAF;
+    // Wider beams than on AVX2 walk the mesh as one packet: sixteen lanes gain more from a
+    // shared node than eight. With the closest-hit walk's per-node rays (`mesh_packet`), side
+    // by side with the build before (AMD EPYC Zen 5, AVX-512, `coray trace --threads 2`, five
+    // alternating runs, medians; beams of 4 and 4 leaves there): the Stanford dragon's 1-spp
+    // camera rays 1.02, 1.37 and 1.09 times as fast on one, two and three dragons, their
+    // shadow rays 1.29, 1.30 and 0.98 to 1.04; 16 spp within noise (0.98 to 1.10). One
+    // dragon's camera rays do not depend on the beam (its one instance has no box to enter).
+    const BEAM_LEAF: f32 = 16.0;
+    const BEAM_LEAF_ANY: f32 = 32.0;
     type Packet = Packet;
     type Lane = __m512;
 
