@@ -221,8 +221,7 @@ pub(super) unsafe fn packet_node<L: PacketLane, const ANY: bool, const LANES: bo
             mask |= 1 << k;
             if LANES {
                 lanes[k] = m;
-            }
-            if !ANY {
+            } else if !ANY {
                 dist[k] = tnear.min_in(m);
             }
         }
@@ -536,31 +535,6 @@ pub(super) unsafe fn frustum_then_rays<L: PacketLane, const ANY: bool>(
     packet_node::<L, ANY, false>(&pk.rays, n, cull, active, cand, dist, &mut [0; 8])
 }
 
-/// As [`frustum_then_rays`], with per child in the mask the rays of `active` that may enter
-/// it (`lanes[k]`; all of them where the narrow frustum decides alone): the closest-hit walk,
-/// which hands a child that few rays enter to each of them alone ([`mesh_packet`]).
-#[inline(always)]
-unsafe fn frustum_then_rays_dist_lanes<L: PacketLane>(
-    pk: &Packet<L>,
-    n: &WideNode<8>,
-    cull: L,
-    limit: f32,
-    active: u32,
-    dist: &mut [f32; 8],
-    lanes: &mut [u32; 8],
-) -> u32 {
-    let cand = candidates(pk, n, limit, dist);
-    if pk.narrow {
-        let mut m = cand;
-        while m != 0 {
-            lanes[m.trailing_zeros() as usize] = active;
-            m &= m - 1;
-        }
-        return cand;
-    }
-    packet_node::<L, false, true>(&pk.rays, n, cull, active, cand, dist, lanes)
-}
-
 /// As [`frustum_then_rays`], for occlusion: per child in the mask the rays of `active` that may
 /// enter it (`lanes[k]`; all of them where the narrow frustum decides alone). Where `few` or
 /// fewer rays are active (and the frustum does not decide alone), each of them tests the
@@ -705,14 +679,15 @@ pub(super) trait Lanes {
     /// triangles at once ([`block_few`]), instead of one triangle at a
     /// time for all lanes.
     const FEW_LEAF: u32;
-    /// How much wider than its mesh's leaves a packet's closest-hit beam may be where it
-    /// enters an instance and still walk the mesh as one (wider: each ray alone,
-    /// `rays_alone`; see [`BEAM_LEAF`]).
-    const BEAM_LEAF: f32;
-    /// [`Lanes::BEAM_LEAF`] for occlusion packets, whose rays stop costing each other work where
-    /// they part ways ([`mesh_packet_any`]).
+    /// [`BEAM_LEAF`] for occlusion packets, whose rays stop costing each other work where they
+    /// part ways ([`mesh_packet_any`]).
     const BEAM_LEAF_ANY: f32;
-
+    /// [`BEAM_LEAF`] for a packet whose rays are not [`NARROW`] together (a row of pixels):
+    /// its walk tests each ray on the children its frustum may enter, so a wider beam costs it
+    /// less than it costs a narrow packet (a pixel's samples), whose frustum decides alone.
+    const BEAM_WIDE: f32;
+    /// [`Lanes::BEAM_WIDE`] for occlusion packets.
+    const BEAM_WIDE_ANY: f32;
     /// The rays, with what the box test needs.
     type Packet;
     /// One `f32` per ray.
@@ -755,8 +730,9 @@ impl<L: PacketLane> Lanes for Avx2<L> {
     // three; its camera rays and the island's renders within noise.
     const FEW_NODE: u32 = 4;
     const FEW_LEAF: u32 = 6;
-    const BEAM_LEAF: f32 = BEAM_LEAF;
     const BEAM_LEAF_ANY: f32 = 8.0;
+    const BEAM_WIDE: f32 = BEAM_LEAF;
+    const BEAM_WIDE_ANY: f32 = 8.0;
     type Packet = Packet<L>;
     type Lane = L;
 
@@ -876,15 +852,8 @@ unsafe fn leaf_rays<L: PacketLane>(
 
 /// Closest hits for the rays `active` of the packet through one mesh's 8-wide BVH, in object
 /// space (occlusion takes `mesh_packet_any`); `near`: where each ray entered the instance's
-/// box. Every node on the stack carries the rays that entered its box, and only those test its
-/// children, so rays that part ways stop costing each other work below the node where they did
-/// (the Stanford dragon's 1-spp camera rays on two dragons in packets of eight, AMD EPYC Zen 5,
-/// `coray trace --threads 2`: 1.14 times against testing every child for all the packet's
-/// rays). A leaf's triangles meet only the rays that enter its box, and where those are few,
-/// each of them meets its eight triangles at once ([`block_few`]). (Handing a node that few
-/// rays entered to each of them alone, as Embree's hybrid packets do, was no faster here: 0.93
-/// times on one dragon's 1-spp camera rays, 1.0 on two, 1.04 on three, in one process with the
-/// passes alternating.)
+/// box. A leaf's triangles meet only the rays that enter its box, and where those are few,
+/// each of them meets its eight triangles at once ([`block_few`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 unsafe fn mesh_packet<L: Lanes>(
@@ -897,30 +866,26 @@ unsafe fn mesh_packet<L: Lanes>(
     tests: &mut u64,
 ) {
     let tree = &bvh.nodes8;
-    // (node, the nearest entry of its rays, where it hangs, the rays that entered it).
-    let mut stack: Stack<(u32, f32, u32, u32)> = Stack::new();
+    let mut stack: Stack<Item> = Stack::new();
     let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
     let mut from = ROOT;
-    let mut here = active;
     let mut cull = best.cull();
     // The farthest a popped node may begin: changes only where a leaf changes `best`.
     let mut limit = cull.max_in(active);
     let mut dist = [0f32; 8];
-    let mut lanes = [0u32; 8];
     loop {
         if cur == EMPTY {
             break;
         }
         if cur & LEAF_BIT == 0 {
             let node = &tree.nodes[cur as usize];
-            let mask =
-                frustum_then_rays_dist_lanes(L::full(pk), node, cull, limit, here, &mut dist, &mut lanes);
+            let mask = L::node::<false>(pk, node, cull, limit, active, &mut dist);
             if mask != 0 {
-                (cur, from, here) = descend_lanes(node, cur, mask, &dist, &lanes, &mut stack);
+                (cur, from) = descend::<false>(node, cur, mask, &dist, &mut stack);
                 continue;
             }
         } else {
-            let (entry, here) = leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, here);
+            let (entry, here) = leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, active);
             if here != 0 {
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
@@ -945,52 +910,11 @@ unsafe fn mesh_packet<L: Lanes>(
                 limit = cull.max_in(active);
             }
         }
-        loop {
-            let Some((c, t, f, m)) = stack.pop() else { return };
-            if t <= limit {
-                (cur, from, here) = (c, f, m);
-                break;
-            }
+        match pop_within(&mut stack, limit) {
+            Some(c) => (cur, from) = c,
+            None => break,
         }
     }
-}
-
-/// [`descend`] for a walk whose stacked nodes carry the rays that entered them (`lanes[k]`):
-/// the nearest child, where it hangs and its rays, with the others on the stack, farthest first.
-#[inline(always)]
-fn descend_lanes(
-    node: &WideNode<8>,
-    ni: u32,
-    mut mask: u32,
-    dist: &[f32; 8],
-    lanes: &[u32; 8],
-    stack: &mut Stack<(u32, f32, u32, u32)>,
-) -> (u32, u32, u32) {
-    debug_assert!(ni < (1 << 29) - 1);
-    let item = |k: usize| (node.child[k], dist[k], ni << 3 | k as u32, lanes[k]);
-    if mask & (mask - 1) == 0 {
-        let k = mask.trailing_zeros() as usize;
-        return (node.child[k], ni << 3 | k as u32, lanes[k]);
-    }
-    let mut items = [(0u32, 0f32, 0u32, 0u32); 8];
-    let mut n = 0;
-    while mask != 0 {
-        let k = mask.trailing_zeros() as usize;
-        mask &= mask - 1;
-        let it = item(k);
-        let mut j = n;
-        while j > 0 && items[j - 1].1 < it.1 {
-            items[j] = items[j - 1];
-            j -= 1;
-        }
-        items[j] = it;
-        n += 1;
-    }
-    for &it in &items[..n - 1] {
-        stack.push(it);
-    }
-    let last = items[n - 1];
-    (last.0, last.2, last.3)
 }
 
 /// The triangles of block `b` as a lane mask (padding, `u32::MAX`, only at its end).
@@ -1108,8 +1032,9 @@ const FEW_INSTANCE: u32 = 2;
 pub(super) const BEAM_LEAF: f32 = 4.0;
 
 /// Whether the beam of the rays `lanes` (object space: origins `o`, directions `d`) is wider
-/// than `beam` leaves where they enter the instance's box (`near`): the spread of their
-/// directions times the farthest entry distance, plus the spread of their origins.
+/// than `narrow` leaves (rays [`NARROW`] together) or `wide` leaves (the others) where they
+/// enter the instance's box (`near`): the spread of their directions times the farthest entry
+/// distance, plus the spread of their origins.
 #[inline(always)]
 unsafe fn wider_than<L: PacketLane>(
     o: &[[f32; 16]; 3],
@@ -1117,7 +1042,7 @@ unsafe fn wider_than<L: PacketLane>(
     lanes: u32,
     near: L,
     leaf: f32,
-    beam: f32,
+    (narrow, wide): (f32, f32),
 ) -> bool {
     // Lane by lane in the registers, one reduction each at the end (a loop over the rays and
     // axes was a thirteenth of the 16-spp camera rays' packet time). `maxps(new, so_far)`
@@ -1129,7 +1054,12 @@ unsafe fn wider_than<L: PacketLane>(
         dir = L::load(&d[a]).sub(L::splat(d[a][k])).abs().max(dir);
         orig = L::load(&o[a]).sub(L::splat(o[a][k])).abs().max(orig);
     }
-    dir.max_in(lanes) * near.max_in(lanes).max(0.0) + orig.max_in(lanes) > beam * leaf
+    let (dir, orig) = (dir.max_in(lanes), orig.max_in(lanes));
+    // Narrow as `narrow` finds it for these rays' packet: every direction and origin within
+    // NARROW of the first ray's, relative to its direction's largest component.
+    let size = d[0][k].abs().max(d[1][k].abs()).max(d[2][k].abs());
+    let beam = if dir.max(orig) <= NARROW * size { narrow } else { wide };
+    dir * near.max_in(lanes).max(0.0) + orig > beam * leaf
 }
 
 /// The rays `lanes` (object space: `od`, the origins and directions), each alone through the
@@ -1328,7 +1258,7 @@ unsafe fn instance<L: Lanes, const ANY: bool>(
             entered,
             near,
             bvh.leaf_size,
-            if ANY { L::BEAM_LEAF_ANY } else { L::BEAM_LEAF },
+            if ANY { (L::BEAM_LEAF_ANY, L::BEAM_WIDE_ANY) } else { (BEAM_LEAF, L::BEAM_WIDE) },
         );
     if alone {
         entered & !rays_alone::<L::Lane, ANY>(bvh, [&oo, &dd], tmin, ii, best, entered, near, tests)

@@ -31,15 +31,18 @@ impl Lanes for Avx512x16 {
     const N: usize = PACKET16;
     const FEW_NODE: u32 = 4;
     const FEW_LEAF: u32 = 3;
-    // Wider beams than on AVX2 walk the mesh as one packet: sixteen lanes gain more from a
-    // shared node than eight. With the closest-hit walk's per-node rays (`mesh_packet`), side
-    // by side with the build before (AMD EPYC Zen 5, AVX-512, `coray trace --threads 2`, five
-    // alternating runs, medians; beams of 4 and 4 leaves there): the Stanford dragon's 1-spp
-    // camera rays 1.02, 1.37 and 1.09 times as fast on one, two and three dragons, their
-    // shadow rays 1.29, 1.30 and 0.98 to 1.04; 16 spp within noise (0.98 to 1.10). One
-    // dragon's camera rays do not depend on the beam (its one instance has no box to enter).
-    const BEAM_LEAF: f32 = 16.0;
-    const BEAM_LEAF_ANY: f32 = 32.0;
+    // Packets whose rays are not narrow together (a row of pixels at 1 spp) walk wider
+    // beams as one (`BEAM_WIDE`): sixteen lanes tested on the frustum's candidates gain more
+    // from a shared node than eight. Side by side with beams of 4 and 4 leaves (AMD EPYC
+    // Zen 5, AVX-512, `coray trace --threads 2`, five alternating runs, medians): the Stanford
+    // dragon's 1-spp camera rays 1.24 and 1.11 times as fast on two and three dragons, their
+    // shadow rays 1.27, 1.21 and 1.13 on one, two and three; 16 spp 0.98 to 1.06. (One
+    // dragon's camera rays do not depend on it: its one instance has no box to enter.) Narrow
+    // packets keep `BEAM_LEAF`: with 16 for them the island at scale 0.1 rendered 0.74 times
+    // as fast.
+    const BEAM_LEAF_ANY: f32 = super::packet::BEAM_LEAF;
+    const BEAM_WIDE: f32 = 16.0;
+    const BEAM_WIDE_ANY: f32 = 32.0;
     type Packet = Packet;
     type Lane = __m512;
 
