@@ -21,6 +21,9 @@ pub struct ClosestHits {
 
 const CHUNK: usize = 4096;
 
+/// How many packets ahead [`for_each_packet`] asks for the rows it will read.
+const AHEAD: usize = 4;
+
 /// Calls `f(k, rows)` for the rays `[base + k, base + k + size)` of `[base, base + len)` (rows
 /// of 8 floats), in groups of `size` neighbours (the last group may be shorter; `size <= 16`):
 /// the packets the scene traces together where it has a packet path.
@@ -29,6 +32,15 @@ fn for_each_packet(rows: &[f32], base: usize, len: usize, size: usize, mut f: im
     let mut k = 0;
     while k < len {
         let m = (len - k).min(size);
+        // The rows AHEAD packets on start on their way from memory now: the walk's own
+        // fetches keep the hardware's stream prefetch from keeping up with the rays.
+        let ahead = 8 * (base + k + AHEAD * size);
+        if ahead < rows.len() {
+            coray_accel::bvh::wide::prefetch_bytes(
+                rows[ahead..].as_ptr() as *const u8,
+                32 * size.min(rows.len() - ahead),
+            );
+        }
         f(k, &rows[8 * (base + k)..8 * (base + k + m)]);
         k += m;
     }
