@@ -36,10 +36,8 @@ fn for_each_packet(rows: &[f32], base: usize, len: usize, size: usize, mut f: im
         // fetches keep the hardware's stream prefetch from keeping up with the rays.
         let ahead = 8 * (base + k + AHEAD * size);
         if ahead < rows.len() {
-            coray_accel::bvh::wide::prefetch_bytes(
-                rows[ahead..].as_ptr() as *const u8,
-                32 * size.min(rows.len() - ahead),
-            );
+            let floats = (8 * size).min(rows.len() - ahead);
+            coray_accel::bvh::wide::prefetch_bytes(rows[ahead..].as_ptr() as *const u8, 4 * floats);
         }
         f(k, &rows[8 * (base + k)..8 * (base + k + m)]);
         k += m;

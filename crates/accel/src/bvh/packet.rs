@@ -679,8 +679,8 @@ pub(super) trait Lanes {
     /// triangles at once ([`block_few`]), instead of one triangle at a
     /// time for all lanes.
     const FEW_LEAF: u32;
-    /// [`BEAM_LEAF`] for occlusion packets, whose rays stop costing each other work where they
-    /// part ways ([`mesh_packet_any`]).
+    /// [`BEAM_LEAF`] for narrow occlusion packets, whose rays stop costing each other work
+    /// where they part ways ([`mesh_packet_any`]).
     const BEAM_LEAF_ANY: f32;
     /// [`BEAM_LEAF`] for a packet whose rays are not [`NARROW`] together (a row of pixels):
     /// its walk tests each ray on the children its frustum may enter, so a wider beam costs it
@@ -1025,7 +1025,9 @@ const FEW_INSTANCE: u32 = 2;
 /// where it enters an instance and still walk the mesh as one: beyond it the rays part ways
 /// among the leaves, and each walks the mesh alone (`rays_alone`; the island at scale 1,
 /// where a pixel's samples reach leaves and grasses smaller than the pixel, was twice as slow
-/// in packets as ray by ray). Four leaves (AMD EPYC, AVX2, `coray trace --threads 2` against
+/// in packets as ray by ray). For closest-hit packets whose rays are [`NARROW`] together, and on
+/// AVX2 for all of them (`Lanes::BEAM_WIDE`); occlusion packets have `Lanes::BEAM_LEAF_ANY`
+/// and `Lanes::BEAM_WIDE_ANY`. Four leaves (AMD EPYC, AVX2, `coray trace --threads 2` against
 /// one leaf): the Stanford dragon's 1-spp camera rays on two instances 16.5 -> 22.7 M rays/s,
 /// its 1-spp shadow rays on one 7.1 -> 8.2; 16 spp and three instances within noise; the
 /// island's renders within 3% (scale 1) or faster (scale 0.1). Images are the same either way.
@@ -1042,12 +1044,13 @@ unsafe fn wider_than<L: PacketLane>(
     lanes: u32,
     near: L,
     leaf: f32,
-    (narrow, wide): (f32, f32),
+    (beam_narrow, beam_wide): (f32, f32),
 ) -> bool {
     // Lane by lane in the registers, one reduction each at the end (a loop over the rays and
     // axes was a thirteenth of the 16-spp camera rays' packet time). `maxps(new, so_far)`
     // passes over a NaN difference as `f32::max` does (a direction that overflowed in the
     // instance's space), so the choice is the one a loop over the rays makes.
+    debug_assert!(lanes != 0, "a beam of no rays");
     let k = lanes.trailing_zeros() as usize;
     let (mut dir, mut orig) = (L::splat(0.0), L::splat(0.0));
     for a in 0..3 {
@@ -1055,10 +1058,12 @@ unsafe fn wider_than<L: PacketLane>(
         orig = L::load(&o[a]).sub(L::splat(o[a][k])).abs().max(orig);
     }
     let (dir, orig) = (dir.max_in(lanes), orig.max_in(lanes));
-    // Narrow as `narrow` finds it for these rays' packet: every direction and origin within
-    // NARROW of the first ray's, relative to its direction's largest component.
+    // The spread test of `narrow` for these rays' packet (the same first ray): every direction
+    // and origin within NARROW of the first ray's, relative to its direction's largest
+    // component. Without `Packet::narrow`'s frustum condition: rays that close whose
+    // direction signs differ keep the narrow beam. (Only the speed depends on the choice.)
     let size = d[0][k].abs().max(d[1][k].abs()).max(d[2][k].abs());
-    let beam = if dir.max(orig) <= NARROW * size { narrow } else { wide };
+    let beam = if dir.max(orig) <= NARROW * size { beam_narrow } else { beam_wide };
     dir * near.max_in(lanes).max(0.0) + orig > beam * leaf
 }
 

@@ -31,6 +31,7 @@ impl Lanes for Avx512x16 {
     const N: usize = PACKET16;
     const FEW_NODE: u32 = 4;
     const FEW_LEAF: u32 = 3;
+    const BEAM_LEAF_ANY: f32 = super::packet::BEAM_LEAF;
     // Packets whose rays are not narrow together (a row of pixels at 1 spp) walk wider
     // beams as one (`BEAM_WIDE`): sixteen lanes tested on the frustum's candidates gain more
     // from a shared node than eight. Side by side with beams of 4 and 4 leaves (AMD EPYC
@@ -40,7 +41,6 @@ impl Lanes for Avx512x16 {
     // dragon's camera rays do not depend on it: its one instance has no box to enter.) Narrow
     // packets keep `BEAM_LEAF`: with 16 for them the island at scale 0.1 rendered 0.74 times
     // as fast.
-    const BEAM_LEAF_ANY: f32 = super::packet::BEAM_LEAF;
     const BEAM_WIDE: f32 = 16.0;
     const BEAM_WIDE_ANY: f32 = 32.0;
     type Packet = Packet;
