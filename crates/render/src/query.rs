@@ -32,11 +32,11 @@ fn for_each_packet(rows: &[f32], base: usize, len: usize, size: usize, mut f: im
     let mut k = 0;
     while k < len {
         let m = (len - k).min(size);
-        // The rows AHEAD packets on start on their way from memory now: the walk's own
-        // fetches keep the hardware's stream prefetch from keeping up with the rays.
-        let ahead = 8 * (base + k + AHEAD * size);
-        if ahead < rows.len() {
-            let floats = (8 * size).min(rows.len() - ahead);
+        // The rows AHEAD packets on (of those this call reads) start on their way from memory
+        // now: the walk's own fetches keep the hardware's stream prefetch from keeping up.
+        let (ahead, end) = (8 * (base + k + AHEAD * size), 8 * (base + len));
+        if ahead < end {
+            let floats = (8 * size).min(end - ahead);
             coray_accel::bvh::wide::prefetch_bytes(rows[ahead..].as_ptr() as *const u8, 4 * floats);
         }
         f(k, &rows[8 * (base + k)..8 * (base + k + m)]);

@@ -460,13 +460,19 @@ pub const NARROW: f32 = 2e-3;
 #[inline(always)]
 unsafe fn narrow<L: PacketLane>(r: &Rays<L>, first: [[f32; 3]; 2], active: u32) -> bool {
     let mut spread = L::splat(0.0);
-    let mut size = 0f32;
     for (a, (&o, &d)) in first[0].iter().zip(&first[1]).enumerate() {
         spread = spread.max(r.o[a].sub(L::splat(o)).abs());
         spread = spread.max(r.d[a].sub(L::splat(d)).abs());
-        size = size.max(d.abs());
     }
-    spread.max_in(active) <= NARROW * size
+    within_narrow(spread.max_in(active), first[1])
+}
+
+/// Whether rays whose directions and origins lie within `spread` of the first ray's (its
+/// direction `d`) on every axis are [`NARROW`] together: the one test of [`narrow`] and of a
+/// packet's beam at an instance (`wider_than`).
+#[inline(always)]
+fn within_narrow(spread: f32, d: [f32; 3]) -> bool {
+    spread <= NARROW * d.iter().fold(0f32, |m, x| m.max(x.abs()))
 }
 
 /// The rays of `active` as one [`Frustum`], if on each axis they share the sign of their
@@ -1058,12 +1064,11 @@ unsafe fn wider_than<L: PacketLane>(
         orig = L::load(&o[a]).sub(L::splat(o[a][k])).abs().max(orig);
     }
     let (dir, orig) = (dir.max_in(lanes), orig.max_in(lanes));
-    // The spread test of `narrow` for these rays' packet (the same first ray): every direction
-    // and origin within NARROW of the first ray's, relative to its direction's largest
-    // component. Without `Packet::narrow`'s frustum condition: rays that close whose
-    // direction signs differ keep the narrow beam. (Only the speed depends on the choice.)
-    let size = d[0][k].abs().max(d[1][k].abs()).max(d[2][k].abs());
-    let beam = if dir.max(orig) <= NARROW * size { beam_narrow } else { beam_wide };
+    // `narrow`'s test for these rays' packet (the same first ray), without `Packet::narrow`'s
+    // frustum condition: rays that close whose direction signs differ keep the narrow beam.
+    // (Only the speed depends on the choice.)
+    let first = [d[0][k], d[1][k], d[2][k]];
+    let beam = if within_narrow(dir.max(orig), first) { beam_narrow } else { beam_wide };
     dir * near.max_in(lanes).max(0.0) + orig > beam * leaf
 }
 
