@@ -5,34 +5,37 @@
 # of the scene's mapped files (a cgroup v1 memory controller, which needs root; skipped
 # otherwise), with its time and the image compared byte for byte.
 #
-#   benches/island.sh [--scale F] [--dir DIR] [--limit-share 0.5] [--no-limit]
+#   benches/island.sh [--scale F] [--dir DIR] [--limit-share 0.5] [--no-limit] [--indexed]
 #
-# The scene stays in DIR (default out/island-F) for reruns; delete it to generate again.
+# --indexed: the mesh BVHs with indexed leaves (`coray gen island --indexed`, or `coray bvh
+# --indexed` on a scene generated without). The scene stays in DIR (default out/island-F, or
+# out/island-F-indexed) for reruns; delete it to generate again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scale=1 dir= share=0.5 limit=1
+scale=1 dir= share=0.5 limit=1 indexed=
 while [ $# -gt 0 ]; do
     case "$1" in
         --scale) scale=$2; shift 2 ;;
         --dir) dir=$2; shift 2 ;;
         --limit-share) share=$2; shift 2 ;;
         --no-limit) limit=0; shift ;;
+        --indexed) indexed=--indexed; shift ;;
         *) echo "unknown argument $1" >&2; exit 2 ;;
     esac
 done
-dir=${dir:-out/island-$scale}
+dir=${dir:-out/island-$scale${indexed:+-indexed}}
 mkdir -p out
 cargo build --release --locked -q -p coray
 coray=$PWD/target/release/coray
 echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores, $(free -g | awk '/Mem:/{print $2}') GiB"
 peak() { grep -o 'Maximum resident set size (kbytes): [0-9]*' "$1" | awk '{printf "%.0f MB", $NF/1024}'; }
 if [ ! -f "$dir/island.scene" ]; then
-    /usr/bin/time -v "$coray" gen island -o "$dir" --scale "$scale" 2> out/island-gen.log
+    /usr/bin/time -v "$coray" gen island -o "$dir" --scale "$scale" $indexed 2> out/island-gen.log
     echo "gen: $(grep '^wrote' out/island-gen.log); peak $(peak out/island-gen.log)"
 fi
 # A folder from an earlier build may hold an instance BVH this build refuses (then rebuilt at
 # every load): store it anew where it does not fit (a no-op where it does).
-"$coray" bvh "$dir/island.scene" > /dev/null
+"$coray" bvh $indexed "$dir/island.scene" > /dev/null
 echo "files: $(du -sh "$dir" | cut -f1) in $dir"
 /usr/bin/time -v "$coray" render -s "$dir/island.scene" -v "$dir/island.view" -o "$dir/render.hdfb" --memory \
     > out/island-render.log 2>&1

@@ -1,7 +1,7 @@
 #![no_main]
 //! Fuzz target: the stored BVH loader, with the input's checksums rewritten so that the fuzzer
-//! reaches the checks behind them (offsets, the tree's structure, the blocks' triangles and the
-//! shading table against the blob). It must return an error or a tree for any input, never
+//! reaches the checks behind them (offsets, the tree's structure, the triangles of its blocks
+//! or indexed leaves and the shading table against the blob). It must return an error or a tree for any input, never
 //! panic or hang, and a tree it returns must trace rays and shade every place and id, and cut
 //! into treelets, without either.
 use coray_accel::bvh::{file::BVH_HEADER_BYTES, MeshBvh, Width};
@@ -48,7 +48,7 @@ fuzz_target!(|data: &[u8]| {
                     let _ = t.intersect::<false>(&r, &mut tests);
                     let _ = t.intersect::<true>(&r, &mut tests);
                 }
-                for p in (0..8 * t.blocks.len() as u32 + 2).chain([u32::MAX, coray_accel::hit::IN_BLOCKS]) {
+                for p in (0..8 * t.leaves.len() as u32 + 2).chain([u32::MAX, coray_accel::hit::IN_BLOCKS]) {
                     let _ = t.face_normal(p | coray_accel::hit::IN_BLOCKS);
                     let _ = t.face_normal(p);
                 }

@@ -18,11 +18,13 @@ pub struct ConvertOptions {
     /// Also build each mesh's BVH and store it next to its blob (`<stem>-<mesh>.bvh`), so that
     /// scenes load it with a memory map instead of building it.
     pub bvh: bool,
+    /// Store those BVHs with indexed leaves (`coray bvh --indexed`; [`crate::bvh::leaves`]).
+    pub indexed: bool,
 }
 
 impl Default for ConvertOptions {
     fn default() -> Self {
-        ConvertOptions { target: 10.0, grid: None, bvh: true }
+        ConvertOptions { target: 10.0, grid: None, bvh: true, indexed: false }
     }
 }
 
@@ -111,7 +113,7 @@ pub fn convert_model(
         let bvh_src = if opts.bvh {
             let src = format!("{}.bvh", blob_file.strip_suffix(".blob").unwrap_or(&blob_file));
             let blob = MeshBlob::open(&dir.join(&blob_file), Some(built.blob.positions.len() as u32))?;
-            MeshBvh::build_from_blob(&blob, Width::best()).save(&dir.join(&src), &blob)?;
+            built_bvh(&blob, Width::best(), opts.indexed, &dir.join(&src))?.save(&dir.join(&src), &blob)?;
             Some(src)
         } else {
             None
@@ -148,11 +150,22 @@ pub struct StoredBvh {
     pub kept: bool,
 }
 
+/// The tree of `blob`, with indexed leaves where `indexed` asks (`path`: the file it is for, for
+/// errors).
+fn built_bvh(blob: &MeshBlob, width: Width, indexed: bool, path: &Path) -> Result<MeshBvh> {
+    let bvh = MeshBvh::build_from_blob(blob, width);
+    if !indexed {
+        return Ok(bvh);
+    }
+    bvh.indexed_from_blob(blob).map_err(|e| Error::in_file(path, format!("indexing the leaves: {e}")))
+}
+
 /// Builds and stores the BVH of every mesh of an existing object (converted without them, or
 /// whose stored trees no longer match their blobs), next to each blob as meshconv names them,
-/// and rewrites the object file to name them where it did not. A stored tree that loads and matches its blob is
-/// kept as it is unless `rebuild`.
-pub fn store_bvhs(object: &Path, rebuild: bool) -> Result<Vec<StoredBvh>> {
+/// and rewrites the object file to name them where it did not. A stored tree that loads and
+/// matches its blob is kept as it is unless `rebuild`, or `indexed` asks for indexed leaves
+/// and it has blocks (then its leaves are indexed and it is stored again, not rebuilt).
+pub fn store_bvhs(object: &Path, rebuild: bool, indexed: bool) -> Result<Vec<StoredBvh>> {
     let mut obj = coray_formats::object::read_object(object)?;
     let dir = object.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let width = Width::best();
@@ -165,9 +178,15 @@ pub fn store_bvhs(object: &Path, rebuild: bool) -> Result<Vec<StoredBvh>> {
         let src = m.bvh_src.clone().unwrap_or_else(|| format!("{stem}.bvh"));
         let path = dir.join(&src);
         // A tree kept must load: fit its blob and be of this version.
-        let kept = !rebuild && MeshBvh::load(&path, &blob, width).is_ok();
-        if !kept {
-            MeshBvh::build_from_blob(&blob, width).save(&path, &blob)?;
+        let stored = if rebuild { None } else { MeshBvh::load(&path, &blob, width).ok() };
+        let kept = stored.as_ref().is_some_and(|b| b.leaves.is_indexed() || !indexed);
+        match stored {
+            _ if kept => {}
+            Some(b) => b
+                .indexed_from_blob(&blob)
+                .map_err(|e| Error::in_file(&path, format!("indexing the leaves: {e}")))?
+                .save(&path, &blob)?,
+            None => built_bvh(&blob, width, indexed, &path)?.save(&path, &blob)?,
         }
         m.bvh_path = Some(path);
         m.bvh_src = Some(src.clone());

@@ -543,7 +543,7 @@ impl Mesh {
 
     /// Whether the BVH in use was mapped from a stored file rather than built.
     pub fn bvh_is_stored(&self) -> bool {
-        self.bvh.as_ref().is_some_and(|b| b.blocks.is_mapped())
+        self.bvh.as_ref().is_some_and(|b| b.leaves.is_mapped())
     }
 
     /// Builds this mesh's BVH from the mapped blob (no copy of the triangles is held).
@@ -587,8 +587,8 @@ impl Mesh {
             return crate::bvh::mesh::first_copies(&self.blob);
         };
         let mut v = vec![u32::MAX; self.blob.source_triangles() as usize];
-        for (bi, b) in bvh.blocks.iter().enumerate() {
-            for (l, &prim) in b.prim.iter().enumerate() {
+        for bi in 0..bvh.leaves.len() {
+            for (l, &prim) in bvh.leaves.prims(bi).iter().enumerate() {
                 if let Some(p) = v.get_mut(prim as usize) {
                     *p = crate::bvh::mesh::place(bi, l);
                 }
@@ -1124,7 +1124,8 @@ impl Scene {
                 let bvh = m.bvh.as_ref().map_or(0, |b| {
                     size_of_val(&b.nodes8.nodes[..])
                         + size_of_val(&b.nodes4.nodes[..])
-                        + size_of_val(&b.blocks[..])
+                        + b.leaves.bytes().0
+                        + b.leaves.bytes().1
                 });
                 size_of_val(&m.cells[..]) + bvh
             })
@@ -1185,7 +1186,18 @@ impl Scene {
                     b.nodes4.nodes.is_mapped(),
                     true,
                 );
-                add("mesh BVH triangle blocks", size_of_val(&b.blocks[..]), b.blocks.is_mapped(), true);
+                let (blocks, positions) = b.leaves.bytes();
+                if b.leaves.is_indexed() {
+                    add(
+                        "mesh BVH indexed leaves (corner places and ids)",
+                        blocks,
+                        b.leaves.is_mapped(),
+                        true,
+                    );
+                    add("mesh BVH distinct positions", positions, b.leaves.is_mapped(), true);
+                } else {
+                    add("mesh BVH triangle blocks", blocks, b.leaves.is_mapped(), true);
+                }
                 if let Some(s) = &b.surface {
                     add("shading tables (corners, vertices)", s.bytes(), s.is_mapped(), true);
                 }

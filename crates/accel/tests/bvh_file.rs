@@ -4,6 +4,7 @@
 //! panic), and a scene whose stored tree is refused rebuilds it from the blob with a warning.
 
 use coray_accel::bvh::file::BVH_HEADER_BYTES;
+use coray_accel::bvh::leaves::{same_bits, Leaves};
 use coray_accel::bvh::{MeshBvh, Width};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
 use coray_accel::{Accel, Scene, TraceCtx};
@@ -29,7 +30,13 @@ fn convert(dir: &Path, seed: u64, bvh: bool) -> PathBuf {
         ..Default::default()
     };
     let path = dir.join("o.object");
-    convert_model(&model, &path, ConvertOptions { target: 4.0, grid: None, bvh }, &mut |_, _| None).unwrap();
+    convert_model(
+        &model,
+        &path,
+        ConvertOptions { target: 4.0, grid: None, bvh, indexed: false },
+        &mut |_, _| None,
+    )
+    .unwrap();
     path
 }
 
@@ -83,11 +90,11 @@ fn saved_tree_maps_back_equal_and_traces_the_same() {
         let built = MeshBvh::build_from_blob(&blob, width);
         built.save(&bvh_path, &blob).unwrap();
         let loaded = MeshBvh::load(&bvh_path, &blob, width).unwrap();
-        assert!(loaded.blocks.is_mapped());
+        assert!(loaded.leaves.is_mapped() && !loaded.leaves.is_indexed());
         assert_eq!(&built.nodes8.nodes[..], &loaded.nodes8.nodes[..]);
         assert_eq!(&built.nodes4.nodes[..], &loaded.nodes4.nodes[..]);
         assert_eq!(built.nodes8.root_leaf, loaded.nodes8.root_leaf);
-        assert_eq!(&built.blocks[..], &loaded.blocks[..]);
+        assert_eq!(blocks(&built), blocks(&loaded));
         assert_eq!(built.triangles, loaded.triangles);
         // Saved from the map, the file is byte for byte the same.
         let bytes = std::fs::read(&bvh_path).unwrap();
@@ -113,6 +120,102 @@ fn saved_tree_maps_back_equal_and_traces_the_same() {
     assert!(built.meshes.iter().all(|m| !m.bvh_is_stored() && m.bvh_path.is_none()));
     assert_eq!(hits(&stored), hits(&built));
     assert!(hits(&stored).iter().filter(|h| h.is_some()).count() > 100);
+}
+
+/// Indexed leaves: the same blocks, bit for bit, as the tree they were made from, in fewer
+/// bytes; stored and mapped back the same (byte for byte when saved again); a scene of them
+/// hits exactly what one with blocks hits, ray by ray and in packets.
+#[test]
+fn indexed_leaves_make_the_same_blocks_and_hits() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = convert(dir.path(), 2, true);
+    let reference = hits(&scene(&obj));
+    let reference_packets = packet_hits(&scene(&obj));
+    let o = read_object(&obj).unwrap();
+    for m in &o.meshes {
+        let blob = MeshBlob::open(&m.blob_path, None).unwrap();
+        let bvh_path = m.bvh_path.as_ref().unwrap();
+        for width in [Width::W8, Width::W4] {
+            let built = MeshBvh::build_from_blob(&blob, width);
+            let indexed = built.clone().indexed_from_blob(&blob).unwrap();
+            assert!(indexed.leaves.is_indexed());
+            assert_eq!(blocks(&built), blocks(&indexed));
+            // Made lane by lane (the portable path) or with AVX2's gathers: the same bits.
+            let mut portable = indexed.clone();
+            portable.set_simd(false);
+            let same = |a: &MeshBvh, b: &MeshBvh| {
+                (0..a.leaves.len()).all(|i| same_bits(&a.leaves.block(i), &b.leaves.block(i)))
+            };
+            assert!(same(&portable, &indexed) && same(&portable, &built));
+            indexed.save(bvh_path, &blob).unwrap();
+            let loaded = MeshBvh::load(bvh_path, &blob, width).unwrap();
+            assert!(loaded.leaves.is_indexed() && loaded.leaves.is_mapped());
+            assert_eq!(blocks(&built), blocks(&loaded));
+            let bytes = std::fs::read(bvh_path).unwrap();
+            loaded.save(&dir.path().join("again.bvh"), &blob).unwrap();
+            assert_eq!(bytes, std::fs::read(dir.path().join("again.bvh")).unwrap());
+            // A place beyond the positions is refused at load, naming it.
+            let mut damaged = bytes.clone();
+            let blocks_off = u64::from_le_bytes(damaged[64..72].try_into().unwrap()) as usize;
+            damaged[blocks_off..blocks_off + 2].copy_from_slice(&0xFFFFu16.to_le_bytes());
+            reseal(&mut damaged);
+            let p = dir.path().join("damaged.bvh");
+            std::fs::write(&p, &damaged).unwrap();
+            let e = MeshBvh::load(&p, &blob, width).unwrap_err().to_string();
+            assert!(e.contains("names position 65535"), "{e}");
+            // Made from other corners, the leaves are refused.
+            let e = built
+                .clone()
+                .indexed(|_| Some([Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)]))
+                .unwrap_err();
+            assert!(e.contains("do not make its corner and edges"), "{e}");
+        }
+        MeshBvh::build_from_blob(&blob, Width::best())
+            .indexed_from_blob(&blob)
+            .unwrap()
+            .save(bvh_path, &blob)
+            .unwrap();
+    }
+    let s = scene(&obj);
+    assert!(s.meshes.iter().all(|m| m.bvh_is_stored() && m.bvh().unwrap().leaves.is_indexed()));
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    assert_eq!(hits(&s), reference);
+    assert_eq!(packet_hits(&s), reference_packets);
+    assert!(reference_packets.iter().filter(|h| h.is_some()).count() > 100);
+
+    // On a mesh of shared vertices, indexed leaves take fewer bytes than the blocks.
+    let sheet = convert_textured(dir.path());
+    let (blob, _) = first_mesh(&sheet);
+    let built = MeshBvh::build_from_blob(&blob, Width::best());
+    let indexed = built.clone().indexed_from_blob(&blob).unwrap();
+    let ((b0, p0), (b1, p1)) = (built.leaves.bytes(), indexed.leaves.bytes());
+    assert_eq!((p0, p1), (0, 12 * 25 * 25));
+    assert!(2 * (b1 + p1) < b0, "{b1} + {p1} bytes against {b0}");
+}
+
+/// Closest and any hits of packets of sixteen rays, coherent (from one point, close together)
+/// and not.
+fn packet_hits(s: &Scene) -> Vec<Option<(u32, u32, u32)>> {
+    let mut ctx = TraceCtx::new(s);
+    let mut rng = Rng::lcg(5);
+    let mut out = Vec::new();
+    for k in 0..200 {
+        let o = rng.vec(-12.0, 12.0);
+        let aim = rng.vec(-3.0, 3.0) - o;
+        let spread = if k % 2 == 0 { 0.05 } else { 3.0 };
+        let rays: Vec<Ray> = (0..16).map(|_| Ray::new(o, aim + rng.vec(-spread, spread))).collect();
+        let mut h = vec![None; 16];
+        s.intersect_packet(&rays, &mut h, &mut ctx);
+        out.extend(h.iter().map(|h| h.map(|h| (h.t.to_bits(), h.instance, h.stored))));
+        s.occluded_packet(&rays, &mut h, &mut ctx);
+        out.extend(h.iter().map(|h| h.map(|h| (h.t.to_bits(), h.instance, h.stored))));
+    }
+    out
+}
+
+/// A tree's blocks, as its leaf tests read them.
+fn blocks(b: &MeshBvh) -> Vec<coray_accel::bvh::mesh::TriBlock> {
+    (0..b.leaves.len()).map(|i| b.leaves.block(i)).collect()
 }
 
 /// Rewrites both checksums so that a change gets past them to the checks behind (the header's
@@ -181,8 +284,13 @@ fn convert_sheet(dir: &Path, n: u32) -> PathBuf {
         textures: vec![("m".into(), texture)],
         ..Default::default()
     };
-    convert_model(&model, &path, ConvertOptions { target: 4.0, grid: None, bvh: true }, &mut |_, _| None)
-        .unwrap();
+    convert_model(
+        &model,
+        &path,
+        ConvertOptions { target: 4.0, grid: None, bvh: true, indexed: false },
+        &mut |_, _| None,
+    )
+    .unwrap();
     path
 }
 
@@ -217,8 +325,8 @@ fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
     // Each source triangle's face normal from the stored tree's block, by its place there.
     let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
     let mut face_of = vec![None; blob.source_triangles() as usize];
-    for (bi, b) in loaded.blocks.iter().enumerate() {
-        for (l, &prim) in b.prim.iter().enumerate() {
+    for bi in 0..loaded.leaves.len() {
+        for (l, &prim) in loaded.leaves.prims(bi).iter().enumerate() {
             if prim != u32::MAX {
                 assert!(face_of[prim as usize].is_none(), "triangle {prim} in two lanes");
                 face_of[prim as usize] = loaded.face_normal(coray_accel::bvh::mesh::place(bi, l));
@@ -307,10 +415,10 @@ fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
     let s2 = scene(&obj);
     assert!(s2.warnings.len() == 1 && !s2.meshes[0].bvh_is_stored(), "{:?}", s2.warnings);
     assert_eq!(with_table, shading(&s2, &rs));
-    let report = coray_accel::meshconv::store_bvhs(&obj, false).unwrap();
+    let report = coray_accel::meshconv::store_bvhs(&obj, false, false).unwrap();
     assert!(!report[0].kept);
     assert_eq!(std::fs::read(&bvh_path).unwrap()[8], 3);
-    assert!(coray_accel::meshconv::store_bvhs(&obj, false).unwrap()[0].kept);
+    assert!(coray_accel::meshconv::store_bvhs(&obj, false, false).unwrap()[0].kept);
 }
 
 /// A mesh of 65,535 vertices or more keeps four-byte corner indices (fewer take two: the
@@ -335,6 +443,18 @@ fn wide_corner_indices_round_trip() {
             table.normal(id, 0.3, 0.2).unwrap().to_array().map(f32::to_bits),
             n.to_array().map(f32::to_bits)
         );
+    }
+    // Its 65,536 positions still take two-byte places in indexed leaves; a sheet of 66,049
+    // (n = 256) takes four; both store, map back and make the blocks bit for bit.
+    for (n, narrow) in [(255, true), (256, false)] {
+        let d = tempfile::tempdir().unwrap();
+        let (blob, bvh_path) = first_mesh(&convert_sheet(d.path(), n));
+        let built = MeshBvh::build_from_blob(&blob, Width::best());
+        built.clone().indexed_from_blob(&blob).unwrap().save(&bvh_path, &blob).unwrap();
+        let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
+        let Leaves::Indexed(x) = &loaded.leaves else { panic!("indexed leaves") };
+        assert_eq!((x.slots.is_narrow(), x.positions.len()), (narrow, ((n + 1) * (n + 1)) as usize));
+        assert!((0..built.leaves.len()).all(|i| same_bits(&built.leaves.block(i), &loaded.leaves.block(i))));
     }
     // A sheet of 625 vertices takes two-byte indices.
     let d2 = tempfile::tempdir().unwrap();
@@ -538,12 +658,23 @@ fn damage_is_refused_with_the_place_at_fault() {
 /// and a tree that loads traces without one.
 #[test]
 fn resealed_random_damage_never_panics() {
+    for indexed in [false, true] {
+        random_damage(indexed);
+    }
+}
+
+fn random_damage(indexed: bool) {
     let dir = tempfile::tempdir().unwrap();
     let obj = convert(dir.path(), 3, true);
     let (blob, bvh_path) = first_mesh(&obj);
+    if indexed {
+        let t = MeshBvh::build_from_blob(&blob, Width::best()).indexed_from_blob(&blob).unwrap();
+        t.save(&bvh_path, &blob).unwrap();
+    }
     let good = std::fs::read(&bvh_path).unwrap();
+    assert_eq!(MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap().leaves.is_indexed(), indexed);
     let p = dir.path().join("r.bvh");
-    let mut rng = Rng::lcg(7);
+    let mut rng = Rng::lcg(7 + indexed as u64);
     let rs = rays(50);
     let mut loaded = 0;
     for i in 0..300 {
@@ -572,7 +703,7 @@ fn resealed_random_damage_never_panics() {
                 let want = (fresh.normal(id, 0.3, 0.3), fresh.texcoord(id, 0.3, 0.3));
                 assert_eq!(format!("{got:?}"), format!("{want:?}"), "damage {i}, triangle {id}");
             }
-            let places = 8 * t.blocks.len() as u32;
+            let places = 8 * t.leaves.len() as u32;
             for p in (0..places + 2).chain([u32::MAX, coray_accel::hit::IN_BLOCKS]) {
                 let _ = t.face_normal(p);
             }

@@ -75,6 +75,9 @@ enum Cmd {
         /// bytes per instance, for slower rays).
         #[arg(long)]
         compact: bool,
+        /// Store the mesh BVHs with indexed leaves, as `coray bvh --indexed` does.
+        #[arg(long)]
+        indexed: bool,
     },
     /// Convert a .3ds, .obj or .ply model to an .object file and mesh blobs.
     Meshconv {
@@ -280,6 +283,12 @@ enum Cmd {
         /// that fits is kept, compact or not, unless this or --rebuild asks for another.
         #[arg(long)]
         compact: bool,
+        /// Mesh BVHs whose leaves name each triangle's corners in a table of the mesh's distinct
+        /// positions instead of holding copies of its corner and edges: about half the bytes
+        /// per triangle a render reads, the same hits bit for bit, rays traced more slowly
+        /// (docs/benchmarks.md). A stored tree with blocks is indexed and stored again.
+        #[arg(long)]
+        indexed: bool,
     },
     /// Export a scene as one flat binary file (indexed triangle meshes and instance transforms;
     /// docs/formats.md) for other tracers, such as the Embree harness in benches/.
@@ -916,13 +925,18 @@ fn stats_cmd(
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::Gen { name, output, detail, scale, size, multisample, compact } => {
+        Cmd::Gen { name, output, detail, scale, size, multisample, compact, indexed } => {
             let t0 = Instant::now();
             let (w, h) = size.unwrap_or((800, 600));
             let g = if name == "island" {
-                coray_gen::generate_island(&output, scale, Some((w, h, multisample)), compact)?
+                coray_gen::generate_island(&output, scale, Some((w, h, multisample)), compact, indexed)?
             } else {
                 let g = coray_gen::generate(&name, &output, detail, Some((w, h, multisample)))?;
+                if indexed {
+                    for r in coray_formats::scene::read_scene(&g.scene)?.resources {
+                        coray_accel::meshconv::store_bvhs(&r.path, false, true)?;
+                    }
+                }
                 if compact {
                     Scene::store_instance_bvh(&g.scene, true, true)?;
                 }
@@ -952,9 +966,12 @@ fn run(cli: Cli) -> Result<()> {
             })?;
             Ok(())
         }
-        Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => {
-            meshconv(&input, &output, ConvertOptions { target, grid, bvh: !no_bvh }, interactive)
-        }
+        Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => meshconv(
+            &input,
+            &output,
+            ConvertOptions { target, grid, bvh: !no_bvh, indexed: false },
+            interactive,
+        ),
         Cmd::Render {
             scene,
             view,
@@ -1083,7 +1100,7 @@ fn run(cli: Cli) -> Result<()> {
             eprintln!("{msg}");
             Ok(())
         }
-        Cmd::Bvh { objects, rebuild, compact } => {
+        Cmd::Bvh { objects, rebuild, compact, indexed } => {
             for o in &objects {
                 let t0 = Instant::now();
                 // A glTF or pbrt scene: its import's scene (made or brought up to date first).
@@ -1101,9 +1118,15 @@ fn run(cli: Cli) -> Result<()> {
                     let (mut built, mut kept) = (0, 0);
                     let same = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
                     for r in def.resources.iter().filter(|r| seen.insert(same(&r.path))) {
-                        let report = coray_accel::meshconv::store_bvhs(&r.path, rebuild).map_err(|e| {
-                            coray_formats::Error::at_line(o, r.line, 1, format!("resource \"{}\": {e}", r.id))
-                        })?;
+                        let report =
+                            coray_accel::meshconv::store_bvhs(&r.path, rebuild, indexed).map_err(|e| {
+                                coray_formats::Error::at_line(
+                                    o,
+                                    r.line,
+                                    1,
+                                    format!("resource \"{}\": {e}", r.id),
+                                )
+                            })?;
                         built += report.iter().filter(|r| !r.kept).count();
                         kept += report.iter().filter(|r| r.kept).count();
                     }
@@ -1119,7 +1142,7 @@ fn run(cli: Cli) -> Result<()> {
                     );
                     continue;
                 }
-                let report = coray_accel::meshconv::store_bvhs(o, rebuild)?;
+                let report = coray_accel::meshconv::store_bvhs(o, rebuild, indexed)?;
                 let built = report.iter().filter(|r| !r.kept).count();
                 eprintln!(
                     "{}: {built} BVH(s) built and stored, {} already stored, in {:.2} s",

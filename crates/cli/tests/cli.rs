@@ -488,6 +488,26 @@ fn rays_accel_choices_and_export() {
     let want = format!("0 mesh BVH(s) of its {objects} objects built and stored, {meshes} already stored");
     assert!(out.contains(&want) && out.contains("already stored in"), "{out}");
     assert!(std::fs::read(&h).unwrap() == answers[0][0]);
+    // `coray bvh --indexed` stores every tree again with indexed leaves; a later `coray bvh`
+    // keeps them; the answers and the image are the same bits, and the memory report names
+    // the indexed leaves.
+    let out = CORAY.ok(&["bvh", "--indexed", s(scene)]);
+    assert!(
+        out.contains(&format!("{meshes} mesh BVH(s) of its {objects} objects built and stored")),
+        "{out}"
+    );
+    let out = CORAY.ok(&["bvh", s(scene)]);
+    assert!(out.contains(&format!("{meshes} already stored")), "{out}");
+    let (hi, ii, oi, imgi) =
+        (d.join("h-idx.npy"), d.join("i-idx.npy"), d.join("o-idx.npy"), d.join("r-idx.hdfb"));
+    CORAY.ok(&trace(scene, &rays, &hi, &["--ids", s(&ii), "--accel", "bvh"]));
+    CORAY.ok(&trace(scene, &shadow, &oi, &["--occlusion", "--accel", "bvh"]));
+    let out = CORAY.ok(&on("render", scene, view, &["-o", s(&imgi), "--memory", "--accel", "bvh"]));
+    assert!(out.contains("indexed leaves") && out.contains("distinct positions"), "{out}");
+    assert!(
+        [hi, ii, oi, imgi].map(|f| std::fs::read(f).unwrap()) == answers[0],
+        "indexed leaves changed the answers"
+    );
     let nb = d.join("nobvh");
     CORAY.ok(&["meshconv", s(&d.join("hull0.3ds")), "-o", s(&nb.join("hull.object")), "--no-bvh"]);
     assert!(std::fs::read_dir(&nb).unwrap().all(|e| e

@@ -39,6 +39,18 @@ fn island_renders_alike_with_rebuilt_structures_grids_and_the_deferred_tracer() 
     let (compact, log) = render("compact.hdfb", &["--memory"]);
     assert!(log.contains("instance BVH (compact"), "{log}");
     assert!(compact == stored, "the render with a compact instance BVH differs");
+    // Mesh BVHs with indexed leaves: the same image, and the memory report names them.
+    let log = CORAY.ok(&["bvh", "--indexed", s(&g.scene)]);
+    assert!(log.contains("mesh BVH(s) of its") && !log.contains(" 0 mesh BVH(s)"), "{log}");
+    let (indexed, log) = render("indexed.hdfb", &["--memory"]);
+    assert!(log.contains("mesh BVH indexed leaves") && log.contains("stored BVHs mapped"), "{log}");
+    assert!(indexed == stored, "the render with indexed leaves differs");
+    for (name, args) in [
+        ("indexed-deferred.hdfb", vec!["--deferred", "--accel", "bvh"]),
+        ("indexed-1.hdfb", vec!["--threads", "1"]),
+    ] {
+        assert!(render(name, &args).0 == stored, "{name} differs from the render with stored BVHs");
+    }
     // Without the stored BVHs, built at load: the same image.
     for e in std::fs::read_dir(d).unwrap() {
         let p = e.unwrap().path();
@@ -96,18 +108,28 @@ fn bad_instance_tables_name_the_file_and_the_record() {
     CORAY.fails(&render, "<instances> needs <scene version=\"3\">");
 }
 
-/// `coray gen --compact` stores the compact instance BVH (the island's at once; a small scene's
-/// after it is written), which a render maps.
+/// `coray gen --compact --indexed` stores the compact instance BVH and indexed mesh BVHs (the
+/// island's at once; a small scene's after it is written), which a render maps.
 #[test]
-fn gen_compact_stores_a_compact_instance_bvh() {
+fn gen_compact_indexed_stores_a_compact_instance_bvh_and_indexed_leaves() {
     for (name, args) in [
-        ("island", vec!["--scale", "1e-4", "--size", "16x12", "--multisample", "0", "--compact"]),
-        ("dragons", vec!["--detail", "0.05", "--size", "16x12", "--multisample", "0", "--compact"]),
+        (
+            "island",
+            vec!["--scale", "1e-4", "--size", "16x12", "--multisample", "0", "--compact", "--indexed"],
+        ),
+        (
+            "dragons",
+            vec!["--detail", "0.05", "--size", "16x12", "--multisample", "0", "--compact", "--indexed"],
+        ),
     ] {
         let g = CORAY.gen(name, &args);
         let out = g.dir().join("x.hdfb");
         let log = CORAY.ok(&on("render", &g.scene, &g.view, &["-o", s(&out), "--memory"]));
         assert!(log.contains("the stored instance BVH mapped"), "{name}: {log}");
         assert!(log.contains("instance BVH (compact"), "{name}: {log}");
+        assert!(
+            log.contains("mesh BVH indexed leaves") && !log.contains("mesh BVH triangle blocks"),
+            "{name}: {log}"
+        );
     }
 }

@@ -269,8 +269,9 @@ fn colony_meshes(detail: f32) -> Vec<MeshSpec> {
     v
 }
 
-/// Writes one mesh as a `.3ds` file and converts it: returns the object file's name.
-fn write_and_convert(dir: &Path, m: &MeshSpec) -> Result<String> {
+/// Writes one mesh as a `.3ds` file and converts it (its BVHs with indexed leaves where
+/// `indexed` asks): returns the object file's name.
+fn write_and_convert(dir: &Path, m: &MeshSpec, indexed: bool) -> Result<String> {
     let model = ImportedModel {
         meshes: split_mesh("OBJ", &m.pos, &m.tris, &m.mat.name, 60000),
         materials: vec![m.mat.clone()],
@@ -282,7 +283,8 @@ fn write_and_convert(dir: &Path, m: &MeshSpec) -> Result<String> {
     coray_formats::atomic::write_bytes_atomic(&src, &bytes)?;
     let back = import_model(&src)?;
     let obj = format!("{}.object", m.name);
-    convert_model(&back, &dir.join(&obj), ConvertOptions::default(), &mut |_, _| None)?;
+    let opts = ConvertOptions { indexed, ..ConvertOptions::default() };
+    convert_model(&back, &dir.join(&obj), opts, &mut |_, _| None)?;
     Ok(obj)
 }
 
@@ -348,7 +350,7 @@ pub fn generate(name: &str, dir: &Path, detail: f32, view: Option<(u32, u32, u32
     let n = specs.len();
     for (k, m) in specs.iter().enumerate() {
         triangles += m.tris.len();
-        let obj = write_and_convert(dir, m)?;
+        let obj = write_and_convert(dir, m, false)?;
         def.resources.push(ResourceDef {
             rel: "object".into(),
             id: m.name.clone(),

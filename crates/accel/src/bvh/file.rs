@@ -12,7 +12,7 @@
 //! | 8 | 4 | version, `3` |
 //! | 12 | 4 | node width `W`, 4 or 8 |
 //! | 16 | 4 | bytes per node: 224 for `W = 8`, 128 for `W = 4` |
-//! | 20 | 4 | bytes per triangle block, 320 |
+//! | 20 | 4 | bytes per triangle block: 320; indexed (flag bit 0), 80 with two-byte places (bit 1), else 128 |
 //! | 24 | 4 | node count `N` |
 //! | 28 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
 //! | 32 | 4 | block count `B` |
@@ -20,17 +20,23 @@
 //! | 40 | 4 | the blob's vertex count |
 //! | 44 | 4 | the blob's source triangle count |
 //! | 48 | 4 | the blob's payload CRC-32 (blob header bytes 28..32) |
-//! | 52 | 4 | flags, zero |
+//! | 52 | 4 | flags: bit 0, indexed leaves (slot blocks and positions); bit 1, their places are `u16` (exactly when `P <= 65536`) |
 //! | 56 | 8 | byte offset of the nodes, 128 |
 //! | 64 | 8 | byte offset of the blocks (the end of the nodes rounded up to 64) |
 //! | 72 | 8 | file length |
 //! | 80 | 4 | CRC-32 of bytes 128 to the end |
 //! | 84 | 4 | CRC-32 of header bytes 0..84 and 88..128 |
-//! | 88 | 8 | byte offset `O` of the shading table (the end of the blocks rounded up to 64) |
+//! | 88 | 8 | byte offset `O` of the shading table (the end of the blocks, or with flag bit 0 of the positions, rounded up to 64) |
 //! | 96 | 4 | the table's triangles `T` (source triangle ids 0..T) |
 //! | 100 | 4 | the table's distinct vertices `V` |
 //! | 104 | 4 | table flags: bit 0, vertices carry texture coordinates; bit 1, corner indices are `u16` (exactly when `V < 65535`) |
-//! | 108 | 20 | reserved, zero |
+//! | 108 | 4 | distinct positions `P` of indexed leaves (zero without flag bit 0) |
+//! | 112 | 16 | reserved, zero |
+//!
+//! Indexed leaves ([`super::leaves`]): each of the `B` blocks is a slot block, three rows of
+//! eight corner places (`u16` or `u32`) then eight source ids (`u32`; unused lanes `0xFFFFFFFF`,
+//! their places zero), and the `P` positions (3 `f32`) follow the blocks at their end rounded
+//! up to 64.
 //!
 //! The shading table: `T` corner triples (3 `u32` vertex indices, or with bit 1 3 `u16`,
 //! `0xFFFF` for `0xFFFFFFFF`) at `O`, `V` vertex normals (3 `f32`) at `C = O + 12T` (with bit
@@ -39,6 +45,7 @@
 //! table's values against the blob ([`Surface::check_against`]) and the blocks' triangles (ids,
 //! corners and edges, bit for bit) against the blob's first copies ([`MeshBvh::check_against`]).
 
+use super::leaves::{Indexed, Leaves, Place, SlotBlock, Slots};
 use super::mesh::{MeshBvh, TriBlock, Width};
 use super::store::Store;
 use super::wide::{WideBvh, WideNode};
@@ -55,6 +62,31 @@ pub const BVH_MAGIC: &[u8; 8] = b"CORAYBVH";
 pub const BVH_VERSION: u32 = 3;
 pub const BVH_HEADER_BYTES: usize = 128;
 const BLOCK_BYTES: usize = 320;
+
+/// Flag: the leaves are indexed.
+const INDEXED: u32 = 1;
+/// Flag: indexed leaves' places are `u16`.
+const NARROW_PLACES: u32 = 2;
+
+/// Bytes per block for the flags at 52.
+fn block_bytes(flags: u32) -> usize {
+    if flags & INDEXED != 0 {
+        Slots::block_bytes(flags & NARROW_PLACES != 0)
+    } else {
+        BLOCK_BYTES
+    }
+}
+
+/// The end of the leaves (blocks, and positions after them) that begin at `blocks_off`, and
+/// where the positions begin.
+fn leaves_end(blocks_off: u64, b: u64, p: u64, flags: u32) -> (u64, u64) {
+    let blocks_end = blocks_off + b * block_bytes(flags) as u64;
+    if flags & INDEXED == 0 {
+        return (blocks_end, blocks_end);
+    }
+    let pos = blocks_end.next_multiple_of(64);
+    (pos + 12 * p, pos)
+}
 
 const _: () = assert!(size_of::<WideNode<8>>() == 224 && align_of::<WideNode<8>>() <= 64);
 const _: () = assert!(size_of::<WideNode<4>>() == 128 && align_of::<WideNode<4>>() <= 64);
@@ -119,6 +151,26 @@ fn put_block(out: &mut Vec<u8>, b: &TriBlock) {
     b.prim.iter().for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
 }
 
+fn put_slots<I: Place>(out: &mut Vec<u8>, b: &SlotBlock<I>) {
+    for i in b.v.iter().flatten() {
+        match size_of::<I>() {
+            2 => out.extend_from_slice(&(i.at() as u16).to_le_bytes()),
+            _ => out.extend_from_slice(&(i.at() as u32).to_le_bytes()),
+        }
+    }
+    b.prim.iter().for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
+}
+
+/// The flags at 52 and the position count at 108 for a tree's leaves.
+fn leaf_flags(l: &Leaves) -> (u32, u64) {
+    match l {
+        Leaves::Blocks(_) => (0, 0),
+        Leaves::Indexed(x) => {
+            (INDEXED | if x.slots.is_narrow() { NARROW_PLACES } else { 0 }, x.positions.len() as u64)
+        }
+    }
+}
+
 impl MeshBvh {
     /// Everything after the header, in chunks of about a megabyte.
     fn payload_chunks(&self, surface: &Surface, mut f: impl FnMut(&[u8]) -> Result<()>) -> Result<()> {
@@ -152,12 +204,30 @@ impl MeshBvh {
         let pad =
             blocks_offset(self.width, nodes) as usize - BVH_HEADER_BYTES - nodes * node_bytes(self.width);
         buf.resize(buf.len() + pad, 0);
-        for b in self.blocks.iter() {
-            put_block(&mut buf, b);
-            flush(&mut buf, false)?;
+        let blocks_off = blocks_offset(self.width, nodes);
+        let (flags, p) = leaf_flags(&self.leaves);
+        let (end, pos_off) = leaves_end(blocks_off, self.leaves.len() as u64, p, flags);
+        match &self.leaves {
+            Leaves::Blocks(blocks) => {
+                for b in blocks.iter() {
+                    put_block(&mut buf, b);
+                    flush(&mut buf, false)?;
+                }
+            }
+            Leaves::Indexed(x) => {
+                match &x.slots {
+                    Slots::Narrow(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
+                    Slots::Wide(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
+                }
+                let blocks_end = blocks_off + (self.leaves.len() * block_bytes(flags)) as u64;
+                buf.resize(buf.len() + (pos_off - blocks_end) as usize, 0);
+                for x in x.positions.iter().flatten() {
+                    buf.extend_from_slice(&x.to_le_bytes());
+                    flush(&mut buf, false)?;
+                }
+            }
         }
-        let blocks_end = blocks_offset(self.width, nodes) + (self.blocks.len() * BLOCK_BYTES) as u64;
-        buf.resize(buf.len() + (blocks_end.next_multiple_of(64) - blocks_end) as usize, 0);
+        buf.resize(buf.len() + (end.next_multiple_of(64) - end) as usize, 0);
         match &surface.corners {
             Corners::Wide(c) => {
                 for w in c.iter().flatten() {
@@ -201,10 +271,12 @@ impl MeshBvh {
     /// Writes this tree, built from `blob`, to `path` (atomically), with its shading table
     /// (made from `blob` if the tree has none).
     pub fn save(&self, path: &Path, blob: &MeshBlob) -> Result<()> {
-        let (n, b) = (self.node_count(), self.blocks.len());
+        let (n, b) = (self.node_count(), self.leaves.len());
+        let (leaf_flags, p) = leaf_flags(&self.leaves);
         let too_big = || Error::in_file(path, "the BVH has more than 2^32 - 1 nodes or blocks");
         let n32 = u32::try_from(n).map_err(|_| too_big())?;
         let b32 = u32::try_from(b).map_err(|_| too_big())?;
+        let p32 = u32::try_from(p).map_err(|_| too_big())?;
         let blocks_off = blocks_offset(self.width, n);
         let made;
         let surface = match &self.surface {
@@ -219,7 +291,7 @@ impl MeshBvh {
         let flags = if surface.texcoords.is_some() { TABLE_TEXCOORDS } else { 0 }
             | if surface.corners.is_narrow() { TABLE_NARROW } else { 0 };
         let (surface_off, _, len) =
-            surface_span(blocks_off + (b * BLOCK_BYTES) as u64, t32 as u64, v32 as u64, flags);
+            surface_span(leaves_end(blocks_off, b as u64, p, leaf_flags).0, t32 as u64, v32 as u64, flags);
         let mut crc = crc32fast::Hasher::new();
         self.payload_chunks(surface, |c| {
             crc.update(c);
@@ -235,7 +307,7 @@ impl MeshBvh {
             BVH_VERSION,
             width,
             node_bytes(self.width) as u32,
-            BLOCK_BYTES as u32,
+            block_bytes(leaf_flags) as u32,
             n32,
             self.root_leaf(),
             b32,
@@ -243,7 +315,7 @@ impl MeshBvh {
             blob.vertex_count() as u32,
             blob.source_triangles(),
             blob.payload_crc(),
-            0,
+            leaf_flags,
         ] {
             h.extend_from_slice(&w.to_le_bytes());
         }
@@ -253,7 +325,7 @@ impl MeshBvh {
         h.extend_from_slice(&crc.finalize().to_le_bytes());
         h.extend_from_slice(&[0; 4]);
         h.extend_from_slice(&surface_off.to_le_bytes());
-        for w in [t32, v32, flags] {
+        for w in [t32, v32, flags, p32] {
             h.extend_from_slice(&w.to_le_bytes());
         }
         h.resize(BVH_HEADER_BYTES, 0);
@@ -303,15 +375,26 @@ impl MeshBvh {
                 ),
             ));
         }
-        if le32(h, 16) as usize != node_bytes(w) || le32(h, 20) as usize != BLOCK_BYTES {
+        let leaf_flags = le32(h, 52);
+        if leaf_flags > INDEXED | NARROW_PLACES || leaf_flags == NARROW_PLACES {
+            return Err(Error::at_byte(
+                path,
+                52,
+                format!(
+                    "flags {leaf_flags:#x}: expected 0, 1 (indexed leaves) or 3 (indexed, two-byte places)"
+                ),
+            ));
+        }
+        if le32(h, 16) as usize != node_bytes(w) || le32(h, 20) as usize != block_bytes(leaf_flags) {
             return Err(Error::at_byte(
                 path,
                 16,
                 format!(
-                    "node and block sizes {} and {}: this build's are {} and {BLOCK_BYTES}",
+                    "node and block sizes {} and {}: this build's are {} and {} (flags {leaf_flags:#x})",
                     le32(h, 16),
                     le32(h, 20),
-                    node_bytes(w)
+                    node_bytes(w),
+                    block_bytes(leaf_flags)
                 ),
             ));
         }
@@ -332,12 +415,30 @@ impl MeshBvh {
                 ),
             ));
         }
-        if le32(h, 52) != 0 {
-            return Err(Error::at_byte(path, 52, format!("flags {:#x}: expected 0", le32(h, 52))));
+        let positions = le32(h, 108) as u64;
+        if leaf_flags & INDEXED == 0 && positions != 0 {
+            return Err(Error::at_byte(
+                path,
+                108,
+                format!("{positions} positions, but the leaves are not indexed"),
+            ));
+        }
+        if leaf_flags & INDEXED != 0
+            && (leaf_flags & NARROW_PLACES != 0) != Slots::narrow_for(positions as usize)
+        {
+            return Err(Error::at_byte(
+                path,
+                52,
+                format!(
+                    "flags {leaf_flags:#x}: {positions} positions take {}-byte places",
+                    if Slots::narrow_for(positions as usize) { 2 } else { 4 }
+                ),
+            ));
         }
         let (n, root, b, triangles) = (le32(h, 24) as usize, le32(h, 28), le32(h, 32) as usize, le32(h, 36));
         let blocks_off = blocks_offset(w, n);
-        let blocks_end = blocks_off + (b * BLOCK_BYTES) as u64;
+        let blocks_end = blocks_off + (b * block_bytes(leaf_flags)) as u64;
+        let (leaves_end, positions_off) = leaves_end(blocks_off, b as u64, positions, leaf_flags);
         let (surface_t, surface_v, uv) = (le32(h, 96) as u64, le32(h, 100) as u64, le32(h, 104));
         if uv > TABLE_TEXCOORDS | TABLE_NARROW {
             return Err(Error::at_byte(path, 104, format!("shading table flags {uv:#x}: expected 0 to 3")));
@@ -353,10 +454,10 @@ impl MeshBvh {
                 ),
             ));
         }
-        if let Some(k) = (108..BVH_HEADER_BYTES).find(|&k| h[k] != 0) {
-            return Err(Error::at_byte(path, k as u64, "reserved header bytes 108..128 are not zero"));
+        if let Some(k) = (112..BVH_HEADER_BYTES).find(|&k| h[k] != 0) {
+            return Err(Error::at_byte(path, k as u64, "reserved header bytes 112..128 are not zero"));
         }
-        let (surface_off, vertices_off, want) = surface_span(blocks_end, surface_t, surface_v, uv);
+        let (surface_off, vertices_off, want) = surface_span(leaves_end, surface_t, surface_v, uv);
         if le64(h, 56) != BVH_HEADER_BYTES as u64
             || le64(h, 64) != blocks_off
             || le64(h, 72) != want
@@ -388,7 +489,8 @@ impl MeshBvh {
         let corners_end = surface_off + if uv & TABLE_NARROW != 0 { 6 } else { 12 } * surface_t;
         for (from, to) in [
             (BVH_HEADER_BYTES as u64 + (n * node_bytes(w)) as u64, blocks_off),
-            (blocks_end, surface_off),
+            (blocks_end, positions_off),
+            (leaves_end, surface_off),
             (corners_end, vertices_off),
         ] {
             if let Some(k) = (from..to).find(|&k| map[k as usize] != 0) {
@@ -412,8 +514,18 @@ impl MeshBvh {
                 },
             ),
         };
-        let blocks = Store::mapped(map.clone(), blocks_off as usize, b).ok_or_else(bad_map)?;
-        let mut bvh = MeshBvh::assemble(w, nodes8, nodes4, blocks, triangles);
+        let bo = blocks_off as usize;
+        let leaves = match leaf_flags {
+            0 => Leaves::Blocks(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
+            _ => Leaves::Indexed(Indexed::new(
+                match leaf_flags & NARROW_PLACES {
+                    0 => Slots::Wide(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
+                    _ => Slots::Narrow(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
+                },
+                Store::mapped(map.clone(), positions_off as usize, positions as usize).ok_or_else(bad_map)?,
+            )),
+        };
+        let mut bvh = MeshBvh::assemble(w, nodes8, nodes4, leaves, triangles);
         let (so, vo, t, v) =
             (surface_off as usize, vertices_off as usize, surface_t as usize, surface_v as usize);
         let surface = Surface {
@@ -461,7 +573,8 @@ impl MeshBvh {
         let mut met = vec![false; first.len()];
         let pos = blob.positions();
         let corners = |k: u32| [0, 1, 2].map(|j| Vec3::from_slice(&pos[3 * k as usize + j]));
-        for (bi, b) in self.blocks.iter().enumerate() {
+        for bi in 0..self.leaves.len() {
+            let b = &self.leaves.block(bi);
             for (l, &prim) in b.prim.iter().enumerate() {
                 if prim == u32::MAX {
                     // A blank lane (zero edges) never hits, so no hit names it.

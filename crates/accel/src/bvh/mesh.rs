@@ -2,7 +2,8 @@
 //! out in 8-lane blocks (corner and two edges as structures of arrays) for the leaf kernel.
 
 use super::build::{BuildParams, Bvh};
-use super::store::{Plain, Store};
+use super::leaves::Leaves;
+use super::store::Plain;
 use super::wide::{counts, cull_limit, own_t, walk, BoxRay, WideBvh, WideNode};
 use coray_formats::blob::MeshBlob;
 #[cfg(target_arch = "x86_64")]
@@ -18,7 +19,7 @@ macro_rules! traverse {
      |$br:ident, $node:ident, $tmax:ident, $tn:ident| $boxes:expr,
      |$lr:ident, $lbr:ident, $lb:ident, $lh:ident| $leaf:expr, $blocks:expr) => {{
         let ray: &Ray = $ray;
-        let blocks: &[TriBlock] = &$blocks;
+        let leaves: &Leaves = &$blocks;
         let tests: &mut u64 = $tests;
         let near: f32 = $near;
         let br = BoxRay::new(ray);
@@ -40,7 +41,9 @@ macro_rules! traverse {
                 let entry = entry.max(near);
                 let range = leaf_blocks(leaf);
                 let first = range.start;
-                for (j, b) in blocks[range].iter().enumerate() {
+                let mut scratch = std::mem::MaybeUninit::uninit();
+                for (j, i) in range.enumerate() {
+                    let b = leaves.get(i, &mut scratch);
                     *tests += LANES as u64;
                     let mut m = {
                         let ($lr, $lbr, $lb, $lh) = (&r, &br, b, &mut hits);
@@ -68,14 +71,7 @@ macro_rules! traverse {
                 }
                 false
             },
-            |leaf| {
-                if let Some(b) = blocks.get(leaf_blocks(leaf).start) {
-                    crate::bvh::wide::prefetch_bytes(
-                        b as *const TriBlock as *const u8,
-                        size_of::<TriBlock>(),
-                    );
-                }
-            },
+            |leaf| leaves.prefetch(leaf_blocks(leaf).start),
         );
         best
     }};
@@ -126,7 +122,7 @@ impl TriBlock {
         [self.e2[0][l], self.e2[1][l], self.e2[2][l]]
     }
 
-    const BLANK: TriBlock = TriBlock {
+    pub(crate) const BLANK: TriBlock = TriBlock {
         a: [[0.0; LANES]; 3],
         e1: [[0.0; LANES]; 3],
         e2: [[0.0; LANES]; 3],
@@ -192,7 +188,8 @@ pub struct MeshBvh {
     pub width: Width,
     pub nodes8: WideBvh<8>,
     pub nodes4: WideBvh<4>,
-    pub blocks: Store<TriBlock>,
+    /// The triangles, as blocks or indexed ([`Leaves`]); leaves name blocks by index.
+    pub leaves: Leaves,
     /// Distinct triangles in the tree.
     pub triangles: u32,
     /// Whether this processor runs the AVX2 paths.
@@ -283,12 +280,33 @@ impl MeshBvh {
             return None;
         }
         let p = (place & !crate::hit::IN_BLOCKS) as usize;
-        let (b, l) = (self.blocks.get(p / LANES)?, p % LANES);
-        if b.prim[l] == u32::MAX {
+        let l = p % LANES;
+        if p / LANES >= self.leaves.len() || self.leaves.prims(p / LANES)[l] == u32::MAX {
             return None;
         }
+        let b = self.leaves.block(p / LANES);
         let v = |x: &[[f32; LANES]; 3]| Vec3::new(x[0][l], x[1][l], x[2][l]);
         Some(v(&b.e1).cross(v(&b.e2)))
+    }
+
+    /// This tree with its triangles indexed ([`Leaves::indexed_from`]; kept as it is where
+    /// they are): `corners(prim)` gives source triangle `prim`'s corners, as the tree was built
+    /// from them. The same hits, bit for bit, for fewer bytes.
+    pub fn indexed(mut self, corners: impl Fn(u32) -> Option<[Vec3; 3]>) -> Result<MeshBvh, String> {
+        if !self.leaves.is_indexed() {
+            self.leaves = Leaves::indexed_from(&self.leaves, corners)?;
+        }
+        Ok(self)
+    }
+
+    /// [`MeshBvh::indexed`] for a tree built from `blob` (each source triangle's first copy).
+    pub fn indexed_from_blob(self, blob: &MeshBlob) -> Result<MeshBvh, String> {
+        let first = first_copies(blob);
+        let pos = blob.positions();
+        self.indexed(|prim| {
+            let k = *first.get(prim as usize).filter(|&&k| k != u32::MAX)? as usize;
+            Some([0, 1, 2].map(|j| Vec3::from_slice(&pos[3 * k + j])))
+        })
     }
 
     /// The wide layout of a binary tree built over `tris` (leaves of at most 8 triangles each
@@ -338,7 +356,7 @@ impl MeshBvh {
         };
         release();
         blocks.shrink_to_fit();
-        MeshBvh::assemble(width, nodes8, nodes4, blocks.into(), bin.order.len() as u32)
+        MeshBvh::assemble(width, nodes8, nodes4, Leaves::Blocks(blocks.into()), bin.order.len() as u32)
     }
 
     /// A tree from its parts (built, or mapped from a file by [`MeshBvh::load`]), with the
@@ -347,7 +365,7 @@ impl MeshBvh {
         width: Width,
         nodes8: WideBvh<8>,
         nodes4: WideBvh<4>,
-        blocks: Store<TriBlock>,
+        leaves: Leaves,
         triangles: u32,
     ) -> MeshBvh {
         #[cfg(target_arch = "x86_64")]
@@ -358,7 +376,7 @@ impl MeshBvh {
             Width::W8 => typical_leaf(&nodes8),
             Width::W4 => typical_leaf(&nodes4),
         };
-        MeshBvh { width, nodes8, nodes4, blocks, triangles, avx2, leaf_size, surface: None }
+        MeshBvh { width, nodes8, nodes4, leaves, triangles, avx2, leaf_size, surface: None }
     }
 
     /// Turns the AVX2 paths off (for tests of the portable paths) or on (where available).
@@ -366,6 +384,9 @@ impl MeshBvh {
         #[cfg(target_arch = "x86_64")]
         {
             self.avx2 = on && crate::bvh::wide::avx2_level();
+        }
+        if let Leaves::Indexed(x) = &mut self.leaves {
+            x.set_simd(on);
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
@@ -379,23 +400,21 @@ impl MeshBvh {
             Width::W8 => self.nodes8.validate()?,
             Width::W4 => self.nodes4.validate()?,
         };
-        let mut seen = vec![false; self.blocks.len()];
+        self.leaves.validate()?;
+        let blocks = self.leaves.len();
+        let mut seen = vec![false; blocks];
         let mut lanes = 0u32;
         for p in leaves {
             let r = leaf_blocks(p);
             let (first, n) = (r.start, r.len());
-            if first + n > self.blocks.len() {
-                return Err(format!(
-                    "leaf blocks {first}..{} beyond {} blocks",
-                    first + n,
-                    self.blocks.len()
-                ));
+            if first + n > blocks {
+                return Err(format!("leaf blocks {first}..{} beyond {blocks} blocks", first + n));
             }
             for (b, s) in seen[first..first + n].iter_mut().enumerate() {
                 if std::mem::replace(s, true) {
                     return Err(format!("block {} belongs to two leaves", first + b));
                 }
-                lanes += self.blocks[first + b].prim.iter().filter(|&&p| p != u32::MAX).count() as u32;
+                lanes += self.leaves.prims(first + b).iter().filter(|&&p| p != u32::MAX).count() as u32;
             }
         }
         if let Some(b) = seen.iter().position(|s| !s) {
@@ -454,7 +473,7 @@ impl MeshBvh {
             tests,
             |br, n, tmax, tn| box_portable::<W>(sse, br, n, tmax, tn),
             |r, br, b, hits| leaf_portable(r, br, b, hits),
-            self.blocks
+            self.leaves
         )
     }
 
@@ -475,7 +494,7 @@ impl MeshBvh {
             tests,
             |br, n, tmax, tn| super::wide::box8_avx2!(br, n, tmax, tn),
             |r, br, b, hits| leaf_avx2(r, br, b, hits),
-            self.blocks
+            self.leaves
         )
     }
 }

@@ -14,6 +14,7 @@ pub mod file;
 pub mod instances;
 pub mod instances_file;
 mod lane;
+pub mod leaves;
 pub mod mesh;
 pub mod packet;
 pub mod packet16;

@@ -896,7 +896,9 @@ unsafe fn mesh_packet<L: Lanes>(
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
                 let first = range.start;
-                for (j, b) in bvh.blocks[range].iter().enumerate() {
+                let mut scratch = std::mem::MaybeUninit::uninit();
+                for (j, i) in range.enumerate() {
+                    let b = bvh.leaves.get(i, &mut scratch);
                     let at = place(first + j, 0);
                     if here.count_ones() <= L::FEW_LEAF {
                         let tris = block_tris(b);
@@ -977,10 +979,12 @@ unsafe fn mesh_packet_any<L: Lanes>(
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
                 let first = range.start;
-                'leaf: for (j, b) in bvh.blocks[range].iter().enumerate() {
+                let mut scratch = std::mem::MaybeUninit::uninit();
+                'leaf: for (j, i) in range.enumerate() {
                     if here == 0 {
                         break 'leaf;
                     }
+                    let b = bvh.leaves.get(i, &mut scratch);
                     let at = place(first + j, 0);
                     if here.count_ones() <= L::FEW_LEAF {
                         let tris = block_tris(b);

@@ -105,8 +105,9 @@ impl Treelets {
 /// cut from a wide tree.
 fn cut<const W: usize>(tree: &WideBvh<W>, bvh: &MeshBvh, first: &[u32], max_tris: u32) -> Vec<Vec<u32>> {
     let leaf_tris = |payload: u32, out: &mut Vec<u32>| {
-        for b in &bvh.blocks[leaf_blocks(payload)] {
-            out.extend((0..LANES).filter(|&l| b.prim[l] != u32::MAX).map(|l| first[b.prim[l] as usize]));
+        for i in leaf_blocks(payload) {
+            let prim = bvh.leaves.prims(i);
+            out.extend((0..LANES).filter(|&l| prim[l] != u32::MAX).map(|l| first[prim[l] as usize]));
         }
     };
     let mut groups = Vec::new();
@@ -120,9 +121,8 @@ fn cut<const W: usize>(tree: &WideBvh<W>, bvh: &MeshBvh, first: &[u32], max_tris
     }
     // Triangles under each node: children come after their parents, so a backward pass.
     let leaf_count = |payload: u32| {
-        bvh.blocks[leaf_blocks(payload)]
-            .iter()
-            .map(|b| b.prim.iter().filter(|&&x| x != u32::MAX).count() as u64)
+        leaf_blocks(payload)
+            .map(|i| bvh.leaves.prims(i).iter().filter(|&&x| x != u32::MAX).count() as u64)
             .sum()
     };
     let mut count = vec![0u64; tree.nodes.len()];

@@ -1,0 +1,411 @@
+//! A mesh tree's triangles as its leaves hold them, in one of two forms that every traversal
+//! reads alike ([`Leaves::get`] hands each a [`TriBlock`]):
+//!
+//! - **blocks**: 8-lane [`TriBlock`]s, each triangle's corner, edges and id copied in for SIMD
+//!   (40 bytes a triangle, 320 a block): the fastest leaf test;
+//! - **indexed** (`coray bvh --indexed`): per lane only the triangle's id and its corners'
+//!   places in the tree's table of distinct positions ([`SlotBlock`]: 10 bytes a triangle
+//!   with two-byte places, 16 with four), plus 12 bytes per distinct position (about half a
+//!   position per triangle on a closed mesh). A leaf test first makes the block (the corner,
+//!   and the edges `b - a`, `c - a` computed as the build computes them), so the hits are the
+//!   blocks' bit for bit; it costs the gathers.
+//!
+//! The positions are the blob's, bit for bit (a stored tree's are checked against it at load),
+//! shared where they are the same bits, in the order the leaves first name them.
+
+use super::mesh::{TriBlock, LANES};
+use super::store::{Plain, Store};
+use coray_geom::Vec3;
+use std::collections::HashMap;
+use std::mem::MaybeUninit;
+
+/// Eight triangles by their corners' places in the tree's positions (`v[corner][lane]`) and
+/// their source ids; unused lanes (last in their block) have id `u32::MAX` and places zero.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SlotBlock<I> {
+    pub v: [[I; LANES]; 3],
+    pub prim: [u32; LANES],
+}
+
+// SAFETY: `repr(C)` of `u16` and `u32` arrays.
+unsafe impl Plain for SlotBlock<u16> {}
+// SAFETY: `repr(C)` of `u32` arrays.
+unsafe impl Plain for SlotBlock<u32> {}
+
+/// A corner's place in the positions: two or four bytes.
+pub trait Place: Copy + Default + 'static {
+    fn at(self) -> usize;
+    fn from_usize(i: usize) -> Option<Self>;
+}
+
+impl Place for u16 {
+    #[inline(always)]
+    fn at(self) -> usize {
+        self as usize
+    }
+    fn from_usize(i: usize) -> Option<u16> {
+        u16::try_from(i).ok()
+    }
+}
+
+impl Place for u32 {
+    #[inline(always)]
+    fn at(self) -> usize {
+        self as usize
+    }
+    fn from_usize(i: usize) -> Option<u32> {
+        u32::try_from(i).ok()
+    }
+}
+
+/// The slot blocks: two-byte places where the tree has at most 65,536 distinct positions
+/// ([`Slots::narrow_for`]), else four.
+#[derive(Clone, Debug)]
+pub enum Slots {
+    Narrow(Store<SlotBlock<u16>>),
+    Wide(Store<SlotBlock<u32>>),
+}
+
+impl Slots {
+    /// Whether a tree of `positions` distinct positions names them with two bytes.
+    pub fn narrow_for(positions: usize) -> bool {
+        positions <= 1 << 16
+    }
+
+    pub fn len(&self) -> usize {
+        match self {
+            Slots::Narrow(s) => s.len(),
+            Slots::Wide(s) => s.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn is_narrow(&self) -> bool {
+        matches!(self, Slots::Narrow(_))
+    }
+
+    /// Bytes of one slot block.
+    pub fn block_bytes(narrow: bool) -> usize {
+        if narrow {
+            size_of::<SlotBlock<u16>>()
+        } else {
+            size_of::<SlotBlock<u32>>()
+        }
+    }
+
+    fn bytes(&self) -> usize {
+        self.len() * Slots::block_bytes(self.is_narrow())
+    }
+
+    fn is_mapped(&self) -> bool {
+        match self {
+            Slots::Narrow(s) => s.is_mapped(),
+            Slots::Wide(s) => s.is_mapped(),
+        }
+    }
+}
+
+/// The indexed form: slot blocks and the distinct positions they name.
+#[derive(Clone, Debug)]
+pub struct Indexed {
+    pub slots: Slots,
+    pub positions: Store<[f32; 3]>,
+    /// Whether blocks are made with AVX2's gathers (where the processor has them; the same
+    /// bits as lane by lane).
+    avx2: bool,
+}
+
+impl Indexed {
+    pub fn new(slots: Slots, positions: Store<[f32; 3]>) -> Indexed {
+        Indexed { slots, positions, avx2: super::wide::avx2_level() }
+    }
+
+    /// Makes blocks lane by lane (`on` false, for tests of the portable paths) or with AVX2
+    /// (where available).
+    pub fn set_simd(&mut self, on: bool) {
+        self.avx2 = on && super::wide::avx2_level();
+    }
+}
+
+/// A mesh tree's triangles (see the module's documentation).
+#[derive(Clone, Debug)]
+pub enum Leaves {
+    Blocks(Store<TriBlock>),
+    Indexed(Indexed),
+}
+
+impl Default for Leaves {
+    fn default() -> Leaves {
+        Leaves::Blocks(Store::default())
+    }
+}
+
+/// The block of slot block `s`: each used lane's corner and edges from its positions, as the
+/// build computes them (`b - a`, `c - a` in `f32`), unused lanes blank.
+#[inline(always)]
+fn decode<'a, I: Place>(
+    s: &SlotBlock<I>,
+    pos: &[[f32; 3]],
+    avx2: bool,
+    out: &'a mut MaybeUninit<TriBlock>,
+) -> &'a TriBlock {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is only set where the processor has AVX2.
+        unsafe { decode_avx2(s, pos, out) };
+        // SAFETY: `decode_avx2` wrote every field.
+        return unsafe { out.assume_init_ref() };
+    }
+    let _ = avx2;
+    let mut b = TriBlock::BLANK;
+    for l in 0..LANES {
+        if s.prim[l] == u32::MAX {
+            break;
+        }
+        let [a, p, q] = [0, 1, 2].map(|j| pos[s.v[j][l].at()]);
+        for ax in 0..3 {
+            b.a[ax][l] = a[ax];
+            b.e1[ax][l] = p[ax] - a[ax];
+            b.e2[ax][l] = q[ax] - a[ax];
+        }
+    }
+    b.prim = s.prim;
+    out.write(b)
+}
+
+/// [`decode`] with AVX2: each row gathered for the eight lanes (masked to the used ones, the
+/// others zero), the edges one subtraction each, so the same bits lane by lane.
+///
+/// # Safety
+/// The processor must have AVX2; every used lane's places must name positions in `pos`
+/// ([`Leaves::validate`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn decode_avx2<I: Place>(s: &SlotBlock<I>, pos: &[[f32; 3]], out: &mut MaybeUninit<TriBlock>) {
+    use std::arch::x86_64::*;
+    let prim = _mm256_loadu_si256(s.prim.as_ptr() as *const __m256i);
+    let used = _mm256_castsi256_ps(_mm256_xor_si256(
+        _mm256_cmpeq_epi32(prim, _mm256_set1_epi32(-1)),
+        _mm256_set1_epi32(-1),
+    ));
+    let places = |j: usize| {
+        let v = if size_of::<I>() == 2 {
+            _mm256_cvtepu16_epi32(_mm_loadu_si128(s.v[j].as_ptr() as *const __m128i))
+        } else {
+            _mm256_loadu_si256(s.v[j].as_ptr() as *const __m256i)
+        };
+        // Three floats a position.
+        _mm256_add_epi32(v, _mm256_add_epi32(v, v))
+    };
+    let (va, vp, vq) = (places(0), places(1), places(2));
+    let base = pos.as_ptr() as *const f32;
+    let b = out.as_mut_ptr();
+    let zero = _mm256_setzero_ps();
+    for ax in 0..3 {
+        let row = base.wrapping_add(ax);
+        let a = _mm256_mask_i32gather_ps::<4>(zero, row, va, used);
+        let p = _mm256_mask_i32gather_ps::<4>(zero, row, vp, used);
+        let q = _mm256_mask_i32gather_ps::<4>(zero, row, vq, used);
+        _mm256_store_ps((*b).a[ax].as_mut_ptr(), a);
+        _mm256_store_ps((*b).e1[ax].as_mut_ptr(), _mm256_sub_ps(p, a));
+        _mm256_store_ps((*b).e2[ax].as_mut_ptr(), _mm256_sub_ps(q, a));
+    }
+    _mm256_store_si256((*b).prim.as_mut_ptr() as *mut __m256i, prim);
+}
+
+impl Leaves {
+    /// Blocks in the tree (leaves name them by index).
+    #[inline]
+    pub fn len(&self) -> usize {
+        match self {
+            Leaves::Blocks(b) => b.len(),
+            Leaves::Indexed(x) => x.slots.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn is_indexed(&self) -> bool {
+        matches!(self, Leaves::Indexed(_))
+    }
+
+    /// Block `i` as the leaf tests read it: the stored block, or the one made from its slots
+    /// in `scratch`. Panics for `i` beyond [`Leaves::len`] (leaves are validated to name blocks
+    /// that exist, and slots positions that exist).
+    #[inline(always)]
+    pub fn get<'a>(&'a self, i: usize, scratch: &'a mut MaybeUninit<TriBlock>) -> &'a TriBlock {
+        match self {
+            Leaves::Blocks(b) => &b[i],
+            Leaves::Indexed(x) => match &x.slots {
+                Slots::Narrow(s) => decode(&s[i], &x.positions, x.avx2, scratch),
+                Slots::Wide(s) => decode(&s[i], &x.positions, x.avx2, scratch),
+            },
+        }
+    }
+
+    /// Block `i`, by value.
+    pub fn block(&self, i: usize) -> TriBlock {
+        let mut s = MaybeUninit::uninit();
+        *self.get(i, &mut s)
+    }
+
+    /// The source ids of block `i`'s lanes (`u32::MAX` for unused ones).
+    #[inline]
+    pub fn prims(&self, i: usize) -> [u32; LANES] {
+        match self {
+            Leaves::Blocks(b) => b[i].prim,
+            Leaves::Indexed(x) => match &x.slots {
+                Slots::Narrow(s) => s[i].prim,
+                Slots::Wide(s) => s[i].prim,
+            },
+        }
+    }
+
+    /// Asks for block `i`'s bytes ahead of its test (nothing where there is no block `i`).
+    #[inline(always)]
+    pub fn prefetch(&self, i: usize) {
+        let (p, len) = match self {
+            Leaves::Blocks(b) => match b.get(i) {
+                Some(b) => (b as *const TriBlock as *const u8, size_of::<TriBlock>()),
+                None => return,
+            },
+            Leaves::Indexed(x) => match &x.slots {
+                Slots::Narrow(s) => match s.get(i) {
+                    Some(b) => (b as *const SlotBlock<u16> as *const u8, size_of::<SlotBlock<u16>>()),
+                    None => return,
+                },
+                Slots::Wide(s) => match s.get(i) {
+                    Some(b) => (b as *const SlotBlock<u32> as *const u8, size_of::<SlotBlock<u32>>()),
+                    None => return,
+                },
+            },
+        };
+        super::wide::prefetch_bytes(p, len);
+    }
+
+    /// Bytes of the blocks (or slot blocks) and of the positions.
+    pub fn bytes(&self) -> (usize, usize) {
+        match self {
+            Leaves::Blocks(b) => (size_of_val(&b[..]), 0),
+            Leaves::Indexed(x) => (x.slots.bytes(), size_of_val(&x.positions[..])),
+        }
+    }
+
+    pub fn is_mapped(&self) -> bool {
+        match self {
+            Leaves::Blocks(b) => b.is_mapped(),
+            Leaves::Indexed(x) => x.slots.is_mapped(),
+        }
+    }
+
+    /// The indexed form of `blocks`, whose triangle `prim` has the corners `corners(prim)`
+    /// (the source the blocks were built from). Checks that every block it makes is the one
+    /// given, bit for bit: an error names the first that is not (corners that are not the
+    /// blocks' source).
+    pub fn indexed_from(
+        blocks: &Leaves,
+        corners: impl Fn(u32) -> Option<[Vec3; 3]>,
+    ) -> Result<Leaves, String> {
+        let mut positions: Vec<[f32; 3]> = Vec::new();
+        let mut seen: HashMap<[u32; 3], u32> = HashMap::new();
+        let mut places: Vec<[[u32; LANES]; 3]> = Vec::with_capacity(blocks.len());
+        let mut prims: Vec<[u32; LANES]> = Vec::with_capacity(blocks.len());
+        for bi in 0..blocks.len() {
+            let prim = blocks.prims(bi);
+            let mut v = [[0u32; LANES]; 3];
+            for (l, &p) in prim.iter().enumerate().take_while(|(_, &p)| p != u32::MAX) {
+                let c =
+                    corners(p).ok_or_else(|| format!("block {bi} lane {l}: no corners for triangle {p}"))?;
+                for (j, c) in c.iter().enumerate() {
+                    let c = c.to_array();
+                    v[j][l] = *seen.entry(c.map(f32::to_bits)).or_insert_with(|| {
+                        positions.push(c);
+                        (positions.len() - 1) as u32
+                    });
+                }
+            }
+            places.push(v);
+            prims.push(prim);
+        }
+        fn slots<I: Place>(places: &[[[u32; LANES]; 3]], prims: &[[u32; LANES]]) -> Vec<SlotBlock<I>> {
+            places
+                .iter()
+                .zip(prims)
+                .map(|(v, &prim)| SlotBlock {
+                    v: v.map(|row| row.map(|i| I::from_usize(i as usize).expect("a place that fits"))),
+                    prim,
+                })
+                .collect()
+        }
+        let slots = if Slots::narrow_for(positions.len()) {
+            Slots::Narrow(slots::<u16>(&places, &prims).into())
+        } else {
+            Slots::Wide(slots::<u32>(&places, &prims).into())
+        };
+        let out = Leaves::Indexed(Indexed::new(slots, positions.into()));
+        for bi in 0..blocks.len() {
+            if !same_bits(&out.block(bi), &blocks.block(bi)) {
+                return Err(format!("block {bi}: its triangles' corners do not make its corner and edges"));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Checks an indexed form for traversal: every used lane's places name positions, unused
+    /// lanes' places are zero, and every position is named (one form for each tree). Blocks
+    /// need no check here ([`super::mesh::MeshBvh::check_against`] checks their contents).
+    pub fn validate(&self) -> Result<(), String> {
+        let Leaves::Indexed(x) = self else {
+            return Ok(());
+        };
+        if Slots::narrow_for(x.positions.len()) != x.slots.is_narrow() {
+            return Err(format!(
+                "{}-byte places for {} positions",
+                if x.slots.is_narrow() { 2 } else { 4 },
+                x.positions.len()
+            ));
+        }
+        fn check<I: Place>(s: &[SlotBlock<I>], n: usize) -> Result<(), String> {
+            let mut named = vec![false; n];
+            for (bi, b) in s.iter().enumerate() {
+                for l in 0..LANES {
+                    for j in 0..3 {
+                        let i = b.v[j][l].at();
+                        if b.prim[l] == u32::MAX {
+                            if i != 0 {
+                                return Err(format!("block {bi} lane {l} is unused but names position {i}"));
+                            }
+                        } else if i >= n {
+                            return Err(format!("block {bi} lane {l} names position {i} of {n}"));
+                        } else {
+                            named[i] = true;
+                        }
+                    }
+                }
+            }
+            match named.iter().position(|&m| !m) {
+                Some(i) => Err(format!("position {i} is named by no triangle")),
+                None => Ok(()),
+            }
+        }
+        match &x.slots {
+            Slots::Narrow(s) => check(s, x.positions.len()),
+            Slots::Wide(s) => check(s, x.positions.len()),
+        }
+    }
+}
+
+/// Whether two blocks hold the same bits (`==` on `f32` would take `-0.0` for `0.0`).
+pub fn same_bits(a: &TriBlock, b: &TriBlock) -> bool {
+    let bits = |t: &TriBlock| {
+        let f = [&t.a, &t.e1, &t.e2].map(|x| x.map(|r| r.map(f32::to_bits)));
+        (f, t.prim)
+    };
+    bits(a) == bits(b)
+}
