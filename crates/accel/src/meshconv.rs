@@ -18,13 +18,42 @@ pub struct ConvertOptions {
     /// Also build each mesh's BVH and store it next to its blob (`<stem>-<mesh>.bvh`), so that
     /// scenes load it with a memory map instead of building it.
     pub bvh: bool,
-    /// Store those BVHs with indexed leaves (`coray bvh --indexed`; [`crate::bvh::leaves`]).
+    /// The form those BVHs are stored in (`coray bvh --indexed --quantised`).
+    pub form: MeshForm,
+}
+
+/// The form of a stored mesh BVH beyond what a build makes: smaller, for slower rays, the same
+/// hits bit for bit.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MeshForm {
+    /// Indexed leaves ([`crate::bvh::leaves`]).
     pub indexed: bool,
+    /// Quantised 8-wide nodes ([`MeshBvh::quant8`]).
+    pub quantised: bool,
+}
+
+impl MeshForm {
+    /// Whether `bvh` has (at least) this form (a 4-wide tree has no quantised one).
+    pub fn fits(&self, bvh: &MeshBvh) -> bool {
+        let quantised = bvh.is_quantised() || bvh.width != crate::bvh::Width::W8;
+        (bvh.leaves.is_indexed() || !self.indexed) && (quantised || !self.quantised)
+    }
+
+    /// `bvh`, built from `blob`, in this form (`path`: its file, for errors).
+    pub fn apply(&self, bvh: MeshBvh, blob: &MeshBlob, path: &Path) -> Result<MeshBvh> {
+        let bvh = if self.indexed {
+            bvh.indexed_from_blob(blob)
+                .map_err(|e| Error::in_file(path, format!("indexing the leaves: {e}")))?
+        } else {
+            bvh
+        };
+        Ok(if self.quantised { bvh.quantised() } else { bvh })
+    }
 }
 
 impl Default for ConvertOptions {
     fn default() -> Self {
-        ConvertOptions { target: 10.0, grid: None, bvh: true, indexed: false }
+        ConvertOptions { target: 10.0, grid: None, bvh: true, form: MeshForm::default() }
     }
 }
 
@@ -113,7 +142,10 @@ pub fn convert_model(
         let bvh_src = if opts.bvh {
             let src = format!("{}.bvh", blob_file.strip_suffix(".blob").unwrap_or(&blob_file));
             let blob = MeshBlob::open(&dir.join(&blob_file), Some(built.blob.positions.len() as u32))?;
-            built_bvh(&blob, Width::best(), opts.indexed, &dir.join(&src))?.save(&dir.join(&src), &blob)?;
+            let path = dir.join(&src);
+            opts.form
+                .apply(MeshBvh::build_from_blob(&blob, Width::best()), &blob, &path)?
+                .save(&path, &blob)?;
             Some(src)
         } else {
             None
@@ -150,22 +182,12 @@ pub struct StoredBvh {
     pub kept: bool,
 }
 
-/// The tree of `blob`, with indexed leaves where `indexed` asks (`path`: the file it is for, for
-/// errors).
-fn built_bvh(blob: &MeshBlob, width: Width, indexed: bool, path: &Path) -> Result<MeshBvh> {
-    let bvh = MeshBvh::build_from_blob(blob, width);
-    if !indexed {
-        return Ok(bvh);
-    }
-    bvh.indexed_from_blob(blob).map_err(|e| Error::in_file(path, format!("indexing the leaves: {e}")))
-}
-
 /// Builds and stores the BVH of every mesh of an existing object (converted without them, or
 /// whose stored trees no longer match their blobs), next to each blob as meshconv names them,
 /// and rewrites the object file to name them where it did not. A stored tree that loads and
-/// matches its blob is kept as it is unless `rebuild`, or `indexed` asks for indexed leaves
-/// and it has blocks (then its leaves are indexed and it is stored again, not rebuilt).
-pub fn store_bvhs(object: &Path, rebuild: bool, indexed: bool) -> Result<Vec<StoredBvh>> {
+/// matches its blob is kept as it is unless `rebuild`, or `form` asks for more than it has
+/// (then it is put in that form and stored again, not rebuilt).
+pub fn store_bvhs(object: &Path, rebuild: bool, form: MeshForm) -> Result<Vec<StoredBvh>> {
     let mut obj = coray_formats::object::read_object(object)?;
     let dir = object.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let width = Width::best();
@@ -179,14 +201,11 @@ pub fn store_bvhs(object: &Path, rebuild: bool, indexed: bool) -> Result<Vec<Sto
         let path = dir.join(&src);
         // A tree kept must load: fit its blob and be of this version.
         let stored = if rebuild { None } else { MeshBvh::load(&path, &blob, width).ok() };
-        let kept = stored.as_ref().is_some_and(|b| b.leaves.is_indexed() || !indexed);
+        let kept = stored.as_ref().is_some_and(|b| form.fits(b));
         match stored {
             _ if kept => {}
-            Some(b) => b
-                .indexed_from_blob(&blob)
-                .map_err(|e| Error::in_file(&path, format!("indexing the leaves: {e}")))?
-                .save(&path, &blob)?,
-            None => built_bvh(&blob, width, indexed, &path)?.save(&path, &blob)?,
+            Some(b) => form.apply(b, &blob, &path)?.save(&path, &blob)?,
+            None => form.apply(MeshBvh::build_from_blob(&blob, width), &blob, &path)?.save(&path, &blob)?,
         }
         m.bvh_path = Some(path);
         m.bvh_src = Some(src.clone());

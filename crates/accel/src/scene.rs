@@ -1124,6 +1124,7 @@ impl Scene {
                 let bvh = m.bvh.as_ref().map_or(0, |b| {
                     size_of_val(&b.nodes8.nodes[..])
                         + size_of_val(&b.nodes4.nodes[..])
+                        + b.quant8.as_ref().map_or(0, |q| q.bytes())
                         + b.leaves.bytes().0
                         + b.leaves.bytes().1
                 });
@@ -1180,6 +1181,9 @@ impl Scene {
                     b.nodes8.nodes.is_mapped(),
                     true,
                 );
+                if let Some(q) = &b.quant8 {
+                    add("mesh BVH 8-wide quantised nodes", q.bytes(), q.nodes.is_mapped(), true);
+                }
                 add(
                     "mesh BVH 4-wide nodes",
                     size_of_val(&b.nodes4.nodes[..]),

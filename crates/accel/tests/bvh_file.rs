@@ -33,7 +33,7 @@ fn convert(dir: &Path, seed: u64, bvh: bool) -> PathBuf {
     convert_model(
         &model,
         &path,
-        ConvertOptions { target: 4.0, grid: None, bvh, indexed: false },
+        ConvertOptions { target: 4.0, grid: None, bvh, form: Default::default() },
         &mut |_, _| None,
     )
     .unwrap();
@@ -193,6 +193,93 @@ fn indexed_leaves_make_the_same_blocks_and_hits() {
     assert!(2 * (b1 + p1) < b0, "{b1} + {p1} bytes against {b0}");
 }
 
+/// Quantised nodes (8-wide trees, of blocks or indexed leaves): boxes that only grow, so the
+/// same closest hits bit for bit and an any-hit exactly where the exact tree finds one, ray by
+/// ray and in packets, in fewer bytes; stored and mapped back the same (byte for byte when
+/// saved again); the flag on a 4-wide tree is refused, naming it.
+#[test]
+fn quantised_nodes_give_the_same_hits() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = convert(dir.path(), 2, true);
+    let reference = hits(&scene(&obj));
+    let reference_packets = any_as_bool(packet_hits(&scene(&obj)));
+    let o = read_object(&obj).unwrap();
+    let rs = rays(3000);
+    let tree_hits = |t: &MeshBvh| {
+        let mut tests = 0;
+        rs.iter()
+            .map(|r| {
+                let c = t
+                    .intersect::<false>(r, &mut tests)
+                    .map(|(h, p, id)| ([h.t, h.u, h.v].map(f32::to_bits), p, id));
+                (c, t.intersect::<true>(r, &mut tests).is_some())
+            })
+            .collect::<Vec<_>>()
+    };
+    for (i, m) in o.meshes.iter().enumerate() {
+        let blob = MeshBlob::open(&m.blob_path, None).unwrap();
+        let bvh_path = m.bvh_path.as_ref().unwrap();
+        let built = MeshBvh::build_from_blob(&blob, Width::W8);
+        for indexed in [false, true] {
+            let exact = if indexed { built.clone().indexed_from_blob(&blob).unwrap() } else { built.clone() };
+            let q = exact.clone().quantised();
+            assert!(q.is_quantised() && q.nodes8.nodes.is_empty());
+            assert_eq!(q.wide8().nodes.len(), exact.nodes8.nodes.len());
+            let want = tree_hits(&exact);
+            // The first mesh has 400 triangles, the second 3.
+            assert!(i > 0 || want.iter().filter(|h| h.0.is_some()).count() > 50);
+            assert_eq!(tree_hits(&q), want);
+            let mut portable = q.clone();
+            portable.set_simd(false);
+            assert_eq!(tree_hits(&portable), want);
+            q.save(bvh_path, &blob).unwrap();
+            let loaded = MeshBvh::load(bvh_path, &blob, Width::W8).unwrap();
+            assert!(loaded.is_quantised() && loaded.leaves.is_indexed() == indexed);
+            assert_eq!(tree_hits(&loaded), want);
+            let bytes = std::fs::read(bvh_path).unwrap();
+            assert_eq!(u32::from_le_bytes(bytes[16..20].try_into().unwrap()), 96);
+            loaded.save(&dir.path().join("again.bvh"), &blob).unwrap();
+            assert_eq!(bytes, std::fs::read(dir.path().join("again.bvh")).unwrap());
+            // Quantised is kept as it is, and a 4-wide tree has no quantised form.
+            assert!(loaded.quantised().is_quantised());
+            assert!(!MeshBvh::build_from_blob(&blob, Width::W4).quantised().is_quantised());
+            exact.save(&dir.path().join("exact.bvh"), &blob).unwrap();
+            let exact_len = std::fs::metadata(dir.path().join("exact.bvh")).unwrap().len();
+            assert!(bytes.len() as u64 + 100 * exact.nodes8.nodes.len() as u64 <= exact_len);
+        }
+        // The quantised flag on a 4-wide tree is refused at load, naming the flags.
+        let w4 = MeshBvh::build_from_blob(&blob, Width::W4);
+        let p = dir.path().join(format!("w4-{i}.bvh"));
+        w4.save(&p, &blob).unwrap();
+        let mut b = std::fs::read(&p).unwrap();
+        b[52] |= 4;
+        reseal(&mut b);
+        std::fs::write(&p, &b).unwrap();
+        let e = MeshBvh::load(&p, &blob, Width::W4).unwrap_err().to_string();
+        assert!(e.contains("byte 52") && e.contains("8-wide trees only"), "{e}");
+        // The scene below reads quantised indexed trees, where the processor walks 8-wide ones.
+        if Width::best() == Width::W8 {
+            built.clone().indexed_from_blob(&blob).unwrap().quantised().save(bvh_path, &blob).unwrap();
+        }
+    }
+    let s = scene(&obj);
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    if Width::best() == Width::W8 {
+        assert!(s.meshes.iter().all(|m| m.bvh_is_stored() && m.bvh().unwrap().is_quantised()));
+    }
+    assert_eq!(hits(&s), reference);
+    assert_eq!(any_as_bool(packet_hits(&s)), reference_packets);
+}
+
+/// [`packet_hits`] with each any-hit as whether there is one (a tree of other boxes may meet
+/// another occluder first).
+fn any_as_bool(h: Vec<Option<(u32, u32, u32)>>) -> Vec<Option<(u32, u32, u32)>> {
+    h.chunks(16)
+        .enumerate()
+        .flat_map(|(k, c)| c.iter().map(move |h| if k % 2 == 1 { h.map(|_| (0, 0, 0)) } else { *h }))
+        .collect()
+}
+
 /// Closest and any hits of packets of sixteen rays, coherent (from one point, close together)
 /// and not.
 fn packet_hits(s: &Scene) -> Vec<Option<(u32, u32, u32)>> {
@@ -287,7 +374,7 @@ fn convert_sheet(dir: &Path, n: u32) -> PathBuf {
     convert_model(
         &model,
         &path,
-        ConvertOptions { target: 4.0, grid: None, bvh: true, indexed: false },
+        ConvertOptions { target: 4.0, grid: None, bvh: true, form: Default::default() },
         &mut |_, _| None,
     )
     .unwrap();
@@ -415,10 +502,10 @@ fn shading_table_and_blocks_give_the_blobs_values_and_version_2_is_rebuilt() {
     let s2 = scene(&obj);
     assert!(s2.warnings.len() == 1 && !s2.meshes[0].bvh_is_stored(), "{:?}", s2.warnings);
     assert_eq!(with_table, shading(&s2, &rs));
-    let report = coray_accel::meshconv::store_bvhs(&obj, false, false).unwrap();
+    let report = coray_accel::meshconv::store_bvhs(&obj, false, Default::default()).unwrap();
     assert!(!report[0].kept);
     assert_eq!(std::fs::read(&bvh_path).unwrap()[8], 3);
-    assert!(coray_accel::meshconv::store_bvhs(&obj, false, false).unwrap()[0].kept);
+    assert!(coray_accel::meshconv::store_bvhs(&obj, false, Default::default()).unwrap()[0].kept);
 }
 
 /// A mesh of 65,535 vertices or more keeps four-byte corner indices (fewer take two: the
@@ -658,23 +745,28 @@ fn damage_is_refused_with_the_place_at_fault() {
 /// and a tree that loads traces without one.
 #[test]
 fn resealed_random_damage_never_panics() {
-    for indexed in [false, true] {
-        random_damage(indexed);
+    for (indexed, quantised) in [(false, false), (true, false), (false, true), (true, true)] {
+        random_damage(indexed, quantised);
     }
 }
 
-fn random_damage(indexed: bool) {
+fn random_damage(indexed: bool, quantised: bool) {
     let dir = tempfile::tempdir().unwrap();
     let obj = convert(dir.path(), 3, true);
     let (blob, bvh_path) = first_mesh(&obj);
+    let mut t = MeshBvh::build_from_blob(&blob, Width::best());
     if indexed {
-        let t = MeshBvh::build_from_blob(&blob, Width::best()).indexed_from_blob(&blob).unwrap();
-        t.save(&bvh_path, &blob).unwrap();
+        t = t.indexed_from_blob(&blob).unwrap();
     }
+    if quantised {
+        t = t.quantised();
+    }
+    t.save(&bvh_path, &blob).unwrap();
     let good = std::fs::read(&bvh_path).unwrap();
-    assert_eq!(MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap().leaves.is_indexed(), indexed);
+    let back = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
+    assert_eq!((back.leaves.is_indexed(), back.is_quantised()), (indexed, t.is_quantised()));
     let p = dir.path().join("r.bvh");
-    let mut rng = Rng::lcg(7 + indexed as u64);
+    let mut rng = Rng::lcg(7 + indexed as u64 + 2 * quantised as u64);
     let rs = rays(50);
     let mut loaded = 0;
     for i in 0..300 {

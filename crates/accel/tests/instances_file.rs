@@ -27,7 +27,7 @@ fn scene_file(dir: &Path, seed: u64) -> PathBuf {
         material: None,
     };
     let model = ImportedModel { meshes: vec![m], ..Default::default() };
-    let opts = ConvertOptions { target: 4.0, grid: None, bvh: true, indexed: false };
+    let opts = ConvertOptions { target: 4.0, grid: None, bvh: true, form: Default::default() };
     let res = objects::convert(&model, &dir.join("o.object"), opts, "o");
     let instances = (0..300)
         .map(|_| {

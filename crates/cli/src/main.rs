@@ -78,6 +78,9 @@ enum Cmd {
         /// Store the mesh BVHs with indexed leaves, as `coray bvh --indexed` does.
         #[arg(long)]
         indexed: bool,
+        /// Store the mesh BVHs with quantised nodes, as `coray bvh --quantised` does.
+        #[arg(long)]
+        quantised: bool,
     },
     /// Convert a .3ds, .obj or .ply model to an .object file and mesh blobs.
     Meshconv {
@@ -289,6 +292,12 @@ enum Cmd {
         /// (docs/benchmarks.md). A stored tree with blocks is indexed and stored again.
         #[arg(long)]
         indexed: bool,
+        /// Mesh BVHs whose 8-wide nodes are quantised: 96 bytes a node against 224, each child's
+        /// box on a grid of 255 steps grown outwards, so the same hits bit for bit (rays
+        /// traced a little more slowly). A stored tree with plain nodes is quantised and
+        /// stored again; 4-wide trees (a processor without AVX2) are kept as they are.
+        #[arg(long)]
+        quantised: bool,
     },
     /// Export a scene as one flat binary file (indexed triangle meshes and instance transforms;
     /// docs/formats.md) for other tracers, such as the Embree harness in benches/.
@@ -925,16 +934,17 @@ fn stats_cmd(
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::Gen { name, output, detail, scale, size, multisample, compact, indexed } => {
+        Cmd::Gen { name, output, detail, scale, size, multisample, compact, indexed, quantised } => {
+            let form = coray_accel::meshconv::MeshForm { indexed, quantised };
             let t0 = Instant::now();
             let (w, h) = size.unwrap_or((800, 600));
             let g = if name == "island" {
-                coray_gen::generate_island(&output, scale, Some((w, h, multisample)), compact, indexed)?
+                coray_gen::generate_island(&output, scale, Some((w, h, multisample)), compact, form)?
             } else {
                 let g = coray_gen::generate(&name, &output, detail, Some((w, h, multisample)))?;
-                if indexed {
+                if form != Default::default() {
                     for r in coray_formats::scene::read_scene(&g.scene)?.resources {
-                        coray_accel::meshconv::store_bvhs(&r.path, false, true)?;
+                        coray_accel::meshconv::store_bvhs(&r.path, false, form)?;
                     }
                 }
                 if compact {
@@ -969,7 +979,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Meshconv { input, output, target, grid, interactive, no_bvh } => meshconv(
             &input,
             &output,
-            ConvertOptions { target, grid, bvh: !no_bvh, indexed: false },
+            ConvertOptions { target, grid, bvh: !no_bvh, form: Default::default() },
             interactive,
         ),
         Cmd::Render {
@@ -1100,7 +1110,8 @@ fn run(cli: Cli) -> Result<()> {
             eprintln!("{msg}");
             Ok(())
         }
-        Cmd::Bvh { objects, rebuild, compact, indexed } => {
+        Cmd::Bvh { objects, rebuild, compact, indexed, quantised } => {
+            let form = coray_accel::meshconv::MeshForm { indexed, quantised };
             for o in &objects {
                 let t0 = Instant::now();
                 // A glTF or pbrt scene: its import's scene (made or brought up to date first).
@@ -1119,7 +1130,7 @@ fn run(cli: Cli) -> Result<()> {
                     let same = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
                     for r in def.resources.iter().filter(|r| seen.insert(same(&r.path))) {
                         let report =
-                            coray_accel::meshconv::store_bvhs(&r.path, rebuild, indexed).map_err(|e| {
+                            coray_accel::meshconv::store_bvhs(&r.path, rebuild, form).map_err(|e| {
                                 coray_formats::Error::at_line(
                                     o,
                                     r.line,
@@ -1142,7 +1153,7 @@ fn run(cli: Cli) -> Result<()> {
                     );
                     continue;
                 }
-                let report = coray_accel::meshconv::store_bvhs(o, rebuild, indexed)?;
+                let report = coray_accel::meshconv::store_bvhs(o, rebuild, form)?;
                 let built = report.iter().filter(|r| !r.kept).count();
                 eprintln!(
                     "{}: {built} BVH(s) built and stored, {} already stored, in {:.2} s",

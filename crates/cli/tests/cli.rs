@@ -508,6 +508,22 @@ fn rays_accel_choices_and_export() {
         [hi, ii, oi, imgi].map(|f| std::fs::read(f).unwrap()) == answers[0],
         "indexed leaves changed the answers"
     );
+    // `coray bvh --quantised` (on an 8-wide machine) quantises their nodes too, and again the
+    // answers and the image are the same bits.
+    let out = CORAY.ok(&["bvh", "--indexed", "--quantised", s(scene)]);
+    let eight = coray_accel::bvh::Width::best() == coray_accel::bvh::Width::W8;
+    let stored = if eight { format!("{meshes} mesh BVH(s)") } else { format!("{meshes} already stored") };
+    assert!(out.contains(&stored), "{out}");
+    assert!(CORAY.ok(&["bvh", "--quantised", s(scene)]).contains(&format!("{meshes} already stored")));
+    let (hq, iq, oq, imgq) = (d.join("h-q.npy"), d.join("i-q.npy"), d.join("o-q.npy"), d.join("r-q.hdfb"));
+    CORAY.ok(&trace(scene, &rays, &hq, &["--ids", s(&iq), "--accel", "bvh"]));
+    CORAY.ok(&trace(scene, &shadow, &oq, &["--occlusion", "--accel", "bvh"]));
+    let out = CORAY.ok(&on("render", scene, view, &["-o", s(&imgq), "--memory", "--accel", "bvh"]));
+    assert!(out.contains("quantised nodes") == eight, "{out}");
+    assert!(
+        [hq, iq, oq, imgq].map(|f| std::fs::read(f).unwrap()) == answers[0],
+        "quantised nodes changed the answers"
+    );
     let nb = d.join("nobvh");
     CORAY.ok(&["meshconv", s(&d.join("hull0.3ds")), "-o", s(&nb.join("hull.object")), "--no-bvh"]);
     assert!(std::fs::read_dir(&nb).unwrap().all(|e| e

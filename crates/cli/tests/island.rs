@@ -111,7 +111,7 @@ fn bad_instance_tables_name_the_file_and_the_record() {
 /// `coray gen --compact --indexed` stores the compact instance BVH and indexed mesh BVHs (the
 /// island's at once; a small scene's after it is written), which a render maps.
 #[test]
-fn gen_compact_indexed_stores_a_compact_instance_bvh_and_indexed_leaves() {
+fn gen_compact_indexed_stores_a_compact_instance_bvh_and_indexed_leaves_and_quantised_nodes() {
     for (name, args) in [
         (
             "island",
@@ -130,6 +130,16 @@ fn gen_compact_indexed_stores_a_compact_instance_bvh_and_indexed_leaves() {
         assert!(
             log.contains("mesh BVH indexed leaves") && !log.contains("mesh BVH triangle blocks"),
             "{name}: {log}"
+        );
+        // With --quantised too (8-wide trees): the same image, from quantised nodes.
+        let q = CORAY.gen(name, &[args.as_slice(), &["--quantised"]].concat());
+        let qout = q.dir().join("x.hdfb");
+        let log = CORAY.ok(&on("render", &q.scene, &q.view, &["-o", s(&qout), "--memory"]));
+        let eight = coray_accel::bvh::Width::best() == coray_accel::bvh::Width::W8;
+        assert_eq!(log.contains("mesh BVH 8-wide quantised nodes"), eight, "{name}: {log}");
+        assert!(
+            std::fs::read(&out).unwrap() == std::fs::read(&qout).unwrap(),
+            "{name}: quantised image differs"
         );
     }
 }

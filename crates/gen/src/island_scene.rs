@@ -62,13 +62,13 @@ fn tiers(f: f64) -> Vec<Tier> {
 
 /// Writes the island into `dir` (`island.scene`, `island.instances`, `island.view`, an object
 /// and blobs per mesh, and the instance BVH, `compact` as `coray bvh --compact` stores it; the
-/// mesh BVHs with indexed leaves where `indexed` asks, as `coray bvh --indexed` stores them).
+/// mesh BVHs in `form`, as `coray bvh --indexed --quantised` stores them).
 pub fn generate_island(
     dir: &Path,
     scale: f64,
     view: Option<(u32, u32, u32)>,
     compact: bool,
-    indexed: bool,
+    form: coray_accel::meshconv::MeshForm,
 ) -> Result<Generated> {
     if !(scale > 0.0 && scale <= 4.0) {
         bail!("--scale must be above 0 and at most 4");
@@ -100,7 +100,7 @@ pub fn generate_island(
             };
             let triangles = tris.len();
             let spec = MeshSpec { name: name.clone(), pos, tris, mat };
-            Ok((write_and_convert(dir, &spec, indexed)?, triangles))
+            Ok((write_and_convert(dir, &spec, form)?, triangles))
         })
         .collect::<Result<_>>()?;
     let mut def = SceneDef::default();

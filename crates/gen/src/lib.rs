@@ -6,7 +6,7 @@
 //! spikes): the case the thesis says uniform grids handle badly.
 
 use anyhow::{bail, Context, Result};
-use coray_accel::meshconv::{convert_model, ConvertOptions};
+use coray_accel::meshconv::{convert_model, ConvertOptions, MeshForm};
 use coray_formats::import::{import_model, tds, ImportedMesh, ImportedModel};
 use coray_formats::object::Material;
 use coray_formats::scene::{write_scene, InstanceDef, LightDef, ResourceDef, SceneDef};
@@ -269,9 +269,9 @@ fn colony_meshes(detail: f32) -> Vec<MeshSpec> {
     v
 }
 
-/// Writes one mesh as a `.3ds` file and converts it (its BVHs with indexed leaves where
-/// `indexed` asks): returns the object file's name.
-fn write_and_convert(dir: &Path, m: &MeshSpec, indexed: bool) -> Result<String> {
+/// Writes one mesh as a `.3ds` file and converts it (its BVHs in `form`): returns the object
+/// file's name.
+fn write_and_convert(dir: &Path, m: &MeshSpec, form: MeshForm) -> Result<String> {
     let model = ImportedModel {
         meshes: split_mesh("OBJ", &m.pos, &m.tris, &m.mat.name, 60000),
         materials: vec![m.mat.clone()],
@@ -283,7 +283,7 @@ fn write_and_convert(dir: &Path, m: &MeshSpec, indexed: bool) -> Result<String> 
     coray_formats::atomic::write_bytes_atomic(&src, &bytes)?;
     let back = import_model(&src)?;
     let obj = format!("{}.object", m.name);
-    let opts = ConvertOptions { indexed, ..ConvertOptions::default() };
+    let opts = ConvertOptions { form, ..ConvertOptions::default() };
     convert_model(&back, &dir.join(&obj), opts, &mut |_, _| None)?;
     Ok(obj)
 }
@@ -350,7 +350,7 @@ pub fn generate(name: &str, dir: &Path, detail: f32, view: Option<(u32, u32, u32
     let n = specs.len();
     for (k, m) in specs.iter().enumerate() {
         triangles += m.tris.len();
-        let obj = write_and_convert(dir, m, false)?;
+        let obj = write_and_convert(dir, m, MeshForm::default())?;
         def.resources.push(ResourceDef {
             rel: "object".into(),
             id: m.name.clone(),

@@ -11,7 +11,7 @@
 //! | 0 | 8 | magic `CORAYBVH` |
 //! | 8 | 4 | version, `3` |
 //! | 12 | 4 | node width `W`, 4 or 8 |
-//! | 16 | 4 | bytes per node: 224 for `W = 8`, 128 for `W = 4` |
+//! | 16 | 4 | bytes per node: 224 for `W = 8` (96 quantised, flag bit 2), 128 for `W = 4` |
 //! | 20 | 4 | bytes per triangle block: 320; indexed (flag bit 0), 80 with two-byte places (bit 1), else 128 |
 //! | 24 | 4 | node count `N` |
 //! | 28 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
@@ -20,7 +20,7 @@
 //! | 40 | 4 | the blob's vertex count |
 //! | 44 | 4 | the blob's source triangle count |
 //! | 48 | 4 | the blob's payload CRC-32 (blob header bytes 28..32) |
-//! | 52 | 4 | flags: bit 0, indexed leaves (slot blocks and positions); bit 1, their places are `u16` (exactly when `P <= 65536`) |
+//! | 52 | 4 | flags: bit 0, indexed leaves (slot blocks and positions); bit 1, their places are `u16` (exactly when `P <= 65536`); bit 2, quantised nodes (`W = 8` only) |
 //! | 56 | 8 | byte offset of the nodes, 128 |
 //! | 64 | 8 | byte offset of the blocks (the end of the nodes rounded up to 64) |
 //! | 72 | 8 | file length |
@@ -32,6 +32,10 @@
 //! | 104 | 4 | table flags: bit 0, vertices carry texture coordinates; bit 1, corner indices are `u16` (exactly when `V < 65535`) |
 //! | 108 | 4 | distinct positions `P` of indexed leaves (zero without flag bit 0) |
 //! | 112 | 16 | reserved, zero |
+//!
+//! Quantised nodes ([`QNode8`], flag bit 2) lie as in memory: the grid's origin (3 `f32`), its
+//! exponents (3 `i8`), a zero byte, each child's grid lines (six rows of eight `u8`: low and
+//! high on x, then y, then z) and the eight child references (`u32`, as a wide node's).
 //!
 //! Indexed leaves ([`super::leaves`]): each of the `B` blocks is a slot block, three rows of
 //! eight corner places (`u16` or `u32`) then eight source ids (`u32`; unused lanes `0xFFFFFFFF`,
@@ -47,6 +51,7 @@
 
 use super::leaves::{Indexed, Leaves, Place, SlotBlock, Slots};
 use super::mesh::{MeshBvh, TriBlock, Width};
+use super::quant::{QNode8, QuantBvh, QNODE_BYTES};
 use super::store::Store;
 use super::wide::{WideBvh, WideNode};
 use crate::surface::{Corners, Surface};
@@ -67,6 +72,8 @@ const BLOCK_BYTES: usize = 320;
 const INDEXED: u32 = 1;
 /// Flag: indexed leaves' places are `u16`.
 const NARROW_PLACES: u32 = 2;
+/// Flag: the nodes are quantised ([`QNode8`], 8-wide only).
+const QUANTISED: u32 = 4;
 
 /// Bytes per block for the flags at 52.
 fn block_bytes(flags: u32) -> usize {
@@ -92,15 +99,17 @@ const _: () = assert!(size_of::<WideNode<8>>() == 224 && align_of::<WideNode<8>>
 const _: () = assert!(size_of::<WideNode<4>>() == 128 && align_of::<WideNode<4>>() <= 64);
 const _: () = assert!(size_of::<TriBlock>() == BLOCK_BYTES && align_of::<TriBlock>() <= 64);
 
-fn node_bytes(w: Width) -> usize {
+/// Bytes per node for width `w` and the flags at 52.
+fn node_bytes(w: Width, flags: u32) -> usize {
     match w {
+        _ if flags & QUANTISED != 0 => QNODE_BYTES,
         Width::W8 => size_of::<WideNode<8>>(),
         Width::W4 => size_of::<WideNode<4>>(),
     }
 }
 
-fn blocks_offset(w: Width, nodes: usize) -> u64 {
-    (BVH_HEADER_BYTES as u64 + (nodes * node_bytes(w)) as u64).next_multiple_of(64)
+fn blocks_offset(w: Width, flags: u32, nodes: usize) -> u64 {
+    (BVH_HEADER_BYTES as u64 + (nodes * node_bytes(w, flags)) as u64).next_multiple_of(64)
 }
 
 /// Table flag: vertices carry texture coordinates.
@@ -161,14 +170,24 @@ fn put_slots<I: Place>(out: &mut Vec<u8>, b: &SlotBlock<I>) {
     b.prim.iter().for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
 }
 
-/// The flags at 52 and the position count at 108 for a tree's leaves.
-fn leaf_flags(l: &Leaves) -> (u32, u64) {
-    match l {
-        Leaves::Blocks(_) => (0, 0),
+/// The flags at 52 and the position count at 108 for a tree.
+fn tree_flags(t: &MeshBvh) -> (u32, u64) {
+    let q = if t.is_quantised() { QUANTISED } else { 0 };
+    match &t.leaves {
+        Leaves::Blocks(_) => (q, 0),
         Leaves::Indexed(x) => {
-            (INDEXED | if x.slots.is_narrow() { NARROW_PLACES } else { 0 }, x.positions.len() as u64)
+            (q | INDEXED | if x.slots.is_narrow() { NARROW_PLACES } else { 0 }, x.positions.len() as u64)
         }
     }
+}
+
+/// Appends a quantised node in the file's layout (its memory layout: 96 bytes).
+fn put_qnode(out: &mut Vec<u8>, n: &QNode8) {
+    n.origin.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes()));
+    out.extend(n.exp.map(|e| e as u8));
+    out.push(n.pad);
+    n.q.iter().for_each(|r| out.extend_from_slice(r));
+    n.child.iter().for_each(|c| out.extend_from_slice(&c.to_le_bytes()));
 }
 
 impl MeshBvh {
@@ -183,29 +202,33 @@ impl MeshBvh {
             }
             Ok(())
         };
-        let nodes = match self.width {
-            Width::W8 => self.nodes8.nodes.len(),
-            Width::W4 => self.nodes4.nodes.len(),
-        };
-        match self.width {
-            Width::W8 => {
+        let nodes = self.node_count();
+        let (flags, p) = tree_flags(self);
+        match (self.width, &self.quant8) {
+            (_, Some(q)) => {
+                for n in q.nodes.iter() {
+                    put_qnode(&mut buf, n);
+                    flush(&mut buf, false)?;
+                }
+            }
+            (Width::W8, None) => {
                 for n in self.nodes8.nodes.iter() {
                     put_node(&mut buf, n);
                     flush(&mut buf, false)?;
                 }
             }
-            Width::W4 => {
+            (Width::W4, None) => {
                 for n in self.nodes4.nodes.iter() {
                     put_node(&mut buf, n);
                     flush(&mut buf, false)?;
                 }
             }
         }
-        let pad =
-            blocks_offset(self.width, nodes) as usize - BVH_HEADER_BYTES - nodes * node_bytes(self.width);
+        let pad = blocks_offset(self.width, flags, nodes) as usize
+            - BVH_HEADER_BYTES
+            - nodes * node_bytes(self.width, flags);
         buf.resize(buf.len() + pad, 0);
-        let blocks_off = blocks_offset(self.width, nodes);
-        let (flags, p) = leaf_flags(&self.leaves);
+        let blocks_off = blocks_offset(self.width, flags, nodes);
         let (end, pos_off) = leaves_end(blocks_off, self.leaves.len() as u64, p, flags);
         match &self.leaves {
             Leaves::Blocks(blocks) => {
@@ -255,16 +278,18 @@ impl MeshBvh {
     }
 
     fn root_leaf(&self) -> u32 {
-        match self.width {
-            Width::W8 => self.nodes8.root_leaf,
-            Width::W4 => self.nodes4.root_leaf,
+        match (self.width, &self.quant8) {
+            (_, Some(q)) => q.root_leaf,
+            (Width::W8, None) => self.nodes8.root_leaf,
+            (Width::W4, None) => self.nodes4.root_leaf,
         }
     }
 
     fn node_count(&self) -> usize {
-        match self.width {
-            Width::W8 => self.nodes8.nodes.len(),
-            Width::W4 => self.nodes4.nodes.len(),
+        match (self.width, &self.quant8) {
+            (_, Some(q)) => q.nodes.len(),
+            (Width::W8, None) => self.nodes8.nodes.len(),
+            (Width::W4, None) => self.nodes4.nodes.len(),
         }
     }
 
@@ -272,12 +297,12 @@ impl MeshBvh {
     /// (made from `blob` if the tree has none).
     pub fn save(&self, path: &Path, blob: &MeshBlob) -> Result<()> {
         let (n, b) = (self.node_count(), self.leaves.len());
-        let (leaf_flags, p) = leaf_flags(&self.leaves);
+        let (leaf_flags, p) = tree_flags(self);
         let too_big = || Error::in_file(path, "the BVH has more than 2^32 - 1 nodes or blocks");
         let n32 = u32::try_from(n).map_err(|_| too_big())?;
         let b32 = u32::try_from(b).map_err(|_| too_big())?;
         let p32 = u32::try_from(p).map_err(|_| too_big())?;
-        let blocks_off = blocks_offset(self.width, n);
+        let blocks_off = blocks_offset(self.width, leaf_flags, n);
         let made;
         let surface = match &self.surface {
             Some(s) => s,
@@ -306,7 +331,7 @@ impl MeshBvh {
         for w in [
             BVH_VERSION,
             width,
-            node_bytes(self.width) as u32,
+            node_bytes(self.width, leaf_flags) as u32,
             block_bytes(leaf_flags) as u32,
             n32,
             self.root_leaf(),
@@ -376,16 +401,22 @@ impl MeshBvh {
             ));
         }
         let leaf_flags = le32(h, 52);
-        if leaf_flags > INDEXED | NARROW_PLACES || leaf_flags == NARROW_PLACES {
+        let leaf_bits = leaf_flags & !QUANTISED;
+        if leaf_flags > INDEXED | NARROW_PLACES | QUANTISED
+            || leaf_bits == NARROW_PLACES
+            || (leaf_flags & QUANTISED != 0 && w != Width::W8)
+        {
             return Err(Error::at_byte(
                 path,
                 52,
                 format!(
-                    "flags {leaf_flags:#x}: expected 0, 1 (indexed leaves) or 3 (indexed, two-byte places)"
+                    "flags {leaf_flags:#x}: expected bit 0 (indexed leaves), bit 1 with it (two-byte places) and bit 2 (quantised nodes, 8-wide trees only), no others"
                 ),
             ));
         }
-        if le32(h, 16) as usize != node_bytes(w) || le32(h, 20) as usize != block_bytes(leaf_flags) {
+        if le32(h, 16) as usize != node_bytes(w, leaf_flags)
+            || le32(h, 20) as usize != block_bytes(leaf_flags)
+        {
             return Err(Error::at_byte(
                 path,
                 16,
@@ -393,7 +424,7 @@ impl MeshBvh {
                     "node and block sizes {} and {}: this build's are {} and {} (flags {leaf_flags:#x})",
                     le32(h, 16),
                     le32(h, 20),
-                    node_bytes(w),
+                    node_bytes(w, leaf_flags),
                     block_bytes(leaf_flags)
                 ),
             ));
@@ -436,7 +467,7 @@ impl MeshBvh {
             ));
         }
         let (n, root, b, triangles) = (le32(h, 24) as usize, le32(h, 28), le32(h, 32) as usize, le32(h, 36));
-        let blocks_off = blocks_offset(w, n);
+        let blocks_off = blocks_offset(w, leaf_flags, n);
         let blocks_end = blocks_off + (b * block_bytes(leaf_flags)) as u64;
         let (leaves_end, positions_off) = leaves_end(blocks_off, b as u64, positions, leaf_flags);
         let (surface_t, surface_v, uv) = (le32(h, 96) as u64, le32(h, 100) as u64, le32(h, 104));
@@ -488,7 +519,7 @@ impl MeshBvh {
         // The padding between sections is zero (the file has one form).
         let corners_end = surface_off + if uv & TABLE_NARROW != 0 { 6 } else { 12 } * surface_t;
         for (from, to) in [
-            (BVH_HEADER_BYTES as u64 + (n * node_bytes(w)) as u64, blocks_off),
+            (BVH_HEADER_BYTES as u64 + (n * node_bytes(w, leaf_flags)) as u64, blocks_off),
             (blocks_end, positions_off),
             (leaves_end, surface_off),
             (corners_end, vertices_off),
@@ -498,7 +529,9 @@ impl MeshBvh {
             }
         }
         let bad_map = || Error::in_file(path, "the mapped file is not aligned for its nodes");
+        let quantised = leaf_flags & QUANTISED != 0;
         let (nodes8, nodes4) = match w {
+            _ if quantised => (WideBvh::default(), WideBvh::default()),
             Width::W8 => (
                 WideBvh {
                     nodes: Store::mapped(map.clone(), BVH_HEADER_BYTES, n).ok_or_else(bad_map)?,
@@ -515,7 +548,7 @@ impl MeshBvh {
             ),
         };
         let bo = blocks_off as usize;
-        let leaves = match leaf_flags {
+        let leaves = match leaf_flags & INDEXED {
             0 => Leaves::Blocks(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
             _ => Leaves::Indexed(Indexed::new(
                 match leaf_flags & NARROW_PLACES {
@@ -526,6 +559,10 @@ impl MeshBvh {
             )),
         };
         let mut bvh = MeshBvh::assemble(w, nodes8, nodes4, leaves, triangles);
+        if quantised {
+            let nodes = Store::mapped(map.clone(), BVH_HEADER_BYTES, n).ok_or_else(bad_map)?;
+            bvh = bvh.with_quant8(QuantBvh { nodes, root_leaf: root });
+        }
         let (so, vo, t, v) =
             (surface_off as usize, vertices_off as usize, surface_t as usize, surface_v as usize);
         let surface = Surface {

@@ -255,6 +255,29 @@ impl Leaves {
         *self.get(i, &mut s)
     }
 
+    /// Lane `l` of block `i`'s edges `b - a` and `c - a` (its block's, bit for bit), if the
+    /// block exists and the lane is used.
+    #[inline]
+    pub fn edges(&self, i: usize, l: usize) -> Option<([f32; 3], [f32; 3])> {
+        fn of<I: Place>(s: &SlotBlock<I>, l: usize, pos: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
+            if *s.prim.get(l)? == u32::MAX {
+                return None;
+            }
+            let [a, p, q] = [0, 1, 2].map(|j| pos[s.v[j][l].at()]);
+            Some(([0, 1, 2].map(|ax| p[ax] - a[ax]), [0, 1, 2].map(|ax| q[ax] - a[ax])))
+        }
+        match self {
+            Leaves::Blocks(b) => {
+                let b = b.get(i)?;
+                (*b.prim.get(l)? != u32::MAX).then(|| (b.edge1(l), b.edge2(l)))
+            }
+            Leaves::Indexed(x) => match &x.slots {
+                Slots::Narrow(s) => of(s.get(i)?, l, &x.positions),
+                Slots::Wide(s) => of(s.get(i)?, l, &x.positions),
+            },
+        }
+    }
+
     /// The source ids of block `i`'s lanes (`u32::MAX` for unused ones).
     #[inline]
     pub fn prims(&self, i: usize) -> [u32; LANES] {

@@ -3,19 +3,21 @@
 
 use super::build::{BuildParams, Bvh};
 use super::leaves::Leaves;
+use super::quant::{QNode8, QuantBvh};
 use super::store::Plain;
-use super::wide::{counts, cull_limit, own_t, walk, BoxRay, WideBvh, WideNode};
+use super::wide::{counts, cull_limit, own_t, walk_nodes, BoxRay, WideBvh, WideNode};
 use coray_formats::blob::MeshBlob;
 #[cfg(target_arch = "x86_64")]
 use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
 use coray_geom::{intersect_triangle_edges, Aabb, Ray, TriHit, Vec3, EDGE_EPS};
 
-/// The mesh tree's traversal: [`walk`] with the closest-hit (or with `$any`, any-hit) leaf, for
-/// the portable and the AVX2 paths (a macro so that the box and leaf tests are written in, and
+/// The mesh tree's traversal: [`walk_nodes`] over `$nodes` (wide or quantised, the tree's root
+/// `$root` where it has none) with the closest-hit (or with `$any`, any-hit) leaf, for the
+/// portable and the AVX2 paths (a macro so that the box and leaf tests are written in, and
 /// compiled with, each caller's target features). Evaluates to `Option<(TriHit, place, prim)>`,
 /// the place in the blocks as [`crate::hit::Hit::stored`] gives it.
 macro_rules! traverse {
-    ($tree:expr, $ray:expr, $near:expr, $any:expr, $tests:expr,
+    ($nodes:expr, $root:expr, $ray:expr, $near:expr, $any:expr, $tests:expr,
      |$br:ident, $node:ident, $tmax:ident, $tn:ident| $boxes:expr,
      |$lr:ident, $lbr:ident, $lb:ident, $lh:ident| $leaf:expr, $blocks:expr) => {{
         let ray: &Ray = $ray;
@@ -26,8 +28,16 @@ macro_rules! traverse {
         let mut r = *ray;
         let mut best: Option<(TriHit, u32, u32)> = None;
         let mut hits = [TriHit { t: 0.0, u: 0.0, v: 0.0 }; LANES];
-        walk(
-            $tree,
+        let nodes = $nodes;
+        walk_nodes(
+            nodes.len(),
+            $root,
+            |i| &nodes[i as usize],
+            |i| {
+                if let Some(n) = nodes.get(i as usize) {
+                    crate::bvh::wide::prefetch_bytes(n as *const _ as *const u8, size_of_val(n));
+                }
+            },
             $any,
             cull_limit(r.tmax),
             |$node, $tmax, $tn| {
@@ -190,6 +200,9 @@ pub struct MeshBvh {
     pub nodes4: WideBvh<4>,
     /// The triangles, as blocks or indexed ([`Leaves`]); leaves name blocks by index.
     pub leaves: Leaves,
+    /// The 8-wide nodes quantised (`coray bvh --quantised`: 96 bytes a node against 224, the
+    /// boxes grown outwards by under a grid step, so the same hits); `nodes8` is then empty.
+    pub quant8: Option<QuantBvh>,
     /// Distinct triangles in the tree.
     pub triangles: u32,
     /// Whether this processor runs the AVX2 paths.
@@ -280,13 +293,8 @@ impl MeshBvh {
             return None;
         }
         let p = (place & !crate::hit::IN_BLOCKS) as usize;
-        let l = p % LANES;
-        if p / LANES >= self.leaves.len() || self.leaves.prims(p / LANES)[l] == u32::MAX {
-            return None;
-        }
-        let b = self.leaves.block(p / LANES);
-        let v = |x: &[[f32; LANES]; 3]| Vec3::new(x[0][l], x[1][l], x[2][l]);
-        Some(v(&b.e1).cross(v(&b.e2)))
+        let (e1, e2) = self.leaves.edges(p / LANES, p % LANES)?;
+        Some(Vec3::from(e1).cross(Vec3::from(e2)))
     }
 
     /// This tree with its triangles indexed ([`Leaves::indexed_from`]; kept as it is where
@@ -297,6 +305,41 @@ impl MeshBvh {
             self.leaves = Leaves::indexed_from(&self.leaves, corners)?;
         }
         Ok(self)
+    }
+
+    /// This tree with its 8-wide nodes quantised ([`MeshBvh::quant8`]; kept as it is where
+    /// they are, or where the tree is 4-wide). The same hits, bit for bit, for fewer bytes.
+    pub fn quantised(mut self) -> MeshBvh {
+        if self.width == Width::W8 && self.quant8.is_none() {
+            let q = QuantBvh::quantise(&self.nodes8);
+            self = self.with_quant8(q);
+        }
+        self
+    }
+
+    /// This 8-wide tree with `q` as its nodes (`nodes8` emptied); the typical leaf from `q`'s
+    /// boxes, as a tree mapped from a file has it.
+    pub(crate) fn with_quant8(mut self, q: QuantBvh) -> MeshBvh {
+        self.leaf_size = typical_leaf(q.nodes.iter().map(QNode8::decode));
+        self.nodes8 = WideBvh::default();
+        self.quant8 = Some(q);
+        self
+    }
+
+    /// Whether the nodes are quantised.
+    pub fn is_quantised(&self) -> bool {
+        self.quant8.is_some()
+    }
+
+    /// The 8-wide nodes as [`WideNode`]s: the tree's, or its quantised ones decoded.
+    pub fn wide8(&self) -> std::borrow::Cow<'_, WideBvh<8>> {
+        match &self.quant8 {
+            None => std::borrow::Cow::Borrowed(&self.nodes8),
+            Some(q) => std::borrow::Cow::Owned(WideBvh {
+                nodes: q.nodes.iter().map(QNode8::decode).collect::<Vec<_>>().into(),
+                root_leaf: q.root_leaf,
+            }),
+        }
     }
 
     /// [`MeshBvh::indexed`] for a tree built from `blob` (each source triangle's first copy).
@@ -373,10 +416,10 @@ impl MeshBvh {
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
         let leaf_size = match width {
-            Width::W8 => typical_leaf(&nodes8),
-            Width::W4 => typical_leaf(&nodes4),
+            Width::W8 => typical_leaf(nodes8.nodes.iter().copied()),
+            Width::W4 => typical_leaf(nodes4.nodes.iter().copied()),
         };
-        MeshBvh { width, nodes8, nodes4, leaves, triangles, avx2, leaf_size, surface: None }
+        MeshBvh { width, nodes8, nodes4, leaves, quant8: None, triangles, avx2, leaf_size, surface: None }
     }
 
     /// Turns the AVX2 paths off (for tests of the portable paths) or on (where available).
@@ -396,9 +439,11 @@ impl MeshBvh {
 
     /// Checks the layout: every block reached from exactly one leaf, and lane contents sane.
     pub fn validate(&self) -> Result<(), String> {
-        let leaves = match self.width {
-            Width::W8 => self.nodes8.validate()?,
-            Width::W4 => self.nodes4.validate()?,
+        let leaves = match (self.width, &self.quant8) {
+            (Width::W8, Some(q)) => q.validate()?,
+            (Width::W8, None) => self.nodes8.validate()?,
+            (Width::W4, None) => self.nodes4.validate()?,
+            (Width::W4, Some(_)) => return Err("a 4-wide tree with quantised nodes".into()),
         };
         self.leaves.validate()?;
         let blocks = self.leaves.len();
@@ -448,10 +493,31 @@ impl MeshBvh {
             // SAFETY: `avx2` is only set where the processor has AVX2.
             return unsafe { self.intersect8_avx2::<ANY>(ray, near, tests) };
         }
-        match self.width {
-            Width::W8 => self.intersect_portable::<8, ANY>(&self.nodes8, ray, near, tests),
-            Width::W4 => self.intersect_portable::<4, ANY>(&self.nodes4, ray, near, tests),
+        match (self.width, &self.quant8) {
+            (_, Some(q)) => self.intersect_quantised::<ANY>(q, ray, near, tests),
+            (Width::W8, None) => self.intersect_portable::<8, ANY>(&self.nodes8, ray, near, tests),
+            (Width::W4, None) => self.intersect_portable::<4, ANY>(&self.nodes4, ray, near, tests),
         }
+    }
+
+    fn intersect_quantised<const ANY: bool>(
+        &self,
+        q: &QuantBvh,
+        ray: &Ray,
+        near: f32,
+        tests: &mut u64,
+    ) -> Option<(TriHit, u32, u32)> {
+        traverse!(
+            &q.nodes[..],
+            q.root_leaf,
+            ray,
+            near,
+            ANY,
+            tests,
+            |br, n, tmax, tn| br.test(&n.decode(), tmax, tn),
+            |r, br, b, hits| leaf_portable(r, br, b, hits),
+            self.leaves
+        )
     }
 
     fn intersect_portable<const W: usize, const ANY: bool>(
@@ -466,7 +532,8 @@ impl MeshBvh {
         #[cfg(not(target_arch = "x86_64"))]
         let sse = false;
         traverse!(
-            tree,
+            &tree.nodes[..],
+            tree.root_leaf,
             ray,
             near,
             ANY,
@@ -485,9 +552,23 @@ impl MeshBvh {
         near: f32,
         tests: &mut u64,
     ) -> Option<(TriHit, u32, u32)> {
+        if let Some(q) = &self.quant8 {
+            return traverse!(
+                &q.nodes[..],
+                q.root_leaf,
+                ray,
+                near,
+                ANY,
+                tests,
+                |br, n, tmax, tn| super::quant::qbox8_avx2!(br, n, tmax, tn),
+                |r, br, b, hits| leaf_avx2(r, br, b, hits),
+                self.leaves
+            );
+        }
         let tree = &self.nodes8;
         traverse!(
-            tree,
+            &tree.nodes[..],
+            tree.root_leaf,
             ray,
             near,
             ANY,
@@ -500,9 +581,9 @@ impl MeshBvh {
 }
 
 /// The geometric mean of the largest extents of the tree's leaf boxes (infinite without any).
-fn typical_leaf<const W: usize>(tree: &WideBvh<W>) -> f32 {
+fn typical_leaf<const W: usize>(nodes: impl Iterator<Item = WideNode<W>>) -> f32 {
     let (mut sum, mut n) = (0f64, 0u64);
-    for node in tree.nodes.iter() {
+    for node in nodes {
         for k in 0..W {
             let c = node.child[k];
             if c != super::wide::EMPTY && c & super::wide::LEAF_BIT != 0 {

@@ -872,8 +872,13 @@ unsafe fn mesh_packet<L: Lanes>(
     tests: &mut u64,
 ) {
     let tree = &bvh.nodes8;
+    let quant = bvh.quant8.as_ref();
     let mut stack: Stack<Item> = Stack::new();
-    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut cur = match quant {
+        Some(q) if q.nodes.is_empty() => q.root_leaf,
+        None if tree.nodes.is_empty() => tree.root_leaf,
+        _ => 0,
+    };
     let mut from = ROOT;
     let mut cull = best.cull();
     // The farthest a popped node may begin: changes only where a leaf changes `best`.
@@ -884,14 +889,24 @@ unsafe fn mesh_packet<L: Lanes>(
             break;
         }
         if cur & LEAF_BIT == 0 {
-            let node = &tree.nodes[cur as usize];
+            let decoded;
+            let node = match quant {
+                Some(q) => {
+                    decoded = super::quant::qdecode_avx2!(&q.nodes[cur as usize]);
+                    &decoded
+                }
+                None => &tree.nodes[cur as usize],
+            };
             let mask = L::node::<false>(pk, node, cull, limit, active, &mut dist);
             if mask != 0 {
                 (cur, from) = descend::<false>(node, cur, mask, &dist, &mut stack);
                 continue;
             }
         } else {
-            let (entry, here) = leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, active);
+            let (entry, here) = match quant {
+                Some(q) => leaf_rays(L::rays(pk), |i, k| q.nodes[i].slot(k), from, cull, active),
+                None => leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, active),
+            };
             if here != 0 {
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
@@ -947,9 +962,14 @@ unsafe fn mesh_packet_any<L: Lanes>(
     tests: &mut u64,
 ) -> u32 {
     let tree = &bvh.nodes8;
+    let quant = bvh.quant8.as_ref();
     // (node, the rays that entered it, where it hangs).
     let mut stack: Stack<(u32, u32, u32)> = Stack::new();
-    let mut cur = if tree.nodes.is_empty() { tree.root_leaf } else { 0 };
+    let mut cur = match quant {
+        Some(q) if q.nodes.is_empty() => q.root_leaf,
+        None if tree.nodes.is_empty() => tree.root_leaf,
+        _ => 0,
+    };
     let mut from = ROOT;
     let mut here = active;
     // No cull limit changes: a ray that finds an occluder leaves the packet.
@@ -959,7 +979,14 @@ unsafe fn mesh_packet_any<L: Lanes>(
     loop {
         if cur != EMPTY && here != 0 {
             if cur & LEAF_BIT == 0 {
-                let node = &tree.nodes[cur as usize];
+                let decoded;
+                let node = match quant {
+                    Some(q) => {
+                        decoded = super::quant::qdecode_avx2!(&q.nodes[cur as usize]);
+                        &decoded
+                    }
+                    None => &tree.nodes[cur as usize],
+                };
                 let mut mask =
                     frustum_then_rays_lanes(L::full(pk), node, cull, limit, here, L::FEW_NODE, &mut lanes);
                 if mask != 0 {
@@ -974,7 +1001,10 @@ unsafe fn mesh_packet_any<L: Lanes>(
                     continue;
                 }
             } else {
-                let (entry, entered) = leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, here);
+                let (entry, entered) = match quant {
+                    Some(q) => leaf_rays(L::rays(pk), |i, k| q.nodes[i].slot(k), from, cull, here),
+                    None => leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, here),
+                };
                 here = entered;
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);

@@ -54,7 +54,7 @@ impl Treelets {
         // The blocks name source triangles; a treelet lists their first stored copies.
         let first = super::mesh::first_copies(blob);
         let groups = match bvh.width {
-            Width::W8 => cut(&bvh.nodes8, bvh, &first, max_tris),
+            Width::W8 => cut(&bvh.wide8(), bvh, &first, max_tris),
             Width::W4 => cut(&bvh.nodes4, bvh, &first, max_tris),
         };
         let ids = blob.prim_ids();
