@@ -856,14 +856,78 @@ unsafe fn leaf_rays<L: PacketLane>(
     box_test(r, slot((from >> 3) as usize, (from & 7) as usize), cull, active)
 }
 
+/// The 8-wide nodes a packet walks through a mesh: the tree's own, or its quantised ones, each
+/// decoded into the [`WideNode`] the packet tests read as the walk reaches it. The walks are
+/// generic over it: each form gets its own loop, chosen once per mesh, not per node (the same
+/// speed on the dragons within the machine's noise, AVX2).
+trait PacketNodes {
+    type Node<'a>: std::ops::Deref<Target = WideNode<8>>
+    where
+        Self: 'a;
+    /// Where the walk starts: node 0, or the root leaf (or `EMPTY`) of a tree without nodes.
+    fn start(&self) -> u32;
+    /// Node `i` (below the node count: the walks reach only children of validated nodes).
+    unsafe fn node(&self, i: u32) -> Self::Node<'_>;
+    /// Slot `k`'s box of node `i`, as the node's box test reads it.
+    fn slot(&self, i: usize, k: usize) -> [f32; 6];
+}
+
+impl PacketNodes for super::wide::WideBvh<8> {
+    type Node<'a> = &'a WideNode<8>;
+
+    #[inline(always)]
+    fn start(&self) -> u32 {
+        if self.nodes.is_empty() {
+            self.root_leaf
+        } else {
+            0
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn node(&self, i: u32) -> &WideNode<8> {
+        &self.nodes[i as usize]
+    }
+
+    #[inline(always)]
+    fn slot(&self, i: usize, k: usize) -> [f32; 6] {
+        self.nodes[i].slot(k)
+    }
+}
+
+impl PacketNodes for super::quant::QuantBvh {
+    type Node<'a> = super::wide::Owned<WideNode<8>>;
+
+    #[inline(always)]
+    fn start(&self) -> u32 {
+        if self.nodes.is_empty() {
+            self.root_leaf
+        } else {
+            0
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn node(&self, i: u32) -> super::wide::Owned<WideNode<8>> {
+        super::wide::Owned(super::quant::qdecode_avx2!(&self.nodes[i as usize]))
+    }
+
+    #[inline(always)]
+    fn slot(&self, i: usize, k: usize) -> [f32; 6] {
+        self.nodes[i].slot(k)
+    }
+}
+
 /// Closest hits for the rays `active` of the packet through one mesh's 8-wide BVH, in object
 /// space (occlusion takes `mesh_packet_any`); `near`: where each ray entered the instance's
 /// box. A leaf's triangles meet only the rays that enter its box, and where those are few,
 /// each of them meets its eight triangles at once ([`block_few`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn mesh_packet<L: Lanes>(
+unsafe fn mesh_packet<L: Lanes, T: PacketNodes>(
     bvh: &MeshBvh,
+    tree: &T,
     pk: &L::Packet,
     inst: u32,
     best: &mut Best<L::Lane>,
@@ -871,14 +935,8 @@ unsafe fn mesh_packet<L: Lanes>(
     near: L::Lane,
     tests: &mut u64,
 ) {
-    let tree = &bvh.nodes8;
-    let quant = bvh.quant8.as_ref();
     let mut stack: Stack<Item> = Stack::new();
-    let mut cur = match quant {
-        Some(q) if q.nodes.is_empty() => q.root_leaf,
-        None if tree.nodes.is_empty() => tree.root_leaf,
-        _ => 0,
-    };
+    let mut cur = tree.start();
     let mut from = ROOT;
     let mut cull = best.cull();
     // The farthest a popped node may begin: changes only where a leaf changes `best`.
@@ -889,24 +947,15 @@ unsafe fn mesh_packet<L: Lanes>(
             break;
         }
         if cur & LEAF_BIT == 0 {
-            let decoded;
-            let node = match quant {
-                Some(q) => {
-                    decoded = super::quant::qdecode_avx2!(&q.nodes[cur as usize]);
-                    &decoded
-                }
-                None => &tree.nodes[cur as usize],
-            };
+            let node = tree.node(cur);
+            let node = &*node;
             let mask = L::node::<false>(pk, node, cull, limit, active, &mut dist);
             if mask != 0 {
                 (cur, from) = descend::<false>(node, cur, mask, &dist, &mut stack);
                 continue;
             }
         } else {
-            let (entry, here) = match quant {
-                Some(q) => leaf_rays(L::rays(pk), |i, k| q.nodes[i].slot(k), from, cull, active),
-                None => leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, active),
-            };
+            let (entry, here) = leaf_rays(L::rays(pk), |i, k| tree.slot(i, k), from, cull, active);
             if here != 0 {
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
@@ -952,8 +1001,9 @@ fn block_tris(b: &TriBlock) -> u32 {
 /// other work below the node where they did. Returns the rays not occluded.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn mesh_packet_any<L: Lanes>(
+unsafe fn mesh_packet_any<L: Lanes, T: PacketNodes>(
     bvh: &MeshBvh,
+    tree: &T,
     pk: &L::Packet,
     inst: u32,
     best: &mut Best<L::Lane>,
@@ -961,15 +1011,9 @@ unsafe fn mesh_packet_any<L: Lanes>(
     near: L::Lane,
     tests: &mut u64,
 ) -> u32 {
-    let tree = &bvh.nodes8;
-    let quant = bvh.quant8.as_ref();
     // (node, the rays that entered it, where it hangs).
     let mut stack: Stack<(u32, u32, u32)> = Stack::new();
-    let mut cur = match quant {
-        Some(q) if q.nodes.is_empty() => q.root_leaf,
-        None if tree.nodes.is_empty() => tree.root_leaf,
-        _ => 0,
-    };
+    let mut cur = tree.start();
     let mut from = ROOT;
     let mut here = active;
     // No cull limit changes: a ray that finds an occluder leaves the packet.
@@ -979,14 +1023,8 @@ unsafe fn mesh_packet_any<L: Lanes>(
     loop {
         if cur != EMPTY && here != 0 {
             if cur & LEAF_BIT == 0 {
-                let decoded;
-                let node = match quant {
-                    Some(q) => {
-                        decoded = super::quant::qdecode_avx2!(&q.nodes[cur as usize]);
-                        &decoded
-                    }
-                    None => &tree.nodes[cur as usize],
-                };
+                let node = tree.node(cur);
+                let node = &*node;
                 let mut mask =
                     frustum_then_rays_lanes(L::full(pk), node, cull, limit, here, L::FEW_NODE, &mut lanes);
                 if mask != 0 {
@@ -1001,10 +1039,7 @@ unsafe fn mesh_packet_any<L: Lanes>(
                     continue;
                 }
             } else {
-                let (entry, entered) = match quant {
-                    Some(q) => leaf_rays(L::rays(pk), |i, k| q.nodes[i].slot(k), from, cull, here),
-                    None => leaf_rays(L::rays(pk), |i, k| tree.nodes[i].slot(k), from, cull, here),
-                };
+                let (entry, entered) = leaf_rays(L::rays(pk), |i, k| tree.slot(i, k), from, cull, here);
                 here = entered;
                 let entry = entry.max(near);
                 let range = super::mesh::leaf_blocks(cur);
@@ -1308,11 +1343,17 @@ unsafe fn instance<L: Lanes, const ANY: bool>(
         entered & !rays_alone::<L::Lane, ANY>(bvh, [&oo, &dd], tmin, ii, best, entered, near, tests)
     } else {
         let local = L::packet(&oo, &dd, tmin, entered);
-        if ANY {
-            mesh_packet_any::<L>(bvh, &local, ii, best, entered, near, tests)
-        } else {
-            mesh_packet::<L>(bvh, &local, ii, best, entered, near, tests);
-            entered
+        match (&bvh.quant8, ANY) {
+            (Some(q), true) => mesh_packet_any::<L, _>(bvh, q, &local, ii, best, entered, near, tests),
+            (None, true) => mesh_packet_any::<L, _>(bvh, &bvh.nodes8, &local, ii, best, entered, near, tests),
+            (Some(q), false) => {
+                mesh_packet::<L, _>(bvh, q, &local, ii, best, entered, near, tests);
+                entered
+            }
+            (None, false) => {
+                mesh_packet::<L, _>(bvh, &bvh.nodes8, &local, ii, best, entered, near, tests);
+                entered
+            }
         }
     }
 }
