@@ -240,9 +240,39 @@ fn quantised_nodes_give_the_same_hits() {
             assert_eq!(u32::from_le_bytes(bytes[16..20].try_into().unwrap()), 96);
             loaded.save(&dir.path().join("again.bvh"), &blob).unwrap();
             assert_eq!(bytes, std::fs::read(dir.path().join("again.bvh")).unwrap());
-            // Quantised is kept as it is, and a 4-wide tree has no quantised form.
-            assert!(loaded.quantised().is_quantised());
+            // A 4-wide tree has no quantised form.
             assert!(!MeshBvh::build_from_blob(&blob, Width::W4).quantised().is_quantised());
+            // Damage to a quantised node behind valid checksums is refused, naming it: an
+            // exponent out of range, a non-zero pad byte, lines in an unused slot.
+            let at = |b: &[u8], i: usize| u64::from_le_bytes(b[56..64].try_into().unwrap()) as usize + 96 * i;
+            let damaged = |i: usize, f: &dyn Fn(&mut [u8])| {
+                let mut b = bytes.clone();
+                let o = at(&b, i);
+                f(&mut b[o..o + 96]);
+                reseal(&mut b);
+                let p = dir.path().join("damaged.bvh");
+                std::fs::write(&p, &b).unwrap();
+                MeshBvh::load(&p, &blob, Width::W8).map(|_| ()).unwrap_err().to_string()
+            };
+            let nodes = u32::from_le_bytes(bytes[24..28].try_into().unwrap()) as usize;
+            if nodes > 0 {
+                let e = damaged(0, &|n| n[12] = 0x80);
+                assert!(e.contains("quantised node 0 axis 0 has exponent -128"), "{e}");
+                let e = damaged(nodes - 1, &|n| n[15] = 1);
+                assert!(e.contains(&format!("quantised node {} has a non-zero pad", nodes - 1)), "{e}");
+            }
+            let child = |i: usize, k: usize| {
+                let o = at(&bytes, i) + 64 + 4 * k;
+                u32::from_le_bytes(bytes[o..o + 4].try_into().unwrap())
+            };
+            // The first mesh (400 triangles) has a node with an unused slot.
+            let unused =
+                (0..nodes).flat_map(|i| (0..8).map(move |k| (i, k))).find(|&(i, k)| child(i, k) == u32::MAX);
+            assert!(i > 0 || unused.is_some());
+            if let Some((j, k)) = unused {
+                let e = damaged(j, &|n| n[16 + 8 + k] = 3);
+                assert!(e.contains(&format!("quantised node {j} slot {k} is unused but has a box")), "{e}");
+            }
             exact.save(&dir.path().join("exact.bvh"), &blob).unwrap();
             let exact_len = std::fs::metadata(dir.path().join("exact.bvh")).unwrap().len();
             assert!(bytes.len() as u64 + 100 * exact.nodes8.nodes.len() as u64 <= exact_len);

@@ -109,7 +109,8 @@ fn bad_instance_tables_name_the_file_and_the_record() {
 }
 
 /// `coray gen --compact --indexed` stores the compact instance BVH and indexed mesh BVHs (the
-/// island's at once; a small scene's after it is written), which a render maps.
+/// island's at once; a small scene's after it is written), which a render maps; with
+/// `--quantised` too, their nodes quantised (where trees are 8-wide), for the same image.
 #[test]
 fn gen_compact_indexed_stores_a_compact_instance_bvh_and_indexed_leaves_and_quantised_nodes() {
     for (name, args) in [
@@ -137,6 +138,7 @@ fn gen_compact_indexed_stores_a_compact_instance_bvh_and_indexed_leaves_and_quan
         let log = CORAY.ok(&on("render", &q.scene, &q.view, &["-o", s(&qout), "--memory"]));
         let eight = coray_accel::bvh::Width::best() == coray_accel::bvh::Width::W8;
         assert_eq!(log.contains("mesh BVH 8-wide quantised nodes"), eight, "{name}: {log}");
+        assert_eq!(log.contains("mesh BVH 8-wide nodes"), !eight, "{name}: {log}");
         assert!(
             std::fs::read(&out).unwrap() == std::fs::read(&qout).unwrap(),
             "{name}: quantised image differs"

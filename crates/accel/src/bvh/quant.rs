@@ -1,6 +1,6 @@
 //! Quantised 8-wide nodes, for the instance BVH (a scene of tens of millions of instances
-//! holds more of them than of anything else per instance): 96 bytes where a [`WideNode`] takes
-//! 224. A node keeps a grid per axis, its origin the least coordinate of its children's boxes
+//! holds more of them than of anything else per instance) and, stored so, the mesh BVHs
+//! (`MeshBvh::quant8`, `coray bvh --quantised`): 96 bytes where a [`WideNode`] takes 224. A node keeps a grid per axis, its origin the least coordinate of its children's boxes
 //! and its step a power of two (`2^exp`: the least that spans them in 255 steps, and at least
 //! four units in the last place of their largest magnitude, so that no two lines coincide), and
 //! each child's box as grid lines: the greatest at or below the box's minimum and the least at
@@ -11,8 +11,10 @@
 //! the planes in registers inside its box test (`qbox8_avx2!`).
 //!
 //! Everything about a node follows from its children's exact boxes (for the instance BVH, the
-//! union of the instance boxes below each), so a tree loaded from a file is checked to be
-//! exactly the tree a build over the same boxes gives (`InstanceBvh::check`).
+//! union of the instance boxes below each), so an instance tree loaded from a file is checked
+//! to be exactly the tree a build over the same boxes gives (`InstanceBvh::check`). A mesh
+//! tree's are checked for their structure and fields ([`QuantBvh::validate`]), as a plain mesh
+//! tree's `f32` boxes are: not against the triangles below them.
 
 use super::store::{Plain, Store};
 use super::wide::{validate_nodes, Children, Owned, WideBvh, WideNode, EMPTY};
