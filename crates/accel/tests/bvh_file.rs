@@ -4,7 +4,7 @@
 //! panic), and a scene whose stored tree is refused rebuilds it from the blob with a warning.
 
 use coray_accel::bvh::file::BVH_HEADER_BYTES;
-use coray_accel::bvh::leaves::{same_bits, Leaves};
+use coray_accel::bvh::leaves::{same_bits, Leaves, SlotForm, Slots};
 use coray_accel::bvh::{MeshBvh, Width};
 use coray_accel::meshconv::{convert_model, ConvertOptions};
 use coray_accel::{Accel, Scene, TraceCtx};
@@ -163,10 +163,30 @@ fn indexed_leaves_make_the_same_blocks_and_hits() {
             std::fs::write(&p, &damaged).unwrap();
             let e = MeshBvh::load(&p, &blob, width).unwrap_err().to_string();
             assert!(e.contains("names position 65535"), "{e}");
+            // These meshes' leaves take two-byte places and ids (one cache line a block): the
+            // first lane's id past the mesh's triangles, or marked unused while its places
+            // name positions, is refused.
+            let Leaves::Indexed(x) = &loaded.leaves else { panic!("indexed leaves") };
+            assert_eq!(x.slots.form(), SlotForm::Narrow);
+            assert_eq!(u32::from_le_bytes(bytes[20..24].try_into().unwrap()), 64);
+            let source = blob.source_triangles() as u16;
+            for (id, want) in [
+                (source, format!("source triangle {source} is not in the blob")),
+                (u16::MAX, "is unused but names position".into()),
+            ] {
+                let mut damaged = bytes.clone();
+                damaged[blocks_off + 48..blocks_off + 50].copy_from_slice(&id.to_le_bytes());
+                reseal(&mut damaged);
+                std::fs::write(&p, &damaged).unwrap();
+                let e = MeshBvh::load(&p, &blob, width).unwrap_err().to_string();
+                assert!(e.contains(&want), "{e}");
+            }
             // Made from other corners, the leaves are refused.
             let e = built
                 .clone()
-                .indexed(|_| Some([Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)]))
+                .indexed(blob.source_triangles(), |_| {
+                    Some([Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)])
+                })
                 .unwrap_err();
             assert!(e.contains("do not make its corner and edges"), "{e}");
         }
@@ -561,18 +581,28 @@ fn wide_corner_indices_round_trip() {
             n.to_array().map(f32::to_bits)
         );
     }
-    // Its 65,536 positions still take two-byte places in indexed leaves; a sheet of 66,049
-    // (n = 256) takes four; both store, map back and make the blocks bit for bit.
-    for (n, narrow) in [(255, true), (256, false)] {
+    // Its 65,536 positions still take two-byte places in indexed leaves, its 130,050
+    // triangles four-byte ids; a sheet of 66,049 positions (n = 256) takes four-byte both, and
+    // one of 32,258 triangles (n = 127) two-byte both, as does one of 65,522 (n = 181, the
+    // largest whose ids fit beside the unused lanes' 65,535); each stores, maps back and
+    // makes the blocks bit for bit.
+    for (n, form) in
+        [(255, SlotForm::Mixed), (256, SlotForm::Wide), (127, SlotForm::Narrow), (181, SlotForm::Narrow)]
+    {
         let d = tempfile::tempdir().unwrap();
         let (blob, bvh_path) = first_mesh(&convert_sheet(d.path(), n));
         let built = MeshBvh::build_from_blob(&blob, Width::best());
         built.clone().indexed_from_blob(&blob).unwrap().save(&bvh_path, &blob).unwrap();
         let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
         let Leaves::Indexed(x) = &loaded.leaves else { panic!("indexed leaves") };
-        assert_eq!((x.slots.is_narrow(), x.positions.len()), (narrow, ((n + 1) * (n + 1)) as usize));
+        assert_eq!((x.slots.form(), x.positions.len()), (form, ((n + 1) * (n + 1)) as usize));
+        let (places, ids) = form.widths();
+        assert_eq!(loaded.leaves.bytes().0, loaded.leaves.len() * 8 * (3 * places + ids));
         assert!((0..built.leaves.len()).all(|i| same_bits(&built.leaves.block(i), &loaded.leaves.block(i))));
     }
+    assert_eq!(Slots::form_for(1 << 16, 65_535), SlotForm::Narrow);
+    assert_eq!(Slots::form_for(1 << 16, 65_536), SlotForm::Mixed);
+    assert_eq!(Slots::form_for((1 << 16) + 1, 10), SlotForm::Wide);
     // A sheet of 625 vertices takes two-byte indices.
     let d2 = tempfile::tempdir().unwrap();
     let obj2 = convert_sheet(d2.path(), 24);

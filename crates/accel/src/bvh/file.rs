@@ -12,7 +12,7 @@
 //! | 8 | 4 | version, `3` |
 //! | 12 | 4 | node width `W`, 4 or 8 |
 //! | 16 | 4 | bytes per node: 224 for `W = 8` (96 quantised, flag bit 2), 128 for `W = 4` |
-//! | 20 | 4 | bytes per triangle block: 320; indexed (flag bit 0), 80 with two-byte places (bit 1), else 128 |
+//! | 20 | 4 | bytes per triangle block: 320; indexed (flag bit 0), 64 with two-byte places and ids (bits 1 and 3), 80 with two-byte places (bit 1), else 128 |
 //! | 24 | 4 | node count `N` |
 //! | 28 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
 //! | 32 | 4 | block count `B` |
@@ -20,7 +20,7 @@
 //! | 40 | 4 | the blob's vertex count |
 //! | 44 | 4 | the blob's source triangle count |
 //! | 48 | 4 | the blob's payload CRC-32 (blob header bytes 28..32) |
-//! | 52 | 4 | flags: bit 0, indexed leaves (slot blocks and positions); bit 1, their places are `u16` (exactly when `P <= 65536`); bit 2, quantised nodes (`W = 8` only) |
+//! | 52 | 4 | flags: bit 0, indexed leaves (slot blocks and positions); bit 1, their places are `u16` (exactly when `P <= 65536`); bit 3, with bit 1, their ids are `u16` (exactly when the blob has at most 65,535 source triangles); bit 2, quantised nodes (`W = 8` only) |
 //! | 56 | 8 | byte offset of the nodes, 128 |
 //! | 64 | 8 | byte offset of the blocks (the end of the nodes rounded up to 64) |
 //! | 72 | 8 | file length |
@@ -38,8 +38,8 @@
 //! high on x, then y, then z) and the eight child references (`u32`, as a wide node's).
 //!
 //! Indexed leaves ([`super::leaves`]): each of the `B` blocks is a slot block, three rows of
-//! eight corner places (`u16` or `u32`) then eight source ids (`u32`; unused lanes `0xFFFFFFFF`,
-//! their places zero), and the `P` positions (3 `f32`) follow the blocks at their end rounded
+//! eight corner places (`u16` or `u32`) then eight source ids (`u32`, or `u16` with flag bit 3;
+//! unused lanes `0xFFFFFFFF` or `0xFFFF`, their places zero), and the `P` positions (3 `f32`) follow the blocks at their end rounded
 //! up to 64.
 //!
 //! The shading table: `T` corner triples (3 `u32` vertex indices, or with bit 1 3 `u16`,
@@ -49,7 +49,7 @@
 //! table's values against the blob ([`Surface::check_against`]) and the blocks' triangles (ids,
 //! corners and edges, bit for bit) against the blob's first copies ([`MeshBvh::check_against`]).
 
-use super::leaves::{Indexed, Leaves, Place, SlotBlock, Slots};
+use super::leaves::{Indexed, Leaves, Place, SlotBlock, SlotForm, Slots};
 use super::mesh::{MeshBvh, TriBlock, Width};
 use super::quant::{QNode8, QuantBvh, QNODE_BYTES};
 use super::store::Store;
@@ -74,11 +74,31 @@ const INDEXED: u32 = 1;
 const NARROW_PLACES: u32 = 2;
 /// Flag: the nodes are quantised ([`QNode8`], 8-wide only).
 const QUANTISED: u32 = 4;
+/// Flag: indexed leaves' ids are `u16` too (with [`NARROW_PLACES`]).
+const NARROW_IDS: u32 = 8;
+
+/// The slot blocks' form for the flags at 52 (indexed ones).
+fn slot_form(flags: u32) -> SlotForm {
+    match (flags & NARROW_PLACES != 0, flags & NARROW_IDS != 0) {
+        (true, true) => SlotForm::Narrow,
+        (true, false) => SlotForm::Mixed,
+        _ => SlotForm::Wide,
+    }
+}
+
+/// The flags at 52 for a slot form.
+fn form_flags(form: SlotForm) -> u32 {
+    match form {
+        SlotForm::Narrow => INDEXED | NARROW_PLACES | NARROW_IDS,
+        SlotForm::Mixed => INDEXED | NARROW_PLACES,
+        SlotForm::Wide => INDEXED,
+    }
+}
 
 /// Bytes per block for the flags at 52.
 fn block_bytes(flags: u32) -> usize {
     if flags & INDEXED != 0 {
-        Slots::block_bytes(flags & NARROW_PLACES != 0)
+        slot_form(flags).block_bytes()
     } else {
         BLOCK_BYTES
     }
@@ -160,14 +180,15 @@ fn put_block(out: &mut Vec<u8>, b: &TriBlock) {
     b.prim.iter().for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
 }
 
-fn put_slots<I: Place>(out: &mut Vec<u8>, b: &SlotBlock<I>) {
-    for i in b.v.iter().flatten() {
-        match size_of::<I>() {
-            2 => out.extend_from_slice(&(i.at() as u16).to_le_bytes()),
-            _ => out.extend_from_slice(&(i.at() as u32).to_le_bytes()),
+fn put_slots<I: Place, P: Place>(out: &mut Vec<u8>, b: &SlotBlock<I, P>) {
+    fn put<T: Place>(out: &mut Vec<u8>, x: T) {
+        match size_of::<T>() {
+            2 => out.extend_from_slice(&(x.at() as u16).to_le_bytes()),
+            _ => out.extend_from_slice(&(x.at() as u32).to_le_bytes()),
         }
     }
-    b.prim.iter().for_each(|w| out.extend_from_slice(&w.to_le_bytes()));
+    b.v.iter().flatten().for_each(|&i| put(out, i));
+    b.prim.iter().for_each(|&p| put(out, p));
 }
 
 /// The flags at 52 and the position count at 108 for a tree.
@@ -175,9 +196,7 @@ fn tree_flags(t: &MeshBvh) -> (u32, u64) {
     let q = if t.is_quantised() { QUANTISED } else { 0 };
     match &t.leaves {
         Leaves::Blocks(_) => (q, 0),
-        Leaves::Indexed(x) => {
-            (q | INDEXED | if x.slots.is_narrow() { NARROW_PLACES } else { 0 }, x.positions.len() as u64)
-        }
+        Leaves::Indexed(x) => (q | form_flags(x.slots.form()), x.positions.len() as u64),
     }
 }
 
@@ -240,6 +259,7 @@ impl MeshBvh {
             Leaves::Indexed(x) => {
                 match &x.slots {
                     Slots::Narrow(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
+                    Slots::Mixed(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
                     Slots::Wide(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
                 }
                 let blocks_end = blocks_off + (self.leaves.len() * block_bytes(flags)) as u64;
@@ -402,15 +422,16 @@ impl MeshBvh {
         }
         let leaf_flags = le32(h, 52);
         let leaf_bits = leaf_flags & !QUANTISED;
-        if leaf_flags > INDEXED | NARROW_PLACES | QUANTISED
-            || leaf_bits == NARROW_PLACES
+        if leaf_flags > INDEXED | NARROW_PLACES | QUANTISED | NARROW_IDS
+            || (leaf_bits != 0 && leaf_bits & INDEXED == 0)
+            || (leaf_bits & NARROW_IDS != 0 && leaf_bits & NARROW_PLACES == 0)
             || (leaf_flags & QUANTISED != 0 && w != Width::W8)
         {
             return Err(Error::at_byte(
                 path,
                 52,
                 format!(
-                    "flags {leaf_flags:#x}: expected bit 0 (indexed leaves), bit 1 with it (two-byte places) and bit 2 (quantised nodes, 8-wide trees only), no others"
+                    "flags {leaf_flags:#x}: expected bit 0 (indexed leaves), bit 1 with it (two-byte places), bit 3 with both (two-byte ids) and bit 2 (quantised nodes, 8-wide trees only), no others"
                 ),
             ));
         }
@@ -454,15 +475,15 @@ impl MeshBvh {
                 format!("{positions} positions, but the leaves are not indexed"),
             ));
         }
-        if leaf_flags & INDEXED != 0
-            && (leaf_flags & NARROW_PLACES != 0) != Slots::narrow_for(positions as usize)
-        {
+        let form = Slots::form_for(positions as usize, blob.source_triangles() as usize);
+        if leaf_flags & INDEXED != 0 && slot_form(leaf_flags) != form {
+            let (p, i) = form.widths();
             return Err(Error::at_byte(
                 path,
                 52,
                 format!(
-                    "flags {leaf_flags:#x}: {positions} positions take {}-byte places",
-                    if Slots::narrow_for(positions as usize) { 2 } else { 4 }
+                    "flags {leaf_flags:#x}: {positions} positions and {} source triangles take {p}-byte places and {i}-byte ids",
+                    blob.source_triangles()
                 ),
             ));
         }
@@ -551,9 +572,10 @@ impl MeshBvh {
         let leaves = match leaf_flags & INDEXED {
             0 => Leaves::Blocks(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
             _ => Leaves::Indexed(Indexed::new(
-                match leaf_flags & NARROW_PLACES {
-                    0 => Slots::Wide(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
-                    _ => Slots::Narrow(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
+                match form {
+                    SlotForm::Narrow => Slots::Narrow(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
+                    SlotForm::Mixed => Slots::Mixed(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
+                    SlotForm::Wide => Slots::Wide(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
                 },
                 Store::mapped(map.clone(), positions_off as usize, positions as usize).ok_or_else(bad_map)?,
             )),

@@ -4,11 +4,12 @@
 //! - **blocks**: 8-lane [`TriBlock`]s, each triangle's corner, edges and id copied in for SIMD
 //!   (40 bytes a triangle, 320 a block): the fastest leaf test;
 //! - **indexed** (`coray bvh --indexed`): per lane only the triangle's id and its corners'
-//!   places in the tree's table of distinct positions ([`SlotBlock`]: 10 bytes a triangle
-//!   with two-byte places, 16 with four), plus 12 bytes per distinct position (about half a
-//!   position per triangle on a closed mesh). A leaf test first makes the block (the corner,
-//!   and the edges `b - a`, `c - a` computed as the build computes them), so the hits are the
-//!   blocks' bit for bit; it costs the gathers.
+//!   places in the tree's table of distinct positions ([`SlotBlock`]: 8 bytes a triangle
+//!   with two-byte places and ids, a block one cache line; 10 with two-byte places and
+//!   four-byte ids; 16 with four-byte both), plus 12 bytes per distinct position (about half
+//!   a position per triangle on a closed mesh). A leaf test first makes the block (the
+//!   corner, and the edges `b - a`, `c - a` computed as the build computes them), so the hits
+//!   are the blocks' bit for bit; it costs the gathers.
 //!
 //! The positions are the blob's, bit for bit (a stored tree's are checked against it at load),
 //! shared where they are the same bits, in the order the leaves first name them.
@@ -20,26 +21,45 @@ use std::collections::HashMap;
 use std::mem::MaybeUninit;
 
 /// Eight triangles by their corners' places in the tree's positions (`v[corner][lane]`) and
-/// their source ids; unused lanes (last in their block) have id `u32::MAX` and places zero.
+/// their source ids (`I` and `P`: two or four bytes each); unused lanes (last in their block)
+/// have the id [`Place::UNUSED`] and places zero.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SlotBlock<I> {
+pub struct SlotBlock<I, P> {
     pub v: [[I; LANES]; 3],
-    pub prim: [u32; LANES],
+    pub prim: [P; LANES],
 }
 
-// SAFETY: `repr(C)` of `u16` and `u32` arrays.
-unsafe impl Plain for SlotBlock<u16> {}
+// SAFETY: `repr(C)` of `u16` arrays (64 bytes, no padding).
+unsafe impl Plain for SlotBlock<u16, u16> {}
+// SAFETY: `repr(C)` of `u16` and `u32` arrays (48 bytes, then the ids at a multiple of 4).
+unsafe impl Plain for SlotBlock<u16, u32> {}
 // SAFETY: `repr(C)` of `u32` arrays.
-unsafe impl Plain for SlotBlock<u32> {}
+unsafe impl Plain for SlotBlock<u32, u32> {}
 
-/// A corner's place in the positions: two or four bytes.
-pub trait Place: Copy + Default + 'static {
+const _: () = assert!(size_of::<SlotBlock<u16, u16>>() == 64);
+const _: () = assert!(size_of::<SlotBlock<u16, u32>>() == 80);
+const _: () = assert!(size_of::<SlotBlock<u32, u32>>() == 128);
+
+/// A corner's place in the positions, or a source id: two or four bytes.
+pub trait Place: Copy + Default + PartialEq + 'static {
+    /// An unused lane's id.
+    const UNUSED: Self;
     fn at(self) -> usize;
     fn from_usize(i: usize) -> Option<Self>;
+    /// As a source id: the value, `u32::MAX` for [`Place::UNUSED`].
+    #[inline(always)]
+    fn id(self) -> u32 {
+        if self == Self::UNUSED {
+            u32::MAX
+        } else {
+            self.at() as u32
+        }
+    }
 }
 
 impl Place for u16 {
+    const UNUSED: u16 = u16::MAX;
     #[inline(always)]
     fn at(self) -> usize {
         self as usize
@@ -50,6 +70,7 @@ impl Place for u16 {
 }
 
 impl Place for u32 {
+    const UNUSED: u32 = u32::MAX;
     #[inline(always)]
     fn at(self) -> usize {
         self as usize
@@ -59,53 +80,92 @@ impl Place for u32 {
     }
 }
 
-/// The slot blocks: two-byte places where the tree has at most 65,536 distinct positions
-/// ([`Slots::narrow_for`]), else four.
+/// The slot blocks, in the narrowest form a tree's counts allow ([`Slots::form_for`]):
+/// two-byte places where the tree has at most 65,536 distinct positions, and with them
+/// two-byte ids where its mesh has at most 65,535 source triangles (`u16::MAX` marks an unused
+/// lane); else four-byte ids, or four-byte both.
 #[derive(Clone, Debug)]
 pub enum Slots {
-    Narrow(Store<SlotBlock<u16>>),
-    Wide(Store<SlotBlock<u32>>),
+    Narrow(Store<SlotBlock<u16, u16>>),
+    Mixed(Store<SlotBlock<u16, u32>>),
+    Wide(Store<SlotBlock<u32, u32>>),
+}
+
+/// The slot blocks' forms, as [`Slots`] holds them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SlotForm {
+    /// Two-byte places and ids.
+    Narrow,
+    /// Two-byte places, four-byte ids.
+    Mixed,
+    /// Four-byte places and ids.
+    Wide,
+}
+
+/// `$body` with `$s` bound to the store of whichever form `$slots` holds.
+macro_rules! each_form {
+    ($slots:expr, $s:ident => $body:expr) => {
+        match $slots {
+            Slots::Narrow($s) => $body,
+            Slots::Mixed($s) => $body,
+            Slots::Wide($s) => $body,
+        }
+    };
+}
+
+impl SlotForm {
+    /// Bytes of one slot block.
+    pub fn block_bytes(self) -> usize {
+        match self {
+            SlotForm::Narrow => size_of::<SlotBlock<u16, u16>>(),
+            SlotForm::Mixed => size_of::<SlotBlock<u16, u32>>(),
+            SlotForm::Wide => size_of::<SlotBlock<u32, u32>>(),
+        }
+    }
+
+    /// Bytes of one place, and of one id.
+    pub fn widths(self) -> (usize, usize) {
+        match self {
+            SlotForm::Narrow => (2, 2),
+            SlotForm::Mixed => (2, 4),
+            SlotForm::Wide => (4, 4),
+        }
+    }
 }
 
 impl Slots {
-    /// Whether a tree of `positions` distinct positions names them with two bytes.
-    pub fn narrow_for(positions: usize) -> bool {
-        positions <= 1 << 16
+    /// The form for a tree of `positions` distinct positions over a mesh of `source`
+    /// source triangles (ids below `source`): the narrowest that holds them.
+    pub fn form_for(positions: usize, source: usize) -> SlotForm {
+        match (positions <= 1 << 16, source < u16::MAX as usize + 1) {
+            (true, true) => SlotForm::Narrow,
+            (true, false) => SlotForm::Mixed,
+            (false, _) => SlotForm::Wide,
+        }
+    }
+
+    pub fn form(&self) -> SlotForm {
+        match self {
+            Slots::Narrow(_) => SlotForm::Narrow,
+            Slots::Mixed(_) => SlotForm::Mixed,
+            Slots::Wide(_) => SlotForm::Wide,
+        }
     }
 
     pub fn len(&self) -> usize {
-        match self {
-            Slots::Narrow(s) => s.len(),
-            Slots::Wide(s) => s.len(),
-        }
+        each_form!(self, s => s.len())
     }
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
-    pub fn is_narrow(&self) -> bool {
-        matches!(self, Slots::Narrow(_))
-    }
-
-    /// Bytes of one slot block.
-    pub fn block_bytes(narrow: bool) -> usize {
-        if narrow {
-            size_of::<SlotBlock<u16>>()
-        } else {
-            size_of::<SlotBlock<u32>>()
-        }
-    }
-
     fn bytes(&self) -> usize {
-        self.len() * Slots::block_bytes(self.is_narrow())
+        self.len() * self.form().block_bytes()
     }
 
     fn is_mapped(&self) -> bool {
-        match self {
-            Slots::Narrow(s) => s.is_mapped(),
-            Slots::Wide(s) => s.is_mapped(),
-        }
+        each_form!(self, s => s.is_mapped())
     }
 }
 
@@ -147,8 +207,8 @@ impl Default for Leaves {
 /// The block of slot block `s`: each used lane's corner and edges from its positions, as the
 /// build computes them (`b - a`, `c - a` in `f32`), unused lanes blank.
 #[inline(always)]
-fn decode<'a, I: Place>(
-    s: &SlotBlock<I>,
+fn decode<'a, I: Place, P: Place>(
+    s: &SlotBlock<I, P>,
     pos: &[[f32; 3]],
     avx2: bool,
     out: &'a mut MaybeUninit<TriBlock>,
@@ -163,7 +223,7 @@ fn decode<'a, I: Place>(
     let _ = avx2;
     let mut b = TriBlock::BLANK;
     for l in 0..LANES {
-        if s.prim[l] == u32::MAX {
+        if s.prim[l] == P::UNUSED {
             break;
         }
         let [a, p, q] = [0, 1, 2].map(|j| pos[s.v[j][l].at()]);
@@ -173,7 +233,7 @@ fn decode<'a, I: Place>(
             b.e2[ax][l] = q[ax] - a[ax];
         }
     }
-    b.prim = s.prim;
+    b.prim = s.prim.map(P::id);
     out.write(b)
 }
 
@@ -185,9 +245,20 @@ fn decode<'a, I: Place>(
 /// ([`Leaves::validate`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn decode_avx2<I: Place>(s: &SlotBlock<I>, pos: &[[f32; 3]], out: &mut MaybeUninit<TriBlock>) {
+unsafe fn decode_avx2<I: Place, P: Place>(
+    s: &SlotBlock<I, P>,
+    pos: &[[f32; 3]],
+    out: &mut MaybeUninit<TriBlock>,
+) {
     use std::arch::x86_64::*;
-    let prim = _mm256_loadu_si256(s.prim.as_ptr() as *const __m256i);
+    // The ids as four bytes each, an unused lane's as `u32::MAX` (two-byte ids' `u16::MAX`
+    // widened, then every bit set where it was).
+    let prim = if size_of::<P>() == 2 {
+        let p = _mm256_cvtepu16_epi32(_mm_loadu_si128(s.prim.as_ptr() as *const __m128i));
+        _mm256_or_si256(p, _mm256_cmpeq_epi32(p, _mm256_set1_epi32(u16::MAX as i32)))
+    } else {
+        _mm256_loadu_si256(s.prim.as_ptr() as *const __m256i)
+    };
     let used = _mm256_castsi256_ps(_mm256_xor_si256(
         _mm256_cmpeq_epi32(prim, _mm256_set1_epi32(-1)),
         _mm256_set1_epi32(-1),
@@ -242,10 +313,7 @@ impl Leaves {
     pub fn get<'a>(&'a self, i: usize, scratch: &'a mut MaybeUninit<TriBlock>) -> &'a TriBlock {
         match self {
             Leaves::Blocks(b) => &b[i],
-            Leaves::Indexed(x) => match &x.slots {
-                Slots::Narrow(s) => decode(&s[i], &x.positions, x.avx2, scratch),
-                Slots::Wide(s) => decode(&s[i], &x.positions, x.avx2, scratch),
-            },
+            Leaves::Indexed(x) => each_form!(&x.slots, s => decode(&s[i], &x.positions, x.avx2, scratch)),
         }
     }
 
@@ -259,8 +327,12 @@ impl Leaves {
     /// block exists and the lane is used.
     #[inline]
     pub fn edges(&self, i: usize, l: usize) -> Option<([f32; 3], [f32; 3])> {
-        fn of<I: Place>(s: &SlotBlock<I>, l: usize, pos: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
-            if *s.prim.get(l)? == u32::MAX {
+        fn of<I: Place, P: Place>(
+            s: &SlotBlock<I, P>,
+            l: usize,
+            pos: &[[f32; 3]],
+        ) -> Option<([f32; 3], [f32; 3])> {
+            if *s.prim.get(l)? == P::UNUSED {
                 return None;
             }
             let [a, p, q] = [0, 1, 2].map(|j| pos[s.v[j][l].at()]);
@@ -271,10 +343,7 @@ impl Leaves {
                 let b = b.get(i)?;
                 (*b.prim.get(l)? != u32::MAX).then(|| (b.edge1(l), b.edge2(l)))
             }
-            Leaves::Indexed(x) => match &x.slots {
-                Slots::Narrow(s) => of(s.get(i)?, l, &x.positions),
-                Slots::Wide(s) => of(s.get(i)?, l, &x.positions),
-            },
+            Leaves::Indexed(x) => each_form!(&x.slots, s => of(s.get(i)?, l, &x.positions)),
         }
     }
 
@@ -283,10 +352,7 @@ impl Leaves {
     pub fn prims(&self, i: usize) -> [u32; LANES] {
         match self {
             Leaves::Blocks(b) => b[i].prim,
-            Leaves::Indexed(x) => match &x.slots {
-                Slots::Narrow(s) => s[i].prim,
-                Slots::Wide(s) => s[i].prim,
-            },
+            Leaves::Indexed(x) => each_form!(&x.slots, s => s[i].prim.map(Place::id)),
         }
     }
 
@@ -298,16 +364,13 @@ impl Leaves {
                 Some(b) => (b as *const TriBlock as *const u8, size_of::<TriBlock>()),
                 None => return,
             },
-            Leaves::Indexed(x) => match &x.slots {
-                Slots::Narrow(s) => match s.get(i) {
-                    Some(b) => (b as *const SlotBlock<u16> as *const u8, size_of::<SlotBlock<u16>>()),
+            Leaves::Indexed(x) => {
+                match each_form!(&x.slots, s => s.get(i).map(|b| (b as *const _ as *const u8, size_of_val(b))))
+                {
+                    Some(p) => p,
                     None => return,
-                },
-                Slots::Wide(s) => match s.get(i) {
-                    Some(b) => (b as *const SlotBlock<u32> as *const u8, size_of::<SlotBlock<u32>>()),
-                    None => return,
-                },
-            },
+                }
+            }
         };
         super::wide::prefetch_bytes(p, len);
     }
@@ -328,11 +391,12 @@ impl Leaves {
     }
 
     /// The indexed form of `blocks`, whose triangle `prim` has the corners `corners(prim)`
-    /// (the source the blocks were built from). Checks that every block it makes is the one
+    /// (the source the blocks were built from, of `source` triangles: every id is below it). Checks that every block it makes is the one
     /// given, bit for bit: an error names the first that is not (corners that are not the
     /// blocks' source).
     pub fn indexed_from(
         blocks: &Leaves,
+        source: u32,
         corners: impl Fn(u32) -> Option<[Vec3; 3]>,
     ) -> Result<Leaves, String> {
         let mut positions: Vec<[f32; 3]> = Vec::new();
@@ -343,6 +407,9 @@ impl Leaves {
             let prim = blocks.prims(bi);
             let mut v = [[0u32; LANES]; 3];
             for (l, &p) in prim.iter().enumerate().take_while(|(_, &p)| p != u32::MAX) {
+                if p >= source {
+                    return Err(format!("block {bi} lane {l}: triangle {p} of a mesh of {source}"));
+                }
                 let c =
                     corners(p).ok_or_else(|| format!("block {bi} lane {l}: no corners for triangle {p}"))?;
                 for (j, c) in c.iter().enumerate() {
@@ -356,20 +423,28 @@ impl Leaves {
             places.push(v);
             prims.push(prim);
         }
-        fn slots<I: Place>(places: &[[[u32; LANES]; 3]], prims: &[[u32; LANES]]) -> Vec<SlotBlock<I>> {
+        fn slots<I: Place, P: Place>(
+            places: &[[[u32; LANES]; 3]],
+            prims: &[[u32; LANES]],
+        ) -> Vec<SlotBlock<I, P>> {
+            let fit = |i: u32| I::from_usize(i as usize).expect("a place that fits");
+            let id = |p: u32| {
+                if p == u32::MAX {
+                    P::UNUSED
+                } else {
+                    P::from_usize(p as usize).expect("an id that fits")
+                }
+            };
             places
                 .iter()
                 .zip(prims)
-                .map(|(v, &prim)| SlotBlock {
-                    v: v.map(|row| row.map(|i| I::from_usize(i as usize).expect("a place that fits"))),
-                    prim,
-                })
+                .map(|(v, prim)| SlotBlock { v: v.map(|row| row.map(fit)), prim: prim.map(id) })
                 .collect()
         }
-        let slots = if Slots::narrow_for(positions.len()) {
-            Slots::Narrow(slots::<u16>(&places, &prims).into())
-        } else {
-            Slots::Wide(slots::<u32>(&places, &prims).into())
+        let slots = match Slots::form_for(positions.len(), source as usize) {
+            SlotForm::Narrow => Slots::Narrow(slots(&places, &prims).into()),
+            SlotForm::Mixed => Slots::Mixed(slots(&places, &prims).into()),
+            SlotForm::Wide => Slots::Wide(slots(&places, &prims).into()),
         };
         let out = Leaves::Indexed(Indexed::new(slots, positions.into()));
         for bi in 0..blocks.len() {
@@ -387,20 +462,17 @@ impl Leaves {
         let Leaves::Indexed(x) = self else {
             return Ok(());
         };
-        if Slots::narrow_for(x.positions.len()) != x.slots.is_narrow() {
-            return Err(format!(
-                "{}-byte places for {} positions",
-                if x.slots.is_narrow() { 2 } else { 4 },
-                x.positions.len()
-            ));
+        let places = x.slots.form().widths().0;
+        if (places == 2) != (x.positions.len() <= 1 << 16) {
+            return Err(format!("{places}-byte places for {} positions", x.positions.len()));
         }
-        fn check<I: Place>(s: &[SlotBlock<I>], n: usize) -> Result<(), String> {
+        fn check<I: Place, P: Place>(s: &[SlotBlock<I, P>], n: usize) -> Result<(), String> {
             let mut named = vec![false; n];
             for (bi, b) in s.iter().enumerate() {
                 for l in 0..LANES {
                     for j in 0..3 {
                         let i = b.v[j][l].at();
-                        if b.prim[l] == u32::MAX {
+                        if b.prim[l] == P::UNUSED {
                             if i != 0 {
                                 return Err(format!("block {bi} lane {l} is unused but names position {i}"));
                             }
@@ -417,10 +489,7 @@ impl Leaves {
                 None => Ok(()),
             }
         }
-        match &x.slots {
-            Slots::Narrow(s) => check(s, x.positions.len()),
-            Slots::Wide(s) => check(s, x.positions.len()),
-        }
+        each_form!(&x.slots, s => check(s, x.positions.len()))
     }
 }
 

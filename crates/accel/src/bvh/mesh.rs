@@ -299,10 +299,15 @@ impl MeshBvh {
 
     /// This tree with its triangles indexed ([`Leaves::indexed_from`]; kept as it is where
     /// they are): `corners(prim)` gives source triangle `prim`'s corners, as the tree was built
-    /// from them. The same hits, bit for bit, for fewer bytes.
-    pub fn indexed(mut self, corners: impl Fn(u32) -> Option<[Vec3; 3]>) -> Result<MeshBvh, String> {
+    /// from them, of the mesh's `source` source triangles (which decide the ids' width). The
+    /// same hits, bit for bit, for fewer bytes.
+    pub fn indexed(
+        mut self,
+        source: u32,
+        corners: impl Fn(u32) -> Option<[Vec3; 3]>,
+    ) -> Result<MeshBvh, String> {
         if !self.leaves.is_indexed() {
-            self.leaves = Leaves::indexed_from(&self.leaves, corners)?;
+            self.leaves = Leaves::indexed_from(&self.leaves, source, corners)?;
         }
         Ok(self)
     }
@@ -346,7 +351,7 @@ impl MeshBvh {
     pub fn indexed_from_blob(self, blob: &MeshBlob) -> Result<MeshBvh, String> {
         let first = first_copies(blob);
         let pos = blob.positions();
-        self.indexed(|prim| {
+        self.indexed(blob.source_triangles(), |prim| {
             let k = *first.get(prim as usize).filter(|&&k| k != u32::MAX)? as usize;
             Some([0, 1, 2].map(|j| Vec3::from_slice(&pos[3 * k + j])))
         })
