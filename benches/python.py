@@ -11,7 +11,12 @@ and 16 samples per pixel (800x600) and the shadow rays of their hits towards the
 occlusion (any hit within the ray's interval) on the shadow rays.
 
 Tracers, each timed as a user calls it (numpy arrays in, numpy arrays out, conversions
-included), warm, medians of --runs in one run, interleaved case by case:
+included), warm, medians of --runs in one run, interleaved case by case: each tracer's calls
+back to back, as `coray trace --repeat` times its passes (a call right after another
+tracer's finds the caches full of that tracer's structures, and Mitsuba's and embreex's
+threads still busy: coray's three-dragon camera rays 15.5 M rays/s after either, 26 to 29
+after a call of its own, 2026-12-25, Zen 5); the ray files are flushed to disk before they
+are timed, so that their writeback does not fall on the first tracer:
 - coray: `Scene.load` of the same scene (instances kept), `intersect(rays, normals=False)` (t,
   u, v, ids: what `coray trace` answers) and `occluded(rays)`; `+normals` also computes the
   world-space normals (the default);
@@ -233,6 +238,9 @@ def main():
             rays_f, shadow_f = OUT / f"rays{n}-{spp}.npy", OUT / f"shadow{n}-{spp}.npy"
             subprocess.run([str(exe), "rays", "-s", str(scene_file), "-v", str(view_file), "--multisample", str(ms),
                             "-o", str(rays_f), "--shadow", str(shadow_f)], check=True, capture_output=True)
+            # The files just written (up to half a gigabyte) go to disk now, not in the
+            # background while the first tracer is timed.
+            os.sync()
             for query, f in (("closest", rays_f), ("occluded", shadow_f)):
                 rays = np.load(f)
                 o, d = np.ascontiguousarray(rays[:, 0:3]), np.ascontiguousarray(rays[:, 4:7])
