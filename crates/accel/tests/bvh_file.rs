@@ -263,7 +263,7 @@ fn quantised_nodes_give_the_same_hits() {
             // A 4-wide tree has no quantised form.
             assert!(!MeshBvh::build_from_blob(&blob, Width::W4).quantised().is_quantised());
             // Damage to a quantised node behind valid checksums is refused, naming it: an
-            // exponent out of range, a non-zero pad byte, lines in an unused slot.
+            // exponent out of range, a non-zero pad byte, a box shrunk, lines in an unused slot.
             let at = |b: &[u8], i: usize| u64::from_le_bytes(b[56..64].try_into().unwrap()) as usize + 96 * i;
             let damaged = |i: usize, f: &dyn Fn(&mut [u8])| {
                 let mut b = bytes.clone();
@@ -280,6 +280,10 @@ fn quantised_nodes_give_the_same_hits() {
                 assert!(e.contains("quantised node 0 axis 0 has exponent -128"), "{e}");
                 let e = damaged(nodes - 1, &|n| n[15] = 1);
                 assert!(e.contains(&format!("quantised node {} has a non-zero pad", nodes - 1)), "{e}");
+                // The root's first child box shrunk on x (its high line moved to its low one):
+                // the triangles below it, now outside, would be missed.
+                let e = damaged(0, &|n| n[24] = n[16]);
+                assert!(e.contains("outside its leaf's box"), "{e}");
             }
             let child = |i: usize, k: usize| {
                 let o = at(&bytes, i) + 64 + 4 * k;
@@ -657,6 +661,17 @@ fn damage_is_refused_with_the_place_at_fault() {
         ("node size", resealed(&|b| b[16] ^= 8), "node and block sizes"),
         ("stale", resealed(&|b| b[48] ^= 1), "stale"),
         ("flags", resealed(&|b| b[52] = 1), "flags"),
+        (
+            // The root's first child box shrunk to its lowest x (the row of maxima on x set to
+            // the row of minima), checksums made good: its triangles would be missed.
+            "box shrunk",
+            resealed(&|b| {
+                let w = le(b, 12) as usize;
+                let min_x = b[128..132].to_vec();
+                b[128 + 4 * w..132 + 4 * w].copy_from_slice(&min_x);
+            }),
+            "outside its leaf's box",
+        ),
         ("counts", resealed(&|b| b[24] ^= 1), "section offsets"),
         ("table counts", resealed(&|b| b[100] ^= 1), "section offsets"),
         ("table offset", resealed(&|b| b[88] ^= 64), "section offsets"),

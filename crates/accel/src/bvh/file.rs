@@ -605,8 +605,10 @@ impl MeshBvh {
             .check_against(blob)
             .map_err(|e| Error::in_file(path, format!("the shading table does not fit its blob: {e}")))?;
         bvh.surface = Some(surface);
-        bvh.validate().map_err(|e| Error::in_file(path, format!("the stored tree is inconsistent: {e}")))?;
-        bvh.check_against(blob)
+        let within = bvh
+            .validate_blocks()
+            .map_err(|e| Error::in_file(path, format!("the stored tree is inconsistent: {e}")))?;
+        bvh.check_within(blob, &within)
             .map_err(|e| Error::in_file(path, format!("the stored tree does not fit its blob: {e}")))?;
         // The checks read every page of both files: out of this process's resident set again
         // (they stay in the page cache), so that it holds what the rays touch, not the scene's
@@ -624,15 +626,26 @@ impl MeshBvh {
     /// blob holds, no two lanes the same one, with its first stored copy's corner and edges
     /// bit for bit (so the face normal shading takes from them is the blob's), unused lanes are
     /// blank and last in their block, so that no hit names a triangle the shading table does
-    /// not have, and no triangle the build would file is missing.
+    /// not have, and no triangle the build would file is missing; and each triangle's box (as
+    /// the build files it) lies inside the box of its leaf and of every node above it, so that
+    /// no ray misses it there (the checksums cannot tell a box shrunk and sealed again).
     pub fn check_against(&self, blob: &MeshBlob) -> std::result::Result<(), String> {
+        self.check_within(blob, &self.validate_blocks()?)
+    }
+
+    /// [`MeshBvh::check_against`] with the boxes [`MeshBvh::validate_blocks`] gave: each
+    /// triangle's box (as the build filed it) inside its block's.
+    fn check_within(&self, blob: &MeshBlob, within: &[coray_geom::Aabb]) -> std::result::Result<(), String> {
         // Per source id: its first stored copy (u32::MAX: not in the blob), and whether a
         // block has named it.
         let first = super::mesh::first_copies(blob);
         let mut met = vec![false; first.len()];
         let pos = blob.positions();
         let corners = |k: u32| [0, 1, 2].map(|j| Vec3::from_slice(&pos[3 * k as usize + j]));
-        for bi in 0..self.leaves.len() {
+        if within.len() != self.leaves.len() {
+            return Err(format!("{} leaf boxes for {} blocks", within.len(), self.leaves.len()));
+        }
+        for (bi, w) in within.iter().enumerate() {
             let b = &self.leaves.block(bi);
             for (l, &prim) in b.prim.iter().enumerate() {
                 if prim == u32::MAX {
@@ -653,6 +666,14 @@ impl MeshBvh {
                     return Err(format!("block {bi} lane {l}: source triangle {prim} appears twice"));
                 }
                 let [a, p, q] = corners(k);
+                // The box the build filed it under, which every hit on it lies in
+                // (`wide::own_t`): inside the leaf's box, else rays would miss it there.
+                let tb = super::mesh::triangle_box(&[a, p, q]);
+                if (0..3).any(|ax| !(tb.min[ax] >= w.min[ax] && tb.max[ax] <= w.max[ax])) {
+                    return Err(format!(
+                        "block {bi} lane {l}: source triangle {prim}'s box lies outside its leaf's box"
+                    ));
+                }
                 let (e1, e2) = (p - a, q - a);
                 let lane = |x: &[[f32; 8]; 3]| [x[0][l], x[1][l], x[2][l]].map(f32::to_bits);
                 let bits = |v: Vec3| v.to_array().map(f32::to_bits);

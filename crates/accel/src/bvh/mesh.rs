@@ -5,7 +5,7 @@ use super::build::{BuildParams, Bvh};
 use super::leaves::Leaves;
 use super::quant::{QNode8, QuantBvh};
 use super::store::Plain;
-use super::wide::{counts, cull_limit, own_t, walk_nodes, BoxRay, WideBvh, WideNode};
+use super::wide::{counts, cull_limit, own_t, walk_nodes, BoxRay, TreeLeaf, WideBvh, WideNode};
 use coray_formats::blob::MeshBlob;
 #[cfg(target_arch = "x86_64")]
 use coray_geom::mt::{moller_trumbore_in, PretestUv, SimdF32};
@@ -442,19 +442,32 @@ impl MeshBvh {
         }
     }
 
+    /// The nodes' invariants ([`WideBvh::validate`], [`QuantBvh::validate`]): the leaves, each
+    /// with the box its triangles must lie in.
+    pub(crate) fn tree_leaves(&self) -> Result<Vec<TreeLeaf>, String> {
+        match (self.width, &self.quant8) {
+            (Width::W8, Some(q)) => q.validate(),
+            (Width::W8, None) => self.nodes8.validate(),
+            (Width::W4, None) => self.nodes4.validate(),
+            (Width::W4, Some(_)) => Err("a 4-wide tree with quantised nodes".into()),
+        }
+    }
+
     /// Checks the layout: every block reached from exactly one leaf, and lane contents sane.
     pub fn validate(&self) -> Result<(), String> {
-        let leaves = match (self.width, &self.quant8) {
-            (Width::W8, Some(q)) => q.validate()?,
-            (Width::W8, None) => self.nodes8.validate()?,
-            (Width::W4, None) => self.nodes4.validate()?,
-            (Width::W4, Some(_)) => return Err("a 4-wide tree with quantised nodes".into()),
-        };
+        self.validate_blocks().map(drop)
+    }
+
+    /// [`MeshBvh::validate`], returning per block the box its triangles must lie in (its
+    /// leaf's [`TreeLeaf::bounds`]), which [`MeshBvh::check_against`] checks them against.
+    pub(crate) fn validate_blocks(&self) -> Result<Vec<Aabb>, String> {
+        let leaves = self.tree_leaves()?;
         self.leaves.validate()?;
         let blocks = self.leaves.len();
+        let mut within = vec![Aabb::EMPTY; blocks];
         let mut seen = vec![false; blocks];
         let mut lanes = 0u32;
-        for p in leaves {
+        for TreeLeaf { leaf: p, bounds } in leaves {
             let r = leaf_blocks(p);
             let (first, n) = (r.start, r.len());
             if first + n > blocks {
@@ -464,6 +477,7 @@ impl MeshBvh {
                 if std::mem::replace(s, true) {
                     return Err(format!("block {} belongs to two leaves", first + b));
                 }
+                within[first + b] = bounds;
                 lanes += self.leaves.prims(first + b).iter().filter(|&&p| p != u32::MAX).count() as u32;
             }
         }
@@ -473,7 +487,7 @@ impl MeshBvh {
         if lanes != self.triangles {
             return Err(format!("blocks hold {lanes} triangles, the tree {}", self.triangles));
         }
-        Ok(())
+        Ok(within)
     }
 
     /// Closest (or with `ANY`, first) hit of an object-space ray: the hit, its triangle's place

@@ -17,7 +17,7 @@
 //! tree's `f32` boxes are: not against the triangles below them.
 
 use super::store::{Plain, Store};
-use super::wide::{validate_nodes, Children, Owned, WideBvh, WideNode, EMPTY};
+use super::wide::{validate_nodes, Children, Owned, TreeLeaf, WideBvh, WideNode, EMPTY};
 
 /// Bytes of a [`QNode8`].
 pub const QNODE_BYTES: usize = 96;
@@ -228,8 +228,9 @@ impl QuantBvh {
     }
 
     /// The structure's invariants ([`WideBvh::validate`], on the decoded nodes), exponents in
-    /// range, padding and unused slots zero. Returns the leaf payloads in traversal order.
-    pub fn validate(&self) -> Result<Vec<u32>, String> {
+    /// range, padding and unused slots zero. Returns the leaves in traversal order, each with
+    /// the box its payload must lie in (of the decoded boxes).
+    pub fn validate(&self) -> Result<Vec<TreeLeaf>, String> {
         for (i, n) in self.nodes.iter().enumerate() {
             if let Some(a) = (0..3).find(|&a| !EXP_RANGE.contains(&(n.exp[a] as i32))) {
                 return Err(format!("quantised node {i} axis {a} has exponent {}", n.exp[a]));

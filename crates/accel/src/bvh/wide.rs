@@ -227,14 +227,22 @@ impl<const W: usize> WideBvh<W> {
         out
     }
 
-    /// Checks the wide tree's structure: children after parents, every node reached once, each
-    /// child's box inside... (the boxes are the binary tree's, so containment holds by
-    /// construction and is checked by the binary `validate`); here: references in range, no
-    /// node reached twice or not at all, unused slots empty, depth bounded. Returns the leaf
-    /// payloads in traversal order.
-    pub fn validate(&self) -> Result<Vec<u32>, String> {
+    /// Checks the wide tree's structure: children after parents, references in range, no node
+    /// reached twice or not at all, unused slots empty, boxes finite, depth bounded. Returns the
+    /// leaves ([`TreeLeaf`]) in traversal order, each with the box its payload must lie in.
+    pub fn validate(&self) -> Result<Vec<TreeLeaf>, String> {
         validate_nodes(self.nodes.len(), self.root_leaf, false, |i| &self.nodes[i])
     }
+}
+
+/// A leaf of a validated tree: its payload, and the intersection of the boxes of the slots on
+/// its path from the root (everything for a tree that is one leaf). A ray meets the leaf only
+/// inside every one of them, so what the leaf holds must lie within this box for no hit to be
+/// lost (a stored tree whose box was shrunk, checksums made good again, would lose them).
+#[derive(Clone, Copy, Debug)]
+pub struct TreeLeaf {
+    pub leaf: u32,
+    pub bounds: Aabb,
 }
 
 /// [`WideBvh::validate`] of a tree of `len` nodes, `node(i)` each (a reference, or a node
@@ -245,21 +253,22 @@ pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNod
     root_leaf: u32,
     infinite_max: bool,
     node: impl Fn(usize) -> N,
-) -> Result<Vec<u32>, String> {
+) -> Result<Vec<TreeLeaf>, String> {
     let mut leaves = Vec::new();
+    let everything = Aabb::new(Vec3::splat(f32::NEG_INFINITY), Vec3::splat(f32::INFINITY));
     if len == 0 {
         if root_leaf != EMPTY && root_leaf & LEAF_BIT == 0 {
             return Err(format!("the tree has no nodes but its root {root_leaf:#x} is not a leaf"));
         }
         if root_leaf != EMPTY {
-            leaves.push(root_leaf & !LEAF_BIT);
+            leaves.push(TreeLeaf { leaf: root_leaf & !LEAF_BIT, bounds: everything });
         }
         return Ok(leaves);
     }
     let mut reached = vec![false; len];
     reached[0] = true;
-    let mut stack = vec![(0usize, 0usize)];
-    while let Some((i, d)) = stack.pop() {
+    let mut stack = vec![(0usize, 0usize, everything)];
+    while let Some((i, d, within)) = stack.pop() {
         if d > MAX_DEPTH {
             return Err(format!("wide node {i} lies deeper than {MAX_DEPTH}"));
         }
@@ -283,14 +292,15 @@ pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNod
             if !(cb.min.is_finite() && (0..3).all(|a| max_ok(cb.max[a]))) {
                 return Err(format!("wide node {i} slot {k} has a non-finite box"));
             }
+            let bounds = Aabb::new(within.min.max(cb.min), within.max.min(cb.max));
             if c & LEAF_BIT != 0 {
-                leaves.push(c & !LEAF_BIT);
+                leaves.push(TreeLeaf { leaf: c & !LEAF_BIT, bounds });
             } else {
                 let c = c as usize;
                 if c <= i || c >= len || std::mem::replace(&mut reached[c], true) {
                     return Err(format!("wide node {i} slot {k} refers to node {c}: out of order or twice"));
                 }
-                stack.push((c, d + 1));
+                stack.push((c, d + 1, bounds));
             }
         }
         if used < 2 {
