@@ -238,9 +238,6 @@ def main():
             rays_f, shadow_f = OUT / f"rays{n}-{spp}.npy", OUT / f"shadow{n}-{spp}.npy"
             subprocess.run([str(exe), "rays", "-s", str(scene_file), "-v", str(view_file), "--multisample", str(ms),
                             "-o", str(rays_f), "--shadow", str(shadow_f)], check=True, capture_output=True)
-            # The files just written (up to half a gigabyte) go to disk now, not in the
-            # background while the first tracer is timed.
-            os.sync()
             for query, f in (("closest", rays_f), ("occluded", shadow_f)):
                 rays = np.load(f)
                 o, d = np.ascontiguousarray(rays[:, 0:3]), np.ascontiguousarray(rays[:, 4:7])
@@ -281,6 +278,10 @@ def main():
                         return np.array(ms_scene.ray_test(ray))
 
                     fns["mitsuba"] = mitsuba_run
+                # The files just written (the rays, up to half a gigabyte, and the last case's
+                # `coray trace` answers) go to disk now, not in the background while the first
+                # tracer is timed.
+                os.sync()
                 for name, fn in fns.items():
                     med, ts = median_time(fn, a.runs)
                     row[name] = len(rays) / med / 1e6

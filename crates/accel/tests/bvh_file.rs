@@ -263,7 +263,8 @@ fn quantised_nodes_give_the_same_hits() {
             // A 4-wide tree has no quantised form.
             assert!(!MeshBvh::build_from_blob(&blob, Width::W4).quantised().is_quantised());
             // Damage to a quantised node behind valid checksums is refused, naming it: an
-            // exponent out of range, a non-zero pad byte, a box shrunk, lines in an unused slot.
+            // exponent out of range, a non-zero pad byte, a child node's box shrunk, lines in an
+            // unused slot.
             let at = |b: &[u8], i: usize| u64::from_le_bytes(b[56..64].try_into().unwrap()) as usize + 96 * i;
             let damaged = |i: usize, f: &dyn Fn(&mut [u8])| {
                 let mut b = bytes.clone();
@@ -280,15 +281,22 @@ fn quantised_nodes_give_the_same_hits() {
                 assert!(e.contains("quantised node 0 axis 0 has exponent -128"), "{e}");
                 let e = damaged(nodes - 1, &|n| n[15] = 1);
                 assert!(e.contains(&format!("quantised node {} has a non-zero pad", nodes - 1)), "{e}");
-                // The root's first child box shrunk on x (its high line moved to its low one):
-                // the triangles below it, now outside, would be missed.
-                let e = damaged(0, &|n| n[24] = n[16]);
-                assert!(e.contains("outside its leaf's box"), "{e}");
             }
             let child = |i: usize, k: usize| {
                 let o = at(&bytes, i) + 64 + 4 * k;
                 u32::from_le_bytes(bytes[o..o + 4].try_into().unwrap())
             };
+            // A child node's box in the root shrunk on x (its high line moved to its low
+            // one): the triangles of the leaves below that node, now outside it, would be
+            // missed.
+            if let Some(k) =
+                (0..8).find(|&k| nodes > 0 && child(0, k) != u32::MAX && child(0, k) & (1 << 31) == 0)
+            {
+                let e = damaged(0, &|n| n[24 + k] = n[16 + k]);
+                assert!(e.contains("outside its leaf's box"), "{e}");
+            } else {
+                assert!(i > 0, "the first mesh's root has a child node");
+            }
             // The first mesh (400 triangles) has a node with an unused slot.
             let unused =
                 (0..nodes).flat_map(|i| (0..8).map(move |k| (i, k))).find(|&(i, k)| child(i, k) == u32::MAX);
@@ -379,6 +387,11 @@ fn convert_textured(dir: &Path) -> PathBuf {
 
 /// [`convert_textured`] with `(n + 1)^2` vertices.
 fn convert_sheet(dir: &Path, n: u32) -> PathBuf {
+    convert_sheet_with(dir, n, 0)
+}
+
+/// [`convert_sheet`] with `extra` more triangles, across the first cells' other diagonals.
+fn convert_sheet_with(dir: &Path, n: u32, extra: u32) -> PathBuf {
     let mut positions = Vec::new();
     let (mut normals, mut texcoords) = (Vec::new(), Vec::new());
     for j in 0..=n {
@@ -397,6 +410,7 @@ fn convert_sheet(dir: &Path, n: u32) -> PathBuf {
             triangles.push([k, k + n + 2, k + n + 1]);
         }
     }
+    triangles.extend((0..extra).map(|k| [k, k + 1, k + n + 1]));
     let m = ImportedMesh {
         name: "sheet".into(),
         positions,
@@ -587,14 +601,19 @@ fn wide_corner_indices_round_trip() {
     }
     // Its 65,536 positions still take two-byte places in indexed leaves, its 130,050
     // triangles four-byte ids; a sheet of 66,049 positions (n = 256) takes four-byte both, and
-    // one of 32,258 triangles (n = 127) two-byte both, as does one of 65,522 (n = 181, the
-    // largest whose ids fit beside the unused lanes' 65,535); each stores, maps back and
-    // makes the blocks bit for bit.
-    for (n, form) in
-        [(255, SlotForm::Mixed), (256, SlotForm::Wide), (127, SlotForm::Narrow), (181, SlotForm::Narrow)]
-    {
+    // one of 32,258 triangles (n = 127) two-byte both, as does one of 65,535 (n = 181 and 13
+    // more: the most whose ids, up to 65,534, fit beside the unused lanes' 65,535), where one
+    // more takes four-byte ids; each stores, maps back and makes the blocks bit for bit.
+    for (n, extra, form) in [
+        (255, 0, SlotForm::Mixed),
+        (256, 0, SlotForm::Wide),
+        (127, 0, SlotForm::Narrow),
+        (181, 13, SlotForm::Narrow),
+        (181, 14, SlotForm::Mixed),
+    ] {
         let d = tempfile::tempdir().unwrap();
-        let (blob, bvh_path) = first_mesh(&convert_sheet(d.path(), n));
+        let (blob, bvh_path) = first_mesh(&convert_sheet_with(d.path(), n, extra));
+        assert_eq!(blob.source_triangles(), 2 * n * n + extra);
         let built = MeshBvh::build_from_blob(&blob, Width::best());
         built.clone().indexed_from_blob(&blob).unwrap().save(&bvh_path, &blob).unwrap();
         let loaded = MeshBvh::load(&bvh_path, &blob, Width::best()).unwrap();
@@ -643,6 +662,14 @@ fn damage_is_refused_with_the_place_at_fault() {
         f(&mut b);
         b
     };
+    // The root's first slot that holds a node (not a leaf).
+    let w = le(&good, 12) as usize;
+    let inner = (0..w)
+        .find(|&k| {
+            let c = le(&good, 128 + 24 * w + 4 * k);
+            c != u32::MAX && c & (1 << 31) == 0
+        })
+        .expect("a root with a child node");
     let resealed = |f: &dyn Fn(&mut Vec<u8>)| {
         let mut b = edited(f);
         reseal(&mut b);
@@ -662,13 +689,14 @@ fn damage_is_refused_with_the_place_at_fault() {
         ("stale", resealed(&|b| b[48] ^= 1), "stale"),
         ("flags", resealed(&|b| b[52] = 1), "flags"),
         (
-            // The root's first child box shrunk to its lowest x (the row of maxima on x set to
-            // the row of minima), checksums made good: its triangles would be missed.
+            // A child node's box in the root shrunk to its lowest x (its maximum on x set to its
+            // minimum), checksums made good: the triangles of the leaves below that node, whose
+            // own boxes are whole, would be missed.
             "box shrunk",
             resealed(&|b| {
-                let w = le(b, 12) as usize;
-                let min_x = b[128..132].to_vec();
-                b[128 + 4 * w..132 + 4 * w].copy_from_slice(&min_x);
+                let k = inner;
+                let min_x = b[128 + 4 * k..132 + 4 * k].to_vec();
+                b[128 + 4 * (w + k)..132 + 4 * (w + k)].copy_from_slice(&min_x);
             }),
             "outside its leaf's box",
         ),

@@ -12,7 +12,7 @@
 //! | 8 | 4 | version, `3` |
 //! | 12 | 4 | node width `W`, 4 or 8 |
 //! | 16 | 4 | bytes per node: 224 for `W = 8` (96 quantised, flag bit 2), 128 for `W = 4` |
-//! | 20 | 4 | bytes per triangle block: 320; indexed (flag bit 0), 64 with two-byte places and ids (bits 1 and 3), 80 with two-byte places (bit 1), else 128 |
+//! | 20 | 4 | bytes per triangle block: 320; indexed (flag bit 0), 64 with two-byte places and ids (bits 1 and 3), 80 with two-byte places alone (bit 1 without bit 3), else 128 |
 //! | 24 | 4 | node count `N` |
 //! | 28 | 4 | root reference when `N = 0` (a leaf, or `0xFFFFFFFF` for an empty tree) |
 //! | 32 | 4 | block count `B` |
@@ -20,7 +20,7 @@
 //! | 40 | 4 | the blob's vertex count |
 //! | 44 | 4 | the blob's source triangle count |
 //! | 48 | 4 | the blob's payload CRC-32 (blob header bytes 28..32) |
-//! | 52 | 4 | flags: bit 0, indexed leaves (slot blocks and positions); bit 1, their places are `u16` (exactly when `P <= 65536`); bit 3, with bit 1, their ids are `u16` (exactly when the blob has at most 65,535 source triangles); bit 2, quantised nodes (`W = 8` only) |
+//! | 52 | 4 | flags: bit 0, indexed leaves (slot blocks and positions); bit 1, their places are `u16` (exactly when `P <= 65536`); bit 3, with bit 1, their ids are `u16` (exactly when `P <= 65536` and the blob has at most 65,535 source triangles); bit 2, quantised nodes (`W = 8` only) |
 //! | 56 | 8 | byte offset of the nodes, 128 |
 //! | 64 | 8 | byte offset of the blocks (the end of the nodes rounded up to 64) |
 //! | 72 | 8 | file length |
@@ -318,6 +318,20 @@ impl MeshBvh {
     pub fn save(&self, path: &Path, blob: &MeshBlob) -> Result<()> {
         let (n, b) = (self.node_count(), self.leaves.len());
         let (leaf_flags, p) = tree_flags(self);
+        if let Leaves::Indexed(x) = &self.leaves {
+            // The form a load requires of these counts, which `MeshBvh::indexed` makes from the
+            // blob's source triangle count: a tree indexed for another count would not load.
+            let want = Slots::form_for(p as usize, blob.source_triangles() as usize);
+            if x.slots.form() != want {
+                return Err(Error::in_file(
+                    path,
+                    format!(
+                        "indexed leaves in the form {:?}, where this blob's counts make {want:?}",
+                        x.slots.form()
+                    ),
+                ));
+            }
+        }
         let too_big = || Error::in_file(path, "the BVH has more than 2^32 - 1 nodes or blocks");
         let n32 = u32::try_from(n).map_err(|_| too_big())?;
         let b32 = u32::try_from(b).map_err(|_| too_big())?;

@@ -13,8 +13,9 @@
 //! Everything about a node follows from its children's exact boxes (for the instance BVH, the
 //! union of the instance boxes below each), so an instance tree loaded from a file is checked
 //! to be exactly the tree a build over the same boxes gives (`InstanceBvh::check`). A mesh
-//! tree's are checked for their structure and fields ([`QuantBvh::validate`]), as a plain mesh
-//! tree's `f32` boxes are: not against the triangles below them.
+//! tree's are checked for their structure and fields ([`QuantBvh::validate`]), and, as a plain
+//! mesh tree's `f32` boxes are, to hold the boxes of the triangles below them
+//! (`MeshBvh::check_against`), not to be the build's exactly.
 
 use super::store::{Plain, Store};
 use super::wide::{validate_nodes, Children, Owned, TreeLeaf, WideBvh, WideNode, EMPTY};
@@ -228,9 +229,22 @@ impl QuantBvh {
     }
 
     /// The structure's invariants ([`WideBvh::validate`], on the decoded nodes), exponents in
-    /// range, padding and unused slots zero. Returns the leaves in traversal order, each with
-    /// the box its payload must lie in (of the decoded boxes).
-    pub fn validate(&self) -> Result<Vec<TreeLeaf>, String> {
+    /// range, padding and unused slots zero. Returns the leaf payloads in traversal order.
+    pub fn validate(&self) -> Result<Vec<u32>, String> {
+        let mut leaves = Vec::new();
+        self.validate_with(|l| leaves.push(l.leaf))?;
+        Ok(leaves)
+    }
+
+    /// [`QuantBvh::validate`], each leaf with the box its payload must lie in (of the decoded
+    /// boxes).
+    pub fn validate_bounded(&self) -> Result<Vec<TreeLeaf>, String> {
+        let mut leaves = Vec::new();
+        self.validate_with(|l| leaves.push(l))?;
+        Ok(leaves)
+    }
+
+    fn validate_with(&self, leaf: impl FnMut(TreeLeaf)) -> Result<(), String> {
         for (i, n) in self.nodes.iter().enumerate() {
             if let Some(a) = (0..3).find(|&a| !EXP_RANGE.contains(&(n.exp[a] as i32))) {
                 return Err(format!("quantised node {i} axis {a} has exponent {}", n.exp[a]));
@@ -243,7 +257,7 @@ impl QuantBvh {
             }
         }
         // A maximum may decode to infinity (an overflowing line), which bounds it still.
-        validate_nodes(self.nodes.len(), self.root_leaf, true, |i| Owned(self.nodes[i].decode()))
+        validate_nodes(self.nodes.len(), self.root_leaf, true, |i| Owned(self.nodes[i].decode()), leaf)
     }
 
     /// Bytes of the nodes (held, or mapped).

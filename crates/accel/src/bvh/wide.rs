@@ -229,9 +229,18 @@ impl<const W: usize> WideBvh<W> {
 
     /// Checks the wide tree's structure: children after parents, references in range, no node
     /// reached twice or not at all, unused slots empty, boxes finite, depth bounded. Returns the
-    /// leaves ([`TreeLeaf`]) in traversal order, each with the box its payload must lie in.
-    pub fn validate(&self) -> Result<Vec<TreeLeaf>, String> {
-        validate_nodes(self.nodes.len(), self.root_leaf, false, |i| &self.nodes[i])
+    /// leaf payloads in traversal order.
+    pub fn validate(&self) -> Result<Vec<u32>, String> {
+        let mut leaves = Vec::new();
+        validate_nodes(self.nodes.len(), self.root_leaf, false, |i| &self.nodes[i], |l| leaves.push(l.leaf))?;
+        Ok(leaves)
+    }
+
+    /// [`WideBvh::validate`], each leaf with the box its payload must lie in ([`TreeLeaf`]).
+    pub fn validate_bounded(&self) -> Result<Vec<TreeLeaf>, String> {
+        let mut leaves = Vec::new();
+        validate_nodes(self.nodes.len(), self.root_leaf, false, |i| &self.nodes[i], |l| leaves.push(l))?;
+        Ok(leaves)
     }
 }
 
@@ -247,23 +256,25 @@ pub struct TreeLeaf {
 
 /// [`WideBvh::validate`] of a tree of `len` nodes, `node(i)` each (a reference, or a node
 /// decoded from another layout), its root `root_leaf` where it has none; with `infinite_max`,
-/// a box's maximum may be `+inf` (a quantised node's overflowing line).
+/// a box's maximum may be `+inf` (a quantised node's overflowing line). Calls `leaf` for each
+/// leaf in traversal order (a caller keeps what it needs: an instance tree's eleven million
+/// leaves with their boxes would take 28 bytes each).
 pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNode<W>>>(
     len: usize,
     root_leaf: u32,
     infinite_max: bool,
     node: impl Fn(usize) -> N,
-) -> Result<Vec<TreeLeaf>, String> {
-    let mut leaves = Vec::new();
+    mut leaf: impl FnMut(TreeLeaf),
+) -> Result<(), String> {
     let everything = Aabb::new(Vec3::splat(f32::NEG_INFINITY), Vec3::splat(f32::INFINITY));
     if len == 0 {
         if root_leaf != EMPTY && root_leaf & LEAF_BIT == 0 {
             return Err(format!("the tree has no nodes but its root {root_leaf:#x} is not a leaf"));
         }
         if root_leaf != EMPTY {
-            leaves.push(TreeLeaf { leaf: root_leaf & !LEAF_BIT, bounds: everything });
+            leaf(TreeLeaf { leaf: root_leaf & !LEAF_BIT, bounds: everything });
         }
-        return Ok(leaves);
+        return Ok(());
     }
     let mut reached = vec![false; len];
     reached[0] = true;
@@ -294,7 +305,7 @@ pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNod
             }
             let bounds = Aabb::new(within.min.max(cb.min), within.max.min(cb.max));
             if c & LEAF_BIT != 0 {
-                leaves.push(TreeLeaf { leaf: c & !LEAF_BIT, bounds });
+                leaf(TreeLeaf { leaf: c & !LEAF_BIT, bounds });
             } else {
                 let c = c as usize;
                 if c <= i || c >= len || std::mem::replace(&mut reached[c], true) {
@@ -310,7 +321,7 @@ pub(crate) fn validate_nodes<const W: usize, N: std::ops::Deref<Target = WideNod
     if let Some(k) = reached.iter().position(|r| !r) {
         return Err(format!("wide node {k} is not reached from the root"));
     }
-    Ok(leaves)
+    Ok(())
 }
 
 /// A ray prepared for box tests: reciprocal directions (zero components replaced by a tiny
