@@ -49,7 +49,7 @@
 //! table's values against the blob ([`Surface::check_against`]) and the blocks' triangles (ids,
 //! corners and edges, bit for bit) against the blob's first copies ([`MeshBvh::check_against`]).
 
-use super::leaves::{Indexed, Leaves, Place, SlotBlock, SlotForm, Slots};
+use super::leaves::{each_form, Indexed, Leaves, Place, SlotBlock, SlotForm, Slots};
 use super::mesh::{MeshBvh, TriBlock, Width};
 use super::quant::{QNode8, QuantBvh, QNODE_BYTES};
 use super::store::Store;
@@ -257,11 +257,7 @@ impl MeshBvh {
                 }
             }
             Leaves::Indexed(x) => {
-                match &x.slots {
-                    Slots::Narrow(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
-                    Slots::Mixed(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
-                    Slots::Wide(s) => s.iter().for_each(|b| put_slots(&mut buf, b)),
-                }
+                each_form!(&x.slots, s => s.iter().for_each(|b| put_slots(&mut buf, b)));
                 let blocks_end = blocks_off + (self.leaves.len() * block_bytes(flags)) as u64;
                 buf.resize(buf.len() + (pos_off - blocks_end) as usize, 0);
                 for x in x.positions.iter().flatten() {
@@ -586,11 +582,7 @@ impl MeshBvh {
         let leaves = match leaf_flags & INDEXED {
             0 => Leaves::Blocks(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
             _ => Leaves::Indexed(Indexed::new(
-                match form {
-                    SlotForm::Narrow => Slots::Narrow(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
-                    SlotForm::Mixed => Slots::Mixed(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
-                    SlotForm::Wide => Slots::Wide(Store::mapped(map.clone(), bo, b).ok_or_else(bad_map)?),
-                },
+                Slots::mapped(form, &map, bo, b).ok_or_else(bad_map)?,
                 Store::mapped(map.clone(), positions_off as usize, positions as usize).ok_or_else(bad_map)?,
             )),
         };

@@ -265,7 +265,7 @@ impl InstanceBvh {
         use rayon::prelude::*;
         use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
         let t = &self.tree;
-        t.validate()?;
+        t.validate_with(|_| {})?;
         let seen: Vec<AtomicBool> = (0..n).map(|_| AtomicBool::new(false)).collect();
         let named = AtomicUsize::new(0);
         let places = self.leaves.as_ref().map_or(n, |l| l.len());

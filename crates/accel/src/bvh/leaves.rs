@@ -19,6 +19,7 @@ use super::store::{Plain, Store};
 use coray_geom::Vec3;
 use std::collections::HashMap;
 use std::mem::MaybeUninit;
+use std::sync::Arc;
 
 /// Eight triangles by their corners' places in the tree's positions (`v[corner][lane]`) and
 /// their source ids (`I` and `P`: two or four bytes each); unused lanes (last in their block)
@@ -106,12 +107,13 @@ pub enum SlotForm {
 macro_rules! each_form {
     ($slots:expr, $s:ident => $body:expr) => {
         match $slots {
-            Slots::Narrow($s) => $body,
-            Slots::Mixed($s) => $body,
-            Slots::Wide($s) => $body,
+            $crate::bvh::leaves::Slots::Narrow($s) => $body,
+            $crate::bvh::leaves::Slots::Mixed($s) => $body,
+            $crate::bvh::leaves::Slots::Wide($s) => $body,
         }
     };
 }
+pub(crate) use each_form;
 
 impl SlotForm {
     /// Bytes of one slot block.
@@ -142,6 +144,16 @@ impl Slots {
             (true, false) => SlotForm::Mixed,
             (false, _) => SlotForm::Wide,
         }
+    }
+
+    /// The `count` slot blocks of form `form` at `offset` in `map` (`None` where they do not
+    /// fit it or are not aligned for it).
+    pub fn mapped(form: SlotForm, map: &Arc<memmap2::Mmap>, offset: usize, count: usize) -> Option<Slots> {
+        Some(match form {
+            SlotForm::Narrow => Slots::Narrow(Store::mapped(map.clone(), offset, count)?),
+            SlotForm::Mixed => Slots::Mixed(Store::mapped(map.clone(), offset, count)?),
+            SlotForm::Wide => Slots::Wide(Store::mapped(map.clone(), offset, count)?),
+        })
     }
 
     pub fn form(&self) -> SlotForm {

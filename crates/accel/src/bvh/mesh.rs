@@ -446,9 +446,9 @@ impl MeshBvh {
     /// with the box its triangles must lie in.
     pub(crate) fn tree_leaves(&self) -> Result<Vec<TreeLeaf>, String> {
         match (self.width, &self.quant8) {
-            (Width::W8, Some(q)) => q.validate_bounded(),
-            (Width::W8, None) => self.nodes8.validate_bounded(),
-            (Width::W4, None) => self.nodes4.validate_bounded(),
+            (Width::W8, Some(q)) => q.validate(),
+            (Width::W8, None) => self.nodes8.validate(),
+            (Width::W4, None) => self.nodes4.validate(),
             (Width::W4, Some(_)) => Err("a 4-wide tree with quantised nodes".into()),
         }
     }

@@ -229,22 +229,17 @@ impl QuantBvh {
     }
 
     /// The structure's invariants ([`WideBvh::validate`], on the decoded nodes), exponents in
-    /// range, padding and unused slots zero. Returns the leaf payloads in traversal order.
-    pub fn validate(&self) -> Result<Vec<u32>, String> {
-        let mut leaves = Vec::new();
-        self.validate_with(|l| leaves.push(l.leaf))?;
-        Ok(leaves)
-    }
-
-    /// [`QuantBvh::validate`], each leaf with the box its payload must lie in (of the decoded
-    /// boxes).
-    pub fn validate_bounded(&self) -> Result<Vec<TreeLeaf>, String> {
+    /// range, padding and unused slots zero. Returns the leaves in traversal order, each with
+    /// the box (of the decoded boxes) its payload must lie in.
+    pub fn validate(&self) -> Result<Vec<TreeLeaf>, String> {
         let mut leaves = Vec::new();
         self.validate_with(|l| leaves.push(l))?;
         Ok(leaves)
     }
 
-    fn validate_with(&self, leaf: impl FnMut(TreeLeaf)) -> Result<(), String> {
+    /// [`QuantBvh::validate`], handing each leaf to `leaf` instead of collecting them (an
+    /// instance tree's eleven million would take 28 bytes each).
+    pub(crate) fn validate_with(&self, leaf: impl FnMut(TreeLeaf)) -> Result<(), String> {
         for (i, n) in self.nodes.iter().enumerate() {
             if let Some(a) = (0..3).find(|&a| !EXP_RANGE.contains(&(n.exp[a] as i32))) {
                 return Err(format!("quantised node {i} axis {a} has exponent {}", n.exp[a]));

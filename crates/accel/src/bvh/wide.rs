@@ -229,15 +229,8 @@ impl<const W: usize> WideBvh<W> {
 
     /// Checks the wide tree's structure: children after parents, references in range, no node
     /// reached twice or not at all, unused slots empty, boxes finite, depth bounded. Returns the
-    /// leaf payloads in traversal order.
-    pub fn validate(&self) -> Result<Vec<u32>, String> {
-        let mut leaves = Vec::new();
-        validate_nodes(self.nodes.len(), self.root_leaf, false, |i| &self.nodes[i], |l| leaves.push(l.leaf))?;
-        Ok(leaves)
-    }
-
-    /// [`WideBvh::validate`], each leaf with the box its payload must lie in ([`TreeLeaf`]).
-    pub fn validate_bounded(&self) -> Result<Vec<TreeLeaf>, String> {
+    /// leaves in traversal order, each with the box its payload must lie in ([`TreeLeaf`]).
+    pub fn validate(&self) -> Result<Vec<TreeLeaf>, String> {
         let mut leaves = Vec::new();
         validate_nodes(self.nodes.len(), self.root_leaf, false, |i| &self.nodes[i], |l| leaves.push(l))?;
         Ok(leaves)
